@@ -1,0 +1,1 @@
+"""MC-dropout neural forecasters: LSTM encoder-decoder, 1D CNN, CNN-LSTM."""

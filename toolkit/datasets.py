@@ -1,0 +1,271 @@
+"""Named ETH/UCY scenes, where their files live, and how to fetch them.
+
+The data directory is found in this order: an explicit ``data_dir`` (the
+``--data-dir`` option), the environment variable ``TRAJ_DATA_DIR``, then the
+per-user cache directory (see :func:`default_data_dir`). It holds the
+Social-GAN layout: ``all_data/``, ``train/`` and ``val/``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from toolkit.errors import ConfigError, DataError, DataMissingError
+
+__all__ = [
+    "SCENES",
+    "SceneFiles",
+    "scene_files",
+    "resolve_data_dir",
+    "default_data_dir",
+    "DATA_ENV_VAR",
+    "FILE_CHECKSUMS",
+    "download_data",
+    "verify_data",
+]
+
+log = logging.getLogger(__name__)
+
+DATA_ENV_VAR = "TRAJ_DATA_DIR"
+
+
+@dataclass(frozen=True)
+class SceneFiles:
+    """The files of one named scene.
+
+    Parameters
+    ----------
+    name : str
+    test_files : tuple of str
+        File stems tested on (e.g. ``("students001", "students003")``).
+    extra_train_files : tuple of str
+        Train-only file stems recorded at the same place (never tested on).
+    """
+
+    name: str
+    test_files: tuple[str, ...]
+    extra_train_files: tuple[str, ...] = ()
+
+    @property
+    def all_files(self) -> tuple[str, ...]:
+        """Every file stem of the scene."""
+        return self.test_files + self.extra_train_files
+
+
+#: The five ETH/UCY scenes.
+SCENES: dict[str, SceneFiles] = {
+    "eth": SceneFiles("eth", ("biwi_eth",)),
+    "hotel": SceneFiles("hotel", ("biwi_hotel",)),
+    "univ": SceneFiles("univ", ("students001", "students003"), ("uni_examples",)),
+    "zara1": SceneFiles("zara1", ("crowds_zara01",)),
+    "zara2": SceneFiles("zara2", ("crowds_zara02",), ("crowds_zara03",)),
+}
+
+#: SHA-256 of every file of the public copies, by relative path.
+FILE_CHECKSUMS: dict[str, str] = {
+    "all_data/biwi_eth.txt": "cf8d3fd342a15f409ebc2a1fc76b91a0f06390bd21f1e11410f3859331ab082b",
+    "all_data/biwi_hotel.txt": "9caa771bb9153d6b809dd0916b6f86761b641e6bbb15e766c1de3133fbbb7fcf",
+    "all_data/crowds_zara01.txt": "1147a1962a09abfb86f28c6cddcac862e095a0cf129b3016385b69eacdd09d85",
+    "all_data/crowds_zara02.txt": "8a649d0f8c9ae75c87c4d23a85f892786b0aa30266e996c7be03e69dafff22ff",
+    "all_data/crowds_zara03.txt": "16b3e899932c4baacd07f45013d5b921f90bc5a29eb2b0fe42f4d7c904ac3108",
+    "all_data/students001.txt": "a6d87f278d94136fe39b8be91555487a29ac77259ae403b9dba2d5c18caf7b5b",
+    "all_data/students003.txt": "e25798b660634330aa89f8bb259425de720e84d0873902726c1d1f4ccff21d6c",
+    "all_data/uni_examples.txt": "61f432c0ab3070ed0ef150fbeabcd7baf839cab5495a46e6105bd747f0a092a7",
+    "train/biwi_eth_train.txt": "7905d1337f8466c3ebcd80e8264158209370e939774a371d215491256128407e",
+    "train/biwi_hotel_train.txt": "f3f485043273e3d972efd73770df0021ec7d3d5135f60d2e2ca5809f68d6f104",
+    "train/crowds_zara01_train.txt": "5b2ff1a334f4b3e8595e0ee898874b1795561db7bde97e90cbc4a1382c8c3d56",
+    "train/crowds_zara02_train.txt": "9fd606341135d7d211c3af259c9eb2c25e4c7035efc43d3007ceeef6f954b247",
+    "train/crowds_zara03_train.txt": "d38a0a6cd1e24adadbb3b15cac97b747e5c6ace2c59d457d805f38a4d91d5a03",
+    "train/students001_train.txt": "f41a0a63301e1c15104205c4a1540db477ddc3330ee2801a976d7b9fc238a63e",
+    "train/students003_train.txt": "85fe6324e9a0b94acb21617eb0331f543fe5ebf0caee1e253794bca554f35daf",
+    "train/uni_examples_train.txt": "06866bea5c2f589094473371e9fb6b653c7af95e5f748434bc1024544c5e1c7a",
+    "val/biwi_eth_val.txt": "ed19f8ee52e024788658d70060c1452b991aa506b78ea649c74f79e075ad20b9",
+    "val/biwi_hotel_val.txt": "5c6026c5c6feb81295187e2e063d86197344428811ac2ae98a45bdfb5dfa79ed",
+    "val/crowds_zara01_val.txt": "d5212e4e3289aa44365e5ce34a476ef2a4208c89bd6a29204ece097c7f33c157",
+    "val/crowds_zara02_val.txt": "361949e5655814680e1185bdd23344932f7b6ccc0d7120c34b523495d0fc69f8",
+    "val/crowds_zara03_val.txt": "60d464e21fd3851fab146ec3b35d0db4155b3c057f4b46050336eac59314f0f5",
+    "val/students001_val.txt": "dc8f3147820e80642903041b017292eb03ea5df81ffd2974b47a725d8ffeb394",
+    "val/students003_val.txt": "b7aa6dcedba0e9036272dc363e2a25e6bb80d7485d75dcb3fff918ce01b10e24",
+    "val/uni_examples_val.txt": "436dfa865ffab37957e928e227a1b6cc836ab0e6b7652abbf5d06cdf5638dee4",
+}
+
+#: Where the public copies are fetched from; ``{path}`` is a key of FILE_CHECKSUMS.
+DOWNLOAD_URL_TEMPLATE = os.environ.get(
+    "TRAJ_DATA_URL",
+    "https://raw.githubusercontent.com/StanfordASL/Trajectron-plus-plus/master/experiments/pedestrians/raw/{scene}/{split}/{file}",
+)
+
+
+def scene_files(name: str) -> SceneFiles:
+    """The :class:`SceneFiles` of a named scene.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown name; the message lists the known ones.
+    """
+    key = name.strip().lower()
+    if key not in SCENES:
+        raise ConfigError(f"unknown dataset {name!r}; known: {', '.join(SCENES)}")
+    return SCENES[key]
+
+
+def default_data_dir() -> Path:
+    """The per-user cache directory for the data (``platformdirs`` user cache)."""
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("traj-toolkit")) / "eth_ucy"
+
+
+def resolve_data_dir(data_dir: str | Path | None = None, *, must_exist: bool = True) -> Path:
+    """Find the data directory: the argument, else ``$TRAJ_DATA_DIR``, else the user cache.
+
+    Parameters
+    ----------
+    data_dir : str or Path, optional
+    must_exist : bool
+        Raise when the directory has no ``all_data/`` folder.
+
+    Raises
+    ------
+    DataMissingError
+        One line naming where it looked and how to fix it.
+    """
+    if data_dir is not None and str(data_dir) != "":
+        path, how = Path(data_dir).expanduser(), "--data-dir"
+    elif os.environ.get(DATA_ENV_VAR):
+        path, how = Path(os.environ[DATA_ENV_VAR]).expanduser(), f"${DATA_ENV_VAR}"
+    else:
+        path, how = default_data_dir(), "the user cache"
+    if must_exist and not (path / "all_data").is_dir():
+        raise DataMissingError(
+            f"no ETH/UCY data in {path} (from {how}): pass --data-dir DIR, set {DATA_ENV_VAR}=DIR, "
+            f"or run 'python cli.py data download'"
+        )
+    return path
+
+
+def file_path(data_dir: Path, part: str, stem: str) -> Path:
+    """Path of a scene file: ``part`` is ``all_data``, ``train`` or ``val``.
+
+    Raises
+    ------
+    DataMissingError
+        When the file is absent.
+    """
+    name = f"{stem}.txt" if part == "all_data" else f"{stem}_{part}.txt"
+    path = data_dir / part / name
+    if not path.is_file():
+        raise DataMissingError(
+            f"missing data file {path}: the data directory is incomplete; "
+            f"run 'python cli.py data download' or point --data-dir at a full copy"
+        )
+    return path
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def verify_data(data_dir: str | Path) -> dict[str, str]:
+    """Check every file against :data:`FILE_CHECKSUMS`.
+
+    Returns
+    -------
+    dict
+        Relative path to ``"ok"``, ``"missing"`` or ``"checksum mismatch"``.
+    """
+    data_dir = Path(data_dir)
+    out = {}
+    for rel, digest in FILE_CHECKSUMS.items():
+        p = data_dir / rel
+        if not p.is_file():
+            out[rel] = "missing"
+        else:
+            out[rel] = "ok" if _sha256(p) == digest else "checksum mismatch"
+    return out
+
+
+_SCENE_OF_FILE = {
+    "biwi_eth": "eth",
+    "biwi_hotel": "hotel",
+    "crowds_zara01": "zara1",
+    "crowds_zara02": "zara2",
+    "crowds_zara03": "zara2",
+    "students001": "univ",
+    "students003": "univ",
+    "uni_examples": "univ",
+}
+
+
+def _url_for(rel: str, template: str) -> str:
+    part, name = rel.split("/", 1)
+    stem = name[:-4]
+    for suffix in ("_train", "_val"):
+        if stem.endswith(suffix):
+            stem = stem[: -len(suffix)]
+    scene = _SCENE_OF_FILE[stem]
+    split = {"all_data": "test", "train": "train", "val": "val"}[part]
+    return template.format(scene=scene, split=split, file=name, path=rel)
+
+
+def download_data(
+    data_dir: str | Path | None = None,
+    *,
+    url_template: str | None = None,
+    progress: bool = True,
+    timeout: float = 30.0,
+) -> Path:
+    """Download the public copies into the data directory and verify their checksums.
+
+    Files already present with the right checksum are kept. Each file is
+    written atomically, so an interrupted download leaves no partial file.
+
+    Parameters
+    ----------
+    data_dir : str or Path, optional
+        Target; defaults as in :func:`resolve_data_dir` (without requiring it to exist).
+    url_template : str, optional
+        URL with the fields ``{scene}``, ``{split}``, ``{file}`` and ``{path}``;
+        ``file://`` URLs work too (for mirrors).
+    progress : bool
+        Show a progress bar.
+    timeout : float
+        Seconds per request.
+
+    Raises
+    ------
+    DataError
+        A file could not be fetched, or its checksum does not match.
+    """
+    import urllib.error
+    import urllib.request
+
+    from toolkit.atomic import atomic_write_bytes
+    from toolkit.progress import progress_bar
+
+    target = resolve_data_dir(data_dir, must_exist=False)
+    template = url_template or DOWNLOAD_URL_TEMPLATE
+    todo = [rel for rel, status in verify_data(target).items() if status != "ok"]
+    with progress_bar(total=len(todo), desc="download", unit="file", disable=not progress) as bar:
+        for rel in todo:
+            url = _url_for(rel, template)
+            try:
+                with urllib.request.urlopen(url, timeout=timeout) as resp:  # noqa: S310 - fixed https/file URLs
+                    data = resp.read()
+            except (urllib.error.URLError, OSError, ValueError) as exc:
+                raise DataError(f"could not fetch {url}: {exc}") from None
+            digest = hashlib.sha256(data).hexdigest()
+            if digest != FILE_CHECKSUMS[rel]:
+                raise DataError(f"checksum mismatch for {url}: got sha256 {digest[:12]}…, expected {FILE_CHECKSUMS[rel][:12]}…")
+            atomic_write_bytes(target / rel, data)
+            bar.update(1)
+    return target

@@ -1,0 +1,36 @@
+"""Exceptions raised by the toolkit.
+
+Every error the toolkit raises on purpose derives from :class:`ToolkitError`,
+so that the command line can turn it into a single red line and a non-zero
+exit code instead of a traceback.
+"""
+
+from __future__ import annotations
+
+
+class ToolkitError(Exception):
+    """Base class of every error the toolkit raises on purpose."""
+
+
+class DataError(ToolkitError, ValueError):
+    """A data file is malformed, or data cannot be found."""
+
+
+class DataMissingError(DataError):
+    """The data directory or a scene file does not exist."""
+
+
+class ConfigError(ToolkitError, ValueError):
+    """An unknown dataset, protocol, predictor or option value."""
+
+
+class RegistryError(ToolkitError):
+    """A predictor name is unknown or registered twice, or a plug-in failed."""
+
+
+class PredictorError(ToolkitError):
+    """A predictor raised, or returned something the toolkit cannot use."""
+
+
+class NotFittedError(ToolkitError, RuntimeError):
+    """``predict`` was called before ``fit``."""

@@ -1,0 +1,196 @@
+"""The shared evaluator: fit, predict on hidden futures, score every metric.
+
+Every predictor is scored by the same code: it is fitted on the split's
+train (and validation) windows, asked to forecast the test windows with
+their futures removed, its forecast is checked (type, shape, finite values,
+PSD covariance), and the metric table is applied to it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from toolkit.errors import PredictorError, ToolkitError
+from toolkit.forecast import Forecast
+from toolkit.metrics.table import METRICS
+from toolkit.protocols import Split
+
+__all__ = ["EvalResult", "evaluate", "check_forecast", "score_forecast"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class EvalResult:
+    """The outcome of one predictor on one split.
+
+    Attributes
+    ----------
+    per_window : dict
+        Metric key to per-window values ``(n,)``, or ``None`` where the metric
+        does not apply (probabilistic metrics of a deterministic forecast).
+    agents : ndarray of str, shape (n,)
+        Pedestrian of each test window.
+    status : str
+        ``"ok"`` or ``"failed"`` (then ``error`` says why in one line).
+    """
+
+    dataset: str
+    protocol: str
+    predictor: str
+    params: dict[str, Any]
+    n_windows: int
+    per_window: dict[str, np.ndarray | None] = field(default_factory=dict)
+    agents: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
+    fit_seconds: float = float("nan")
+    predict_seconds: float = float("nan")
+    fit_info: dict[str, Any] = field(default_factory=dict)
+    leaky: bool = False
+    probabilistic: bool = False
+    status: str = "ok"
+    error: str = ""
+    forecast: Forecast | None = None
+
+
+def check_forecast(forecast: Any, n: int, horizon: int, name: str) -> Forecast:
+    """Check a predictor's output; raise :class:`PredictorError` naming the predictor.
+
+    Parameters
+    ----------
+    forecast : object
+        What ``predict`` returned.
+    n, horizon : int
+        Expected windows and steps.
+    name : str
+        Predictor name for the message.
+    """
+    if not isinstance(forecast, Forecast):
+        raise PredictorError(f"predictor {name!r} returned {type(forecast).__name__}, not a Forecast")
+    if forecast.mean.shape != (n, horizon, 2):
+        raise PredictorError(
+            f"predictor {name!r} returned mean of shape {forecast.mean.shape}, expected ({n}, {horizon}, 2)"
+        )
+    try:
+        forecast.check()
+    except ValueError as exc:
+        raise PredictorError(f"predictor {name!r} returned an invalid forecast: {exc}") from None
+    return forecast
+
+
+def score_forecast(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarray | None]:
+    """Per-window values of every metric of :data:`toolkit.metrics.METRICS`.
+
+    Parameters
+    ----------
+    forecast : Forecast
+        ``(n, horizon, 2)`` mean, optional cov/samples.
+    truth : ndarray, shape (n, horizon, 2)
+
+    Returns
+    -------
+    dict
+        Metric key to ``(n,)`` values; ``None`` for probabilistic metrics of a
+        deterministic forecast.
+    """
+    out: dict[str, np.ndarray | None] = {}
+    for spec in METRICS:
+        if spec.probabilistic and not forecast.is_probabilistic:
+            out[spec.key] = None
+        else:
+            out[spec.key] = np.asarray(spec.fn(forecast, truth), dtype=np.float64)
+    return out
+
+
+def _params_of(predictor: Any) -> dict[str, Any]:
+    get = getattr(predictor, "get_params", None)
+    try:
+        return dict(get()) if callable(get) else {}
+    except Exception:  # noqa: BLE001 - a plug-in's get_params must not end the run
+        return {}
+
+
+def evaluate(
+    predictor: Any,
+    split: Split,
+    *,
+    seed: int = 0,
+    keep_forecast: bool = False,
+    fitted: bool = False,
+) -> EvalResult:
+    """Fit ``predictor`` on the split and score its forecasts of the test windows.
+
+    A predictor that raises or returns an invalid forecast does not stop the
+    caller: the result has ``status="failed"`` and a one-line ``error``.
+
+    Parameters
+    ----------
+    predictor : Predictor
+    split : Split
+    seed : int
+        Passed to ``predict``.
+    keep_forecast : bool
+        Keep the forecast in the result (for plots).
+    fitted : bool
+        Skip ``fit`` (the predictor is already fitted on this split).
+
+    Returns
+    -------
+    EvalResult
+    """
+    name = getattr(predictor, "name", type(predictor).__name__)
+    test = split.test
+    horizon = test.pred_len
+    result = EvalResult(
+        dataset=split.dataset,
+        protocol=split.protocol,
+        predictor=name,
+        params=_params_of(predictor),
+        n_windows=len(test),
+        agents=test.agent,
+        leaky=split.leaky,
+        probabilistic=bool(getattr(predictor, "probabilistic", True)),
+    )
+    if len(test) == 0:
+        result.status, result.error = "failed", f"no test windows for {split.dataset} under {split.protocol}"
+        return result
+    stage = "fit"
+    try:
+        t0 = time.perf_counter()
+        if not fitted:
+            predictor.fit(split.train, split.val if len(split.val) else None)
+        result.fit_seconds = time.perf_counter() - t0
+        stage = "predict"
+        obs = split.test.observed()
+        t0 = time.perf_counter()
+        forecast = predictor.predict(obs, horizon, seed=seed)
+        result.predict_seconds = time.perf_counter() - t0
+        forecast = check_forecast(forecast, len(test), horizon, name)
+    except PredictorError as exc:
+        result.status, result.error = "failed", str(exc)
+        log.warning("%s", exc)
+        return result
+    except ToolkitError as exc:
+        result.status, result.error = "failed", f"predictor {name!r} failed in {stage}: {exc}"
+        log.warning("%s", result.error)
+        return result
+    except Exception as exc:  # noqa: BLE001 - isolate any failure of a predictor
+        result.status, result.error = "failed", f"predictor {name!r} raised in {stage}: {type(exc).__name__}: {exc}"
+        log.warning("%s", result.error)
+        return result
+    result.params = _params_of(predictor)
+    describe = getattr(predictor, "describe_fit", None)
+    if callable(describe):
+        try:
+            result.fit_info = dict(describe())
+        except Exception:  # noqa: BLE001
+            result.fit_info = {}
+    result.probabilistic = forecast.is_probabilistic
+    result.per_window = score_forecast(forecast, test.future)
+    if keep_forecast:
+        result.forecast = forecast
+    return result

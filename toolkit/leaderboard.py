@@ -1,0 +1,197 @@
+"""Leaderboard rows, the mean over datasets, printed tables and the CSV file.
+
+CSV columns, in order: see :data:`BASE_COLUMNS` and the metric table. Missing
+values (probabilistic metrics of a deterministic predictor, rows of failed
+jobs) are empty cells, never zeros.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from toolkit.atomic import atomic_write_text
+from toolkit.evaluate import EvalResult
+from toolkit.metrics.table import METRICS
+
+__all__ = ["result_row", "mean_rows", "leaderboard_columns", "write_csv", "format_tables", "read_csv"]
+
+LEAD_COLUMNS = ["dataset", "protocol", "predictor", "n_windows"]
+TAIL_COLUMNS = [
+    "fit_seconds",
+    "predict_seconds",
+    "probabilistic",
+    "leaky",
+    "status",
+    "error",
+    "params",
+    "fit_info",
+    "toolkit_version",
+    "created_at",
+]
+
+
+def toolkit_version() -> str:
+    """The installed toolkit's version."""
+    from toolkit import __version__
+
+    return __version__
+
+
+def leaderboard_columns() -> list[str]:
+    """Every CSV column, in order."""
+    return LEAD_COLUMNS + [m.key for m in METRICS] + TAIL_COLUMNS
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+
+
+def result_row(result: EvalResult, *, created_at: str | None = None) -> dict[str, Any]:
+    """One leaderboard row of an :class:`EvalResult`: metric means over test windows."""
+    row: dict[str, Any] = {
+        "dataset": result.dataset,
+        "protocol": result.protocol,
+        "predictor": result.predictor,
+        "n_windows": result.n_windows,
+    }
+    for spec in METRICS:
+        values = result.per_window.get(spec.key)
+        row[spec.key] = float(np.mean(values)) if values is not None and len(values) else None
+    row.update(
+        fit_seconds=result.fit_seconds,
+        predict_seconds=result.predict_seconds,
+        probabilistic=result.probabilistic,
+        leaky=result.leaky,
+        status=result.status,
+        error=result.error,
+        params=_json(result.params),
+        fit_info=_json(result.fit_info),
+        toolkit_version=toolkit_version(),
+        created_at=created_at or datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    )
+    return row
+
+
+def _is_missing(v: Any) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v))
+
+
+def mean_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows with ``dataset="mean"``: per (protocol, predictor), the unweighted mean over datasets.
+
+    A predictor gets a mean row only when it succeeded on every dataset of
+    the run; a metric is averaged only where every dataset has it.
+    """
+    datasets = list(dict.fromkeys(r["dataset"] for r in rows if r["dataset"] != "mean"))
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        if r["dataset"] == "mean":
+            continue
+        groups.setdefault((r["protocol"], r["predictor"]), []).append(r)
+    out = []
+    for (protocol, predictor), members in groups.items():
+        if len(members) != len(datasets) or any(m["status"] != "ok" for m in members):
+            continue
+        row: dict[str, Any] = {
+            "dataset": "mean",
+            "protocol": protocol,
+            "predictor": predictor,
+            "n_windows": int(sum(m["n_windows"] for m in members)),
+        }
+        for spec in METRICS:
+            vals = [m[spec.key] for m in members]
+            row[spec.key] = None if any(_is_missing(v) for v in vals) else float(np.mean(vals))
+        row.update(
+            fit_seconds=float(sum(m["fit_seconds"] for m in members)),
+            predict_seconds=float(sum(m["predict_seconds"] for m in members)),
+            probabilistic=members[0]["probabilistic"],
+            leaky=any(bool(m["leaky"]) for m in members),
+            status="ok",
+            error="",
+            params=members[0]["params"],
+            fit_info=_json({m["dataset"]: json.loads(m["fit_info"] or "{}") for m in members}),
+            toolkit_version=members[0]["toolkit_version"],
+            created_at=max(m["created_at"] for m in members),
+        )
+        out.append(row)
+    return out
+
+
+def _cell(value: Any) -> str:
+    if _is_missing(value):
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def csv_text(rows: Iterable[dict[str, Any]], columns: list[str] | None = None) -> str:
+    """The CSV text of rows (missing values as empty cells)."""
+    columns = columns or leaderboard_columns()
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for r in rows:
+        writer.writerow([_cell(r.get(c)) for c in columns])
+    return buf.getvalue()
+
+
+def write_csv(rows: Iterable[dict[str, Any]], path: str | Path, columns: list[str] | None = None) -> Path:
+    """Write rows to ``path`` atomically (a temporary file, then a rename)."""
+    return atomic_write_text(path, csv_text(rows, columns))
+
+
+def read_csv(path: str | Path) -> list[dict[str, str]]:
+    """Rows of a leaderboard CSV as dictionaries of strings."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _fmt(spec_fmt: str, value: Any) -> str:
+    return "" if _is_missing(value) else spec_fmt.format(value)
+
+
+def format_table(rows: list[dict[str, Any]], title: str) -> str:
+    """A fixed-width text table of rows, sorted by ADE (best first), failures last."""
+    headers = ["predictor", "n"] + [m.display for m in METRICS] + ["fit s", "pred s", "status"]
+    def key(r: dict[str, Any]) -> tuple:
+        return (r["status"] != "ok", math.inf if _is_missing(r.get("ade")) else r["ade"], r["predictor"])
+    body = []
+    for r in sorted(rows, key=key):
+        cells = [r["predictor"], str(r["n_windows"])]
+        cells += [_fmt(m.fmt, r.get(m.key)) for m in METRICS]
+        cells += [_fmt("{:.2f}", r.get("fit_seconds")), _fmt("{:.2f}", r.get("predict_seconds"))]
+        cells.append("ok" if r["status"] == "ok" else f"FAILED: {r['error']}")
+        body.append(cells)
+    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(headers)]
+    def line(cells: list[str]) -> str:
+        parts = [c.ljust(w) if i == 0 or i == len(cells) - 1 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths))]
+        return "  ".join(parts).rstrip()
+    out = [title, line(headers), line(["-" * w for w in widths])]
+    out += [line(b) for b in body]
+    return "\n".join(out)
+
+
+def format_tables(rows: list[dict[str, Any]]) -> str:
+    """One table per (dataset, protocol), then the mean over datasets; leaky protocols flagged."""
+    blocks = []
+    keys = list(dict.fromkeys((r["dataset"], r["protocol"]) for r in rows))
+    keys = [k for k in keys if k[0] != "mean"] + [k for k in keys if k[0] == "mean"]
+    for dataset, protocol in keys:
+        members = [r for r in rows if r["dataset"] == dataset and r["protocol"] == protocol]
+        leaky = any(bool(r.get("leaky")) for r in members)
+        title = f"== {dataset} ({protocol}{', LEAKY: train and test windows overlap' if leaky else ''}) =="
+        if dataset == "mean":
+            title = f"== mean over datasets ({protocol}{', LEAKY' if leaky else ''}) =="
+        blocks.append(format_table(members, title))
+    return "\n\n".join(blocks)

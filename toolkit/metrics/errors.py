@@ -1,0 +1,44 @@
+"""Displacement errors of the mean path."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.forecast import Forecast
+
+__all__ = ["displacement", "ade", "fde"]
+
+
+def _check_truth(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
+    truth = np.asarray(truth, dtype=np.float64)
+    if truth.shape != forecast.mean.shape:
+        raise ValueError(f"truth must have the forecast's shape {forecast.mean.shape}, got {truth.shape}")
+    return truth
+
+
+def displacement(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
+    """Euclidean distance between mean and truth per step.
+
+    Parameters
+    ----------
+    forecast : Forecast
+        ``mean`` of shape ``(n, horizon, 2)``.
+    truth : ndarray, shape (n, horizon, 2)
+
+    Returns
+    -------
+    ndarray, shape (n, horizon)
+        Metres.
+    """
+    truth = _check_truth(forecast, truth)
+    return np.linalg.norm(forecast.mean - truth, axis=-1)
+
+
+def ade(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
+    """Average displacement error per window, shape ``(n,)``, metres."""
+    return displacement(forecast, truth).mean(axis=1)
+
+
+def fde(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
+    """Final displacement error per window (last step), shape ``(n,)``, metres."""
+    return displacement(forecast, truth)[:, -1]
