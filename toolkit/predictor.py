@@ -354,6 +354,8 @@ def get_predictor(name: str) -> PredictorInfo:
 
 def accepted_params(factory: Callable[..., Any]) -> set[str] | None:
     """Names of the keyword arguments a factory accepts (``None``: any)."""
+    if inspect.isclass(factory) and factory.__init__ is object.__init__:
+        return set()
     target = factory.__init__ if inspect.isclass(factory) else factory
     sig = inspect.signature(target)
     if any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):

@@ -1,0 +1,172 @@
+"""Command line of the trajectory-forecaster comparison toolkit.
+
+Only option parsing lives here; every computation is a library call.
+Run ``python cli.py --help``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator, List, Optional
+
+import typer
+
+from toolkit.errors import ToolkitError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Compare probabilistic pedestrian trajectory forecasters on ETH/UCY: one evaluator, one leaderboard.",
+)
+data_app = typer.Typer(no_args_is_help=True, help="Find, download and verify the ETH/UCY data.")
+app.add_typer(data_app, name="data")
+
+
+class _Failed(Exception):
+    """Raised to exit non-zero after results were written (some predictors failed)."""
+
+
+@contextmanager
+def _errors_as_one_line() -> Iterator[None]:
+    try:
+        yield
+    except ToolkitError as exc:
+        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=1) from None
+    except KeyboardInterrupt:
+        typer.secho("interrupted: rows already written are kept", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=130) from None
+
+
+def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
+    from toolkit.predictor import load_plugin
+    from toolkit.progress import set_quiet
+
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    set_quiet(quiet)
+    for spec in plugins or []:
+        load_plugin(spec)
+
+
+PluginOpt = typer.Option(None, "--plugin", help="A module name or .py file registering predictors (repeatable).")
+
+
+@app.command()
+def compare(
+    datasets: str = typer.Option("eth,zara1,zara2", help="Comma-separated scenes: eth, hotel, univ, zara1, zara2."),
+    predictors: str = typer.Option("", help="Comma-separated predictor names (default: every registered one)."),
+    protocol: str = typer.Option("within", help="within (default, leakage-free), loo (leave one scene out), random (the paper's leaky split)."),
+    obs_len: int = typer.Option(8, help="Observed steps (0.4 s each)."),
+    pred_len: int = typer.Option(12, help="Predicted steps (0.4 s each)."),
+    stride: int = typer.Option(1, help="Steps between window starts."),
+    seed: int = typer.Option(0, help="Seed of training, sampling and the random split."),
+    data_dir: Optional[Path] = typer.Option(None, help="ETH/UCY data directory (else $TRAJ_DATA_DIR, else the user cache)."),
+    plugin: Optional[List[str]] = PluginOpt,
+    out: Path = typer.Option(Path("results/leaderboard.csv"), help="Leaderboard CSV path (written atomically)."),
+    quick: bool = typer.Option(False, "--quick", help="Small budgets for a fast look."),
+    dropout: Optional[float] = typer.Option(None, help="Dropout p of the networks (default 0.2)."),
+    mc_samples: Optional[int] = typer.Option(None, help="MC-dropout passes N (default 30)."),
+    epochs: Optional[int] = typer.Option(None, help="Maximum training epochs of the networks."),
+    retrain: bool = typer.Option(False, "--retrain", help="Train networks even when the model cache has them."),
+    cache_dir: Optional[Path] = typer.Option(None, help="Model cache directory (else $TRAJ_CACHE_DIR, else the user cache)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
+    verbose: bool = typer.Option(False, "--verbose", help="Log progress messages."),
+) -> None:
+    """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
+    from toolkit.compare import CompareConfig, parse_list, run_compare
+    from toolkit.leaderboard import format_tables
+
+    with _errors_as_one_line():
+        _setup(verbose, quiet, plugin)
+        overrides = {
+            k: v
+            for k, v in {
+                "dropout": dropout,
+                "mc_samples": mc_samples,
+                "epochs": epochs,
+                "retrain": retrain or None,
+                "cache_dir": str(cache_dir) if cache_dir else None,
+                "seed": seed,
+            }.items()
+            if v is not None
+        }
+        config = CompareConfig(
+            datasets=parse_list(datasets),
+            predictors=parse_list(predictors),
+            protocol=protocol,
+            obs_len=obs_len,
+            pred_len=pred_len,
+            stride=stride,
+            seed=seed,
+            data_dir=data_dir,
+            quick=quick,
+            overrides=overrides,
+        )
+        rows = run_compare(config, out=out)
+        typer.echo(format_tables(rows))
+        typer.echo(f"\nleaderboard written to {out}")
+        failed = [r for r in rows if r["status"] != "ok"]
+        if failed:
+            for r in failed:
+                typer.secho(f"failed: {r['predictor']} on {r['dataset']}: {r['error']}", fg=typer.colors.RED, err=True)
+            raise typer.Exit(code=1)
+
+
+@app.command("predictors")
+def list_predictors(plugin: Optional[List[str]] = PluginOpt) -> None:
+    """List every registered predictor, whether it is probabilistic, and what it does."""
+    from toolkit.predictor import registered_predictors
+
+    with _errors_as_one_line():
+        _setup(False, True, plugin)
+        infos = registered_predictors()
+        width = max((len(n) for n in infos), default=4)
+        for name, info in infos.items():
+            kind = "probabilistic" if info.probabilistic else "deterministic"
+            typer.echo(f"{name.ljust(width)}  {kind:<13}  {info.description}")
+
+
+@data_app.command("download")
+def data_download(
+    data_dir: Optional[Path] = typer.Option(None, help="Where to put the data (else $TRAJ_DATA_DIR, else the user cache)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+) -> None:
+    """Download the public ETH/UCY copies and verify their SHA-256 checksums."""
+    from toolkit.datasets import download_data
+
+    with _errors_as_one_line():
+        _setup(False, quiet, None)
+        target = download_data(data_dir, progress=not quiet)
+        typer.echo(f"ETH/UCY data ready in {target}")
+
+
+@data_app.command("info")
+def data_info(data_dir: Optional[Path] = typer.Option(None, help="Data directory to check.")) -> None:
+    """Say where the data is and whether every file matches its checksum."""
+    from toolkit.datasets import resolve_data_dir, verify_data
+
+    with _errors_as_one_line():
+        root = resolve_data_dir(data_dir)
+        status = verify_data(root)
+        bad = {k: v for k, v in status.items() if v != "ok"}
+        typer.echo(f"data directory: {root}")
+        typer.echo(f"{len(status) - len(bad)} of {len(status)} files verified")
+        for k, v in bad.items():
+            typer.secho(f"  {k}: {v}", fg=typer.colors.YELLOW)
+
+
+def main() -> None:
+    """Entry point of the ``traj`` console script."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,221 @@
+"""The command line end to end: real ETH data, the CSV against the printed table, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from toolkit.datasets import resolve_data_dir
+from toolkit.leaderboard import leaderboard_columns
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def data_dir() -> Path:
+    # Real data must be present where tests run (CI points TRAJ_DATA_DIR at it): never skip.
+    return resolve_data_dir(os.environ.get("TRAJ_DATA_DIR"))
+
+
+def run_cli(*args: str, cwd: Path = ROOT, env: dict | None = None) -> subprocess.CompletedProcess:
+    full_env = {**os.environ, "TRAJ_QUIET": "1", **(env or {})}
+    return subprocess.run(
+        [sys.executable, str(ROOT / "cli.py"), *args],
+        cwd=cwd, capture_output=True, text=True, env=full_env, timeout=600,
+    )
+
+
+def parse_printed(stdout: str) -> dict[tuple[str, str], dict[str, str]]:
+    """Rows of the printed tables keyed by (dataset, predictor)."""
+    out: dict[tuple[str, str], dict[str, str]] = {}
+    dataset, headers = None, None
+    for line in stdout.splitlines():
+        if line.startswith("== "):
+            title = line.strip("= ").split(" (")[0]
+            dataset = "mean" if title.startswith("mean over datasets") else title
+            headers = None
+        elif dataset and headers is None and line.startswith("predictor"):
+            headers = line.split()
+            # "fit s" and "pred s" are two-word headers
+            headers = [h for h in headers if h != "s"]
+        elif dataset and headers and line and not line.startswith("-"):
+            cells = line.split()
+            out[(dataset, cells[0])] = {"n": cells[1], "ADE": cells[2], "FDE": cells[3]}
+    return out
+
+
+def test_compare_on_real_eth_matches_printed_table(tmp_path: Path, data_dir: Path) -> None:
+    out = tmp_path / "lb.csv"
+    res = run_cli("compare", "--datasets", "eth", "--predictors", "cv", "--data-dir", str(data_dir),
+                  "--out", str(out), "--quick")
+    assert res.returncode == 0, res.stderr
+    assert "Traceback" not in res.stderr
+    df = pd.read_csv(out)
+    assert list(df.columns) == leaderboard_columns()
+    assert set(df["dataset"]) == {"eth", "mean"}
+    printed = parse_printed(res.stdout)
+    for _, row in df.iterrows():
+        shown = printed[(row["dataset"], row["predictor"])]
+        assert int(shown["n"]) == row["n_windows"]
+        assert shown["ADE"] == f"{row['ade']:.3f}"
+        assert shown["FDE"] == f"{row['fde']:.3f}"
+    eth = df[df["dataset"] == "eth"].iloc[0]
+    assert eth["n_windows"] == 99  # the ETH val part, 8 + 12 steps, stride 1
+    assert eth["protocol"] == "within" and eth["status"] == "ok"
+    # deterministic predictor: probabilistic columns empty, never zero
+    assert pd.isna(eth["cs_x"]) and pd.isna(eth["cs_y"]) and pd.isna(eth["coverage_95"])
+    assert json.loads(eth["params"]) == {"n_velocity": 1}
+    assert 0.5 < eth["ade"] < 1.5
+
+
+def test_random_protocol_is_flagged_leaky(tmp_path: Path, data_dir: Path) -> None:
+    out = tmp_path / "lb.csv"
+    res = run_cli("compare", "--datasets", "zara1", "--predictors", "cv", "--protocol", "random",
+                  "--data-dir", str(data_dir), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "LEAKY" in res.stdout
+    df = pd.read_csv(out)
+    assert df["leaky"].all()
+
+
+def test_predictors_lists_names_and_kinds() -> None:
+    res = run_cli("predictors")
+    assert res.returncode == 0, res.stderr
+    line = next(l for l in res.stdout.splitlines() if l.startswith("cv "))
+    assert "deterministic" in line
+
+
+def _assert_one_line_error(res: subprocess.CompletedProcess, *needles: str) -> None:
+    assert res.returncode != 0
+    assert "Traceback" not in res.stderr and "Traceback" not in res.stdout
+    lines = [l for l in res.stderr.strip().splitlines() if l.strip()]
+    assert len(lines) == 1, res.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def test_unknown_dataset(data_dir: Path, tmp_path: Path) -> None:
+    res = run_cli("compare", "--datasets", "eth,atlantis", "--data-dir", str(data_dir), "--out", str(tmp_path / "x.csv"))
+    _assert_one_line_error(res, "atlantis")
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_unknown_protocol(data_dir: Path, tmp_path: Path) -> None:
+    res = run_cli("compare", "--protocol", "sideways", "--data-dir", str(data_dir), "--out", str(tmp_path / "x.csv"))
+    _assert_one_line_error(res, "sideways")
+
+
+def test_unknown_predictor(data_dir: Path, tmp_path: Path) -> None:
+    res = run_cli("compare", "--predictors", "cv,oracle9000", "--data-dir", str(data_dir), "--out", str(tmp_path / "x.csv"))
+    _assert_one_line_error(res, "oracle9000")
+
+
+def test_missing_data_directory(tmp_path: Path) -> None:
+    missing = tmp_path / "nowhere"
+    res = run_cli("compare", "--data-dir", str(missing), "--out", str(tmp_path / "x.csv"))
+    _assert_one_line_error(res, str(missing), "data download")
+
+
+def test_missing_data_from_environment(tmp_path: Path) -> None:
+    env = {"TRAJ_DATA_DIR": str(tmp_path / "empty")}
+    res = run_cli("compare", "--out", str(tmp_path / "x.csv"), env=env)
+    _assert_one_line_error(res, "TRAJ_DATA_DIR", "data download")
+
+
+def test_plugin_failing_to_import(tmp_path: Path, data_dir: Path) -> None:
+    bad = tmp_path / "broken_plugin.py"
+    bad.write_text("import numpy\nraise RuntimeError('model weights not found')\n")
+    res = run_cli("compare", "--plugin", str(bad), "--data-dir", str(data_dir), "--out", str(tmp_path / "x.csv"))
+    _assert_one_line_error(res, "broken_plugin", "model weights not found")
+    res = run_cli("predictors", "--plugin", "no_such_module_anywhere")
+    _assert_one_line_error(res, "no_such_module_anywhere")
+
+
+def test_plugin_predictor_is_compared(tmp_path: Path, data_dir: Path) -> None:
+    plugin = tmp_path / "my_plugin.py"
+    plugin.write_text(
+        "import numpy as np\n"
+        "from toolkit import BasePredictor, Forecast, register_predictor\n"
+        "@register_predictor('stand-still', description='Stays at the last observed position')\n"
+        "class StandStill(BasePredictor):\n"
+        "    probabilistic = True\n"
+        "    def _predict(self, obs, horizon, seed):\n"
+        "        mean = np.repeat(obs.obs[:, -1:], horizon, axis=1)\n"
+        "        cov = np.broadcast_to(np.eye(2), mean.shape[:2] + (2, 2)).copy()\n"
+        "        return Forecast(mean=mean, cov=cov)\n"
+    )
+    out = tmp_path / "lb.csv"
+    res = run_cli("compare", "--plugin", str(plugin), "--predictors", "cv,stand-still", "--datasets", "eth",
+                  "--data-dir", str(data_dir), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    df = pd.read_csv(out).set_index(["dataset", "predictor"])
+    assert df.loc[("eth", "stand-still"), "ade"] > df.loc[("eth", "cv"), "ade"]
+    assert 0 <= df.loc[("eth", "stand-still"), "cs_x"] <= 100
+
+
+def test_failing_predictor_does_not_lose_other_rows(tmp_path: Path, data_dir: Path) -> None:
+    plugin = tmp_path / "crashy.py"
+    plugin.write_text(
+        "import numpy as np\n"
+        "from toolkit import BasePredictor, Forecast, register_predictor\n"
+        "@register_predictor('wrong-shape')\n"
+        "class WrongShape(BasePredictor):\n"
+        "    'Returns one step too few'\n"
+        "    def _predict(self, obs, horizon, seed):\n"
+        "        return Forecast(mean=np.zeros((len(obs), horizon - 1, 2)))\n"
+        "@register_predictor('nan-maker')\n"
+        "class NaNMaker(BasePredictor):\n"
+        "    'Returns NaN'\n"
+        "    def _predict(self, obs, horizon, seed):\n"
+        "        return Forecast(mean=np.full((len(obs), horizon, 2), np.nan))\n"
+        "@register_predictor('raiser')\n"
+        "class Raiser(BasePredictor):\n"
+        "    'Raises in fit'\n"
+        "    def _fit(self, train, val):\n"
+        "        raise MemoryError('out of patience')\n"
+    )
+    out = tmp_path / "lb.csv"
+    res = run_cli("compare", "--plugin", str(plugin), "--predictors", "cv,wrong-shape,nan-maker,raiser",
+                  "--datasets", "eth", "--data-dir", str(data_dir), "--out", str(out))
+    assert res.returncode != 0
+    assert "Traceback" not in res.stderr
+    df = pd.read_csv(out).set_index(["dataset", "predictor"])
+    assert df.loc[("eth", "cv"), "status"] == "ok"
+    assert "shape" in df.loc[("eth", "wrong-shape"), "error"]
+    assert "non-finite" in df.loc[("eth", "nan-maker"), "error"]
+    assert "out of patience" in df.loc[("eth", "raiser"), "error"]
+    assert ("mean", "raiser") not in df.index
+
+
+def _copy_data(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+@pytest.mark.parametrize(
+    "bad_line, needle",
+    [
+        ("790.0\t1.0\t9.57\n", "expected 4 columns"),
+        ("790.0\t1.0\tnine\t3.79\n", "not a number"),
+        ("790.0\t1.0\tnan\t3.79\n", "non-finite"),
+        ("780.0\t1.0\t8.46\t3.59\n", "duplicate row"),
+    ],
+)
+def test_malformed_data_file(tmp_path: Path, data_dir: Path, bad_line: str, needle: str) -> None:
+    copy = _copy_data(data_dir, tmp_path / "data")
+    target = copy / "train" / "biwi_eth_train.txt"
+    lines = target.read_text().splitlines(keepends=True)
+    lines.insert(2, bad_line)  # becomes line 3
+    target.write_text("".join(lines))
+    out = tmp_path / "lb.csv"
+    out.write_text("previous results\n")
+    res = run_cli("compare", "--datasets", "eth", "--predictors", "cv", "--data-dir", str(copy), "--out", str(out))
+    _assert_one_line_error(res, "biwi_eth_train.txt:3", needle)
+    assert out.read_text() == "previous results\n"  # nothing already written is damaged
