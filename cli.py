@@ -67,7 +67,8 @@ def compare(
     obs_len: int = typer.Option(8, help="Observed steps (0.4 s each)."),
     pred_len: int = typer.Option(12, help="Predicted steps (0.4 s each)."),
     stride: int = typer.Option(1, help="Steps between window starts."),
-    seed: int = typer.Option(0, help="Seed of training, sampling and the random split."),
+    seed: int = typer.Option(0, help="Seed of training, sampling and the random split (see also --seeds)."),
+    seeds: Optional[str] = typer.Option(None, help="Comma-separated seeds: every stochastic job repeats per seed."),
     data_dir: Optional[Path] = typer.Option(None, help="ETH/UCY data directory (else $TRAJ_DATA_DIR, else the user cache)."),
     plugin: Optional[List[str]] = PluginOpt,
     out: Path = typer.Option(Path("results/leaderboard.csv"), help="Leaderboard CSV path (written atomically)."),
@@ -77,15 +78,24 @@ def compare(
     epochs: Optional[int] = typer.Option(None, help="Maximum training epochs of the networks."),
     retrain: bool = typer.Option(False, "--retrain", help="Train networks even when the model cache has them."),
     cache_dir: Optional[Path] = typer.Option(None, help="Model cache directory (else $TRAJ_CACHE_DIR, else the user cache)."),
+    baseline: Optional[str] = typer.Option(None, help="Add paired differences of every predictor to this one, with bootstrap intervals."),
+    bootstrap: int = typer.Option(1000, help="Bootstrap resamples (of pedestrians) per interval; 0 for none."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", help="Parallel jobs (default: the number of cores)."),
+    backend: str = typer.Option("local", help="local (processes on this machine), dask (an existing cluster) or inline."),
+    scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address, e.g. tcp://127.0.0.1:8786."),
+    job_timeout: Optional[float] = typer.Option(None, help="Seconds a job may run before it is killed and marked failed."),
+    fresh: bool = typer.Option(False, "--fresh", help="Ignore finished jobs in the results store and recompute them."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
     verbose: bool = typer.Option(False, "--verbose", help="Log progress messages."),
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
-    from toolkit.compare import CompareConfig, parse_list, run_compare
-    from toolkit.leaderboard import format_tables
+    from toolkit.aggregate import AggregateOptions
+    from toolkit.compare import CompareConfig, parse_list, parse_seeds, run_compare, side_paths
+    from toolkit.leaderboard import format_baseline, format_tables
 
     with _errors_as_one_line():
         _setup(verbose, quiet, plugin)
+        seed_list = parse_seeds(seeds) if seeds else [seed]
         overrides = {
             k: v
             for k, v in {
@@ -93,8 +103,7 @@ def compare(
                 "mc_samples": mc_samples,
                 "epochs": epochs,
                 "retrain": retrain or None,
-                "cache_dir": str(cache_dir) if cache_dir else None,
-                "seed": seed,
+                "cache_dir": str(cache_dir.resolve()) if cache_dir else None,
             }.items()
             if v is not None
         }
@@ -105,15 +114,28 @@ def compare(
             obs_len=obs_len,
             pred_len=pred_len,
             stride=stride,
-            seed=seed,
+            seeds=seed_list,
             data_dir=data_dir,
             quick=quick,
             overrides=overrides,
+            plugins=list(plugin or []),
         )
-        rows = run_compare(config, out=out)
-        typer.echo(format_tables(rows))
-        typer.echo(f"\nleaderboard written to {out}")
-        failed = [r for r in rows if r["status"] != "ok"]
+        result = run_compare(
+            config, out=out, n_jobs=jobs, backend=backend, scheduler=scheduler, timeout=job_timeout,
+            fresh=fresh, baseline=baseline, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
+            progress=not quiet,
+        )
+        typer.echo(format_tables(result.rows))
+        if baseline:
+            typer.echo("")
+            typer.echo(format_baseline(result.baseline))
+        paths = side_paths(out)
+        typer.echo(f"\nleaderboard written to {out} (per-step curves: {paths['steps']}"
+                   + (f", differences to {baseline}: {paths['baseline']}" if baseline else "") + ")")
+        s = result.summary
+        typer.echo(f"{s.computed} job(s) computed, {s.skipped} taken from the results store, {s.failed} failed "
+                   f"in {s.seconds:.1f} s")
+        failed = [r for r in result.rows if r["status"] != "ok" and r["dataset"] != "mean"]
         if failed:
             for r in failed:
                 typer.secho(f"failed: {r['predictor']} on {r['dataset']}: {r['error']}", fg=typer.colors.RED, err=True)

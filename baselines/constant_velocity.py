@@ -21,6 +21,7 @@ class ConstantVelocity(BasePredictor):
     """
 
     probabilistic = False
+    stochastic = False
 
     def __init__(self, n_velocity: int = 1):
         self.n_velocity = n_velocity

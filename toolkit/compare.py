@@ -1,4 +1,10 @@
-"""``compare``: every predictor on every dataset under one protocol, one leaderboard."""
+"""``compare``: every predictor on every dataset under one protocol, one leaderboard.
+
+The grid of jobs runs through :mod:`toolkit.runner` (results store, resume,
+parallel and Dask backends, fault isolation) and is summarised by
+:mod:`toolkit.aggregate` (seeds, bootstrap intervals, means over datasets,
+paired differences to a baseline, per-step curves).
+"""
 
 from __future__ import annotations
 
@@ -7,12 +13,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from toolkit.evaluate import EvalResult, evaluate
-from toolkit.leaderboard import mean_rows, result_row, write_csv
-from toolkit.predictor import create_predictor, get_predictor, registered_predictors
-from toolkit.protocols import Split, make_split
+from toolkit.aggregate import AggregateOptions, aggregate_records, baseline_rows, step_rows
+from toolkit.datasets import resolve_data_dir, scene_files
+from toolkit.errors import ConfigError
+from toolkit.leaderboard import leaderboard_columns, write_csv
+from toolkit.predictor import get_predictor, registered_predictors
+from toolkit.protocols import PROTOCOLS, make_split
+from toolkit.runner import JobSpec, RunSummary, run_jobs
+from toolkit.store import JobRecord
 
-__all__ = ["CompareConfig", "run_compare", "parse_list"]
+__all__ = ["CompareConfig", "CompareOutput", "build_jobs", "run_compare", "parse_list", "parse_seeds", "side_paths"]
 
 log = logging.getLogger(__name__)
 
@@ -20,6 +30,17 @@ log = logging.getLogger(__name__)
 def parse_list(text: str | None) -> list[str]:
     """Split a comma-separated option into stripped, non-empty items."""
     return [t.strip() for t in (text or "").split(",") if t.strip()]
+
+
+def parse_seeds(text: str | None) -> list[int]:
+    """``"0,1,2"`` to ``[0, 1, 2]`` (``ConfigError`` for anything else)."""
+    try:
+        seeds = [int(t) for t in parse_list(text)]
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers, got {text!r}") from None
+    if not seeds:
+        raise ConfigError("--seeds needs at least one seed")
+    return seeds
 
 
 @dataclass
@@ -32,12 +53,19 @@ class CompareConfig:
     predictors : list of str
         Registered names; empty means every registered predictor.
     protocol : str
-    obs_len, pred_len, stride, seed : int
+    obs_len, pred_len, stride : int
+    seeds : list of int
+        Stochastic jobs repeat per seed; predictors with ``stochastic = False``
+        run once (with the first seed) unless the protocol itself is seeded.
     data_dir : str or Path, optional
     quick : bool
         Small budgets (each predictor's ``quick_params``).
     overrides : dict
         Hyper-parameters passed to every predictor that accepts them.
+    plugins : list of str
+        Modules or files registering predictors; imported in every worker.
+    tags : dict
+        Labels added to every row (and the job keys).
     """
 
     datasets: list[str] = field(default_factory=lambda: ["eth", "zara1", "zara2"])
@@ -46,49 +74,106 @@ class CompareConfig:
     obs_len: int = 8
     pred_len: int = 12
     stride: int = 1
-    seed: int = 0
+    seeds: list[int] = field(default_factory=lambda: [0])
     data_dir: str | Path | None = None
     quick: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)
+    plugins: list[str] = field(default_factory=list)
+    tags: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class CompareOutput:
+    """Rows of the leaderboard, of the per-step curves and of the baseline differences."""
+
+    rows: list[dict[str, Any]]
+    steps: list[dict[str, Any]]
+    baseline: list[dict[str, Any]]
+    summary: RunSummary
+    columns: list[str]
+
+
+def side_paths(out: str | Path) -> dict[str, Path]:
+    """Files written next to the leaderboard ``<out>``: steps, baseline, and the run directory."""
+    out = Path(out)
+    stem = out.with_suffix("")
+    return {
+        "steps": Path(f"{stem}.steps.csv"),
+        "baseline": Path(f"{stem}.baseline.csv"),
+        "run_dir": out.parent / f"{out.stem}.runs",
+    }
+
+
+def build_jobs(config: CompareConfig) -> list[JobSpec]:
+    """The grid of jobs: datasets x predictors x seeds (names and data checked first)."""
+    if config.protocol not in PROTOCOLS:
+        raise ConfigError(f"unknown protocol {config.protocol!r}; known: {', '.join(PROTOCOLS)}")
+    for d in config.datasets:
+        scene_files(d)
+    if not config.datasets:
+        raise ConfigError("--datasets is empty")
+    names = config.predictors or list(registered_predictors())
+    infos = {n: get_predictor(n) for n in names}
+    data_dir = str(resolve_data_dir(config.data_dir).resolve())
+    for d in config.datasets:
+        # Read every file now, so that bad data stops the run before any job starts.
+        make_split(d, config.protocol, data_dir=data_dir, obs_len=config.obs_len, pred_len=config.pred_len,
+                   stride=config.stride, seed=config.seeds[0])
+    plugins = tuple(str(Path(p).resolve()) if p.endswith(".py") or Path(p).is_file() else p for p in config.plugins)
+    seeded_protocol = config.protocol == "random"
+    specs = []
+    for d in config.datasets:
+        for n in names:
+            factory = infos[n].factory
+            stochastic = bool(getattr(factory, "stochastic", True)) or seeded_protocol
+            group = getattr(factory, "model_group", None) or "classical"
+            for seed in (config.seeds if stochastic else config.seeds[:1]):
+                overrides = dict(config.overrides)
+                overrides.setdefault("seed", seed)
+                specs.append(JobSpec(
+                    dataset=scene_files(d).name, protocol=config.protocol, predictor=n, seed=seed,
+                    obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
+                    overrides=overrides, plugins=plugins, data_dir=data_dir, tag=dict(config.tags), group=group,
+                ))
+    return specs
 
 
 def run_compare(
     config: CompareConfig,
     *,
-    out: str | Path | None = None,
-    on_result: Callable[[EvalResult], None] | None = None,
-) -> list[dict[str, Any]]:
-    """Run every (dataset, predictor) pair and return the leaderboard rows.
+    out: str | Path,
+    n_jobs: int | None = None,
+    backend: str = "local",
+    scheduler: str | None = None,
+    timeout: float | None = None,
+    fresh: bool = False,
+    baseline: str | None = None,
+    aggregate: AggregateOptions | None = None,
+    progress: bool = True,
+    on_record: Callable[[JobRecord], None] | None = None,
+) -> CompareOutput:
+    """Run the grid, then write the leaderboard CSV, ``<out>.steps.csv`` and (with ``baseline``) ``<out>.baseline.csv``.
 
-    Names and data are checked before anything runs; a predictor that fails
-    gets a failed row and the others go on. With ``out``, the CSV is
-    rewritten atomically after each finished pair, so an interrupted run
-    keeps every row computed so far.
-
-    Returns
-    -------
-    list of dict
-        Rows per (dataset, predictor) followed by the ``dataset="mean"`` rows.
+    Finished jobs are kept in ``<out dir>/<out stem>.runs/store`` and skipped
+    when the same command runs again (``fresh`` recomputes them). All files
+    are written atomically.
     """
-    names = config.predictors or list(registered_predictors())
-    for n in names:
-        get_predictor(n)
-    splits: list[Split] = [
-        make_split(
-            d, config.protocol, data_dir=config.data_dir, obs_len=config.obs_len,
-            pred_len=config.pred_len, stride=config.stride, seed=config.seed,
-        )
-        for d in config.datasets
-    ]
-    rows: list[dict[str, Any]] = []
-    for split in splits:
-        log.info("%s/%s: %s", split.dataset, split.protocol, split.counts())
-        for name in names:
-            predictor = create_predictor(name, quick=config.quick, overrides=config.overrides)
-            result = evaluate(predictor, split, seed=config.seed)
-            rows.append(result_row(result))
-            if on_result is not None:
-                on_result(result)
-            if out is not None:
-                write_csv(rows + mean_rows(rows), out)
-    return rows + mean_rows(rows)
+    specs = build_jobs(config)
+    if baseline is not None and baseline not in {s.predictor for s in specs}:
+        raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
+    paths = side_paths(out)
+    summary = run_jobs(specs, paths["run_dir"], n_jobs=n_jobs, backend=backend, scheduler=scheduler,
+                       timeout=timeout, fresh=fresh, progress=progress, on_record=on_record)
+    rows, values = aggregate_records(summary.records, aggregate)
+    tags = list(config.tags)
+    columns = leaderboard_columns(tags)
+    write_csv(rows, out, columns)
+    steps = step_rows(values, dt=0.4)
+    write_csv(steps, paths["steps"], ["dataset", "protocol", "predictor", "step", "t_seconds", "ade",
+                                      "coverage_95", "cs_x", "cs_y"])
+    base: list[dict[str, Any]] = []
+    if baseline is not None:
+        base = baseline_rows(rows, values, baseline, options=aggregate)
+        write_csv(base, paths["baseline"], ["dataset", "protocol", "predictor", "baseline", "metric", "value",
+                                           "baseline_value", "difference", "lo", "hi", "excludes_zero", "better"])
+    return CompareOutput(rows, steps, base, summary, columns)

@@ -45,9 +45,23 @@ def toolkit_version() -> str:
     return __version__
 
 
-def leaderboard_columns() -> list[str]:
-    """Every CSV column, in order."""
-    return LEAD_COLUMNS + [m.key for m in METRICS] + TAIL_COLUMNS
+def leaderboard_columns(tags: list[str] | tuple[str, ...] = (), *, intervals: bool = True) -> list[str]:
+    """Every CSV column, in order.
+
+    Parameters
+    ----------
+    tags : list of str
+        Extra label columns (e.g. a swept parameter), placed after ``predictor``.
+    intervals : bool
+        Include ``<metric>_lo``, ``<metric>_hi``, ``<metric>_seed_std``,
+        ``n_seeds`` and ``seeds``.
+    """
+    keys = [m.key for m in METRICS]
+    cols = LEAD_COLUMNS[:3] + list(tags) + LEAD_COLUMNS[3:] + keys
+    if intervals:
+        cols += [f"{k}_{s}" for k in keys for s in ("lo", "hi")]
+        cols += [f"{k}_seed_std" for k in keys] + ["n_seeds", "seeds"]
+    return cols + TAIL_COLUMNS
 
 
 def _json(value: Any) -> str:
@@ -195,3 +209,21 @@ def format_tables(rows: list[dict[str, Any]]) -> str:
             title = f"== mean over datasets ({protocol}{', LEAKY' if leaky else ''}) =="
         blocks.append(format_table(members, title))
     return "\n\n".join(blocks)
+
+
+def format_baseline(rows: list[dict[str, Any]]) -> str:
+    """The paired differences to a baseline as a text table; ``*`` marks intervals excluding zero."""
+    if not rows:
+        return "no paired differences (the baseline shares no test windows with the others)"
+    baseline = rows[0]["baseline"]
+    head = ["dataset", "predictor", "metric", "value", f"{baseline}", "difference", "95% interval", ""]
+    body = []
+    for r in rows:
+        mark = ("* better" if r["better"] else "* worse") if r["excludes_zero"] else ""
+        body.append([r["dataset"], r["predictor"], r["metric"], f"{r['value']:.3f}", f"{r['baseline_value']:.3f}",
+                     f"{r['difference']:+.3f}", f"[{r['lo']:+.3f}, {r['hi']:+.3f}]", mark])
+    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    lines = [f"== paired differences to {baseline} (predictor - baseline; * interval excludes zero) =="]
+    for cells in [head, ["-" * w for w in widths]] + body:
+        lines.append("  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip())
+    return "\n".join(lines)
