@@ -80,7 +80,7 @@ def interval_columns(values: dict[str, np.ndarray], agents: np.ndarray, keys: li
     out: dict[str, Any] = {}
     for k in keys:
         v = values.get(k)
-        if v is None or options.n_resamples <= 0 or v.size == 0:
+        if v is None or options.n_resamples <= 0 or v.size == 0 or v.ndim != 1:
             out[f"{k}_lo"] = out[f"{k}_hi"] = None
         else:
             out[f"{k}_lo"], out[f"{k}_hi"] = _interval([v], [agents], options)
@@ -192,7 +192,7 @@ def _mean_rows(rows, values, options) -> list[dict[str, Any]]:
             row[f"{k}_seed_std"] = None if any(_missing(v) for v in stds) else float(np.mean(stds))
             parts = [values[g].values.get(k) if g in values else None for g in gkeys]
             parts_agents = [values[g].agents if g in values else None for g in gkeys]
-            if row[k] is None or options.n_resamples <= 0 or any(p is None for p in parts):
+            if row[k] is None or options.n_resamples <= 0 or any(p is None or p.ndim != 1 for p in parts):
                 row[f"{k}_lo"] = row[f"{k}_hi"] = None
             else:
                 row[f"{k}_lo"], row[f"{k}_hi"] = _stratified_interval(parts, parts_agents, options)

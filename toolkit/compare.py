@@ -17,7 +17,7 @@ from toolkit.aggregate import AggregateOptions, aggregate_records, baseline_rows
 from toolkit.datasets import resolve_data_dir, scene_files
 from toolkit.errors import ConfigError
 from toolkit.leaderboard import leaderboard_columns, write_csv
-from toolkit.predictor import get_predictor, registered_predictors
+from toolkit.predictor import get_predictor, load_plugin, registered_predictors
 from toolkit.protocols import PROTOCOLS, make_split
 from toolkit.runner import JobSpec, RunSummary, run_jobs
 from toolkit.store import JobRecord
@@ -112,6 +112,8 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
         scene_files(d)
     if not config.datasets:
         raise ConfigError("--datasets is empty")
+    for p in config.plugins:
+        load_plugin(p)
     names = config.predictors or list(registered_predictors())
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())

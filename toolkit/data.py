@@ -135,7 +135,7 @@ def read_trajectory_file(path: str | Path) -> np.ndarray:
     lines = text.splitlines()
     first = next((i for i, s in enumerate(lines) if s.strip()), None)
     if first is None:
-        raise DataError(f"{path}: the file holds no rows")
+        raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no rows")
     is_csv = "," in lines[first]
     header_line = -1
     if is_csv:
@@ -170,7 +170,7 @@ def read_trajectory_file(path: str | Path) -> np.ndarray:
         values.append(row)  # type: ignore[arg-type]
         line_of_row.append(i + 1)
     if not values:
-        raise DataError(f"{path}: the file holds no rows")
+        raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no rows (only a header, blanks or comments)")
     rows = np.asarray(values, dtype=np.float64)
     line_no = np.asarray(line_of_row)
     order = np.lexsort((rows[:, 1], rows[:, 0]))

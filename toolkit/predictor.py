@@ -346,6 +346,8 @@ def get_predictor(name: str) -> PredictorInfo:
     RegistryError
         Unknown name; the message lists the known ones.
     """
+    if name in _REGISTRY:
+        return _REGISTRY[name]
     infos = registered_predictors()
     if name not in infos:
         raise RegistryError(f"unknown predictor {name!r}; known: {', '.join(infos) or '(none)'}")
@@ -411,7 +413,7 @@ def create_predictor(
     return obj
 
 
-def load_plugin(spec: str) -> str:
+def load_plugin(spec: str, *, check_builtins: bool = True) -> str:
     """Import a user's module so that its ``@register_predictor`` calls run.
 
     Parameters
@@ -419,6 +421,9 @@ def load_plugin(spec: str) -> str:
     spec : str
         A dotted module name importable from ``sys.path`` (or the working
         directory), or a path to a ``.py`` file.
+    check_builtins : bool
+        Load the built-in predictors first, so that a plug-in reusing one of
+        their names is refused (worker processes skip this: the parent checked).
 
     Returns
     -------
@@ -430,7 +435,8 @@ def load_plugin(spec: str) -> str:
     RegistryError
         The module is not found or raises while importing (one line, naming it).
     """
-    _load_builtins()
+    if check_builtins:
+        _load_builtins()
     path = Path(spec)
     try:
         if spec.endswith(".py") or path.is_file():

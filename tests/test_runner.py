@@ -1,0 +1,159 @@
+"""The job runner: store, resume after SIGKILL, parallel and Dask backends, seeds, fault isolation."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from toolkit.compare import CompareConfig, build_jobs, run_compare, side_paths
+from toolkit.datasets import resolve_data_dir
+from toolkit.runner import job_key, run_jobs
+from toolkit.store import JobRecord, ResultStore
+
+ROOT = Path(__file__).resolve().parents[1]
+PLUGIN = str(ROOT / "tests" / "plugins" / "runner_plugins.py")
+
+
+@pytest.fixture(scope="module")
+def data_dir() -> str:
+    return str(resolve_data_dir(os.environ.get("TRAJ_DATA_DIR")))
+
+
+def config(data_dir: str, predictors: list[str], **kw) -> CompareConfig:
+    base = dict(datasets=["eth", "zara1"], predictors=predictors, data_dir=data_dir, plugins=[PLUGIN])
+    base.update(kw)
+    return CompareConfig(**base)
+
+
+def _without_time(df: pd.DataFrame) -> pd.DataFrame:
+    return df.drop(columns=["created_at", "fit_seconds", "predict_seconds"]).reset_index(drop=True)
+
+
+def test_store_roundtrip_and_atomic_marker(tmp_path: Path) -> None:
+    import numpy as np
+
+    store = ResultStore(tmp_path / "store")
+    rec = JobRecord("k1", {"dataset": "eth"}, "ok", "", {"ade": 0.5}, {"w_ade": np.arange(3.0), "agent": np.array(["a", "b", "c"])})
+    assert not store.has("k1")
+    store.put(rec)
+    got = store.get("k1")
+    assert got.row == {"ade": 0.5} and list(got.arrays["agent"]) == ["a", "b", "c"]
+    # an .npz without its .json (a write interrupted between the two) is no record
+    (tmp_path / "store" / "k2.npz").write_bytes(b"partial")
+    assert store.keys() == ["k1"]
+    # a corrupt record is reported as absent, to be recomputed
+    (tmp_path / "store" / "k1.json").write_text("{not json")
+    assert store.get("k1") is None
+
+
+def test_job_keys_are_stable_and_configuration_sensitive(data_dir: str) -> None:
+    a = build_jobs(config(data_dir, ["jitter-cv"]))
+    b = build_jobs(config(data_dir, ["jitter-cv"]))
+    assert [job_key(s) for s in a] == [job_key(s) for s in b]
+    c = build_jobs(config(data_dir, ["jitter-cv"], overrides={"sigma": 0.5}))
+    assert not set(job_key(s) for s in a) & set(job_key(s) for s in c)
+
+
+def test_rerun_skips_finished_jobs_and_fresh_recomputes(tmp_path: Path, data_dir: str) -> None:
+    out = tmp_path / "lb.csv"
+    first = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, n_jobs=2, progress=False)
+    assert first.summary.computed == 4 and first.summary.skipped == 0
+    before = pd.read_csv(out)
+    again = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, n_jobs=2, progress=False)
+    assert again.summary.computed == 0 and again.summary.skipped == 4
+    pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(before))
+    fresh = run_compare(config(data_dir, ["jitter-cv"]), out=out, fresh=True, progress=False)
+    assert fresh.summary.computed == 2
+
+
+def test_sigkill_then_rerun_gives_the_same_csv(tmp_path: Path, data_dir: str) -> None:
+    args = [sys.executable, str(ROOT / "cli.py"), "compare", "--plugin", PLUGIN, "--datasets", "eth,zara1,zara2",
+            "--predictors", "jitter-cv", "--seeds", "0,1", "--data-dir", data_dir, "--quiet", "--jobs", "1"]
+    env = {**os.environ, "TRAJ_QUIET": "1"}
+    reference = tmp_path / "ref" / "lb.csv"
+    subprocess.run(args + ["--out", str(reference)], check=True, capture_output=True, env=env, timeout=600)
+    out = tmp_path / "killed" / "lb.csv"
+    store = side_paths(out)["run_dir"] / "store"
+    proc = subprocess.Popen(args + ["--out", str(out)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and len(list(store.glob("*.json"))) < 2 and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = len(list(store.glob("*.json")))
+    assert 0 < done_before < 6, "the kill should land mid-run"
+    res = subprocess.run(args + ["--out", str(out)], capture_output=True, text=True, env=env, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert f"{6 - done_before} job(s) computed, {done_before} taken from the results store" in res.stdout
+    pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(pd.read_csv(reference)))
+
+
+def test_seeds_give_mean_and_std(tmp_path: Path, data_dir: str) -> None:
+    out = tmp_path / "lb.csv"
+    res = run_compare(config(data_dir, ["jitter-cv", "cv"], seeds=[0, 1, 2]), out=out, progress=False)
+    df = pd.read_csv(out).set_index(["dataset", "predictor"])
+    jit = df.loc[("eth", "jitter-cv")]
+    assert jit["n_seeds"] == 3 and jit["seeds"] == "0,1,2"
+    per_seed = [r.row["ade"] for r in res.summary.records if r.spec["predictor"] == "jitter-cv" and r.spec["dataset"] == "eth"]
+    assert len(per_seed) == 3 and len(set(per_seed)) == 3
+    assert jit["ade"] == pytest.approx(sum(per_seed) / 3)
+    assert jit["ade_seed_std"] == pytest.approx(pd.Series(per_seed).std(ddof=1))
+    assert jit["ade_lo"] < jit["ade"] < jit["ade_hi"]
+    # a deterministic predictor runs once and has no spread across seeds
+    assert df.loc[("eth", "cv"), "n_seeds"] == 1 and pd.isna(df.loc[("eth", "cv"), "ade_seed_std"])
+
+
+def test_failures_are_isolated(tmp_path: Path, data_dir: str) -> None:
+    out = tmp_path / "lb.csv"
+    res = run_compare(config(data_dir, ["cv", "sleeper", "killed", "not-psd", "inf-maker"], datasets=["eth"]),
+                      out=out, n_jobs=2, timeout=20, progress=False)
+    df = pd.read_csv(out).set_index(["dataset", "predictor"])
+    assert df.loc[("eth", "cv"), "status"] == "ok"
+    assert "timed out after 20 s" in df.loc[("eth", "sleeper"), "error"]
+    assert "SIGKILL" in df.loc[("eth", "killed"), "error"]
+    assert "positive semi-definite" in df.loc[("eth", "not-psd"), "error"]
+    assert "non-finite" in df.loc[("eth", "inf-maker"), "error"]
+    assert res.summary.failed == 4
+    # failed jobs are not stored as finished: a rerun retries them, and keeps cv
+    again = run_jobs(build_jobs(config(data_dir, ["cv", "not-psd"], datasets=["eth"])), side_paths(out)["run_dir"],
+                     progress=False)
+    assert again.skipped == 1 and again.computed == 1
+
+
+def test_dask_backend_on_a_local_cluster(tmp_path: Path, data_dir: str) -> None:
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        out = tmp_path / "dask" / "lb.csv"
+        res = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, backend="dask",
+                          scheduler=cluster.scheduler_address, progress=False)
+    assert res.summary.computed == 4 and res.summary.failed == 0
+    local = tmp_path / "local" / "lb.csv"
+    run_compare(config(data_dir, ["jitter-cv", "cv"]), out=local, progress=False)
+    pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(pd.read_csv(local)))
+    # the client wrote the store: a local rerun finds every job
+    assert run_jobs(build_jobs(config(data_dir, ["jitter-cv", "cv"])), side_paths(out)["run_dir"], progress=False).skipped == 4
+
+
+def test_baseline_differences(tmp_path: Path, data_dir: str) -> None:
+    out = tmp_path / "lb.csv"
+    res = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, baseline="cv", progress=False)
+    diffs = pd.read_csv(side_paths(out)["baseline"])
+    ade = diffs[(diffs["metric"] == "ade") & (diffs["dataset"] == "eth")].iloc[0]
+    rows = pd.read_csv(out).set_index(["dataset", "predictor"])
+    assert ade["difference"] == pytest.approx(rows.loc[("eth", "jitter-cv"), "ade"] - rows.loc[("eth", "cv"), "ade"])
+    assert ade["lo"] <= ade["difference"] <= ade["hi"]
+    assert ade["excludes_zero"] == (ade["lo"] > 0 or ade["hi"] < 0)
+    steps = pd.read_csv(side_paths(out)["steps"])
+    cv_eth = steps[(steps["predictor"] == "cv") & (steps["dataset"] == "eth")]
+    assert list(cv_eth["step"]) == list(range(1, 13))
+    assert cv_eth["ade"].mean() == pytest.approx(rows.loc[("eth", "cv"), "ade"])
+    assert cv_eth["coverage_95"].isna().all()
