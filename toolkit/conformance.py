@@ -131,16 +131,24 @@ def check_same_seed_same_forecast(factory, data):
     _same(_predict(p, data, seed=3), _predict(p, data, seed=3), "same seed")
 
 
+def _assert_windows_equal(a: Windows, b: Windows, what: str) -> None:
+    np.testing.assert_array_equal(a.obs, b.obs, err_msg=f"{what}.obs changed")
+    if b.future is not None:
+        np.testing.assert_array_equal(a.future, b.future, err_msg=f"{what}.future changed")
+    for name in ("agent", "start_frame", "source"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{what}.{name} changed")
+
+
 def check_input_not_mutated(factory, data):
     """Neither ``fit`` nor ``predict`` changes the windows they are given."""
     train, val = copy.deepcopy(data.train), copy.deepcopy(data.val)
     obs = data.test.observed()
-    before = obs.obs.copy()
+    obs_before = copy.deepcopy(obs)
     p = factory().fit(train, val)
-    np.testing.assert_array_equal(train.obs, data.train.obs, err_msg="fit changed train.obs")
-    np.testing.assert_array_equal(train.future, data.train.future, err_msg="fit changed train.future")
+    _assert_windows_equal(train, data.train, "fit changed train: train")
+    _assert_windows_equal(val, data.val, "fit changed val: val")
     p.predict(obs, data.horizon, seed=0)
-    np.testing.assert_array_equal(obs.obs, before, err_msg="predict changed obs")
+    _assert_windows_equal(obs, obs_before, "predict changed obs: obs")
 
 
 def check_fit_idempotent(factory, data):
@@ -236,7 +244,7 @@ def check_predictor(
     report = ConformanceReport(name)
     for check in selected:
         try:
-            check(factory, data)
+            check(factory, copy.deepcopy(data))
         except Exception as exc:  # noqa: BLE001 - a check reports any failure
             reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
             report.outcomes.append(CheckOutcome(check.__name__, False, reason, traceback.format_exc()))

@@ -13,6 +13,7 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Mapping
 
 from toolkit.errors import ConfigError, DataError, DataMissingError
 
@@ -25,6 +26,8 @@ __all__ = [
     "DATA_ENV_VAR",
     "FILE_CHECKSUMS",
     "download_data",
+    "DOWNLOAD_URLS",
+    "DOWNLOAD_SOURCE_PATHS",
     "verify_data",
 ]
 
@@ -93,11 +96,55 @@ FILE_CHECKSUMS: dict[str, str] = {
     "val/uni_examples_val.txt": "436dfa865ffab37957e928e227a1b6cc836ab0e6b7652abbf5d06cdf5638dee4",
 }
 
-#: Where the public copies are fetched from; ``{path}`` is a key of FILE_CHECKSUMS.
-DOWNLOAD_URL_TEMPLATE = os.environ.get(
-    "TRAJ_DATA_URL",
-    "https://raw.githubusercontent.com/StanfordASL/Trajectron-plus-plus/master/experiments/pedestrians/raw/{scene}/{split}/{file}",
+#: The public repository the files are fetched from, pinned to one commit.
+DOWNLOAD_REPOSITORY = "StanfordASL/Trajectron-plus-plus"
+DOWNLOAD_COMMIT = "40dec06e9cfef9e0d5f5ec69da2c4058a556bba9"
+_DOWNLOAD_ROOT = (
+    f"https://raw.githubusercontent.com/{DOWNLOAD_REPOSITORY}/{DOWNLOAD_COMMIT}/experiments/pedestrians/raw/"
 )
+
+#: Path inside the download repository (below ``experiments/pedestrians/raw/``) of each
+#: file, by relative path of the data directory. The repository keeps the Social-GAN
+#: layout ``<scene>/{train,val,test}/<file>`` plus a ``raw/all_data`` folder with the
+#: train-only recordings (``crowds_zara03``, ``uni_examples``) whole.
+DOWNLOAD_SOURCE_PATHS: dict[str, str] = {
+    "all_data/biwi_eth.txt": "eth/test/biwi_eth.txt",
+    "all_data/biwi_hotel.txt": "hotel/test/biwi_hotel.txt",
+    "all_data/crowds_zara01.txt": "zara1/test/crowds_zara01.txt",
+    "all_data/crowds_zara02.txt": "zara2/test/crowds_zara02.txt",
+    "all_data/crowds_zara03.txt": "raw/all_data/crowds_zara03.txt",
+    "all_data/students001.txt": "univ/test/students001.txt",
+    "all_data/students003.txt": "univ/test/students003.txt",
+    "all_data/uni_examples.txt": "raw/all_data/uni_examples.txt",
+    "train/biwi_eth_train.txt": "hotel/train/biwi_eth_train.txt",
+    "train/biwi_hotel_train.txt": "eth/train/biwi_hotel_train.txt",
+    "train/crowds_zara01_train.txt": "eth/train/crowds_zara01_train.txt",
+    "train/crowds_zara02_train.txt": "eth/train/crowds_zara02_train.txt",
+    "train/crowds_zara03_train.txt": "eth/train/crowds_zara03_train.txt",
+    "train/students001_train.txt": "eth/train/students001_train.txt",
+    "train/students003_train.txt": "eth/train/students003_train.txt",
+    "train/uni_examples_train.txt": "eth/train/uni_examples_train.txt",
+    "val/biwi_eth_val.txt": "raw/val/biwi_eth_val.txt",
+    "val/biwi_hotel_val.txt": "zara1/val/biwi_hotel_val.txt",
+    "val/crowds_zara01_val.txt": "hotel/val/crowds_zara01_val.txt",
+    "val/crowds_zara02_val.txt": "raw/val/crowds_zara02_val.txt",
+    "val/crowds_zara03_val.txt": "zara1/val/crowds_zara03_val.txt",
+    "val/students001_val.txt": "hotel/val/students001_val.txt",
+    "val/students003_val.txt": "eth/val/students003_val.txt",
+    "val/uni_examples_val.txt": "eth/val/uni_examples_val.txt",
+}
+
+#: Download URL of every file of :data:`FILE_CHECKSUMS`, by relative path.
+DOWNLOAD_URLS: dict[str, str] = {rel: _DOWNLOAD_ROOT + src for rel, src in DOWNLOAD_SOURCE_PATHS.items()}
+
+#: Environment variable naming a mirror: a URL template with the field ``{path}``
+#: (a key of FILE_CHECKSUMS), e.g. ``file:///srv/eth_ucy/{path}``; it replaces
+#: :data:`DOWNLOAD_URLS` when set. The fields ``{scene}``, ``{split}`` (``train``,
+#: ``val`` or ``test``) and ``{file}`` serve mirrors in the Social-GAN layout.
+DOWNLOAD_URL_ENV_VAR = "TRAJ_DATA_URL"
+
+#: A mirror template used instead of :data:`DOWNLOAD_URLS` (``None``: use the table).
+DOWNLOAD_URL_TEMPLATE: str | None = None
 
 
 def scene_files(name: str) -> SceneFiles:
@@ -206,45 +253,82 @@ _SCENE_OF_FILE = {
 }
 
 
-def _url_for(rel: str, template: str) -> str:
-    part, name = rel.split("/", 1)
-    stem = name[:-4]
-    for suffix in ("_train", "_val"):
-        if stem.endswith(suffix):
-            stem = stem[: -len(suffix)]
-    scene = _SCENE_OF_FILE[stem]
-    split = {"all_data": "test", "train": "train", "val": "val"}[part]
-    return template.format(scene=scene, split=split, file=name, path=rel)
+def _url_for(rel: str, template: str | None = None, urls: Mapping[str, str] | None = None) -> str:
+    """The URL of one file: from a mirror ``template`` when given, else from the table.
+
+    Parameters
+    ----------
+    rel : str
+        A key of :data:`FILE_CHECKSUMS`, e.g. ``"train/biwi_eth_train.txt"``.
+    template : str, optional
+        With the fields ``{path}`` (``rel``), ``{scene}``, ``{split}`` and ``{file}``.
+    urls : mapping, optional
+        Relative path to URL; defaults to :data:`DOWNLOAD_URLS`.
+
+    Raises
+    ------
+    ConfigError
+        The table has no URL for ``rel``, or the template has an unknown field.
+    """
+    if template:
+        part, name = rel.split("/", 1)
+        stem = name[:-4]
+        for suffix in ("_train", "_val"):
+            if stem.endswith(suffix):
+                stem = stem[: -len(suffix)]
+        scene = _SCENE_OF_FILE.get(stem, "")
+        split = {"all_data": "test", "train": "train", "val": "val"}.get(part, part)
+        try:
+            return template.format(scene=scene, split=split, file=name, path=rel)
+        except (KeyError, IndexError, ValueError) as exc:
+            raise ConfigError(f"bad download URL template {template!r}: {exc}") from None
+    table = DOWNLOAD_URLS if urls is None else urls
+    if rel not in table:
+        raise ConfigError(f"no download URL for {rel}")
+    return table[rel]
 
 
 def download_data(
     data_dir: str | Path | None = None,
     *,
     url_template: str | None = None,
+    urls: Mapping[str, str] | None = None,
     progress: bool = True,
     timeout: float = 30.0,
 ) -> Path:
     """Download the public copies into the data directory and verify their checksums.
 
-    Files already present with the right checksum are kept. Each file is
-    written atomically, so an interrupted download leaves no partial file.
+    Files already present with the right checksum are kept (not fetched again).
+    Each file is written atomically, and only after its SHA-256 matches
+    :data:`FILE_CHECKSUMS`, so an interrupted or corrupt download leaves no
+    partial or wrong file.
 
     Parameters
     ----------
     data_dir : str or Path, optional
         Target; defaults as in :func:`resolve_data_dir` (without requiring it to exist).
     url_template : str, optional
-        URL with the fields ``{scene}``, ``{split}``, ``{file}`` and ``{path}``;
-        ``file://`` URLs work too (for mirrors).
+        A mirror: URL with the field ``{path}`` (or ``{scene}``, ``{split}``,
+        ``{file}``); defaults to ``$TRAJ_DATA_URL``, then
+        :data:`DOWNLOAD_URL_TEMPLATE`. ``file://`` URLs work too.
+    urls : mapping, optional
+        Relative path to URL, used when no template is given; defaults to
+        :data:`DOWNLOAD_URLS` (the pinned public repository).
     progress : bool
         Show a progress bar.
     timeout : float
         Seconds per request.
 
+    Returns
+    -------
+    Path
+        The data directory.
+
     Raises
     ------
     DataError
-        A file could not be fetched, or its checksum does not match.
+        A file could not be fetched, or its checksum does not match; the
+        message names the file.
     """
     import urllib.error
     import urllib.request
@@ -253,19 +337,24 @@ def download_data(
     from toolkit.progress import progress_bar
 
     target = resolve_data_dir(data_dir, must_exist=False)
-    template = url_template or DOWNLOAD_URL_TEMPLATE
+    template = url_template or os.environ.get(DOWNLOAD_URL_ENV_VAR) or DOWNLOAD_URL_TEMPLATE
     todo = [rel for rel, status in verify_data(target).items() if status != "ok"]
+    log.info("%d of %d data files to fetch into %s", len(todo), len(FILE_CHECKSUMS), target)
     with progress_bar(total=len(todo), desc="download", unit="file", disable=not progress) as bar:
         for rel in todo:
-            url = _url_for(rel, template)
+            url = _url_for(rel, template, urls)
             try:
                 with urllib.request.urlopen(url, timeout=timeout) as resp:  # noqa: S310 - fixed https/file URLs
                     data = resp.read()
             except (urllib.error.URLError, OSError, ValueError) as exc:
-                raise DataError(f"could not fetch {url}: {exc}") from None
+                reason = getattr(exc, "reason", exc)
+                raise DataError(f"could not fetch {rel} from {url}: {reason}") from None
             digest = hashlib.sha256(data).hexdigest()
             if digest != FILE_CHECKSUMS[rel]:
-                raise DataError(f"checksum mismatch for {url}: got sha256 {digest[:12]}…, expected {FILE_CHECKSUMS[rel][:12]}…")
+                raise DataError(
+                    f"checksum mismatch for {rel} from {url}: got sha256 {digest[:16]}..., "
+                    f"expected {FILE_CHECKSUMS[rel][:16]}... (file not written)"
+                )
             atomic_write_bytes(target / rel, data)
             bar.update(1)
     return target

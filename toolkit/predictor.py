@@ -23,6 +23,7 @@ read.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.util
 import inspect
@@ -442,7 +443,8 @@ def load_plugin(spec: str, *, check_builtins: bool = True) -> str:
         if spec.endswith(".py") or path.is_file():
             if not path.is_file():
                 raise RegistryError(f"plug-in file {spec!r} not found")
-            mod_name = f"traj_plugin_{path.stem}"
+            digest = hashlib.sha1(str(path.resolve()).encode("utf-8")).hexdigest()[:8]
+            mod_name = f"traj_plugin_{path.stem}_{digest}"
             if mod_name in sys.modules:
                 return mod_name
             module_spec = importlib.util.spec_from_file_location(mod_name, path)

@@ -463,7 +463,10 @@ def _run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | 
                 deadline[f] = now + timeout * (i // slots + 1)
         pending = set(futures)
         while pending:
-            done, _ = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED")
+            try:
+                done, _ = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED")
+            except TimeoutError:  # nothing finished within the poll interval
+                done = set()
             for fut in done:
                 pending.discard(fut)
                 group = futures[fut]

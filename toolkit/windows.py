@@ -13,9 +13,9 @@ def velocity_features(obs: np.ndarray, dt: float) -> np.ndarray:
     """Input features ``{x, y, u, v}`` of observed positions.
 
     Velocities are **backward** differences, ``u_t = (x_t - x_{t-1}) / dt``,
-    so the feature at step ``t`` depends only on positions at steps ``<= t``;
-    the first step has no predecessor and repeats the velocity of step 1.
-    Nothing here can see a future position.
+    so the feature at step ``t >= 1`` depends only on positions at steps
+    ``<= t``; step 0 has no predecessor and repeats the velocity of step 1
+    (an observed position). Nothing here can see a future position.
 
     Parameters
     ----------

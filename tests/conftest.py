@@ -1,0 +1,51 @@
+"""Shared fixtures of the test suite.
+
+The real ETH/UCY data is read from ``$TRAJ_DATA_DIR`` (CI points it at the
+shared copy); tests that need it fail, rather than skip, when it is absent.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+# Keep every test run on one thread per process and free of progress bars;
+# set before numerical libraries are imported.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("TRAJ_QUIET", "1")
+
+import pytest  # noqa: E402
+
+DEFAULT_DATA_DIR = "/work/shared/data/eth_ucy"
+FIXTURES_DIR = Path(__file__).parent / "fixtures"
+
+
+def real_data_dir() -> Path:
+    """The ETH/UCY directory of ``$TRAJ_DATA_DIR`` (default: the shared copy)."""
+    return Path(os.environ.get("TRAJ_DATA_DIR", DEFAULT_DATA_DIR))
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    """The real ETH/UCY data directory; fails (never skips) when it is missing."""
+    path = real_data_dir()
+    if not (path / "all_data").is_dir():
+        pytest.fail(f"no ETH/UCY data in {path}: set TRAJ_DATA_DIR to the data directory")
+    return path
+
+
+@pytest.fixture(scope="session")
+def fixtures_dir() -> Path:
+    """The folder of small hand-made data files."""
+    return FIXTURES_DIR
+
+
+def pytest_runtest_setup(item):
+    """Limit torch to one thread once a test has loaded it (the machines are shared)."""
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.get_num_threads() != 1:
+        torch.set_num_threads(1)

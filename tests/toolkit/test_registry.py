@@ -1,0 +1,297 @@
+"""The predictor registry: decorator, factories, plug-ins and entry points (toolkit.predictor)."""
+
+from __future__ import annotations
+
+import sys
+import textwrap
+import uuid
+
+import numpy as np
+import pytest
+
+import toolkit.predictor as predictor_module
+from toolkit.errors import ConfigError, RegistryError
+from toolkit.forecast import Forecast
+from toolkit.predictor import (
+    ENTRY_POINT_GROUP,
+    BasePredictor,
+    create_predictor,
+    get_predictor,
+    load_plugin,
+    register_predictor,
+    registered_predictors,
+    unregister_predictor,
+)
+
+
+@pytest.fixture
+def unique_name(request):
+    """A fresh predictor name, removed from the registry after the test."""
+    names: list[str] = []
+
+    def make(prefix: str = "test") -> str:
+        name = f"{prefix}-{uuid.uuid4().hex[:8]}"
+        names.append(name)
+        return name
+
+    yield make
+    for name in names:
+        unregister_predictor(name)
+
+
+@pytest.fixture
+def clean_modules(tmp_path):
+    """Forget the plug-in modules a test imported from its ``tmp_path``."""
+    before = set(sys.modules)
+    yield
+    for name in set(sys.modules) - before:
+        origin = getattr(sys.modules.get(name), "__file__", None) or ""
+        if name.startswith("traj_plugin_") or origin.startswith(str(tmp_path)):
+            sys.modules.pop(name, None)
+
+
+class Budgeted(BasePredictor):
+    """A predictor with budgets for quick and tiny runs."""
+
+    probabilistic = False
+    quick_params = {"epochs": 5, "width": 16}
+    tiny_params = {"epochs": 1}
+
+    def __init__(self, epochs: int = 100, width: int = 64, lr: float = 0.01):
+        self.epochs = epochs
+        self.width = width
+        self.lr = lr
+
+    def _predict(self, obs, horizon, seed):
+        return Forecast(mean=np.repeat(obs.obs[:, -1:], horizon, axis=1))
+
+
+def test_decorator_registers_class_and_description(unique_name):
+    name = unique_name()
+    returned = register_predictor(name)(Budgeted)
+    assert returned is Budgeted
+    info = get_predictor(name)
+    assert info.factory is Budgeted
+    assert info.description == "A predictor with budgets for quick and tiny runs."
+    assert info.probabilistic is False
+    assert info.source == __name__
+    assert name in registered_predictors()
+
+
+def test_explicit_description_and_flag(unique_name):
+    name = unique_name()
+
+    @register_predictor(name, description="one line", probabilistic=True)
+    def factory(**params):
+        return Budgeted(**params)
+
+    info = get_predictor(name)
+    assert (info.description, info.probabilistic) == ("one line", True)
+    assert isinstance(create_predictor(name), Budgeted)
+
+
+def test_duplicate_name_raises(unique_name):
+    name = unique_name()
+    register_predictor(name)(Budgeted)
+    with pytest.raises(RegistryError, match=rf"{name}.*already registered"):
+        register_predictor(name)(Budgeted)
+    assert get_predictor(name).factory is Budgeted
+
+
+def test_builtin_name_cannot_be_taken():
+    assert "cv" in registered_predictors()
+    with pytest.raises(RegistryError, match="'cv' is already registered"):
+        register_predictor("cv")(Budgeted)
+
+
+def test_unknown_name_lists_the_known_ones():
+    with pytest.raises(RegistryError, match=r"unknown predictor 'no-such-model'.*cv"):
+        get_predictor("no-such-model")
+    with pytest.raises(RegistryError):
+        create_predictor("no-such-model")
+
+
+def test_create_with_quick_tiny_and_overrides(unique_name):
+    name = unique_name()
+    register_predictor(name)(Budgeted)
+    plain = create_predictor(name)
+    assert plain.get_params() == {"epochs": 100, "width": 64, "lr": 0.01}
+    assert plain.name == name
+    assert create_predictor(name, quick=True).get_params() == {"epochs": 5, "width": 16, "lr": 0.01}
+    assert create_predictor(name, tiny=True).get_params() == {"epochs": 1, "width": 16, "lr": 0.01}
+    tuned = create_predictor(name, tiny=True, overrides={"lr": 0.5, "epochs": 2, "cache_dir": "/x"})
+    assert tuned.get_params() == {"epochs": 2, "width": 16, "lr": 0.5}
+    with pytest.raises(ConfigError, match="cache_dir"):
+        create_predictor(name, overrides={"cache_dir": "/x"}, strict=True)
+
+
+def test_factory_with_bad_parameters_is_config_error(unique_name):
+    name = unique_name()
+
+    @register_predictor(name)
+    def factory(width):
+        return Budgeted(width=width)
+
+    with pytest.raises(ConfigError, match=name):
+        create_predictor(name)
+
+
+def test_set_params_rejects_unknown_names():
+    with pytest.raises(ConfigError, match="depth"):
+        Budgeted().set_params(depth=3)
+    assert Budgeted().set_params(width=3).width == 3
+
+
+# ------------------------------------------------------------------ plug-ins
+PLUGIN_SOURCE = """
+import numpy as np
+from toolkit.forecast import Forecast
+from toolkit.predictor import BasePredictor, register_predictor
+
+
+@register_predictor("{name}")
+class Still(BasePredictor):
+    \"\"\"Stands still at the last observed position.\"\"\"
+
+    probabilistic = False
+
+    def __init__(self, scale: float = 1.0):
+        self.scale = scale
+
+    def _predict(self, obs, horizon, seed):
+        return Forecast(mean=np.repeat(obs.obs[:, -1:], horizon, axis=1))
+"""
+
+
+def test_load_plugin_from_a_file(tmp_path, unique_name, clean_modules):
+    name = unique_name("plugin-file")
+    path = tmp_path / f"still_{uuid.uuid4().hex[:6]}.py"
+    path.write_text(PLUGIN_SOURCE.format(name=name))
+    assert name not in registered_predictors()
+    module_name = load_plugin(str(path))
+    assert module_name in sys.modules
+    assert get_predictor(name).description == "Stands still at the last observed position."
+    # loading the same file again is a no-op, not a duplicate registration
+    assert load_plugin(str(path)) == module_name
+    assert create_predictor(name, overrides={"scale": 2.0}).scale == 2.0
+
+
+def test_load_plugin_from_a_module_name(tmp_path, monkeypatch, unique_name, clean_modules):
+    name = unique_name("plugin-module")
+    module = f"user_still_{uuid.uuid4().hex[:6]}"
+    (tmp_path / f"{module}.py").write_text(PLUGIN_SOURCE.format(name=name))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert load_plugin(module) == module
+    assert name in registered_predictors()
+
+
+def test_plugin_raising_at_import_gives_one_line(tmp_path, clean_modules):
+    path = tmp_path / "broken_plugin.py"
+    path.write_text("import numpy\nraise RuntimeError('boom at import')\n")
+    with pytest.raises(RegistryError) as err:
+        load_plugin(str(path))
+    message = str(err.value)
+    assert "\n" not in message
+    assert "broken_plugin.py" in message and "RuntimeError" in message and "boom at import" in message
+    assert not [m for m in sys.modules if m.startswith("traj_plugin_broken_plugin")]
+
+
+def test_plugin_with_a_syntax_error(tmp_path, clean_modules):
+    path = tmp_path / "typo_plugin.py"
+    path.write_text("def oops(:\n")
+    with pytest.raises(RegistryError, match=r"typo_plugin\.py.*SyntaxError"):
+        load_plugin(str(path))
+
+
+def test_plugin_missing_module_and_file(tmp_path, clean_modules):
+    with pytest.raises(RegistryError, match=r"'no_such_plugin_module'.*no module named"):
+        load_plugin("no_such_plugin_module")
+    with pytest.raises(RegistryError, match="not found"):
+        load_plugin(str(tmp_path / "absent.py"))
+
+
+def test_plugin_calling_exit(tmp_path, clean_modules):
+    path = tmp_path / "exiting_plugin.py"
+    path.write_text("import sys\nsys.exit(3)\n")
+    with pytest.raises(RegistryError, match=r"exiting_plugin\.py.*exit\(3\)"):
+        load_plugin(str(path))
+
+
+def test_plugin_registering_a_taken_name(tmp_path, clean_modules):
+    path = tmp_path / "clash_plugin.py"
+    path.write_text(PLUGIN_SOURCE.format(name="cv"))
+    with pytest.raises(RegistryError, match="'cv' is already registered"):
+        load_plugin(str(path))
+
+
+# --------------------------------------------------------------- entry points
+def _install_fake_distribution(root, module: str, entries: dict[str, str]) -> None:
+    """Write ``module.py`` and a ``*.dist-info`` declaring ``entries`` into ``root``."""
+    dist = root / f"fake_predictors_{module}-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: fake-predictors-{module}\nVersion: 0.1\n")
+    lines = [f"[{ENTRY_POINT_GROUP}]"] + [f"{k} = {v}" for k, v in entries.items()]
+    (dist / "entry_points.txt").write_text("\n".join(lines) + "\n")
+
+
+def test_entry_point_is_registered_lazily(tmp_path, monkeypatch, unique_name, clean_modules):
+    name = unique_name("entry")
+    module = f"fake_ep_{uuid.uuid4().hex[:6]}"
+    (tmp_path / f"{module}.py").write_text(
+        textwrap.dedent(
+            """
+            import numpy as np
+            from toolkit.forecast import Forecast
+            from toolkit.predictor import BasePredictor
+
+
+            class FromEntryPoint(BasePredictor):
+                \"\"\"Installed through an entry point.\"\"\"
+
+                probabilistic = False
+
+                def _predict(self, obs, horizon, seed):
+                    return Forecast(mean=np.repeat(obs.obs[:, -1:], horizon, axis=1))
+            """
+        )
+    )
+    _install_fake_distribution(tmp_path, module, {name: f"{module}:FromEntryPoint"})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(predictor_module, "_ENTRY_POINTS_LOADED", False)
+    # nothing is imported until the registry is read
+    assert module not in sys.modules
+    assert name not in predictor_module._REGISTRY
+    infos = registered_predictors()
+    assert name in infos and module in sys.modules
+    assert infos[name].description == "Installed through an entry point."
+    assert type(create_predictor(name)).__name__ == "FromEntryPoint"
+    # reading again does not load twice
+    registered_predictors()
+
+
+def test_broken_entry_point_names_itself(tmp_path, monkeypatch, clean_modules):
+    module = f"fake_bad_ep_{uuid.uuid4().hex[:6]}"
+    (tmp_path / f"{module}.py").write_text("raise ImportError('missing dependency xyz')\n")
+    _install_fake_distribution(tmp_path, module, {"broken-ep": f"{module}:Nope"})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(predictor_module, "_ENTRY_POINTS_LOADED", False)
+    with pytest.raises(RegistryError) as err:
+        registered_predictors()
+    message = str(err.value)
+    assert "'broken-ep'" in message and module in message and "missing dependency xyz" in message
+    assert "\n" not in message
+    unregister_predictor("broken-ep")
+
+
+def test_two_plugin_files_with_the_same_name_both_load(tmp_path, unique_name, clean_modules):
+    # plugins/a/model.py and plugins/b/model.py are different plug-ins
+    names = {}
+    for folder in ("a", "b"):
+        names[folder] = unique_name(f"same-stem-{folder}")
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "model.py").write_text(PLUGIN_SOURCE.format(name=names[folder]))
+    load_plugin(str(tmp_path / "a" / "model.py"))
+    load_plugin(str(tmp_path / "b" / "model.py"))
+    registry = registered_predictors()
+    assert names["a"] in registry
+    assert names["b"] in registry, "the second model.py was taken for the first one and not imported"
