@@ -78,6 +78,7 @@ def compare(
     epochs: Optional[int] = typer.Option(None, help="Maximum training epochs of the networks."),
     retrain: bool = typer.Option(False, "--retrain", help="Train networks even when the model cache has them."),
     cache_dir: Optional[Path] = typer.Option(None, help="Model cache directory (else $TRAJ_CACHE_DIR, else the user cache)."),
+    recalibrate: str = typer.Option("none", help="none, scale or conformal: also score every probabilistic predictor recalibrated on validation windows (as '<name>+scale' / '<name>+conformal')."),
     baseline: Optional[str] = typer.Option(None, help="Add paired differences of every predictor to this one, with bootstrap intervals."),
     bootstrap: int = typer.Option(1000, help="Bootstrap resamples (of pedestrians) per interval; 0 for none."),
     jobs: Optional[int] = typer.Option(None, "--jobs", help="Parallel jobs (default: the number of cores)."),
@@ -90,7 +91,7 @@ def compare(
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     from toolkit.aggregate import AggregateOptions
-    from toolkit.compare import CompareConfig, parse_list, parse_seeds, run_compare, side_paths
+    from toolkit.compare import CompareConfig, parse_list, parse_seeds, run_compare, side_paths, with_recalibrated
     from toolkit.leaderboard import format_baseline, format_tables
 
     with _errors_as_one_line():
@@ -109,7 +110,7 @@ def compare(
         }
         config = CompareConfig(
             datasets=parse_list(datasets),
-            predictors=parse_list(predictors),
+            predictors=with_recalibrated(parse_list(predictors), recalibrate),
             protocol=protocol,
             obs_len=obs_len,
             pred_len=pred_len,

@@ -1,12 +1,15 @@
 """From job records to leaderboard rows: seeds, bootstrap intervals, means, baselines, per-step curves.
 
-Rows are grouped by (dataset, protocol, predictor, tag) over seeds. Each
-metric is the mean over seeds of the per-seed mean over test windows;
+Rows are grouped by (dataset, protocol, predictor, tags) over seeds. Each
+metric is the mean over seeds of the per-seed value over test windows (a
+mean of per-window values, or a summary of the mean calibration curve);
 ``<metric>_seed_std`` is the standard deviation across seeds (empty with one
 seed) and ``n_seeds`` counts them. ``<metric>_lo`` / ``<metric>_hi`` bound a
 bootstrap interval that resamples pedestrians, not windows (windows of one
 pedestrian overlap and are correlated), computed on the per-window values
-averaged over seeds.
+averaged over seeds (pooled when the seeds' windows differ, as under
+``random``). ``dataset="mean"`` rows average over datasets; their intervals
+resample each dataset's pedestrians independently.
 """
 
 from __future__ import annotations
@@ -18,10 +21,14 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.metrics.table import METRICS
+from toolkit.bootstrap import bootstrap_interval, mean_over_parts_interval, paired_difference
+from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_spec
 from toolkit.store import JobRecord
 
-__all__ = ["AggregateOptions", "aggregate_records", "step_rows", "baseline_rows", "GroupValues"]
+__all__ = [
+    "AggregateOptions", "GroupValues", "aggregate_records", "step_table", "baseline_rows",
+    "per_window_arrays", "STEP_COLUMNS", "BASELINE_COLUMNS",
+]
 
 
 @dataclass
@@ -45,45 +52,38 @@ class AggregateOptions:
 
 @dataclass
 class GroupValues:
-    """Per-window values of one leaderboard row, averaged over seeds."""
+    """Per-window values of one leaderboard row, averaged over seeds.
+
+    Attributes
+    ----------
+    agents : ndarray of str, shape (n,)
+    values : dict
+        Metric key to per-window values ``(n,)`` or curves ``(n, n_levels)``.
+    steps : dict
+        Step-curve key to ``(n, horizon)``.
+    dt : float
+    """
 
     agents: np.ndarray
     values: dict[str, np.ndarray] = field(default_factory=dict)
     steps: dict[str, np.ndarray] = field(default_factory=dict)
+    dt: float = 0.4
 
 
-def _resampled_means(values: np.ndarray, groups: np.ndarray, n_resamples: int, rng: np.random.Generator) -> np.ndarray:
-    """Means over windows of ``n_resamples`` resamples of whole groups (pedestrians), shape ``(B,)``."""
-    _, codes = np.unique(groups, return_inverse=True)
-    sums = np.bincount(codes, weights=values)
-    counts = np.bincount(codes).astype(np.float64)
-    idx = rng.integers(0, sums.size, size=(n_resamples, sums.size))
-    return sums[idx].sum(axis=1) / counts[idx].sum(axis=1)
+def _array_name(spec: MetricSpec) -> str:
+    """Name of the stored array of a metric: curve metrics share one array per curve function."""
+    if spec.reduce is None:
+        return f"w_{spec.key}"
+    return f"k_{getattr(spec.fn, '__name__', spec.key)}"
 
 
-def _interval(parts: list[np.ndarray], groups: list[np.ndarray], options: "AggregateOptions") -> tuple[float, float]:
-    """Percentile interval of the mean over strata (datasets) of group-bootstrap means."""
-    rng = np.random.default_rng(options.seed)
-    means = np.mean([_resampled_means(p, g, options.n_resamples, rng) for p, g in zip(parts, groups)], axis=0)
-    alpha = (1.0 - options.level) / 2.0
-    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
-    return float(lo), float(hi)
-
-
-def _stratified_interval(parts, groups, options) -> tuple[float, float]:
-    return _interval(list(parts), list(groups), options)
-
-
-def interval_columns(values: dict[str, np.ndarray], agents: np.ndarray, keys: list[str],
-                     options: "AggregateOptions") -> dict[str, Any]:
-    """``<metric>_lo`` and ``<metric>_hi`` of each metric (empty where it does not apply)."""
-    out: dict[str, Any] = {}
-    for k in keys:
-        v = values.get(k)
-        if v is None or options.n_resamples <= 0 or v.size == 0 or v.ndim != 1:
-            out[f"{k}_lo"] = out[f"{k}_hi"] = None
-        else:
-            out[f"{k}_lo"], out[f"{k}_hi"] = _interval([v], [agents], options)
+def per_window_arrays(per_window: dict[str, np.ndarray | None]) -> dict[str, np.ndarray]:
+    """The arrays a job stores for its per-window metric values (each curve once)."""
+    out: dict[str, np.ndarray] = {}
+    for spec in METRICS:
+        v = per_window.get(spec.key)
+        if v is not None:
+            out.setdefault(_array_name(spec), np.asarray(v, dtype=np.float64))
     return out
 
 
@@ -97,15 +97,19 @@ def _missing(v: Any) -> bool:
 
 
 def _pool(records: list[JobRecord], prefix: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Per-window arrays of a group's records: averaged over seeds when the windows align, else pooled."""
+    """Arrays of a group's records: averaged over seeds when the windows align, else pooled."""
     agents = [r.arrays.get("agent", np.zeros(0, dtype=str)) for r in records]
-    keys = set.intersection(*[{k[len(prefix):] for k in r.arrays if k.startswith(prefix)} for r in records])
+    keys = set.intersection(*[{k for k in r.arrays if k.startswith(prefix)} for r in records])
     aligned = all(a.shape == agents[0].shape and np.array_equal(a, agents[0]) for a in agents)
     out: dict[str, np.ndarray] = {}
     for k in sorted(keys):
-        arrs = [r.arrays[prefix + k] for r in records]
+        arrs = [r.arrays[k] for r in records]
         out[k] = np.mean(arrs, axis=0) if aligned else np.concatenate(arrs)
     return (agents[0] if aligned else np.concatenate(agents)), out
+
+
+def _metric_values(spec: MetricSpec, arrays: dict[str, np.ndarray]) -> np.ndarray | None:
+    return arrays.get(_array_name(spec))
 
 
 def aggregate_records(
@@ -117,8 +121,8 @@ def aggregate_records(
     -------
     rows : list of dict
     values : dict
-        ``(dataset, protocol, predictor, tag)`` to :class:`GroupValues`, for
-        intervals, paired differences and per-step curves.
+        ``(dataset, protocol, predictor, tags)`` to :class:`GroupValues`, for
+        intervals, paired differences, per-step curves and figures.
     """
     options = options or AggregateOptions()
     groups: dict[tuple, list[JobRecord]] = {}
@@ -126,18 +130,12 @@ def aggregate_records(
         groups.setdefault(_group_key(rec), []).append(rec)
     rows: list[dict[str, Any]] = []
     values: dict[tuple, GroupValues] = {}
-    metric_keys = [m.key for m in METRICS]
     for gkey, recs in groups.items():
         ok = [r for r in recs if r.status == "ok" and r.row]
-        base = dict(ok[0].row) if ok else {}
         spec = recs[0].spec
-        row: dict[str, Any] = {
-            **base,
-            "dataset": spec["dataset"],
-            "protocol": spec["protocol"],
-            "predictor": spec["predictor"],
-            **spec.get("tag", {}),
-        }
+        row: dict[str, Any] = dict(ok[0].row) if ok else {}
+        row.update(dataset=spec["dataset"], protocol=spec["protocol"], predictor=spec["predictor"],
+                   **spec.get("tag", {}))
         row.pop("seed", None)
         row["seeds"] = ",".join(str(r.spec["seed"]) for r in ok)
         row["n_seeds"] = len(ok)
@@ -146,63 +144,41 @@ def aggregate_records(
         row["error"] = "; ".join(errors)
         if not ok:
             row.setdefault("n_windows", 0)
-            for k in metric_keys:
-                row[k] = None
+            row.setdefault("params", json.dumps(spec.get("overrides", {}), sort_keys=True))
+            for m in METRICS:
+                row[m.key] = None
             rows.append(row)
             continue
-        for k in metric_keys:
-            per_seed = [r.row.get(k) for r in ok]
+        for m in METRICS:
+            per_seed = [r.row.get(m.key) for r in ok]
             if any(_missing(v) for v in per_seed):
-                row[k] = None
-                row[f"{k}_seed_std"] = None
+                row[m.key] = row[f"{m.key}_seed_std"] = None
                 continue
-            row[k] = float(np.mean(per_seed))
-            row[f"{k}_seed_std"] = float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else None
+            row[m.key] = float(np.mean(per_seed))
+            row[f"{m.key}_seed_std"] = float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else None
         for k in ("fit_seconds", "predict_seconds"):
             row[k] = float(np.mean([r.row.get(k, float("nan")) for r in ok]))
         agents, per_window = _pool(ok, "w_")
-        _, per_step = _pool(ok, "s_")
-        gv = GroupValues(agents, per_window, per_step)
+        _, curves = _pool(ok, "k_")
+        _, steps = _pool(ok, "s_")
+        gv = GroupValues(agents, {**per_window, **curves}, {k[2:]: v for k, v in steps.items()},
+                         dt=float(ok[0].row.get("dt", 0.4) or 0.4))
         values[gkey] = gv
-        row.update(interval_columns(gv.values, gv.agents, metric_keys, options))
+        for m in METRICS:
+            v = _metric_values(m, gv.values)
+            if v is None or options.n_resamples <= 0 or row[m.key] is None or len(v) == 0:
+                row[f"{m.key}_lo"] = row[f"{m.key}_hi"] = None
+            else:
+                row[f"{m.key}_lo"], row[f"{m.key}_hi"] = bootstrap_interval(
+                    v, agents, options.n_resamples, options.level, options.seed, m.reduce)
         rows.append(row)
-    rows.extend(_mean_rows(rows, values, options))
+    tag_keys = sorted({k for r in records for k in r.spec.get("tag", {})})
+    rows.extend(_mean_rows(rows, values, options, tag_keys))
     return rows, values
 
 
-def _mean_rows(rows, values, options) -> list[dict[str, Any]]:
-    datasets = list(dict.fromkeys(r["dataset"] for r in rows))
-    by: dict[tuple, list[dict[str, Any]]] = {}
-    for r in rows:
-        tag = {k: r[k] for k in r if k.startswith("tag_")}
-        by.setdefault((r["protocol"], r["predictor"], json.dumps(tag, sort_keys=True)), []).append(r)
-    out = []
-    for (protocol, predictor, _), members in by.items():
-        if len(members) != len(datasets) or any(m["status"] != "ok" for m in members):
-            continue
-        first = members[0]
-        row: dict[str, Any] = {k: v for k, v in first.items()}
-        row.update(dataset="mean", n_windows=int(sum(m["n_windows"] for m in members)))
-        gkeys = [(m["dataset"], protocol, predictor, _tag_json(m)) for m in members]
-        for spec in METRICS:
-            k = spec.key
-            vals = [m.get(k) for m in members]
-            row[k] = None if any(_missing(v) for v in vals) else float(np.mean(vals))
-            stds = [m.get(f"{k}_seed_std") for m in members]
-            row[f"{k}_seed_std"] = None if any(_missing(v) for v in stds) else float(np.mean(stds))
-            parts = [values[g].values.get(k) if g in values else None for g in gkeys]
-            parts_agents = [values[g].agents if g in values else None for g in gkeys]
-            if row[k] is None or options.n_resamples <= 0 or any(p is None or p.ndim != 1 for p in parts):
-                row[f"{k}_lo"] = row[f"{k}_hi"] = None
-            else:
-                row[f"{k}_lo"], row[f"{k}_hi"] = _stratified_interval(parts, parts_agents, options)
-        for k in ("fit_seconds", "predict_seconds"):
-            row[k] = float(sum(m[k] for m in members))
-        row["leaky"] = any(bool(m.get("leaky")) for m in members)
-        row["fit_info"] = json.dumps({m["dataset"]: _loads(m.get("fit_info")) for m in members}, sort_keys=True)
-        row["created_at"] = max(str(m.get("created_at", "")) for m in members)
-        out.append(row)
-    return out
+def _tag_json(row: dict[str, Any], tag_keys: list[str]) -> str:
+    return json.dumps({k: row[k] for k in tag_keys if k in row}, sort_keys=True)
 
 
 def _loads(text: Any) -> Any:
@@ -212,35 +188,70 @@ def _loads(text: Any) -> Any:
         return text
 
 
-def _tag_json(row: dict[str, Any]) -> str:
-    return json.dumps({k: row[k] for k in row if k.startswith("tag_")}, sort_keys=True)
+def _mean_rows(rows, values, options, tag_keys) -> list[dict[str, Any]]:
+    datasets = list(dict.fromkeys(r["dataset"] for r in rows))
+    by: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        by.setdefault((r["protocol"], r["predictor"], _tag_json(r, tag_keys)), []).append(r)
+    out = []
+    for (protocol, predictor, tag), members in by.items():
+        if len(members) != len(datasets) or any(m["status"] != "ok" for m in members):
+            continue
+        row: dict[str, Any] = dict(members[0])
+        row.update(dataset="mean", n_windows=int(sum(m["n_windows"] for m in members)))
+        gvs = [values.get((m["dataset"], protocol, predictor, tag)) for m in members]
+        for m in METRICS:
+            k = m.key
+            vals = [r.get(k) for r in members]
+            row[k] = None if any(_missing(v) for v in vals) else float(np.mean(vals))
+            stds = [r.get(f"{k}_seed_std") for r in members]
+            row[f"{k}_seed_std"] = None if any(_missing(v) for v in stds) else float(np.mean(stds))
+            parts = [(_metric_values(m, g.values), g.agents) if g is not None else (None, None) for g in gvs]
+            if row[k] is None or options.n_resamples <= 0 or any(p[0] is None or len(p[0]) == 0 for p in parts):
+                row[f"{k}_lo"] = row[f"{k}_hi"] = None
+            else:
+                row[f"{k}_lo"], row[f"{k}_hi"] = mean_over_parts_interval(
+                    parts, options.n_resamples, options.level, options.seed, m.reduce)
+        for k in ("fit_seconds", "predict_seconds"):
+            row[k] = float(sum(r[k] for r in members))
+        row["leaky"] = any(bool(r.get("leaky")) for r in members)
+        row["fit_info"] = json.dumps({r["dataset"]: _loads(r.get("fit_info")) for r in members}, sort_keys=True)
+        row["created_at"] = max(str(r.get("created_at", "")) for r in members)
+        out.append(row)
+    return out
 
 
-def step_rows(values: dict[tuple, GroupValues], dt: float = 0.4) -> list[dict[str, Any]]:
-    """Per-step curves: ADE, 95 % coverage and CS per horizon step, per row of the leaderboard.
+def step_table(values: dict[tuple, GroupValues], options: AggregateOptions | None = None) -> list[dict[str, Any]]:
+    """Per-step curves of every row: ADE, 95 % coverage, CS_x, CS_y and NLL per horizon step, with intervals.
 
     Returns
     -------
     list of dict
-        Columns ``dataset, protocol, predictor, step, t_seconds, ade,
-        coverage_95, cs_x, cs_y`` (percentages for the last three; empty for
-        deterministic predictors).
+        Columns :data:`STEP_COLUMNS` (plus any tag columns after ``predictor``).
     """
+    from toolkit.metrics.steps import step_rows
+
+    options = options or AggregateOptions()
     out = []
-    for (dataset, protocol, predictor, _tag), gv in values.items():
-        disp = gv.steps.get("displacement")
-        if disp is None:
+    for (dataset, protocol, predictor, tag), gv in values.items():
+        if not gv.steps:
             continue
-        for h in range(disp.shape[1]):
-            r: dict[str, Any] = {
-                "dataset": dataset, "protocol": protocol, "predictor": predictor,
-                "step": h + 1, "t_seconds": round((h + 1) * dt, 6), "ade": float(disp[:, h].mean()),
-            }
-            for k in ("coverage_95", "cs_x", "cs_y"):
-                a = gv.steps.get(k)
-                r[k] = None if a is None else float(100.0 * a[:, h].mean())
-            out.append(r)
+        for r in step_rows(gv.steps, gv.agents, dt=gv.dt, n_resamples=options.n_resamples, level=options.level,
+                           seed=options.seed):
+            out.append({"dataset": dataset, "protocol": protocol, "predictor": predictor, **json.loads(tag), **r})
     return out
+
+
+def _step_columns() -> list[str]:
+    from toolkit.metrics.steps import step_columns
+
+    return ["dataset", "protocol", "predictor"] + step_columns()
+
+
+STEP_COLUMNS = _step_columns()
+
+BASELINE_COLUMNS = ["dataset", "protocol", "predictor", "baseline", "metric", "value", "baseline_value",
+                    "difference", "lo", "hi", "excludes_zero", "better"]
 
 
 def baseline_rows(
@@ -249,40 +260,36 @@ def baseline_rows(
 ) -> list[dict[str, Any]]:
     """Paired differences ``predictor - baseline`` per dataset and headline metric, with bootstrap intervals.
 
-    The same test windows of both predictors are paired; pedestrians are
-    resampled. ``excludes_zero`` marks differences whose interval does not
-    contain zero; ``better`` says whether the difference favours the predictor.
+    The same test windows of both predictors are paired and whole
+    pedestrians resampled. ``excludes_zero`` marks differences whose interval
+    does not contain zero; ``better`` says whether the difference favours the
+    predictor (lower errors and scores, higher CS, coverage nearer nominal,
+    calibration error nearer zero).
     """
-    from toolkit.metrics.table import metric_spec
-
     options = options or AggregateOptions()
-    metrics = metrics or ["ade", "fde", "cs_x", "cs_y", "coverage_95"]
+    metrics = metrics or ["ade", "fde", "cs_x", "cs_y"] + [k for k in HEADLINE_KEYS if k not in ("ade", "fde")]
     out = []
     for (dataset, protocol, predictor, tag), gv in values.items():
-        if predictor == baseline:
+        if predictor == baseline or (dataset, protocol, baseline, tag) not in values:
             continue
-        bkey = (dataset, protocol, baseline, tag)
-        if bkey not in values:
-            continue
-        bv = values[bkey]
+        bv = values[(dataset, protocol, baseline, tag)]
         if not np.array_equal(bv.agents, gv.agents):
             continue
         for k in metrics:
-            a, b = gv.values.get(k), bv.values.get(k)
-            if a is None or b is None:
-                continue
-            diff = float(np.mean(a - b))
-            lo, hi = _interval([a - b], [gv.agents], options)
             spec = metric_spec(k)
-            excludes = bool(lo > 0 or hi < 0)
-            if spec.higher_is_better is None:
+            a, b = _metric_values(spec, gv.values), _metric_values(spec, bv.values)
+            if a is None or b is None or options.n_resamples <= 0:
+                continue
+            pd = paired_difference(a, b, gv.agents, options.n_resamples, options.level, options.seed, spec.reduce)
+            value, base_value = spec.aggregate(a), spec.aggregate(b)
+            if spec.higher_is_better is None or spec.reduce is not None:
                 target = spec.target if spec.target is not None else 0.0
-                better = abs(float(np.mean(a)) - target) < abs(float(np.mean(b)) - target)
+                better = abs(value - target) < abs(base_value - target)
             else:
-                better = diff > 0 if spec.higher_is_better else diff < 0
+                better = pd.diff > 0 if spec.higher_is_better else pd.diff < 0
             out.append({
                 "dataset": dataset, "protocol": protocol, "predictor": predictor, "baseline": baseline,
-                "metric": k, "value": float(np.mean(a)), "baseline_value": float(np.mean(b)),
-                "difference": diff, "lo": lo, "hi": hi, "excludes_zero": excludes, "better": bool(better),
+                "metric": k, "value": value, "baseline_value": base_value, "difference": pd.diff,
+                "lo": pd.lo, "hi": pd.hi, "excludes_zero": bool(pd.excludes_zero), "better": bool(better),
             })
     return out

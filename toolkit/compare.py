@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from toolkit.aggregate import AggregateOptions, aggregate_records, baseline_rows, step_rows
+from toolkit.aggregate import BASELINE_COLUMNS, STEP_COLUMNS, AggregateOptions, aggregate_records, baseline_rows, step_table
 from toolkit.datasets import resolve_data_dir, scene_files
 from toolkit.errors import ConfigError
 from toolkit.leaderboard import leaderboard_columns, write_csv
@@ -22,7 +22,9 @@ from toolkit.protocols import PROTOCOLS, make_split
 from toolkit.runner import JobSpec, RunSummary, run_jobs
 from toolkit.store import JobRecord
 
-__all__ = ["CompareConfig", "CompareOutput", "build_jobs", "run_compare", "parse_list", "parse_seeds", "side_paths"]
+__all__ = [
+    "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds", "side_paths",
+]
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +32,25 @@ log = logging.getLogger(__name__)
 def parse_list(text: str | None) -> list[str]:
     """Split a comma-separated option into stripped, non-empty items."""
     return [t.strip() for t in (text or "").split(",") if t.strip()]
+
+
+def with_recalibrated(names: list[str], method: str) -> list[str]:
+    """The predictor names plus ``<name>+<method>`` for each probabilistic one (``method="none"``: unchanged).
+
+    An empty ``names`` means every registered predictor.
+    """
+    from toolkit.recalibrate import METHODS
+
+    if method not in METHODS:
+        raise ConfigError(f"unknown --recalibrate {method!r}; known: {', '.join(METHODS)}")
+    if method == "none":
+        return names
+    base = names or list(registered_predictors())
+    out = list(base)
+    for n in base:
+        if "+" not in n and get_predictor(n).probabilistic:
+            out.append(f"{n}+{method}")
+    return out
 
 
 def parse_seeds(text: str | None) -> list[int]:
@@ -140,8 +161,13 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     return specs
 
 
-def run_compare(
-    config: CompareConfig,
+def run_compare(config: CompareConfig, *, out: str | Path, **kwargs: Any) -> CompareOutput:
+    """Run the grid of one configuration; see :func:`run_grid` for the options and files written."""
+    return run_grid([config], out=out, **kwargs)
+
+
+def run_grid(
+    configs: list[CompareConfig],
     *,
     out: str | Path,
     n_jobs: int | None = None,
@@ -154,28 +180,28 @@ def run_compare(
     progress: bool = True,
     on_record: Callable[[JobRecord], None] | None = None,
 ) -> CompareOutput:
-    """Run the grid, then write the leaderboard CSV, ``<out>.steps.csv`` and (with ``baseline``) ``<out>.baseline.csv``.
+    """Run the jobs of one or more configurations as one grid, then write the leaderboard files.
 
+    Writes the leaderboard CSV ``out``, ``<out>.steps.csv`` (per-step curves)
+    and, with ``baseline``, ``<out>.baseline.csv`` (paired differences).
     Finished jobs are kept in ``<out dir>/<out stem>.runs/store`` and skipped
     when the same command runs again (``fresh`` recomputes them). All files
     are written atomically.
     """
-    specs = build_jobs(config)
+    specs = [s for c in configs for s in build_jobs(c)]
     if baseline is not None and baseline not in {s.predictor for s in specs}:
         raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
     paths = side_paths(out)
     summary = run_jobs(specs, paths["run_dir"], n_jobs=n_jobs, backend=backend, scheduler=scheduler,
                        timeout=timeout, fresh=fresh, progress=progress, on_record=on_record)
     rows, values = aggregate_records(summary.records, aggregate)
-    tags = list(config.tags)
+    tags = list(dict.fromkeys(k for c in configs for k in c.tags))
     columns = leaderboard_columns(tags)
     write_csv(rows, out, columns)
-    steps = step_rows(values, dt=0.4)
-    write_csv(steps, paths["steps"], ["dataset", "protocol", "predictor", "step", "t_seconds", "ade",
-                                      "coverage_95", "cs_x", "cs_y"])
+    steps = step_table(values, aggregate)
+    write_csv(steps, paths["steps"], STEP_COLUMNS[:3] + tags + STEP_COLUMNS[3:])
     base: list[dict[str, Any]] = []
     if baseline is not None:
         base = baseline_rows(rows, values, baseline, options=aggregate)
-        write_csv(base, paths["baseline"], ["dataset", "protocol", "predictor", "baseline", "metric", "value",
-                                           "baseline_value", "difference", "lo", "hi", "excludes_zero", "better"])
+        write_csv(base, paths["baseline"], BASELINE_COLUMNS)
     return CompareOutput(rows, steps, base, summary, columns)

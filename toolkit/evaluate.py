@@ -17,6 +17,7 @@ import numpy as np
 
 from toolkit.errors import PredictorError, ToolkitError
 from toolkit.forecast import Forecast
+from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS
 from toolkit.protocols import Split
 
@@ -107,30 +108,6 @@ def score_forecast(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarra
     return out
 
 
-def step_values(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarray | None]:
-    """Per-window, per-step values behind the per-step curves.
-
-    Returns
-    -------
-    dict
-        ``displacement`` (m), ``coverage_95`` (0/1: truth inside the 95 %
-        ellipse), ``cs_x`` and ``cs_y`` (0/1: within 2 sigma along the axis),
-        each of shape ``(n, horizon)``; the last three ``None`` for a
-        deterministic forecast.
-    """
-    from toolkit.metrics.coverage import mahalanobis_sq, within_2sigma
-    from toolkit.metrics.errors import displacement
-
-    out: dict[str, np.ndarray | None] = {"displacement": displacement(forecast, truth)}
-    if forecast.is_probabilistic:
-        out["coverage_95"] = (mahalanobis_sq(forecast, truth) <= -2.0 * np.log(0.05)).astype(np.float64)
-        out["cs_x"] = within_2sigma(forecast, truth, 0).astype(np.float64)
-        out["cs_y"] = within_2sigma(forecast, truth, 1).astype(np.float64)
-    else:
-        out.update(coverage_95=None, cs_x=None, cs_y=None)
-    return out
-
-
 def _params_of(predictor: Any) -> dict[str, Any]:
     get = getattr(predictor, "get_params", None)
     try:
@@ -216,7 +193,7 @@ def evaluate(
             result.fit_info = {}
     result.probabilistic = forecast.is_probabilistic
     result.per_window = score_forecast(forecast, test.future)
-    result.per_step = step_values(forecast, test.future)
+    result.per_step = step_curves(forecast, test.future)
     if keep_forecast:
         result.forecast = forecast
     return result

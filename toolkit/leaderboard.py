@@ -15,13 +15,12 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable
 
-import numpy as np
 
 from toolkit.atomic import atomic_write_text
 from toolkit.evaluate import EvalResult
 from toolkit.metrics.table import METRICS
 
-__all__ = ["result_row", "mean_rows", "leaderboard_columns", "write_csv", "format_tables", "read_csv"]
+__all__ = ["result_row", "leaderboard_columns", "write_csv", "format_tables", "format_baseline", "read_csv"]
 
 LEAD_COLUMNS = ["dataset", "protocol", "predictor", "n_windows"]
 TAIL_COLUMNS = [
@@ -78,7 +77,7 @@ def result_row(result: EvalResult, *, created_at: str | None = None) -> dict[str
     }
     for spec in METRICS:
         values = result.per_window.get(spec.key)
-        row[spec.key] = float(np.mean(values)) if values is not None and len(values) else None
+        row[spec.key] = spec.aggregate(values) if values is not None and len(values) else None
     row.update(
         fit_seconds=result.fit_seconds,
         predict_seconds=result.predict_seconds,
@@ -96,47 +95,6 @@ def result_row(result: EvalResult, *, created_at: str | None = None) -> dict[str
 
 def _is_missing(v: Any) -> bool:
     return v is None or (isinstance(v, float) and math.isnan(v))
-
-
-def mean_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Rows with ``dataset="mean"``: per (protocol, predictor), the unweighted mean over datasets.
-
-    A predictor gets a mean row only when it succeeded on every dataset of
-    the run; a metric is averaged only where every dataset has it.
-    """
-    datasets = list(dict.fromkeys(r["dataset"] for r in rows if r["dataset"] != "mean"))
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for r in rows:
-        if r["dataset"] == "mean":
-            continue
-        groups.setdefault((r["protocol"], r["predictor"]), []).append(r)
-    out = []
-    for (protocol, predictor), members in groups.items():
-        if len(members) != len(datasets) or any(m["status"] != "ok" for m in members):
-            continue
-        row: dict[str, Any] = {
-            "dataset": "mean",
-            "protocol": protocol,
-            "predictor": predictor,
-            "n_windows": int(sum(m["n_windows"] for m in members)),
-        }
-        for spec in METRICS:
-            vals = [m[spec.key] for m in members]
-            row[spec.key] = None if any(_is_missing(v) for v in vals) else float(np.mean(vals))
-        row.update(
-            fit_seconds=float(sum(m["fit_seconds"] for m in members)),
-            predict_seconds=float(sum(m["predict_seconds"] for m in members)),
-            probabilistic=members[0]["probabilistic"],
-            leaky=any(bool(m["leaky"]) for m in members),
-            status="ok",
-            error="",
-            params=members[0]["params"],
-            fit_info=_json({m["dataset"]: json.loads(m["fit_info"] or "{}") for m in members}),
-            toolkit_version=members[0]["toolkit_version"],
-            created_at=max(m["created_at"] for m in members),
-        )
-        out.append(row)
-    return out
 
 
 def _cell(value: Any) -> str:
@@ -177,13 +135,14 @@ def _fmt(spec_fmt: str, value: Any) -> str:
 
 def format_table(rows: list[dict[str, Any]], title: str) -> str:
     """A fixed-width text table of rows, sorted by ADE (best first), failures last."""
-    headers = ["predictor", "n"] + [m.display for m in METRICS] + ["fit s", "pred s", "status"]
+    shown = [m for m in METRICS if m.printed]
+    headers = ["predictor", "n"] + [m.display for m in shown] + ["fit s", "pred s", "status"]
     def key(r: dict[str, Any]) -> tuple:
         return (r["status"] != "ok", math.inf if _is_missing(r.get("ade")) else r["ade"], r["predictor"])
     body = []
     for r in sorted(rows, key=key):
         cells = [r["predictor"], str(r["n_windows"])]
-        cells += [_fmt(m.fmt, r.get(m.key)) for m in METRICS]
+        cells += [_fmt(m.fmt, r.get(m.key)) for m in shown]
         cells += [_fmt("{:.2f}", r.get("fit_seconds")), _fmt("{:.2f}", r.get("predict_seconds"))]
         cells.append("ok" if r["status"] == "ok" else f"FAILED: {r['error']}")
         body.append(cells)

@@ -350,6 +350,12 @@ def get_predictor(name: str) -> PredictorInfo:
     if name in _REGISTRY:
         return _REGISTRY[name]
     infos = registered_predictors()
+    if name not in infos and "+" in name:
+        from toolkit.recalibrate import register_recalibrated, split_recalibrated_name
+
+        if split_recalibrated_name(name)[1] != "none":
+            register_recalibrated(name)
+            return _REGISTRY[name]
     if name not in infos:
         raise RegistryError(f"unknown predictor {name!r}; known: {', '.join(infos) or '(none)'}")
     return infos[name]

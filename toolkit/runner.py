@@ -151,6 +151,7 @@ def execute_jobs(specs: list[JobSpec], on_record: Callable[[JobRecord], None]) -
     A predictor's failure becomes a failed record; a failure to set up the
     job (unknown names, missing data, a broken plug-in) too.
     """
+    from toolkit.aggregate import per_window_arrays
     from toolkit.evaluate import evaluate
     from toolkit.leaderboard import result_row
     from toolkit.predictor import create_predictor, load_plugin
@@ -172,22 +173,62 @@ def execute_jobs(specs: list[JobSpec], on_record: Callable[[JobRecord], None]) -
                     pred_len=spec.pred_len, stride=spec.stride, seed=spec.seed,
                 )
             predictor = create_predictor(spec.predictor, quick=spec.quick, overrides=spec.overrides)
-            result = evaluate(predictor, splits[skey], seed=spec.seed)
+            result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
         except ToolkitError as exc:
             on_record(JobRecord(key, spec.to_dict(), "failed", str(exc), seconds=time.perf_counter() - t0))
             continue
         row = result_row(result)
         row.update({k: v for k, v in spec.tag.items()})
         row["seed"] = spec.seed
+        row["dt"] = splits[skey].test.dt
         arrays: dict[str, np.ndarray] = {"agent": np.asarray(result.agents, dtype=str)}
-        for k, v in result.per_window.items():
-            if v is not None:
-                arrays[f"w_{k}"] = np.asarray(v, dtype=np.float64)
+        arrays.update(per_window_arrays(result.per_window))
         for k, v in result.per_step.items():
             if v is not None:
                 arrays[f"s_{k}"] = np.asarray(v, dtype=np.float64)
+        if result.forecast is not None:
+            arrays.update(showcase_arrays(result.forecast, splits[skey].test))
+        result.forecast = None
         on_record(JobRecord(key, spec.to_dict(), result.status, result.error, row, arrays,
                             seconds=time.perf_counter() - t0))
+
+
+#: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
+SHOWCASE_FIRST = 10
+SHOWCASE_TOP = 3
+SHOWCASE_SAMPLES = 30
+
+
+def showcase_arrays(forecast: Any, test: Any) -> dict[str, np.ndarray]:
+    """Forecasts of a few test windows, kept in the record so figures need no retraining.
+
+    Returns ``p_index`` (m,), ``p_kind`` (m,) ("first", "uncertain", "wrong"),
+    ``p_obs`` (m, obs_len, 2), ``p_truth`` (m, horizon, 2), ``p_mean``
+    (m, horizon, 2), and where the forecast has them ``p_cov`` (m, horizon, 2, 2)
+    and ``p_samples`` (m, S, horizon, 2) with S <= 30; plus ``c_mean_cov``
+    (horizon, 2, 2), the covariance per step averaged over all test windows.
+    """
+    n = forecast.n
+    fde = np.linalg.norm(forecast.mean[:, -1] - test.future[:, -1], axis=-1)
+    picks: list[tuple[int, str]] = [(i, "first") for i in range(min(n, SHOWCASE_FIRST))]
+    if forecast.cov is not None:
+        spread = np.sqrt(np.clip(np.linalg.det(forecast.cov[:, -1]), 0.0, None))
+        picks += [(int(i), "uncertain") for i in np.argsort(-spread, kind="stable")[:SHOWCASE_TOP]]
+    picks += [(int(i), "wrong") for i in np.argsort(-fde, kind="stable")[:SHOWCASE_TOP]]
+    idx = np.array([i for i, _ in picks], dtype=np.int64)
+    out = {
+        "p_index": idx,
+        "p_kind": np.array([k for _, k in picks]),
+        "p_obs": test.obs[idx],
+        "p_truth": test.future[idx],
+        "p_mean": forecast.mean[idx],
+    }
+    if forecast.cov is not None:
+        out["p_cov"] = forecast.cov[idx]
+        out["c_mean_cov"] = forecast.cov.mean(axis=0)
+    if forecast.samples is not None:
+        out["p_samples"] = forecast.samples[idx, :SHOWCASE_SAMPLES]
+    return out
 
 
 def _worker_main(argv: list[str]) -> int:

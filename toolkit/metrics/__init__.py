@@ -1,14 +1,47 @@
 """Metrics: pure functions ``metric(forecast, truth) -> per-window values``.
 
 One module per family: :mod:`~toolkit.metrics.errors` (displacement
-errors), :mod:`~toolkit.metrics.coverage` (confidence scores and coverage).
+errors), :mod:`~toolkit.metrics.coverage` (the paper's confidence scores and
+coverage), :mod:`~toolkit.metrics.calibration` (coverage curves at nominal
+levels and their summaries), :mod:`~toolkit.metrics.scores` (proper scores
+and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors) and
+:mod:`~toolkit.metrics.steps` (per-step curves).
 :mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
 headers, printed tables and sorting.
 """
 
+from toolkit.metrics.best_of_k import DEFAULT_K, best_of_k, min_ade_k, min_fde_k
+from toolkit.metrics.calibration import (
+    NOMINAL_LEVELS,
+    axis_pit,
+    ellipse_pit,
+    expected_coverage_curve,
+    gaussian_axis_coverage,
+    gaussian_ellipse_coverage,
+    mean_absolute_calibration_error,
+    miscalibration_area,
+    rms_calibration_error,
+    sample_axis_coverage,
+    sample_region_coverage,
+    signed_calibration_error,
+)
 from toolkit.metrics.coverage import confidence_score, coverage_2d, cs_x, cs_y
 from toolkit.metrics.errors import ade, displacement, fde
-from toolkit.metrics.table import METRICS, MetricSpec, metric_keys
+from toolkit.metrics.scores import (
+    KDE_SAMPLES,
+    crps_gaussian,
+    crps_x,
+    crps_y,
+    energy_score,
+    gaussian_kde_logpdf,
+    gaussian_nll,
+    kde_nll,
+    sharpness,
+    std_x,
+    std_y,
+)
+from toolkit.metrics.steps import STEP_CURVES, step_curves, step_rows
+from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_keys
 
 __all__ = [
     "ade",
@@ -18,7 +51,38 @@ __all__ = [
     "cs_x",
     "cs_y",
     "coverage_2d",
+    "NOMINAL_LEVELS",
+    "axis_pit",
+    "ellipse_pit",
+    "gaussian_axis_coverage",
+    "gaussian_ellipse_coverage",
+    "sample_axis_coverage",
+    "sample_region_coverage",
+    "expected_coverage_curve",
+    "mean_absolute_calibration_error",
+    "rms_calibration_error",
+    "miscalibration_area",
+    "signed_calibration_error",
+    "KDE_SAMPLES",
+    "gaussian_nll",
+    "kde_nll",
+    "gaussian_kde_logpdf",
+    "energy_score",
+    "crps_gaussian",
+    "crps_x",
+    "crps_y",
+    "sharpness",
+    "std_x",
+    "std_y",
+    "DEFAULT_K",
+    "best_of_k",
+    "min_ade_k",
+    "min_fde_k",
+    "STEP_CURVES",
+    "step_curves",
+    "step_rows",
     "METRICS",
+    "HEADLINE_KEYS",
     "MetricSpec",
     "metric_keys",
 ]

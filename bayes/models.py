@@ -1,0 +1,300 @@
+"""The three networks of the MC-dropout study, in PyTorch.
+
+Every network maps standardised input features ``(batch, obs_len, 4)`` to
+standardised future targets ``(batch, pred_len, 2)``. Dropout is applied by
+:func:`seeded_dropout` with an explicit :class:`torch.Generator`: a network
+called with ``generator=None`` runs deterministically (dropout off, the
+deterministic forecasters), and with a generator it draws fresh dropout masks
+from that generator (training, and the stochastic passes of MC dropout).
+Masks never come from torch's global random state, so a forecast depends on
+its seed only.
+
+Architectures (the paper's description; choices where it is silent are
+marked *choice* and are constructor parameters):
+
+``lstm`` — :class:`LSTMEncoderDecoder`
+    Two LSTM encoder layers, each followed by dropout and ``tanh``; the last
+    output of the second layer (the encoded state) is repeated once per
+    future step and fed to one LSTM decoder layer, followed by dropout and a
+    linear layer applied to each future step. *Choice*: hidden size 64 for
+    all three LSTM layers.
+``cnn`` — :class:`CNN1D`
+    Three causal 1-D convolutions (128, 64, 64 filters, kernel 5, ReLU), with
+    dropout after each of the first two; max-pooling (size 2) followed by
+    up-sampling (nearest, back to the observed length); a dense layer
+    predicting all future steps at once. *Choice*: the dense layer reads the
+    flattened up-sampled sequence (``head="flatten"``). The literal reading
+    ``head="time-distributed"`` up-samples to ``pred_len`` steps and applies
+    one shared dense layer per step; it makes consecutive future steps that
+    come from the same pooled step identical, so it is not the default.
+``cnn-lstm`` — :class:`CNNLSTM`
+    Two causal 1-D convolutions (128, 64 filters, kernel 5, ReLU), each
+    followed by dropout; flatten; the flattened vector is repeated once per
+    future step and fed to an LSTM decoder; a linear layer per future step.
+    *Choice*: kernel 5 and ReLU as in the 1D CNN, decoder hidden size 64.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from toolkit.errors import ConfigError
+
+__all__ = [
+    "ARCHITECTURES",
+    "seeded_dropout",
+    "TrajectoryNet",
+    "LSTMEncoderDecoder",
+    "CNN1D",
+    "CNNLSTM",
+    "build_network",
+]
+
+#: Number of input features per observed step: ``{x, y, u, v}``.
+N_FEATURES = 4
+#: Number of outputs per future step: ``{x, y}``.
+N_OUTPUTS = 2
+
+
+def seeded_dropout(x: torch.Tensor, p: float, generator: torch.Generator | None) -> torch.Tensor:
+    """Inverted dropout whose mask comes from ``generator``; identity when it is ``None``.
+
+    Parameters
+    ----------
+    x : Tensor
+        Any shape.
+    p : float
+        Probability of zeroing an element, ``0 <= p < 1``.
+    generator : torch.Generator or None
+        Source of the Bernoulli mask; ``None`` switches dropout off.
+
+    Returns
+    -------
+    Tensor
+        Same shape as ``x``; kept elements are scaled by ``1 / (1 - p)``.
+    """
+    if generator is None or p <= 0.0:
+        return x
+    keep = 1.0 - p
+    mask = torch.empty_like(x).bernoulli_(keep, generator=generator)
+    return x * mask / keep
+
+
+class _CausalConv1d(nn.Module):
+    """A 1-D convolution padded on the left only: output step ``t`` sees inputs ``<= t``.
+
+    Input and output are ``(batch, channels, time)``.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int):
+        super().__init__()
+        self.left_pad = kernel_size - 1
+        self.conv = nn.Conv1d(in_channels, out_channels, kernel_size)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv(F.pad(x, (self.left_pad, 0)))
+
+
+class TrajectoryNet(nn.Module):
+    """Base class: a network from observed features to future targets.
+
+    Parameters
+    ----------
+    obs_len, pred_len : int
+        Observed and predicted steps the network is built for.
+    dropout : float
+        Dropout probability ``p``.
+    """
+
+    arch: str = "?"
+
+    def __init__(self, obs_len: int, pred_len: int, dropout: float):
+        super().__init__()
+        if not 0.0 <= dropout < 1.0:
+            raise ConfigError(f"{self.arch}: dropout must be in [0, 1), got {dropout}")
+        if obs_len < 2 or pred_len < 1:
+            raise ConfigError(f"{self.arch}: need obs_len >= 2 and pred_len >= 1, got {obs_len}, {pred_len}")
+        self.obs_len = int(obs_len)
+        self.pred_len = int(pred_len)
+        self.p = float(dropout)
+
+    def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Map features to targets.
+
+        Parameters
+        ----------
+        x : Tensor, shape (batch, obs_len, 4)
+            Standardised input features.
+        generator : torch.Generator, optional
+            Dropout masks are drawn from it; ``None`` runs without dropout.
+
+        Returns
+        -------
+        Tensor, shape (batch, pred_len, 2)
+        """
+        raise NotImplementedError
+
+
+class LSTMEncoderDecoder(TrajectoryNet):
+    """LSTM encoder-decoder: 2 encoder layers (dropout, tanh), 1 decoder layer (dropout), linear per step.
+
+    Parameters
+    ----------
+    obs_len, pred_len : int
+    dropout : float
+    hidden_size : int
+        Units of each LSTM layer.
+    """
+
+    arch = "lstm"
+
+    def __init__(self, obs_len: int, pred_len: int, dropout: float = 0.2, hidden_size: int = 64):
+        super().__init__(obs_len, pred_len, dropout)
+        self.encoder1 = nn.LSTM(N_FEATURES, hidden_size, batch_first=True)
+        self.encoder2 = nn.LSTM(hidden_size, hidden_size, batch_first=True)
+        self.decoder = nn.LSTM(hidden_size, hidden_size, batch_first=True)
+        self.output = nn.Linear(hidden_size, N_OUTPUTS)
+
+    def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        h, _ = self.encoder1(x)
+        h = torch.tanh(seeded_dropout(h, self.p, generator))
+        h, _ = self.encoder2(h)
+        h = torch.tanh(seeded_dropout(h, self.p, generator))
+        encoded = h[:, -1:, :].expand(-1, self.pred_len, -1)
+        d, _ = self.decoder(encoded)
+        d = seeded_dropout(d, self.p, generator)
+        return self.output(d)
+
+
+class CNN1D(TrajectoryNet):
+    """1D CNN: 3 causal convolutions (ReLU; dropout after the first two), max-pool, up-sample, dense.
+
+    Parameters
+    ----------
+    obs_len, pred_len : int
+    dropout : float
+    filters : sequence of 3 ints
+        Filters of the three convolutions.
+    kernel_size : int
+    pool_size : int
+        Max-pooling size (and up-sampling factor back to ``obs_len``).
+    head : {"flatten", "time-distributed"}
+        ``flatten``: one dense layer from the flattened up-sampled sequence
+        to all ``pred_len x 2`` outputs. ``time-distributed``: up-sample to
+        ``pred_len`` steps and apply one shared dense layer per step.
+    """
+
+    arch = "cnn"
+
+    def __init__(
+        self,
+        obs_len: int,
+        pred_len: int,
+        dropout: float = 0.2,
+        filters: Sequence[int] = (128, 64, 64),
+        kernel_size: int = 5,
+        pool_size: int = 2,
+        head: str = "flatten",
+    ):
+        super().__init__(obs_len, pred_len, dropout)
+        filters = [int(f) for f in filters]
+        if len(filters) != 3:
+            raise ConfigError(f"cnn: filters must hold 3 numbers, got {filters}")
+        if head not in ("flatten", "time-distributed"):
+            raise ConfigError(f"cnn: head must be 'flatten' or 'time-distributed', got {head!r}")
+        if pool_size < 1 or obs_len // pool_size < 1:
+            raise ConfigError(f"cnn: pool_size {pool_size} does not fit obs_len {obs_len}")
+        self.head = head
+        self.conv1 = _CausalConv1d(N_FEATURES, filters[0], kernel_size)
+        self.conv2 = _CausalConv1d(filters[0], filters[1], kernel_size)
+        self.conv3 = _CausalConv1d(filters[1], filters[2], kernel_size)
+        self.pool = nn.MaxPool1d(pool_size)
+        upsampled_len = obs_len if head == "flatten" else pred_len
+        self.upsample = nn.Upsample(size=upsampled_len, mode="nearest")
+        if head == "flatten":
+            self.output = nn.Linear(filters[2] * upsampled_len, pred_len * N_OUTPUTS)
+        else:
+            self.output = nn.Linear(filters[2], N_OUTPUTS)
+
+    def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        h = x.transpose(1, 2)  # (batch, features, time)
+        h = seeded_dropout(F.relu(self.conv1(h)), self.p, generator)
+        h = seeded_dropout(F.relu(self.conv2(h)), self.p, generator)
+        h = F.relu(self.conv3(h))
+        h = self.upsample(self.pool(h))
+        if self.head == "flatten":
+            return self.output(h.flatten(1)).view(-1, self.pred_len, N_OUTPUTS)
+        return self.output(h.transpose(1, 2))
+
+
+class CNNLSTM(TrajectoryNet):
+    """CNN-LSTM: 2 causal convolutions (ReLU, dropout each), flatten, LSTM decoder, linear per step.
+
+    Parameters
+    ----------
+    obs_len, pred_len : int
+    dropout : float
+    filters : sequence of 2 ints
+    kernel_size : int
+    hidden_size : int
+        Units of the LSTM decoder.
+    """
+
+    arch = "cnn-lstm"
+
+    def __init__(
+        self,
+        obs_len: int,
+        pred_len: int,
+        dropout: float = 0.2,
+        filters: Sequence[int] = (128, 64),
+        kernel_size: int = 5,
+        hidden_size: int = 64,
+    ):
+        super().__init__(obs_len, pred_len, dropout)
+        filters = [int(f) for f in filters]
+        if len(filters) != 2:
+            raise ConfigError(f"cnn-lstm: filters must hold 2 numbers, got {filters}")
+        self.conv1 = _CausalConv1d(N_FEATURES, filters[0], kernel_size)
+        self.conv2 = _CausalConv1d(filters[0], filters[1], kernel_size)
+        self.decoder = nn.LSTM(filters[1] * obs_len, hidden_size, batch_first=True)
+        self.output = nn.Linear(hidden_size, N_OUTPUTS)
+
+    def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        h = x.transpose(1, 2)
+        h = seeded_dropout(F.relu(self.conv1(h)), self.p, generator)
+        h = seeded_dropout(F.relu(self.conv2(h)), self.p, generator)
+        flat = h.flatten(1).unsqueeze(1).expand(-1, self.pred_len, -1)
+        d, _ = self.decoder(flat)
+        return self.output(d)
+
+
+ARCHITECTURES: dict[str, type[TrajectoryNet]] = {
+    "lstm": LSTMEncoderDecoder,
+    "cnn": CNN1D,
+    "cnn-lstm": CNNLSTM,
+}
+
+
+def build_network(arch: str, obs_len: int, pred_len: int, **kwargs) -> TrajectoryNet:
+    """Instantiate a network by architecture name.
+
+    Parameters
+    ----------
+    arch : {"lstm", "cnn", "cnn-lstm"}
+    obs_len, pred_len : int
+    **kwargs
+        Constructor arguments of the architecture (``dropout``, sizes).
+
+    Raises
+    ------
+    ConfigError
+        Unknown architecture.
+    """
+    if arch not in ARCHITECTURES:
+        raise ConfigError(f"unknown architecture {arch!r}; known: {', '.join(ARCHITECTURES)}")
+    return ARCHITECTURES[arch](obs_len, pred_len, **kwargs)

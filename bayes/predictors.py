@@ -1,0 +1,648 @@
+"""The six network predictors: each architecture deterministic and with MC dropout.
+
+========================  =================================================
+name                      forecast
+========================  =================================================
+``lstm``, ``cnn``,        one pass with dropout off: ``Forecast(mean)``
+``cnn-lstm``
+``lstm-mc``, ``cnn-mc``,  ``mc_samples`` passes with dropout on; the
+``cnn-lstm-mc``           samples, their mean and their population
+                          covariance per step (1/N, the paper's formulas)
+========================  =================================================
+
+Both variants of an architecture train the same network with the same
+hyper-parameters, so they share one model-cache entry: trained once,
+predicted twice (see :mod:`bayes.cache`). The MC passes are batched: the
+windows are repeated ``mc_samples`` times along the batch axis and run
+through the network in one call per chunk of :data:`MC_ROWS_PER_CALL` rows,
+each row drawing its own dropout masks from a :class:`torch.Generator`
+seeded with ``predict``'s ``seed``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from toolkit.atomic import atomic_write_bytes, atomic_write_text
+from toolkit.errors import ConfigError
+from toolkit.forecast import Forecast, moments_from_samples
+from toolkit.predictor import BasePredictor, register_predictor
+from toolkit.windows import Windows
+
+from bayes import cache
+from bayes.models import TrajectoryNet, build_network
+from bayes.training import Normaliser, TrainConfig, TrainReport, holdout_validation, train_network
+
+__all__ = [
+    "NetworkPredictor",
+    "LSTMPredictor",
+    "LSTMMCPredictor",
+    "CNNPredictor",
+    "CNNMCPredictor",
+    "CNNLSTMPredictor",
+    "CNNLSTMMCPredictor",
+    "MC_ROWS_PER_CALL",
+    "INFERENCE_ONLY_PARAMS",
+]
+
+log = logging.getLogger(__name__)
+
+#: Rows (window x pass) per network call in MC inference. Measured with bench/train.py on a 2-core
+#: CPU: 512-2048 rows per call are fastest; one call for all rows is 1.5-2x slower (cache misses).
+MC_ROWS_PER_CALL = 1024
+#: Parameters that do not change the trained weights (left out of the cache key).
+INFERENCE_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout", "retrain", "cache_dir"})
+_WEIGHTS_FILE = "weights.pt"
+_META_FILE = "predictor.json"
+
+_QUICK = {"epochs": 10, "patience": 5}
+_TINY_COMMON = {"epochs": 2, "patience": 2, "batch_size": 64}
+
+
+class NetworkPredictor(BasePredictor):
+    """Base class of the network predictors (training, cache, persistence, inference).
+
+    Subclasses set ``arch``, ``mc`` and ``_arch_param_names`` (the
+    constructor parameters passed to the network) and define ``__init__``
+    with explicit parameters (read by ``get_params``): those of the
+    architecture, then the ones below, common to all six predictors.
+
+    Parameters
+    ----------
+    dropout : float
+        Dropout probability p (default 0.2).
+    epochs : int
+        Maximum training epochs (default 100; 0 keeps the initial weights).
+    batch_size : int
+        Mini-batch size (default 32).
+    lr : float
+        Adam's initial learning rate (default 1e-3).
+    patience : int
+        Early stopping: epochs without validation improvement before
+        stopping; the best epoch's weights are restored (default 10).
+    lr_patience, lr_factor : int, float
+        ReduceLROnPlateau: after ``lr_patience`` epochs without improvement
+        the learning rate is multiplied by ``lr_factor`` (defaults 5, 0.5).
+    relative : bool
+        Positions relative to the last observed position (default True);
+        see :mod:`bayes.training`.
+    cv_residual : bool
+        Targets as corrections to the constant-velocity extrapolation of the
+        last observed step (default False; not in the paper); see
+        :mod:`bayes.training`.
+    seed : int
+        Training seed: initial weights, batch order, dropout masks.
+    retrain : bool
+        Train even when the disk cache holds the model (a model trained
+        earlier in this process under the same key is still reused).
+    cache_dir : str or None
+        Model cache directory (None: ``$TRAJ_CACHE_DIR``, else the user cache).
+    mc_samples : int
+        MC variants only: stochastic forward passes N per forecast (default 30).
+    inference_dropout : float or None
+        MC variants only: dropout p of the stochastic passes when it should
+        differ from the training p (None: the training p, as MC-dropout theory
+        asks); for sweeps of the inference p over one trained model.
+
+    Attributes
+    ----------
+    net_ : TrajectoryNet
+        The trained network (fitted).
+    normaliser_ : Normaliser
+        Statistics of the training windows (fitted).
+    obs_len_, pred_len_ : int
+        Window lengths the network was trained on (fitted).
+    fit_info_ : dict
+        What :meth:`describe_fit` returns (fitted).
+    """
+
+    arch: str = "?"
+    mc: bool = False
+    probabilistic = False
+    _arch_param_names: tuple[str, ...] = ()
+
+    # ------------------------------------------------------------ parameters
+    def _store_params(self, params: dict[str, Any]) -> None:
+        for name in self._param_names():
+            value = params[name]
+            if isinstance(value, tuple):
+                value = list(value)
+            setattr(self, name, value)
+
+    def _train_config(self) -> TrainConfig:
+        return TrainConfig(
+            epochs=int(self.epochs), batch_size=int(self.batch_size), lr=float(self.lr),
+            patience=int(self.patience), lr_patience=int(self.lr_patience),
+            lr_factor=float(self.lr_factor), seed=int(self.seed),
+        )
+
+    def _training_params(self) -> dict[str, Any]:
+        """Hyper-parameters that determine the trained weights (the cache key's)."""
+        return {k: v for k, v in self.get_params().items() if k not in INFERENCE_ONLY_PARAMS}
+
+    def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryNet:
+        kwargs = {k: getattr(self, k) for k in self._arch_param_names}
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(self.seed))
+            return build_network(self.arch, obs_len, pred_len, dropout=float(self.dropout), **kwargs)
+
+    # --------------------------------------------------------------- fitting
+    def _fit(self, train: Windows, val: Windows | None) -> None:
+        t0 = time.perf_counter()
+        self._train_config()  # validate hyper-parameters before any work
+        if len(train) == 0:
+            raise ConfigError(f"{self.name}: no training windows")
+        if val is not None and len(val) > 0 and (val.future is None or val.obs_len != train.obs_len
+                                                 or val.pred_len != train.pred_len):
+            raise ConfigError(
+                f"{self.name}: validation windows must have futures and the training windows' lengths "
+                f"({train.obs_len}, {train.pred_len}), got ({val.obs_len}, {val.pred_len})"
+            )
+        data = {
+            "train": train.fingerprint(),
+            "val": val.fingerprint() if val is not None and len(val) > 0 else None,
+            "obs_len": train.obs_len,
+            "pred_len": train.pred_len,
+            "dt": train.dt,
+        }
+        key = cache.cache_key(self.arch, self._training_params(), data)
+        directory = cache.resolve_cache_dir(self.cache_dir)
+        # retrain=True skips the disk but still accepts a model trained in this process
+        # (same key: same data, hyper-parameters and seed, hence the same weights)
+        source = "trained"
+        entry = cache.memory_get(directory, key, trained_only=bool(self.retrain))
+        if entry is not None:
+            source = "memory"
+        elif not self.retrain:
+            entry = cache.load_entry(directory, key)
+            if entry is not None:
+                source = "disk"
+        if entry is not None and not self._adopt(entry):
+            log.warning("model cache entry %s does not fit %s; retraining", cache.entry_dir(directory, key),
+                        self.name)
+            entry, source = None, "trained"
+        if entry is None:
+            entry = self._train(train, val, key)
+            self._adopt(entry)
+            try:
+                cache.store_entry(directory, entry)
+            except OSError as exc:
+                log.warning("could not write the model cache entry under %s: %s", directory, exc)
+        if source != "memory":
+            cache.memory_put(directory, entry, trained_here=(source == "trained"))
+        report = entry.meta.get("train_report", {})
+        self.fit_info_ = {
+            "arch": self.arch,
+            "cache": source,
+            "cache_hit": source != "trained",
+            "cache_key": key,
+            "epochs_run": report.get("epochs_run"),
+            "best_epoch": report.get("best_epoch"),
+            "best_val_loss": report.get("best_val_loss"),
+            "monitored": report.get("monitored"),
+            "stopped_early": report.get("stopped_early"),
+            "final_lr": report.get("final_lr"),
+            "train_seconds": report.get("train_seconds"),
+            "n_train": entry.meta.get("n_train"),
+            "n_val": entry.meta.get("n_val"),
+            "fit_seconds": time.perf_counter() - t0,
+        }
+
+    def _train(self, train: Windows, val: Windows | None, key: str) -> cache.CacheEntry:
+        if val is None or len(val) == 0:
+            train, val = holdout_validation(train, int(self.seed))
+        normaliser = Normaliser.fit(train, relative=bool(self.relative), cv_residual=bool(self.cv_residual))
+        net = self._new_network(train.obs_len, train.pred_len)
+        x_val = normaliser.inputs(val) if len(val) else None
+        y_val = normaliser.targets(val) if len(val) else None
+        report: TrainReport = train_network(
+            net, normaliser.inputs(train), normaliser.targets(train), x_val, y_val,
+            self._train_config(), desc=f"{self.arch} ({len(train)} windows)",
+        )
+        report_dict = {k: v for k, v in vars(report).items() if k != "history"}
+        meta = {
+            "arch": self.arch,
+            "obs_len": train.obs_len,
+            "pred_len": train.pred_len,
+            "normaliser": normaliser.to_dict(),
+            "train_params": self._training_params(),
+            "train_report": report_dict,
+            "history": report.history,
+            "n_train": len(train),
+            "n_val": len(val),
+        }
+        return cache.CacheEntry(key, net.state_dict(), meta)
+
+    def _adopt(self, entry: cache.CacheEntry) -> bool:
+        """Take the weights and statistics of ``entry``; ``False`` when they do not fit."""
+        meta = entry.meta
+        try:
+            if meta.get("arch") != self.arch:
+                return False
+            net = self._new_network(int(meta["obs_len"]), int(meta["pred_len"]))
+            net.load_state_dict(entry.state_dict, strict=True)
+            normaliser = Normaliser.from_dict(meta["normaliser"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            log.debug("cache entry %s rejected: %s", entry.key, exc)
+            return False
+        net.eval()
+        self.net_ = net
+        self.normaliser_ = normaliser
+        self.obs_len_, self.pred_len_ = int(meta["obs_len"]), int(meta["pred_len"])
+        return True
+
+    def describe_fit(self) -> dict[str, Any]:
+        """Facts of training: epochs run, best validation loss, cache hit or not, seconds."""
+        return dict(getattr(self, "fit_info_", {}))
+
+    # ------------------------------------------------------------ prediction
+    def _check_obs(self, obs: Windows, horizon: int) -> None:
+        if horizon > self.pred_len_:
+            raise ConfigError(
+                f"{self.name}: horizon {horizon} is longer than the trained pred_len {self.pred_len_}"
+            )
+        if obs.obs_len != self.obs_len_:
+            raise ConfigError(f"{self.name}: windows observe {obs.obs_len} steps, the network was trained on "
+                              f"{self.obs_len_}")
+
+    def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
+        self._check_obs(obs, horizon)
+        x = self.normaliser_.inputs(obs)
+        if not self.mc:
+            with torch.no_grad():
+                out = torch.cat([self.net_(x[s:s + MC_ROWS_PER_CALL]) for s in range(0, len(x), MC_ROWS_PER_CALL)]
+                                ) if len(x) else torch.zeros(0, self.pred_len_, 2)
+            mean = self.normaliser_.to_world(out.numpy(), obs.obs)[:, :horizon]
+            return Forecast(mean=mean)
+        p_inference = getattr(self, "inference_dropout", None)
+        trained_p = self.net_.p
+        if p_inference is not None:
+            if not 0.0 <= float(p_inference) < 1.0:
+                raise ConfigError(f"{self.name}: inference_dropout must be in [0, 1), got {p_inference}")
+            self.net_.p = float(p_inference)
+        try:
+            raw = mc_passes(self.net_, x, int(self.mc_samples), seed)
+        finally:
+            self.net_.p = trained_p
+        samples = self.normaliser_.to_world(raw, obs.obs)[:, :, :horizon]
+        mean, cov = moments_from_samples(samples)
+        return Forecast(mean=mean, cov=cov, samples=samples)
+
+    # ----------------------------------------------------------- persistence
+    def save(self, directory: str | Path) -> Path:
+        """Write ``weights.pt`` (the ``state_dict``) and ``predictor.json`` (params, statistics, facts).
+
+        Returns
+        -------
+        Path
+            The directory.
+        """
+        import io
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        fitted = bool(getattr(self, "fitted_", False))
+        meta: dict[str, Any] = {
+            "name": self.name,
+            "class": f"{type(self).__module__}:{type(self).__qualname__}",
+            "params": self.get_params(),
+            "fitted": fitted,
+        }
+        if fitted:
+            buf = io.BytesIO()
+            torch.save(self.net_.state_dict(), buf)
+            atomic_write_bytes(directory / _WEIGHTS_FILE, buf.getvalue())
+            meta.update({
+                "obs_len": self.obs_len_,
+                "pred_len": self.pred_len_,
+                "normaliser": self.normaliser_.to_dict(),
+                "fit_info": self.fit_info_,
+            })
+        atomic_write_text(directory / _META_FILE, json.dumps(meta, indent=2))
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path) -> "NetworkPredictor":
+        """Rebuild a predictor written by :meth:`save` (weights read with ``weights_only=True``)."""
+        directory = Path(directory)
+        meta = json.loads((directory / _META_FILE).read_text(encoding="utf-8"))
+        obj = cls(**meta["params"])
+        obj.name = meta.get("name", cls.name)
+        if meta.get("fitted"):
+            state = torch.load(directory / _WEIGHTS_FILE, map_location="cpu", weights_only=True)
+            net = obj._new_network(int(meta["obs_len"]), int(meta["pred_len"]))
+            net.load_state_dict(state, strict=True)
+            net.eval()
+            obj.net_ = net
+            obj.normaliser_ = Normaliser.from_dict(meta["normaliser"])
+            obj.obs_len_, obj.pred_len_ = int(meta["obs_len"]), int(meta["pred_len"])
+            obj.fit_info_ = dict(meta.get("fit_info", {}))
+            obj.fitted_ = True
+        return obj
+
+
+def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
+              rows_per_call: int = MC_ROWS_PER_CALL) -> np.ndarray:
+    """``n_samples`` stochastic passes (dropout on) of ``net`` over ``x``.
+
+    The windows are repeated ``n_samples`` times along the batch axis and
+    run in calls of at most ``rows_per_call`` rows; every row draws its own
+    dropout masks from one generator seeded with ``seed``.
+
+    Parameters
+    ----------
+    net : TrajectoryNet
+    x : Tensor, shape (n, obs_len, 4)
+    n_samples : int
+    seed : int
+    rows_per_call : int
+
+    Returns
+    -------
+    ndarray, shape (n, n_samples, pred_len, 2)
+        Standardised outputs.
+    """
+    if n_samples < 1:
+        raise ConfigError(f"mc_samples must be >= 1, got {n_samples}")
+    n = x.shape[0]
+    out = np.empty((n, n_samples, net.pred_len, 2), dtype=np.float32)
+    if n == 0:
+        return out
+    generator = torch.Generator().manual_seed(int(seed))
+    windows_per_call = max(1, rows_per_call // n_samples)
+    with torch.no_grad():
+        for start in range(0, n, windows_per_call):
+            chunk = x[start:start + windows_per_call]
+            m = chunk.shape[0]
+            rep = chunk.unsqueeze(0).expand(n_samples, -1, -1, -1).reshape(n_samples * m, *chunk.shape[1:])
+            res = net(rep, generator).view(n_samples, m, net.pred_len, 2)
+            out[start:start + m] = res.transpose(0, 1).numpy()
+    return out
+
+
+# ------------------------------------------------------------ registrations
+@register_predictor("lstm", description="LSTM encoder-decoder, dropout off at inference (deterministic)")
+class LSTMPredictor(NetworkPredictor):
+    """LSTM encoder-decoder (two encoder layers, one decoder layer), deterministic.
+
+    Parameters
+    ----------
+    hidden_size : int
+        Units of each LSTM layer (default 64).
+
+    Other Parameters
+    ----------------
+    dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative, cv_residual, seed, retrain, cache_dir
+        See :class:`NetworkPredictor`.
+    """
+
+    arch = "lstm"
+    model_group = "lstm"
+    _arch_param_names = ("hidden_size",)
+    quick_params = dict(_QUICK)
+    tiny_params = {**_TINY_COMMON, "hidden_size": 16}
+
+    def __init__(
+        self,
+        hidden_size: int = 64,
+        dropout: float = 0.2,
+        epochs: int = 100,
+        batch_size: int = 32,
+        lr: float = 1e-3,
+        patience: int = 10,
+        lr_patience: int = 5,
+        lr_factor: float = 0.5,
+        relative: bool = True,
+        cv_residual: bool = False,
+        seed: int = 0,
+        retrain: bool = False,
+        cache_dir: str | None = None,
+    ):
+        self._store_params(locals())
+
+
+@register_predictor("lstm-mc", description="LSTM encoder-decoder with MC dropout (N stochastic passes)")
+class LSTMMCPredictor(LSTMPredictor):
+    """LSTM encoder-decoder with MC dropout: mean and covariance of N passes with dropout on.
+
+    Parameters
+    ----------
+    mc_samples : int
+        Stochastic forward passes N per forecast (default 30).
+
+    Other Parameters
+    ----------------
+    The deterministic variant's.
+    """
+
+    mc = True
+    probabilistic = True
+
+    def __init__(
+        self,
+        hidden_size: int = 64,
+        dropout: float = 0.2,
+        mc_samples: int = 30,
+        inference_dropout: float | None = None,
+        epochs: int = 100,
+        batch_size: int = 32,
+        lr: float = 1e-3,
+        patience: int = 10,
+        lr_patience: int = 5,
+        lr_factor: float = 0.5,
+        relative: bool = True,
+        cv_residual: bool = False,
+        seed: int = 0,
+        retrain: bool = False,
+        cache_dir: str | None = None,
+    ):
+        self._store_params(locals())
+
+
+@register_predictor("cnn", description="1D CNN (causal convolutions), dropout off at inference (deterministic)")
+class CNNPredictor(NetworkPredictor):
+    """1D CNN: three causal convolutions, max-pooling, up-sampling, dense output; deterministic.
+
+    Parameters
+    ----------
+    filters : list of 3 ints
+        Filters of the convolutions (default 128, 64, 64).
+    kernel_size : int
+        Kernel size of the convolutions (default 5).
+    pool_size : int
+        Max-pooling size (default 2).
+    head : {"flatten", "time-distributed"}
+        Output layer; see :class:`bayes.models.CNN1D` (default ``"flatten"``).
+
+    Other Parameters
+    ----------------
+    dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative, cv_residual, seed, retrain, cache_dir
+        See :class:`NetworkPredictor`.
+    """
+
+    arch = "cnn"
+    model_group = "cnn"
+    _arch_param_names = ("filters", "kernel_size", "pool_size", "head")
+    quick_params = dict(_QUICK)
+    tiny_params = {**_TINY_COMMON, "filters": [16, 8, 8]}
+
+    def __init__(
+        self,
+        filters: Sequence[int] = (128,
+        64,
+        64),
+        kernel_size: int = 5,
+        pool_size: int = 2,
+        head: str = "flatten",
+        dropout: float = 0.2,
+        epochs: int = 100,
+        batch_size: int = 32,
+        lr: float = 1e-3,
+        patience: int = 10,
+        lr_patience: int = 5,
+        lr_factor: float = 0.5,
+        relative: bool = True,
+        cv_residual: bool = False,
+        seed: int = 0,
+        retrain: bool = False,
+        cache_dir: str | None = None,
+    ):
+        self._store_params(locals())
+
+
+@register_predictor("cnn-mc", description="1D CNN with MC dropout (N stochastic passes)")
+class CNNMCPredictor(CNNPredictor):
+    """1D CNN with MC dropout: mean and covariance of N passes with dropout on.
+
+    Parameters
+    ----------
+    mc_samples : int
+        Stochastic forward passes N per forecast (default 30).
+
+    Other Parameters
+    ----------------
+    The deterministic variant's.
+    """
+
+    mc = True
+    probabilistic = True
+
+    def __init__(
+        self,
+        filters: Sequence[int] = (128,
+        64,
+        64),
+        kernel_size: int = 5,
+        pool_size: int = 2,
+        head: str = "flatten",
+        dropout: float = 0.2,
+        mc_samples: int = 30,
+        inference_dropout: float | None = None,
+        epochs: int = 100,
+        batch_size: int = 32,
+        lr: float = 1e-3,
+        patience: int = 10,
+        lr_patience: int = 5,
+        lr_factor: float = 0.5,
+        relative: bool = True,
+        cv_residual: bool = False,
+        seed: int = 0,
+        retrain: bool = False,
+        cache_dir: str | None = None,
+    ):
+        self._store_params(locals())
+
+
+@register_predictor("cnn-lstm", description="CNN-LSTM (convolutions + LSTM decoder), dropout off at inference")
+class CNNLSTMPredictor(NetworkPredictor):
+    """CNN-LSTM: two causal convolutions, flatten, LSTM decoder, dense per step; deterministic.
+
+    Parameters
+    ----------
+    filters : list of 2 ints
+        Filters of the convolutions (default 128, 64).
+    kernel_size : int
+        Kernel size of the convolutions (default 5).
+    hidden_size : int
+        Units of the LSTM decoder (default 64).
+
+    Other Parameters
+    ----------------
+    dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative, cv_residual, seed, retrain, cache_dir
+        See :class:`NetworkPredictor`.
+    """
+
+    arch = "cnn-lstm"
+    model_group = "cnn-lstm"
+    _arch_param_names = ("filters", "kernel_size", "hidden_size")
+    quick_params = dict(_QUICK)
+    tiny_params = {**_TINY_COMMON, "filters": [16, 8], "hidden_size": 16}
+
+    def __init__(
+        self,
+        filters: Sequence[int] = (128,
+        64),
+        kernel_size: int = 5,
+        hidden_size: int = 64,
+        dropout: float = 0.2,
+        epochs: int = 100,
+        batch_size: int = 32,
+        lr: float = 1e-3,
+        patience: int = 10,
+        lr_patience: int = 5,
+        lr_factor: float = 0.5,
+        relative: bool = True,
+        cv_residual: bool = False,
+        seed: int = 0,
+        retrain: bool = False,
+        cache_dir: str | None = None,
+    ):
+        self._store_params(locals())
+
+
+@register_predictor("cnn-lstm-mc", description="CNN-LSTM with MC dropout (N stochastic passes)")
+class CNNLSTMMCPredictor(CNNLSTMPredictor):
+    """CNN-LSTM with MC dropout: mean and covariance of N passes with dropout on.
+
+    Parameters
+    ----------
+    mc_samples : int
+        Stochastic forward passes N per forecast (default 30).
+
+    Other Parameters
+    ----------------
+    The deterministic variant's.
+    """
+
+    mc = True
+    probabilistic = True
+
+    def __init__(
+        self,
+        filters: Sequence[int] = (128,
+        64),
+        kernel_size: int = 5,
+        hidden_size: int = 64,
+        dropout: float = 0.2,
+        mc_samples: int = 30,
+        inference_dropout: float | None = None,
+        epochs: int = 100,
+        batch_size: int = 32,
+        lr: float = 1e-3,
+        patience: int = 10,
+        lr_patience: int = 5,
+        lr_factor: float = 0.5,
+        relative: bool = True,
+        cv_residual: bool = False,
+        seed: int = 0,
+        retrain: bool = False,
+        cache_dir: str | None = None,
+    ):
+        self._store_params(locals())

@@ -1,0 +1,376 @@
+"""Input representation, normalisation and the training loop of the networks.
+
+Representation (``relative=True``, the default)
+    Inputs are the features ``{x, y, u, v}`` of :meth:`Windows.features`
+    (backward-difference velocities) with the positions taken relative to
+    the last observed position; targets are the future positions relative
+    to that same position. A forecast is therefore invariant to where in the
+    scene a pedestrian walks, and the network only learns motion. With
+    ``relative=False`` inputs and targets are absolute coordinates.
+    With ``cv_residual=True`` (off by default, not in the paper) the targets
+    are the future positions minus the constant-velocity extrapolation of
+    the last observed step, so the network learns corrections to constant
+    velocity; this helps where the training pedestrians walk at other
+    speeds than the test ones (ETH under ``within``).
+    Either way, every input channel and every target channel is standardised
+    with the mean and standard deviation of the *training* windows.
+
+Training recipe (the paper's, as defaults)
+    Adam (learning rate ``1e-3``), mean squared error on the standardised
+    targets, mini-batches of 32 shuffled each epoch, up to 100 epochs,
+    validation loss after every epoch (dropout off), ``ReduceLROnPlateau``
+    on the validation loss (factor 0.5 after 5 epochs without improvement),
+    early stopping after ``patience`` (default 10) epochs without
+    improvement, restoring the weights of the best epoch.
+
+Randomness: the weight initialisation, the order of mini-batches and the
+dropout masks all derive from one training seed, through a forked torch
+random state, a NumPy generator and a :class:`torch.Generator`; torch's
+global random state is left as it was. On one CPU and thread count, the
+same seed gives the same weights.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from toolkit.errors import ConfigError
+from toolkit.progress import progress_bar
+from toolkit.windows import Windows
+
+from bayes.models import TrajectoryNet
+
+__all__ = [
+    "Normaliser",
+    "TrainConfig",
+    "TrainReport",
+    "holdout_validation",
+    "train_network",
+    "VAL_FRACTION",
+]
+
+log = logging.getLogger(__name__)
+
+#: Share of the training windows held out for validation when a split has none.
+VAL_FRACTION = 0.10
+_MIN_STD = 1e-6
+
+
+@dataclass
+class Normaliser:
+    """Maps windows to standardised network inputs/targets and network outputs back to metres.
+
+    Parameters
+    ----------
+    relative : bool
+        Positions relative to the last observed position (see the module docstring).
+    feature_mean, feature_std : ndarray, shape (4,)
+        Per-channel statistics of the input features ``{x, y, u, v}``.
+    target_mean, target_std : ndarray, shape (2,)
+        Per-channel statistics of the targets.
+    cv_residual : bool
+        Targets relative to the constant-velocity extrapolation.
+    """
+
+    relative: bool
+    feature_mean: np.ndarray
+    feature_std: np.ndarray
+    target_mean: np.ndarray
+    target_std: np.ndarray
+    cv_residual: bool = False
+
+    # ------------------------------------------------------------- building
+    @classmethod
+    def fit(cls, train: Windows, relative: bool = True, cv_residual: bool = False) -> "Normaliser":
+        """Statistics of training windows (with futures).
+
+        Parameters
+        ----------
+        train : Windows
+            ``(n, obs_len, 2)`` observed and ``(n, pred_len, 2)`` future positions, ``n >= 1``.
+        relative, cv_residual : bool
+        """
+        if len(train) == 0 or train.future is None:
+            raise ConfigError("normalisation needs at least one training window with its future")
+        feats = _raw_features(train, relative)
+        targets = _raw_targets(train.obs, train.future, relative, cv_residual)
+        return cls(
+            relative=bool(relative),
+            cv_residual=bool(cv_residual),
+            feature_mean=feats.reshape(-1, feats.shape[-1]).mean(axis=0),
+            feature_std=np.maximum(feats.reshape(-1, feats.shape[-1]).std(axis=0), _MIN_STD),
+            target_mean=targets.reshape(-1, 2).mean(axis=0),
+            target_std=np.maximum(targets.reshape(-1, 2).std(axis=0), _MIN_STD),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (lists of floats)."""
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "Normaliser":
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            relative=bool(data["relative"]),
+            feature_mean=np.asarray(data["feature_mean"], dtype=np.float64),
+            feature_std=np.asarray(data["feature_std"], dtype=np.float64),
+            target_mean=np.asarray(data["target_mean"], dtype=np.float64),
+            target_std=np.asarray(data["target_std"], dtype=np.float64),
+            cv_residual=bool(data.get("cv_residual", False)),
+        )
+
+    # ------------------------------------------------------------- mapping
+    def inputs(self, windows: Windows) -> torch.Tensor:
+        """Standardised input features, float32 tensor of shape ``(n, obs_len, 4)``."""
+        feats = (_raw_features(windows, self.relative) - self.feature_mean) / self.feature_std
+        return torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32))
+
+    def targets(self, windows: Windows) -> torch.Tensor:
+        """Standardised targets, float32 tensor of shape ``(n, pred_len, 2)``."""
+        raw = _raw_targets(windows.obs, windows.future, self.relative, self.cv_residual)
+        return torch.from_numpy(np.ascontiguousarray((raw - self.target_mean) / self.target_std, dtype=np.float32))
+
+    def to_world(self, outputs: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Network outputs back to positions in metres.
+
+        Parameters
+        ----------
+        outputs : ndarray, shape (n, ..., horizon, 2)
+            Standardised outputs; any axes between the window and the step
+            axes (e.g. MC passes) are broadcast.
+        obs : ndarray, shape (n, obs_len, 2)
+            Observed positions of the same windows.
+
+        Returns
+        -------
+        ndarray, same shape as ``outputs``, float64
+        """
+        world = np.asarray(outputs, dtype=np.float64) * self.target_std + self.target_mean
+        if self.cv_residual:
+            base = _cv_extrapolation(obs, world.shape[-2])
+            return world + base.reshape(base.shape[0], *([1] * (world.ndim - 3)), *base.shape[1:])
+        if self.relative:
+            last = obs[:, -1, :]
+            world = world + last.reshape(last.shape[0], *([1] * (world.ndim - 2)), 2)
+        return world
+
+
+def _raw_features(windows: Windows, relative: bool) -> np.ndarray:
+    feats = windows.features()
+    if relative:
+        feats = feats.copy()
+        feats[:, :, :2] -= windows.obs[:, -1:, :]
+    return feats
+
+
+def _cv_extrapolation(obs: np.ndarray, steps: int) -> np.ndarray:
+    """Constant-velocity positions ``(n, steps, 2)`` from the last observed step of ``obs`` ``(n, obs_len, 2)``."""
+    step = obs[:, -1, :] - obs[:, -2, :]
+    return obs[:, -1:, :] + step[:, None, :] * np.arange(1, steps + 1)[None, :, None]
+
+
+def _raw_targets(obs: np.ndarray, future: np.ndarray | None, relative: bool, cv_residual: bool = False) -> np.ndarray:
+    if future is None:
+        raise ConfigError("targets need windows with their futures")
+    if cv_residual:
+        return future - _cv_extrapolation(obs, future.shape[1])
+    return future - obs[:, -1:, :] if relative else np.array(future, dtype=np.float64)
+
+
+# ----------------------------------------------------------------- splitting
+def holdout_validation(train: Windows, seed: int, fraction: float = VAL_FRACTION) -> tuple[Windows, Windows]:
+    """Hold out about ``fraction`` of the training windows for validation.
+
+    Whole pedestrians are held out (a seeded permutation of the agents,
+    taken until the share is reached), so that the overlapping windows of
+    one pedestrian do not land on both sides. With a single pedestrian,
+    the last windows are held out instead.
+
+    Parameters
+    ----------
+    train : Windows
+    seed : int
+    fraction : float
+
+    Returns
+    -------
+    (Windows, Windows)
+        The remaining training windows and the validation windows (possibly empty
+        when there are fewer than 10 windows).
+    """
+    n = len(train)
+    n_val = int(math.floor(fraction * n))
+    if n_val < 1:
+        return train, train.subset(np.zeros(n, dtype=bool))
+    agents = np.unique(train.agent)
+    is_val = np.zeros(n, dtype=bool)
+    if agents.size > 1:
+        rng = np.random.default_rng(seed)
+        for agent in agents[rng.permutation(agents.size)]:
+            if is_val.sum() >= n_val:
+                break
+            candidate = is_val | (train.agent == agent)
+            if candidate.all():
+                continue
+            is_val = candidate
+    if not is_val.any():
+        is_val[n - n_val:] = True
+    return train.subset(~is_val), train.subset(is_val)
+
+
+# ------------------------------------------------------------------ training
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters of the training loop.
+
+    Parameters
+    ----------
+    epochs : int
+        Maximum epochs (0: keep the initial weights).
+    batch_size : int
+    lr : float
+        Adam's initial learning rate.
+    patience : int
+        Epochs without validation improvement before stopping.
+    lr_patience : int
+        Epochs without improvement before the learning rate is reduced.
+    lr_factor : float
+        Factor of each learning-rate reduction.
+    seed : int
+    """
+
+    epochs: int = 100
+    batch_size: int = 32
+    lr: float = 1e-3
+    patience: int = 10
+    lr_patience: int = 5
+    lr_factor: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.epochs < 0:
+            raise ConfigError(f"epochs must be >= 0, got {self.epochs}")
+        if self.batch_size < 1:
+            raise ConfigError(f"batch_size must be >= 1, got {self.batch_size}")
+        if not self.lr > 0:
+            raise ConfigError(f"lr must be positive, got {self.lr}")
+        if self.patience < 1 or self.lr_patience < 0:
+            raise ConfigError(f"patience must be >= 1 and lr_patience >= 0, got {self.patience}, {self.lr_patience}")
+        if not 0 < self.lr_factor < 1:
+            raise ConfigError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
+
+
+@dataclass
+class TrainReport:
+    """What happened during training (JSON-able)."""
+
+    epochs_run: int = 0
+    best_epoch: int = 0
+    best_val_loss: float = float("nan")
+    final_train_loss: float = float("nan")
+    final_lr: float = float("nan")
+    stopped_early: bool = False
+    monitored: str = "val"
+    train_seconds: float = 0.0
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def _mean_loss(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor, chunk: int = 4096) -> float:
+    total = 0.0
+    with torch.no_grad():
+        for start in range(0, x.shape[0], chunk):
+            out = net(x[start:start + chunk])
+            total += float(F.mse_loss(out, y[start:start + chunk], reduction="sum"))
+    return total / max(y.numel(), 1)
+
+
+def train_network(
+    net: TrajectoryNet,
+    x_train: torch.Tensor,
+    y_train: torch.Tensor,
+    x_val: torch.Tensor | None,
+    y_val: torch.Tensor | None,
+    config: TrainConfig,
+    *,
+    desc: str = "train",
+) -> TrainReport:
+    """Train ``net`` in place by the recipe of the module docstring; restore its best weights.
+
+    Parameters
+    ----------
+    net : TrajectoryNet
+    x_train : Tensor, shape (n, obs_len, 4)
+    y_train : Tensor, shape (n, pred_len, 2)
+    x_val, y_val : Tensor, optional
+        Validation inputs and targets; when absent or empty the training loss
+        is monitored instead.
+    config : TrainConfig
+    desc : str
+        Label of the progress bar.
+
+    Returns
+    -------
+    TrainReport
+    """
+    t0 = time.perf_counter()
+    report = TrainReport()
+    has_val = x_val is not None and y_val is not None and x_val.shape[0] > 0
+    report.monitored = "val" if has_val else "train"
+    order_rng = np.random.default_rng(config.seed)
+    dropout_gen = torch.Generator().manual_seed(int(config.seed) + 1)
+    optimiser = torch.optim.Adam(net.parameters(), lr=config.lr)
+    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimiser, mode="min", factor=config.lr_factor, patience=config.lr_patience
+    )
+    n = x_train.shape[0]
+    net.train()
+    # the initial weights are only kept when no epoch runs (epochs=0)
+    best_loss = float("inf")
+    if config.epochs == 0:
+        best_loss = _mean_loss(net, x_val, y_val) if has_val else _mean_loss(net, x_train, y_train)
+    best_state, best_epoch, bad_epochs = copy.deepcopy(net.state_dict()), 0, 0
+    with progress_bar(total=config.epochs, desc=desc, unit="epoch") as bar:
+        for epoch in range(1, config.epochs + 1):
+            perm = torch.from_numpy(order_rng.permutation(n))
+            running, seen = 0.0, 0
+            for start in range(0, n, config.batch_size):
+                idx = perm[start:start + config.batch_size]
+                xb, yb = x_train[idx], y_train[idx]
+                optimiser.zero_grad(set_to_none=True)
+                loss = F.mse_loss(net(xb, dropout_gen), yb)
+                loss.backward()
+                optimiser.step()
+                running += loss.detach().item() * idx.numel()
+                seen += idx.numel()
+            train_loss = running / max(seen, 1)
+            monitored = _mean_loss(net, x_val, y_val) if has_val else train_loss
+            scheduler.step(monitored)
+            report.history.append({"epoch": epoch, "loss": train_loss, "val_loss": monitored})
+            report.epochs_run, report.final_train_loss = epoch, train_loss
+            if epoch == 1 or monitored < best_loss:
+                best_loss, best_epoch, bad_epochs = monitored, epoch, 0
+                best_state = copy.deepcopy(net.state_dict())
+            else:
+                bad_epochs += 1
+            bar.update(1)
+            bar.set_postfix(epoch=epoch, loss=f"{train_loss:.4f}", val_loss=f"{monitored:.4f}")
+            if bad_epochs >= config.patience:
+                report.stopped_early = True
+                break
+    net.load_state_dict(best_state)
+    net.eval()
+    report.best_epoch, report.best_val_loss = best_epoch, float(best_loss)
+    report.final_lr = float(optimiser.param_groups[0]["lr"])
+    report.train_seconds = time.perf_counter() - t0
+    log.debug("%s: %d epochs, best %s loss %.4g at epoch %d (%.1f s)", desc, report.epochs_run,
+              report.monitored, best_loss, best_epoch, report.train_seconds)
+    return report

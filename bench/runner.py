@@ -1,0 +1,90 @@
+"""Benchmark of the job runner: parallel speed-up, store overhead, Dask against local processes.
+
+Prints, for one grid of real jobs (predictors x datasets, ``within``):
+
+* wall time with ``--jobs 1`` and ``--jobs 2`` (local processes) and the ratio;
+* the time of one results-store write and read per job (a record of the size
+  the grid produces);
+* wall time of the same grid on a Dask ``LocalCluster`` (2 workers, loopback).
+
+Every run uses a fresh results directory, so nothing is skipped.
+
+Usage::
+
+    python bench/runner.py [--data-dir DIR] [--predictors kalman-cv,gp-regression] [--datasets eth,hotel,zara1,zara2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from toolkit.compare import CompareConfig, build_jobs  # noqa: E402
+from toolkit.datasets import resolve_data_dir  # noqa: E402
+from toolkit.runner import run_jobs  # noqa: E402
+from toolkit.store import ResultStore  # noqa: E402
+
+
+def timed_run(specs, **kw) -> tuple[float, int]:
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        summary = run_jobs(specs, tmp, progress=False, **kw)
+        return time.perf_counter() - t0, summary.failed
+
+
+def store_overhead(specs, repeats: int = 20) -> tuple[float, float, int]:
+    """Median milliseconds of one put and one get of a real record of the grid."""
+    with tempfile.TemporaryDirectory() as tmp:
+        run_jobs(specs[:1], tmp, backend="inline", progress=False)
+        store = ResultStore(Path(tmp) / "store")
+        key = store.keys()[0]
+        rec = store.get(key)
+        size = sum(a.nbytes for a in rec.arrays.values())
+        puts, gets = [], []
+        for i in range(repeats):
+            rec.key = f"copy{i}"
+            t0 = time.perf_counter()
+            store.put(rec)
+            puts.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            store.get(rec.key)
+            gets.append(time.perf_counter() - t0)
+        return 1000 * statistics.median(puts), 1000 * statistics.median(gets), size
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data-dir", default=os.environ.get("TRAJ_DATA_DIR"))
+    ap.add_argument("--predictors", default="kalman-cv,kalman-imm,gp-time,gp-regression")
+    ap.add_argument("--datasets", default="eth,hotel,zara1,zara2")
+    ap.add_argument("--no-dask", action="store_true")
+    args = ap.parse_args()
+    data_dir = str(resolve_data_dir(args.data_dir))
+    config = CompareConfig(datasets=args.datasets.split(","), predictors=args.predictors.split(","), data_dir=data_dir)
+    # one job a process, so that --jobs has jobs to spread
+    specs = [s.__class__(**{**s.__dict__, "group": ""}) for s in build_jobs(config)]
+    print(f"grid: {len(specs)} jobs ({args.predictors} on {args.datasets}, within), {os.cpu_count()} cores")
+    t1, f1 = timed_run(specs, n_jobs=1)
+    print(f"--jobs 1: {t1:7.1f} s  ({f1} failed)")
+    t2, f2 = timed_run(specs, n_jobs=2)
+    print(f"--jobs 2: {t2:7.1f} s  ({f2} failed)   speed-up {t1 / t2:.2f}x")
+    put, get, size = store_overhead(specs)
+    print(f"store per job: put {put:.1f} ms, get {get:.1f} ms (record of {size / 1e3:.0f} kB of arrays)")
+    if not args.no_dask:
+        from dask.distributed import LocalCluster
+
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                          dashboard_address=None) as cluster:
+            td, fd = timed_run(specs, backend="dask", scheduler=cluster.scheduler_address)
+        print(f"dask (LocalCluster, 2 workers): {td:7.1f} s  ({fd} failed)   local --jobs 2 / dask = {t2 / td:.2f}")
+
+
+if __name__ == "__main__":
+    main()

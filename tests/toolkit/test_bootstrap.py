@@ -1,0 +1,196 @@
+"""Bootstrap intervals over pedestrians (toolkit.bootstrap)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.bootstrap import (
+    PairedDifference,
+    baseline_differences,
+    bootstrap_interval,
+    bootstrap_replicates,
+    group_codes,
+    metric_intervals,
+    paired_difference,
+    resample_counts,
+)
+from toolkit.evaluate import score_forecast
+from toolkit.forecast import Forecast
+from toolkit.metrics.calibration import mean_absolute_calibration_error
+from toolkit.metrics.table import METRICS, metric_spec
+
+
+def loop_replicates(values, groups, n_resamples, seed):
+    """Reference: draw the groups of each resample one by one and average their windows."""
+    codes, n_groups = group_codes(groups)
+    counts = resample_counts(n_groups, n_resamples, seed)
+    out = []
+    for row in counts:
+        drawn = []
+        for g in range(n_groups):
+            drawn += [v for v, c in zip(values, codes) if c == g] * int(row[g])
+        out.append(np.mean(drawn, axis=0))
+    return np.array(out)
+
+
+def test_group_codes_and_counts():
+    codes, n = group_codes(np.array(["b", "a", "b", "c"]))
+    assert n == 3 and codes.tolist() == [1, 0, 1, 2]
+    counts = resample_counts(3, 50, seed=0)
+    assert counts.shape == (50, 3)
+    np.testing.assert_array_equal(counts.sum(axis=1), 3)  # as many draws as groups
+
+
+def test_replicates_match_a_loop_with_unequal_groups():
+    rng = np.random.default_rng(0)
+    sizes = [1, 1, 2, 40, 3, 1, 12]
+    groups = np.concatenate([[f"ped{i}"] * s for i, s in enumerate(sizes)])
+    values = rng.normal(size=groups.size) + np.repeat(rng.normal(size=len(sizes)) * 3, sizes)
+    reps = bootstrap_replicates(values, groups, n_resamples=30, seed=4)
+    np.testing.assert_allclose(reps, loop_replicates(values, groups, 30, 4))
+    # curves (n, L) resample row-wise the same way
+    curves = rng.uniform(size=(groups.size, 3))
+    np.testing.assert_allclose(bootstrap_replicates(curves, groups, 20, 1), loop_replicates(curves, groups, 20, 1))
+
+
+def test_interval_is_seeded_and_contains_the_mean():
+    rng = np.random.default_rng(1)
+    groups = np.repeat(np.arange(60).astype(str), rng.integers(1, 30, size=60))
+    values = rng.normal(size=groups.size)
+    lo, hi = bootstrap_interval(values, groups, n_resamples=500, seed=3)
+    assert lo < values.mean() < hi
+    assert (lo, hi) == bootstrap_interval(values, groups, n_resamples=500, seed=3)
+    assert (lo, hi) != bootstrap_interval(values, groups, n_resamples=500, seed=4)
+    lo90, hi90 = bootstrap_interval(values, groups, n_resamples=500, level=0.9, seed=3)
+    assert lo <= lo90 and hi90 <= hi
+
+
+def test_resampling_pedestrians_widens_the_interval_of_correlated_windows():
+    # 40 pedestrians with 50 near-identical windows each: the information is 40 values, not 2000
+    rng = np.random.default_rng(2)
+    groups = np.repeat(np.arange(40).astype(str), 50)
+    values = np.repeat(rng.normal(size=40), 50) + 0.01 * rng.normal(size=2000)
+    lo, hi = bootstrap_interval(values, groups, n_resamples=1000, seed=0)
+    lo_w, hi_w = bootstrap_interval(values, np.arange(2000).astype(str), n_resamples=1000, seed=0)
+    expected_halfwidth = 1.96 * values.reshape(40, 50).mean(axis=1).std() / np.sqrt(40)
+    assert (hi - lo) / 2 == pytest.approx(expected_halfwidth, rel=0.15)
+    assert (hi - lo) > 3 * (hi_w - lo_w)
+
+
+def test_interval_covers_the_true_mean_about_95_percent():
+    rng = np.random.default_rng(5)
+    hits = 0
+    trials = 200
+    for _ in range(trials):
+        sizes = rng.integers(1, 20, size=30)
+        groups = np.repeat(np.arange(30).astype(str), sizes)
+        values = np.repeat(rng.normal(size=30), sizes) + rng.normal(size=sizes.sum())
+        lo, hi = bootstrap_interval(values, groups, n_resamples=300, seed=int(rng.integers(1 << 30)))
+        hits += lo <= 0.0 <= hi
+    assert 0.85 <= hits / trials <= 0.99
+
+
+def test_edge_cases():
+    lo, hi = bootstrap_interval(np.array([1.0, 3.0]), np.array(["a", "a"]))
+    assert lo == hi == 2.0  # one pedestrian: nothing to resample
+    assert np.isnan(bootstrap_interval(np.zeros(0), np.zeros(0, dtype=str))).all()
+    with pytest.raises(ValueError, match="finite"):
+        bootstrap_interval(np.array([1.0, np.nan]), np.array(["a", "b"]))
+    with pytest.raises(ValueError, match="one row per group"):
+        bootstrap_interval(np.ones(3), np.array(["a", "b"]))
+    with pytest.raises(ValueError, match="one value per resample"):
+        bootstrap_interval(np.ones((3, 2)), np.array(["a", "b", "c"]))
+
+
+def test_statistic_of_the_mean_curve():
+    rng = np.random.default_rng(6)
+    levels = np.array([0.25, 0.5, 0.75])
+    curves = rng.uniform(size=(100, 3))
+    groups = np.repeat(np.arange(20).astype(str), 5)
+    stat = lambda c: mean_absolute_calibration_error(c, levels)  # noqa: E731
+    reps = bootstrap_replicates(curves, groups, 200, seed=0, statistic=stat)
+    means = bootstrap_replicates(curves, groups, 200, seed=0)
+    np.testing.assert_allclose(reps, np.abs(means - levels).mean(axis=1))
+    lo, hi = bootstrap_interval(curves, groups, 200, seed=0, statistic=stat)
+    assert lo <= stat(curves.mean(axis=0)) <= hi
+
+
+def test_paired_difference():
+    rng = np.random.default_rng(7)
+    groups = np.repeat(np.arange(30).astype(str), 4)
+    a = rng.normal(size=120)
+    same = paired_difference(a, a, groups)
+    assert same == PairedDifference(0.0, 0.0, 0.0) and not same.excludes_zero
+    shifted = paired_difference(a + 0.5, a, groups)  # a constant shift: no sampling variation at all
+    assert shifted.diff == pytest.approx(0.5) and shifted.lo == pytest.approx(0.5) and shifted.hi == pytest.approx(0.5)
+    assert shifted.excludes_zero
+    noise = rng.normal(0, 0.01, 120)
+    noisy = paired_difference(a + noise - noise.mean(), a, groups)  # no difference on average
+    assert not noisy.excludes_zero and noisy.lo < 0.0 < noisy.hi and noisy.diff == pytest.approx(0.0, abs=1e-12)
+    # the pairing removes the shared variation: far narrower than two independent intervals
+    b = a + 0.05 + rng.normal(0, 0.02, 120)
+    d = paired_difference(b, a, groups, seed=1)
+    lo_a, hi_a = bootstrap_interval(a, groups, seed=1)
+    assert d.excludes_zero and (d.hi - d.lo) < 0.2 * (hi_a - lo_a)
+    diff, lo, hi = d  # unpacks as (mean_diff, lo, hi)
+    assert lo < diff < hi
+    with pytest.raises(ValueError, match="equal shapes"):
+        paired_difference(np.ones((120, 2)), np.ones(120), groups)
+
+
+def _forecasts(n=60, seed=0):
+    rng = np.random.default_rng(seed)
+    mean = rng.normal(size=(n, 3, 2))
+    cov = np.broadcast_to(np.eye(2) * 0.3, (n, 3, 2, 2)).copy()
+    truth = mean + rng.normal(size=(n, 3, 2)) * 0.6
+    return Forecast(mean=mean, cov=cov), truth
+
+
+def test_metric_intervals_cover_every_table_metric():
+    f, truth = _forecasts()
+    groups = np.repeat(np.arange(20).astype(str), 3)
+    per_window = score_forecast(f, truth)
+    intervals = metric_intervals(per_window, groups, n_resamples=200)
+    for spec in METRICS:
+        lo, hi = intervals[spec.key]
+        value = spec.aggregate(per_window[spec.key])
+        assert lo <= value + 1e-9 and value - 1e-9 <= hi, spec.key
+    # a deterministic forecast: probabilistic metrics have no interval
+    det = score_forecast(Forecast(mean=f.mean), truth)
+    det_iv = metric_intervals(det, groups, n_resamples=50)
+    assert det_iv["ade"] is not None and det_iv["coverage_95"] is None and det_iv["mace_2d"] is None
+
+
+def test_baseline_differences_on_headline_metrics():
+    f, truth = _forecasts()
+    groups = np.repeat(np.arange(20).astype(str), 3)
+    base = score_forecast(f, truth)
+    worse = score_forecast(Forecast(mean=f.mean + 1.0, cov=f.cov), truth)
+    diffs = baseline_differences(worse, base, groups, n_resamples=200)
+    assert diffs["ade"].diff > 0 and diffs["ade"].excludes_zero
+    assert diffs["nll"].diff > 0 and diffs["nll"].excludes_zero
+    assert diffs["mace_2d"].diff == pytest.approx(
+        metric_spec("mace_2d").aggregate(worse["mace_2d"]) - metric_spec("mace_2d").aggregate(base["mace_2d"])
+    )
+    det = score_forecast(Forecast(mean=f.mean), truth)
+    assert baseline_differences(det, base, groups, n_resamples=50)["coverage_95"] is None
+
+
+def test_mean_over_parts_interval():
+    from toolkit.bootstrap import mean_over_parts_interval
+
+    rng = np.random.default_rng(8)
+    parts = []
+    for shift in (0.0, 1.0, 5.0):
+        groups = np.repeat(np.arange(25).astype(str), 4)
+        parts.append((shift + np.repeat(rng.normal(size=25), 4), groups))
+    lo, hi = mean_over_parts_interval(parts, n_resamples=500)
+    mean = np.mean([v.mean() for v, _ in parts])
+    assert lo < mean < hi
+    # the average of three independent datasets is tighter than one of them
+    lo1, hi1 = bootstrap_interval(*parts[0], n_resamples=500)
+    assert (hi - lo) < (hi1 - lo1)
+    # a constant part adds no width
+    const = [(np.full(10, 2.0), np.arange(10).astype(str))] * 2
+    assert mean_over_parts_interval(const, n_resamples=50) == (2.0, 2.0)

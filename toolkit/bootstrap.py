@@ -1,0 +1,385 @@
+"""Bootstrap intervals that resample pedestrians, not windows.
+
+Windows of one pedestrian overlap in time and their errors are correlated,
+so resampling windows would give intervals that are too narrow. Here each
+resample draws whole groups (pedestrians) with replacement, as many as there
+are groups, and the statistic is the mean over all windows of the drawn
+groups (a group drawn twice counts twice). Groups of very different sizes are
+handled exactly: the resampled mean is ``sum(counts * group_sums) /
+sum(counts * group_sizes)``, computed for all resamples at once as two matrix
+products, so no window-level index array is ever built.
+
+Intervals are percentile intervals of the resampled statistic. Every function
+is seeded; the same seed gives the same resamples for every metric and both
+sides of a paired comparison.
+
+Metrics that are not means (calibration summaries) pass ``statistic``: it
+maps resampled mean curves ``(R, ...)`` to values ``(R,)``
+(:attr:`toolkit.metrics.table.MetricSpec.reduce`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+__all__ = [
+    "DEFAULT_RESAMPLES",
+    "PairedDifference",
+    "group_codes",
+    "resample_counts",
+    "bootstrap_replicates",
+    "bootstrap_interval",
+    "paired_difference",
+    "metric_intervals",
+    "baseline_differences",
+    "mean_over_parts_interval",
+]
+
+#: Default number of bootstrap resamples.
+DEFAULT_RESAMPLES = 1000
+
+
+class PairedDifference(NamedTuple):
+    """A paired difference ``a - b`` with its bootstrap interval.
+
+    Attributes
+    ----------
+    diff : float
+        Statistic of ``a`` minus that of ``b`` on all windows.
+    lo, hi : float
+        Percentile interval of the resampled differences.
+    """
+
+    diff: float
+    lo: float
+    hi: float
+
+    @property
+    def excludes_zero(self) -> bool:
+        """Whether the interval lies entirely above or below zero."""
+        return bool(self.lo > 0.0 or self.hi < 0.0)
+
+
+def group_codes(groups: np.ndarray) -> tuple[np.ndarray, int]:
+    """Integer codes of group labels.
+
+    Parameters
+    ----------
+    groups : ndarray, shape (n,)
+        Labels (strings or numbers).
+
+    Returns
+    -------
+    codes : ndarray of int, shape (n,)
+    n_groups : int
+    """
+    groups = np.asarray(groups)
+    if groups.ndim != 1:
+        raise ValueError(f"groups must have shape (n,), got {groups.shape}")
+    _, codes = np.unique(groups, return_inverse=True)
+    codes = codes.reshape(-1)
+    return codes, int(codes.max()) + 1 if codes.size else 0
+
+
+def resample_counts(n_groups: int, n_resamples: int, seed: int) -> np.ndarray:
+    """How often each group is drawn in each resample.
+
+    ``n_groups`` draws with replacement per resample, i.e. a multinomial
+    with equal probabilities.
+
+    Returns
+    -------
+    ndarray of float, shape (n_resamples, n_groups)
+    """
+    if n_resamples < 1:
+        raise ValueError(f"n_resamples must be >= 1, got {n_resamples}")
+    rng = np.random.default_rng(seed)
+    return rng.multinomial(n_groups, np.full(n_groups, 1.0 / n_groups), size=n_resamples).astype(np.float64)
+
+
+def _check_values(values: np.ndarray, groups: np.ndarray, name: str = "values") -> np.ndarray:
+    values = np.asarray(values, dtype=np.float64)
+    groups = np.asarray(groups)
+    if values.ndim < 1 or values.shape[0] != groups.shape[0]:
+        raise ValueError(f"{name} must have one row per group label: got {values.shape} and {groups.shape} labels")
+    if not np.all(np.isfinite(values)):
+        bad = int(np.argwhere(~np.isfinite(values.reshape(len(values), -1)))[0][0])
+        raise ValueError(f"{name} must be finite (first non-finite value in window {bad})")
+    return values
+
+
+def _group_sums(values: np.ndarray, codes: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    flat = values.reshape(values.shape[0], -1)
+    order = np.argsort(codes, kind="stable")
+    sizes = np.bincount(codes, minlength=n_groups)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    sums = np.add.reduceat(flat[order], starts, axis=0)  # every group has at least one window
+    return sums, sizes.astype(np.float64)
+
+
+def _resampled_means(values: np.ndarray, codes: np.ndarray, n_groups: int, counts: np.ndarray) -> np.ndarray:
+    sums, sizes = _group_sums(values, codes, n_groups)
+    means = (counts @ sums) / (counts @ sizes)[:, None]
+    return means.reshape((counts.shape[0],) + values.shape[1:])
+
+
+def _apply(statistic: Callable[[np.ndarray], np.ndarray] | None, means: np.ndarray) -> np.ndarray:
+    return means if statistic is None else np.asarray(statistic(means), dtype=np.float64)
+
+
+def bootstrap_replicates(
+    values: np.ndarray,
+    groups: np.ndarray,
+    n_resamples: int = DEFAULT_RESAMPLES,
+    seed: int = 0,
+    statistic: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray:
+    """The statistic on each resample of whole groups.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,) or (n, ...)
+        Per-window values (finite).
+    groups : ndarray, shape (n,)
+        Group (pedestrian) of each window.
+    n_resamples : int
+    seed : int
+    statistic : callable, optional
+        Maps resampled means ``(R, ...)`` to ``(R,)`` (or any shape); default
+        the means themselves.
+
+    Returns
+    -------
+    ndarray, shape (n_resamples, ...)
+    """
+    values = _check_values(values, groups)
+    if values.shape[0] == 0:
+        raise ValueError("cannot bootstrap zero windows")
+    codes, n_groups = group_codes(groups)
+    counts = resample_counts(n_groups, n_resamples, seed)
+    return _apply(statistic, _resampled_means(values, codes, n_groups, counts))
+
+
+def _percentiles(replicates: np.ndarray, level: float) -> tuple[float, float]:
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must lie in (0, 1), got {level}")
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.quantile(replicates, [alpha, 1.0 - alpha])
+    return float(lo), float(hi)
+
+
+def bootstrap_interval(
+    values: np.ndarray,
+    groups: np.ndarray,
+    n_resamples: int = DEFAULT_RESAMPLES,
+    level: float = 0.95,
+    seed: int = 0,
+    statistic: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean (or ``statistic`` of the mean) over windows.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,) or (n, ...)
+        Per-window values; with trailing dimensions, ``statistic`` must
+        reduce the resampled mean ``(R, ...)`` to ``(R,)``.
+    groups : ndarray, shape (n,)
+        Pedestrian of each window.
+    n_resamples : int
+    level : float
+        Coverage of the interval (0.95: the 2.5 % and 97.5 % percentiles).
+    seed : int
+    statistic : callable, optional
+
+    Returns
+    -------
+    lo, hi : float
+        NaN for zero windows.
+    """
+    if np.asarray(values).shape[0] == 0:
+        return float("nan"), float("nan")
+    reps = bootstrap_replicates(values, groups, n_resamples, seed, statistic)
+    if reps.ndim != 1:
+        raise ValueError(f"the statistic must give one value per resample, got shape {reps.shape}")
+    return _percentiles(reps, level)
+
+
+def paired_difference(
+    values_a: np.ndarray,
+    values_b: np.ndarray,
+    groups: np.ndarray,
+    n_resamples: int = DEFAULT_RESAMPLES,
+    level: float = 0.95,
+    seed: int = 0,
+    statistic: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> PairedDifference:
+    """Difference ``a - b`` of two predictors scored on the same windows, with its interval.
+
+    Both are resampled with the same groups in each resample, so the
+    interval reflects only the variation of the difference.
+
+    Parameters
+    ----------
+    values_a, values_b : ndarray, shape (n,) or (n, ...)
+        Per-window values of the two predictors, windows in the same order.
+    groups : ndarray, shape (n,)
+    n_resamples, level, seed, statistic
+        As in :func:`bootstrap_interval`.
+
+    Returns
+    -------
+    PairedDifference
+        ``(diff, lo, hi)``; ``excludes_zero`` says whether the interval excludes 0.
+    """
+    a = _check_values(values_a, groups, "values_a")
+    b = _check_values(values_b, groups, "values_b")
+    if a.shape != b.shape:
+        raise ValueError(f"paired values must have equal shapes, got {a.shape} and {b.shape}")
+    if a.shape[0] == 0:
+        return PairedDifference(float("nan"), float("nan"), float("nan"))
+    diff = float(_apply(statistic, a.mean(axis=0)[None])[0] - _apply(statistic, b.mean(axis=0)[None])[0])
+    codes, n_groups = group_codes(groups)
+    counts = resample_counts(n_groups, n_resamples, seed)
+    reps = _apply(statistic, _resampled_means(a, codes, n_groups, counts)) - _apply(
+        statistic, _resampled_means(b, codes, n_groups, counts)
+    )
+    lo, hi = _percentiles(reps, level)
+    return PairedDifference(diff, lo, hi)
+
+
+def _specs_by_key(specs: Any) -> dict[str, Any]:
+    if specs is None:
+        from toolkit.metrics.table import METRICS
+
+        specs = METRICS
+    return {s.key: s for s in specs}
+
+
+def metric_intervals(
+    per_window: dict[str, np.ndarray | None],
+    groups: np.ndarray,
+    *,
+    specs: Any = None,
+    n_resamples: int = DEFAULT_RESAMPLES,
+    level: float = 0.95,
+    seed: int = 0,
+) -> dict[str, tuple[float, float] | None]:
+    """Bootstrap interval of every metric of a result.
+
+    Parameters
+    ----------
+    per_window : dict
+        Metric key to per-window values (``EvalResult.per_window``); ``None``
+        where the metric does not apply.
+    groups : ndarray of str, shape (n,)
+        Pedestrian of each window (``EvalResult.agents``).
+    specs : list of MetricSpec, optional
+        Default :data:`toolkit.metrics.table.METRICS`; gives each metric's
+        ``reduce``.
+    n_resamples, level, seed
+        As in :func:`bootstrap_interval`; one set of resamples serves every metric.
+
+    Returns
+    -------
+    dict
+        Key to ``(lo, hi)``, or ``None`` where the metric has no values.
+    """
+    by_key = _specs_by_key(specs)
+    codes, n_groups = group_codes(groups)
+    counts = resample_counts(n_groups, n_resamples, seed) if n_groups else None
+    out: dict[str, tuple[float, float] | None] = {}
+    for key, values in per_window.items():
+        if values is None or counts is None or len(values) == 0:
+            out[key] = None
+            continue
+        spec = by_key.get(key)
+        v = _check_values(values, groups, key)
+        reps = _apply(getattr(spec, "reduce", None), _resampled_means(v, codes, n_groups, counts))
+        out[key] = _percentiles(reps, level)
+    return out
+
+
+def baseline_differences(
+    per_window: dict[str, np.ndarray | None],
+    baseline_per_window: dict[str, np.ndarray | None],
+    groups: np.ndarray,
+    keys: list[str] | None = None,
+    *,
+    specs: Any = None,
+    n_resamples: int = DEFAULT_RESAMPLES,
+    level: float = 0.95,
+    seed: int = 0,
+) -> dict[str, PairedDifference | None]:
+    """Paired differences of a predictor to a baseline on each headline metric.
+
+    Parameters
+    ----------
+    per_window, baseline_per_window : dict
+        ``EvalResult.per_window`` of the predictor and of the baseline, on the
+        same test windows.
+    groups : ndarray of str, shape (n,)
+    keys : list of str, optional
+        Default :data:`toolkit.metrics.table.HEADLINE_KEYS`.
+    specs, n_resamples, level, seed
+        As in :func:`metric_intervals`.
+
+    Returns
+    -------
+    dict
+        Key to :class:`PairedDifference` (predictor minus baseline), ``None``
+        where either side lacks the metric.
+    """
+    if keys is None:
+        from toolkit.metrics.table import HEADLINE_KEYS
+
+        keys = HEADLINE_KEYS
+    by_key = _specs_by_key(specs)
+    out: dict[str, PairedDifference | None] = {}
+    for key in keys:
+        a, b = per_window.get(key), baseline_per_window.get(key)
+        if a is None or b is None:
+            out[key] = None
+            continue
+        out[key] = paired_difference(
+            a, b, groups, n_resamples, level, seed, getattr(by_key.get(key), "reduce", None)
+        )
+    return out
+
+
+def mean_over_parts_interval(
+    parts: list[tuple[np.ndarray, np.ndarray]],
+    n_resamples: int = DEFAULT_RESAMPLES,
+    level: float = 0.95,
+    seed: int = 0,
+    statistic: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> tuple[float, float]:
+    """Interval of the unweighted mean over datasets of a per-dataset statistic.
+
+    The leaderboard's ``dataset="mean"`` row averages each metric over
+    datasets; its interval resamples the pedestrians of every dataset
+    independently (dataset ``i`` with seed ``SeedSequence([seed, i])``) and
+    averages the resampled statistics.
+
+    Parameters
+    ----------
+    parts : list of (values, groups)
+        Per dataset: per-window values ``(n_i, ...)`` and pedestrians ``(n_i,)``.
+    n_resamples, level, seed, statistic
+        As in :func:`bootstrap_interval`.
+
+    Returns
+    -------
+    lo, hi : float
+    """
+    if not parts:
+        return float("nan"), float("nan")
+    total = np.zeros(n_resamples)
+    for i, (values, groups) in enumerate(parts):
+        part_seed = int(np.random.SeedSequence([int(seed), i]).generate_state(1)[0])
+        reps = bootstrap_replicates(values, groups, n_resamples, part_seed, statistic)
+        if reps.ndim != 1:
+            raise ValueError(f"the statistic must give one value per resample, got shape {reps.shape}")
+        total += reps
+    return _percentiles(total / len(parts), level)

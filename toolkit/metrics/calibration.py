@@ -1,0 +1,456 @@
+"""Calibration: coverage curves at nominal levels and their summaries.
+
+A forecast is calibrated when its central regions of nominal level ``p``
+contain the truth a fraction ``p`` of the time, at every ``p``. The curves
+here give, per window, the fraction of steps whose truth lies in the region
+of each level of :data:`NOMINAL_LEVELS` (0.05, 0.10, ..., 0.95 and 0.99),
+as arrays of shape ``(n, n_levels)``; the leaderboard averages them over
+windows and summarises the mean curve against the diagonal.
+
+Four curves, two views:
+
+* Gaussian view (``forecast.cov``; the moment-matched Gaussian for sample
+  forecasts):
+
+  - :func:`gaussian_axis_coverage` -- central intervals per axis,
+    ``|y - mu| <= z_{(1+p)/2} sigma``;
+  - :func:`gaussian_ellipse_coverage` -- the Mahalanobis ellipse
+    ``d^2 <= chi2_2^{-1}(p) = -2 ln(1 - p)``.
+
+* Sample view (the forecast's own samples; draws for Gaussian forecasts):
+
+  - :func:`sample_axis_coverage` -- the interval between the empirical
+    ``(1-p)/2`` and ``(1+p)/2`` quantiles of the samples per axis;
+  - :func:`sample_region_coverage` -- a highest-density region of a kernel
+    density estimate of the samples.
+
+Both sample curves use ranks (randomised probability integral transform): the
+truth's rank among ``m`` samples falls in one of ``m + 1`` slots, each of
+probability ``1 / (m + 1)`` when the forecast is calibrated; a region of
+level ``p`` is the set of slots of total probability ``p``, and a window's
+value is the *expected* coverage of its slot (a fraction where a level cuts
+a slot). This makes the expected coverage of a calibrated sample forecast
+exactly nominal at any sample count, where plain sample quantiles of 20
+samples would cover too little. (The sample quantiles are themselves noisy, so
+with few samples the curve of a *miscalibrated* forecast lies somewhat nearer
+the diagonal than its exact curve; more samples bring it closer.) For the highest-density region, the samples
+are split in two halves: a KDE is fitted on the first half (even indices),
+and the truth is ranked by that density among the second half (odd
+indices), which makes the rank exact whatever the quality of the KDE.
+
+Summaries of a mean curve ``c(p)`` (fractions, not percent):
+:func:`mean_absolute_calibration_error`, :func:`rms_calibration_error`,
+:func:`miscalibration_area` and :func:`signed_calibration_error` (positive:
+regions too wide, the forecaster is under-confident; negative:
+over-confident).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import erf, ndtri
+
+from toolkit.forecast import Forecast
+from toolkit.metrics.coverage import VARIANCE_FLOOR, _require_cov, mahalanobis_sq
+from toolkit.metrics.errors import _check_truth
+from toolkit.metrics.scores import (
+    MEMO,
+    SAMPLE_METRIC_SAMPLES,
+    SAMPLE_SEED,
+    _energy_from_samples,
+    gaussian_kde_logpdf,
+    iter_sample_chunks,
+)
+
+__all__ = [
+    "NOMINAL_LEVELS",
+    "SAMPLE_COVERAGE_SAMPLES",
+    "axis_pit",
+    "ellipse_pit",
+    "gaussian_axis_coverage",
+    "gaussian_ellipse_coverage",
+    "ellipse_coverage_per_step",
+    "sample_axis_coverage",
+    "sample_region_coverage",
+    "sample_coverage_per_step",
+    "sample_statistics",
+    "expected_coverage_curve",
+    "mean_absolute_calibration_error",
+    "rms_calibration_error",
+    "miscalibration_area",
+    "signed_calibration_error",
+    "CALIBRATION_SUMMARIES",
+]
+
+#: Nominal levels of every coverage curve: 0.05, 0.10, ..., 0.95 and 0.99.
+NOMINAL_LEVELS = np.round(np.concatenate([np.arange(1, 20) * 0.05, [0.99]]), 10)
+
+#: Samples per window of the sample-based curves (first ones of a sample forecast, draws of a Gaussian one).
+SAMPLE_COVERAGE_SAMPLES = SAMPLE_METRIC_SAMPLES
+
+
+def _levels(levels: np.ndarray | None) -> np.ndarray:
+    lv = NOMINAL_LEVELS if levels is None else np.atleast_1d(np.asarray(levels, dtype=np.float64))
+    if lv.ndim != 1 or lv.size == 0 or np.any((lv <= 0) | (lv >= 1)):
+        raise ValueError(f"levels must be a non-empty 1-D array of values in (0, 1), got {levels!r}")
+    return lv
+
+
+# ------------------------------------------------------------- Gaussian view
+def axis_pit(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
+    """Level of the smallest central Gaussian interval holding the truth, per step and axis.
+
+    ``erf(|y - mu| / (sigma sqrt 2))``: the truth lies in the central
+    interval of level ``p`` exactly when this is ``<= p``; uniform on
+    ``[0, 1]`` for a calibrated forecast.
+
+    Returns
+    -------
+    ndarray, shape (n, horizon, 2)
+    """
+    truth = _check_truth(forecast, truth)
+    cov = _require_cov(forecast)
+    var = np.stack([cov[..., 0, 0], cov[..., 1, 1]], axis=-1)
+    sigma = np.sqrt(np.maximum(var, VARIANCE_FLOOR))
+    return erf(np.abs(truth - forecast.mean) / (sigma * math.sqrt(2.0)))
+
+
+def ellipse_pit(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
+    """Level of the smallest central Gaussian ellipse holding the truth, per step.
+
+    ``1 - exp(-d^2 / 2)``, the chi-square (2 degrees of freedom) CDF of the
+    squared Mahalanobis distance; uniform on ``[0, 1]`` when calibrated.
+
+    Returns
+    -------
+    ndarray, shape (n, horizon)
+    """
+    return -np.expm1(-0.5 * mahalanobis_sq(forecast, truth))
+
+
+def gaussian_axis_coverage(
+    forecast: Forecast, truth: np.ndarray, levels: np.ndarray | None = None, axis: int | None = None
+) -> np.ndarray:
+    """Coverage of central Gaussian intervals per axis at each level, per window.
+
+    Parameters
+    ----------
+    forecast : Forecast
+    truth : ndarray, shape (n, horizon, 2)
+    levels : ndarray, shape (n_levels,), optional
+        Default :data:`NOMINAL_LEVELS`.
+    axis : int, optional
+        0 (x) or 1 (y); default both, pooled (the mean over steps and axes).
+
+    Returns
+    -------
+    ndarray, shape (n, n_levels)
+        Fraction of steps (and axes) covered.
+    """
+    lv = _levels(levels)
+    u = axis_pit(forecast, truth)
+    if axis is not None:
+        u = u[..., axis : axis + 1]
+    return (u[..., None] <= lv).mean(axis=(1, 2))
+
+
+def gaussian_ellipse_coverage(forecast: Forecast, truth: np.ndarray, levels: np.ndarray | None = None) -> np.ndarray:
+    """Coverage of central Gaussian ellipses (chi-square, 2 dof) at each level, per window.
+
+    Returns
+    -------
+    ndarray, shape (n, n_levels)
+        Fraction of steps whose truth lies in ``d^2 <= -2 ln(1 - p)``.
+    """
+    lv = _levels(levels)
+    return (ellipse_pit(forecast, truth)[..., None] <= lv).mean(axis=1)
+
+
+def ellipse_coverage_per_step(forecast: Forecast, truth: np.ndarray, level: float = 0.95) -> np.ndarray:
+    """Whether the truth lies in the central ``level`` ellipse, per step, shape ``(n, horizon)`` (0 or 1)."""
+    (lv,) = _levels(level)
+    return (ellipse_pit(forecast, truth) <= lv).astype(np.float64)
+
+
+# --------------------------------------------------------------- sample view
+def _slot_coverage(lower: np.ndarray, upper: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Share of the rank slot ``[lower, upper]`` inside ``[lo, hi]`` (broadcast)."""
+    overlap = np.clip(np.minimum(upper, hi) - np.maximum(lower, lo), 0.0, None)
+    return overlap / (upper - lower)
+
+
+def _axis_slots(samples: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rank slot of the truth among samples per axis; ``samples (c, h, m, 2)``, ``y (c, h, 2)``."""
+    m = samples.shape[2]
+    below = (samples < y[:, :, None, :]).sum(axis=2)
+    ties = (samples == y[:, :, None, :]).sum(axis=2)
+    return below / (m + 1.0), (below + ties + 1.0) / (m + 1.0)
+
+
+def _region_slots(samples: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rank slot of the truth's KDE density among held-out samples; ``(c, h, m, 2)``, ``(c, h, 2)``."""
+    m = samples.shape[2]
+    if m >= 2:
+        fit, rank = samples[:, :, 0::2], samples[:, :, 1::2]
+    else:
+        fit, rank = samples, samples
+    points = np.concatenate([rank, y[:, :, None, :]], axis=2)
+    log_density = gaussian_kde_logpdf(fit, points, dtype=np.float32)
+    at_rank, at_truth = log_density[..., :-1], log_density[..., -1:]
+    k = rank.shape[2]
+    denser = (at_rank > at_truth).sum(axis=-1)
+    ties = (at_rank == at_truth).sum(axis=-1)
+    return denser / (k + 1.0), (denser + ties + 1.0) / (k + 1.0)
+
+
+def _best_of_k_from_samples(samples: np.ndarray, y: np.ndarray) -> dict[str, np.ndarray]:
+    """Best-of-K errors of ``(c, k, h, 2)`` samples under both selection rules."""
+    dist = np.linalg.norm(samples - y[:, None], axis=-1)  # (c, k, h)
+    ade = dist.mean(axis=2)
+    fde = dist[:, :, -1]
+    best = np.argmin(ade, axis=1)
+    rows = np.arange(len(best))
+    return {
+        "joint": (ade[rows, best], fde[rows, best]),
+        "independent": (ade.min(axis=1), fde.min(axis=1)),
+    }
+
+
+def sample_statistics(
+    forecast: Forecast,
+    truth: np.ndarray,
+    *,
+    levels: np.ndarray | None = None,
+    n_samples: int = SAMPLE_METRIC_SAMPLES,
+    seed: int = SAMPLE_SEED,
+    k: int | None = None,
+    per_step: bool = False,
+) -> dict[str, object]:
+    """Every sample-view statistic from one pass over the samples.
+
+    The sample curves, the energy score and the best-of-K errors of a
+    Gaussian forecast all use the same draws (the first ``k`` of the
+    ``n_samples`` drawn per window for best-of-K), drawn once; the result is
+    kept while ``forecast`` and ``truth`` live, so that the leaderboard's
+    columns computed from it cost one pass.
+
+    Parameters
+    ----------
+    forecast : Forecast
+    truth : ndarray, shape (n, horizon, 2)
+    levels : ndarray, shape (n_levels,), optional
+    n_samples : int
+        Samples per window (first ones of a sample forecast; draws of a Gaussian one).
+    seed : int
+    k : int, optional
+        Samples of the best-of-K errors; ``None`` skips them; at most ``n_samples``.
+    per_step : bool
+        Keep the step axis of the curves.
+
+    Returns
+    -------
+    dict
+        ``axis`` ``(n, [h,] 2, L)``, ``region`` ``(n, [h,] L)``, ``energy``
+        ``(n,)`` (mean over steps), and with ``k``, ``best_of_k`` mapping each
+        selection rule to ``(min_ade, min_fde)``, each ``(n,)``.
+    """
+    lv = _levels(levels)
+    if k is not None and not 1 <= k <= n_samples:
+        raise ValueError(f"k must lie in 1..n_samples={n_samples}, got {k}")
+    key = ("sample_statistics", tuple(lv.tolist()), int(n_samples), int(seed), k, bool(per_step))
+    return MEMO.get(
+        (forecast, truth), key, lambda: _sample_statistics(forecast, truth, lv, int(n_samples), int(seed), k, per_step)
+    )
+
+
+def _sample_statistics(
+    forecast: Forecast, truth: np.ndarray, levels: np.ndarray, n_samples: int, seed: int, k: int | None,
+    per_step: bool,
+) -> dict[str, object]:
+    truth = _check_truth(forecast, truth)
+    n, h, L = forecast.n, forecast.horizon, levels.size
+    axis_cov = np.empty((n, h, 2, L) if per_step else (n, 2, L))
+    region_cov = np.empty((n, h, L) if per_step else (n, L))
+    energy = np.empty(n)
+    best = {rule: (np.empty(n), np.empty(n)) for rule in ("joint", "independent")}
+    lo, hi = (1.0 - levels) / 2.0, (1.0 + levels) / 2.0
+    for sl, samples, y in iter_sample_chunks(forecast, truth, n_samples, seed):
+        energy[sl] = _energy_from_samples(samples, y).mean(axis=1)
+        if k is not None:
+            for rule, (a, f) in _best_of_k_from_samples(samples[:, :k], y).items():
+                best[rule][0][sl], best[rule][1][sl] = a, f
+        x = np.moveaxis(samples, 1, 2)  # (c, h, m, 2)
+        a, b = _axis_slots(x, y)
+        ax = _slot_coverage(a[..., None], b[..., None], lo, hi)  # (c, h, 2, L)
+        a, b = _region_slots(x, y)
+        rg = np.clip((levels - a[..., None]) / (b - a)[..., None], 0.0, 1.0)  # (c, h, L)
+        if per_step:
+            axis_cov[sl], region_cov[sl] = ax, rg
+        else:
+            axis_cov[sl], region_cov[sl] = ax.mean(axis=1), rg.mean(axis=1)
+    out: dict[str, object] = {"axis": axis_cov, "region": region_cov, "energy": energy}
+    if k is not None:
+        out["best_of_k"] = best
+    return out
+
+
+def _sample_curves(
+    forecast: Forecast, truth: np.ndarray, levels: np.ndarray | None, n_samples: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    from toolkit.metrics.best_of_k import DEFAULT_K
+
+    k = DEFAULT_K if n_samples >= DEFAULT_K else None  # the leaderboard's columns share one pass
+    stats = sample_statistics(forecast, truth, levels=levels, n_samples=n_samples, seed=seed, k=k)
+    return stats["axis"], stats["region"]
+
+
+def sample_axis_coverage(
+    forecast: Forecast,
+    truth: np.ndarray,
+    levels: np.ndarray | None = None,
+    n_samples: int = SAMPLE_COVERAGE_SAMPLES,
+    seed: int = SAMPLE_SEED,
+    axis: int | None = None,
+) -> np.ndarray:
+    """Coverage of intervals between empirical sample quantiles per axis, per window.
+
+    The truth's rank among the first ``n_samples`` samples of each axis and
+    step defines its slot; the interval of level ``p`` holds the slots
+    between the ``(1-p)/2`` and ``(1+p)/2`` quantiles of the rank
+    distribution (see the module docstring). Gaussian forecasts are sampled
+    (``n_samples`` draws, seed ``seed``).
+
+    Returns
+    -------
+    ndarray, shape (n, n_levels)
+        Expected fraction of steps (and axes) covered.
+    """
+    axis_cov, _ = _sample_curves(forecast, truth, levels, n_samples, seed)
+    return axis_cov.mean(axis=1) if axis is None else axis_cov[:, axis]
+
+
+def sample_region_coverage(
+    forecast: Forecast,
+    truth: np.ndarray,
+    levels: np.ndarray | None = None,
+    n_samples: int = SAMPLE_COVERAGE_SAMPLES,
+    seed: int = SAMPLE_SEED,
+) -> np.ndarray:
+    """Coverage of KDE highest-density regions of the samples at each level, per window.
+
+    At each step a Gaussian KDE (Scott's bandwidth) is fitted on the even
+    samples; the truth is ranked by that density among the odd samples; the
+    region of level ``p`` is the set of the densest slots of total probability
+    ``p``. With one sample, both halves are that sample.
+
+    Returns
+    -------
+    ndarray, shape (n, n_levels)
+        Expected fraction of steps covered.
+    """
+    _, region_cov = _sample_curves(forecast, truth, levels, n_samples, seed)
+    return region_cov
+
+
+def sample_coverage_per_step(
+    forecast: Forecast,
+    truth: np.ndarray,
+    level: float = 0.95,
+    n_samples: int = SAMPLE_COVERAGE_SAMPLES,
+    seed: int = SAMPLE_SEED,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sample-based coverage of one level per step.
+
+    Returns
+    -------
+    axis : ndarray, shape (n, horizon)
+        Expected coverage of the sample-quantile intervals, mean of both axes.
+    region : ndarray, shape (n, horizon)
+        Expected coverage of the KDE highest-density region.
+    """
+    stats = sample_statistics(forecast, truth, levels=_levels(level), n_samples=n_samples, seed=seed, per_step=True)
+    return stats["axis"][..., 0].mean(axis=-1), stats["region"][..., 0]
+
+
+# ---------------------------------------------------------------- summaries
+def expected_coverage_curve(scale: float, levels: np.ndarray | None = None, kind: str = "ellipse") -> np.ndarray:
+    """Coverage of a calibrated Gaussian forecast whose covariance was multiplied by ``scale``.
+
+    The truth's squared distance to the scaled ellipses is ``d^2 / scale``, so
+    ``ellipse``: ``P(chi2_2 <= scale q_p) = 1 - (1 - p) ** scale``;
+    ``axis``: ``2 Phi(sqrt(scale) z_{(1+p)/2}) - 1``.
+
+    Returns
+    -------
+    ndarray, shape (n_levels,)
+    """
+    lv = _levels(levels)
+    if not scale > 0:
+        raise ValueError(f"scale must be positive, got {scale}")
+    if kind == "ellipse":
+        return 1.0 - (1.0 - lv) ** scale
+    if kind == "axis":
+        return erf(ndtri((1.0 + lv) / 2.0) * math.sqrt(scale) / math.sqrt(2.0))
+    raise ValueError(f"kind must be 'ellipse' or 'axis', got {kind!r}")
+
+
+def _gap(curve: np.ndarray, levels: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    lv = _levels(levels)
+    curve = np.asarray(curve, dtype=np.float64)
+    if curve.shape[-1] != lv.size:
+        raise ValueError(f"curve must end with {lv.size} levels, got shape {curve.shape}")
+    return curve - lv, lv
+
+
+def mean_absolute_calibration_error(curve: np.ndarray, levels: np.ndarray | None = None) -> np.ndarray:
+    """Mean over levels of ``|c(p) - p|``.
+
+    Parameters
+    ----------
+    curve : ndarray, shape (..., n_levels)
+        Coverage fractions (typically the mean over windows of a curve).
+    levels : ndarray, shape (n_levels,), optional
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    gap, _ = _gap(curve, levels)
+    return np.abs(gap).mean(axis=-1)
+
+
+def rms_calibration_error(curve: np.ndarray, levels: np.ndarray | None = None) -> np.ndarray:
+    """Root of the mean over levels of ``(c(p) - p)^2``; ``(..., n_levels) -> (...)``."""
+    gap, _ = _gap(curve, levels)
+    return np.sqrt((gap**2).mean(axis=-1))
+
+
+def miscalibration_area(curve: np.ndarray, levels: np.ndarray | None = None) -> np.ndarray:
+    """Area between the coverage curve and the diagonal over ``[0, 1]``.
+
+    The trapezoid rule on ``|c(p) - p|`` at the levels, with ``c(0) = 0``
+    and ``c(1) = 1`` added; ``(..., n_levels) -> (...)``.
+    """
+    gap, lv = _gap(curve, levels)
+    order = np.argsort(lv)
+    x = np.concatenate([[0.0], lv[order], [1.0]])
+    zeros = np.zeros(gap.shape[:-1] + (1,))
+    g = np.abs(np.concatenate([zeros, gap[..., order], zeros], axis=-1))
+    return (0.5 * (g[..., 1:] + g[..., :-1]) * np.diff(x)).sum(axis=-1)
+
+
+def signed_calibration_error(curve: np.ndarray, levels: np.ndarray | None = None) -> np.ndarray:
+    """Mean over levels of ``c(p) - p``: positive under-confident, negative over-confident."""
+    gap, _ = _gap(curve, levels)
+    return gap.mean(axis=-1)
+
+
+#: Summary name to function, in leaderboard order.
+CALIBRATION_SUMMARIES = {
+    "mace": mean_absolute_calibration_error,
+    "rmsce": rms_calibration_error,
+    "area": miscalibration_area,
+    "signed": signed_calibration_error,
+}

@@ -1,0 +1,101 @@
+"""Sweeps: one parameter over a list of values, for any predictors and datasets.
+
+``dropout``
+    Each network is trained with p and sampled with the same p (MC-dropout
+    theory ties the two), so each value trains a model (cached, so a later
+    sweep or comparison with the same p reuses it); the deterministic variant
+    of each trained model is reported beside its MC variant. With
+    ``inference_only``, one model trained at the predictors' default p is
+    sampled with each p (parameter ``inference_dropout``).
+``horizon`` (seconds) or ``pred_len`` (steps)
+    The prediction horizon T_f; ``horizon`` 3.2, 4.8, 6.4, 8.0 s is
+    ``pred_len`` 8, 12, 16, 20 at 0.4 s a step. Networks retrain per horizon.
+any other name
+    A hyper-parameter passed to every predictor that accepts it (e.g.
+    ``mc_samples``).
+
+All points run as one grid through the runner: finished points are skipped
+when the sweep runs again, so an interrupted sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+from pathlib import Path
+from typing import Any
+
+from toolkit.compare import CompareConfig, CompareOutput, run_grid
+from toolkit.errors import ConfigError
+
+__all__ = ["PRESETS", "sweep_configs", "run_sweep", "parse_values"]
+
+log = logging.getLogger(__name__)
+
+#: The values of the paper's sweeps.
+PRESETS: dict[str, list[float]] = {
+    "dropout": [0.2, 0.3, 0.4, 0.5],
+    "horizon": [3.2, 4.8, 6.4, 8.0],
+    "pred_len": [8, 12, 16, 20],
+}
+
+STEP_SECONDS = 0.4
+
+
+def parse_values(param: str, text: str | None) -> list[Any]:
+    """The values of a sweep: the comma-separated ``text``, else the preset of ``param``."""
+    if not text:
+        if param not in PRESETS:
+            raise ConfigError(f"--values is needed for {param!r} (presets exist for {', '.join(PRESETS)})")
+        return list(PRESETS[param])
+    out: list[Any] = []
+    for t in (x.strip() for x in text.split(",") if x.strip()):
+        try:
+            v: Any = int(t)
+        except ValueError:
+            try:
+                v = float(t)
+            except ValueError:
+                v = t
+        out.append(v)
+    if not out:
+        raise ConfigError("--values is empty")
+    return out
+
+
+def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inference_only: bool = False) -> list[CompareConfig]:
+    """One configuration per value, tagged ``sweep_param`` / ``sweep_value``."""
+    configs = []
+    for v in values:
+        c = copy.deepcopy(base)
+        c.tags = {**base.tags, "sweep_param": param, "sweep_value": v}
+        if param == "horizon":
+            steps = round(float(v) / STEP_SECONDS)
+            if steps < 1 or abs(steps * STEP_SECONDS - float(v)) > 1e-6:
+                raise ConfigError(f"horizon {v} s is not a whole number of {STEP_SECONDS} s steps")
+            c.pred_len = steps
+        elif param == "pred_len":
+            if int(v) != v or int(v) < 1:
+                raise ConfigError(f"pred_len must be a positive integer, got {v!r}")
+            c.pred_len = int(v)
+        elif param == "obs_len":
+            c.obs_len = int(v)
+        elif param == "dropout" and inference_only:
+            c.overrides = {**c.overrides, "inference_dropout": float(v)}
+        else:
+            c.overrides = {**c.overrides, param: v}
+        configs.append(c)
+    return configs
+
+
+def run_sweep(
+    base: CompareConfig, param: str, values: list[Any], *, out: str | Path, inference_only: bool = False,
+    **kwargs: Any,
+) -> CompareOutput:
+    """Run every point of the sweep as one grid and write ``out`` (leaderboard columns plus the swept value).
+
+    Other keyword arguments go to :func:`toolkit.compare.run_grid`.
+    """
+    if inference_only and param != "dropout":
+        raise ConfigError("--inference-only applies to the dropout sweep")
+    return run_grid(sweep_configs(base, param, values, inference_only=inference_only), out=out, **kwargs)
