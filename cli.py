@@ -97,17 +97,7 @@ def compare(
     with _errors_as_one_line():
         _setup(verbose, quiet, plugin)
         seed_list = parse_seeds(seeds) if seeds else [seed]
-        overrides = {
-            k: v
-            for k, v in {
-                "dropout": dropout,
-                "mc_samples": mc_samples,
-                "epochs": epochs,
-                "retrain": retrain or None,
-                "cache_dir": str(cache_dir.resolve()) if cache_dir else None,
-            }.items()
-            if v is not None
-        }
+        overrides = _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir)
         config = CompareConfig(
             datasets=parse_list(datasets),
             predictors=with_recalibrated(parse_list(predictors), recalibrate),
@@ -140,6 +130,171 @@ def compare(
         if failed:
             for r in failed:
                 typer.secho(f"failed: {r['predictor']} on {r['dataset']}: {r['error']}", fg=typer.colors.RED, err=True)
+            raise typer.Exit(code=1)
+
+
+def _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir) -> dict:
+    return {
+        k: v
+        for k, v in {
+            "dropout": dropout,
+            "mc_samples": mc_samples,
+            "epochs": epochs,
+            "retrain": retrain or None,
+            "cache_dir": str(cache_dir.resolve()) if cache_dir else None,
+        }.items()
+        if v is not None
+    }
+
+
+@app.command()
+def sweep(
+    param: str = typer.Option(..., "--param", help="dropout, horizon (seconds), pred_len (steps), or any predictor parameter (e.g. mc_samples)."),
+    values: Optional[str] = typer.Option(None, help="Comma-separated values (default for dropout: 0.2,0.3,0.4,0.5; horizon: 3.2,4.8,6.4,8.0)."),
+    inference_only: bool = typer.Option(False, "--inference-only", help="Dropout sweep of the inference p over one trained model per network."),
+    datasets: str = typer.Option("eth,zara1,zara2", help="Comma-separated scenes."),
+    predictors: str = typer.Option("lstm,lstm-mc,cnn,cnn-mc,cnn-lstm,cnn-lstm-mc", help="Comma-separated predictor names."),
+    protocol: str = typer.Option("within", help="within, loo or random."),
+    obs_len: int = typer.Option(8, help="Observed steps."),
+    pred_len: int = typer.Option(12, help="Predicted steps (unless swept)."),
+    seeds: str = typer.Option("0", help="Comma-separated seeds."),
+    data_dir: Optional[Path] = typer.Option(None, help="ETH/UCY data directory."),
+    plugin: Optional[List[str]] = PluginOpt,
+    out: Path = typer.Option(Path("results/sweep.csv"), help="Sweep CSV (leaderboard columns plus sweep_param, sweep_value)."),
+    figures: bool = typer.Option(True, help="Draw the sweep's figures next to the CSV."),
+    quick: bool = typer.Option(False, "--quick", help="Small budgets."),
+    mc_samples: Optional[int] = typer.Option(None, help="MC-dropout passes N (unless swept)."),
+    epochs: Optional[int] = typer.Option(None, help="Maximum training epochs."),
+    retrain: bool = typer.Option(False, "--retrain", help="Ignore the model cache."),
+    cache_dir: Optional[Path] = typer.Option(None, help="Model cache directory."),
+    bootstrap: int = typer.Option(1000, help="Bootstrap resamples per interval; 0 for none."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", help="Parallel jobs (default: the number of cores)."),
+    backend: str = typer.Option("local", help="local, dask or inline."),
+    scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address."),
+    job_timeout: Optional[float] = typer.Option(None, help="Seconds a job may run."),
+    fresh: bool = typer.Option(False, "--fresh", help="Recompute finished points."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
+    verbose: bool = typer.Option(False, "--verbose", help="Log progress messages."),
+) -> None:
+    """Sweep one parameter over values; write one CSV and its figures (interrupted sweeps resume)."""
+    from toolkit.aggregate import AggregateOptions
+    from toolkit.compare import CompareConfig, parse_list, parse_seeds
+    from toolkit.figures import all_figures
+    from toolkit.leaderboard import format_tables
+    from toolkit.sweep import parse_values, run_sweep
+
+    with _errors_as_one_line():
+        _setup(verbose, quiet, plugin)
+        seed_list = parse_seeds(seeds)
+        vals = parse_values(param, values)
+        base = CompareConfig(
+            datasets=parse_list(datasets), predictors=parse_list(predictors), protocol=protocol, obs_len=obs_len,
+            pred_len=pred_len, seeds=seed_list, data_dir=data_dir, quick=quick,
+            overrides=_network_overrides(None, mc_samples, epochs, retrain, cache_dir), plugins=list(plugin or []),
+        )
+        result = run_sweep(base, param, vals, out=out, inference_only=inference_only, n_jobs=jobs, backend=backend,
+                           scheduler=scheduler, timeout=job_timeout, fresh=fresh,
+                           aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]), progress=not quiet)
+        for v in vals:
+            rows = [r for r in result.rows if r.get("sweep_value") == v]
+            typer.echo(f"\n##### {param} = {v}")
+            typer.echo(format_tables(rows))
+        typer.echo(f"\nsweep written to {out}")
+        if figures:
+            for path in all_figures(out):
+                typer.echo(f"figure: {path}")
+        s = result.summary
+        typer.echo(f"{s.computed} job(s) computed, {s.skipped} taken from the results store, {s.failed} failed "
+                   f"in {s.seconds:.1f} s")
+        if s.failed:
+            raise typer.Exit(code=1)
+
+
+@app.command()
+def plot(
+    results: Path = typer.Argument(..., help="A leaderboard or sweep CSV written by compare, sweep or reproduce."),
+    kind: str = typer.Option("all", help="all, window, covariance, reliability or sweep."),
+    dataset: Optional[str] = typer.Option(None, help="Dataset (default: every one of the results)."),
+    predictor: Optional[str] = typer.Option(None, help="Predictor(s), comma-separated (default: all)."),
+    window: str = typer.Option("uncertain", help="For --kind window: uncertain, wrong, first, or a test-window index kept for figures."),
+    out_dir: Optional[Path] = typer.Option(None, help="Where the PNG files go (default: <results stem>.figures/)."),
+) -> None:
+    """Draw figures from saved results, without retraining."""
+    from toolkit.compare import parse_list
+    from toolkit.errors import ConfigError
+    from toolkit.figures import FIGURE_KINDS, all_figures, covariance_figure, load_run, reliability_figure, sweep_figures, window_figure
+
+    with _errors_as_one_line():
+        _setup(False, True, None)
+        if kind not in FIGURE_KINDS:
+            raise ConfigError(f"unknown --kind {kind!r}; known: {', '.join(FIGURE_KINDS)}")
+        names = parse_list(predictor) or None
+        target = out_dir or results.parent / f"{results.stem}.figures"
+        if kind == "all":
+            paths = all_figures(results, target, predictors=names, datasets=[dataset] if dataset else None)
+        else:
+            run = load_run(results)
+            datasets_ = [dataset] if dataset else run.datasets()
+            paths = []
+            for d in datasets_:
+                if kind == "window":
+                    for p in names or run.predictors():
+                        paths.append(window_figure(run, d, p, window, target / f"window_{d}_{p}_{window}.png"))
+                elif kind == "covariance":
+                    paths.append(covariance_figure(run, d, names, target / f"covariance_{d}.png"))
+                elif kind == "reliability":
+                    paths.append(reliability_figure(run, d, names, target / f"reliability_{d}.png"))
+            if kind == "sweep":
+                paths = list(sweep_figures(run, target))
+            paths = [p for p in paths if p]
+        if not paths:
+            raise ConfigError(f"nothing to draw for --kind {kind} from {results} (no probabilistic forecasts or no sweep)")
+        for path in paths:
+            typer.echo(f"figure: {path}")
+
+
+@app.command()
+def reproduce(
+    out_dir: Path = typer.Option(Path("results/reproduce"), help="Where the two leaderboards, figures and reports go."),
+    datasets: str = typer.Option("eth,zara1,zara2", help="Comma-separated scenes (the paper's: eth,zara1,zara2)."),
+    predictors: str = typer.Option("", help="Default: the paper's six variants and constant velocity."),
+    seed: int = typer.Option(0, help="Seed of training, sampling and the random split."),
+    data_dir: Optional[Path] = typer.Option(None, help="ETH/UCY data directory."),
+    quick: bool = typer.Option(False, "--quick", help="Small budgets (not the paper's recipe)."),
+    epochs: Optional[int] = typer.Option(None, help="Maximum training epochs."),
+    retrain: bool = typer.Option(False, "--retrain", help="Ignore the model cache."),
+    cache_dir: Optional[Path] = typer.Option(None, help="Model cache directory."),
+    bootstrap: int = typer.Option(1000, help="Bootstrap resamples per interval; 0 for none."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", help="Parallel jobs (default: the number of cores)."),
+    fresh: bool = typer.Option(False, "--fresh", help="Recompute finished jobs."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
+    verbose: bool = typer.Option(False, "--verbose", help="Log progress messages."),
+) -> None:
+    """Re-run the paper's Table 1 setting under its random split and under within; print ours beside the paper's."""
+    from toolkit.aggregate import AggregateOptions
+    from toolkit.compare import parse_list
+    from toolkit.paper import PAPER_CITATION
+    from toolkit.reproduce import format_comparison, run_reproduce
+
+    with _errors_as_one_line():
+        _setup(verbose, quiet, None)
+        result = run_reproduce(
+            out_dir, data_dir=data_dir, datasets=parse_list(datasets), predictors=parse_list(predictors) or None,
+            seed=seed, quick=quick, overrides=_network_overrides(None, None, epochs, retrain, cache_dir),
+            aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed), n_jobs=jobs, fresh=fresh,
+            progress=not quiet,
+        )
+        typer.echo(f"Paper: {PAPER_CITATION}")
+        typer.echo(format_comparison(result.comparison))
+        typer.echo("")
+        for line in result.report_md.read_text().split("## What the numbers say")[1].split("## The protocols")[0].strip().splitlines():
+            typer.echo(line)
+        typer.echo(f"\nreport: {result.report_html} (self-contained), {result.report_md}")
+        failed = [r for o in result.outputs.values() for r in o.rows if r["status"] != "ok" and r["dataset"] != "mean"]
+        if failed:
+            for r in failed:
+                typer.secho(f"failed: {r['predictor']} on {r['dataset']} ({r['protocol']}): {r['error']}",
+                            fg=typer.colors.RED, err=True)
             raise typer.Exit(code=1)
 
 
@@ -184,6 +339,20 @@ def data_info(data_dir: Optional[Path] = typer.Option(None, help="Data directory
         typer.echo(f"{len(status) - len(bad)} of {len(status)} files verified")
         for k, v in bad.items():
             typer.secho(f"  {k}: {v}", fg=typer.colors.YELLOW)
+
+
+@data_app.command("synthetic")
+def data_synthetic(
+    out_dir: Path = typer.Argument(..., help="Directory to write (ETH/UCY layout and file names)."),
+    agents: int = typer.Option(30, help="Walkers per file."),
+    steps: int = typer.Option(60, help="Steps per walker."),
+    seed: int = typer.Option(0, help="Seed."),
+) -> None:
+    """Write a seeded synthetic data directory of constant-velocity walkers (offline demos and tests)."""
+    from toolkit.datasets import write_synthetic_data
+
+    with _errors_as_one_line():
+        typer.echo(f"synthetic data written to {write_synthetic_data(out_dir, n_agents=agents, n_steps=steps, seed=seed)}")
 
 
 def main() -> None:

@@ -15,11 +15,11 @@ from typing import Any, Callable
 
 from toolkit.aggregate import BASELINE_COLUMNS, STEP_COLUMNS, AggregateOptions, aggregate_records, baseline_rows, step_table
 from toolkit.datasets import resolve_data_dir, scene_files
-from toolkit.errors import ConfigError
+from toolkit.errors import ConfigError, DataError
 from toolkit.leaderboard import leaderboard_columns, write_csv
 from toolkit.predictor import get_predictor, load_plugin, registered_predictors
 from toolkit.protocols import PROTOCOLS, make_split
-from toolkit.runner import JobSpec, RunSummary, run_jobs
+from toolkit.runner import JobSpec, RunSummary, job_key, run_jobs
 from toolkit.store import JobRecord
 
 __all__ = [
@@ -125,6 +125,16 @@ def side_paths(out: str | Path) -> dict[str, Path]:
     }
 
 
+def write_manifest(run_dir: Path, keys: list[str], out: str | Path) -> Path:
+    """Record which stored jobs make up the leaderboard ``out`` (read by the figures)."""
+    import json
+
+    from toolkit.atomic import atomic_write_text
+
+    return atomic_write_text(Path(run_dir) / "manifest.json",
+                             json.dumps({"leaderboard": str(out), "jobs": keys}, indent=1))
+
+
 def build_jobs(config: CompareConfig) -> list[JobSpec]:
     """The grid of jobs: datasets x predictors x seeds (names and data checked first)."""
     if config.protocol not in PROTOCOLS:
@@ -140,8 +150,11 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
     for d in config.datasets:
         # Read every file now, so that bad data stops the run before any job starts.
-        make_split(d, config.protocol, data_dir=data_dir, obs_len=config.obs_len, pred_len=config.pred_len,
-                   stride=config.stride, seed=config.seeds[0])
+        split = make_split(d, config.protocol, data_dir=data_dir, obs_len=config.obs_len, pred_len=config.pred_len,
+                           stride=config.stride, seed=config.seeds[0])
+        if len(split.test) == 0 or len(split.train) == 0:
+            raise DataError(f"{d} under {config.protocol} has {split.counts()} windows of "
+                            f"{config.obs_len} + {config.pred_len} steps in {data_dir}: nothing to train or test on")
     plugins = tuple(str(Path(p).resolve()) if p.endswith(".py") or Path(p).is_file() else p for p in config.plugins)
     seeded_protocol = config.protocol == "random"
     specs = []
@@ -195,6 +208,7 @@ def run_grid(
     summary = run_jobs(specs, paths["run_dir"], n_jobs=n_jobs, backend=backend, scheduler=scheduler,
                        timeout=timeout, fresh=fresh, progress=progress, on_record=on_record)
     rows, values = aggregate_records(summary.records, aggregate)
+    write_manifest(paths["run_dir"], [job_key(s) for s in specs], out)
     tags = list(dict.fromkeys(k for c in configs for k in c.tags))
     columns = leaderboard_columns(tags)
     write_csv(rows, out, columns)

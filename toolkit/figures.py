@@ -1,0 +1,181 @@
+"""Figures from saved results, without retraining.
+
+A leaderboard ``<out>.csv`` written by ``compare``, ``sweep`` or
+``reproduce`` has its job records under ``<out dir>/<out stem>.runs/``
+(see :mod:`toolkit.store`); each record keeps the forecasts of a few test
+windows (the first ones, the most uncertain, the most wrong), the mean
+covariance per step, and per-window calibration curves. This module reads
+them back and draws :mod:`toolkit.plots` figures.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from toolkit import plots
+from toolkit.aggregate import AggregateOptions, GroupValues, aggregate_records
+from toolkit.compare import side_paths
+from toolkit.errors import ConfigError, DataMissingError
+from toolkit.leaderboard import read_csv
+from toolkit.store import JobRecord, ResultStore
+
+__all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "sweep_figures",
+           "all_figures", "FIGURE_KINDS"]
+
+log = logging.getLogger(__name__)
+
+FIGURE_KINDS = ("window", "covariance", "reliability", "sweep", "all")
+
+
+@dataclass
+class SavedRun:
+    """The rows of a leaderboard and the job records behind them."""
+
+    csv: Path
+    rows: list[dict[str, Any]]
+    records: list[JobRecord]
+    values: dict[tuple, GroupValues]
+
+    def records_of(self, dataset: str, predictor: str) -> list[JobRecord]:
+        """Successful records of one (dataset, predictor), in grid order."""
+        return [r for r in self.records if r.status == "ok" and r.spec["dataset"] == dataset
+                and r.spec["predictor"] == predictor]
+
+    def datasets(self) -> list[str]:
+        return list(dict.fromkeys(r.spec["dataset"] for r in self.records))
+
+    def predictors(self) -> list[str]:
+        return list(dict.fromkeys(r.spec["predictor"] for r in self.records))
+
+
+def load_run(csv_path: str | Path) -> SavedRun:
+    """Read a leaderboard and its stored job records.
+
+    Raises
+    ------
+    DataMissingError
+        When the CSV or its run directory is missing.
+    """
+    csv_path = Path(csv_path)
+    if not csv_path.is_file():
+        raise DataMissingError(f"no leaderboard at {csv_path}: run 'compare', 'sweep' or 'reproduce' with --out first")
+    run_dir = side_paths(csv_path)["run_dir"]
+    manifest = run_dir / "manifest.json"
+    if not manifest.is_file():
+        raise DataMissingError(f"no job records for {csv_path} (expected {manifest}); run the command again")
+    keys = json.loads(manifest.read_text())["jobs"]
+    store = ResultStore(run_dir / "store")
+    records = [r for r in (store.get(k) for k in keys) if r is not None]
+    _, values = aggregate_records(records, AggregateOptions(n_resamples=0))
+    return SavedRun(csv_path, read_csv(csv_path), records, values)
+
+
+def _pick(arrays: dict[str, np.ndarray], which: str | int) -> int:
+    """Position in the showcase arrays of the requested window."""
+    index, kind = arrays["p_index"], arrays["p_kind"]
+    if isinstance(which, int) or str(which).isdigit():
+        hits = np.flatnonzero(index == int(which))
+        if hits.size == 0:
+            raise ConfigError(f"window {which} was not kept for figures; kept: {sorted(set(index.tolist()))}")
+        return int(hits[0])
+    hits = np.flatnonzero(kind == str(which))
+    if hits.size == 0:
+        raise ConfigError(f"no {which!r} window kept (a deterministic forecast has no 'uncertain' ones)")
+    return int(hits[0])
+
+
+def window_figure(run: SavedRun, dataset: str, predictor: str, which: str | int, path: str | Path) -> Path:
+    """One window of one predictor: observed, truth, samples, mean and 2-sigma ellipses."""
+    recs = run.records_of(dataset, predictor)
+    if not recs:
+        raise ConfigError(f"no results of {predictor!r} on {dataset!r} in {run.csv}")
+    a = recs[0].arrays
+    if "p_index" not in a:
+        raise ConfigError(f"the records of {run.csv} keep no forecasts for figures")
+    i = _pick(a, which)
+    title = f"{predictor} on {dataset}, window {int(a['p_index'][i])} ({a['p_kind'][i]})"
+    return plots.plot_window(path, a["p_obs"][i], a["p_truth"][i], a["p_mean"][i],
+                             a["p_cov"][i] if "p_cov" in a else None,
+                             a["p_samples"][i] if "p_samples" in a else None, title=title)
+
+
+def covariance_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path) -> Path | None:
+    """Sigma_xx, Sigma_yy, Sigma_xy per step (mean over the test windows) of each probabilistic predictor."""
+    curves = {}
+    for p in predictors or run.predictors():
+        recs = run.records_of(dataset, p)
+        if recs and "c_mean_cov" in recs[0].arrays:
+            curves[p] = np.mean([r.arrays["c_mean_cov"] for r in recs], axis=0)
+    if not curves:
+        return None
+    return plots.plot_covariance_components(path, curves, title=f"{dataset}: covariance per step, mean over test windows")
+
+
+def reliability_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
+                       curve: str = "gaussian_ellipse_coverage") -> Path | None:
+    """Reliability diagram: mean coverage curve of each probabilistic predictor on one dataset."""
+    from toolkit.metrics.calibration import NOMINAL_LEVELS
+
+    curves = {}
+    for (d, _protocol, p, tag), gv in run.values.items():
+        if d != dataset or (predictors and p not in predictors):
+            continue
+        c = gv.values.get(f"k_{curve}")
+        if c is not None and len(c):
+            value = json.loads(tag).get("sweep_value")
+            curves[p if value is None else f"{p} ({value})"] = c.mean(axis=0)
+    if not curves:
+        return None
+    label = "2-D ellipse" if "ellipse" in curve else curve
+    return plots.plot_reliability(path, NOMINAL_LEVELS, curves, title=f"{dataset}: reliability ({label})")
+
+
+def sweep_figures(run: SavedRun, out_dir: str | Path) -> list[Path]:
+    """Metrics against the swept value: ADE/FDE always, CS_x/CS_y for a horizon sweep."""
+    rows = [r for r in run.rows if r.get("sweep_value") not in (None, "") and r["dataset"] != "mean"]
+    if not rows:
+        return []
+    param = rows[0].get("sweep_param", "value")
+    x_label = {"horizon": "prediction horizon T_f (s)", "pred_len": "predicted steps",
+               "dropout": "dropout p"}.get(param, param)
+    out_dir = Path(out_dir)
+    paths = [plots.plot_metric_against(out_dir / f"sweep_{param}_ade_fde.png", rows, "sweep_value", ["ade", "fde"],
+                                       x_label=x_label, title=f"ADE and FDE against {x_label}")]
+    if any(r.get("cs_x") not in (None, "") for r in rows):
+        paths.append(plots.plot_metric_against(out_dir / f"sweep_{param}_cs.png", rows, "sweep_value",
+                                               ["cs_x", "cs_y"], x_label=x_label,
+                                               title=f"Confidence scores against {x_label}"))
+    return paths
+
+
+def all_figures(csv_path: str | Path, out_dir: str | Path | None = None, *, predictors: list[str] | None = None,
+                datasets: list[str] | None = None) -> list[Path]:
+    """Every figure the saved results allow, into ``out_dir`` (default ``<out stem>.figures/``)."""
+    run = load_run(csv_path)
+    csv_path = Path(csv_path)
+    out_dir = Path(out_dir) if out_dir else csv_path.parent / f"{csv_path.stem}.figures"
+    paths: list[Path] = []
+    sweep = any(r.get("sweep_value") not in (None, "") for r in run.rows)
+    for d in datasets or run.datasets():
+        if not sweep:
+            for p in predictors or run.predictors():
+                recs = run.records_of(d, p)
+                if not recs or "p_index" not in recs[0].arrays:
+                    continue
+                kinds = set(recs[0].arrays["p_kind"].tolist())
+                for which in ("uncertain", "wrong"):
+                    if which in kinds:
+                        paths.append(window_figure(run, d, p, which, out_dir / f"window_{d}_{p}_{which}.png"))
+            cov = covariance_figure(run, d, predictors, out_dir / f"covariance_{d}.png")
+            paths += [cov] if cov else []
+        rel = reliability_figure(run, d, predictors, out_dir / f"reliability_{d}.png")
+        paths += [rel] if rel else []
+    if sweep:
+        paths += sweep_figures(run, out_dir)
+    return paths
