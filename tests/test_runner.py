@@ -114,10 +114,10 @@ def test_seeds_give_mean_and_std(tmp_path: Path, data_dir: str) -> None:
 def test_failures_are_isolated(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
     res = run_compare(config(data_dir, ["cv", "sleeper", "killed", "not-psd", "inf-maker"], datasets=["eth"]),
-                      out=out, n_jobs=2, timeout=20, progress=False)
+                      out=out, n_jobs=2, timeout=12, progress=False)
     df = pd.read_csv(out).set_index(["dataset", "predictor"])
     assert df.loc[("eth", "cv"), "status"] == "ok"
-    assert "timed out after 20 s" in df.loc[("eth", "sleeper"), "error"]
+    assert "timed out after 12 s" in df.loc[("eth", "sleeper"), "error"]
     assert "SIGKILL" in df.loc[("eth", "killed"), "error"]
     assert "positive semi-definite" in df.loc[("eth", "not-psd"), "error"]
     assert "non-finite" in df.loc[("eth", "inf-maker"), "error"]
