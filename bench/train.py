@@ -40,6 +40,7 @@ from bayes.models import build_network  # noqa: E402
 from bayes.predictors import mc_passes  # noqa: E402
 from bayes.training import Normaliser, TrainConfig, train_network  # noqa: E402
 from toolkit.evaluate import evaluate  # noqa: E402
+from toolkit.paper import PAPER_TABLE1  # noqa: E402
 from toolkit.predictor import create_predictor  # noqa: E402
 from toolkit.progress import set_quiet  # noqa: E402
 from toolkit.protocols import make_split  # noqa: E402
@@ -49,14 +50,7 @@ VARIANTS = ("lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc")
 DATASETS = ("eth", "zara1", "zara2")
 
 #: The paper's Table 1, ADE / FDE in metres.
-PAPER = {
-    "lstm": {"eth": (0.54, 0.94), "zara1": (0.51, 0.96), "zara2": (0.53, 0.96)},
-    "cnn": {"eth": (0.71, 0.90), "zara1": (0.75, 1.02), "zara2": (0.86, 1.16)},
-    "cnn-lstm": {"eth": (0.68, 1.11), "zara1": (0.73, 0.99), "zara2": (0.95, 1.27)},
-    "lstm-mc": {"eth": (0.55, 0.94), "zara1": (0.51, 0.96), "zara2": (0.54, 0.96)},
-    "cnn-mc": {"eth": (0.69, 0.84), "zara1": (0.73, 0.99), "zara2": (0.85, 1.15)},
-    "cnn-lstm-mc": {"eth": (0.48, 0.82), "zara1": (0.50, 0.83), "zara2": (0.77, 1.12)},
-}
+PAPER = PAPER_TABLE1
 
 
 def _best_of(repeats: int, fn) -> float:

@@ -53,6 +53,16 @@ def test_store_roundtrip_and_atomic_marker(tmp_path: Path) -> None:
     assert store.get("k1") is None
 
 
+def test_store_never_unpickles(tmp_path: Path) -> None:
+    import numpy as np
+
+    store = ResultStore(tmp_path / "store")
+    store.put(JobRecord("k", {"dataset": "eth"}, "ok", "", {"ade": 0.5}, {"w_ade": np.arange(3.0)}))
+    # replace the arrays with a file that needs pickle to load (an object array)
+    np.savez(tmp_path / "store" / "k.npz", w_ade=np.array([{"payload": 1}], dtype=object))
+    assert store.get("k") is None  # refused and reported as unreadable, never unpickled
+
+
 def test_job_keys_are_stable_and_configuration_sensitive(data_dir: str) -> None:
     a = build_jobs(config(data_dir, ["jitter-cv"]))
     b = build_jobs(config(data_dir, ["jitter-cv"]))

@@ -89,6 +89,20 @@ class Forecast:
                 )
         object.__setattr__(self, "cov", cov)
 
+    @classmethod
+    def from_samples(cls, samples: np.ndarray) -> "Forecast":
+        """A sample forecast whose mean and covariance follow from its samples (1/N, as in the paper).
+
+        Parameters
+        ----------
+        samples : ndarray, shape (n, n_samples, horizon, 2)
+        """
+        samples = np.asarray(samples, dtype=np.float64)
+        if samples.ndim != 4 or samples.shape[-1] != 2:
+            raise ValueError(f"Forecast samples must have shape (n, n_samples, horizon, 2), got {samples.shape}")
+        mean, cov = moments_from_samples(samples)
+        return cls(mean=mean, cov=cov, samples=samples)
+
     # ------------------------------------------------------------------ sizes
     @property
     def n(self) -> int:

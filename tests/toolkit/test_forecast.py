@@ -169,3 +169,14 @@ def test_subset_keeps_every_part():
     part = f.subset(np.array([3, 1]))
     np.testing.assert_array_equal(part.samples, samples[[3, 1]])
     np.testing.assert_allclose(part.cov, f.cov[[3, 1]])
+
+
+def test_from_samples_uses_population_moments() -> None:
+    rng = np.random.default_rng(0)
+    samples = rng.normal(size=(3, 7, 4, 2))
+    f = Forecast.from_samples(samples)
+    np.testing.assert_allclose(f.mean, samples.mean(axis=1))
+    ref = np.cov(samples[1, :, 2].T, bias=True)
+    np.testing.assert_allclose(f.cov[1, 2], ref)
+    with pytest.raises(ValueError, match="shape"):
+        Forecast.from_samples(samples[..., 0])
