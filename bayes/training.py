@@ -363,6 +363,7 @@ def train_network(
                 bad_epochs += 1
             bar.update(1)
             bar.set_postfix(epoch=epoch, loss=f"{train_loss:.4f}", val_loss=f"{monitored:.4f}")
+            log.info("%s epoch %d: loss %.4f, %s loss %.4f", desc, epoch, train_loss, report.monitored, monitored)
             if bad_epochs >= config.patience:
                 report.stopped_early = True
                 break
