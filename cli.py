@@ -239,6 +239,10 @@ def plot(
             for d in datasets_:
                 if kind == "window":
                     for p in names or run.predictors():
+                        recs = run.records_of(d, p)
+                        kept = set(recs[0].arrays["p_kind"].tolist()) if recs and "p_kind" in recs[0].arrays else set()
+                        if not names and not window.isdigit() and window not in kept:
+                            continue  # e.g. no 'uncertain' window of a deterministic predictor
                         paths.append(window_figure(run, d, p, window, target / f"window_{d}_{p}_{window}.png"))
                 elif kind == "covariance":
                     paths.append(covariance_figure(run, d, names, target / f"covariance_{d}.png"))

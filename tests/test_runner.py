@@ -167,3 +167,50 @@ def test_baseline_differences(tmp_path: Path, data_dir: str) -> None:
     assert list(cv_eth["step"]) == list(range(1, 13))
     assert cv_eth["ade"].mean() == pytest.approx(rows.loc[("eth", "cv"), "ade"])
     assert cv_eth["coverage_95"].isna().all()
+
+
+def test_timeout_counts_each_job_of_a_group_separately(tmp_path: Path, data_dir: str) -> None:
+    # both predictors run in one worker process (one group); each takes ~3 s, together more than the timeout
+    res = run_compare(config(data_dir, ["jitter-cv", "jitter-cv-2"], datasets=["eth"], overrides={"delay": 3.0}),
+                      out=tmp_path / "lb.csv", timeout=5, progress=False)
+    assert res.summary.failed == 0, [r.error for r in res.summary.records]
+
+
+def test_fresh_rerun_of_a_now_failing_job_reports_the_failure(tmp_path: Path, data_dir: str, monkeypatch) -> None:
+    out = tmp_path / "lb.csv"
+    assert run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out, progress=False).summary.failed == 0
+    monkeypatch.setenv("TRAJ_TEST_FLAKY", "1")
+    res = run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out, fresh=True, progress=False)
+    assert res.summary.failed == 1
+    row = pd.read_csv(out).set_index("predictor").loc["flaky"]
+    assert row["status"] == "failed" and "flaky failure on demand" in row["error"]
+    assert row["n_windows"] == 99  # the failed row still says what it was run on
+
+
+def test_duplicate_seeds_and_names_run_once(tmp_path: Path, data_dir: str) -> None:
+    res = run_compare(config(data_dir, ["jitter-cv", "jitter-cv"], datasets=["eth"], seeds=[0, 0, 1]),
+                      out=tmp_path / "lb.csv", progress=False)
+    assert res.summary.computed == 2
+    row = pd.read_csv(tmp_path / "lb.csv").set_index(["dataset", "predictor"]).loc[("eth", "jitter-cv")]
+    assert row["n_seeds"] == 2 and row["seeds"] == "0,1"
+
+
+def test_sweep_of_a_parameter_nobody_takes_is_refused(data_dir: str, tmp_path: Path) -> None:
+    from toolkit.errors import ConfigError
+    from toolkit.sweep import run_sweep
+
+    with pytest.raises(ConfigError, match="mc_sampels"):
+        run_sweep(config(data_dir, ["jitter-cv", "cv"]), "mc_sampels", [1, 2], out=tmp_path / "s.csv", progress=False)
+
+
+def test_job_keys_ignore_cache_location_but_follow_plugin_contents(tmp_path: Path, data_dir: str) -> None:
+    a = build_jobs(config(data_dir, ["jitter-cv"], overrides={"cache_dir": "/somewhere"}))
+    b = build_jobs(config(data_dir, ["jitter-cv"], overrides={"cache_dir": "/elsewhere"}))
+    assert [job_key(s) for s in a] == [job_key(s) for s in b]
+    copy = tmp_path / "runner_plugins.py"
+    copy.write_text(Path(PLUGIN).read_text() + "\n# edited\n")
+    from toolkit.runner import JobSpec
+
+    spec = a[0]
+    edited = JobSpec.from_dict({**spec.to_dict(), "plugins": [str(copy)]})
+    assert job_key(edited) != job_key(spec)

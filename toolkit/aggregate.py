@@ -15,6 +15,7 @@ resample each dataset's pedestrians independently.
 from __future__ import annotations
 
 import json
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,6 +25,8 @@ import numpy as np
 from toolkit.bootstrap import bootstrap_interval, mean_over_parts_interval, paired_difference
 from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_spec
 from toolkit.store import JobRecord
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "AggregateOptions", "GroupValues", "aggregate_records", "step_table", "baseline_rows",
@@ -133,7 +136,8 @@ def aggregate_records(
     for gkey, recs in groups.items():
         ok = [r for r in recs if r.status == "ok" and r.row]
         spec = recs[0].spec
-        row: dict[str, Any] = dict(ok[0].row) if ok else {}
+        with_row = next((r for r in recs if r.row), None)  # a failed job may still carry its row
+        row: dict[str, Any] = dict(ok[0].row) if ok else (dict(with_row.row) if with_row else {})
         row.update(dataset=spec["dataset"], protocol=spec["protocol"], predictor=spec["predictor"],
                    **spec.get("tag", {}))
         row.pop("seed", None)
@@ -143,12 +147,17 @@ def aggregate_records(
         row["status"] = "ok" if len(ok) == len(recs) else "failed"
         row["error"] = "; ".join(errors)
         if not ok:
-            row.setdefault("n_windows", 0)
-            row.setdefault("params", json.dumps(spec.get("overrides", {}), sort_keys=True))
+            from toolkit import __version__
+
+            row.setdefault("n_windows", None)
+            row.setdefault("params", json.dumps(
+                {k: v for k, v in spec.get("overrides", {}).items() if k != "seed"}, sort_keys=True))
+            row.setdefault("toolkit_version", __version__)
             for m in METRICS:
                 row[m.key] = None
             rows.append(row)
             continue
+        row["_per_seed"] = {r.spec["seed"]: {m.key: r.row.get(m.key) for m in METRICS} for r in ok}
         for m in METRICS:
             per_seed = [r.row.get(m.key) for r in ok]
             if any(_missing(v) for v in per_seed):
@@ -166,6 +175,9 @@ def aggregate_records(
         values[gkey] = gv
         for m in METRICS:
             v = _metric_values(m, gv.values)
+            if m.reduce is not None and v is not None and len(v) and row[m.key] is not None:
+                # a summary of the curve: the summary of the seed-averaged curve, like its interval
+                row[m.key] = m.aggregate(v)
             if v is None or options.n_resamples <= 0 or row[m.key] is None or len(v) == 0:
                 row[f"{m.key}_lo"] = row[f"{m.key}_hi"] = None
             else:
@@ -174,6 +186,8 @@ def aggregate_records(
         rows.append(row)
     tag_keys = sorted({k for r in records for k in r.spec.get("tag", {})})
     rows.extend(_mean_rows(rows, values, options, tag_keys))
+    for r in rows:
+        r.pop("_per_seed", None)
     return rows, values
 
 
@@ -186,6 +200,21 @@ def _loads(text: Any) -> Any:
         return json.loads(text) if isinstance(text, str) and text else (text or {})
     except json.JSONDecodeError:
         return text
+
+
+def _mean_row_seed_std(members: list[dict[str, Any]], key: str) -> float | None:
+    """Standard deviation across seeds of the mean over datasets (seeds common to all datasets)."""
+    per_seed = [m.get("_per_seed", {}) for m in members]
+    seeds = set.intersection(*[set(p) for p in per_seed]) if per_seed else set()
+    if len(seeds) < 2:
+        return None
+    means = []
+    for seed in sorted(seeds):
+        vals = [p[seed].get(key) for p in per_seed]
+        if any(_missing(v) for v in vals):
+            return None
+        means.append(float(np.mean(vals)))
+    return float(np.std(means, ddof=1))
 
 
 def _mean_rows(rows, values, options, tag_keys) -> list[dict[str, Any]]:
@@ -204,8 +233,7 @@ def _mean_rows(rows, values, options, tag_keys) -> list[dict[str, Any]]:
             k = m.key
             vals = [r.get(k) for r in members]
             row[k] = None if any(_missing(v) for v in vals) else float(np.mean(vals))
-            stds = [r.get(f"{k}_seed_std") for r in members]
-            row[f"{k}_seed_std"] = None if any(_missing(v) for v in stds) else float(np.mean(stds))
+            row[f"{k}_seed_std"] = _mean_row_seed_std(members, k)
             parts = [(_metric_values(m, g.values), g.agents) if g is not None else (None, None) for g in gvs]
             if row[k] is None or options.n_resamples <= 0 or any(p[0] is None or len(p[0]) == 0 for p in parts):
                 row[f"{k}_lo"] = row[f"{k}_hi"] = None
@@ -274,22 +302,28 @@ def baseline_rows(
             continue
         bv = values[(dataset, protocol, baseline, tag)]
         if not np.array_equal(bv.agents, gv.agents):
+            log.warning("no paired differences of %s to %s on %s: their test windows differ", predictor,
+                        baseline, dataset)
             continue
         for k in metrics:
             spec = metric_spec(k)
             a, b = _metric_values(spec, gv.values), _metric_values(spec, bv.values)
-            if a is None or b is None or options.n_resamples <= 0:
+            if a is None or b is None:
                 continue
-            pd = paired_difference(a, b, gv.agents, options.n_resamples, options.level, options.seed, spec.reduce)
             value, base_value = spec.aggregate(a), spec.aggregate(b)
+            if options.n_resamples > 0:
+                pd = paired_difference(a, b, gv.agents, options.n_resamples, options.level, options.seed, spec.reduce)
+                diff, lo, hi, excludes = pd.diff, pd.lo, pd.hi, bool(pd.excludes_zero)
+            else:  # no resamples: the difference without an interval
+                diff, lo, hi, excludes = value - base_value, None, None, None
             if spec.higher_is_better is None or spec.reduce is not None:
                 target = spec.target if spec.target is not None else 0.0
                 better = abs(value - target) < abs(base_value - target)
             else:
-                better = pd.diff > 0 if spec.higher_is_better else pd.diff < 0
+                better = diff > 0 if spec.higher_is_better else diff < 0
             out.append({
                 "dataset": dataset, "protocol": protocol, "predictor": predictor, "baseline": baseline,
-                "metric": k, "value": value, "baseline_value": base_value, "difference": pd.diff,
-                "lo": pd.lo, "hi": pd.hi, "excludes_zero": bool(pd.excludes_zero), "better": bool(better),
+                **json.loads(tag), "metric": k, "value": value, "baseline_value": base_value, "difference": diff,
+                "lo": lo, "hi": hi, "excludes_zero": excludes, "better": bool(better),
             })
     return out

@@ -50,7 +50,7 @@ def with_recalibrated(names: list[str], method: str) -> list[str]:
     for n in base:
         if "+" not in n and get_predictor(n).probabilistic:
             out.append(f"{n}+{method}")
-    return out
+    return list(dict.fromkeys(out))
 
 
 def parse_seeds(text: str | None) -> list[int]:
@@ -145,7 +145,7 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
         raise ConfigError("--datasets is empty")
     for p in config.plugins:
         load_plugin(p)
-    names = config.predictors or list(registered_predictors())
+    names = list(dict.fromkeys(config.predictors)) or list(registered_predictors())
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
     for d in config.datasets:
@@ -163,7 +163,8 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
             factory = infos[n].factory
             stochastic = bool(getattr(factory, "stochastic", True)) or seeded_protocol
             group = getattr(factory, "model_group", None) or "classical"
-            for seed in (config.seeds if stochastic else config.seeds[:1]):
+            seeds = list(dict.fromkeys(config.seeds))
+            for seed in (seeds if stochastic else seeds[:1]):
                 overrides = dict(config.overrides)
                 overrides.setdefault("seed", seed)
                 specs.append(JobSpec(
@@ -202,6 +203,12 @@ def run_grid(
     are written atomically.
     """
     specs = [s for c in configs for s in build_jobs(c)]
+    if aggregate is not None and aggregate.n_resamples < 0:
+        raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
+    if timeout is not None and timeout <= 0:
+        raise ConfigError(f"--job-timeout must be positive, got {timeout:g}")
+    if n_jobs is not None and n_jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {n_jobs}")
     if baseline is not None and baseline not in {s.predictor for s in specs}:
         raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
     paths = side_paths(out)
@@ -217,5 +224,5 @@ def run_grid(
     base: list[dict[str, Any]] = []
     if baseline is not None:
         base = baseline_rows(rows, values, baseline, options=aggregate)
-        write_csv(base, paths["baseline"], BASELINE_COLUMNS)
+        write_csv(base, paths["baseline"], BASELINE_COLUMNS[:3] + tags + BASELINE_COLUMNS[3:])
     return CompareOutput(rows, steps, base, summary, columns)

@@ -141,6 +141,11 @@ def sweep_figures(run: SavedRun, out_dir: str | Path) -> list[Path]:
     rows = [r for r in run.rows if r.get("sweep_value") not in (None, "") and r["dataset"] != "mean"]
     if not rows:
         return []
+    try:
+        [float(r["sweep_value"]) for r in rows]
+    except ValueError:
+        log.warning("the swept values are not numbers: no figures against them")
+        return []
     param = rows[0].get("sweep_param", "value")
     x_label = {"horizon": "prediction horizon T_f (s)", "pred_len": "predicted steps",
                "dropout": "dropout p"}.get(param, param)

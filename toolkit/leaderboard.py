@@ -141,7 +141,7 @@ def format_table(rows: list[dict[str, Any]], title: str) -> str:
         return (r["status"] != "ok", math.inf if _is_missing(r.get("ade")) else r["ade"], r["predictor"])
     body = []
     for r in sorted(rows, key=key):
-        cells = [r["predictor"], str(r["n_windows"])]
+        cells = [r["predictor"], "" if _is_missing(r.get("n_windows")) else str(r["n_windows"])]
         cells += [_fmt(m.fmt, r.get(m.key)) for m in shown]
         cells += [_fmt("{:.2f}", r.get("fit_seconds")), _fmt("{:.2f}", r.get("predict_seconds"))]
         cells.append("ok" if r["status"] == "ok" else f"FAILED: {r['error']}")
@@ -179,8 +179,9 @@ def format_baseline(rows: list[dict[str, Any]]) -> str:
     body = []
     for r in rows:
         mark = ("* better" if r["better"] else "* worse") if r["excludes_zero"] else ""
+        interval = "" if r["lo"] is None else f"[{r['lo']:+.3f}, {r['hi']:+.3f}]"
         body.append([r["dataset"], r["predictor"], r["metric"], f"{r['value']:.3f}", f"{r['baseline_value']:.3f}",
-                     f"{r['difference']:+.3f}", f"[{r['lo']:+.3f}, {r['hi']:+.3f}]", mark])
+                     f"{r['difference']:+.3f}", interval, mark])
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
     lines = [f"== paired differences to {baseline} (predictor - baseline; * interval excludes zero) =="]
     for cells in [head, ["-" * w for w in widths]] + body:

@@ -188,8 +188,11 @@ def _write_reports(out_dir: Path, comparison, findings, figures, outputs, speeds
     ]
     md_path = atomic_write_text(out_dir / "report.md", "\n".join(md))
     rows_html = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in line.split("  ") if c.strip()) + "</tr>"
-        for line in table.splitlines()[2:]
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in (
+            r["protocol"], r["predictor"], r["dataset"], _f(r["ade"]), _f(r["paper_ade"]), _f(r["ade_diff"], "{:+.2f}"),
+            _f(r["fde"]), _f(r["paper_fde"]), _f(r["fde_diff"], "{:+.2f}"), _f(r["cs_x"], "{:.1f}"),
+            _f(r["cs_y"], "{:.1f}"))) + "</tr>"
+        for r in comparison
     )
     head_html = "".join(f"<th>{h}</th>" for h in ["protocol", "predictor", "dataset", "ADE", "paper", "diff", "FDE",
                                                   "paper", "diff", "CS_x", "CS_y"])

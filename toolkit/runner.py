@@ -26,6 +26,7 @@ in one process, one after the other, so that the model is trained once.
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import logging
@@ -110,11 +111,23 @@ def data_fingerprint(data_dir: str | Path) -> str:
     if key not in _FINGERPRINTS:
         h = hashlib.sha256()
         for p in sorted(root.glob("*/*")):
-            if p.is_file():
+            if p.is_file() and not p.name.startswith(".") and not p.parent.name.startswith("."):
                 h.update(str(p.relative_to(root)).encode())
                 h.update(p.read_bytes())
         _FINGERPRINTS[key] = h.hexdigest()[:16]
     return _FINGERPRINTS[key]
+
+
+#: Overrides that change where things are cached, not what is computed (left out of job keys).
+KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain"})
+
+
+def _plugin_identity(spec: str) -> str:
+    """A plug-in file by its name and a hash of its contents (edits give new keys); a module by name."""
+    path = Path(spec)
+    if spec.endswith(".py") and path.is_file():
+        return f"{path.name}:{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
+    return spec
 
 
 def job_key(spec: JobSpec) -> str:
@@ -124,7 +137,8 @@ def job_key(spec: JobSpec) -> str:
     d = spec.to_dict()
     d.pop("data_dir")
     d.pop("group")
-    d["plugins"] = [Path(p).name if p.endswith(".py") else p for p in spec.plugins]
+    d["plugins"] = [_plugin_identity(p) for p in spec.plugins]
+    d["overrides"] = {k: v for k, v in spec.overrides.items() if k not in KEY_IGNORED_OVERRIDES}
     d["toolkit_version"] = __version__
     d["data"] = data_fingerprint(spec.data_dir) if spec.data_dir else ""
     text = json.dumps(d, sort_keys=True, default=str)
@@ -145,8 +159,12 @@ def _set_threads() -> None:
             pass
 
 
-def execute_jobs(specs: list[JobSpec], on_record: Callable[[JobRecord], None]) -> None:
-    """Run jobs in this process, one after the other, calling ``on_record`` after each.
+def execute_jobs(
+    specs: list[JobSpec],
+    on_record: Callable[[JobRecord], None],
+    on_start: Callable[[str], None] | None = None,
+) -> None:
+    """Run jobs in this process, one after the other, calling ``on_start(key)`` before and ``on_record`` after each.
 
     A predictor's failure becomes a failed record; a failure to set up the
     job (unknown names, missing data, a broken plug-in) too.
@@ -162,6 +180,8 @@ def execute_jobs(specs: list[JobSpec], on_record: Callable[[JobRecord], None]) -
     splits: dict[tuple, Any] = {}
     for spec in specs:
         key = job_key(spec)
+        if on_start is not None:
+            on_start(key)
         t0 = time.perf_counter()
         try:
             for p in spec.plugins:
@@ -232,8 +252,12 @@ def showcase_arrays(forecast: Any, test: Any) -> dict[str, np.ndarray]:
 
 
 def _worker_main(argv: list[str]) -> int:
-    """``python -m toolkit.runner JOBS.json STORE_DIR FAILED_DIR``: run jobs, record them."""
-    jobs_file, store_dir, failed_dir = argv
+    """``python -m toolkit.runner JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``: run jobs, record them.
+
+    Before each job the worker writes the job's key and start time to
+    ``PROGRESS.json``, so that the parent can time each job on its own.
+    """
+    jobs_file, store_dir, failed_dir, progress_file = argv
     specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from toolkit.progress import set_quiet
@@ -251,7 +275,12 @@ def _worker_main(argv: list[str]) -> int:
                               json.dumps({"key": rec.key, "error": rec.error, "row": rec.row}, default=str))
         log.info("job %s: %s %s", rec.key, rec.status, rec.error)
 
-    execute_jobs(specs, record)
+    from toolkit.atomic import atomic_write_text as _write
+
+    def started(key: str) -> None:
+        _write(progress_file, json.dumps({"key": key, "started": time.time()}))
+
+    execute_jobs(specs, record, started)
     return 0
 
 
@@ -286,6 +315,25 @@ def _reason_from_log(log_path: Path) -> str:
     return lines[-1].strip()[-300:] if lines else ""
 
 
+def _read_progress(path: Path) -> tuple[str, float] | None:
+    try:
+        doc = json.loads(path.read_text())
+        return str(doc["key"]), float(doc["started"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    """Kill a worker and every process it started (it leads its own session)."""
+    import signal
+
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        proc.kill()
+    proc.wait()
+
+
 def _run_group_subprocess(
     group: list[JobSpec], store: ResultStore, out_dir: Path, timeout: float | None, threads: int
 ) -> list[JobRecord]:
@@ -303,21 +351,41 @@ def _run_group_subprocess(
     env = {**os.environ, "TRAJ_TORCH_THREADS": str(threads), "OMP_NUM_THREADS": str(threads),
            "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1"}
     log_path = logs / f"{keys[0]}.log"
+    progress_file = failed_dir / f".{keys[0]}.progress.json"
+    progress_file.unlink(missing_ok=True)
     reason = ""
+    culprit_key: str | None = None
     t0 = time.perf_counter()
-    with open(log_path, "ab") as log_fh:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "toolkit.runner", jobs_file, str(store.root), str(failed_dir)],
-            stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-        )
-        try:
-            code = proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            code = None
-            reason = f"timed out after {timeout:g} s (killed)"
-    os.unlink(jobs_file)
+    try:
+        with open(log_path, "ab") as log_fh:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "toolkit.runner", jobs_file, str(store.root), str(failed_dir),
+                 str(progress_file)],
+                stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+            )
+            try:
+                while True:
+                    try:
+                        code = proc.wait(timeout=0.2)
+                        break
+                    except subprocess.TimeoutExpired:
+                        if timeout is None:
+                            continue
+                        current = _read_progress(progress_file)
+                        if current is not None and time.time() - current[1] > timeout:
+                            _kill_group(proc)
+                            code, culprit_key = None, current[0]
+                            reason = f"timed out after {timeout:g} s (killed)"
+                            break
+            except BaseException:
+                _kill_group(proc)  # interrupted: leave no worker behind
+                raise
+    finally:
+        os.unlink(jobs_file)
+    if culprit_key is None:
+        current = _read_progress(progress_file)
+        culprit_key = current[0] if current is not None else None
+    progress_file.unlink(missing_ok=True)
     if code is not None and code < 0:
         import signal
 
@@ -339,9 +407,10 @@ def _run_group_subprocess(
         else:
             unfinished.append(spec)
     if unfinished:
-        # Jobs run in order: the first unfinished one was running when the process
-        # died or timed out; the others never started and get a process of their own.
-        culprit, rest = unfinished[0], unfinished[1:]
+        # The job named in the progress file was running when the process died or
+        # timed out; the others never started (or were cut short) and get a process each.
+        culprit = next((s for s in unfinished if job_key(s) == culprit_key), unfinished[0])
+        rest = [s for s in unfinished if s is not culprit]
         records.append(JobRecord(job_key(culprit), culprit.to_dict(), "failed",
                                  reason or "worker produced no result", seconds=elapsed))
         for spec in rest:
@@ -393,7 +462,7 @@ def run_jobs(
     """
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
-    specs = list(specs)
+    specs = list({job_key(s): s for s in specs}.values())  # a job listed twice runs once
     out_dir = Path(out_dir)
     store = ResultStore(out_dir / "store")
     cores = os.cpu_count() or 1
@@ -407,6 +476,8 @@ def run_jobs(
         if rec is not None:
             by_key[k] = rec
         else:
+            if fresh:
+                store.delete(k)  # an old record must never stand in for a job that now fails
             todo.append(s)
     skipped = len(by_key)
     if on_record:
@@ -506,7 +577,7 @@ def _run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | 
         while pending:
             try:
                 done, _ = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED")
-            except TimeoutError:  # nothing finished within the poll interval
+            except (TimeoutError, asyncio.TimeoutError):  # nothing finished within the poll interval
                 done = set()
             for fut in done:
                 pending.discard(fut)

@@ -83,9 +83,19 @@ class ResultStore:
             return []
         return sorted(p.stem for p in self.root.glob("*.json") if not p.name.startswith("."))
 
+    def delete(self, key: str) -> None:
+        """Remove the record of ``key`` (the JSON mark first)."""
+        self._json(key).unlink(missing_ok=True)
+        self._npz(key).unlink(missing_ok=True)
+
     def put(self, record: JobRecord) -> None:
-        """Write a record atomically: arrays first, the JSON (the completion mark) last."""
+        """Write a record atomically: arrays first, the JSON (the completion mark) last.
+
+        An older record of the same key loses its mark before its arrays are
+        replaced, so an interrupted overwrite never pairs old rows with new arrays.
+        """
         self.root.mkdir(parents=True, exist_ok=True)
+        self._json(record.key).unlink(missing_ok=True)
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in record.arrays.items()})
         atomic_write_bytes(self._npz(record.key), buf.getvalue())

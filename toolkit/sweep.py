@@ -65,27 +65,49 @@ def parse_values(param: str, text: str | None) -> list[Any]:
 
 def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inference_only: bool = False) -> list[CompareConfig]:
     """One configuration per value, tagged ``sweep_param`` / ``sweep_value``."""
+    if param not in ("horizon", "pred_len", "obs_len"):
+        _check_someone_accepts(base, "inference_dropout" if (param == "dropout" and inference_only) else param)
     configs = []
     for v in values:
         c = copy.deepcopy(base)
         c.tags = {**base.tags, "sweep_param": param, "sweep_value": v}
         if param == "horizon":
+            if not isinstance(v, (int, float)):
+                raise ConfigError(f"horizon values are seconds, got {v!r}")
             steps = round(float(v) / STEP_SECONDS)
             if steps < 1 or abs(steps * STEP_SECONDS - float(v)) > 1e-6:
                 raise ConfigError(f"horizon {v} s is not a whole number of {STEP_SECONDS} s steps")
             c.pred_len = steps
-        elif param == "pred_len":
-            if int(v) != v or int(v) < 1:
-                raise ConfigError(f"pred_len must be a positive integer, got {v!r}")
-            c.pred_len = int(v)
-        elif param == "obs_len":
-            c.obs_len = int(v)
+        elif param in ("pred_len", "obs_len"):
+            low = 1 if param == "pred_len" else 2
+            if not isinstance(v, int) or v < low:
+                raise ConfigError(f"{param} values must be integers >= {low}, got {v!r}")
+            setattr(c, param, v)
         elif param == "dropout" and inference_only:
             c.overrides = {**c.overrides, "inference_dropout": float(v)}
         else:
             c.overrides = {**c.overrides, param: v}
         configs.append(c)
     return configs
+
+
+def _check_someone_accepts(base: CompareConfig, param: str) -> None:
+    """Refuse a sweep of a parameter that none of the predictors accepts (a typo would sweep nothing)."""
+    from toolkit.predictor import accepted_params, get_predictor, registered_predictors
+    from toolkit.recalibrate import split_recalibrated_name
+
+    names = base.predictors or list(registered_predictors())
+    takers = []
+    for n in names:
+        accepted = accepted_params(get_predictor(split_recalibrated_name(n)[0]).factory)
+        if accepted is None or param in accepted:
+            takers.append(n)
+    if not takers:
+        raise ConfigError(f"no predictor among {', '.join(names)} has a parameter {param!r}")
+    others = [n for n in names if n not in takers]
+    if others:
+        log.warning("sweep of %s: %s do not take it and are repeated unchanged at every value", param,
+                    ", ".join(others))
 
 
 def run_sweep(

@@ -76,3 +76,18 @@ class InfMaker(BasePredictor):
 
     def _predict(self, obs, horizon, seed):
         return Forecast(mean=np.full((len(obs), horizon, 2), np.inf))
+
+
+@register_predictor("jitter-cv-2", description="A second stochastic constant velocity (for grouping tests)")
+class JitterCV2(JitterCV):
+    """Same as jitter-cv under another name."""
+
+
+@register_predictor("flaky", description="Constant velocity that raises in fit when TRAJ_TEST_FLAKY=1")
+class Flaky(JitterCV):
+    """Fails on demand, to check that a recomputed failure never shows an old result."""
+
+    def _fit(self, train, val):
+        if os.environ.get("TRAJ_TEST_FLAKY") == "1":
+            raise RuntimeError("flaky failure on demand")
+        super()._fit(train, val)
