@@ -251,6 +251,28 @@ def showcase_arrays(forecast: Any, test: Any) -> dict[str, np.ndarray]:
     return out
 
 
+def _exit_with_parent(poll_seconds: float = 0.5) -> None:
+    """End this worker (and what it started) as soon as the process that launched it is gone.
+
+    Workers lead their own session (so that a timeout can kill everything they
+    started); without this, killing the runner with SIGKILL would leave them running.
+    """
+    import signal
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_seconds)
+            if os.getppid() != parent:
+                try:
+                    os.killpg(0, signal.SIGKILL)
+                finally:
+                    os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _worker_main(argv: list[str]) -> int:
     """``python -m toolkit.runner JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``: run jobs, record them.
 
@@ -258,6 +280,7 @@ def _worker_main(argv: list[str]) -> int:
     ``PROGRESS.json``, so that the parent can time each job on its own.
     """
     jobs_file, store_dir, failed_dir, progress_file = argv
+    _exit_with_parent()
     specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from toolkit.progress import set_quiet
