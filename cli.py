@@ -180,7 +180,7 @@ def sweep(
     from toolkit.aggregate import AggregateOptions
     from toolkit.compare import CompareConfig, parse_list, parse_seeds
     from toolkit.figures import all_figures
-    from toolkit.leaderboard import format_tables
+    from toolkit.leaderboard import format_sweep_tables
     from toolkit.sweep import parse_values, run_sweep
 
     with _errors_as_one_line():
@@ -195,10 +195,7 @@ def sweep(
         result = run_sweep(base, param, vals, out=out, inference_only=inference_only, n_jobs=jobs, backend=backend,
                            scheduler=scheduler, timeout=job_timeout, fresh=fresh,
                            aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]), progress=not quiet)
-        for v in vals:
-            rows = [r for r in result.rows if r.get("sweep_value") == v]
-            typer.echo(f"\n##### {param} = {v}")
-            typer.echo(format_tables(rows))
+        typer.echo(format_sweep_tables(result.rows, param, vals))
         typer.echo(f"\nsweep written to {out}")
         if figures:
             for path in all_figures(out):
@@ -221,38 +218,12 @@ def plot(
 ) -> None:
     """Draw figures from saved results, without retraining."""
     from toolkit.compare import parse_list
-    from toolkit.errors import ConfigError
-    from toolkit.figures import FIGURE_KINDS, all_figures, covariance_figure, load_run, reliability_figure, sweep_figures, window_figure
+    from toolkit.figures import draw_figures
 
     with _errors_as_one_line():
         _setup(False, True, None)
-        if kind not in FIGURE_KINDS:
-            raise ConfigError(f"unknown --kind {kind!r}; known: {', '.join(FIGURE_KINDS)}")
-        names = parse_list(predictor) or None
-        target = out_dir or results.parent / f"{results.stem}.figures"
-        if kind == "all":
-            paths = all_figures(results, target, predictors=names, datasets=[dataset] if dataset else None)
-        else:
-            run = load_run(results)
-            datasets_ = [dataset] if dataset else run.datasets()
-            paths = []
-            for d in datasets_:
-                if kind == "window":
-                    for p in names or run.predictors():
-                        recs = run.records_of(d, p)
-                        kept = set(recs[0].arrays["p_kind"].tolist()) if recs and "p_kind" in recs[0].arrays else set()
-                        if not names and not window.isdigit() and window not in kept:
-                            continue  # e.g. no 'uncertain' window of a deterministic predictor
-                        paths.append(window_figure(run, d, p, window, target / f"window_{d}_{p}_{window}.png"))
-                elif kind == "covariance":
-                    paths.append(covariance_figure(run, d, names, target / f"covariance_{d}.png"))
-                elif kind == "reliability":
-                    paths.append(reliability_figure(run, d, names, target / f"reliability_{d}.png"))
-            if kind == "sweep":
-                paths = list(sweep_figures(run, target))
-            paths = [p for p in paths if p]
-        if not paths:
-            raise ConfigError(f"nothing to draw for --kind {kind} from {results} (no probabilistic forecasts or no sweep)")
+        paths = draw_figures(results, kind, out_dir, datasets=[dataset] if dataset else None,
+                             predictors=parse_list(predictor) or None, window=window)
         for path in paths:
             typer.echo(f"figure: {path}")
 
@@ -291,8 +262,8 @@ def reproduce(
         typer.echo(f"Paper: {PAPER_CITATION}")
         typer.echo(format_comparison(result.comparison))
         typer.echo("")
-        for line in result.report_md.read_text().split("## What the numbers say")[1].split("## The protocols")[0].strip().splitlines():
-            typer.echo(line)
+        for line in result.findings:
+            typer.echo(line if line.startswith("  ") else f"- {line}")
         typer.echo(f"\nreport: {result.report_html} (self-contained), {result.report_md}")
         failed = [r for o in result.outputs.values() for r in o.rows if r["status"] != "ok" and r["dataset"] != "mean"]
         if failed:

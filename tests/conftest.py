@@ -18,22 +18,19 @@ os.environ.setdefault("TRAJ_QUIET", "1")
 
 import pytest  # noqa: E402
 
-DEFAULT_DATA_DIR = "/work/shared/data/eth_ucy"
 FIXTURES_DIR = Path(__file__).parent / "fixtures"
-
-
-def real_data_dir() -> Path:
-    """The ETH/UCY directory of ``$TRAJ_DATA_DIR`` (default: the shared copy)."""
-    return Path(os.environ.get("TRAJ_DATA_DIR", DEFAULT_DATA_DIR))
 
 
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
-    """The real ETH/UCY data directory; fails (never skips) when it is missing."""
-    path = real_data_dir()
-    if not (path / "all_data").is_dir():
-        pytest.fail(f"no ETH/UCY data in {path}: set TRAJ_DATA_DIR to the data directory")
-    return path
+    """The real ETH/UCY data directory (``$TRAJ_DATA_DIR``, else the user cache); fails, never skips, when missing."""
+    from toolkit.datasets import resolve_data_dir
+    from toolkit.errors import DataMissingError
+
+    try:
+        return resolve_data_dir()
+    except DataMissingError as exc:
+        pytest.fail(str(exc))
 
 
 @pytest.fixture(scope="session")

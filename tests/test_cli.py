@@ -12,16 +12,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from toolkit.datasets import resolve_data_dir
 from toolkit.leaderboard import leaderboard_columns
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def data_dir() -> Path:
-    # Real data must be present where tests run (CI points TRAJ_DATA_DIR at it): never skip.
-    return resolve_data_dir(os.environ.get("TRAJ_DATA_DIR"))
 
 
 def run_cli(*args: str, cwd: Path = ROOT, env: dict | None = None) -> subprocess.CompletedProcess:

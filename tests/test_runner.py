@@ -13,17 +13,11 @@ import pandas as pd
 import pytest
 
 from toolkit.compare import CompareConfig, build_jobs, run_compare, side_paths
-from toolkit.datasets import resolve_data_dir
 from toolkit.runner import job_key, run_jobs
 from toolkit.store import JobRecord, ResultStore
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = str(ROOT / "tests" / "plugins" / "runner_plugins.py")
-
-
-@pytest.fixture(scope="module")
-def data_dir() -> str:
-    return str(resolve_data_dir(os.environ.get("TRAJ_DATA_DIR")))
 
 
 def config(data_dir: str, predictors: list[str], **kw) -> CompareConfig:
@@ -85,7 +79,7 @@ def test_rerun_skips_finished_jobs_and_fresh_recomputes(tmp_path: Path, data_dir
 
 def test_sigkill_then_rerun_gives_the_same_csv(tmp_path: Path, data_dir: str) -> None:
     args = [sys.executable, str(ROOT / "cli.py"), "compare", "--plugin", PLUGIN, "--datasets", "eth,zara1,zara2",
-            "--predictors", "jitter-cv", "--seeds", "0,1", "--data-dir", data_dir, "--quiet", "--jobs", "1"]
+            "--predictors", "jitter-cv", "--seeds", "0,1", "--data-dir", str(data_dir), "--quiet", "--jobs", "1"]
     env = {**os.environ, "TRAJ_QUIET": "1"}
     reference = tmp_path / "ref" / "lb.csv"
     subprocess.run(args + ["--out", str(reference)], check=True, capture_output=True, env=env, timeout=600)

@@ -26,7 +26,7 @@ from toolkit.leaderboard import read_csv
 from toolkit.store import JobRecord, ResultStore
 
 __all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "sweep_figures",
-           "all_figures", "FIGURE_KINDS"]
+           "all_figures", "draw_figures", "FIGURE_KINDS"]
 
 log = logging.getLogger(__name__)
 
@@ -159,28 +159,63 @@ def sweep_figures(run: SavedRun, out_dir: str | Path) -> list[Path]:
     return paths
 
 
-def all_figures(csv_path: str | Path, out_dir: str | Path | None = None, *, predictors: list[str] | None = None,
-                datasets: list[str] | None = None) -> list[Path]:
-    """Every figure the saved results allow, into ``out_dir`` (default ``<out stem>.figures/``)."""
+def _kept_kinds(run: SavedRun, dataset: str, predictor: str) -> set[str]:
+    """Kinds of windows ("first", "uncertain", "wrong") whose forecasts a record kept."""
+    recs = run.records_of(dataset, predictor)
+    return set(recs[0].arrays["p_kind"].tolist()) if recs and "p_kind" in recs[0].arrays else set()
+
+
+def draw_figures(
+    csv_path: str | Path,
+    kind: str = "all",
+    out_dir: str | Path | None = None,
+    *,
+    datasets: list[str] | None = None,
+    predictors: list[str] | None = None,
+    window: str = "uncertain",
+    require: bool = True,
+) -> list[Path]:
+    """Figures of one kind (or all the saved results allow) into ``out_dir`` (default ``<out stem>.figures/``).
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`FIGURE_KINDS`.
+    window : str
+        For ``kind="window"``: ``uncertain``, ``wrong``, ``first`` or a kept test-window index.
+        Predictors that kept no such window are skipped unless named in ``predictors``.
+    require : bool
+        Raise ``ConfigError`` when there is nothing to draw.
+    """
+    if kind not in FIGURE_KINDS:
+        raise ConfigError(f"unknown figure kind {kind!r}; known: {', '.join(FIGURE_KINDS)}")
     run = load_run(csv_path)
     csv_path = Path(csv_path)
     out_dir = Path(out_dir) if out_dir else csv_path.parent / f"{csv_path.stem}.figures"
-    paths: list[Path] = []
     sweep = any(r.get("sweep_value") not in (None, "") for r in run.rows)
+    per_value = kind == "all" and sweep  # windows and covariances of a sweep would mix its values
+    paths: list[Path | None] = []
     for d in datasets or run.datasets():
-        if not sweep:
+        if kind == "window" or (kind == "all" and not per_value):
+            whiches = [window] if kind == "window" else ["uncertain", "wrong"]
             for p in predictors or run.predictors():
-                recs = run.records_of(d, p)
-                if not recs or "p_index" not in recs[0].arrays:
-                    continue
-                kinds = set(recs[0].arrays["p_kind"].tolist())
-                for which in ("uncertain", "wrong"):
-                    if which in kinds:
+                for which in whiches:
+                    named = kind == "window" and predictors is not None
+                    if named or str(which).isdigit() or which in _kept_kinds(run, d, p):
                         paths.append(window_figure(run, d, p, which, out_dir / f"window_{d}_{p}_{which}.png"))
-            cov = covariance_figure(run, d, predictors, out_dir / f"covariance_{d}.png")
-            paths += [cov] if cov else []
-        rel = reliability_figure(run, d, predictors, out_dir / f"reliability_{d}.png")
-        paths += [rel] if rel else []
-    if sweep:
+        if kind == "covariance" or (kind == "all" and not per_value):
+            paths.append(covariance_figure(run, d, predictors, out_dir / f"covariance_{d}.png"))
+        if kind in ("reliability", "all"):
+            paths.append(reliability_figure(run, d, predictors, out_dir / f"reliability_{d}.png"))
+    if kind == "sweep" or per_value:
         paths += sweep_figures(run, out_dir)
-    return paths
+    drawn = [p for p in paths if p]
+    if require and not drawn:
+        raise ConfigError(f"nothing to draw for kind {kind!r} from {csv_path} (no probabilistic forecasts or no sweep)")
+    return drawn
+
+
+def all_figures(csv_path: str | Path, out_dir: str | Path | None = None, *, predictors: list[str] | None = None,
+                datasets: list[str] | None = None) -> list[Path]:
+    """Every figure the saved results allow (possibly none); see :func:`draw_figures`."""
+    return draw_figures(csv_path, "all", out_dir, predictors=predictors, datasets=datasets, require=False)

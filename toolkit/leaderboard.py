@@ -20,7 +20,7 @@ from toolkit.atomic import atomic_write_text
 from toolkit.evaluate import EvalResult
 from toolkit.metrics.table import METRICS
 
-__all__ = ["result_row", "leaderboard_columns", "write_csv", "format_tables", "format_baseline", "read_csv"]
+__all__ = ["result_row", "leaderboard_columns", "write_csv", "format_tables", "format_sweep_tables", "format_baseline", "read_csv"]
 
 LEAD_COLUMNS = ["dataset", "protocol", "predictor", "n_windows"]
 TAIL_COLUMNS = [
@@ -168,6 +168,13 @@ def format_tables(rows: list[dict[str, Any]]) -> str:
             title = f"== mean over datasets ({protocol}{', LEAKY' if leaky else ''}) =="
         blocks.append(format_table(members, title))
     return "\n\n".join(blocks)
+
+
+def format_sweep_tables(rows: list[dict[str, Any]], param: str, values: list[Any]) -> str:
+    """The tables of :func:`format_tables` for each value of a sweep, under a heading per value."""
+    return "\n\n".join(
+        f"##### {param} = {v}\n" + format_tables([r for r in rows if r.get("sweep_value") == v]) for v in values
+    )
 
 
 def format_baseline(rows: list[dict[str, Any]]) -> str:

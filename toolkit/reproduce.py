@@ -35,7 +35,7 @@ REFERENCE_PREDICTORS = ("cv",)
 
 @dataclass
 class ReproduceResult:
-    """Comparison rows, the two leaderboards, and the report files."""
+    """Comparison rows, the two leaderboards, the report files, and the findings stated in the report."""
 
     comparison: list[dict[str, Any]]
     outputs: dict[str, CompareOutput]
@@ -43,6 +43,7 @@ class ReproduceResult:
     report_md: Path
     figures: list[Path]
     speeds: dict[str, dict[str, float]]
+    findings: list[str]
 
 
 def comparison_rows(rows_by_protocol: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
@@ -154,7 +155,7 @@ def _img_b64(path: Path) -> str:
     return base64.b64encode(path.read_bytes()).decode("ascii")
 
 
-def _write_reports(out_dir: Path, comparison, findings, figures, outputs, speeds, seconds) -> tuple[Path, Path]:
+def _write_reports(out_dir: Path, comparison, findings, figures, seconds) -> tuple[Path, Path]:
     table = format_comparison(comparison)
     md = [
         "# Reproduction of the MC-dropout paper's Table 1",
@@ -271,6 +272,6 @@ def run_reproduce(
             rel = reliability_figure(run, d, mc or None, fig_dir / f"{protocol}_{d}_reliability.png")
             figures += [f for f in (cov, rel) if f]
     findings = _findings(comparison, speeds)
-    html_path, md_path = _write_reports(out_dir, comparison, findings, figures, outputs, speeds,
+    html_path, md_path = _write_reports(out_dir, comparison, findings, figures,
                                         time.perf_counter() - t0)
-    return ReproduceResult(comparison, outputs, html_path, md_path, figures, speeds)
+    return ReproduceResult(comparison, outputs, html_path, md_path, figures, speeds, findings)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -142,8 +141,7 @@ def test_fit_without_validation_holds_out_training_pedestrians(data, cache_dir):
     assert info["n_train"] + info["n_val"] == len(data.train) and info["n_val"] > 0
 
 
-def test_tiny_predictors_evaluate_on_real_data(tmp_path):
-    data_dir = os.environ.get("TRAJ_DATA_DIR", "/work/shared/data/eth_ucy")
+def test_tiny_predictors_evaluate_on_real_data(tmp_path, data_dir):
     split = make_split("eth", "within", data_dir=data_dir)
     for name in ("lstm", "lstm-mc"):
         p = create_predictor(name, tiny=True, overrides={"cache_dir": str(tmp_path)})

@@ -31,21 +31,8 @@ from toolkit.metrics import ade, confidence_score, coverage_2d, cs_x, cs_y, disp
 from toolkit.metrics.coverage import mahalanobis_sq, within_2sigma
 from toolkit.metrics.table import METRICS
 
-MEAN = np.array([
-    [[0.0, 0.0], [1.0, 0.0]],
-    [[0.0, 0.0], [0.0, 0.0]],
-    [[1.0, 1.0], [2.0, 2.0]],
-])
-TRUTH = np.array([
-    [[3.0, 4.0], [1.0, 5.0]],
-    [[0.0, 3.0], [0.0, 0.2]],
-    [[1.0, 1.0], [5.0, -2.0]],
-])
-COV = np.array([
-    [np.diag([1.0, 4.0]), np.diag([1.0, 4.0])],
-    [np.diag([1.0, 1.0]), np.diag([4.0, 0.25])],
-    [np.diag([1.0, 1.0]), np.array([[9.0, 8.5], [8.5, 16.0]])],
-])
+from tests.toolkit.three_windows import COV, MEAN, TRUTH
+
 
 
 @pytest.fixture

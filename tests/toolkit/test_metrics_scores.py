@@ -50,21 +50,8 @@ from toolkit.metrics.scores import (
     std_y,
 )
 
-MEAN = np.array([
-    [[0.0, 0.0], [1.0, 0.0]],
-    [[0.0, 0.0], [0.0, 0.0]],
-    [[1.0, 1.0], [2.0, 2.0]],
-])
-TRUTH = np.array([
-    [[3.0, 4.0], [1.0, 5.0]],
-    [[0.0, 3.0], [0.0, 0.2]],
-    [[1.0, 1.0], [5.0, -2.0]],
-])
-COV = np.array([
-    [np.diag([1.0, 4.0]), np.diag([1.0, 4.0])],
-    [np.diag([1.0, 1.0]), np.diag([4.0, 0.25])],
-    [np.diag([1.0, 1.0]), np.array([[9.0, 8.5], [8.5, 16.0]])],
-])
+from tests.toolkit.three_windows import COV, MEAN, TRUTH
+
 OFFSETS_X = np.array([
     [[0.0, 0.0], [5.0, 5.0], [1.0, 1.0]],
     [[0.0, 2.0], [3.0, 0.0], [4.0, 4.0]],
