@@ -43,7 +43,7 @@ def _errors_as_one_line() -> Iterator[None]:
 
 
 def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
-    from toolkit.predictor import load_plugin
+    from toolkit.predictors.registry import load_plugin
     from toolkit.progress import set_quiet
 
     logging.basicConfig(
@@ -90,9 +90,16 @@ def compare(
     verbose: bool = typer.Option(False, "--verbose", help="Log progress messages."),
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
-    from toolkit.aggregate import AggregateOptions
-    from toolkit.compare import CompareConfig, parse_list, parse_seeds, run_compare, side_paths, with_recalibrated
-    from toolkit.leaderboard import format_baseline, format_tables
+    from toolkit.evaluation.aggregate import AggregateOptions
+    from toolkit.evaluation.leaderboard import format_baseline, format_tables
+    from toolkit.experiments.compare import (
+        CompareConfig,
+        parse_list,
+        parse_seeds,
+        run_compare,
+        side_paths,
+        with_recalibrated,
+    )
 
     with _errors_as_one_line():
         _setup(verbose, quiet, plugin)
@@ -177,11 +184,11 @@ def sweep(
     verbose: bool = typer.Option(False, "--verbose", help="Log progress messages."),
 ) -> None:
     """Sweep one parameter over values; write one CSV and its figures (interrupted sweeps resume)."""
-    from toolkit.aggregate import AggregateOptions
-    from toolkit.compare import CompareConfig, parse_list, parse_seeds
-    from toolkit.figures import all_figures
-    from toolkit.leaderboard import format_sweep_tables
-    from toolkit.sweep import parse_values, run_sweep
+    from toolkit.evaluation.aggregate import AggregateOptions
+    from toolkit.evaluation.leaderboard import format_sweep_tables
+    from toolkit.experiments.compare import CompareConfig, parse_list, parse_seeds
+    from toolkit.experiments.figures import all_figures
+    from toolkit.experiments.sweep import parse_values, run_sweep
 
     with _errors_as_one_line():
         _setup(verbose, quiet, plugin)
@@ -217,8 +224,8 @@ def plot(
     out_dir: Optional[Path] = typer.Option(None, help="Where the PNG files go (default: <results stem>.figures/)."),
 ) -> None:
     """Draw figures from saved results, without retraining."""
-    from toolkit.compare import parse_list
-    from toolkit.figures import draw_figures
+    from toolkit.experiments.compare import parse_list
+    from toolkit.experiments.figures import draw_figures
 
     with _errors_as_one_line():
         _setup(False, True, None)
@@ -246,10 +253,10 @@ def reproduce(
     verbose: bool = typer.Option(False, "--verbose", help="Log progress messages."),
 ) -> None:
     """Re-run the paper's Table 1 setting under its random split and under within; print ours beside the paper's."""
-    from toolkit.aggregate import AggregateOptions
-    from toolkit.compare import parse_list
-    from toolkit.paper import PAPER_CITATION
-    from toolkit.reproduce import format_comparison, run_reproduce
+    from toolkit.evaluation.aggregate import AggregateOptions
+    from toolkit.experiments.compare import parse_list
+    from toolkit.experiments.paper import PAPER_CITATION
+    from toolkit.experiments.reproduce import format_comparison, run_reproduce
 
     with _errors_as_one_line():
         _setup(verbose, quiet, None)
@@ -276,7 +283,7 @@ def reproduce(
 @app.command("predictors")
 def list_predictors(plugin: Optional[List[str]] = PluginOpt) -> None:
     """List every registered predictor, whether it is probabilistic, and what it does."""
-    from toolkit.predictor import registered_predictors
+    from toolkit.predictors.registry import registered_predictors
 
     with _errors_as_one_line():
         _setup(False, True, plugin)
@@ -293,7 +300,7 @@ def data_download(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Download the public ETH/UCY copies and verify their SHA-256 checksums."""
-    from toolkit.datasets import download_data
+    from toolkit.data.scenes import download_data
 
     with _errors_as_one_line():
         _setup(False, quiet, None)
@@ -304,7 +311,7 @@ def data_download(
 @data_app.command("info")
 def data_info(data_dir: Optional[Path] = typer.Option(None, help="Data directory to check.")) -> None:
     """Say where the data is and whether every file matches its checksum."""
-    from toolkit.datasets import resolve_data_dir, verify_data
+    from toolkit.data.scenes import resolve_data_dir, verify_data
 
     with _errors_as_one_line():
         root = resolve_data_dir(data_dir)
@@ -324,7 +331,7 @@ def data_synthetic(
     seed: int = typer.Option(0, help="Seed."),
 ) -> None:
     """Write a seeded synthetic data directory of constant-velocity walkers (offline demos and tests)."""
-    from toolkit.datasets import write_synthetic_data
+    from toolkit.data.synthetic import write_synthetic_data
 
     with _errors_as_one_line():
         typer.echo(f"synthetic data written to {write_synthetic_data(out_dir, n_agents=agents, n_steps=steps, seed=seed)}")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from toolkit.forecast import Forecast
-from toolkit.predictor import BasePredictor, register_predictor
+from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 

@@ -30,12 +30,19 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, DotProduct, Kernel, WhiteKernel
+from sklearn.gaussian_process.kernels import (
+    RBF,
+    ConstantKernel,
+    DotProduct,
+    Kernel,
+    WhiteKernel,
+)
 
 from baselines.kalman import clean_covariance
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.predictor import BasePredictor, register_predictor
+from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 __all__ = ["GPTime", "GPRegression", "time_kernel", "regression_kernel", "kernel_hyperparameters",

@@ -52,7 +52,8 @@ from scipy.optimize import minimize
 
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.predictor import BasePredictor, register_predictor
+from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 __all__ = [
@@ -149,7 +150,7 @@ def cv_model(dt: float, accel_std: float, meas_std: float) -> tuple[np.ndarray, 
     """Matrices of the constant-velocity model with state ``[x, y, vx, vy]``.
 
     The process noise is the discrete white-noise-acceleration model of
-    :func:`toolkit.data.synthetic_recording`: per axis
+    :func:`toolkit.data.synthetic.synthetic_recording`: per axis
     ``accel_std**2 * [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]``
     (filterpy's ``Q_discrete_white_noise``).
 
@@ -481,7 +482,7 @@ class KalmanCV(BasePredictor):
     leaderboard's NLL scores), on a seeded subsample of at most
     ``max_fit_windows`` training windows, with L-BFGS-B over the logarithms
     of the standard deviations and the batched filter. When the forecast
-    model is the generator's (as for :func:`toolkit.data.synthetic_recording`)
+    model is the generator's (as for :func:`toolkit.data.synthetic.synthetic_recording`)
     each per-step term is a correctly specified Gaussian, so the estimate is
     consistent.
 

@@ -38,7 +38,7 @@ from typing import Any
 
 import torch
 
-from toolkit.atomic import atomic_write_bytes, atomic_write_text
+from toolkit._io import atomic_write_bytes, atomic_write_text
 
 __all__ = [
     "CACHE_FORMAT",

@@ -30,15 +30,21 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from toolkit.atomic import atomic_write_bytes, atomic_write_text
-from toolkit.errors import ConfigError
-from toolkit.forecast import Forecast, moments_from_samples
-from toolkit.predictor import BasePredictor, register_predictor
-from toolkit.windows import Windows
-
 from bayes import cache
 from bayes.models import TrajectoryNet, build_network
-from bayes.training import Normaliser, TrainConfig, TrainReport, holdout_validation, train_network
+from bayes.training import (
+    Normaliser,
+    TrainConfig,
+    TrainReport,
+    holdout_validation,
+    train_network,
+)
+from toolkit._io import atomic_write_bytes, atomic_write_text
+from toolkit.errors import ConfigError
+from toolkit.forecast import Forecast, moments_from_samples
+from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.registry import register_predictor
+from toolkit.windows import Windows
 
 __all__ = [
     "NetworkPredictor",

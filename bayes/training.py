@@ -43,11 +43,10 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from bayes.models import TrajectoryNet
 from toolkit.errors import ConfigError
 from toolkit.progress import progress_bar
 from toolkit.windows import Windows
-
-from bayes.models import TrajectoryNet
 
 __all__ = [
     "Normaliser",

@@ -20,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from toolkit.predictor import create_predictor  # noqa: E402
-from toolkit.protocols import make_split  # noqa: E402
+from toolkit.data.protocols import make_split  # noqa: E402
+from toolkit.predictors.registry import create_predictor  # noqa: E402
 
 PREDICTORS = ("cv", "kalman-cv", "kalman-imm", "gp-time", "gp-regression")
 

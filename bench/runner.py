@@ -26,10 +26,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from toolkit.compare import CompareConfig, build_jobs  # noqa: E402
-from toolkit.datasets import resolve_data_dir  # noqa: E402
-from toolkit.runner import run_jobs  # noqa: E402
-from toolkit.store import ResultStore  # noqa: E402
+from toolkit.data.scenes import resolve_data_dir  # noqa: E402
+from toolkit.experiments.compare import CompareConfig, build_jobs  # noqa: E402
+from toolkit.runs.runner import run_jobs  # noqa: E402
+from toolkit.runs.store import ResultStore  # noqa: E402
 
 
 def timed_run(specs, **kw) -> tuple[float, int]:

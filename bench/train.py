@@ -39,11 +39,11 @@ from bayes import cache  # noqa: E402
 from bayes.models import build_network  # noqa: E402
 from bayes.predictors import mc_passes  # noqa: E402
 from bayes.training import Normaliser, TrainConfig, train_network  # noqa: E402
-from toolkit.evaluate import evaluate  # noqa: E402
-from toolkit.paper import PAPER_TABLE1  # noqa: E402
-from toolkit.predictor import create_predictor  # noqa: E402
+from toolkit.data.protocols import make_split  # noqa: E402
+from toolkit.evaluation.evaluate import evaluate  # noqa: E402
+from toolkit.experiments.paper import PAPER_TABLE1  # noqa: E402
+from toolkit.predictors.registry import create_predictor  # noqa: E402
 from toolkit.progress import set_quiet  # noqa: E402
-from toolkit.protocols import make_split  # noqa: E402
 
 ARCHS = ("lstm", "cnn", "cnn-lstm")
 VARIANTS = ("lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc")

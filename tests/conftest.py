@@ -24,7 +24,7 @@ FIXTURES_DIR = Path(__file__).parent / "fixtures"
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     """The real ETH/UCY data directory (``$TRAJ_DATA_DIR``, else the user cache); fails, never skips, when missing."""
-    from toolkit.datasets import resolve_data_dir
+    from toolkit.data.scenes import resolve_data_dir
     from toolkit.errors import DataMissingError
 
     try:

@@ -15,7 +15,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from toolkit.data import load_recording, social_gan_windows, track_windows
+from toolkit.data.recordings import load_recording
+from toolkit.data.windowing import social_gan_windows, track_windows
 from toolkit.errors import DataError
 
 LINE_REF = re.compile(r"\.(txt|csv):\d+: ")

@@ -14,9 +14,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from toolkit.compare import side_paths
-from toolkit.datasets import write_synthetic_data
-from toolkit.leaderboard import leaderboard_columns
+from toolkit.data.synthetic import write_synthetic_data
+from toolkit.evaluation.leaderboard import leaderboard_columns
+from toolkit.experiments.compare import side_paths
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--epochs", "1", "--bootstrap", "50", "--quiet"]

@@ -12,9 +12,15 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from toolkit.compare import CompareConfig, build_jobs, run_compare, side_paths
-from toolkit.runner import job_key, run_jobs
-from toolkit.store import JobRecord, ResultStore
+from toolkit.experiments.compare import (
+    CompareConfig,
+    build_jobs,
+    run_compare,
+    side_paths,
+)
+from toolkit.runs.jobs import job_key
+from toolkit.runs.runner import run_jobs
+from toolkit.runs.store import JobRecord, ResultStore
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = str(ROOT / "tests" / "plugins" / "runner_plugins.py")
@@ -191,7 +197,7 @@ def test_duplicate_seeds_and_names_run_once(tmp_path: Path, data_dir: str) -> No
 
 def test_sweep_of_a_parameter_nobody_takes_is_refused(data_dir: str, tmp_path: Path) -> None:
     from toolkit.errors import ConfigError
-    from toolkit.sweep import run_sweep
+    from toolkit.experiments.sweep import run_sweep
 
     with pytest.raises(ConfigError, match="mc_sampels"):
         run_sweep(config(data_dir, ["jitter-cv", "cv"]), "mc_sampels", [1, 2], out=tmp_path / "s.csv", progress=False)
@@ -203,7 +209,7 @@ def test_job_keys_ignore_cache_location_but_follow_plugin_contents(tmp_path: Pat
     assert [job_key(s) for s in a] == [job_key(s) for s in b]
     copy = tmp_path / "runner_plugins.py"
     copy.write_text(Path(PLUGIN).read_text() + "\n# edited\n")
-    from toolkit.runner import JobSpec
+    from toolkit.runs.jobs import JobSpec
 
     spec = a[0]
     edited = JobSpec.from_dict({**spec.to_dict(), "plugins": [str(copy)]})

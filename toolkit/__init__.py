@@ -3,6 +3,7 @@
 Same data, same splits, one evaluator, one leaderboard. See the README.
 """
 
+from toolkit.data.protocols import Split, make_split
 from toolkit.errors import (
     ConfigError,
     DataError,
@@ -13,9 +14,8 @@ from toolkit.errors import (
     ToolkitError,
 )
 from toolkit.forecast import Forecast
-from toolkit.predictor import (
-    BasePredictor,
-    Predictor,
+from toolkit.predictors.base import BasePredictor, Predictor
+from toolkit.predictors.registry import (
     create_predictor,
     get_predictor,
     load_plugin,
@@ -30,6 +30,8 @@ __all__ = [
     "__version__",
     "Forecast",
     "Windows",
+    "Split",
+    "make_split",
     "Predictor",
     "BasePredictor",
     "register_predictor",

@@ -17,10 +17,11 @@ from baselines.gp import (
     shared_kernel_lml,
     time_kernel,
 )
-from toolkit.conformance import check_predictor
-from toolkit.data import synthetic_recording, track_windows
+from toolkit.data.synthetic import synthetic_recording
+from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
-from toolkit.predictor import create_predictor
+from toolkit.predictors.conformance import check_predictor
+from toolkit.predictors.registry import create_predictor
 
 
 def _split_by_agent(windows, n_test_agents):

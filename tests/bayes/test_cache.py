@@ -10,8 +10,8 @@ import pytest
 
 import bayes  # noqa: F401 - registers the predictors
 from bayes import cache
-from toolkit.conformance import default_data
-from toolkit.predictor import create_predictor
+from toolkit.predictors.conformance import default_data
+from toolkit.predictors.registry import create_predictor
 
 
 @pytest.fixture(scope="module")

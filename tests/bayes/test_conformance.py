@@ -6,8 +6,8 @@ import pytest
 
 import bayes  # noqa: F401 - registers the predictors
 from bayes import cache
-from toolkit.conformance import check_predictor, default_data
-from toolkit.predictor import create_predictor, registered_predictors
+from toolkit.predictors.conformance import check_predictor, default_data
+from toolkit.predictors.registry import create_predictor, registered_predictors
 
 NAMES = ["lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc"]
 

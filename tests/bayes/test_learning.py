@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 import bayes  # noqa: F401 - registers the predictors
-from toolkit.data import synthetic_recording, track_windows
-from toolkit.predictor import create_predictor
+from toolkit.data.synthetic import synthetic_recording
+from toolkit.data.windowing import track_windows
+from toolkit.predictors.registry import create_predictor
 
 SCENE = dict(n_steps=36, measurement_std=0.01, process_std=0.05)
 BUDGET = dict(epochs=20, patience=20)

@@ -10,12 +10,12 @@ import torch
 
 import bayes  # noqa: F401 - registers the predictors
 from bayes import cache
-from toolkit.conformance import default_data
+from toolkit.data.protocols import make_split
 from toolkit.errors import ConfigError
-from toolkit.evaluate import evaluate, score_forecast
+from toolkit.evaluation.evaluate import evaluate, score_forecast
 from toolkit.forecast import moments_from_samples
-from toolkit.predictor import create_predictor
-from toolkit.protocols import make_split
+from toolkit.predictors.conformance import default_data
+from toolkit.predictors.registry import create_predictor
 from toolkit.windows import Windows
 
 ARCHS = ["lstm", "cnn", "cnn-lstm"]

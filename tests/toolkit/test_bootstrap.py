@@ -1,11 +1,11 @@
-"""Bootstrap intervals over pedestrians (toolkit.bootstrap)."""
+"""Bootstrap intervals over pedestrians (toolkit.evaluation.bootstrap)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from toolkit.bootstrap import (
+from toolkit.evaluation.bootstrap import (
     PairedDifference,
     baseline_differences,
     bootstrap_interval,
@@ -15,7 +15,7 @@ from toolkit.bootstrap import (
     paired_difference,
     resample_counts,
 )
-from toolkit.evaluate import score_forecast
+from toolkit.evaluation.evaluate import score_forecast
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import mean_absolute_calibration_error
 from toolkit.metrics.table import METRICS, metric_spec
@@ -178,7 +178,7 @@ def test_baseline_differences_on_headline_metrics():
 
 
 def test_mean_over_parts_interval():
-    from toolkit.bootstrap import mean_over_parts_interval
+    from toolkit.evaluation.bootstrap import mean_over_parts_interval
 
     rng = np.random.default_rng(8)
     parts = []

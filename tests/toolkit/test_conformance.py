@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.conformance import CHECKS, check_predictor, default_data
 from toolkit.forecast import Forecast
-from toolkit.predictor import BasePredictor, create_predictor, registered_predictors
+from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.conformance import CHECKS, check_predictor, default_data
+from toolkit.predictors.registry import create_predictor, registered_predictors
 
 
 @pytest.fixture(scope="module")

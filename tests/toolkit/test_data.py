@@ -23,10 +23,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.data import infer_frame_step, load_recording, read_trajectory_file, track_windows
-from toolkit.datasets import resolve_data_dir
+from toolkit.data.protocols import make_split
+from toolkit.data.recordings import (
+    infer_frame_step,
+    load_recording,
+    read_trajectory_file,
+)
+from toolkit.data.scenes import resolve_data_dir
+from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError, DataError, DataMissingError
-from toolkit.protocols import make_split
 
 
 def position(ped: float, frame: float) -> tuple[float, float]:

@@ -1,4 +1,4 @@
-"""Fetching and verifying the data files (toolkit.datasets.download_data), offline.
+"""Fetching and verifying the data files (toolkit.data.scenes.download_data), offline.
 
 The downloads read ``file://`` URLs of a temporary copy of the real data, so
 the test needs no network; the public URL table is checked for form only.
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-import toolkit.datasets as datasets
-from toolkit.datasets import (
+import toolkit.data.scenes as datasets
+from toolkit.data.scenes import (
     DOWNLOAD_URLS,
     FILE_CHECKSUMS,
     SCENES,

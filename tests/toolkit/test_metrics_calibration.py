@@ -31,7 +31,9 @@ import math
 import numpy as np
 import pytest
 
-from toolkit.data import synthetic_recording, track_windows
+from tests.toolkit.three_windows import COV, MEAN, TRUTH
+from toolkit.data.synthetic import synthetic_recording
+from toolkit.data.windowing import track_windows
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import (
     NOMINAL_LEVELS,
@@ -50,10 +52,8 @@ from toolkit.metrics.calibration import (
     signed_calibration_error,
 )
 from toolkit.metrics.table import METRICS, metric_spec
-from toolkit.predictor import BasePredictor
+from toolkit.predictors.base import BasePredictor
 from toolkit.windows import Windows
-
-from tests.toolkit.three_windows import COV, MEAN, TRUTH
 
 LEVELS = NOMINAL_LEVELS
 
@@ -260,7 +260,7 @@ MEAS_STD = 0.05
 
 
 class OracleKalman(BasePredictor):
-    """Exact predictive distribution of :func:`toolkit.data.synthetic_recording` (a numpy Kalman filter).
+    """Exact predictive distribution of :func:`toolkit.data.synthetic.synthetic_recording` (a numpy Kalman filter).
 
     Per axis, state (position, velocity) with ``F = [[1, dt], [0, 1]]``,
     process noise ``accel_std^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]`` and a

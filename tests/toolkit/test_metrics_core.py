@@ -25,14 +25,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.evaluate import score_forecast
+from tests.toolkit.three_windows import COV, MEAN, TRUTH
+from toolkit.evaluation.evaluate import score_forecast
 from toolkit.forecast import Forecast
-from toolkit.metrics import ade, confidence_score, coverage_2d, cs_x, cs_y, displacement, fde
+from toolkit.metrics import (
+    ade,
+    confidence_score,
+    coverage_2d,
+    cs_x,
+    cs_y,
+    displacement,
+    fde,
+)
 from toolkit.metrics.coverage import mahalanobis_sq, within_2sigma
 from toolkit.metrics.table import METRICS
-
-from tests.toolkit.three_windows import COV, MEAN, TRUTH
-
 
 
 @pytest.fixture

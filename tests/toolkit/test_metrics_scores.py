@@ -31,6 +31,7 @@ import pytest
 import scoringrules
 from scipy.stats import gaussian_kde
 
+from tests.toolkit.three_windows import COV, MEAN, TRUTH
 from toolkit.forecast import Forecast
 from toolkit.metrics.scores import (
     KDE_LOG_DENSITY_FLOOR,
@@ -49,8 +50,6 @@ from toolkit.metrics.scores import (
     std_x,
     std_y,
 )
-
-from tests.toolkit.three_windows import COV, MEAN, TRUTH
 
 OFFSETS_X = np.array([
     [[0.0, 0.0], [5.0, 5.0], [1.0, 1.0]],

@@ -1,4 +1,4 @@
-"""Evaluation protocols on the real ETH/UCY data (toolkit.protocols).
+"""Evaluation protocols on the real ETH/UCY data (toolkit.data.protocols).
 
 * ``within`` and ``loo`` never let a test frame into training;
 * ``random`` is flagged leaky (and the leak check does find its leaks);
@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolkit.datasets import SCENES
-from toolkit.protocols import make_split
+from toolkit.data.protocols import make_split
+from toolkit.data.scenes import SCENES
 from toolkit.windows import Windows
 
 SCENE_NAMES = ["eth", "hotel", "univ", "zara1", "zara2"]

@@ -1,4 +1,4 @@
-"""Recalibration wrappers (toolkit.recalibrate)."""
+"""Recalibration wrappers (toolkit.predictors.recalibration)."""
 
 from __future__ import annotations
 
@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 
 from tests.toolkit.test_metrics_calibration import OracleKalman, known_truth_windows
-from toolkit.conformance import check_predictor, default_data
 from toolkit.errors import ConfigError, NotFittedError, PredictorError
 from toolkit.forecast import Forecast
-from toolkit.metrics.calibration import gaussian_ellipse_coverage, mean_absolute_calibration_error
-from toolkit.predictor import create_predictor, register_predictor, unregister_predictor
-from toolkit.recalibrate import (
+from toolkit.metrics.calibration import (
+    gaussian_ellipse_coverage,
+    mean_absolute_calibration_error,
+)
+from toolkit.predictors.conformance import check_predictor, default_data
+from toolkit.predictors.recalibration import (
     ConformalRegions,
     VarianceScaling,
     fit_conformal_scale,
@@ -24,6 +26,11 @@ from toolkit.recalibrate import (
     scale_forecast,
     split_recalibrated_name,
     wrap_predictor,
+)
+from toolkit.predictors.registry import (
+    create_predictor,
+    register_predictor,
+    unregister_predictor,
 )
 from toolkit.windows import Windows
 

@@ -1,4 +1,4 @@
-"""The predictor registry: decorator, factories, plug-ins and entry points (toolkit.predictor)."""
+"""The predictor registry: decorator, factories, plug-ins and entry points (toolkit.predictors.registry)."""
 
 from __future__ import annotations
 
@@ -9,12 +9,12 @@ import uuid
 import numpy as np
 import pytest
 
-import toolkit.predictor as predictor_module
+import toolkit.predictors.registry as predictor_module
 from toolkit.errors import ConfigError, RegistryError
 from toolkit.forecast import Forecast
-from toolkit.predictor import (
+from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.registry import (
     ENTRY_POINT_GROUP,
-    BasePredictor,
     create_predictor,
     get_predictor,
     load_plugin,
@@ -146,7 +146,8 @@ def test_set_params_rejects_unknown_names():
 PLUGIN_SOURCE = """
 import numpy as np
 from toolkit.forecast import Forecast
-from toolkit.predictor import BasePredictor, register_predictor
+from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.registry import register_predictor
 
 
 @register_predictor("{name}")
@@ -242,7 +243,7 @@ def test_entry_point_is_registered_lazily(tmp_path, monkeypatch, unique_name, cl
             """
             import numpy as np
             from toolkit.forecast import Forecast
-            from toolkit.predictor import BasePredictor
+            from toolkit.predictors.base import BasePredictor
 
 
             class FromEntryPoint(BasePredictor):

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.data import synthetic_recording, track_windows
+from toolkit.data.synthetic import synthetic_recording
+from toolkit.data.windowing import track_windows
 from toolkit.windows import Windows, velocity_features
 
 

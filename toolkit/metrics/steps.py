@@ -125,7 +125,7 @@ def step_rows(
     dt : float
         Seconds per step (for the ``time_s`` column: ``step * dt``).
     n_resamples, level, seed
-        See :func:`toolkit.bootstrap.bootstrap_interval`; ``n_resamples=0``
+        See :func:`toolkit.evaluation.bootstrap.bootstrap_interval`; ``n_resamples=0``
         leaves the interval columns empty.
 
     Returns
@@ -133,7 +133,7 @@ def step_rows(
     list of dict
         Keys of :func:`step_columns`; missing values are ``None``.
     """
-    from toolkit.bootstrap import bootstrap_replicates
+    from toolkit.evaluation.bootstrap import bootstrap_replicates
 
     present = {k: v for k, v in curves.items() if v is not None}
     horizon = next(iter(present.values())).shape[1] if present else 0

@@ -7,7 +7,7 @@ Most metrics return one value per window and the leaderboard shows their
 mean. Calibration summaries are not means of per-window values: their ``fn``
 returns a per-window coverage curve ``(n, n_levels)`` and their ``reduce``
 turns the mean curve into the number shown. :meth:`MetricSpec.aggregate` does
-either, and :mod:`toolkit.bootstrap` resamples both kinds the same way.
+either, and :mod:`toolkit.evaluation.bootstrap` resamples both kinds the same way.
 """
 
 from __future__ import annotations
@@ -28,7 +28,16 @@ from toolkit.metrics.calibration import (
 )
 from toolkit.metrics.coverage import coverage_2d, cs_x, cs_y
 from toolkit.metrics.errors import ade, fde
-from toolkit.metrics.scores import crps_x, crps_y, energy_score, gaussian_nll, kde_nll, sharpness, std_x, std_y
+from toolkit.metrics.scores import (
+    crps_x,
+    crps_y,
+    energy_score,
+    gaussian_nll,
+    kde_nll,
+    sharpness,
+    std_x,
+    std_y,
+)
 
 __all__ = ["MetricSpec", "METRICS", "HEADLINE_KEYS", "metric_keys", "metric_spec"]
 

@@ -22,9 +22,13 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.bootstrap import bootstrap_interval, mean_over_parts_interval, paired_difference
+from toolkit.evaluation.bootstrap import (
+    bootstrap_interval,
+    mean_over_parts_interval,
+    paired_difference,
+)
 from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_spec
-from toolkit.store import JobRecord
+from toolkit.runs.store import JobRecord
 
 log = logging.getLogger(__name__)
 

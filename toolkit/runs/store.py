@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.atomic import atomic_write_bytes, atomic_write_text
+from toolkit._io import atomic_write_bytes, atomic_write_text
 
 __all__ = ["JobRecord", "ResultStore"]
 

@@ -9,7 +9,7 @@
     Leave one scene out, as in the literature (Social-GAN, CVPR 2018): train
     on the ``train/`` parts of every file not tested on, validate on their
     ``val/`` parts, test on the scene's whole file(s). All three use the
-    Social-GAN windowing rule (:func:`toolkit.data.social_gan_windows`), so
+    Social-GAN windowing rule (:func:`toolkit.data.windowing.social_gan_windows`), so
     test windows equal those of published tables.
 ``random``
     The seed paper's literal split: stride-1 windows of the scene's whole
@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.data import Recording, load_recording, social_gan_windows, track_windows
-from toolkit.datasets import SCENES, file_path, scene_files
+from toolkit.data.recordings import Recording, load_recording
+from toolkit.data.scenes import SCENES, file_path, scene_files
+from toolkit.data.windowing import social_gan_windows, track_windows
 from toolkit.errors import ConfigError
 from toolkit.windows import Windows
 
@@ -155,7 +156,7 @@ def make_split(
     protocol : str
         ``within``, ``loo`` or ``random`` (see the module docstring).
     data_dir : str or Path, optional
-        See :func:`toolkit.datasets.resolve_data_dir`.
+        See :func:`toolkit.data.scenes.resolve_data_dir`.
     obs_len, pred_len : int
         Observed and predicted steps.
     stride : int
@@ -167,7 +168,7 @@ def make_split(
     ------
     ConfigError, DataMissingError, DataError
     """
-    from toolkit.datasets import resolve_data_dir
+    from toolkit.data.scenes import resolve_data_dir
 
     scene = scene_files(dataset)
     protocol = _check_protocol(protocol)

@@ -1,11 +1,4 @@
-"""The predictor interface, a base class, and the registry of named predictors.
-
-A predictor is any object with a ``name``, ``fit(train, val)`` returning
-itself and ``predict(obs, horizon, *, seed)`` returning a
-:class:`~toolkit.forecast.Forecast`. :class:`BasePredictor` supplies the
-conventions of the toolkit: ``__init__`` only stores hyper-parameters,
-fitted state ends in ``_``, ``get_params`` reads the signature, and
-``save``/``load`` round-trip the fitted state without pickle.
+"""The registry of named predictors.
 
 Registration::
 
@@ -27,22 +20,15 @@ import hashlib
 import importlib
 import importlib.util
 import inspect
-import json
 import logging
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Any, Callable
 
-import numpy as np
-
-from toolkit.errors import ConfigError, NotFittedError, RegistryError
-from toolkit.forecast import Forecast
-from toolkit.windows import Windows
+from toolkit.errors import ConfigError, RegistryError
 
 __all__ = [
-    "Predictor",
-    "BasePredictor",
     "register_predictor",
     "unregister_predictor",
     "get_predictor",
@@ -56,179 +42,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "traj_toolkit.predictors"
-
-
-@runtime_checkable
-class Predictor(Protocol):
-    """What the evaluator needs of a forecaster."""
-
-    name: str
-
-    def fit(self, train: Windows, val: Windows | None = None) -> "Predictor":
-        """Learn from training windows (with their futures); return ``self``."""
-        ...
-
-    def predict(self, obs: Windows, horizon: int, *, seed: int = 0) -> Forecast:
-        """Forecast ``horizon`` steps for each window of ``obs`` (its future hidden)."""
-        ...
-
-
-class BasePredictor:
-    """Base class with the toolkit's conventions.
-
-    Subclasses set ``name`` (done by :func:`register_predictor`),
-    ``probabilistic`` and ``description``, implement ``_fit`` and ``_predict``,
-    and, when they hold fitted state other than numbers and arrays in
-    attributes ending with ``_``, override ``_get_state``/``_set_state``.
-
-    Attributes
-    ----------
-    quick_params : dict
-        Hyper-parameters applied under ``--quick`` (small budgets).
-    tiny_params : dict
-        Hyper-parameters applied on top of ``quick_params`` by the
-        conformance suite and unit tests (tiny budgets, seconds at most).
-    """
-
-    name: str = "unnamed"
-    description: str = ""
-    probabilistic: bool = True
-    quick_params: dict[str, Any] = {}
-    tiny_params: dict[str, Any] = {}
-
-    # ------------------------------------------------------------ parameters
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        return [
-            p.name
-            for p in sig.parameters.values()
-            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
-        ]
-
-    def get_params(self) -> dict[str, Any]:
-        """Hyper-parameters, read from the ``__init__`` signature."""
-        return {k: getattr(self, k) for k in self._param_names()}
-
-    def set_params(self, **params: Any) -> "BasePredictor":
-        """Change hyper-parameters; unknown names raise ``ConfigError``."""
-        valid = set(self._param_names())
-        for k, v in params.items():
-            if k not in valid:
-                raise ConfigError(f"{self.name}: unknown parameter {k!r}; known: {', '.join(sorted(valid))}")
-            setattr(self, k, v)
-        return self
-
-    def describe_fit(self) -> dict[str, Any]:
-        """Fitted values worth recording in a result row (e.g. learned noise); JSON-able."""
-        return {}
-
-    # --------------------------------------------------------------- fitting
-    def fit(self, train: Windows, val: Windows | None = None) -> "BasePredictor":
-        """Fit on training windows; returns ``self``.
-
-        Parameters
-        ----------
-        train : Windows
-            With futures, shape ``(n, obs_len, 2)`` / ``(n, pred_len, 2)``.
-        val : Windows, optional
-        """
-        if train.future is None:
-            raise ValueError(f"{self.name}: fit needs training windows with their futures")
-        self._fit(train, val)
-        self.fitted_ = True
-        return self
-
-    def predict(self, obs: Windows, horizon: int, *, seed: int = 0) -> Forecast:
-        """Forecast ``horizon`` steps.
-
-        Parameters
-        ----------
-        obs : Windows
-            Observed positions ``(n, obs_len, 2)``; the future is not used.
-        horizon : int
-        seed : int
-            Seed of every random draw; the same seed gives the same forecast.
-
-        Returns
-        -------
-        Forecast
-            ``mean`` of shape ``(n, horizon, 2)``.
-        """
-        if not getattr(self, "fitted_", False):
-            raise NotFittedError(f"{self.name}: predict called before fit")
-        if horizon < 1:
-            raise ValueError(f"{self.name}: horizon must be >= 1, got {horizon}")
-        return self._predict(obs, int(horizon), int(seed))
-
-    def _fit(self, train: Windows, val: Windows | None) -> None:
-        """Learn fitted state; default: nothing to learn."""
-
-    def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    # ------------------------------------------------------------ persistence
-    def _get_state(self) -> dict[str, Any]:
-        """Fitted state: attributes ending with ``_`` (numbers, strings, lists, arrays)."""
-        return {k: v for k, v in vars(self).items() if k.endswith("_") and not k.startswith("_")}
-
-    def _set_state(self, state: dict[str, Any]) -> None:
-        for k, v in state.items():
-            setattr(self, k, v)
-
-    def save(self, directory: str | Path) -> Path:
-        """Write hyper-parameters (JSON) and fitted state (JSON + ``.npz``, no pickle).
-
-        Returns
-        -------
-        Path
-            The directory.
-        """
-        from toolkit.atomic import atomic_write_bytes, atomic_write_text
-
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        state = self._get_state()
-        arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
-        plain = {k: _to_jsonable(v) for k, v in state.items() if k not in arrays}
-        import io
-
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        atomic_write_bytes(directory / "state.npz", buf.getvalue())
-        meta = {"name": self.name, "class": f"{type(self).__module__}:{type(self).__qualname__}",
-                "params": _to_jsonable(self.get_params()), "state": plain}
-        atomic_write_text(directory / "predictor.json", json.dumps(meta, indent=2))
-        return directory
-
-    @classmethod
-    def load(cls, directory: str | Path) -> "BasePredictor":
-        """Rebuild a predictor written by :meth:`save`."""
-        directory = Path(directory)
-        meta = json.loads((directory / "predictor.json").read_text())
-        obj = cls(**meta["params"])
-        obj.name = meta.get("name", cls.name)
-        with np.load(directory / "state.npz", allow_pickle=False) as npz:
-            state = {k: npz[k] for k in npz.files}
-        state.update(meta["state"])
-        obj._set_state(state)
-        return obj
-
-    def __repr__(self) -> str:
-        params = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
-        return f"{type(self).__name__}({params})"
-
-
-def _to_jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_to_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 # ---------------------------------------------------------------- registry
@@ -351,7 +164,10 @@ def get_predictor(name: str) -> PredictorInfo:
         return _REGISTRY[name]
     infos = registered_predictors()
     if name not in infos and "+" in name:
-        from toolkit.recalibrate import register_recalibrated, split_recalibrated_name
+        from toolkit.predictors.recalibration import (
+            register_recalibrated,
+            split_recalibrated_name,
+        )
 
         if split_recalibrated_name(name)[1] != "none":
             register_recalibrated(name)

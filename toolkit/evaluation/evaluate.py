@@ -15,13 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from toolkit.data.protocols import Split
 from toolkit.errors import PredictorError, ToolkitError
 from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS
-from toolkit.protocols import Split
+from toolkit.predictors.base import check_forecast
 
-__all__ = ["EvalResult", "evaluate", "check_forecast", "score_forecast"]
+__all__ = ["EvalResult", "evaluate", "score_forecast"]
 
 log = logging.getLogger(__name__)
 
@@ -57,31 +58,6 @@ class EvalResult:
     status: str = "ok"
     error: str = ""
     forecast: Forecast | None = None
-
-
-def check_forecast(forecast: Any, n: int, horizon: int, name: str) -> Forecast:
-    """Check a predictor's output; raise :class:`PredictorError` naming the predictor.
-
-    Parameters
-    ----------
-    forecast : object
-        What ``predict`` returned.
-    n, horizon : int
-        Expected windows and steps.
-    name : str
-        Predictor name for the message.
-    """
-    if not isinstance(forecast, Forecast):
-        raise PredictorError(f"predictor {name!r} returned {type(forecast).__name__}, not a Forecast")
-    if forecast.mean.shape != (n, horizon, 2):
-        raise PredictorError(
-            f"predictor {name!r} returned mean of shape {forecast.mean.shape}, expected ({n}, {horizon}, 2)"
-        )
-    try:
-        forecast.check()
-    except ValueError as exc:
-        raise PredictorError(f"predictor {name!r} returned an invalid forecast: {exc}") from None
-    return forecast
 
 
 def score_forecast(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarray | None]:

@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from toolkit.atomic import atomic_write_bytes
+from toolkit._io import atomic_write_bytes
 
 __all__ = [
     "plot_window",

@@ -15,9 +15,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable
 
-
-from toolkit.atomic import atomic_write_text
-from toolkit.evaluate import EvalResult
+from toolkit._io import atomic_write_text
+from toolkit.evaluation.evaluate import EvalResult
 from toolkit.metrics.table import METRICS
 
 __all__ = ["result_row", "leaderboard_columns", "write_csv", "format_tables", "format_sweep_tables", "format_baseline", "read_csv"]

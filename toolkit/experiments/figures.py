@@ -2,10 +2,10 @@
 
 A leaderboard ``<out>.csv`` written by ``compare``, ``sweep`` or
 ``reproduce`` has its job records under ``<out dir>/<out stem>.runs/``
-(see :mod:`toolkit.store`); each record keeps the forecasts of a few test
+(see :mod:`toolkit.runs.store`); each record keeps the forecasts of a few test
 windows (the first ones, the most uncertain, the most wrong), the mean
 covariance per step, and per-window calibration curves. This module reads
-them back and draws :mod:`toolkit.plots` figures.
+them back and draws :mod:`toolkit.experiments.plots` figures.
 """
 
 from __future__ import annotations
@@ -18,12 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from toolkit import plots
-from toolkit.aggregate import AggregateOptions, GroupValues, aggregate_records
-from toolkit.compare import side_paths
 from toolkit.errors import ConfigError, DataMissingError
-from toolkit.leaderboard import read_csv
-from toolkit.store import JobRecord, ResultStore
+from toolkit.evaluation.aggregate import (
+    AggregateOptions,
+    GroupValues,
+    aggregate_records,
+)
+from toolkit.evaluation.leaderboard import read_csv
+from toolkit.experiments import plots
+from toolkit.experiments.compare import side_paths
+from toolkit.runs.store import JobRecord, ResultStore
 
 __all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "sweep_figures",
            "all_figures", "draw_figures", "FIGURE_KINDS"]

@@ -1,12 +1,15 @@
-"""Atomic file writes: a temporary file in the same folder, then a rename."""
+"""File and value plumbing: atomic writes (a temporary file, then a rename) and JSON coercion."""
 
 from __future__ import annotations
 
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
-__all__ = ["atomic_write_text", "atomic_write_bytes"]
+import numpy as np
+
+__all__ = ["atomic_write_text", "atomic_write_bytes", "to_jsonable"]
 
 
 def _current_umask() -> int:
@@ -49,3 +52,18 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically; see :func:`atomic_write_bytes`."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def to_jsonable(value: Any) -> Any:
+    """Numbers, strings, lists and dicts for JSON: arrays become lists, numpy scalars Python numbers."""
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+

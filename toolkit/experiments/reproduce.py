@@ -19,11 +19,16 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.aggregate import AggregateOptions
-from toolkit.atomic import atomic_write_text
-from toolkit.compare import CompareConfig, CompareOutput, run_grid
-from toolkit.figures import covariance_figure, load_run, reliability_figure, window_figure
-from toolkit.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
+from toolkit._io import atomic_write_text
+from toolkit.evaluation.aggregate import AggregateOptions
+from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
+from toolkit.experiments.figures import (
+    covariance_figure,
+    load_run,
+    reliability_figure,
+    window_figure,
+)
+from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
 
 __all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "PROTOCOLS_COMPARED"]
 
@@ -85,7 +90,7 @@ def format_comparison(rows: list[dict[str, Any]]) -> str:
 
 def _speeds(data_dir: str | Path | None, datasets: list[str]) -> dict[str, dict[str, float]]:
     """Mean walking speed (m/s) of the train and test windows per dataset and protocol."""
-    from toolkit.protocols import make_split
+    from toolkit.data.protocols import make_split
 
     out: dict[str, dict[str, float]] = {}
     for protocol in PROTOCOLS_COMPARED:
@@ -240,7 +245,7 @@ def run_reproduce(
     quick : bool
         Small training budgets (for a fast look; not the paper's recipe).
     grid_kwargs
-        Passed to :func:`toolkit.compare.run_grid` (``n_jobs``, ``backend``, ...).
+        Passed to :func:`toolkit.experiments.compare.run_grid` (``n_jobs``, ``backend``, ...).
     """
     import time
 

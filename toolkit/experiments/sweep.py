@@ -25,8 +25,8 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from toolkit.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.errors import ConfigError
+from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 
 __all__ = ["PRESETS", "sweep_configs", "run_sweep", "parse_values"]
 
@@ -93,8 +93,12 @@ def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inferen
 
 def _check_someone_accepts(base: CompareConfig, param: str) -> None:
     """Refuse a sweep of a parameter that none of the predictors accepts (a typo would sweep nothing)."""
-    from toolkit.predictor import accepted_params, get_predictor, registered_predictors
-    from toolkit.recalibrate import split_recalibrated_name
+    from toolkit.predictors.recalibration import split_recalibrated_name
+    from toolkit.predictors.registry import (
+        accepted_params,
+        get_predictor,
+        registered_predictors,
+    )
 
     names = base.predictors or list(registered_predictors())
     takers = []
@@ -116,7 +120,7 @@ def run_sweep(
 ) -> CompareOutput:
     """Run every point of the sweep as one grid and write ``out`` (leaderboard columns plus the swept value).
 
-    Other keyword arguments go to :func:`toolkit.compare.run_grid`.
+    Other keyword arguments go to :func:`toolkit.experiments.compare.run_grid`.
     """
     if inference_only and param != "dropout":
         raise ConfigError("--inference-only applies to the dropout sweep")

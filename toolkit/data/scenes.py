@@ -333,7 +333,7 @@ def download_data(
     import urllib.error
     import urllib.request
 
-    from toolkit.atomic import atomic_write_bytes
+    from toolkit._io import atomic_write_bytes
     from toolkit.progress import progress_bar
 
     target = resolve_data_dir(data_dir, must_exist=False)
@@ -358,38 +358,3 @@ def download_data(
             atomic_write_bytes(target / rel, data)
             bar.update(1)
     return target
-
-
-def write_synthetic_data(
-    root: str | Path, *, n_agents: int = 30, n_steps: int = 60, seed: int = 0,
-    process_std: float = 0.05, measurement_std: float = 0.05,
-) -> Path:
-    """Write a synthetic data directory with the layout and file names of ETH/UCY.
-
-    Every file of every scene holds seeded constant-velocity walkers
-    (:func:`toolkit.data.synthetic_recording`); ``train/`` and ``val/`` hold
-    the first 60 % and the last 40 % of each file's frames (every walker
-    is present throughout, so both parts hold whole windows). For offline demos
-    and tests: every command runs on it with ``--data-dir ROOT``.
-
-    Returns
-    -------
-    Path
-        ``root``.
-    """
-    import numpy as np
-
-    from toolkit.data import Recording, synthetic_recording, write_recording
-
-    root = Path(root)
-    stems = [s for sc in SCENES.values() for s in sc.all_files]
-    for i, stem in enumerate(stems):
-        rec = synthetic_recording(n_agents=n_agents, n_steps=n_steps, seed=seed * 1000 + i, name=stem,
-                                  process_std=process_std, measurement_std=measurement_std, stagger=False)
-        frames = np.unique(rec.rows[:, 0])
-        cut = frames[int(0.6 * len(frames))]
-        write_recording(rec, root / "all_data" / f"{stem}.txt")
-        for part, mask in (("train", rec.rows[:, 0] < cut), ("val", rec.rows[:, 0] >= cut)):
-            sub = Recording(f"{stem}_{part}", rec.rows[mask], rec.frame_step, rec.dt)
-            write_recording(sub, root / part / f"{stem}_{part}.txt")
-    return root

@@ -1,8 +1,8 @@
 """``compare``: every predictor on every dataset under one protocol, one leaderboard.
 
-The grid of jobs runs through :mod:`toolkit.runner` (results store, resume,
+The grid of jobs runs through :mod:`toolkit.runs` (results store, resume,
 parallel and Dask backends, fault isolation) and is summarised by
-:mod:`toolkit.aggregate` (seeds, bootstrap intervals, means over datasets,
+:mod:`toolkit.evaluation.aggregate` (seeds, bootstrap intervals, means over datasets,
 paired differences to a baseline, per-step curves).
 """
 
@@ -13,14 +13,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from toolkit.aggregate import BASELINE_COLUMNS, STEP_COLUMNS, AggregateOptions, aggregate_records, baseline_rows, step_table
-from toolkit.datasets import resolve_data_dir, scene_files
+from toolkit.data.protocols import PROTOCOLS, make_split
+from toolkit.data.scenes import resolve_data_dir, scene_files
 from toolkit.errors import ConfigError, DataError
-from toolkit.leaderboard import leaderboard_columns, write_csv
-from toolkit.predictor import get_predictor, load_plugin, registered_predictors
-from toolkit.protocols import PROTOCOLS, make_split
-from toolkit.runner import JobSpec, RunSummary, job_key, run_jobs
-from toolkit.store import JobRecord
+from toolkit.evaluation.aggregate import (
+    BASELINE_COLUMNS,
+    STEP_COLUMNS,
+    AggregateOptions,
+    aggregate_records,
+    baseline_rows,
+    step_table,
+)
+from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
+from toolkit.predictors.registry import (
+    get_predictor,
+    load_plugin,
+    registered_predictors,
+)
+from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.runs.runner import RunSummary, run_jobs
+from toolkit.runs.store import JobRecord
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds", "side_paths",
@@ -39,7 +51,7 @@ def with_recalibrated(names: list[str], method: str) -> list[str]:
 
     An empty ``names`` means every registered predictor.
     """
-    from toolkit.recalibrate import METHODS
+    from toolkit.predictors.recalibration import METHODS
 
     if method not in METHODS:
         raise ConfigError(f"unknown --recalibrate {method!r}; known: {', '.join(METHODS)}")
@@ -129,7 +141,7 @@ def write_manifest(run_dir: Path, keys: list[str], out: str | Path) -> Path:
     """Record which stored jobs make up the leaderboard ``out`` (read by the figures)."""
     import json
 
-    from toolkit.atomic import atomic_write_text
+    from toolkit._io import atomic_write_text
 
     return atomic_write_text(Path(run_dir) / "manifest.json",
                              json.dumps({"leaderboard": str(out), "jobs": keys}, indent=1))

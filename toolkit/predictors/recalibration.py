@@ -61,11 +61,12 @@ from typing import Any, Callable
 
 import numpy as np
 
+from toolkit._io import to_jsonable
 from toolkit.errors import ConfigError, PredictorError
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.metrics.coverage import mahalanobis_sq
-from toolkit.predictor import BasePredictor, _to_jsonable
+from toolkit.predictors.base import BasePredictor
 from toolkit.windows import Windows
 
 __all__ = [
@@ -397,14 +398,14 @@ class RecalibratedPredictor(BasePredictor):
         return {
             "method": self.method,
             "factor": factors,
-            **_to_jsonable(self.calibration_info_),
+            **to_jsonable(self.calibration_info_),
             "inner": dict(inner_describe()) if callable(inner_describe) else {},
         }
 
     # ---------------------------------------------------------- persistence
     def save(self, directory: str | Path) -> Path:
         """Write own parameters and factors (JSON), and the inner predictor in ``inner/``."""
-        from toolkit.atomic import atomic_write_text
+        from toolkit._io import atomic_write_text
 
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
@@ -420,8 +421,8 @@ class RecalibratedPredictor(BasePredictor):
             "name": self.name,
             "class": _class_path(self),
             "inner_class": _class_path(self.inner),
-            "params": _to_jsonable({k: getattr(self, k) for k in self._own_param_names()}),
-            "state": _to_jsonable(state),
+            "params": to_jsonable({k: getattr(self, k) for k in self._own_param_names()}),
+            "state": to_jsonable(state),
         }
         atomic_write_text(directory / "predictor.json", json.dumps(meta, indent=2))
         return directory
@@ -538,7 +539,7 @@ def recalibrated_factory(base_name: str, method: str) -> Callable[..., Any]:
     Keyword arguments that name a parameter of the wrapper (e.g.
     ``per_step``, ``coverage``, ``scope``, ``holdout_fraction``) configure it;
     all others go to the inner predictor through
-    :func:`toolkit.predictor.create_predictor` (which ignores those it does
+    :func:`toolkit.predictors.registry.create_predictor` (which ignores those it does
     not accept). The factory carries the base predictor's ``quick_params``
     and ``tiny_params``, so ``--quick`` and the conformance suite's tiny
     budgets reach the inner predictor.
@@ -550,7 +551,7 @@ def recalibrated_factory(base_name: str, method: str) -> Callable[..., Any]:
     RegistryError
         Unknown base name.
     """
-    from toolkit.predictor import create_predictor, get_predictor
+    from toolkit.predictors.registry import create_predictor, get_predictor
 
     if method not in _WRAPPERS:
         raise ConfigError(f"unknown recalibration {method!r}; known: {', '.join(m for m in METHODS if m != 'none')}")
@@ -587,7 +588,7 @@ def register_recalibrated(name: str) -> Callable[..., Any]:
     ConfigError
         ``name`` has no recalibration suffix.
     """
-    from toolkit.predictor import _REGISTRY, register_predictor
+    from toolkit.predictors.registry import _REGISTRY, register_predictor
 
     base, method = split_recalibrated_name(name)
     if method == "none":

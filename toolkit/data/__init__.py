@@ -1,0 +1,44 @@
+"""Data: reading recordings, cutting windows, the ETH/UCY scenes, synthetic scenes and protocols.
+
+Floors inside: :mod:`~toolkit.data.recordings` (reading files),
+:mod:`~toolkit.data.windowing` (windows of tracks), :mod:`~toolkit.data.scenes`
+(ETH/UCY names, data directory, download), :mod:`~toolkit.data.synthetic`
+(seeded synthetic scenes) and :mod:`~toolkit.data.protocols` (train /
+validation / test splits).
+"""
+
+from toolkit.data.protocols import PROTOCOLS, Split, make_split, split_from_recordings
+from toolkit.data.recordings import (
+    FRAME_DT,
+    Recording,
+    Track,
+    infer_frame_step,
+    load_recording,
+    read_trajectory_file,
+    write_recording,
+)
+from toolkit.data.scenes import SCENES, SceneFiles, resolve_data_dir, scene_files
+from toolkit.data.synthetic import synthetic_recording, write_synthetic_data
+from toolkit.data.windowing import social_gan_windows, track_windows
+
+__all__ = [
+    "FRAME_DT",
+    "Track",
+    "Recording",
+    "read_trajectory_file",
+    "infer_frame_step",
+    "load_recording",
+    "write_recording",
+    "track_windows",
+    "social_gan_windows",
+    "synthetic_recording",
+    "write_synthetic_data",
+    "SCENES",
+    "SceneFiles",
+    "scene_files",
+    "resolve_data_dir",
+    "PROTOCOLS",
+    "Split",
+    "make_split",
+    "split_from_recordings",
+]

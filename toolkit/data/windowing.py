@@ -1,0 +1,126 @@
+"""Cutting recordings into fixed-length windows.
+
+:func:`track_windows` takes every run of ``obs_len + pred_len`` consecutive
+steps of one track; :func:`social_gan_windows` follows the rule of the public
+Social-GAN loader (the ``loo`` protocol's windows).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.data.recordings import Recording, _format_id
+from toolkit.windows import Windows
+
+__all__ = ["track_windows", "social_gan_windows"]
+
+
+def track_windows(
+    recording: Recording,
+    obs_len: int = 8,
+    pred_len: int = 12,
+    stride: int = 1,
+    *,
+    frame_range: tuple[float, float] | None = None,
+) -> Windows:
+    """Windows of ``obs_len + pred_len`` consecutive steps of each track.
+
+    Parameters
+    ----------
+    recording : Recording
+    obs_len, pred_len : int
+        Observed and predicted steps (defaults 8 and 12, 3.2 s and 4.8 s).
+    stride : int
+        Steps between the starts of consecutive windows of one track.
+    frame_range : (float, float), optional
+        Keep only windows whose every frame lies in ``[lo, hi)``.
+
+    Returns
+    -------
+    Windows
+    """
+    if obs_len < 2 or pred_len < 1 or stride < 1:
+        raise ValueError(f"need obs_len >= 2, pred_len >= 1, stride >= 1; got {obs_len}, {pred_len}, {stride}")
+    seq_len = obs_len + pred_len
+    obs, fut, agents, starts = [], [], [], []
+    for track in recording.tracks():
+        k = len(track.frames)
+        if k < seq_len:
+            continue
+        idx = np.arange(0, k - seq_len + 1, stride)
+        if frame_range is not None:
+            lo, hi = frame_range
+            keep = (track.frames[idx] >= lo) & (track.frames[idx + seq_len - 1] < hi)
+            idx = idx[keep]
+        if idx.size == 0:
+            continue
+        win = np.lib.stride_tricks.sliding_window_view(track.xy, (seq_len, 2))[:, 0][idx]
+        obs.append(win[:, :obs_len])
+        fut.append(win[:, obs_len:])
+        agents.extend([track.agent] * idx.size)
+        starts.append(track.frames[idx])
+    if not obs:
+        return Windows.empty(obs_len, pred_len, recording.dt)
+    n = len(agents)
+    return Windows(
+        obs=np.concatenate(obs),
+        future=np.concatenate(fut),
+        agent=np.asarray(agents),
+        start_frame=np.concatenate(starts),
+        source=np.full(n, recording.name),
+        dt=recording.dt,
+    )
+
+
+def social_gan_windows(
+    recording: Recording, obs_len: int = 8, pred_len: int = 12, skip: int = 1, min_ped: int = 1
+) -> Windows:
+    """Windows by the rule of the public Social-GAN data loader.
+
+    The rule: take the file's sorted unique frame numbers; every run of
+    ``seq_len = obs_len + pred_len`` consecutive unique frames (starting every
+    ``skip`` frames) is a sequence; a pedestrian belongs to a sequence when it
+    has a row at each of its ``seq_len`` frames; a sequence is kept when more
+    than ``min_ped`` pedestrians belong to it, and then each of them gives
+    one window. Consecutive unique frames may be further apart than one
+    frame step where nobody was annotated; the rule still joins them.
+
+    Parameters
+    ----------
+    recording : Recording
+    obs_len, pred_len, skip, min_ped : int
+
+    Returns
+    -------
+    Windows
+        In order of sequence, then pedestrian id.
+    """
+    seq_len = obs_len + pred_len
+    rows = recording.rows
+    frames, frame_idx = np.unique(rows[:, 0], return_inverse=True)
+    n_frames = frames.size
+    if n_frames < seq_len:
+        return Windows.empty(obs_len, pred_len, recording.dt)
+    peds, ped_idx = np.unique(rows[:, 1], return_inverse=True)
+    present = np.zeros((peds.size, n_frames), dtype=bool)
+    present[ped_idx, frame_idx] = True
+    pos = np.full((peds.size, n_frames, 2), np.nan)
+    pos[ped_idx, frame_idx] = rows[:, 2:4]
+    # full[p, s]: pedestrian p present at every frame of the sequence starting at s
+    csum = np.concatenate([np.zeros((peds.size, 1), dtype=np.int64), np.cumsum(present, axis=1)], axis=1)
+    starts = np.arange(0, n_frames - seq_len + 1, skip)
+    full = (csum[:, starts + seq_len] - csum[:, starts]) == seq_len
+    kept = full.sum(axis=0) > min_ped
+    seq_i, ped_i = np.nonzero(full[:, kept].T)
+    s = starts[kept][seq_i]
+    offsets = s[:, None] + np.arange(seq_len)[None, :]
+    win = pos[ped_i[:, None], offsets]
+    names = np.array([f"{recording.name}:{_format_id(p)}" for p in peds])
+    return Windows(
+        obs=win[:, :obs_len],
+        future=win[:, obs_len:],
+        agent=names[ped_i] if ped_i.size else np.zeros(0, dtype=str),
+        start_frame=frames[s],
+        source=np.full(ped_i.size, recording.name),
+        dt=recording.dt,
+    )

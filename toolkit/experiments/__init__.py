@@ -1,0 +1,1 @@
+"""Experiments: compare, sweeps, the paper's reproduction, figures and reports."""

@@ -1,0 +1,254 @@
+"""The conformance suite every predictor must pass (like scikit-learn's ``check_estimator``).
+
+Use it on your own plug-in::
+
+    from toolkit.predictors.conformance import check_predictor
+    report = check_predictor(lambda: MyModel(epochs=1))
+    report.raise_if_failed()
+
+Each check is a function ``check(factory, data) -> None`` raising
+``AssertionError`` (or any exception) when the predictor misbehaves.
+"""
+
+from __future__ import annotations
+
+import copy
+import tempfile
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from toolkit.data.synthetic import synthetic_recording
+from toolkit.data.windowing import track_windows
+from toolkit.errors import NotFittedError, ToolkitError
+from toolkit.forecast import Forecast
+from toolkit.predictors.base import check_forecast
+from toolkit.windows import Windows
+
+__all__ = ["ConformanceData", "CheckOutcome", "ConformanceReport", "CHECKS", "check_predictor", "default_data"]
+
+
+@dataclass(frozen=True)
+class ConformanceData:
+    """Small train / validation / test windows for the checks."""
+
+    train: Windows
+    val: Windows
+    test: Windows
+
+    @property
+    def horizon(self) -> int:
+        return self.test.pred_len
+
+
+def default_data(obs_len: int = 8, pred_len: int = 12, seed: int = 0) -> ConformanceData:
+    """Windows of a small synthetic constant-velocity scene (a few hundred windows)."""
+    rec = synthetic_recording(n_agents=24, n_steps=30, seed=seed, stagger=False)
+    w = track_windows(rec, obs_len, pred_len, stride=2)
+    agents = np.unique(w.agent)
+    test_agents = set(agents[-4:])
+    val_agents = set(agents[-8:-4])
+    is_test = np.isin(w.agent, list(test_agents))
+    is_val = np.isin(w.agent, list(val_agents))
+    return ConformanceData(w.subset(~is_test & ~is_val), w.subset(is_val), w.subset(is_test))
+
+
+def _fitted(factory: Callable[[], Any], data: ConformanceData) -> Any:
+    return factory().fit(data.train, data.val)
+
+
+def _predict(p: Any, data: ConformanceData, seed: int = 0, horizon: int | None = None) -> Forecast:
+    h = data.horizon if horizon is None else horizon
+    f = p.predict(data.test.observed(), h, seed=seed)
+    return check_forecast(f, len(data.test), h, getattr(p, "name", "?"))
+
+
+def _same(a: Forecast, b: Forecast, what: str) -> None:
+    np.testing.assert_allclose(a.mean, b.mean, rtol=1e-6, atol=1e-8, err_msg=f"{what}: mean differs")
+    assert (a.cov is None) == (b.cov is None), f"{what}: one forecast has a covariance, the other not"
+    if a.cov is not None:
+        np.testing.assert_allclose(a.cov, b.cov, rtol=1e-6, atol=1e-10, err_msg=f"{what}: cov differs")
+    assert (a.samples is None) == (b.samples is None), f"{what}: one forecast has samples, the other not"
+    if a.samples is not None:
+        np.testing.assert_allclose(a.samples, b.samples, rtol=1e-6, atol=1e-8, err_msg=f"{what}: samples differ")
+
+
+def check_has_name_and_params(factory, data):
+    """The predictor has a string ``name`` and JSON-able ``get_params()``."""
+    import json
+
+    p = factory()
+    assert isinstance(getattr(p, "name", None), str) and p.name, "predictor has no name"
+    json.dumps(p.get_params(), default=str)
+
+
+def check_predict_before_fit_raises(factory, data):
+    """``predict`` before ``fit`` raises :class:`~toolkit.errors.NotFittedError`."""
+    p = factory()
+    try:
+        p.predict(data.test.observed(), data.horizon, seed=0)
+    except NotFittedError:
+        return
+    except ToolkitError as exc:
+        raise AssertionError(f"raised {type(exc).__name__}, expected NotFittedError") from None
+    raise AssertionError("predict before fit did not raise")
+
+
+def check_fit_returns_self(factory, data):
+    """``fit`` returns the predictor itself."""
+    p = factory()
+    assert p.fit(data.train, data.val) is p, "fit did not return self"
+
+
+def check_shapes_and_horizon(factory, data):
+    """Forecasts have shape ``(n, horizon, 2)`` for the trained horizon and a shorter one."""
+    p = _fitted(factory, data)
+    for h in (data.horizon, max(1, data.horizon // 2), 1):
+        f = _predict(p, data, horizon=h)
+        assert f.mean.shape == (len(data.test), h, 2), f"mean shape {f.mean.shape} for horizon {h}"
+
+
+def check_finite_and_psd(factory, data):
+    """Values are finite and covariances symmetric PSD (``Forecast.check``)."""
+    p = _fitted(factory, data)
+    f = _predict(p, data)
+    f.check()
+
+
+def check_probabilistic_flag(factory, data):
+    """A predictor flagged probabilistic returns a covariance; a deterministic one none."""
+    p = _fitted(factory, data)
+    f = _predict(p, data)
+    flag = bool(getattr(p, "probabilistic", True))
+    assert f.is_probabilistic == flag, f"probabilistic={flag} but the forecast has cov: {f.is_probabilistic}"
+
+
+def check_same_seed_same_forecast(factory, data):
+    """Two predictions with the same seed are identical."""
+    p = _fitted(factory, data)
+    _same(_predict(p, data, seed=3), _predict(p, data, seed=3), "same seed")
+
+
+def _assert_windows_equal(a: Windows, b: Windows, what: str) -> None:
+    np.testing.assert_array_equal(a.obs, b.obs, err_msg=f"{what}.obs changed")
+    if b.future is not None:
+        np.testing.assert_array_equal(a.future, b.future, err_msg=f"{what}.future changed")
+    for name in ("agent", "start_frame", "source"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{what}.{name} changed")
+
+
+def check_input_not_mutated(factory, data):
+    """Neither ``fit`` nor ``predict`` changes the windows they are given."""
+    train, val = copy.deepcopy(data.train), copy.deepcopy(data.val)
+    obs = data.test.observed()
+    obs_before = copy.deepcopy(obs)
+    p = factory().fit(train, val)
+    _assert_windows_equal(train, data.train, "fit changed train: train")
+    _assert_windows_equal(val, data.val, "fit changed val: val")
+    p.predict(obs, data.horizon, seed=0)
+    _assert_windows_equal(obs, obs_before, "predict changed obs: obs")
+
+
+def check_fit_idempotent(factory, data):
+    """Fitting twice on the same data gives the same forecasts as fitting once."""
+    p = _fitted(factory, data)
+    once = _predict(p, data)
+    p.fit(data.train, data.val)
+    _same(once, _predict(p, data), "refit")
+
+
+def check_save_load_roundtrip(factory, data):
+    """``save`` then ``load`` gives identical forecasts."""
+    p = _fitted(factory, data)
+    before = _predict(p, data, seed=1)
+    with tempfile.TemporaryDirectory() as tmp:
+        p.save(Path(tmp) / "model")
+        q = type(p).load(Path(tmp) / "model")
+    q.name = p.name
+    _same(before, _predict(q, data, seed=1), "save/load")
+
+
+CHECKS: list[Callable[[Callable[[], Any], ConformanceData], None]] = [
+    check_has_name_and_params,
+    check_predict_before_fit_raises,
+    check_fit_returns_self,
+    check_shapes_and_horizon,
+    check_finite_and_psd,
+    check_probabilistic_flag,
+    check_same_seed_same_forecast,
+    check_input_not_mutated,
+    check_fit_idempotent,
+    check_save_load_roundtrip,
+]
+
+
+@dataclass
+class CheckOutcome:
+    """Result of one check: ``passed`` and, when it failed, a one-line reason and the traceback."""
+
+    name: str
+    passed: bool
+    reason: str = ""
+    detail: str = ""
+
+
+@dataclass
+class ConformanceReport:
+    """Outcomes of every check on one predictor."""
+
+    predictor: str
+    outcomes: list[CheckOutcome] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(o.passed for o in self.outcomes)
+
+    def failures(self) -> list[CheckOutcome]:
+        return [o for o in self.outcomes if not o.passed]
+
+    def raise_if_failed(self) -> None:
+        """Raise ``AssertionError`` listing every failed check."""
+        if not self.passed:
+            lines = [f"{o.name}: {o.reason}" for o in self.failures()]
+            raise AssertionError(f"{self.predictor} failed {len(lines)} check(s):\n" + "\n".join(lines))
+
+
+def check_predictor(
+    factory: Callable[[], Any],
+    data: ConformanceData | None = None,
+    *,
+    checks: list[str] | None = None,
+) -> ConformanceReport:
+    """Run the named checks (default: all of :data:`CHECKS`) on fresh predictors from ``factory``.
+
+    Parameters
+    ----------
+    factory : callable
+        Returns a new, unfitted predictor each call.
+    data : ConformanceData, optional
+        Defaults to :func:`default_data`.
+    checks : list of str, optional
+        Names of checks (``"check_save_load_roundtrip"`` or ``"save_load_roundtrip"``).
+    """
+    data = data or default_data()
+    selected = CHECKS
+    if checks:
+        wanted = {c if c.startswith("check_") else f"check_{c}" for c in checks}
+        unknown = wanted - {c.__name__ for c in CHECKS}
+        if unknown:
+            raise ValueError(f"unknown checks: {', '.join(sorted(unknown))}")
+        selected = [c for c in CHECKS if c.__name__ in wanted]
+    name = getattr(factory(), "name", "?")
+    report = ConformanceReport(name)
+    for check in selected:
+        try:
+            check(factory, copy.deepcopy(data))
+        except Exception as exc:  # noqa: BLE001 - a check reports any failure
+            reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
+            report.outcomes.append(CheckOutcome(check.__name__, False, reason, traceback.format_exc()))
+        else:
+            report.outcomes.append(CheckOutcome(check.__name__, True))
+    return report

@@ -1,0 +1,1 @@
+"""Runs: jobs and their keys, records and the results store, and the local, Dask and inline backends."""

@@ -1,0 +1,110 @@
+"""Jobs: the full configuration of one (dataset, protocol, predictor, configuration, seed) run, and its stable key.
+
+Every job has a stable key: a hash of its full configuration, the toolkit
+version and a fingerprint of the data files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["JobSpec", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES"]
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """The full configuration of one job (JSON-able).
+
+    Parameters
+    ----------
+    dataset, protocol, predictor : str
+    seed : int
+    obs_len, pred_len, stride : int
+    quick : bool
+    overrides : dict
+        Hyper-parameters given to the predictor (those it accepts).
+    plugins : tuple of str
+        Modules or files to import first (they register the predictor).
+    data_dir : str
+        Absolute data directory (not part of the key; the data fingerprint is).
+    tag : dict
+        Extra labels copied into the row (e.g. a swept parameter); part of the key.
+    group : str
+        Jobs with the same group, dataset, protocol and seed run in one process
+        (a shared trained model).
+    """
+
+    dataset: str
+    protocol: str
+    predictor: str
+    seed: int = 0
+    obs_len: int = 8
+    pred_len: int = 12
+    stride: int = 1
+    quick: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)
+    plugins: tuple[str, ...] = ()
+    data_dir: str = ""
+    tag: dict[str, Any] = field(default_factory=dict)
+    group: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["plugins"] = list(self.plugins)
+        return d
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "JobSpec":
+        d = dict(d)
+        d["plugins"] = tuple(d.get("plugins", ()))
+        return JobSpec(**d)
+
+
+_FINGERPRINTS: dict[str, str] = {}
+
+
+def data_fingerprint(data_dir: str | Path) -> str:
+    """A hash of every data file's relative path and contents (cached per directory)."""
+    root = Path(data_dir)
+    key = str(root.resolve())
+    if key not in _FINGERPRINTS:
+        h = hashlib.sha256()
+        for p in sorted(root.glob("*/*")):
+            if p.is_file() and not p.name.startswith(".") and not p.parent.name.startswith("."):
+                h.update(str(p.relative_to(root)).encode())
+                h.update(p.read_bytes())
+        _FINGERPRINTS[key] = h.hexdigest()[:16]
+    return _FINGERPRINTS[key]
+
+
+#: Overrides that change where things are cached, not what is computed (left out of job keys).
+KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain"})
+
+
+def _plugin_identity(spec: str) -> str:
+    """A plug-in file by its name and a hash of its contents (edits give new keys); a module by name."""
+    path = Path(spec)
+    if spec.endswith(".py") and path.is_file():
+        return f"{path.name}:{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
+    return spec
+
+
+def job_key(spec: JobSpec) -> str:
+    """The stable key of a job: configuration, toolkit version and data fingerprint."""
+    from toolkit import __version__
+
+    d = spec.to_dict()
+    d.pop("data_dir")
+    d.pop("group")
+    d["plugins"] = [_plugin_identity(p) for p in spec.plugins]
+    d["overrides"] = {k: v for k, v in spec.overrides.items() if k not in KEY_IGNORED_OVERRIDES}
+    d["toolkit_version"] = __version__
+    d["data"] = data_fingerprint(spec.data_dir) if spec.data_dir else ""
+    text = json.dumps(d, sort_keys=True, default=str)
+    name = f"{spec.dataset}-{spec.protocol}-{spec.predictor}-s{spec.seed}"
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+    return f"{safe}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"

@@ -1,0 +1,201 @@
+"""The local backend: groups of jobs in fresh worker processes, with timeouts and fault isolation.
+
+A worker is ``python -m toolkit.runs.local JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``;
+it leads its own session, so that a timeout kills everything it started.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from toolkit.runs.execute import execute_jobs
+from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.runs.store import JobRecord, ResultStore
+
+__all__ = ["run_group_subprocess"]
+
+log = logging.getLogger(__name__)
+
+
+def _exit_with_parent(poll_seconds: float = 0.5) -> None:
+    """End this worker (and what it started) as soon as the process that launched it is gone.
+
+    Workers lead their own session (so that a timeout can kill everything they
+    started); without this, killing the runner with SIGKILL would leave them running.
+    """
+    import signal
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_seconds)
+            if os.getppid() != parent:
+                try:
+                    os.killpg(0, signal.SIGKILL)
+                finally:
+                    os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _worker_main(argv: list[str]) -> int:
+    """``python -m toolkit.runs.local JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``: run jobs, record them.
+
+    Before each job the worker writes the job's key and start time to
+    ``PROGRESS.json``, so that the parent can time each job on its own.
+    """
+    jobs_file, store_dir, failed_dir, progress_file = argv
+    _exit_with_parent()
+    specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from toolkit.progress import set_quiet
+
+    set_quiet(True)
+    store = ResultStore(store_dir)
+
+    def record(rec: JobRecord) -> None:
+        if rec.status == "ok":
+            store.put(rec)
+        else:
+            from toolkit._io import atomic_write_text
+
+            atomic_write_text(Path(failed_dir) / f"{rec.key}.json",
+                              json.dumps({"key": rec.key, "error": rec.error, "row": rec.row}, default=str))
+        log.info("job %s: %s %s", rec.key, rec.status, rec.error)
+
+    from toolkit._io import atomic_write_text as _write
+
+    def started(key: str) -> None:
+        _write(progress_file, json.dumps({"key": key, "started": time.time()}))
+
+    execute_jobs(specs, record, started)
+    return 0
+
+
+def _reason_from_log(log_path: Path) -> str:
+    try:
+        lines = [l for l in log_path.read_text(errors="replace").splitlines() if l.strip()]
+    except OSError:
+        return ""
+    for line in reversed(lines):
+        if "Error" in line or "error" in line:
+            return line.strip()[-300:]
+    return lines[-1].strip()[-300:] if lines else ""
+
+
+def _read_progress(path: Path) -> tuple[str, float] | None:
+    try:
+        doc = json.loads(path.read_text())
+        return str(doc["key"]), float(doc["started"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    """Kill a worker and every process it started (it leads its own session)."""
+    import signal
+
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        proc.kill()
+    proc.wait()
+
+
+def run_group_subprocess(
+    group: list[JobSpec], store: ResultStore, out_dir: Path, timeout: float | None, threads: int
+) -> list[JobRecord]:
+    """Run a group of jobs in a fresh process; a failure of the process fails its unfinished jobs."""
+    failed_dir = out_dir / "failed"
+    failed_dir.mkdir(parents=True, exist_ok=True)
+    logs = out_dir / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    keys = [job_key(s) for s in group]
+    for k in keys:
+        (failed_dir / f"{k}.json").unlink(missing_ok=True)
+    fd, jobs_file = tempfile.mkstemp(prefix=".jobs-", suffix=".json", dir=out_dir)
+    with os.fdopen(fd, "w") as fh:
+        json.dump([s.to_dict() for s in group], fh, default=str)
+    env = {**os.environ, "TRAJ_TORCH_THREADS": str(threads), "OMP_NUM_THREADS": str(threads),
+           "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1"}
+    log_path = logs / f"{keys[0]}.log"
+    progress_file = failed_dir / f".{keys[0]}.progress.json"
+    progress_file.unlink(missing_ok=True)
+    reason = ""
+    culprit_key: str | None = None
+    t0 = time.perf_counter()
+    try:
+        with open(log_path, "ab") as log_fh:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "toolkit.runs.local", jobs_file, str(store.root), str(failed_dir),
+                 str(progress_file)],
+                stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+            )
+            try:
+                while True:
+                    try:
+                        code = proc.wait(timeout=0.2)
+                        break
+                    except subprocess.TimeoutExpired:
+                        if timeout is None:
+                            continue
+                        current = _read_progress(progress_file)
+                        if current is not None and time.time() - current[1] > timeout:
+                            _kill_group(proc)
+                            code, culprit_key = None, current[0]
+                            reason = f"timed out after {timeout:g} s (killed)"
+                            break
+            except BaseException:
+                _kill_group(proc)  # interrupted: leave no worker behind
+                raise
+    finally:
+        os.unlink(jobs_file)
+    if culprit_key is None:
+        current = _read_progress(progress_file)
+        culprit_key = current[0] if current is not None else None
+    progress_file.unlink(missing_ok=True)
+    if code is not None and code < 0:
+        import signal
+
+        name = signal.Signals(-code).name if -code in signal.Signals._value2member_map_ else str(-code)
+        reason = f"worker process killed by {name}" + (" (out of memory?)" if name == "SIGKILL" else "")
+    elif code not in (0, None):
+        reason = f"worker process exited with code {code}: {_reason_from_log(log_path)}"
+    elapsed = time.perf_counter() - t0
+    records: list[JobRecord] = []
+    unfinished: list[JobSpec] = []
+    for spec, k in zip(group, keys):
+        rec = store.get(k)
+        failed_file = failed_dir / f"{k}.json"
+        if rec is not None:
+            records.append(rec)
+        elif failed_file.is_file():
+            doc = json.loads(failed_file.read_text())
+            records.append(JobRecord(k, spec.to_dict(), "failed", doc["error"], doc.get("row") or {}))
+        else:
+            unfinished.append(spec)
+    if unfinished:
+        # The job named in the progress file was running when the process died or
+        # timed out; the others never started (or were cut short) and get a process each.
+        culprit = next((s for s in unfinished if job_key(s) == culprit_key), unfinished[0])
+        rest = [s for s in unfinished if s is not culprit]
+        records.append(JobRecord(job_key(culprit), culprit.to_dict(), "failed",
+                                 reason or "worker produced no result", seconds=elapsed))
+        for spec in rest:
+            records.extend(run_group_subprocess([spec], store, out_dir, timeout, threads))
+    order = {k: i for i, k in enumerate(keys)}
+    records.sort(key=lambda r: order.get(r.key, len(order)))
+    return records
+
+
+if __name__ == "__main__":
+    sys.exit(_worker_main(sys.argv[1:]))
