@@ -1,0 +1,155 @@
+"""The import graph of the project's packages: no circles, and the framework never names its plug-ins.
+
+Every import is read from the source (``import``, ``from ... import``,
+``importlib.import_module("...")`` with a literal name), at any depth,
+including imports inside functions, so a circle hidden behind a
+function-level import is found too. ``from package import submodule`` counts
+as an import of the submodule. A package's ``__init__`` re-exporting its own
+submodules is not a circle by itself; a submodule importing its package's
+``__init__`` back is.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("toolkit", "baselines", "bayes")
+PLUGIN_PACKAGES = ("baselines", "bayes")
+
+
+def project_modules() -> dict[str, Path]:
+    """Dotted module name to file, for every module of the project's packages."""
+    out: dict[str, Path] = {}
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join(parts)] = path
+    return out
+
+
+def imported_names(module: str, path: Path, known: set[str]) -> set[str]:
+    """Project modules imported by one module, at any depth."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    is_package = path.name == "__init__.py"
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        targets: list[str] = []
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".") if is_package else module.split(".")[:-1]
+                base = base[: len(base) - (node.level - 1)]
+                source = ".".join(base + ([node.module] if node.module else []))
+            else:
+                source = node.module or ""
+            for alias in node.names:
+                sub = f"{source}.{alias.name}"
+                targets.append(sub if sub in known else source)
+        elif isinstance(node, ast.Call):
+            func = node.func
+            name = getattr(func, "attr", None) or getattr(func, "id", None)
+            if name == "import_module" and node.args and isinstance(node.args[0], ast.Constant):
+                if isinstance(node.args[0].value, str):
+                    targets = [node.args[0].value]
+        for target in targets:
+            # an import of a.b.c also names a.b.c's closest project module
+            while target and target not in known:
+                target = target.rpartition(".")[0]
+            if target and target != module:
+                found.add(target)
+    return found
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module to the project modules it imports."""
+    modules = project_modules()
+    known = set(modules)
+    return {m: imported_names(m, p, known) for m, p in modules.items()}
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected groups of more than one module (Tarjan's algorithm, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
+    counter = 0
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = counter
+                    counter += 1
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph[child]))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                group = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    group.append(member)
+                    if member == node:
+                        break
+                if len(group) > 1:
+                    out.append(sorted(group))
+    return out
+
+
+def test_the_graph_sees_function_level_imports(tmp_path: Path) -> None:
+    """The reader finds imports inside functions and ``importlib.import_module`` calls (a known circle is caught)."""
+    source = tmp_path / "mod.py"
+    source.write_text(
+        "def f():\n    from toolkit.runs import store\n    import importlib\n"
+        "    importlib.import_module('toolkit.forecast')\n"
+    )
+    found = imported_names("toolkit.fake", source, {"toolkit.runs", "toolkit.runs.store", "toolkit.forecast"})
+    assert found == {"toolkit.runs.store", "toolkit.forecast"}
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_no_import_circles() -> None:
+    graph = import_graph()
+    assert len(graph) > 30, "the project's modules were not found"
+    found = circles(graph)
+    assert not found, "import circles: " + "; ".join(" <-> ".join(c) for c in found)
+
+
+@pytest.mark.parametrize("plugin", PLUGIN_PACKAGES)
+def test_toolkit_never_imports_the_builtin_predictor_packages(plugin: str) -> None:
+    """Built-in predictors reach the toolkit through entry points, like any plug-in."""
+    graph = import_graph()
+    offenders = sorted(m for m, deps in graph.items() if m.startswith("toolkit")
+                       and any(d == plugin or d.startswith(plugin + ".") for d in deps))
+    assert not offenders, f"toolkit modules importing {plugin}: {offenders}"
+    named = []
+    for module, path in project_modules().items():
+        if not module.startswith("toolkit"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Constant) and node.value == plugin:
+                named.append(f"{module}:{node.lineno}")
+    assert not named, f"toolkit names the package {plugin!r} as a string (an import by name): {named}"
