@@ -91,7 +91,7 @@ def compare(
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     from toolkit.evaluation.aggregate import AggregateOptions
-    from toolkit.evaluation.leaderboard import format_baseline, format_tables
+    from toolkit.evaluation.view import render_baseline, render_leaderboard
     from toolkit.experiments.compare import (
         CompareConfig,
         parse_list,
@@ -123,10 +123,10 @@ def compare(
             fresh=fresh, baseline=baseline, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
             progress=not quiet,
         )
-        typer.echo(format_tables(result.rows))
+        typer.echo(render_leaderboard(result.rows))
         if baseline:
             typer.echo("")
-            typer.echo(format_baseline(result.baseline))
+            typer.echo(render_baseline(result.baseline))
         paths = side_paths(out)
         typer.echo(f"\nleaderboard written to {out} (per-step curves: {paths['steps']}"
                    + (f", differences to {baseline}: {paths['baseline']}" if baseline else "") + ")")
@@ -185,7 +185,7 @@ def sweep(
 ) -> None:
     """Sweep one parameter over values; write one CSV and its figures (interrupted sweeps resume)."""
     from toolkit.evaluation.aggregate import AggregateOptions
-    from toolkit.evaluation.leaderboard import format_sweep_tables
+    from toolkit.evaluation.view import render_leaderboard
     from toolkit.experiments.compare import CompareConfig, parse_list, parse_seeds
     from toolkit.experiments.figures import all_figures
     from toolkit.experiments.sweep import parse_values, run_sweep
@@ -202,7 +202,7 @@ def sweep(
         result = run_sweep(base, param, vals, out=out, inference_only=inference_only, n_jobs=jobs, backend=backend,
                            scheduler=scheduler, timeout=job_timeout, fresh=fresh,
                            aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]), progress=not quiet)
-        typer.echo(format_sweep_tables(result.rows, param, vals))
+        typer.echo(render_leaderboard(result.rows))
         typer.echo(f"\nsweep written to {out}")
         if figures:
             for path in all_figures(out):

@@ -7,6 +7,9 @@ exit code instead of a traceback.
 
 from __future__ import annotations
 
+import difflib
+from typing import Iterable
+
 
 class ToolkitError(Exception):
     """Base class of every error the toolkit raises on purpose."""
@@ -34,3 +37,17 @@ class PredictorError(ToolkitError):
 
 class NotFittedError(ToolkitError, RuntimeError):
     """``predict`` was called before ``fit``."""
+
+
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """A hint naming the closest known name, ``" (did you mean 'ade'?)"``, or ``""`` when none is close.
+
+    Parameters
+    ----------
+    name : str
+        What the user wrote.
+    known : iterable of str
+        The accepted names.
+    """
+    close = difflib.get_close_matches(str(name).lower(), [str(k) for k in known], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""

@@ -294,9 +294,11 @@ def baseline_rows(
 
     The same test windows of both predictors are paired and whole
     pedestrians resampled. ``excludes_zero`` marks differences whose interval
-    does not contain zero; ``better`` says whether the difference favours the
-    predictor (lower errors and scores, higher CS, coverage nearer nominal,
-    calibration error nearer zero).
+    does not contain zero; ``better`` says whether the predictor's value is
+    better than the baseline's by the direction of the metric table
+    (:meth:`toolkit.metrics.table.MetricSpec.is_better`: lower errors and
+    scores, coverage and CS nearer their nominal level, calibration error
+    nearer zero), ``None`` for a metric without a better side.
     """
     options = options or AggregateOptions()
     metrics = metrics or ["ade", "fde", "cs_x", "cs_y"] + [k for k in HEADLINE_KEYS if k not in ("ade", "fde")]
@@ -320,14 +322,10 @@ def baseline_rows(
                 diff, lo, hi, excludes = pd.diff, pd.lo, pd.hi, bool(pd.excludes_zero)
             else:  # no resamples: the difference without an interval
                 diff, lo, hi, excludes = value - base_value, None, None, None
-            if spec.higher_is_better is None or spec.reduce is not None:
-                target = spec.target if spec.target is not None else 0.0
-                better = abs(value - target) < abs(base_value - target)
-            else:
-                better = diff > 0 if spec.higher_is_better else diff < 0
+            better = spec.is_better(value, base_value)
             out.append({
                 "dataset": dataset, "protocol": protocol, "predictor": predictor, "baseline": baseline,
                 **json.loads(tag), "metric": k, "value": value, "baseline_value": base_value, "difference": diff,
-                "lo": lo, "hi": hi, "excludes_zero": excludes, "better": bool(better),
+                "lo": lo, "hi": hi, "excludes_zero": excludes, "better": better,
             })
     return out

@@ -1,4 +1,4 @@
-"""Leaderboard rows, the mean over datasets, printed tables and the CSV file.
+"""Leaderboard rows and the CSV file (the printed forms are in :mod:`toolkit.evaluation.view`).
 
 CSV columns, in order: see :data:`BASE_COLUMNS` and the metric table. Missing
 values (probabilistic metrics of a deterministic predictor, rows of failed
@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from toolkit._io import atomic_write_text
+from toolkit.errors import DataError, DataMissingError
 from toolkit.evaluation.evaluate import EvalResult
 from toolkit.metrics.table import METRICS
 
-__all__ = ["result_row", "leaderboard_columns", "write_csv", "format_tables", "format_sweep_tables", "format_baseline", "read_csv"]
+__all__ = ["result_row", "leaderboard_columns", "write_csv", "read_csv", "read_leaderboard", "typed_row", "is_missing"]
 
 LEAD_COLUMNS = ["dataset", "protocol", "predictor", "n_windows"]
 TAIL_COLUMNS = [
@@ -92,12 +93,13 @@ def result_row(result: EvalResult, *, created_at: str | None = None) -> dict[str
     return row
 
 
-def _is_missing(v: Any) -> bool:
-    return v is None or (isinstance(v, float) and math.isnan(v))
+def is_missing(v: Any) -> bool:
+    """Whether a cell is empty: ``None``, NaN or ``""``."""
+    return v is None or v == "" or (isinstance(v, float) and math.isnan(v))
 
 
 def _cell(value: Any) -> str:
-    if _is_missing(value):
+    if is_missing(value):
         return ""
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -128,68 +130,76 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _fmt(spec_fmt: str, value: Any) -> str:
-    return "" if _is_missing(value) else spec_fmt.format(value)
+_INT_COLUMNS = {"n_windows", "n_seeds"}
+_FLOAT_COLUMNS = {"fit_seconds", "predict_seconds"} | {
+    f"{m.key}{suffix}" for m in METRICS for suffix in ("", "_lo", "_hi", "_seed_std")
+}
+_BOOL_COLUMNS = {"probabilistic", "leaky", "excludes_zero", "better"}
+_NUMBER_COLUMNS = {"sweep_value", "value", "baseline_value", "difference", "lo", "hi"}
 
 
-def format_table(rows: list[dict[str, Any]], title: str) -> str:
-    """A fixed-width text table of rows, sorted by ADE (best first), failures last."""
-    shown = [m for m in METRICS if m.printed]
-    headers = ["predictor", "n"] + [m.display for m in shown] + ["fit s", "pred s", "status"]
-    def key(r: dict[str, Any]) -> tuple:
-        return (r["status"] != "ok", math.inf if _is_missing(r.get("ade")) else r["ade"], r["predictor"])
-    body = []
-    for r in sorted(rows, key=key):
-        cells = [r["predictor"], "" if _is_missing(r.get("n_windows")) else str(r["n_windows"])]
-        cells += [_fmt(m.fmt, r.get(m.key)) for m in shown]
-        cells += [_fmt("{:.2f}", r.get("fit_seconds")), _fmt("{:.2f}", r.get("predict_seconds"))]
-        cells.append("ok" if r["status"] == "ok" else f"FAILED: {r['error']}")
-        body.append(cells)
-    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(headers)]
-    def line(cells: list[str]) -> str:
-        parts = [c.ljust(w) if i == 0 or i == len(cells) - 1 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths))]
-        return "  ".join(parts).rstrip()
-    out = [title, line(headers), line(["-" * w for w in widths])]
-    out += [line(b) for b in body]
-    return "\n".join(out)
+def _number(text: str) -> int | float | str:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
 
 
-def format_tables(rows: list[dict[str, Any]]) -> str:
-    """One table per (dataset, protocol), then the mean over datasets; leaky protocols flagged."""
-    blocks = []
-    keys = list(dict.fromkeys((r["dataset"], r["protocol"]) for r in rows))
-    keys = [k for k in keys if k[0] != "mean"] + [k for k in keys if k[0] == "mean"]
-    for dataset, protocol in keys:
-        members = [r for r in rows if r["dataset"] == dataset and r["protocol"] == protocol]
-        leaky = any(bool(r.get("leaky")) for r in members)
-        title = f"== {dataset} ({protocol}{', LEAKY: train and test windows overlap' if leaky else ''}) =="
-        if dataset == "mean":
-            title = f"== mean over datasets ({protocol}{', LEAKY' if leaky else ''}) =="
-        blocks.append(format_table(members, title))
-    return "\n\n".join(blocks)
+def typed_row(row: dict[str, str]) -> dict[str, Any]:
+    """A CSV row with the types it had when written: numbers, booleans, ``None`` for empty cells.
+
+    Parameters
+    ----------
+    row : dict
+        Column to text, as :func:`read_csv` gives it (leaderboard, sweep or
+        baseline CSV).
+
+    Returns
+    -------
+    dict
+        Metrics, intervals and timings as ``float``, counts as ``int``,
+        ``probabilistic``/``leaky``/``excludes_zero``/``better`` as ``bool``,
+        swept values as numbers where they are; every other column as text.
+    """
+    out: dict[str, Any] = {}
+    for key, text in row.items():
+        if text is None or text == "":
+            out[key] = None
+        elif key in _FLOAT_COLUMNS:
+            out[key] = float(text)
+        elif key in _INT_COLUMNS:
+            out[key] = int(float(text))
+        elif key in _BOOL_COLUMNS:
+            out[key] = text.strip().lower() == "true"
+        elif key in _NUMBER_COLUMNS:
+            out[key] = _number(text)
+        else:
+            out[key] = text
+    return out
 
 
-def format_sweep_tables(rows: list[dict[str, Any]], param: str, values: list[Any]) -> str:
-    """The tables of :func:`format_tables` for each value of a sweep, under a heading per value."""
-    return "\n\n".join(
-        f"##### {param} = {v}\n" + format_tables([r for r in rows if r.get("sweep_value") == v]) for v in values
-    )
+def read_leaderboard(path: str | Path) -> list[dict[str, Any]]:
+    """Typed rows (:func:`typed_row`) of a leaderboard, sweep or baseline CSV.
 
-
-def format_baseline(rows: list[dict[str, Any]]) -> str:
-    """The paired differences to a baseline as a text table; ``*`` marks intervals excluding zero."""
-    if not rows:
-        return "no paired differences (the baseline shares no test windows with the others)"
-    baseline = rows[0]["baseline"]
-    head = ["dataset", "predictor", "metric", "value", f"{baseline}", "difference", "95% interval", ""]
-    body = []
-    for r in rows:
-        mark = ("* better" if r["better"] else "* worse") if r["excludes_zero"] else ""
-        interval = "" if r["lo"] is None else f"[{r['lo']:+.3f}, {r['hi']:+.3f}]"
-        body.append([r["dataset"], r["predictor"], r["metric"], f"{r['value']:.3f}", f"{r['baseline_value']:.3f}",
-                     f"{r['difference']:+.3f}", interval, mark])
-    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
-    lines = [f"== paired differences to {baseline} (predictor - baseline; * interval excludes zero) =="]
-    for cells in [head, ["-" * w for w in widths]] + body:
-        lines.append("  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip())
-    return "\n".join(lines)
+    Raises
+    ------
+    DataMissingError
+        When ``path`` is not a file.
+    DataError
+        When it is not a CSV with a ``predictor`` column.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataMissingError(f"no results at {path}: run 'compare', 'sweep' or 'reproduce' with --out first")
+    try:
+        rows = read_csv(path)
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise DataError(f"{path} is not a leaderboard CSV: {exc}") from None
+    if rows and "predictor" not in rows[0]:
+        raise DataError(f"{path} is not a leaderboard CSV: it has no 'predictor' column")
+    try:
+        return [typed_row(r) for r in rows]
+    except ValueError as exc:
+        raise DataError(f"{path} has a malformed cell: {exc}") from None

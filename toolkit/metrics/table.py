@@ -39,7 +39,13 @@ from toolkit.metrics.scores import (
     std_y,
 )
 
-__all__ = ["MetricSpec", "METRICS", "HEADLINE_KEYS", "metric_keys", "metric_spec"]
+__all__ = [
+    "MetricSpec", "METRICS", "HEADLINE_KEYS", "HEADLINE_BY_PROTOCOL", "CS_NOMINAL", "metric_keys", "metric_spec",
+    "view_keys",
+]
+
+#: Percentage of a Gaussian's mass within 2 sigma of its mean along one axis: the ideal CS_x and CS_y.
+CS_NOMINAL = 100.0 * 0.9544997361036416
 
 
 @dataclass(frozen=True)
@@ -49,12 +55,14 @@ class MetricSpec:
     Parameters
     ----------
     key : str
-        CSV column.
+        CSV column, and the metric's name in every table, report and legend.
     display : str
-        Header in printed tables.
+        Human-readable name (figure axes, legends of reports).
     unit : str
     higher_is_better : bool or None
-        ``None`` where neither is (e.g. coverage, best at its nominal level).
+        ``None`` where neither is: best at ``target`` when it is set (e.g.
+        coverage, best at its nominal level), else no better direction (e.g.
+        sharpness, judged together with calibration).
     probabilistic : bool
         Needs a covariance or samples; empty for deterministic forecasts.
     fn : callable
@@ -72,8 +80,8 @@ class MetricSpec:
     description : str
         One line for documentation and ``--help`` listings.
     printed : bool
-        Shown in the printed table (every metric is a CSV column; the terminal
-        table keeps to the headline ones).
+        Shown in the default view of the leaderboard (every metric is a CSV
+        column; the default view keeps to the headline ones); see :func:`view_keys`.
     """
 
     key: str
@@ -87,6 +95,48 @@ class MetricSpec:
     reduce: Callable[[np.ndarray], np.ndarray] | None = None
     description: str = ""
     printed: bool = True
+
+    @property
+    def direction(self) -> str | None:
+        """``"lower"``, ``"higher"``, ``"target"`` (nearest :attr:`target` is best) or ``None`` (no best)."""
+        if self.higher_is_better is True:
+            return "higher"
+        if self.higher_is_better is False:
+            return "lower"
+        return "target" if self.target is not None else None
+
+    @property
+    def direction_text(self) -> str:
+        """The direction in words, e.g. ``"lower is better"`` or ``"best at 95"``."""
+        if self.direction == "target":
+            return f"best at {self.target:g}"
+        return {"lower": "lower is better", "higher": "higher is better"}.get(self.direction or "", "no better side")
+
+    @property
+    def label(self) -> str:
+        """The display name with its unit, for axes: ``"ADE (m)"``."""
+        return f"{self.display} ({self.unit})" if self.unit else self.display
+
+    def badness(self, value: float | None) -> float | None:
+        """A number that is smaller for better values (for ranking); ``None`` when there is no better side.
+
+        ``lower``: the value; ``higher``: its negative; ``target``: the distance to the target.
+        Missing and non-finite values rank last (``inf``).
+        """
+        if self.direction is None:
+            return None
+        if value is None or not np.isfinite(value):
+            return float("inf")
+        if self.direction == "lower":
+            return float(value)
+        if self.direction == "higher":
+            return -float(value)
+        return abs(float(value) - float(self.target))
+
+    def is_better(self, value: float, other: float) -> bool | None:
+        """Whether ``value`` is strictly better than ``other``; ``None`` when the metric has no better side."""
+        a, b = self.badness(value), self.badness(other)
+        return None if a is None or b is None else a < b
 
     def aggregate(self, values: np.ndarray) -> float:
         """The metric over windows from per-window values.
@@ -130,40 +180,44 @@ def _calibration_specs() -> list[MetricSpec]:
             signed = summary == "signed"
             specs.append(
                 MetricSpec(
-                    f"{summary}_{curve_key}", f"{display}_{curve_display}", "", None if signed else False, True,
+                    f"{summary}_{curve_key}", f"{display} {curve_display}", "", None if signed else False, True,
                     curve_fn, "{:+.3f}" if signed else "{:.3f}", 0.0, reduce, f"{text} of {curve_text}",
-                    printed=(summary, curve_key) in {("mace", "2d"), ("signed", "2d"), ("mace", "sample_2d")},
+                    printed=(summary, curve_key) == ("mace", "2d"),
                 )
             )
     return specs
 
 
 METRICS: list[MetricSpec] = [
-    MetricSpec("ade", "ADE", "m", False, False, ade),
-    MetricSpec("fde", "FDE", "m", False, False, fde),
-    MetricSpec("cs_x", "CS_x", "%", True, True, cs_x, "{:.1f}"),
-    MetricSpec("cs_y", "CS_y", "%", True, True, cs_y, "{:.1f}"),
+    MetricSpec("ade", "ADE", "m", False, False, ade, description="average displacement error of the mean path"),
+    MetricSpec("fde", "FDE", "m", False, False, fde, description="final displacement error of the mean path"),
+    MetricSpec("cs_x", "CS_x", "%", None, True, cs_x, "{:.1f}", CS_NOMINAL,
+               description="confidence score: steps with the truth within 2 sigma along x", printed=False),
+    MetricSpec("cs_y", "CS_y", "%", None, True, cs_y, "{:.1f}", CS_NOMINAL,
+               description="confidence score: steps with the truth within 2 sigma along y", printed=False),
     MetricSpec(
-        "coverage_95", "Cov95", "%", None, True, lambda f, t: 100.0 * coverage_2d(f, t, 0.95), "{:.1f}", 95.0
+        "coverage_95", "95 % coverage", "%", None, True, lambda f, t: 100.0 * coverage_2d(f, t, 0.95), "{:.1f}",
+        95.0, description="steps with the truth inside the 95 % Gaussian ellipse",
     ),
     MetricSpec("nll", "NLL", "nats", False, True, gaussian_nll, "{:.3f}",
                description="bivariate Gaussian negative log-likelihood, mean over steps"),
     MetricSpec("kde_nll", "KDE-NLL", "nats", False, True, kde_nll, "{:.3f}",
-               description="KDE negative log-likelihood of the samples (log-density clipped at -20)"),
-    MetricSpec("energy", "ES", "m", False, True, energy_score, "{:.3f}",
+               description="KDE negative log-likelihood of the samples (log-density clipped at -20)",
+               printed=False),
+    MetricSpec("energy", "energy score", "m", False, True, energy_score, "{:.3f}",
                description="energy score of the position per step (multivariate CRPS)"),
     MetricSpec("crps_x", "CRPS_x", "m", False, True, crps_x, "{:.3f}", description="CRPS along x", printed=False),
     MetricSpec("crps_y", "CRPS_y", "m", False, True, crps_y, "{:.3f}", description="CRPS along y", printed=False),
-    MetricSpec("sharpness", "sqrtdet", "m^2", None, True, sharpness, "{:.4f}",
-               description="sharpness: mean sqrt(det cov) per step"),
+    MetricSpec("sharpness", "sharpness", "m²", None, True, sharpness, "{:.4f}",
+               description="mean sqrt(det cov) per step", printed=False),
     MetricSpec("std_x", "std_x", "m", None, True, std_x, "{:.3f}", description="mean standard deviation along x",
                printed=False),
     MetricSpec("std_y", "std_y", "m", None, True, std_y, "{:.3f}", description="mean standard deviation along y",
                printed=False),
     MetricSpec(f"min_ade_{DEFAULT_K}", f"minADE{DEFAULT_K}", "m", False, True, min_ade_k, "{:.3f}",
-               description=f"best-of-{DEFAULT_K} ADE (best sample by ADE)"),
+               description=f"best-of-{DEFAULT_K} ADE (best sample by ADE)", printed=False),
     MetricSpec(f"min_fde_{DEFAULT_K}", f"minFDE{DEFAULT_K}", "m", False, True, min_fde_k, "{:.3f}",
-               description=f"FDE of the best-of-{DEFAULT_K} sample (chosen by ADE)"),
+               description=f"FDE of the best-of-{DEFAULT_K} sample (chosen by ADE)", printed=False),
     *_calibration_specs(),
 ]
 
@@ -172,6 +226,27 @@ HEADLINE_KEYS = [
     "ade", "fde", "coverage_95", "nll", "kde_nll", "energy", "mace_2d", "mace_sample_2d",
     f"min_ade_{DEFAULT_K}", f"min_fde_{DEFAULT_K}",
 ]
+
+
+#: The default view of the leaderboard per protocol, where it differs from the ``printed`` metrics:
+#: the paper's split is shown with the paper's metrics first.
+HEADLINE_BY_PROTOCOL: dict[str, list[str]] = {
+    "random": ["ade", "fde", "cs_x", "cs_y", "coverage_95", "nll"],
+}
+
+
+def view_keys(protocol: str | None = None) -> list[str]:
+    """The metrics of the default view of a leaderboard under ``protocol``, in table order.
+
+    Parameters
+    ----------
+    protocol : str, optional
+        ``within``, ``loo``, ``random``; protocols without an entry in
+        :data:`HEADLINE_BY_PROTOCOL` (and ``None``) show the ``printed`` metrics.
+    """
+    if protocol in HEADLINE_BY_PROTOCOL:
+        return list(HEADLINE_BY_PROTOCOL[protocol])
+    return [m.key for m in METRICS if m.printed]
 
 
 def metric_keys() -> list[str]:
