@@ -27,14 +27,20 @@ from toolkit.evaluation.aggregate import (
 from toolkit.evaluation.leaderboard import read_csv
 from toolkit.experiments import plots
 from toolkit.experiments.compare import side_paths
+from toolkit.experiments.plots import FigureOptions
 from toolkit.runs.store import JobRecord, ResultStore
 
-__all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "sweep_figures",
-           "all_figures", "draw_figures", "FIGURE_KINDS"]
+__all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "step_figure",
+           "sweep_figures", "all_figures", "draw_figures", "FIGURE_KINDS"]
 
 log = logging.getLogger(__name__)
 
-FIGURE_KINDS = ("window", "covariance", "reliability", "sweep", "all")
+_KIND_TEXT = {"first": "one of the first", "uncertain": "among the most uncertain", "wrong": "among the most wrong"}
+_SWEEP_AXES = {"horizon": r"prediction horizon $T_f$ (s)", "pred_len": "predicted steps (0.4 s each)",
+               "dropout": "dropout probability p", "mc_samples": "MC passes N", "inference_dropout":
+               "inference dropout probability p"}
+
+FIGURE_KINDS = ("window", "covariance", "reliability", "steps", "sweep", "all")
 
 
 @dataclass
@@ -56,6 +62,12 @@ class SavedRun:
 
     def predictors(self) -> list[str]:
         return list(dict.fromkeys(r.spec["predictor"] for r in self.records))
+
+    def setting(self, dataset: str) -> str:
+        """Dataset and protocol for figure titles: ``"eth (within)"``, ``"zara1 (random, LEAKY)"``."""
+        protocols = list(dict.fromkeys(r.spec["protocol"] for r in self.records if r.spec["dataset"] == dataset))
+        leaky = any(bool(r.row.get("leaky")) for r in self.records if r.spec["dataset"] == dataset and r.row)
+        return f"{dataset} ({', '.join(protocols) or 'unknown protocol'}{', LEAKY' if leaky else ''})"
 
 
 def load_run(csv_path: str | Path) -> SavedRun:
@@ -94,7 +106,8 @@ def _pick(arrays: dict[str, np.ndarray], which: str | int) -> int:
     return int(hits[0])
 
 
-def window_figure(run: SavedRun, dataset: str, predictor: str, which: str | int, path: str | Path) -> Path:
+def window_figure(run: SavedRun, dataset: str, predictor: str, which: str | int, path: str | Path,
+                  options: FigureOptions | None = None) -> Path:
     """One window of one predictor: observed, truth, samples, mean and 2-sigma ellipses."""
     recs = run.records_of(dataset, predictor)
     if not recs:
@@ -103,13 +116,15 @@ def window_figure(run: SavedRun, dataset: str, predictor: str, which: str | int,
     if "p_index" not in a:
         raise ConfigError(f"the records of {run.csv} keep no forecasts for figures")
     i = _pick(a, which)
-    title = f"{predictor} on {dataset}, window {int(a['p_index'][i])} ({a['p_kind'][i]})"
+    kind = _KIND_TEXT.get(str(a["p_kind"][i]), str(a["p_kind"][i]))
+    title = f"{predictor} on {run.setting(dataset)}: test window {int(a['p_index'][i])} ({kind})"
     return plots.plot_window(path, a["p_obs"][i], a["p_truth"][i], a["p_mean"][i],
                              a["p_cov"][i] if "p_cov" in a else None,
-                             a["p_samples"][i] if "p_samples" in a else None, title=title)
+                             a["p_samples"][i] if "p_samples" in a else None, title=title, options=options)
 
 
-def covariance_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path) -> Path | None:
+def covariance_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
+                      options: FigureOptions | None = None) -> Path | None:
     """Sigma_xx, Sigma_yy, Sigma_xy per step (mean over the test windows) of each probabilistic predictor."""
     curves = {}
     for p in predictors or run.predictors():
@@ -118,11 +133,13 @@ def covariance_figure(run: SavedRun, dataset: str, predictors: list[str] | None,
             curves[p] = np.mean([r.arrays["c_mean_cov"] for r in recs], axis=0)
     if not curves:
         return None
-    return plots.plot_covariance_components(path, curves, title=f"{dataset}: covariance per step, mean over test windows")
+    return plots.plot_covariance_components(
+        path, curves, title=f"{run.setting(dataset)}: forecast covariance per step, mean over test windows",
+        options=options)
 
 
 def reliability_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
-                       curve: str = "gaussian_ellipse_coverage") -> Path | None:
+                       curve: str = "gaussian_ellipse_coverage", options: FigureOptions | None = None) -> Path | None:
     """Reliability diagram: mean coverage curve of each probabilistic predictor on one dataset."""
     from toolkit.metrics.calibration import NOMINAL_LEVELS
 
@@ -136,11 +153,27 @@ def reliability_figure(run: SavedRun, dataset: str, predictors: list[str] | None
             curves[p if value is None else f"{p} ({value})"] = c.mean(axis=0)
     if not curves:
         return None
-    label = "2-D ellipse" if "ellipse" in curve else curve
-    return plots.plot_reliability(path, NOMINAL_LEVELS, curves, title=f"{dataset}: reliability ({label})")
+    label = "2-D Gaussian ellipses" if "ellipse" in curve else curve
+    return plots.plot_reliability(path, NOMINAL_LEVELS, curves,
+                                  title=f"{run.setting(dataset)}: reliability of the {label}", options=options)
 
 
-def sweep_figures(run: SavedRun, out_dir: str | Path) -> list[Path]:
+def step_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
+                options: FigureOptions | None = None) -> Path | None:
+    """ADE and 95 % coverage per horizon step with bootstrap bands, from ``<out>.steps.csv``."""
+    steps_csv = side_paths(run.csv)["steps"]
+    if not steps_csv.is_file():
+        return None
+    rows = [r for r in read_csv(steps_csv) if r["dataset"] == dataset and r.get("sweep_value") in (None, "")
+            and (not predictors or r["predictor"] in predictors)]
+    if not rows:
+        return None
+    metrics = ["ade"] + (["coverage_95"] if any(r.get("coverage_95") not in (None, "") for r in rows) else [])
+    return plots.plot_step_curves(path, rows, metrics, title=f"{run.setting(dataset)}: error and coverage per step",
+                                  options=options)
+
+
+def sweep_figures(run: SavedRun, out_dir: str | Path, options: FigureOptions | None = None) -> list[Path]:
     """Metrics against the swept value: ADE/FDE always, CS_x/CS_y for a horizon sweep."""
     rows = [r for r in run.rows if r.get("sweep_value") not in (None, "") and r["dataset"] != "mean"]
     if not rows:
@@ -151,15 +184,19 @@ def sweep_figures(run: SavedRun, out_dir: str | Path) -> list[Path]:
         log.warning("the swept values are not numbers: no figures against them")
         return []
     param = rows[0].get("sweep_param", "value")
-    x_label = {"horizon": "prediction horizon T_f (s)", "pred_len": "predicted steps",
-               "dropout": "dropout p"}.get(param, param)
+    x_label = _SWEEP_AXES.get(param, param)
+    protocols = ", ".join(dict.fromkeys(str(r["protocol"]) for r in rows))
+    leaky = ", LEAKY" if any(str(r.get("leaky")).lower() == "true" for r in rows) else ""
+    setting = f"{', '.join(dict.fromkeys(str(r['dataset']) for r in rows))} ({protocols}{leaky})"
     out_dir = Path(out_dir)
     paths = [plots.plot_metric_against(out_dir / f"sweep_{param}_ade_fde.png", rows, "sweep_value", ["ade", "fde"],
-                                       x_label=x_label, title=f"ADE and FDE against {x_label}")]
+                                       x_label=x_label, title=f"{setting}: ADE and FDE against {x_label}",
+                                       options=options)]
     if any(r.get("cs_x") not in (None, "") for r in rows):
         paths.append(plots.plot_metric_against(out_dir / f"sweep_{param}_cs.png", rows, "sweep_value",
                                                ["cs_x", "cs_y"], x_label=x_label,
-                                               title=f"Confidence scores against {x_label}"))
+                                               title=f"{setting}: confidence scores against {x_label}",
+                                               options=options))
     return paths
 
 
@@ -178,6 +215,7 @@ def draw_figures(
     predictors: list[str] | None = None,
     window: str = "uncertain",
     require: bool = True,
+    options: FigureOptions | None = None,
 ) -> list[Path]:
     """Figures of one kind (or all the saved results allow) into ``out_dir`` (default ``<out stem>.figures/``).
 
@@ -190,6 +228,8 @@ def draw_figures(
         Predictors that kept no such window are skipped unless named in ``predictors``.
     require : bool
         Raise ``ConfigError`` when there is nothing to draw.
+    options : FigureOptions, optional
+        Formats and resolution (default: 200 dpi PNG and PDF).
     """
     if kind not in FIGURE_KINDS:
         raise ConfigError(f"unknown figure kind {kind!r}; known: {', '.join(FIGURE_KINDS)}")
@@ -206,13 +246,16 @@ def draw_figures(
                 for which in whiches:
                     named = kind == "window" and predictors is not None
                     if named or str(which).isdigit() or which in _kept_kinds(run, d, p):
-                        paths.append(window_figure(run, d, p, which, out_dir / f"window_{d}_{p}_{which}.png"))
+                        paths.append(window_figure(run, d, p, which, out_dir / f"window_{d}_{p}_{which}.png",
+                                                   options))
         if kind == "covariance" or (kind == "all" and not per_value):
-            paths.append(covariance_figure(run, d, predictors, out_dir / f"covariance_{d}.png"))
+            paths.append(covariance_figure(run, d, predictors, out_dir / f"covariance_{d}.png", options))
         if kind in ("reliability", "all"):
-            paths.append(reliability_figure(run, d, predictors, out_dir / f"reliability_{d}.png"))
+            paths.append(reliability_figure(run, d, predictors, out_dir / f"reliability_{d}.png", options=options))
+        if kind == "steps" or (kind == "all" and not per_value):
+            paths.append(step_figure(run, d, predictors, out_dir / f"steps_{d}.png", options))
     if kind == "sweep" or per_value:
-        paths += sweep_figures(run, out_dir)
+        paths += sweep_figures(run, out_dir, options)
     drawn = [p for p in paths if p]
     if require and not drawn:
         raise ConfigError(f"nothing to draw for kind {kind!r} from {csv_path} (no probabilistic forecasts or no sweep)")
@@ -220,6 +263,7 @@ def draw_figures(
 
 
 def all_figures(csv_path: str | Path, out_dir: str | Path | None = None, *, predictors: list[str] | None = None,
-                datasets: list[str] | None = None) -> list[Path]:
+                datasets: list[str] | None = None, options: FigureOptions | None = None) -> list[Path]:
     """Every figure the saved results allow (possibly none); see :func:`draw_figures`."""
-    return draw_figures(csv_path, "all", out_dir, predictors=predictors, datasets=datasets, require=False)
+    return draw_figures(csv_path, "all", out_dir, predictors=predictors, datasets=datasets, require=False,
+                        options=options)

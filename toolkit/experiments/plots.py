@@ -1,27 +1,77 @@
-"""Figures (matplotlib, headless PNG): windows, covariances, reliability diagrams, sweeps.
+"""Figures (matplotlib, headless): windows, covariances, reliability diagrams, per-step curves, sweeps.
 
-Every function takes plain arrays or leaderboard rows and writes one PNG
-atomically; nothing here trains or evaluates.
+Every function takes plain arrays or leaderboard rows and writes one figure
+atomically, in each format of its :class:`FigureOptions` (by default a
+200 dpi PNG and a PDF next to it); nothing here trains or evaluates. Titles
+name the dataset and protocol, every axis carries its unit, and legends sit
+outside the axes so that they never hide data.
 """
 
 from __future__ import annotations
 
 import io
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 from toolkit._io import atomic_write_bytes
+from toolkit.errors import ConfigError, did_you_mean
+from toolkit.metrics.table import metric_spec
 
 __all__ = [
+    "FigureOptions",
+    "FIGURE_FORMATS",
     "plot_window",
     "plot_covariance_components",
     "plot_reliability",
+    "plot_step_curves",
     "plot_metric_against",
     "save_figure",
 ]
+
+#: Formats a figure can be written in.
+FIGURE_FORMATS = ("png", "pdf", "svg")
+
+#: Long enough for a dashed line to look dashed in a legend.
+_HANDLE_LENGTH = 4.0
+
+
+@dataclass(frozen=True)
+class FigureOptions:
+    """How figures are written.
+
+    Parameters
+    ----------
+    formats : sequence of str
+        Formats among :data:`FIGURE_FORMATS`; each figure is written once per
+        format, with that suffix. The first is the one returned (and the one
+        reports embed, so keep a raster format first for them).
+    dpi : int
+        Resolution of raster formats.
+    """
+
+    formats: tuple[str, ...] = ("png", "pdf")
+    dpi: int = 200
+
+    def __post_init__(self) -> None:
+        formats = tuple(dict.fromkeys(f.strip().lower().lstrip(".") for f in self.formats if f.strip()))
+        if not formats:
+            raise ConfigError("--figure-format needs at least one format")
+        for f in formats:
+            if f not in FIGURE_FORMATS:
+                raise ConfigError(f"unknown --figure-format {f!r}{did_you_mean(f, FIGURE_FORMATS)}; "
+                                  f"known: {', '.join(FIGURE_FORMATS)}")
+        if not 50 <= self.dpi <= 1200:
+            raise ConfigError(f"--dpi must be between 50 and 1200, got {self.dpi}")
+        object.__setattr__(self, "formats", formats)
+
+    @classmethod
+    def parse(cls, text: str, dpi: int = 200) -> "FigureOptions":
+        """From a comma-separated option such as ``"png,pdf"``."""
+        return cls(tuple(text.split(",")), dpi)
 
 
 def _plt():
@@ -33,12 +83,39 @@ def _plt():
     return plt
 
 
-def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
-    """Write a figure as PNG atomically and close it."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    _plt().close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+def save_figure(fig: Any, path: str | Path, options: FigureOptions | None = None) -> Path:
+    """Write a figure in every format of ``options`` atomically, close it, and return the first file.
+
+    Parameters
+    ----------
+    path : str or Path
+        Its suffix is replaced by each format's.
+    """
+    options = options or FigureOptions()
+    path = Path(path)
+    written = []
+    try:
+        for fmt in options.formats:
+            buf = io.BytesIO()
+            fig.savefig(buf, format=fmt, dpi=options.dpi, bbox_inches="tight",
+                        metadata={"Software": None} if fmt == "png" else None)
+            written.append(atomic_write_bytes(path.with_suffix(f".{fmt}"), buf.getvalue()))
+    finally:
+        _plt().close(fig)
+    return written[0]
+
+
+def _legend_outside(fig: Any, ax: Any, *, below: bool = False, ncol: int = 1) -> None:
+    """A legend beside (or below) the axes, with handles long enough to show dashes."""
+    handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    if below:
+        fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol, fontsize=8,
+                   frameon=False, handlelength=_HANDLE_LENGTH)
+    else:
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8,
+                  frameon=False, handlelength=_HANDLE_LENGTH)
 
 
 def _ellipse_xy(mean: np.ndarray, cov: np.ndarray, n_sigma: float = 2.0, n_points: int = 64) -> np.ndarray:
@@ -60,6 +137,7 @@ def plot_window(
     *,
     title: str = "",
     max_samples: int = 30,
+    options: FigureOptions | None = None,
 ) -> Path:
     """One window: observed steps, truth, sample paths, the mean path and 2-sigma ellipses.
 
@@ -72,16 +150,17 @@ def plot_window(
     samples : ndarray, shape (n_samples, horizon, 2), optional
     """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 5))
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
     if samples is not None:
         for k, s in enumerate(samples[:max_samples]):
             path_xy = np.vstack([obs[-1:], s])
             ax.plot(path_xy[:, 0], path_xy[:, 1], color="tab:orange", alpha=0.25, lw=0.8,
-                    label="MC samples" if k == 0 else None)
+                    label="sample paths" if k == 0 else None)
     if cov is not None:
         for h in range(len(mean)):
             e = _ellipse_xy(mean[h], cov[h])
-            ax.plot(e[:, 0], e[:, 1], color="tab:red", alpha=0.5, lw=0.8, label="2σ region" if h == 0 else None)
+            ax.plot(e[:, 0], e[:, 1], color="tab:red", alpha=0.5, lw=0.8,
+                    label=r"$2\sigma$ region per step" if h == 0 else None)
     ax.plot(obs[:, 0], obs[:, 1], "o-", color="tab:blue", ms=3, label="observed")
     t = np.vstack([obs[-1:], truth])
     ax.plot(t[:, 0], t[:, 1], "o-", color="tab:green", ms=3, label="ground truth")
@@ -90,14 +169,18 @@ def plot_window(
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=8, loc="best")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    return save_figure(fig, path)
+    _legend_outside(fig, ax)
+    return save_figure(fig, path, options)
+
+
+_COV_PANELS = [((0, 0), r"$\Sigma_{xx}$"), ((1, 1), r"$\Sigma_{yy}$"), ((0, 1), r"$\Sigma_{xy}$")]
 
 
 def plot_covariance_components(
-    path: str | Path, curves: dict[str, np.ndarray], *, dt: float = 0.4, title: str = ""
+    path: str | Path, curves: dict[str, np.ndarray], *, dt: float = 0.4, title: str = "",
+    options: FigureOptions | None = None,
 ) -> Path:
     """Sigma_xx, Sigma_yy and Sigma_xy per horizon step, one line per predictor (or window).
 
@@ -105,47 +188,117 @@ def plot_covariance_components(
     ----------
     curves : dict
         Label to covariances per step, shape ``(horizon, 2, 2)`` (m^2).
+    dt : float
+        Seconds per step.
     """
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharex=True)
-    for label, cov in curves.items():
+    for k, (label, cov) in enumerate(curves.items()):
         t = dt * np.arange(1, cov.shape[0] + 1)
-        for ax, (i, j), name in zip(axes, [(0, 0), (1, 1), (0, 1)], ["Σ_xx", "Σ_yy", "Σ_xy"]):
-            ax.plot(t, cov[:, i, j], marker=".", label=label)
-            ax.set_title(f"{name} (m²)")
-            ax.set_xlabel("prediction time (s)")
-            ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle(title, fontsize=10)
-    return save_figure(fig, path)
+        for ax, ((i, j), _name) in zip(axes, _COV_PANELS):
+            ax.plot(t, cov[:, i, j], marker=".", color=f"C{k % 10}", label=label)
+    for ax, (_ij, name) in zip(axes, _COV_PANELS):
+        ax.set_title(name, fontsize=10)
+        ax.set_xlabel("prediction time (s)")
+        ax.set_ylabel(f"{name} (m$^2$)")
+        ax.grid(alpha=0.3)
+    axes[2].axhline(0.0, color="grey", lw=0.8)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    _legend_outside(fig, axes[0], below=True, ncol=min(4, max(1, len(curves))))
+    return save_figure(fig, path, options)
 
 
 def plot_reliability(
-    path: str | Path, levels: np.ndarray, curves: dict[str, np.ndarray], *, title: str = "Reliability diagram"
+    path: str | Path, levels: np.ndarray, curves: dict[str, np.ndarray], *, title: str = "Reliability diagram",
+    options: FigureOptions | None = None,
 ) -> Path:
-    """Observed coverage against nominal level, one curve per predictor; the diagonal is calibrated.
+    """Observed against nominal coverage, one curve per predictor, its miscalibration area shaded.
+
+    The diagonal is perfect calibration; above it a forecaster is
+    under-confident (its regions are too wide), below it over-confident.
 
     Parameters
     ----------
     levels : ndarray, shape (n_levels,)
+        Nominal levels (fractions).
     curves : dict
         Label to observed coverage (fractions), shape ``(n_levels,)``.
     """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 5))
-    ax.plot([0, 1], [0, 1], color="grey", lw=1, ls=":", label="calibrated")
-    for label, c in curves.items():
-        ax.plot(levels, c, marker=".", label=label)
-    ax.set_xlabel("nominal coverage")
-    ax.set_ylabel("observed coverage")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    ax.text(0.03, 0.93, "under-confident ↑", fontsize=7, color="grey")
-    ax.text(0.6, 0.05, "over-confident ↓", fontsize=7, color="grey")
-    ax.legend(fontsize=7, loc="lower right")
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    nominal = 100.0 * np.asarray(levels, dtype=float)
+    ax.plot([0, 100], [0, 100], color="black", lw=1, ls=":", label="nominal (perfect calibration)")
+    for k, (label, c) in enumerate(curves.items()):
+        observed = 100.0 * np.asarray(c, dtype=float)
+        colour = f"C{k % 10}"
+        ax.fill_between(nominal, nominal, observed, color=colour, alpha=0.12, lw=0)
+        ax.plot(nominal, observed, marker=".", color=colour, label=label)
+    ax.fill_between([], [], [], color="grey", alpha=0.2, label="miscalibration area")
+    ax.set_xlabel("nominal coverage (%)")
+    ax.set_ylabel("observed coverage (%)")
+    ax.set_xlim(0, 100)
+    ax.set_ylim(0, 100)
+    ax.set_aspect("equal")
+    ax.text(3, 93, "under-confident", fontsize=8, color="grey", va="top")
+    ax.text(97, 4, "over-confident", fontsize=8, color="grey", ha="right")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    return save_figure(fig, path)
+    _legend_outside(fig, ax)
+    return save_figure(fig, path, options)
+
+
+def plot_step_curves(
+    path: str | Path,
+    rows: Sequence[dict[str, Any]],
+    metrics: Sequence[str] = ("ade", "coverage_95"),
+    *,
+    title: str = "",
+    options: FigureOptions | None = None,
+) -> Path:
+    """Metrics per horizon step with their 95 % bootstrap bands, one panel per metric, a line per predictor.
+
+    Metrics best at a target (coverage) get a nominal line.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Rows of the steps CSV of one dataset and protocol: ``predictor``,
+        ``time_s``, and per metric ``<key>``, ``<key>_lo``, ``<key>_hi``.
+    metrics : sequence of str
+        Metric keys of the metric table that have per-step curves.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 3.8), squeeze=False)
+    predictors = list(dict.fromkeys(str(r["predictor"]) for r in rows))
+    for ax, key in zip(axes[0], metrics):
+        spec = metric_spec(key)
+        for k, p in enumerate(predictors):
+            pts = sorted((float(r["time_s"]), float(r[key]), _float(r.get(f"{key}_lo")), _float(r.get(f"{key}_hi")))
+                         for r in rows if str(r["predictor"]) == p and _finite(r.get(key)))
+            if not pts:
+                continue
+            t, y, lo, hi = (np.array(v) for v in zip(*pts))
+            colour = f"C{k % 10}"
+            ax.plot(t, y, marker=".", color=colour, label=p)
+            if np.isfinite(lo).all() and np.isfinite(hi).all():
+                ax.fill_between(t, lo, hi, color=colour, alpha=0.15, lw=0)
+        if spec.target is not None:
+            ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:g} {spec.unit}")
+        ax.set_xlabel("prediction time (s)")
+        ax.set_ylabel(spec.label)
+        ax.set_title(spec.key, fontsize=10)
+        ax.grid(alpha=0.3)
+    handles: dict[str, Any] = {}
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                   ncol=min(5, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
+    return save_figure(fig, path, options)
 
 
 def plot_metric_against(
@@ -157,34 +310,40 @@ def plot_metric_against(
     x_label: str | None = None,
     title: str = "",
     pair_suffix: str = "-mc",
+    options: FigureOptions | None = None,
 ) -> Path:
     """Metrics against a swept parameter, one panel per (metric, dataset), a line per predictor.
 
     Deterministic and MC variants of a network (``name`` and ``name-mc``)
-    share a colour: solid for deterministic, dashed for MC.
+    share a colour: solid for deterministic, dashed for MC. The 95 %
+    bootstrap interval of each point is a shaded band; metrics best at a
+    target (CS, coverage) get a nominal line.
 
     Parameters
     ----------
     rows : list of dict
-        Leaderboard rows with column ``x``.
+        Leaderboard rows with column ``x`` (and ``<metric>_lo``, ``<metric>_hi`` where known).
     x : str
         The swept column (e.g. ``sweep_value``).
     metrics : list of str
-        Metric columns (e.g. ``["ade", "fde"]``).
+        Metric keys (e.g. ``["ade", "fde"]``).
+    x_label : str, optional
+        The swept parameter with its unit.
     """
     plt = _plt()
     datasets = list(dict.fromkeys(str(r["dataset"]) for r in rows))
-    fig, axes = plt.subplots(len(metrics), len(datasets), figsize=(3.6 * len(datasets), 2.9 * len(metrics)),
+    fig, axes = plt.subplots(len(metrics), len(datasets), figsize=(3.8 * len(datasets), 3.0 * len(metrics)),
                              squeeze=False)
     predictors = list(dict.fromkeys(str(r["predictor"]) for r in rows))
     bases = list(dict.fromkeys(p[: -len(pair_suffix)] if p.endswith(pair_suffix) else p for p in predictors))
     colours = {b: f"C{i % 10}" for i, b in enumerate(bases)}
     for i, metric in enumerate(metrics):
+        spec = metric_spec(metric)
         for j, d in enumerate(datasets):
             ax = axes[i][j]
             for p in predictors:
                 pts = sorted(
-                    (float(r[x]), float(r[metric]))
+                    (float(r[x]), float(r[metric]), _float(r.get(f"{metric}_lo")), _float(r.get(f"{metric}_hi")))
                     for r in rows
                     if str(r["dataset"]) == d and str(r["predictor"]) == p and _finite(r.get(metric))
                 )
@@ -192,16 +351,30 @@ def plot_metric_against(
                     continue
                 base = p[: -len(pair_suffix)] if p.endswith(pair_suffix) else p
                 style = "--" if p.endswith(pair_suffix) else "-"
-                xs, ys = zip(*pts)
+                xs, ys, lo, hi = (np.array(v) for v in zip(*pts))
                 ax.plot(xs, ys, style, marker="o", ms=3, color=colours[base], label=p)
-            ax.set_title(f"{metric.upper()} — {d}", fontsize=9)
+                if np.isfinite(lo).all() and np.isfinite(hi).all():
+                    ax.fill_between(xs, lo, hi, color=colours[base], alpha=0.12, lw=0)
+            if spec.target is not None:
+                ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:.4g} {spec.unit}")
+            ax.set_title(f"{metric} — {d}", fontsize=9)
             ax.set_xlabel(x_label or x)
+            ax.set_ylabel(spec.label)
             ax.grid(alpha=0.3)
-            if i == 0 and j == len(datasets) - 1:
-                ax.legend(fontsize=7)
-    fig.suptitle(title, fontsize=10)
+    handles: dict[str, Any] = {}
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    return save_figure(fig, path)
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                   ncol=min(4, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
+    return save_figure(fig, path, options)
+
+
+def _float(v: Any) -> float:
+    return float(v) if _finite(v) else float("nan")
 
 
 def _finite(v: Any) -> bool:
