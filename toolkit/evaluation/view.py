@@ -33,7 +33,7 @@ from toolkit.metrics.table import METRICS, MetricSpec, metric_spec, view_keys
 
 __all__ = [
     "FORMATS", "ViewOptions", "Group", "select_metrics", "group_rows", "best_rows", "render_leaderboard",
-    "render_baseline", "metric_legend", "format_value", "LEAKY_NOTE",
+    "render_baseline", "metric_legend", "format_value", "format_interval", "notes", "failures", "LEAKY_NOTE",
 ]
 
 #: Output formats of :func:`render_leaderboard`.
@@ -154,7 +154,7 @@ def format_value(spec: MetricSpec, value: Any) -> str:
     return "" if is_missing(value) else spec.fmt.format(float(value))
 
 
-def _interval(spec: MetricSpec, row: dict[str, Any], compact: bool = False) -> str:
+def format_interval(spec: MetricSpec, row: dict[str, Any], compact: bool = False) -> str:
     """``[lo, hi]`` (``lo–hi`` when compact) with one decimal less than the value (at least one), or ``""``."""
     lo, hi = row.get(f"{spec.key}_lo"), row.get(f"{spec.key}_hi")
     if is_missing(lo) or is_missing(hi):
@@ -174,7 +174,7 @@ def _failed(row: dict[str, Any]) -> bool:
 
 def group_rows(rows: Iterable[dict[str, Any]], sort: str | None = None,
                metrics: Sequence[MetricSpec] | None = None) -> list[Group]:
-    """Rows in display groups, each sorted best first; the means over datasets last.
+    """Rows in display groups, each sorted best first; per protocol, the means over datasets last.
 
     Parameters
     ----------
@@ -192,10 +192,11 @@ def group_rows(rows: Iterable[dict[str, Any]], sort: str | None = None,
         g = groups.setdefault(key, Group(str(r["dataset"]), str(r["protocol"]), False, tags))
         g.rows.append(r)
         g.leaky = g.leaky or bool(r.get("leaky"))
-    ordered = [g for g in groups.values() if g.dataset != "mean"] + [g for g in groups.values() if g.dataset == "mean"]
-    # keep the swept values together, in the order they first appear
-    tag_order = list(dict.fromkeys(json.dumps(g.tags, sort_keys=True, default=str) for g in ordered))
-    ordered.sort(key=lambda g: tag_order.index(json.dumps(g.tags, sort_keys=True, default=str)))
+    # swept values, then protocols, in the order they first appear; the means over datasets last in each
+    tag_order = list(dict.fromkeys(json.dumps(g.tags, sort_keys=True, default=str) for g in groups.values()))
+    protocol_order = list(dict.fromkeys(g.protocol for g in groups.values()))
+    ordered = sorted(groups.values(), key=lambda g: (tag_order.index(json.dumps(g.tags, sort_keys=True, default=str)),
+                                                      protocol_order.index(g.protocol), g.dataset == "mean"))
     for g in ordered:
         shown = list(metrics) if metrics else select_metrics(None, g.protocol)
         by = metric_spec(sort) if sort else next((m for m in shown if m.direction is not None), None)
@@ -233,8 +234,9 @@ def metric_legend(specs: Sequence[MetricSpec]) -> list[tuple[str, str]]:
     return out
 
 
-def _notes(intervals: bool, compact: bool = False) -> list[str]:
-    notes = [f"{BEST_MARK} best in its column (lower, higher or nearest the nominal value, as above)",
+def notes(intervals: bool, compact: bool = False) -> list[str]:
+    """The lines explaining the marks of a table (best value, empty cells, intervals)."""
+    notes = [f"{BEST_MARK} best in its column (lower, higher or nearest the nominal value, as the legend says)",
              "empty: does not apply (probabilistic metric of a deterministic forecaster)"]
     if intervals:
         notes.append(("second line, lo\u2013hi" if compact else "[lo, hi]")
@@ -242,7 +244,8 @@ def _notes(intervals: bool, compact: bool = False) -> list[str]:
     return notes
 
 
-def _failures(groups: Sequence[Group]) -> list[str]:
+def failures(groups: Sequence[Group]) -> list[str]:
+    """One line per failed row: who failed where, and why."""
     return [f"{r['predictor']} on {g.dataset} ({g.protocol}) failed: {r.get('error') or 'no reason recorded'}"
             for g in groups for r in g.rows if _failed(r)]
 
@@ -271,8 +274,8 @@ def _rich_table(group: Group, specs: Sequence[MetricSpec], options: ViewOptions)
             marked = i in best[m.key]
             text = Text(format_value(m, r.get(m.key)) + (BEST_MARK if marked else " "),
                         style="bold green" if marked else "")
-            if options.intervals and _interval(m, r):
-                text.append("\n" + _interval(m, r, compact=True) + " ", style="dim")
+            if options.intervals and format_interval(m, r):
+                text.append("\n" + format_interval(m, r, compact=True) + " ", style="dim")
             cells.append(text)
         table.add_row(*cells)
     return table
@@ -325,9 +328,9 @@ def _render_table(groups: Sequence[Group], options: ViewOptions) -> str:
     for key, text in metric_legend([m for m in METRICS if m.key in shown]):
         legend.add_row(key, text)
     console.print(legend)
-    for note in _notes(options.intervals, compact=True):
+    for note in notes(options.intervals, compact=True):
         console.print(Text(note, style="dim"))
-    for line in _failures(groups):
+    for line in failures(groups):
         console.print(Text(line, style="red"))
     return "\n".join(line.rstrip() for line in buf.getvalue().rstrip().splitlines())
 
@@ -356,14 +359,14 @@ def _render_markdown(groups: Sequence[Group], options: ViewOptions) -> str:
                     continue
                 value = format_value(m, r.get(m.key))
                 value = f"**{value}**" if i in best[m.key] else value
-                if options.intervals and _interval(m, r):
-                    value += f" {_interval(m, r)}"
+                if options.intervals and format_interval(m, r):
+                    value += f" {format_interval(m, r)}"
                 cells.append(value)
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     out += [f"- `{key}`: {_md_escape(text)}" for key, text in metric_legend([m for m in METRICS if m.key in shown])]
-    out += [f"- {note.replace(BEST_MARK, 'bold:', 1)}" for note in _notes(options.intervals)]
-    out += [f"- {_md_escape(line)}" for line in _failures(groups)]
+    out += [f"- {note.replace(BEST_MARK, 'bold:', 1)}" for note in notes(options.intervals)]
+    out += [f"- {_md_escape(line)}" for line in failures(groups)]
     return "\n".join(out)
 
 
@@ -394,8 +397,8 @@ def _render_latex(groups: Sequence[Group], options: ViewOptions) -> str:
                     continue
                 value = format_value(m, r.get(m.key))
                 value = f"\\textbf{{{value}}}" if i in best[m.key] and value else value
-                if options.intervals and _interval(m, r):
-                    value += f" {{\\scriptsize {_interval(m, r)}}}"
+                if options.intervals and format_interval(m, r):
+                    value += f" {{\\scriptsize {format_interval(m, r)}}}"
                 cells.append(value)
             out.append(" & ".join(cells) + " \\\\")
         out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]

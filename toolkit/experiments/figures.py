@@ -31,7 +31,7 @@ from toolkit.experiments.plots import FigureOptions
 from toolkit.runs.store import JobRecord, ResultStore
 
 __all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "step_figure",
-           "sweep_figures", "all_figures", "draw_figures", "FIGURE_KINDS"]
+           "sweep_figures", "all_figures", "draw_figures", "kept_kinds", "FIGURE_KINDS"]
 
 log = logging.getLogger(__name__)
 
@@ -200,7 +200,7 @@ def sweep_figures(run: SavedRun, out_dir: str | Path, options: FigureOptions | N
     return paths
 
 
-def _kept_kinds(run: SavedRun, dataset: str, predictor: str) -> set[str]:
+def kept_kinds(run: SavedRun, dataset: str, predictor: str) -> set[str]:
     """Kinds of windows ("first", "uncertain", "wrong") whose forecasts a record kept."""
     recs = run.records_of(dataset, predictor)
     return set(recs[0].arrays["p_kind"].tolist()) if recs and "p_kind" in recs[0].arrays else set()
@@ -245,7 +245,7 @@ def draw_figures(
             for p in predictors or run.predictors():
                 for which in whiches:
                     named = kind == "window" and predictors is not None
-                    if named or str(which).isdigit() or which in _kept_kinds(run, d, p):
+                    if named or str(which).isdigit() or which in kept_kinds(run, d, p):
                         paths.append(window_figure(run, d, p, which, out_dir / f"window_{d}_{p}_{which}.png",
                                                    options))
         if kind == "covariance" or (kind == "all" and not per_value):

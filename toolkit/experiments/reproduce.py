@@ -9,28 +9,43 @@ embedded) and a Markdown one (figures as files next to it).
 
 from __future__ import annotations
 
-import base64
-import html
+import io
 import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
 from toolkit._io import atomic_write_text
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
-from toolkit.experiments.figures import (
-    covariance_figure,
-    load_run,
-    reliability_figure,
-    window_figure,
+from toolkit.evaluation.view import (
+    LEAKY_NOTE,
+    ViewOptions,
+    failures,
+    group_rows,
+    metric_legend,
+    notes,
+    render_leaderboard,
+    select_metrics,
 )
+from toolkit.experiments.figures import load_run
+from toolkit.experiments.plots import FigureOptions
+from toolkit.experiments.report import (
+    FigureSection,
+    figure_context,
+    leaderboard_figures,
+    markdown_html,
+    render_template,
+    table_model,
+)
+from toolkit.metrics.table import METRICS
 from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
 
-__all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "PROTOCOLS_COMPARED"]
+__all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "comparison_title",
+           "findings_markdown", "PROTOCOLS_COMPARED", "REFERENCE_PREDICTORS", "COMPARISON_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -51,24 +66,37 @@ class ReproduceResult:
     findings: list[str]
 
 
-def comparison_rows(rows_by_protocol: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
-    """Our ADE/FDE beside the paper's, per (protocol, predictor, dataset), with the differences."""
+def comparison_rows(rows_by_protocol: dict[str, list[dict[str, Any]]],
+                    reference: Sequence[str] = REFERENCE_PREDICTORS) -> list[dict[str, Any]]:
+    """Our ADE/FDE beside the paper's, per (protocol, predictor, dataset), with the differences.
+
+    The paper's predictors come first, then the ``reference`` ones the paper
+    did not publish (their ``paper_*`` and ``*_diff`` entries are ``None``).
+    Each row carries our bootstrap intervals (``ade_lo``...) and the
+    protocol's ``leaky`` flag.
+    """
     out = []
     for protocol, rows in rows_by_protocol.items():
         index = {(r["dataset"], r["predictor"]): r for r in rows}
-        for predictor, per_dataset in PAPER_TABLE1.items():
-            for dataset, (p_ade, p_fde) in per_dataset.items():
+        datasets = list(dict.fromkeys(d for per in PAPER_TABLE1.values() for d in per))
+        ran = list(dict.fromkeys(r["predictor"] for r in rows))
+        names = [p for p in PAPER_TABLE1 if p in ran or not ran] + [p for p in reference if p in ran]
+        leaky = any(bool(r.get("leaky")) for r in rows)
+        for predictor in names:
+            for dataset in datasets:
                 r = index.get((dataset, predictor))
-                ade = r.get("ade") if r and r.get("status") == "ok" else None
-                fde = r.get("fde") if r and r.get("status") == "ok" else None
-                out.append({
-                    "protocol": protocol, "predictor": predictor, "dataset": dataset,
-                    "ade": ade, "fde": fde, "paper_ade": p_ade, "paper_fde": p_fde,
-                    "ade_diff": None if ade is None else ade - p_ade,
-                    "fde_diff": None if fde is None else fde - p_fde,
-                    "cs_x": r.get("cs_x") if r else None, "cs_y": r.get("cs_y") if r else None,
-                    "coverage_95": r.get("coverage_95") if r else None,
-                })
+                if r is None and predictor not in PAPER_TABLE1:
+                    continue
+                ok = bool(r) and r.get("status") == "ok"
+                p_ade, p_fde = PAPER_TABLE1.get(predictor, {}).get(dataset, (None, None))
+                entry = {"protocol": protocol, "predictor": predictor, "dataset": dataset, "leaky": leaky,
+                         "paper_ade": p_ade, "paper_fde": p_fde, "status": (r or {}).get("status", "missing")}
+                for key in ("ade", "fde", "cs_x", "cs_y", "coverage_95"):
+                    for suffix in ("", "_lo", "_hi"):
+                        entry[key + suffix] = r.get(key + suffix) if ok else None
+                entry["ade_diff"] = None if entry["ade"] is None or p_ade is None else entry["ade"] - p_ade
+                entry["fde_diff"] = None if entry["fde"] is None or p_fde is None else entry["fde"] - p_fde
+                out.append(entry)
     return out
 
 
@@ -76,16 +104,64 @@ def _f(v: Any, fmt: str = "{:.2f}") -> str:
     return "" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
 
 
-def format_comparison(rows: list[dict[str, Any]]) -> str:
-    """A text table: ours / paper / difference of ADE and FDE per protocol, predictor and dataset."""
-    head = ["protocol", "predictor", "dataset", "ADE", "paper", "diff", "FDE", "paper", "diff", "CS_x", "CS_y"]
-    body = [[r["protocol"], r["predictor"], r["dataset"], _f(r["ade"]), _f(r["paper_ade"]),
-             _f(r["ade_diff"], "{:+.2f}"), _f(r["fde"]), _f(r["paper_fde"]), _f(r["fde_diff"], "{:+.2f}"),
-             _f(r["cs_x"], "{:.1f}"), _f(r["cs_y"], "{:.1f}")] for r in rows]
-    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
-    lines = ["  ".join(c.rjust(w) if i > 2 else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
-             for cells in [head, ["-" * w for w in widths]] + body]
-    return "\n".join(lines)
+#: Columns of the comparison: (key in a comparison row, header, format).
+COMPARISON_COLUMNS = [
+    ("ade", "ade", "{:.2f}"), ("paper_ade", "paper ade", "{:.2f}"), ("ade_diff", "\u0394 ade", "{:+.2f}"),
+    ("fde", "fde", "{:.2f}"), ("paper_fde", "paper fde", "{:.2f}"), ("fde_diff", "\u0394 fde", "{:+.2f}"),
+    ("cs_x", "cs_x", "{:.1f}"), ("cs_y", "cs_y", "{:.1f}"),
+]
+
+#: What the comparison's columns mean.
+COMPARISON_LEGEND = [
+    ("ade, fde", "ours: average and final displacement error of the mean path (m), mean over the test windows"),
+    ("paper ade, paper fde", "the paper's Table 1 (m); empty for predictors the paper did not run"),
+    ("\u0394 ade, \u0394 fde", "ours minus the paper's (m); negative: ours is lower"),
+    ("cs_x, cs_y", "ours: share of future steps within 2 sigma along x, y (%); nominal 95.45"),
+]
+
+
+def comparison_title(protocol: str, leaky: bool) -> str:
+    """The heading of one protocol's comparison, flagged when leaky."""
+    title = f"{protocol}: ours beside the paper"
+    return f"{title} · {LEAKY_NOTE}" if leaky else title
+
+
+def format_comparison(rows: list[dict[str, Any]], *, width: int = 100, color: bool = False) -> str:
+    """Terminal tables, one per protocol: ours / paper / difference of ADE and FDE, and CS, per predictor and dataset.
+
+    Leaky protocols are flagged ``LEAKY`` in their title; a legend of the columns follows.
+    """
+    from rich import box
+    from rich.console import Console
+    from rich.table import Table
+    from rich.text import Text
+
+    buf = io.StringIO()
+    console = Console(file=buf, width=width, force_terminal=color, no_color=not color,
+                      color_system="standard" if color else None, highlight=False, emoji=False)
+    for protocol in dict.fromkeys(r["protocol"] for r in rows):
+        members = [r for r in rows if r["protocol"] == protocol]
+        leaky = any(r["leaky"] for r in members)
+        console.print(Text(comparison_title(protocol, leaky), style="bold red" if leaky else "bold"))
+        table = Table(box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, collapse_padding=True)
+        table.add_column("predictor", no_wrap=True)
+        table.add_column("dataset", no_wrap=True)
+        for _, header, _ in COMPARISON_COLUMNS:
+            table.add_column(header, justify="right", no_wrap=True)
+        for r in members:
+            cells = [_f(r[k], fmt) for k, _, fmt in COMPARISON_COLUMNS]
+            if r["status"] != "ok":
+                cells[0] = r["status"]
+            table.add_row(r["predictor"], r["dataset"], *cells)
+        console.print(table)
+        console.print()
+    legend = Table.grid(padding=(0, 2))
+    legend.add_column(no_wrap=True, style="bold")
+    legend.add_column(overflow="fold")
+    for key, text in COMPARISON_LEGEND:
+        legend.add_row(key, text)
+    console.print(legend)
+    return "\n".join(line.rstrip() for line in buf.getvalue().rstrip().splitlines())
 
 
 def _speeds(data_dir: str | Path | None, datasets: list[str]) -> dict[str, dict[str, float]]:
@@ -106,7 +182,7 @@ def _findings(comparison: list[dict[str, Any]], speeds: dict[str, dict[str, floa
     """Plain statements computed from the numbers."""
     lines = []
     for protocol in PROTOCOLS_COMPARED:
-        rows = [r for r in comparison if r["protocol"] == protocol and r["ade"] is not None]
+        rows = [r for r in comparison if r["protocol"] == protocol and r["ade_diff"] is not None]
         if not rows:
             continue
         diffs = np.array([r["ade_diff"] for r in rows])
@@ -156,69 +232,117 @@ _PROTOCOL_TEXT = (
 )
 
 
-def _img_b64(path: Path) -> str:
-    return base64.b64encode(path.read_bytes()).decode("ascii")
+def findings_markdown(findings: Sequence[str]) -> str:
+    """The findings as a Markdown list; lines indented by two spaces become sub-items of the line before."""
+    return "\n".join(line if line.startswith("  ") else f"- {line}" for line in findings)
 
 
-def _write_reports(out_dir: Path, comparison, findings, figures, seconds) -> tuple[Path, Path]:
-    table = format_comparison(comparison)
-    md = [
-        "# Reproduction of the MC-dropout paper's Table 1",
-        "",
-        f"Source of the published numbers: {PAPER_CITATION}.",
-        "",
-        f"Setting: observe {PAPER_SETTING['obs_len']} steps, predict {PAPER_SETTING['pred_len']} (0.4 s a step), "
-        f"dropout p = {PAPER_SETTING['dropout']}, N = {PAPER_SETTING['mc_samples']} MC passes; "
-        "ETH, ZARA1, ZARA2; ADE/FDE in metres.",
-        "",
-        "## Ours beside the paper",
-        "",
-        "```",
-        table,
-        "```",
-        "",
-        "## What the numbers say",
-        "",
-        *[f"- {line}" if not line.startswith("  ") else line for line in findings],
-        "",
-        "## The protocols",
-        "",
-        _PROTOCOL_TEXT,
-        "",
-        "## Figures",
-        "",
-        *[f"![{p.stem}]({p.relative_to(out_dir).as_posix()})" for p in figures],
-        "",
-        f"Wall time of the whole run: {seconds:.0f} s.",
-        "",
-    ]
-    md_path = atomic_write_text(out_dir / "report.md", "\n".join(md))
-    rows_html = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in (
-            r["protocol"], r["predictor"], r["dataset"], _f(r["ade"]), _f(r["paper_ade"]), _f(r["ade_diff"], "{:+.2f}"),
-            _f(r["fde"]), _f(r["paper_fde"]), _f(r["fde_diff"], "{:+.2f}"), _f(r["cs_x"], "{:.1f}"),
-            _f(r["cs_y"], "{:.1f}"))) + "</tr>"
-        for r in comparison
+def _comparison_tables(comparison: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The comparison as the report templates take it: one sortable table per protocol, intervals under ours."""
+    tables = []
+    for protocol in dict.fromkeys(r["protocol"] for r in comparison):
+        members = [r for r in comparison if r["protocol"] == protocol]
+        leaky = any(r["leaky"] for r in members)
+        rows = []
+        for r in members:
+            cells = [{"text": r["predictor"], "sort": None, "interval": ""},
+                     {"text": r["dataset"], "sort": None, "interval": ""}]
+            for key, _, fmt in COMPARISON_COLUMNS:
+                v = r.get(key)
+                lo, hi = r.get(f"{key}_lo"), r.get(f"{key}_hi")
+                interval = f"[{_f(lo, fmt)}, {_f(hi, fmt)}]" if lo is not None and hi is not None else ""
+                cells.append({"text": _f(v, fmt), "sort": "" if v is None else repr(float(v)), "interval": interval})
+            rows.append({"cells": cells, "failed": r["status"] != "ok"})
+        tables.append({"anchor": f"comparison-{protocol}", "heading": f"{protocol}: ours beside the paper",
+                       "leaky": leaky, "columns": ["predictor", "dataset"] + [h for _, h, _ in COMPARISON_COLUMNS],
+                       "rows": rows})
+    return tables
+
+
+def _comparison_markdown(comparison: list[dict[str, Any]]) -> str:
+    out = []
+    for table in _comparison_tables(comparison):
+        out += [f"### {table['heading']}" + (f" · {LEAKY_NOTE}" if table["leaky"] else ""), "",
+                "| " + " | ".join(table["columns"]) + " |", "|:--|:--|" + "--:|" * (len(table["columns"]) - 2)]
+        out += ["| " + " | ".join(c["text"] for c in row["cells"]) + " |" for row in table["rows"]]
+        out.append("")
+    out += [f"- {key}: {text}" for key, text in COMPARISON_LEGEND]
+    return "\n".join(out)
+
+
+def _figure_sections(out_dir: Path, datasets: list[str], options: FigureOptions | None) -> list[FigureSection]:
+    """Per protocol: reliability diagrams, per-step curves and one sample window per dataset."""
+    sections = []
+    for protocol in PROTOCOLS_COMPARED:
+        run = load_run(out_dir / f"table1_{protocol}.csv")
+        flag = " (LEAKY)" if any(bool(r.row.get("leaky")) for r in run.records if r.row) else ""
+        for s in leaderboard_figures(run, out_dir / "figures" / protocol, options, datasets=datasets,
+                                     max_windows=1, kinds=("reliability", "steps", "windows")):
+            s.anchor = f"{protocol}-{s.anchor}"
+            s.title = f"{protocol}{flag}: {s.title[0].lower()}{s.title[1:]}"
+            sections.append(s)
+    return sections
+
+
+def _write_reports(out_dir: Path, comparison, outputs: dict[str, CompareOutput], findings, sections,
+                   seconds) -> tuple[Path, Path]:
+    """``report.html`` (self-contained) and ``report.md`` (figures as files beside it), from one set of templates."""
+    rows = [r for o in outputs.values() for r in o.rows]
+    groups = group_rows(rows)
+    leaderboards, shown = [], {}
+    for g in groups:
+        specs = select_metrics(None, g.protocol)
+        shown.update({m.key: m for m in specs})
+        leaderboards.append(table_model(g, specs, intervals=True))
+    setting = (f"Setting: observe {PAPER_SETTING['obs_len']} steps, predict {PAPER_SETTING['pred_len']} (0.4 s a "
+               f"step), dropout p = {PAPER_SETTING['dropout']}, N = {PAPER_SETTING['mc_samples']} MC passes; "
+               f"{', '.join(d.upper() for d in PAPER_SETTING['datasets'])}; constant velocity (`cv`) as a reference "
+               "the paper did not run.")
+    comparison_tables = _comparison_tables(comparison)
+    figure_sections = figure_context(sections)
+    toc = [{"anchor": "comparison", "title": "Ours beside the paper",
+            "children": [{"anchor": t["anchor"], "title": t["heading"] + (" (LEAKY)" if t["leaky"] else "")}
+                         for t in comparison_tables]},
+           {"anchor": "findings", "title": "What the numbers say", "children": []},
+           {"anchor": "protocols", "title": "The protocols", "children": []},
+           {"anchor": "leaderboard", "title": "Leaderboards",
+            "children": [{"anchor": t["anchor"], "title": t["heading"] + (" (LEAKY)" if t["leaky"] else "")}
+                         for t in leaderboards]},
+           {"anchor": "metrics", "title": "Metrics", "children": []}]
+    toc += [{"anchor": s["anchor"], "title": s["title"], "children": []} for s in figure_sections]
+    common = dict(title="Reproduction of the MC-dropout paper's Table 1", citation=PAPER_CITATION,
+                  seconds=f"{seconds:.0f}", leaky_note=LEAKY_NOTE, legend_entries=metric_legend(
+                      [m for m in METRICS if m.key in shown]), comparison_legend=COMPARISON_LEGEND)
+    html_text = render_template(
+        "reproduce.html.j2", **common, version=_version(rows), toc=toc,
+        subtitle=f"Source of the published numbers: {PAPER_CITATION}.",
+        setting_html=markdown_html(setting), findings_html=markdown_html(findings_markdown(findings)),
+        protocols_html=markdown_html(_PROTOCOL_TEXT), comparison_tables=comparison_tables,
+        leaderboards=leaderboards, failures=failures(groups), figure_sections=figure_sections,
+        notes_html=markdown_html("; ".join(notes(True)).replace("*", r"\*") + ".", inline=True),
     )
-    head_html = "".join(f"<th>{h}</th>" for h in ["protocol", "predictor", "dataset", "ADE", "paper", "diff", "FDE",
-                                                  "paper", "diff", "CS_x", "CS_y"])
-    body = [
-        "<!doctype html><html><head><meta charset='utf-8'><title>Reproduction report</title>",
-        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse}"
-        "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}img{max-width:100%}</style></head><body>",
-        "<h1>Reproduction of the MC-dropout paper's Table 1</h1>",
-        f"<p>Source of the published numbers: {html.escape(PAPER_CITATION)}.</p>",
-        f"<table><tr>{head_html}</tr>{rows_html}</table>",
-        "<h2>What the numbers say</h2><ul>",
-        *[f"<li>{html.escape(line.strip())}</li>" for line in findings],
-        "</ul><h2>The protocols</h2>",
-        f"<p>{html.escape(_PROTOCOL_TEXT)}</p><h2>Figures</h2>",
-        *[f"<figure><img alt='{p.stem}' src='data:image/png;base64,{_img_b64(p)}'><figcaption>{p.stem}</figcaption>"
-          "</figure>" for p in figures],
-        f"<p>Wall time of the whole run: {seconds:.0f} s.</p></body></html>",
-    ]
-    html_path = atomic_write_text(out_dir / "report.html", "\n".join(body))
+    html_path = atomic_write_text(out_dir / "report.html", html_text)
+    number = 0
+    md_figures = []
+    for s in sections:
+        items = []
+        for f in s.figures:
+            number += 1
+            items.append({"path": Path(f.path).relative_to(out_dir).as_posix(), "alt": f.alt, "caption": f.caption,
+                          "number": number})
+        md_figures.append({"title": s.title, "intro": s.intro, "figures": items})
+    md_text = render_template(
+        "reproduce.md.j2", **common, setting=setting, findings=findings_markdown(findings),
+        protocols=_PROTOCOL_TEXT, comparison=_comparison_markdown(comparison),
+        leaderboards=render_leaderboard(rows, ViewOptions(fmt="markdown", intervals=True)),
+        figure_sections=md_figures,
+    )
+    md_path = atomic_write_text(out_dir / "report.md", md_text)
     return html_path, md_path
+
+
+def _version(rows: list[dict[str, Any]]) -> str:
+    return next((str(r["toolkit_version"]) for r in rows if r.get("toolkit_version")), "")
 
 
 def run_reproduce(
@@ -231,6 +355,7 @@ def run_reproduce(
     quick: bool = False,
     overrides: dict[str, Any] | None = None,
     aggregate: AggregateOptions | None = None,
+    figure_options: FigureOptions | None = None,
     **grid_kwargs: Any,
 ) -> ReproduceResult:
     """Run Table 1's setting under ``random`` and ``within`` and write the reports into ``out_dir``.
@@ -244,6 +369,8 @@ def run_reproduce(
         Default: the six variants of the paper plus constant velocity.
     quick : bool
         Small training budgets (for a fast look; not the paper's recipe).
+    figure_options : FigureOptions, optional
+        Formats and resolution of the figures (default: 200 dpi PNG and PDF).
     grid_kwargs
         Passed to :func:`toolkit.experiments.compare.run_grid` (``n_jobs``, ``backend``, ...).
     """
@@ -263,20 +390,8 @@ def run_reproduce(
                                      **grid_kwargs)
     comparison = comparison_rows({p: o.rows for p, o in outputs.items()})
     speeds = _speeds(data_dir, datasets)
-    figures: list[Path] = []
-    fig_dir = out_dir / "figures"
-    for protocol in PROTOCOLS_COMPARED:
-        run = load_run(out_dir / f"table1_{protocol}.csv")
-        for d in datasets:
-            for p in ("cnn-lstm-mc", "lstm-mc"):
-                if run.records_of(d, p):
-                    figures.append(window_figure(run, d, p, "uncertain", fig_dir / f"{protocol}_{d}_{p}_window.png"))
-                    break
-            mc = [p for p in predictors if p.endswith("-mc")]
-            cov = covariance_figure(run, d, mc, fig_dir / f"{protocol}_{d}_covariance.png")
-            rel = reliability_figure(run, d, mc or None, fig_dir / f"{protocol}_{d}_reliability.png")
-            figures += [f for f in (cov, rel) if f]
+    sections = _figure_sections(out_dir, datasets, figure_options)
+    figures = [f.path for sec in sections for f in sec.figures]
     findings = _findings(comparison, speeds)
-    html_path, md_path = _write_reports(out_dir, comparison, findings, figures,
-                                        time.perf_counter() - t0)
+    html_path, md_path = _write_reports(out_dir, comparison, outputs, findings, sections, time.perf_counter() - t0)
     return ReproduceResult(comparison, outputs, html_path, md_path, figures, speeds, findings)

@@ -1,0 +1,357 @@
+"""Self-contained HTML reports: the leaderboard of a saved run, and the machinery the reproduction report shares.
+
+A report is rendered from Jinja2 templates (``templates/`` beside this
+module) with autoescaping; prose written in Markdown (findings, notes) is
+rendered by markdown-it-py. Figures are drawn from the saved run
+(:mod:`toolkit.experiments.figures`) into ``<report stem>.figures/`` and
+embedded as data URIs, so the HTML file stands alone. The tables are built
+from the same view as the terminal (:mod:`toolkit.evaluation.view`): one name
+per metric, best values marked by the metric table's direction, 95 %
+bootstrap intervals under each value, leaky protocols flagged ``LEAKY``; a
+click on a header sorts (a few lines of inline JavaScript, nothing fetched).
+"""
+
+from __future__ import annotations
+
+import base64
+import logging
+import struct
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Sequence
+
+from toolkit._io import atomic_write_text
+from toolkit.errors import ConfigError
+from toolkit.evaluation.leaderboard import is_missing, read_leaderboard
+from toolkit.evaluation.view import (
+    LEAKY_NOTE,
+    Group,
+    best_rows,
+    failures,
+    format_interval,
+    format_value,
+    group_rows,
+    metric_legend,
+    notes,
+    select_metrics,
+)
+from toolkit.experiments.figures import (
+    SavedRun,
+    covariance_figure,
+    kept_kinds,
+    load_run,
+    reliability_figure,
+    step_figure,
+    window_figure,
+)
+from toolkit.experiments.plots import FigureOptions
+from toolkit.metrics.table import METRICS, MetricSpec
+
+__all__ = ["ReportFigure", "FigureSection", "FIGURE_SECTIONS", "table_model", "render_template", "markdown_html",
+           "embed", "figure_context", "leaderboard_figures", "run_rows", "write_leaderboard_report"]
+
+log = logging.getLogger(__name__)
+
+_TEMPLATES = Path(__file__).with_name("templates")
+
+
+@dataclass
+class ReportFigure:
+    """A figure file with the sentence that explains it."""
+
+    path: Path
+    caption: str
+    alt: str
+
+
+@dataclass
+class FigureSection:
+    """A titled grid of figures with an introduction (Markdown)."""
+
+    anchor: str
+    title: str
+    intro: str
+    figures: list[ReportFigure]
+    wide: bool = False
+
+
+def _environment():
+    import jinja2
+
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(_TEMPLATES)),
+                              autoescape=jinja2.select_autoescape(["html", "j2"], default_for_string=True),
+                              undefined=jinja2.StrictUndefined, trim_blocks=False, lstrip_blocks=False,
+                              keep_trailing_newline=True)
+
+
+def render_template(name: str, **context: Any) -> str:
+    """Render one of the report templates (``templates/<name>``); HTML templates autoescape."""
+    import jinja2
+
+    env = _environment()
+    if not name.endswith(".html.j2"):
+        env.autoescape = False
+    try:
+        return env.get_template(name).render(**context)
+    except jinja2.TemplateError as exc:  # a template bug, not a user error: keep the traceback
+        raise RuntimeError(f"report template {name} failed: {exc}") from exc
+
+
+def markdown_html(text: str, *, inline: bool = False) -> Any:
+    """Markdown rendered to HTML by markdown-it-py (raw HTML in the text is escaped), marked safe for templates."""
+    from markdown_it import MarkdownIt
+    from markupsafe import Markup
+
+    md = MarkdownIt("commonmark", {"html": False}).enable("table")
+    return Markup(md.renderInline(text) if inline else md.render(text))
+
+
+def _png_size(data: bytes) -> tuple[int, int]:
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return struct.unpack(">II", data[16:24])
+    return (0, 0)
+
+
+def embed(figure: ReportFigure, number: int) -> dict[str, Any]:
+    """What a template needs to show a figure inline: a data URI, its size, number and caption."""
+    data = Path(figure.path).read_bytes()
+    suffix = Path(figure.path).suffix.lower().lstrip(".")
+    mime = {"png": "image/png", "svg": "image/svg+xml"}.get(suffix)
+    if mime is None:
+        raise ConfigError(f"figures embedded in a report must be PNG or SVG, got {figure.path}; "
+                          "put png first in --figure-format")
+    width, height = _png_size(data)
+    # show figures at their size at 100 dpi: sharp on high-density screens, not huge on others
+    scale = 0.5 if width > 1000 else 1.0
+    return {"data_uri": f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}",
+            "width": int(width * scale) or "", "height": int(height * scale) or "", "number": number,
+            "caption": figure.caption, "alt": figure.alt, "anchor": f"figure-{number}"}
+
+
+def _cell(spec: MetricSpec, row: dict[str, Any], best: bool, intervals: bool) -> dict[str, Any]:
+    value = row.get(spec.key)
+    badness = spec.badness(None if is_missing(value) else float(value))
+    if is_missing(value):
+        sort = ""
+    elif badness is None:
+        sort = repr(float(value))
+    else:
+        sort = repr(badness)
+    return {"text": format_value(spec, value), "sort": sort, "best": best,
+            "interval": format_interval(spec, row) if intervals else ""}
+
+
+def table_model(group: Group, specs: Sequence[MetricSpec], *, intervals: bool = True) -> dict[str, Any]:
+    """A display group as the report templates take it: header, cells with sort keys, marks and intervals.
+
+    Sort keys rank best first (lower badness first, see
+    :meth:`toolkit.metrics.table.MetricSpec.badness`); empty cells sort last.
+    """
+    best = {m.key: best_rows(group.rows, m) for m in specs}
+    rows = []
+    for i, r in enumerate(group.rows):
+        failed = str(r.get("status") or "ok") != "ok"
+        rows.append({
+            "predictor": str(r["predictor"]), "failed": failed, "error": r.get("error") or "",
+            "n": "" if is_missing(r.get("n_windows")) else str(r["n_windows"]),
+            "n_sort": "" if is_missing(r.get("n_windows")) else str(-int(r["n_windows"])),
+            "cells": [{"text": "failed", "sort": "", "best": False, "interval": ""} if failed
+                      else _cell(m, r, i in best[m.key], intervals) for m in specs],
+        })
+    heading = group.title.replace(f" · {LEAKY_NOTE}", "")
+    return {"anchor": group.anchor, "heading": heading, "leaky": group.leaky, "rows": rows,
+            "metrics": [{"key": m.key, "title": text} for m, (_, text) in zip(specs, metric_legend(specs))]}
+
+
+#: The figure sections of a report, in order.
+FIGURE_SECTIONS = ("reliability", "steps", "windows", "covariance")
+
+_WINDOW_CAPTION = {
+    "uncertain": "the test window where its final-step uncertainty is largest",
+    "wrong": "the test window where its final position is furthest off",
+}
+
+
+def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | None = None, *,
+                        datasets: Sequence[str] | None = None, predictors: Sequence[str] | None = None,
+                        max_windows: int = 4, kinds: Sequence[str] = FIGURE_SECTIONS) -> list[FigureSection]:
+    """Reliability diagrams, per-step curves, covariances and sample windows of a saved run, with captions.
+
+    Parameters
+    ----------
+    run : SavedRun
+    fig_dir : Path
+        Where the figure files go.
+    max_windows : int
+        Sample windows per dataset (the predictors best by ADE first).
+    kinds : sequence of str
+        Which of :data:`FIGURE_SECTIONS` to draw.
+    """
+    unknown = [k for k in kinds if k not in FIGURE_SECTIONS]
+    if unknown:
+        raise ConfigError(f"unknown figure sections {unknown}; known: {', '.join(FIGURE_SECTIONS)}")
+    datasets = list(datasets or run.datasets())
+    chosen = list(predictors) if predictors else None
+    reliability, steps, covariance, windows = [], [], [], []
+    for d in datasets:
+        setting = run.setting(d)
+        path = None
+        if "reliability" in kinds:
+            path = reliability_figure(run, d, chosen, fig_dir / f"reliability_{d}.png", options=options)
+        if path:
+            reliability.append(ReportFigure(
+                path, f"Reliability on {setting}: observed coverage of the 2-D Gaussian ellipses against their "
+                f"nominal level, one line per probabilistic predictor. On the dotted diagonal a forecaster is "
+                f"calibrated; the shaded area between its curve and the diagonal is its miscalibration area "
+                f"(above the diagonal under-confident, below over-confident).", f"reliability diagram, {d}"))
+        path = step_figure(run, d, chosen, fig_dir / f"steps_{d}.png", options) if "steps" in kinds else None
+        if path:
+            steps.append(ReportFigure(
+                path, f"Per-step error and coverage on {setting}: displacement error of the mean path and the share "
+                f"of test windows whose truth lies in the 95 % ellipse, at each prediction time, with 95 % "
+                f"bootstrap bands over pedestrians; the dotted line is the nominal 95 %.",
+                f"per-step curves, {d}"))
+        path = None
+        if "covariance" in kinds:
+            path = covariance_figure(run, d, chosen, fig_dir / f"covariance_{d}.png", options)
+        if path:
+            covariance.append(ReportFigure(
+                path, f"Forecast covariance on {setting}: the variances along x and y and the covariance per step, "
+                f"averaged over the test windows, one line per probabilistic predictor (m²).",
+                f"covariance per step, {d}"))
+        if "windows" not in kinds:
+            continue
+        ranked = [str(r["predictor"]) for r in _ranked_rows(run, d) if not chosen or r["predictor"] in chosen]
+        for p in ranked[:max_windows]:
+            kept = kept_kinds(run, d, p)
+            which = "uncertain" if "uncertain" in kept else "wrong" if "wrong" in kept else None
+            if which is None:
+                continue
+            path = window_figure(run, d, p, which, fig_dir / f"window_{d}_{p}_{which}.png", options)
+            windows.append(ReportFigure(
+                path, f"{p} on {setting}, {_WINDOW_CAPTION[which]}: observed steps (blue), ground truth (green), "
+                f"mean forecast (black, dashed)" + (", sample paths (orange)" if _has(run, d, p, "p_samples") else "")
+                + (" and the 2σ ellipse of each step (red)" if _has(run, d, p, "p_cov") else "") + ".",
+                f"sample window of {p}, {d}"))
+    sections = [
+        FigureSection("reliability", "Reliability diagrams",
+                      "How often the truth falls inside the forecast's central regions, against how often it should.",
+                      reliability),
+        FigureSection("steps", "Error and coverage per step",
+                      "Errors grow and coverage usually decays with the prediction horizon; bands are 95 % "
+                      "bootstrap intervals over pedestrians.", steps, wide=True),
+        FigureSection("windows", "Sample windows",
+                      "One test window per predictor (best ADE first): the most uncertain one where the forecast has "
+                      "a covariance, else the one with the largest final error.", windows),
+        FigureSection("covariance", "Covariance per step", "The forecasts' spread along the horizon.", covariance,
+                      wide=True),
+    ]
+    return [s for s in sections if s.figures]
+
+
+def _ranked_rows(run: SavedRun, dataset: str) -> list[dict[str, Any]]:
+    groups = group_rows([r for r in run_rows(run) if r["dataset"] == dataset])
+    return [r for g in groups for r in g.rows if str(r.get("status") or "ok") == "ok"]
+
+
+def run_rows(run: SavedRun) -> list[dict[str, Any]]:
+    """The typed leaderboard rows of a saved run."""
+    return read_leaderboard(run.csv)
+
+
+def _has(run: SavedRun, dataset: str, predictor: str, array: str) -> bool:
+    recs = run.records_of(dataset, predictor)
+    return bool(recs) and array in recs[0].arrays
+
+
+def figure_context(sections: Sequence[FigureSection]) -> list[dict[str, Any]]:
+    """Figure sections as templates take them: numbered figures with data URIs, introductions as HTML."""
+    out, number = [], 0
+    for s in sections:
+        figures = []
+        for f in s.figures:
+            number += 1
+            figures.append(embed(f, number))
+        out.append({"anchor": s.anchor, "title": s.title, "intro_html": markdown_html(s.intro), "figures": figures,
+                    "wide": s.wide})
+    return out
+
+
+def write_leaderboard_report(
+    csv_path: str | Path,
+    out: str | Path,
+    *,
+    metrics: Sequence[str] | None = None,
+    intervals: bool = True,
+    figures: bool = True,
+    options: FigureOptions | None = None,
+    title: str | None = None,
+) -> Path:
+    """Write one self-contained HTML leaderboard of a saved run.
+
+    Parameters
+    ----------
+    csv_path : str or Path
+        A leaderboard (or sweep) CSV written by ``compare``, ``sweep`` or
+        ``reproduce``; its run directory provides the figures.
+    out : str or Path
+        The HTML file (written atomically); figures go to ``<out stem>.figures/``.
+    metrics : sequence of str, optional
+        Metric keys, or ``["all"]``; default: the headline metrics of each
+        protocol.
+    intervals : bool
+        Show the bootstrap interval under each value.
+    figures : bool
+        Draw and embed figures (needs the run directory).
+    options : FigureOptions, optional
+        Formats and resolution of the figure files; the first format is
+        embedded (default PNG at 200 dpi, plus PDF).
+
+    Returns
+    -------
+    Path
+        The HTML file.
+
+    Raises
+    ------
+    DataMissingError
+        When the CSV (or, with ``figures``, its run directory) is missing.
+    """
+    csv_path, out = Path(csv_path), Path(out)
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise ConfigError(f"the report must be an .html file, got {out}")
+    rows = read_leaderboard(csv_path)
+    if not rows:
+        raise ConfigError(f"{csv_path} has no rows to report")
+    chosen = select_metrics(metrics) if metrics else None
+    groups = group_rows(rows, metrics=chosen)
+    tables, shown = [], {}
+    for g in groups:
+        specs = chosen or select_metrics(None, g.protocol)
+        shown.update({m.key: m for m in specs})
+        tables.append(table_model(g, specs, intervals=intervals))
+    sections: list[FigureSection] = []
+    if figures:
+        run = load_run(csv_path)
+        sections = leaderboard_figures(run, out.parent / f"{out.stem}.figures", options)
+    figure_sections = figure_context(sections)
+    toc = [{"anchor": "leaderboard", "title": "Leaderboard",
+            "children": [{"anchor": t["anchor"], "title": t["heading"] + (" (LEAKY)" if t["leaky"] else "")}
+                         for t in tables]},
+           {"anchor": "metrics", "title": "Metrics", "children": []}]
+    toc += [{"anchor": s["anchor"], "title": s["title"], "children": []} for s in figure_sections]
+    created = max((str(r.get("created_at") or "") for r in rows), default="")
+    version = next((str(r["toolkit_version"]) for r in rows if r.get("toolkit_version")), "")
+    html = render_template(
+        "leaderboard.html.j2",
+        title=title or f"Leaderboard: {csv_path.stem}",
+        subtitle=f"{csv_path.name}, {len(rows)} rows; results of {created or 'an unknown time'}, toolkit "
+                 f"{version or 'unknown'}; report written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.",
+        version=version, toc=toc, tables=tables, leaky_note=LEAKY_NOTE,
+        notes_html=markdown_html("; ".join(notes(intervals)).replace("*", r"\*") + ".", inline=True),
+        failures=failures(groups),
+        legend_entries=metric_legend([m for m in METRICS if m.key in shown]),
+        figure_sections=figure_sections,
+    )
+    return atomic_write_text(out, html)
