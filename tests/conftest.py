@@ -46,3 +46,21 @@ def pytest_runtest_setup(item):
     torch = sys.modules.get("torch")
     if torch is not None and torch.get_num_threads() != 1:
         torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def saved_leaderboard(tmp_path_factory, data_dir: Path) -> Path:
+    """A small saved run on real data, built once: cv, kalman-cv and gp-time on ETH (within), quick budgets.
+
+    Returns the leaderboard CSV; its steps CSV, baseline CSV (to ``cv``) and run
+    directory lie beside it. Views, figures and reports read it without recomputing.
+    """
+    from toolkit.evaluation.aggregate import AggregateOptions
+    from toolkit.experiments.compare import CompareConfig, run_compare
+
+    out = tmp_path_factory.mktemp("saved_run") / "leaderboard.csv"
+    config = CompareConfig(datasets=["eth"], predictors=["cv", "kalman-cv", "gp-time"], protocol="within",
+                           data_dir=data_dir, quick=True)
+    run_compare(config, out=out, backend="inline", baseline="cv", progress=False,
+                aggregate=AggregateOptions(n_resamples=200, seed=0))
+    return out

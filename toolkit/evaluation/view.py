@@ -478,7 +478,7 @@ def _verdict(row: dict[str, Any]) -> str:
     if row.get("excludes_zero") is None:
         return ""  # no resamples, no interval
     if not row["excludes_zero"]:
-        return "no clear difference"
+        return "unclear"
     better = row.get("better")
     return "differs" if better is None else ("better" if better else "worse")
 
@@ -508,7 +508,8 @@ def render_baseline(rows: Sequence[dict[str, Any]], *, width: int = 100, color: 
     console = Console(file=buf, width=width, force_terminal=color, no_color=not color,
                       color_system="standard" if color else None, highlight=False, emoji=False)
     table = Table(title=Text(f"paired differences to {baseline} (predictor - {baseline}, same test windows)",
-                             style="bold"), title_justify="left", box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False)
+                             style="bold"), title_justify="left", box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False,
+                  collapse_padding=True)
     for name, justify in [("dataset", "left"), ("predictor", "left"), ("metric", "left"), ("value", "right"),
                           (baseline, "right"), ("difference", "right"), ("95 % interval", "right"),
                           ("verdict", "left")]:
@@ -523,6 +524,7 @@ def render_baseline(rows: Sequence[dict[str, Any]], *, width: int = 100, color: 
                       format_value(spec, r["baseline_value"]), diff_fmt.format(r["difference"]), interval,
                       Text(verdict, style=style))
     console.print(table)
-    console.print(Text("verdict: better or worse only where the interval excludes zero; coverage and CS are "
-                       "judged by their distance to the nominal level", style="dim"))
+    console.print(Text("verdict: better or worse only where the 95 % interval of the difference excludes zero, "
+                       "else unclear; coverage and CS are judged by their distance to the nominal level",
+                       style="dim"))
     return "\n".join(line.rstrip() for line in buf.getvalue().rstrip().splitlines())
