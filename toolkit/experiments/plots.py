@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -30,6 +31,7 @@ __all__ = [
     "plot_step_curves",
     "plot_metric_against",
     "save_figure",
+    "axis_label",
 ]
 
 #: Formats a figure can be written in.
@@ -72,6 +74,11 @@ class FigureOptions:
     def parse(cls, text: str, dpi: int = 200) -> "FigureOptions":
         """From a comma-separated option such as ``"png,pdf"``."""
         return cls(tuple(text.split(",")), dpi)
+
+
+def axis_label(spec: Any) -> str:
+    """A metric's axis label with subscripts as mathtext: ``"CS$_x$ (%)"``, ``"ADE (m)"``."""
+    return re.sub(r"_([A-Za-z0-9]+)", r"$_{\1}$", spec.label)
 
 
 def _plt():
@@ -286,7 +293,7 @@ def plot_step_curves(
         if spec.target is not None:
             ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:g} {spec.unit}")
         ax.set_xlabel("prediction time (s)")
-        ax.set_ylabel(spec.label)
+        ax.set_ylabel(axis_label(spec))
         ax.set_title(spec.key, fontsize=10)
         ax.grid(alpha=0.3)
     handles: dict[str, Any] = {}
@@ -359,7 +366,7 @@ def plot_metric_against(
                 ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:.4g} {spec.unit}")
             ax.set_title(f"{metric} — {d}", fontsize=9)
             ax.set_xlabel(x_label or x)
-            ax.set_ylabel(spec.label)
+            ax.set_ylabel(axis_label(spec))
             ax.grid(alpha=0.3)
     handles: dict[str, Any] = {}
     for ax in axes.flat:
