@@ -228,9 +228,11 @@ HEADLINE_KEYS = [
 ]
 
 
-#: The default view of the leaderboard per protocol, where it differs from the ``printed`` metrics:
-#: the paper's split is shown with the paper's metrics first.
+#: The default view of the leaderboard per protocol (one table of at most 100 columns): errors, then
+#: calibration and proper scores; the paper's split is shown with the paper's metrics first.
 HEADLINE_BY_PROTOCOL: dict[str, list[str]] = {
+    "within": ["ade", "fde", "coverage_95", "nll", "energy", "mace_2d"],
+    "loo": ["ade", "fde", "coverage_95", "nll", "energy", "mace_2d"],
     "random": ["ade", "fde", "cs_x", "cs_y", "coverage_95", "nll"],
 }
 
