@@ -13,6 +13,7 @@ Each check is a function ``check(factory, data) -> None`` raising
 from __future__ import annotations
 
 import copy
+import re
 import tempfile
 import traceback
 from dataclasses import dataclass, field
@@ -209,11 +210,48 @@ class ConformanceReport:
     def failures(self) -> list[CheckOutcome]:
         return [o for o in self.outcomes if not o.passed]
 
+    def format(self) -> str:
+        """A readable report: one line per check, then the cause of the first failure, once.
+
+        Checks failing with the reason of an earlier one say so instead of
+        repeating it; the cause names the innermost frame of the traceback
+        outside the toolkit (file, line and function of the predictor's own
+        code) and the error.
+        """
+        width = max((len(o.name) for o in self.outcomes), default=0) - len("check_")
+        lines = [f"{self.predictor}: {sum(o.passed for o in self.outcomes)} of {len(self.outcomes)} checks passed"]
+        seen: dict[str, str] = {}
+        for o in self.outcomes:
+            short = o.name.removeprefix("check_")
+            if o.passed:
+                lines.append(f"  ok    {short}")
+            elif o.reason in seen:
+                lines.append(f"  FAIL  {short.ljust(width)}  same cause as {seen[o.reason]}")
+            else:
+                seen[o.reason] = short
+                lines.append(f"  FAIL  {short.ljust(width)}  {o.reason}")
+        first = next((o for o in self.outcomes if not o.passed), None)
+        if first is not None:
+            where = _innermost_frame(first.detail) or "found by the toolkit's checks: "
+            lines.append(f"cause of the first failure ({first.name.removeprefix('check_')}): {where}{first.reason}")
+        return "\n".join(lines)
+
     def raise_if_failed(self) -> None:
         """Raise ``AssertionError`` listing every failed check."""
         if not self.passed:
             lines = [f"{o.name}: {o.reason}" for o in self.failures()]
             raise AssertionError(f"{self.predictor} failed {len(lines)} check(s):\n" + "\n".join(lines))
+
+
+def _innermost_frame(tb_text: str) -> str:
+    """``"my_plugin.py:12 in _predict: "``: the innermost frame of a traceback outside the toolkit, or ``""``."""
+    toolkit_dir = str(Path(__file__).resolve().parents[1])
+    frames = [f for f in re.findall(r'File "([^"]+)", line (\d+), in (\S+)', tb_text or "")
+              if not str(Path(f[0]).resolve()).startswith(toolkit_dir)]
+    if not frames:
+        return ""
+    path, line, func = frames[-1]
+    return f"{Path(path).name}:{line} in {func}: "
 
 
 def check_predictor(
