@@ -1,0 +1,135 @@
+"""Checks of the options of a run, made before any job starts; each failure is one line naming the option.
+
+The command line calls these while parsing, so that a plain mistake
+(``--pred-len 0``, ``--out`` pointing at a directory, a scheduler address
+without a port) stops the command at once with exit code 2 instead of
+failing after minutes of work. Every function raises
+:class:`toolkit.errors.ConfigError` and returns the cleaned value.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterable, Sequence
+from urllib.parse import urlsplit
+
+from toolkit.errors import ConfigError, did_you_mean
+
+__all__ = [
+    "check_choice", "check_window", "check_int", "check_dropout", "check_seeds", "check_out_file", "check_out_dir",
+    "check_scheduler", "MIN_OBS_LEN",
+]
+
+#: Observed steps needed for the input features: velocities are backward differences of positions.
+MIN_OBS_LEN = 2
+
+
+def check_choice(option: str, value: str, choices: Sequence[str]) -> str:
+    """``value`` among ``choices``, compared case-insensitively; the canonical spelling is returned.
+
+    Raises
+    ------
+    ConfigError
+        Naming the option, the closest choice and every choice.
+    """
+    text = str(value).strip()
+    for c in choices:
+        if text.lower() == c.lower():
+            return c
+    raise ConfigError(f"unknown {option} {value!r}{did_you_mean(text, choices)}; known: {', '.join(choices)}")
+
+
+def check_int(option: str, value: int | None, minimum: int, *, maximum: int | None = None,
+              why: str = "") -> int | None:
+    """An integer option within ``[minimum, maximum]`` (``None`` passes: the default applies)."""
+    if value is None:
+        return None
+    if value < minimum or (maximum is not None and value > maximum):
+        bound = f"between {minimum} and {maximum}" if maximum is not None else f"at least {minimum}"
+        raise ConfigError(f"{option} must be {bound}{f' ({why})' if why else ''}, got {value}")
+    return value
+
+
+def check_window(obs_len: int, pred_len: int, stride: int = 1) -> tuple[int, int, int]:
+    """Window lengths: ``obs_len >= 2`` (velocities need two positions), ``pred_len >= 1``, ``stride >= 1``."""
+    check_int("--obs-len", obs_len, MIN_OBS_LEN, why="the velocity at the last observed step needs two positions")
+    check_int("--pred-len", pred_len, 1, why="at least one step to predict")
+    check_int("--stride", stride, 1, why="steps between window starts")
+    return obs_len, pred_len, stride
+
+
+def check_dropout(value: float | None, option: str = "--dropout") -> float | None:
+    """A dropout probability strictly between 0 and 1 (MC dropout needs some spread, and some units kept)."""
+    if value is None:
+        return None
+    if not 0.0 < value < 1.0:
+        raise ConfigError(f"{option} must be a probability between 0 and 1 (exclusive), got {value:g}")
+    return value
+
+
+def check_seeds(seeds: Iterable[int]) -> list[int]:
+    """Seeds: at least one, each a non-negative integer (numpy's generators refuse negative ones)."""
+    out = list(seeds)
+    if not out:
+        raise ConfigError("--seeds needs at least one seed")
+    bad = [s for s in out if s < 0 or s >= 2**32]
+    if bad:
+        raise ConfigError(f"--seeds must be integers from 0 to 2**32 - 1, got {bad[0]}")
+    return out
+
+
+def _writable_dir(path: Path) -> Path | None:
+    """The nearest existing ancestor of ``path`` (``path`` itself included) when it is a directory."""
+    for candidate in [path, *path.parents]:
+        if candidate.exists():
+            return candidate if candidate.is_dir() else None
+    return None
+
+
+def check_out_dir(path: str | Path, option: str = "--out-dir") -> Path:
+    """A directory that exists and is writable, or can be created (its nearest existing ancestor is writable)."""
+    path = Path(path).expanduser()
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{option} {path} is a file, not a directory")
+    base = _writable_dir(path)
+    if base is None:
+        raise ConfigError(f"{option} {path} cannot be created: a part of it is a file")
+    try:  # a real probe: permissions, read-only mounts and special file systems all show here
+        fd, probe = tempfile.mkstemp(prefix=".write-check.", dir=base)
+    except OSError as exc:
+        raise ConfigError(f"{option} {path} is not writable ({base}: {exc.strerror.lower()})") from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+def check_out_file(path: str | Path, option: str = "--out", suffixes: Sequence[str] = (".csv",)) -> Path:
+    """An output file path: not a directory, with one of ``suffixes``, in a writable (or creatable) directory."""
+    path = Path(path).expanduser()
+    if path.is_dir() or str(path).endswith(os.sep):
+        example = path / f"results{suffixes[0] if suffixes else ''}"
+        raise ConfigError(f"{option} {path} is a directory; give a file name such as {example}")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise ConfigError(f"{option} {path} must end in {' or '.join(suffixes)}")
+    check_out_dir(path.parent, option)
+    return path
+
+
+def check_scheduler(address: str | None, backend: str) -> str | None:
+    """A Dask scheduler address ``tcp://HOST:PORT`` (or ``tls://``), needed by, and only by, the dask backend."""
+    if backend != "dask":
+        if address:
+            raise ConfigError(f"--scheduler is only used with --backend dask (got --backend {backend})")
+        return None
+    if not address:
+        raise ConfigError("--backend dask needs --scheduler tcp://HOST:PORT (the address of a running scheduler)")
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme not in ("tcp", "tls") or not parts.hostname or not port or parts.path not in ("", "/"):
+        raise ConfigError(f"--scheduler {address!r} is not an address like tcp://127.0.0.1:8786")
+    return f"{parts.scheme}://{parts.hostname}:{port}"
