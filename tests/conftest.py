@@ -49,11 +49,13 @@ def pytest_runtest_setup(item):
 
 
 @pytest.fixture(scope="session")
-def saved_leaderboard(tmp_path_factory, data_dir: Path) -> Path:
+def saved_run(tmp_path_factory, data_dir: Path):
     """A small saved run on real data, built once: cv, kalman-cv and gp-time on ETH (within), quick budgets.
 
-    Returns the leaderboard CSV; its steps CSV, baseline CSV (to ``cv``) and run
-    directory lie beside it. Views, figures and reports read it without recomputing.
+    Returns ``(csv_path, output)``: the leaderboard CSV (its steps CSV, baseline
+    CSV to ``cv`` and run directory lie beside it) and the in-memory
+    :class:`toolkit.experiments.compare.CompareOutput`. Views, figures and
+    reports read it without recomputing.
     """
     from toolkit.evaluation.aggregate import AggregateOptions
     from toolkit.experiments.compare import CompareConfig, run_compare
@@ -61,6 +63,12 @@ def saved_leaderboard(tmp_path_factory, data_dir: Path) -> Path:
     out = tmp_path_factory.mktemp("saved_run") / "leaderboard.csv"
     config = CompareConfig(datasets=["eth"], predictors=["cv", "kalman-cv", "gp-time"], protocol="within",
                            data_dir=data_dir, quick=True)
-    run_compare(config, out=out, backend="inline", baseline="cv", progress=False,
-                aggregate=AggregateOptions(n_resamples=200, seed=0))
-    return out
+    output = run_compare(config, out=out, backend="inline", baseline="cv", progress=False,
+                         aggregate=AggregateOptions(n_resamples=200, seed=0))
+    return out, output
+
+
+@pytest.fixture(scope="session")
+def saved_leaderboard(saved_run) -> Path:
+    """The leaderboard CSV of :func:`saved_run`."""
+    return saved_run[0]

@@ -89,6 +89,15 @@ def test_default_view_of_a_real_leaderboard_fits_100_columns(saved_leaderboard: 
     assert set(headers.split()) >= {m.key for m in METRICS}
 
 
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_saved_csv_renders_exactly_as_the_rows_in_memory(saved_run, fmt: str) -> None:
+    csv_path, output = saved_run
+    for options in (ViewOptions(fmt=fmt), ViewOptions(fmt=fmt, intervals=True, metrics=["all"])):
+        assert render_leaderboard(read_leaderboard(csv_path), options) == render_leaderboard(output.rows, options)
+    baseline = read_leaderboard(csv_path.with_suffix(".baseline.csv"))
+    assert render_baseline(baseline) == render_baseline(output.baseline)
+
+
 def test_intervals_on_request(saved_leaderboard: Path) -> None:
     rows = read_leaderboard(saved_leaderboard)
     plain = render_leaderboard(rows)
