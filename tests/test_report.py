@@ -125,3 +125,26 @@ def test_report_in_a_real_browser(tmp_path: Path, saved_leaderboard: Path) -> No
     assert errors == []
     assert shot.stat().st_size > 50_000
     print(f"screenshot of the report: {shot}")
+
+
+def test_reproduce_comparison_includes_the_reference_and_flags_the_leaky_split() -> None:
+    from toolkit.experiments.reproduce import COMPARISON_COLUMNS, comparison_rows, findings_markdown, format_comparison
+    from toolkit.experiments.report import markdown_html
+
+    def rows(protocol: str, leaky: bool) -> list[dict]:
+        return [{"dataset": d, "protocol": protocol, "predictor": p, "status": "ok", "leaky": leaky, "ade": 0.5,
+                 "fde": 1.0, "ade_lo": 0.4, "ade_hi": 0.6} for d in ("eth", "zara1", "zara2") for p in ("lstm", "cv")]
+
+    comparison = comparison_rows({"random": rows("random", True), "within": rows("within", False)})
+    cv = [r for r in comparison if r["predictor"] == "cv"]
+    assert len(cv) == 6 and all(r["paper_ade"] is None and r["ade"] == 0.5 for r in cv)
+    lstm = next(r for r in comparison if r["predictor"] == "lstm" and r["dataset"] == "eth")
+    assert lstm["ade_diff"] == pytest.approx(0.5 - 0.54)
+    text = format_comparison(comparison)
+    assert "random: ours beside the paper · LEAKY" in text and "within: ours beside the paper\n" in text
+    headers = [h for _, h, _ in COMPARISON_COLUMNS]
+    assert len(set(headers)) == len(headers)  # no two columns called the same
+    header = next(line for line in text.splitlines() if line.startswith("predictor"))
+    assert all(h in header for h in headers) and max(len(line) for line in text.splitlines()) <= 100
+    html = markdown_html(findings_markdown(["Under `random`, ours is lower.", "  - ETH: lower."]))
+    assert "<code>random</code>" in html and "<ul>\n<li>ETH: lower.</li>\n</ul>" in html and "`" not in html

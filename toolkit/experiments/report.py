@@ -43,6 +43,7 @@ from toolkit.experiments.figures import (
     load_run,
     reliability_figure,
     step_figure,
+    sweep_figures,
     window_figure,
 )
 from toolkit.experiments.plots import FigureOptions
@@ -165,7 +166,7 @@ def table_model(group: Group, specs: Sequence[MetricSpec], *, intervals: bool = 
 
 
 #: The figure sections of a report, in order.
-FIGURE_SECTIONS = ("reliability", "steps", "windows", "covariance")
+FIGURE_SECTIONS = ("sweep", "reliability", "steps", "windows", "covariance")
 
 _WINDOW_CAPTION = {
     "uncertain": "the test window where its final-step uncertainty is largest",
@@ -193,7 +194,15 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
         raise ConfigError(f"unknown figure sections {unknown}; known: {', '.join(FIGURE_SECTIONS)}")
     datasets = list(datasets or run.datasets())
     chosen = list(predictors) if predictors else None
+    if any(r.get("sweep_value") not in (None, "") for r in run.rows):
+        # windows, covariances and per-step curves of a sweep would mix its values
+        kinds = [k for k in kinds if k in ("sweep", "reliability")]
     reliability, steps, covariance, windows = [], [], [], []
+    swept = [] if "sweep" not in kinds else [
+        ReportFigure(path, f"{_sweep_metrics(path)} against the swept value, one panel per metric and dataset, "
+                     "deterministic networks solid and their MC variants dashed, with 95 % bootstrap bands; "
+                     "dotted lines mark nominal values.", f"sweep figure {path.stem}")
+        for path in sweep_figures(run, fig_dir, options)]
     for d in datasets:
         setting = run.setting(d)
         path = None
@@ -235,6 +244,8 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                 + (" and the 2σ ellipse of each step (red)" if _has(run, d, p, "p_cov") else "") + ".",
                 f"sample window of {p}, {d}"))
     sections = [
+        FigureSection("sweep", "Metrics against the swept value", "Each point is one value of the sweep.", swept,
+                      wide=True),
         FigureSection("reliability", "Reliability diagrams",
                       "How often the truth falls inside the forecast's central regions, against how often it should.",
                       reliability),
@@ -248,6 +259,10 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                       wide=True),
     ]
     return [s for s in sections if s.figures]
+
+
+def _sweep_metrics(path: Path) -> str:
+    return "The confidence scores CS_x and CS_y" if path.stem.endswith("_cs") else "ADE and FDE"
 
 
 def _ranked_rows(run: SavedRun, dataset: str) -> list[dict[str, Any]]:
