@@ -38,9 +38,9 @@ from sklearn.gaussian_process.kernels import (
     WhiteKernel,
 )
 
-from baselines.kalman import clean_covariance
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
+from toolkit.gaussian import diagonal_covariance
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -181,14 +181,6 @@ def _subsample_order(n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).permutation(n)
 
 
-def _diag_cov(var_x: np.ndarray, var_y: np.ndarray) -> np.ndarray:
-    """Per-step covariances ``(..., 2, 2)`` with the given variances on the diagonal."""
-    cov = np.zeros(var_x.shape + (2, 2))
-    cov[..., 0, 0] = var_x
-    cov[..., 1, 1] = var_y
-    return clean_covariance(cov)
-
-
 # ----------------------------------------------------------------- gp-time
 def _obs_times(obs_len: int, dt: float) -> np.ndarray:
     """Observed times ``(obs_len, 1)`` in seconds, centred on the middle of the observation."""
@@ -316,7 +308,7 @@ class GPTime(BasePredictor):
         weights, variance = gp_time_weights(self._kernel, obs.obs_len, horizon, float(obs.dt))
         centre = obs.obs.mean(axis=1)
         mean = centre[:, None] + np.einsum("ht,nta->nha", weights, obs.obs - centre[:, None])
-        cov = _diag_cov(variance, variance)
+        cov = diagonal_covariance(variance, variance)
         return Forecast(mean=mean, cov=np.broadcast_to(cov, (len(obs),) + cov.shape).copy())
 
 
@@ -445,4 +437,4 @@ class GPRegression(BasePredictor):
             std[start:start + step] = s.reshape(-1, self.pred_len_ * 2)
         mean = mean.reshape(n, self.pred_len_, 2)[:, :horizon] + obs.obs[:, -1:]
         var = np.clip(std.reshape(n, self.pred_len_, 2)[:, :horizon] ** 2, JITTER, None)
-        return Forecast(mean=mean, cov=_diag_cov(var[..., 0], var[..., 1]))
+        return Forecast(mean=mean, cov=diagonal_covariance(var[..., 0], var[..., 1]))

@@ -52,6 +52,7 @@ from scipy.optimize import minimize
 
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
+from toolkit.gaussian import clean_covariance, det_and_inverse_2x2, neg_log_density_pd
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -64,8 +65,6 @@ __all__ = [
     "cv_forecast_filterpy",
     "imm_forecast",
     "imm_forecast_filterpy",
-    "forecast_nll",
-    "clean_covariance",
 ]
 
 log = logging.getLogger(__name__)
@@ -77,56 +76,10 @@ MIN_MEAS_STD = 1e-5
 #: Bounds of the learned standard deviations (noise learning works on their logarithms).
 LEARN_BOUNDS_ACCEL = (1e-4, 30.0)
 LEARN_BOUNDS_MEAS = (1e-4, 10.0)
-#: Eigenvalue floor (m^2) of the cleaned forecast covariances.
-COV_FLOOR = 1e-12
 _BACKENDS = ("batched", "filterpy")
 
 
 # ------------------------------------------------------------------ helpers
-def clean_covariance(cov: np.ndarray, floor: float = COV_FLOOR) -> np.ndarray:
-    """Symmetrise 2x2 covariances and clip their eigenvalues at ``floor``.
-
-    Parameters
-    ----------
-    cov : ndarray, shape (..., 2, 2)
-    floor : float
-        Smallest eigenvalue kept (m^2).
-
-    Returns
-    -------
-    ndarray, shape (..., 2, 2)
-        Symmetric positive definite.
-    """
-    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
-    eigval, eigvec = np.linalg.eigh(cov)
-    eigval = np.clip(eigval, floor, None)
-    out = np.einsum("...ik,...k,...jk->...ij", eigvec, eigval, eigvec)
-    return 0.5 * (out + np.swapaxes(out, -1, -2))
-
-
-def forecast_nll(mean: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> float:
-    """Mean negative log-density of the truth under per-step 2-D Gaussians.
-
-    Parameters
-    ----------
-    mean : ndarray, shape (n, horizon, 2)
-    cov : ndarray, shape (n, horizon, 2, 2) or (horizon, 2, 2)
-        Positive definite.
-    truth : ndarray, shape (n, horizon, 2)
-
-    Returns
-    -------
-    float
-        Averaged over windows and steps (nats).
-    """
-    cov = np.broadcast_to(cov, mean.shape + (2,))
-    a, b, c = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
-    det = np.maximum(a * c - b * b, 1e-300)
-    d = truth - mean
-    maha = (c * d[..., 0] ** 2 - 2 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
-    return float(np.mean(math.log(2 * math.pi) + 0.5 * np.log(det) + 0.5 * maha))
-
-
 def _check_backend(backend: str, who: str) -> str:
     if backend not in _BACKENDS:
         raise ConfigError(f"{who}: backend must be one of {', '.join(_BACKENDS)}, got {backend!r}")
@@ -394,9 +347,7 @@ def imm_forecast(
         y = obs[:, t][:, None, :] - x[..., :2]
         S = P[..., :2, :2] + R
         S = 0.5 * (S + np.swapaxes(S, -1, -2))
-        det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-        SI = np.stack([np.stack([S[..., 1, 1], -S[..., 0, 1]], -1), np.stack([-S[..., 1, 0], S[..., 0, 0]], -1)], -2)
-        SI = SI / det[..., None, None]
+        det, SI = det_and_inverse_2x2(S)
         K = P[..., :, :2] @ SI
         x = x + np.einsum("nrij,nrj->nri", K, y)
         # P - K S K^T: filterpy's Joseph form in exact arithmetic, at a quarter of the cost
@@ -553,7 +504,7 @@ class KalmanCV(BasePredictor):
         def objective(theta: np.ndarray) -> float:
             accel, meas = unpack(theta)
             mean, cov = cv_forecast(obs, horizon, self.dt_, accel, meas, self.init_vel_std)
-            return forecast_nll(mean, cov, future)
+            return float(np.mean(neg_log_density_pd(future - mean, cov)))
 
         theta0 = np.log([start[k] for k in free])
         log_bounds = [tuple(np.log(bounds[k])) for k in free]
@@ -720,7 +671,7 @@ class KalmanIMM(BasePredictor):
         def objective(theta: np.ndarray) -> float:
             quiet, man, meas, sw = unpack(theta)
             mean, cov, _ = imm_forecast(obs, horizon, self.dt_, (quiet, man), meas, sw, self.init_vel_std)
-            return forecast_nll(mean, clean_covariance(cov), future)
+            return float(np.mean(neg_log_density_pd(future - mean, clean_covariance(cov))))
 
         result = minimize(objective, np.asarray(theta0), method="L-BFGS-B", bounds=bounds,
                           options={"maxiter": int(self.max_iter), "ftol": 1e-6})

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from toolkit.gaussian import psd_cholesky, symmetric_eigenvalues
+
 __all__ = ["Forecast", "moments_from_samples"]
 
 
@@ -144,7 +146,7 @@ class Forecast:
             if np.any(asym > psd_tol * scale + 1e-12):
                 bad = int(np.argwhere(asym > psd_tol * scale + 1e-12)[0][0])
                 raise ValueError(f"Forecast.cov is not symmetric (first in window {bad})")
-            eig = np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+            eig = symmetric_eigenvalues(cov)
             if np.any(eig < -psd_tol * scale - 1e-12):
                 bad = int(np.argwhere(eig < -psd_tol * scale - 1e-12)[0][0])
                 raise ValueError(
@@ -170,7 +172,7 @@ class Forecast:
         if self.cov is None:
             raise ValueError("a deterministic forecast has no distribution to sample from")
         rng = np.random.default_rng(seed)
-        chol = _psd_cholesky(self.cov)
+        chol = psd_cholesky(self.cov)
         z = rng.standard_normal((self.n, n_samples, self.horizon, 2))
         return self.mean[:, None] + np.einsum("nhij,nshj->nshi", chol, z)
 
@@ -186,25 +188,3 @@ class Forecast:
         """A Gaussian forecast with the same mean and the given covariance."""
         return Forecast(mean=self.mean, cov=cov)
 
-
-def _psd_cholesky(cov: np.ndarray) -> np.ndarray:
-    """A lower-triangular factor ``L`` with ``L @ L.T == cov`` for 2x2 PSD matrices.
-
-    Closed form, robust to singular matrices.
-
-    Parameters
-    ----------
-    cov : ndarray, shape (..., 2, 2)
-    """
-    a = np.clip(cov[..., 0, 0], 0.0, None)
-    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
-    c = np.clip(cov[..., 1, 1], 0.0, None)
-    l11 = np.sqrt(a)
-    safe = np.where(l11 > 0, l11, 1.0)
-    l21 = np.where(l11 > 0, b / safe, 0.0)
-    l22 = np.sqrt(np.clip(c - l21**2, 0.0, None))
-    out = np.zeros(cov.shape, dtype=np.float64)
-    out[..., 0, 0] = l11
-    out[..., 1, 0] = l21
-    out[..., 1, 1] = l22
-    return out

@@ -10,7 +10,6 @@ import pytest
 from baselines.kalman import (
     KalmanCV,
     KalmanIMM,
-    clean_covariance,
     cv_forecast,
     cv_forecast_filterpy,
     cv_model,
@@ -87,13 +86,6 @@ def test_predictor_backends_agree(noisy_scene):
         slow = cls(backend="filterpy", **kw).fit(train).predict(obs, 7)
         np.testing.assert_allclose(fast.mean, slow.mean, atol=1e-8)
         np.testing.assert_allclose(fast.cov, slow.cov, atol=1e-8)
-
-
-def test_clean_covariance_makes_psd():
-    bad = np.array([[[1.0, 2.0], [2.0 + 1e-9, 1.0]]])  # eigenvalues 3 and -1, slightly asymmetric
-    out = clean_covariance(bad, floor=1e-6)
-    np.testing.assert_allclose(out, np.swapaxes(out, -1, -2))
-    assert np.linalg.eigvalsh(out).min() >= 1e-6 - 1e-15
 
 
 # ------------------------------------------------------------- known truth

@@ -1,0 +1,413 @@
+"""2x2 Gaussian algebra: the one home of factors, determinants, inverses, distances and densities.
+
+Every function works on stacks of 2x2 matrices, shape ``(..., 2, 2)``, in
+closed form (element-wise arithmetic, no LAPACK call except in
+:func:`symmetric_eigenvalues` and :func:`clean_covariance`). The off-diagonal
+entry is read as ``b = (m[0, 1] + m[1, 0]) / 2`` wherever a symmetric matrix
+is assumed.
+
+A covariance is made usable in one of four ways, each for a reason; the names
+say which:
+
+* *clipped* (:func:`psd_cholesky`, :func:`marginal_std`): negative round-off
+  is set to zero. Exact for a positive semi-definite matrix, so that drawing
+  from a singular covariance draws exactly from the degenerate Gaussian; the
+  result may be zero.
+* *floored* (:func:`floored_cholesky`, :func:`floored_marginal_std`): raised to
+  at least a tiny positive value, so that it can be divided by and its
+  logarithm taken (whitening, probability integral transforms).
+* *regularised* (:func:`regularised_terms`, :func:`mahalanobis_sq`,
+  :func:`neg_log_density`): :data:`VARIANCE_FLOOR` is *added* to both
+  variances and a non-positive determinant is replaced, so that the scores of
+  any forecast, even a degenerate one, are finite.
+* *cleaned* (:func:`clean_covariance`): symmetrised with eigenvalues clipped
+  at a floor, so that a predictor hands out a positive definite matrix.
+
+Covariances known to be positive definite (a predictor's cleaned output) are
+scored as they are by :func:`neg_log_density_pd`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "VARIANCE_FLOOR",
+    "LOG_2PI",
+    "symmetrise",
+    "det_2x2",
+    "det_and_inverse_2x2",
+    "symmetric_eigenvalues",
+    "clean_covariance",
+    "diagonal_covariance",
+    "add_to_diagonal",
+    "sample_covariance",
+    "marginal_std",
+    "floored_marginal_std",
+    "psd_cholesky",
+    "floored_cholesky",
+    "whiten",
+    "regularised_terms",
+    "mahalanobis_sq",
+    "neg_log_density",
+    "neg_log_density_pd",
+]
+
+#: Smallest variance (m^2): added to the diagonal by the regularised functions, the floor of the
+#: floored ones (squared for the Cholesky pivots) and the default eigenvalue floor of cleaning.
+VARIANCE_FLOOR = 1e-12
+#: ``log(2 pi)``, the normalising constant of a bivariate Gaussian density.
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+# ----------------------------------------------------------------- matrices
+def symmetrise(m: np.ndarray) -> np.ndarray:
+    """The symmetric part ``(m + m^T) / 2`` of square matrices.
+
+    Parameters
+    ----------
+    m : ndarray, shape (..., d, d)
+
+    Returns
+    -------
+    ndarray, shape (..., d, d)
+    """
+    return 0.5 * (m + np.swapaxes(m, -1, -2))
+
+
+def det_2x2(m: np.ndarray) -> np.ndarray:
+    """Determinant ``m00 m11 - m01 m10`` of 2x2 matrices, unregularised.
+
+    Parameters
+    ----------
+    m : ndarray, shape (..., 2, 2)
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    return m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
+
+
+def det_and_inverse_2x2(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Determinant and inverse (adjugate over determinant) of invertible 2x2 matrices.
+
+    Nothing is regularised: a singular matrix gives an infinite or NaN inverse.
+
+    Parameters
+    ----------
+    m : ndarray, shape (..., 2, 2)
+
+    Returns
+    -------
+    det : ndarray, shape (...)
+    inverse : ndarray, shape (..., 2, 2)
+    """
+    det = det_2x2(m)
+    adjugate = np.stack(
+        [np.stack([m[..., 1, 1], -m[..., 0, 1]], -1), np.stack([-m[..., 1, 0], m[..., 0, 0]], -1)], -2
+    )
+    return det, adjugate / det[..., None, None]
+
+
+def symmetric_eigenvalues(cov: np.ndarray) -> np.ndarray:
+    """Eigenvalues, ascending, of the symmetric part of 2x2 matrices (:func:`numpy.linalg.eigvalsh`).
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 2, 2)
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+    """
+    return np.linalg.eigvalsh(symmetrise(cov))
+
+
+def clean_covariance(cov: np.ndarray, floor: float = VARIANCE_FLOOR) -> np.ndarray:
+    """Symmetrise 2x2 covariances and clip their eigenvalues at ``floor`` (cleaning).
+
+    What a predictor applies to its output: the result is symmetric positive
+    definite whatever round-off the input carries. Unlike the regularised
+    functions, which add a floor to the variances only while scoring, this
+    changes the covariance itself, and only where an eigenvalue is below
+    ``floor``.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 2, 2)
+    floor : float
+        Smallest eigenvalue kept (m^2).
+
+    Returns
+    -------
+    ndarray, shape (..., 2, 2)
+        Symmetric positive definite.
+    """
+    cov = symmetrise(cov)
+    eigval, eigvec = np.linalg.eigh(cov)
+    eigval = np.clip(eigval, floor, None)
+    out = np.einsum("...ik,...k,...jk->...ij", eigvec, eigval, eigvec)
+    return symmetrise(out)
+
+
+def diagonal_covariance(var_x: np.ndarray, var_y: np.ndarray) -> np.ndarray:
+    """Cleaned covariances with the given variances on the diagonal and zero correlation.
+
+    Parameters
+    ----------
+    var_x, var_y : ndarray, shape (...)
+        Variances along x and y (m^2).
+
+    Returns
+    -------
+    ndarray, shape (..., 2, 2)
+        Passed through :func:`clean_covariance` (variances below
+        :data:`VARIANCE_FLOOR` are raised to it).
+    """
+    cov = np.zeros(var_x.shape + (2, 2))
+    cov[..., 0, 0] = var_x
+    cov[..., 1, 1] = var_y
+    return clean_covariance(cov)
+
+
+def add_to_diagonal(cov: np.ndarray, variance: float) -> np.ndarray:
+    """A copy of 2x2 matrices with ``variance`` added to both diagonal entries.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 2, 2)
+    variance : float
+
+    Returns
+    -------
+    ndarray, shape (..., 2, 2)
+    """
+    out = np.array(cov, dtype=np.float64, copy=True)
+    out[..., 0, 0] += variance
+    out[..., 1, 1] += variance
+    return out
+
+
+def sample_covariance(samples: np.ndarray) -> np.ndarray:
+    """Unbiased (``1 / (m - 1)``) covariance of 2-D samples; zero when ``m = 1``.
+
+    The convention of :class:`scipy.stats.gaussian_kde`, which the kernel
+    density estimates follow. (A sample forecast's own covariance is the
+    population covariance, ``1 / m``, of the MC-dropout paper:
+    :func:`toolkit.forecast.moments_from_samples`.)
+
+    Parameters
+    ----------
+    samples : ndarray, shape (..., m, 2)
+
+    Returns
+    -------
+    ndarray, shape (..., 2, 2)
+    """
+    m = samples.shape[-2]
+    centred = samples - samples.mean(axis=-2, keepdims=True)
+    scatter = np.einsum("...si,...sj->...ij", centred, centred)
+    return scatter / max(m - 1, 1)
+
+
+# ---------------------------------------------------------- standard deviations
+def marginal_std(cov: np.ndarray, axis: int) -> np.ndarray:
+    """Standard deviation along one axis, the variance clipped at zero (may be zero).
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 2, 2)
+    axis : int
+        0 for x, 1 for y.
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    return np.sqrt(np.clip(cov[..., axis, axis], 0.0, None))
+
+
+def floored_marginal_std(cov: np.ndarray) -> np.ndarray:
+    """Standard deviations along x and y, the variances floored at :data:`VARIANCE_FLOOR` (never zero).
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 2, 2)
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+    """
+    var = np.stack([cov[..., 0, 0], cov[..., 1, 1]], axis=-1)
+    return np.sqrt(np.maximum(var, VARIANCE_FLOOR))
+
+
+# --------------------------------------------------------------- Cholesky
+def psd_cholesky(cov: np.ndarray) -> np.ndarray:
+    """A lower-triangular factor ``L`` with ``L @ L.T == cov`` for 2x2 PSD matrices (clipped).
+
+    Closed form, robust to singular matrices: negative pivots are clipped at
+    zero and a zero first pivot gives a zero first column, so a singular
+    covariance gets a singular factor (sampling stays exact).
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 2, 2)
+
+    Returns
+    -------
+    ndarray, shape (..., 2, 2)
+    """
+    a = np.clip(cov[..., 0, 0], 0.0, None)
+    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
+    c = np.clip(cov[..., 1, 1], 0.0, None)
+    l11 = np.sqrt(a)
+    safe = np.where(l11 > 0, l11, 1.0)
+    l21 = np.where(l11 > 0, b / safe, 0.0)
+    l22 = np.sqrt(np.clip(c - l21**2, 0.0, None))
+    out = np.zeros(cov.shape, dtype=np.float64)
+    out[..., 0, 0] = l11
+    out[..., 1, 0] = l21
+    out[..., 1, 1] = l22
+    return out
+
+
+def floored_cholesky(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Entries of the lower Cholesky factor of 2x2 SPD matrices, pivots floored (invertible).
+
+    Both pivots are at least ``VARIANCE_FLOOR**2`` before their square root,
+    so that the factor can always be inverted (:func:`whiten`); for a
+    well-conditioned matrix the factor is exact.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 2, 2)
+
+    Returns
+    -------
+    l11, l21, l22 : ndarray, shape (...)
+        ``L = [[l11, 0], [l21, l22]]``.
+    """
+    a = cov[..., 0, 0]
+    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
+    c = cov[..., 1, 1]
+    l11 = np.sqrt(np.maximum(a, VARIANCE_FLOOR**2))
+    l21 = b / l11
+    l22 = np.sqrt(np.maximum(c - l21 * l21, VARIANCE_FLOOR**2))
+    return l11, l21, l22
+
+
+def whiten(diff: np.ndarray, l11: np.ndarray, l21: np.ndarray, l22: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``L^-1 diff`` by forward substitution, with ``L = [[l11, 0], [l21, l22]]``.
+
+    Parameters
+    ----------
+    diff : ndarray, shape (..., 2)
+        Differences from the mean.
+    l11, l21, l22 : ndarray
+        Factor entries (:func:`floored_cholesky`), broadcasting against ``diff[..., 0]``.
+
+    Returns
+    -------
+    u0, u1 : ndarray, shape (...)
+        Whitened coordinates.
+    """
+    u0 = diff[..., 0] / l11
+    u1 = (diff[..., 1] - l21 * u0) / l22
+    return u0, u1
+
+
+# ------------------------------------------------- distances and densities
+def regularised_terms(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Entries and determinant of 2x2 covariances regularised for scoring.
+
+    ``a = cov00 + VARIANCE_FLOOR``, ``b = (cov01 + cov10) / 2``,
+    ``c = cov11 + VARIANCE_FLOOR`` and ``det = a c - b^2``, a non-positive
+    determinant replaced by ``VARIANCE_FLOOR**2``: any forecast, even a
+    singular one, gets a finite distance and density.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 2, 2)
+
+    Returns
+    -------
+    a, b, c, det : ndarray, shape (...)
+    """
+    a = cov[..., 0, 0] + VARIANCE_FLOOR
+    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
+    c = cov[..., 1, 1] + VARIANCE_FLOOR
+    det = a * c - b * b
+    det = np.where(det > 0, det, VARIANCE_FLOOR**2)
+    return a, b, c, det
+
+
+def _quadratic_form(a: np.ndarray, b: np.ndarray, c: np.ndarray, det: np.ndarray, diff: np.ndarray) -> np.ndarray:
+    """``diff^T [[a, b], [b, c]]^-1 diff`` through the adjugate, ``(...)``."""
+    d = diff
+    return (c * d[..., 0] ** 2 - 2 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+
+
+def mahalanobis_sq(diff: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distance ``diff^T cov^-1 diff`` of regularised covariances.
+
+    Parameters
+    ----------
+    diff : ndarray, shape (..., 2)
+        Truth minus mean.
+    cov : ndarray, shape (..., 2, 2)
+        Regularised as in :func:`regularised_terms`.
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    a, b, c, det = regularised_terms(cov)
+    return _quadratic_form(a, b, c, det, diff)
+
+
+def neg_log_density(diff: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Negative log-density of ``N(0, cov)`` at ``diff`` with regularised covariances (nats).
+
+    ``log(2 pi) + log(det) / 2 + d^2 / 2`` with ``det`` and ``d^2`` of
+    :func:`regularised_terms`: finite for every forecast, as a metric must be.
+
+    Parameters
+    ----------
+    diff : ndarray, shape (..., 2)
+    cov : ndarray, shape (..., 2, 2)
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    a, b, c, det = regularised_terms(cov)
+    d2 = _quadratic_form(a, b, c, det, diff)
+    return LOG_2PI + 0.5 * np.log(det) + 0.5 * d2
+
+
+def neg_log_density_pd(diff: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Negative log-density of ``N(0, cov)`` at ``diff`` for positive definite covariances (nats).
+
+    Nothing is added to the variances (a likelihood being maximised must be
+    that of the covariance as given); the determinant is only kept at least
+    ``1e-300`` so that its logarithm stays finite.
+
+    Parameters
+    ----------
+    diff : ndarray, shape (..., 2)
+    cov : ndarray, shape (..., 2, 2)
+        Broadcast to ``diff.shape + (2,)`` (e.g. ``(horizon, 2, 2)`` shared by all windows).
+
+    Returns
+    -------
+    ndarray, shape of ``diff[..., 0]``
+    """
+    cov = np.broadcast_to(cov, diff.shape + (2,))
+    a, b, c = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
+    det = np.maximum(a * c - b * b, 1e-300)
+    maha = _quadratic_form(a, b, c, det, diff)
+    return LOG_2PI + 0.5 * np.log(det) + 0.5 * maha
