@@ -4,9 +4,17 @@ One module per family: :mod:`~toolkit.metrics.errors` (displacement
 errors), :mod:`~toolkit.metrics.coverage` (the paper's confidence scores and
 coverage), :mod:`~toolkit.metrics.calibration` (coverage curves at nominal
 levels and their summaries), :mod:`~toolkit.metrics.scores` (proper scores
-and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors) and
-:mod:`~toolkit.metrics.steps` (per-step curves).
-:mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
+and sharpness) and :mod:`~toolkit.metrics.best_of_k` (best-of-K errors).
+
+The families stand on an engine floor and never import each other:
+:mod:`~toolkit.metrics._checks` (truth shape, covariance, nominal levels),
+:mod:`~toolkit.metrics._sampling` (sample counts and seeds, chunked draws,
+the one pass of sample statistics every sample-view metric shares) and
+:mod:`~toolkit.metrics._kde` (batched Gaussian kernel density estimates),
+with the 2x2 Gaussian algebra in :mod:`toolkit.gaussian` below them.
+
+Above the families, :mod:`~toolkit.metrics.steps` gives the per-step curves
+and :mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
 headers, printed tables and sorting.
 """
 

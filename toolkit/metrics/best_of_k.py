@@ -12,9 +12,9 @@ is never larger than ours and may come from a different sample.
 Sample forecasts use their first ``K`` samples (all of them when they hold
 fewer); Gaussian forecasts use the first ``K`` of the
 ``max(K, SAMPLE_METRIC_SAMPLES)`` independent samples per window drawn with
-the fixed seed :data:`~toolkit.metrics.scores.SAMPLE_SEED` (see
-:func:`~toolkit.metrics.scores.iter_sample_chunks`), the draws every
-sample-view metric shares (:func:`~toolkit.metrics.calibration.sample_statistics`).
+the fixed seed :data:`~toolkit.metrics._sampling.SAMPLE_SEED` (see
+:func:`~toolkit.metrics._sampling.iter_sample_chunks`), the draws every
+sample-view metric shares (:func:`~toolkit.metrics._sampling.sample_statistics`).
 Both are errors in metres, lower is better.
 """
 
@@ -23,14 +23,15 @@ from __future__ import annotations
 import numpy as np
 
 from toolkit.forecast import Forecast
-from toolkit.metrics.scores import SAMPLE_METRIC_SAMPLES, SAMPLE_SEED
+from toolkit.metrics._sampling import (
+    DEFAULT_K,
+    SAMPLE_METRIC_SAMPLES,
+    SAMPLE_SEED,
+    SELECTIONS,
+    sample_statistics,
+)
 
 __all__ = ["DEFAULT_K", "SELECTIONS", "best_of_k", "min_ade_k", "min_fde_k"]
-
-#: Number of samples of the best-of-K errors (the literature's 20).
-DEFAULT_K = 20
-#: Accepted ``selection`` rules.
-SELECTIONS = ("joint", "independent")
 
 
 def best_of_k(
@@ -63,12 +64,10 @@ def best_of_k(
         raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
-    from toolkit.metrics.calibration import sample_statistics
-
     stats = sample_statistics(
         forecast, truth, n_samples=max(int(k), SAMPLE_METRIC_SAMPLES), seed=int(seed), k=int(k)
     )
-    return stats["best_of_k"][selection]
+    return stats.best_of_k[selection]
 
 
 def min_ade_k(

@@ -52,16 +52,20 @@ import math
 import numpy as np
 from scipy.special import erf, ndtri
 
+from toolkit import gaussian
 from toolkit.forecast import Forecast
-from toolkit.metrics.coverage import VARIANCE_FLOOR, _require_cov, mahalanobis_sq
-from toolkit.metrics.errors import _check_truth
-from toolkit.metrics.scores import (
-    MEMO,
+from toolkit.metrics._checks import (
+    NOMINAL_LEVELS,
+    check_levels,
+    check_truth,
+    require_cov,
+)
+from toolkit.metrics._sampling import (
     SAMPLE_METRIC_SAMPLES,
     SAMPLE_SEED,
-    _energy_from_samples,
-    gaussian_kde_logpdf,
-    iter_sample_chunks,
+    SampleStatistics,
+    sample_statistics,
+    shared_k,
 )
 
 __all__ = [
@@ -75,6 +79,7 @@ __all__ = [
     "sample_axis_coverage",
     "sample_region_coverage",
     "sample_coverage_per_step",
+    "SampleStatistics",
     "sample_statistics",
     "expected_coverage_curve",
     "mean_absolute_calibration_error",
@@ -84,18 +89,8 @@ __all__ = [
     "CALIBRATION_SUMMARIES",
 ]
 
-#: Nominal levels of every coverage curve: 0.05, 0.10, ..., 0.95 and 0.99.
-NOMINAL_LEVELS = np.round(np.concatenate([np.arange(1, 20) * 0.05, [0.99]]), 10)
-
 #: Samples per window of the sample-based curves (first ones of a sample forecast, draws of a Gaussian one).
 SAMPLE_COVERAGE_SAMPLES = SAMPLE_METRIC_SAMPLES
-
-
-def _levels(levels: np.ndarray | None) -> np.ndarray:
-    lv = NOMINAL_LEVELS if levels is None else np.atleast_1d(np.asarray(levels, dtype=np.float64))
-    if lv.ndim != 1 or lv.size == 0 or np.any((lv <= 0) | (lv >= 1)):
-        raise ValueError(f"levels must be a non-empty 1-D array of values in (0, 1), got {levels!r}")
-    return lv
 
 
 # ------------------------------------------------------------- Gaussian view
@@ -110,10 +105,8 @@ def axis_pit(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (n, horizon, 2)
     """
-    truth = _check_truth(forecast, truth)
-    cov = _require_cov(forecast)
-    var = np.stack([cov[..., 0, 0], cov[..., 1, 1]], axis=-1)
-    sigma = np.sqrt(np.maximum(var, VARIANCE_FLOOR))
+    truth = check_truth(forecast, truth)
+    sigma = gaussian.floored_marginal_std(require_cov(forecast))
     return erf(np.abs(truth - forecast.mean) / (sigma * math.sqrt(2.0)))
 
 
@@ -127,7 +120,9 @@ def ellipse_pit(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (n, horizon)
     """
-    return -np.expm1(-0.5 * mahalanobis_sq(forecast, truth))
+    truth = check_truth(forecast, truth)
+    cov = require_cov(forecast)
+    return -np.expm1(-0.5 * gaussian.mahalanobis_sq(truth - forecast.mean, cov))
 
 
 def gaussian_axis_coverage(
@@ -149,7 +144,7 @@ def gaussian_axis_coverage(
     ndarray, shape (n, n_levels)
         Fraction of steps (and axes) covered.
     """
-    lv = _levels(levels)
+    lv = check_levels(levels)
     u = axis_pit(forecast, truth)
     if axis is not None:
         u = u[..., axis : axis + 1]
@@ -164,146 +159,22 @@ def gaussian_ellipse_coverage(forecast: Forecast, truth: np.ndarray, levels: np.
     ndarray, shape (n, n_levels)
         Fraction of steps whose truth lies in ``d^2 <= -2 ln(1 - p)``.
     """
-    lv = _levels(levels)
+    lv = check_levels(levels)
     return (ellipse_pit(forecast, truth)[..., None] <= lv).mean(axis=1)
 
 
 def ellipse_coverage_per_step(forecast: Forecast, truth: np.ndarray, level: float = 0.95) -> np.ndarray:
     """Whether the truth lies in the central ``level`` ellipse, per step, shape ``(n, horizon)`` (0 or 1)."""
-    (lv,) = _levels(level)
+    (lv,) = check_levels(level)
     return (ellipse_pit(forecast, truth) <= lv).astype(np.float64)
 
 
 # --------------------------------------------------------------- sample view
-def _slot_coverage(lower: np.ndarray, upper: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Share of the rank slot ``[lower, upper]`` inside ``[lo, hi]`` (broadcast)."""
-    overlap = np.clip(np.minimum(upper, hi) - np.maximum(lower, lo), 0.0, None)
-    return overlap / (upper - lower)
-
-
-def _axis_slots(samples: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rank slot of the truth among samples per axis; ``samples (c, h, m, 2)``, ``y (c, h, 2)``."""
-    m = samples.shape[2]
-    below = (samples < y[:, :, None, :]).sum(axis=2)
-    ties = (samples == y[:, :, None, :]).sum(axis=2)
-    return below / (m + 1.0), (below + ties + 1.0) / (m + 1.0)
-
-
-def _region_slots(samples: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rank slot of the truth's KDE density among held-out samples; ``(c, h, m, 2)``, ``(c, h, 2)``."""
-    m = samples.shape[2]
-    if m >= 2:
-        fit, rank = samples[:, :, 0::2], samples[:, :, 1::2]
-    else:
-        fit, rank = samples, samples
-    points = np.concatenate([rank, y[:, :, None, :]], axis=2)
-    log_density = gaussian_kde_logpdf(fit, points, dtype=np.float32)
-    at_rank, at_truth = log_density[..., :-1], log_density[..., -1:]
-    k = rank.shape[2]
-    denser = (at_rank > at_truth).sum(axis=-1)
-    ties = (at_rank == at_truth).sum(axis=-1)
-    return denser / (k + 1.0), (denser + ties + 1.0) / (k + 1.0)
-
-
-def _best_of_k_from_samples(samples: np.ndarray, y: np.ndarray) -> dict[str, np.ndarray]:
-    """Best-of-K errors of ``(c, k, h, 2)`` samples under both selection rules."""
-    dist = np.linalg.norm(samples - y[:, None], axis=-1)  # (c, k, h)
-    ade = dist.mean(axis=2)
-    fde = dist[:, :, -1]
-    best = np.argmin(ade, axis=1)
-    rows = np.arange(len(best))
-    return {
-        "joint": (ade[rows, best], fde[rows, best]),
-        "independent": (ade.min(axis=1), fde.min(axis=1)),
-    }
-
-
-def sample_statistics(
-    forecast: Forecast,
-    truth: np.ndarray,
-    *,
-    levels: np.ndarray | None = None,
-    n_samples: int = SAMPLE_METRIC_SAMPLES,
-    seed: int = SAMPLE_SEED,
-    k: int | None = None,
-    per_step: bool = False,
-) -> dict[str, object]:
-    """Every sample-view statistic from one pass over the samples.
-
-    The sample curves, the energy score and the best-of-K errors of a
-    Gaussian forecast all use the same draws (the first ``k`` of the
-    ``n_samples`` drawn per window for best-of-K), drawn once; the result is
-    kept while ``forecast`` and ``truth`` live, so that the leaderboard's
-    columns computed from it cost one pass.
-
-    Parameters
-    ----------
-    forecast : Forecast
-    truth : ndarray, shape (n, horizon, 2)
-    levels : ndarray, shape (n_levels,), optional
-    n_samples : int
-        Samples per window (first ones of a sample forecast; draws of a Gaussian one).
-    seed : int
-    k : int, optional
-        Samples of the best-of-K errors; ``None`` skips them; at most ``n_samples``.
-    per_step : bool
-        Keep the step axis of the curves.
-
-    Returns
-    -------
-    dict
-        ``axis`` ``(n, [h,] 2, L)``, ``region`` ``(n, [h,] L)``, ``energy``
-        ``(n,)`` (mean over steps), and with ``k``, ``best_of_k`` mapping each
-        selection rule to ``(min_ade, min_fde)``, each ``(n,)``.
-    """
-    lv = _levels(levels)
-    if k is not None and not 1 <= k <= n_samples:
-        raise ValueError(f"k must lie in 1..n_samples={n_samples}, got {k}")
-    key = ("sample_statistics", tuple(lv.tolist()), int(n_samples), int(seed), k, bool(per_step))
-    return MEMO.get(
-        (forecast, truth), key, lambda: _sample_statistics(forecast, truth, lv, int(n_samples), int(seed), k, per_step)
-    )
-
-
-def _sample_statistics(
-    forecast: Forecast, truth: np.ndarray, levels: np.ndarray, n_samples: int, seed: int, k: int | None,
-    per_step: bool,
-) -> dict[str, object]:
-    truth = _check_truth(forecast, truth)
-    n, h, L = forecast.n, forecast.horizon, levels.size
-    axis_cov = np.empty((n, h, 2, L) if per_step else (n, 2, L))
-    region_cov = np.empty((n, h, L) if per_step else (n, L))
-    energy = np.empty(n)
-    best = {rule: (np.empty(n), np.empty(n)) for rule in ("joint", "independent")}
-    lo, hi = (1.0 - levels) / 2.0, (1.0 + levels) / 2.0
-    for sl, samples, y in iter_sample_chunks(forecast, truth, n_samples, seed):
-        energy[sl] = _energy_from_samples(samples, y).mean(axis=1)
-        if k is not None:
-            for rule, (a, f) in _best_of_k_from_samples(samples[:, :k], y).items():
-                best[rule][0][sl], best[rule][1][sl] = a, f
-        x = np.moveaxis(samples, 1, 2)  # (c, h, m, 2)
-        a, b = _axis_slots(x, y)
-        ax = _slot_coverage(a[..., None], b[..., None], lo, hi)  # (c, h, 2, L)
-        a, b = _region_slots(x, y)
-        rg = np.clip((levels - a[..., None]) / (b - a)[..., None], 0.0, 1.0)  # (c, h, L)
-        if per_step:
-            axis_cov[sl], region_cov[sl] = ax, rg
-        else:
-            axis_cov[sl], region_cov[sl] = ax.mean(axis=1), rg.mean(axis=1)
-    out: dict[str, object] = {"axis": axis_cov, "region": region_cov, "energy": energy}
-    if k is not None:
-        out["best_of_k"] = best
-    return out
-
-
 def _sample_curves(
     forecast: Forecast, truth: np.ndarray, levels: np.ndarray | None, n_samples: int, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    from toolkit.metrics.best_of_k import DEFAULT_K
-
-    k = DEFAULT_K if n_samples >= DEFAULT_K else None  # the leaderboard's columns share one pass
-    stats = sample_statistics(forecast, truth, levels=levels, n_samples=n_samples, seed=seed, k=k)
-    return stats["axis"], stats["region"]
+    stats = sample_statistics(forecast, truth, levels=levels, n_samples=n_samples, seed=seed, k=shared_k(n_samples))
+    return stats.axis, stats.region
 
 
 def sample_axis_coverage(
@@ -370,8 +241,10 @@ def sample_coverage_per_step(
     region : ndarray, shape (n, horizon)
         Expected coverage of the KDE highest-density region.
     """
-    stats = sample_statistics(forecast, truth, levels=_levels(level), n_samples=n_samples, seed=seed, per_step=True)
-    return stats["axis"][..., 0].mean(axis=-1), stats["region"][..., 0]
+    stats = sample_statistics(
+        forecast, truth, levels=check_levels(level), n_samples=n_samples, seed=seed, per_step=True
+    )
+    return stats.axis[..., 0].mean(axis=-1), stats.region[..., 0]
 
 
 # ---------------------------------------------------------------- summaries
@@ -386,7 +259,7 @@ def expected_coverage_curve(scale: float, levels: np.ndarray | None = None, kind
     -------
     ndarray, shape (n_levels,)
     """
-    lv = _levels(levels)
+    lv = check_levels(levels)
     if not scale > 0:
         raise ValueError(f"scale must be positive, got {scale}")
     if kind == "ellipse":
@@ -397,7 +270,7 @@ def expected_coverage_curve(scale: float, levels: np.ndarray | None = None, kind
 
 
 def _gap(curve: np.ndarray, levels: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    lv = _levels(levels)
+    lv = check_levels(levels)
     curve = np.asarray(curve, dtype=np.float64)
     if curve.shape[-1] != lv.size:
         raise ValueError(f"curve must end with {lv.size} levels, got shape {curve.shape}")

@@ -4,19 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from toolkit import gaussian
 from toolkit.forecast import Forecast
-from toolkit.metrics.errors import _check_truth
+from toolkit.metrics._checks import check_truth, require_cov
 
 __all__ = ["confidence_score", "cs_x", "cs_y", "within_2sigma", "mahalanobis_sq", "coverage_2d"]
-
-#: Smallest variance used where a forecast's variance is zero (m^2).
-VARIANCE_FLOOR = 1e-12
-
-
-def _require_cov(forecast: Forecast) -> np.ndarray:
-    if forecast.cov is None:
-        raise ValueError("this metric needs a probabilistic forecast (cov or samples)")
-    return forecast.cov
 
 
 def within_2sigma(forecast: Forecast, truth: np.ndarray, axis: int) -> np.ndarray:
@@ -33,9 +25,8 @@ def within_2sigma(forecast: Forecast, truth: np.ndarray, axis: int) -> np.ndarra
     -------
     ndarray of bool, shape (n, horizon)
     """
-    truth = _check_truth(forecast, truth)
-    cov = _require_cov(forecast)
-    sigma = np.sqrt(np.clip(cov[..., axis, axis], 0.0, None))
+    truth = check_truth(forecast, truth)
+    sigma = gaussian.marginal_std(require_cov(forecast), axis)
     return np.abs(truth[..., axis] - forecast.mean[..., axis]) < 2.0 * sigma
 
 
@@ -66,22 +57,22 @@ def cs_y(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
 def mahalanobis_sq(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
     """Squared Mahalanobis distance of the truth under ``N(mean, cov)`` per step.
 
-    Singular covariances are regularised by :data:`VARIANCE_FLOOR` on the
-    diagonal.
+    Singular covariances are regularised as in
+    :func:`toolkit.gaussian.regularised_terms` (a tiny variance added to the
+    diagonal).
+
+    Parameters
+    ----------
+    forecast : Forecast
+    truth : ndarray, shape (n, horizon, 2)
 
     Returns
     -------
     ndarray, shape (n, horizon)
     """
-    truth = _check_truth(forecast, truth)
-    cov = _require_cov(forecast)
-    d = truth - forecast.mean
-    a = cov[..., 0, 0] + VARIANCE_FLOOR
-    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
-    c = cov[..., 1, 1] + VARIANCE_FLOOR
-    det = a * c - b * b
-    det = np.where(det > 0, det, VARIANCE_FLOOR**2)
-    return (c * d[..., 0] ** 2 - 2 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+    truth = check_truth(forecast, truth)
+    cov = require_cov(forecast)
+    return gaussian.mahalanobis_sq(truth - forecast.mean, cov)
 
 
 def coverage_2d(forecast: Forecast, truth: np.ndarray, level: float = 0.95) -> np.ndarray:

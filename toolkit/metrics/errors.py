@@ -5,15 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from toolkit.forecast import Forecast
+from toolkit.metrics._checks import check_truth
 
 __all__ = ["displacement", "ade", "fde"]
-
-
-def _check_truth(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
-    truth = np.asarray(truth, dtype=np.float64)
-    if truth.shape != forecast.mean.shape:
-        raise ValueError(f"truth must have the forecast's shape {forecast.mean.shape}, got {truth.shape}")
-    return truth
 
 
 def displacement(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
@@ -30,7 +24,7 @@ def displacement(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
     ndarray, shape (n, horizon)
         Metres.
     """
-    truth = _check_truth(forecast, truth)
+    truth = check_truth(forecast, truth)
     return np.linalg.norm(forecast.mean - truth, axis=-1)
 
 
