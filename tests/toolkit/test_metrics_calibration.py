@@ -47,7 +47,6 @@ from toolkit.metrics.calibration import (
     miscalibration_area,
     rms_calibration_error,
     sample_axis_coverage,
-    sample_coverage_per_step,
     sample_region_coverage,
     signed_calibration_error,
 )
@@ -207,18 +206,6 @@ def test_sample_axis_coverage_against_a_loop():
                     lo, hi = (1 - p) / 2, (1 + p) / 2
                     ref[i, j] += max(0.0, min(hi, hi_slot) - max(lo, lo_slot)) / 0.1 / 6
     np.testing.assert_allclose(sample_axis_coverage(f, truth, LEVELS), ref, atol=1e-12)
-
-
-def test_per_step_sample_coverage_averages_to_the_curve():
-    rng = np.random.default_rng(2)
-    samples = rng.standard_normal((6, 10, 4, 2))
-    truth = rng.standard_normal((6, 4, 2)) * 1.5
-    f = Forecast(mean=samples.mean(axis=1), samples=samples)
-    axis_steps, region_steps = sample_coverage_per_step(f, truth, 0.9)
-    assert axis_steps.shape == region_steps.shape == (6, 4)
-    lv = np.array([0.9])
-    np.testing.assert_allclose(axis_steps.mean(axis=1), sample_axis_coverage(f, truth, lv)[:, 0])
-    np.testing.assert_allclose(region_steps.mean(axis=1), sample_region_coverage(f, truth, lv)[:, 0])
 
 
 def test_non_gaussian_samples_are_judged_on_their_own_terms():

@@ -265,11 +265,9 @@ class SampleStatistics:
     ----------
     axis : ndarray, shape (n, 2, n_levels)
         Expected coverage of the sample-quantile intervals per axis at each
-        level, mean over steps (see :mod:`toolkit.metrics.calibration`);
-        ``(n, horizon, 2, n_levels)`` when asked ``per_step``.
+        level, mean over steps (see :mod:`toolkit.metrics.calibration`).
     region : ndarray, shape (n, n_levels)
-        Expected coverage of the KDE highest-density regions, mean over steps;
-        ``(n, horizon, n_levels)`` when asked ``per_step``.
+        Expected coverage of the KDE highest-density regions, mean over steps.
     energy : ndarray, shape (n,)
         Fair energy score, mean over steps (metres).
     best_of_k : mapping or None
@@ -300,7 +298,6 @@ def sample_statistics(
     n_samples: int = SAMPLE_METRIC_SAMPLES,
     seed: int = SAMPLE_SEED,
     k: int | None = None,
-    per_step: bool = False,
 ) -> SampleStatistics:
     """Every sample-view statistic from one pass over the samples.
 
@@ -321,9 +318,6 @@ def sample_statistics(
     seed : int
     k : int, optional
         Samples of the best-of-K errors; ``None`` skips them; at most ``n_samples``.
-    per_step : bool
-        Keep the step axis of the curves (``axis`` ``(n, horizon, 2, n_levels)``,
-        ``region`` ``(n, horizon, n_levels)``).
 
     Returns
     -------
@@ -338,20 +332,17 @@ def sample_statistics(
     lv = check_levels(levels)
     if k is not None and not 1 <= k <= n_samples:
         raise ValueError(f"k must lie in 1..n_samples={n_samples}, got {k}")
-    key = ("sample_statistics", tuple(lv.tolist()), int(n_samples), int(seed), k, bool(per_step))
-    return MEMO.get(
-        (forecast, truth), key, lambda: _sample_statistics(forecast, truth, lv, int(n_samples), int(seed), k, per_step)
-    )
+    key = ("sample_statistics", tuple(lv.tolist()), int(n_samples), int(seed), k)
+    return MEMO.get((forecast, truth), key, lambda: _sample_statistics(forecast, truth, lv, int(n_samples), int(seed), k))
 
 
 def _sample_statistics(
-    forecast: Forecast, truth: np.ndarray, levels: np.ndarray, n_samples: int, seed: int, k: int | None,
-    per_step: bool,
+    forecast: Forecast, truth: np.ndarray, levels: np.ndarray, n_samples: int, seed: int, k: int | None
 ) -> SampleStatistics:
     truth = check_truth(forecast, truth)
-    n, h, L = forecast.n, forecast.horizon, levels.size
-    axis_cov = np.empty((n, h, 2, L) if per_step else (n, 2, L))
-    region_cov = np.empty((n, h, L) if per_step else (n, L))
+    n, L = forecast.n, levels.size
+    axis_cov = np.empty((n, 2, L))
+    region_cov = np.empty((n, L))
     energy = np.empty(n)
     best = {rule: (np.empty(n), np.empty(n)) for rule in SELECTIONS}
     lo, hi = (1.0 - levels) / 2.0, (1.0 + levels) / 2.0
@@ -365,8 +356,5 @@ def _sample_statistics(
         ax = _slot_coverage(a[..., None], b[..., None], lo, hi)  # (c, h, 2, L)
         a, b = _region_slots(x, y)
         rg = np.clip((levels - a[..., None]) / (b - a)[..., None], 0.0, 1.0)  # (c, h, L)
-        if per_step:
-            axis_cov[sl], region_cov[sl] = ax, rg
-        else:
-            axis_cov[sl], region_cov[sl] = ax.mean(axis=1), rg.mean(axis=1)
+        axis_cov[sl], region_cov[sl] = ax.mean(axis=1), rg.mean(axis=1)
     return SampleStatistics(axis=axis_cov, region=region_cov, energy=energy, best_of_k=best if k is not None else None)

@@ -70,7 +70,6 @@ from toolkit.metrics._sampling import (
 
 __all__ = [
     "NOMINAL_LEVELS",
-    "SAMPLE_COVERAGE_SAMPLES",
     "axis_pit",
     "ellipse_pit",
     "gaussian_axis_coverage",
@@ -78,7 +77,6 @@ __all__ = [
     "ellipse_coverage_per_step",
     "sample_axis_coverage",
     "sample_region_coverage",
-    "sample_coverage_per_step",
     "SampleStatistics",
     "sample_statistics",
     "expected_coverage_curve",
@@ -88,9 +86,6 @@ __all__ = [
     "signed_calibration_error",
     "CALIBRATION_SUMMARIES",
 ]
-
-#: Samples per window of the sample-based curves (first ones of a sample forecast, draws of a Gaussian one).
-SAMPLE_COVERAGE_SAMPLES = SAMPLE_METRIC_SAMPLES
 
 
 # ------------------------------------------------------------- Gaussian view
@@ -181,7 +176,7 @@ def sample_axis_coverage(
     forecast: Forecast,
     truth: np.ndarray,
     levels: np.ndarray | None = None,
-    n_samples: int = SAMPLE_COVERAGE_SAMPLES,
+    n_samples: int = SAMPLE_METRIC_SAMPLES,
     seed: int = SAMPLE_SEED,
     axis: int | None = None,
 ) -> np.ndarray:
@@ -206,7 +201,7 @@ def sample_region_coverage(
     forecast: Forecast,
     truth: np.ndarray,
     levels: np.ndarray | None = None,
-    n_samples: int = SAMPLE_COVERAGE_SAMPLES,
+    n_samples: int = SAMPLE_METRIC_SAMPLES,
     seed: int = SAMPLE_SEED,
 ) -> np.ndarray:
     """Coverage of KDE highest-density regions of the samples at each level, per window.
@@ -223,28 +218,6 @@ def sample_region_coverage(
     """
     _, region_cov = _sample_curves(forecast, truth, levels, n_samples, seed)
     return region_cov
-
-
-def sample_coverage_per_step(
-    forecast: Forecast,
-    truth: np.ndarray,
-    level: float = 0.95,
-    n_samples: int = SAMPLE_COVERAGE_SAMPLES,
-    seed: int = SAMPLE_SEED,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sample-based coverage of one level per step.
-
-    Returns
-    -------
-    axis : ndarray, shape (n, horizon)
-        Expected coverage of the sample-quantile intervals, mean of both axes.
-    region : ndarray, shape (n, horizon)
-        Expected coverage of the KDE highest-density region.
-    """
-    stats = sample_statistics(
-        forecast, truth, levels=check_levels(level), n_samples=n_samples, seed=seed, per_step=True
-    )
-    return stats.axis[..., 0].mean(axis=-1), stats.region[..., 0]
 
 
 # ---------------------------------------------------------------- summaries

@@ -76,7 +76,6 @@ from toolkit.metrics._sampling import (
 __all__ = [
     "KDE_SAMPLES",
     "KDE_LOG_DENSITY_FLOOR",
-    "ENERGY_SAMPLES",
     "SAMPLE_METRIC_SAMPLES",
     "SAMPLE_SEED",
     "SAMPLE_CHUNK",
@@ -104,8 +103,6 @@ __all__ = [
 KDE_SAMPLES = 2000
 #: Lower clip of the log-density per step in :func:`kde_nll` (the literature's convention).
 KDE_LOG_DENSITY_FLOOR = -20.0
-#: Samples per window used by :func:`energy_score`.
-ENERGY_SAMPLES = SAMPLE_METRIC_SAMPLES
 
 
 # ------------------------------------------------------------- Gaussian view
@@ -302,7 +299,7 @@ def kde_nll(
 
 # -------------------------------------------------------------- energy score
 def energy_score_per_step(
-    forecast: Forecast, truth: np.ndarray, n_samples: int = ENERGY_SAMPLES, seed: int = SAMPLE_SEED
+    forecast: Forecast, truth: np.ndarray, n_samples: int = SAMPLE_METRIC_SAMPLES, seed: int = SAMPLE_SEED
 ) -> np.ndarray:
     """Energy score of the 2-D position per step, fair estimator, shape ``(n, horizon)``, metres.
 
@@ -321,7 +318,7 @@ def energy_score_per_step(
 
 
 def energy_score(
-    forecast: Forecast, truth: np.ndarray, n_samples: int = ENERGY_SAMPLES, seed: int = SAMPLE_SEED
+    forecast: Forecast, truth: np.ndarray, n_samples: int = SAMPLE_METRIC_SAMPLES, seed: int = SAMPLE_SEED
 ) -> np.ndarray:
     """Energy score (the multivariate CRPS) averaged over steps, shape ``(n,)``, metres.
 
