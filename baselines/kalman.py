@@ -52,7 +52,12 @@ from scipy.optimize import minimize
 
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.gaussian import clean_covariance, det_and_inverse_2x2, neg_log_density_pd
+from toolkit.gaussian import (
+    clean_covariance,
+    det_and_inverse_2x2,
+    neg_log_density_pd,
+    symmetrise,
+)
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -346,7 +351,7 @@ def imm_forecast(
         x, P = _mix_predict(x, P, omega, F, Qs)
         y = obs[:, t][:, None, :] - x[..., :2]
         S = P[..., :2, :2] + R
-        S = 0.5 * (S + np.swapaxes(S, -1, -2))
+        S = symmetrise(S)
         det, SI = det_and_inverse_2x2(S)
         K = P[..., :, :2] @ SI
         x = x + np.einsum("nrij,nrj->nri", K, y)
