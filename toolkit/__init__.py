@@ -3,6 +3,7 @@
 Same data, same splits, one evaluator, one leaderboard. See the README.
 """
 
+from toolkit._version import __version__
 from toolkit.data.protocols import Split, make_split
 from toolkit.errors import (
     ConfigError,
@@ -23,8 +24,6 @@ from toolkit.predictors.registry import (
     registered_predictors,
 )
 from toolkit.windows import Windows
-
-__version__ = "0.1.0"
 
 __all__ = [
     "__version__",

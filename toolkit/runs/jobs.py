@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from toolkit._version import __version__
+
 __all__ = ["JobSpec", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES"]
 
 
@@ -95,8 +97,6 @@ def _plugin_identity(spec: str) -> str:
 
 def job_key(spec: JobSpec) -> str:
     """The stable key of a job: configuration, toolkit version and data fingerprint."""
-    from toolkit import __version__
-
     d = spec.to_dict()
     d.pop("data_dir")
     d.pop("group")
