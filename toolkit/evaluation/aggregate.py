@@ -27,6 +27,7 @@ from toolkit.evaluation.bootstrap import (
     mean_over_parts_interval,
     paired_difference,
 )
+from toolkit.evaluation.steps import step_columns, step_rows
 from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_spec
 from toolkit.runs.store import JobRecord
 
@@ -261,8 +262,6 @@ def step_table(values: dict[tuple, GroupValues], options: AggregateOptions | Non
     list of dict
         Columns :data:`STEP_COLUMNS` (plus any tag columns after ``predictor``).
     """
-    from toolkit.metrics.steps import step_rows
-
     options = options or AggregateOptions()
     out = []
     for (dataset, protocol, predictor, tag), gv in values.items():
@@ -274,13 +273,7 @@ def step_table(values: dict[tuple, GroupValues], options: AggregateOptions | Non
     return out
 
 
-def _step_columns() -> list[str]:
-    from toolkit.metrics.steps import step_columns
-
-    return ["dataset", "protocol", "predictor"] + step_columns()
-
-
-STEP_COLUMNS = _step_columns()
+STEP_COLUMNS = ["dataset", "protocol", "predictor"] + step_columns()
 
 BASELINE_COLUMNS = ["dataset", "protocol", "predictor", "baseline", "metric", "value", "baseline_value",
                     "difference", "lo", "hi", "excludes_zero", "better"]

@@ -40,7 +40,7 @@ from toolkit.metrics.scores import (
     std_x,
     std_y,
 )
-from toolkit.metrics.steps import STEP_CURVES, step_curves, step_rows
+from toolkit.metrics.steps import STEP_CURVES, step_curves
 from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_keys
 
 __all__ = [
@@ -80,7 +80,6 @@ __all__ = [
     "min_fde_k",
     "STEP_CURVES",
     "step_curves",
-    "step_rows",
     "METRICS",
     "HEADLINE_KEYS",
     "MetricSpec",
