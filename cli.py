@@ -26,10 +26,6 @@ data_app = typer.Typer(no_args_is_help=True, help="Find, download and verify the
 app.add_typer(data_app, name="data")
 
 
-class _Failed(Exception):
-    """Raised to exit non-zero after results were written (some predictors failed)."""
-
-
 @contextmanager
 def _errors_as_one_line() -> Iterator[None]:
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
-__all__ = ["progress_bar", "set_quiet", "is_quiet"]
+__all__ = ["progress_bar", "set_quiet"]
 
 _QUIET = os.environ.get("TRAJ_QUIET", "") not in ("", "0")
 
@@ -14,11 +14,6 @@ def set_quiet(quiet: bool) -> None:
     """Silence (or restore) every progress bar of the process."""
     global _QUIET
     _QUIET = bool(quiet)
-
-
-def is_quiet() -> bool:
-    """Whether progress bars are silenced."""
-    return _QUIET
 
 
 def progress_bar(*, total: int | None = None, desc: str = "", disable: bool = False, **kwargs: Any):

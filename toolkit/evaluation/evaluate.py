@@ -98,7 +98,6 @@ def evaluate(
     *,
     seed: int = 0,
     keep_forecast: bool = False,
-    fitted: bool = False,
 ) -> EvalResult:
     """Fit ``predictor`` on the split and score its forecasts of the test windows.
 
@@ -113,8 +112,6 @@ def evaluate(
         Passed to ``predict``.
     keep_forecast : bool
         Keep the forecast in the result (for plots).
-    fitted : bool
-        Skip ``fit`` (the predictor is already fitted on this split).
 
     Returns
     -------
@@ -139,8 +136,7 @@ def evaluate(
     stage = "fit"
     try:
         t0 = time.perf_counter()
-        if not fitted:
-            predictor.fit(split.train, split.val if len(split.val) else None)
+        predictor.fit(split.train, split.val if len(split.val) else None)
         result.fit_seconds = time.perf_counter() - t0
         stage = "predict"
         obs = split.test.observed()
