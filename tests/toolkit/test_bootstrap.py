@@ -7,18 +7,14 @@ import pytest
 
 from toolkit.evaluation.bootstrap import (
     PairedDifference,
-    baseline_differences,
     bootstrap_interval,
     bootstrap_replicates,
     group_codes,
-    metric_intervals,
+    mean_over_parts_interval,
     paired_difference,
     resample_counts,
 )
-from toolkit.evaluation.evaluate import score_forecast
-from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import mean_absolute_calibration_error
-from toolkit.metrics.table import METRICS, metric_spec
 
 
 def loop_replicates(values, groups, n_resamples, seed):
@@ -139,47 +135,7 @@ def test_paired_difference():
         paired_difference(np.ones((120, 2)), np.ones(120), groups)
 
 
-def _forecasts(n=60, seed=0):
-    rng = np.random.default_rng(seed)
-    mean = rng.normal(size=(n, 3, 2))
-    cov = np.broadcast_to(np.eye(2) * 0.3, (n, 3, 2, 2)).copy()
-    truth = mean + rng.normal(size=(n, 3, 2)) * 0.6
-    return Forecast(mean=mean, cov=cov), truth
-
-
-def test_metric_intervals_cover_every_table_metric():
-    f, truth = _forecasts()
-    groups = np.repeat(np.arange(20).astype(str), 3)
-    per_window = score_forecast(f, truth)
-    intervals = metric_intervals(per_window, groups, n_resamples=200)
-    for spec in METRICS:
-        lo, hi = intervals[spec.key]
-        value = spec.aggregate(per_window[spec.key])
-        assert lo <= value + 1e-9 and value - 1e-9 <= hi, spec.key
-    # a deterministic forecast: probabilistic metrics have no interval
-    det = score_forecast(Forecast(mean=f.mean), truth)
-    det_iv = metric_intervals(det, groups, n_resamples=50)
-    assert det_iv["ade"] is not None and det_iv["coverage_95"] is None and det_iv["mace_2d"] is None
-
-
-def test_baseline_differences_on_headline_metrics():
-    f, truth = _forecasts()
-    groups = np.repeat(np.arange(20).astype(str), 3)
-    base = score_forecast(f, truth)
-    worse = score_forecast(Forecast(mean=f.mean + 1.0, cov=f.cov), truth)
-    diffs = baseline_differences(worse, base, groups, n_resamples=200)
-    assert diffs["ade"].diff > 0 and diffs["ade"].excludes_zero
-    assert diffs["nll"].diff > 0 and diffs["nll"].excludes_zero
-    assert diffs["mace_2d"].diff == pytest.approx(
-        metric_spec("mace_2d").aggregate(worse["mace_2d"]) - metric_spec("mace_2d").aggregate(base["mace_2d"])
-    )
-    det = score_forecast(Forecast(mean=f.mean), truth)
-    assert baseline_differences(det, base, groups, n_resamples=50)["coverage_95"] is None
-
-
 def test_mean_over_parts_interval():
-    from toolkit.evaluation.bootstrap import mean_over_parts_interval
-
     rng = np.random.default_rng(8)
     parts = []
     for shift in (0.0, 1.0, 5.0):

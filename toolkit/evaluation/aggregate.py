@@ -1,6 +1,10 @@
-"""From job records to leaderboard rows: seeds, bootstrap intervals, means, baselines, per-step curves.
+"""From scored jobs to leaderboard rows: seeds, bootstrap intervals, means, baselines, per-step curves.
 
-Rows are grouped by (dataset, protocol, predictor, tags) over seeds. Each
+A :class:`ScoredJob` is one finished job as aggregation sees it (its labels,
+what it ran on, and its per-window values by metric key); the results store
+keeps them (:mod:`toolkit.runs.records`), but nothing here knows how.
+
+Jobs are grouped by (dataset, protocol, predictor, tags) over seeds. Each
 metric is the mean over seeds of the per-seed value over test windows (a
 mean of per-window values, or a summary of the mean calibration curve);
 ``<metric>_seed_std`` is the standard deviation across seeds (empty with one
@@ -9,7 +13,9 @@ bootstrap interval that resamples pedestrians, not windows (windows of one
 pedestrian overlap and are correlated), computed on the per-window values
 averaged over seeds (pooled when the seeds' windows differ, as under
 ``random``). ``dataset="mean"`` rows average over datasets; their intervals
-resample each dataset's pedestrians independently.
+resample each dataset's pedestrians independently. Every row is built by
+:func:`toolkit.evaluation.leaderboard.leaderboard_row`; :func:`job_row` is the
+row of one job alone.
 """
 
 from __future__ import annotations
@@ -27,15 +33,15 @@ from toolkit.evaluation.bootstrap import (
     mean_over_parts_interval,
     paired_difference,
 )
+from toolkit.evaluation.leaderboard import MetricSummary, RowValues, leaderboard_row
 from toolkit.evaluation.steps import step_columns, step_rows
 from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_spec
-from toolkit.runs.store import JobRecord
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "AggregateOptions", "GroupValues", "aggregate_records", "step_table", "baseline_rows",
-    "per_window_arrays", "STEP_COLUMNS", "BASELINE_COLUMNS",
+    "AggregateOptions", "ScoredJob", "GroupValues", "aggregate_jobs", "job_row", "step_table", "baseline_rows",
+    "step_table_columns", "baseline_columns",
 ]
 
 
@@ -59,157 +65,223 @@ class AggregateOptions:
 
 
 @dataclass
-class GroupValues:
-    """Per-window values of one leaderboard row, averaged over seeds.
+class ScoredJob:
+    """One finished job (succeeded or failed): its labels, what it ran on, and its scores.
 
     Attributes
     ----------
-    agents : ndarray of str, shape (n,)
-    values : dict
-        Metric key to per-window values ``(n,)`` or curves ``(n, n_levels)``.
-    steps : dict
-        Step-curve key to ``(n, horizon)``.
+    dataset, protocol, predictor : str
+    seed : int
+    tags : dict
+        Extra labels of the row (e.g. ``sweep_param``, ``sweep_value``).
+    status : str
+        ``"ok"`` or ``"failed"`` (then ``error`` says why in one line).
+    error : str
+    n_windows : int or None
+        Test windows scored; ``None`` when the job failed before it knew
+        (then the other facts are unknown too).
+    fit_seconds, predict_seconds : float or None
+    params : dict
+        The predictor's hyper-parameters.
+    fit_info : dict or None
+        What fitting learned.
+    probabilistic, leaky : bool or None
     dt : float
+        Seconds per step of the test windows.
+    toolkit_version, created_at : str or None
+    pedestrians : ndarray of str, shape (n,)
+        Pedestrian of each test window.
+    values : dict
+        Metric key to per-window values ``(n,)`` (curve metrics: per-window
+        curves ``(n, n_levels)``); only the metrics that apply.
+    step_curves : dict
+        Step-curve key to per-window values at each step ``(n, horizon)``;
+        only the curves that apply.
     """
 
-    agents: np.ndarray
+    dataset: str
+    protocol: str
+    predictor: str
+    seed: int = 0
+    tags: dict[str, Any] = field(default_factory=dict)
+    status: str = "ok"
+    error: str = ""
+    n_windows: int | None = None
+    fit_seconds: float | None = None
+    predict_seconds: float | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    fit_info: dict[str, Any] | None = None
+    probabilistic: bool | None = None
+    leaky: bool | None = None
+    dt: float = 0.4
+    toolkit_version: str | None = None
+    created_at: str | None = None
+    pedestrians: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
     values: dict[str, np.ndarray] = field(default_factory=dict)
-    steps: dict[str, np.ndarray] = field(default_factory=dict)
+    step_curves: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class GroupValues:
+    """Per-window values of one leaderboard row, averaged over seeds (pooled when their windows differ).
+
+    Attributes
+    ----------
+    pedestrians : ndarray of str, shape (n,)
+    values : dict
+        Metric key to per-window values ``(n,)`` or curves ``(n, n_levels)``.
+    step_curves : dict
+        Step-curve key to ``(n, horizon)``.
+    dt : float
+        Seconds per step.
+    """
+
+    pedestrians: np.ndarray
+    values: dict[str, np.ndarray] = field(default_factory=dict)
+    step_curves: dict[str, np.ndarray] = field(default_factory=dict)
     dt: float = 0.4
 
 
-def _array_name(spec: MetricSpec) -> str:
-    """Name of the stored array of a metric: curve metrics share one array per curve function."""
-    if spec.reduce is None:
-        return f"w_{spec.key}"
-    return f"k_{getattr(spec.fn, '__name__', spec.key)}"
+@dataclass
+class _Group:
+    """A row in the making: its values, its arrays and each seed's metric values."""
 
-
-def per_window_arrays(per_window: dict[str, np.ndarray | None]) -> dict[str, np.ndarray]:
-    """The arrays a job stores for its per-window metric values (each curve once)."""
-    out: dict[str, np.ndarray] = {}
-    for spec in METRICS:
-        v = per_window.get(spec.key)
-        if v is not None:
-            out.setdefault(_array_name(spec), np.asarray(v, dtype=np.float64))
-    return out
-
-
-def _group_key(rec: JobRecord) -> tuple:
-    s = rec.spec
-    return (s["dataset"], s["protocol"], s["predictor"], json.dumps(s.get("tag", {}), sort_keys=True))
+    key: tuple
+    row: RowValues
+    values: GroupValues | None
+    per_seed: dict[int, dict[str, float | None]]
 
 
 def _missing(v: Any) -> bool:
     return v is None or (isinstance(v, float) and math.isnan(v))
 
 
-def _pool(records: list[JobRecord], prefix: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Arrays of a group's records: averaged over seeds when the windows align, else pooled."""
-    agents = [r.arrays.get("agent", np.zeros(0, dtype=str)) for r in records]
-    keys = set.intersection(*[{k for k in r.arrays if k.startswith(prefix)} for r in records])
-    aligned = all(a.shape == agents[0].shape and np.array_equal(a, agents[0]) for a in agents)
+def _tag_json(tags: dict[str, Any]) -> str:
+    return json.dumps(tags, sort_keys=True)
+
+
+def _group_key(job: ScoredJob) -> tuple:
+    return (job.dataset, job.protocol, job.predictor, _tag_json(job.tags))
+
+
+def _job_value(spec: MetricSpec, job: ScoredJob) -> float | None:
+    """The metric of one job: its mean (or curve summary) over the job's test windows."""
+    values = job.values.get(spec.key)
+    return spec.aggregate(values) if values is not None and len(values) else None
+
+
+def _pool(jobs: list[ScoredJob], arrays_of: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A group's arrays: averaged over seeds when their windows align, else pooled (concatenated).
+
+    Arrays that several keys share (one coverage curve behind several
+    calibration summaries) are pooled once.
+    """
+    peds = [j.pedestrians for j in jobs]
+    aligned = all(p.shape == peds[0].shape and np.array_equal(p, peds[0]) for p in peds)
+    per_job = [getattr(j, arrays_of) for j in jobs]
+    keys = set.intersection(*[set(d) for d in per_job])
+    pooled: dict[tuple[int, ...], np.ndarray] = {}
     out: dict[str, np.ndarray] = {}
     for k in sorted(keys):
-        arrs = [r.arrays[k] for r in records]
-        out[k] = np.mean(arrs, axis=0) if aligned else np.concatenate(arrs)
-    return (agents[0] if aligned else np.concatenate(agents)), out
+        arrs = [d[k] for d in per_job]
+        ident = tuple(id(a) for a in arrs)
+        if ident not in pooled:
+            pooled[ident] = np.mean(arrs, axis=0) if aligned else np.concatenate(arrs)
+        out[k] = pooled[ident]
+    return (peds[0] if aligned else np.concatenate(peds)), out
 
 
-def _metric_values(spec: MetricSpec, arrays: dict[str, np.ndarray]) -> np.ndarray | None:
-    return arrays.get(_array_name(spec))
+def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
+    """The row of one group of jobs (the seeds of one dataset, protocol, predictor and tags)."""
+    first = jobs[0]
+    labels = {"dataset": first.dataset, "protocol": first.protocol, "predictor": first.predictor, **first.tags}
+    ok = [j for j in jobs if j.status == "ok"]
+    errors = sorted({j.error for j in jobs if j.status != "ok"})
+    status = "ok" if len(ok) == len(jobs) else "failed"
+    if not ok:
+        # what the failed jobs ran on, when one of them knew
+        known = next((j for j in jobs if j.n_windows is not None), first)
+        row = RowValues(
+            labels, status=status, error="; ".join(errors), n_windows=known.n_windows,
+            fit_seconds=known.fit_seconds, predict_seconds=known.predict_seconds,
+            probabilistic=known.probabilistic, leaky=known.leaky, params=known.params, fit_info=known.fit_info,
+            toolkit_version=known.toolkit_version, created_at=known.created_at,
+        )
+        return _Group(_group_key(first), row, None, {})
+    job_values = [{m.key: _job_value(m, j) for m in METRICS} for j in ok]
+    per_seed = {j.seed: v for j, v in zip(ok, job_values)}
+    pedestrians, values = _pool(ok, "values")
+    _, curves = _pool(ok, "step_curves")
+    group_values = GroupValues(pedestrians, values, curves, dt=ok[0].dt)
+    metrics: dict[str, MetricSummary] = {}
+    for m in METRICS:
+        seed_values = [v[m.key] for v in job_values]
+        value = seed_std = None
+        if not any(_missing(v) for v in seed_values):
+            value = float(np.mean(seed_values))
+            seed_std = float(np.std(seed_values, ddof=1)) if len(seed_values) > 1 else None
+        v = values.get(m.key)
+        if m.reduce is not None and v is not None and len(v) and value is not None:
+            # a summary of the curve: the summary of the seed-averaged curve, like its interval
+            value = m.aggregate(v)
+        lo = hi = None
+        if v is not None and options.n_resamples > 0 and value is not None and len(v):
+            lo, hi = bootstrap_interval(v, pedestrians, options.n_resamples, options.level, options.seed, m.reduce)
+        metrics[m.key] = MetricSummary(value, lo, hi, seed_std)
+    row = RowValues(
+        labels, metrics, seeds=[j.seed for j in ok], status=status, error="; ".join(errors),
+        n_windows=ok[0].n_windows,
+        fit_seconds=float(np.mean([_or_nan(j.fit_seconds) for j in ok])),
+        predict_seconds=float(np.mean([_or_nan(j.predict_seconds) for j in ok])),
+        probabilistic=ok[0].probabilistic, leaky=ok[0].leaky, params=ok[0].params, fit_info=ok[0].fit_info,
+        toolkit_version=ok[0].toolkit_version, created_at=ok[0].created_at,
+    )
+    return _Group(_group_key(first), row, group_values, per_seed)
 
 
-def aggregate_records(
-    records: list[JobRecord], options: AggregateOptions | None = None
+def _or_nan(v: float | None) -> float:
+    return float("nan") if v is None else v
+
+
+def job_row(job: ScoredJob) -> dict[str, Any]:
+    """The leaderboard row of one job alone (no intervals): what the results store shows of it."""
+    return leaderboard_row(_summarise([job], AggregateOptions(n_resamples=0)).row)
+
+
+def aggregate_jobs(
+    jobs: list[ScoredJob], options: AggregateOptions | None = None
 ) -> tuple[list[dict[str, Any]], dict[tuple, GroupValues]]:
-    """Leaderboard rows (per dataset, then ``dataset="mean"``) from job records.
+    """Leaderboard rows (per dataset, then ``dataset="mean"``) from scored jobs.
+
+    Parameters
+    ----------
+    jobs : list of ScoredJob
+        Every job of the grid, in grid order (rows follow the order of each
+        group's first job).
+    options : AggregateOptions, optional
 
     Returns
     -------
     rows : list of dict
+        See :func:`toolkit.evaluation.leaderboard.leaderboard_row`.
     values : dict
-        ``(dataset, protocol, predictor, tags)`` to :class:`GroupValues`, for
-        intervals, paired differences, per-step curves and figures.
+        ``(dataset, protocol, predictor, tags as JSON)`` to :class:`GroupValues`
+        of every group with a successful job, for paired differences,
+        per-step curves and figures.
     """
     options = options or AggregateOptions()
-    groups: dict[tuple, list[JobRecord]] = {}
-    for rec in records:
-        groups.setdefault(_group_key(rec), []).append(rec)
-    rows: list[dict[str, Any]] = []
-    values: dict[tuple, GroupValues] = {}
-    for gkey, recs in groups.items():
-        ok = [r for r in recs if r.status == "ok" and r.row]
-        spec = recs[0].spec
-        with_row = next((r for r in recs if r.row), None)  # a failed job may still carry its row
-        row: dict[str, Any] = dict(ok[0].row) if ok else (dict(with_row.row) if with_row else {})
-        row.update(dataset=spec["dataset"], protocol=spec["protocol"], predictor=spec["predictor"],
-                   **spec.get("tag", {}))
-        row.pop("seed", None)
-        row["seeds"] = ",".join(str(r.spec["seed"]) for r in ok)
-        row["n_seeds"] = len(ok)
-        errors = sorted({r.error for r in recs if r.status != "ok"})
-        row["status"] = "ok" if len(ok) == len(recs) else "failed"
-        row["error"] = "; ".join(errors)
-        if not ok:
-            from toolkit import __version__
-
-            row.setdefault("n_windows", None)
-            row.setdefault("params", json.dumps(
-                {k: v for k, v in spec.get("overrides", {}).items() if k != "seed"}, sort_keys=True))
-            row.setdefault("toolkit_version", __version__)
-            for m in METRICS:
-                row[m.key] = None
-            rows.append(row)
-            continue
-        row["_per_seed"] = {r.spec["seed"]: {m.key: r.row.get(m.key) for m in METRICS} for r in ok}
-        for m in METRICS:
-            per_seed = [r.row.get(m.key) for r in ok]
-            if any(_missing(v) for v in per_seed):
-                row[m.key] = row[f"{m.key}_seed_std"] = None
-                continue
-            row[m.key] = float(np.mean(per_seed))
-            row[f"{m.key}_seed_std"] = float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else None
-        for k in ("fit_seconds", "predict_seconds"):
-            row[k] = float(np.mean([r.row.get(k, float("nan")) for r in ok]))
-        agents, per_window = _pool(ok, "w_")
-        _, curves = _pool(ok, "k_")
-        _, steps = _pool(ok, "s_")
-        gv = GroupValues(agents, {**per_window, **curves}, {k[2:]: v for k, v in steps.items()},
-                         dt=float(ok[0].row.get("dt", 0.4) or 0.4))
-        values[gkey] = gv
-        for m in METRICS:
-            v = _metric_values(m, gv.values)
-            if m.reduce is not None and v is not None and len(v) and row[m.key] is not None:
-                # a summary of the curve: the summary of the seed-averaged curve, like its interval
-                row[m.key] = m.aggregate(v)
-            if v is None or options.n_resamples <= 0 or row[m.key] is None or len(v) == 0:
-                row[f"{m.key}_lo"] = row[f"{m.key}_hi"] = None
-            else:
-                row[f"{m.key}_lo"], row[f"{m.key}_hi"] = bootstrap_interval(
-                    v, agents, options.n_resamples, options.level, options.seed, m.reduce)
-        rows.append(row)
-    tag_keys = sorted({k for r in records for k in r.spec.get("tag", {})})
-    rows.extend(_mean_rows(rows, values, options, tag_keys))
-    for r in rows:
-        r.pop("_per_seed", None)
+    members: dict[tuple, list[ScoredJob]] = {}
+    for job in jobs:
+        members.setdefault(_group_key(job), []).append(job)
+    groups = [_summarise(g, options) for g in members.values()]
+    rows = [leaderboard_row(g.row) for g in groups] + [leaderboard_row(r) for r in _mean_rows(groups, options)]
+    values = {g.key: g.values for g in groups if g.values is not None}
     return rows, values
 
 
-def _tag_json(row: dict[str, Any], tag_keys: list[str]) -> str:
-    return json.dumps({k: row[k] for k in tag_keys if k in row}, sort_keys=True)
-
-
-def _loads(text: Any) -> Any:
-    try:
-        return json.loads(text) if isinstance(text, str) and text else (text or {})
-    except json.JSONDecodeError:
-        return text
-
-
-def _mean_row_seed_std(members: list[dict[str, Any]], key: str) -> float | None:
+def _mean_seed_std(members: list[_Group], key: str) -> float | None:
     """Standard deviation across seeds of the mean over datasets (seeds common to all datasets)."""
-    per_seed = [m.get("_per_seed", {}) for m in members]
+    per_seed = [m.per_seed for m in members]
     seeds = set.intersection(*[set(p) for p in per_seed]) if per_seed else set()
     if len(seeds) < 2:
         return None
@@ -222,36 +294,45 @@ def _mean_row_seed_std(members: list[dict[str, Any]], key: str) -> float | None:
     return float(np.std(means, ddof=1))
 
 
-def _mean_rows(rows, values, options, tag_keys) -> list[dict[str, Any]]:
-    datasets = list(dict.fromkeys(r["dataset"] for r in rows))
-    by: dict[tuple, list[dict[str, Any]]] = {}
-    for r in rows:
-        by.setdefault((r["protocol"], r["predictor"], _tag_json(r, tag_keys)), []).append(r)
+def _mean_rows(groups: list[_Group], options: AggregateOptions) -> list[RowValues]:
+    """Rows with ``dataset="mean"``: predictors (and tags) that succeeded on every dataset of the run."""
+    datasets = list(dict.fromkeys(g.row.labels["dataset"] for g in groups))
+    by: dict[tuple, list[_Group]] = {}
+    for g in groups:
+        _, protocol, predictor, tag = g.key
+        by.setdefault((protocol, predictor, tag), []).append(g)
     out = []
-    for (protocol, predictor, tag), members in by.items():
-        if len(members) != len(datasets) or any(m["status"] != "ok" for m in members):
+    for members in by.values():
+        if len(members) != len(datasets) or any(m.row.status != "ok" for m in members):
             continue
-        row: dict[str, Any] = dict(members[0])
-        row.update(dataset="mean", n_windows=int(sum(m["n_windows"] for m in members)))
-        gvs = [values.get((m["dataset"], protocol, predictor, tag)) for m in members]
+        first = members[0].row
+        metrics: dict[str, MetricSummary] = {}
         for m in METRICS:
             k = m.key
-            vals = [r.get(k) for r in members]
-            row[k] = None if any(_missing(v) for v in vals) else float(np.mean(vals))
-            row[f"{k}_seed_std"] = _mean_row_seed_std(members, k)
-            parts = [(_metric_values(m, g.values), g.agents) if g is not None else (None, None) for g in gvs]
-            if row[k] is None or options.n_resamples <= 0 or any(p[0] is None or len(p[0]) == 0 for p in parts):
-                row[f"{k}_lo"] = row[f"{k}_hi"] = None
-            else:
-                row[f"{k}_lo"], row[f"{k}_hi"] = mean_over_parts_interval(
-                    parts, options.n_resamples, options.level, options.seed, m.reduce)
-        for k in ("fit_seconds", "predict_seconds"):
-            row[k] = float(sum(r[k] for r in members))
-        row["leaky"] = any(bool(r.get("leaky")) for r in members)
-        row["fit_info"] = json.dumps({r["dataset"]: _loads(r.get("fit_info")) for r in members}, sort_keys=True)
-        row["created_at"] = max(str(r.get("created_at", "")) for r in members)
-        out.append(row)
+            vals = [g.row.metrics[k].value for g in members]
+            value = None if any(_missing(v) for v in vals) else float(np.mean(vals))
+            parts = [(g.values.values.get(k), g.values.pedestrians) for g in members]
+            lo = hi = None
+            if value is not None and options.n_resamples > 0 and not any(p[0] is None or len(p[0]) == 0
+                                                                         for p in parts):
+                lo, hi = mean_over_parts_interval(parts, options.n_resamples, options.level, options.seed, m.reduce)
+            metrics[k] = MetricSummary(value, lo, hi, _mean_seed_std(members, k))
+        out.append(RowValues(
+            {**first.labels, "dataset": "mean"}, metrics, seeds=first.seeds, status=first.status,
+            error=first.error, n_windows=int(sum(g.row.n_windows for g in members)),
+            fit_seconds=float(sum(g.row.fit_seconds for g in members)),
+            predict_seconds=float(sum(g.row.predict_seconds for g in members)),
+            probabilistic=first.probabilistic, leaky=any(bool(g.row.leaky) for g in members), params=first.params,
+            fit_info={g.row.labels["dataset"]: g.row.fit_info or {} for g in members},
+            toolkit_version=first.toolkit_version,
+            created_at=max(str(g.row.created_at or "") for g in members),
+        ))
     return out
+
+
+def step_table_columns(tags: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """Columns of :func:`step_table`: labels, tag columns, then :func:`toolkit.evaluation.steps.step_columns`."""
+    return ["dataset", "protocol", "predictor", *tags] + step_columns()
 
 
 def step_table(values: dict[tuple, GroupValues], options: AggregateOptions | None = None) -> list[dict[str, Any]]:
@@ -260,27 +341,29 @@ def step_table(values: dict[tuple, GroupValues], options: AggregateOptions | Non
     Returns
     -------
     list of dict
-        Columns :data:`STEP_COLUMNS` (plus any tag columns after ``predictor``).
+        Columns of :func:`step_table_columns`.
     """
     options = options or AggregateOptions()
     out = []
     for (dataset, protocol, predictor, tag), gv in values.items():
-        if not gv.steps:
+        if not gv.step_curves:
             continue
-        for r in step_rows(gv.steps, gv.agents, dt=gv.dt, n_resamples=options.n_resamples, level=options.level,
-                           seed=options.seed):
+        for r in step_rows(gv.step_curves, gv.pedestrians, dt=gv.dt, n_resamples=options.n_resamples,
+                           level=options.level, seed=options.seed):
             out.append({"dataset": dataset, "protocol": protocol, "predictor": predictor, **json.loads(tag), **r})
     return out
 
 
-STEP_COLUMNS = ["dataset", "protocol", "predictor"] + step_columns()
+_BASELINE_VALUES = ["metric", "value", "baseline_value", "difference", "lo", "hi", "excludes_zero", "better"]
 
-BASELINE_COLUMNS = ["dataset", "protocol", "predictor", "baseline", "metric", "value", "baseline_value",
-                    "difference", "lo", "hi", "excludes_zero", "better"]
+
+def baseline_columns(tags: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """Columns of :func:`baseline_rows`: labels, tag columns, then the difference and its interval."""
+    return ["dataset", "protocol", "predictor", *tags, "baseline"] + _BASELINE_VALUES
 
 
 def baseline_rows(
-    rows: list[dict[str, Any]], values: dict[tuple, GroupValues], baseline: str,
+    values: dict[tuple, GroupValues], baseline: str,
     metrics: list[str] | None = None, options: AggregateOptions | None = None,
 ) -> list[dict[str, Any]]:
     """Paired differences ``predictor - baseline`` per dataset and headline metric, with bootstrap intervals.
@@ -290,6 +373,22 @@ def baseline_rows(
     does not contain zero; ``better`` says whether the difference favours the
     predictor (lower errors and scores, higher CS, coverage nearer nominal,
     calibration error nearer zero).
+
+    Parameters
+    ----------
+    values : dict
+        The group values of :func:`aggregate_jobs`.
+    baseline : str
+        Predictor name.
+    metrics : list of str, optional
+        Metric keys; default ADE, FDE, CS_x, CS_y and the other headline metrics.
+    options : AggregateOptions, optional
+
+    Returns
+    -------
+    list of dict
+        Columns of :func:`baseline_columns`; predictors whose test windows
+        differ from the baseline's are left out (with a warning).
     """
     options = options or AggregateOptions()
     metrics = metrics or ["ade", "fde", "cs_x", "cs_y"] + [k for k in HEADLINE_KEYS if k not in ("ade", "fde")]
@@ -298,18 +397,19 @@ def baseline_rows(
         if predictor == baseline or (dataset, protocol, baseline, tag) not in values:
             continue
         bv = values[(dataset, protocol, baseline, tag)]
-        if not np.array_equal(bv.agents, gv.agents):
+        if not np.array_equal(bv.pedestrians, gv.pedestrians):
             log.warning("no paired differences of %s to %s on %s: their test windows differ", predictor,
                         baseline, dataset)
             continue
         for k in metrics:
             spec = metric_spec(k)
-            a, b = _metric_values(spec, gv.values), _metric_values(spec, bv.values)
+            a, b = gv.values.get(k), bv.values.get(k)
             if a is None or b is None:
                 continue
             value, base_value = spec.aggregate(a), spec.aggregate(b)
             if options.n_resamples > 0:
-                pd = paired_difference(a, b, gv.agents, options.n_resamples, options.level, options.seed, spec.reduce)
+                pd = paired_difference(a, b, gv.pedestrians, options.n_resamples, options.level, options.seed,
+                                       spec.reduce)
                 diff, lo, hi, excludes = pd.diff, pd.lo, pd.hi, bool(pd.excludes_zero)
             else:  # no resamples: the difference without an interval
                 diff, lo, hi, excludes = value - base_value, None, None, None

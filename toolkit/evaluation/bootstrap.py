@@ -20,7 +20,7 @@ maps resampled mean curves ``(R, ...)`` to values ``(R,)``
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -32,8 +32,6 @@ __all__ = [
     "bootstrap_replicates",
     "bootstrap_interval",
     "paired_difference",
-    "metric_intervals",
-    "baseline_differences",
     "mean_over_parts_interval",
 ]
 
@@ -247,105 +245,6 @@ def paired_difference(
     )
     lo, hi = _percentiles(reps, level)
     return PairedDifference(diff, lo, hi)
-
-
-def _specs_by_key(specs: Any) -> dict[str, Any]:
-    if specs is None:
-        from toolkit.metrics.table import METRICS
-
-        specs = METRICS
-    return {s.key: s for s in specs}
-
-
-def metric_intervals(
-    per_window: dict[str, np.ndarray | None],
-    groups: np.ndarray,
-    *,
-    specs: Any = None,
-    n_resamples: int = DEFAULT_RESAMPLES,
-    level: float = 0.95,
-    seed: int = 0,
-) -> dict[str, tuple[float, float] | None]:
-    """Bootstrap interval of every metric of a result.
-
-    Parameters
-    ----------
-    per_window : dict
-        Metric key to per-window values (``EvalResult.per_window``); ``None``
-        where the metric does not apply.
-    groups : ndarray of str, shape (n,)
-        Pedestrian of each window (``EvalResult.agents``).
-    specs : list of MetricSpec, optional
-        Default :data:`toolkit.metrics.table.METRICS`; gives each metric's
-        ``reduce``.
-    n_resamples, level, seed
-        As in :func:`bootstrap_interval`; one set of resamples serves every metric.
-
-    Returns
-    -------
-    dict
-        Key to ``(lo, hi)``, or ``None`` where the metric has no values.
-    """
-    by_key = _specs_by_key(specs)
-    codes, n_groups = group_codes(groups)
-    counts = resample_counts(n_groups, n_resamples, seed) if n_groups else None
-    out: dict[str, tuple[float, float] | None] = {}
-    for key, values in per_window.items():
-        if values is None or counts is None or len(values) == 0:
-            out[key] = None
-            continue
-        spec = by_key.get(key)
-        v = _check_values(values, groups, key)
-        reps = _apply(getattr(spec, "reduce", None), _resampled_means(v, codes, n_groups, counts))
-        out[key] = _percentiles(reps, level)
-    return out
-
-
-def baseline_differences(
-    per_window: dict[str, np.ndarray | None],
-    baseline_per_window: dict[str, np.ndarray | None],
-    groups: np.ndarray,
-    keys: list[str] | None = None,
-    *,
-    specs: Any = None,
-    n_resamples: int = DEFAULT_RESAMPLES,
-    level: float = 0.95,
-    seed: int = 0,
-) -> dict[str, PairedDifference | None]:
-    """Paired differences of a predictor to a baseline on each headline metric.
-
-    Parameters
-    ----------
-    per_window, baseline_per_window : dict
-        ``EvalResult.per_window`` of the predictor and of the baseline, on the
-        same test windows.
-    groups : ndarray of str, shape (n,)
-    keys : list of str, optional
-        Default :data:`toolkit.metrics.table.HEADLINE_KEYS`.
-    specs, n_resamples, level, seed
-        As in :func:`metric_intervals`.
-
-    Returns
-    -------
-    dict
-        Key to :class:`PairedDifference` (predictor minus baseline), ``None``
-        where either side lacks the metric.
-    """
-    if keys is None:
-        from toolkit.metrics.table import HEADLINE_KEYS
-
-        keys = HEADLINE_KEYS
-    by_key = _specs_by_key(specs)
-    out: dict[str, PairedDifference | None] = {}
-    for key in keys:
-        a, b = per_window.get(key), baseline_per_window.get(key)
-        if a is None or b is None:
-            out[key] = None
-            continue
-        out[key] = paired_difference(
-            a, b, groups, n_resamples, level, seed, getattr(by_key.get(key), "reduce", None)
-        )
-    return out
 
 
 def mean_over_parts_interval(

@@ -1,8 +1,10 @@
 """Leaderboard rows, the mean over datasets, printed tables and the CSV file.
 
-CSV columns, in order: see :data:`BASE_COLUMNS` and the metric table. Missing
-values (probabilistic metrics of a deterministic predictor, rows of failed
-jobs) are empty cells, never zeros.
+A row is built by one function, :func:`leaderboard_row`, from the values it
+shows (:class:`RowValues`): of one job, of one predictor over seeds, or of
+the mean over datasets. CSV columns, in order: see :func:`leaderboard_columns`
+and the metric table. Missing values (probabilistic metrics of a
+deterministic predictor, rows of failed jobs) are empty cells, never zeros.
 """
 
 from __future__ import annotations
@@ -11,15 +13,17 @@ import csv
 import io
 import json
 import math
-from datetime import datetime, timezone
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 from toolkit._io import atomic_write_text
-from toolkit.evaluation.evaluate import EvalResult
 from toolkit.metrics.table import METRICS
 
-__all__ = ["result_row", "leaderboard_columns", "write_csv", "format_tables", "format_sweep_tables", "format_baseline", "read_csv"]
+__all__ = [
+    "MetricSummary", "RowValues", "leaderboard_row", "leaderboard_columns", "write_csv", "csv_text", "read_csv",
+    "format_tables", "format_sweep_tables", "format_baseline",
+]
 
 LEAD_COLUMNS = ["dataset", "protocol", "predictor", "n_windows"]
 TAIL_COLUMNS = [
@@ -34,13 +38,6 @@ TAIL_COLUMNS = [
     "toolkit_version",
     "created_at",
 ]
-
-
-def toolkit_version() -> str:
-    """The installed toolkit's version."""
-    from toolkit import __version__
-
-    return __version__
 
 
 def leaderboard_columns(tags: list[str] | tuple[str, ...] = (), *, intervals: bool = True) -> list[str]:
@@ -66,28 +63,97 @@ def _json(value: Any) -> str:
     return json.dumps(value, sort_keys=True, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
 
 
-def result_row(result: EvalResult, *, created_at: str | None = None) -> dict[str, Any]:
-    """One leaderboard row of an :class:`EvalResult`: metric means over test windows."""
-    row: dict[str, Any] = {
-        "dataset": result.dataset,
-        "protocol": result.protocol,
-        "predictor": result.predictor,
-        "n_windows": result.n_windows,
-    }
+@dataclass(frozen=True)
+class MetricSummary:
+    """What a row says about one metric; ``None`` where it does not apply.
+
+    Attributes
+    ----------
+    value : float or None
+        The metric (a mean over test windows, over seeds, or over datasets).
+    lo, hi : float or None
+        Bootstrap interval.
+    seed_std : float or None
+        Standard deviation across seeds.
+    """
+
+    value: float | None = None
+    lo: float | None = None
+    hi: float | None = None
+    seed_std: float | None = None
+
+
+NO_VALUE = MetricSummary()
+
+
+@dataclass
+class RowValues:
+    """Everything one leaderboard row shows, before it becomes CSV cells.
+
+    Attributes
+    ----------
+    labels : dict
+        ``dataset``, ``protocol``, ``predictor`` and any tag columns (e.g. ``sweep_value``).
+    metrics : dict
+        Metric key to :class:`MetricSummary`; absent keys are empty.
+    seeds : list of int
+        Seeds of the jobs that succeeded.
+    status, error : str
+    n_windows : int or None
+    fit_seconds, predict_seconds : float or None
+    probabilistic, leaky : bool or None
+    params, fit_info : dict or None
+        Shown as JSON; ``None`` leaves the cell empty.
+    toolkit_version, created_at : str or None
+    """
+
+    labels: dict[str, Any]
+    metrics: dict[str, MetricSummary] = field(default_factory=dict)
+    seeds: Sequence[int] = ()
+    status: str = "ok"
+    error: str = ""
+    n_windows: int | None = None
+    fit_seconds: float | None = None
+    predict_seconds: float | None = None
+    probabilistic: bool | None = None
+    leaky: bool | None = None
+    params: dict[str, Any] | None = None
+    fit_info: dict[str, Any] | None = None
+    toolkit_version: str | None = None
+    created_at: str | None = None
+
+
+def leaderboard_row(values: RowValues) -> dict[str, Any]:
+    """The leaderboard row of :class:`RowValues`: column name to value (see :func:`leaderboard_columns`).
+
+    Returns
+    -------
+    dict
+        Labels, ``n_windows``, each metric with ``_lo``, ``_hi`` and
+        ``_seed_std``, ``n_seeds``, ``seeds`` and the tail columns; ``params``
+        and ``fit_info`` as JSON text.
+    """
+    row: dict[str, Any] = dict(values.labels)
+    row["n_windows"] = values.n_windows
     for spec in METRICS:
-        values = result.per_window.get(spec.key)
-        row[spec.key] = spec.aggregate(values) if values is not None and len(values) else None
+        summary = values.metrics.get(spec.key, NO_VALUE)
+        row[spec.key] = summary.value
+        row[f"{spec.key}_lo"] = summary.lo
+        row[f"{spec.key}_hi"] = summary.hi
+        row[f"{spec.key}_seed_std"] = summary.seed_std
+    row["n_seeds"] = len(values.seeds)
+    row["seeds"] = ",".join(str(s) for s in values.seeds)
     row.update(
-        fit_seconds=result.fit_seconds,
-        predict_seconds=result.predict_seconds,
-        probabilistic=result.probabilistic,
-        leaky=result.leaky,
-        status=result.status,
-        error=result.error,
-        params=_json(result.params),
-        fit_info=_json(result.fit_info),
-        toolkit_version=toolkit_version(),
-        created_at=created_at or datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        fit_seconds=values.fit_seconds,
+        predict_seconds=values.predict_seconds,
+        probabilistic=values.probabilistic,
+        leaky=values.leaky,
+        status=values.status,
+        error=values.error,
+        params=None if values.params is None else _json(values.params),
+        fit_info=None if values.fit_info is None else _json(values.fit_info),
+        toolkit_version=values.toolkit_version,
+        created_at=values.created_at,
     )
     return row
 

@@ -17,12 +17,12 @@ from toolkit.data.protocols import PROTOCOLS, make_split
 from toolkit.data.scenes import resolve_data_dir, scene_files
 from toolkit.errors import ConfigError, DataError
 from toolkit.evaluation.aggregate import (
-    BASELINE_COLUMNS,
-    STEP_COLUMNS,
     AggregateOptions,
-    aggregate_records,
+    aggregate_jobs,
+    baseline_columns,
     baseline_rows,
     step_table,
+    step_table_columns,
 )
 from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
 from toolkit.predictors.registry import (
@@ -31,8 +31,8 @@ from toolkit.predictors.registry import (
     registered_predictors,
 )
 from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.runs.records import JobRecord, scored_job
 from toolkit.runs.runner import RunSummary, run_jobs
-from toolkit.runs.store import JobRecord
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds", "side_paths",
@@ -226,15 +226,15 @@ def run_grid(
     paths = side_paths(out)
     summary = run_jobs(specs, paths["run_dir"], n_jobs=n_jobs, backend=backend, scheduler=scheduler,
                        timeout=timeout, fresh=fresh, progress=progress, on_record=on_record)
-    rows, values = aggregate_records(summary.records, aggregate)
+    rows, values = aggregate_jobs([scored_job(r) for r in summary.records], aggregate)
     write_manifest(paths["run_dir"], [job_key(s) for s in specs], out)
     tags = list(dict.fromkeys(k for c in configs for k in c.tags))
     columns = leaderboard_columns(tags)
     write_csv(rows, out, columns)
     steps = step_table(values, aggregate)
-    write_csv(steps, paths["steps"], STEP_COLUMNS[:3] + tags + STEP_COLUMNS[3:])
+    write_csv(steps, paths["steps"], step_table_columns(tags))
     base: list[dict[str, Any]] = []
     if baseline is not None:
-        base = baseline_rows(rows, values, baseline, options=aggregate)
-        write_csv(base, paths["baseline"], BASELINE_COLUMNS[:3] + tags + BASELINE_COLUMNS[3:])
+        base = baseline_rows(values, baseline, options=aggregate)
+        write_csv(base, paths["baseline"], baseline_columns(tags))
     return CompareOutput(rows, steps, base, summary, columns)

@@ -2,10 +2,11 @@
 
 A leaderboard ``<out>.csv`` written by ``compare``, ``sweep`` or
 ``reproduce`` has its job records under ``<out dir>/<out stem>.runs/``
-(see :mod:`toolkit.runs.store`); each record keeps the forecasts of a few test
-windows (the first ones, the most uncertain, the most wrong), the mean
-covariance per step, and per-window calibration curves. This module reads
-them back and draws :mod:`toolkit.experiments.plots` figures.
+(see :mod:`toolkit.runs.store`); each record keeps the
+forecasts of a few test windows (the first ones, the most uncertain, the most
+wrong), the mean covariance per step, and per-window calibration curves
+(read through :mod:`toolkit.runs.records`). This module reads them back and
+draws :mod:`toolkit.experiments.plots` figures.
 """
 
 from __future__ import annotations
@@ -22,40 +23,53 @@ from toolkit.errors import ConfigError, DataMissingError
 from toolkit.evaluation.aggregate import (
     AggregateOptions,
     GroupValues,
-    aggregate_records,
+    ScoredJob,
+    aggregate_jobs,
 )
 from toolkit.evaluation.leaderboard import read_csv
 from toolkit.experiments import plots
 from toolkit.experiments.compare import side_paths
-from toolkit.runs.store import JobRecord, ResultStore
+from toolkit.metrics.calibration import NOMINAL_LEVELS
+from toolkit.runs.records import (
+    JobRecord,
+    Showcase,
+    mean_covariance,
+    scored_job,
+    showcase,
+)
+from toolkit.runs.store import ResultStore
 
 __all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "sweep_figures",
-           "all_figures", "draw_figures", "FIGURE_KINDS"]
+           "all_figures", "draw_figures", "FIGURE_KINDS", "RELIABILITY_METRIC"]
 
 log = logging.getLogger(__name__)
 
 FIGURE_KINDS = ("window", "covariance", "reliability", "sweep", "all")
 
+#: The calibration metric whose coverage curve the reliability diagram shows by default (Gaussian 2-D ellipses).
+RELIABILITY_METRIC = "mace_2d"
+
 
 @dataclass
 class SavedRun:
-    """The rows of a leaderboard and the job records behind them."""
+    """The rows of a leaderboard, the job records behind them, and those records as scored jobs."""
 
     csv: Path
     rows: list[dict[str, Any]]
     records: list[JobRecord]
+    jobs: list[ScoredJob]
     values: dict[tuple, GroupValues]
 
     def records_of(self, dataset: str, predictor: str) -> list[JobRecord]:
         """Successful records of one (dataset, predictor), in grid order."""
-        return [r for r in self.records if r.status == "ok" and r.spec["dataset"] == dataset
-                and r.spec["predictor"] == predictor]
+        return [r for r, j in zip(self.records, self.jobs) if j.status == "ok" and j.dataset == dataset
+                and j.predictor == predictor]
 
     def datasets(self) -> list[str]:
-        return list(dict.fromkeys(r.spec["dataset"] for r in self.records))
+        return list(dict.fromkeys(j.dataset for j in self.jobs))
 
     def predictors(self) -> list[str]:
-        return list(dict.fromkeys(r.spec["predictor"] for r in self.records))
+        return list(dict.fromkeys(j.predictor for j in self.jobs))
 
 
 def load_run(csv_path: str | Path) -> SavedRun:
@@ -76,13 +90,14 @@ def load_run(csv_path: str | Path) -> SavedRun:
     keys = json.loads(manifest.read_text())["jobs"]
     store = ResultStore(run_dir / "store")
     records = [r for r in (store.get(k) for k in keys) if r is not None]
-    _, values = aggregate_records(records, AggregateOptions(n_resamples=0))
-    return SavedRun(csv_path, read_csv(csv_path), records, values)
+    jobs = [scored_job(r) for r in records]
+    _, values = aggregate_jobs(jobs, AggregateOptions(n_resamples=0))
+    return SavedRun(csv_path, read_csv(csv_path), records, jobs, values)
 
 
-def _pick(arrays: dict[str, np.ndarray], which: str | int) -> int:
-    """Position in the showcase arrays of the requested window."""
-    index, kind = arrays["p_index"], arrays["p_kind"]
+def _pick(kept: Showcase, which: str | int) -> int:
+    """Position in the showcase windows of the requested window."""
+    index, kind = kept.index, kept.kind
     if isinstance(which, int) or str(which).isdigit():
         hits = np.flatnonzero(index == int(which))
         if hits.size == 0:
@@ -99,14 +114,14 @@ def window_figure(run: SavedRun, dataset: str, predictor: str, which: str | int,
     recs = run.records_of(dataset, predictor)
     if not recs:
         raise ConfigError(f"no results of {predictor!r} on {dataset!r} in {run.csv}")
-    a = recs[0].arrays
-    if "p_index" not in a:
+    kept = showcase(recs[0])
+    if kept is None:
         raise ConfigError(f"the records of {run.csv} keep no forecasts for figures")
-    i = _pick(a, which)
-    title = f"{predictor} on {dataset}, window {int(a['p_index'][i])} ({a['p_kind'][i]})"
-    return plots.plot_window(path, a["p_obs"][i], a["p_truth"][i], a["p_mean"][i],
-                             a["p_cov"][i] if "p_cov" in a else None,
-                             a["p_samples"][i] if "p_samples" in a else None, title=title)
+    i = _pick(kept, which)
+    title = f"{predictor} on {dataset}, window {int(kept.index[i])} ({kept.kind[i]})"
+    return plots.plot_window(path, kept.obs[i], kept.truth[i], kept.mean[i],
+                             kept.cov[i] if kept.cov is not None else None,
+                             kept.samples[i] if kept.samples is not None else None, title=title)
 
 
 def covariance_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path) -> Path | None:
@@ -114,29 +129,34 @@ def covariance_figure(run: SavedRun, dataset: str, predictors: list[str] | None,
     curves = {}
     for p in predictors or run.predictors():
         recs = run.records_of(dataset, p)
-        if recs and "c_mean_cov" in recs[0].arrays:
-            curves[p] = np.mean([r.arrays["c_mean_cov"] for r in recs], axis=0)
+        if recs and mean_covariance(recs[0]) is not None:
+            curves[p] = np.mean([mean_covariance(r) for r in recs], axis=0)
     if not curves:
         return None
     return plots.plot_covariance_components(path, curves, title=f"{dataset}: covariance per step, mean over test windows")
 
 
 def reliability_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
-                       curve: str = "gaussian_ellipse_coverage") -> Path | None:
-    """Reliability diagram: mean coverage curve of each probabilistic predictor on one dataset."""
-    from toolkit.metrics.calibration import NOMINAL_LEVELS
+                       metric: str = RELIABILITY_METRIC) -> Path | None:
+    """Reliability diagram: mean coverage curve of each probabilistic predictor on one dataset.
 
+    Parameters
+    ----------
+    metric : str
+        A calibration metric key (e.g. ``mace_2d``, ``mace_axis``); the
+        diagram shows the coverage curve it summarises.
+    """
     curves = {}
     for (d, _protocol, p, tag), gv in run.values.items():
         if d != dataset or (predictors and p not in predictors):
             continue
-        c = gv.values.get(f"k_{curve}")
+        c = gv.values.get(metric)
         if c is not None and len(c):
             value = json.loads(tag).get("sweep_value")
             curves[p if value is None else f"{p} ({value})"] = c.mean(axis=0)
     if not curves:
         return None
-    label = "2-D ellipse" if "ellipse" in curve else curve
+    label = "2-D ellipse" if metric.endswith("_2d") and "sample" not in metric else metric
     return plots.plot_reliability(path, NOMINAL_LEVELS, curves, title=f"{dataset}: reliability ({label})")
 
 
@@ -166,7 +186,8 @@ def sweep_figures(run: SavedRun, out_dir: str | Path) -> list[Path]:
 def _kept_kinds(run: SavedRun, dataset: str, predictor: str) -> set[str]:
     """Kinds of windows ("first", "uncertain", "wrong") whose forecasts a record kept."""
     recs = run.records_of(dataset, predictor)
-    return set(recs[0].arrays["p_kind"].tolist()) if recs and "p_kind" in recs[0].arrays else set()
+    kept = showcase(recs[0]) if recs else None
+    return set() if kept is None else set(kept.kind.tolist())
 
 
 def draw_figures(

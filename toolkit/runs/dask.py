@@ -10,19 +10,19 @@ import numpy as np
 
 from toolkit.errors import ConfigError
 from toolkit.runs.execute import execute_jobs
-from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.store import JobRecord, ResultStore
+from toolkit.runs.jobs import JobSpec
+from toolkit.runs.records import JobRecord, failed_record, from_document, to_document
+from toolkit.runs.store import ResultStore
 
 __all__ = ["run_dask"]
 
 
-def _dask_task(spec_dicts: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Run on a Dask worker: execute the jobs, return records as plain data."""
-    out: list[dict[str, Any]] = []
+def _dask_task(spec_dicts: list[dict[str, Any]]) -> list[tuple[dict[str, Any], dict[str, np.ndarray]]]:
+    """Run on a Dask worker: execute the jobs, return each record as plain data (document, arrays)."""
+    out: list[tuple[dict[str, Any], dict[str, np.ndarray]]] = []
 
     def keep(rec: JobRecord) -> None:
-        out.append({"key": rec.key, "spec": rec.spec, "status": rec.status, "error": rec.error,
-                    "row": rec.row, "arrays": rec.arrays, "seconds": rec.seconds})
+        out.append((to_document(rec), rec.arrays))
 
     execute_jobs([JobSpec.from_dict(d) for d in spec_dicts], keep)
     return out
@@ -63,13 +63,11 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
                 try:
                     docs = fut.result()
                 except Exception as exc:  # noqa: BLE001 - a worker's failure fails only its jobs
-                    arrived([JobRecord(job_key(s), s.to_dict(), "failed",
-                                       f"dask worker failed: {type(exc).__name__}: {exc}") for s in group])
+                    arrived([failed_record(s, f"dask worker failed: {type(exc).__name__}: {exc}") for s in group])
                     continue
                 recs = []
-                for d in docs:
-                    rec = JobRecord(d["key"], d["spec"], d["status"], d["error"], d["row"],
-                                    {k: np.asarray(v) for k, v in d["arrays"].items()}, d["seconds"])
+                for doc, arrays in docs:
+                    rec = from_document(doc, {k: np.asarray(v) for k, v in arrays.items()})
                     if rec.status == "ok":
                         store.put(rec)
                     recs.append(rec)
@@ -79,7 +77,7 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
                 for fut in [f for f in pending if t > deadline[f]]:
                     pending.discard(fut)
                     fut.cancel()
-                    arrived([JobRecord(job_key(s), s.to_dict(), "failed",
-                                       f"timed out after {timeout:g} s on the Dask cluster") for s in futures[fut]])
+                    arrived([failed_record(s, f"timed out after {timeout:g} s on the Dask cluster")
+                             for s in futures[fut]])
     finally:
         client.close()

@@ -4,27 +4,64 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Any, Callable
+from typing import Callable
 
-import numpy as np
-
+from toolkit.data.protocols import Split, make_split
 from toolkit.errors import ToolkitError
+from toolkit.evaluation.evaluate import evaluate
+from toolkit.predictors.registry import create_predictor, load_plugin
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import showcase_arrays
-from toolkit.runs.store import JobRecord
+from toolkit.runs.records import JobRecord, failed_record, job_record
 
-__all__ = ["execute_jobs"]
+__all__ = ["execute_job", "execute_jobs"]
+
+#: Environment variable with torch's thread count for the jobs of this process (set by the local backend).
+THREADS_VARIABLE = "TRAJ_TORCH_THREADS"
 
 
 def _set_threads() -> None:
-    threads = os.environ.get("TRAJ_TORCH_THREADS")
+    threads = os.environ.get(THREADS_VARIABLE)
     if threads:
         try:
-            import torch
-
-            torch.set_num_threads(max(1, int(threads)))
+            import torch  # optional here: only predictors that use it need it
         except ImportError:
-            pass
+            return
+        torch.set_num_threads(max(1, int(threads)))
+
+
+def _split_key(spec: JobSpec) -> tuple:
+    return (spec.dataset, spec.protocol, spec.obs_len, spec.pred_len, spec.stride, spec.seed)
+
+
+def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None) -> JobRecord:
+    """Run one job in this process and return its record.
+
+    A predictor's failure becomes a failed record; a failure to set up the
+    job (unknown names, missing data, a broken plug-in) too.
+
+    Parameters
+    ----------
+    spec : JobSpec
+    splits : dict, optional
+        Splits already made by earlier jobs of this process (filled in), so
+        that jobs on the same data read it once.
+    """
+    splits = {} if splits is None else splits
+    t0 = time.perf_counter()
+    try:
+        for p in spec.plugins:
+            load_plugin(p, check_builtins=False)
+        skey = _split_key(spec)
+        if skey not in splits:
+            splits[skey] = make_split(
+                spec.dataset, spec.protocol, data_dir=spec.data_dir or None, obs_len=spec.obs_len,
+                pred_len=spec.pred_len, stride=spec.stride, seed=spec.seed,
+            )
+        predictor = create_predictor(spec.predictor, quick=spec.quick, overrides=spec.overrides)
+        result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
+    except ToolkitError as exc:
+        return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)
+    return job_record(spec, result, splits[skey].test, seconds=time.perf_counter() - t0)
 
 
 def execute_jobs(
@@ -34,48 +71,12 @@ def execute_jobs(
 ) -> None:
     """Run jobs in this process, one after the other, calling ``on_start(key)`` before and ``on_record`` after each.
 
-    A predictor's failure becomes a failed record; a failure to set up the
-    job (unknown names, missing data, a broken plug-in) too.
+    See :func:`execute_job`; jobs on the same data share its split.
     """
-    from toolkit.data.protocols import make_split
-    from toolkit.evaluation.aggregate import per_window_arrays
-    from toolkit.evaluation.evaluate import evaluate
-    from toolkit.evaluation.leaderboard import result_row
-    from toolkit.predictors.registry import create_predictor, load_plugin
-
-    if specs and os.environ.get("TRAJ_TORCH_THREADS"):
+    if specs and os.environ.get(THREADS_VARIABLE):
         _set_threads()
-    splits: dict[tuple, Any] = {}
+    splits: dict[tuple, Split] = {}
     for spec in specs:
-        key = job_key(spec)
         if on_start is not None:
-            on_start(key)
-        t0 = time.perf_counter()
-        try:
-            for p in spec.plugins:
-                load_plugin(p, check_builtins=False)
-            skey = (spec.dataset, spec.protocol, spec.obs_len, spec.pred_len, spec.stride, spec.seed)
-            if skey not in splits:
-                splits[skey] = make_split(
-                    spec.dataset, spec.protocol, data_dir=spec.data_dir or None, obs_len=spec.obs_len,
-                    pred_len=spec.pred_len, stride=spec.stride, seed=spec.seed,
-                )
-            predictor = create_predictor(spec.predictor, quick=spec.quick, overrides=spec.overrides)
-            result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
-        except ToolkitError as exc:
-            on_record(JobRecord(key, spec.to_dict(), "failed", str(exc), seconds=time.perf_counter() - t0))
-            continue
-        row = result_row(result)
-        row.update({k: v for k, v in spec.tag.items()})
-        row["seed"] = spec.seed
-        row["dt"] = splits[skey].test.dt
-        arrays: dict[str, np.ndarray] = {"agent": np.asarray(result.agents, dtype=str)}
-        arrays.update(per_window_arrays(result.per_window))
-        for k, v in result.per_step.items():
-            if v is not None:
-                arrays[f"s_{k}"] = np.asarray(v, dtype=np.float64)
-        if result.forecast is not None:
-            arrays.update(showcase_arrays(result.forecast, splits[skey].test))
-        result.forecast = None
-        on_record(JobRecord(key, spec.to_dict(), result.status, result.error, row, arrays,
-                            seconds=time.perf_counter() - t0))
+            on_start(job_key(spec))
+        on_record(execute_job(spec, splits))

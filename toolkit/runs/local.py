@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -16,9 +17,12 @@ import threading
 import time
 from pathlib import Path
 
-from toolkit.runs.execute import execute_jobs
+from toolkit._io import atomic_write_text
+from toolkit.progress import set_quiet
+from toolkit.runs.execute import THREADS_VARIABLE, execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.store import JobRecord, ResultStore
+from toolkit.runs.records import JobRecord, failed_record, from_document, record_json
+from toolkit.runs.store import ResultStore
 
 __all__ = ["run_group_subprocess"]
 
@@ -31,8 +35,6 @@ def _exit_with_parent(poll_seconds: float = 0.5) -> None:
     Workers lead their own session (so that a timeout can kill everything they
     started); without this, killing the runner with SIGKILL would leave them running.
     """
-    import signal
-
     parent = os.getppid()
 
     def watch() -> None:
@@ -57,25 +59,18 @@ def _worker_main(argv: list[str]) -> int:
     _exit_with_parent()
     specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from toolkit.progress import set_quiet
-
     set_quiet(True)
     store = ResultStore(store_dir)
 
     def record(rec: JobRecord) -> None:
         if rec.status == "ok":
             store.put(rec)
-        else:
-            from toolkit._io import atomic_write_text
-
-            atomic_write_text(Path(failed_dir) / f"{rec.key}.json",
-                              json.dumps({"key": rec.key, "error": rec.error, "row": rec.row}, default=str))
+        else:  # not a finished job (the next run retries it), but the parent reports it
+            atomic_write_text(Path(failed_dir) / f"{rec.key}.json", record_json(rec))
         log.info("job %s: %s %s", rec.key, rec.status, rec.error)
 
-    from toolkit._io import atomic_write_text as _write
-
     def started(key: str) -> None:
-        _write(progress_file, json.dumps({"key": key, "started": time.time()}))
+        atomic_write_text(progress_file, json.dumps({"key": key, "started": time.time()}))
 
     execute_jobs(specs, record, started)
     return 0
@@ -102,8 +97,6 @@ def _read_progress(path: Path) -> tuple[str, float] | None:
 
 def _kill_group(proc: subprocess.Popen) -> None:
     """Kill a worker and every process it started (it leads its own session)."""
-    import signal
-
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
@@ -117,17 +110,17 @@ def run_group_subprocess(
     """Run a group of jobs in a fresh process; a failure of the process fails its unfinished jobs."""
     failed_dir = out_dir / "failed"
     failed_dir.mkdir(parents=True, exist_ok=True)
-    logs = out_dir / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
+    logs_dir = out_dir / "logs"
+    logs_dir.mkdir(parents=True, exist_ok=True)
     keys = [job_key(s) for s in group]
     for k in keys:
         (failed_dir / f"{k}.json").unlink(missing_ok=True)
     fd, jobs_file = tempfile.mkstemp(prefix=".jobs-", suffix=".json", dir=out_dir)
     with os.fdopen(fd, "w") as fh:
         json.dump([s.to_dict() for s in group], fh, default=str)
-    env = {**os.environ, "TRAJ_TORCH_THREADS": str(threads), "OMP_NUM_THREADS": str(threads),
+    env = {**os.environ, THREADS_VARIABLE: str(threads), "OMP_NUM_THREADS": str(threads),
            "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1"}
-    log_path = logs / f"{keys[0]}.log"
+    log_path = logs_dir / f"{keys[0]}.log"
     progress_file = failed_dir / f".{keys[0]}.progress.json"
     progress_file.unlink(missing_ok=True)
     reason = ""
@@ -164,8 +157,6 @@ def run_group_subprocess(
         culprit_key = current[0] if current is not None else None
     progress_file.unlink(missing_ok=True)
     if code is not None and code < 0:
-        import signal
-
         name = signal.Signals(-code).name if -code in signal.Signals._value2member_map_ else str(-code)
         reason = f"worker process killed by {name}" + (" (out of memory?)" if name == "SIGKILL" else "")
     elif code not in (0, None):
@@ -179,8 +170,7 @@ def run_group_subprocess(
         if rec is not None:
             records.append(rec)
         elif failed_file.is_file():
-            doc = json.loads(failed_file.read_text())
-            records.append(JobRecord(k, spec.to_dict(), "failed", doc["error"], doc.get("row") or {}))
+            records.append(from_document(json.loads(failed_file.read_text(encoding="utf-8"))))
         else:
             unfinished.append(spec)
     if unfinished:
@@ -188,8 +178,7 @@ def run_group_subprocess(
         # timed out; the others never started (or were cut short) and get a process each.
         culprit = next((s for s in unfinished if job_key(s) == culprit_key), unfinished[0])
         rest = [s for s in unfinished if s is not culprit]
-        records.append(JobRecord(job_key(culprit), culprit.to_dict(), "failed",
-                                 reason or "worker produced no result", seconds=elapsed))
+        records.append(failed_record(culprit, reason or "worker produced no result", seconds=elapsed))
         for spec in rest:
             records.extend(run_group_subprocess([spec], store, out_dir, timeout, threads))
     order = {k: i for i, k in enumerate(keys)}

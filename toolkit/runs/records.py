@@ -1,26 +1,188 @@
-"""The layout of a job record's arrays, with named readers and writers.
+"""The layout of a job record: what is kept of a finished job, written and read in this module only.
 
-A job record (:class:`toolkit.runs.store.JobRecord`) holds a JSON part and
-named arrays; this module is the one place that knows how the arrays are
-named.
+A :class:`JobRecord` has a JSON document and named arrays. The results
+store (:mod:`toolkit.runs.store`) writes them to ``<key>.json`` and
+``<key>.npz``; the local and Dask backends pass them between processes in the
+same form.
+
+The JSON document
+-----------------
+``key``, ``layout``
+    The job key and :data:`RECORD_LAYOUT`; a record of another layout is not
+    read (the store recomputes it).
+``spec``
+    The job's configuration (:meth:`toolkit.runs.jobs.JobSpec.to_dict`).
+``status``, ``error``, ``seconds``
+    ``"ok"`` or ``"failed"``, the one-line reason, the wall time of the job.
+``facts``
+    What the job ran on and learned: ``n_windows``, ``dt`` (seconds per
+    step), ``fit_seconds``, ``predict_seconds``, ``params``, ``fit_info``,
+    ``probabilistic``, ``leaky``, ``toolkit_version``, ``created_at``. Empty
+    but for the version when the job failed before it knew them.
+``metric_arrays``
+    Metric key to the name of the array holding its per-window values.
+``row``
+    The job's own leaderboard row (:func:`toolkit.evaluation.aggregate.job_row`),
+    for people and JSON tools (``jq '.row.ade'``); never read back.
+
+The arrays
+----------
+``agent`` ``(n,)``
+    Pedestrian of each test window.
+``w_<key>`` ``(n,)``
+    Per-window values of metric ``key``.
+``k_<key>`` ``(n, n_levels)``
+    Per-window coverage curve behind the calibration summaries that share
+    it, stored once under the first of their keys (see ``metric_arrays``).
+``s_<key>`` ``(n, horizon)``
+    Per-step curve ``key`` of :data:`toolkit.metrics.steps.STEP_CURVES`.
+``p_*``, ``c_mean_cov``
+    Forecasts of a few test windows and the mean covariance per step, for
+    figures (:func:`showcase_arrays`).
 """
 
 from __future__ import annotations
 
-from typing import Any
+import json
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP", "SHOWCASE_SAMPLES"]
+from toolkit._version import __version__
+from toolkit.evaluation.aggregate import ScoredJob, job_row
+from toolkit.evaluation.evaluate import EvalResult
+from toolkit.forecast import Forecast
+from toolkit.metrics.table import METRICS
+from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.windows import Windows
 
+__all__ = [
+    "RECORD_LAYOUT", "JobRecord", "Showcase", "job_record", "failed_record", "to_document", "from_document",
+    "record_json", "check_layout", "scored_job", "metric_values", "step_curve", "pedestrians", "time_step",
+    "showcase", "mean_covariance", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP", "SHOWCASE_SAMPLES",
+]
+
+#: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``).
+RECORD_LAYOUT = 2
 
 #: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
 SHOWCASE_FIRST = 10
 SHOWCASE_TOP = 3
 SHOWCASE_SAMPLES = 30
 
+_PEDESTRIANS = "agent"
+_STEP_PREFIX = "s_"
+_MEAN_COV = "c_mean_cov"
 
-def showcase_arrays(forecast: Any, test: Any) -> dict[str, np.ndarray]:
+
+@dataclass
+class JobRecord:
+    """A finished job (succeeded or failed), as kept by the results store.
+
+    Attributes
+    ----------
+    key : str
+    spec : dict
+        The job's configuration.
+    status : str
+        ``"ok"`` or ``"failed"``.
+    error : str
+    row : dict
+        The job's own leaderboard row (for people and JSON tools).
+    arrays : dict
+        Named arrays (see the module docstring).
+    seconds : float
+    facts : dict
+        What the job ran on and learned.
+    metric_arrays : dict
+        Metric key to array name.
+    """
+
+    key: str
+    spec: dict[str, Any]
+    status: str
+    error: str = ""
+    row: dict[str, Any] = field(default_factory=dict)
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    seconds: float = float("nan")
+    facts: dict[str, Any] = field(default_factory=dict)
+    metric_arrays: dict[str, str] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------- writing
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _metric_arrays(per_window: dict[str, np.ndarray | None]) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """The arrays of a job's per-window metric values (each coverage curve once) and their index."""
+    arrays: dict[str, np.ndarray] = {}
+    index: dict[str, str] = {}
+    curve_names: dict[Callable, str] = {}
+    for spec in METRICS:
+        values = per_window.get(spec.key)
+        if values is None:
+            continue
+        name = f"w_{spec.key}" if spec.reduce is None else curve_names.setdefault(spec.fn, f"k_{spec.key}")
+        if name not in arrays:
+            arrays[name] = np.asarray(values, dtype=np.float64)
+        index[spec.key] = name
+    return arrays, index
+
+
+def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: float) -> JobRecord:
+    """The record of an evaluated job (succeeded, or failed in the predictor).
+
+    Parameters
+    ----------
+    spec : JobSpec
+    result : EvalResult
+        Its forecast, when kept, gives the showcase arrays.
+    test : Windows
+        The test windows the result scored (``(n, obs_len, 2)`` observed,
+        ``(n, horizon, 2)`` future).
+    seconds : float
+        Wall time of the job.
+    """
+    facts = _plain({
+        "n_windows": result.n_windows,
+        "dt": float(test.dt),
+        "fit_seconds": result.fit_seconds,
+        "predict_seconds": result.predict_seconds,
+        "params": result.params,
+        "fit_info": result.fit_info,
+        "probabilistic": result.probabilistic,
+        "leaky": result.leaky,
+        "toolkit_version": __version__,
+        "created_at": _now(),
+    })
+    arrays: dict[str, np.ndarray] = {_PEDESTRIANS: np.asarray(result.agents, dtype=str)}
+    metric, index = _metric_arrays(result.per_window)
+    arrays.update(metric)
+    for key, values in result.per_step.items():
+        if values is not None:
+            arrays[_STEP_PREFIX + key] = np.asarray(values, dtype=np.float64)
+    if result.forecast is not None:
+        arrays.update(showcase_arrays(result.forecast, test))
+    record = JobRecord(job_key(spec), spec.to_dict(), result.status, result.error, arrays=arrays, seconds=seconds,
+                       facts=facts, metric_arrays=index)
+    record.row = job_row(scored_job(record))
+    return record
+
+
+def failed_record(spec: JobSpec, error: str, *, seconds: float = float("nan")) -> JobRecord:
+    """The record of a job that failed before it was scored (set-up, a killed or timed-out worker)."""
+    record = JobRecord(job_key(spec), spec.to_dict(), "failed", error, seconds=seconds,
+                       facts={"toolkit_version": __version__})
+    record.row = job_row(scored_job(record))
+    return record
+
+
+def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
     """Forecasts of a few test windows, kept in the record so figures need no retraining.
 
     Returns ``p_index`` (m,), ``p_kind`` (m,) ("first", "uncertain", "wrong"),
@@ -46,7 +208,148 @@ def showcase_arrays(forecast: Any, test: Any) -> dict[str, np.ndarray]:
     }
     if forecast.cov is not None:
         out["p_cov"] = forecast.cov[idx]
-        out["c_mean_cov"] = forecast.cov.mean(axis=0)
+        out[_MEAN_COV] = forecast.cov.mean(axis=0)
     if forecast.samples is not None:
         out["p_samples"] = forecast.samples[idx, :SHOWCASE_SAMPLES]
     return out
+
+
+def to_document(record: JobRecord) -> dict[str, Any]:
+    """The JSON document of a record (see the module docstring); arrays are not part of it."""
+    return {
+        "key": record.key,
+        "layout": RECORD_LAYOUT,
+        "spec": record.spec,
+        "status": record.status,
+        "error": record.error,
+        "seconds": record.seconds,
+        "facts": record.facts,
+        "metric_arrays": record.metric_arrays,
+        "row": record.row,
+    }
+
+
+def _default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as it reads back from JSON, so that a record in memory equals the stored one."""
+    return json.loads(json.dumps(value, default=_default))
+
+
+def record_json(record: JobRecord) -> str:
+    """The JSON text of :func:`to_document` (numpy values as numbers and lists, anything else as text)."""
+    return json.dumps(to_document(record), sort_keys=True, default=_default)
+
+
+# ---------------------------------------------------------------- reading
+
+
+def check_layout(doc: dict[str, Any]) -> None:
+    """Raise ``ValueError`` unless ``doc`` is a record document of :data:`RECORD_LAYOUT`."""
+    layout = doc.get("layout", 1) if isinstance(doc, dict) else None
+    if layout != RECORD_LAYOUT:
+        raise ValueError(f"written in record layout {layout}; this version reads layout {RECORD_LAYOUT}")
+
+
+def from_document(doc: dict[str, Any], arrays: dict[str, np.ndarray] | None = None) -> JobRecord:
+    """The record of a JSON document (and its arrays).
+
+    Raises
+    ------
+    ValueError
+        For a document of another layout, or one that lacks a field.
+    """
+    check_layout(doc)
+    try:
+        return JobRecord(
+            key=doc["key"], spec=doc["spec"], status=doc["status"], error=doc.get("error", ""),
+            row=doc.get("row", {}), arrays=dict(arrays or {}), seconds=doc.get("seconds", float("nan")),
+            facts=doc.get("facts", {}), metric_arrays=doc.get("metric_arrays", {}),
+        )
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"record document lacks {exc}") from None
+
+
+def metric_values(record: JobRecord, key: str) -> np.ndarray | None:
+    """Per-window values ``(n,)`` (curve metrics: curves ``(n, n_levels)``) of metric ``key``, or ``None``."""
+    name = record.metric_arrays.get(key)
+    return None if name is None else record.arrays.get(name)
+
+
+def step_curve(record: JobRecord, key: str) -> np.ndarray | None:
+    """Per-window values at each step ``(n, horizon)`` of step curve ``key``, or ``None``."""
+    return record.arrays.get(_STEP_PREFIX + key)
+
+
+def pedestrians(record: JobRecord) -> np.ndarray:
+    """Pedestrian of each test window, shape ``(n,)`` (empty for a job that was not scored)."""
+    return record.arrays.get(_PEDESTRIANS, np.zeros(0, dtype=str))
+
+
+def time_step(record: JobRecord) -> float:
+    """Seconds per step of the job's test windows (0.4 when the job never read them)."""
+    return float(record.facts.get("dt") or 0.4)
+
+
+def mean_covariance(record: JobRecord) -> np.ndarray | None:
+    """The forecast covariance per step averaged over the test windows, ``(horizon, 2, 2)``, or ``None``."""
+    return record.arrays.get(_MEAN_COV)
+
+
+@dataclass(frozen=True)
+class Showcase:
+    """Forecasts of the few test windows a record keeps for figures.
+
+    Attributes
+    ----------
+    index : ndarray of int, shape (m,)
+        Position of each window in the test windows.
+    kind : ndarray of str, shape (m,)
+        Why it was kept: ``"first"``, ``"uncertain"`` or ``"wrong"``.
+    obs : ndarray, shape (m, obs_len, 2)
+    truth, mean : ndarray, shape (m, horizon, 2)
+    cov : ndarray, shape (m, horizon, 2, 2), or None
+    samples : ndarray, shape (m, S, horizon, 2), or None
+    """
+
+    index: np.ndarray
+    kind: np.ndarray
+    obs: np.ndarray
+    truth: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray | None = None
+    samples: np.ndarray | None = None
+
+
+def showcase(record: JobRecord) -> Showcase | None:
+    """The showcase windows of a record, or ``None`` when it keeps none."""
+    a = record.arrays
+    if "p_index" not in a:
+        return None
+    return Showcase(a["p_index"], a["p_kind"], a["p_obs"], a["p_truth"], a["p_mean"], a.get("p_cov"),
+                    a.get("p_samples"))
+
+
+def scored_job(record: JobRecord) -> ScoredJob:
+    """The record as aggregation sees it: labels from the spec, facts, and values by metric key."""
+    spec, facts = record.spec, record.facts
+    values = {key: v for key in record.metric_arrays if (v := metric_values(record, key)) is not None}
+    steps = {name[len(_STEP_PREFIX):]: v for name, v in record.arrays.items() if name.startswith(_STEP_PREFIX)}
+    params = facts.get("params")
+    if params is None:  # failed before the predictor existed: what it was asked to take
+        params = {k: v for k, v in spec.get("overrides", {}).items() if k != "seed"}
+    return ScoredJob(
+        dataset=spec["dataset"], protocol=spec["protocol"], predictor=spec["predictor"], seed=spec.get("seed", 0),
+        tags=dict(spec.get("tag", {})), status=record.status, error=record.error,
+        n_windows=facts.get("n_windows"), fit_seconds=facts.get("fit_seconds"),
+        predict_seconds=facts.get("predict_seconds"), params=params, fit_info=facts.get("fit_info"),
+        probabilistic=facts.get("probabilistic"), leaky=facts.get("leaky"), dt=time_step(record),
+        toolkit_version=facts.get("toolkit_version"), created_at=facts.get("created_at"),
+        pedestrians=pedestrians(record), values=values, step_curves=steps,
+    )

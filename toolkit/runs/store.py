@@ -1,18 +1,20 @@
 """The results store: one record per finished job, written the moment it finishes.
 
-Layout under ``<output directory>/store/``:
+Layout of the store directory (``<out stem>.runs/store/`` of a leaderboard):
 
 ``<key>.npz``
-    Per-window arrays of the job (metric values ``(n,)``, per-step curves
-    ``(n, horizon)``, pedestrian ids), written first.
+    The record's arrays (per-window metric values, per-step curves,
+    pedestrians, forecasts kept for figures), written first.
 ``<key>.json``
-    The job's configuration, status, error and leaderboard row; written last,
-    so its presence marks a complete record.
+    Its JSON document (configuration, status, error, facts, leaderboard row);
+    written last, so its presence marks a complete record.
 
-Both are written atomically (a temporary file, then a rename), so a run
-killed at any moment leaves either a complete record or none. Nothing is
-unpickled: arrays are read with ``allow_pickle=False`` and records are JSON.
-Query the store with any JSON tool, e.g.
+What each holds is :mod:`toolkit.runs.records`. Both are written atomically
+(a temporary file, then a rename), so a run killed at any moment leaves
+either a complete record or none. Nothing is unpickled: arrays are read with
+``allow_pickle=False`` and records are JSON. A record that cannot be read
+(corrupt, or written in an older record layout) counts as absent, so the
+next run recomputes it. Query the store with any JSON tool, e.g.
 ``jq -r '[.spec.dataset, .spec.predictor, .row.ade] | @csv' store/*.json``.
 """
 
@@ -21,44 +23,16 @@ from __future__ import annotations
 import io
 import json
 import logging
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from toolkit._io import atomic_write_bytes, atomic_write_text
+from toolkit.runs.records import JobRecord, check_layout, from_document, record_json
 
 __all__ = ["JobRecord", "ResultStore"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class JobRecord:
-    """A finished job (succeeded or failed).
-
-    Attributes
-    ----------
-    key : str
-    spec : dict
-        The job's configuration.
-    status : str
-        ``"ok"`` or ``"failed"``.
-    error : str
-    row : dict
-        The leaderboard row of the job (metrics averaged over windows).
-    arrays : dict
-        Per-window arrays (loaded lazily from the ``.npz``).
-    """
-
-    key: str
-    spec: dict[str, Any]
-    status: str
-    error: str = ""
-    row: dict[str, Any] = field(default_factory=dict)
-    arrays: dict[str, np.ndarray] = field(default_factory=dict)
-    seconds: float = float("nan")
 
 
 class ResultStore:
@@ -99,38 +73,20 @@ class ResultStore:
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in record.arrays.items()})
         atomic_write_bytes(self._npz(record.key), buf.getvalue())
-        doc = {
-            "key": record.key,
-            "spec": record.spec,
-            "status": record.status,
-            "error": record.error,
-            "seconds": record.seconds,
-            "row": record.row,
-        }
-        atomic_write_text(self._json(record.key), json.dumps(doc, sort_keys=True, default=_default))
+        atomic_write_text(self._json(record.key), record_json(record))
 
     def get(self, key: str, *, with_arrays: bool = True) -> JobRecord | None:
         """The record of ``key``, or ``None`` when absent or unreadable (then it is recomputed)."""
         try:
             doc = json.loads(self._json(key).read_text(encoding="utf-8"))
+            check_layout(doc)
             arrays: dict[str, np.ndarray] = {}
             if with_arrays:
                 with np.load(self._npz(key), allow_pickle=False) as npz:
                     arrays = {k: npz[k] for k in npz.files}
+            return from_document(doc, arrays)
         except FileNotFoundError:
             return None
-        except (OSError, ValueError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # json.JSONDecodeError is a ValueError
             log.warning("store: record %s is unreadable (%s); it will be recomputed", key, exc)
             return None
-        return JobRecord(
-            key=doc["key"], spec=doc["spec"], status=doc["status"], error=doc.get("error", ""),
-            row=doc.get("row", {}), arrays=arrays, seconds=doc.get("seconds", float("nan")),
-        )
-
-
-def _default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)

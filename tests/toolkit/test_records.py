@@ -1,0 +1,122 @@
+"""The layout of a job record (toolkit.runs.records) and the store that keeps it."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolkit.data.synthetic import write_synthetic_data
+from toolkit.evaluation.aggregate import job_row
+from toolkit.evaluation.evaluate import EvalResult, score_forecast
+from toolkit.experiments.compare import CompareConfig, build_jobs
+from toolkit.forecast import Forecast
+from toolkit.metrics.steps import step_curves
+from toolkit.metrics.table import METRICS
+from toolkit.runs import records
+from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.runs.runner import run_jobs
+from toolkit.runs.store import ResultStore
+from toolkit.windows import Windows
+
+N, OBS, HORIZON = 12, 4, 3
+
+
+def windows() -> Windows:
+    """``N`` test windows of three pedestrians: ``(N, OBS, 2)`` observed, ``(N, HORIZON, 2)`` future, 0.5 s a step."""
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(N, OBS, 2)).cumsum(axis=1)
+    future = obs[:, -1:] + rng.normal(size=(N, HORIZON, 2)).cumsum(axis=1)
+    return Windows(obs=obs, future=future, agent=np.repeat(np.array(["a", "b", "c"]), 4),
+                   start_frame=np.arange(N, dtype=float), source=np.full(N, "f"), dt=0.5)
+
+
+def evaluated(test: Windows) -> EvalResult:
+    """An evaluation result of a Gaussian forecast of ``test``, with the forecast kept."""
+    mean = test.future + 0.3
+    forecast = Forecast(mean=mean, cov=np.broadcast_to(0.5 * np.eye(2), mean.shape[:2] + (2, 2)).copy())
+    return EvalResult("eth", "within", "p", {"sigma": 0.5}, len(test), per_window=score_forecast(forecast, test.future),
+                      per_step=step_curves(forecast, test.future), agents=test.agent, fit_seconds=1.5,
+                      predict_seconds=0.25, fit_info={"epochs": 3}, probabilistic=True, forecast=forecast)
+
+
+SPEC = JobSpec("eth", "within", "p", seed=2, overrides={"sigma": 0.5, "seed": 2}, tag={"sweep_value": 0.5})
+
+
+def test_a_record_keeps_values_by_metric_key_and_reads_back_as_a_scored_job(tmp_path: Path) -> None:
+    test = windows()
+    result = evaluated(test)
+    rec = records.job_record(SPEC, result, test, seconds=2.0)
+    store = ResultStore(tmp_path / "store")
+    store.put(rec)
+    back = store.get(rec.key)
+    job = records.scored_job(back)
+    assert (job.dataset, job.protocol, job.predictor, job.seed, job.tags) == ("eth", "within", "p", 2,
+                                                                              {"sweep_value": 0.5})
+    assert job.n_windows == N and job.fit_seconds == 1.5 and job.params == {"sigma": 0.5}
+    assert job.fit_info == {"epochs": 3} and job.dt == 0.5 and job.probabilistic is True
+    np.testing.assert_array_equal(job.pedestrians, test.agent)
+    for spec in METRICS:
+        np.testing.assert_array_equal(job.values[spec.key], result.per_window[spec.key])
+        np.testing.assert_array_equal(records.metric_values(back, spec.key), result.per_window[spec.key])
+    for key, curve in result.per_step.items():
+        np.testing.assert_array_equal(records.step_curve(back, key), curve)
+    # the calibration summaries of one coverage curve share one stored array
+    assert records.metric_values(back, "rmsce_2d") is records.metric_values(back, "mace_2d")
+    curves = [name for name in back.arrays if back.metric_arrays.get("mace_2d") == name]
+    assert len(curves) == 1
+    # forecasts kept for figures, and the mean covariance per step
+    kept = records.showcase(back)
+    assert kept.mean.shape == (len(kept.index), HORIZON, 2) and kept.cov is not None and kept.samples is None
+    np.testing.assert_allclose(records.mean_covariance(back), 0.5 * np.broadcast_to(np.eye(2), (HORIZON, 2, 2)))
+    # the stored row is the job's leaderboard row, readable with any JSON tool
+    doc = json.loads((tmp_path / "store" / f"{rec.key}.json").read_text())
+    assert doc["spec"]["dataset"] == "eth" and doc["row"]["ade"] == pytest.approx(result.per_window["ade"].mean())
+    assert doc["row"] == json.loads(json.dumps(job_row(job)))
+
+
+def test_a_failed_record_keeps_what_the_job_was_asked(tmp_path: Path) -> None:
+    rec = records.failed_record(SPEC, "worker process killed by SIGKILL", seconds=3.0)
+    job = records.scored_job(rec)
+    assert job.status == "failed" and job.n_windows is None and job.params == {"sigma": 0.5}
+    assert rec.row["status"] == "failed" and rec.row["ade"] is None
+    again = records.from_document(json.loads(records.record_json(rec)))
+    assert again == rec
+
+
+def test_a_record_of_another_layout_is_not_read(tmp_path: Path, caplog) -> None:
+    store = ResultStore(tmp_path)
+    test = windows()
+    rec = records.job_record(SPEC, evaluated(test), test, seconds=1.0)
+    store.put(rec)
+    path = tmp_path / f"{rec.key}.json"
+    doc = json.loads(path.read_text())
+    for field in ("layout", "facts", "metric_arrays"):
+        doc.pop(field)
+    path.write_text(json.dumps(doc))
+    with caplog.at_level(logging.WARNING):
+        assert store.get(rec.key) is None
+    assert "record layout 1" in caplog.text and "recomputed" in caplog.text
+    with pytest.raises(ValueError, match="layout"):
+        records.from_document(doc)
+
+
+def test_a_store_written_in_the_old_layout_is_recomputed(tmp_path: Path) -> None:
+    data = write_synthetic_data(tmp_path / "data", n_agents=12, n_steps=60, seed=3)
+    specs = build_jobs(CompareConfig(datasets=["eth"], predictors=["cv"], data_dir=data))
+    run_dir = tmp_path / "lb.runs"
+    options = dict(backend="inline", progress=False)
+    first = run_jobs(specs, run_dir, **options)
+    assert first.computed == 1 and first.failed == 0
+    # rewrite the record as the toolkit wrote it before records had a layout: dt in the row, no facts
+    path = run_dir / "store" / f"{job_key(specs[0])}.json"
+    doc = json.loads(path.read_text())
+    old = {k: doc[k] for k in ("key", "spec", "status", "error", "seconds")} | {"row": {**doc["row"], "dt": 0.4}}
+    path.write_text(json.dumps(old))
+    again = run_jobs(specs, run_dir, **options)
+    assert again.computed == 1 and again.skipped == 0
+    assert json.loads(path.read_text())["layout"] == records.RECORD_LAYOUT
+    assert run_jobs(specs, run_dir, **options).skipped == 1
