@@ -90,12 +90,13 @@ def compare(
     from toolkit.evaluation.leaderboard import format_baseline, format_tables
     from toolkit.experiments.compare import (
         CompareConfig,
+        failed_rows,
         parse_list,
         parse_seeds,
         run_compare,
-        side_paths,
         with_recalibrated,
     )
+    from toolkit.runs.runner import RunOptions
 
     with _errors_as_one_line():
         _setup(verbose, quiet, plugin)
@@ -115,21 +116,19 @@ def compare(
             plugins=list(plugin or []),
         )
         result = run_compare(
-            config, out=out, n_jobs=jobs, backend=backend, scheduler=scheduler, timeout=job_timeout,
-            fresh=fresh, baseline=baseline, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
-            progress=not quiet,
+            config, out=out, baseline=baseline, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
+            run=RunOptions(n_jobs=jobs, backend=backend, scheduler=scheduler, timeout=job_timeout, fresh=fresh,
+                           progress=not quiet),
         )
         typer.echo(format_tables(result.rows))
         if baseline:
             typer.echo("")
             typer.echo(format_baseline(result.baseline))
-        paths = side_paths(out)
-        typer.echo(f"\nleaderboard written to {out} (per-step curves: {paths['steps']}"
-                   + (f", differences to {baseline}: {paths['baseline']}" if baseline else "") + ")")
-        s = result.summary
-        typer.echo(f"{s.computed} job(s) computed, {s.skipped} taken from the results store, {s.failed} failed "
-                   f"in {s.seconds:.1f} s")
-        failed = [r for r in result.rows if r["status"] != "ok" and r["dataset"] != "mean"]
+        paths = result.paths
+        typer.echo(f"\nleaderboard written to {out} (per-step curves: {paths.steps}"
+                   + (f", differences to {baseline}: {paths.baseline}" if baseline else "") + ")")
+        typer.echo(result.summary.describe())
+        failed = failed_rows(result.rows)
         if failed:
             for r in failed:
                 typer.secho(f"failed: {r['predictor']} on {r['dataset']}: {r['error']}", fg=typer.colors.RED, err=True)
@@ -185,6 +184,7 @@ def sweep(
     from toolkit.experiments.compare import CompareConfig, parse_list, parse_seeds
     from toolkit.experiments.figures import all_figures
     from toolkit.experiments.sweep import parse_values, run_sweep
+    from toolkit.runs.runner import RunOptions
 
     with _errors_as_one_line():
         _setup(verbose, quiet, plugin)
@@ -195,18 +195,19 @@ def sweep(
             pred_len=pred_len, seeds=seed_list, data_dir=data_dir, quick=quick,
             overrides=_network_overrides(None, mc_samples, epochs, retrain, cache_dir), plugins=list(plugin or []),
         )
-        result = run_sweep(base, param, vals, out=out, inference_only=inference_only, n_jobs=jobs, backend=backend,
-                           scheduler=scheduler, timeout=job_timeout, fresh=fresh,
-                           aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]), progress=not quiet)
+        result = run_sweep(
+            base, param, vals, out=out, inference_only=inference_only,
+            aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
+            run=RunOptions(n_jobs=jobs, backend=backend, scheduler=scheduler, timeout=job_timeout, fresh=fresh,
+                           progress=not quiet),
+        )
         typer.echo(format_sweep_tables(result.rows, param, vals))
         typer.echo(f"\nsweep written to {out}")
         if figures:
             for path in all_figures(out):
                 typer.echo(f"figure: {path}")
-        s = result.summary
-        typer.echo(f"{s.computed} job(s) computed, {s.skipped} taken from the results store, {s.failed} failed "
-                   f"in {s.seconds:.1f} s")
-        if s.failed:
+        typer.echo(result.summary.describe())
+        if result.summary.failed:
             raise typer.Exit(code=1)
 
 
@@ -253,14 +254,15 @@ def reproduce(
     from toolkit.experiments.compare import parse_list
     from toolkit.experiments.paper import PAPER_CITATION
     from toolkit.experiments.reproduce import format_comparison, run_reproduce
+    from toolkit.runs.runner import RunOptions
 
     with _errors_as_one_line():
         _setup(verbose, quiet, None)
         result = run_reproduce(
             out_dir, data_dir=data_dir, datasets=parse_list(datasets), predictors=parse_list(predictors) or None,
             seed=seed, quick=quick, overrides=_network_overrides(None, None, epochs, retrain, cache_dir),
-            aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed), n_jobs=jobs, fresh=fresh,
-            progress=not quiet,
+            aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed),
+            run=RunOptions(n_jobs=jobs, fresh=fresh, progress=not quiet),
         )
         typer.echo(f"Paper: {PAPER_CITATION}")
         typer.echo(format_comparison(result.comparison))

@@ -28,22 +28,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from toolkit.data.scenes import resolve_data_dir  # noqa: E402
 from toolkit.experiments.compare import CompareConfig, build_jobs  # noqa: E402
-from toolkit.runs.runner import run_jobs  # noqa: E402
+from toolkit.experiments.layout import RunDirectory  # noqa: E402
+from toolkit.runs.runner import RunOptions, run_jobs  # noqa: E402
 from toolkit.runs.store import ResultStore  # noqa: E402
 
 
 def timed_run(specs, **kw) -> tuple[float, int]:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        summary = run_jobs(specs, tmp, progress=False, **kw)
+        summary = run_jobs(specs, RunDirectory(Path(tmp) / "bench.csv"), RunOptions(progress=False, **kw))
         return time.perf_counter() - t0, summary.failed
 
 
 def store_overhead(specs, repeats: int = 20) -> tuple[float, float, int]:
     """Median milliseconds of one put and one get of a real record of the grid."""
     with tempfile.TemporaryDirectory() as tmp:
-        run_jobs(specs[:1], tmp, backend="inline", progress=False)
-        store = ResultStore(Path(tmp) / "store")
+        paths = RunDirectory(Path(tmp) / "bench.csv")
+        run_jobs(specs[:1], paths, RunOptions(backend="inline", progress=False))
+        store = ResultStore(paths.store)
         key = store.keys()[0]
         rec = store.get(key)
         size = sum(a.nbytes for a in rec.arrays.values())

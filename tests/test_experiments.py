@@ -16,7 +16,7 @@ import pytest
 
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.evaluation.leaderboard import leaderboard_columns
-from toolkit.experiments.compare import side_paths
+from toolkit.experiments.layout import RunDirectory
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--epochs", "1", "--bootstrap", "50", "--quiet"]
@@ -91,7 +91,7 @@ def test_horizon_sweep_changes_pred_len(tmp_path: Path, synthetic) -> None:
     res = run_cli("sweep", "--param", "horizon", "--values", "3.2,4.8", "--predictors", "kalman-cv,cv",
                   "--datasets", "zara1", "--data-dir", synthetic["data"], "--out", str(out), *TINY)
     assert res.returncode == 0, res.stderr
-    steps = pd.read_csv(side_paths(out)["steps"])
+    steps = pd.read_csv(RunDirectory(out).steps)
     kal = steps[(steps["predictor"] == "kalman-cv") & (steps["dataset"] == "zara1")]
     assert sorted(kal.groupby("sweep_value")["step"].max().tolist()) == [8, 12]
     df = pd.read_csv(out).set_index(["dataset", "predictor", "sweep_value"])
@@ -104,7 +104,7 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path: Path, synthetic
     args = [sys.executable, str(ROOT / "cli.py"), "sweep", "--param", "mc_samples", "--values", "5,10",
             "--predictors", "lstm-mc", "--datasets", "eth,zara1", "--data-dir", synthetic["data"],
             "--cache-dir", synthetic["cache"], "--out", str(out), "--jobs", "1", "--no-figures", *TINY]
-    store = side_paths(out)["run_dir"] / "store"
+    store = RunDirectory(out).store
     proc = subprocess.Popen(args, env={**os.environ, "TRAJ_QUIET": "1"}, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.monotonic() + 300

@@ -16,10 +16,10 @@ from toolkit.experiments.compare import (
     CompareConfig,
     build_jobs,
     run_compare,
-    side_paths,
 )
+from toolkit.experiments.layout import RunDirectory
 from toolkit.runs.jobs import job_key
-from toolkit.runs.runner import run_jobs
+from toolkit.runs.runner import RunOptions, run_jobs
 from toolkit.runs.store import JobRecord, ResultStore
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,13 +73,13 @@ def test_job_keys_are_stable_and_configuration_sensitive(data_dir: str) -> None:
 
 def test_rerun_skips_finished_jobs_and_fresh_recomputes(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
-    first = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, n_jobs=2, progress=False)
+    first = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, run=RunOptions(n_jobs=2, progress=False))
     assert first.summary.computed == 4 and first.summary.skipped == 0
     before = pd.read_csv(out)
-    again = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, n_jobs=2, progress=False)
+    again = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, run=RunOptions(n_jobs=2, progress=False))
     assert again.summary.computed == 0 and again.summary.skipped == 4
     pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(before))
-    fresh = run_compare(config(data_dir, ["jitter-cv"]), out=out, fresh=True, progress=False)
+    fresh = run_compare(config(data_dir, ["jitter-cv"]), out=out, run=RunOptions(fresh=True, progress=False))
     assert fresh.summary.computed == 2
 
 
@@ -90,7 +90,7 @@ def test_sigkill_then_rerun_gives_the_same_csv(tmp_path: Path, data_dir: str) ->
     reference = tmp_path / "ref" / "lb.csv"
     subprocess.run(args + ["--out", str(reference)], check=True, capture_output=True, env=env, timeout=600)
     out = tmp_path / "killed" / "lb.csv"
-    store = side_paths(out)["run_dir"] / "store"
+    store = RunDirectory(out).store
     proc = subprocess.Popen(args + ["--out", str(out)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     deadline = time.monotonic() + 300
@@ -108,7 +108,7 @@ def test_sigkill_then_rerun_gives_the_same_csv(tmp_path: Path, data_dir: str) ->
 
 def test_seeds_give_mean_and_std(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
-    res = run_compare(config(data_dir, ["jitter-cv", "cv"], seeds=[0, 1, 2]), out=out, progress=False)
+    res = run_compare(config(data_dir, ["jitter-cv", "cv"], seeds=[0, 1, 2]), out=out, run=RunOptions(progress=False))
     df = pd.read_csv(out).set_index(["dataset", "predictor"])
     jit = df.loc[("eth", "jitter-cv")]
     assert jit["n_seeds"] == 3 and jit["seeds"] == "0,1,2"
@@ -124,7 +124,7 @@ def test_seeds_give_mean_and_std(tmp_path: Path, data_dir: str) -> None:
 def test_failures_are_isolated(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
     res = run_compare(config(data_dir, ["cv", "sleeper", "killed", "not-psd", "inf-maker"], datasets=["eth"]),
-                      out=out, n_jobs=2, timeout=12, progress=False)
+                      out=out, run=RunOptions(n_jobs=2, timeout=12, progress=False))
     df = pd.read_csv(out).set_index(["dataset", "predictor"])
     assert df.loc[("eth", "cv"), "status"] == "ok"
     assert "timed out after 12 s" in df.loc[("eth", "sleeper"), "error"]
@@ -133,8 +133,8 @@ def test_failures_are_isolated(tmp_path: Path, data_dir: str) -> None:
     assert "non-finite" in df.loc[("eth", "inf-maker"), "error"]
     assert res.summary.failed == 4
     # failed jobs are not stored as finished: a rerun retries them, and keeps cv
-    again = run_jobs(build_jobs(config(data_dir, ["cv", "not-psd"], datasets=["eth"])), side_paths(out)["run_dir"],
-                     progress=False)
+    again = run_jobs(build_jobs(config(data_dir, ["cv", "not-psd"], datasets=["eth"])), RunDirectory(out),
+                     RunOptions(progress=False))
     assert again.skipped == 1 and again.computed == 1
 
 
@@ -143,26 +143,27 @@ def test_dask_backend_on_a_local_cluster(tmp_path: Path, data_dir: str) -> None:
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster:
         out = tmp_path / "dask" / "lb.csv"
-        res = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, backend="dask",
-                          scheduler=cluster.scheduler_address, progress=False)
+        res = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out,
+                          run=RunOptions(backend="dask", scheduler=cluster.scheduler_address, progress=False))
     assert res.summary.computed == 4 and res.summary.failed == 0
     local = tmp_path / "local" / "lb.csv"
-    run_compare(config(data_dir, ["jitter-cv", "cv"]), out=local, progress=False)
+    run_compare(config(data_dir, ["jitter-cv", "cv"]), out=local, run=RunOptions(progress=False))
     pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(pd.read_csv(local)))
     # the client wrote the store: a local rerun finds every job
-    assert run_jobs(build_jobs(config(data_dir, ["jitter-cv", "cv"])), side_paths(out)["run_dir"], progress=False).skipped == 4
+    assert run_jobs(build_jobs(config(data_dir, ["jitter-cv", "cv"])), RunDirectory(out),
+                    RunOptions(progress=False)).skipped == 4
 
 
 def test_baseline_differences(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
-    res = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, baseline="cv", progress=False)
-    diffs = pd.read_csv(side_paths(out)["baseline"])
+    run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, baseline="cv", run=RunOptions(progress=False))
+    diffs = pd.read_csv(RunDirectory(out).baseline)
     ade = diffs[(diffs["metric"] == "ade") & (diffs["dataset"] == "eth")].iloc[0]
     rows = pd.read_csv(out).set_index(["dataset", "predictor"])
     assert ade["difference"] == pytest.approx(rows.loc[("eth", "jitter-cv"), "ade"] - rows.loc[("eth", "cv"), "ade"])
     assert ade["lo"] <= ade["difference"] <= ade["hi"]
     assert ade["excludes_zero"] == (ade["lo"] > 0 or ade["hi"] < 0)
-    steps = pd.read_csv(side_paths(out)["steps"])
+    steps = pd.read_csv(RunDirectory(out).steps)
     cv_eth = steps[(steps["predictor"] == "cv") & (steps["dataset"] == "eth")]
     assert list(cv_eth["step"]) == list(range(1, 13))
     assert cv_eth["ade"].mean() == pytest.approx(rows.loc[("eth", "cv"), "ade"])
@@ -172,15 +173,16 @@ def test_baseline_differences(tmp_path: Path, data_dir: str) -> None:
 def test_timeout_counts_each_job_of_a_group_separately(tmp_path: Path, data_dir: str) -> None:
     # both predictors run in one worker process (one group); each takes ~3 s, together more than the timeout
     res = run_compare(config(data_dir, ["jitter-cv", "jitter-cv-2"], datasets=["eth"], overrides={"delay": 3.0}),
-                      out=tmp_path / "lb.csv", timeout=5, progress=False)
+                      out=tmp_path / "lb.csv", run=RunOptions(timeout=5, progress=False))
     assert res.summary.failed == 0, [r.error for r in res.summary.records]
 
 
 def test_fresh_rerun_of_a_now_failing_job_reports_the_failure(tmp_path: Path, data_dir: str, monkeypatch) -> None:
     out = tmp_path / "lb.csv"
-    assert run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out, progress=False).summary.failed == 0
+    assert run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out,
+                       run=RunOptions(progress=False)).summary.failed == 0
     monkeypatch.setenv("TRAJ_TEST_FLAKY", "1")
-    res = run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out, fresh=True, progress=False)
+    res = run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out, run=RunOptions(fresh=True, progress=False))
     assert res.summary.failed == 1
     row = pd.read_csv(out).set_index("predictor").loc["flaky"]
     assert row["status"] == "failed" and "flaky failure on demand" in row["error"]
@@ -189,7 +191,7 @@ def test_fresh_rerun_of_a_now_failing_job_reports_the_failure(tmp_path: Path, da
 
 def test_duplicate_seeds_and_names_run_once(tmp_path: Path, data_dir: str) -> None:
     res = run_compare(config(data_dir, ["jitter-cv", "jitter-cv"], datasets=["eth"], seeds=[0, 0, 1]),
-                      out=tmp_path / "lb.csv", progress=False)
+                      out=tmp_path / "lb.csv", run=RunOptions(progress=False))
     assert res.summary.computed == 2
     row = pd.read_csv(tmp_path / "lb.csv").set_index(["dataset", "predictor"]).loc[("eth", "jitter-cv")]
     assert row["n_seeds"] == 2 and row["seeds"] == "0,1"
@@ -200,7 +202,8 @@ def test_sweep_of_a_parameter_nobody_takes_is_refused(data_dir: str, tmp_path: P
     from toolkit.experiments.sweep import run_sweep
 
     with pytest.raises(ConfigError, match="mc_sampels"):
-        run_sweep(config(data_dir, ["jitter-cv", "cv"]), "mc_sampels", [1, 2], out=tmp_path / "s.csv", progress=False)
+        run_sweep(config(data_dir, ["jitter-cv", "cv"]), "mc_sampels", [1, 2], out=tmp_path / "s.csv",
+                  run=RunOptions(progress=False))
 
 
 def test_job_keys_ignore_cache_location_but_follow_plugin_contents(tmp_path: Path, data_dir: str) -> None:

@@ -1,4 +1,4 @@
-"""The layout of a job record (toolkit.runs.records) and the store that keeps it."""
+"""The layout of a job record (toolkit.runs.records), the store that keeps it, and the paths of a run."""
 
 from __future__ import annotations
 
@@ -13,12 +13,13 @@ from toolkit.data.synthetic import write_synthetic_data
 from toolkit.evaluation.aggregate import job_row
 from toolkit.evaluation.evaluate import EvalResult, score_forecast
 from toolkit.experiments.compare import CompareConfig, build_jobs
+from toolkit.experiments.layout import ReportDirectory, RunDirectory
 from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS
 from toolkit.runs import records
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.runner import run_jobs
+from toolkit.runs.runner import RunOptions, run_jobs
 from toolkit.runs.store import ResultStore
 from toolkit.windows import Windows
 
@@ -107,16 +108,35 @@ def test_a_record_of_another_layout_is_not_read(tmp_path: Path, caplog) -> None:
 def test_a_store_written_in_the_old_layout_is_recomputed(tmp_path: Path) -> None:
     data = write_synthetic_data(tmp_path / "data", n_agents=12, n_steps=60, seed=3)
     specs = build_jobs(CompareConfig(datasets=["eth"], predictors=["cv"], data_dir=data))
-    run_dir = tmp_path / "lb.runs"
-    options = dict(backend="inline", progress=False)
-    first = run_jobs(specs, run_dir, **options)
+    paths = RunDirectory(tmp_path / "lb.csv")
+    options = RunOptions(backend="inline", progress=False)
+    first = run_jobs(specs, paths, options)
     assert first.computed == 1 and first.failed == 0
     # rewrite the record as the toolkit wrote it before records had a layout: dt in the row, no facts
-    path = run_dir / "store" / f"{job_key(specs[0])}.json"
+    path = paths.store / f"{job_key(specs[0])}.json"
     doc = json.loads(path.read_text())
     old = {k: doc[k] for k in ("key", "spec", "status", "error", "seconds")} | {"row": {**doc["row"], "dt": 0.4}}
     path.write_text(json.dumps(old))
-    again = run_jobs(specs, run_dir, **options)
+    again = run_jobs(specs, paths, options)
     assert again.computed == 1 and again.skipped == 0
     assert json.loads(path.read_text())["layout"] == records.RECORD_LAYOUT
-    assert run_jobs(specs, run_dir, **options).skipped == 1
+    assert run_jobs(specs, paths, options).skipped == 1
+
+
+def test_run_directory_knows_every_path(tmp_path: Path) -> None:
+    paths = RunDirectory(tmp_path / "results" / "lb.csv")
+    root = tmp_path / "results"
+    assert paths.leaderboard == root / "lb.csv"
+    assert paths.steps == root / "lb.steps.csv" and paths.baseline == root / "lb.baseline.csv"
+    assert paths.figures == root / "lb.figures" and paths.run_dir == root / "lb.runs"
+    assert (paths.store, paths.logs, paths.failed, paths.manifest) == (
+        root / "lb.runs" / "store", root / "lb.runs" / "logs", root / "lb.runs" / "failed",
+        root / "lb.runs" / "manifest.json")
+    with pytest.raises(Exception, match="no job records"):
+        paths.read_manifest()
+    paths.write_manifest(["k1", "k2"])
+    assert paths.read_manifest() == ["k1", "k2"]
+    report = ReportDirectory(tmp_path / "rep")
+    assert report.leaderboard("random").leaderboard == tmp_path / "rep" / "table1_random.csv"
+    assert (report.figures, report.html, report.markdown) == (
+        tmp_path / "rep" / "figures", tmp_path / "rep" / "report.html", tmp_path / "rep" / "report.md")

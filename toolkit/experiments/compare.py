@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from toolkit.data.protocols import PROTOCOLS, make_split
 from toolkit.data.scenes import resolve_data_dir, scene_files
@@ -25,17 +25,20 @@ from toolkit.evaluation.aggregate import (
     step_table_columns,
 )
 from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
+from toolkit.experiments.layout import RunDirectory
+from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import (
     get_predictor,
     load_plugin,
     registered_predictors,
 )
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import JobRecord, scored_job
-from toolkit.runs.runner import RunSummary, run_jobs
+from toolkit.runs.records import scored_job
+from toolkit.runs.runner import RunOptions, RunSummary, run_jobs
 
 __all__ = [
-    "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds", "side_paths",
+    "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
+    "with_recalibrated", "failed_rows",
 ]
 
 log = logging.getLogger(__name__)
@@ -51,8 +54,6 @@ def with_recalibrated(names: list[str], method: str) -> list[str]:
 
     An empty ``names`` means every registered predictor.
     """
-    from toolkit.predictors.recalibration import METHODS
-
     if method not in METHODS:
         raise ConfigError(f"unknown --recalibrate {method!r}; known: {', '.join(METHODS)}")
     if method == "none":
@@ -117,34 +118,19 @@ class CompareConfig:
 
 @dataclass
 class CompareOutput:
-    """Rows of the leaderboard, of the per-step curves and of the baseline differences."""
+    """Rows of the leaderboard, of the per-step curves and of the baseline differences, and where they went."""
 
     rows: list[dict[str, Any]]
     steps: list[dict[str, Any]]
     baseline: list[dict[str, Any]]
     summary: RunSummary
     columns: list[str]
+    paths: RunDirectory
 
 
-def side_paths(out: str | Path) -> dict[str, Path]:
-    """Files written next to the leaderboard ``<out>``: steps, baseline, and the run directory."""
-    out = Path(out)
-    stem = out.with_suffix("")
-    return {
-        "steps": Path(f"{stem}.steps.csv"),
-        "baseline": Path(f"{stem}.baseline.csv"),
-        "run_dir": out.parent / f"{out.stem}.runs",
-    }
-
-
-def write_manifest(run_dir: Path, keys: list[str], out: str | Path) -> Path:
-    """Record which stored jobs make up the leaderboard ``out`` (read by the figures)."""
-    import json
-
-    from toolkit._io import atomic_write_text
-
-    return atomic_write_text(Path(run_dir) / "manifest.json",
-                             json.dumps({"leaderboard": str(out), "jobs": keys}, indent=1))
+def failed_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of failed jobs (not the means over datasets)."""
+    return [r for r in rows if r["status"] != "ok" and r["dataset"] != "mean"]
 
 
 def build_jobs(config: CompareConfig) -> list[JobSpec]:
@@ -187,54 +173,61 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     return specs
 
 
-def run_compare(config: CompareConfig, *, out: str | Path, **kwargs: Any) -> CompareOutput:
+def run_compare(
+    config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
+    aggregate: AggregateOptions | None = None, baseline: str | None = None,
+) -> CompareOutput:
     """Run the grid of one configuration; see :func:`run_grid` for the options and files written."""
-    return run_grid([config], out=out, **kwargs)
+    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline)
 
 
 def run_grid(
     configs: list[CompareConfig],
     *,
     out: str | Path,
-    n_jobs: int | None = None,
-    backend: str = "local",
-    scheduler: str | None = None,
-    timeout: float | None = None,
-    fresh: bool = False,
-    baseline: str | None = None,
+    run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None,
-    progress: bool = True,
-    on_record: Callable[[JobRecord], None] | None = None,
+    baseline: str | None = None,
 ) -> CompareOutput:
     """Run the jobs of one or more configurations as one grid, then write the leaderboard files.
 
     Writes the leaderboard CSV ``out``, ``<out>.steps.csv`` (per-step curves)
     and, with ``baseline``, ``<out>.baseline.csv`` (paired differences).
     Finished jobs are kept in ``<out dir>/<out stem>.runs/store`` and skipped
-    when the same command runs again (``fresh`` recomputes them). All files
-    are written atomically.
+    when the same command runs again (``run.fresh`` recomputes them). All
+    files are written atomically; their paths are
+    :class:`toolkit.experiments.layout.RunDirectory`.
+
+    Parameters
+    ----------
+    configs : list of CompareConfig
+    out : str or Path
+        The leaderboard CSV.
+    run : RunOptions, optional
+        How the jobs run (parallelism, backend, timeout, ``fresh``, progress).
+    aggregate : AggregateOptions, optional
+        Bootstrap resamples, level and seed.
+    baseline : str, optional
+        A predictor among those compared: adds the paired differences to it.
     """
     specs = [s for c in configs for s in build_jobs(c)]
+    run = run or RunOptions()
     if aggregate is not None and aggregate.n_resamples < 0:
         raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
-    if timeout is not None and timeout <= 0:
-        raise ConfigError(f"--job-timeout must be positive, got {timeout:g}")
-    if n_jobs is not None and n_jobs < 1:
-        raise ConfigError(f"--jobs must be >= 1, got {n_jobs}")
+    run.check()
     if baseline is not None and baseline not in {s.predictor for s in specs}:
         raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
-    paths = side_paths(out)
-    summary = run_jobs(specs, paths["run_dir"], n_jobs=n_jobs, backend=backend, scheduler=scheduler,
-                       timeout=timeout, fresh=fresh, progress=progress, on_record=on_record)
+    paths = RunDirectory(out)
+    summary = run_jobs(specs, paths, run)
     rows, values = aggregate_jobs([scored_job(r) for r in summary.records], aggregate)
-    write_manifest(paths["run_dir"], [job_key(s) for s in specs], out)
+    paths.write_manifest([job_key(s) for s in specs])
     tags = list(dict.fromkeys(k for c in configs for k in c.tags))
     columns = leaderboard_columns(tags)
-    write_csv(rows, out, columns)
+    write_csv(rows, paths.leaderboard, columns)
     steps = step_table(values, aggregate)
-    write_csv(steps, paths["steps"], step_table_columns(tags))
+    write_csv(steps, paths.steps, step_table_columns(tags))
     base: list[dict[str, Any]] = []
     if baseline is not None:
         base = baseline_rows(values, baseline, options=aggregate)
-        write_csv(base, paths["baseline"], baseline_columns(tags))
-    return CompareOutput(rows, steps, base, summary, columns)
+        write_csv(base, paths.baseline, baseline_columns(tags))
+    return CompareOutput(rows, steps, base, summary, columns, paths)

@@ -1,8 +1,8 @@
 """Figures from saved results, without retraining.
 
 A leaderboard ``<out>.csv`` written by ``compare``, ``sweep`` or
-``reproduce`` has its job records under ``<out dir>/<out stem>.runs/``
-(see :mod:`toolkit.runs.store`); each record keeps the
+``reproduce`` has its job records under ``<out stem>.runs/``
+(:class:`toolkit.experiments.layout.RunDirectory`); each record keeps the
 forecasts of a few test windows (the first ones, the most uncertain, the most
 wrong), the mean covariance per step, and per-window calibration curves
 (read through :mod:`toolkit.runs.records`). This module reads them back and
@@ -28,7 +28,7 @@ from toolkit.evaluation.aggregate import (
 )
 from toolkit.evaluation.leaderboard import read_csv
 from toolkit.experiments import plots
-from toolkit.experiments.compare import side_paths
+from toolkit.experiments.layout import RunDirectory
 from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.runs.records import (
     JobRecord,
@@ -83,13 +83,9 @@ def load_run(csv_path: str | Path) -> SavedRun:
     csv_path = Path(csv_path)
     if not csv_path.is_file():
         raise DataMissingError(f"no leaderboard at {csv_path}: run 'compare', 'sweep' or 'reproduce' with --out first")
-    run_dir = side_paths(csv_path)["run_dir"]
-    manifest = run_dir / "manifest.json"
-    if not manifest.is_file():
-        raise DataMissingError(f"no job records for {csv_path} (expected {manifest}); run the command again")
-    keys = json.loads(manifest.read_text())["jobs"]
-    store = ResultStore(run_dir / "store")
-    records = [r for r in (store.get(k) for k in keys) if r is not None]
+    paths = RunDirectory(csv_path)
+    store = ResultStore(paths.store)
+    records = [r for r in (store.get(k) for k in paths.read_manifest()) if r is not None]
     jobs = [scored_job(r) for r in records]
     _, values = aggregate_jobs(jobs, AggregateOptions(n_resamples=0))
     return SavedRun(csv_path, read_csv(csv_path), records, jobs, values)
@@ -215,8 +211,7 @@ def draw_figures(
     if kind not in FIGURE_KINDS:
         raise ConfigError(f"unknown figure kind {kind!r}; known: {', '.join(FIGURE_KINDS)}")
     run = load_run(csv_path)
-    csv_path = Path(csv_path)
-    out_dir = Path(out_dir) if out_dir else csv_path.parent / f"{csv_path.stem}.figures"
+    out_dir = Path(out_dir) if out_dir else RunDirectory(csv_path).figures
     sweep = any(r.get("sweep_value") not in (None, "") for r in run.rows)
     per_value = kind == "all" and sweep  # windows and covariances of a sweep would mix its values
     paths: list[Path | None] = []

@@ -13,6 +13,7 @@ import base64
 import html
 import logging
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import atomic_write_text
+from toolkit.data.protocols import make_split
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.experiments.figures import (
@@ -28,7 +30,9 @@ from toolkit.experiments.figures import (
     reliability_figure,
     window_figure,
 )
+from toolkit.experiments.layout import ReportDirectory
 from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
+from toolkit.runs.runner import RunOptions
 
 __all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "PROTOCOLS_COMPARED"]
 
@@ -90,8 +94,6 @@ def format_comparison(rows: list[dict[str, Any]]) -> str:
 
 def _speeds(data_dir: str | Path | None, datasets: list[str]) -> dict[str, dict[str, float]]:
     """Mean walking speed (m/s) of the train and test windows per dataset and protocol."""
-    from toolkit.data.protocols import make_split
-
     out: dict[str, dict[str, float]] = {}
     for protocol in PROTOCOLS_COMPARED:
         for d in datasets:
@@ -160,7 +162,7 @@ def _img_b64(path: Path) -> str:
     return base64.b64encode(path.read_bytes()).decode("ascii")
 
 
-def _write_reports(out_dir: Path, comparison, findings, figures, seconds) -> tuple[Path, Path]:
+def _write_reports(report: ReportDirectory, comparison, findings, figures, seconds) -> tuple[Path, Path]:
     table = format_comparison(comparison)
     md = [
         "# Reproduction of the MC-dropout paper's Table 1",
@@ -187,12 +189,12 @@ def _write_reports(out_dir: Path, comparison, findings, figures, seconds) -> tup
         "",
         "## Figures",
         "",
-        *[f"![{p.stem}]({p.relative_to(out_dir).as_posix()})" for p in figures],
+        *[f"![{p.stem}]({p.relative_to(report.root).as_posix()})" for p in figures],
         "",
         f"Wall time of the whole run: {seconds:.0f} s.",
         "",
     ]
-    md_path = atomic_write_text(out_dir / "report.md", "\n".join(md))
+    md_path = atomic_write_text(report.markdown, "\n".join(md))
     rows_html = "".join(
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in (
             r["protocol"], r["predictor"], r["dataset"], _f(r["ade"]), _f(r["paper_ade"]), _f(r["ade_diff"], "{:+.2f}"),
@@ -217,7 +219,7 @@ def _write_reports(out_dir: Path, comparison, findings, figures, seconds) -> tup
           "</figure>" for p in figures],
         f"<p>Wall time of the whole run: {seconds:.0f} s.</p></body></html>",
     ]
-    html_path = atomic_write_text(out_dir / "report.html", "\n".join(body))
+    html_path = atomic_write_text(report.html, "\n".join(body))
     return html_path, md_path
 
 
@@ -231,7 +233,7 @@ def run_reproduce(
     quick: bool = False,
     overrides: dict[str, Any] | None = None,
     aggregate: AggregateOptions | None = None,
-    **grid_kwargs: Any,
+    run: RunOptions | None = None,
 ) -> ReproduceResult:
     """Run Table 1's setting under ``random`` and ``within`` and write the reports into ``out_dir``.
 
@@ -239,18 +241,19 @@ def run_reproduce(
     ----------
     out_dir : str or Path
         Receives ``table1_random.csv``, ``table1_within.csv`` (with their side
-        files and run stores), ``figures/``, ``report.html`` and ``report.md``.
+        files and run stores), ``figures/``, ``report.html`` and ``report.md``
+        (:class:`toolkit.experiments.layout.ReportDirectory`).
     predictors : list of str, optional
         Default: the six variants of the paper plus constant velocity.
     quick : bool
         Small training budgets (for a fast look; not the paper's recipe).
-    grid_kwargs
-        Passed to :func:`toolkit.experiments.compare.run_grid` (``n_jobs``, ``backend``, ...).
+    aggregate : AggregateOptions, optional
+        Bootstrap resamples, level and seed of both leaderboards.
+    run : RunOptions, optional
+        How the jobs run (see :func:`toolkit.experiments.compare.run_grid`).
     """
-    import time
-
     t0 = time.perf_counter()
-    out_dir = Path(out_dir)
+    report = ReportDirectory(out_dir)
     datasets = datasets or list(PAPER_SETTING["datasets"])
     predictors = predictors or list(PAPER_TABLE1) + list(REFERENCE_PREDICTORS)
     params = {"dropout": PAPER_SETTING["dropout"], "mc_samples": PAPER_SETTING["mc_samples"], **(overrides or {})}
@@ -259,24 +262,23 @@ def run_reproduce(
         config = CompareConfig(datasets=datasets, predictors=predictors, protocol=protocol,
                                obs_len=PAPER_SETTING["obs_len"], pred_len=PAPER_SETTING["pred_len"], seeds=[seed],
                                data_dir=data_dir, quick=quick, overrides=params)
-        outputs[protocol] = run_grid([config], out=out_dir / f"table1_{protocol}.csv", aggregate=aggregate,
-                                     **grid_kwargs)
+        outputs[protocol] = run_grid([config], out=report.leaderboard(protocol).leaderboard, run=run,
+                                     aggregate=aggregate)
     comparison = comparison_rows({p: o.rows for p, o in outputs.items()})
     speeds = _speeds(data_dir, datasets)
     figures: list[Path] = []
-    fig_dir = out_dir / "figures"
+    fig_dir = report.figures
     for protocol in PROTOCOLS_COMPARED:
-        run = load_run(out_dir / f"table1_{protocol}.csv")
+        saved = load_run(report.leaderboard(protocol).leaderboard)
         for d in datasets:
             for p in ("cnn-lstm-mc", "lstm-mc"):
-                if run.records_of(d, p):
-                    figures.append(window_figure(run, d, p, "uncertain", fig_dir / f"{protocol}_{d}_{p}_window.png"))
+                if saved.records_of(d, p):
+                    figures.append(window_figure(saved, d, p, "uncertain", fig_dir / f"{protocol}_{d}_{p}_window.png"))
                     break
             mc = [p for p in predictors if p.endswith("-mc")]
-            cov = covariance_figure(run, d, mc, fig_dir / f"{protocol}_{d}_covariance.png")
-            rel = reliability_figure(run, d, mc or None, fig_dir / f"{protocol}_{d}_reliability.png")
+            cov = covariance_figure(saved, d, mc, fig_dir / f"{protocol}_{d}_covariance.png")
+            rel = reliability_figure(saved, d, mc or None, fig_dir / f"{protocol}_{d}_reliability.png")
             figures += [f for f in (cov, rel) if f]
     findings = _findings(comparison, speeds)
-    html_path, md_path = _write_reports(out_dir, comparison, findings, figures,
-                                        time.perf_counter() - t0)
+    html_path, md_path = _write_reports(report, comparison, findings, figures, time.perf_counter() - t0)
     return ReproduceResult(comparison, outputs, html_path, md_path, figures, speeds, findings)

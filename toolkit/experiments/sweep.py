@@ -26,7 +26,15 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.errors import ConfigError
+from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
+from toolkit.predictors.recalibration import split_recalibrated_name
+from toolkit.predictors.registry import (
+    accepted_params,
+    get_predictor,
+    registered_predictors,
+)
+from toolkit.runs.runner import RunOptions
 
 __all__ = ["PRESETS", "sweep_configs", "run_sweep", "parse_values"]
 
@@ -93,13 +101,6 @@ def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inferen
 
 def _check_someone_accepts(base: CompareConfig, param: str) -> None:
     """Refuse a sweep of a parameter that none of the predictors accepts (a typo would sweep nothing)."""
-    from toolkit.predictors.recalibration import split_recalibrated_name
-    from toolkit.predictors.registry import (
-        accepted_params,
-        get_predictor,
-        registered_predictors,
-    )
-
     names = base.predictors or list(registered_predictors())
     takers = []
     for n in names:
@@ -116,12 +117,14 @@ def _check_someone_accepts(base: CompareConfig, param: str) -> None:
 
 def run_sweep(
     base: CompareConfig, param: str, values: list[Any], *, out: str | Path, inference_only: bool = False,
-    **kwargs: Any,
+    run: RunOptions | None = None, aggregate: AggregateOptions | None = None, baseline: str | None = None,
 ) -> CompareOutput:
     """Run every point of the sweep as one grid and write ``out`` (leaderboard columns plus the swept value).
 
-    Other keyword arguments go to :func:`toolkit.experiments.compare.run_grid`.
+    ``run``, ``aggregate`` and ``baseline`` are those of
+    :func:`toolkit.experiments.compare.run_grid`.
     """
     if inference_only and param != "dropout":
         raise ConfigError("--inference-only applies to the dropout sweep")
-    return run_grid(sweep_configs(base, param, values, inference_only=inference_only), out=out, **kwargs)
+    return run_grid(sweep_configs(base, param, values, inference_only=inference_only), out=out, run=run,
+                    aggregate=aggregate, baseline=baseline)

@@ -105,17 +105,41 @@ def _kill_group(proc: subprocess.Popen) -> None:
 
 
 def run_group_subprocess(
-    group: list[JobSpec], store: ResultStore, out_dir: Path, timeout: float | None, threads: int
+    group: list[JobSpec], store: ResultStore, logs_dir: Path, failed_dir: Path, timeout: float | None, threads: int
 ) -> list[JobRecord]:
-    """Run a group of jobs in a fresh process; a failure of the process fails its unfinished jobs."""
-    failed_dir = out_dir / "failed"
+    """Run a group of jobs in a fresh worker process; a failure of the process fails its unfinished jobs.
+
+    Parameters
+    ----------
+    group : list of JobSpec
+        Jobs run one after the other in one process (a shared trained model).
+    store : ResultStore
+        Where the worker writes the records of jobs that succeed.
+    logs_dir : Path
+        Receives the worker's log, ``<key of the first job>.log``.
+    failed_dir : Path
+        Where the worker writes the records of jobs that fail (they are not
+        finished jobs: the next run retries them), and its progress file.
+    timeout : float, optional
+        Seconds each job may take; the worker is killed when one takes longer.
+    threads : int
+        Torch (and BLAS) threads of the worker.
+
+    Returns
+    -------
+    list of JobRecord
+        One per job, in the order of ``group``; jobs left unfinished by a
+        dead worker are retried in a process each, but the one it was
+        running fails.
+    """
+    failed_dir = Path(failed_dir)
     failed_dir.mkdir(parents=True, exist_ok=True)
-    logs_dir = out_dir / "logs"
+    logs_dir = Path(logs_dir)
     logs_dir.mkdir(parents=True, exist_ok=True)
     keys = [job_key(s) for s in group]
     for k in keys:
         (failed_dir / f"{k}.json").unlink(missing_ok=True)
-    fd, jobs_file = tempfile.mkstemp(prefix=".jobs-", suffix=".json", dir=out_dir)
+    fd, jobs_file = tempfile.mkstemp(prefix=".jobs-", suffix=".json", dir=failed_dir)
     with os.fdopen(fd, "w") as fh:
         json.dump([s.to_dict() for s in group], fh, default=str)
     env = {**os.environ, THREADS_VARIABLE: str(threads), "OMP_NUM_THREADS": str(threads),
@@ -180,7 +204,7 @@ def run_group_subprocess(
         rest = [s for s in unfinished if s is not culprit]
         records.append(failed_record(culprit, reason or "worker produced no result", seconds=elapsed))
         for spec in rest:
-            records.extend(run_group_subprocess([spec], store, out_dir, timeout, threads))
+            records.extend(run_group_subprocess([spec], store, logs_dir, failed_dir, timeout, threads))
     order = {k: i for i, k in enumerate(keys)}
     records.sort(key=lambda r: order.get(r.key, len(order)))
     return records

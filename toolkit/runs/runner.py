@@ -32,18 +32,79 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Protocol
+
+from joblib import Parallel, delayed
 
 from toolkit.errors import ConfigError
+from toolkit.progress import progress_bar
 from toolkit.runs.dask import run_dask
 from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.local import run_group_subprocess
-from toolkit.runs.store import JobRecord, ResultStore
+from toolkit.runs.records import JobRecord
+from toolkit.runs.store import ResultStore
 
-__all__ = ["run_jobs", "RunSummary", "BACKENDS"]
+__all__ = ["run_jobs", "RunOptions", "RunPaths", "RunSummary", "BACKENDS"]
 
 BACKENDS = ("local", "dask", "inline")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How a grid of jobs runs (not what it computes: job keys never depend on these).
+
+    Parameters
+    ----------
+    n_jobs : int, optional
+        Parallel jobs (``local``); default: the number of cores.
+    backend : str
+        ``local``, ``dask`` or ``inline``.
+    scheduler : str, optional
+        Address of the Dask scheduler (``dask``).
+    timeout : float, optional
+        Seconds a job may take (``local``: its process is killed; ``dask``:
+        the job is given up).
+    fresh : bool
+        Ignore (and overwrite) stored records.
+    progress : bool
+        Show the progress display.
+    on_record : callable, optional
+        Called with each record as it arrives (stored or newly computed).
+    """
+
+    n_jobs: int | None = None
+    backend: str = "local"
+    scheduler: str | None = None
+    timeout: float | None = None
+    fresh: bool = False
+    progress: bool = True
+    on_record: Callable[[JobRecord], None] | None = None
+
+    def check(self) -> None:
+        """Raise ``ConfigError`` naming the option at fault (as the command line spells it)."""
+        if self.timeout is not None and self.timeout <= 0:
+            raise ConfigError(f"--job-timeout must be positive, got {self.timeout:g}")
+        if self.n_jobs is not None and self.n_jobs < 1:
+            raise ConfigError(f"--jobs must be >= 1, got {self.n_jobs}")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"unknown backend {self.backend!r}; known: {', '.join(BACKENDS)}")
+
+
+class RunPaths(Protocol):
+    """Where a run keeps its files (:class:`toolkit.experiments.layout.RunDirectory` is one)."""
+
+    @property
+    def store(self) -> Path:
+        """The results store's directory."""
+
+    @property
+    def logs(self) -> Path:
+        """Per-job logs of the local backend."""
+
+    @property
+    def failed(self) -> Path:
+        """Records of failed jobs and the progress files of the local backend's workers."""
 
 
 @dataclass
@@ -56,6 +117,11 @@ class RunSummary:
     failed: int
     seconds: float
 
+    def describe(self) -> str:
+        """One line: jobs computed, taken from the store, failed, and the wall time."""
+        return (f"{self.computed} job(s) computed, {self.skipped} taken from the results store, {self.failed} failed "
+                f"in {self.seconds:.1f} s")
+
 
 def _groups(specs: list[JobSpec]) -> list[list[JobSpec]]:
     out: dict[tuple, list[JobSpec]] = {}
@@ -65,53 +131,28 @@ def _groups(specs: list[JobSpec]) -> list[list[JobSpec]]:
     return list(out.values())
 
 
-def run_jobs(
-    specs: Iterable[JobSpec],
-    out_dir: str | Path,
-    *,
-    n_jobs: int | None = None,
-    backend: str = "local",
-    scheduler: str | None = None,
-    timeout: float | None = None,
-    fresh: bool = False,
-    progress: bool = True,
-    on_record: Callable[[JobRecord], None] | None = None,
-) -> RunSummary:
-    """Run a grid of jobs, skipping those already in the store under ``out_dir/store``.
+def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | None = None) -> RunSummary:
+    """Run a grid of jobs, skipping those already in the store.
 
     Parameters
     ----------
     specs : iterable of JobSpec
-    out_dir : str or Path
-        Holds ``store/``, ``logs/`` and ``failed/``.
-    n_jobs : int, optional
-        Parallel jobs (``local``); default: the number of cores.
-    backend : str
-        ``local``, ``dask`` or ``inline``.
-    scheduler : str, optional
-        Address of the Dask scheduler (``dask``).
-    timeout : float, optional
-        Seconds a job (a group of jobs sharing a model) may take (``local``:
-        the process is killed; ``dask``: the job is given up).
-    fresh : bool
-        Ignore (and overwrite) stored records.
-    progress : bool
-        Show the progress display.
-    on_record : callable, optional
-        Called with each record as it arrives (stored or newly computed).
+    paths : RunPaths
+        The store, logs and failed-jobs directories.
+    options : RunOptions, optional
 
     Returns
     -------
     RunSummary
         Records in the order of ``specs``.
     """
-    if backend not in BACKENDS:
-        raise ConfigError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+    options = options or RunOptions()
+    options.check()
     specs = list({job_key(s): s for s in specs}.values())  # a job listed twice runs once
-    out_dir = Path(out_dir)
-    store = ResultStore(out_dir / "store")
+    store = ResultStore(paths.store)
     cores = os.cpu_count() or 1
-    n_jobs = max(1, int(n_jobs or cores))
+    n_jobs = max(1, int(options.n_jobs or cores))
+    fresh, on_record = options.fresh, options.on_record
     t_start = time.perf_counter()
     by_key: dict[str, JobRecord] = {}
     todo: list[JobSpec] = []
@@ -129,11 +170,9 @@ def run_jobs(
         for rec in by_key.values():
             on_record(rec)
     groups = _groups(todo)
-    from toolkit.progress import progress_bar
-
     lock = threading.Lock()
     counts = {"done": skipped, "failed": 0, "running": 0}
-    bar = progress_bar(total=len(specs), desc="jobs", unit="job", disable=not progress)
+    bar = progress_bar(total=len(specs), desc="jobs", unit="job", disable=not options.progress)
     bar.update(skipped)
 
     def arrived(recs: list[JobRecord]) -> None:
@@ -147,7 +186,7 @@ def run_jobs(
             bar.update(len(recs))
             bar.set_postfix(done=counts["done"], running=counts["running"], failed=counts["failed"])
 
-    if backend == "inline":
+    if options.backend == "inline":
         for group in groups:
             recs: list[JobRecord] = []
 
@@ -158,16 +197,14 @@ def run_jobs(
 
             execute_jobs(group, keep)
             arrived(recs)
-    elif backend == "local":
-        from joblib import Parallel, delayed
-
+    elif options.backend == "local":
         threads = max(1, cores // min(n_jobs, max(1, len(groups))))
 
         def task(group: list[JobSpec]) -> None:
             with lock:
                 counts["running"] += 1
             try:
-                recs = run_group_subprocess(group, store, out_dir, timeout, threads)
+                recs = run_group_subprocess(group, store, paths.logs, paths.failed, options.timeout, threads)
             finally:
                 with lock:
                     counts["running"] -= 1
@@ -176,7 +213,7 @@ def run_jobs(
         if groups:
             Parallel(n_jobs=min(n_jobs, len(groups)), backend="threading")(delayed(task)(g) for g in groups)
     else:
-        run_dask(groups, store, scheduler, timeout, arrived)
+        run_dask(groups, store, options.scheduler, options.timeout, arrived)
     bar.close()
     records = [by_key[job_key(s)] for s in specs]
     failed = sum(r.status != "ok" for r in records)

@@ -1,0 +1,133 @@
+"""Where a run's files go: every path of a leaderboard and of the reproduction report, built here only.
+
+Next to a leaderboard ``<dir>/<stem>.csv`` (``compare``, ``sweep``)::
+
+    <dir>/<stem>.csv              the leaderboard
+    <dir>/<stem>.steps.csv        per-step curves
+    <dir>/<stem>.baseline.csv     paired differences to a baseline (with --baseline)
+    <dir>/<stem>.figures/         figures drawn from the saved results
+    <dir>/<stem>.runs/store/      the results store (one record per finished job)
+    <dir>/<stem>.runs/logs/       per-job logs of the local backend
+    <dir>/<stem>.runs/failed/     failed jobs' records and the workers' progress files
+    <dir>/<stem>.runs/manifest.json   which stored jobs make up the leaderboard
+
+The reproduction report's directory holds one such leaderboard per protocol
+(``table1_<protocol>.csv``), ``figures/``, ``report.html`` and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from toolkit._io import atomic_write_text
+from toolkit.errors import DataMissingError
+
+__all__ = ["RunDirectory", "ReportDirectory"]
+
+
+@dataclass(frozen=True)
+class RunDirectory:
+    """Every path of the run behind one leaderboard CSV.
+
+    Parameters
+    ----------
+    leaderboard : str or Path
+        The leaderboard CSV (need not exist yet).
+    """
+
+    leaderboard: Path
+
+    def __init__(self, leaderboard: str | Path):
+        object.__setattr__(self, "leaderboard", Path(leaderboard))
+
+    def _beside(self, suffix: str) -> Path:
+        return self.leaderboard.parent / f"{self.leaderboard.stem}{suffix}"
+
+    @property
+    def steps(self) -> Path:
+        """``<stem>.steps.csv``: the per-step curves."""
+        return self._beside(".steps.csv")
+
+    @property
+    def baseline(self) -> Path:
+        """``<stem>.baseline.csv``: the paired differences to a baseline."""
+        return self._beside(".baseline.csv")
+
+    @property
+    def figures(self) -> Path:
+        """``<stem>.figures/``: the default directory of figures."""
+        return self._beside(".figures")
+
+    @property
+    def run_dir(self) -> Path:
+        """``<stem>.runs/``: the store, logs, failed jobs and the manifest."""
+        return self._beside(".runs")
+
+    @property
+    def store(self) -> Path:
+        """``<stem>.runs/store/``: the results store."""
+        return self.run_dir / "store"
+
+    @property
+    def logs(self) -> Path:
+        """``<stem>.runs/logs/``: per-job logs."""
+        return self.run_dir / "logs"
+
+    @property
+    def failed(self) -> Path:
+        """``<stem>.runs/failed/``: records of failed jobs (retried by the next run)."""
+        return self.run_dir / "failed"
+
+    @property
+    def manifest(self) -> Path:
+        """``<stem>.runs/manifest.json``: the job keys behind the leaderboard."""
+        return self.run_dir / "manifest.json"
+
+    def write_manifest(self, keys: list[str]) -> Path:
+        """Record which stored jobs make up the leaderboard (read by the figures), atomically."""
+        return atomic_write_text(self.manifest, json.dumps({"leaderboard": str(self.leaderboard), "jobs": keys},
+                                                           indent=1))
+
+    def read_manifest(self) -> list[str]:
+        """The job keys behind the leaderboard.
+
+        Raises
+        ------
+        DataMissingError
+            When there is no manifest (the run never finished, or the files were moved apart).
+        """
+        if not self.manifest.is_file():
+            raise DataMissingError(f"no job records for {self.leaderboard} (expected {self.manifest}); "
+                                   "run the command again")
+        return list(json.loads(self.manifest.read_text(encoding="utf-8"))["jobs"])
+
+
+@dataclass(frozen=True)
+class ReportDirectory:
+    """Every path of the reproduction report under ``root``."""
+
+    root: Path
+
+    def __init__(self, root: str | Path):
+        object.__setattr__(self, "root", Path(root))
+
+    def leaderboard(self, protocol: str) -> RunDirectory:
+        """The run of Table 1's setting under ``protocol``: ``table1_<protocol>.csv`` and its side files."""
+        return RunDirectory(self.root / f"table1_{protocol}.csv")
+
+    @property
+    def figures(self) -> Path:
+        """``figures/``: the report's figures (the Markdown report links them)."""
+        return self.root / "figures"
+
+    @property
+    def html(self) -> Path:
+        """``report.html``: self-contained, figures embedded."""
+        return self.root / "report.html"
+
+    @property
+    def markdown(self) -> Path:
+        """``report.md``: figures as files next to it."""
+        return self.root / "report.md"
