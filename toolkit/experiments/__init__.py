@@ -1,1 +1,8 @@
-"""Experiments: compare, sweeps, the paper's reproduction, figures and reports."""
+"""Experiments: compare, sweeps, the paper's reproduction, figures and reports.
+
+- :mod:`~toolkit.experiments.layout` — every path of a run (:class:`RunDirectory`) and of the report.
+- :mod:`~toolkit.experiments.compare` — a grid of jobs to the leaderboard files.
+- :mod:`~toolkit.experiments.sweep` — one parameter over values, as one grid.
+- :mod:`~toolkit.experiments.figures`, :mod:`~toolkit.experiments.plots` — figures from saved results.
+- :mod:`~toolkit.experiments.paper`, :mod:`~toolkit.experiments.reproduce` — the paper's Table 1 and the report.
+"""
