@@ -44,6 +44,7 @@ import torch
 from torch.nn import functional as F
 
 from bayes.models import TrajectoryNet
+from toolkit.data.protocols import split_by_agent
 from toolkit.errors import ConfigError
 from toolkit.progress import progress_bar
 from toolkit.windows import Windows
@@ -190,9 +191,10 @@ def holdout_validation(train: Windows, seed: int, fraction: float = VAL_FRACTION
     """Hold out about ``fraction`` of the training windows for validation.
 
     Whole pedestrians are held out (a seeded permutation of the agents,
-    taken until the share is reached), so that the overlapping windows of
-    one pedestrian do not land on both sides. With a single pedestrian,
-    the last windows are held out instead.
+    taken until ``floor(fraction * n)`` windows are reached; see
+    :func:`toolkit.data.protocols.split_by_agent`), so that the overlapping
+    windows of one pedestrian do not land on both sides. With a single
+    pedestrian, the last windows are held out instead.
 
     Parameters
     ----------
@@ -206,24 +208,7 @@ def holdout_validation(train: Windows, seed: int, fraction: float = VAL_FRACTION
         The remaining training windows and the validation windows (possibly empty
         when there are fewer than 10 windows).
     """
-    n = len(train)
-    n_val = int(math.floor(fraction * n))
-    if n_val < 1:
-        return train, train.subset(np.zeros(n, dtype=bool))
-    agents = np.unique(train.agent)
-    is_val = np.zeros(n, dtype=bool)
-    if agents.size > 1:
-        rng = np.random.default_rng(seed)
-        for agent in agents[rng.permutation(agents.size)]:
-            if is_val.sum() >= n_val:
-                break
-            candidate = is_val | (train.agent == agent)
-            if candidate.all():
-                continue
-            is_val = candidate
-    if not is_val.any():
-        is_val[n - n_val:] = True
-    return train.subset(~is_val), train.subset(is_val)
+    return split_by_agent(train, n_windows=int(math.floor(fraction * len(train))), order="random", seed=seed)
 
 
 # ------------------------------------------------------------------ training

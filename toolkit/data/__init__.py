@@ -7,7 +7,13 @@ Floors inside: :mod:`~toolkit.data.recordings` (reading files),
 validation / test splits).
 """
 
-from toolkit.data.protocols import PROTOCOLS, Split, make_split, split_from_recordings
+from toolkit.data.protocols import (
+    PROTOCOLS,
+    Split,
+    make_split,
+    split_by_agent,
+    split_from_recordings,
+)
 from toolkit.data.recordings import (
     FRAME_DT,
     Recording,
@@ -41,4 +47,5 @@ __all__ = [
     "Split",
     "make_split",
     "split_from_recordings",
+    "split_by_agent",
 ]

@@ -33,7 +33,7 @@ from toolkit.data.windowing import social_gan_windows, track_windows
 from toolkit.errors import ConfigError
 from toolkit.windows import Windows
 
-__all__ = ["Split", "PROTOCOLS", "make_split", "split_from_recordings"]
+__all__ = ["Split", "PROTOCOLS", "AGENT_ORDERS", "make_split", "split_from_recordings", "split_by_agent"]
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +43,8 @@ PROTOCOLS = ("within", "loo", "random")
 WITHIN_VAL_FRACTION = 0.10
 #: Test share of the ``random`` protocol.
 RANDOM_TEST_FRACTION = 0.20
+#: Orders in which :func:`split_by_agent` takes pedestrians.
+AGENT_ORDERS = ("appearance", "id", "random")
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,85 @@ class Split:
     def counts(self) -> dict[str, int]:
         """Number of windows per part."""
         return {"train": len(self.train), "val": len(self.val), "test": len(self.test)}
+
+
+def split_by_agent(
+    windows: Windows,
+    *,
+    n_windows: int | None = None,
+    n_agents: int | None = None,
+    order: str = "appearance",
+    seed: int | None = None,
+) -> tuple[Windows, Windows]:
+    """Hold out whole pedestrians: every window of a pedestrian lands on the same side.
+
+    Overlapping windows of one pedestrian are nearly copies of each other, so
+    a held-out part that shares pedestrians with the kept part is not held
+    out. Pedestrians are taken one after the other in ``order`` until the
+    held-out part is large enough:
+
+    - ``n_windows``: until at least ``n_windows`` windows are held out, but
+      never every pedestrian (the kept part keeps at least one). With a
+      single pedestrian, its last ``n_windows`` windows are held out instead.
+      ``n_windows <= 0`` holds out nothing.
+    - ``n_agents``: exactly ``n_agents`` pedestrians (all of them when there
+      are fewer).
+
+    Parameters
+    ----------
+    windows : Windows
+        ``n`` windows; ``windows.agent`` of shape ``(n,)`` names their pedestrians.
+    n_windows : int, optional
+        Size of the held-out part in windows; give it or ``n_agents``.
+    n_agents : int, optional
+        Size of the held-out part in pedestrians.
+    order : {"appearance", "id", "random"}
+        ``appearance``: the pedestrians whose first window comes last are
+        held out first (the latest to appear); ``id``: the largest
+        pedestrian ids (sorted as strings) first; ``random``: a permutation
+        of the sorted ids drawn with ``seed``.
+    seed : int, optional
+        Seed of the ``random`` order (required by it, unused otherwise).
+
+    Returns
+    -------
+    kept, held_out : Windows
+        Both in the original order of the windows.
+
+    Raises
+    ------
+    ConfigError
+        Neither or both of ``n_windows`` and ``n_agents``, an unknown order,
+        or the ``random`` order without a seed.
+    """
+    if (n_windows is None) == (n_agents is None):
+        raise ConfigError("split_by_agent needs exactly one of n_windows and n_agents")
+    if order not in AGENT_ORDERS:
+        raise ConfigError(f"unknown agent order {order!r}; known: {', '.join(AGENT_ORDERS)}")
+    if order == "random" and seed is None:
+        raise ConfigError("split_by_agent: the random order needs a seed")
+    n = len(windows)
+    agents, first, counts = np.unique(windows.agent, return_index=True, return_counts=True)
+    if order == "appearance":
+        taken = np.argsort(first, kind="stable")[::-1]
+    elif order == "id":
+        taken = np.arange(agents.size)[::-1]
+    else:
+        taken = np.random.default_rng(seed).permutation(agents.size) if agents.size > 1 else np.arange(agents.size)
+    held = np.zeros(n, dtype=bool)
+    if n_agents is not None:
+        held = np.isin(windows.agent, agents[taken[: max(int(n_agents), 0)]])
+    elif agents.size > 1:
+        target, total, chosen = int(n_windows), 0, []
+        for i in taken:
+            if total >= target or len(chosen) == agents.size - 1:
+                break
+            chosen.append(agents[i])
+            total += int(counts[i])
+        held = np.isin(windows.agent, chosen)
+    elif int(n_windows) > 0:
+        held[max(n - int(n_windows), 0):] = True
+    return windows.subset(~held), windows.subset(held)
 
 
 def _check_protocol(protocol: str) -> str:

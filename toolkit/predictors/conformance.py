@@ -21,6 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from toolkit.data.protocols import split_by_agent
 from toolkit.data.synthetic import synthetic_recording
 from toolkit.data.windowing import track_windows
 from toolkit.errors import NotFittedError, ToolkitError
@@ -45,15 +46,16 @@ class ConformanceData:
 
 
 def default_data(obs_len: int = 8, pred_len: int = 12, seed: int = 0) -> ConformanceData:
-    """Windows of a small synthetic constant-velocity scene (a few hundred windows)."""
+    """Windows of a small synthetic constant-velocity scene (a few hundred windows).
+
+    The pedestrians with the four largest ids test, the four before them
+    validate, the others train.
+    """
     rec = synthetic_recording(n_agents=24, n_steps=30, seed=seed, stagger=False)
     w = track_windows(rec, obs_len, pred_len, stride=2)
-    agents = np.unique(w.agent)
-    test_agents = set(agents[-4:])
-    val_agents = set(agents[-8:-4])
-    is_test = np.isin(w.agent, list(test_agents))
-    is_val = np.isin(w.agent, list(val_agents))
-    return ConformanceData(w.subset(~is_test & ~is_val), w.subset(is_val), w.subset(is_test))
+    rest, test = split_by_agent(w, n_agents=4, order="id")
+    train, val = split_by_agent(rest, n_agents=4, order="id")
+    return ConformanceData(train, val, test)
 
 
 def _fitted(factory: Callable[[], Any], data: ConformanceData) -> Any:

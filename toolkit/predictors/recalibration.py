@@ -62,6 +62,7 @@ from typing import Any, Callable
 import numpy as np
 
 from toolkit._io import to_jsonable
+from toolkit.data.protocols import split_by_agent
 from toolkit.errors import ConfigError, PredictorError
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import NOMINAL_LEVELS
@@ -119,23 +120,7 @@ def holdout_by_agent(windows: Windows, fraction: float = HOLDOUT_FRACTION) -> tu
     n = len(windows)
     if n < 2:
         raise ConfigError(f"need at least 2 training windows to hold some out for calibration, got {n}")
-    target = max(1, int(math.ceil(fraction * n)))
-    agents, first = np.unique(windows.agent, return_index=True)
-    order = agents[np.argsort(first, kind="stable")]
-    if order.size < 2:
-        held = np.zeros(n, dtype=bool)
-        held[n - target :] = True
-    else:
-        counts = {a: c for a, c in zip(*np.unique(windows.agent, return_counts=True))}
-        chosen: list[str] = []
-        total = 0
-        for agent in order[::-1]:
-            if total >= target or len(chosen) == order.size - 1:
-                break
-            chosen.append(agent)
-            total += counts[agent]
-        held = np.isin(windows.agent, chosen)
-    return windows.subset(~held), windows.subset(held)
+    return split_by_agent(windows, n_windows=max(1, int(math.ceil(fraction * n))), order="appearance")
 
 
 def _check_probabilistic(forecast: Forecast, what: str) -> np.ndarray:
