@@ -5,8 +5,17 @@ from toolkit.predictors.conformance import (
     CheckOutcome,
     ConformanceData,
     ConformanceReport,
+    PredictorCheck,
     check_predictor,
     default_data,
 )
 
-__all__ = ["ConformanceData", "CheckOutcome", "ConformanceReport", "CHECKS", "check_predictor", "default_data"]
+__all__ = [
+    "ConformanceData",
+    "PredictorCheck",
+    "CheckOutcome",
+    "ConformanceReport",
+    "CHECKS",
+    "check_predictor",
+    "default_data",
+]

@@ -1,4 +1,4 @@
-"""Tests of the Gaussian-process baselines: closed forms against scikit-learn, known truth, conformance."""
+"""Tests of the Gaussian-process baselines: closed forms against scikit-learn, known truth (conformance: tests/test_conformance.py)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,6 @@ from baselines.gp import (
 from toolkit.data.synthetic import synthetic_recording
 from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
-from toolkit.predictors.conformance import check_predictor
 from toolkit.predictors.registry import create_predictor
 
 
@@ -126,8 +125,3 @@ def test_noise_free_straight_walkers_are_forecast_exactly(name, straight_split):
     forecast.check()
     ade = np.linalg.norm(forecast.mean - test.future, axis=-1).mean()
     assert ade < 0.01
-
-
-@pytest.mark.parametrize("name", ["gp-time", "gp-regression"])
-def test_conformance(name):
-    check_predictor(lambda: create_predictor(name, tiny=True)).raise_if_failed()

@@ -1,4 +1,4 @@
-"""Tests of the Kalman-filter baselines: filterpy agreement, known-truth noise recovery, conformance."""
+"""Tests of the Kalman-filter baselines: filterpy agreement, known-truth noise recovery (conformance: tests/test_conformance.py)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,6 @@ from toolkit.data.synthetic import synthetic_recording
 from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.metrics.coverage import coverage_2d
-from toolkit.predictors.conformance import check_predictor
 from toolkit.predictors.registry import create_predictor
 
 
@@ -159,9 +158,3 @@ def test_bad_configuration_raises(noisy_scene):
         KalmanCV(meas_std=-1.0).fit(noisy_scene)
     with pytest.raises(ConfigError, match="switch_prob"):
         KalmanIMM(switch_prob=1.5).fit(noisy_scene)
-
-
-# --------------------------------------------------------------- conformance
-@pytest.mark.parametrize("name", ["kalman-cv", "kalman-imm"])
-def test_conformance(name):
-    check_predictor(lambda: create_predictor(name, tiny=True)).raise_if_failed()

@@ -1,4 +1,9 @@
-"""Behaviour of the six predictors: MC sampling, deterministic variants, horizons, persistence."""
+"""Behaviour of the six network predictors: MC sampling, deterministic variants, horizons, persistence.
+
+The conformance suite runs on them with every other registered predictor
+(``tests/test_conformance.py``); here it runs once more with training in
+every fit (no cache).
+"""
 
 from __future__ import annotations
 
@@ -14,11 +19,12 @@ from toolkit.data.protocols import make_split
 from toolkit.errors import ConfigError
 from toolkit.evaluation.evaluate import evaluate, score_forecast
 from toolkit.forecast import moments_from_samples
-from toolkit.predictors.conformance import default_data
-from toolkit.predictors.registry import create_predictor
+from toolkit.predictors.conformance import check_predictor, default_data
+from toolkit.predictors.registry import create_predictor, registered_predictors
 from toolkit.windows import Windows
 
 ARCHS = ["lstm", "cnn", "cnn-lstm"]
+NAMES = ["lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc"]
 
 
 @pytest.fixture(scope="module")
@@ -151,3 +157,36 @@ def test_tiny_predictors_evaluate_on_real_data(tmp_path, data_dir):
         assert 0 < ade < 5.0
         assert (result.per_window["cs_x"] is None) == (name == "lstm")
     assert result.fit_info["cache"] == "memory"
+
+
+def test_all_six_are_registered_with_the_right_flag():
+    infos = registered_predictors()
+    for name in NAMES:
+        assert name in infos, name
+        assert infos[name].probabilistic == name.endswith("-mc"), name
+        assert infos[name].source == "bayes.predictors"
+
+
+@pytest.mark.parametrize("name", ["lstm-mc", "cnn", "cnn-lstm-mc"])
+def test_conformance_when_every_fit_trains(name, tmp_path, data):
+    """Idempotence and round trip must hold from training alone, not only through the cache."""
+
+    def factory():
+        cache.clear_memory_cache()
+        return create_predictor(name, tiny=True, overrides={"cache_dir": str(tmp_path), "retrain": True})
+
+    report = check_predictor(factory, data, checks=["fit_idempotent", "save_load_roundtrip", "same_seed_same_forecast"])
+    report.raise_if_failed()
+
+
+def test_the_params_recorded_per_row_are_those_of_before():
+    """The deterministic variant reports no MC-only parameter, neither variant reports ``mc``."""
+    common = ["batch_size", "cache_dir", "cv_residual", "dropout", "epochs", "lr", "lr_factor", "lr_patience",
+              "patience", "relative", "retrain", "seed"]
+    own = {"lstm": ["hidden_size"], "cnn": ["filters", "head", "kernel_size", "pool_size"],
+           "cnn-lstm": ["filters", "hidden_size", "kernel_size"]}
+    for arch, names in own.items():
+        assert sorted(create_predictor(arch).get_params()) == sorted(common + names)
+        assert sorted(create_predictor(f"{arch}-mc").get_params()) == sorted(common + names + ["inference_dropout",
+                                                                                               "mc_samples"])
+    assert create_predictor("cnn").get_params()["filters"] == [128, 64, 64]

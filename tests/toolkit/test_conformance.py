@@ -1,4 +1,7 @@
-"""The conformance suite: every registered predictor passes it, broken ones fail the right check."""
+"""The conformance suite itself: broken predictors fail the right check, checks run one by one.
+
+Every registered predictor passes it: see ``tests/test_conformance.py``.
+"""
 
 from __future__ import annotations
 
@@ -7,19 +10,17 @@ import pytest
 
 from toolkit.forecast import Forecast
 from toolkit.predictors.base import BasePredictor
-from toolkit.predictors.conformance import CHECKS, check_predictor, default_data
-from toolkit.predictors.registry import create_predictor, registered_predictors
+from toolkit.predictors.conformance import (
+    CHECKS,
+    PredictorCheck,
+    check_predictor,
+    default_data,
+)
 
 
 @pytest.fixture(scope="module")
 def data():
     return default_data()
-
-
-@pytest.mark.parametrize("name", sorted(registered_predictors()))
-def test_registered_predictor_conforms(name, tmp_path, data):
-    factory = lambda: create_predictor(name, tiny=True, overrides={"cache_dir": str(tmp_path)})  # noqa: E731
-    check_predictor(factory, data).raise_if_failed()
 
 
 # ----------------------------------------------------------- broken predictors
@@ -181,3 +182,43 @@ def test_a_subset_of_checks_can_be_run(data):
 def test_mutating_validation_or_metadata_in_fit_is_caught():
     data = default_data()  # fresh: the predictor damages what it is given
     assert "check_input_not_mutated" in _failed(MutatesValidation, data)
+
+
+# ----------------------------------------------------------- one check at a time
+def test_generate_only_yields_one_named_check_each_and_runs_nothing(data):
+    calls = []
+
+    def factory():
+        calls.append(1)
+        return LastPosition()
+
+    generated = list(check_predictor(factory, data, generate_only=True))
+    assert len(calls) == 1  # the name only
+    assert all(isinstance(c, PredictorCheck) for c in generated)
+    assert [c.name for c in generated] == [c.__name__ for c in CHECKS]
+    assert generated[0].id == "last-position-check_has_name_and_params"
+    for check in generated:
+        check()
+
+
+def test_a_generated_check_raises_when_it_fails(data):
+    checks = {c.name: c for c in check_predictor(WrongShape, data, generate_only=True)}
+    with pytest.raises(Exception, match="shape"):
+        checks["check_shapes_and_horizon"]()
+    checks["check_predict_before_fit_raises"]()
+    subset = check_predictor(MutatesInput, data, checks=["input_not_mutated"], generate_only=True)
+    (only,) = list(subset)
+    with pytest.raises(AssertionError, match="predict changed obs"):
+        only()
+
+
+def test_a_generated_check_without_data_uses_the_default_data_and_copies_it():
+    (check,) = check_predictor(MutatesValidation, checks=["fit_returns_self"], generate_only=True)
+    check()
+    check()  # a fresh copy each time: the damage of the first run is not seen
+
+
+def test_default_data_holds_out_whole_pedestrians(data):
+    agents = sorted(set(data.train.agent) | set(data.val.agent) | set(data.test.agent))
+    assert set(data.test.agent) == set(agents[-4:]) and set(data.val.agent) == set(agents[-8:-4])
+    assert (len(data.train), len(data.val), len(data.test)) == (96, 24, 24)

@@ -6,18 +6,30 @@ Use it on your own plug-in::
     report = check_predictor(lambda: MyModel(epochs=1))
     report.raise_if_failed()
 
+or, one pytest test per check (like scikit-learn's ``parametrize_with_checks``)::
+
+    import pytest
+    from toolkit.predictors.conformance import check_predictor
+
+    @pytest.mark.parametrize("check", check_predictor(lambda: MyModel(epochs=1), generate_only=True),
+                             ids=lambda check: check.id)
+    def test_my_model_conforms(check):
+        check()
+
 Each check is a function ``check(factory, data) -> None`` raising
-``AssertionError`` (or any exception) when the predictor misbehaves.
+``AssertionError`` (or any exception) when the predictor misbehaves; every
+check gets fresh predictors from the factory and its own copy of the data.
 """
 
 from __future__ import annotations
 
 import copy
+import json
 import tempfile
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator, Literal, overload
 
 import numpy as np
 
@@ -29,7 +41,15 @@ from toolkit.forecast import Forecast
 from toolkit.predictors.base import check_forecast
 from toolkit.windows import Windows
 
-__all__ = ["ConformanceData", "CheckOutcome", "ConformanceReport", "CHECKS", "check_predictor", "default_data"]
+__all__ = [
+    "ConformanceData",
+    "PredictorCheck",
+    "CheckOutcome",
+    "ConformanceReport",
+    "CHECKS",
+    "check_predictor",
+    "default_data",
+]
 
 
 @dataclass(frozen=True)
@@ -80,8 +100,6 @@ def _same(a: Forecast, b: Forecast, what: str) -> None:
 
 def check_has_name_and_params(factory, data):
     """The predictor has a string ``name`` and JSON-able ``get_params()``."""
-    import json
-
     p = factory()
     assert isinstance(getattr(p, "name", None), str) and p.name, "predictor has no name"
     json.dumps(p.get_params(), default=str)
@@ -187,6 +205,40 @@ CHECKS: list[Callable[[Callable[[], Any], ConformanceData], None]] = [
 ]
 
 
+@dataclass(frozen=True)
+class PredictorCheck:
+    """One named check of one predictor; calling it runs the check (raising when it fails).
+
+    Parameters
+    ----------
+    predictor : str
+        Name of the predictor checked (for ids and messages).
+    name : str
+        Name of the check, e.g. ``"check_fit_idempotent"``.
+    check : callable
+        ``check(factory, data)``.
+    factory : callable
+        Returns a new, unfitted predictor each call.
+    data : ConformanceData, optional
+        Defaults to :func:`default_data` (built when the check runs).
+    """
+
+    predictor: str
+    name: str
+    check: Callable[[Callable[[], Any], ConformanceData], None]
+    factory: Callable[[], Any] = field(repr=False)
+    data: ConformanceData | None = field(default=None, repr=False)
+
+    @property
+    def id(self) -> str:
+        """``"<predictor>-<check>"``, e.g. ``"kalman-cv-check_fit_idempotent"`` (a pytest id)."""
+        return f"{self.predictor}-{self.name}"
+
+    def __call__(self) -> None:
+        """Run the check on a copy of the data; an ``AssertionError`` (or any exception) means it failed."""
+        self.check(self.factory, copy.deepcopy(self.data if self.data is not None else default_data()))
+
+
 @dataclass
 class CheckOutcome:
     """Result of one check: ``passed`` and, when it failed, a one-line reason and the traceback."""
@@ -218,12 +270,37 @@ class ConformanceReport:
             raise AssertionError(f"{self.predictor} failed {len(lines)} check(s):\n" + "\n".join(lines))
 
 
+def _selected(checks: list[str] | None) -> list[Callable[[Callable[[], Any], ConformanceData], None]]:
+    if not checks:
+        return list(CHECKS)
+    wanted = {c if c.startswith("check_") else f"check_{c}" for c in checks}
+    unknown = wanted - {c.__name__ for c in CHECKS}
+    if unknown:
+        raise ValueError(f"unknown checks: {', '.join(sorted(unknown))}")
+    return [c for c in CHECKS if c.__name__ in wanted]
+
+
+@overload
+def check_predictor(
+    factory: Callable[[], Any], data: ConformanceData | None = ..., *, checks: list[str] | None = ...,
+    generate_only: Literal[False] = ...,
+) -> ConformanceReport: ...
+
+
+@overload
+def check_predictor(
+    factory: Callable[[], Any], data: ConformanceData | None = ..., *, checks: list[str] | None = ...,
+    generate_only: Literal[True],
+) -> Iterator[PredictorCheck]: ...
+
+
 def check_predictor(
     factory: Callable[[], Any],
     data: ConformanceData | None = None,
     *,
     checks: list[str] | None = None,
-) -> ConformanceReport:
+    generate_only: bool = False,
+) -> ConformanceReport | Iterator[PredictorCheck]:
     """Run the named checks (default: all of :data:`CHECKS`) on fresh predictors from ``factory``.
 
     Parameters
@@ -233,24 +310,35 @@ def check_predictor(
     data : ConformanceData, optional
         Defaults to :func:`default_data`.
     checks : list of str, optional
-        Names of checks (``"check_save_load_roundtrip"`` or ``"save_load_roundtrip"``).
+        Names of checks (``"check_save_load_roundtrip"`` or ``"save_load_roundtrip"``),
+        run in the order of :data:`CHECKS`.
+    generate_only : bool
+        Run nothing: return the checks, one :class:`PredictorCheck` each,
+        for a test runner to run one by one (see the module docstring).
+
+    Returns
+    -------
+    ConformanceReport or iterator of PredictorCheck
+        The outcome of every check, or (``generate_only``) the checks.
+
+    Raises
+    ------
+    ValueError
+        An unknown check name.
     """
-    data = data or default_data()
-    selected = CHECKS
-    if checks:
-        wanted = {c if c.startswith("check_") else f"check_{c}" for c in checks}
-        unknown = wanted - {c.__name__ for c in CHECKS}
-        if unknown:
-            raise ValueError(f"unknown checks: {', '.join(sorted(unknown))}")
-        selected = [c for c in CHECKS if c.__name__ in wanted]
+    selected = _selected(checks)
     name = getattr(factory(), "name", "?")
+    generated = [PredictorCheck(name, c.__name__, c, factory, data) for c in selected]
+    if generate_only:
+        return iter(generated)
+    data = data or default_data()
     report = ConformanceReport(name)
-    for check in selected:
+    for check in generated:
         try:
-            check(factory, copy.deepcopy(data))
+            check.check(factory, copy.deepcopy(data))
         except Exception as exc:  # noqa: BLE001 - a check reports any failure
             reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
-            report.outcomes.append(CheckOutcome(check.__name__, False, reason, traceback.format_exc()))
+            report.outcomes.append(CheckOutcome(check.name, False, reason, traceback.format_exc()))
         else:
-            report.outcomes.append(CheckOutcome(check.__name__, True))
+            report.outcomes.append(CheckOutcome(check.name, True))
     return report
