@@ -1,19 +1,25 @@
 """MC-dropout neural forecasters: LSTM encoder-decoder, 1D CNN, CNN-LSTM.
 
-Importing the package registers six predictors: ``lstm``, ``cnn`` and
-``cnn-lstm`` (dropout off at inference) and ``lstm-mc``, ``cnn-mc`` and
-``cnn-lstm-mc`` (MC dropout: N stochastic passes, their mean and covariance).
-See :mod:`bayes.models` (architectures), :mod:`bayes.training`
-(representation, normalisation, training recipe), :mod:`bayes.cache` (model
-cache) and :mod:`bayes.predictors` (the predictors).
+One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
+:class:`CNNLSTMPredictor`), each offered as two registered variants: ``lstm``,
+``cnn`` and ``cnn-lstm`` (dropout off at inference) and ``lstm-mc``,
+``cnn-mc`` and ``cnn-lstm-mc`` (MC dropout: N stochastic passes, their mean
+and covariance). The variants are declared as entry points of the group
+``traj_toolkit.predictors`` in ``pyproject.toml``; importing this package
+registers nothing. See :mod:`bayes.models` (architectures),
+:mod:`bayes.training` (representation, normalisation, training recipe),
+:mod:`bayes.cache` (model cache) and :mod:`bayes.predictors` (the predictors).
 """
 
 from bayes.predictors import (
-    CNNLSTMMCPredictor,
+    CNN,
+    CNN_LSTM,
+    CNN_LSTM_MC,
+    CNN_MC,
+    LSTM,
+    LSTM_MC,
     CNNLSTMPredictor,
-    CNNMCPredictor,
     CNNPredictor,
-    LSTMMCPredictor,
     LSTMPredictor,
     NetworkPredictor,
 )
@@ -21,9 +27,12 @@ from bayes.predictors import (
 __all__ = [
     "NetworkPredictor",
     "LSTMPredictor",
-    "LSTMMCPredictor",
     "CNNPredictor",
-    "CNNMCPredictor",
     "CNNLSTMPredictor",
-    "CNNLSTMMCPredictor",
+    "LSTM",
+    "LSTM_MC",
+    "CNN",
+    "CNN_MC",
+    "CNN_LSTM",
+    "CNN_LSTM_MC",
 ]

@@ -1,4 +1,4 @@
-"""The six network predictors: each architecture deterministic and with MC dropout.
+"""The network predictors: three architectures, each offered deterministic and with MC dropout.
 
 ========================  =================================================
 name                      forecast
@@ -9,6 +9,14 @@ name                      forecast
 ``cnn-lstm-mc``           samples, their mean and their population
                           covariance per step (1/N, the paper's formulas)
 ========================  =================================================
+
+One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
+:class:`CNNLSTMPredictor`); each name is a registered variant of it
+(:class:`~toolkit.predictors.base.PredictorVariant`): ``mc=False`` for the
+deterministic name, ``mc=True`` for the ``-mc`` one. The variants are
+declared as entry points in ``pyproject.toml`` (:data:`LSTM`,
+:data:`LSTM_MC`, :data:`CNN`, ...). A deterministic variant neither takes
+nor reports the MC-only parameters (:data:`MC_ONLY_PARAMS`).
 
 Both variants of an architecture train the same network with the same
 hyper-parameters, so they share one model-cache entry: trained once,
@@ -21,11 +29,12 @@ seeded with ``predict``'s ``seed``.
 
 from __future__ import annotations
 
-import json
+import inspect
+import io
 import logging
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Collection, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -39,22 +48,26 @@ from bayes.training import (
     holdout_validation,
     train_network,
 )
-from toolkit._io import atomic_write_bytes, atomic_write_text
+from toolkit._io import atomic_write_bytes
 from toolkit.errors import ConfigError
-from toolkit.forecast import Forecast, moments_from_samples
-from toolkit.predictors.base import BasePredictor
-from toolkit.predictors.registry import register_predictor
+from toolkit.forecast import Forecast
+from toolkit.predictors.base import BasePredictor, PredictorVariant
 from toolkit.windows import Windows
 
 __all__ = [
     "NetworkPredictor",
     "LSTMPredictor",
-    "LSTMMCPredictor",
     "CNNPredictor",
-    "CNNMCPredictor",
     "CNNLSTMPredictor",
-    "CNNLSTMMCPredictor",
+    "LSTM",
+    "LSTM_MC",
+    "CNN",
+    "CNN_MC",
+    "CNN_LSTM",
+    "CNN_LSTM_MC",
+    "mc_passes",
     "MC_ROWS_PER_CALL",
+    "MC_ONLY_PARAMS",
     "INFERENCE_ONLY_PARAMS",
 ]
 
@@ -63,27 +76,44 @@ log = logging.getLogger(__name__)
 #: Rows (window x pass) per network call in MC inference. Measured with bench/train.py on a 2-core
 #: CPU: 512-2048 rows per call are fastest; one call for all rows is 1.5-2x slower (cache misses).
 MC_ROWS_PER_CALL = 1024
+#: Parameters of the MC variants only (a deterministic variant neither takes nor reports them).
+MC_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout"})
 #: Parameters that do not change the trained weights (left out of the cache key).
 INFERENCE_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout", "retrain", "cache_dir"})
 _WEIGHTS_FILE = "weights.pt"
-_META_FILE = "predictor.json"
 
 _QUICK = {"epochs": 10, "patience": 5}
 _TINY_COMMON = {"epochs": 2, "patience": 2, "batch_size": 64}
 
 
+def _stored(value: Any) -> Any:
+    """Tuples (default layer sizes) as lists, as they read back from JSON."""
+    return list(value) if isinstance(value, tuple) else value
+
+
 class NetworkPredictor(BasePredictor):
     """Base class of the network predictors (training, cache, persistence, inference).
 
-    Subclasses set ``arch``, ``mc`` and ``_arch_param_names`` (the
-    constructor parameters passed to the network) and define ``__init__``
-    with explicit parameters (read by ``get_params``): those of the
-    architecture, then the ones below, common to all six predictors.
+    A subclass sets ``arch`` and ``model_group`` and defines
+    ``__init__(self, <architecture parameters>, **common)`` that stores its
+    own parameters and passes ``common`` on to this ``__init__``; its
+    signature (read by ``get_params``) is then its own parameters followed
+    by the ones below, common to every architecture.
 
     Parameters
     ----------
     dropout : float
         Dropout probability p (default 0.2).
+    mc : bool
+        The variant: False, one pass with dropout off (a mean); True, MC
+        dropout (N passes with dropout on). Set by the registered name
+        (``lstm`` / ``lstm-mc``), not a hyper-parameter of a result row.
+    mc_samples : int
+        MC variant only: stochastic forward passes N per forecast (default 30).
+    inference_dropout : float or None
+        MC variant only: dropout p of the stochastic passes when it should
+        differ from the training p (None: the training p, as MC-dropout theory
+        asks); for sweeps of the inference p over one trained model.
     epochs : int
         Maximum training epochs (default 100; 0 keeps the initial weights).
     batch_size : int
@@ -110,15 +140,11 @@ class NetworkPredictor(BasePredictor):
         earlier in this process under the same key is still reused).
     cache_dir : str or None
         Model cache directory (None: ``$TRAJ_CACHE_DIR``, else the user cache).
-    mc_samples : int
-        MC variants only: stochastic forward passes N per forecast (default 30).
-    inference_dropout : float or None
-        MC variants only: dropout p of the stochastic passes when it should
-        differ from the training p (None: the training p, as MC-dropout theory
-        asks); for sweeps of the inference p over one trained model.
 
     Attributes
     ----------
+    probabilistic : bool
+        ``mc``: an MC variant forecasts a distribution.
     net_ : TrajectoryNet
         The trained network (fitted).
     normaliser_ : Normaliser
@@ -130,18 +156,54 @@ class NetworkPredictor(BasePredictor):
     """
 
     arch: str = "?"
-    mc: bool = False
     probabilistic = False
+    variant_params = ("mc",)
+    #: Constructor parameters passed to the network (the subclass's own; set when it is defined).
     _arch_param_names: tuple[str, ...] = ()
 
-    # ------------------------------------------------------------ parameters
-    def _store_params(self, params: dict[str, Any]) -> None:
-        for name in self._param_names():
-            value = params[name]
-            if isinstance(value, tuple):
-                value = list(value)
-            setattr(self, name, value)
+    def __init__(
+        self,
+        *,
+        dropout: float = 0.2,
+        mc: bool = False,
+        mc_samples: int = 30,
+        inference_dropout: float | None = None,
+        epochs: int = 100,
+        batch_size: int = 32,
+        lr: float = 1e-3,
+        patience: int = 10,
+        lr_patience: int = 5,
+        lr_factor: float = 0.5,
+        relative: bool = True,
+        cv_residual: bool = False,
+        seed: int = 0,
+        retrain: bool = False,
+        cache_dir: str | None = None,
+    ):
+        values = dict(locals())
+        del values["self"]
+        for name, value in values.items():
+            setattr(self, name, _stored(value))
+        self.probabilistic = bool(mc)
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Give an architecture's ``__init__(self, <own>, **common)`` the signature ``(self, <own>, *, <common>)``."""
+        super().__init_subclass__(**kwargs)
+        init = cls.__dict__.get("__init__")
+        if init is None:
+            return
+        own = [p for p in inspect.signature(init).parameters.values()
+               if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+        common = list(inspect.signature(NetworkPredictor.__init__).parameters.values())[1:]
+        init.__signature__ = inspect.Signature(own + common)
+        cls._arch_param_names = tuple(p.name for p in own[1:])
+
+    @classmethod
+    def _unused_params(cls, variant: Mapping[str, Any]) -> Collection[str]:
+        """A deterministic variant ignores the MC-only parameters."""
+        return () if variant.get("mc") else MC_ONLY_PARAMS
+
+    # ------------------------------------------------------------ parameters
     def _train_config(self) -> TrainConfig:
         return TrainConfig(
             epochs=int(self.epochs), batch_size=int(self.batch_size), lr=float(self.lr),
@@ -287,71 +349,44 @@ class NetworkPredictor(BasePredictor):
                                 ) if len(x) else torch.zeros(0, self.pred_len_, 2)
             mean = self.normaliser_.to_world(out.numpy(), obs.obs)[:, :horizon]
             return Forecast(mean=mean)
-        p_inference = getattr(self, "inference_dropout", None)
         trained_p = self.net_.p
-        if p_inference is not None:
-            if not 0.0 <= float(p_inference) < 1.0:
-                raise ConfigError(f"{self.name}: inference_dropout must be in [0, 1), got {p_inference}")
-            self.net_.p = float(p_inference)
+        if self.inference_dropout is not None:
+            if not 0.0 <= float(self.inference_dropout) < 1.0:
+                raise ConfigError(f"{self.name}: inference_dropout must be in [0, 1), got {self.inference_dropout}")
+            self.net_.p = float(self.inference_dropout)
         try:
             raw = mc_passes(self.net_, x, int(self.mc_samples), seed)
         finally:
             self.net_.p = trained_p
-        samples = self.normaliser_.to_world(raw, obs.obs)[:, :, :horizon]
-        mean, cov = moments_from_samples(samples)
-        return Forecast(mean=mean, cov=cov, samples=samples)
+        return Forecast.from_samples(self.normaliser_.to_world(raw, obs.obs)[:, :, :horizon])
 
     # ----------------------------------------------------------- persistence
-    def save(self, directory: str | Path) -> Path:
-        """Write ``weights.pt`` (the ``state_dict``) and ``predictor.json`` (params, statistics, facts).
-
-        Returns
-        -------
-        Path
-            The directory.
-        """
-        import io
-
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        fitted = bool(getattr(self, "fitted_", False))
-        meta: dict[str, Any] = {
-            "name": self.name,
-            "class": f"{type(self).__module__}:{type(self).__qualname__}",
-            "params": self.get_params(),
-            "fitted": fitted,
+    def _save_state(self, directory: Path) -> dict[str, Any]:
+        """Write ``weights.pt`` (the ``state_dict``); return the window lengths, statistics and facts of training."""
+        if not getattr(self, "fitted_", False):
+            return {}
+        buf = io.BytesIO()
+        torch.save(self.net_.state_dict(), buf)
+        atomic_write_bytes(directory / _WEIGHTS_FILE, buf.getvalue())
+        return {
+            "obs_len": self.obs_len_,
+            "pred_len": self.pred_len_,
+            "normaliser": self.normaliser_.to_dict(),
+            "fit_info": self.fit_info_,
         }
-        if fitted:
-            buf = io.BytesIO()
-            torch.save(self.net_.state_dict(), buf)
-            atomic_write_bytes(directory / _WEIGHTS_FILE, buf.getvalue())
-            meta.update({
-                "obs_len": self.obs_len_,
-                "pred_len": self.pred_len_,
-                "normaliser": self.normaliser_.to_dict(),
-                "fit_info": self.fit_info_,
-            })
-        atomic_write_text(directory / _META_FILE, json.dumps(meta, indent=2))
-        return directory
 
-    @classmethod
-    def load(cls, directory: str | Path) -> "NetworkPredictor":
-        """Rebuild a predictor written by :meth:`save` (weights read with ``weights_only=True``)."""
-        directory = Path(directory)
-        meta = json.loads((directory / _META_FILE).read_text(encoding="utf-8"))
-        obj = cls(**meta["params"])
-        obj.name = meta.get("name", cls.name)
-        if meta.get("fitted"):
-            state = torch.load(directory / _WEIGHTS_FILE, map_location="cpu", weights_only=True)
-            net = obj._new_network(int(meta["obs_len"]), int(meta["pred_len"]))
-            net.load_state_dict(state, strict=True)
-            net.eval()
-            obj.net_ = net
-            obj.normaliser_ = Normaliser.from_dict(meta["normaliser"])
-            obj.obs_len_, obj.pred_len_ = int(meta["obs_len"]), int(meta["pred_len"])
-            obj.fit_info_ = dict(meta.get("fit_info", {}))
-            obj.fitted_ = True
-        return obj
+    def _load_state(self, directory: Path, state: dict[str, Any]) -> None:
+        """Rebuild the network from ``weights.pt`` (read with ``weights_only=True``) and the statistics."""
+        if "normaliser" not in state:
+            return
+        weights = torch.load(directory / _WEIGHTS_FILE, map_location="cpu", weights_only=True)
+        net = self._new_network(int(state["obs_len"]), int(state["pred_len"]))
+        net.load_state_dict(weights, strict=True)
+        net.eval()
+        self.net_ = net
+        self.normaliser_ = Normaliser.from_dict(state["normaliser"])
+        self.obs_len_, self.pred_len_ = int(state["obs_len"]), int(state["pred_len"])
+        self.fit_info_ = dict(state.get("fit_info", {}))
 
 
 def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
@@ -393,10 +428,9 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
     return out
 
 
-# ------------------------------------------------------------ registrations
-@register_predictor("lstm", description="LSTM encoder-decoder, dropout off at inference (deterministic)")
+# ------------------------------------------------------------ architectures
 class LSTMPredictor(NetworkPredictor):
-    """LSTM encoder-decoder (two encoder layers, one decoder layer), deterministic.
+    """LSTM encoder-decoder (two encoder layers, one decoder layer).
 
     Parameters
     ----------
@@ -405,76 +439,23 @@ class LSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative, cv_residual, seed, retrain, cache_dir
+    dropout, mc, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
 
     arch = "lstm"
     model_group = "lstm"
-    _arch_param_names = ("hidden_size",)
     quick_params = dict(_QUICK)
     tiny_params = {**_TINY_COMMON, "hidden_size": 16}
 
-    def __init__(
-        self,
-        hidden_size: int = 64,
-        dropout: float = 0.2,
-        epochs: int = 100,
-        batch_size: int = 32,
-        lr: float = 1e-3,
-        patience: int = 10,
-        lr_patience: int = 5,
-        lr_factor: float = 0.5,
-        relative: bool = True,
-        cv_residual: bool = False,
-        seed: int = 0,
-        retrain: bool = False,
-        cache_dir: str | None = None,
-    ):
-        self._store_params(locals())
+    def __init__(self, hidden_size: int = 64, **common: Any):
+        self.hidden_size = hidden_size
+        super().__init__(**common)
 
 
-@register_predictor("lstm-mc", description="LSTM encoder-decoder with MC dropout (N stochastic passes)")
-class LSTMMCPredictor(LSTMPredictor):
-    """LSTM encoder-decoder with MC dropout: mean and covariance of N passes with dropout on.
-
-    Parameters
-    ----------
-    mc_samples : int
-        Stochastic forward passes N per forecast (default 30).
-
-    Other Parameters
-    ----------------
-    The deterministic variant's.
-    """
-
-    mc = True
-    probabilistic = True
-
-    def __init__(
-        self,
-        hidden_size: int = 64,
-        dropout: float = 0.2,
-        mc_samples: int = 30,
-        inference_dropout: float | None = None,
-        epochs: int = 100,
-        batch_size: int = 32,
-        lr: float = 1e-3,
-        patience: int = 10,
-        lr_patience: int = 5,
-        lr_factor: float = 0.5,
-        relative: bool = True,
-        cv_residual: bool = False,
-        seed: int = 0,
-        retrain: bool = False,
-        cache_dir: str | None = None,
-    ):
-        self._store_params(locals())
-
-
-@register_predictor("cnn", description="1D CNN (causal convolutions), dropout off at inference (deterministic)")
 class CNNPredictor(NetworkPredictor):
-    """1D CNN: three causal convolutions, max-pooling, up-sampling, dense output; deterministic.
+    """1D CNN: three causal convolutions, max-pooling, up-sampling, dense output.
 
     Parameters
     ----------
@@ -489,86 +470,29 @@ class CNNPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative, cv_residual, seed, retrain, cache_dir
+    dropout, mc, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
 
     arch = "cnn"
     model_group = "cnn"
-    _arch_param_names = ("filters", "kernel_size", "pool_size", "head")
     quick_params = dict(_QUICK)
     tiny_params = {**_TINY_COMMON, "filters": [16, 8, 8]}
 
     def __init__(
-        self,
-        filters: Sequence[int] = (128,
-        64,
-        64),
-        kernel_size: int = 5,
-        pool_size: int = 2,
-        head: str = "flatten",
-        dropout: float = 0.2,
-        epochs: int = 100,
-        batch_size: int = 32,
-        lr: float = 1e-3,
-        patience: int = 10,
-        lr_patience: int = 5,
-        lr_factor: float = 0.5,
-        relative: bool = True,
-        cv_residual: bool = False,
-        seed: int = 0,
-        retrain: bool = False,
-        cache_dir: str | None = None,
+        self, filters: Sequence[int] = (128, 64, 64), kernel_size: int = 5, pool_size: int = 2,
+        head: str = "flatten", **common: Any,
     ):
-        self._store_params(locals())
+        self.filters = _stored(filters)
+        self.kernel_size = kernel_size
+        self.pool_size = pool_size
+        self.head = head
+        super().__init__(**common)
 
 
-@register_predictor("cnn-mc", description="1D CNN with MC dropout (N stochastic passes)")
-class CNNMCPredictor(CNNPredictor):
-    """1D CNN with MC dropout: mean and covariance of N passes with dropout on.
-
-    Parameters
-    ----------
-    mc_samples : int
-        Stochastic forward passes N per forecast (default 30).
-
-    Other Parameters
-    ----------------
-    The deterministic variant's.
-    """
-
-    mc = True
-    probabilistic = True
-
-    def __init__(
-        self,
-        filters: Sequence[int] = (128,
-        64,
-        64),
-        kernel_size: int = 5,
-        pool_size: int = 2,
-        head: str = "flatten",
-        dropout: float = 0.2,
-        mc_samples: int = 30,
-        inference_dropout: float | None = None,
-        epochs: int = 100,
-        batch_size: int = 32,
-        lr: float = 1e-3,
-        patience: int = 10,
-        lr_patience: int = 5,
-        lr_factor: float = 0.5,
-        relative: bool = True,
-        cv_residual: bool = False,
-        seed: int = 0,
-        retrain: bool = False,
-        cache_dir: str | None = None,
-    ):
-        self._store_params(locals())
-
-
-@register_predictor("cnn-lstm", description="CNN-LSTM (convolutions + LSTM decoder), dropout off at inference")
 class CNNLSTMPredictor(NetworkPredictor):
-    """CNN-LSTM: two causal convolutions, flatten, LSTM decoder, dense per step; deterministic.
+    """CNN-LSTM: two causal convolutions, flatten, LSTM decoder, dense per step.
 
     Parameters
     ----------
@@ -581,74 +505,35 @@ class CNNLSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative, cv_residual, seed, retrain, cache_dir
+    dropout, mc, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
 
     arch = "cnn-lstm"
     model_group = "cnn-lstm"
-    _arch_param_names = ("filters", "kernel_size", "hidden_size")
     quick_params = dict(_QUICK)
     tiny_params = {**_TINY_COMMON, "filters": [16, 8], "hidden_size": 16}
 
     def __init__(
-        self,
-        filters: Sequence[int] = (128,
-        64),
-        kernel_size: int = 5,
-        hidden_size: int = 64,
-        dropout: float = 0.2,
-        epochs: int = 100,
-        batch_size: int = 32,
-        lr: float = 1e-3,
-        patience: int = 10,
-        lr_patience: int = 5,
-        lr_factor: float = 0.5,
-        relative: bool = True,
-        cv_residual: bool = False,
-        seed: int = 0,
-        retrain: bool = False,
-        cache_dir: str | None = None,
+        self, filters: Sequence[int] = (128, 64), kernel_size: int = 5, hidden_size: int = 64, **common: Any,
     ):
-        self._store_params(locals())
+        self.filters = _stored(filters)
+        self.kernel_size = kernel_size
+        self.hidden_size = hidden_size
+        super().__init__(**common)
 
 
-@register_predictor("cnn-lstm-mc", description="CNN-LSTM with MC dropout (N stochastic passes)")
-class CNNLSTMMCPredictor(CNNLSTMPredictor):
-    """CNN-LSTM with MC dropout: mean and covariance of N passes with dropout on.
-
-    Parameters
-    ----------
-    mc_samples : int
-        Stochastic forward passes N per forecast (default 30).
-
-    Other Parameters
-    ----------------
-    The deterministic variant's.
-    """
-
-    mc = True
-    probabilistic = True
-
-    def __init__(
-        self,
-        filters: Sequence[int] = (128,
-        64),
-        kernel_size: int = 5,
-        hidden_size: int = 64,
-        dropout: float = 0.2,
-        mc_samples: int = 30,
-        inference_dropout: float | None = None,
-        epochs: int = 100,
-        batch_size: int = 32,
-        lr: float = 1e-3,
-        patience: int = 10,
-        lr_patience: int = 5,
-        lr_factor: float = 0.5,
-        relative: bool = True,
-        cv_residual: bool = False,
-        seed: int = 0,
-        retrain: bool = False,
-        cache_dir: str | None = None,
-    ):
-        self._store_params(locals())
+# ------------------------------------------------------------- the variants
+# Registered as the entry points of the same names (pyproject.toml, group traj_toolkit.predictors).
+LSTM = PredictorVariant(LSTMPredictor, description="LSTM encoder-decoder, dropout off at inference (deterministic)")
+LSTM_MC = PredictorVariant(LSTMPredictor, {"mc": True}, probabilistic=True,
+                           description="LSTM encoder-decoder with MC dropout (N stochastic passes)")
+CNN = PredictorVariant(CNNPredictor,
+                       description="1D CNN (causal convolutions), dropout off at inference (deterministic)")
+CNN_MC = PredictorVariant(CNNPredictor, {"mc": True}, probabilistic=True,
+                          description="1D CNN with MC dropout (N stochastic passes)")
+CNN_LSTM = PredictorVariant(CNNLSTMPredictor,
+                            description="CNN-LSTM (convolutions + LSTM decoder), dropout off at inference")
+CNN_LSTM_MC = PredictorVariant(CNNLSTMPredictor, {"mc": True}, probabilistic=True,
+                               description="CNN-LSTM with MC dropout (N stochastic passes)")

@@ -8,7 +8,6 @@ import logging
 import numpy as np
 import pytest
 
-import bayes  # noqa: F401 - registers the predictors
 from bayes import cache
 from toolkit.predictors.conformance import default_data
 from toolkit.predictors.registry import create_predictor

@@ -7,14 +7,15 @@ every fit (no cache).
 
 from __future__ import annotations
 
+import inspect
 import json
 
 import numpy as np
 import pytest
 import torch
 
-import bayes  # noqa: F401 - registers the predictors
 from bayes import cache
+from bayes.predictors import LSTM_MC, CNNPredictor, LSTMPredictor
 from toolkit.data.protocols import make_split
 from toolkit.errors import ConfigError
 from toolkit.evaluation.evaluate import evaluate, score_forecast
@@ -122,6 +123,7 @@ def test_save_load_gives_identical_forecasts_without_the_cache(name, overrides, 
     p.save(tmp_path / "model")
     meta = json.loads((tmp_path / "model" / "predictor.json").read_text())
     assert meta["params"]["dropout"] == 0.2 and "normaliser" in meta
+    assert meta["params"]["mc"] == name.endswith("-mc") and meta["fitted"] is True
     cache.clear_memory_cache()
     q = type(p).load(tmp_path / "model")
     after = q.predict(data.test.observed(), 12, seed=4)
@@ -177,6 +179,26 @@ def test_conformance_when_every_fit_trains(name, tmp_path, data):
 
     report = check_predictor(factory, data, checks=["fit_idempotent", "save_load_roundtrip", "same_seed_same_forecast"])
     report.raise_if_failed()
+
+
+# ------------------------------------------------------------------ variants
+def test_one_class_per_architecture_and_the_mc_name_is_a_variant():
+    det, mc = create_predictor("lstm"), create_predictor("lstm-mc")
+    assert type(det) is type(mc) is LSTMPredictor
+    assert (det.mc, det.probabilistic, mc.mc, mc.probabilistic) == (False, False, True, True)
+    assert LSTM_MC(hidden_size=8).hidden_size == 8 and LSTM_MC().mc is True
+    with pytest.raises(TypeError, match="mc"):
+        LSTM_MC(mc=False)
+
+
+def test_the_signature_lists_every_parameter_once():
+    params = inspect.signature(CNNPredictor).parameters
+    assert list(params)[:4] == ["filters", "kernel_size", "pool_size", "head"]
+    assert {"dropout", "mc", "mc_samples", "inference_dropout", "epochs", "cache_dir"} <= set(params)
+    assert len(params) == len(set(params)) == 4 + 15
+    assert CNNPredictor.param_names() == CNNPredictor.param_names(mc=False)
+    assert set(CNNPredictor.param_names(mc=True)) - set(CNNPredictor.param_names()) == {"mc_samples",
+                                                                                       "inference_dropout"}
 
 
 def test_the_params_recorded_per_row_are_those_of_before():

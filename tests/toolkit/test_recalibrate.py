@@ -1,4 +1,4 @@
-"""Recalibration wrappers (toolkit.predictors.recalibration)."""
+"""Recalibration wrappers (toolkit.predictors.recalibration) and their composite names (toolkit.predictors.registry)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tests.toolkit.test_metrics_calibration import OracleKalman, known_truth_windows
-from toolkit.errors import ConfigError, NotFittedError, PredictorError
+from toolkit.errors import ConfigError, NotFittedError, PredictorError, RegistryError
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import (
     gaussian_ellipse_coverage,
@@ -21,15 +21,16 @@ from toolkit.predictors.recalibration import (
     fit_conformal_scale,
     fit_variance_scale,
     holdout_by_agent,
-    recalibrated_factory,
-    register_recalibrated,
     scale_forecast,
-    split_recalibrated_name,
     wrap_predictor,
 )
 from toolkit.predictors.registry import (
     create_predictor,
+    get_predictor,
+    recalibrated_factory,
     register_predictor,
+    register_recalibrated,
+    split_recalibrated_name,
     unregister_predictor,
 )
 from toolkit.windows import Windows
@@ -290,3 +291,31 @@ def test_register_recalibrated_goes_through_the_registry(registered_oracle):
     check_predictor(lambda: create_predictor(name, tiny=True)).raise_if_failed()
     with pytest.raises(ConfigError, match="not"):
         register_recalibrated(registered_oracle)
+
+
+def test_composite_names_are_built_when_first_asked_for(registered_oracle):
+    name = f"{registered_oracle}+conformal"
+    p = create_predictor(name, tiny=True, overrides={"coverage": 0.9})
+    assert isinstance(p, ConformalRegions) and p.coverage == 0.9 and p.inner.cov_scale == 0.1
+    info = get_predictor(name)
+    assert info.probabilistic and info.description == (
+        "oracle for the recalibration tests -- recalibrated by split-conformal regions on validation windows"
+    )
+    with pytest.raises(ConfigError, match="deterministic"):
+        create_predictor("cv+scale")
+    with pytest.raises(RegistryError, match="no-such-model"):
+        create_predictor("no-such-model+scale")
+
+
+def test_saved_wrapper_holds_its_inner_predictor(tmp_path):
+    import json
+
+    data = default_data()
+    wrapper = wrap_predictor(OracleKalman(cov_scale=0.2), "conformal").fit(data.train, data.val)
+    wrapper.save(tmp_path / "m")
+    meta = json.loads((tmp_path / "m" / "predictor.json").read_text())
+    assert meta["fitted"] is True and meta["params"] == {"coverage": 0.95, "scope": "step", "holdout_fraction": 0.2}
+    assert meta["class"] == "toolkit.predictors.recalibration:ConformalRegions"
+    assert meta["inner_class"].endswith(":OracleKalman") and (tmp_path / "m" / "inner" / "predictor.json").is_file()
+    loaded = ConformalRegions.load(tmp_path / "m")
+    assert isinstance(loaded.inner, OracleKalman) and loaded.inner.cov_scale == 0.2

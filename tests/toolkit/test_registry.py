@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import textwrap
+import threading
 import uuid
 
 import numpy as np
@@ -12,7 +14,7 @@ import pytest
 import toolkit.predictors.registry as predictor_module
 from toolkit.errors import ConfigError, RegistryError
 from toolkit.forecast import Forecast
-from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.base import BasePredictor, Capabilities
 from toolkit.predictors.registry import (
     ENTRY_POINT_GROUP,
     create_predictor,
@@ -258,7 +260,7 @@ def test_entry_point_is_registered_lazily(tmp_path, monkeypatch, unique_name, cl
     )
     _install_fake_distribution(tmp_path, module, {name: f"{module}:FromEntryPoint"})
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(predictor_module, "_ENTRY_POINTS_LOADED", False)
+    monkeypatch.setattr(predictor_module, "_DECLARED", None)  # read the metadata again
     # nothing is imported until the registry is read
     assert module not in sys.modules
     assert name not in predictor_module._REGISTRY
@@ -275,7 +277,7 @@ def test_broken_entry_point_names_itself(tmp_path, monkeypatch, clean_modules):
     (tmp_path / f"{module}.py").write_text("raise ImportError('missing dependency xyz')\n")
     _install_fake_distribution(tmp_path, module, {"broken-ep": f"{module}:Nope"})
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(predictor_module, "_ENTRY_POINTS_LOADED", False)
+    monkeypatch.setattr(predictor_module, "_DECLARED", None)  # read the metadata again
     with pytest.raises(RegistryError) as err:
         registered_predictors()
     message = str(err.value)
@@ -296,3 +298,204 @@ def test_two_plugin_files_with_the_same_name_both_load(tmp_path, unique_name, cl
     registry = registered_predictors()
     assert names["a"] in registry
     assert names["b"] in registry, "the second model.py was taken for the first one and not imported"
+
+
+# ------------------------------------------------ lazy loading and threads
+LAZY_SOURCE = """
+import time
+
+import numpy as np
+from toolkit.forecast import Forecast
+from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.registry import register_predictor
+
+time.sleep({delay})
+
+
+class Still(BasePredictor):
+    \"\"\"Stands still ({name}).\"\"\"
+
+    probabilistic = False
+    stochastic = False
+    model_group = "group-{name}"
+
+    def _predict(self, obs, horizon, seed):
+        return Forecast(mean=np.repeat(obs.obs[:, -1:], horizon, axis=1))
+
+
+if {self_registering}:
+    register_predictor("{name}")(Still)
+"""
+
+
+def _lazy_entry_points(tmp_path, monkeypatch, names, *, delay=0.0, self_registering=False):
+    """One module per name, each declared as an entry point; returns name -> module name."""
+    modules = {}
+    for name in names:
+        module = f"fake_lazy_{uuid.uuid4().hex[:8]}"
+        (tmp_path / f"{module}.py").write_text(
+            LAZY_SOURCE.format(delay=delay, name=name, self_registering=self_registering)
+        )
+        modules[name] = module
+    _install_fake_distribution(tmp_path, f"lazy_{uuid.uuid4().hex[:6]}",
+                               {name: f"{module}:Still" for name, module in modules.items()})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(predictor_module, "_DECLARED", None)
+    return modules
+
+
+def test_an_entry_point_is_imported_only_when_its_name_is_asked_for(tmp_path, monkeypatch, unique_name,
+                                                                    clean_modules):
+    first, second = unique_name("lazy"), unique_name("lazy")
+    modules = _lazy_entry_points(tmp_path, monkeypatch, [first, second])
+    info = get_predictor(first)
+    assert modules[first] in sys.modules and modules[second] not in sys.modules
+    # the capabilities are read once, at registration
+    assert (info.probabilistic, info.stochastic, info.model_group) == (False, False, f"group-{first}")
+    assert create_predictor(first).name == first
+    assert modules[second] not in sys.modules
+    # listing every predictor loads every entry point
+    assert second in registered_predictors() and modules[second] in sys.modules
+
+
+def test_a_module_registering_its_own_entry_point_is_no_duplicate(tmp_path, monkeypatch, unique_name,
+                                                                  clean_modules):
+    name = unique_name("self-registering")
+    _lazy_entry_points(tmp_path, monkeypatch, [name], self_registering=True)
+    assert get_predictor(name).description == f"Stands still ({name})."
+    assert type(create_predictor(name)).__name__ == "Still"
+
+
+def test_a_declared_name_is_refused_before_its_entry_point_loads(tmp_path, monkeypatch, unique_name, clean_modules):
+    name = unique_name("declared")
+    modules = _lazy_entry_points(tmp_path, monkeypatch, [name])
+    with pytest.raises(RegistryError, match=rf"'{name}' is already registered \(by the entry point {modules[name]}"):
+        register_predictor(name)(Budgeted)
+    assert modules[name] not in sys.modules
+
+
+def test_two_entry_points_declaring_one_name_are_refused(tmp_path, monkeypatch, unique_name, clean_modules):
+    name = unique_name("twice")
+    _lazy_entry_points(tmp_path, monkeypatch, [name])
+    _lazy_entry_points(tmp_path, monkeypatch, [name])
+    with pytest.raises(RegistryError, match=rf"'{name}' is declared by several entry points"):
+        get_predictor(name)
+
+
+def test_threads_loading_one_entry_point_all_get_it(tmp_path, monkeypatch, unique_name, clean_modules):
+    """Each thread waits for the module another one is importing (no name is missing while it imports)."""
+    name = unique_name("slow")
+    _lazy_entry_points(tmp_path, monkeypatch, [name], delay=0.5)
+    barrier = threading.Barrier(4)
+    made, errors = {}, []
+
+    def run(i, task):
+        barrier.wait()
+        try:
+            made[i] = task()
+        except Exception as exc:  # noqa: BLE001 - collected for the assertion
+            errors.append(exc)
+
+    tasks = [lambda: create_predictor(name), lambda: create_predictor(name), lambda: get_predictor(name),
+             lambda: registered_predictors()[name]]
+    threads = [threading.Thread(target=run, args=(i, task)) for i, task in enumerate(tasks)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=30)
+    assert not errors, errors
+    assert len(made) == 4 and made[2] is made[3] is get_predictor(name)
+    assert type(made[0]) is type(made[1]) is made[2].factory
+
+
+def test_threads_asking_for_one_composite_name_share_it(unique_name):
+    name = unique_name("prob")
+    register_predictor(name, probabilistic=True)(Budgeted)
+    barrier = threading.Barrier(3)
+    infos, errors = [], []
+
+    def run():
+        barrier.wait()
+        try:
+            infos.append(get_predictor(f"{name}+scale"))
+        except Exception as exc:  # noqa: BLE001
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=30)
+    unregister_predictor(f"{name}+scale")
+    assert not errors, errors
+    assert len({id(i.factory) for i in infos}) == 1
+
+
+def test_the_builtins_load_by_name_without_the_others(tmp_path):
+    """``cv`` comes without the networks (and torch); ``lstm`` brings them."""
+    code = (
+        "import sys\n"
+        "from toolkit import create_predictor\n"
+        "create_predictor('cv')\n"
+        "print(sorted(m for m in ('torch', 'bayes') if m in sys.modules))\n"
+        "create_predictor('lstm')\n"
+        "print(sorted(m for m in ('torch', 'bayes') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:2] == ["[]", "['bayes', 'torch']"]
+
+
+# ----------------------------------------------------------------- capabilities
+def test_a_plain_class_gets_the_documented_defaults(unique_name):
+    class Plain:
+        """Not derived from BasePredictor, declares no tags."""
+
+        name = "plain"
+
+        def fit(self, train, val=None):
+            return self
+
+        def predict(self, obs, horizon, *, seed=0):
+            return Forecast(mean=np.repeat(obs.obs[:, -1:], horizon, axis=1))
+
+    name = unique_name("plain")
+    register_predictor(name)(Plain)
+    info = get_predictor(name)
+    assert info.capabilities == Capabilities() == Capabilities(probabilistic=True, stochastic=True, model_group=None)
+    other = unique_name("plain")
+    register_predictor(other, probabilistic=False, stochastic=False, model_group="g")(Plain)
+    assert (get_predictor(other).probabilistic, get_predictor(other).stochastic,
+            get_predictor(other).model_group) == (False, False, "g")
+
+
+def test_a_bad_model_group_names_the_predictor(unique_name):
+    class BadGroup(Budgeted):
+        model_group = 3
+
+    with pytest.raises(RegistryError, match="BadGroup.*model_group"):
+        register_predictor(unique_name())(BadGroup)
+
+
+def test_builtin_capabilities():
+    infos = registered_predictors()
+    assert not infos["cv"].stochastic and infos["cv"].model_group is None
+    assert infos["kalman-cv"].stochastic and infos["gp-time"].stochastic
+    for arch in ("lstm", "cnn", "cnn-lstm"):
+        assert infos[arch].model_group == infos[f"{arch}-mc"].model_group == arch
+        assert infos[arch].stochastic and infos[f"{arch}-mc"].stochastic
+    composite = get_predictor("lstm-mc+conformal")
+    assert (composite.probabilistic, composite.stochastic, composite.model_group) == (True, True, "lstm")
+    assert get_predictor("kalman-cv+scale").model_group is None
+
+
+def test_variant_names_take_only_their_parameters():
+    det = create_predictor("lstm", overrides={"mc_samples": 5, "mc": True, "hidden_size": 8})
+    assert det.mc is False and det.hidden_size == 8 and "mc_samples" not in det.get_params()
+    with pytest.raises(ConfigError, match="mc_samples"):
+        create_predictor("lstm", overrides={"mc_samples": 5}, strict=True)
+    with pytest.raises(ConfigError, match="'mc'"):
+        create_predictor("lstm-mc", overrides={"mc": False}, strict=True)
+    mc = create_predictor("lstm-mc", overrides={"mc_samples": 5})
+    assert mc.mc is True and mc.get_params()["mc_samples"] == 5
+    assert type(mc) is type(det)

@@ -88,8 +88,9 @@ class CompareConfig:
     protocol : str
     obs_len, pred_len, stride : int
     seeds : list of int
-        Stochastic jobs repeat per seed; predictors with ``stochastic = False``
-        run once (with the first seed) unless the protocol itself is seeded.
+        Stochastic jobs repeat per seed; predictors declaring ``stochastic = False``
+        (see :class:`~toolkit.predictors.base.Capabilities`) run once (with the
+        first seed) unless the protocol itself is seeded.
     data_dir : str or Path, optional
     quick : bool
         Small budgets (each predictor's ``quick_params``).
@@ -172,9 +173,8 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     specs = []
     for d in config.datasets:
         for n in names:
-            factory = infos[n].factory
-            stochastic = bool(getattr(factory, "stochastic", True)) or seeded_protocol
-            group = getattr(factory, "model_group", None) or "classical"
+            stochastic = infos[n].stochastic or seeded_protocol
+            group = infos[n].model_group or "classical"
             seeds = list(dict.fromkeys(config.seeds))
             for seed in (seeds if stochastic else seeds[:1]):
                 overrides = dict(config.overrides)

@@ -93,11 +93,11 @@ def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inferen
 
 def _check_someone_accepts(base: CompareConfig, param: str) -> None:
     """Refuse a sweep of a parameter that none of the predictors accepts (a typo would sweep nothing)."""
-    from toolkit.predictors.recalibration import split_recalibrated_name
     from toolkit.predictors.registry import (
         accepted_params,
         get_predictor,
         registered_predictors,
+        split_recalibrated_name,
     )
 
     names = base.predictors or list(registered_predictors())

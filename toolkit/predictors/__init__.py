@@ -1,6 +1,20 @@
-"""Predictors: the interface and base class, the registry, recalibration wrappers and the conformance suite."""
+"""Predictors: the interface and base class, the registry, recalibration wrappers and the conformance suite.
 
-from toolkit.predictors.base import BasePredictor, Predictor, check_forecast
+Modules, each importing only those listed before it:
+:mod:`~toolkit.predictors.base` (interface, capabilities, variants,
+persistence), :mod:`~toolkit.predictors.recalibration` (wrappers, on the
+base), :mod:`~toolkit.predictors.registry` (every name: decorator, entry
+points, composite names built from the wrappers) and
+:mod:`~toolkit.predictors.conformance` (the checks, on the base only).
+"""
+
+from toolkit.predictors.base import (
+    BasePredictor,
+    Capabilities,
+    Predictor,
+    PredictorVariant,
+    check_forecast,
+)
 from toolkit.predictors.registry import (
     ENTRY_POINT_GROUP,
     PredictorInfo,
@@ -15,6 +29,8 @@ from toolkit.predictors.registry import (
 __all__ = [
     "Predictor",
     "BasePredictor",
+    "Capabilities",
+    "PredictorVariant",
     "check_forecast",
     "ENTRY_POINT_GROUP",
     "PredictorInfo",

@@ -1,4 +1,4 @@
-"""The predictor interface and the base class of the toolkit's conventions.
+"""The predictor interface, its declared capabilities, and the base class of the toolkit's conventions.
 
 A predictor is any object with a ``name``, ``fit(train, val)`` returning
 itself and ``predict(obs, horizon, *, seed)`` returning a
@@ -6,24 +6,63 @@ itself and ``predict(obs, horizon, *, seed)`` returning a
 conventions of the toolkit: ``__init__`` only stores hyper-parameters,
 fitted state ends in ``_``, ``get_params`` reads the signature, and
 ``save``/``load`` round-trip the fitted state without pickle.
+
+Capabilities
+    Every predictor (class or factory) declares three tags as attributes,
+    read once when it is registered (:meth:`Capabilities.of`):
+    ``probabilistic``, ``stochastic`` and ``model_group``. What they mean
+    and their defaults for plug-ins that do not declare them are listed
+    in :class:`Capabilities`.
+
+Variants
+    A :class:`PredictorVariant` is a registered configuration of a class:
+    the class with other defaults (e.g. the MC-dropout networks are their
+    architecture's class with ``mc=True``). Constructor parameters that
+    select a variant are named in :attr:`BasePredictor.variant_params`; they
+    are not hyper-parameters of a result row (the registered name tells them).
+
+Persistence
+    :meth:`BasePredictor.save` writes ``predictor.json``, whose header
+    (``name``, ``class``, ``params``, ``fitted``) is written and read here
+    only; a subclass adds its fitted state through :meth:`~BasePredictor._save_state`
+    and :meth:`~BasePredictor._load_state` (files of its own, such as network
+    weights, go in the same directory).
 """
 
 from __future__ import annotations
 
+import importlib
 import inspect
 import io
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Collection, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
 from toolkit._io import atomic_write_bytes, atomic_write_text, to_jsonable
-from toolkit.errors import ConfigError, NotFittedError, PredictorError
+from toolkit.errors import ConfigError, NotFittedError, PredictorError, RegistryError
 from toolkit.forecast import Forecast
 from toolkit.windows import Windows
 
-__all__ = ["Predictor", "BasePredictor", "check_forecast"]
+__all__ = [
+    "Predictor",
+    "Capabilities",
+    "BasePredictor",
+    "PredictorVariant",
+    "PREDICTOR_FILE",
+    "HEADER_KEYS",
+    "check_forecast",
+    "class_path",
+    "import_class",
+]
+
+#: The file :meth:`BasePredictor.save` writes in its directory.
+PREDICTOR_FILE = "predictor.json"
+#: Keys of ``predictor.json`` owned by :class:`BasePredictor`; a subclass's state uses other keys.
+HEADER_KEYS = ("name", "class", "params", "fitted")
+_STATE_ARRAYS = "state.npz"
 
 
 @runtime_checkable
@@ -41,16 +80,123 @@ class Predictor(Protocol):
         ...
 
 
+# ------------------------------------------------------------ capabilities
+@dataclass(frozen=True)
+class Capabilities:
+    """The tags a predictor declares about itself, read once when it is registered.
+
+    A class (or a factory) declares them as attributes; a plug-in that does
+    not declare a tag gets the default below, which is also the value of
+    :class:`BasePredictor`.
+
+    Parameters
+    ----------
+    probabilistic : bool
+        Its forecasts carry a covariance or samples (default True; a plain
+        class without the tag is assumed probabilistic, and the conformance
+        suite tells it otherwise). Only probabilistic predictors get
+        ``<name>+scale`` / ``<name>+conformal`` copies under ``--recalibrate``.
+    stochastic : bool
+        Its output depends on the seed (of ``fit`` or of ``predict``), so
+        jobs repeat per seed of ``--seeds`` (default True: repeating a
+        deterministic predictor wastes time, merging seeds of a stochastic
+        one would be wrong). Under the seeded ``random`` protocol every
+        predictor repeats anyway.
+    model_group : str or None
+        Predictors of one group share a trained model (e.g. the
+        deterministic and the MC variant of a network); their jobs on one
+        dataset and seed run in one worker process so that the second finds
+        the model in memory (default None: no sharing).
+    """
+
+    probabilistic: bool = True
+    stochastic: bool = True
+    model_group: str | None = None
+
+    @classmethod
+    def of(
+        cls,
+        obj: Any,
+        *,
+        probabilistic: bool | None = None,
+        stochastic: bool | None = None,
+        model_group: str | None = None,
+    ) -> "Capabilities":
+        """The capabilities ``obj`` declares; arguments that are not None take precedence.
+
+        Parameters
+        ----------
+        obj : class or callable
+            A predictor class, a :class:`PredictorVariant` or a factory.
+        probabilistic, stochastic, model_group : optional
+            Given at registration (``register_predictor(..., probabilistic=...)``).
+
+        Raises
+        ------
+        RegistryError
+            ``model_group`` is neither a non-empty string nor None.
+        """
+        defaults = cls()
+        prob = getattr(obj, "probabilistic", defaults.probabilistic) if probabilistic is None else probabilistic
+        stoch = getattr(obj, "stochastic", defaults.stochastic) if stochastic is None else stochastic
+        group = getattr(obj, "model_group", defaults.model_group) if model_group is None else model_group
+        if group is not None and not (isinstance(group, str) and group):
+            raise RegistryError(
+                f"{getattr(obj, '__name__', type(obj).__name__)}: model_group must be a non-empty string or None, "
+                f"got {group!r}"
+            )
+        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group)
+
+
+# ------------------------------------------------------------ class paths
+def class_path(cls: type) -> str:
+    """``"module:QualName"`` of a class, as written in ``predictor.json``."""
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def import_class(path: str) -> Any:
+    """The class named by :func:`class_path` (its module is imported).
+
+    Raises
+    ------
+    ConfigError
+        The module or the class is not found (the message names the path).
+    """
+    module, _, qualname = path.partition(":")
+    try:
+        obj: Any = importlib.import_module(module)
+        for part in qualname.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"cannot import the predictor class {path!r}: {exc}") from None
+    return obj
+
+
+# ------------------------------------------------------------ base class
 class BasePredictor:
     """Base class with the toolkit's conventions.
 
-    Subclasses set ``name`` (done by :func:`register_predictor`),
-    ``probabilistic`` and ``description``, implement ``_fit`` and ``_predict``,
-    and, when they hold fitted state other than numbers and arrays in
-    attributes ending with ``_``, override ``_get_state``/``_set_state``.
+    Subclasses implement ``_fit`` and ``_predict``, store their
+    hyper-parameters in ``__init__`` (and nothing else), and declare the
+    class attributes below. Fitted state lives in attributes ending with
+    ``_``; numbers, strings, lists and arrays among them are saved as they
+    are, other state needs :meth:`_get_state`/:meth:`_set_state` (in memory)
+    or :meth:`_save_state`/:meth:`_load_state` (files of its own).
 
     Attributes
     ----------
+    name : str
+        Set by the registry when the predictor is created by name.
+    description : str
+        One line for ``traj predictors``; the registry falls back to the
+        first line of the docstring.
+    probabilistic, stochastic, model_group
+        Declared capabilities, see :class:`Capabilities` (defaults True,
+        True, None).
+    variant_params : tuple of str
+        Constructor parameters that select a registered variant (see
+        :class:`PredictorVariant`): written by :meth:`save`, left out of
+        :meth:`get_params` and of the parameters a registered name accepts.
     quick_params : dict
         Hyper-parameters applied under ``--quick`` (small budgets).
     tiny_params : dict
@@ -60,27 +206,56 @@ class BasePredictor:
 
     name: str = "unnamed"
     description: str = ""
-    probabilistic: bool = True
+    probabilistic: bool = Capabilities.probabilistic
+    stochastic: bool = Capabilities.stochastic
+    model_group: str | None = Capabilities.model_group
+    variant_params: tuple[str, ...] = ()
     quick_params: dict[str, Any] = {}
     tiny_params: dict[str, Any] = {}
 
     # ------------------------------------------------------------ parameters
     @classmethod
-    def _param_names(cls) -> list[str]:
+    def _init_parameters(cls) -> list[inspect.Parameter]:
+        """Named parameters of ``__init__`` (``self``, ``*args`` and ``**kwargs`` left out)."""
         sig = inspect.signature(cls.__init__)
         return [
-            p.name
-            for p in sig.parameters.values()
+            p for p in sig.parameters.values()
             if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
         ]
 
+    @classmethod
+    def param_names(cls, **variant: Any) -> list[str]:
+        """Names of the hyper-parameters, read from the ``__init__`` signature.
+
+        Parameters
+        ----------
+        **variant
+            Values of :attr:`variant_params` (missing ones take their
+            defaults). The variant parameters themselves are left out, and so
+            are those :meth:`_unused_params` names for these values.
+        """
+        params = cls._init_parameters()
+        settings = {p.name: p.default for p in params if p.name in cls.variant_params and p.default is not p.empty}
+        settings.update(variant)
+        unused = set(cls.variant_params) | set(cls._unused_params(settings))
+        return [p.name for p in params if p.name not in unused]
+
+    @classmethod
+    def _unused_params(cls, variant: Mapping[str, Any]) -> Collection[str]:
+        """Constructor parameters a variant ignores (e.g. MC-only ones of a deterministic variant); default none."""
+        return ()
+
+    def variant_settings(self) -> dict[str, Any]:
+        """Values of this predictor's :attr:`variant_params`."""
+        return {k: getattr(self, k) for k in self.variant_params}
+
     def get_params(self) -> dict[str, Any]:
-        """Hyper-parameters, read from the ``__init__`` signature."""
-        return {k: getattr(self, k) for k in self._param_names()}
+        """Hyper-parameters, read from the ``__init__`` signature (see :meth:`param_names`)."""
+        return {k: getattr(self, k) for k in self.param_names(**self.variant_settings())}
 
     def set_params(self, **params: Any) -> "BasePredictor":
         """Change hyper-parameters; unknown names raise ``ConfigError``."""
-        valid = set(self._param_names())
+        valid = set(self.param_names(**self.variant_settings()))
         for k, v in params.items():
             if k not in valid:
                 raise ConfigError(f"{self.name}: unknown parameter {k!r}; known: {', '.join(sorted(valid))}")
@@ -136,51 +311,184 @@ class BasePredictor:
         raise NotImplementedError
 
     # ------------------------------------------------------------ persistence
-    def _get_state(self) -> dict[str, Any]:
-        """Fitted state: attributes ending with ``_`` (numbers, strings, lists, arrays)."""
-        return {k: v for k, v in vars(self).items() if k.endswith("_") and not k.startswith("_")}
-
-    def _set_state(self, state: dict[str, Any]) -> None:
-        for k, v in state.items():
-            setattr(self, k, v)
-
     def save(self, directory: str | Path) -> Path:
-        """Write hyper-parameters (JSON) and fitted state (JSON + ``.npz``, no pickle).
+        """Write ``predictor.json`` (header and state, JSON) and the state's own files; no pickle.
+
+        The header holds ``name``, ``class`` (``module:QualName``), ``params``
+        (:meth:`_init_params`) and ``fitted``; the keys returned by
+        :meth:`_save_state` sit beside them.
 
         Returns
         -------
         Path
             The directory.
+
+        Raises
+        ------
+        PredictorError
+            :meth:`_save_state` returned a header key.
         """
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        state = self._get_state()
-        arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
-        plain = {k: to_jsonable(v) for k, v in state.items() if k not in arrays}
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        atomic_write_bytes(directory / "state.npz", buf.getvalue())
-        meta = {"name": self.name, "class": f"{type(self).__module__}:{type(self).__qualname__}",
-                "params": to_jsonable(self.get_params()), "state": plain}
-        atomic_write_text(directory / "predictor.json", json.dumps(meta, indent=2))
+        state = self._save_state(directory)
+        clash = sorted(set(state) & set(HEADER_KEYS))
+        if clash:
+            raise PredictorError(f"{self.name}: _save_state returned the header key(s) {', '.join(clash)}")
+        header = {
+            "name": self.name,
+            "class": class_path(type(self)),
+            "params": to_jsonable(self._init_params()),
+            "fitted": bool(getattr(self, "fitted_", False)),
+        }
+        atomic_write_text(directory / PREDICTOR_FILE, json.dumps({**header, **to_jsonable(state)}, indent=2))
         return directory
 
     @classmethod
     def load(cls, directory: str | Path) -> "BasePredictor":
-        """Rebuild a predictor written by :meth:`save`."""
+        """Rebuild a predictor written by :meth:`save`: ``cls(**params)``, then its state.
+
+        Raises
+        ------
+        ConfigError
+            The directory holds no ``predictor.json``, or one that does not parse.
+        """
         directory = Path(directory)
-        meta = json.loads((directory / "predictor.json").read_text())
+        path = directory / PREDICTOR_FILE
+        try:
+            meta = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"cannot read the saved predictor {path}: {exc}") from None
+        if not isinstance(meta, dict) or not isinstance(meta.get("params"), dict):
+            raise ConfigError(f"{path} is not a saved predictor (no params)")
         obj = cls(**meta["params"])
         obj.name = meta.get("name", cls.name)
-        with np.load(directory / "state.npz", allow_pickle=False) as npz:
-            state = {k: npz[k] for k in npz.files}
-        state.update(meta["state"])
-        obj._set_state(state)
+        obj._load_state(directory, {k: v for k, v in meta.items() if k not in HEADER_KEYS})
+        if meta.get("fitted"):
+            obj.fitted_ = True
         return obj
+
+    def _init_params(self) -> dict[str, Any]:
+        """Constructor arguments that rebuild this predictor (the header's ``params``).
+
+        Default: :meth:`variant_settings` and :meth:`get_params`.
+        """
+        return {**self.variant_settings(), **self.get_params()}
+
+    def _save_state(self, directory: Path) -> dict[str, Any]:
+        """Write the fitted state; return the JSON-able part to store in ``predictor.json``.
+
+        Called by :meth:`save` whether fitted or not. Default: the state of
+        :meth:`_get_state`, arrays in ``state.npz``, the rest under
+        ``"state"``. Override to write files of your own into ``directory``.
+        """
+        state = self._get_state()
+        arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        atomic_write_bytes(directory / _STATE_ARRAYS, buf.getvalue())
+        return {"state": {k: to_jsonable(v) for k, v in state.items() if k not in arrays}}
+
+    def _load_state(self, directory: Path, state: dict[str, Any]) -> None:
+        """Restore what :meth:`_save_state` wrote; ``state`` holds its keys of ``predictor.json``."""
+        values: dict[str, Any] = {}
+        arrays = directory / _STATE_ARRAYS
+        if arrays.exists():
+            with np.load(arrays, allow_pickle=False) as npz:
+                values = {k: npz[k] for k in npz.files}
+        values.update(state.get("state", {}))
+        self._set_state(values)
+
+    def _get_state(self) -> dict[str, Any]:
+        """Fitted state: attributes ending with ``_`` (numbers, strings, lists, arrays), ``fitted_`` aside."""
+        return {
+            k: v for k, v in vars(self).items()
+            if k.endswith("_") and not k.startswith("_") and k != "fitted_"
+        }
+
+    def _set_state(self, state: dict[str, Any]) -> None:
+        """Set the attributes of :meth:`_get_state` back."""
+        for k, v in state.items():
+            setattr(self, k, v)
 
     def __repr__(self) -> str:
         params = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"{type(self).__name__}({params})"
+
+
+# ---------------------------------------------------------------- variants
+@dataclass(frozen=True, eq=False)
+class PredictorVariant:
+    """A registered configuration of a predictor class: the class with other defaults.
+
+    Calling it creates ``cls(**defaults, **params)``; it accepts the
+    hyper-parameters of :meth:`param_names`, i.e. the class's without its
+    :attr:`~BasePredictor.variant_params` and without those this variant
+    ignores.
+
+    Parameters
+    ----------
+    cls : type
+        A :class:`BasePredictor` subclass.
+    defaults : mapping
+        Constructor arguments fixed or changed by the variant (e.g. ``{"mc": True}``).
+    description : str
+        One line for ``traj predictors``.
+    probabilistic, stochastic, model_group : optional
+        Capabilities of the variant (see :class:`Capabilities`); None takes the class's.
+
+    Raises
+    ------
+    ConfigError
+        ``defaults`` names a parameter the class does not have.
+    """
+
+    cls: type[BasePredictor]
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+    probabilistic: bool | None = None
+    stochastic: bool | None = None
+    model_group: str | None = None
+
+    def __post_init__(self) -> None:
+        defaults = dict(self.defaults)
+        unknown = sorted(set(defaults) - {p.name for p in self.cls._init_parameters()})
+        if unknown:
+            raise ConfigError(f"variant of {self.cls.__name__}: unknown parameter(s) {', '.join(unknown)}")
+        object.__setattr__(self, "defaults", defaults)
+        for tag in ("probabilistic", "stochastic", "model_group"):
+            if getattr(self, tag) is None:
+                object.__setattr__(self, tag, getattr(self.cls, tag))
+
+    @property
+    def quick_params(self) -> dict[str, Any]:
+        """The class's ``quick_params``."""
+        return dict(self.cls.quick_params)
+
+    @property
+    def tiny_params(self) -> dict[str, Any]:
+        """The class's ``tiny_params``."""
+        return dict(self.cls.tiny_params)
+
+    def settings(self) -> dict[str, Any]:
+        """The variant parameters this variant sets (e.g. ``{"mc": True}``)."""
+        return {k: v for k, v in self.defaults.items() if k in self.cls.variant_params}
+
+    def param_names(self) -> list[str]:
+        """The hyper-parameters of the predictors this variant makes (and accepts)."""
+        return self.cls.param_names(**self.settings())
+
+    def __call__(self, **params: Any) -> BasePredictor:
+        """A new predictor of this variant.
+
+        Raises
+        ------
+        TypeError
+            A parameter the variant does not take (as for any function).
+        """
+        unknown = sorted(set(params) - set(self.param_names()))
+        if unknown:
+            raise TypeError(f"{self.cls.__name__} with {self.settings()} takes no parameter(s) {', '.join(unknown)}")
+        return self.cls(**{**self.defaults, **params})
 
 
 def check_forecast(forecast: Any, n: int, horizon: int, name: str) -> Forecast:

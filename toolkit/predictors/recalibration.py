@@ -45,19 +45,17 @@ Methods
     fewer than ``1/alpha - 1`` calibration windows the threshold is the
     largest score and no guarantee holds (``describe_fit`` says so).
 
-Names: ``<predictor>+scale`` and ``<predictor>+conformal``
-(:func:`split_recalibrated_name`, :func:`recalibrated_factory`,
-:func:`register_recalibrated`).
+Names: the registry (:mod:`toolkit.predictors.registry`) owns
+``<predictor>+scale`` and ``<predictor>+conformal`` and builds them from
+:data:`RECALIBRATORS`; this module knows nothing of names.
 """
 
 from __future__ import annotations
 
-import importlib
-import json
 import logging
 import math
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +65,7 @@ from toolkit.errors import ConfigError, PredictorError
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.metrics.coverage import mahalanobis_sq
-from toolkit.predictors.base import BasePredictor
+from toolkit.predictors.base import BasePredictor, class_path, import_class
 from toolkit.windows import Windows
 
 __all__ = [
@@ -81,10 +79,8 @@ __all__ = [
     "RecalibratedPredictor",
     "VarianceScaling",
     "ConformalRegions",
+    "RECALIBRATORS",
     "wrap_predictor",
-    "split_recalibrated_name",
-    "recalibrated_factory",
-    "register_recalibrated",
 ]
 
 log = logging.getLogger(__name__)
@@ -274,18 +270,6 @@ def scale_forecast(forecast: Forecast, factors: np.ndarray) -> Forecast:
 
 
 # ------------------------------------------------------------------ wrappers
-def _class_path(obj: Any) -> str:
-    return f"{type(obj).__module__}:{type(obj).__qualname__}"
-
-
-def _import_class(path: str) -> Any:
-    module, _, qualname = path.partition(":")
-    obj: Any = importlib.import_module(module)
-    for part in qualname.split("."):
-        obj = getattr(obj, part)
-    return obj
-
-
 class RecalibratedPredictor(BasePredictor):
     """Base of the recalibration wrappers: fit, calibrate, rescale the inner forecast.
 
@@ -300,6 +284,8 @@ class RecalibratedPredictor(BasePredictor):
     """
 
     method = "none"
+    #: How the method is named in descriptions.
+    label = "none"
     probabilistic = True
 
     def __init__(self, inner: Any = None, holdout_fraction: float = HOLDOUT_FRACTION):
@@ -308,7 +294,7 @@ class RecalibratedPredictor(BasePredictor):
 
     # ------------------------------------------------------------- params
     def _own_param_names(self) -> list[str]:
-        return [p for p in self._param_names() if p != "inner"]
+        return [p for p in self.param_names() if p != "inner"]
 
     def get_params(self) -> dict[str, Any]:
         """Own hyper-parameters, the inner predictor's name and its hyper-parameters."""
@@ -388,45 +374,28 @@ class RecalibratedPredictor(BasePredictor):
         }
 
     # ---------------------------------------------------------- persistence
-    def save(self, directory: str | Path) -> Path:
-        """Write own parameters and factors (JSON), and the inner predictor in ``inner/``."""
-        from toolkit._io import atomic_write_text
+    def _init_params(self) -> dict[str, Any]:
+        """Own parameters only: the inner predictor is saved in ``inner/`` and loaded from there."""
+        return {k: getattr(self, k) for k in self._own_param_names()}
 
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
+    def _save_state(self, directory: Path) -> dict[str, Any]:
+        """Write the inner predictor in ``inner/``; keep its class and the fitted factors."""
         save_inner = getattr(self.inner, "save", None)
         if not callable(save_inner):
             raise ConfigError(f"{self.name}: the inner predictor has no save method")
         save_inner(directory / "inner")
         state: dict[str, Any] = {}
         if getattr(self, "fitted_", False):
-            state = {"factors_": np.asarray(self.factors_).tolist(), "calibration_info_": self.calibration_info_,
-                     "fitted_": True}
-        meta = {
-            "name": self.name,
-            "class": _class_path(self),
-            "inner_class": _class_path(self.inner),
-            "params": to_jsonable({k: getattr(self, k) for k in self._own_param_names()}),
-            "state": to_jsonable(state),
-        }
-        atomic_write_text(directory / "predictor.json", json.dumps(meta, indent=2))
-        return directory
+            state = {"factors_": np.asarray(self.factors_).tolist(), "calibration_info_": self.calibration_info_}
+        return {"inner_class": class_path(type(self.inner)), "state": state}
 
-    @classmethod
-    def load(cls, directory: str | Path) -> "RecalibratedPredictor":
-        """Rebuild a wrapper written by :meth:`save` (the inner class must be importable)."""
-        directory = Path(directory)
-        meta = json.loads((directory / "predictor.json").read_text())
-        inner_cls = _import_class(meta["inner_class"])
-        inner = inner_cls.load(directory / "inner")
-        obj = cls(inner=inner, **meta["params"])
-        obj.name = meta.get("name", cls.name)
-        state = meta.get("state", {})
-        if state:
-            obj.factors_ = np.asarray(state["factors_"], dtype=np.float64)
-            obj.calibration_info_ = state["calibration_info_"]
-            obj.fitted_ = True
-        return obj
+    def _load_state(self, directory: Path, state: dict[str, Any]) -> None:
+        """Load the inner predictor (its class must be importable) and the fitted factors."""
+        self.inner = import_class(state["inner_class"]).load(directory / "inner")
+        fitted = state.get("state") or {}
+        if fitted:
+            self.factors_ = np.asarray(fitted["factors_"], dtype=np.float64)
+            self.calibration_info_ = fitted["calibration_info_"]
 
     def __repr__(self) -> str:
         own = ", ".join(f"{k}={getattr(self, k)!r}" for k in self._own_param_names())
@@ -447,6 +416,7 @@ class VarianceScaling(RecalibratedPredictor):
     """
 
     method = "scale"
+    label = "variance scaling"
 
     def __init__(
         self, inner: Any = None, per_step: bool = False, objective: str = "coverage",
@@ -475,6 +445,7 @@ class ConformalRegions(RecalibratedPredictor):
     """
 
     method = "conformal"
+    label = "split-conformal regions"
 
     def __init__(
         self, inner: Any = None, coverage: float = 0.95, scope: str = "step",
@@ -488,7 +459,8 @@ class ConformalRegions(RecalibratedPredictor):
         return fit_conformal_scale(forecast, truth, coverage=float(self.coverage), scope=self.scope)
 
 
-_WRAPPERS: dict[str, type[RecalibratedPredictor]] = {"scale": VarianceScaling, "conformal": ConformalRegions}
+#: Recalibration wrappers by method (every method of :data:`METHODS` but ``none``).
+RECALIBRATORS: dict[str, type[RecalibratedPredictor]] = {"scale": VarianceScaling, "conformal": ConformalRegions}
 
 
 def wrap_predictor(inner: Any, method: str, **params: Any) -> Any:
@@ -503,83 +475,8 @@ def wrap_predictor(inner: Any, method: str, **params: Any) -> Any:
     """
     if method == "none":
         return inner
-    if method not in _WRAPPERS:
+    if method not in RECALIBRATORS:
         raise ConfigError(f"unknown recalibration {method!r}; known: {', '.join(METHODS)}")
-    wrapper = _WRAPPERS[method](inner=inner, **params)
+    wrapper = RECALIBRATORS[method](inner=inner, **params)
     wrapper.name = f"{getattr(inner, 'name', type(inner).__name__)}+{method}"
     return wrapper
-
-
-def split_recalibrated_name(name: str) -> tuple[str, str]:
-    """``"lstm-mc+conformal"`` -> ``("lstm-mc", "conformal")``; a plain name gives ``(name, "none")``."""
-    base, sep, method = name.rpartition("+")
-    if sep and base and method in _WRAPPERS:
-        return base, method
-    return name, "none"
-
-
-def recalibrated_factory(base_name: str, method: str) -> Callable[..., Any]:
-    """A factory of ``<base_name>+<method>`` predictors, callable with no arguments.
-
-    Keyword arguments that name a parameter of the wrapper (e.g.
-    ``per_step``, ``coverage``, ``scope``, ``holdout_fraction``) configure it;
-    all others go to the inner predictor through
-    :func:`toolkit.predictors.registry.create_predictor` (which ignores those it does
-    not accept). The factory carries the base predictor's ``quick_params``
-    and ``tiny_params``, so ``--quick`` and the conformance suite's tiny
-    budgets reach the inner predictor.
-
-    Raises
-    ------
-    ConfigError
-        Unknown method, or a base predictor that is not probabilistic.
-    RegistryError
-        Unknown base name.
-    """
-    from toolkit.predictors.registry import create_predictor, get_predictor
-
-    if method not in _WRAPPERS:
-        raise ConfigError(f"unknown recalibration {method!r}; known: {', '.join(m for m in METHODS if m != 'none')}")
-    info = get_predictor(base_name)
-    if not info.probabilistic:
-        raise ConfigError(f"predictor {base_name!r} is deterministic: there is no uncertainty to recalibrate")
-    wrapper_cls = _WRAPPERS[method]
-    own = set(wrapper_cls._param_names()) - {"inner"}
-
-    def factory(**params: Any) -> Any:
-        wrapper_params = {k: v for k, v in params.items() if k in own}
-        inner_params = {k: v for k, v in params.items() if k not in own}
-        inner = create_predictor(base_name, overrides=inner_params)
-        wrapper = wrapper_cls(inner=inner, **wrapper_params)
-        wrapper.name = f"{base_name}+{method}"
-        return wrapper
-
-    label = "variance scaling" if method == "scale" else "split-conformal regions"
-    factory.__name__ = f"{base_name}+{method}".replace("-", "_").replace("+", "_")
-    factory.__doc__ = f"{info.description} -- recalibrated by {label} on validation windows"
-    factory.quick_params = dict(getattr(info.factory, "quick_params", {}) or {})  # type: ignore[attr-defined]
-    factory.tiny_params = dict(getattr(info.factory, "tiny_params", {}) or {})  # type: ignore[attr-defined]
-    factory.probabilistic = True  # type: ignore[attr-defined]
-    factory.stochastic = bool(getattr(info.factory, "stochastic", True))  # type: ignore[attr-defined]
-    factory.model_group = getattr(info.factory, "model_group", None)  # type: ignore[attr-defined]
-    return factory
-
-
-def register_recalibrated(name: str) -> Callable[..., Any]:
-    """Register ``<base>+<method>`` in the predictor registry (once) and return its factory.
-
-    Raises
-    ------
-    ConfigError
-        ``name`` has no recalibration suffix.
-    """
-    from toolkit.predictors.registry import _REGISTRY, register_predictor
-
-    base, method = split_recalibrated_name(name)
-    if method == "none":
-        raise ConfigError(f"{name!r} is not '<predictor>+scale' or '<predictor>+conformal'")
-    if name in _REGISTRY:
-        return _REGISTRY[name].factory
-    factory = recalibrated_factory(base, method)
-    register_predictor(name, description=factory.__doc__, probabilistic=True)(factory)
-    return factory

@@ -1,17 +1,41 @@
-"""The registry of named predictors.
+"""The registry of named predictors: it owns every name a predictor is created by.
 
-Registration::
+Three ways in, one table:
 
-    from toolkit import register_predictor, BasePredictor
+- the decorator, for code in a user's module (loaded with
+  ``--plugin MODULE_OR_FILE``, see :func:`load_plugin`)::
 
-    @register_predictor("my-model", description="what it does")
-    class MyModel(BasePredictor):
-        ...
+      from toolkit import register_predictor, BasePredictor
 
-Code in a user's module is loaded with ``--plugin MODULE_OR_FILE``; installed
-packages declare an entry point in the group ``traj_toolkit.predictors``
-(``name = "package.module:Class"``), loaded the first time the registry is
-read.
+      @register_predictor("my-model", description="what it does")
+      class MyModel(BasePredictor):
+          ...
+
+- entry points of installed packages, in the group ``traj_toolkit.predictors``
+  (``name = "package.module:Class"``). The toolkit's own predictors are
+  declared this way too (in ``pyproject.toml``), so the toolkit never names
+  the packages that hold them. Entry points are loaded lazily: a name is
+  imported the first time it is asked for, and listing every predictor
+  (:func:`registered_predictors`) loads them all;
+- composite names ``<name>+scale`` and ``<name>+conformal``, parsed here
+  and built the first time they are asked for from the recalibration
+  wrappers of :mod:`toolkit.predictors.recalibration` around ``<name>``.
+
+A name is registered once: the decorator refuses a name already registered
+or declared by an entry point (unless it registers the very object that
+entry point names, as a module registering itself does), and two entry
+points declaring one name refuse to load.
+
+Each registration reads the predictor's capabilities once
+(:class:`~toolkit.predictors.base.Capabilities`) into its
+:class:`PredictorInfo`.
+
+Threads: a lock guards the table and the list of declared entry points.
+The import behind an entry point runs outside the lock (Python's import
+lock makes a second thread wait for the module to finish; holding ours
+while importing could deadlock with a thread importing the same module
+directly), and a name only enters the table once its module has finished
+importing.
 """
 
 from __future__ import annotations
@@ -22,11 +46,15 @@ import importlib.util
 import inspect
 import logging
 import sys
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from typing import Any, Callable
 
 from toolkit.errors import ConfigError, RegistryError
+from toolkit.predictors.base import BasePredictor, Capabilities, PredictorVariant
+from toolkit.predictors.recalibration import RECALIBRATORS, RecalibratedPredictor
 
 __all__ = [
     "register_predictor",
@@ -34,13 +62,19 @@ __all__ = [
     "get_predictor",
     "create_predictor",
     "registered_predictors",
+    "accepted_params",
     "PredictorInfo",
+    "RecalibratedFactory",
+    "split_recalibrated_name",
+    "recalibrated_factory",
+    "register_recalibrated",
     "load_plugin",
     "ENTRY_POINT_GROUP",
 ]
 
 log = logging.getLogger(__name__)
 
+#: Entry-point group of predictors, for installed packages and the toolkit's own.
 ENTRY_POINT_GROUP = "traj_toolkit.predictors"
 
 
@@ -55,25 +89,145 @@ class PredictorInfo:
     factory : callable
         Called with hyper-parameters, returns a predictor.
     description : str
-    probabilistic : bool
     source : str
         Where it was registered (module name).
+    capabilities : Capabilities
+        Read from the factory when it was registered.
     """
 
     name: str
     factory: Callable[..., Any]
     description: str
-    probabilistic: bool
     source: str
+    capabilities: Capabilities = field(default_factory=Capabilities)
+
+    @property
+    def probabilistic(self) -> bool:
+        """Its forecasts carry a covariance or samples."""
+        return self.capabilities.probabilistic
+
+    @property
+    def stochastic(self) -> bool:
+        """Its output depends on the seed (jobs repeat per seed)."""
+        return self.capabilities.stochastic
+
+    @property
+    def model_group(self) -> str | None:
+        """Predictors of one group share a trained model (and a worker process)."""
+        return self.capabilities.model_group
 
 
+_LOCK = threading.RLock()
 _REGISTRY: dict[str, PredictorInfo] = {}
-_ENTRY_POINTS_LOADED = False
-_BUILTINS_LOADED = False
+#: Entry points of the group by name, read once from the installed packages' metadata (None: not yet).
+_DECLARED: dict[str, tuple[EntryPoint, ...]] | None = None
+
+
+def _declared() -> dict[str, tuple[EntryPoint, ...]]:
+    """The entry points of :data:`ENTRY_POINT_GROUP` by name (metadata only: nothing is imported)."""
+    global _DECLARED
+    with _LOCK:
+        if _DECLARED is None:
+            table: dict[str, list[EntryPoint]] = {}
+            for ep in entry_points(group=ENTRY_POINT_GROUP):
+                same = table.setdefault(ep.name, [])
+                if all(other.value != ep.value for other in same):
+                    same.append(ep)
+            _DECLARED = {name: tuple(eps) for name, eps in table.items()}
+        return _DECLARED
+
+
+def _entry_point(name: str) -> EntryPoint | None:
+    """The entry point declaring ``name``, if any.
+
+    Raises
+    ------
+    RegistryError
+        Several installed packages declare the name.
+    """
+    eps = _declared().get(name)
+    if not eps:
+        return None
+    if len(eps) > 1:
+        owners = ", ".join(f"{ep.value} ({ep.dist.name if ep.dist else '?'})" for ep in eps)
+        raise RegistryError(f"predictor name {name!r} is declared by several entry points: {owners}")
+    return eps[0]
+
+
+def _object_path(obj: Any) -> str | None:
+    module, qualname = getattr(obj, "__module__", None), getattr(obj, "__qualname__", None)
+    return f"{module}:{qualname}" if module and qualname else None
+
+
+def _source_of(obj: Any) -> str:
+    if isinstance(obj, PredictorVariant):
+        return obj.cls.__module__
+    return getattr(obj, "__module__", None) or "?"
+
+
+def _description_of(obj: Any) -> str:
+    """The object's own ``description``, else the first line of its docstring ('' when neither)."""
+    own = vars(obj).get("description") if inspect.isclass(obj) else getattr(obj, "description", None)
+    if isinstance(own, str) and own.strip():
+        return own.strip()
+    documented = obj.cls if isinstance(obj, PredictorVariant) else obj
+    doc = (inspect.getdoc(documented) or "").strip().splitlines()
+    return doc[0] if doc else ""
+
+
+def _register(
+    name: str,
+    obj: Any,
+    *,
+    description: str | None = None,
+    source: str | None = None,
+    entry_point: EntryPoint | None = None,
+    if_absent: bool = False,
+    **capabilities: Any,
+) -> PredictorInfo:
+    """Add ``obj`` under ``name``; see :func:`register_predictor` for the rules.
+
+    Parameters
+    ----------
+    entry_point : EntryPoint, optional
+        The entry point ``obj`` was loaded from (its module may have registered it already).
+    if_absent : bool
+        Return the registered predictor instead of raising when the name is taken.
+    **capabilities
+        ``probabilistic``, ``stochastic``, ``model_group`` given at registration.
+    """
+    if not isinstance(name, str) or not name or name != name.strip():
+        raise RegistryError(f"predictor names must be non-empty strings without surrounding spaces, got {name!r}")
+    info = PredictorInfo(
+        name=name,
+        factory=obj,
+        description=description or _description_of(obj) or name,
+        source=source or _source_of(obj),
+        capabilities=Capabilities.of(obj, **capabilities),
+    )
+    with _LOCK:
+        known = _REGISTRY.get(name)
+        if known is not None:
+            if if_absent or (entry_point is not None and known.factory is obj):
+                return known
+            raise RegistryError(f"predictor name {name!r} is already registered (by {known.source})")
+        if entry_point is None:
+            declared = _entry_point(name)
+            if declared is not None and f"{declared.module}:{declared.attr}" != _object_path(obj):
+                raise RegistryError(
+                    f"predictor name {name!r} is already registered (by the entry point {declared.value})"
+                )
+        _REGISTRY[name] = info
+    return info
 
 
 def register_predictor(
-    name: str, *, description: str | None = None, probabilistic: bool | None = None
+    name: str,
+    *,
+    description: str | None = None,
+    probabilistic: bool | None = None,
+    stochastic: bool | None = None,
+    model_group: str | None = None,
 ) -> Callable[[Any], Any]:
     """Decorator registering a predictor class (or factory) under ``name``.
 
@@ -82,110 +236,116 @@ def register_predictor(
     name : str
         Lower-case name used on the command line (``--predictors``).
     description : str, optional
-        One line; defaults to the first line of the docstring.
-    probabilistic : bool, optional
-        Defaults to the class attribute ``probabilistic``.
+        One line; defaults to the object's own ``description``, else the
+        first line of its docstring.
+    probabilistic, stochastic, model_group : optional
+        Capabilities (see :class:`~toolkit.predictors.base.Capabilities`);
+        by default the object's attributes of these names, else the
+        documented defaults.
+
+    Returns
+    -------
+    callable
+        The decorator; it returns the object unchanged.
 
     Raises
     ------
     RegistryError
-        When the name is taken.
+        When the name is taken, by a registered predictor or an entry point
+        of an installed package.
     """
 
     def decorate(obj: Any) -> Any:
-        if name in _REGISTRY:
-            raise RegistryError(
-                f"predictor name {name!r} is already registered (by {_REGISTRY[name].source})"
-            )
-        doc = (inspect.getdoc(obj) or "").strip().splitlines()
-        desc = description or (doc[0] if doc else name)
-        prob = probabilistic if probabilistic is not None else bool(getattr(obj, "probabilistic", True))
-        if inspect.isclass(obj) and description is None and not getattr(obj, "description", ""):
-            obj.description = desc
-        _REGISTRY[name] = PredictorInfo(name, obj, desc, prob, getattr(obj, "__module__", "?"))
+        _register(name, obj, description=description, probabilistic=probabilistic, stochastic=stochastic,
+                  model_group=model_group)
         return obj
 
     return decorate
 
 
 def unregister_predictor(name: str) -> None:
-    """Remove a name from the registry (tests and interactive use)."""
-    _REGISTRY.pop(name, None)
+    """Remove a name from the registry (tests and interactive use); an entry point loads again when asked for."""
+    with _LOCK:
+        _REGISTRY.pop(name, None)
 
 
-def _load_builtins() -> None:
-    global _BUILTINS_LOADED
-    if _BUILTINS_LOADED:
-        return
-    _BUILTINS_LOADED = True
-    for module in ("baselines", "bayes"):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name != module:
-                raise
-            log.debug("built-in predictor package %s not installed", module)
-
-
-def _load_entry_points() -> None:
-    global _ENTRY_POINTS_LOADED
-    if _ENTRY_POINTS_LOADED:
-        return
-    _ENTRY_POINTS_LOADED = True
-    from importlib.metadata import entry_points
-
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name in _REGISTRY:
-            continue
-        try:
-            obj = ep.load()
-        except Exception as exc:  # noqa: BLE001 - report any failure of a third-party package in one line
-            raise RegistryError(f"entry point {ep.name!r} ({ep.value}) failed to load: {exc}") from None
-        if ep.name not in _REGISTRY:
-            register_predictor(ep.name)(obj)
+def _load_entry_point(name: str, ep: EntryPoint) -> PredictorInfo:
+    try:
+        obj = ep.load()
+    except Exception as exc:  # noqa: BLE001 - report any failure of a package's module in one line
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise RegistryError(f"entry point {name!r} ({ep.value}) failed to load: {reason}") from None
+    return _register(name, obj, entry_point=ep)
 
 
 def registered_predictors() -> dict[str, PredictorInfo]:
-    """Every registered predictor, built-ins and entry points included, by name."""
-    _load_builtins()
-    _load_entry_points()
-    return dict(sorted(_REGISTRY.items()))
+    """Every registered predictor by name, sorted; every declared entry point is loaded first."""
+    for name in _declared():
+        with _LOCK:
+            loaded = name in _REGISTRY
+        if not loaded:
+            get_predictor(name)
+    with _LOCK:
+        return dict(sorted(_REGISTRY.items()))
 
 
 def get_predictor(name: str) -> PredictorInfo:
-    """The :class:`PredictorInfo` of a name.
+    """The :class:`PredictorInfo` of a name, loading its entry point or building its composite when needed.
 
     Raises
     ------
     RegistryError
-        Unknown name; the message lists the known ones.
+        Unknown name (the message lists the known ones), or an entry point
+        that fails to load.
+    ConfigError
+        ``<name>+<method>`` of a deterministic predictor.
     """
-    if name in _REGISTRY:
-        return _REGISTRY[name]
-    infos = registered_predictors()
-    if name not in infos and "+" in name:
-        from toolkit.predictors.recalibration import (
-            register_recalibrated,
-            split_recalibrated_name,
-        )
-
-        if split_recalibrated_name(name)[1] != "none":
-            register_recalibrated(name)
+    with _LOCK:
+        info = _REGISTRY.get(name)
+    if info is not None:
+        return info
+    ep = _entry_point(name)
+    if ep is not None:
+        return _load_entry_point(name, ep)
+    base, method = split_recalibrated_name(name)
+    if method != "none":
+        register_recalibrated(name)
+        with _LOCK:
             return _REGISTRY[name]
-    if name not in infos:
-        raise RegistryError(f"unknown predictor {name!r}; known: {', '.join(infos) or '(none)'}")
-    return infos[name]
+    infos = registered_predictors()
+    if name in infos:
+        return infos[name]
+    hint = "" if _declared() else (
+        f" (no entry points in the group {ENTRY_POINT_GROUP}: is the package installed, e.g. `pip install -e .`?)"
+    )
+    raise RegistryError(f"unknown predictor {name!r}; known: {', '.join(infos) or '(none)'}{hint}")
 
 
 def accepted_params(factory: Callable[..., Any]) -> set[str] | None:
-    """Names of the keyword arguments a factory accepts (``None``: any)."""
+    """Names of the keyword arguments a factory accepts (``None``: any).
+
+    A :class:`~toolkit.predictors.base.PredictorVariant` accepts its
+    :meth:`~toolkit.predictors.base.PredictorVariant.param_names`; a
+    :class:`~toolkit.predictors.base.BasePredictor` subclass its signature
+    without its variant parameters; any other callable its signature.
+    """
+    if isinstance(factory, PredictorVariant):
+        return set(factory.param_names())
     if inspect.isclass(factory) and factory.__init__ is object.__init__:
         return set()
     target = factory.__init__ if inspect.isclass(factory) else factory
     sig = inspect.signature(target)
     if any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
         return None
-    return {p.name for p in sig.parameters.values() if p.name != "self"}
+    names = {p.name for p in sig.parameters.values() if p.name != "self"}
+    if inspect.isclass(factory) and issubclass(factory, BasePredictor):
+        names &= set(factory.param_names())
+    return names
+
+
+def _budget(factory: Any, attribute: str) -> dict[str, Any]:
+    """A factory's ``quick_params`` or ``tiny_params`` (a copy; empty when it has none)."""
+    return dict(getattr(factory, attribute, None) or {})
 
 
 def create_predictor(
@@ -201,8 +361,9 @@ def create_predictor(
     Parameters
     ----------
     name : str
+        A registered name, an entry point's, or ``<name>+scale`` / ``<name>+conformal``.
     quick : bool
-        Apply the class's ``quick_params`` (small budgets).
+        Apply the factory's ``quick_params`` (small budgets).
     tiny : bool
         Apply ``quick_params`` then ``tiny_params`` (test budgets).
     overrides : dict, optional
@@ -210,13 +371,20 @@ def create_predictor(
         ignored unless ``strict``.
     strict : bool
         Raise ``ConfigError`` for an override the predictor does not accept.
+
+    Raises
+    ------
+    RegistryError
+        Unknown name.
+    ConfigError
+        Bad parameters (the message names the predictor).
     """
     info = get_predictor(name)
     params: dict[str, Any] = {}
     if quick or tiny:
-        params.update(getattr(info.factory, "quick_params", {}) or {})
+        params.update(_budget(info.factory, "quick_params"))
     if tiny:
-        params.update(getattr(info.factory, "tiny_params", {}) or {})
+        params.update(_budget(info.factory, "tiny_params"))
     accepted = accepted_params(info.factory)
     for k, v in (overrides or {}).items():
         if accepted is None or k in accepted:
@@ -236,17 +404,110 @@ def create_predictor(
     return obj
 
 
-def load_plugin(spec: str, *, check_builtins: bool = True) -> str:
+# ------------------------------------------------------------ composite names
+def split_recalibrated_name(name: str) -> tuple[str, str]:
+    """``"lstm-mc+conformal"`` -> ``("lstm-mc", "conformal")``; a plain name gives ``(name, "none")``."""
+    base, sep, method = name.rpartition("+")
+    if sep and base and method in RECALIBRATORS:
+        return base, method
+    return name, "none"
+
+
+class RecalibratedFactory:
+    """Makes ``<base>+<method>`` predictors: a recalibration wrapper around a new ``<base>`` predictor.
+
+    Keyword arguments that name a parameter of the wrapper (e.g.
+    ``per_step``, ``coverage``, ``scope``, ``holdout_fraction``) configure
+    it; all others go to the inner predictor through :func:`create_predictor`
+    (which ignores those it does not accept). The factory carries the base
+    predictor's ``quick_params`` and ``tiny_params``, so ``--quick`` and the
+    conformance suite's tiny budgets reach the inner predictor, and its
+    capabilities: probabilistic, stochastic and in the model group as the
+    base predictor is.
+
+    Parameters
+    ----------
+    base : PredictorInfo
+        The registered predictor to wrap.
+    method : {"scale", "conformal"}
+    """
+
+    def __init__(self, base: PredictorInfo, method: str):
+        self.base = base.name
+        self.method = method
+        self.wrapper: type[RecalibratedPredictor] = RECALIBRATORS[method]
+        self.description = f"{base.description} -- recalibrated by {self.wrapper.label} on validation windows"
+        self.__doc__ = self.description
+        self.probabilistic = True
+        self.stochastic = base.stochastic
+        self.model_group = base.model_group
+        self.quick_params = _budget(base.factory, "quick_params")
+        self.tiny_params = _budget(base.factory, "tiny_params")
+        self._own = set(self.wrapper.param_names()) - {"inner"}
+
+    def __call__(self, **params: Any) -> RecalibratedPredictor:
+        inner = create_predictor(self.base, overrides={k: v for k, v in params.items() if k not in self._own})
+        wrapper = self.wrapper(inner=inner, **{k: v for k, v in params.items() if k in self._own})
+        wrapper.name = f"{self.base}+{self.method}"
+        return wrapper
+
+    def __repr__(self) -> str:
+        return f"RecalibratedFactory({self.base!r}, {self.method!r})"
+
+
+def recalibrated_factory(base_name: str, method: str) -> RecalibratedFactory:
+    """A factory of ``<base_name>+<method>`` predictors, callable with no arguments (see :class:`RecalibratedFactory`).
+
+    Raises
+    ------
+    ConfigError
+        Unknown method, or a base predictor that is not probabilistic.
+    RegistryError
+        Unknown base name.
+    """
+    if method not in RECALIBRATORS:
+        raise ConfigError(f"unknown recalibration {method!r}; known: {', '.join(RECALIBRATORS)}")
+    info = get_predictor(base_name)
+    if not info.probabilistic:
+        raise ConfigError(f"predictor {base_name!r} is deterministic: there is no uncertainty to recalibrate")
+    return RecalibratedFactory(info, method)
+
+
+def register_recalibrated(name: str) -> RecalibratedFactory:
+    """Register ``<base>+<method>`` (once) and return its factory.
+
+    Raises
+    ------
+    ConfigError
+        ``name`` has no recalibration suffix, or its base is deterministic.
+    RegistryError
+        Unknown base name.
+    """
+    base, method = split_recalibrated_name(name)
+    if method == "none":
+        raise ConfigError(f"{name!r} is not '<predictor>+scale' or '<predictor>+conformal'")
+    with _LOCK:
+        known = _REGISTRY.get(name)
+    if known is None:
+        factory = recalibrated_factory(base, method)
+        known = _register(name, factory, description=factory.description, source=factory.wrapper.__module__,
+                          if_absent=True)
+    return known.factory
+
+
+# ------------------------------------------------------------------ plug-ins
+def load_plugin(spec: str) -> str:
     """Import a user's module so that its ``@register_predictor`` calls run.
+
+    A plug-in reusing a registered name, or a name an installed package
+    declares (the toolkit's own predictors included), is refused without
+    importing any other package.
 
     Parameters
     ----------
     spec : str
         A dotted module name importable from ``sys.path`` (or the working
         directory), or a path to a ``.py`` file.
-    check_builtins : bool
-        Load the built-in predictors first, so that a plug-in reusing one of
-        their names is refused (worker processes skip this: the parent checked).
 
     Returns
     -------
@@ -258,8 +519,6 @@ def load_plugin(spec: str, *, check_builtins: bool = True) -> str:
     RegistryError
         The module is not found or raises while importing (one line, naming it).
     """
-    if check_builtins:
-        _load_builtins()
     path = Path(spec)
     try:
         if spec.endswith(".py") or path.is_file():
