@@ -187,16 +187,21 @@ class NetworkPredictor(BasePredictor):
         self.probabilistic = bool(mc)
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
-        """Give an architecture's ``__init__(self, <own>, **common)`` the signature ``(self, <own>, *, <common>)``."""
+        """Give an architecture's ``__init__(self, <own>, **common)`` the signature ``(self, <own>, *, <common>)``.
+
+        Its own parameters are also the ones passed to the network (``_arch_param_names``).
+        """
         super().__init_subclass__(**kwargs)
         init = cls.__dict__.get("__init__")
         if init is None:
             return
-        own = [p for p in inspect.signature(init).parameters.values()
-               if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
         common = list(inspect.signature(NetworkPredictor.__init__).parameters.values())[1:]
-        init.__signature__ = inspect.Signature(own + common)
+        common_names = {p.name for p in common}
+        params = list(inspect.signature(init).parameters.values())
+        own = [p for p in params if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and p.name not in common_names]
         cls._arch_param_names = tuple(p.name for p in own[1:])
+        if any(p.kind is p.VAR_KEYWORD for p in params):
+            init.__signature__ = inspect.Signature(own + common)
 
     @classmethod
     def _unused_params(cls, variant: Mapping[str, Any]) -> Collection[str]:

@@ -212,3 +212,12 @@ def test_the_params_recorded_per_row_are_those_of_before():
         assert sorted(create_predictor(f"{arch}-mc").get_params()) == sorted(common + names + ["inference_dropout",
                                                                                                "mc_samples"])
     assert create_predictor("cnn").get_params()["filters"] == [128, 64, 64]
+
+
+def test_an_architecture_with_its_own_full_signature_is_left_alone():
+    class Wide(LSTMPredictor):
+        def __init__(self, hidden_size: int = 128, dropout: float = 0.3):
+            super().__init__(hidden_size=hidden_size, dropout=dropout)
+
+    assert list(inspect.signature(Wide).parameters) == ["hidden_size", "dropout"]
+    assert Wide._arch_param_names == ("hidden_size",) and Wide().dropout == 0.3

@@ -396,6 +396,7 @@ class RecalibratedPredictor(BasePredictor):
         if fitted:
             self.factors_ = np.asarray(fitted["factors_"], dtype=np.float64)
             self.calibration_info_ = fitted["calibration_info_"]
+            self.fitted_ = True  # also for files written before the header said "fitted"
 
     def __repr__(self) -> str:
         own = ", ".join(f"{k}={getattr(self, k)!r}" for k in self._own_param_names())
