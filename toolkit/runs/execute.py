@@ -53,7 +53,7 @@ def execute_jobs(
         t0 = time.perf_counter()
         try:
             for p in spec.plugins:
-                load_plugin(p)
+                load_plugin(p, check_builtins=False)
             skey = (spec.dataset, spec.protocol, spec.obs_len, spec.pred_len, spec.stride, spec.seed)
             if skey not in splits:
                 splits[skey] = make_split(
