@@ -28,11 +28,11 @@ from typing import Any
 from toolkit.errors import ConfigError
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
-from toolkit.predictors.recalibration import split_recalibrated_name
 from toolkit.predictors.registry import (
     accepted_params,
     get_predictor,
     registered_predictors,
+    split_recalibrated_name,
 )
 from toolkit.runs.runner import RunOptions
 
