@@ -59,11 +59,12 @@ def saved_run(tmp_path_factory, data_dir: Path):
     """
     from toolkit.evaluation.aggregate import AggregateOptions
     from toolkit.experiments.compare import CompareConfig, run_compare
+    from toolkit.runs.runner import RunOptions
 
     out = tmp_path_factory.mktemp("saved_run") / "leaderboard.csv"
     config = CompareConfig(datasets=["eth"], predictors=["cv", "kalman-cv", "gp-time"], protocol="within",
                            data_dir=data_dir, quick=True)
-    output = run_compare(config, out=out, backend="inline", baseline="cv", progress=False,
+    output = run_compare(config, out=out, baseline="cv", run=RunOptions(backend="inline", progress=False),
                          aggregate=AggregateOptions(n_resamples=200, seed=0))
     return out, output
 

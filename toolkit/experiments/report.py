@@ -48,6 +48,7 @@ from toolkit.experiments.figures import (
 )
 from toolkit.experiments.plots import FigureOptions
 from toolkit.metrics.table import METRICS, MetricSpec
+from toolkit.runs.records import Showcase, showcase
 
 __all__ = ["ReportFigure", "FigureSection", "FIGURE_SECTIONS", "table_model", "render_template", "markdown_html",
            "embed", "figure_context", "leaderboard_figures", "run_rows", "write_leaderboard_report"]
@@ -233,16 +234,19 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
             continue
         ranked = [str(r["predictor"]) for r in _ranked_rows(run, d) if not chosen or r["predictor"] in chosen]
         for p in ranked[:max_windows]:
-            kept = kept_kinds(run, d, p)
-            which = "uncertain" if "uncertain" in kept else "wrong" if "wrong" in kept else None
+            kinds_kept = kept_kinds(run, d, p)
+            which = "uncertain" if "uncertain" in kinds_kept else "wrong" if "wrong" in kinds_kept else None
             if which is None:
                 continue
             path = window_figure(run, d, p, which, fig_dir / f"window_{d}_{p}_{which}.png", options)
-            windows.append(ReportFigure(
-                path, f"{p} on {setting}, {_WINDOW_CAPTION[which]}: observed steps (blue), ground truth (green), "
-                f"mean forecast (black, dashed)" + (", sample paths (orange)" if _has(run, d, p, "p_samples") else "")
-                + (" and the 2σ ellipse of each step (red)" if _has(run, d, p, "p_cov") else "") + ".",
-                f"sample window of {p}, {d}"))
+            kept = _kept(run, d, p)
+            drawn = ["observed steps (blue)", "ground truth (green)", "mean forecast (black, dashed)"]
+            if kept is not None and kept.samples is not None:
+                drawn.append("sample paths (orange)")
+            if kept is not None and kept.cov is not None:
+                drawn.append("the 2σ ellipse of each step (red)")
+            windows.append(ReportFigure(path, f"{p} on {setting}, {_WINDOW_CAPTION[which]}: {', '.join(drawn)}.",
+                                        f"sample window of {p}, {d}"))
     sections = [
         FigureSection("sweep", "Metrics against the swept value", "Each point is one value of the sweep.", swept,
                       wide=True),
@@ -275,9 +279,9 @@ def run_rows(run: SavedRun) -> list[dict[str, Any]]:
     return read_leaderboard(run.csv)
 
 
-def _has(run: SavedRun, dataset: str, predictor: str, array: str) -> bool:
+def _kept(run: SavedRun, dataset: str, predictor: str) -> Showcase | None:
     recs = run.records_of(dataset, predictor)
-    return bool(recs) and array in recs[0].arrays
+    return showcase(recs[0]) if recs else None
 
 
 def figure_context(sections: Sequence[FigureSection]) -> list[dict[str, Any]]:

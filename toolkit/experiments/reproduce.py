@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import logging
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -19,6 +20,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from toolkit._io import atomic_write_text
+from toolkit.data.protocols import make_split
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.evaluation.view import (
@@ -32,6 +34,7 @@ from toolkit.evaluation.view import (
     select_metrics,
 )
 from toolkit.experiments.figures import load_run
+from toolkit.experiments.layout import ReportDirectory
 from toolkit.experiments.plots import FigureOptions
 from toolkit.experiments.report import (
     FigureSection,
@@ -43,6 +46,7 @@ from toolkit.experiments.report import (
 )
 from toolkit.metrics.table import METRICS
 from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
+from toolkit.runs.runner import RunOptions
 
 __all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "comparison_title",
            "findings_markdown", "PROTOCOLS_COMPARED", "REFERENCE_PREDICTORS", "COMPARISON_COLUMNS"]
@@ -166,8 +170,6 @@ def format_comparison(rows: list[dict[str, Any]], *, width: int = 100, color: bo
 
 def _speeds(data_dir: str | Path | None, datasets: list[str]) -> dict[str, dict[str, float]]:
     """Mean walking speed (m/s) of the train and test windows per dataset and protocol."""
-    from toolkit.data.protocols import make_split
-
     out: dict[str, dict[str, float]] = {}
     for protocol in PROTOCOLS_COMPARED:
         for d in datasets:
@@ -270,13 +272,14 @@ def _comparison_markdown(comparison: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
-def _figure_sections(out_dir: Path, datasets: list[str], options: FigureOptions | None) -> list[FigureSection]:
+def _figure_sections(report: ReportDirectory, datasets: list[str], options: FigureOptions | None
+                     ) -> list[FigureSection]:
     """Per protocol: reliability diagrams, per-step curves and one sample window per dataset."""
     sections = []
     for protocol in PROTOCOLS_COMPARED:
-        run = load_run(out_dir / f"table1_{protocol}.csv")
+        run = load_run(report.leaderboard(protocol).leaderboard)
         flag = " (LEAKY)" if any(bool(r.row.get("leaky")) for r in run.records if r.row) else ""
-        for s in leaderboard_figures(run, out_dir / "figures" / protocol, options, datasets=datasets,
+        for s in leaderboard_figures(run, report.figures / protocol, options, datasets=datasets,
                                      max_windows=1, kinds=("reliability", "steps", "windows")):
             s.anchor = f"{protocol}-{s.anchor}"
             s.title = f"{protocol}{flag}: {s.title[0].lower()}{s.title[1:]}"
@@ -284,7 +287,7 @@ def _figure_sections(out_dir: Path, datasets: list[str], options: FigureOptions 
     return sections
 
 
-def _write_reports(out_dir: Path, comparison, outputs: dict[str, CompareOutput], findings, sections,
+def _write_reports(report: ReportDirectory, comparison, outputs: dict[str, CompareOutput], findings, sections,
                    seconds) -> tuple[Path, Path]:
     """``report.html`` (self-contained) and ``report.md`` (figures as files beside it), from one set of templates."""
     rows = [r for o in outputs.values() for r in o.rows]
@@ -321,14 +324,14 @@ def _write_reports(out_dir: Path, comparison, outputs: dict[str, CompareOutput],
         leaderboards=leaderboards, failures=failures(groups), figure_sections=figure_sections,
         notes_html=markdown_html("; ".join(notes(True)).replace("*", r"\*") + ".", inline=True),
     )
-    html_path = atomic_write_text(out_dir / "report.html", html_text)
+    html_path = atomic_write_text(report.html, html_text)
     number = 0
     md_figures = []
     for s in sections:
         items = []
         for f in s.figures:
             number += 1
-            items.append({"path": Path(f.path).relative_to(out_dir).as_posix(), "alt": f.alt, "caption": f.caption,
+            items.append({"path": Path(f.path).relative_to(report.root).as_posix(), "alt": f.alt, "caption": f.caption,
                           "number": number})
         md_figures.append({"title": s.title, "intro": s.intro, "figures": items})
     md_text = render_template(
@@ -337,7 +340,7 @@ def _write_reports(out_dir: Path, comparison, outputs: dict[str, CompareOutput],
         leaderboards=render_leaderboard(rows, ViewOptions(fmt="markdown", intervals=True)),
         figure_sections=md_figures,
     )
-    md_path = atomic_write_text(out_dir / "report.md", md_text)
+    md_path = atomic_write_text(report.markdown, md_text)
     return html_path, md_path
 
 
@@ -355,8 +358,8 @@ def run_reproduce(
     quick: bool = False,
     overrides: dict[str, Any] | None = None,
     aggregate: AggregateOptions | None = None,
+    run: RunOptions | None = None,
     figure_options: FigureOptions | None = None,
-    **grid_kwargs: Any,
 ) -> ReproduceResult:
     """Run Table 1's setting under ``random`` and ``within`` and write the reports into ``out_dir``.
 
@@ -364,20 +367,21 @@ def run_reproduce(
     ----------
     out_dir : str or Path
         Receives ``table1_random.csv``, ``table1_within.csv`` (with their side
-        files and run stores), ``figures/``, ``report.html`` and ``report.md``.
+        files and run stores), ``figures/``, ``report.html`` and ``report.md``
+        (:class:`toolkit.experiments.layout.ReportDirectory`).
     predictors : list of str, optional
         Default: the six variants of the paper plus constant velocity.
     quick : bool
         Small training budgets (for a fast look; not the paper's recipe).
+    aggregate : AggregateOptions, optional
+        Bootstrap resamples, level and seed of both leaderboards.
+    run : RunOptions, optional
+        How the jobs run (see :func:`toolkit.experiments.compare.run_grid`).
     figure_options : FigureOptions, optional
         Formats and resolution of the figures (default: 200 dpi PNG and PDF).
-    grid_kwargs
-        Passed to :func:`toolkit.experiments.compare.run_grid` (``n_jobs``, ``backend``, ...).
     """
-    import time
-
     t0 = time.perf_counter()
-    out_dir = Path(out_dir)
+    report = ReportDirectory(out_dir)
     datasets = datasets or list(PAPER_SETTING["datasets"])
     predictors = predictors or list(PAPER_TABLE1) + list(REFERENCE_PREDICTORS)
     params = {"dropout": PAPER_SETTING["dropout"], "mc_samples": PAPER_SETTING["mc_samples"], **(overrides or {})}
@@ -386,12 +390,12 @@ def run_reproduce(
         config = CompareConfig(datasets=datasets, predictors=predictors, protocol=protocol,
                                obs_len=PAPER_SETTING["obs_len"], pred_len=PAPER_SETTING["pred_len"], seeds=[seed],
                                data_dir=data_dir, quick=quick, overrides=params)
-        outputs[protocol] = run_grid([config], out=out_dir / f"table1_{protocol}.csv", aggregate=aggregate,
-                                     **grid_kwargs)
+        outputs[protocol] = run_grid([config], out=report.leaderboard(protocol).leaderboard, run=run,
+                                     aggregate=aggregate)
     comparison = comparison_rows({p: o.rows for p, o in outputs.items()})
     speeds = _speeds(data_dir, datasets)
-    sections = _figure_sections(out_dir, datasets, figure_options)
+    sections = _figure_sections(report, datasets, figure_options)
     figures = [f.path for sec in sections for f in sec.figures]
     findings = _findings(comparison, speeds)
-    html_path, md_path = _write_reports(out_dir, comparison, outputs, findings, sections, time.perf_counter() - t0)
+    html_path, md_path = _write_reports(report, comparison, outputs, findings, sections, time.perf_counter() - t0)
     return ReproduceResult(comparison, outputs, html_path, md_path, figures, speeds, findings)

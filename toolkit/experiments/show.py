@@ -7,7 +7,7 @@ from pathlib import Path
 from toolkit.errors import ConfigError
 from toolkit.evaluation.leaderboard import read_leaderboard
 from toolkit.evaluation.view import ViewOptions, render_baseline, render_leaderboard
-from toolkit.experiments.compare import side_paths
+from toolkit.experiments.layout import RunDirectory
 
 __all__ = ["show_results"]
 
@@ -37,7 +37,7 @@ def show_results(csv_path: str | Path, options: ViewOptions | None = None, *, ba
     if not rows:
         raise ConfigError(f"{csv_path} has no rows to show")
     text = render_leaderboard(rows, options)
-    base_csv = side_paths(csv_path)["baseline"]
+    base_csv = RunDirectory(csv_path).baseline
     if baseline and options.fmt == "table" and base_csv.is_file():
         text += "\n\n" + render_baseline(read_leaderboard(base_csv), width=options.width, color=options.color)
     return text
