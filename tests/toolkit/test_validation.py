@@ -13,10 +13,11 @@ from toolkit.experiments.validation import (
     check_dropout,
     check_out_dir,
     check_out_file,
-    check_scheduler,
     check_seeds,
     check_window,
 )
+from toolkit.runs.dask import check_scheduler_address
+from toolkit.runs.runner import RunOptions
 
 
 @pytest.mark.parametrize("args,match", [
@@ -74,13 +75,15 @@ def test_out_paths(tmp_path: Path) -> None:
 @pytest.mark.parametrize("address", ["notanaddress", "tcp://host", "http://h:1", "tcp://h:port", "tcp://h:0"])
 def test_scheduler_addresses(address) -> None:
     with pytest.raises(ConfigError, match="not an address like tcp://"):
-        check_scheduler(address, "dask")
+        RunOptions(backend="dask", scheduler=address).check()
 
 
 def test_scheduler_goes_with_the_dask_backend() -> None:
-    assert check_scheduler("tcp://127.0.0.1:8786", "dask") == "tcp://127.0.0.1:8786"
-    assert check_scheduler("10.0.0.2:8786", "dask") == "tcp://10.0.0.2:8786"
+    assert check_scheduler_address("tcp://127.0.0.1:8786") == "tcp://127.0.0.1:8786"
+    assert check_scheduler_address("10.0.0.2:8786") == "tcp://10.0.0.2:8786"
     with pytest.raises(ConfigError, match="needs --scheduler"):
-        check_scheduler(None, "dask")
+        RunOptions(backend="dask").check()
     with pytest.raises(ConfigError, match="only used with --backend dask"):
-        check_scheduler("tcp://h:1", "local")
+        RunOptions(backend="local", scheduler="tcp://h:1").check()
+    with pytest.raises(ConfigError, match="did you mean 'inline'"):
+        RunOptions(backend="inlin").check()

@@ -1,9 +1,10 @@
 """Checks of the options of a run, made before any job starts; each failure is one line naming the option.
 
 The command line calls these while parsing, so that a plain mistake
-(``--pred-len 0``, ``--out`` pointing at a directory, a scheduler address
-without a port) stops the command at once with exit code 2 instead of
-failing after minutes of work. Every function raises
+(``--pred-len 0``, ``--out`` pointing at a directory) stops the command at
+once with exit code 2 instead of failing after minutes of work (how jobs run,
+including the Dask scheduler's address, is checked by
+:meth:`toolkit.runs.runner.RunOptions.check`). Every function raises
 :class:`toolkit.errors.ConfigError` and returns the cleaned value.
 """
 
@@ -13,13 +14,12 @@ import os
 import tempfile
 from pathlib import Path
 from typing import Iterable, Sequence
-from urllib.parse import urlsplit
 
 from toolkit.errors import ConfigError, did_you_mean
 
 __all__ = [
     "check_choice", "check_window", "check_int", "check_dropout", "check_seeds", "check_out_file", "check_out_dir",
-    "check_scheduler", "MIN_OBS_LEN",
+    "MIN_OBS_LEN",
 ]
 
 #: Observed steps needed for the input features: velocities are backward differences of positions.
@@ -115,21 +115,3 @@ def check_out_file(path: str | Path, option: str = "--out", suffixes: Sequence[s
         raise ConfigError(f"{option} {path} must end in {' or '.join(suffixes)}")
     check_out_dir(path.parent, option)
     return path
-
-
-def check_scheduler(address: str | None, backend: str) -> str | None:
-    """A Dask scheduler address ``tcp://HOST:PORT`` (or ``tls://``), needed by, and only by, the dask backend."""
-    if backend != "dask":
-        if address:
-            raise ConfigError(f"--scheduler is only used with --backend dask (got --backend {backend})")
-        return None
-    if not address:
-        raise ConfigError("--backend dask needs --scheduler tcp://HOST:PORT (the address of a running scheduler)")
-    parts = urlsplit(address if "://" in address else f"tcp://{address}")
-    try:
-        port = parts.port
-    except ValueError:
-        port = None
-    if parts.scheme not in ("tcp", "tls") or not parts.hostname or not port or parts.path not in ("", "/"):
-        raise ConfigError(f"--scheduler {address!r} is not an address like tcp://127.0.0.1:8786")
-    return f"{parts.scheme}://{parts.hostname}:{port}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 from typing import Any, Callable
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -14,7 +15,27 @@ from toolkit.runs.jobs import JobSpec
 from toolkit.runs.records import JobRecord, failed_record, from_document, to_document
 from toolkit.runs.store import ResultStore
 
-__all__ = ["run_dask"]
+__all__ = ["run_dask", "check_scheduler_address"]
+
+
+def check_scheduler_address(address: str | None) -> str:
+    """A Dask scheduler address ``tcp://HOST:PORT`` (or ``tls://``; ``HOST:PORT`` means tcp), checked by its form.
+
+    Raises
+    ------
+    ConfigError
+        When it is missing or not of that form (nothing is contacted here).
+    """
+    if not address:
+        raise ConfigError("the dask backend needs --scheduler tcp://HOST:PORT (the address of a running scheduler)")
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme not in ("tcp", "tls") or not parts.hostname or not port or parts.path not in ("", "/"):
+        raise ConfigError(f"--scheduler {address!r} is not an address like tcp://127.0.0.1:8786")
+    return f"{parts.scheme}://{parts.hostname}:{port}"
 
 
 def _dask_task(spec_dicts: list[dict[str, Any]]) -> list[tuple[dict[str, Any], dict[str, np.ndarray]]]:
@@ -35,8 +56,7 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
         from dask.distributed import Client, wait
     except ImportError:
         raise ConfigError("the dask backend needs the 'dask' extra: pip install 'traj-toolkit[dask]'") from None
-    if not scheduler:
-        raise ConfigError("the dask backend needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    scheduler = check_scheduler_address(scheduler)
     try:
         client = Client(scheduler, timeout=30)
     except (OSError, TimeoutError) as exc:

@@ -36,9 +36,9 @@ from typing import Callable, Iterable, Protocol
 
 from joblib import Parallel, delayed
 
-from toolkit.errors import ConfigError
+from toolkit.errors import ConfigError, did_you_mean
 from toolkit.progress import progress_bar
-from toolkit.runs.dask import run_dask
+from toolkit.runs.dask import check_scheduler_address, run_dask
 from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.local import run_group_subprocess
@@ -88,7 +88,12 @@ class RunOptions:
         if self.n_jobs is not None and self.n_jobs < 1:
             raise ConfigError(f"--jobs must be >= 1, got {self.n_jobs}")
         if self.backend not in BACKENDS:
-            raise ConfigError(f"unknown backend {self.backend!r}; known: {', '.join(BACKENDS)}")
+            raise ConfigError(f"unknown --backend {self.backend!r}{did_you_mean(self.backend, BACKENDS)}; "
+                              f"known: {', '.join(BACKENDS)}")
+        if self.backend == "dask":
+            check_scheduler_address(self.scheduler)
+        elif self.scheduler:
+            raise ConfigError(f"--scheduler is only used with --backend dask (got --backend {self.backend})")
 
 
 class RunPaths(Protocol):
