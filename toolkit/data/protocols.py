@@ -30,7 +30,7 @@ import numpy as np
 from toolkit.data.recordings import Recording, load_recording
 from toolkit.data.scenes import SCENES, file_path, scene_files
 from toolkit.data.windowing import social_gan_windows, track_windows
-from toolkit.errors import ConfigError
+from toolkit.errors import ConfigError, did_you_mean
 from toolkit.windows import Windows
 
 __all__ = ["Split", "PROTOCOLS", "AGENT_ORDERS", "make_split", "split_from_recordings", "split_by_agent"]
@@ -153,7 +153,7 @@ def split_by_agent(
 def _check_protocol(protocol: str) -> str:
     key = protocol.strip().lower()
     if key not in PROTOCOLS:
-        raise ConfigError(f"unknown protocol {protocol!r}; known: {', '.join(PROTOCOLS)}")
+        raise ConfigError(f"unknown protocol {protocol!r}{did_you_mean(key, PROTOCOLS)}; known: {', '.join(PROTOCOLS)}")
     return key
 
 

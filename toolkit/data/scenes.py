@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
-from toolkit.errors import ConfigError, DataError, DataMissingError
+from toolkit.errors import ConfigError, DataError, DataMissingError, did_you_mean
 
 __all__ = [
     "SCENES",
@@ -157,7 +157,7 @@ def scene_files(name: str) -> SceneFiles:
     """
     key = name.strip().lower()
     if key not in SCENES:
-        raise ConfigError(f"unknown dataset {name!r}; known: {', '.join(SCENES)}")
+        raise ConfigError(f"unknown dataset {name!r}{did_you_mean(key, SCENES)}; known: {', '.join(SCENES)}")
     return SCENES[key]
 
 

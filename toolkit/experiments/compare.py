@@ -15,7 +15,7 @@ from typing import Any
 
 from toolkit.data.protocols import PROTOCOLS, make_split
 from toolkit.data.scenes import resolve_data_dir, scene_files
-from toolkit.errors import ConfigError, DataError
+from toolkit.errors import ConfigError, DataError, did_you_mean
 from toolkit.evaluation.aggregate import (
     AggregateOptions,
     aggregate_jobs,
@@ -116,6 +116,9 @@ class CompareConfig:
     plugins: list[str] = field(default_factory=list)
     tags: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        self.protocol = str(self.protocol).strip().lower()  # protocols are named case-insensitively
+
 
 @dataclass
 class CompareOutput:
@@ -137,7 +140,8 @@ def failed_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def build_jobs(config: CompareConfig) -> list[JobSpec]:
     """The grid of jobs: datasets x predictors x seeds (names and data checked first)."""
     if config.protocol not in PROTOCOLS:
-        raise ConfigError(f"unknown protocol {config.protocol!r}; known: {', '.join(PROTOCOLS)}")
+        raise ConfigError(f"unknown protocol {config.protocol!r}{did_you_mean(config.protocol, PROTOCOLS)}; "
+                          f"known: {', '.join(PROTOCOLS)}")
     for d in config.datasets:
         scene_files(d)
     if not config.datasets:

@@ -52,7 +52,7 @@ from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from typing import Any, Callable
 
-from toolkit.errors import ConfigError, RegistryError
+from toolkit.errors import ConfigError, RegistryError, did_you_mean
 from toolkit.predictors.base import BasePredictor, Capabilities, PredictorVariant
 from toolkit.predictors.recalibration import RECALIBRATORS, RecalibratedPredictor
 
@@ -62,6 +62,7 @@ __all__ = [
     "get_predictor",
     "create_predictor",
     "registered_predictors",
+    "loaded_predictors",
     "accepted_params",
     "PredictorInfo",
     "RecalibratedFactory",
@@ -278,6 +279,12 @@ def _load_entry_point(name: str, ep: EntryPoint) -> PredictorInfo:
     return _register(name, obj, entry_point=ep)
 
 
+def loaded_predictors() -> dict[str, PredictorInfo]:
+    """The predictors registered so far (plug-ins, entry points already loaded), sorted; nothing is imported."""
+    with _LOCK:
+        return dict(sorted(_REGISTRY.items()))
+
+
 def registered_predictors() -> dict[str, PredictorInfo]:
     """Every registered predictor by name, sorted; every declared entry point is loaded first."""
     for name in _declared():
@@ -318,7 +325,8 @@ def get_predictor(name: str) -> PredictorInfo:
     hint = "" if _declared() else (
         f" (no entry points in the group {ENTRY_POINT_GROUP}: is the package installed, e.g. `pip install -e .`?)"
     )
-    raise RegistryError(f"unknown predictor {name!r}; known: {', '.join(infos) or '(none)'}{hint}")
+    raise RegistryError(f"unknown predictor {name!r}{did_you_mean(name, infos)}; "
+                        f"known: {', '.join(infos) or '(none)'}{hint}")
 
 
 def accepted_params(factory: Callable[..., Any]) -> set[str] | None:
