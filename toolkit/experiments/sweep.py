@@ -28,6 +28,7 @@ from typing import Any
 from toolkit.errors import ConfigError
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
+from toolkit.experiments.validation import check_dropout
 from toolkit.predictors.registry import (
     accepted_params,
     get_predictor,
@@ -68,7 +69,23 @@ def parse_values(param: str, text: str | None) -> list[Any]:
         out.append(v)
     if not out:
         raise ConfigError("--values is empty")
+    _check_values(param, out)
     return out
+
+
+def _check_values(param: str, values: list[Any]) -> None:
+    """Values a known parameter cannot take stop the sweep before it starts (one line naming the value)."""
+    for v in values:
+        if param in ("dropout", "inference_dropout"):
+            if not isinstance(v, (int, float)):
+                raise ConfigError(f"--values for {param} must be numbers, got {v!r}")
+            check_dropout(float(v), f"--values for {param}")
+        elif param in ("horizon",) and not (isinstance(v, (int, float)) and v > 0):
+            raise ConfigError(f"--values for horizon must be positive numbers of seconds, got {v!r}")
+        elif param in ("pred_len", "mc_samples"):
+            least = 2 if param == "mc_samples" else 1
+            if not (isinstance(v, int) and v >= least):
+                raise ConfigError(f"--values for {param} must be integers of at least {least}, got {v!r}")
 
 
 def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inference_only: bool = False) -> list[CompareConfig]:
