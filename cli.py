@@ -9,18 +9,22 @@ command that takes it; a command gives only its default. Run
 from __future__ import annotations
 
 import logging
+import shutil
 import sys
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Iterator, List, Optional
+from typing import Annotated, Any, Iterator, List, Optional
 
 import typer
+from typer.core import TyperGroup
 
+from toolkit._version import __version__
+from toolkit.data.protocols import PROTOCOLS
 from toolkit.data.scenes import download_data, resolve_data_dir, verify_data
 from toolkit.data.synthetic import write_synthetic_data
-from toolkit.errors import ToolkitError
+from toolkit.errors import ConfigError, RegistryError, ToolkitError
 from toolkit.evaluation.aggregate import AggregateOptions
-from toolkit.evaluation.view import render_baseline, render_leaderboard
+from toolkit.evaluation.view import FORMATS, ViewOptions, render_baseline, render_leaderboard
 from toolkit.experiments.compare import (
     CompareConfig,
     failed_rows,
@@ -29,29 +33,97 @@ from toolkit.experiments.compare import (
     run_compare,
     with_recalibrated,
 )
-from toolkit.experiments.figures import all_figures, draw_figures
+from toolkit.experiments.figures import FIGURE_KINDS, all_figures, draw_figures
+from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.paper import PAPER_CITATION
+from toolkit.experiments.plots import FigureOptions
+from toolkit.experiments.report import write_leaderboard_report
 from toolkit.experiments.reproduce import format_comparison, run_reproduce
+from toolkit.experiments.show import show_results
 from toolkit.experiments.sweep import parse_values, run_sweep
-from toolkit.predictors.registry import load_plugin, registered_predictors
+from toolkit.experiments.validation import (
+    check_choice,
+    check_dropout,
+    check_int,
+    check_out_dir,
+    check_out_file,
+    check_seeds,
+    check_window,
+)
+from toolkit.predictors.conformance import check_predictor
+from toolkit.predictors.declared import predictor_listing
+from toolkit.predictors.recalibration import METHODS
+from toolkit.predictors.registry import create_predictor, get_predictor, load_plugin
 from toolkit.progress import set_quiet
-from toolkit.runs.runner import RunOptions
+from toolkit.runs.runner import BACKENDS, RunOptions
 
+
+def _click_error(name: str) -> type:
+    """Click's exception class ``name`` (Typer vendors Click; reached through a public Typer class)."""
+    return next(c for c in typer.BadParameter.__mro__ if c.__name__ == name)
+
+
+class _OneLineErrors(TyperGroup):
+    """Usage errors as one line (``error: ... (see 'cli.py compare -h')``) and exit code 2, never a traceback."""
+
+    def main(self, args: Any = None, prog_name: Any = None, complete_var: Any = None, standalone_mode: bool = True,
+             **extra: Any) -> Any:
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        usage_error, click_exception = _click_error("UsageError"), _click_error("ClickException")
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except usage_error as exc:
+            ctx = getattr(exc, "ctx", None)
+            if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+                typer.echo(ctx.get_help())
+                sys.exit(0)
+            where = f" (see '{ctx.command_path} -h')" if ctx is not None else ""
+            typer.secho(f"error: {exc.format_message()}{where}", fg=typer.colors.RED, err=True)
+            sys.exit(2)
+        except click_exception as exc:
+            typer.secho(f"error: {exc.format_message()}", fg=typer.colors.RED, err=True)
+            sys.exit(exc.exit_code)
+        except typer.Abort:
+            typer.secho("aborted", fg=typer.colors.RED, err=True)
+            sys.exit(130)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+_HELP = {"help_option_names": ["-h", "--help"]}
 app = typer.Typer(
+    cls=_OneLineErrors,
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    context_settings=_HELP,
     help="Compare probabilistic pedestrian trajectory forecasters on ETH/UCY: one evaluator, one leaderboard.",
 )
-data_app = typer.Typer(no_args_is_help=True, help="Find, download and verify the ETH/UCY data.")
+data_app = typer.Typer(no_args_is_help=True, context_settings=_HELP, help="Find, download and verify the ETH/UCY data.")
 app.add_typer(data_app, name="data")
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        typer.echo(f"traj-toolkit {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main_options(
+    version: Annotated[bool, typer.Option("--version", callback=_show_version, is_eager=True,
+                                          help="Show the toolkit's version and exit.")] = False,
+) -> None:
+    """Compare probabilistic pedestrian trajectory forecasters on ETH/UCY: one evaluator, one leaderboard."""
+
 
 # ------------------------------------------------------------------ options, each declared once
 # What the grid runs on
-Datasets = Annotated[str, typer.Option(help="Comma-separated scenes: eth, hotel, univ, zara1, zara2.")]
+Datasets = Annotated[str, typer.Option(
+    help="Comma-separated scenes: eth, hotel, univ, zara1, zara2 (for plot, default: every one of the results).")]
 Predictors = Annotated[str, typer.Option(
     help="Comma-separated predictor names (empty: every registered one; for reproduce, the paper's six variants "
-         "and constant velocity).")]
+         "and constant velocity; for plot, every one of the results).")]
 Protocol = Annotated[str, typer.Option(
     help="within (default, leakage-free), loo (leave one scene out), random (the paper's leaky split).")]
 ObsLen = Annotated[int, typer.Option(help="Observed steps (0.4 s each).")]
@@ -105,9 +177,23 @@ InferenceOnly = Annotated[bool, typer.Option(
     "--inference-only", help="Dropout sweep of the inference p over one trained model per network.")]
 # Figures
 Results = Annotated[Path, typer.Argument(help="A leaderboard or sweep CSV written by compare, sweep or reproduce.")]
-Kind = Annotated[str, typer.Option(help="all, window, covariance, reliability or sweep.")]
-Dataset = Annotated[Optional[str], typer.Option(help="Dataset (default: every one of the results).")]
-Predictor = Annotated[Optional[str], typer.Option(help="Predictor(s), comma-separated (default: all).")]
+Kind = Annotated[str, typer.Option(help="all, window, covariance, reliability, steps or sweep.")]
+FigureFormat = Annotated[str, typer.Option(
+    help="Figure files, comma-separated: png, pdf, svg (the first is the one a report embeds).")]
+Dpi = Annotated[int, typer.Option(help="Resolution of PNG figures (dots per inch).")]
+# How results are shown
+Format = Annotated[str, typer.Option("--format", help="table (default), markdown, latex, csv or json.")]
+Metrics = Annotated[Optional[str], typer.Option(
+    help="Metric columns to show, comma-separated, or 'all' (default: the protocol's headline metrics).")]
+Intervals = Annotated[bool, typer.Option("--intervals", help="Show the 95 % bootstrap interval of every value.")]
+Sort = Annotated[Optional[str], typer.Option(help="Metric to sort the rows by, best first (default: ade).")]
+Html = Annotated[Optional[Path], typer.Option(
+    help="Also write a self-contained HTML report of the leaderboard (sortable tables, figures) to this file.")]
+ReportOut = Annotated[Optional[Path], typer.Option(
+    "--out", help="The HTML report (default: <results stem>.html); its figures go to <report stem>.figures/.")]
+ReportFigures = Annotated[bool, typer.Option(help="Draw and embed figures (needs the results' run directory).")]
+# Conformance
+PredictorName = Annotated[str, typer.Argument(help="The registered name of the predictor to check.")]
 Window = Annotated[str, typer.Option(
     help="For --kind window: uncertain, wrong, first, or a test-window index kept for figures.")]
 # Synthetic data
@@ -118,8 +204,12 @@ Steps = Annotated[int, typer.Option(help="Steps per walker.")]
 
 @contextmanager
 def _errors_as_one_line() -> Iterator[None]:
+    """The toolkit's own errors as one red line: exit code 2 for a usage mistake, 1 for anything else."""
     try:
         yield
+    except (ConfigError, RegistryError) as exc:
+        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=2) from None
     except ToolkitError as exc:
         typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
         raise typer.Exit(code=1) from None
@@ -140,6 +230,9 @@ def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
 
 
 def _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir) -> dict:
+    check_dropout(dropout)
+    check_int("--mc-samples", mc_samples, 2, why="a covariance needs two passes")
+    check_int("--epochs", epochs, 1)
     return {
         k: v
         for k, v in {
@@ -151,6 +244,35 @@ def _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir) -> dict:
         }.items()
         if v is not None
     }
+
+
+def _seeds(seeds: str | None, seed: int) -> list[int]:
+    return check_seeds(parse_seeds(seeds) if seeds else [seed])
+
+
+def _aggregate(bootstrap: int, seed: int) -> AggregateOptions:
+    check_int("--bootstrap", bootstrap, 0)
+    return AggregateOptions(n_resamples=bootstrap, seed=seed)
+
+
+def _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet) -> RunOptions:
+    run = RunOptions(n_jobs=jobs, backend=check_choice("--backend", backend, BACKENDS), scheduler=scheduler,
+                     timeout=job_timeout, fresh=fresh, progress=not quiet)
+    run.check()
+    return run
+
+
+def _view(fmt: str = "table", metrics: str | None = None, intervals: bool = False, sort: str | None = None
+          ) -> ViewOptions:
+    """How tables are printed: within 100 columns (fewer on a narrower terminal), in colour on a terminal."""
+    tty = sys.stdout.isatty()
+    width = min(100, shutil.get_terminal_size((100, 24)).columns) if tty else 100
+    return ViewOptions(fmt=check_choice("--format", fmt, FORMATS), metrics=parse_list(metrics) or None,
+                       intervals=intervals, width=max(width, 40), color=tty, sort=sort)
+
+
+def _figure_options(figure_format: str, dpi: int) -> FigureOptions:
+    return FigureOptions.parse(figure_format, dpi)
 
 
 def _report_failures(rows: list[dict], *, with_protocol: bool = False) -> None:
@@ -190,16 +312,34 @@ def compare(
     scheduler: Scheduler = None,
     job_timeout: JobTimeout = None,
     fresh: Fresh = False,
+    fmt: Format = "table",
+    metrics: Metrics = None,
+    intervals: Intervals = False,
+    sort: Sort = None,
+    html: Html = None,
+    figure_format: FigureFormat = "png,pdf",
+    dpi: Dpi = 200,
     quiet: Quiet = False,
     verbose: Verbose = False,
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     with _errors_as_one_line():
+        # every option is checked before the plug-ins load, the data is read or any job starts
+        check_window(obs_len, pred_len, stride)
+        seed_list = _seeds(seeds, seed)
+        overrides = _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir)
+        aggregate = _aggregate(bootstrap, seed_list[0])
+        run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet)
+        view = _view(fmt, metrics, intervals, sort)
+        out = check_out_file(out)
+        figure_options = _figure_options(figure_format, dpi) if html else None
+        html = check_out_file(html, "--html", (".html", ".htm")) if html else None
+        protocol = check_choice("--protocol", protocol, PROTOCOLS)
+        method = check_choice("--recalibrate", recalibrate, METHODS)
         _setup(verbose, quiet, plugin)
-        seed_list = parse_seeds(seeds) if seeds else [seed]
         config = CompareConfig(
             datasets=parse_list(datasets),
-            predictors=with_recalibrated(parse_list(predictors), recalibrate),
+            predictors=with_recalibrated(parse_list(predictors), method),
             protocol=protocol,
             obs_len=obs_len,
             pred_len=pred_len,
@@ -207,22 +347,22 @@ def compare(
             seeds=seed_list,
             data_dir=data_dir,
             quick=quick,
-            overrides=_network_overrides(dropout, mc_samples, epochs, retrain, cache_dir),
+            overrides=overrides,
             plugins=list(plugin or []),
         )
-        result = run_compare(
-            config, out=out, baseline=baseline, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
-            run=RunOptions(n_jobs=jobs, backend=backend, scheduler=scheduler, timeout=job_timeout, fresh=fresh,
-                           progress=not quiet),
-        )
-        typer.echo(render_leaderboard(result.rows))
-        if baseline:
+        result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run)
+        typer.echo(render_leaderboard(result.rows, view))
+        if baseline and view.fmt == "table":
             typer.echo("")
-            typer.echo(render_baseline(result.baseline))
+            typer.echo(render_baseline(result.baseline, width=view.width, color=view.color))
         paths = result.paths
-        typer.echo(f"\nleaderboard written to {out} (per-step curves: {paths.steps}"
-                   + (f", differences to {baseline}: {paths.baseline}" if baseline else "") + ")")
-        typer.echo(result.summary.describe())
+        notes = [f"per-step curves: {paths.steps}"] + ([f"differences to {baseline}: {paths.baseline}"]
+                                                       if baseline else [])
+        typer.echo(f"\nleaderboard written to {out} ({', '.join(notes)})", err=view.fmt != "table")
+        if html:
+            typer.echo(f"report: {write_leaderboard_report(out, html, options=figure_options)}",
+                       err=view.fmt != "table")
+        typer.echo(result.summary.describe(), err=view.fmt != "table")
         _report_failures(result.rows)
 
 
@@ -241,6 +381,8 @@ def sweep(
     plugin: Plugin = None,
     out: Out = Path("results/sweep.csv"),
     figures: Figures = True,
+    figure_format: FigureFormat = "png,pdf",
+    dpi: Dpi = 200,
     quick: Quick = False,
     mc_samples: McSamples = None,
     epochs: Epochs = None,
@@ -252,31 +394,38 @@ def sweep(
     scheduler: Scheduler = None,
     job_timeout: JobTimeout = None,
     fresh: Fresh = False,
+    fmt: Format = "table",
+    metrics: Metrics = None,
+    intervals: Intervals = False,
+    sort: Sort = None,
     quiet: Quiet = False,
     verbose: Verbose = False,
 ) -> None:
     """Sweep one parameter over values; write one CSV and its figures (interrupted sweeps resume)."""
     with _errors_as_one_line():
-        _setup(verbose, quiet, plugin)
-        seed_list = parse_seeds(seeds)
+        check_window(obs_len, pred_len)
+        seed_list = _seeds(seeds, 0)
         vals = parse_values(param, values)
+        overrides = _network_overrides(None, mc_samples, epochs, retrain, cache_dir)
+        aggregate = _aggregate(bootstrap, seed_list[0])
+        run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet)
+        view = _view(fmt, metrics, intervals, sort)
+        out = check_out_file(out)
+        figure_options = _figure_options(figure_format, dpi)
+        protocol = check_choice("--protocol", protocol, PROTOCOLS)
+        _setup(verbose, quiet, plugin)
         base = CompareConfig(
             datasets=parse_list(datasets), predictors=parse_list(predictors), protocol=protocol, obs_len=obs_len,
-            pred_len=pred_len, seeds=seed_list, data_dir=data_dir, quick=quick,
-            overrides=_network_overrides(None, mc_samples, epochs, retrain, cache_dir), plugins=list(plugin or []),
+            pred_len=pred_len, seeds=seed_list, data_dir=data_dir, quick=quick, overrides=overrides,
+            plugins=list(plugin or []),
         )
-        result = run_sweep(
-            base, param, vals, out=out, inference_only=inference_only,
-            aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
-            run=RunOptions(n_jobs=jobs, backend=backend, scheduler=scheduler, timeout=job_timeout, fresh=fresh,
-                           progress=not quiet),
-        )
-        typer.echo(render_leaderboard(result.rows))
-        typer.echo(f"\nsweep written to {out}")
+        result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run)
+        typer.echo(render_leaderboard(result.rows, view))
+        typer.echo(f"\nsweep written to {out}", err=view.fmt != "table")
         if figures:
-            for path in all_figures(out):
-                typer.echo(f"figure: {path}")
-        typer.echo(result.summary.describe())
+            for path in all_figures(out, options=figure_options):
+                typer.echo(f"figure: {path}", err=view.fmt != "table")
+        typer.echo(result.summary.describe(), err=view.fmt != "table")
         if result.summary.failed:
             raise typer.Exit(code=1)
 
@@ -285,18 +434,56 @@ def sweep(
 def plot(
     results: Results,
     kind: Kind = "all",
-    dataset: Dataset = None,
-    predictor: Predictor = None,
+    datasets: Datasets = "",
+    predictors: Predictors = "",
     window: Window = "uncertain",
     out_dir: OutDir = None,
+    figure_format: FigureFormat = "png,pdf",
+    dpi: Dpi = 200,
 ) -> None:
     """Draw figures from saved results, without retraining."""
     with _errors_as_one_line():
+        kind = check_choice("--kind", kind, FIGURE_KINDS)
+        options = _figure_options(figure_format, dpi)
+        if out_dir is not None:
+            check_out_dir(out_dir)
         _setup(False, True, None)
-        paths = draw_figures(results, kind, out_dir, datasets=[dataset] if dataset else None,
-                             predictors=parse_list(predictor) or None, window=window)
+        paths = draw_figures(results, kind, out_dir, datasets=parse_list(datasets) or None,
+                             predictors=parse_list(predictors) or None, window=window, options=options)
         for path in paths:
             typer.echo(f"figure: {path}")
+
+
+@app.command()
+def show(
+    results: Results,
+    fmt: Format = "table",
+    metrics: Metrics = None,
+    intervals: Intervals = False,
+    sort: Sort = None,
+) -> None:
+    """Print a saved leaderboard (or sweep) again, as compare printed it, without recomputing anything."""
+    with _errors_as_one_line():
+        typer.echo(show_results(results, _view(fmt, metrics, intervals, sort)))
+
+
+@app.command()
+def report(
+    results: Results,
+    out: ReportOut = None,
+    metrics: Metrics = None,
+    figures: ReportFigures = True,
+    figure_format: FigureFormat = "png,pdf",
+    dpi: Dpi = 200,
+) -> None:
+    """Write a self-contained HTML leaderboard of saved results: sortable tables with intervals, legend, figures."""
+    with _errors_as_one_line():
+        options = _figure_options(figure_format, dpi)
+        target = check_out_file(out if out is not None else RunDirectory(results).report, "--out", (".html", ".htm"))
+        _setup(False, True, None)
+        written = write_leaderboard_report(results, target, metrics=parse_list(metrics) or None, figures=figures,
+                                           options=options)
+        typer.echo(f"report: {written}")
 
 
 @app.command()
@@ -313,20 +500,27 @@ def reproduce(
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     fresh: Fresh = False,
+    figure_format: FigureFormat = "png,pdf",
+    dpi: Dpi = 200,
     quiet: Quiet = False,
     verbose: Verbose = False,
 ) -> None:
     """Re-run the paper's Table 1 setting under its random split and under within; print ours beside the paper's."""
     with _errors_as_one_line():
+        check_seeds([seed])
+        overrides = _network_overrides(None, None, epochs, retrain, cache_dir)
+        aggregate = _aggregate(bootstrap, seed)
+        run = _run_options(jobs, "local", None, None, fresh, quiet)
+        figure_options = _figure_options(figure_format, dpi)
+        check_out_dir(out_dir)
         _setup(verbose, quiet, None)
         result = run_reproduce(
             out_dir, data_dir=data_dir, datasets=parse_list(datasets), predictors=parse_list(predictors) or None,
-            seed=seed, quick=quick, overrides=_network_overrides(None, None, epochs, retrain, cache_dir),
-            aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed),
-            run=RunOptions(n_jobs=jobs, fresh=fresh, progress=not quiet),
+            seed=seed, quick=quick, overrides=overrides, aggregate=aggregate, run=run, figure_options=figure_options,
         )
+        view = _view()
         typer.echo(f"Paper: {PAPER_CITATION}")
-        typer.echo(format_comparison(result.comparison))
+        typer.echo(format_comparison(result.comparison, width=view.width, color=view.color))
         typer.echo("")
         for line in result.findings:
             typer.echo(line if line.startswith("  ") else f"- {line}")
@@ -336,14 +530,29 @@ def reproduce(
 
 @app.command("predictors")
 def list_predictors(plugin: Plugin = None) -> None:
-    """List every registered predictor, whether it is probabilistic, and what it does."""
+    """List every registered predictor, whether it is probabilistic, and what it does (nothing heavy is imported)."""
     with _errors_as_one_line():
         _setup(False, True, plugin)
-        infos = registered_predictors()
-        width = max((len(n) for n in infos), default=4)
-        for name, info in infos.items():
-            kind = "probabilistic" if info.probabilistic else "deterministic"
-            typer.echo(f"{name.ljust(width)}  {kind:<13}  {info.description}")
+        listing = predictor_listing()
+        width = max((len(n) for n in listing), default=4)
+        for name, p in listing.items():
+            kind = {True: "probabilistic", False: "deterministic", None: "?"}[p.probabilistic]
+            typer.echo(f"{name.ljust(width)}  {kind:<13}  {p.description}")
+
+
+@app.command()
+def check(
+    name: PredictorName,
+    plugin: Plugin = None,
+) -> None:
+    """Run the conformance suite on one predictor (e.g. of a --plugin file): one line per check, exit 1 on failure."""
+    with _errors_as_one_line():
+        _setup(False, True, plugin)
+        get_predictor(name)  # an unknown name is one line, with the closest known one
+        report = check_predictor(lambda: create_predictor(name, tiny=True))
+        typer.echo(report.format())
+        if not report.passed:
+            raise typer.Exit(code=1)
 
 
 @data_app.command("download")
@@ -357,7 +566,7 @@ def data_download(data_dir: DataDir = None, quiet: Quiet = False) -> None:
 
 @data_app.command("info")
 def data_info(data_dir: DataDir = None) -> None:
-    """Say where the data is and whether every file matches its checksum."""
+    """Say where the data is and whether every file matches its checksum; exit 1 when one does not."""
     with _errors_as_one_line():
         root = resolve_data_dir(data_dir)
         status = verify_data(root)
@@ -366,12 +575,18 @@ def data_info(data_dir: DataDir = None) -> None:
         typer.echo(f"{len(status) - len(bad)} of {len(status)} files verified")
         for k, v in bad.items():
             typer.secho(f"  {k}: {v}", fg=typer.colors.YELLOW)
+        if bad:
+            typer.secho(f"error: {len(bad)} file(s) differ from the public copies; fetch them again with "
+                        f"'cli.py data download --data-dir {root}'", fg=typer.colors.RED, err=True)
+            raise typer.Exit(code=1)
 
 
 @data_app.command("synthetic")
 def data_synthetic(out_dir: SyntheticDir, agents: Agents = 30, steps: Steps = 60, seed: Seed = 0) -> None:
     """Write a seeded synthetic data directory of constant-velocity walkers (offline demos and tests)."""
     with _errors_as_one_line():
+        check_int("--agents", agents, 1)
+        check_int("--steps", steps, 2)
         typer.echo(f"synthetic data written to {write_synthetic_data(out_dir, n_agents=agents, n_steps=steps, seed=seed)}")
 
 

@@ -26,21 +26,22 @@ def run_cli(*args: str, cwd: Path = ROOT, env: dict | None = None) -> subprocess
 
 
 def parse_printed(stdout: str) -> dict[tuple[str, str], dict[str, str]]:
-    """Rows of the printed tables keyed by (dataset, predictor)."""
+    """Rows of the printed tables keyed by (dataset, predictor): cells by header, best marks removed."""
     out: dict[tuple[str, str], dict[str, str]] = {}
-    dataset, headers = None, None
-    for line in stdout.splitlines():
-        if line.startswith("== "):
-            title = line.strip("= ").split(" (")[0]
-            dataset = "mean" if title.startswith("mean over datasets") else title
-            headers = None
-        elif dataset and headers is None and line.startswith("predictor"):
-            headers = line.split()
-            # "fit s" and "pred s" are two-word headers
-            headers = [h for h in headers if h != "s"]
-        elif dataset and headers and line and not line.startswith("-"):
-            cells = line.split()
-            out[(dataset, cells[0])] = {"n": cells[1], "ADE": cells[2], "FDE": cells[3]}
+    lines = stdout.splitlines()
+    for i, line in enumerate(lines):
+        if not line.startswith("predictor ") or i == 0:
+            continue
+        title = lines[i - 1].split(" · ")
+        dataset = "mean" if title[0] == "mean over datasets" else title[0]
+        headers = line.split()
+        for row in lines[i + 2:]:
+            if not row.strip():
+                break
+            if row.startswith(" "):  # the interval line under a row
+                continue
+            cells = row.split()
+            out[(dataset, cells[0])] = {h: c.rstrip("*") for h, c in zip(headers, cells)}
     return out
 
 
@@ -57,8 +58,8 @@ def test_compare_on_real_eth_matches_printed_table(tmp_path: Path, data_dir: Pat
     for _, row in df.iterrows():
         shown = printed[(row["dataset"], row["predictor"])]
         assert int(shown["n"]) == row["n_windows"]
-        assert shown["ADE"] == f"{row['ade']:.3f}"
-        assert shown["FDE"] == f"{row['fde']:.3f}"
+        assert shown["ade"] == f"{row['ade']:.3f}"
+        assert shown["fde"] == f"{row['fde']:.3f}"
     eth = df[df["dataset"] == "eth"].iloc[0]
     assert eth["n_windows"] == 99  # the ETH val part, 8 + 12 steps, stride 1
     assert eth["protocol"] == "within" and eth["status"] == "ok"

@@ -6,6 +6,7 @@ Next to a leaderboard ``<dir>/<stem>.csv`` (``compare``, ``sweep``)::
     <dir>/<stem>.steps.csv        per-step curves
     <dir>/<stem>.baseline.csv     paired differences to a baseline (with --baseline)
     <dir>/<stem>.figures/         figures drawn from the saved results
+    <dir>/<stem>.html             the HTML report (``report``; its figures in <stem>.figures/)
     <dir>/<stem>.runs/store/      the results store (one record per finished job)
     <dir>/<stem>.runs/logs/       per-job logs of the local backend
     <dir>/<stem>.runs/failed/     failed jobs' records and the workers' progress files
@@ -59,6 +60,11 @@ class RunDirectory:
     def figures(self) -> Path:
         """``<stem>.figures/``: the default directory of figures."""
         return self._beside(".figures")
+
+    @property
+    def report(self) -> Path:
+        """``<stem>.html``: the default HTML report of the leaderboard."""
+        return self._beside(".html")
 
     @property
     def run_dir(self) -> Path:
