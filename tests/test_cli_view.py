@@ -198,3 +198,11 @@ def test_the_listing_read_from_source_matches_the_imported_registry() -> None:
         info = get_predictor(name)
         assert declared.probabilistic == info.probabilistic, name
         assert declared.description == info.description, name
+
+
+def test_a_failed_download_says_what_to_do_next(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("TRAJ_DATA_URL", f"file://{tmp_path}/no-mirror/{{path}}")
+    res = invoke("data", "download", "--data-dir", tmp_path / "data", "--quiet")
+    lines = errors(res)
+    assert res.exit_code == 1 and len(lines) == 1
+    assert "could not fetch" in lines[0] and "run the command again" in lines[0] and "TRAJ_DATA_URL" in lines[0]

@@ -143,6 +143,11 @@ DOWNLOAD_URLS: dict[str, str] = {rel: _DOWNLOAD_ROOT + src for rel, src in DOWNL
 #: ``val`` or ``test``) and ``{file}`` serve mirrors in the Social-GAN layout.
 DOWNLOAD_URL_ENV_VAR = "TRAJ_DATA_URL"
 
+#: What a failed download tells the user to do next.
+_NEXT_STEP = (f"run the command again when online (files already verified are kept), point ${DOWNLOAD_URL_ENV_VAR} "
+              "at a mirror (a URL with {path}), or copy a Social-GAN ETH/UCY directory there yourself and check it "
+              "with 'data info'")
+
 #: A mirror template used instead of :data:`DOWNLOAD_URLS` (``None``: use the table).
 DOWNLOAD_URL_TEMPLATE: str | None = None
 
@@ -348,12 +353,12 @@ def download_data(
                     data = resp.read()
             except (urllib.error.URLError, OSError, ValueError) as exc:
                 reason = getattr(exc, "reason", exc)
-                raise DataError(f"could not fetch {rel} from {url}: {reason}") from None
+                raise DataError(f"could not fetch {rel} from {url}: {reason}; {_NEXT_STEP}") from None
             digest = hashlib.sha256(data).hexdigest()
             if digest != FILE_CHECKSUMS[rel]:
                 raise DataError(
                     f"checksum mismatch for {rel} from {url}: got sha256 {digest[:16]}..., "
-                    f"expected {FILE_CHECKSUMS[rel][:16]}... (file not written)"
+                    f"expected {FILE_CHECKSUMS[rel][:16]}... (file not written); {_NEXT_STEP}"
                 )
             atomic_write_bytes(target / rel, data)
             bar.update(1)
