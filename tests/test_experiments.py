@@ -130,7 +130,7 @@ def test_plot_draws_from_saved_results(tmp_path: Path, synthetic) -> None:
                   synthetic["data"], "--cache-dir", synthetic["cache"], "--out", str(out), *TINY)
     assert res.returncode == 0, res.stderr
     figs = tmp_path / "figs"
-    res = run_cli("plot", str(out), "--kind", "window", "--predictor", "cnn-mc", "--window", "wrong",
+    res = run_cli("plot", str(out), "--kind", "window", "--predictors", "cnn-mc", "--window", "wrong",
                   "--out-dir", str(figs))
     assert res.returncode == 0, res.stderr
     assert_real_png(figs / "window_eth_cnn-mc_wrong.png")
@@ -139,7 +139,7 @@ def test_plot_draws_from_saved_results(tmp_path: Path, synthetic) -> None:
     for name in ("covariance_eth.png", "reliability_eth.png", "window_eth_kalman-cv_uncertain.png"):
         assert_real_png(figs / name)
     # a window index that was not kept for figures, and a missing results file: one-line errors
-    res = run_cli("plot", str(out), "--kind", "window", "--predictor", "cnn-mc", "--window", "99999")
+    res = run_cli("plot", str(out), "--kind", "window", "--predictors", "cnn-mc", "--window", "99999")
     assert res.returncode != 0 and "Traceback" not in res.stderr and "not kept" in res.stderr
     res = run_cli("plot", str(tmp_path / "nothing.csv"))
     assert res.returncode != 0 and "Traceback" not in res.stderr and "no leaderboard" in res.stderr
