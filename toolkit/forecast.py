@@ -9,7 +9,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Forecast", "moments_from_samples"]
+__all__ = ["Forecast", "moments_from_samples", "SAMPLE_KINDS", "block_diagonal_joint", "joint_step_blocks"]
+
+#: How a forecast's sample paths come about: its own samples, whole paths drawn from its joint
+#: Gaussian over the horizon, or independent draws per step from its per-step Gaussians.
+SAMPLE_KINDS = ("native", "joint", "per-step")
 
 
 def moments_from_samples(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -34,6 +38,45 @@ def moments_from_samples(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean, cov
 
 
+def joint_step_blocks(joint: np.ndarray) -> np.ndarray:
+    """The per-step 2x2 blocks on the diagonal of step-major joint covariances.
+
+    Parameters
+    ----------
+    joint : ndarray, shape (n, 2 horizon, 2 horizon)
+        Ordered ``[x_1, y_1, x_2, y_2, ...]``.
+
+    Returns
+    -------
+    ndarray, shape (n, horizon, 2, 2)
+    """
+    n, size, _ = joint.shape
+    horizon = size // 2
+    blocks = joint.reshape(n, horizon, 2, horizon, 2)
+    steps = np.arange(horizon)
+    return np.ascontiguousarray(blocks[:, steps, :, steps, :].transpose(1, 0, 2, 3))
+
+
+def block_diagonal_joint(cov: np.ndarray) -> np.ndarray:
+    """Step-major joint covariances with the per-step blocks on the diagonal and zero elsewhere.
+
+    The joint distribution implied by per-step Gaussians drawn independently.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (n, horizon, 2, 2)
+
+    Returns
+    -------
+    ndarray, shape (n, 2 horizon, 2 horizon)
+    """
+    n, horizon = cov.shape[:2]
+    out = np.zeros((n, horizon, 2, horizon, 2))
+    steps = np.arange(horizon)
+    out[:, steps, :, steps, :] = np.swapaxes(cov, 0, 1)
+    return out.reshape(n, 2 * horizon, 2 * horizon)
+
+
 @dataclass(frozen=True)
 class Forecast:
     """Forecasts for a batch of ``n`` windows over ``horizon`` future steps.
@@ -47,16 +90,27 @@ class Forecast:
     samples : ndarray, shape (n, n_samples, horizon, 2), optional
         Sampled future paths. When given without ``cov``, ``cov`` is derived
         from them (population covariance, as in the paper).
+    joint_cov : ndarray, shape (n, 2 horizon, 2 horizon) or (n, horizon, 2, horizon, 2), optional
+        Covariance of the whole future path of each window, step-major: row
+        and column ``2 t + a`` is step ``t`` (0-based), axis ``a`` (0 for x,
+        1 for y), i.e. the order ``[x_1, y_1, x_2, y_2, ...]``; the 5-D form
+        is indexed ``[window, t, a, s, b]`` and is stored reshaped to the 3-D
+        one. Its diagonal 2x2 blocks are the per-step covariances: when
+        ``cov`` is not given it is taken from them, and when both are given
+        they must agree.
 
     Notes
     -----
     A deterministic forecast has ``cov is None and samples is None``; the
-    evaluator then leaves every probabilistic metric empty.
+    evaluator then leaves every probabilistic metric empty. Shapes are
+    checked here; finiteness and positive semi-definiteness (per window,
+    relative to the window's own scale) by :meth:`check`.
     """
 
     mean: np.ndarray
     cov: np.ndarray | None = None
     samples: np.ndarray | None = None
+    joint_cov: np.ndarray | None = None
     _derived: bool = field(default=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -76,8 +130,21 @@ class Forecast:
             if samples.shape[1] < 1:
                 raise ValueError("Forecast.samples must hold at least one sample")
             object.__setattr__(self, "samples", samples)
+        joint = self.joint_cov
+        if joint is not None:
+            joint = np.asarray(joint, dtype=np.float64)
+            if joint.shape == (n, horizon, 2, horizon, 2):
+                joint = joint.reshape(n, 2 * horizon, 2 * horizon)
+            if joint.shape != (n, 2 * horizon, 2 * horizon):
+                raise ValueError(
+                    "Forecast.joint_cov must have shape (n, 2 horizon, 2 horizon) = "
+                    f"({n}, {2 * horizon}, {2 * horizon}) or (n, horizon, 2, horizon, 2), got {joint.shape}"
+                )
+            object.__setattr__(self, "joint_cov", joint)
         cov = self.cov
-        if cov is None and samples is not None:
+        if cov is None and joint is not None:
+            cov = joint_step_blocks(joint)
+        elif cov is None and samples is not None:
             _, cov = moments_from_samples(samples)
             object.__setattr__(self, "_derived", True)
         if cov is not None:
@@ -87,6 +154,8 @@ class Forecast:
                     f"Forecast.cov must have shape (n, horizon, 2, 2) = ({n}, {horizon}, 2, 2), "
                     f"got {cov.shape}"
                 )
+            if joint is not None and self.cov is not None:
+                _check_blocks_agree(cov, joint_step_blocks(joint))
         object.__setattr__(self, "cov", cov)
 
     @classmethod
@@ -118,6 +187,39 @@ class Forecast:
     def is_probabilistic(self) -> bool:
         """Whether a covariance or samples are present."""
         return self.cov is not None
+
+    @property
+    def sample_kind(self) -> str | None:
+        """How sample-view metrics get this forecast's paths (one of :data:`SAMPLE_KINDS`).
+
+        ``"native"``: its own samples; ``"joint"``: whole paths drawn from
+        ``N(mean, joint_cov)``; ``"per-step"``: independent draws per step from
+        ``N(mean, cov)``; ``None`` for a deterministic forecast.
+        """
+        if self.samples is not None:
+            return "native"
+        if self.joint_cov is not None:
+            return "joint"
+        if self.cov is not None:
+            return "per-step"
+        return None
+
+    def path_cov(self) -> np.ndarray:
+        """Covariance of the whole path, ``(n, 2 horizon, 2 horizon)``, step-major.
+
+        ``joint_cov`` when present, else the block-diagonal matrix of the
+        per-step covariances (the joint that independent per-step draws imply).
+
+        Raises
+        ------
+        ValueError
+            For a deterministic forecast.
+        """
+        if self.joint_cov is not None:
+            return self.joint_cov
+        if self.cov is None:
+            raise ValueError("a deterministic forecast has no covariance")
+        return block_diagonal_joint(self.cov)
 
     # ------------------------------------------------------------- validation
     def check(self, *, psd_tol: float = 1e-9) -> None:
@@ -151,14 +253,20 @@ class Forecast:
                     f"Forecast.cov is not positive semi-definite (first in window {bad}, "
                     f"smallest eigenvalue {eig.min():.3g})"
                 )
+        if self.joint_cov is not None:
+            _check_joint_psd(self.joint_cov, psd_tol)
 
     # ---------------------------------------------------------------- samples
     def draw_samples(self, n_samples: int, seed: int) -> np.ndarray:
         """Sampled paths, shape ``(n, n_samples, horizon, 2)``.
 
         Sample forecasts return their own first ``n_samples`` samples (all of
-        them when they hold fewer). Gaussian forecasts draw ``n_samples``
-        independent draws per step from ``N(mean, cov)`` with the given seed.
+        them when they hold fewer). Gaussian forecasts with a joint covariance
+        draw ``n_samples`` whole paths from ``N(mean, joint_cov)`` with the
+        given seed (``mean + A z``, ``A A^T = joint_cov`` from its
+        eigendecomposition, ``z`` of shape ``(n, n_samples, 2 horizon)``);
+        those with per-step covariances only draw independently at each step
+        from ``N(mean, cov)`` (see :attr:`sample_kind`).
 
         Raises
         ------
@@ -170,6 +278,11 @@ class Forecast:
         if self.cov is None:
             raise ValueError("a deterministic forecast has no distribution to sample from")
         rng = np.random.default_rng(seed)
+        if self.joint_cov is not None:
+            factor = _psd_factor(self.joint_cov)
+            z = rng.standard_normal((self.n, n_samples, 2 * self.horizon))
+            paths = np.einsum("nij,nsj->nsi", factor, z).reshape(self.n, n_samples, self.horizon, 2)
+            return self.mean[:, None] + paths
         chol = _psd_cholesky(self.cov)
         z = rng.standard_normal((self.n, n_samples, self.horizon, 2))
         return self.mean[:, None] + np.einsum("nhij,nshj->nshi", chol, z)
@@ -180,11 +293,84 @@ class Forecast:
             mean=self.mean[index],
             cov=None if self.cov is None else self.cov[index],
             samples=None if self.samples is None else self.samples[index],
+            joint_cov=None if self.joint_cov is None else self.joint_cov[index],
         )
 
     def with_cov(self, cov: np.ndarray) -> "Forecast":
-        """A Gaussian forecast with the same mean and the given covariance."""
+        """A Gaussian forecast with the same mean and the given per-step covariance (no joint one)."""
         return Forecast(mean=self.mean, cov=cov)
+
+    def with_joint_cov(self, joint_cov: np.ndarray) -> "Forecast":
+        """A Gaussian forecast with the same mean and the given joint covariance (per-step ``cov`` from it).
+
+        Parameters
+        ----------
+        joint_cov : ndarray, shape (n, 2 horizon, 2 horizon) or (n, horizon, 2, horizon, 2)
+        """
+        return Forecast(mean=self.mean, joint_cov=joint_cov)
+
+    def per_step(self) -> "Forecast":
+        """The same per-step Gaussians without the joint covariance (sampled independently per step)."""
+        return Forecast(mean=self.mean, cov=self.cov)
+
+
+#: Relative tolerance of the agreement of ``cov`` with the diagonal blocks of ``joint_cov``.
+BLOCK_AGREEMENT_TOL = 1e-8
+
+
+def _window_scale(matrices: np.ndarray) -> np.ndarray:
+    """Largest absolute entry of each window's matrices, ``(n,)`` (at least 1e-300)."""
+    n = matrices.shape[0]
+    return np.maximum(np.abs(matrices.reshape(n, -1)).max(axis=1, initial=0.0), 1e-300)
+
+
+def _check_blocks_agree(cov: np.ndarray, blocks: np.ndarray) -> None:
+    """Raise ``ValueError`` when ``cov`` differs from the joint's diagonal blocks (both ``(n, h, 2, 2)``)."""
+    if cov.shape[0] == 0:
+        return
+    gap = np.abs(cov - blocks).reshape(cov.shape[0], -1).max(axis=1)
+    bad = np.flatnonzero(gap > BLOCK_AGREEMENT_TOL * _window_scale(blocks) + 1e-15)
+    if bad.size:
+        raise ValueError(
+            f"Forecast.cov {cov.shape} disagrees with the diagonal blocks of Forecast.joint_cov "
+            f"(first in window {bad[0]}, largest difference {gap[bad[0]]:.3g})"
+        )
+
+
+def _check_joint_psd(joint: np.ndarray, psd_tol: float) -> None:
+    """Raise ``ValueError`` unless every window's joint covariance ``(n, d, d)`` is finite, symmetric and PSD.
+
+    Tolerances are relative to each window's largest absolute entry.
+    """
+    if joint.shape[0] == 0:
+        return
+    if not np.all(np.isfinite(joint)):
+        bad = int(np.argwhere(~np.isfinite(joint))[0][0])
+        raise ValueError(f"Forecast.joint_cov {joint.shape} has non-finite values (first in window {bad})")
+    scale = _window_scale(joint)
+    asym = np.abs(joint - np.swapaxes(joint, -1, -2)).reshape(joint.shape[0], -1).max(axis=1)
+    bad = np.flatnonzero(asym > psd_tol * scale)
+    if bad.size:
+        raise ValueError(
+            f"Forecast.joint_cov {joint.shape} is not symmetric (first in window {bad[0]}, "
+            f"asymmetry {asym[bad[0]]:.3g} at scale {scale[bad[0]]:.3g})"
+        )
+    smallest = np.linalg.eigvalsh(0.5 * (joint + np.swapaxes(joint, -1, -2)))[:, 0]
+    bad = np.flatnonzero(smallest < -psd_tol * scale)
+    if bad.size:
+        raise ValueError(
+            f"Forecast.joint_cov {joint.shape} is not positive semi-definite (first in window {bad[0]}, "
+            f"smallest eigenvalue {smallest[bad[0]]:.3g} at scale {scale[bad[0]]:.3g})"
+        )
+
+
+def _psd_factor(joint: np.ndarray) -> np.ndarray:
+    """A factor ``A`` with ``A @ A.T == joint`` for PSD matrices ``(n, d, d)``, robust to singular ones.
+
+    From the eigendecomposition (negative round-off eigenvalues set to zero).
+    """
+    eigval, eigvec = np.linalg.eigh(0.5 * (joint + np.swapaxes(joint, -1, -2)))
+    return eigvec * np.sqrt(np.clip(eigval, 0.0, None))[:, None, :]
 
 
 def _psd_cholesky(cov: np.ndarray) -> np.ndarray:

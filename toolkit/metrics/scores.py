@@ -161,9 +161,10 @@ def iter_sample_chunks(
     """Samples of a forecast, chunk by chunk of windows.
 
     A sample forecast gives its first ``n_samples`` samples (all of them when
-    it holds fewer); a Gaussian forecast draws ``n_samples`` independent
-    samples per window and step with
-    :meth:`~toolkit.forecast.Forecast.draw_samples`, chunk ``i`` of
+    it holds fewer); a Gaussian forecast draws ``n_samples`` samples per
+    window with :meth:`~toolkit.forecast.Forecast.draw_samples` (whole paths
+    from its joint covariance when it has one, else independently per step),
+    chunk ``i`` of
     ``chunk`` windows with the seed :func:`chunk_seed` ``(seed, i)``.
 
     Parameters
@@ -190,7 +191,8 @@ def iter_sample_chunks(
         if forecast.samples is not None:
             samples = forecast.samples[sl, :n_samples]
         else:
-            part = Forecast(mean=forecast.mean[sl], cov=forecast.cov[sl])
+            joint = None if forecast.joint_cov is None else forecast.joint_cov[sl]
+            part = Forecast(mean=forecast.mean[sl], cov=forecast.cov[sl], joint_cov=joint)
             samples = part.draw_samples(n_samples, chunk_seed(seed, i))
         yield sl, samples, truth[sl]
 

@@ -1,0 +1,105 @@
+"""Tests of the joint covariance of :class:`toolkit.forecast.Forecast`: shapes, ordering, checks, sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.forecast import Forecast, block_diagonal_joint, joint_step_blocks
+
+
+def _random_joint(n: int, horizon: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((n, 2 * horizon, 2 * horizon))
+    return a @ np.swapaxes(a, -1, -2) / (2 * horizon)
+
+
+def test_per_step_cov_is_the_diagonal_blocks_in_step_major_order():
+    joint = _random_joint(3, 4)
+    f = Forecast(mean=np.zeros((3, 4, 2)), joint_cov=joint)
+    # step t, axis a is row 2 t + a
+    assert f.cov[1, 2, 0, 1] == joint[1, 4, 5]
+    assert f.cov[2, 3, 1, 1] == joint[2, 7, 7]
+    np.testing.assert_array_equal(joint_step_blocks(joint), f.cov)
+    assert f.sample_kind == "joint"
+
+
+def test_five_dimensional_form_is_the_same_ordering():
+    joint = _random_joint(2, 3)
+    five = joint.reshape(2, 3, 2, 3, 2)
+    f = Forecast(mean=np.zeros((2, 3, 2)), joint_cov=five)
+    np.testing.assert_array_equal(f.joint_cov, joint)
+    assert five[1, 2, 0, 1, 1] == f.joint_cov[1, 4, 3]
+
+
+def test_wrong_shape_names_the_shapes():
+    with pytest.raises(ValueError, match=r"\(2, 6, 6\).*got \(2, 6, 5\)"):
+        Forecast(mean=np.zeros((2, 3, 2)), joint_cov=np.zeros((2, 6, 5)))
+    with pytest.raises(ValueError, match=r"got \(3, 6, 6\)"):
+        Forecast(mean=np.zeros((2, 3, 2)), joint_cov=np.zeros((3, 6, 6)))
+
+
+def test_cov_must_agree_with_the_joint_blocks():
+    joint = _random_joint(2, 3)
+    blocks = joint_step_blocks(joint)
+    Forecast(mean=np.zeros((2, 3, 2)), cov=blocks * (1 + 1e-12), joint_cov=joint)
+    with pytest.raises(ValueError, match="disagrees .* window 1"):
+        bad = blocks.copy()
+        bad[1, 0, 0, 0] *= 1.01
+        Forecast(mean=np.zeros((2, 3, 2)), cov=bad, joint_cov=joint)
+
+
+def test_psd_is_checked_per_window_relative_to_its_scale():
+    joint = _random_joint(3, 2)
+    joint[2] *= 1e-6  # a small window: its own scale sets the tolerance
+    Forecast(mean=np.zeros((3, 2, 2)), joint_cov=joint).check()
+    # per-step blocks PSD, whole path not: x at step 1 and step 2 "correlated" beyond 1
+    bad = block_diagonal_joint(np.broadcast_to(1e-6 * np.eye(2), (3, 2, 2, 2)).copy())
+    bad[2, 0, 2] = bad[2, 2, 0] = 2e-6
+    f = Forecast(mean=np.zeros((3, 2, 2)), joint_cov=bad)
+    with pytest.raises(ValueError, match=r"joint_cov \(3, 4, 4\) is not positive semi-definite \(first in window 2"):
+        f.check()
+    asym = joint.copy()
+    asym[0, 0, 1] += 1e-3
+    with pytest.raises(ValueError, match="not symmetric .*window 0"):
+        Forecast(mean=np.zeros((3, 2, 2)), joint_cov=asym).check()
+    nan = joint.copy()
+    nan[1, 0, 3] = np.nan
+    with pytest.raises(ValueError, match="joint_cov .* non-finite"):
+        Forecast(mean=np.zeros((3, 2, 2)), joint_cov=nan).check()
+
+
+def test_whole_paths_are_drawn_from_the_joint_with_the_seed():
+    joint = _random_joint(2, 3, seed=4)
+    mean = np.arange(12.0).reshape(2, 3, 2)
+    f = Forecast(mean=mean, joint_cov=joint)
+    s = f.draw_samples(40000, seed=7)
+    np.testing.assert_array_equal(s, f.draw_samples(40000, seed=7))
+    assert s.shape == (2, 40000, 3, 2)
+    flat = s.reshape(2, 40000, 6)
+    for i in range(2):
+        emp = np.cov(flat[i].T)
+        tol = 5 * np.sqrt((np.outer(np.diag(joint[i]), np.diag(joint[i])) + joint[i] ** 2) / 40000)
+        assert np.all(np.abs(emp - joint[i]) < tol)
+        np.testing.assert_allclose(flat[i].mean(axis=0), mean[i].reshape(-1), atol=0.05)
+
+
+def test_per_step_view_and_sample_kinds():
+    joint = _random_joint(2, 3)
+    f = Forecast(mean=np.zeros((2, 3, 2)), joint_cov=joint)
+    g = f.per_step()
+    assert g.joint_cov is None and g.sample_kind == "per-step"
+    np.testing.assert_array_equal(g.cov, f.cov)
+    np.testing.assert_array_equal(g.path_cov(), block_diagonal_joint(f.cov))
+    assert Forecast.from_samples(np.zeros((2, 5, 3, 2))).sample_kind == "native"
+    assert Forecast(mean=np.zeros((2, 3, 2))).sample_kind is None
+
+
+def test_subset_and_with_joint_cov_keep_the_joint():
+    joint = _random_joint(4, 3)
+    f = Forecast(mean=np.zeros((4, 3, 2)), joint_cov=joint)
+    sub = f.subset(np.array([3, 1]))
+    np.testing.assert_array_equal(sub.joint_cov, joint[[3, 1]])
+    np.testing.assert_array_equal(sub.cov, f.cov[[3, 1]])
+    assert f.with_cov(f.cov).joint_cov is None
+    np.testing.assert_array_equal(f.with_joint_cov(2 * joint).cov, 2 * f.cov)
