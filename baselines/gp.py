@@ -17,6 +17,29 @@
 Both forecast future *measurements*: the learned white-noise level is part
 of each step's variance. Covariances are diagonal per step and cleaned to
 symmetric positive definite.
+
+Joint covariance over the horizon
+---------------------------------
+``gp-time``: the GP posterior is a joint Gaussian over the future times,
+``Sigma = K(t*, t*) - K(t*, t) K(t, t)^-1 K(t, t*)`` (``horizon x horizon``,
+white noise on its diagonal only, since measurement noise is independent
+between steps), the same for x and y, which are independent GPs: the joint
+over the path is ``Sigma`` for each axis and zero between axes.
+
+``gp-regression``: scikit-learn models the ``2 pred_len`` outputs as
+independent GPs sharing one kernel on normalised outputs, so under the model
+as fitted the joint is diagonal (no correlation between steps, which is what
+per-step sampling assumes). With ``step_correlation="coregional"`` (the
+default) the outputs of each axis are instead read as one intrinsic
+coregionalisation model, ``Cov(f_a(x), f_b(x')) = B_ab k(x, x')``, whose
+posterior mean is the same as the independent one and whose posterior
+covariance at a test input is ``B_ab sigma^2(x*)`` for the shared normalised
+variance ``sigma^2(x*)``. ``B`` is the maximum-likelihood estimate given the
+kernel, ``Y^T K^-1 Y / n`` on the normalised training outputs, rescaled to a
+correlation matrix so that every per-step variance stays exactly that of
+the independent model. Outputs of different axes stay uncorrelated (the per-step
+covariances stay diagonal, as before). ``step_correlation="independent"``
+gives the diagonal joint.
 """
 
 from __future__ import annotations
@@ -46,7 +69,8 @@ from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 __all__ = ["GPTime", "GPRegression", "time_kernel", "regression_kernel", "kernel_hyperparameters",
-           "shared_kernel_lml", "fit_shared_kernel"]
+           "shared_kernel_lml", "fit_shared_kernel", "gp_time_weights", "gp_time_joint", "axis_joint",
+           "coregional_correlation"]
 
 log = logging.getLogger(__name__)
 
@@ -189,6 +213,42 @@ def _diag_cov(var_x: np.ndarray, var_y: np.ndarray) -> np.ndarray:
     return clean_covariance(cov)
 
 
+def axis_joint(corr_x: np.ndarray, corr_y: np.ndarray, step_cov: np.ndarray) -> np.ndarray:
+    """Step-major joint covariance with uncorrelated axes from per-axis correlations across steps.
+
+    Parameters
+    ----------
+    corr_x, corr_y : ndarray, shape (horizon, horizon) or (n, horizon, horizon)
+        Correlation of each axis between steps (unit diagonal).
+    step_cov : ndarray, shape (n, horizon, 2, 2)
+        Per-step covariances with zero off-diagonal; their standard deviations
+        scale the correlations and their blocks are kept exactly.
+
+    Returns
+    -------
+    ndarray, shape (n, 2 horizon, 2 horizon)
+    """
+    n, horizon = step_cov.shape[:2]
+    joint = np.zeros((n, horizon, 2, horizon, 2))
+    for a, corr in enumerate((corr_x, corr_y)):
+        sd = np.sqrt(step_cov[..., a, a])
+        joint[:, :, a, :, a] = corr * sd[:, :, None] * sd[:, None, :]
+    steps = np.arange(horizon)
+    joint[:, steps, :, steps, :] = np.swapaxes(step_cov, 0, 1)
+    return joint.reshape(n, 2 * horizon, 2 * horizon)
+
+
+def _correlation(cov: np.ndarray) -> np.ndarray:
+    """Correlation matrix ``(..., d, d)`` of covariances (zero variance: unit diagonal, no correlation)."""
+    sd = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
+    safe = np.where(sd > 0, sd, 1.0)
+    corr = cov / safe[..., :, None] / safe[..., None, :]
+    corr = 0.5 * (corr + np.swapaxes(corr, -1, -2))
+    idx = np.arange(cov.shape[-1])
+    corr[..., idx, idx] = 1.0
+    return corr
+
+
 # ----------------------------------------------------------------- gp-time
 def _obs_times(obs_len: int, dt: float) -> np.ndarray:
     """Observed times ``(obs_len, 1)`` in seconds, centred on the middle of the observation."""
@@ -226,6 +286,26 @@ def gp_time_weights(kernel: Kernel, obs_len: int, horizon: int, dt: float) -> tu
     weights = cho_solve(factor, K_star.T).T
     variance = kernel.diag(t_fut) - np.einsum("ht,ht->h", weights, K_star)
     return weights, np.clip(variance, JITTER, None)
+
+
+def gp_time_joint(kernel: Kernel, obs_len: int, horizon: int, dt: float) -> np.ndarray:
+    """Posterior covariance of a GP over time between the future steps, shared by all windows.
+
+    ``K(t*, t*) - K(t*, t) K(t, t)^-1 K(t, t*)``; its diagonal is (before
+    clipping) the variance of :func:`gp_time_weights`.
+
+    Returns
+    -------
+    ndarray, shape (horizon, horizon)
+        Of a future measurement of one axis.
+    """
+    t_obs = _obs_times(obs_len, dt)
+    t_fut = _future_times(obs_len, horizon, dt)
+    K = kernel(t_obs) + JITTER * np.eye(obs_len)
+    K_star = kernel(t_fut, t_obs)
+    factor = cho_factor(K, lower=True)
+    posterior = kernel(t_fut) - K_star @ cho_solve(factor, K_star.T)
+    return 0.5 * (posterior + posterior.T)
 
 
 @register_predictor(
@@ -317,10 +397,41 @@ class GPTime(BasePredictor):
         centre = obs.obs.mean(axis=1)
         mean = centre[:, None] + np.einsum("ht,nta->nha", weights, obs.obs - centre[:, None])
         cov = _diag_cov(variance, variance)
-        return Forecast(mean=mean, cov=np.broadcast_to(cov, (len(obs),) + cov.shape).copy())
+        cov = np.broadcast_to(cov, (len(obs),) + cov.shape).copy()
+        corr = _correlation(gp_time_joint(self._kernel, obs.obs_len, horizon, float(obs.dt)))
+        return Forecast(mean=mean, cov=cov, joint_cov=axis_joint(corr, corr, cov))
 
 
 # ----------------------------------------------------------- gp-regression
+#: Accepted ``step_correlation`` of :class:`GPRegression`.
+STEP_CORRELATIONS = ("coregional", "independent")
+
+
+def coregional_correlation(gpr: GaussianProcessRegressor, pred_len: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis correlation between the future steps of a fitted multi-output GP (coregionalisation).
+
+    The maximum-likelihood coregionalisation matrix given the kernel,
+    ``B = Y^T K^-1 Y / n`` over the normalised training outputs ``Y``
+    (``gpr.alpha_ = K^-1 Y``; round-off eigenvalues below ``1e-12`` of the
+    largest are raised to it), split by axis and rescaled to correlations.
+
+    Parameters
+    ----------
+    gpr : GaussianProcessRegressor
+        Fitted with ``normalize_y=True`` on outputs ordered ``[dx_1, dy_1, dx_2, ...]``.
+    pred_len : int
+
+    Returns
+    -------
+    corr_x, corr_y : ndarray, shape (pred_len, pred_len)
+    """
+    y = (np.asarray(gpr.y_train_) - gpr._y_train_mean) / gpr._y_train_std
+    B = y.T @ np.asarray(gpr.alpha_) / y.shape[0]
+    eigval, eigvec = np.linalg.eigh(0.5 * (B + B.T))  # PSD in exact arithmetic; K^-1 is ill-conditioned
+    B = (eigvec * np.clip(eigval, 1e-12 * max(eigval.max(), 1e-300), None)) @ eigvec.T
+    return _correlation(B[0::2, 0::2]), _correlation(B[1::2, 1::2])
+
+
 def _relative_inputs(obs: np.ndarray) -> np.ndarray:
     """Observed positions relative to the last one, without it: ``(n, 2 (obs_len - 1))``."""
     rel = obs[:, :-1] - obs[:, -1:]
@@ -360,6 +471,10 @@ class GPRegression(BasePredictor):
     batch_size : int
         Test windows per prediction batch (memory ``batch_size * n_train_windows``).
     seed : int
+    step_correlation : {"coregional", "independent"}
+        Joint covariance between steps: the per-axis coregionalisation
+        estimate or none (see the module docstring); per-step covariances are
+        the same either way.
     """
 
     probabilistic = True
@@ -373,17 +488,24 @@ class GPRegression(BasePredictor):
         max_iter: int = 100,
         batch_size: int = 4096,
         seed: int = 0,
+        step_correlation: str = "coregional",
     ):
         self.n_train_windows = n_train_windows
         self.n_hyper_windows = n_hyper_windows
         self.max_iter = max_iter
         self.batch_size = batch_size
         self.seed = seed
+        self.step_correlation = step_correlation
 
     def _fit(self, train: Windows, val: Windows | None) -> None:
         for what in ("n_train_windows", "n_hyper_windows", "batch_size"):
             if int(getattr(self, what)) < 1:
                 raise ConfigError(f"{self.name}: {what} must be >= 1, got {getattr(self, what)!r}")
+        if self.step_correlation not in STEP_CORRELATIONS:
+            raise ConfigError(
+                f"{self.name}: step_correlation must be one of {', '.join(STEP_CORRELATIONS)}, "
+                f"got {self.step_correlation!r}"
+            )
         order = _subsample_order(len(train), int(self.seed))
         hyper_idx = np.sort(order[: min(int(self.n_hyper_windows), int(self.n_train_windows))])
         train_idx = np.sort(order[: int(self.n_train_windows)])
@@ -408,6 +530,7 @@ class GPRegression(BasePredictor):
         kernel = regression_kernel().clone_with_theta(np.asarray(self.kernel_theta_, dtype=np.float64))
         self._gpr = GaussianProcessRegressor(kernel=kernel, alpha=JITTER, normalize_y=True, optimizer=None)
         self._gpr.fit(self.train_inputs_, self.train_outputs_)
+        self._step_corr = coregional_correlation(self._gpr, self.pred_len_)
 
     def _set_state(self, state: dict[str, Any]) -> None:
         super()._set_state(state)
@@ -445,4 +568,9 @@ class GPRegression(BasePredictor):
             std[start:start + step] = s.reshape(-1, self.pred_len_ * 2)
         mean = mean.reshape(n, self.pred_len_, 2)[:, :horizon] + obs.obs[:, -1:]
         var = np.clip(std.reshape(n, self.pred_len_, 2)[:, :horizon] ** 2, JITTER, None)
-        return Forecast(mean=mean, cov=_diag_cov(var[..., 0], var[..., 1]))
+        cov = _diag_cov(var[..., 0], var[..., 1])
+        if self.step_correlation == "independent":
+            corr_x = corr_y = np.eye(horizon)
+        else:
+            corr_x, corr_y = (c[:horizon, :horizon] for c in self._step_corr)
+        return Forecast(mean=mean, cov=cov, joint_cov=axis_joint(corr_x, corr_y, cov))

@@ -16,6 +16,21 @@ Both forecast a *future measurement*: the covariance of each step is the
 position block of the predicted state covariance plus the measurement noise
 ``R``, since the recorded future positions are themselves noisy.
 
+Joint covariance over the horizon
+---------------------------------
+The predicted states are correlated across steps: with ``s_k`` the state
+``k`` steps ahead (no updates), ``s_i = F^(i-j) s_j + sum_{l=j+1..i} F^(i-l) w_l``
+with process noise ``w_l`` independent of ``s_j``, so
+``Cov(s_i, s_j) = F^(i-j) P_j`` for ``i >= j``, ``P_j`` the predicted
+covariance ``j`` steps ahead. The future measurements ``z_k = H s_k + v_k``
+then have ``Cov(z_i, z_j) = H F^(i-j) P_j H^T + [i == j] R`` (the
+measurement noise is white, so ``R`` enters the diagonal blocks only). Both
+predictors return this joint covariance (``Forecast.joint_cov``, step-major)
+alongside the per-step covariances, which are its diagonal blocks and are
+exactly those of the per-step recursion. ``kalman-imm`` has no closed-form
+joint (the mixture over mode sequences grows with the horizon); see
+:func:`imm_joint_covariance` for the moment-matched approximation it uses.
+
 Initial state
 -------------
 Every window starts from the exact posterior of a flat prior on position
@@ -66,6 +81,9 @@ __all__ = [
     "imm_forecast_filterpy",
     "forecast_nll",
     "clean_covariance",
+    "cv_joint_covariance",
+    "joint_from_state_covariances",
+    "imm_joint_covariance",
 ]
 
 log = logging.getLogger(__name__)
@@ -218,6 +236,8 @@ def _gain_sequence(
         Gain of the update at observed steps ``1 .. obs_len - 1``.
     forecast_cov : ndarray, shape (horizon, 2, 2)
         Covariance of the future measurement ``k = 1 .. horizon`` steps ahead.
+    state_cov : ndarray, shape (horizon, 4, 4)
+        Predicted state covariance ``k = 1 .. horizon`` steps ahead.
     """
     kf = _make_kf(dt, accel_std, meas_std, init_vel_std, np.zeros(2))
     gains = np.empty((obs_len - 1, 4, 2))
@@ -227,12 +247,75 @@ def _gain_sequence(
         kf.update(zero)
         gains[t] = kf.K
     cov = np.empty((horizon, 2, 2))
+    state_cov = np.empty((horizon, 4, 4))
     for k in range(horizon):
         kf.predict()
         cov[k] = kf.P[:2, :2] + kf.R
-    gains.setflags(write=False)
-    cov.setflags(write=False)
-    return gains, cov
+        state_cov[k] = kf.P
+    for a in (gains, cov, state_cov):
+        a.setflags(write=False)
+    return gains, cov, state_cov
+
+
+def joint_from_state_covariances(
+    state_cov: np.ndarray, F: np.ndarray, R: np.ndarray, step_cov: np.ndarray | None = None
+) -> np.ndarray:
+    """Joint covariance of the future measurements from the predicted state covariances.
+
+    ``Cov(z_i, z_j) = H F^(i-j) P_j H^T + [i == j] R`` for ``i >= j`` (see the
+    module docstring), with ``H`` selecting the position.
+
+    Parameters
+    ----------
+    state_cov : ndarray, shape (..., horizon, 4, 4)
+        Predicted state covariances ``P_1 .. P_horizon``.
+    F : ndarray, shape (4, 4)
+    R : ndarray, shape (2, 2)
+    step_cov : ndarray, shape (..., horizon, 2, 2), optional
+        Diagonal blocks to use instead of ``P_k[:2, :2] + R`` (the same numbers
+        from the per-step recursion, e.g. after cleaning), so that the joint's
+        blocks equal the per-step covariances exactly.
+
+    Returns
+    -------
+    ndarray, shape (..., 2 horizon, 2 horizon)
+        Step-major ``[x_1, y_1, x_2, y_2, ...]``, symmetric.
+    """
+    state_cov = np.asarray(state_cov, dtype=np.float64)
+    lead, horizon = state_cov.shape[:-3], state_cov.shape[-3]
+    joint = np.zeros(lead + (horizon, 2, horizon, 2))
+    for j in range(horizon):
+        cross = state_cov[..., j, :, :]
+        joint[..., j, :, j, :] = cross[..., :2, :2] + R
+        for i in range(j + 1, horizon):
+            cross = F @ cross  # Cov(s_i, s_j) = F^(i-j) P_j
+            joint[..., i, :, j, :] = cross[..., :2, :2]
+            joint[..., j, :, i, :] = np.swapaxes(cross[..., :2, :2], -1, -2)
+    if step_cov is not None:
+        steps = np.arange(horizon)
+        joint[..., steps, :, steps, :] = np.moveaxis(np.asarray(step_cov, dtype=np.float64), -3, 0)
+    joint = joint.reshape(lead + (2 * horizon, 2 * horizon))
+    return 0.5 * (joint + np.swapaxes(joint, -1, -2))
+
+
+def cv_joint_covariance(
+    obs_len: int, horizon: int, dt: float, accel_std: float, meas_std: float, init_vel_std: float = 10.0
+) -> np.ndarray:
+    """Joint covariance of the constant-velocity Kalman forecast, the same for every window.
+
+    Its diagonal blocks are ``clean_covariance`` of the per-step covariances
+    of :func:`cv_forecast`, exactly.
+
+    Returns
+    -------
+    ndarray, shape (2 horizon, 2 horizon)
+        Step-major (see :class:`toolkit.forecast.Forecast`).
+    """
+    F, _, _, R = cv_model(dt, accel_std, meas_std)
+    _, cov, state_cov = _gain_sequence(
+        int(obs_len), int(horizon), float(dt), float(accel_std), float(meas_std), float(init_vel_std)
+    )
+    return joint_from_state_covariances(state_cov, F, R, clean_covariance(np.array(cov)))
 
 
 def cv_forecast(
@@ -257,7 +340,7 @@ def cv_forecast(
     obs = np.asarray(obs, dtype=np.float64)
     n, obs_len, _ = obs.shape
     F, _, _, _ = cv_model(dt, accel_std, meas_std)
-    gains, cov = _gain_sequence(
+    gains, cov, _ = _gain_sequence(
         int(obs_len), int(horizon), float(dt), float(accel_std), float(meas_std), float(init_vel_std)
     )
     x = _initial_states(obs)
@@ -272,19 +355,34 @@ def cv_forecast(
 
 
 def cv_forecast_filterpy(
-    obs: np.ndarray, horizon: int, dt: float, accel_std: float, meas_std: float, init_vel_std: float = 10.0
-) -> tuple[np.ndarray, np.ndarray]:
+    obs: np.ndarray,
+    horizon: int,
+    dt: float,
+    accel_std: float,
+    meas_std: float,
+    init_vel_std: float = 10.0,
+    *,
+    state_cov: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Reference path of :func:`cv_forecast`: one filterpy ``KalmanFilter`` per window.
+
+    Parameters
+    ----------
+    state_cov : bool
+        Also return the predicted state covariances (for the joint covariance).
 
     Returns
     -------
     mean : ndarray, shape (n, horizon, 2)
     cov : ndarray, shape (n, horizon, 2, 2)
+    state_cov : ndarray, shape (n, horizon, 4, 4)
+        Only with ``state_cov=True``.
     """
     obs = np.asarray(obs, dtype=np.float64)
     n, obs_len, _ = obs.shape
     mean = np.empty((n, horizon, 2))
     cov = np.empty((n, horizon, 2, 2))
+    states = np.empty((n, horizon, 4, 4))
     for i in range(n):
         kf = _make_kf(dt, accel_std, meas_std, init_vel_std, obs[i, 0])
         for t in range(1, obs_len):
@@ -294,7 +392,8 @@ def cv_forecast_filterpy(
             kf.predict()
             mean[i, k] = kf.x[:2]
             cov[i, k] = kf.P[:2, :2] + kf.R
-    return mean, cov
+            states[i, k] = kf.P
+    return (mean, cov, states) if state_cov else (mean, cov)
 
 
 # --------------------------------------------------------------------- IMM
@@ -345,7 +444,9 @@ def imm_forecast(
     meas_std: float,
     switch_prob: float,
     init_vel_std: float = 10.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    *,
+    modes: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Batched IMM forecast of many windows, with the equations of filterpy's ``IMMEstimator``.
 
     Filtering: per observed step, mixing then each model's ``predict``, then
@@ -369,6 +470,8 @@ def imm_forecast(
     switch_prob : float
         Probability of leaving the current mode per step.
     init_vel_std : float
+    modes : bool
+        Also return each model's state after the last observed step.
 
     Returns
     -------
@@ -377,6 +480,9 @@ def imm_forecast(
         Future measurement covariance (``R`` included), not yet cleaned.
     mode_probs : ndarray, shape (n, r)
         Mode probabilities after the last observed step.
+    mode_states : tuple of ndarray
+        Only with ``modes=True``: the models' states ``(n, r, 4)`` and
+        covariances ``(n, r, 4, 4)`` after the last observed step.
     """
     obs = np.asarray(obs, dtype=np.float64)
     n, obs_len, _ = obs.shape
@@ -409,6 +515,7 @@ def imm_forecast(
         mu /= mu.sum(axis=1, keepdims=True)
         cbar, omega = _mixing(mu, M)
     mode_probs = mu.copy()
+    mode_states = (x.copy(), P.copy())
     mean = np.empty((n, horizon, 2))
     cov = np.empty((n, horizon, 2, 2))
     for k in range(horizon):
@@ -418,6 +525,8 @@ def imm_forecast(
         xc, Pc = _combine(x, P, mu)
         mean[:, k] = xc[:, :2]
         cov[:, k] = Pc[:, :2, :2] + R
+    if modes:
+        return mean, cov, mode_probs, mode_states
     return mean, cov, mode_probs
 
 
@@ -429,7 +538,9 @@ def imm_forecast_filterpy(
     meas_std: float,
     switch_prob: float,
     init_vel_std: float = 10.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    *,
+    modes: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Reference path of :func:`imm_forecast`: one filterpy ``IMMEstimator`` per window.
 
     After each forecast ``predict`` the estimator's mode probabilities are set
@@ -441,6 +552,8 @@ def imm_forecast_filterpy(
     mean : ndarray, shape (n, horizon, 2)
     cov : ndarray, shape (n, horizon, 2, 2)
     mode_probs : ndarray, shape (n, r)
+    mode_states : tuple of ndarray
+        Only with ``modes=True``, as in :func:`imm_forecast`.
     """
     obs = np.asarray(obs, dtype=np.float64)
     n, obs_len, _ = obs.shape
@@ -449,6 +562,8 @@ def imm_forecast_filterpy(
     mean = np.empty((n, horizon, 2))
     cov = np.empty((n, horizon, 2, 2))
     mode_probs = np.empty((n, r))
+    mode_x = np.empty((n, r, 4))
+    mode_P = np.empty((n, r, 4, 4))
     for i in range(n):
         filters = [_make_kf(dt, a, meas_std, init_vel_std, obs[i, 0]) for a in accel_stds]
         imm = IMMEstimator(filters, np.full(r, 1.0 / r), M)
@@ -456,6 +571,8 @@ def imm_forecast_filterpy(
             imm.predict()
             imm.update(obs[i, t])
         mode_probs[i] = imm.mu
+        for j, f in enumerate(filters):
+            mode_x[i, j], mode_P[i, j] = f.x, f.P
         R = filters[0].R
         for k in range(horizon):
             imm.predict()
@@ -464,7 +581,91 @@ def imm_forecast_filterpy(
             imm._compute_state_estimate()
             mean[i, k] = imm.x[:2]
             cov[i, k] = imm.P[:2, :2] + R
+    if modes:
+        return mean, cov, mode_probs, (mode_x, mode_P)
     return mean, cov, mode_probs
+
+
+def _sym_power(cov: np.ndarray, power: float) -> np.ndarray:
+    """Symmetric matrix power of SPD matrices ``(..., d, d)`` by eigendecomposition (eigenvalues floored)."""
+    eigval, eigvec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+    eigval = np.clip(eigval, COV_FLOOR, None) ** power
+    return np.einsum("...ik,...k,...jk->...ij", eigvec, eigval, eigvec)
+
+
+def imm_joint_covariance(
+    mode_x: np.ndarray,
+    mode_P: np.ndarray,
+    mode_probs: np.ndarray,
+    dt: float,
+    accel_stds: tuple[float, ...],
+    meas_std: float,
+    step_cov: np.ndarray,
+) -> np.ndarray:
+    """Joint covariance of an IMM forecast over the horizon (moment-matched over modes).
+
+    The exact forecast distribution of an IMM is a mixture over every
+    sequence of modes, which grows as ``r ** horizon``; its per-step
+    covariances (``step_cov``) come from the IMM's step-by-step mixing. The
+    cross-step structure is taken from the mixture over the ``r`` models, each
+    held over the whole horizon:
+
+    1. per model ``j``, from its state ``(x_j, P_j)`` after the last observed
+       step, the exact joint ``J_j`` of its future measurements (see
+       :func:`joint_from_state_covariances`) and its mean path ``m_j``;
+    2. the moment-matched mixture with the mode probabilities ``mu_j``:
+       ``J = sum_j mu_j (J_j + (m_j - m)(m_j - m)^T)``, ``m = sum_j mu_j m_j``;
+    3. each step's 2x2 block mapped onto the IMM's per-step covariance
+       ``S_k`` by the congruence ``B = blockdiag(S_k^(1/2) M_k^(-1/2))``
+       (``M_k`` the diagonal blocks of ``J``): ``B J B^T`` has the
+       correlations between steps of the mixture and diagonal blocks exactly
+       ``S_k``, and is positive semi-definite.
+
+    Parameters
+    ----------
+    mode_x : ndarray, shape (n, r, 4)
+    mode_P : ndarray, shape (n, r, 4, 4)
+    mode_probs : ndarray, shape (n, r)
+    dt : float
+    accel_stds : tuple of float, length r
+    meas_std : float
+    step_cov : ndarray, shape (n, horizon, 2, 2)
+        The IMM's per-step covariances (cleaned), kept exactly.
+
+    Returns
+    -------
+    ndarray, shape (n, 2 horizon, 2 horizon)
+        Step-major.
+    """
+    n, r = mode_probs.shape
+    horizon = step_cov.shape[1]
+    mix = np.zeros((n, 2 * horizon, 2 * horizon))
+    paths = np.empty((n, r, 2 * horizon))
+    for j in range(r):
+        F, Q, _, R = cv_model(dt, accel_stds[j], meas_std)
+        x, P = mode_x[:, j], mode_P[:, j]
+        states = np.empty((n, horizon, 4, 4))
+        for k in range(horizon):
+            x = x @ F.T
+            P = F @ P @ F.T + Q
+            states[:, k] = P
+            paths[:, j, 2 * k: 2 * k + 2] = x[:, :2]
+        mix += mode_probs[:, j, None, None] * joint_from_state_covariances(states, F, R)
+    centre = np.einsum("nj,nji->ni", mode_probs, paths)
+    spread = paths - centre[:, None]
+    mix += np.einsum("nj,nji,njk->nik", mode_probs, spread, spread)
+    blocks = mix.reshape(n, horizon, 2, horizon, 2)[:, np.arange(horizon), :, np.arange(horizon), :]
+    blocks = np.swapaxes(blocks, 0, 1)  # (n, horizon, 2, 2)
+    B = _sym_power(step_cov, 0.5) @ _sym_power(blocks, -0.5)  # (n, horizon, 2, 2)
+    full = np.zeros((n, horizon, 2, horizon, 2))
+    steps = np.arange(horizon)
+    full[:, steps, :, steps, :] = np.swapaxes(B, 0, 1)
+    full = full.reshape(n, 2 * horizon, 2 * horizon)
+    joint = full @ mix @ np.swapaxes(full, -1, -2)
+    joint = 0.5 * (joint + np.swapaxes(joint, -1, -2))
+    joint = joint.reshape(n, horizon, 2, horizon, 2)
+    joint[:, steps, :, steps, :] = np.swapaxes(step_cov, 0, 1)
+    return joint.reshape(n, 2 * horizon, 2 * horizon)
 
 
 # -------------------------------------------------------------- predictors
@@ -582,12 +783,14 @@ class KalmanCV(BasePredictor):
         _check_backend(self.backend, self.name)
         args = (obs.obs, horizon, float(obs.dt), float(self.accel_std_), float(self.meas_std_), float(self.init_vel_std))
         if self.backend == "filterpy":
-            mean, cov = cv_forecast_filterpy(*args)
-        else:
-            mean, cov = cv_forecast(*args)
-            cov = np.broadcast_to(clean_covariance(cov), (len(obs),) + cov.shape).copy()
-            return Forecast(mean=mean, cov=cov)
-        return Forecast(mean=mean, cov=clean_covariance(cov))
+            mean, cov, states = cv_forecast_filterpy(*args, state_cov=True)
+            F, _, _, R = cv_model(*args[2:5])
+            cov = clean_covariance(cov)
+            return Forecast(mean=mean, cov=cov, joint_cov=joint_from_state_covariances(states, F, R, cov))
+        mean, cov = cv_forecast(*args)
+        cov = np.broadcast_to(clean_covariance(cov), (len(obs),) + cov.shape).copy()
+        joint = cv_joint_covariance(obs.obs_len, *args[1:])
+        return Forecast(mean=mean, cov=cov, joint_cov=np.broadcast_to(joint, (len(obs),) + joint.shape).copy())
 
 
 @register_predictor(
@@ -749,9 +952,11 @@ class KalmanIMM(BasePredictor):
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
         _check_backend(self.backend, self.name)
         fn = imm_forecast_filterpy if self.backend == "filterpy" else imm_forecast
-        mean, cov, _ = fn(
-            obs.obs, horizon, float(obs.dt),
-            (float(self.accel_std_quiet_), float(self.accel_std_manoeuvre_)),
-            float(self.meas_std_), float(self.switch_prob_), float(self.init_vel_std),
+        accel_stds = (float(self.accel_std_quiet_), float(self.accel_std_manoeuvre_))
+        mean, cov, mode_probs, (mode_x, mode_P) = fn(
+            obs.obs, horizon, float(obs.dt), accel_stds,
+            float(self.meas_std_), float(self.switch_prob_), float(self.init_vel_std), modes=True,
         )
-        return Forecast(mean=mean, cov=clean_covariance(cov))
+        cov = clean_covariance(cov)
+        joint = imm_joint_covariance(mode_x, mode_P, mode_probs, float(obs.dt), accel_stds, float(self.meas_std_), cov)
+        return Forecast(mean=mean, cov=cov, joint_cov=joint)
