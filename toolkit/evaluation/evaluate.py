@@ -40,6 +40,10 @@ class EvalResult:
         Pedestrian of each test window.
     status : str
         ``"ok"`` or ``"failed"`` (then ``error`` says why in one line).
+    sample_kind : str or None
+        How the sample-view metrics got the forecast's paths
+        (:attr:`toolkit.forecast.Forecast.sample_kind`: ``"native"``,
+        ``"joint"`` or ``"per-step"``); ``None`` when deterministic or failed.
     """
 
     dataset: str
@@ -55,6 +59,7 @@ class EvalResult:
     fit_info: dict[str, Any] = field(default_factory=dict)
     leaky: bool = False
     probabilistic: bool = False
+    sample_kind: str | None = None
     status: str = "ok"
     error: str = ""
     forecast: Forecast | None = None
@@ -168,6 +173,7 @@ def evaluate(
         except Exception:  # noqa: BLE001
             result.fit_info = {}
     result.probabilistic = forecast.is_probabilistic
+    result.sample_kind = forecast.sample_kind
     result.per_window = score_forecast(forecast, test.future)
     result.per_step = step_curves(forecast, test.future)
     if keep_forecast:

@@ -264,6 +264,9 @@ def scale_forecast(forecast: Forecast, factors: np.ndarray) -> Forecast:
 
     Samples (when present) are spread around their mean by ``sqrt(factor)``,
     which multiplies their moment covariance by the factor; the mean is kept.
+    A joint covariance becomes ``D J D`` with ``D`` the diagonal of
+    ``sqrt(factor)`` of each step (both axes): its diagonal blocks are the
+    scaled per-step covariances and its correlations are kept.
 
     Parameters
     ----------
@@ -285,6 +288,9 @@ def scale_forecast(forecast: Forecast, factors: np.ndarray) -> Forecast:
         if getattr(forecast, "_derived", False):
             return Forecast(mean=forecast.mean, samples=samples)
         return Forecast(mean=forecast.mean, cov=cov * f[None, :, None, None], samples=samples)
+    if forecast.joint_cov is not None:
+        d = np.repeat(np.sqrt(f), 2)
+        return Forecast(mean=forecast.mean, joint_cov=forecast.joint_cov * d[None, :, None] * d[None, None, :])
     return Forecast(mean=forecast.mean, cov=cov * f[None, :, None, None])
 
 
