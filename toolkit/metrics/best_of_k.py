@@ -11,11 +11,14 @@ is never larger than ours and may come from a different sample.
 
 Sample forecasts use their first ``K`` samples (all of them when they hold
 fewer); Gaussian forecasts use the first ``K`` of the
-``max(K, SAMPLE_METRIC_SAMPLES)`` independent samples per window drawn with
-the fixed seed :data:`~toolkit.metrics.scores.SAMPLE_SEED` (see
-:func:`~toolkit.metrics.scores.iter_sample_chunks`), the draws every
-sample-view metric shares (:func:`~toolkit.metrics.calibration.sample_statistics`).
-Both are errors in metres, lower is better.
+``max(K, SAMPLE_METRIC_SAMPLES)`` samples per window drawn with the fixed
+seed :data:`~toolkit.metrics.scores.SAMPLE_SEED` (see
+:func:`~toolkit.metrics.scores.iter_sample_chunks`): whole paths from the
+joint covariance when the forecast has one, else independent draws per step.
+These are the draws every sample-view metric shares
+(:func:`~toolkit.metrics.calibration.sample_statistics`), and every ``K`` of
+:data:`BEST_OF_K` takes the first ``K`` of the same paths. Both are errors in
+metres, lower is better; ``K = 1`` is the error of one random path.
 """
 
 from __future__ import annotations
@@ -25,12 +28,44 @@ import numpy as np
 from toolkit.forecast import Forecast
 from toolkit.metrics.scores import SAMPLE_METRIC_SAMPLES, SAMPLE_SEED
 
-__all__ = ["DEFAULT_K", "SELECTIONS", "best_of_k", "min_ade_k", "min_fde_k"]
+__all__ = ["DEFAULT_K", "BEST_OF_K", "SELECTIONS", "best_of_k", "best_of_k_errors", "min_ade_k", "min_fde_k"]
 
 #: Number of samples of the best-of-K errors (the literature's 20).
 DEFAULT_K = 20
+#: The ``K`` of the leaderboard's best-of-K columns (``min_ade_1``, ``min_fde_1``, ``min_ade_5``, ...).
+BEST_OF_K = (1, 5, DEFAULT_K)
 #: Accepted ``selection`` rules.
 SELECTIONS = ("joint", "independent")
+
+
+def best_of_k_errors(
+    sample_ade: np.ndarray, sample_fde: np.ndarray, k: int, selection: str = "joint"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Best-of-K ADE and FDE from the errors of each sample path.
+
+    Parameters
+    ----------
+    sample_ade, sample_fde : ndarray, shape (n, m)
+        ADE and FDE of each sample path; the first ``min(k, m)`` are used.
+    k : int
+    selection : {"joint", "independent"}
+        See the module docstring.
+
+    Returns
+    -------
+    min_ade : ndarray, shape (n,)
+    min_fde : ndarray, shape (n,)
+    """
+    if selection not in SELECTIONS:
+        raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    ade, fde = sample_ade[:, :k], sample_fde[:, :k]
+    if selection == "independent":
+        return ade.min(axis=1), fde.min(axis=1)
+    best = np.argmin(ade, axis=1)
+    rows = np.arange(len(best))
+    return ade[rows, best], fde[rows, best]
 
 
 def best_of_k(
@@ -65,10 +100,12 @@ def best_of_k(
         raise ValueError(f"k must be >= 1, got {k}")
     from toolkit.metrics.calibration import sample_statistics
 
+    kept = max(int(k), DEFAULT_K)  # the leaderboard's columns share one pass
     stats = sample_statistics(
-        forecast, truth, n_samples=max(int(k), SAMPLE_METRIC_SAMPLES), seed=int(seed), k=int(k)
+        forecast, truth, n_samples=max(kept, SAMPLE_METRIC_SAMPLES), seed=int(seed), k=kept
     )
-    return stats["best_of_k"][selection]
+    sample_ade, sample_fde = stats["sample_errors"]
+    return best_of_k_errors(sample_ade, sample_fde, int(k), selection)
 
 
 def min_ade_k(

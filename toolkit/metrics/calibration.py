@@ -205,17 +205,10 @@ def _region_slots(samples: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nd
     return denser / (k + 1.0), (denser + ties + 1.0) / (k + 1.0)
 
 
-def _best_of_k_from_samples(samples: np.ndarray, y: np.ndarray) -> dict[str, np.ndarray]:
-    """Best-of-K errors of ``(c, k, h, 2)`` samples under both selection rules."""
+def _sample_errors(samples: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ADE and FDE ``(c, k)`` of each of ``(c, k, h, 2)`` sample paths (best-of-K picks among them)."""
     dist = np.linalg.norm(samples - y[:, None], axis=-1)  # (c, k, h)
-    ade = dist.mean(axis=2)
-    fde = dist[:, :, -1]
-    best = np.argmin(ade, axis=1)
-    rows = np.arange(len(best))
-    return {
-        "joint": (ade[rows, best], fde[rows, best]),
-        "independent": (ade.min(axis=1), fde.min(axis=1)),
-    }
+    return dist.mean(axis=2), dist[:, :, -1]
 
 
 def sample_statistics(
@@ -245,7 +238,8 @@ def sample_statistics(
         Samples per window (first ones of a sample forecast; draws of a Gaussian one).
     seed : int
     k : int, optional
-        Samples of the best-of-K errors; ``None`` skips them; at most ``n_samples``.
+        Samples whose displacement errors are kept (for the best-of-K errors
+        of any ``K <= k``); ``None`` skips them; at most ``n_samples``.
     per_step : bool
         Keep the step axis of the curves.
 
@@ -253,8 +247,9 @@ def sample_statistics(
     -------
     dict
         ``axis`` ``(n, [h,] 2, L)``, ``region`` ``(n, [h,] L)``, ``energy``
-        ``(n,)`` (mean over steps), and with ``k``, ``best_of_k`` mapping each
-        selection rule to ``(min_ade, min_fde)``, each ``(n,)``.
+        ``(n,)`` (mean over steps), and with ``k``, ``sample_errors``: the
+        ADE and FDE ``(n, k')`` of each of the first ``k' = k`` samples
+        (all of them when a sample forecast holds fewer).
     """
     lv = _levels(levels)
     if k is not None and not 1 <= k <= n_samples:
@@ -274,13 +269,13 @@ def _sample_statistics(
     axis_cov = np.empty((n, h, 2, L) if per_step else (n, 2, L))
     region_cov = np.empty((n, h, L) if per_step else (n, L))
     energy = np.empty(n)
-    best = {rule: (np.empty(n), np.empty(n)) for rule in ("joint", "independent")}
+    width = min(k or 0, n_samples if forecast.samples is None else forecast.samples.shape[1])
+    errors = (np.empty((n, width)), np.empty((n, width)))
     lo, hi = (1.0 - levels) / 2.0, (1.0 + levels) / 2.0
     for sl, samples, y in iter_sample_chunks(forecast, truth, n_samples, seed):
         energy[sl] = _energy_from_samples(samples, y).mean(axis=1)
         if k is not None:
-            for rule, (a, f) in _best_of_k_from_samples(samples[:, :k], y).items():
-                best[rule][0][sl], best[rule][1][sl] = a, f
+            errors[0][sl], errors[1][sl] = _sample_errors(samples[:, :k], y)
         x = np.moveaxis(samples, 1, 2)  # (c, h, m, 2)
         a, b = _axis_slots(x, y)
         ax = _slot_coverage(a[..., None], b[..., None], lo, hi)  # (c, h, 2, L)
@@ -292,7 +287,7 @@ def _sample_statistics(
             axis_cov[sl], region_cov[sl] = ax.mean(axis=1), rg.mean(axis=1)
     out: dict[str, object] = {"axis": axis_cov, "region": region_cov, "energy": energy}
     if k is not None:
-        out["best_of_k"] = best
+        out["sample_errors"] = errors
     return out
 
 

@@ -18,7 +18,9 @@ from typing import Callable
 import numpy as np
 
 from toolkit.forecast import Forecast
-from toolkit.metrics.best_of_k import DEFAULT_K, min_ade_k, min_fde_k
+from functools import partial
+
+from toolkit.metrics.best_of_k import BEST_OF_K, DEFAULT_K, min_ade_k, min_fde_k
 from toolkit.metrics.calibration import (
     CALIBRATION_SUMMARIES,
     gaussian_axis_coverage,
@@ -138,6 +140,19 @@ def _calibration_specs() -> list[MetricSpec]:
     return specs
 
 
+def _best_of_k_specs() -> list[MetricSpec]:
+    """``min_ade_K`` and ``min_fde_K`` for each ``K`` of :data:`BEST_OF_K`; only ``K = DEFAULT_K`` is printed."""
+    specs = []
+    for k in BEST_OF_K:
+        shown = k == DEFAULT_K
+        specs.append(MetricSpec(f"min_ade_{k}", f"minADE{k}", "m", False, True, partial(min_ade_k, k=k), "{:.3f}",
+                                description=f"best-of-{k} ADE (best of the first {k} sample paths by ADE)",
+                                printed=shown))
+        specs.append(MetricSpec(f"min_fde_{k}", f"minFDE{k}", "m", False, True, partial(min_fde_k, k=k), "{:.3f}",
+                                description=f"FDE of the best-of-{k} sample path (chosen by ADE)", printed=shown))
+    return specs
+
+
 METRICS: list[MetricSpec] = [
     MetricSpec("ade", "ADE", "m", False, False, ade),
     MetricSpec("fde", "FDE", "m", False, False, fde),
@@ -160,10 +175,7 @@ METRICS: list[MetricSpec] = [
                printed=False),
     MetricSpec("std_y", "std_y", "m", None, True, std_y, "{:.3f}", description="mean standard deviation along y",
                printed=False),
-    MetricSpec(f"min_ade_{DEFAULT_K}", f"minADE{DEFAULT_K}", "m", False, True, min_ade_k, "{:.3f}",
-               description=f"best-of-{DEFAULT_K} ADE (best sample by ADE)"),
-    MetricSpec(f"min_fde_{DEFAULT_K}", f"minFDE{DEFAULT_K}", "m", False, True, min_fde_k, "{:.3f}",
-               description=f"FDE of the best-of-{DEFAULT_K} sample (chosen by ADE)"),
+    *_best_of_k_specs(),
     *_calibration_specs(),
 ]
 
