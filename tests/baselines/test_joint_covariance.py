@@ -111,3 +111,51 @@ def test_gp_regression_joint_keeps_its_marginals(scene):
     corr = co.joint_cov[0][0::2, 0::2] / np.sqrt(np.outer(np.diag(co.joint_cov[0])[0::2], np.diag(co.joint_cov[0])[0::2]))
     assert corr[0, 1] > 0.3
     np.testing.assert_array_equal(co.joint_cov[:, 0::2, 1::2], 0.0)
+
+
+# ------------------------------------------------- whole-path metrics, known truth
+@pytest.fixture(scope="module")
+def kalman_on_walkers(walkers):
+    """kalman-cv with noise learned on other walkers, scored on ``walkers`` through the evaluator."""
+    from toolkit.data.protocols import Split
+    from toolkit.evaluation.evaluate import evaluate
+    from toolkit.windows import Windows
+
+    rec = synthetic_recording(n_agents=5000, n_steps=20, process_std=PROCESS_STD, measurement_std=MEAS_STD,
+                              seed=12, stagger=False)
+    train = track_windows(rec, 8, 12, stride=20)
+    split = Split("walkers", "within", train, Windows.empty(8, 12), walkers)
+    predictor = KalmanCV()
+    result = evaluate(predictor, split, keep_forecast=True)
+    assert result.status == "ok", result.error
+    return predictor, result
+
+
+def test_kalman_learns_the_generators_noise(kalman_on_walkers):
+    predictor, _ = kalman_on_walkers
+    assert predictor.accel_std_ == pytest.approx(PROCESS_STD, rel=0.1)
+    assert predictor.meas_std_ == pytest.approx(MEAS_STD, rel=0.1)
+
+
+def test_kalman_best_of_20_beats_its_mean_path(kalman_on_walkers):
+    _, result = kalman_on_walkers
+    values = result.per_window
+    assert values["min_ade_20"].mean() < 0.8 * values["ade"].mean()
+    assert values["min_ade_1"].mean() > values["min_ade_5"].mean() > values["min_ade_20"].mean()
+    assert result.sample_kind == "joint"
+
+
+def test_kalman_whole_path_coverage_is_nominal(kalman_on_walkers):
+    _, result = kalman_on_walkers
+    assert result.per_window["coverage_path_95"].mean() == pytest.approx(95.0, abs=2.0)
+    assert result.per_window["coverage_95"].mean() == pytest.approx(95.0, abs=2.0)
+
+
+def test_joint_sampling_lowers_the_path_energy_score(kalman_on_walkers, walkers):
+    from toolkit.metrics.trajectory import path_energy_score
+
+    _, result = kalman_on_walkers
+    joint = result.per_window["energy_path"]
+    per_step = path_energy_score(result.forecast.per_step(), walkers.future)
+    diff = per_step - joint
+    assert diff.mean() > 4 * diff.std(ddof=1) / np.sqrt(len(diff))

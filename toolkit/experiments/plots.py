@@ -19,6 +19,7 @@ __all__ = [
     "plot_window",
     "plot_covariance_components",
     "plot_reliability",
+    "plot_rank_histogram",
     "plot_metric_against",
     "save_figure",
 ]
@@ -145,6 +146,40 @@ def plot_reliability(
     ax.legend(fontsize=7, loc="lower right")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def plot_rank_histogram(
+    path: str | Path, counts: dict[str, np.ndarray], *, title: str = "Multivariate rank histogram"
+) -> Path:
+    """Relative frequency of the truth's multivariate rank among sample paths, one panel per predictor.
+
+    Parameters
+    ----------
+    counts : dict
+        Label to rank counts ``(m + 1,)``, as returned by
+        :func:`toolkit.metrics.trajectory.multivariate_rank_histogram`; the
+        dashed line is the flat histogram of a calibrated forecast.
+    """
+    plt = _plt()
+    n = max(len(counts), 1)
+    cols = min(n, 3)
+    rows = int(math.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False)
+    for ax, (label, c) in zip(axes.flat, counts.items()):
+        c = np.asarray(c, dtype=np.float64)
+        freq = c / max(c.sum(), 1.0)
+        ranks = np.arange(1, c.size + 1)
+        ax.bar(ranks, freq, width=0.9, color="tab:blue", alpha=0.8)
+        ax.axhline(1.0 / c.size, color="grey", ls="--", lw=1)
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("rank of the truth", fontsize=8)
+        ax.set_ylabel("frequency", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(counts):]:
+        ax.set_visible(False)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
     return save_figure(fig, path)
 
 

@@ -30,6 +30,7 @@ from toolkit.metrics.calibration import (
 )
 from toolkit.metrics.coverage import coverage_2d, cs_x, cs_y
 from toolkit.metrics.errors import ade, fde
+from toolkit.metrics.trajectory import PATH_LEVEL, VARIOGRAM_ORDER, path_coverage, path_energy_score, variogram_score
 from toolkit.metrics.scores import (
     crps_x,
     crps_y,
@@ -176,6 +177,15 @@ METRICS: list[MetricSpec] = [
     MetricSpec("std_y", "std_y", "m", None, True, std_y, "{:.3f}", description="mean standard deviation along y",
                printed=False),
     *_best_of_k_specs(),
+    MetricSpec("coverage_path_95", "CovPath95", "%", None, True, lambda f, t: 100.0 * path_coverage(f, t, PATH_LEVEL),
+               "{:.1f}", 100.0 * PATH_LEVEL,
+               description="percentage of windows whose whole future path lies in the 95 % region (Gaussian: "
+                           "Mahalanobis over the path vs chi-square with 2 horizon dof; samples: distance-ranked)"),
+    MetricSpec("energy_path", "ES_path", "m", False, True, path_energy_score, "{:.3f}",
+               description="energy score of the whole path (2 horizon components)"),
+    MetricSpec("variogram", f"VS{VARIOGRAM_ORDER:g}", "m", False, True, variogram_score, "{:.3f}",
+               description=f"variogram score of order {VARIOGRAM_ORDER:g} over the path's 2 horizon components",
+               printed=False),
     *_calibration_specs(),
 ]
 
