@@ -126,9 +126,27 @@ def test_summaries_against_a_loop():
     assert mean_absolute_calibration_error(curve) == pytest.approx(sum(abs(g) for g in gaps) / len(gaps))
     assert rms_calibration_error(curve) == pytest.approx(math.sqrt(sum(g * g for g in gaps) / len(gaps)))
     xs = [0.0] + list(LEVELS) + [1.0]
-    gs = [0.0] + [abs(g) for g in gaps] + [0.0]
-    area = sum((xs[i + 1] - xs[i]) * (gs[i] + gs[i + 1]) / 2 for i in range(len(xs) - 1))
+    gs = [0.0] + gaps + [0.0]
+    area = 0.0
+    for i in range(len(xs) - 1):
+        if gs[i] * gs[i + 1] < 0:  # split at the crossing of the diagonal
+            cross = xs[i] + (xs[i + 1] - xs[i]) * abs(gs[i]) / (abs(gs[i]) + abs(gs[i + 1]))
+            area += (cross - xs[i]) * abs(gs[i]) / 2 + (xs[i + 1] - cross) * abs(gs[i + 1]) / 2
+        else:
+            area += (xs[i + 1] - xs[i]) * (abs(gs[i]) + abs(gs[i + 1])) / 2
     assert miscalibration_area(curve) == pytest.approx(area)
+
+
+def test_area_splits_a_segment_that_crosses_the_diagonal():
+    # gaps +0.3 at 0.2 and -0.1 at 0.6: the diagonal is crossed at 0.5, between the levels
+    levels = np.array([0.2, 0.6])
+    curve = np.array([0.5, 0.5])
+    # triangles: 0.2 * 0.3 / 2 on [0, 0.2]; 0.3 * 0.3 / 2 and 0.1 * 0.1 / 2 on [0.2, 0.6]; 0.4 * 0.1 / 2 on [0.6, 1]
+    assert miscalibration_area(curve, levels) == pytest.approx(0.03 + 0.045 + 0.005 + 0.02)
+    # the trapezoid across the crossing would give 0.03 + 0.4 * (0.3 + 0.1) / 2 + 0.02 = 0.13
+    # a curve that touches the diagonal at a level is not a crossing
+    assert miscalibration_area(np.array([0.5, 0.6]), levels) == pytest.approx(0.03 + 0.4 * 0.3 / 2)
+    np.testing.assert_allclose(miscalibration_area(np.stack([curve, levels]), levels), [0.1, 0.0])
 
 
 def test_table_calibration_specs_golden(gaussian):

@@ -425,15 +425,23 @@ def rms_calibration_error(curve: np.ndarray, levels: np.ndarray | None = None) -
 def miscalibration_area(curve: np.ndarray, levels: np.ndarray | None = None) -> np.ndarray:
     """Area between the coverage curve and the diagonal over ``[0, 1]``.
 
-    The trapezoid rule on ``|c(p) - p|`` at the levels, with ``c(0) = 0``
-    and ``c(1) = 1`` added; ``(..., n_levels) -> (...)``.
+    The curve is linear between the levels, with ``c(0) = 0`` and
+    ``c(1) = 1`` added; the area of ``|c(p) - p|`` is exact for it: a
+    segment that stays on one side of the diagonal is a trapezoid, and one
+    that crosses it is split at the crossing into two triangles (as
+    uncertainty-toolbox does), with area ``dx (g0^2 + g1^2) / (2 (|g0| + |g1|))``
+    for gaps ``g0``, ``g1`` of opposite signs at its ends. ``(..., n_levels) -> (...)``.
     """
     gap, lv = _gap(curve, levels)
     order = np.argsort(lv)
     x = np.concatenate([[0.0], lv[order], [1.0]])
     zeros = np.zeros(gap.shape[:-1] + (1,))
-    g = np.abs(np.concatenate([zeros, gap[..., order], zeros], axis=-1))
-    return (0.5 * (g[..., 1:] + g[..., :-1]) * np.diff(x)).sum(axis=-1)
+    g = np.concatenate([zeros, gap[..., order], zeros], axis=-1)
+    g0, g1, dx = g[..., :-1], g[..., 1:], np.diff(x)
+    a0, a1 = np.abs(g0), np.abs(g1)
+    crossing = g0 * g1 < 0
+    split = (g0**2 + g1**2) / (2.0 * np.where(crossing, a0 + a1, 1.0))
+    return (np.where(crossing, split, 0.5 * (a0 + a1)) * dx).sum(axis=-1)
 
 
 def signed_calibration_error(curve: np.ndarray, levels: np.ndarray | None = None) -> np.ndarray:
