@@ -3,5 +3,6 @@
 from baselines.constant_velocity import ConstantVelocity
 from baselines.gp import GPRegression, GPTime
 from baselines.kalman import KalmanCV, KalmanIMM
+from baselines.kalman_adaptive import KalmanAdaptive
 
-__all__ = ["ConstantVelocity", "KalmanCV", "KalmanIMM", "GPTime", "GPRegression"]
+__all__ = ["ConstantVelocity", "KalmanCV", "KalmanIMM", "KalmanAdaptive", "GPTime", "GPRegression"]
