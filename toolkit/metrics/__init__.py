@@ -4,13 +4,14 @@ One module per family: :mod:`~toolkit.metrics.errors` (displacement
 errors), :mod:`~toolkit.metrics.coverage` (the paper's confidence scores and
 coverage), :mod:`~toolkit.metrics.calibration` (coverage curves at nominal
 levels and their summaries), :mod:`~toolkit.metrics.scores` (proper scores
-and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors) and
-:mod:`~toolkit.metrics.steps` (per-step curves).
+and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors),
+:mod:`~toolkit.metrics.trajectory` (whole-path coverage and scores, the
+multivariate rank histogram) and :mod:`~toolkit.metrics.steps` (per-step curves).
 :mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
 headers, printed tables and sorting.
 """
 
-from toolkit.metrics.best_of_k import DEFAULT_K, best_of_k, min_ade_k, min_fde_k
+from toolkit.metrics.best_of_k import BEST_OF_K, DEFAULT_K, best_of_k, min_ade_k, min_fde_k
 from toolkit.metrics.calibration import (
     NOMINAL_LEVELS,
     axis_pit,
@@ -41,6 +42,14 @@ from toolkit.metrics.scores import (
     std_y,
 )
 from toolkit.metrics.steps import STEP_CURVES, step_curves, step_rows
+from toolkit.metrics.trajectory import (
+    multivariate_rank_histogram,
+    multivariate_ranks,
+    path_coverage,
+    path_energy_score,
+    path_mahalanobis_sq,
+    variogram_score,
+)
 from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_keys
 
 __all__ = [
@@ -75,9 +84,16 @@ __all__ = [
     "std_x",
     "std_y",
     "DEFAULT_K",
+    "BEST_OF_K",
     "best_of_k",
     "min_ade_k",
     "min_fde_k",
+    "path_mahalanobis_sq",
+    "path_coverage",
+    "path_energy_score",
+    "variogram_score",
+    "multivariate_ranks",
+    "multivariate_rank_histogram",
     "STEP_CURVES",
     "step_curves",
     "step_rows",
