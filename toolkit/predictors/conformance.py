@@ -74,6 +74,9 @@ def _same(a: Forecast, b: Forecast, what: str) -> None:
     assert (a.samples is None) == (b.samples is None), f"{what}: one forecast has samples, the other not"
     if a.samples is not None:
         np.testing.assert_allclose(a.samples, b.samples, rtol=1e-6, atol=1e-8, err_msg=f"{what}: samples differ")
+    assert (a.joint_cov is None) == (b.joint_cov is None), f"{what}: one forecast has a joint covariance, the other not"
+    if a.joint_cov is not None:
+        np.testing.assert_allclose(a.joint_cov, b.joint_cov, rtol=1e-6, atol=1e-10, err_msg=f"{what}: joint_cov differs")
 
 
 def check_has_name_and_params(factory, data):
