@@ -103,3 +103,17 @@ def test_subset_and_with_joint_cov_keep_the_joint():
     np.testing.assert_array_equal(sub.cov, f.cov[[3, 1]])
     assert f.with_cov(f.cov).joint_cov is None
     np.testing.assert_array_equal(f.with_joint_cov(2 * joint).cov, 2 * f.cov)
+
+
+def test_variance_scaling_scales_the_joint_and_keeps_its_correlations():
+    from toolkit.predictors.recalibration import scale_forecast
+
+    joint = _random_joint(2, 3, seed=5)
+    f = Forecast(mean=np.zeros((2, 3, 2)), joint_cov=joint)
+    factors = np.array([1.0, 4.0, 9.0])
+    g = scale_forecast(f, factors)
+    np.testing.assert_allclose(g.cov, f.cov * factors[None, :, None, None], rtol=1e-12)
+    sd_f, sd_g = np.sqrt(np.diagonal(joint, axis1=1, axis2=2)), np.sqrt(np.diagonal(g.joint_cov, axis1=1, axis2=2))
+    np.testing.assert_allclose(g.joint_cov / (sd_g[:, :, None] * sd_g[:, None, :]),
+                               joint / (sd_f[:, :, None] * sd_f[:, None, :]), rtol=1e-12)
+    assert g.sample_kind == "joint"
