@@ -61,9 +61,9 @@ from sklearn.gaussian_process.kernels import (
     WhiteKernel,
 )
 
-from baselines.kalman import clean_covariance
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
+from toolkit.gaussian import correlation_matrix, diagonal_covariance
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -205,14 +205,6 @@ def _subsample_order(n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).permutation(n)
 
 
-def _diag_cov(var_x: np.ndarray, var_y: np.ndarray) -> np.ndarray:
-    """Per-step covariances ``(..., 2, 2)`` with the given variances on the diagonal."""
-    cov = np.zeros(var_x.shape + (2, 2))
-    cov[..., 0, 0] = var_x
-    cov[..., 1, 1] = var_y
-    return clean_covariance(cov)
-
-
 def axis_joint(corr_x: np.ndarray, corr_y: np.ndarray, step_cov: np.ndarray) -> np.ndarray:
     """Step-major joint covariance with uncorrelated axes from per-axis correlations across steps.
 
@@ -237,16 +229,6 @@ def axis_joint(corr_x: np.ndarray, corr_y: np.ndarray, step_cov: np.ndarray) -> 
     joint[:, steps, :, steps, :] = np.swapaxes(step_cov, 0, 1)
     return joint.reshape(n, 2 * horizon, 2 * horizon)
 
-
-def _correlation(cov: np.ndarray) -> np.ndarray:
-    """Correlation matrix ``(..., d, d)`` of covariances (zero variance: unit diagonal, no correlation)."""
-    sd = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
-    safe = np.where(sd > 0, sd, 1.0)
-    corr = cov / safe[..., :, None] / safe[..., None, :]
-    corr = 0.5 * (corr + np.swapaxes(corr, -1, -2))
-    idx = np.arange(cov.shape[-1])
-    corr[..., idx, idx] = 1.0
-    return corr
 
 
 # ----------------------------------------------------------------- gp-time
@@ -396,9 +378,9 @@ class GPTime(BasePredictor):
         weights, variance = gp_time_weights(self._kernel, obs.obs_len, horizon, float(obs.dt))
         centre = obs.obs.mean(axis=1)
         mean = centre[:, None] + np.einsum("ht,nta->nha", weights, obs.obs - centre[:, None])
-        cov = _diag_cov(variance, variance)
+        cov = diagonal_covariance(variance, variance)
         cov = np.broadcast_to(cov, (len(obs),) + cov.shape).copy()
-        corr = _correlation(gp_time_joint(self._kernel, obs.obs_len, horizon, float(obs.dt)))
+        corr = correlation_matrix(gp_time_joint(self._kernel, obs.obs_len, horizon, float(obs.dt)))
         return Forecast(mean=mean, cov=cov, joint_cov=axis_joint(corr, corr, cov))
 
 
@@ -429,7 +411,7 @@ def coregional_correlation(gpr: GaussianProcessRegressor, pred_len: int) -> tupl
     B = y.T @ np.asarray(gpr.alpha_) / y.shape[0]
     eigval, eigvec = np.linalg.eigh(0.5 * (B + B.T))  # PSD in exact arithmetic; K^-1 is ill-conditioned
     B = (eigvec * np.clip(eigval, 1e-12 * max(eigval.max(), 1e-300), None)) @ eigvec.T
-    return _correlation(B[0::2, 0::2]), _correlation(B[1::2, 1::2])
+    return correlation_matrix(B[0::2, 0::2]), correlation_matrix(B[1::2, 1::2])
 
 
 def _relative_inputs(obs: np.ndarray) -> np.ndarray:
@@ -568,7 +550,7 @@ class GPRegression(BasePredictor):
             std[start:start + step] = s.reshape(-1, self.pred_len_ * 2)
         mean = mean.reshape(n, self.pred_len_, 2)[:, :horizon] + obs.obs[:, -1:]
         var = np.clip(std.reshape(n, self.pred_len_, 2)[:, :horizon] ** 2, JITTER, None)
-        cov = _diag_cov(var[..., 0], var[..., 1])
+        cov = diagonal_covariance(var[..., 0], var[..., 1])
         if self.step_correlation == "independent":
             corr_x = corr_y = np.eye(horizon)
         else:

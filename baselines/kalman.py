@@ -67,6 +67,15 @@ from scipy.optimize import minimize
 
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
+from toolkit.gaussian import (
+    block_diagonal_joint,
+    clean_covariance,
+    det_and_inverse_2x2,
+    joint_step_blocks,
+    neg_log_density_pd,
+    symmetric_power,
+    symmetrise,
+)
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -79,8 +88,6 @@ __all__ = [
     "cv_forecast_filterpy",
     "imm_forecast",
     "imm_forecast_filterpy",
-    "forecast_nll",
-    "clean_covariance",
     "cv_joint_covariance",
     "joint_from_state_covariances",
     "imm_joint_covariance",
@@ -95,56 +102,10 @@ MIN_MEAS_STD = 1e-5
 #: Bounds of the learned standard deviations (noise learning works on their logarithms).
 LEARN_BOUNDS_ACCEL = (1e-4, 30.0)
 LEARN_BOUNDS_MEAS = (1e-4, 10.0)
-#: Eigenvalue floor (m^2) of the cleaned forecast covariances.
-COV_FLOOR = 1e-12
 _BACKENDS = ("batched", "filterpy")
 
 
 # ------------------------------------------------------------------ helpers
-def clean_covariance(cov: np.ndarray, floor: float = COV_FLOOR) -> np.ndarray:
-    """Symmetrise 2x2 covariances and clip their eigenvalues at ``floor``.
-
-    Parameters
-    ----------
-    cov : ndarray, shape (..., 2, 2)
-    floor : float
-        Smallest eigenvalue kept (m^2).
-
-    Returns
-    -------
-    ndarray, shape (..., 2, 2)
-        Symmetric positive definite.
-    """
-    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
-    eigval, eigvec = np.linalg.eigh(cov)
-    eigval = np.clip(eigval, floor, None)
-    out = np.einsum("...ik,...k,...jk->...ij", eigvec, eigval, eigvec)
-    return 0.5 * (out + np.swapaxes(out, -1, -2))
-
-
-def forecast_nll(mean: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> float:
-    """Mean negative log-density of the truth under per-step 2-D Gaussians.
-
-    Parameters
-    ----------
-    mean : ndarray, shape (n, horizon, 2)
-    cov : ndarray, shape (n, horizon, 2, 2) or (horizon, 2, 2)
-        Positive definite.
-    truth : ndarray, shape (n, horizon, 2)
-
-    Returns
-    -------
-    float
-        Averaged over windows and steps (nats).
-    """
-    cov = np.broadcast_to(cov, mean.shape + (2,))
-    a, b, c = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
-    det = np.maximum(a * c - b * b, 1e-300)
-    d = truth - mean
-    maha = (c * d[..., 0] ** 2 - 2 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
-    return float(np.mean(math.log(2 * math.pi) + 0.5 * np.log(det) + 0.5 * maha))
-
-
 def _check_backend(backend: str, who: str) -> str:
     if backend not in _BACKENDS:
         raise ConfigError(f"{who}: backend must be one of {', '.join(_BACKENDS)}, got {backend!r}")
@@ -499,10 +460,8 @@ def imm_forecast(
         x, P = _mix_predict(x, P, omega, F, Qs)
         y = obs[:, t][:, None, :] - x[..., :2]
         S = P[..., :2, :2] + R
-        S = 0.5 * (S + np.swapaxes(S, -1, -2))
-        det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-        SI = np.stack([np.stack([S[..., 1, 1], -S[..., 0, 1]], -1), np.stack([-S[..., 1, 0], S[..., 0, 0]], -1)], -2)
-        SI = SI / det[..., None, None]
+        S = symmetrise(S)
+        det, SI = det_and_inverse_2x2(S)
         K = P[..., :, :2] @ SI
         x = x + np.einsum("nrij,nrj->nri", K, y)
         # P - K S K^T: filterpy's Joseph form in exact arithmetic, at a quarter of the cost
@@ -586,13 +545,6 @@ def imm_forecast_filterpy(
     return mean, cov, mode_probs
 
 
-def _sym_power(cov: np.ndarray, power: float) -> np.ndarray:
-    """Symmetric matrix power of SPD matrices ``(..., d, d)`` by eigendecomposition (eigenvalues floored)."""
-    eigval, eigvec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
-    eigval = np.clip(eigval, COV_FLOOR, None) ** power
-    return np.einsum("...ik,...k,...jk->...ij", eigvec, eigval, eigvec)
-
-
 def imm_joint_covariance(
     mode_x: np.ndarray,
     mode_P: np.ndarray,
@@ -654,16 +606,12 @@ def imm_joint_covariance(
     centre = np.einsum("nj,nji->ni", mode_probs, paths)
     spread = paths - centre[:, None]
     mix += np.einsum("nj,nji,njk->nik", mode_probs, spread, spread)
-    blocks = mix.reshape(n, horizon, 2, horizon, 2)[:, np.arange(horizon), :, np.arange(horizon), :]
-    blocks = np.swapaxes(blocks, 0, 1)  # (n, horizon, 2, 2)
-    B = _sym_power(step_cov, 0.5) @ _sym_power(blocks, -0.5)  # (n, horizon, 2, 2)
-    full = np.zeros((n, horizon, 2, horizon, 2))
-    steps = np.arange(horizon)
-    full[:, steps, :, steps, :] = np.swapaxes(B, 0, 1)
-    full = full.reshape(n, 2 * horizon, 2 * horizon)
+    B = symmetric_power(step_cov, 0.5) @ symmetric_power(joint_step_blocks(mix), -0.5)  # (n, horizon, 2, 2)
+    full = block_diagonal_joint(B)
     joint = full @ mix @ np.swapaxes(full, -1, -2)
     joint = 0.5 * (joint + np.swapaxes(joint, -1, -2))
     joint = joint.reshape(n, horizon, 2, horizon, 2)
+    steps = np.arange(horizon)
     joint[:, steps, :, steps, :] = np.swapaxes(step_cov, 0, 1)
     return joint.reshape(n, 2 * horizon, 2 * horizon)
 
@@ -754,7 +702,7 @@ class KalmanCV(BasePredictor):
         def objective(theta: np.ndarray) -> float:
             accel, meas = unpack(theta)
             mean, cov = cv_forecast(obs, horizon, self.dt_, accel, meas, self.init_vel_std)
-            return forecast_nll(mean, cov, future)
+            return float(np.mean(neg_log_density_pd(future - mean, cov)))
 
         theta0 = np.log([start[k] for k in free])
         log_bounds = [tuple(np.log(bounds[k])) for k in free]
@@ -923,7 +871,7 @@ class KalmanIMM(BasePredictor):
         def objective(theta: np.ndarray) -> float:
             quiet, man, meas, sw = unpack(theta)
             mean, cov, _ = imm_forecast(obs, horizon, self.dt_, (quiet, man), meas, sw, self.init_vel_std)
-            return forecast_nll(mean, clean_covariance(cov), future)
+            return float(np.mean(neg_log_density_pd(future - mean, clean_covariance(cov))))
 
         result = minimize(objective, np.asarray(theta0), method="L-BFGS-B", bounds=bounds,
                           options={"maxiter": int(self.max_iter), "ftol": 1e-6})

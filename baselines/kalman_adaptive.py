@@ -42,13 +42,12 @@ from baselines.kalman import (
     _initial_covariance,
     _initial_states,
     _subsample,
-    clean_covariance,
     cv_model,
-    forecast_nll,
     joint_from_state_covariances,
 )
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
+from toolkit.gaussian import clean_covariance, neg_log_density_pd
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -235,7 +234,7 @@ class KalmanAdaptive(BasePredictor):
             v = unpack(theta)
             accel = v["base"] + v["per_speed"] * speed
             mean, cov, _ = adaptive_forecast(obs, horizon, self.dt_, accel, v["meas"], self.init_vel_std)
-            return forecast_nll(mean, cov, future)
+            return float(np.mean(neg_log_density_pd(future - mean, cov)))
 
         theta0 = np.log([np.clip(start[k], *bounds[k]) for k in free])
         result = minimize(objective, theta0, method="L-BFGS-B", bounds=[tuple(np.log(bounds[k])) for k in free],

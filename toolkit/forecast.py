@@ -9,7 +9,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Forecast", "moments_from_samples", "SAMPLE_KINDS", "block_diagonal_joint", "joint_step_blocks"]
+from toolkit.gaussian import block_diagonal_joint, joint_step_blocks, psd_cholesky, psd_factor, symmetric_eigenvalues
+
+__all__ = ["Forecast", "moments_from_samples", "SAMPLE_KINDS"]
 
 #: How a forecast's sample paths come about: its own samples, whole paths drawn from its joint
 #: Gaussian over the horizon, or independent draws per step from its per-step Gaussians.
@@ -36,45 +38,6 @@ def moments_from_samples(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     centred = samples - mean[:, None]
     cov = np.einsum("nshi,nshj->nhij", centred, centred) / samples.shape[1]
     return mean, cov
-
-
-def joint_step_blocks(joint: np.ndarray) -> np.ndarray:
-    """The per-step 2x2 blocks on the diagonal of step-major joint covariances.
-
-    Parameters
-    ----------
-    joint : ndarray, shape (n, 2 horizon, 2 horizon)
-        Ordered ``[x_1, y_1, x_2, y_2, ...]``.
-
-    Returns
-    -------
-    ndarray, shape (n, horizon, 2, 2)
-    """
-    n, size, _ = joint.shape
-    horizon = size // 2
-    blocks = joint.reshape(n, horizon, 2, horizon, 2)
-    steps = np.arange(horizon)
-    return np.ascontiguousarray(blocks[:, steps, :, steps, :].transpose(1, 0, 2, 3))
-
-
-def block_diagonal_joint(cov: np.ndarray) -> np.ndarray:
-    """Step-major joint covariances with the per-step blocks on the diagonal and zero elsewhere.
-
-    The joint distribution implied by per-step Gaussians drawn independently.
-
-    Parameters
-    ----------
-    cov : ndarray, shape (n, horizon, 2, 2)
-
-    Returns
-    -------
-    ndarray, shape (n, 2 horizon, 2 horizon)
-    """
-    n, horizon = cov.shape[:2]
-    out = np.zeros((n, horizon, 2, horizon, 2))
-    steps = np.arange(horizon)
-    out[:, steps, :, steps, :] = np.swapaxes(cov, 0, 1)
-    return out.reshape(n, 2 * horizon, 2 * horizon)
 
 
 @dataclass(frozen=True)
@@ -246,7 +209,7 @@ class Forecast:
             if np.any(asym > psd_tol * scale + 1e-12):
                 bad = int(np.argwhere(asym > psd_tol * scale + 1e-12)[0][0])
                 raise ValueError(f"Forecast.cov is not symmetric (first in window {bad})")
-            eig = np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+            eig = symmetric_eigenvalues(cov)
             if np.any(eig < -psd_tol * scale - 1e-12):
                 bad = int(np.argwhere(eig < -psd_tol * scale - 1e-12)[0][0])
                 raise ValueError(
@@ -279,11 +242,11 @@ class Forecast:
             raise ValueError("a deterministic forecast has no distribution to sample from")
         rng = np.random.default_rng(seed)
         if self.joint_cov is not None:
-            factor = _psd_factor(self.joint_cov)
+            factor = psd_factor(self.joint_cov)
             z = rng.standard_normal((self.n, n_samples, 2 * self.horizon))
             paths = np.einsum("nij,nsj->nsi", factor, z).reshape(self.n, n_samples, self.horizon, 2)
             return self.mean[:, None] + paths
-        chol = _psd_cholesky(self.cov)
+        chol = psd_cholesky(self.cov)
         z = rng.standard_normal((self.n, n_samples, self.horizon, 2))
         return self.mean[:, None] + np.einsum("nhij,nshj->nshi", chol, z)
 
@@ -363,34 +326,3 @@ def _check_joint_psd(joint: np.ndarray, psd_tol: float) -> None:
             f"smallest eigenvalue {smallest[bad[0]]:.3g} at scale {scale[bad[0]]:.3g})"
         )
 
-
-def _psd_factor(joint: np.ndarray) -> np.ndarray:
-    """A factor ``A`` with ``A @ A.T == joint`` for PSD matrices ``(n, d, d)``, robust to singular ones.
-
-    From the eigendecomposition (negative round-off eigenvalues set to zero).
-    """
-    eigval, eigvec = np.linalg.eigh(0.5 * (joint + np.swapaxes(joint, -1, -2)))
-    return eigvec * np.sqrt(np.clip(eigval, 0.0, None))[:, None, :]
-
-
-def _psd_cholesky(cov: np.ndarray) -> np.ndarray:
-    """A lower-triangular factor ``L`` with ``L @ L.T == cov`` for 2x2 PSD matrices.
-
-    Closed form, robust to singular matrices.
-
-    Parameters
-    ----------
-    cov : ndarray, shape (..., 2, 2)
-    """
-    a = np.clip(cov[..., 0, 0], 0.0, None)
-    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
-    c = np.clip(cov[..., 1, 1], 0.0, None)
-    l11 = np.sqrt(a)
-    safe = np.where(l11 > 0, l11, 1.0)
-    l21 = np.where(l11 > 0, b / safe, 0.0)
-    l22 = np.sqrt(np.clip(c - l21**2, 0.0, None))
-    out = np.zeros(cov.shape, dtype=np.float64)
-    out[..., 0, 0] = l11
-    out[..., 1, 0] = l21
-    out[..., 1, 1] = l22
-    return out

@@ -7,16 +7,10 @@ import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
 
 from baselines.gp import GPRegression, GPTime, _future_times, _obs_times
-from baselines.kalman import (
-    KalmanCV,
-    KalmanIMM,
-    clean_covariance,
-    cv_forecast,
-    cv_joint_covariance,
-)
+from baselines.kalman import KalmanCV, KalmanIMM, cv_forecast, cv_joint_covariance
 from toolkit.data.synthetic import synthetic_recording
 from toolkit.data.windowing import track_windows
-from toolkit.forecast import joint_step_blocks
+from toolkit.gaussian import clean_covariance, joint_step_blocks
 
 PROCESS_STD, MEAS_STD = 0.3, 0.1
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.forecast import Forecast, block_diagonal_joint, joint_step_blocks
+from toolkit.forecast import Forecast
+from toolkit.gaussian import block_diagonal_joint, joint_step_blocks
 
 
 def _random_joint(n: int, horizon: int, seed: int = 0) -> np.ndarray:

@@ -8,7 +8,8 @@ import scoringrules as sr
 from scipy.stats import chi2
 
 from tests.toolkit.three_windows import COV, MEAN, TRUTH
-from toolkit.forecast import Forecast, block_diagonal_joint
+from toolkit.forecast import Forecast
+from toolkit.gaussian import block_diagonal_joint
 from toolkit.metrics.coverage import mahalanobis_sq
 from toolkit.metrics.table import metric_spec
 from toolkit.metrics.trajectory import (

@@ -41,11 +41,11 @@ whatever the number of samples; a kernel density estimate in 24 dimensions
 from 16 paths would give no better ordering.
 
 The energy and variogram scores use samples for every forecast: the
-forecast's own, or :data:`~toolkit.metrics.scores.SAMPLE_METRIC_SAMPLES`
+forecast's own, or :data:`~toolkit.metrics._sampling.SAMPLE_METRIC_SAMPLES`
 draws of a Gaussian one with the fixed seed
-:data:`~toolkit.metrics.scores.SAMPLE_SEED` (whole paths from the joint
+:data:`~toolkit.metrics._sampling.SAMPLE_SEED` (whole paths from the joint
 covariance, or independent steps; the same draws as the other sample-view
-metrics, see :func:`~toolkit.metrics.scores.iter_sample_chunks`). All of
+metrics, see :func:`~toolkit.metrics._sampling.iter_sample_chunks`). All of
 them come from one pass, :func:`path_statistics`.
 """
 
@@ -54,9 +54,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
-from toolkit.forecast import Forecast, block_diagonal_joint
-from toolkit.metrics.errors import _check_truth
-from toolkit.metrics.scores import MEMO, SAMPLE_METRIC_SAMPLES, SAMPLE_SEED, iter_sample_chunks
+from toolkit.forecast import Forecast
+from toolkit.gaussian import block_diagonal_joint
+from toolkit.metrics._checks import check_truth
+from toolkit.metrics._sampling import MEMO, SAMPLE_METRIC_SAMPLES, SAMPLE_SEED, iter_sample_chunks
 
 __all__ = [
     "PATH_LEVEL",
@@ -104,7 +105,7 @@ def path_mahalanobis_sq(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (n,)
     """
-    truth = _check_truth(forecast, truth)
+    truth = check_truth(forecast, truth)
     if forecast.cov is None:
         raise ValueError("path_mahalanobis_sq needs a probabilistic forecast (cov or samples)")
     residual = _flat(truth - forecast.mean)
@@ -201,7 +202,7 @@ def path_statistics(
 def _path_statistics(
     forecast: Forecast, truth: np.ndarray, n_samples: int, seed: int, p: float, level: float
 ) -> dict[str, np.ndarray]:
-    truth = _check_truth(forecast, truth)
+    truth = check_truth(forecast, truth)
     n = forecast.n
     out = {name: np.empty(n) for name in ("energy", "variogram", "sample_coverage")}
     for sl, samples, y in iter_sample_chunks(forecast, truth, int(n_samples), int(seed)):
@@ -328,7 +329,7 @@ def multivariate_ranks(
     """
     if pre_rank not in PRE_RANKS:
         raise ValueError(f"pre_rank must be one of {PRE_RANKS}, got {pre_rank!r}")
-    truth = _check_truth(forecast, truth)
+    truth = check_truth(forecast, truth)
     rng = np.random.default_rng([int(seed), 1])
     out = np.empty(forecast.n, dtype=np.int64)
     for sl, samples, y in iter_sample_chunks(forecast, truth, int(n_samples), int(seed)):
