@@ -311,13 +311,13 @@ def data_download(
 @data_app.command("info")
 def data_info(data_dir: Optional[Path] = typer.Option(None, help="Data directory to check.")) -> None:
     """Say where the data is and whether every file matches its checksum."""
-    from toolkit.data.scenes import resolve_data_dir, verify_data
+    from toolkit.data.scenes import locate_data, verify_data
 
     with _errors_as_one_line():
-        root = resolve_data_dir(data_dir)
-        status = verify_data(root)
+        location = locate_data(data_dir)
+        status = verify_data(location.path)
         bad = {k: v for k, v in status.items() if v != "ok"}
-        typer.echo(f"data directory: {root}")
+        typer.echo(f"data directory: {location.detail}")
         typer.echo(f"{len(status) - len(bad)} of {len(status)} files verified")
         for k, v in bad.items():
             typer.secho(f"  {k}: {v}", fg=typer.colors.YELLOW)

@@ -1,8 +1,11 @@
 """Named ETH/UCY scenes, where their files live, and how to fetch them.
 
 The data directory is found in this order: an explicit ``data_dir`` (the
-``--data-dir`` option), the environment variable ``TRAJ_DATA_DIR``, then the
-per-user cache directory (see :func:`default_data_dir`). It holds the
+``--data-dir`` option), the environment variable ``TRAJ_DATA_DIR``, the
+per-user cache directory (see :func:`default_data_dir`; ``data download``
+fills it), then the copy embedded in the package (``eth_ucy.tar.xz``, unpacked
+once into its own folder of the user cache, see :func:`embedded_data_dir`).
+:func:`locate_data` says which one is in use. A data directory holds the
 Social-GAN layout: ``all_data/``, ``train/`` and ``val/``.
 """
 
@@ -22,7 +25,11 @@ __all__ = [
     "SceneFiles",
     "scene_files",
     "resolve_data_dir",
+    "DataLocation",
+    "locate_data",
     "default_data_dir",
+    "embedded_archive",
+    "embedded_data_dir",
     "DATA_ENV_VAR",
     "FILE_CHECKSUMS",
     "download_data",
@@ -161,39 +168,139 @@ def scene_files(name: str) -> SceneFiles:
     return SCENES[key]
 
 
-def default_data_dir() -> Path:
-    """The per-user cache directory for the data (``platformdirs`` user cache)."""
+def user_cache_root() -> Path:
+    """The toolkit's per-user cache folder (``platformdirs`` user cache, e.g. ``~/.cache/traj-toolkit``)."""
     import platformdirs
 
-    return Path(platformdirs.user_cache_dir("traj-toolkit")) / "eth_ucy"
+    return Path(platformdirs.user_cache_dir("traj-toolkit"))
+
+
+def default_data_dir() -> Path:
+    """The per-user cache directory for the data (``<user cache>/eth_ucy``), where ``data download`` writes."""
+    return user_cache_root() / "eth_ucy"
+
+
+#: File name of the ETH/UCY archive shipped as package data of ``toolkit.data``.
+EMBEDDED_ARCHIVE = "eth_ucy.tar.xz"
+
+
+def embedded_archive() -> Path | None:
+    """Path of the ETH/UCY archive shipped with the package, or ``None`` when the install lacks it."""
+    from importlib.resources import files
+
+    path = Path(str(files("toolkit.data") / EMBEDDED_ARCHIVE))
+    return path if path.is_file() else None
+
+
+def embedded_data_dir(archive: str | Path | None = None) -> Path:
+    """The embedded ETH/UCY copy as a data directory, unpacked on first use.
+
+    The archive is unpacked once into ``<user cache>/eth_ucy-embedded-<sha>``
+    (``<sha>``: the first 12 hex digits of the archive's SHA-256, so a new
+    archive never mixes with an old copy), atomically and only after every
+    file matched :data:`FILE_CHECKSUMS` (see
+    :func:`toolkit.data.embedded.unpack_archive`). It is kept apart from
+    ``<user cache>/eth_ucy`` so that downloaded and embedded copies stay
+    distinguishable.
+
+    Parameters
+    ----------
+    archive : str or Path, optional
+        Defaults to the archive shipped with the package.
+
+    Raises
+    ------
+    DataMissingError
+        The install carries no archive.
+    DataError
+        The archive is damaged or truncated, or cannot be unpacked; one line.
+    """
+    from toolkit.data.embedded import archive_digest, unpack_archive
+
+    path = embedded_archive() if archive is None else Path(archive)
+    if path is None or not path.is_file():
+        raise DataMissingError(
+            f"this install carries no embedded ETH/UCY archive ({EMBEDDED_ARCHIVE}): pass --data-dir DIR, "
+            f"set {DATA_ENV_VAR}=DIR, or run 'python cli.py data download'"
+        )
+    target = user_cache_root() / f"eth_ucy-embedded-{archive_digest(path)[:12]}"
+    return unpack_archive(path, target, FILE_CHECKSUMS)
+
+
+@dataclass(frozen=True)
+class DataLocation:
+    """Where the ETH/UCY data in use lies, and which copy it is.
+
+    Parameters
+    ----------
+    path : Path
+        The data directory.
+    source : str
+        ``"--data-dir"``, ``"$TRAJ_DATA_DIR"``, ``"user cache"`` or ``"embedded"``.
+    detail : str
+        One line for people, e.g. ``"embedded copy (eth_ucy.tar.xz in the package)"``.
+    """
+
+    path: Path
+    source: str
+    detail: str
+
+
+def locate_data(data_dir: str | Path | None = None) -> DataLocation:
+    """Find the data directory in use and say which copy it is.
+
+    Order: ``data_dir`` (``--data-dir``), ``$TRAJ_DATA_DIR``, the user cache
+    (when it holds ``all_data/``), then the embedded copy. An explicit
+    directory or variable that holds no data is an error, never skipped.
+
+    Raises
+    ------
+    DataMissingError
+        One line naming where it looked and how to fix it.
+    DataError
+        The embedded archive is damaged.
+    """
+    fix = f"pass --data-dir DIR, set {DATA_ENV_VAR}=DIR, or run 'python cli.py data download'"
+    for value, source in ((data_dir, "--data-dir"), (os.environ.get(DATA_ENV_VAR), f"${DATA_ENV_VAR}")):
+        if value is not None and str(value) != "":
+            path = Path(value).expanduser()
+            if not (path / "all_data").is_dir():
+                raise DataMissingError(f"no ETH/UCY data in {path} (from {source}): {fix}")
+            return DataLocation(path, source, f"{path} (from {source})")
+    cache = default_data_dir()
+    if (cache / "all_data").is_dir():
+        return DataLocation(cache, "user cache", f"{cache} (the user cache; 'data download' refreshes it)")
+    archive = embedded_archive()
+    if archive is None:
+        raise DataMissingError(f"no ETH/UCY data in {cache} (the user cache) and no embedded copy: {fix}")
+    path = embedded_data_dir(archive)
+    return DataLocation(path, "embedded", f"{path} (the embedded copy, unpacked from {archive})")
 
 
 def resolve_data_dir(data_dir: str | Path | None = None, *, must_exist: bool = True) -> Path:
-    """Find the data directory: the argument, else ``$TRAJ_DATA_DIR``, else the user cache.
+    """Find the data directory: the argument, ``$TRAJ_DATA_DIR``, the user cache, then the embedded copy.
 
     Parameters
     ----------
     data_dir : str or Path, optional
     must_exist : bool
-        Raise when the directory has no ``all_data/`` folder.
+        When true, see :func:`locate_data`. When false, the directory to
+        write into (``data download``): the argument, else
+        ``$TRAJ_DATA_DIR``, else the user cache, whether or not it holds data
+        (the embedded copy is never a target).
 
     Raises
     ------
     DataMissingError
         One line naming where it looked and how to fix it.
     """
+    if must_exist:
+        return locate_data(data_dir).path
     if data_dir is not None and str(data_dir) != "":
-        path, how = Path(data_dir).expanduser(), "--data-dir"
-    elif os.environ.get(DATA_ENV_VAR):
-        path, how = Path(os.environ[DATA_ENV_VAR]).expanduser(), f"${DATA_ENV_VAR}"
-    else:
-        path, how = default_data_dir(), "the user cache"
-    if must_exist and not (path / "all_data").is_dir():
-        raise DataMissingError(
-            f"no ETH/UCY data in {path} (from {how}): pass --data-dir DIR, set {DATA_ENV_VAR}=DIR, "
-            f"or run 'python cli.py data download'"
-        )
-    return path
+        return Path(data_dir).expanduser()
+    if os.environ.get(DATA_ENV_VAR):
+        return Path(os.environ[DATA_ENV_VAR]).expanduser()
+    return default_data_dir()
 
 
 def file_path(data_dir: Path, part: str, stem: str) -> Path:
