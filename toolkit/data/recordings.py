@@ -1,10 +1,19 @@
 """Reading trajectory files into recordings.
 
-Two formats are read:
+Formats read (see :func:`load_recording`):
 
-* the Social-GAN text format used by the ETH/UCY copies: one observation a
-  line, ``frame ped_id x y`` separated by tabs or spaces, no header;
-* a CSV file with the header ``frame,agent_id,x,y`` for users' own recordings.
+* ``social-gan``, the text format of the ETH/UCY copies: one observation a
+  line, ``frame ped_id x y`` separated by tabs or spaces, no header
+  (:func:`read_trajectory_file`, which also reads the CSV header
+  ``frame,agent_id,x,y``);
+* ``csv`` (any header, columns mappable, optional ``t`` in seconds),
+  ``trajnet`` (Trajnet++ ndjson) and ``sdd`` (Stanford Drone Dataset
+  annotations), read by :mod:`toolkit.data.formats`.
+
+Time: with a frame rate (``fps``) or a ``t`` column, a recording is put on the
+window clock ``dt`` by :mod:`toolkit.data.resampling` (linear interpolation;
+``dt`` must be a whole multiple of the recording's step). Without either, as
+for ETH/UCY, one annotated step is one window step and rows are kept as read.
 
 Tracks are split where a pedestrian's frames jump by more than one frame
 step (see :mod:`toolkit.data.windowing` for the windows cut from them).
@@ -20,7 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from toolkit._io import atomic_write_text
-from toolkit.errors import DataError, DataMissingError
+from toolkit.data.formats import FORMATS, detect_format, read_table
+from toolkit.data.resampling import recording_step, resample_rows, step_multiple
+from toolkit.errors import ConfigError, DataError, DataMissingError
 
 __all__ = [
     "Track",
@@ -29,12 +40,19 @@ __all__ = [
     "load_recording",
     "write_recording",
     "FRAME_DT",
+    "UNITS",
 ]
 
 log = logging.getLogger(__name__)
 
 #: Seconds between two annotated frames of ETH/UCY (2.5 fps).
 FRAME_DT = 0.4
+
+#: Metres per unit of the position units a file may be in (``px`` needs an explicit ``scale``).
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+#: Frame rate assumed for Stanford Drone Dataset annotations (video frames) when none is given.
+SDD_FPS = 30.0
 
 
 @dataclass(frozen=True)
@@ -215,21 +233,124 @@ def infer_frame_step(rows: np.ndarray) -> float:
     return float(values[np.argmax(counts)])
 
 
-def load_recording(path: str | Path, *, dt: float = FRAME_DT, frame_step: float | None = None) -> Recording:
-    """Read a trajectory file into a :class:`Recording`.
+def position_scale(units: str | None = None, scale: float | None = None, *, where: str = "") -> float:
+    """Metres per unit of a file's positions, from ``units`` or an explicit ``scale``.
+
+    Parameters
+    ----------
+    units : str, optional
+        ``m``, ``cm``, ``mm`` or ``px`` (pixels: ``scale`` required).
+    scale : float, optional
+        Metres per unit (e.g. metres per pixel). Give ``units`` or ``scale``, not both
+        (except ``units="px"`` with a ``scale``).
+
+    Raises
+    ------
+    ConfigError
+        Unknown units, a non-positive scale, pixels without a scale, or both given.
+    """
+    prefix = f"{where}: " if where else ""
+    if scale is not None and not (float(scale) > 0 and np.isfinite(float(scale))):
+        raise ConfigError(f"{prefix}scale must be a positive number of metres per unit, got {scale!r}")
+    if units is None or units == "px":
+        if units == "px" and scale is None:
+            raise ConfigError(f"{prefix}positions in pixels need scale (metres per pixel)")
+        return 1.0 if scale is None else float(scale)
+    if units not in UNITS:
+        raise ConfigError(f"{prefix}unknown units {units!r}; known: {', '.join([*UNITS, 'px'])}")
+    if scale is not None:
+        raise ConfigError(f"{prefix}give units or scale, not both (units={units!r} means scale {UNITS[units]:g})")
+    return UNITS[units]
+
+
+def load_recording(
+    path: str | Path,
+    *,
+    dt: float = FRAME_DT,
+    frame_step: float | None = None,
+    format: str = "auto",
+    fps: float | None = None,
+    columns: dict[str, str] | None = None,
+    units: str | None = None,
+    scale: float | None = None,
+    labels: tuple[str, ...] | list[str] | None = None,
+    name: str | None = None,
+) -> Recording:
+    """Read a trajectory file into a :class:`Recording` on the window clock ``dt``.
 
     Parameters
     ----------
     path : str or Path
     dt : float
-        Seconds between annotated steps.
+        Window step (s), default 0.4.
     frame_step : float, optional
         Frame-number increment between steps; inferred when omitted.
+    format : str
+        ``auto`` (see :func:`toolkit.data.formats.detect_format`), ``social-gan``,
+        ``csv``, ``trajnet`` or ``sdd``.
+    fps : float, optional
+        Frames per second of the file's frame numbers. With it (or with a
+        ``t`` column), samples are resampled to ``dt``
+        (:mod:`toolkit.data.resampling`); without either, one annotated step
+        is one window step and the rows are kept as read. ``sdd`` defaults to
+        30 fps.
+    columns : dict, optional
+        CSV column mapping, e.g. ``{"frame": "frame_id", "agent_id": "track"}``.
+    units, scale : optional
+        Position units (``m``, ``cm``, ``mm``, ``px``) or metres per unit; see
+        :func:`position_scale`. ``sdd`` (pixels) needs ``scale``.
+    labels : sequence of str, optional
+        ``sdd`` only: keep these classes, e.g. ``("Pedestrian",)``.
+    name : str, optional
+        Recording name (default: the file stem); agents are ``"<name>:<id>"``.
+
+    Raises
+    ------
+    ConfigError
+        Unknown format, units or options.
+    DataMissingError
+        The file does not exist.
+    DataError
+        Bad input (names file and line), or ``dt`` is not a whole multiple of
+        the recording's step.
     """
-    rows = read_trajectory_file(path)
-    step = infer_frame_step(rows) if frame_step is None else float(frame_step)
-    stem = Path(path).stem
-    return Recording(name=stem, rows=rows, frame_step=step, dt=dt)
+    path = Path(path)
+    fmt = detect_format(path) if format == "auto" else format
+    if fmt not in FORMATS:
+        raise ConfigError(f"unknown format {format!r}; known: auto, {', '.join(FORMATS)}")
+    if fmt == "sdd":
+        if scale is None and units is None:
+            raise ConfigError(f"{path}: Stanford Drone annotations are in pixels: give scale (metres per pixel)")
+        fps = SDD_FPS if fps is None else fps
+    factor = position_scale(units, scale, where=str(path))
+    stem = name or path.stem
+    if fmt == "social-gan":
+        if columns or labels is not None:
+            raise ConfigError(f"{path}: column mappings and label filters do not apply to the social-gan format")
+        rows, times = read_trajectory_file(path), None
+    else:
+        table = read_table(path, fmt, columns=columns, labels=labels)
+        rows, times = table.rows, table.times
+    if factor != 1.0:
+        rows = rows.copy()
+        rows[:, 2:4] *= factor
+    if times is None and fps is None:
+        step = infer_frame_step(rows) if frame_step is None else float(frame_step)
+        return Recording(name=stem, rows=rows, frame_step=step, dt=dt)
+    if times is None:
+        if not (float(fps) > 0):
+            raise ConfigError(f"{path}: fps must be positive, got {fps!r}")
+        file_step = infer_frame_step(rows) if frame_step is None else float(frame_step)
+        times, rate = rows[:, 0] / float(fps), float(fps)
+        step = file_step / rate
+    else:
+        rate, file_step = None, None
+        step = recording_step(times, rows[:, 1])
+    if step is None:  # no agent has two samples: nothing to resample
+        step = dt
+    step_multiple(dt, step, str(path))
+    out, out_step = resample_rows(rows, times, dt, step, frames_per_second=rate, frame_step=file_step)
+    return Recording(name=stem, rows=out, frame_step=out_step, dt=dt)
 
 
 def write_recording(recording: Recording, path: str | Path) -> Path:

@@ -1,0 +1,316 @@
+"""Readers of trajectory file formats other than the Social-GAN text format.
+
+Each reader returns a :class:`Table`: one row per observation, in the file's
+own units and clock (scaling, the frame rate and resampling are applied by
+:func:`toolkit.data.recordings.load_recording`). Every error names the file
+and the line at fault.
+
+``csv``
+    A header line, then one observation a line. The columns ``frame``,
+    ``agent_id``, ``x``, ``y`` and optionally ``t`` (seconds) are found by
+    name (case-insensitive); ``columns`` maps these names to the file's own,
+    e.g. ``{"frame": "frame_id", "agent_id": "track"}``. Either ``frame`` or
+    ``t`` must be present; other columns are ignored. A UTF-8 byte-order mark
+    and CRLF line ends are accepted.
+``trajnet``
+    Trajnet++ ndjson: one JSON object a line, ``{"scene": {...}}`` (skipped)
+    or ``{"track": {"f": frame, "p": agent, "x": x, "y": y}}``.
+``sdd``
+    Stanford Drone Dataset annotations: ``track_id xmin ymin xmax ymax frame
+    lost occluded generated "label"`` separated by spaces, in pixels. The
+    position is the box centre; rows with ``lost == 1`` are dropped;
+    ``labels`` keeps only the given classes (e.g. ``("Pedestrian",)``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.errors import ConfigError, DataError, DataMissingError
+
+__all__ = ["FORMATS", "Table", "detect_format", "read_csv_table", "read_sdd", "read_table", "read_trajnet"]
+
+#: Formats :func:`toolkit.data.recordings.load_recording` reads (``social-gan`` is the ETH/UCY text format).
+FORMATS = ("social-gan", "csv", "trajnet", "sdd")
+
+#: Column names of the generic CSV format (``t`` optional; ``frame`` optional when ``t`` is given).
+CSV_COLUMNS = ("frame", "agent_id", "x", "y", "t")
+
+
+@dataclass(frozen=True)
+class Table:
+    """The observations of one file, before any clock, scale or resampling.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (m, 4)
+        ``frame, agent_id, x, y`` sorted by frame, then agent; the frame is
+        the time in seconds for files with a ``t`` column and no ``frame``.
+    times : ndarray, shape (m,), optional
+        Seconds of each row, from a ``t`` column; ``None`` otherwise.
+    """
+
+    rows: np.ndarray
+    times: np.ndarray | None = None
+
+
+def _decode(path: Path) -> list[str]:
+    if not path.is_file():
+        raise DataMissingError(f"{path}: no such data file")
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise DataError(f"{path}:{line}: not UTF-8 text") from None
+    return text.splitlines()
+
+
+def _number(path: Path, line: int, value: str, what: str) -> float:
+    try:
+        v = float(value)
+    except ValueError:
+        raise DataError(f"{path}:{line}: {what} is not a number: {value!r}") from None
+    if not math.isfinite(v):
+        raise DataError(f"{path}:{line}: {what} is not finite: {value!r}")
+    return v
+
+
+def _finish(path: Path, values: list[tuple[float, ...]], lines: list[int], n_total: int) -> np.ndarray:
+    """Rows sorted by frame then agent; refuses an empty file and repeated (frame, agent) pairs."""
+    if not values:
+        raise DataError(f"{path}:{max(n_total, 1)}: the file holds no rows")
+    rows = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+    line_no = np.asarray(lines)
+    order = np.lexsort((rows[:, 1], rows[:, 0]))
+    rows, line_no = rows[order], line_no[order]
+    dup = np.flatnonzero((np.diff(rows[:, 0]) == 0) & (np.diff(rows[:, 1]) == 0))
+    if dup.size:
+        j = dup[0]
+        a, b = sorted((int(line_no[j]), int(line_no[j + 1])))
+        raise DataError(
+            f"{path}:{b}: duplicate row for frame {rows[j, 0]:g}, agent {rows[j, 1]:g} (first at line {a})"
+        )
+    return rows
+
+
+def _split_csv(line: str) -> list[str]:
+    if '"' not in line:
+        return [c.strip() for c in line.split(",")]
+    return [c.strip() for c in next(csv.reader([line]))]
+
+
+def read_csv_table(path: str | Path, columns: dict[str, str] | None = None) -> Table:
+    """Read the generic CSV format (see the module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+    columns : dict, optional
+        Our column name (``frame``, ``agent_id``, ``x``, ``y``, ``t``) to the
+        file's header name.
+
+    Returns
+    -------
+    Table
+        ``times`` set when the file has a ``t`` column.
+
+    Raises
+    ------
+    ConfigError
+        ``columns`` names a column we do not know.
+    DataError
+        A missing column, a wrong number of fields, a value that is not a
+        finite number, a repeated (frame, agent) pair; names file and line.
+    """
+    path = Path(path)
+    mapping = {k: k for k in CSV_COLUMNS}
+    for ours, theirs in (columns or {}).items():
+        if ours not in CSV_COLUMNS:
+            raise ConfigError(f"unknown column {ours!r} in the column mapping; known: {', '.join(CSV_COLUMNS)}")
+        mapping[ours] = str(theirs)
+    lines = _decode(path)
+    first = next((i for i, s in enumerate(lines) if s.strip() and not s.lstrip().startswith("#")), None)
+    if first is None:
+        raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no header and no rows")
+    header = [h.lower() for h in _split_csv(lines[first])]
+    where: dict[str, int] = {}
+    for ours, theirs in mapping.items():
+        if theirs.lower() in header:
+            where[ours] = header.index(theirs.lower())
+    need = ["agent_id", "x", "y"] + ([] if "t" in where else ["frame"])
+    missing = [mapping[k] for k in need if k not in where]
+    if missing:
+        raise DataError(
+            f"{path}:{first + 1}: the CSV header lacks column(s) {', '.join(repr(m) for m in missing)} "
+            f"(header: {lines[first].strip()!r}; map names with columns={{...}})"
+        )
+    has_t = "t" in where
+    order = ["frame" if "frame" in where else "t", "agent_id", "x", "y"] + (["t"] if has_t else [])
+    idx = [where[k] for k in order]
+    values, line_of = [], []
+    for i in range(first + 1, len(lines)):
+        s = lines[i].strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = _split_csv(s)
+        if len(parts) != len(header):
+            raise DataError(f"{path}:{i + 1}: expected {len(header)} columns as in the header, got {len(parts)}")
+        values.append(tuple(_number(path, i + 1, parts[j], mapping[k]) for j, k in zip(idx, order)))
+        line_of.append(i + 1)
+    rows = _finish(path, values, line_of, len(lines))
+    if has_t:
+        return Table(rows=np.ascontiguousarray(rows[:, :4]), times=rows[:, 4].copy())
+    return Table(rows=rows)
+
+
+def read_trajnet(path: str | Path) -> Table:
+    """Read a Trajnet++ ndjson file: the ``track`` lines; ``scene`` lines are skipped.
+
+    Returns
+    -------
+    Table
+        Rows ``f, p, x, y`` of every track line.
+
+    Raises
+    ------
+    DataError
+        A line that is not JSON, not an object with ``scene`` or ``track``,
+        or a track without ``f``, ``p``, ``x``, ``y``; names file and line.
+    """
+    path = Path(path)
+    lines = _decode(path)
+    values, line_of = [], []
+    for i, raw in enumerate(lines):
+        s = raw.strip()
+        if not s:
+            continue
+        try:
+            obj = json.loads(s)
+        except json.JSONDecodeError as exc:
+            raise DataError(f"{path}:{i + 1}: not JSON ({exc.msg} at column {exc.colno})") from None
+        if not isinstance(obj, dict) or not ({"scene", "track"} & set(obj)):
+            raise DataError(f"{path}:{i + 1}: expected a {{\"scene\": ...}} or {{\"track\": ...}} object")
+        if "track" not in obj:
+            continue
+        track = obj["track"]
+        if not isinstance(track, dict) or not {"f", "p", "x", "y"} <= set(track):
+            raise DataError(f"{path}:{i + 1}: a track needs the keys f, p, x and y")
+        values.append(tuple(_number(path, i + 1, str(track[k]), k) for k in ("f", "p", "x", "y")))
+        line_of.append(i + 1)
+    return Table(rows=_finish(path, values, line_of, len(lines)))
+
+
+def read_sdd(path: str | Path, labels: tuple[str, ...] | list[str] | None = None) -> Table:
+    """Read Stanford Drone Dataset annotations: box centres in pixels, lost rows dropped.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``annotations.txt``: ``track_id xmin ymin xmax ymax frame lost occluded generated "label"``.
+    labels : sequence of str, optional
+        Keep only these classes (case-insensitive), e.g. ``("Pedestrian",)``.
+
+    Returns
+    -------
+    Table
+        Rows ``frame, track_id, centre x, centre y`` (pixels).
+
+    Raises
+    ------
+    DataError
+        A line without 10 fields or with a value that is not a number; names file and line.
+    """
+    path = Path(path)
+    keep = None if labels is None else {str(lab).strip('"').lower() for lab in labels}
+    lines = _decode(path)
+    values, line_of = [], []
+    for i, raw in enumerate(lines):
+        s = raw.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        if len(parts) != 10:
+            raise DataError(
+                f"{path}:{i + 1}: expected 10 fields (track_id xmin ymin xmax ymax frame lost occluded "
+                f"generated label), got {len(parts)}"
+            )
+        label = parts[9].strip('"')
+        names = ("track_id", "xmin", "ymin", "xmax", "ymax", "frame", "lost")
+        tid, x0, y0, x1, y1, frame, lost = (_number(path, i + 1, parts[j], n) for j, n in enumerate(names))
+        if lost == 1 or (keep is not None and label.lower() not in keep):
+            continue
+        values.append((frame, tid, 0.5 * (x0 + x1), 0.5 * (y0 + y1)))
+        line_of.append(i + 1)
+    if not values and lines:
+        what = "no rows" if keep is None else f"no rows labelled {', '.join(sorted(keep))} that are not lost"
+        raise DataError(f"{path}:{len(lines)}: the file holds {what}")
+    return Table(rows=_finish(path, values, line_of, len(lines)))
+
+
+def detect_format(path: str | Path) -> str:
+    """Guess a file's format from its name and first line.
+
+    ``.ndjson``, ``.jsonl`` and ``.json`` are ``trajnet``; a first line of
+    10 fields ending in a quoted label is ``sdd``; a first line of
+    comma-separated fields that are not all numbers (a header) is ``csv``;
+    anything else (whitespace- or comma-separated numbers) is ``social-gan``.
+    """
+    path = Path(path)
+    if path.suffix.lower() in (".ndjson", ".jsonl", ".json"):
+        return "trajnet"
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096).decode("utf-8-sig", errors="replace")
+    except OSError:
+        return "social-gan"  # the reader reports the missing file
+    first = next((s.strip() for s in head.splitlines() if s.strip() and not s.lstrip().startswith("#")), "")
+    parts = first.split()
+    if len(parts) == 10 and parts[9].startswith('"'):
+        return "sdd"
+    if "," in first and any(_not_number(c.strip().strip('"')) for c in first.split(",")):
+        return "csv"
+    return "social-gan"
+
+
+def _not_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return True
+    return False
+
+
+def read_table(
+    path: str | Path,
+    format: str = "csv",
+    *,
+    columns: dict[str, str] | None = None,
+    labels: tuple[str, ...] | list[str] | None = None,
+) -> Table:
+    """Read a file of one of :data:`FORMATS` except ``social-gan`` (see the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        An unknown format, or options the format does not take.
+    DataError
+        Bad input, naming file and line.
+    """
+    if columns and format != "csv":
+        raise ConfigError(f"{path}: a column mapping applies to the csv format only, not {format!r}")
+    if labels is not None and format != "sdd":
+        raise ConfigError(f"{path}: a label filter applies to the sdd format only, not {format!r}")
+    if format == "csv":
+        return read_csv_table(path, columns)
+    if format == "trajnet":
+        return read_trajnet(path)
+    if format == "sdd":
+        return read_sdd(path, labels)
+    raise ConfigError(f"unknown format {format!r}; known: {', '.join(FORMATS)}")
