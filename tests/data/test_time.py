@@ -48,7 +48,8 @@ def test_off_grid_samples_are_interpolated_within_the_interpolation_error(tmp_pa
     t = 0.05 + np.arange(200) / 10.0
     xy = np.c_[3 * np.cos(t / 3), 3 * np.sin(t / 3)]
     path = tmp_path / "circle.csv"
-    path.write_text("agent_id,x,y,t\n" + "".join(f"1,{x!r},{y!r},{s!r}\n" for (x, y), s in zip(xy.tolist(), t.tolist())))
+    body = "".join(f"1,{x!r},{y!r},{s!r}\n" for (x, y), s in zip(xy.tolist(), t.tolist()))
+    path.write_text("agent_id,x,y,t\n" + body)
     rec = load_recording(path)
     grid = rec.rows[:, 0]
     np.testing.assert_allclose(np.diff(grid), 0.4)

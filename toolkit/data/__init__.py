@@ -1,13 +1,25 @@
-"""Data: reading recordings, cutting windows, the ETH/UCY scenes, synthetic scenes and protocols.
+"""Data: reading recordings, cutting windows, the ETH/UCY scenes, datasets of one's own and protocols.
 
-Floors inside: :mod:`~toolkit.data.recordings` (reading files),
-:mod:`~toolkit.data.windowing` (windows of tracks), :mod:`~toolkit.data.scenes`
-(ETH/UCY names, data directory, download), :mod:`~toolkit.data.synthetic`
-(seeded synthetic scenes) and :mod:`~toolkit.data.protocols` (train /
-validation / test splits).
+Floors inside: :mod:`~toolkit.data.formats` (CSV, Trajnet++, Stanford Drone
+readers) and :mod:`~toolkit.data.resampling` (the window clock) below
+:mod:`~toolkit.data.recordings` (reading files), :mod:`~toolkit.data.windowing`
+(windows of tracks); :mod:`~toolkit.data.embedded` (the packed ETH/UCY copy)
+below :mod:`~toolkit.data.scenes` (ETH/UCY names, data directory, download);
+:mod:`~toolkit.data.synthetic` (seeded synthetic scenes);
+:mod:`~toolkit.data.datasets` (files, folders, dataset cards, registered
+names) and :mod:`~toolkit.data.protocols` (train / validation / test splits)
+on top.
 """
 
-from toolkit.data.protocols import PROTOCOLS, Split, make_split, split_from_recordings
+from toolkit.data.datasets import (
+    Dataset,
+    open_dataset,
+    read_card,
+    register_dataset,
+    registered_datasets,
+    unregister_dataset,
+)
+from toolkit.data.protocols import PROTOCOLS, Split, dataset_split, loo_folds, make_split, split_from_recordings
 from toolkit.data.recordings import (
     FRAME_DT,
     Recording,
@@ -17,7 +29,7 @@ from toolkit.data.recordings import (
     read_trajectory_file,
     write_recording,
 )
-from toolkit.data.scenes import SCENES, SceneFiles, resolve_data_dir, scene_files
+from toolkit.data.scenes import SCENES, DataLocation, SceneFiles, locate_data, resolve_data_dir, scene_files
 from toolkit.data.synthetic import synthetic_recording, write_synthetic_data
 from toolkit.data.windowing import social_gan_windows, track_windows
 
@@ -37,8 +49,18 @@ __all__ = [
     "SceneFiles",
     "scene_files",
     "resolve_data_dir",
+    "locate_data",
+    "DataLocation",
+    "Dataset",
+    "open_dataset",
+    "read_card",
+    "register_dataset",
+    "registered_datasets",
+    "unregister_dataset",
     "PROTOCOLS",
     "Split",
     "make_split",
+    "dataset_split",
+    "loo_folds",
     "split_from_recordings",
 ]

@@ -17,6 +17,26 @@
     last 10 % of the shuffled train part validates. Overlapping windows of one
     pedestrian land on both sides, so this protocol is **leaky**; it is kept
     for reproduction only and flagged as such in every output.
+
+Datasets of one's own (a file, folder, dataset card or registered name, see
+:mod:`toolkit.data.datasets`) have no ``train/`` and ``val/`` files; for them
+(:func:`dataset_split`):
+
+``within``
+    Each recording is cut in time: the first ``1 - test_fraction`` of its
+    frames (default 80 %) train, the last ``val_fraction`` (10 %) of that
+    part validating; the rest tests.
+``loo``
+    One file (``fold``) tests whole; the other files train on their first
+    90 % and validate on the last 10 %. The split is named ``<name>/<fold>``.
+``random``
+    As above: every file's stride-1 windows shuffled; leaky and flagged.
+``card``
+    The files or time ranges the dataset card's ``[split]`` names.
+
+Windows are cut per file and inside each part (:func:`toolkit.data.windowing.track_windows`),
+and a split whose test frames overlap its training or validation frames in
+any file is refused with one line; only ``random``, asked for by name, overlaps.
 """
 
 from __future__ import annotations
@@ -27,13 +47,14 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.data.recordings import Recording, load_recording
+from toolkit.data.datasets import Dataset, open_dataset
+from toolkit.data.recordings import FRAME_DT, Recording, load_recording
 from toolkit.data.scenes import SCENES, file_path, scene_files
 from toolkit.data.windowing import social_gan_windows, track_windows
 from toolkit.errors import ConfigError
 from toolkit.windows import Windows
 
-__all__ = ["Split", "PROTOCOLS", "make_split", "split_from_recordings"]
+__all__ = ["Split", "PROTOCOLS", "CARD_PROTOCOL", "make_split", "split_from_recordings", "dataset_split", "loo_folds"]
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +64,12 @@ PROTOCOLS = ("within", "loo", "random")
 WITHIN_VAL_FRACTION = 0.10
 #: Test share of the ``random`` protocol.
 RANDOM_TEST_FRACTION = 0.20
+#: Share of each recording's frames (the last ones) tested on under ``within``, for datasets of one's own.
+WITHIN_TEST_FRACTION = 0.20
+#: The protocol of a dataset card's own ``[split]``.
+CARD_PROTOCOL = "card"
+#: Frames per second of the ETH/UCY frame numbers (they step by 10 at 2.5 annotated frames a second).
+SCENE_FPS = 25.0
 
 
 @dataclass(frozen=True)
@@ -112,7 +139,8 @@ def split_from_recordings(
     obs_len, pred_len, stride, seed : int
     """
     protocol = _check_protocol(protocol)
-    cat = lambda parts: Windows.concat(parts, obs_len=obs_len, pred_len=pred_len)  # noqa: E731
+    dt = next((r.dt for r in [*train, *test]), FRAME_DT)
+    cat = lambda parts: Windows.concat(parts, obs_len=obs_len, pred_len=pred_len, dt=dt)  # noqa: E731
     if protocol == "within":
         pairs = [_within_train_val(r, obs_len, pred_len, stride) for r in train]
         tr = cat([p[0] for p in pairs])
@@ -138,7 +166,7 @@ def split_from_recordings(
 
 
 def make_split(
-    dataset: str,
+    dataset: str | Path | Dataset | dict,
     protocol: str = "within",
     *,
     data_dir: str | Path | None = None,
@@ -146,23 +174,43 @@ def make_split(
     pred_len: int = 12,
     stride: int = 1,
     seed: int = 0,
+    dt: float | None = None,
+    fps: float | None = None,
+    fold: str | None = None,
+    test_fraction: float = WITHIN_TEST_FRACTION,
+    val_fraction: float = WITHIN_VAL_FRACTION,
 ) -> Split:
-    """Train, validation and test windows of a named scene under a protocol.
+    """Train, validation and test windows of a dataset under a protocol.
 
     Parameters
     ----------
-    dataset : str
-        ``eth``, ``hotel``, ``univ``, ``zara1`` or ``zara2``.
+    dataset : str, Path, Dataset or dict
+        A built-in scene (``eth``, ``hotel``, ``univ``, ``zara1``, ``zara2``),
+        or anything :func:`toolkit.data.datasets.open_dataset` takes: a
+        registered name, a file, a folder, a dataset card, a
+        :class:`~toolkit.data.datasets.Dataset` or its ``to_dict()``
+        description (what a job carries to a worker).
     protocol : str
-        ``within``, ``loo`` or ``random`` (see the module docstring).
+        ``within``, ``loo`` or ``random`` (see the module docstring); ``card``
+        for a dataset card with a ``[split]``.
     data_dir : str or Path, optional
-        See :func:`toolkit.data.scenes.resolve_data_dir`.
+        Built-in scenes: see :func:`toolkit.data.scenes.resolve_data_dir`.
     obs_len, pred_len : int
         Observed and predicted steps.
     stride : int
-        Steps between window starts (``within``; the Social-GAN skip under ``loo``).
+        Steps between window starts (``within``; the Social-GAN skip under ``loo`` of built-in scenes).
     seed : int
         Shuffling seed of ``random``.
+    dt : float, optional
+        Window step (s); default the dataset card's, else 0.4. Built-in scenes
+        are resampled only when it differs from 0.4.
+    fps : float, optional
+        Frames per second of the files' frame numbers (datasets of one's own).
+    fold : str, optional
+        ``loo`` on a dataset of one's own: the file tested on (see :func:`loo_folds`).
+    test_fraction, val_fraction : float
+        ``within`` on a dataset of one's own: the share of each recording
+        tested on, and the share of the rest that validates.
 
     Raises
     ------
@@ -170,10 +218,20 @@ def make_split(
     """
     from toolkit.data.scenes import resolve_data_dir
 
+    if not (isinstance(dataset, str) and dataset.strip().lower() in SCENES):
+        if isinstance(dataset, str) and not dataset.strip():
+            raise ConfigError(f"unknown dataset {dataset!r}; known: {', '.join(SCENES)}")
+        return dataset_split(
+            open_dataset(dataset, fps=fps), protocol, obs_len=obs_len, pred_len=pred_len, stride=stride,
+            seed=seed, dt=dt, fold=fold, test_fraction=test_fraction, val_fraction=val_fraction,
+        )
     scene = scene_files(dataset)
     protocol = _check_protocol(protocol)
+    if fold is not None or fps is not None:
+        raise ConfigError(f"fold and fps apply to datasets of one's own, not to the built-in scene {scene.name!r}")
     root = resolve_data_dir(data_dir)
-    load = lambda part, stem: load_recording(file_path(root, part, stem))  # noqa: E731
+    clock = {} if dt is None or abs(dt - FRAME_DT) <= 1e-12 else {"fps": SCENE_FPS, "dt": dt}
+    load = lambda part, stem: load_recording(file_path(root, part, stem), **clock)  # noqa: E731
     if protocol == "within":
         return split_from_recordings(
             scene.name, protocol,
@@ -196,3 +254,129 @@ def make_split(
         test=[],
         obs_len=obs_len, pred_len=pred_len, stride=stride, seed=seed,
     )
+
+
+# ------------------------------------------------------- datasets of one's own
+def loo_folds(dataset: str | Path | Dataset | dict) -> list[str]:
+    """The ``fold`` values of ``loo`` on a dataset of one's own: its file stems."""
+    return [Path(f).stem for f in open_dataset(dataset).files]
+
+
+def _span(rec: Recording) -> tuple[float, float]:
+    """First frame and one step past the last frame of a recording."""
+    frames = rec.rows[:, 0]
+    return float(frames.min()), float(frames.max()) + rec.frame_step
+
+
+def _refuse_overlap(name: str, protocol: str, parts: dict[str, list[tuple[str, float, float, float]]]) -> None:
+    """One line when a test range shares frames with a train or validation range of the same file."""
+    for f, a, b, spf in parts["test"]:
+        for other in ("train", "val"):
+            for g, c, d, _ in parts[other]:
+                if f == g and a < d and c < b:
+                    raise ConfigError(
+                        f"split {protocol!r} of dataset {name!r}: test range [{a * spf:g}, {b * spf:g}) s of "
+                        f"{Path(f).name} overlaps its {other} range [{c * spf:g}, {d * spf:g}) s; test frames "
+                        f"must not be trained on (only the leaky 'random' protocol, asked for by name, overlaps)"
+                    )
+
+
+def dataset_split(
+    dataset: Dataset,
+    protocol: str = "within",
+    *,
+    obs_len: int = 8,
+    pred_len: int = 12,
+    stride: int = 1,
+    seed: int = 0,
+    dt: float | None = None,
+    fold: str | None = None,
+    test_fraction: float = WITHIN_TEST_FRACTION,
+    val_fraction: float = WITHIN_VAL_FRACTION,
+) -> Split:
+    """Train, validation and test windows of a dataset of one's own (see the module docstring).
+
+    Parameters
+    ----------
+    dataset : Dataset
+    protocol : str
+        ``within``, ``loo``, ``random`` or ``card``.
+    obs_len, pred_len, stride, seed : int
+    dt : float, optional
+        Window step (s); default the dataset's, else 0.4.
+    fold : str, optional
+        ``loo``: the file tested on (path, name or stem).
+    test_fraction, val_fraction : float
+        ``within``: each recording's tested share, and the validating share of the rest
+        (``loo`` uses ``val_fraction`` on the training files).
+
+    Raises
+    ------
+    ConfigError
+        Unknown protocol, missing or unknown fold, a card without ``[split]``,
+        fractions outside (0, 1), or test frames overlapping training ones.
+    DataMissingError, DataError
+        A file cannot be read.
+    """
+    key = protocol.strip().lower()
+    known = (*PROTOCOLS, CARD_PROTOCOL)
+    if key not in known:
+        raise ConfigError(f"unknown protocol {protocol!r}; known: {', '.join(known)}")
+    for label, value in (("test_fraction", test_fraction), ("val_fraction", val_fraction)):
+        if not (0.0 < value < 1.0):
+            raise ConfigError(f"{label} must lie strictly between 0 and 1, got {value!r}")
+    if key == CARD_PROTOCOL and dataset.split is None:
+        raise ConfigError(f"dataset {dataset.name!r} has no [split] in a dataset card; use within, loo or random")
+    if key == "loo":
+        if len(dataset.files) < 2:
+            raise ConfigError(f"loo needs a dataset of two or more files; {dataset.name!r} has one (use within)")
+        if fold is None:
+            raise ConfigError(
+                f"loo on dataset {dataset.name!r} needs fold = the file to test on, one of: "
+                f"{', '.join(Path(f).stem for f in dataset.files)}"
+            )
+        test_file = dataset.find_file(fold)
+    step = dt if dt is not None else (dataset.dt if dataset.dt is not None else FRAME_DT)
+    recs = {f: dataset.load(f, dt=step) for f in dataset.files}
+    if key == "random":
+        return split_from_recordings(
+            dataset.name, key, train=list(recs.values()), test=[], obs_len=obs_len, pred_len=pred_len, seed=seed
+        )
+    parts: dict[str, list[tuple[str, float, float, float]]] = {"train": [], "val": [], "test": []}
+    name = dataset.name
+    for f, rec in recs.items():
+        lo, hi = _span(rec)
+        spf = rec.dt / rec.frame_step  # seconds per frame unit
+        if key == "within":
+            test_cut = lo + (1.0 - test_fraction) * (hi - lo)
+            val_cut = lo + (1.0 - val_fraction) * (test_cut - lo)
+            parts["train"].append((f, lo, val_cut, spf))
+            parts["val"].append((f, val_cut, test_cut, spf))
+            parts["test"].append((f, test_cut, hi, spf))
+        elif key == "loo":
+            if f == test_file:
+                parts["test"].append((f, lo, hi, spf))
+            else:
+                cut = lo + (1.0 - val_fraction) * (hi - lo)
+                parts["train"].append((f, lo, cut, spf))
+                parts["val"].append((f, cut, hi, spf))
+    if key == "loo":
+        name = f"{dataset.name}/{Path(test_file).stem}"
+    if key == CARD_PROTOCOL:
+        for part, pieces in dataset.split.items():
+            for piece in pieces:
+                rec = recs[piece.file]
+                lo, hi = _span(rec)
+                spf = rec.dt / rec.frame_step
+                a = lo if piece.start is None else piece.start / spf
+                b = hi if piece.end is None else piece.end / spf
+                parts[part].append((piece.file, a, b, spf))
+    _refuse_overlap(name, key, parts)
+    windows = {
+        part: Windows.concat(
+            [track_windows(recs[f], obs_len, pred_len, stride, frame_range=(a, b)) for f, a, b, _ in pieces],
+            obs_len=obs_len, pred_len=pred_len, dt=step,
+        )
+        for part, pieces in parts.items()
+    }
+    return Split(name, key, windows["train"], windows["val"], windows["test"])
