@@ -6,6 +6,7 @@ import json
 import sys
 import textwrap
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,6 +164,15 @@ def test_a_card_reads_its_files_with_its_options_and_gives_its_split(tmp_path):
     assert split.test.start_frame.min() >= 280
     # the protocols of one's own data work on a card too
     assert make_split(card, "within").dataset == "campus-cm"
+
+
+def test_the_readme_card_example_works(tmp_path):
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    block = readme.split("```toml\n", 1)[1].split("```", 1)[0]
+    _card(tmp_path)
+    (tmp_path / "campus.toml").write_text(block)
+    split = make_split(tmp_path / "campus.toml", "card")
+    assert split.dataset == "campus" and min(len(split.train), len(split.val), len(split.test)) > 0
 
 
 def test_a_card_whose_test_overlaps_training_is_refused_in_one_line(tmp_path):
