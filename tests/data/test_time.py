@@ -118,3 +118,15 @@ def test_the_eth_ucy_splits_are_unchanged(data_dir, dataset, protocol):
     got = (len(split.train), len(split.val), len(split.test), _digest(split.train), _digest(split.val),
            _digest(split.test))
     assert got == GOLDEN[(dataset, protocol)]
+
+
+def test_the_scenes_can_be_resampled_to_another_step(data_dir):
+    split = make_split("eth", "within", data_dir=data_dir, dt=0.8, obs_len=4, pred_len=6)
+    assert split.train.dt == split.test.dt == 0.8 and len(split.test) > 0
+    # each 0.8 s step is every other annotated frame (frame numbers step by 20): the file's own positions
+    raw = load_recording(data_dir / "val" / "biwi_eth_val.txt").rows
+    at = {(f, p): (x, y) for f, p, x, y in raw}
+    for i in (0, len(split.test) // 2, len(split.test) - 1):
+        ped = float(split.test.agent[i].split(":")[1])
+        frames = split.test.start_frame[i] + 20.0 * np.arange(4)
+        np.testing.assert_array_equal(split.test.obs[i], [at[(f, ped)] for f in frames])

@@ -8,10 +8,11 @@ finer than the recording) is refused, since it would invent samples.
 
 Resampling. All agents of a recording share one grid, ``t0 + j * dt`` with
 ``t0`` the recording's first time, so agents seen together stay on common
-steps. An agent's samples form one track while consecutive samples are at
-most 1.5 steps apart; a longer gap starts a new track (nothing is
-interpolated across it). Each track is linearly interpolated at the grid
-times inside its first and last sample. When ``dt`` equals the step and every
+steps. An agent's samples form one segment while consecutive samples are at
+most 1.5 steps apart; nothing is interpolated across a longer gap, so a grid
+time inside it gets no position and the windowed track breaks there. Each
+segment is linearly interpolated at the grid times between its first and
+last sample (a grid time within 1e-9 s of a sample takes the sample as is). When ``dt`` equals the step and every
 sample already lies on the grid, rows pass through unchanged.
 """
 
@@ -139,6 +140,12 @@ def resample_rows(
             piece[:, 1] = ra[0, 1]
             piece[:, 2] = np.interp(tg, ts, xs[:, 0])
             piece[:, 3] = np.interp(tg, ts, xs[:, 1])
+            # a grid time on a sample takes the sample itself (no rounding from the interpolation weights)
+            k = np.clip(np.searchsorted(ts, tg), 0, len(ts) - 1)
+            km = np.maximum(k - 1, 0)
+            near = np.where(np.abs(ts[k] - tg) <= np.abs(ts[km] - tg), k, km)
+            hit = np.abs(ts[near] - tg) <= 1e-9
+            piece[hit, 2:4] = xs[near[hit]]
             pieces.append(piece)
     if not pieces:
         return np.zeros((0, 4)), f_step
