@@ -45,17 +45,26 @@ def test_embedded_archive_unpacks_to_files_matching_the_table(user_cache):
     assert [p.name for p in user_cache.iterdir()] == [root.name]
 
 
-def test_embedded_and_shared_copies_are_identical(user_cache, data_dir):
-    """``data_dir`` is ``$TRAJ_DATA_DIR`` (the shared copy in CI), read before the fixture above unset it."""
-    assert user_cache not in Path(data_dir).parents
+def _shared_copy() -> Path:
+    """The shared ETH/UCY copy, ``$TRAJ_DATA_DIR`` (CI sets it); fails, never skips, without it."""
+    value = os.environ.get(scenes.DATA_ENV_VAR)
+    if not value or not (Path(value) / "all_data").is_dir():
+        pytest.fail(f"set {scenes.DATA_ENV_VAR} to the shared ETH/UCY copy (e.g. ../shared/data/eth_ucy)")
+    return Path(value)
+
+
+def test_embedded_and_shared_copies_are_identical(tmp_path, monkeypatch):
+    shared = _shared_copy()
+    monkeypatch.setattr(scenes, "user_cache_root", lambda: tmp_path / "cache")
     root = scenes.embedded_data_dir()
+    assert root.parent == tmp_path / "cache"
     for rel in FILE_CHECKSUMS:
-        assert (root / rel).read_bytes() == (Path(data_dir) / rel).read_bytes(), rel
+        assert (root / rel).read_bytes() == (shared / rel).read_bytes(), rel
 
 
-def test_the_archive_is_the_reproducible_build_of_the_shared_copy(data_dir):
+def test_the_archive_is_the_reproducible_build_of_the_shared_copy():
     # compare the tar streams: compressed bytes may differ between liblzma versions
-    assert lzma.decompress(embedded_archive().read_bytes()) == _tar_bytes(data_dir, FILE_CHECKSUMS)
+    assert lzma.decompress(embedded_archive().read_bytes()) == _tar_bytes(_shared_copy(), FILE_CHECKSUMS)
 
 
 def test_resolution_order(tmp_path, user_cache, monkeypatch):

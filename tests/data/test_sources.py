@@ -275,3 +275,8 @@ def test_broken_entry_point_names_itself(tmp_path, monkeypatch, clean_registry):
         registered_datasets()
     message = str(err.value)
     assert "'broken-ds'" in message and "missing dependency abc" in message and "\n" not in message
+
+
+def test_a_scene_name_is_not_opened_as_files():
+    with pytest.raises(ConfigError, match="built-in scene"):
+        open_dataset("zara1")

@@ -518,6 +518,10 @@ def open_dataset(source: Any, **options: Any) -> Dataset:
         path = Path(text).expanduser()
         if text and _key(text) in by_key:
             ds = by_key[_key(text)]
+        elif _key(text) in _builtin_names():
+            raise ConfigError(
+                f"{text!r} is a built-in scene, not a dataset of files: its splits come from make_split({text!r}, ...)"
+            )
         elif text and path.is_dir():
             ds = _folder(path)
         elif text and path.is_file() and path.suffix.lower() == ".toml":
