@@ -1,14 +1,9 @@
-"""Readers of trajectory file formats.
+"""Readers of trajectory file formats other than the Social-GAN text format.
 
-Each reader returns rows ``frame, agent_id, x, y`` (the generic ones inside a
-:class:`Table`), in the file's own units and clock (scaling, the frame rate and
-resampling are applied by :func:`toolkit.data.recordings.load_recording`).
-Every error names the file and the line at fault.
-
-``social-gan``
-    The ETH/UCY text format: ``frame ped_id x y`` separated by tabs or
-    spaces, no header (:func:`read_social_gan`; it also reads a CSV with the
-    header ``frame,agent_id,x,y``, or without a header).
+Each reader returns a :class:`Table`: one row per observation, in the file's
+own units and clock (scaling, the frame rate and resampling are applied by
+:func:`toolkit.data.recordings.load_recording`). Every error names the file
+and the line at fault.
 
 ``csv``
     A header line, then one observation a line. The columns ``frame``,
@@ -39,16 +34,7 @@ import numpy as np
 
 from toolkit.errors import ConfigError, DataError, DataMissingError
 
-__all__ = [
-    "FORMATS",
-    "Table",
-    "detect_format",
-    "read_csv_table",
-    "read_sdd",
-    "read_social_gan",
-    "read_table",
-    "read_trajnet",
-]
+__all__ = ["FORMATS", "Table", "detect_format", "read_csv_table", "read_sdd", "read_table", "read_trajnet"]
 
 #: Formats :func:`toolkit.data.recordings.load_recording` reads (``social-gan`` is the ETH/UCY text format).
 FORMATS = ("social-gan", "csv", "trajnet", "sdd")
@@ -118,72 +104,6 @@ def _split_csv(line: str) -> list[str]:
     if '"' not in line:
         return [c.strip() for c in line.split(",")]
     return [c.strip() for c in next(csv.reader([line]))]
-
-
-def read_social_gan(path: str | Path) -> np.ndarray:
-    """Read a trajectory file into rows ``frame, ped_id, x, y``.
-
-    Parameters
-    ----------
-    path : str or Path
-        A Social-GAN text file (whitespace separated, no header) or a CSV file
-        whose first line is the header ``frame,agent_id,x,y``.
-
-    Returns
-    -------
-    ndarray, shape (m, 4)
-        Rows sorted by frame, then pedestrian id.
-
-    Raises
-    ------
-    DataMissingError
-        The file does not exist.
-    DataError
-        A line has the wrong number of columns, a value that is not a finite
-        number, or repeats a ``(frame, ped_id)`` pair; the message names the
-        file and the line.
-    """
-    path = Path(path)
-    lines = _decode(path)
-    first = next((i for i, s in enumerate(lines) if s.strip()), None)
-    if first is None:
-        raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no rows")
-    is_csv = "," in lines[first]
-    header_line = -1
-    if is_csv:
-        header = [c.strip().lower() for c in lines[first].split(",")]
-        if header != ["frame", "agent_id", "x", "y"]:
-            try:
-                [float(c) for c in header]
-            except ValueError:
-                raise DataError(
-                    f"{path}:{first + 1}: CSV header must be 'frame,agent_id,x,y', got {lines[first]!r}"
-                ) from None
-        else:
-            header_line = first
-    values: list[tuple[float, float, float, float]] = []
-    line_of_row: list[int] = []
-    for i, raw in enumerate(lines):
-        if i == header_line:
-            continue
-        s = raw.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = [p.strip() for p in s.split(",")] if is_csv else s.split()
-        if len(parts) != 4:
-            raise DataError(f"{path}:{i + 1}: expected 4 columns (frame, ped_id, x, y), got {len(parts)}")
-        try:
-            row = tuple(float(p) for p in parts)
-        except ValueError:
-            bad = next(p for p in parts if _not_number(p))
-            raise DataError(f"{path}:{i + 1}: not a number: {bad!r}") from None
-        if not all(math.isfinite(v) for v in row):
-            raise DataError(f"{path}:{i + 1}: non-finite value (NaN or inf) in {s!r}")
-        values.append(row)  # type: ignore[arg-type]
-        line_of_row.append(i + 1)
-    if not values:
-        raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no rows (only a header, blanks or comments)")
-    return _finish(path, values, line_of_row, len(lines))
 
 
 def read_csv_table(path: str | Path, columns: dict[str, str] | None = None) -> Table:

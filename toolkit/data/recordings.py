@@ -22,15 +22,16 @@ step (see :mod:`toolkit.data.windowing` for the windows cut from them).
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from toolkit._io import atomic_write_text
-from toolkit.data.formats import FORMATS, detect_format, read_social_gan, read_table
+from toolkit.data.formats import FORMATS, detect_format, read_table
 from toolkit.data.resampling import recording_step, resample_rows, step_multiple
-from toolkit.errors import ConfigError
+from toolkit.errors import ConfigError, DataError, DataMissingError
 
 __all__ = [
     "Track",
@@ -117,16 +118,96 @@ def _format_id(value: float) -> str:
 
 # --------------------------------------------------------------------- reading
 def read_trajectory_file(path: str | Path) -> np.ndarray:
-    """Read a Social-GAN text file (or a CSV with the header ``frame,agent_id,x,y``) into rows.
+    """Read a trajectory file into rows ``frame, ped_id, x, y``.
 
-    See :func:`toolkit.data.formats.read_social_gan`.
+    Parameters
+    ----------
+    path : str or Path
+        A Social-GAN text file (whitespace separated, no header) or a CSV file
+        whose first line is the header ``frame,agent_id,x,y``.
 
     Returns
     -------
     ndarray, shape (m, 4)
-        ``frame, ped_id, x, y`` sorted by frame, then pedestrian id.
+        Rows sorted by frame, then pedestrian id.
+
+    Raises
+    ------
+    DataMissingError
+        The file does not exist.
+    DataError
+        A line has the wrong number of columns, a value that is not a finite
+        number, or repeats a ``(frame, ped_id)`` pair; the message names the
+        file and the line.
     """
-    return read_social_gan(path)
+    path = Path(path)
+    if not path.is_file():
+        raise DataMissingError(f"{path}: no such data file")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = path.read_bytes()[: exc.start].count(b"\n") + 1
+        raise DataError(f"{path}:{line}: not UTF-8 text") from None
+    lines = text.splitlines()
+    first = next((i for i, s in enumerate(lines) if s.strip()), None)
+    if first is None:
+        raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no rows")
+    is_csv = "," in lines[first]
+    header_line = -1
+    if is_csv:
+        header = [c.strip().lower() for c in lines[first].split(",")]
+        if header != ["frame", "agent_id", "x", "y"]:
+            try:
+                [float(c) for c in header]
+            except ValueError:
+                raise DataError(
+                    f"{path}:{first + 1}: CSV header must be 'frame,agent_id,x,y', got {lines[first]!r}"
+                ) from None
+        else:
+            header_line = first
+    values: list[tuple[float, float, float, float]] = []
+    line_of_row: list[int] = []
+    for i, raw in enumerate(lines):
+        if i == header_line:
+            continue
+        s = raw.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = [p.strip() for p in s.split(",")] if is_csv else s.split()
+        if len(parts) != 4:
+            raise DataError(f"{path}:{i + 1}: expected 4 columns (frame, ped_id, x, y), got {len(parts)}")
+        try:
+            row = tuple(float(p) for p in parts)
+        except ValueError:
+            bad = next(p for p in parts if not _is_float(p))
+            raise DataError(f"{path}:{i + 1}: not a number: {bad!r}") from None
+        if not all(math.isfinite(v) for v in row):
+            raise DataError(f"{path}:{i + 1}: non-finite value (NaN or inf) in {s!r}")
+        values.append(row)  # type: ignore[arg-type]
+        line_of_row.append(i + 1)
+    if not values:
+        raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no rows (only a header, blanks or comments)")
+    rows = np.asarray(values, dtype=np.float64)
+    line_no = np.asarray(line_of_row)
+    order = np.lexsort((rows[:, 1], rows[:, 0]))
+    rows, line_no = rows[order], line_no[order]
+    dup = np.flatnonzero((np.diff(rows[:, 0]) == 0) & (np.diff(rows[:, 1]) == 0))
+    if dup.size:
+        j = dup[0]
+        a, b = sorted((int(line_no[j]), int(line_no[j + 1])))
+        raise DataError(
+            f"{path}:{b}: duplicate row for frame {rows[j, 0]:g}, pedestrian {rows[j, 1]:g} "
+            f"(first at line {a})"
+        )
+    return rows
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def infer_frame_step(rows: np.ndarray) -> float:
