@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
 import textwrap
 import uuid
@@ -84,6 +85,22 @@ def test_a_description_rebuilds_the_same_split_and_is_json(tmp_path):
     (moved / "plaza.csv").write_bytes(path.read_bytes())
     assert open_dataset(moved / "plaza.csv", fps=10.0).fingerprint() == ds.fingerprint()
     assert open_dataset(path, fps=5.0).fingerprint() != ds.fingerprint()
+
+
+def test_another_process_rebuilds_the_split_from_the_description(tmp_path, monkeypatch):
+    path = _walk_csv(tmp_path / "plaza.csv", seed=0)
+    monkeypatch.chdir(tmp_path)
+    ds = open_dataset("plaza.csv", fps=10.0)  # a relative path gets the same name and absolute files
+    assert ds == open_dataset(path, fps=10.0) and ds.name == "plaza"
+    here = make_split(ds, "within")
+    code = (
+        "import json, sys; from toolkit.data import make_split; "
+        "s = make_split(json.loads(sys.argv[1]), 'within'); "
+        "print(s.dataset, s.train.fingerprint(), s.val.fingerprint(), s.test.fingerprint())"
+    )
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(ds.to_dict())], capture_output=True, text=True,
+                         check=True, cwd="/", timeout=120)
+    assert out.stdout.split() == ["plaza", here.train.fingerprint(), here.val.fingerprint(), here.test.fingerprint()]
 
 
 def test_the_window_step_is_settable(tmp_path):
