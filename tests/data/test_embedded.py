@@ -155,3 +155,15 @@ def test_build_refuses_a_file_that_does_not_match(tmp_path):
     with pytest.raises(DataError, match="checksum mismatch"):
         build_archive(tmp_path, tmp_path / "x.tar.xz", {"all_data/a.txt": "0" * 64})
     assert not (tmp_path / "x.tar.xz").exists()
+
+
+def test_data_info_names_the_copy_in_use(user_cache, tmp_path):
+    from typer.testing import CliRunner
+
+    from cli import app
+
+    res = CliRunner().invoke(app, ["data", "info"])
+    assert res.exit_code == 0, res.output
+    assert "the embedded copy" in res.output and "24 of 24 files verified" in res.output
+    res = CliRunner().invoke(app, ["data", "info", "--data-dir", str(tmp_path / "nowhere")])
+    assert res.exit_code == 1 and "from --data-dir" in res.output
