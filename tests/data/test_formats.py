@@ -164,3 +164,14 @@ def test_units_scale_positions(tmp_path):
         load_recording(path, units="px")
     with pytest.raises(ConfigError, match="unknown units 'feet'"):
         load_recording(path, units="feet")
+
+
+def test_csv_agent_ids_that_are_names_are_numbered_by_first_appearance(tmp_path):
+    path = tmp_path / "named.csv"
+    path.write_text("frame,agent_id,x,y\n0,ped_b,1,2\n0,ped_a,5,6\n10,ped_b,1.5,2.5\n10,ped_a,5.5,6.5\n")
+    rows = read_csv_table(path).rows
+    np.testing.assert_array_equal(rows[:, 1], [1, 2, 1, 2])  # ped_b first, then ped_a
+    np.testing.assert_array_equal(rows[:, 2:], [[1, 2], [5, 6], [1.5, 2.5], [5.5, 6.5]])
+    path.write_text("frame,agent_id,x,y\n0,ped_b,1,2\n0,,5,6\n")
+    with pytest.raises(DataError, match=rf"{path}:3: empty agent id"):
+        read_csv_table(path)

@@ -10,8 +10,9 @@ and the line at fault.
     ``agent_id``, ``x``, ``y`` and optionally ``t`` (seconds) are found by
     name (case-insensitive); ``columns`` maps these names to the file's own,
     e.g. ``{"frame": "frame_id", "agent_id": "track"}``. Either ``frame`` or
-    ``t`` must be present; other columns are ignored. A UTF-8 byte-order mark
-    and CRLF line ends are accepted.
+    ``t`` must be present; other columns are ignored. Agent ids that are not
+    all numbers (``ped_a``) are numbered 1, 2, ... in order of first
+    appearance. A UTF-8 byte-order mark and CRLF line ends are accepted.
 ``trajnet``
     Trajnet++ ndjson: one JSON object a line, ``{"scene": {...}}`` (skipped)
     or ``{"track": {"f": frame, "p": agent, "x": x, "y": y}}``.
@@ -100,6 +101,21 @@ def _finish(path: Path, values: list[tuple[float, ...]], lines: list[int], n_tot
     return rows
 
 
+def _agent_codes(path: Path, ids: list[str], lines: list[int]) -> list[float]:
+    """Agent ids as numbers: as written when every id is a finite number, else 1, 2, ... by first appearance."""
+    try:
+        numbers = [float(a) for a in ids]
+    except ValueError:
+        numbers = None
+    if numbers is not None and all(math.isfinite(v) for v in numbers):
+        return numbers
+    for a, line in zip(ids, lines):
+        if not a:
+            raise DataError(f"{path}:{line}: empty agent id")
+    first: dict[str, float] = {}
+    return [first.setdefault(a, float(len(first) + 1)) for a in ids]
+
+
 def _split_csv(line: str) -> list[str]:
     if '"' not in line:
         return [c.strip() for c in line.split(",")]
@@ -154,7 +170,7 @@ def read_csv_table(path: str | Path, columns: dict[str, str] | None = None) -> T
     has_t = "t" in where
     order = ["frame" if "frame" in where else "t", "agent_id", "x", "y"] + (["t"] if has_t else [])
     idx = [where[k] for k in order]
-    values, line_of = [], []
+    values, line_of, ids = [], [], []
     for i in range(first + 1, len(lines)):
         s = lines[i].strip()
         if not s or s.startswith("#"):
@@ -162,8 +178,13 @@ def read_csv_table(path: str | Path, columns: dict[str, str] | None = None) -> T
         parts = _split_csv(s)
         if len(parts) != len(header):
             raise DataError(f"{path}:{i + 1}: expected {len(header)} columns as in the header, got {len(parts)}")
-        values.append(tuple(_number(path, i + 1, parts[j], mapping[k]) for j, k in zip(idx, order)))
+        ids.append(parts[idx[1]])
+        values.append(tuple(
+            0.0 if k == "agent_id" else _number(path, i + 1, parts[j], mapping[k]) for j, k in zip(idx, order)
+        ))
         line_of.append(i + 1)
+    codes = _agent_codes(path, ids, line_of)
+    values = [(v[0], c, *v[2:]) for v, c in zip(values, codes)]
     rows = _finish(path, values, line_of, len(lines))
     if has_t:
         return Table(rows=np.ascontiguousarray(rows[:, :4]), times=rows[:, 4].copy())
