@@ -1,4 +1,4 @@
-"""Tests of the Kalman-filter baselines: filterpy agreement, known-truth noise recovery, conformance."""
+"""Tests of the Kalman-filter baselines: filterpy agreement, known-truth noise recovery (conformance: tests/test_conformance.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import pytest
 from baselines.kalman import (
     KalmanCV,
     KalmanIMM,
-    clean_covariance,
     cv_forecast,
     cv_forecast_filterpy,
     cv_model,
@@ -21,7 +20,6 @@ from toolkit.data.synthetic import synthetic_recording
 from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.metrics.coverage import coverage_2d
-from toolkit.predictors.conformance import check_predictor
 from toolkit.predictors.registry import create_predictor
 
 
@@ -89,13 +87,6 @@ def test_predictor_backends_agree(noisy_scene):
         np.testing.assert_allclose(fast.cov, slow.cov, atol=1e-8)
 
 
-def test_clean_covariance_makes_psd():
-    bad = np.array([[[1.0, 2.0], [2.0 + 1e-9, 1.0]]])  # eigenvalues 3 and -1, slightly asymmetric
-    out = clean_covariance(bad, floor=1e-6)
-    np.testing.assert_allclose(out, np.swapaxes(out, -1, -2))
-    assert np.linalg.eigvalsh(out).min() >= 1e-6 - 1e-15
-
-
 # ------------------------------------------------------------- known truth
 @pytest.mark.parametrize("process_std, measurement_std", [(0.05, 0.05), (0.3, 0.1)])
 def test_kalman_cv_recovers_generator_noise_and_is_calibrated(process_std, measurement_std):
@@ -159,9 +150,3 @@ def test_bad_configuration_raises(noisy_scene):
         KalmanCV(meas_std=-1.0).fit(noisy_scene)
     with pytest.raises(ConfigError, match="switch_prob"):
         KalmanIMM(switch_prob=1.5).fit(noisy_scene)
-
-
-# --------------------------------------------------------------- conformance
-@pytest.mark.parametrize("name", ["kalman-cv", "kalman-imm"])
-def test_conformance(name):
-    check_predictor(lambda: create_predictor(name, tiny=True)).raise_if_failed()

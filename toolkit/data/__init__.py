@@ -19,7 +19,15 @@ from toolkit.data.datasets import (
     registered_datasets,
     unregister_dataset,
 )
-from toolkit.data.protocols import PROTOCOLS, Split, dataset_split, loo_folds, make_split, split_from_recordings
+from toolkit.data.protocols import (
+    PROTOCOLS,
+    Split,
+    dataset_split,
+    loo_folds,
+    make_split,
+    split_by_agent,
+    split_from_recordings,
+)
 from toolkit.data.recordings import (
     FRAME_DT,
     Recording,
@@ -63,4 +71,5 @@ __all__ = [
     "dataset_split",
     "loo_folds",
     "split_from_recordings",
+    "split_by_agent",
 ]
