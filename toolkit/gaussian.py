@@ -25,6 +25,17 @@ say which:
 
 Covariances known to be positive definite (a predictor's cleaned output) are
 scored as they are by :func:`neg_log_density_pd`.
+
+Joint covariances of whole paths
+--------------------------------
+A forecast's covariance over its whole horizon is a stack of
+``(2 horizon, 2 horizon)`` matrices ordered step-major, ``[x_1, y_1, x_2,
+y_2, ...]``: a grid of the 2x2 blocks above. :func:`joint_step_blocks` reads
+its per-step blocks, :func:`block_diagonal_joint` builds the joint of
+independent steps, :func:`psd_factor` factors it for drawing whole paths
+(*clipped*, by eigendecomposition), and :func:`symmetric_power` and
+:func:`correlation_matrix` serve the predictors that assemble one. These work
+on matrices of any size.
 """
 
 from __future__ import annotations
@@ -53,6 +64,11 @@ __all__ = [
     "mahalanobis_sq",
     "neg_log_density",
     "neg_log_density_pd",
+    "joint_step_blocks",
+    "block_diagonal_joint",
+    "psd_factor",
+    "symmetric_power",
+    "correlation_matrix",
 ]
 
 #: Smallest variance (m^2): added to the diagonal by the regularised functions, the floor of the
@@ -411,3 +427,100 @@ def neg_log_density_pd(diff: np.ndarray, cov: np.ndarray) -> np.ndarray:
     det = np.maximum(a * c - b * b, 1e-300)
     maha = _quadratic_form(a, b, c, det, diff)
     return LOG_2PI + 0.5 * np.log(det) + 0.5 * maha
+
+
+# ------------------------------------------------------ joint covariances of whole paths
+def joint_step_blocks(joint: np.ndarray) -> np.ndarray:
+    """The per-step 2x2 blocks on the diagonal of step-major joint covariances.
+
+    Parameters
+    ----------
+    joint : ndarray, shape (n, 2 horizon, 2 horizon)
+        Ordered ``[x_1, y_1, x_2, y_2, ...]``.
+
+    Returns
+    -------
+    ndarray, shape (n, horizon, 2, 2)
+    """
+    n, size, _ = joint.shape
+    horizon = size // 2
+    blocks = joint.reshape(n, horizon, 2, horizon, 2)
+    steps = np.arange(horizon)
+    return np.ascontiguousarray(blocks[:, steps, :, steps, :].transpose(1, 0, 2, 3))
+
+
+def block_diagonal_joint(cov: np.ndarray) -> np.ndarray:
+    """Step-major joint covariances with the per-step blocks on the diagonal and zero elsewhere.
+
+    The joint distribution implied by per-step Gaussians drawn independently.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (n, horizon, 2, 2)
+
+    Returns
+    -------
+    ndarray, shape (n, 2 horizon, 2 horizon)
+    """
+    n, horizon = cov.shape[:2]
+    out = np.zeros((n, horizon, 2, horizon, 2))
+    steps = np.arange(horizon)
+    out[:, steps, :, steps, :] = np.swapaxes(cov, 0, 1)
+    return out.reshape(n, 2 * horizon, 2 * horizon)
+
+
+def psd_factor(cov: np.ndarray) -> np.ndarray:
+    """A factor ``A`` with ``A @ A.T == cov`` for symmetric PSD matrices (clipped).
+
+    From the eigendecomposition, negative round-off eigenvalues set to zero,
+    so that a singular covariance draws exactly from its degenerate Gaussian.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., d, d)
+
+    Returns
+    -------
+    ndarray, shape (..., d, d)
+    """
+    eigval, eigvec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+    return eigvec * np.sqrt(np.clip(eigval, 0.0, None))[..., None, :]
+
+
+def symmetric_power(cov: np.ndarray, power: float, floor: float = VARIANCE_FLOOR) -> np.ndarray:
+    """Symmetric matrix power of SPD matrices by eigendecomposition, eigenvalues floored at ``floor``.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., d, d)
+    power : float
+        E.g. ``0.5`` for the symmetric square root, ``-0.5`` for its inverse.
+
+    Returns
+    -------
+    ndarray, shape (..., d, d)
+    """
+    eigval, eigvec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+    eigval = np.clip(eigval, floor, None) ** power
+    return np.einsum("...ik,...k,...jk->...ij", eigvec, eigval, eigvec)
+
+
+def correlation_matrix(cov: np.ndarray) -> np.ndarray:
+    """Correlation matrices of covariances; a zero variance gives a unit diagonal and no correlation.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., d, d)
+
+    Returns
+    -------
+    ndarray, shape (..., d, d)
+        Symmetric, unit diagonal.
+    """
+    sd = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
+    safe = np.where(sd > 0, sd, 1.0)
+    corr = cov / safe[..., :, None] / safe[..., None, :]
+    corr = 0.5 * (corr + np.swapaxes(corr, -1, -2))
+    idx = np.arange(cov.shape[-1])
+    corr[..., idx, idx] = 1.0
+    return corr

@@ -17,7 +17,7 @@ The JSON document
 ``facts``
     What the job ran on and learned: ``n_windows``, ``dt`` (seconds per
     step), ``fit_seconds``, ``predict_seconds``, ``params``, ``fit_info``,
-    ``probabilistic``, ``leaky``, ``toolkit_version``, ``created_at``. Empty
+    ``probabilistic``, ``sample_kind``, ``leaky``, ``toolkit_version``, ``created_at``. Empty
     but for the version when the job failed before it knew them.
 ``metric_arrays``
     Metric key to the name of the array holding its per-window values.
@@ -64,8 +64,9 @@ __all__ = [
     "showcase", "mean_covariance", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP", "SHOWCASE_SAMPLES",
 ]
 
-#: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``).
-RECORD_LAYOUT = 2
+#: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
+#: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance).
+RECORD_LAYOUT = 3
 
 #: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
 SHOWCASE_FIRST = 10
@@ -156,6 +157,7 @@ def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
         "params": result.params,
         "fit_info": result.fit_info,
         "probabilistic": result.probabilistic,
+        "sample_kind": result.sample_kind,
         "leaky": result.leaky,
         "toolkit_version": __version__,
         "created_at": _now(),
@@ -349,7 +351,8 @@ def scored_job(record: JobRecord) -> ScoredJob:
         tags=dict(spec.get("tag", {})), status=record.status, error=record.error,
         n_windows=facts.get("n_windows"), fit_seconds=facts.get("fit_seconds"),
         predict_seconds=facts.get("predict_seconds"), params=params, fit_info=facts.get("fit_info"),
-        probabilistic=facts.get("probabilistic"), leaky=facts.get("leaky"), dt=time_step(record),
+        probabilistic=facts.get("probabilistic"), sample_kind=facts.get("sample_kind"), leaky=facts.get("leaky"),
+        dt=time_step(record),
         toolkit_version=facts.get("toolkit_version"), created_at=facts.get("created_at"),
         pedestrians=pedestrians(record), values=values, step_curves=steps,
     )
