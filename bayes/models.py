@@ -52,12 +52,46 @@ __all__ = [
     "CNN1D",
     "CNNLSTM",
     "build_network",
+    "GAUSSIAN_OUTPUTS",
+    "CHOLESKY_FLOOR",
+    "gaussian_parameters",
 ]
 
 #: Number of input features per observed step: ``{x, y, u, v}``.
 N_FEATURES = 4
 #: Number of outputs per future step: ``{x, y}``.
 N_OUTPUTS = 2
+#: Outputs per future step of a heteroscedastic (Gaussian) head: mean ``{x, y}`` and three Cholesky entries.
+GAUSSIAN_OUTPUTS = 5
+#: Smallest diagonal entry of the predicted Cholesky factor (standardised units).
+CHOLESKY_FLOOR = 1e-3
+
+
+def gaussian_parameters(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and lower Cholesky factor of a heteroscedastic head's outputs.
+
+    The diagonal of the factor is ``softplus(raw) + CHOLESKY_FLOOR``, the
+    off-diagonal entry is free, so ``L L^T`` is positive definite.
+
+    Parameters
+    ----------
+    out : Tensor, shape (..., 5)
+        ``mu_x, mu_y, raw_l11, raw_l22, l21``.
+
+    Returns
+    -------
+    mean : Tensor, shape (..., 2)
+    chol : Tensor, shape (..., 2, 2)
+        Lower triangular ``[[l11, 0], [l21, l22]]``.
+    """
+    if out.shape[-1] != GAUSSIAN_OUTPUTS:
+        raise ValueError(f"a Gaussian head has {GAUSSIAN_OUTPUTS} outputs per step, got shape {tuple(out.shape)}")
+    l11 = F.softplus(out[..., 2]) + CHOLESKY_FLOOR
+    l22 = F.softplus(out[..., 3]) + CHOLESKY_FLOOR
+    l21 = out[..., 4]
+    zero = torch.zeros_like(l11)
+    chol = torch.stack([torch.stack([l11, zero], -1), torch.stack([l21, l22], -1)], -2)
+    return out[..., :2], chol
 
 
 def seeded_dropout(x: torch.Tensor, p: float, generator: torch.Generator | None) -> torch.Tensor:
@@ -108,19 +142,25 @@ class TrajectoryNet(nn.Module):
         Observed and predicted steps the network is built for.
     dropout : float
         Dropout probability ``p``.
+    n_outputs : int
+        Outputs per future step: 2 (a point, ``{x, y}``) or 5 (a Gaussian head,
+        see :func:`gaussian_parameters`).
     """
 
     arch: str = "?"
 
-    def __init__(self, obs_len: int, pred_len: int, dropout: float):
+    def __init__(self, obs_len: int, pred_len: int, dropout: float, n_outputs: int = N_OUTPUTS):
         super().__init__()
         if not 0.0 <= dropout < 1.0:
             raise ConfigError(f"{self.arch}: dropout must be in [0, 1), got {dropout}")
         if obs_len < 2 or pred_len < 1:
             raise ConfigError(f"{self.arch}: need obs_len >= 2 and pred_len >= 1, got {obs_len}, {pred_len}")
+        if n_outputs not in (N_OUTPUTS, GAUSSIAN_OUTPUTS):
+            raise ConfigError(f"{self.arch}: n_outputs must be {N_OUTPUTS} or {GAUSSIAN_OUTPUTS}, got {n_outputs}")
         self.obs_len = int(obs_len)
         self.pred_len = int(pred_len)
         self.p = float(dropout)
+        self.n_outputs = int(n_outputs)
 
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """Map features to targets.
@@ -134,7 +174,7 @@ class TrajectoryNet(nn.Module):
 
         Returns
         -------
-        Tensor, shape (batch, pred_len, 2)
+        Tensor, shape (batch, pred_len, n_outputs)
         """
         raise NotImplementedError
 
@@ -152,12 +192,13 @@ class LSTMEncoderDecoder(TrajectoryNet):
 
     arch = "lstm"
 
-    def __init__(self, obs_len: int, pred_len: int, dropout: float = 0.2, hidden_size: int = 64):
-        super().__init__(obs_len, pred_len, dropout)
+    def __init__(self, obs_len: int, pred_len: int, dropout: float = 0.2, hidden_size: int = 64,
+                 n_outputs: int = N_OUTPUTS):
+        super().__init__(obs_len, pred_len, dropout, n_outputs)
         self.encoder1 = nn.LSTM(N_FEATURES, hidden_size, batch_first=True)
         self.encoder2 = nn.LSTM(hidden_size, hidden_size, batch_first=True)
         self.decoder = nn.LSTM(hidden_size, hidden_size, batch_first=True)
-        self.output = nn.Linear(hidden_size, N_OUTPUTS)
+        self.output = nn.Linear(hidden_size, self.n_outputs)
 
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         h, _ = self.encoder1(x)
@@ -199,8 +240,9 @@ class CNN1D(TrajectoryNet):
         kernel_size: int = 5,
         pool_size: int = 2,
         head: str = "flatten",
+        n_outputs: int = N_OUTPUTS,
     ):
-        super().__init__(obs_len, pred_len, dropout)
+        super().__init__(obs_len, pred_len, dropout, n_outputs)
         filters = [int(f) for f in filters]
         if len(filters) != 3:
             raise ConfigError(f"cnn: filters must hold 3 numbers, got {filters}")
@@ -216,9 +258,9 @@ class CNN1D(TrajectoryNet):
         upsampled_len = obs_len if head == "flatten" else pred_len
         self.upsample = nn.Upsample(size=upsampled_len, mode="nearest")
         if head == "flatten":
-            self.output = nn.Linear(filters[2] * upsampled_len, pred_len * N_OUTPUTS)
+            self.output = nn.Linear(filters[2] * upsampled_len, pred_len * self.n_outputs)
         else:
-            self.output = nn.Linear(filters[2], N_OUTPUTS)
+            self.output = nn.Linear(filters[2], self.n_outputs)
 
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         h = x.transpose(1, 2)  # (batch, features, time)
@@ -227,7 +269,7 @@ class CNN1D(TrajectoryNet):
         h = F.relu(self.conv3(h))
         h = self.upsample(self.pool(h))
         if self.head == "flatten":
-            return self.output(h.flatten(1)).view(-1, self.pred_len, N_OUTPUTS)
+            return self.output(h.flatten(1)).view(-1, self.pred_len, self.n_outputs)
         return self.output(h.transpose(1, 2))
 
 
@@ -254,15 +296,16 @@ class CNNLSTM(TrajectoryNet):
         filters: Sequence[int] = (128, 64),
         kernel_size: int = 5,
         hidden_size: int = 64,
+        n_outputs: int = N_OUTPUTS,
     ):
-        super().__init__(obs_len, pred_len, dropout)
+        super().__init__(obs_len, pred_len, dropout, n_outputs)
         filters = [int(f) for f in filters]
         if len(filters) != 2:
             raise ConfigError(f"cnn-lstm: filters must hold 2 numbers, got {filters}")
         self.conv1 = _CausalConv1d(N_FEATURES, filters[0], kernel_size)
         self.conv2 = _CausalConv1d(filters[0], filters[1], kernel_size)
         self.decoder = nn.LSTM(filters[1] * obs_len, hidden_size, batch_first=True)
-        self.output = nn.Linear(hidden_size, N_OUTPUTS)
+        self.output = nn.Linear(hidden_size, self.n_outputs)
 
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         h = x.transpose(1, 2)

@@ -8,7 +8,19 @@ name                      forecast
 ``lstm-mc``, ``cnn-mc``,  ``mc_samples`` passes with dropout on; the
 ``cnn-lstm-mc``           samples, their mean and their population
                           covariance per step (1/N, the paper's formulas)
+``lstm-het``, ...         Gaussian head, one pass with dropout off:
+                          ``Forecast(mean, cov)``
+``lstm-het-mc``, ...      Gaussian head, ``mc_samples`` passes with dropout
+                          on: the mixture of the passes' Gaussians
+``lstm-ens``, ...         ``members`` Gaussian-head networks: the mixture
+                          of the members' Gaussians
 ========================  =================================================
+
+A mixture forecast (:mod:`bayes.mixture`) has the mean of the component
+means, the mean of their covariances plus the covariance of their means,
+and :data:`MIXTURE_SAMPLES` paths, each drawn from one component picked
+with the seed. The ``-het`` and ``-het-mc`` variants of an architecture
+share one trained model (model group ``<arch>-het``).
 
 One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
 :class:`CNNLSTMPredictor`); each name is a registered variant of it
@@ -40,7 +52,15 @@ import numpy as np
 import torch
 
 from bayes import cache
-from bayes.models import TrajectoryNet, build_network
+from bayes.ensemble import Ensemble, train_ensemble
+from bayes.mixture import mixture_moments, sample_mixture
+from bayes.models import (
+    GAUSSIAN_OUTPUTS,
+    N_OUTPUTS,
+    TrajectoryNet,
+    build_network,
+    gaussian_parameters,
+)
 from bayes.training import (
     Normaliser,
     TrainConfig,
@@ -65,6 +85,16 @@ __all__ = [
     "CNN_MC",
     "CNN_LSTM",
     "CNN_LSTM_MC",
+    "LSTM_HET",
+    "LSTM_HET_MC",
+    "CNN_HET",
+    "CNN_HET_MC",
+    "CNN_LSTM_HET",
+    "CNN_LSTM_HET_MC",
+    "LSTM_ENS",
+    "CNN_ENS",
+    "CNN_LSTM_ENS",
+    "MIXTURE_SAMPLES",
     "mc_passes",
     "MC_ROWS_PER_CALL",
     "MC_ONLY_PARAMS",
@@ -81,6 +111,8 @@ MC_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout"})
 #: Parameters that do not change the trained weights (left out of the cache key).
 INFERENCE_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout", "retrain", "cache_dir"})
 _WEIGHTS_FILE = "weights.pt"
+#: Paths drawn from a mixture forecast (heteroscedastic MC dropout, ensembles).
+MIXTURE_SAMPLES = 100
 
 _QUICK = {"epochs": 10, "patience": 5}
 _TINY_COMMON = {"epochs": 2, "patience": 2, "batch_size": 64}
@@ -108,6 +140,17 @@ class NetworkPredictor(BasePredictor):
         The variant: False, one pass with dropout off (a mean); True, MC
         dropout (N passes with dropout on). Set by the registered name
         (``lstm`` / ``lstm-mc``), not a hyper-parameter of a result row.
+    gaussian : bool
+        The variant: a heteroscedastic head predicting a bivariate Gaussian
+        per step (mean and Cholesky factor), trained with its negative
+        log-likelihood (``-het`` names); False, a point head trained with
+        MSE. Changes training, so it is part of the cache key.
+    ensemble : bool
+        The variant: a deep ensemble of ``members`` Gaussian-head networks
+        (``-ens`` names; needs ``gaussian=True``, ``mc=False`` and
+        ``dropout=0``), trained as one vectorised model (:mod:`bayes.ensemble`).
+    members : int
+        Ensemble variant only: number of members M (default 5).
     mc_samples : int
         MC variant only: stochastic forward passes N per forecast (default 30).
     inference_dropout : float or None
@@ -144,7 +187,7 @@ class NetworkPredictor(BasePredictor):
     Attributes
     ----------
     probabilistic : bool
-        ``mc``: an MC variant forecasts a distribution.
+        ``mc or gaussian or ensemble``: these variants forecast a distribution.
     net_ : TrajectoryNet
         The trained network (fitted).
     normaliser_ : Normaliser
@@ -157,7 +200,7 @@ class NetworkPredictor(BasePredictor):
 
     arch: str = "?"
     probabilistic = False
-    variant_params = ("mc",)
+    variant_params = ("mc", "gaussian", "ensemble")
     #: Constructor parameters passed to the network (the subclass's own; set when it is defined).
     _arch_param_names: tuple[str, ...] = ()
 
@@ -166,6 +209,9 @@ class NetworkPredictor(BasePredictor):
         *,
         dropout: float = 0.2,
         mc: bool = False,
+        gaussian: bool = False,
+        ensemble: bool = False,
+        members: int = 5,
         mc_samples: int = 30,
         inference_dropout: float | None = None,
         epochs: int = 100,
@@ -184,7 +230,7 @@ class NetworkPredictor(BasePredictor):
         del values["self"]
         for name, value in values.items():
             setattr(self, name, _stored(value))
-        self.probabilistic = bool(mc)
+        self.probabilistic = bool(mc) or bool(gaussian) or bool(ensemble)
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Give an architecture's ``__init__(self, <own>, **common)`` the signature ``(self, <own>, *, <common>)``.
@@ -205,8 +251,9 @@ class NetworkPredictor(BasePredictor):
 
     @classmethod
     def _unused_params(cls, variant: Mapping[str, Any]) -> Collection[str]:
-        """A deterministic variant ignores the MC-only parameters."""
-        return () if variant.get("mc") else MC_ONLY_PARAMS
+        """A deterministic variant ignores the MC-only parameters, a single network the ensemble size."""
+        unused = set() if variant.get("mc") else set(MC_ONLY_PARAMS)
+        return unused if variant.get("ensemble") else unused | {"members"}
 
     # ------------------------------------------------------------ parameters
     def _train_config(self) -> TrainConfig:
@@ -214,17 +261,43 @@ class NetworkPredictor(BasePredictor):
             epochs=int(self.epochs), batch_size=int(self.batch_size), lr=float(self.lr),
             patience=int(self.patience), lr_patience=int(self.lr_patience),
             lr_factor=float(self.lr_factor), seed=int(self.seed),
+            loss="gaussian_nll" if self.gaussian else "mse",
         )
 
     def _training_params(self) -> dict[str, Any]:
-        """Hyper-parameters that determine the trained weights (the cache key's)."""
-        return {k: v for k, v in self.get_params().items() if k not in INFERENCE_ONLY_PARAMS}
+        """Hyper-parameters that determine the trained weights (the cache key's).
 
-    def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryNet:
+        The Gaussian head and the ensemble are variant parameters (not in
+        ``get_params``) that change training, so they join the key; a point
+        head of a single network keeps the key it always had.
+        """
+        params = {k: v for k, v in self.get_params().items() if k not in INFERENCE_ONLY_PARAMS}
+        if self.gaussian:
+            params["gaussian"] = True
+        if self.ensemble:
+            params["ensemble"] = True
+        return params
+
+    def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryNet | Ensemble:
         kwargs = {k: getattr(self, k) for k in self._arch_param_names}
+        kwargs["n_outputs"] = GAUSSIAN_OUTPUTS if self.gaussian else N_OUTPUTS
+        if self.ensemble:
+            self._check_ensemble()
+            return Ensemble.build(self.arch, obs_len, pred_len, int(self.members), int(self.seed),
+                                  dropout=float(self.dropout), **kwargs)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.seed))
             return build_network(self.arch, obs_len, pred_len, dropout=float(self.dropout), **kwargs)
+
+    def _check_ensemble(self) -> None:
+        if int(self.members) < 1:
+            raise ConfigError(f"{self.name}: members must be >= 1, got {self.members}")
+        if not self.gaussian:
+            raise ConfigError(f"{self.name}: an ensemble needs Gaussian-head members (gaussian=True)")
+        if self.mc:
+            raise ConfigError(f"{self.name}: an ensemble is not sampled with MC dropout (mc=True)")
+        if float(self.dropout) != 0.0:
+            raise ConfigError(f"{self.name}: ensemble members train without dropout, got dropout={self.dropout}")
 
     # --------------------------------------------------------------- fitting
     def _fit(self, train: Windows, val: Windows | None) -> None:
@@ -295,7 +368,8 @@ class NetworkPredictor(BasePredictor):
         net = self._new_network(train.obs_len, train.pred_len)
         x_val = normaliser.inputs(val) if len(val) else None
         y_val = normaliser.targets(val) if len(val) else None
-        report: TrainReport = train_network(
+        trainer = train_ensemble if self.ensemble else train_network
+        report: TrainReport = trainer(
             net, normaliser.inputs(train), normaliser.targets(train), x_val, y_val,
             self._train_config(), desc=f"{self.arch} ({len(train)} windows)",
         )
@@ -348,11 +422,14 @@ class NetworkPredictor(BasePredictor):
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
         self._check_obs(obs, horizon)
         x = self.normaliser_.inputs(obs)
+        if self.ensemble:
+            raw = np.stack([_batched(member, x) for member in self.net_.members], axis=1)
+            return self._mixture(raw, obs, horizon, seed)
+        if self.gaussian and not self.mc:
+            mean, cov = self._gaussian_to_world(_batched(self.net_, x), obs)
+            return Forecast(mean=mean[:, :horizon], cov=cov[:, :horizon])
         if not self.mc:
-            with torch.no_grad():
-                out = torch.cat([self.net_(x[s:s + MC_ROWS_PER_CALL]) for s in range(0, len(x), MC_ROWS_PER_CALL)]
-                                ) if len(x) else torch.zeros(0, self.pred_len_, 2)
-            mean = self.normaliser_.to_world(out.numpy(), obs.obs)[:, :horizon]
+            mean = self.normaliser_.to_world(_batched(self.net_, x), obs.obs)[:, :horizon]
             return Forecast(mean=mean)
         trained_p = self.net_.p
         if self.inference_dropout is not None:
@@ -363,7 +440,25 @@ class NetworkPredictor(BasePredictor):
             raw = mc_passes(self.net_, x, int(self.mc_samples), seed)
         finally:
             self.net_.p = trained_p
+        if self.gaussian:
+            return self._mixture(raw, obs, horizon, seed)
         return Forecast.from_samples(self.normaliser_.to_world(raw, obs.obs)[:, :, :horizon])
+
+    def _gaussian_to_world(self, raw: np.ndarray, obs: Windows) -> tuple[np.ndarray, np.ndarray]:
+        """Means ``(n, ..., pred_len, 2)`` and covariances ``(n, ..., pred_len, 2, 2)`` in the world.
+
+        ``raw`` holds Gaussian-head outputs ``(n, ..., pred_len, 5)``.
+        """
+        mean, chol = gaussian_parameters(torch.from_numpy(np.ascontiguousarray(raw)))
+        cov = (chol @ chol.transpose(-1, -2)).double().numpy()
+        return self.normaliser_.to_world(mean.numpy(), obs.obs), self.normaliser_.cov_to_world(cov)
+
+    def _mixture(self, raw: np.ndarray, obs: Windows, horizon: int, seed: int) -> Forecast:
+        """The mixture forecast of Gaussian components ``raw`` ``(n, n_components, pred_len, 5)``."""
+        means, covs = self._gaussian_to_world(raw, obs)
+        means, covs = means[:, :, :horizon], covs[:, :, :horizon]
+        mean, cov = mixture_moments(means, covs)
+        return Forecast(mean=mean, cov=cov, samples=sample_mixture(means, covs, MIXTURE_SAMPLES, seed))
 
     # ----------------------------------------------------------- persistence
     def _save_state(self, directory: Path) -> dict[str, Any]:
@@ -394,6 +489,14 @@ class NetworkPredictor(BasePredictor):
         self.fit_info_ = dict(state.get("fit_info", {}))
 
 
+def _batched(net: TrajectoryNet, x: torch.Tensor, rows_per_call: int = MC_ROWS_PER_CALL) -> np.ndarray:
+    """One pass with dropout off over ``x`` ``(n, obs_len, 4)`` in chunks: ``(n, pred_len, n_outputs)``."""
+    with torch.no_grad():
+        if len(x) == 0:
+            return np.zeros((0, net.pred_len, net.n_outputs), dtype=np.float32)
+        return torch.cat([net(x[s:s + rows_per_call]) for s in range(0, len(x), rows_per_call)]).numpy()
+
+
 def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
               rows_per_call: int = MC_ROWS_PER_CALL) -> np.ndarray:
     """``n_samples`` stochastic passes (dropout on) of ``net`` over ``x``.
@@ -412,13 +515,13 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
 
     Returns
     -------
-    ndarray, shape (n, n_samples, pred_len, 2)
-        Standardised outputs.
+    ndarray, shape (n, n_samples, pred_len, n_outputs)
+        Standardised outputs (``n_outputs``: 2 for a point head, 5 for a Gaussian head).
     """
     if n_samples < 1:
         raise ConfigError(f"mc_samples must be >= 1, got {n_samples}")
     n = x.shape[0]
-    out = np.empty((n, n_samples, net.pred_len, 2), dtype=np.float32)
+    out = np.empty((n, n_samples, net.pred_len, net.n_outputs), dtype=np.float32)
     if n == 0:
         return out
     generator = torch.Generator().manual_seed(int(seed))
@@ -428,7 +531,7 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
             chunk = x[start:start + windows_per_call]
             m = chunk.shape[0]
             rep = chunk.unsqueeze(0).expand(n_samples, -1, -1, -1).reshape(n_samples * m, *chunk.shape[1:])
-            res = net(rep, generator).view(n_samples, m, net.pred_len, 2)
+            res = net(rep, generator).view(n_samples, m, net.pred_len, net.n_outputs)
             out[start:start + m] = res.transpose(0, 1).numpy()
     return out
 
@@ -444,7 +547,7 @@ class LSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
     cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
@@ -475,7 +578,7 @@ class CNNPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
     cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
@@ -510,7 +613,7 @@ class CNNLSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
     cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
@@ -542,3 +645,33 @@ CNN_LSTM = PredictorVariant(CNNLSTMPredictor,
                             description="CNN-LSTM (convolutions + LSTM decoder), dropout off at inference")
 CNN_LSTM_MC = PredictorVariant(CNNLSTMPredictor, {"mc": True}, probabilistic=True,
                                description="CNN-LSTM with MC dropout (N stochastic passes)")
+
+# Heteroscedastic heads (a bivariate Gaussian per step, trained with its NLL); the -het and -het-mc variants of
+# an architecture share one trained model, a model group of their own.
+LSTM_HET = PredictorVariant(LSTMPredictor, {"gaussian": True}, probabilistic=True,
+                            model_group="lstm-het",
+                            description="LSTM encoder-decoder with a Gaussian head, one pass (dropout off)")
+LSTM_HET_MC = PredictorVariant(LSTMPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
+                               model_group="lstm-het",
+                               description="LSTM encoder-decoder with a Gaussian head and MC dropout (mixture)")
+CNN_HET = PredictorVariant(CNNPredictor, {"gaussian": True}, probabilistic=True,
+                           model_group="cnn-het",
+                           description="1D CNN with a Gaussian head, one pass (dropout off)")
+CNN_HET_MC = PredictorVariant(CNNPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
+                              model_group="cnn-het",
+                              description="1D CNN with a Gaussian head and MC dropout (mixture)")
+CNN_LSTM_HET = PredictorVariant(CNNLSTMPredictor, {"gaussian": True}, probabilistic=True,
+                                model_group="cnn-lstm-het",
+                                description="CNN-LSTM with a Gaussian head, one pass (dropout off)")
+CNN_LSTM_HET_MC = PredictorVariant(CNNLSTMPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
+                                   model_group="cnn-lstm-het",
+                                   description="CNN-LSTM with a Gaussian head and MC dropout (mixture)")
+
+# Deep ensembles of Gaussian-head networks (M members, no dropout), trained as one vectorised model.
+_ENSEMBLE = {"gaussian": True, "ensemble": True, "dropout": 0.0}
+LSTM_ENS = PredictorVariant(LSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="lstm-ens",
+                            description="Deep ensemble of Gaussian-head LSTM encoder-decoders (mixture of members)")
+CNN_ENS = PredictorVariant(CNNPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-ens",
+                           description="Deep ensemble of Gaussian-head 1D CNNs (mixture of members)")
+CNN_LSTM_ENS = PredictorVariant(CNNLSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-lstm-ens",
+                                description="Deep ensemble of Gaussian-head CNN-LSTMs (mixture of members)")

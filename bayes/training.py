@@ -17,7 +17,8 @@ Representation (``relative=True``, the default)
 
 Training recipe (the paper's, as defaults)
     Adam (learning rate ``1e-3``), mean squared error on the standardised
-    targets, mini-batches of 32 shuffled each epoch, up to 100 epochs,
+    targets (a heteroscedastic head: the bivariate Gaussian negative
+    log-likelihood instead, ``TrainConfig.loss``), mini-batches of 32 shuffled each epoch, up to 100 epochs,
     validation loss after every epoch (dropout off), ``ReduceLROnPlateau``
     on the validation loss (factor 0.5 after 5 epochs without improvement),
     early stopping after ``patience`` (default 10) epochs without
@@ -43,7 +44,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from bayes.models import TrajectoryNet
+from bayes.models import TrajectoryNet, gaussian_parameters
 from toolkit.data.protocols import split_by_agent
 from toolkit.errors import ConfigError
 from toolkit.progress import progress_bar
@@ -53,6 +54,8 @@ __all__ = [
     "Normaliser",
     "TrainConfig",
     "TrainReport",
+    "LOSSES",
+    "gaussian_nll",
     "holdout_validation",
     "train_network",
     "VAL_FRACTION",
@@ -60,6 +63,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: Training losses: ``mse`` for point heads, ``gaussian_nll`` for heteroscedastic (Gaussian) heads.
+LOSSES = ("mse", "gaussian_nll")
 #: Share of the training windows held out for validation when a split has none.
 VAL_FRACTION = 0.10
 _MIN_STD = 1e-6
@@ -163,6 +168,24 @@ class Normaliser:
             world = world + last.reshape(last.shape[0], *([1] * (world.ndim - 2)), 2)
         return world
 
+    def cov_to_world(self, cov: np.ndarray) -> np.ndarray:
+        """Covariances of standardised outputs as covariances in square metres.
+
+        Positions are ``target_std * output + shift``, so a covariance ``C``
+        of the outputs is ``D C D`` in the world, ``D = diag(target_std)``
+        (the shift, relative or constant-velocity, adds nothing).
+
+        Parameters
+        ----------
+        cov : ndarray, shape (..., 2, 2)
+
+        Returns
+        -------
+        ndarray, same shape, float64
+        """
+        std = np.asarray(self.target_std, dtype=np.float64)
+        return np.asarray(cov, dtype=np.float64) * std[:, None] * std[None, :]
+
 
 def _raw_features(windows: Windows, relative: bool) -> np.ndarray:
     feats = windows.features()
@@ -230,6 +253,10 @@ class TrainConfig:
     lr_factor : float
         Factor of each learning-rate reduction.
     seed : int
+    loss : {"mse", "gaussian_nll"}
+        Mean squared error of a point head, or the bivariate Gaussian
+        negative log-likelihood per step of a heteroscedastic head (both on
+        the standardised targets).
     """
 
     epochs: int = 100
@@ -239,8 +266,11 @@ class TrainConfig:
     lr_patience: int = 5
     lr_factor: float = 0.5
     seed: int = 0
+    loss: str = "mse"
 
     def __post_init__(self) -> None:
+        if self.loss not in LOSSES:
+            raise ConfigError(f"loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
         if self.epochs < 0:
             raise ConfigError(f"epochs must be >= 0, got {self.epochs}")
         if self.batch_size < 1:
@@ -268,13 +298,50 @@ class TrainReport:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def _mean_loss(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor, chunk: int = 4096) -> float:
+def gaussian_nll(out: torch.Tensor, y: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """Bivariate Gaussian negative log-likelihood per step of a heteroscedastic head's outputs.
+
+    Parameters
+    ----------
+    out : Tensor, shape (..., 5)
+        Outputs of a Gaussian head (see :func:`bayes.models.gaussian_parameters`).
+    y : Tensor, shape (..., 2)
+        Targets.
+    reduction : {"mean", "sum", "none"}
+        Over all steps (``none``: shape ``out.shape[:-1]``).
+
+    Returns
+    -------
+    Tensor
+        In nats per step: ``0.5 |L^-1 (y - mu)|^2 + log l11 + log l22 + log 2 pi``.
+    """
+    mean, chol = gaussian_parameters(out)
+    l11, l21, l22 = chol[..., 0, 0], chol[..., 1, 0], chol[..., 1, 1]
+    d = y - mean
+    z1 = d[..., 0] / l11
+    z2 = (d[..., 1] - l21 * z1) / l22
+    nll = 0.5 * (z1 * z1 + z2 * z2) + torch.log(l11) + torch.log(l22) + math.log(2.0 * math.pi)
+    if reduction == "none":
+        return nll
+    return nll.sum() if reduction == "sum" else nll.mean()
+
+
+def _loss(out: torch.Tensor, y: torch.Tensor, kind: str, reduction: str = "mean") -> torch.Tensor:
+    """The training loss ``kind`` (see :data:`LOSSES`); ``sum`` sums over elements (mse) or steps (nll)."""
+    if kind == "gaussian_nll":
+        return gaussian_nll(out, y, reduction)
+    return F.mse_loss(out, y, reduction=reduction)
+
+
+def _mean_loss(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor, chunk: int = 4096,
+               kind: str = "mse") -> float:
     total = 0.0
     with torch.no_grad():
         for start in range(0, x.shape[0], chunk):
             out = net(x[start:start + chunk])
-            total += float(F.mse_loss(out, y[start:start + chunk], reduction="sum"))
-    return total / max(y.numel(), 1)
+            total += float(_loss(out, y[start:start + chunk], kind, reduction="sum"))
+    units = y.numel() if kind == "mse" else y[..., 0].numel()
+    return total / max(units, 1)
 
 
 def train_network(
@@ -320,7 +387,8 @@ def train_network(
     # the initial weights are only kept when no epoch runs (epochs=0)
     best_loss = float("inf")
     if config.epochs == 0:
-        best_loss = _mean_loss(net, x_val, y_val) if has_val else _mean_loss(net, x_train, y_train)
+        best_loss = (_mean_loss(net, x_val, y_val, kind=config.loss) if has_val
+                     else _mean_loss(net, x_train, y_train, kind=config.loss))
     best_state, best_epoch, bad_epochs = copy.deepcopy(net.state_dict()), 0, 0
     with progress_bar(total=config.epochs, desc=desc, unit="epoch") as bar:
         for epoch in range(1, config.epochs + 1):
@@ -330,13 +398,13 @@ def train_network(
                 idx = perm[start:start + config.batch_size]
                 xb, yb = x_train[idx], y_train[idx]
                 optimiser.zero_grad(set_to_none=True)
-                loss = F.mse_loss(net(xb, dropout_gen), yb)
+                loss = _loss(net(xb, dropout_gen), yb, config.loss)
                 loss.backward()
                 optimiser.step()
                 running += loss.detach().item() * idx.numel()
                 seen += idx.numel()
             train_loss = running / max(seen, 1)
-            monitored = _mean_loss(net, x_val, y_val) if has_val else train_loss
+            monitored = _mean_loss(net, x_val, y_val, kind=config.loss) if has_val else train_loss
             scheduler.step(monitored)
             report.history.append({"epoch": epoch, "loss": train_loss, "val_loss": monitored})
             report.epochs_run, report.final_train_loss = epoch, train_loss

@@ -1,0 +1,303 @@
+"""Deep ensembles of the networks, trained as one vectorised model.
+
+An :class:`Ensemble` holds ``M`` networks of one architecture, member ``m``
+initialised from its own seed :func:`member_seed` ``(seed, m)``.
+:func:`train_ensemble` trains all members at once: their parameters are
+stacked (:func:`torch.func.stack_module_state`) and one forward pass of
+:func:`torch.func.vmap` over :func:`torch.func.functional_call` computes every
+member on its own mini-batch. The LSTM layers run as an unrolled cell of
+matrix products (:class:`_UnrolledLSTM`, the same parameters and gate order
+as :class:`torch.nn.LSTM`), because ``vmap`` has no batching rule for the
+fused LSTM kernel.
+
+Each member follows the recipe of :func:`bayes.training.train_network` with
+the seed :func:`member_seed` ``(seed, m)``: its own batch order (a NumPy
+generator of that seed), Adam (the update of :class:`torch.optim.Adam`, with a
+learning rate per member), ``ReduceLROnPlateau`` and early stopping on its
+own validation loss; a member that stops is frozen and its best weights are
+restored at the end. Training the members one by one with
+:func:`train_network` gives the same members up to floating-point rounding.
+Members train without dropout (the masks of :func:`bayes.models.seeded_dropout`
+do not run under ``vmap``).
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+from torch import nn
+from torch.func import functional_call, stack_module_state, vmap
+
+from bayes.models import TrajectoryNet, build_network
+from bayes.training import TrainConfig, TrainReport, _loss
+from toolkit.errors import ConfigError
+from toolkit.progress import progress_bar
+
+__all__ = ["Ensemble", "member_seed", "train_ensemble", "member_configs"]
+
+log = logging.getLogger(__name__)
+
+_ADAM_BETAS = (0.9, 0.999)
+_ADAM_EPS = 1e-8
+#: ``ReduceLROnPlateau`` defaults (relative threshold, eps between learning rates).
+_PLATEAU_THRESHOLD = 1e-4
+_PLATEAU_EPS = 1e-8
+
+
+def member_seed(seed: int, member: int) -> int:
+    """The seed of ensemble member ``member`` of an ensemble seeded ``seed`` (independent streams)."""
+    return int(np.random.SeedSequence([int(seed), int(member)]).generate_state(1)[0])
+
+
+def member_configs(config: TrainConfig, members: int) -> list[TrainConfig]:
+    """The training configuration of each member: ``config`` with the member's seed."""
+    return [replace(config, seed=member_seed(config.seed, m)) for m in range(members)]
+
+
+class Ensemble(nn.Module):
+    """``M`` networks of one architecture.
+
+    Parameters
+    ----------
+    members : sequence of TrajectoryNet
+        Networks of one architecture and window lengths.
+    """
+
+    def __init__(self, members: list[TrajectoryNet]):
+        super().__init__()
+        if not members:
+            raise ConfigError("an ensemble needs at least one member")
+        self.members = nn.ModuleList(members)
+        self.obs_len, self.pred_len = members[0].obs_len, members[0].pred_len
+        self.n_outputs = members[0].n_outputs
+
+    @classmethod
+    def build(cls, arch: str, obs_len: int, pred_len: int, members: int, seed: int, **kwargs) -> "Ensemble":
+        """``members`` networks, member ``m`` initialised with :func:`member_seed` ``(seed, m)``.
+
+        ``kwargs`` go to :func:`bayes.models.build_network`; torch's global random state is left as it was.
+        """
+        nets = []
+        for m in range(members):
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(member_seed(seed, m))
+                nets.append(build_network(arch, obs_len, pred_len, **kwargs))
+        return cls(nets)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Every member on ``x`` ``(batch, obs_len, 4)``: ``(batch, M, pred_len, n_outputs)``."""
+        return torch.stack([member(x) for member in self.members], dim=1)
+
+
+class _UnrolledLSTM(nn.Module):
+    """A one-layer, batch-first :class:`torch.nn.LSTM` as a loop of matrix products (runs under ``vmap``).
+
+    Holds the same parameters under the same names (``weight_ih_l0``, ...),
+    gates in the order ``i, f, g, o``.
+    """
+
+    def __init__(self, lstm: nn.LSTM):
+        super().__init__()
+        if lstm.num_layers != 1 or not lstm.batch_first or lstm.bidirectional or not lstm.bias or lstm.proj_size:
+            raise ConfigError("ensembles support one-layer, batch-first, biased, unidirectional LSTMs only")
+        self.hidden_size = lstm.hidden_size
+        for name in ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0"):
+            self.register_parameter(name, getattr(lstm, name))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
+        batch, steps, _ = x.shape
+        h = x.new_zeros(batch, self.hidden_size)
+        c = x.new_zeros(batch, self.hidden_size)
+        gates_x = x @ self.weight_ih_l0.T + self.bias_ih_l0 + self.bias_hh_l0
+        outputs = []
+        for t in range(steps):
+            i, f, g, o = (gates_x[:, t] + h @ self.weight_hh_l0.T).chunk(4, dim=-1)
+            c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+            h = torch.sigmoid(o) * torch.tanh(c)
+            outputs.append(h)
+        return torch.stack(outputs, dim=1), None
+
+
+def _functional_template(net: TrajectoryNet) -> nn.Module:
+    """A parameter-free copy of ``net`` (on the meta device) whose LSTMs are unrolled."""
+    template = copy.deepcopy(net)
+    for name, module in list(template.named_modules()):
+        for child_name, child in list(module.named_children()):
+            if isinstance(child, nn.LSTM):
+                setattr(module, child_name, _UnrolledLSTM(child))
+    return template.to("meta")
+
+
+def _member_losses(forward, params: dict, x: torch.Tensor, y: torch.Tensor, kind: str) -> torch.Tensor:
+    """Mean training loss of each member on its own batch: ``x`` ``(M, B, obs_len, 4)``, ``y`` ``(M, B, h, 2)``."""
+    out = forward(params, x)
+    per = _loss(out, y, kind, reduction="none")
+    return per.reshape(per.shape[0], -1).mean(dim=1)
+
+
+def _member_mean_loss(forward, params: dict, x: torch.Tensor, y: torch.Tensor, kind: str,
+                      chunk: int = 2048) -> np.ndarray:
+    """Mean loss of every member on the same windows ``x`` ``(n, obs_len, 4)``: ``(M,)``."""
+    members = next(iter(params.values())).shape[0]
+    total = torch.zeros(members, dtype=torch.float64)
+    with torch.no_grad():
+        for start in range(0, x.shape[0], chunk):
+            xc = x[start:start + chunk].unsqueeze(0).expand(members, -1, -1, -1)
+            yc = y[start:start + chunk].unsqueeze(0).expand(members, -1, -1, -1)
+            per = _loss(forward(params, xc), yc, kind, reduction="none")
+            total += per.reshape(members, -1).sum(dim=1).double()
+    units = y.numel() if kind == "mse" else y[..., 0].numel()
+    return (total / max(units, 1)).numpy()
+
+
+def train_ensemble(
+    ensemble: Ensemble,
+    x_train: torch.Tensor,
+    y_train: torch.Tensor,
+    x_val: torch.Tensor | None,
+    y_val: torch.Tensor | None,
+    config: TrainConfig,
+    *,
+    desc: str = "train ensemble",
+) -> TrainReport:
+    """Train every member of ``ensemble`` in place at once; restore each member's best weights.
+
+    Parameters
+    ----------
+    ensemble : Ensemble
+        Members without dropout (``p == 0``).
+    x_train : Tensor, shape (n, obs_len, 4)
+    y_train : Tensor, shape (n, pred_len, 2)
+    x_val, y_val : Tensor, optional
+        Validation windows, shared by the members; when absent or empty each
+        member monitors its training loss.
+    config : TrainConfig
+        The ensemble's configuration; member ``m`` uses its seed
+        :func:`member_seed` ``(config.seed, m)``.
+    desc : str
+        Label of the progress bar.
+
+    Returns
+    -------
+    TrainReport
+        ``epochs_run`` and ``best_epoch`` the largest over members,
+        ``best_val_loss`` the mean of the members' best losses; each epoch
+        of ``history`` lists ``member_val_loss`` (None once a member stopped).
+
+    Raises
+    ------
+    ConfigError
+        A member has dropout on.
+    """
+    t0 = time.perf_counter()
+    members = list(ensemble.members)
+    n_members = len(members)
+    if any(member.p > 0 for member in members):
+        raise ConfigError(f"{desc}: ensemble members train without dropout, got p={members[0].p}")
+    report = TrainReport()
+    has_val = x_val is not None and y_val is not None and x_val.shape[0] > 0
+    report.monitored = "val" if has_val else "train"
+    configs = member_configs(config, n_members)
+    order_rngs = [np.random.default_rng(c.seed) for c in configs]
+    params, buffers = stack_module_state(members)
+    params = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
+    template = _functional_template(members[0])
+
+    def one(p, b, x):
+        return functional_call(template, (p, b), (x,))
+
+    batched = vmap(one)
+
+    def forward(p, x):
+        return batched(p, buffers, x)
+
+    exp_avg = {k: torch.zeros_like(v) for k, v in params.items()}
+    exp_avg_sq = {k: torch.zeros_like(v) for k, v in params.items()}
+    lr = np.full(n_members, float(config.lr))
+    plateau_best = np.full(n_members, math.inf)
+    plateau_bad = np.zeros(n_members, dtype=int)
+    best_loss = np.full(n_members, math.inf)
+    best_epoch = np.zeros(n_members, dtype=int)
+    bad_epochs = np.zeros(n_members, dtype=int)
+    epochs_run = np.zeros(n_members, dtype=int)
+    active = np.ones(n_members, dtype=bool)
+    best_state = {k: v.detach().clone() for k, v in params.items()}
+    if config.epochs == 0:
+        best_loss = (_member_mean_loss(forward, params, x_val, y_val, config.loss) if has_val
+                     else _member_mean_loss(forward, params, x_train, y_train, config.loss))
+    n = x_train.shape[0]
+    step = 0
+    with progress_bar(total=config.epochs, desc=desc, unit="epoch") as bar:
+        for epoch in range(1, config.epochs + 1):
+            perms = torch.from_numpy(np.stack([rng.permutation(n) for rng in order_rngs]))
+            running, seen = np.zeros(n_members), 0
+            for start in range(0, n, config.batch_size):
+                idx = perms[:, start:start + config.batch_size]
+                losses = _member_losses(forward, params, x_train[idx], y_train[idx], config.loss)
+                grads = torch.autograd.grad(losses.sum(), list(params.values()))
+                step += 1
+                bias1, bias2 = 1 - _ADAM_BETAS[0] ** step, 1 - _ADAM_BETAS[1] ** step
+                step_size = torch.from_numpy(np.where(active, lr, 0.0) / bias1).float()
+                with torch.no_grad():
+                    for (name, p), g in zip(params.items(), grads):
+                        exp_avg[name].lerp_(g, 1 - _ADAM_BETAS[0])
+                        exp_avg_sq[name].mul_(_ADAM_BETAS[1]).addcmul_(g, g, value=1 - _ADAM_BETAS[1])
+                        denom = (exp_avg_sq[name].sqrt() / math.sqrt(bias2)).add_(_ADAM_EPS)
+                        scale = step_size.view(-1, *([1] * (p.dim() - 1)))
+                        p.sub_(scale * exp_avg[name] / denom)
+                running += losses.detach().double().numpy() * idx.shape[1]
+                seen += idx.shape[1]
+            train_loss = running / max(seen, 1)
+            monitored = (_member_mean_loss(forward, params, x_val, y_val, config.loss) if has_val
+                         else train_loss)
+            for m in np.flatnonzero(active):
+                epochs_run[m] = epoch
+                # ReduceLROnPlateau (mode min, relative threshold)
+                if monitored[m] < plateau_best[m] * (1 - _PLATEAU_THRESHOLD):
+                    plateau_best[m], plateau_bad[m] = monitored[m], 0
+                else:
+                    plateau_bad[m] += 1
+                if plateau_bad[m] > config.lr_patience:
+                    new_lr = lr[m] * config.lr_factor
+                    if lr[m] - new_lr > _PLATEAU_EPS:
+                        lr[m] = new_lr
+                    plateau_bad[m] = 0
+                # early stopping, keeping the best weights
+                if epoch == 1 or monitored[m] < best_loss[m]:
+                    best_loss[m], best_epoch[m], bad_epochs[m] = monitored[m], epoch, 0
+                    for name, p in params.items():
+                        best_state[name][m] = p.detach()[m]
+                else:
+                    bad_epochs[m] += 1
+                if bad_epochs[m] >= config.patience:
+                    active[m] = False
+            report.history.append({
+                "epoch": epoch,
+                "loss": float(train_loss[epochs_run == epoch].mean()),
+                "val_loss": float(monitored[epochs_run == epoch].mean()),
+                "member_val_loss": [float(v) if epochs_run[m] == epoch else None for m, v in enumerate(monitored)],
+            })
+            bar.update(1)
+            log.info("%s epoch %d: %d members training, mean %s loss %.4f", desc, epoch,
+                     int((epochs_run == epoch).sum()), report.monitored, float(monitored.mean()))
+            if not active.any():
+                break
+    with torch.no_grad():
+        for m, member in enumerate(members):
+            for name, p in member.named_parameters():
+                p.copy_(best_state[name][m])
+    ensemble.eval()
+    report.epochs_run = int(epochs_run.max()) if config.epochs else 0
+    report.best_epoch = int(best_epoch.max())
+    report.best_val_loss = float(np.mean(best_loss))
+    report.final_train_loss = float(np.mean(running)) / max(seen, 1) if config.epochs else float("nan")
+    report.final_lr = float(lr.min())
+    report.stopped_early = bool(not active.all())
+    report.train_seconds = time.perf_counter() - t0
+    return report
