@@ -32,6 +32,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 from torch.func import functional_call, stack_module_state, vmap
 
 from bayes.models import TrajectoryNet, build_network
@@ -114,10 +115,10 @@ class _UnrolledLSTM(nn.Module):
         batch, steps, _ = x.shape
         h = x.new_zeros(batch, self.hidden_size)
         c = x.new_zeros(batch, self.hidden_size)
-        gates_x = x @ self.weight_ih_l0.T + self.bias_ih_l0 + self.bias_hh_l0
+        gates_x = F.linear(x.contiguous(), self.weight_ih_l0, self.bias_ih_l0 + self.bias_hh_l0)
         outputs = []
         for t in range(steps):
-            i, f, g, o = (gates_x[:, t] + h @ self.weight_hh_l0.T).chunk(4, dim=-1)
+            i, f, g, o = (gates_x[:, t] + F.linear(h, self.weight_hh_l0)).chunk(4, dim=-1)
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
             h = torch.sigmoid(o) * torch.tanh(c)
             outputs.append(h)
