@@ -2,13 +2,15 @@
 
 An :class:`Ensemble` holds ``M`` networks of one architecture, member ``m``
 initialised from its own seed :func:`member_seed` ``(seed, m)``.
-:func:`train_ensemble` trains all members at once: their parameters are
-stacked (:func:`torch.func.stack_module_state`) and one forward pass of
-:func:`torch.func.vmap` over :func:`torch.func.functional_call` computes every
-member on its own mini-batch. The LSTM layers run as an unrolled cell of
-matrix products (:class:`_UnrolledLSTM`, the same parameters and gate order
-as :class:`torch.nn.LSTM`), because ``vmap`` has no batching rule for the
-fused LSTM kernel.
+:func:`train_ensemble` trains all members at once as one wide network with
+grouped weights: their parameters are stacked
+(:func:`torch.func.stack_module_state`) and
+:func:`torch.func.functional_call` runs the architecture's own ``forward``
+on a copy whose layers are grouped over the members (a batched matrix
+product per linear layer, one convolution with ``groups=M`` per convolution,
+the LSTM cell unrolled over the steps with batched matrix products), every
+member on its own mini-batch stacked along the batch axis.
+(``torch.func.vmap`` has no batching rule for the fused LSTM kernel.)
 
 Each member follows the recipe of :func:`bayes.training.train_network` with
 the seed :func:`member_seed` ``(seed, m)``: its own batch order (a NumPy
@@ -18,7 +20,7 @@ own validation loss; a member that stops is frozen and its best weights are
 restored at the end. Training the members one by one with
 :func:`train_network` gives the same members up to floating-point rounding.
 Members train without dropout (the masks of :func:`bayes.models.seeded_dropout`
-do not run under ``vmap``).
+would need one generator per member).
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ from dataclasses import replace
 import numpy as np
 import torch
 from torch import nn
+from torch.func import functional_call, stack_module_state
 from torch.nn import functional as F
-from torch.func import functional_call, stack_module_state, vmap
 
 from bayes.models import TrajectoryNet, build_network
 from bayes.training import TrainConfig, TrainReport, _loss
@@ -96,43 +98,96 @@ class Ensemble(nn.Module):
         return torch.stack([member(x) for member in self.members], dim=1)
 
 
-class _UnrolledLSTM(nn.Module):
-    """A one-layer, batch-first :class:`torch.nn.LSTM` as a loop of matrix products (runs under ``vmap``).
+class _Grouped(nn.Module):
+    """Base of the member-grouped layers: parameters stacked over ``M`` members (leading axis).
 
-    Holds the same parameters under the same names (``weight_ih_l0``, ...),
-    gates in the order ``i, f, g, o``.
+    The input of a grouped layer is the members' inputs stacked member-major
+    along the batch axis, ``(M * batch, ...)``; so is its output. Every other
+    operation of an architecture's ``forward`` acts on each row alone, so
+    the architecture's own ``forward`` runs all members at once.
     """
 
-    def __init__(self, lstm: nn.LSTM):
+    def __init__(self, module: nn.Module, members: int):
         super().__init__()
+        self.members = members
+        for name, param in module.named_parameters(recurse=False):
+            self.register_parameter(name, nn.Parameter(torch.empty(members, *param.shape, device="meta")))
+
+
+class _GroupedLinear(_Grouped):
+    """:class:`torch.nn.Linear` per member: a batched matrix product."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        lead, n_in = x.shape[:-1], x.shape[-1]
+        out = torch.baddbmm(self.bias.unsqueeze(1), x.reshape(self.members, -1, n_in), self.weight.transpose(1, 2))
+        return out.reshape(*lead, self.weight.shape[1])
+
+
+class _GroupedConv1d(_Grouped):
+    """:class:`torch.nn.Conv1d` (stride 1, no padding) per member: one convolution with ``groups=M``."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        m = self.members
+        rows, channels, steps = x.shape
+        grouped = x.reshape(m, rows // m, channels, steps).transpose(0, 1).reshape(rows // m, m * channels, steps)
+        out_channels, _, kernel = self.weight.shape[1:]
+        out = F.conv1d(grouped, self.weight.reshape(m * out_channels, channels, kernel),
+                       self.bias.reshape(m * out_channels), groups=m)
+        return out.reshape(rows // m, m, out_channels, -1).transpose(0, 1).reshape(rows, out_channels, -1)
+
+
+class _GroupedLSTM(_Grouped):
+    """A one-layer, batch-first :class:`torch.nn.LSTM` per member: the cell unrolled over steps, batched over members.
+
+    Same parameters (``weight_ih_l0``, ...) and gate order (``i, f, g, o``) as
+    :class:`torch.nn.LSTM`; the input projections of all steps are one
+    batched matrix product, each step one more for the recurrence. (A wide
+    LSTM with block-diagonal weights would run the fused kernel but wastes
+    ``M`` times the products, slower for the CNN-LSTM's wide input.)
+    """
+
+    def __init__(self, lstm: nn.LSTM, members: int):
         if lstm.num_layers != 1 or not lstm.batch_first or lstm.bidirectional or not lstm.bias or lstm.proj_size:
             raise ConfigError("ensembles support one-layer, batch-first, biased, unidirectional LSTMs only")
+        super().__init__(lstm, members)
         self.hidden_size = lstm.hidden_size
-        for name in ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0"):
-            self.register_parameter(name, getattr(lstm, name))
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
-        batch, steps, _ = x.shape
-        h = x.new_zeros(batch, self.hidden_size)
-        c = x.new_zeros(batch, self.hidden_size)
-        gates_x = F.linear(x.contiguous(), self.weight_ih_l0, self.bias_ih_l0 + self.bias_hh_l0)
+        m, hidden = self.members, self.hidden_size
+        rows, steps, n_in = x.shape
+        bias = (self.bias_ih_l0 + self.bias_hh_l0).unsqueeze(1)
+        gates_x = torch.baddbmm(bias, x.reshape(m, -1, n_in), self.weight_ih_l0.transpose(1, 2))
+        # unbind, not indexing per step: its backward stacks the step gradients once
+        gates_x = gates_x.reshape(m, rows // m, steps, 4 * hidden).unbind(dim=2)
+        w_hh = self.weight_hh_l0.transpose(1, 2)
+        h = x.new_zeros(m, rows // m, hidden)
+        c = x.new_zeros(m, rows // m, hidden)
         outputs = []
         for t in range(steps):
-            i, f, g, o = (gates_x[:, t] + F.linear(h, self.weight_hh_l0)).chunk(4, dim=-1)
+            i, f, g, o = torch.baddbmm(gates_x[t], h, w_hh).chunk(4, dim=-1)
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
             h = torch.sigmoid(o) * torch.tanh(c)
             outputs.append(h)
-        return torch.stack(outputs, dim=1), None
+        return torch.stack(outputs, dim=2).reshape(rows, steps, hidden), None
 
 
-def _functional_template(net: TrajectoryNet) -> nn.Module:
-    """A parameter-free copy of ``net`` (on the meta device) whose LSTMs are unrolled."""
-    template = copy.deepcopy(net)
-    for name, module in list(template.named_modules()):
+_GROUPED = {nn.Linear: _GroupedLinear, nn.Conv1d: _GroupedConv1d, nn.LSTM: _GroupedLSTM}
+
+
+def _grouped_template(net: TrajectoryNet, members: int) -> nn.Module:
+    """A copy of ``net`` whose layers run ``members`` members at once (parameters on the meta device)."""
+    template = copy.deepcopy(net).to("meta")
+    for module in list(template.modules()):
         for child_name, child in list(module.named_children()):
-            if isinstance(child, nn.LSTM):
-                setattr(module, child_name, _UnrolledLSTM(child))
-    return template.to("meta")
+            grouped = _GROUPED.get(type(child))
+            if grouped is not None:
+                if isinstance(child, nn.Conv1d) and (child.stride != (1,) or child.padding != (0,)
+                                                     or child.dilation != (1,) or child.groups != 1):
+                    raise ConfigError("ensembles support stride-1, unpadded, ungrouped convolutions only")
+                setattr(module, child_name, grouped(child, members))
+            elif any(True for _ in child.parameters(recurse=False)):
+                raise ConfigError(f"ensembles cannot group a {type(child).__name__} layer")
+    return template
 
 
 def _member_losses(forward, params: dict, x: torch.Tensor, y: torch.Tensor, kind: str) -> torch.Tensor:
@@ -206,17 +261,14 @@ def train_ensemble(
     report.monitored = "val" if has_val else "train"
     configs = member_configs(config, n_members)
     order_rngs = [np.random.default_rng(c.seed) for c in configs]
-    params, buffers = stack_module_state(members)
+    params, _ = stack_module_state(members)
     params = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
-    template = _functional_template(members[0])
-
-    def one(p, b, x):
-        return functional_call(template, (p, b), (x,))
-
-    batched = vmap(one)
+    template = _grouped_template(members[0], n_members)
 
     def forward(p, x):
-        return batched(p, buffers, x)
+        """Every member on its own rows: ``x`` ``(M, batch, obs_len, 4)`` -> ``(M, batch, pred_len, k)``."""
+        out = functional_call(template, p, (x.reshape(-1, *x.shape[2:]),))
+        return out.reshape(n_members, x.shape[1], *out.shape[1:])
 
     exp_avg = {k: torch.zeros_like(v) for k, v in params.items()}
     exp_avg_sq = {k: torch.zeros_like(v) for k, v in params.items()}

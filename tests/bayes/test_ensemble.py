@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 from torch import nn
+from torch.func import functional_call, stack_module_state
 
-from bayes.ensemble import Ensemble, _UnrolledLSTM, member_configs, train_ensemble
+from bayes.ensemble import Ensemble, _grouped_template, member_configs, train_ensemble
 from bayes.training import TrainConfig, train_network
 from toolkit.errors import ConfigError
 
@@ -23,13 +24,21 @@ def _data(n, seed):
     return x, y
 
 
-def test_unrolled_lstm_equals_torch_lstm():
-    torch.manual_seed(0)
-    lstm = nn.LSTM(5, 7, batch_first=True)
-    x = torch.randn(3, 6, 5)
-    expected, _ = lstm(x)
-    got, _ = _UnrolledLSTM(lstm)(x)
-    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+@pytest.mark.parametrize("arch", sorted(SIZES))
+def test_grouped_network_computes_every_member_on_its_own_rows(arch):
+    ensemble = Ensemble.build(arch, 8, 12, 3, 0, dropout=0.0, n_outputs=5, **SIZES[arch])
+    params, _ = stack_module_state(list(ensemble.members))
+    x = torch.randn(3, 4, 8, 4)  # member, batch, step, feature
+    with torch.no_grad():
+        got = functional_call(_grouped_template(ensemble.members[0], 3), params, (x.reshape(12, 8, 4),))
+        for m, member in enumerate(ensemble.members):
+            torch.testing.assert_close(got[4 * m:4 * (m + 1)], member(x[m]), rtol=1e-5, atol=1e-6)
+
+
+def test_grouping_refuses_layers_it_does_not_know():
+    net = nn.Sequential(nn.Linear(2, 2), nn.BatchNorm1d(2))
+    with pytest.raises(ConfigError, match="BatchNorm1d"):
+        _grouped_template(net, 2)
 
 
 @pytest.mark.parametrize("arch", sorted(SIZES))

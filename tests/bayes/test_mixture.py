@@ -15,7 +15,7 @@ LARGE_S = 40_000
 
 
 def _assert_moments_of_samples(mean, cov, samples):
-    """``mean`` (n, h, 2) and ``cov`` (n, h, 2, 2) equal the moments of ``samples`` (n, S, h, 2) within 6 standard errors."""
+    """``mean`` (n, h, 2) and ``cov`` (n, h, 2, 2) are the moments of ``samples`` (n, S, h, 2), within 6 std errors."""
     s = samples.shape[1]
     sample_mean, sample_cov = moments_from_samples(samples)
     mean_se = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1) / s)
