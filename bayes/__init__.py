@@ -4,7 +4,10 @@ One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
 :class:`CNNLSTMPredictor`), each offered as two registered variants: ``lstm``,
 ``cnn`` and ``cnn-lstm`` (dropout off at inference) and ``lstm-mc``,
 ``cnn-mc`` and ``cnn-lstm-mc`` (MC dropout: N stochastic passes, their mean
-and covariance). The variants are declared as entry points of the group
+and covariance); with a Gaussian head, ``lstm-het`` etc. (one pass) and
+``lstm-het-mc`` etc. (the mixture of MC-dropout passes); and ``lstm-ens``
+etc., deep ensembles of Gaussian-head networks (:mod:`bayes.ensemble`,
+mixtures in :mod:`bayes.mixture`). The variants are declared as entry points of the group
 ``traj_toolkit.predictors`` in ``pyproject.toml``; importing this package
 registers nothing. See :mod:`bayes.models` (architectures),
 :mod:`bayes.training` (representation, normalisation, training recipe),
@@ -13,10 +16,19 @@ registers nothing. See :mod:`bayes.models` (architectures),
 
 from bayes.predictors import (
     CNN,
+    CNN_ENS,
+    CNN_HET,
+    CNN_HET_MC,
     CNN_LSTM,
+    CNN_LSTM_ENS,
+    CNN_LSTM_HET,
+    CNN_LSTM_HET_MC,
     CNN_LSTM_MC,
     CNN_MC,
     LSTM,
+    LSTM_ENS,
+    LSTM_HET,
+    LSTM_HET_MC,
     LSTM_MC,
     CNNLSTMPredictor,
     CNNPredictor,
@@ -35,4 +47,13 @@ __all__ = [
     "CNN_MC",
     "CNN_LSTM",
     "CNN_LSTM_MC",
+    "LSTM_HET",
+    "LSTM_HET_MC",
+    "CNN_HET",
+    "CNN_HET_MC",
+    "CNN_LSTM_HET",
+    "CNN_LSTM_HET_MC",
+    "LSTM_ENS",
+    "CNN_ENS",
+    "CNN_LSTM_ENS",
 ]

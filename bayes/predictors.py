@@ -547,7 +547,8 @@ class LSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
+    lr_patience, lr_factor, relative,
     cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
@@ -578,7 +579,8 @@ class CNNPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
+    lr_patience, lr_factor, relative,
     cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
@@ -613,7 +615,8 @@ class CNNLSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
+    lr_patience, lr_factor, relative,
     cv_residual, seed, retrain, cache_dir
         See :class:`NetworkPredictor`.
     """
