@@ -20,7 +20,7 @@ from typer.core import TyperGroup
 
 from toolkit._version import __version__
 from toolkit.data.protocols import PROTOCOLS
-from toolkit.data.scenes import download_data, resolve_data_dir, verify_data
+from toolkit.data.scenes import download_data, locate_data, verify_data
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
 from toolkit.evaluation.aggregate import AggregateOptions
@@ -568,16 +568,16 @@ def data_download(data_dir: DataDir = None, quiet: Quiet = False) -> None:
 def data_info(data_dir: DataDir = None) -> None:
     """Say where the data is and whether every file matches its checksum; exit 1 when one does not."""
     with _errors_as_one_line():
-        root = resolve_data_dir(data_dir)
-        status = verify_data(root)
+        location = locate_data(data_dir)
+        status = verify_data(location.path)
         bad = {k: v for k, v in status.items() if v != "ok"}
-        typer.echo(f"data directory: {root}")
+        typer.echo(f"data directory: {location.detail}")
         typer.echo(f"{len(status) - len(bad)} of {len(status)} files verified")
         for k, v in bad.items():
             typer.secho(f"  {k}: {v}", fg=typer.colors.YELLOW)
         if bad:
             typer.secho(f"error: {len(bad)} file(s) differ from the public copies; fetch them again with "
-                        f"'cli.py data download --data-dir {root}'", fg=typer.colors.RED, err=True)
+                        f"'cli.py data download --data-dir {location.path}'", fg=typer.colors.RED, err=True)
             raise typer.Exit(code=1)
 
 
