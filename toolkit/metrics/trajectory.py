@@ -52,7 +52,7 @@ them come from one pass, :func:`path_statistics`.
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from toolkit.forecast import Forecast
 from toolkit.gaussian import block_diagonal_joint
@@ -245,7 +245,8 @@ def path_coverage(
         return path_statistics(forecast, truth, n_samples=n_samples, seed=seed, level=level)["sample_coverage"]
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must lie in (0, 1), got {level!r}")
-    threshold = chi2.ppf(level, 2 * forecast.horizon)
+    # the chi-square quantile with 2 horizon dof, through scipy.special (scipy.stats costs 0.4 s to import)
+    threshold = 2.0 * gammaincinv(forecast.horizon, level)
     return (path_mahalanobis_sq(forecast, truth) <= threshold).astype(np.float64)
 
 
