@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["Windows", "velocity_features"]
+__all__ = ["Windows", "Neighbours", "velocity_features"]
 
 
 def velocity_features(obs: np.ndarray, dt: float) -> np.ndarray:
@@ -38,6 +38,121 @@ def velocity_features(obs: np.ndarray, dt: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Neighbours:
+    """The other pedestrians around each of ``n`` windows, ``K`` slots per window.
+
+    Slot ``k`` of window ``i`` holds one other pedestrian of the same file at
+    the window's frames; slots are ordered nearest first (see
+    :mod:`toolkit.data.neighbours` for who is included and how they are
+    ranked). Absent steps (the pedestrian is not annotated at that frame, or
+    the slot is empty) are ``NaN`` in the positions and ``False`` in ``mask``.
+
+    Parameters
+    ----------
+    obs : ndarray, shape (n, K, obs_len, 2)
+        Observed positions in metres.
+    future : ndarray, shape (n, K, pred_len, 2), optional
+        True future positions, for evaluation only; ``None`` in what a
+        predictor sees (:meth:`Windows.observed`).
+    mask : ndarray of bool, shape (n, K, obs_len + pred_len)
+        ``True`` where the pedestrian is present; ``(n, K, obs_len)`` when
+        ``future`` is ``None``.
+    agent : ndarray of str, shape (n, K)
+        Identity (``"<file>:<ped_id>"``) per slot, ``""`` for an empty slot.
+    """
+
+    obs: np.ndarray
+    future: np.ndarray | None
+    mask: np.ndarray
+    agent: np.ndarray
+
+    def __post_init__(self) -> None:
+        obs = np.asarray(self.obs, dtype=np.float64)
+        if obs.ndim != 4 or obs.shape[3] != 2:
+            raise ValueError(f"Neighbours.obs must have shape (n, K, obs_len, 2), got {obs.shape}")
+        n, k, obs_len, _ = obs.shape
+        object.__setattr__(self, "obs", obs)
+        steps = obs_len
+        if self.future is not None:
+            fut = np.asarray(self.future, dtype=np.float64)
+            if fut.ndim != 4 or fut.shape[:2] != (n, k) or fut.shape[3] != 2:
+                raise ValueError(f"Neighbours.future must have shape ({n}, {k}, pred_len, 2), got {fut.shape}")
+            object.__setattr__(self, "future", fut)
+            steps += fut.shape[2]
+        mask = np.asarray(self.mask, dtype=bool)
+        if mask.shape != (n, k, steps):
+            raise ValueError(f"Neighbours.mask must have shape ({n}, {k}, {steps}), got {mask.shape}")
+        object.__setattr__(self, "mask", mask)
+        agent = np.asarray(self.agent)
+        if agent.shape != (n, k):
+            raise ValueError(f"Neighbours.agent must have shape ({n}, {k}), got {agent.shape}")
+        object.__setattr__(self, "agent", agent)
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    @property
+    def max_neighbours(self) -> int:
+        """Number of slots ``K`` per window."""
+        return self.obs.shape[1]
+
+    @property
+    def obs_mask(self) -> np.ndarray:
+        """Presence at the observed steps, shape ``(n, K, obs_len)``."""
+        return self.mask[:, :, : self.obs.shape[2]]
+
+    @property
+    def future_mask(self) -> np.ndarray | None:
+        """Presence at the future steps, shape ``(n, K, pred_len)``; ``None`` when the future is hidden."""
+        return None if self.future is None else self.mask[:, :, self.obs.shape[2]:]
+
+    def observed(self) -> "Neighbours":
+        """A copy with the observed steps only: no future positions, no future presence."""
+        return Neighbours(obs=self.obs.copy(), future=None, mask=self.obs_mask.copy(), agent=self.agent.copy())
+
+    def subset(self, index: np.ndarray) -> "Neighbours":
+        """The neighbours of the windows selected by ``index`` (array of ints or bools)."""
+        return Neighbours(
+            obs=self.obs[index],
+            future=None if self.future is None else self.future[index],
+            mask=self.mask[index],
+            agent=self.agent[index],
+        )
+
+    def padded(self, k: int) -> "Neighbours":
+        """The same neighbours with ``k >= K`` slots (new slots empty)."""
+        extra = k - self.max_neighbours
+        if extra < 0:
+            raise ValueError(f"cannot pad {self.max_neighbours} neighbour slots down to {k}")
+        if extra == 0:
+            return self
+        pad = lambda a, fill: np.concatenate(  # noqa: E731
+            [a, np.full((a.shape[0], extra) + a.shape[2:], fill, dtype=a.dtype)], axis=1
+        )
+        return Neighbours(
+            obs=pad(self.obs, np.nan),
+            future=None if self.future is None else pad(self.future, np.nan),
+            mask=pad(self.mask, False),
+            agent=pad(self.agent.astype(object), "").astype(str),
+        )
+
+    @staticmethod
+    def concat(parts: "list[Neighbours]") -> "Neighbours":
+        """Concatenate along windows, padding every part to the largest ``K``."""
+        k = max(p.max_neighbours for p in parts)
+        parts = [p.padded(k) for p in parts]
+        has_future = all(p.future is not None for p in parts)
+        if not has_future:
+            parts = [p.observed() if p.future is not None else p for p in parts]
+        return Neighbours(
+            obs=np.concatenate([p.obs for p in parts]),
+            future=np.concatenate([p.future for p in parts]) if has_future else None,
+            mask=np.concatenate([p.mask for p in parts]),
+            agent=np.concatenate([p.agent.astype(object) for p in parts]).astype(str),
+        )
+
+
+@dataclass(frozen=True)
 class Windows:
     """A batch of ``n`` trajectory windows.
 
@@ -56,6 +171,10 @@ class Windows:
         Name of the file each window comes from.
     dt : float
         Seconds between steps (0.4 for ETH/UCY).
+    neighbours : Neighbours, optional
+        The other pedestrians at the same frames of the same file (built by
+        the windowing functions when asked, ``neighbours=True``); ``None``
+        (the default) when not built.
     """
 
     obs: np.ndarray
@@ -64,6 +183,7 @@ class Windows:
     start_frame: np.ndarray
     source: np.ndarray
     dt: float = 0.4
+    neighbours: Neighbours | None = None
 
     def __post_init__(self) -> None:
         obs = np.asarray(self.obs, dtype=np.float64)
@@ -85,6 +205,16 @@ class Windows:
             object.__setattr__(self, name, value)
         if not (self.dt > 0):
             raise ValueError(f"Windows.dt must be positive, got {self.dt}")
+        if self.neighbours is not None:
+            nb = self.neighbours
+            if len(nb) != n or nb.obs.shape[2] != obs.shape[1]:
+                raise ValueError(
+                    f"Windows.neighbours.obs must have shape ({n}, K, {obs.shape[1]}, 2), got {nb.obs.shape}"
+                )
+            if nb.future is not None and self.future is not None and nb.future.shape[2] != self.future.shape[1]:
+                raise ValueError(
+                    f"Windows.neighbours.future must have {self.future.shape[1]} steps, got {nb.future.shape}"
+                )
 
     def __len__(self) -> int:
         return self.obs.shape[0]
@@ -106,9 +236,24 @@ class Windows:
         """
         return velocity_features(self.obs, self.dt)
 
+    @property
+    def scene_id(self) -> np.ndarray:
+        """Scene sequence of each window, shape ``(n,)``, str ``"<source>@<start_frame>"``.
+
+        Windows of one file that start at the same frame cover the same
+        frames (the Social-GAN windowing cuts one sequence into one window
+        per pedestrian), so they are forecast and scored together as one
+        scene.
+        """
+        return np.char.add(np.char.add(self.source.astype(str), "@"), np.char.mod("%.17g", self.start_frame))
+
     def observed(self) -> "Windows":
-        """A copy without the future: all a predictor may see at test time."""
-        return replace(self, obs=self.obs.copy(), future=None)
+        """A copy without the future: all a predictor may see at test time.
+
+        Neighbours keep their observed steps only (:meth:`Neighbours.observed`).
+        """
+        nb = None if self.neighbours is None else self.neighbours.observed()
+        return replace(self, obs=self.obs.copy(), future=None, neighbours=nb)
 
     def subset(self, index: np.ndarray) -> "Windows":
         """The windows selected by ``index`` (array of ints or bools)."""
@@ -119,15 +264,21 @@ class Windows:
             start_frame=self.start_frame[index],
             source=self.source[index],
             dt=self.dt,
+            neighbours=None if self.neighbours is None else self.neighbours.subset(index),
         )
 
     @staticmethod
     def concat(parts: "list[Windows]", *, obs_len: int = 8, pred_len: int = 12, dt: float = 0.4) -> "Windows":
-        """Concatenate windows of equal lengths; an empty list gives zero windows."""
+        """Concatenate windows of equal lengths; an empty list gives zero windows.
+
+        Neighbours are kept when every part has them (padded to the largest
+        number of slots), else dropped.
+        """
         parts = [p for p in parts if len(p) > 0]
         if not parts:
             return Windows.empty(obs_len, pred_len, dt)
         has_future = all(p.future is not None for p in parts)
+        has_neighbours = all(p.neighbours is not None for p in parts)
         return Windows(
             obs=np.concatenate([p.obs for p in parts]),
             future=np.concatenate([p.future for p in parts]) if has_future else None,
@@ -135,6 +286,7 @@ class Windows:
             start_frame=np.concatenate([p.start_frame for p in parts]),
             source=np.concatenate([p.source for p in parts]),
             dt=parts[0].dt,
+            neighbours=Neighbours.concat([p.neighbours for p in parts]) if has_neighbours else None,
         )
 
     @staticmethod
@@ -158,4 +310,6 @@ class Windows:
         if self.future is not None:
             h.update(np.ascontiguousarray(self.future).tobytes())
         h.update(repr(self.dt).encode())
+        if self.neighbours is not None:
+            h.update(np.ascontiguousarray(np.nan_to_num(self.neighbours.obs, nan=1e300)).tobytes())
         return h.hexdigest()[:16]

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.recordings import Recording, load_recording
 from toolkit.data.scenes import SCENES, file_path, scene_files
 from toolkit.data.windowing import social_gan_windows, track_windows
@@ -76,12 +77,14 @@ def _check_protocol(protocol: str) -> str:
     return key
 
 
-def _within_train_val(rec: Recording, obs_len: int, pred_len: int, stride: int) -> tuple[Windows, Windows]:
+def _within_train_val(
+    rec: Recording, obs_len: int, pred_len: int, stride: int, **scene: object
+) -> tuple[Windows, Windows]:
     frames = np.unique(rec.rows[:, 0])
     lo, hi = frames[0], frames[-1] + rec.frame_step
     cut = lo + (1.0 - WITHIN_VAL_FRACTION) * (hi - lo)
-    train = track_windows(rec, obs_len, pred_len, stride, frame_range=(lo, cut))
-    val = track_windows(rec, obs_len, pred_len, stride, frame_range=(cut, hi))
+    train = track_windows(rec, obs_len, pred_len, stride, frame_range=(lo, cut), **scene)
+    val = track_windows(rec, obs_len, pred_len, stride, frame_range=(cut, hi), **scene)
     return train, val
 
 
@@ -96,6 +99,8 @@ def split_from_recordings(
     pred_len: int = 12,
     stride: int = 1,
     seed: int = 0,
+    neighbours: bool = False,
+    max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
 ) -> Split:
     """Build a split from recordings already loaded (used for named and custom scenes).
 
@@ -110,22 +115,27 @@ def split_from_recordings(
     test : list of Recording
         Test files under ``within`` and ``loo``; ignored under ``random``.
     obs_len, pred_len, stride, seed : int
+    neighbours : bool
+        Give every window its neighbours (:mod:`toolkit.data.neighbours`); default off.
+    max_neighbours : int
+        Neighbour slots per window.
     """
     protocol = _check_protocol(protocol)
     cat = lambda parts: Windows.concat(parts, obs_len=obs_len, pred_len=pred_len)  # noqa: E731
+    scene = {"neighbours": bool(neighbours), "max_neighbours": int(max_neighbours)}
     if protocol == "within":
-        pairs = [_within_train_val(r, obs_len, pred_len, stride) for r in train]
+        pairs = [_within_train_val(r, obs_len, pred_len, stride, **scene) for r in train]
         tr = cat([p[0] for p in pairs])
         va = cat([p[1] for p in pairs])
-        te = cat([track_windows(r, obs_len, pred_len, stride) for r in test])
+        te = cat([track_windows(r, obs_len, pred_len, stride, **scene) for r in test])
         return Split(dataset, protocol, tr, va, te)
     if protocol == "loo":
-        tr = cat([social_gan_windows(r, obs_len, pred_len, stride) for r in train])
-        va = cat([social_gan_windows(r, obs_len, pred_len, stride) for r in (val or [])])
-        te = cat([social_gan_windows(r, obs_len, pred_len, stride) for r in test])
+        tr = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in train])
+        va = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in (val or [])])
+        te = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in test])
         return Split(dataset, protocol, tr, va, te)
     # random
-    every = cat([track_windows(r, obs_len, pred_len, 1) for r in train])
+    every = cat([track_windows(r, obs_len, pred_len, 1, **scene) for r in train])
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(every))
     n_test = int(round(RANDOM_TEST_FRACTION * len(every)))
@@ -146,6 +156,8 @@ def make_split(
     pred_len: int = 12,
     stride: int = 1,
     seed: int = 0,
+    neighbours: bool = False,
+    max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
 ) -> Split:
     """Train, validation and test windows of a named scene under a protocol.
 
@@ -163,6 +175,10 @@ def make_split(
         Steps between window starts (``within``; the Social-GAN skip under ``loo``).
     seed : int
         Shuffling seed of ``random``.
+    neighbours : bool
+        Give every window its neighbours (:mod:`toolkit.data.neighbours`); default off.
+    max_neighbours : int
+        Neighbour slots per window.
 
     Raises
     ------
@@ -180,6 +196,7 @@ def make_split(
             train=[load("train", s) for s in scene.test_files],
             test=[load("val", s) for s in scene.test_files],
             obs_len=obs_len, pred_len=pred_len, stride=stride, seed=seed,
+            neighbours=neighbours, max_neighbours=max_neighbours,
         )
     if protocol == "loo":
         others = [f for sc in SCENES.values() for f in sc.all_files if f not in scene.test_files]
@@ -189,10 +206,12 @@ def make_split(
             val=[load("val", s) for s in others],
             test=[load("all_data", s) for s in scene.test_files],
             obs_len=obs_len, pred_len=pred_len, stride=stride, seed=seed,
+            neighbours=neighbours, max_neighbours=max_neighbours,
         )
     return split_from_recordings(
         scene.name, protocol,
         train=[load("all_data", s) for s in scene.test_files],
         test=[],
         obs_len=obs_len, pred_len=pred_len, stride=stride, seed=seed,
+        neighbours=neighbours, max_neighbours=max_neighbours,
     )

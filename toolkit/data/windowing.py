@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS, neighbours_at_frames
 from toolkit.data.recordings import Recording, _format_id
 from toolkit.windows import Windows
 
@@ -22,6 +23,8 @@ def track_windows(
     stride: int = 1,
     *,
     frame_range: tuple[float, float] | None = None,
+    neighbours: bool = False,
+    max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
 ) -> Windows:
     """Windows of ``obs_len + pred_len`` consecutive steps of each track.
 
@@ -34,6 +37,11 @@ def track_windows(
         Steps between the starts of consecutive windows of one track.
     frame_range : (float, float), optional
         Keep only windows whose every frame lies in ``[lo, hi)``.
+    neighbours : bool
+        Also collect the other pedestrians at each window's frames
+        (:mod:`toolkit.data.neighbours`); default off.
+    max_neighbours : int
+        Neighbour slots per window, nearest first.
 
     Returns
     -------
@@ -42,7 +50,7 @@ def track_windows(
     if obs_len < 2 or pred_len < 1 or stride < 1:
         raise ValueError(f"need obs_len >= 2, pred_len >= 1, stride >= 1; got {obs_len}, {pred_len}, {stride}")
     seq_len = obs_len + pred_len
-    obs, fut, agents, starts = [], [], [], []
+    obs, fut, agents, starts, frames = [], [], [], [], []
     for track in recording.tracks():
         k = len(track.frames)
         if k < seq_len:
@@ -59,9 +67,16 @@ def track_windows(
         fut.append(win[:, obs_len:])
         agents.extend([track.agent] * idx.size)
         starts.append(track.frames[idx])
+        frames.append(track.frames[idx[:, None] + np.arange(seq_len)[None, :]])
     if not obs:
-        return Windows.empty(obs_len, pred_len, recording.dt)
+        return _empty(recording, obs_len, pred_len, neighbours)
     n = len(agents)
+    nb = None
+    if neighbours:
+        ids = {f"{recording.name}:{_format_id(p)}": p for p in np.unique(recording.rows[:, 1])}
+        nb = neighbours_at_frames(
+            recording, np.array([ids[a] for a in agents]), np.concatenate(frames), obs_len, max_neighbours
+        )
     return Windows(
         obs=np.concatenate(obs),
         future=np.concatenate(fut),
@@ -69,11 +84,28 @@ def track_windows(
         start_frame=np.concatenate(starts),
         source=np.full(n, recording.name),
         dt=recording.dt,
+        neighbours=nb,
     )
 
 
+def _empty(recording: Recording, obs_len: int, pred_len: int, neighbours: bool) -> Windows:
+    """Zero windows, with zero neighbour slots when neighbours were asked for."""
+    empty = Windows.empty(obs_len, pred_len, recording.dt)
+    if not neighbours:
+        return empty
+    nb = neighbours_at_frames(recording, np.zeros(0), np.zeros((0, obs_len + pred_len)), obs_len, 0)
+    return Windows(empty.obs, empty.future, empty.agent, empty.start_frame, empty.source, empty.dt, nb)
+
+
 def social_gan_windows(
-    recording: Recording, obs_len: int = 8, pred_len: int = 12, skip: int = 1, min_ped: int = 1
+    recording: Recording,
+    obs_len: int = 8,
+    pred_len: int = 12,
+    skip: int = 1,
+    min_ped: int = 1,
+    *,
+    neighbours: bool = False,
+    max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
 ) -> Windows:
     """Windows by the rule of the public Social-GAN data loader.
 
@@ -89,6 +121,13 @@ def social_gan_windows(
     ----------
     recording : Recording
     obs_len, pred_len, skip, min_ped : int
+    neighbours : bool
+        Also collect the other pedestrians at each window's frames
+        (:mod:`toolkit.data.neighbours`), including those not present
+        throughout; default off. The windows of one sequence share a
+        :attr:`~toolkit.windows.Windows.scene_id`.
+    max_neighbours : int
+        Neighbour slots per window, nearest first.
 
     Returns
     -------
@@ -100,7 +139,7 @@ def social_gan_windows(
     frames, frame_idx = np.unique(rows[:, 0], return_inverse=True)
     n_frames = frames.size
     if n_frames < seq_len:
-        return Windows.empty(obs_len, pred_len, recording.dt)
+        return _empty(recording, obs_len, pred_len, neighbours)
     peds, ped_idx = np.unique(rows[:, 1], return_inverse=True)
     present = np.zeros((peds.size, n_frames), dtype=bool)
     present[ped_idx, frame_idx] = True
@@ -116,6 +155,9 @@ def social_gan_windows(
     offsets = s[:, None] + np.arange(seq_len)[None, :]
     win = pos[ped_i[:, None], offsets]
     names = np.array([f"{recording.name}:{_format_id(p)}" for p in peds])
+    nb = None
+    if neighbours:
+        nb = neighbours_at_frames(recording, peds[ped_i], frames[offsets], obs_len, max_neighbours)
     return Windows(
         obs=win[:, :obs_len],
         future=win[:, obs_len:],
@@ -123,4 +165,5 @@ def social_gan_windows(
         start_frame=frames[s],
         source=np.full(ped_i.size, recording.name),
         dt=recording.dt,
+        neighbours=nb,
     )
