@@ -5,7 +5,9 @@ errors), :mod:`~toolkit.metrics.coverage` (the paper's confidence scores and
 coverage), :mod:`~toolkit.metrics.calibration` (coverage curves at nominal
 levels and their summaries), :mod:`~toolkit.metrics.scores` (proper scores
 and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors) and
-:mod:`~toolkit.metrics.steps` (per-step curves).
+:mod:`~toolkit.metrics.steps` (per-step curves); :mod:`~toolkit.metrics.social` (collisions
+and joint errors over a scene, scored against the test windows) and
+:mod:`~toolkit.metrics.categories` (Trajnet++ trajectory categories, difficulty tiers, strata).
 :mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
 headers, printed tables and sorting.
 """
@@ -41,7 +43,18 @@ from toolkit.metrics.scores import (
     std_y,
 )
 from toolkit.metrics.steps import STEP_CURVES, step_curves, step_rows
-from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_keys
+from toolkit.metrics.social import (
+    PERSON_RADIUS,
+    col_i,
+    col_i_samples,
+    col_ii,
+    col_ii_samples,
+    jade,
+    jfde,
+    joint_errors,
+    scene_index,
+)
+from toolkit.metrics.table import HEADLINE_KEYS, METRICS, SCENE_METRICS, MetricSpec, metric_keys, scene_metric_values
 
 __all__ = [
     "ade",
@@ -81,7 +94,18 @@ __all__ = [
     "STEP_CURVES",
     "step_curves",
     "step_rows",
+    "PERSON_RADIUS",
+    "col_i",
+    "col_ii",
+    "col_i_samples",
+    "col_ii_samples",
+    "scene_index",
+    "joint_errors",
+    "jade",
+    "jfde",
     "METRICS",
+    "SCENE_METRICS",
+    "scene_metric_values",
     "HEADLINE_KEYS",
     "MetricSpec",
     "metric_keys",

@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from toolkit.forecast import Forecast
+from toolkit.windows import Windows
 from toolkit.metrics.best_of_k import DEFAULT_K, min_ade_k, min_fde_k
 from toolkit.metrics.calibration import (
     CALIBRATION_SUMMARIES,
@@ -28,6 +29,7 @@ from toolkit.metrics.calibration import (
 )
 from toolkit.metrics.coverage import coverage_2d, cs_x, cs_y
 from toolkit.metrics.errors import ade, fde
+from toolkit.metrics.social import col_i, col_i_samples, col_ii, col_ii_samples, jade, jfde
 from toolkit.metrics.scores import (
     crps_x,
     crps_y,
@@ -39,7 +41,7 @@ from toolkit.metrics.scores import (
     std_y,
 )
 
-__all__ = ["MetricSpec", "METRICS", "HEADLINE_KEYS", "metric_keys", "metric_spec"]
+__all__ = ["MetricSpec", "METRICS", "HEADLINE_KEYS", "SCENE_METRICS", "metric_keys", "metric_spec", "scene_metric_values"]
 
 
 @dataclass(frozen=True)
@@ -185,3 +187,49 @@ def metric_spec(key: str) -> MetricSpec:
         if m.key == key:
             return m
     raise KeyError(key)
+
+
+_pct = lambda fn: lambda f, w: 100.0 * fn(f, w)  # noqa: E731
+
+#: Scene metrics (:mod:`toolkit.metrics.social`): ``fn(forecast, windows)`` takes the test
+#: :class:`~toolkit.windows.Windows` (futures, neighbours, scene ids) as its truth, so they apply
+#: only when the test windows carry neighbours; the rest of the spec reads as for :data:`METRICS`.
+SCENE_METRICS: list[MetricSpec] = [
+    MetricSpec("col_ii", "Col-II", "%", False, False, _pct(col_ii), "{:.2f}", 0.0,
+               description="mean path collides with a neighbour's true future (Trajnet++ Col-II)"),
+    MetricSpec("col_i", "Col-I", "%", False, False, _pct(col_i), "{:.2f}", 0.0,
+               description="mean path collides with a forecast neighbour's mean path (Trajnet++ Col-I)"),
+    MetricSpec("col_ii_samples", "sCol-II", "%", False, True, _pct(col_ii_samples), "{:.2f}", 0.0,
+               description=f"share of {DEFAULT_K} sampled paths colliding with a neighbour's true future"),
+    MetricSpec("col_i_samples", "sCol-I", "%", False, True, _pct(col_i_samples), "{:.2f}", 0.0,
+               description=f"share of {DEFAULT_K} sample indices at which primary and a forecast neighbour collide"),
+    MetricSpec(f"jade_{DEFAULT_K}", f"JADE{DEFAULT_K}", "m", False, True, jade, "{:.3f}",
+               description=f"joint best-of-{DEFAULT_K} ADE: scene-mean ADE minimised over a shared sample index"),
+    MetricSpec(f"jfde_{DEFAULT_K}", f"JFDE{DEFAULT_K}", "m", False, True, jfde, "{:.3f}",
+               description=f"scene-mean FDE of the joint best-of-{DEFAULT_K} sample (chosen by JADE)"),
+]
+
+
+def scene_metric_values(forecast: Forecast, windows: Windows) -> dict[str, np.ndarray | None]:
+    """Per-window values of every metric of :data:`SCENE_METRICS`.
+
+    Parameters
+    ----------
+    forecast : Forecast
+        ``(n, horizon, 2)`` mean, optional cov/samples.
+    windows : Windows
+        The ``n`` test windows with futures and neighbours.
+
+    Returns
+    -------
+    dict
+        Metric key to ``(n,)`` values; ``None`` for probabilistic metrics of a
+        deterministic forecast.
+    """
+    out: dict[str, np.ndarray | None] = {}
+    for spec in SCENE_METRICS:
+        if spec.probabilistic and not forecast.is_probabilistic:
+            out[spec.key] = None
+        else:
+            out[spec.key] = np.asarray(spec.fn(forecast, windows), dtype=np.float64)
+    return out

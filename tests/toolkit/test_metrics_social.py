@@ -1,0 +1,193 @@
+"""Collision and joint metrics (toolkit.metrics.social) on hand-made crossing paths and scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.data.synthetic import synthetic_recording
+from toolkit.data.windowing import social_gan_windows
+from toolkit.forecast import Forecast
+from toolkit.metrics.best_of_k import best_of_k
+from toolkit.metrics.errors import ade
+from toolkit.metrics.social import (
+    col_i,
+    col_i_samples,
+    col_ii,
+    col_ii_samples,
+    jade,
+    jfde,
+    joint_errors,
+    path_collisions,
+    segment_min_distance,
+)
+from toolkit.metrics.table import SCENE_METRICS, scene_metric_values
+from toolkit.windows import Neighbours, Windows
+
+OBS = 2
+
+
+def scene_windows(future, nb_future, nb_present=None, *, agents=None, nb_agents=None, start=None) -> Windows:
+    """Windows with hand-set futures ``(n, H, 2)`` and neighbours' futures ``(n, K, H, 2)``."""
+    future = np.asarray(future, dtype=float)
+    nb_future = np.asarray(nb_future, dtype=float)
+    n, k, h, _ = nb_future.shape
+    present = np.ones((n, k, h), bool) if nb_present is None else np.asarray(nb_present, bool)
+    obs = np.repeat(future[:, :1], OBS, axis=1)
+    nb_obs = np.repeat(nb_future[:, :, :1], OBS, axis=2)
+    mask = np.concatenate([np.ones((n, k, OBS), bool), present], axis=2)
+    agents = np.array([f"f:{i}" for i in range(n)]) if agents is None else np.asarray(agents)
+    nb_agents = np.full((n, k), "f:x") if nb_agents is None else np.asarray(nb_agents)
+    start = np.arange(n, dtype=float) if start is None else np.asarray(start, dtype=float)
+    return Windows(obs, future, agents, start, np.full(n, "f"),
+                   neighbours=Neighbours(nb_obs, np.where(present[..., None], nb_future, np.nan), mask, nb_agents))
+
+
+# three windows, two future steps (one segment each), one neighbour:
+# 0: crossing at the middle of the segment; 1: crossing a quarter along it; 2: parallel, 0.5 m apart
+PRIMARY = [
+    [[-1.0, 0.0], [1.0, 0.0]],
+    [[-1.0, 0.0], [3.0, 0.0]],
+    [[0.0, 0.0], [1.0, 0.0]],
+]
+NEIGHBOUR = [
+    [[[0.0, -1.0], [0.0, 1.0]]],
+    [[[0.0, -0.5], [0.0, 1.5]]],
+    [[[0.0, 0.5], [1.0, 0.5]]],
+]
+
+
+def test_segment_distance_exact_and_sampled():
+    a, b = np.array(PRIMARY), np.array(NEIGHBOUR)[:, 0]
+    exact = segment_min_distance(a, b, inter_parts=None)[:, 0]
+    np.testing.assert_allclose(exact, [0.0, 0.0, 0.5], atol=1e-12)
+    three = segment_min_distance(a, b, inter_parts=2)[:, 0]
+    # window 1 at fractions 0, 1/2, 1: |(-1, .5)|, |(1, -.5)|, |(3, -1.5)|
+    np.testing.assert_allclose(three, [0.0, np.sqrt(1.25), 0.5])
+
+
+def test_col_ii_golden_values_with_and_without_a_collision_between_two_steps():
+    w = scene_windows(PRIMARY, NEIGHBOUR)
+    f = Forecast(mean=np.array(PRIMARY))
+    np.testing.assert_array_equal(col_ii(f, w), [1.0, 0.0, 0.0])  # Trajnet++: 3 points per segment
+    np.testing.assert_array_equal(col_ii(f, w, inter_parts=None), [1.0, 1.0, 0.0])  # exact minimum
+    # 0.5 m apart: a collision once the radius is above 0.25 m
+    np.testing.assert_array_equal(col_ii(f, w, person_radius=0.26), [1.0, 0.0, 1.0])
+
+
+def test_absent_neighbour_steps_never_collide():
+    present = np.array([[[True, False]], [[True, True]], [[True, True]]])
+    w = scene_windows(PRIMARY, NEIGHBOUR, present)
+    f = Forecast(mean=np.array(PRIMARY))
+    np.testing.assert_array_equal(col_ii(f, w, inter_parts=None), [0.0, 1.0, 0.0])
+    # with a single future step the positions themselves are compared
+    one = scene_windows([[[0.0, 0.0]], [[0.0, 0.0]]], [[[[0.1, 0.0]]], [[[0.1, 0.0]]]],
+                        [[[True]], [[False]]])
+    np.testing.assert_array_equal(col_ii(Forecast(mean=one.future), one), [1.0, 0.0])
+
+
+def test_col_i_uses_the_neighbours_predicted_paths():
+    # agents a and b of one scene are each other's neighbour; their true futures are far apart,
+    # their predicted paths cross in the middle of the segment
+    truth_a, truth_b = [[-1.0, 5.0], [1.0, 5.0]], [[0.0, -9.0], [0.0, -7.0]]
+    w = scene_windows([truth_a, truth_b], [[truth_b], [truth_a]], agents=["f:a", "f:b"],
+                      nb_agents=[["f:b"], ["f:a"]], start=[0.0, 0.0])
+    pred = Forecast(mean=np.array([[[-1.0, 0.0], [1.0, 0.0]], [[0.0, -1.0], [0.0, 1.0]]]))
+    np.testing.assert_array_equal(col_i(pred, w), [1.0, 1.0])
+    np.testing.assert_array_equal(col_ii(pred, w), [0.0, 0.0])
+    # in different scenes (different start frames) the neighbour is not forecast: no Col-I
+    apart = scene_windows([truth_a, truth_b], [[truth_b], [truth_a]], agents=["f:a", "f:b"],
+                          nb_agents=[["f:b"], ["f:a"]], start=[0.0, 10.0])
+    np.testing.assert_array_equal(col_i(pred, apart), [0.0, 0.0])
+
+
+def test_sampled_collisions_are_shares_of_samples():
+    w = scene_windows(PRIMARY[:1], NEIGHBOUR[:1])
+    crossing = np.array(PRIMARY[0])
+    away = crossing + [0.0, 3.0]
+    samples = np.stack([crossing, away, away, away])[None]  # (1, 4, 2, 2)
+    f = Forecast.from_samples(samples)
+    np.testing.assert_allclose(col_ii_samples(f, w, n_samples=4), [0.25])
+    np.testing.assert_allclose(col_ii_samples(f, w, n_samples=1), [1.0])
+    # Col-I from samples pairs sample s of the primary with sample s of the neighbour
+    truth_a, truth_b = [[-1.0, 5.0], [1.0, 5.0]], [[0.0, -9.0], [0.0, -7.0]]
+    two = scene_windows([truth_a, truth_b], [[truth_b], [truth_a]], agents=["f:a", "f:b"],
+                        nb_agents=[["f:b"], ["f:a"]], start=[0.0, 0.0])
+    a_paths = np.stack([crossing, away, crossing])
+    b_up = np.array([[0.0, -1.0], [0.0, 1.0]])
+    b_paths = np.stack([b_up, b_up, b_up + [9.0, 0.0]])
+    pair = Forecast.from_samples(np.stack([a_paths, b_paths]))
+    np.testing.assert_allclose(col_i_samples(pair, two, n_samples=3), [1 / 3, 1 / 3])
+
+
+def test_path_collisions_checks_its_radius():
+    with pytest.raises(ValueError, match="person_radius"):
+        path_collisions(np.zeros((2, 2)), np.zeros((1, 2, 2)), np.ones((1, 2), bool), person_radius=0.0)
+
+
+def test_scene_metrics_need_neighbours():
+    plain = Windows(np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), np.array(["f:0"]), np.zeros(1), np.array(["f"]))
+    with pytest.raises(ValueError, match="no neighbours"):
+        col_ii(Forecast(mean=np.zeros((1, 2, 2))), plain)
+    with pytest.raises(TypeError, match="test Windows"):
+        col_ii(Forecast(mean=np.zeros((1, 2, 2))), np.zeros((1, 2, 2)))
+
+
+# ---------------------------------------------------------------- joint errors
+def test_jade_golden_values_and_the_per_agent_best_of_k():
+    # two agents of one scene, two samples; errors per (agent, sample): a [0, 2], b [2, 0] at every step
+    truth = np.zeros((2, 3, 2))
+    offsets = np.array([[0.0, 2.0], [2.0, 0.0]])
+    samples = np.zeros((2, 2, 3, 2))
+    samples[..., 0] = offsets[:, :, None]
+    w = Windows(np.zeros((2, 2, 2)), truth, np.array(["f:a", "f:b"]), np.zeros(2), np.full(2, "f"))
+    f = Forecast.from_samples(samples)
+    jade_v, jfde_v = joint_errors(f, w, k=2)
+    np.testing.assert_allclose(jade_v, [1.0, 1.0])
+    np.testing.assert_allclose(jfde_v, [1.0, 1.0])
+    min_ade, min_fde = best_of_k(f, truth, k=2)
+    np.testing.assert_allclose(min_ade, [0.0, 0.0])
+    np.testing.assert_allclose(min_fde, [0.0, 0.0])
+    # apart, each agent is its own scene and the joint metric becomes the per-agent one
+    apart = Windows(w.obs, truth, w.agent, np.array([0.0, 10.0]), w.source)
+    np.testing.assert_allclose(jade(f, apart, k=2), [0.0, 0.0])
+
+
+def test_jade_equals_min_ade_and_ade_for_one_agent_scenes():
+    rng = np.random.default_rng(0)
+    truth = rng.normal(size=(4, 5, 2))
+    w = Windows(np.zeros((4, 2, 2)), truth, np.array([f"f:{i}" for i in range(4)]), np.arange(4.0),
+                np.full(4, "f"))
+    f = Forecast.from_samples(rng.normal(size=(4, 20, 5, 2)))
+    np.testing.assert_allclose(jade(f, w), best_of_k(f, truth)[0])
+    np.testing.assert_allclose(jfde(f, w), best_of_k(f, truth)[1])
+    np.testing.assert_allclose(jfde(f, w, selection="independent"), best_of_k(f, truth, selection="independent")[1])
+    det = Forecast(mean=rng.normal(size=(4, 5, 2)))
+    np.testing.assert_allclose(jade(det, w), ade(det, truth))
+    # Gaussian forecasts use the same draws as min_ade_k
+    gauss = Forecast(mean=f.mean, cov=np.broadcast_to(np.eye(2), (4, 5, 2, 2)).copy())
+    np.testing.assert_allclose(jade(gauss, w), best_of_k(gauss, truth)[0])
+
+
+def test_jade_is_never_below_the_per_agent_best_on_real_scenes():
+    w = social_gan_windows(synthetic_recording(n_agents=6, n_steps=26, seed=2, stagger=False))
+    rng = np.random.default_rng(1)
+    f = Forecast.from_samples(w.future[:, None] + rng.normal(scale=0.5, size=(len(w), 20) + w.future.shape[1:]))
+    j = jade(f, w)
+    m = best_of_k(f, w.future)[0]
+    assert np.unique(w.scene_id).size == 7
+    for s in np.unique(w.scene_id):
+        sel = w.scene_id == s
+        assert np.ptp(j[sel]) == 0.0 and j[sel][0] >= m[sel].mean() - 1e-12
+    assert j.mean() > m.mean()
+
+
+def test_scene_metric_table():
+    w = scene_windows(PRIMARY, NEIGHBOUR)
+    values = scene_metric_values(Forecast(mean=np.array(PRIMARY)), w)
+    assert set(values) == {m.key for m in SCENE_METRICS}
+    np.testing.assert_allclose(values["col_ii"], [100.0, 0.0, 0.0])
+    assert values["jade_20"] is None and values["col_ii_samples"] is None
+    gauss = Forecast(mean=np.array(PRIMARY), cov=np.broadcast_to(0.01 * np.eye(2), (3, 2, 2, 2)).copy())
+    values = scene_metric_values(gauss, w)
+    assert all(v is not None and v.shape == (3,) for v in values.values())

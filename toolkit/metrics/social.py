@@ -1,0 +1,406 @@
+"""Scene metrics: collisions with other pedestrians and joint errors over a scene.
+
+These metrics need more than the primary's true future: they take the test
+:class:`~toolkit.windows.Windows` themselves as ``truth`` (with futures,
+:class:`~toolkit.windows.Neighbours` and :attr:`~toolkit.windows.Windows.scene_id`),
+keeping the argument order ``(forecast, truth)``. Each returns one value per
+window.
+
+Collisions (as in Trajnet++)
+----------------------------
+Two pedestrians collide when the distance between their centres comes
+within ``2 * person_radius``; Trajnet++ uses ``person_radius = 0.1`` m, so
+0.2 m. Paths are compared segment by segment over the predicted steps: the
+segment between future steps ``t`` and ``t + 1`` of both pedestrians, each
+moving linearly and in step (both at the same fraction of the segment at
+the same time). ``inter_parts = 2`` (Trajnet++'s default) checks the
+distance at ``inter_parts + 1`` equally spaced points of the segment (both
+ends and the middle); ``inter_parts = None`` takes the exact minimum of the
+distance over the segment (closed form), which also finds a collision
+between two of those points. A segment counts only when the neighbour is
+present at both of its ends; with a horizon of one step the single
+positions are compared. The segment from the last observed to the first
+predicted position is not checked (nor is it in Trajnet++).
+
+- ``col_ii`` ("ground-truth collision", Col-II in Trajnet++): the primary's
+  predicted mean path against the neighbours' **true** futures. 1 when it
+  collides with any neighbour, else 0; the mean over windows is the
+  collision rate.
+- ``col_i`` ("prediction collision", Col-I): the primary's predicted mean
+  path against the neighbours' **predicted** mean paths. Only neighbours that
+  are themselves forecast in the same batch count, i.e. neighbours that
+  have a window of the same scene sequence
+  (:func:`toolkit.data.neighbours.neighbour_window_index`); under the
+  Social-GAN windowing that is every neighbour present throughout the
+  sequence. Others are ignored (a window without any counts as no
+  collision).
+- ``col_ii_samples`` and ``col_i_samples``: the share of ``n_samples``
+  sampled paths of the primary that collide (against the neighbours' true
+  futures, respectively against the sample of the same index of each
+  forecast neighbour). Sample forecasts use their first ``n_samples``;
+  Gaussian forecasts use the first ``n_samples`` of the draws every
+  sample-view metric shares (:func:`~toolkit.metrics.scores.iter_sample_chunks`
+  with ``max(n_samples, SAMPLE_METRIC_SAMPLES)`` draws and the seed
+  :data:`~toolkit.metrics.scores.SAMPLE_SEED`, as ``min_ade_k``), drawn
+  independently per step, which makes sampled paths zig-zag and collide
+  more often than a smooth path with the same marginals.
+
+Joint errors over a scene
+-------------------------
+A scene is the set of windows sharing a ``scene_id``. For sample index
+``s`` (shared by every agent of the scene) the scene error is the mean over
+its agents of each agent's ADE (FDE) of sample ``s``; ``jade`` is its minimum
+over ``s`` (Weng et al., "Joint metrics matter", 2023; the "joint" best of K),
+``jfde`` the scene FDE of that same sample (``selection="joint"``, our rule
+for ``min_ade_k``/``min_fde_k`` too) or its own minimum
+(``selection="independent"``). The per-agent best of K
+(:func:`toolkit.metrics.best_of_k.best_of_k`) lets each agent pick its own
+sample, so it is never larger. Each window carries its scene's value, so the
+mean over windows weighs scenes by their number of agents exactly as the
+mean of ``min_ade_k`` does, and the two columns differ only by the
+convention. A scene of one agent has ``jade == min_ade_k``; a deterministic
+forecast (its mean as the only sample) has ``jade`` equal to the scene mean
+of ADE. Sample ``s`` of different agents is one joint draw only when the
+forecaster samples the scene jointly; for per-agent forecasters the pairing
+by index is arbitrary (and that is what the joint metric then measures).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.data.neighbours import neighbour_window_index
+from toolkit.forecast import Forecast
+from toolkit.metrics.best_of_k import DEFAULT_K, SELECTIONS
+from toolkit.metrics.scores import SAMPLE_METRIC_SAMPLES, SAMPLE_SEED, iter_sample_chunks
+from toolkit.windows import Windows
+
+__all__ = [
+    "PERSON_RADIUS",
+    "INTER_PARTS",
+    "segment_min_distance",
+    "path_collisions",
+    "col_i",
+    "col_ii",
+    "col_i_samples",
+    "col_ii_samples",
+    "scene_index",
+    "joint_errors",
+    "jade",
+    "jfde",
+]
+
+#: Radius of a pedestrian (m): two collide within twice this distance (Trajnet++).
+PERSON_RADIUS = 0.1
+#: Points per segment minus one checked for collisions (Trajnet++); ``None``: exact minimum.
+INTER_PARTS: int | None = 2
+#: Windows per chunk of the sampled collision checks.
+_CHUNK = 256
+
+
+def _sample_chunks(forecast: Forecast, truth: np.ndarray, k: int, seed: int):
+    """The first ``k`` of the shared sample draws, chunk by chunk: ``(slice, (c, k, horizon, 2))``."""
+    if k < 1:
+        raise ValueError(f"n_samples must be >= 1, got {k}")
+    for sl, samples, _ in iter_sample_chunks(forecast, truth, max(int(k), SAMPLE_METRIC_SAMPLES), int(seed)):
+        yield sl, samples[:, : int(k)]
+
+
+# ------------------------------------------------------------- geometry
+def segment_min_distance(a: np.ndarray, b: np.ndarray, inter_parts: int | None = INTER_PARTS) -> np.ndarray:
+    """Smallest distance between two synchronous paths on each segment between steps.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (..., horizon, 2)
+        Positions at the same times; broadcastable.
+    inter_parts : int or None
+        Check ``inter_parts + 1`` equally spaced points per segment (Trajnet++: 2);
+        ``None``: the exact minimum over the segment.
+
+    Returns
+    -------
+    ndarray, shape (..., horizon - 1)
+        Metres; segment ``t`` joins steps ``t`` and ``t + 1``.
+    """
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    d0, e = d[..., :-1, :], d[..., 1:, :] - d[..., :-1, :]
+    if inter_parts is None:
+        ee = np.einsum("...i,...i->...", e, e)
+        s = np.where(ee > 0, -np.einsum("...i,...i->...", d0, e) / np.where(ee > 0, ee, 1.0), 0.0)
+        s = np.clip(s, 0.0, 1.0)
+        return np.linalg.norm(d0 + s[..., None] * e, axis=-1)
+    if int(inter_parts) < 1:
+        raise ValueError(f"inter_parts must be >= 1 or None, got {inter_parts!r}")
+    fractions = np.linspace(0.0, 1.0, int(inter_parts) + 1)
+    points = d0[..., None, :] + fractions[:, None] * e[..., None, :]
+    return np.linalg.norm(points, axis=-1).min(axis=-1)
+
+
+def path_collisions(
+    primary: np.ndarray,
+    others: np.ndarray,
+    present: np.ndarray,
+    *,
+    person_radius: float = PERSON_RADIUS,
+    inter_parts: int | None = INTER_PARTS,
+) -> np.ndarray:
+    """Whether a path collides with any of several others (see the module docstring).
+
+    Parameters
+    ----------
+    primary : ndarray, shape (..., horizon, 2)
+    others : ndarray, shape (..., K, horizon, 2)
+        ``NaN`` allowed where ``present`` is ``False``.
+    present : ndarray of bool, shape (..., K, horizon)
+    person_radius : float
+        Metres; collision within ``2 * person_radius``.
+    inter_parts : int or None
+
+    Returns
+    -------
+    ndarray of bool, shape (...)
+    """
+    if not (person_radius > 0):
+        raise ValueError(f"person_radius must be positive, got {person_radius!r}")
+    present = np.asarray(present, dtype=bool)
+    others = np.where(present[..., None], np.asarray(others, dtype=np.float64), 0.0)
+    primary = np.asarray(primary, dtype=np.float64)[..., None, :, :]
+    limit = 2.0 * float(person_radius)
+    if others.shape[-2] == 1:
+        close = np.linalg.norm(primary - others, axis=-1) <= limit
+        return (close & present).any(axis=(-1, -2))
+    dist = segment_min_distance(primary, others, inter_parts)
+    valid = present[..., :-1] & present[..., 1:]
+    return ((dist <= limit) & valid).any(axis=(-1, -2))
+
+
+# ------------------------------------------------------------ helpers
+def _scene_truth(truth: Windows, forecast: Forecast) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbours' true futures ``(n, K, horizon, 2)`` and presence ``(n, K, horizon)``."""
+    if not isinstance(truth, Windows):
+        raise TypeError(f"truth must be the test Windows (with neighbours), got {type(truth).__name__}")
+    nb = truth.neighbours
+    if nb is None or nb.future is None:
+        raise ValueError("truth windows carry no neighbours' futures (build them with neighbours=True)")
+    if len(truth) != forecast.n or nb.future.shape[2] != forecast.horizon:
+        raise ValueError(
+            f"truth windows hold {len(truth)} windows of {nb.future.shape[2]} future steps, "
+            f"the forecast {forecast.n} of {forecast.horizon}"
+        )
+    return nb.future, nb.future_mask
+
+
+def _forecast_neighbours(truth: Windows, forecast: Forecast) -> tuple[np.ndarray, np.ndarray]:
+    """Index ``(n, K)`` of each neighbour's own forecast (-1: none) and whether it exists."""
+    if not isinstance(truth, Windows):
+        raise TypeError(f"truth must be the test Windows (with neighbours), got {type(truth).__name__}")
+    if len(truth) != forecast.n:
+        raise ValueError(f"truth windows hold {len(truth)} windows, the forecast {forecast.n}")
+    idx = neighbour_window_index(truth)
+    return np.where(idx >= 0, idx, 0), idx >= 0
+
+
+# ---------------------------------------------------------- collisions
+def col_ii(
+    forecast: Forecast, truth: Windows, person_radius: float = PERSON_RADIUS, inter_parts: int | None = INTER_PARTS
+) -> np.ndarray:
+    """Collision of the predicted mean path with a neighbour's true future (Col-II), per window.
+
+    Parameters
+    ----------
+    forecast : Forecast
+        ``mean`` of shape ``(n, horizon, 2)``.
+    truth : Windows
+        The ``n`` test windows with neighbours and their futures ``(n, K, horizon, 2)``.
+    person_radius : float
+        Metres (Trajnet++: 0.1; collision within twice it).
+    inter_parts : int or None
+        See :func:`segment_min_distance`.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        1.0 for a collision, else 0.0.
+    """
+    fut, present = _scene_truth(truth, forecast)
+    hit = path_collisions(forecast.mean, fut, present, person_radius=person_radius, inter_parts=inter_parts)
+    return hit.astype(np.float64)
+
+
+def col_i(
+    forecast: Forecast, truth: Windows, person_radius: float = PERSON_RADIUS, inter_parts: int | None = INTER_PARTS
+) -> np.ndarray:
+    """Collision of the predicted mean path with a forecast neighbour's predicted mean path (Col-I).
+
+    Parameters
+    ----------
+    forecast : Forecast
+        ``mean`` of shape ``(n, horizon, 2)``, for all windows of the scenes.
+    truth : Windows
+        The ``n`` test windows with neighbours.
+    person_radius : float
+    inter_parts : int or None
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        1.0 for a collision, else 0.0 (also when no neighbour is forecast).
+    """
+    idx, has = _forecast_neighbours(truth, forecast)
+    others = forecast.mean[idx]  # (n, K, horizon, 2)
+    present = np.broadcast_to(has[..., None], others.shape[:-1])
+    hit = path_collisions(forecast.mean, others, present, person_radius=person_radius, inter_parts=inter_parts)
+    return hit.astype(np.float64)
+
+
+def col_ii_samples(
+    forecast: Forecast,
+    truth: Windows,
+    n_samples: int = DEFAULT_K,
+    seed: int = SAMPLE_SEED,
+    person_radius: float = PERSON_RADIUS,
+    inter_parts: int | None = INTER_PARTS,
+) -> np.ndarray:
+    """Share of sampled paths colliding with a neighbour's true future, per window.
+
+    Parameters
+    ----------
+    forecast : Forecast
+        With samples, or a covariance to draw them from.
+    truth : Windows
+    n_samples : int
+    seed : int
+        Seed of the draws of a Gaussian forecast.
+    person_radius : float
+    inter_parts : int or None
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        In ``[0, 1]``.
+    """
+    fut, present = _scene_truth(truth, forecast)
+    out = np.empty(forecast.n)
+    for sl, samples in _sample_chunks(forecast, forecast.mean, n_samples, seed):
+        hit = path_collisions(samples, fut[sl][:, None], present[sl][:, None],
+                              person_radius=person_radius, inter_parts=inter_parts)
+        out[sl] = hit.mean(axis=1)
+    return out
+
+
+def col_i_samples(
+    forecast: Forecast,
+    truth: Windows,
+    n_samples: int = DEFAULT_K,
+    seed: int = SAMPLE_SEED,
+    person_radius: float = PERSON_RADIUS,
+    inter_parts: int | None = INTER_PARTS,
+) -> np.ndarray:
+    """Share of sample indices ``s`` at which the primary's sample ``s`` collides with a forecast
+    neighbour's sample ``s``, per window.
+
+    Parameters
+    ----------
+    forecast : Forecast
+    truth : Windows
+    n_samples : int
+    seed : int
+    person_radius : float
+    inter_parts : int or None
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        In ``[0, 1]``; 0 when no neighbour is forecast.
+    """
+    idx, has = _forecast_neighbours(truth, forecast)
+    samples = np.concatenate([c for _, c in _sample_chunks(forecast, forecast.mean, n_samples, seed)])
+    out = np.empty(forecast.n)
+    for lo in range(0, forecast.n, _CHUNK):
+        sl = slice(lo, lo + _CHUNK)
+        others = np.swapaxes(samples[idx[sl]], 1, 2)  # (m, S, K, horizon, 2)
+        present = np.broadcast_to(has[sl][:, None, :, None], others.shape[:-1])
+        hit = path_collisions(samples[sl], others, present, person_radius=person_radius, inter_parts=inter_parts)
+        out[sl] = hit.mean(axis=1)
+    return out
+
+
+# ------------------------------------------------------- joint errors
+def scene_index(windows: Windows) -> np.ndarray:
+    """Scene of each window as an integer ``0 .. n_scenes - 1``, shape ``(n,)`` (by ``scene_id``)."""
+    return np.unique(windows.scene_id, return_inverse=True)[1].reshape(-1)
+
+
+def joint_errors(
+    forecast: Forecast,
+    truth: Windows,
+    k: int = DEFAULT_K,
+    seed: int = SAMPLE_SEED,
+    selection: str = "joint",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Joint best-of-K ADE and FDE of each window's scene (see the module docstring).
+
+    Parameters
+    ----------
+    forecast : Forecast
+        With samples, or a covariance to draw them from; a deterministic
+        forecast counts as one sample (its mean).
+    truth : Windows
+        The ``n`` test windows with futures ``(n, horizon, 2)``; scenes by ``scene_id``.
+    k : int
+        Samples considered.
+    seed : int
+        Seed of the draws of a Gaussian forecast.
+    selection : {"joint", "independent"}
+        ``jfde`` from the sample chosen by ``jade``, or its own minimum.
+
+    Returns
+    -------
+    jade : ndarray, shape (n,)
+    jfde : ndarray, shape (n,)
+        Metres; every window of a scene carries the scene's value.
+    """
+    if selection not in SELECTIONS:
+        raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    if not isinstance(truth, Windows) or truth.future is None:
+        raise TypeError("truth must be the test Windows with their futures")
+    if truth.future.shape != forecast.mean.shape:
+        raise ValueError(f"truth futures have shape {truth.future.shape}, the forecast mean {forecast.mean.shape}")
+    if forecast.is_probabilistic:
+        chunks = _sample_chunks(forecast, truth.future, k, seed)
+    else:
+        chunks = [(slice(0, forecast.n), forecast.mean[:, None])]
+    ade_parts, fde_parts = [], []
+    for sl, samples in chunks:
+        err = np.linalg.norm(samples - truth.future[sl][:, None], axis=-1)  # (c, S, horizon)
+        ade_parts.append(err.mean(axis=-1))
+        fde_parts.append(err[..., -1])
+    ade_s, fde_s = np.concatenate(ade_parts), np.concatenate(fde_parts)  # (n, S)
+    scene = scene_index(truth)
+    n_scenes = int(scene.max()) + 1 if scene.size else 0
+    size = np.bincount(scene, minlength=n_scenes).astype(np.float64)[:, None]
+    scene_ade = np.zeros((n_scenes, ade_s.shape[1]))
+    scene_fde = np.zeros_like(scene_ade)
+    np.add.at(scene_ade, scene, ade_s)
+    np.add.at(scene_fde, scene, fde_s)
+    scene_ade /= size
+    scene_fde /= size
+    best = np.argmin(scene_ade, axis=1)
+    jade_c = scene_ade[np.arange(n_scenes), best]
+    jfde_c = scene_fde[np.arange(n_scenes), best] if selection == "joint" else scene_fde.min(axis=1)
+    return jade_c[scene], jfde_c[scene]
+
+
+def jade(forecast: Forecast, truth: Windows, k: int = DEFAULT_K, seed: int = SAMPLE_SEED) -> np.ndarray:
+    """Joint best-of-K ADE of each window's scene, shape ``(n,)``, metres."""
+    return joint_errors(forecast, truth, k, seed)[0]
+
+
+def jfde(
+    forecast: Forecast, truth: Windows, k: int = DEFAULT_K, seed: int = SAMPLE_SEED, selection: str = "joint"
+) -> np.ndarray:
+    """Joint best-of-K FDE of each window's scene, shape ``(n,)``, metres (sample chosen by ``jade``)."""
+    return joint_errors(forecast, truth, k, seed, selection)[1]
