@@ -152,3 +152,20 @@ def test_protocols_pass_neighbours_through():
         plain = split_from_recordings("syn", protocol, train=[rec], val=[rec], test=[rec])
         assert plain.test.neighbours is None
         np.testing.assert_array_equal(plain.test.obs, split.test.obs)
+
+
+def test_every_pedestrian_of_an_eth_sequence_finds_the_others_as_neighbours(data_dir):
+    from toolkit.data.recordings import load_recording
+    from toolkit.data.scenes import file_path
+
+    rec = load_recording(file_path(data_dir, "all_data", "biwi_eth"))  # the loo test file of eth
+    test = social_gan_windows(rec, neighbours=True, max_neighbours=60)
+    plain = social_gan_windows(rec)
+    np.testing.assert_array_equal(test.obs, plain.obs)
+    assert len(test) == 181
+    linked = (neighbour_window_index(test) >= 0).sum(axis=1)
+    _, scene_of, size = np.unique(test.scene_id, return_inverse=True, return_counts=True)
+    np.testing.assert_array_equal(linked, size[scene_of] - 1)
+    # the observed neighbours of a window hold nothing of the future
+    hidden = test.observed().neighbours
+    assert hidden.future is None and hidden.mask.shape[2] == test.obs_len

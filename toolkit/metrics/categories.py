@@ -222,8 +222,10 @@ def difficulty_tiers(
     reference_fde : ndarray, shape (n,)
         FDE (m) of the Kalman filter's forecast per window.
     thresholds : (float, float), optional
-        ``easy`` below the first, ``hard`` at or above the second, ``medium``
-        between; default: the tertiles of ``reference_fde``.
+        ``easy`` at or below the first, ``hard`` above the second, ``medium``
+        between; default: the tertiles of ``reference_fde`` (with many equal
+        values, e.g. standing pedestrians the filter predicts exactly, the
+        tiers are not of equal size: ties stay together).
 
     Returns
     -------
@@ -243,7 +245,7 @@ def difficulty_tiers(
         lo, hi = (float(v) for v in thresholds)
         if not lo <= hi:
             raise ValueError(f"thresholds must be increasing, got {thresholds}")
-    tiers = np.where(fde < lo, TIERS[0], np.where(fde >= hi, TIERS[2], TIERS[1]))
+    tiers = np.where(fde <= lo, TIERS[0], np.where(fde > hi, TIERS[2], TIERS[1]))
     return tiers.astype(str), (lo, hi)
 
 
