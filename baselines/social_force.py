@@ -61,8 +61,10 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
+from baselines.kalman import _subsample
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
+from toolkit.metrics.social import segment_min_distance
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -187,12 +189,6 @@ def _heading_frames(xy: np.ndarray, dt: float) -> np.ndarray:
     c = np.where(speed > 1e-9, v[:, 0] / np.maximum(speed, 1e-12), 1.0)
     s = np.where(speed > 1e-9, v[:, 1] / np.maximum(speed, 1e-12), 0.0)
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-
-
-def _subsample(n: int, size: int, seed: int) -> np.ndarray:
-    if n <= size:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(seed).choice(n, size=size, replace=False))
 
 
 # --------------------------------------------------------------- social force
@@ -429,12 +425,8 @@ def _margin(paths, q, u, present, ts, safety_distance) -> np.ndarray:
     when it is already closer (walking beside someone is fine).
     """
     others = q[:, :, None] + u[:, :, None] * ts[None, None, :, None]  # (m, K, H+1, 2)
-    d = paths[:, :, None] - others[:, None]  # (m, C, K, H+1, 2)
-    d0, e = d[..., :-1, :], d[..., 1:, :] - d[..., :-1, :]
-    ee = np.einsum("...i,...i->...", e, e)
-    frac = np.clip(np.where(ee > 0, -np.einsum("...i,...i->...", d0, e) / np.where(ee > 0, ee, 1.0), 0.0), 0, 1)
-    seg = np.linalg.norm(d0 + frac[..., None] * e, axis=-1).min(axis=-1)  # (m, C, K)
-    need = np.minimum(safety_distance, np.linalg.norm(d[:, 0, :, 0], axis=-1))  # (m, K)
+    seg = segment_min_distance(paths[:, :, None], others[:, None], inter_parts=None).min(axis=-1)  # (m, C, K)
+    need = np.minimum(safety_distance, np.linalg.norm(paths[:, 0, None, 0] - others[:, :, 0], axis=-1))  # (m, K)
     return np.where(present[:, None], seg - need[:, None], np.inf).min(axis=-1)
 
 
