@@ -116,3 +116,16 @@ def test_bad_parameters_name_themselves():
         SocialForce(anisotropy=2.0).fit(default_data().train)
     with pytest.raises(ConfigError, match="safety_distance"):
         CVAvoid(safety_distance=-1.0).fit(default_data().train)
+
+
+@pytest.mark.parametrize("name", sorted(FACTORIES))
+def test_neighbours_are_not_mutated(name):
+    import copy
+
+    data = neighbour_data()
+    obs = data.test.observed()
+    before = copy.deepcopy(obs.neighbours)
+    FACTORIES[name]().fit(data.train, data.val).predict(obs, PRED)
+    np.testing.assert_array_equal(obs.neighbours.obs, before.obs)
+    np.testing.assert_array_equal(obs.neighbours.mask, before.mask)
+    np.testing.assert_array_equal(obs.neighbours.agent, before.agent)
