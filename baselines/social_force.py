@@ -64,6 +64,7 @@ from scipy.optimize import minimize
 from baselines.kalman import _subsample
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
+from toolkit.gaussian import symmetrise
 from toolkit.metrics.social import segment_min_distance
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
@@ -348,8 +349,7 @@ class SocialForceGauss(SocialForce):
         steps = np.arange(1, horizon + 1)
         local = spread[np.minimum(steps, trained) - 1] * np.maximum(steps / trained, 1.0)[:, None, None] ** 2
         frames = _heading_frames(obs.obs, float(obs.dt))
-        cov = np.einsum("nij,hjk,nlk->nhil", frames, local, frames)
-        cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+        cov = symmetrise(np.einsum("nij,hjk,nlk->nhil", frames, local, frames))
         return Forecast(mean=mean, cov=cov)
 
 

@@ -4,11 +4,20 @@ One module per family: :mod:`~toolkit.metrics.errors` (displacement
 errors), :mod:`~toolkit.metrics.coverage` (the paper's confidence scores and
 coverage), :mod:`~toolkit.metrics.calibration` (coverage curves at nominal
 levels and their summaries), :mod:`~toolkit.metrics.scores` (proper scores
-and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors) and
-:mod:`~toolkit.metrics.steps` (per-step curves); :mod:`~toolkit.metrics.social` (collisions
-and joint errors over a scene, scored against the test windows) and
-:mod:`~toolkit.metrics.categories` (Trajnet++ trajectory categories, difficulty tiers, strata).
-:mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
+and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors),
+:mod:`~toolkit.metrics.social` (collisions and joint errors over a scene,
+scored against the test windows) and :mod:`~toolkit.metrics.categories`
+(Trajnet++ trajectory categories, difficulty tiers, strata).
+
+The families stand on an engine floor and never import each other:
+:mod:`~toolkit.metrics._checks` (truth shape, covariance, nominal levels),
+:mod:`~toolkit.metrics._sampling` (sample counts and seeds, chunked draws,
+the one pass of sample statistics every sample-view metric shares) and
+:mod:`~toolkit.metrics._kde` (batched Gaussian kernel density estimates),
+with the 2x2 Gaussian algebra in :mod:`toolkit.gaussian` below them.
+
+Above the families, :mod:`~toolkit.metrics.steps` gives the per-step curves
+and :mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
 headers, printed tables and sorting.
 """
 
@@ -42,7 +51,6 @@ from toolkit.metrics.scores import (
     std_x,
     std_y,
 )
-from toolkit.metrics.steps import STEP_CURVES, step_curves, step_rows
 from toolkit.metrics.social import (
     PERSON_RADIUS,
     col_i,
@@ -54,6 +62,7 @@ from toolkit.metrics.social import (
     joint_errors,
     scene_index,
 )
+from toolkit.metrics.steps import STEP_CURVES, step_curves
 from toolkit.metrics.table import HEADLINE_KEYS, METRICS, SCENE_METRICS, MetricSpec, metric_keys, scene_metric_values
 
 __all__ = [
@@ -93,7 +102,6 @@ __all__ = [
     "min_fde_k",
     "STEP_CURVES",
     "step_curves",
-    "step_rows",
     "PERSON_RADIUS",
     "col_i",
     "col_ii",

@@ -39,9 +39,9 @@ predicted position is not checked (nor is it in Trajnet++).
   futures, respectively against the sample of the same index of each
   forecast neighbour). Sample forecasts use their first ``n_samples``;
   Gaussian forecasts use the first ``n_samples`` of the draws every
-  sample-view metric shares (:func:`~toolkit.metrics.scores.iter_sample_chunks`
+  sample-view metric shares (:func:`~toolkit.metrics._sampling.iter_sample_chunks`
   with ``max(n_samples, SAMPLE_METRIC_SAMPLES)`` draws and the seed
-  :data:`~toolkit.metrics.scores.SAMPLE_SEED`, as ``min_ade_k``), drawn
+  :data:`~toolkit.metrics._sampling.SAMPLE_SEED`, as ``min_ade_k``), drawn
   independently per step, which makes sampled paths zig-zag and collide
   more often than a smooth path with the same marginals.
 
@@ -71,8 +71,7 @@ import numpy as np
 
 from toolkit.data.neighbours import neighbour_window_index
 from toolkit.forecast import Forecast
-from toolkit.metrics.best_of_k import DEFAULT_K, SELECTIONS
-from toolkit.metrics.scores import SAMPLE_METRIC_SAMPLES, SAMPLE_SEED, iter_sample_chunks
+from toolkit.metrics._sampling import DEFAULT_K, SAMPLE_METRIC_SAMPLES, SAMPLE_SEED, SELECTIONS, iter_sample_chunks
 from toolkit.windows import Windows
 
 __all__ = [
