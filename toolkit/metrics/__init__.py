@@ -5,9 +5,11 @@ errors), :mod:`~toolkit.metrics.coverage` (the paper's confidence scores and
 coverage), :mod:`~toolkit.metrics.calibration` (coverage curves at nominal
 levels and their summaries), :mod:`~toolkit.metrics.scores` (proper scores
 and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors),
-:mod:`~toolkit.metrics.social` (collisions and joint errors over a scene,
-scored against the test windows) and :mod:`~toolkit.metrics.categories`
-(Trajnet++ trajectory categories, difficulty tiers, strata).
+:mod:`~toolkit.metrics.trajectory` (whole-path coverage and scores, the
+multivariate rank histogram), :mod:`~toolkit.metrics.social` (collisions and
+joint errors over a scene, scored against the test windows) and
+:mod:`~toolkit.metrics.categories` (Trajnet++ trajectory categories,
+difficulty tiers, strata).
 
 The families stand on an engine floor and never import each other:
 :mod:`~toolkit.metrics._checks` (truth shape, covariance, nominal levels),
@@ -21,7 +23,7 @@ and :mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
 headers, printed tables and sorting.
 """
 
-from toolkit.metrics.best_of_k import DEFAULT_K, best_of_k, min_ade_k, min_fde_k
+from toolkit.metrics.best_of_k import BEST_OF_K, DEFAULT_K, best_of_k, min_ade_k, min_fde_k
 from toolkit.metrics.calibration import (
     NOMINAL_LEVELS,
     axis_pit,
@@ -63,6 +65,14 @@ from toolkit.metrics.social import (
     scene_index,
 )
 from toolkit.metrics.steps import STEP_CURVES, step_curves
+from toolkit.metrics.trajectory import (
+    multivariate_rank_histogram,
+    multivariate_ranks,
+    path_coverage,
+    path_energy_score,
+    path_mahalanobis_sq,
+    variogram_score,
+)
 from toolkit.metrics.table import HEADLINE_KEYS, METRICS, SCENE_METRICS, MetricSpec, metric_keys, scene_metric_values
 
 __all__ = [
@@ -97,9 +107,16 @@ __all__ = [
     "std_x",
     "std_y",
     "DEFAULT_K",
+    "BEST_OF_K",
     "best_of_k",
     "min_ade_k",
     "min_fde_k",
+    "path_mahalanobis_sq",
+    "path_coverage",
+    "path_energy_score",
+    "variogram_score",
+    "multivariate_ranks",
+    "multivariate_rank_histogram",
     "STEP_CURVES",
     "step_curves",
     "PERSON_RADIUS",

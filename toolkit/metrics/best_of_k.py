@@ -11,11 +11,14 @@ is never larger than ours and may come from a different sample.
 
 Sample forecasts use their first ``K`` samples (all of them when they hold
 fewer); Gaussian forecasts use the first ``K`` of the
-``max(K, SAMPLE_METRIC_SAMPLES)`` independent samples per window drawn with
-the fixed seed :data:`~toolkit.metrics._sampling.SAMPLE_SEED` (see
-:func:`~toolkit.metrics._sampling.iter_sample_chunks`), the draws every
-sample-view metric shares (:func:`~toolkit.metrics._sampling.sample_statistics`).
-Both are errors in metres, lower is better.
+``max(K, SAMPLE_METRIC_SAMPLES)`` samples per window drawn with the fixed
+seed :data:`~toolkit.metrics._sampling.SAMPLE_SEED` (see
+:func:`~toolkit.metrics._sampling.iter_sample_chunks`): whole paths from the
+joint covariance when the forecast has one, else independent draws per step.
+These are the draws every sample-view metric shares
+(:func:`~toolkit.metrics._sampling.sample_statistics`), and every ``K`` of
+:data:`BEST_OF_K` takes the first ``K`` of the same paths. Both are errors in
+metres, lower is better; ``K = 1`` is the error of one random path.
 """
 
 from __future__ import annotations
@@ -28,10 +31,14 @@ from toolkit.metrics._sampling import (
     SAMPLE_METRIC_SAMPLES,
     SAMPLE_SEED,
     SELECTIONS,
+    best_of_k_from_errors,
     sample_statistics,
 )
 
-__all__ = ["DEFAULT_K", "SELECTIONS", "best_of_k", "min_ade_k", "min_fde_k"]
+__all__ = ["DEFAULT_K", "BEST_OF_K", "SELECTIONS", "best_of_k", "min_ade_k", "min_fde_k"]
+
+#: The ``K`` of the leaderboard's best-of-K columns (``min_ade_1``, ``min_fde_1``, ``min_ade_5``, ...).
+BEST_OF_K = (1, 5, DEFAULT_K)
 
 
 def best_of_k(
@@ -42,6 +49,9 @@ def best_of_k(
     selection: str = "joint",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Best-of-K ADE and FDE per window.
+
+    Every ``K <= DEFAULT_K`` is read from the errors of the first
+    ``DEFAULT_K`` paths of the pass the leaderboard's columns share.
 
     Parameters
     ----------
@@ -64,10 +74,10 @@ def best_of_k(
         raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
-    stats = sample_statistics(
-        forecast, truth, n_samples=max(int(k), SAMPLE_METRIC_SAMPLES), seed=int(seed), k=int(k)
-    )
-    return stats.best_of_k[selection]
+    kept = max(int(k), DEFAULT_K)
+    stats = sample_statistics(forecast, truth, n_samples=max(kept, SAMPLE_METRIC_SAMPLES), seed=int(seed), k=kept)
+    ade, fde = stats.sample_errors
+    return best_of_k_from_errors(ade[:, : int(k)], fde[:, : int(k)])[selection]
 
 
 def min_ade_k(

@@ -41,9 +41,10 @@ predicted position is not checked (nor is it in Trajnet++).
   Gaussian forecasts use the first ``n_samples`` of the draws every
   sample-view metric shares (:func:`~toolkit.metrics._sampling.iter_sample_chunks`
   with ``max(n_samples, SAMPLE_METRIC_SAMPLES)`` draws and the seed
-  :data:`~toolkit.metrics._sampling.SAMPLE_SEED`, as ``min_ade_k``), drawn
-  independently per step, which makes sampled paths zig-zag and collide
-  more often than a smooth path with the same marginals.
+  :data:`~toolkit.metrics._sampling.SAMPLE_SEED`, as ``min_ade_k``): whole
+  paths from a joint covariance over the horizon when the forecast has one,
+  else independent draws per step, whose paths zig-zag and collide more
+  often than a smooth path with the same marginals.
 
 Joint errors over a scene
 -------------------------
