@@ -169,3 +169,15 @@ def test_every_pedestrian_of_an_eth_sequence_finds_the_others_as_neighbours(data
     # the observed neighbours of a window hold nothing of the future
     hidden = test.observed().neighbours
     assert hidden.future is None and hidden.mask.shape[2] == test.obs_len
+
+
+def test_datasets_of_ones_own_pass_neighbours_through(tmp_path):
+    from toolkit.data.protocols import make_split
+    from toolkit.data.recordings import write_recording
+
+    write_recording(synthetic_recording(n_agents=5, n_steps=120, seed=1, stagger=False, name="mine"),
+                    tmp_path / "mine.csv")
+    split = make_split(str(tmp_path / "mine.csv"), "within", neighbours=True, max_neighbours=3)
+    assert len(split.test) > 0 and split.test.neighbours.obs.shape[1:] == (3, 8, 2)
+    assert split.train.neighbours is not None
+    assert make_split(str(tmp_path / "mine.csv"), "within").test.neighbours is None
