@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.data.datasets import Dataset, open_dataset
+from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.recordings import FRAME_DT, Recording, load_recording
 from toolkit.data.scenes import SCENES, file_path, scene_files
 from toolkit.data.windowing import social_gan_windows, track_windows
@@ -194,12 +195,14 @@ def _check_protocol(protocol: str) -> str:
     return key
 
 
-def _within_train_val(rec: Recording, obs_len: int, pred_len: int, stride: int) -> tuple[Windows, Windows]:
+def _within_train_val(
+    rec: Recording, obs_len: int, pred_len: int, stride: int, **scene: object
+) -> tuple[Windows, Windows]:
     frames = np.unique(rec.rows[:, 0])
     lo, hi = frames[0], frames[-1] + rec.frame_step
     cut = lo + (1.0 - WITHIN_VAL_FRACTION) * (hi - lo)
-    train = track_windows(rec, obs_len, pred_len, stride, frame_range=(lo, cut))
-    val = track_windows(rec, obs_len, pred_len, stride, frame_range=(cut, hi))
+    train = track_windows(rec, obs_len, pred_len, stride, frame_range=(lo, cut), **scene)
+    val = track_windows(rec, obs_len, pred_len, stride, frame_range=(cut, hi), **scene)
     return train, val
 
 
@@ -214,6 +217,8 @@ def split_from_recordings(
     pred_len: int = 12,
     stride: int = 1,
     seed: int = 0,
+    neighbours: bool = False,
+    max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
 ) -> Split:
     """Build a split from recordings already loaded (used for named and custom scenes).
 
@@ -228,23 +233,28 @@ def split_from_recordings(
     test : list of Recording
         Test files under ``within`` and ``loo``; ignored under ``random``.
     obs_len, pred_len, stride, seed : int
+    neighbours : bool
+        Give every window its neighbours (:mod:`toolkit.data.neighbours`); default off.
+    max_neighbours : int
+        Neighbour slots per window.
     """
     protocol = _check_protocol(protocol)
     dt = next((r.dt for r in [*train, *test]), FRAME_DT)
     cat = lambda parts: Windows.concat(parts, obs_len=obs_len, pred_len=pred_len, dt=dt)  # noqa: E731
+    scene = {"neighbours": bool(neighbours), "max_neighbours": int(max_neighbours)}
     if protocol == "within":
-        pairs = [_within_train_val(r, obs_len, pred_len, stride) for r in train]
+        pairs = [_within_train_val(r, obs_len, pred_len, stride, **scene) for r in train]
         tr = cat([p[0] for p in pairs])
         va = cat([p[1] for p in pairs])
-        te = cat([track_windows(r, obs_len, pred_len, stride) for r in test])
+        te = cat([track_windows(r, obs_len, pred_len, stride, **scene) for r in test])
         return Split(dataset, protocol, tr, va, te)
     if protocol == "loo":
-        tr = cat([social_gan_windows(r, obs_len, pred_len, stride) for r in train])
-        va = cat([social_gan_windows(r, obs_len, pred_len, stride) for r in (val or [])])
-        te = cat([social_gan_windows(r, obs_len, pred_len, stride) for r in test])
+        tr = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in train])
+        va = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in (val or [])])
+        te = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in test])
         return Split(dataset, protocol, tr, va, te)
     # random
-    every = cat([track_windows(r, obs_len, pred_len, 1) for r in train])
+    every = cat([track_windows(r, obs_len, pred_len, 1, **scene) for r in train])
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(every))
     n_test = int(round(RANDOM_TEST_FRACTION * len(every)))
@@ -270,6 +280,8 @@ def make_split(
     fold: str | None = None,
     test_fraction: float = WITHIN_TEST_FRACTION,
     val_fraction: float = WITHIN_VAL_FRACTION,
+    neighbours: bool = False,
+    max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
 ) -> Split:
     """Train, validation and test windows of a dataset under a protocol.
 
@@ -302,6 +314,10 @@ def make_split(
     test_fraction, val_fraction : float
         ``within`` on a dataset of one's own: the share of each recording
         tested on, and the share of the rest that validates.
+    neighbours : bool
+        Give every window its neighbours (:mod:`toolkit.data.neighbours`); default off.
+    max_neighbours : int
+        Neighbour slots per window.
 
     Raises
     ------
@@ -315,6 +331,7 @@ def make_split(
         return dataset_split(
             open_dataset(dataset, fps=fps), protocol, obs_len=obs_len, pred_len=pred_len, stride=stride,
             seed=seed, dt=dt, fold=fold, test_fraction=test_fraction, val_fraction=val_fraction,
+            neighbours=neighbours, max_neighbours=max_neighbours,
         )
     scene = scene_files(dataset)
     protocol = _check_protocol(protocol)
@@ -329,6 +346,7 @@ def make_split(
             train=[load("train", s) for s in scene.test_files],
             test=[load("val", s) for s in scene.test_files],
             obs_len=obs_len, pred_len=pred_len, stride=stride, seed=seed,
+            neighbours=neighbours, max_neighbours=max_neighbours,
         )
     if protocol == "loo":
         others = [f for sc in SCENES.values() for f in sc.all_files if f not in scene.test_files]
@@ -338,12 +356,14 @@ def make_split(
             val=[load("val", s) for s in others],
             test=[load("all_data", s) for s in scene.test_files],
             obs_len=obs_len, pred_len=pred_len, stride=stride, seed=seed,
+            neighbours=neighbours, max_neighbours=max_neighbours,
         )
     return split_from_recordings(
         scene.name, protocol,
         train=[load("all_data", s) for s in scene.test_files],
         test=[],
         obs_len=obs_len, pred_len=pred_len, stride=stride, seed=seed,
+        neighbours=neighbours, max_neighbours=max_neighbours,
     )
 
 
@@ -384,6 +404,8 @@ def dataset_split(
     fold: str | None = None,
     test_fraction: float = WITHIN_TEST_FRACTION,
     val_fraction: float = WITHIN_VAL_FRACTION,
+    neighbours: bool = False,
+    max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
 ) -> Split:
     """Train, validation and test windows of a dataset of one's own (see the module docstring).
 
@@ -400,6 +422,10 @@ def dataset_split(
     test_fraction, val_fraction : float
         ``within``: each recording's tested share, and the validating share of the rest
         (``loo`` uses ``val_fraction`` on the training files).
+    neighbours : bool
+        Give every window its neighbours (:mod:`toolkit.data.neighbours`); default off.
+    max_neighbours : int
+        Neighbour slots per window.
 
     Raises
     ------
@@ -431,7 +457,8 @@ def dataset_split(
     recs = {f: dataset.load(f, dt=step) for f in dataset.files}
     if key == "random":
         return split_from_recordings(
-            dataset.name, key, train=list(recs.values()), test=[], obs_len=obs_len, pred_len=pred_len, seed=seed
+            dataset.name, key, train=list(recs.values()), test=[], obs_len=obs_len, pred_len=pred_len, seed=seed,
+            neighbours=neighbours, max_neighbours=max_neighbours,
         )
     parts: dict[str, list[tuple[str, float, float, float]]] = {"train": [], "val": [], "test": []}
     name = dataset.name
@@ -465,7 +492,8 @@ def dataset_split(
     _refuse_overlap(name, key, parts)
     windows = {
         part: Windows.concat(
-            [track_windows(recs[f], obs_len, pred_len, stride, frame_range=(a, b)) for f, a, b, _ in pieces],
+            [track_windows(recs[f], obs_len, pred_len, stride, frame_range=(a, b), neighbours=neighbours,
+                           max_neighbours=max_neighbours) for f, a, b, _ in pieces],
             obs_len=obs_len, pred_len=pred_len, dt=step,
         )
         for part, pieces in parts.items()
