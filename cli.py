@@ -25,6 +25,7 @@ from toolkit.evaluation.leaderboard import (
     format_sweep_tables,
     format_tables,
 )
+from toolkit.evaluation.predictions import parse_prediction_options
 from toolkit.experiments.compare import (
     CompareConfig,
     failed_rows,
@@ -35,6 +36,7 @@ from toolkit.experiments.compare import (
 )
 from toolkit.experiments.figures import all_figures, draw_figures
 from toolkit.experiments.paper import PAPER_CITATION
+from toolkit.experiments.predictions import export_config_windows
 from toolkit.experiments.reproduce import format_comparison, run_reproduce
 from toolkit.experiments.sweep import parse_values, run_sweep
 from toolkit.predictors.registry import load_plugin, registered_predictors
@@ -114,6 +116,16 @@ Dataset = Annotated[Optional[str], typer.Option(help="Dataset (default: every on
 Predictor = Annotated[Optional[str], typer.Option(help="Predictor(s), comma-separated (default: all).")]
 Window = Annotated[str, typer.Option(
     help="For --kind window: uncertain, wrong, first, or a test-window index kept for figures.")]
+# Users' own model outputs
+PredictionsOption = Annotated[Optional[List[str]], typer.Option(
+    "--predictions", help="NAME=FILE: score a prediction file for the exported test windows beside the predictors "
+                          "(repeatable).")]
+PredictionsFile = Annotated[Path, typer.Argument(help="A prediction file (.npz, else ndjson) for exported windows.")]
+Name = Annotated[str, typer.Option("--name", help="The name of the prediction file's row in the leaderboard.")]
+WindowsOut = Annotated[Path, typer.Option("--out", help="The window file; its fingerprint goes to <out stem>.json.")]
+WithTrain = Annotated[bool, typer.Option(
+    "--with-train", help="Also write the training and validation windows, with their futures.")]
+WindowFormat = Annotated[str, typer.Option("--format", help="npz or ndjson (Trajnet++ style).")]
 # Synthetic data
 SyntheticDir = Annotated[Path, typer.Argument(help="Directory to write (ETH/UCY layout and file names).")]
 Agents = Annotated[int, typer.Option(help="Walkers per file.")]
@@ -196,6 +208,7 @@ def compare(
     fresh: Fresh = False,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    predictions: PredictionsOption = None,
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     with _errors_as_one_line():
@@ -213,6 +226,7 @@ def compare(
             quick=quick,
             overrides=_network_overrides(dropout, mc_samples, epochs, retrain, cache_dir),
             plugins=list(plugin or []),
+            predictions=parse_prediction_options(predictions),
         )
         result = run_compare(
             config, out=out, baseline=baseline, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
@@ -226,6 +240,65 @@ def compare(
         paths = result.paths
         typer.echo(f"\nleaderboard written to {out} (per-step curves: {paths.steps}"
                    + (f", differences to {baseline}: {paths.baseline}" if baseline else "") + ")")
+        typer.echo(result.summary.describe())
+        _report_failures(result.rows)
+
+
+@app.command("export-windows")
+def export_windows(
+    out: WindowsOut,
+    datasets: Datasets = "eth,zara1,zara2",
+    protocol: Protocol = "within",
+    obs_len: ObsLen = 8,
+    pred_len: PredLen = 12,
+    stride: Stride = 1,
+    seed: Seed = 0,
+    data_dir: DataDir = None,
+    with_train: WithTrain = False,
+    fmt: WindowFormat = "npz",
+) -> None:
+    """Write the test windows of a split (observed steps only) and their fingerprint, for forecasters run elsewhere."""
+    with _errors_as_one_line():
+        _setup(False, True, None)
+        config = CompareConfig(datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len,
+                               stride=stride, seeds=[seed], data_dir=data_dir)
+        path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
+        typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
+                   f"sidecar {sidecar})")
+
+
+@app.command()
+def score(
+    predictions_file: PredictionsFile,
+    name: Name,
+    datasets: Datasets = "eth,zara1,zara2",
+    protocol: Protocol = "within",
+    obs_len: ObsLen = 8,
+    pred_len: PredLen = 12,
+    stride: Stride = 1,
+    seed: Seed = 0,
+    data_dir: DataDir = None,
+    out: Out = Path("results/leaderboard.csv"),
+    bootstrap: Bootstrap = 1000,
+    jobs: Jobs = None,
+    backend: Backend = "local",
+    fresh: Fresh = False,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
+) -> None:
+    """Score a prediction file for exported test windows with the shared evaluator; write its leaderboard."""
+    with _errors_as_one_line():
+        _setup(verbose, quiet, None)
+        config = CompareConfig(
+            datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len, stride=stride,
+            seeds=[seed], data_dir=data_dir, predictions=parse_prediction_options([f"{name}={predictions_file}"]),
+        )
+        result = run_compare(
+            config, out=out, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed),
+            run=RunOptions(n_jobs=jobs, backend=backend, fresh=fresh, progress=not quiet),
+        )
+        typer.echo(format_tables(result.rows))
+        typer.echo(f"\nleaderboard written to {out}")
         typer.echo(result.summary.describe())
         _report_failures(result.rows)
 

@@ -26,6 +26,7 @@ from toolkit.evaluation.aggregate import (
 )
 from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
 from toolkit.experiments.layout import RunDirectory
+from toolkit.experiments.predictions import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import (
     get_predictor,
@@ -101,6 +102,10 @@ class CompareConfig:
         Modules or files registering predictors; imported in every worker.
     tags : dict
         Labels added to every row (and the job keys).
+    predictions : dict
+        Prediction files to score beside the predictors, name to path (see
+        :mod:`toolkit.experiments.predictions`); with them, an empty
+        ``predictors`` means none.
     """
 
     datasets: list[str] = field(default_factory=lambda: ["eth", "zara1", "zara2"])
@@ -115,6 +120,7 @@ class CompareConfig:
     overrides: dict[str, Any] = field(default_factory=dict)
     plugins: list[str] = field(default_factory=list)
     tags: dict[str, Any] = field(default_factory=dict)
+    predictions: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -144,7 +150,7 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
         raise ConfigError("--datasets is empty")
     for p in config.plugins:
         load_plugin(p)
-    names = list(dict.fromkeys(config.predictors)) or list(registered_predictors())
+    names = list(dict.fromkeys(config.predictors)) or ([] if config.predictions else list(registered_predictors()))
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
     for d in config.datasets:
@@ -170,7 +176,7 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
                     obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                     overrides=overrides, plugins=plugins, data_dir=data_dir, tag=dict(config.tags), group=group,
                 ))
-    return specs
+    return specs + prediction_jobs(config)
 
 
 def run_compare(

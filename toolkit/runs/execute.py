@@ -9,6 +9,7 @@ from typing import Callable
 from toolkit.data.protocols import Split, make_split
 from toolkit.errors import ToolkitError
 from toolkit.evaluation.evaluate import evaluate
+from toolkit.evaluation.predictions import predictor_from_overrides
 from toolkit.predictors.registry import create_predictor, load_plugin
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.records import JobRecord, failed_record, job_record
@@ -57,7 +58,8 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None) -> JobR
                 spec.dataset, spec.protocol, data_dir=spec.data_dir or None, obs_len=spec.obs_len,
                 pred_len=spec.pred_len, stride=spec.stride, seed=spec.seed,
             )
-        predictor = create_predictor(spec.predictor, quick=spec.quick, overrides=spec.overrides)
+        predictor = predictor_from_overrides(spec.predictor, spec.overrides) or create_predictor(
+            spec.predictor, quick=spec.quick, overrides=spec.overrides)
         result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
     except ToolkitError as exc:
         return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)

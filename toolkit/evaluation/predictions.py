@@ -1,0 +1,300 @@
+"""Forecasts computed elsewhere: reading, checking and replaying prediction files.
+
+A prediction file holds one forecast per exported test window (see
+:mod:`toolkit.data.exchange`) and the fingerprint of the export. It is scored
+by :class:`PredictionFile`, a predictor whose ``fit`` does nothing and whose
+``predict`` looks its windows up in the file, so that the runner, the store,
+aggregation and the leaderboard treat it like any other predictor. Its
+parameters are the file's path and SHA-256, so a job key changes when the
+file does.
+
+Formats
+    ``npz``: ``window_id (n,)``, ``mean (n, H, 2)``, optional
+    ``cov (n, H, 2, 2)``, optional ``samples (n, S, H, 2)``, and
+    ``fingerprint`` (the string of the export's sidecar, also in the exported
+    NPZ). Windows may come in any order.
+    ``ndjson``: a first line ``{"fingerprint": "..."}``, then one line per
+    window ``{"window_id": ..., "mean": [[x, y], ...]}`` with optional
+    ``"cov"`` (``H`` 2x2 lists) and ``"samples"`` (``S`` paths of ``H``
+    points).
+
+Checks (each a one-line :class:`~toolkit.errors.ConfigError` naming the file
+and, where there is one, the window): the fingerprint, missing and extra
+windows, repeated ids, shapes, finite values, symmetric PSD covariances.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from toolkit.data.exchange import window_ids
+from toolkit.errors import ConfigError
+from toolkit.forecast import Forecast
+from toolkit.gaussian import symmetric_eigenvalues
+from toolkit.predictors.base import BasePredictor
+from toolkit.windows import Windows
+
+__all__ = [
+    "PREDICTIONS_OVERRIDE", "PredictionTable", "PredictionFile", "read_predictions", "file_sha256",
+    "parse_prediction_options", "predictor_from_overrides",
+]
+
+#: The job override that makes a job replay a prediction file: ``{"path", "sha256", "fingerprint"}``.
+PREDICTIONS_OVERRIDE = "predictions"
+
+#: Tolerance of the PSD check, relative to the largest covariance entry of the window.
+PSD_TOLERANCE = 1e-9
+
+
+def file_sha256(path: str | Path) -> str:
+    """16 hex digits of the SHA-256 of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def parse_prediction_options(items: list[str] | None) -> dict[str, str]:
+    """``["mine=preds.npz", ...]`` to ``{"mine": "/abs/preds.npz"}`` (``ConfigError`` for a bad item or a repeated name)."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        name, sep, path = item.partition("=")
+        name, path = name.strip(), path.strip()
+        if not sep or not name or not path:
+            raise ConfigError(f"--predictions takes NAME=FILE, got {item!r}")
+        if name in out:
+            raise ConfigError(f"--predictions names {name!r} twice")
+        out[name] = str(Path(path).resolve())
+    return out
+
+
+@dataclass(frozen=True)
+class PredictionTable:
+    """The checked contents of one prediction file.
+
+    Attributes
+    ----------
+    path : Path
+    fingerprint : str
+    ids : ndarray of str, shape (n,)
+    mean : ndarray, shape (n, H, 2)
+    cov : ndarray, shape (n, H, 2, 2), or None
+    samples : ndarray, shape (n, S, H, 2), or None
+    """
+
+    path: Path
+    fingerprint: str
+    ids: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray | None
+    samples: np.ndarray | None
+
+    def check_windows(self, ids: np.ndarray, fingerprint: str | None = None) -> None:
+        """Raise ``ConfigError`` unless the file holds exactly the windows ``ids`` (and, if given, the fingerprint).
+
+        Parameters
+        ----------
+        ids : ndarray of str, shape (n,)
+        fingerprint : str, optional
+        """
+        if fingerprint is not None and self.fingerprint != fingerprint:
+            raise ConfigError(
+                f"{self.path}: fingerprint {self.fingerprint!r} is not that of the split scored ({fingerprint!r}): "
+                "export the windows again with the same datasets, protocol, lengths and seed")
+        wanted = set(ids.tolist())
+        missing = [i for i in ids.tolist() if i not in self._index]
+        if missing:
+            raise ConfigError(f"{self.path}: {len(missing)} test window(s) missing, first {missing[0]}")
+        extra = [i for i in self.ids.tolist() if i not in wanted]
+        if extra:
+            raise ConfigError(f"{self.path}: {len(extra)} window(s) not in the split, first {extra[0]}")
+
+    @property
+    def _index(self) -> dict[str, int]:
+        return {k: i for i, k in enumerate(self.ids.tolist())}
+
+    def forecast_for(self, ids: np.ndarray) -> Forecast:
+        """The forecasts of the windows ``ids``, in their order (``ConfigError`` naming a missing window).
+
+        Parameters
+        ----------
+        ids : ndarray of str, shape (n,)
+        """
+        index = self._index
+        rows = []
+        for i in ids.tolist():
+            if i not in index:
+                raise ConfigError(f"{self.path}: no forecast for window {i}")
+            rows.append(index[i])
+        order = np.asarray(rows, dtype=int)
+        return Forecast(
+            mean=self.mean[order],
+            cov=None if self.cov is None else self.cov[order],
+            samples=None if self.samples is None else self.samples[order],
+        )
+
+
+def _load_npz(path: Path) -> dict[str, Any]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is one line
+        raise ConfigError(f"{path}: not a readable NPZ file ({type(exc).__name__}: {exc})") from None
+
+
+def _load_ndjson(path: Path) -> dict[str, Any]:
+    fingerprint, ids, mean, cov, samples = None, [], [], [], []
+    try:
+        lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc})") from None
+    for number, line in enumerate(lines, start=1):
+        try:
+            doc = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}:{number}: not JSON ({exc.msg})") from None
+        if "fingerprint" in doc and "window_id" not in doc:
+            fingerprint = doc["fingerprint"]
+            continue
+        if "window_id" not in doc or "mean" not in doc:
+            raise ConfigError(f"{path}:{number}: a forecast line needs 'window_id' and 'mean'")
+        ids.append(str(doc["window_id"]))
+        mean.append(doc["mean"])
+        cov.append(doc.get("cov"))
+        samples.append(doc.get("samples"))
+    out: dict[str, Any] = {"window_id": np.asarray(ids, dtype=str)}
+    if fingerprint is not None:
+        out["fingerprint"] = np.asarray(fingerprint)
+    for key, values in (("mean", mean), ("cov", cov), ("samples", samples)):
+        given = [v is not None for v in values]
+        if any(given) and not all(given):
+            first = ids[given.index(False)]
+            raise ConfigError(f"{path}: window {first} has no {key!r} while others have one")
+        if values and all(given):
+            try:
+                out[key] = np.asarray(values, dtype=np.float64)
+            except ValueError:
+                raise ConfigError(f"{path}: {key!r} has different shapes in different windows") from None
+    return out
+
+
+def _check_shape(path: Path, key: str, value: np.ndarray, expected: tuple, ids: np.ndarray) -> np.ndarray:
+    value = np.asarray(value)
+    ok = value.ndim == len(expected) and all(e is None or e == s for e, s in zip(expected, value.shape))
+    if not ok:
+        shown = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
+        raise ConfigError(f"{path}: {key!r} has shape {value.shape}, expected {shown}")
+    try:
+        value = value.astype(np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{path}: {key!r} is not numeric") from None
+    finite = np.isfinite(value).reshape(value.shape[0], -1).all(axis=1)
+    if not finite.all():
+        raise ConfigError(f"{path}: {key!r} has non-finite values in window {ids[np.argmin(finite)]}")
+    return value
+
+
+def read_predictions(path: str | Path, *, horizon: int | None = None) -> PredictionTable:
+    """Read and check a prediction file (``.npz``, else ndjson).
+
+    Parameters
+    ----------
+    path : str or Path
+    horizon : int, optional
+        Expected number of future steps ``H``.
+
+    Returns
+    -------
+    PredictionTable
+
+    Raises
+    ------
+    ConfigError
+        A missing or unreadable file, no fingerprint, repeated ids, a wrong
+        shape, non-finite values, a covariance that is not symmetric PSD (the
+        message names the window).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"prediction file {path} does not exist")
+    data = _load_npz(path) if path.suffix == ".npz" else _load_ndjson(path)
+    for key in ("window_id", "mean"):
+        if key not in data:
+            raise ConfigError(f"{path}: no {key!r}")
+    if "fingerprint" not in data:
+        raise ConfigError(f"{path}: no 'fingerprint' (copy it from the exported windows or their .json sidecar)")
+    if "joint_cov" in data:
+        raise ConfigError(f"{path}: 'joint_cov' is not supported (give 'cov' per step or 'samples')")
+    ids = np.asarray(data["window_id"]).astype(str)
+    if ids.ndim != 1:
+        raise ConfigError(f"{path}: 'window_id' has shape {ids.shape}, expected (n,)")
+    unique, counts = np.unique(ids, return_counts=True)
+    if np.any(counts > 1):
+        raise ConfigError(f"{path}: window {unique[np.argmax(counts > 1)]} occurs {counts.max()} times")
+    n = ids.size
+    mean = _check_shape(path, "mean", data["mean"], (n, horizon, 2), ids)
+    h = mean.shape[1]
+    cov = _check_shape(path, "cov", data["cov"], (n, h, 2, 2), ids) if "cov" in data else None
+    samples = _check_shape(path, "samples", data["samples"], (n, None, h, 2), ids) if "samples" in data else None
+    if samples is not None and samples.shape[1] < 1:
+        raise ConfigError(f"{path}: 'samples' holds no sample")
+    if cov is not None:
+        scale = np.maximum(np.abs(cov).reshape(n, -1).max(axis=1), 1e-12)[:, None]
+        asym = np.abs(cov[..., 0, 1] - cov[..., 1, 0]) > PSD_TOLERANCE * scale + 1e-12
+        if asym.any():
+            raise ConfigError(f"{path}: 'cov' is not symmetric in window {ids[np.argmax(asym.any(axis=1))]}")
+        negative = symmetric_eigenvalues(cov).min(axis=-1) < -PSD_TOLERANCE * scale - 1e-12
+        if negative.any():
+            w = int(np.argmax(negative.any(axis=1)))
+            step = int(np.argmax(negative[w]))
+            raise ConfigError(f"{path}: 'cov' is not positive semi-definite in window {ids[w]} (step {step})")
+    return PredictionTable(path=path, fingerprint=str(np.asarray(data["fingerprint"])), ids=ids, mean=mean,
+                           cov=cov, samples=samples)
+
+
+class PredictionFile(BasePredictor):
+    """A "predictor" replaying the forecasts of a prediction file (see the module docstring).
+
+    Parameters
+    ----------
+    path : str
+        The prediction file.
+    sha256 : str
+        The digest of its bytes when the job was made (:func:`file_sha256`);
+        a file changed since fails the job.
+    fingerprint : str
+        The fingerprint of the split it was checked against.
+    """
+
+    stochastic = False
+
+    def __init__(self, path: str = "", sha256: str = "", fingerprint: str = ""):
+        self.path = path
+        self.sha256 = sha256
+        self.fingerprint = fingerprint
+
+    def _fit(self, train: Windows, val: Windows | None) -> None:
+        if file_sha256(self.path) != self.sha256:
+            raise ConfigError(f"{self.path} changed since the run was set up (SHA-256 {self.sha256} expected)")
+        self._table = read_predictions(self.path)
+        if self._table.fingerprint != self.fingerprint:
+            raise ConfigError(f"{self.path}: fingerprint {self._table.fingerprint!r}, expected {self.fingerprint!r}")
+
+    def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
+        forecast = self._table.forecast_for(window_ids(obs))
+        if forecast.horizon != horizon:
+            raise ConfigError(f"{self.path}: forecasts of {forecast.horizon} steps, the split asks for {horizon}")
+        return forecast
+
+
+def predictor_from_overrides(name: str, overrides: dict[str, Any]) -> PredictionFile | None:
+    """The :class:`PredictionFile` a job's overrides ask for (under :data:`PREDICTIONS_OVERRIDE`), named ``name``; else ``None``."""
+    params = overrides.get(PREDICTIONS_OVERRIDE)
+    if not isinstance(params, dict):
+        return None
+    predictor = PredictionFile(**params)
+    predictor.name = name
+    return predictor

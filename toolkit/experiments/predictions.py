@@ -1,0 +1,106 @@
+"""Users' own model outputs: export a comparison's windows, and score prediction files beside predictors.
+
+``export`` writes the test windows of the splits a :class:`CompareConfig`
+describes (see :mod:`toolkit.data.exchange`); ``prediction_jobs`` turns its
+``predictions`` (name to file) into jobs of the grid. Each such job runs
+:class:`toolkit.evaluation.predictions.PredictionFile` under the given name,
+with the file's path, SHA-256 and the split's fingerprint as parameters: the
+job key changes when the file's contents do, and the store, aggregation and
+leaderboard treat the row like that of any predictor. Every file is checked
+against the splits before any job starts, so a bad file stops the run with
+one line.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.data.exchange import SplitFingerprint, export_windows, split_fingerprint, window_ids
+from toolkit.data.protocols import Split, make_split
+from toolkit.data.scenes import resolve_data_dir, scene_files
+from toolkit.errors import ConfigError, RegistryError
+from toolkit.evaluation.predictions import PREDICTIONS_OVERRIDE, file_sha256, read_predictions
+from toolkit.predictors.registry import get_predictor
+from toolkit.runs.jobs import JobSpec
+
+__all__ = ["PREDICTIONS_GROUP", "PREDICTIONS_OVERRIDE", "config_splits", "config_fingerprint", "export_config_windows",
+           "prediction_jobs"]
+
+#: Job group of prediction files (they share no trained model with anything).
+PREDICTIONS_GROUP = "prediction-files"
+
+
+def config_splits(config) -> list[Split]:
+    """The split of every dataset of a :class:`~toolkit.experiments.compare.CompareConfig` (its first seed)."""
+    if not config.datasets:
+        raise ConfigError("--datasets is empty")
+    data_dir = resolve_data_dir(config.data_dir)
+    return [
+        make_split(d, config.protocol, data_dir=data_dir, obs_len=config.obs_len, pred_len=config.pred_len,
+                   stride=config.stride, seed=config.seeds[0])
+        for d in config.datasets
+    ]
+
+
+def config_fingerprint(config, splits: list[Split] | None = None) -> SplitFingerprint:
+    """The fingerprint of the test windows of a configuration (see :func:`toolkit.data.exchange.split_fingerprint`)."""
+    splits = config_splits(config) if splits is None else splits
+    return split_fingerprint(splits, stride=config.stride, seed=config.seeds[0])
+
+
+def export_config_windows(config, out: str | Path, *, fmt: str = "npz", with_train: bool = False):
+    """Write the test windows of a configuration's splits (and, on request, train and validation windows).
+
+    Parameters
+    ----------
+    config : CompareConfig
+        Datasets, protocol, lengths, stride and (``random``) the first seed.
+    out : str or Path
+    fmt : {"npz", "ndjson"}
+    with_train : bool
+
+    Returns
+    -------
+    out, sidecar : Path
+    fingerprint : SplitFingerprint
+    """
+    return export_windows(config_splits(config), out, fmt=fmt, with_train=with_train, stride=config.stride,
+                          seed=config.seeds[0])
+
+
+def prediction_jobs(config) -> list[JobSpec]:
+    """One job per dataset and prediction file of ``config.predictions``, each file checked first.
+
+    Raises
+    ------
+    ConfigError
+        A name that a registered predictor has, or a file that does not fit
+        the splits (fingerprint, missing or extra windows, shapes, values).
+    """
+    if not config.predictions:
+        return []
+    for name in config.predictions:
+        try:
+            get_predictor(name)
+        except RegistryError:
+            continue
+        raise ConfigError(f"--predictions name {name!r} is a registered predictor; choose another")
+    splits = config_splits(config)
+    fingerprint = config_fingerprint(config, splits)
+    ids = [i for s in splits for i in window_ids(s.test).tolist()]
+    data_dir = str(resolve_data_dir(config.data_dir).resolve())
+    specs = []
+    for name, path in config.predictions.items():
+        path = str(Path(path).resolve())
+        read_predictions(path, horizon=config.pred_len).check_windows(np.asarray(ids, dtype=str), fingerprint.digest)
+        params = {"path": path, "sha256": file_sha256(path), "fingerprint": fingerprint.digest}
+        for d in config.datasets:
+            specs.append(JobSpec(
+                dataset=scene_files(d).name, protocol=config.protocol, predictor=name, seed=config.seeds[0],
+                obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
+                overrides={PREDICTIONS_OVERRIDE: params}, data_dir=data_dir, tag=dict(config.tags),
+                group=PREDICTIONS_GROUP,
+            ))
+    return specs
