@@ -1,7 +1,13 @@
 """A toolkit to compare probabilistic pedestrian trajectory forecasters fairly.
 
 Same data, same splits, one evaluator, one leaderboard. See the README.
+
+``toolkit.compare`` (:func:`toolkit.experiments.notebook.compare`) is loaded
+when first asked for, so that worker processes, which import this package,
+do not import the experiments floor and pandas.
 """
+
+import importlib
 
 from toolkit._version import __version__
 from toolkit.data.protocols import Split, make_split
@@ -31,6 +37,7 @@ __all__ = [
     "Windows",
     "Split",
     "make_split",
+    "compare",
     "Predictor",
     "BasePredictor",
     "register_predictor",
@@ -46,3 +53,9 @@ __all__ = [
     "PredictorError",
     "NotFittedError",
 ]
+
+
+def __getattr__(name: str):
+    if name == "compare":
+        return importlib.import_module("toolkit.experiments.notebook").compare
+    raise AttributeError(f"module 'toolkit' has no attribute {name!r}")
