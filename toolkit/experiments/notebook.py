@@ -11,7 +11,8 @@ an object, a class, or a name registered from ``__main__`` runs **in this
 process** (the ``inline`` backend, one job after the other); a grid of
 importable predictors (built-in, entry points, ``plugins``) runs on the
 requested backend. Objects and classes are registered for the call only, under
-their ``name`` attribute (else the class name in lower case), and removed
+their ``name`` attribute (else, or when it is ``BasePredictor``'s ``"unnamed"``, the class name in lower
+case), and removed
 afterwards; an object is copied for every job, so it is never fitted twice.
 
 Job keys name a predictor by its name and parameters, not by its code: the
@@ -33,6 +34,7 @@ import pandas as pd
 from toolkit.errors import ConfigError, RegistryError
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, run_compare
+from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import (
     get_predictor,
     load_plugin,
@@ -61,7 +63,7 @@ class _CopyOf:
 
 def _name_of(predictor: Any) -> str:
     name = getattr(predictor, "name", None)
-    if isinstance(name, str) and name:
+    if isinstance(name, str) and name and name != BasePredictor.name:
         return name
     cls = predictor if inspect.isclass(predictor) else type(predictor)
     return cls.__name__.lower()
@@ -182,4 +184,6 @@ def compare(
     finally:
         for name in temporary:
             unregister_predictor(name)
-    return pd.DataFrame.from_records(result.rows, columns=result.columns)
+    frame = pd.DataFrame.from_records(result.rows, columns=result.columns)
+    empty = [c for c in frame.columns if frame[c].isna().all()]  # e.g. probabilistic columns of cv alone
+    return frame.astype({c: "float64" for c in empty})
