@@ -17,7 +17,7 @@ from toolkit.experiments.predictions import config_splits, export_config_windows
 from toolkit.runs.runner import RunOptions
 
 #: Columns that differ between two rows of equal forecasts: who, how configured, how long, when.
-NOT_METRICS = {"predictor", "params", "fit_info", "fit_seconds", "predict_seconds", "created_at", "probabilistic"}
+NOT_METRICS = {"predictor", "params", "fit_info", "fit_seconds", "predict_seconds", "created_at"}
 
 
 @pytest.fixture(scope="module")

@@ -205,7 +205,7 @@ def _ndjson_lines(part: str, windows: Windows, datasets: np.ndarray, first_id: i
         agent = str(windows.agent[i])
         lines.append(json.dumps({"scene": {
             "id": scene_id, "window_id": str(ids[i]), "p": agent, "s": float(windows.start_frame[i]),
-            "e": float(windows.start_frame[i]), "fps": fps, "dataset": str(datasets[i]), "part": part,
+            "fps": fps, "dataset": str(datasets[i]), "part": part,
         }}))
         for t, (x, y) in enumerate(steps[i]):
             lines.append(json.dumps({"track": {"f": t, "p": agent, "x": float(x), "y": float(y),
