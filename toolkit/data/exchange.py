@@ -8,7 +8,7 @@ prediction file must carry back (see :mod:`toolkit.evaluation.predictions`).
 Futures of test windows are never written.
 
 Window ids
-    ``<source>:<agent>:<start_frame>``, e.g. ``biwi_eth:biwi_eth:12:780``
+    ``<source>:<agent>:<start_frame>``, e.g. ``biwi_eth_val:biwi_eth_val:238:10240``
     (``agent`` is itself ``<file>:<ped_id>``; the frame is written without a
     trailing ``.0``). An id names one window of one recording and does not
     depend on the order of the windows, the protocol or the lengths; together

@@ -17,11 +17,20 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.data.exchange import SplitFingerprint, export_windows, split_fingerprint, window_ids
+from toolkit.data.exchange import (
+    SplitFingerprint,
+    export_windows,
+    split_fingerprint,
+    window_ids,
+)
 from toolkit.data.protocols import Split, make_split
 from toolkit.data.scenes import resolve_data_dir, scene_files
 from toolkit.errors import ConfigError, RegistryError
-from toolkit.evaluation.predictions import PREDICTIONS_OVERRIDE, file_sha256, read_predictions
+from toolkit.evaluation.predictions import (
+    PREDICTIONS_OVERRIDE,
+    file_sha256,
+    read_predictions,
+)
 from toolkit.predictors.registry import get_predictor
 from toolkit.runs.jobs import JobSpec
 
