@@ -5,4 +5,5 @@
 - :mod:`~toolkit.evaluation.steps` — per-step rows of the step curves, with intervals.
 - :mod:`~toolkit.evaluation.leaderboard` — the one row builder, CSV columns and files, printed tables.
 - :mod:`~toolkit.evaluation.aggregate` — scored jobs to rows: seeds, means over datasets, baselines.
+- :mod:`~toolkit.evaluation.predictions` — prediction files computed elsewhere: read, checked, replayed as a predictor.
 """

@@ -4,5 +4,7 @@
 - :mod:`~toolkit.experiments.compare` — a grid of jobs to the leaderboard files.
 - :mod:`~toolkit.experiments.sweep` — one parameter over values, as one grid.
 - :mod:`~toolkit.experiments.figures`, :mod:`~toolkit.experiments.plots` — figures from saved results.
+- :mod:`~toolkit.experiments.predictions` — a comparison's windows exported, its prediction files as jobs.
+- :mod:`~toolkit.experiments.notebook` — :func:`toolkit.compare`, the leaderboard as a DataFrame.
 - :mod:`~toolkit.experiments.paper`, :mod:`~toolkit.experiments.reproduce` — the paper's Table 1 and the report.
 """
