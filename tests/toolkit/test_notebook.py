@@ -48,3 +48,18 @@ def test_refusals(data_dir):
         toolkit.compare(["eth"], [type("CV", (Drift,), {"name": "cv"})], data_dir=data_dir)
     with pytest.raises(ConfigError, match="cannot run predictors defined in this process"):
         toolkit.compare(["eth"], [Drift()], data_dir=data_dir, backend="local")
+
+
+def test_prediction_files_beside_names(data_dir, tmp_path):
+    from toolkit.experiments.compare import CompareConfig
+    from toolkit.experiments.predictions import export_config_windows
+
+    windows = tmp_path / "windows.npz"
+    export_config_windows(CompareConfig(datasets=["eth"], data_dir=data_dir), windows)
+    with np.load(windows) as w:
+        mean = np.repeat(w["obs"][:, -1:], 12, axis=1)
+        np.savez(tmp_path / "still.npz", window_id=w["window_id"], mean=mean, fingerprint=w["fingerprint"])
+    board = toolkit.compare(["eth"], [Drift], predictions={"still": tmp_path / "still.npz"}, data_dir=data_dir,
+                            bootstrap=0)
+    eth = board[board["dataset"] == "eth"].set_index("predictor")
+    assert eth.loc["still", "ade"] == pytest.approx(eth.loc["drift", "ade"], rel=1e-12)  # Drift(step=0) stands still
