@@ -104,8 +104,8 @@ class PredictionTable:
             raise ConfigError(
                 f"{self.path}: fingerprint {self.fingerprint!r} is not that of the split scored ({fingerprint!r}): "
                 "export the windows again with the same datasets, protocol, lengths and seed")
-        wanted = set(ids.tolist())
-        missing = [i for i in ids.tolist() if i not in self._index]
+        wanted, index = set(ids.tolist()), self._index
+        missing = [i for i in ids.tolist() if i not in index]
         if missing:
             raise ConfigError(f"{self.path}: {len(missing)} test window(s) missing, first {missing[0]}")
         extra = [i for i in self.ids.tolist() if i not in wanted]
