@@ -185,3 +185,26 @@ def test_ndjson_predictions_and_job_key_follows_contents(config, exported, tmp_p
     before = prediction_jobs(cfg)[0].overrides["predictions"]["sha256"]
     path.write_text("\n".join(lines[:1] + lines[1:][::-1]) + "\n")
     assert prediction_jobs(cfg)[0].overrides["predictions"]["sha256"] != before
+
+
+def test_trajnet_style_predictions(config, exported, tmp_path):
+    export_config_windows(config, tmp_path / "w.ndjson", fmt="ndjson")
+    with np.load(exported) as w:
+        fp, ids = str(w["fingerprint"]), w["window_id"]
+        mean = constant_velocity(w["obs"], float(w["dt"]), 12)
+    scenes = [json.loads(x) for x in (tmp_path / "w.ndjson").read_text().splitlines() if '"scene"' in x[:10]]
+    by_id = {s["scene"]["window_id"]: s["scene"]["id"] for s in scenes}
+    lines = [json.dumps({"fingerprint": fp})] + [json.dumps(s) for s in scenes]
+    for k, shift in enumerate((-0.1, 0.0, 0.1)):
+        for i, window in enumerate(ids):
+            for h in range(12):
+                x, y = mean[i, h] + shift
+                lines.append(json.dumps({"track": {"f": 8 + h, "p": "-", "x": float(x), "y": float(y),
+                                                   "scene_id": by_id[window], "prediction_number": k}}))
+    path = tmp_path / "trajnet.ndjson"
+    path.write_text("\n".join(lines) + "\n")
+    table = read_predictions(path, horizon=12)
+    assert table.samples.shape == (ids.size, 3, 12, 2)
+    np.testing.assert_allclose(table.forecast_for(ids).mean, mean, atol=1e-12)
+    cfg = CompareConfig(datasets=["eth"], data_dir=config.data_dir, predictions={"mine": str(path)})
+    assert len(prediction_jobs(cfg)) == 1

@@ -16,7 +16,11 @@ Formats
     ``ndjson``: a first line ``{"fingerprint": "..."}``, then one line per
     window ``{"window_id": ..., "mean": [[x, y], ...]}`` with optional
     ``"cov"`` (``H`` 2x2 lists) and ``"samples"`` (``S`` paths of ``H``
-    points).
+    points). Or, Trajnet++ style, the ``fingerprint`` line, the ``scene``
+    lines of the exported windows (``id``, ``window_id``) and one ``track``
+    line per predicted step (``scene_id``, ``f``, ``x``, ``y``, optional
+    ``prediction_number``): one prediction per window is its mean path;
+    several (the same frames each) are samples, their mean the mean path.
 
 Checks (each a one-line :class:`~toolkit.errors.ConfigError` naming the file
 and, where there is one, the window): the fingerprint, missing and extra
@@ -145,17 +149,72 @@ def _load_npz(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not a readable NPZ file ({type(exc).__name__}: {exc})") from None
 
 
+def _trajnet_tracks(path: Path, docs: list[tuple[int, dict]], fingerprint: str | None) -> dict[str, Any]:
+    """Trajnet++-style predictions: ``scene`` lines naming windows, ``track`` lines of their future steps."""
+    scenes: dict[Any, str] = {}
+    points: dict[str, dict[int, dict[float, tuple[float, float]]]] = {}
+    for number, doc in docs:
+        if "scene" in doc:
+            scene = doc["scene"]
+            if "id" not in scene or "window_id" not in scene:
+                raise ConfigError(f"{path}:{number}: a scene line needs 'id' and 'window_id'")
+            scenes[scene["id"]] = str(scene["window_id"])
+            points.setdefault(str(scene["window_id"]), {})
+    for number, doc in docs:
+        if "track" not in doc:
+            continue
+        track = doc["track"]
+        try:
+            window = scenes[track["scene_id"]]
+            k = int(track.get("prediction_number", 0))
+            points[window].setdefault(k, {})[float(track["f"])] = (float(track["x"]), float(track["y"]))
+        except KeyError as exc:
+            raise ConfigError(f"{path}:{number}: a track line needs 'scene_id' of a scene line, 'f', 'x', 'y' "
+                              f"(missing {exc})") from None
+    ids = list(points)
+    if not ids:
+        raise ConfigError(f"{path}: no forecast")
+    paths = []
+    for window in ids:
+        per_k = points[window]
+        if not per_k:
+            raise ConfigError(f"{path}: window {window} has no track lines")
+        steps = [sorted(per_k[k]) for k in sorted(per_k)]
+        if any(st != steps[0] for st in steps):
+            raise ConfigError(f"{path}: window {window} has predictions of different frames")
+        paths.append([[per_k[k][f] for f in steps[0]] for k in sorted(per_k)])
+    counts = {len(p) for p in paths}
+    lengths = {len(p[0]) for p in paths}
+    if len(counts) > 1 or len(lengths) > 1:
+        raise ConfigError(f"{path}: windows have different numbers of predictions {sorted(counts)} or of steps "
+                          f"{sorted(lengths)}")
+    array = np.asarray(paths, dtype=np.float64)  # (n, K, H, 2)
+    out: dict[str, Any] = {"window_id": np.asarray(ids, dtype=str), "mean": array.mean(axis=1)}
+    if array.shape[1] > 1:
+        out["samples"] = array
+    if fingerprint is not None:
+        out["fingerprint"] = np.asarray(fingerprint)
+    return out
+
+
 def _load_ndjson(path: Path) -> dict[str, Any]:
     fingerprint, ids, mean, cov, samples = None, [], [], [], []
     try:
         lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot be read ({exc})") from None
+    docs = []
     for number, line in enumerate(lines, start=1):
         try:
-            doc = json.loads(line)
+            docs.append((number, json.loads(line)))
         except json.JSONDecodeError as exc:
             raise ConfigError(f"{path}:{number}: not JSON ({exc.msg})") from None
+    for _, doc in docs:
+        if "fingerprint" in doc and "window_id" not in doc:
+            fingerprint = doc["fingerprint"]
+    if any("scene" in doc or "track" in doc for _, doc in docs):
+        return _trajnet_tracks(path, docs, fingerprint)
+    for number, doc in docs:
         if "fingerprint" in doc and "window_id" not in doc:
             fingerprint = doc["fingerprint"]
             continue
