@@ -56,6 +56,7 @@ __all__ = [
 
 
 def __getattr__(name: str):
+    """``toolkit.compare``, imported on first use (see the module docstring)."""
     if name == "compare":
         return importlib.import_module("toolkit.experiments.notebook").compare
     raise AttributeError(f"module 'toolkit' has no attribute {name!r}")
