@@ -16,7 +16,7 @@ from typing import Annotated, Iterator, List, Optional
 
 import typer
 
-from toolkit.data.scenes import download_data, resolve_data_dir, verify_data
+from toolkit.data.scenes import download_data, locate_data, verify_data
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ToolkitError
 from toolkit.evaluation.aggregate import AggregateOptions
@@ -436,10 +436,10 @@ def data_download(data_dir: DataDir = None, quiet: Quiet = False) -> None:
 def data_info(data_dir: DataDir = None) -> None:
     """Say where the data is and whether every file matches its checksum."""
     with _errors_as_one_line():
-        root = resolve_data_dir(data_dir)
-        status = verify_data(root)
+        location = locate_data(data_dir)
+        status = verify_data(location.path)
         bad = {k: v for k, v in status.items() if v != "ok"}
-        typer.echo(f"data directory: {root}")
+        typer.echo(f"data directory: {location.detail}")
         typer.echo(f"{len(status) - len(bad)} of {len(status)} files verified")
         for k, v in bad.items():
             typer.secho(f"  {k}: {v}", fg=typer.colors.YELLOW)

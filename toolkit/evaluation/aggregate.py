@@ -86,6 +86,8 @@ class ScoredJob:
     fit_info : dict or None
         What fitting learned.
     probabilistic, leaky : bool or None
+    sample_kind : str or None
+        How sample-view metrics got the forecast's paths (see :attr:`toolkit.forecast.Forecast.sample_kind`).
     dt : float
         Seconds per step of the test windows.
     toolkit_version, created_at : str or None
@@ -112,6 +114,7 @@ class ScoredJob:
     params: dict[str, Any] = field(default_factory=dict)
     fit_info: dict[str, Any] | None = None
     probabilistic: bool | None = None
+    sample_kind: str | None = None
     leaky: bool | None = None
     dt: float = 0.4
     toolkit_version: str | None = None
@@ -204,7 +207,8 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
         row = RowValues(
             labels, status=status, error="; ".join(errors), n_windows=known.n_windows,
             fit_seconds=known.fit_seconds, predict_seconds=known.predict_seconds,
-            probabilistic=known.probabilistic, leaky=known.leaky, params=known.params, fit_info=known.fit_info,
+            probabilistic=known.probabilistic, sample_kind=known.sample_kind, leaky=known.leaky,
+            params=known.params, fit_info=known.fit_info,
             toolkit_version=known.toolkit_version, created_at=known.created_at,
         )
         return _Group(_group_key(first), row, None, {})
@@ -233,7 +237,8 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
         n_windows=ok[0].n_windows,
         fit_seconds=float(np.mean([_or_nan(j.fit_seconds) for j in ok])),
         predict_seconds=float(np.mean([_or_nan(j.predict_seconds) for j in ok])),
-        probabilistic=ok[0].probabilistic, leaky=ok[0].leaky, params=ok[0].params, fit_info=ok[0].fit_info,
+        probabilistic=ok[0].probabilistic, sample_kind=ok[0].sample_kind, leaky=ok[0].leaky, params=ok[0].params,
+        fit_info=ok[0].fit_info,
         toolkit_version=ok[0].toolkit_version, created_at=ok[0].created_at,
     )
     return _Group(_group_key(first), row, group_values, per_seed)
@@ -322,7 +327,8 @@ def _mean_rows(groups: list[_Group], options: AggregateOptions) -> list[RowValue
             error=first.error, n_windows=int(sum(g.row.n_windows for g in members)),
             fit_seconds=float(sum(g.row.fit_seconds for g in members)),
             predict_seconds=float(sum(g.row.predict_seconds for g in members)),
-            probabilistic=first.probabilistic, leaky=any(bool(g.row.leaky) for g in members), params=first.params,
+            probabilistic=first.probabilistic, sample_kind=first.sample_kind,
+            leaky=any(bool(g.row.leaky) for g in members), params=first.params,
             fit_info={g.row.labels["dataset"]: g.row.fit_info or {} for g in members},
             toolkit_version=first.toolkit_version,
             created_at=max(str(g.row.created_at or "") for g in members),

@@ -30,6 +30,7 @@ TAIL_COLUMNS = [
     "fit_seconds",
     "predict_seconds",
     "probabilistic",
+    "sample_kind",
     "leaky",
     "status",
     "error",
@@ -102,6 +103,8 @@ class RowValues:
     n_windows : int or None
     fit_seconds, predict_seconds : float or None
     probabilistic, leaky : bool or None
+    sample_kind : str or None
+        How sample-view metrics got the forecast's paths (``joint``, ``per-step``, ``native``).
     params, fit_info : dict or None
         Shown as JSON; ``None`` leaves the cell empty.
     toolkit_version, created_at : str or None
@@ -116,6 +119,7 @@ class RowValues:
     fit_seconds: float | None = None
     predict_seconds: float | None = None
     probabilistic: bool | None = None
+    sample_kind: str | None = None
     leaky: bool | None = None
     params: dict[str, Any] | None = None
     fit_info: dict[str, Any] | None = None
@@ -147,6 +151,7 @@ def leaderboard_row(values: RowValues) -> dict[str, Any]:
         fit_seconds=values.fit_seconds,
         predict_seconds=values.predict_seconds,
         probabilistic=values.probabilistic,
+        sample_kind=values.sample_kind,
         leaky=values.leaky,
         status=values.status,
         error=values.error,

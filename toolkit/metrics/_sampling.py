@@ -3,7 +3,8 @@
 Metrics that need samples draw them from a Gaussian forecast with fixed seeds
 (:data:`SAMPLE_SEED`), so that a run is reproducible: :func:`iter_sample_chunks`
 draws :data:`SAMPLE_METRIC_SAMPLES` independent samples per window with
-:meth:`~toolkit.forecast.Forecast.draw_samples`, in chunks of
+:meth:`~toolkit.forecast.Forecast.draw_samples` (whole paths from the joint
+covariance when the forecast has one, else independent draws per step), in chunks of
 :data:`SAMPLE_CHUNK` windows, chunk ``i`` with the seed
 ``SeedSequence([seed, i])`` (:func:`chunk_seed`). Sample forecasts give their
 own first samples instead.
@@ -40,7 +41,8 @@ __all__ = [
     "chunk_seed",
     "iter_sample_chunks",
     "energy_from_samples",
-    "best_of_k_from_samples",
+    "sample_errors",
+    "best_of_k_from_errors",
     "SampleStatistics",
     "sample_statistics",
     "shared_k",
@@ -120,9 +122,10 @@ def iter_sample_chunks(
     """Samples of a forecast, chunk by chunk of windows.
 
     A sample forecast gives its first ``n_samples`` samples (all of them when
-    it holds fewer); a Gaussian forecast draws ``n_samples`` independent
-    samples per window and step with
-    :meth:`~toolkit.forecast.Forecast.draw_samples`, chunk ``i`` of
+    it holds fewer); a Gaussian forecast draws ``n_samples`` samples per
+    window with :meth:`~toolkit.forecast.Forecast.draw_samples` (whole paths
+    from its joint covariance when it has one, else independently per step),
+    chunk ``i`` of
     ``chunk`` windows with the seed :func:`chunk_seed` ``(seed, i)``.
 
     Parameters
@@ -154,7 +157,8 @@ def iter_sample_chunks(
         if forecast.samples is not None:
             samples = forecast.samples[sl, :n_samples]
         else:
-            part = Forecast(mean=forecast.mean[sl], cov=forecast.cov[sl])
+            joint = None if forecast.joint_cov is None else forecast.joint_cov[sl]
+            part = Forecast(mean=forecast.mean[sl], cov=forecast.cov[sl], joint_cov=joint)
             samples = part.draw_samples(n_samples, chunk_seed(seed, i))
         yield sl, samples, truth[sl]
 
@@ -202,8 +206,8 @@ def energy_from_samples(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return first - pair_sum / (m * (m - 1))
 
 
-def best_of_k_from_samples(samples: np.ndarray, truth: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Best-of-K errors of sampled paths under both selection rules of :data:`SELECTIONS`.
+def sample_errors(samples: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ADE and FDE of each sampled path.
 
     Parameters
     ----------
@@ -212,12 +216,25 @@ def best_of_k_from_samples(samples: np.ndarray, truth: np.ndarray) -> dict[str, 
 
     Returns
     -------
+    ade, fde : ndarray, shape (c, k)
+    """
+    dist = np.linalg.norm(samples - truth[:, None], axis=-1)  # (c, k, h)
+    return dist.mean(axis=2), dist[:, :, -1]
+
+
+def best_of_k_from_errors(ade: np.ndarray, fde: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Best-of-K errors under both selection rules of :data:`SELECTIONS`, from each path's errors.
+
+    Parameters
+    ----------
+    ade, fde : ndarray, shape (c, k)
+        Of the ``k`` paths considered (ties go to the lowest index).
+
+    Returns
+    -------
     dict
         Rule to ``(min_ade, min_fde)``, each ``(c,)``.
     """
-    dist = np.linalg.norm(samples - truth[:, None], axis=-1)  # (c, k, h)
-    ade = dist.mean(axis=2)
-    fde = dist[:, :, -1]
     best = np.argmin(ade, axis=1)
     rows = np.arange(len(best))
     return {
@@ -273,12 +290,18 @@ class SampleStatistics:
     best_of_k : mapping or None
         Selection rule (:data:`SELECTIONS`) to ``(min_ade, min_fde)``, each
         ``(n,)``, over the first ``k`` samples; ``None`` when ``k`` was not asked.
+    sample_errors : tuple of ndarray or None
+        ADE and FDE ``(n, k')`` of each of the first ``k' = k`` samples (all
+        of them when a sample forecast holds fewer), from which best-of-K of
+        any ``K <= k`` follows (:func:`best_of_k_from_errors` on the first
+        ``K`` columns); ``None`` when ``k`` was not asked.
     """
 
     axis: np.ndarray
     region: np.ndarray
     energy: np.ndarray
     best_of_k: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None
+    sample_errors: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def shared_k(n_samples: int) -> int | None:
@@ -344,17 +367,20 @@ def _sample_statistics(
     axis_cov = np.empty((n, 2, L))
     region_cov = np.empty((n, L))
     energy = np.empty(n)
-    best = {rule: (np.empty(n), np.empty(n)) for rule in SELECTIONS}
+    width = min(k or 0, n_samples if forecast.samples is None else forecast.samples.shape[1])
+    errors = (np.empty((n, width)), np.empty((n, width)))
     lo, hi = (1.0 - levels) / 2.0, (1.0 + levels) / 2.0
     for sl, samples, y in iter_sample_chunks(forecast, truth, n_samples, seed):
         energy[sl] = energy_from_samples(samples, y).mean(axis=1)
         if k is not None:
-            for rule, (a, f) in best_of_k_from_samples(samples[:, :k], y).items():
-                best[rule][0][sl], best[rule][1][sl] = a, f
+            errors[0][sl], errors[1][sl] = sample_errors(samples[:, :k], y)
         x = np.moveaxis(samples, 1, 2)  # (c, h, m, 2)
         a, b = _axis_slots(x, y)
         ax = _slot_coverage(a[..., None], b[..., None], lo, hi)  # (c, h, 2, L)
         a, b = _region_slots(x, y)
         rg = np.clip((levels - a[..., None]) / (b - a)[..., None], 0.0, 1.0)  # (c, h, L)
         axis_cov[sl], region_cov[sl] = ax.mean(axis=1), rg.mean(axis=1)
-    return SampleStatistics(axis=axis_cov, region=region_cov, energy=energy, best_of_k=best if k is not None else None)
+    if k is None:
+        return SampleStatistics(axis=axis_cov, region=region_cov, energy=energy)
+    return SampleStatistics(axis=axis_cov, region=region_cov, energy=energy,
+                            best_of_k=best_of_k_from_errors(*errors), sample_errors=errors)
