@@ -208,3 +208,24 @@ def test_trajnet_style_predictions(config, exported, tmp_path):
     np.testing.assert_allclose(table.forecast_for(ids).mean, mean, atol=1e-12)
     cfg = CompareConfig(datasets=["eth"], data_dir=config.data_dir, predictions={"mine": str(path)})
     assert len(prediction_jobs(cfg)) == 1
+
+
+def test_joint_covariance(config, exported, tmp_path):
+    with np.load(exported) as w:
+        ids = w["window_id"]
+    n, h = ids.size, 12
+    lags = np.abs(np.subtract.outer(np.arange(h), np.arange(h)))
+    joint = np.kron(0.2 * 0.8 ** lags, np.eye(2))  # (2h, 2h), step-major, correlated across steps
+    joint = np.broadcast_to(joint, (n, 2 * h, 2 * h)).copy()
+    table = read_predictions(write_predictions(tmp_path / "j.npz", exported, joint_cov=joint))
+    forecast = table.forecast_for(ids)
+    assert forecast.joint_cov.shape == (n, 2 * h, 2 * h) and forecast.cov.shape == (n, h, 2, 2)
+    forecast.check()
+
+    bad = joint.copy()
+    bad[4] = -bad[4]
+    message = _error(config, write_predictions(tmp_path / "k.npz", exported, joint_cov=bad))
+    assert "'joint_cov' is not positive semi-definite" in message and ids[4] in message
+    cov = np.broadcast_to(0.3 * np.eye(2), (n, h, 2, 2)).copy()
+    message = _error(config, write_predictions(tmp_path / "l.npz", exported, joint_cov=joint, cov=cov))
+    assert "disagrees with the diagonal blocks" in message and ids[0] in message

@@ -10,13 +10,15 @@ file does.
 
 Formats
     ``npz``: ``window_id (n,)``, ``mean (n, H, 2)``, optional
-    ``cov (n, H, 2, 2)``, optional ``samples (n, S, H, 2)``, and
+    ``cov (n, H, 2, 2)``, optional ``samples (n, S, H, 2)``, optional
+    ``joint_cov (n, 2H, 2H)`` (the whole path, step-major ``[x_1, y_1, x_2,
+    y_2, ...]``; its diagonal blocks are ``cov`` when that is not given), and
     ``fingerprint`` (the string of the export's sidecar, also in the exported
     NPZ). Windows may come in any order.
     ``ndjson``: a first line ``{"fingerprint": "..."}``, then one line per
     window ``{"window_id": ..., "mean": [[x, y], ...]}`` with optional
-    ``"cov"`` (``H`` 2x2 lists) and ``"samples"`` (``S`` paths of ``H``
-    points). Or, Trajnet++ style, the ``fingerprint`` line, the ``scene``
+    ``"cov"`` (``H`` 2x2 lists), ``"samples"`` (``S`` paths of ``H``
+    points) and ``"joint_cov"`` (``2H`` rows of ``2H``). Or, Trajnet++ style, the ``fingerprint`` line, the ``scene``
     lines of the exported windows (``id``, ``window_id``) and one ``track``
     line per predicted step (``scene_id``, ``f``, ``x``, ``y``, optional
     ``prediction_number``): one prediction per window is its mean path;
@@ -24,7 +26,8 @@ Formats
 
 Checks (each a one-line :class:`~toolkit.errors.ConfigError` naming the file
 and, where there is one, the window): the fingerprint, missing and extra
-windows, repeated ids, shapes, finite values, symmetric PSD covariances.
+windows, repeated ids, shapes, finite values, symmetric PSD covariances
+(per step and joint) and joint blocks that agree with ``cov``.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ import numpy as np
 from toolkit.data.exchange import window_ids
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.gaussian import symmetric_eigenvalues
+from toolkit.gaussian import joint_step_blocks, symmetric_eigenvalues
 from toolkit.predictors.base import BasePredictor
 from toolkit.windows import Windows
 
@@ -87,6 +90,8 @@ class PredictionTable:
     mean : ndarray, shape (n, H, 2)
     cov : ndarray, shape (n, H, 2, 2), or None
     samples : ndarray, shape (n, S, H, 2), or None
+    joint_cov : ndarray, shape (n, 2H, 2H), or None
+        Step-major (``[x_1, y_1, x_2, y_2, ...]``), as :class:`~toolkit.forecast.Forecast` takes it.
     """
 
     path: Path
@@ -95,6 +100,7 @@ class PredictionTable:
     mean: np.ndarray
     cov: np.ndarray | None
     samples: np.ndarray | None
+    joint_cov: np.ndarray | None = None
 
     def check_windows(self, ids: np.ndarray, fingerprint: str | None = None) -> None:
         """Raise ``ConfigError`` unless the file holds exactly the windows ``ids`` (and, if given, the fingerprint).
@@ -138,6 +144,7 @@ class PredictionTable:
             mean=self.mean[order],
             cov=None if self.cov is None else self.cov[order],
             samples=None if self.samples is None else self.samples[order],
+            joint_cov=None if self.joint_cov is None else self.joint_cov[order],
         )
 
 
@@ -198,7 +205,7 @@ def _trajnet_tracks(path: Path, docs: list[tuple[int, dict]], fingerprint: str |
 
 
 def _load_ndjson(path: Path) -> dict[str, Any]:
-    fingerprint, ids, mean, cov, samples = None, [], [], [], []
+    fingerprint, ids, mean, cov, samples, joint = None, [], [], [], [], []
     try:
         lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
     except (OSError, UnicodeDecodeError) as exc:
@@ -224,10 +231,11 @@ def _load_ndjson(path: Path) -> dict[str, Any]:
         mean.append(doc["mean"])
         cov.append(doc.get("cov"))
         samples.append(doc.get("samples"))
+        joint.append(doc.get("joint_cov"))
     out: dict[str, Any] = {"window_id": np.asarray(ids, dtype=str)}
     if fingerprint is not None:
         out["fingerprint"] = np.asarray(fingerprint)
-    for key, values in (("mean", mean), ("cov", cov), ("samples", samples)):
+    for key, values in (("mean", mean), ("cov", cov), ("samples", samples), ("joint_cov", joint)):
         given = [v is not None for v in values]
         if any(given) and not all(given):
             first = ids[given.index(False)]
@@ -285,8 +293,6 @@ def read_predictions(path: str | Path, *, horizon: int | None = None) -> Predict
             raise ConfigError(f"{path}: no {key!r}")
     if "fingerprint" not in data:
         raise ConfigError(f"{path}: no 'fingerprint' (copy it from the exported windows or their .json sidecar)")
-    if "joint_cov" in data:
-        raise ConfigError(f"{path}: 'joint_cov' is not supported (give 'cov' per step or 'samples')")
     ids = np.asarray(data["window_id"]).astype(str)
     if ids.ndim != 1:
         raise ConfigError(f"{path}: 'window_id' has shape {ids.shape}, expected (n,)")
@@ -310,8 +316,32 @@ def read_predictions(path: str | Path, *, horizon: int | None = None) -> Predict
             w = int(np.argmax(negative.any(axis=1)))
             step = int(np.argmax(negative[w]))
             raise ConfigError(f"{path}: 'cov' is not positive semi-definite in window {ids[w]} (step {step})")
+    joint = None
+    if "joint_cov" in data:
+        joint = _check_shape(path, "joint_cov", data["joint_cov"], (n, 2 * h, 2 * h), ids)
+        _check_joint(path, joint, cov, ids)
     return PredictionTable(path=path, fingerprint=str(np.asarray(data["fingerprint"])), ids=ids, mean=mean,
-                           cov=cov, samples=samples)
+                           cov=cov, samples=samples, joint_cov=joint)
+
+
+def _check_joint(path: Path, joint: np.ndarray, cov: np.ndarray | None, ids: np.ndarray) -> None:
+    """Symmetric PSD joint covariances ``(n, 2H, 2H)`` whose diagonal blocks agree with ``cov`` ``(n, H, 2, 2)``."""
+    n = joint.shape[0]
+    scale = np.maximum(np.abs(joint).reshape(n, -1).max(axis=1), 1e-12)
+    asym = np.abs(joint - np.swapaxes(joint, 1, 2)).reshape(n, -1).max(axis=1) > PSD_TOLERANCE * scale + 1e-12
+    if asym.any():
+        raise ConfigError(f"{path}: 'joint_cov' is not symmetric in window {ids[np.argmax(asym)]}")
+    smallest = np.linalg.eigvalsh(0.5 * (joint + np.swapaxes(joint, 1, 2))).min(axis=1)
+    negative = smallest < -1e-8 * scale - 1e-12
+    if negative.any():
+        w = int(np.argmax(negative))
+        raise ConfigError(f"{path}: 'joint_cov' is not positive semi-definite in window {ids[w]} "
+                          f"(smallest eigenvalue {smallest[w]:.3g})")
+    if cov is not None:
+        gap = np.abs(joint_step_blocks(joint) - cov).reshape(n, -1).max(axis=1) > 1e-8 * scale + 1e-12
+        if gap.any():
+            raise ConfigError(f"{path}: 'cov' disagrees with the diagonal blocks of 'joint_cov' in window "
+                              f"{ids[np.argmax(gap)]}")
 
 
 class PredictionFile(BasePredictor):
