@@ -25,6 +25,7 @@ from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.evaluation.view import FORMATS, ViewOptions, render_baseline, render_leaderboard
+from toolkit.evaluation.predictions import parse_prediction_options
 from toolkit.experiments.compare import (
     CompareConfig,
     failed_rows,
@@ -38,6 +39,7 @@ from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.paper import PAPER_CITATION
 from toolkit.experiments.plots import FigureOptions
 from toolkit.experiments.report import write_leaderboard_report
+from toolkit.experiments.predictions import export_config_windows
 from toolkit.experiments.reproduce import format_comparison, run_reproduce
 from toolkit.experiments.show import show_results
 from toolkit.experiments.sweep import parse_values, run_sweep
@@ -196,6 +198,16 @@ ReportFigures = Annotated[bool, typer.Option(help="Draw and embed figures (needs
 PredictorName = Annotated[str, typer.Argument(help="The registered name of the predictor to check.")]
 Window = Annotated[str, typer.Option(
     help="For --kind window: uncertain, wrong, first, or a test-window index kept for figures.")]
+# Users' own model outputs
+PredictionsOption = Annotated[Optional[List[str]], typer.Option(
+    "--predictions", help="NAME=FILE: score a prediction file for the exported test windows beside the predictors "
+                          "(repeatable).")]
+PredictionsFile = Annotated[Path, typer.Argument(help="A prediction file (.npz, else ndjson) for exported windows.")]
+Name = Annotated[str, typer.Option("--name", help="The name of the prediction file's row in the leaderboard.")]
+WindowsOut = Annotated[Path, typer.Option("--out", help="The window file; its fingerprint goes to <out stem>.json.")]
+WithTrain = Annotated[bool, typer.Option(
+    "--with-train", help="Also write the training and validation windows, with their futures.")]
+WindowFormat = Annotated[str, typer.Option("--format", help="npz or ndjson (Trajnet++ style).")]
 # Synthetic data
 SyntheticDir = Annotated[Path, typer.Argument(help="Directory to write (ETH/UCY layout and file names).")]
 Agents = Annotated[int, typer.Option(help="Walkers per file.")]
@@ -321,6 +333,7 @@ def compare(
     dpi: Dpi = 200,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    predictions: PredictionsOption = None,
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     with _errors_as_one_line():
@@ -349,6 +362,7 @@ def compare(
             quick=quick,
             overrides=overrides,
             plugins=list(plugin or []),
+            predictions=parse_prediction_options(predictions),
         )
         result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run)
         typer.echo(render_leaderboard(result.rows, view))
@@ -363,6 +377,70 @@ def compare(
             typer.echo(f"report: {write_leaderboard_report(out, html, options=figure_options)}",
                        err=view.fmt != "table")
         typer.echo(result.summary.describe(), err=view.fmt != "table")
+        _report_failures(result.rows)
+
+
+@app.command("export-windows")
+def export_windows(
+    out: WindowsOut,
+    datasets: Datasets = "eth,zara1,zara2",
+    protocol: Protocol = "within",
+    obs_len: ObsLen = 8,
+    pred_len: PredLen = 12,
+    stride: Stride = 1,
+    seed: Seed = 0,
+    data_dir: DataDir = None,
+    with_train: WithTrain = False,
+    fmt: WindowFormat = "npz",
+) -> None:
+    """Write the test windows of a split (observed steps only) and their fingerprint, for forecasters run elsewhere."""
+    with _errors_as_one_line():
+        check_window(obs_len, pred_len, stride)
+        protocol = check_choice("--protocol", protocol, PROTOCOLS)
+        _setup(False, True, None)
+        config = CompareConfig(datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len,
+                               stride=stride, seeds=[seed], data_dir=data_dir)
+        path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
+        typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
+                   f"sidecar {sidecar})")
+
+
+@app.command()
+def score(
+    predictions_file: PredictionsFile,
+    name: Name,
+    datasets: Datasets = "eth,zara1,zara2",
+    protocol: Protocol = "within",
+    obs_len: ObsLen = 8,
+    pred_len: PredLen = 12,
+    stride: Stride = 1,
+    seed: Seed = 0,
+    data_dir: DataDir = None,
+    out: Out = Path("results/leaderboard.csv"),
+    bootstrap: Bootstrap = 1000,
+    jobs: Jobs = None,
+    backend: Backend = "local",
+    fresh: Fresh = False,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
+) -> None:
+    """Score a prediction file for exported test windows with the shared evaluator; write its leaderboard."""
+    with _errors_as_one_line():
+        check_window(obs_len, pred_len, stride)
+        check_seeds([seed])
+        aggregate = _aggregate(bootstrap, seed)
+        run = _run_options(jobs, backend, None, None, fresh, quiet)
+        out = check_out_file(out)
+        protocol = check_choice("--protocol", protocol, PROTOCOLS)
+        _setup(verbose, quiet, None)
+        config = CompareConfig(
+            datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len, stride=stride,
+            seeds=[seed], data_dir=data_dir, predictions=parse_prediction_options([f"{name}={predictions_file}"]),
+        )
+        result = run_compare(config, out=out, aggregate=aggregate, run=run)
+        typer.echo(render_leaderboard(result.rows, _view()))
+        typer.echo(f"\nleaderboard written to {out}")
+        typer.echo(result.summary.describe())
         _report_failures(result.rows)
 
 

@@ -4,9 +4,12 @@ One module per family: :mod:`~toolkit.metrics.errors` (displacement
 errors), :mod:`~toolkit.metrics.coverage` (the paper's confidence scores and
 coverage), :mod:`~toolkit.metrics.calibration` (coverage curves at nominal
 levels and their summaries), :mod:`~toolkit.metrics.scores` (proper scores
-and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors) and
+and sharpness), :mod:`~toolkit.metrics.best_of_k` (best-of-K errors),
 :mod:`~toolkit.metrics.trajectory` (whole-path coverage and scores, the
-multivariate rank histogram).
+multivariate rank histogram), :mod:`~toolkit.metrics.social` (collisions and
+joint errors over a scene, scored against the test windows) and
+:mod:`~toolkit.metrics.categories` (Trajnet++ trajectory categories,
+difficulty tiers, strata).
 
 The families stand on an engine floor and never import each other:
 :mod:`~toolkit.metrics._checks` (truth shape, covariance, nominal levels),
@@ -50,6 +53,17 @@ from toolkit.metrics.scores import (
     std_x,
     std_y,
 )
+from toolkit.metrics.social import (
+    PERSON_RADIUS,
+    col_i,
+    col_i_samples,
+    col_ii,
+    col_ii_samples,
+    jade,
+    jfde,
+    joint_errors,
+    scene_index,
+)
 from toolkit.metrics.steps import STEP_CURVES, step_curves
 from toolkit.metrics.trajectory import (
     multivariate_rank_histogram,
@@ -59,7 +73,7 @@ from toolkit.metrics.trajectory import (
     path_mahalanobis_sq,
     variogram_score,
 )
-from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_keys
+from toolkit.metrics.table import HEADLINE_KEYS, METRICS, SCENE_METRICS, MetricSpec, metric_keys, scene_metric_values
 
 __all__ = [
     "ade",
@@ -105,7 +119,18 @@ __all__ = [
     "multivariate_rank_histogram",
     "STEP_CURVES",
     "step_curves",
+    "PERSON_RADIUS",
+    "col_i",
+    "col_ii",
+    "col_i_samples",
+    "col_ii_samples",
+    "scene_index",
+    "joint_errors",
+    "jade",
+    "jfde",
     "METRICS",
+    "SCENE_METRICS",
+    "scene_metric_values",
     "HEADLINE_KEYS",
     "MetricSpec",
     "metric_keys",
