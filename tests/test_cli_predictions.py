@@ -37,5 +37,5 @@ def test_export_score_and_compare_with_predictions(data_dir, tmp_path):
 
     done = runner.invoke(cli.app, ["score", str(tmp_path / "mine.npz"), "--name", "mine", "--datasets", "eth",
                                    "--protocol", "loo", "--data-dir", str(data_dir), "--out", str(out)])
-    assert done.exit_code == 1
+    assert done.exit_code == 2  # a usage mistake: windows exported for another split
     assert done.output.count("\n") == 1 and "fingerprint" in done.output
