@@ -52,7 +52,7 @@ from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.recordings import FRAME_DT, Recording, load_recording
 from toolkit.data.scenes import SCENES, file_path, scene_files
 from toolkit.data.windowing import social_gan_windows, track_windows
-from toolkit.errors import ConfigError
+from toolkit.errors import ConfigError, did_you_mean
 from toolkit.windows import Windows
 
 __all__ = [
@@ -191,7 +191,7 @@ def split_by_agent(
 def _check_protocol(protocol: str) -> str:
     key = protocol.strip().lower()
     if key not in PROTOCOLS:
-        raise ConfigError(f"unknown protocol {protocol!r}; known: {', '.join(PROTOCOLS)}")
+        raise ConfigError(f"unknown protocol {protocol!r}{did_you_mean(key, PROTOCOLS)}; known: {', '.join(PROTOCOLS)}")
     return key
 
 
