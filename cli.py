@@ -54,12 +54,20 @@ app.add_typer(data_app, name="data")
 
 # ------------------------------------------------------------------ options, each declared once
 # What the grid runs on
-Datasets = Annotated[str, typer.Option(help="Comma-separated scenes: eth, hotel, univ, zara1, zara2.")]
+Datasets = Annotated[str, typer.Option(
+    help="Comma-separated datasets: built-in scenes (eth, hotel, univ, zara1, zara2), registered names, or paths of "
+         "files, folders and .toml dataset cards.")]
 Predictors = Annotated[str, typer.Option(
     help="Comma-separated predictor names (empty: every registered one; for reproduce, the paper's six variants "
          "and constant velocity).")]
 Protocol = Annotated[str, typer.Option(
-    help="within (default, leakage-free), loo (leave one scene out), random (the paper's leaky split).")]
+    help="within (default, leakage-free), loo (leave one scene out; a dataset of one's own: each file once), random "
+         "(the paper's leaky split), card (the [split] of a dataset card).")]
+Dt = Annotated[Optional[float], typer.Option(
+    "--dt", help="Window step in seconds (default: a dataset card's, else 0.4, the ETH/UCY step); a whole multiple of "
+                 "every recording's step.")]
+Fps = Annotated[Optional[float], typer.Option(
+    "--fps", help="Frame rate of the frame numbers in datasets of one's own (frames to seconds).")]
 ObsLen = Annotated[int, typer.Option(help="Observed steps (0.4 s each).")]
 PredLen = Annotated[int, typer.Option(help="Predicted steps (0.4 s each), unless a sweep sets them.")]
 Stride = Annotated[int, typer.Option(help="Steps between window starts.")]
@@ -190,6 +198,8 @@ def compare(
     seed: Seed = 0,
     seeds: Seeds = None,
     data_dir: DataDir = None,
+    dt: Dt = None,
+    fps: Fps = None,
     plugin: Plugin = None,
     out: Out = Path("results/leaderboard.csv"),
     quick: Quick = False,
@@ -227,6 +237,8 @@ def compare(
             overrides=_network_overrides(dropout, mc_samples, epochs, retrain, cache_dir),
             plugins=list(plugin or []),
             predictions=parse_prediction_options(predictions),
+            dt=dt,
+            fps=fps,
         )
         result = run_compare(
             config, out=out, baseline=baseline, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed_list[0]),
@@ -254,6 +266,8 @@ def export_windows(
     stride: Stride = 1,
     seed: Seed = 0,
     data_dir: DataDir = None,
+    dt: Dt = None,
+    fps: Fps = None,
     with_train: WithTrain = False,
     fmt: WindowFormat = "npz",
 ) -> None:
@@ -261,7 +275,7 @@ def export_windows(
     with _errors_as_one_line():
         _setup(False, True, None)
         config = CompareConfig(datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len,
-                               stride=stride, seeds=[seed], data_dir=data_dir)
+                               stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps)
         path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
         typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
                    f"sidecar {sidecar})")
@@ -278,6 +292,8 @@ def score(
     stride: Stride = 1,
     seed: Seed = 0,
     data_dir: DataDir = None,
+    dt: Dt = None,
+    fps: Fps = None,
     out: Out = Path("results/leaderboard.csv"),
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
@@ -292,6 +308,7 @@ def score(
         config = CompareConfig(
             datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len, stride=stride,
             seeds=[seed], data_dir=data_dir, predictions=parse_prediction_options([f"{name}={predictions_file}"]),
+            dt=dt, fps=fps,
         )
         result = run_compare(
             config, out=out, aggregate=AggregateOptions(n_resamples=bootstrap, seed=seed),
@@ -315,6 +332,8 @@ def sweep(
     pred_len: PredLen = 12,
     seeds: Seeds = "0",
     data_dir: DataDir = None,
+    dt: Dt = None,
+    fps: Fps = None,
     plugin: Plugin = None,
     out: Out = Path("results/sweep.csv"),
     figures: Figures = True,
@@ -341,6 +360,7 @@ def sweep(
             datasets=parse_list(datasets), predictors=parse_list(predictors), protocol=protocol, obs_len=obs_len,
             pred_len=pred_len, seeds=seed_list, data_dir=data_dir, quick=quick,
             overrides=_network_overrides(None, mc_samples, epochs, retrain, cache_dir), plugins=list(plugin or []),
+            dt=dt, fps=fps,
         )
         result = run_sweep(
             base, param, vals, out=out, inference_only=inference_only,

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from toolkit.data.protocols import PROTOCOLS, make_split
-from toolkit.data.scenes import resolve_data_dir, scene_files
+from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
+from toolkit.data.scenes import resolve_data_dir
 from toolkit.errors import ConfigError, DataError
 from toolkit.evaluation.aggregate import (
     AggregateOptions,
@@ -25,6 +25,7 @@ from toolkit.evaluation.aggregate import (
     step_table_columns,
 )
 from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
+from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
 from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.predictions import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
@@ -85,9 +86,12 @@ class CompareConfig:
     Parameters
     ----------
     datasets : list of str
+        Built-in scenes, registered datasets, or paths of files, folders and
+        ``.toml`` dataset cards (see :mod:`toolkit.experiments.datasets`).
     predictors : list of str
         Registered names; empty means every registered predictor.
     protocol : str
+        ``within``, ``loo``, ``random``, or ``card`` (dataset cards with a ``[split]``).
     obs_len, pred_len, stride : int
     seeds : list of int
         Stochastic jobs repeat per seed; predictors declaring ``stochastic = False``
@@ -106,6 +110,10 @@ class CompareConfig:
         Prediction files to score beside the predictors, name to path (see
         :mod:`toolkit.experiments.predictions`); with them, an empty
         ``predictors`` means none.
+    dt : float, optional
+        Window step (s); ``None``: a dataset card's, else 0.4 (the ETH/UCY step).
+    fps : float, optional
+        Frames per second of the frame numbers in datasets of one's own.
     """
 
     datasets: list[str] = field(default_factory=lambda: ["eth", "zara1", "zara2"])
@@ -121,6 +129,8 @@ class CompareConfig:
     plugins: list[str] = field(default_factory=list)
     tags: dict[str, Any] = field(default_factory=dict)
     predictions: dict[str, str] = field(default_factory=dict)
+    dt: float | None = None
+    fps: float | None = None
 
 
 @dataclass
@@ -142,28 +152,26 @@ def failed_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def build_jobs(config: CompareConfig) -> list[JobSpec]:
     """The grid of jobs: datasets x predictors x seeds (names and data checked first)."""
-    if config.protocol not in PROTOCOLS:
-        raise ConfigError(f"unknown protocol {config.protocol!r}; known: {', '.join(PROTOCOLS)}")
-    for d in config.datasets:
-        scene_files(d)
-    if not config.datasets:
-        raise ConfigError("--datasets is empty")
+    known = (*PROTOCOLS, CARD_PROTOCOL)
+    if config.protocol not in known:
+        raise ConfigError(f"unknown protocol {config.protocol!r}; known: {', '.join(known)}")
+    choices = dataset_choices(config)
     for p in config.plugins:
         load_plugin(p)
     names = list(dict.fromkeys(config.predictors)) or ([] if config.predictions else list(registered_predictors()))
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
-    for d in config.datasets:
+    for c in choices:
         # Read every file now, so that bad data stops the run before any job starts.
-        split = make_split(d, config.protocol, data_dir=data_dir, obs_len=config.obs_len, pred_len=config.pred_len,
-                           stride=config.stride, seed=config.seeds[0])
+        split = choice_split(c, config, data_dir=data_dir, seed=config.seeds[0])
         if len(split.test) == 0 or len(split.train) == 0:
-            raise DataError(f"{d} under {config.protocol} has {split.counts()} windows of "
-                            f"{config.obs_len} + {config.pred_len} steps in {data_dir}: nothing to train or test on")
+            where = data_dir if c.source is None else (c.source.get("source") or c.label)
+            raise DataError(f"{c.label} under {config.protocol} has {split.counts()} windows of "
+                            f"{config.obs_len} + {config.pred_len} steps in {where}: nothing to train or test on")
     plugins = tuple(str(Path(p).resolve()) if p.endswith(".py") or Path(p).is_file() else p for p in config.plugins)
     seeded_protocol = config.protocol == "random"
     specs = []
-    for d in config.datasets:
+    for c in choices:
         for n in names:
             stochastic = infos[n].stochastic or seeded_protocol
             group = infos[n].model_group or "classical"
@@ -172,9 +180,10 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
                 overrides = dict(config.overrides)
                 overrides.setdefault("seed", seed)
                 specs.append(JobSpec(
-                    dataset=scene_files(d).name, protocol=config.protocol, predictor=n, seed=seed,
+                    dataset=c.label, protocol=config.protocol, predictor=n, seed=seed,
                     obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                     overrides=overrides, plugins=plugins, data_dir=data_dir, tag=dict(config.tags), group=group,
+                    source=c.source, dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold,
                 ))
     return specs + prediction_jobs(config)
 

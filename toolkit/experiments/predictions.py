@@ -23,9 +23,10 @@ from toolkit.data.exchange import (
     split_fingerprint,
     window_ids,
 )
-from toolkit.data.protocols import Split, make_split
-from toolkit.data.scenes import resolve_data_dir, scene_files
+from toolkit.data.protocols import Split
+from toolkit.data.scenes import resolve_data_dir
 from toolkit.errors import ConfigError, RegistryError
+from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
 from toolkit.evaluation.predictions import (
     PREDICTIONS_OVERRIDE,
     file_sha256,
@@ -43,14 +44,8 @@ PREDICTIONS_GROUP = "prediction-files"
 
 def config_splits(config) -> list[Split]:
     """The split of every dataset of a :class:`~toolkit.experiments.compare.CompareConfig` (its first seed)."""
-    if not config.datasets:
-        raise ConfigError("--datasets is empty")
     data_dir = resolve_data_dir(config.data_dir)
-    return [
-        make_split(d, config.protocol, data_dir=data_dir, obs_len=config.obs_len, pred_len=config.pred_len,
-                   stride=config.stride, seed=config.seeds[0])
-        for d in config.datasets
-    ]
+    return [choice_split(c, config, data_dir=data_dir, seed=config.seeds[0]) for c in dataset_choices(config)]
 
 
 def config_fingerprint(config, splits: list[Split] | None = None) -> SplitFingerprint:
@@ -105,11 +100,12 @@ def prediction_jobs(config) -> list[JobSpec]:
         path = str(Path(path).resolve())
         read_predictions(path, horizon=config.pred_len).check_windows(np.asarray(ids, dtype=str), fingerprint.digest)
         params = {"path": path, "sha256": file_sha256(path), "fingerprint": fingerprint.digest}
-        for d in config.datasets:
+        for c in dataset_choices(config):
             specs.append(JobSpec(
-                dataset=scene_files(d).name, protocol=config.protocol, predictor=name, seed=config.seeds[0],
+                dataset=c.label, protocol=config.protocol, predictor=name, seed=config.seeds[0],
                 obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                 overrides={PREDICTIONS_OVERRIDE: params}, data_dir=data_dir, tag=dict(config.tags),
-                group=PREDICTIONS_GROUP,
+                group=PREDICTIONS_GROUP, source=c.source, dt=job_dt(c, getattr(config, "dt", None)), fps=c.fps,
+                fold=c.fold,
             ))
     return specs

@@ -82,9 +82,10 @@ def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inferen
         if param == "horizon":
             if not isinstance(v, (int, float)):
                 raise ConfigError(f"horizon values are seconds, got {v!r}")
-            steps = round(float(v) / STEP_SECONDS)
-            if steps < 1 or abs(steps * STEP_SECONDS - float(v)) > 1e-6:
-                raise ConfigError(f"horizon {v} s is not a whole number of {STEP_SECONDS} s steps")
+            step = base.dt or STEP_SECONDS  # a dataset card's own dt is not known here: --dt, else 0.4 s
+            steps = round(float(v) / step)
+            if steps < 1 or abs(steps * step - float(v)) > 1e-6:
+                raise ConfigError(f"horizon {v} s is not a whole number of {step:g} s steps")
             c.pred_len = steps
         elif param in ("pred_len", "obs_len"):
             low = 1 if param == "pred_len" else 2

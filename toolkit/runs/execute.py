@@ -31,7 +31,8 @@ def _set_threads() -> None:
 
 
 def _split_key(spec: JobSpec) -> tuple:
-    return (spec.dataset, spec.protocol, spec.obs_len, spec.pred_len, spec.stride, spec.seed)
+    return (spec.dataset, spec.protocol, spec.obs_len, spec.pred_len, spec.stride, spec.seed, spec.dt, spec.fps,
+            spec.fold)
 
 
 def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None) -> JobRecord:
@@ -55,8 +56,9 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None) -> JobR
         skey = _split_key(spec)
         if skey not in splits:
             splits[skey] = make_split(
-                spec.dataset, spec.protocol, data_dir=spec.data_dir or None, obs_len=spec.obs_len,
-                pred_len=spec.pred_len, stride=spec.stride, seed=spec.seed,
+                spec.source if spec.source is not None else spec.dataset, spec.protocol,
+                data_dir=spec.data_dir or None, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
+                seed=spec.seed, dt=spec.dt, fps=spec.fps, fold=spec.fold,
             )
         predictor = predictor_from_overrides(spec.predictor, spec.overrides) or create_predictor(
             spec.predictor, quick=spec.quick, overrides=spec.overrides)

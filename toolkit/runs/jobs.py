@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from toolkit._version import __version__
+from toolkit.data.datasets import Dataset
 
 __all__ = ["JobSpec", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES"]
 
@@ -38,6 +39,19 @@ class JobSpec:
     group : str
         Jobs with the same group, dataset, protocol and seed run in one process
         (a shared trained model).
+    source : dict, optional
+        A dataset of one's own: its ``Dataset.to_dict()`` description, from
+        which a worker rebuilds it (``dataset`` is then its name); the key
+        holds its :meth:`~toolkit.data.datasets.Dataset.fingerprint` instead.
+    dt : float, optional
+        Window step (s); ``None``: the dataset card's, else 0.4.
+    fps : float, optional
+        Frames per second of a dataset of one's own.
+    fold : str, optional
+        ``loo`` on a dataset of one's own: the file tested on.
+
+    ``source``, ``dt``, ``fps`` and ``fold`` enter the key only when set, so
+    jobs that leave them out keep their keys.
     """
 
     dataset: str
@@ -53,6 +67,10 @@ class JobSpec:
     data_dir: str = ""
     tag: dict[str, Any] = field(default_factory=dict)
     group: str = ""
+    source: dict[str, Any] | None = None
+    dt: float | None = None
+    fps: float | None = None
+    fold: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -96,14 +114,21 @@ def _plugin_identity(spec: str) -> str:
 
 
 def job_key(spec: JobSpec) -> str:
-    """The stable key of a job: configuration, toolkit version and data fingerprint."""
+    """The stable key of a job: configuration, toolkit version and data fingerprint (of a dataset of one's own: its)."""
     d = spec.to_dict()
     d.pop("data_dir")
     d.pop("group")
     d["plugins"] = [_plugin_identity(p) for p in spec.plugins]
     d["overrides"] = {k: v for k, v in spec.overrides.items() if k not in KEY_IGNORED_OVERRIDES}
     d["toolkit_version"] = __version__
-    d["data"] = data_fingerprint(spec.data_dir) if spec.data_dir else ""
+    for optional in ("source", "dt", "fps", "fold"):
+        if d[optional] is None:
+            d.pop(optional)
+    if spec.source is not None:
+        d["source"] = Dataset.from_dict(spec.source).fingerprint()
+        d["data"] = ""
+    else:
+        d["data"] = data_fingerprint(spec.data_dir) if spec.data_dir else ""
     text = json.dumps(d, sort_keys=True, default=str)
     name = f"{spec.dataset}-{spec.protocol}-{spec.predictor}-s{spec.seed}"
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)

@@ -1,0 +1,108 @@
+"""What the ``--datasets`` of a comparison name: built-in scenes, registered datasets and paths.
+
+:func:`dataset_choices` turns each item of ``CompareConfig.datasets`` into
+one or more :class:`DatasetChoice` objects: a built-in ETH/UCY scene stays a
+name; a registered name, a file, a folder or a ``.toml`` dataset card becomes
+its :meth:`~toolkit.data.datasets.Dataset.to_dict` description (absolute file
+paths, the ``fps`` of the configuration applied), which a worker process
+rebuilds. Under ``loo`` a dataset of one's own gives one choice per fold
+(:func:`~toolkit.data.protocols.loo_folds`: each file held out once),
+labelled ``<name>:<fold>`` so that the folds keep separate rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from toolkit.data.datasets import open_dataset, registered_datasets
+from toolkit.data.protocols import Split, loo_folds, make_split
+from toolkit.data.recordings import FRAME_DT
+from toolkit.data.scenes import SCENES, scene_files
+from toolkit.errors import ConfigError
+
+__all__ = ["DatasetChoice", "dataset_choices", "choice_split", "job_dt"]
+
+
+@dataclass(frozen=True)
+class DatasetChoice:
+    """One dataset (or ``loo`` fold) of a comparison.
+
+    Parameters
+    ----------
+    label : str
+        The rows' ``dataset``: the scene, the dataset's name (card name, folder
+        name or file stem), or ``<name>:<fold>`` under ``loo``.
+    source : dict, optional
+        ``Dataset.to_dict()`` of a dataset of one's own; ``None`` for a built-in scene.
+    fold : str, optional
+        ``loo`` on a dataset of one's own: the file tested on.
+    fps : float, optional
+        Frames per second of the files' frame numbers (datasets of one's own).
+    """
+
+    label: str
+    source: dict[str, Any] | None = None
+    fold: str | None = None
+    fps: float | None = None
+
+    @property
+    def dataset(self) -> str | dict[str, Any]:
+        """What :func:`~toolkit.data.protocols.make_split` takes."""
+        return self.label if self.source is None else self.source
+
+
+def _unknown(text: str) -> ConfigError:
+    known = ", ".join([*SCENES, *registered_datasets()])
+    return ConfigError(f"unknown dataset {text!r}; known: {known} (or give the path of a file, folder or .toml card)")
+
+
+def dataset_choices(config) -> list[DatasetChoice]:
+    """The datasets of a :class:`~toolkit.experiments.compare.CompareConfig`, resolved (nothing is read yet).
+
+    Raises
+    ------
+    ConfigError
+        An empty list, an unknown name that is no path either, or two datasets with the same name.
+    DataMissingError, DataError
+        A card or folder that cannot be read.
+    """
+    if not config.datasets:
+        raise ConfigError("--datasets is empty")
+    fps = getattr(config, "fps", None)
+    choices: list[DatasetChoice] = []
+    for item in config.datasets:
+        text = str(item).strip()
+        if text.lower() in SCENES:
+            choices.append(DatasetChoice(scene_files(text).name))
+            continue
+        registered = {k.strip().lower() for k in registered_datasets()}
+        if text.lower() not in registered and not (text and Path(text).expanduser().exists()):
+            raise _unknown(text)
+        ds = open_dataset(text, fps=fps)
+        source = ds.to_dict()
+        if config.protocol.strip().lower() == "loo" and len(ds.files) > 1:
+            choices += [DatasetChoice(f"{ds.name}:{f}", source, fold=f, fps=fps) for f in loo_folds(ds)]
+        else:
+            choices.append(DatasetChoice(ds.name, source, fps=fps))
+    labels = [c.label for c in choices]
+    dup = next((lab for lab in labels if labels.count(lab) > 1), None)
+    if dup is not None:
+        raise ConfigError(f"two datasets are named {dup!r}; rename one (or give it a card with another name)")
+    return choices
+
+
+def choice_split(choice: DatasetChoice, config, *, data_dir: str | Path | None, seed: int) -> Split:
+    """The split of one choice under a configuration's protocol, lengths, ``dt`` and ``fps``."""
+    return make_split(
+        choice.dataset, config.protocol, data_dir=data_dir, obs_len=config.obs_len, pred_len=config.pred_len,
+        stride=config.stride, seed=seed, dt=getattr(config, "dt", None), fps=choice.fps, fold=choice.fold,
+    )
+
+
+def job_dt(choice: DatasetChoice, dt: float | None) -> float | None:
+    """The ``dt`` a job carries: ``None`` for a built-in scene at its own 0.4 s step (its job keys unchanged)."""
+    if choice.source is None and dt is not None and abs(dt - FRAME_DT) <= 1e-12:
+        return None
+    return dt
