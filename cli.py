@@ -19,13 +19,18 @@ import typer
 from typer.core import TyperGroup
 
 from toolkit._version import __version__
-from toolkit.data.protocols import PROTOCOLS
+from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.scenes import download_data, locate_data, verify_data
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
 from toolkit.evaluation.aggregate import AggregateOptions
-from toolkit.evaluation.view import FORMATS, ViewOptions, render_baseline, render_leaderboard
 from toolkit.evaluation.predictions import parse_prediction_options
+from toolkit.evaluation.view import (
+    FORMATS,
+    ViewOptions,
+    render_baseline,
+    render_leaderboard,
+)
 from toolkit.experiments.compare import (
     CompareConfig,
     failed_rows,
@@ -38,8 +43,8 @@ from toolkit.experiments.figures import FIGURE_KINDS, all_figures, draw_figures
 from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.paper import PAPER_CITATION
 from toolkit.experiments.plots import FigureOptions
-from toolkit.experiments.report import write_leaderboard_report
 from toolkit.experiments.predictions import export_config_windows
+from toolkit.experiments.report import write_leaderboard_report
 from toolkit.experiments.reproduce import format_comparison, run_reproduce
 from toolkit.experiments.show import show_results
 from toolkit.experiments.sweep import parse_values, run_sweep
@@ -122,12 +127,19 @@ def _main_options(
 # ------------------------------------------------------------------ options, each declared once
 # What the grid runs on
 Datasets = Annotated[str, typer.Option(
-    help="Comma-separated scenes: eth, hotel, univ, zara1, zara2 (for plot, default: every one of the results).")]
+    help="Comma-separated datasets: built-in scenes (eth, hotel, univ, zara1, zara2), registered names, or paths of "
+         "files, folders and .toml dataset cards (for plot, default: every one of the results).")]
 Predictors = Annotated[str, typer.Option(
     help="Comma-separated predictor names (empty: every registered one; for reproduce, the paper's six variants "
          "and constant velocity; for plot, every one of the results).")]
 Protocol = Annotated[str, typer.Option(
-    help="within (default, leakage-free), loo (leave one scene out), random (the paper's leaky split).")]
+    help="within (default, leakage-free), loo (leave one scene out; a dataset of one's own: each file once), random "
+         "(the paper's leaky split), card (the [split] of a dataset card).")]
+Dt = Annotated[Optional[float], typer.Option(
+    "--dt", help="Window step in seconds (default: a dataset card's, else 0.4, the ETH/UCY step); a whole multiple of "
+                 "every recording's step.")]
+Fps = Annotated[Optional[float], typer.Option(
+    "--fps", help="Frame rate of the frame numbers in datasets of one's own (frames to seconds).")]
 ObsLen = Annotated[int, typer.Option(help="Observed steps (0.4 s each).")]
 PredLen = Annotated[int, typer.Option(help="Predicted steps (0.4 s each), unless a sweep sets them.")]
 Stride = Annotated[int, typer.Option(help="Steps between window starts.")]
@@ -308,6 +320,8 @@ def compare(
     seed: Seed = 0,
     seeds: Seeds = None,
     data_dir: DataDir = None,
+    dt: Dt = None,
+    fps: Fps = None,
     plugin: Plugin = None,
     out: Out = Path("results/leaderboard.csv"),
     quick: Quick = False,
@@ -347,7 +361,7 @@ def compare(
         out = check_out_file(out)
         figure_options = _figure_options(figure_format, dpi) if html else None
         html = check_out_file(html, "--html", (".html", ".htm")) if html else None
-        protocol = check_choice("--protocol", protocol, PROTOCOLS)
+        protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
         method = check_choice("--recalibrate", recalibrate, METHODS)
         _setup(verbose, quiet, plugin)
         config = CompareConfig(
@@ -363,6 +377,8 @@ def compare(
             overrides=overrides,
             plugins=list(plugin or []),
             predictions=parse_prediction_options(predictions),
+            dt=dt,
+            fps=fps,
         )
         result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run)
         typer.echo(render_leaderboard(result.rows, view))
@@ -390,16 +406,18 @@ def export_windows(
     stride: Stride = 1,
     seed: Seed = 0,
     data_dir: DataDir = None,
+    dt: Dt = None,
+    fps: Fps = None,
     with_train: WithTrain = False,
     fmt: WindowFormat = "npz",
 ) -> None:
     """Write the test windows of a split (observed steps only) and their fingerprint, for forecasters run elsewhere."""
     with _errors_as_one_line():
         check_window(obs_len, pred_len, stride)
-        protocol = check_choice("--protocol", protocol, PROTOCOLS)
+        protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
         _setup(False, True, None)
         config = CompareConfig(datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len,
-                               stride=stride, seeds=[seed], data_dir=data_dir)
+                               stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps)
         path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
         typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
                    f"sidecar {sidecar})")
@@ -416,6 +434,8 @@ def score(
     stride: Stride = 1,
     seed: Seed = 0,
     data_dir: DataDir = None,
+    dt: Dt = None,
+    fps: Fps = None,
     out: Out = Path("results/leaderboard.csv"),
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
@@ -431,11 +451,12 @@ def score(
         aggregate = _aggregate(bootstrap, seed)
         run = _run_options(jobs, backend, None, None, fresh, quiet)
         out = check_out_file(out)
-        protocol = check_choice("--protocol", protocol, PROTOCOLS)
+        protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
         _setup(verbose, quiet, None)
         config = CompareConfig(
             datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len, stride=stride,
             seeds=[seed], data_dir=data_dir, predictions=parse_prediction_options([f"{name}={predictions_file}"]),
+            dt=dt, fps=fps,
         )
         result = run_compare(config, out=out, aggregate=aggregate, run=run)
         typer.echo(render_leaderboard(result.rows, _view()))
@@ -456,6 +477,8 @@ def sweep(
     pred_len: PredLen = 12,
     seeds: Seeds = "0",
     data_dir: DataDir = None,
+    dt: Dt = None,
+    fps: Fps = None,
     plugin: Plugin = None,
     out: Out = Path("results/sweep.csv"),
     figures: Figures = True,
@@ -490,12 +513,12 @@ def sweep(
         view = _view(fmt, metrics, intervals, sort)
         out = check_out_file(out)
         figure_options = _figure_options(figure_format, dpi)
-        protocol = check_choice("--protocol", protocol, PROTOCOLS)
+        protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
         _setup(verbose, quiet, plugin)
         base = CompareConfig(
             datasets=parse_list(datasets), predictors=parse_list(predictors), protocol=protocol, obs_len=obs_len,
             pred_len=pred_len, seeds=seed_list, data_dir=data_dir, quick=quick, overrides=overrides,
-            plugins=list(plugin or []),
+            plugins=list(plugin or []), dt=dt, fps=fps,
         )
         result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run)
         typer.echo(render_leaderboard(result.rows, view))
