@@ -20,7 +20,7 @@ from toolkit.data.datasets import open_dataset, registered_datasets
 from toolkit.data.protocols import Split, loo_folds, make_split
 from toolkit.data.recordings import FRAME_DT
 from toolkit.data.scenes import SCENES, scene_files
-from toolkit.errors import ConfigError
+from toolkit.errors import ConfigError, did_you_mean
 
 __all__ = ["DatasetChoice", "dataset_choices", "choice_split", "job_dt"]
 
@@ -54,8 +54,9 @@ class DatasetChoice:
 
 
 def _unknown(text: str) -> ConfigError:
-    known = ", ".join([*SCENES, *registered_datasets()])
-    return ConfigError(f"unknown dataset {text!r}; known: {known} (or give the path of a file, folder or .toml card)")
+    names = [*SCENES, *registered_datasets()]
+    return ConfigError(f"unknown dataset {text!r}{did_you_mean(text.strip().lower(), names)}; known: "
+                       f"{', '.join(names)} (or give the path of a file, folder or .toml card)")
 
 
 def dataset_choices(config) -> list[DatasetChoice]:
