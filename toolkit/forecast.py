@@ -123,33 +123,43 @@ class Forecast:
     def check(self, *, psd_tol: float = 1e-9) -> None:
         """Raise ``ValueError`` when values are not finite or a covariance is not PSD.
 
+        Symmetry and positive semi-definiteness are judged per window, relative
+        to that window's own scale (its largest absolute covariance entry), so
+        a window with a huge variance cannot excuse a negative eigenvalue in
+        another one.
+
         Parameters
         ----------
         psd_tol : float
-            Tolerance, relative to the covariance scale, on negative eigenvalues
-            and on asymmetry.
+            Tolerance, relative to each window's covariance scale, on negative
+            eigenvalues and on asymmetry.
         """
         if not np.all(np.isfinite(self.mean)):
             bad = int(np.argwhere(~np.isfinite(self.mean))[0][0])
             raise ValueError(f"Forecast.mean has non-finite values (first in window {bad})")
         if self.samples is not None and not np.all(np.isfinite(self.samples)):
-            raise ValueError("Forecast.samples has non-finite values")
+            bad = int(np.argwhere(~np.isfinite(self.samples))[0][0])
+            raise ValueError(f"Forecast.samples has non-finite values (first in window {bad})")
         if self.cov is not None:
             cov = self.cov
             if not np.all(np.isfinite(cov)):
                 bad = int(np.argwhere(~np.isfinite(cov))[0][0])
                 raise ValueError(f"Forecast.cov has non-finite values (first in window {bad})")
-            scale = max(float(np.abs(cov).max()), 1e-12)
+            if cov.shape[0] == 0:
+                return
+            # (n, 1) per-window scale, broadcast over the window's steps
+            scale = np.maximum(np.abs(cov).reshape(cov.shape[0], -1).max(axis=1), 1e-12)[:, None]
+            allowed = psd_tol * scale + 1e-12
             asym = np.abs(cov[..., 0, 1] - cov[..., 1, 0])
-            if np.any(asym > psd_tol * scale + 1e-12):
-                bad = int(np.argwhere(asym > psd_tol * scale + 1e-12)[0][0])
+            if np.any(asym > allowed):
+                bad = int(np.argwhere(asym > allowed)[0][0])
                 raise ValueError(f"Forecast.cov is not symmetric (first in window {bad})")
-            eig = np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
-            if np.any(eig < -psd_tol * scale - 1e-12):
-                bad = int(np.argwhere(eig < -psd_tol * scale - 1e-12)[0][0])
+            eig = np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, -1, -2)))[..., 0]  # smallest, (n, horizon)
+            if np.any(eig < -allowed):
+                bad_w, bad_s = (int(i) for i in np.argwhere(eig < -allowed)[0])
                 raise ValueError(
-                    f"Forecast.cov is not positive semi-definite (first in window {bad}, "
-                    f"smallest eigenvalue {eig.min():.3g})"
+                    f"Forecast.cov is not positive semi-definite (first in window {bad_w}, step {bad_s}, "
+                    f"eigenvalue {eig[bad_w, bad_s]:.3g} against the window's scale {scale[bad_w, 0]:.3g})"
                 )
 
     # ---------------------------------------------------------------- samples

@@ -156,6 +156,30 @@ def test_check_catches_non_psd():
         Forecast(mean=np.zeros((3, 2, 2)), cov=cov).check()
 
 
+def test_one_huge_window_does_not_excuse_a_negative_eigenvalue_elsewhere():
+    """A variance of 1e12 in window 0 once widened the tolerance of every window to -1000."""
+    cov = _cov(3, 2)
+    cov[0] = 1e12 * np.eye(2)
+    cov[2, 1] = [[1.0, 1001.0], [1001.0, 1.0]]  # smallest eigenvalue -1000
+    with pytest.raises(ValueError, match=r"positive semi-definite.*window 2, step 1"):
+        Forecast(mean=np.zeros((3, 2, 2)), cov=cov).check()
+    cov[2, 1] = [[1.0, 0.0], [0.0, -1e-3]]
+    with pytest.raises(ValueError, match=r"positive semi-definite.*window 2"):
+        Forecast(mean=np.zeros((3, 2, 2)), cov=cov).check()
+    # rounding noise at each window's own scale still passes, large and small alike
+    cov[2, 1] = [[1e-6, 0.0], [0.0, -1e-16]]
+    cov[0, 0] = [[1e12, 0.0], [0.0, -1.0]]
+    Forecast(mean=np.zeros((3, 2, 2)), cov=cov).check()
+
+
+def test_asymmetry_is_judged_per_window():
+    cov = _cov(2, 2)
+    cov[0] = 1e12 * np.eye(2)
+    cov[1, 0, 0, 1] = 0.6  # 0.1 off in a window of scale 2
+    with pytest.raises(ValueError, match=r"symmetric.*window 1"):
+        Forecast(mean=np.zeros((2, 2, 2)), cov=cov).check()
+
+
 def test_check_catches_asymmetric_covariance():
     cov = _cov(2, 2)
     cov[1, 0, 0, 1] = 0.9
