@@ -15,10 +15,13 @@ disk
     One folder per key under the cache directory, holding ``weights.pt``
     (a ``state_dict`` written with :func:`torch.save`, read back with
     ``torch.load(..., weights_only=True)``) and ``entry.json`` (the key, the
-    SHA-256 of ``weights.pt``, the normalisation statistics and the facts of
-    training). Both files are written atomically. An entry whose JSON does
-    not parse, whose key or checksum does not match, or whose weights do not
-    load is reported with one warning and rebuilt by the caller.
+    normalisation statistics and the facts of training, and one SHA-256 over
+    the weights *and* every other field of the JSON, so an edited normaliser
+    is caught like a damaged weight). Both files are written atomically. An
+    entry whose JSON does not parse, whose key or checksum does not match, or
+    whose weights do not load is reported with one warning line, moved aside
+    (renamed ``<key>.damaged-<UTC time>``, never deleted, so it can be
+    inspected) and rebuilt by the caller.
 
 The cache directory is, in order: the ``cache_dir`` argument, the
 environment variable ``TRAJ_CACHE_DIR``, ``<user cache>/traj-toolkit/models``.
@@ -31,6 +34,7 @@ import io
 import json
 import logging
 import os
+import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,12 +55,13 @@ __all__ = [
     "memory_put",
     "clear_memory_cache",
     "entry_dir",
+    "entry_checksum",
 ]
 
 log = logging.getLogger(__name__)
 
 #: Version of the entry layout and of the training code; bump to invalidate old entries.
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 #: Entries kept in memory per process.
 MEMORY_CAPACITY = 32
 
@@ -162,6 +167,28 @@ def clear_memory_cache() -> None:
 
 
 # ---------------------------------------------------------------------- disk
+def entry_checksum(weights: bytes, record: dict[str, Any]) -> str:
+    """SHA-256 over the weights and every field of the entry's JSON but the checksum itself.
+
+    Parameters
+    ----------
+    weights : bytes
+        The contents of ``weights.pt``.
+    record : dict
+        The parsed ``entry.json``.
+
+    Returns
+    -------
+    str
+        Hex digest.
+    """
+    fields = {k: v for k, v in record.items() if k != "sha256"}
+    h = hashlib.sha256()
+    h.update(hashlib.sha256(weights).digest())
+    h.update(json.dumps(fields, sort_keys=True, separators=(",", ":"), allow_nan=True).encode("utf-8"))
+    return h.hexdigest()
+
+
 def store_entry(cache_dir: Path, entry: CacheEntry) -> Path:
     """Write ``entry`` to disk atomically (weights first, then the JSON that vouches for them).
 
@@ -175,19 +202,40 @@ def store_entry(cache_dir: Path, entry: CacheEntry) -> Path:
     torch.save(entry.state_dict, buf)
     weights = buf.getvalue()
     atomic_write_bytes(folder / WEIGHTS_FILE, weights)
-    record = {
+    # round-trip the metadata through JSON first, so the checksum covers what a reader will parse
+    record = json.loads(json.dumps({
         "format": CACHE_FORMAT,
         "key": entry.key,
-        "weights_sha256": hashlib.sha256(weights).hexdigest(),
         "torch": torch.__version__,
         "meta": entry.meta,
-    }
+    }))
+    record["sha256"] = entry_checksum(weights, record)
     atomic_write_text(folder / ENTRY_FILE, json.dumps(record, indent=2, sort_keys=True))
     return folder
 
 
+def _move_aside(folder: Path) -> Path | None:
+    """Rename a damaged entry's folder out of the way (kept for inspection); ``None`` if that failed."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    for n in range(100):
+        target = folder.with_name(f"{folder.name}.damaged-{stamp}-{os.getpid()}-{n}")
+        if target.exists():
+            continue
+        try:
+            folder.rename(target)
+        except OSError:
+            return None  # already moved by another process, or a read-only cache
+        return target
+    return None
+
+
 def load_entry(cache_dir: Path, key: str) -> CacheEntry | None:
-    """Read the entry of ``key``; ``None`` when absent or unusable (then one warning is logged).
+    """Read the entry of ``key``; ``None`` when absent or unusable.
+
+    An unusable entry (unparsable, for another key or format, a checksum over
+    weights and metadata that does not match, weights that do not load) is
+    reported with one warning line naming it, and moved aside so that the
+    caller's retrained entry takes its place.
 
     Returns
     -------
@@ -205,8 +253,8 @@ def load_entry(cache_dir: Path, key: str) -> CacheEntry | None:
         if record.get("key") != key:
             raise ValueError(f"entry is for key {record.get('key')!r}")
         weights = weights_path.read_bytes()
-        if hashlib.sha256(weights).hexdigest() != record.get("weights_sha256"):
-            raise ValueError("weights checksum does not match")
+        if entry_checksum(weights, record) != record.get("sha256"):
+            raise ValueError("checksum over weights and metadata does not match")
         state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
         if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
             raise ValueError("weights file does not hold a state_dict")
@@ -214,7 +262,10 @@ def load_entry(cache_dir: Path, key: str) -> CacheEntry | None:
         if not isinstance(meta, dict):
             raise ValueError("entry metadata is not a mapping")
     except Exception as exc:  # noqa: BLE001 - any damage means: rebuild
-        log.warning("model cache entry %s is unusable (%s: %s); retraining", folder, type(exc).__name__,
-                    str(exc).splitlines()[0] if str(exc) else "")
+        moved = _move_aside(folder)
+        where = f"moved aside to {moved.name}" if moved is not None else "could not be moved aside"
+        detail = str(exc).splitlines()[0] if str(exc) else ""
+        log.warning("model cache entry %s is unusable (%s: %s); %s, retraining", folder, type(exc).__name__,
+                    detail, where)
         return None
     return CacheEntry(key, state, meta)

@@ -124,3 +124,43 @@ def test_cache_dir_resolution(monkeypatch, tmp_path):
     assert cache.resolve_cache_dir(str(tmp_path / "arg")) == tmp_path / "arg"
     monkeypatch.delenv("TRAJ_CACHE_DIR")
     assert cache.resolve_cache_dir(None).parts[-2:] == ("traj-toolkit", "models")
+
+
+def test_an_edited_normaliser_is_caught_moved_aside_and_retrained(data, tmp_path, caplog):
+    """The checksum covers the metadata too: an edited entry.json is never served."""
+    first = _fit("lstm", data, tmp_path)
+    key = first.describe_fit()["cache_key"]
+    folder = tmp_path / key
+    record = json.loads((folder / "entry.json").read_text())
+    record["meta"]["normaliser"]["target_std"] = [s * 40 for s in record["meta"]["normaliser"]["target_std"]]
+    (folder / "entry.json").write_text(json.dumps(record, indent=2, sort_keys=True))
+    edited = (folder / "entry.json").read_text()
+    cache.clear_memory_cache()
+    with caplog.at_level(logging.WARNING, logger="bayes.cache"):
+        rebuilt = _fit("lstm", data, tmp_path)
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "\n" not in warnings[0]
+    assert key in warnings[0] and "checksum" in warnings[0] and "moved aside" in warnings[0]
+    assert rebuilt.describe_fit()["cache"] == "trained"
+    aside = [p for p in tmp_path.iterdir() if p.name.startswith(f"{key}.damaged-")]
+    assert len(aside) == 1 and (aside[0] / "entry.json").read_text() == edited  # kept, not deleted
+    np.testing.assert_allclose(rebuilt.predict(data.test.observed(), 12).mean,
+                               first.predict(data.test.observed(), 12).mean)
+    assert cache.load_entry(tmp_path, key) is not None  # the retrained entry vouches for itself
+
+
+def test_edited_weights_or_key_fields_fail_the_checksum(tmp_path, caplog):
+    import torch
+
+    entry = cache.CacheEntry("lstm-0123", {"w": torch.ones(3)}, {"normaliser": {"target_std": [1.0, 1.0]}})
+    for field, value in [("torch", "0.0"), ("meta", {"normaliser": {"target_std": [2.0, 1.0]}})]:
+        folder = cache.store_entry(tmp_path, entry)
+        record = json.loads((folder / "entry.json").read_text())
+        record[field] = value
+        (folder / "entry.json").write_text(json.dumps(record))
+        with caplog.at_level(logging.WARNING, logger="bayes.cache"):
+            assert cache.load_entry(tmp_path, "lstm-0123") is None
+        assert not folder.exists()
+    assert len([p for p in tmp_path.iterdir() if ".damaged-" in p.name]) == 2
+    cache.store_entry(tmp_path, entry)
+    assert cache.load_entry(tmp_path, "lstm-0123").meta == entry.meta
