@@ -6,7 +6,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["Windows", "velocity_features"]
+__all__ = ["Windows", "velocity_features", "ARRAY_FIELDS"]
+
+#: The array fields of :class:`Windows`.
+ARRAY_FIELDS = ("obs", "future", "agent", "start_frame", "source")
 
 
 def velocity_features(obs: np.ndarray, dt: float) -> np.ndarray:
@@ -107,8 +110,44 @@ class Windows:
         return velocity_features(self.obs, self.dt)
 
     def observed(self) -> "Windows":
-        """A copy without the future: all a predictor may see at test time."""
-        return replace(self, obs=self.obs.copy(), future=None)
+        """A copy without the future: all a predictor may see at test time.
+
+        Every array is copied (``obs``, ``agent``, ``start_frame``, ``source``),
+        so nothing done to the copy reaches these windows.
+        """
+        return replace(self, obs=self.obs.copy(), future=None, agent=self.agent.copy(),
+                       start_frame=self.start_frame.copy(), source=self.source.copy())
+
+    def read_only(self) -> "Windows":
+        """A private copy whose arrays cannot be written (``writeable=False``).
+
+        What a predictor is handed: an in-place change raises ``ValueError``
+        inside the predictor, and nothing it does to the copy reaches these
+        windows or any other job sharing them.
+        """
+        arrays = {name: getattr(self, name) for name in ARRAY_FIELDS}
+        copies = {}
+        for name, value in arrays.items():
+            if value is None:
+                copies[name] = None
+                continue
+            value = np.array(value, copy=True)
+            value.flags.writeable = False
+            copies[name] = value
+        return replace(self, **copies)
+
+    def differences(self, other: "Windows") -> list[str]:
+        """Names of the arrays (and ``dt``) whose contents differ from ``other``'s; empty when equal."""
+        out = []
+        for name in ARRAY_FIELDS:
+            a, b = getattr(self, name), getattr(other, name)
+            if (a is None) != (b is None):
+                out.append(name)
+            elif a is not None and (a.shape != b.shape or a.dtype != b.dtype or not np.array_equal(a, b)):
+                out.append(name)
+        if self.dt != other.dt:
+            out.append("dt")
+        return out
 
     def subset(self, index: np.ndarray) -> "Windows":
         """The windows selected by ``index`` (array of ints or bools)."""

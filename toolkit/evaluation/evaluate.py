@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import logging
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -21,6 +22,7 @@ from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS
 from toolkit.predictors.base import check_forecast
+from toolkit.windows import Windows
 
 __all__ = ["EvalResult", "evaluate", "score_forecast"]
 
@@ -84,6 +86,34 @@ def score_forecast(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarra
     return out
 
 
+@contextmanager
+def _guard_inputs(name: str, stage: str, given: dict[str, tuple[Windows, Windows]]) -> Iterator[None]:
+    """Turn any change of the windows handed to a predictor into a :class:`PredictorError` naming it.
+
+    Parameters
+    ----------
+    name : str
+        The predictor.
+    stage : str
+        ``"fit"`` or ``"predict"``.
+    given : dict
+        Role (``"train"``, ``"val"``, ``"obs"``) to ``(handed, original)``:
+        the read-only copy the predictor received and the windows it was copied from.
+    """
+    try:
+        yield
+    except ValueError as exc:
+        if "read-only" in str(exc):
+            raise PredictorError(
+                f"predictor {name!r} modified its input windows in {stage} (they are read-only): {exc}"
+            ) from None
+        raise
+    changed = [f"{role}.{field}" for role, (handed, original) in given.items()
+               for field in handed.differences(original)]
+    if changed:
+        raise PredictorError(f"predictor {name!r} modified its input windows in {stage}: {', '.join(changed)}")
+
+
 def _params_of(predictor: Any) -> dict[str, Any]:
     get = getattr(predictor, "get_params", None)
     try:
@@ -104,6 +134,10 @@ def evaluate(
 
     A predictor that raises or returns an invalid forecast does not stop the
     caller: the result has ``status="failed"`` and a one-line ``error``.
+    The predictor receives private read-only copies of the windows (``fit``:
+    train and validation; ``predict``: the test windows without futures); an
+    attempt to change them fails the result with a reason naming the
+    predictor, and the split itself is never changed.
 
     Parameters
     ----------
@@ -140,12 +174,19 @@ def evaluate(
     try:
         t0 = time.perf_counter()
         if not fitted:
-            predictor.fit(split.train, split.val if len(split.val) else None)
+            # private read-only copies: a predictor cannot change what other jobs (or the scoring) see
+            given = {"train": (split.train.read_only(), split.train)}
+            if len(split.val):
+                given["val"] = (split.val.read_only(), split.val)
+            with _guard_inputs(name, stage, given):
+                predictor.fit(given["train"][0], given["val"][0] if "val" in given else None)
         result.fit_seconds = time.perf_counter() - t0
         stage = "predict"
-        obs = split.test.observed()
+        obs = test.observed()
+        given = {"obs": (obs.read_only(), obs)}
         t0 = time.perf_counter()
-        forecast = predictor.predict(obs, horizon, seed=seed)
+        with _guard_inputs(name, stage, given):
+            forecast = predictor.predict(given["obs"][0], horizon, seed=seed)
         result.predict_seconds = time.perf_counter() - t0
         forecast = check_forecast(forecast, len(test), horizon, name)
     except PredictorError as exc:
