@@ -24,7 +24,7 @@ from toolkit.metrics.table import METRICS
 from toolkit.predictors.base import check_forecast
 from toolkit.windows import Windows
 
-__all__ = ["EvalResult", "evaluate", "score_forecast"]
+__all__ = ["EvalResult", "evaluate", "score_forecast", "non_finite_metric"]
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +86,33 @@ def score_forecast(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarra
     return out
 
 
+def non_finite_metric(values: dict[str, np.ndarray | None], *, kind: str = "metric") -> str:
+    """Describe the first metric whose values (or whose mean) are not finite; ``""`` when all are.
+
+    ``None`` (a metric that does not apply) counts as explicitly empty, not as bad.
+
+    Parameters
+    ----------
+    values : dict
+        Metric key to per-window values ``(n,)`` or ``(n, k)``, or ``None``.
+    kind : str
+        What the values are, for the message.
+    """
+    for key, v in values.items():
+        if v is None:
+            continue
+        v = np.asarray(v, dtype=np.float64)
+        finite = np.isfinite(v)
+        if not finite.all():
+            first = tuple(np.argwhere(~finite)[0])
+            return f"{kind} {key!r} is not finite ({v[first]} in window {int(first[0])})"
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean = np.mean(v, axis=0) if len(v) else np.zeros(0)
+        if not np.all(np.isfinite(mean)):
+            return f"{kind} {key!r} has finite values whose mean overflows"
+    return ""
+
+
 @contextmanager
 def _guard_inputs(name: str, stage: str, given: dict[str, tuple[Windows, Windows]]) -> Iterator[None]:
     """Turn any change of the windows handed to a predictor into a :class:`PredictorError` naming it.
@@ -137,7 +164,9 @@ def evaluate(
     The predictor receives private read-only copies of the windows (``fit``:
     train and validation; ``predict``: the test windows without futures); an
     attempt to change them fails the result with a reason naming the
-    predictor, and the split itself is never changed.
+    predictor, and the split itself is never changed. Metric values that are
+    not finite (e.g. an overflow on a huge coordinate) fail the result too, so
+    an ``ok`` result only ever carries finite numbers.
 
     Parameters
     ----------
@@ -209,8 +238,15 @@ def evaluate(
         except Exception:  # noqa: BLE001
             result.fit_info = {}
     result.probabilistic = forecast.is_probabilistic
-    result.per_window = score_forecast(forecast, test.future)
-    result.per_step = step_curves(forecast, test.future)
+    with np.errstate(over="ignore", invalid="ignore"):
+        per_window = score_forecast(forecast, test.future)
+        per_step = step_curves(forecast, test.future)
+    bad = non_finite_metric(per_window) or non_finite_metric(per_step, kind="per-step value")
+    if bad:
+        result.status, result.error = "failed", f"predictor {name!r}: {bad} (a forecast or data value overflows)"
+        log.warning("%s", result.error)
+        return result
+    result.per_window, result.per_step = per_window, per_step
     if keep_forecast:
         result.forecast = forecast
     return result
