@@ -130,7 +130,7 @@ def test_corrupt_source_names_the_file_and_the_mismatch(tmp_path, source_copy):
     bad_source = tmp_path / "bad"
     shutil.copytree(source_copy, bad_source)
     victim = bad_source / "train/crowds_zara02_train.txt"
-    victim.write_bytes(victim.read_bytes().replace(b"\n", b"\r\n"))  # CRLF line endings
+    victim.write_bytes(victim.read_bytes().replace(b"1", b"7", 1))  # one digit changed, same size
     target = tmp_path / "data"
     with pytest.raises(DataError) as err:
         download_data(target, urls=file_urls(bad_source), progress=False)
@@ -204,3 +204,19 @@ def test_downloaded_files_get_the_usual_permissions(tmp_path, source_copy):
     mode = stat.S_IMODE((target / "all_data/biwi_eth.txt").stat().st_mode)
     # a shared data cache must be readable by others, as any file created under the umask
     assert mode == 0o666 & ~umask, oct(mode)
+
+
+def test_the_sizes_are_those_of_the_shared_data(data_dir):
+    assert set(datasets.FILE_SIZES) == set(FILE_CHECKSUMS)
+    assert all((data_dir / rel).stat().st_size == size for rel, size in datasets.FILE_SIZES.items())
+
+
+def test_an_endless_response_is_cut_off_at_the_known_size(tmp_path, source_copy, count_fetches):
+    urls = file_urls(source_copy)
+    urls["train/biwi_hotel_train.txt"] = "file:///dev/zero"  # a mirror that never stops sending
+    with pytest.raises(DataError) as err:
+        download_data(tmp_path / "data", urls=urls, progress=False)
+    message = str(err.value)
+    assert "train/biwi_hotel_train.txt" in message and "larger than its known size" in message
+    assert str(datasets.FILE_SIZES["train/biwi_hotel_train.txt"]) in message and "\n" not in message
+    assert not (tmp_path / "data/train/biwi_hotel_train.txt").exists() and _leftovers(tmp_path / "data") == []

@@ -25,6 +25,7 @@ __all__ = [
     "default_data_dir",
     "DATA_ENV_VAR",
     "FILE_CHECKSUMS",
+    "FILE_SIZES",
     "download_data",
     "DOWNLOAD_URLS",
     "DOWNLOAD_SOURCE_PATHS",
@@ -96,6 +97,34 @@ FILE_CHECKSUMS: dict[str, str] = {
     "val/uni_examples_val.txt": "436dfa865ffab37957e928e227a1b6cc836ab0e6b7652abbf5d06cdf5638dee4",
 }
 
+#: Size in bytes of every file of :data:`FILE_CHECKSUMS`; a download is cut off beyond it.
+FILE_SIZES: dict[str, int] = {
+    "all_data/biwi_eth.txt": 116970,
+    "all_data/biwi_hotel.txt": 143799,
+    "all_data/crowds_zara01.txt": 205711,
+    "all_data/crowds_zara02.txt": 392227,
+    "all_data/crowds_zara03.txt": 199834,
+    "all_data/students001.txt": 879714,
+    "all_data/students003.txt": 724279,
+    "all_data/uni_examples.txt": 109307,
+    "train/biwi_eth_train.txt": 83681,
+    "train/biwi_hotel_train.txt": 117490,
+    "train/crowds_zara01_train.txt": 171116,
+    "train/crowds_zara02_train.txt": 306018,
+    "train/crowds_zara03_train.txt": 146945,
+    "train/students001_train.txt": 738442,
+    "train/students003_train.txt": 629898,
+    "train/uni_examples_train.txt": 89740,
+    "val/biwi_eth_val.txt": 44273,
+    "val/biwi_hotel_val.txt": 39395,
+    "val/crowds_zara01_val.txt": 34595,
+    "val/crowds_zara02_val.txt": 86209,
+    "val/crowds_zara03_val.txt": 52889,
+    "val/students001_val.txt": 141272,
+    "val/students003_val.txt": 94381,
+    "val/uni_examples_val.txt": 19567,
+}
+
 #: The public repository the files are fetched from, pinned to one commit.
 DOWNLOAD_REPOSITORY = "StanfordASL/Trajectron-plus-plus"
 DOWNLOAD_COMMIT = "40dec06e9cfef9e0d5f5ec69da2c4058a556bba9"
@@ -136,6 +165,9 @@ DOWNLOAD_SOURCE_PATHS: dict[str, str] = {
 
 #: Download URL of every file of :data:`FILE_CHECKSUMS`, by relative path.
 DOWNLOAD_URLS: dict[str, str] = {rel: _DOWNLOAD_ROOT + src for rel, src in DOWNLOAD_SOURCE_PATHS.items()}
+
+#: Bytes read per call while downloading.
+_DOWNLOAD_CHUNK = 1 << 16
 
 #: Environment variable naming a mirror: a URL template with the field ``{path}``
 #: (a key of FILE_CHECKSUMS), e.g. ``file:///srv/eth_ucy/{path}``; it replaces
@@ -299,7 +331,8 @@ def download_data(
     """Download the public copies into the data directory and verify their checksums.
 
     Files already present with the right checksum are kept (not fetched again).
-    Each file is written atomically, and only after its SHA-256 matches
+    Each response is read in chunks and cut off past the file's known size
+    (:data:`FILE_SIZES`). Each file is written atomically, and only after its SHA-256 matches
     :data:`FILE_CHECKSUMS`, so an interrupted or corrupt download leaves no
     partial or wrong file.
 
@@ -327,8 +360,8 @@ def download_data(
     Raises
     ------
     DataError
-        A file could not be fetched, or its checksum does not match; the
-        message names the file.
+        A file could not be fetched, is larger than its known size, or its
+        checksum does not match; the message names the file.
     """
     import urllib.error
     import urllib.request
@@ -343,12 +376,28 @@ def download_data(
     with progress_bar(total=len(todo), desc="download", unit="file", disable=not progress) as bar:
         for rel in todo:
             url = _url_for(rel, template, urls)
+            limit = FILE_SIZES[rel]
+            chunks: list[bytes] = []
+            received = 0
             try:
                 with urllib.request.urlopen(url, timeout=timeout) as resp:  # noqa: S310 - fixed https/file URLs
-                    data = resp.read()
+                    # read in chunks and never more than one byte past the known size, so a
+                    # mirror serving an endless or huge body cannot exhaust memory
+                    while received <= limit:
+                        chunk = resp.read(min(_DOWNLOAD_CHUNK, limit + 1 - received))
+                        if not chunk:
+                            break
+                        chunks.append(chunk)
+                        received += len(chunk)
             except (urllib.error.URLError, OSError, ValueError) as exc:
                 reason = getattr(exc, "reason", exc)
                 raise DataError(f"could not fetch {rel} from {url}: {reason}") from None
+            if received > limit:
+                raise DataError(
+                    f"{rel} from {url} is larger than its known size of {limit} bytes: download stopped "
+                    f"(file not written)"
+                )
+            data = b"".join(chunks)
             digest = hashlib.sha256(data).hexdigest()
             if digest != FILE_CHECKSUMS[rel]:
                 raise DataError(
