@@ -103,3 +103,27 @@ def test_duplicate_rows_name_both_lines(tmp_path: Path) -> None:
         assert "dup.txt:3:" in str(exc) and "line 1" in str(exc)
     else:
         raise AssertionError("duplicate rows were accepted")
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(rs=rows, how=corruptions, where=st.integers(0, 100), fmt=st.sampled_from(["tab", "space", "csv", "csv_header"]))
+def test_the_fast_reader_gives_exactly_the_rows_of_the_line_by_line_reader(rs, how, where, fmt):
+    from toolkit.data.recordings import _read_exact, _read_plain_numeric
+
+    sep = {"tab": "\t", "space": " ", "csv": ",", "csv_header": ","}[fmt]
+    data = corrupt(render(rs, sep), how, where, sep)
+    if fmt == "csv_header":
+        data = b"frame,agent_id,x,y\n" + data
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / ("f.csv" if fmt.startswith("csv") else "f.txt")
+        path.write_bytes(data)
+        fast = _read_plain_numeric(path)
+        try:
+            exact = _read_exact(path)
+        except DataError:
+            exact = None
+        if fast is not None:  # the fast path only ever accepts what the exact reader reads, identically
+            assert exact is not None
+            np.testing.assert_array_equal(fast, exact)
+        elif how == "none" and rs and exact is not None and len(set((r[0], r[1]) for r in rs)) == len(rs):
+            raise AssertionError("a plain numeric file should take the fast path")

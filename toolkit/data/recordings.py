@@ -8,12 +8,19 @@ Two formats are read:
 
 Tracks are split where a pedestrian's frames jump by more than one frame
 step (see :mod:`toolkit.data.windowing` for the windows cut from them).
+
+Files made only of numbers and separators are parsed vectorised
+(:func:`numpy.loadtxt`, tens of millions of rows in seconds, memory a few
+times the file size); anything else, and every malformed file, goes through
+the line-by-line reader, which gives the same rows and words each error with
+the file and the line.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -125,6 +132,69 @@ def read_trajectory_file(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataMissingError(f"{path}: no such data file")
+    rows = _read_plain_numeric(path)
+    if rows is not None:
+        return rows
+    return _read_exact(path)
+
+
+#: Bytes the fast path accepts after a CSV header: digits, signs, points, exponents, separators, line ends.
+_PLAIN_BYTES = b"0123456789+-.eE \t\r\n"
+
+
+def _foreign_bytes(data: bytes, *, comma: bool) -> bytes:
+    """The bytes of ``data`` that are not plain numeric text (``bytes.translate`` drops the others)."""
+    return data.translate(None, _PLAIN_BYTES + (b"," if comma else b""))
+
+
+def _read_plain_numeric(path: Path) -> np.ndarray | None:
+    """The rows of a plain numeric file, vectorised; ``None`` when the file is anything else.
+
+    The fast path of :func:`read_trajectory_file`: it accepts only files made
+    of numbers, separators and line ends (whitespace-separated, or CSV with the
+    header on the first line), with 4 finite values a line and no repeated
+    ``(frame, ped_id)``. For every such file it gives exactly the rows of the
+    line-by-line reader; everything else (comments, blank CSV lines, a bad
+    value, a duplicate) returns ``None``, and the line-by-line reader then
+    reads the file and words the error.
+    """
+    import io
+
+    data = path.read_bytes()
+    first_end = data.find(b"\n")
+    first = data[: first_end if first_end >= 0 else len(data)]
+    is_csv = b"," in first
+    skip = 0
+    in_header = _foreign_bytes(first, comma=is_csv)
+    if in_header:
+        try:
+            header = [c.strip().lower() for c in first.decode("ascii").split(",")]
+        except UnicodeDecodeError:
+            return None
+        if not is_csv or header != ["frame", "agent_id", "x", "y"]:
+            return None
+        skip = 1
+    if _foreign_bytes(data, comma=is_csv) != in_header:  # anything but numbers after the header
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data": the exact reader words that
+            rows = np.loadtxt(io.TextIOWrapper(io.BytesIO(data), encoding="ascii"), dtype=np.float64,
+                              delimiter="," if is_csv else None, comments=None, skiprows=skip, ndmin=2)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    finally:
+        del data
+    if rows.shape[0] == 0 or rows.shape[1] != 4 or not np.isfinite(rows).all():
+        return None
+    rows = rows[np.lexsort((rows[:, 1], rows[:, 0]))]
+    if np.any((np.diff(rows[:, 0]) == 0) & (np.diff(rows[:, 1]) == 0)):
+        return None
+    return rows
+
+
+def _read_exact(path: Path) -> np.ndarray:
+    """The line-by-line reader of :func:`read_trajectory_file`: any text, errors naming the line."""
     try:
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as exc:
