@@ -1,15 +1,25 @@
-"""File and value plumbing: atomic writes (a temporary file, then a rename) and JSON coercion."""
+"""File and value plumbing: atomic writes (a temporary file, then a rename), locks, sweeps, JSON coercion."""
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
+import socket
 import tempfile
+import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "to_jsonable"]
+from toolkit.errors import BusyError
+
+__all__ = ["atomic_write_text", "atomic_write_bytes", "to_jsonable", "exclusive_lock", "sweep_stale_files",
+           "ATOMIC_TEMP_PATTERN"]
+
+#: Glob of the temporary files :func:`atomic_write_bytes` leaves when it is killed mid-write.
+ATOMIC_TEMP_PATTERN = ".*.tmp"
 
 
 def _current_umask() -> int:
@@ -67,3 +77,95 @@ def to_jsonable(value: Any) -> Any:
     return value
 
 
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | Path, *, what: str, wait: float = 0.0, poll: float = 0.2) -> Iterator[Path]:
+    """Hold an exclusive advisory lock (``flock``) on ``path`` for the ``with`` block.
+
+    The lock ends with the process (the kernel drops it), so a killed run
+    never leaves a stale lock behind. The file records who holds it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The lock file (created when absent; never deleted).
+    what : str
+        What the lock guards, for the message (e.g. ``"the run directory results/lb.runs"``).
+    wait : float
+        Seconds to wait for another holder to finish before refusing.
+    poll : float
+        Seconds between attempts while waiting.
+
+    Raises
+    ------
+    BusyError
+        Another process holds the lock after ``wait`` seconds; one line naming it.
+    """
+    import fcntl
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_current_umask())
+    try:
+        deadline = time.monotonic() + max(0.0, wait)
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    raise BusyError(f"{what} is in use by another run ({_holder(path)}); wait for it to end "
+                                    f"or choose another output") from None
+                time.sleep(poll)
+        holder = {"pid": os.getpid(), "host": socket.gethostname(),
+                  "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(holder).encode("utf-8"), 0)
+        yield path
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _holder(path: Path) -> str:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        return f"process {int(doc['pid'])} on {doc['host']}, since {doc['since']}"
+    except Exception:  # noqa: BLE001 - the description is best effort
+        return "holder unknown"
+
+
+def sweep_stale_files(root: str | Path, patterns: Iterable[str], older_than: float) -> list[Path]:
+    """Delete the files under ``root`` matching any glob of ``patterns`` last changed before ``older_than``.
+
+    For the debris of killed processes (temporary files of interrupted atomic
+    writes, hand-over files of dead workers). Files that vanish meanwhile are
+    skipped.
+
+    Parameters
+    ----------
+    root : str or Path
+        Searched recursively.
+    patterns : iterable of str
+        File-name globs, e.g. ``".*.tmp"``.
+    older_than : float
+        A time (seconds since the epoch); newer files are kept.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    root = Path(root)
+    removed: list[Path] = []
+    if not root.is_dir():
+        return removed
+    for pattern in patterns:
+        for p in root.rglob(pattern):
+            try:
+                if p.is_file() and not p.is_symlink() and p.stat().st_mtime < older_than:
+                    p.unlink()
+                    removed.append(p)
+            except FileNotFoundError:
+                continue
+    return removed

@@ -34,3 +34,7 @@ class PredictorError(ToolkitError):
 
 class NotFittedError(ToolkitError, RuntimeError):
     """``predict`` was called before ``fit``."""
+
+
+class BusyError(ToolkitError):
+    """Another run holds the lock of an output (two runs must not share one results directory)."""
