@@ -135,7 +135,8 @@ def _holder(path: Path) -> str:
         return "holder unknown"
 
 
-def sweep_stale_files(root: str | Path, patterns: Iterable[str], older_than: float) -> list[Path]:
+def sweep_stale_files(root: str | Path, patterns: Iterable[str], older_than: float, *,
+                      recursive: bool = True) -> list[Path]:
     """Delete the files under ``root`` matching any glob of ``patterns`` last changed before ``older_than``.
 
     For the debris of killed processes (temporary files of interrupted atomic
@@ -145,7 +146,7 @@ def sweep_stale_files(root: str | Path, patterns: Iterable[str], older_than: flo
     Parameters
     ----------
     root : str or Path
-        Searched recursively.
+        Searched recursively, unless ``recursive`` is false.
     patterns : iterable of str
         File-name globs, e.g. ``".*.tmp"``.
     older_than : float
@@ -161,7 +162,7 @@ def sweep_stale_files(root: str | Path, patterns: Iterable[str], older_than: flo
     if not root.is_dir():
         return removed
     for pattern in patterns:
-        for p in root.rglob(pattern):
+        for p in (root.rglob(pattern) if recursive else root.glob(pattern)):
             try:
                 if p.is_file() and not p.is_symlink() and p.stat().st_mtime < older_than:
                     p.unlink()

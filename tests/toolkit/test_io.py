@@ -48,3 +48,13 @@ def test_sweep_removes_only_old_matching_files(tmp_path: Path) -> None:
     assert sorted(p.relative_to(tmp_path).as_posix() for p in removed) == [
         ".jobs-1.json", "failed/.k.progress.json", "store/.k.json.abc.tmp"]
     assert (tmp_path / "store/k.json").exists() and (tmp_path / "store/.k2.npz.xyz.tmp").exists()
+
+
+def test_sweep_can_stay_in_one_folder(tmp_path: Path) -> None:
+    old = time.time() - 3600
+    for rel in (".a.csv.1.tmp", "sub/.b.csv.2.tmp"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("x")
+        os.utime(tmp_path / rel, (old, old))
+    removed = sweep_stale_files(tmp_path, [ATOMIC_TEMP_PATTERN], time.time(), recursive=False)
+    assert removed == [tmp_path / ".a.csv.1.tmp"] and (tmp_path / "sub/.b.csv.2.tmp").exists()
