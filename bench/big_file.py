@@ -5,17 +5,21 @@ Usage::
     python bench/big_file.py [--rows 10000000] [--exact]
 
 Writes a seeded file of ``--rows`` rows (``frame ped_id x y``, tab separated,
-200 frames per pedestrian; 10 million rows are about 375 MB) into a temporary
-directory, then reads it in a fresh process and prints the wall time and the
-peak resident memory of that process. ``--exact`` also times the line-by-line
-reader alone (the reader used for every file before the vectorised path; with
-10 million rows it needs minutes and several GB).
+200 frames per pedestrian; 10 million rows are about 330 MB) into a temporary
+directory, then reads it in fresh processes and prints the wall time and the
+peak resident memory of each: the reader without the parsed-rows cache, then
+with a cold cache (parse and keep the rows) and a warm one (map the kept
+rows, as every further process of a run does); the cache lives in the
+temporary directory. ``--exact`` also times the line-by-line reader alone
+(the reader used for every file before the vectorised path; with 10 million
+rows it needs over a minute and several GB).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -35,11 +39,12 @@ sys.path.insert(0, {root!r})
 from pathlib import Path
 from toolkit.data import recordings
 path, how = Path(sys.argv[1]), sys.argv[2]
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 t0 = time.perf_counter()
-rows = recordings.read_trajectory_file(path) if how == "toolkit" else recordings._read_exact(path)
+rows = recordings._read_exact(path) if how == "exact" else recordings.read_trajectory_file(path)
 seconds = time.perf_counter() - t0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({{"seconds": seconds, "peak_bytes": peak, "rows": int(rows.shape[0])}}))
+print(json.dumps({{"seconds": seconds, "peak_bytes": peak, "base_bytes": base, "rows": int(rows.shape[0])}}))
 """
 
 
@@ -55,10 +60,11 @@ def write_big_file(path: Path, n_rows: int, seed: int = 0) -> None:
             np.savetxt(fh, np.column_stack([frame, ped, xy]), fmt=["%.1f", "%.1f", "%.6f", "%.6f"], delimiter="\t")
 
 
-def measure(path: Path, how: str) -> dict:
+def measure(path: Path, how: str, cache: str) -> dict:
     """Read ``path`` in a fresh process; its wall time and peak resident memory."""
+    env = {**os.environ, "TRAJ_PARSED_CACHE": cache}
     out = subprocess.run([sys.executable, "-c", _CHILD.format(root=str(ROOT)), str(path), how],
-                         check=True, capture_output=True, text=True)
+                         check=True, capture_output=True, text=True, env=env)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -73,12 +79,16 @@ def main(argv: list[str] | None = None) -> int:
         write_big_file(path, args.rows)
         size = path.stat().st_size
         print(f"file: {args.rows:,} rows, {size / 1e6:.0f} MB (written in {time.perf_counter() - t0:.1f} s)")
-        readers = ["toolkit"] + (["exact"] if args.exact else [])
-        for how in readers:
-            m = measure(path, how)
-            label = "read_trajectory_file" if how == "toolkit" else "line-by-line reader"
-            print(f"{label:>22}: {m['seconds']:7.1f} s, peak memory {m['peak_bytes'] / 1e6:7.0f} MB "
-                  f"({m['peak_bytes'] / size:.1f} x the file), {m['rows']:,} rows")
+        cache = str(Path(tmp) / "parsed")
+        runs = [("read_trajectory_file, no cache", "toolkit", "off"), ("... cold parsed cache", "toolkit", cache),
+                ("... warm parsed cache", "toolkit", cache)]
+        if args.exact:
+            runs.append(("line-by-line reader", "exact", "off"))
+        for label, how, where in runs:
+            m = measure(path, how, where)
+            extra = m["peak_bytes"] - m["base_bytes"]
+            print(f"{label:>31}: {m['seconds']:7.1f} s, peak memory {m['peak_bytes'] / 1e6:7.0f} MB, "
+                  f"{extra / 1e6:6.0f} MB above the bare process ({extra / size:.1f} x the file), {m['rows']:,} rows")
     return 0
 
 

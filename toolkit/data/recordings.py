@@ -13,7 +13,8 @@ Files made only of numbers and separators are parsed vectorised
 (:func:`numpy.loadtxt`, tens of millions of rows in seconds, memory a few
 times the file size); anything else, and every malformed file, goes through
 the line-by-line reader, which gives the same rows and words each error with
-the file and the line.
+the file and the line. Large files are parsed once per machine and then
+memory-mapped by every process (:mod:`toolkit.data.parsed`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit._io import atomic_write_text
+from toolkit.data.parsed import cached_rows
 from toolkit.errors import DataError, DataMissingError
 
 __all__ = [
@@ -118,7 +120,9 @@ def read_trajectory_file(path: str | Path) -> np.ndarray:
     Returns
     -------
     ndarray, shape (m, 4)
-        Rows sorted by frame, then pedestrian id.
+        Rows sorted by frame, then pedestrian id. Large files are parsed once
+        and then read, memory-mapped and read-only, from the parsed-rows cache
+        (:mod:`toolkit.data.parsed`).
 
     Raises
     ------
@@ -132,10 +136,13 @@ def read_trajectory_file(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataMissingError(f"{path}: no such data file")
+    return cached_rows(path, _parse)
+
+
+def _parse(path: Path) -> np.ndarray:
+    """The vectorised reader when the file is plain numbers, else the line-by-line one."""
     rows = _read_plain_numeric(path)
-    if rows is not None:
-        return rows
-    return _read_exact(path)
+    return rows if rows is not None else _read_exact(path)
 
 
 #: Bytes the fast path accepts after a CSV header: digits, signs, points, exponents, separators, line ends.
