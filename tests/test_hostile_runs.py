@@ -1,18 +1,37 @@
-"""Runs under damage: huge values in the data, hostile plug-ins, damaged records; every other row stays right."""
+"""Runs under damage: huge values in the data, damaged records, concurrent runs, stray processes, a lost cluster.
+
+Each test attacks one run with cheap predictors on synthetic data and checks
+that every other row equals that of a clean run, that the damage is reported
+in one line, and that the leaderboard is written.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from toolkit.data.synthetic import write_synthetic_data
+from toolkit.errors import ConfigError
 from toolkit.experiments.compare import CompareConfig, run_compare
+from toolkit.experiments.layout import RunDirectory
+from toolkit.runs.runner import RunOptions
 
 ROOT = Path(__file__).resolve().parents[1]
-HOSTILE = str(ROOT / "tests" / "plugins" / "hostile_plugins.py")
+RUNNER_PLUGINS = str(ROOT / "tests" / "plugins" / "runner_plugins.py")
+PROCESS_PLUGINS = str(ROOT / "tests" / "plugins" / "process_plugins.py")
 VOLATILE = ["created_at", "fit_seconds", "predict_seconds"]
+INLINE = RunOptions(backend="inline", progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -30,6 +49,11 @@ def _rows(csv: Path) -> pd.DataFrame:
     return pd.read_csv(csv).drop(columns=VOLATILE).set_index(["dataset", "predictor"]).sort_index()
 
 
+def _same_rows(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    pd.testing.assert_frame_equal(a, b, check_dtype=False)
+
+
+# ----------------------------------------------------------------- huge values
 def test_a_huge_coordinate_fails_its_jobs_with_a_reason_and_the_rest_is_written(synthetic_dir, tmp_path):
     damaged = tmp_path / "data"
     for p in synthetic_dir.rglob("*.txt"):
@@ -41,10 +65,10 @@ def test_a_huge_coordinate_fails_its_jobs_with_a_reason_and_the_rest_is_written(
     lines[40] = "\t".join([f, ped, "1e300", y])
     test_file.write_text("\n".join(lines) + "\n")
 
-    clean = run_compare(_config(synthetic_dir), out=tmp_path / "clean.csv", backend="inline", progress=False)
+    clean = run_compare(_config(synthetic_dir), out=tmp_path / "clean.csv", run=INLINE)
     assert clean.summary.failed == 0
     for attempt in range(2):  # and again on a rerun: nothing bad was stored
-        res = run_compare(_config(damaged), out=tmp_path / "damaged.csv", backend="inline", progress=False)
+        res = run_compare(_config(damaged), out=tmp_path / "damaged.csv", run=INLINE)
         df = _rows(tmp_path / "damaged.csv")
         bad = df.loc[("eth", "kalman-cv")]
         assert bad["status"] == "failed" and pd.isna(bad["ade"])
@@ -53,4 +77,4 @@ def test_a_huge_coordinate_fails_its_jobs_with_a_reason_and_the_rest_is_written(
         pd.testing.assert_series_equal(df.loc[("eth", "cv")], _rows(tmp_path / "clean.csv").loc[("eth", "cv")],
                                        check_dtype=False)
         assert (res.summary.computed, res.summary.skipped) == ((4, 0) if attempt == 0 else (1, 3))
-    pd.testing.assert_frame_equal(df.loc["zara1"], _rows(tmp_path / "clean.csv").loc["zara1"], check_dtype=False)
+    _same_rows(df.loc["zara1"], _rows(tmp_path / "clean.csv").loc["zara1"])

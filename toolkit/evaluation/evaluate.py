@@ -155,7 +155,6 @@ def evaluate(
     *,
     seed: int = 0,
     keep_forecast: bool = False,
-    fitted: bool = False,
 ) -> EvalResult:
     """Fit ``predictor`` on the split and score its forecasts of the test windows.
 
@@ -176,8 +175,6 @@ def evaluate(
         Passed to ``predict``.
     keep_forecast : bool
         Keep the forecast in the result (for plots).
-    fitted : bool
-        Skip ``fit`` (the predictor is already fitted on this split).
 
     Returns
     -------
@@ -202,13 +199,12 @@ def evaluate(
     stage = "fit"
     try:
         t0 = time.perf_counter()
-        if not fitted:
-            # private read-only copies: a predictor cannot change what other jobs (or the scoring) see
-            given = {"train": (split.train.read_only(), split.train)}
-            if len(split.val):
-                given["val"] = (split.val.read_only(), split.val)
-            with _guard_inputs(name, stage, given):
-                predictor.fit(given["train"][0], given["val"][0] if "val" in given else None)
+        # private read-only copies: a predictor cannot change what other jobs (or the scoring) see
+        given = {"train": (split.train.read_only(), split.train)}
+        if len(split.val):
+            given["val"] = (split.val.read_only(), split.val)
+        with _guard_inputs(name, stage, given):
+            predictor.fit(given["train"][0], given["val"][0] if "val" in given else None)
         result.fit_seconds = time.perf_counter() - t0
         stage = "predict"
         obs = test.observed()
