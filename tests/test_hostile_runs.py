@@ -78,3 +78,83 @@ def test_a_huge_coordinate_fails_its_jobs_with_a_reason_and_the_rest_is_written(
                                        check_dtype=False)
         assert (res.summary.computed, res.summary.skipped) == ((4, 0) if attempt == 0 else (1, 3))
     _same_rows(df.loc["zara1"], _rows(tmp_path / "clean.csv").loc["zara1"])
+
+
+# ------------------------------------------------------------ damaged records
+def _rewrite_npz(npz: Path, js: Path, change) -> None:
+    """A self-consistent but wrong record: arrays changed, checksum updated to match."""
+    with np.load(npz, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    change(arrays)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    npz.write_bytes(buf.getvalue())
+    doc = json.loads(js.read_text())
+    doc["arrays_sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
+    js.write_text(json.dumps(doc))
+
+
+def _damage(how: str, js: Path, npz: Path) -> None:
+    if how == "truncated_npz":
+        npz.write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])
+    elif how == "flipped_byte_npz":
+        data = bytearray(npz.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        npz.write_bytes(bytes(data))
+    elif how == "empty_npz":
+        npz.write_bytes(b"")
+    elif how == "missing_npz":
+        npz.unlink()
+    elif how in ("json_empty_object", "json_null", "json_list", "json_garbage"):
+        js.write_text({"json_empty_object": "{}", "json_null": "null", "json_list": "[1, 2]",
+                       "json_garbage": "{not json"}[how])
+    elif how == "edited_value":  # a number changed in the arrays, checksum left alone
+        with np.load(npz, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        arrays["w_ade"] = arrays["w_ade"] * 0.5
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        npz.write_bytes(buf.getvalue())
+    elif how == "edited_spec":
+        doc = json.loads(js.read_text())
+        doc["spec"]["predictor"] = "cv"
+        js.write_text(json.dumps(doc))
+    elif how == "other_key":
+        doc = json.loads(js.read_text())
+        doc["key"] = doc["key"][:-1] + ("0" if doc["key"][-1] != "0" else "1")
+        js.write_text(json.dumps(doc))
+    elif how == "wrong_length":
+        _rewrite_npz(npz, js, lambda a: a.update(w_ade=a["w_ade"][:-3]))
+    elif how == "nan_values":
+        _rewrite_npz(npz, js, lambda a: a.update(w_ade=np.full_like(a["w_ade"], np.nan)))
+    else:  # pragma: no cover
+        raise AssertionError(how)
+
+
+DAMAGES = ["truncated_npz", "flipped_byte_npz", "empty_npz", "missing_npz", "json_empty_object", "json_null",
+           "json_list", "json_garbage", "edited_value", "edited_spec", "other_key", "wrong_length", "nan_values"]
+
+
+@pytest.fixture(scope="module")
+def clean_run(synthetic_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("clean") / "lb.csv"
+    run_compare(_config(synthetic_dir, datasets=["eth"]), out=out, run=INLINE)
+    return out
+
+
+@pytest.mark.parametrize("how", DAMAGES)
+def test_a_damaged_record_is_reported_moved_aside_and_recomputed(how, synthetic_dir, clean_run, tmp_path, caplog):
+    out = tmp_path / "lb.csv"
+    first = run_compare(_config(synthetic_dir, datasets=["eth"]), out=out, run=INLINE)
+    victim = next(r.key for r in first.summary.records if r.spec["predictor"] == "kalman-cv")
+    store = RunDirectory(out).store
+    js, npz = store / f"{victim}.json", store / f"{victim}.npz"
+    _damage(how, js, npz)
+    with caplog.at_level(logging.WARNING, logger="toolkit.runs.store"):
+        again = run_compare(_config(synthetic_dir, datasets=["eth"]), out=out, run=INLINE)
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(warnings) == 1 and "\n" not in warnings[0] and str(js) in warnings[0]
+    assert "damaged" in warnings[0] and "moved aside" in warnings[0]
+    assert (again.summary.computed, again.summary.skipped, again.summary.failed) == (1, 1, 0)
+    assert len([p for p in (store / "damaged").iterdir() if p.name.startswith(victim)]) >= 1  # kept, not deleted
+    _same_rows(_rows(out), _rows(clean_run))

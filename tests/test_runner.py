@@ -40,7 +40,8 @@ def test_store_roundtrip_and_atomic_marker(tmp_path: Path) -> None:
     import numpy as np
 
     store = ResultStore(tmp_path / "store")
-    rec = JobRecord("k1", {"dataset": "eth"}, "ok", "", {"ade": 0.5}, {"w_ade": np.arange(3.0), "agent": np.array(["a", "b", "c"])})
+    rec = JobRecord("k1", {"dataset": "eth"}, "ok", "", {"ade": 0.5}, {"w_ade": np.arange(3.0), "agent": np.array(["a", "b", "c"])},
+                    facts={"n_windows": 3}, metric_arrays={"ade": "w_ade"})
     assert not store.has("k1")
     store.put(rec)
     got = store.get("k1")
@@ -56,11 +57,17 @@ def test_store_roundtrip_and_atomic_marker(tmp_path: Path) -> None:
 def test_store_never_unpickles(tmp_path: Path) -> None:
     import numpy as np
 
+    import hashlib
+    import json
+
     store = ResultStore(tmp_path / "store")
     store.put(JobRecord("k", {"dataset": "eth"}, "ok", "", {"ade": 0.5}, {"w_ade": np.arange(3.0)}))
-    # replace the arrays with a file that needs pickle to load (an object array)
+    # replace the arrays with a file that needs pickle to load (an object array), and vouch for it
     np.savez(tmp_path / "store" / "k.npz", w_ade=np.array([{"payload": 1}], dtype=object))
-    assert store.get("k") is None  # refused and reported as unreadable, never unpickled
+    doc = json.loads((tmp_path / "store" / "k.json").read_text())
+    doc["arrays_sha256"] = hashlib.sha256((tmp_path / "store" / "k.npz").read_bytes()).hexdigest()
+    (tmp_path / "store" / "k.json").write_text(json.dumps(doc))
+    assert store.get("k") is None  # refused and reported as damaged, never unpickled
 
 
 def test_job_keys_are_stable_and_configuration_sensitive(data_dir: str) -> None:

@@ -24,6 +24,9 @@ The JSON document
 ``row``
     The job's own leaderboard row (:func:`toolkit.evaluation.aggregate.job_row`),
     for people and JSON tools (``jq '.row.ade'``); never read back.
+``arrays_sha256``
+    In the results store: the SHA-256 of the record's ``.npz`` file, so that
+    a record vouches for its arrays (:func:`check_record`).
 
 The arrays
 ----------
@@ -62,6 +65,7 @@ __all__ = [
     "RECORD_LAYOUT", "JobRecord", "Showcase", "job_record", "failed_record", "to_document", "from_document",
     "record_json", "check_layout", "scored_job", "metric_values", "step_curve", "pedestrians", "time_step",
     "showcase", "mean_covariance", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP", "SHOWCASE_SAMPLES",
+    "check_record", "spec_matches",
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``).
@@ -214,9 +218,16 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
     return out
 
 
-def to_document(record: JobRecord) -> dict[str, Any]:
-    """The JSON document of a record (see the module docstring); arrays are not part of it."""
-    return {
+def to_document(record: JobRecord, *, arrays_sha256: str | None = None) -> dict[str, Any]:
+    """The JSON document of a record (see the module docstring); arrays are not part of it.
+
+    Parameters
+    ----------
+    record : JobRecord
+    arrays_sha256 : str, optional
+        SHA-256 of the record's arrays file (the results store adds it).
+    """
+    doc = {
         "key": record.key,
         "layout": RECORD_LAYOUT,
         "spec": record.spec,
@@ -227,6 +238,9 @@ def to_document(record: JobRecord) -> dict[str, Any]:
         "metric_arrays": record.metric_arrays,
         "row": record.row,
     }
+    if arrays_sha256 is not None:
+        doc["arrays_sha256"] = arrays_sha256
+    return doc
 
 
 def _default(o: Any) -> Any:
@@ -242,9 +256,9 @@ def _plain(value: Any) -> Any:
     return json.loads(json.dumps(value, default=_default))
 
 
-def record_json(record: JobRecord) -> str:
+def record_json(record: JobRecord, *, arrays_sha256: str | None = None) -> str:
     """The JSON text of :func:`to_document` (numpy values as numbers and lists, anything else as text)."""
-    return json.dumps(to_document(record), sort_keys=True, default=_default)
+    return json.dumps(to_document(record, arrays_sha256=arrays_sha256), sort_keys=True, default=_default)
 
 
 # ---------------------------------------------------------------- reading
@@ -353,3 +367,56 @@ def scored_job(record: JobRecord) -> ScoredJob:
         toolkit_version=facts.get("toolkit_version"), created_at=facts.get("created_at"),
         pedestrians=pedestrians(record), values=values, step_curves=steps,
     )
+
+
+#: Fields of a job's configuration that are not part of its key (where the data lies, how jobs are grouped).
+_SPEC_FIELDS_OUTSIDE_KEY = ("data_dir", "group")
+
+
+def spec_matches(stored: Any, expected: dict[str, Any]) -> bool:
+    """Whether a stored configuration is the expected one (ignoring where the data lies and the grouping)."""
+    if not isinstance(stored, dict):
+        return False
+    strip = lambda d: {k: v for k, v in d.items() if k not in _SPEC_FIELDS_OUTSIDE_KEY}  # noqa: E731
+    return json.dumps(strip(stored), sort_keys=True, default=str) == json.dumps(strip(expected), sort_keys=True,
+                                                                                default=str)
+
+
+def check_record(record: JobRecord) -> None:
+    """Raise ``ValueError`` (one line) unless a stored record's arrays are whole and consistent.
+
+    A stored record is a succeeded job: its pedestrians ``agent`` give the
+    number of test windows ``n`` (equal to ``facts["n_windows"]``); every
+    per-window array (``w_*``, ``k_*``), per-step curve (``s_*``) and metric
+    index entry has ``n`` rows; every numeric array is finite; the showcase
+    indices lie in ``[0, n)``.
+    """
+    if record.status != "ok":
+        raise ValueError(f"status {record.status!r} in the store, which keeps succeeded jobs only")
+    arrays = record.arrays
+    if _PEDESTRIANS not in arrays:
+        raise ValueError("no pedestrians array")
+    agents = arrays[_PEDESTRIANS]
+    if agents.ndim != 1 or agents.dtype.kind not in "US":
+        raise ValueError(f"pedestrians array of shape {agents.shape} and dtype {agents.dtype}")
+    n = len(agents)
+    n_windows = record.facts.get("n_windows")
+    if not isinstance(n_windows, int) or isinstance(n_windows, bool) or n_windows != n or n == 0:
+        raise ValueError(f"{n} pedestrians for n_windows {n_windows!r}")
+    if not isinstance(record.metric_arrays, dict) or not record.metric_arrays:
+        raise ValueError("no metric arrays")
+    for key, name in record.metric_arrays.items():
+        if name not in arrays:
+            raise ValueError(f"metric {key!r} names the missing array {name!r}")
+    for name, a in arrays.items():
+        if a.dtype.kind in "US":
+            continue
+        if a.dtype.kind not in "fiub":
+            raise ValueError(f"array {name!r} has dtype {a.dtype}")
+        if name.startswith(("w_", "k_", _STEP_PREFIX)) and (a.ndim < 1 or a.shape[0] != n):
+            raise ValueError(f"array {name!r} has shape {a.shape}, expected {n} rows")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"array {name!r} has non-finite values")
+    index = arrays.get("p_index")
+    if index is not None and (index.ndim != 1 or np.any(index < 0) or np.any(index >= n)):
+        raise ValueError("showcase indices outside the test windows")

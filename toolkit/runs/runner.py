@@ -158,7 +158,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
     todo: list[JobSpec] = []
     for s in specs:
         k = job_key(s)
-        rec = None if fresh else store.get(k)
+        rec = None if fresh else store.get(k, s.to_dict())
         if rec is not None:
             by_key[k] = rec
         else:

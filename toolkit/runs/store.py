@@ -9,26 +9,35 @@ Layout of the store directory (``<out stem>.runs/store/`` of a leaderboard):
     Its JSON document (configuration, status, error, facts, leaderboard row);
     written last, so its presence marks a complete record.
 
-What each holds is :mod:`toolkit.runs.records`. Both are written atomically
-(a temporary file, then a rename), so a run killed at any moment leaves
-either a complete record or none. Nothing is unpickled: arrays are read with
-``allow_pickle=False`` and records are JSON. A record that cannot be read
-(corrupt, or written in an older record layout) counts as absent, so the
-next run recomputes it. Query the store with any JSON tool, e.g.
+What each holds is :mod:`toolkit.runs.records`. Both are written atomically (a temporary file, then a rename), so a run
+killed at any moment leaves either a complete record or none. Nothing is
+unpickled: arrays are read with ``allow_pickle=False`` and records are JSON.
+
+Every record vouches for itself: its JSON holds the job key, the full
+configuration and the SHA-256 of its ``.npz``. :meth:`ResultStore.get`
+checks all three and the arrays' lengths and values
+(:func:`toolkit.runs.records.check_record`); a record that fails any check,
+or cannot be read for any reason, is reported in one warning line naming
+the file, moved aside to ``damaged/`` (never deleted) and counts as absent,
+so the next run recomputes it. Query the store with any JSON tool, e.g.
 ``jq -r '[.spec.dataset, .spec.predictor, .row.ade] | @csv' store/*.json``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import logging
+import os
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from toolkit._io import atomic_write_bytes, atomic_write_text
-from toolkit.runs.records import JobRecord, check_layout, from_document, record_json
+from toolkit.runs.records import JobRecord, check_record, from_document, record_json, spec_matches
 
 __all__ = ["JobRecord", "ResultStore"]
 
@@ -62,31 +71,79 @@ class ResultStore:
         self._json(key).unlink(missing_ok=True)
         self._npz(key).unlink(missing_ok=True)
 
+    @property
+    def damaged_dir(self) -> Path:
+        """Where records that failed their checks are moved (``damaged/`` in the store)."""
+        return self.root / "damaged"
+
     def put(self, record: JobRecord) -> None:
         """Write a record atomically: arrays first, the JSON (the completion mark) last.
 
-        An older record of the same key loses its mark before its arrays are
-        replaced, so an interrupted overwrite never pairs old rows with new arrays.
+        The JSON holds the SHA-256 of the arrays file. An older record of the
+        same key loses its mark before its arrays are replaced, so an
+        interrupted overwrite never pairs old rows with new arrays.
         """
         self.root.mkdir(parents=True, exist_ok=True)
         self._json(record.key).unlink(missing_ok=True)
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in record.arrays.items()})
-        atomic_write_bytes(self._npz(record.key), buf.getvalue())
-        atomic_write_text(self._json(record.key), record_json(record))
+        data = buf.getvalue()
+        atomic_write_bytes(self._npz(record.key), data)
+        atomic_write_text(self._json(record.key), record_json(record, arrays_sha256=hashlib.sha256(data).hexdigest()))
 
-    def get(self, key: str, *, with_arrays: bool = True) -> JobRecord | None:
-        """The record of ``key``, or ``None`` when absent or unreadable (then it is recomputed)."""
+    def get(self, key: str, spec: dict[str, Any] | None = None) -> JobRecord | None:
+        """The record of ``key``, or ``None`` when absent or damaged (then it is recomputed).
+
+        Parameters
+        ----------
+        key : str
+        spec : dict, optional
+            The configuration the record must have been computed for
+            (:meth:`toolkit.runs.jobs.JobSpec.to_dict`).
+
+        Returns
+        -------
+        JobRecord or None
+            ``None`` also for a record that fails a check (see the module
+            docstring): it is reported in one warning line and moved aside.
+        """
+        path = self._json(key)
+        if not path.is_file():
+            return None
         try:
-            doc = json.loads(self._json(key).read_text(encoding="utf-8"))
-            check_layout(doc)
-            arrays: dict[str, np.ndarray] = {}
-            if with_arrays:
-                with np.load(self._npz(key), allow_pickle=False) as npz:
-                    arrays = {k: npz[k] for k in npz.files}
-            return from_document(doc, arrays)
-        except FileNotFoundError:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            if not isinstance(doc, dict):
+                raise ValueError(f"the JSON holds {type(doc).__name__}, not a record")
+            if doc.get("key") != key:
+                raise ValueError(f"the JSON is the record of {doc.get('key')!r}")
+            if spec is not None and not spec_matches(doc.get("spec"), spec):
+                raise ValueError("the JSON holds another job's configuration")
+            data = self._npz(key).read_bytes()
+            if hashlib.sha256(data).hexdigest() != doc.get("arrays_sha256"):
+                raise ValueError("the arrays file does not match the checksum in the JSON")
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+            record = from_document(doc, arrays)
+            check_record(record)
+        except Exception as exc:  # noqa: BLE001 - whatever the damage, the record is recomputed
+            where = self._move_aside(key)
+            detail = (str(exc).splitlines() or [""])[0][:200]
+            log.warning("store: record %s is damaged (%s: %s); %s, it will be recomputed", path,
+                        type(exc).__name__, detail, where)
             return None
-        except (OSError, ValueError) as exc:  # json.JSONDecodeError is a ValueError
-            log.warning("store: record %s is unreadable (%s); it will be recomputed", key, exc)
-            return None
+        return record
+
+    def _move_aside(self, key: str) -> str:
+        """Move both files of a damaged record to ``damaged/`` (kept for inspection); what happened, for the log."""
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        moved = []
+        try:
+            self.damaged_dir.mkdir(parents=True, exist_ok=True)
+            for path in (self._json(key), self._npz(key)):  # the JSON mark first
+                if path.exists():
+                    target = self.damaged_dir / f"{path.stem}.{stamp}-{os.getpid()}{path.suffix}"
+                    os.replace(path, target)
+                    moved.append(target.name)
+        except OSError as exc:
+            return f"could not be moved aside ({exc})"
+        return f"moved aside to {self.damaged_dir}" if moved else "already gone"
