@@ -158,3 +158,25 @@ def test_a_damaged_record_is_reported_moved_aside_and_recomputed(how, synthetic_
     assert (again.summary.computed, again.summary.skipped, again.summary.failed) == (1, 1, 0)
     assert len([p for p in (store / "damaged").iterdir() if p.name.startswith(victim)]) >= 1  # kept, not deleted
     _same_rows(_rows(out), _rows(clean_run))
+
+
+# ------------------------------------------------------------- aggregation
+def test_one_record_that_cannot_be_aggregated_fails_its_row_only():
+    from toolkit.evaluation.aggregate import AggregateOptions, ScoredJob, aggregate_jobs
+
+    rng = np.random.default_rng(0)
+    peds = np.array([f"p{i % 5}" for i in range(20)])
+
+    def job(predictor: str, ade: np.ndarray) -> ScoredJob:
+        return ScoredJob(dataset="eth", protocol="within", predictor=predictor, n_windows=20, pedestrians=peds,
+                         values={"ade": ade, "fde": ade * 2}, fit_seconds=0.0, predict_seconds=0.0)
+
+    good = rng.uniform(0.2, 0.5, 20)
+    bad = good.copy()
+    bad[3] = np.inf  # as a record from an older version might hold
+    rows, values = aggregate_jobs([job("cv", good), job("kalman-cv", bad)], AggregateOptions(n_resamples=50))
+    by = {r["predictor"]: r for r in rows if r["dataset"] == "eth"}
+    assert by["cv"]["status"] == "ok" and by["cv"]["ade"] == pytest.approx(good.mean())
+    assert by["kalman-cv"]["status"] == "failed" and by["kalman-cv"]["ade"] is None
+    assert "cannot be aggregated" in by["kalman-cv"]["error"] and "\n" not in by["kalman-cv"]["error"]
+    assert ("eth", "within", "kalman-cv", "{}") not in values

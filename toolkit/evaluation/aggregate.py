@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -239,6 +239,22 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
     return _Group(_group_key(first), row, group_values, per_seed)
 
 
+def _summarise_or_fail(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
+    """:func:`_summarise`, but a group whose values cannot be summarised becomes a failed row, not an error.
+
+    One bad record must not cost the leaderboard of every other row.
+    """
+    try:
+        return _summarise(jobs, options)
+    except Exception as exc:  # noqa: BLE001 - any failure fails this row only
+        first = jobs[0]
+        reason = f"{first.predictor} on {first.dataset}: its values cannot be aggregated ({type(exc).__name__}: " \
+                 f"{(str(exc).splitlines() or [''])[0]})"
+        log.warning("%s", reason)
+        failed = [replace(j, status="failed", error=reason, values={}, step_curves={}) for j in jobs]
+        return _summarise(failed, options)
+
+
 def _or_nan(v: float | None) -> float:
     return float("nan") if v is None else v
 
@@ -273,7 +289,7 @@ def aggregate_jobs(
     members: dict[tuple, list[ScoredJob]] = {}
     for job in jobs:
         members.setdefault(_group_key(job), []).append(job)
-    groups = [_summarise(g, options) for g in members.values()]
+    groups = [_summarise_or_fail(g, options) for g in members.values()]
     rows = [leaderboard_row(g.row) for g in groups] + [leaderboard_row(r) for r in _mean_rows(groups, options)]
     values = {g.key: g.values for g in groups if g.values is not None}
     return rows, values
@@ -305,29 +321,37 @@ def _mean_rows(groups: list[_Group], options: AggregateOptions) -> list[RowValue
     for members in by.values():
         if len(members) != len(datasets) or any(m.row.status != "ok" for m in members):
             continue
-        first = members[0].row
-        metrics: dict[str, MetricSummary] = {}
-        for m in METRICS:
-            k = m.key
-            vals = [g.row.metrics[k].value for g in members]
-            value = None if any(_missing(v) for v in vals) else float(np.mean(vals))
-            parts = [(g.values.values.get(k), g.values.pedestrians) for g in members]
-            lo = hi = None
-            if value is not None and options.n_resamples > 0 and not any(p[0] is None or len(p[0]) == 0
-                                                                         for p in parts):
-                lo, hi = mean_over_parts_interval(parts, options.n_resamples, options.level, options.seed, m.reduce)
-            metrics[k] = MetricSummary(value, lo, hi, _mean_seed_std(members, k))
-        out.append(RowValues(
-            {**first.labels, "dataset": "mean"}, metrics, seeds=first.seeds, status=first.status,
-            error=first.error, n_windows=int(sum(g.row.n_windows for g in members)),
-            fit_seconds=float(sum(g.row.fit_seconds for g in members)),
-            predict_seconds=float(sum(g.row.predict_seconds for g in members)),
-            probabilistic=first.probabilistic, leaky=any(bool(g.row.leaky) for g in members), params=first.params,
-            fit_info={g.row.labels["dataset"]: g.row.fit_info or {} for g in members},
-            toolkit_version=first.toolkit_version,
-            created_at=max(str(g.row.created_at or "") for g in members),
-        ))
+        try:
+            out.append(_mean_row(members, options))
+        except Exception as exc:  # noqa: BLE001 - a mean that cannot be formed is left out, not fatal
+            log.warning("no mean row for %s: %s: %s", members[0].row.labels["predictor"], type(exc).__name__, exc)
     return out
+
+
+def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
+    """The ``dataset="mean"`` row of one predictor (and tags) over the datasets of ``members``."""
+    first = members[0].row
+    metrics: dict[str, MetricSummary] = {}
+    for m in METRICS:
+        k = m.key
+        vals = [g.row.metrics[k].value for g in members]
+        value = None if any(_missing(v) for v in vals) else float(np.mean(vals))
+        parts = [(g.values.values.get(k), g.values.pedestrians) for g in members]
+        lo = hi = None
+        if value is not None and options.n_resamples > 0 and not any(p[0] is None or len(p[0]) == 0
+                                                                     for p in parts):
+            lo, hi = mean_over_parts_interval(parts, options.n_resamples, options.level, options.seed, m.reduce)
+        metrics[k] = MetricSummary(value, lo, hi, _mean_seed_std(members, k))
+    return RowValues(
+        {**first.labels, "dataset": "mean"}, metrics, seeds=first.seeds, status=first.status,
+        error=first.error, n_windows=int(sum(g.row.n_windows for g in members)),
+        fit_seconds=float(sum(g.row.fit_seconds for g in members)),
+        predict_seconds=float(sum(g.row.predict_seconds for g in members)),
+        probabilistic=first.probabilistic, leaky=any(bool(g.row.leaky) for g in members), params=first.params,
+        fit_info={g.row.labels["dataset"]: g.row.fit_info or {} for g in members},
+        toolkit_version=first.toolkit_version,
+        created_at=max(str(g.row.created_at or "") for g in members),
+    )
 
 
 def step_table_columns(tags: list[str] | tuple[str, ...] = ()) -> list[str]:
