@@ -180,3 +180,56 @@ def test_one_record_that_cannot_be_aggregated_fails_its_row_only():
     assert by["kalman-cv"]["status"] == "failed" and by["kalman-cv"]["ade"] is None
     assert "cannot be aggregated" in by["kalman-cv"]["error"] and "\n" not in by["kalman-cv"]["error"]
     assert ("eth", "within", "kalman-cv", "{}") not in values
+
+
+# ----------------------------------------------------------- concurrent runs
+def _cli(*args: str, **kw) -> subprocess.Popen:
+    env = {**os.environ, "TRAJ_QUIET": "1"}
+    return subprocess.Popen([sys.executable, str(ROOT / "cli.py"), *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_a_second_run_on_the_same_output_is_refused_and_never_touches_the_first(synthetic_dir, tmp_path):
+    out = tmp_path / "lb.csv"
+    common = ["compare", "--plugin", RUNNER_PLUGINS, "--datasets", "eth", "--data-dir", str(synthetic_dir),
+              "--out", str(out), "--quiet"]
+    first = _cli(*common, "--predictors", "cv,not-psd,sleeper", "--job-timeout", "5", "--jobs", "2")
+    lock = RunDirectory(out).lock
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (lock.is_file() and lock.stat().st_size):
+        time.sleep(0.1)
+    time.sleep(1.0)
+    second = _cli(*common, "--predictors", "cv")
+    _, err = second.communicate(timeout=120)
+    assert second.returncode != 0
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "in use by another run" in lines[0] and str(RunDirectory(out).run_dir) in lines[0]
+    _, err = first.communicate(timeout=120)
+    assert first.returncode == 1, err  # the sleeper timed out: its failure is reported, nothing else lost
+    df = _rows(out)
+    assert df.loc[("eth", "sleeper"), "status"] == "failed" and "timed out" in df.loc[("eth", "sleeper"), "error"]
+    assert df.loc[("eth", "cv"), "status"] == "ok"
+    assert df.loc[("eth", "not-psd"), "status"] == "failed" and "semi-definite" in df.loc[("eth", "not-psd"), "error"]
+    kept = list(RunDirectory(out).run_dir.glob("failed/*/eth-within-not-psd-*.json"))
+    assert len(kept) == 1  # the first run's own failure record, untouched by the second
+
+
+# ------------------------------------------------------------------- sweep
+def test_files_left_by_killed_runs_are_swept_at_start(synthetic_dir, tmp_path):
+    out = tmp_path / "lb.csv"
+    paths = RunDirectory(out)
+    run_compare(_config(synthetic_dir, datasets=["eth"], predictors=["cv"]), out=out, run=INLINE)
+    old = time.time() - 3600
+    old_run = paths.run_dir / "failed" / "r"
+    debris = [paths.store / ".k.json.x1.tmp", paths.store / ".k.npz.x2.tmp", old_run / ".jobs-1.json",
+              old_run / ".k.progress.json", out.parent / f".{out.name}.x3.tmp",
+              paths.steps.parent / f".{paths.steps.name}.x4.tmp"]
+    keep = [out.parent / "notes.tmp", old_run / "k.json"]
+    for p in debris + keep:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text("x")
+        os.utime(p, (old, old))
+    res = run_compare(_config(synthetic_dir, datasets=["eth"], predictors=["cv"]), out=out, run=INLINE)
+    assert res.summary.skipped == 1
+    assert [p for p in debris if p.exists()] == []
+    assert all(p.exists() for p in keep)

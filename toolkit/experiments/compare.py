@@ -9,10 +9,12 @@ paired differences to a baseline, per-step curves).
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from toolkit._io import exclusive_lock
 from toolkit.data.protocols import PROTOCOLS, make_split
 from toolkit.data.scenes import resolve_data_dir, scene_files
 from toolkit.errors import ConfigError, DataError
@@ -196,7 +198,10 @@ def run_grid(
     Finished jobs are kept in ``<out dir>/<out stem>.runs/store`` and skipped
     when the same command runs again (``run.fresh`` recomputes them). All
     files are written atomically; their paths are
-    :class:`toolkit.experiments.layout.RunDirectory`.
+    :class:`toolkit.experiments.layout.RunDirectory`. One run at a time
+    uses a run directory: a second run on the same ``out`` is refused in one
+    line (:class:`toolkit.errors.BusyError`) while the first holds its lock;
+    at start, the debris of killed earlier runs is swept.
 
     Parameters
     ----------
@@ -217,17 +222,22 @@ def run_grid(
     run.check()
     if baseline is not None and baseline not in {s.predictor for s in specs}:
         raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
-    paths = RunDirectory(out)
-    summary = run_jobs(specs, paths, run)
-    rows, values = aggregate_jobs([scored_job(r) for r in summary.records], aggregate)
-    paths.write_manifest([job_key(s) for s in specs])
-    tags = list(dict.fromkeys(k for c in configs for k in c.tags))
-    columns = leaderboard_columns(tags)
-    write_csv(rows, paths.leaderboard, columns)
-    steps = step_table(values, aggregate)
-    write_csv(steps, paths.steps, step_table_columns(tags))
-    base: list[dict[str, Any]] = []
-    if baseline is not None:
-        base = baseline_rows(values, baseline, options=aggregate)
-        write_csv(base, paths.baseline, baseline_columns(tags))
+    paths = RunDirectory(out).for_new_run()
+    started = time.time()
+    with exclusive_lock(paths.lock, what=f"the run directory {paths.run_dir}"):
+        removed = paths.sweep_debris(started)
+        if removed:
+            log.info("removed %d file(s) left by killed runs under %s", len(removed), paths.run_dir)
+        summary = run_jobs(specs, paths, run)
+        rows, values = aggregate_jobs([scored_job(r) for r in summary.records], aggregate)
+        paths.write_manifest([job_key(s) for s in specs])
+        tags = list(dict.fromkeys(k for c in configs for k in c.tags))
+        columns = leaderboard_columns(tags)
+        write_csv(rows, paths.leaderboard, columns)
+        steps = step_table(values, aggregate)
+        write_csv(steps, paths.steps, step_table_columns(tags))
+        base: list[dict[str, Any]] = []
+        if baseline is not None:
+            base = baseline_rows(values, baseline, options=aggregate)
+            write_csv(base, paths.baseline, baseline_columns(tags))
     return CompareOutput(rows, steps, base, summary, columns, paths)

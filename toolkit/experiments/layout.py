@@ -8,8 +8,9 @@ Next to a leaderboard ``<dir>/<stem>.csv`` (``compare``, ``sweep``)::
     <dir>/<stem>.figures/         figures drawn from the saved results
     <dir>/<stem>.runs/store/      the results store (one record per finished job)
     <dir>/<stem>.runs/logs/       per-job logs of the local backend
-    <dir>/<stem>.runs/failed/     failed jobs' records and the workers' progress files
+    <dir>/<stem>.runs/failed/<run>/   one run's failed jobs' records and its workers' hand-over files
     <dir>/<stem>.runs/manifest.json   which stored jobs make up the leaderboard
+    <dir>/<stem>.runs/.lock       held by the run using the directory (one at a time)
 
 The reproduction report's directory holds one such leaderboard per protocol
 (``table1_<protocol>.csv``), ``figures/``, ``report.html`` and ``report.md``.
@@ -18,10 +19,12 @@ The reproduction report's directory holds one such leaderboard per protocol
 from __future__ import annotations
 
 import json
+import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from toolkit._io import atomic_write_text
+from toolkit._io import ATOMIC_TEMP_PATTERN, atomic_write_text, sweep_stale_files
 from toolkit.errors import DataMissingError
 
 __all__ = ["RunDirectory", "ReportDirectory"]
@@ -38,9 +41,15 @@ class RunDirectory:
     """
 
     leaderboard: Path
+    run_id: str = ""
 
-    def __init__(self, leaderboard: str | Path):
+    def __init__(self, leaderboard: str | Path, run_id: str = ""):
         object.__setattr__(self, "leaderboard", Path(leaderboard))
+        object.__setattr__(self, "run_id", str(run_id))
+
+    def for_new_run(self) -> "RunDirectory":
+        """The same directory for one new run: its own ``failed/<run id>/`` (UTC time and process id)."""
+        return RunDirectory(self.leaderboard, f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}")
 
     def _beside(self, suffix: str) -> Path:
         return self.leaderboard.parent / f"{self.leaderboard.stem}{suffix}"
@@ -77,8 +86,38 @@ class RunDirectory:
 
     @property
     def failed(self) -> Path:
-        """``<stem>.runs/failed/``: records of failed jobs (retried by the next run)."""
-        return self.run_dir / "failed"
+        """``<stem>.runs/failed/<run id>/``: this run's records of failed jobs (retried by the next run).
+
+        Each run has its own folder, so no run touches another's files.
+        """
+        base = self.run_dir / "failed"
+        return base / self.run_id if self.run_id else base
+
+    @property
+    def lock(self) -> Path:
+        """``<stem>.runs/.lock``: held by the run using the directory."""
+        return self.run_dir / ".lock"
+
+    def sweep_debris(self, older_than: float) -> list[Path]:
+        """Delete what killed processes left behind before ``older_than`` (seconds since the epoch).
+
+        Temporary files of interrupted atomic writes (in the run directory, the
+        figures and beside the leaderboard), the local backend's job lists and
+        progress files. Call it while holding :attr:`lock`.
+        """
+        removed = sweep_stale_files(self.run_dir, [ATOMIC_TEMP_PATTERN, ".jobs-*.json", ".*.progress.json"],
+                                    older_than)
+        removed += sweep_stale_files(self.figures, [ATOMIC_TEMP_PATTERN], older_than)
+        beside = [f".{p.name}.*.tmp" for p in (self.leaderboard, self.steps, self.baseline)]
+        removed += sweep_stale_files(self.leaderboard.parent, beside, older_than, recursive=False)
+        runs = self.run_dir / "failed"
+        for folder in sorted(runs.iterdir()) if runs.is_dir() else []:
+            try:  # the folders of earlier runs that kept no failure record
+                if folder.is_dir() and folder.stat().st_mtime < older_than and not any(folder.iterdir()):
+                    folder.rmdir()
+            except OSError:
+                continue
+        return removed
 
     @property
     def manifest(self) -> Path:
