@@ -233,3 +233,32 @@ def test_files_left_by_killed_runs_are_swept_at_start(synthetic_dir, tmp_path):
     assert res.summary.skipped == 1
     assert [p for p in debris if p.exists()] == []
     assert all(p.exists() for p in keep)
+
+
+# ------------------------------------------------------------ worker processes
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_child_a_plugin_leaves_behind_is_killed_with_its_worker(synthetic_dir, tmp_path, monkeypatch):
+    pid_file = tmp_path / "child.pid"
+    monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
+    res = run_compare(_config(synthetic_dir, datasets=["eth"], predictors=["forker"], plugins=[PROCESS_PLUGINS]),
+                      out=tmp_path / "lb.csv", run=RunOptions(progress=False, n_jobs=1))
+    assert res.summary.failed == 0
+    pid = int(pid_file.read_text())
+    deadline = time.monotonic() + 10
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(pid)
+
+
+def test_the_job_clock_starts_when_the_worker_is_ready(synthetic_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("TRAJ_TEST_IMPORT_DELAY", "3")  # the plug-in takes 3 s to import, in every worker
+    res = run_compare(_config(synthetic_dir, datasets=["eth"], predictors=["slow-start-cv"], plugins=[PROCESS_PLUGINS]),
+                      out=tmp_path / "lb.csv", run=RunOptions(progress=False, n_jobs=1, timeout=2.0))
+    assert [(r.status, r.error) for r in res.summary.records] == [("ok", "")]

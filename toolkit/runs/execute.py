@@ -33,7 +33,8 @@ def _split_key(spec: JobSpec) -> tuple:
     return (spec.dataset, spec.protocol, spec.obs_len, spec.pred_len, spec.stride, spec.seed)
 
 
-def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None) -> JobRecord:
+def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
+                on_ready: Callable[[str], None] | None = None) -> JobRecord:
     """Run one job in this process and return its record.
 
     A predictor's failure becomes a failed record; a failure to set up the
@@ -45,6 +46,10 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None) -> JobR
     splits : dict, optional
         Splits already made by earlier jobs of this process (filled in), so
         that jobs on the same data read it once.
+    on_ready : callable, optional
+        Called with the job's key once it is set up (plug-ins imported, data
+        read, predictor made), just before the predictor is fitted: the
+        moment the job's own clock starts.
     """
     splits = {} if splits is None else splits
     t0 = time.perf_counter()
@@ -58,6 +63,8 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None) -> JobR
                 pred_len=spec.pred_len, stride=spec.stride, seed=spec.seed,
             )
         predictor = create_predictor(spec.predictor, quick=spec.quick, overrides=spec.overrides)
+        if on_ready is not None:
+            on_ready(job_key(spec))
         result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
     except ToolkitError as exc:
         return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)
@@ -68,10 +75,13 @@ def execute_jobs(
     specs: list[JobSpec],
     on_record: Callable[[JobRecord], None],
     on_start: Callable[[str], None] | None = None,
+    on_ready: Callable[[str], None] | None = None,
 ) -> None:
-    """Run jobs in this process, one after the other, calling ``on_start(key)`` before and ``on_record`` after each.
+    """Run jobs in this process, one after the other.
 
-    See :func:`execute_job`; jobs on the same data share its split.
+    ``on_start(key)`` is called before each job is set up, ``on_ready(key)``
+    once it is set up (see :func:`execute_job`), ``on_record(record)`` after
+    it. Jobs on the same data share its split.
     """
     if specs and os.environ.get(THREADS_VARIABLE):
         _set_threads()
@@ -79,4 +89,4 @@ def execute_jobs(
     for spec in specs:
         if on_start is not None:
             on_start(job_key(spec))
-        on_record(execute_job(spec, splits))
+        on_record(execute_job(spec, splits, on_ready))

@@ -1,7 +1,14 @@
 """The local backend: groups of jobs in fresh worker processes, with timeouts and fault isolation.
 
 A worker is ``python -m toolkit.runs.local JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``;
-it leads its own session, so that a timeout kills everything it started.
+it leads its own session, so that a timeout kills everything it started, and
+whatever is left of its process group (children a plug-in forked) is killed
+when the worker ends.
+
+A job's clock starts when the worker is ready to fit its predictor: the
+worker's start-up and each job's set-up (imports of plug-ins, reading the
+data) have their own, longer limit (:data:`SETUP_SECONDS`, or the job
+timeout when that is longer).
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 from toolkit._io import atomic_write_text
 from toolkit.progress import set_quiet
@@ -24,9 +32,12 @@ from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.records import JobRecord, failed_record, from_document, record_json
 from toolkit.runs.store import ResultStore
 
-__all__ = ["run_group_subprocess"]
+__all__ = ["run_group_subprocess", "SETUP_SECONDS"]
 
 log = logging.getLogger(__name__)
+
+#: Seconds a worker may take to start and to set up each job (when longer than the job timeout).
+SETUP_SECONDS = 300.0
 
 
 def _exit_with_parent(poll_seconds: float = 0.5) -> None:
@@ -52,8 +63,9 @@ def _exit_with_parent(poll_seconds: float = 0.5) -> None:
 def _worker_main(argv: list[str]) -> int:
     """``python -m toolkit.runs.local JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``: run jobs, record them.
 
-    Before each job the worker writes the job's key and start time to
-    ``PROGRESS.json``, so that the parent can time each job on its own.
+    Before each job the worker writes the job's key, its phase (``setup``,
+    then ``running`` once the job is set up) and the time to ``PROGRESS.json``,
+    so that the parent can time each job on its own.
     """
     jobs_file, store_dir, failed_dir, progress_file = argv
     _exit_with_parent()
@@ -69,10 +81,12 @@ def _worker_main(argv: list[str]) -> int:
             atomic_write_text(Path(failed_dir) / f"{rec.key}.json", record_json(rec))
         log.info("job %s: %s %s", rec.key, rec.status, rec.error)
 
-    def started(key: str) -> None:
-        atomic_write_text(progress_file, json.dumps({"key": key, "started": time.time()}))
+    def phase(name: str) -> Callable[[str], None]:
+        def write(key: str) -> None:
+            atomic_write_text(progress_file, json.dumps({"key": key, "phase": name, "since": time.time()}))
+        return write
 
-    execute_jobs(specs, record, started)
+    execute_jobs(specs, record, on_start=phase("setup"), on_ready=phase("running"))
     return 0
 
 
@@ -87,11 +101,12 @@ def _reason_from_log(log_path: Path) -> str:
     return lines[-1].strip()[-300:] if lines else ""
 
 
-def _read_progress(path: Path) -> tuple[str, float] | None:
+def _read_progress(path: Path) -> tuple[str, str, float] | None:
+    """``(key, phase, since)`` of the job a worker is on: phase ``"setup"`` or ``"running"``."""
     try:
         doc = json.loads(path.read_text())
-        return str(doc["key"]), float(doc["started"])
-    except (OSError, ValueError, KeyError, TypeError):
+        return str(doc["key"]), str(doc["phase"]), float(doc["since"])
+    except Exception:  # noqa: BLE001 - absent, or being replaced: no news
         return None
 
 
@@ -102,6 +117,22 @@ def _kill_group(proc: subprocess.Popen) -> None:
     except (ProcessLookupError, PermissionError):
         proc.kill()
     proc.wait()
+
+
+def _kill_leftovers(proc: subprocess.Popen) -> None:
+    """Kill what remains of an ended worker's process group (e.g. children a plug-in forked and left)."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass  # nothing left
+
+
+def _failed_file_record(path: Path, spec: JobSpec) -> JobRecord:
+    """The record a worker wrote for a failed job; a failure naming the file when it cannot be read."""
+    try:
+        return from_document(json.loads(path.read_text(encoding="utf-8")))
+    except Exception as exc:  # noqa: BLE001 - any damage: report it, never crash the run
+        return failed_record(spec, f"the worker's failure record {path} is unreadable ({type(exc).__name__})")
 
 
 def run_group_subprocess(
@@ -137,8 +168,6 @@ def run_group_subprocess(
     logs_dir = Path(logs_dir)
     logs_dir.mkdir(parents=True, exist_ok=True)
     keys = [job_key(s) for s in group]
-    for k in keys:
-        (failed_dir / f"{k}.json").unlink(missing_ok=True)
     fd, jobs_file = tempfile.mkstemp(prefix=".jobs-", suffix=".json", dir=failed_dir)
     with os.fdopen(fd, "w") as fh:
         json.dump([s.to_dict() for s in group], fh, default=str)
@@ -149,9 +178,11 @@ def run_group_subprocess(
     progress_file.unlink(missing_ok=True)
     reason = ""
     culprit_key: str | None = None
+    setup_limit = None if timeout is None else max(timeout, SETUP_SECONDS)
     t0 = time.perf_counter()
     try:
         with open(log_path, "ab") as log_fh:
+            launched = time.time()
             proc = subprocess.Popen(
                 [sys.executable, "-m", "toolkit.runs.local", jobs_file, str(store.root), str(failed_dir),
                  str(progress_file)],
@@ -161,15 +192,19 @@ def run_group_subprocess(
                 while True:
                     try:
                         code = proc.wait(timeout=0.2)
+                        _kill_leftovers(proc)
                         break
                     except subprocess.TimeoutExpired:
                         if timeout is None:
                             continue
                         current = _read_progress(progress_file)
-                        if current is not None and time.time() - current[1] > timeout:
+                        key, phase, since = current if current is not None else (None, "setup", launched)
+                        limit = timeout if phase == "running" else setup_limit
+                        if time.time() - since > limit:
                             _kill_group(proc)
-                            code, culprit_key = None, current[0]
-                            reason = f"timed out after {timeout:g} s (killed)"
+                            code, culprit_key = None, key
+                            reason = (f"timed out after {timeout:g} s (killed)" if phase == "running" else
+                                      f"set-up (start, imports, data) took longer than {limit:g} s (killed)")
                             break
             except BaseException:
                 _kill_group(proc)  # interrupted: leave no worker behind
@@ -189,12 +224,12 @@ def run_group_subprocess(
     records: list[JobRecord] = []
     unfinished: list[JobSpec] = []
     for spec, k in zip(group, keys):
-        rec = store.get(k)
+        rec = store.get(k, spec.to_dict())
         failed_file = failed_dir / f"{k}.json"
         if rec is not None:
             records.append(rec)
         elif failed_file.is_file():
-            records.append(from_document(json.loads(failed_file.read_text(encoding="utf-8"))))
+            records.append(_failed_file_record(failed_file, spec))
         else:
             unfinished.append(spec)
     if unfinished:
