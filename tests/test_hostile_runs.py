@@ -262,3 +262,37 @@ def test_the_job_clock_starts_when_the_worker_is_ready(synthetic_dir, tmp_path, 
     res = run_compare(_config(synthetic_dir, datasets=["eth"], predictors=["slow-start-cv"], plugins=[PROCESS_PLUGINS]),
                       out=tmp_path / "lb.csv", run=RunOptions(progress=False, n_jobs=1, timeout=2.0))
     assert [(r.status, r.error) for r in res.summary.records] == [("ok", "")]
+
+
+# ------------------------------------------------------------------- Dask
+def test_losing_the_dask_cluster_fails_the_unfinished_jobs_and_writes_the_rest(synthetic_dir, tmp_path):
+    from dask.distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
+    seen = []
+
+    def close_after_first(rec) -> None:
+        seen.append(rec)
+        if len(seen) == 1:
+            cluster.close()
+
+    out = tmp_path / "lb.csv"
+    try:
+        res = run_compare(_config(synthetic_dir, datasets=["eth", "zara1", "zara2", "hotel"]), out=out,
+                          run=RunOptions(backend="dask", scheduler=cluster.scheduler_address, progress=False,
+                                         on_record=close_after_first))
+    finally:
+        cluster.close()
+    lost = [r for r in res.summary.records if r.status != "ok"]
+    assert lost and res.summary.failed == len(lost) < len(res.summary.records)
+    assert all(r.error.startswith("the Dask cluster was lost") and "\n" not in r.error for r in lost)
+    df = _rows(out)
+    assert (df["status"] == "ok").sum() == len(res.summary.records) - len(lost)
+
+
+@pytest.mark.parametrize("address", ["garbage", "tcp://127.0.0.1:notaport", "ftp://host:1"])
+def test_a_malformed_scheduler_address_is_one_line(address, synthetic_dir, tmp_path):
+    with pytest.raises(ConfigError) as err:
+        run_compare(_config(synthetic_dir, datasets=["eth"]), out=tmp_path / "lb.csv",
+                    run=RunOptions(backend="dask", scheduler=address, progress=False))
+    assert "\n" not in str(err.value) and address in str(err.value)

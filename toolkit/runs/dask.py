@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import gc
+import logging
 import time
 from typing import Any, Callable
 
@@ -28,50 +30,82 @@ def _dask_task(spec_dicts: list[dict[str, Any]]) -> list[tuple[dict[str, Any], d
     return out
 
 
+def _one_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}".rstrip(": ")
+
+
 def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | None, timeout: float | None,
-              arrived: Callable[[list[JobRecord]], None]) -> None:
-    """Submit each group to the cluster; the timeout counts from submission, per round of workers."""
+             arrived: Callable[[list[JobRecord]], None]) -> None:
+    """Submit each group to the cluster; the timeout counts from submission, per round of workers.
+
+    A job whose task raises fails alone. When the cluster itself is lost (the
+    scheduler closes, every future is cancelled), every unfinished job fails
+    with that reason and the function returns, so that the caller still
+    writes the leaderboard of the jobs that finished.
+
+    Raises
+    ------
+    ConfigError
+        The dask extra is missing, or the scheduler address is missing,
+        malformed or unreachable (one line).
+    """
     try:
         from dask.distributed import Client, wait
     except ImportError:
         raise ConfigError("the dask backend needs the 'dask' extra: pip install 'traj-toolkit[dask]'") from None
     if not scheduler:
         raise ConfigError("the dask backend needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
+    failure = ""
     try:
         client = Client(scheduler, timeout=30)
     except (OSError, TimeoutError) as exc:
-        raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        failure = f"cannot reach the Dask scheduler at {scheduler}: {_one_line(exc)}"
+    except Exception as exc:  # noqa: BLE001 - a malformed address raises ValueError, TypeError, ...
+        failure = f"bad --scheduler {scheduler!r}: {_one_line(exc)}"
+    if failure:
+        # A half-made Client closes itself when it is collected; let that happen now, outside the
+        # lock of the next Client's start (collected there, it deadlocks the event loop runner).
+        gc.collect()
+        raise ConfigError(failure)
+    futures: dict[Any, list[JobSpec]] = {}
+    pending: set = set()
+
+    def lose_the_rest(exc: BaseException) -> None:
+        """Fail every job not finished: those submitted and pending, and those never submitted."""
+        lost = [s for f in pending for s in futures[f]] + [s for g in groups[len(futures):] for s in g]
+        reason = f"the Dask cluster was lost before the job finished ({_one_line(exc)})"
+        arrived([failed_record(s, reason) for s in lost])
+        pending.clear()
+
     try:
-        slots = max(1, sum(client.nthreads().values()))
-        futures = {}
-        deadline = {}
-        now = time.monotonic()
-        for i, g in enumerate(groups):
-            f = client.submit(_dask_task, [s.to_dict() for s in g], pure=False)
-            futures[f] = g
-            if timeout is not None:
-                deadline[f] = now + timeout * (i // slots + 1)
-        pending = set(futures)
+        try:
+            slots = max(1, sum(client.nthreads().values()))
+            deadline = {}
+            now = time.monotonic()
+            for i, g in enumerate(groups):
+                f = client.submit(_dask_task, [s.to_dict() for s in g], pure=False)
+                futures[f] = g
+                pending.add(f)
+                if timeout is not None:
+                    deadline[f] = now + timeout * (i // slots + 1)
+        except Exception as exc:  # noqa: BLE001 - the cluster went away while jobs were submitted
+            lose_the_rest(exc)
+            return
         while pending:
             try:
                 done, _ = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED")
             except (TimeoutError, asyncio.TimeoutError):  # nothing finished within the poll interval
                 done = set()
-            for fut in done:
-                pending.discard(fut)
-                group = futures[fut]
-                try:
-                    docs = fut.result()
-                except Exception as exc:  # noqa: BLE001 - a worker's failure fails only its jobs
-                    arrived([failed_record(s, f"dask worker failed: {type(exc).__name__}: {exc}") for s in group])
-                    continue
-                recs = []
-                for doc, arrays in docs:
-                    rec = from_document(doc, {k: np.asarray(v) for k, v in arrays.items()})
-                    if rec.status == "ok":
-                        store.put(rec)
-                    recs.append(rec)
-                arrived(recs)
+            except Exception as exc:  # noqa: BLE001 - futures cancelled, connection closed: the cluster is gone
+                done = {f for f in pending if f.status in ("finished", "error")}
+                _collect(done, futures, pending, store, arrived)
+                lose_the_rest(exc)
+                return
+            if any(f.status == "cancelled" for f in done):
+                _collect({f for f in done if f.status != "cancelled"}, futures, pending, store, arrived)
+                lose_the_rest(RuntimeError("its futures were cancelled"))
+                return
+            _collect(done, futures, pending, store, arrived)
             if timeout is not None:
                 t = time.monotonic()
                 for fut in [f for f in pending if t > deadline[f]]:
@@ -80,4 +114,37 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
                     arrived([failed_record(s, f"timed out after {timeout:g} s on the Dask cluster")
                              for s in futures[fut]])
     finally:
+        _close_quietly(client)
+
+
+def _close_quietly(client: Any) -> None:
+    """Close a client; of a lost cluster, without the tracebacks dask logs for its cancelled reconnection."""
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)
+    try:
         client.close()
+    except Exception:  # noqa: BLE001 - closing a client of a lost cluster may fail too
+        pass
+    finally:
+        quiet.setLevel(level)
+
+
+def _collect(done: set, futures: dict, pending: set, store: ResultStore,
+             arrived: Callable[[list[JobRecord]], None]) -> None:
+    """Records of finished futures: stored when they succeeded, failed when their task raised."""
+    for fut in done:
+        pending.discard(fut)
+        group = futures[fut]
+        try:
+            docs = fut.result()
+        except Exception as exc:  # noqa: BLE001 - a worker's failure fails only its jobs
+            arrived([failed_record(s, f"dask worker failed: {_one_line(exc)}") for s in group])
+            continue
+        recs = []
+        for doc, arrays in docs:
+            rec = from_document(doc, {k: np.asarray(v) for k, v in arrays.items()})
+            if rec.status == "ok":
+                store.put(rec)
+            recs.append(rec)
+        arrived(recs)
