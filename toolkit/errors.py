@@ -39,6 +39,10 @@ class NotFittedError(ToolkitError, RuntimeError):
     """``predict`` was called before ``fit``."""
 
 
+class BusyError(ToolkitError):
+    """Another run holds the lock of an output (two runs must not share one results directory)."""
+
+
 def did_you_mean(name: str, known: Iterable[str]) -> str:
     """A hint naming the closest known name, ``" (did you mean 'ade'?)"``, or ``""`` when none is close.
 

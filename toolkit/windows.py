@@ -6,7 +6,21 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["Windows", "Neighbours", "velocity_features"]
+__all__ = ["Windows", "Neighbours", "velocity_features", "ARRAY_FIELDS"]
+
+#: The array fields of :class:`Windows` (its ``neighbours`` hold arrays of their own).
+ARRAY_FIELDS = ("obs", "future", "agent", "start_frame", "source")
+#: The array fields of :class:`Neighbours`.
+NEIGHBOUR_FIELDS = ("obs", "future", "mask", "agent")
+
+
+def _frozen_copy(value: np.ndarray | None) -> np.ndarray | None:
+    """A private copy that cannot be written (``None`` stays ``None``)."""
+    if value is None:
+        return None
+    out = np.array(value, copy=True)
+    out.flags.writeable = False
+    return out
 
 
 def velocity_features(obs: np.ndarray, dt: float) -> np.ndarray:
@@ -250,10 +264,45 @@ class Windows:
     def observed(self) -> "Windows":
         """A copy without the future: all a predictor may see at test time.
 
-        Neighbours keep their observed steps only (:meth:`Neighbours.observed`).
+        Every array is copied (``obs``, ``agent``, ``start_frame``, ``source``),
+        so nothing done to the copy reaches these windows; neighbours keep
+        their observed steps only (:meth:`Neighbours.observed`).
         """
         nb = None if self.neighbours is None else self.neighbours.observed()
-        return replace(self, obs=self.obs.copy(), future=None, neighbours=nb)
+        return replace(self, obs=self.obs.copy(), future=None, agent=self.agent.copy(),
+                       start_frame=self.start_frame.copy(), source=self.source.copy(), neighbours=nb)
+
+    def read_only(self) -> "Windows":
+        """A private copy whose arrays cannot be written (``writeable=False``), neighbours included.
+
+        What a predictor is handed: an in-place change raises ``ValueError``
+        inside the predictor, and nothing it does to the copy reaches these
+        windows or any other job sharing them.
+        """
+        copies = {name: _frozen_copy(getattr(self, name)) for name in ARRAY_FIELDS}
+        nb = self.neighbours
+        if nb is not None:
+            nb = Neighbours(**{name: _frozen_copy(getattr(nb, name)) for name in NEIGHBOUR_FIELDS})
+        return replace(self, **copies, neighbours=nb)
+
+    def differences(self, other: "Windows") -> list[str]:
+        """Names of the arrays (and ``dt``) whose contents differ from ``other``'s; empty when equal."""
+        out = []
+        pairs = [(name, getattr(self, name), getattr(other, name)) for name in ARRAY_FIELDS]
+        if (self.neighbours is None) != (other.neighbours is None):
+            out.append("neighbours")
+        elif self.neighbours is not None:
+            pairs += [(f"neighbours.{name}", getattr(self.neighbours, name), getattr(other.neighbours, name))
+                      for name in NEIGHBOUR_FIELDS]
+        for name, a, b in pairs:
+            if (a is None) != (b is None):
+                out.append(name)
+            elif a is not None and (a.shape != b.shape or a.dtype != b.dtype or not np.array_equal(a, b,
+                                                                                               equal_nan=a.dtype.kind == "f")):
+                out.append(name)
+        if self.dt != other.dt:
+            out.append("dt")
+        return out
 
     def subset(self, index: np.ndarray) -> "Windows":
         """The windows selected by ``index`` (array of ints or bools)."""

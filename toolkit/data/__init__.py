@@ -37,7 +37,14 @@ from toolkit.data.recordings import (
     read_trajectory_file,
     write_recording,
 )
-from toolkit.data.scenes import SCENES, DataLocation, SceneFiles, locate_data, resolve_data_dir, scene_files
+from toolkit.data.scenes import (
+    SCENES,
+    DataLocation,
+    SceneFiles,
+    locate_data,
+    resolve_data_dir,
+    scene_files,
+)
 from toolkit.data.synthetic import synthetic_recording, write_synthetic_data
 from toolkit.data.windowing import social_gan_windows, track_windows
 

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import logging
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -21,8 +22,9 @@ from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS
 from toolkit.predictors.base import check_forecast
+from toolkit.windows import Windows
 
-__all__ = ["EvalResult", "evaluate", "score_forecast"]
+__all__ = ["EvalResult", "evaluate", "score_forecast", "non_finite_metric"]
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +91,61 @@ def score_forecast(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarra
     return out
 
 
+def non_finite_metric(values: dict[str, np.ndarray | None], *, kind: str = "metric") -> str:
+    """Describe the first metric whose values (or whose mean) are not finite; ``""`` when all are.
+
+    ``None`` (a metric that does not apply) counts as explicitly empty, not as bad.
+
+    Parameters
+    ----------
+    values : dict
+        Metric key to per-window values ``(n,)`` or ``(n, k)``, or ``None``.
+    kind : str
+        What the values are, for the message.
+    """
+    for key, v in values.items():
+        if v is None:
+            continue
+        v = np.asarray(v, dtype=np.float64)
+        finite = np.isfinite(v)
+        if not finite.all():
+            first = tuple(np.argwhere(~finite)[0])
+            return f"{kind} {key!r} is not finite ({v[first]} in window {int(first[0])})"
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean = np.mean(v, axis=0) if len(v) else np.zeros(0)
+        if not np.all(np.isfinite(mean)):
+            return f"{kind} {key!r} has finite values whose mean overflows"
+    return ""
+
+
+@contextmanager
+def _guard_inputs(name: str, stage: str, given: dict[str, tuple[Windows, Windows]]) -> Iterator[None]:
+    """Turn any change of the windows handed to a predictor into a :class:`PredictorError` naming it.
+
+    Parameters
+    ----------
+    name : str
+        The predictor.
+    stage : str
+        ``"fit"`` or ``"predict"``.
+    given : dict
+        Role (``"train"``, ``"val"``, ``"obs"``) to ``(handed, original)``:
+        the read-only copy the predictor received and the windows it was copied from.
+    """
+    try:
+        yield
+    except ValueError as exc:
+        if "read-only" in str(exc):
+            raise PredictorError(
+                f"predictor {name!r} modified its input windows in {stage} (they are read-only): {exc}"
+            ) from None
+        raise
+    changed = [f"{role}.{field}" for role, (handed, original) in given.items()
+               for field in handed.differences(original)]
+    if changed:
+        raise PredictorError(f"predictor {name!r} modified its input windows in {stage}: {', '.join(changed)}")
+
+
 def _params_of(predictor: Any) -> dict[str, Any]:
     get = getattr(predictor, "get_params", None)
     try:
@@ -108,6 +165,12 @@ def evaluate(
 
     A predictor that raises or returns an invalid forecast does not stop the
     caller: the result has ``status="failed"`` and a one-line ``error``.
+    The predictor receives private read-only copies of the windows (``fit``:
+    train and validation; ``predict``: the test windows without futures); an
+    attempt to change them fails the result with a reason naming the
+    predictor, and the split itself is never changed. Metric values that are
+    not finite (e.g. an overflow on a huge coordinate) fail the result too, so
+    an ``ok`` result only ever carries finite numbers.
 
     Parameters
     ----------
@@ -141,12 +204,19 @@ def evaluate(
     stage = "fit"
     try:
         t0 = time.perf_counter()
-        predictor.fit(split.train, split.val if len(split.val) else None)
+        # private read-only copies: a predictor cannot change what other jobs (or the scoring) see
+        given = {"train": (split.train.read_only(), split.train)}
+        if len(split.val):
+            given["val"] = (split.val.read_only(), split.val)
+        with _guard_inputs(name, stage, given):
+            predictor.fit(given["train"][0], given["val"][0] if "val" in given else None)
         result.fit_seconds = time.perf_counter() - t0
         stage = "predict"
-        obs = split.test.observed()
+        obs = test.observed()
+        given = {"obs": (obs.read_only(), obs)}
         t0 = time.perf_counter()
-        forecast = predictor.predict(obs, horizon, seed=seed)
+        with _guard_inputs(name, stage, given):
+            forecast = predictor.predict(given["obs"][0], horizon, seed=seed)
         result.predict_seconds = time.perf_counter() - t0
         forecast = check_forecast(forecast, len(test), horizon, name)
     except PredictorError as exc:
@@ -170,8 +240,15 @@ def evaluate(
             result.fit_info = {}
     result.probabilistic = forecast.is_probabilistic
     result.sample_kind = forecast.sample_kind
-    result.per_window = score_forecast(forecast, test.future)
-    result.per_step = step_curves(forecast, test.future)
+    with np.errstate(over="ignore", invalid="ignore"):
+        per_window = score_forecast(forecast, test.future)
+        per_step = step_curves(forecast, test.future)
+    bad = non_finite_metric(per_window) or non_finite_metric(per_step, kind="per-step value")
+    if bad:
+        result.status, result.error = "failed", f"predictor {name!r}: {bad} (a forecast or data value overflows)"
+        log.warning("%s", result.error)
+        return result
+    result.per_window, result.per_step = per_window, per_step
     if keep_forecast:
         result.forecast = forecast
     return result

@@ -26,12 +26,12 @@ from toolkit.data.exchange import (
 from toolkit.data.protocols import Split
 from toolkit.data.scenes import resolve_data_dir
 from toolkit.errors import ConfigError, RegistryError
-from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
 from toolkit.evaluation.predictions import (
     PREDICTIONS_OVERRIDE,
     file_sha256,
     read_predictions,
 )
+from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
 from toolkit.predictors.registry import get_predictor
 from toolkit.runs.jobs import JobSpec
 

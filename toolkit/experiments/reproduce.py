@@ -22,7 +22,6 @@ import numpy as np
 from toolkit._io import atomic_write_text
 from toolkit.data.protocols import make_split
 from toolkit.evaluation.aggregate import AggregateOptions
-from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.evaluation.view import (
     LEAKY_NOTE,
     ViewOptions,
@@ -33,8 +32,10 @@ from toolkit.evaluation.view import (
     render_leaderboard,
     select_metrics,
 )
+from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.experiments.figures import load_run
 from toolkit.experiments.layout import ReportDirectory
+from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
 from toolkit.experiments.plots import FigureOptions
 from toolkit.experiments.report import (
     FigureSection,
@@ -45,7 +46,6 @@ from toolkit.experiments.report import (
     table_model,
 )
 from toolkit.metrics.table import METRICS
-from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
 from toolkit.runs.runner import RunOptions
 
 __all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "comparison_title",

@@ -23,7 +23,13 @@ and :mod:`~toolkit.metrics.table` holds the metadata table that drives CSV
 headers, printed tables and sorting.
 """
 
-from toolkit.metrics.best_of_k import BEST_OF_K, DEFAULT_K, best_of_k, min_ade_k, min_fde_k
+from toolkit.metrics.best_of_k import (
+    BEST_OF_K,
+    DEFAULT_K,
+    best_of_k,
+    min_ade_k,
+    min_fde_k,
+)
 from toolkit.metrics.calibration import (
     NOMINAL_LEVELS,
     axis_pit,
@@ -65,6 +71,14 @@ from toolkit.metrics.social import (
     scene_index,
 )
 from toolkit.metrics.steps import STEP_CURVES, step_curves
+from toolkit.metrics.table import (
+    HEADLINE_KEYS,
+    METRICS,
+    SCENE_METRICS,
+    MetricSpec,
+    metric_keys,
+    scene_metric_values,
+)
 from toolkit.metrics.trajectory import (
     multivariate_rank_histogram,
     multivariate_ranks,
@@ -73,7 +87,6 @@ from toolkit.metrics.trajectory import (
     path_mahalanobis_sq,
     variogram_score,
 )
-from toolkit.metrics.table import HEADLINE_KEYS, METRICS, SCENE_METRICS, MetricSpec, metric_keys, scene_metric_values
 
 __all__ = [
     "ade",

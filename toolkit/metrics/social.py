@@ -72,7 +72,13 @@ import numpy as np
 
 from toolkit.data.neighbours import neighbour_window_index
 from toolkit.forecast import Forecast
-from toolkit.metrics._sampling import DEFAULT_K, SAMPLE_METRIC_SAMPLES, SAMPLE_SEED, SELECTIONS, iter_sample_chunks
+from toolkit.metrics._sampling import (
+    DEFAULT_K,
+    SAMPLE_METRIC_SAMPLES,
+    SAMPLE_SEED,
+    SELECTIONS,
+    iter_sample_chunks,
+)
 from toolkit.windows import Windows
 
 __all__ = [

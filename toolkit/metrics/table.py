@@ -13,14 +13,12 @@ either, and :mod:`toolkit.evaluation.bootstrap` resamples both kinds the same wa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable
 
 import numpy as np
 
 from toolkit.forecast import Forecast
-from functools import partial
-
-from toolkit.windows import Windows
 from toolkit.metrics.best_of_k import BEST_OF_K, DEFAULT_K, min_ade_k, min_fde_k
 from toolkit.metrics.calibration import (
     CALIBRATION_SUMMARIES,
@@ -31,8 +29,6 @@ from toolkit.metrics.calibration import (
 )
 from toolkit.metrics.coverage import coverage_2d, cs_x, cs_y
 from toolkit.metrics.errors import ade, fde
-from toolkit.metrics.social import col_i, col_i_samples, col_ii, col_ii_samples, jade, jfde
-from toolkit.metrics.trajectory import PATH_LEVEL, VARIOGRAM_ORDER, path_coverage, path_energy_score, variogram_score
 from toolkit.metrics.scores import (
     crps_x,
     crps_y,
@@ -43,6 +39,22 @@ from toolkit.metrics.scores import (
     std_x,
     std_y,
 )
+from toolkit.metrics.social import (
+    col_i,
+    col_i_samples,
+    col_ii,
+    col_ii_samples,
+    jade,
+    jfde,
+)
+from toolkit.metrics.trajectory import (
+    PATH_LEVEL,
+    VARIOGRAM_ORDER,
+    path_coverage,
+    path_energy_score,
+    variogram_score,
+)
+from toolkit.windows import Windows
 
 __all__ = [
     "MetricSpec", "METRICS", "HEADLINE_KEYS", "HEADLINE_BY_PROTOCOL", "CS_NOMINAL", "SCENE_METRICS", "metric_keys",

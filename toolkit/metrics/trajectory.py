@@ -57,7 +57,12 @@ from scipy.special import gammaincinv
 from toolkit.forecast import Forecast
 from toolkit.gaussian import block_diagonal_joint
 from toolkit.metrics._checks import check_truth
-from toolkit.metrics._sampling import MEMO, SAMPLE_METRIC_SAMPLES, SAMPLE_SEED, iter_sample_chunks
+from toolkit.metrics._sampling import (
+    MEMO,
+    SAMPLE_METRIC_SAMPLES,
+    SAMPLE_SEED,
+    iter_sample_chunks,
+)
 
 __all__ = [
     "PATH_LEVEL",
