@@ -23,6 +23,9 @@ __all__ = ["run_dask", "check_scheduler_address"]
 def check_scheduler_address(address: str | None) -> str:
     """A Dask scheduler address ``tcp://HOST:PORT`` (or ``tls://``; ``HOST:PORT`` means tcp), checked by its form.
 
+    ``inproc://...`` addresses (a cluster inside this process, as
+    ``LocalCluster(processes=False)`` makes) are passed through unchanged.
+
     Raises
     ------
     ConfigError
@@ -30,6 +33,8 @@ def check_scheduler_address(address: str | None) -> str:
     """
     if not address:
         raise ConfigError("the dask backend needs --scheduler tcp://HOST:PORT (the address of a running scheduler)")
+    if address.startswith("inproc://") and len(address) > len("inproc://"):
+        return address
     parts = urlsplit(address if "://" in address else f"tcp://{address}")
     try:
         port = parts.port
