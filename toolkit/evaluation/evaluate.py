@@ -20,7 +20,7 @@ from toolkit.data.protocols import Split
 from toolkit.errors import PredictorError, ToolkitError
 from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
-from toolkit.metrics.table import METRICS
+from toolkit.metrics.table import METRICS, apply_metrics
 from toolkit.predictors.base import check_forecast
 from toolkit.windows import Windows
 
@@ -82,13 +82,7 @@ def score_forecast(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarra
         Metric key to ``(n,)`` values; ``None`` for probabilistic metrics of a
         deterministic forecast.
     """
-    out: dict[str, np.ndarray | None] = {}
-    for spec in METRICS:
-        if spec.probabilistic and not forecast.is_probabilistic:
-            out[spec.key] = None
-        else:
-            out[spec.key] = np.asarray(spec.fn(forecast, truth), dtype=np.float64)
-    return out
+    return apply_metrics(METRICS, forecast, truth)
 
 
 def non_finite_metric(values: dict[str, np.ndarray | None], *, kind: str = "metric") -> str:

@@ -58,7 +58,7 @@ from toolkit.windows import Windows
 
 __all__ = [
     "MetricSpec", "METRICS", "HEADLINE_KEYS", "HEADLINE_BY_PROTOCOL", "CS_NOMINAL", "SCENE_METRICS", "metric_keys",
-    "metric_spec", "scene_metric_values", "view_keys",
+    "metric_spec", "apply_metrics", "scene_metric_values", "view_keys",
 ]
 
 #: Percentage of a Gaussian's mass within 2 sigma of its mean along one axis: the ideal CS_x and CS_y.
@@ -321,6 +321,32 @@ SCENE_METRICS: list[MetricSpec] = [
 ]
 
 
+def apply_metrics(specs: "list[MetricSpec]", forecast: Forecast, target: object) -> dict[str, np.ndarray | None]:
+    """Per-window values of each metric of ``specs``: ``spec.fn(forecast, target)`` as float arrays.
+
+    Parameters
+    ----------
+    specs : list of MetricSpec
+    forecast : Forecast
+    target : ndarray or Windows
+        What the metrics compare the forecast with: the truth ``(n, horizon, 2)``
+        for :data:`METRICS`, the test windows for :data:`SCENE_METRICS`.
+
+    Returns
+    -------
+    dict
+        Metric key to ``(n,)`` values; ``None`` for probabilistic metrics of a
+        deterministic forecast.
+    """
+    out: dict[str, np.ndarray | None] = {}
+    for spec in specs:
+        if spec.probabilistic and not forecast.is_probabilistic:
+            out[spec.key] = None
+        else:
+            out[spec.key] = np.asarray(spec.fn(forecast, target), dtype=np.float64)
+    return out
+
+
 def scene_metric_values(forecast: Forecast, windows: Windows) -> dict[str, np.ndarray | None]:
     """Per-window values of every metric of :data:`SCENE_METRICS`.
 
@@ -337,10 +363,4 @@ def scene_metric_values(forecast: Forecast, windows: Windows) -> dict[str, np.nd
         Metric key to ``(n,)`` values; ``None`` for probabilistic metrics of a
         deterministic forecast.
     """
-    out: dict[str, np.ndarray | None] = {}
-    for spec in SCENE_METRICS:
-        if spec.probabilistic and not forecast.is_probabilistic:
-            out[spec.key] = None
-        else:
-            out[spec.key] = np.asarray(spec.fn(forecast, windows), dtype=np.float64)
-    return out
+    return apply_metrics(SCENE_METRICS, forecast, windows)
