@@ -311,9 +311,10 @@ class NetworkPredictor(BasePredictor):
                 f"{self.name}: validation windows must have futures and the training windows' lengths "
                 f"({train.obs_len}, {train.pred_len}), got ({val.obs_len}, {val.pred_len})"
             )
+        # the networks read no neighbours: their models are keyed on the windows without them
         data = {
-            "train": train.fingerprint(),
-            "val": val.fingerprint() if val is not None and len(val) > 0 else None,
+            "train": train.fingerprint(neighbours=False),
+            "val": val.fingerprint(neighbours=False) if val is not None and len(val) > 0 else None,
             "obs_len": train.obs_len,
             "pred_len": train.pred_len,
             "dt": train.dt,

@@ -350,8 +350,16 @@ class Windows:
             dt=dt,
         )
 
-    def fingerprint(self) -> str:
-        """A short hash of the contents, to key caches of models trained on them."""
+    def fingerprint(self, *, neighbours: bool = True) -> str:
+        """A short hash of the contents, to key caches of models trained on them.
+
+        Parameters
+        ----------
+        neighbours : bool
+            Include the neighbours' observed positions (when the windows carry
+            them); a model that never reads them keys on the rest alone, so
+            its key does not depend on whether they were built.
+        """
         import hashlib
 
         h = hashlib.sha256()
@@ -359,6 +367,6 @@ class Windows:
         if self.future is not None:
             h.update(np.ascontiguousarray(self.future).tobytes())
         h.update(repr(self.dt).encode())
-        if self.neighbours is not None:
+        if neighbours and self.neighbours is not None:
             h.update(np.ascontiguousarray(np.nan_to_num(self.neighbours.obs, nan=1e300)).tobytes())
         return h.hexdigest()[:16]

@@ -16,6 +16,19 @@ averaged over seeds (pooled when the seeds' windows differ, as under
 resample each dataset's pedestrians independently. Every row is built by
 :func:`toolkit.evaluation.leaderboard.leaderboard_row`; :func:`job_row` is the
 row of one job alone.
+
+Strata
+------
+Jobs that carry :attr:`ScoredJob.strata` (masks of their test windows per
+stratum, :mod:`toolkit.evaluation.strata`) add, after the rows over all
+windows, one row per (group, stratum) with the label ``stratum``: the same
+summary computed on the stratum's windows alone (per seed, then over
+seeds), its interval resampling the pedestrians of those windows only. The
+rows over all windows then say ``stratum="all"``. A stratum without windows
+gets no row; ``dataset="mean"`` rows of a stratum need it on every dataset.
+For a partition of the windows the strata's ``n_windows`` sum to the whole
+and their means, weighted by ``n_windows``, give the whole's mean (for the
+metrics that are means of per-window values).
 """
 
 from __future__ import annotations
@@ -35,7 +48,7 @@ from toolkit.evaluation.bootstrap import (
 )
 from toolkit.evaluation.leaderboard import MetricSummary, RowValues, leaderboard_row
 from toolkit.evaluation.steps import step_columns, step_rows
-from toolkit.metrics.table import HEADLINE_KEYS, METRICS, MetricSpec, metric_spec
+from toolkit.metrics.table import HEADLINE_KEYS, LEADERBOARD_METRICS, MetricSpec, metric_spec
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +112,9 @@ class ScoredJob:
     step_curves : dict
         Step-curve key to per-window values at each step ``(n, horizon)``;
         only the curves that apply.
+    strata : dict
+        Stratum name to a boolean mask ``(n,)`` of the test windows in it
+        (see the module docstring); empty: no stratified rows.
     """
 
     dataset: str
@@ -122,6 +138,13 @@ class ScoredJob:
     pedestrians: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
     values: dict[str, np.ndarray] = field(default_factory=dict)
     step_curves: dict[str, np.ndarray] = field(default_factory=dict)
+    strata: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+#: The label of stratified rows (and of the rows over all windows when there are any).
+STRATUM = "stratum"
+#: The stratum of the rows over all windows.
+ALL_WINDOWS = "all"
 
 
 @dataclass
@@ -212,13 +235,13 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
             toolkit_version=known.toolkit_version, created_at=known.created_at,
         )
         return _Group(_group_key(first), row, None, {})
-    job_values = [{m.key: _job_value(m, j) for m in METRICS} for j in ok]
+    job_values = [{m.key: _job_value(m, j) for m in LEADERBOARD_METRICS} for j in ok]
     per_seed = {j.seed: v for j, v in zip(ok, job_values)}
     pedestrians, values = _pool(ok, "values")
     _, curves = _pool(ok, "step_curves")
     group_values = GroupValues(pedestrians, values, curves, dt=ok[0].dt)
     metrics: dict[str, MetricSummary] = {}
-    for m in METRICS:
+    for m in LEADERBOARD_METRICS:
         seed_values = [v[m.key] for v in job_values]
         value = seed_std = None
         if not any(_missing(v) for v in seed_values):
@@ -295,9 +318,39 @@ def aggregate_jobs(
     for job in jobs:
         members.setdefault(_group_key(job), []).append(job)
     groups = [_summarise_or_fail(g, options) for g in members.values()]
-    rows = [leaderboard_row(g.row) for g in groups] + [leaderboard_row(r) for r in _mean_rows(groups, options)]
+    strata = [_summarise_or_fail(s, options) for g in members.values() for s in _stratum_members(g)]
+    if strata:
+        for g in groups:
+            g.row.labels[STRATUM] = ALL_WINDOWS
+    everything = groups + strata
+    rows = [leaderboard_row(g.row) for g in everything] + [leaderboard_row(r) for r in _mean_rows(everything, options)]
     values = {g.key: g.values for g in groups if g.values is not None}
     return rows, values
+
+
+def _stratum_job(job: ScoredJob, name: str) -> ScoredJob:
+    """One job cut down to the test windows of one stratum (a failed job stays failed, relabelled)."""
+    tags = {**job.tags, STRATUM: name}
+    if job.status != "ok":
+        return replace(job, tags=tags, strata={})
+    mask = job.strata.get(name)
+    if mask is None:
+        return replace(job, tags=tags, strata={}, status="failed", values={}, step_curves={},
+                       error=f"no stratum {name!r} for {job.predictor} on {job.dataset}")
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != job.pedestrians.shape:
+        raise ValueError(f"stratum {name!r} masks {mask.shape[0]} windows, the job scored {job.pedestrians.shape[0]}")
+    cut = lambda d: {k: v[mask] for k, v in d.items()}  # noqa: E731
+    return replace(job, tags=tags, strata={}, n_windows=int(mask.sum()), pedestrians=job.pedestrians[mask],
+                   values=cut(job.values), step_curves=cut(job.step_curves))
+
+
+def _stratum_members(jobs: list[ScoredJob]) -> list[list[ScoredJob]]:
+    """The jobs of one group cut per stratum: one list per stratum with windows in some successful job."""
+    ok = [j for j in jobs if j.status == "ok" and j.strata]
+    names = list(dict.fromkeys(name for j in ok for name in j.strata))
+    return [[_stratum_job(j, name) for j in jobs] for name in names
+            if any(np.any(j.strata.get(name, False)) for j in ok)]
 
 
 def _mean_seed_std(members: list[_Group], key: str) -> float | None:
@@ -337,7 +390,7 @@ def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
     """The ``dataset="mean"`` row of one predictor (and tags) over the datasets of ``members``."""
     first = members[0].row
     metrics: dict[str, MetricSummary] = {}
-    for m in METRICS:
+    for m in LEADERBOARD_METRICS:
         k = m.key
         vals = [g.row.metrics[k].value for g in members]
         value = None if any(_missing(v) for v in vals) else float(np.mean(vals))

@@ -3,7 +3,9 @@
 Every predictor is scored by the same code: it is fitted on the split's
 train (and validation) windows, asked to forecast the test windows with
 their futures removed, its forecast is checked (type, shape, finite values,
-PSD covariance), and the metric table is applied to it.
+PSD covariance), and the metric table is applied to it: the trajectory
+metrics always, the scene metrics (collisions, joint errors) when the test
+windows carry neighbours.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from toolkit.data.protocols import Split
 from toolkit.errors import PredictorError, ToolkitError
 from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
-from toolkit.metrics.table import METRICS, apply_metrics
+from toolkit.metrics.table import METRICS, apply_metrics, scene_metric_values
 from toolkit.predictors.base import check_forecast
 from toolkit.windows import Windows
 
@@ -67,22 +69,34 @@ class EvalResult:
     forecast: Forecast | None = None
 
 
-def score_forecast(forecast: Forecast, truth: np.ndarray) -> dict[str, np.ndarray | None]:
-    """Per-window values of every metric of :data:`toolkit.metrics.METRICS`.
+def score_forecast(forecast: Forecast, truth: np.ndarray | Windows) -> dict[str, np.ndarray | None]:
+    """Per-window values of every metric of :data:`toolkit.metrics.METRICS`, and of the scene metrics.
 
     Parameters
     ----------
     forecast : Forecast
         ``(n, horizon, 2)`` mean, optional cov/samples.
-    truth : ndarray, shape (n, horizon, 2)
+    truth : ndarray, shape (n, horizon, 2), or Windows
+        The true futures; or the test windows themselves, whose futures are
+        the truth and whose neighbours (when they carry them) add the
+        metrics of :data:`toolkit.metrics.SCENE_METRICS`. Col-I compares each
+        window with the forecasts of this same batch: a neighbour that has no
+        window of the same scene sequence in it is not forecast and is left
+        out (see :func:`toolkit.metrics.social.col_i`).
 
     Returns
     -------
     dict
         Metric key to ``(n,)`` values; ``None`` for probabilistic metrics of a
-        deterministic forecast.
+        deterministic forecast. Scene metrics are absent for windows without
+        neighbours.
     """
-    return apply_metrics(METRICS, forecast, truth)
+    if not isinstance(truth, Windows):
+        return apply_metrics(METRICS, forecast, truth)
+    values = apply_metrics(METRICS, forecast, truth.future)
+    if truth.neighbours is not None:
+        values.update(scene_metric_values(forecast, truth))
+    return values
 
 
 def non_finite_metric(values: dict[str, np.ndarray | None], *, kind: str = "metric") -> str:
@@ -235,7 +249,7 @@ def evaluate(
     result.probabilistic = forecast.is_probabilistic
     result.sample_kind = forecast.sample_kind
     with np.errstate(over="ignore", invalid="ignore"):
-        per_window = score_forecast(forecast, test.future)
+        per_window = score_forecast(forecast, test)
         per_step = step_curves(forecast, test.future)
     bad = non_finite_metric(per_window) or non_finite_metric(per_step, kind="per-step value")
     if bad:

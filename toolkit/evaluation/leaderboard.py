@@ -19,7 +19,7 @@ from typing import Any, Iterable, Sequence
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import DataError, DataMissingError
-from toolkit.metrics.table import METRICS
+from toolkit.metrics.table import LEADERBOARD_METRICS
 
 __all__ = [
     "MetricSummary", "RowValues", "leaderboard_row", "leaderboard_columns", "write_csv", "csv_text", "read_csv",
@@ -53,7 +53,7 @@ def leaderboard_columns(tags: list[str] | tuple[str, ...] = (), *, intervals: bo
         Include ``<metric>_lo``, ``<metric>_hi``, ``<metric>_seed_std``,
         ``n_seeds`` and ``seeds``.
     """
-    keys = [m.key for m in METRICS]
+    keys = [m.key for m in LEADERBOARD_METRICS]
     cols = LEAD_COLUMNS[:3] + list(tags) + LEAD_COLUMNS[3:] + keys
     if intervals:
         cols += [f"{k}_{s}" for k in keys for s in ("lo", "hi")]
@@ -140,7 +140,7 @@ def leaderboard_row(values: RowValues) -> dict[str, Any]:
     """
     row: dict[str, Any] = dict(values.labels)
     row["n_windows"] = values.n_windows
-    for spec in METRICS:
+    for spec in LEADERBOARD_METRICS:
         summary = values.metrics.get(spec.key, NO_VALUE)
         row[spec.key] = summary.value
         row[f"{spec.key}_lo"] = summary.lo
@@ -203,7 +203,7 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
 
 _INT_COLUMNS = {"n_windows", "n_seeds"}
 _FLOAT_COLUMNS = {"fit_seconds", "predict_seconds"} | {
-    f"{m.key}{suffix}" for m in METRICS for suffix in ("", "_lo", "_hi", "_seed_std")
+    f"{m.key}{suffix}" for m in LEADERBOARD_METRICS for suffix in ("", "_lo", "_hi", "_seed_std")
 }
 _BOOL_COLUMNS = {"probabilistic", "leaky", "excludes_zero", "better"}
 _NUMBER_COLUMNS = {"sweep_value", "value", "baseline_value", "difference", "lo", "hi"}

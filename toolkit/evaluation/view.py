@@ -8,13 +8,16 @@ target such as 95 % coverage) and how rows are sorted. Rows come from
 saved CSV (:func:`toolkit.evaluation.leaderboard.read_leaderboard`); both
 render the same.
 
-Rows are shown in groups, one per (swept value, dataset, protocol), the means
-over datasets last. Leaky protocols are flagged ``LEAKY`` in every group
-title. The terminal table keeps within a width (100 columns by default): the
-default view shows the headline metrics of the protocol
-(:func:`toolkit.metrics.table.view_keys`), and wider selections are cut into
-several tables that each fit. A legend under the tables explains every
-metric shown.
+Rows are shown in groups, one per (swept value, stratum, dataset, protocol),
+the means over datasets last; rows of a stratum of the test windows
+(``compare --by``) come after the rows over all windows, their stratum in the
+title. Leaky protocols are flagged ``LEAKY`` in every group title. The
+terminal table keeps within a width (100 columns by default): the default
+view shows the headline metrics of the protocol
+(:func:`toolkit.metrics.table.view_keys`) and the scene metrics
+(:data:`toolkit.metrics.table.SCENE_VIEW_KEYS`) where the rows have them, and
+wider selections are cut into several tables that each fit. A legend under
+the tables explains every metric shown.
 """
 
 from __future__ import annotations
@@ -29,7 +32,14 @@ from typing import Any, Iterable, Sequence
 
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.evaluation.leaderboard import is_missing
-from toolkit.metrics.table import METRICS, MetricSpec, metric_spec, view_keys
+from toolkit.metrics.table import (
+    LEADERBOARD_METRICS,
+    SCENE_METRICS,
+    SCENE_VIEW_KEYS,
+    MetricSpec,
+    metric_spec,
+    view_keys,
+)
 
 __all__ = [
     "FORMATS", "ViewOptions", "Group", "select_metrics", "group_rows", "best_rows", "render_leaderboard",
@@ -43,7 +53,9 @@ FORMATS = ("table", "markdown", "latex", "csv", "json")
 LEAKY_NOTE = "LEAKY: train and test windows overlap"
 
 BEST_MARK = "*"
-_TAG_COLUMNS = ("sweep_param", "sweep_value")
+_TAG_COLUMNS = ("sweep_param", "sweep_value", "stratum")
+#: The stratum of rows over all test windows (not named in titles).
+_WHOLE = "all"
 
 
 @dataclass(frozen=True)
@@ -98,13 +110,22 @@ class Group:
     rows: list[dict[str, Any]] = field(default_factory=list)
 
     @property
+    def stratum(self) -> str | None:
+        """The stratum of the test windows the rows score (``compare --by``); ``None`` for all windows."""
+        s = self.tags.get("stratum")
+        return None if s is None or str(s) == _WHOLE else str(s)
+
+    @property
     def title(self) -> str:
-        """``"eth · within"``, ``"dropout = 0.2 · mean over datasets · random · LEAKY: ..."``."""
+        """``"eth · within"``, ``"dropout = 0.2 · mean over datasets · random · LEAKY: ..."``,
+        ``"zara1 · loo · stratum linear"``."""
         parts = []
         if self.tags.get("sweep_param") is not None:
             parts.append(f"{self.tags['sweep_param']} = {self.tags.get('sweep_value')}")
         parts.append("mean over datasets" if self.dataset == "mean" else self.dataset)
         parts.append(self.protocol)
+        if self.stratum is not None:
+            parts.append(f"stratum {self.stratum}")
         if self.leaky:
             parts.append(LEAKY_NOTE)
         return " · ".join(parts)
@@ -120,20 +141,26 @@ def _known_metric(key: str, option: str) -> MetricSpec:
     try:
         return metric_spec(key)
     except KeyError:
-        keys = [m.key for m in METRICS]
+        keys = [m.key for m in LEADERBOARD_METRICS]
         raise ConfigError(f"unknown metric {key!r} in {option}{did_you_mean(key, keys)}; "
                           f"known: 'all' or {', '.join(keys)}") from None
 
 
-def select_metrics(metrics: Sequence[str] | str | None, protocol: str | None = None) -> list[MetricSpec]:
+def select_metrics(metrics: Sequence[str] | str | None, protocol: str | None = None,
+                   rows: Sequence[dict[str, Any]] | None = None) -> list[MetricSpec]:
     """The metrics to show.
 
     Parameters
     ----------
     metrics : str or sequence of str, optional
         Keys (a list, or comma-separated text), ``"all"``, or ``None`` for
-        the default view of ``protocol``.
+        the default view of ``protocol``: its headline metrics, then the
+        scene metrics of :data:`~toolkit.metrics.table.SCENE_VIEW_KEYS`.
     protocol : str, optional
+    rows : sequence of dict, optional
+        The rows shown: the default view and ``"all"`` leave out scene
+        metrics that none of them has (windows without neighbours, or a CSV
+        written before they existed).
 
     Raises
     ------
@@ -142,10 +169,12 @@ def select_metrics(metrics: Sequence[str] | str | None, protocol: str | None = N
     """
     if isinstance(metrics, str):
         metrics = [t.strip() for t in metrics.split(",") if t.strip()]
+    scene = {m.key for m in SCENE_METRICS}
+    absent = set() if rows is None else {k for k in scene if all(is_missing(r.get(k)) for r in rows)}
     if not metrics:
-        return [metric_spec(k) for k in view_keys(protocol)]
+        return [metric_spec(k) for k in [*view_keys(protocol), *SCENE_VIEW_KEYS] if k not in absent]
     if [m.lower() for m in metrics] == ["all"]:
-        return list(METRICS)
+        return [m for m in LEADERBOARD_METRICS if m.key not in absent]
     return [_known_metric(k, "--metrics") for k in dict.fromkeys(metrics)]
 
 
@@ -198,7 +227,7 @@ def group_rows(rows: Iterable[dict[str, Any]], sort: str | None = None,
     ordered = sorted(groups.values(), key=lambda g: (tag_order.index(json.dumps(g.tags, sort_keys=True, default=str)),
                                                       protocol_order.index(g.protocol), g.dataset == "mean"))
     for g in ordered:
-        shown = list(metrics) if metrics else select_metrics(None, g.protocol)
+        shown = list(metrics) if metrics else select_metrics(None, g.protocol, g.rows)
         by = metric_spec(sort) if sort else next((m for m in shown if m.direction is not None), None)
 
         def order(r: dict[str, Any], by: MetricSpec | None = by) -> tuple:
@@ -314,7 +343,7 @@ def _render_table(groups: Sequence[Group], options: ViewOptions) -> str:
                       legacy_windows=False)
     shown: dict[str, MetricSpec] = {}
     for g in groups:
-        specs = select_metrics(options.metrics, g.protocol)
+        specs = select_metrics(options.metrics, g.protocol, g.rows)
         chunks = _chunks(g, specs, options, console)
         for k, chunk in enumerate(chunks):
             title = g.title + (f" ({k + 1}/{len(chunks)})" if len(chunks) > 1 else "")
@@ -325,7 +354,7 @@ def _render_table(groups: Sequence[Group], options: ViewOptions) -> str:
     legend = Table.grid(padding=(0, 2))
     legend.add_column(no_wrap=True, style="bold")
     legend.add_column(overflow="fold")
-    for key, text in metric_legend([m for m in METRICS if m.key in shown]):
+    for key, text in metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown]):
         legend.add_row(key, text)
     console.print(legend)
     for note in notes(options.intervals, compact=True):
@@ -346,7 +375,7 @@ def _render_markdown(groups: Sequence[Group], options: ViewOptions) -> str:
     out: list[str] = []
     shown: dict[str, MetricSpec] = {}
     for g in groups:
-        specs = select_metrics(options.metrics, g.protocol)
+        specs = select_metrics(options.metrics, g.protocol, g.rows)
         shown.update({m.key: m for m in specs})
         best = {m.key: best_rows(g.rows, m) for m in specs}
         out += [f"### {g.title}", "", "| predictor | n | " + " | ".join(f"`{m.key}`" for m in specs) + " |",
@@ -364,7 +393,7 @@ def _render_markdown(groups: Sequence[Group], options: ViewOptions) -> str:
                 cells.append(value)
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
-    out += [f"- `{key}`: {_md_escape(text)}" for key, text in metric_legend([m for m in METRICS if m.key in shown])]
+    out += [f"- `{key}`: {_md_escape(text)}" for key, text in metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown])]
     out += [f"- {note.replace(BEST_MARK, 'bold:', 1)}" for note in notes(options.intervals)]
     out += [f"- {_md_escape(line)}" for line in failures(groups)]
     return "\n".join(out)
@@ -381,7 +410,7 @@ def _tex(text: str) -> str:
 def _render_latex(groups: Sequence[Group], options: ViewOptions) -> str:
     out = ["% needs \\usepackage{booktabs}"]
     for g in groups:
-        specs = select_metrics(options.metrics, g.protocol)
+        specs = select_metrics(options.metrics, g.protocol, g.rows)
         best = {m.key: best_rows(g.rows, m) for m in specs}
         legend = "; ".join(f"\\texttt{{{_tex(k)}}}: {_tex(t)}" for k, t in metric_legend(specs))
         out += ["\\begin{table}[t]", "\\centering", "\\small",
@@ -412,7 +441,7 @@ def _records(groups: Sequence[Group], options: ViewOptions) -> tuple[list[str], 
     columns: list[str] = []
     records = []
     for g in groups:
-        specs = select_metrics(options.metrics, g.protocol)
+        specs = select_metrics(options.metrics, g.protocol, g.rows)
         cols = ["dataset", "protocol", *g.tags, "predictor", "n_windows"]
         for m in specs:
             cols += [m.key] + ([f"{m.key}_lo", f"{m.key}_hi"] if options.intervals else [])

@@ -45,7 +45,7 @@ from toolkit.experiments.report import (
     render_template,
     table_model,
 )
-from toolkit.metrics.table import METRICS
+from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.runs.runner import RunOptions
 
 __all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "comparison_title",
@@ -294,7 +294,7 @@ def _write_reports(report: ReportDirectory, comparison, outputs: dict[str, Compa
     groups = group_rows(rows)
     leaderboards, shown = [], {}
     for g in groups:
-        specs = select_metrics(None, g.protocol)
+        specs = select_metrics(None, g.protocol, g.rows)
         shown.update({m.key: m for m in specs})
         leaderboards.append(table_model(g, specs, intervals=True))
     setting = (f"Setting: observe {PAPER_SETTING['obs_len']} steps, predict {PAPER_SETTING['pred_len']} (0.4 s a "
@@ -315,7 +315,7 @@ def _write_reports(report: ReportDirectory, comparison, outputs: dict[str, Compa
     toc += [{"anchor": s["anchor"], "title": s["title"], "children": []} for s in figure_sections]
     common = dict(title="Reproduction of the MC-dropout paper's Table 1", citation=PAPER_CITATION,
                   seconds=f"{seconds:.0f}", leaky_note=LEAKY_NOTE, legend_entries=metric_legend(
-                      [m for m in METRICS if m.key in shown]), comparison_legend=COMPARISON_LEGEND)
+                      [m for m in LEADERBOARD_METRICS if m.key in shown]), comparison_legend=COMPARISON_LEGEND)
     html_text = render_template(
         "reproduce.html.j2", **common, version=_version(rows), toc=toc,
         subtitle=f"Source of the published numbers: {PAPER_CITATION}.",

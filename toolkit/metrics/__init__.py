@@ -73,6 +73,7 @@ from toolkit.metrics.social import (
 from toolkit.metrics.steps import STEP_CURVES, step_curves
 from toolkit.metrics.table import (
     HEADLINE_KEYS,
+    LEADERBOARD_METRICS,
     METRICS,
     SCENE_METRICS,
     MetricSpec,
@@ -143,6 +144,7 @@ __all__ = [
     "jfde",
     "METRICS",
     "SCENE_METRICS",
+    "LEADERBOARD_METRICS",
     "scene_metric_values",
     "HEADLINE_KEYS",
     "MetricSpec",

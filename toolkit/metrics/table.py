@@ -57,8 +57,9 @@ from toolkit.metrics.trajectory import (
 from toolkit.windows import Windows
 
 __all__ = [
-    "MetricSpec", "METRICS", "HEADLINE_KEYS", "HEADLINE_BY_PROTOCOL", "CS_NOMINAL", "SCENE_METRICS", "metric_keys",
-    "metric_spec", "apply_metrics", "scene_metric_values", "view_keys",
+    "MetricSpec", "METRICS", "HEADLINE_KEYS", "HEADLINE_BY_PROTOCOL", "CS_NOMINAL", "SCENE_METRICS",
+    "LEADERBOARD_METRICS", "SCENE_VIEW_KEYS", "metric_keys", "metric_spec", "apply_metrics", "scene_metric_values",
+    "view_keys",
 ]
 
 #: Percentage of a Gaussian's mass within 2 sigma of its mean along one axis: the ideal CS_x and CS_y.
@@ -257,49 +258,6 @@ METRICS: list[MetricSpec] = [
     *_calibration_specs(),
 ]
 
-#: The metrics ``compare --baseline`` reports paired differences on.
-HEADLINE_KEYS = [
-    "ade", "fde", "coverage_95", "nll", "kde_nll", "energy", "mace_2d", "mace_sample_2d",
-    f"min_ade_{DEFAULT_K}", f"min_fde_{DEFAULT_K}",
-]
-
-
-#: The default view of the leaderboard per protocol (one table of at most 100 columns): errors, then
-#: calibration and proper scores; the paper's split is shown with the paper's metrics first.
-HEADLINE_BY_PROTOCOL: dict[str, list[str]] = {
-    "within": ["ade", "fde", "coverage_95", "nll", "energy", "mace_2d"],
-    "loo": ["ade", "fde", "coverage_95", "nll", "energy", "mace_2d"],
-    "random": ["ade", "fde", "cs_x", "cs_y", "coverage_95", "nll"],
-}
-
-
-def view_keys(protocol: str | None = None) -> list[str]:
-    """The metrics of the default view of a leaderboard under ``protocol``, in table order.
-
-    Parameters
-    ----------
-    protocol : str, optional
-        ``within``, ``loo``, ``random``; protocols without an entry in
-        :data:`HEADLINE_BY_PROTOCOL` (and ``None``) show the ``printed`` metrics.
-    """
-    if protocol in HEADLINE_BY_PROTOCOL:
-        return list(HEADLINE_BY_PROTOCOL[protocol])
-    return [m.key for m in METRICS if m.printed]
-
-
-def metric_keys() -> list[str]:
-    """CSV column names of the metrics, in table order."""
-    return [m.key for m in METRICS]
-
-
-def metric_spec(key: str) -> MetricSpec:
-    """The spec of a metric key (``KeyError`` when unknown)."""
-    for m in METRICS:
-        if m.key == key:
-            return m
-    raise KeyError(key)
-
-
 _pct = lambda fn: lambda f, w: 100.0 * fn(f, w)  # noqa: E731
 
 #: Scene metrics (:mod:`toolkit.metrics.social`): ``fn(forecast, windows)`` takes the test
@@ -319,6 +277,61 @@ SCENE_METRICS: list[MetricSpec] = [
     MetricSpec(f"jfde_{DEFAULT_K}", f"JFDE{DEFAULT_K}", "m", False, True, jfde, "{:.3f}",
                description=f"scene-mean FDE of the joint best-of-{DEFAULT_K} sample (chosen by JADE)"),
 ]
+
+
+#: Every metric of the leaderboard, in column order: the trajectory metrics, then the scene metrics
+#: (empty for windows without neighbours). CSV columns, records, aggregation and views follow it.
+LEADERBOARD_METRICS: list[MetricSpec] = [*METRICS, *SCENE_METRICS]
+
+
+#: The metrics ``compare --baseline`` reports paired differences on.
+HEADLINE_KEYS = [
+    "ade", "fde", "coverage_95", "nll", "kde_nll", "energy", "mace_2d", "mace_sample_2d",
+    f"min_ade_{DEFAULT_K}", f"min_fde_{DEFAULT_K}", "col_ii", f"jade_{DEFAULT_K}",
+]
+
+
+#: The default view of the leaderboard per protocol (one table of at most 100 columns): errors, then
+#: calibration and proper scores; the paper's split is shown with the paper's metrics first.
+HEADLINE_BY_PROTOCOL: dict[str, list[str]] = {
+    "within": ["ade", "fde", "coverage_95", "nll", "energy", "mace_2d"],
+    "loo": ["ade", "fde", "coverage_95", "nll", "energy", "mace_2d"],
+    "random": ["ade", "fde", "cs_x", "cs_y", "coverage_95", "nll"],
+}
+
+
+#: The scene metrics of the default view, after the headline metrics (a table of their own when the
+#: two do not fit one); left out of a view whose rows have none of them (windows without neighbours).
+SCENE_VIEW_KEYS = ["col_ii", "col_i", f"jade_{DEFAULT_K}", f"jfde_{DEFAULT_K}"]
+
+
+def view_keys(protocol: str | None = None) -> list[str]:
+    """The metrics of the default view of a leaderboard under ``protocol``, in table order.
+
+    Parameters
+    ----------
+    protocol : str, optional
+        ``within``, ``loo``, ``random``; protocols without an entry in
+        :data:`HEADLINE_BY_PROTOCOL` (and ``None``) show the ``printed`` metrics.
+        :data:`SCENE_VIEW_KEYS` follow in a view whose rows have them.
+    """
+    if protocol in HEADLINE_BY_PROTOCOL:
+        return list(HEADLINE_BY_PROTOCOL[protocol])
+    return [m.key for m in METRICS if m.printed]
+
+
+def metric_keys() -> list[str]:
+    """CSV column names of the metrics (:data:`LEADERBOARD_METRICS`), in table order."""
+    return [m.key for m in LEADERBOARD_METRICS]
+
+
+def metric_spec(key: str) -> MetricSpec:
+    """The spec of a leaderboard metric key, scene metrics included (``KeyError`` when unknown)."""
+    for m in LEADERBOARD_METRICS:
+        if m.key == key:
+            return m
+    raise KeyError(key)
+
 
 
 def apply_metrics(specs: "list[MetricSpec]", forecast: Forecast, target: object) -> dict[str, np.ndarray | None]:

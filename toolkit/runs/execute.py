@@ -6,6 +6,7 @@ import os
 import time
 from typing import Callable
 
+from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.protocols import Split, make_split
 from toolkit.errors import ToolkitError
 from toolkit.evaluation.evaluate import evaluate
@@ -14,7 +15,7 @@ from toolkit.predictors.registry import create_predictor, load_plugin
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.records import JobRecord, failed_record, job_record
 
-__all__ = ["execute_job", "execute_jobs"]
+__all__ = ["execute_job", "execute_jobs", "job_split", "split_key"]
 
 #: Environment variable with torch's thread count for the jobs of this process (set by the local backend).
 THREADS_VARIABLE = "TRAJ_TORCH_THREADS"
@@ -30,9 +31,27 @@ def _set_threads() -> None:
         torch.set_num_threads(max(1, int(threads)))
 
 
-def _split_key(spec: JobSpec) -> tuple:
+def split_key(spec: JobSpec) -> tuple:
+    """What a job's split depends on: jobs with equal keys share one :func:`job_split`."""
     return (spec.dataset, spec.protocol, spec.obs_len, spec.pred_len, spec.stride, spec.seed, spec.dt, spec.fps,
             spec.fold)
+
+
+def job_split(spec: JobSpec) -> Split:
+    """The split a job runs on: its dataset under its protocol, every window with its neighbours.
+
+    Train, validation and test windows carry up to
+    :data:`~toolkit.data.neighbours.DEFAULT_MAX_NEIGHBOURS` neighbours
+    (:mod:`toolkit.data.neighbours`), so that interaction-aware predictors
+    see the other pedestrians (observed steps only, through
+    :meth:`~toolkit.windows.Windows.observed`) and the scene metrics apply.
+    """
+    return make_split(
+        spec.source if spec.source is not None else spec.dataset, spec.protocol,
+        data_dir=spec.data_dir or None, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
+        seed=spec.seed, dt=spec.dt, fps=spec.fps, fold=spec.fold, neighbours=True,
+        max_neighbours=DEFAULT_MAX_NEIGHBOURS,
+    )
 
 
 def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
@@ -58,13 +77,9 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
     try:
         for p in spec.plugins:
             load_plugin(p, check_builtins=False)
-        skey = _split_key(spec)
+        skey = split_key(spec)
         if skey not in splits:
-            splits[skey] = make_split(
-                spec.source if spec.source is not None else spec.dataset, spec.protocol,
-                data_dir=spec.data_dir or None, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
-                seed=spec.seed, dt=spec.dt, fps=spec.fps, fold=spec.fold,
-            )
+            splits[skey] = job_split(spec)
         predictor = predictor_from_overrides(spec.predictor, spec.overrides) or create_predictor(
             spec.predictor, quick=spec.quick, overrides=spec.overrides)
         if on_ready is not None:

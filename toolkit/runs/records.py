@@ -33,7 +33,8 @@ The arrays
 ``agent`` ``(n,)``
     Pedestrian of each test window.
 ``w_<key>`` ``(n,)``
-    Per-window values of metric ``key``.
+    Per-window values of metric ``key`` (scene metrics too, when the test
+    windows carry neighbours).
 ``k_<key>`` ``(n, n_levels)``
     Per-window coverage curve behind the calibration summaries that share
     it, stored once under the first of their keys (see ``metric_arrays``).
@@ -57,7 +58,7 @@ from toolkit._version import __version__
 from toolkit.evaluation.aggregate import ScoredJob, job_row
 from toolkit.evaluation.evaluate import EvalResult
 from toolkit.forecast import Forecast
-from toolkit.metrics.table import METRICS
+from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.windows import Windows
 
@@ -69,8 +70,9 @@ __all__ = [
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
-#: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance).
-RECORD_LAYOUT = 3
+#: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance;
+#: 3: before the scene metrics, when jobs ran without neighbours).
+RECORD_LAYOUT = 4
 
 #: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
 SHOWCASE_FIRST = 10
@@ -128,7 +130,7 @@ def _metric_arrays(per_window: dict[str, np.ndarray | None]) -> tuple[dict[str, 
     arrays: dict[str, np.ndarray] = {}
     index: dict[str, str] = {}
     curve_names: dict[Callable, str] = {}
-    for spec in METRICS:
+    for spec in LEADERBOARD_METRICS:
         values = per_window.get(spec.key)
         if values is None:
             continue
