@@ -39,7 +39,8 @@ from toolkit.experiments.compare import (
     run_compare,
     with_recalibrated,
 )
-from toolkit.experiments.figures import FIGURE_KINDS, all_figures, draw_figures
+from toolkit.evaluation.strata import check_by
+from toolkit.experiments.figures import FIGURE_KINDS, all_figures, draw_figures, strata_figures
 from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.paper import PAPER_CITATION
 from toolkit.experiments.plots import FigureOptions
@@ -170,6 +171,9 @@ OutDir = Annotated[Optional[Path], typer.Option(
          "leaderboards, figures and reports).")]
 Baseline = Annotated[Optional[str], typer.Option(
     help="Add paired differences of every predictor to this one, with bootstrap intervals.")]
+By = Annotated[Optional[str], typer.Option(
+    "--by", help="category and/or difficulty (comma-separated): add rows per stratum of the test windows "
+                 "(Trajnet++ categories, Kalman-error tiers; column 'stratum') and their figure.")]
 Bootstrap = Annotated[int, typer.Option(help="Bootstrap resamples (of pedestrians) per interval; 0 for none.")]
 Figures = Annotated[bool, typer.Option(help="Draw the sweep's figures next to the CSV.")]
 # How the jobs run
@@ -191,7 +195,7 @@ InferenceOnly = Annotated[bool, typer.Option(
     "--inference-only", help="Dropout sweep of the inference p over one trained model per network.")]
 # Figures
 Results = Annotated[Path, typer.Argument(help="A leaderboard or sweep CSV written by compare, sweep or reproduce.")]
-Kind = Annotated[str, typer.Option(help="all, window, covariance, reliability, steps or sweep.")]
+Kind = Annotated[str, typer.Option(help="all, window, covariance, reliability, steps, sweep or strata.")]
 FigureFormat = Annotated[str, typer.Option(
     help="Figure files, comma-separated: png, pdf, svg (the first is the one a report embeds).")]
 Dpi = Annotated[int, typer.Option(help="Resolution of PNG figures (dots per inch).")]
@@ -332,6 +336,7 @@ def compare(
     cache_dir: CacheDir = None,
     recalibrate: Recalibrate = "none",
     baseline: Baseline = None,
+    by: By = None,
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     backend: Backend = "local",
@@ -359,7 +364,8 @@ def compare(
         run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet)
         view = _view(fmt, metrics, intervals, sort)
         out = check_out_file(out)
-        figure_options = _figure_options(figure_format, dpi) if html else None
+        strata = check_by(by)
+        figure_options = _figure_options(figure_format, dpi) if html or strata else None
         html = check_out_file(html, "--html", (".html", ".htm")) if html else None
         protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
         method = check_choice("--recalibrate", recalibrate, METHODS)
@@ -380,7 +386,7 @@ def compare(
             dt=dt,
             fps=fps,
         )
-        result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run)
+        result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata)
         typer.echo(render_leaderboard(result.rows, view))
         if baseline and view.fmt == "table":
             typer.echo("")
@@ -389,6 +395,8 @@ def compare(
         notes = [f"per-step curves: {paths.steps}"] + ([f"differences to {baseline}: {paths.baseline}"]
                                                        if baseline else [])
         typer.echo(f"\nleaderboard written to {out} ({', '.join(notes)})", err=view.fmt != "table")
+        for path in strata_figures(out, options=figure_options) if strata else []:
+            typer.echo(f"figure: {path}", err=view.fmt != "table")
         if html:
             typer.echo(f"report: {write_leaderboard_report(out, html, options=figure_options)}",
                        err=view.fmt != "table")

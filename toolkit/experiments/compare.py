@@ -3,23 +3,34 @@
 The grid of jobs runs through :mod:`toolkit.runs` (results store, resume,
 parallel and Dask backends, fault isolation) and is summarised by
 :mod:`toolkit.evaluation.aggregate` (seeds, bootstrap intervals, means over datasets,
-paired differences to a baseline, per-step curves).
+paired differences to a baseline, per-step curves, rows per stratum).
+
+Every job's windows carry their neighbours (:func:`toolkit.runs.execute.job_split`),
+so the leaderboard has the scene metrics (collisions, joint errors) of every
+predictor. With ``by`` (``category``, ``difficulty``), the strata of each
+split's test windows are computed once here, in this process, from the same
+split (:func:`toolkit.evaluation.strata.window_strata`), and every
+predictor's per-window values are cut by them.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from toolkit._io import exclusive_lock
 from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.scenes import resolve_data_dir
 from toolkit.errors import ConfigError, DataError, did_you_mean
 from toolkit.evaluation.aggregate import (
+    STRATUM,
     AggregateOptions,
+    ScoredJob,
     aggregate_jobs,
     baseline_columns,
     baseline_rows,
@@ -27,6 +38,7 @@ from toolkit.evaluation.aggregate import (
     step_table_columns,
 )
 from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
+from toolkit.evaluation.strata import check_by, window_strata
 from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
 from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.predictions import prediction_jobs
@@ -36,13 +48,14 @@ from toolkit.predictors.registry import (
     load_plugin,
     registered_predictors,
 )
+from toolkit.runs.execute import job_split, split_key
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import scored_job
+from toolkit.runs.records import JobRecord, scored_job
 from toolkit.runs.runner import RunOptions, RunSummary, run_jobs
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
-    "with_recalibrated", "failed_rows",
+    "with_recalibrated", "failed_rows", "stratified_jobs",
 ]
 
 log = logging.getLogger(__name__)
@@ -194,12 +207,52 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     return specs + prediction_jobs(config)
 
 
+def stratified_jobs(records: list[JobRecord], by: tuple[str, ...]) -> list[ScoredJob]:
+    """The records as scored jobs, each successful one with the strata of its test windows.
+
+    The strata of a split are computed once (per dataset, protocol, lengths
+    and, under ``random``, seed) from :func:`toolkit.runs.execute.job_split`,
+    the split the jobs ran on. A job whose test windows are not that split's
+    (same pedestrians in the same order) gets no strata, with a warning.
+
+    Parameters
+    ----------
+    records : list of JobRecord
+    by : tuple of str
+        Among :data:`toolkit.evaluation.strata.STRATIFICATIONS`; empty: no strata.
+    """
+    jobs = [scored_job(r) for r in records]
+    if not by:
+        return jobs
+    known: dict[tuple, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
+    out = []
+    for record, job in zip(records, jobs):
+        if job.status != "ok":
+            out.append(job)
+            continue
+        spec = JobSpec.from_dict(record.spec)
+        if spec.protocol != "random":  # only the random split depends on the seed
+            spec = replace(spec, seed=0)
+        key = split_key(spec)
+        if key not in known:
+            split = job_split(spec)
+            known[key] = (split.test.agent.astype(str), window_strata(split, by))
+        agents, masks = known[key]
+        if not np.array_equal(agents, np.asarray(job.pedestrians).astype(str)):
+            log.warning("%s on %s: its test windows are not those of the split; no rows per stratum",
+                        job.predictor, job.dataset)
+            out.append(job)
+            continue
+        out.append(replace(job, strata=masks))
+    return out
+
+
 def run_compare(
     config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
-    aggregate: AggregateOptions | None = None, baseline: str | None = None,
+    aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
 ) -> CompareOutput:
     """Run the grid of one configuration; see :func:`run_grid` for the options and files written."""
-    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline)
+    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline, by=by)
 
 
 def run_grid(
@@ -209,6 +262,7 @@ def run_grid(
     run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None,
     baseline: str | None = None,
+    by: tuple[str, ...] | str = (),
 ) -> CompareOutput:
     """Run the jobs of one or more configurations as one grid, then write the leaderboard files.
 
@@ -233,7 +287,12 @@ def run_grid(
         Bootstrap resamples, level and seed.
     baseline : str, optional
         A predictor among those compared: adds the paired differences to it.
+    by : tuple of str, or str
+        ``category`` and/or ``difficulty``: adds rows per stratum of the test
+        windows (column ``stratum``; ``all`` for the rows over every window),
+        see :mod:`toolkit.evaluation.strata`.
     """
+    by = check_by(by)
     specs = [s for c in configs for s in build_jobs(c)]
     run = run or RunOptions()
     if aggregate is not None and aggregate.n_resamples < 0:
@@ -248,10 +307,10 @@ def run_grid(
         if removed:
             log.info("removed %d file(s) left by killed runs under %s", len(removed), paths.run_dir)
         summary = run_jobs(specs, paths, run)
-        rows, values = aggregate_jobs([scored_job(r) for r in summary.records], aggregate)
+        rows, values = aggregate_jobs(stratified_jobs(summary.records, by), aggregate)
         paths.write_manifest([job_key(s) for s in specs])
         tags = list(dict.fromkeys(k for c in configs for k in c.tags))
-        columns = leaderboard_columns(tags)
+        columns = leaderboard_columns(tags + ([STRATUM] if by else []))
         write_csv(rows, paths.leaderboard, columns)
         steps = step_table(values, aggregate)
         write_csv(steps, paths.steps, step_table_columns(tags))

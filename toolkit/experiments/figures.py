@@ -27,6 +27,7 @@ from toolkit.evaluation.aggregate import (
     aggregate_jobs,
 )
 from toolkit.evaluation.leaderboard import read_csv
+from toolkit.evaluation.strata import STRATIFICATIONS, STRATUM_COLUMN, partition_names, stratum_names
 from toolkit.experiments import plots
 from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.plots import FigureOptions
@@ -41,7 +42,8 @@ from toolkit.runs.records import (
 from toolkit.runs.store import ResultStore
 
 __all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "step_figure",
-           "sweep_figures", "all_figures", "draw_figures", "kept_kinds", "FIGURE_KINDS", "RELIABILITY_METRIC"]
+           "sweep_figures", "strata_figure", "strata_figures", "all_figures", "draw_figures", "kept_kinds",
+           "FIGURE_KINDS", "RELIABILITY_METRIC", "STRATA_METRICS"]
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +52,12 @@ _SWEEP_AXES = {"horizon": r"prediction horizon $T_f$ (s)", "pred_len": "predicte
                "dropout": "dropout probability p", "mc_samples": "MC passes N", "inference_dropout":
                "inference dropout probability p"}
 
-FIGURE_KINDS = ("window", "covariance", "reliability", "steps", "sweep", "all")
+FIGURE_KINDS = ("window", "covariance", "reliability", "steps", "sweep", "strata", "all")
+
+#: The metrics of the figures per stratum (``compare --by``).
+STRATA_METRICS = ("ade", "coverage_95")
+_STRATA_TEXT = {"category": "trajectory category (Trajnet++; sub-types of interacting overlap)",
+                "difficulty": "difficulty tier (tertiles of the Kalman filter's FDE)"}
 
 #: The calibration metric whose coverage curve the reliability diagram shows by default (Gaussian 2-D ellipses).
 RELIABILITY_METRIC = "mace_2d"
@@ -217,6 +224,55 @@ def sweep_figures(run: SavedRun, out_dir: str | Path, options: FigureOptions | N
     return paths
 
 
+def strata_figure(rows: list[dict[str, Any]], dataset: str, by: str, path: str | Path,
+                  options: FigureOptions | None = None) -> Path | None:
+    """ADE and 95 % coverage per stratum of ``by`` on one dataset, a bar per predictor with bootstrap whiskers.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Leaderboard rows (as read from the CSV) with a ``stratum`` column.
+    dataset : str
+    by : str
+        ``category`` or ``difficulty``.
+
+    Returns
+    -------
+    Path or None
+        ``None`` when the rows have no stratum of ``by`` on that dataset.
+    """
+    names = stratum_names(by)
+    mine = [r for r in rows if str(r["dataset"]) == dataset and str(r.get(STRATUM_COLUMN) or "") in names
+            and str(r.get("status") or "ok") == "ok" and r.get("sweep_value") in (None, "")]
+    if not mine:
+        return None
+    protocols = ", ".join(dict.fromkeys(str(r["protocol"]) for r in mine))
+    leaky = ", LEAKY" if any(str(r.get("leaky")).lower() == "true" for r in mine) else ""
+    where = "mean over datasets" if dataset == "mean" else dataset
+    title = f"{where} ({protocols}{leaky}): ADE and 95 % coverage per {_STRATA_TEXT[by]}"
+    return plots.plot_strata_bars(path, mine, names, STRATA_METRICS, separate_after=len(partition_names(by)),
+                                  title=title, options=options)
+
+
+def strata_figures(csv_path: str | Path, out_dir: str | Path | None = None, *, datasets: list[str] | None = None,
+                   options: FigureOptions | None = None) -> list[Path]:
+    """Every figure per stratum a leaderboard CSV allows: per dataset (and the mean) and stratification.
+
+    Needs only the CSV (written by ``compare --by``), not its run directory;
+    files ``strata_<by>_<dataset>.png`` (and the other formats) in ``out_dir``
+    (default ``<out stem>.figures/``).
+    """
+    csv_path = Path(csv_path)
+    if not csv_path.is_file():
+        raise DataMissingError(f"no leaderboard at {csv_path}: run 'compare --by category' with --out first")
+    rows = read_csv(csv_path)
+    out_dir = Path(out_dir) if out_dir else RunDirectory(csv_path).figures
+    datasets = datasets or list(dict.fromkeys(str(r["dataset"]) for r in rows))
+    paths = [strata_figure(rows, d, by, out_dir / f"strata_{by}_{d}.png", options)
+             for by in STRATIFICATIONS for d in datasets]
+    return [p for p in paths if p]
+
+
 def kept_kinds(run: SavedRun, dataset: str, predictor: str) -> set[str]:
     """Kinds of windows ("first", "uncertain", "wrong") whose forecasts a record kept."""
     recs = run.records_of(dataset, predictor)
@@ -273,6 +329,8 @@ def draw_figures(
             paths.append(step_figure(run, d, predictors, out_dir / f"steps_{d}.png", options))
     if kind == "sweep" or per_value:
         paths += sweep_figures(run, out_dir, options)
+    if kind in ("strata", "all"):
+        paths += strata_figures(csv_path, out_dir, datasets=datasets, options=options)
     drawn = [p for p in paths if p]
     if require and not drawn:
         raise ConfigError(f"nothing to draw for kind {kind!r} from {csv_path} (no probabilistic forecasts or no sweep)")

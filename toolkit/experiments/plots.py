@@ -31,6 +31,7 @@ __all__ = [
     "plot_step_curves",
     "plot_rank_histogram",
     "plot_metric_against",
+    "plot_strata_bars",
     "save_figure",
     "axis_label",
 ]
@@ -412,6 +413,88 @@ def plot_metric_against(
     if handles:
         fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
                    ncol=min(4, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
+    return save_figure(fig, path, options)
+
+
+def plot_strata_bars(
+    path: str | Path,
+    rows: Sequence[dict[str, Any]],
+    strata: Sequence[str],
+    metrics: Sequence[str] = ("ade", "coverage_95"),
+    *,
+    separate_after: int | None = None,
+    title: str = "",
+    options: FigureOptions | None = None,
+) -> Path:
+    """Metrics per stratum of the test windows, grouped bars (one per predictor) with bootstrap whiskers.
+
+    One panel per metric; metrics best at a target (coverage) get a nominal
+    line. Each stratum's label gives its number of test windows.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Leaderboard rows of one dataset and protocol: ``predictor``,
+        ``stratum``, ``n_windows``, and per metric ``<key>``, ``<key>_lo``,
+        ``<key>_hi``. Predictors without a value of a metric (e.g. the
+        coverage of a deterministic one) have no bar in its panel.
+    strata : sequence of str
+        The strata shown, in order; those without rows are left out.
+    separate_after : int, optional
+        Draw a thin vertical line after this many strata (e.g. between a
+        partition and overlapping sub-types).
+    """
+    plt = _plt()
+    by_key = {(str(r.get("stratum")), str(r["predictor"])): r for r in rows}
+    shown = [s for s in strata if any(k[0] == s for k in by_key)]
+    predictors = list(dict.fromkeys(str(r["predictor"]) for r in rows if str(r.get("stratum")) in shown))
+    if not shown or not predictors:
+        raise ConfigError(f"no rows of the strata {', '.join(strata)} to draw")
+    counts = {}
+    for s in shown:
+        n = next((by_key[(s, p)].get("n_windows") for p in predictors if (s, p) in by_key), None)
+        counts[s] = "" if not _finite(n) else f"\nn = {int(float(n))}"
+    width = 0.8 / len(predictors)
+    panel = max(4.5, 2.0 + 0.25 * len(shown) * len(predictors))  # inches per panel: room for every bar
+    fig, axes = plt.subplots(1, len(metrics), figsize=(panel * len(metrics), 4.2), squeeze=False)
+    x = np.arange(len(shown), dtype=np.float64)
+    for ax, key in zip(axes[0], metrics):
+        spec = metric_spec(key)
+        for k, p in enumerate(predictors):
+            vals, lo, hi = [], [], []
+            for s in shown:
+                r = by_key.get((s, p), {})
+                vals.append(_float(r.get(key)))
+                lo.append(_float(r.get(f"{key}_lo")))
+                hi.append(_float(r.get(f"{key}_hi")))
+            vals, lo, hi = np.array(vals), np.array(lo), np.array(hi)
+            if not np.isfinite(vals).any():
+                continue
+            pos = x - 0.4 + width * (k + 0.5)
+            ax.bar(pos, np.nan_to_num(vals), width=width * 0.92, color=f"C{k % 10}", label=p)
+            whisk = np.isfinite(vals) & np.isfinite(lo) & np.isfinite(hi)
+            if whisk.any():
+                err = np.vstack([np.clip(vals - lo, 0, None), np.clip(hi - vals, 0, None)])[:, whisk]
+                ax.errorbar(pos[whisk], vals[whisk], yerr=err, fmt="none", ecolor="black", elinewidth=0.8,
+                            capsize=2)
+        if spec.target is not None:
+            ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:g} {spec.unit}")
+        if separate_after is not None and 0 < separate_after < len(shown):
+            ax.axvline(separate_after - 0.5, color="grey", lw=0.8)
+        ax.set_xticks(x)
+        ax.set_xticklabels([s.replace(":", ":\n") + counts[s] for s in shown], fontsize=7, rotation=0)
+        ax.set_ylabel(axis_label(spec))
+        ax.set_title(spec.key, fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+    handles: dict[str, Any] = {}
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                   ncol=min(5, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
     return save_figure(fig, path, options)
 
 

@@ -23,6 +23,7 @@ from typing import Any, Sequence
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import ConfigError
+from toolkit.evaluation.aggregate import ALL_WINDOWS
 from toolkit.evaluation.leaderboard import is_missing, read_leaderboard
 from toolkit.evaluation.view import (
     LEAKY_NOTE,
@@ -47,7 +48,7 @@ from toolkit.experiments.figures import (
     window_figure,
 )
 from toolkit.experiments.plots import FigureOptions
-from toolkit.metrics.table import METRICS, MetricSpec
+from toolkit.metrics.table import LEADERBOARD_METRICS, MetricSpec
 from toolkit.runs.records import Showcase, showcase
 
 __all__ = ["ReportFigure", "FigureSection", "FIGURE_SECTIONS", "table_model", "render_template", "markdown_html",
@@ -270,7 +271,8 @@ def _sweep_metrics(path: Path) -> str:
 
 
 def _ranked_rows(run: SavedRun, dataset: str) -> list[dict[str, Any]]:
-    groups = group_rows([r for r in run_rows(run) if r["dataset"] == dataset])
+    groups = group_rows([r for r in run_rows(run) if r["dataset"] == dataset
+                         and str(r.get("stratum") or ALL_WINDOWS) == ALL_WINDOWS])
     return [r for g in groups for r in g.rows if str(r.get("status") or "ok") == "ok"]
 
 
@@ -347,7 +349,7 @@ def write_leaderboard_report(
     groups = group_rows(rows, metrics=chosen)
     tables, shown = [], {}
     for g in groups:
-        specs = chosen or select_metrics(None, g.protocol)
+        specs = select_metrics(metrics, g.protocol, g.rows)
         shown.update({m.key: m for m in specs})
         tables.append(table_model(g, specs, intervals=intervals))
     sections: list[FigureSection] = []
@@ -370,7 +372,7 @@ def write_leaderboard_report(
         version=version, toc=toc, tables=tables, leaky_note=LEAKY_NOTE,
         notes_html=markdown_html("; ".join(notes(intervals)).replace("*", r"\*") + ".", inline=True),
         failures=failures(groups),
-        legend_entries=metric_legend([m for m in METRICS if m.key in shown]),
+        legend_entries=metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown]),
         figure_sections=figure_sections,
     )
     return atomic_write_text(out, html)

@@ -1,0 +1,134 @@
+"""Strata of test windows: trajectory categories and difficulty tiers, the same for every predictor.
+
+``compare --by category`` and ``--by difficulty`` add leaderboard rows per
+stratum of the test windows. A window's stratum depends only on its true
+track and its neighbours (ground truth), never on the predictor scored, so
+it is computed once per split, here, and the per-window values of every
+predictor are cut by the same masks (:mod:`toolkit.evaluation.aggregate`).
+
+Categories (:func:`toolkit.metrics.categories.trajectory_categories`)
+need a constant-velocity Kalman forecast for the linearity check, and
+difficulty tiers cut the same forecast's FDE at its tertiles
+(:func:`toolkit.metrics.categories.difficulty_tiers`). That reference is
+:data:`REFERENCE_PREDICTOR` with its quick budgets, fitted on the split's
+training and validation windows with seed 0, whatever the compared
+predictors' settings, so the strata of a split never change with them.
+
+Strata
+------
+``category``
+    ``static``, ``linear``, ``interacting``, ``non_interacting`` (a
+    partition: each window is in exactly one), then the sub-types of
+    ``interacting`` as ``interacting:leader_follower``,
+    ``interacting:collision_avoidance``, ``interacting:group`` and
+    ``interacting:other``. Sub-types **overlap** (a window can be a
+    leader-follower and a group at once); ``other`` holds the interacting
+    windows of no other sub-type, so the sub-types together cover
+    ``interacting`` but their counts may sum to more.
+``difficulty``
+    ``easy``, ``medium``, ``hard`` (a partition).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.data.protocols import Split
+from toolkit.errors import ConfigError, did_you_mean
+from toolkit.metrics.categories import CATEGORIES, SUBTYPES, TIERS, difficulty_tiers, trajectory_categories
+from toolkit.predictors.registry import create_predictor
+
+__all__ = [
+    "STRATIFICATIONS", "REFERENCE_PREDICTOR", "STRATUM_COLUMN", "WHOLE", "SUBTYPE_PREFIX", "stratum_names",
+    "partition_names", "check_by", "reference_forecast", "window_strata",
+]
+
+#: What ``--by`` takes.
+STRATIFICATIONS = ("category", "difficulty")
+#: The constant-velocity Kalman filter behind the linearity check and the difficulty tiers.
+REFERENCE_PREDICTOR = "kalman-cv"
+#: The CSV column naming a row's stratum.
+STRATUM_COLUMN = "stratum"
+#: The stratum of a row over all test windows.
+WHOLE = "all"
+#: Prefix of the sub-types of ``interacting``.
+SUBTYPE_PREFIX = "interacting:"
+
+
+def partition_names(by: str) -> tuple[str, ...]:
+    """The strata of ``by`` that partition the test windows (each window in exactly one)."""
+    return tuple(CATEGORIES) if by == "category" else tuple(TIERS)
+
+
+def stratum_names(by: str) -> tuple[str, ...]:
+    """Every stratum of ``by`` in row order: the partition, then (categories) the overlapping sub-types."""
+    if by == "category":
+        return tuple(CATEGORIES) + tuple(SUBTYPE_PREFIX + s for s in SUBTYPES)
+    return tuple(TIERS)
+
+
+def check_by(by: str | list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
+    """``--by`` as a tuple of :data:`STRATIFICATIONS` (comma-separated text or a list).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown name (with the closest known one).
+    """
+    if by is None:
+        return ()
+    items = [t.strip().lower() for t in (by.split(",") if isinstance(by, str) else by) if str(t).strip()]
+    for item in items:
+        if item not in STRATIFICATIONS:
+            raise ConfigError(f"unknown --by {item!r}{did_you_mean(item, STRATIFICATIONS)}; "
+                              f"known: {', '.join(STRATIFICATIONS)}")
+    return tuple(dict.fromkeys(items))
+
+
+def reference_forecast(split: Split) -> np.ndarray:
+    """Mean forecast ``(n, pred_len, 2)`` of :data:`REFERENCE_PREDICTOR` (quick budgets, seed 0) on the test windows.
+
+    Fitted on the split's training and validation windows; fed the observed
+    steps of the test windows only.
+    """
+    kalman = create_predictor(REFERENCE_PREDICTOR, quick=True, overrides={"seed": 0})
+    kalman.fit(split.train, split.val if len(split.val) else None)
+    return np.asarray(kalman.predict(split.test.observed(), split.test.pred_len, seed=0).mean)
+
+
+def window_strata(split: Split, by: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Masks of the test windows per stratum (see the module docstring).
+
+    Parameters
+    ----------
+    split : Split
+        Its test windows must carry neighbours (``make_split(..., neighbours=True)``).
+    by : tuple of str
+        Among :data:`STRATIFICATIONS`.
+
+    Returns
+    -------
+    dict
+        Stratum name to a boolean mask ``(n,)`` over the test windows, in
+        :func:`stratum_names` order (empty strata included).
+    """
+    by = check_by(tuple(by))
+    if not by:
+        return {}
+    test = split.test
+    if test.neighbours is None:
+        raise ConfigError(f"strata of {split.dataset} need test windows with neighbours")
+    reference = reference_forecast(split)
+    out: dict[str, np.ndarray] = {}
+    if "category" in by:
+        cats = trajectory_categories(test, reference)
+        for c in CATEGORIES:
+            out[c] = cats.category == c
+        for s in SUBTYPES:
+            out[SUBTYPE_PREFIX + s] = np.asarray(getattr(cats, s), dtype=bool)
+    if "difficulty" in by:
+        fde = np.linalg.norm(reference[:, -1] - test.future[:, -1], axis=-1)
+        tiers, _ = difficulty_tiers(fde)
+        for t in TIERS:
+            out[t] = tiers == t
+    return out
