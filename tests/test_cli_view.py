@@ -51,7 +51,10 @@ def test_default_table_of_a_real_leaderboard_fits_100_columns(compared) -> None:
     widest = max(len(line) for line in tables.splitlines())
     assert widest <= 100, tables
     header = next(line for line in printed.splitlines() if line.startswith("predictor"))
-    assert header.split() == ["predictor", "n", "ade", "fde", "coverage_95", "nll", "energy", "mace_2d"]
+    assert header.split()[:8] == ["predictor", "n", "ade", "fde", "coverage_95", "nll", "energy", "mace_2d"]
+    # then the scene metrics (the windows carry neighbours), in the same table or the next one that fits
+    headers = " ".join(line for line in tables.splitlines() if line.startswith("predictor")).split()
+    assert set(headers) >= {"col_ii", "col_i", "jade_20", "jfde_20"}
     assert "paired differences to cv" in printed and " verdict" in printed
 
 

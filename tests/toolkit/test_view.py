@@ -19,7 +19,7 @@ from toolkit.evaluation.view import (
     render_leaderboard,
     select_metrics,
 )
-from toolkit.metrics.table import CS_NOMINAL, METRICS, metric_spec, view_keys
+from toolkit.metrics.table import CS_NOMINAL, LEADERBOARD_METRICS, METRICS, metric_spec, view_keys
 
 
 def row(predictor: str, **metrics) -> dict:
@@ -86,7 +86,7 @@ def test_default_view_of_a_real_leaderboard_fits_100_columns(saved_leaderboard: 
     # every metric of the CSV appears with --metrics all, cut into tables that fit
     text = render_leaderboard(rows, ViewOptions(metrics=["all"]))
     headers = " ".join(line for line in text.splitlines() if line.startswith("predictor"))
-    assert set(headers.split()) >= {m.key for m in METRICS}
+    assert set(headers.split()) >= {m.key for m in LEADERBOARD_METRICS}
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -141,7 +141,7 @@ def test_unknown_names_get_one_line_with_a_suggestion() -> None:
     with pytest.raises(ConfigError, match="did you mean 'ade'"):
         ViewOptions(sort="aed")
     assert [m.key for m in select_metrics("ade, fde")] == ["ade", "fde"]
-    assert len(select_metrics("all")) == len(METRICS)
+    assert len(select_metrics("all")) == len(LEADERBOARD_METRICS)
 
 
 def test_sorted_best_first_by_the_chosen_metric() -> None:

@@ -267,7 +267,10 @@ def strata_figures(csv_path: str | Path, out_dir: str | Path | None = None, *, d
         raise DataMissingError(f"no leaderboard at {csv_path}: run 'compare --by category' with --out first")
     rows = read_csv(csv_path)
     out_dir = Path(out_dir) if out_dir else RunDirectory(csv_path).figures
-    datasets = datasets or list(dict.fromkeys(str(r["dataset"]) for r in rows))
+    if not datasets:
+        datasets = list(dict.fromkeys(str(r["dataset"]) for r in rows))
+        if len(datasets) == 2 and "mean" in datasets:  # the mean over one dataset is that dataset
+            datasets.remove("mean")
     paths = [strata_figure(rows, d, by, out_dir / f"strata_{by}_{d}.png", options)
              for by in STRATIFICATIONS for d in datasets]
     return [p for p in paths if p]

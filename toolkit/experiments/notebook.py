@@ -93,6 +93,7 @@ def compare(
     backend: str | None = None,
     fresh: bool = False,
     progress: bool = False,
+    by: str | list[str] | tuple[str, ...] = (),
 ) -> pd.DataFrame:
     """Compare predictors on datasets under one protocol; the leaderboard as a DataFrame.
 
@@ -131,6 +132,9 @@ def compare(
         Recompute jobs already in the store.
     progress : bool
         Show progress bars.
+    by : str or list of str
+        ``category`` and/or ``difficulty``: add rows per stratum of the test
+        windows (column ``stratum``), as ``cli.py compare --by``.
 
     Returns
     -------
@@ -180,7 +184,7 @@ def compare(
         aggregate = AggregateOptions(n_resamples=bootstrap, seed=seeds[0])
         with tempfile.TemporaryDirectory(prefix="traj-compare-") as scratch:
             target = Path(out) if out is not None else Path(scratch) / "leaderboard.csv"
-            result = run_compare(config, out=target, run=run, aggregate=aggregate)
+            result = run_compare(config, out=target, run=run, aggregate=aggregate, by=by)
     finally:
         for name in temporary:
             unregister_predictor(name)

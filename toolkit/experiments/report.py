@@ -44,6 +44,7 @@ from toolkit.experiments.figures import (
     load_run,
     reliability_figure,
     step_figure,
+    strata_figures,
     sweep_figures,
     window_figure,
 )
@@ -168,7 +169,7 @@ def table_model(group: Group, specs: Sequence[MetricSpec], *, intervals: bool = 
 
 
 #: The figure sections of a report, in order.
-FIGURE_SECTIONS = ("sweep", "reliability", "steps", "windows", "covariance")
+FIGURE_SECTIONS = ("sweep", "strata", "reliability", "steps", "windows", "covariance")
 
 _WINDOW_CAPTION = {
     "uncertain": "the test window where its final-step uncertainty is largest",
@@ -200,6 +201,13 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
         # windows, covariances and per-step curves of a sweep would mix its values
         kinds = [k for k in kinds if k in ("sweep", "reliability")]
     reliability, steps, covariance, windows = [], [], [], []
+    strata = [] if "strata" not in kinds else [
+        ReportFigure(path, f"ADE and 95 % coverage per {_strata_text(path)} on "
+                     f"{path.stem.split('_', 2)[2]}: a bar per predictor with its 95 % bootstrap interval over the "
+                     "pedestrians of the stratum (deterministic predictors have no coverage); the dotted line is "
+                     "the nominal 95 %, n the test windows of each stratum.", f"figure per stratum {path.stem}")
+        for path in strata_figures(run.csv, fig_dir, datasets=[*datasets, "mean"] if len(datasets) > 1 else datasets,
+                                   options=options)]
     swept = [] if "sweep" not in kinds else [
         ReportFigure(path, f"{_sweep_metrics(path)} against the swept value, one panel per metric and dataset, "
                      "deterministic networks solid and their MC variants dashed, with 95 % bootstrap bands; "
@@ -251,6 +259,9 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
     sections = [
         FigureSection("sweep", "Metrics against the swept value", "Each point is one value of the sweep.", swept,
                       wide=True),
+        FigureSection("strata", "Results per stratum",
+                      "Rows per stratum of the test windows (`compare --by`): the same test windows for every "
+                      "predictor, cut by their true paths and neighbours.", strata, wide=True),
         FigureSection("reliability", "Reliability diagrams",
                       "How often the truth falls inside the forecast's central regions, against how often it should.",
                       reliability),
@@ -264,6 +275,11 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                       wide=True),
     ]
     return [s for s in sections if s.figures]
+
+
+def _strata_text(path: Path) -> str:
+    return ("trajectory category (to the right of the line: the overlapping sub-types of interacting)"
+            if path.stem.startswith("strata_category") else "difficulty tier (tertiles of the Kalman filter's FDE)")
 
 
 def _sweep_metrics(path: Path) -> str:
