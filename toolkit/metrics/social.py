@@ -138,9 +138,13 @@ def segment_min_distance(a: np.ndarray, b: np.ndarray, inter_parts: int | None =
         return np.linalg.norm(d0 + s[..., None] * e, axis=-1)
     if int(inter_parts) < 1:
         raise ValueError(f"inter_parts must be >= 1 or None, got {inter_parts!r}")
-    fractions = np.linspace(0.0, 1.0, int(inter_parts) + 1)
-    points = d0[..., None, :] + fractions[:, None] * e[..., None, :]
-    return np.linalg.norm(points, axis=-1).min(axis=-1)
+    # the smallest squared distance over the points, one point at a time (no array of all points), then its root
+    nearest = None
+    for fraction in np.linspace(0.0, 1.0, int(inter_parts) + 1):
+        point = d0 + fraction * e
+        squared = point[..., 0] * point[..., 0] + point[..., 1] * point[..., 1]
+        nearest = squared if nearest is None else np.minimum(nearest, squared)
+    return np.sqrt(nearest)
 
 
 def path_collisions(
