@@ -333,13 +333,11 @@ def _stratum_job(job: ScoredJob, name: str) -> ScoredJob:
     tags = {**job.tags, STRATUM: name}
     if job.status != "ok":
         return replace(job, tags=tags, strata={})
-    mask = job.strata.get(name)
-    if mask is None:
+    mask = None if name not in job.strata else np.asarray(job.strata[name], dtype=bool)
+    if mask is None or mask.shape != job.pedestrians.shape:
+        why = "no such stratum" if mask is None else f"its mask covers {mask.shape} windows of {job.pedestrians.shape}"
         return replace(job, tags=tags, strata={}, status="failed", values={}, step_curves={},
-                       error=f"no stratum {name!r} for {job.predictor} on {job.dataset}")
-    mask = np.asarray(mask, dtype=bool)
-    if mask.shape != job.pedestrians.shape:
-        raise ValueError(f"stratum {name!r} masks {mask.shape[0]} windows, the job scored {job.pedestrians.shape[0]}")
+                       error=f"stratum {name!r} of {job.predictor} on {job.dataset}: {why}")
     cut = lambda d: {k: v[mask] for k, v in d.items()}  # noqa: E731
     return replace(job, tags=tags, strata={}, n_windows=int(mask.sum()), pedestrians=job.pedestrians[mask],
                    values=cut(job.values), step_curves=cut(job.step_curves))
