@@ -22,6 +22,7 @@ from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS, apply_metrics
 from toolkit.predictors.base import check_forecast
+from toolkit.progress import report_phase
 from toolkit.windows import Windows
 
 __all__ = ["EvalResult", "evaluate", "score_forecast", "non_finite_metric"]
@@ -162,7 +163,9 @@ def evaluate(
     The predictor receives private read-only copies of the windows (``fit``:
     train and validation; ``predict``: the test windows without futures); an
     attempt to change them fails the result with a reason naming the
-    predictor, and the split itself is never changed. Metric values that are
+    predictor, and the split itself is never changed. The phases ``fitting``,
+    ``predicting`` and ``scoring`` are reported through
+    :func:`toolkit.progress.report_phase`. Metric values that are
     not finite (e.g. an overflow on a huge coordinate) fail the result too, so
     an ``ok`` result only ever carries finite numbers.
 
@@ -202,6 +205,7 @@ def evaluate(
         given = {"train": (split.train.read_only(), split.train)}
         if len(split.val):
             given["val"] = (split.val.read_only(), split.val)
+        report_phase("fitting")
         with _guard_inputs(name, stage, given):
             predictor.fit(given["train"][0], given["val"][0] if "val" in given else None)
         result.fit_seconds = time.perf_counter() - t0
@@ -209,6 +213,7 @@ def evaluate(
         obs = test.observed()
         given = {"obs": (obs.read_only(), obs)}
         t0 = time.perf_counter()
+        report_phase("predicting")
         with _guard_inputs(name, stage, given):
             forecast = predictor.predict(given["obs"][0], horizon, seed=seed)
         result.predict_seconds = time.perf_counter() - t0
@@ -234,6 +239,7 @@ def evaluate(
             result.fit_info = {}
     result.probabilistic = forecast.is_probabilistic
     result.sample_kind = forecast.sample_kind
+    report_phase("scoring")
     with np.errstate(over="ignore", invalid="ignore"):
         per_window = score_forecast(forecast, test.future)
         per_step = step_curves(forecast, test.future)
