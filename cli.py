@@ -180,8 +180,8 @@ Scheduler = Annotated[Optional[str], typer.Option(help="Dask scheduler address, 
 JobTimeout = Annotated[Optional[float], typer.Option(
     help="Seconds a job may run before it is killed and marked failed.")]
 Fresh = Annotated[bool, typer.Option("--fresh", help="Ignore finished jobs in the results store and recompute them.")]
-Quiet = Annotated[bool, typer.Option("--quiet", help="No progress bars.")]
-Verbose = Annotated[bool, typer.Option("--verbose", help="Log progress messages.")]
+Quiet = Annotated[bool, typer.Option("--quiet", help="No progress display.")]
+Verbose = Annotated[bool, typer.Option("--verbose", help="Log progress messages (and a line per finished job).")]
 # Sweeps
 Param = Annotated[str, typer.Option(
     "--param", help="dropout, horizon (seconds), pred_len (steps), or any predictor parameter (e.g. mc_samples).")]
@@ -279,9 +279,10 @@ def _aggregate(bootstrap: int, seed: int) -> AggregateOptions:
     return AggregateOptions(n_resamples=bootstrap, seed=seed)
 
 
-def _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet) -> RunOptions:
+def _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet, verbose) -> RunOptions:
+    """How the jobs run; the progress display is live on a terminal, a line per job under --verbose (beside the log)."""
     run = RunOptions(n_jobs=jobs, backend=check_choice("--backend", backend, BACKENDS), scheduler=scheduler,
-                     timeout=job_timeout, fresh=fresh, progress=not quiet)
+                     timeout=job_timeout, fresh=fresh, progress=not quiet, display="lines" if verbose else "auto")
     run.check()
     return run
 
@@ -356,7 +357,7 @@ def compare(
         seed_list = _seeds(seeds, seed)
         overrides = _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir)
         aggregate = _aggregate(bootstrap, seed_list[0])
-        run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet)
+        run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet, verbose)
         view = _view(fmt, metrics, intervals, sort)
         out = check_out_file(out)
         figure_options = _figure_options(figure_format, dpi) if html else None
@@ -449,7 +450,7 @@ def score(
         check_window(obs_len, pred_len, stride)
         check_seeds([seed])
         aggregate = _aggregate(bootstrap, seed)
-        run = _run_options(jobs, backend, None, None, fresh, quiet)
+        run = _run_options(jobs, backend, None, None, fresh, quiet, verbose)
         out = check_out_file(out)
         protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
         _setup(verbose, quiet, None)
@@ -509,7 +510,7 @@ def sweep(
         vals = parse_values(param, values)
         overrides = _network_overrides(None, mc_samples, epochs, retrain, cache_dir)
         aggregate = _aggregate(bootstrap, seed_list[0])
-        run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet)
+        run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet, verbose)
         view = _view(fmt, metrics, intervals, sort)
         out = check_out_file(out)
         figure_options = _figure_options(figure_format, dpi)
@@ -611,7 +612,7 @@ def reproduce(
         check_seeds([seed])
         overrides = _network_overrides(None, None, epochs, retrain, cache_dir)
         aggregate = _aggregate(bootstrap, seed)
-        run = _run_options(jobs, "local", None, None, fresh, quiet)
+        run = _run_options(jobs, "local", None, None, fresh, quiet, verbose)
         figure_options = _figure_options(figure_format, dpi)
         check_out_dir(out_dir)
         _setup(verbose, quiet, None)

@@ -40,7 +40,7 @@ from torch.nn import functional as F
 from bayes.models import TrajectoryNet, build_network
 from bayes.training import TrainConfig, TrainReport, _loss
 from toolkit.errors import ConfigError
-from toolkit.progress import progress_bar
+from toolkit.progress import report_phase
 
 __all__ = ["Ensemble", "member_seed", "train_ensemble", "member_configs"]
 
@@ -237,7 +237,8 @@ def train_ensemble(
         The ensemble's configuration; member ``m`` uses its seed
         :func:`member_seed` ``(config.seed, m)``.
     desc : str
-        Label of the progress bar.
+        Label of the log messages (each epoch is reported as the phase
+        ``training`` through :func:`toolkit.progress.report_phase`).
 
     Returns
     -------
@@ -286,61 +287,62 @@ def train_ensemble(
                      else _member_mean_loss(forward, params, x_train, y_train, config.loss))
     n = x_train.shape[0]
     step = 0
-    with progress_bar(total=config.epochs, desc=desc, unit="epoch") as bar:
-        for epoch in range(1, config.epochs + 1):
-            perms = torch.from_numpy(np.stack([rng.permutation(n) for rng in order_rngs]))
-            running, seen = np.zeros(n_members), 0
-            for start in range(0, n, config.batch_size):
-                idx = perms[:, start:start + config.batch_size]
-                losses = _member_losses(forward, params, x_train[idx], y_train[idx], config.loss)
-                grads = torch.autograd.grad(losses.sum(), list(params.values()))
-                step += 1
-                bias1, bias2 = 1 - _ADAM_BETAS[0] ** step, 1 - _ADAM_BETAS[1] ** step
-                step_size = torch.from_numpy(np.where(active, lr, 0.0) / bias1).float()
-                with torch.no_grad():
-                    for (name, p), g in zip(params.items(), grads):
-                        exp_avg[name].lerp_(g, 1 - _ADAM_BETAS[0])
-                        exp_avg_sq[name].mul_(_ADAM_BETAS[1]).addcmul_(g, g, value=1 - _ADAM_BETAS[1])
-                        denom = (exp_avg_sq[name].sqrt() / math.sqrt(bias2)).add_(_ADAM_EPS)
-                        scale = step_size.view(-1, *([1] * (p.dim() - 1)))
-                        p.sub_(scale * exp_avg[name] / denom)
-                running += losses.detach().double().numpy() * idx.shape[1]
-                seen += idx.shape[1]
-            train_loss = running / max(seen, 1)
-            monitored = (_member_mean_loss(forward, params, x_val, y_val, config.loss) if has_val
-                         else train_loss)
-            for m in np.flatnonzero(active):
-                epochs_run[m] = epoch
-                # ReduceLROnPlateau (mode min, relative threshold)
-                if monitored[m] < plateau_best[m] * (1 - _PLATEAU_THRESHOLD):
-                    plateau_best[m], plateau_bad[m] = monitored[m], 0
-                else:
-                    plateau_bad[m] += 1
-                if plateau_bad[m] > config.lr_patience:
-                    new_lr = lr[m] * config.lr_factor
-                    if lr[m] - new_lr > _PLATEAU_EPS:
-                        lr[m] = new_lr
-                    plateau_bad[m] = 0
-                # early stopping, keeping the best weights
-                if epoch == 1 or monitored[m] < best_loss[m]:
-                    best_loss[m], best_epoch[m], bad_epochs[m] = monitored[m], epoch, 0
-                    for name, p in params.items():
-                        best_state[name][m] = p.detach()[m]
-                else:
-                    bad_epochs[m] += 1
-                if bad_epochs[m] >= config.patience:
-                    active[m] = False
-            report.history.append({
-                "epoch": epoch,
-                "loss": float(train_loss[epochs_run == epoch].mean()),
-                "val_loss": float(monitored[epochs_run == epoch].mean()),
-                "member_val_loss": [float(v) if epochs_run[m] == epoch else None for m, v in enumerate(monitored)],
-            })
-            bar.update(1)
-            log.info("%s epoch %d: %d members training, mean %s loss %.4f", desc, epoch,
-                     int((epochs_run == epoch).sum()), report.monitored, float(monitored.mean()))
-            if not active.any():
-                break
+    report_phase("training", total=config.epochs)
+    for epoch in range(1, config.epochs + 1):
+        perms = torch.from_numpy(np.stack([rng.permutation(n) for rng in order_rngs]))
+        running, seen = np.zeros(n_members), 0
+        for start in range(0, n, config.batch_size):
+            idx = perms[:, start:start + config.batch_size]
+            losses = _member_losses(forward, params, x_train[idx], y_train[idx], config.loss)
+            grads = torch.autograd.grad(losses.sum(), list(params.values()))
+            step += 1
+            bias1, bias2 = 1 - _ADAM_BETAS[0] ** step, 1 - _ADAM_BETAS[1] ** step
+            step_size = torch.from_numpy(np.where(active, lr, 0.0) / bias1).float()
+            with torch.no_grad():
+                for (name, p), g in zip(params.items(), grads):
+                    exp_avg[name].lerp_(g, 1 - _ADAM_BETAS[0])
+                    exp_avg_sq[name].mul_(_ADAM_BETAS[1]).addcmul_(g, g, value=1 - _ADAM_BETAS[1])
+                    denom = (exp_avg_sq[name].sqrt() / math.sqrt(bias2)).add_(_ADAM_EPS)
+                    scale = step_size.view(-1, *([1] * (p.dim() - 1)))
+                    p.sub_(scale * exp_avg[name] / denom)
+            running += losses.detach().double().numpy() * idx.shape[1]
+            seen += idx.shape[1]
+        train_loss = running / max(seen, 1)
+        monitored = (_member_mean_loss(forward, params, x_val, y_val, config.loss) if has_val
+                     else train_loss)
+        for m in np.flatnonzero(active):
+            epochs_run[m] = epoch
+            # ReduceLROnPlateau (mode min, relative threshold)
+            if monitored[m] < plateau_best[m] * (1 - _PLATEAU_THRESHOLD):
+                plateau_best[m], plateau_bad[m] = monitored[m], 0
+            else:
+                plateau_bad[m] += 1
+            if plateau_bad[m] > config.lr_patience:
+                new_lr = lr[m] * config.lr_factor
+                if lr[m] - new_lr > _PLATEAU_EPS:
+                    lr[m] = new_lr
+                plateau_bad[m] = 0
+            # early stopping, keeping the best weights
+            if epoch == 1 or monitored[m] < best_loss[m]:
+                best_loss[m], best_epoch[m], bad_epochs[m] = monitored[m], epoch, 0
+                for name, p in params.items():
+                    best_state[name][m] = p.detach()[m]
+            else:
+                bad_epochs[m] += 1
+            if bad_epochs[m] >= config.patience:
+                active[m] = False
+        report.history.append({
+            "epoch": epoch,
+            "loss": float(train_loss[epochs_run == epoch].mean()),
+            "val_loss": float(monitored[epochs_run == epoch].mean()),
+            "member_val_loss": [float(v) if epochs_run[m] == epoch else None for m, v in enumerate(monitored)],
+        })
+        report_phase("training", step=epoch, total=config.epochs, loss=report.history[-1]["loss"],
+                     val_loss=report.history[-1]["val_loss"] if has_val else None)
+        log.info("%s epoch %d: %d members training, mean %s loss %.4f", desc, epoch,
+                 int((epochs_run == epoch).sum()), report.monitored, float(monitored.mean()))
+        if not active.any():
+            break
     with torch.no_grad():
         for m, member in enumerate(members):
             for name, p in member.named_parameters():

@@ -47,7 +47,7 @@ from torch.nn import functional as F
 from bayes.models import TrajectoryNet, gaussian_parameters
 from toolkit.data.protocols import split_by_agent
 from toolkit.errors import ConfigError
-from toolkit.progress import progress_bar
+from toolkit.progress import report_phase
 from toolkit.windows import Windows
 
 __all__ = [
@@ -366,11 +366,14 @@ def train_network(
         is monitored instead.
     config : TrainConfig
     desc : str
-        Label of the progress bar.
+        Label of the log messages.
 
     Returns
     -------
     TrainReport
+
+    Each epoch is reported as the phase ``training`` (epoch, epochs, training
+    and validation loss) through :func:`toolkit.progress.report_phase`.
     """
     t0 = time.perf_counter()
     report = TrainReport()
@@ -390,35 +393,35 @@ def train_network(
         best_loss = (_mean_loss(net, x_val, y_val, kind=config.loss) if has_val
                      else _mean_loss(net, x_train, y_train, kind=config.loss))
     best_state, best_epoch, bad_epochs = copy.deepcopy(net.state_dict()), 0, 0
-    with progress_bar(total=config.epochs, desc=desc, unit="epoch") as bar:
-        for epoch in range(1, config.epochs + 1):
-            perm = torch.from_numpy(order_rng.permutation(n))
-            running, seen = 0.0, 0
-            for start in range(0, n, config.batch_size):
-                idx = perm[start:start + config.batch_size]
-                xb, yb = x_train[idx], y_train[idx]
-                optimiser.zero_grad(set_to_none=True)
-                loss = _loss(net(xb, dropout_gen), yb, config.loss)
-                loss.backward()
-                optimiser.step()
-                running += loss.detach().item() * idx.numel()
-                seen += idx.numel()
-            train_loss = running / max(seen, 1)
-            monitored = _mean_loss(net, x_val, y_val, kind=config.loss) if has_val else train_loss
-            scheduler.step(monitored)
-            report.history.append({"epoch": epoch, "loss": train_loss, "val_loss": monitored})
-            report.epochs_run, report.final_train_loss = epoch, train_loss
-            if epoch == 1 or monitored < best_loss:
-                best_loss, best_epoch, bad_epochs = monitored, epoch, 0
-                best_state = copy.deepcopy(net.state_dict())
-            else:
-                bad_epochs += 1
-            bar.update(1)
-            bar.set_postfix(epoch=epoch, loss=f"{train_loss:.4f}", val_loss=f"{monitored:.4f}")
-            log.info("%s epoch %d: loss %.4f, %s loss %.4f", desc, epoch, train_loss, report.monitored, monitored)
-            if bad_epochs >= config.patience:
-                report.stopped_early = True
-                break
+    report_phase("training", total=config.epochs)
+    for epoch in range(1, config.epochs + 1):
+        perm = torch.from_numpy(order_rng.permutation(n))
+        running, seen = 0.0, 0
+        for start in range(0, n, config.batch_size):
+            idx = perm[start:start + config.batch_size]
+            xb, yb = x_train[idx], y_train[idx]
+            optimiser.zero_grad(set_to_none=True)
+            loss = _loss(net(xb, dropout_gen), yb, config.loss)
+            loss.backward()
+            optimiser.step()
+            running += loss.detach().item() * idx.numel()
+            seen += idx.numel()
+        train_loss = running / max(seen, 1)
+        monitored = _mean_loss(net, x_val, y_val, kind=config.loss) if has_val else train_loss
+        scheduler.step(monitored)
+        report.history.append({"epoch": epoch, "loss": train_loss, "val_loss": monitored})
+        report.epochs_run, report.final_train_loss = epoch, train_loss
+        if epoch == 1 or monitored < best_loss:
+            best_loss, best_epoch, bad_epochs = monitored, epoch, 0
+            best_state = copy.deepcopy(net.state_dict())
+        else:
+            bad_epochs += 1
+        report_phase("training", step=epoch, total=config.epochs, loss=train_loss,
+                     val_loss=monitored if has_val else None)
+        log.info("%s epoch %d: loss %.4f, %s loss %.4f", desc, epoch, train_loss, report.monitored, monitored)
+        if bad_epochs >= config.patience:
+            report.stopped_early = True
+            break
     net.load_state_dict(best_state)
     net.eval()
     report.best_epoch, report.best_val_loss = best_epoch, float(best_loss)

@@ -1,4 +1,11 @@
-"""The Dask backend: the same jobs on an existing ``dask.distributed`` cluster; this process writes the store."""
+"""The Dask backend: the same jobs on an existing ``dask.distributed`` cluster; this process writes the store.
+
+Progress travels as cluster events: the task on a worker logs each job's
+start, reported phases and end under a topic of this run
+(``Worker.log_event``), to which this process subscribes
+(``Client.subscribe_topic``); a worker that cannot send them only costs the
+display its news.
+"""
 
 from __future__ import annotations
 
@@ -6,18 +13,23 @@ import asyncio
 import gc
 import logging
 import time
+import uuid
 from typing import Any, Callable
 from urllib.parse import urlsplit
 
 import numpy as np
 
 from toolkit.errors import ConfigError
+from toolkit.progress import Phase
+from toolkit.runs.display import JobEvent
 from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec
 from toolkit.runs.records import JobRecord, failed_record, from_document, to_document
 from toolkit.runs.store import ResultStore
 
 __all__ = ["run_dask", "check_scheduler_address"]
+
+log = logging.getLogger(__name__)
 
 
 def check_scheduler_address(address: str | None) -> str:
@@ -45,15 +57,54 @@ def check_scheduler_address(address: str | None) -> str:
     return f"{parts.scheme}://{parts.hostname}:{port}"
 
 
-def _dask_task(spec_dicts: list[dict[str, Any]]) -> list[tuple[dict[str, Any], dict[str, np.ndarray]]]:
-    """Run on a Dask worker: execute the jobs, return each record as plain data (document, arrays)."""
+def _event_sender(topic: str | None) -> Callable[[dict[str, Any]], None]:
+    """Send plain-data events to the client under ``topic`` from the Dask worker running this task."""
+    worker = None
+    if topic:
+        try:
+            from dask.distributed import get_worker
+
+            worker = get_worker()
+        except Exception:  # noqa: BLE001 - not on a worker (or an old dask): no events
+            worker = None
+
+    def send(msg: dict[str, Any]) -> None:
+        if worker is not None:
+            try:
+                worker.log_event(topic, msg)
+            except Exception as exc:  # noqa: BLE001 - progress never fails a job
+                log.debug("progress event not sent: %s", exc)
+    return send
+
+
+def _dask_task(spec_dicts: list[dict[str, Any]], topic: str | None = None
+               ) -> list[tuple[dict[str, Any], dict[str, np.ndarray]]]:
+    """Run on a Dask worker: execute the jobs, return each record as plain data (document, arrays).
+
+    With a ``topic``, each job's start, phases and end are sent as events.
+    """
     out: list[tuple[dict[str, Any], dict[str, np.ndarray]]] = []
+    send = _event_sender(topic)
 
     def keep(rec: JobRecord) -> None:
+        send({"key": rec.key, "event": "ended", "status": rec.status, "error": rec.error[:300]})
         out.append((to_document(rec), rec.arrays))
 
-    execute_jobs([JobSpec.from_dict(d) for d in spec_dicts], keep)
+    execute_jobs([JobSpec.from_dict(d) for d in spec_dicts], keep,
+                 on_start=lambda key: send({"key": key, "event": "started"}),
+                 on_phase=lambda key, phase: send({"key": key, "event": "phase", **phase.to_dict()}))
     return out
+
+
+def _event_of(message: Any) -> JobEvent | None:
+    """The :class:`JobEvent` of a cluster event ``(time, msg)``; ``None`` when malformed."""
+    try:
+        msg = message[1] if isinstance(message, (tuple, list)) else message
+        kind = str(msg["event"])
+        return JobEvent(0, str(msg["key"]), kind, Phase.from_dict(msg) if kind == "phase" else None,
+                        str(msg.get("status", "")), str(msg.get("error", "")))
+    except Exception:  # noqa: BLE001
+        return None
 
 
 def _one_line(exc: BaseException) -> str:
@@ -61,8 +112,12 @@ def _one_line(exc: BaseException) -> str:
 
 
 def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | None, timeout: float | None,
-             arrived: Callable[[list[JobRecord]], None]) -> None:
+             arrived: Callable[[list[JobRecord]], None],
+             on_event: Callable[[JobEvent], None] | None = None) -> None:
     """Submit each group to the cluster; the timeout counts from submission, per round of workers.
+
+    ``on_event`` receives the jobs' :class:`~toolkit.runs.display.JobEvent` s
+    (start, phases, end) from the workers, on the client's event thread.
 
     A job whose task raises fails alone. When the cluster itself is lost (the
     scheduler closes, every future is cancelled), every unfinished job fails
@@ -94,6 +149,22 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
         raise ConfigError(failure)
     futures: dict[Any, list[JobSpec]] = {}
     pending: set = set()
+    topic = None
+    if on_event is not None:
+        def handle(message: Any) -> None:
+            event = _event_of(message)
+            if event is not None:
+                try:
+                    on_event(event)
+                except Exception as exc:  # noqa: BLE001
+                    log.debug("progress event not delivered: %s", exc)
+
+        try:
+            topic = f"traj-toolkit-progress-{uuid.uuid4().hex}"
+            client.subscribe_topic(topic, handle)
+        except Exception as exc:  # noqa: BLE001 - without events, counts still come from the records
+            log.debug("no progress events from the cluster: %s", exc)
+            topic = None
 
     def lose_the_rest(exc: BaseException) -> None:
         """Fail every job not finished: those submitted and pending, and those never submitted."""
@@ -108,7 +179,7 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
             deadline = {}
             now = time.monotonic()
             for i, g in enumerate(groups):
-                f = client.submit(_dask_task, [s.to_dict() for s in g], pure=False)
+                f = client.submit(_dask_task, [s.to_dict() for s in g], topic, pure=False)
                 futures[f] = g
                 pending.add(f)
                 if timeout is not None:
@@ -139,6 +210,11 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
                     arrived([failed_record(s, f"timed out after {timeout:g} s on the Dask cluster")
                              for s in futures[fut]])
     finally:
+        if topic is not None:
+            try:
+                client.unsubscribe_topic(topic)
+            except Exception:  # noqa: BLE001 - a lost cluster
+                pass
         _close_quietly(client)
 
 

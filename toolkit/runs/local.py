@@ -9,6 +9,24 @@ A job's clock starts when the worker is ready to fit its predictor: the
 worker's start-up and each job's set-up (imports of plug-ins, reading the
 data) have their own, longer limit (:data:`SETUP_SECONDS`, or the job
 timeout when that is longer).
+
+The progress file
+-----------------
+The worker tells the parent what it is doing through one small JSON file,
+replaced atomically at each change (written to a temporary file, then
+renamed)::
+
+    {"key": "<job>", "phase": "setup" | "running", "since": <time>, "seq": 7,
+     "events": [{"seq": 6, "key": "<job>", "event": "phase", "phase": "training",
+                 "step": 2, "total": 5, "loss": 0.41, "val_loss": 0.39, "at": <time>}, ...]}
+
+``key``, ``phase`` and ``since`` are the job clock (the timeouts read them);
+``events`` are the last :data:`KEPT_EVENTS` events, numbered by ``seq``:
+``started``, each phase the job reports (:func:`toolkit.progress.report_phase`)
+and ``ended`` with the job's ``status`` (and ``error``). The parent polls the
+file and takes the events it has not seen, so a phase shorter than the
+polling interval is still seen; a missing, partial or malformed file is no
+news, never an error.
 """
 
 from __future__ import annotations
@@ -26,18 +44,71 @@ from pathlib import Path
 from typing import Callable
 
 from toolkit._io import atomic_write_text
-from toolkit.progress import set_quiet
+from toolkit.progress import Phase, set_quiet
+from toolkit.runs.display import JobEvent
 from toolkit.runs.execute import THREADS_VARIABLE, execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.records import JobRecord, failed_record, from_document, record_json
 from toolkit.runs.store import ResultStore
 
-__all__ = ["run_group_subprocess", "SETUP_SECONDS"]
+__all__ = ["run_group_subprocess", "SETUP_SECONDS", "read_progress", "KEPT_EVENTS"]
 
 log = logging.getLogger(__name__)
 
 #: Seconds a worker may take to start and to set up each job (when longer than the job timeout).
 SETUP_SECONDS = 300.0
+#: Events a progress file keeps (the parent polls five times a second).
+KEPT_EVENTS = 32
+#: Seconds between two writes of the progress file for reports of the same phase (an epoch loop).
+_SAME_PHASE_SECONDS = 0.05
+#: Seconds between two polls of a worker.
+POLL_SECONDS = 0.2
+
+
+class _ProgressWriter:
+    """The worker's side of the progress file (see the module docstring)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = path
+        self.key, self.clock_phase, self.since = "", "setup", time.time()
+        self.seq = 0
+        self.events: list[dict] = []
+        self._written_at = 0.0
+        self._last_phase = ""
+
+    def _add(self, key: str, event: str, **fields) -> None:
+        self.seq += 1
+        self.events = (self.events + [{"seq": self.seq, "key": key, "event": event, **fields}])[-KEPT_EVENTS:]
+
+    def _write(self) -> None:
+        doc = {"key": self.key, "phase": self.clock_phase, "since": self.since, "seq": self.seq,
+               "events": self.events}
+        try:
+            atomic_write_text(self.path, json.dumps(doc))
+            self._written_at = time.monotonic()
+        except OSError as exc:  # a full disk must not fail the job; the parent only loses news
+            log.debug("could not write the progress file %s: %s", self.path, exc)
+
+    def started(self, key: str) -> None:
+        self.key, self.clock_phase, self.since = key, "setup", time.time()
+        self._add(key, "started", at=self.since)
+        self._last_phase = ""
+        self._write()
+
+    def ready(self, key: str) -> None:
+        self.key, self.clock_phase, self.since = key, "running", time.time()
+        self._write()
+
+    def phase(self, key: str, phase: Phase) -> None:
+        self._add(key, "phase", **phase.to_dict())
+        same = phase.name == self._last_phase
+        self._last_phase = phase.name
+        if not same or time.monotonic() - self._written_at >= _SAME_PHASE_SECONDS:
+            self._write()
+
+    def ended(self, rec: JobRecord) -> None:
+        self._add(rec.key, "ended", status=rec.status, error=rec.error[:300], at=time.time())
+        self._write()
 
 
 def _exit_with_parent(poll_seconds: float = 0.5) -> None:
@@ -65,7 +136,8 @@ def _worker_main(argv: list[str]) -> int:
 
     Before each job the worker writes the job's key, its phase (``setup``,
     then ``running`` once the job is set up) and the time to ``PROGRESS.json``,
-    so that the parent can time each job on its own.
+    so that the parent can time each job on its own; the job's events
+    (the phases it reports, its end) go to the same file.
     """
     jobs_file, store_dir, failed_dir, progress_file = argv
     _exit_with_parent()
@@ -73,6 +145,7 @@ def _worker_main(argv: list[str]) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     set_quiet(True)
     store = ResultStore(store_dir)
+    progress = _ProgressWriter(progress_file)
 
     def record(rec: JobRecord) -> None:
         if rec.status == "ok":
@@ -80,13 +153,9 @@ def _worker_main(argv: list[str]) -> int:
         else:  # not a finished job (the next run retries it), but the parent reports it
             atomic_write_text(Path(failed_dir) / f"{rec.key}.json", record_json(rec))
         log.info("job %s: %s %s", rec.key, rec.status, rec.error)
+        progress.ended(rec)
 
-    def phase(name: str) -> Callable[[str], None]:
-        def write(key: str) -> None:
-            atomic_write_text(progress_file, json.dumps({"key": key, "phase": name, "since": time.time()}))
-        return write
-
-    execute_jobs(specs, record, on_start=phase("setup"), on_ready=phase("running"))
+    execute_jobs(specs, record, on_start=progress.started, on_ready=progress.ready, on_phase=progress.phase)
     return 0
 
 
@@ -101,13 +170,38 @@ def _reason_from_log(log_path: Path) -> str:
     return lines[-1].strip()[-300:] if lines else ""
 
 
+def _read_document(path: Path) -> dict | None:
+    try:
+        doc = json.loads(Path(path).read_text())
+    except Exception:  # noqa: BLE001 - absent, being replaced, damaged: no news
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
 def _read_progress(path: Path) -> tuple[str, str, float] | None:
     """``(key, phase, since)`` of the job a worker is on: phase ``"setup"`` or ``"running"``."""
+    doc = _read_document(path)
     try:
-        doc = json.loads(path.read_text())
         return str(doc["key"]), str(doc["phase"]), float(doc["since"])
-    except Exception:  # noqa: BLE001 - absent, or being replaced: no news
+    except Exception:  # noqa: BLE001 - no document, or fields missing: no news
         return None
+
+
+def read_progress(path: Path, after: int = 0) -> list[JobEvent]:
+    """The events of a worker's progress file numbered above ``after``, oldest first (``[]`` when unreadable)."""
+    doc = _read_document(path)
+    events = doc.get("events") if doc is not None else None
+    out: list[JobEvent] = []
+    for e in events if isinstance(events, list) else []:
+        try:
+            seq, key, kind = int(e["seq"]), str(e["key"]), str(e["event"])
+        except Exception:  # noqa: BLE001 - a malformed event is skipped
+            continue
+        if seq <= after:
+            continue
+        phase = Phase.from_dict(e) if kind == "phase" else None
+        out.append(JobEvent(seq, key, kind, phase, str(e.get("status", "")), str(e.get("error", ""))))
+    return sorted(out, key=lambda ev: ev.seq)
 
 
 def _kill_group(proc: subprocess.Popen) -> None:
@@ -136,7 +230,8 @@ def _failed_file_record(path: Path, spec: JobSpec) -> JobRecord:
 
 
 def run_group_subprocess(
-    group: list[JobSpec], store: ResultStore, logs_dir: Path, failed_dir: Path, timeout: float | None, threads: int
+    group: list[JobSpec], store: ResultStore, logs_dir: Path, failed_dir: Path, timeout: float | None, threads: int,
+    on_event: Callable[[JobEvent], None] | None = None,
 ) -> list[JobRecord]:
     """Run a group of jobs in a fresh worker process; a failure of the process fails its unfinished jobs.
 
@@ -155,6 +250,11 @@ def run_group_subprocess(
         Seconds each job may take; the worker is killed when one takes longer.
     threads : int
         Torch (and BLAS) threads of the worker.
+    on_event : callable, optional
+        Called (in this thread) with each :class:`~toolkit.runs.display.JobEvent`:
+        ``started`` for the first job when the worker is launched, then the
+        worker's events as it reports them, ``ended`` for a job its dead
+        worker fails and ``requeued`` for those it retries.
 
     Returns
     -------
@@ -179,6 +279,23 @@ def run_group_subprocess(
     reason = ""
     culprit_key: str | None = None
     setup_limit = None if timeout is None else max(timeout, SETUP_SECONDS)
+    seen = 0
+
+    def tell(event: JobEvent) -> None:
+        if on_event is not None:
+            try:
+                on_event(event)
+            except Exception as exc:  # noqa: BLE001 - news of progress must never fail the jobs
+                log.debug("progress event not delivered: %s", exc)
+
+    def poll() -> None:
+        nonlocal seen
+        if on_event is None:
+            return
+        for event in read_progress(progress_file, seen):
+            seen = event.seq
+            tell(event)
+
     t0 = time.perf_counter()
     try:
         with open(log_path, "ab") as log_fh:
@@ -188,13 +305,15 @@ def run_group_subprocess(
                  str(progress_file)],
                 stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
             )
+            tell(JobEvent(0, keys[0], "started"))
             try:
                 while True:
                     try:
-                        code = proc.wait(timeout=0.2)
+                        code = proc.wait(timeout=POLL_SECONDS)
                         _kill_leftovers(proc)
                         break
                     except subprocess.TimeoutExpired:
+                        poll()
                         if timeout is None:
                             continue
                         current = _read_progress(progress_file)
@@ -211,6 +330,7 @@ def run_group_subprocess(
                 raise
     finally:
         os.unlink(jobs_file)
+    poll()  # the events written since the last poll
     if culprit_key is None:
         current = _read_progress(progress_file)
         culprit_key = current[0] if current is not None else None
@@ -238,8 +358,11 @@ def run_group_subprocess(
         culprit = next((s for s in unfinished if job_key(s) == culprit_key), unfinished[0])
         rest = [s for s in unfinished if s is not culprit]
         records.append(failed_record(culprit, reason or "worker produced no result", seconds=elapsed))
+        tell(JobEvent(0, job_key(culprit), "ended", status="failed", error=records[-1].error))
         for spec in rest:
-            records.extend(run_group_subprocess([spec], store, logs_dir, failed_dir, timeout, threads))
+            tell(JobEvent(0, job_key(spec), "requeued"))
+        for spec in rest:
+            records.extend(run_group_subprocess([spec], store, logs_dir, failed_dir, timeout, threads, on_event))
     order = {k: i for i, k in enumerate(keys)}
     records.sort(key=lambda r: order.get(r.key, len(order)))
     return records

@@ -22,23 +22,30 @@ Backends
 
 Predictors that share a trained model (e.g. ``lstm`` and ``lstm-mc``) run
 in one process, one after the other, so that the model is trained once.
+
+Progress
+--------
+Every backend feeds one :class:`~toolkit.runs.display.RunProgress` (jobs
+done, running, failed, queued, and each running job's phase), shown by
+:class:`~toolkit.runs.display.ProgressDisplay` and returned in the summary.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Protocol
+from typing import Any, Callable, Iterable, Protocol
 
 from joblib import Parallel, delayed
 
 from toolkit.errors import ConfigError, did_you_mean
-from toolkit.progress import progress_bar
 from toolkit.runs.dask import check_scheduler_address, run_dask
+from toolkit.runs.display import DISPLAY_MODES, JobEvent, ProgressDisplay, RunProgress, job_label
 from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.local import run_group_subprocess
@@ -48,6 +55,8 @@ from toolkit.runs.store import ResultStore
 __all__ = ["run_jobs", "RunOptions", "RunPaths", "RunSummary", "BACKENDS"]
 
 BACKENDS = ("local", "dask", "inline")
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -69,6 +78,9 @@ class RunOptions:
         Ignore (and overwrite) stored records.
     progress : bool
         Show the progress display.
+    display : str
+        How: ``auto`` (live on a terminal, else a line per ended job),
+        ``live``, ``lines`` or ``off`` (see :class:`~toolkit.runs.display.ProgressDisplay`).
     on_record : callable, optional
         Called with each record as it arrives (stored or newly computed).
     """
@@ -80,6 +92,7 @@ class RunOptions:
     fresh: bool = False
     progress: bool = True
     on_record: Callable[[JobRecord], None] | None = None
+    display: str = "auto"
 
     def check(self) -> None:
         """Raise ``ConfigError`` naming the option at fault (as the command line spells it)."""
@@ -87,6 +100,9 @@ class RunOptions:
             raise ConfigError(f"--job-timeout must be positive, got {self.timeout:g}")
         if self.n_jobs is not None and self.n_jobs < 1:
             raise ConfigError(f"--jobs must be >= 1, got {self.n_jobs}")
+        if self.display not in DISPLAY_MODES:
+            raise ConfigError(f"unknown progress display {self.display!r}{did_you_mean(self.display, DISPLAY_MODES)}; "
+                              f"known: {', '.join(DISPLAY_MODES)}")
         if self.backend not in BACKENDS:
             raise ConfigError(f"unknown --backend {self.backend!r}{did_you_mean(self.backend, BACKENDS)}; "
                               f"known: {', '.join(BACKENDS)}")
@@ -114,13 +130,14 @@ class RunPaths(Protocol):
 
 @dataclass
 class RunSummary:
-    """What a run did: records of every job of the grid, and counts."""
+    """What a run did: records of every job of the grid, counts, and the progress the run saw."""
 
     records: list[JobRecord]
     computed: int
     skipped: int
     failed: int
     seconds: float
+    progress: RunProgress | None = None
 
     def describe(self) -> str:
         """One line: jobs computed, taken from the store, failed, and the wall time."""
@@ -134,6 +151,16 @@ def _groups(specs: list[JobSpec]) -> list[list[JobSpec]]:
         g = (s.group, s.dataset, s.protocol, s.seed, json.dumps(s.tag, sort_keys=True, default=str)) if s.group else (i,)
         out.setdefault(g, []).append(s)
     return list(out.values())
+
+
+def _safely(feed: Callable[..., None]) -> Callable[..., None]:
+    """``feed`` whose errors are logged, never raised: progress never fails a job."""
+    def call(*args: Any) -> None:
+        try:
+            feed(*args)
+        except Exception as exc:  # noqa: BLE001
+            log.debug("progress not recorded: %s: %s", type(exc).__name__, exc)
+    return call
 
 
 def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | None = None) -> RunSummary:
@@ -176,50 +203,51 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
             on_record(rec)
     groups = _groups(todo)
     lock = threading.Lock()
-    counts = {"done": skipped, "failed": 0, "running": 0}
-    bar = progress_bar(total=len(specs), desc="jobs", unit="job", disable=not options.progress)
-    bar.update(skipped)
+    progress = RunProgress()
+    for s in specs:
+        k = job_key(s)
+        progress.add(k, job_label(s), stored=k in by_key)
+    apply, ended = _safely(progress.apply), _safely(_record_ended(progress))
 
     def arrived(recs: list[JobRecord]) -> None:
         with lock:
             for rec in recs:
                 by_key[rec.key] = rec
-                counts["done"] += 1
-                counts["failed"] += rec.status != "ok"
+                ended(rec)
                 if on_record:
                     on_record(rec)
-            bar.update(len(recs))
-            bar.set_postfix(done=counts["done"], running=counts["running"], failed=counts["failed"])
 
-    if options.backend == "inline":
-        for group in groups:
-            recs: list[JobRecord] = []
+    with ProgressDisplay(progress, options.display if options.progress else "off"):
+        if options.backend == "inline":
+            for group in groups:
+                recs: list[JobRecord] = []
 
-            def keep(rec: JobRecord) -> None:
-                if rec.status == "ok":
-                    store.put(rec)
-                recs.append(rec)
+                def keep(rec: JobRecord) -> None:
+                    if rec.status == "ok":
+                        store.put(rec)
+                    ended(rec)
+                    recs.append(rec)
 
-            execute_jobs(group, keep)
-            arrived(recs)
-    elif options.backend == "local":
-        threads = max(1, cores // min(n_jobs, max(1, len(groups))))
+                execute_jobs(group, keep, on_start=_safely(progress.started), on_phase=progress.phase)
+                arrived(recs)
+        elif options.backend == "local":
+            threads = max(1, cores // min(n_jobs, max(1, len(groups))))
 
-        def task(group: list[JobSpec]) -> None:
-            with lock:
-                counts["running"] += 1
-            try:
-                recs = run_group_subprocess(group, store, paths.logs, paths.failed, options.timeout, threads)
-            finally:
-                with lock:
-                    counts["running"] -= 1
-            arrived(recs)
+            def task(group: list[JobSpec]) -> None:
+                arrived(run_group_subprocess(group, store, paths.logs, paths.failed, options.timeout, threads,
+                                             on_event=apply))
 
-        if groups:
-            Parallel(n_jobs=min(n_jobs, len(groups)), backend="threading")(delayed(task)(g) for g in groups)
-    else:
-        run_dask(groups, store, options.scheduler, options.timeout, arrived)
-    bar.close()
+            if groups:
+                Parallel(n_jobs=min(n_jobs, len(groups)), backend="threading")(delayed(task)(g) for g in groups)
+        else:
+            run_dask(groups, store, options.scheduler, options.timeout, arrived, on_event=apply)
     records = [by_key[job_key(s)] for s in specs]
     failed = sum(r.status != "ok" for r in records)
-    return RunSummary(records, len(todo), skipped, failed, time.perf_counter() - t_start)
+    return RunSummary(records, len(todo), skipped, failed, time.perf_counter() - t_start, progress)
+
+
+def _record_ended(progress: RunProgress) -> Callable[[JobRecord], None]:
+    """Tell ``progress`` that a record arrived (its status is the job's final word)."""
+    def ended(rec: JobRecord) -> None:
+        progress.apply(JobEvent(0, rec.key, "ended", status=rec.status, error=rec.error))
+    return ended
