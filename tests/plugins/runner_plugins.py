@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import time
 
 import numpy as np
 
 from toolkit import BasePredictor, Forecast, register_predictor
+from toolkit.progress import report_phase
 
 
 @register_predictor("jitter-cv", description="Constant velocity with seeded Gaussian noise (stochastic)")
@@ -91,3 +93,28 @@ class Flaky(JitterCV):
         if os.environ.get("TRAJ_TEST_FLAKY") == "1":
             raise RuntimeError("flaky failure on demand")
         super()._fit(train, val)
+
+
+@register_predictor("scribbler", description="Damages its worker's progress file, then predicts constant velocity")
+class Scribbler(BasePredictor):
+    """Overwrites the worker's progress file with broken JSON (and then a JSON list), waiting each time.
+
+    The parent polls the file meanwhile; the job itself must still succeed.
+    """
+
+    probabilistic = False
+    stochastic = False
+
+    def _fit(self, train, val):
+        progress = next((a for a in sys.argv if a.endswith(".progress.json")), None)
+        for damage in ('{"key": "x", "phase": "running", "events": [{"seq": ', "[1, 2, 3]", "\x00\xff"):
+            if progress is not None:
+                with open(progress, "w", encoding="utf-8", errors="replace") as fh:
+                    fh.write(damage)
+            report_phase("scribbling", step=None, loss=float("nan"))
+            time.sleep(0.5)
+
+    def _predict(self, obs, horizon, seed):
+        v = obs.obs[:, -1] - obs.obs[:, -2]
+        steps = np.arange(1, horizon + 1)[None, :, None]
+        return Forecast(mean=obs.obs[:, -1][:, None] + v[:, None] * steps)
