@@ -130,7 +130,7 @@ def test_rendering_shows_the_counts_and_one_line_per_running_job_with_its_phase_
     state.started("c")
     state.failed("c", "boom")
     text = _rendered(state, now=clock.now + 7)
-    assert "2/5" in text and "done 1 · running 2 · failed 1 · queued 1" in text
+    assert "2/5" in text and "done 1 (1 stored) · running 2 · failed 1 · queued 1" in text
     lines = text.splitlines()
     lstm = next(line for line in lines if "lstm · zara1 · within" in line)
     assert "training epoch 3/5  loss 0.412  val 0.398" in lstm and lstm.rstrip().endswith("0:12")

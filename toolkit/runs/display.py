@@ -227,7 +227,7 @@ def render_progress(state: RunProgress, now: float | None = None, *, width: int 
 
     ::
 
-        jobs ━━━━━━━━━━━━━━━━━━━━━━━━━━━━━━━ 31/33  done 31 · running 2 · failed 0 · queued 0
+        jobs ━━━━━━━━━━━━━━━━━━━━━━━━━━━━━━━ 31/33 done 31 (28 stored) · running 2 · failed 0 · queued 0
           lstm · zara1 · within       training epoch 3/5  loss 0.412  val 0.398   0:12
           kalman-cv · zara1 · within  predicting                                0:01
           elapsed 1:04
@@ -248,7 +248,8 @@ def render_progress(state: RunProgress, now: float | None = None, *, width: int 
     header.add_column()
     header.add_column()
     counts = Text.assemble(
-        ("done ", "bold"), (f"{c['done']}", "green"), " · ", ("running ", "bold"), (f"{c['running']}", "cyan"),
+        ("done ", "bold"), (f"{c['done']}", "green"), (f" ({c['stored']} stored)" if c["stored"] else "", "dim"),
+        " · ", ("running ", "bold"), (f"{c['running']}", "cyan"),
         " · ", ("failed ", "bold"), (f"{c['failed']}", "red" if c["failed"] else ""), " · ",
         ("queued ", "bold"), f"{c['queued']}",
     )
