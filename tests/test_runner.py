@@ -153,6 +153,10 @@ def test_dask_backend_on_a_local_cluster(tmp_path: Path, data_dir: str) -> None:
         res = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out,
                           run=RunOptions(backend="dask", scheduler=cluster.scheduler_address, progress=False))
     assert res.summary.computed == 4 and res.summary.failed == 0
+    progress = res.summary.progress
+    assert progress.counts() == {"total": 4, "done": 4, "stored": 0, "running": 0, "failed": 0, "queued": 0}
+    # phases travel as cluster events; a job's data is read well before its record comes back
+    assert any(e.event == "phase" and e.phase.name == "loading" for e in progress.history)
     local = tmp_path / "local" / "lb.csv"
     run_compare(config(data_dir, ["jitter-cv", "cv"]), out=local, run=RunOptions(progress=False))
     pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(pd.read_csv(local)))
