@@ -43,7 +43,7 @@ from toolkit.data.protocols import make_split  # noqa: E402
 from toolkit.evaluation.evaluate import evaluate  # noqa: E402
 from toolkit.experiments.paper import PAPER_TABLE1  # noqa: E402
 from toolkit.predictors.registry import create_predictor  # noqa: E402
-from toolkit.progress import set_quiet  # noqa: E402
+from toolkit.progress import Phase, describe_phase, phase_reporter  # noqa: E402
 
 ARCHS = ("lstm", "cnn", "cnn-lstm")
 VARIANTS = ("lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc")
@@ -156,10 +156,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=2, help="repeats per throughput measurement (default 2)")
     parser.add_argument("--skip-throughput", action="store_true", help="only the full-recipe run")
     parser.add_argument("--skip-full", action="store_true", help="only the throughput measurements")
-    parser.add_argument("--progress", action="store_true", help="show progress bars")
+    parser.add_argument("--progress", action="store_true", help="print each training epoch (phase and losses)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    set_quiet(not args.progress)
+    with phase_reporter(_print_epoch if args.progress else None):
+        return _run(args)
+
+
+def _print_epoch(phase: Phase) -> None:
+    if phase.name == "training" and phase.step is not None:
+        print(f"    {describe_phase(phase)}", flush=True)
+
+
+def _run(args: argparse.Namespace) -> int:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs")
     if not args.skip_throughput:
         bench_throughput(args.data_dir, args.large_batch, args.epochs, args.repeats)

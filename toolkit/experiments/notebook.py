@@ -130,7 +130,7 @@ def compare(
     fresh : bool
         Recompute jobs already in the store.
     progress : bool
-        Show progress bars.
+        Show the progress display (see :mod:`toolkit.runs.display`).
 
     Returns
     -------
