@@ -5,6 +5,9 @@ Prints, for one grid of real jobs (predictors x datasets, ``within``):
 * wall time with ``--jobs 1`` and ``--jobs 2`` (local processes) and the ratio;
 * the time of one results-store write and read per job (a record of the size
   the grid produces);
+* the cost of progress reporting: one write of a worker's progress file (a
+  reported phase), one read by the parent (a poll), and one
+  ``report_phase`` call outside a run;
 * wall time of the same grid on a Dask ``LocalCluster`` (2 workers, loopback).
 
 Every run uses a fresh results directory, so nothing is skipped.
@@ -29,6 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from toolkit.data.scenes import resolve_data_dir  # noqa: E402
 from toolkit.experiments.compare import CompareConfig, build_jobs  # noqa: E402
 from toolkit.experiments.layout import RunDirectory  # noqa: E402
+from toolkit.progress import Phase, report_phase  # noqa: E402
+from toolkit.runs.local import _ProgressWriter, read_progress  # noqa: E402
 from toolkit.runs.runner import RunOptions, run_jobs  # noqa: E402
 from toolkit.runs.store import ResultStore  # noqa: E402
 
@@ -61,6 +66,26 @@ def store_overhead(specs, repeats: int = 20) -> tuple[float, float, int]:
         return 1000 * statistics.median(puts), 1000 * statistics.median(gets), size
 
 
+def progress_overhead(repeats: int = 200) -> tuple[float, float, float]:
+    """Median milliseconds of one progress-file write and one read (full file), and microseconds of a silent report."""
+    with tempfile.TemporaryDirectory() as tmp:
+        writer = _ProgressWriter(Path(tmp) / ".k.progress.json")
+        writer.started("k")
+        writes, reads = [], []
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            writer.phase("k", Phase("training" if i % 2 else "validating", i, repeats, 0.5, 0.4))  # each written
+            writes.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            read_progress(writer.path)
+            reads.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    for i in range(100_000):
+        report_phase("training", step=i)
+    silent = (time.perf_counter() - t0) / 100_000
+    return 1000 * statistics.median(writes), 1000 * statistics.median(reads), 1e6 * silent
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data-dir", default=os.environ.get("TRAJ_DATA_DIR"))
@@ -79,6 +104,9 @@ def main() -> None:
     print(f"--jobs 2: {t2:7.1f} s  ({f2} failed)   speed-up {t1 / t2:.2f}x")
     put, get, size = store_overhead(specs)
     print(f"store per job: put {put:.1f} ms, get {get:.1f} ms (record of {size / 1e3:.0f} kB of arrays)")
+    write, read, silent = progress_overhead()
+    print(f"progress: file write {write:.2f} ms per reported phase, parent read {read:.2f} ms per poll, "
+          f"report_phase outside a run {silent:.2f} us")
     if not args.no_dask:
         from dask.distributed import LocalCluster
 
