@@ -6,5 +6,6 @@
 - :mod:`~toolkit.runs.execute` — one job in this process.
 - :mod:`~toolkit.runs.local` — worker processes (``python -m toolkit.runs.local``), timeouts, process groups.
 - :mod:`~toolkit.runs.dask` — the same jobs on a Dask cluster.
+- :mod:`~toolkit.runs.display` — the progress display: :class:`RunProgress` (counts, phases), rendering.
 - :mod:`~toolkit.runs.runner` — a grid of jobs: :class:`RunOptions`, skipping stored jobs, the backends.
 """
