@@ -131,7 +131,7 @@ def compare(
     fresh : bool
         Recompute jobs already in the store.
     progress : bool
-        Show progress bars.
+        Show the progress display (see :mod:`toolkit.runs.display`).
     by : str or list of str
         ``category`` and/or ``difficulty``: add rows per stratum of the test
         windows (column ``stratum``), as ``cli.py compare --by``.
