@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import os
+import socket
 import time
-from typing import Callable
+from typing import Any, Callable
 
 from toolkit.data.protocols import Split, make_split
 from toolkit.errors import ToolkitError
@@ -36,7 +37,8 @@ def _split_key(spec: JobSpec) -> tuple:
 
 
 def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
-                on_ready: Callable[[str], None] | None = None) -> JobRecord:
+                on_ready: Callable[[str], None] | None = None, *, worker: str = "",
+                process_start: float = 0.0) -> JobRecord:
     """Run one job in this process and return its record.
 
     A predictor's failure becomes a failed record; a failure to set up the
@@ -52,12 +54,30 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
         Called with the job's key once it is set up (plug-ins imported, data
         read, predictor made), just before the predictor is fitted: the
         moment the job's own clock starts.
+    worker : str
+        Label of the worker slot or process, kept in the record's timings
+        (:data:`toolkit.runs.records.TIMING_KEYS`); default ``<host>:<pid>``.
+    process_start : float
+        Seconds the worker process took from its launch to this job (its first).
     """
     splits = {} if splits is None else splits
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
+    timings: dict[str, Any] = {
+        "worker": worker or f"{socket.gethostname()}:{os.getpid()}", "host": socket.gethostname(),
+        "pid": os.getpid(), "started": time.time(), "process_start": float(process_start),
+    }
+
+    def lap(phase: str, since: float) -> float:
+        now = time.perf_counter()
+        timings[phase] = now - since
+        return now
+
     try:
+        mark = t0
         for p in spec.plugins:
             load_plugin(p, check_builtins=False)
+        mark = lap("plugins", mark)
         skey = _split_key(spec)
         if skey not in splits:
             splits[skey] = make_split(
@@ -65,14 +85,22 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
                 data_dir=spec.data_dir or None, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
                 seed=spec.seed, dt=spec.dt, fps=spec.fps, fold=spec.fold,
             )
+        mark = lap("data", mark)
         predictor = predictor_from_overrides(spec.predictor, spec.overrides) or create_predictor(
             spec.predictor, quick=spec.quick, overrides=spec.overrides)
+        mark = lap("create", mark)
         if on_ready is not None:
             on_ready(job_key(spec))
         result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
+        lap("score", mark)
     except ToolkitError as exc:
         return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)
-    return job_record(spec, result, splits[skey].test, seconds=time.perf_counter() - t0)
+    for phase in ("fit_seconds", "predict_seconds"):  # the evaluation's own clocks; the rest is scoring
+        value = getattr(result, phase)
+        if value == value:
+            timings["score"] -= value
+    timings["cpu"] = time.process_time() - cpu0
+    return job_record(spec, result, splits[skey].test, seconds=time.perf_counter() - t0, timings=timings)
 
 
 def execute_jobs(
@@ -80,17 +108,23 @@ def execute_jobs(
     on_record: Callable[[JobRecord], None],
     on_start: Callable[[str], None] | None = None,
     on_ready: Callable[[str], None] | None = None,
+    *,
+    worker: str = "",
+    launched: float | None = None,
 ) -> None:
     """Run jobs in this process, one after the other.
 
     ``on_start(key)`` is called before each job is set up, ``on_ready(key)``
     once it is set up (see :func:`execute_job`), ``on_record(record)`` after
-    it. Jobs on the same data share its split.
+    it. Jobs on the same data share its split. ``worker`` labels the records'
+    timings; ``launched`` (Unix time) is when this process was started, so
+    that the first job records the process's start-up.
     """
     if specs and os.environ.get(THREADS_VARIABLE):
         _set_threads()
     splits: dict[tuple, Split] = {}
-    for spec in specs:
+    for i, spec in enumerate(specs):
         if on_start is not None:
             on_start(job_key(spec))
-        on_record(execute_job(spec, splits, on_ready))
+        start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
+        on_record(execute_job(spec, splits, on_ready, worker=worker, process_start=start))

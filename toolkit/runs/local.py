@@ -38,6 +38,9 @@ log = logging.getLogger(__name__)
 
 #: Seconds a worker may take to start and to set up each job (when longer than the job timeout).
 SETUP_SECONDS = 300.0
+#: Environment variables telling a worker its slot's label and the Unix time it was launched (for its records).
+WORKER_VARIABLE = "TRAJ_WORKER_LABEL"
+LAUNCHED_VARIABLE = "TRAJ_WORKER_LAUNCHED"
 
 
 def _exit_with_parent(poll_seconds: float = 0.5) -> None:
@@ -86,7 +89,12 @@ def _worker_main(argv: list[str]) -> int:
             atomic_write_text(progress_file, json.dumps({"key": key, "phase": name, "since": time.time()}))
         return write
 
-    execute_jobs(specs, record, on_start=phase("setup"), on_ready=phase("running"))
+    try:
+        launched: float | None = float(os.environ[LAUNCHED_VARIABLE])
+    except (KeyError, ValueError):
+        launched = None
+    execute_jobs(specs, record, on_start=phase("setup"), on_ready=phase("running"),
+                 worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
     return 0
 
 
@@ -136,7 +144,8 @@ def _failed_file_record(path: Path, spec: JobSpec) -> JobRecord:
 
 
 def run_group_subprocess(
-    group: list[JobSpec], store: ResultStore, logs_dir: Path, failed_dir: Path, timeout: float | None, threads: int
+    group: list[JobSpec], store: ResultStore, logs_dir: Path, failed_dir: Path, timeout: float | None, threads: int,
+    worker: str = "",
 ) -> list[JobRecord]:
     """Run a group of jobs in a fresh worker process; a failure of the process fails its unfinished jobs.
 
@@ -155,6 +164,8 @@ def run_group_subprocess(
         Seconds each job may take; the worker is killed when one takes longer.
     threads : int
         Torch (and BLAS) threads of the worker.
+    worker : str
+        Label of the slot that runs the worker (kept in the records' timings).
 
     Returns
     -------
@@ -172,7 +183,7 @@ def run_group_subprocess(
     with os.fdopen(fd, "w") as fh:
         json.dump([s.to_dict() for s in group], fh, default=str)
     env = {**os.environ, THREADS_VARIABLE: str(threads), "OMP_NUM_THREADS": str(threads),
-           "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1"}
+           "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1", WORKER_VARIABLE: worker}
     log_path = logs_dir / f"{keys[0]}.log"
     progress_file = failed_dir / f".{keys[0]}.progress.json"
     progress_file.unlink(missing_ok=True)
@@ -183,6 +194,7 @@ def run_group_subprocess(
     try:
         with open(log_path, "ab") as log_fh:
             launched = time.time()
+            env[LAUNCHED_VARIABLE] = repr(launched)
             proc = subprocess.Popen(
                 [sys.executable, "-m", "toolkit.runs.local", jobs_file, str(store.root), str(failed_dir),
                  str(progress_file)],
@@ -239,7 +251,7 @@ def run_group_subprocess(
         rest = [s for s in unfinished if s is not culprit]
         records.append(failed_record(culprit, reason or "worker produced no result", seconds=elapsed))
         for spec in rest:
-            records.extend(run_group_subprocess([spec], store, logs_dir, failed_dir, timeout, threads))
+            records.extend(run_group_subprocess([spec], store, logs_dir, failed_dir, timeout, threads, worker))
     order = {k: i for i, k in enumerate(keys)}
     records.sort(key=lambda r: order.get(r.key, len(order)))
     return records

@@ -17,8 +17,10 @@ The JSON document
 ``facts``
     What the job ran on and learned: ``n_windows``, ``dt`` (seconds per
     step), ``fit_seconds``, ``predict_seconds``, ``params``, ``fit_info``,
-    ``probabilistic``, ``sample_kind``, ``leaky``, ``toolkit_version``, ``created_at``. Empty
-    but for the version when the job failed before it knew them.
+    ``probabilistic``, ``sample_kind``, ``leaky``, ``toolkit_version``, ``created_at``,
+    and ``timings`` (where and when it ran, see :data:`TIMING_KEYS`). Empty
+    but for the version when the job failed before it knew them; records
+    written before ``timings`` existed read back without them.
 ``metric_arrays``
     Metric key to the name of the array holding its per-window values.
 ``row``
@@ -47,6 +49,7 @@ The arrays
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Any, Callable
@@ -58,14 +61,14 @@ from toolkit.evaluation.aggregate import ScoredJob, job_row
 from toolkit.evaluation.evaluate import EvalResult
 from toolkit.forecast import Forecast
 from toolkit.metrics.table import METRICS
-from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.runs.jobs import SPEC_FIELDS_OUTSIDE_KEY, JobSpec, job_key
 from toolkit.windows import Windows
 
 __all__ = [
     "RECORD_LAYOUT", "JobRecord", "Showcase", "job_record", "failed_record", "to_document", "from_document",
     "record_json", "check_layout", "scored_job", "metric_values", "step_curve", "pedestrians", "time_step",
     "showcase", "mean_covariance", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP", "SHOWCASE_SAMPLES",
-    "check_record", "spec_matches",
+    "check_record", "spec_matches", "TIMING_KEYS", "job_timings",
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
@@ -76,6 +79,23 @@ RECORD_LAYOUT = 3
 SHOWCASE_FIRST = 10
 SHOWCASE_TOP = 3
 SHOWCASE_SAMPLES = 30
+
+#: ``facts["timings"]``: where and when a job ran, and its wall time by phase (seconds unless said otherwise).
+#: ``fit`` and ``predict`` are the facts ``fit_seconds`` and ``predict_seconds``, not repeated here.
+TIMING_KEYS = {
+    "worker": "the worker slot or process that ran the job (local: local-<slot>; Dask: the worker's address)",
+    "host": "host name of the worker",
+    "pid": "process id of the worker",
+    "started": "Unix time at which the job's set-up began",
+    "ended": "Unix time at which its record was complete",
+    "process_start": "seconds from the worker process's launch to its first job (0 for later jobs and Dask)",
+    "plugins": "importing the plug-ins",
+    "data": "reading the data and cutting the windows (0 when an earlier job of the process made the split)",
+    "create": "making the predictor (the first time, importing its module, e.g. torch)",
+    "score": "evaluation beyond fit and predict: read-only copies, forecast checks, every metric",
+    "record": "building the record: its leaderboard row and the showcase arrays",
+    "cpu": "CPU seconds of the worker process during the job (all its threads)",
+}
 
 _PEDESTRIANS = "agent"
 _STEP_PREFIX = "s_"
@@ -139,7 +159,8 @@ def _metric_arrays(per_window: dict[str, np.ndarray | None]) -> tuple[dict[str, 
     return arrays, index
 
 
-def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: float) -> JobRecord:
+def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: float,
+               timings: dict[str, Any] | None = None) -> JobRecord:
     """The record of an evaluated job (succeeded, or failed in the predictor).
 
     Parameters
@@ -152,7 +173,11 @@ def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
         ``(n, horizon, 2)`` future).
     seconds : float
         Wall time of the job.
+    timings : dict, optional
+        ``facts["timings"]`` (:data:`TIMING_KEYS`) known so far; ``record``
+        (the time spent here) and ``ended`` are added.
     """
+    t0 = time.perf_counter()
     facts = _plain({
         "n_windows": result.n_windows,
         "dt": float(test.dt),
@@ -177,6 +202,8 @@ def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
     record = JobRecord(job_key(spec), spec.to_dict(), result.status, result.error, arrays=arrays, seconds=seconds,
                        facts=facts, metric_arrays=index)
     record.row = job_row(scored_job(record))
+    if timings is not None:
+        record.facts["timings"] = _plain({**timings, "record": time.perf_counter() - t0, "ended": time.time()})
     return record
 
 
@@ -372,15 +399,18 @@ def scored_job(record: JobRecord) -> ScoredJob:
     )
 
 
-#: Fields of a job's configuration that are not part of its key (where the data lies, how jobs are grouped).
-_SPEC_FIELDS_OUTSIDE_KEY = ("data_dir", "group")
+def job_timings(record: JobRecord) -> dict[str, Any]:
+    """``facts["timings"]`` of a record (see :data:`TIMING_KEYS`), ``{}`` when it has none."""
+    timings = record.facts.get("timings")
+    return dict(timings) if isinstance(timings, dict) else {}
 
 
 def spec_matches(stored: Any, expected: dict[str, Any]) -> bool:
-    """Whether a stored configuration is the expected one (ignoring where the data lies and the grouping)."""
+    """Whether a stored configuration is the expected one (ignoring the fields outside the key: where the data
+    lies, the grouping and ordering)."""
     if not isinstance(stored, dict):
         return False
-    strip = lambda d: {k: v for k, v in d.items() if k not in _SPEC_FIELDS_OUTSIDE_KEY}  # noqa: E731
+    strip = lambda d: {k: v for k, v in d.items() if k not in SPEC_FIELDS_OUTSIDE_KEY}  # noqa: E731
     return json.dumps(strip(stored), sort_keys=True, default=str) == json.dumps(strip(expected), sort_keys=True,
                                                                                 default=str)
 
