@@ -23,6 +23,7 @@ class ConstantVelocity(BasePredictor):
 
     probabilistic = False
     stochastic = False
+    cost = "light"
 
     def __init__(self, n_velocity: int = 1):
         self.n_velocity = n_velocity

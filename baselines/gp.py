@@ -323,6 +323,7 @@ class GPTime(BasePredictor):
     """
 
     probabilistic = True
+    cost = "medium"
     quick_params: dict[str, Any] = {"n_hyper_windows": 300}
     tiny_params: dict[str, Any] = {"n_hyper_windows": 60}
 
@@ -460,6 +461,7 @@ class GPRegression(BasePredictor):
     """
 
     probabilistic = True
+    cost = "medium"
     quick_params: dict[str, Any] = {"n_train_windows": 800, "n_hyper_windows": 300}
     tiny_params: dict[str, Any] = {"n_train_windows": 150, "n_hyper_windows": 100}
 

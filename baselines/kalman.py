@@ -653,6 +653,7 @@ class KalmanCV(BasePredictor):
     """
 
     probabilistic = True
+    cost = "light"
     quick_params: dict[str, Any] = {"max_fit_windows": 2000}
     tiny_params: dict[str, Any] = {"max_fit_windows": 300}
 
@@ -784,6 +785,7 @@ class KalmanIMM(BasePredictor):
     """
 
     probabilistic = True
+    cost = "light"
     quick_params: dict[str, Any] = {"max_fit_windows": 800, "max_iter": 40}
     tiny_params: dict[str, Any] = {"max_fit_windows": 100, "max_iter": 4}
 

@@ -169,6 +169,7 @@ class KalmanAdaptive(BasePredictor):
     """
 
     probabilistic = True
+    cost = "light"
     quick_params: dict[str, Any] = {"max_fit_windows": 2000}
     tiny_params: dict[str, Any] = {"max_fit_windows": 200, "max_iter": 10}
 

@@ -222,6 +222,7 @@ class SocialForce(BasePredictor):
 
     probabilistic = False
     stochastic = False
+    cost = "medium"
     quick_params: dict[str, Any] = {"max_fit_windows": 500, "max_iter": 60}
     tiny_params: dict[str, Any] = {"max_fit_windows": 100, "max_iter": 10}
 
@@ -456,6 +457,7 @@ class CVAvoid(BasePredictor):
 
     probabilistic = False
     stochastic = False
+    cost = "light"
 
     def __init__(self, safety_distance: float = 0.5, max_turn: float = 60.0):
         self.safety_distance = safety_distance

@@ -200,6 +200,7 @@ class NetworkPredictor(BasePredictor):
 
     arch: str = "?"
     probabilistic = False
+    cost = "heavy"
     variant_params = ("mc", "gaussian", "ensemble")
     #: Constructor parameters passed to the network (the subclass's own; set when it is defined).
     _arch_param_names: tuple[str, ...] = ()

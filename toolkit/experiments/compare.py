@@ -167,9 +167,12 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     names = list(dict.fromkeys(config.predictors)) or ([] if config.predictions else list(registered_predictors()))
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
+    window_counts: dict[str, dict[str, int]] = {}
     for c in choices:
-        # Read every file now, so that bad data stops the run before any job starts.
+        # Read every file now, so that bad data stops the run before any job starts; the window
+        # counts go with the jobs (the runner starts the costliest first).
         split = choice_split(c, config, data_dir=data_dir, seed=config.seeds[0])
+        window_counts[c.label] = split.counts()
         if len(split.test) == 0 or len(split.train) == 0:
             where = data_dir if c.source is None else (c.source.get("source") or c.label)
             raise DataError(f"{c.label} under {config.protocol} has {split.counts()} windows of "
@@ -190,6 +193,7 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
                     obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                     overrides=overrides, plugins=plugins, data_dir=data_dir, tag=dict(config.tags), group=group,
                     source=c.source, dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold,
+                    window_counts=dict(window_counts[c.label]),
                 ))
     return specs + prediction_jobs(config)
 

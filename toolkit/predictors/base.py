@@ -10,7 +10,7 @@ fitted state ends in ``_``, ``get_params`` reads the signature, and
 Capabilities
     Every predictor (class or factory) declares three tags as attributes,
     read once when it is registered (:meth:`Capabilities.of`):
-    ``probabilistic``, ``stochastic`` and ``model_group``. What they mean
+    ``probabilistic``, ``stochastic``, ``model_group`` and ``cost``. What they mean
     and their defaults for plug-ins that do not declare them are listed
     in :class:`Capabilities`.
 
@@ -49,6 +49,7 @@ from toolkit.windows import Windows
 __all__ = [
     "Predictor",
     "Capabilities",
+    "COST_HINTS",
     "BasePredictor",
     "PredictorVariant",
     "PREDICTOR_FILE",
@@ -81,6 +82,19 @@ class Predictor(Protocol):
 
 
 # ------------------------------------------------------------ capabilities
+#: Named cost hints and their weights: relative cost of fitting on one training window.
+COST_HINTS = {"light": 1.0, "medium": 10.0, "heavy": 100.0}
+
+
+def _cost_weight(cost: Any, owner: str) -> float:
+    """The weight of a cost hint: a name of :data:`COST_HINTS` or a positive number."""
+    if isinstance(cost, str) and cost in COST_HINTS:
+        return COST_HINTS[cost]
+    if isinstance(cost, (int, float)) and not isinstance(cost, bool) and 0 < float(cost) < float("inf"):
+        return float(cost)
+    raise RegistryError(f"{owner}: cost must be one of {', '.join(COST_HINTS)} or a positive number, got {cost!r}")
+
+
 @dataclass(frozen=True)
 class Capabilities:
     """The tags a predictor declares about itself, read once when it is registered.
@@ -107,11 +121,19 @@ class Capabilities:
         deterministic and the MC variant of a network); their jobs on one
         dataset and seed run in one worker process so that the second finds
         the model in memory (default None: no sharing).
+    cost : float
+        How costly fitting is per training window, a weight: declared as
+        ``"light"`` (1: constant velocity, Kalman filters), ``"medium"`` (10:
+        Gaussian processes, fitted social forces; the default of plug-ins
+        that do not say) or ``"heavy"`` (100: networks, ensembles), or as a
+        positive number. The runner starts the costliest jobs first
+        (:mod:`toolkit.runs.schedule`); results never depend on it.
     """
 
     probabilistic: bool = True
     stochastic: bool = True
     model_group: str | None = None
+    cost: float = COST_HINTS["medium"]
 
     @classmethod
     def of(
@@ -121,6 +143,7 @@ class Capabilities:
         probabilistic: bool | None = None,
         stochastic: bool | None = None,
         model_group: str | None = None,
+        cost: str | float | None = None,
     ) -> "Capabilities":
         """The capabilities ``obj`` declares; arguments that are not None take precedence.
 
@@ -128,13 +151,14 @@ class Capabilities:
         ----------
         obj : class or callable
             A predictor class, a :class:`PredictorVariant` or a factory.
-        probabilistic, stochastic, model_group : optional
+        probabilistic, stochastic, model_group, cost : optional
             Given at registration (``register_predictor(..., probabilistic=...)``).
 
         Raises
         ------
         RegistryError
-            ``model_group`` is neither a non-empty string nor None.
+            ``model_group`` is neither a non-empty string nor None, or
+            ``cost`` is neither a name of :data:`COST_HINTS` nor a positive number.
         """
         defaults = cls()
         prob = getattr(obj, "probabilistic", defaults.probabilistic) if probabilistic is None else probabilistic
@@ -145,7 +169,10 @@ class Capabilities:
                 f"{getattr(obj, '__name__', type(obj).__name__)}: model_group must be a non-empty string or None, "
                 f"got {group!r}"
             )
-        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group)
+        hint = getattr(obj, "cost", None) if cost is None else cost
+        hint = "medium" if hint is None else hint
+        weight = _cost_weight(hint, getattr(obj, "__name__", type(obj).__name__))
+        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group, cost=weight)
 
 
 # ------------------------------------------------------------ class paths
@@ -190,9 +217,9 @@ class BasePredictor:
     description : str
         One line for ``traj predictors``; the registry falls back to the
         first line of the docstring.
-    probabilistic, stochastic, model_group
+    probabilistic, stochastic, model_group, cost
         Declared capabilities, see :class:`Capabilities` (defaults True,
-        True, None).
+        True, None, ``"medium"``).
     variant_params : tuple of str
         Constructor parameters that select a registered variant (see
         :class:`PredictorVariant`): written by :meth:`save`, left out of
@@ -209,6 +236,7 @@ class BasePredictor:
     probabilistic: bool = Capabilities.probabilistic
     stochastic: bool = Capabilities.stochastic
     model_group: str | None = Capabilities.model_group
+    cost: str | float = "medium"
     variant_params: tuple[str, ...] = ()
     quick_params: dict[str, Any] = {}
     tiny_params: dict[str, Any] = {}
@@ -433,7 +461,7 @@ class PredictorVariant:
         Constructor arguments fixed or changed by the variant (e.g. ``{"mc": True}``).
     description : str
         One line for ``traj predictors``.
-    probabilistic, stochastic, model_group : optional
+    probabilistic, stochastic, model_group, cost : optional
         Capabilities of the variant (see :class:`Capabilities`); None takes the class's.
 
     Raises
@@ -448,6 +476,7 @@ class PredictorVariant:
     probabilistic: bool | None = None
     stochastic: bool | None = None
     model_group: str | None = None
+    cost: str | float | None = None
 
     def __post_init__(self) -> None:
         defaults = dict(self.defaults)
@@ -455,9 +484,9 @@ class PredictorVariant:
         if unknown:
             raise ConfigError(f"variant of {self.cls.__name__}: unknown parameter(s) {', '.join(unknown)}")
         object.__setattr__(self, "defaults", defaults)
-        for tag in ("probabilistic", "stochastic", "model_group"):
+        for tag in ("probabilistic", "stochastic", "model_group", "cost"):
             if getattr(self, tag) is None:
-                object.__setattr__(self, tag, getattr(self.cls, tag))
+                object.__setattr__(self, tag, getattr(self.cls, tag, None))
 
     @property
     def quick_params(self) -> dict[str, Any]:

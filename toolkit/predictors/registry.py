@@ -117,6 +117,11 @@ class PredictorInfo:
         """Predictors of one group share a trained model (and a worker process)."""
         return self.capabilities.model_group
 
+    @property
+    def cost(self) -> float:
+        """Relative cost of fitting per training window (orders jobs, longest first)."""
+        return self.capabilities.cost
+
 
 _LOCK = threading.RLock()
 _REGISTRY: dict[str, PredictorInfo] = {}
@@ -195,7 +200,7 @@ def _register(
     if_absent : bool
         Return the registered predictor instead of raising when the name is taken.
     **capabilities
-        ``probabilistic``, ``stochastic``, ``model_group`` given at registration.
+        ``probabilistic``, ``stochastic``, ``model_group``, ``cost`` given at registration.
     """
     if not isinstance(name, str) or not name or name != name.strip():
         raise RegistryError(f"predictor names must be non-empty strings without surrounding spaces, got {name!r}")
@@ -229,6 +234,7 @@ def register_predictor(
     probabilistic: bool | None = None,
     stochastic: bool | None = None,
     model_group: str | None = None,
+    cost: str | float | None = None,
 ) -> Callable[[Any], Any]:
     """Decorator registering a predictor class (or factory) under ``name``.
 
@@ -239,7 +245,7 @@ def register_predictor(
     description : str, optional
         One line; defaults to the object's own ``description``, else the
         first line of its docstring.
-    probabilistic, stochastic, model_group : optional
+    probabilistic, stochastic, model_group, cost : optional
         Capabilities (see :class:`~toolkit.predictors.base.Capabilities`);
         by default the object's attributes of these names, else the
         documented defaults.
@@ -258,7 +264,7 @@ def register_predictor(
 
     def decorate(obj: Any) -> Any:
         _register(name, obj, description=description, probabilistic=probabilistic, stochastic=stochastic,
-                  model_group=model_group)
+                  model_group=model_group, cost=cost)
         return obj
 
     return decorate
@@ -430,8 +436,8 @@ class RecalibratedFactory:
     (which ignores those it does not accept). The factory carries the base
     predictor's ``quick_params`` and ``tiny_params``, so ``--quick`` and the
     conformance suite's tiny budgets reach the inner predictor, and its
-    capabilities: probabilistic, stochastic and in the model group as the
-    base predictor is.
+    capabilities: probabilistic, stochastic, in the model group and of the
+    cost the base predictor is.
 
     Parameters
     ----------
@@ -449,6 +455,7 @@ class RecalibratedFactory:
         self.probabilistic = True
         self.stochastic = base.stochastic
         self.model_group = base.model_group
+        self.cost = base.cost
         self.quick_params = _budget(base.factory, "quick_params")
         self.tiny_params = _budget(base.factory, "tiny_params")
         self._own = set(self.wrapper.param_names()) - {"inner"}

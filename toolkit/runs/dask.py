@@ -52,7 +52,13 @@ def _dask_task(spec_dicts: list[dict[str, Any]]) -> list[tuple[dict[str, Any], d
     def keep(rec: JobRecord) -> None:
         out.append((to_document(rec), rec.arrays))
 
-    execute_jobs([JobSpec.from_dict(d) for d in spec_dicts], keep)
+    try:
+        from distributed import get_worker  # on a worker, dask is there
+
+        worker = str(get_worker().address)
+    except (ImportError, ValueError):  # not on a worker (called directly)
+        worker = ""
+    execute_jobs([JobSpec.from_dict(d) for d in spec_dicts], keep, worker=worker)
     return out
 
 
@@ -61,8 +67,12 @@ def _one_line(exc: BaseException) -> str:
 
 
 def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | None, timeout: float | None,
-             arrived: Callable[[list[JobRecord]], None]) -> None:
+             arrived: Callable[[list[JobRecord]], None]) -> tuple[str, ...]:
     """Submit each group to the cluster; the timeout counts from submission, per round of workers.
+
+    Groups are given priorities in their order (the first runs first), so
+    that the scheduler starts them in the runner's order (longest first).
+    Returns the addresses of the cluster's workers.
 
     A job whose task raises fails alone. When the cluster itself is lost (the
     scheduler closes, every future is cancelled), every unfinished job fails
@@ -94,6 +104,7 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
         raise ConfigError(failure)
     futures: dict[Any, list[JobSpec]] = {}
     pending: set = set()
+    workers: tuple[str, ...] = ()
 
     def lose_the_rest(exc: BaseException) -> None:
         """Fail every job not finished: those submitted and pending, and those never submitted."""
@@ -104,18 +115,20 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
 
     try:
         try:
-            slots = max(1, sum(client.nthreads().values()))
+            nthreads = client.nthreads()
+            workers = tuple(sorted(str(w) for w in nthreads))
+            slots = max(1, sum(nthreads.values()))
             deadline = {}
             now = time.monotonic()
             for i, g in enumerate(groups):
-                f = client.submit(_dask_task, [s.to_dict() for s in g], pure=False)
+                f = client.submit(_dask_task, [s.to_dict() for s in g], pure=False, priority=len(groups) - i)
                 futures[f] = g
                 pending.add(f)
                 if timeout is not None:
                     deadline[f] = now + timeout * (i // slots + 1)
         except Exception as exc:  # noqa: BLE001 - the cluster went away while jobs were submitted
             lose_the_rest(exc)
-            return
+            return workers
         while pending:
             try:
                 done, _ = wait(list(pending), timeout=0.5, return_when="FIRST_COMPLETED")
@@ -125,11 +138,11 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
                 done = {f for f in pending if f.status in ("finished", "error")}
                 _collect(done, futures, pending, store, arrived)
                 lose_the_rest(exc)
-                return
+                return workers
             if any(f.status == "cancelled" for f in done):
                 _collect({f for f in done if f.status != "cancelled"}, futures, pending, store, arrived)
                 lose_the_rest(RuntimeError("its futures were cancelled"))
-                return
+                return workers
             _collect(done, futures, pending, store, arrived)
             if timeout is not None:
                 t = time.monotonic()
@@ -140,6 +153,7 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
                              for s in futures[fut]])
     finally:
         _close_quietly(client)
+    return workers
 
 
 def _close_quietly(client: Any) -> None:

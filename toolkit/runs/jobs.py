@@ -15,7 +15,7 @@ from typing import Any
 from toolkit._version import __version__
 from toolkit.data.datasets import Dataset
 
-__all__ = ["JobSpec", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES"]
+__all__ = ["JobSpec", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES", "SPEC_FIELDS_OUTSIDE_KEY"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,12 @@ class JobSpec:
         Frames per second of a dataset of one's own.
     fold : str, optional
         ``loo`` on a dataset of one's own: the file tested on.
+    window_counts : dict, optional
+        Windows of the job's split per part (``train``, ``val``, ``test``),
+        as counted when the grid was planned (the data is read then anyway);
+        the runner orders jobs by the cost they imply
+        (:mod:`toolkit.runs.schedule`). Not part of the key, like
+        ``data_dir`` and ``group``.
 
     ``source``, ``dt``, ``fps`` and ``fold`` enter the key only when set, so
     jobs that leave them out keep their keys.
@@ -71,6 +77,7 @@ class JobSpec:
     dt: float | None = None
     fps: float | None = None
     fold: str | None = None
+    window_counts: dict[str, int] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -101,6 +108,10 @@ def data_fingerprint(data_dir: str | Path) -> str:
     return _FINGERPRINTS[key]
 
 
+#: Fields of a job's configuration that are not part of its key (where the data lies, how jobs are grouped
+#: and ordered).
+SPEC_FIELDS_OUTSIDE_KEY = ("data_dir", "group", "window_counts")
+
 #: Overrides that change where things are cached, not what is computed (left out of job keys).
 KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain"})
 
@@ -116,8 +127,8 @@ def _plugin_identity(spec: str) -> str:
 def job_key(spec: JobSpec) -> str:
     """The stable key of a job: configuration, toolkit version and data fingerprint (of a dataset of one's own: its)."""
     d = spec.to_dict()
-    d.pop("data_dir")
-    d.pop("group")
+    for outside in SPEC_FIELDS_OUTSIDE_KEY:
+        d.pop(outside)
     d["plugins"] = [_plugin_identity(p) for p in spec.plugins]
     d["overrides"] = {k: v for k, v in spec.overrides.items() if k not in KEY_IGNORED_OVERRIDES}
     d["toolkit_version"] = __version__

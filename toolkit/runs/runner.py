@@ -22,12 +22,17 @@ Backends
 
 Predictors that share a trained model (e.g. ``lstm`` and ``lstm-mc``) run
 in one process, one after the other, so that the model is trained once.
+
+Pending groups of jobs start longest first, by an estimated cost
+(:mod:`toolkit.runs.schedule`), on every backend, so that the workers
+finish together; the order never changes a result.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -43,6 +48,7 @@ from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.local import run_group_subprocess
 from toolkit.runs.records import JobRecord
+from toolkit.runs.schedule import WorkerUse, longest_first, worker_use
 from toolkit.runs.store import ResultStore
 
 __all__ = ["run_jobs", "RunOptions", "RunPaths", "RunSummary", "BACKENDS"]
@@ -114,18 +120,30 @@ class RunPaths(Protocol):
 
 @dataclass
 class RunSummary:
-    """What a run did: records of every job of the grid, and counts."""
+    """What a run did: records of every job of the grid, and counts.
+
+    ``started`` and ``ended`` are the Unix times of the run; ``workers`` the
+    labels of the worker slots it used (``local-0``, ...; Dask workers'
+    addresses; ``inline``).
+    """
 
     records: list[JobRecord]
     computed: int
     skipped: int
     failed: int
     seconds: float
+    started: float = float("nan")
+    ended: float = float("nan")
+    workers: tuple[str, ...] = ()
 
     def describe(self) -> str:
         """One line: jobs computed, taken from the store, failed, and the wall time."""
         return (f"{self.computed} job(s) computed, {self.skipped} taken from the results store, {self.failed} failed "
                 f"in {self.seconds:.1f} s")
+
+    def worker_use(self) -> list[WorkerUse]:
+        """Busy time and idle share of each worker over this run (:func:`toolkit.runs.schedule.worker_use`)."""
+        return worker_use(self.records, self.started, self.ended, self.workers)
 
 
 def _groups(specs: list[JobSpec]) -> list[list[JobSpec]]:
@@ -158,7 +176,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
     cores = os.cpu_count() or 1
     n_jobs = max(1, int(options.n_jobs or cores))
     fresh, on_record = options.fresh, options.on_record
-    t_start = time.perf_counter()
+    t_start, started = time.perf_counter(), time.time()
     by_key: dict[str, JobRecord] = {}
     todo: list[JobSpec] = []
     for s in specs:
@@ -174,8 +192,9 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
     if on_record:
         for rec in by_key.values():
             on_record(rec)
-    groups = _groups(todo)
+    groups = longest_first(_groups(todo))
     lock = threading.Lock()
+    workers: tuple[str, ...] = ()
     counts = {"done": skipped, "failed": 0, "running": 0}
     bar = progress_bar(total=len(specs), desc="jobs", unit="job", disable=not options.progress)
     bar.update(skipped)
@@ -200,26 +219,36 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
                     store.put(rec)
                 recs.append(rec)
 
-            execute_jobs(group, keep)
+            execute_jobs(group, keep, worker="inline")
             arrived(recs)
+        workers = ("inline",) if groups else ()
     elif options.backend == "local":
-        threads = max(1, cores // min(n_jobs, max(1, len(groups))))
+        parallel = min(n_jobs, max(1, len(groups)))
+        threads = max(1, cores // parallel)
+        slots: queue.SimpleQueue[str] = queue.SimpleQueue()
+        workers = tuple(f"local-{i}" for i in range(parallel)) if groups else ()
+        for label in workers:
+            slots.put(label)
 
         def task(group: list[JobSpec]) -> None:
+            slot = slots.get()  # at most `parallel` tasks run at once, so a slot is always free
             with lock:
                 counts["running"] += 1
             try:
-                recs = run_group_subprocess(group, store, paths.logs, paths.failed, options.timeout, threads)
+                recs = run_group_subprocess(group, store, paths.logs, paths.failed, options.timeout, threads, slot)
             finally:
+                slots.put(slot)
                 with lock:
                     counts["running"] -= 1
             arrived(recs)
 
         if groups:
-            Parallel(n_jobs=min(n_jobs, len(groups)), backend="threading")(delayed(task)(g) for g in groups)
+            # one group per dispatch, in the order given (longest first)
+            Parallel(n_jobs=parallel, backend="threading", batch_size=1)(delayed(task)(g) for g in groups)
     else:
-        run_dask(groups, store, options.scheduler, options.timeout, arrived)
+        workers = run_dask(groups, store, options.scheduler, options.timeout, arrived)
     bar.close()
     records = [by_key[job_key(s)] for s in specs]
     failed = sum(r.status != "ok" for r in records)
-    return RunSummary(records, len(todo), skipped, failed, time.perf_counter() - t_start)
+    return RunSummary(records, len(todo), skipped, failed, time.perf_counter() - t_start, started, time.time(),
+                      workers)
