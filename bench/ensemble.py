@@ -18,13 +18,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import best_of  # noqa: E402
 from bayes.ensemble import Ensemble, train_ensemble  # noqa: E402
 from bayes.models import GAUSSIAN_OUTPUTS, build_network  # noqa: E402
 from bayes.training import Normaliser, TrainConfig, train_network  # noqa: E402
@@ -32,15 +32,6 @@ from toolkit.data.protocols import make_split  # noqa: E402
 from toolkit.progress import set_quiet  # noqa: E402
 
 ARCHS = ("lstm", "cnn", "cnn-lstm")
-
-
-def _best_of(repeats: int, fn) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def main() -> None:
@@ -70,7 +61,7 @@ def main() -> None:
             members = Ensemble.build(arch, 8, 12, args.members, 0, dropout=0.0, n_outputs=GAUSSIAN_OUTPUTS)
             train_ensemble(members, x, y, None, None, config)
 
-        t_one, t_ens = _best_of(args.repeats, one), _best_of(args.repeats, ensemble)
+        t_one, t_ens = best_of(args.repeats, one), best_of(args.repeats, ensemble)
         rate_one, rate_ens = len(x) * args.epochs / t_one, len(x) * args.epochs / t_ens
         print(f"{arch:10s} {rate_one:10.0f} {rate_ens:14.0f} {t_ens / t_one:11.2f}")
 

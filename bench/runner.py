@@ -26,6 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import local_cluster  # noqa: E402
 from toolkit.data.scenes import resolve_data_dir  # noqa: E402
 from toolkit.experiments.compare import CompareConfig, build_jobs  # noqa: E402
 from toolkit.experiments.layout import RunDirectory  # noqa: E402
@@ -80,11 +81,8 @@ def main() -> None:
     put, get, size = store_overhead(specs)
     print(f"store per job: put {put:.1f} ms, get {get:.1f} ms (record of {size / 1e3:.0f} kB of arrays)")
     if not args.no_dask:
-        from dask.distributed import LocalCluster
-
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                          dashboard_address=None) as cluster:
-            td, fd = timed_run(specs, backend="dask", scheduler=cluster.scheduler_address)
+        with local_cluster(2) as address:
+            td, fd = timed_run(specs, backend="dask", scheduler=address)
         print(f"dask (LocalCluster, 2 workers): {td:7.1f} s  ({fd} failed)   local --jobs 2 / dask = {t2 / td:.2f}")
 
 

@@ -35,6 +35,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import best_of  # noqa: E402
 from bayes import cache  # noqa: E402
 from bayes.models import build_network  # noqa: E402
 from bayes.predictors import mc_passes  # noqa: E402
@@ -53,16 +54,6 @@ DATASETS = ("eth", "zara1", "zara2")
 PAPER = PAPER_TABLE1
 
 
-def _best_of(repeats: int, fn) -> float:
-    """Smallest wall time of ``repeats`` calls (the least disturbed by other load)."""
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def bench_throughput(data_dir: str, large_batch: int, epochs: int, repeats: int) -> None:
     split = make_split("zara2", "within", data_dir=data_dir)
     norm = Normaliser.fit(split.train)
@@ -79,7 +70,7 @@ def bench_throughput(data_dir: str, large_batch: int, epochs: int, repeats: int)
                 net = build_network(arch, 8, 12)
                 train_network(net, x, y, None, None, TrainConfig(epochs=epochs, batch_size=batch, patience=epochs))
                 nets[arch] = net
-            rates.append(len(x) * epochs / _best_of(repeats, run))
+            rates.append(len(x) * epochs / best_of(repeats, run))
         print(f"{arch:10s} {rates[0]:12.0f} {rates[1]:12.0f}")
     n_samples = 30
     rows_options = (256, 512, 1024, 2048, 4096, len(x_test) * n_samples)
@@ -96,9 +87,9 @@ def bench_throughput(data_dir: str, large_batch: int, epochs: int, repeats: int)
                 for _ in range(n_samples):
                     net(x_test, generator)
 
-        cells = [len(x_test) / _best_of(repeats, loop)]
+        cells = [len(x_test) / best_of(repeats, loop)]
         for rows in rows_options:
-            cells.append(len(x_test) / _best_of(repeats, lambda: mc_passes(net, x_test, n_samples, 0, rows)))
+            cells.append(len(x_test) / best_of(repeats, lambda: mc_passes(net, x_test, n_samples, 0, rows)))
         print(f"{arch:10s} " + " ".join(f"{c:11.0f}" for c in cells))
 
 

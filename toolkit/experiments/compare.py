@@ -140,7 +140,13 @@ class CompareConfig:
 
 @dataclass
 class CompareOutput:
-    """Rows of the leaderboard, of the per-step curves and of the baseline differences, and where they went."""
+    """Rows of the leaderboard, of the per-step curves and of the baseline differences, and where they went.
+
+    ``seconds`` is the wall time of each stage of the run in this process:
+    ``plan`` (building the grid: imports, reading and checking the data),
+    ``jobs`` (running them) and ``aggregate`` (leaderboard rows, bootstrap
+    intervals and the files written).
+    """
 
     rows: list[dict[str, Any]]
     steps: list[dict[str, Any]]
@@ -148,6 +154,7 @@ class CompareOutput:
     summary: RunSummary
     columns: list[str]
     paths: RunDirectory
+    seconds: dict[str, float] = field(default_factory=dict)
 
 
 def failed_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -238,7 +245,9 @@ def run_grid(
     baseline : str, optional
         A predictor among those compared: adds the paired differences to it.
     """
+    t0 = time.perf_counter()
     specs = [s for c in configs for s in build_jobs(c)]
+    seconds = {"plan": time.perf_counter() - t0}
     run = run or RunOptions()
     if aggregate is not None and aggregate.n_resamples < 0:
         raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
@@ -251,7 +260,9 @@ def run_grid(
         removed = paths.sweep_debris(started)
         if removed:
             log.info("removed %d file(s) left by killed runs under %s", len(removed), paths.run_dir)
+        t0 = time.perf_counter()
         summary = run_jobs(specs, paths, run)
+        t1 = time.perf_counter()
         rows, values = aggregate_jobs([scored_job(r) for r in summary.records], aggregate)
         paths.write_manifest([job_key(s) for s in specs])
         tags = list(dict.fromkeys(k for c in configs for k in c.tags))
@@ -263,4 +274,5 @@ def run_grid(
         if baseline is not None:
             base = baseline_rows(values, baseline, options=aggregate)
             write_csv(base, paths.baseline, baseline_columns(tags))
-    return CompareOutput(rows, steps, base, summary, columns, paths)
+        seconds.update(jobs=t1 - t0, aggregate=time.perf_counter() - t1)
+    return CompareOutput(rows, steps, base, summary, columns, paths, seconds)

@@ -10,11 +10,12 @@ the groups of jobs (:func:`toolkit.runs.runner.run_jobs`: jobs of one
 process) in order of an estimated cost, largest first (the LPT rule of
 scheduling).
 
-The estimate of a job is ``cost * train + SCORE_WEIGHT * test``: the
-predictor's declared cost weight (:class:`toolkit.predictors.base.Capabilities`,
+The estimate of a job is ``cost * (train + test) + SCORE_WEIGHT * test``:
+the predictor's declared cost weight (:class:`toolkit.predictors.base.Capabilities`,
 ``light`` 1, ``medium`` 10 -- the default of a plug-in that does not say --,
-``heavy`` 100) times its training windows, plus the scoring of its test
-windows. The window counts are those of :attr:`JobSpec.window_counts`,
+``heavy`` 100) times the windows it fits on and forecasts (a GP over time
+fits one process per test window; MC dropout runs 30 passes over each),
+plus the scoring of its test windows. The window counts are those of :attr:`JobSpec.window_counts`,
 counted when the grid was planned (the data is read then to check it), so no
 window is cut twice; a job without them counts one window of each. Jobs of a
 group that share a trained model (``model_group``) count its training once.
@@ -41,7 +42,7 @@ from toolkit.predictors.registry import get_predictor
 from toolkit.runs.jobs import JobSpec
 from toolkit.runs.records import JobRecord, job_timings
 
-__all__ = ["SCORE_WEIGHT", "fit_cost", "job_cost", "group_cost", "longest_first", "WorkerUse", "worker_use"]
+__all__ = ["SCORE_WEIGHT", "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first", "WorkerUse", "worker_use"]
 
 #: Estimated cost of scoring one test window (every metric), in the units of the cost weights.
 SCORE_WEIGHT = 2.0
@@ -65,9 +66,14 @@ def fit_cost(spec: JobSpec) -> float:
     return _weight(spec.predictor) * _counts(spec)[0]
 
 
+def forecast_cost(spec: JobSpec) -> float:
+    """Estimated cost of forecasting and scoring the job's test windows."""
+    return (_weight(spec.predictor) + SCORE_WEIGHT) * _counts(spec)[1]
+
+
 def job_cost(spec: JobSpec) -> float:
-    """Estimated cost of one job: fitting (:func:`fit_cost`) and scoring its test windows."""
-    return fit_cost(spec) + SCORE_WEIGHT * _counts(spec)[1]
+    """Estimated cost of one job: :func:`fit_cost` plus :func:`forecast_cost`."""
+    return fit_cost(spec) + forecast_cost(spec)
 
 
 def _model_of(spec: JobSpec) -> str:
@@ -85,7 +91,7 @@ def group_cost(group: Sequence[JobSpec]) -> float:
     for spec in group:
         model = _model_of(spec)
         fits[model] = max(fits.get(model, 0.0), fit_cost(spec))
-    return sum(fits.values()) + sum(SCORE_WEIGHT * _counts(s)[1] for s in group)
+    return sum(fits.values()) + sum(forecast_cost(s) for s in group)
 
 
 def longest_first(groups: Iterable[Sequence[JobSpec]]) -> list[Sequence[JobSpec]]:

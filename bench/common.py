@@ -1,0 +1,57 @@
+"""Helpers shared by the benchmark scripts: best-of timing, CPU time of a process tree, a local Dask cluster.
+
+The scripts run from a checkout (``python bench/NAME.py``); each puts the
+repository root on ``sys.path`` before importing this module.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import resource
+import time
+from typing import Callable, Iterator
+
+__all__ = ["best_of", "cpu_seconds", "local_cluster"]
+
+
+def best_of(repeats: int, fn: Callable[[], object]) -> float:
+    """Smallest wall time of ``repeats`` calls (the least disturbed by other load)."""
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def cpu_seconds() -> dict[str, float]:
+    """CPU seconds (user + system) so far of this process and of its children.
+
+    ``children`` counts the children that ended (``RUSAGE_CHILDREN``, e.g.
+    the local backend's workers) plus, when psutil is installed, those still
+    running (e.g. the worker processes of a local Dask cluster).
+    """
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    ended = resource.getrusage(resource.RUSAGE_CHILDREN)
+    children = ended.ru_utime + ended.ru_stime
+    try:
+        import psutil
+    except ImportError:
+        psutil = None
+    if psutil is not None:
+        for child in psutil.Process(os.getpid()).children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                t = child.cpu_times()
+                children += t.user + t.system
+    return {"parent": own.ru_utime + own.ru_stime, "children": children}
+
+
+@contextlib.contextmanager
+def local_cluster(n_workers: int) -> Iterator[str]:
+    """A Dask ``LocalCluster`` of ``n_workers`` worker processes (one thread each) on loopback; yields its address."""
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        yield cluster.scheduler_address
