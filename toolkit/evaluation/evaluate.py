@@ -42,6 +42,10 @@ class EvalResult:
         Pedestrian of each test window.
     status : str
         ``"ok"`` or ``"failed"`` (then ``error`` says why in one line).
+    fit_seconds, predict_seconds : float
+        Wall time of ``fit`` and of ``predict``.
+    fit_cpu_seconds, predict_cpu_seconds : float
+        CPU time of this process (all its threads) during ``fit`` and ``predict``.
     sample_kind : str or None
         How the sample-view metrics got the forecast's paths
         (:attr:`toolkit.forecast.Forecast.sample_kind`: ``"native"``,
@@ -58,6 +62,8 @@ class EvalResult:
     agents: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
     fit_seconds: float = float("nan")
     predict_seconds: float = float("nan")
+    fit_cpu_seconds: float = float("nan")
+    predict_cpu_seconds: float = float("nan")
     fit_info: dict[str, Any] = field(default_factory=dict)
     leaky: bool = False
     probabilistic: bool = False
@@ -197,21 +203,21 @@ def evaluate(
         return result
     stage = "fit"
     try:
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         # private read-only copies: a predictor cannot change what other jobs (or the scoring) see
         given = {"train": (split.train.read_only(), split.train)}
         if len(split.val):
             given["val"] = (split.val.read_only(), split.val)
         with _guard_inputs(name, stage, given):
             predictor.fit(given["train"][0], given["val"][0] if "val" in given else None)
-        result.fit_seconds = time.perf_counter() - t0
+        result.fit_seconds, result.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - cpu0
         stage = "predict"
         obs = test.observed()
         given = {"obs": (obs.read_only(), obs)}
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         with _guard_inputs(name, stage, given):
             forecast = predictor.predict(given["obs"][0], horizon, seed=seed)
-        result.predict_seconds = time.perf_counter() - t0
+        result.predict_seconds, result.predict_cpu_seconds = time.perf_counter() - t0, time.process_time() - cpu0
         forecast = check_forecast(forecast, len(test), horizon, name)
     except PredictorError as exc:
         result.status, result.error = "failed", str(exc)

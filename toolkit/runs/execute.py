@@ -100,6 +100,7 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
         if value == value:
             timings["score"] -= value
     timings["cpu"] = time.process_time() - cpu0
+    timings["fit_cpu"], timings["predict_cpu"] = result.fit_cpu_seconds, result.predict_cpu_seconds
     return job_record(spec, result, splits[skey].test, seconds=time.perf_counter() - t0, timings=timings)
 
 

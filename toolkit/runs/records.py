@@ -95,6 +95,8 @@ TIMING_KEYS = {
     "score": "evaluation beyond fit and predict: read-only copies, forecast checks, every metric",
     "record": "building the record: its leaderboard row and the showcase arrays",
     "cpu": "CPU seconds of the worker process during the job (all its threads)",
+    "fit_cpu": "CPU seconds of the worker process during fit",
+    "predict_cpu": "CPU seconds of the worker process during predict",
 }
 
 _PEDESTRIANS = "agent"
