@@ -15,13 +15,18 @@ from typing import Callable, Iterator
 __all__ = ["best_of", "cpu_seconds", "local_cluster"]
 
 
-def best_of(repeats: int, fn: Callable[[], object]) -> float:
-    """Smallest wall time of ``repeats`` calls (the least disturbed by other load)."""
+def best_of(repeats: int, fn: Callable[[], object], clock: Callable[[], float] = time.perf_counter) -> float:
+    """Smallest time of ``repeats`` calls (the least disturbed by other load).
+
+    ``clock`` is wall time by default; ``time.process_time`` measures this
+    process's CPU time instead, which other processes on a shared machine
+    disturb far less (for one thread, the time the work itself took).
+    """
     best = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
 
 

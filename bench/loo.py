@@ -78,6 +78,13 @@ def measured_run(config: CompareConfig, out: Path, run: RunOptions) -> dict[str,
     return {"output": output, "wall": wall, "cpu": {k: cpu1[k] - cpu0[k] for k in cpu0}}
 
 
+def without_clocks(info: Any) -> Any:
+    """``fit_info`` without its clocks and cache facts, at any depth (a mean row holds one per dataset)."""
+    if isinstance(info, dict):
+        return {k: without_clocks(v) for k, v in info.items() if k not in CLOCK_FIT_INFO}
+    return info
+
+
 def same_leaderboard(a: Path, b: Path) -> bool:
     """The two CSVs agree in every column but the clocks (and the clocks and cache facts inside ``fit_info``)."""
     import json
@@ -86,8 +93,8 @@ def same_leaderboard(a: Path, b: Path) -> bool:
 
     def plain(path: Path) -> pd.DataFrame:
         df = pd.read_csv(path).drop(columns=list(CLOCK_COLUMNS))
-        df["fit_info"] = [json.dumps({k: v for k, v in json.loads(x).items() if k not in CLOCK_FIT_INFO},
-                                     sort_keys=True) if isinstance(x, str) else x for x in df["fit_info"]]
+        df["fit_info"] = [json.dumps(without_clocks(json.loads(x)), sort_keys=True) if isinstance(x, str) else x
+                          for x in df["fit_info"]]
         return df
 
     try:
@@ -228,7 +235,7 @@ def layer_shapes(net, obs_len: int, batch: int) -> list[tuple[str, float, list[t
 
 
 def matmul_rate(m: int, k: int, n: int, repeats: int) -> float:
-    """FLOP/s of ``torch.matmul`` of a ``(m, k)`` by a ``(k, n)`` float32 matrix (best of ``repeats``)."""
+    """FLOP per CPU-second of ``torch.matmul`` of a ``(m, k)`` by a ``(k, n)`` float32 matrix (best of ``repeats``)."""
     import torch
 
     a, b = torch.randn(m, k), torch.randn(k, n)
@@ -239,11 +246,15 @@ def matmul_rate(m: int, k: int, n: int, repeats: int) -> float:
             torch.matmul(a, b)
 
     run()
-    return 2.0 * m * k * n * calls / best_of(repeats, run)
+    return 2.0 * m * k * n * calls / best_of(repeats, run, clock=time.process_time)
 
 
-def bare_epoch(net, n: int, obs_len: int, pred_len: int, batch: int, repeats: int) -> float:
-    """Seconds of one epoch of a minimal training loop (Adam, MSE, dropout masks) over ``n`` preloaded windows."""
+def bare_epoch(net, n: int, obs_len: int, pred_len: int, batch: int, repeats: int) -> tuple[float, float]:
+    """Wall and CPU seconds of one epoch of a minimal training loop (Adam, MSE, dropout masks) over ``n`` windows.
+
+    The tensors are made before the clock starts; the epoch is the loop over
+    shuffled mini-batches and nothing else (no validation, no copies).
+    """
     import torch
     from torch.nn import functional as F
 
@@ -261,7 +272,12 @@ def bare_epoch(net, n: int, obs_len: int, pred_len: int, batch: int, repeats: in
             loss.backward()
             optimiser.step()
 
-    return best_of(repeats, epoch)
+    best_wall = best_cpu = float("inf")
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        epoch()
+        best_wall, best_cpu = min(best_wall, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+    return best_wall, best_cpu
 
 
 def print_networks(output: CompareOutput, threads: int, repeats: int, max_windows: int) -> None:
@@ -278,16 +294,19 @@ def print_networks(output: CompareOutput, threads: int, repeats: int, max_window
         print("\n(no point-head network was trained in this grid: no training-speed figures)")
         return
     torch.set_num_threads(threads)
-    print(f"\n== training speed per architecture ({threads} torch thread(s), as each worker had; measured after the "
-          "grid, alone on the machine only if nothing else runs)")
+    print(f"\n== training speed per architecture ({threads} torch thread(s), as each worker had); CPU seconds "
+          "unless marked wall, as other load on the machine\n   inflates wall time (the bare loop runs after the grid)")
     peak = matmul_rate(1024, 1024, 1024, repeats)
-    print(f"torch.matmul 1024 x 1024 x 1024: {peak / 1e9:.1f} GFLOP/s")
-    print(f"{'network':9s} {'windows':>8s} {'batch':>5s} {'toolkit s/epoch':>15s} {'bare s/epoch':>12s} "
-          f"{'toolkit/bare':>12s} {'fwd MFLOP/win':>13s} {'matmul GFLOP/s':>14s} {'toolkit %':>9s} {'bare %':>7s}")
+    print(f"torch.matmul 1024 x 1024 x 1024: {peak / 1e9:.1f} GFLOP per CPU-second")
+    header = (f"{'network':9s} {'windows':>7s} {'batch':>5s} {'toolkit':>8s} {'toolkit':>8s} {'bare':>7s} {'bare':>7s} "
+              f"{'toolkit/':>8s} {'fwd':>8s} {'matmul at':>9s} {'toolkit':>8s} {'bare':>6s}")
+    units = (f"{'':9s} {'':>7s} {'':>5s} {'s/epoch':>8s} {'wall':>8s} {'s/epoch':>7s} {'wall':>7s} {'bare':>8s} "
+             f"{'MFLOP/w':>8s} {'shapes':>9s} {'% of it':>8s} {'%':>6s}")
+    print(header + "\n" + units + f"  (matmul at shapes: GFLOP per CPU-second)")
     for arch, recs in sorted(trained.items()):
         # the largest training set of this architecture in the grid
         rec = max(recs, key=lambda r: int(r.facts["fit_info"].get("n_train") or 0))
-        info, params = rec.facts["fit_info"], rec.facts.get("params") or {}
+        info, params, timing = rec.facts["fit_info"], rec.facts.get("params") or {}, job_timings(rec)
         obs_len, pred_len = int(rec.spec["obs_len"]), int(rec.spec["pred_len"])
         batch = int(params.get("batch_size", 32))
         accepted = set(inspect.signature(ARCHITECTURES[arch].__init__).parameters) - {"self", "obs_len", "pred_len"}
@@ -296,28 +315,32 @@ def print_networks(output: CompareOutput, threads: int, repeats: int, max_window
         net = build_network(arch, obs_len, pred_len, **kwargs)
         layers = layer_shapes(net, obs_len, batch)
         forward = sum(f for _, f, _ in layers)
-        # the machine's matmul time for one batch at these shapes, FLOP-weighted over the layers
+        # the machine's matmul time for one batch at these shapes, summed over the layers' products
         seconds = 0.0
         for _, _, products in layers:
             for m, k, n in set(products):
-                count = products.count((m, k, n))
-                seconds += count * 2.0 * m * k * n / matmul_rate(m, k, n, repeats)
+                seconds += products.count((m, k, n)) * 2.0 * m * k * n / matmul_rate(m, k, n, repeats)
         at_shapes = batch * forward / seconds
-        n_train = int(info.get("n_train") or 0)
-        toolkit_epoch = float(info["train_seconds"]) / int(info["epochs_run"])
+        n_train, epochs = int(info.get("n_train") or 0), int(info["epochs_run"])
+        train_wall = float(info["train_seconds"])
+        # the CPU time of the training loop: the fit's CPU time, in the share of the fit that was training
+        fit_wall = float(rec.facts.get("fit_seconds") or train_wall)
+        train_cpu = float(timing.get("fit_cpu", float("nan"))) * min(1.0, train_wall / fit_wall)
+        toolkit_wall, toolkit_cpu = train_wall / epochs, train_cpu / epochs
         n_bare = min(n_train, max_windows)
-        bare = bare_epoch(net, n_bare, obs_len, pred_len, batch, repeats) * n_train / n_bare
-        toolkit_flops = 3 * forward * n_train / toolkit_epoch
-        bare_flops = 3 * forward * n_train / bare
-        print(f"{arch:9s} {n_train:8d} {batch:5d} {toolkit_epoch:15.2f} {bare:12.2f} {toolkit_epoch / bare:12.2f} "
-              f"{forward / 1e6:13.3f} {at_shapes / 1e9:14.2f} {100 * toolkit_flops / at_shapes:8.1f}% "
-              f"{100 * bare_flops / at_shapes:6.1f}%")
-    print("  toolkit s/epoch: train_seconds / epochs_run of the records (an epoch there also scores the validation "
-          "windows\n  and copies the best weights); bare: one epoch of the minimal loop"
-          + (f" (on {max_windows} windows, scaled)" if any(
-              int(r.facts['fit_info'].get('n_train') or 0) > max_windows for rs in trained.values() for r in rs)
-              else "")
-          + ";\n  %: 3 x forward FLOPs x windows per second over the matmul throughput at the layers' shapes")
+        bare_wall, bare_cpu = (t * n_train / n_bare for t in bare_epoch(net, n_bare, obs_len, pred_len, batch,
+                                                                           repeats))
+        share_toolkit = 3 * forward * n_train / toolkit_cpu / at_shapes
+        share_bare = 3 * forward * n_train / bare_cpu / at_shapes
+        print(f"{arch:9s} {n_train:7d} {batch:5d} {toolkit_cpu:8.2f} {toolkit_wall:8.2f} {bare_cpu:7.2f} "
+              f"{bare_wall:7.2f} {toolkit_cpu / bare_cpu:8.2f} {forward / 1e6:8.3f} {at_shapes / 1e9:9.2f} "
+              f"{100 * share_toolkit:7.1f}% {100 * share_bare:5.1f}%")
+    scaled = any(int(r.facts["fit_info"].get("n_train") or 0) > max_windows for rs in trained.values() for r in rs)
+    print("  toolkit: train_seconds / epochs_run of the record with the most training windows (an epoch there also "
+          "scores the\n  validation windows and keeps the best weights); its CPU time is the fit's, in the share of "
+          "the fit spent training;\n  bare: one epoch of the minimal loop"
+          + (f" (on {max_windows} windows, scaled)" if scaled else "")
+          + "; %: 3 x forward FLOPs x windows per CPU-second over the matmul rate at the layers' shapes")
 
 
 # ------------------------------------------------------------------ main
@@ -334,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
                                             "$TRAJ_CACHE_DIR); default: a LocalCluster of --jobs worker processes")
     parser.add_argument("--warm", action="store_true", help="then rerun from the model cache into a new output")
     parser.add_argument("--repeats", type=int, default=2, help="repeats of each speed measurement (best of)")
-    parser.add_argument("--bare-windows", type=int, default=20000,
+    parser.add_argument("--bare-windows", type=int, default=10000,
                         help="at most this many windows in the bare loop's epoch (scaled to the full set)")
     args = parser.parse_args(argv)
     set_quiet(True)

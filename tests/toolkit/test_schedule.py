@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import random
 from pathlib import Path
 
@@ -110,8 +109,6 @@ def _csv(records, specs, path: Path) -> pd.DataFrame:
     rows, _ = aggregate_jobs([scored_job(by_key[job_key(s)]) for s in specs])
     write_csv(rows, path, leaderboard_columns([]))
     df = pd.read_csv(path).drop(columns=CLOCKS)
-    df["fit_info"] = [json.dumps({k: v for k, v in json.loads(x).items() if k not in ("fit_seconds", "train_seconds")},
-                                 sort_keys=True) if isinstance(x, str) else x for x in df["fit_info"]]
     return df
 
 
