@@ -6,5 +6,6 @@
 - :mod:`~toolkit.runs.execute` — one job in this process.
 - :mod:`~toolkit.runs.local` — worker processes (``python -m toolkit.runs.local``), timeouts, process groups.
 - :mod:`~toolkit.runs.dask` — the same jobs on a Dask cluster.
+- :mod:`~toolkit.runs.schedule` — the order jobs start in (longest first, by an estimated cost) and worker use.
 - :mod:`~toolkit.runs.runner` — a grid of jobs: :class:`RunOptions`, skipping stored jobs, the backends.
 """
