@@ -71,11 +71,12 @@ def pct(part: float, whole: float) -> str:
 # ------------------------------------------------------------------ the runs
 def measured_run(config: CompareConfig, out: Path, run: RunOptions) -> dict[str, Any]:
     """Run the grid once; wall and CPU time around it."""
-    cpu0, t0 = cpu_seconds(), time.perf_counter()
+    load0, cpu0, t0 = os.getloadavg()[0], cpu_seconds(), time.perf_counter()
     output = run_compare(config, out=out, run=run)
     wall = time.perf_counter() - t0
     cpu1 = cpu_seconds()
-    return {"output": output, "wall": wall, "cpu": {k: cpu1[k] - cpu0[k] for k in cpu0}}
+    return {"output": output, "wall": wall, "cpu": {k: cpu1[k] - cpu0[k] for k in cpu0},
+            "load": (load0, os.getloadavg()[0])}
 
 
 def without_clocks(info: Any) -> Any:
@@ -124,6 +125,8 @@ def print_run(label: str, result: dict[str, Any], workers: int) -> None:
     print(f"stages of the run: {stages}")
     print(f"parallel efficiency, CPU busy / (wall x workers): {total_cpu / (wall * workers):.2f} "
           f"(whole run); job CPU / (jobs stage x workers): {job_cpu / (jobs_wall * workers):.2f}")
+    print(f"load average (1 min) at start and end: {result['load'][0]:.1f}, {result['load'][1]:.1f} on "
+          f"{os.cpu_count()} cores (other processes take their share of the CPU)")
 
 
 def print_phases(output: CompareOutput) -> None:
