@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import socket
 import time
+from functools import partial
 from typing import Any, Callable
 
 from toolkit.data.protocols import Split, make_split
@@ -12,6 +13,7 @@ from toolkit.errors import ToolkitError
 from toolkit.evaluation.evaluate import evaluate
 from toolkit.evaluation.predictions import predictor_from_overrides
 from toolkit.predictors.registry import create_predictor, load_plugin
+from toolkit.progress import Phase, phase_reporter, report_phase
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.records import JobRecord, failed_record, job_record
 
@@ -37,7 +39,8 @@ def _split_key(spec: JobSpec) -> tuple:
 
 
 def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
-                on_ready: Callable[[str], None] | None = None, *, worker: str = "",
+                on_ready: Callable[[str], None] | None = None,
+                on_phase: Callable[[str, Phase], None] | None = None, *, worker: str = "",
                 process_start: float = 0.0) -> JobRecord:
     """Run one job in this process and return its record.
 
@@ -54,13 +57,23 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
         Called with the job's key once it is set up (plug-ins imported, data
         read, predictor made), just before the predictor is fitted: the
         moment the job's own clock starts.
+    on_phase : callable, optional
+        Called with the job's key and each :class:`~toolkit.progress.Phase`
+        the job reports (``loading``, then the evaluator's and the
+        predictor's own, see :func:`toolkit.progress.report_phase`).
     worker : str
         Label of the worker slot or process, kept in the record's timings
         (:data:`toolkit.runs.records.TIMING_KEYS`); default ``<host>:<pid>``.
     process_start : float
         Seconds the worker process took from its launch to this job (its first).
     """
-    splits = {} if splits is None else splits
+    key = job_key(spec)
+    with phase_reporter(partial(on_phase, key) if on_phase is not None else None):
+        return _execute(spec, key, {} if splits is None else splits, on_ready, worker, process_start)
+
+
+def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Callable[[str], None] | None,
+             worker: str, process_start: float) -> JobRecord:
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     timings: dict[str, Any] = {
@@ -80,6 +93,7 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
         mark = lap("plugins", mark)
         skey = _split_key(spec)
         if skey not in splits:
+            report_phase("loading")
             splits[skey] = make_split(
                 spec.source if spec.source is not None else spec.dataset, spec.protocol,
                 data_dir=spec.data_dir or None, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
@@ -90,7 +104,7 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
             spec.predictor, quick=spec.quick, overrides=spec.overrides)
         mark = lap("create", mark)
         if on_ready is not None:
-            on_ready(job_key(spec))
+            on_ready(key)
         result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
         lap("score", mark)
     except ToolkitError as exc:
@@ -109,6 +123,7 @@ def execute_jobs(
     on_record: Callable[[JobRecord], None],
     on_start: Callable[[str], None] | None = None,
     on_ready: Callable[[str], None] | None = None,
+    on_phase: Callable[[str, Phase], None] | None = None,
     *,
     worker: str = "",
     launched: float | None = None,
@@ -116,10 +131,11 @@ def execute_jobs(
     """Run jobs in this process, one after the other.
 
     ``on_start(key)`` is called before each job is set up, ``on_ready(key)``
-    once it is set up (see :func:`execute_job`), ``on_record(record)`` after
-    it. Jobs on the same data share its split. ``worker`` labels the records'
-    timings; ``launched`` (Unix time) is when this process was started, so
-    that the first job records the process's start-up.
+    once it is set up, ``on_phase(key, phase)`` for each phase it reports
+    (see :func:`execute_job`), ``on_record(record)`` after it. Jobs on the
+    same data share its split. ``worker`` labels the records' timings;
+    ``launched`` (Unix time) is when this process was started, so that the
+    first job records the process's start-up.
     """
     if specs and os.environ.get(THREADS_VARIABLE):
         _set_threads()
@@ -128,4 +144,4 @@ def execute_jobs(
         if on_start is not None:
             on_start(job_key(spec))
         start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
-        on_record(execute_job(spec, splits, on_ready, worker=worker, process_start=start))
+        on_record(execute_job(spec, splits, on_ready, on_phase, worker=worker, process_start=start))
