@@ -29,6 +29,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import local_cluster  # noqa: E402
 from toolkit.data.scenes import resolve_data_dir  # noqa: E402
 from toolkit.experiments.compare import CompareConfig, build_jobs  # noqa: E402
 from toolkit.experiments.layout import RunDirectory  # noqa: E402
@@ -108,11 +109,8 @@ def main() -> None:
     print(f"progress: file write {write:.2f} ms per reported phase, parent read {read:.2f} ms per poll, "
           f"report_phase outside a run {silent:.2f} us")
     if not args.no_dask:
-        from dask.distributed import LocalCluster
-
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                          dashboard_address=None) as cluster:
-            td, fd = timed_run(specs, backend="dask", scheduler=cluster.scheduler_address)
+        with local_cluster(2) as address:
+            td, fd = timed_run(specs, backend="dask", scheduler=address)
         print(f"dask (LocalCluster, 2 workers): {td:7.1f} s  ({fd} failed)   local --jobs 2 / dask = {t2 / td:.2f}")
 
 

@@ -140,7 +140,13 @@ class CompareConfig:
 
 @dataclass
 class CompareOutput:
-    """Rows of the leaderboard, of the per-step curves and of the baseline differences, and where they went."""
+    """Rows of the leaderboard, of the per-step curves and of the baseline differences, and where they went.
+
+    ``seconds`` is the wall time of each stage of the run in this process:
+    ``plan`` (building the grid: imports, reading and checking the data),
+    ``jobs`` (running them) and ``aggregate`` (leaderboard rows, bootstrap
+    intervals and the files written).
+    """
 
     rows: list[dict[str, Any]]
     steps: list[dict[str, Any]]
@@ -148,6 +154,7 @@ class CompareOutput:
     summary: RunSummary
     columns: list[str]
     paths: RunDirectory
+    seconds: dict[str, float] = field(default_factory=dict)
 
 
 def failed_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -167,9 +174,12 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     names = list(dict.fromkeys(config.predictors)) or ([] if config.predictions else list(registered_predictors()))
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
+    window_counts: dict[str, dict[str, int]] = {}
     for c in choices:
-        # Read every file now, so that bad data stops the run before any job starts.
+        # Read every file now, so that bad data stops the run before any job starts; the window
+        # counts go with the jobs (the runner starts the costliest first).
         split = choice_split(c, config, data_dir=data_dir, seed=config.seeds[0])
+        window_counts[c.label] = split.counts()
         if len(split.test) == 0 or len(split.train) == 0:
             where = data_dir if c.source is None else (c.source.get("source") or c.label)
             raise DataError(f"{c.label} under {config.protocol} has {split.counts()} windows of "
@@ -190,6 +200,7 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
                     obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                     overrides=overrides, plugins=plugins, data_dir=data_dir, tag=dict(config.tags), group=group,
                     source=c.source, dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold,
+                    window_counts=dict(window_counts[c.label]),
                 ))
     return specs + prediction_jobs(config)
 
@@ -234,7 +245,9 @@ def run_grid(
     baseline : str, optional
         A predictor among those compared: adds the paired differences to it.
     """
+    t0 = time.perf_counter()
     specs = [s for c in configs for s in build_jobs(c)]
+    seconds = {"plan": time.perf_counter() - t0}
     run = run or RunOptions()
     if aggregate is not None and aggregate.n_resamples < 0:
         raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
@@ -247,7 +260,9 @@ def run_grid(
         removed = paths.sweep_debris(started)
         if removed:
             log.info("removed %d file(s) left by killed runs under %s", len(removed), paths.run_dir)
+        t0 = time.perf_counter()
         summary = run_jobs(specs, paths, run)
+        t1 = time.perf_counter()
         rows, values = aggregate_jobs([scored_job(r) for r in summary.records], aggregate)
         paths.write_manifest([job_key(s) for s in specs])
         tags = list(dict.fromkeys(k for c in configs for k in c.tags))
@@ -259,4 +274,5 @@ def run_grid(
         if baseline is not None:
             base = baseline_rows(values, baseline, options=aggregate)
             write_csv(base, paths.baseline, baseline_columns(tags))
-    return CompareOutput(rows, steps, base, summary, columns, paths)
+        seconds.update(jobs=t1 - t0, aggregate=time.perf_counter() - t1)
+    return CompareOutput(rows, steps, base, summary, columns, paths, seconds)
