@@ -638,7 +638,8 @@ def list_predictors(plugin: Plugin = None) -> None:
         width = max((len(n) for n in listing), default=4)
         for name, p in listing.items():
             kind = {True: "probabilistic", False: "deterministic", None: "?"}[p.probabilistic]
-            typer.echo(f"{name.ljust(width)}  {kind:<13}  {p.description}")
+            needs = f"needs {p.needs} -- " if p.needs else ""
+            typer.echo(f"{name.ljust(width)}  {kind:<13}  {needs}{p.description}")
 
 
 @app.command()

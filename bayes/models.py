@@ -176,7 +176,28 @@ class TrajectoryNet(nn.Module):
         -------
         Tensor, shape (batch, pred_len, n_outputs)
         """
+        return self.outputs_of(self.output(self.features(x, generator)))
+
+    def features(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """What the last layer (``self.output``, a linear layer) reads: the penultimate features.
+
+        Parameters
+        ----------
+        x : Tensor, shape (batch, obs_len, 4)
+        generator : torch.Generator, optional
+            As in :meth:`forward`.
+
+        Returns
+        -------
+        Tensor, shape (batch, n_features) or (batch, pred_len, n_features)
+            Flat for a dense layer predicting every step at once, per step for
+            a layer applied to each future step.
+        """
         raise NotImplementedError
+
+    def outputs_of(self, last: torch.Tensor) -> torch.Tensor:
+        """The last layer's output ``(batch, ...)`` arranged as ``(batch, pred_len, n_outputs)``."""
+        return last
 
 
 class LSTMEncoderDecoder(TrajectoryNet):
@@ -200,15 +221,14 @@ class LSTMEncoderDecoder(TrajectoryNet):
         self.decoder = nn.LSTM(hidden_size, hidden_size, batch_first=True)
         self.output = nn.Linear(hidden_size, self.n_outputs)
 
-    def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def features(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         h, _ = self.encoder1(x)
         h = torch.tanh(seeded_dropout(h, self.p, generator))
         h, _ = self.encoder2(h)
         h = torch.tanh(seeded_dropout(h, self.p, generator))
         encoded = h[:, -1:, :].expand(-1, self.pred_len, -1)
         d, _ = self.decoder(encoded)
-        d = seeded_dropout(d, self.p, generator)
-        return self.output(d)
+        return seeded_dropout(d, self.p, generator)
 
 
 class CNN1D(TrajectoryNet):
@@ -262,15 +282,16 @@ class CNN1D(TrajectoryNet):
         else:
             self.output = nn.Linear(filters[2], self.n_outputs)
 
-    def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def features(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         h = x.transpose(1, 2)  # (batch, features, time)
         h = seeded_dropout(F.relu(self.conv1(h)), self.p, generator)
         h = seeded_dropout(F.relu(self.conv2(h)), self.p, generator)
         h = F.relu(self.conv3(h))
         h = self.upsample(self.pool(h))
-        if self.head == "flatten":
-            return self.output(h.flatten(1)).view(-1, self.pred_len, self.n_outputs)
-        return self.output(h.transpose(1, 2))
+        return h.flatten(1) if self.head == "flatten" else h.transpose(1, 2)
+
+    def outputs_of(self, last: torch.Tensor) -> torch.Tensor:
+        return last.view(-1, self.pred_len, self.n_outputs) if self.head == "flatten" else last
 
 
 class CNNLSTM(TrajectoryNet):
@@ -307,13 +328,13 @@ class CNNLSTM(TrajectoryNet):
         self.decoder = nn.LSTM(filters[1] * obs_len, hidden_size, batch_first=True)
         self.output = nn.Linear(hidden_size, self.n_outputs)
 
-    def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def features(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         h = x.transpose(1, 2)
         h = seeded_dropout(F.relu(self.conv1(h)), self.p, generator)
         h = seeded_dropout(F.relu(self.conv2(h)), self.p, generator)
         flat = h.flatten(1).unsqueeze(1).expand(-1, self.pred_len, -1)
         d, _ = self.decoder(flat)
-        return self.output(d)
+        return d
 
 
 ARCHITECTURES: dict[str, type[TrajectoryNet]] = {

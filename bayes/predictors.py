@@ -14,12 +14,21 @@ name                      forecast
                           on: the mixture of the passes' Gaussians
 ``lstm-ens``, ...         ``members`` Gaussian-head networks: the mixture
                           of the members' Gaussians
+``lstm-la``, ...          the point network with a last-layer Laplace
+                          approximation: its mean and the linearised
+                          Gaussian of the whole horizon (``joint_cov``),
+                          observation noise from its validation residuals
+``lstm-het-la``, ...      the same on the Gaussian-head network, its
+                          predicted covariance as the observation noise
 ========================  =================================================
 
 A mixture forecast (:mod:`bayes.mixture`) has the mean of the component
 means, the mean of their covariances plus the covariance of their means,
 and :data:`MIXTURE_SAMPLES` paths, each drawn from one component picked
-with the seed. The ``-het`` and ``-het-mc`` variants of an architecture
+with the seed. The Laplace variants (:mod:`bayes.laplace`, needing the
+optional laplace-torch) fit their posterior after training, on the trained
+model of their base variant (``lstm-la`` shares ``lstm``'s, ``lstm-het-la``
+``lstm-het``'s), whose cache key they leave as it is. The ``-het`` and ``-het-mc`` variants of an architecture
 share one trained model (model group ``<arch>-het``).
 
 One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
@@ -53,6 +62,7 @@ import torch
 
 from bayes import cache
 from bayes.ensemble import Ensemble, train_ensemble
+from bayes.laplace import LAPLACE_PACKAGE, LastLayerLaplace, hessian_structure, residual_covariance
 from bayes.mixture import mixture_moments, sample_mixture
 from bayes.models import (
     GAUSSIAN_OUTPUTS,
@@ -94,6 +104,12 @@ __all__ = [
     "LSTM_ENS",
     "CNN_ENS",
     "CNN_LSTM_ENS",
+    "LSTM_LA",
+    "CNN_LA",
+    "CNN_LSTM_LA",
+    "LSTM_HET_LA",
+    "CNN_HET_LA",
+    "CNN_LSTM_HET_LA",
     "MIXTURE_SAMPLES",
     "mc_passes",
     "MC_ROWS_PER_CALL",
@@ -108,8 +124,10 @@ log = logging.getLogger(__name__)
 MC_ROWS_PER_CALL = 1024
 #: Parameters of the MC variants only (a deterministic variant neither takes nor reports them).
 MC_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout"})
+#: Parameters of the Laplace variants only.
+LAPLACE_ONLY_PARAMS = frozenset({"laplace_hessian"})
 #: Parameters that do not change the trained weights (left out of the cache key).
-INFERENCE_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout", "retrain", "cache_dir"})
+INFERENCE_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout", "retrain", "cache_dir"}) | LAPLACE_ONLY_PARAMS
 _WEIGHTS_FILE = "weights.pt"
 #: Paths drawn from a mixture forecast (heteroscedastic MC dropout, ensembles).
 MIXTURE_SAMPLES = 100
@@ -149,6 +167,15 @@ class NetworkPredictor(BasePredictor):
         The variant: a deep ensemble of ``members`` Gaussian-head networks
         (``-ens`` names; needs ``gaussian=True``, ``mc=False`` and
         ``dropout=0``), trained as one vectorised model (:mod:`bayes.ensemble`).
+    laplace : bool
+        The variant: a last-layer Laplace approximation fitted to the trained
+        network (``-la`` names; needs ``mc=False``, ``ensemble=False`` and
+        laplace-torch), see :mod:`bayes.laplace`. Changes prediction only: the
+        network and its cache entry are its base variant's.
+    laplace_hessian : {"auto", "full", "kron"}
+        Laplace variant only: structure of the last layer's posterior
+        (``auto``: full up to :data:`bayes.laplace.FULL_HESSIAN_MAX_PARAMS`
+        weights, else Kronecker-factored).
     members : int
         Ensemble variant only: number of members M (default 5).
     mc_samples : int
@@ -200,7 +227,7 @@ class NetworkPredictor(BasePredictor):
 
     arch: str = "?"
     probabilistic = False
-    variant_params = ("mc", "gaussian", "ensemble")
+    variant_params = ("mc", "gaussian", "ensemble", "laplace")
     #: Constructor parameters passed to the network (the subclass's own; set when it is defined).
     _arch_param_names: tuple[str, ...] = ()
 
@@ -211,6 +238,8 @@ class NetworkPredictor(BasePredictor):
         mc: bool = False,
         gaussian: bool = False,
         ensemble: bool = False,
+        laplace: bool = False,
+        laplace_hessian: str = "auto",
         members: int = 5,
         mc_samples: int = 30,
         inference_dropout: float | None = None,
@@ -230,7 +259,7 @@ class NetworkPredictor(BasePredictor):
         del values["self"]
         for name, value in values.items():
             setattr(self, name, _stored(value))
-        self.probabilistic = bool(mc) or bool(gaussian) or bool(ensemble)
+        self.probabilistic = bool(mc) or bool(gaussian) or bool(ensemble) or bool(laplace)
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Give an architecture's ``__init__(self, <own>, **common)`` the signature ``(self, <own>, *, <common>)``.
@@ -251,8 +280,11 @@ class NetworkPredictor(BasePredictor):
 
     @classmethod
     def _unused_params(cls, variant: Mapping[str, Any]) -> Collection[str]:
-        """A deterministic variant ignores the MC-only parameters, a single network the ensemble size."""
+        """A deterministic variant ignores the MC-only parameters, a single network the ensemble size, and
+        every variant but the Laplace ones the Laplace parameters."""
         unused = set() if variant.get("mc") else set(MC_ONLY_PARAMS)
+        if not variant.get("laplace"):
+            unused |= LAPLACE_ONLY_PARAMS
         return unused if variant.get("ensemble") else unused | {"members"}
 
     # ------------------------------------------------------------ parameters
@@ -299,10 +331,21 @@ class NetworkPredictor(BasePredictor):
         if float(self.dropout) != 0.0:
             raise ConfigError(f"{self.name}: ensemble members train without dropout, got dropout={self.dropout}")
 
+    def _check_laplace(self) -> str:
+        """The Laplace variant's settings are consistent; returns the Hessian choice."""
+        if self.mc or self.ensemble:
+            raise ConfigError(f"{self.name}: a Laplace approximation is of one network without MC dropout "
+                              f"(mc=False, ensemble=False)")
+        choice = str(self.laplace_hessian)
+        hessian_structure(choice, 0)  # an unknown choice is one line, before any work
+        return choice
+
     # --------------------------------------------------------------- fitting
     def _fit(self, train: Windows, val: Windows | None) -> None:
         t0 = time.perf_counter()
         self._train_config()  # validate hyper-parameters before any work
+        if self.laplace:
+            self._check_laplace()
         if len(train) == 0:
             raise ConfigError(f"{self.name}: no training windows")
         if val is not None and len(val) > 0 and (val.future is None or val.obs_len != train.obs_len
@@ -360,6 +403,34 @@ class NetworkPredictor(BasePredictor):
             "n_val": entry.meta.get("n_val"),
             "fit_seconds": time.perf_counter() - t0,
         }
+        if self.laplace:
+            self._fit_laplace(train, val)
+            self.fit_info_["fit_seconds"] = time.perf_counter() - t0
+
+    def _fit_laplace(self, train: Windows, val: Windows | None) -> None:
+        """Fit the last-layer Laplace approximation to the adopted network (its weights stay as they are).
+
+        The curvature comes from the training windows; a point network's
+        observation noise from its residuals on the validation windows (the
+        held-out share of the training windows when there are none).
+        """
+        t0 = time.perf_counter()
+        choice = self._check_laplace()
+        residual_cov = None
+        if not self.gaussian:
+            if val is None or len(val) == 0:
+                _, val = holdout_validation(train, int(self.seed))
+            residual_cov = residual_covariance(self.net_, self.normaliser_.inputs(val), self.normaliser_.targets(val))
+        n_params = sum(p.numel() for p in self.net_.output.parameters())
+        structure = hessian_structure(choice, n_params)
+        self.laplace_ = LastLayerLaplace(self.net_, structure, residual_cov, name=self.name).fit(
+            self.normaliser_.inputs(train), self.normaliser_.targets(train))
+        self.fit_info_.update({
+            "laplace_hessian": structure,
+            "laplace_params": n_params,
+            "prior_precision": self.laplace_.prior_precision(),
+            "laplace_seconds": time.perf_counter() - t0,
+        })
 
     def _train(self, train: Windows, val: Windows | None, key: str) -> cache.CacheEntry:
         if val is None or len(val) == 0:
@@ -422,6 +493,8 @@ class NetworkPredictor(BasePredictor):
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
         self._check_obs(obs, horizon)
         x = self.normaliser_.inputs(obs)
+        if self.laplace:
+            return self._laplace_forecast(x, obs, horizon)
         if self.ensemble:
             raw = np.stack([_batched(member, x) for member in self.net_.members], axis=1)
             return self._mixture(raw, obs, horizon, seed)
@@ -443,6 +516,15 @@ class NetworkPredictor(BasePredictor):
         if self.gaussian:
             return self._mixture(raw, obs, horizon, seed)
         return Forecast.from_samples(self.normaliser_.to_world(raw, obs.obs)[:, :, :horizon])
+
+    def _laplace_forecast(self, x: torch.Tensor, obs: Windows, horizon: int) -> Forecast:
+        """The GLM predictive of the Laplace variant: mean and joint covariance of the path, in metres."""
+        mean, joint = self.laplace_.predict(x)
+        # positions are target_std * output + shift per step and axis: the covariance scales by the stds
+        std = np.tile(np.asarray(self.normaliser_.target_std, dtype=np.float64), self.pred_len_)
+        joint = joint * std[:, None] * std[None, :]
+        return Forecast(mean=self.normaliser_.to_world(mean, obs.obs)[:, :horizon],
+                        joint_cov=joint[:, :2 * horizon, :2 * horizon])
 
     def _gaussian_to_world(self, raw: np.ndarray, obs: Windows) -> tuple[np.ndarray, np.ndarray]:
         """Means ``(n, ..., pred_len, 2)`` and covariances ``(n, ..., pred_len, 2, 2)`` in the world.
@@ -468,12 +550,15 @@ class NetworkPredictor(BasePredictor):
         buf = io.BytesIO()
         torch.save(self.net_.state_dict(), buf)
         atomic_write_bytes(directory / _WEIGHTS_FILE, buf.getvalue())
-        return {
+        state = {
             "obs_len": self.obs_len_,
             "pred_len": self.pred_len_,
             "normaliser": self.normaliser_.to_dict(),
             "fit_info": self.fit_info_,
         }
+        if self.laplace:
+            state["laplace"] = self.laplace_.save(directory)
+        return state
 
     def _load_state(self, directory: Path, state: dict[str, Any]) -> None:
         """Rebuild the network from ``weights.pt`` (read with ``weights_only=True``) and the statistics."""
@@ -487,6 +572,8 @@ class NetworkPredictor(BasePredictor):
         self.normaliser_ = Normaliser.from_dict(state["normaliser"])
         self.obs_len_, self.pred_len_ = int(state["obs_len"]), int(state["pred_len"])
         self.fit_info_ = dict(state.get("fit_info", {}))
+        if self.laplace:
+            self.laplace_ = LastLayerLaplace.load(net, directory, state["laplace"], self.name)
 
 
 def _batched(net: TrajectoryNet, x: torch.Tensor, rows_per_call: int = MC_ROWS_PER_CALL) -> np.ndarray:
@@ -678,3 +765,25 @@ CNN_ENS = PredictorVariant(CNNPredictor, _ENSEMBLE, probabilistic=True, model_gr
                            description="Deep ensemble of Gaussian-head 1D CNNs (mixture of members)")
 CNN_LSTM_ENS = PredictorVariant(CNNLSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-lstm-ens",
                                 description="Deep ensemble of Gaussian-head CNN-LSTMs (mixture of members)")
+
+# Last-layer Laplace approximations (laplace-torch, the optional ``laplace`` extra), fitted after training on the
+# trained model of their base variant, whose model group they join: -la on the point network, -het-la on the
+# Gaussian-head one.
+_LA = {"laplace": True}
+_HET_LA = {"gaussian": True, "laplace": True}
+LSTM_LA = PredictorVariant(LSTMPredictor, _LA, probabilistic=True, model_group="lstm", requires=LAPLACE_PACKAGE,
+                           description="LSTM encoder-decoder with a last-layer Laplace approximation (joint Gaussian)")
+CNN_LA = PredictorVariant(CNNPredictor, _LA, probabilistic=True, model_group="cnn", requires=LAPLACE_PACKAGE,
+                          description="1D CNN with a last-layer Laplace approximation (joint Gaussian)")
+CNN_LSTM_LA = PredictorVariant(CNNLSTMPredictor, _LA, probabilistic=True, model_group="cnn-lstm",
+                               requires=LAPLACE_PACKAGE,
+                               description="CNN-LSTM with a last-layer Laplace approximation (joint Gaussian)")
+LSTM_HET_LA = PredictorVariant(LSTMPredictor, _HET_LA, probabilistic=True, model_group="lstm-het",
+                               requires=LAPLACE_PACKAGE,
+                               description="Gaussian-head LSTM encoder-decoder with a last-layer Laplace approximation")
+CNN_HET_LA = PredictorVariant(CNNPredictor, _HET_LA, probabilistic=True, model_group="cnn-het",
+                              requires=LAPLACE_PACKAGE,
+                              description="Gaussian-head 1D CNN with a last-layer Laplace approximation")
+CNN_LSTM_HET_LA = PredictorVariant(CNNLSTMPredictor, _HET_LA, probabilistic=True, model_group="cnn-lstm-het",
+                                   requires=LAPLACE_PACKAGE,
+                                   description="Gaussian-head CNN-LSTM with a last-layer Laplace approximation")

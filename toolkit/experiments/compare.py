@@ -32,7 +32,9 @@ from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.predictions import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import (
+    check_installed,
     get_predictor,
+    installed_predictors,
     load_plugin,
     registered_predictors,
 )
@@ -62,7 +64,7 @@ def with_recalibrated(names: list[str], method: str) -> list[str]:
         raise ConfigError(f"unknown --recalibrate {method!r}; known: {', '.join(METHODS)}")
     if method == "none":
         return names
-    base = names or list(registered_predictors())
+    base = names or installed_predictors(list(registered_predictors()))
     out = list(base)
     for n in base:
         if "+" not in n and get_predictor(n).probabilistic:
@@ -164,7 +166,11 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     choices = dataset_choices(config)
     for p in config.plugins:
         load_plugin(p)
-    names = list(dict.fromkeys(config.predictors)) or ([] if config.predictions else list(registered_predictors()))
+    names = list(dict.fromkeys(config.predictors))
+    if names:
+        check_installed(names)
+    elif not config.predictions:
+        names = installed_predictors(list(registered_predictors()))
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
     for c in choices:

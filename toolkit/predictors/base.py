@@ -32,6 +32,7 @@ Persistence
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import io
 import json
@@ -54,6 +55,7 @@ __all__ = [
     "PREDICTOR_FILE",
     "HEADER_KEYS",
     "check_forecast",
+    "missing_requirement",
     "class_path",
     "import_class",
 ]
@@ -107,11 +109,22 @@ class Capabilities:
         deterministic and the MC variant of a network); their jobs on one
         dataset and seed run in one worker process so that the second finds
         the model in memory (default None: no sharing).
+    requires : tuple of (str, str)
+        Optional packages it needs: pairs of a module to import and what to
+        tell a user without it (``"laplace-torch: pip install ..."``);
+        declared as a mapping ``requires = {"laplace": "laplace-torch: ..."}``
+        (default none). A predictor whose module is missing is listed with
+        that text, left out of a default grid, and refused by name in one line.
     """
 
     probabilistic: bool = True
     stochastic: bool = True
     model_group: str | None = None
+    requires: tuple[tuple[str, str], ...] = ()
+
+    def missing(self) -> str | None:
+        """What to tell the user about the first required module that is not installed (None: all are)."""
+        return missing_requirement(dict(self.requires))
 
     @classmethod
     def of(
@@ -137,6 +150,11 @@ class Capabilities:
             ``model_group`` is neither a non-empty string nor None.
         """
         defaults = cls()
+        requires = getattr(obj, "requires", None) or {}
+        if not (isinstance(requires, Mapping) and all(isinstance(k, str) and isinstance(v, str)
+                                                      for k, v in requires.items())):
+            raise RegistryError(f"{getattr(obj, '__name__', type(obj).__name__)}: requires must map module names "
+                                f"to install hints, got {requires!r}")
         prob = getattr(obj, "probabilistic", defaults.probabilistic) if probabilistic is None else probabilistic
         stoch = getattr(obj, "stochastic", defaults.stochastic) if stochastic is None else stochastic
         group = getattr(obj, "model_group", defaults.model_group) if model_group is None else model_group
@@ -145,7 +163,20 @@ class Capabilities:
                 f"{getattr(obj, '__name__', type(obj).__name__)}: model_group must be a non-empty string or None, "
                 f"got {group!r}"
             )
-        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group)
+        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group,
+                   requires=tuple(sorted(requires.items())))
+
+
+def missing_requirement(requires: Mapping[str, str]) -> str | None:
+    """The hint of the first module of ``requires`` (module -> hint) that is not installed; found, not imported."""
+    for module, hint in requires.items():
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            return hint
+    return None
 
 
 # ------------------------------------------------------------ class paths
@@ -209,6 +240,7 @@ class BasePredictor:
     probabilistic: bool = Capabilities.probabilistic
     stochastic: bool = Capabilities.stochastic
     model_group: str | None = Capabilities.model_group
+    requires: Mapping[str, str] = {}
     variant_params: tuple[str, ...] = ()
     quick_params: dict[str, Any] = {}
     tiny_params: dict[str, Any] = {}
@@ -433,7 +465,7 @@ class PredictorVariant:
         Constructor arguments fixed or changed by the variant (e.g. ``{"mc": True}``).
     description : str
         One line for ``traj predictors``.
-    probabilistic, stochastic, model_group : optional
+    probabilistic, stochastic, model_group, requires : optional
         Capabilities of the variant (see :class:`Capabilities`); None takes the class's.
 
     Raises
@@ -448,6 +480,7 @@ class PredictorVariant:
     probabilistic: bool | None = None
     stochastic: bool | None = None
     model_group: str | None = None
+    requires: Mapping[str, str] | None = None
 
     def __post_init__(self) -> None:
         defaults = dict(self.defaults)
@@ -455,7 +488,7 @@ class PredictorVariant:
         if unknown:
             raise ConfigError(f"variant of {self.cls.__name__}: unknown parameter(s) {', '.join(unknown)}")
         object.__setattr__(self, "defaults", defaults)
-        for tag in ("probabilistic", "stochastic", "model_group"):
+        for tag in ("probabilistic", "stochastic", "model_group", "requires"):
             if getattr(self, tag) is None:
                 object.__setattr__(self, tag, getattr(self.cls, tag))
 

@@ -7,8 +7,11 @@ syntax tree of the module it points at. This reads what the registry would
 read after the import (the ``description=`` of a ``@register_predictor``
 decorator, else a class's ``description`` or docstring, and its
 ``probabilistic`` attribute, following base classes of the same module; a
-variant's ``description=`` and ``probabilistic=`` keywords); what cannot be
-read statically is left unknown (``None`` / ``""``).
+variant's ``description=`` and ``probabilistic=`` keywords, and its
+``requires=``: a mapping, written out or a module-level name, also one
+imported from another module); what cannot be read statically is left
+unknown (``None`` / ``""``). Whether a required module is installed is
+looked up (found, not imported), so a listing says what is missing.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 
+from toolkit.predictors.base import missing_requirement
 from toolkit.predictors.registry import ENTRY_POINT_GROUP, loaded_predictors
 
 __all__ = ["DeclaredPredictor", "declared_predictors", "predictor_listing", "module_source_path"]
@@ -37,12 +41,15 @@ class DeclaredPredictor:
     probabilistic : bool or None
         ``None`` when it cannot be read from the source.
     description : str
+    needs : str or None
+        What it requires that is not installed (``"laplace-torch: pip install ..."``), else None.
     """
 
     name: str
     target: str
     probabilistic: bool | None
     description: str
+    needs: str | None = None
 
 
 def module_source_path(module: str) -> Path | None:
@@ -103,6 +110,60 @@ def _class_facts(tree: ast.Module, name: str, seen: frozenset[str] = frozenset()
     return probabilistic, description
 
 
+def _parse(module: str) -> ast.Module | None:
+    path = module_source_path(module)
+    try:
+        return ast.parse(path.read_text(encoding="utf-8")) if path else None
+    except (OSError, SyntaxError, UnicodeDecodeError):
+        return None
+
+
+def _mapping(tree: ast.Module, node: ast.AST | None, depth: int = 0) -> dict[str, str]:
+    """A ``{str: str}`` written out, or a module-level name bound to one (here or imported from a module)."""
+    if isinstance(node, ast.Dict):
+        try:
+            value = ast.literal_eval(node)
+        except ValueError:
+            return {}
+        return {k: v for k, v in value.items() if isinstance(k, str) and isinstance(v, str)}
+    if not isinstance(node, ast.Name) or depth > 2:
+        return {}
+    for stmt in tree.body:
+        if (isinstance(stmt, ast.Assign) and any(isinstance(t, ast.Name) and t.id == node.id for t in stmt.targets)):
+            return _mapping(tree, stmt.value, depth + 1)
+        if isinstance(stmt, ast.ImportFrom) and stmt.module and stmt.level == 0:
+            for alias in stmt.names:
+                if (alias.asname or alias.name) == node.id:
+                    other = _parse(stmt.module)
+                    return _mapping(other, ast.Name(id=alias.name), depth + 1) if other is not None else {}
+    return {}
+
+
+def _class_requires(tree: ast.Module, name: str) -> dict[str, str]:
+    for stmt in tree.body:
+        if isinstance(stmt, ast.ClassDef) and stmt.name == name:
+            for item in stmt.body:
+                if (isinstance(item, ast.Assign) and len(item.targets) == 1 and isinstance(item.targets[0], ast.Name)
+                        and item.targets[0].id == "requires"):
+                    return _mapping(tree, item.value)
+    return {}
+
+
+def _requires(tree: ast.Module, attribute: str) -> dict[str, str]:
+    """The ``requires`` of a class or of a variant (its ``requires=`` keyword, else its class's)."""
+    for stmt in tree.body:
+        if isinstance(stmt, ast.ClassDef) and stmt.name == attribute:
+            return _class_requires(tree, attribute)
+        if (isinstance(stmt, ast.Assign) and any(isinstance(t, ast.Name) and t.id == attribute for t in stmt.targets)
+                and isinstance(stmt.value, ast.Call)):
+            for k in stmt.value.keywords:
+                if k.arg == "requires":
+                    return _mapping(tree, k.value)
+            args = stmt.value.args
+            return _class_requires(tree, args[0].id) if args and isinstance(args[0], ast.Name) else {}
+    return {}
+
+
 def _facts(tree: ast.Module, attribute: str) -> tuple[bool | None, str]:
     for stmt in tree.body:
         if isinstance(stmt, ast.ClassDef) and stmt.name == attribute:
@@ -135,14 +196,11 @@ def declared_predictors(group: str = ENTRY_POINT_GROUP) -> dict[str, DeclaredPre
     for ep in entry_points(group=group):
         module, _, attribute = ep.value.partition(":")
         if module not in trees:
-            path = module_source_path(module)
-            try:
-                trees[module] = ast.parse(path.read_text(encoding="utf-8")) if path else None
-            except (OSError, SyntaxError, UnicodeDecodeError):
-                trees[module] = None
+            trees[module] = _parse(module)
         tree = trees[module]
         probabilistic, description = _facts(tree, attribute.strip()) if tree is not None and attribute else (None, "")
-        out.setdefault(ep.name, DeclaredPredictor(ep.name, ep.value, probabilistic, description))
+        needs = missing_requirement(_requires(tree, attribute.strip())) if tree is not None and attribute else None
+        out.setdefault(ep.name, DeclaredPredictor(ep.name, ep.value, probabilistic, description, needs))
     return dict(sorted(out.items()))
 
 
@@ -156,5 +214,5 @@ def predictor_listing() -> dict[str, DeclaredPredictor]:
     """
     out = dict(declared_predictors())
     for name, info in loaded_predictors().items():
-        out[name] = DeclaredPredictor(name, info.source, info.probabilistic, info.description)
+        out[name] = DeclaredPredictor(name, info.source, info.probabilistic, info.description, info.missing())
     return dict(sorted(out.items()))

@@ -50,7 +50,7 @@ import threading
 from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
 from toolkit.predictors.base import BasePredictor, Capabilities, PredictorVariant
@@ -63,6 +63,8 @@ __all__ = [
     "create_predictor",
     "registered_predictors",
     "loaded_predictors",
+    "check_installed",
+    "installed_predictors",
     "accepted_params",
     "PredictorInfo",
     "RecalibratedFactory",
@@ -116,6 +118,10 @@ class PredictorInfo:
     def model_group(self) -> str | None:
         """Predictors of one group share a trained model (and a worker process)."""
         return self.capabilities.model_group
+
+    def missing(self) -> str | None:
+        """What it needs that is not installed (``"laplace-torch: pip install ..."``), or None."""
+        return self.capabilities.missing()
 
 
 _LOCK = threading.RLock()
@@ -388,6 +394,7 @@ def create_predictor(
         Bad parameters (the message names the predictor).
     """
     info = get_predictor(name)
+    check_installed([name])
     params: dict[str, Any] = {}
     if quick or tiny:
         params.update(_budget(info.factory, "quick_params"))
@@ -410,6 +417,30 @@ def create_predictor(
     except AttributeError:
         pass
     return obj
+
+
+def check_installed(names: Sequence[str]) -> None:
+    """Raise a one-line :class:`ConfigError` for the first predictor whose optional packages are missing.
+
+    The message names the predictor, the package and the install command.
+    """
+    for name in names:
+        missing = get_predictor(split_recalibrated_name(name)[0]).missing()
+        if missing:
+            raise ConfigError(f"predictor {name!r} needs {missing}")
+
+
+def installed_predictors(names: Sequence[str]) -> list[str]:
+    """``names`` without the predictors whose optional packages are missing; one warning line says which and why.
+
+    For grids over every registered predictor (an explicit name is checked
+    with :func:`check_installed` instead).
+    """
+    missing = {n: get_predictor(split_recalibrated_name(n)[0]).missing() for n in names}
+    left_out = [n for n, m in missing.items() if m]
+    for hint in dict.fromkeys(m for m in missing.values() if m):
+        log.warning("left out %s: they need %s", ", ".join(n for n in left_out if missing[n] == hint), hint)
+    return [n for n in names if not missing[n]]
 
 
 # ------------------------------------------------------------ composite names
