@@ -189,10 +189,9 @@ def residual_covariance(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor) ->
     """Covariance ``(2 pred_len, 2 pred_len)`` of a point network's residual paths ``y - net(x)`` (standardised).
 
     Residuals are about zero mean (the network is fitted with squared
-    error), so this is their second moment: each component's variance as
-    measured, their correlations shrunk towards none by
-    :func:`oas_covariance` (of the residuals scaled to unit variance); a
-    small ridge keeps it positive definite.
+    error), so this is their second moment, shrunk by :func:`oas_covariance`
+    (on ZARA1 ``within``, shrinking only the correlations instead gave lower
+    coverage and a worse NLL); a small ridge keeps it positive definite.
 
     Parameters
     ----------
@@ -202,9 +201,7 @@ def residual_covariance(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor) ->
     if len(x) < 2:
         raise ConfigError("the observation noise of a Laplace approximation needs at least 2 windows")
     resid = (y.double() - _raw(net, _features(net, x))[..., :2].double()).reshape(len(x), -1).numpy()
-    # shrink the correlations, not the variances: each step keeps its own spread
-    scale = np.maximum(np.sqrt(np.mean(resid**2, axis=0)), 1e-6)
-    cov = oas_covariance(resid / scale) * scale[:, None] * scale[None, :]
+    cov = oas_covariance(resid)
     return cov + 1e-6 * max(float(np.trace(cov)) / len(cov), 1e-6) * np.eye(len(cov))
 
 

@@ -195,13 +195,17 @@ def sweep_figures(run: SavedRun, out_dir: str | Path, options: FigureOptions | N
     rows = [r for r in run.rows if r.get("sweep_value") not in (None, "") and r["dataset"] != "mean"]
     if not rows:
         return []
+    param = rows[0].get("sweep_param", "value")
+    x_label = _SWEEP_AXES.get(param, param)
+    if all(str(r["sweep_value"]).lower() in ("true", "false") for r in rows):
+        # a boolean parameter (cv_residual): false and true at 0 and 1
+        rows = [{**r, "sweep_value": float(str(r["sweep_value"]).lower() == "true")} for r in rows]
+        x_label = f"{x_label} (0 = false, 1 = true)"
     try:
         [float(r["sweep_value"]) for r in rows]
     except ValueError:
         log.warning("the swept values are not numbers: no figures against them")
         return []
-    param = rows[0].get("sweep_param", "value")
-    x_label = _SWEEP_AXES.get(param, param)
     protocols = ", ".join(dict.fromkeys(str(r["protocol"]) for r in rows))
     leaky = ", LEAKY" if any(str(r.get("leaky")).lower() == "true" for r in rows) else ""
     setting = f"{', '.join(dict.fromkeys(str(r['dataset']) for r in rows))} ({protocols}{leaky})"

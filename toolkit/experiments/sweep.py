@@ -21,6 +21,7 @@ when the sweep runs again, so an interrupted sweep resumes where it stopped.
 from __future__ import annotations
 
 import copy
+import inspect
 import logging
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,7 @@ def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inferen
     """One configuration per value, tagged ``sweep_param`` / ``sweep_value``."""
     if param not in ("horizon", "pred_len", "obs_len"):
         _check_someone_accepts(base, "inference_dropout" if (param == "dropout" and inference_only) else param)
+    values = _typed_values(base, param, values)
     configs = []
     for v in values:
         c = copy.deepcopy(base)
@@ -117,14 +119,66 @@ def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inferen
     return configs
 
 
-def _check_someone_accepts(base: CompareConfig, param: str) -> None:
-    """Refuse a sweep of a parameter that none of the predictors accepts (a typo would sweep nothing)."""
+#: Words a boolean parameter's ``--values`` may use (any case); 1 and 0 are read as true and false too.
+BOOL_WORDS = {"true": True, "false": False, "yes": True, "no": False, "on": True, "off": False}
+
+
+def _takers(base: CompareConfig, param: str) -> tuple[list[str], list[str]]:
+    """The predictors of ``base`` (every registered one when none is named) that take ``param``, and all of them."""
     names = base.predictors or list(registered_predictors())
     takers = []
     for n in names:
         accepted = accepted_params(get_predictor(split_recalibrated_name(n)[0]).factory)
         if accepted is None or param in accepted:
             takers.append(n)
+    return takers, names
+
+
+def _default_of(name: str, param: str) -> Any:
+    """The default of ``param`` in the constructor of the predictor ``name`` (``inspect.Parameter.empty`` when unknown)."""
+    factory = get_predictor(split_recalibrated_name(name)[0]).factory
+    cls = getattr(factory, "cls", factory)
+    defaults = dict(getattr(factory, "defaults", {}) or {})
+    if param in defaults:
+        return defaults[param]
+    try:
+        parameter = inspect.signature(cls).parameters.get(param)
+    except (TypeError, ValueError):
+        return inspect.Parameter.empty
+    return inspect.Parameter.empty if parameter is None else parameter.default
+
+
+def _typed_values(base: CompareConfig, param: str, values: list[Any]) -> list[Any]:
+    """Values of a boolean parameter (every taker's default is a bool) as bools; anything else is one line.
+
+    ``true``/``false`` (also ``yes``/``no``, ``on``/``off``, ``1``/``0``)
+    become ``True``/``False``; other values stay as parsed.
+    """
+    if param in ("horizon", "pred_len", "obs_len"):
+        return values
+    takers, _ = _takers(base, param)
+    defaults = [_default_of(n, param) for n in takers]
+    if not defaults or not all(isinstance(d, bool) for d in defaults):
+        return values
+    out = []
+    for v in values:
+        word = str(v).strip().lower()
+        if isinstance(v, bool):
+            out.append(v)
+        elif word in BOOL_WORDS:
+            out.append(BOOL_WORDS[word])
+        elif isinstance(v, int) and v in (0, 1):
+            out.append(bool(v))
+        else:
+            raise ConfigError(f"--values for {param} must be true or false, got {v!r}")
+    if len(set(out)) != len(out):
+        raise ConfigError(f"--values for {param} repeat a value: {', '.join(str(v).lower() for v in out)}")
+    return out
+
+
+def _check_someone_accepts(base: CompareConfig, param: str) -> None:
+    """Refuse a sweep of a parameter that none of the predictors accepts (a typo would sweep nothing)."""
+    takers, names = _takers(base, param)
     if not takers:
         raise ConfigError(f"no predictor among {', '.join(names)} has a parameter {param!r}")
     others = [n for n in names if n not in takers]
