@@ -191,7 +191,7 @@ InferenceOnly = Annotated[bool, typer.Option(
     "--inference-only", help="Dropout sweep of the inference p over one trained model per network.")]
 # Figures
 Results = Annotated[Path, typer.Argument(help="A leaderboard or sweep CSV written by compare, sweep or reproduce.")]
-Kind = Annotated[str, typer.Option(help="all, window, covariance, reliability, steps or sweep.")]
+Kind = Annotated[str, typer.Option(help="all, window, covariance, reliability, rank, steps or sweep.")]
 FigureFormat = Annotated[str, typer.Option(
     help="Figure files, comma-separated: png, pdf, svg (the first is the one a report embeds).")]
 Dpi = Annotated[int, typer.Option(help="Resolution of PNG figures (dots per inch).")]

@@ -35,7 +35,7 @@ def test_figures_exist_in_every_format_at_the_requested_dpi(tmp_path: Path, save
                                                             dpi: int) -> None:
     paths = draw_figures(saved_leaderboard, "all", tmp_path, options=FigureOptions(formats, dpi))
     kinds = {p.name.split("_")[0] for p in paths}
-    assert kinds == {"window", "covariance", "reliability", "steps"}
+    assert kinds == {"window", "covariance", "reliability", "rank", "steps"}
     for png in paths:
         assert png.suffix == ".png"
         assert_drawn(png, dpi)
@@ -115,6 +115,12 @@ def test_report_in_a_real_browser(tmp_path: Path, saved_leaderboard: Path) -> No
             assert len(widths) >= 4 and all(w > 0 for w in widths), widths
             captions = page.locator("figcaption").all_inner_texts()
             assert len(captions) == len(widths) and all(len(c) > 60 for c in captions)
+            # the rank histogram sits beside the reliability diagram and says how to read it
+            srcs = page.evaluate("[...document.images].map(i => i.alt)")
+            rank = next(i for i, alt in enumerate(srcs) if alt == "rank histogram, eth")
+            assert srcs[rank - 1] == "reliability diagram, eth"
+            assert "U shape" in captions[rank] and "under-dispersed" in captions[rank] and "over-dispersed" in \
+                captions[rank]
             assert page.locator("nav.toc a").count() >= 6
 
             table.locator("thead th", has_text="ade").first.click()

@@ -35,12 +35,14 @@ from toolkit.runs.records import (
     JobRecord,
     Showcase,
     mean_covariance,
+    rank_counts,
     scored_job,
     showcase,
 )
 from toolkit.runs.store import ResultStore
 
-__all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "step_figure",
+__all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "rank_figure",
+           "step_figure",
            "sweep_figures", "all_figures", "draw_figures", "kept_kinds", "FIGURE_KINDS", "RELIABILITY_METRIC"]
 
 log = logging.getLogger(__name__)
@@ -50,7 +52,7 @@ _SWEEP_AXES = {"horizon": r"prediction horizon $T_f$ (s)", "pred_len": "predicte
                "dropout": "dropout probability p", "mc_samples": "MC passes N", "inference_dropout":
                "inference dropout probability p"}
 
-FIGURE_KINDS = ("window", "covariance", "reliability", "steps", "sweep", "all")
+FIGURE_KINDS = ("window", "covariance", "reliability", "rank", "steps", "sweep", "all")
 
 #: The calibration metric whose coverage curve the reliability diagram shows by default (Gaussian 2-D ellipses).
 RELIABILITY_METRIC = "mace_2d"
@@ -175,6 +177,25 @@ def reliability_figure(run: SavedRun, dataset: str, predictors: list[str] | None
                                   title=f"{run.setting(dataset)}: reliability of the {label}", options=options)
 
 
+def rank_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
+                options: FigureOptions | None = None) -> Path | None:
+    """Multivariate rank histogram of each probabilistic predictor on one dataset (ranks pooled over its seeds).
+
+    The ranks are those the job records keep (:func:`toolkit.runs.records.rank_counts`):
+    flat for a calibrated forecaster, U-shaped when its paths are too narrow
+    (under-dispersed), humped when too wide (over-dispersed).
+    """
+    counts: dict[str, np.ndarray] = {}
+    for p in predictors or run.predictors():
+        kept = [c for c in (rank_counts(r) for r in run.records_of(dataset, p)) if c is not None]
+        if kept and len({c.size for c in kept}) == 1:
+            counts[p] = np.sum(kept, axis=0)
+    if not counts:
+        return None
+    return plots.plot_rank_histogram(path, counts, title=f"{run.setting(dataset)}: multivariate rank histogram",
+                                     options=options)
+
+
 def step_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
                 options: FigureOptions | None = None) -> Path | None:
     """ADE and 95 % coverage per horizon step with bootstrap bands, from ``<out>.steps.csv``."""
@@ -273,6 +294,8 @@ def draw_figures(
             paths.append(covariance_figure(run, d, predictors, out_dir / f"covariance_{d}.png", options))
         if kind in ("reliability", "all"):
             paths.append(reliability_figure(run, d, predictors, out_dir / f"reliability_{d}.png", options=options))
+        if kind == "rank" or (kind == "all" and not per_value):
+            paths.append(rank_figure(run, d, predictors, out_dir / f"rank_{d}.png", options))
         if kind == "steps" or (kind == "all" and not per_value):
             paths.append(step_figure(run, d, predictors, out_dir / f"steps_{d}.png", options))
     if kind == "sweep" or per_value:

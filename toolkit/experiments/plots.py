@@ -310,9 +310,14 @@ def plot_step_curves(
 
 
 def plot_rank_histogram(
-    path: str | Path, counts: dict[str, np.ndarray], *, title: str = "Multivariate rank histogram"
+    path: str | Path, counts: dict[str, np.ndarray], *, title: str = "Multivariate rank histogram",
+    options: FigureOptions | None = None,
 ) -> Path:
     """Relative frequency of the truth's multivariate rank among sample paths, one panel per predictor.
+
+    Flat (the dashed line) for a calibrated forecaster; U-shaped when the
+    truth falls outside the sample paths too often (under-dispersed, too
+    narrow), humped when it sits in their middle too often (over-dispersed).
 
     Parameters
     ----------
@@ -332,15 +337,15 @@ def plot_rank_histogram(
         ranks = np.arange(1, c.size + 1)
         ax.bar(ranks, freq, width=0.9, color="tab:blue", alpha=0.8)
         ax.axhline(1.0 / c.size, color="grey", ls="--", lw=1)
-        ax.set_title(label, fontsize=9)
-        ax.set_xlabel("rank of the truth", fontsize=8)
+        ax.set_title(f"{label} ({int(c.sum())} windows)", fontsize=9)
+        ax.set_xlabel("rank of the true path", fontsize=8)
         ax.set_ylabel("frequency", fontsize=8)
         ax.tick_params(labelsize=7)
     for ax in list(axes.flat)[len(counts):]:
         ax.set_visible(False)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, options)
 
 
 def plot_metric_against(

@@ -41,6 +41,7 @@ from toolkit.experiments.figures import (
     covariance_figure,
     kept_kinds,
     load_run,
+    rank_figure,
     reliability_figure,
     step_figure,
     sweep_figures,
@@ -215,6 +216,18 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                 f"nominal level, one line per probabilistic predictor. On the dotted diagonal a forecaster is "
                 f"calibrated; the shaded area between its curve and the diagonal is its miscalibration area "
                 f"(above the diagonal under-confident, below over-confident).", f"reliability diagram, {d}"))
+        sweep_run = any(r.get("sweep_value") not in (None, "") for r in run.rows)  # ranks would mix values
+        path = None
+        if "reliability" in kinds and not sweep_run:
+            path = rank_figure(run, d, chosen, fig_dir / f"rank_{d}.png", options)
+        if path:
+            reliability.append(ReportFigure(
+                path, f"Multivariate rank histogram on {setting}: the rank of each test window's true path among "
+                f"the predictor's sample paths (average pre-rank over the 2 x horizon coordinates), one panel per "
+                f"probabilistic predictor. A calibrated forecaster gives a flat histogram (the dashed line); a U "
+                f"shape means the truth falls outside its paths too often (under-dispersed, too confident), a hump "
+                f"that it sits in their middle too often (over-dispersed, too cautious).",
+                f"rank histogram, {d}"))
         path = step_figure(run, d, chosen, fig_dir / f"steps_{d}.png", options) if "steps" in kinds else None
         if path:
             steps.append(ReportFigure(
@@ -250,8 +263,9 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
     sections = [
         FigureSection("sweep", "Metrics against the swept value", "Each point is one value of the sweep.", swept,
                       wide=True),
-        FigureSection("reliability", "Reliability diagrams",
-                      "How often the truth falls inside the forecast's central regions, against how often it should.",
+        FigureSection("reliability", "Reliability diagrams and rank histograms",
+                      "How often the truth falls inside the forecast's central regions, against how often it "
+                      "should; and where the whole true path ranks among the forecast's sample paths.",
                       reliability),
         FigureSection("steps", "Error and coverage per step",
                       "Errors grow and coverage usually decays with the prediction horizon; bands are 95 % "

@@ -42,6 +42,11 @@ The arrays
 ``p_*``, ``c_mean_cov``
     Forecasts of a few test windows and the mean covariance per step, for
     figures (:func:`showcase_arrays`).
+``r_rank`` ``(n,)``, ``r_rank_size`` ``()``
+    A probabilistic forecast's multivariate rank of each true path among its
+    sample paths (:func:`toolkit.metrics.trajectory.multivariate_ranks`,
+    average pre-rank) and the number of possible ranks ``m + 1``, for the
+    rank histogram (:func:`rank_counts`).
 """
 
 from __future__ import annotations
@@ -58,19 +63,21 @@ from toolkit.evaluation.aggregate import ScoredJob, job_row
 from toolkit.evaluation.evaluate import EvalResult
 from toolkit.forecast import Forecast
 from toolkit.metrics.table import METRICS
+from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.windows import Windows
 
 __all__ = [
     "RECORD_LAYOUT", "JobRecord", "Showcase", "job_record", "failed_record", "to_document", "from_document",
     "record_json", "check_layout", "scored_job", "metric_values", "step_curve", "pedestrians", "time_step",
-    "showcase", "mean_covariance", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP", "SHOWCASE_SAMPLES",
+    "showcase", "mean_covariance", "rank_counts", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP", "SHOWCASE_SAMPLES",
     "check_record", "spec_matches",
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
-#: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance).
-RECORD_LAYOUT = 3
+#: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance;
+#: 3: before the multivariate ranks ``r_rank``).
+RECORD_LAYOUT = 4
 
 #: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
 SHOWCASE_FIRST = 10
@@ -80,6 +87,7 @@ SHOWCASE_SAMPLES = 30
 _PEDESTRIANS = "agent"
 _STEP_PREFIX = "s_"
 _MEAN_COV = "c_mean_cov"
+_RANKS, _RANK_SIZE = "r_rank", "r_rank_size"
 
 
 @dataclass
@@ -195,7 +203,9 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
     ``p_obs`` (m, obs_len, 2), ``p_truth`` (m, horizon, 2), ``p_mean``
     (m, horizon, 2), and where the forecast has them ``p_cov`` (m, horizon, 2, 2)
     and ``p_samples`` (m, S, horizon, 2) with S <= 30; plus ``c_mean_cov``
-    (horizon, 2, 2), the covariance per step averaged over all test windows.
+    (horizon, 2, 2), the covariance per step averaged over all test windows,
+    and for a probabilistic forecast ``r_rank`` (n,), the multivariate rank of
+    each true path, with ``r_rank_size`` (the number of possible ranks).
     """
     n = forecast.n
     fde = np.linalg.norm(forecast.mean[:, -1] - test.future[:, -1], axis=-1)
@@ -217,7 +227,18 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
         out[_MEAN_COV] = forecast.cov.mean(axis=0)
     if forecast.samples is not None:
         out["p_samples"] = forecast.samples[idx, :SHOWCASE_SAMPLES]
+    if n and (forecast.cov is not None or forecast.samples is not None):
+        ranks = multivariate_ranks(forecast, test.future)
+        out[_RANKS] = ranks
+        out[_RANK_SIZE] = np.asarray(_rank_size(forecast), dtype=np.int64)
     return out
+
+
+def _rank_size(forecast: Forecast) -> int:
+    """Possible ranks of :func:`multivariate_ranks` with its default number of sample paths: ``m + 1``."""
+    from_samples = forecast.samples is not None
+    m = min(forecast.samples.shape[1], SAMPLE_METRIC_SAMPLES) if from_samples else SAMPLE_METRIC_SAMPLES
+    return int(m) + 1
 
 
 def to_document(record: JobRecord, *, arrays_sha256: str | None = None) -> dict[str, Any]:
@@ -316,6 +337,14 @@ def time_step(record: JobRecord) -> float:
 def mean_covariance(record: JobRecord) -> np.ndarray | None:
     """The forecast covariance per step averaged over the test windows, ``(horizon, 2, 2)``, or ``None``."""
     return record.arrays.get(_MEAN_COV)
+
+
+def rank_counts(record: JobRecord) -> np.ndarray | None:
+    """How often the true path took each multivariate rank ``1 .. m + 1``: ``(m + 1,)`` counts, or ``None``."""
+    ranks, size = record.arrays.get(_RANKS), record.arrays.get(_RANK_SIZE)
+    if ranks is None or size is None:
+        return None
+    return np.bincount(np.asarray(ranks, dtype=np.int64) - 1, minlength=int(size))[: int(size)]
 
 
 @dataclass(frozen=True)
