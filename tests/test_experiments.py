@@ -72,6 +72,29 @@ def test_dropout_sweep_retrains_per_p_and_draws_figures(tmp_path: Path, syntheti
     assert_real_png(figs / "reliability_eth.png")
 
 
+def test_cv_residual_sweep_under_loo_parses_booleans_and_trains_one_model_per_value(tmp_path: Path, synthetic) -> None:
+    bad = run_cli("sweep", "--param", "cv_residual", "--values", "maybe", "--predictors", "lstm,cnn", "--protocol",
+                  "loo", "--datasets", "zara1", "--data-dir", synthetic["data"], "--out", str(tmp_path / "bad.csv"),
+                  *TINY)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == ["error: --values for cv_residual must be true or false, got 'maybe'"]
+    assert list(tmp_path.iterdir()) == []  # refused before any work: no store, no CSV
+    out = tmp_path / "sweep.csv"
+    res = run_cli("sweep", "--param", "cv_residual", "--values", "false,true", "--predictors", "lstm",
+                  "--protocol", "loo", "--datasets", "zara1", "--data-dir", synthetic["data"], "--cache-dir",
+                  synthetic["cache"], "--out", str(out), *TINY)
+    assert res.returncode == 0, res.stderr
+    df = pd.read_csv(out)
+    rows = df[df["dataset"] != "mean"]
+    assert sorted(rows["sweep_value"].astype(str).str.lower()) == ["false", "true"]
+    assert set(rows["protocol"]) == {"loo"}
+    for _, r in rows.iterrows():
+        assert json.loads(r["params"])["cv_residual"] is (str(r["sweep_value"]).lower() == "true")
+    keys = {json.loads(r["fit_info"])["cache_key"] for _, r in rows.iterrows()}
+    assert len(keys) == 2  # one trained network per value
+    assert_real_png(out.parent / "sweep.figures" / "sweep_cv_residual_ade_fde.png")
+
+
 def test_inference_only_dropout_sweep_shares_one_model(tmp_path: Path, synthetic) -> None:
     out = tmp_path / "inf.csv"
     res = run_cli("sweep", "--param", "dropout", "--values", "0.1,0.5", "--inference-only", "--predictors", "cnn-mc",
