@@ -195,12 +195,13 @@ def test_the_signature_lists_every_parameter_once():
     params = inspect.signature(CNNPredictor).parameters
     assert list(params)[:4] == ["filters", "kernel_size", "pool_size", "head"]
     assert {"dropout", "mc", "mc_samples", "inference_dropout", "epochs", "cache_dir"} <= set(params)
-    assert len(params) == len(set(params)) == 4 + 18
+    assert len(params) == len(set(params)) == 4 + 20  # with the Laplace variant's laplace and laplace_hessian
     assert CNNPredictor.param_names() == CNNPredictor.param_names(mc=False)
     assert set(CNNPredictor.param_names(mc=True)) - set(CNNPredictor.param_names()) == {"mc_samples",
                                                                                        "inference_dropout"}
     assert set(CNNPredictor.param_names(gaussian=True, ensemble=True)) - set(CNNPredictor.param_names()) == {
         "members"}
+    assert set(CNNPredictor.param_names(laplace=True)) - set(CNNPredictor.param_names()) == {"laplace_hessian"}
 
 
 def test_the_params_recorded_per_row_are_those_of_before():
