@@ -32,6 +32,7 @@ Persistence
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import io
 import json
@@ -55,6 +56,7 @@ __all__ = [
     "PREDICTOR_FILE",
     "HEADER_KEYS",
     "check_forecast",
+    "missing_requirement",
     "class_path",
     "import_class",
 ]
@@ -128,12 +130,23 @@ class Capabilities:
         that do not say) or ``"heavy"`` (100: networks, ensembles), or as a
         positive number. The runner starts the costliest jobs first
         (:mod:`toolkit.runs.schedule`); results never depend on it.
+    requires : tuple of (str, str)
+        Optional packages it needs: pairs of a module to import and what to
+        tell a user without it (``"laplace-torch: pip install ..."``);
+        declared as a mapping ``requires = {"laplace": "laplace-torch: ..."}``
+        (default none). A predictor whose module is missing is listed with
+        that text, left out of a default grid, and refused by name in one line.
     """
 
     probabilistic: bool = True
     stochastic: bool = True
     model_group: str | None = None
     cost: float = COST_HINTS["medium"]
+    requires: tuple[tuple[str, str], ...] = ()
+
+    def missing(self) -> str | None:
+        """What to tell the user about the first required module that is not installed (None: all are)."""
+        return missing_requirement(dict(self.requires))
 
     @classmethod
     def of(
@@ -161,6 +174,11 @@ class Capabilities:
             ``cost`` is neither a name of :data:`COST_HINTS` nor a positive number.
         """
         defaults = cls()
+        requires = getattr(obj, "requires", None) or {}
+        if not (isinstance(requires, Mapping) and all(isinstance(k, str) and isinstance(v, str)
+                                                      for k, v in requires.items())):
+            raise RegistryError(f"{getattr(obj, '__name__', type(obj).__name__)}: requires must map module names "
+                                f"to install hints, got {requires!r}")
         prob = getattr(obj, "probabilistic", defaults.probabilistic) if probabilistic is None else probabilistic
         stoch = getattr(obj, "stochastic", defaults.stochastic) if stochastic is None else stochastic
         group = getattr(obj, "model_group", defaults.model_group) if model_group is None else model_group
@@ -172,7 +190,20 @@ class Capabilities:
         hint = getattr(obj, "cost", None) if cost is None else cost
         hint = "medium" if hint is None else hint
         weight = _cost_weight(hint, getattr(obj, "__name__", type(obj).__name__))
-        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group, cost=weight)
+        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group, cost=weight,
+                   requires=tuple(sorted(requires.items())))
+
+
+def missing_requirement(requires: Mapping[str, str]) -> str | None:
+    """The hint of the first module of ``requires`` (module -> hint) that is not installed; found, not imported."""
+    for module, hint in requires.items():
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            return hint
+    return None
 
 
 # ------------------------------------------------------------ class paths
@@ -237,6 +268,7 @@ class BasePredictor:
     stochastic: bool = Capabilities.stochastic
     model_group: str | None = Capabilities.model_group
     cost: str | float = "medium"
+    requires: Mapping[str, str] = {}
     variant_params: tuple[str, ...] = ()
     quick_params: dict[str, Any] = {}
     tiny_params: dict[str, Any] = {}
@@ -461,7 +493,7 @@ class PredictorVariant:
         Constructor arguments fixed or changed by the variant (e.g. ``{"mc": True}``).
     description : str
         One line for ``traj predictors``.
-    probabilistic, stochastic, model_group, cost : optional
+    probabilistic, stochastic, model_group, cost, requires : optional
         Capabilities of the variant (see :class:`Capabilities`); None takes the class's.
 
     Raises
@@ -477,6 +509,7 @@ class PredictorVariant:
     stochastic: bool | None = None
     model_group: str | None = None
     cost: str | float | None = None
+    requires: Mapping[str, str] | None = None
 
     def __post_init__(self) -> None:
         defaults = dict(self.defaults)
@@ -484,7 +517,7 @@ class PredictorVariant:
         if unknown:
             raise ConfigError(f"variant of {self.cls.__name__}: unknown parameter(s) {', '.join(unknown)}")
         object.__setattr__(self, "defaults", defaults)
-        for tag in ("probabilistic", "stochastic", "model_group", "cost"):
+        for tag in ("probabilistic", "stochastic", "model_group", "cost", "requires"):
             if getattr(self, tag) is None:
                 object.__setattr__(self, tag, getattr(self.cls, tag, None))
 
