@@ -76,6 +76,8 @@ def sample_mixture(means: np.ndarray, covs: np.ndarray, n_samples: int, seed: in
     rng = np.random.default_rng(seed)
     pick = rng.integers(0, k, size=(n, n_samples))
     rows = np.arange(n)[:, None]
-    chol = psd_cholesky(covs[rows, pick])  # (n, n_samples, horizon, 2, 2)
+    # factor each component once, then pick: the same factors as factoring the picked copies
+    # (psd_cholesky acts on each matrix alone), n_samples / n_components times less work
+    chol = psd_cholesky(covs)[rows, pick]  # (n, n_samples, horizon, 2, 2)
     z = rng.standard_normal((n, n_samples, horizon, 2))
     return means[rows, pick] + np.einsum("nshij,nshj->nshi", chol, z)

@@ -8,6 +8,7 @@ import pytest
 import bayes.predictors
 from bayes.mixture import mixture_moments, sample_mixture
 from toolkit.forecast import moments_from_samples
+from toolkit.gaussian import psd_cholesky
 from toolkit.predictors.conformance import default_data
 from toolkit.predictors.registry import create_predictor
 
@@ -59,3 +60,20 @@ def test_forecast_moments_are_those_of_its_samples(name, tmp_path, monkeypatch):
     forecast = predictor.predict(test.observed(), test.pred_len, seed=4)
     assert forecast.samples.shape == (3, LARGE_S, test.pred_len, 2)
     _assert_moments_of_samples(forecast.mean, forecast.cov, forecast.samples)
+
+
+def test_components_factored_once_give_the_paths_of_factoring_every_picked_copy():
+    """Sampling factors each component's covariance once and picks the factors: the paths are bit-identical."""
+    rng = np.random.default_rng(3)
+    means = rng.normal(size=(7, 4, 5, 2))
+    a = rng.normal(size=(7, 4, 5, 2, 2))
+    covs = a @ a.transpose(0, 1, 2, 4, 3)
+    covs[0, 1, 2] = [[0.0, 0.0], [0.0, 1.0]]  # a singular component
+    got = sample_mixture(means, covs, 30, seed=11)
+    # the paths drawn by factoring the covariance of every picked component again
+    draw = np.random.default_rng(11)
+    pick = draw.integers(0, 4, size=(7, 30))
+    rows = np.arange(7)[:, None]
+    z = draw.standard_normal((7, 30, 5, 2))
+    expected = means[rows, pick] + np.einsum("nshij,nshj->nshi", psd_cholesky(covs[rows, pick]), z)
+    np.testing.assert_array_equal(got, expected)
