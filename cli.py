@@ -50,6 +50,7 @@ from toolkit.experiments.show import show_results
 from toolkit.experiments.sweep import parse_values, run_sweep
 from toolkit.experiments.validation import (
     check_choice,
+    check_device,
     check_dropout,
     check_int,
     check_out_dir,
@@ -158,6 +159,14 @@ Epochs = Annotated[Optional[int], typer.Option(help="Maximum training epochs of 
 Retrain = Annotated[bool, typer.Option("--retrain", help="Train networks even when the model cache has them.")]
 CacheDir = Annotated[Optional[Path], typer.Option(
     help="Model cache directory (else $TRAJ_CACHE_DIR, else the user cache).")]
+Device = Annotated[Optional[str], typer.Option(
+    help="Where the networks train and predict: cpu (default), cuda, or auto (cuda when torch sees a GPU, else "
+         "cpu); not part of job or model-cache keys.")]
+BatchSize = Annotated[Optional[int], typer.Option(
+    help="Training mini-batch size of the networks (default 32, the paper's); larger trains faster, to other "
+         "weights (see the README's recipes).")]
+CompileNetworks = Annotated[bool, typer.Option(
+    "--compile", help="Train the networks through torch.compile (compiling first takes seconds to minutes).")]
 Recalibrate = Annotated[str, typer.Option(
     help="none, scale or conformal: also score every probabilistic predictor recalibrated on validation windows "
          "(as '<name>+scale' / '<name>+conformal').")]
@@ -253,18 +262,23 @@ def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
         load_plugin(spec)
 
 
-def _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir) -> dict:
+def _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir, device=None, batch_size=None,
+                       compile_networks=False) -> dict:
     check_dropout(dropout)
     check_int("--mc-samples", mc_samples, 2, why="a covariance needs two passes")
     check_int("--epochs", epochs, 1)
+    check_int("--batch-size", batch_size, 1)
     return {
         k: v
         for k, v in {
             "dropout": dropout,
             "mc_samples": mc_samples,
             "epochs": epochs,
+            "batch_size": batch_size,
             "retrain": retrain or None,
             "cache_dir": str(cache_dir.resolve()) if cache_dir else None,
+            "device": check_device(device),
+            "compile": compile_networks or None,
         }.items()
         if v is not None
     }
@@ -330,6 +344,9 @@ def compare(
     epochs: Epochs = None,
     retrain: Retrain = False,
     cache_dir: CacheDir = None,
+    device: Device = None,
+    batch_size: BatchSize = None,
+    compile_networks: CompileNetworks = False,
     recalibrate: Recalibrate = "none",
     baseline: Baseline = None,
     bootstrap: Bootstrap = 1000,
@@ -354,7 +371,8 @@ def compare(
         # every option is checked before the plug-ins load, the data is read or any job starts
         check_window(obs_len, pred_len, stride)
         seed_list = _seeds(seeds, seed)
-        overrides = _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir)
+        overrides = _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir, device, batch_size,
+                                       compile_networks)
         aggregate = _aggregate(bootstrap, seed_list[0])
         run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet)
         view = _view(fmt, metrics, intervals, sort)
@@ -489,6 +507,9 @@ def sweep(
     epochs: Epochs = None,
     retrain: Retrain = False,
     cache_dir: CacheDir = None,
+    device: Device = None,
+    batch_size: BatchSize = None,
+    compile_networks: CompileNetworks = False,
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     backend: Backend = "local",
@@ -507,7 +528,8 @@ def sweep(
         check_window(obs_len, pred_len)
         seed_list = _seeds(seeds, 0)
         vals = parse_values(param, values)
-        overrides = _network_overrides(None, mc_samples, epochs, retrain, cache_dir)
+        overrides = _network_overrides(None, mc_samples, epochs, retrain, cache_dir, device, batch_size,
+                                       compile_networks)
         aggregate = _aggregate(bootstrap, seed_list[0])
         run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet)
         view = _view(fmt, metrics, intervals, sort)
@@ -598,6 +620,9 @@ def reproduce(
     epochs: Epochs = None,
     retrain: Retrain = False,
     cache_dir: CacheDir = None,
+    device: Device = None,
+    batch_size: BatchSize = None,
+    compile_networks: CompileNetworks = False,
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     fresh: Fresh = False,
@@ -609,7 +634,7 @@ def reproduce(
     """Re-run the paper's Table 1 setting under its random split and under within; print ours beside the paper's."""
     with _errors_as_one_line():
         check_seeds([seed])
-        overrides = _network_overrides(None, None, epochs, retrain, cache_dir)
+        overrides = _network_overrides(None, None, epochs, retrain, cache_dir, device, batch_size, compile_networks)
         aggregate = _aggregate(bootstrap, seed)
         run = _run_options(jobs, "local", None, None, fresh, quiet)
         figure_options = _figure_options(figure_format, dpi)

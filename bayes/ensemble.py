@@ -20,7 +20,8 @@ own validation loss; a member that stops is frozen and its best weights are
 restored at the end. Training the members one by one with
 :func:`train_network` gives the same members up to floating-point rounding.
 Members train without dropout (the masks of :func:`bayes.models.seeded_dropout`
-would need one generator per member).
+would need one generator per member). Training runs on the device of the
+members' parameters, like :func:`bayes.training.train_network`.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from torch.func import functional_call, stack_module_state
 from torch.nn import functional as F
 
 from bayes.models import TrajectoryNet, build_network
-from bayes.training import TrainConfig, TrainReport, _loss
+from bayes.training import TrainConfig, TrainReport, _loss, compiled, network_device
 from toolkit.errors import ConfigError
 from toolkit.progress import progress_bar
 
@@ -200,8 +201,9 @@ def _member_losses(forward, params: dict, x: torch.Tensor, y: torch.Tensor, kind
 def _member_mean_loss(forward, params: dict, x: torch.Tensor, y: torch.Tensor, kind: str,
                       chunk: int = 2048) -> np.ndarray:
     """Mean loss of every member on the same windows ``x`` ``(n, obs_len, 4)``: ``(M,)``."""
-    members = next(iter(params.values())).shape[0]
-    total = torch.zeros(members, dtype=torch.float64)
+    first = next(iter(params.values()))
+    members = first.shape[0]
+    total = torch.zeros(members, dtype=torch.float64, device=first.device)
     with torch.no_grad():
         for start in range(0, x.shape[0], chunk):
             xc = x[start:start + chunk].unsqueeze(0).expand(members, -1, -1, -1)
@@ -209,7 +211,7 @@ def _member_mean_loss(forward, params: dict, x: torch.Tensor, y: torch.Tensor, k
             per = _loss(forward(params, xc), yc, kind, reduction="none")
             total += per.reshape(members, -1).sum(dim=1).double()
     units = y.numel() if kind == "mse" else y[..., 0].numel()
-    return (total / max(units, 1)).numpy()
+    return (total / max(units, 1)).cpu().numpy()
 
 
 def train_ensemble(
@@ -227,12 +229,12 @@ def train_ensemble(
     Parameters
     ----------
     ensemble : Ensemble
-        Members without dropout (``p == 0``).
+        Members without dropout (``p == 0``), trained on the device of their parameters.
     x_train : Tensor, shape (n, obs_len, 4)
     y_train : Tensor, shape (n, pred_len, 2)
     x_val, y_val : Tensor, optional
         Validation windows, shared by the members; when absent or empty each
-        member monitors its training loss.
+        member monitors its training loss. Moved to the members' device.
     config : TrainConfig
         The ensemble's configuration; member ``m`` uses its seed
         :func:`member_seed` ``(config.seed, m)``.
@@ -257,7 +259,11 @@ def train_ensemble(
     if any(member.p > 0 for member in members):
         raise ConfigError(f"{desc}: ensemble members train without dropout, got p={members[0].p}")
     report = TrainReport()
+    device = network_device(ensemble)
+    x_train, y_train = x_train.to(device), y_train.to(device)
     has_val = x_val is not None and y_val is not None and x_val.shape[0] > 0
+    if has_val:
+        x_val, y_val = x_val.to(device), y_val.to(device)
     report.monitored = "val" if has_val else "train"
     configs = member_configs(config, n_members)
     order_rngs = [np.random.default_rng(c.seed) for c in configs]
@@ -269,6 +275,8 @@ def train_ensemble(
         """Every member on its own rows: ``x`` ``(M, batch, obs_len, 4)`` -> ``(M, batch, pred_len, k)``."""
         out = functional_call(template, p, (x.reshape(-1, *x.shape[2:]),))
         return out.reshape(n_members, x.shape[1], *out.shape[1:])
+
+    step_forward = compiled(forward, config.compile)
 
     exp_avg = {k: torch.zeros_like(v) for k, v in params.items()}
     exp_avg_sq = {k: torch.zeros_like(v) for k, v in params.items()}
@@ -288,15 +296,15 @@ def train_ensemble(
     step = 0
     with progress_bar(total=config.epochs, desc=desc, unit="epoch") as bar:
         for epoch in range(1, config.epochs + 1):
-            perms = torch.from_numpy(np.stack([rng.permutation(n) for rng in order_rngs]))
+            perms = torch.from_numpy(np.stack([rng.permutation(n) for rng in order_rngs])).to(device)
             running, seen = np.zeros(n_members), 0
             for start in range(0, n, config.batch_size):
                 idx = perms[:, start:start + config.batch_size]
-                losses = _member_losses(forward, params, x_train[idx], y_train[idx], config.loss)
+                losses = _member_losses(step_forward, params, x_train[idx], y_train[idx], config.loss)
                 grads = torch.autograd.grad(losses.sum(), list(params.values()))
                 step += 1
                 bias1, bias2 = 1 - _ADAM_BETAS[0] ** step, 1 - _ADAM_BETAS[1] ** step
-                step_size = torch.from_numpy(np.where(active, lr, 0.0) / bias1).float()
+                step_size = torch.from_numpy(np.where(active, lr, 0.0) / bias1).float().to(device)
                 with torch.no_grad():
                     for (name, p), g in zip(params.items(), grads):
                         exp_avg[name].lerp_(g, 1 - _ADAM_BETAS[0])
@@ -304,7 +312,7 @@ def train_ensemble(
                         denom = (exp_avg_sq[name].sqrt() / math.sqrt(bias2)).add_(_ADAM_EPS)
                         scale = step_size.view(-1, *([1] * (p.dim() - 1)))
                         p.sub_(scale * exp_avg[name] / denom)
-                running += losses.detach().double().numpy() * idx.shape[1]
+                running += losses.detach().double().cpu().numpy() * idx.shape[1]
                 seen += idx.shape[1]
             train_loss = running / max(seen, 1)
             monitored = (_member_mean_loss(forward, params, x_val, y_val, config.loss) if has_val

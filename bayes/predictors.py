@@ -36,7 +36,21 @@ predicted twice (see :mod:`bayes.cache`). The MC passes are batched: the
 windows are repeated ``mc_samples`` times along the batch axis and run
 through the network in one call per chunk of :data:`MC_ROWS_PER_CALL` rows,
 each row drawing its own dropout masks from a :class:`torch.Generator`
-seeded with ``predict``'s ``seed``.
+seeded with ``predict``'s ``seed``. An ensemble's members run one after the
+other, each batched over the windows the same way (a forward grouped over
+the members, as in training, measured slower on the CPU and rounds
+differently; see ``bench/train.py``).
+
+Device: ``device`` (``cpu``, the default; ``cuda``; ``auto``) is where a
+network trains and predicts (:mod:`toolkit.predictors.devices`), by the same
+code on every device: the network, its inputs and its dropout generators are
+moved there, and the outputs come back to the CPU. A runtime parameter
+(:attr:`~toolkit.predictors.base.BasePredictor.runtime_params`): it is not
+among the row's hyper-parameters nor in the model-cache key, and the cache
+holds weights on the CPU, so a model trained on a GPU loads on a machine
+without one. ``compile`` (off by default) runs training through
+:func:`torch.compile`, also a runtime parameter: on our CPU it gives the
+same weights as eager training.
 """
 
 from __future__ import annotations
@@ -72,6 +86,7 @@ from toolkit._io import atomic_write_bytes
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.predictors.base import BasePredictor, PredictorVariant
+from toolkit.predictors.devices import resolve_device
 from toolkit.windows import Windows
 
 __all__ = [
@@ -183,6 +198,13 @@ class NetworkPredictor(BasePredictor):
         earlier in this process under the same key is still reused).
     cache_dir : str or None
         Model cache directory (None: ``$TRAJ_CACHE_DIR``, else the user cache).
+    device : {"cpu", "cuda", "auto"}
+        Where the network trains and predicts (default ``cpu``; ``auto``:
+        ``cuda`` when torch sees a GPU). A runtime parameter: not reported by
+        ``get_params``, not in the cache key.
+    compile : bool
+        Train through :func:`torch.compile` (default False). A runtime
+        parameter like ``device``.
 
     Attributes
     ----------
@@ -196,11 +218,14 @@ class NetworkPredictor(BasePredictor):
         Window lengths the network was trained on (fitted).
     fit_info_ : dict
         What :meth:`describe_fit` returns (fitted).
+    device_ : str
+        The device in use, ``"cpu"`` or ``"cuda"`` (fitted).
     """
 
     arch: str = "?"
     probabilistic = False
     variant_params = ("mc", "gaussian", "ensemble")
+    runtime_params = ("device", "compile")
     #: Constructor parameters passed to the network (the subclass's own; set when it is defined).
     _arch_param_names: tuple[str, ...] = ()
 
@@ -225,6 +250,8 @@ class NetworkPredictor(BasePredictor):
         seed: int = 0,
         retrain: bool = False,
         cache_dir: str | None = None,
+        device: str = "cpu",
+        compile: bool = False,
     ):
         values = dict(locals())
         del values["self"]
@@ -261,7 +288,7 @@ class NetworkPredictor(BasePredictor):
             epochs=int(self.epochs), batch_size=int(self.batch_size), lr=float(self.lr),
             patience=int(self.patience), lr_patience=int(self.lr_patience),
             lr_factor=float(self.lr_factor), seed=int(self.seed),
-            loss="gaussian_nll" if self.gaussian else "mse",
+            loss="gaussian_nll" if self.gaussian else "mse", compile=bool(self.compile),
         )
 
     def _training_params(self) -> dict[str, Any]:
@@ -303,6 +330,7 @@ class NetworkPredictor(BasePredictor):
     def _fit(self, train: Windows, val: Windows | None) -> None:
         t0 = time.perf_counter()
         self._train_config()  # validate hyper-parameters before any work
+        self.device_ = resolve_device(self.device, f"{self.name}: device")
         if len(train) == 0:
             raise ConfigError(f"{self.name}: no training windows")
         if val is not None and len(val) > 0 and (val.future is None or val.obs_len != train.obs_len
@@ -358,6 +386,7 @@ class NetworkPredictor(BasePredictor):
             "train_seconds": report.get("train_seconds"),
             "n_train": entry.meta.get("n_train"),
             "n_val": entry.meta.get("n_val"),
+            "device": self.device_,
             "fit_seconds": time.perf_counter() - t0,
         }
 
@@ -365,7 +394,7 @@ class NetworkPredictor(BasePredictor):
         if val is None or len(val) == 0:
             train, val = holdout_validation(train, int(self.seed))
         normaliser = Normaliser.fit(train, relative=bool(self.relative), cv_residual=bool(self.cv_residual))
-        net = self._new_network(train.obs_len, train.pred_len)
+        net = self._new_network(train.obs_len, train.pred_len).to(self.device_)
         x_val = normaliser.inputs(val) if len(val) else None
         y_val = normaliser.targets(val) if len(val) else None
         trainer = train_ensemble if self.ensemble else train_network
@@ -385,7 +414,8 @@ class NetworkPredictor(BasePredictor):
             "n_train": len(train),
             "n_val": len(val),
         }
-        return cache.CacheEntry(key, net.state_dict(), meta)
+        # the cache holds CPU tensors: an entry trained on a GPU loads anywhere
+        return cache.CacheEntry(key, {k: v.detach().cpu() for k, v in net.state_dict().items()}, meta)
 
     def _adopt(self, entry: cache.CacheEntry) -> bool:
         """Take the weights and statistics of ``entry``; ``False`` when they do not fit."""
@@ -399,7 +429,7 @@ class NetworkPredictor(BasePredictor):
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             log.debug("cache entry %s rejected: %s", entry.key, exc)
             return False
-        net.eval()
+        net.to(self.device_).eval()
         self.net_ = net
         self.normaliser_ = normaliser
         self.obs_len_, self.pred_len_ = int(meta["obs_len"]), int(meta["pred_len"])
@@ -421,7 +451,7 @@ class NetworkPredictor(BasePredictor):
 
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
         self._check_obs(obs, horizon)
-        x = self.normaliser_.inputs(obs)
+        x = self.normaliser_.inputs(obs).to(self.device_)
         if self.ensemble:
             raw = np.stack([_batched(member, x) for member in self.net_.members], axis=1)
             return self._mixture(raw, obs, horizon, seed)
@@ -466,7 +496,7 @@ class NetworkPredictor(BasePredictor):
         if not getattr(self, "fitted_", False):
             return {}
         buf = io.BytesIO()
-        torch.save(self.net_.state_dict(), buf)
+        torch.save({k: v.detach().cpu() for k, v in self.net_.state_dict().items()}, buf)
         atomic_write_bytes(directory / _WEIGHTS_FILE, buf.getvalue())
         return {
             "obs_len": self.obs_len_,
@@ -480,9 +510,10 @@ class NetworkPredictor(BasePredictor):
         if "normaliser" not in state:
             return
         weights = torch.load(directory / _WEIGHTS_FILE, map_location="cpu", weights_only=True)
+        self.device_ = resolve_device(self.device, f"{self.name}: device")
         net = self._new_network(int(state["obs_len"]), int(state["pred_len"]))
         net.load_state_dict(weights, strict=True)
-        net.eval()
+        net.to(self.device_).eval()
         self.net_ = net
         self.normaliser_ = Normaliser.from_dict(state["normaliser"])
         self.obs_len_, self.pred_len_ = int(state["obs_len"]), int(state["pred_len"])
@@ -494,7 +525,7 @@ def _batched(net: TrajectoryNet, x: torch.Tensor, rows_per_call: int = MC_ROWS_P
     with torch.no_grad():
         if len(x) == 0:
             return np.zeros((0, net.pred_len, net.n_outputs), dtype=np.float32)
-        return torch.cat([net(x[s:s + rows_per_call]) for s in range(0, len(x), rows_per_call)]).numpy()
+        return torch.cat([net(x[s:s + rows_per_call]) for s in range(0, len(x), rows_per_call)]).cpu().numpy()
 
 
 def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
@@ -503,7 +534,8 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
 
     The windows are repeated ``n_samples`` times along the batch axis and
     run in calls of at most ``rows_per_call`` rows; every row draws its own
-    dropout masks from one generator seeded with ``seed``.
+    dropout masks from one generator seeded with ``seed``, on the device of ``x``
+    (the network's).
 
     Parameters
     ----------
@@ -524,7 +556,7 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
     out = np.empty((n, n_samples, net.pred_len, net.n_outputs), dtype=np.float32)
     if n == 0:
         return out
-    generator = torch.Generator().manual_seed(int(seed))
+    generator = torch.Generator(device=x.device).manual_seed(int(seed))
     windows_per_call = max(1, rows_per_call // n_samples)
     with torch.no_grad():
         for start in range(0, n, windows_per_call):
@@ -532,7 +564,7 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
             m = chunk.shape[0]
             rep = chunk.unsqueeze(0).expand(n_samples, -1, -1, -1).reshape(n_samples * m, *chunk.shape[1:])
             res = net(rep, generator).view(n_samples, m, net.pred_len, net.n_outputs)
-            out[start:start + m] = res.transpose(0, 1).numpy()
+            out[start:start + m] = res.transpose(0, 1).cpu().numpy()
     return out
 
 
@@ -549,7 +581,7 @@ class LSTMPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir
+    cv_residual, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 
@@ -581,7 +613,7 @@ class CNNPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir
+    cv_residual, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 
@@ -617,7 +649,7 @@ class CNNLSTMPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir
+    cv_residual, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 

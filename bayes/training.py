@@ -29,6 +29,12 @@ dropout masks all derive from one training seed, through a forked torch
 random state, a NumPy generator and a :class:`torch.Generator`; torch's
 global random state is left as it was. On one CPU and thread count, the
 same seed gives the same weights.
+
+Device: training runs where the network's parameters are (``net.to(device)``
+before :func:`train_network`); the windows, the batch order and the dropout
+generator follow it, by one code path for every device. The weights are
+initialised on the CPU whatever the device, so a seed starts every device
+from the same network.
 """
 
 from __future__ import annotations
@@ -58,6 +64,8 @@ __all__ = [
     "gaussian_nll",
     "holdout_validation",
     "train_network",
+    "network_device",
+    "compiled",
     "VAL_FRACTION",
 ]
 
@@ -257,6 +265,10 @@ class TrainConfig:
         Mean squared error of a point head, or the bivariate Gaussian
         negative log-likelihood per step of a heteroscedastic head (both on
         the standardised targets).
+    compile : bool
+        Run the training steps through :func:`torch.compile` (off by
+        default; compiling costs seconds to minutes per network before the
+        first step; see ``bench/train.py``).
     """
 
     epochs: int = 100
@@ -267,6 +279,7 @@ class TrainConfig:
     lr_factor: float = 0.5
     seed: int = 0
     loss: str = "mse"
+    compile: bool = False
 
     def __post_init__(self) -> None:
         if self.loss not in LOSSES:
@@ -333,6 +346,20 @@ def _loss(out: torch.Tensor, y: torch.Tensor, kind: str, reduction: str = "mean"
     return F.mse_loss(out, y, reduction=reduction)
 
 
+def network_device(net: torch.nn.Module) -> torch.device:
+    """The device of ``net``'s parameters (the CPU for a network without any)."""
+    first = next(net.parameters(), None)
+    return first.device if first is not None else torch.device("cpu")
+
+
+def compiled(fn, enabled: bool):
+    """``torch.compile(fn)`` when ``enabled``, else ``fn`` itself.
+
+    ``fn`` is a network (the compiled one shares its parameters) or a function of tensors.
+    """
+    return torch.compile(fn) if enabled else fn
+
+
 def _mean_loss(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor, chunk: int = 4096,
                kind: str = "mse") -> float:
     total = 0.0
@@ -359,11 +386,12 @@ def train_network(
     Parameters
     ----------
     net : TrajectoryNet
+        Trained on the device of its parameters.
     x_train : Tensor, shape (n, obs_len, 4)
     y_train : Tensor, shape (n, pred_len, 2)
     x_val, y_val : Tensor, optional
         Validation inputs and targets; when absent or empty the training loss
-        is monitored instead.
+        is monitored instead. Moved to the network's device.
     config : TrainConfig
     desc : str
         Label of the progress bar.
@@ -374,10 +402,15 @@ def train_network(
     """
     t0 = time.perf_counter()
     report = TrainReport()
+    device = network_device(net)
+    x_train, y_train = x_train.to(device), y_train.to(device)
     has_val = x_val is not None and y_val is not None and x_val.shape[0] > 0
+    if has_val:
+        x_val, y_val = x_val.to(device), y_val.to(device)
     report.monitored = "val" if has_val else "train"
     order_rng = np.random.default_rng(config.seed)
-    dropout_gen = torch.Generator().manual_seed(int(config.seed) + 1)
+    dropout_gen = torch.Generator(device=device).manual_seed(int(config.seed) + 1)
+    step_net = compiled(net, config.compile)
     optimiser = torch.optim.Adam(net.parameters(), lr=config.lr)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimiser, mode="min", factor=config.lr_factor, patience=config.lr_patience
@@ -392,13 +425,13 @@ def train_network(
     best_state, best_epoch, bad_epochs = copy.deepcopy(net.state_dict()), 0, 0
     with progress_bar(total=config.epochs, desc=desc, unit="epoch") as bar:
         for epoch in range(1, config.epochs + 1):
-            perm = torch.from_numpy(order_rng.permutation(n))
+            perm = torch.from_numpy(order_rng.permutation(n)).to(device)
             running, seen = 0.0, 0
             for start in range(0, n, config.batch_size):
                 idx = perm[start:start + config.batch_size]
                 xb, yb = x_train[idx], y_train[idx]
                 optimiser.zero_grad(set_to_none=True)
-                loss = _loss(net(xb, dropout_gen), yb, config.loss)
+                loss = _loss(step_net(xb, dropout_gen), yb, config.loss)
                 loss.backward()
                 optimiser.step()
                 running += loss.detach().item() * idx.numel()

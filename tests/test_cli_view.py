@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 from typer.testing import CliRunner
 
 import cli
@@ -99,7 +100,18 @@ def _bad(tmp_path: Path, data_dir: Path) -> list[tuple[list[str], str]]:
         (["plot", csv, "--figure-format", "pgn"], "did you mean 'png'"),
         (["report", csv, "--out", str(tmp_path / "r.txt")], "must end in .html"),
         (["check", "kalmn-cv"], "did you mean 'kalman-cv'"),
-    ]
+        (run + ["--out", csv, "--device", "gpu"], "did you mean 'cpu'"),
+        (run + ["--out", csv, "--batch-size", "0"], "--batch-size must be at least 1"),
+        (["sweep", "--param", "batch_size", "--values", "0,32", "--out", csv], "--values for batch_size"),
+    ] + ([] if _has_gpu() else [
+        (run + ["--out", csv, "--device", "cuda"], "sees no GPU"),
+        (["sweep", "--param", "dropout", "--device", "cuda", "--out", csv], "sees no GPU"),
+        (["reproduce", "--device", "cuda", "--out-dir", str(tmp_path / "rep")], "sees no GPU"),
+    ])
+
+
+def _has_gpu() -> bool:
+    return torch.cuda.is_available()
 
 
 def test_every_bad_option_is_one_line_exit_2_before_any_work(tmp_path: Path, data_dir: Path) -> None:

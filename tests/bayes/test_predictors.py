@@ -195,7 +195,8 @@ def test_the_signature_lists_every_parameter_once():
     params = inspect.signature(CNNPredictor).parameters
     assert list(params)[:4] == ["filters", "kernel_size", "pool_size", "head"]
     assert {"dropout", "mc", "mc_samples", "inference_dropout", "epochs", "cache_dir"} <= set(params)
-    assert len(params) == len(set(params)) == 4 + 18
+    assert len(params) == len(set(params)) == 4 + 20
+    assert list(params)[-2:] == ["device", "compile"] and CNNPredictor.runtime_params == ("device", "compile")
     assert CNNPredictor.param_names() == CNNPredictor.param_names(mc=False)
     assert set(CNNPredictor.param_names(mc=True)) - set(CNNPredictor.param_names()) == {"mc_samples",
                                                                                        "inference_dropout"}

@@ -158,3 +158,28 @@ def test_files_written_before_the_template_still_load(tmp_path, data):
     q = Shift.load(tmp_path / "m")
     assert q.fitted_ and q.n_train_ == 5
     assert q.predict(data.test.observed(), 2).mean.shape == (len(data.test), 2, 2)
+
+
+class Placed(BasePredictor):
+    """A predictor with a runtime parameter: where it would run, not what it computes."""
+
+    runtime_params = ("device",)
+
+    def __init__(self, sigma: float = 1.0, device: str = "cpu"):
+        self.sigma = sigma
+        self.device = device
+
+    def _predict(self, obs, horizon, seed):
+        mean = np.repeat(obs.obs[:, -1:], horizon, axis=1)
+        return Forecast(mean=mean, cov=np.broadcast_to(self.sigma * np.eye(2), mean.shape[:2] + (2, 2)).copy())
+
+
+def test_runtime_params_are_accepted_but_not_hyper_parameters(tmp_path):
+    p = Placed(device="auto")
+    assert p.get_params() == {"sigma": 1.0} and "device" in accepted_params(Placed)
+    p.set_params(device="cuda")
+    assert p.device == "cuda"
+    data = default_data()
+    p.fit(data.train, data.val).save(tmp_path / "p")
+    saved = json.loads((tmp_path / "p" / "predictor.json").read_text())
+    assert "device" not in saved["params"] and Placed.load(tmp_path / "p").device == "cpu"

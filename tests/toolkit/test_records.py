@@ -79,6 +79,21 @@ def test_a_record_keeps_values_by_metric_key_and_reads_back_as_a_scored_job(tmp_
     assert doc["row"] == json.loads(json.dumps(job_row(job)))
 
 
+def test_a_record_is_found_whatever_device_or_model_cache_computed_it(tmp_path: Path) -> None:
+    """The networks' device and the model cache are not part of a job's key: a stored record serves them all."""
+    test = windows()
+    on_gpu = JobSpec("eth", "within", "p", seed=2, overrides={"sigma": 0.5, "seed": 2, "device": "cuda",
+                                                             "cache_dir": "/a"})
+    store = ResultStore(tmp_path / "store")
+    store.put(records.job_record(on_gpu, evaluated(test), test, seconds=1.0))
+    default = JobSpec("eth", "within", "p", seed=2, overrides={"sigma": 0.5, "seed": 2})
+    assert job_key(default) == job_key(on_gpu)
+    back = store.get(job_key(default), default.to_dict())
+    assert back is not None and not (tmp_path / "store" / "damaged").exists()
+    other = JobSpec("eth", "within", "p", seed=2, overrides={"sigma": 0.7, "seed": 2})
+    assert job_key(other) != job_key(default)
+
+
 def test_a_failed_record_keeps_what_the_job_was_asked(tmp_path: Path) -> None:
     rec = records.failed_record(SPEC, "worker process killed by SIGKILL", seconds=3.0)
     job = records.scored_job(rec)

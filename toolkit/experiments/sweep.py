@@ -82,7 +82,7 @@ def _check_values(param: str, values: list[Any]) -> None:
             check_dropout(float(v), f"--values for {param}")
         elif param in ("horizon",) and not (isinstance(v, (int, float)) and v > 0):
             raise ConfigError(f"--values for horizon must be positive numbers of seconds, got {v!r}")
-        elif param in ("pred_len", "mc_samples"):
+        elif param in ("pred_len", "mc_samples", "batch_size", "epochs"):
             least = 2 if param == "mc_samples" else 1
             if not (isinstance(v, int) and v >= least):
                 raise ConfigError(f"--values for {param} must be integers of at least {least}, got {v!r}")

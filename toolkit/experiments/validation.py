@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 from toolkit.errors import ConfigError, did_you_mean
+from toolkit.predictors.devices import DEVICES, resolve_device
 
 __all__ = [
     "check_choice", "check_window", "check_int", "check_dropout", "check_seeds", "check_out_file", "check_out_dir",
-    "MIN_OBS_LEN",
+    "check_device", "MIN_OBS_LEN",
 ]
 
 #: Observed steps needed for the input features: velocities are backward differences of positions.
@@ -50,6 +51,21 @@ def check_int(option: str, value: int | None, minimum: int, *, maximum: int | No
         bound = f"between {minimum} and {maximum}" if maximum is not None else f"at least {minimum}"
         raise ConfigError(f"{option} must be {bound}{f' ({why})' if why else ''}, got {value}")
     return value
+
+
+def check_device(value: str | None, option: str = "--device") -> str | None:
+    """A device of the networks (auto, cpu, cuda) that exists on this machine; ``None`` passes (the default, cpu).
+
+    Raises
+    ------
+    ConfigError
+        An unknown name (with the closest one), or ``cuda`` where torch sees no GPU.
+    """
+    if value is None:
+        return None
+    name = check_choice(option, value, DEVICES)
+    resolve_device(name, option)
+    return name
 
 
 def check_window(obs_len: int, pred_len: int, stride: int = 1) -> tuple[int, int, int]:

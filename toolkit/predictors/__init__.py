@@ -5,7 +5,9 @@ Modules, each importing only those listed before it:
 persistence), :mod:`~toolkit.predictors.recalibration` (wrappers, on the
 base), :mod:`~toolkit.predictors.registry` (every name: decorator, entry
 points, composite names built from the wrappers) and
-:mod:`~toolkit.predictors.conformance` (the checks, on the base only).
+:mod:`~toolkit.predictors.conformance` (the checks, on the base only);
+:mod:`~toolkit.predictors.devices` (the compute device of predictors that
+run on torch) imports none of them.
 """
 
 from toolkit.predictors.base import (

@@ -197,6 +197,12 @@ class BasePredictor:
         Constructor parameters that select a registered variant (see
         :class:`PredictorVariant`): written by :meth:`save`, left out of
         :meth:`get_params` and of the parameters a registered name accepts.
+    runtime_params : tuple of str
+        Constructor parameters that choose where the computation runs, never
+        what it computes (e.g. a network's ``device``): accepted like any
+        hyper-parameter (by a registered name, overrides, :meth:`set_params`),
+        but left out of :meth:`get_params`, so that result rows, saved
+        predictors and model-cache keys do not depend on them.
     quick_params : dict
         Hyper-parameters applied under ``--quick`` (small budgets).
     tiny_params : dict
@@ -210,6 +216,7 @@ class BasePredictor:
     stochastic: bool = Capabilities.stochastic
     model_group: str | None = Capabilities.model_group
     variant_params: tuple[str, ...] = ()
+    runtime_params: tuple[str, ...] = ()
     quick_params: dict[str, Any] = {}
     tiny_params: dict[str, Any] = {}
 
@@ -250,8 +257,9 @@ class BasePredictor:
         return {k: getattr(self, k) for k in self.variant_params}
 
     def get_params(self) -> dict[str, Any]:
-        """Hyper-parameters, read from the ``__init__`` signature (see :meth:`param_names`)."""
-        return {k: getattr(self, k) for k in self.param_names(**self.variant_settings())}
+        """Hyper-parameters, read from the ``__init__`` signature (see :meth:`param_names`), runtime ones aside."""
+        return {k: getattr(self, k) for k in self.param_names(**self.variant_settings())
+                if k not in self.runtime_params}
 
     def set_params(self, **params: Any) -> "BasePredictor":
         """Change hyper-parameters; unknown names raise ``ConfigError``."""

@@ -101,8 +101,9 @@ def data_fingerprint(data_dir: str | Path) -> str:
     return _FINGERPRINTS[key]
 
 
-#: Overrides that change where things are cached, not what is computed (left out of job keys).
-KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain"})
+#: Overrides that change where things are cached or computed, not what is computed (left out of job keys):
+#: the model cache, forced retraining, and the runtime parameters of the networks (device, compile).
+KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain", "device", "compile"})
 
 
 def _plugin_identity(spec: str) -> str:

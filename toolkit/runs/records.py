@@ -58,7 +58,7 @@ from toolkit.evaluation.aggregate import ScoredJob, job_row
 from toolkit.evaluation.evaluate import EvalResult
 from toolkit.forecast import Forecast
 from toolkit.metrics.table import METRICS
-from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.runs.jobs import KEY_IGNORED_OVERRIDES, JobSpec, job_key
 from toolkit.windows import Windows
 
 __all__ = [
@@ -376,13 +376,25 @@ def scored_job(record: JobRecord) -> ScoredJob:
 _SPEC_FIELDS_OUTSIDE_KEY = ("data_dir", "group")
 
 
+def _key_part(spec: dict[str, Any]) -> dict[str, Any]:
+    """A configuration without the fields and overrides that are not part of its key."""
+    out = {k: v for k, v in spec.items() if k not in _SPEC_FIELDS_OUTSIDE_KEY}
+    if isinstance(out.get("overrides"), dict):
+        out["overrides"] = {k: v for k, v in out["overrides"].items() if k not in KEY_IGNORED_OVERRIDES}
+    return out
+
+
 def spec_matches(stored: Any, expected: dict[str, Any]) -> bool:
-    """Whether a stored configuration is the expected one (ignoring where the data lies and the grouping)."""
+    """Whether a stored configuration is the expected one.
+
+    Where the data lies, the grouping and the overrides left out of job keys
+    (:data:`~toolkit.runs.jobs.KEY_IGNORED_OVERRIDES`: the model cache, the
+    networks' device) are ignored, as in the key.
+    """
     if not isinstance(stored, dict):
         return False
-    strip = lambda d: {k: v for k, v in d.items() if k not in _SPEC_FIELDS_OUTSIDE_KEY}  # noqa: E731
-    return json.dumps(strip(stored), sort_keys=True, default=str) == json.dumps(strip(expected), sort_keys=True,
-                                                                                default=str)
+    return json.dumps(_key_part(stored), sort_keys=True, default=str) == json.dumps(_key_part(expected),
+                                                                                    sort_keys=True, default=str)
 
 
 def check_record(record: JobRecord) -> None:
