@@ -49,8 +49,9 @@ moved there, and the outputs come back to the CPU. A runtime parameter
 among the row's hyper-parameters nor in the model-cache key, and the cache
 holds weights on the CPU, so a model trained on a GPU loads on a machine
 without one. ``compile`` (off by default) runs training through
-:func:`torch.compile`, also a runtime parameter: on our CPU it gives the
-same weights as eager training.
+:func:`torch.compile`, also a runtime parameter (not among the row's
+hyper-parameters); as compiled kernels may round differently (an ensemble's
+do, measured), a compiled model has a cache key of its own.
 """
 
 from __future__ import annotations
@@ -204,7 +205,8 @@ class NetworkPredictor(BasePredictor):
         ``get_params``, not in the cache key.
     compile : bool
         Train through :func:`torch.compile` (default False). A runtime
-        parameter like ``device``.
+        parameter like ``device``, but a compiled model has a cache key of
+        its own (compiled kernels may round differently).
 
     Attributes
     ----------
@@ -296,13 +298,17 @@ class NetworkPredictor(BasePredictor):
 
         The Gaussian head and the ensemble are variant parameters (not in
         ``get_params``) that change training, so they join the key; a point
-        head of a single network keeps the key it always had.
+        head of a single network keeps the key it always had. So does
+        compiling, a runtime parameter whose kernels may round differently;
+        the device never does.
         """
         params = {k: v for k, v in self.get_params().items() if k not in INFERENCE_ONLY_PARAMS}
         if self.gaussian:
             params["gaussian"] = True
         if self.ensemble:
             params["ensemble"] = True
+        if self.compile:
+            params["compile"] = True
         return params
 
     def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryNet | Ensemble:
@@ -387,6 +393,7 @@ class NetworkPredictor(BasePredictor):
             "n_train": entry.meta.get("n_train"),
             "n_val": entry.meta.get("n_val"),
             "device": self.device_,
+            **({"compile": True} if self.compile else {}),
             "fit_seconds": time.perf_counter() - t0,
         }
 

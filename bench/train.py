@@ -1,24 +1,44 @@
-"""Speed of the MC-dropout networks: training and MC-inference throughput, and a full-recipe run.
+"""Speed of the networks: training and inference per family, the ensemble's cost, faster recipes, the full recipe.
 
 Usage::
 
-    python bench/train.py [--data-dir DIR] [--threads 2] [--skip-full]
+    python bench/train.py [--data-dir DIR] [--device cpu|cuda] [--threads 2] [--epochs 2] [--repeats 2]
+                          [--members 5] [--large-batch 256] [--recipe-archs lstm,cnn,cnn-lstm]
+                          [--recipe-epochs 10] [--recipe-seeds 0]
+                          [--skip-throughput] [--skip-inference] [--skip-recipes] [--skip-full]
 
-Prints, for each network (LSTM, 1D CNN, CNN-LSTM):
+Prints, on the chosen device (``--device``, default ``cpu``; the same figures
+on every device):
 
-* training throughput (windows per second) at batch 32 and at a larger batch,
-  on the ZARA2 training windows of the ``within`` protocol;
-* MC-inference throughput (forecasts per second at N = 30 passes) on the
-  ZARA2 test windows, for several numbers of rows per network call and for
-  a plain loop over the passes (the measurement behind
-  ``bayes.predictors.MC_ROWS_PER_CALL``);
-
-then the wall time of the full recipe (defaults of every predictor: up to
-100 epochs, early stopping) of the six variants on ETH, ZARA1 and ZARA2
-under ``within``, from a cold model cache (a temporary directory) and then
-warm (memory cache cleared, as in a new process), broken down into data,
-train, predict and evaluate, and the ADE/FDE obtained next to the paper's
-Table 1.
+* **training throughput** in windows per second (a window counts once,
+  however many members it trains) on the ZARA2 training windows of the
+  ``within`` protocol, per architecture and family: deterministic (point
+  head, MSE, dropout p = 0.2) at batch 32 and at ``--large-batch``,
+  heteroscedastic (Gaussian head, NLL, p = 0.2), one Gaussian-head network
+  without dropout, and the ensemble of ``--members`` of them trained as one
+  grouped network (:func:`bayes.ensemble.train_ensemble`), with the
+  ensemble's **cost ratio**: its time over that one network's time (``M``
+  would be the cost of training the members one by one);
+* **inference throughput** in forecasts per second on the ZARA2 test
+  windows: MC dropout at N = 30 passes by rows per network call and by a
+  plain loop over the passes (the measurement behind
+  ``bayes.predictors.MC_ROWS_PER_CALL``); then whole ``predict`` calls of
+  ``<arch>-mc``, ``<arch>-het-mc`` (N = 30 passes batched like MC passes,
+  then the mixture) and ``<arch>-ens`` (the members one after the other,
+  each batched over the windows), and, for the record, the ensemble's
+  network passes grouped over the members as in training;
+* **recipes**: for each optional faster recipe (batch 32, the default;
+  ``--large-batch``; ``compile``, i.e. ``torch.compile``), the training
+  speed (windows/s, training wall time including any compiling) beside the
+  accuracy it reaches with the same seeds: ``<arch>-mc`` trained for
+  ``--recipe-epochs`` epochs on ZARA1 ``within`` and scored on its test
+  windows (ADE, FDE, coverage_95), the mean over ``--recipe-seeds``;
+* the wall time of the **full recipe** (defaults of every predictor: up to
+  100 epochs, early stopping) of the six MC-dropout study variants on ETH,
+  ZARA1 and ZARA2 under ``within``, from a cold model cache (a temporary
+  directory) and then warm (memory cache cleared, as in a new process),
+  broken down into data, train, predict and evaluate, and the ADE/FDE
+  obtained next to the paper's Table 1.
 """
 
 from __future__ import annotations
@@ -32,22 +52,29 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.func import functional_call, stack_module_state
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bayes import cache  # noqa: E402
-from bayes.models import build_network  # noqa: E402
-from bayes.predictors import mc_passes  # noqa: E402
+from bayes.ensemble import Ensemble, _grouped_template, train_ensemble  # noqa: E402
+from bayes.models import GAUSSIAN_OUTPUTS, build_network  # noqa: E402
+from bayes.predictors import MC_ROWS_PER_CALL, _batched, mc_passes  # noqa: E402
 from bayes.training import Normaliser, TrainConfig, train_network  # noqa: E402
 from toolkit.data.protocols import make_split  # noqa: E402
+from toolkit.errors import ConfigError  # noqa: E402
 from toolkit.evaluation.evaluate import evaluate  # noqa: E402
 from toolkit.experiments.paper import PAPER_TABLE1  # noqa: E402
+from toolkit.predictors.devices import resolve_device  # noqa: E402
 from toolkit.predictors.registry import create_predictor  # noqa: E402
 from toolkit.progress import set_quiet  # noqa: E402
 
 ARCHS = ("lstm", "cnn", "cnn-lstm")
 VARIANTS = ("lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc")
 DATASETS = ("eth", "zara1", "zara2")
+N_PASSES = 30
+#: Training windows the inference predictors are fitted on (their speed does not depend on their weights).
+INFERENCE_FIT_WINDOWS = 512
 
 #: The paper's Table 1, ADE / FDE in metres.
 PAPER = PAPER_TABLE1
@@ -59,50 +86,157 @@ def _best_of(repeats: int, fn) -> float:
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
         best = min(best, time.perf_counter() - t0)
     return best
 
 
-def bench_throughput(data_dir: str, large_batch: int, epochs: int, repeats: int) -> None:
+# ------------------------------------------------------------------ training
+def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, repeats: int, members: int) -> dict:
+    """Training windows/s per architecture and family, and the ensemble's cost ratio; returns the trained nets."""
     split = make_split("zara2", "within", data_dir=data_dir)
     norm = Normaliser.fit(split.train)
-    x, y = norm.inputs(split.train), norm.targets(split.train)
-    x_test = norm.inputs(split.test)
-    print(f"\n== training throughput (ZARA2 within: {len(x)} training windows, {epochs} epochs, best of {repeats})")
-    print(f"{'network':10s} {'batch 32':>12s} {f'batch {large_batch}':>12s}   (windows/s)")
+    x, y = norm.inputs(split.train).to(device), norm.targets(split.train).to(device)
+    print(f"\n== training throughput (ZARA2 within: {len(x)} training windows, {epochs} epochs, no early stopping, "
+          f"best of {repeats}), windows/s")
+    print(f"{'network':10s} {'det b32':>9s} {f'det b{large_batch}':>9s} {'het b32':>9s} {'het p=0':>9s} "
+          f"{f'ens M={members}':>9s} {'ens cost':>9s}")
+    print(f"{'':10s} {'(p 0.2)':>9s} {'(p 0.2)':>9s} {'(p 0.2)':>9s} {'one net':>9s} {'(p 0)':>9s} "
+          f"{'x one net':>9s}")
     nets = {}
     for arch in ARCHS:
-        rates = []
-        for batch in (32, large_batch):
+        def single(batch: int, gaussian: bool, dropout: float):
             def run():
-                torch.manual_seed(0)
-                net = build_network(arch, 8, 12)
-                train_network(net, x, y, None, None, TrainConfig(epochs=epochs, batch_size=batch, patience=epochs))
-                nets[arch] = net
-            rates.append(len(x) * epochs / _best_of(repeats, run))
-        print(f"{arch:10s} {rates[0]:12.0f} {rates[1]:12.0f}")
-    n_samples = 30
-    rows_options = (256, 512, 1024, 2048, 4096, len(x_test) * n_samples)
-    print(f"\n== MC-inference throughput (N = {n_samples}, {len(x_test)} ZARA2 test windows, best of {repeats}),"
-          " forecasts/s")
+                with torch.random.fork_rng(devices=[]):
+                    torch.manual_seed(0)
+                    net = build_network(arch, 8, 12, dropout=dropout,
+                                        n_outputs=GAUSSIAN_OUTPUTS if gaussian else 2).to(device)
+                train_network(net, x, y, None, None, TrainConfig(
+                    epochs=epochs, batch_size=batch, patience=epochs, loss="gaussian_nll" if gaussian else "mse"))
+                nets[(arch, gaussian, dropout)] = net
+            return _best_of(repeats, run)
+
+        def ensemble():
+            group = Ensemble.build(arch, 8, 12, members, 0, dropout=0.0, n_outputs=GAUSSIAN_OUTPUTS).to(device)
+            train_ensemble(group, x, y, None, None,
+                           TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="gaussian_nll"))
+
+        times = [single(32, False, 0.2), single(large_batch, False, 0.2), single(32, True, 0.2),
+                 single(32, True, 0.0), _best_of(repeats, ensemble)]
+        rates = [len(x) * epochs / t for t in times]
+        print(f"{arch:10s} " + " ".join(f"{r:9.0f}" for r in rates) + f" {times[4] / times[3]:9.2f}")
+    return nets
+
+
+# ----------------------------------------------------------------- inference
+def _mc_rows(nets: dict, x_test: torch.Tensor, repeats: int) -> None:
+    rows_options = (256, 512, 1024, 2048, 4096, len(x_test) * N_PASSES)
+    print(f"\n-- MC passes of the point-head networks (N = {N_PASSES}) by rows per network call "
+          f"(MC_ROWS_PER_CALL = {MC_ROWS_PER_CALL}), forecasts/s")
     header = " ".join(f"{f'rows {r}':>11s}" for r in rows_options)
     print(f"{'network':10s} {'loop N':>11s} {header}")
     for arch in ARCHS:
-        net = nets[arch]
+        net = nets[(arch, False, 0.2)]
 
         def loop():
-            generator = torch.Generator().manual_seed(0)
+            generator = torch.Generator(device=x_test.device).manual_seed(0)
             with torch.no_grad():
-                for _ in range(n_samples):
+                for _ in range(N_PASSES):
                     net(x_test, generator)
 
         cells = [len(x_test) / _best_of(repeats, loop)]
         for rows in rows_options:
-            cells.append(len(x_test) / _best_of(repeats, lambda: mc_passes(net, x_test, n_samples, 0, rows)))
+            cells.append(len(x_test) / _best_of(repeats, lambda: mc_passes(net, x_test, N_PASSES, 0, rows)))
         print(f"{arch:10s} " + " ".join(f"{c:11.0f}" for c in cells))
 
 
-def full_run(data_dir: str, cache_dir: str, label: str) -> dict:
+def _grouped_member_passes(ensemble: Ensemble, x: torch.Tensor) -> np.ndarray:
+    """The members' outputs ``(n, M, pred_len, k)`` from one forward grouped over the members (as in training)."""
+    members = list(ensemble.members)
+    m = len(members)
+    params, _ = stack_module_state(members)
+    template = _grouped_template(members[0], m)
+    per_call = max(1, MC_ROWS_PER_CALL // m)
+    outs = []
+    with torch.no_grad():
+        for start in range(0, len(x), per_call):
+            chunk = x[start:start + per_call]
+            rows = chunk.unsqueeze(0).expand(m, -1, -1, -1).reshape(-1, *chunk.shape[1:])
+            out = functional_call(template, params, (rows,))
+            outs.append(out.view(m, len(chunk), *out.shape[1:]).transpose(0, 1))
+    return torch.cat(outs).cpu().numpy()
+
+
+def bench_inference(data_dir: str, device: str, repeats: int, members: int, nets: dict | None) -> None:
+    """Forecasts/s of MC dropout, heteroscedastic MC dropout and ensembles on the ZARA2 test windows."""
+    split = make_split("zara2", "within", data_dir=data_dir)
+    obs = split.test.observed()
+    print(f"\n== inference throughput ({len(obs)} ZARA2 test windows, 12 steps, best of {repeats}), forecasts/s")
+    if nets is not None:
+        x_test = Normaliser.fit(split.train).inputs(split.test).to(device)
+        _mc_rows(nets, x_test, repeats)
+    train = split.train.subset(np.arange(len(split.train)) < INFERENCE_FIT_WINDOWS)
+    print(f"\n-- whole predict calls (N = {N_PASSES} passes, M = {members} members, 100 mixture paths; "
+          f"networks fitted for 1 epoch on {len(train)} windows)")
+    print(f"{'network':10s} {'-mc':>9s} {'-het-mc':>9s} {'-ens':>9s}   {'ens members: loop / grouped':>28s}")
+    with tempfile.TemporaryDirectory(prefix="traj-bench-") as cache_dir:
+        for arch in ARCHS:
+            cells, fitted = [], {}
+            for suffix in ("mc", "het-mc", "ens"):
+                overrides = {"epochs": 1, "patience": 1, "mc_samples": N_PASSES, "members": members,
+                             "cache_dir": cache_dir, "device": device}
+                p = create_predictor(f"{arch}-{suffix}", overrides=overrides).fit(train, split.val)
+                fitted[suffix] = p
+                cells.append(len(obs) / _best_of(repeats, lambda: p.predict(obs, 12, seed=0)))
+            ens = fitted["ens"]
+            x = ens.normaliser_.inputs(obs).to(ens.device_)
+            t_loop = _best_of(repeats, lambda: np.stack([_batched(m, x) for m in ens.net_.members], axis=1))
+            t_grouped = _best_of(repeats, lambda: _grouped_member_passes(ens.net_, x))
+            same = np.array_equal(np.stack([_batched(m, x) for m in ens.net_.members], axis=1),
+                                  _grouped_member_passes(ens.net_, x))
+            print(f"{arch:10s} " + " ".join(f"{c:9.0f}" for c in cells)
+                  + f"   {len(obs) / t_loop:12.0f} / {len(obs) / t_grouped:6.0f}"
+                  + f" ({'bit-identical' if same else 'rounds differently'})")
+
+
+# ------------------------------------------------------------------- recipes
+def recipes(large_batch: int) -> list[tuple[str, dict]]:
+    """The optional faster recipes beside the default: (label, predictor overrides)."""
+    return [("batch 32 (default)", {}), (f"batch {large_batch}", {"batch_size": large_batch}),
+            ("compile", {"compile": True})]
+
+
+def bench_recipes(data_dir: str, device: str, archs: list[str], epochs: int, seeds: list[int],
+                  large_batch: int) -> None:
+    """Speed and accuracy of every recipe, same seeds, ZARA1 within, ``<arch>-mc``."""
+    split = make_split("zara1", "within", data_dir=data_dir)
+    print(f"\n== recipes: <arch>-mc on ZARA1 within ({len(split.train)} training windows, {len(split.test)} test), "
+          f"{epochs} epochs (patience {epochs}), seeds {','.join(map(str, seeds))}: training speed beside accuracy")
+    print(f"{'network':10s} {'recipe':20s} {'windows/s':>10s} {'train s':>8s} {'ADE':>6s} {'FDE':>6s} {'cov95':>6s}")
+    with tempfile.TemporaryDirectory(prefix="traj-bench-") as cache_dir:
+        for arch in archs:
+            for label, overrides in recipes(large_batch):
+                speed, wall, scores = [], [], []
+                for seed in seeds:
+                    cache.clear_memory_cache()
+                    p = create_predictor(f"{arch}-mc", overrides={
+                        "epochs": epochs, "patience": epochs, "seed": seed, "cache_dir": cache_dir, "retrain": True,
+                        "device": device, **overrides})
+                    result = evaluate(p, split, seed=seed)
+                    if result.status != "ok":
+                        raise SystemExit(f"{arch}-mc with {label} failed: {result.error}")
+                    info = result.fit_info
+                    speed.append(info["n_train"] * info["epochs_run"] / info["train_seconds"])
+                    wall.append(info["train_seconds"])
+                    scores.append([float(np.mean(result.per_window[k])) for k in ("ade", "fde", "coverage_95")])
+                ade, fde, cov = np.mean(scores, axis=0)
+                print(f"{arch:10s} {label:20s} {np.mean(speed):10.0f} {np.mean(wall):8.1f} {ade:6.3f} {fde:6.3f} "
+                      f"{cov:6.1f}", flush=True)
+
+
+# --------------------------------------------------------------- full recipe
+def full_run(data_dir: str, cache_dir: str, label: str, device: str) -> dict:
     """Evaluate the six variants on the three datasets; return timings and scores."""
     timing = {"data": 0.0, "train": 0.0, "predict": 0.0, "evaluate": 0.0}
     scores: dict[str, dict[str, tuple[float, float]]] = {v: {} for v in VARIANTS}
@@ -113,7 +247,7 @@ def full_run(data_dir: str, cache_dir: str, label: str) -> dict:
         split = make_split(dataset, "within", data_dir=data_dir)
         timing["data"] += time.perf_counter() - t0
         for name in VARIANTS:
-            predictor = create_predictor(name, overrides={"cache_dir": cache_dir})
+            predictor = create_predictor(name, overrides={"cache_dir": cache_dir, "device": device})
             t0 = time.perf_counter()
             result = evaluate(predictor, split)
             total = time.perf_counter() - t0
@@ -150,26 +284,47 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-dir", default=os.environ.get("TRAJ_DATA_DIR"),
                         help="ETH/UCY data directory (default: $TRAJ_DATA_DIR)")
+    parser.add_argument("--device", default="cpu", help="cpu (default) or cuda: where the networks run")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     parser.add_argument("--large-batch", type=int, default=256, help="the larger training batch (default 256)")
     parser.add_argument("--epochs", type=int, default=2, help="epochs per throughput measurement (default 2)")
     parser.add_argument("--repeats", type=int, default=2, help="repeats per throughput measurement (default 2)")
-    parser.add_argument("--skip-throughput", action="store_true", help="only the full-recipe run")
-    parser.add_argument("--skip-full", action="store_true", help="only the throughput measurements")
+    parser.add_argument("--members", type=int, default=5, help="ensemble members (default 5)")
+    parser.add_argument("--recipe-archs", default=",".join(ARCHS), help="architectures of the recipe comparison")
+    parser.add_argument("--recipe-epochs", type=int, default=10,
+                        help="training epochs per recipe (default 10, the --quick budget)")
+    parser.add_argument("--recipe-seeds", default="0", help="comma-separated seeds of the recipes (default 0)")
+    parser.add_argument("--skip-throughput", action="store_true", help="no training-throughput measurements")
+    parser.add_argument("--skip-inference", action="store_true", help="no inference-throughput measurements")
+    parser.add_argument("--skip-recipes", action="store_true", help="no recipe comparison")
+    parser.add_argument("--skip-full", action="store_true", help="no full-recipe run")
     parser.add_argument("--progress", action="store_true", help="show progress bars")
     args = parser.parse_args(argv)
+    if args.device not in ("cpu", "cuda"):
+        parser.error(f"--device must be cpu or cuda, got {args.device!r}")
+    try:
+        device = resolve_device(args.device, "--device")
+    except ConfigError as exc:
+        parser.error(str(exc))
     torch.set_num_threads(args.threads)
     set_quiet(not args.progress)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs")
+    print(f"torch {torch.__version__}, device {device}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs")
+    nets = None
     if not args.skip_throughput:
-        bench_throughput(args.data_dir, args.large_batch, args.epochs, args.repeats)
+        nets = bench_training(args.data_dir, device, args.large_batch, args.epochs, args.repeats, args.members)
+    if not args.skip_inference:
+        bench_inference(args.data_dir, device, args.repeats, args.members, nets)
+    if not args.skip_recipes:
+        archs = [a.strip() for a in args.recipe_archs.split(",") if a.strip()]
+        seeds = [int(s) for s in args.recipe_seeds.split(",") if s.strip()]
+        bench_recipes(args.data_dir, device, archs, args.recipe_epochs, seeds, args.large_batch)
     if not args.skip_full:
         print("\n== full recipe, six variants x ETH, ZARA1, ZARA2 (within)")
         with tempfile.TemporaryDirectory(prefix="traj-bench-") as cache_dir:
             cache.clear_memory_cache()
-            cold = full_run(args.data_dir, cache_dir, "cold cache")
+            cold = full_run(args.data_dir, cache_dir, "cold cache", device)
             cache.clear_memory_cache()  # a later process starts with an empty memory cache
-            warm = full_run(args.data_dir, cache_dir, "warm cache")
+            warm = full_run(args.data_dir, cache_dir, "warm cache", device)
         print(f"\ntargets: cold < 300 s -> {cold['wall']:.1f} s; warm < 30 s -> {warm['wall']:.1f} s")
         print_scores(cold["scores"])
         same = all(cold["scores"][n] == warm["scores"][n] for n in VARIANTS)

@@ -97,3 +97,11 @@ def test_cuda_trains_and_predicts_and_its_cache_entry_loads_on_the_cpu(name, dat
     assert on_cpu.describe_fit()["cache"] == "disk" and on_cpu.describe_fit()["device"] == "cpu"
     cpu_forecast = on_cpu.predict(data.test.observed(), 12, seed=3)
     np.testing.assert_allclose(cpu_forecast.mean, gpu_forecast.mean, atol=0.5)
+
+
+def test_compiling_is_a_runtime_parameter_with_a_model_and_job_key_of_its_own():
+    plain, compiled = create_predictor("lstm"), create_predictor("lstm", overrides={"compile": True})
+    assert "compile" not in compiled.get_params() and compiled.get_params() == plain.get_params()
+    assert compiled._training_params() == {**plain._training_params(), "compile": True}
+    spec = JobSpec("eth", "within", "lstm", overrides={"seed": 0})
+    assert job_key(JobSpec("eth", "within", "lstm", overrides={"seed": 0, "compile": True})) != job_key(spec)

@@ -198,11 +198,12 @@ class BasePredictor:
         :class:`PredictorVariant`): written by :meth:`save`, left out of
         :meth:`get_params` and of the parameters a registered name accepts.
     runtime_params : tuple of str
-        Constructor parameters that choose where the computation runs, never
-        what it computes (e.g. a network's ``device``): accepted like any
-        hyper-parameter (by a registered name, overrides, :meth:`set_params`),
-        but left out of :meth:`get_params`, so that result rows, saved
-        predictors and model-cache keys do not depend on them.
+        Constructor parameters that choose how the computation runs rather
+        than what it is (a network's ``device``, compiling): accepted like
+        any hyper-parameter (by a registered name, overrides,
+        :meth:`set_params`), but left out of :meth:`get_params`, so that
+        result rows and saved predictors do not list them (a predictor may
+        still key what it caches by one that can change its numbers).
     quick_params : dict
         Hyper-parameters applied under ``--quick`` (small budgets).
     tiny_params : dict

@@ -102,8 +102,8 @@ def data_fingerprint(data_dir: str | Path) -> str:
 
 
 #: Overrides that change where things are cached or computed, not what is computed (left out of job keys):
-#: the model cache, forced retraining, and the runtime parameters of the networks (device, compile).
-KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain", "device", "compile"})
+#: the model cache, forced retraining, and the networks' device.
+KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain", "device"})
 
 
 def _plugin_identity(spec: str) -> str:
