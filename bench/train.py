@@ -105,6 +105,8 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
     print(f"{'':10s} {'(p 0.2)':>9s} {'(p 0.2)':>9s} {'(p 0.2)':>9s} {'one net':>9s} {'(p 0)':>9s} "
           f"{'x one net':>9s}")
     nets = {}
+    for arch in ARCHS:  # untimed warm-up: the first calls of a process pay for allocations and thread pools
+        train_network(build_network(arch, 8, 12).to(device), x[:256], y[:256], None, None, TrainConfig(epochs=1))
     for arch in ARCHS:
         def single(batch: int, gaussian: bool, dropout: float):
             def run():
