@@ -82,8 +82,12 @@ def test_a_predictor_asked_for_cuda_without_a_gpu_fails_before_training(data, tm
 
 
 @pytest.mark.skipif(not HAS_GPU, reason="needs a CUDA GPU (torch.cuda.is_available() is False)")
-@pytest.mark.parametrize("name", NAMES)
-def test_cuda_trains_and_predicts_and_its_cache_entry_loads_on_the_cpu(name, data, tmp_path):
+def test_cuda_trains_and_predicts_and_its_cache_entry_loads_on_the_cpu(data, tmp_path):
+    for name in NAMES:
+        _check_cuda_then_cpu(name, data, tmp_path / name)
+
+
+def _check_cuda_then_cpu(name, data, tmp_path):
     on_gpu, gpu_forecast = _forecast(name, data, tmp_path, device="cuda")
     assert on_gpu.describe_fit()["device"] == "cuda"
     assert all(p.device.type == "cuda" for p in on_gpu.net_.parameters())
