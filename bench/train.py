@@ -67,7 +67,7 @@ from toolkit.evaluation.evaluate import evaluate  # noqa: E402
 from toolkit.experiments.paper import PAPER_TABLE1  # noqa: E402
 from toolkit.predictors.devices import resolve_device  # noqa: E402
 from toolkit.predictors.registry import create_predictor  # noqa: E402
-from toolkit.progress import set_quiet  # noqa: E402
+from toolkit.progress import Phase, describe_phase, phase_reporter  # noqa: E402
 
 ARCHS = ("lstm", "cnn", "cnn-lstm")
 VARIANTS = ("lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc")
@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-inference", action="store_true", help="no inference-throughput measurements")
     parser.add_argument("--skip-recipes", action="store_true", help="no recipe comparison")
     parser.add_argument("--skip-full", action="store_true", help="no full-recipe run")
-    parser.add_argument("--progress", action="store_true", help="show progress bars")
+    parser.add_argument("--progress", action="store_true", help="print each training epoch (phase and losses)")
     args = parser.parse_args(argv)
     if args.device not in ("cpu", "cuda"):
         parser.error(f"--device must be cpu or cuda, got {args.device!r}")
@@ -309,7 +309,16 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         parser.error(str(exc))
     torch.set_num_threads(args.threads)
-    set_quiet(not args.progress)
+    with phase_reporter(_print_epoch if args.progress else None):
+        return _run(args, device)
+
+
+def _print_epoch(phase: Phase) -> None:
+    if phase.name == "training" and phase.step is not None:
+        print(f"    {describe_phase(phase)}", flush=True)
+
+
+def _run(args: argparse.Namespace, device: str) -> int:
     print(f"torch {torch.__version__}, device {device}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs")
     nets = None
     if not args.skip_throughput:
