@@ -255,6 +255,13 @@ class BasePredictor:
         Constructor parameters that select a registered variant (see
         :class:`PredictorVariant`): written by :meth:`save`, left out of
         :meth:`get_params` and of the parameters a registered name accepts.
+    runtime_params : tuple of str
+        Constructor parameters that choose how the computation runs rather
+        than what it is (a network's ``device``, compiling): accepted like
+        any hyper-parameter (by a registered name, overrides,
+        :meth:`set_params`), but left out of :meth:`get_params`, so that
+        result rows and saved predictors do not list them (a predictor may
+        still key what it caches by one that can change its numbers).
     quick_params : dict
         Hyper-parameters applied under ``--quick`` (small budgets).
     tiny_params : dict
@@ -270,6 +277,7 @@ class BasePredictor:
     cost: str | float = "medium"
     requires: Mapping[str, str] = {}
     variant_params: tuple[str, ...] = ()
+    runtime_params: tuple[str, ...] = ()
     quick_params: dict[str, Any] = {}
     tiny_params: dict[str, Any] = {}
 
@@ -310,8 +318,9 @@ class BasePredictor:
         return {k: getattr(self, k) for k in self.variant_params}
 
     def get_params(self) -> dict[str, Any]:
-        """Hyper-parameters, read from the ``__init__`` signature (see :meth:`param_names`)."""
-        return {k: getattr(self, k) for k in self.param_names(**self.variant_settings())}
+        """Hyper-parameters, read from the ``__init__`` signature (see :meth:`param_names`), runtime ones aside."""
+        return {k: getattr(self, k) for k in self.param_names(**self.variant_settings())
+                if k not in self.runtime_params}
 
     def set_params(self, **params: Any) -> "BasePredictor":
         """Change hyper-parameters; unknown names raise ``ConfigError``."""

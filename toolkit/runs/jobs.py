@@ -112,8 +112,9 @@ def data_fingerprint(data_dir: str | Path) -> str:
 #: and ordered).
 SPEC_FIELDS_OUTSIDE_KEY = ("data_dir", "group", "window_counts")
 
-#: Overrides that change where things are cached, not what is computed (left out of job keys).
-KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain"})
+#: Overrides that change where things are cached or computed, not what is computed (left out of job keys):
+#: the model cache, forced retraining, and the networks' device.
+KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain", "device"})
 
 
 def _plugin_identity(spec: str) -> str:
