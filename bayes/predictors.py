@@ -14,12 +14,21 @@ name                      forecast
                           on: the mixture of the passes' Gaussians
 ``lstm-ens``, ...         ``members`` Gaussian-head networks: the mixture
                           of the members' Gaussians
+``lstm-la``, ...          the point network with a last-layer Laplace
+                          approximation: its mean and the linearised
+                          Gaussian of the whole horizon (``joint_cov``),
+                          observation noise from its validation residuals
+``lstm-het-la``, ...      the same on the Gaussian-head network, its
+                          predicted covariance as the observation noise
 ========================  =================================================
 
 A mixture forecast (:mod:`bayes.mixture`) has the mean of the component
 means, the mean of their covariances plus the covariance of their means,
 and :data:`MIXTURE_SAMPLES` paths, each drawn from one component picked
-with the seed. The ``-het`` and ``-het-mc`` variants of an architecture
+with the seed. The Laplace variants (:mod:`bayes.laplace`, needing the
+optional laplace-torch) fit their posterior after training, on the trained
+model of their base variant (``lstm-la`` shares ``lstm``'s, ``lstm-het-la``
+``lstm-het``'s), whose cache key they leave as it is. The ``-het`` and ``-het-mc`` variants of an architecture
 share one trained model (model group ``<arch>-het``).
 
 One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
@@ -36,7 +45,22 @@ predicted twice (see :mod:`bayes.cache`). The MC passes are batched: the
 windows are repeated ``mc_samples`` times along the batch axis and run
 through the network in one call per chunk of :data:`MC_ROWS_PER_CALL` rows,
 each row drawing its own dropout masks from a :class:`torch.Generator`
-seeded with ``predict``'s ``seed``.
+seeded with ``predict``'s ``seed``. An ensemble's members run one after the
+other, each batched over the windows the same way (a forward grouped over
+the members, as in training, measured slower on the CPU and rounds
+differently; see ``bench/train.py``).
+
+Device: ``device`` (``cpu``, the default; ``cuda``; ``auto``) is where a
+network trains and predicts (:mod:`toolkit.predictors.devices`), by the same
+code on every device: the network, its inputs and its dropout generators are
+moved there, and the outputs come back to the CPU. A runtime parameter
+(:attr:`~toolkit.predictors.base.BasePredictor.runtime_params`): it is not
+among the row's hyper-parameters nor in the model-cache key, and the cache
+holds weights on the CPU, so a model trained on a GPU loads on a machine
+without one. ``compile`` (off by default) runs training through
+:func:`torch.compile`, also a runtime parameter (not among the row's
+hyper-parameters); as compiled kernels may round differently (an ensemble's
+do, measured), a compiled model has a cache key of its own.
 """
 
 from __future__ import annotations
@@ -53,6 +77,7 @@ import torch
 
 from bayes import cache
 from bayes.ensemble import Ensemble, train_ensemble
+from bayes.laplace import LAPLACE_PACKAGE, LastLayerLaplace, hessian_structure, residual_covariance
 from bayes.mixture import mixture_moments, sample_mixture
 from bayes.models import (
     GAUSSIAN_OUTPUTS,
@@ -72,6 +97,7 @@ from toolkit._io import atomic_write_bytes
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.predictors.base import BasePredictor, PredictorVariant
+from toolkit.predictors.devices import resolve_device
 from toolkit.windows import Windows
 
 __all__ = [
@@ -94,6 +120,12 @@ __all__ = [
     "LSTM_ENS",
     "CNN_ENS",
     "CNN_LSTM_ENS",
+    "LSTM_LA",
+    "CNN_LA",
+    "CNN_LSTM_LA",
+    "LSTM_HET_LA",
+    "CNN_HET_LA",
+    "CNN_LSTM_HET_LA",
     "MIXTURE_SAMPLES",
     "mc_passes",
     "MC_ROWS_PER_CALL",
@@ -108,8 +140,10 @@ log = logging.getLogger(__name__)
 MC_ROWS_PER_CALL = 1024
 #: Parameters of the MC variants only (a deterministic variant neither takes nor reports them).
 MC_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout"})
+#: Parameters of the Laplace variants only.
+LAPLACE_ONLY_PARAMS = frozenset({"laplace_hessian"})
 #: Parameters that do not change the trained weights (left out of the cache key).
-INFERENCE_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout", "retrain", "cache_dir"})
+INFERENCE_ONLY_PARAMS = frozenset({"mc_samples", "inference_dropout", "retrain", "cache_dir"}) | LAPLACE_ONLY_PARAMS
 _WEIGHTS_FILE = "weights.pt"
 #: Paths drawn from a mixture forecast (heteroscedastic MC dropout, ensembles).
 MIXTURE_SAMPLES = 100
@@ -149,6 +183,15 @@ class NetworkPredictor(BasePredictor):
         The variant: a deep ensemble of ``members`` Gaussian-head networks
         (``-ens`` names; needs ``gaussian=True``, ``mc=False`` and
         ``dropout=0``), trained as one vectorised model (:mod:`bayes.ensemble`).
+    laplace : bool
+        The variant: a last-layer Laplace approximation fitted to the trained
+        network (``-la`` names; needs ``mc=False``, ``ensemble=False`` and
+        laplace-torch), see :mod:`bayes.laplace`. Changes prediction only: the
+        network and its cache entry are its base variant's.
+    laplace_hessian : {"auto", "full", "kron"}
+        Laplace variant only: structure of the last layer's posterior
+        (``auto``: full up to :data:`bayes.laplace.FULL_HESSIAN_MAX_PARAMS`
+        weights, else Kronecker-factored).
     members : int
         Ensemble variant only: number of members M (default 5).
     mc_samples : int
@@ -183,6 +226,14 @@ class NetworkPredictor(BasePredictor):
         earlier in this process under the same key is still reused).
     cache_dir : str or None
         Model cache directory (None: ``$TRAJ_CACHE_DIR``, else the user cache).
+    device : {"cpu", "cuda", "auto"}
+        Where the network trains and predicts (default ``cpu``; ``auto``:
+        ``cuda`` when torch sees a GPU). A runtime parameter: not reported by
+        ``get_params``, not in the cache key.
+    compile : bool
+        Train through :func:`torch.compile` (default False). A runtime
+        parameter like ``device``, but a compiled model has a cache key of
+        its own (compiled kernels may round differently).
 
     Attributes
     ----------
@@ -196,11 +247,15 @@ class NetworkPredictor(BasePredictor):
         Window lengths the network was trained on (fitted).
     fit_info_ : dict
         What :meth:`describe_fit` returns (fitted).
+    device_ : str
+        The device in use, ``"cpu"`` or ``"cuda"`` (fitted).
     """
 
     arch: str = "?"
     probabilistic = False
-    variant_params = ("mc", "gaussian", "ensemble")
+    cost = "heavy"
+    variant_params = ("mc", "gaussian", "ensemble", "laplace")
+    runtime_params = ("device", "compile")
     #: Constructor parameters passed to the network (the subclass's own; set when it is defined).
     _arch_param_names: tuple[str, ...] = ()
 
@@ -211,6 +266,8 @@ class NetworkPredictor(BasePredictor):
         mc: bool = False,
         gaussian: bool = False,
         ensemble: bool = False,
+        laplace: bool = False,
+        laplace_hessian: str = "auto",
         members: int = 5,
         mc_samples: int = 30,
         inference_dropout: float | None = None,
@@ -225,12 +282,14 @@ class NetworkPredictor(BasePredictor):
         seed: int = 0,
         retrain: bool = False,
         cache_dir: str | None = None,
+        device: str = "cpu",
+        compile: bool = False,
     ):
         values = dict(locals())
         del values["self"]
         for name, value in values.items():
             setattr(self, name, _stored(value))
-        self.probabilistic = bool(mc) or bool(gaussian) or bool(ensemble)
+        self.probabilistic = bool(mc) or bool(gaussian) or bool(ensemble) or bool(laplace)
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Give an architecture's ``__init__(self, <own>, **common)`` the signature ``(self, <own>, *, <common>)``.
@@ -251,8 +310,11 @@ class NetworkPredictor(BasePredictor):
 
     @classmethod
     def _unused_params(cls, variant: Mapping[str, Any]) -> Collection[str]:
-        """A deterministic variant ignores the MC-only parameters, a single network the ensemble size."""
+        """A deterministic variant ignores the MC-only parameters, a single network the ensemble size, and
+        every variant but the Laplace ones the Laplace parameters."""
         unused = set() if variant.get("mc") else set(MC_ONLY_PARAMS)
+        if not variant.get("laplace"):
+            unused |= LAPLACE_ONLY_PARAMS
         return unused if variant.get("ensemble") else unused | {"members"}
 
     # ------------------------------------------------------------ parameters
@@ -261,7 +323,7 @@ class NetworkPredictor(BasePredictor):
             epochs=int(self.epochs), batch_size=int(self.batch_size), lr=float(self.lr),
             patience=int(self.patience), lr_patience=int(self.lr_patience),
             lr_factor=float(self.lr_factor), seed=int(self.seed),
-            loss="gaussian_nll" if self.gaussian else "mse",
+            loss="gaussian_nll" if self.gaussian else "mse", compile=bool(self.compile),
         )
 
     def _training_params(self) -> dict[str, Any]:
@@ -269,13 +331,17 @@ class NetworkPredictor(BasePredictor):
 
         The Gaussian head and the ensemble are variant parameters (not in
         ``get_params``) that change training, so they join the key; a point
-        head of a single network keeps the key it always had.
+        head of a single network keeps the key it always had. So does
+        compiling, a runtime parameter whose kernels may round differently;
+        the device never does.
         """
         params = {k: v for k, v in self.get_params().items() if k not in INFERENCE_ONLY_PARAMS}
         if self.gaussian:
             params["gaussian"] = True
         if self.ensemble:
             params["ensemble"] = True
+        if self.compile:
+            params["compile"] = True
         return params
 
     def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryNet | Ensemble:
@@ -299,10 +365,22 @@ class NetworkPredictor(BasePredictor):
         if float(self.dropout) != 0.0:
             raise ConfigError(f"{self.name}: ensemble members train without dropout, got dropout={self.dropout}")
 
+    def _check_laplace(self) -> str:
+        """The Laplace variant's settings are consistent; returns the Hessian choice."""
+        if self.mc or self.ensemble:
+            raise ConfigError(f"{self.name}: a Laplace approximation is of one network without MC dropout "
+                              f"(mc=False, ensemble=False)")
+        choice = str(self.laplace_hessian)
+        hessian_structure(choice, 0)  # an unknown choice is one line, before any work
+        return choice
+
     # --------------------------------------------------------------- fitting
     def _fit(self, train: Windows, val: Windows | None) -> None:
         t0 = time.perf_counter()
         self._train_config()  # validate hyper-parameters before any work
+        self.device_ = resolve_device(self.device, f"{self.name}: device")
+        if self.laplace:
+            self._check_laplace()
         if len(train) == 0:
             raise ConfigError(f"{self.name}: no training windows")
         if val is not None and len(val) > 0 and (val.future is None or val.obs_len != train.obs_len
@@ -359,14 +437,44 @@ class NetworkPredictor(BasePredictor):
             "train_seconds": report.get("train_seconds"),
             "n_train": entry.meta.get("n_train"),
             "n_val": entry.meta.get("n_val"),
+            "device": self.device_,
+            **({"compile": True} if self.compile else {}),
             "fit_seconds": time.perf_counter() - t0,
         }
+        if self.laplace:
+            self._fit_laplace(train, val)
+            self.fit_info_["fit_seconds"] = time.perf_counter() - t0
+
+    def _fit_laplace(self, train: Windows, val: Windows | None) -> None:
+        """Fit the last-layer Laplace approximation to the adopted network (its weights stay as they are).
+
+        The curvature comes from the training windows; a point network's
+        observation noise from its residuals on the validation windows (the
+        held-out share of the training windows when there are none).
+        """
+        t0 = time.perf_counter()
+        choice = self._check_laplace()
+        residual_cov = None
+        if not self.gaussian:
+            if val is None or len(val) == 0:
+                _, val = holdout_validation(train, int(self.seed))
+            residual_cov = residual_covariance(self.net_, self.normaliser_.inputs(val), self.normaliser_.targets(val))
+        n_params = sum(p.numel() for p in self.net_.output.parameters())
+        structure = hessian_structure(choice, n_params)
+        self.laplace_ = LastLayerLaplace(self.net_, structure, residual_cov, name=self.name).fit(
+            self.normaliser_.inputs(train), self.normaliser_.targets(train))
+        self.fit_info_.update({
+            "laplace_hessian": structure,
+            "laplace_params": n_params,
+            "prior_precision": self.laplace_.prior_precision(),
+            "laplace_seconds": time.perf_counter() - t0,
+        })
 
     def _train(self, train: Windows, val: Windows | None, key: str) -> cache.CacheEntry:
         if val is None or len(val) == 0:
             train, val = holdout_validation(train, int(self.seed))
         normaliser = Normaliser.fit(train, relative=bool(self.relative), cv_residual=bool(self.cv_residual))
-        net = self._new_network(train.obs_len, train.pred_len)
+        net = self._new_network(train.obs_len, train.pred_len).to(self.device_)
         x_val = normaliser.inputs(val) if len(val) else None
         y_val = normaliser.targets(val) if len(val) else None
         trainer = train_ensemble if self.ensemble else train_network
@@ -386,7 +494,8 @@ class NetworkPredictor(BasePredictor):
             "n_train": len(train),
             "n_val": len(val),
         }
-        return cache.CacheEntry(key, net.state_dict(), meta)
+        # the cache holds CPU tensors: an entry trained on a GPU loads anywhere
+        return cache.CacheEntry(key, {k: v.detach().cpu() for k, v in net.state_dict().items()}, meta)
 
     def _adopt(self, entry: cache.CacheEntry) -> bool:
         """Take the weights and statistics of ``entry``; ``False`` when they do not fit."""
@@ -400,7 +509,7 @@ class NetworkPredictor(BasePredictor):
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             log.debug("cache entry %s rejected: %s", entry.key, exc)
             return False
-        net.eval()
+        net.to(self.device_).eval()
         self.net_ = net
         self.normaliser_ = normaliser
         self.obs_len_, self.pred_len_ = int(meta["obs_len"]), int(meta["pred_len"])
@@ -422,7 +531,9 @@ class NetworkPredictor(BasePredictor):
 
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
         self._check_obs(obs, horizon)
-        x = self.normaliser_.inputs(obs)
+        x = self.normaliser_.inputs(obs).to(self.device_)
+        if self.laplace:
+            return self._laplace_forecast(x, obs, horizon)
         if self.ensemble:
             raw = np.stack([_batched(member, x) for member in self.net_.members], axis=1)
             return self._mixture(raw, obs, horizon, seed)
@@ -444,6 +555,15 @@ class NetworkPredictor(BasePredictor):
         if self.gaussian:
             return self._mixture(raw, obs, horizon, seed)
         return Forecast.from_samples(self.normaliser_.to_world(raw, obs.obs)[:, :, :horizon])
+
+    def _laplace_forecast(self, x: torch.Tensor, obs: Windows, horizon: int) -> Forecast:
+        """The GLM predictive of the Laplace variant: mean and joint covariance of the path, in metres."""
+        mean, joint = self.laplace_.predict(x)
+        # positions are target_std * output + shift per step and axis: the covariance scales by the stds
+        std = np.tile(np.asarray(self.normaliser_.target_std, dtype=np.float64), self.pred_len_)
+        joint = joint * std[:, None] * std[None, :]
+        return Forecast(mean=self.normaliser_.to_world(mean, obs.obs)[:, :horizon],
+                        joint_cov=joint[:, :2 * horizon, :2 * horizon])
 
     def _gaussian_to_world(self, raw: np.ndarray, obs: Windows) -> tuple[np.ndarray, np.ndarray]:
         """Means ``(n, ..., pred_len, 2)`` and covariances ``(n, ..., pred_len, 2, 2)`` in the world.
@@ -467,27 +587,33 @@ class NetworkPredictor(BasePredictor):
         if not getattr(self, "fitted_", False):
             return {}
         buf = io.BytesIO()
-        torch.save(self.net_.state_dict(), buf)
+        torch.save({k: v.detach().cpu() for k, v in self.net_.state_dict().items()}, buf)
         atomic_write_bytes(directory / _WEIGHTS_FILE, buf.getvalue())
-        return {
+        state = {
             "obs_len": self.obs_len_,
             "pred_len": self.pred_len_,
             "normaliser": self.normaliser_.to_dict(),
             "fit_info": self.fit_info_,
         }
+        if self.laplace:
+            state["laplace"] = self.laplace_.save(directory)
+        return state
 
     def _load_state(self, directory: Path, state: dict[str, Any]) -> None:
         """Rebuild the network from ``weights.pt`` (read with ``weights_only=True``) and the statistics."""
         if "normaliser" not in state:
             return
         weights = torch.load(directory / _WEIGHTS_FILE, map_location="cpu", weights_only=True)
+        self.device_ = resolve_device(self.device, f"{self.name}: device")
         net = self._new_network(int(state["obs_len"]), int(state["pred_len"]))
         net.load_state_dict(weights, strict=True)
-        net.eval()
+        net.to(self.device_).eval()
         self.net_ = net
         self.normaliser_ = Normaliser.from_dict(state["normaliser"])
         self.obs_len_, self.pred_len_ = int(state["obs_len"]), int(state["pred_len"])
         self.fit_info_ = dict(state.get("fit_info", {}))
+        if self.laplace:
+            self.laplace_ = LastLayerLaplace.load(net, directory, state["laplace"], self.name)
 
 
 def _batched(net: TrajectoryNet, x: torch.Tensor, rows_per_call: int = MC_ROWS_PER_CALL) -> np.ndarray:
@@ -495,7 +621,7 @@ def _batched(net: TrajectoryNet, x: torch.Tensor, rows_per_call: int = MC_ROWS_P
     with torch.no_grad():
         if len(x) == 0:
             return np.zeros((0, net.pred_len, net.n_outputs), dtype=np.float32)
-        return torch.cat([net(x[s:s + rows_per_call]) for s in range(0, len(x), rows_per_call)]).numpy()
+        return torch.cat([net(x[s:s + rows_per_call]) for s in range(0, len(x), rows_per_call)]).cpu().numpy()
 
 
 def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
@@ -504,7 +630,8 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
 
     The windows are repeated ``n_samples`` times along the batch axis and
     run in calls of at most ``rows_per_call`` rows; every row draws its own
-    dropout masks from one generator seeded with ``seed``.
+    dropout masks from one generator seeded with ``seed``, on the device of ``x``
+    (the network's).
 
     Parameters
     ----------
@@ -525,7 +652,7 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
     out = np.empty((n, n_samples, net.pred_len, net.n_outputs), dtype=np.float32)
     if n == 0:
         return out
-    generator = torch.Generator().manual_seed(int(seed))
+    generator = torch.Generator(device=x.device).manual_seed(int(seed))
     windows_per_call = max(1, rows_per_call // n_samples)
     with torch.no_grad():
         for start in range(0, n, windows_per_call):
@@ -533,7 +660,7 @@ def mc_passes(net: TrajectoryNet, x: torch.Tensor, n_samples: int, seed: int,
             m = chunk.shape[0]
             rep = chunk.unsqueeze(0).expand(n_samples, -1, -1, -1).reshape(n_samples * m, *chunk.shape[1:])
             res = net(rep, generator).view(n_samples, m, net.pred_len, net.n_outputs)
-            out[start:start + m] = res.transpose(0, 1).numpy()
+            out[start:start + m] = res.transpose(0, 1).cpu().numpy()
     return out
 
 
@@ -550,7 +677,7 @@ class LSTMPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir
+    cv_residual, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 
@@ -582,7 +709,7 @@ class CNNPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir
+    cv_residual, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 
@@ -618,7 +745,7 @@ class CNNLSTMPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir
+    cv_residual, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 
@@ -679,3 +806,25 @@ CNN_ENS = PredictorVariant(CNNPredictor, _ENSEMBLE, probabilistic=True, model_gr
                            description="Deep ensemble of Gaussian-head 1D CNNs (mixture of members)")
 CNN_LSTM_ENS = PredictorVariant(CNNLSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-lstm-ens",
                                 description="Deep ensemble of Gaussian-head CNN-LSTMs (mixture of members)")
+
+# Last-layer Laplace approximations (laplace-torch, the optional ``laplace`` extra), fitted after training on the
+# trained model of their base variant, whose model group they join: -la on the point network, -het-la on the
+# Gaussian-head one.
+_LA = {"laplace": True}
+_HET_LA = {"gaussian": True, "laplace": True}
+LSTM_LA = PredictorVariant(LSTMPredictor, _LA, probabilistic=True, model_group="lstm", requires=LAPLACE_PACKAGE,
+                           description="LSTM encoder-decoder with a last-layer Laplace approximation (joint Gaussian)")
+CNN_LA = PredictorVariant(CNNPredictor, _LA, probabilistic=True, model_group="cnn", requires=LAPLACE_PACKAGE,
+                          description="1D CNN with a last-layer Laplace approximation (joint Gaussian)")
+CNN_LSTM_LA = PredictorVariant(CNNLSTMPredictor, _LA, probabilistic=True, model_group="cnn-lstm",
+                               requires=LAPLACE_PACKAGE,
+                               description="CNN-LSTM with a last-layer Laplace approximation (joint Gaussian)")
+LSTM_HET_LA = PredictorVariant(LSTMPredictor, _HET_LA, probabilistic=True, model_group="lstm-het",
+                               requires=LAPLACE_PACKAGE,
+                               description="Gaussian-head LSTM encoder-decoder with a last-layer Laplace approximation")
+CNN_HET_LA = PredictorVariant(CNNPredictor, _HET_LA, probabilistic=True, model_group="cnn-het",
+                              requires=LAPLACE_PACKAGE,
+                              description="Gaussian-head 1D CNN with a last-layer Laplace approximation")
+CNN_LSTM_HET_LA = PredictorVariant(CNNLSTMPredictor, _HET_LA, probabilistic=True, model_group="cnn-lstm-het",
+                                   requires=LAPLACE_PACKAGE,
+                                   description="Gaussian-head CNN-LSTM with a last-layer Laplace approximation")

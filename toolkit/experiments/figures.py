@@ -36,14 +36,15 @@ from toolkit.runs.records import (
     JobRecord,
     Showcase,
     mean_covariance,
+    rank_counts,
     scored_job,
     showcase,
 )
 from toolkit.runs.store import ResultStore
 
-__all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "step_figure",
-           "sweep_figures", "strata_figure", "strata_figures", "all_figures", "draw_figures", "kept_kinds",
-           "FIGURE_KINDS", "RELIABILITY_METRIC", "STRATA_METRICS"]
+__all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "rank_figure",
+           "step_figure", "sweep_figures", "strata_figure", "strata_figures", "all_figures", "draw_figures",
+           "kept_kinds", "FIGURE_KINDS", "RELIABILITY_METRIC", "STRATA_METRICS"]
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +53,7 @@ _SWEEP_AXES = {"horizon": r"prediction horizon $T_f$ (s)", "pred_len": "predicte
                "dropout": "dropout probability p", "mc_samples": "MC passes N", "inference_dropout":
                "inference dropout probability p"}
 
-FIGURE_KINDS = ("window", "covariance", "reliability", "steps", "sweep", "strata", "all")
+FIGURE_KINDS = ("window", "covariance", "reliability", "rank", "steps", "sweep", "strata", "all")
 
 #: The metrics of the figures per stratum (``compare --by``).
 STRATA_METRICS = ("ade", "coverage_95")
@@ -182,6 +183,25 @@ def reliability_figure(run: SavedRun, dataset: str, predictors: list[str] | None
                                   title=f"{run.setting(dataset)}: reliability of the {label}", options=options)
 
 
+def rank_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
+                options: FigureOptions | None = None) -> Path | None:
+    """Multivariate rank histogram of each probabilistic predictor on one dataset (ranks pooled over its seeds).
+
+    The ranks are those the job records keep (:func:`toolkit.runs.records.rank_counts`):
+    flat for a calibrated forecaster, U-shaped when its paths are too narrow
+    (under-dispersed), humped when too wide (over-dispersed).
+    """
+    counts: dict[str, np.ndarray] = {}
+    for p in predictors or run.predictors():
+        kept = [c for c in (rank_counts(r) for r in run.records_of(dataset, p)) if c is not None]
+        if kept and len({c.size for c in kept}) == 1:
+            counts[p] = np.sum(kept, axis=0)
+    if not counts:
+        return None
+    return plots.plot_rank_histogram(path, counts, title=f"{run.setting(dataset)}: multivariate rank histogram",
+                                     options=options)
+
+
 def step_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
                 options: FigureOptions | None = None) -> Path | None:
     """ADE and 95 % coverage per horizon step with bootstrap bands, from ``<out>.steps.csv``."""
@@ -202,13 +222,17 @@ def sweep_figures(run: SavedRun, out_dir: str | Path, options: FigureOptions | N
     rows = [r for r in run.rows if r.get("sweep_value") not in (None, "") and r["dataset"] != "mean"]
     if not rows:
         return []
+    param = rows[0].get("sweep_param", "value")
+    x_label = _SWEEP_AXES.get(param, param)
+    if all(str(r["sweep_value"]).lower() in ("true", "false") for r in rows):
+        # a boolean parameter (cv_residual): false and true at 0 and 1
+        rows = [{**r, "sweep_value": float(str(r["sweep_value"]).lower() == "true")} for r in rows]
+        x_label = f"{x_label} (0 = false, 1 = true)"
     try:
         [float(r["sweep_value"]) for r in rows]
     except ValueError:
         log.warning("the swept values are not numbers: no figures against them")
         return []
-    param = rows[0].get("sweep_param", "value")
-    x_label = _SWEEP_AXES.get(param, param)
     protocols = ", ".join(dict.fromkeys(str(r["protocol"]) for r in rows))
     leaky = ", LEAKY" if any(str(r.get("leaky")).lower() == "true" for r in rows) else ""
     setting = f"{', '.join(dict.fromkeys(str(r['dataset']) for r in rows))} ({protocols}{leaky})"
@@ -328,6 +352,8 @@ def draw_figures(
             paths.append(covariance_figure(run, d, predictors, out_dir / f"covariance_{d}.png", options))
         if kind in ("reliability", "all"):
             paths.append(reliability_figure(run, d, predictors, out_dir / f"reliability_{d}.png", options=options))
+        if kind == "rank" or (kind == "all" and not per_value):
+            paths.append(rank_figure(run, d, predictors, out_dir / f"rank_{d}.png", options))
         if kind == "steps" or (kind == "all" and not per_value):
             paths.append(step_figure(run, d, predictors, out_dir / f"steps_{d}.png", options))
     if kind == "sweep" or per_value:

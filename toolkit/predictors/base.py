@@ -10,7 +10,7 @@ fitted state ends in ``_``, ``get_params`` reads the signature, and
 Capabilities
     Every predictor (class or factory) declares three tags as attributes,
     read once when it is registered (:meth:`Capabilities.of`):
-    ``probabilistic``, ``stochastic`` and ``model_group``. What they mean
+    ``probabilistic``, ``stochastic``, ``model_group`` and ``cost``. What they mean
     and their defaults for plug-ins that do not declare them are listed
     in :class:`Capabilities`.
 
@@ -32,6 +32,7 @@ Persistence
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import io
 import json
@@ -49,11 +50,13 @@ from toolkit.windows import Windows
 __all__ = [
     "Predictor",
     "Capabilities",
+    "COST_HINTS",
     "BasePredictor",
     "PredictorVariant",
     "PREDICTOR_FILE",
     "HEADER_KEYS",
     "check_forecast",
+    "missing_requirement",
     "class_path",
     "import_class",
 ]
@@ -81,6 +84,19 @@ class Predictor(Protocol):
 
 
 # ------------------------------------------------------------ capabilities
+#: Named cost hints and their weights: relative cost of fitting on one training window.
+COST_HINTS = {"light": 1.0, "medium": 10.0, "heavy": 100.0}
+
+
+def _cost_weight(cost: Any, owner: str) -> float:
+    """The weight of a cost hint: a name of :data:`COST_HINTS` or a positive number."""
+    if isinstance(cost, str) and cost in COST_HINTS:
+        return COST_HINTS[cost]
+    if isinstance(cost, (int, float)) and not isinstance(cost, bool) and 0 < float(cost) < float("inf"):
+        return float(cost)
+    raise RegistryError(f"{owner}: cost must be one of {', '.join(COST_HINTS)} or a positive number, got {cost!r}")
+
+
 @dataclass(frozen=True)
 class Capabilities:
     """The tags a predictor declares about itself, read once when it is registered.
@@ -107,11 +123,30 @@ class Capabilities:
         deterministic and the MC variant of a network); their jobs on one
         dataset and seed run in one worker process so that the second finds
         the model in memory (default None: no sharing).
+    cost : float
+        How costly fitting is per training window, a weight: declared as
+        ``"light"`` (1: constant velocity, Kalman filters), ``"medium"`` (10:
+        Gaussian processes, fitted social forces; the default of plug-ins
+        that do not say) or ``"heavy"`` (100: networks, ensembles), or as a
+        positive number. The runner starts the costliest jobs first
+        (:mod:`toolkit.runs.schedule`); results never depend on it.
+    requires : tuple of (str, str)
+        Optional packages it needs: pairs of a module to import and what to
+        tell a user without it (``"laplace-torch: pip install ..."``);
+        declared as a mapping ``requires = {"laplace": "laplace-torch: ..."}``
+        (default none). A predictor whose module is missing is listed with
+        that text, left out of a default grid, and refused by name in one line.
     """
 
     probabilistic: bool = True
     stochastic: bool = True
     model_group: str | None = None
+    cost: float = COST_HINTS["medium"]
+    requires: tuple[tuple[str, str], ...] = ()
+
+    def missing(self) -> str | None:
+        """What to tell the user about the first required module that is not installed (None: all are)."""
+        return missing_requirement(dict(self.requires))
 
     @classmethod
     def of(
@@ -121,6 +156,7 @@ class Capabilities:
         probabilistic: bool | None = None,
         stochastic: bool | None = None,
         model_group: str | None = None,
+        cost: str | float | None = None,
     ) -> "Capabilities":
         """The capabilities ``obj`` declares; arguments that are not None take precedence.
 
@@ -128,15 +164,21 @@ class Capabilities:
         ----------
         obj : class or callable
             A predictor class, a :class:`PredictorVariant` or a factory.
-        probabilistic, stochastic, model_group : optional
+        probabilistic, stochastic, model_group, cost : optional
             Given at registration (``register_predictor(..., probabilistic=...)``).
 
         Raises
         ------
         RegistryError
-            ``model_group`` is neither a non-empty string nor None.
+            ``model_group`` is neither a non-empty string nor None, or
+            ``cost`` is neither a name of :data:`COST_HINTS` nor a positive number.
         """
         defaults = cls()
+        requires = getattr(obj, "requires", None) or {}
+        if not (isinstance(requires, Mapping) and all(isinstance(k, str) and isinstance(v, str)
+                                                      for k, v in requires.items())):
+            raise RegistryError(f"{getattr(obj, '__name__', type(obj).__name__)}: requires must map module names "
+                                f"to install hints, got {requires!r}")
         prob = getattr(obj, "probabilistic", defaults.probabilistic) if probabilistic is None else probabilistic
         stoch = getattr(obj, "stochastic", defaults.stochastic) if stochastic is None else stochastic
         group = getattr(obj, "model_group", defaults.model_group) if model_group is None else model_group
@@ -145,7 +187,23 @@ class Capabilities:
                 f"{getattr(obj, '__name__', type(obj).__name__)}: model_group must be a non-empty string or None, "
                 f"got {group!r}"
             )
-        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group)
+        hint = getattr(obj, "cost", None) if cost is None else cost
+        hint = "medium" if hint is None else hint
+        weight = _cost_weight(hint, getattr(obj, "__name__", type(obj).__name__))
+        return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group, cost=weight,
+                   requires=tuple(sorted(requires.items())))
+
+
+def missing_requirement(requires: Mapping[str, str]) -> str | None:
+    """The hint of the first module of ``requires`` (module -> hint) that is not installed; found, not imported."""
+    for module, hint in requires.items():
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            return hint
+    return None
 
 
 # ------------------------------------------------------------ class paths
@@ -190,13 +248,20 @@ class BasePredictor:
     description : str
         One line for ``traj predictors``; the registry falls back to the
         first line of the docstring.
-    probabilistic, stochastic, model_group
+    probabilistic, stochastic, model_group, cost
         Declared capabilities, see :class:`Capabilities` (defaults True,
-        True, None).
+        True, None, ``"medium"``).
     variant_params : tuple of str
         Constructor parameters that select a registered variant (see
         :class:`PredictorVariant`): written by :meth:`save`, left out of
         :meth:`get_params` and of the parameters a registered name accepts.
+    runtime_params : tuple of str
+        Constructor parameters that choose how the computation runs rather
+        than what it is (a network's ``device``, compiling): accepted like
+        any hyper-parameter (by a registered name, overrides,
+        :meth:`set_params`), but left out of :meth:`get_params`, so that
+        result rows and saved predictors do not list them (a predictor may
+        still key what it caches by one that can change its numbers).
     quick_params : dict
         Hyper-parameters applied under ``--quick`` (small budgets).
     tiny_params : dict
@@ -209,7 +274,10 @@ class BasePredictor:
     probabilistic: bool = Capabilities.probabilistic
     stochastic: bool = Capabilities.stochastic
     model_group: str | None = Capabilities.model_group
+    cost: str | float = "medium"
+    requires: Mapping[str, str] = {}
     variant_params: tuple[str, ...] = ()
+    runtime_params: tuple[str, ...] = ()
     quick_params: dict[str, Any] = {}
     tiny_params: dict[str, Any] = {}
 
@@ -250,8 +318,9 @@ class BasePredictor:
         return {k: getattr(self, k) for k in self.variant_params}
 
     def get_params(self) -> dict[str, Any]:
-        """Hyper-parameters, read from the ``__init__`` signature (see :meth:`param_names`)."""
-        return {k: getattr(self, k) for k in self.param_names(**self.variant_settings())}
+        """Hyper-parameters, read from the ``__init__`` signature (see :meth:`param_names`), runtime ones aside."""
+        return {k: getattr(self, k) for k in self.param_names(**self.variant_settings())
+                if k not in self.runtime_params}
 
     def set_params(self, **params: Any) -> "BasePredictor":
         """Change hyper-parameters; unknown names raise ``ConfigError``."""
@@ -433,7 +502,7 @@ class PredictorVariant:
         Constructor arguments fixed or changed by the variant (e.g. ``{"mc": True}``).
     description : str
         One line for ``traj predictors``.
-    probabilistic, stochastic, model_group : optional
+    probabilistic, stochastic, model_group, cost, requires : optional
         Capabilities of the variant (see :class:`Capabilities`); None takes the class's.
 
     Raises
@@ -448,6 +517,8 @@ class PredictorVariant:
     probabilistic: bool | None = None
     stochastic: bool | None = None
     model_group: str | None = None
+    cost: str | float | None = None
+    requires: Mapping[str, str] | None = None
 
     def __post_init__(self) -> None:
         defaults = dict(self.defaults)
@@ -455,9 +526,9 @@ class PredictorVariant:
         if unknown:
             raise ConfigError(f"variant of {self.cls.__name__}: unknown parameter(s) {', '.join(unknown)}")
         object.__setattr__(self, "defaults", defaults)
-        for tag in ("probabilistic", "stochastic", "model_group"):
+        for tag in ("probabilistic", "stochastic", "model_group", "cost", "requires"):
             if getattr(self, tag) is None:
-                object.__setattr__(self, tag, getattr(self.cls, tag))
+                object.__setattr__(self, tag, getattr(self.cls, tag, None))
 
     @property
     def quick_params(self) -> dict[str, Any]:

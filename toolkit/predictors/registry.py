@@ -50,7 +50,7 @@ import threading
 from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
 from toolkit.predictors.base import BasePredictor, Capabilities, PredictorVariant
@@ -63,6 +63,8 @@ __all__ = [
     "create_predictor",
     "registered_predictors",
     "loaded_predictors",
+    "check_installed",
+    "installed_predictors",
     "accepted_params",
     "PredictorInfo",
     "RecalibratedFactory",
@@ -116,6 +118,15 @@ class PredictorInfo:
     def model_group(self) -> str | None:
         """Predictors of one group share a trained model (and a worker process)."""
         return self.capabilities.model_group
+
+    @property
+    def cost(self) -> float:
+        """Relative cost of fitting per training window (orders jobs, longest first)."""
+        return self.capabilities.cost
+
+    def missing(self) -> str | None:
+        """What it needs that is not installed (``"laplace-torch: pip install ..."``), or None."""
+        return self.capabilities.missing()
 
 
 _LOCK = threading.RLock()
@@ -195,7 +206,7 @@ def _register(
     if_absent : bool
         Return the registered predictor instead of raising when the name is taken.
     **capabilities
-        ``probabilistic``, ``stochastic``, ``model_group`` given at registration.
+        ``probabilistic``, ``stochastic``, ``model_group``, ``cost`` given at registration.
     """
     if not isinstance(name, str) or not name or name != name.strip():
         raise RegistryError(f"predictor names must be non-empty strings without surrounding spaces, got {name!r}")
@@ -229,6 +240,7 @@ def register_predictor(
     probabilistic: bool | None = None,
     stochastic: bool | None = None,
     model_group: str | None = None,
+    cost: str | float | None = None,
 ) -> Callable[[Any], Any]:
     """Decorator registering a predictor class (or factory) under ``name``.
 
@@ -239,7 +251,7 @@ def register_predictor(
     description : str, optional
         One line; defaults to the object's own ``description``, else the
         first line of its docstring.
-    probabilistic, stochastic, model_group : optional
+    probabilistic, stochastic, model_group, cost : optional
         Capabilities (see :class:`~toolkit.predictors.base.Capabilities`);
         by default the object's attributes of these names, else the
         documented defaults.
@@ -258,7 +270,7 @@ def register_predictor(
 
     def decorate(obj: Any) -> Any:
         _register(name, obj, description=description, probabilistic=probabilistic, stochastic=stochastic,
-                  model_group=model_group)
+                  model_group=model_group, cost=cost)
         return obj
 
     return decorate
@@ -388,6 +400,7 @@ def create_predictor(
         Bad parameters (the message names the predictor).
     """
     info = get_predictor(name)
+    check_installed([name])
     params: dict[str, Any] = {}
     if quick or tiny:
         params.update(_budget(info.factory, "quick_params"))
@@ -412,6 +425,30 @@ def create_predictor(
     return obj
 
 
+def check_installed(names: Sequence[str]) -> None:
+    """Raise a one-line :class:`ConfigError` for the first predictor whose optional packages are missing.
+
+    The message names the predictor, the package and the install command.
+    """
+    for name in names:
+        missing = get_predictor(split_recalibrated_name(name)[0]).missing()
+        if missing:
+            raise ConfigError(f"predictor {name!r} needs {missing}")
+
+
+def installed_predictors(names: Sequence[str]) -> list[str]:
+    """``names`` without the predictors whose optional packages are missing; one warning line says which and why.
+
+    For grids over every registered predictor (an explicit name is checked
+    with :func:`check_installed` instead).
+    """
+    missing = {n: get_predictor(split_recalibrated_name(n)[0]).missing() for n in names}
+    left_out = [n for n, m in missing.items() if m]
+    for hint in dict.fromkeys(m for m in missing.values() if m):
+        log.warning("left out %s: they need %s", ", ".join(n for n in left_out if missing[n] == hint), hint)
+    return [n for n in names if not missing[n]]
+
+
 # ------------------------------------------------------------ composite names
 def split_recalibrated_name(name: str) -> tuple[str, str]:
     """``"lstm-mc+conformal"`` -> ``("lstm-mc", "conformal")``; a plain name gives ``(name, "none")``."""
@@ -430,8 +467,8 @@ class RecalibratedFactory:
     (which ignores those it does not accept). The factory carries the base
     predictor's ``quick_params`` and ``tiny_params``, so ``--quick`` and the
     conformance suite's tiny budgets reach the inner predictor, and its
-    capabilities: probabilistic, stochastic and in the model group as the
-    base predictor is.
+    capabilities: probabilistic, stochastic, in the model group and of the
+    cost the base predictor is.
 
     Parameters
     ----------
@@ -449,6 +486,7 @@ class RecalibratedFactory:
         self.probabilistic = True
         self.stochastic = base.stochastic
         self.model_group = base.model_group
+        self.cost = base.cost
         self.quick_params = _budget(base.factory, "quick_params")
         self.tiny_params = _budget(base.factory, "tiny_params")
         self._own = set(self.wrapper.param_names()) - {"inner"}

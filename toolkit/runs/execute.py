@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import os
+import socket
 import time
 from functools import partial
-from typing import Callable
+from typing import Any, Callable
 
 from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.protocols import Split, make_split
@@ -58,7 +59,8 @@ def job_split(spec: JobSpec) -> Split:
 
 def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
                 on_ready: Callable[[str], None] | None = None,
-                on_phase: Callable[[str, Phase], None] | None = None) -> JobRecord:
+                on_phase: Callable[[str, Phase], None] | None = None, *, worker: str = "",
+                process_start: float = 0.0) -> JobRecord:
     """Run one job in this process and return its record.
 
     A predictor's failure becomes a failed record; a failure to set up the
@@ -78,30 +80,57 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
         Called with the job's key and each :class:`~toolkit.progress.Phase`
         the job reports (``loading``, then the evaluator's and the
         predictor's own, see :func:`toolkit.progress.report_phase`).
+    worker : str
+        Label of the worker slot or process, kept in the record's timings
+        (:data:`toolkit.runs.records.TIMING_KEYS`); default ``<host>:<pid>``.
+    process_start : float
+        Seconds the worker process took from its launch to this job (its first).
     """
     key = job_key(spec)
     with phase_reporter(partial(on_phase, key) if on_phase is not None else None):
-        return _execute(spec, key, {} if splits is None else splits, on_ready)
+        return _execute(spec, key, {} if splits is None else splits, on_ready, worker, process_start)
 
 
-def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Callable[[str], None] | None
-             ) -> JobRecord:
+def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Callable[[str], None] | None,
+             worker: str, process_start: float) -> JobRecord:
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
+    timings: dict[str, Any] = {
+        "worker": worker or f"{socket.gethostname()}:{os.getpid()}", "host": socket.gethostname(),
+        "pid": os.getpid(), "started": time.time(), "process_start": float(process_start),
+    }
+
+    def lap(phase: str, since: float) -> float:
+        now = time.perf_counter()
+        timings[phase] = now - since
+        return now
+
     try:
+        mark = t0
         for p in spec.plugins:
             load_plugin(p, check_builtins=False)
+        mark = lap("plugins", mark)
         skey = split_key(spec)
         if skey not in splits:
             report_phase("loading")
             splits[skey] = job_split(spec)
+        mark = lap("data", mark)
         predictor = predictor_from_overrides(spec.predictor, spec.overrides) or create_predictor(
             spec.predictor, quick=spec.quick, overrides=spec.overrides)
+        mark = lap("create", mark)
         if on_ready is not None:
             on_ready(key)
         result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
+        lap("score", mark)
     except ToolkitError as exc:
         return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)
-    return job_record(spec, result, splits[skey].test, seconds=time.perf_counter() - t0)
+    for phase in ("fit_seconds", "predict_seconds"):  # the evaluation's own clocks; the rest is scoring
+        value = getattr(result, phase)
+        if value == value:
+            timings["score"] -= value
+    timings["cpu"] = time.process_time() - cpu0
+    timings["fit_cpu"], timings["predict_cpu"] = result.fit_cpu_seconds, result.predict_cpu_seconds
+    return job_record(spec, result, splits[skey].test, seconds=time.perf_counter() - t0, timings=timings)
 
 
 def execute_jobs(
@@ -110,18 +139,24 @@ def execute_jobs(
     on_start: Callable[[str], None] | None = None,
     on_ready: Callable[[str], None] | None = None,
     on_phase: Callable[[str, Phase], None] | None = None,
+    *,
+    worker: str = "",
+    launched: float | None = None,
 ) -> None:
     """Run jobs in this process, one after the other.
 
     ``on_start(key)`` is called before each job is set up, ``on_ready(key)``
     once it is set up, ``on_phase(key, phase)`` for each phase it reports
     (see :func:`execute_job`), ``on_record(record)`` after it. Jobs on the
-    same data share its split.
+    same data share its split. ``worker`` labels the records' timings;
+    ``launched`` (Unix time) is when this process was started, so that the
+    first job records the process's start-up.
     """
     if specs and os.environ.get(THREADS_VARIABLE):
         _set_threads()
     splits: dict[tuple, Split] = {}
-    for spec in specs:
+    for i, spec in enumerate(specs):
         if on_start is not None:
             on_start(job_key(spec))
-        on_record(execute_job(spec, splits, on_ready, on_phase))
+        start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
+        on_record(execute_job(spec, splits, on_ready, on_phase, worker=worker, process_start=start))

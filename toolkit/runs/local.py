@@ -57,6 +57,9 @@ log = logging.getLogger(__name__)
 
 #: Seconds a worker may take to start and to set up each job (when longer than the job timeout).
 SETUP_SECONDS = 300.0
+#: Environment variables telling a worker its slot's label and the Unix time it was launched (for its records).
+WORKER_VARIABLE = "TRAJ_WORKER_LABEL"
+LAUNCHED_VARIABLE = "TRAJ_WORKER_LAUNCHED"
 #: Events a progress file keeps (the parent polls five times a second).
 KEPT_EVENTS = 32
 #: Seconds between two writes of the progress file for reports of the same phase (an epoch loop).
@@ -155,7 +158,12 @@ def _worker_main(argv: list[str]) -> int:
         log.info("job %s: %s %s", rec.key, rec.status, rec.error)
         progress.ended(rec)
 
-    execute_jobs(specs, record, on_start=progress.started, on_ready=progress.ready, on_phase=progress.phase)
+    try:
+        launched: float | None = float(os.environ[LAUNCHED_VARIABLE])
+    except (KeyError, ValueError):
+        launched = None
+    execute_jobs(specs, record, on_start=progress.started, on_ready=progress.ready, on_phase=progress.phase,
+                 worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
     return 0
 
 
@@ -232,6 +240,7 @@ def _failed_file_record(path: Path, spec: JobSpec) -> JobRecord:
 def run_group_subprocess(
     group: list[JobSpec], store: ResultStore, logs_dir: Path, failed_dir: Path, timeout: float | None, threads: int,
     on_event: Callable[[JobEvent], None] | None = None,
+    worker: str = "",
 ) -> list[JobRecord]:
     """Run a group of jobs in a fresh worker process; a failure of the process fails its unfinished jobs.
 
@@ -255,6 +264,8 @@ def run_group_subprocess(
         ``started`` for the first job when the worker is launched, then the
         worker's events as it reports them, ``ended`` for a job its dead
         worker fails and ``requeued`` for those it retries.
+    worker : str
+        Label of the slot that runs the worker (kept in the records' timings).
 
     Returns
     -------
@@ -272,7 +283,7 @@ def run_group_subprocess(
     with os.fdopen(fd, "w") as fh:
         json.dump([s.to_dict() for s in group], fh, default=str)
     env = {**os.environ, THREADS_VARIABLE: str(threads), "OMP_NUM_THREADS": str(threads),
-           "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1"}
+           "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1", WORKER_VARIABLE: worker}
     log_path = logs_dir / f"{keys[0]}.log"
     progress_file = failed_dir / f".{keys[0]}.progress.json"
     progress_file.unlink(missing_ok=True)
@@ -300,6 +311,7 @@ def run_group_subprocess(
     try:
         with open(log_path, "ab") as log_fh:
             launched = time.time()
+            env[LAUNCHED_VARIABLE] = repr(launched)
             proc = subprocess.Popen(
                 [sys.executable, "-m", "toolkit.runs.local", jobs_file, str(store.root), str(failed_dir),
                  str(progress_file)],
@@ -362,7 +374,8 @@ def run_group_subprocess(
         for spec in rest:
             tell(JobEvent(0, job_key(spec), "requeued"))
         for spec in rest:
-            records.extend(run_group_subprocess([spec], store, logs_dir, failed_dir, timeout, threads, on_event))
+            records.extend(run_group_subprocess([spec], store, logs_dir, failed_dir, timeout, threads, on_event,
+                                                worker))
     order = {k: i for i, k in enumerate(keys)}
     records.sort(key=lambda r: order.get(r.key, len(order)))
     return records

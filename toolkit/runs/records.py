@@ -17,8 +17,10 @@ The JSON document
 ``facts``
     What the job ran on and learned: ``n_windows``, ``dt`` (seconds per
     step), ``fit_seconds``, ``predict_seconds``, ``params``, ``fit_info``,
-    ``probabilistic``, ``sample_kind``, ``leaky``, ``toolkit_version``, ``created_at``. Empty
-    but for the version when the job failed before it knew them.
+    ``probabilistic``, ``sample_kind``, ``leaky``, ``toolkit_version``, ``created_at``,
+    and ``timings`` (where and when it ran, see :data:`TIMING_KEYS`). Empty
+    but for the version when the job failed before it knew them; records
+    written before ``timings`` existed read back without them.
 ``metric_arrays``
     Metric key to the name of the array holding its per-window values.
 ``row``
@@ -43,11 +45,17 @@ The arrays
 ``p_*``, ``c_mean_cov``
     Forecasts of a few test windows and the mean covariance per step, for
     figures (:func:`showcase_arrays`).
+``r_rank`` ``(n,)``, ``r_rank_size`` ``()``
+    A probabilistic forecast's multivariate rank of each true path among its
+    sample paths (:func:`toolkit.metrics.trajectory.multivariate_ranks`,
+    average pre-rank) and the number of possible ranks ``m + 1``, for the
+    rank histogram (:func:`rank_counts`).
 """
 
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Any, Callable
@@ -59,29 +67,50 @@ from toolkit.evaluation.aggregate import ScoredJob, job_row
 from toolkit.evaluation.evaluate import EvalResult
 from toolkit.forecast import Forecast
 from toolkit.metrics.table import LEADERBOARD_METRICS
-from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks
+from toolkit.runs.jobs import KEY_IGNORED_OVERRIDES, SPEC_FIELDS_OUTSIDE_KEY, JobSpec, job_key
 from toolkit.windows import Windows
 
 __all__ = [
     "RECORD_LAYOUT", "JobRecord", "Showcase", "job_record", "failed_record", "to_document", "from_document",
     "record_json", "check_layout", "scored_job", "metric_values", "step_curve", "pedestrians", "time_step",
-    "showcase", "mean_covariance", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP", "SHOWCASE_SAMPLES",
-    "check_record", "spec_matches",
+    "showcase", "mean_covariance", "rank_counts", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP",
+    "SHOWCASE_SAMPLES", "check_record", "spec_matches", "TIMING_KEYS", "job_timings",
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
 #: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance;
-#: 3: before the scene metrics, when jobs ran without neighbours).
-RECORD_LAYOUT = 4
+#: 3: before the multivariate ranks ``r_rank``; 4: before the scene metrics, when jobs ran without neighbours).
+RECORD_LAYOUT = 5
 
 #: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
 SHOWCASE_FIRST = 10
 SHOWCASE_TOP = 3
 SHOWCASE_SAMPLES = 30
 
+#: ``facts["timings"]``: where and when a job ran, and its wall time by phase (seconds unless said otherwise).
+#: ``fit`` and ``predict`` are the facts ``fit_seconds`` and ``predict_seconds``, not repeated here.
+TIMING_KEYS = {
+    "worker": "the worker slot or process that ran the job (local: local-<slot>; Dask: the worker's address)",
+    "host": "host name of the worker",
+    "pid": "process id of the worker",
+    "started": "Unix time at which the job's set-up began",
+    "ended": "Unix time at which its record was complete",
+    "process_start": "seconds from the worker process's launch to its first job (0 for later jobs and Dask)",
+    "plugins": "importing the plug-ins",
+    "data": "reading the data and cutting the windows (0 when an earlier job of the process made the split)",
+    "create": "making the predictor (the first time, importing its module, e.g. torch)",
+    "score": "evaluation beyond fit and predict: read-only copies, forecast checks, every metric",
+    "record": "building the record: its leaderboard row and the showcase arrays",
+    "cpu": "CPU seconds of the worker process during the job (all its threads)",
+    "fit_cpu": "CPU seconds of the worker process during fit",
+    "predict_cpu": "CPU seconds of the worker process during predict",
+}
+
 _PEDESTRIANS = "agent"
 _STEP_PREFIX = "s_"
 _MEAN_COV = "c_mean_cov"
+_RANKS, _RANK_SIZE = "r_rank", "r_rank_size"
 
 
 @dataclass
@@ -141,7 +170,8 @@ def _metric_arrays(per_window: dict[str, np.ndarray | None]) -> tuple[dict[str, 
     return arrays, index
 
 
-def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: float) -> JobRecord:
+def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: float,
+               timings: dict[str, Any] | None = None) -> JobRecord:
     """The record of an evaluated job (succeeded, or failed in the predictor).
 
     Parameters
@@ -154,7 +184,11 @@ def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
         ``(n, horizon, 2)`` future).
     seconds : float
         Wall time of the job.
+    timings : dict, optional
+        ``facts["timings"]`` (:data:`TIMING_KEYS`) known so far; ``record``
+        (the time spent here) and ``ended`` are added.
     """
+    t0 = time.perf_counter()
     facts = _plain({
         "n_windows": result.n_windows,
         "dt": float(test.dt),
@@ -179,6 +213,8 @@ def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
     record = JobRecord(job_key(spec), spec.to_dict(), result.status, result.error, arrays=arrays, seconds=seconds,
                        facts=facts, metric_arrays=index)
     record.row = job_row(scored_job(record))
+    if timings is not None:
+        record.facts["timings"] = _plain({**timings, "record": time.perf_counter() - t0, "ended": time.time()})
     return record
 
 
@@ -197,7 +233,9 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
     ``p_obs`` (m, obs_len, 2), ``p_truth`` (m, horizon, 2), ``p_mean``
     (m, horizon, 2), and where the forecast has them ``p_cov`` (m, horizon, 2, 2)
     and ``p_samples`` (m, S, horizon, 2) with S <= 30; plus ``c_mean_cov``
-    (horizon, 2, 2), the covariance per step averaged over all test windows.
+    (horizon, 2, 2), the covariance per step averaged over all test windows,
+    and for a probabilistic forecast ``r_rank`` (n,), the multivariate rank of
+    each true path, with ``r_rank_size`` (the number of possible ranks).
     """
     n = forecast.n
     fde = np.linalg.norm(forecast.mean[:, -1] - test.future[:, -1], axis=-1)
@@ -219,7 +257,18 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
         out[_MEAN_COV] = forecast.cov.mean(axis=0)
     if forecast.samples is not None:
         out["p_samples"] = forecast.samples[idx, :SHOWCASE_SAMPLES]
+    if n and (forecast.cov is not None or forecast.samples is not None):
+        ranks = multivariate_ranks(forecast, test.future)
+        out[_RANKS] = ranks
+        out[_RANK_SIZE] = np.asarray(_rank_size(forecast), dtype=np.int64)
     return out
+
+
+def _rank_size(forecast: Forecast) -> int:
+    """Possible ranks of :func:`multivariate_ranks` with its default number of sample paths: ``m + 1``."""
+    from_samples = forecast.samples is not None
+    m = min(forecast.samples.shape[1], SAMPLE_METRIC_SAMPLES) if from_samples else SAMPLE_METRIC_SAMPLES
+    return int(m) + 1
 
 
 def to_document(record: JobRecord, *, arrays_sha256: str | None = None) -> dict[str, Any]:
@@ -320,6 +369,14 @@ def mean_covariance(record: JobRecord) -> np.ndarray | None:
     return record.arrays.get(_MEAN_COV)
 
 
+def rank_counts(record: JobRecord) -> np.ndarray | None:
+    """How often the true path took each multivariate rank ``1 .. m + 1``: ``(m + 1,)`` counts, or ``None``."""
+    ranks, size = record.arrays.get(_RANKS), record.arrays.get(_RANK_SIZE)
+    if ranks is None or size is None:
+        return None
+    return np.bincount(np.asarray(ranks, dtype=np.int64) - 1, minlength=int(size))[: int(size)]
+
+
 @dataclass(frozen=True)
 class Showcase:
     """Forecasts of the few test windows a record keeps for figures.
@@ -374,17 +431,31 @@ def scored_job(record: JobRecord) -> ScoredJob:
     )
 
 
-#: Fields of a job's configuration that are not part of its key (where the data lies, how jobs are grouped).
-_SPEC_FIELDS_OUTSIDE_KEY = ("data_dir", "group")
+def job_timings(record: JobRecord) -> dict[str, Any]:
+    """``facts["timings"]`` of a record (see :data:`TIMING_KEYS`), ``{}`` when it has none."""
+    timings = record.facts.get("timings")
+    return dict(timings) if isinstance(timings, dict) else {}
+
+
+def _key_part(spec: dict[str, Any]) -> dict[str, Any]:
+    """A configuration without the fields and overrides that are not part of its key."""
+    out = {k: v for k, v in spec.items() if k not in SPEC_FIELDS_OUTSIDE_KEY}
+    if isinstance(out.get("overrides"), dict):
+        out["overrides"] = {k: v for k, v in out["overrides"].items() if k not in KEY_IGNORED_OVERRIDES}
+    return out
 
 
 def spec_matches(stored: Any, expected: dict[str, Any]) -> bool:
-    """Whether a stored configuration is the expected one (ignoring where the data lies and the grouping)."""
+    """Whether a stored configuration is the expected one.
+
+    Where the data lies, the grouping and the overrides left out of job keys
+    (:data:`~toolkit.runs.jobs.KEY_IGNORED_OVERRIDES`: the model cache, the
+    networks' device) are ignored, as in the key.
+    """
     if not isinstance(stored, dict):
         return False
-    strip = lambda d: {k: v for k, v in d.items() if k not in _SPEC_FIELDS_OUTSIDE_KEY}  # noqa: E731
-    return json.dumps(strip(stored), sort_keys=True, default=str) == json.dumps(strip(expected), sort_keys=True,
-                                                                                default=str)
+    return json.dumps(_key_part(stored), sort_keys=True, default=str) == json.dumps(_key_part(expected),
+                                                                                    sort_keys=True, default=str)
 
 
 def check_record(record: JobRecord) -> None:
