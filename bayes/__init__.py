@@ -7,53 +7,13 @@ One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
 and covariance); with a Gaussian head, ``lstm-het`` etc. (one pass) and
 ``lstm-het-mc`` etc. (the mixture of MC-dropout passes); and ``lstm-ens``
 etc., deep ensembles of Gaussian-head networks (:mod:`bayes.ensemble`,
-mixtures in :mod:`bayes.mixture`). The variants are declared as entry points of the group
+mixtures in :mod:`bayes.mixture`); and ``lstm-la`` etc., last-layer Laplace
+approximations (:mod:`bayes.laplace`, the optional ``laplace`` extra). The variants are declared as entry points of the group
 ``traj_toolkit.predictors`` in ``pyproject.toml``; importing this package
 registers nothing. See :mod:`bayes.models` (architectures),
 :mod:`bayes.training` (representation, normalisation, training recipe),
 :mod:`bayes.cache` (model cache) and :mod:`bayes.predictors` (the predictors).
 """
 
-from bayes.predictors import (
-    CNN,
-    CNN_ENS,
-    CNN_HET,
-    CNN_HET_MC,
-    CNN_LSTM,
-    CNN_LSTM_ENS,
-    CNN_LSTM_HET,
-    CNN_LSTM_HET_MC,
-    CNN_LSTM_MC,
-    CNN_MC,
-    LSTM,
-    LSTM_ENS,
-    LSTM_HET,
-    LSTM_HET_MC,
-    LSTM_MC,
-    CNNLSTMPredictor,
-    CNNPredictor,
-    LSTMPredictor,
-    NetworkPredictor,
-)
-
-__all__ = [
-    "NetworkPredictor",
-    "LSTMPredictor",
-    "CNNPredictor",
-    "CNNLSTMPredictor",
-    "LSTM",
-    "LSTM_MC",
-    "CNN",
-    "CNN_MC",
-    "CNN_LSTM",
-    "CNN_LSTM_MC",
-    "LSTM_HET",
-    "LSTM_HET_MC",
-    "CNN_HET",
-    "CNN_HET_MC",
-    "CNN_LSTM_HET",
-    "CNN_LSTM_HET_MC",
-    "LSTM_ENS",
-    "CNN_ENS",
-    "CNN_LSTM_ENS",
-]
+from bayes.predictors import *  # noqa: F401,F403 - the classes and registered variants
+from bayes.predictors import __all__  # noqa: F401
