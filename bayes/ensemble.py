@@ -14,8 +14,8 @@ member on its own mini-batch stacked along the batch axis.
 
 Each member follows the recipe of :func:`bayes.training.train_network` with
 the seed :func:`member_seed` ``(seed, m)``: its own batch order (a NumPy
-generator of that seed), Adam (the update of :class:`torch.optim.Adam`, with a
-learning rate per member), ``ReduceLROnPlateau`` and early stopping on its
+generator of that seed), Adam (the update of :class:`torch.optim.Adam`, through
+torch's fused kernel, one call per learning rate; a learning rate per member), ``ReduceLROnPlateau`` and early stopping on its
 own validation loss; a member that stops is frozen and its best weights are
 restored at the end. Training the members one by one with
 :func:`train_network` gives the same members up to floating-point rounding.
@@ -142,7 +142,9 @@ class _GroupedLSTM(_Grouped):
 
     Same parameters (``weight_ih_l0``, ...) and gate order (``i, f, g, o``) as
     :class:`torch.nn.LSTM`; the input projections of all steps are one
-    batched matrix product, each step one more for the recurrence. (A wide
+    batched matrix product (one step's, when the input is one vector
+    repeated over the steps as an ``expand``-ed view), each step one more
+    for the recurrence. (A wide
     LSTM with block-diagonal weights would run the fused kernel but wastes
     ``M`` times the products, slower for the CNN-LSTM's wide input.)
     """
@@ -157,9 +159,15 @@ class _GroupedLSTM(_Grouped):
         m, hidden = self.members, self.hidden_size
         rows, steps, n_in = x.shape
         bias = (self.bias_ih_l0 + self.bias_hh_l0).unsqueeze(1)
-        gates_x = torch.baddbmm(bias, x.reshape(m, -1, n_in), self.weight_ih_l0.transpose(1, 2))
-        # unbind, not indexing per step: its backward stacks the step gradients once
-        gates_x = gates_x.reshape(m, rows // m, steps, 4 * hidden).unbind(dim=2)
+        if steps > 1 and x.stride(1) == 0:
+            # one input repeated at every step (the decoders read their encoding ``expand``-ed over the
+            # future steps): its projection is computed once and shared by the steps
+            gates = torch.baddbmm(bias, x[:, 0].reshape(m, -1, n_in), self.weight_ih_l0.transpose(1, 2))
+            gates_x = [gates] * steps
+        else:
+            gates_x = torch.baddbmm(bias, x.reshape(m, -1, n_in), self.weight_ih_l0.transpose(1, 2))
+            # unbind, not indexing per step: its backward stacks the step gradients once
+            gates_x = gates_x.reshape(m, rows // m, steps, 4 * hidden).unbind(dim=2)
         w_hh = self.weight_hh_l0.transpose(1, 2)
         h = x.new_zeros(m, rows // m, hidden)
         c = x.new_zeros(m, rows // m, hidden)
@@ -212,6 +220,28 @@ def _member_mean_loss(forward, params: dict, x: torch.Tensor, y: torch.Tensor, k
             total += per.reshape(members, -1).sum(dim=1).double()
     units = y.numel() if kind == "mse" else y[..., 0].numel()
     return (total / max(units, 1)).cpu().numpy()
+
+
+def _adam_step(grads, active: np.ndarray, lr: np.ndarray, member_params: list, member_avg: list,
+               member_avg_sq: list, adam_steps: list) -> None:
+    """One Adam update of every active member (members of one learning rate in one fused call)."""
+    grads = [g.contiguous() for g in grads]
+    by_rate: dict[float, list[int]] = {}
+    for m in np.flatnonzero(active):
+        by_rate.setdefault(float(lr[m]), []).append(int(m))
+    with torch.no_grad():
+        for rate, group in by_rate.items():
+            ps, gs, avg, avg_sq, steps = [], [], [], [], []
+            for m in group:
+                adam_steps[m] += 1
+                ps += member_params[m]
+                gs += [g[m] for g in grads]
+                avg += member_avg[m]
+                avg_sq += member_avg_sq[m]
+                steps += [adam_steps[m]] * len(member_params[m])
+            torch._fused_adam_(ps, gs, avg, avg_sq, [], steps, lr=rate, beta1=_ADAM_BETAS[0],
+                               beta2=_ADAM_BETAS[1], weight_decay=0.0, eps=_ADAM_EPS, amsgrad=False,
+                               maximize=False)
 
 
 def train_ensemble(
@@ -281,6 +311,12 @@ def train_ensemble(
 
     exp_avg = {k: torch.zeros_like(v) for k, v in params.items()}
     exp_avg_sq = {k: torch.zeros_like(v) for k, v in params.items()}
+    # member m's slice of every stacked tensor, for torch's fused Adam kernel (one pass over the memory
+    # instead of one per operation of the update); each member counts its own Adam steps
+    member_params = [[v.detach()[m] for v in params.values()] for m in range(n_members)]
+    member_avg = [[v[m] for v in exp_avg.values()] for m in range(n_members)]
+    member_avg_sq = [[v[m] for v in exp_avg_sq.values()] for m in range(n_members)]
+    adam_steps = [torch.zeros((), dtype=torch.float32, device=device) for _ in range(n_members)]
     lr = np.full(n_members, float(config.lr))
     plateau_best = np.full(n_members, math.inf)
     plateau_bad = np.zeros(n_members, dtype=int)
@@ -294,7 +330,6 @@ def train_ensemble(
         best_loss = (_member_mean_loss(forward, params, x_val, y_val, config.loss) if has_val
                      else _member_mean_loss(forward, params, x_train, y_train, config.loss))
     n = x_train.shape[0]
-    step = 0
     report_phase("training", total=config.epochs)
     for epoch in range(1, config.epochs + 1):
         perms = torch.from_numpy(np.stack([rng.permutation(n) for rng in order_rngs])).to(device)
@@ -303,16 +338,7 @@ def train_ensemble(
             idx = perms[:, start:start + config.batch_size]
             losses = _member_losses(step_forward, params, x_train[idx], y_train[idx], config.loss)
             grads = torch.autograd.grad(losses.sum(), list(params.values()))
-            step += 1
-            bias1, bias2 = 1 - _ADAM_BETAS[0] ** step, 1 - _ADAM_BETAS[1] ** step
-            step_size = torch.from_numpy(np.where(active, lr, 0.0) / bias1).float().to(device)
-            with torch.no_grad():
-                for (name, p), g in zip(params.items(), grads):
-                    exp_avg[name].lerp_(g, 1 - _ADAM_BETAS[0])
-                    exp_avg_sq[name].mul_(_ADAM_BETAS[1]).addcmul_(g, g, value=1 - _ADAM_BETAS[1])
-                    denom = (exp_avg_sq[name].sqrt() / math.sqrt(bias2)).add_(_ADAM_EPS)
-                    scale = step_size.view(-1, *([1] * (p.dim() - 1)))
-                    p.sub_(scale * exp_avg[name] / denom)
+            _adam_step(grads, active, lr, member_params, member_avg, member_avg_sq, adam_steps)
             running += losses.detach().double().cpu().numpy() * idx.shape[1]
             seen += idx.shape[1]
         train_loss = running / max(seen, 1)

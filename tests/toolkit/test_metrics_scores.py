@@ -34,6 +34,7 @@ from scipy.stats import gaussian_kde
 from tests.toolkit.three_windows import COV, MEAN, TRUTH
 from toolkit.forecast import Forecast
 from toolkit.metrics.scores import (
+    kde_clipped_share,
     KDE_LOG_DENSITY_FLOOR,
     crps_ensemble,
     crps_gaussian,
@@ -203,6 +204,41 @@ def test_kde_nll_of_samples_against_scipy_loop():
         ref[i] = -np.mean(logs)
     np.testing.assert_allclose(kde_nll(f, truth), ref, atol=2e-4)
     assert kde_log_density_per_step(f, truth)[0, 2] < KDE_LOG_DENSITY_FLOOR
+
+
+def test_kde_clipped_share_counts_the_steps_scipy_puts_below_the_floor():
+    rng = np.random.default_rng(8)
+    samples = rng.standard_normal((5, 30, 4, 2)) * 0.2
+    truth = rng.standard_normal((5, 4, 2)) * 0.2
+    truth[1, [0, 3]] = [30.0, -30.0]  # two of four steps far outside the samples
+    truth[4, :] = [50.0, 50.0]  # every step
+    f = Forecast(mean=samples.mean(axis=1), samples=samples)
+    ref = np.array([[gaussian_kde(samples[i, :, t].T).logpdf(truth[i, t][:, None])[0] < KDE_LOG_DENSITY_FLOOR
+                     for t in range(4)] for i in range(5)]).mean(axis=1)
+    share = kde_clipped_share(f, truth)
+    np.testing.assert_array_equal(share, ref)
+    assert share[1] == 0.5 and share[4] == 1.0 and share[0] == 0.0
+    # one KDE serves both columns: the clip share and the NLL agree with fresh computations
+    kde_nll(f, truth)
+    np.testing.assert_array_equal(kde_clipped_share(f, truth), share)
+    fresh = Forecast(mean=f.mean, samples=samples.copy())
+    np.testing.assert_array_equal(kde_nll(f, truth), kde_nll(fresh, truth.copy()))
+    # a lower floor clips fewer steps
+    assert (kde_clipped_share(f, truth, floor=-1e6) == 0).all()
+
+
+def test_kde_clipped_column_on_the_leaderboard():
+    from toolkit.metrics.table import METRICS, apply_metrics
+
+    rng = np.random.default_rng(9)
+    samples = rng.standard_normal((6, 20, 3, 2)) * 0.1
+    truth = samples.mean(axis=1).copy()
+    truth[:3] += 25.0  # half the windows are clipped at every step
+    f = Forecast(mean=samples.mean(axis=1), samples=samples)
+    spec = next(s for s in METRICS if s.key == "kde_clipped")
+    values = apply_metrics([spec], f, truth)["kde_clipped"]
+    np.testing.assert_array_equal(values, [100.0, 100.0, 100.0, 0.0, 0.0, 0.0])
+    assert apply_metrics([spec], Forecast(mean=truth), truth)["kde_clipped"] is None
 
 
 def test_kde_nll_of_gaussian_equals_scipy_on_its_samples(gaussian):

@@ -63,6 +63,7 @@ from toolkit.forecast import Forecast
 from toolkit.metrics._checks import check_truth, require_cov
 from toolkit.metrics._kde import KDE_VARIANCE_FLOOR, gaussian_kde_logpdf
 from toolkit.metrics._sampling import (
+    MEMO,
     SAMPLE_CHUNK,
     SAMPLE_METRIC_SAMPLES,
     SAMPLE_SEED,
@@ -87,6 +88,7 @@ __all__ = [
     "crps_x",
     "crps_y",
     "kde_nll",
+    "kde_clipped_share",
     "kde_log_density_per_step",
     "gaussian_kde_logpdf",
     "energy_score",
@@ -247,10 +249,19 @@ def kde_log_density_per_step(
     (seed ``seed``), evaluated exactly through the affine equivariance of
     Scott's bandwidth (see the module docstring).
 
+    The result is kept for the same live ``(forecast, truth)`` objects (see
+    :class:`toolkit.metrics._sampling.IdentityMemo`), so :func:`kde_nll` and
+    :func:`kde_clipped_share` share one computation; treat it as read-only.
+
     Returns
     -------
     ndarray, shape (n, horizon)
     """
+    return MEMO.get((forecast, truth), ("kde", int(n_samples), int(seed)),
+                    lambda: _kde_log_density_per_step(forecast, truth, n_samples, seed))
+
+
+def _kde_log_density_per_step(forecast: Forecast, truth: np.ndarray, n_samples: int, seed: int) -> np.ndarray:
     truth = check_truth(forecast, truth)
     n, horizon = forecast.n, forecast.horizon
     out = np.empty((n, horizon))
@@ -295,6 +306,23 @@ def kde_nll(
     """
     log_density = kde_log_density_per_step(forecast, truth, n_samples, seed)
     return -np.maximum(log_density, floor).mean(axis=1)
+
+
+def kde_clipped_share(
+    forecast: Forecast,
+    truth: np.ndarray,
+    n_samples: int = KDE_SAMPLES,
+    seed: int = SAMPLE_SEED,
+    floor: float = KDE_LOG_DENSITY_FLOOR,
+) -> np.ndarray:
+    """Share of each window's steps whose KDE log-density falls below ``floor``, shape ``(n,)``, in [0, 1].
+
+    The steps :func:`kde_nll` clips: where it is large, KDE-NLL says more
+    about the clip than about the forecast (samples so concentrated that the
+    truth lies outside their kernel's reach). Same KDE as :func:`kde_nll`.
+    """
+    log_density = kde_log_density_per_step(forecast, truth, n_samples, seed)
+    return (log_density < floor).mean(axis=1)
 
 
 # -------------------------------------------------------------- energy score

@@ -34,6 +34,7 @@ from toolkit.metrics.scores import (
     crps_y,
     energy_score,
     gaussian_nll,
+    kde_clipped_share,
     kde_nll,
     sharpness,
     std_x,
@@ -219,6 +220,8 @@ def _best_of_k_specs() -> list[MetricSpec]:
     return specs
 
 
+_pct = lambda fn: lambda f, w: 100.0 * fn(f, w)  # noqa: E731
+
 METRICS: list[MetricSpec] = [
     MetricSpec("ade", "ADE", "m", False, False, ade, description="average displacement error of the mean path"),
     MetricSpec("fde", "FDE", "m", False, False, fde, description="final displacement error of the mean path"),
@@ -235,6 +238,8 @@ METRICS: list[MetricSpec] = [
     MetricSpec("kde_nll", "KDE-NLL", "nats", False, True, kde_nll, "{:.3f}",
                description="KDE negative log-likelihood of the samples (log-density clipped at -20)",
                printed=False),
+    MetricSpec("kde_clipped", "KDE-NLL clipped steps", "%", None, True, _pct(kde_clipped_share), "{:.1f}", 0.0,
+               description="percentage of steps whose KDE log-density is clipped at -20 in kde_nll", printed=False),
     MetricSpec("energy", "energy score", "m", False, True, energy_score, "{:.3f}",
                description="energy score of the position per step (multivariate CRPS)"),
     MetricSpec("crps_x", "CRPS_x", "m", False, True, crps_x, "{:.3f}", description="CRPS along x", printed=False),
@@ -257,8 +262,6 @@ METRICS: list[MetricSpec] = [
                printed=False),
     *_calibration_specs(),
 ]
-
-_pct = lambda fn: lambda f, w: 100.0 * fn(f, w)  # noqa: E731
 
 #: Scene metrics (:mod:`toolkit.metrics.social`): ``fn(forecast, windows)`` takes the test
 #: :class:`~toolkit.windows.Windows` (futures, neighbours, scene ids) as its truth, so they apply

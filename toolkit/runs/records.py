@@ -80,8 +80,9 @@ __all__ = [
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
 #: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance;
-#: 3: before the multivariate ranks ``r_rank``; 4: before the scene metrics, when jobs ran without neighbours).
-RECORD_LAYOUT = 5
+#: 3: before the multivariate ranks ``r_rank``; 4: before the scene metrics, when jobs ran without neighbours;
+#: 5: before ``kde_clipped``).
+RECORD_LAYOUT = 6
 
 #: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
 SHOWCASE_FIRST = 10
