@@ -359,6 +359,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scheduler", help="dask: a running scheduler (its workers must see the data and "
                                             "$TRAJ_CACHE_DIR); default: a LocalCluster of --jobs worker processes")
     parser.add_argument("--warm", action="store_true", help="then rerun from the model cache into a new output")
+    parser.add_argument("--keep", metavar="DIR",
+                        help="keep the model cache (DIR/models) and the leaderboards (DIR/cold, DIR/warm) in DIR "
+                             "instead of a temporary directory; DIR must not hold a model cache yet")
     parser.add_argument("--repeats", type=int, default=2, help="repeats of each speed measurement (best of)")
     parser.add_argument("--bare-windows", type=int, default=10000,
                         help="at most this many windows in the bare loop's epoch (scaled to the full set)")
@@ -369,7 +372,12 @@ def main(argv: list[str] | None = None) -> int:
     datasets = parse_list(args.datasets)
     workers = max(1, args.jobs)
     cores = os.cpu_count() or 1
-    with tempfile.TemporaryDirectory(prefix="traj-bench-loo-") as tmp:
+    if args.keep and (Path(args.keep) / "models").exists():
+        parser.error(f"--keep {args.keep}: {Path(args.keep) / 'models'} exists; the cold run needs an empty model cache")
+    if args.keep:
+        Path(args.keep).mkdir(parents=True, exist_ok=True)
+    place = contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="traj-bench-loo-")
+    with place as tmp:
         # a cold model cache of its own; set before any worker process starts, so that they all see it
         os.environ["TRAJ_CACHE_DIR"] = str(Path(tmp) / "models")
         config = CompareConfig(datasets=datasets, predictors=predictors, protocol="loo", data_dir=data_dir,
