@@ -2,17 +2,21 @@
 
 Only option parsing lives here; every computation is a library call. Each
 option is declared once below (name and help text) and reused by every
-command that takes it; a command gives only its default. Run
-``python cli.py --help``.
+command that takes it; a command gives only its default, except for the
+option blocks that several commands take together, which are declared once
+with their defaults. Run ``python cli.py --help``.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 import logging
 import shutil
 import sys
 from contextlib import contextmanager
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Annotated, Any, Iterator, List, Optional
 
 import typer
@@ -239,6 +243,52 @@ Agents = Annotated[int, typer.Option(help="Walkers per file.")]
 Steps = Annotated[int, typer.Option(help="Steps per walker.")]
 
 
+class _OptionBlock:
+    """Options that several commands take together, in one order and with one default each, declared once.
+
+    A command's parameter annotated with a block stands for the block's options, in its place on the command
+    line and in ``--help``; the command receives their values as one namespace under the parameter's name
+    (``@_with_option_blocks`` does the expansion; the parameter's ``= None`` only keeps Python's order of
+    defaults, the block's options carry their own).
+    """
+
+    def __init__(self, **options: tuple[Any, Any]) -> None:
+        self.parameters = tuple(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation,
+                                                  default=default)
+                                for name, (annotation, default) in options.items())
+
+
+def _with_option_blocks(command: Any) -> Any:
+    """``command`` with each option-block parameter expanded into the block's options (as Typer reads them)."""
+    signature = inspect.signature(command, eval_str=True)
+    blocks = {name: p.annotation for name, p in signature.parameters.items() if isinstance(p.annotation, _OptionBlock)}
+    parameters = [q for name, p in signature.parameters.items()
+                  for q in (blocks[name].parameters if name in blocks else [p.replace(kind=p.KEYWORD_ONLY)])]
+
+    @functools.wraps(command)
+    def expanded(**values: Any) -> Any:
+        for name, block in blocks.items():
+            values[name] = SimpleNamespace(**{p.name: values.pop(p.name) for p in block.parameters})
+        return command(**values)
+
+    expanded.__signature__ = signature.replace(parameters=parameters)
+    expanded.__annotations__ = {p.name: p.annotation for p in parameters} | {"return": signature.return_annotation}
+    return expanded
+
+
+# Option blocks (the command receives e.g. ``split.obs_len``)
+SplitOptions = _OptionBlock(protocol=(Protocol, "within"), obs_len=(ObsLen, 8), pred_len=(PredLen, 12))
+SourceOptions = _OptionBlock(data_dir=(DataDir, None), dt=(Dt, None), fps=(Fps, None))
+TrainingOptions = _OptionBlock(epochs=(Epochs, None), retrain=(Retrain, False), cache_dir=(CacheDir, None),
+                               device=(Device, None), batch_size=(BatchSize, None),
+                               compile_networks=(CompileNetworks, False))
+JobOptions = _OptionBlock(jobs=(Jobs, None), backend=(Backend, "local"), scheduler=(Scheduler, None),
+                          job_timeout=(JobTimeout, None), fresh=(Fresh, False))
+TableOptions = _OptionBlock(fmt=(Format, "table"), metrics=(Metrics, None), intervals=(Intervals, False),
+                            sort=(Sort, None))
+FigureFileOptions = _OptionBlock(figure_format=(FigureFormat, "png,pdf"), dpi=(Dpi, 200))
+
+
 @contextmanager
 def _errors_as_one_line() -> Iterator[None]:
     """The toolkit's own errors as one red line: exit code 2 for a usage mistake, 1 for anything else."""
@@ -266,23 +316,28 @@ def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
         load_plugin(spec)
 
 
-def _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir, device=None, batch_size=None,
-                       compile_networks=False) -> dict:
+def _protocol(name: str) -> str:
+    return check_choice("--protocol", name, (*PROTOCOLS, CARD_PROTOCOL))
+
+
+def _network_overrides(training: SimpleNamespace, dropout: float | None = None, mc_samples: int | None = None
+                       ) -> dict:
+    """The networks' settings a ``TrainingOptions`` block (and --dropout, --mc-samples) override."""
     check_dropout(dropout)
     check_int("--mc-samples", mc_samples, 2, why="a covariance needs two passes")
-    check_int("--epochs", epochs, 1)
-    check_int("--batch-size", batch_size, 1)
+    check_int("--epochs", training.epochs, 1)
+    check_int("--batch-size", training.batch_size, 1)
     return {
         k: v
         for k, v in {
             "dropout": dropout,
             "mc_samples": mc_samples,
-            "epochs": epochs,
-            "batch_size": batch_size,
-            "retrain": retrain or None,
-            "cache_dir": str(cache_dir.resolve()) if cache_dir else None,
-            "device": check_device(device),
-            "compile": compile_networks or None,
+            "epochs": training.epochs,
+            "batch_size": training.batch_size,
+            "retrain": training.retrain or None,
+            "cache_dir": str(training.cache_dir.resolve()) if training.cache_dir else None,
+            "device": check_device(training.device),
+            "compile": training.compile_networks or None,
         }.items()
         if v is not None
     }
@@ -297,7 +352,8 @@ def _aggregate(bootstrap: int, seed: int) -> AggregateOptions:
     return AggregateOptions(n_resamples=bootstrap, seed=seed)
 
 
-def _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet, verbose) -> RunOptions:
+def _run_options(quiet: bool, verbose: bool, jobs: int | None = None, backend: str = "local",
+                 scheduler: str | None = None, job_timeout: float | None = None, fresh: bool = False) -> RunOptions:
     """How the jobs run; the progress display is live on a terminal, a line per job under --verbose (beside the log)."""
     run = RunOptions(n_jobs=jobs, backend=check_choice("--backend", backend, BACKENDS), scheduler=scheduler,
                      timeout=job_timeout, fresh=fresh, progress=not quiet, display="lines" if verbose else "auto")
@@ -314,8 +370,8 @@ def _view(fmt: str = "table", metrics: str | None = None, intervals: bool = Fals
                        intervals=intervals, width=max(width, 40), color=tty, sort=sort)
 
 
-def _figure_options(figure_format: str, dpi: int) -> FigureOptions:
-    return FigureOptions.parse(figure_format, dpi)
+def _figure_options(figure_files: SimpleNamespace) -> FigureOptions:
+    return FigureOptions.parse(figure_files.figure_format, figure_files.dpi)
 
 
 def _report_failures(rows: list[dict], *, with_protocol: bool = False) -> None:
@@ -329,45 +385,29 @@ def _report_failures(rows: list[dict], *, with_protocol: bool = False) -> None:
 
 
 @app.command()
+@_with_option_blocks
 def compare(
     datasets: Datasets = "eth,zara1,zara2",
     predictors: Predictors = "",
-    protocol: Protocol = "within",
-    obs_len: ObsLen = 8,
-    pred_len: PredLen = 12,
+    split: SplitOptions = None,
     stride: Stride = 1,
     seed: Seed = 0,
     seeds: Seeds = None,
-    data_dir: DataDir = None,
-    dt: Dt = None,
-    fps: Fps = None,
+    source: SourceOptions = None,
     plugin: Plugin = None,
     out: Out = Path("results/leaderboard.csv"),
     quick: Quick = False,
     dropout: Dropout = None,
     mc_samples: McSamples = None,
-    epochs: Epochs = None,
-    retrain: Retrain = False,
-    cache_dir: CacheDir = None,
-    device: Device = None,
-    batch_size: BatchSize = None,
-    compile_networks: CompileNetworks = False,
+    training: TrainingOptions = None,
     recalibrate: Recalibrate = "none",
     baseline: Baseline = None,
     by: By = None,
     bootstrap: Bootstrap = 1000,
-    jobs: Jobs = None,
-    backend: Backend = "local",
-    scheduler: Scheduler = None,
-    job_timeout: JobTimeout = None,
-    fresh: Fresh = False,
-    fmt: Format = "table",
-    metrics: Metrics = None,
-    intervals: Intervals = False,
-    sort: Sort = None,
+    jobs: JobOptions = None,
+    table: TableOptions = None,
     html: Html = None,
-    figure_format: FigureFormat = "png,pdf",
-    dpi: Dpi = 200,
+    figure_files: FigureFileOptions = None,
     quiet: Quiet = False,
     verbose: Verbose = False,
     predictions: PredictionsOption = None,
@@ -375,35 +415,34 @@ def compare(
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     with _errors_as_one_line():
         # every option is checked before the plug-ins load, the data is read or any job starts
-        check_window(obs_len, pred_len, stride)
+        check_window(split.obs_len, split.pred_len, stride)
         seed_list = _seeds(seeds, seed)
-        overrides = _network_overrides(dropout, mc_samples, epochs, retrain, cache_dir, device, batch_size,
-                                       compile_networks)
+        overrides = _network_overrides(training, dropout, mc_samples)
         aggregate = _aggregate(bootstrap, seed_list[0])
-        run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet, verbose)
-        view = _view(fmt, metrics, intervals, sort)
+        run = _run_options(quiet, verbose, **vars(jobs))
+        view = _view(**vars(table))
         out = check_out_file(out)
         strata = check_by(by)
-        figure_options = _figure_options(figure_format, dpi) if html or strata else None
+        figure_options = _figure_options(figure_files) if html or strata else None
         html = check_out_file(html, "--html", (".html", ".htm")) if html else None
-        protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
+        protocol = _protocol(split.protocol)
         method = check_choice("--recalibrate", recalibrate, METHODS)
         _setup(verbose, quiet, plugin)
         config = CompareConfig(
             datasets=parse_list(datasets),
             predictors=with_recalibrated(parse_list(predictors), method),
             protocol=protocol,
-            obs_len=obs_len,
-            pred_len=pred_len,
+            obs_len=split.obs_len,
+            pred_len=split.pred_len,
             stride=stride,
             seeds=seed_list,
-            data_dir=data_dir,
+            data_dir=source.data_dir,
             quick=quick,
             overrides=overrides,
             plugins=list(plugin or []),
             predictions=parse_prediction_options(predictions),
-            dt=dt,
-            fps=fps,
+            dt=source.dt,
+            fps=source.fps,
         )
         result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata)
         typer.echo(render_leaderboard(result.rows, view))
@@ -424,45 +463,40 @@ def compare(
 
 
 @app.command("export-windows")
+@_with_option_blocks
 def export_windows(
     out: WindowsOut,
     datasets: Datasets = "eth,zara1,zara2",
-    protocol: Protocol = "within",
-    obs_len: ObsLen = 8,
-    pred_len: PredLen = 12,
+    split: SplitOptions = None,
     stride: Stride = 1,
     seed: Seed = 0,
-    data_dir: DataDir = None,
-    dt: Dt = None,
-    fps: Fps = None,
+    source: SourceOptions = None,
     with_train: WithTrain = False,
     fmt: WindowFormat = "npz",
 ) -> None:
     """Write the test windows of a split (observed steps only) and their fingerprint, for forecasters run elsewhere."""
     with _errors_as_one_line():
-        check_window(obs_len, pred_len, stride)
-        protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
+        check_window(split.obs_len, split.pred_len, stride)
+        protocol = _protocol(split.protocol)
         _setup(False, True, None)
-        config = CompareConfig(datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len,
-                               stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps)
+        config = CompareConfig(datasets=parse_list(datasets), protocol=protocol, obs_len=split.obs_len,
+                               pred_len=split.pred_len, stride=stride, seeds=[seed], data_dir=source.data_dir,
+                               dt=source.dt, fps=source.fps)
         path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
         typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
                    f"sidecar {sidecar})")
 
 
 @app.command()
+@_with_option_blocks
 def score(
     predictions_file: PredictionsFile,
     name: Name,
     datasets: Datasets = "eth,zara1,zara2",
-    protocol: Protocol = "within",
-    obs_len: ObsLen = 8,
-    pred_len: PredLen = 12,
+    split: SplitOptions = None,
     stride: Stride = 1,
     seed: Seed = 0,
-    data_dir: DataDir = None,
-    dt: Dt = None,
-    fps: Fps = None,
+    source: SourceOptions = None,
     out: Out = Path("results/leaderboard.csv"),
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
@@ -473,17 +507,17 @@ def score(
 ) -> None:
     """Score a prediction file for exported test windows with the shared evaluator; write its leaderboard."""
     with _errors_as_one_line():
-        check_window(obs_len, pred_len, stride)
+        check_window(split.obs_len, split.pred_len, stride)
         check_seeds([seed])
         aggregate = _aggregate(bootstrap, seed)
-        run = _run_options(jobs, backend, None, None, fresh, quiet, verbose)
+        run = _run_options(quiet, verbose, jobs=jobs, backend=backend, fresh=fresh)
         out = check_out_file(out)
-        protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
+        protocol = _protocol(split.protocol)
         _setup(verbose, quiet, None)
         config = CompareConfig(
-            datasets=parse_list(datasets), protocol=protocol, obs_len=obs_len, pred_len=pred_len, stride=stride,
-            seeds=[seed], data_dir=data_dir, predictions=parse_prediction_options([f"{name}={predictions_file}"]),
-            dt=dt, fps=fps,
+            datasets=parse_list(datasets), protocol=protocol, obs_len=split.obs_len, pred_len=split.pred_len,
+            stride=stride, seeds=[seed], data_dir=source.data_dir,
+            predictions=parse_prediction_options([f"{name}={predictions_file}"]), dt=source.dt, fps=source.fps,
         )
         result = run_compare(config, out=out, aggregate=aggregate, run=run)
         typer.echo(render_leaderboard(result.rows, _view()))
@@ -493,63 +527,46 @@ def score(
 
 
 @app.command()
+@_with_option_blocks
 def sweep(
     param: Param,
     values: Values = None,
     inference_only: InferenceOnly = False,
     datasets: Datasets = "eth,zara1,zara2",
     predictors: Predictors = "lstm,lstm-mc,cnn,cnn-mc,cnn-lstm,cnn-lstm-mc",
-    protocol: Protocol = "within",
-    obs_len: ObsLen = 8,
-    pred_len: PredLen = 12,
+    split: SplitOptions = None,
     seeds: Seeds = "0",
-    data_dir: DataDir = None,
-    dt: Dt = None,
-    fps: Fps = None,
+    source: SourceOptions = None,
     plugin: Plugin = None,
     out: Out = Path("results/sweep.csv"),
     figures: Figures = True,
-    figure_format: FigureFormat = "png,pdf",
-    dpi: Dpi = 200,
+    figure_files: FigureFileOptions = None,
     quick: Quick = False,
     mc_samples: McSamples = None,
-    epochs: Epochs = None,
-    retrain: Retrain = False,
-    cache_dir: CacheDir = None,
-    device: Device = None,
-    batch_size: BatchSize = None,
-    compile_networks: CompileNetworks = False,
+    training: TrainingOptions = None,
     bootstrap: Bootstrap = 1000,
-    jobs: Jobs = None,
-    backend: Backend = "local",
-    scheduler: Scheduler = None,
-    job_timeout: JobTimeout = None,
-    fresh: Fresh = False,
-    fmt: Format = "table",
-    metrics: Metrics = None,
-    intervals: Intervals = False,
-    sort: Sort = None,
+    jobs: JobOptions = None,
+    table: TableOptions = None,
     quiet: Quiet = False,
     verbose: Verbose = False,
 ) -> None:
     """Sweep one parameter over values; write one CSV and its figures (interrupted sweeps resume)."""
     with _errors_as_one_line():
-        check_window(obs_len, pred_len)
+        check_window(split.obs_len, split.pred_len)
         seed_list = _seeds(seeds, 0)
         vals = parse_values(param, values)
-        overrides = _network_overrides(None, mc_samples, epochs, retrain, cache_dir, device, batch_size,
-                                       compile_networks)
+        overrides = _network_overrides(training, mc_samples=mc_samples)
         aggregate = _aggregate(bootstrap, seed_list[0])
-        run = _run_options(jobs, backend, scheduler, job_timeout, fresh, quiet, verbose)
-        view = _view(fmt, metrics, intervals, sort)
+        run = _run_options(quiet, verbose, **vars(jobs))
+        view = _view(**vars(table))
         out = check_out_file(out)
-        figure_options = _figure_options(figure_format, dpi)
-        protocol = check_choice("--protocol", protocol, (*PROTOCOLS, CARD_PROTOCOL))
+        figure_options = _figure_options(figure_files)
+        protocol = _protocol(split.protocol)
         _setup(verbose, quiet, plugin)
         base = CompareConfig(
-            datasets=parse_list(datasets), predictors=parse_list(predictors), protocol=protocol, obs_len=obs_len,
-            pred_len=pred_len, seeds=seed_list, data_dir=data_dir, quick=quick, overrides=overrides,
-            plugins=list(plugin or []), dt=dt, fps=fps,
+            datasets=parse_list(datasets), predictors=parse_list(predictors), protocol=protocol,
+            obs_len=split.obs_len, pred_len=split.pred_len, seeds=seed_list, data_dir=source.data_dir, quick=quick,
+            overrides=overrides, plugins=list(plugin or []), dt=source.dt, fps=source.fps,
         )
         result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run)
         typer.echo(render_leaderboard(result.rows, view))
@@ -563,6 +580,7 @@ def sweep(
 
 
 @app.command()
+@_with_option_blocks
 def plot(
     results: Results,
     kind: Kind = "all",
@@ -570,13 +588,12 @@ def plot(
     predictors: Predictors = "",
     window: Window = "uncertain",
     out_dir: OutDir = None,
-    figure_format: FigureFormat = "png,pdf",
-    dpi: Dpi = 200,
+    figure_files: FigureFileOptions = None,
 ) -> None:
     """Draw figures from saved results, without retraining."""
     with _errors_as_one_line():
         kind = check_choice("--kind", kind, FIGURE_KINDS)
-        options = _figure_options(figure_format, dpi)
+        options = _figure_options(figure_files)
         if out_dir is not None:
             check_out_dir(out_dir)
         _setup(False, True, None)
@@ -587,30 +604,25 @@ def plot(
 
 
 @app.command()
-def show(
-    results: Results,
-    fmt: Format = "table",
-    metrics: Metrics = None,
-    intervals: Intervals = False,
-    sort: Sort = None,
-) -> None:
+@_with_option_blocks
+def show(results: Results, table: TableOptions = None) -> None:
     """Print a saved leaderboard (or sweep) again, as compare printed it, without recomputing anything."""
     with _errors_as_one_line():
-        typer.echo(show_results(results, _view(fmt, metrics, intervals, sort)))
+        typer.echo(show_results(results, _view(**vars(table))))
 
 
 @app.command()
+@_with_option_blocks
 def report(
     results: Results,
     out: ReportOut = None,
     metrics: Metrics = None,
     figures: ReportFigures = True,
-    figure_format: FigureFormat = "png,pdf",
-    dpi: Dpi = 200,
+    figure_files: FigureFileOptions = None,
 ) -> None:
     """Write a self-contained HTML leaderboard of saved results: sortable tables with intervals, legend, figures."""
     with _errors_as_one_line():
-        options = _figure_options(figure_format, dpi)
+        options = _figure_options(figure_files)
         target = check_out_file(out if out is not None else RunDirectory(results).report, "--out", (".html", ".htm"))
         _setup(False, True, None)
         written = write_leaderboard_report(results, target, metrics=parse_list(metrics) or None, figures=figures,
@@ -619,6 +631,7 @@ def report(
 
 
 @app.command()
+@_with_option_blocks
 def reproduce(
     out_dir: OutDir = Path("results/reproduce"),
     datasets: Datasets = "eth,zara1,zara2",
@@ -626,27 +639,21 @@ def reproduce(
     seed: Seed = 0,
     data_dir: DataDir = None,
     quick: Quick = False,
-    epochs: Epochs = None,
-    retrain: Retrain = False,
-    cache_dir: CacheDir = None,
-    device: Device = None,
-    batch_size: BatchSize = None,
-    compile_networks: CompileNetworks = False,
+    training: TrainingOptions = None,
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     fresh: Fresh = False,
-    figure_format: FigureFormat = "png,pdf",
-    dpi: Dpi = 200,
+    figure_files: FigureFileOptions = None,
     quiet: Quiet = False,
     verbose: Verbose = False,
 ) -> None:
     """Re-run the paper's Table 1 setting under its random split and under within; print ours beside the paper's."""
     with _errors_as_one_line():
         check_seeds([seed])
-        overrides = _network_overrides(None, None, epochs, retrain, cache_dir, device, batch_size, compile_networks)
+        overrides = _network_overrides(training)
         aggregate = _aggregate(bootstrap, seed)
-        run = _run_options(jobs, "local", None, None, fresh, quiet, verbose)
-        figure_options = _figure_options(figure_format, dpi)
+        run = _run_options(quiet, verbose, jobs=jobs, fresh=fresh)
+        figure_options = _figure_options(figure_files)
         check_out_dir(out_dir)
         _setup(verbose, quiet, None)
         result = run_reproduce(
