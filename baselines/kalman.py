@@ -117,6 +117,11 @@ def _check_positive(value: float | None, what: str, who: str) -> None:
         raise ConfigError(f"{who}: {what} must be a finite number >= 0, got {value!r}")
 
 
+def _check_init_vel_std(value: float, who: str) -> None:
+    if not (value > 0):
+        raise ConfigError(f"{who}: init_vel_std must be positive, got {value!r}")
+
+
 def _subsample(n: int, size: int, seed: int) -> np.ndarray:
     """Sorted indices of a seeded subsample of ``min(n, size)`` of ``range(n)``."""
     if n <= size:
@@ -171,6 +176,40 @@ def _initial_states(obs: np.ndarray) -> np.ndarray:
     x0 = np.zeros((obs.shape[0], 4))
     x0[:, :2] = obs[:, 0]
     return x0
+
+
+def _predict_ahead(
+    x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray, horizon: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The filters' predictions ``1 .. horizon`` steps ahead, without updates.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, 4)
+        States after the last observed step.
+    P : ndarray, shape (n, 4, 4)
+        Their covariances.
+    F : ndarray, shape (4, 4)
+    Q : ndarray, shape (4, 4) or (n, 4, 4)
+        Process noise, shared or per window.
+    horizon : int
+
+    Returns
+    -------
+    positions : ndarray, shape (n, horizon, 2)
+        Predicted positions.
+    state_cov : ndarray, shape (n, horizon, 4, 4)
+        Predicted state covariances.
+    """
+    n = x.shape[0]
+    positions = np.empty((n, horizon, 2))
+    state_cov = np.empty((n, horizon, 4, 4))
+    for k in range(horizon):
+        x = x @ F.T
+        P = F @ P @ F.T + Q
+        positions[:, k] = x[:, :2]
+        state_cov[:, k] = P
+    return positions, state_cov
 
 
 def _make_kf(dt: float, accel_std: float, meas_std: float, init_vel_std: float, z0: np.ndarray) -> KalmanFilter:
@@ -257,6 +296,26 @@ def joint_from_state_covariances(
         joint[..., steps, :, steps, :] = np.moveaxis(np.asarray(step_cov, dtype=np.float64), -3, 0)
     joint = joint.reshape(lead + (2 * horizon, 2 * horizon))
     return 0.5 * (joint + np.swapaxes(joint, -1, -2))
+
+
+def _forecast_from_states(
+    mean: np.ndarray, cov: np.ndarray, state_cov: np.ndarray, dt: float, meas_std: float
+) -> Forecast:
+    """The forecast of filters run per window: cleaned step covariances and the exact joint of their states.
+
+    Parameters
+    ----------
+    mean : ndarray, shape (n, horizon, 2)
+    cov : ndarray, shape (n, horizon, 2, 2)
+        Future measurement covariances, not yet cleaned.
+    state_cov : ndarray, shape (n, horizon, 4, 4)
+        Predicted state covariances.
+    dt, meas_std : float
+        See :func:`cv_model`.
+    """
+    cov = clean_covariance(cov)
+    F, _, _, R = cv_model(dt, 1.0, meas_std)
+    return Forecast(mean=mean, cov=cov, joint_cov=joint_from_state_covariances(state_cov, F, R, cov))
 
 
 def cv_joint_covariance(
@@ -595,13 +654,8 @@ def imm_joint_covariance(
     paths = np.empty((n, r, 2 * horizon))
     for j in range(r):
         F, Q, _, R = cv_model(dt, accel_stds[j], meas_std)
-        x, P = mode_x[:, j], mode_P[:, j]
-        states = np.empty((n, horizon, 4, 4))
-        for k in range(horizon):
-            x = x @ F.T
-            P = F @ P @ F.T + Q
-            states[:, k] = P
-            paths[:, j, 2 * k: 2 * k + 2] = x[:, :2]
+        positions, states = _predict_ahead(mode_x[:, j], mode_P[:, j], F, Q, horizon)
+        paths[:, j] = positions.reshape(n, 2 * horizon)
         mix += mode_probs[:, j, None, None] * joint_from_state_covariances(states, F, R)
     centre = np.einsum("nj,nji->ni", mode_probs, paths)
     spread = paths - centre[:, None]
@@ -617,6 +671,24 @@ def imm_joint_covariance(
 
 
 # -------------------------------------------------------------- predictors
+def _cv_start(learner: BasePredictor, train: Windows, idx: np.ndarray) -> KalmanCV:
+    """The ``kalman-cv`` fit (cheap, batched) on the subsample ``idx`` that a richer filter's noise learning starts from.
+
+    ``learner`` gives its ``meas_std`` (learned when ``None``), ``init_vel_std``, ``max_fit_windows`` and ``seed``.
+    """
+    cv = KalmanCV(meas_std=learner.meas_std, init_vel_std=learner.init_vel_std,
+                  max_fit_windows=int(learner.max_fit_windows), seed=int(learner.seed))
+    cv.name = f"{learner.name}/cv-start"
+    cv.fit(train.subset(idx))
+    return cv
+
+
+def _noise_fit(learner: BasePredictor) -> dict[str, Any]:
+    """Where a fitted filter's noise came from (``given`` or ``learned``) and its training NLL when learned."""
+    return {"noise": str(learner.noise_source_),
+            "fit_nll": None if learner.fit_nll_ is None else float(learner.fit_nll_)}
+
+
 @register_predictor(
     "kalman-cv",
     description="Kalman filter, constant velocity (filterpy); noise learned by forecast likelihood",
@@ -678,8 +750,7 @@ class KalmanCV(BasePredictor):
         _check_backend(self.backend, self.name)
         _check_positive(self.accel_std, "accel_std", self.name)
         _check_positive(self.meas_std, "meas_std", self.name)
-        if not (self.init_vel_std > 0):
-            raise ConfigError(f"{self.name}: init_vel_std must be positive, got {self.init_vel_std!r}")
+        _check_init_vel_std(self.init_vel_std, self.name)
         self.dt_ = float(train.dt)
         if self.accel_std is not None and self.meas_std is not None:
             self.accel_std_, self.meas_std_ = float(self.accel_std), float(self.meas_std)
@@ -723,8 +794,7 @@ class KalmanCV(BasePredictor):
         return {
             "accel_std": float(self.accel_std_),
             "meas_std": float(self.meas_std_),
-            "noise": str(self.noise_source_),
-            "fit_nll": None if self.fit_nll_ is None else float(self.fit_nll_),
+            **_noise_fit(self),
         }
 
     # --------------------------------------------------------- prediction
@@ -733,9 +803,7 @@ class KalmanCV(BasePredictor):
         args = (obs.obs, horizon, float(obs.dt), float(self.accel_std_), float(self.meas_std_), float(self.init_vel_std))
         if self.backend == "filterpy":
             mean, cov, states = cv_forecast_filterpy(*args, state_cov=True)
-            F, _, _, R = cv_model(*args[2:5])
-            cov = clean_covariance(cov)
-            return Forecast(mean=mean, cov=cov, joint_cov=joint_from_state_covariances(states, F, R, cov))
+            return _forecast_from_states(mean, cov, states, float(obs.dt), float(self.meas_std_))
         mean, cov = cv_forecast(*args)
         cov = np.broadcast_to(clean_covariance(cov), (len(obs),) + cov.shape).copy()
         joint = cv_joint_covariance(obs.obs_len, *args[1:])
@@ -819,8 +887,7 @@ class KalmanIMM(BasePredictor):
             _check_positive(getattr(self, what), what, self.name)
         if not (0.0 < float(self.switch_prob) < 1.0):
             raise ConfigError(f"{self.name}: switch_prob must lie in (0, 1), got {self.switch_prob!r}")
-        if not (self.init_vel_std > 0):
-            raise ConfigError(f"{self.name}: init_vel_std must be positive, got {self.init_vel_std!r}")
+        _check_init_vel_std(self.init_vel_std, self.name)
         self.dt_ = float(train.dt)
         given = [self.accel_std_quiet, self.accel_std_manoeuvre, self.meas_std]
         if all(v is not None for v in given) and not self.learn_switch:
@@ -832,11 +899,7 @@ class KalmanIMM(BasePredictor):
         idx = _subsample(len(train), int(self.max_fit_windows), int(self.seed))
         obs, future = train.obs[idx], train.future[idx]
         horizon = future.shape[1]
-        # start from the constant-velocity fit (cheap, batched)
-        cv = KalmanCV(meas_std=self.meas_std, init_vel_std=self.init_vel_std,
-                      max_fit_windows=int(self.max_fit_windows), seed=int(self.seed))
-        cv.name = f"{self.name}/cv-start"
-        cv.fit(train.subset(idx))
+        cv = _cv_start(self, train, idx)
         q0 = self.accel_std_quiet if self.accel_std_quiet is not None else 0.5 * cv.accel_std_
         m0 = self.accel_std_manoeuvre if self.accel_std_manoeuvre is not None else 4.0 * max(cv.accel_std_, q0)
         r0 = self.meas_std if self.meas_std is not None else cv.meas_std_
@@ -895,8 +958,7 @@ class KalmanIMM(BasePredictor):
             "accel_std_manoeuvre": float(self.accel_std_manoeuvre_),
             "meas_std": float(self.meas_std_),
             "switch_prob": float(self.switch_prob_),
-            "noise": str(self.noise_source_),
-            "fit_nll": None if self.fit_nll_ is None else float(self.fit_nll_),
+            **_noise_fit(self),
         }
 
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:

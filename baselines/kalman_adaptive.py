@@ -37,17 +37,20 @@ from baselines.kalman import (
     LEARN_BOUNDS_ACCEL,
     LEARN_BOUNDS_MEAS,
     MIN_ACCEL_STD,
-    KalmanCV,
+    _check_init_vel_std,
     _check_positive,
+    _cv_start,
+    _forecast_from_states,
     _initial_covariance,
     _initial_states,
+    _noise_fit,
+    _predict_ahead,
     _subsample,
     cv_model,
-    joint_from_state_covariances,
 )
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.gaussian import clean_covariance, neg_log_density_pd
+from toolkit.gaussian import neg_log_density_pd
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -125,16 +128,8 @@ def adaptive_forecast(
         x = x + np.einsum("nij,nj->ni", K, obs[:, t] - x[:, :2])
         IKH = eye - np.concatenate([K, np.zeros((n, 4, 2))], axis=2)  # I - K H
         P = IKH @ P @ IKH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)  # Joseph form, as filterpy
-    mean = np.empty((n, horizon, 2))
-    cov = np.empty((n, horizon, 2, 2))
-    state_cov = np.empty((n, horizon, 4, 4))
-    for k in range(horizon):
-        x = x @ F.T
-        P = F @ P @ F.T + Q
-        mean[:, k] = x[:, :2]
-        cov[:, k] = P[:, :2, :2] + R
-        state_cov[:, k] = P
-    return mean, cov, state_cov
+    mean, state_cov = _predict_ahead(x, P, F, Q, horizon)
+    return mean, state_cov[..., :2, :2] + R, state_cov
 
 
 @register_predictor(
@@ -197,8 +192,7 @@ class KalmanAdaptive(BasePredictor):
     def _fit(self, train: Windows, val: Windows | None) -> None:
         for what in ("accel_base", "accel_per_speed", "meas_std"):
             _check_positive(getattr(self, what), what, self.name)
-        if not (self.init_vel_std > 0):
-            raise ConfigError(f"{self.name}: init_vel_std must be positive, got {self.init_vel_std!r}")
+        _check_init_vel_std(self.init_vel_std, self.name)
         if int(self.max_iter) < 1:
             raise ConfigError(f"{self.name}: max_iter must be >= 1, got {self.max_iter!r}")
         self.dt_ = float(train.dt)
@@ -212,10 +206,7 @@ class KalmanAdaptive(BasePredictor):
         obs, future = train.obs[idx], train.future[idx]
         horizon = future.shape[1]
         speed = observed_speed(obs, self.dt_)
-        cv = KalmanCV(meas_std=self.meas_std, init_vel_std=self.init_vel_std,
-                      max_fit_windows=int(self.max_fit_windows), seed=int(self.seed))
-        cv.name = f"{self.name}/cv-start"
-        cv.fit(train.subset(idx))
+        cv = _cv_start(self, train, idx)
         mean_speed = max(float(speed.mean()), 1e-3)
         start = {
             "base": 0.5 * cv.accel_std_,
@@ -257,8 +248,7 @@ class KalmanAdaptive(BasePredictor):
             "accel_base": float(self.accel_base_),
             "accel_per_speed": float(self.accel_per_speed_),
             "meas_std": float(self.meas_std_),
-            "noise": str(self.noise_source_),
-            "fit_nll": None if self.fit_nll_ is None else float(self.fit_nll_),
+            **_noise_fit(self),
         }
 
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
@@ -266,6 +256,4 @@ class KalmanAdaptive(BasePredictor):
         accel = self._accel(obs.obs, dt, float(self.accel_base_), float(self.accel_per_speed_))
         mean, cov, states = adaptive_forecast(obs.obs, horizon, dt, accel, float(self.meas_std_),
                                               float(self.init_vel_std))
-        cov = clean_covariance(cov)
-        F, _, _, R = cv_model(dt, 1.0, float(self.meas_std_))
-        return Forecast(mean=mean, cov=cov, joint_cov=joint_from_state_covariances(states, F, R, cov))
+        return _forecast_from_states(mean, cov, states, dt, float(self.meas_std_))
