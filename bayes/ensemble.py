@@ -39,7 +39,16 @@ from torch.func import functional_call, stack_module_state
 from torch.nn import functional as F
 
 from bayes.models import TrajectoryNet, build_network
-from bayes.training import TrainConfig, TrainReport, _loss, compiled, network_device
+from bayes.training import (
+    TrainConfig,
+    TrainReport,
+    _EarlyStopping,
+    _loss,
+    _mean_over_chunks,
+    _on_device,
+    _record_epoch,
+    compiled,
+)
 from toolkit.errors import ConfigError
 from toolkit.progress import report_phase
 
@@ -211,15 +220,15 @@ def _member_mean_loss(forward, params: dict, x: torch.Tensor, y: torch.Tensor, k
     """Mean loss of every member on the same windows ``x`` ``(n, obs_len, 4)``: ``(M,)``."""
     first = next(iter(params.values()))
     members = first.shape[0]
+
+    def member_sums(x_chunk: torch.Tensor, y_chunk: torch.Tensor) -> torch.Tensor:
+        xc = x_chunk.unsqueeze(0).expand(members, -1, -1, -1)
+        yc = y_chunk.unsqueeze(0).expand(members, -1, -1, -1)
+        per = _loss(forward(params, xc), yc, kind, reduction="none")
+        return per.reshape(members, -1).sum(dim=1).double()
+
     total = torch.zeros(members, dtype=torch.float64, device=first.device)
-    with torch.no_grad():
-        for start in range(0, x.shape[0], chunk):
-            xc = x[start:start + chunk].unsqueeze(0).expand(members, -1, -1, -1)
-            yc = y[start:start + chunk].unsqueeze(0).expand(members, -1, -1, -1)
-            per = _loss(forward(params, xc), yc, kind, reduction="none")
-            total += per.reshape(members, -1).sum(dim=1).double()
-    units = y.numel() if kind == "mse" else y[..., 0].numel()
-    return (total / max(units, 1)).cpu().numpy()
+    return _mean_over_chunks(member_sums, x, y, kind, chunk, total).cpu().numpy()
 
 
 def _adam_step(grads, active: np.ndarray, lr: np.ndarray, member_params: list, member_avg: list,
@@ -289,13 +298,8 @@ def train_ensemble(
     n_members = len(members)
     if any(member.p > 0 for member in members):
         raise ConfigError(f"{desc}: ensemble members train without dropout, got p={members[0].p}")
-    report = TrainReport()
-    device = network_device(ensemble)
-    x_train, y_train = x_train.to(device), y_train.to(device)
-    has_val = x_val is not None and y_val is not None and x_val.shape[0] > 0
-    if has_val:
-        x_val, y_val = x_val.to(device), y_val.to(device)
-    report.monitored = "val" if has_val else "train"
+    device, x_train, y_train, x_val, y_val, has_val = _on_device(ensemble, x_train, y_train, x_val, y_val)
+    report = TrainReport(monitored="val" if has_val else "train")
     configs = member_configs(config, n_members)
     order_rngs = [np.random.default_rng(c.seed) for c in configs]
     params, _ = stack_module_state(members)
@@ -320,15 +324,15 @@ def train_ensemble(
     lr = np.full(n_members, float(config.lr))
     plateau_best = np.full(n_members, math.inf)
     plateau_bad = np.zeros(n_members, dtype=int)
-    best_loss = np.full(n_members, math.inf)
-    best_epoch = np.zeros(n_members, dtype=int)
-    bad_epochs = np.zeros(n_members, dtype=int)
+    stopping = [_EarlyStopping(config.patience) for _ in range(n_members)]
     epochs_run = np.zeros(n_members, dtype=int)
     active = np.ones(n_members, dtype=bool)
     best_state = {k: v.detach().clone() for k, v in params.items()}
     if config.epochs == 0:
-        best_loss = (_member_mean_loss(forward, params, x_val, y_val, config.loss) if has_val
-                     else _member_mean_loss(forward, params, x_train, y_train, config.loss))
+        initial = (_member_mean_loss(forward, params, x_val, y_val, config.loss) if has_val
+                   else _member_mean_loss(forward, params, x_train, y_train, config.loss))
+        for member_stopping, loss in zip(stopping, initial):
+            member_stopping.best_loss = loss
     n = x_train.shape[0]
     report_phase("training", total=config.epochs)
     for epoch in range(1, config.epochs + 1):
@@ -357,22 +361,17 @@ def train_ensemble(
                     lr[m] = new_lr
                 plateau_bad[m] = 0
             # early stopping, keeping the best weights
-            if epoch == 1 or monitored[m] < best_loss[m]:
-                best_loss[m], best_epoch[m], bad_epochs[m] = monitored[m], epoch, 0
+            if stopping[m].improved(epoch, monitored[m]):
                 for name, p in params.items():
                     best_state[name][m] = p.detach()[m]
-            else:
-                bad_epochs[m] += 1
-            if bad_epochs[m] >= config.patience:
+            if stopping[m].stop:
                 active[m] = False
-        report.history.append({
+        _record_epoch(report, {
             "epoch": epoch,
             "loss": float(train_loss[epochs_run == epoch].mean()),
             "val_loss": float(monitored[epochs_run == epoch].mean()),
             "member_val_loss": [float(v) if epochs_run[m] == epoch else None for m, v in enumerate(monitored)],
-        })
-        report_phase("training", step=epoch, total=config.epochs, loss=report.history[-1]["loss"],
-                     val_loss=report.history[-1]["val_loss"] if has_val else None)
+        }, config.epochs, has_val)
         log.info("%s epoch %d: %d members training, mean %s loss %.4f", desc, epoch,
                  int((epochs_run == epoch).sum()), report.monitored, float(monitored.mean()))
         if not active.any():
@@ -383,8 +382,8 @@ def train_ensemble(
                 p.copy_(best_state[name][m])
     ensemble.eval()
     report.epochs_run = int(epochs_run.max()) if config.epochs else 0
-    report.best_epoch = int(best_epoch.max())
-    report.best_val_loss = float(np.mean(best_loss))
+    report.best_epoch = max(s.best_epoch for s in stopping)
+    report.best_val_loss = float(np.mean([s.best_loss for s in stopping]))
     report.final_train_loss = float(np.mean(running)) / max(seen, 1) if config.epochs else float("nan")
     report.final_lr = float(lr.min())
     report.stopped_early = bool(not active.all())

@@ -360,15 +360,61 @@ def compiled(fn, enabled: bool):
     return torch.compile(fn) if enabled else fn
 
 
-def _mean_loss(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor, chunk: int = 4096,
-               kind: str = "mse") -> float:
-    total = 0.0
+def _mean_over_chunks(loss_sum, x: torch.Tensor, y: torch.Tensor, kind: str, chunk: int, total: Any = 0.0) -> Any:
+    """Mean loss per element (mse) or per step (nll) of the windows ``x``, ``y``, ``chunk`` windows at a time.
+
+    ``loss_sum(x_chunk, y_chunk)`` is the summed loss of a chunk (a float, or a tensor of one sum per
+    ensemble member), added to ``total``; no gradients are recorded.
+    """
     with torch.no_grad():
         for start in range(0, x.shape[0], chunk):
-            out = net(x[start:start + chunk])
-            total += float(_loss(out, y[start:start + chunk], kind, reduction="sum"))
+            total += loss_sum(x[start:start + chunk], y[start:start + chunk])
     units = y.numel() if kind == "mse" else y[..., 0].numel()
     return total / max(units, 1)
+
+
+def _mean_loss(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor, chunk: int = 4096,
+               kind: str = "mse") -> float:
+    return _mean_over_chunks(lambda xc, yc: float(_loss(net(xc), yc, kind, reduction="sum")), x, y, kind, chunk)
+
+
+def _on_device(module: torch.nn.Module, x_train: torch.Tensor, y_train: torch.Tensor, x_val: torch.Tensor | None,
+               y_val: torch.Tensor | None) -> tuple[torch.device, torch.Tensor, torch.Tensor, Any, Any, bool]:
+    """The device of ``module``, the windows moved to it, and whether a non-empty validation set is given."""
+    device = network_device(module)
+    has_val = x_val is not None and y_val is not None and x_val.shape[0] > 0
+    if has_val:
+        x_val, y_val = x_val.to(device), y_val.to(device)
+    return device, x_train.to(device), y_train.to(device), x_val, y_val, has_val
+
+
+@dataclass
+class _EarlyStopping:
+    """Early stopping on the monitored loss: the best epoch so far and the epochs without improvement since."""
+
+    patience: int
+    best_loss: Any = math.inf
+    best_epoch: int = 0
+    bad_epochs: int = 0
+
+    def improved(self, epoch: int, loss: Any) -> bool:
+        """Record ``epoch``'s monitored loss; whether it is the best so far (the first epoch always is)."""
+        if epoch == 1 or loss < self.best_loss:
+            self.best_loss, self.best_epoch, self.bad_epochs = loss, epoch, 0
+            return True
+        self.bad_epochs += 1
+        return False
+
+    @property
+    def stop(self) -> bool:
+        return self.bad_epochs >= self.patience
+
+
+def _record_epoch(report: TrainReport, entry: dict[str, Any], epochs: int, has_val: bool) -> None:
+    """Add an epoch's ``entry`` (``epoch``, ``loss``, ``val_loss``, ...) to the history and report the phase."""
+    report.history.append(entry)
+    report_phase("training", step=entry["epoch"], total=epochs, loss=entry["loss"],
+                 val_loss=entry["val_loss"] if has_val else None)
 
 
 def train_network(
@@ -404,13 +450,8 @@ def train_network(
     and validation loss) through :func:`toolkit.progress.report_phase`.
     """
     t0 = time.perf_counter()
-    report = TrainReport()
-    device = network_device(net)
-    x_train, y_train = x_train.to(device), y_train.to(device)
-    has_val = x_val is not None and y_val is not None and x_val.shape[0] > 0
-    if has_val:
-        x_val, y_val = x_val.to(device), y_val.to(device)
-    report.monitored = "val" if has_val else "train"
+    device, x_train, y_train, x_val, y_val, has_val = _on_device(net, x_train, y_train, x_val, y_val)
+    report = TrainReport(monitored="val" if has_val else "train")
     order_rng = np.random.default_rng(config.seed)
     dropout_gen = torch.Generator(device=device).manual_seed(int(config.seed) + 1)
     step_net = compiled(net, config.compile)
@@ -421,11 +462,11 @@ def train_network(
     n = x_train.shape[0]
     net.train()
     # the initial weights are only kept when no epoch runs (epochs=0)
-    best_loss = float("inf")
+    stopping = _EarlyStopping(config.patience)
     if config.epochs == 0:
-        best_loss = (_mean_loss(net, x_val, y_val, kind=config.loss) if has_val
-                     else _mean_loss(net, x_train, y_train, kind=config.loss))
-    best_state, best_epoch, bad_epochs = copy.deepcopy(net.state_dict()), 0, 0
+        stopping.best_loss = (_mean_loss(net, x_val, y_val, kind=config.loss) if has_val
+                              else _mean_loss(net, x_train, y_train, kind=config.loss))
+    best_state = copy.deepcopy(net.state_dict())
     report_phase("training", total=config.epochs)
     for epoch in range(1, config.epochs + 1):
         perm = torch.from_numpy(order_rng.permutation(n)).to(device)
@@ -442,21 +483,17 @@ def train_network(
         train_loss = running / max(seen, 1)
         monitored = _mean_loss(net, x_val, y_val, kind=config.loss) if has_val else train_loss
         scheduler.step(monitored)
-        report.history.append({"epoch": epoch, "loss": train_loss, "val_loss": monitored})
         report.epochs_run, report.final_train_loss = epoch, train_loss
-        if epoch == 1 or monitored < best_loss:
-            best_loss, best_epoch, bad_epochs = monitored, epoch, 0
+        if stopping.improved(epoch, monitored):
             best_state = copy.deepcopy(net.state_dict())
-        else:
-            bad_epochs += 1
-        report_phase("training", step=epoch, total=config.epochs, loss=train_loss,
-                     val_loss=monitored if has_val else None)
+        _record_epoch(report, {"epoch": epoch, "loss": train_loss, "val_loss": monitored}, config.epochs, has_val)
         log.info("%s epoch %d: loss %.4f, %s loss %.4f", desc, epoch, train_loss, report.monitored, monitored)
-        if bad_epochs >= config.patience:
+        if stopping.stop:
             report.stopped_early = True
             break
     net.load_state_dict(best_state)
     net.eval()
+    best_loss, best_epoch = stopping.best_loss, stopping.best_epoch
     report.best_epoch, report.best_val_loss = best_epoch, float(best_loss)
     report.final_lr = float(optimiser.param_groups[0]["lr"])
     report.train_seconds = time.perf_counter() - t0
