@@ -127,6 +127,29 @@ def _legend_outside(fig: Any, ax: Any, *, below: bool = False, ncol: int = 1) ->
                   frameon=False, handlelength=_HANDLE_LENGTH)
 
 
+def _nominal_line(ax: Any, spec: Any, number_format: str = "g") -> None:
+    """The dotted line at the nominal value of a metric best at a target (e.g. coverage), labelled."""
+    ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:{number_format}} {spec.unit}")
+
+
+def _save_panels(fig: Any, axes: np.ndarray, title: str, path: str | Path, options: FigureOptions | None,
+                 max_columns: int = 5) -> Path:
+    """Title a grid of panels, put one legend below them (each label once, first panel first) and save it.
+
+    ``axes`` is the ``(rows, columns)`` array of ``plt.subplots(..., squeeze=False)``.
+    """
+    handles: dict[str, Any] = {}
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                   ncol=min(max_columns, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
+    return save_figure(fig, path, options)
+
+
 def _ellipse_xy(mean: np.ndarray, cov: np.ndarray, n_sigma: float = 2.0, n_points: int = 64) -> np.ndarray:
     """Points of the ``n_sigma`` ellipse of ``N(mean, cov)``, shape ``(n_points, 2)``."""
     vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
@@ -293,21 +316,12 @@ def plot_step_curves(
             if np.isfinite(lo).all() and np.isfinite(hi).all():
                 ax.fill_between(t, lo, hi, color=colour, alpha=0.15, lw=0)
         if spec.target is not None:
-            ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:g} {spec.unit}")
+            _nominal_line(ax, spec)
         ax.set_xlabel("prediction time (s)")
         ax.set_ylabel(axis_label(spec))
         ax.set_title(spec.key, fontsize=10)
         ax.grid(alpha=0.3)
-    handles: dict[str, Any] = {}
-    for ax in axes[0]:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(lab, h)
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    if handles:
-        fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
-                   ncol=min(5, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
-    return save_figure(fig, path, options)
+    return _save_panels(fig, axes, title, path, options)
 
 
 def plot_rank_histogram(
@@ -404,21 +418,12 @@ def plot_metric_against(
                 if np.isfinite(lo).all() and np.isfinite(hi).all():
                     ax.fill_between(xs, lo, hi, color=colours[base], alpha=0.12, lw=0)
             if spec.target is not None:
-                ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:.4g} {spec.unit}")
+                _nominal_line(ax, spec, ".4g")
             ax.set_title(f"{metric} — {d}", fontsize=9)
             ax.set_xlabel(x_label or x)
             ax.set_ylabel(axis_label(spec))
             ax.grid(alpha=0.3)
-    handles: dict[str, Any] = {}
-    for ax in axes.flat:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(lab, h)
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    if handles:
-        fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
-                   ncol=min(4, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
-    return save_figure(fig, path, options)
+    return _save_panels(fig, axes, title, path, options, max_columns=4)
 
 
 def plot_strata_bars(
@@ -483,7 +488,7 @@ def plot_strata_bars(
                 ax.errorbar(pos[whisk], vals[whisk], yerr=err, fmt="none", ecolor="black", elinewidth=0.8,
                             capsize=2)
         if spec.target is not None:
-            ax.axhline(spec.target, color="black", ls=":", lw=1, label=f"nominal {spec.target:g} {spec.unit}")
+            _nominal_line(ax, spec)
         if separate_after is not None and 0 < separate_after < len(shown):
             ax.axvline(separate_after - 0.5, color="grey", lw=0.8)
         ax.set_xticks(x)
@@ -491,16 +496,7 @@ def plot_strata_bars(
         ax.set_ylabel(axis_label(spec))
         ax.set_title(spec.key, fontsize=10)
         ax.grid(alpha=0.3, axis="y")
-    handles: dict[str, Any] = {}
-    for ax in axes[0]:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(lab, h)
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    if handles:
-        fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
-                   ncol=min(5, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
-    return save_figure(fig, path, options)
+    return _save_panels(fig, axes, title, path, options)
 
 
 def _float(v: Any) -> float:
