@@ -63,7 +63,7 @@ from sklearn.gaussian_process.kernels import (
 
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.gaussian import correlation_matrix, diagonal_covariance
+from toolkit.gaussian import correlation_matrix, diagonal_covariance, symmetrise
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
@@ -287,7 +287,7 @@ def gp_time_joint(kernel: Kernel, obs_len: int, horizon: int, dt: float) -> np.n
     K_star = kernel(t_fut, t_obs)
     factor = cho_factor(K, lower=True)
     posterior = kernel(t_fut) - K_star @ cho_solve(factor, K_star.T)
-    return 0.5 * (posterior + posterior.T)
+    return symmetrise(posterior)
 
 
 @register_predictor(
@@ -410,7 +410,7 @@ def coregional_correlation(gpr: GaussianProcessRegressor, pred_len: int) -> tupl
     """
     y = (np.asarray(gpr.y_train_) - gpr._y_train_mean) / gpr._y_train_std
     B = y.T @ np.asarray(gpr.alpha_) / y.shape[0]
-    eigval, eigvec = np.linalg.eigh(0.5 * (B + B.T))  # PSD in exact arithmetic; K^-1 is ill-conditioned
+    eigval, eigvec = np.linalg.eigh(symmetrise(B))  # PSD in exact arithmetic; K^-1 is ill-conditioned
     B = (eigvec * np.clip(eigval, 1e-12 * max(eigval.max(), 1e-300), None)) @ eigvec.T
     return correlation_matrix(B[0::2, 0::2]), correlation_matrix(B[1::2, 1::2])
 

@@ -295,7 +295,7 @@ def joint_from_state_covariances(
         steps = np.arange(horizon)
         joint[..., steps, :, steps, :] = np.moveaxis(np.asarray(step_cov, dtype=np.float64), -3, 0)
     joint = joint.reshape(lead + (2 * horizon, 2 * horizon))
-    return 0.5 * (joint + np.swapaxes(joint, -1, -2))
+    return symmetrise(joint)
 
 
 def _forecast_from_states(
@@ -525,7 +525,7 @@ def imm_forecast(
         x = x + np.einsum("nrij,nrj->nri", K, y)
         # P - K S K^T: filterpy's Joseph form in exact arithmetic, at a quarter of the cost
         P = P - P[..., :, :2] @ np.swapaxes(K, -1, -2)
-        P = 0.5 * (P + np.swapaxes(P, -1, -2))
+        P = symmetrise(P)
         loglik = -math.log(2 * math.pi) - 0.5 * np.log(det) - 0.5 * np.einsum("nri,nrij,nrj->nr", y, SI, y)
         log_mu = np.log(cbar) + loglik
         log_mu -= log_mu.max(axis=1, keepdims=True)
@@ -663,7 +663,7 @@ def imm_joint_covariance(
     B = symmetric_power(step_cov, 0.5) @ symmetric_power(joint_step_blocks(mix), -0.5)  # (n, horizon, 2, 2)
     full = block_diagonal_joint(B)
     joint = full @ mix @ np.swapaxes(full, -1, -2)
-    joint = 0.5 * (joint + np.swapaxes(joint, -1, -2))
+    joint = symmetrise(joint)
     joint = joint.reshape(n, horizon, 2, horizon, 2)
     steps = np.arange(horizon)
     joint[:, steps, :, steps, :] = np.swapaxes(step_cov, 0, 1)

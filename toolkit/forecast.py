@@ -15,6 +15,7 @@ from toolkit.gaussian import (
     psd_cholesky,
     psd_factor,
     symmetric_eigenvalues,
+    symmetrise,
 )
 
 __all__ = ["Forecast", "moments_from_samples", "SAMPLE_KINDS"]
@@ -334,7 +335,7 @@ def _check_joint_psd(joint: np.ndarray, psd_tol: float) -> None:
             f"Forecast.joint_cov {joint.shape} is not symmetric (first in window {bad[0]}, "
             f"asymmetry {asym[bad[0]]:.3g} at scale {scale[bad[0]]:.3g})"
         )
-    smallest = np.linalg.eigvalsh(0.5 * (joint + np.swapaxes(joint, -1, -2)))[:, 0]
+    smallest = np.linalg.eigvalsh(symmetrise(joint))[:, 0]
     bad = np.flatnonzero(smallest < -psd_tol * scale)
     if bad.size:
         raise ValueError(

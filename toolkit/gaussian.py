@@ -483,7 +483,7 @@ def psd_factor(cov: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (..., d, d)
     """
-    eigval, eigvec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+    eigval, eigvec = np.linalg.eigh(symmetrise(cov))
     return eigvec * np.sqrt(np.clip(eigval, 0.0, None))[..., None, :]
 
 
@@ -500,7 +500,7 @@ def symmetric_power(cov: np.ndarray, power: float, floor: float = VARIANCE_FLOOR
     -------
     ndarray, shape (..., d, d)
     """
-    eigval, eigvec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+    eigval, eigvec = np.linalg.eigh(symmetrise(cov))
     eigval = np.clip(eigval, floor, None) ** power
     return np.einsum("...ik,...k,...jk->...ij", eigvec, eigval, eigvec)
 
@@ -520,7 +520,7 @@ def correlation_matrix(cov: np.ndarray) -> np.ndarray:
     sd = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
     safe = np.where(sd > 0, sd, 1.0)
     corr = cov / safe[..., :, None] / safe[..., None, :]
-    corr = 0.5 * (corr + np.swapaxes(corr, -1, -2))
+    corr = symmetrise(corr)
     idx = np.arange(cov.shape[-1])
     corr[..., idx, idx] = 1.0
     return corr

@@ -20,6 +20,7 @@ import numpy as np
 
 from toolkit._io import atomic_write_bytes
 from toolkit.errors import ConfigError, did_you_mean
+from toolkit.gaussian import symmetrise
 from toolkit.metrics.table import metric_spec
 
 __all__ = [
@@ -152,7 +153,7 @@ def _save_panels(fig: Any, axes: np.ndarray, title: str, path: str | Path, optio
 
 def _ellipse_xy(mean: np.ndarray, cov: np.ndarray, n_sigma: float = 2.0, n_points: int = 64) -> np.ndarray:
     """Points of the ``n_sigma`` ellipse of ``N(mean, cov)``, shape ``(n_points, 2)``."""
-    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    vals, vecs = np.linalg.eigh(symmetrise(cov))
     vals = np.clip(vals, 0.0, None)
     t = np.linspace(0, 2 * np.pi, n_points)
     circle = np.stack([np.cos(t), np.sin(t)], axis=1)

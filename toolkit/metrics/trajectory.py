@@ -55,7 +55,7 @@ import numpy as np
 from scipy.special import gammaincinv
 
 from toolkit.forecast import Forecast
-from toolkit.gaussian import block_diagonal_joint
+from toolkit.gaussian import block_diagonal_joint, symmetrise
 from toolkit.metrics._checks import check_truth
 from toolkit.metrics._sampling import (
     MEMO,
@@ -119,7 +119,7 @@ def path_mahalanobis_sq(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
     for start in range(0, forecast.n, step):
         sl = slice(start, start + step)
         cov = forecast.joint_cov[sl] if forecast.joint_cov is not None else block_diagonal_joint(forecast.cov[sl])
-        eigval, eigvec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+        eigval, eigvec = np.linalg.eigh(symmetrise(cov))
         proj = np.einsum("nij,ni->nj", eigvec, residual[sl])
         out[sl] = (proj**2 / np.maximum(eigval, PATH_VARIANCE_FLOOR)).sum(axis=1)
     return out
