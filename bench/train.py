@@ -57,6 +57,7 @@ from torch.func import functional_call, stack_module_state
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bayes import cache  # noqa: E402
+from bench.common import best_of  # noqa: E402
 from bayes.ensemble import Ensemble, _grouped_template, train_ensemble  # noqa: E402
 from bayes.models import GAUSSIAN_OUTPUTS, build_network  # noqa: E402
 from bayes.predictors import MC_ROWS_PER_CALL, _batched, mc_passes  # noqa: E402
@@ -81,15 +82,14 @@ PAPER = PAPER_TABLE1
 
 
 def _best_of(repeats: int, fn) -> float:
-    """Smallest wall time of ``repeats`` calls (the least disturbed by other load)."""
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+    """:func:`bench.common.best_of` (wall time) of ``fn`` with the GPU's queued work finished inside each call."""
+
+    def call() -> None:
         fn()
         if torch.cuda.is_available():
             torch.cuda.synchronize()
-        best = min(best, time.perf_counter() - t0)
-    return best
+
+    return best_of(repeats, call)
 
 
 # ------------------------------------------------------------------ training
