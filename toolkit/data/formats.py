@@ -35,7 +35,8 @@ import numpy as np
 
 from toolkit.errors import ConfigError, DataError, DataMissingError
 
-__all__ = ["FORMATS", "Table", "detect_format", "read_csv_table", "read_sdd", "read_table", "read_trajnet"]
+__all__ = ["FORMATS", "Table", "detect_format", "read_csv_table", "read_sdd", "read_table", "read_trajnet",
+           "sorted_frame_rows"]
 
 #: Formats :func:`toolkit.data.recordings.load_recording` reads (``social-gan`` is the ETH/UCY text format).
 FORMATS = ("social-gan", "csv", "trajnet", "sdd")
@@ -87,7 +88,27 @@ def _finish(path: Path, values: list[tuple[float, ...]], lines: list[int], n_tot
     """Rows sorted by frame then agent; refuses an empty file and repeated (frame, agent) pairs."""
     if not values:
         raise DataError(f"{path}:{max(n_total, 1)}: the file holds no rows")
-    rows = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+    return sorted_frame_rows(path, np.asarray(values, dtype=np.float64).reshape(len(values), -1), lines)
+
+
+def sorted_frame_rows(path: Path, rows: np.ndarray, lines: list[int], agent: str = "agent") -> np.ndarray:
+    """Rows sorted by frame then agent; a repeated (frame, agent) pair is an error naming both lines.
+
+    Parameters
+    ----------
+    path : Path
+        The file, for the message.
+    rows : ndarray, shape (n, k)
+        Frame and agent in the first two columns.
+    lines : list of int
+        The file's line number of each row.
+    agent : str
+        What the message calls an agent.
+
+    Raises
+    ------
+    DataError
+    """
     line_no = np.asarray(lines)
     order = np.lexsort((rows[:, 1], rows[:, 0]))
     rows, line_no = rows[order], line_no[order]
@@ -96,7 +117,7 @@ def _finish(path: Path, values: list[tuple[float, ...]], lines: list[int], n_tot
         j = dup[0]
         a, b = sorted((int(line_no[j]), int(line_no[j + 1])))
         raise DataError(
-            f"{path}:{b}: duplicate row for frame {rows[j, 0]:g}, agent {rows[j, 1]:g} (first at line {a})"
+            f"{path}:{b}: duplicate row for frame {rows[j, 0]:g}, {agent} {rows[j, 1]:g} (first at line {a})"
         )
     return rows
 

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit._io import atomic_write_text
-from toolkit.data.formats import FORMATS, detect_format, read_table
+from toolkit.data.formats import FORMATS, detect_format, read_table, sorted_frame_rows
 from toolkit.data.parsed import cached_rows
 from toolkit.data.resampling import recording_step, resample_rows, step_multiple
 from toolkit.errors import ConfigError, DataError, DataMissingError
@@ -264,19 +264,7 @@ def _read_exact(path: Path) -> np.ndarray:
         line_of_row.append(i + 1)
     if not values:
         raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no rows (only a header, blanks or comments)")
-    rows = np.asarray(values, dtype=np.float64)
-    line_no = np.asarray(line_of_row)
-    order = np.lexsort((rows[:, 1], rows[:, 0]))
-    rows, line_no = rows[order], line_no[order]
-    dup = np.flatnonzero((np.diff(rows[:, 0]) == 0) & (np.diff(rows[:, 1]) == 0))
-    if dup.size:
-        j = dup[0]
-        a, b = sorted((int(line_no[j]), int(line_no[j + 1])))
-        raise DataError(
-            f"{path}:{b}: duplicate row for frame {rows[j, 0]:g}, pedestrian {rows[j, 1]:g} "
-            f"(first at line {a})"
-        )
-    return rows
+    return sorted_frame_rows(path, np.asarray(values, dtype=np.float64), line_of_row, "pedestrian")
 
 
 def _is_float(text: str) -> bool:
