@@ -28,7 +28,7 @@ import json
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.evaluation.leaderboard import is_missing
@@ -367,6 +367,30 @@ def _render_table(groups: Sequence[Group], options: ViewOptions) -> str:
 # -- Markdown and LaTeX ------------------------------------------------------------------------------------------
 
 
+def _markup_cells(group: Group, specs: Sequence[MetricSpec], options: ViewOptions, escape: Callable[[str], str],
+                  bold: Callable[[str], str], interval: Callable[[str], str]) -> list[list[str]]:
+    """The cells of each row of a group in a text markup: the predictor, ``n``, then one per metric.
+
+    ``escape`` quotes the predictor's name, ``bold`` marks a value best in its column and ``interval``
+    sets off a bootstrap interval (shown with ``options.intervals``).
+    """
+    best = {m.key: best_rows(group.rows, m) for m in specs}
+    rows = []
+    for i, r in enumerate(group.rows):
+        cells = [escape(str(r["predictor"])), "" if is_missing(r.get("n_windows")) else str(r["n_windows"])]
+        for m in specs:
+            if _failed(r):
+                cells.append("failed")
+                continue
+            value = format_value(m, r.get(m.key))
+            value = bold(value) if i in best[m.key] else value
+            if options.intervals and format_interval(m, r):
+                value += interval(format_interval(m, r))
+            cells.append(value)
+        rows.append(cells)
+    return rows
+
+
 def _md_escape(text: str) -> str:
     return text.replace("|", "\\|")
 
@@ -377,20 +401,9 @@ def _render_markdown(groups: Sequence[Group], options: ViewOptions) -> str:
     for g in groups:
         specs = select_metrics(options.metrics, g.protocol, g.rows)
         shown.update({m.key: m for m in specs})
-        best = {m.key: best_rows(g.rows, m) for m in specs}
         out += [f"### {g.title}", "", "| predictor | n | " + " | ".join(f"`{m.key}`" for m in specs) + " |",
                 "|:--|--:|" + "--:|" * len(specs)]
-        for i, r in enumerate(g.rows):
-            cells = [_md_escape(str(r["predictor"])), "" if is_missing(r.get("n_windows")) else str(r["n_windows"])]
-            for m in specs:
-                if _failed(r):
-                    cells.append("failed")
-                    continue
-                value = format_value(m, r.get(m.key))
-                value = f"**{value}**" if i in best[m.key] else value
-                if options.intervals and format_interval(m, r):
-                    value += f" {format_interval(m, r)}"
-                cells.append(value)
+        for cells in _markup_cells(g, specs, options, _md_escape, lambda v: f"**{v}**", lambda t: f" {t}"):
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     out += [f"- `{key}`: {_md_escape(text)}" for key, text in metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown])]
@@ -411,24 +424,14 @@ def _render_latex(groups: Sequence[Group], options: ViewOptions) -> str:
     out = ["% needs \\usepackage{booktabs}"]
     for g in groups:
         specs = select_metrics(options.metrics, g.protocol, g.rows)
-        best = {m.key: best_rows(g.rows, m) for m in specs}
         legend = "; ".join(f"\\texttt{{{_tex(k)}}}: {_tex(t)}" for k, t in metric_legend(specs))
         out += ["\\begin{table}[t]", "\\centering", "\\small",
                 f"\\caption{{{_tex(g.title)}. Bold: best in its column. {legend}.}}",
                 "\\begin{tabular}{l r " + "r " * len(specs) + "}", "\\toprule",
                 "predictor & $n$ & " + " & ".join(f"\\texttt{{{_tex(m.key)}}}" for m in specs) + " \\\\",
                 "\\midrule"]
-        for i, r in enumerate(g.rows):
-            cells = [_tex(str(r["predictor"])), "" if is_missing(r.get("n_windows")) else str(r["n_windows"])]
-            for m in specs:
-                if _failed(r):
-                    cells.append("failed")
-                    continue
-                value = format_value(m, r.get(m.key))
-                value = f"\\textbf{{{value}}}" if i in best[m.key] and value else value
-                if options.intervals and format_interval(m, r):
-                    value += f" {{\\scriptsize {format_interval(m, r)}}}"
-                cells.append(value)
+        for cells in _markup_cells(g, specs, options, _tex, lambda v: f"\\textbf{{{v}}}" if v else v,
+                                   lambda t: f" {{\\scriptsize {t}}}"):
             out.append(" & ".join(cells) + " \\\\")
         out += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
     return "\n".join(out).rstrip()
