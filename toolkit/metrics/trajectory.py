@@ -144,10 +144,18 @@ def _energy(paths: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _variogram(paths: np.ndarray, y: np.ndarray, p: float) -> np.ndarray:
-    """Variogram score of order ``p`` of ``(c, m, d)`` sample vectors at ``(c, d)``; ``(c,)``."""
-    forecast_vario = (np.abs(paths[:, :, :, None] - paths[:, :, None, :]) ** p).mean(axis=1)  # (c, d, d)
-    true_vario = np.abs(y[:, :, None] - y[:, None, :]) ** p
-    return ((forecast_vario - true_vario) ** 2).sum(axis=(1, 2))
+    """Variogram score of order ``p`` of ``(c, m, d)`` sample vectors at ``(c, d)``; ``(c,)``.
+
+    The sum over ordered pairs is twice the sum over the pairs ``i < j`` (a
+    pair and its mirror score alike; ``i == j`` scores 0), which is what is computed.
+    """
+    first, second = np.triu_indices(paths.shape[-1], 1)
+
+    def vario(v: np.ndarray) -> np.ndarray:
+        gaps = np.abs(v[..., first] - v[..., second])
+        return np.sqrt(gaps) if p == 0.5 else gaps ** p
+
+    return 2.0 * ((vario(paths).mean(axis=1) - vario(y)) ** 2).sum(axis=1)
 
 
 def _central_slots(paths: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
