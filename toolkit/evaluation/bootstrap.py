@@ -20,6 +20,7 @@ maps resampled mean curves ``(R, ...)`` to values ``(R,)``
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -87,14 +88,24 @@ def resample_counts(n_groups: int, n_resamples: int, seed: int) -> np.ndarray:
     ``n_groups`` draws with replacement per resample, i.e. a multinomial
     with equal probabilities.
 
+    The draws of the last few ``(n_groups, n_resamples, seed)`` are kept
+    (every metric of a leaderboard row is resampled alike), read-only.
+
     Returns
     -------
     ndarray of float, shape (n_resamples, n_groups)
     """
     if n_resamples < 1:
         raise ValueError(f"n_resamples must be >= 1, got {n_resamples}")
+    return _resample_counts(int(n_groups), int(n_resamples), int(seed))
+
+
+@lru_cache(maxsize=8)
+def _resample_counts(n_groups: int, n_resamples: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return rng.multinomial(n_groups, np.full(n_groups, 1.0 / n_groups), size=n_resamples).astype(np.float64)
+    counts = rng.multinomial(n_groups, np.full(n_groups, 1.0 / n_groups), size=n_resamples).astype(np.float64)
+    counts.setflags(write=False)
+    return counts
 
 
 def _check_values(values: np.ndarray, groups: np.ndarray, name: str = "values") -> np.ndarray:

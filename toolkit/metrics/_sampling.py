@@ -106,8 +106,11 @@ class IdentityMemo:
         self._entries.clear()
 
 
-#: The memo of :func:`sample_statistics`.
+#: The memo of :func:`sample_statistics` and the other one-pass summaries.
 MEMO = IdentityMemo()
+#: The draws of the last Gaussian forecasts (:func:`iter_sample_chunks`): every sample metric, the
+#: scene metrics and the ranks see the same draws, drawn (and their covariances factored) once.
+DRAWS = IdentityMemo(size=2)
 
 
 # ------------------------------------------------------------------ sampling
@@ -126,7 +129,9 @@ def iter_sample_chunks(
     window with :meth:`~toolkit.forecast.Forecast.draw_samples` (whole paths
     from its joint covariance when it has one, else independently per step),
     chunk ``i`` of
-    ``chunk`` windows with the seed :func:`chunk_seed` ``(seed, i)``.
+    ``chunk`` windows with the seed :func:`chunk_seed` ``(seed, i)``. The
+    draws are kept (:data:`DRAWS`) while the forecast lives, read-only, and
+    given again to the next caller with the same arguments.
 
     Parameters
     ----------
@@ -152,15 +157,26 @@ def iter_sample_chunks(
         raise ValueError(f"n_samples must be >= 1, got {n_samples}")
     if forecast.samples is None and forecast.cov is None:
         raise ValueError("this metric needs a probabilistic forecast (cov or samples)")
+    if forecast.samples is not None:
+        for start in range(0, forecast.n, chunk):
+            sl = slice(start, min(start + chunk, forecast.n))
+            yield sl, forecast.samples[sl, :n_samples], truth[sl]
+        return
+    draws = DRAWS.get((forecast,), (int(n_samples), int(seed), int(chunk)),
+                      lambda: list(_draw_chunks(forecast, n_samples, seed, chunk)))
+    for sl, samples in draws:
+        yield sl, samples, truth[sl]
+
+
+def _draw_chunks(forecast: Forecast, n_samples: int, seed: int, chunk: int) -> Iterator[tuple[slice, np.ndarray]]:
+    """The draws of a Gaussian forecast, chunk ``i`` with the seed :func:`chunk_seed` ``(seed, i)``."""
     for i, start in enumerate(range(0, forecast.n, chunk)):
         sl = slice(start, min(start + chunk, forecast.n))
-        if forecast.samples is not None:
-            samples = forecast.samples[sl, :n_samples]
-        else:
-            joint = None if forecast.joint_cov is None else forecast.joint_cov[sl]
-            part = Forecast(mean=forecast.mean[sl], cov=forecast.cov[sl], joint_cov=joint)
-            samples = part.draw_samples(n_samples, chunk_seed(seed, i))
-        yield sl, samples, truth[sl]
+        joint = None if forecast.joint_cov is None else forecast.joint_cov[sl]
+        part = Forecast(mean=forecast.mean[sl], cov=forecast.cov[sl], joint_cov=joint)
+        samples = part.draw_samples(n_samples, chunk_seed(seed, i))
+        samples.setflags(write=False)  # shared by every consumer of the memo
+        yield sl, samples
 
 
 # ------------------------------------------------------- kernels of the pass

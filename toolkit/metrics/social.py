@@ -138,12 +138,13 @@ def segment_min_distance(a: np.ndarray, b: np.ndarray, inter_parts: int | None =
         return np.linalg.norm(d0 + s[..., None] * e, axis=-1)
     if int(inter_parts) < 1:
         raise ValueError(f"inter_parts must be >= 1 or None, got {inter_parts!r}")
-    # the smallest squared distance over the points, one point at a time (no array of all points), then its root
-    nearest = None
-    for fraction in np.linspace(0.0, 1.0, int(inter_parts) + 1):
+    # the smallest squared distance over the points, one point at a time (no array of all points), then its
+    # root; the segment's ends are the steps themselves, whose squared distances are computed once
+    at_steps = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
+    nearest = np.minimum(at_steps[..., :-1], at_steps[..., 1:])
+    for fraction in np.linspace(0.0, 1.0, int(inter_parts) + 1)[1:-1]:
         point = d0 + fraction * e
-        squared = point[..., 0] * point[..., 0] + point[..., 1] * point[..., 1]
-        nearest = squared if nearest is None else np.minimum(nearest, squared)
+        nearest = np.minimum(nearest, point[..., 0] * point[..., 0] + point[..., 1] * point[..., 1])
     return np.sqrt(nearest)
 
 
