@@ -24,7 +24,9 @@ changing any weight:
 5. the forecast is the linearised (GLM) predictive of the whole horizon:
    the network's mean, and the joint covariance
    ``J Sigma_post J^T + noise`` over the ``2 pred_len`` outputs
-   ``[x_1, y_1, x_2, y_2, ...]``, mapped from standardised units to metres.
+   ``[x_1, y_1, x_2, y_2, ...]``, mapped from standardised units to metres
+   (``Sigma_post`` applied by laplace-torch's ``functional_variance``; the
+   Jacobians ``J`` taken one window at a time, :meth:`LastLayerLaplace._jacobians`).
 
 Where the steps come from: the LSTM and CNN-LSTM apply one last layer to
 every future step, so the posterior of its weights correlates the steps;
@@ -56,6 +58,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+from torch.func import functional_call, jacrev, vmap
 from torch.utils.data import DataLoader, TensorDataset
 
 from bayes.models import GAUSSIAN_OUTPUTS, TrajectoryNet, gaussian_parameters
@@ -294,11 +297,28 @@ class LastLayerLaplace:
         identity = torch.eye(2 * h).expand(n, 2 * h, 2 * h)
         covs = []
         for s in range(0, n, _BATCH):
-            _, f_var = self.la(self.head.pack(features[s:s + _BATCH], identity[s:s + _BATCH]), pred_type="glm")
-            covs.append(f_var.double().numpy())
+            packed = self.head.pack(features[s:s + _BATCH], identity[s:s + _BATCH])
+            covs.append(self.la.functional_variance(self._jacobians(packed)).double().numpy())
         joint = np.concatenate(covs)
         joint = 0.5 * (joint + joint.transpose(0, 2, 1)) + noise
         return raw[..., :2].double().numpy(), joint
+
+    def _jacobians(self, packed: torch.Tensor) -> torch.Tensor:
+        """Jacobians ``(batch, 2 pred_len, n_params)`` of the last layer's outputs, one window at a time.
+
+        What laplace-torch's GLM predictive uses, in the order of its parameter
+        vector; its own ``jacrev`` over a whole batch differentiates every output
+        of the batch with respect to every window (about the batch size times
+        the work), this ``vmap`` of a per-window ``jacrev`` gives the same numbers.
+        """
+        params = {name: p.detach() for name, p in self.head.named_parameters()}
+
+        def outputs(p: dict, row: torch.Tensor) -> torch.Tensor:
+            return functional_call(self.head, p, (row.unsqueeze(0),)).squeeze(0)
+
+        with torch.no_grad():
+            jac = vmap(jacrev(outputs), in_dims=(None, 0))(params, packed)
+        return torch.cat([jac[name].reshape(len(packed), -1, params[name].numel()) for name in params], dim=2)
 
     # ----------------------------------------------------------- persistence
     def save(self, directory: Path) -> dict[str, Any]:

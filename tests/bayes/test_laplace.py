@@ -168,3 +168,23 @@ def test_cli_without_laplace_torch_lists_them_and_refuses_one_in_a_line(tmp_path
     lines = [ln for ln in asked.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "lstm-la" in lines[0] and "laplace-torch: pip install" in lines[0], asked.stderr
     assert not (tmp_path / "x.csv").exists()
+
+
+@pytest.mark.parametrize("arch, n_outputs, structure", [("lstm", 2, "full"), ("cnn-lstm", 5, "full"),
+                                                        ("cnn", 2, "kron")])
+def test_predictive_equals_laplace_torch_own_glm_predictive(arch, n_outputs, structure):
+    from bayes.laplace import LastLayerLaplace, _features, residual_covariance
+    from bayes.models import build_network
+
+    torch.manual_seed(0)
+    sizes = {"lstm": {"hidden_size": 8}, "cnn": {"filters": [8, 8, 4]}, "cnn-lstm": {"filters": [8, 4], "hidden_size": 8}}
+    net = build_network(arch, 8, 12, dropout=0.0, n_outputs=n_outputs, **sizes[arch]).eval()
+    x, y = torch.randn(200, 8, 4), torch.randn(200, 12, 2)
+    noise = residual_covariance(net, x, y) if n_outputs == 2 else None
+    la = LastLayerLaplace(net, structure, noise).fit(x, y)
+    xt = torch.randn(37, 8, 4)
+    packed = la.head.pack(_features(net, xt), torch.eye(24).expand(37, 24, 24))
+    _, expected = la.la(packed, pred_type="glm")  # laplace-torch's Jacobians and predictive
+    ours = la.la.functional_variance(la._jacobians(packed))
+    torch.testing.assert_close(ours, expected, rtol=1e-5, atol=1e-7)
+    assert float(expected.abs().max()) > 0
