@@ -297,8 +297,11 @@ class LastLayerLaplace:
         identity = torch.eye(2 * h).expand(n, 2 * h, 2 * h)
         covs = []
         for s in range(0, n, _BATCH):
-            packed = self.head.pack(features[s:s + _BATCH], identity[s:s + _BATCH])
-            covs.append(self.la.functional_variance(self._jacobians(packed)).double().numpy())
+            f_var = self._kron_dense_variance(features[s:s + _BATCH])
+            if f_var is None:
+                packed = self.head.pack(features[s:s + _BATCH], identity[s:s + _BATCH])
+                f_var = self.la.functional_variance(self._jacobians(packed))
+            covs.append(f_var.double().numpy())
         joint = np.concatenate(covs)
         joint = 0.5 * (joint + joint.transpose(0, 2, 1)) + noise
         return raw[..., :2].double().numpy(), joint
@@ -319,6 +322,45 @@ class LastLayerLaplace:
         with torch.no_grad():
             jac = vmap(jacrev(outputs), in_dims=(None, 0))(params, packed)
         return torch.cat([jac[name].reshape(len(packed), -1, params[name].numel()) for name in params], dim=2)
+
+    def _kron_dense_variance(self, features: torch.Tensor) -> torch.Tensor | None:
+        """``J Sigma_post J^T`` ``(batch, 2 pred_len, 2 pred_len)`` of a dense last layer under a Kronecker posterior.
+
+        For a last layer reading one flat feature vector ``phi`` per window
+        (the CNN's), output ``o`` is row ``j(o)`` of ``W phi + b``, so its
+        Jacobian is ``e_j (x) phi`` for the weights and ``e_j`` for the bias.
+        With laplace-torch's eigendecomposed factors (weights ``Q1, l1`` over
+        the rows and ``Q2, l2`` over the inputs, prior ``delta``; bias ``Qb, lb``)
+        the covariance of outputs ``o, o'`` is
+        ``sum_a Q1[j, a] Q1[j', a] sum_b (Q2^T phi)_b^2 / (l1_a l2_b + delta)``
+        plus ``sum_a Qb[j, a] Qb[j', a] / (lb_a + delta_b)``: the
+        ``functional_variance`` of laplace-torch for these Jacobians without
+        forming them. ``None`` where the layout is another (per-step
+        features, damping, another grouping): the caller takes the general way.
+        """
+        posterior = self.la.posterior_precision
+        if features.dim() != 2 or not hasattr(posterior, "eigenvectors") or getattr(posterior, "damping", True):
+            return None
+        groups = list(zip(posterior.eigenvectors, posterior.eigenvalues, posterior.deltas))
+        if len(groups) != 2 or len(groups[0][0]) != 2 or len(groups[1][0]) != 1:
+            return None
+        (q1, q2), (l1, l2), delta_w = groups[0]
+        (qb,), (lb,), delta_b = groups[1]
+        if q1.shape[0] != self.head.output.out_features or q2.shape[0] != features.shape[1]:
+            return None
+        rows = self._mean_rows()
+        psi = features.to(q2.dtype) @ q2  # (batch, inputs): Q2^T phi
+        weight_scale = (psi * psi) @ (1.0 / (torch.outer(l1, l2) + delta_w)).T  # (batch, rows)
+        q = q1[rows]  # (2 pred_len, rows)
+        var_w = torch.einsum("oa,na,pa->nop", q, weight_scale, q)
+        qb_rows = qb[rows]
+        var_b = (qb_rows / (lb + delta_b)) @ qb_rows.T
+        return var_w + var_b
+
+    def _mean_rows(self) -> torch.Tensor:
+        """The last layer's output row behind each of the ``2 pred_len`` mean outputs ``[x_1, y_1, ...]``."""
+        probe = torch.arange(self.head.output.out_features, dtype=torch.float64).unsqueeze(0)
+        return self.head._outputs_of(probe)[..., :2].reshape(-1).long()
 
     # ----------------------------------------------------------- persistence
     def save(self, directory: Path) -> dict[str, Any]:

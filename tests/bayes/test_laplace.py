@@ -171,7 +171,7 @@ def test_cli_without_laplace_torch_lists_them_and_refuses_one_in_a_line(tmp_path
 
 
 @pytest.mark.parametrize("arch, n_outputs, structure", [("lstm", 2, "full"), ("cnn-lstm", 5, "full"),
-                                                        ("cnn", 2, "kron")])
+                                                        ("cnn", 2, "kron"), ("cnn", 5, "kron")])
 def test_predictive_equals_laplace_torch_own_glm_predictive(arch, n_outputs, structure):
     from bayes.laplace import LastLayerLaplace, _features, residual_covariance
     from bayes.models import build_network
@@ -188,3 +188,13 @@ def test_predictive_equals_laplace_torch_own_glm_predictive(arch, n_outputs, str
     ours = la.la.functional_variance(la._jacobians(packed))
     torch.testing.assert_close(ours, expected, rtol=1e-5, atol=1e-7)
     assert float(expected.abs().max()) > 0
+    dense = la._kron_dense_variance(_features(net, xt))
+    if structure == "kron":  # the CNN's dense head: the closed form without Jacobians
+        torch.testing.assert_close(dense, expected, rtol=1e-4, atol=1e-6)
+    else:
+        assert dense is None
+    _, joint = la.predict(xt)
+    noise = la.residual_cov if n_outputs == 2 else None
+    assert joint.shape == (37, 24, 24) and np.all(np.linalg.eigvalsh(joint) > 0)
+    if noise is not None:
+        np.testing.assert_allclose(joint - noise, expected.double().numpy(), rtol=1e-4, atol=1e-6)
