@@ -125,13 +125,25 @@ class _GroupedLinear(_Grouped):
 
 
 class _GroupedConv1d(_Grouped):
-    """:class:`torch.nn.Conv1d` (stride 1, no padding) per member: one convolution with ``groups=M``."""
+    """:class:`torch.nn.Conv1d` (stride 1, no padding) per member: one convolution with ``groups=M``.
+
+    A convolution of few input channels (the first, on the 4 input features)
+    runs instead as a batched matrix product over the unfolded windows
+    (faster there than a grouped convolution; the same sums in another order).
+    """
+
+    #: Input channels times kernel size up to which the unfolded product is used.
+    UNFOLD_MAX = 32
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         m = self.members
         rows, channels, steps = x.shape
-        grouped = x.reshape(m, rows // m, channels, steps).transpose(0, 1).reshape(rows // m, m * channels, steps)
         out_channels, _, kernel = self.weight.shape[1:]
+        if channels * kernel <= self.UNFOLD_MAX:
+            cols = x.unfold(2, kernel, 1).permute(0, 2, 1, 3).reshape(m, -1, channels * kernel)
+            out = torch.baddbmm(self.bias.unsqueeze(1), cols, self.weight.reshape(m, out_channels, -1).transpose(1, 2))
+            return out.reshape(rows, -1, out_channels).transpose(1, 2)
+        grouped = x.reshape(m, rows // m, channels, steps).transpose(0, 1).reshape(rows // m, m * channels, steps)
         out = F.conv1d(grouped, self.weight.reshape(m * out_channels, channels, kernel),
                        self.bias.reshape(m * out_channels), groups=m)
         return out.reshape(rows // m, m, out_channels, -1).transpose(0, 1).reshape(rows, out_channels, -1)
