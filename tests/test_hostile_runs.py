@@ -296,3 +296,44 @@ def test_a_malformed_scheduler_address_is_one_line(address, synthetic_dir, tmp_p
         run_compare(_config(synthetic_dir, datasets=["eth"]), out=tmp_path / "lb.csv",
                     run=RunOptions(backend="dask", scheduler=address, progress=False))
     assert "\n" not in str(err.value) and address in str(err.value)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*/children"):
+        out += [int(c) for c in task.read_text().split()]
+    return out
+
+
+@pytest.mark.parametrize("who", ["parent", "everyone"])
+def test_ctrl_c_stops_the_run_keeps_its_rows_and_leaves_no_worker(synthetic_dir, tmp_path, who):
+    """SIGINT to the parent (a terminal's Ctrl-C: workers run in sessions of their own) or to every process
+    (``pkill -INT``): the run stops within seconds with exit code 130, no worker is started again or left
+    running, the finished jobs stay in the store, and the next run takes them from there."""
+    import signal
+
+    out = tmp_path / "lb.csv"
+    args = ["compare", "--plugin", RUNNER_PLUGINS, "--datasets", "eth,hotel", "--data-dir", str(synthetic_dir),
+            "--out", str(out), "--predictors", "cv,sleeper", "--jobs", "2"]
+    run = _cli(*args, start_new_session=True)
+    store = RunDirectory(out).store
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and len(list(store.glob("*-cv-*.json"))) < 2:
+        time.sleep(0.2)
+    assert len(list(store.glob("*-cv-*.json"))) == 2, "the cv jobs did not finish"
+    workers = _children(run.pid)
+    assert workers, "no worker process is running (the sleepers should be)"
+    for pid in [run.pid] + (workers if who == "everyone" else []):
+        os.kill(pid, signal.SIGINT)
+    _, err = run.communicate(timeout=30)
+    assert run.returncode == 130, err
+    assert "interrupted: rows already written are kept" in err
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in workers)
+    assert len(list(store.glob("*-cv-*.json"))) == 2 and not list(store.glob("*-sleeper-*.json"))
+    again = _cli(*[a if a != "cv,sleeper" else "cv" for a in args], "--quiet")
+    _, err = again.communicate(timeout=120)
+    assert again.returncode == 0, err
+    assert (_rows(out)["status"] == "ok").all()
