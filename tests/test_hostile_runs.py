@@ -315,7 +315,9 @@ def test_ctrl_c_stops_the_run_keeps_its_rows_and_leaves_no_worker(synthetic_dir,
     out = tmp_path / "lb.csv"
     args = ["compare", "--plugin", RUNNER_PLUGINS, "--datasets", "eth,hotel", "--data-dir", str(synthetic_dir),
             "--out", str(out), "--predictors", "cv,sleeper", "--jobs", "2"]
-    run = _cli(*args, start_new_session=True)
+    # a terminal's default disposition of SIGINT, whatever this test inherited (a background job of a
+    # non-interactive shell starts with SIGINT ignored, and Python then leaves it ignored)
+    run = _cli(*args, start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     store = RunDirectory(out).store
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline and len(list(store.glob("*-cv-*.json"))) < 2:
