@@ -63,6 +63,7 @@ from torch.utils.data import DataLoader, TensorDataset
 
 from bayes.models import GAUSSIAN_OUTPUTS, TrajectoryNet, gaussian_parameters
 from toolkit._io import atomic_write_bytes
+from toolkit.gaussian import symmetrise
 from toolkit.errors import ConfigError
 
 __all__ = [
@@ -294,16 +295,17 @@ class LastLayerLaplace:
         features = _features(self.net, x)
         raw = _raw(self.net, features)
         noise = _noise(self.net, raw, self.residual_cov).numpy()
-        identity = torch.eye(2 * h).expand(n, 2 * h, 2 * h)
-        covs = []
-        for s in range(0, n, _BATCH):
-            f_var = self._kron_dense_variance(features[s:s + _BATCH])
-            if f_var is None:
-                packed = self.head.pack(features[s:s + _BATCH], identity[s:s + _BATCH])
-                f_var = self.la.functional_variance(self._jacobians(packed))
-            covs.append(f_var.double().numpy())
-        joint = np.concatenate(covs)
-        joint = 0.5 * (joint + joint.transpose(0, 2, 1)) + noise
+        dense = self._kron_dense_variance(features)  # every window at once, when the closed form applies
+        if dense is not None:
+            joint = dense.double().numpy()
+        else:
+            identity = torch.eye(2 * h).expand(n, 2 * h, 2 * h)
+            joint = np.concatenate([
+                self.la.functional_variance(self._jacobians(self.head.pack(features[s:s + _BATCH],
+                                                                           identity[s:s + _BATCH]))).double().numpy()
+                for s in range(0, n, _BATCH)
+            ])
+        joint = symmetrise(joint) + noise
         return raw[..., :2].double().numpy(), joint
 
     def _jacobians(self, packed: torch.Tensor) -> torch.Tensor:

@@ -43,6 +43,7 @@ import numpy as np
 from toolkit.data.exchange import window_ids
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
+from toolkit.gaussian import symmetrise
 from toolkit.gaussian import joint_step_blocks, symmetric_eigenvalues
 from toolkit.predictors.base import BasePredictor
 from toolkit.windows import Windows
@@ -331,7 +332,7 @@ def _check_joint(path: Path, joint: np.ndarray, cov: np.ndarray | None, ids: np.
     asym = np.abs(joint - np.swapaxes(joint, 1, 2)).reshape(n, -1).max(axis=1) > PSD_TOLERANCE * scale + 1e-12
     if asym.any():
         raise ConfigError(f"{path}: 'joint_cov' is not symmetric in window {ids[np.argmax(asym)]}")
-    smallest = np.linalg.eigvalsh(0.5 * (joint + np.swapaxes(joint, 1, 2))).min(axis=1)
+    smallest = np.linalg.eigvalsh(symmetrise(joint)).min(axis=1)
     negative = smallest < -1e-8 * scale - 1e-12
     if negative.any():
         w = int(np.argmax(negative))
