@@ -52,7 +52,7 @@ from bayes.training import (
 from toolkit.errors import ConfigError
 from toolkit.progress import report_phase
 
-__all__ = ["Ensemble", "member_seed", "train_ensemble", "member_configs"]
+__all__ = ["Ensemble", "TRAINING_REVISION", "member_seed", "train_ensemble", "member_configs"]
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +61,16 @@ _ADAM_EPS = 1e-8
 #: ``ReduceLROnPlateau`` defaults (relative threshold, eps between learning rates).
 _PLATEAU_THRESHOLD = 1e-4
 _PLATEAU_EPS = 1e-8
+
+#: Revision of the grouped training arithmetic per architecture, part of an
+#: ensemble's model-cache key. A change that rounds differently (the same
+#: members in exact arithmetic, other weights after 100 epochs) raises the
+#: architecture's number, so an ensemble cached by the older arithmetic is
+#: trained again rather than mixed with the new one. Revision 2 of the CNN
+#: and CNN-LSTM: a first convolution of few input channels runs as one
+#: batched product over unfolded windows (``_GroupedConv1d.UNFOLD_MAX``).
+#: An architecture without a number keeps the key it always had.
+TRAINING_REVISION = {"cnn": 2, "cnn-lstm": 2}
 
 
 def member_seed(seed: int, member: int) -> int:

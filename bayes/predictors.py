@@ -76,7 +76,7 @@ import numpy as np
 import torch
 
 from bayes import cache
-from bayes.ensemble import Ensemble, train_ensemble
+from bayes.ensemble import TRAINING_REVISION, Ensemble, train_ensemble
 from bayes.laplace import LAPLACE_PACKAGE, LastLayerLaplace, hessian_structure, residual_covariance
 from bayes.mixture import mixture_moments, sample_mixture
 from bayes.models import (
@@ -333,13 +333,17 @@ class NetworkPredictor(BasePredictor):
         ``get_params``) that change training, so they join the key; a point
         head of a single network keeps the key it always had. So does
         compiling, a runtime parameter whose kernels may round differently;
-        the device never does.
+        the device never does. An ensemble of an architecture whose grouped
+        training arithmetic was revised carries the revision
+        (:data:`bayes.ensemble.TRAINING_REVISION`).
         """
         params = {k: v for k, v in self.get_params().items() if k not in INFERENCE_ONLY_PARAMS}
         if self.gaussian:
             params["gaussian"] = True
         if self.ensemble:
             params["ensemble"] = True
+            if self.arch in TRAINING_REVISION:
+                params["ensemble_revision"] = TRAINING_REVISION[self.arch]
         if self.compile:
             params["compile"] = True
         return params

@@ -163,3 +163,23 @@ def test_edited_weights_or_key_fields_fail_the_checksum(tmp_path, caplog):
     assert len([p for p in tmp_path.iterdir() if ".damaged-" in p.name]) == 2
     cache.store_entry(tmp_path, entry)
     assert cache.load_entry(tmp_path, "lstm-0123").meta == entry.meta
+
+
+def test_an_ensembles_key_carries_its_architectures_training_revision(monkeypatch):
+    from bayes import ensemble
+
+    def params(name):
+        return create_predictor(name, tiny=True)._training_params()
+
+    assert params("cnn-ens")["ensemble_revision"] == ensemble.TRAINING_REVISION["cnn"]
+    assert params("cnn-lstm-ens")["ensemble_revision"] == ensemble.TRAINING_REVISION["cnn-lstm"]
+    before = {name: params(name) for name in ("lstm-ens", "cnn-ens", "cnn-lstm-ens", "cnn", "cnn-het")}
+    assert "ensemble_revision" not in before["lstm-ens"]
+    assert not {"ensemble", "ensemble_revision"} & (set(before["cnn"]) | set(before["cnn-het"]))
+    # a revised arithmetic for the CNN moves the CNN ensemble's key alone
+    monkeypatch.setitem(ensemble.TRAINING_REVISION, "cnn", ensemble.TRAINING_REVISION["cnn"] + 1)
+    after = {name: params(name) for name in before}
+    assert after["cnn-ens"] != before["cnn-ens"]
+    assert all(after[name] == before[name] for name in before if name != "cnn-ens")
+    data = {"train": "fingerprint"}
+    assert cache.cache_key("cnn", after["cnn-ens"], data) != cache.cache_key("cnn", before["cnn-ens"], data)
