@@ -135,14 +135,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Runner's estimate (:mod:`toolkit.runs.schedule`) of one network pass over a test window, in the cost
-#: weights' unit (training is ``heavy``, 100 per training window); MC dropout and the ``-het-mc`` mixtures
-#: make 30 passes, an ensemble five members and its mixture, a Laplace predictive a pass and its Jacobians.
-PASS_COST = 0.6
-MC_FORECAST_COST = 30 * PASS_COST
-ENSEMBLE_FORECAST_COST = 4.0
-LAPLACE_FORECAST_COST = 3.0
-
 #: Rows (window x pass) per network call in MC inference. Measured with bench/train.py on a 2-core
 #: CPU: 512-2048 rows per call are fastest; one call for all rows is 1.5-2x slower (cache misses).
 MC_ROWS_PER_CALL = 1024
@@ -262,7 +254,6 @@ class NetworkPredictor(BasePredictor):
     arch: str = "?"
     probabilistic = False
     cost = "heavy"
-    forecast_cost = PASS_COST
     variant_params = ("mc", "gaussian", "ensemble", "laplace")
     runtime_params = ("device", "compile")
     #: Constructor parameters passed to the network (the subclass's own; set when it is defined).
@@ -779,15 +770,15 @@ class CNNLSTMPredictor(NetworkPredictor):
 # ------------------------------------------------------------- the variants
 # Registered as the entry points of the same names (pyproject.toml, group traj_toolkit.predictors).
 LSTM = PredictorVariant(LSTMPredictor, description="LSTM encoder-decoder, dropout off at inference (deterministic)")
-LSTM_MC = PredictorVariant(LSTMPredictor, {"mc": True}, probabilistic=True, forecast_cost=MC_FORECAST_COST,
+LSTM_MC = PredictorVariant(LSTMPredictor, {"mc": True}, probabilistic=True,
                            description="LSTM encoder-decoder with MC dropout (N stochastic passes)")
 CNN = PredictorVariant(CNNPredictor,
                        description="1D CNN (causal convolutions), dropout off at inference (deterministic)")
-CNN_MC = PredictorVariant(CNNPredictor, {"mc": True}, probabilistic=True, forecast_cost=MC_FORECAST_COST,
+CNN_MC = PredictorVariant(CNNPredictor, {"mc": True}, probabilistic=True,
                           description="1D CNN with MC dropout (N stochastic passes)")
 CNN_LSTM = PredictorVariant(CNNLSTMPredictor,
                             description="CNN-LSTM (convolutions + LSTM decoder), dropout off at inference")
-CNN_LSTM_MC = PredictorVariant(CNNLSTMPredictor, {"mc": True}, probabilistic=True, forecast_cost=MC_FORECAST_COST,
+CNN_LSTM_MC = PredictorVariant(CNNLSTMPredictor, {"mc": True}, probabilistic=True,
                                description="CNN-LSTM with MC dropout (N stochastic passes)")
 
 # Heteroscedastic heads (a bivariate Gaussian per step, trained with its NLL); the -het and -het-mc variants of
@@ -796,33 +787,28 @@ LSTM_HET = PredictorVariant(LSTMPredictor, {"gaussian": True}, probabilistic=Tru
                             model_group="lstm-het",
                             description="LSTM encoder-decoder with a Gaussian head, one pass (dropout off)")
 LSTM_HET_MC = PredictorVariant(LSTMPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
-                               forecast_cost=MC_FORECAST_COST, model_group="lstm-het",
+                               model_group="lstm-het",
                                description="LSTM encoder-decoder with a Gaussian head and MC dropout (mixture)")
 CNN_HET = PredictorVariant(CNNPredictor, {"gaussian": True}, probabilistic=True,
                            model_group="cnn-het",
                            description="1D CNN with a Gaussian head, one pass (dropout off)")
 CNN_HET_MC = PredictorVariant(CNNPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
-                              forecast_cost=MC_FORECAST_COST, model_group="cnn-het",
+                              model_group="cnn-het",
                               description="1D CNN with a Gaussian head and MC dropout (mixture)")
 CNN_LSTM_HET = PredictorVariant(CNNLSTMPredictor, {"gaussian": True}, probabilistic=True,
                                 model_group="cnn-lstm-het",
                                 description="CNN-LSTM with a Gaussian head, one pass (dropout off)")
 CNN_LSTM_HET_MC = PredictorVariant(CNNLSTMPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
-                                   forecast_cost=MC_FORECAST_COST, model_group="cnn-lstm-het",
+                                   model_group="cnn-lstm-het",
                                    description="CNN-LSTM with a Gaussian head and MC dropout (mixture)")
 
 # Deep ensembles of Gaussian-head networks (M members, no dropout), trained as one vectorised model.
 _ENSEMBLE = {"gaussian": True, "ensemble": True, "dropout": 0.0}
-#: An ensemble of five trains at about 2.4 times one network's cost per window (the runner's order only).
-ENSEMBLE_COST = 250.0
-LSTM_ENS = PredictorVariant(LSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="lstm-ens", cost=ENSEMBLE_COST,
-                            forecast_cost=ENSEMBLE_FORECAST_COST,
+LSTM_ENS = PredictorVariant(LSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="lstm-ens",
                             description="Deep ensemble of Gaussian-head LSTM encoder-decoders (mixture of members)")
-CNN_ENS = PredictorVariant(CNNPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-ens", cost=ENSEMBLE_COST,
-                           forecast_cost=ENSEMBLE_FORECAST_COST,
+CNN_ENS = PredictorVariant(CNNPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-ens",
                            description="Deep ensemble of Gaussian-head 1D CNNs (mixture of members)")
 CNN_LSTM_ENS = PredictorVariant(CNNLSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-lstm-ens",
-                                cost=ENSEMBLE_COST, forecast_cost=ENSEMBLE_FORECAST_COST,
                                 description="Deep ensemble of Gaussian-head CNN-LSTMs (mixture of members)")
 
 # Last-layer Laplace approximations (laplace-torch, the optional ``laplace`` extra), fitted after training on the
@@ -831,20 +817,18 @@ CNN_LSTM_ENS = PredictorVariant(CNNLSTMPredictor, _ENSEMBLE, probabilistic=True,
 _LA = {"laplace": True}
 _HET_LA = {"gaussian": True, "laplace": True}
 LSTM_LA = PredictorVariant(LSTMPredictor, _LA, probabilistic=True, model_group="lstm", requires=LAPLACE_PACKAGE,
-                           forecast_cost=LAPLACE_FORECAST_COST,
                            description="LSTM encoder-decoder with a last-layer Laplace approximation (joint Gaussian)")
 CNN_LA = PredictorVariant(CNNPredictor, _LA, probabilistic=True, model_group="cnn", requires=LAPLACE_PACKAGE,
-                          forecast_cost=LAPLACE_FORECAST_COST,
                           description="1D CNN with a last-layer Laplace approximation (joint Gaussian)")
 CNN_LSTM_LA = PredictorVariant(CNNLSTMPredictor, _LA, probabilistic=True, model_group="cnn-lstm",
-                               requires=LAPLACE_PACKAGE, forecast_cost=LAPLACE_FORECAST_COST,
+                               requires=LAPLACE_PACKAGE,
                                description="CNN-LSTM with a last-layer Laplace approximation (joint Gaussian)")
 LSTM_HET_LA = PredictorVariant(LSTMPredictor, _HET_LA, probabilistic=True, model_group="lstm-het",
-                               requires=LAPLACE_PACKAGE, forecast_cost=LAPLACE_FORECAST_COST,
+                               requires=LAPLACE_PACKAGE,
                                description="Gaussian-head LSTM encoder-decoder with a last-layer Laplace approximation")
 CNN_HET_LA = PredictorVariant(CNNPredictor, _HET_LA, probabilistic=True, model_group="cnn-het",
-                              requires=LAPLACE_PACKAGE, forecast_cost=LAPLACE_FORECAST_COST,
+                              requires=LAPLACE_PACKAGE,
                               description="Gaussian-head 1D CNN with a last-layer Laplace approximation")
 CNN_LSTM_HET_LA = PredictorVariant(CNNLSTMPredictor, _HET_LA, probabilistic=True, model_group="cnn-lstm-het",
-                                   requires=LAPLACE_PACKAGE, forecast_cost=LAPLACE_FORECAST_COST,
+                                   requires=LAPLACE_PACKAGE,
                                    description="Gaussian-head CNN-LSTM with a last-layer Laplace approximation")

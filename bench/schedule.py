@@ -19,7 +19,7 @@ measured times. Nothing is run: the figures are those of the measured jobs.
 
 Usage::
 
-    python bench/schedule.py STORE [STORE ...] [--workers 2]
+    python bench/schedule.py STORE [STORE ...] [--workers 2] [--datasets eth,univ] [--predictors cv,lstm-ens]
 
 ``STORE`` is a results store (``<out>.runs/store``), or the ``.runs`` folder
 or the CSV beside it.
@@ -50,8 +50,12 @@ def store_dir(path: str) -> Path:
     raise SystemExit(f"error: no results store at {path} (give <out>.runs/store, its .runs folder or the CSV)")
 
 
-def measured_jobs(stores: list[Path]) -> list[tuple[JobSpec, float]]:
-    """(configuration, seconds including its process's start-up) of every finished job of the stores."""
+def measured_jobs(stores: list[Path], datasets: set[str] | None = None,
+                  predictors: set[str] | None = None) -> list[tuple[JobSpec, float]]:
+    """(configuration, seconds including its process's start-up) of the finished jobs of the stores.
+
+    ``datasets`` and ``predictors`` keep the jobs of those only (a smaller grid replayed from a larger one).
+    """
     jobs = []
     for store in stores:
         for f in sorted(store.glob("*.json")):
@@ -60,7 +64,10 @@ def measured_jobs(stores: list[Path]) -> list[tuple[JobSpec, float]]:
                 continue
             timings = record.get("facts", {}).get("timings", {})
             seconds = float(record.get("seconds") or 0.0) + float(timings.get("process_start", 0.0) or 0.0)
-            jobs.append((JobSpec.from_dict(record["spec"]), seconds))
+            spec = JobSpec.from_dict(record["spec"])
+            if (datasets and spec.dataset not in datasets) or (predictors and spec.predictor not in predictors):
+                continue
+            jobs.append((spec, seconds))
     return jobs
 
 
@@ -85,8 +92,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("stores", nargs="+", help="results stores (or their .runs folders, or the CSVs)")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--datasets", default="", help="replay the jobs of these datasets only (comma-separated)")
+    parser.add_argument("--predictors", default="", help="replay the jobs of these predictors only")
     args = parser.parse_args()
-    jobs = measured_jobs([store_dir(s) for s in args.stores])
+    keep = [set(filter(None, v.split(","))) or None for v in (args.datasets, args.predictors)]
+    jobs = measured_jobs([store_dir(s) for s in args.stores], *keep)
     if not jobs:
         raise SystemExit("error: no finished jobs in the stores")
     seconds = {id(spec): s for spec, s in jobs}

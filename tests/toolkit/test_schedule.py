@@ -20,7 +20,7 @@ from toolkit.predictors.registry import get_predictor, unregister_predictor
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.records import TIMING_KEYS, job_timings, scored_job
 from toolkit.runs.runner import RunOptions, run_jobs
-from toolkit.runs.schedule import FORECAST_SHARE, SCORE_WEIGHT, group_cost, job_cost, longest_first, worker_use
+from toolkit.runs.schedule import SCORE_WEIGHT, group_cost, job_cost, longest_first, worker_use
 
 CLOCKS = ["created_at", "fit_seconds", "predict_seconds"]
 
@@ -38,17 +38,10 @@ def test_built_in_predictors_declare_their_cost() -> None:
     assert get_predictor("cv").cost == COST_HINTS["light"]
     assert get_predictor("kalman-cv").cost == COST_HINTS["light"]
     assert get_predictor("gp-time").cost == COST_HINTS["medium"]
-    for name in ("lstm", "cnn-mc", "cnn-lstm-het", "lstm-la"):
+    for name in ("lstm", "cnn-mc", "cnn-lstm-het", "lstm-ens"):
         assert get_predictor(name).cost == COST_HINTS["heavy"], name
-    # an ensemble of five trains at about 2.4 times one network's cost per window
-    for name in ("lstm-ens", "cnn-ens", "cnn-lstm-ens"):
-        assert 2 * COST_HINTS["heavy"] < get_predictor(name).cost < 3 * COST_HINTS["heavy"], name
     # a recalibrated copy costs what its base predictor costs
     assert get_predictor("lstm-mc+conformal").cost == COST_HINTS["heavy"]
-    assert get_predictor("cnn-ens+conformal").cost == get_predictor("cnn-ens").cost
-    # forecasting a window: one pass of a network, 30 MC passes, five members and their mixture
-    assert get_predictor("lstm").forecast_cost < get_predictor("cnn-ens").forecast_cost < get_predictor(
-        "cnn-mc").forecast_cost == get_predictor("lstm-het-mc+conformal").forecast_cost
 
 
 def test_a_plug_in_gets_the_medium_default_and_may_declare_a_name_or_a_number() -> None:
@@ -57,10 +50,6 @@ def test_a_plug_in_gets_the_medium_default_and_may_declare_a_name_or_a_number() 
 
     class Costly(BasePredictor):
         cost = 250.0
-        forecast_cost = 4.0
-
-    class Wordy(BasePredictor):
-        forecast_cost = "heavy"
 
     try:
         register_predictor("sched-silent")(Silent)
@@ -69,13 +58,6 @@ def test_a_plug_in_gets_the_medium_default_and_may_declare_a_name_or_a_number() 
         assert get_predictor("sched-silent").cost == COST_HINTS["medium"]
         assert get_predictor("sched-costly").cost == 250.0
         assert get_predictor("sched-light").cost == COST_HINTS["light"]
-        assert get_predictor("sched-costly").forecast_cost == 4.0
-        assert get_predictor("sched-silent").forecast_cost is None
-        silent, costly = spec("sched-silent", 1000, 50), spec("sched-costly", 1000, 50)
-        assert job_cost(silent) == COST_HINTS["medium"] * (1000 + FORECAST_SHARE * 50) + SCORE_WEIGHT * 50
-        assert job_cost(costly) == 250.0 * 1000 + (4.0 + SCORE_WEIGHT) * 50
-        with pytest.raises(RegistryError, match="forecast_cost must be a positive number, got 'heavy'"):
-            register_predictor("sched-bad", cost="light")(Wordy)
         with pytest.raises(RegistryError, match="cost must be one of light, medium, heavy"):
             register_predictor("sched-bad", cost="enormous")(Silent)
         with pytest.raises(RegistryError, match="got -1"):
@@ -86,38 +68,19 @@ def test_a_plug_in_gets_the_medium_default_and_may_declare_a_name_or_a_number() 
 
 
 def test_costs_follow_the_windows_and_the_hint() -> None:
-    light = COST_HINTS["light"]
-    assert job_cost(spec("cv", 1000, 50)) == light * 1000 + (FORECAST_SHARE * light + SCORE_WEIGHT) * 50
+    assert job_cost(spec("cv", 1000, 50)) == COST_HINTS["light"] * (1000 + 50) + SCORE_WEIGHT * 50
     assert job_cost(spec("lstm", 1000)) > job_cost(spec("gp-time", 1000)) > job_cost(spec("cv", 1000))
     assert job_cost(spec("lstm", 2000)) > job_cost(spec("lstm", 1000))
     # a job planned without window counts counts one window of each
-    assert job_cost(JobSpec("eth", "loo", "cv")) == (1 + FORECAST_SHARE) * light + SCORE_WEIGHT
+    assert job_cost(JobSpec("eth", "loo", "cv")) == 2 * COST_HINTS["light"] + SCORE_WEIGHT
 
 
 def test_a_shared_trained_model_counts_once_per_group() -> None:
-    forecasts = sum((get_predictor(name).forecast_cost + SCORE_WEIGHT) * 10 for name in ("lstm", "lstm-mc"))
+    forecast = (COST_HINTS["heavy"] + SCORE_WEIGHT) * 10
     shared = group_cost([spec("lstm", 1000), spec("lstm-mc", 1000)])
-    assert shared == COST_HINTS["heavy"] * 1000 + forecasts
+    assert shared == COST_HINTS["heavy"] * 1000 + 2 * forecast
     independent = group_cost([spec("cv", 1000), spec("kalman-cv", 1000)])
-    light = COST_HINTS["light"]
-    assert independent == 2 * (FORECAST_SHARE * light + SCORE_WEIGHT) * 10 + 2 * light * 1000
-
-
-def test_training_windows_outweigh_test_windows_as_on_the_loo_grid() -> None:
-    # the LOO folds of the paper recipe's grid: ETH held out trains on the most windows and tests on the fewest,
-    # UNIV the other way round; an ensemble on ETH took 530-700 s, on UNIV 190 s, one network on ETH 120-320 s
-    eth, univ = {"train": 29809, "test": 181}, {"train": 9231, "test": 24334}
-
-    def group(dataset, counts, *names):
-        return [spec(name, counts["train"], counts["test"], dataset=dataset) for name in names]
-
-    groups = [group("univ", univ, "lstm-ens", "lstm-ens+conformal"), group("univ", univ, "lstm", "lstm-mc"),
-              group("eth", eth, "lstm", "lstm-mc"), group("eth", eth, "lstm-ens", "lstm-ens+conformal"),
-              group("univ", univ, "cv", "kalman-cv")]
-    order = longest_first(groups)
-    assert order[0] is groups[3]  # the ensemble on ETH first
-    assert order.index(groups[2]) < order.index(groups[0])  # one network on ETH before the ensemble on UNIV
-    assert order[-1] is groups[4]
+    assert independent == 2 * (COST_HINTS["light"] + SCORE_WEIGHT) * 10 + 2 * COST_HINTS["light"] * 1000
 
 
 def test_groups_start_longest_first_and_ties_keep_their_order() -> None:

@@ -130,11 +130,6 @@ class Capabilities:
         that do not say) or ``"heavy"`` (100: networks, ensembles), or as a
         positive number. The runner starts the costliest jobs first
         (:mod:`toolkit.runs.schedule`); results never depend on it.
-    forecast_cost : float or None
-        How costly forecasting one test window is, in the same units
-        (a positive number; the networks declare theirs: about 0.6 per
-        forward pass). None, the default, counts a tenth of ``cost``
-        (:data:`toolkit.runs.schedule.FORECAST_SHARE`).
     requires : tuple of (str, str)
         Optional packages it needs: pairs of a module to import and what to
         tell a user without it (``"laplace-torch: pip install ..."``);
@@ -147,7 +142,6 @@ class Capabilities:
     stochastic: bool = True
     model_group: str | None = None
     cost: float = COST_HINTS["medium"]
-    forecast_cost: float | None = None
     requires: tuple[tuple[str, str], ...] = ()
 
     def missing(self) -> str | None:
@@ -196,14 +190,8 @@ class Capabilities:
         hint = getattr(obj, "cost", None) if cost is None else cost
         hint = "medium" if hint is None else hint
         weight = _cost_weight(hint, getattr(obj, "__name__", type(obj).__name__))
-        per_test = getattr(obj, "forecast_cost", None)
-        if per_test is not None:
-            if isinstance(per_test, str):
-                raise RegistryError(f"{getattr(obj, '__name__', type(obj).__name__)}: forecast_cost must be a "
-                                    f"positive number, got {per_test!r}")
-            per_test = _cost_weight(per_test, getattr(obj, "__name__", type(obj).__name__))
         return cls(probabilistic=bool(prob), stochastic=bool(stoch), model_group=group, cost=weight,
-                   forecast_cost=per_test, requires=tuple(sorted(requires.items())))
+                   requires=tuple(sorted(requires.items())))
 
 
 def missing_requirement(requires: Mapping[str, str]) -> str | None:
@@ -260,9 +248,9 @@ class BasePredictor:
     description : str
         One line for ``traj predictors``; the registry falls back to the
         first line of the docstring.
-    probabilistic, stochastic, model_group, cost, forecast_cost
+    probabilistic, stochastic, model_group, cost
         Declared capabilities, see :class:`Capabilities` (defaults True,
-        True, None, ``"medium"``, None).
+        True, None, ``"medium"``).
     variant_params : tuple of str
         Constructor parameters that select a registered variant (see
         :class:`PredictorVariant`): written by :meth:`save`, left out of
@@ -287,7 +275,6 @@ class BasePredictor:
     stochastic: bool = Capabilities.stochastic
     model_group: str | None = Capabilities.model_group
     cost: str | float = "medium"
-    forecast_cost: float | None = None
     requires: Mapping[str, str] = {}
     variant_params: tuple[str, ...] = ()
     runtime_params: tuple[str, ...] = ()
@@ -515,7 +502,7 @@ class PredictorVariant:
         Constructor arguments fixed or changed by the variant (e.g. ``{"mc": True}``).
     description : str
         One line for ``traj predictors``.
-    probabilistic, stochastic, model_group, cost, forecast_cost, requires : optional
+    probabilistic, stochastic, model_group, cost, requires : optional
         Capabilities of the variant (see :class:`Capabilities`); None takes the class's.
 
     Raises
@@ -531,7 +518,6 @@ class PredictorVariant:
     stochastic: bool | None = None
     model_group: str | None = None
     cost: str | float | None = None
-    forecast_cost: float | None = None
     requires: Mapping[str, str] | None = None
 
     def __post_init__(self) -> None:
@@ -540,7 +526,7 @@ class PredictorVariant:
         if unknown:
             raise ConfigError(f"variant of {self.cls.__name__}: unknown parameter(s) {', '.join(unknown)}")
         object.__setattr__(self, "defaults", defaults)
-        for tag in ("probabilistic", "stochastic", "model_group", "cost", "forecast_cost", "requires"):
+        for tag in ("probabilistic", "stochastic", "model_group", "cost", "requires"):
             if getattr(self, tag) is None:
                 object.__setattr__(self, tag, getattr(self.cls, tag, None))
 

@@ -124,11 +124,6 @@ class PredictorInfo:
         """Relative cost of fitting per training window (orders jobs, longest first)."""
         return self.capabilities.cost
 
-    @property
-    def forecast_cost(self) -> float | None:
-        """Relative cost of forecasting one test window, if declared (None: a share of :attr:`cost`)."""
-        return self.capabilities.forecast_cost
-
     def missing(self) -> str | None:
         """What it needs that is not installed (``"laplace-torch: pip install ..."``), or None."""
         return self.capabilities.missing()
@@ -473,7 +468,7 @@ class RecalibratedFactory:
     predictor's ``quick_params`` and ``tiny_params``, so ``--quick`` and the
     conformance suite's tiny budgets reach the inner predictor, and its
     capabilities: probabilistic, stochastic, in the model group and of the
-    costs the base predictor is.
+    cost the base predictor is.
 
     Parameters
     ----------
@@ -492,7 +487,6 @@ class RecalibratedFactory:
         self.stochastic = base.stochastic
         self.model_group = base.model_group
         self.cost = base.cost
-        self.forecast_cost = base.forecast_cost
         self.quick_params = _budget(base.factory, "quick_params")
         self.tiny_params = _budget(base.factory, "tiny_params")
         self._own = set(self.wrapper.param_names()) - {"inner"}

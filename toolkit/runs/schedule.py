@@ -10,25 +10,12 @@ the groups of jobs (:func:`toolkit.runs.runner.run_jobs`: jobs of one
 process) in order of an estimated cost, largest first (the LPT rule of
 scheduling).
 
-The estimate of a job is ``cost * train + (forecast_cost + SCORE_WEIGHT) *
-test``: the predictor's declared cost weight
-(:class:`toolkit.predictors.base.Capabilities`, ``light`` 1, ``medium`` 10
--- the default of a plug-in that does not say --, ``heavy`` 100) times the
-windows it fits on, plus the forecasting and the scoring of its test
-windows. A training window costs a network its epochs (forward and backward
-passes, 30-60 epochs at the paper's recipe); a test window costs it one
-forward pass per MC pass or member. A predictor may declare
-``forecast_cost``, its cost per test window; one that does not counts a
-tenth of its weight (:data:`FORECAST_SHARE`). Measured on the paper
-recipe's LOO grid on two cores, in the weights' unit of about 80 us: a
-network trains at 50-160 units per training window (``heavy``), an ensemble
-of five at about 240 (its variants declare 250); a forward pass over a test
-window costs about 0.6, so MC dropout's 30 passes about 17 and an
-ensemble's five members with its mixture about 4; scoring a probabilistic
-forecast takes 6-12 units per window (:data:`SCORE_WEIGHT`).
-Before, test windows counted as much as training windows, which started
-UNIV (the fewest training windows, the most test windows) first and the
-ensembles on ETH last. The window counts are those of :attr:`JobSpec.window_counts`,
+The estimate of a job is ``cost * (train + test) + SCORE_WEIGHT * test``:
+the predictor's declared cost weight (:class:`toolkit.predictors.base.Capabilities`,
+``light`` 1, ``medium`` 10 -- the default of a plug-in that does not say --,
+``heavy`` 100) times the windows it fits on and forecasts (a GP over time
+fits one process per test window; MC dropout runs 30 passes over each),
+plus the scoring of its test windows. The window counts are those of :attr:`JobSpec.window_counts`,
 counted when the grid was planned (the data is read then to check it), so no
 window is cut twice; a job without them counts one window of each. Jobs of a
 group that share a trained model (``model_group``) count its training once.
@@ -55,13 +42,10 @@ from toolkit.predictors.registry import get_predictor
 from toolkit.runs.jobs import JobSpec
 from toolkit.runs.records import JobRecord, job_timings
 
-__all__ = ["FORECAST_SHARE", "SCORE_WEIGHT", "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first",
-           "WorkerUse", "worker_use"]
+__all__ = ["SCORE_WEIGHT", "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first", "WorkerUse", "worker_use"]
 
 #: Estimated cost of scoring one test window (every metric), in the units of the cost weights.
-SCORE_WEIGHT = 8.0
-#: Cost of forecasting one test window as a share of fitting on one training window.
-FORECAST_SHARE = 0.1
+SCORE_WEIGHT = 2.0
 
 
 def _weight(predictor: str) -> float:
@@ -82,18 +66,9 @@ def fit_cost(spec: JobSpec) -> float:
     return _weight(spec.predictor) * _counts(spec)[0]
 
 
-def _forecast_weight(predictor: str) -> float:
-    """The predictor's declared cost of forecasting one test window, else :data:`FORECAST_SHARE` of its weight."""
-    try:
-        declared = get_predictor(predictor).forecast_cost
-    except (ToolkitError, ImportError):
-        declared = None
-    return float(declared) if declared is not None else FORECAST_SHARE * _weight(predictor)
-
-
 def forecast_cost(spec: JobSpec) -> float:
     """Estimated cost of forecasting and scoring the job's test windows."""
-    return (_forecast_weight(spec.predictor) + SCORE_WEIGHT) * _counts(spec)[1]
+    return (_weight(spec.predictor) + SCORE_WEIGHT) * _counts(spec)[1]
 
 
 def job_cost(spec: JobSpec) -> float:
