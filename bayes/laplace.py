@@ -63,8 +63,8 @@ from torch.utils.data import DataLoader, TensorDataset
 
 from bayes.models import GAUSSIAN_OUTPUTS, TrajectoryNet, gaussian_parameters
 from toolkit._io import atomic_write_bytes
-from toolkit.gaussian import symmetrise
 from toolkit.errors import ConfigError
+from toolkit.gaussian import symmetrise
 
 __all__ = [
     "LAPLACE_PACKAGE",

@@ -10,12 +10,12 @@ workers in three orders:
 * the runner's estimated order (:func:`toolkit.runs.schedule.longest_first`
   on the groups' window counts), as the run would start them today;
 * the measured times longest first (what the rule would do knowing them);
-* the grid's own order (no scheduling),
+* no scheduling: the groups in the order of the stores' files,
 
 and prints each replay's span (the time until the last worker is done), its
 ratio to the lower bound ``max(total / workers, longest group)``, the idle
-share of the workers, and the rank correlation of the estimate with the
-measured times. Nothing is run: the figures are those of the measured jobs.
+share of the workers, and the rank correlation (Spearman's) of the
+estimate with the measured times. Nothing is run: the figures are those of the measured jobs.
 
 Usage::
 
@@ -33,6 +33,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -81,13 +82,6 @@ def replay(durations: list[float], workers: int) -> tuple[float, float]:
     return span, 1.0 - sum(durations) / (span * workers) if span > 0 else 0.0
 
 
-def ranks(values: list[float]) -> np.ndarray:
-    order = np.argsort(values, kind="stable")
-    r = np.empty(len(values))
-    r[order] = np.arange(len(values))
-    return r
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("stores", nargs="+", help="results stores (or their .runs folders, or the CSVs)")
@@ -111,13 +105,13 @@ def main() -> None:
     orders = {
         "the runner's estimate, longest first": [by_id[id(g)] for g in longest_first(groups)],
         "measured times, longest first": sorted(measured, reverse=True),
-        "the grid's order": measured,
+        "no scheduling (the stores' file order)": measured,
     }
     print(f"{'order':40s} {'span s':>8s} {'/ bound':>8s} {'idle':>7s}")
     for name, durations in orders.items():
         span, idle = replay(durations, args.workers)
         print(f"{name:40s} {span:8.0f} {span / bound:8.3f} {100 * idle:6.1f}%")
-    rho = float(np.corrcoef(ranks(estimated), ranks(measured))[0, 1]) if len(groups) > 1 else 1.0
+    rho = float(spearmanr(estimated, measured).statistic) if len(groups) > 1 else 1.0
     print(f"rank correlation of the estimate with the measured group times: {rho:.3f}")
     worst = sorted(zip(measured, estimated, groups), key=lambda t: -t[0])[:5]
     scale = sum(measured) / sum(estimated)

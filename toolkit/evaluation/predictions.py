@@ -43,8 +43,7 @@ import numpy as np
 from toolkit.data.exchange import window_ids
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.gaussian import symmetrise
-from toolkit.gaussian import joint_step_blocks, symmetric_eigenvalues
+from toolkit.gaussian import joint_step_blocks, symmetric_eigenvalues, symmetrise
 from toolkit.predictors.base import BasePredictor
 from toolkit.windows import Windows
 
