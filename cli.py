@@ -14,10 +14,11 @@ import inspect
 import logging
 import shutil
 import sys
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Annotated, Any, Iterator, List, Optional
+from typing import Annotated, Any
 
 import typer
 from typer.core import TyperGroup
@@ -29,6 +30,7 @@ from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.evaluation.predictions import parse_prediction_options
+from toolkit.evaluation.strata import check_by
 from toolkit.evaluation.view import (
     FORMATS,
     ViewOptions,
@@ -43,7 +45,6 @@ from toolkit.experiments.compare import (
     run_compare,
     with_recalibrated,
 )
-from toolkit.evaluation.strata import check_by
 from toolkit.experiments.figures import FIGURE_KINDS, all_figures, draw_figures, strata_figures
 from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.paper import PAPER_CITATION
@@ -141,33 +142,33 @@ Predictors = Annotated[str, typer.Option(
 Protocol = Annotated[str, typer.Option(
     help="within (default, leakage-free), loo (leave one scene out; a dataset of one's own: each file once), random "
          "(the paper's leaky split), card (the [split] of a dataset card).")]
-Dt = Annotated[Optional[float], typer.Option(
+Dt = Annotated[float | None, typer.Option(
     "--dt", help="Window step in seconds (default: a dataset card's, else 0.4, the ETH/UCY step); a whole multiple of "
                  "every recording's step.")]
-Fps = Annotated[Optional[float], typer.Option(
+Fps = Annotated[float | None, typer.Option(
     "--fps", help="Frame rate of the frame numbers in datasets of one's own (frames to seconds).")]
 ObsLen = Annotated[int, typer.Option(help="Observed steps (0.4 s each).")]
 PredLen = Annotated[int, typer.Option(help="Predicted steps (0.4 s each), unless a sweep sets them.")]
 Stride = Annotated[int, typer.Option(help="Steps between window starts.")]
 Seed = Annotated[int, typer.Option(
     help="Seed of training, sampling and the random split (see also --seeds); for data synthetic, of the walkers.")]
-Seeds = Annotated[Optional[str], typer.Option(help="Comma-separated seeds: every stochastic job repeats per seed.")]
-DataDir = Annotated[Optional[Path], typer.Option(
+Seeds = Annotated[str | None, typer.Option(help="Comma-separated seeds: every stochastic job repeats per seed.")]
+DataDir = Annotated[Path | None, typer.Option(
     help="ETH/UCY data directory (else $TRAJ_DATA_DIR, else the user cache).")]
-Plugin = Annotated[Optional[List[str]], typer.Option(
+Plugin = Annotated[list[str] | None, typer.Option(
     "--plugin", help="A module name or .py file registering predictors (repeatable).")]
 # The predictors' budgets and the model cache
 Quick = Annotated[bool, typer.Option("--quick", help="Small budgets for a fast look (not the paper's recipe).")]
-Dropout = Annotated[Optional[float], typer.Option(help="Dropout p of the networks (default 0.2).")]
-McSamples = Annotated[Optional[int], typer.Option(help="MC-dropout passes N (default 30), unless swept.")]
-Epochs = Annotated[Optional[int], typer.Option(help="Maximum training epochs of the networks.")]
+Dropout = Annotated[float | None, typer.Option(help="Dropout p of the networks (default 0.2).")]
+McSamples = Annotated[int | None, typer.Option(help="MC-dropout passes N (default 30), unless swept.")]
+Epochs = Annotated[int | None, typer.Option(help="Maximum training epochs of the networks.")]
 Retrain = Annotated[bool, typer.Option("--retrain", help="Train networks even when the model cache has them.")]
-CacheDir = Annotated[Optional[Path], typer.Option(
+CacheDir = Annotated[Path | None, typer.Option(
     help="Model cache directory (else $TRAJ_CACHE_DIR, else the user cache).")]
-Device = Annotated[Optional[str], typer.Option(
+Device = Annotated[str | None, typer.Option(
     help="Where the networks train and predict: cpu (default), cuda, or auto (cuda when torch sees a GPU, else "
          "cpu); not part of job or model-cache keys.")]
-BatchSize = Annotated[Optional[int], typer.Option(
+BatchSize = Annotated[int | None, typer.Option(
     help="Training mini-batch size of the networks (default 32, the paper's); larger trains faster, to other "
          "weights (see the README's recipes).")]
 CompileNetworks = Annotated[bool, typer.Option(
@@ -179,22 +180,22 @@ Recalibrate = Annotated[str, typer.Option(
 Out = Annotated[Path, typer.Option(
     help="Leaderboard CSV, written atomically (a sweep's adds sweep_param and sweep_value); its side files and "
          "results store go next to it.")]
-OutDir = Annotated[Optional[Path], typer.Option(
+OutDir = Annotated[Path | None, typer.Option(
     help="Where the files go (plot: the PNG files, default <results stem>.figures/; reproduce: the two "
          "leaderboards, figures and reports).")]
-Baseline = Annotated[Optional[str], typer.Option(
+Baseline = Annotated[str | None, typer.Option(
     help="Add paired differences of every predictor to this one, with bootstrap intervals.")]
-By = Annotated[Optional[str], typer.Option(
+By = Annotated[str | None, typer.Option(
     "--by", help="category and/or difficulty (comma-separated): add rows per stratum of the test windows "
                  "(Trajnet++ categories, Kalman-error tiers; column 'stratum') and their figure.")]
 Bootstrap = Annotated[int, typer.Option(help="Bootstrap resamples (of pedestrians) per interval; 0 for none.")]
 Figures = Annotated[bool, typer.Option(help="Draw the sweep's figures next to the CSV.")]
 # How the jobs run
-Jobs = Annotated[Optional[int], typer.Option("--jobs", help="Parallel jobs (default: the number of cores).")]
+Jobs = Annotated[int | None, typer.Option("--jobs", help="Parallel jobs (default: the number of cores).")]
 Backend = Annotated[str, typer.Option(
     help="local (processes on this machine), dask (an existing cluster) or inline.")]
-Scheduler = Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://127.0.0.1:8786.")]
-JobTimeout = Annotated[Optional[float], typer.Option(
+Scheduler = Annotated[str | None, typer.Option(help="Dask scheduler address, e.g. tcp://127.0.0.1:8786.")]
+JobTimeout = Annotated[float | None, typer.Option(
     help="Seconds a job may run before it is killed and marked failed.")]
 Fresh = Annotated[bool, typer.Option("--fresh", help="Ignore finished jobs in the results store and recompute them.")]
 Quiet = Annotated[bool, typer.Option("--quiet", help="No progress display.")]
@@ -202,7 +203,7 @@ Verbose = Annotated[bool, typer.Option("--verbose", help="Log progress messages 
 # Sweeps
 Param = Annotated[str, typer.Option(
     "--param", help="dropout, horizon (seconds), pred_len (steps), or any predictor parameter (e.g. mc_samples).")]
-Values = Annotated[Optional[str], typer.Option(
+Values = Annotated[str | None, typer.Option(
     help="Comma-separated values (default for dropout: 0.2,0.3,0.4,0.5; horizon: 3.2,4.8,6.4,8.0).")]
 InferenceOnly = Annotated[bool, typer.Option(
     "--inference-only", help="Dropout sweep of the inference p over one trained model per network.")]
@@ -214,13 +215,13 @@ FigureFormat = Annotated[str, typer.Option(
 Dpi = Annotated[int, typer.Option(help="Resolution of PNG figures (dots per inch).")]
 # How results are shown
 Format = Annotated[str, typer.Option("--format", help="table (default), markdown, latex, csv or json.")]
-Metrics = Annotated[Optional[str], typer.Option(
+Metrics = Annotated[str | None, typer.Option(
     help="Metric columns to show, comma-separated, or 'all' (default: the protocol's headline metrics).")]
 Intervals = Annotated[bool, typer.Option("--intervals", help="Show the 95 % bootstrap interval of every value.")]
-Sort = Annotated[Optional[str], typer.Option(help="Metric to sort the rows by, best first (default: ade).")]
-Html = Annotated[Optional[Path], typer.Option(
+Sort = Annotated[str | None, typer.Option(help="Metric to sort the rows by, best first (default: ade).")]
+Html = Annotated[Path | None, typer.Option(
     help="Also write a self-contained HTML report of the leaderboard (sortable tables, figures) to this file.")]
-ReportOut = Annotated[Optional[Path], typer.Option(
+ReportOut = Annotated[Path | None, typer.Option(
     "--out", help="The HTML report (default: <results stem>.html); its figures go to <report stem>.figures/.")]
 ReportFigures = Annotated[bool, typer.Option(help="Draw and embed figures (needs the results' run directory).")]
 # Conformance
@@ -228,7 +229,7 @@ PredictorName = Annotated[str, typer.Argument(help="The registered name of the p
 Window = Annotated[str, typer.Option(
     help="For --kind window: uncertain, wrong, first, or a test-window index kept for figures.")]
 # Users' own model outputs
-PredictionsOption = Annotated[Optional[List[str]], typer.Option(
+PredictionsOption = Annotated[list[str] | None, typer.Option(
     "--predictions", help="NAME=FILE: score a prediction file for the exported test windows beside the predictors "
                           "(repeatable).")]
 PredictionsFile = Annotated[Path, typer.Argument(help="A prediction file (.npz, else ndjson) for exported windows.")]
@@ -730,7 +731,8 @@ def data_synthetic(out_dir: SyntheticDir, agents: Agents = 30, steps: Steps = 60
     with _errors_as_one_line():
         check_int("--agents", agents, 1)
         check_int("--steps", steps, 2)
-        typer.echo(f"synthetic data written to {write_synthetic_data(out_dir, n_agents=agents, n_steps=steps, seed=seed)}")
+        written = write_synthetic_data(out_dir, n_agents=agents, n_steps=steps, seed=seed)
+        typer.echo(f"synthetic data written to {written}")
 
 
 def main() -> None:

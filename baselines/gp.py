@@ -160,7 +160,8 @@ def shared_kernel_lml(
         return -np.inf, np.zeros_like(theta)
     n, m = Y.shape
     A = cho_solve(factor, Y, check_finite=False)
-    lml = -0.5 * float(np.sum(Y * A)) - m * float(np.log(np.diag(factor[0])).sum()) - 0.5 * n * m * math.log(2 * math.pi)
+    lml = (-0.5 * float(np.sum(Y * A)) - m * float(np.log(np.diag(factor[0])).sum())
+           - 0.5 * n * m * math.log(2 * math.pi))
     K_inv = cho_solve(factor, np.eye(n), check_finite=False)
     inner = A @ A.T - m * K_inv
     grad = 0.5 * np.einsum("ij,ijp->p", inner, K_grad)
@@ -538,7 +539,8 @@ class GPRegression(BasePredictor):
                 f"refit on windows with pred_len >= {horizon}"
             )
         if obs.obs_len != self.obs_len_:
-            raise ConfigError(f"{self.name}: trained on obs_len {self.obs_len_}, got windows with obs_len {obs.obs_len}")
+            raise ConfigError(f"{self.name}: trained on obs_len {self.obs_len_}, "
+                              f"got windows with obs_len {obs.obs_len}")
         if not math.isclose(float(obs.dt), self.dt_, rel_tol=1e-6):
             raise ConfigError(f"{self.name}: trained at dt={self.dt_} s, got windows at dt={obs.dt} s")
         n = len(obs)

@@ -672,7 +672,8 @@ def imm_joint_covariance(
 
 # -------------------------------------------------------------- predictors
 def _cv_start(learner: BasePredictor, train: Windows, idx: np.ndarray) -> KalmanCV:
-    """The ``kalman-cv`` fit (cheap, batched) on the subsample ``idx`` that a richer filter's noise learning starts from.
+    """The ``kalman-cv`` fit (cheap, batched) on the subsample ``idx`` that a richer filter's noise learning
+    starts from.
 
     ``learner`` gives its ``meas_std`` (learned when ``None``), ``init_vel_std``, ``max_fit_windows`` and ``seed``.
     """
@@ -800,7 +801,8 @@ class KalmanCV(BasePredictor):
     # --------------------------------------------------------- prediction
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
         _check_backend(self.backend, self.name)
-        args = (obs.obs, horizon, float(obs.dt), float(self.accel_std_), float(self.meas_std_), float(self.init_vel_std))
+        args = (obs.obs, horizon, float(obs.dt), float(self.accel_std_), float(self.meas_std_),
+                float(self.init_vel_std))
         if self.backend == "filterpy":
             mean, cov, states = cv_forecast_filterpy(*args, state_cov=True)
             return _forecast_from_states(mean, cov, states, float(obs.dt), float(self.meas_std_))

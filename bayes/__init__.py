@@ -8,7 +8,8 @@ and covariance); with a Gaussian head, ``lstm-het`` etc. (one pass) and
 ``lstm-het-mc`` etc. (the mixture of MC-dropout passes); and ``lstm-ens``
 etc., deep ensembles of Gaussian-head networks (:mod:`bayes.ensemble`,
 mixtures in :mod:`bayes.mixture`); and ``lstm-la`` etc., last-layer Laplace
-approximations (:mod:`bayes.laplace`, the optional ``laplace`` extra). The variants are declared as entry points of the group
+approximations (:mod:`bayes.laplace`, the optional ``laplace`` extra).
+The variants are declared as entry points of the group
 ``traj_toolkit.predictors`` in ``pyproject.toml``; importing this package
 registers nothing. See :mod:`bayes.models` (architectures),
 :mod:`bayes.training` (representation, normalisation, training recipe),

@@ -128,7 +128,7 @@ def entry_dir(cache_dir: Path, key: str) -> Path:
 
 
 # -------------------------------------------------------------------- memory
-_MEMORY: "OrderedDict[tuple[str, str], tuple[CacheEntry, bool]]" = OrderedDict()
+_MEMORY: OrderedDict[tuple[str, str], tuple[CacheEntry, bool]] = OrderedDict()
 
 
 def memory_get(cache_dir: Path, key: str, *, trained_only: bool = False) -> CacheEntry | None:

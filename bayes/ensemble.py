@@ -15,7 +15,8 @@ member on its own mini-batch stacked along the batch axis.
 Each member follows the recipe of :func:`bayes.training.train_network` with
 the seed :func:`member_seed` ``(seed, m)``: its own batch order (a NumPy
 generator of that seed), Adam (the update of :class:`torch.optim.Adam`, through
-torch's fused kernel, one call per learning rate; a learning rate per member), ``ReduceLROnPlateau`` and early stopping on its
+torch's fused kernel, one call per learning rate; a learning rate per member),
+``ReduceLROnPlateau`` and early stopping on its
 own validation loss; a member that stops is frozen and its best weights are
 restored at the end. Training the members one by one with
 :func:`train_network` gives the same members up to floating-point rounding.
@@ -101,7 +102,7 @@ class Ensemble(nn.Module):
         self.n_outputs = members[0].n_outputs
 
     @classmethod
-    def build(cls, arch: str, obs_len: int, pred_len: int, members: int, seed: int, **kwargs) -> "Ensemble":
+    def build(cls, arch: str, obs_len: int, pred_len: int, members: int, seed: int, **kwargs) -> Ensemble:
         """``members`` networks, member ``m`` initialised with :func:`member_seed` ``(seed, m)``.
 
         ``kwargs`` go to :func:`bayes.models.build_network`; torch's global random state is left as it was.

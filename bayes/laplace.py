@@ -85,7 +85,8 @@ LAPLACE_PACKAGE = {"laplace": 'laplace-torch: pip install torch==2.13.0 -e ".[la
 #: Hessian structures of the last layer's posterior; ``auto`` picks ``full`` up to
 #: :data:`FULL_HESSIAN_MAX_PARAMS` weights, else ``kron``.
 HESSIAN_STRUCTURES = ("auto", "full", "kron")
-#: Largest last layer given a full (dense) posterior under ``auto`` (the curvature of a full one is built column by column).
+#: Largest last layer given a full (dense) posterior under ``auto`` (the curvature of a full one is built
+#: column by column).
 FULL_HESSIAN_MAX_PARAMS = 1000
 _TORCHVISION_HINT = (" (the torchvision it brought is a CUDA build beside the CPU torch; nothing here uses it:"
                      " pip uninstall torchvision)")
@@ -154,7 +155,8 @@ class LastLayer(nn.Module):
         self._outputs_of = net.outputs_of
 
     def pack(self, features: torch.Tensor, whitening: torch.Tensor) -> torch.Tensor:
-        """Inputs ``(batch, ...)`` of features ``(batch, *feature_shape)`` and whitening ``(batch, 2 pred_len, 2 pred_len)``."""
+        """Inputs ``(batch, ...)`` of features ``(batch, *feature_shape)`` and whitening
+        ``(batch, 2 pred_len, 2 pred_len)``."""
         return torch.cat([features.reshape(len(features), -1), whitening.reshape(len(whitening), -1)], dim=1)
 
     def forward(self, packed: torch.Tensor) -> torch.Tensor:
@@ -275,7 +277,7 @@ class LastLayerLaplace:
         target = (whitening @ y.double().reshape(len(y), -1, 1)).squeeze(-1)
         return packed, target.float()
 
-    def fit(self, x: torch.Tensor, y: torch.Tensor) -> "LastLayerLaplace":
+    def fit(self, x: torch.Tensor, y: torch.Tensor) -> LastLayerLaplace:
         """Fit to training inputs ``(n, obs_len, 4)`` and targets ``(n, pred_len, 2)``, then the prior precision."""
         packed, target = self._whitened(x, y)
         loader = DataLoader(TensorDataset(packed, target), batch_size=_BATCH)
@@ -377,7 +379,7 @@ class LastLayerLaplace:
         }
 
     @classmethod
-    def load(cls, net: TrajectoryNet, directory: Path, state: dict[str, Any], name: str) -> "LastLayerLaplace":
+    def load(cls, net: TrajectoryNet, directory: Path, state: dict[str, Any], name: str) -> LastLayerLaplace:
         """Rebuild what :meth:`save` wrote for the same network."""
         obj = cls(net, str(state["structure"]), state.get("residual_cov"), name=name)
         obj.la.load_state_dict(torch.load(directory / _FILE, map_location="cpu", weights_only=True))

@@ -36,7 +36,7 @@ marked *choice* and are constructor parameters):
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import nn

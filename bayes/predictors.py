@@ -69,8 +69,9 @@ import inspect
 import io
 import logging
 import time
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Collection, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch

@@ -103,7 +103,7 @@ class Normaliser:
 
     # ------------------------------------------------------------- building
     @classmethod
-    def fit(cls, train: Windows, relative: bool = True, cv_residual: bool = False) -> "Normaliser":
+    def fit(cls, train: Windows, relative: bool = True, cv_residual: bool = False) -> Normaliser:
         """Statistics of training windows (with futures).
 
         Parameters
@@ -130,7 +130,7 @@ class Normaliser:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Normaliser":
+    def from_dict(cls, data: dict[str, Any]) -> Normaliser:
         """Inverse of :meth:`to_dict`."""
         return cls(
             relative=bool(data["relative"]),

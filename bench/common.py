@@ -10,7 +10,7 @@ import contextlib
 import os
 import resource
 import time
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 __all__ = ["best_of", "cpu_seconds", "local_cluster"]
 

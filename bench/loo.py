@@ -1,4 +1,5 @@
-"""The standard benchmark, leave-one-scene-out, cold: where the time goes, how busy the workers are, how fast training is.
+"""The standard benchmark, leave-one-scene-out, cold: where the time goes, how busy the workers are,
+how fast training is.
 
 Runs ``compare --protocol loo`` through the library (:func:`toolkit.experiments.compare.run_compare`)
 with a fresh temporary model cache and output directory, then prints
@@ -305,7 +306,7 @@ def print_networks(output: CompareOutput, threads: int, repeats: int, max_window
               f"{'toolkit/':>8s} {'fwd':>8s} {'matmul at':>9s} {'toolkit':>8s} {'bare':>6s}")
     units = (f"{'':9s} {'':>7s} {'':>5s} {'s/epoch':>8s} {'wall':>8s} {'s/epoch':>7s} {'wall':>7s} {'bare':>8s} "
              f"{'MFLOP/w':>8s} {'shapes':>9s} {'% of it':>8s} {'%':>6s}")
-    print(header + "\n" + units + f"  (matmul at shapes: GFLOP per CPU-second)")
+    print(header + "\n" + units + "  (matmul at shapes: GFLOP per CPU-second)")
     for arch, recs in sorted(trained.items()):
         # the largest training set of this architecture in the grid
         rec = max(recs, key=lambda r: int(r.facts["fit_info"].get("n_train") or 0))
@@ -373,7 +374,8 @@ def main(argv: list[str] | None = None) -> int:
     workers = max(1, args.jobs)
     cores = os.cpu_count() or 1
     if args.keep and (Path(args.keep) / "models").exists():
-        parser.error(f"--keep {args.keep}: {Path(args.keep) / 'models'} exists; the cold run needs an empty model cache")
+        parser.error(f"--keep {args.keep}: {Path(args.keep) / 'models'} exists; "
+                     "the cold run needs an empty model cache")
     if args.keep:
         Path(args.keep).mkdir(parents=True, exist_ok=True)
     place = contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory(prefix="traj-bench-loo-")

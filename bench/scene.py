@@ -15,6 +15,7 @@ included). Wall times of one run each; on a busy machine they are noisy.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import time
@@ -48,13 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     for item in args.splits.split(","):
         dataset, protocol = item.split(":")
         make_split(dataset, protocol, data_dir=args.data_dir)  # parse the files once, outside the timings
-        _, plain_s = _timed(lambda: make_split(dataset, protocol, data_dir=args.data_dir))
-        split, nb_s = _timed(lambda: make_split(dataset, protocol, data_dir=args.data_dir, neighbours=True))
+        _, plain_s = _timed(functools.partial(make_split, dataset, protocol, data_dir=args.data_dir))
+        split, nb_s = _timed(functools.partial(make_split, dataset, protocol, data_dir=args.data_dir, neighbours=True))
         kalman = create_predictor("kalman-cv", quick=True).fit(split.train, split.val)
         forecast = kalman.predict(split.test.observed(), split.test.pred_len, seed=0)
-        _, score_s = _timed(lambda: score_forecast(forecast, split.test.future))
-        _, scene_s = _timed(lambda: score_forecast(forecast, split.test))
-        _, strata_s = _timed(lambda: window_strata(split, ("category", "difficulty")))
+        _, score_s = _timed(functools.partial(score_forecast, forecast, split.test.future))
+        _, scene_s = _timed(functools.partial(score_forecast, forecast, split.test))
+        _, strata_s = _timed(functools.partial(window_strata, split, ("category", "difficulty")))
         n = len(split.train) + len(split.val) + len(split.test)
         print(f"{item:<14} {n:>7} {plain_s:>8.2f} {nb_s:>7.2f} {score_s:>8.2f} {scene_s:>9.2f} {strata_s:>9.2f}")
     return 0

@@ -44,6 +44,7 @@ on every device):
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import tempfile
@@ -57,11 +58,11 @@ from torch.func import functional_call, stack_module_state
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bayes import cache  # noqa: E402
-from bench.common import best_of  # noqa: E402
 from bayes.ensemble import Ensemble, _grouped_template, train_ensemble  # noqa: E402
 from bayes.models import GAUSSIAN_OUTPUTS, build_network  # noqa: E402
 from bayes.predictors import MC_ROWS_PER_CALL, _batched, mc_passes  # noqa: E402
 from bayes.training import Normaliser, TrainConfig, train_network  # noqa: E402
+from bench.common import best_of  # noqa: E402
 from toolkit.data.protocols import make_split  # noqa: E402
 from toolkit.errors import ConfigError  # noqa: E402
 from toolkit.evaluation.evaluate import evaluate  # noqa: E402
@@ -108,7 +109,7 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
     for arch in ARCHS:  # untimed warm-up: the first calls of a process pay for allocations and thread pools
         train_network(build_network(arch, 8, 12).to(device), x[:256], y[:256], None, None, TrainConfig(epochs=1))
     for arch in ARCHS:
-        def single(batch: int, gaussian: bool, dropout: float):
+        def single(batch: int, gaussian: bool, dropout: float, arch: str = arch):
             def run():
                 with torch.random.fork_rng(devices=[]):
                     torch.manual_seed(0)
@@ -119,7 +120,7 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
                 nets[(arch, gaussian, dropout)] = net
             return _best_of(repeats, run)
 
-        def ensemble():
+        def ensemble(arch: str = arch):
             group = Ensemble.build(arch, 8, 12, members, 0, dropout=0.0, n_outputs=GAUSSIAN_OUTPUTS).to(device)
             train_ensemble(group, x, y, None, None,
                            TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="gaussian_nll"))
@@ -141,7 +142,7 @@ def _mc_rows(nets: dict, x_test: torch.Tensor, repeats: int) -> None:
     for arch in ARCHS:
         net = nets[(arch, False, 0.2)]
 
-        def loop():
+        def loop(net=net):
             generator = torch.Generator(device=x_test.device).manual_seed(0)
             with torch.no_grad():
                 for _ in range(N_PASSES):
@@ -149,7 +150,7 @@ def _mc_rows(nets: dict, x_test: torch.Tensor, repeats: int) -> None:
 
         cells = [len(x_test) / _best_of(repeats, loop)]
         for rows in rows_options:
-            cells.append(len(x_test) / _best_of(repeats, lambda: mc_passes(net, x_test, N_PASSES, 0, rows)))
+            cells.append(len(x_test) / _best_of(repeats, functools.partial(mc_passes, net, x_test, N_PASSES, 0, rows)))
         print(f"{arch:10s} " + " ".join(f"{c:11.0f}" for c in cells))
 
 
@@ -168,6 +169,11 @@ def _grouped_member_passes(ensemble: Ensemble, x: torch.Tensor) -> np.ndarray:
             out = functional_call(template, params, (rows,))
             outs.append(out.view(m, len(chunk), *out.shape[1:]).transpose(0, 1))
     return torch.cat(outs).cpu().numpy()
+
+
+def _member_loop(ens, x: torch.Tensor) -> np.ndarray:
+    """The members' outputs ``(n, M, pred_len, k)``, one member after another."""
+    return np.stack([_batched(m, x) for m in ens.net_.members], axis=1)
 
 
 def bench_inference(data_dir: str, device: str, repeats: int, members: int, nets: dict | None) -> None:
@@ -190,11 +196,11 @@ def bench_inference(data_dir: str, device: str, repeats: int, members: int, nets
                              "cache_dir": cache_dir, "device": device}
                 p = create_predictor(f"{arch}-{suffix}", overrides=overrides).fit(train, split.val)
                 fitted[suffix] = p
-                cells.append(len(obs) / _best_of(repeats, lambda: p.predict(obs, 12, seed=0)))
+                cells.append(len(obs) / _best_of(repeats, functools.partial(p.predict, obs, 12, seed=0)))
             ens = fitted["ens"]
             x = ens.normaliser_.inputs(obs).to(ens.device_)
-            t_loop = _best_of(repeats, lambda: np.stack([_batched(m, x) for m in ens.net_.members], axis=1))
-            t_grouped = _best_of(repeats, lambda: _grouped_member_passes(ens.net_, x))
+            t_loop = _best_of(repeats, functools.partial(_member_loop, ens, x))
+            t_grouped = _best_of(repeats, functools.partial(_grouped_member_passes, ens.net_, x))
             same = np.array_equal(np.stack([_batched(m, x) for m in ens.net_.members], axis=1),
                                   _grouped_member_passes(ens.net_, x))
             print(f"{arch:10s} " + " ".join(f"{c:9.0f}" for c in cells)

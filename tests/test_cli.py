@@ -82,21 +82,22 @@ def test_random_protocol_is_flagged_leaky(tmp_path: Path, data_dir: Path) -> Non
 def test_predictors_lists_names_and_kinds() -> None:
     res = run_cli("predictors")
     assert res.returncode == 0, res.stderr
-    line = next(l for l in res.stdout.splitlines() if l.startswith("cv "))
+    line = next(row for row in res.stdout.splitlines() if row.startswith("cv "))
     assert "deterministic" in line
 
 
 def _assert_one_line_error(res: subprocess.CompletedProcess, *needles: str) -> None:
     assert res.returncode != 0
     assert "Traceback" not in res.stderr and "Traceback" not in res.stdout
-    lines = [l for l in res.stderr.strip().splitlines() if l.strip()]
+    lines = [text for text in res.stderr.strip().splitlines() if text.strip()]
     assert len(lines) == 1, res.stderr
     for n in needles:
         assert n in lines[0], lines[0]
 
 
 def test_unknown_dataset(data_dir: Path, tmp_path: Path) -> None:
-    res = run_cli("compare", "--datasets", "eth,atlantis", "--data-dir", str(data_dir), "--out", str(tmp_path / "x.csv"))
+    res = run_cli("compare", "--datasets", "eth,atlantis", "--data-dir", str(data_dir),
+                  "--out", str(tmp_path / "x.csv"))
     _assert_one_line_error(res, "atlantis")
     assert not (tmp_path / "x.csv").exists()
 
@@ -107,7 +108,8 @@ def test_unknown_protocol(data_dir: Path, tmp_path: Path) -> None:
 
 
 def test_unknown_predictor(data_dir: Path, tmp_path: Path) -> None:
-    res = run_cli("compare", "--predictors", "cv,oracle9000", "--data-dir", str(data_dir), "--out", str(tmp_path / "x.csv"))
+    res = run_cli("compare", "--predictors", "cv,oracle9000", "--data-dir", str(data_dir),
+                  "--out", str(tmp_path / "x.csv"))
     _assert_one_line_error(res, "oracle9000")
 
 

@@ -134,8 +134,8 @@ def test_report_in_a_real_browser(tmp_path: Path, saved_leaderboard: Path) -> No
 
 
 def test_reproduce_comparison_includes_the_reference_and_flags_the_leaky_split() -> None:
-    from toolkit.experiments.reproduce import COMPARISON_COLUMNS, comparison_rows, findings_markdown, format_comparison
     from toolkit.experiments.report import markdown_html
+    from toolkit.experiments.reproduce import COMPARISON_COLUMNS, comparison_rows, findings_markdown, format_comparison
 
     def rows(protocol: str, leaky: bool) -> list[dict]:
         return [{"dataset": d, "protocol": protocol, "predictor": p, "status": "ok", "leaky": leaky, "ade": 0.5,

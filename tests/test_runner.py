@@ -40,7 +40,8 @@ def test_store_roundtrip_and_atomic_marker(tmp_path: Path) -> None:
     import numpy as np
 
     store = ResultStore(tmp_path / "store")
-    rec = JobRecord("k1", {"dataset": "eth"}, "ok", "", {"ade": 0.5}, {"w_ade": np.arange(3.0), "agent": np.array(["a", "b", "c"])},
+    rec = JobRecord("k1", {"dataset": "eth"}, "ok", "", {"ade": 0.5},
+                    {"w_ade": np.arange(3.0), "agent": np.array(["a", "b", "c"])},
                     facts={"n_windows": 3}, metric_arrays={"ade": "w_ade"})
     assert not store.has("k1")
     store.put(rec)
@@ -55,10 +56,10 @@ def test_store_roundtrip_and_atomic_marker(tmp_path: Path) -> None:
 
 
 def test_store_never_unpickles(tmp_path: Path) -> None:
-    import numpy as np
-
     import hashlib
     import json
+
+    import numpy as np
 
     store = ResultStore(tmp_path / "store")
     store.put(JobRecord("k", {"dataset": "eth"}, "ok", "", {"ade": 0.5}, {"w_ade": np.arange(3.0)}))
@@ -119,7 +120,8 @@ def test_seeds_give_mean_and_std(tmp_path: Path, data_dir: str) -> None:
     df = pd.read_csv(out).set_index(["dataset", "predictor"])
     jit = df.loc[("eth", "jitter-cv")]
     assert jit["n_seeds"] == 3 and jit["seeds"] == "0,1,2"
-    per_seed = [r.row["ade"] for r in res.summary.records if r.spec["predictor"] == "jitter-cv" and r.spec["dataset"] == "eth"]
+    per_seed = [r.row["ade"] for r in res.summary.records
+                if r.spec["predictor"] == "jitter-cv" and r.spec["dataset"] == "eth"]
     assert len(per_seed) == 3 and len(set(per_seed)) == 3
     assert jit["ade"] == pytest.approx(sum(per_seed) / 3)
     assert jit["ade_seed_std"] == pytest.approx(pd.Series(per_seed).std(ddof=1))
@@ -193,7 +195,8 @@ def test_fresh_rerun_of_a_now_failing_job_reports_the_failure(tmp_path: Path, da
     assert run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out,
                        run=RunOptions(progress=False)).summary.failed == 0
     monkeypatch.setenv("TRAJ_TEST_FLAKY", "1")
-    res = run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out, run=RunOptions(fresh=True, progress=False))
+    res = run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out,
+                      run=RunOptions(fresh=True, progress=False))
     assert res.summary.failed == 1
     row = pd.read_csv(out).set_index("predictor").loc["flaky"]
     assert row["status"] == "failed" and "flaky failure on demand" in row["error"]

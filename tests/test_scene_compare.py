@@ -49,7 +49,7 @@ def test_scene_columns_are_on_the_leaderboard(stratified) -> None:
     _, printed, rows = stratified
     whole = _rows(rows)
     assert set(whole) == set(PREDICTORS)
-    for name, r in whole.items():
+    for r in whole.values():
         assert r["status"] == "ok" and r["n_windows"] > 0
         for key in ("col_ii", "col_i"):
             assert 0.0 <= r[key] <= 100.0

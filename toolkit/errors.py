@@ -8,7 +8,7 @@ exit code instead of a traceback.
 from __future__ import annotations
 
 import difflib
-from typing import Iterable
+from collections.abc import Iterable
 
 
 class ToolkitError(Exception):

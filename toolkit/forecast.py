@@ -129,7 +129,7 @@ class Forecast:
         object.__setattr__(self, "cov", cov)
 
     @classmethod
-    def from_samples(cls, samples: np.ndarray) -> "Forecast":
+    def from_samples(cls, samples: np.ndarray) -> Forecast:
         """A sample forecast whose mean and covariance follow from its samples (1/N, as in the paper).
 
         Parameters
@@ -267,7 +267,7 @@ class Forecast:
         z = rng.standard_normal((self.n, n_samples, self.horizon, 2))
         return self.mean[:, None] + np.einsum("nhij,nshj->nshi", chol, z)
 
-    def subset(self, index: np.ndarray) -> "Forecast":
+    def subset(self, index: np.ndarray) -> Forecast:
         """The forecasts of the windows selected by ``index`` (array of ints or bools)."""
         return Forecast(
             mean=self.mean[index],
@@ -276,11 +276,11 @@ class Forecast:
             joint_cov=None if self.joint_cov is None else self.joint_cov[index],
         )
 
-    def with_cov(self, cov: np.ndarray) -> "Forecast":
+    def with_cov(self, cov: np.ndarray) -> Forecast:
         """A Gaussian forecast with the same mean and the given per-step covariance (no joint one)."""
         return Forecast(mean=self.mean, cov=cov)
 
-    def with_joint_cov(self, joint_cov: np.ndarray) -> "Forecast":
+    def with_joint_cov(self, joint_cov: np.ndarray) -> Forecast:
         """A Gaussian forecast with the same mean and the given joint covariance (per-step ``cov`` from it).
 
         Parameters
@@ -289,7 +289,7 @@ class Forecast:
         """
         return Forecast(mean=self.mean, joint_cov=joint_cov)
 
-    def per_step(self) -> "Forecast":
+    def per_step(self) -> Forecast:
         """The same per-step Gaussians without the joint covariance (sampled independently per step)."""
         return Forecast(mean=self.mean, cov=self.cov)
 

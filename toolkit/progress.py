@@ -27,10 +27,11 @@ import logging
 import math
 import os
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator
+from typing import Any
 
 __all__ = ["Phase", "report_phase", "phase_reporter", "describe_phase", "progress_bar", "set_quiet", "is_quiet"]
 
@@ -97,7 +98,7 @@ class Phase:
         return {k: v for k, v in d.items() if v is not None}
 
     @staticmethod
-    def from_dict(d: dict[str, Any]) -> "Phase":
+    def from_dict(d: dict[str, Any]) -> Phase:
         """The phase of :meth:`to_dict`'s data; tolerant of missing or malformed fields."""
         at = _number(d.get("at"))
         return Phase(str(d.get("phase", "")), _count(d.get("step")), _count(d.get("total")),

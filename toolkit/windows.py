@@ -120,11 +120,11 @@ class Neighbours:
         """Presence at the future steps, shape ``(n, K, pred_len)``; ``None`` when the future is hidden."""
         return None if self.future is None else self.mask[:, :, self.obs.shape[2]:]
 
-    def observed(self) -> "Neighbours":
+    def observed(self) -> Neighbours:
         """A copy with the observed steps only: no future positions, no future presence."""
         return Neighbours(obs=self.obs.copy(), future=None, mask=self.obs_mask.copy(), agent=self.agent.copy())
 
-    def subset(self, index: np.ndarray) -> "Neighbours":
+    def subset(self, index: np.ndarray) -> Neighbours:
         """The neighbours of the windows selected by ``index`` (array of ints or bools)."""
         return Neighbours(
             obs=self.obs[index],
@@ -133,7 +133,7 @@ class Neighbours:
             agent=self.agent[index],
         )
 
-    def padded(self, k: int) -> "Neighbours":
+    def padded(self, k: int) -> Neighbours:
         """The same neighbours with ``k >= K`` slots (new slots empty)."""
         extra = k - self.max_neighbours
         if extra < 0:
@@ -151,7 +151,7 @@ class Neighbours:
         )
 
     @staticmethod
-    def concat(parts: "list[Neighbours]") -> "Neighbours":
+    def concat(parts: list[Neighbours]) -> Neighbours:
         """Concatenate along windows, padding every part to the largest ``K``."""
         k = max(p.max_neighbours for p in parts)
         parts = [p.padded(k) for p in parts]
@@ -261,7 +261,7 @@ class Windows:
         """
         return np.char.add(np.char.add(self.source.astype(str), "@"), np.char.mod("%.17g", self.start_frame))
 
-    def observed(self) -> "Windows":
+    def observed(self) -> Windows:
         """A copy without the future: all a predictor may see at test time.
 
         Every array is copied (``obs``, ``agent``, ``start_frame``, ``source``),
@@ -272,7 +272,7 @@ class Windows:
         return replace(self, obs=self.obs.copy(), future=None, agent=self.agent.copy(),
                        start_frame=self.start_frame.copy(), source=self.source.copy(), neighbours=nb)
 
-    def read_only(self) -> "Windows":
+    def read_only(self) -> Windows:
         """A private copy whose arrays cannot be written (``writeable=False``), neighbours included.
 
         What a predictor is handed: an in-place change raises ``ValueError``
@@ -285,7 +285,7 @@ class Windows:
             nb = Neighbours(**{name: _frozen_copy(getattr(nb, name)) for name in NEIGHBOUR_FIELDS})
         return replace(self, **copies, neighbours=nb)
 
-    def differences(self, other: "Windows") -> list[str]:
+    def differences(self, other: Windows) -> list[str]:
         """Names of the arrays (and ``dt``) whose contents differ from ``other``'s; empty when equal."""
         out = []
         pairs = [(name, getattr(self, name), getattr(other, name)) for name in ARRAY_FIELDS]
@@ -297,14 +297,14 @@ class Windows:
         for name, a, b in pairs:
             if (a is None) != (b is None):
                 out.append(name)
-            elif a is not None and (a.shape != b.shape or a.dtype != b.dtype or not np.array_equal(a, b,
-                                                                                               equal_nan=a.dtype.kind == "f")):
+            elif a is not None and (a.shape != b.shape or a.dtype != b.dtype
+                                    or not np.array_equal(a, b, equal_nan=a.dtype.kind == "f")):
                 out.append(name)
         if self.dt != other.dt:
             out.append("dt")
         return out
 
-    def subset(self, index: np.ndarray) -> "Windows":
+    def subset(self, index: np.ndarray) -> Windows:
         """The windows selected by ``index`` (array of ints or bools)."""
         return Windows(
             obs=self.obs[index],
@@ -317,7 +317,7 @@ class Windows:
         )
 
     @staticmethod
-    def concat(parts: "list[Windows]", *, obs_len: int = 8, pred_len: int = 12, dt: float = 0.4) -> "Windows":
+    def concat(parts: list[Windows], *, obs_len: int = 8, pred_len: int = 12, dt: float = 0.4) -> Windows:
         """Concatenate windows of equal lengths; an empty list gives zero windows.
 
         Neighbours are kept when every part has them (padded to the largest
@@ -339,7 +339,7 @@ class Windows:
         )
 
     @staticmethod
-    def empty(obs_len: int, pred_len: int, dt: float = 0.4) -> "Windows":
+    def empty(obs_len: int, pred_len: int, dt: float = 0.4) -> Windows:
         """Zero windows of the given lengths."""
         return Windows(
             obs=np.zeros((0, obs_len, 2)),

@@ -1,4 +1,5 @@
-"""Tests of the Gaussian-process baselines: closed forms against scikit-learn, known truth (conformance: tests/test_conformance.py)."""
+"""Tests of the Gaussian-process baselines: closed forms against scikit-learn, known truth
+(conformance: tests/test_conformance.py)."""
 
 from __future__ import annotations
 

@@ -55,7 +55,8 @@ def test_kalman_marginals_are_exactly_the_per_step_recursion(scene):
     np.testing.assert_array_equal(joint_step_blocks(f.joint_cov), f.cov)
     np.testing.assert_array_equal(f.joint_cov[0], cv_joint_covariance(8, 12, 0.4, 0.3, 0.1))
     # the filterpy reference path gives the same joint
-    g = KalmanCV(accel_std=0.3, meas_std=0.1, backend="filterpy").fit(scene).predict(scene.observed().subset(np.arange(5)), 12)
+    q = KalmanCV(accel_std=0.3, meas_std=0.1, backend="filterpy").fit(scene)
+    g = q.predict(scene.observed().subset(np.arange(5)), 12)
     np.testing.assert_allclose(g.joint_cov, f.joint_cov[:5], rtol=1e-9, atol=1e-14)
 
 
@@ -102,7 +103,8 @@ def test_gp_regression_joint_keeps_its_marginals(scene):
     co.check()
     np.testing.assert_array_equal(co.cov, ind.cov)
     np.testing.assert_array_equal(ind.joint_cov, ind.per_step().path_cov())
-    corr = co.joint_cov[0][0::2, 0::2] / np.sqrt(np.outer(np.diag(co.joint_cov[0])[0::2], np.diag(co.joint_cov[0])[0::2]))
+    var = np.diag(co.joint_cov[0])[0::2]
+    corr = co.joint_cov[0][0::2, 0::2] / np.sqrt(np.outer(var, var))
     assert corr[0, 1] > 0.3
     np.testing.assert_array_equal(co.joint_cov[:, 0::2, 1::2], 0.0)
 

@@ -1,4 +1,5 @@
-"""Tests of the Kalman-filter baselines: filterpy agreement, known-truth noise recovery (conformance: tests/test_conformance.py)."""
+"""Tests of the Kalman-filter baselines: filterpy agreement, known-truth noise recovery
+(conformance: tests/test_conformance.py)."""
 
 from __future__ import annotations
 

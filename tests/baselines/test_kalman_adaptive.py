@@ -1,4 +1,5 @@
-"""Tests of kalman-adaptive: filterpy agreement, nesting of kalman-cv, learning on speed-dependent noise, conformance."""
+"""Tests of kalman-adaptive: filterpy agreement, nesting of kalman-cv, learning on speed-dependent noise,
+conformance."""
 
 from __future__ import annotations
 

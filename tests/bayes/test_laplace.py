@@ -177,7 +177,8 @@ def test_predictive_equals_laplace_torch_own_glm_predictive(arch, n_outputs, str
     from bayes.models import build_network
 
     torch.manual_seed(0)
-    sizes = {"lstm": {"hidden_size": 8}, "cnn": {"filters": [8, 8, 4]}, "cnn-lstm": {"filters": [8, 4], "hidden_size": 8}}
+    sizes = {"lstm": {"hidden_size": 8}, "cnn": {"filters": [8, 8, 4]},
+             "cnn-lstm": {"filters": [8, 4], "hidden_size": 8}}
     net = build_network(arch, 8, 12, dropout=0.0, n_outputs=n_outputs, **sizes[arch]).eval()
     x, y = torch.randn(200, 8, 4), torch.randn(200, 12, 2)
     noise = residual_covariance(net, x, y) if n_outputs == 2 else None

@@ -76,15 +76,18 @@ def test_deterministic_variant_has_no_probabilistic_columns(arch, data, cache_di
 
 def test_both_variants_share_one_trained_model(data, cache_dir):
     cache.clear_memory_cache()
-    det = create_predictor("cnn", tiny=True, overrides={"cache_dir": cache_dir, "retrain": True}).fit(data.train, data.val)
-    mc = create_predictor("cnn-mc", tiny=True, overrides={"cache_dir": cache_dir, "mc_samples": 3}).fit(data.train, data.val)
+    det = create_predictor("cnn", tiny=True, overrides={"cache_dir": cache_dir, "retrain": True}).fit(
+        data.train, data.val)
+    mc = create_predictor("cnn-mc", tiny=True, overrides={"cache_dir": cache_dir, "mc_samples": 3}).fit(
+        data.train, data.val)
     assert det.describe_fit()["cache"] == "trained"
     assert mc.describe_fit()["cache"] == "memory"
     assert det.describe_fit()["cache_key"] == mc.describe_fit()["cache_key"]
     for a, b in zip(det.net_.state_dict().values(), mc.net_.state_dict().values()):
         assert torch.equal(a, b)
     # with retraining forced, the second variant still reuses the model trained in this process
-    mc2 = create_predictor("cnn-mc", tiny=True, overrides={"cache_dir": cache_dir, "retrain": True}).fit(data.train, data.val)
+    mc2 = create_predictor("cnn-mc", tiny=True, overrides={"cache_dir": cache_dir, "retrain": True}).fit(
+        data.train, data.val)
     assert mc2.describe_fit()["cache"] == "memory"
 
 
@@ -135,7 +138,8 @@ def test_save_load_gives_identical_forecasts_without_the_cache(name, overrides, 
 
 def test_describe_fit_is_json_able_and_reports_training(data, cache_dir):
     cache.clear_memory_cache()
-    p = create_predictor("lstm", tiny=True, overrides={"cache_dir": cache_dir, "retrain": True}).fit(data.train, data.val)
+    p = create_predictor("lstm", tiny=True, overrides={"cache_dir": cache_dir, "retrain": True}).fit(
+        data.train, data.val)
     info = p.describe_fit()
     json.dumps(info)
     assert info["cache"] == "trained" and info["cache_hit"] is False

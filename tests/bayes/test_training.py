@@ -43,7 +43,8 @@ def test_relative_representation_is_translation_invariant(windows):
     np.testing.assert_allclose(norm.inputs(moved).numpy(), norm.inputs(windows).numpy(), atol=1e-4)
     outputs = np.random.default_rng(0).standard_normal((len(windows), 3, 12, 2))
     np.testing.assert_allclose(
-        norm.to_world(outputs, moved.obs) - norm.to_world(outputs, windows.obs), np.broadcast_to([100.0, -40.0], outputs.shape),
+        norm.to_world(outputs, moved.obs) - norm.to_world(outputs, windows.obs),
+        np.broadcast_to([100.0, -40.0], outputs.shape),
         atol=1e-9,
     )
     absolute = Normaliser.fit(windows, relative=False)
@@ -75,7 +76,7 @@ def test_same_seed_same_weights_and_global_rng_untouched(windows):
     net_b, _ = _train(windows, seed=3)
     net_c, _ = _train(windows, seed=4)
     assert torch.equal(torch.get_rng_state(), state)
-    for (k, a), b, c in zip(net_a.state_dict().items(), net_b.state_dict().values(), net_c.state_dict().values()):
+    for (k, a), b in zip(net_a.state_dict().items(), net_b.state_dict().values()):
         assert torch.equal(a, b), k
     assert any(not torch.equal(a, c) for a, c in zip(net_a.state_dict().values(), net_c.state_dict().values()))
     assert report_a.epochs_run == 3 and len(report_a.history) == 3

@@ -236,7 +236,8 @@ def test_baseline_rows_pair_the_windows() -> None:
     assert worse["ade"]["difference"] > 0 and worse["ade"]["excludes_zero"]
     assert worse["nll"]["difference"] > 0 and worse["nll"]["excludes_zero"]
     spec = metric_spec("mace_2d")
-    assert worse["mace_2d"]["difference"] == pytest.approx(worse["mace_2d"]["value"] - worse["mace_2d"]["baseline_value"])
+    assert worse["mace_2d"]["difference"] == pytest.approx(worse["mace_2d"]["value"]
+                                                           - worse["mace_2d"]["baseline_value"])
     assert worse["mace_2d"]["value"] == pytest.approx(spec.aggregate(score_forecast(
         Forecast(mean=f.mean + 1.0, cov=f.cov), truth)["mace_2d"]))
     for r in worse.values():

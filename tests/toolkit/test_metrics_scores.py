@@ -34,7 +34,6 @@ from scipy.stats import gaussian_kde
 from tests.toolkit.three_windows import COV, MEAN, TRUTH
 from toolkit.forecast import Forecast
 from toolkit.metrics.scores import (
-    kde_clipped_share,
     KDE_LOG_DENSITY_FLOOR,
     crps_ensemble,
     crps_gaussian,
@@ -45,6 +44,7 @@ from toolkit.metrics.scores import (
     gaussian_kde_logpdf,
     gaussian_nll,
     gaussian_nll_per_step,
+    kde_clipped_share,
     kde_log_density_per_step,
     kde_nll,
     sharpness,

@@ -96,7 +96,8 @@ def test_rank_histogram_is_flat_when_calibrated(pre_rank):
     assert counts.shape == (11,) and counts.sum() == 3300
     expected = 3300 / 11
     assert ((counts - expected) ** 2 / expected).sum() < chi2.ppf(0.999, 10)
-    np.testing.assert_array_equal(multivariate_ranks(f, truth, pre_rank, 10), multivariate_ranks(f, truth, pre_rank, 10))
+    np.testing.assert_array_equal(multivariate_ranks(f, truth, pre_rank, 10),
+                                  multivariate_ranks(f, truth, pre_rank, 10))
 
 
 def test_rank_histogram_shows_an_over_confident_forecast():

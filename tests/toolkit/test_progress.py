@@ -11,7 +11,6 @@ import pytest
 from rich.console import Console
 
 import toolkit.progress
-
 from toolkit.progress import Phase, describe_phase, phase_reporter, report_phase
 from toolkit.runs.display import JobEvent, ProgressDisplay, RunProgress, job_label, render_progress
 from toolkit.runs.jobs import JobSpec

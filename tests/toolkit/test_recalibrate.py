@@ -121,7 +121,8 @@ def test_variance_scale_recovers_a_known_factor():
     f = Forecast(mean=np.zeros((n, 3, 2)), cov=cov * shrink[None, :, None, None])
     per_step = fit_variance_scale(f, truth, per_step=True)
     np.testing.assert_allclose(per_step, 1 / shrink, rtol=0.06)
-    np.testing.assert_allclose(fit_variance_scale(f, truth, per_step=True, objective="likelihood"), 1 / shrink, rtol=0.06)
+    np.testing.assert_allclose(fit_variance_scale(f, truth, per_step=True, objective="likelihood"), 1 / shrink,
+                               rtol=0.06)
     one = fit_variance_scale(f, truth)
     assert one.shape == (3,) and np.all(one == one[0])
     with pytest.raises(ConfigError, match="objective"):

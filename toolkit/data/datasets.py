@@ -218,7 +218,7 @@ class Dataset:
         }
 
     @staticmethod
-    def from_dict(d: dict[str, Any]) -> "Dataset":
+    def from_dict(d: dict[str, Any]) -> Dataset:
         """Rebuild a dataset from :meth:`to_dict`.
 
         Raises

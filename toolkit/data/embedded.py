@@ -23,8 +23,8 @@ import os
 import shutil
 import tarfile
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 from toolkit._io import atomic_write_bytes
 from toolkit.errors import DataError

@@ -14,9 +14,9 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 from toolkit.errors import ConfigError, DataError, DataMissingError, did_you_mean
 

@@ -20,8 +20,9 @@ maps resampled mean curves ``(R, ...)`` to values ``(R,)``
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 

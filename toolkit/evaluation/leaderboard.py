@@ -13,9 +13,10 @@ import csv
 import io
 import json
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import DataError, DataMissingError

@@ -65,7 +65,8 @@ def file_sha256(path: str | Path) -> str:
 
 
 def parse_prediction_options(items: list[str] | None) -> dict[str, str]:
-    """``["mine=preds.npz", ...]`` to ``{"mine": "/abs/preds.npz"}`` (``ConfigError`` for a bad item or a repeated name)."""
+    """``["mine=preds.npz", ...]`` to ``{"mine": "/abs/preds.npz"}`` (``ConfigError`` for a bad item or a
+    repeated name)."""
     out: dict[str, str] = {}
     for item in items or []:
         name, sep, path = item.partition("=")
@@ -380,7 +381,8 @@ class PredictionFile(BasePredictor):
 
 
 def predictor_from_overrides(name: str, overrides: dict[str, Any]) -> PredictionFile | None:
-    """The :class:`PredictionFile` a job's overrides ask for (under :data:`PREDICTIONS_OVERRIDE`), named ``name``; else ``None``."""
+    """The :class:`PredictionFile` a job's overrides ask for (under :data:`PREDICTIONS_OVERRIDE`), named
+    ``name``; else ``None``."""
     params = overrides.get(PREDICTIONS_OVERRIDE)
     if not isinstance(params, dict):
         return None

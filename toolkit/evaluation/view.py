@@ -27,8 +27,9 @@ import io
 import json
 import math
 import re
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.evaluation.leaderboard import is_missing
@@ -406,7 +407,8 @@ def _render_markdown(groups: Sequence[Group], options: ViewOptions) -> str:
         for cells in _markup_cells(g, specs, options, _md_escape, lambda v: f"**{v}**", lambda t: f" {t}"):
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
-    out += [f"- `{key}`: {_md_escape(text)}" for key, text in metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown])]
+    legend = metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown])
+    out += [f"- `{key}`: {_md_escape(text)}" for key, text in legend]
     out += [f"- {note.replace(BEST_MARK, 'bold:', 1)}" for note in notes(options.intervals)]
     out += [f"- {_md_escape(line)}" for line in failures(groups)]
     return "\n".join(out)

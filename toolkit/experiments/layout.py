@@ -48,7 +48,7 @@ class RunDirectory:
         object.__setattr__(self, "leaderboard", Path(leaderboard))
         object.__setattr__(self, "run_id", str(run_id))
 
-    def for_new_run(self) -> "RunDirectory":
+    def for_new_run(self) -> RunDirectory:
         """The same directory for one new run: its own ``failed/<run id>/`` (UTC time and process id)."""
         return RunDirectory(self.leaderboard, f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}")
 

@@ -178,7 +178,8 @@ def compare(
         config = CompareConfig(
             datasets=list(datasets), predictors=names, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
             stride=stride, seeds=seeds, data_dir=data_dir, quick=quick, overrides=dict(overrides or {}),
-            plugins=list(plugins or []), predictions={k: str(Path(v).resolve()) for k, v in (predictions or {}).items()},
+            plugins=list(plugins or []),
+            predictions={k: str(Path(v).resolve()) for k, v in (predictions or {}).items()},
         )
         run = RunOptions(n_jobs=n_jobs, backend=chosen, fresh=fresh, progress=progress)
         aggregate = AggregateOptions(n_resamples=bootstrap, seed=seeds[0])

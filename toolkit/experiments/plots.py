@@ -12,9 +12,10 @@ from __future__ import annotations
 import io
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class FigureOptions:
         object.__setattr__(self, "formats", formats)
 
     @classmethod
-    def parse(cls, text: str, dpi: int = 200) -> "FigureOptions":
+    def parse(cls, text: str, dpi: int = 200) -> FigureOptions:
         """From a comma-separated option such as ``"png,pdf"``."""
         return cls(tuple(text.split(",")), dpi)
 

@@ -16,10 +16,11 @@ from __future__ import annotations
 import base64
 import logging
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import ConfigError

@@ -89,7 +89,9 @@ def _check_values(param: str, values: list[Any]) -> None:
                 raise ConfigError(f"--values for {param} must be integers of at least {least}, got {v!r}")
 
 
-def sweep_configs(base: CompareConfig, param: str, values: list[Any], *, inference_only: bool = False) -> list[CompareConfig]:
+def sweep_configs(
+    base: CompareConfig, param: str, values: list[Any], *, inference_only: bool = False,
+) -> list[CompareConfig]:
     """One configuration per value, tagged ``sweep_param`` / ``sweep_value``."""
     if param not in ("horizon", "pred_len", "obs_len"):
         _check_someone_accepts(base, "inference_dropout" if (param == "dropout" and inference_only) else param)
@@ -135,7 +137,8 @@ def _takers(base: CompareConfig, param: str) -> tuple[list[str], list[str]]:
 
 
 def _default_of(name: str, param: str) -> Any:
-    """The default of ``param`` in the constructor of the predictor ``name`` (``inspect.Parameter.empty`` when unknown)."""
+    """The default of ``param`` in the constructor of the predictor ``name`` (``inspect.Parameter.empty`` when
+    unknown)."""
     factory = get_predictor(split_recalibrated_name(name)[0]).factory
     cls = getattr(factory, "cls", factory)
     defaults = dict(getattr(factory, "defaults", {}) or {})

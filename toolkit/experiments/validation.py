@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Iterable, Sequence
 
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.predictors.devices import DEVICES, resolve_device

@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import weakref
 from collections import OrderedDict
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -372,7 +373,8 @@ def sample_statistics(
     if k is not None and not 1 <= k <= n_samples:
         raise ValueError(f"k must lie in 1..n_samples={n_samples}, got {k}")
     key = ("sample_statistics", tuple(lv.tolist()), int(n_samples), int(seed), k)
-    return MEMO.get((forecast, truth), key, lambda: _sample_statistics(forecast, truth, lv, int(n_samples), int(seed), k))
+    return MEMO.get((forecast, truth), key,
+                    lambda: _sample_statistics(forecast, truth, lv, int(n_samples), int(seed), k))
 
 
 def _sample_statistics(

@@ -10,8 +10,8 @@ step with bootstrap intervals over pedestrians.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

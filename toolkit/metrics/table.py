@@ -12,9 +12,9 @@ either, and :mod:`toolkit.evaluation.bootstrap` resamples both kinds the same wa
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
-from typing import Callable
 
 import numpy as np
 
@@ -251,7 +251,8 @@ METRICS: list[MetricSpec] = [
     MetricSpec("std_y", "std_y", "m", None, True, std_y, "{:.3f}", description="mean standard deviation along y",
                printed=False),
     *_best_of_k_specs(),
-    MetricSpec("coverage_path_95", "95 % path coverage", "%", None, True, lambda f, t: 100.0 * path_coverage(f, t, PATH_LEVEL),
+    MetricSpec("coverage_path_95", "95 % path coverage", "%", None, True,
+               lambda f, t: 100.0 * path_coverage(f, t, PATH_LEVEL),
                "{:.1f}", 100.0 * PATH_LEVEL,
                description="percentage of windows whose whole future path lies in the 95 % region (Gaussian: "
                            "Mahalanobis over the path vs chi-square with 2 horizon dof; samples: distance-ranked)"),
@@ -337,7 +338,7 @@ def metric_spec(key: str) -> MetricSpec:
 
 
 
-def apply_metrics(specs: "list[MetricSpec]", forecast: Forecast, target: object) -> dict[str, np.ndarray | None]:
+def apply_metrics(specs: list[MetricSpec], forecast: Forecast, target: object) -> dict[str, np.ndarray | None]:
     """Per-window values of each metric of ``specs``: ``spec.fn(forecast, target)`` as float arrays.
 
     Parameters

@@ -36,9 +36,10 @@ import importlib.util
 import inspect
 import io
 import json
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Collection, Mapping, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class Predictor(Protocol):
 
     name: str
 
-    def fit(self, train: Windows, val: Windows | None = None) -> "Predictor":
+    def fit(self, train: Windows, val: Windows | None = None) -> Predictor:
         """Learn from training windows (with their futures); return ``self``."""
         ...
 
@@ -157,7 +158,7 @@ class Capabilities:
         stochastic: bool | None = None,
         model_group: str | None = None,
         cost: str | float | None = None,
-    ) -> "Capabilities":
+    ) -> Capabilities:
         """The capabilities ``obj`` declares; arguments that are not None take precedence.
 
         Parameters
@@ -322,7 +323,7 @@ class BasePredictor:
         return {k: getattr(self, k) for k in self.param_names(**self.variant_settings())
                 if k not in self.runtime_params}
 
-    def set_params(self, **params: Any) -> "BasePredictor":
+    def set_params(self, **params: Any) -> BasePredictor:
         """Change hyper-parameters; unknown names raise ``ConfigError``."""
         valid = set(self.param_names(**self.variant_settings()))
         for k, v in params.items():
@@ -336,7 +337,7 @@ class BasePredictor:
         return {}
 
     # --------------------------------------------------------------- fitting
-    def fit(self, train: Windows, val: Windows | None = None) -> "BasePredictor":
+    def fit(self, train: Windows, val: Windows | None = None) -> BasePredictor:
         """Fit on training windows; returns ``self``.
 
         Parameters
@@ -413,7 +414,7 @@ class BasePredictor:
         return directory
 
     @classmethod
-    def load(cls, directory: str | Path) -> "BasePredictor":
+    def load(cls, directory: str | Path) -> BasePredictor:
         """Rebuild a predictor written by :meth:`save`: ``cls(**params)``, then its state.
 
         Raises

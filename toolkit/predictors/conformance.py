@@ -28,9 +28,10 @@ import json
 import re
 import tempfile
 import traceback
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Literal, overload
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -99,7 +100,8 @@ def _same(a: Forecast, b: Forecast, what: str) -> None:
         np.testing.assert_allclose(a.samples, b.samples, rtol=1e-6, atol=1e-8, err_msg=f"{what}: samples differ")
     assert (a.joint_cov is None) == (b.joint_cov is None), f"{what}: one forecast has a joint covariance, the other not"
     if a.joint_cov is not None:
-        np.testing.assert_allclose(a.joint_cov, b.joint_cov, rtol=1e-6, atol=1e-10, err_msg=f"{what}: joint_cov differs")
+        np.testing.assert_allclose(a.joint_cov, b.joint_cov, rtol=1e-6, atol=1e-10,
+                                   err_msg=f"{what}: joint_cov differs")
 
 
 def check_has_name_and_params(factory, data):

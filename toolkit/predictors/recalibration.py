@@ -312,7 +312,7 @@ class RecalibratedPredictor(BasePredictor):
             **{k: getattr(self, k) for k in self._own_param_names()},
         }
 
-    def set_params(self, **params: Any) -> "RecalibratedPredictor":
+    def set_params(self, **params: Any) -> RecalibratedPredictor:
         """Set own hyper-parameters; others go to the inner predictor."""
         own = set(self._own_param_names())
         inner_params = {k: v for k, v in params.items() if k not in own and k != "inner"}

@@ -47,10 +47,11 @@ import inspect
 import logging
 import sys
 import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
 from toolkit.predictors.base import BasePredictor, Capabilities, PredictorVariant

@@ -16,8 +16,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 from rich.console import Console, Group, RenderableType
 from rich.live import Live
@@ -331,7 +332,7 @@ class ProgressDisplay:
             self.state.on_change = None
             self._stop_live()
 
-    def start(self) -> "ProgressDisplay":
+    def start(self) -> ProgressDisplay:
         """Start drawing (``live``: a thread redraws four times a second)."""
         if self.mode == "live":
             def begin() -> None:
@@ -360,7 +361,7 @@ class ProgressDisplay:
         if self.state.on_change == self._changed:
             self.state.on_change = None
 
-    def __enter__(self) -> "ProgressDisplay":
+    def __enter__(self) -> ProgressDisplay:
         return self.start()
 
     def __exit__(self, *exc: Any) -> None:

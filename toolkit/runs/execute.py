@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import time
+from collections.abc import Callable
 from functools import partial
-from typing import Any, Callable
+from typing import Any
 
 from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.protocols import Split, make_split
@@ -126,7 +128,7 @@ def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Call
         return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)
     for phase in ("fit_seconds", "predict_seconds"):  # the evaluation's own clocks; the rest is scoring
         value = getattr(result, phase)
-        if value == value:
+        if not math.isnan(value):
             timings["score"] -= value
     timings["cpu"] = time.process_time() - cpu0
     timings["fit_cpu"], timings["predict_cpu"] = result.fit_cpu_seconds, result.predict_cpu_seconds

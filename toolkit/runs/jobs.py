@@ -85,7 +85,7 @@ class JobSpec:
         return d
 
     @staticmethod
-    def from_dict(d: dict[str, Any]) -> "JobSpec":
+    def from_dict(d: dict[str, Any]) -> JobSpec:
         d = dict(d)
         d["plugins"] = tuple(d.get("plugins", ()))
         return JobSpec(**d)

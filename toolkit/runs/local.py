@@ -40,8 +40,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from toolkit._io import atomic_write_text
 from toolkit.progress import Phase, set_quiet
@@ -169,7 +169,7 @@ def _worker_main(argv: list[str]) -> int:
 
 def _reason_from_log(log_path: Path) -> str:
     try:
-        lines = [l for l in log_path.read_text(errors="replace").splitlines() if l.strip()]
+        lines = [text for text in log_path.read_text(errors="replace").splitlines() if text.strip()]
     except OSError:
         return ""
     for line in reversed(lines):

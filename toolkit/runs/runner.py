@@ -42,9 +42,10 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Protocol
+from typing import Any, Protocol
 
 from joblib import Parallel, delayed
 
@@ -166,7 +167,8 @@ class RunSummary:
 def _groups(specs: list[JobSpec]) -> list[list[JobSpec]]:
     out: dict[tuple, list[JobSpec]] = {}
     for i, s in enumerate(specs):
-        g = (s.group, s.dataset, s.protocol, s.seed, json.dumps(s.tag, sort_keys=True, default=str)) if s.group else (i,)
+        g = ((s.group, s.dataset, s.protocol, s.seed, json.dumps(s.tag, sort_keys=True, default=str))
+             if s.group else (i,))
         out.setdefault(g, []).append(s)
     return list(out.values())
 
@@ -241,7 +243,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
             for group in groups:
                 recs: list[JobRecord] = []
 
-                def keep(rec: JobRecord) -> None:
+                def keep(rec: JobRecord, recs: list[JobRecord] = recs) -> None:
                     if rec.status == "ok":
                         store.put(rec)
                     ended(rec)

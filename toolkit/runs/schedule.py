@@ -33,8 +33,8 @@ idle share of the run's wall time.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 from toolkit.errors import ToolkitError
 from toolkit.predictors.base import COST_HINTS
@@ -42,7 +42,8 @@ from toolkit.predictors.registry import get_predictor
 from toolkit.runs.jobs import JobSpec
 from toolkit.runs.records import JobRecord, job_timings
 
-__all__ = ["SCORE_WEIGHT", "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first", "WorkerUse", "worker_use"]
+__all__ = ["SCORE_WEIGHT", "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first", "WorkerUse",
+           "worker_use"]
 
 #: Estimated cost of scoring one test window (every metric), in the units of the cost weights.
 SCORE_WEIGHT = 2.0
