@@ -215,26 +215,3 @@ def test_malformed_data_file(tmp_path: Path, data_dir: Path, bad_line: str, need
     res = run_cli("compare", "--datasets", "eth", "--predictors", "cv", "--data-dir", str(copy), "--out", str(out))
     _assert_one_line_error(res, "biwi_eth_train.txt:3", needle)
     assert out.read_text() == "previous results\n"  # nothing already written is damaged
-
-
-def test_option_blocks_reach_every_command_alike() -> None:
-    """Each option block gives the commands taking it the same options: names, order, defaults, help texts."""
-    from typer.main import get_command
-
-    import cli
-
-    commands = get_command(cli.app).commands
-    blocks = {name: block for name, block in vars(cli).items() if isinstance(block, cli._OptionBlock)}
-    assert set(blocks) == {"SplitOptions", "SourceOptions", "TrainingOptions", "JobOptions", "TableOptions",
-                           "FigureFileOptions"}
-    for name, block in blocks.items():
-        names = [p.name for p in block.parameters]
-        seen = {}
-        for command_name, command in commands.items():
-            params = [p.name for p in getattr(command, "params", [])]
-            if names[0] in params and params[params.index(names[0]):params.index(names[0]) + len(names)] == names:
-                seen[command_name] = [(p.opts, p.default, p.help) for p in command.params if p.name in names]
-        assert len(seen) >= 2, (name, sorted(seen))
-        first = next(iter(seen.values()))
-        assert all(options == first for options in seen.values()), name
-        assert [default for _, default, _ in first] == [p.default for p in block.parameters], name

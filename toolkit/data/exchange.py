@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import atomic_write_bytes, atomic_write_text
+from toolkit.choices import EXPORT_FORMATS
 from toolkit.data.protocols import Split
 from toolkit.errors import ConfigError, DataError
 from toolkit.windows import Windows
@@ -54,8 +55,6 @@ __all__ = [
     "EXPORT_FORMATS", "SplitFingerprint", "window_ids", "split_fingerprint", "export_windows", "sidecar_path",
 ]
 
-#: Formats of exported windows.
-EXPORT_FORMATS = ("npz", "ndjson")
 
 
 def _frame_text(frame: float) -> str:

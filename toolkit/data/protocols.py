@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.choices import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.datasets import Dataset, open_dataset
 from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.recordings import FRAME_DT, Recording, load_recording
@@ -69,8 +70,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-PROTOCOLS = ("within", "loo", "random")
-
 #: Share of a scene's training frames (the last ones) held out for validation under ``within``.
 WITHIN_VAL_FRACTION = 0.10
 #: Test share of the ``random`` protocol.
@@ -79,8 +78,6 @@ RANDOM_TEST_FRACTION = 0.20
 AGENT_ORDERS = ("appearance", "id", "random")
 #: Share of each recording's frames (the last ones) tested on under ``within``, for datasets of one's own.
 WITHIN_TEST_FRACTION = 0.20
-#: The protocol of a dataset card's own ``[split]``.
-CARD_PROTOCOL = "card"
 #: Frames per second of the ETH/UCY frame numbers (they step by 10 at 2.5 annotated frames a second).
 SCENE_FPS = 25.0
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from toolkit.choices import STRATIFICATIONS
 from toolkit.data.protocols import Split
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.metrics.categories import CATEGORIES, SUBTYPES, TIERS, difficulty_tiers, trajectory_categories
@@ -43,8 +44,6 @@ __all__ = [
     "partition_names", "check_by", "reference_forecast", "window_strata",
 ]
 
-#: What ``--by`` takes.
-STRATIFICATIONS = ("category", "difficulty")
 #: The constant-velocity Kalman filter behind the linearity check and the difficulty tiers.
 REFERENCE_PREDICTOR = "kalman-cv"
 #: The CSV column naming a row's stratum.

@@ -31,6 +31,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from toolkit.choices import FORMATS
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.evaluation.leaderboard import is_missing
 from toolkit.metrics.table import (
@@ -47,8 +48,6 @@ __all__ = [
     "render_baseline", "metric_legend", "format_value", "format_interval", "notes", "failures", "LEAKY_NOTE",
 ]
 
-#: Output formats of :func:`render_leaderboard`.
-FORMATS = ("table", "markdown", "latex", "csv", "json")
 
 #: How a leaky protocol is flagged in titles.
 LEAKY_NOTE = "LEAKY: train and test windows overlap"
@@ -138,13 +137,14 @@ class Group:
         return "-".join("".join(c if c.isalnum() else "_" for c in b) for b in bits)
 
 
-def _known_metric(key: str, option: str) -> MetricSpec:
+def _known_metric(key: str, option: str, *, or_all: bool = False) -> MetricSpec:
+    """The metric ``key``; ``or_all``: the option also takes ``all`` (``--metrics``, not ``--sort``)."""
     try:
         return metric_spec(key)
     except KeyError:
         keys = [m.key for m in LEADERBOARD_METRICS]
-        raise ConfigError(f"unknown metric {key!r} in {option}{did_you_mean(key, keys)}; "
-                          f"known: 'all' or {', '.join(keys)}") from None
+        known = ("'all' or " if or_all else "") + ", ".join(keys)
+        raise ConfigError(f"unknown metric {key!r} in {option}{did_you_mean(key, keys)}; known: {known}") from None
 
 
 def select_metrics(metrics: Sequence[str] | str | None, protocol: str | None = None,
@@ -176,7 +176,7 @@ def select_metrics(metrics: Sequence[str] | str | None, protocol: str | None = N
         return [metric_spec(k) for k in [*view_keys(protocol), *SCENE_VIEW_KEYS] if k not in absent]
     if [m.lower() for m in metrics] == ["all"]:
         return [m for m in LEADERBOARD_METRICS if m.key not in absent]
-    return [_known_metric(k, "--metrics") for k in dict.fromkeys(metrics)]
+    return [_known_metric(k, "--metrics", or_all=True) for k in dict.fromkeys(metrics)]
 
 
 def format_value(spec: MetricSpec, value: Any) -> str:

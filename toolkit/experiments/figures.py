@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from toolkit.choices import FIGURE_KINDS
 from toolkit.errors import ConfigError, DataMissingError
 from toolkit.evaluation.aggregate import (
     AggregateOptions,
@@ -53,7 +54,6 @@ _SWEEP_AXES = {"horizon": r"prediction horizon $T_f$ (s)", "pred_len": "predicte
                "dropout": "dropout probability p", "mc_samples": "MC passes N", "inference_dropout":
                "inference dropout probability p"}
 
-FIGURE_KINDS = ("window", "covariance", "reliability", "rank", "steps", "sweep", "strata", "all")
 
 #: The metrics of the figures per stratum (``compare --by``).
 STRATA_METRICS = ("ade", "coverage_95")

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import atomic_write_bytes
+from toolkit.choices import FIGURE_FORMATS
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.gaussian import symmetrise
 from toolkit.metrics.table import metric_spec
@@ -38,8 +39,6 @@ __all__ = [
     "axis_label",
 ]
 
-#: Formats a figure can be written in.
-FIGURE_FORMATS = ("png", "pdf", "svg")
 
 #: Long enough for a dashed line to look dashed in a legend.
 _HANDLE_LENGTH = 4.0

@@ -29,7 +29,7 @@ from typing import Any
 from toolkit.errors import ConfigError
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
-from toolkit.experiments.validation import check_dropout
+from toolkit.experiments.validation import check_dropout, check_finite
 from toolkit.predictors.registry import (
     accepted_params,
     get_predictor,
@@ -64,8 +64,10 @@ def parse_values(param: str, text: str | None) -> list[Any]:
             v: Any = int(t)
         except ValueError:
             try:
-                v = float(t)
-            except ValueError:
+                v = check_finite("--values", float(t))
+            except ValueError as exc:  # not a number: a text value; a number that is not finite: refused
+                if isinstance(exc, ConfigError):
+                    raise
                 v = t
         out.append(v)
     if not out:

@@ -10,6 +10,7 @@ including the Dask scheduler's address, is checked by
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from collections.abc import Iterable, Sequence
@@ -20,7 +21,7 @@ from toolkit.predictors.devices import DEVICES, resolve_device
 
 __all__ = [
     "check_choice", "check_window", "check_int", "check_dropout", "check_seeds", "check_out_file", "check_out_dir",
-    "check_device", "MIN_OBS_LEN",
+    "check_device", "check_finite", "MIN_OBS_LEN",
 ]
 
 #: Observed steps needed for the input features: velocities are backward differences of positions.
@@ -40,6 +41,25 @@ def check_choice(option: str, value: str, choices: Sequence[str]) -> str:
         if text.lower() == c.lower():
             return c
     raise ConfigError(f"unknown {option} {value!r}{did_you_mean(text, choices)}; known: {', '.join(choices)}")
+
+
+def check_finite(option: str, value: float | None) -> float | None:
+    """A number option that is a finite number: NaN and infinities are refused (``None`` passes: the default applies).
+
+    Every comparison with NaN is false, so a NaN would slip through the range
+    checks made later (a ``--job-timeout nan`` would never fire), and an
+    infinite window step divides by infinity.
+
+    Raises
+    ------
+    ConfigError
+        Naming the option and the value.
+    """
+    if value is None:
+        return None
+    if not math.isfinite(value):
+        raise ConfigError(f"{option} must be a finite number, got {value}")
+    return value
 
 
 def check_int(option: str, value: int | None, minimum: int, *, maximum: int | None = None,

@@ -15,12 +15,11 @@ checking ``cpu`` (and listing predictors) stays free of it.
 
 from __future__ import annotations
 
+from toolkit.choices import DEVICES
 from toolkit.errors import ConfigError
 
 __all__ = ["DEVICES", "resolve_device"]
 
-#: Device names a torch predictor accepts.
-DEVICES = ("auto", "cpu", "cuda")
 
 
 def resolve_device(device: str, option: str = "device") -> str:

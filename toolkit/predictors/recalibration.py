@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import to_jsonable
+from toolkit.choices import METHODS
 from toolkit.data.protocols import split_by_agent
 from toolkit.errors import ConfigError, PredictorError
 from toolkit.forecast import Forecast
@@ -85,8 +86,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Recalibration methods, as in ``--recalibrate`` (``none`` leaves a predictor as it is).
-METHODS = ("none", "scale", "conformal")
 #: Share of training windows held out for calibration when there are no validation windows.
 HOLDOUT_FRACTION = 0.2
 #: Seed of the inner forecast of the calibration windows.

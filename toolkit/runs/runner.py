@@ -49,6 +49,7 @@ from typing import Any, Protocol
 
 from joblib import Parallel, delayed
 
+from toolkit.choices import BACKENDS
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.runs.dask import check_scheduler_address, run_dask
 from toolkit.runs.display import DISPLAY_MODES, JobEvent, ProgressDisplay, RunProgress, job_label
@@ -61,7 +62,6 @@ from toolkit.runs.store import ResultStore
 
 __all__ = ["run_jobs", "RunOptions", "RunPaths", "RunSummary", "BACKENDS"]
 
-BACKENDS = ("local", "dask", "inline")
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +103,7 @@ class RunOptions:
 
     def check(self) -> None:
         """Raise ``ConfigError`` naming the option at fault (as the command line spells it)."""
-        if self.timeout is not None and self.timeout <= 0:
+        if self.timeout is not None and not self.timeout > 0:  # NaN too: it would never fire
             raise ConfigError(f"--job-timeout must be positive, got {self.timeout:g}")
         if self.n_jobs is not None and self.n_jobs < 1:
             raise ConfigError(f"--jobs must be >= 1, got {self.n_jobs}")
