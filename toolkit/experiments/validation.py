@@ -1,7 +1,7 @@
 """Checks of the options of a run, made before any job starts; each failure is one line naming the option.
 
 The command line calls these while parsing, so that a plain mistake
-(``--pred-len 0``, ``--out`` pointing at a directory) stops the command at
+(``--pred-len 0``, ``--out`` pointing at a directory, ``--dt nan``) stops the command at
 once with exit code 2 instead of failing after minutes of work (how jobs run,
 including the Dask scheduler's address, is checked by
 :meth:`toolkit.runs.runner.RunOptions.check`). Every function raises

@@ -48,6 +48,10 @@ Methods
 Names: the registry (:mod:`toolkit.predictors.registry`) owns
 ``<predictor>+scale`` and ``<predictor>+conformal`` and builds them from
 :data:`RECALIBRATORS`; this module knows nothing of names.
+
+The registry imports this module, and listing the registered predictors
+(``cli.py predictors``) must stay quick: the metrics (and scipy under them)
+and the data floor are imported by the functions that use them, when they run.
 """
 
 from __future__ import annotations
@@ -61,11 +65,8 @@ import numpy as np
 
 from toolkit._io import to_jsonable
 from toolkit.choices import METHODS
-from toolkit.data.protocols import split_by_agent
 from toolkit.errors import ConfigError, PredictorError
 from toolkit.forecast import Forecast
-from toolkit.metrics.calibration import NOMINAL_LEVELS
-from toolkit.metrics.coverage import mahalanobis_sq
 from toolkit.predictors.base import BasePredictor, class_path, import_class
 from toolkit.windows import Windows
 
@@ -110,6 +111,8 @@ def holdout_by_agent(windows: Windows, fraction: float = HOLDOUT_FRACTION) -> tu
     -------
     fit_part, held_out : Windows
     """
+    from toolkit.data.protocols import split_by_agent  # on use (see the module docstring)
+
     if not 0.0 < fraction < 1.0:
         raise ConfigError(f"holdout_fraction must lie in (0, 1), got {fraction}")
     n = len(windows)
@@ -153,6 +156,9 @@ def fit_variance_scale(
     ndarray, shape (horizon,)
         Factor per step (all equal unless ``per_step``).
     """
+    from toolkit.metrics.calibration import NOMINAL_LEVELS  # on use (see the module docstring)
+    from toolkit.metrics.coverage import mahalanobis_sq
+
     _check_probabilistic(forecast, "fit_variance_scale")
     if objective not in ("coverage", "likelihood"):
         raise ConfigError(f"objective must be 'coverage' or 'likelihood', got {objective!r}")
@@ -211,6 +217,8 @@ def fit_conformal_scale(
         (the ``q`` values) and ``guarantee`` (False when there are too few
         windows for the finite-sample guarantee).
     """
+    from toolkit.metrics.coverage import mahalanobis_sq  # on use (see the module docstring)
+
     _check_probabilistic(forecast, "fit_conformal_scale")
     if not 0.0 < coverage < 1.0:
         raise ConfigError(f"coverage must lie in (0, 1), got {coverage}")
