@@ -1,7 +1,8 @@
 """Start-up time of the command line: how long the commands that do no work take to answer.
 
-Each command runs in a fresh interpreter, as a user types it; the figure is
-the best wall time of ``--repeats`` runs (the least disturbed by other load):
+Each command runs in a fresh interpreter, as a user types it; the figures are
+the best wall time and the best CPU time (user + system, which other load on
+a shared machine disturbs far less) of ``--repeats`` runs:
 
 * ``python -c "import typer"`` (the floor: the interpreter and Typer alone),
 * ``python cli.py --version``, ``python cli.py -h``, ``python cli.py compare -h``,
@@ -20,14 +21,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import best_of  # noqa: E402
 
 COMMANDS = {
     'python -c "import typer"': ["-c", "import typer"],
@@ -39,9 +39,14 @@ COMMANDS = {
 HEAVY = ("torch", "scipy", "sklearn", "matplotlib", "pandas", "numpy", "toolkit.metrics")
 
 
-def run(args: list[str], root: Path) -> None:
-    """One command in a fresh interpreter from the checkout ``root``; it must succeed."""
+def run(args: list[str], root: Path) -> tuple[float, float]:
+    """Wall and CPU seconds of one command in a fresh interpreter from the checkout ``root``; it must succeed."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
     subprocess.run([sys.executable, *args], cwd=root, check=True, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def imported_by_cli(root: Path) -> list[str]:
@@ -58,13 +63,13 @@ def main() -> None:
     args = parser.parse_args()
     roots = {"this": ROOT} | ({"against": args.against.resolve()} if args.against else {})
     width = max(map(len, COMMANDS))
-    print(" " * width + "".join(f"  {name:>10}" for name in roots) + "   (best wall time)")
+    print(" " * width + "".join(f"  {name + ' wall':>12}  {name + ' CPU':>12}" for name in roots))
     for label, command in COMMANDS.items():
-        best = dict.fromkeys(roots, float("inf"))
+        best = {name: [float("inf"), float("inf")] for name in roots}
         for _ in range(args.repeats):  # interleaved: both checkouts see the same load
             for name, root in roots.items():
-                best[name] = min(best[name], best_of(1, lambda command=command, root=root: run(command, root)))
-        print(label.ljust(width) + "".join(f"  {best[name] * 1000:7.0f} ms" for name in roots))
+                best[name] = [min(b, s) for b, s in zip(best[name], run(command, root))]
+        print(label.ljust(width) + "".join(f"  {w * 1000:9.0f} ms  {c * 1000:9.0f} ms" for w, c in best.values()))
     for name, root in roots.items():
         loaded = imported_by_cli(root)
         print(f"heavy modules after 'import cli' ({name}): {', '.join(loaded) if loaded else 'none'}")
