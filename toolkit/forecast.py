@@ -10,19 +10,28 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolkit.gaussian import (
+    PSD_TOLERANCE,
     block_diagonal_joint,
     joint_step_blocks,
     psd_cholesky,
+    psd_defect,
     psd_factor,
-    symmetric_eigenvalues,
-    symmetrise,
 )
 
-__all__ = ["Forecast", "moments_from_samples", "SAMPLE_KINDS"]
+__all__ = ["Forecast", "moments_from_samples", "SAMPLE_KINDS", "MIN_SAMPLES"]
 
 #: How a forecast's sample paths come about: its own samples, whole paths drawn from its joint
 #: Gaussian over the horizon, or independent draws per step from its per-step Gaussians.
 SAMPLE_KINDS = ("native", "joint", "per-step")
+
+
+#: Fewest samples per window a sample forecast may hold (checked by :meth:`Forecast.check`, hence for
+#: every predictor's output and every prediction file). Two points always lie on a line, so the
+#: covariance of two samples is singular and every Gaussian score of it is the regularisation floor's
+#: (an NLL of the order of 1e12); a full-rank 2-D covariance needs three. Three is also the least
+#: the highest-density-region rank works with: it fits its KDE (bandwidth from a covariance) on the
+#: even-numbered samples (two) and ranks the truth among the odd-numbered ones (one).
+MIN_SAMPLES = 3
 
 
 def moments_from_samples(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,20 +201,27 @@ class Forecast:
         return block_diagonal_joint(self.cov)
 
     # ------------------------------------------------------------- validation
-    def check(self, *, psd_tol: float = 1e-9) -> None:
-        """Raise ``ValueError`` when values are not finite or a covariance is not PSD.
+    def check(self, *, psd_tol: float = PSD_TOLERANCE) -> None:
+        """Raise ``ValueError`` when values are not finite, a covariance is not PSD or samples are too few.
 
-        Symmetry and positive semi-definiteness are judged per window, relative
-        to that window's own scale (its largest absolute covariance entry), so
-        a window with a huge variance cannot excuse a negative eigenvalue in
-        another one.
+        Symmetry and positive semi-definiteness are judged per matrix (each
+        step's 2x2 covariance, each window's joint covariance), relative to
+        that matrix's own scale (:func:`toolkit.gaussian.psd_defect`), so
+        neither a large variance elsewhere nor a tiny scale can excuse a
+        negative eigenvalue. A sample forecast needs at least
+        :data:`MIN_SAMPLES` samples per window.
 
         Parameters
         ----------
         psd_tol : float
-            Tolerance, relative to each window's covariance scale, on negative
+            Tolerance, relative to each matrix's scale, on negative
             eigenvalues and on asymmetry.
         """
+        if self.samples is not None and self.samples.shape[1] < MIN_SAMPLES:
+            raise ValueError(
+                f"Forecast.samples holds {self.samples.shape[1]} sample(s) per window, fewer than the "
+                f"{MIN_SAMPLES} a sample forecast needs (a full-rank 2-D covariance needs 3 points)"
+            )
         if not np.all(np.isfinite(self.mean)):
             bad = int(np.argwhere(~np.isfinite(self.mean))[0][0])
             raise ValueError(f"Forecast.mean has non-finite values (first in window {bad})")
@@ -217,22 +233,10 @@ class Forecast:
             if not np.all(np.isfinite(cov)):
                 bad = int(np.argwhere(~np.isfinite(cov))[0][0])
                 raise ValueError(f"Forecast.cov has non-finite values (first in window {bad})")
-            if cov.shape[0] == 0:
-                return
-            # (n, 1) per-window scale, broadcast over the window's steps
-            scale = np.maximum(np.abs(cov).reshape(cov.shape[0], -1).max(axis=1), 1e-12)[:, None]
-            allowed = psd_tol * scale + 1e-12
-            asym = np.abs(cov[..., 0, 1] - cov[..., 1, 0])
-            if np.any(asym > allowed):
-                bad = int(np.argwhere(asym > allowed)[0][0])
-                raise ValueError(f"Forecast.cov is not symmetric (first in window {bad})")
-            eig = symmetric_eigenvalues(cov)[..., 0]  # smallest, (n, horizon)
-            if np.any(eig < -allowed):
-                bad_w, bad_s = (int(i) for i in np.argwhere(eig < -allowed)[0])
-                raise ValueError(
-                    f"Forecast.cov is not positive semi-definite (first in window {bad_w}, step {bad_s}, "
-                    f"eigenvalue {eig[bad_w, bad_s]:.3g} against the window's scale {scale[bad_w, 0]:.3g})"
-                )
+            defect = psd_defect(cov, psd_tol)
+            if defect is not None:
+                (w, step), what, detail = defect
+                raise ValueError(f"Forecast.cov is {what} (first in window {w}, step {step}; {detail})")
         if self.joint_cov is not None:
             _check_joint_psd(self.joint_cov, psd_tol)
 
@@ -320,26 +324,14 @@ def _check_blocks_agree(cov: np.ndarray, blocks: np.ndarray) -> None:
 def _check_joint_psd(joint: np.ndarray, psd_tol: float) -> None:
     """Raise ``ValueError`` unless every window's joint covariance ``(n, d, d)`` is finite, symmetric and PSD.
 
-    Tolerances are relative to each window's largest absolute entry.
+    Tolerances are relative to each window's joint scale (:func:`toolkit.gaussian.psd_defect`).
     """
     if joint.shape[0] == 0:
         return
     if not np.all(np.isfinite(joint)):
         bad = int(np.argwhere(~np.isfinite(joint))[0][0])
         raise ValueError(f"Forecast.joint_cov {joint.shape} has non-finite values (first in window {bad})")
-    scale = _window_scale(joint)
-    asym = np.abs(joint - np.swapaxes(joint, -1, -2)).reshape(joint.shape[0], -1).max(axis=1)
-    bad = np.flatnonzero(asym > psd_tol * scale)
-    if bad.size:
-        raise ValueError(
-            f"Forecast.joint_cov {joint.shape} is not symmetric (first in window {bad[0]}, "
-            f"asymmetry {asym[bad[0]]:.3g} at scale {scale[bad[0]]:.3g})"
-        )
-    smallest = np.linalg.eigvalsh(symmetrise(joint))[:, 0]
-    bad = np.flatnonzero(smallest < -psd_tol * scale)
-    if bad.size:
-        raise ValueError(
-            f"Forecast.joint_cov {joint.shape} is not positive semi-definite (first in window {bad[0]}, "
-            f"smallest eigenvalue {smallest[bad[0]]:.3g} at scale {scale[bad[0]]:.3g})"
-        )
-
+    defect = psd_defect(joint, psd_tol)
+    if defect is not None:
+        (w,), what, detail = defect
+        raise ValueError(f"Forecast.joint_cov {joint.shape} is {what} (first in window {w}; {detail})")

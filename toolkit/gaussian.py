@@ -51,6 +51,8 @@ __all__ = [
     "det_2x2",
     "det_and_inverse_2x2",
     "symmetric_eigenvalues",
+    "PSD_TOLERANCE",
+    "psd_defect",
     "clean_covariance",
     "diagonal_covariance",
     "add_to_diagonal",
@@ -74,6 +76,10 @@ __all__ = [
 #: Smallest variance (m^2): added to the diagonal by the regularised functions, the floor of the
 #: floored ones (squared for the Cholesky pivots) and the default eigenvalue floor of cleaning.
 VARIANCE_FLOOR = 1e-12
+#: Tolerance of every PSD check (:func:`psd_defect`), relative to each matrix's own scale.
+PSD_TOLERANCE = 1e-9
+#: The scale below which a matrix counts as zero in :func:`psd_defect` (the smallest normal float).
+_TINY_SCALE = float(np.finfo(np.float64).tiny)
 #: ``log(2 pi)``, the normalising constant of a bivariate Gaussian density.
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -140,6 +146,52 @@ def symmetric_eigenvalues(cov: np.ndarray) -> np.ndarray:
     ndarray, shape (..., 2)
     """
     return np.linalg.eigvalsh(symmetrise(cov))
+
+
+def psd_defect(matrices: np.ndarray, tol: float = PSD_TOLERANCE) -> tuple[tuple[int, ...], str, str] | None:
+    """The first matrix that is not symmetric positive semi-definite, judged relative to its own scale.
+
+    The one PSD check of the toolkit (forecasts, predictor outputs, prediction
+    files, recalibrated forecasts). A matrix's scale is the largest absolute
+    eigenvalue of its symmetric part (at least the smallest normal float), so
+    that a covariance of 1e-14 m^2 is held to the same relative standard as
+    one of 1 m^2: no absolute floor lets a tiny indefinite matrix through.
+    A matrix fails when its asymmetry ``max |m - m^T|`` exceeds
+    ``tol * scale`` or its smallest eigenvalue lies below ``-tol * scale``.
+
+    Parameters
+    ----------
+    matrices : ndarray, shape (..., d, d)
+        Finite square matrices (2x2 per-step covariances, or joint covariances
+        of whole paths).
+    tol : float
+        Relative tolerance on asymmetry and negative eigenvalues.
+
+    Returns
+    -------
+    (index, defect, detail) or None
+        ``None`` when every matrix passes; else the index of the first failing
+        matrix in the leading dimensions, ``"not symmetric"`` or ``"not
+        positive semi-definite"``, and the figures, e.g. ``"smallest
+        eigenvalue -2e-14 at its scale 1e-14"``.
+    """
+    matrices = np.asarray(matrices, dtype=np.float64)
+    lead = matrices.shape[:-2]
+    if matrices.size == 0:
+        return None
+    eig = np.linalg.eigvalsh(symmetrise(matrices))  # (..., d), ascending
+    scale = np.maximum(np.abs(eig).max(axis=-1), _TINY_SCALE)
+    asym = np.abs(matrices - np.swapaxes(matrices, -1, -2)).max(axis=(-1, -2))
+    bad = asym > tol * scale
+    if bad.any():
+        index = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), lead))
+        return index, "not symmetric", f"asymmetry {asym[index]:.3g} at its scale {scale[index]:.3g}"
+    bad = eig[..., 0] < -tol * scale
+    if bad.any():
+        index = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), lead))
+        return index, "not positive semi-definite", (f"smallest eigenvalue {eig[index][0]:.3g} "
+                                                      f"at its scale {scale[index]:.3g}")
+    return None
 
 
 def clean_covariance(cov: np.ndarray, floor: float = VARIANCE_FLOOR) -> np.ndarray:

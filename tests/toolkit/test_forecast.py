@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toolkit.forecast import Forecast, moments_from_samples
+from toolkit.errors import PredictorError
+from toolkit.forecast import MIN_SAMPLES, Forecast, moments_from_samples
+from toolkit.predictors.base import check_forecast
 
 
 def _cov(n: int, horizon: int) -> np.ndarray:
@@ -70,11 +72,41 @@ def test_sample_forecast_derives_its_covariance():
     np.testing.assert_allclose(f.cov[1, 2], np.cov(samples[1, :, 2].T, bias=True))
 
 
-def test_one_sample_gives_zero_covariance():
+def test_one_sample_gives_zero_covariance_and_fails_the_check():
     samples = np.ones((2, 1, 3, 2))
     f = Forecast(mean=np.ones((2, 3, 2)), samples=samples)
     np.testing.assert_array_equal(f.cov, np.zeros((2, 3, 2, 2)))
-    f.check()
+    with pytest.raises(ValueError, match=f"1 sample.*fewer than the {MIN_SAMPLES}"):
+        f.check()
+
+
+@pytest.mark.parametrize("n_samples", [1, 2])
+def test_a_predictor_giving_fewer_samples_than_the_minimum_is_refused_by_name(n_samples):
+    samples = np.random.default_rng(0).normal(size=(2, n_samples, 3, 2))
+    with pytest.raises(PredictorError, match=f"'few'.*{n_samples} sample"):
+        check_forecast(Forecast(mean=samples.mean(axis=1), samples=samples), 2, 3, "few")
+    enough = np.random.default_rng(0).normal(size=(2, MIN_SAMPLES, 3, 2))
+    check_forecast(Forecast(mean=enough.mean(axis=1), samples=enough), 2, 3, "few")
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-14, 1e-200])
+def test_an_indefinite_covariance_is_refused_at_any_scale(scale):
+    indefinite = scale * np.array([[1.0, 2.0], [2.0, 1.0]])  # eigenvalues 3 scale and -scale
+    cov = np.broadcast_to(indefinite, (2, 3, 2, 2)).copy()
+    with pytest.raises(ValueError, match="not positive semi-definite.*window 0, step 0"):
+        Forecast(mean=np.zeros((2, 3, 2)), cov=cov).check()
+    steps = np.array([[1.0, 0.9, 0.9], [0.9, 1.0, -0.9], [0.9, -0.9, 1.0]])  # PSD blocks, indefinite whole
+    joint = np.broadcast_to(scale * np.kron(steps, np.eye(2)), (2, 6, 6)).copy()
+    with pytest.raises(ValueError, match="joint_cov.*not positive semi-definite"):
+        Forecast(mean=np.zeros((2, 3, 2)), joint_cov=joint).check()
+    Forecast(mean=np.zeros((2, 3, 2)), cov=scale * _cov(2, 3)).check()
+
+
+def test_a_tiny_step_covariance_is_judged_on_its_own_scale_not_its_window():
+    cov = _cov(1, 2)
+    cov[0, 1] = 1e-12 * np.array([[1.0, 2.0], [2.0, 1.0]])  # indefinite, 1e12 times smaller than step 0
+    with pytest.raises(ValueError, match="window 0, step 1"):
+        Forecast(mean=np.zeros((1, 2, 2)), cov=cov).check()
 
 
 def test_explicit_covariance_wins_over_samples():

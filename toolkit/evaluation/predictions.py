@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,8 +43,8 @@ import numpy as np
 
 from toolkit.data.exchange import window_ids
 from toolkit.errors import ConfigError
-from toolkit.forecast import Forecast
-from toolkit.gaussian import joint_step_blocks, symmetric_eigenvalues, symmetrise
+from toolkit.forecast import BLOCK_AGREEMENT_TOL, MIN_SAMPLES, Forecast
+from toolkit.gaussian import PSD_TOLERANCE, joint_step_blocks, psd_defect
 from toolkit.predictors.base import BasePredictor
 from toolkit.windows import Windows
 
@@ -55,8 +56,6 @@ __all__ = [
 #: The job override that makes a job replay a prediction file: ``{"path", "sha256", "fingerprint"}``.
 PREDICTIONS_OVERRIDE = "predictions"
 
-#: Tolerance of the PSD check, relative to the largest covariance entry of the window.
-PSD_TOLERANCE = 1e-9
 
 
 def file_sha256(path: str | Path) -> str:
@@ -149,7 +148,94 @@ class PredictionTable:
         )
 
 
-def _load_npz(path: Path) -> dict[str, Any]:
+#: The arrays a prediction NPZ may hold; any other member is refused (it would be read for nothing).
+NPZ_KEYS = ("window_id", "mean", "cov", "samples", "joint_cov", "fingerprint")
+#: Bounds on what an NPZ declares, checked from its ``.npy`` headers before anything is decompressed:
+#: characters of a window id, future steps (when the horizon is not given), samples per window, and
+#: windows (when their number is not given).
+MAX_ID_CHARS = 256
+MAX_HORIZON = 1000
+MAX_FILE_SAMPLES = 10_000
+MAX_FILE_WINDOWS = 10_000_000
+
+
+def _npy_header(fh: Any) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype from the header of a ``.npy`` stream (the data is not read)."""
+    version = np.lib.format.read_magic(fh)
+    if version == (1, 0):
+        shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f".npy format version {version} is not supported")
+    return tuple(int(d) for d in shape), np.dtype(dtype)
+
+
+def _npz_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Each member's declared shape and dtype; ``ConfigError`` for an unknown, repeated or unreadable member."""
+    headers: dict[str, tuple[tuple[int, ...], np.dtype]] = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                if key not in NPZ_KEYS:
+                    raise ConfigError(f"{path}: unknown array {key!r} in a prediction NPZ (known: "
+                                      f"{', '.join(NPZ_KEYS)})")
+                if key in headers:
+                    raise ConfigError(f"{path}: array {key!r} occurs twice")
+                with zf.open(info) as fh:
+                    headers[key] = _npy_header(fh)
+    except ConfigError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is one line
+        raise ConfigError(f"{path}: not a readable NPZ file ({type(exc).__name__}: {exc})") from None
+    return headers
+
+
+def _check_npz_headers(path: Path, headers: dict, horizon: int | None, n_windows: int | None) -> None:
+    """Refuse declared shapes and dtypes that do not fit the format, before any array is decompressed."""
+    for key in ("window_id", "mean"):
+        if key not in headers:
+            raise ConfigError(f"{path}: no {key!r}")
+    id_shape, id_dtype = headers["window_id"]
+    if len(id_shape) != 1 or id_dtype.kind not in "USiu":
+        raise ConfigError(f"{path}: 'window_id' must be strings or integers of shape (n,), got {id_dtype} "
+                          f"{id_shape}")
+    chars = id_dtype.itemsize // (4 if id_dtype.kind == "U" else 1)
+    if id_dtype.kind in "US" and chars > MAX_ID_CHARS:
+        raise ConfigError(f"{path}: 'window_id' declares ids of {chars} characters (at most {MAX_ID_CHARS})")
+    n = id_shape[0]
+    if n_windows is not None and n > 2 * n_windows + 1000:  # a few extra ones are read, to name them
+        raise ConfigError(f"{path}: 'window_id' declares {n} windows, the split has {n_windows}")
+    if n > MAX_FILE_WINDOWS:
+        raise ConfigError(f"{path}: 'window_id' declares {n} windows (at most {MAX_FILE_WINDOWS})")
+    mean_shape = headers["mean"][0]
+    h: Any = horizon
+    if h is None:
+        h = mean_shape[1] if len(mean_shape) == 3 and 0 < mean_shape[1] <= MAX_HORIZON else f"H <= {MAX_HORIZON}"
+    s: Any = f"S <= {MAX_FILE_SAMPLES}"
+    if "samples" in headers and len(headers["samples"][0]) == 4 and headers["samples"][0][1] <= MAX_FILE_SAMPLES:
+        s = headers["samples"][0][1]
+    h2 = 2 * h if isinstance(h, int) else "2H"
+    expected = {"mean": (n, h, 2), "cov": (n, h, 2, 2), "samples": (n, s, h, 2), "joint_cov": (n, h2, h2)}
+    for key, want in expected.items():
+        if key not in headers:
+            continue
+        shape, dtype = headers[key]
+        if shape != want:
+            shown = "(" + ", ".join(str(w) for w in want) + ")"
+            raise ConfigError(f"{path}: {key!r} has shape {shape}, expected {shown}")
+        if dtype.kind not in "fiu":
+            raise ConfigError(f"{path}: {key!r} is not numeric (dtype {dtype})")
+    if "fingerprint" in headers:
+        shape, dtype = headers["fingerprint"]
+        if shape != () or dtype.kind not in "US" or dtype.itemsize > 4 * MAX_ID_CHARS:
+            raise ConfigError(f"{path}: 'fingerprint' must be one string, got {dtype} {shape}")
+
+
+def _load_npz(path: Path, horizon: int | None = None, n_windows: int | None = None) -> dict[str, Any]:
+    """The arrays of a prediction NPZ, each loaded only after its declared shape and dtype passed."""
+    _check_npz_headers(path, _npz_headers(path), horizon, n_windows)
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
@@ -157,28 +243,66 @@ def _load_npz(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not a readable NPZ file ({type(exc).__name__}: {exc})") from None
 
 
+def _is_id(value: Any) -> bool:
+    """Whether a JSON value may name a window or a scene: a string or an integer (never a float or a bool)."""
+    return isinstance(value, str) or (isinstance(value, int) and not isinstance(value, bool))
+
+
+def _json_number(path: Path, number: int, owner: dict, key: str, what: str) -> float:
+    """``owner[key]`` as a finite float; ``ConfigError`` naming the file, line and field otherwise."""
+    value = owner[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{path}:{number}: {what} {key!r} must be a number, got {json.dumps(value)[:40]}")
+    value = float(value)
+    if not np.isfinite(value):
+        raise ConfigError(f"{path}:{number}: {what} {key!r} is not finite")
+    return value
+
+
 def _trajnet_tracks(path: Path, docs: list[tuple[int, dict]], fingerprint: str | None) -> dict[str, Any]:
-    """Trajnet++-style predictions: ``scene`` lines naming windows, ``track`` lines of their future steps."""
+    """Trajnet++-style predictions: ``scene`` lines naming windows, ``track`` lines of their future steps.
+
+    A repeated ``(scene, prediction_number, frame)`` is an error naming both lines.
+    """
     scenes: dict[Any, str] = {}
     points: dict[str, dict[int, dict[float, tuple[float, float]]]] = {}
+    seen: dict[tuple[str, int, float], int] = {}
     for number, doc in docs:
         if "scene" in doc:
             scene = doc["scene"]
-            if "id" not in scene or "window_id" not in scene:
-                raise ConfigError(f"{path}:{number}: a scene line needs 'id' and 'window_id'")
+            if not isinstance(scene, dict) or "id" not in scene or "window_id" not in scene:
+                raise ConfigError(f"{path}:{number}: a scene line needs an object with 'id' and 'window_id'")
+            for key in ("id", "window_id"):
+                if not _is_id(scene[key]):
+                    raise ConfigError(f"{path}:{number}: scene {key!r} must be a string or an integer, "
+                                      f"got {json.dumps(scene[key])[:40]}")
             scenes[scene["id"]] = str(scene["window_id"])
             points.setdefault(str(scene["window_id"]), {})
     for number, doc in docs:
         if "track" not in doc:
             continue
         track = doc["track"]
-        try:
-            window = scenes[track["scene_id"]]
-            k = int(track.get("prediction_number", 0))
-            points[window].setdefault(k, {})[float(track["f"])] = (float(track["x"]), float(track["y"]))
-        except KeyError as exc:
+        if not isinstance(track, dict):
+            raise ConfigError(f"{path}:{number}: 'track' must be an object, got {json.dumps(track)[:40]}")
+        missing = [k for k in ("scene_id", "f", "x", "y") if k not in track]
+        if missing:
             raise ConfigError(f"{path}:{number}: a track line needs 'scene_id' of a scene line, 'f', 'x', 'y' "
-                              f"(missing {exc})") from None
+                              f"(missing {missing[0]!r})")
+        scene_id = track["scene_id"]
+        if not _is_id(scene_id) or scene_id not in scenes:
+            raise ConfigError(f"{path}:{number}: track 'scene_id' {json.dumps(scene_id)[:40]} is not the id of "
+                              "a scene line")
+        k = track.get("prediction_number", 0)
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise ConfigError(f"{path}:{number}: track 'prediction_number' must be an integer >= 0, "
+                              f"got {json.dumps(k)[:40]}")
+        frame, x, y = (_json_number(path, number, track, key, "track") for key in ("f", "x", "y"))
+        window = scenes[scene_id]
+        first = seen.setdefault((window, k, frame), number)
+        if first != number:
+            raise ConfigError(f"{path}:{number}: repeats the track of scene {scene_id!r}, prediction {k}, "
+                              f"frame {frame:g} (first at line {first})")
+        points[window].setdefault(k, {})[frame] = (x, y)
     ids = list(points)
     if not ids:
         raise ConfigError(f"{path}: no forecast")
@@ -205,34 +329,59 @@ def _trajnet_tracks(path: Path, docs: list[tuple[int, dict]], fingerprint: str |
     return out
 
 
+def _json_array(path: Path, number: int, doc: dict, key: str) -> np.ndarray | None:
+    """``doc[key]`` as a float array (``None`` when absent); ``ConfigError`` naming the line when not numbers."""
+    value = doc.get(key)
+    if value is None:
+        return None
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{path}:{number}: {key!r} is not a nested list of numbers of one shape") from None
+    if array.dtype != np.float64 or array.ndim == 0:
+        raise ConfigError(f"{path}:{number}: {key!r} is not a nested list of numbers")
+    return array
+
+
 def _load_ndjson(path: Path) -> dict[str, Any]:
     fingerprint, ids, mean, cov, samples, joint = None, [], [], [], [], []
     try:
-        lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
-    except (OSError, UnicodeDecodeError) as exc:
+        text = path.read_bytes().decode("utf-8-sig")
+    except OSError as exc:
         raise ConfigError(f"{path}: cannot be read ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); a prediction file is .npz or ndjson") from None
     docs = []
-    for number, line in enumerate(lines, start=1):
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
         try:
-            docs.append((number, json.loads(line)))
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"{path}:{number}: not JSON ({exc.msg})") from None
-    for _, doc in docs:
+            doc = json.loads(line)
+        except (json.JSONDecodeError, RecursionError) as exc:
+            raise ConfigError(f"{path}:{number}: not JSON ({getattr(exc, 'msg', 'nested too deeply')})") from None
+        if not isinstance(doc, dict):
+            raise ConfigError(f"{path}:{number}: expected a JSON object, got {json.dumps(doc)[:40]}")
+        docs.append((number, doc))
+    for number, doc in docs:
         if "fingerprint" in doc and "window_id" not in doc:
+            if not isinstance(doc["fingerprint"], str):
+                raise ConfigError(f"{path}:{number}: 'fingerprint' must be a string")
             fingerprint = doc["fingerprint"]
     if any("scene" in doc or "track" in doc for _, doc in docs):
         return _trajnet_tracks(path, docs, fingerprint)
     for number, doc in docs:
         if "fingerprint" in doc and "window_id" not in doc:
-            fingerprint = doc["fingerprint"]
             continue
         if "window_id" not in doc or "mean" not in doc:
             raise ConfigError(f"{path}:{number}: a forecast line needs 'window_id' and 'mean'")
+        if not _is_id(doc["window_id"]):
+            raise ConfigError(f"{path}:{number}: 'window_id' must be a string or an integer, "
+                              f"got {json.dumps(doc['window_id'])[:40]}")
         ids.append(str(doc["window_id"]))
-        mean.append(doc["mean"])
-        cov.append(doc.get("cov"))
-        samples.append(doc.get("samples"))
-        joint.append(doc.get("joint_cov"))
+        mean.append(_json_array(path, number, doc, "mean"))
+        cov.append(_json_array(path, number, doc, "cov"))
+        samples.append(_json_array(path, number, doc, "samples"))
+        joint.append(_json_array(path, number, doc, "joint_cov"))
     out: dict[str, Any] = {"window_id": np.asarray(ids, dtype=str)}
     if fingerprint is not None:
         out["fingerprint"] = np.asarray(fingerprint)
@@ -242,11 +391,25 @@ def _load_ndjson(path: Path) -> dict[str, Any]:
             first = ids[given.index(False)]
             raise ConfigError(f"{path}: window {first} has no {key!r} while others have one")
         if values and all(given):
-            try:
-                out[key] = np.asarray(values, dtype=np.float64)
-            except ValueError:
-                raise ConfigError(f"{path}: {key!r} has different shapes in different windows") from None
+            shapes = {v.shape for v in values}
+            if len(shapes) > 1:
+                first = next(i for i, v in zip(ids, values) if v.shape != values[0].shape)
+                raise ConfigError(f"{path}: {key!r} has shape {values[0].shape[:4]} in window {ids[0]} but "
+                                  f"{next(v.shape for v in values if v.shape != values[0].shape)[:4]} in window "
+                                  f"{first}")
+            out[key] = np.stack(values)
     return out
+
+
+def _is_zip(path: Path) -> bool:
+    """Whether a prediction file is an NPZ: a ``.npz`` suffix in any case, or a zip archive's first bytes."""
+    if path.suffix.lower() == ".npz":
+        return True
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(4) == b"PK\x03\x04"
+    except OSError:
+        return False
 
 
 def _check_shape(path: Path, key: str, value: np.ndarray, expected: tuple, ids: np.ndarray) -> np.ndarray:
@@ -255,24 +418,30 @@ def _check_shape(path: Path, key: str, value: np.ndarray, expected: tuple, ids: 
     if not ok:
         shown = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
         raise ConfigError(f"{path}: {key!r} has shape {value.shape}, expected {shown}")
-    try:
-        value = value.astype(np.float64)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{path}: {key!r} is not numeric") from None
+    if value.dtype.kind not in "fiu":
+        raise ConfigError(f"{path}: {key!r} is not numeric (dtype {value.dtype})")
+    value = value.astype(np.float64)
     finite = np.isfinite(value).reshape(value.shape[0], -1).all(axis=1)
     if not finite.all():
         raise ConfigError(f"{path}: {key!r} has non-finite values in window {ids[np.argmin(finite)]}")
     return value
 
 
-def read_predictions(path: str | Path, *, horizon: int | None = None) -> PredictionTable:
-    """Read and check a prediction file (``.npz``, else ndjson).
+def read_predictions(path: str | Path, *, horizon: int | None = None, n_windows: int | None = None) -> PredictionTable:
+    """Read and check a prediction file (``.npz`` in any case, or any zip archive; else ndjson).
+
+    An NPZ's arrays are checked from their ``.npy`` headers (names among
+    :data:`NPZ_KEYS`, shapes, dtypes, the bounds ``MAX_*``) before any is
+    decompressed, so that a small file cannot make the reader allocate much.
 
     Parameters
     ----------
     path : str or Path
     horizon : int, optional
         Expected number of future steps ``H``.
+    n_windows : int, optional
+        Windows of the split scored: the file may declare at most ``2 n_windows + 1000`` (a few
+        extra ones are read, so that the error can name them).
 
     Returns
     -------
@@ -288,13 +457,16 @@ def read_predictions(path: str | Path, *, horizon: int | None = None) -> Predict
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"prediction file {path} does not exist")
-    data = _load_npz(path) if path.suffix == ".npz" else _load_ndjson(path)
+    data = _load_npz(path, horizon, n_windows) if _is_zip(path) else _load_ndjson(path)
     for key in ("window_id", "mean"):
         if key not in data:
             raise ConfigError(f"{path}: no {key!r}")
     if "fingerprint" not in data:
         raise ConfigError(f"{path}: no 'fingerprint' (copy it from the exported windows or their .json sidecar)")
-    ids = np.asarray(data["window_id"]).astype(str)
+    ids = np.asarray(data["window_id"])
+    if ids.dtype.kind not in "USiu":
+        raise ConfigError(f"{path}: 'window_id' must be strings or integers, got dtype {ids.dtype}")
+    ids = ids.astype(str)
     if ids.ndim != 1:
         raise ConfigError(f"{path}: 'window_id' has shape {ids.shape}, expected (n,)")
     unique, counts = np.unique(ids, return_counts=True)
@@ -305,18 +477,14 @@ def read_predictions(path: str | Path, *, horizon: int | None = None) -> Predict
     h = mean.shape[1]
     cov = _check_shape(path, "cov", data["cov"], (n, h, 2, 2), ids) if "cov" in data else None
     samples = _check_shape(path, "samples", data["samples"], (n, None, h, 2), ids) if "samples" in data else None
-    if samples is not None and samples.shape[1] < 1:
-        raise ConfigError(f"{path}: 'samples' holds no sample")
+    if samples is not None and samples.shape[1] < MIN_SAMPLES:
+        raise ConfigError(f"{path}: 'samples' holds {samples.shape[1]} sample(s) per window, fewer than the "
+                          f"{MIN_SAMPLES} a sample forecast needs (a full-rank 2-D covariance needs 3 points)")
     if cov is not None:
-        scale = np.maximum(np.abs(cov).reshape(n, -1).max(axis=1), 1e-12)[:, None]
-        asym = np.abs(cov[..., 0, 1] - cov[..., 1, 0]) > PSD_TOLERANCE * scale + 1e-12
-        if asym.any():
-            raise ConfigError(f"{path}: 'cov' is not symmetric in window {ids[np.argmax(asym.any(axis=1))]}")
-        negative = symmetric_eigenvalues(cov).min(axis=-1) < -PSD_TOLERANCE * scale - 1e-12
-        if negative.any():
-            w = int(np.argmax(negative.any(axis=1)))
-            step = int(np.argmax(negative[w]))
-            raise ConfigError(f"{path}: 'cov' is not positive semi-definite in window {ids[w]} (step {step})")
+        defect = psd_defect(cov, PSD_TOLERANCE)
+        if defect is not None:
+            (w, step), what, detail = defect
+            raise ConfigError(f"{path}: 'cov' is {what} in window {ids[w]} (step {step}; {detail})")
     joint = None
     if "joint_cov" in data:
         joint = _check_shape(path, "joint_cov", data["joint_cov"], (n, 2 * h, 2 * h), ids)
@@ -328,18 +496,13 @@ def read_predictions(path: str | Path, *, horizon: int | None = None) -> Predict
 def _check_joint(path: Path, joint: np.ndarray, cov: np.ndarray | None, ids: np.ndarray) -> None:
     """Symmetric PSD joint covariances ``(n, 2H, 2H)`` whose diagonal blocks agree with ``cov`` ``(n, H, 2, 2)``."""
     n = joint.shape[0]
-    scale = np.maximum(np.abs(joint).reshape(n, -1).max(axis=1), 1e-12)
-    asym = np.abs(joint - np.swapaxes(joint, 1, 2)).reshape(n, -1).max(axis=1) > PSD_TOLERANCE * scale + 1e-12
-    if asym.any():
-        raise ConfigError(f"{path}: 'joint_cov' is not symmetric in window {ids[np.argmax(asym)]}")
-    smallest = np.linalg.eigvalsh(symmetrise(joint)).min(axis=1)
-    negative = smallest < -1e-8 * scale - 1e-12
-    if negative.any():
-        w = int(np.argmax(negative))
-        raise ConfigError(f"{path}: 'joint_cov' is not positive semi-definite in window {ids[w]} "
-                          f"(smallest eigenvalue {smallest[w]:.3g})")
+    defect = psd_defect(joint, PSD_TOLERANCE)
+    if defect is not None:
+        (w,), what, detail = defect
+        raise ConfigError(f"{path}: 'joint_cov' is {what} in window {ids[w]} ({detail})")
+    scale = np.maximum(np.abs(joint).reshape(n, -1).max(axis=1), 1e-300)
     if cov is not None:
-        gap = np.abs(joint_step_blocks(joint) - cov).reshape(n, -1).max(axis=1) > 1e-8 * scale + 1e-12
+        gap = np.abs(joint_step_blocks(joint) - cov).reshape(n, -1).max(axis=1) > BLOCK_AGREEMENT_TOL * scale
         if gap.any():
             raise ConfigError(f"{path}: 'cov' disagrees with the diagonal blocks of 'joint_cov' in window "
                               f"{ids[np.argmax(gap)]}")

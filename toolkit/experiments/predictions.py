@@ -98,7 +98,8 @@ def prediction_jobs(config) -> list[JobSpec]:
     specs = []
     for name, path in config.predictions.items():
         path = str(Path(path).resolve())
-        read_predictions(path, horizon=config.pred_len).check_windows(np.asarray(ids, dtype=str), fingerprint.digest)
+        read_predictions(path, horizon=config.pred_len, n_windows=len(ids)).check_windows(
+            np.asarray(ids, dtype=str), fingerprint.digest)
         params = {"path": path, "sha256": file_sha256(path), "fingerprint": fingerprint.digest}
         for c in dataset_choices(config):
             specs.append(JobSpec(

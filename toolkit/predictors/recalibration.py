@@ -65,7 +65,7 @@ from toolkit.errors import ConfigError, PredictorError
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.metrics.coverage import mahalanobis_sq
-from toolkit.predictors.base import BasePredictor, class_path, import_class
+from toolkit.predictors.base import BasePredictor, check_forecast, class_path, import_class
 from toolkit.windows import Windows
 
 __all__ = [
@@ -336,6 +336,8 @@ class RecalibratedPredictor(BasePredictor):
             self.inner.fit(fit_part, None)
             source = "train-holdout"
         forecast = self.inner.predict(calibration.observed(), calibration.pred_len, seed=CALIBRATION_SEED)
+        if isinstance(forecast, Forecast):
+            check_forecast(forecast, len(calibration), calibration.pred_len, self._inner_name())
         if not isinstance(forecast, Forecast) or forecast.cov is None:
             raise PredictorError(
                 f"{self.name}: inner predictor {getattr(self.inner, 'name', '?')!r} gives no covariance "
@@ -363,7 +365,12 @@ class RecalibratedPredictor(BasePredictor):
         forecast = self.inner.predict(obs, horizon, seed=seed)
         if not isinstance(forecast, Forecast) or forecast.cov is None:
             raise PredictorError(f"{self.name}: inner forecast has no covariance or samples to rescale")
-        return scale_forecast(forecast, self.factors_for(horizon))
+        check_forecast(forecast, len(obs), horizon, self._inner_name())
+        return check_forecast(scale_forecast(forecast, self.factors_for(horizon)), len(obs), horizon, self.name)
+
+    def _inner_name(self) -> str:
+        """How messages name the inner predictor: ``"<own name>'s inner <inner name>"``."""
+        return f"{self.name}'s inner {getattr(self.inner, 'name', type(self.inner).__name__)}"
 
     def describe_fit(self) -> dict[str, Any]:
         """The fitted factor(s), where they were calibrated, and the inner predictor's own fit."""
