@@ -15,7 +15,11 @@ and the line at fault.
     appearance. A UTF-8 byte-order mark and CRLF line ends are accepted.
 ``trajnet``
     Trajnet++ ndjson: one JSON object a line, ``{"scene": {...}}`` (skipped)
-    or ``{"track": {"f": frame, "p": agent, "x": x, "y": y}}``.
+    or ``{"track": {"f": frame, "p": agent, "x": x, "y": y}}``; ``p`` a
+    number or a string. A UTF-8 byte-order mark is accepted.
+
+Agent ids are read as text, never through a float (:func:`agent_codes`):
+ids beyond 2**53 stay distinct agents.
 ``sdd``
     Stanford Drone Dataset annotations: ``track_id xmin ymin xmax ymax frame
     lost occluded generated "label"`` separated by spaces, in pixels. The
@@ -29,14 +33,15 @@ import csv
 import json
 import math
 from dataclasses import dataclass
+from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
 
 from toolkit.errors import ConfigError, DataError, DataMissingError
 
-__all__ = ["FORMATS", "Table", "detect_format", "read_csv_table", "read_sdd", "read_table", "read_trajnet",
-           "sorted_frame_rows"]
+__all__ = ["FORMATS", "EXACT_ID_LIMIT", "Table", "agent_codes", "detect_format", "read_csv_table", "read_sdd",
+           "read_table", "read_trajnet", "sorted_frame_rows"]
 
 #: Formats :func:`toolkit.data.recordings.load_recording` reads (``social-gan`` is the ETH/UCY text format).
 FORMATS = ("social-gan", "csv", "trajnet", "sdd")
@@ -122,19 +127,58 @@ def sorted_frame_rows(path: Path, rows: np.ndarray, lines: list[int], agent: str
     return rows
 
 
-def _agent_codes(path: Path, ids: list[str], lines: list[int]) -> list[float]:
-    """Agent ids as numbers: as written when every id is a finite number, else 1, 2, ... by first appearance."""
+#: Agent ids of this magnitude or more may not survive a float (2**53 + 1 becomes 2**53).
+EXACT_ID_LIMIT = 2.0 ** 53
+
+
+def _id_key(text: str) -> object:
+    """What identifies an agent id as written: its exact decimal value for a finite number ("1" and "1.0"
+    are one agent, 2**53 and 2**53 + 1 are two), else the text itself."""
+    try:
+        value = Decimal(text)
+    except InvalidOperation:
+        return text
+    return value if value.is_finite() else text
+
+
+def agent_codes(path: Path, ids: list[str], lines: list[int]) -> list[float]:
+    """Agent ids as the float codes of the rows, from the ids as written (text, never a float first).
+
+    The ids are kept as written when every one is a finite number below
+    :data:`EXACT_ID_LIMIT` in magnitude (so that a float holds it exactly);
+    otherwise (names such as ``ped_a``, or ids beyond 2**53) the agents are
+    numbered 1, 2, ... in order of first appearance, ids that are equal as
+    decimal numbers being one agent.
+
+    Parameters
+    ----------
+    path : Path
+        The file, for the message.
+    ids : list of str
+        The agent id of each row, as written.
+    lines : list of int
+        The file's line number of each row.
+
+    Returns
+    -------
+    list of float
+
+    Raises
+    ------
+    DataError
+        An empty id.
+    """
     try:
         numbers = [float(a) for a in ids]
     except ValueError:
         numbers = None
-    if numbers is not None and all(math.isfinite(v) for v in numbers):
+    if numbers is not None and all(math.isfinite(v) and abs(v) < EXACT_ID_LIMIT for v in numbers):
         return numbers
     for a, line in zip(ids, lines):
         if not a:
             raise DataError(f"{path}:{line}: empty agent id")
-    first: dict[str, float] = {}
-    return [first.setdefault(a, float(len(first) + 1)) for a in ids]
+    first: dict[object, float] = {}
+    return [first.setdefault(_id_key(a), float(len(first) + 1)) for a in ids]
 
 
 def _split_csv(line: str) -> list[str]:
@@ -204,7 +248,7 @@ def read_csv_table(path: str | Path, columns: dict[str, str] | None = None) -> T
             0.0 if k == "agent_id" else _number(path, i + 1, parts[j], mapping[k]) for j, k in zip(idx, order)
         ))
         line_of.append(i + 1)
-    codes = _agent_codes(path, ids, line_of)
+    codes = agent_codes(path, ids, line_of)
     values = [(v[0], c, *v[2:]) for v, c in zip(values, codes)]
     rows = _finish(path, values, line_of, len(lines))
     if has_t:
@@ -228,7 +272,7 @@ def read_trajnet(path: str | Path) -> Table:
     """
     path = Path(path)
     lines = _decode(path)
-    values, line_of = [], []
+    values, line_of, ids = [], [], []
     for i, raw in enumerate(lines):
         s = raw.strip()
         if not s:
@@ -237,6 +281,8 @@ def read_trajnet(path: str | Path) -> Table:
             obj = json.loads(s)
         except json.JSONDecodeError as exc:
             raise DataError(f"{path}:{i + 1}: not JSON ({exc.msg} at column {exc.colno})") from None
+        except RecursionError:
+            raise DataError(f"{path}:{i + 1}: JSON nested too deeply") from None
         if not isinstance(obj, dict) or not ({"scene", "track"} & set(obj)):
             raise DataError(f"{path}:{i + 1}: expected a {{\"scene\": ...}} or {{\"track\": ...}} object")
         if "track" not in obj:
@@ -244,9 +290,22 @@ def read_trajnet(path: str | Path) -> Table:
         track = obj["track"]
         if not isinstance(track, dict) or not {"f", "p", "x", "y"} <= set(track):
             raise DataError(f"{path}:{i + 1}: a track needs the keys f, p, x and y")
-        values.append(tuple(_number(path, i + 1, str(track[k]), k) for k in ("f", "p", "x", "y")))
+        agent = track["p"]
+        if isinstance(agent, bool) or not isinstance(agent, (str, int, float)):
+            raise DataError(f"{path}:{i + 1}: p is not a number or a string: {json.dumps(agent)[:40]}")
+        ids.append(str(agent))
+        values.append(tuple(0.0 if k == "p" else _json_number(path, i + 1, track[k], k) for k in ("f", "p", "x", "y")))
         line_of.append(i + 1)
+    codes = agent_codes(path, ids, line_of)
+    values = [(v[0], c, *v[2:]) for v, c in zip(values, codes)]
     return Table(rows=_finish(path, values, line_of, len(lines)))
+
+
+def _json_number(path: Path, line: int, value: object, what: str) -> float:
+    """A JSON value that must be a finite number (a numeric string is read too); names file, line, field."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise DataError(f"{path}:{line}: {what} is not a number: {json.dumps(value)[:40]}")
+    return _number(path, line, str(value), what)
 
 
 def read_sdd(path: str | Path, labels: tuple[str, ...] | list[str] | None = None) -> Table:
@@ -272,7 +331,7 @@ def read_sdd(path: str | Path, labels: tuple[str, ...] | list[str] | None = None
     path = Path(path)
     keep = None if labels is None else {str(lab).strip('"').lower() for lab in labels}
     lines = _decode(path)
-    values, line_of = [], []
+    values, line_of, ids = [], [], []
     for i, raw in enumerate(lines):
         s = raw.strip()
         if not s or s.startswith("#"):
@@ -289,10 +348,13 @@ def read_sdd(path: str | Path, labels: tuple[str, ...] | list[str] | None = None
         if lost == 1 or (keep is not None and label.lower() not in keep):
             continue
         values.append((frame, tid, 0.5 * (x0 + x1), 0.5 * (y0 + y1)))
+        ids.append(parts[0])
         line_of.append(i + 1)
     if not values and lines:
         what = "no rows" if keep is None else f"no rows labelled {', '.join(sorted(keep))} that are not lost"
         raise DataError(f"{path}:{len(lines)}: the file holds {what}")
+    codes = agent_codes(path, ids, line_of)
+    values = [(v[0], c, *v[2:]) for v, c in zip(values, codes)]
     return Table(rows=_finish(path, values, line_of, len(lines)))
 
 

@@ -40,8 +40,9 @@ log = logging.getLogger(__name__)
 PARSED_CACHE_ENV_VAR = "TRAJ_PARSED_CACHE"
 #: Files smaller than this are parsed every time (they parse in well under a second).
 PARSED_CACHE_MIN_BYTES = 16 << 20
-#: Version of the parsed rows' meaning; bump when the reader's output changes.
-PARSED_FORMAT = 1
+#: Version of the parsed rows' meaning; bump when the reader's output changes (2: agent ids read as
+#: text, so that ids beyond 2**53 are no longer merged).
+PARSED_FORMAT = 2
 
 _CHUNK = 1 << 20
 

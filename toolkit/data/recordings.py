@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit._io import atomic_write_text
-from toolkit.data.formats import FORMATS, detect_format, read_table, sorted_frame_rows
+from toolkit.data.formats import EXACT_ID_LIMIT, FORMATS, agent_codes, detect_format, read_table, sorted_frame_rows
 from toolkit.data.parsed import cached_rows
 from toolkit.data.resampling import recording_step, resample_rows, step_multiple
 from toolkit.errors import ConfigError, DataError, DataMissingError
@@ -212,6 +212,8 @@ def _read_plain_numeric(path: Path) -> np.ndarray | None:
         del data
     if rows.shape[0] == 0 or rows.shape[1] != 4 or not np.isfinite(rows).all():
         return None
+    if np.abs(rows[:, 1]).max() >= EXACT_ID_LIMIT:  # ids a float may have merged: read them as text
+        return None
     rows = rows[np.lexsort((rows[:, 1], rows[:, 0]))]
     if np.any((np.diff(rows[:, 0]) == 0) & (np.diff(rows[:, 1]) == 0)):
         return None
@@ -221,7 +223,7 @@ def _read_plain_numeric(path: Path) -> np.ndarray | None:
 def _read_exact(path: Path) -> np.ndarray:
     """The line-by-line reader of :func:`read_trajectory_file`: any text, errors naming the line."""
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = path.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = path.read_bytes()[: exc.start].count(b"\n") + 1
         raise DataError(f"{path}:{line}: not UTF-8 text") from None
@@ -244,6 +246,7 @@ def _read_exact(path: Path) -> np.ndarray:
             header_line = first
     values: list[tuple[float, float, float, float]] = []
     line_of_row: list[int] = []
+    ids: list[str] = []
     for i, raw in enumerate(lines):
         if i == header_line:
             continue
@@ -261,10 +264,13 @@ def _read_exact(path: Path) -> np.ndarray:
         if not all(math.isfinite(v) for v in row):
             raise DataError(f"{path}:{i + 1}: non-finite value (NaN or inf) in {s!r}")
         values.append(row)  # type: ignore[arg-type]
+        ids.append(parts[1])
         line_of_row.append(i + 1)
     if not values:
         raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no rows (only a header, blanks or comments)")
-    return sorted_frame_rows(path, np.asarray(values, dtype=np.float64), line_of_row, "pedestrian")
+    rows = np.asarray(values, dtype=np.float64)
+    rows[:, 1] = agent_codes(path, ids, line_of_row)  # ids from their text: 2**53 + 1 stays apart from 2**53
+    return sorted_frame_rows(path, rows, line_of_row, "pedestrian")
 
 
 def _is_float(text: str) -> bool:
