@@ -14,6 +14,7 @@ import pytest
 
 import toolkit.data.parsed as parsed
 from toolkit.data import load_recording
+from toolkit.data.datasets import MEAN_DATASET, RESERVED_DATASET_NAMES, read_card
 from toolkit.data.recordings import read_trajectory_file
 from toolkit.errors import ConfigError, DataError
 from toolkit.evaluation.predictions import read_predictions
@@ -128,3 +129,42 @@ def test_the_parsed_rows_cache_keeps_huge_ids_apart(tmp_path, monkeypatch):
     again = read_trajectory_file(CORPUS / "huge_ids.txt")  # mapped from the cache
     assert list((tmp_path / "parsed").glob(f"*-v{parsed.PARSED_FORMAT}.npy"))
     assert len(set(first[:, 1])) == 2 and (again == first).all()
+
+
+# ------------------------------------------------------------ dataset cards
+def _card(tmp_path: Path, line: str) -> Path:
+    (tmp_path / "walk.csv").write_bytes((CORPUS / "huge_ids.csv").read_bytes())
+    card = tmp_path / "walk.toml"
+    card.write_text(f'files = ["walk.csv"]\n{line}\n')
+    return card
+
+
+@pytest.mark.parametrize("line, field", [
+    ("dt = inf", "dt"), ("fps = inf", "fps"), ("fps = nan", "fps"), ("fps = -10", "fps"), ("dt = 0", "dt"),
+])
+def test_a_card_with_a_clock_that_is_not_positive_and_finite_is_refused_when_read(tmp_path, line, field):
+    card = _card(tmp_path, line)
+    with pytest.raises(ConfigError) as info:
+        read_card(card)
+    assert str(info.value).startswith(f"{card}: {field} must be a positive finite number")
+
+
+@pytest.mark.parametrize("name, says", [
+    ("mean", "is reserved"), ("Mean", "is reserved"), ("eth", "is a built-in scene"), ("zara2 ", "is a built-in scene"),
+])
+def test_a_dataset_may_not_take_a_reserved_or_built_in_name(tmp_path, name, says):
+    card = _card(tmp_path, f'name = "{name}"')
+    with pytest.raises(ConfigError) as info:
+        read_card(card)
+    assert str(info.value).startswith(f"{card}: dataset name {name!r} {says}") and "\n" not in str(info.value)
+    assert read_card(_card(tmp_path, 'name = "campus"')).name == "campus"
+
+
+def test_the_mean_row_label_is_the_reserved_name():
+    assert MEAN_DATASET == "mean" and MEAN_DATASET in RESERVED_DATASET_NAMES
+
+
+@pytest.mark.parametrize("option", [{"dt": float("inf")}, {"fps": float("inf")}, {"fps": float("nan")}])
+def test_load_recording_refuses_a_clock_that_is_not_finite(option):
+    with pytest.raises(ConfigError, match="must be a positive finite number"):
+        load_recording(CORPUS / "huge_ids.csv", format="csv", **option)

@@ -43,6 +43,7 @@ import glob
 import hashlib
 import json
 import logging
+import math
 import re
 import sys
 from dataclasses import dataclass, field, replace
@@ -62,6 +63,8 @@ else:  # pragma: no cover - Python 3.10
 __all__ = [
     "CARD_KEYS",
     "DATASET_ENTRY_POINT_GROUP",
+    "MEAN_DATASET",
+    "RESERVED_DATASET_NAMES",
     "Dataset",
     "Part",
     "open_dataset",
@@ -75,6 +78,11 @@ log = logging.getLogger(__name__)
 
 #: Entry-point group through which installed packages declare datasets.
 DATASET_ENTRY_POINT_GROUP = "traj_toolkit.datasets"
+
+#: The dataset label of the leaderboard's rows that average over datasets ("mean over datasets").
+MEAN_DATASET = "mean"
+#: Names no user dataset may take: they label rows the toolkit makes itself.
+RESERVED_DATASET_NAMES = (MEAN_DATASET,)
 
 #: Keys a dataset card may hold.
 CARD_KEYS = ("name", "description", "files", "format", "fps", "dt", "units", "scale", "columns", "labels", "split")
@@ -158,10 +166,18 @@ class Dataset:
             raise ConfigError(f"{where}: unknown format {self.format!r}; known: auto, {', '.join(FORMATS)}")
         if self.format != "sdd" or self.units is not None or self.scale is not None:
             position_scale(self.units, self.scale, where=where)
+        key = _key(str(self.name))
+        if key in RESERVED_DATASET_NAMES:
+            raise ConfigError(f"{where}: dataset name {self.name!r} is reserved (the leaderboard's row of the mean "
+                              "over datasets); choose another")
+        if key in _builtin_names():
+            raise ConfigError(f"{where}: dataset name {self.name!r} is a built-in scene's; choose another, so that "
+                              "its rows are not taken for the scene's")
         for key in ("fps", "dt"):
             value = getattr(self, key)
-            if value is not None and not (isinstance(value, (int, float)) and value > 0):
-                raise ConfigError(f"{where}: {key} must be a positive number, got {value!r}")
+            if value is not None and not (isinstance(value, (int, float)) and not isinstance(value, bool)
+                                          and math.isfinite(value) and value > 0):
+                raise ConfigError(f"{where}: {key} must be a positive finite number, got {value!r}")
         stems = [Path(f).stem for f in self.files]
         dup = sorted({s for s in stems if stems.count(s) > 1})
         if dup:

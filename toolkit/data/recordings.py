@@ -57,6 +57,17 @@ log = logging.getLogger(__name__)
 #: Seconds between two annotated frames of ETH/UCY (2.5 fps).
 FRAME_DT = 0.4
 
+def _positive_finite(value: object) -> bool:
+    """Whether ``value`` is a number (not a bool) that is finite and above zero."""
+    if isinstance(value, bool):
+        return False
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+    return math.isfinite(number) and number > 0
+
+
 #: Metres per unit of the position units a file may be in (``px`` needs an explicit ``scale``).
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
@@ -386,6 +397,8 @@ def load_recording(
         the recording's step.
     """
     path = Path(path)
+    if not _positive_finite(dt):
+        raise ConfigError(f"{path}: dt must be a positive finite number of seconds, got {dt!r}")
     fmt = detect_format(path) if format == "auto" else format
     if fmt not in FORMATS:
         raise ConfigError(f"unknown format {format!r}; known: auto, {', '.join(FORMATS)}")
@@ -409,8 +422,8 @@ def load_recording(
         step = infer_frame_step(rows) if frame_step is None else float(frame_step)
         return Recording(name=stem, rows=rows, frame_step=step, dt=dt)
     if times is None:
-        if not (float(fps) > 0):
-            raise ConfigError(f"{path}: fps must be positive, got {fps!r}")
+        if not _positive_finite(fps):
+            raise ConfigError(f"{path}: fps must be a positive finite number, got {fps!r}")
         file_step = infer_frame_step(rows) if frame_step is None else float(frame_step)
         times, rate = rows[:, 0] / float(fps), float(fps)
         step = file_step / rate

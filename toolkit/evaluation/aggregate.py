@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from toolkit.data.datasets import MEAN_DATASET
 from toolkit.evaluation.bootstrap import (
     bootstrap_interval,
     mean_over_parts_interval,
@@ -399,7 +400,7 @@ def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
             lo, hi = mean_over_parts_interval(parts, options.n_resamples, options.level, options.seed, m.reduce)
         metrics[k] = MetricSummary(value, lo, hi, _mean_seed_std(members, k))
     return RowValues(
-        {**first.labels, "dataset": "mean"}, metrics, seeds=first.seeds, status=first.status,
+        {**first.labels, "dataset": MEAN_DATASET}, metrics, seeds=first.seeds, status=first.status,
         error=first.error, n_windows=int(sum(g.row.n_windows for g in members)),
         fit_seconds=float(sum(g.row.fit_seconds for g in members)),
         predict_seconds=float(sum(g.row.predict_seconds for g in members)),
