@@ -62,7 +62,7 @@ def rows_by(rows: list[dict]) -> dict[tuple[str, str], dict]:
 
 
 def test_rows_have_every_leaderboard_column() -> None:
-    rows, _ = aggregate_jobs([scored(*forecasts())], AggregateOptions(n_resamples=20))
+    rows, _ = aggregate_jobs([scored(*forecasts())], AggregateOptions(n_resamples=50))
     for row in rows:
         assert set(leaderboard_columns()) <= set(row)
 

@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from toolkit.errors import ConfigError
+from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.evaluation.bootstrap import (
     PairedDifference,
     bootstrap_interval,
     bootstrap_replicates,
+    check_resamples,
     group_codes,
     mean_over_parts_interval,
+    min_resamples,
     paired_difference,
+    percentile_interval,
     resample_counts,
 )
 from toolkit.metrics.calibration import mean_absolute_calibration_error
@@ -150,3 +159,72 @@ def test_mean_over_parts_interval():
     # a constant part adds no width
     const = [(np.full(10, 2.0), np.arange(10).astype(str))] * 2
     assert mean_over_parts_interval(const, n_resamples=50) == (2.0, 2.0)
+
+
+# ------------------------------------------------- minimum resamples, estimate
+@pytest.mark.parametrize("level, least", [(0.95, 41), (0.9, 21), (0.99, 201), (0.5, 5)])
+def test_the_minimum_puts_each_end_beyond_the_most_extreme_resample(level, least):
+    assert min_resamples(level) == least
+    alpha = (1 - level) / 2
+    assert alpha * (least - 1) >= 1 - 1e-9 > alpha * (least - 2)
+
+
+@pytest.mark.parametrize("n", [1, 2, 40, -1])
+def test_too_few_resamples_are_refused_before_any_work(n):
+    with pytest.raises(ConfigError, match=f"--bootstrap {n}|--bootstrap must be 0"):
+        AggregateOptions(n_resamples=n)
+    values, groups = np.arange(6.0), np.array(list("aabbcc"))
+    for call in (lambda: bootstrap_interval(values, groups, n),
+                 lambda: paired_difference(values, values[::-1], groups, n),
+                 lambda: mean_over_parts_interval([(values, groups)], n)):
+        with pytest.raises(ConfigError, match="too few resamples|must be 0"):
+            call()
+    check_resamples(0)
+    check_resamples(41)
+    AggregateOptions(n_resamples=0)
+
+
+def test_bootstrap_1_is_refused_by_the_cli_when_options_are_checked(tmp_path):
+    root = Path(__file__).resolve().parents[2]
+    result = subprocess.run(
+        [sys.executable, str(root / "cli.py"), "compare", "--datasets", "eth", "--predictors", "cv",
+         "--bootstrap", "1", "--data-dir", str(tmp_path / "no-data"), "--out", str(tmp_path / "lb.csv")],
+        cwd=root, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "--bootstrap 1 is too few resamples" in lines[0]  # before the data is looked for
+    assert not (tmp_path / "lb.csv").exists()
+
+
+def test_every_interval_contains_its_estimate():
+    # a statistic smallest at the whole sample (distance of the mean from the sample's own mean): every
+    # percentile interval of it lies above its estimate 0 unless widened
+    rng = np.random.default_rng(0)
+    values, other = rng.normal(size=8), rng.normal(size=8)
+    groups = np.arange(8).astype(str)
+    centre, centre_other = values.mean(), other.mean()
+    for seed in range(3):
+        lo, hi = bootstrap_interval(values, groups, 41, seed=seed, statistic=lambda m: np.abs(m - centre))
+        assert lo == 0.0 < hi
+        pd = paired_difference(values, values, groups, 41, seed=seed, statistic=lambda m: np.abs(m - centre))
+        assert pd.lo <= pd.diff <= pd.hi
+        lo, hi = mean_over_parts_interval([(values, groups), (other, groups)], 41, seed=seed,
+                                          statistic=lambda m: np.abs(m - centre) * np.abs(m - centre_other))
+        estimate = np.mean([abs(values.mean() - centre) * abs(values.mean() - centre_other),
+                            abs(other.mean() - centre) * abs(other.mean() - centre_other)])
+        assert lo <= estimate <= hi
+    # the estimate as reported, one ulp off the bootstrap's own sum: the interval still holds it
+    constant = np.full(8, 0.05467273924266276)
+    reported = float(np.nextafter(constant.mean(), 1.0))
+    lo, hi = bootstrap_interval(constant, groups, 41, estimate=reported)
+    assert lo <= reported <= hi
+    below = float(np.nextafter(constant.mean(), 0.0))
+    lo, hi = bootstrap_interval(constant, groups, 41, estimate=below)
+    assert lo == below and hi >= constant.mean()
+
+
+def test_percentile_interval_is_cut_in_one_place_for_curves_too():
+    reps = np.array([[1.0, 5.0]] * 20 + [[2.0, 6.0]] * 21)
+    lo, hi = percentile_interval(reps, 0.95, np.array([0.5, 5.5]))
+    np.testing.assert_array_equal(lo, [0.5, 5.0])
+    np.testing.assert_array_equal(hi, [2.0, 6.0])

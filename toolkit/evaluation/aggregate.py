@@ -44,6 +44,7 @@ import numpy as np
 from toolkit.data.datasets import MEAN_DATASET
 from toolkit.evaluation.bootstrap import (
     bootstrap_interval,
+    check_resamples,
     mean_over_parts_interval,
     paired_difference,
 )
@@ -66,7 +67,9 @@ class AggregateOptions:
     Parameters
     ----------
     n_resamples : int
-        Bootstrap resamples (0: no intervals).
+        Bootstrap resamples: 0 (no intervals) or at least
+        :func:`~toolkit.evaluation.bootstrap.min_resamples` of ``level``
+        (checked here, before any work).
     level : float
         Interval level.
     seed : int
@@ -76,6 +79,9 @@ class AggregateOptions:
     n_resamples: int = 1000
     level: float = 0.95
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_resamples(self.n_resamples, self.level)
 
 
 @dataclass
@@ -254,7 +260,8 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
             value = m.aggregate(v)
         lo = hi = None
         if v is not None and options.n_resamples > 0 and value is not None and len(v):
-            lo, hi = bootstrap_interval(v, pedestrians, options.n_resamples, options.level, options.seed, m.reduce)
+            lo, hi = bootstrap_interval(v, pedestrians, options.n_resamples, options.level, options.seed, m.reduce,
+                                        estimate=value)
         metrics[m.key] = MetricSummary(value, lo, hi, seed_std)
     row = RowValues(
         labels, metrics, seeds=[j.seed for j in ok], status=status, error="; ".join(errors),
@@ -397,7 +404,8 @@ def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
         lo = hi = None
         if value is not None and options.n_resamples > 0 and not any(p[0] is None or len(p[0]) == 0
                                                                      for p in parts):
-            lo, hi = mean_over_parts_interval(parts, options.n_resamples, options.level, options.seed, m.reduce)
+            lo, hi = mean_over_parts_interval(parts, options.n_resamples, options.level, options.seed, m.reduce,
+                                              estimate=value)
         metrics[k] = MetricSummary(value, lo, hi, _mean_seed_std(members, k))
     return RowValues(
         {**first.labels, "dataset": MEAN_DATASET}, metrics, seeds=first.seeds, status=first.status,

@@ -9,9 +9,21 @@ handled exactly: the resampled mean is ``sum(counts * group_sums) /
 sum(counts * group_sizes)``, computed for all resamples at once as two matrix
 products, so no window-level index array is ever built.
 
-Intervals are percentile intervals of the resampled statistic. Every function
-is seeded; the same seed gives the same resamples for every metric and both
-sides of a paired comparison.
+Intervals are percentile intervals of the resampled statistic
+(:func:`percentile_interval`, the one place they are cut), widened where
+needed to contain their estimate: a percentile interval need not contain the
+statistic of the whole sample (a skewed statistic, or round-off of one ulp
+when every resample agrees), and a row whose interval excludes its own value
+would read as a contradiction. Every function is seeded; the same seed gives
+the same resamples for every metric and both sides of a paired comparison.
+
+Resample counts too small for the level asked are refused
+(:func:`check_resamples`, :func:`min_resamples`): the lower end of a
+percentile interval lies at position ``(1 - level) / 2 * (R - 1)`` of the
+``R`` sorted replicates, and fewer than ``1 + 2 / (1 - level)`` resamples
+(41 at 95 %) put it below the second smallest, i.e. the interval's ends are
+the one or two most extreme resamples, or (``R = 1``) the single resample
+itself, an interval of width zero that declares every difference significant.
 
 Metrics that are not means (calibration summaries) pass ``statistic``: it
 maps resampled mean curves ``(R, ...)`` to values ``(R,)``
@@ -20,14 +32,21 @@ maps resampled mean curves ``(R, ...)`` to values ``(R,)``
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
 
+from toolkit.errors import ConfigError
+
 __all__ = [
     "DEFAULT_RESAMPLES",
+    "DEFAULT_LEVEL",
+    "min_resamples",
+    "check_resamples",
+    "percentile_interval",
     "PairedDifference",
     "group_codes",
     "resample_counts",
@@ -39,6 +58,76 @@ __all__ = [
 
 #: Default number of bootstrap resamples.
 DEFAULT_RESAMPLES = 1000
+#: Default coverage of the intervals.
+DEFAULT_LEVEL = 0.95
+
+
+def min_resamples(level: float = DEFAULT_LEVEL) -> int:
+    """Fewest resamples for a percentile interval of coverage ``level``: ``ceil(1 + 2 / (1 - level))``.
+
+    With ``R`` sorted replicates the lower end lies at position
+    ``(1 - level) / 2 * (R - 1)``; this many put it at or beyond the second
+    smallest (and the upper end symmetrically), so that no end is a single
+    extreme resample. 41 at 95 %, 201 at 99 %.
+
+    Raises
+    ------
+    ConfigError
+        ``level`` outside ``(0, 1)``.
+    """
+    if not (isinstance(level, (int, float)) and 0.0 < level < 1.0):
+        raise ConfigError(f"the interval level must lie in (0, 1), got {level!r}")
+    return math.ceil(1.0 + 2.0 / (1.0 - level) - 1e-9)
+
+
+def check_resamples(n_resamples: int, level: float = DEFAULT_LEVEL, what: str = "--bootstrap") -> None:
+    """Raise ``ConfigError`` unless ``n_resamples`` is 0 (no intervals) or at least :func:`min_resamples`.
+
+    Parameters
+    ----------
+    n_resamples : int
+    level : float
+        Coverage of the intervals asked.
+    what : str
+        How the message names the option.
+    """
+    if isinstance(n_resamples, bool) or not isinstance(n_resamples, (int, np.integer)):
+        raise ConfigError(f"{what} must be a whole number of resamples, got {n_resamples!r}")
+    least = min_resamples(level)
+    if n_resamples < 0:
+        raise ConfigError(f"{what} must be 0 (no intervals) or at least {least}, got {n_resamples}")
+    if n_resamples != 0 and n_resamples < least:
+        raise ConfigError(
+            f"{what} {n_resamples} is too few resamples for a {level:.0%} interval: use 0 (no intervals) or at "
+            f"least {least} (each end must lie beyond the most extreme resample)"
+        )
+
+
+def percentile_interval(replicates: np.ndarray, level: float, estimate: float | np.ndarray | None = None):
+    """The percentile interval of replicates, widened to contain the estimate: the one place intervals are cut.
+
+    Parameters
+    ----------
+    replicates : ndarray, shape (R,) or (R, ...)
+        The statistic on each resample; intervals are taken along axis 0.
+    level : float
+        Coverage (0.95: the 2.5 % and 97.5 % percentiles).
+    estimate : float or ndarray of shape (...), optional
+        The statistic on the whole sample, as reported beside the interval;
+        ``lo = min(lo, estimate)`` and ``hi = max(hi, estimate)``.
+
+    Returns
+    -------
+    lo, hi : float, or ndarrays of shape (...)
+    """
+    check_resamples(int(np.shape(replicates)[0]), level, "the number of replicates")
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.quantile(replicates, [alpha, 1.0 - alpha], axis=0)
+    if estimate is not None:
+        lo, hi = np.minimum(lo, estimate), np.maximum(hi, estimate)
+    if np.ndim(lo) == 0:
+        return float(lo), float(hi)
+    return lo, hi
 
 
 class PairedDifference(NamedTuple):
@@ -172,21 +261,15 @@ def bootstrap_replicates(
     return _apply(statistic, _resampled_means(values, codes, n_groups, counts))
 
 
-def _percentiles(replicates: np.ndarray, level: float) -> tuple[float, float]:
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"level must lie in (0, 1), got {level}")
-    alpha = (1.0 - level) / 2.0
-    lo, hi = np.quantile(replicates, [alpha, 1.0 - alpha])
-    return float(lo), float(hi)
-
-
 def bootstrap_interval(
     values: np.ndarray,
     groups: np.ndarray,
     n_resamples: int = DEFAULT_RESAMPLES,
-    level: float = 0.95,
+    level: float = DEFAULT_LEVEL,
     seed: int = 0,
     statistic: Callable[[np.ndarray], np.ndarray] | None = None,
+    *,
+    estimate: float | None = None,
 ) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean (or ``statistic`` of the mean) over windows.
 
@@ -202,18 +285,30 @@ def bootstrap_interval(
         Coverage of the interval (0.95: the 2.5 % and 97.5 % percentiles).
     seed : int
     statistic : callable, optional
+    estimate : float, optional
+        The value reported beside the interval, which the interval is widened
+        to contain (:func:`percentile_interval`); default the statistic of the
+        mean over all windows.
 
     Returns
     -------
     lo, hi : float
         NaN for zero windows.
+
+    Raises
+    ------
+    ConfigError
+        Fewer than :func:`min_resamples` resamples.
     """
+    check_resamples(n_resamples, level, "n_resamples")
     if np.asarray(values).shape[0] == 0:
         return float("nan"), float("nan")
     reps = bootstrap_replicates(values, groups, n_resamples, seed, statistic)
     if reps.ndim != 1:
         raise ValueError(f"the statistic must give one value per resample, got shape {reps.shape}")
-    return _percentiles(reps, level)
+    if estimate is None:
+        estimate = float(_apply(statistic, _check_values(values, groups).mean(axis=0)[None])[0])
+    return percentile_interval(reps, level, estimate)
 
 
 def paired_difference(
@@ -221,7 +316,7 @@ def paired_difference(
     values_b: np.ndarray,
     groups: np.ndarray,
     n_resamples: int = DEFAULT_RESAMPLES,
-    level: float = 0.95,
+    level: float = DEFAULT_LEVEL,
     seed: int = 0,
     statistic: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> PairedDifference:
@@ -241,8 +336,10 @@ def paired_difference(
     Returns
     -------
     PairedDifference
-        ``(diff, lo, hi)``; ``excludes_zero`` says whether the interval excludes 0.
+        ``(diff, lo, hi)``; ``excludes_zero`` says whether the interval excludes 0; the interval contains
+        ``diff``.
     """
+    check_resamples(n_resamples, level, "n_resamples")
     a = _check_values(values_a, groups, "values_a")
     b = _check_values(values_b, groups, "values_b")
     if a.shape != b.shape:
@@ -255,16 +352,18 @@ def paired_difference(
     reps = _apply(statistic, _resampled_means(a, codes, n_groups, counts)) - _apply(
         statistic, _resampled_means(b, codes, n_groups, counts)
     )
-    lo, hi = _percentiles(reps, level)
+    lo, hi = percentile_interval(reps, level, diff)
     return PairedDifference(diff, lo, hi)
 
 
 def mean_over_parts_interval(
     parts: list[tuple[np.ndarray, np.ndarray]],
     n_resamples: int = DEFAULT_RESAMPLES,
-    level: float = 0.95,
+    level: float = DEFAULT_LEVEL,
     seed: int = 0,
     statistic: Callable[[np.ndarray], np.ndarray] | None = None,
+    *,
+    estimate: float | None = None,
 ) -> tuple[float, float]:
     """Interval of the unweighted mean over datasets of a per-dataset statistic.
 
@@ -277,13 +376,15 @@ def mean_over_parts_interval(
     ----------
     parts : list of (values, groups)
         Per dataset: per-window values ``(n_i, ...)`` and pedestrians ``(n_i,)``.
-    n_resamples, level, seed, statistic
-        As in :func:`bootstrap_interval`.
+    n_resamples, level, seed, statistic, estimate
+        As in :func:`bootstrap_interval` (the default estimate: the mean over
+        datasets of each one's statistic).
 
     Returns
     -------
     lo, hi : float
     """
+    check_resamples(n_resamples, level, "n_resamples")
     if not parts:
         return float("nan"), float("nan")
     total = np.zeros(n_resamples)
@@ -293,4 +394,6 @@ def mean_over_parts_interval(
         if reps.ndim != 1:
             raise ValueError(f"the statistic must give one value per resample, got shape {reps.shape}")
         total += reps
-    return _percentiles(total / len(parts), level)
+    if estimate is None:
+        estimate = float(np.mean([_apply(statistic, _check_values(v, g).mean(axis=0)[None])[0] for v, g in parts]))
+    return percentile_interval(total / len(parts), level, estimate)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.evaluation.bootstrap import DEFAULT_RESAMPLES, bootstrap_replicates
+from toolkit.evaluation.bootstrap import DEFAULT_RESAMPLES, bootstrap_replicates, percentile_interval
 from toolkit.metrics.steps import STEP_CURVES
 
 __all__ = ["step_columns", "step_rows"]
@@ -58,7 +58,6 @@ def step_rows(
     present = {k: v for k, v in curves.items() if v is not None}
     horizon = next(iter(present.values())).shape[1] if present else 0
     rows = [{"step": t + 1, "time_s": round((t + 1) * dt, 10)} for t in range(horizon)]
-    alpha = (1.0 - level) / 2.0
     for curve in STEP_CURVES:
         values = curves.get(curve.key)
         if values is None or values.shape[0] == 0:
@@ -68,7 +67,7 @@ def step_rows(
         mean = values.mean(axis=0)
         if n_resamples > 0:
             reps = bootstrap_replicates(values, groups, n_resamples=n_resamples, seed=seed)  # (R, horizon)
-            lo, hi = np.quantile(reps, [alpha, 1.0 - alpha], axis=0)
+            lo, hi = percentile_interval(reps, level, mean)
         else:
             lo = hi = np.full(horizon, np.nan)
         for t, row in enumerate(rows):
