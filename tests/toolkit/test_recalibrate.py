@@ -320,3 +320,24 @@ def test_saved_wrapper_holds_its_inner_predictor(tmp_path):
     assert meta["inner_class"].endswith(":OracleKalman") and (tmp_path / "m" / "inner" / "predictor.json").is_file()
     loaded = ConformalRegions.load(tmp_path / "m")
     assert isinstance(loaded.inner, OracleKalman) and loaded.inner.cov_scale == 0.2
+
+
+class TinyIndefiniteKalman(OracleKalman):
+    """The exact forecast with every covariance replaced by an indefinite one at the scale 1e-14 m^2."""
+
+    def _predict(self, obs, horizon, seed):
+        f = super()._predict(obs, horizon, seed)
+        bad = np.broadcast_to(1e-14 * np.array([[1.0, 2.0], [2.0, 1.0]]), f.cov.shape).copy()
+        return Forecast(mean=f.mean, cov=bad)
+
+
+def test_an_indefinite_inner_forecast_at_a_tiny_scale_is_refused_naming_the_inner_predictor(calibration_and_test):
+    cal, test = calibration_and_test
+    wrapper = VarianceScaling(TinyIndefiniteKalman())
+    wrapper.name = "tiny+scale"
+    with pytest.raises(PredictorError, match="tiny\\+scale's inner .*not positive semi-definite"):
+        wrapper.fit(cal, None)
+    good = VarianceScaling(OracleKalman()).fit(cal, None)
+    good.inner = TinyIndefiniteKalman().fit(cal, None)  # a fitted wrapper whose inner goes bad
+    with pytest.raises(PredictorError, match="inner .*not positive semi-definite"):
+        good.predict(test.observed(), test.pred_len)
