@@ -82,8 +82,9 @@ class Forecast:
     -----
     A deterministic forecast has ``cov is None and samples is None``; the
     evaluator then leaves every probabilistic metric empty. Shapes are
-    checked here; finiteness and positive semi-definiteness (per window,
-    relative to the window's own scale) by :meth:`check`.
+    checked here; finiteness, positive semi-definiteness (per matrix,
+    relative to the matrix's own scale) and at least :data:`MIN_SAMPLES`
+    samples by :meth:`check`.
     """
 
     mean: np.ndarray

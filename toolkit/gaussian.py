@@ -2,9 +2,13 @@
 
 Every function works on stacks of 2x2 matrices, shape ``(..., 2, 2)``, in
 closed form (element-wise arithmetic, no LAPACK call except in
-:func:`symmetric_eigenvalues` and :func:`clean_covariance`). The off-diagonal
-entry is read as ``b = (m[0, 1] + m[1, 0]) / 2`` wherever a symmetric matrix
-is assumed.
+:func:`symmetric_eigenvalues`, :func:`psd_defect` and :func:`clean_covariance`).
+The off-diagonal entry is read as ``b = (m[0, 1] + m[1, 0]) / 2`` wherever a
+symmetric matrix is assumed.
+
+Whether a covariance is symmetric positive semi-definite is judged in one
+place, :func:`psd_defect`, relative to each matrix's own scale (any size:
+per-step 2x2 and joint covariances alike).
 
 A covariance is made usable in one of four ways, each for a reason; the names
 say which:
