@@ -99,6 +99,8 @@ class ScoredJob:
     fit_info : dict or None
         What fitting learned.
     probabilistic, leaky : bool or None
+    online : bool
+        The predictor learned from the test stream's delayed truths (``+aci``).
     sample_kind : str or None
         How sample-view metrics got the forecast's paths (see :attr:`toolkit.forecast.Forecast.sample_kind`).
     dt : float
@@ -132,6 +134,7 @@ class ScoredJob:
     probabilistic: bool | None = None
     sample_kind: str | None = None
     leaky: bool | None = None
+    online: bool = False
     dt: float = 0.4
     toolkit_version: str | None = None
     created_at: str | None = None
@@ -230,7 +233,7 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
         row = RowValues(
             labels, status=status, error="; ".join(errors), n_windows=known.n_windows,
             fit_seconds=known.fit_seconds, predict_seconds=known.predict_seconds,
-            probabilistic=known.probabilistic, sample_kind=known.sample_kind, leaky=known.leaky,
+            probabilistic=known.probabilistic, sample_kind=known.sample_kind, leaky=known.leaky, online=known.online,
             params=known.params, fit_info=known.fit_info,
             toolkit_version=known.toolkit_version, created_at=known.created_at,
         )
@@ -260,7 +263,8 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
         n_windows=ok[0].n_windows,
         fit_seconds=float(np.mean([_or_nan(j.fit_seconds) for j in ok])),
         predict_seconds=float(np.mean([_or_nan(j.predict_seconds) for j in ok])),
-        probabilistic=ok[0].probabilistic, sample_kind=ok[0].sample_kind, leaky=ok[0].leaky, params=ok[0].params,
+        probabilistic=ok[0].probabilistic, sample_kind=ok[0].sample_kind, leaky=ok[0].leaky, online=ok[0].online,
+        params=ok[0].params,
         fit_info=ok[0].fit_info,
         toolkit_version=ok[0].toolkit_version, created_at=ok[0].created_at,
     )
@@ -404,7 +408,8 @@ def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
         fit_seconds=float(sum(g.row.fit_seconds for g in members)),
         predict_seconds=float(sum(g.row.predict_seconds for g in members)),
         probabilistic=first.probabilistic, sample_kind=first.sample_kind,
-        leaky=any(bool(g.row.leaky) for g in members), params=first.params,
+        leaky=any(bool(g.row.leaky) for g in members), online=any(bool(g.row.online) for g in members),
+        params=first.params,
         fit_info={g.row.labels["dataset"]: g.row.fit_info or {} for g in members},
         toolkit_version=first.toolkit_version,
         created_at=max(str(g.row.created_at or "") for g in members),

@@ -28,7 +28,7 @@ from toolkit.predictors.base import check_forecast
 from toolkit.progress import report_phase
 from toolkit.windows import Windows
 
-__all__ = ["EvalResult", "evaluate", "score_forecast", "non_finite_metric"]
+__all__ = ["EvalResult", "evaluate", "score_forecast", "non_finite_metric", "is_online"]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +50,8 @@ class EvalResult:
         Wall time of ``fit`` and of ``predict``.
     fit_cpu_seconds, predict_cpu_seconds : float
         CPU time of this process (all its threads) during ``fit`` and ``predict``.
+    online : bool
+        The predictor learned from the test stream's delayed truths (``predict_online``).
     sample_kind : str or None
         How the sample-view metrics got the forecast's paths
         (:attr:`toolkit.forecast.Forecast.sample_kind`: ``"native"``,
@@ -70,6 +72,7 @@ class EvalResult:
     predict_cpu_seconds: float = float("nan")
     fit_info: dict[str, Any] = field(default_factory=dict)
     leaky: bool = False
+    online: bool = False
     probabilistic: bool = False
     sample_kind: str | None = None
     status: str = "ok"
@@ -162,6 +165,19 @@ def _guard_inputs(name: str, stage: str, given: dict[str, tuple[Windows, Windows
         raise PredictorError(f"predictor {name!r} modified its input windows in {stage}: {', '.join(changed)}")
 
 
+def is_online(predictor: Any) -> bool:
+    """Whether a predictor learns from the test stream: ``online = True`` and a ``predict_online`` method.
+
+    The evaluator hands such a predictor the test windows *with* their
+    futures, through ``check_stream(test)`` (before fitting) and
+    ``predict_online(test, horizon, *, seed)`` instead of ``predict``; it is
+    trusted to use a truth only once it lies in the past of the window it
+    forecasts (the ``+aci`` wrapper's rule, proved by its tests). Every other
+    predictor sees the observed steps only.
+    """
+    return bool(getattr(predictor, "online", False)) and callable(getattr(predictor, "predict_online", None))
+
+
 def _params_of(predictor: Any) -> dict[str, Any]:
     get = getattr(predictor, "get_params", None)
     try:
@@ -182,7 +198,8 @@ def evaluate(
     A predictor that raises or returns an invalid forecast does not stop the
     caller: the result has ``status="failed"`` and a one-line ``error``.
     The predictor receives private read-only copies of the windows (``fit``:
-    train and validation; ``predict``: the test windows without futures); an
+    train and validation; ``predict``: the test windows without futures; an
+    online predictor, :func:`is_online`, gets them with futures); an
     attempt to change them fails the result with a reason naming the
     predictor, and the split itself is never changed. The phases ``fitting``,
     ``predicting`` and ``scoring`` are reported through
@@ -214,6 +231,7 @@ def evaluate(
         n_windows=len(test),
         agents=test.agent,
         leaky=split.leaky,
+        online=is_online(predictor),
         probabilistic=bool(getattr(predictor, "probabilistic", True)),
     )
     if len(test) == 0:
@@ -221,6 +239,11 @@ def evaluate(
         return result
     stage = "fit"
     try:
+        check_stream = getattr(predictor, "check_stream", None)
+        if result.online and callable(check_stream):  # refuse a stream it cannot learn from, before any work
+            stage = "the check of its test stream"
+            check_stream(test.read_only())
+            stage = "fit"
         t0, cpu0 = time.perf_counter(), time.process_time()
         # private read-only copies: a predictor cannot change what other jobs (or the scoring) see
         given = {"train": (split.train.read_only(), split.train)}
@@ -231,12 +254,17 @@ def evaluate(
             predictor.fit(given["train"][0], given["val"][0] if "val" in given else None)
         result.fit_seconds, result.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - cpu0
         stage = "predict"
-        obs = test.observed()
-        given = {"obs": (obs.read_only(), obs)}
+        # an online predictor gets the test windows with their futures, to learn from them as they arrive
+        obs = test if result.online else test.observed()
+        given = {"test" if result.online else "obs": (obs.read_only(), obs)}
         t0, cpu0 = time.perf_counter(), time.process_time()
         report_phase("predicting")
         with _guard_inputs(name, stage, given):
-            forecast = predictor.predict(given["obs"][0], horizon, seed=seed)
+            handed = next(iter(given.values()))[0]
+            if result.online:
+                forecast = predictor.predict_online(handed, horizon, seed=seed)
+            else:
+                forecast = predictor.predict(handed, horizon, seed=seed)
         result.predict_seconds, result.predict_cpu_seconds = time.perf_counter() - t0, time.process_time() - cpu0
         forecast = check_forecast(forecast, len(test), horizon, name)
     except PredictorError as exc:

@@ -34,6 +34,7 @@ TAIL_COLUMNS = [
     "probabilistic",
     "sample_kind",
     "leaky",
+    "online",
     "status",
     "error",
     "params",
@@ -105,6 +106,8 @@ class RowValues:
     n_windows : int or None
     fit_seconds, predict_seconds : float or None
     probabilistic, leaky : bool or None
+    online : bool or None
+        The predictor learned from the test stream's delayed truths (``+aci``): not an offline forecast.
     sample_kind : str or None
         How sample-view metrics got the forecast's paths (``joint``, ``per-step``, ``native``).
     params, fit_info : dict or None
@@ -123,6 +126,7 @@ class RowValues:
     probabilistic: bool | None = None
     sample_kind: str | None = None
     leaky: bool | None = None
+    online: bool | None = None
     params: dict[str, Any] | None = None
     fit_info: dict[str, Any] | None = None
     toolkit_version: str | None = None
@@ -155,6 +159,7 @@ def leaderboard_row(values: RowValues) -> dict[str, Any]:
         probabilistic=values.probabilistic,
         sample_kind=values.sample_kind,
         leaky=values.leaky,
+        online=values.online,
         status=values.status,
         error=values.error,
         params=None if values.params is None else _json(values.params),
@@ -206,7 +211,7 @@ _INT_COLUMNS = {"n_windows", "n_seeds"}
 _FLOAT_COLUMNS = {"fit_seconds", "predict_seconds"} | {
     f"{m.key}{suffix}" for m in LEADERBOARD_METRICS for suffix in ("", "_lo", "_hi", "_seed_std")
 }
-_BOOL_COLUMNS = {"probabilistic", "leaky", "excludes_zero", "better"}
+_BOOL_COLUMNS = {"probabilistic", "leaky", "online", "excludes_zero", "better"}
 _NUMBER_COLUMNS = {"sweep_value", "value", "baseline_value", "difference", "lo", "hi"}
 
 

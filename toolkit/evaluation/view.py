@@ -45,6 +45,7 @@ from toolkit.metrics.table import (
 __all__ = [
     "FORMATS", "ViewOptions", "Group", "select_metrics", "group_rows", "best_rows", "render_leaderboard",
     "render_baseline", "metric_legend", "format_value", "format_interval", "notes", "failures", "LEAKY_NOTE",
+    "ONLINE_MARK", "ONLINE_NOTE", "is_online_row", "predictor_label",
 ]
 
 #: Output formats of :func:`render_leaderboard`.
@@ -52,6 +53,12 @@ FORMATS = ("table", "markdown", "latex", "csv", "json")
 
 #: How a leaky protocol is flagged in titles.
 LEAKY_NOTE = "LEAKY: train and test windows overlap"
+
+#: How a row that learned from the test stream's delayed truths (``+aci``) is marked beside its predictor.
+ONLINE_MARK = " [online]"
+#: The note explaining :data:`ONLINE_MARK`.
+ONLINE_NOTE = ("[online]: recalibrated on the test stream from delayed truths (adaptive conformal), "
+               "not an offline forecast")
 
 BEST_MARK = "*"
 _TAG_COLUMNS = ("sweep_param", "sweep_value", "stratum")
@@ -264,14 +271,30 @@ def metric_legend(specs: Sequence[MetricSpec]) -> list[tuple[str, str]]:
     return out
 
 
-def notes(intervals: bool, compact: bool = False) -> list[str]:
-    """The lines explaining the marks of a table (best value, empty cells, intervals)."""
+def is_online_row(row: dict[str, Any]) -> bool:
+    """Whether a leaderboard row (typed or read as text) is an online one."""
+    return str(row.get("online")).strip().lower() == "true"
+
+
+def predictor_label(row: dict[str, Any]) -> str:
+    """The predictor's name as a table shows it: with :data:`ONLINE_MARK` on an online row."""
+    return str(row["predictor"]) + (ONLINE_MARK if is_online_row(row) else "")
+
+
+def notes(intervals: bool, compact: bool = False, online: bool = False) -> list[str]:
+    """The lines explaining the marks of a table (best value, empty cells, intervals, online rows)."""
     notes = [f"{BEST_MARK} best in its column (lower, higher or nearest the nominal value, as the legend says)",
              "empty: does not apply (probabilistic metric of a deterministic forecaster)"]
     if intervals:
         notes.append(("second line, lo\u2013hi" if compact else "[lo, hi]")
                      + ": 95 % bootstrap interval, resampling pedestrians")
+    if online:
+        notes.append(ONLINE_NOTE)
     return notes
+
+
+def _any_online(groups: Sequence[Group]) -> bool:
+    return any(is_online_row(r) for g in groups for r in g.rows)
 
 
 def failures(groups: Sequence[Group]) -> list[str]:
@@ -295,7 +318,7 @@ def _rich_table(group: Group, specs: Sequence[MetricSpec], options: ViewOptions)
         table.add_column(m.key, justify="right", no_wrap=True)
     best = {m.key: best_rows(group.rows, m) for m in specs}
     for i, r in enumerate(group.rows):
-        cells = [Text(str(r["predictor"]), style="red" if _failed(r) else ""),
+        cells = [Text(predictor_label(r), style="red" if _failed(r) else ""),
                  Text("" if is_missing(r.get("n_windows")) else str(r["n_windows"]))]
         for m in specs:
             if _failed(r):
@@ -358,7 +381,7 @@ def _render_table(groups: Sequence[Group], options: ViewOptions) -> str:
     for key, text in metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown]):
         legend.add_row(key, text)
     console.print(legend)
-    for note in notes(options.intervals, compact=True):
+    for note in notes(options.intervals, compact=True, online=_any_online(groups)):
         console.print(Text(note, style="dim"))
     for line in failures(groups):
         console.print(Text(line, style="red"))
@@ -378,7 +401,7 @@ def _markup_cells(group: Group, specs: Sequence[MetricSpec], options: ViewOption
     best = {m.key: best_rows(group.rows, m) for m in specs}
     rows = []
     for i, r in enumerate(group.rows):
-        cells = [escape(str(r["predictor"])), "" if is_missing(r.get("n_windows")) else str(r["n_windows"])]
+        cells = [escape(predictor_label(r)), "" if is_missing(r.get("n_windows")) else str(r["n_windows"])]
         for m in specs:
             if _failed(r):
                 cells.append("failed")
@@ -409,7 +432,8 @@ def _render_markdown(groups: Sequence[Group], options: ViewOptions) -> str:
         out.append("")
     legend = metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown])
     out += [f"- `{key}`: {_md_escape(text)}" for key, text in legend]
-    out += [f"- {note.replace(BEST_MARK, 'bold:', 1)}" for note in notes(options.intervals)]
+    online = _any_online(groups)
+    out += [f"- {note.replace(BEST_MARK, 'bold:', 1)}" for note in notes(options.intervals, online=online)]
     out += [f"- {_md_escape(line)}" for line in failures(groups)]
     return "\n".join(out)
 
@@ -450,11 +474,12 @@ def _records(groups: Sequence[Group], options: ViewOptions) -> tuple[list[str], 
         cols = ["dataset", "protocol", *g.tags, "predictor", "n_windows"]
         for m in specs:
             cols += [m.key] + ([f"{m.key}_lo", f"{m.key}_hi"] if options.intervals else [])
-        cols += ["leaky", "status"]
+        cols += ["leaky", "online", "status"]
         columns += [c for c in cols if c not in columns]
         for r in g.rows:
             rec = {c: (None if is_missing(r.get(c)) else r.get(c)) for c in cols}
             rec["leaky"] = g.leaky
+            rec["online"] = is_online_row(r)
             rec["status"] = r.get("status") or "ok"
             records.append(rec)
     return columns, records

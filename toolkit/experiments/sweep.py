@@ -130,7 +130,7 @@ def _takers(base: CompareConfig, param: str) -> tuple[list[str], list[str]]:
     names = base.predictors or list(registered_predictors())
     takers = []
     for n in names:
-        accepted = accepted_params(get_predictor(split_recalibrated_name(n)[0]).factory)
+        accepted = accepted_params(get_predictor(n).factory)  # a composite's: its wrapper's and its base's
         if accepted is None or param in accepted:
             takers.append(n)
     return takers, names
@@ -139,6 +139,10 @@ def _takers(base: CompareConfig, param: str) -> tuple[list[str], list[str]]:
 def _default_of(name: str, param: str) -> Any:
     """The default of ``param`` in the constructor of the predictor ``name`` (``inspect.Parameter.empty`` when
     unknown)."""
+    composite = get_predictor(name).factory
+    own_default = getattr(composite, "default_of", None)
+    if callable(own_default) and own_default(param) is not inspect.Parameter.empty:
+        return own_default(param)
     factory = get_predictor(split_recalibrated_name(name)[0]).factory
     cls = getattr(factory, "cls", factory)
     defaults = dict(getattr(factory, "defaults", {}) or {})

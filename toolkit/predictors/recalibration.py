@@ -61,11 +61,12 @@ import numpy as np
 
 from toolkit._io import to_jsonable
 from toolkit.data.protocols import split_by_agent
-from toolkit.errors import ConfigError, PredictorError
+from toolkit.errors import ConfigError, NotFittedError, PredictorError
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.metrics.coverage import mahalanobis_sq
 from toolkit.predictors.base import BasePredictor, class_path, import_class
+from toolkit.predictors.online import DEFAULT_GAMMA, check_learning_rate, delayed_aci_thresholds, stream_schedule
 from toolkit.windows import Windows
 
 __all__ = [
@@ -79,6 +80,10 @@ __all__ = [
     "RecalibratedPredictor",
     "VarianceScaling",
     "ConformalRegions",
+    "AdaptiveConformalRegions",
+    "SpeedConformalRegions",
+    "mean_observed_speed",
+    "min_bin_windows",
     "RECALIBRATORS",
     "wrap_predictor",
 ]
@@ -86,7 +91,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Recalibration methods, as in ``--recalibrate`` (``none`` leaves a predictor as it is).
-METHODS = ("none", "scale", "conformal")
+METHODS = ("none", "scale", "conformal", "conformal-speed", "aci")
 #: Share of training windows held out for calibration when there are no validation windows.
 HOLDOUT_FRACTION = 0.2
 #: Seed of the inner forecast of the calibration windows.
@@ -241,7 +246,7 @@ def fit_conformal_scale(
 
 
 def scale_forecast(forecast: Forecast, factors: np.ndarray) -> Forecast:
-    """A forecast with its covariance multiplied by a factor per step.
+    """A forecast with its covariance multiplied by a factor per step (or per window and step).
 
     Samples (when present) are spread around their mean by ``sqrt(factor)``,
     which multiplies their moment covariance by the factor; the mean is kept.
@@ -252,27 +257,34 @@ def scale_forecast(forecast: Forecast, factors: np.ndarray) -> Forecast:
     Parameters
     ----------
     forecast : Forecast
-        Probabilistic, ``horizon`` steps.
-    factors : ndarray, shape (horizon,) or scalar
+        Probabilistic, ``n`` windows of ``horizon`` steps.
+    factors : ndarray, shape (horizon,) or (n, horizon), or scalar
 
     Returns
     -------
     Forecast
     """
     cov = _check_probabilistic(forecast, "scale_forecast")
-    f = np.broadcast_to(np.asarray(factors, dtype=np.float64), (forecast.horizon,))
+    n = forecast.mean.shape[0]
+    raw = np.asarray(factors, dtype=np.float64)
+    f = np.broadcast_to(raw, (n, forecast.horizon)) if raw.ndim == 2 else np.broadcast_to(raw, (forecast.horizon,))
     if np.any(~np.isfinite(f)) or np.any(f <= 0):
         raise ValueError(f"covariance factors must be positive and finite, got {f}")
+    per_window = f.ndim == 2
+    cov_factor = f[:, :, None, None] if per_window else f[None, :, None, None]
     if forecast.samples is not None:
         centre = forecast.samples.mean(axis=1, keepdims=True)
-        samples = centre + np.sqrt(f)[None, None, :, None] * (forecast.samples - centre)
+        spread = np.sqrt(f)[:, None, :, None] if per_window else np.sqrt(f)[None, None, :, None]
+        samples = centre + spread * (forecast.samples - centre)
         if getattr(forecast, "_derived", False):
             return Forecast(mean=forecast.mean, samples=samples)
-        return Forecast(mean=forecast.mean, cov=cov * f[None, :, None, None], samples=samples)
+        return Forecast(mean=forecast.mean, cov=cov * cov_factor, samples=samples)
     if forecast.joint_cov is not None:
-        d = np.repeat(np.sqrt(f), 2)
+        d = np.repeat(np.sqrt(f), 2, axis=-1)
+        if per_window:
+            return Forecast(mean=forecast.mean, joint_cov=forecast.joint_cov * d[:, :, None] * d[:, None, :])
         return Forecast(mean=forecast.mean, joint_cov=forecast.joint_cov * d[None, :, None] * d[None, None, :])
-    return Forecast(mean=forecast.mean, cov=cov * f[None, :, None, None])
+    return Forecast(mean=forecast.mean, cov=cov * cov_factor)
 
 
 # ------------------------------------------------------------------ wrappers
@@ -293,6 +305,10 @@ class RecalibratedPredictor(BasePredictor):
     #: How the method is named in descriptions.
     label = "none"
     probabilistic = True
+    #: Whether the evaluator hands it the test windows with their futures (``predict_online``).
+    online = False
+    #: Fitted arrays saved besides ``factors_`` (float arrays, kept as JSON lists).
+    extra_state: tuple[str, ...] = ()
 
     def __init__(self, inner: Any = None, holdout_fraction: float = HOLDOUT_FRACTION):
         self.inner = inner
@@ -341,8 +357,12 @@ class RecalibratedPredictor(BasePredictor):
                 f"{self.name}: inner predictor {getattr(self.inner, 'name', '?')!r} gives no covariance "
                 "or samples to recalibrate"
             )
-        self.factors_, info = self._calibrate(forecast, calibration.future)
+        self.factors_, info = self._calibrate_windows(forecast, calibration)
         self.calibration_info_ = {"source": source, "n_calibration": len(calibration), **info}
+
+    def _calibrate_windows(self, forecast: Forecast, calibration: Windows) -> tuple[np.ndarray, dict[str, Any]]:
+        """Calibrate on the calibration windows themselves; default: on their futures only (:meth:`_calibrate`)."""
+        return self._calibrate(forecast, calibration.future)
 
     def _calibrate(self, forecast: Forecast, truth: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         raise NotImplementedError  # pragma: no cover - abstract
@@ -393,6 +413,7 @@ class RecalibratedPredictor(BasePredictor):
         state: dict[str, Any] = {}
         if getattr(self, "fitted_", False):
             state = {"factors_": np.asarray(self.factors_).tolist(), "calibration_info_": self.calibration_info_}
+            state.update({k: np.asarray(getattr(self, k)).tolist() for k in self.extra_state})
         return {"inner_class": class_path(type(self.inner)), "state": state}
 
     def _load_state(self, directory: Path, state: dict[str, Any]) -> None:
@@ -402,6 +423,8 @@ class RecalibratedPredictor(BasePredictor):
         if fitted:
             self.factors_ = np.asarray(fitted["factors_"], dtype=np.float64)
             self.calibration_info_ = fitted["calibration_info_"]
+            for k in self.extra_state:
+                setattr(self, k, np.asarray(fitted[k], dtype=np.float64))
             self.fitted_ = True  # also for files written before the header said "fitted"
 
     def __repr__(self) -> str:
@@ -466,8 +489,233 @@ class ConformalRegions(RecalibratedPredictor):
         return fit_conformal_scale(forecast, truth, coverage=float(self.coverage), scope=self.scope)
 
 
+def mean_observed_speed(windows: Windows) -> np.ndarray:
+    """Mean speed (m/s) over the observed steps of each window.
+
+    Parameters
+    ----------
+    windows : Windows
+        Observed positions ``(n, obs_len, 2)``, ``obs_len >= 2``.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    steps = np.linalg.norm(np.diff(np.asarray(windows.obs, dtype=np.float64), axis=1), axis=-1)
+    return steps.mean(axis=1) / float(windows.dt)
+
+
+def min_bin_windows(coverage: float) -> int:
+    """Fewest calibration windows for the conformal guarantee at ``coverage``: ``ceil(coverage / (1 - coverage))``."""
+    return int(math.ceil(coverage / (1.0 - coverage) - 1e-9))
+
+
+def _extend_steps(table: np.ndarray, horizon: int) -> np.ndarray:
+    """The last axis of ``table`` cut or extended (repeating its last column) to ``horizon``."""
+    if horizon <= table.shape[-1]:
+        return table[..., :horizon]
+    extra = np.repeat(table[..., -1:], horizon - table.shape[-1], axis=-1)
+    return np.concatenate([table, extra], axis=-1)
+
+
+class AdaptiveConformalRegions(RecalibratedPredictor):
+    """Adaptive conformal regions: split conformal on validation windows, then ACI on the test stream.
+
+    Fitting is that of ``+conformal`` (``scope="step"``): the inner predictor
+    is fitted, the calibration windows' squared Mahalanobis distances per step
+    give the starting thresholds. :meth:`predict` (what an offline caller
+    gets) uses those thresholds alone, so without truths it is ``+conformal``.
+    :meth:`predict_online`, which the evaluator calls for this wrapper, takes
+    the test windows *with* their futures, forecasts them with the inner
+    predictor from their observed steps, and runs per-step ACI over them in
+    time order with delayed feedback (:mod:`toolkit.predictors.online`): a
+    window's truth updates the thresholds only once its last future frame lies
+    at or before the last observed frame of the window forecast, so no
+    forecast depends on a truth that lies in its own future.
+
+    Score: the squared Mahalanobis distance of the truth under the step's
+    2x2 covariance, for sample forecasts too (under their moment covariance):
+    the samples are spread by ``sqrt(factor)``, which scales that covariance
+    exactly, so the leaderboard's ellipse coverage is what ACI steers.
+
+    Parameters
+    ----------
+    inner : predictor
+        Probabilistic.
+    coverage : float
+        Target coverage ``1 - alpha`` of the regions.
+    gamma : float
+        ACI learning rate in ``(0, 1)``; default
+        :data:`~toolkit.predictors.online.DEFAULT_GAMMA` (see there why).
+    holdout_fraction : float
+    """
+
+    method = "aci"
+    label = "adaptive conformal regions (start: split conformal on validation windows; online ACI on the test stream)"
+    online = True
+    extra_state = ("calibration_scores_",)
+
+    def __init__(
+        self, inner: Any = None, coverage: float = 0.95, gamma: float = DEFAULT_GAMMA,
+        holdout_fraction: float = HOLDOUT_FRACTION,
+    ):
+        super().__init__(inner, holdout_fraction)
+        self.coverage = coverage
+        self.gamma = gamma
+
+    def _fit(self, train: Windows, val: Windows | None) -> None:
+        check_learning_rate(self.gamma)
+        super()._fit(train, val)
+
+    def _calibrate(self, forecast: Forecast, truth: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        factors, info = fit_conformal_scale(forecast, truth, coverage=float(self.coverage), scope="step")
+        self.calibration_scores_ = mahalanobis_sq(forecast, truth)
+        return factors, {**info, "gamma": float(self.gamma)}
+
+    def check_stream(self, test: Windows) -> None:
+        """Refuse, before any work, a learning rate outside ``(0, 1)`` or a stream on which no feedback arrives.
+
+        Raises
+        ------
+        ConfigError
+            ``gamma`` outside ``(0, 1)``; test windows without futures; or no
+            window whose truth is known before the last forecast of its file
+            (fewer windows than the feedback delay: ACI would never update).
+        """
+        check_learning_rate(self.gamma)
+        if test.future is None:
+            raise ConfigError(f"{self.name}: online recalibration needs the test windows with their futures")
+        if len(test) and stream_schedule(test).n_with_feedback() == 0:
+            raise ConfigError(
+                f"{self.name}: none of the {len(test)} test windows has its truth known before the last forecast "
+                f"(a window's feedback arrives {test.pred_len} steps after it is forecast): ACI could never update"
+            )
+
+    def predict_online(self, test: Windows, horizon: int, *, seed: int = 0) -> Forecast:
+        """Forecast test windows in time order, learning from their delayed truths (see the class docstring).
+
+        Parameters
+        ----------
+        test : Windows
+            Test windows with their futures ``(n, pred_len, 2)``, ``pred_len >= horizon``;
+            the inner predictor sees only their observed steps.
+        horizon : int
+        seed : int
+
+        Returns
+        -------
+        Forecast
+            The inner forecast, covariances scaled per window and step so that
+            the ellipse of level ``coverage`` is the window's ACI threshold.
+        """
+        if not getattr(self, "fitted_", False):
+            raise NotFittedError(f"{self.name}: predict_online called before fit")
+        self.check_stream(test)
+        if not 1 <= horizon <= test.pred_len:
+            raise ConfigError(f"{self.name}: horizon must lie in [1, {test.pred_len}] (the test futures), "
+                              f"got {horizon}")
+        forecast = self.inner.predict(test.observed(), int(horizon), seed=int(seed))
+        if not isinstance(forecast, Forecast) or forecast.cov is None:
+            raise PredictorError(f"{self.name}: inner forecast has no covariance or samples to rescale")
+        scores = mahalanobis_sq(forecast, test.future[:, :horizon])
+        calibration = _extend_steps(np.asarray(self.calibration_scores_, dtype=np.float64), int(horizon))
+        schedule = stream_schedule(test)
+        thresholds, alphas = delayed_aci_thresholds(
+            scores, calibration, schedule, coverage=float(self.coverage), gamma=float(self.gamma))
+        chi2_quantile = -2.0 * math.log1p(-float(self.coverage))
+        last = int(schedule.forecast_order()[-1])
+        self.stream_info_ = {
+            "n_stream": len(test), "final_alpha": alphas[last].tolist(), "final_threshold": thresholds[last].tolist(),
+        }
+        return scale_forecast(forecast, np.maximum(thresholds / chi2_quantile, 1e-12))
+
+    def describe_fit(self) -> dict[str, Any]:
+        """That of ``+conformal``, plus the last stream's final ``alpha_t`` and thresholds per step."""
+        out = super().describe_fit()
+        if out and getattr(self, "stream_info_", None):
+            out["stream"] = to_jsonable(self.stream_info_)
+        return out
+
+
+class SpeedConformalRegions(RecalibratedPredictor):
+    """Mondrian split-conformal regions: one threshold per step and observed-speed bin.
+
+    The calibration windows are cut into :attr:`n_bins` bins at the
+    quantiles of their mean observed speed (:func:`mean_observed_speed`);
+    each bin gets its split-conformal thresholds per step from its own
+    windows (as ``+conformal``, ``scope="step"``). A test window's bin is that
+    of its own mean observed speed (no truth needed: this wrapper is offline).
+    A bin with fewer than :func:`min_bin_windows` calibration windows (19 for
+    95 %) falls back to the pooled thresholds. Guarantee: coverage at least
+    ``coverage`` within each bin (not only on average) when calibration and
+    test windows of the bin are exchangeable.
+
+    Parameters
+    ----------
+    inner : predictor
+    coverage : float
+    n_bins : int
+        Speed bins; default 3 (slow, medium, fast): with ~10^3 validation
+        windows each bin keeps ~300, far above the 19 the guarantee needs,
+        while ETH/UCY's error grows mostly between standing, walking and
+        hurrying pedestrians.
+    holdout_fraction : float
+    """
+
+    method = "conformal-speed"
+    label = "split-conformal regions per observed-speed bin (Mondrian)"
+    extra_state = ("speed_edges_", "bin_factors_")
+
+    def __init__(
+        self, inner: Any = None, coverage: float = 0.95, n_bins: int = 3, holdout_fraction: float = HOLDOUT_FRACTION,
+    ):
+        super().__init__(inner, holdout_fraction)
+        self.coverage = coverage
+        self.n_bins = n_bins
+
+    def _calibrate_windows(self, forecast: Forecast, calibration: Windows) -> tuple[np.ndarray, dict[str, Any]]:
+        if isinstance(self.n_bins, bool) or not isinstance(self.n_bins, (int, np.integer)) or self.n_bins < 1:
+            raise ConfigError(f"n_bins must be an integer >= 1, got {self.n_bins!r}")
+        coverage = float(self.coverage)
+        pooled, info = fit_conformal_scale(forecast, calibration.future, coverage=coverage, scope="step")
+        speeds = mean_observed_speed(calibration)
+        edges = np.quantile(speeds, np.arange(1, int(self.n_bins)) / int(self.n_bins))
+        bins = np.searchsorted(edges, speeds, side="right")
+        minimum = min_bin_windows(coverage)
+        table = np.empty((int(self.n_bins), pooled.size))
+        counts, fallback = [], []
+        for b in range(int(self.n_bins)):
+            mine = np.flatnonzero(bins == b)
+            counts.append(int(mine.size))
+            if mine.size >= minimum:
+                table[b], _ = fit_conformal_scale(
+                    _take(forecast, mine), calibration.future[mine], coverage=coverage, scope="step")
+            else:
+                table[b] = pooled
+                fallback.append(b)
+        self.speed_edges_ = edges
+        self.bin_factors_ = table
+        return pooled, {**info, "speed_edges": edges.tolist(), "bin_windows": counts, "pooled_bins": fallback}
+
+    def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
+        forecast = self.inner.predict(obs, horizon, seed=seed)
+        if not isinstance(forecast, Forecast) or forecast.cov is None:
+            raise PredictorError(f"{self.name}: inner forecast has no covariance or samples to rescale")
+        bins = np.searchsorted(np.asarray(self.speed_edges_, dtype=np.float64), mean_observed_speed(obs), side="right")
+        table = _extend_steps(np.asarray(self.bin_factors_, dtype=np.float64), horizon)
+        return scale_forecast(forecast, table[bins])
+
+
+def _take(forecast: Forecast, index: np.ndarray) -> Forecast:
+    """The forecast of the windows selected by ``index`` (its covariance only: what calibration reads)."""
+    return Forecast(mean=forecast.mean[index], cov=forecast.cov[index])
+
+
 #: Recalibration wrappers by method (every method of :data:`METHODS` but ``none``).
-RECALIBRATORS: dict[str, type[RecalibratedPredictor]] = {"scale": VarianceScaling, "conformal": ConformalRegions}
+RECALIBRATORS: dict[str, type[RecalibratedPredictor]] = {
+    "scale": VarianceScaling, "conformal": ConformalRegions, "conformal-speed": SpeedConformalRegions,
+    "aci": AdaptiveConformalRegions,
+}
 
 
 def wrap_predictor(inner: Any, method: str, **params: Any) -> Any:

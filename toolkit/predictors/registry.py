@@ -352,6 +352,8 @@ def accepted_params(factory: Callable[..., Any]) -> set[str] | None:
     """
     if isinstance(factory, PredictorVariant):
         return set(factory.param_names())
+    if isinstance(factory, RecalibratedFactory):
+        return factory.accepted_params()
     if inspect.isclass(factory) and factory.__init__ is object.__init__:
         return set()
     target = factory.__init__ if inspect.isclass(factory) else factory
@@ -482,15 +484,27 @@ class RecalibratedFactory:
         self.base = base.name
         self.method = method
         self.wrapper: type[RecalibratedPredictor] = RECALIBRATORS[method]
-        self.description = f"{base.description} -- recalibrated by {self.wrapper.label} on validation windows"
+        where = "" if self.wrapper.online else " on validation windows"
+        self.description = f"{base.description} -- recalibrated by {self.wrapper.label}{where}"
         self.__doc__ = self.description
         self.probabilistic = True
+        self.online = self.wrapper.online
         self.stochastic = base.stochastic
         self.model_group = base.model_group
         self.cost = base.cost
         self.quick_params = _budget(base.factory, "quick_params")
         self.tiny_params = _budget(base.factory, "tiny_params")
         self._own = set(self.wrapper.param_names()) - {"inner"}
+
+    def accepted_params(self) -> set[str] | None:
+        """The wrapper's own parameters and those of the base predictor (``None``: any)."""
+        inner = accepted_params(get_predictor(self.base).factory)
+        return None if inner is None else self._own | inner
+
+    def default_of(self, param: str) -> Any:
+        """The default of one of the wrapper's own parameters (``inspect.Parameter.empty`` for others)."""
+        parameter = inspect.signature(self.wrapper).parameters.get(param)
+        return inspect.Parameter.empty if parameter is None or param not in self._own else parameter.default
 
     def __call__(self, **params: Any) -> RecalibratedPredictor:
         inner = create_predictor(self.base, overrides={k: v for k, v in params.items() if k not in self._own})

@@ -201,6 +201,7 @@ def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
         "probabilistic": result.probabilistic,
         "sample_kind": result.sample_kind,
         "leaky": result.leaky,
+        "online": result.online,
         "toolkit_version": __version__,
         "created_at": _now(),
     })
@@ -427,7 +428,7 @@ def scored_job(record: JobRecord) -> ScoredJob:
         n_windows=facts.get("n_windows"), fit_seconds=facts.get("fit_seconds"),
         predict_seconds=facts.get("predict_seconds"), params=params, fit_info=facts.get("fit_info"),
         probabilistic=facts.get("probabilistic"), sample_kind=facts.get("sample_kind"), leaky=facts.get("leaky"),
-        dt=time_step(record),
+        online=bool(facts.get("online", False)), dt=time_step(record),
         toolkit_version=facts.get("toolkit_version"), created_at=facts.get("created_at"),
         pedestrians=pedestrians(record), values=values, step_curves=steps,
     )
