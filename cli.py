@@ -174,8 +174,9 @@ BatchSize = Annotated[int | None, typer.Option(
 CompileNetworks = Annotated[bool, typer.Option(
     "--compile", help="Train the networks through torch.compile (compiling first takes seconds to minutes).")]
 Recalibrate = Annotated[str, typer.Option(
-    help="none, scale or conformal: also score every probabilistic predictor recalibrated on validation windows "
-         "(as '<name>+scale' / '<name>+conformal').")]
+    help="none, scale, conformal, conformal-speed or aci: also score every probabilistic predictor recalibrated "
+         "on validation windows (as '<name>+scale', ...); aci goes on learning online on the test stream from "
+         "delayed truths (rows marked online).")]
 # What is written
 Out = Annotated[Path, typer.Option(
     help="Leaderboard CSV, written atomically (a sweep's adds sweep_param and sweep_value); its side files and "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -343,3 +344,52 @@ def test_mondrian_falls_back_to_the_pooled_threshold_in_a_thin_bin():
     np.testing.assert_array_equal(mondrian.bin_factors_, np.tile(mondrian.factors_, (3, 1)))
     with pytest.raises(ConfigError, match="n_bins"):
         SpeedConformalRegions(SpeedBlindCV(0.1), n_bins=0).fit(train, val)
+
+
+# ------------------------------------------------------------------ the window of known scores
+def test_a_window_of_known_scores_starts_at_the_split_conformal_threshold():
+    from toolkit.predictors.online import initial_known_scores
+
+    calibration = np.random.default_rng(8).exponential(size=(997, 3))
+    known, leaving = initial_known_scores(calibration, 100, 0.95)
+    assert [len(k) for k in known] == [100] * 3 and [len(q) for q in leaving] == [100] * 3
+    for h in range(3):
+        assert conformal_quantile(np.array(known[h]), 1 - 0.95) == conformal_quantile(calibration[:, h], 1 - 0.95)
+        assert sorted(leaving[h]) == known[h]
+        assert known[h][0] >= calibration[:, h].min() and known[h][-1] <= calibration[:, h].max()
+    everything, _ = initial_known_scores(calibration, None, 0.95)
+    assert everything[0] == sorted(calibration[:, 0].tolist())
+
+
+def test_a_window_too_small_for_the_level_is_refused(shifted_stream):
+    train, val, _ = shifted_stream
+    with pytest.raises(ConfigError, match=r"window .* >= 19"):
+        AdaptiveConformalRegions(FixedNoiseCV(0.1), window=10).fit(train, val)
+
+
+# --------------------------------------------------------------------- the online column and mark
+def test_online_rows_are_a_column_of_the_leaderboard_and_marked_in_the_views(tmp_path):
+    from toolkit.evaluation.leaderboard import (
+        RowValues,
+        leaderboard_columns,
+        leaderboard_row,
+        read_leaderboard,
+        write_csv,
+    )
+    from toolkit.evaluation.view import ONLINE_NOTE, ViewOptions, render_leaderboard
+
+    assert "online" in leaderboard_columns()
+    labels = {"dataset": "eth", "protocol": "loo"}
+    rows = [leaderboard_row(RowValues({**labels, "predictor": "kalman-cv+aci"}, n_windows=5, online=True)),
+            leaderboard_row(RowValues({**labels, "predictor": "kalman-cv+conformal"}, n_windows=5, online=False))]
+    path = tmp_path / "lb.csv"
+    write_csv(rows, path)
+    read = read_leaderboard(path)
+    assert [r["online"] for r in read] == [True, False]
+    text = render_leaderboard(read)
+    assert "kalman-cv+aci [online]" in text and "kalman-cv+conformal [online]" not in text
+    assert ONLINE_NOTE.split(":")[0] in text
+    assert "[online]" in render_leaderboard(read, ViewOptions(fmt="markdown"))
+    assert [r["online"] for r in json.loads(render_leaderboard(read, ViewOptions(fmt="json")))] == [True, False]
+    offline_only = render_leaderboard(read[1:])
+    assert "[online]" not in offline_only

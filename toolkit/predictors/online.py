@@ -29,10 +29,11 @@ agents")
     thresholds in the order of its arrival frame, then of forecasting.
 
 Each horizon step has its own ``alpha_t`` and its own set of known scores:
-at first the calibration scores (split-conformal, validation windows), so
-the first threshold is the split-conformal one; each released test score of
-that step then replaces the oldest known score (MAPIE's ``update``), so the
-set keeps its size and, after as many test windows, holds test scores only.
+at first a window of calibration scores (validation windows) whose
+threshold at the target level is the split-conformal one
+(:func:`initial_known_scores`); each released test score of that step then
+replaces the oldest known score (MAPIE's ``update``), so the set keeps its
+size and, after as many test windows, holds test scores only.
 A level whose conformal quantile does not exist (too few scores for it,
 ``alpha_t`` near 0) gives the largest known score rather than an infinite
 region, so that an ellipse can still be drawn.
@@ -59,12 +60,14 @@ from toolkit.windows import Windows
 
 __all__ = [
     "DEFAULT_GAMMA",
+    "DEFAULT_WINDOW",
     "aci_update",
     "conformal_quantile",
     "check_learning_rate",
     "StreamSchedule",
     "stream_schedule",
     "delayed_aci_thresholds",
+    "initial_known_scores",
 ]
 
 #: Default learning rate of ACI: twice Gibbs & Candes' 0.005, as a scene's test stream is short (~10^3
@@ -72,6 +75,12 @@ __all__ = [
 #: doubled-noise stream of the tests (12-frame feedback delay) 0.005 to 0.02 all cover within a point of
 #: nominal after the change, while 0.1 under-covers by 2-3 points (each late miss overshoots).
 DEFAULT_GAMMA = 0.01
+#: Default number of scores known at once per step: the 95 % threshold needs 19 scores and a level
+#: ``alpha_t`` of 0.01 needs 99, while a scene's test stream (181 windows for ETH under LOO) must take
+#: over from thousands of validation scores within its first hundred windows. On ETH under LOO
+#: (kalman-cv, gamma 0.01) windows of 50, 100, 200, 500 and all 5349 validation scores give coverage_95
+#: of 93.3, 92.7, 91.5, 90.1 and 87.4 %.
+DEFAULT_WINDOW = 100
 
 
 def check_learning_rate(gamma: float) -> float:
@@ -215,8 +224,9 @@ def delayed_aci_thresholds(
     gamma : float
         Learning rate, in ``(0, 1)``.
     window : int, optional
-        Scores known at once per step; each arriving test score replaces the
-        oldest (MAPIE's ``update``). Default ``n_cal``.
+        Scores known at once per step (see :func:`initial_known_scores`);
+        each arriving test score replaces the oldest (MAPIE's ``update``).
+        ``None``: every calibration score.
 
     Returns
     -------
@@ -228,10 +238,8 @@ def delayed_aci_thresholds(
     scores = np.asarray(scores, dtype=np.float64)
     n, horizon = scores.shape
     alpha = 1.0 - float(coverage)
-    calibration = np.asarray(calibration_scores, dtype=np.float64)
-    known = [sorted(calibration[:, h].tolist()) for h in range(horizon)]
-    arrivals = [collections.deque(calibration[:, h].tolist()) for h in range(horizon)]  # oldest first
-    size = calibration.shape[0] if window is None else int(window)
+    known, arrivals = initial_known_scores(np.asarray(calibration_scores, dtype=np.float64), window, coverage)
+    size = len(arrivals[0])
     alpha_t = np.full(horizon, alpha)
     thresholds = np.empty((n, horizon))
     alphas = np.empty((n, horizon))
@@ -264,6 +272,48 @@ def delayed_aci_thresholds(
             heapq.heappush(pending, (int(schedule.file_rank[i]), float(schedule.feedback_time[i]), p, int(i)))
         position = group_end
     return thresholds, alphas
+
+
+def initial_known_scores(
+    calibration_scores: np.ndarray, window: int | None = None, coverage: float = 0.95,
+) -> tuple[list[list[float]], list[collections.deque]]:
+    """The known scores per step before any test feedback: sorted, and in the order they will leave.
+
+    With ``window`` of ``None`` (or at least ``n_cal``), every calibration
+    score, leaving in calibration order. With a smaller ``window``, ``window``
+    calibration scores at evenly spaced ranks, chosen so that their conformal
+    threshold at ``coverage`` *is* the split-conformal threshold of all of
+    them (the rank it takes among the ``window`` holds that score; the others
+    spread evenly below and above it), leaving in a fixed shuffled order
+    (seed 0) so that the known distribution thins evenly as test scores arrive.
+
+    Parameters
+    ----------
+    calibration_scores : ndarray, shape (n_cal, horizon)
+    window : int, optional
+        At least the rank of ``coverage`` among ``window`` scores
+        (``window >= coverage / (1 - coverage)``).
+    coverage : float
+
+    Returns
+    -------
+    known : list of sorted lists, one per step
+    arrivals : list of deques, one per step, oldest first
+    """
+    n_cal, horizon = calibration_scores.shape
+    if window is None or window >= n_cal:
+        columns = [calibration_scores[:, h].tolist() for h in range(horizon)]
+    else:
+        target = min(int(np.ceil((n_cal + 1) * coverage)), n_cal) - 1  # index of the split-conformal score
+        place = min(int(np.ceil((window + 1) * coverage)), window) - 1  # its index among the window
+        below = np.floor((np.arange(place) + 0.5) * target / max(place, 1)).astype(np.int64)
+        above = target + 1 + np.floor((np.arange(window - place - 1) + 0.5) * (n_cal - target - 1)
+                                      / max(window - place - 1, 1)).astype(np.int64)
+        ranks = np.concatenate([below, [target], above])
+        leaving = np.random.default_rng(0).permutation(window)
+        ordered = np.sort(calibration_scores, axis=0)[ranks][leaving]
+        columns = [ordered[:, h].tolist() for h in range(horizon)]
+    return [sorted(c) for c in columns], [collections.deque(c) for c in columns]
 
 
 def _known_quantile(known: list[float], alpha_t: float) -> float:

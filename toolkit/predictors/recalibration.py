@@ -66,7 +66,13 @@ from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.metrics.coverage import mahalanobis_sq
 from toolkit.predictors.base import BasePredictor, class_path, import_class
-from toolkit.predictors.online import DEFAULT_GAMMA, check_learning_rate, delayed_aci_thresholds, stream_schedule
+from toolkit.predictors.online import (
+    DEFAULT_GAMMA,
+    DEFAULT_WINDOW,
+    check_learning_rate,
+    delayed_aci_thresholds,
+    stream_schedule,
+)
 from toolkit.windows import Windows
 
 __all__ = [
@@ -547,6 +553,14 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
     gamma : float
         ACI learning rate in ``(0, 1)``; default
         :data:`~toolkit.predictors.online.DEFAULT_GAMMA` (see there why).
+    window : int or None
+        Scores known at once per step, at least :func:`min_bin_windows` (19
+        at 95 %); default :data:`~toolkit.predictors.online.DEFAULT_WINDOW`
+        (100; see there why); ``None``: every calibration score. A test score replaces the
+        oldest known one as it arrives, so a smaller window lets the test
+        stream's scores take over sooner (after ``window`` windows) than
+        thousands of validation scores would (see
+        :func:`~toolkit.predictors.online.initial_known_scores`).
     holdout_fraction : float
     """
 
@@ -557,14 +571,23 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
 
     def __init__(
         self, inner: Any = None, coverage: float = 0.95, gamma: float = DEFAULT_GAMMA,
-        holdout_fraction: float = HOLDOUT_FRACTION,
+        window: int | None = DEFAULT_WINDOW, holdout_fraction: float = HOLDOUT_FRACTION,
     ):
         super().__init__(inner, holdout_fraction)
         self.coverage = coverage
         self.gamma = gamma
+        self.window = window
+
+    def _check_params(self) -> None:
+        check_learning_rate(self.gamma)
+        if self.window is not None:
+            least = min_bin_windows(float(self.coverage))
+            if isinstance(self.window, bool) or not isinstance(self.window, (int, np.integer)) or self.window < least:
+                raise ConfigError(f"window (scores known at once) must be an integer >= {least} for coverage "
+                                  f"{self.coverage}, got {self.window!r}")
 
     def _fit(self, train: Windows, val: Windows | None) -> None:
-        check_learning_rate(self.gamma)
+        self._check_params()
         super()._fit(train, val)
 
     def _calibrate(self, forecast: Forecast, truth: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
@@ -582,7 +605,7 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
             window whose truth is known before the last forecast of its file
             (fewer windows than the feedback delay: ACI would never update).
         """
-        check_learning_rate(self.gamma)
+        self._check_params()
         if test.future is None:
             raise ConfigError(f"{self.name}: online recalibration needs the test windows with their futures")
         if len(test) and stream_schedule(test).n_with_feedback() == 0:
@@ -621,7 +644,8 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
         calibration = _extend_steps(np.asarray(self.calibration_scores_, dtype=np.float64), int(horizon))
         schedule = stream_schedule(test)
         thresholds, alphas = delayed_aci_thresholds(
-            scores, calibration, schedule, coverage=float(self.coverage), gamma=float(self.gamma))
+            scores, calibration, schedule, coverage=float(self.coverage), gamma=float(self.gamma),
+            window=None if self.window is None else int(self.window))
         chi2_quantile = -2.0 * math.log1p(-float(self.coverage))
         last = int(schedule.forecast_order()[-1])
         self.stream_info_ = {
