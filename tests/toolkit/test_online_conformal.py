@@ -393,3 +393,11 @@ def test_online_rows_are_a_column_of_the_leaderboard_and_marked_in_the_views(tmp
     assert [r["online"] for r in json.loads(render_leaderboard(read, ViewOptions(fmt="json")))] == [True, False]
     offline_only = render_leaderboard(read[1:])
     assert "[online]" not in offline_only
+
+
+def test_a_sweep_of_gamma_refuses_a_learning_rate_outside_the_unit_interval_before_any_work():
+    from toolkit.experiments.sweep import parse_values
+
+    assert parse_values("gamma", "0.005,0.01,0.05") == [0.005, 0.01, 0.05]
+    with pytest.raises(ConfigError, match=r"--values for gamma: .* \(0, 1\), got 1.5"):
+        parse_values("gamma", "0.01,1.5")

@@ -30,6 +30,7 @@ from toolkit.errors import ConfigError
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.experiments.validation import check_dropout
+from toolkit.predictors.online import check_learning_rate
 from toolkit.predictors.registry import (
     accepted_params,
     get_predictor,
@@ -81,6 +82,11 @@ def _check_values(param: str, values: list[Any]) -> None:
             if not isinstance(v, (int, float)):
                 raise ConfigError(f"--values for {param} must be numbers, got {v!r}")
             check_dropout(float(v), f"--values for {param}")
+        elif param == "gamma":  # the ACI learning rate of '+aci'
+            try:
+                check_learning_rate(v)
+            except ConfigError as exc:
+                raise ConfigError(f"--values for gamma: {exc}") from None
         elif param in ("horizon",) and not (isinstance(v, (int, float)) and v > 0):
             raise ConfigError(f"--values for horizon must be positive numbers of seconds, got {v!r}")
         elif param in ("pred_len", "mc_samples", "batch_size", "epochs"):

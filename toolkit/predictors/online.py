@@ -79,7 +79,7 @@ DEFAULT_GAMMA = 0.01
 #: ``alpha_t`` of 0.01 needs 99, while a scene's test stream (181 windows for ETH under LOO) must take
 #: over from thousands of validation scores within its first hundred windows. On ETH under LOO
 #: (kalman-cv, gamma 0.01) windows of 50, 100, 200, 500 and all 5349 validation scores give coverage_95
-#: of 93.3, 92.7, 91.5, 90.1 and 87.4 %.
+#: of 93.2, 92.4, 91.3, 90.0 and 87.4 % (nominal 95; split conformal alone: 71.3).
 DEFAULT_WINDOW = 100
 
 
