@@ -401,3 +401,12 @@ def test_a_sweep_of_gamma_refuses_a_learning_rate_outside_the_unit_interval_befo
     assert parse_values("gamma", "0.005,0.01,0.05") == [0.005, 0.01, 0.05]
     with pytest.raises(ConfigError, match=r"--values for gamma: .* \(0, 1\), got 1.5"):
         parse_values("gamma", "0.01,1.5")
+
+
+def test_recalibrate_aci_adds_online_copies_of_the_probabilistic_predictors():
+    from toolkit.experiments.compare import with_recalibrated
+
+    assert with_recalibrated(["kalman-cv", "cv"], "aci") == ["kalman-cv", "cv", "kalman-cv+aci"]
+    assert with_recalibrated(["kalman-cv"], "conformal-speed") == ["kalman-cv", "kalman-cv+conformal-speed"]
+    info = get_predictor("lstm-het-mc+aci")
+    assert info.factory.online and "online ACI on the test stream" in info.description

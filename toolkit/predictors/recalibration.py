@@ -593,7 +593,7 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
     def _calibrate(self, forecast: Forecast, truth: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         factors, info = fit_conformal_scale(forecast, truth, coverage=float(self.coverage), scope="step")
         self.calibration_scores_ = mahalanobis_sq(forecast, truth)
-        return factors, {**info, "gamma": float(self.gamma)}
+        return factors, {**info, "gamma": float(self.gamma), "window": self.window}
 
     def check_stream(self, test: Windows) -> None:
         """Refuse, before any work, a learning rate outside ``(0, 1)`` or a stream on which no feedback arrives.
