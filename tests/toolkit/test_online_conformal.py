@@ -408,5 +408,5 @@ def test_recalibrate_aci_adds_online_copies_of_the_probabilistic_predictors():
 
     assert with_recalibrated(["kalman-cv", "cv"], "aci") == ["kalman-cv", "cv", "kalman-cv+aci"]
     assert with_recalibrated(["kalman-cv"], "conformal-speed") == ["kalman-cv", "kalman-cv+conformal-speed"]
-    info = get_predictor("lstm-het-mc+aci")
+    info = get_predictor("kalman-imm+aci")  # any probabilistic predictor (the networks too: lstm-het-mc+aci)
     assert info.factory.online and "online ACI on the test stream" in info.description
