@@ -223,8 +223,9 @@ CompileNetworks = Annotated[bool, typer.Option(
     "--compile", help="Train the networks through torch.compile (compiling first takes seconds to minutes).")]
 Recalibrate = Annotated[MethodName, typer.Option(
     case_sensitive=False,
-    help="Also score every probabilistic predictor recalibrated on validation windows (as '<name>+scale' / "
-         "'<name>+conformal'); none: not.")]
+    help="Also score every probabilistic predictor recalibrated on validation windows (as '<name>+scale', "
+         "'<name>+conformal', ...); aci goes on learning online on the test stream from delayed truths (rows "
+         "marked online); none: not.")]
 # What is written
 Out = Annotated[Path, typer.Option(
     help="Leaderboard CSV, written atomically; its side files and results store go next to it.")]

@@ -24,7 +24,7 @@ BACKENDS = ("local", "dask", "inline")
 #: Output formats of a printed leaderboard (:func:`toolkit.evaluation.view.render_leaderboard`).
 FORMATS = ("table", "markdown", "latex", "csv", "json")
 #: Recalibration methods, as in ``--recalibrate`` (``none`` leaves a predictor as it is).
-METHODS = ("none", "scale", "conformal")
+METHODS = ("none", "scale", "conformal", "conformal-speed", "aci")
 #: Device names a torch predictor accepts (:mod:`toolkit.predictors.devices`).
 DEVICES = ("auto", "cpu", "cuda")
 #: Figures drawn from saved results (:func:`toolkit.experiments.figures.draw_figures`).

@@ -30,6 +30,7 @@ from toolkit.errors import ConfigError
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.experiments.validation import check_dropout, check_finite
+from toolkit.predictors.online import check_learning_rate
 from toolkit.predictors.registry import (
     accepted_params,
     get_predictor,
@@ -83,6 +84,11 @@ def _check_values(param: str, values: list[Any]) -> None:
             if not isinstance(v, (int, float)):
                 raise ConfigError(f"--values for {param} must be numbers, got {v!r}")
             check_dropout(float(v), f"--values for {param}")
+        elif param == "gamma":  # the ACI learning rate of '+aci'
+            try:
+                check_learning_rate(v)
+            except ConfigError as exc:
+                raise ConfigError(f"--values for gamma: {exc}") from None
         elif param in ("horizon",) and not (isinstance(v, (int, float)) and v > 0):
             raise ConfigError(f"--values for horizon must be positive numbers of seconds, got {v!r}")
         elif param in ("pred_len", "mc_samples", "batch_size", "epochs"):
@@ -132,7 +138,7 @@ def _takers(base: CompareConfig, param: str) -> tuple[list[str], list[str]]:
     names = base.predictors or list(registered_predictors())
     takers = []
     for n in names:
-        accepted = accepted_params(get_predictor(split_recalibrated_name(n)[0]).factory)
+        accepted = accepted_params(get_predictor(n).factory)  # a composite's: its wrapper's and its base's
         if accepted is None or param in accepted:
             takers.append(n)
     return takers, names
@@ -141,6 +147,10 @@ def _takers(base: CompareConfig, param: str) -> tuple[list[str], list[str]]:
 def _default_of(name: str, param: str) -> Any:
     """The default of ``param`` in the constructor of the predictor ``name`` (``inspect.Parameter.empty`` when
     unknown)."""
+    composite = get_predictor(name).factory
+    own_default = getattr(composite, "default_of", None)
+    if callable(own_default) and own_default(param) is not inspect.Parameter.empty:
+        return own_default(param)
     factory = get_predictor(split_recalibrated_name(name)[0]).factory
     cls = getattr(factory, "cls", factory)
     defaults = dict(getattr(factory, "defaults", {}) or {})
