@@ -182,9 +182,9 @@ def test_ndjson_predictions_and_job_key_follows_contents(config, exported, tmp_p
     table = read_predictions(path)
     assert table.cov.shape == (ids.size, 12, 2, 2)
     cfg = CompareConfig(datasets=["eth"], data_dir=config.data_dir, predictions={"mine": str(path)})
-    before = prediction_jobs(cfg)[0].overrides["predictions"]["sha256"]
+    before = prediction_jobs(cfg)[0].prediction_file.sha256
     path.write_text("\n".join(lines[:1] + lines[1:][::-1]) + "\n")
-    assert prediction_jobs(cfg)[0].overrides["predictions"]["sha256"] != before
+    assert prediction_jobs(cfg)[0].prediction_file.sha256 != before
 
 
 def test_trajnet_style_predictions(config, exported, tmp_path):

@@ -8,7 +8,8 @@ below :mod:`~toolkit.data.scenes` (ETH/UCY names, data directory, download);
 :mod:`~toolkit.data.synthetic` (seeded synthetic scenes);
 :mod:`~toolkit.data.datasets` (files, folders, dataset cards, registered
 names) and :mod:`~toolkit.data.protocols` (train / validation / test splits)
-on top.
+on top, and :mod:`~toolkit.data.splits` (the one split builder of a run:
+:class:`SplitSettings`, :func:`build_split`, built once per process) above them.
 """
 
 from toolkit.data.datasets import (
@@ -45,6 +46,7 @@ from toolkit.data.scenes import (
     resolve_data_dir,
     scene_files,
 )
+from toolkit.data.splits import SplitSettings, build_split, clear_split_memo
 from toolkit.data.synthetic import synthetic_recording, write_synthetic_data
 from toolkit.data.windowing import social_gan_windows, track_windows
 
@@ -79,4 +81,7 @@ __all__ = [
     "loo_folds",
     "split_from_recordings",
     "split_by_agent",
+    "SplitSettings",
+    "build_split",
+    "clear_split_memo",
 ]

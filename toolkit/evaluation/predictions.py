@@ -48,12 +48,9 @@ from toolkit.predictors.base import BasePredictor
 from toolkit.windows import Windows
 
 __all__ = [
-    "PREDICTIONS_OVERRIDE", "PredictionTable", "PredictionFile", "read_predictions", "file_sha256",
-    "parse_prediction_options", "predictor_from_overrides",
+    "PredictionTable", "PredictionFile", "read_predictions", "file_sha256", "parse_prediction_options",
+    "prediction_file_predictor",
 ]
-
-#: The job override that makes a job replay a prediction file: ``{"path", "sha256", "fingerprint"}``.
-PREDICTIONS_OVERRIDE = "predictions"
 
 #: Tolerance of the PSD check, relative to the largest covariance entry of the window.
 PSD_TOLERANCE = 1e-9
@@ -380,12 +377,8 @@ class PredictionFile(BasePredictor):
         return forecast
 
 
-def predictor_from_overrides(name: str, overrides: dict[str, Any]) -> PredictionFile | None:
-    """The :class:`PredictionFile` a job's overrides ask for (under :data:`PREDICTIONS_OVERRIDE`), named
-    ``name``; else ``None``."""
-    params = overrides.get(PREDICTIONS_OVERRIDE)
-    if not isinstance(params, dict):
-        return None
-    predictor = PredictionFile(**params)
+def prediction_file_predictor(name: str, *, path: str, sha256: str, fingerprint: str) -> PredictionFile:
+    """The :class:`PredictionFile` of a job that scores a prediction file, named ``name`` (its rows' predictor)."""
+    predictor = PredictionFile(path=path, sha256=sha256, fingerprint=fingerprint)
     predictor.name = name
     return predictor

@@ -5,12 +5,16 @@ parallel and Dask backends, fault isolation) and is summarised by
 :mod:`toolkit.evaluation.aggregate` (seeds, bootstrap intervals, means over datasets,
 paired differences to a baseline, per-step curves, rows per stratum).
 
-Every job's windows carry their neighbours (:func:`toolkit.runs.execute.job_split`),
+Every job's windows carry their neighbours (:func:`toolkit.runs.execute.job_split_settings`),
 so the leaderboard has the scene metrics (collisions, joint errors) of every
 predictor. With ``by`` (``category``, ``difficulty``), the strata of each
 split's test windows are computed once here, in this process, from the same
 split (:func:`toolkit.evaluation.strata.window_strata`), and every
 predictor's per-window values are cut by them.
+
+Every split (planning, prediction files, strata, and the jobs of the
+``inline`` backend) comes from :func:`toolkit.data.splits.build_split`, so
+that this process builds each one once.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import numpy as np
 from toolkit._io import exclusive_lock
 from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.scenes import resolve_data_dir
+from toolkit.data.splits import SplitSettings, build_split
 from toolkit.errors import ConfigError, DataError, did_you_mean
 from toolkit.evaluation.aggregate import (
     STRATUM,
@@ -39,7 +44,8 @@ from toolkit.evaluation.aggregate import (
 )
 from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
 from toolkit.evaluation.strata import check_by, window_strata
-from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
+from toolkit.experiments.config import CompareConfig
+from toolkit.experiments.datasets import choice_settings, dataset_choices, job_dt
 from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.predictions import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
@@ -50,7 +56,7 @@ from toolkit.predictors.registry import (
     load_plugin,
     registered_predictors,
 )
-from toolkit.runs.execute import job_split, split_key
+from toolkit.runs.execute import job_split_settings
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.records import JobRecord, scored_job
 from toolkit.runs.runner import RunOptions, RunSummary, run_jobs
@@ -97,63 +103,6 @@ def parse_seeds(text: str | None) -> list[int]:
 
 
 @dataclass
-class CompareConfig:
-    """What ``compare`` runs.
-
-    Parameters
-    ----------
-    datasets : list of str
-        Built-in scenes, registered datasets, or paths of files, folders and
-        ``.toml`` dataset cards (see :mod:`toolkit.experiments.datasets`).
-    predictors : list of str
-        Registered names; empty means every registered predictor.
-    protocol : str
-        ``within``, ``loo``, ``random``, or ``card`` (dataset cards with a ``[split]``).
-    obs_len, pred_len, stride : int
-    seeds : list of int
-        Stochastic jobs repeat per seed; predictors declaring ``stochastic = False``
-        (see :class:`~toolkit.predictors.base.Capabilities`) run once (with the
-        first seed) unless the protocol itself is seeded.
-    data_dir : str or Path, optional
-    quick : bool
-        Small budgets (each predictor's ``quick_params``).
-    overrides : dict
-        Hyper-parameters passed to every predictor that accepts them.
-    plugins : list of str
-        Modules or files registering predictors; imported in every worker.
-    tags : dict
-        Labels added to every row (and the job keys).
-    predictions : dict
-        Prediction files to score beside the predictors, name to path (see
-        :mod:`toolkit.experiments.predictions`); with them, an empty
-        ``predictors`` means none.
-    dt : float, optional
-        Window step (s); ``None``: a dataset card's, else 0.4 (the ETH/UCY step).
-    fps : float, optional
-        Frames per second of the frame numbers in datasets of one's own.
-    """
-
-    datasets: list[str] = field(default_factory=lambda: ["eth", "zara1", "zara2"])
-    predictors: list[str] = field(default_factory=list)
-    protocol: str = "within"
-    obs_len: int = 8
-    pred_len: int = 12
-    stride: int = 1
-    seeds: list[int] = field(default_factory=lambda: [0])
-    data_dir: str | Path | None = None
-    quick: bool = False
-    overrides: dict[str, Any] = field(default_factory=dict)
-    plugins: list[str] = field(default_factory=list)
-    tags: dict[str, Any] = field(default_factory=dict)
-    predictions: dict[str, str] = field(default_factory=dict)
-    dt: float | None = None
-    fps: float | None = None
-
-    def __post_init__(self) -> None:
-        self.protocol = str(self.protocol).strip().lower()  # protocols are named case-insensitively
-
-
-@dataclass
 class CompareOutput:
     """Rows of the leaderboard, of the per-step curves and of the baseline differences, and where they went.
 
@@ -177,8 +126,16 @@ def failed_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [r for r in rows if r["status"] != "ok" and r["dataset"] != "mean"]
 
 
-def build_jobs(config: CompareConfig) -> list[JobSpec]:
-    """The grid of jobs: datasets x predictors x seeds (names and data checked first)."""
+def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSpec]:
+    """The grid of jobs: datasets x predictors x seeds (names and data checked first).
+
+    Parameters
+    ----------
+    config : CompareConfig
+    neighbours : bool
+        Plan on the splits with neighbours, the jobs' own: when this process
+        runs the jobs too (``inline``), so that it builds each split once.
+    """
     known = (*PROTOCOLS, CARD_PROTOCOL)
     if config.protocol not in known:
         raise ConfigError(f"unknown protocol {config.protocol!r}{did_you_mean(config.protocol, known)}; "
@@ -197,7 +154,7 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     for c in choices:
         # Read every file now, so that bad data stops the run before any job starts; the window
         # counts go with the jobs (the runner starts the costliest first).
-        split = choice_split(c, config, data_dir=data_dir, seed=config.seeds[0])
+        split = build_split(choice_settings(c, config, neighbours=neighbours))
         window_counts[c.label] = split.counts()
         if len(split.test) == 0 or len(split.train) == 0:
             where = data_dir if c.source is None else (c.source.get("source") or c.label)
@@ -221,15 +178,15 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
                     source=c.source, dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold,
                     window_counts=dict(window_counts[c.label]),
                 ))
-    return specs + prediction_jobs(config)
+    return specs + prediction_jobs(config, choices)
 
 
 def stratified_jobs(records: list[JobRecord], by: tuple[str, ...]) -> list[ScoredJob]:
     """The records as scored jobs, each successful one with the strata of its test windows.
 
     The strata of a split are computed once (per dataset, protocol, lengths
-    and, under ``random``, seed) from :func:`toolkit.runs.execute.job_split`,
-    the split the jobs ran on. A job whose test windows are not that split's
+    and, under ``random``, seed) from the split the jobs ran on
+    (:func:`toolkit.runs.execute.job_split_settings`). A job whose test windows are not that split's
     (same pedestrians in the same order) gets no strata, with a warning.
 
     Parameters
@@ -241,18 +198,15 @@ def stratified_jobs(records: list[JobRecord], by: tuple[str, ...]) -> list[Score
     jobs = [scored_job(r) for r in records]
     if not by:
         return jobs
-    known: dict[tuple, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
+    known: dict[SplitSettings, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
     out = []
     for record, job in zip(records, jobs):
         if job.status != "ok":
             out.append(job)
             continue
-        spec = JobSpec.from_dict(record.spec)
-        if spec.protocol != "random":  # only the random split depends on the seed
-            spec = replace(spec, seed=0)
-        key = split_key(spec)
+        key = job_split_settings(JobSpec.from_dict(record.spec))  # the seed counts under random only
         if key not in known:
-            split = job_split(spec)
+            split = build_split(key)
             known[key] = (split.test.agent.astype(str), window_strata(split, by))
         agents, masks = known[key]
         if not np.array_equal(agents, np.asarray(job.pedestrians).astype(str)):
@@ -310,10 +264,10 @@ def run_grid(
         see :mod:`toolkit.evaluation.strata`.
     """
     by = check_by(by)
-    t0 = time.perf_counter()
-    specs = [s for c in configs for s in build_jobs(c)]
-    seconds = {"plan": time.perf_counter() - t0}
     run = run or RunOptions()
+    t0 = time.perf_counter()
+    specs = [s for c in configs for s in build_jobs(c, neighbours=run.backend == "inline")]
+    seconds = {"plan": time.perf_counter() - t0}
     if aggregate is not None and aggregate.n_resamples < 0:
         raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
     run.check()

@@ -8,6 +8,12 @@ paths, the ``fps`` of the configuration applied), which a worker process
 rebuilds. Under ``loo`` a dataset of one's own gives one choice per fold
 (:func:`~toolkit.data.protocols.loo_folds`: each file held out once),
 labelled ``<name>:<fold>`` so that the folds keep separate rows.
+
+:func:`choice_settings` gives the :class:`~toolkit.data.splits.SplitSettings`
+of a choice under a configuration, from which
+:func:`~toolkit.data.splits.build_split` builds (or recalls) its split; the
+job executor derives equal settings from the job
+(:func:`toolkit.runs.execute.job_split_settings`).
 """
 
 from __future__ import annotations
@@ -17,12 +23,14 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.data.datasets import open_dataset, registered_datasets
-from toolkit.data.protocols import Split, loo_folds, make_split
+from toolkit.data.protocols import loo_folds
 from toolkit.data.recordings import FRAME_DT
 from toolkit.data.scenes import SCENES, scene_files
+from toolkit.data.splits import SplitSettings
 from toolkit.errors import ConfigError, did_you_mean
+from toolkit.experiments.config import CompareConfig
 
-__all__ = ["DatasetChoice", "dataset_choices", "choice_split", "job_dt"]
+__all__ = ["DatasetChoice", "dataset_choices", "choice_settings", "job_dt"]
 
 
 @dataclass(frozen=True)
@@ -47,11 +55,6 @@ class DatasetChoice:
     fold: str | None = None
     fps: float | None = None
 
-    @property
-    def dataset(self) -> str | dict[str, Any]:
-        """What :func:`~toolkit.data.protocols.make_split` takes."""
-        return self.label if self.source is None else self.source
-
 
 def _unknown(text: str) -> ConfigError:
     names = [*SCENES, *registered_datasets()]
@@ -59,7 +62,7 @@ def _unknown(text: str) -> ConfigError:
                        f"{', '.join(names)} (or give the path of a file, folder or .toml card)")
 
 
-def dataset_choices(config) -> list[DatasetChoice]:
+def dataset_choices(config: CompareConfig) -> list[DatasetChoice]:
     """The datasets of a :class:`~toolkit.experiments.compare.CompareConfig`, resolved (nothing is read yet).
 
     Raises
@@ -71,7 +74,7 @@ def dataset_choices(config) -> list[DatasetChoice]:
     """
     if not config.datasets:
         raise ConfigError("--datasets is empty")
-    fps = getattr(config, "fps", None)
+    fps = config.fps
     choices: list[DatasetChoice] = []
     for item in config.datasets:
         text = str(item).strip()
@@ -94,11 +97,21 @@ def dataset_choices(config) -> list[DatasetChoice]:
     return choices
 
 
-def choice_split(choice: DatasetChoice, config, *, data_dir: str | Path | None, seed: int) -> Split:
-    """The split of one choice under a configuration's protocol, lengths, ``dt`` and ``fps``."""
-    return make_split(
-        choice.dataset, config.protocol, data_dir=data_dir, obs_len=config.obs_len, pred_len=config.pred_len,
-        stride=config.stride, seed=seed, dt=getattr(config, "dt", None), fps=choice.fps, fold=choice.fold,
+def choice_settings(choice: DatasetChoice, config: CompareConfig, *, neighbours: bool = False) -> SplitSettings:
+    """The split settings of one choice under a configuration: its protocol, lengths, stride, ``dt``, ``fps``,
+    data directory and first seed (the seed matters under ``random`` only).
+
+    Parameters
+    ----------
+    choice : DatasetChoice
+    config : CompareConfig
+    neighbours : bool
+        Windows with their neighbours (as the jobs see them).
+    """
+    return SplitSettings(
+        choice.label, config.protocol, obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride,
+        seed=config.seeds[0], dt=config.dt, fps=choice.fps, fold=choice.fold,
+        data_dir=str(config.data_dir or ""), source=choice.source, neighbours=neighbours,
     )
 
 

@@ -2,13 +2,16 @@
 
 ``export`` writes the test windows of the splits a :class:`CompareConfig`
 describes (see :mod:`toolkit.data.exchange`); ``prediction_jobs`` turns its
-``predictions`` (name to file) into jobs of the grid. Each such job runs
+``predictions`` (name to file) into jobs of the grid. Each such job says
+that it scores a prediction file (:class:`toolkit.runs.jobs.PredictionFileRef`:
+the file's path, SHA-256 and the split's fingerprint, part of the job key,
+which changes when the file's contents do); it runs
 :class:`toolkit.evaluation.predictions.PredictionFile` under the given name,
-with the file's path, SHA-256 and the split's fingerprint as parameters: the
-job key changes when the file's contents do, and the store, aggregation and
-leaderboard treat the row like that of any predictor. Every file is checked
-against the splits before any job starts, so a bad file stops the run with
-one line.
+and the store, aggregation and leaderboard treat the row like that of any
+predictor. Every file is checked against the splits before any job starts,
+so a bad file stops the run with one line. The splits come from
+:func:`toolkit.data.splits.build_split`, so a comparison that plans on them
+too reads its data once.
 """
 
 from __future__ import annotations
@@ -25,36 +28,40 @@ from toolkit.data.exchange import (
 )
 from toolkit.data.protocols import Split
 from toolkit.data.scenes import resolve_data_dir
+from toolkit.data.splits import build_split
 from toolkit.errors import ConfigError, RegistryError
-from toolkit.evaluation.predictions import (
-    PREDICTIONS_OVERRIDE,
-    file_sha256,
-    read_predictions,
-)
-from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
+from toolkit.evaluation.predictions import file_sha256, read_predictions
+from toolkit.experiments.config import CompareConfig
+from toolkit.experiments.datasets import DatasetChoice, choice_settings, dataset_choices, job_dt
 from toolkit.predictors.registry import get_predictor
-from toolkit.runs.jobs import JobSpec
+from toolkit.runs.jobs import JobSpec, PredictionFileRef
 
-__all__ = ["PREDICTIONS_GROUP", "PREDICTIONS_OVERRIDE", "config_splits", "config_fingerprint", "export_config_windows",
-           "prediction_jobs"]
+__all__ = ["PREDICTIONS_GROUP", "config_splits", "config_fingerprint", "export_config_windows", "prediction_jobs"]
 
 #: Job group of prediction files (they share no trained model with anything).
 PREDICTIONS_GROUP = "prediction-files"
 
 
-def config_splits(config) -> list[Split]:
-    """The split of every dataset of a :class:`~toolkit.experiments.compare.CompareConfig` (its first seed)."""
-    data_dir = resolve_data_dir(config.data_dir)
-    return [choice_split(c, config, data_dir=data_dir, seed=config.seeds[0]) for c in dataset_choices(config)]
+def config_splits(config: CompareConfig, choices: list[DatasetChoice] | None = None) -> list[Split]:
+    """The split of every dataset of a configuration (its first seed; windows without neighbours).
+
+    Parameters
+    ----------
+    config : CompareConfig
+    choices : list of DatasetChoice, optional
+        ``dataset_choices(config)``, when already resolved.
+    """
+    choices = dataset_choices(config) if choices is None else choices
+    return [build_split(choice_settings(c, config)) for c in choices]
 
 
-def config_fingerprint(config, splits: list[Split] | None = None) -> SplitFingerprint:
+def config_fingerprint(config: CompareConfig, splits: list[Split] | None = None) -> SplitFingerprint:
     """The fingerprint of the test windows of a configuration (see :func:`toolkit.data.exchange.split_fingerprint`)."""
     splits = config_splits(config) if splits is None else splits
     return split_fingerprint(splits, stride=config.stride, seed=config.seeds[0])
 
 
-def export_config_windows(config, out: str | Path, *, fmt: str = "npz", with_train: bool = False):
+def export_config_windows(config: CompareConfig, out: str | Path, *, fmt: str = "npz", with_train: bool = False):
     """Write the test windows of a configuration's splits (and, on request, train and validation windows).
 
     Parameters
@@ -74,8 +81,14 @@ def export_config_windows(config, out: str | Path, *, fmt: str = "npz", with_tra
                           seed=config.seeds[0])
 
 
-def prediction_jobs(config) -> list[JobSpec]:
+def prediction_jobs(config: CompareConfig, choices: list[DatasetChoice] | None = None) -> list[JobSpec]:
     """One job per dataset and prediction file of ``config.predictions``, each file checked first.
+
+    Parameters
+    ----------
+    config : CompareConfig
+    choices : list of DatasetChoice, optional
+        ``dataset_choices(config)``, when already resolved.
 
     Raises
     ------
@@ -91,7 +104,8 @@ def prediction_jobs(config) -> list[JobSpec]:
         except RegistryError:
             continue
         raise ConfigError(f"--predictions name {name!r} is a registered predictor; choose another")
-    splits = config_splits(config)
+    choices = dataset_choices(config) if choices is None else choices
+    splits = config_splits(config, choices)
     fingerprint = config_fingerprint(config, splits)
     ids = [i for s in splits for i in window_ids(s.test).tolist()]
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
@@ -99,13 +113,12 @@ def prediction_jobs(config) -> list[JobSpec]:
     for name, path in config.predictions.items():
         path = str(Path(path).resolve())
         read_predictions(path, horizon=config.pred_len).check_windows(np.asarray(ids, dtype=str), fingerprint.digest)
-        params = {"path": path, "sha256": file_sha256(path), "fingerprint": fingerprint.digest}
-        for c in dataset_choices(config):
+        scored = PredictionFileRef(path=path, sha256=file_sha256(path), fingerprint=fingerprint.digest)
+        for c in choices:
             specs.append(JobSpec(
                 dataset=c.label, protocol=config.protocol, predictor=name, seed=config.seeds[0],
                 obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
-                overrides={PREDICTIONS_OVERRIDE: params}, data_dir=data_dir, tag=dict(config.tags),
-                group=PREDICTIONS_GROUP, source=c.source, dt=job_dt(c, getattr(config, "dt", None)), fps=c.fps,
-                fold=c.fold,
+                data_dir=data_dir, tag=dict(config.tags), group=PREDICTIONS_GROUP, source=c.source,
+                dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold, prediction_file=scored,
             ))
     return specs

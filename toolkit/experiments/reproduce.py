@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import atomic_write_text
-from toolkit.data.protocols import make_split
+from toolkit.data.splits import SplitSettings, build_split
 from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.evaluation.view import (
     LEAKY_NOTE,
@@ -174,7 +174,7 @@ def _speeds(data_dir: str | Path | None, datasets: list[str]) -> dict[str, dict[
     out: dict[str, dict[str, float]] = {}
     for protocol in PROTOCOLS_COMPARED:
         for d in datasets:
-            s = make_split(d, protocol, data_dir=data_dir)
+            s = build_split(SplitSettings(d, protocol, data_dir=str(data_dir or "")))
             speed = lambda w: float(np.mean(np.linalg.norm(np.diff(w.obs, axis=1), axis=-1)) / w.dt)  # noqa: E731
             out[f"{d}/{protocol}"] = {"train": speed(s.train), "test": speed(s.test),
                                       "n_train": len(s.train), "n_test": len(s.test)}

@@ -7,20 +7,21 @@ import os
 import socket
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from functools import partial
 from typing import Any
 
-from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
-from toolkit.data.protocols import Split, make_split
+from toolkit.data.protocols import Split
+from toolkit.data.splits import SplitSettings, build_split
 from toolkit.errors import ToolkitError
 from toolkit.evaluation.evaluate import evaluate
-from toolkit.evaluation.predictions import predictor_from_overrides
+from toolkit.evaluation.predictions import prediction_file_predictor
 from toolkit.predictors.registry import create_predictor, load_plugin
 from toolkit.progress import Phase, phase_reporter, report_phase
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.records import JobRecord, failed_record, job_record
 
-__all__ = ["execute_job", "execute_jobs", "job_split", "split_key"]
+__all__ = ["execute_job", "execute_jobs", "job_split", "job_split_settings"]
 
 #: Environment variable with torch's thread count for the jobs of this process (set by the local backend).
 THREADS_VARIABLE = "TRAJ_TORCH_THREADS"
@@ -36,14 +37,8 @@ def _set_threads() -> None:
         torch.set_num_threads(max(1, int(threads)))
 
 
-def split_key(spec: JobSpec) -> tuple:
-    """What a job's split depends on: jobs with equal keys share one :func:`job_split`."""
-    return (spec.dataset, spec.protocol, spec.obs_len, spec.pred_len, spec.stride, spec.seed, spec.dt, spec.fps,
-            spec.fold)
-
-
-def job_split(spec: JobSpec) -> Split:
-    """The split a job runs on: its dataset under its protocol, every window with its neighbours.
+def job_split_settings(spec: JobSpec) -> SplitSettings:
+    """What a job's split depends on, windows with neighbours: jobs with equal settings share one split.
 
     Train, validation and test windows carry up to
     :data:`~toolkit.data.neighbours.DEFAULT_MAX_NEIGHBOURS` neighbours
@@ -51,15 +46,19 @@ def job_split(spec: JobSpec) -> Split:
     see the other pedestrians (observed steps only, through
     :meth:`~toolkit.windows.Windows.observed`) and the scene metrics apply.
     """
-    return make_split(
-        spec.source if spec.source is not None else spec.dataset, spec.protocol,
-        data_dir=spec.data_dir or None, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
-        seed=spec.seed, dt=spec.dt, fps=spec.fps, fold=spec.fold, neighbours=True,
-        max_neighbours=DEFAULT_MAX_NEIGHBOURS,
+    return SplitSettings(
+        spec.dataset, spec.protocol, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
+        seed=spec.seed, dt=spec.dt, fps=spec.fps, fold=spec.fold, data_dir=spec.data_dir, source=spec.source,
+        neighbours=True,
     )
 
 
-def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
+def job_split(spec: JobSpec) -> Split:
+    """The split a job runs on (:func:`toolkit.data.splits.build_split` of :func:`job_split_settings`)."""
+    return build_split(job_split_settings(spec))
+
+
+def execute_job(spec: JobSpec, splits: dict[SplitSettings, Split] | None = None,
                 on_ready: Callable[[str], None] | None = None,
                 on_phase: Callable[[str, Phase], None] | None = None, *, worker: str = "",
                 process_start: float = 0.0) -> JobRecord:
@@ -72,8 +71,9 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
     ----------
     spec : JobSpec
     splits : dict, optional
-        Splits already made by earlier jobs of this process (filled in), so
-        that jobs on the same data read it once.
+        Splits of earlier jobs of this call, by :func:`job_split_settings`
+        (filled in); they stay at hand whatever the process's memo of splits
+        (:func:`toolkit.data.splits.build_split`) forgets.
     on_ready : callable, optional
         Called with the job's key once it is set up (plug-ins imported, data
         read, predictor made), just before the predictor is fitted: the
@@ -93,7 +93,7 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
         return _execute(spec, key, {} if splits is None else splits, on_ready, worker, process_start)
 
 
-def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Callable[[str], None] | None,
+def _execute(spec: JobSpec, key: str, splits: dict[SplitSettings, Split], on_ready: Callable[[str], None] | None,
              worker: str, process_start: float) -> JobRecord:
     t0 = time.perf_counter()
     cpu0 = time.process_time()
@@ -112,13 +112,15 @@ def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Call
         for p in spec.plugins:
             load_plugin(p, check_builtins=False)
         mark = lap("plugins", mark)
-        skey = split_key(spec)
+        skey = job_split_settings(spec)
         if skey not in splits:
             report_phase("loading")
-            splits[skey] = job_split(spec)
+            splits[skey] = build_split(skey)
         mark = lap("data", mark)
-        predictor = predictor_from_overrides(spec.predictor, spec.overrides) or create_predictor(
-            spec.predictor, quick=spec.quick, overrides=spec.overrides)
+        if spec.prediction_file is not None:
+            predictor = prediction_file_predictor(spec.predictor, **asdict(spec.prediction_file))
+        else:
+            predictor = create_predictor(spec.predictor, quick=spec.quick, overrides=spec.overrides)
         mark = lap("create", mark)
         if on_ready is not None:
             on_ready(key)
@@ -156,7 +158,7 @@ def execute_jobs(
     """
     if specs and os.environ.get(THREADS_VARIABLE):
         _set_threads()
-    splits: dict[tuple, Split] = {}
+    splits: dict[SplitSettings, Split] = {}
     for i, spec in enumerate(specs):
         if on_start is not None:
             on_start(job_key(spec))

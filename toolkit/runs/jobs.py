@@ -15,7 +15,30 @@ from typing import Any
 from toolkit._version import __version__
 from toolkit.data.datasets import Dataset
 
-__all__ = ["JobSpec", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES", "SPEC_FIELDS_OUTSIDE_KEY"]
+__all__ = [
+    "JobSpec", "PredictionFileRef", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES", "SPEC_FIELDS_OUTSIDE_KEY",
+]
+
+
+@dataclass(frozen=True)
+class PredictionFileRef:
+    """The prediction file a job scores instead of running a predictor (forecasts computed elsewhere).
+
+    Parameters
+    ----------
+    path : str
+        Absolute path of the file.
+    sha256 : str
+        Digest of its bytes when the job was made
+        (:func:`toolkit.evaluation.predictions.file_sha256`); a file changed since fails the job.
+    fingerprint : str
+        Fingerprint of the split's test windows it was checked against
+        (:func:`toolkit.data.exchange.split_fingerprint`).
+    """
+
+    path: str
+    sha256: str
+    fingerprint: str
 
 
 @dataclass(frozen=True)
@@ -55,9 +78,14 @@ class JobSpec:
         the runner orders jobs by the cost they imply
         (:mod:`toolkit.runs.schedule`). Not part of the key, like
         ``data_dir`` and ``group``.
+    prediction_file : PredictionFileRef, optional
+        The job scores this prediction file under the name ``predictor``
+        (:class:`toolkit.evaluation.predictions.PredictionFile`) instead of
+        running a registered predictor.
 
-    ``source``, ``dt``, ``fps`` and ``fold`` enter the key only when set, so
-    jobs that leave them out keep their keys.
+    ``source``, ``dt``, ``fps``, ``fold`` and ``prediction_file`` enter the
+    key only when set, so jobs that leave them out keep their keys;
+    ``to_dict`` leaves ``prediction_file`` out when it is not set.
     """
 
     dataset: str
@@ -78,16 +106,21 @@ class JobSpec:
     fps: float | None = None
     fold: str | None = None
     window_counts: dict[str, int] | None = None
+    prediction_file: PredictionFileRef | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["plugins"] = list(self.plugins)
+        if self.prediction_file is None:
+            d.pop("prediction_file")
         return d
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> JobSpec:
         d = dict(d)
         d["plugins"] = tuple(d.get("plugins", ()))
+        if isinstance(d.get("prediction_file"), dict):
+            d["prediction_file"] = PredictionFileRef(**d["prediction_file"])
         return JobSpec(**d)
 
 

@@ -1,0 +1,73 @@
+"""What a comparison runs: :class:`CompareConfig`, the typed configuration of ``compare``, ``sweep``,
+``reproduce``, ``export-windows`` and ``score``.
+
+It sits below the modules that read it (:mod:`~toolkit.experiments.datasets`,
+:mod:`~toolkit.experiments.predictions`, :mod:`~toolkit.experiments.compare`),
+so that each takes it by its type; :mod:`toolkit.experiments.compare`
+re-exports it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["CompareConfig"]
+
+
+@dataclass
+class CompareConfig:
+    """What ``compare`` runs.
+
+    Parameters
+    ----------
+    datasets : list of str
+        Built-in scenes, registered datasets, or paths of files, folders and
+        ``.toml`` dataset cards (see :mod:`toolkit.experiments.datasets`).
+    predictors : list of str
+        Registered names; empty means every registered predictor.
+    protocol : str
+        ``within``, ``loo``, ``random``, or ``card`` (dataset cards with a ``[split]``).
+    obs_len, pred_len, stride : int
+    seeds : list of int
+        Stochastic jobs repeat per seed; predictors declaring ``stochastic = False``
+        (see :class:`~toolkit.predictors.base.Capabilities`) run once (with the
+        first seed) unless the protocol itself is seeded.
+    data_dir : str or Path, optional
+    quick : bool
+        Small budgets (each predictor's ``quick_params``).
+    overrides : dict
+        Hyper-parameters passed to every predictor that accepts them.
+    plugins : list of str
+        Modules or files registering predictors; imported in every worker.
+    tags : dict
+        Labels added to every row (and the job keys).
+    predictions : dict
+        Prediction files to score beside the predictors, name to path (see
+        :mod:`toolkit.experiments.predictions`); with them, an empty
+        ``predictors`` means none.
+    dt : float, optional
+        Window step (s); ``None``: a dataset card's, else 0.4 (the ETH/UCY step).
+    fps : float, optional
+        Frames per second of the frame numbers in datasets of one's own.
+    """
+
+    datasets: list[str] = field(default_factory=lambda: ["eth", "zara1", "zara2"])
+    predictors: list[str] = field(default_factory=list)
+    protocol: str = "within"
+    obs_len: int = 8
+    pred_len: int = 12
+    stride: int = 1
+    seeds: list[int] = field(default_factory=lambda: [0])
+    data_dir: str | Path | None = None
+    quick: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)
+    plugins: list[str] = field(default_factory=list)
+    tags: dict[str, Any] = field(default_factory=dict)
+    predictions: dict[str, str] = field(default_factory=dict)
+    dt: float | None = None
+    fps: float | None = None
+
+    def __post_init__(self) -> None:
+        self.protocol = str(self.protocol).strip().lower()  # protocols are named case-insensitively
