@@ -229,3 +229,22 @@ def test_joint_covariance(config, exported, tmp_path):
     cov = np.broadcast_to(0.3 * np.eye(2), (n, h, 2, 2)).copy()
     message = _error(config, write_predictions(tmp_path / "l.npz", exported, joint_cov=joint, cov=cov))
     assert "disagrees with the diagonal blocks" in message and ids[0] in message
+
+
+def test_a_prediction_file_job_scores_its_file_and_names_it_when_it_fails(config, exported, tmp_path):
+    """The job says which file it scores (not an override); a file changed since planning fails the job alone."""
+    from dataclasses import asdict
+
+    from toolkit.runs.execute import execute_job
+    from toolkit.runs.records import scored_job
+
+    preds = write_predictions(tmp_path / "cv.npz", exported)
+    cfg = CompareConfig(datasets=["eth"], data_dir=config.data_dir, predictions={"mine": str(preds)})
+    (job,) = prediction_jobs(cfg)
+    assert job.overrides == {} and job.prediction_file.path == str(preds.resolve())
+    done = execute_job(job)
+    assert done.status == "ok" and scored_job(done).params == asdict(job.prediction_file)
+    write_predictions(preds, exported, mean=constant_velocity(np.load(exported)["obs"], 0.4, 12) + 1.0)
+    failed = execute_job(job)
+    assert failed.status != "ok" and "changed since the run was set up" in failed.error
+    assert scored_job(failed).params == asdict(job.prediction_file)

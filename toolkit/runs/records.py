@@ -419,8 +419,8 @@ def scored_job(record: JobRecord) -> ScoredJob:
     values = {key: v for key in record.metric_arrays if (v := metric_values(record, key)) is not None}
     steps = {name[len(_STEP_PREFIX):]: v for name, v in record.arrays.items() if name.startswith(_STEP_PREFIX)}
     params = facts.get("params")
-    if params is None:  # failed before the predictor existed: what it was asked to take
-        params = {k: v for k, v in spec.get("overrides", {}).items() if k != "seed"}
+    if params is None:  # failed before the predictor existed: what it was asked to take (or the file to score)
+        params = spec.get("prediction_file") or {k: v for k, v in spec.get("overrides", {}).items() if k != "seed"}
     return ScoredJob(
         dataset=spec["dataset"], protocol=spec["protocol"], predictor=spec["predictor"], seed=spec.get("seed", 0),
         tags=dict(spec.get("tag", {})), status=record.status, error=record.error,
