@@ -1,12 +1,30 @@
-"""Classical predictors: constant velocity, Kalman filters, Gaussian processes, social force and avoidance."""
+"""Classical predictors: constant velocity, Kalman filters, Gaussian processes, social force and avoidance.
 
-from baselines.constant_velocity import ConstantVelocity
-from baselines.gp import GPRegression, GPTime
-from baselines.kalman import KalmanCV, KalmanIMM
-from baselines.kalman_adaptive import KalmanAdaptive
-from baselines.social_force import CVAvoid, SocialForce, SocialForceGauss
+Registered by their declarations (:mod:`baselines.declarations`), read without
+importing the predictors' modules; importing this package imports none of them
+either: its classes (``baselines.KalmanCV``, ...) are imported when first asked for.
+"""
 
-__all__ = [
-    "ConstantVelocity", "KalmanCV", "KalmanIMM", "KalmanAdaptive", "GPTime", "GPRegression",
-    "SocialForce", "SocialForceGauss", "CVAvoid",
-]
+import importlib
+
+#: Each class and the module that holds it.
+_HOMES = {
+    "ConstantVelocity": "baselines.constant_velocity",
+    "KalmanCV": "baselines.kalman",
+    "KalmanIMM": "baselines.kalman",
+    "KalmanAdaptive": "baselines.kalman_adaptive",
+    "GPTime": "baselines.gp",
+    "GPRegression": "baselines.gp",
+    "SocialForce": "baselines.social_force",
+    "SocialForceGauss": "baselines.social_force",
+    "CVAvoid": "baselines.social_force",
+}
+
+__all__ = list(_HOMES)
+
+
+def __getattr__(name: str):
+    """A predictor class, its module imported on first use (see the module docstring)."""
+    if name in _HOMES:
+        return getattr(importlib.import_module(_HOMES[name]), name)
+    raise AttributeError(f"module 'baselines' has no attribute {name!r}")

@@ -6,11 +6,9 @@ import numpy as np
 
 from toolkit.forecast import Forecast
 from toolkit.predictors.base import BasePredictor
-from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 
-@register_predictor("cv", description="Constant velocity: extrapolates the last observed velocity (deterministic)")
 class ConstantVelocity(BasePredictor):
     """Constant velocity: extrapolates the mean velocity of the last ``n_velocity`` observed steps.
 

@@ -65,7 +65,6 @@ from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.gaussian import correlation_matrix, diagonal_covariance, symmetrise
 from toolkit.predictors.base import BasePredictor
-from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 __all__ = ["GPTime", "GPRegression", "time_kernel", "regression_kernel", "kernel_hyperparameters",
@@ -291,10 +290,6 @@ def gp_time_joint(kernel: Kernel, obs_len: int, horizon: int, dt: float) -> np.n
     return symmetrise(posterior)
 
 
-@register_predictor(
-    "gp-time",
-    description="GP over time per window and axis (RBF + linear + white; hyper-parameters learned once)",
-)
 class GPTime(BasePredictor):
     """A Gaussian process over time for x and y of each window, extrapolated over the horizon.
 
@@ -422,10 +417,6 @@ def _relative_inputs(obs: np.ndarray) -> np.ndarray:
     return rel.reshape(obs.shape[0], -1)
 
 
-@register_predictor(
-    "gp-regression",
-    description="GP regression from the relative observed track to the future displacements (scikit-learn)",
-)
 class GPRegression(BasePredictor):
     """GP regression of future displacements on the position-normalised observed trajectory.
 

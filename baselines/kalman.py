@@ -77,7 +77,6 @@ from toolkit.gaussian import (
     symmetrise,
 )
 from toolkit.predictors.base import BasePredictor
-from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 __all__ = [
@@ -690,10 +689,6 @@ def _noise_fit(learner: BasePredictor) -> dict[str, Any]:
             "fit_nll": None if learner.fit_nll_ is None else float(learner.fit_nll_)}
 
 
-@register_predictor(
-    "kalman-cv",
-    description="Kalman filter, constant velocity (filterpy); noise learned by forecast likelihood",
-)
 class KalmanCV(BasePredictor):
     """Constant-velocity Kalman filter forecasting a Gaussian per future step.
 
@@ -812,10 +807,6 @@ class KalmanCV(BasePredictor):
         return Forecast(mean=mean, cov=cov, joint_cov=np.broadcast_to(joint, (len(obs),) + joint.shape).copy())
 
 
-@register_predictor(
-    "kalman-imm",
-    description="IMM of a quiet and a manoeuvring constant-velocity Kalman filter (filterpy); noise learned",
-)
 class KalmanIMM(BasePredictor):
     """Interacting multiple models: two constant-velocity filters with different process noise.
 

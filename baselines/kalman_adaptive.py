@@ -52,7 +52,6 @@ from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.gaussian import neg_log_density_pd
 from toolkit.predictors.base import BasePredictor
-from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 __all__ = ["KalmanAdaptive", "observed_speed", "adaptive_forecast"]
@@ -132,10 +131,6 @@ def adaptive_forecast(
     return mean, state_cov[..., :2, :2] + R, state_cov
 
 
-@register_predictor(
-    "kalman-adaptive",
-    description="Kalman filter, constant velocity, process noise growing with the observed speed; learned",
-)
 class KalmanAdaptive(BasePredictor):
     """Constant-velocity Kalman filter with an acceleration noise per window from its observed speed.
 

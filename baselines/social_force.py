@@ -67,7 +67,6 @@ from toolkit.forecast import Forecast
 from toolkit.gaussian import symmetrise
 from toolkit.metrics.social import segment_min_distance
 from toolkit.predictors.base import BasePredictor
-from toolkit.predictors.registry import register_predictor
 from toolkit.windows import Windows
 
 __all__ = [
@@ -193,10 +192,6 @@ def _heading_frames(xy: np.ndarray, dt: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------- social force
-@register_predictor(
-    "social-force",
-    description="Social-force model (Helbing-Molnar) among neighbours walking on; parameters fitted on ADE",
-)
 class SocialForce(BasePredictor):
     """Social-force model (deterministic); see :mod:`baselines.social_force`.
 
@@ -327,10 +322,6 @@ class SocialForce(BasePredictor):
         return Forecast(mean=self._mean(obs, horizon))
 
 
-@register_predictor(
-    "social-force-gauss",
-    description="Social-force model with a Gaussian spread per step learned from training residuals",
-)
 class SocialForceGauss(SocialForce):
     """Social-force mean with a per-step Gaussian spread in the heading frame; see :mod:`baselines.social_force`."""
 
@@ -440,10 +431,6 @@ def _clear(paths, q, u, present, ts, safety_distance) -> np.ndarray:
     return out
 
 
-@register_predictor(
-    "cv-avoid",
-    description="Constant velocity that turns or slows down to keep clear of neighbours walking on (deterministic)",
-)
 class CVAvoid(BasePredictor):
     """Constant velocity with simple collision avoidance; see :func:`cv_avoid_forecast`.
 

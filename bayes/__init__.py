@@ -1,20 +1,40 @@
-"""MC-dropout neural forecasters: LSTM encoder-decoder, 1D CNN, CNN-LSTM.
+"""Neural forecasters: LSTM encoder-decoder, 1D CNN, CNN-LSTM, each with seven uncertainty modes.
 
-One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
-:class:`CNNLSTMPredictor`), each offered as two registered variants: ``lstm``,
-``cnn`` and ``cnn-lstm`` (dropout off at inference) and ``lstm-mc``,
-``cnn-mc`` and ``cnn-lstm-mc`` (MC dropout: N stochastic passes, their mean
-and covariance); with a Gaussian head, ``lstm-het`` etc. (one pass) and
-``lstm-het-mc`` etc. (the mixture of MC-dropout passes); and ``lstm-ens``
-etc., deep ensembles of Gaussian-head networks (:mod:`bayes.ensemble`,
-mixtures in :mod:`bayes.mixture`); and ``lstm-la`` etc., last-layer Laplace
-approximations (:mod:`bayes.laplace`, the optional ``laplace`` extra).
-The variants are declared as entry points of the group
-``traj_toolkit.predictors`` in ``pyproject.toml``; importing this package
-registers nothing. See :mod:`bayes.models` (architectures),
+One class per architecture (:class:`~bayes.predictors.LSTMPredictor`,
+:class:`~bayes.predictors.CNNPredictor`, :class:`~bayes.predictors.CNNLSTMPredictor`);
+the 21 registered names are the grid of :mod:`bayes.variants`, architecture x
+mode, declared there once as data: ``lstm``, ``cnn`` and ``cnn-lstm`` (dropout
+off at inference), ``-mc`` (MC dropout: N stochastic passes, their mean and
+covariance), ``-het`` (a Gaussian head, one pass), ``-het-mc`` (the mixture of
+MC-dropout passes of the Gaussian head), ``-ens`` (deep ensembles of
+Gaussian-head networks, :mod:`bayes.ensemble`, mixtures in :mod:`bayes.mixture`),
+``-la`` and ``-het-la`` (last-layer Laplace approximations, :mod:`bayes.laplace`,
+the optional ``laplace`` extra). See :mod:`bayes.models` (architectures),
 :mod:`bayes.training` (representation, normalisation, training recipe),
 :mod:`bayes.cache` (model cache) and :mod:`bayes.predictors` (the predictors).
+
+Importing this package registers nothing and imports no torch: the names of
+:mod:`bayes.predictors` (``bayes.LSTMPredictor``, ...) are imported when first
+asked for.
 """
 
-from bayes.predictors import *  # noqa: F401,F403 - the classes and registered variants
-from bayes.predictors import __all__  # noqa: F401
+import importlib
+
+__all__ = [
+    "NetworkPredictor",
+    "LSTMPredictor",
+    "CNNPredictor",
+    "CNNLSTMPredictor",
+    "MIXTURE_SAMPLES",
+    "mc_passes",
+    "MC_ROWS_PER_CALL",
+    "MC_ONLY_PARAMS",
+    "INFERENCE_ONLY_PARAMS",
+]
+
+
+def __getattr__(name: str):
+    """A name of :mod:`bayes.predictors`, imported on first use (see the module docstring)."""
+    if name in __all__:
+        return getattr(importlib.import_module("bayes.predictors"), name)
+    raise AttributeError(f"module 'bayes' has no attribute {name!r}")

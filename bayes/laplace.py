@@ -62,6 +62,7 @@ from torch.func import functional_call, jacrev, vmap
 from torch.utils.data import DataLoader, TensorDataset
 
 from bayes.models import GAUSSIAN_OUTPUTS, TrajectoryNet, gaussian_parameters
+from bayes.variants import LAPLACE_PACKAGE  # what a -la predictor needs, declared with the grid
 from toolkit._io import atomic_write_bytes
 from toolkit.errors import ConfigError
 from toolkit.gaussian import symmetrise
@@ -80,8 +81,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: What a ``-la`` predictor needs and how to install it (import name -> package and command).
-LAPLACE_PACKAGE = {"laplace": 'laplace-torch: pip install torch==2.13.0 -e ".[laplace]"'}
 #: Hessian structures of the last layer's posterior; ``auto`` picks ``full`` up to
 #: :data:`FULL_HESSIAN_MAX_PARAMS` weights, else ``kron``.
 HESSIAN_STRUCTURES = ("auto", "full", "kron")

@@ -1,4 +1,4 @@
-"""The network predictors: three architectures, each offered deterministic and with MC dropout.
+"""The network predictors: three architectures, each offered in seven uncertainty modes (see :mod:`bayes.variants`).
 
 ========================  =================================================
 name                      forecast
@@ -32,12 +32,11 @@ model of their base variant (``lstm-la`` shares ``lstm``'s, ``lstm-het-la``
 share one trained model (model group ``<arch>-het``).
 
 One class per architecture (:class:`LSTMPredictor`, :class:`CNNPredictor`,
-:class:`CNNLSTMPredictor`); each name is a registered variant of it
-(:class:`~toolkit.predictors.base.PredictorVariant`): ``mc=False`` for the
-deterministic name, ``mc=True`` for the ``-mc`` one. The variants are
-declared as entry points in ``pyproject.toml`` (:data:`LSTM`,
-:data:`LSTM_MC`, :data:`CNN`, ...). A deterministic variant neither takes
-nor reports the MC-only parameters (:data:`MC_ONLY_PARAMS`).
+:class:`CNNLSTMPredictor`); each name is a variant of it, declared once as
+data in the grid of :mod:`bayes.variants` (architecture x mode: the mode
+flags ``mc``, ``gaussian``, ``ensemble``, ``laplace``, the kind, the
+description and the model group of each name). A deterministic variant
+neither takes nor reports the MC-only parameters (:data:`MC_ONLY_PARAMS`).
 
 Both variants of an architecture train the same network with the same
 hyper-parameters, so they share one model-cache entry: trained once,
@@ -78,7 +77,7 @@ import torch
 
 from bayes import cache
 from bayes.ensemble import TRAINING_REVISION, Ensemble, train_ensemble
-from bayes.laplace import LAPLACE_PACKAGE, LastLayerLaplace, hessian_structure, residual_covariance
+from bayes.laplace import LastLayerLaplace, hessian_structure, residual_covariance
 from bayes.mixture import mixture_moments, sample_mixture
 from bayes.models import (
     GAUSSIAN_OUTPUTS,
@@ -97,7 +96,7 @@ from bayes.training import (
 from toolkit._io import atomic_write_bytes
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.predictors.base import BasePredictor, PredictorVariant
+from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.devices import resolve_device
 from toolkit.windows import Windows
 
@@ -106,27 +105,6 @@ __all__ = [
     "LSTMPredictor",
     "CNNPredictor",
     "CNNLSTMPredictor",
-    "LSTM",
-    "LSTM_MC",
-    "CNN",
-    "CNN_MC",
-    "CNN_LSTM",
-    "CNN_LSTM_MC",
-    "LSTM_HET",
-    "LSTM_HET_MC",
-    "CNN_HET",
-    "CNN_HET_MC",
-    "CNN_LSTM_HET",
-    "CNN_LSTM_HET_MC",
-    "LSTM_ENS",
-    "CNN_ENS",
-    "CNN_LSTM_ENS",
-    "LSTM_LA",
-    "CNN_LA",
-    "CNN_LSTM_LA",
-    "LSTM_HET_LA",
-    "CNN_HET_LA",
-    "CNN_LSTM_HET_LA",
     "MIXTURE_SAMPLES",
     "mc_passes",
     "MC_ROWS_PER_CALL",
@@ -164,8 +142,8 @@ class NetworkPredictor(BasePredictor):
     A subclass sets ``arch`` and ``model_group`` and defines
     ``__init__(self, <architecture parameters>, **common)`` that stores its
     own parameters and passes ``common`` on to this ``__init__``; its
-    signature (read by ``get_params``) is then its own parameters followed
-    by the ones below, common to every architecture.
+    parameters (:meth:`init_signature`, read by ``get_params``) are then its
+    own followed by the ones below, common to every architecture.
 
     Parameters
     ----------
@@ -257,8 +235,6 @@ class NetworkPredictor(BasePredictor):
     cost = "heavy"
     variant_params = ("mc", "gaussian", "ensemble", "laplace")
     runtime_params = ("device", "compile")
-    #: Constructor parameters passed to the network (the subclass's own; set when it is defined).
-    _arch_param_names: tuple[str, ...] = ()
 
     def __init__(
         self,
@@ -292,22 +268,26 @@ class NetworkPredictor(BasePredictor):
             setattr(self, name, _stored(value))
         self.probabilistic = bool(mc) or bool(gaussian) or bool(ensemble) or bool(laplace)
 
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        """Give an architecture's ``__init__(self, <own>, **common)`` the signature ``(self, <own>, *, <common>)``.
+    @classmethod
+    def init_signature(cls) -> inspect.Signature:
+        """``(self, <own>, *, <common>)`` of an architecture whose ``__init__(self, <own>, **common)`` passes
+        ``common`` on to :class:`NetworkPredictor`; the signature of any other ``__init__`` as it is.
 
-        Its own parameters are also the ones passed to the network (``_arch_param_names``).
+        Its own parameters are the ones passed to the network (:meth:`arch_param_names`).
         """
-        super().__init_subclass__(**kwargs)
-        init = cls.__dict__.get("__init__")
-        if init is None:
-            return
+        params = list(inspect.signature(cls.__init__).parameters.values())
+        if cls.__init__ is NetworkPredictor.__init__ or not any(p.kind is p.VAR_KEYWORD for p in params):
+            return inspect.signature(cls.__init__)
         common = list(inspect.signature(NetworkPredictor.__init__).parameters.values())[1:]
         common_names = {p.name for p in common}
-        params = list(inspect.signature(init).parameters.values())
         own = [p for p in params if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and p.name not in common_names]
-        cls._arch_param_names = tuple(p.name for p in own[1:])
-        if any(p.kind is p.VAR_KEYWORD for p in params):
-            init.__signature__ = inspect.Signature(own + common)
+        return inspect.Signature(own + common)
+
+    @classmethod
+    def arch_param_names(cls) -> tuple[str, ...]:
+        """The architecture's own constructor parameters (e.g. ``hidden_size``), passed to the network."""
+        common = set(inspect.signature(NetworkPredictor.__init__).parameters)
+        return tuple(p.name for p in cls._init_parameters() if p.name not in common)
 
     @classmethod
     def _unused_params(cls, variant: Mapping[str, Any]) -> Collection[str]:
@@ -350,7 +330,7 @@ class NetworkPredictor(BasePredictor):
         return params
 
     def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryNet | Ensemble:
-        kwargs = {k: getattr(self, k) for k in self._arch_param_names}
+        kwargs = {k: getattr(self, k) for k in self.arch_param_names()}
         kwargs["n_outputs"] = GAUSSIAN_OUTPUTS if self.gaussian else N_OUTPUTS
         if self.ensemble:
             self._check_ensemble()
@@ -766,70 +746,3 @@ class CNNLSTMPredictor(NetworkPredictor):
         self.kernel_size = kernel_size
         self.hidden_size = hidden_size
         super().__init__(**common)
-
-
-# ------------------------------------------------------------- the variants
-# Registered as the entry points of the same names (pyproject.toml, group traj_toolkit.predictors).
-LSTM = PredictorVariant(LSTMPredictor, description="LSTM encoder-decoder, dropout off at inference (deterministic)")
-LSTM_MC = PredictorVariant(LSTMPredictor, {"mc": True}, probabilistic=True,
-                           description="LSTM encoder-decoder with MC dropout (N stochastic passes)")
-CNN = PredictorVariant(CNNPredictor,
-                       description="1D CNN (causal convolutions), dropout off at inference (deterministic)")
-CNN_MC = PredictorVariant(CNNPredictor, {"mc": True}, probabilistic=True,
-                          description="1D CNN with MC dropout (N stochastic passes)")
-CNN_LSTM = PredictorVariant(CNNLSTMPredictor,
-                            description="CNN-LSTM (convolutions + LSTM decoder), dropout off at inference")
-CNN_LSTM_MC = PredictorVariant(CNNLSTMPredictor, {"mc": True}, probabilistic=True,
-                               description="CNN-LSTM with MC dropout (N stochastic passes)")
-
-# Heteroscedastic heads (a bivariate Gaussian per step, trained with its NLL); the -het and -het-mc variants of
-# an architecture share one trained model, a model group of their own.
-LSTM_HET = PredictorVariant(LSTMPredictor, {"gaussian": True}, probabilistic=True,
-                            model_group="lstm-het",
-                            description="LSTM encoder-decoder with a Gaussian head, one pass (dropout off)")
-LSTM_HET_MC = PredictorVariant(LSTMPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
-                               model_group="lstm-het",
-                               description="LSTM encoder-decoder with a Gaussian head and MC dropout (mixture)")
-CNN_HET = PredictorVariant(CNNPredictor, {"gaussian": True}, probabilistic=True,
-                           model_group="cnn-het",
-                           description="1D CNN with a Gaussian head, one pass (dropout off)")
-CNN_HET_MC = PredictorVariant(CNNPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
-                              model_group="cnn-het",
-                              description="1D CNN with a Gaussian head and MC dropout (mixture)")
-CNN_LSTM_HET = PredictorVariant(CNNLSTMPredictor, {"gaussian": True}, probabilistic=True,
-                                model_group="cnn-lstm-het",
-                                description="CNN-LSTM with a Gaussian head, one pass (dropout off)")
-CNN_LSTM_HET_MC = PredictorVariant(CNNLSTMPredictor, {"gaussian": True, "mc": True}, probabilistic=True,
-                                   model_group="cnn-lstm-het",
-                                   description="CNN-LSTM with a Gaussian head and MC dropout (mixture)")
-
-# Deep ensembles of Gaussian-head networks (M members, no dropout), trained as one vectorised model.
-_ENSEMBLE = {"gaussian": True, "ensemble": True, "dropout": 0.0}
-LSTM_ENS = PredictorVariant(LSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="lstm-ens",
-                            description="Deep ensemble of Gaussian-head LSTM encoder-decoders (mixture of members)")
-CNN_ENS = PredictorVariant(CNNPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-ens",
-                           description="Deep ensemble of Gaussian-head 1D CNNs (mixture of members)")
-CNN_LSTM_ENS = PredictorVariant(CNNLSTMPredictor, _ENSEMBLE, probabilistic=True, model_group="cnn-lstm-ens",
-                                description="Deep ensemble of Gaussian-head CNN-LSTMs (mixture of members)")
-
-# Last-layer Laplace approximations (laplace-torch, the optional ``laplace`` extra), fitted after training on the
-# trained model of their base variant, whose model group they join: -la on the point network, -het-la on the
-# Gaussian-head one.
-_LA = {"laplace": True}
-_HET_LA = {"gaussian": True, "laplace": True}
-LSTM_LA = PredictorVariant(LSTMPredictor, _LA, probabilistic=True, model_group="lstm", requires=LAPLACE_PACKAGE,
-                           description="LSTM encoder-decoder with a last-layer Laplace approximation (joint Gaussian)")
-CNN_LA = PredictorVariant(CNNPredictor, _LA, probabilistic=True, model_group="cnn", requires=LAPLACE_PACKAGE,
-                          description="1D CNN with a last-layer Laplace approximation (joint Gaussian)")
-CNN_LSTM_LA = PredictorVariant(CNNLSTMPredictor, _LA, probabilistic=True, model_group="cnn-lstm",
-                               requires=LAPLACE_PACKAGE,
-                               description="CNN-LSTM with a last-layer Laplace approximation (joint Gaussian)")
-LSTM_HET_LA = PredictorVariant(LSTMPredictor, _HET_LA, probabilistic=True, model_group="lstm-het",
-                               requires=LAPLACE_PACKAGE,
-                               description="Gaussian-head LSTM encoder-decoder with a last-layer Laplace approximation")
-CNN_HET_LA = PredictorVariant(CNNPredictor, _HET_LA, probabilistic=True, model_group="cnn-het",
-                              requires=LAPLACE_PACKAGE,
-                              description="Gaussian-head 1D CNN with a last-layer Laplace approximation")
-CNN_LSTM_HET_LA = PredictorVariant(CNNLSTMPredictor, _HET_LA, probabilistic=True, model_group="cnn-lstm-het",
-                                   requires=LAPLACE_PACKAGE,
-                                   description="Gaussian-head CNN-LSTM with a last-layer Laplace approximation")

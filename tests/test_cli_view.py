@@ -205,16 +205,6 @@ def test_predictors_lists_every_declared_name_fast_without_torch() -> None:
     assert seconds < 5, f"{seconds:.1f} s"  # well under 1 s on an idle machine; shared CI cores are slower
 
 
-def test_the_listing_read_from_source_matches_the_imported_registry() -> None:
-    from toolkit.predictors.declared import declared_predictors
-    from toolkit.predictors.registry import get_predictor
-
-    for name, declared in declared_predictors().items():
-        info = get_predictor(name)
-        assert declared.probabilistic == info.probabilistic, name
-        assert declared.description == info.description, name
-
-
 def test_a_failed_download_says_what_to_do_next(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("TRAJ_DATA_URL", f"file://{tmp_path}/no-mirror/{{path}}")
     res = invoke("data", "download", "--data-dir", tmp_path / "data", "--quiet")

@@ -15,13 +15,13 @@ import pytest
 import torch
 
 from bayes import cache
-from bayes.predictors import LSTM_MC, CNNPredictor, LSTMPredictor
+from bayes.predictors import CNNPredictor, LSTMPredictor
 from toolkit.data.protocols import make_split
 from toolkit.errors import ConfigError
 from toolkit.evaluation.evaluate import evaluate, score_forecast
 from toolkit.forecast import moments_from_samples
 from toolkit.predictors.conformance import check_predictor, default_data
-from toolkit.predictors.registry import create_predictor, registered_predictors
+from toolkit.predictors.registry import create_predictor, get_predictor, registered_predictors
 from toolkit.windows import Windows
 
 ARCHS = ["lstm", "cnn", "cnn-lstm"]
@@ -190,13 +190,16 @@ def test_one_class_per_architecture_and_the_mc_name_is_a_variant():
     det, mc = create_predictor("lstm"), create_predictor("lstm-mc")
     assert type(det) is type(mc) is LSTMPredictor
     assert (det.mc, det.probabilistic, mc.mc, mc.probabilistic) == (False, False, True, True)
-    assert LSTM_MC(hidden_size=8).hidden_size == 8 and LSTM_MC().mc is True
+    variant = get_predictor("lstm-mc").factory
+    assert variant(hidden_size=8).hidden_size == 8 and variant().mc is True
     with pytest.raises(TypeError, match="mc"):
-        LSTM_MC(mc=False)
+        variant(mc=False)
 
 
 def test_the_signature_lists_every_parameter_once():
-    params = inspect.signature(CNNPredictor).parameters
+    params = CNNPredictor.init_signature().parameters
+    assert list(params)[0] == "self"
+    params = {k: v for k, v in params.items() if k != "self"}
     assert list(params)[:4] == ["filters", "kernel_size", "pool_size", "head"]
     assert {"dropout", "mc", "mc_samples", "inference_dropout", "epochs", "cache_dir"} <= set(params)
     assert len(params) == len(set(params)) == 4 + 22  # with the Laplace variant's laplace and laplace_hessian
@@ -228,4 +231,7 @@ def test_an_architecture_with_its_own_full_signature_is_left_alone():
             super().__init__(hidden_size=hidden_size, dropout=dropout)
 
     assert list(inspect.signature(Wide).parameters) == ["hidden_size", "dropout"]
-    assert Wide._arch_param_names == ("hidden_size",) and Wide().dropout == 0.3
+    assert Wide.param_names() == ["hidden_size", "dropout"] and Wide().get_params() == {"hidden_size": 128,
+                                                                                        "dropout": 0.3}
+    assert Wide.arch_param_names() == ("hidden_size",) and Wide().dropout == 0.3
+    assert LSTMPredictor.arch_param_names() == ("hidden_size",)

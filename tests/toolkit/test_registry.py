@@ -435,18 +435,18 @@ def test_threads_asking_for_one_composite_name_share_it(unique_name):
 
 
 def test_the_builtins_load_by_name_without_the_others(tmp_path):
-    """``cv`` comes without the networks (and torch); ``lstm`` brings them."""
+    """``cv`` comes without the networks (and torch); ``lstm`` brings them (the grid's table is light)."""
     code = (
         "import sys\n"
         "from toolkit import create_predictor\n"
         "create_predictor('cv')\n"
-        "print(sorted(m for m in ('torch', 'bayes') if m in sys.modules))\n"
+        "print(sorted(m for m in ('torch', 'bayes.predictors') if m in sys.modules))\n"
         "create_predictor('lstm')\n"
-        "print(sorted(m for m in ('torch', 'bayes') if m in sys.modules))\n"
+        "print(sorted(m for m in ('torch', 'bayes.predictors') if m in sys.modules))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split("\n")[:2] == ["[]", "['bayes', 'torch']"]
+    assert out.stdout.split("\n")[:2] == ["[]", "['bayes.predictors', 'torch']"]
 
 
 # ----------------------------------------------------------------- capabilities

@@ -145,7 +145,8 @@ def _default_of(name: str, param: str) -> Any:
     if param in defaults:
         return defaults[param]
     try:
-        parameter = inspect.signature(cls).parameters.get(param)
+        signature = cls.init_signature() if hasattr(cls, "init_signature") else inspect.signature(cls)
+        parameter = signature.parameters.get(param)
     except (TypeError, ValueError):
         return inspect.Parameter.empty
     return inspect.Parameter.empty if parameter is None else parameter.default

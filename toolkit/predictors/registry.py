@@ -11,20 +11,31 @@ Three ways in, one table:
       class MyModel(BasePredictor):
           ...
 
+- declaration tables of installed packages: an entry point of the group
+  ``traj_toolkit.predictor_tables`` (``family = "package.module:TABLE"``)
+  whose object is a sequence of
+  :class:`~toolkit.predictors.base.PredictorDeclaration` (name, class by
+  path, variant parameters, kind, description, requirements, model group)
+  in a module that imports nothing heavy. The toolkit's own predictors are
+  declared this way (``pyproject.toml``: ``bayes.variants:VARIANTS``, the
+  grid of networks, and ``baselines.declarations:DECLARATIONS``), so the
+  toolkit never names the packages that hold them. The tables are read the
+  first time any name is looked up; a declared name is known (kind,
+  description, requirements, model group) without importing its class,
+  which is imported when a predictor is first created (or a capability
+  the declaration leaves to the class, ``stochastic`` or ``cost``, is asked for);
 - entry points of installed packages, in the group ``traj_toolkit.predictors``
-  (``name = "package.module:Class"``). The toolkit's own predictors are
-  declared this way too (in ``pyproject.toml``), so the toolkit never names
-  the packages that hold them. Entry points are loaded lazily: a name is
+  (``name = "package.module:Class"``), one per name, loaded lazily: a name is
   imported the first time it is asked for, and listing every predictor
   (:func:`registered_predictors`) loads them all;
 - composite names ``<name>+scale`` and ``<name>+conformal``, parsed here
   and built the first time they are asked for from the recalibration
   wrappers of :mod:`toolkit.predictors.recalibration` around ``<name>``.
 
-A name is registered once: the decorator refuses a name already registered
-or declared by an entry point (unless it registers the very object that
-entry point names, as a module registering itself does), and two entry
-points declaring one name refuse to load.
+A name is registered once: the decorator refuses a name already registered,
+declared by a table or by an entry point (unless it registers the very object
+that entry point names, as a module registering itself does), and two
+declarations of one name (tables or entry points) refuse to load.
 
 Each registration reads the predictor's capabilities once
 (:class:`~toolkit.predictors.base.Capabilities`) into its
@@ -54,7 +65,7 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
-from toolkit.predictors.base import BasePredictor, Capabilities, PredictorVariant
+from toolkit.predictors.base import BasePredictor, Capabilities, PredictorDeclaration, PredictorVariant
 from toolkit.predictors.recalibration import RECALIBRATORS, RecalibratedPredictor
 
 __all__ = [
@@ -74,12 +85,16 @@ __all__ = [
     "register_recalibrated",
     "load_plugin",
     "ENTRY_POINT_GROUP",
+    "TABLE_GROUP",
+    "declarations",
 ]
 
 log = logging.getLogger(__name__)
 
-#: Entry-point group of predictors, for installed packages and the toolkit's own.
+#: Entry-point group of single predictors of installed packages (``name = "module:Class"``).
 ENTRY_POINT_GROUP = "traj_toolkit.predictors"
+#: Entry-point group of declaration tables (sequences of ``PredictorDeclaration``), the toolkit's own included.
+TABLE_GROUP = "traj_toolkit.predictor_tables"
 
 
 # ---------------------------------------------------------------- registry
@@ -95,20 +110,37 @@ class PredictorInfo:
     description : str
     source : str
         Where it was registered (module name).
-    capabilities : Capabilities
-        Read from the factory when it was registered.
+    _capabilities : Capabilities, optional
+        Read from the factory when it was registered; None for a declared
+        predictor (:class:`~toolkit.predictors.base.PredictorDeclaration`),
+        whose kind, requirements and model group come from the declaration
+        and whose other capabilities (``stochastic``, ``cost``) are read
+        from its class when first asked for (importing it).
     """
 
     name: str
     factory: Callable[..., Any]
     description: str
     source: str
-    capabilities: Capabilities = field(default_factory=Capabilities)
+    _capabilities: Capabilities | None = field(default=None, repr=False)
+
+    @property
+    def declaration(self) -> PredictorDeclaration | None:
+        """The declaration it was registered from, if any."""
+        return self.factory if isinstance(self.factory, PredictorDeclaration) else None
+
+    @property
+    def capabilities(self) -> Capabilities:
+        """Every capability (see :class:`~toolkit.predictors.base.Capabilities`); a declared class is imported."""
+        if self._capabilities is None:
+            object.__setattr__(self, "_capabilities", Capabilities.of(self.factory.variant()))
+        return self._capabilities
 
     @property
     def probabilistic(self) -> bool:
         """Its forecasts carry a covariance or samples."""
-        return self.capabilities.probabilistic
+        declared = self.declaration
+        return declared.probabilistic if declared is not None else self.capabilities.probabilistic
 
     @property
     def stochastic(self) -> bool:
@@ -118,7 +150,8 @@ class PredictorInfo:
     @property
     def model_group(self) -> str | None:
         """Predictors of one group share a trained model (and a worker process)."""
-        return self.capabilities.model_group
+        declared = self.declaration
+        return declared.model_group if declared is not None else self.capabilities.model_group
 
     @property
     def cost(self) -> float:
@@ -127,44 +160,90 @@ class PredictorInfo:
 
     def missing(self) -> str | None:
         """What it needs that is not installed (``"laplace-torch: pip install ..."``), or None."""
-        return self.capabilities.missing()
+        declared = self.declaration
+        return declared.missing() if declared is not None else self.capabilities.missing()
 
 
 _LOCK = threading.RLock()
 _REGISTRY: dict[str, PredictorInfo] = {}
-#: Entry points of the group by name, read once from the installed packages' metadata (None: not yet).
-_DECLARED: dict[str, tuple[EntryPoint, ...]] | None = None
 
 
-def _declared() -> dict[str, tuple[EntryPoint, ...]]:
-    """The entry points of :data:`ENTRY_POINT_GROUP` by name (metadata only: nothing is imported)."""
+@dataclass(frozen=True)
+class _Declared:
+    """Where a name is declared: an entry point of one predictor, or a declaration of a table's entry point."""
+
+    entry_point: EntryPoint
+    declaration: PredictorDeclaration | None = None
+
+    def owner(self) -> str:
+        dist = self.entry_point.dist.name if self.entry_point.dist else "?"
+        return f"{self.entry_point.value} ({dist})"
+
+
+#: Declared names, read once from the installed packages' metadata and tables (None: not yet).
+_DECLARED: dict[str, tuple[_Declared, ...]] | None = None
+
+
+def _table(ep: EntryPoint) -> tuple[PredictorDeclaration, ...]:
+    """The declarations of a table's entry point (its light module is imported); a broken table is skipped."""
+    try:
+        table = tuple(ep.load())
+    except Exception as exc:  # noqa: BLE001 - report any failure of a package's module in one line
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        log.warning("predictor table %s failed to load: %s", ep.value, reason)
+        return ()
+    if not all(isinstance(d, PredictorDeclaration) for d in table):
+        log.warning("predictor table %s is not a sequence of PredictorDeclaration; left out", ep.value)
+        return ()
+    return table
+
+
+def _declared() -> dict[str, tuple[_Declared, ...]]:
+    """Every declared name: entry points of :data:`ENTRY_POINT_GROUP` (metadata only: nothing is imported)
+    and the declarations of the tables of :data:`TABLE_GROUP` (their light modules are imported)."""
     global _DECLARED
     with _LOCK:
+        if _DECLARED is not None:
+            return _DECLARED
+    table: dict[str, list[_Declared]] = {}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        same = table.setdefault(ep.name, [])
+        if all(other.entry_point.value != ep.value for other in same):
+            same.append(_Declared(ep))
+    tables: dict[str, EntryPoint] = {}
+    for ep in entry_points(group=TABLE_GROUP):
+        tables.setdefault(ep.value, ep)  # one package seen twice on the path declares its table once
+    # the tables' modules are imported outside the lock (see the module docstring)
+    for ep in tables.values():
+        for declaration in _table(ep):
+            table.setdefault(declaration.name, []).append(_Declared(ep, declaration))
+    with _LOCK:
         if _DECLARED is None:
-            table: dict[str, list[EntryPoint]] = {}
-            for ep in entry_points(group=ENTRY_POINT_GROUP):
-                same = table.setdefault(ep.name, [])
-                if all(other.value != ep.value for other in same):
-                    same.append(ep)
-            _DECLARED = {name: tuple(eps) for name, eps in table.items()}
+            _DECLARED = {name: tuple(sources) for name, sources in table.items()}
         return _DECLARED
 
 
-def _entry_point(name: str) -> EntryPoint | None:
-    """The entry point declaring ``name``, if any.
+def declarations() -> dict[str, PredictorDeclaration]:
+    """The declarations of every table of :data:`TABLE_GROUP` by name, sorted (no predictor is imported)."""
+    return dict(sorted((name, sources[0].declaration) for name, sources in _declared().items()
+                       if len(sources) == 1 and sources[0].declaration is not None))
+
+
+def _declared_as(name: str) -> _Declared | None:
+    """Where ``name`` is declared, if anywhere.
 
     Raises
     ------
     RegistryError
-        Several installed packages declare the name.
+        Several installed packages (tables or entry points) declare the name.
     """
-    eps = _declared().get(name)
-    if not eps:
+    sources = _declared().get(name)
+    if not sources:
         return None
-    if len(eps) > 1:
-        owners = ", ".join(f"{ep.value} ({ep.dist.name if ep.dist else '?'})" for ep in eps)
+    if len(sources) > 1:
+        owners = ", ".join(source.owner() for source in sources)
         raise RegistryError(f"predictor name {name!r} is declared by several entry points: {owners}")
-    return eps[0]
+    return sources[0]
 
 
 def _object_path(obj: Any) -> str | None:
@@ -173,6 +252,8 @@ def _object_path(obj: Any) -> str | None:
 
 
 def _source_of(obj: Any) -> str:
+    if isinstance(obj, PredictorDeclaration):
+        return obj.module
     if isinstance(obj, PredictorVariant):
         return obj.cls.__module__
     return getattr(obj, "__module__", None) or "?"
@@ -194,7 +275,7 @@ def _register(
     *,
     description: str | None = None,
     source: str | None = None,
-    entry_point: EntryPoint | None = None,
+    declared_as: _Declared | None = None,
     if_absent: bool = False,
     **capabilities: Any,
 ) -> PredictorInfo:
@@ -202,8 +283,9 @@ def _register(
 
     Parameters
     ----------
-    entry_point : EntryPoint, optional
-        The entry point ``obj`` was loaded from (its module may have registered it already).
+    declared_as : _Declared, optional
+        The entry point ``obj`` was loaded from (its module may have registered it already), or the
+        table's declaration ``obj`` is.
     if_absent : bool
         Return the registered predictor instead of raising when the name is taken.
     **capabilities
@@ -211,24 +293,27 @@ def _register(
     """
     if not isinstance(name, str) or not name or name != name.strip():
         raise RegistryError(f"predictor names must be non-empty strings without surrounding spaces, got {name!r}")
+    declared = isinstance(obj, PredictorDeclaration)
     info = PredictorInfo(
         name=name,
         factory=obj,
-        description=description or _description_of(obj) or name,
+        description=description or (obj.description if declared else _description_of(obj)) or name,
         source=source or _source_of(obj),
-        capabilities=Capabilities.of(obj, **capabilities),
+        _capabilities=None if declared else Capabilities.of(obj, **capabilities),
     )
     with _LOCK:
         known = _REGISTRY.get(name)
         if known is not None:
-            if if_absent or (entry_point is not None and known.factory is obj):
+            if if_absent or (declared_as is not None and known.factory is obj):
                 return known
             raise RegistryError(f"predictor name {name!r} is already registered (by {known.source})")
-        if entry_point is None:
-            declared = _entry_point(name)
-            if declared is not None and f"{declared.module}:{declared.attr}" != _object_path(obj):
+        if declared_as is None:
+            other = _declared_as(name)
+            ep = other.entry_point if other is not None else None
+            if other is not None and (other.declaration is not None
+                                      or f"{ep.module}:{ep.attr}" != _object_path(obj)):
                 raise RegistryError(
-                    f"predictor name {name!r} is already registered (by the entry point {declared.value})"
+                    f"predictor name {name!r} is already registered (by the entry point {ep.value})"
                 )
         _REGISTRY[name] = info
     return info
@@ -265,8 +350,8 @@ def register_predictor(
     Raises
     ------
     RegistryError
-        When the name is taken, by a registered predictor or an entry point
-        of an installed package.
+        When the name is taken, by a registered predictor, a declaration or
+        an entry point of an installed package.
     """
 
     def decorate(obj: Any) -> Any:
@@ -283,13 +368,17 @@ def unregister_predictor(name: str) -> None:
         _REGISTRY.pop(name, None)
 
 
-def _load_entry_point(name: str, ep: EntryPoint) -> PredictorInfo:
+def _load_declared(name: str, declared: _Declared) -> PredictorInfo:
+    """Register a declared name: a table's declaration as it is (nothing imported), an entry point's object."""
+    if declared.declaration is not None:
+        return _register(name, declared.declaration, declared_as=declared)
+    ep = declared.entry_point
     try:
         obj = ep.load()
     except Exception as exc:  # noqa: BLE001 - report any failure of a package's module in one line
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise RegistryError(f"entry point {name!r} ({ep.value}) failed to load: {reason}") from None
-    return _register(name, obj, entry_point=ep)
+    return _register(name, obj, declared_as=declared)
 
 
 def loaded_predictors() -> dict[str, PredictorInfo]:
@@ -299,7 +388,8 @@ def loaded_predictors() -> dict[str, PredictorInfo]:
 
 
 def registered_predictors() -> dict[str, PredictorInfo]:
-    """Every registered predictor by name, sorted; every declared entry point is loaded first."""
+    """Every registered predictor by name, sorted; every declared name is registered first (the entry points
+    of single predictors are loaded, the classes of declarations are not imported)."""
     for name in _declared():
         with _LOCK:
             loaded = name in _REGISTRY
@@ -324,9 +414,9 @@ def get_predictor(name: str) -> PredictorInfo:
         info = _REGISTRY.get(name)
     if info is not None:
         return info
-    ep = _entry_point(name)
-    if ep is not None:
-        return _load_entry_point(name, ep)
+    declared = _declared_as(name)
+    if declared is not None:
+        return _load_declared(name, declared)
     base, method = split_recalibrated_name(name)
     if method != "none":
         register_recalibrated(name)
@@ -336,7 +426,8 @@ def get_predictor(name: str) -> PredictorInfo:
     if name in infos:
         return infos[name]
     hint = "" if _declared() else (
-        f" (no entry points in the group {ENTRY_POINT_GROUP}: is the package installed, e.g. `pip install -e .`?)"
+        f" (no entry points in the groups {TABLE_GROUP} and {ENTRY_POINT_GROUP}: is the package installed, "
+        f"e.g. `pip install -e .`?)"
     )
     raise RegistryError(f"unknown predictor {name!r}{did_you_mean(name, infos)}; "
                         f"known: {', '.join(infos) or '(none)'}{hint}")
@@ -345,17 +436,21 @@ def get_predictor(name: str) -> PredictorInfo:
 def accepted_params(factory: Callable[..., Any]) -> set[str] | None:
     """Names of the keyword arguments a factory accepts (``None``: any).
 
-    A :class:`~toolkit.predictors.base.PredictorVariant` accepts its
-    :meth:`~toolkit.predictors.base.PredictorVariant.param_names`; a
-    :class:`~toolkit.predictors.base.BasePredictor` subclass its signature
-    without its variant parameters; any other callable its signature.
+    A :class:`~toolkit.predictors.base.PredictorVariant` or a
+    :class:`~toolkit.predictors.base.PredictorDeclaration` (whose class is
+    imported) accepts its ``param_names()``; a
+    :class:`~toolkit.predictors.base.BasePredictor` subclass its
+    :meth:`~toolkit.predictors.base.BasePredictor.init_signature` without its
+    variant parameters; any other callable its signature.
     """
-    if isinstance(factory, PredictorVariant):
+    if isinstance(factory, (PredictorVariant, PredictorDeclaration)):
         return set(factory.param_names())
     if inspect.isclass(factory) and factory.__init__ is object.__init__:
         return set()
-    target = factory.__init__ if inspect.isclass(factory) else factory
-    sig = inspect.signature(target)
+    if inspect.isclass(factory) and issubclass(factory, BasePredictor):
+        sig = factory.init_signature()
+    else:
+        sig = inspect.signature(factory.__init__ if inspect.isclass(factory) else factory)
     if any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
         return None
     names = {p.name for p in sig.parameters.values() if p.name != "self"}
