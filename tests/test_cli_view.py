@@ -193,7 +193,7 @@ def test_check_runs_the_conformance_suite_with_a_readable_report(tmp_path: Path)
 def test_predictors_lists_every_declared_name_fast_without_torch() -> None:
     code = ("import sys, runpy; sys.argv = ['cli.py', 'predictors']\n"
             "try:\n    runpy.run_path('cli.py', run_name='__main__')\nexcept SystemExit:\n    pass\n"
-            "print('heavy:', sorted(m for m in ('torch', 'sklearn', 'filterpy') if m in sys.modules))")
+            "print('heavy:', sorted(m for m in ('torch', 'sklearn', 'filterpy', 'scipy') if m in sys.modules))")
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60,
                          env={**os.environ, "TRAJ_QUIET": "1"})

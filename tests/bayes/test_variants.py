@@ -83,7 +83,7 @@ def test_each_declared_name_creates_a_predictor_of_its_class_and_parameters(name
     assert info.model_group == declaration.model_group == info.capabilities.model_group
 
 
-def test_a_declared_name_is_known_without_importing_its_class():
+def test_the_listing_knows_every_name_without_torch_sklearn_scipy_or_a_predictor_module():
     code = textwrap.dedent("""
         import sys
         from toolkit.predictors.declared import predictor_listing
@@ -91,7 +91,8 @@ def test_a_declared_name_is_known_without_importing_its_class():
         listing = predictor_listing()
         infos = {name: get_predictor(name) for name in listing}
         print(len(listing), sum(i.probabilistic for i in infos.values()), len({i.model_group for i in infos.values()}))
-        heavy = ('torch', 'sklearn', 'filterpy', 'laplace', 'bayes.predictors', 'baselines.gp', 'baselines.kalman')
+        heavy = ('torch', 'sklearn', 'scipy', 'filterpy', 'laplace', 'bayes.predictors', 'baselines.gp',
+                 'baselines.kalman')
         print(sorted(m for m in heavy if m in sys.modules))
     """)
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)

@@ -50,7 +50,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import erf, ndtri
 
 from toolkit import gaussian
 from toolkit.forecast import Forecast
@@ -102,6 +101,9 @@ def axis_pit(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
     """
     truth = check_truth(forecast, truth)
     sigma = gaussian.floored_marginal_std(require_cov(forecast))
+    # imported where it is used: listing predictors (every toolkit import) does not load scipy
+    from scipy.special import erf
+
     return erf(np.abs(truth - forecast.mean) / (sigma * math.sqrt(2.0)))
 
 
@@ -238,6 +240,8 @@ def expected_coverage_curve(scale: float, levels: np.ndarray | None = None, kind
     if kind == "ellipse":
         return 1.0 - (1.0 - lv) ** scale
     if kind == "axis":
+        from scipy.special import erf, ndtri
+
         return erf(ndtri((1.0 + lv) / 2.0) * math.sqrt(scale) / math.sqrt(2.0))
     raise ValueError(f"kind must be 'ellipse' or 'axis', got {kind!r}")
 

@@ -56,7 +56,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import erf
 
 from toolkit import gaussian
 from toolkit.forecast import Forecast
@@ -131,6 +130,9 @@ def gaussian_nll(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
 
 
 def _crps_normal(mu: np.ndarray, sigma: np.ndarray, y: np.ndarray) -> np.ndarray:
+    # imported where it is used: listing predictors (every toolkit import) does not load scipy
+    from scipy.special import erf
+
     sigma = np.maximum(sigma, math.sqrt(gaussian.VARIANCE_FLOOR))
     z = (y - mu) / sigma
     pdf = np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)

@@ -52,7 +52,6 @@ them come from one pass, :func:`path_statistics`.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import gammaincinv
 
 from toolkit.forecast import Forecast
 from toolkit.gaussian import block_diagonal_joint, symmetrise
@@ -258,7 +257,10 @@ def path_coverage(
         return path_statistics(forecast, truth, n_samples=n_samples, seed=seed, level=level)["sample_coverage"]
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must lie in (0, 1), got {level!r}")
-    # the chi-square quantile with 2 horizon dof, through scipy.special (scipy.stats costs 0.4 s to import)
+    # the chi-square quantile with 2 horizon dof, through scipy.special (scipy.stats costs 0.4 s to import),
+    # imported here: listing predictors (every toolkit import) does not load scipy
+    from scipy.special import gammaincinv
+
     threshold = 2.0 * gammaincinv(forecast.horizon, level)
     return (path_mahalanobis_sq(forecast, truth) <= threshold).astype(np.float64)
 
