@@ -515,19 +515,33 @@ class NetworkPredictor(BasePredictor):
                               f"{self.obs_len_}")
 
     def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
+        """The forecast of the variant's mode: Laplace, ensemble, MC dropout, else one pass."""
         self._check_obs(obs, horizon)
         x = self.normaliser_.inputs(obs).to(self.device_)
         if self.laplace:
             return self._laplace_forecast(x, obs, horizon)
         if self.ensemble:
-            raw = np.stack([_batched(member, x) for member in self.net_.members], axis=1)
-            return self._mixture(raw, obs, horizon, seed)
-        if self.gaussian and not self.mc:
+            return self._ensemble_forecast(x, obs, horizon, seed)
+        if self.mc:
+            return self._mc_forecast(x, obs, horizon, seed)
+        return self._one_pass_forecast(x, obs, horizon)
+
+    def _one_pass_forecast(self, x: torch.Tensor, obs: Windows, horizon: int) -> Forecast:
+        """One pass with dropout off: the mean, and the Gaussian head's covariance per step."""
+        if self.gaussian:
             mean, cov = self._gaussian_to_world(_batched(self.net_, x), obs)
             return Forecast(mean=mean[:, :horizon], cov=cov[:, :horizon])
-        if not self.mc:
-            mean = self.normaliser_.to_world(_batched(self.net_, x), obs.obs)[:, :horizon]
-            return Forecast(mean=mean)
+        mean = self.normaliser_.to_world(_batched(self.net_, x), obs.obs)[:, :horizon]
+        return Forecast(mean=mean)
+
+    def _ensemble_forecast(self, x: torch.Tensor, obs: Windows, horizon: int, seed: int) -> Forecast:
+        """The mixture of the members' Gaussians (one pass each, dropout off)."""
+        raw = np.stack([_batched(member, x) for member in self.net_.members], axis=1)
+        return self._mixture(raw, obs, horizon, seed)
+
+    def _mc_forecast(self, x: torch.Tensor, obs: Windows, horizon: int, seed: int) -> Forecast:
+        """``mc_samples`` passes with dropout on (at ``inference_dropout`` when set): their samples, or the
+        mixture of their Gaussians for a Gaussian head."""
         trained_p = self.net_.p
         if self.inference_dropout is not None:
             if not 0.0 <= float(self.inference_dropout) < 1.0:
