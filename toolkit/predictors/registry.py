@@ -301,6 +301,7 @@ def _register(
         source=source or _source_of(obj),
         _capabilities=None if declared else Capabilities.of(obj, **capabilities),
     )
+    _declared()  # the tables' modules are read before the lock is taken (see the module docstring)
     with _LOCK:
         known = _REGISTRY.get(name)
         if known is not None:
