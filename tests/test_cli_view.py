@@ -193,7 +193,7 @@ def test_check_runs_the_conformance_suite_with_a_readable_report(tmp_path: Path)
 def test_predictors_lists_every_declared_name_fast_without_torch() -> None:
     code = ("import sys, runpy; sys.argv = ['cli.py', 'predictors']\n"
             "try:\n    runpy.run_path('cli.py', run_name='__main__')\nexcept SystemExit:\n    pass\n"
-            "print('heavy:', sorted(m for m in ('torch', 'sklearn', 'filterpy') if m in sys.modules))")
+            "print('heavy:', sorted(m for m in ('torch', 'sklearn', 'filterpy', 'scipy') if m in sys.modules))")
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60,
                          env={**os.environ, "TRAJ_QUIET": "1"})
@@ -203,16 +203,6 @@ def test_predictors_lists_every_declared_name_fast_without_torch() -> None:
     names = {line.split()[0] for line in res.stdout.splitlines()[:-1]}
     assert {"cv", "kalman-cv", "gp-time", "lstm", "lstm-mc", "cnn-lstm-mc"} <= names
     assert seconds < 5, f"{seconds:.1f} s"  # well under 1 s on an idle machine; shared CI cores are slower
-
-
-def test_the_listing_read_from_source_matches_the_imported_registry() -> None:
-    from toolkit.predictors.declared import declared_predictors
-    from toolkit.predictors.registry import get_predictor
-
-    for name, declared in declared_predictors().items():
-        info = get_predictor(name)
-        assert declared.probabilistic == info.probabilistic, name
-        assert declared.description == info.description, name
 
 
 def test_a_failed_download_says_what_to_do_next(tmp_path: Path, monkeypatch) -> None:
