@@ -28,15 +28,7 @@ from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.scenes import download_data, locate_data, verify_data
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
-from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.evaluation.predictions import parse_prediction_options
-from toolkit.evaluation.strata import check_by
-from toolkit.evaluation.view import (
-    FORMATS,
-    ViewOptions,
-    render_baseline,
-    render_leaderboard,
-)
 from toolkit.experiments.compare import (
     CompareConfig,
     failed_rows,
@@ -69,7 +61,15 @@ from toolkit.predictors.declared import predictor_listing
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import create_predictor, get_predictor, load_plugin
 from toolkit.progress import set_quiet
+from toolkit.reporting.view import (
+    FORMATS,
+    ViewOptions,
+    render_baseline,
+    render_leaderboard,
+)
+from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import BACKENDS, RunOptions
+from toolkit.scoring.strata import check_by
 
 
 def _click_error(name: str) -> type:

@@ -53,7 +53,7 @@ from toolkit.data.scenes import SCENES, resolve_data_dir  # noqa: E402
 from toolkit.experiments.compare import CompareConfig, CompareOutput, parse_list, run_compare  # noqa: E402
 from toolkit.predictors.registry import registered_predictors  # noqa: E402
 from toolkit.progress import set_quiet  # noqa: E402
-from toolkit.runs.records import JobRecord, job_timings  # noqa: E402
+from toolkit.results.result import JobRecord, job_timings  # noqa: E402
 from toolkit.runs.runner import RunOptions  # noqa: E402
 
 #: Point-head network variants whose training the bare loop reproduces (MSE, one network).

@@ -34,9 +34,9 @@ from toolkit.data.scenes import resolve_data_dir  # noqa: E402
 from toolkit.experiments.compare import CompareConfig, build_jobs  # noqa: E402
 from toolkit.experiments.layout import RunDirectory  # noqa: E402
 from toolkit.progress import Phase, report_phase  # noqa: E402
+from toolkit.results.store import ResultStore  # noqa: E402
 from toolkit.runs.local import _ProgressWriter, read_progress  # noqa: E402
 from toolkit.runs.runner import RunOptions, run_jobs  # noqa: E402
-from toolkit.runs.store import ResultStore  # noqa: E402
 
 
 def timed_run(specs, **kw) -> tuple[float, int]:

@@ -24,9 +24,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from toolkit.data.protocols import make_split  # noqa: E402
-from toolkit.evaluation.evaluate import score_forecast  # noqa: E402
-from toolkit.evaluation.strata import window_strata  # noqa: E402
 from toolkit.predictors.registry import create_predictor  # noqa: E402
+from toolkit.scoring.evaluate import score_forecast  # noqa: E402
+from toolkit.scoring.strata import window_strata  # noqa: E402
 
 SPLITS = "eth:within,zara1:within,zara2:within,zara1:loo"
 

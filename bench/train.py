@@ -65,11 +65,11 @@ from bayes.training import Normaliser, TrainConfig, train_network  # noqa: E402
 from bench.common import best_of  # noqa: E402
 from toolkit.data.protocols import make_split  # noqa: E402
 from toolkit.errors import ConfigError  # noqa: E402
-from toolkit.evaluation.evaluate import evaluate  # noqa: E402
 from toolkit.experiments.paper import PAPER_TABLE1  # noqa: E402
 from toolkit.predictors.devices import resolve_device  # noqa: E402
 from toolkit.predictors.registry import create_predictor  # noqa: E402
 from toolkit.progress import Phase, describe_phase, phase_reporter  # noqa: E402
+from toolkit.scoring.evaluate import evaluate  # noqa: E402
 
 ARCHS = ("lstm", "cnn", "cnn-lstm")
 VARIANTS = ("lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc")

@@ -57,8 +57,8 @@ def saved_run(tmp_path_factory, data_dir: Path):
     :class:`toolkit.experiments.compare.CompareOutput`. Views, figures and
     reports read it without recomputing.
     """
-    from toolkit.evaluation.aggregate import AggregateOptions
     from toolkit.experiments.compare import CompareConfig, run_compare
+    from toolkit.results.aggregate import AggregateOptions
     from toolkit.runs.runner import RunOptions
 
     out = tmp_path_factory.mktemp("saved_run") / "leaderboard.csv"

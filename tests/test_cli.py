@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from toolkit.evaluation.leaderboard import leaderboard_columns
+from toolkit.results.leaderboard import leaderboard_columns
 
 ROOT = Path(__file__).resolve().parents[1]
 

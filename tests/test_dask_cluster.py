@@ -10,7 +10,7 @@ from dask.distributed import LocalCluster
 
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.experiments.compare import CompareConfig, run_compare
-from toolkit.runs.records import job_timings
+from toolkit.results.result import job_timings
 from toolkit.runs.runner import RunOptions
 
 #: Columns (and keys of fit_info) that are clocks: they differ between any two runs.

@@ -15,8 +15,8 @@ import pandas as pd
 import pytest
 
 from toolkit.data.synthetic import write_synthetic_data
-from toolkit.evaluation.leaderboard import leaderboard_columns
 from toolkit.experiments.layout import RunDirectory
+from toolkit.results.leaderboard import leaderboard_columns
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--epochs", "1", "--bootstrap", "50", "--quiet"]

@@ -150,7 +150,7 @@ def test_a_damaged_record_is_reported_moved_aside_and_recomputed(how, synthetic_
     store = RunDirectory(out).store
     js, npz = store / f"{victim}.json", store / f"{victim}.npz"
     _damage(how, js, npz)
-    with caplog.at_level(logging.WARNING, logger="toolkit.runs.store"):
+    with caplog.at_level(logging.WARNING, logger="toolkit.results.store"):
         again = run_compare(_config(synthetic_dir, datasets=["eth"]), out=out, run=INLINE)
     warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
     assert len(warnings) == 1 and "\n" not in warnings[0] and str(js) in warnings[0]
@@ -162,7 +162,7 @@ def test_a_damaged_record_is_reported_moved_aside_and_recomputed(how, synthetic_
 
 # ------------------------------------------------------------- aggregation
 def test_one_record_that_cannot_be_aggregated_fails_its_row_only():
-    from toolkit.evaluation.aggregate import AggregateOptions, ScoredJob, aggregate_jobs
+    from toolkit.results.aggregate import AggregateOptions, ScoredJob, aggregate_jobs
 
     rng = np.random.default_rng(0)
     peds = np.array([f"p{i % 5}" for i in range(20)])

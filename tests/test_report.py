@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolkit.evaluation.leaderboard import read_leaderboard
 from toolkit.experiments.figures import draw_figures
 from toolkit.experiments.plots import FigureOptions
 from toolkit.experiments.report import write_leaderboard_report
+from toolkit.results.leaderboard import read_leaderboard
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

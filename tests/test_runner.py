@@ -18,9 +18,9 @@ from toolkit.experiments.compare import (
     run_compare,
 )
 from toolkit.experiments.layout import RunDirectory
+from toolkit.results.store import JobRecord, ResultStore
 from toolkit.runs.jobs import job_key
 from toolkit.runs.runner import RunOptions, run_jobs
-from toolkit.runs.store import JobRecord, ResultStore
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = str(ROOT / "tests" / "plugins" / "runner_plugins.py")

@@ -114,7 +114,7 @@ def test_gp_regression_joint_keeps_its_marginals(scene):
 def kalman_on_walkers(walkers):
     """kalman-cv with noise learned on other walkers, scored on ``walkers`` through the evaluator."""
     from toolkit.data.protocols import Split
-    from toolkit.evaluation.evaluate import evaluate
+    from toolkit.scoring.evaluate import evaluate
     from toolkit.windows import Windows
 
     rec = synthetic_recording(n_agents=5000, n_steps=20, process_std=PROCESS_STD, measurement_std=MEAS_STD,

@@ -18,10 +18,10 @@ from bayes import cache
 from bayes.predictors import LSTM_MC, CNNPredictor, LSTMPredictor
 from toolkit.data.protocols import make_split
 from toolkit.errors import ConfigError
-from toolkit.evaluation.evaluate import evaluate, score_forecast
 from toolkit.forecast import moments_from_samples
 from toolkit.predictors.conformance import check_predictor, default_data
 from toolkit.predictors.registry import create_predictor, registered_predictors
+from toolkit.scoring.evaluate import evaluate, score_forecast
 from toolkit.windows import Windows
 
 ARCHS = ["lstm", "cnn", "cnn-lstm"]

@@ -1,4 +1,4 @@
-"""Aggregation of scored jobs into leaderboard rows (toolkit.evaluation.aggregate), on hand-made jobs."""
+"""Aggregation of scored jobs into leaderboard rows (toolkit.results.aggregate), on hand-made jobs."""
 
 from __future__ import annotations
 
@@ -7,7 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from toolkit.evaluation.aggregate import (
+from toolkit.forecast import Forecast
+from toolkit.metrics.calibration import NOMINAL_LEVELS
+from toolkit.metrics.steps import step_curves
+from toolkit.metrics.table import METRICS, metric_spec
+from toolkit.results.aggregate import (
     AggregateOptions,
     ScoredJob,
     aggregate_jobs,
@@ -17,13 +21,9 @@ from toolkit.evaluation.aggregate import (
     step_table,
     step_table_columns,
 )
-from toolkit.evaluation.bootstrap import bootstrap_interval
-from toolkit.evaluation.evaluate import score_forecast
-from toolkit.evaluation.leaderboard import leaderboard_columns
-from toolkit.forecast import Forecast
-from toolkit.metrics.calibration import NOMINAL_LEVELS
-from toolkit.metrics.steps import step_curves
-from toolkit.metrics.table import METRICS, metric_spec
+from toolkit.results.bootstrap import bootstrap_interval
+from toolkit.results.leaderboard import leaderboard_columns
+from toolkit.scoring.evaluate import score_forecast
 
 PEDESTRIANS = np.repeat(np.arange(20).astype(str), 3)  # 20 pedestrians, 3 windows each
 

@@ -1,11 +1,12 @@
-"""Bootstrap intervals over pedestrians (toolkit.evaluation.bootstrap)."""
+"""Bootstrap intervals over pedestrians (toolkit.results.bootstrap)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from toolkit.evaluation.bootstrap import (
+from toolkit.metrics.calibration import mean_absolute_calibration_error
+from toolkit.results.bootstrap import (
     PairedDifference,
     bootstrap_interval,
     bootstrap_replicates,
@@ -14,7 +15,6 @@ from toolkit.evaluation.bootstrap import (
     paired_difference,
     resample_counts,
 )
-from toolkit.metrics.calibration import mean_absolute_calibration_error
 
 
 def loop_replicates(values, groups, n_resamples, seed):

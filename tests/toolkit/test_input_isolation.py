@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from toolkit.data.synthetic import write_synthetic_data
-from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec
+from toolkit.scoring.job import execute_jobs
 from toolkit.windows import Windows
 
 PLUGIN = str(Path(__file__).resolve().parents[1] / "plugins" / "hostile_plugins.py")

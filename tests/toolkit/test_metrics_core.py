@@ -26,7 +26,6 @@ import numpy as np
 import pytest
 
 from tests.toolkit.three_windows import COV, MEAN, TRUTH
-from toolkit.evaluation.evaluate import score_forecast
 from toolkit.forecast import Forecast
 from toolkit.metrics import (
     ade,
@@ -39,6 +38,7 @@ from toolkit.metrics import (
 )
 from toolkit.metrics.coverage import mahalanobis_sq, within_2sigma
 from toolkit.metrics.table import METRICS
+from toolkit.scoring.evaluate import score_forecast
 
 
 @pytest.fixture

@@ -12,10 +12,10 @@ from rich.console import Console
 
 import toolkit.progress
 from toolkit.progress import Phase, describe_phase, phase_reporter, report_phase
+from toolkit.results.result import failed_record
 from toolkit.runs.display import JobEvent, ProgressDisplay, RunProgress, job_label, render_progress
 from toolkit.runs.jobs import JobSpec
 from toolkit.runs.local import KEPT_EVENTS, _ProgressWriter, read_progress
-from toolkit.runs.records import failed_record
 
 
 @pytest.fixture

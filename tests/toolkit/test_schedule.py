@@ -11,14 +11,14 @@ import pytest
 from toolkit import BasePredictor, register_predictor
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import RegistryError
-from toolkit.evaluation.aggregate import aggregate_jobs
-from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
 from toolkit.experiments.compare import CompareConfig, build_jobs
 from toolkit.experiments.layout import RunDirectory
 from toolkit.predictors.base import COST_HINTS
 from toolkit.predictors.registry import get_predictor, unregister_predictor
+from toolkit.results.aggregate import aggregate_jobs
+from toolkit.results.leaderboard import leaderboard_columns, write_csv
+from toolkit.results.result import TIMING_KEYS, job_timings, scored_job
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import TIMING_KEYS, job_timings, scored_job
 from toolkit.runs.runner import RunOptions, run_jobs
 from toolkit.runs.schedule import SCORE_WEIGHT, group_cost, job_cost, longest_first, worker_use
 
@@ -152,7 +152,7 @@ def test_the_leaderboard_is_the_same_whatever_the_order_of_the_jobs(synthetic_di
 
 
 def test_worker_use_counts_overlaps_once_and_leaves_out_earlier_runs() -> None:
-    from toolkit.runs.records import JobRecord
+    from toolkit.results.result import JobRecord
 
     def rec(worker, start, end, process_start=0.0):
         return JobRecord("k", {}, "ok", facts={"timings": {"worker": worker, "started": start, "ended": end,

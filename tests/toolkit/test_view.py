@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from toolkit.errors import ConfigError
-from toolkit.evaluation.leaderboard import read_leaderboard
-from toolkit.evaluation.view import (
+from toolkit.metrics.table import CS_NOMINAL, LEADERBOARD_METRICS, METRICS, metric_spec, view_keys
+from toolkit.reporting.view import (
     FORMATS,
     ViewOptions,
     best_rows,
@@ -19,7 +19,7 @@ from toolkit.evaluation.view import (
     render_leaderboard,
     select_metrics,
 )
-from toolkit.metrics.table import CS_NOMINAL, LEADERBOARD_METRICS, METRICS, metric_spec, view_keys
+from toolkit.results.leaderboard import read_leaderboard
 
 
 def row(predictor: str, **metrics) -> dict:

@@ -2,14 +2,14 @@
 
 The grid of jobs runs through :mod:`toolkit.runs` (results store, resume,
 parallel and Dask backends, fault isolation) and is summarised by
-:mod:`toolkit.evaluation.aggregate` (seeds, bootstrap intervals, means over datasets,
+:mod:`toolkit.results.aggregate` (seeds, bootstrap intervals, means over datasets,
 paired differences to a baseline, per-step curves, rows per stratum).
 
-Every job's windows carry their neighbours (:func:`toolkit.runs.execute.job_split`),
+Every job's windows carry their neighbours (:func:`toolkit.scoring.job.job_split`),
 so the leaderboard has the scene metrics (collisions, joint errors) of every
 predictor. With ``by`` (``category``, ``difficulty``), the strata of each
 split's test windows are computed once here, in this process, from the same
-split (:func:`toolkit.evaluation.strata.window_strata`), and every
+split (:func:`toolkit.scoring.strata.window_strata`), and every
 predictor's per-window values are cut by them.
 """
 
@@ -27,18 +27,6 @@ from toolkit._io import exclusive_lock
 from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.scenes import resolve_data_dir
 from toolkit.errors import ConfigError, DataError, did_you_mean
-from toolkit.evaluation.aggregate import (
-    STRATUM,
-    AggregateOptions,
-    ScoredJob,
-    aggregate_jobs,
-    baseline_columns,
-    baseline_rows,
-    step_table,
-    step_table_columns,
-)
-from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
-from toolkit.evaluation.strata import check_by, window_strata
 from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
 from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.predictions import prediction_jobs
@@ -50,10 +38,22 @@ from toolkit.predictors.registry import (
     load_plugin,
     registered_predictors,
 )
-from toolkit.runs.execute import job_split, split_key
+from toolkit.results.aggregate import (
+    STRATUM,
+    AggregateOptions,
+    ScoredJob,
+    aggregate_jobs,
+    baseline_columns,
+    baseline_rows,
+    step_table,
+    step_table_columns,
+)
+from toolkit.results.leaderboard import leaderboard_columns, write_csv
+from toolkit.results.result import JobRecord, scored_job
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import JobRecord, scored_job
 from toolkit.runs.runner import RunOptions, RunSummary, run_jobs
+from toolkit.scoring.job import job_split, split_key
+from toolkit.scoring.strata import check_by, window_strata
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
@@ -228,7 +228,7 @@ def stratified_jobs(records: list[JobRecord], by: tuple[str, ...]) -> list[Score
     """The records as scored jobs, each successful one with the strata of its test windows.
 
     The strata of a split are computed once (per dataset, protocol, lengths
-    and, under ``random``, seed) from :func:`toolkit.runs.execute.job_split`,
+    and, under ``random``, seed) from :func:`toolkit.scoring.job.job_split`,
     the split the jobs ran on. A job whose test windows are not that split's
     (same pedestrians in the same order) gets no strata, with a warning.
 
@@ -236,7 +236,7 @@ def stratified_jobs(records: list[JobRecord], by: tuple[str, ...]) -> list[Score
     ----------
     records : list of JobRecord
     by : tuple of str
-        Among :data:`toolkit.evaluation.strata.STRATIFICATIONS`; empty: no strata.
+        Among :data:`toolkit.scoring.strata.STRATIFICATIONS`; empty: no strata.
     """
     jobs = [scored_job(r) for r in records]
     if not by:
@@ -307,7 +307,7 @@ def run_grid(
     by : tuple of str, or str
         ``category`` and/or ``difficulty``: adds rows per stratum of the test
         windows (column ``stratum``; ``all`` for the rows over every window),
-        see :mod:`toolkit.evaluation.strata`.
+        see :mod:`toolkit.scoring.strata`.
     """
     by = check_by(by)
     t0 = time.perf_counter()

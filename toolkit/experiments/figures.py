@@ -5,7 +5,7 @@ A leaderboard ``<out>.csv`` written by ``compare``, ``sweep`` or
 (:class:`toolkit.experiments.layout.RunDirectory`); each record keeps the
 forecasts of a few test windows (the first ones, the most uncertain, the most
 wrong), the mean covariance per step, and per-window calibration curves
-(read through :mod:`toolkit.runs.records`). This module reads them back and
+(read through :mod:`toolkit.results.result`). This module reads them back and
 draws :mod:`toolkit.experiments.plots` figures.
 """
 
@@ -20,19 +20,18 @@ from typing import Any
 import numpy as np
 
 from toolkit.errors import ConfigError, DataMissingError
-from toolkit.evaluation.aggregate import (
+from toolkit.experiments import plots
+from toolkit.experiments.layout import RunDirectory
+from toolkit.experiments.plots import FigureOptions
+from toolkit.metrics.calibration import NOMINAL_LEVELS
+from toolkit.results.aggregate import (
     AggregateOptions,
     GroupValues,
     ScoredJob,
     aggregate_jobs,
 )
-from toolkit.evaluation.leaderboard import read_csv
-from toolkit.evaluation.strata import STRATIFICATIONS, STRATUM_COLUMN, partition_names, stratum_names
-from toolkit.experiments import plots
-from toolkit.experiments.layout import RunDirectory
-from toolkit.experiments.plots import FigureOptions
-from toolkit.metrics.calibration import NOMINAL_LEVELS
-from toolkit.runs.records import (
+from toolkit.results.leaderboard import read_csv
+from toolkit.results.result import (
     JobRecord,
     Showcase,
     mean_covariance,
@@ -40,7 +39,8 @@ from toolkit.runs.records import (
     scored_job,
     showcase,
 )
-from toolkit.runs.store import ResultStore
+from toolkit.results.store import ResultStore
+from toolkit.scoring.strata import STRATIFICATIONS, STRATUM_COLUMN, partition_names, stratum_names
 
 __all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "rank_figure",
            "step_figure", "sweep_figures", "strata_figure", "strata_figures", "all_figures", "draw_figures",
@@ -187,7 +187,7 @@ def rank_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path:
                 options: FigureOptions | None = None) -> Path | None:
     """Multivariate rank histogram of each probabilistic predictor on one dataset (ranks pooled over its seeds).
 
-    The ranks are those the job records keep (:func:`toolkit.runs.records.rank_counts`):
+    The ranks are those the job records keep (:func:`toolkit.results.result.rank_counts`):
     flat for a calibrated forecaster, U-shaped when its paths are too narrow
     (under-dispersed), humped when too wide (over-dispersed).
     """

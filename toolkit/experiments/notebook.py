@@ -32,7 +32,6 @@ from typing import Any
 import pandas as pd
 
 from toolkit.errors import ConfigError, RegistryError
-from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, run_compare
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import (
@@ -42,6 +41,7 @@ from toolkit.predictors.registry import (
     split_recalibrated_name,
     unregister_predictor,
 )
+from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import RunOptions
 
 __all__ = ["compare"]

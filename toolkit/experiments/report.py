@@ -5,7 +5,7 @@ module) with autoescaping; prose written in Markdown (findings, notes) is
 rendered by markdown-it-py. Figures are drawn from the saved run
 (:mod:`toolkit.experiments.figures`) into ``<report stem>.figures/`` and
 embedded as data URIs, so the HTML file stands alone. The tables are built
-from the same view as the terminal (:mod:`toolkit.evaluation.view`): one name
+from the same view as the terminal (:mod:`toolkit.reporting.view`): one name
 per metric, best values marked by the metric table's direction, 95 %
 bootstrap intervals under each value, leaky protocols flagged ``LEAKY``; a
 click on a header sorts (a few lines of inline JavaScript, nothing fetched).
@@ -24,20 +24,6 @@ from typing import Any
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import ConfigError
-from toolkit.evaluation.aggregate import ALL_WINDOWS
-from toolkit.evaluation.leaderboard import is_missing, read_leaderboard
-from toolkit.evaluation.view import (
-    LEAKY_NOTE,
-    Group,
-    best_rows,
-    failures,
-    format_interval,
-    format_value,
-    group_rows,
-    metric_legend,
-    notes,
-    select_metrics,
-)
 from toolkit.experiments.figures import (
     SavedRun,
     covariance_figure,
@@ -52,7 +38,21 @@ from toolkit.experiments.figures import (
 )
 from toolkit.experiments.plots import FigureOptions
 from toolkit.metrics.table import LEADERBOARD_METRICS, MetricSpec
-from toolkit.runs.records import Showcase, showcase
+from toolkit.reporting.view import (
+    LEAKY_NOTE,
+    Group,
+    best_rows,
+    failures,
+    format_interval,
+    format_value,
+    group_rows,
+    metric_legend,
+    notes,
+    select_metrics,
+)
+from toolkit.results.aggregate import ALL_WINDOWS
+from toolkit.results.leaderboard import is_missing, read_leaderboard
+from toolkit.results.result import Showcase, showcase
 
 __all__ = ["ReportFigure", "FigureSection", "FIGURE_SECTIONS", "table_model", "render_template", "markdown_html",
            "embed", "figure_context", "leaderboard_figures", "run_rows", "write_leaderboard_report"]

@@ -22,17 +22,6 @@ import numpy as np
 
 from toolkit._io import atomic_write_text
 from toolkit.data.protocols import make_split
-from toolkit.evaluation.aggregate import AggregateOptions
-from toolkit.evaluation.view import (
-    LEAKY_NOTE,
-    ViewOptions,
-    failures,
-    group_rows,
-    metric_legend,
-    notes,
-    render_leaderboard,
-    select_metrics,
-)
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.experiments.figures import load_run
 from toolkit.experiments.layout import ReportDirectory
@@ -47,6 +36,17 @@ from toolkit.experiments.report import (
     table_model,
 )
 from toolkit.metrics.table import LEADERBOARD_METRICS
+from toolkit.reporting.view import (
+    LEAKY_NOTE,
+    ViewOptions,
+    failures,
+    group_rows,
+    metric_legend,
+    notes,
+    render_leaderboard,
+    select_metrics,
+)
+from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import RunOptions
 
 __all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "comparison_title",

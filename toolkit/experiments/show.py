@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from toolkit.errors import ConfigError
-from toolkit.evaluation.leaderboard import read_leaderboard
-from toolkit.evaluation.view import ViewOptions, render_baseline, render_leaderboard
 from toolkit.experiments.layout import RunDirectory
+from toolkit.reporting.view import ViewOptions, render_baseline, render_leaderboard
+from toolkit.results.leaderboard import read_leaderboard
 
 __all__ = ["show_results"]
 

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.errors import ConfigError
-from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.experiments.validation import check_dropout
 from toolkit.predictors.registry import (
@@ -36,6 +35,7 @@ from toolkit.predictors.registry import (
     registered_predictors,
     split_recalibrated_name,
 )
+from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import RunOptions
 
 __all__ = ["PRESETS", "sweep_configs", "run_sweep", "parse_values"]

@@ -4,7 +4,7 @@ Each curve function returns per-window values at each step, shape
 ``(n, horizon)``, whose mean over windows is the curve's value at that step
 (calibration usually decays with the horizon). :func:`step_curves` applies
 the table :data:`STEP_CURVES` to a forecast;
-:func:`toolkit.evaluation.steps.step_rows` turns the result into one row per
+:func:`toolkit.results.steps.step_rows` turns the result into one row per
 step with bootstrap intervals over pedestrians.
 """
 

@@ -7,7 +7,7 @@ Most metrics return one value per window and the leaderboard shows their
 mean. Calibration summaries are not means of per-window values: their ``fn``
 returns a per-window coverage curve ``(n, n_levels)`` and their ``reduce``
 turns the mean curve into the number shown. :meth:`MetricSpec.aggregate` does
-either, and :mod:`toolkit.evaluation.bootstrap` resamples both kinds the same way.
+either, and :mod:`toolkit.results.bootstrap` resamples both kinds the same way.
 """
 
 from __future__ import annotations

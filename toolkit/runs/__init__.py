@@ -1,9 +1,9 @@
 """Runs: jobs and their keys, records and the results store, and the local, Dask and inline backends.
 
 - :mod:`~toolkit.runs.jobs` — :class:`JobSpec`, stable job keys, the data fingerprint.
-- :mod:`~toolkit.runs.records` — the layout of a job record: writing it, named readers, scored jobs.
-- :mod:`~toolkit.runs.store` — the results store (one JSON and one NPZ file per finished job).
-- :mod:`~toolkit.runs.execute` — one job in this process.
+- :mod:`~toolkit.results.result` — the layout of a job record: writing it, named readers, scored jobs.
+- :mod:`~toolkit.results.store` — the results store (one JSON and one NPZ file per finished job).
+- :mod:`~toolkit.scoring.job` — one job in this process.
 - :mod:`~toolkit.runs.local` — worker processes (``python -m toolkit.runs.local``), timeouts, process groups.
 - :mod:`~toolkit.runs.dask` — the same jobs on a Dask cluster.
 - :mod:`~toolkit.runs.display` — the progress display: :class:`RunProgress` (counts, phases), rendering.

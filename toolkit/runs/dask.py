@@ -22,11 +22,11 @@ import numpy as np
 
 from toolkit.errors import ConfigError
 from toolkit.progress import Phase
+from toolkit.results.result import JobRecord, failed_record, from_document, to_document
+from toolkit.results.store import ResultStore
 from toolkit.runs.display import JobEvent
-from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec
-from toolkit.runs.records import JobRecord, failed_record, from_document, to_document
-from toolkit.runs.store import ResultStore
+from toolkit.scoring.job import execute_jobs
 
 __all__ = ["run_dask", "check_scheduler_address"]
 

@@ -45,11 +45,11 @@ from pathlib import Path
 
 from toolkit._io import atomic_write_text
 from toolkit.progress import Phase, set_quiet
+from toolkit.results.result import JobRecord, failed_record, from_document, record_json
+from toolkit.results.store import ResultStore
 from toolkit.runs.display import JobEvent
-from toolkit.runs.execute import THREADS_VARIABLE, execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import JobRecord, failed_record, from_document, record_json
-from toolkit.runs.store import ResultStore
+from toolkit.scoring.job import THREADS_VARIABLE, execute_jobs
 
 __all__ = ["run_group_subprocess", "SETUP_SECONDS", "read_progress", "KEPT_EVENTS"]
 

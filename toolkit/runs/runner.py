@@ -2,7 +2,7 @@
 
 Every job has a stable key (a hash of its full configuration, the toolkit
 version and a fingerprint of the data files). Its record enters the results
-store (:mod:`toolkit.runs.store`) the moment it finishes; re-running the same grid
+store (:mod:`toolkit.results.store`) the moment it finishes; re-running the same grid
 skips the jobs already stored, so a run killed at any moment and started
 again ends with the same leaderboard.
 
@@ -50,14 +50,14 @@ from typing import Any, Protocol
 from joblib import Parallel, delayed
 
 from toolkit.errors import ConfigError, did_you_mean
+from toolkit.results.result import JobRecord
+from toolkit.results.store import ResultStore
 from toolkit.runs.dask import check_scheduler_address, run_dask
 from toolkit.runs.display import DISPLAY_MODES, JobEvent, ProgressDisplay, RunProgress, job_label
-from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.local import run_group_subprocess
-from toolkit.runs.records import JobRecord
 from toolkit.runs.schedule import WorkerUse, longest_first, worker_use
-from toolkit.runs.store import ResultStore
+from toolkit.scoring.job import execute_jobs
 
 __all__ = ["run_jobs", "RunOptions", "RunPaths", "RunSummary", "BACKENDS"]
 

@@ -26,7 +26,7 @@ order of the grid.
 Worker use
 ----------
 :func:`worker_use` reads the timings each record keeps
-(:func:`toolkit.runs.records.job_timings`: worker, start and end) and gives,
+(:func:`toolkit.results.result.job_timings`: worker, start and end) and gives,
 per worker, its busy time (a worker process's start-up included) and its
 idle share of the run's wall time.
 """
@@ -39,8 +39,8 @@ from dataclasses import dataclass
 from toolkit.errors import ToolkitError
 from toolkit.predictors.base import COST_HINTS
 from toolkit.predictors.registry import get_predictor
+from toolkit.results.result import JobRecord, job_timings
 from toolkit.runs.jobs import JobSpec
-from toolkit.runs.records import JobRecord, job_timings
 
 __all__ = ["SCORE_WEIGHT", "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first", "WorkerUse",
            "worker_use"]

@@ -1,7 +1,7 @@
 """The layout of a job record: what is kept of a finished job, written and read in this module only.
 
 A :class:`JobRecord` has a JSON document and named arrays. The results
-store (:mod:`toolkit.runs.store`) writes them to ``<key>.json`` and
+store (:mod:`toolkit.results.store`) writes them to ``<key>.json`` and
 ``<key>.npz``; the local and Dask backends pass them between processes in the
 same form.
 
@@ -24,7 +24,7 @@ The JSON document
 ``metric_arrays``
     Metric key to the name of the array holding its per-window values.
 ``row``
-    The job's own leaderboard row (:func:`toolkit.evaluation.aggregate.job_row`),
+    The job's own leaderboard row (:func:`toolkit.results.aggregate.job_row`),
     for people and JSON tools (``jq '.row.ade'``); never read back.
 ``arrays_sha256``
     In the results store: the SHA-256 of the record's ``.npz`` file, so that
@@ -64,8 +64,8 @@ from typing import Any
 import numpy as np
 
 from toolkit._version import __version__
-from toolkit.evaluation.aggregate import ScoredJob, job_row
-from toolkit.evaluation.evaluate import EvalResult
+from toolkit.results.aggregate import ScoredJob, job_row
+from toolkit.scoring.evaluate import EvalResult
 from toolkit.forecast import Forecast
 from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks

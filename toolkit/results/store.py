@@ -9,14 +9,14 @@ Layout of the store directory (``<out stem>.runs/store/`` of a leaderboard):
     Its JSON document (configuration, status, error, facts, leaderboard row);
     written last, so its presence marks a complete record.
 
-What each holds is :mod:`toolkit.runs.records`. Both are written atomically (a temporary file, then a rename), so a run
+What each holds is :mod:`toolkit.results.result`. Both are written atomically (a temporary file, then a rename), so a run
 killed at any moment leaves either a complete record or none. Nothing is
 unpickled: arrays are read with ``allow_pickle=False`` and records are JSON.
 
 Every record vouches for itself: its JSON holds the job key, the full
 configuration and the SHA-256 of its ``.npz``. :meth:`ResultStore.get`
 checks all three and the arrays' lengths and values
-(:func:`toolkit.runs.records.check_record`); a record that fails any check,
+(:func:`toolkit.results.result.check_record`); a record that fails any check,
 or cannot be read for any reason, is reported in one warning line naming
 the file, moved aside to ``damaged/`` (never deleted) and counts as absent,
 so the next run recomputes it. Query the store with any JSON tool, e.g.
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import atomic_write_bytes, atomic_write_text
-from toolkit.runs.records import (
+from toolkit.results.result import (
     JobRecord,
     check_record,
     from_document,

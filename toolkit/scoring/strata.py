@@ -4,7 +4,7 @@
 stratum of the test windows. A window's stratum depends only on its true
 track and its neighbours (ground truth), never on the predictor scored, so
 it is computed once per split, here, and the per-window values of every
-predictor are cut by the same masks (:mod:`toolkit.evaluation.aggregate`).
+predictor are cut by the same masks (:mod:`toolkit.results.aggregate`).
 
 Categories (:func:`toolkit.metrics.categories.trajectory_categories`)
 need a constant-velocity Kalman forecast for the linearity check, and

@@ -13,12 +13,12 @@ from typing import Any
 from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.protocols import Split, make_split
 from toolkit.errors import ToolkitError
-from toolkit.evaluation.evaluate import evaluate
 from toolkit.evaluation.predictions import predictor_from_overrides
 from toolkit.predictors.registry import create_predictor, load_plugin
 from toolkit.progress import Phase, phase_reporter, report_phase
+from toolkit.results.result import JobRecord, failed_record, job_record
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import JobRecord, failed_record, job_record
+from toolkit.scoring.evaluate import evaluate
 
 __all__ = ["execute_job", "execute_jobs", "job_split", "split_key"]
 
@@ -84,7 +84,7 @@ def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
         predictor's own, see :func:`toolkit.progress.report_phase`).
     worker : str
         Label of the worker slot or process, kept in the record's timings
-        (:data:`toolkit.runs.records.TIMING_KEYS`); default ``<host>:<pid>``.
+        (:data:`toolkit.results.result.TIMING_KEYS`); default ``<host>:<pid>``.
     process_start : float
         Seconds the worker process took from its launch to this job (its first).
     """

@@ -4,8 +4,8 @@ Everything here is driven by the metric table (:mod:`toolkit.metrics.table`):
 a metric is named by its CSV column everywhere, its format gives the digits,
 its direction decides which value is best (lower, higher, or nearest a
 target such as 95 % coverage) and how rows are sorted. Rows come from
-:func:`toolkit.evaluation.aggregate.aggregate_records` or, typed back, from a
-saved CSV (:func:`toolkit.evaluation.leaderboard.read_leaderboard`); both
+:func:`toolkit.results.aggregate.aggregate_records` or, typed back, from a
+saved CSV (:func:`toolkit.results.leaderboard.read_leaderboard`); both
 render the same.
 
 Rows are shown in groups, one per (swept value, stratum, dataset, protocol),
@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from toolkit.errors import ConfigError, did_you_mean
-from toolkit.evaluation.leaderboard import is_missing
 from toolkit.metrics.table import (
     LEADERBOARD_METRICS,
     SCENE_METRICS,
@@ -41,6 +40,7 @@ from toolkit.metrics.table import (
     metric_spec,
     view_keys,
 )
+from toolkit.results.leaderboard import is_missing
 
 __all__ = [
     "FORMATS", "ViewOptions", "Group", "select_metrics", "group_rows", "best_rows", "render_leaderboard",
@@ -487,8 +487,8 @@ def render_leaderboard(rows: Iterable[dict[str, Any]], options: ViewOptions | No
     ----------
     rows : iterable of dict
         Leaderboard (or sweep) rows, typed as
-        :func:`toolkit.evaluation.aggregate.aggregate_records` returns them or
-        :func:`toolkit.evaluation.leaderboard.read_leaderboard` reads them.
+        :func:`toolkit.results.aggregate.aggregate_records` returns them or
+        :func:`toolkit.results.leaderboard.read_leaderboard` reads them.
     options : ViewOptions, optional
 
     Returns
@@ -527,7 +527,7 @@ def render_baseline(rows: Sequence[dict[str, Any]], *, width: int = 100, color: 
     Parameters
     ----------
     rows : sequence of dict
-        Rows of :func:`toolkit.evaluation.aggregate.baseline_rows` (or of the
+        Rows of :func:`toolkit.results.aggregate.baseline_rows` (or of the
         typed ``<out>.baseline.csv``).
     """
     from rich import box

@@ -2,7 +2,7 @@
 
 A :class:`ScoredJob` is one finished job as aggregation sees it (its labels,
 what it ran on, and its per-window values by metric key); the results store
-keeps them (:mod:`toolkit.runs.records`), but nothing here knows how.
+keeps them (:mod:`toolkit.results.result`), but nothing here knows how.
 
 Jobs are grouped by (dataset, protocol, predictor, tags) over seeds. Each
 metric is the mean over seeds of the per-seed value over test windows (a
@@ -14,13 +14,13 @@ pedestrian overlap and are correlated), computed on the per-window values
 averaged over seeds (pooled when the seeds' windows differ, as under
 ``random``). ``dataset="mean"`` rows average over datasets; their intervals
 resample each dataset's pedestrians independently. Every row is built by
-:func:`toolkit.evaluation.leaderboard.leaderboard_row`; :func:`job_row` is the
+:func:`toolkit.results.leaderboard.leaderboard_row`; :func:`job_row` is the
 row of one job alone.
 
 Strata
 ------
 Jobs that carry :attr:`ScoredJob.strata` (masks of their test windows per
-stratum, :mod:`toolkit.evaluation.strata`) add, after the rows over all
+stratum, :mod:`toolkit.scoring.strata`) add, after the rows over all
 windows, one row per (group, stratum) with the label ``stratum``: the same
 summary computed on the stratum's windows alone (per seed, then over
 seeds), its interval resampling the pedestrians of those windows only. The
@@ -41,13 +41,13 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.evaluation.bootstrap import (
+from toolkit.results.bootstrap import (
     bootstrap_interval,
     mean_over_parts_interval,
     paired_difference,
 )
-from toolkit.evaluation.leaderboard import MetricSummary, RowValues, leaderboard_row
-from toolkit.evaluation.steps import step_columns, step_rows
+from toolkit.results.leaderboard import MetricSummary, RowValues, leaderboard_row
+from toolkit.results.steps import step_columns, step_rows
 from toolkit.metrics.table import HEADLINE_KEYS, LEADERBOARD_METRICS, MetricSpec, metric_spec
 
 log = logging.getLogger(__name__)
@@ -307,7 +307,7 @@ def aggregate_jobs(
     Returns
     -------
     rows : list of dict
-        See :func:`toolkit.evaluation.leaderboard.leaderboard_row`.
+        See :func:`toolkit.results.leaderboard.leaderboard_row`.
     values : dict
         ``(dataset, protocol, predictor, tags as JSON)`` to :class:`GroupValues`
         of every group with a successful job, for paired differences,
@@ -412,7 +412,7 @@ def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
 
 
 def step_table_columns(tags: list[str] | tuple[str, ...] = ()) -> list[str]:
-    """Columns of :func:`step_table`: labels, tag columns, then :func:`toolkit.evaluation.steps.step_columns`."""
+    """Columns of :func:`step_table`: labels, tag columns, then :func:`toolkit.results.steps.step_columns`."""
     return ["dataset", "protocol", "predictor", *tags] + step_columns()
 
 

@@ -1,4 +1,4 @@
-"""The layout of a job record (toolkit.runs.records), the store that keeps it, and the paths of a run."""
+"""The layout of a job record (toolkit.results.result), the store that keeps it, and the paths of a run."""
 
 from __future__ import annotations
 
@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 
 from toolkit.data.synthetic import write_synthetic_data
-from toolkit.evaluation.aggregate import job_row
-from toolkit.evaluation.evaluate import EvalResult, score_forecast
 from toolkit.experiments.compare import CompareConfig, build_jobs
 from toolkit.experiments.layout import ReportDirectory, RunDirectory
 from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS
-from toolkit.runs import records
+from toolkit.results import result as records
+from toolkit.results.aggregate import job_row
+from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.runner import RunOptions, run_jobs
-from toolkit.runs.store import ResultStore
+from toolkit.scoring.evaluate import EvalResult, score_forecast
 from toolkit.windows import Windows
 
 N, OBS, HORIZON = 12, 4, 3

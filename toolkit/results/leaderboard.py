@@ -1,4 +1,4 @@
-"""Leaderboard rows and the CSV file; the printed forms are in :mod:`toolkit.evaluation.view`.
+"""Leaderboard rows and the CSV file; the printed forms are in :mod:`toolkit.reporting.view`.
 
 A row is built by one function, :func:`leaderboard_row`, from the values it
 shows (:class:`RowValues`): of one job, of one predictor over seeds, or of

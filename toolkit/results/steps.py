@@ -3,7 +3,7 @@
 The curves themselves (``(n, horizon)`` per-window values at each step) are
 metrics, computed by :func:`toolkit.metrics.steps.step_curves`; this module
 summarises them for the ``<out>.steps.csv`` export, resampling whole
-pedestrians as :mod:`toolkit.evaluation.bootstrap` does for every interval.
+pedestrians as :mod:`toolkit.results.bootstrap` does for every interval.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.evaluation.bootstrap import DEFAULT_RESAMPLES, bootstrap_replicates
+from toolkit.results.bootstrap import DEFAULT_RESAMPLES, bootstrap_replicates
 from toolkit.metrics.steps import STEP_CURVES
 
 __all__ = ["step_columns", "step_rows"]
@@ -47,7 +47,7 @@ def step_rows(
     dt : float
         Seconds per step (for the ``time_s`` column: ``step * dt``).
     n_resamples, level, seed
-        See :func:`toolkit.evaluation.bootstrap.bootstrap_interval`; ``n_resamples=0``
+        See :func:`toolkit.results.bootstrap.bootstrap_interval`; ``n_resamples=0``
         leaves the interval columns empty.
 
     Returns

@@ -1,0 +1,1 @@
+"""Reporting: the printed forms of saved leaderboards."""

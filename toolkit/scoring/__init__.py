@@ -1,0 +1,1 @@
+"""Scoring on the worker side: evaluation, strata of windows, one job in this process."""
