@@ -53,7 +53,7 @@ from toolkit.data.scenes import SCENES, resolve_data_dir  # noqa: E402
 from toolkit.experiments.compare import CompareConfig, CompareOutput, parse_list, run_compare  # noqa: E402
 from toolkit.predictors.registry import registered_predictors  # noqa: E402
 from toolkit.progress import set_quiet  # noqa: E402
-from toolkit.results.result import JobRecord, job_timings  # noqa: E402
+from toolkit.results.result import JobResult, job_timings  # noqa: E402
 from toolkit.runs.runner import RunOptions  # noqa: E402
 
 #: Point-head network variants whose training the bare loop reproduces (MSE, one network).
@@ -107,7 +107,7 @@ def same_leaderboard(a: Path, b: Path) -> bool:
 
 
 # ------------------------------------------------------------------ the report of a run
-def computed(records: list[JobRecord]) -> list[JobRecord]:
+def computed(records: list[JobResult]) -> list[JobResult]:
     return [r for r in records if job_timings(r)]
 
 
@@ -289,7 +289,7 @@ def print_networks(output: CompareOutput, threads: int, repeats: int, max_window
 
     from bayes.models import ARCHITECTURES, build_network
 
-    trained: dict[str, list[JobRecord]] = defaultdict(list)
+    trained: dict[str, list[JobResult]] = defaultdict(list)
     for r in computed(output.summary.records):
         info = r.facts.get("fit_info") or {}
         if r.spec["predictor"] in POINT_NETWORKS and info.get("cache") == "trained" and info.get("epochs_run"):

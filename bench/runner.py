@@ -37,12 +37,14 @@ from toolkit.progress import Phase, report_phase  # noqa: E402
 from toolkit.results.store import ResultStore  # noqa: E402
 from toolkit.runs.local import _ProgressWriter, read_progress  # noqa: E402
 from toolkit.runs.runner import RunOptions, run_jobs  # noqa: E402
+from toolkit.scoring.job import EXECUTOR  # noqa: E402
 
 
 def timed_run(specs, **kw) -> tuple[float, int]:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        summary = run_jobs(specs, RunDirectory(Path(tmp) / "bench.csv"), RunOptions(progress=False, **kw))
+        summary = run_jobs(specs, RunDirectory(Path(tmp) / "bench.csv"), RunOptions(progress=False, **kw),
+                           executor=EXECUTOR)
         return time.perf_counter() - t0, summary.failed
 
 
@@ -50,7 +52,7 @@ def store_overhead(specs, repeats: int = 20) -> tuple[float, float, int]:
     """Median milliseconds of one put and one get of a real record of the grid."""
     with tempfile.TemporaryDirectory() as tmp:
         paths = RunDirectory(Path(tmp) / "bench.csv")
-        run_jobs(specs[:1], paths, RunOptions(backend="inline", progress=False))
+        run_jobs(specs[:1], paths, RunOptions(backend="inline", progress=False), executor=EXECUTOR)
         store = ResultStore(paths.store)
         key = store.keys()[0]
         rec = store.get(key)

@@ -52,8 +52,7 @@ def test_a_loo_grid_on_two_dask_worker_processes_equals_the_local_run(tmp_path: 
     monkeypatch.setenv("TRAJ_CACHE_DIR", str(tmp_path / "local-models"))
     local = run_compare(config, out=tmp_path / "local" / "lb.csv", run=RunOptions(n_jobs=2, progress=False))
     assert local.summary.failed == 0
-    fits = [json.loads(r.row["fit_info"]) if isinstance(r.row["fit_info"], str) else r.row["fit_info"]
-            for r in local.summary.records if r.spec["predictor"] == "cnn"]
+    fits = [r.fact("fit_info") for r in local.summary.records if r.spec["predictor"] == "cnn"]
     assert all(f["cache"] == "trained" and f["epochs_run"] == 1 for f in fits)  # trained again, not reused
     dask_board, local_board = _board(on_dask.paths.leaderboard), _board(local.paths.leaderboard)
     assert len(dask_board) == 9  # 2 scenes x 3 predictors, and the means

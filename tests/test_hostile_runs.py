@@ -162,14 +162,15 @@ def test_a_damaged_record_is_reported_moved_aside_and_recomputed(how, synthetic_
 
 # ------------------------------------------------------------- aggregation
 def test_one_record_that_cannot_be_aggregated_fails_its_row_only():
-    from toolkit.results.aggregate import AggregateOptions, ScoredJob, aggregate_jobs
+    from toolkit.results.aggregate import AggregateOptions, aggregate_jobs
+    from toolkit.results.result import JobResult, make_result
 
     rng = np.random.default_rng(0)
     peds = np.array([f"p{i % 5}" for i in range(20)])
 
-    def job(predictor: str, ade: np.ndarray) -> ScoredJob:
-        return ScoredJob(dataset="eth", protocol="within", predictor=predictor, n_windows=20, pedestrians=peds,
-                         values={"ade": ade, "fde": ade * 2}, fit_seconds=0.0, predict_seconds=0.0)
+    def job(predictor: str, ade: np.ndarray) -> JobResult:
+        return make_result("eth", "within", predictor, n_windows=20, pedestrians=peds,
+                           values={"ade": ade, "fde": ade * 2}, fit_seconds=0.0, predict_seconds=0.0)
 
     good = rng.uniform(0.2, 0.5, 20)
     bad = good.copy()

@@ -153,3 +153,60 @@ def test_toolkit_never_imports_the_builtin_predictor_packages(plugin: str) -> No
             if isinstance(node, ast.Constant) and node.value == plugin:
                 named.append(f"{module}:{node.lineno}")
     assert not named, f"toolkit names the package {plugin!r} as a string (an import by name): {named}"
+
+
+def _reached(graph: dict[str, set[str]], module: str) -> set[str]:
+    """Every project module ``module`` imports, directly or through others."""
+    seen: set[str] = set()
+    todo = [module]
+    while todo:
+        for dep in graph[todo.pop()]:
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return seen
+
+
+def _under(module: str, prefixes: tuple[str, ...]) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in prefixes)
+
+
+#: What the job runner must never reach: it is handed the function that runs a job and knows specs and results only.
+SCORING_AND_ABOVE = ("toolkit.scoring", "toolkit.evaluation", "toolkit.reporting", "toolkit.experiments",
+                     "toolkit.results.aggregate", "toolkit.results.bootstrap", "toolkit.results.leaderboard",
+                     "toolkit.results.steps")
+
+#: Rooms along the pipeline, and what each must never import (directly or through another module).
+ROOMS = {
+    # the result type and its store sit just above job specifications
+    "toolkit.results.result": SCORING_AND_ABOVE + ("toolkit.metrics", "toolkit.runs.runner", "toolkit.runs.execute"),
+    "toolkit.results.store": SCORING_AND_ABOVE + ("toolkit.metrics", "toolkit.runs.runner", "toolkit.runs.execute"),
+    # aggregation and leaderboard rows: parent side, never the worker's scoring or the printed forms
+    "toolkit.results": ("toolkit.scoring", "toolkit.reporting", "toolkit.experiments", "toolkit.runs.runner"),
+    # worker-side scoring never aggregates, reports or runs grids
+    "toolkit.scoring": ("toolkit.results.aggregate", "toolkit.results.bootstrap", "toolkit.results.leaderboard",
+                        "toolkit.reporting", "toolkit.experiments", "toolkit.runs.runner"),
+    "toolkit.reporting": ("toolkit.scoring", "toolkit.runs.runner", "toolkit.runs.execute", "toolkit.experiments"),
+}
+
+
+def test_the_runner_never_reaches_scoring_aggregation_or_reporting() -> None:
+    """``toolkit.runs`` is a pure job runner: no scoring, metrics, aggregation or leaderboard, however indirect."""
+    graph = import_graph()
+    runner = sorted(m for m in graph if _under(m, ("toolkit.runs",)))
+    assert "toolkit.runs.runner" in runner and "toolkit.runs.local" in runner
+    reached = {m: sorted(d for d in _reached(graph, m) if _under(d, SCORING_AND_ABOVE)) for m in runner}
+    assert not any(reached.values()), {m: d for m, d in reached.items() if d}
+    # and it names no metric itself (the predictors floor may use them, e.g. for recalibration)
+    direct = {m: sorted(d for d in graph[m] if _under(d, ("toolkit.metrics",))) for m in runner}
+    assert not any(direct.values()), {m: d for m, d in direct.items() if d}
+
+
+@pytest.mark.parametrize("room", sorted(ROOMS))
+def test_each_room_imports_only_from_the_floors_below_it(room: str) -> None:
+    graph = import_graph()
+    members = sorted(m for m in graph if _under(m, (room,)))
+    assert members, f"no module {room}"
+    bad = {m: sorted(d for d in _reached(graph, m) if _under(d, ROOMS[room]) and not _under(d, (room,)))
+           for m in members}
+    assert not any(bad.values()), {m: d for m, d in bad.items() if d}

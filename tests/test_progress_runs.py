@@ -15,6 +15,7 @@ from toolkit.experiments.compare import CompareConfig, build_jobs
 from toolkit.experiments.layout import RunDirectory
 from toolkit.runs.jobs import job_key
 from toolkit.runs.runner import RunOptions, run_jobs
+from toolkit.scoring.job import EXECUTOR
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = str(ROOT / "tests" / "plugins" / "runner_plugins.py")
@@ -35,7 +36,8 @@ def test_the_parent_sees_each_training_epoch_and_its_loss_from_a_worker(syntheti
     config = CompareConfig(datasets=["zara1"], predictors=["lstm"], data_dir=synthetic, quick=True,
                            overrides={"epochs": 2, "cache_dir": str(tmp_path / "models")})
     specs = build_jobs(config)
-    summary = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(n_jobs=1, progress=False))
+    summary = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(n_jobs=1, progress=False),
+                       executor=EXECUTOR)
     assert summary.failed == 0, summary.records[0].error
     key = job_key(specs[0])
     phases = summary.progress.phases_of(key)
@@ -52,7 +54,8 @@ def test_a_broken_progress_file_does_not_fail_the_run(synthetic: Path, tmp_path:
     """A predictor that scribbles over its worker's progress file: the job succeeds, the counts are right."""
     config = CompareConfig(datasets=["zara1"], predictors=["scribbler", "cv"], data_dir=synthetic, plugins=[PLUGIN])
     specs = build_jobs(config)
-    summary = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(n_jobs=2, progress=False))
+    summary = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(n_jobs=2, progress=False),
+                       executor=EXECUTOR)
     assert [r.status for r in summary.records] == ["ok", "ok"], [r.error for r in summary.records]
     c = summary.progress.counts()
     assert (c["done"], c["running"], c["failed"], c["queued"]) == (2, 0, 0, 0)
@@ -63,10 +66,12 @@ def test_a_broken_progress_file_does_not_fail_the_run(synthetic: Path, tmp_path:
 def test_inline_jobs_report_their_phases_directly(synthetic: Path, tmp_path: Path) -> None:
     config = CompareConfig(datasets=["zara1", "eth"], predictors=["cv"], data_dir=synthetic)
     specs = build_jobs(config)
-    summary = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(backend="inline", progress=False))
+    summary = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(backend="inline", progress=False),
+                       executor=EXECUTOR)
     for spec in specs:
         assert _phases(summary, job_key(spec)) == ["loading", "fitting", "predicting", "scoring"]
-    again = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(backend="inline", progress=False))
+    again = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(backend="inline", progress=False),
+                     executor=EXECUTOR)
     assert again.progress.counts()["stored"] == 2 and not again.progress.history
 
 

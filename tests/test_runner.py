@@ -18,9 +18,12 @@ from toolkit.experiments.compare import (
     run_compare,
 )
 from toolkit.experiments.layout import RunDirectory
-from toolkit.results.store import JobRecord, ResultStore
+from toolkit.results.aggregate import job_row
+from toolkit.results.result import JobResult
+from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import job_key
 from toolkit.runs.runner import RunOptions, run_jobs
+from toolkit.scoring.job import EXECUTOR
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = str(ROOT / "tests" / "plugins" / "runner_plugins.py")
@@ -40,13 +43,14 @@ def test_store_roundtrip_and_atomic_marker(tmp_path: Path) -> None:
     import numpy as np
 
     store = ResultStore(tmp_path / "store")
-    rec = JobRecord("k1", {"dataset": "eth"}, "ok", "", {"ade": 0.5},
+    rec = JobResult("k1", {"dataset": "eth"}, "ok", "",
                     {"w_ade": np.arange(3.0), "agent": np.array(["a", "b", "c"])},
                     facts={"n_windows": 3}, metric_arrays={"ade": "w_ade"})
     assert not store.has("k1")
     store.put(rec)
     got = store.get("k1")
-    assert got.row == {"ade": 0.5} and list(got.arrays["agent"]) == ["a", "b", "c"]
+    assert got.facts == {"n_windows": 3} and list(got.arrays["agent"]) == ["a", "b", "c"]
+    np.testing.assert_array_equal(got.values["ade"], np.arange(3.0))
     # an .npz without its .json (a write interrupted between the two) is no record
     (tmp_path / "store" / "k2.npz").write_bytes(b"partial")
     assert store.keys() == ["k1"]
@@ -62,7 +66,7 @@ def test_store_never_unpickles(tmp_path: Path) -> None:
     import numpy as np
 
     store = ResultStore(tmp_path / "store")
-    store.put(JobRecord("k", {"dataset": "eth"}, "ok", "", {"ade": 0.5}, {"w_ade": np.arange(3.0)}))
+    store.put(JobResult("k", {"dataset": "eth"}, "ok", "", {"w_ade": np.arange(3.0)}))
     # replace the arrays with a file that needs pickle to load (an object array), and vouch for it
     np.savez(tmp_path / "store" / "k.npz", w_ade=np.array([{"payload": 1}], dtype=object))
     doc = json.loads((tmp_path / "store" / "k.json").read_text())
@@ -120,7 +124,7 @@ def test_seeds_give_mean_and_std(tmp_path: Path, data_dir: str) -> None:
     df = pd.read_csv(out).set_index(["dataset", "predictor"])
     jit = df.loc[("eth", "jitter-cv")]
     assert jit["n_seeds"] == 3 and jit["seeds"] == "0,1,2"
-    per_seed = [r.row["ade"] for r in res.summary.records
+    per_seed = [job_row(r)["ade"] for r in res.summary.records
                 if r.spec["predictor"] == "jitter-cv" and r.spec["dataset"] == "eth"]
     assert len(per_seed) == 3 and len(set(per_seed)) == 3
     assert jit["ade"] == pytest.approx(sum(per_seed) / 3)
@@ -143,7 +147,7 @@ def test_failures_are_isolated(tmp_path: Path, data_dir: str) -> None:
     assert res.summary.failed == 4
     # failed jobs are not stored as finished: a rerun retries them, and keeps cv
     again = run_jobs(build_jobs(config(data_dir, ["cv", "not-psd"], datasets=["eth"])), RunDirectory(out),
-                     RunOptions(progress=False))
+                     RunOptions(progress=False), executor=EXECUTOR)
     assert again.skipped == 1 and again.computed == 1
 
 
@@ -164,7 +168,7 @@ def test_dask_backend_on_a_local_cluster(tmp_path: Path, data_dir: str) -> None:
     pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(pd.read_csv(local)))
     # the client wrote the store: a local rerun finds every job
     assert run_jobs(build_jobs(config(data_dir, ["jitter-cv", "cv"])), RunDirectory(out),
-                    RunOptions(progress=False)).skipped == 4
+                    RunOptions(progress=False), executor=EXECUTOR).skipped == 4
 
 
 def test_baseline_differences(tmp_path: Path, data_dir: str) -> None:

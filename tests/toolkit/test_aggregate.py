@@ -1,4 +1,4 @@
-"""Aggregation of scored jobs into leaderboard rows (toolkit.results.aggregate), on hand-made jobs."""
+"""Aggregation of job results into leaderboard rows (toolkit.results.aggregate), on hand-made jobs."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS, metric_spec
 from toolkit.results.aggregate import (
     AggregateOptions,
-    ScoredJob,
     aggregate_jobs,
     baseline_columns,
     baseline_rows,
@@ -23,6 +22,7 @@ from toolkit.results.aggregate import (
 )
 from toolkit.results.bootstrap import bootstrap_interval
 from toolkit.results.leaderboard import leaderboard_columns
+from toolkit.results.result import JobResult, make_result
 from toolkit.scoring.evaluate import score_forecast
 
 PEDESTRIANS = np.repeat(np.arange(20).astype(str), 3)  # 20 pedestrians, 3 windows each
@@ -38,23 +38,24 @@ def forecasts(n: int = 60, seed: int = 0) -> tuple[Forecast, np.ndarray]:
 
 
 def scored(forecast: Forecast, truth: np.ndarray, *, pedestrians: np.ndarray = PEDESTRIANS, dataset: str = "eth",
-           predictor: str = "p", seed: int = 0, **facts) -> ScoredJob:
+           predictor: str = "p", seed: int = 0, **facts) -> JobResult:
     """A scored job of ``forecast`` against ``truth``: every metric and step curve that applies."""
     values = {k: v for k, v in score_forecast(forecast, truth).items() if v is not None}
     steps = {k: v for k, v in step_curves(forecast, truth).items() if v is not None}
     base = dict(n_windows=len(truth), fit_seconds=1.0, predict_seconds=0.5, params={"a": 1}, fit_info={"b": 2},
                 probabilistic=forecast.is_probabilistic, leaky=False, toolkit_version="t", created_at="2020")
     base.update(facts)
-    return ScoredJob(dataset, "within", predictor, seed=seed, pedestrians=pedestrians, values=values,
-                     step_curves=steps, **base)
+    tags = base.pop("tags", None)
+    return make_result(dataset, "within", predictor, seed=seed, tags=tags, pedestrians=pedestrians, values=values,
+                       step_curves=steps, **base)
 
 
 def ade_job(values: np.ndarray, pedestrians: np.ndarray, *, seed: int = 0, dataset: str = "eth",
-            predictor: str = "p", **kw) -> ScoredJob:
+            predictor: str = "p", **kw) -> JobResult:
     """A job with one metric, ADE, of the given per-window values ``(n,)``."""
-    return ScoredJob(dataset, "within", predictor, seed=seed, n_windows=len(values), fit_seconds=1.0,
-                     predict_seconds=1.0, pedestrians=pedestrians, values={"ade": np.asarray(values, float)},
-                     created_at="2020", **kw)
+    return make_result(dataset, "within", predictor, seed=seed, n_windows=len(values), fit_seconds=1.0,
+                       predict_seconds=1.0, pedestrians=pedestrians, values={"ade": np.asarray(values, float)},
+                       created_at="2020", **kw)
 
 
 def rows_by(rows: list[dict]) -> dict[tuple[str, str], dict]:
@@ -151,7 +152,7 @@ def test_bootstrap_intervals_bracket_every_metric() -> None:
 
 
 def test_a_failed_job_gives_a_failed_row_with_empty_metrics() -> None:
-    knew = ScoredJob("eth", "within", "broken", status="failed", error="predictor 'broken' raised in fit: boom",
+    knew = make_result("eth", "within", "broken", status="failed", error="predictor 'broken' raised in fit: boom",
                      n_windows=99, params={"sigma": 1.0}, fit_info={}, probabilistic=True, leaky=False,
                      toolkit_version="t", created_at="2020")
     rows, values = aggregate_jobs([knew, ade_job(np.ones(60), PEDESTRIANS, predictor="cv")])
@@ -164,11 +165,11 @@ def test_a_failed_job_gives_a_failed_row_with_empty_metrics() -> None:
     assert ("eth", "within", "broken", "{}") not in values
     assert ("mean", "broken") not in rows_by(rows) and ("mean", "cv") in rows_by(rows)
     # a job that failed before it knew anything: empty cells, never zeros
-    blind = ScoredJob("eth", "within", "broken", status="failed", error="worker process killed by SIGKILL")
+    blind = make_result("eth", "within", "broken", status="failed", error="worker process killed by SIGKILL")
     row = rows_by(aggregate_jobs([blind])[0])[("eth", "broken")]
     assert row["n_windows"] is None and row["fit_seconds"] is None and row["fit_info"] is None
     # one seed failed, one succeeded: the row shows the one that ran, and says the other failed
-    ok, failed = ade_job(np.ones(60), PEDESTRIANS, seed=0), ScoredJob("eth", "within", "p", seed=1, status="failed",
+    ok, failed = ade_job(np.ones(60), PEDESTRIANS, seed=0), make_result("eth", "within", "p", seed=1, status="failed",
                                                                      error="timed out")
     row = rows_by(aggregate_jobs([ok, failed])[0])[("eth", "p")]
     assert row["status"] == "failed" and row["error"] == "timed out"
@@ -181,7 +182,7 @@ def test_mean_rows_only_for_predictors_that_succeeded_on_every_dataset() -> None
     for d in ("eth", "zara1"):
         jobs.append(ade_job(rng.uniform(size=60), PEDESTRIANS, dataset=d, predictor="good", fit_info={"d": d}))
         jobs.append(ade_job(rng.uniform(size=60), PEDESTRIANS, dataset=d, predictor="flaky") if d == "eth"
-                    else ScoredJob(d, "within", "flaky", status="failed", error="boom"))
+                    else make_result(d, "within", "flaky", status="failed", error="boom"))
     jobs.append(ade_job(rng.uniform(size=60), PEDESTRIANS, dataset="eth", predictor="eth-only"))
     rows = rows_by(aggregate_jobs(jobs, AggregateOptions(n_resamples=100))[0])
     assert ("mean", "flaky") not in rows and ("mean", "eth-only") not in rows
@@ -211,8 +212,7 @@ def test_job_row_is_the_row_of_one_job_without_intervals() -> None:
 
 def test_step_table_follows_the_seed_averaged_curves() -> None:
     f, truth = forecasts()
-    job = scored(f, truth, dt=0.5)
-    job.tags = {"sweep_param": "x", "sweep_value": 1}
+    job = scored(f, truth, dt=0.5, tags={"sweep_param": "x", "sweep_value": 1})
     _, values = aggregate_jobs([job], AggregateOptions(n_resamples=0))
     steps = step_table(values, AggregateOptions(n_resamples=50))
     assert [s["step"] for s in steps] == [1, 2, 3] and [s["time_s"] for s in steps] == [0.5, 1.0, 1.5]

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from toolkit.data.synthetic import write_synthetic_data
+from toolkit.results.aggregate import job_row
+from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec
-from toolkit.scoring.job import execute_jobs
+from toolkit.scoring.job import EXECUTOR
 from toolkit.windows import Windows
 
 PLUGIN = str(Path(__file__).resolve().parents[1] / "plugins" / "hostile_plugins.py")
@@ -24,14 +26,15 @@ def _run(names: list[str], data_dir: str) -> dict:
     """Run jobs in this process, one after the other, sharing one split (as a worker does)."""
     specs = [JobSpec("eth", "within", n, plugins=(PLUGIN,), data_dir=data_dir) for n in names]
     records = []
-    execute_jobs(specs, records.append)
+    execute_jobs(specs, EXECUTOR, records.append)
     return {r.spec["predictor"]: r for r in records}
 
 
 def _same_record(a, b) -> None:
-    for k, v in a.row.items():
+    row_a, row_b = job_row(a), job_row(b)
+    for k, v in row_a.items():
         if k not in ("fit_seconds", "predict_seconds", "created_at", "fit_info"):
-            assert b.row[k] == v or (v != v and b.row[k] != b.row[k]), k
+            assert row_b[k] == v or (v != v and row_b[k] != row_b[k]), k
     assert a.arrays.keys() == b.arrays.keys()
     for k in a.arrays:
         np.testing.assert_array_equal(a.arrays[k], b.arrays[k], err_msg=k)

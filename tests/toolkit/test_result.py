@@ -1,4 +1,4 @@
-"""The layout of a job record (toolkit.results.result), the store that keeps it, and the paths of a run."""
+"""One job's result (toolkit.results.result): its declared facts, its layout, the store that keeps it, a run's paths."""
 
 from __future__ import annotations
 
@@ -15,12 +15,14 @@ from toolkit.experiments.layout import ReportDirectory, RunDirectory
 from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS
-from toolkit.results import result as records
+from toolkit.results import result as layout
 from toolkit.results.aggregate import job_row
+from toolkit.results.leaderboard import csv_text, leaderboard_columns, read_leaderboard
 from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.runner import RunOptions, run_jobs
 from toolkit.scoring.evaluate import EvalResult, score_forecast
+from toolkit.scoring.job import EXECUTOR, job_result
 from toolkit.windows import Windows
 
 N, OBS, HORIZON = 12, 4, 3
@@ -47,36 +49,40 @@ def evaluated(test: Windows) -> EvalResult:
 SPEC = JobSpec("eth", "within", "p", seed=2, overrides={"sigma": 0.5, "seed": 2}, tag={"sweep_value": 0.5})
 
 
-def test_a_record_keeps_values_by_metric_key_and_reads_back_as_a_scored_job(tmp_path: Path) -> None:
+def test_a_result_keeps_values_by_metric_key_and_reads_back_whole(tmp_path: Path) -> None:
     test = windows()
     result = evaluated(test)
-    rec = records.job_record(SPEC, result, test, seconds=2.0)
+    rec = job_result(SPEC, result, test, seconds=2.0)
     store = ResultStore(tmp_path / "store")
     store.put(rec)
-    back = store.get(rec.key)
-    job = records.scored_job(back)
+    back = job = store.get(rec.key)
+    assert (back.key, back.status, back.facts, back.metric_arrays) == (rec.key, rec.status, rec.facts,
+                                                                       rec.metric_arrays)
+    assert back.arrays.keys() == rec.arrays.keys()
     assert (job.dataset, job.protocol, job.predictor, job.seed, job.tags) == ("eth", "within", "p", 2,
                                                                               {"sweep_value": 0.5})
-    assert job.n_windows == N and job.fit_seconds == 1.5 and job.params == {"sigma": 0.5}
-    assert job.fit_info == {"epochs": 3} and job.dt == 0.5 and job.probabilistic is True
+    assert job.n_windows == N and job.fact("fit_seconds") == 1.5 and job.fact("params") == {"sigma": 0.5}
+    assert job.fact("fit_info") == {"epochs": 3} and job.fact("dt") == 0.5 and job.fact("probabilistic") is True
     np.testing.assert_array_equal(job.pedestrians, test.agent)
     for spec in METRICS:
         np.testing.assert_array_equal(job.values[spec.key], result.per_window[spec.key])
-        np.testing.assert_array_equal(records.metric_values(back, spec.key), result.per_window[spec.key])
+        np.testing.assert_array_equal(layout.metric_values(back, spec.key), result.per_window[spec.key])
     for key, curve in result.per_step.items():
-        np.testing.assert_array_equal(records.step_curve(back, key), curve)
+        np.testing.assert_array_equal(layout.step_curve(back, key), curve)
     # the calibration summaries of one coverage curve share one stored array
-    assert records.metric_values(back, "rmsce_2d") is records.metric_values(back, "mace_2d")
+    assert layout.metric_values(back, "rmsce_2d") is layout.metric_values(back, "mace_2d")
+    assert job.values["rmsce_2d"] is job.values["mace_2d"]
     curves = [name for name in back.arrays if back.metric_arrays.get("mace_2d") == name]
     assert len(curves) == 1
     # forecasts kept for figures, and the mean covariance per step
-    kept = records.showcase(back)
+    kept = layout.showcase(back)
     assert kept.mean.shape == (len(kept.index), HORIZON, 2) and kept.cov is not None and kept.samples is None
-    np.testing.assert_allclose(records.mean_covariance(back), 0.5 * np.broadcast_to(np.eye(2), (HORIZON, 2, 2)))
-    # the stored row is the job's leaderboard row, readable with any JSON tool
+    np.testing.assert_allclose(layout.mean_covariance(back), 0.5 * np.broadcast_to(np.eye(2), (HORIZON, 2, 2)))
+    # the document holds the declared facts, readable with any JSON tool; the job's row is built from it
     doc = json.loads((tmp_path / "store" / f"{rec.key}.json").read_text())
-    assert doc["spec"]["dataset"] == "eth" and doc["row"]["ade"] == pytest.approx(result.per_window["ade"].mean())
-    assert doc["row"] == json.loads(json.dumps(job_row(job)))
+    assert doc["spec"]["dataset"] == "eth" and "row" not in doc
+    assert set(doc["facts"]) - {"timings"} == set(layout.stored_facts())
+    assert job_row(job)["ade"] == pytest.approx(result.per_window["ade"].mean())
 
 
 def test_a_record_is_found_whatever_device_or_model_cache_computed_it(tmp_path: Path) -> None:
@@ -85,7 +91,7 @@ def test_a_record_is_found_whatever_device_or_model_cache_computed_it(tmp_path: 
     on_gpu = JobSpec("eth", "within", "p", seed=2, overrides={"sigma": 0.5, "seed": 2, "device": "cuda",
                                                              "cache_dir": "/a"})
     store = ResultStore(tmp_path / "store")
-    store.put(records.job_record(on_gpu, evaluated(test), test, seconds=1.0))
+    store.put(job_result(on_gpu, evaluated(test), test, seconds=1.0))
     default = JobSpec("eth", "within", "p", seed=2, overrides={"sigma": 0.5, "seed": 2})
     assert job_key(default) == job_key(on_gpu)
     back = store.get(job_key(default), default.to_dict())
@@ -95,18 +101,18 @@ def test_a_record_is_found_whatever_device_or_model_cache_computed_it(tmp_path: 
 
 
 def test_a_failed_record_keeps_what_the_job_was_asked(tmp_path: Path) -> None:
-    rec = records.failed_record(SPEC, "worker process killed by SIGKILL", seconds=3.0)
-    job = records.scored_job(rec)
-    assert job.status == "failed" and job.n_windows is None and job.params == {"sigma": 0.5}
-    assert rec.row["status"] == "failed" and rec.row["ade"] is None
-    again = records.from_document(json.loads(records.record_json(rec)))
+    rec = layout.failed_record(SPEC, "worker process killed by SIGKILL", seconds=3.0)
+    assert rec.status == "failed" and rec.n_windows is None and rec.fact("params") == {"sigma": 0.5}
+    row = job_row(rec)
+    assert row["status"] == "failed" and row["ade"] is None and row["error"] == "worker process killed by SIGKILL"
+    again = layout.from_document(json.loads(layout.record_json(rec)))
     assert again == rec
 
 
 def test_a_record_of_another_layout_is_not_read(tmp_path: Path, caplog) -> None:
     store = ResultStore(tmp_path)
     test = windows()
-    rec = records.job_record(SPEC, evaluated(test), test, seconds=1.0)
+    rec = job_result(SPEC, evaluated(test), test, seconds=1.0)
     store.put(rec)
     path = tmp_path / f"{rec.key}.json"
     doc = json.loads(path.read_text())
@@ -117,7 +123,7 @@ def test_a_record_of_another_layout_is_not_read(tmp_path: Path, caplog) -> None:
         assert store.get(rec.key) is None
     assert "record layout 1" in caplog.text and "recomputed" in caplog.text
     with pytest.raises(ValueError, match="layout"):
-        records.from_document(doc)
+        layout.from_document(doc)
 
 
 def test_a_store_written_in_the_old_layout_is_recomputed(tmp_path: Path) -> None:
@@ -125,17 +131,46 @@ def test_a_store_written_in_the_old_layout_is_recomputed(tmp_path: Path) -> None
     specs = build_jobs(CompareConfig(datasets=["eth"], predictors=["cv"], data_dir=data))
     paths = RunDirectory(tmp_path / "lb.csv")
     options = RunOptions(backend="inline", progress=False)
-    first = run_jobs(specs, paths, options)
+    first = run_jobs(specs, paths, options, executor=EXECUTOR)
     assert first.computed == 1 and first.failed == 0
     # rewrite the record as the toolkit wrote it before records had a layout: dt in the row, no facts
     path = paths.store / f"{job_key(specs[0])}.json"
     doc = json.loads(path.read_text())
-    old = {k: doc[k] for k in ("key", "spec", "status", "error", "seconds")} | {"row": {**doc["row"], "dt": 0.4}}
+    old = {k: doc[k] for k in ("key", "spec", "status", "error", "seconds")} | {"row": {"ade": 0.1, "dt": 0.4}}
     path.write_text(json.dumps(old))
-    again = run_jobs(specs, paths, options)
+    again = run_jobs(specs, paths, options, executor=EXECUTOR)
     assert again.computed == 1 and again.skipped == 0
-    assert json.loads(path.read_text())["layout"] == records.RECORD_LAYOUT
-    assert run_jobs(specs, paths, options).skipped == 1
+    assert json.loads(path.read_text())["layout"] == layout.RECORD_LAYOUT
+    assert run_jobs(specs, paths, options, executor=EXECUTOR).skipped == 1
+
+
+def test_every_declared_fact_reaches_the_leaderboard_columns_and_reads_back_typed(tmp_path: Path) -> None:
+    """Facts are declared once (FACTS): the evaluation fills the stored ones, the CSV shows the rest, typed."""
+    columns = leaderboard_columns()
+    shown = [f.name for f in layout.FACTS if f.column]
+    assert shown and all(name in columns for name in shown)
+    assert [c for c in columns if c in shown] == shown  # in declared order
+    assert all(f.name not in columns for f in layout.FACTS if not f.column)
+    # a scored job carries every stored fact, and its row every shown one, with the type the CSV reads back
+    test = windows()
+    rec = job_result(SPEC, evaluated(test), test, seconds=1.0)
+    assert set(rec.facts) - {"timings"} == set(layout.stored_facts())
+    path = tmp_path / "lb.csv"
+    path.write_text(csv_text([job_row(rec)], leaderboard_columns(["sweep_value"])))
+    typed = read_leaderboard(path)[0]
+    kinds = {"int": int, "float": float, "bool": bool, "text": str, "json": str}
+    for f in layout.FACTS:
+        if f.column and typed[f.name] is not None:
+            assert isinstance(typed[f.name], kinds[f.kind]), f.name
+    assert typed["n_windows"] == N and typed["fit_seconds"] == 1.5 and json.loads(typed["params"]) == {"sigma": 0.5}
+    assert typed["status"] == "ok" and typed["probabilistic"] is True
+
+
+def test_a_result_takes_declared_facts_only() -> None:
+    with pytest.raises(ValueError, match="not declared"):
+        layout.scored_result(SPEC, status="ok", error="", facts={"n_windows": 1, "gpu_name": "x"},
+                             pedestrians=np.array(["a"]), metric_arrays={}, metric_index={}, step_curves={},
+                             extra_arrays={}, seconds=1.0)
 
 
 def test_run_directory_knows_every_path(tmp_path: Path) -> None:

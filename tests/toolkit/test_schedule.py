@@ -17,10 +17,11 @@ from toolkit.predictors.base import COST_HINTS
 from toolkit.predictors.registry import get_predictor, unregister_predictor
 from toolkit.results.aggregate import aggregate_jobs
 from toolkit.results.leaderboard import leaderboard_columns, write_csv
-from toolkit.results.result import TIMING_KEYS, job_timings, scored_job
+from toolkit.results.result import TIMING_KEYS, job_timings
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.runner import RunOptions, run_jobs
 from toolkit.runs.schedule import SCORE_WEIGHT, group_cost, job_cost, longest_first, worker_use
+from toolkit.scoring.job import EXECUTOR
 
 CLOCKS = ["created_at", "fit_seconds", "predict_seconds"]
 
@@ -106,7 +107,7 @@ def test_planned_jobs_carry_their_window_counts_outside_the_key(synthetic_dir: P
 def _csv(records, specs, path: Path) -> pd.DataFrame:
     """The leaderboard of the records taken in the grid's order, as ``run_grid`` writes it."""
     by_key = {r.key: r for r in records}
-    rows, _ = aggregate_jobs([scored_job(by_key[job_key(s)]) for s in specs])
+    rows, _ = aggregate_jobs([by_key[job_key(s)] for s in specs])
     write_csv(rows, path, leaderboard_columns([]))
     df = pd.read_csv(path).drop(columns=CLOCKS)
     return df
@@ -124,13 +125,14 @@ def test_the_leaderboard_is_the_same_whatever_the_order_of_the_jobs(synthetic_di
     boards = []
     # in one process (the jobs share its splits and caches), in the order given, reversed and shuffled
     for name, order in (("given", specs), ("reversed", specs[::-1]), ("shuffled", shuffled)):
-        summary = run_jobs(order, RunDirectory(tmp_path / name / "lb.csv"), RunOptions(backend="inline",
-                                                                                      progress=False))
+        summary = run_jobs(order, RunDirectory(tmp_path / name / "lb.csv"),
+                           RunOptions(backend="inline", progress=False), executor=EXECUTOR)
         assert summary.failed == 0 and summary.computed == len(specs)
         assert [r.key for r in summary.records] == [job_key(s) for s in order]  # in the order asked for
         boards.append(_csv(summary.records, specs, tmp_path / name / "board.csv"))
     # on two local workers
-    summary = run_jobs(shuffled, RunDirectory(tmp_path / "local" / "lb.csv"), RunOptions(n_jobs=2, progress=False))
+    summary = run_jobs(shuffled, RunDirectory(tmp_path / "local" / "lb.csv"), RunOptions(n_jobs=2, progress=False),
+                       executor=EXECUTOR)
     assert summary.failed == 0
     boards.append(_csv(summary.records, specs, tmp_path / "local" / "board.csv"))
     for other in boards[1:]:
@@ -152,10 +154,10 @@ def test_the_leaderboard_is_the_same_whatever_the_order_of_the_jobs(synthetic_di
 
 
 def test_worker_use_counts_overlaps_once_and_leaves_out_earlier_runs() -> None:
-    from toolkit.results.result import JobRecord
+    from toolkit.results.result import JobResult
 
     def rec(worker, start, end, process_start=0.0):
-        return JobRecord("k", {}, "ok", facts={"timings": {"worker": worker, "started": start, "ended": end,
+        return JobResult("k", {}, "ok", facts={"timings": {"worker": worker, "started": start, "ended": end,
                                                           "process_start": process_start}})
 
     records = [rec("w0", 100.0, 110.0, process_start=2.0), rec("w0", 105.0, 112.0), rec("w1", 100.0, 101.0),

@@ -41,7 +41,6 @@ from toolkit.predictors.registry import (
 from toolkit.results.aggregate import (
     STRATUM,
     AggregateOptions,
-    ScoredJob,
     aggregate_jobs,
     baseline_columns,
     baseline_rows,
@@ -49,10 +48,10 @@ from toolkit.results.aggregate import (
     step_table_columns,
 )
 from toolkit.results.leaderboard import leaderboard_columns, write_csv
-from toolkit.results.result import JobRecord, scored_job
+from toolkit.results.result import JobResult
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.runner import RunOptions, RunSummary, run_jobs
-from toolkit.scoring.job import job_split, split_key
+from toolkit.scoring.job import EXECUTOR, job_split, split_key
 from toolkit.scoring.strata import check_by, window_strata
 
 __all__ = [
@@ -224,8 +223,8 @@ def build_jobs(config: CompareConfig) -> list[JobSpec]:
     return specs + prediction_jobs(config)
 
 
-def stratified_jobs(records: list[JobRecord], by: tuple[str, ...]) -> list[ScoredJob]:
-    """The records as scored jobs, each successful one with the strata of its test windows.
+def stratified_jobs(records: list[JobResult], by: tuple[str, ...]) -> list[JobResult]:
+    """The results, each successful one with the strata of its test windows.
 
     The strata of a split are computed once (per dataset, protocol, lengths
     and, under ``random``, seed) from :func:`toolkit.scoring.job.job_split`,
@@ -234,11 +233,11 @@ def stratified_jobs(records: list[JobRecord], by: tuple[str, ...]) -> list[Score
 
     Parameters
     ----------
-    records : list of JobRecord
+    records : list of JobResult
     by : tuple of str
         Among :data:`toolkit.scoring.strata.STRATIFICATIONS`; empty: no strata.
     """
-    jobs = [scored_job(r) for r in records]
+    jobs = list(records)
     if not by:
         return jobs
     known: dict[tuple, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
@@ -326,7 +325,7 @@ def run_grid(
         if removed:
             log.info("removed %d file(s) left by killed runs under %s", len(removed), paths.run_dir)
         t0 = time.perf_counter()
-        summary = run_jobs(specs, paths, run)
+        summary = run_jobs(specs, paths, run, executor=EXECUTOR)
         t1 = time.perf_counter()
         rows, values = aggregate_jobs(stratified_jobs(summary.records, by), aggregate)
         paths.write_manifest([job_key(s) for s in specs])

@@ -27,16 +27,14 @@ from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.results.aggregate import (
     AggregateOptions,
     GroupValues,
-    ScoredJob,
     aggregate_jobs,
 )
 from toolkit.results.leaderboard import read_csv
 from toolkit.results.result import (
-    JobRecord,
+    JobResult,
     Showcase,
     mean_covariance,
     rank_counts,
-    scored_job,
     showcase,
 )
 from toolkit.results.store import ResultStore
@@ -66,29 +64,27 @@ RELIABILITY_METRIC = "mace_2d"
 
 @dataclass
 class SavedRun:
-    """The rows of a leaderboard, the job records behind them, and those records as scored jobs."""
+    """The rows of a leaderboard and the job results behind them."""
 
     csv: Path
     rows: list[dict[str, Any]]
-    records: list[JobRecord]
-    jobs: list[ScoredJob]
+    records: list[JobResult]
     values: dict[tuple, GroupValues]
 
-    def records_of(self, dataset: str, predictor: str) -> list[JobRecord]:
+    def records_of(self, dataset: str, predictor: str) -> list[JobResult]:
         """Successful records of one (dataset, predictor), in grid order."""
-        return [r for r, j in zip(self.records, self.jobs) if j.status == "ok" and j.dataset == dataset
-                and j.predictor == predictor]
+        return [r for r in self.records if r.status == "ok" and r.dataset == dataset and r.predictor == predictor]
 
     def datasets(self) -> list[str]:
-        return list(dict.fromkeys(j.dataset for j in self.jobs))
+        return list(dict.fromkeys(j.dataset for j in self.records))
 
     def predictors(self) -> list[str]:
-        return list(dict.fromkeys(j.predictor for j in self.jobs))
+        return list(dict.fromkeys(j.predictor for j in self.records))
 
     def setting(self, dataset: str) -> str:
         """Dataset and protocol for figure titles: ``"eth (within)"``, ``"zara1 (random, LEAKY)"``."""
-        protocols = list(dict.fromkeys(j.protocol for j in self.jobs if j.dataset == dataset))
-        leaky = any(bool(j.leaky) for j in self.jobs if j.dataset == dataset)
+        protocols = list(dict.fromkeys(j.protocol for j in self.records if j.dataset == dataset))
+        leaky = any(bool(j.fact("leaky")) for j in self.records if j.dataset == dataset)
         return f"{dataset} ({', '.join(protocols) or 'unknown protocol'}{', LEAKY' if leaky else ''})"
 
 
@@ -106,9 +102,8 @@ def load_run(csv_path: str | Path) -> SavedRun:
     paths = RunDirectory(csv_path)
     store = ResultStore(paths.store)
     records = [r for r in (store.get(k) for k in paths.read_manifest()) if r is not None]
-    jobs = [scored_job(r) for r in records]
-    _, values = aggregate_jobs(jobs, AggregateOptions(n_resamples=0))
-    return SavedRun(csv_path, read_csv(csv_path), records, jobs, values)
+    _, values = aggregate_jobs(records, AggregateOptions(n_resamples=0))
+    return SavedRun(csv_path, read_csv(csv_path), records, values)
 
 
 def _pick(kept: Showcase, which: str | int) -> int:

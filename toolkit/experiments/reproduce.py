@@ -279,7 +279,7 @@ def _figure_sections(report: ReportDirectory, datasets: list[str], options: Figu
     sections = []
     for protocol in PROTOCOLS_COMPARED:
         run = load_run(report.leaderboard(protocol).leaderboard)
-        flag = " (LEAKY)" if any(bool(r.row.get("leaky")) for r in run.records if r.row) else ""
+        flag = " (LEAKY)" if any(bool(r.fact("leaky")) for r in run.records) else ""
         for s in leaderboard_figures(run, report.figures / protocol, options, datasets=datasets,
                                      max_windows=1, kinds=("reliability", "steps", "windows")):
             s.anchor = f"{protocol}-{s.anchor}"

@@ -1,1 +1,4 @@
-"""Reporting: the printed forms of saved leaderboards."""
+"""Reporting: the printed forms of saved leaderboards.
+
+- :mod:`~toolkit.reporting.view` — tables (text, Markdown, LaTeX, HTML, CSV), ranks, baseline differences.
+"""

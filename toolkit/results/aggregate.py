@@ -1,8 +1,9 @@
-"""From scored jobs to leaderboard rows: seeds, bootstrap intervals, means, baselines, per-step curves.
+"""From job results to leaderboard rows: seeds, bootstrap intervals, means, baselines, per-step curves.
 
-A :class:`ScoredJob` is one finished job as aggregation sees it (its labels,
-what it ran on, and its per-window values by metric key); the results store
-keeps them (:mod:`toolkit.results.result`), but nothing here knows how.
+A :class:`~toolkit.results.result.JobResult` is one finished job: its
+labels (from its configuration), its facts and its per-window values by
+metric key. The facts of a row are combined as :data:`toolkit.results.result.FACTS`
+declares (``over_seeds``, ``over_datasets``).
 
 Jobs are grouped by (dataset, protocol, predictor, tags) over seeds. Each
 metric is the mean over seeds of the per-seed value over test windows (a
@@ -19,7 +20,7 @@ row of one job alone.
 
 Strata
 ------
-Jobs that carry :attr:`ScoredJob.strata` (masks of their test windows per
+Jobs that carry :attr:`~toolkit.results.result.JobResult.strata` (masks of their test windows per
 stratum, :mod:`toolkit.scoring.strata`) add, after the rows over all
 windows, one row per (group, stratum) with the label ``stratum``: the same
 summary computed on the stratum's windows alone (per seed, then over
@@ -36,24 +37,25 @@ from __future__ import annotations
 import json
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from toolkit.metrics.table import HEADLINE_KEYS, LEADERBOARD_METRICS, MetricSpec, metric_spec
 from toolkit.results.bootstrap import (
     bootstrap_interval,
     mean_over_parts_interval,
     paired_difference,
 )
 from toolkit.results.leaderboard import MetricSummary, RowValues, leaderboard_row
+from toolkit.results.result import FACTS, JobResult
 from toolkit.results.steps import step_columns, step_rows
-from toolkit.metrics.table import HEADLINE_KEYS, LEADERBOARD_METRICS, MetricSpec, metric_spec
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "AggregateOptions", "ScoredJob", "GroupValues", "aggregate_jobs", "job_row", "step_table", "baseline_rows",
+    "AggregateOptions", "GroupValues", "aggregate_jobs", "job_row", "step_table", "baseline_rows",
     "step_table_columns", "baseline_columns",
 ]
 
@@ -75,70 +77,6 @@ class AggregateOptions:
     n_resamples: int = 1000
     level: float = 0.95
     seed: int = 0
-
-
-@dataclass
-class ScoredJob:
-    """One finished job (succeeded or failed): its labels, what it ran on, and its scores.
-
-    Attributes
-    ----------
-    dataset, protocol, predictor : str
-    seed : int
-    tags : dict
-        Extra labels of the row (e.g. ``sweep_param``, ``sweep_value``).
-    status : str
-        ``"ok"`` or ``"failed"`` (then ``error`` says why in one line).
-    error : str
-    n_windows : int or None
-        Test windows scored; ``None`` when the job failed before it knew
-        (then the other facts are unknown too).
-    fit_seconds, predict_seconds : float or None
-    params : dict
-        The predictor's hyper-parameters.
-    fit_info : dict or None
-        What fitting learned.
-    probabilistic, leaky : bool or None
-    sample_kind : str or None
-        How sample-view metrics got the forecast's paths (see :attr:`toolkit.forecast.Forecast.sample_kind`).
-    dt : float
-        Seconds per step of the test windows.
-    toolkit_version, created_at : str or None
-    pedestrians : ndarray of str, shape (n,)
-        Pedestrian of each test window.
-    values : dict
-        Metric key to per-window values ``(n,)`` (curve metrics: per-window
-        curves ``(n, n_levels)``); only the metrics that apply.
-    step_curves : dict
-        Step-curve key to per-window values at each step ``(n, horizon)``;
-        only the curves that apply.
-    strata : dict
-        Stratum name to a boolean mask ``(n,)`` of the test windows in it
-        (see the module docstring); empty: no stratified rows.
-    """
-
-    dataset: str
-    protocol: str
-    predictor: str
-    seed: int = 0
-    tags: dict[str, Any] = field(default_factory=dict)
-    status: str = "ok"
-    error: str = ""
-    n_windows: int | None = None
-    fit_seconds: float | None = None
-    predict_seconds: float | None = None
-    params: dict[str, Any] = field(default_factory=dict)
-    fit_info: dict[str, Any] | None = None
-    probabilistic: bool | None = None
-    sample_kind: str | None = None
-    leaky: bool | None = None
-    dt: float = 0.4
-    toolkit_version: str | None = None
-    created_at: str | None = None
-    pedestrians: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
-    values: dict[str, np.ndarray] = field(default_factory=dict)
-    step_curves: dict[str, np.ndarray] = field(default_factory=dict)
-    strata: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 #: The label of stratified rows (and of the rows over all windows when there are any).
@@ -186,17 +124,17 @@ def _tag_json(tags: dict[str, Any]) -> str:
     return json.dumps(tags, sort_keys=True)
 
 
-def _group_key(job: ScoredJob) -> tuple:
+def _group_key(job: JobResult) -> tuple:
     return (job.dataset, job.protocol, job.predictor, _tag_json(job.tags))
 
 
-def _job_value(spec: MetricSpec, job: ScoredJob) -> float | None:
+def _job_value(spec: MetricSpec, job: JobResult) -> float | None:
     """The metric of one job: its mean (or curve summary) over the job's test windows."""
     values = job.values.get(spec.key)
     return spec.aggregate(values) if values is not None and len(values) else None
 
 
-def _pool(jobs: list[ScoredJob], arrays_of: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def _pool(jobs: list[JobResult], arrays_of: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """A group's arrays: averaged over seeds when their windows align, else pooled (concatenated).
 
     Arrays that several keys share (one coverage curve behind several
@@ -217,7 +155,25 @@ def _pool(jobs: list[ScoredJob], arrays_of: str) -> tuple[np.ndarray, dict[str, 
     return (peds[0] if aligned else np.concatenate(peds)), out
 
 
-def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
+_ROW_FACTS = [f for f in FACTS if f.column]
+
+
+def _seed_facts(jobs: list[JobResult], status: str, error: str, *, averaged: bool) -> dict[str, Any]:
+    """The facts of a row over seeds: of ``jobs[0]``, or averaged over ``jobs`` where the fact says ``mean``."""
+    out: dict[str, Any] = {}
+    for f in _ROW_FACTS:
+        if f.over_seeds == "status":
+            out[f.name] = status
+        elif f.over_seeds == "errors":
+            out[f.name] = error
+        elif f.over_seeds == "mean" and averaged:
+            out[f.name] = float(np.mean([_or_nan(j.fact(f.name)) for j in jobs]))
+        else:
+            out[f.name] = jobs[0].fact(f.name)
+    return out
+
+
+def _summarise(jobs: list[JobResult], options: AggregateOptions) -> _Group:
     """The row of one group of jobs (the seeds of one dataset, protocol, predictor and tags)."""
     first = jobs[0]
     labels = {"dataset": first.dataset, "protocol": first.protocol, "predictor": first.predictor, **first.tags}
@@ -227,19 +183,13 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
     if not ok:
         # what the failed jobs ran on, when one of them knew
         known = next((j for j in jobs if j.n_windows is not None), first)
-        row = RowValues(
-            labels, status=status, error="; ".join(errors), n_windows=known.n_windows,
-            fit_seconds=known.fit_seconds, predict_seconds=known.predict_seconds,
-            probabilistic=known.probabilistic, sample_kind=known.sample_kind, leaky=known.leaky,
-            params=known.params, fit_info=known.fit_info,
-            toolkit_version=known.toolkit_version, created_at=known.created_at,
-        )
+        row = RowValues(labels, facts=_seed_facts([known], status, "; ".join(errors), averaged=False))
         return _Group(_group_key(first), row, None, {})
     job_values = [{m.key: _job_value(m, j) for m in LEADERBOARD_METRICS} for j in ok]
     per_seed = {j.seed: v for j, v in zip(ok, job_values)}
     pedestrians, values = _pool(ok, "values")
     _, curves = _pool(ok, "step_curves")
-    group_values = GroupValues(pedestrians, values, curves, dt=ok[0].dt)
+    group_values = GroupValues(pedestrians, values, curves, dt=ok[0].fact("dt"))
     metrics: dict[str, MetricSummary] = {}
     for m in LEADERBOARD_METRICS:
         seed_values = [v[m.key] for v in job_values]
@@ -255,19 +205,12 @@ def _summarise(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
         if v is not None and options.n_resamples > 0 and value is not None and len(v):
             lo, hi = bootstrap_interval(v, pedestrians, options.n_resamples, options.level, options.seed, m.reduce)
         metrics[m.key] = MetricSummary(value, lo, hi, seed_std)
-    row = RowValues(
-        labels, metrics, seeds=[j.seed for j in ok], status=status, error="; ".join(errors),
-        n_windows=ok[0].n_windows,
-        fit_seconds=float(np.mean([_or_nan(j.fit_seconds) for j in ok])),
-        predict_seconds=float(np.mean([_or_nan(j.predict_seconds) for j in ok])),
-        probabilistic=ok[0].probabilistic, sample_kind=ok[0].sample_kind, leaky=ok[0].leaky, params=ok[0].params,
-        fit_info=ok[0].fit_info,
-        toolkit_version=ok[0].toolkit_version, created_at=ok[0].created_at,
-    )
+    row = RowValues(labels, metrics, seeds=[j.seed for j in ok],
+                    facts=_seed_facts(ok, status, "; ".join(errors), averaged=True))
     return _Group(_group_key(first), row, group_values, per_seed)
 
 
-def _summarise_or_fail(jobs: list[ScoredJob], options: AggregateOptions) -> _Group:
+def _summarise_or_fail(jobs: list[JobResult], options: AggregateOptions) -> _Group:
     """:func:`_summarise`, but a group whose values cannot be summarised becomes a failed row, not an error.
 
     One bad record must not cost the leaderboard of every other row.
@@ -279,7 +222,7 @@ def _summarise_or_fail(jobs: list[ScoredJob], options: AggregateOptions) -> _Gro
         reason = f"{first.predictor} on {first.dataset}: its values cannot be aggregated ({type(exc).__name__}: " \
                  f"{(str(exc).splitlines() or [''])[0]})"
         log.warning("%s", reason)
-        failed = [replace(j, status="failed", error=reason, values={}, step_curves={}) for j in jobs]
+        failed = [j.failed(reason) for j in jobs]
         return _summarise(failed, options)
 
 
@@ -287,19 +230,19 @@ def _or_nan(v: float | None) -> float:
     return float("nan") if v is None else v
 
 
-def job_row(job: ScoredJob) -> dict[str, Any]:
-    """The leaderboard row of one job alone (no intervals): what the results store shows of it."""
+def job_row(job: JobResult) -> dict[str, Any]:
+    """The leaderboard row of one job alone (no intervals)."""
     return leaderboard_row(_summarise([job], AggregateOptions(n_resamples=0)).row)
 
 
 def aggregate_jobs(
-    jobs: list[ScoredJob], options: AggregateOptions | None = None
+    jobs: list[JobResult], options: AggregateOptions | None = None
 ) -> tuple[list[dict[str, Any]], dict[tuple, GroupValues]]:
     """Leaderboard rows (per dataset, then ``dataset="mean"``) from scored jobs.
 
     Parameters
     ----------
-    jobs : list of ScoredJob
+    jobs : list of JobResult
         Every job of the grid, in grid order (rows follow the order of each
         group's first job).
     options : AggregateOptions, optional
@@ -314,7 +257,7 @@ def aggregate_jobs(
         per-step curves and figures.
     """
     options = options or AggregateOptions()
-    members: dict[tuple, list[ScoredJob]] = {}
+    members: dict[tuple, list[JobResult]] = {}
     for job in jobs:
         members.setdefault(_group_key(job), []).append(job)
     groups = [_summarise_or_fail(g, options) for g in members.values()]
@@ -328,22 +271,19 @@ def aggregate_jobs(
     return rows, values
 
 
-def _stratum_job(job: ScoredJob, name: str) -> ScoredJob:
+def _stratum_job(job: JobResult, name: str) -> JobResult:
     """One job cut down to the test windows of one stratum (a failed job stays failed, relabelled)."""
-    tags = {**job.tags, STRATUM: name}
+    tags = {STRATUM: name}
     if job.status != "ok":
-        return replace(job, tags=tags, strata={})
+        return job.relabelled(tags)
     mask = None if name not in job.strata else np.asarray(job.strata[name], dtype=bool)
     if mask is None or mask.shape != job.pedestrians.shape:
         why = "no such stratum" if mask is None else f"its mask covers {mask.shape} windows of {job.pedestrians.shape}"
-        return replace(job, tags=tags, strata={}, status="failed", values={}, step_curves={},
-                       error=f"stratum {name!r} of {job.predictor} on {job.dataset}: {why}")
-    cut = lambda d: {k: v[mask] for k, v in d.items()}  # noqa: E731
-    return replace(job, tags=tags, strata={}, n_windows=int(mask.sum()), pedestrians=job.pedestrians[mask],
-                   values=cut(job.values), step_curves=cut(job.step_curves))
+        return job.relabelled(tags).failed(f"stratum {name!r} of {job.predictor} on {job.dataset}: {why}")
+    return job.windows(mask, tags)
 
 
-def _stratum_members(jobs: list[ScoredJob]) -> list[list[ScoredJob]]:
+def _stratum_members(jobs: list[JobResult]) -> list[list[JobResult]]:
     """The jobs of one group cut per stratum: one list per stratum with windows in some successful job."""
     ok = [j for j in jobs if j.status == "ok" and j.strata]
     names = list(dict.fromkeys(name for j in ok for name in j.strata))
@@ -375,7 +315,7 @@ def _mean_rows(groups: list[_Group], options: AggregateOptions) -> list[RowValue
         by.setdefault((protocol, predictor, tag), []).append(g)
     out = []
     for members in by.values():
-        if len(members) != len(datasets) or any(m.row.status != "ok" for m in members):
+        if len(members) != len(datasets) or any(m.row.facts["status"] != "ok" for m in members):
             continue
         try:
             out.append(_mean_row(members, options))
@@ -398,17 +338,26 @@ def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
                                                                      for p in parts):
             lo, hi = mean_over_parts_interval(parts, options.n_resamples, options.level, options.seed, m.reduce)
         metrics[k] = MetricSummary(value, lo, hi, _mean_seed_std(members, k))
-    return RowValues(
-        {**first.labels, "dataset": "mean"}, metrics, seeds=first.seeds, status=first.status,
-        error=first.error, n_windows=int(sum(g.row.n_windows for g in members)),
-        fit_seconds=float(sum(g.row.fit_seconds for g in members)),
-        predict_seconds=float(sum(g.row.predict_seconds for g in members)),
-        probabilistic=first.probabilistic, sample_kind=first.sample_kind,
-        leaky=any(bool(g.row.leaky) for g in members), params=first.params,
-        fit_info={g.row.labels["dataset"]: g.row.fit_info or {} for g in members},
-        toolkit_version=first.toolkit_version,
-        created_at=max(str(g.row.created_at or "") for g in members),
-    )
+    return RowValues({**first.labels, "dataset": "mean"}, metrics, seeds=first.seeds,
+                     facts=_dataset_facts(members))
+
+
+def _dataset_facts(members: list[_Group]) -> dict[str, Any]:
+    """The facts of a ``dataset="mean"`` row from its datasets' rows, as each fact's ``over_datasets`` says."""
+    out: dict[str, Any] = {}
+    for f in _ROW_FACTS:
+        values = [g.row.facts.get(f.name) for g in members]
+        if f.over_datasets == "sum":
+            out[f.name] = int(sum(values)) if f.kind == "int" else float(sum(values))
+        elif f.over_datasets == "any":
+            out[f.name] = any(bool(v) for v in values)
+        elif f.over_datasets == "by_dataset":
+            out[f.name] = {g.row.labels["dataset"]: v or {} for g, v in zip(members, values)}
+        elif f.over_datasets == "latest":
+            out[f.name] = max(str(v or "") for v in values)
+        else:
+            out[f.name] = values[0]
+    return out
 
 
 def step_table_columns(tags: list[str] | tuple[str, ...] = ()) -> list[str]:

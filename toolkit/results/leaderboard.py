@@ -2,9 +2,13 @@
 
 A row is built by one function, :func:`leaderboard_row`, from the values it
 shows (:class:`RowValues`): of one job, of one predictor over seeds, or of
-the mean over datasets. CSV columns, in order: see :func:`leaderboard_columns`
-and the metric table. Missing values (probabilistic metrics of a
-deterministic predictor, rows of failed jobs) are empty cells, never zeros.
+the mean over datasets. Its columns are declared by two tables: the metric
+table (:data:`toolkit.metrics.table.LEADERBOARD_METRICS`) and the facts of a
+job's result (:data:`toolkit.results.result.FACTS`), in that order: labels,
+the lead facts, each metric (with its interval and spread over seeds), the
+tail facts (see :func:`leaderboard_columns`). Missing values (probabilistic
+metrics of a deterministic predictor, rows of failed jobs) are empty cells,
+never zeros.
 """
 
 from __future__ import annotations
@@ -21,26 +25,18 @@ from typing import Any
 from toolkit._io import atomic_write_text
 from toolkit.errors import DataError, DataMissingError
 from toolkit.metrics.table import LEADERBOARD_METRICS
+from toolkit.results.result import FACTS
 
 __all__ = [
     "MetricSummary", "RowValues", "leaderboard_row", "leaderboard_columns", "write_csv", "csv_text", "read_csv",
     "read_leaderboard", "typed_row", "is_missing",
 ]
 
-LEAD_COLUMNS = ["dataset", "protocol", "predictor", "n_windows"]
-TAIL_COLUMNS = [
-    "fit_seconds",
-    "predict_seconds",
-    "probabilistic",
-    "sample_kind",
-    "leaky",
-    "status",
-    "error",
-    "params",
-    "fit_info",
-    "toolkit_version",
-    "created_at",
-]
+#: The labels of a row, before any tag columns.
+LABEL_COLUMNS = ["dataset", "protocol", "predictor"]
+#: Facts shown after the labels and tags, and after the metrics (:data:`toolkit.results.result.FACTS`).
+LEAD_FACTS = [f.name for f in FACTS if f.column == "lead"]
+TAIL_FACTS = [f.name for f in FACTS if f.column == "tail"]
 
 
 def leaderboard_columns(tags: list[str] | tuple[str, ...] = (), *, intervals: bool = True) -> list[str]:
@@ -55,11 +51,11 @@ def leaderboard_columns(tags: list[str] | tuple[str, ...] = (), *, intervals: bo
         ``n_seeds`` and ``seeds``.
     """
     keys = [m.key for m in LEADERBOARD_METRICS]
-    cols = LEAD_COLUMNS[:3] + list(tags) + LEAD_COLUMNS[3:] + keys
+    cols = LABEL_COLUMNS + list(tags) + LEAD_FACTS + keys
     if intervals:
         cols += [f"{k}_{s}" for k in keys for s in ("lo", "hi")]
         cols += [f"{k}_seed_std" for k in keys] + ["n_seeds", "seeds"]
-    return cols + TAIL_COLUMNS
+    return cols + TAIL_FACTS
 
 
 def _json(value: Any) -> str:
@@ -101,32 +97,23 @@ class RowValues:
         Metric key to :class:`MetricSummary`; absent keys are empty.
     seeds : list of int
         Seeds of the jobs that succeeded.
-    status, error : str
-    n_windows : int or None
-    fit_seconds, predict_seconds : float or None
-    probabilistic, leaky : bool or None
-    sample_kind : str or None
-        How sample-view metrics got the forecast's paths (``joint``, ``per-step``, ``native``).
-    params, fit_info : dict or None
-        Shown as JSON; ``None`` leaves the cell empty.
-    toolkit_version, created_at : str or None
+    facts : dict
+        Fact name (:data:`toolkit.results.result.FACTS`: ``status``,
+        ``error``, ``n_windows``, ``fit_seconds``, ``params``, ...) to its
+        value in this row; absent or ``None``: an empty cell.
     """
 
     labels: dict[str, Any]
     metrics: dict[str, MetricSummary] = field(default_factory=dict)
     seeds: Sequence[int] = ()
-    status: str = "ok"
-    error: str = ""
-    n_windows: int | None = None
-    fit_seconds: float | None = None
-    predict_seconds: float | None = None
-    probabilistic: bool | None = None
-    sample_kind: str | None = None
-    leaky: bool | None = None
-    params: dict[str, Any] | None = None
-    fit_info: dict[str, Any] | None = None
-    toolkit_version: str | None = None
-    created_at: str | None = None
+    facts: dict[str, Any] = field(default_factory=dict)
+
+
+def _fact_cell(kind: str, value: Any) -> Any:
+    return None if value is None else _json(value) if kind == "json" else value
+
+
+_COLUMN_FACTS = [f for f in FACTS if f.column]
 
 
 def leaderboard_row(values: RowValues) -> dict[str, Any]:
@@ -135,12 +122,13 @@ def leaderboard_row(values: RowValues) -> dict[str, Any]:
     Returns
     -------
     dict
-        Labels, ``n_windows``, each metric with ``_lo``, ``_hi`` and
-        ``_seed_std``, ``n_seeds``, ``seeds`` and the tail columns; ``params``
-        and ``fit_info`` as JSON text.
+        Labels, the lead facts (``n_windows``), each metric with ``_lo``,
+        ``_hi`` and ``_seed_std``, ``n_seeds``, ``seeds`` and the tail facts;
+        facts of kind ``json`` (``params``, ``fit_info``) as JSON text.
     """
     row: dict[str, Any] = dict(values.labels)
-    row["n_windows"] = values.n_windows
+    cells = {f.name: _fact_cell(f.kind, values.facts.get(f.name)) for f in _COLUMN_FACTS}
+    row.update((name, cells[name]) for name in LEAD_FACTS)
     for spec in LEADERBOARD_METRICS:
         summary = values.metrics.get(spec.key, NO_VALUE)
         row[spec.key] = summary.value
@@ -149,19 +137,7 @@ def leaderboard_row(values: RowValues) -> dict[str, Any]:
         row[f"{spec.key}_seed_std"] = summary.seed_std
     row["n_seeds"] = len(values.seeds)
     row["seeds"] = ",".join(str(s) for s in values.seeds)
-    row.update(
-        fit_seconds=values.fit_seconds,
-        predict_seconds=values.predict_seconds,
-        probabilistic=values.probabilistic,
-        sample_kind=values.sample_kind,
-        leaky=values.leaky,
-        status=values.status,
-        error=values.error,
-        params=None if values.params is None else _json(values.params),
-        fit_info=None if values.fit_info is None else _json(values.fit_info),
-        toolkit_version=values.toolkit_version,
-        created_at=values.created_at,
-    )
+    row.update((name, cells[name]) for name in TAIL_FACTS)
     return row
 
 
@@ -202,11 +178,11 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-_INT_COLUMNS = {"n_windows", "n_seeds"}
-_FLOAT_COLUMNS = {"fit_seconds", "predict_seconds"} | {
+_INT_COLUMNS = {f.name for f in FACTS if f.kind == "int"} | {"n_seeds"}
+_FLOAT_COLUMNS = {f.name for f in FACTS if f.kind == "float"} | {
     f"{m.key}{suffix}" for m in LEADERBOARD_METRICS for suffix in ("", "_lo", "_hi", "_seed_std")
 }
-_BOOL_COLUMNS = {"probabilistic", "leaky", "excludes_zero", "better"}
+_BOOL_COLUMNS = {f.name for f in FACTS if f.kind == "bool"} | {"excludes_zero", "better"}
 _NUMBER_COLUMNS = {"sweep_value", "value", "baseline_value", "difference", "lo", "hi"}
 
 
@@ -231,8 +207,9 @@ def typed_row(row: dict[str, str]) -> dict[str, Any]:
     Returns
     -------
     dict
-        Metrics, intervals and timings as ``float``, counts as ``int``,
-        ``probabilistic``/``leaky``/``excludes_zero``/``better`` as ``bool``,
+        Metrics, intervals and facts of kind ``float`` (timings) as ``float``,
+        counts as ``int``, facts of kind ``bool`` (``probabilistic``,
+        ``leaky``) and ``excludes_zero``/``better`` as ``bool``,
         swept values as numbers where they are; every other column as text.
     """
     out: dict[str, Any] = {}

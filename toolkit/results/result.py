@@ -1,9 +1,13 @@
-"""The layout of a job record: what is kept of a finished job, written and read in this module only.
+"""One job's result (:class:`JobResult`): its facts, declared once, and its arrays, written and read here only.
 
-A :class:`JobRecord` has a JSON document and named arrays. The results
-store (:mod:`toolkit.results.store`) writes them to ``<key>.json`` and
-``<key>.npz``; the local and Dask backends pass them between processes in the
-same form.
+A :class:`JobResult` is what is kept of a finished job: the job's key and
+configuration, its status, the facts declared in :data:`FACTS` and named
+arrays. Scoring makes it (:func:`toolkit.scoring.job.execute_job`), the
+results store (:mod:`toolkit.results.store`) writes it to ``<key>.json`` and
+``<key>.npz``, the local and Dask backends pass it between processes in the
+same form, aggregation (:mod:`toolkit.results.aggregate`) reads it, and the
+leaderboard shows its facts by the same table
+(:func:`toolkit.results.leaderboard.leaderboard_columns`).
 
 The JSON document
 -----------------
@@ -15,17 +19,14 @@ The JSON document
 ``status``, ``error``, ``seconds``
     ``"ok"`` or ``"failed"``, the one-line reason, the wall time of the job.
 ``facts``
-    What the job ran on and learned: ``n_windows``, ``dt`` (seconds per
-    step), ``fit_seconds``, ``predict_seconds``, ``params``, ``fit_info``,
-    ``probabilistic``, ``sample_kind``, ``leaky``, ``toolkit_version``, ``created_at``,
-    and ``timings`` (where and when it ran, see :data:`TIMING_KEYS`). Empty
-    but for the version when the job failed before it knew them; records
-    written before ``timings`` existed read back without them.
+    What the job ran on and learned: the stored facts of :data:`FACTS`
+    (``n_windows``, ``dt``, ``fit_seconds``, ``predict_seconds``, ``params``,
+    ``fit_info``, ``probabilistic``, ``sample_kind``, ``leaky``,
+    ``toolkit_version``, ``created_at``), and ``timings`` (where and when it
+    ran, see :data:`TIMING_KEYS`). Empty but for the version when the job
+    failed before it knew them.
 ``metric_arrays``
     Metric key to the name of the array holding its per-window values.
-``row``
-    The job's own leaderboard row (:func:`toolkit.results.aggregate.job_row`),
-    for people and JSON tools (``jq '.row.ade'``); never read back.
 ``arrays_sha256``
     In the results store: the SHA-256 of the record's ``.npz`` file, so that
     a record vouches for its arrays (:func:`check_record`).
@@ -44,7 +45,7 @@ The arrays
     Per-step curve ``key`` of :data:`toolkit.metrics.steps.STEP_CURVES`.
 ``p_*``, ``c_mean_cov``
     Forecasts of a few test windows and the mean covariance per step, for
-    figures (:func:`showcase_arrays`).
+    figures (:func:`toolkit.scoring.job.showcase_arrays`).
 ``r_rank`` ``(n,)``, ``r_rank_size`` ``()``
     A probabilistic forecast's multivariate rank of each true path among its
     sample paths (:func:`toolkit.metrics.trajectory.multivariate_ranks`,
@@ -56,39 +57,100 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from typing import Any
 
 import numpy as np
 
 from toolkit._version import __version__
-from toolkit.results.aggregate import ScoredJob, job_row
-from toolkit.scoring.evaluate import EvalResult
-from toolkit.forecast import Forecast
-from toolkit.metrics.table import LEADERBOARD_METRICS
-from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks
 from toolkit.runs.jobs import KEY_IGNORED_OVERRIDES, SPEC_FIELDS_OUTSIDE_KEY, JobSpec, job_key
-from toolkit.windows import Windows
 
 __all__ = [
-    "RECORD_LAYOUT", "JobRecord", "Showcase", "job_record", "failed_record", "to_document", "from_document",
-    "record_json", "check_layout", "scored_job", "metric_values", "step_curve", "pedestrians", "time_step",
-    "showcase", "mean_covariance", "rank_counts", "showcase_arrays", "SHOWCASE_FIRST", "SHOWCASE_TOP",
-    "SHOWCASE_SAMPLES", "check_record", "spec_matches", "TIMING_KEYS", "job_timings",
+    "RECORD_LAYOUT", "Fact", "FACTS", "fact", "stored_facts", "JobResult", "Showcase", "scored_result", "make_result",
+    "failed_record", "to_document", "from_document", "record_json", "check_layout", "metric_values", "step_curve",
+    "pedestrians", "time_step", "showcase", "mean_covariance", "rank_counts", "check_record", "spec_matches",
+    "TIMING_KEYS", "job_timings", "WINDOW_ARRAY_PREFIXES",
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
 #: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance;
 #: 3: before the multivariate ranks ``r_rank``; 4: before the scene metrics, when jobs ran without neighbours;
-#: 5: before ``kde_clipped``).
-RECORD_LAYOUT = 6
+#: 5: before ``kde_clipped``; 6: with a ``row``, the job's own leaderboard row, written and never read).
+RECORD_LAYOUT = 7
 
-#: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
-SHOWCASE_FIRST = 10
-SHOWCASE_TOP = 3
-SHOWCASE_SAMPLES = 30
+
+@dataclass(frozen=True)
+class Fact:
+    """One fact of a job's result, declared once: the store keeps it, aggregation combines it, the CSV shows it.
+
+    Attributes
+    ----------
+    name : str
+        Its name: the key in the record's ``facts`` (or, with ``stored="record"``,
+        the attribute of :class:`JobResult`) and its CSV column.
+    doc : str
+        What it says.
+    kind : str
+        How a CSV cell reads back (:func:`toolkit.results.leaderboard.typed_row`):
+        ``"int"``, ``"float"``, ``"bool"``, ``"text"`` or ``"json"`` (shown as
+        JSON text).
+    column : str
+        Where the leaderboard shows it: ``"lead"`` (after the labels),
+        ``"tail"`` (after the metrics) or ``""`` (not shown).
+    over_seeds : str
+        The fact of a row over seeds: ``"first"`` (of the first successful
+        seed), ``"mean"`` (the mean over successful seeds, NaN for unknown),
+        ``"status"`` (``ok`` when every seed succeeded) or ``"errors"`` (the
+        failed seeds' distinct errors, joined by ``; ``).
+    over_datasets : str
+        The fact of a ``dataset="mean"`` row: ``"first"``, ``"sum"``,
+        ``"any"`` (true when any dataset's is), ``"by_dataset"`` (dataset
+        name to its value) or ``"latest"`` (the greatest, as text).
+    stored : str
+        ``"facts"`` (under the record's ``facts``) or ``"record"`` (an
+        attribute of its own: ``status``, ``error``).
+    """
+
+    name: str
+    doc: str
+    kind: str = "text"
+    column: str = "tail"
+    over_seeds: str = "first"
+    over_datasets: str = "first"
+    stored: str = "facts"
+
+
+#: Every fact of a job's result, in the order of the leaderboard's columns.
+FACTS: tuple[Fact, ...] = (
+    Fact("n_windows", "test windows scored", "int", column="lead", over_datasets="sum"),
+    Fact("dt", "seconds per step of the test windows", "float", column=""),
+    Fact("fit_seconds", "wall time of fit", "float", over_seeds="mean", over_datasets="sum"),
+    Fact("predict_seconds", "wall time of predict", "float", over_seeds="mean", over_datasets="sum"),
+    Fact("probabilistic", "whether the forecast had a covariance or samples", "bool"),
+    Fact("sample_kind", "how sample-view metrics got the forecast's paths (native, joint, per-step)"),
+    Fact("leaky", "whether the predictor saw test futures (a prediction file that says so)", "bool",
+         over_datasets="any"),
+    Fact("status", "ok or failed", over_seeds="status", stored="record"),
+    Fact("error", "why the job failed, in one line", over_seeds="errors", stored="record"),
+    Fact("params", "the predictor's hyper-parameters", "json"),
+    Fact("fit_info", "what fitting learned", "json", over_datasets="by_dataset"),
+    Fact("toolkit_version", "version of the toolkit that ran the job"),
+    Fact("created_at", "when the result was made (UTC, ISO 8601)", over_datasets="latest"),
+)
+
+_FACTS_BY_NAME = {f.name: f for f in FACTS}
+
+
+def fact(name: str) -> Fact:
+    """The declared fact ``name``; ``KeyError`` for an undeclared one."""
+    return _FACTS_BY_NAME[name]
+
+
+def stored_facts() -> list[str]:
+    """Names of the facts kept under a record's ``facts``, in declared order."""
+    return [f.name for f in FACTS if f.stored == "facts"]
+
 
 #: ``facts["timings"]``: where and when a job ran, and its wall time by phase (seconds unless said otherwise).
 #: ``fit`` and ``predict`` are the facts ``fit_seconds`` and ``predict_seconds``, not repeated here.
@@ -103,7 +165,7 @@ TIMING_KEYS = {
     "data": "reading the data and cutting the windows (0 when an earlier job of the process made the split)",
     "create": "making the predictor (the first time, importing its module, e.g. torch)",
     "score": "evaluation beyond fit and predict: read-only copies, forecast checks, every metric",
-    "record": "building the record: its leaderboard row and the showcase arrays",
+    "record": "building the result: its arrays and the showcase arrays",
     "cpu": "CPU seconds of the worker process during the job (all its threads)",
     "fit_cpu": "CPU seconds of the worker process during fit",
     "predict_cpu": "CPU seconds of the worker process during predict",
@@ -113,40 +175,120 @@ _PEDESTRIANS = "agent"
 _STEP_PREFIX = "s_"
 _MEAN_COV = "c_mean_cov"
 _RANKS, _RANK_SIZE = "r_rank", "r_rank_size"
+#: Arrays with one row per test window: pedestrians, per-window metric values and curves, per-step curves.
+WINDOW_ARRAY_PREFIXES = (_PEDESTRIANS, "w_", "k_", _STEP_PREFIX)
 
 
 @dataclass
-class JobRecord:
-    """A finished job (succeeded or failed), as kept by the results store.
+class JobResult:
+    """A finished job (succeeded or failed): what the store keeps and aggregation reads.
 
     Attributes
     ----------
     key : str
     spec : dict
-        The job's configuration.
+        The job's configuration (:meth:`toolkit.runs.jobs.JobSpec.to_dict`).
     status : str
         ``"ok"`` or ``"failed"``.
     error : str
-    row : dict
-        The job's own leaderboard row (for people and JSON tools).
+        Why it failed, in one line.
     arrays : dict
         Named arrays (see the module docstring).
     seconds : float
+        Wall time of the job.
     facts : dict
-        What the job ran on and learned.
+        The stored facts of :data:`FACTS` and ``timings``.
     metric_arrays : dict
         Metric key to array name.
+    strata : dict
+        Stratum name to a boolean mask ``(n,)`` of the test windows in it, for
+        stratified leaderboard rows (:mod:`toolkit.results.aggregate`); set
+        by the parent from the job's split, never stored.
     """
 
     key: str
     spec: dict[str, Any]
     status: str
     error: str = ""
-    row: dict[str, Any] = field(default_factory=dict)
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     seconds: float = float("nan")
     facts: dict[str, Any] = field(default_factory=dict)
     metric_arrays: dict[str, str] = field(default_factory=dict)
+    strata: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def dataset(self) -> str:
+        return self.spec["dataset"]
+
+    @property
+    def protocol(self) -> str:
+        return self.spec["protocol"]
+
+    @property
+    def predictor(self) -> str:
+        return self.spec["predictor"]
+
+    @property
+    def seed(self) -> int:
+        return self.spec.get("seed", 0)
+
+    @property
+    def tags(self) -> dict[str, Any]:
+        """Extra labels of its leaderboard row (e.g. ``sweep_param``, ``sweep_value``, ``stratum``)."""
+        return dict(self.spec.get("tag", {}))
+
+    def fact(self, name: str) -> Any:
+        """The value of the declared fact ``name`` (:data:`FACTS`), ``None`` when unknown.
+
+        ``params`` of a job that failed before its predictor existed are the
+        overrides it was asked to take (but its seed); ``dt`` is 0.4 when the
+        job never read its windows.
+        """
+        if fact(name).stored == "record":
+            return getattr(self, name)
+        if name == "dt":
+            return time_step(self)
+        value = self.facts.get(name)
+        if name == "params" and value is None:
+            value = {k: v for k, v in self.spec.get("overrides", {}).items() if k != "seed"}
+        return value
+
+    @property
+    def n_windows(self) -> int | None:
+        return self.facts.get("n_windows")
+
+    @property
+    def pedestrians(self) -> np.ndarray:
+        """Pedestrian of each test window, shape ``(n,)`` (empty for a job that was not scored)."""
+        return pedestrians(self)
+
+    @property
+    def values(self) -> dict[str, np.ndarray]:
+        """Metric key to per-window values ``(n,)`` (curve metrics: ``(n, n_levels)``; shared arrays shared)."""
+        return {key: v for key in self.metric_arrays if (v := metric_values(self, key)) is not None}
+
+    @property
+    def step_curves(self) -> dict[str, np.ndarray]:
+        """Step-curve key to per-window values at each step ``(n, horizon)``."""
+        return {name[len(_STEP_PREFIX):]: v for name, v in self.arrays.items() if name.startswith(_STEP_PREFIX)}
+
+    def relabelled(self, tags: dict[str, Any]) -> JobResult:
+        """This job with extra ``tags`` on its row (e.g. its stratum), without strata."""
+        return replace(self, spec={**self.spec, "tag": {**self.tags, **tags}}, strata={})
+
+    def failed(self, error: str) -> JobResult:
+        """This job as a failure (``error``), its facts kept but no values."""
+        return replace(self, status="failed", error=error, arrays={}, metric_arrays={}, strata={})
+
+    def windows(self, mask: np.ndarray, tags: dict[str, Any]) -> JobResult:
+        """This job cut down to the test windows of ``mask`` ``(n,)``, relabelled with extra ``tags``.
+
+        Only the arrays with a row per window are kept (each cut once, so
+        arrays shared by several metrics stay shared); ``n_windows`` counts
+        the windows kept.
+        """
+        arrays = {name: a[mask] for name, a in self.arrays.items() if name.startswith(WINDOW_ARRAY_PREFIXES)}
+        return replace(self.relabelled(tags), arrays=arrays, facts={**self.facts, "n_windows": int(mask.sum())})
 
 
 # ---------------------------------------------------------------- writing
@@ -156,129 +298,116 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def _metric_arrays(per_window: dict[str, np.ndarray | None]) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """The arrays of a job's per-window metric values (each coverage curve once) and their index."""
-    arrays: dict[str, np.ndarray] = {}
-    index: dict[str, str] = {}
-    curve_names: dict[Callable, str] = {}
-    for spec in LEADERBOARD_METRICS:
-        values = per_window.get(spec.key)
-        if values is None:
-            continue
-        name = f"w_{spec.key}" if spec.reduce is None else curve_names.setdefault(spec.fn, f"k_{spec.key}")
-        if name not in arrays:
-            arrays[name] = np.asarray(values, dtype=np.float64)
-        index[spec.key] = name
-    return arrays, index
-
-
-def job_record(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: float,
-               timings: dict[str, Any] | None = None) -> JobRecord:
-    """The record of an evaluated job (succeeded, or failed in the predictor).
+def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, Any], pedestrians: np.ndarray,
+                  metric_arrays: dict[str, np.ndarray], metric_index: dict[str, str],
+                  step_curves: dict[str, np.ndarray | None], extra_arrays: dict[str, np.ndarray], seconds: float,
+                  timings: dict[str, Any] | None = None, started: float | None = None) -> JobResult:
+    """The result of an evaluated job (succeeded, or failed in the predictor), in the layout of this module.
 
     Parameters
     ----------
     spec : JobSpec
-    result : EvalResult
-        Its forecast, when kept, gives the showcase arrays.
-    test : Windows
-        The test windows the result scored (``(n, obs_len, 2)`` observed,
-        ``(n, horizon, 2)`` future).
+    status, error : str
+    facts : dict
+        The stored facts of :data:`FACTS` but ``toolkit_version`` and
+        ``created_at`` (added here).
+    pedestrians : ndarray of str, shape (n,)
+    metric_arrays : dict
+        Array name (``w_<key>``, ``k_<key>``) to per-window values ``(n,)`` or curves ``(n, n_levels)``.
+    metric_index : dict
+        Metric key to its name in ``metric_arrays``.
+    step_curves : dict
+        Step-curve key to ``(n, horizon)`` (``None``: does not apply).
+    extra_arrays : dict
+        Showcase and rank arrays (``p_*``, ``c_mean_cov``, ``r_rank``, ``r_rank_size``).
     seconds : float
         Wall time of the job.
     timings : dict, optional
         ``facts["timings"]`` (:data:`TIMING_KEYS`) known so far; ``record``
-        (the time spent here) and ``ended`` are added.
+        (the time since ``started``, a ``time.perf_counter()``) and ``ended`` are added.
+
+    Raises
+    ------
+    ValueError
+        When ``facts`` names a fact that :data:`FACTS` does not declare.
     """
-    t0 = time.perf_counter()
-    facts = _plain({
-        "n_windows": result.n_windows,
-        "dt": float(test.dt),
-        "fit_seconds": result.fit_seconds,
-        "predict_seconds": result.predict_seconds,
-        "params": result.params,
-        "fit_info": result.fit_info,
-        "probabilistic": result.probabilistic,
-        "sample_kind": result.sample_kind,
-        "leaky": result.leaky,
-        "toolkit_version": __version__,
-        "created_at": _now(),
-    })
-    arrays: dict[str, np.ndarray] = {_PEDESTRIANS: np.asarray(result.agents, dtype=str)}
-    metric, index = _metric_arrays(result.per_window)
-    arrays.update(metric)
-    for key, values in result.per_step.items():
+    unknown = sorted(set(facts) - set(stored_facts()))
+    if unknown:
+        raise ValueError(f"facts {unknown} are not declared in toolkit.results.result.FACTS")
+    record_facts = _plain({**facts, "toolkit_version": __version__, "created_at": _now()})
+    arrays: dict[str, np.ndarray] = {_PEDESTRIANS: np.asarray(pedestrians, dtype=str), **metric_arrays}
+    for key, values in step_curves.items():
         if values is not None:
             arrays[_STEP_PREFIX + key] = np.asarray(values, dtype=np.float64)
-    if result.forecast is not None:
-        arrays.update(showcase_arrays(result.forecast, test))
-    record = JobRecord(job_key(spec), spec.to_dict(), result.status, result.error, arrays=arrays, seconds=seconds,
-                       facts=facts, metric_arrays=index)
-    record.row = job_row(scored_job(record))
+    arrays.update(extra_arrays)
+    result = JobResult(job_key(spec), spec.to_dict(), status, error, arrays=arrays, seconds=seconds,
+                       facts=record_facts, metric_arrays=dict(metric_index))
     if timings is not None:
-        record.facts["timings"] = _plain({**timings, "record": time.perf_counter() - t0, "ended": time.time()})
-    return record
+        since = time.perf_counter() if started is None else started
+        result.facts["timings"] = _plain({**timings, "record": time.perf_counter() - since, "ended": time.time()})
+    return result
 
 
-def failed_record(spec: JobSpec, error: str, *, seconds: float = float("nan")) -> JobRecord:
-    """The record of a job that failed before it was scored (set-up, a killed or timed-out worker)."""
-    record = JobRecord(job_key(spec), spec.to_dict(), "failed", error, seconds=seconds,
-                       facts={"toolkit_version": __version__})
-    record.row = job_row(scored_job(record))
-    return record
+def make_result(dataset: str, protocol: str, predictor: str, *, seed: int = 0, tags: dict[str, Any] | None = None,
+                status: str = "ok", error: str = "", pedestrians: np.ndarray | None = None,
+                values: dict[str, np.ndarray] | None = None, step_curves: dict[str, np.ndarray] | None = None,
+                strata: dict[str, np.ndarray] | None = None, **facts: Any) -> JobResult:
+    """A result made in memory, e.g. of values scored elsewhere, in the layout of this module.
 
+    Parameters
+    ----------
+    dataset, protocol, predictor : str
+    seed : int
+    tags : dict, optional
+        Extra labels of its row.
+    status, error : str
+    pedestrians : ndarray of str, shape (n,)
+    values : dict
+        Metric key to per-window values ``(n,)`` or curves ``(n, n_levels)``
+        (one array given for several keys is stored once).
+    step_curves : dict
+        Step-curve key to ``(n, horizon)``.
+    strata : dict
+        Stratum name to a boolean mask ``(n,)``.
+    **facts
+        Stored facts of :data:`FACTS` (``n_windows``, ``fit_seconds``, ...).
 
-def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
-    """Forecasts of a few test windows, kept in the record so figures need no retraining.
-
-    Returns ``p_index`` (m,), ``p_kind`` (m,) ("first", "uncertain", "wrong"),
-    ``p_obs`` (m, obs_len, 2), ``p_truth`` (m, horizon, 2), ``p_mean``
-    (m, horizon, 2), and where the forecast has them ``p_cov`` (m, horizon, 2, 2)
-    and ``p_samples`` (m, S, horizon, 2) with S <= 30; plus ``c_mean_cov``
-    (horizon, 2, 2), the covariance per step averaged over all test windows,
-    and for a probabilistic forecast ``r_rank`` (n,), the multivariate rank of
-    each true path, with ``r_rank_size`` (the number of possible ranks).
+    Raises
+    ------
+    ValueError
+        When a fact is not declared in :data:`FACTS`.
     """
-    n = forecast.n
-    fde = np.linalg.norm(forecast.mean[:, -1] - test.future[:, -1], axis=-1)
-    picks: list[tuple[int, str]] = [(i, "first") for i in range(min(n, SHOWCASE_FIRST))]
-    if forecast.cov is not None:
-        spread = np.sqrt(np.clip(np.linalg.det(forecast.cov[:, -1]), 0.0, None))
-        picks += [(int(i), "uncertain") for i in np.argsort(-spread, kind="stable")[:SHOWCASE_TOP]]
-    picks += [(int(i), "wrong") for i in np.argsort(-fde, kind="stable")[:SHOWCASE_TOP]]
-    idx = np.array([i for i, _ in picks], dtype=np.int64)
-    out = {
-        "p_index": idx,
-        "p_kind": np.array([k for _, k in picks]),
-        "p_obs": test.obs[idx],
-        "p_truth": test.future[idx],
-        "p_mean": forecast.mean[idx],
-    }
-    if forecast.cov is not None:
-        out["p_cov"] = forecast.cov[idx]
-        out[_MEAN_COV] = forecast.cov.mean(axis=0)
-    if forecast.samples is not None:
-        out["p_samples"] = forecast.samples[idx, :SHOWCASE_SAMPLES]
-    if n and (forecast.cov is not None or forecast.samples is not None):
-        ranks = multivariate_ranks(forecast, test.future)
-        out[_RANKS] = ranks
-        out[_RANK_SIZE] = np.asarray(_rank_size(forecast), dtype=np.int64)
-    return out
+    unknown = sorted(set(facts) - set(stored_facts()))
+    if unknown:
+        raise ValueError(f"facts {unknown} are not declared in toolkit.results.result.FACTS")
+    arrays: dict[str, np.ndarray] = {}
+    if pedestrians is not None:
+        arrays[_PEDESTRIANS] = np.asarray(pedestrians)
+    index: dict[str, str] = {}
+    names: dict[int, str] = {}
+    for key, v in (values or {}).items():
+        name = names.setdefault(id(v), f"{'w' if np.ndim(v) == 1 else 'k'}_{key}")
+        arrays[name] = v
+        index[key] = name
+    arrays.update({_STEP_PREFIX + key: v for key, v in (step_curves or {}).items()})
+    spec = {"dataset": dataset, "protocol": protocol, "predictor": predictor, "seed": seed, "tag": dict(tags or {})}
+    key = f"{dataset}-{protocol}-{predictor}-s{seed}"
+    return JobResult(key, spec, status, error, arrays=arrays, facts=dict(facts), metric_arrays=index,
+                     strata=dict(strata or {}))
 
 
-def _rank_size(forecast: Forecast) -> int:
-    """Possible ranks of :func:`multivariate_ranks` with its default number of sample paths: ``m + 1``."""
-    from_samples = forecast.samples is not None
-    m = min(forecast.samples.shape[1], SAMPLE_METRIC_SAMPLES) if from_samples else SAMPLE_METRIC_SAMPLES
-    return int(m) + 1
+def failed_record(spec: JobSpec, error: str, *, seconds: float = float("nan")) -> JobResult:
+    """The result of a job that failed before it was scored (set-up, a killed or timed-out worker)."""
+    return JobResult(job_key(spec), spec.to_dict(), "failed", error, seconds=seconds,
+                     facts={"toolkit_version": __version__})
 
 
-def to_document(record: JobRecord, *, arrays_sha256: str | None = None) -> dict[str, Any]:
+def to_document(record: JobResult, *, arrays_sha256: str | None = None) -> dict[str, Any]:
     """The JSON document of a record (see the module docstring); arrays are not part of it.
 
     Parameters
     ----------
-    record : JobRecord
+    record : JobResult
     arrays_sha256 : str, optional
         SHA-256 of the record's arrays file (the results store adds it).
     """
@@ -291,7 +420,6 @@ def to_document(record: JobRecord, *, arrays_sha256: str | None = None) -> dict[
         "seconds": record.seconds,
         "facts": record.facts,
         "metric_arrays": record.metric_arrays,
-        "row": record.row,
     }
     if arrays_sha256 is not None:
         doc["arrays_sha256"] = arrays_sha256
@@ -311,7 +439,7 @@ def _plain(value: Any) -> Any:
     return json.loads(json.dumps(value, default=_default))
 
 
-def record_json(record: JobRecord, *, arrays_sha256: str | None = None) -> str:
+def record_json(record: JobResult, *, arrays_sha256: str | None = None) -> str:
     """The JSON text of :func:`to_document` (numpy values as numbers and lists, anything else as text)."""
     return json.dumps(to_document(record, arrays_sha256=arrays_sha256), sort_keys=True, default=_default)
 
@@ -326,7 +454,7 @@ def check_layout(doc: dict[str, Any]) -> None:
         raise ValueError(f"written in record layout {layout}; this version reads layout {RECORD_LAYOUT}")
 
 
-def from_document(doc: dict[str, Any], arrays: dict[str, np.ndarray] | None = None) -> JobRecord:
+def from_document(doc: dict[str, Any], arrays: dict[str, np.ndarray] | None = None) -> JobResult:
     """The record of a JSON document (and its arrays).
 
     Raises
@@ -336,42 +464,42 @@ def from_document(doc: dict[str, Any], arrays: dict[str, np.ndarray] | None = No
     """
     check_layout(doc)
     try:
-        return JobRecord(
+        return JobResult(
             key=doc["key"], spec=doc["spec"], status=doc["status"], error=doc.get("error", ""),
-            row=doc.get("row", {}), arrays=dict(arrays or {}), seconds=doc.get("seconds", float("nan")),
+            arrays=dict(arrays or {}), seconds=doc.get("seconds", float("nan")),
             facts=doc.get("facts", {}), metric_arrays=doc.get("metric_arrays", {}),
         )
     except (KeyError, TypeError) as exc:
         raise ValueError(f"record document lacks {exc}") from None
 
 
-def metric_values(record: JobRecord, key: str) -> np.ndarray | None:
+def metric_values(record: JobResult, key: str) -> np.ndarray | None:
     """Per-window values ``(n,)`` (curve metrics: curves ``(n, n_levels)``) of metric ``key``, or ``None``."""
     name = record.metric_arrays.get(key)
     return None if name is None else record.arrays.get(name)
 
 
-def step_curve(record: JobRecord, key: str) -> np.ndarray | None:
+def step_curve(record: JobResult, key: str) -> np.ndarray | None:
     """Per-window values at each step ``(n, horizon)`` of step curve ``key``, or ``None``."""
     return record.arrays.get(_STEP_PREFIX + key)
 
 
-def pedestrians(record: JobRecord) -> np.ndarray:
+def pedestrians(record: JobResult) -> np.ndarray:
     """Pedestrian of each test window, shape ``(n,)`` (empty for a job that was not scored)."""
     return record.arrays.get(_PEDESTRIANS, np.zeros(0, dtype=str))
 
 
-def time_step(record: JobRecord) -> float:
+def time_step(record: JobResult) -> float:
     """Seconds per step of the job's test windows (0.4 when the job never read them)."""
     return float(record.facts.get("dt") or 0.4)
 
 
-def mean_covariance(record: JobRecord) -> np.ndarray | None:
+def mean_covariance(record: JobResult) -> np.ndarray | None:
     """The forecast covariance per step averaged over the test windows, ``(horizon, 2, 2)``, or ``None``."""
     return record.arrays.get(_MEAN_COV)
 
 
-def rank_counts(record: JobRecord) -> np.ndarray | None:
+def rank_counts(record: JobResult) -> np.ndarray | None:
     """How often the true path took each multivariate rank ``1 .. m + 1``: ``(m + 1,)`` counts, or ``None``."""
     ranks, size = record.arrays.get(_RANKS), record.arrays.get(_RANK_SIZE)
     if ranks is None or size is None:
@@ -404,7 +532,7 @@ class Showcase:
     samples: np.ndarray | None = None
 
 
-def showcase(record: JobRecord) -> Showcase | None:
+def showcase(record: JobResult) -> Showcase | None:
     """The showcase windows of a record, or ``None`` when it keeps none."""
     a = record.arrays
     if "p_index" not in a:
@@ -413,27 +541,7 @@ def showcase(record: JobRecord) -> Showcase | None:
                     a.get("p_samples"))
 
 
-def scored_job(record: JobRecord) -> ScoredJob:
-    """The record as aggregation sees it: labels from the spec, facts, and values by metric key."""
-    spec, facts = record.spec, record.facts
-    values = {key: v for key in record.metric_arrays if (v := metric_values(record, key)) is not None}
-    steps = {name[len(_STEP_PREFIX):]: v for name, v in record.arrays.items() if name.startswith(_STEP_PREFIX)}
-    params = facts.get("params")
-    if params is None:  # failed before the predictor existed: what it was asked to take
-        params = {k: v for k, v in spec.get("overrides", {}).items() if k != "seed"}
-    return ScoredJob(
-        dataset=spec["dataset"], protocol=spec["protocol"], predictor=spec["predictor"], seed=spec.get("seed", 0),
-        tags=dict(spec.get("tag", {})), status=record.status, error=record.error,
-        n_windows=facts.get("n_windows"), fit_seconds=facts.get("fit_seconds"),
-        predict_seconds=facts.get("predict_seconds"), params=params, fit_info=facts.get("fit_info"),
-        probabilistic=facts.get("probabilistic"), sample_kind=facts.get("sample_kind"), leaky=facts.get("leaky"),
-        dt=time_step(record),
-        toolkit_version=facts.get("toolkit_version"), created_at=facts.get("created_at"),
-        pedestrians=pedestrians(record), values=values, step_curves=steps,
-    )
-
-
-def job_timings(record: JobRecord) -> dict[str, Any]:
+def job_timings(record: JobResult) -> dict[str, Any]:
     """``facts["timings"]`` of a record (see :data:`TIMING_KEYS`), ``{}`` when it has none."""
     timings = record.facts.get("timings")
     return dict(timings) if isinstance(timings, dict) else {}
@@ -460,7 +568,7 @@ def spec_matches(stored: Any, expected: dict[str, Any]) -> bool:
                                                                                     sort_keys=True, default=str)
 
 
-def check_record(record: JobRecord) -> None:
+def check_record(record: JobResult) -> None:
     """Raise ``ValueError`` (one line) unless a stored record's arrays are whole and consistent.
 
     A stored record is a succeeded job: its pedestrians ``agent`` give the

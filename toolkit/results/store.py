@@ -6,11 +6,11 @@ Layout of the store directory (``<out stem>.runs/store/`` of a leaderboard):
     The record's arrays (per-window metric values, per-step curves,
     pedestrians, forecasts kept for figures), written first.
 ``<key>.json``
-    Its JSON document (configuration, status, error, facts, leaderboard row);
+    Its JSON document (configuration, status, error, facts);
     written last, so its presence marks a complete record.
 
-What each holds is :mod:`toolkit.results.result`. Both are written atomically (a temporary file, then a rename), so a run
-killed at any moment leaves either a complete record or none. Nothing is
+What each holds is :mod:`toolkit.results.result`. Both are written atomically (a
+temporary file, then a rename), so a run killed at any moment leaves either a complete record or none. Nothing is
 unpickled: arrays are read with ``allow_pickle=False`` and records are JSON.
 
 Every record vouches for itself: its JSON holds the job key, the full
@@ -20,7 +20,7 @@ checks all three and the arrays' lengths and values
 or cannot be read for any reason, is reported in one warning line naming
 the file, moved aside to ``damaged/`` (never deleted) and counts as absent,
 so the next run recomputes it. Query the store with any JSON tool, e.g.
-``jq -r '[.spec.dataset, .spec.predictor, .row.ade] | @csv' store/*.json``.
+``jq -r '[.spec.dataset, .spec.predictor, .facts.fit_seconds] | @csv' store/*.json``.
 """
 
 from __future__ import annotations
@@ -38,14 +38,14 @@ import numpy as np
 
 from toolkit._io import atomic_write_bytes, atomic_write_text
 from toolkit.results.result import (
-    JobRecord,
+    JobResult,
     check_record,
     from_document,
     record_json,
     spec_matches,
 )
 
-__all__ = ["JobRecord", "ResultStore"]
+__all__ = ["ResultStore"]
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,7 @@ class ResultStore:
         """Where records that failed their checks are moved (``damaged/`` in the store)."""
         return self.root / "damaged"
 
-    def put(self, record: JobRecord) -> None:
+    def put(self, record: JobResult) -> None:
         """Write a record atomically: arrays first, the JSON (the completion mark) last.
 
         The JSON holds the SHA-256 of the arrays file. An older record of the
@@ -97,7 +97,7 @@ class ResultStore:
         atomic_write_bytes(self._npz(record.key), data)
         atomic_write_text(self._json(record.key), record_json(record, arrays_sha256=hashlib.sha256(data).hexdigest()))
 
-    def get(self, key: str, spec: dict[str, Any] | None = None) -> JobRecord | None:
+    def get(self, key: str, spec: dict[str, Any] | None = None) -> JobResult | None:
         """The record of ``key``, or ``None`` when absent or damaged (then it is recomputed).
 
         Parameters
@@ -109,7 +109,7 @@ class ResultStore:
 
         Returns
         -------
-        JobRecord or None
+        JobResult or None
             ``None`` also for a record that fails a check (see the module
             docstring): it is reported in one warning line and moved aside.
         """

@@ -1,9 +1,12 @@
-"""Runs: jobs and their keys, records and the results store, and the local, Dask and inline backends.
+"""Runs: a job runner that knows job specifications and results only, on local, Dask and inline backends.
+
+What one job does is the executor's the runner is handed (by its dotted
+name, see :mod:`toolkit.runs.execute`); the runner never imports scoring,
+aggregation or the metrics. Results are :class:`toolkit.results.result.JobResult`,
+kept by :class:`toolkit.results.store.ResultStore`.
 
 - :mod:`~toolkit.runs.jobs` — :class:`JobSpec`, stable job keys, the data fingerprint.
-- :mod:`~toolkit.results.result` — the layout of a job record: writing it, named readers, scored jobs.
-- :mod:`~toolkit.results.store` — the results store (one JSON and one NPZ file per finished job).
-- :mod:`~toolkit.scoring.job` — one job in this process.
+- :mod:`~toolkit.runs.execute` — jobs in this process by a named executor (:class:`JobContext`).
 - :mod:`~toolkit.runs.local` — worker processes (``python -m toolkit.runs.local``), timeouts, process groups.
 - :mod:`~toolkit.runs.dask` — the same jobs on a Dask cluster.
 - :mod:`~toolkit.runs.display` — the progress display: :class:`RunProgress` (counts, phases), rendering.

@@ -22,11 +22,11 @@ import numpy as np
 
 from toolkit.errors import ConfigError
 from toolkit.progress import Phase
-from toolkit.results.result import JobRecord, failed_record, from_document, to_document
+from toolkit.results.result import JobResult, failed_record, from_document, to_document
 from toolkit.results.store import ResultStore
 from toolkit.runs.display import JobEvent
+from toolkit.runs.execute import execute_jobs
 from toolkit.runs.jobs import JobSpec
-from toolkit.scoring.job import execute_jobs
 
 __all__ = ["run_dask", "check_scheduler_address"]
 
@@ -78,7 +78,7 @@ def _event_sender(topic: str | None) -> Callable[[dict[str, Any]], None]:
     return send
 
 
-def _dask_task(spec_dicts: list[dict[str, Any]], topic: str | None = None
+def _dask_task(spec_dicts: list[dict[str, Any]], executor: str, topic: str | None = None
                ) -> list[tuple[dict[str, Any], dict[str, np.ndarray]]]:
     """Run on a Dask worker: execute the jobs, return each record as plain data (document, arrays).
 
@@ -87,7 +87,7 @@ def _dask_task(spec_dicts: list[dict[str, Any]], topic: str | None = None
     out: list[tuple[dict[str, Any], dict[str, np.ndarray]]] = []
     send = _event_sender(topic)
 
-    def keep(rec: JobRecord) -> None:
+    def keep(rec: JobResult) -> None:
         send({"key": rec.key, "event": "ended", "status": rec.status, "error": rec.error[:300]})
         out.append((to_document(rec), rec.arrays))
 
@@ -97,7 +97,7 @@ def _dask_task(spec_dicts: list[dict[str, Any]], topic: str | None = None
         worker = str(get_worker().address)
     except (ImportError, ValueError):  # not on a worker (called directly)
         worker = ""
-    execute_jobs([JobSpec.from_dict(d) for d in spec_dicts], keep,
+    execute_jobs([JobSpec.from_dict(d) for d in spec_dicts], executor, keep,
                  on_start=lambda key: send({"key": key, "event": "started"}),
                  on_phase=lambda key, phase: send({"key": key, "event": "phase", **phase.to_dict()}),
                  worker=worker)
@@ -120,15 +120,17 @@ def _one_line(exc: BaseException) -> str:
 
 
 def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | None, timeout: float | None,
-             arrived: Callable[[list[JobRecord]], None],
-             on_event: Callable[[JobEvent], None] | None = None) -> tuple[str, ...]:
+             arrived: Callable[[list[JobResult]], None],
+             on_event: Callable[[JobEvent], None] | None = None, *, executor: str) -> tuple[str, ...]:
     """Submit each group to the cluster; the timeout counts from submission, per round of workers.
 
     Groups are given priorities in their order (the first runs first), so
     that the scheduler starts them in the runner's order (longest first).
     ``on_event`` receives the jobs' :class:`~toolkit.runs.display.JobEvent` s
     (start, phases, end) from the workers, on the client's event thread.
-    Returns the addresses of the cluster's workers.
+    Workers run the jobs by the job executor of the dotted name ``executor``
+    (:func:`toolkit.runs.execute.resolve_executor`; the toolkit must be
+    importable on them). Returns the addresses of the cluster's workers.
 
     A job whose task raises fails alone. When the cluster itself is lost (the
     scheduler closes, every future is cancelled), every unfinished job fails
@@ -193,7 +195,8 @@ def run_dask(groups: list[list[JobSpec]], store: ResultStore, scheduler: str | N
             deadline = {}
             now = time.monotonic()
             for i, g in enumerate(groups):
-                f = client.submit(_dask_task, [s.to_dict() for s in g], topic, pure=False, priority=len(groups) - i)
+                f = client.submit(_dask_task, [s.to_dict() for s in g], executor, topic, pure=False,
+                                  priority=len(groups) - i)
                 futures[f] = g
                 pending.add(f)
                 if timeout is not None:
@@ -247,7 +250,7 @@ def _close_quietly(client: Any) -> None:
 
 
 def _collect(done: set, futures: dict, pending: set, store: ResultStore,
-             arrived: Callable[[list[JobRecord]], None]) -> None:
+             arrived: Callable[[list[JobResult]], None]) -> None:
     """Records of finished futures: stored when they succeeded, failed when their task raised."""
     for fut in done:
         pending.discard(fut)

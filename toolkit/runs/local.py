@@ -1,6 +1,7 @@
 """The local backend: groups of jobs in fresh worker processes, with timeouts and fault isolation.
 
-A worker is ``python -m toolkit.runs.local JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``;
+A worker is ``python -m toolkit.runs.local EXECUTOR JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``,
+where ``EXECUTOR`` is the dotted name of the job executor (:mod:`toolkit.runs.execute`);
 it leads its own session, so that a timeout kills everything it started, and
 whatever is left of its process group (children a plug-in forked) is killed
 when the worker ends.
@@ -45,11 +46,11 @@ from pathlib import Path
 
 from toolkit._io import atomic_write_text
 from toolkit.progress import Phase, set_quiet
-from toolkit.results.result import JobRecord, failed_record, from_document, record_json
+from toolkit.results.result import JobResult, failed_record, from_document, record_json
 from toolkit.results.store import ResultStore
 from toolkit.runs.display import JobEvent
+from toolkit.runs.execute import THREADS_VARIABLE, execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.scoring.job import THREADS_VARIABLE, execute_jobs
 
 __all__ = ["run_group_subprocess", "SETUP_SECONDS", "read_progress", "KEPT_EVENTS"]
 
@@ -109,7 +110,7 @@ class _ProgressWriter:
         if not same or time.monotonic() - self._written_at >= _SAME_PHASE_SECONDS:
             self._write()
 
-    def ended(self, rec: JobRecord) -> None:
+    def ended(self, rec: JobResult) -> None:
         self._add(rec.key, "ended", status=rec.status, error=rec.error[:300], at=time.time())
         self._write()
 
@@ -135,14 +136,14 @@ def _exit_with_parent(poll_seconds: float = 0.5) -> None:
 
 
 def _worker_main(argv: list[str]) -> int:
-    """``python -m toolkit.runs.local JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``: run jobs, record them.
+    """``python -m toolkit.runs.local EXECUTOR JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``: run jobs, keep them.
 
     Before each job the worker writes the job's key, its phase (``setup``,
     then ``running`` once the job is set up) and the time to ``PROGRESS.json``,
     so that the parent can time each job on its own; the job's events
     (the phases it reports, its end) go to the same file.
     """
-    jobs_file, store_dir, failed_dir, progress_file = argv
+    executor, jobs_file, store_dir, failed_dir, progress_file = argv
     _exit_with_parent()
     specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -150,7 +151,7 @@ def _worker_main(argv: list[str]) -> int:
     store = ResultStore(store_dir)
     progress = _ProgressWriter(progress_file)
 
-    def record(rec: JobRecord) -> None:
+    def record(rec: JobResult) -> None:
         if rec.status == "ok":
             store.put(rec)
         else:  # not a finished job (the next run retries it), but the parent reports it
@@ -162,7 +163,7 @@ def _worker_main(argv: list[str]) -> int:
         launched: float | None = float(os.environ[LAUNCHED_VARIABLE])
     except (KeyError, ValueError):
         launched = None
-    execute_jobs(specs, record, on_start=progress.started, on_ready=progress.ready, on_phase=progress.phase,
+    execute_jobs(specs, executor, record, on_start=progress.started, on_ready=progress.ready, on_phase=progress.phase,
                  worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
     return 0
 
@@ -229,7 +230,7 @@ def _kill_leftovers(proc: subprocess.Popen) -> None:
         pass  # nothing left
 
 
-def _failed_file_record(path: Path, spec: JobSpec) -> JobRecord:
+def _failed_file_record(path: Path, spec: JobSpec) -> JobResult:
     """The record a worker wrote for a failed job; a failure naming the file when it cannot be read."""
     try:
         return from_document(json.loads(path.read_text(encoding="utf-8")))
@@ -241,7 +242,9 @@ def run_group_subprocess(
     group: list[JobSpec], store: ResultStore, logs_dir: Path, failed_dir: Path, timeout: float | None, threads: int,
     on_event: Callable[[JobEvent], None] | None = None,
     worker: str = "",
-) -> list[JobRecord]:
+    *,
+    executor: str,
+) -> list[JobResult]:
     """Run a group of jobs in a fresh worker process; a failure of the process fails its unfinished jobs.
 
     Parameters
@@ -266,10 +269,13 @@ def run_group_subprocess(
         worker fails and ``requeued`` for those it retries.
     worker : str
         Label of the slot that runs the worker (kept in the records' timings).
+    executor : str
+        Dotted name of the job executor the worker runs the jobs by
+        (:func:`toolkit.runs.execute.resolve_executor`).
 
     Returns
     -------
-    list of JobRecord
+    list of JobResult
         One per job, in the order of ``group``; jobs left unfinished by a
         dead worker are retried in a process each, but the one it was
         running fails.
@@ -313,7 +319,7 @@ def run_group_subprocess(
             launched = time.time()
             env[LAUNCHED_VARIABLE] = repr(launched)
             proc = subprocess.Popen(
-                [sys.executable, "-m", "toolkit.runs.local", jobs_file, str(store.root), str(failed_dir),
+                [sys.executable, "-m", "toolkit.runs.local", executor, jobs_file, str(store.root), str(failed_dir),
                  str(progress_file)],
                 stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
             )
@@ -353,7 +359,7 @@ def run_group_subprocess(
     elif code not in (0, None):
         reason = f"worker process exited with code {code}: {_reason_from_log(log_path)}"
     elapsed = time.perf_counter() - t0
-    records: list[JobRecord] = []
+    records: list[JobResult] = []
     unfinished: list[JobSpec] = []
     for spec, k in zip(group, keys):
         rec = store.get(k, spec.to_dict())
@@ -375,7 +381,7 @@ def run_group_subprocess(
             tell(JobEvent(0, job_key(spec), "requeued"))
         for spec in rest:
             records.extend(run_group_subprocess([spec], store, logs_dir, failed_dir, timeout, threads, on_event,
-                                                worker))
+                                                worker, executor=executor))
     order = {k: i for i, k in enumerate(keys)}
     records.sort(key=lambda r: order.get(r.key, len(order)))
     return records

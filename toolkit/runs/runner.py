@@ -50,14 +50,14 @@ from typing import Any, Protocol
 from joblib import Parallel, delayed
 
 from toolkit.errors import ConfigError, did_you_mean
-from toolkit.results.result import JobRecord
+from toolkit.results.result import JobResult
 from toolkit.results.store import ResultStore
 from toolkit.runs.dask import check_scheduler_address, run_dask
 from toolkit.runs.display import DISPLAY_MODES, JobEvent, ProgressDisplay, RunProgress, job_label
+from toolkit.runs.execute import execute_jobs, resolve_executor
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.local import run_group_subprocess
 from toolkit.runs.schedule import WorkerUse, longest_first, worker_use
-from toolkit.scoring.job import execute_jobs
 
 __all__ = ["run_jobs", "RunOptions", "RunPaths", "RunSummary", "BACKENDS"]
 
@@ -98,7 +98,7 @@ class RunOptions:
     timeout: float | None = None
     fresh: bool = False
     progress: bool = True
-    on_record: Callable[[JobRecord], None] | None = None
+    on_record: Callable[[JobResult], None] | None = None
     display: str = "auto"
 
     def check(self) -> None:
@@ -144,7 +144,7 @@ class RunSummary:
     addresses; ``inline``).
     """
 
-    records: list[JobRecord]
+    records: list[JobResult]
     computed: int
     skipped: int
     failed: int
@@ -183,7 +183,8 @@ def _safely(feed: Callable[..., None]) -> Callable[..., None]:
     return call
 
 
-def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | None = None) -> RunSummary:
+def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | None = None, *,
+             executor: str) -> RunSummary:
     """Run a grid of jobs, skipping those already in the store.
 
     Parameters
@@ -192,21 +193,27 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
     paths : RunPaths
         The store, logs and failed-jobs directories.
     options : RunOptions, optional
+    executor : str
+        Dotted name ``"package.module:function"`` of the function that runs
+        one job (:class:`~toolkit.runs.execute.JobExecutor`); the toolkit's
+        is :data:`toolkit.scoring.job.EXECUTOR`. Worker processes import it
+        by that name.
 
     Returns
     -------
     RunSummary
-        Records in the order of ``specs``.
+        Results in the order of ``specs``.
     """
     options = options or RunOptions()
     options.check()
+    resolve_executor(executor)  # a bad name fails here, before any worker starts
     specs = list({job_key(s): s for s in specs}.values())  # a job listed twice runs once
     store = ResultStore(paths.store)
     cores = os.cpu_count() or 1
     n_jobs = max(1, int(options.n_jobs or cores))
     fresh, on_record = options.fresh, options.on_record
     t_start, started = time.perf_counter(), time.time()
-    by_key: dict[str, JobRecord] = {}
+    by_key: dict[str, JobResult] = {}
     todo: list[JobSpec] = []
     for s in specs:
         k = job_key(s)
@@ -230,7 +237,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
         progress.add(k, job_label(s), stored=k in by_key)
     apply, ended = _safely(progress.apply), _safely(_record_ended(progress))
 
-    def arrived(recs: list[JobRecord]) -> None:
+    def arrived(recs: list[JobResult]) -> None:
         with lock:
             for rec in recs:
                 by_key[rec.key] = rec
@@ -241,15 +248,15 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
     with ProgressDisplay(progress, options.display if options.progress else "off"):
         if options.backend == "inline":
             for group in groups:
-                recs: list[JobRecord] = []
+                recs: list[JobResult] = []
 
-                def keep(rec: JobRecord, recs: list[JobRecord] = recs) -> None:
+                def keep(rec: JobResult, recs: list[JobResult] = recs) -> None:
                     if rec.status == "ok":
                         store.put(rec)
                     ended(rec)
                     recs.append(rec)
 
-                execute_jobs(group, keep, on_start=_safely(progress.started), on_phase=progress.phase,
+                execute_jobs(group, executor, keep, on_start=_safely(progress.started), on_phase=progress.phase,
                              worker="inline")
                 arrived(recs)
             workers = ("inline",) if groups else ()
@@ -265,7 +272,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
                 slot = slots.get()  # at most `parallel` tasks run at once, so a slot is always free
                 try:
                     recs = run_group_subprocess(group, store, paths.logs, paths.failed, options.timeout, threads,
-                                                on_event=apply, worker=slot)
+                                                on_event=apply, worker=slot, executor=executor)
                 finally:
                     slots.put(slot)
                 arrived(recs)
@@ -274,15 +281,16 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
                 # one group per dispatch, in the order given (longest first)
                 Parallel(n_jobs=parallel, backend="threading", batch_size=1)(delayed(task)(g) for g in groups)
         else:
-            workers = run_dask(groups, store, options.scheduler, options.timeout, arrived, on_event=apply)
+            workers = run_dask(groups, store, options.scheduler, options.timeout, arrived, on_event=apply,
+                               executor=executor)
     records = [by_key[job_key(s)] for s in specs]
     failed = sum(r.status != "ok" for r in records)
     return RunSummary(records, len(todo), skipped, failed, time.perf_counter() - t_start, progress, started,
                       time.time(), workers)
 
 
-def _record_ended(progress: RunProgress) -> Callable[[JobRecord], None]:
+def _record_ended(progress: RunProgress) -> Callable[[JobResult], None]:
     """Tell ``progress`` that a record arrived (its status is the job's final word)."""
-    def ended(rec: JobRecord) -> None:
+    def ended(rec: JobResult) -> None:
         progress.apply(JobEvent(0, rec.key, "ended", status=rec.status, error=rec.error))
     return ended

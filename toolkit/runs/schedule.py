@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from toolkit.errors import ToolkitError
 from toolkit.predictors.base import COST_HINTS
 from toolkit.predictors.registry import get_predictor
-from toolkit.results.result import JobRecord, job_timings
+from toolkit.results.result import JobResult, job_timings
 from toolkit.runs.jobs import JobSpec
 
 __all__ = ["SCORE_WEIGHT", "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first", "WorkerUse",
@@ -124,7 +124,7 @@ class WorkerUse:
     idle_share: float
 
 
-def worker_use(records: Iterable[JobRecord], started: float, ended: float,
+def worker_use(records: Iterable[JobResult], started: float, ended: float,
                workers: Iterable[str] = ()) -> list[WorkerUse]:
     """Busy time and idle share per worker of the jobs computed between ``started`` and ``ended`` (Unix times).
 

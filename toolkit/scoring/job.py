@@ -1,4 +1,11 @@
-"""Executing jobs in the current process: split, predictor, evaluation, record."""
+"""The toolkit's job executor: one job's split, predictor, evaluation and result, in this process.
+
+:func:`execute_job` is what the runner (:mod:`toolkit.runs`) is handed, by
+its dotted name :data:`EXECUTOR`, to run a job: it reads the job's data,
+makes its predictor, evaluates it (:func:`toolkit.scoring.evaluate.evaluate`)
+and turns the evaluation into a :class:`~toolkit.results.result.JobResult`
+(:func:`job_result`), with the showcase arrays that figures read.
+"""
 
 from __future__ import annotations
 
@@ -7,33 +14,35 @@ import os
 import socket
 import time
 from collections.abc import Callable
-from functools import partial
 from typing import Any
+
+import numpy as np
 
 from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.protocols import Split, make_split
 from toolkit.errors import ToolkitError
 from toolkit.evaluation.predictions import predictor_from_overrides
+from toolkit.forecast import Forecast
+from toolkit.metrics.table import LEADERBOARD_METRICS
+from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks
 from toolkit.predictors.registry import create_predictor, load_plugin
-from toolkit.progress import Phase, phase_reporter, report_phase
-from toolkit.results.result import JobRecord, failed_record, job_record
+from toolkit.progress import report_phase
+from toolkit.results.result import JobResult, failed_record, scored_result, stored_facts
+from toolkit.runs.execute import JobContext
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.scoring.evaluate import evaluate
+from toolkit.scoring.evaluate import EvalResult, evaluate
+from toolkit.windows import Windows
 
-__all__ = ["execute_job", "execute_jobs", "job_split", "split_key"]
+__all__ = ["EXECUTOR", "execute_job", "job_result", "job_split", "split_key", "showcase_arrays", "SHOWCASE_FIRST",
+           "SHOWCASE_TOP", "SHOWCASE_SAMPLES"]
 
-#: Environment variable with torch's thread count for the jobs of this process (set by the local backend).
-THREADS_VARIABLE = "TRAJ_TORCH_THREADS"
+#: The dotted name of :func:`execute_job`, as the runner and its worker processes are given it.
+EXECUTOR = "toolkit.scoring.job:execute_job"
 
-
-def _set_threads() -> None:
-    threads = os.environ.get(THREADS_VARIABLE)
-    if threads:
-        try:
-            import torch  # optional here: only predictors that use it need it
-        except ImportError:
-            return
-        torch.set_num_threads(max(1, int(threads)))
+#: Windows whose forecasts are kept for figures: the first ones, the most uncertain, the most wrong.
+SHOWCASE_FIRST = 10
+SHOWCASE_TOP = 3
+SHOWCASE_SAMPLES = 30
 
 
 def split_key(spec: JobSpec) -> tuple:
@@ -59,42 +68,31 @@ def job_split(spec: JobSpec) -> Split:
     )
 
 
-def execute_job(spec: JobSpec, splits: dict[tuple, Split] | None = None,
-                on_ready: Callable[[str], None] | None = None,
-                on_phase: Callable[[str, Phase], None] | None = None, *, worker: str = "",
-                process_start: float = 0.0) -> JobRecord:
-    """Run one job in this process and return its record.
+def execute_job(spec: JobSpec, context: JobContext | None = None) -> JobResult:
+    """Run one job in this process and return its result (the runner's :class:`~toolkit.runs.execute.JobExecutor`).
 
-    A predictor's failure becomes a failed record; a failure to set up the
+    A predictor's failure becomes a failed result; a failure to set up the
     job (unknown names, missing data, a broken plug-in) too.
 
     Parameters
     ----------
     spec : JobSpec
-    splits : dict, optional
-        Splits already made by earlier jobs of this process (filled in), so
-        that jobs on the same data read it once.
-    on_ready : callable, optional
-        Called with the job's key once it is set up (plug-ins imported, data
-        read, predictor made), just before the predictor is fitted: the
-        moment the job's own clock starts.
-    on_phase : callable, optional
-        Called with the job's key and each :class:`~toolkit.progress.Phase`
-        the job reports (``loading``, then the evaluator's and the
-        predictor's own, see :func:`toolkit.progress.report_phase`).
-    worker : str
-        Label of the worker slot or process, kept in the record's timings
-        (:data:`toolkit.results.result.TIMING_KEYS`); default ``<host>:<pid>``.
-    process_start : float
-        Seconds the worker process took from its launch to this job (its first).
+    context : JobContext, optional
+        Its ``cache`` keeps the splits made by earlier jobs of this process
+        (filled in), so that jobs on the same data read it once; its
+        ``on_ready`` is called with the job's key once it is set up (plug-ins
+        imported, data read, predictor made), just before the predictor is
+        fitted: the moment the job's own clock starts; its ``worker`` labels
+        the result's timings (:data:`toolkit.results.result.TIMING_KEYS`;
+        default ``<host>:<pid>``), its ``process_start`` is the seconds the
+        worker process took from its launch to this job (its first).
     """
-    key = job_key(spec)
-    with phase_reporter(partial(on_phase, key) if on_phase is not None else None):
-        return _execute(spec, key, {} if splits is None else splits, on_ready, worker, process_start)
+    context = context or JobContext()
+    return _execute(spec, job_key(spec), context.cache, context.on_ready, context.worker, context.process_start)
 
 
 def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Callable[[str], None] | None,
-             worker: str, process_start: float) -> JobRecord:
+             worker: str, process_start: float) -> JobResult:
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     timings: dict[str, Any] = {
@@ -132,33 +130,97 @@ def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Call
             timings["score"] -= value
     timings["cpu"] = time.process_time() - cpu0
     timings["fit_cpu"], timings["predict_cpu"] = result.fit_cpu_seconds, result.predict_cpu_seconds
-    return job_record(spec, result, splits[skey].test, seconds=time.perf_counter() - t0, timings=timings)
+    return job_result(spec, result, splits[skey].test, seconds=time.perf_counter() - t0, timings=timings)
 
 
-def execute_jobs(
-    specs: list[JobSpec],
-    on_record: Callable[[JobRecord], None],
-    on_start: Callable[[str], None] | None = None,
-    on_ready: Callable[[str], None] | None = None,
-    on_phase: Callable[[str, Phase], None] | None = None,
-    *,
-    worker: str = "",
-    launched: float | None = None,
-) -> None:
-    """Run jobs in this process, one after the other.
+def job_result(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: float,
+               timings: dict[str, Any] | None = None) -> JobResult:
+    """The result of an evaluated job (succeeded, or failed in the predictor).
 
-    ``on_start(key)`` is called before each job is set up, ``on_ready(key)``
-    once it is set up, ``on_phase(key, phase)`` for each phase it reports
-    (see :func:`execute_job`), ``on_record(record)`` after it. Jobs on the
-    same data share its split. ``worker`` labels the records' timings;
-    ``launched`` (Unix time) is when this process was started, so that the
-    first job records the process's start-up.
+    Its facts are those of :data:`toolkit.results.result.FACTS` that the
+    evaluation knows (its attributes of the same names) and ``dt``.
+
+    Parameters
+    ----------
+    spec : JobSpec
+    result : EvalResult
+        Its forecast, when kept, gives the showcase arrays.
+    test : Windows
+        The test windows the result scored (``(n, obs_len, 2)`` observed,
+        ``(n, horizon, 2)`` future).
+    seconds : float
+        Wall time of the job.
+    timings : dict, optional
+        ``facts["timings"]`` (:data:`~toolkit.results.result.TIMING_KEYS`)
+        known so far; ``record`` (the time spent here) and ``ended`` are added.
     """
-    if specs and os.environ.get(THREADS_VARIABLE):
-        _set_threads()
-    splits: dict[tuple, Split] = {}
-    for i, spec in enumerate(specs):
-        if on_start is not None:
-            on_start(job_key(spec))
-        start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
-        on_record(execute_job(spec, splits, on_ready, on_phase, worker=worker, process_start=start))
+    t0 = time.perf_counter()
+    known = {"dt": float(test.dt)}
+    facts = {name: known[name] if name in known else getattr(result, name) for name in stored_facts()
+             if name in known or hasattr(result, name)}
+    metric, index = _metric_arrays(result.per_window)
+    extra = showcase_arrays(result.forecast, test) if result.forecast is not None else {}
+    return scored_result(spec, status=result.status, error=result.error, facts=facts, pedestrians=result.agents,
+                         metric_arrays=metric, metric_index=index, step_curves=result.per_step, extra_arrays=extra,
+                         seconds=seconds, timings=timings, started=t0)
+
+
+def _metric_arrays(per_window: dict[str, np.ndarray | None]) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """The arrays of a job's per-window metric values (each coverage curve once) and their index."""
+    arrays: dict[str, np.ndarray] = {}
+    index: dict[str, str] = {}
+    curve_names: dict[Callable, str] = {}
+    for spec in LEADERBOARD_METRICS:
+        values = per_window.get(spec.key)
+        if values is None:
+            continue
+        name = f"w_{spec.key}" if spec.reduce is None else curve_names.setdefault(spec.fn, f"k_{spec.key}")
+        if name not in arrays:
+            arrays[name] = np.asarray(values, dtype=np.float64)
+        index[spec.key] = name
+    return arrays, index
+
+
+def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
+    """Forecasts of a few test windows, kept in the record so figures need no retraining.
+
+    Returns ``p_index`` (m,), ``p_kind`` (m,) ("first", "uncertain", "wrong"),
+    ``p_obs`` (m, obs_len, 2), ``p_truth`` (m, horizon, 2), ``p_mean``
+    (m, horizon, 2), and where the forecast has them ``p_cov`` (m, horizon, 2, 2)
+    and ``p_samples`` (m, S, horizon, 2) with S <= 30; plus ``c_mean_cov``
+    (horizon, 2, 2), the covariance per step averaged over all test windows,
+    and for a probabilistic forecast ``r_rank`` (n,), the multivariate rank of
+    each true path, with ``r_rank_size`` (the number of possible ranks).
+    """
+    n = forecast.n
+    fde = np.linalg.norm(forecast.mean[:, -1] - test.future[:, -1], axis=-1)
+    picks: list[tuple[int, str]] = [(i, "first") for i in range(min(n, SHOWCASE_FIRST))]
+    if forecast.cov is not None:
+        spread = np.sqrt(np.clip(np.linalg.det(forecast.cov[:, -1]), 0.0, None))
+        picks += [(int(i), "uncertain") for i in np.argsort(-spread, kind="stable")[:SHOWCASE_TOP]]
+    picks += [(int(i), "wrong") for i in np.argsort(-fde, kind="stable")[:SHOWCASE_TOP]]
+    idx = np.array([i for i, _ in picks], dtype=np.int64)
+    out = {
+        "p_index": idx,
+        "p_kind": np.array([k for _, k in picks]),
+        "p_obs": test.obs[idx],
+        "p_truth": test.future[idx],
+        "p_mean": forecast.mean[idx],
+    }
+    if forecast.cov is not None:
+        out["p_cov"] = forecast.cov[idx]
+        out["c_mean_cov"] = forecast.cov.mean(axis=0)
+    if forecast.samples is not None:
+        out["p_samples"] = forecast.samples[idx, :SHOWCASE_SAMPLES]
+    if n and (forecast.cov is not None or forecast.samples is not None):
+        ranks = multivariate_ranks(forecast, test.future)
+        out["r_rank"] = ranks
+        out["r_rank_size"] = np.asarray(_rank_size(forecast), dtype=np.int64)
+    return out
+
+
+def _rank_size(forecast: Forecast) -> int:
+    """Possible ranks of :func:`multivariate_ranks` with its default number of sample paths: ``m + 1``."""
+    from_samples = forecast.samples is not None
+    m = min(forecast.samples.shape[1], SAMPLE_METRIC_SAMPLES) if from_samples else SAMPLE_METRIC_SAMPLES
+    return int(m) + 1

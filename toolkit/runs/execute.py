@@ -1,0 +1,124 @@
+"""Executing jobs in the current process, by a job executor the runner is handed.
+
+The runner knows job specifications and results only: what one job does (make
+its split and predictor, evaluate, score) is the executor's, a function
+``execute(spec, context) -> JobResult`` named by its dotted name
+``"package.module:function"`` (worker processes import it by that name).
+The toolkit's own is :func:`toolkit.scoring.job.execute_job`
+(:data:`toolkit.scoring.job.EXECUTOR`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any, Protocol
+
+from toolkit.errors import ConfigError
+from toolkit.progress import Phase, phase_reporter
+from toolkit.results.result import JobResult
+from toolkit.runs.jobs import JobSpec, job_key
+
+__all__ = ["JobContext", "JobExecutor", "execute_jobs", "resolve_executor", "THREADS_VARIABLE"]
+
+#: Environment variable with torch's thread count for the jobs of this process (set by the local backend).
+THREADS_VARIABLE = "TRAJ_TORCH_THREADS"
+
+
+@dataclass
+class JobContext:
+    """What a job executor is told about the process it runs in.
+
+    Attributes
+    ----------
+    cache : dict
+        Kept across the jobs of this process, for the executor's own use
+        (e.g. splits that later jobs on the same data share).
+    on_ready : callable, optional
+        To call with the job's key once it is set up, just before the work
+        whose clock the job reports (its predictor's fit).
+    worker : str
+        Label of the worker slot or process (``""``: the executor's default).
+    process_start : float
+        Seconds the worker process took from its launch to this job (its first; else 0).
+    """
+
+    cache: dict[Any, Any] = field(default_factory=dict)
+    on_ready: Callable[[str], None] | None = None
+    worker: str = ""
+    process_start: float = 0.0
+
+
+class JobExecutor(Protocol):
+    """Runs one job in this process and returns its result (a failed one when the job fails)."""
+
+    def __call__(self, spec: JobSpec, context: JobContext) -> JobResult: ...
+
+
+def resolve_executor(name: str) -> JobExecutor:
+    """The executor of the dotted name ``"package.module:function"``.
+
+    Raises
+    ------
+    ConfigError
+        When ``name`` is malformed or names nothing callable.
+    """
+    module_name, _, attr = str(name).partition(":")
+    if not module_name or not attr:
+        raise ConfigError(f"job executor {name!r} is not of the form 'package.module:function'")
+    try:
+        fn = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"job executor {name!r} cannot be imported: {exc}") from None
+    if not callable(fn):
+        raise ConfigError(f"job executor {name!r} is not callable")
+    return fn
+
+
+def _set_threads() -> None:
+    threads = os.environ.get(THREADS_VARIABLE)
+    if threads:
+        try:
+            import torch  # optional here: only predictors that use it need it
+        except ImportError:
+            return
+        torch.set_num_threads(max(1, int(threads)))
+
+
+def execute_jobs(
+    specs: list[JobSpec],
+    executor: str,
+    on_record: Callable[[JobResult], None],
+    on_start: Callable[[str], None] | None = None,
+    on_ready: Callable[[str], None] | None = None,
+    on_phase: Callable[[str, Phase], None] | None = None,
+    *,
+    worker: str = "",
+    launched: float | None = None,
+) -> None:
+    """Run jobs in this process, one after the other, by the executor named ``executor``.
+
+    ``on_start(key)`` is called before each job is set up, ``on_ready(key)``
+    once it is set up, ``on_phase(key, phase)`` for each phase it reports
+    (:func:`toolkit.progress.report_phase`), ``on_record(result)`` after it.
+    The jobs share one :attr:`JobContext.cache`. ``worker`` labels the
+    results' timings; ``launched`` (Unix time) is when this process was
+    started, so that the first job records the process's start-up.
+    """
+    execute = resolve_executor(executor)
+    if specs and os.environ.get(THREADS_VARIABLE):
+        _set_threads()
+    cache: dict[Any, Any] = {}
+    for i, spec in enumerate(specs):
+        key = job_key(spec)
+        if on_start is not None:
+            on_start(key)
+        start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
+        context = JobContext(cache, on_ready, worker, start)
+        with phase_reporter(partial(on_phase, key) if on_phase is not None else None):
+            result = execute(spec, context)
+        on_record(result)
