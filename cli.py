@@ -37,14 +37,9 @@ from toolkit.experiments.compare import (
     run_compare,
     with_recalibrated,
 )
-from toolkit.experiments.figures import FIGURE_KINDS, all_figures, draw_figures, strata_figures
-from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.paper import PAPER_CITATION
-from toolkit.experiments.plots import FigureOptions
 from toolkit.experiments.predictions import export_config_windows
-from toolkit.experiments.report import write_leaderboard_report
 from toolkit.experiments.reproduce import format_comparison, run_reproduce
-from toolkit.experiments.show import show_results
 from toolkit.experiments.sweep import parse_values, run_sweep
 from toolkit.experiments.validation import (
     check_choice,
@@ -61,6 +56,10 @@ from toolkit.predictors.declared import predictor_listing
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import create_predictor, get_predictor, load_plugin
 from toolkit.progress import set_quiet
+from toolkit.reporting.figures import FIGURE_KINDS, all_figures, draw_figures, strata_figures
+from toolkit.reporting.plots import FigureOptions
+from toolkit.reporting.report import write_leaderboard_report
+from toolkit.reporting.show import show_results
 from toolkit.reporting.view import (
     FORMATS,
     ViewOptions,
@@ -68,6 +67,7 @@ from toolkit.reporting.view import (
     render_leaderboard,
 )
 from toolkit.results.aggregate import AggregateOptions
+from toolkit.results.layout import RunDirectory
 from toolkit.runs.runner import BACKENDS, RunOptions
 from toolkit.scoring.strata import check_by
 

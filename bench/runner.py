@@ -32,8 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.common import local_cluster  # noqa: E402
 from toolkit.data.scenes import resolve_data_dir  # noqa: E402
 from toolkit.experiments.compare import CompareConfig, build_jobs  # noqa: E402
-from toolkit.experiments.layout import RunDirectory  # noqa: E402
 from toolkit.progress import Phase, report_phase  # noqa: E402
+from toolkit.results.layout import RunDirectory  # noqa: E402
 from toolkit.results.store import ResultStore  # noqa: E402
 from toolkit.runs.local import _ProgressWriter, read_progress  # noqa: E402
 from toolkit.runs.runner import RunOptions, run_jobs  # noqa: E402

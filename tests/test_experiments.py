@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from toolkit.data.synthetic import write_synthetic_data
-from toolkit.experiments.layout import RunDirectory
+from toolkit.results.layout import RunDirectory
 from toolkit.results.leaderboard import leaderboard_columns
 
 ROOT = Path(__file__).resolve().parents[1]

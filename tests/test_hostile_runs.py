@@ -24,7 +24,7 @@ import pytest
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ConfigError
 from toolkit.experiments.compare import CompareConfig, run_compare
-from toolkit.experiments.layout import RunDirectory
+from toolkit.results.layout import RunDirectory
 from toolkit.runs.runner import RunOptions
 
 ROOT = Path(__file__).resolve().parents[1]

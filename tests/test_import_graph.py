@@ -186,7 +186,9 @@ ROOMS = {
     # worker-side scoring never aggregates, reports or runs grids
     "toolkit.scoring": ("toolkit.results.aggregate", "toolkit.results.bootstrap", "toolkit.results.leaderboard",
                         "toolkit.reporting", "toolkit.experiments", "toolkit.runs.runner"),
-    "toolkit.reporting": ("toolkit.scoring", "toolkit.runs.runner", "toolkit.runs.execute", "toolkit.experiments"),
+    # printed forms, figures and reports read saved results (and the names of strata), never score or run
+    "toolkit.reporting": ("toolkit.scoring.evaluate", "toolkit.scoring.job", "toolkit.runs.runner",
+                          "toolkit.runs.execute", "toolkit.experiments"),
 }
 
 

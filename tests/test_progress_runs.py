@@ -12,7 +12,7 @@ import cli
 import toolkit.progress
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.experiments.compare import CompareConfig, build_jobs
-from toolkit.experiments.layout import RunDirectory
+from toolkit.results.layout import RunDirectory
 from toolkit.runs.jobs import job_key
 from toolkit.runs.runner import RunOptions, run_jobs
 from toolkit.scoring.job import EXECUTOR

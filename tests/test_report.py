@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolkit.experiments.figures import draw_figures
-from toolkit.experiments.plots import FigureOptions
-from toolkit.experiments.report import write_leaderboard_report
+from toolkit.reporting.figures import draw_figures
+from toolkit.reporting.plots import FigureOptions
+from toolkit.reporting.report import write_leaderboard_report
 from toolkit.results.leaderboard import read_leaderboard
 
 CHROMIUM = "/usr/bin/chromium"
@@ -134,8 +134,8 @@ def test_report_in_a_real_browser(tmp_path: Path, saved_leaderboard: Path) -> No
 
 
 def test_reproduce_comparison_includes_the_reference_and_flags_the_leaky_split() -> None:
-    from toolkit.experiments.report import markdown_html
     from toolkit.experiments.reproduce import COMPARISON_COLUMNS, comparison_rows, findings_markdown, format_comparison
+    from toolkit.reporting.report import markdown_html
 
     def rows(protocol: str, leaky: bool) -> list[dict]:
         return [{"dataset": d, "protocol": protocol, "predictor": p, "status": "ok", "leaky": leaky, "ade": 0.5,

@@ -17,8 +17,8 @@ from toolkit.experiments.compare import (
     build_jobs,
     run_compare,
 )
-from toolkit.experiments.layout import RunDirectory
 from toolkit.results.aggregate import job_row
+from toolkit.results.layout import RunDirectory
 from toolkit.results.result import JobResult
 from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import job_key

@@ -15,10 +15,10 @@ from PIL import Image
 from typer.testing import CliRunner
 
 import cli
-from toolkit.experiments.figures import load_run
-from toolkit.experiments.report import figure_context, leaderboard_figures
 from toolkit.metrics.categories import CATEGORIES, SUBTYPES
 from toolkit.metrics.table import SCENE_METRICS, metric_spec
+from toolkit.reporting.figures import load_run
+from toolkit.reporting.report import figure_context, leaderboard_figures
 from toolkit.results.leaderboard import read_leaderboard
 from toolkit.scoring.strata import partition_names, stratum_names
 

@@ -120,7 +120,7 @@ def test_table_entries():
 
 
 def test_rank_histogram_figure(tmp_path):
-    from toolkit.experiments.plots import plot_rank_histogram
+    from toolkit.reporting.plots import plot_rank_histogram
 
     f, truth = _gaussian_paths(200, 10, 3, seed=10)
     counts = {"calibrated": multivariate_rank_histogram(f, truth, n_samples=10)}

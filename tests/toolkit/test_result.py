@@ -11,12 +11,12 @@ import pytest
 
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.experiments.compare import CompareConfig, build_jobs
-from toolkit.experiments.layout import ReportDirectory, RunDirectory
 from toolkit.forecast import Forecast
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS
 from toolkit.results import result as layout
 from toolkit.results.aggregate import job_row
+from toolkit.results.layout import ReportDirectory, RunDirectory
 from toolkit.results.leaderboard import csv_text, leaderboard_columns, read_leaderboard
 from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import JobSpec, job_key

@@ -12,10 +12,10 @@ from toolkit import BasePredictor, register_predictor
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import RegistryError
 from toolkit.experiments.compare import CompareConfig, build_jobs
-from toolkit.experiments.layout import RunDirectory
 from toolkit.predictors.base import COST_HINTS
 from toolkit.predictors.registry import get_predictor, unregister_predictor
 from toolkit.results.aggregate import aggregate_jobs
+from toolkit.results.layout import RunDirectory
 from toolkit.results.leaderboard import leaderboard_columns, write_csv
 from toolkit.results.result import TIMING_KEYS, job_timings
 from toolkit.runs.jobs import JobSpec, job_key

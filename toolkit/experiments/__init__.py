@@ -1,10 +1,11 @@
-"""Experiments: compare, sweeps, the paper's reproduction, figures and reports.
+"""Experiments: compare, sweeps and the paper's reproduction.
 
-- :mod:`~toolkit.experiments.layout` — every path of a run (:class:`RunDirectory`) and of the report.
 - :mod:`~toolkit.experiments.compare` — a grid of jobs to the leaderboard files.
 - :mod:`~toolkit.experiments.sweep` — one parameter over values, as one grid.
-- :mod:`~toolkit.experiments.figures`, :mod:`~toolkit.experiments.plots` — figures from saved results.
 - :mod:`~toolkit.experiments.predictions` — a comparison's windows exported, its prediction files as jobs.
 - :mod:`~toolkit.experiments.notebook` — :func:`toolkit.compare`, the leaderboard as a DataFrame.
 - :mod:`~toolkit.experiments.paper`, :mod:`~toolkit.experiments.reproduce` — the paper's Table 1 and the report.
+
+The paths of a run are :mod:`toolkit.results.layout`; figures, reports and
+printed tables are :mod:`toolkit.reporting`.
 """

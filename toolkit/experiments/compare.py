@@ -28,7 +28,6 @@ from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.scenes import resolve_data_dir
 from toolkit.errors import ConfigError, DataError, did_you_mean
 from toolkit.experiments.datasets import choice_split, dataset_choices, job_dt
-from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.predictions import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import (
@@ -47,6 +46,7 @@ from toolkit.results.aggregate import (
     step_table,
     step_table_columns,
 )
+from toolkit.results.layout import RunDirectory
 from toolkit.results.leaderboard import leaderboard_columns, write_csv
 from toolkit.results.result import JobResult
 from toolkit.runs.jobs import JobSpec, job_key
@@ -287,7 +287,7 @@ def run_grid(
     Finished jobs are kept in ``<out dir>/<out stem>.runs/store`` and skipped
     when the same command runs again (``run.fresh`` recomputes them). All
     files are written atomically; their paths are
-    :class:`toolkit.experiments.layout.RunDirectory`. One run at a time
+    :class:`toolkit.results.layout.RunDirectory`. One run at a time
     uses a run directory: a second run on the same ``out`` is refused in one
     line (:class:`toolkit.errors.BusyError`) while the first holds its lock;
     at start, the debris of killed earlier runs is swept.

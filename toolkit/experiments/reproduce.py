@@ -23,11 +23,11 @@ import numpy as np
 from toolkit._io import atomic_write_text
 from toolkit.data.protocols import make_split
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
-from toolkit.experiments.figures import load_run
-from toolkit.experiments.layout import ReportDirectory
 from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
-from toolkit.experiments.plots import FigureOptions
-from toolkit.experiments.report import (
+from toolkit.metrics.table import LEADERBOARD_METRICS
+from toolkit.reporting.figures import load_run
+from toolkit.reporting.plots import FigureOptions
+from toolkit.reporting.report import (
     FigureSection,
     figure_context,
     leaderboard_figures,
@@ -35,7 +35,6 @@ from toolkit.experiments.report import (
     render_template,
     table_model,
 )
-from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.reporting.view import (
     LEAKY_NOTE,
     ViewOptions,
@@ -47,6 +46,7 @@ from toolkit.reporting.view import (
     select_metrics,
 )
 from toolkit.results.aggregate import AggregateOptions
+from toolkit.results.layout import ReportDirectory
 from toolkit.runs.runner import RunOptions
 
 __all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "comparison_title",
@@ -369,7 +369,7 @@ def run_reproduce(
     out_dir : str or Path
         Receives ``table1_random.csv``, ``table1_within.csv`` (with their side
         files and run stores), ``figures/``, ``report.html`` and ``report.md``
-        (:class:`toolkit.experiments.layout.ReportDirectory`).
+        (:class:`toolkit.results.layout.ReportDirectory`).
     predictors : list of str, optional
         Default: the six variants of the paper plus constant velocity.
     quick : bool

@@ -17,7 +17,7 @@ ordering of :attr:`toolkit.forecast.Forecast.joint_cov`):
   rank among sampled paths (average-rank or band-depth pre-rank,
   Thorarinsdottir et al. 2016); flat when calibrated. Not a leaderboard
   column: a diagnostic with a figure
-  (:func:`toolkit.experiments.plots.rank_histogram`).
+  (:func:`toolkit.reporting.plots.rank_histogram`).
 
 Gaussian forecasts and sample forecasts
 ---------------------------------------

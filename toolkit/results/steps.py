@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.results.bootstrap import DEFAULT_RESAMPLES, bootstrap_replicates
 from toolkit.metrics.steps import STEP_CURVES
+from toolkit.results.bootstrap import DEFAULT_RESAMPLES, bootstrap_replicates
 
 __all__ = ["step_columns", "step_rows"]
 

@@ -120,7 +120,7 @@ class RunOptions:
 
 
 class RunPaths(Protocol):
-    """Where a run keeps its files (:class:`toolkit.experiments.layout.RunDirectory` is one)."""
+    """Where a run keeps its files (:class:`toolkit.results.layout.RunDirectory` is one)."""
 
     @property
     def store(self) -> Path:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from toolkit.errors import ConfigError
-from toolkit.experiments.layout import RunDirectory
 from toolkit.reporting.view import ViewOptions, render_baseline, render_leaderboard
+from toolkit.results.layout import RunDirectory
 from toolkit.results.leaderboard import read_leaderboard
 
 __all__ = ["show_results"]

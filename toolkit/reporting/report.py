@@ -3,7 +3,7 @@
 A report is rendered from Jinja2 templates (``templates/`` beside this
 module) with autoescaping; prose written in Markdown (findings, notes) is
 rendered by markdown-it-py. Figures are drawn from the saved run
-(:mod:`toolkit.experiments.figures`) into ``<report stem>.figures/`` and
+(:mod:`toolkit.reporting.figures`) into ``<report stem>.figures/`` and
 embedded as data URIs, so the HTML file stands alone. The tables are built
 from the same view as the terminal (:mod:`toolkit.reporting.view`): one name
 per metric, best values marked by the metric table's direction, 95 %
@@ -24,7 +24,8 @@ from typing import Any
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import ConfigError
-from toolkit.experiments.figures import (
+from toolkit.metrics.table import LEADERBOARD_METRICS, MetricSpec
+from toolkit.reporting.figures import (
     SavedRun,
     covariance_figure,
     kept_kinds,
@@ -36,8 +37,7 @@ from toolkit.experiments.figures import (
     sweep_figures,
     window_figure,
 )
-from toolkit.experiments.plots import FigureOptions
-from toolkit.metrics.table import LEADERBOARD_METRICS, MetricSpec
+from toolkit.reporting.plots import FigureOptions
 from toolkit.reporting.view import (
     LEAKY_NOTE,
     Group,

@@ -2,11 +2,11 @@
 
 A leaderboard ``<out>.csv`` written by ``compare``, ``sweep`` or
 ``reproduce`` has its job records under ``<out stem>.runs/``
-(:class:`toolkit.experiments.layout.RunDirectory`); each record keeps the
+(:class:`toolkit.results.layout.RunDirectory`); each record keeps the
 forecasts of a few test windows (the first ones, the most uncertain, the most
 wrong), the mean covariance per step, and per-window calibration curves
 (read through :mod:`toolkit.results.result`). This module reads them back and
-draws :mod:`toolkit.experiments.plots` figures.
+draws :mod:`toolkit.reporting.plots` figures.
 """
 
 from __future__ import annotations
@@ -20,15 +20,15 @@ from typing import Any
 import numpy as np
 
 from toolkit.errors import ConfigError, DataMissingError
-from toolkit.experiments import plots
-from toolkit.experiments.layout import RunDirectory
-from toolkit.experiments.plots import FigureOptions
 from toolkit.metrics.calibration import NOMINAL_LEVELS
+from toolkit.reporting import plots
+from toolkit.reporting.plots import FigureOptions
 from toolkit.results.aggregate import (
     AggregateOptions,
     GroupValues,
     aggregate_jobs,
 )
+from toolkit.results.layout import RunDirectory
 from toolkit.results.leaderboard import read_csv
 from toolkit.results.result import (
     JobResult,
