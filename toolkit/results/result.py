@@ -324,7 +324,9 @@ def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, An
         Wall time of the job.
     timings : dict, optional
         ``facts["timings"]`` (:data:`TIMING_KEYS`) known so far; ``record``
-        (the time since ``started``, a ``time.perf_counter()``) and ``ended`` are added.
+        (the time since ``started``) and ``ended`` are added.
+    started : float, optional
+        ``time.perf_counter()`` when the building of this result began (default: now).
 
     Raises
     ------
