@@ -374,13 +374,13 @@ def compare(
     predictions: PredictionsOption = None,
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
-    from toolkit.evaluation.strata import check_by
-    from toolkit.evaluation.view import render_baseline, render_leaderboard
     from toolkit.experiments import options
     from toolkit.experiments.compare import run_compare
-    from toolkit.experiments.figures import strata_figures
-    from toolkit.experiments.report import write_leaderboard_report
     from toolkit.experiments.validation import check_out_file
+    from toolkit.reporting.figures import strata_figures
+    from toolkit.reporting.report import write_leaderboard_report
+    from toolkit.reporting.view import render_baseline, render_leaderboard
+    from toolkit.scoring.strata import check_by
 
     # every option is checked before the plug-ins load, the data is read or any job starts
     seed_list = options.seed_list(seeds, seed)
@@ -468,10 +468,10 @@ def score(
     verbose: Verbose = False,
 ) -> None:
     """Score a prediction file for exported test windows with the shared evaluator; write its leaderboard."""
-    from toolkit.evaluation.view import render_leaderboard
     from toolkit.experiments import options
     from toolkit.experiments.compare import run_compare
     from toolkit.experiments.validation import check_out_file
+    from toolkit.reporting.view import render_leaderboard
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
                                     stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps,
@@ -528,11 +528,11 @@ def sweep(
     verbose: Verbose = False,
 ) -> None:
     """Sweep one parameter over values; write one CSV and its figures (interrupted sweeps resume)."""
-    from toolkit.evaluation.view import render_leaderboard
     from toolkit.experiments import options
-    from toolkit.experiments.figures import all_figures
     from toolkit.experiments.sweep import parse_values, run_sweep
     from toolkit.experiments.validation import check_out_file
+    from toolkit.reporting.figures import all_figures
+    from toolkit.reporting.view import render_leaderboard
 
     seed_list = options.seed_list(seeds)
     vals = parse_values(param, values)
@@ -574,8 +574,8 @@ def plot(
     """Draw figures from saved results, without retraining."""
     from toolkit.experiments import options
     from toolkit.experiments.compare import parse_list
-    from toolkit.experiments.figures import draw_figures
     from toolkit.experiments.validation import check_out_dir
+    from toolkit.reporting.figures import draw_figures
 
     figure_options = options.figure_options(figure_format, dpi)
     if out_dir is not None:
@@ -597,7 +597,7 @@ def show(
 ) -> None:
     """Print a saved leaderboard (or sweep) again, as compare printed it, without recomputing anything."""
     from toolkit.experiments import options
-    from toolkit.experiments.show import show_results
+    from toolkit.reporting.show import show_results
 
     typer.echo(show_results(results, options.view_options(fmt=fmt, metrics=metrics, intervals=intervals, sort=sort)))
 
@@ -614,9 +614,9 @@ def report(
     """Write a self-contained HTML leaderboard of saved results: sortable tables with intervals, legend, figures."""
     from toolkit.experiments import options
     from toolkit.experiments.compare import parse_list
-    from toolkit.experiments.layout import RunDirectory
-    from toolkit.experiments.report import write_leaderboard_report
     from toolkit.experiments.validation import check_out_file
+    from toolkit.reporting.report import write_leaderboard_report
+    from toolkit.results.layout import RunDirectory
 
     figure_options = options.figure_options(figure_format, dpi)
     target = check_out_file(out if out is not None else RunDirectory(results).report, "--out", (".html", ".htm"))

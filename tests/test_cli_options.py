@@ -13,9 +13,9 @@ from typer.testing import CliRunner
 
 import cli
 from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
-from toolkit.evaluation.view import FORMATS
-from toolkit.experiments.figures import FIGURE_KINDS
 from toolkit.predictors.recalibration import METHODS
+from toolkit.reporting.figures import FIGURE_KINDS
+from toolkit.reporting.view import FORMATS
 from toolkit.runs.runner import BACKENDS
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""Bootstrap intervals over pedestrians (toolkit.evaluation.bootstrap)."""
+"""Bootstrap intervals over pedestrians (toolkit.results.bootstrap)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from toolkit.errors import ConfigError
-from toolkit.evaluation.aggregate import AggregateOptions
-from toolkit.evaluation.bootstrap import (
+from toolkit.metrics.calibration import mean_absolute_calibration_error
+from toolkit.results.aggregate import AggregateOptions
+from toolkit.results.bootstrap import (
     PairedDifference,
     bootstrap_interval,
     bootstrap_replicates,
@@ -23,7 +24,6 @@ from toolkit.evaluation.bootstrap import (
     percentile_interval,
     resample_counts,
 )
-from toolkit.metrics.calibration import mean_absolute_calibration_error
 
 
 def loop_replicates(values, groups, n_resamples, seed):

@@ -10,7 +10,6 @@ import pytest
 
 from toolkit.data.protocols import Split
 from toolkit.errors import ConfigError
-from toolkit.evaluation.evaluate import evaluate
 from toolkit.forecast import Forecast
 from toolkit.metrics.coverage import mahalanobis_sq
 from toolkit.predictors.base import BasePredictor
@@ -29,6 +28,7 @@ from toolkit.predictors.recalibration import (
     mean_observed_speed,
 )
 from toolkit.predictors.registry import create_predictor, get_predictor
+from toolkit.scoring.evaluate import evaluate
 from toolkit.windows import Windows
 
 OBS, PRED = 8, 12
@@ -369,19 +369,19 @@ def test_a_window_too_small_for_the_level_is_refused(shifted_stream):
 
 # --------------------------------------------------------------------- the online column and mark
 def test_online_rows_are_a_column_of_the_leaderboard_and_marked_in_the_views(tmp_path):
-    from toolkit.evaluation.leaderboard import (
+    from toolkit.reporting.view import ONLINE_NOTE, ViewOptions, render_leaderboard
+    from toolkit.results.leaderboard import (
         RowValues,
         leaderboard_columns,
         leaderboard_row,
         read_leaderboard,
         write_csv,
     )
-    from toolkit.evaluation.view import ONLINE_NOTE, ViewOptions, render_leaderboard
 
     assert "online" in leaderboard_columns()
     labels = {"dataset": "eth", "protocol": "loo"}
-    rows = [leaderboard_row(RowValues({**labels, "predictor": "kalman-cv+aci"}, n_windows=5, online=True)),
-            leaderboard_row(RowValues({**labels, "predictor": "kalman-cv+conformal"}, n_windows=5, online=False))]
+    rows = [leaderboard_row(RowValues({**labels, "predictor": "kalman-cv+aci"}, facts={"n_windows": 5, "online": True})),
+            leaderboard_row(RowValues({**labels, "predictor": "kalman-cv+conformal"}, facts={"n_windows": 5, "online": False}))]
     path = tmp_path / "lb.csv"
     write_csv(rows, path)
     read = read_leaderboard(path)

@@ -235,16 +235,15 @@ def test_a_prediction_file_job_scores_its_file_and_names_it_when_it_fails(config
     """The job says which file it scores (not an override); a file changed since planning fails the job alone."""
     from dataclasses import asdict
 
-    from toolkit.runs.execute import execute_job
-    from toolkit.runs.records import scored_job
+    from toolkit.scoring.job import execute_job
 
     preds = write_predictions(tmp_path / "cv.npz", exported)
     cfg = CompareConfig(datasets=["eth"], data_dir=config.data_dir, predictions={"mine": str(preds)})
     (job,) = prediction_jobs(cfg)
     assert job.overrides == {} and job.prediction_file.path == str(preds.resolve())
     done = execute_job(job)
-    assert done.status == "ok" and scored_job(done).params == asdict(job.prediction_file)
+    assert done.status == "ok" and done.fact("params") == asdict(job.prediction_file)
     write_predictions(preds, exported, mean=constant_velocity(np.load(exported)["obs"], 0.4, 12) + 1.0)
     failed = execute_job(job)
     assert failed.status != "ok" and "changed since the run was set up" in failed.error
-    assert scored_job(failed).params == asdict(job.prediction_file)
+    assert failed.fact("params") == asdict(job.prediction_file)

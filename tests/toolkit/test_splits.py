@@ -14,13 +14,13 @@ import toolkit.data.splits as splits_module
 from toolkit.data.protocols import make_split
 from toolkit.data.splits import SplitSettings, build_split, clear_split_memo
 from toolkit.data.synthetic import write_synthetic_data
-from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.experiments.compare import CompareConfig, build_jobs, run_compare
 from toolkit.experiments.datasets import choice_settings, dataset_choices
 from toolkit.experiments.predictions import export_config_windows
-from toolkit.runs.execute import job_split_settings
+from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.jobs import JobSpec, PredictionFileRef, job_key
 from toolkit.runs.runner import RunOptions
+from toolkit.scoring.job import job_split_settings
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +157,7 @@ def test_a_comparison_builds_each_split_once(counted, synthetic_dir, tmp_path, b
     counted.clear()
     config.predictions = {"mine": str(tmp_path / "mine.npz")}
     output = run_compare(config, out=tmp_path / "board.csv", run=RunOptions(backend="inline", progress=False),
-                         aggregate=AggregateOptions(n_resamples=10, seed=0), by=by)
+                         aggregate=AggregateOptions(n_resamples=50, seed=0), by=by)
     assert output.summary.failed == 0 and {r["predictor"] for r in output.rows} == {"cv", "mine"}
     assert sorted(s.dataset for s in counted) == ["eth", "zara1"]
     assert set(counted.values()) == {1}, counted

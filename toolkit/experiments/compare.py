@@ -2,14 +2,14 @@
 
 The grid of jobs runs through :mod:`toolkit.runs` (results store, resume,
 parallel and Dask backends, fault isolation) and is summarised by
-:mod:`toolkit.evaluation.aggregate` (seeds, bootstrap intervals, means over datasets,
+:mod:`toolkit.results.aggregate` (seeds, bootstrap intervals, means over datasets,
 paired differences to a baseline, per-step curves, rows per stratum).
 
-Every job's windows carry their neighbours (:func:`toolkit.runs.execute.job_split_settings`),
+Every job's windows carry their neighbours (:func:`toolkit.scoring.job.job_split_settings`),
 so the leaderboard has the scene metrics (collisions, joint errors) of every
 predictor. With ``by`` (``category``, ``difficulty``), the strata of each
 split's test windows are computed once here, in this process, from the same
-split (:func:`toolkit.evaluation.strata.window_strata`), and every
+split (:func:`toolkit.scoring.strata.window_strata`), and every
 predictor's per-window values are cut by them.
 
 Every split (planning, prediction files, strata, and the jobs of the
@@ -32,21 +32,8 @@ from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.scenes import resolve_data_dir
 from toolkit.data.splits import SplitSettings, build_split
 from toolkit.errors import ConfigError, DataError, did_you_mean
-from toolkit.evaluation.aggregate import (
-    STRATUM,
-    AggregateOptions,
-    ScoredJob,
-    aggregate_jobs,
-    baseline_columns,
-    baseline_rows,
-    step_table,
-    step_table_columns,
-)
-from toolkit.evaluation.leaderboard import leaderboard_columns, write_csv
-from toolkit.evaluation.strata import check_by, window_strata
 from toolkit.experiments.config import CompareConfig
 from toolkit.experiments.datasets import choice_settings, dataset_choices, job_dt
-from toolkit.experiments.layout import RunDirectory
 from toolkit.experiments.predictions import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import (
@@ -56,10 +43,22 @@ from toolkit.predictors.registry import (
     load_plugin,
     registered_predictors,
 )
-from toolkit.runs.execute import job_split_settings
+from toolkit.results.aggregate import (
+    STRATUM,
+    AggregateOptions,
+    aggregate_jobs,
+    baseline_columns,
+    baseline_rows,
+    step_table,
+    step_table_columns,
+)
+from toolkit.results.layout import RunDirectory
+from toolkit.results.leaderboard import leaderboard_columns, write_csv
+from toolkit.results.result import JobResult
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import JobRecord, scored_job
 from toolkit.runs.runner import RunOptions, RunSummary, run_jobs
+from toolkit.scoring.job import EXECUTOR, job_split_settings
+from toolkit.scoring.strata import check_by, window_strata
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
@@ -181,21 +180,21 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
     return specs + prediction_jobs(config, choices)
 
 
-def stratified_jobs(records: list[JobRecord], by: tuple[str, ...]) -> list[ScoredJob]:
-    """The records as scored jobs, each successful one with the strata of its test windows.
+def stratified_jobs(records: list[JobResult], by: tuple[str, ...]) -> list[JobResult]:
+    """The results, each successful one with the strata of its test windows.
 
     The strata of a split are computed once (per dataset, protocol, lengths
     and, under ``random``, seed) from the split the jobs ran on
-    (:func:`toolkit.runs.execute.job_split_settings`). A job whose test windows are not that split's
+    (:func:`toolkit.scoring.job.job_split_settings`). A job whose test windows are not that split's
     (same pedestrians in the same order) gets no strata, with a warning.
 
     Parameters
     ----------
-    records : list of JobRecord
+    records : list of JobResult
     by : tuple of str
-        Among :data:`toolkit.evaluation.strata.STRATIFICATIONS`; empty: no strata.
+        Among :data:`toolkit.scoring.strata.STRATIFICATIONS`; empty: no strata.
     """
-    jobs = [scored_job(r) for r in records]
+    jobs = list(records)
     if not by:
         return jobs
     known: dict[SplitSettings, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
@@ -242,7 +241,7 @@ def run_grid(
     Finished jobs are kept in ``<out dir>/<out stem>.runs/store`` and skipped
     when the same command runs again (``run.fresh`` recomputes them). All
     files are written atomically; their paths are
-    :class:`toolkit.experiments.layout.RunDirectory`. One run at a time
+    :class:`toolkit.results.layout.RunDirectory`. One run at a time
     uses a run directory: a second run on the same ``out`` is refused in one
     line (:class:`toolkit.errors.BusyError`) while the first holds its lock;
     at start, the debris of killed earlier runs is swept.
@@ -261,7 +260,7 @@ def run_grid(
     by : tuple of str, or str
         ``category`` and/or ``difficulty``: adds rows per stratum of the test
         windows (column ``stratum``; ``all`` for the rows over every window),
-        see :mod:`toolkit.evaluation.strata`.
+        see :mod:`toolkit.scoring.strata`.
     """
     by = check_by(by)
     run = run or RunOptions()
@@ -280,7 +279,7 @@ def run_grid(
         if removed:
             log.info("removed %d file(s) left by killed runs under %s", len(removed), paths.run_dir)
         t0 = time.perf_counter()
-        summary = run_jobs(specs, paths, run)
+        summary = run_jobs(specs, paths, run, executor=EXECUTOR)
         t1 = time.perf_counter()
         rows, values = aggregate_jobs(stratified_jobs(summary.records, by), aggregate)
         paths.write_manifest([job_key(s) for s in specs])

@@ -10,9 +10,9 @@ and returning the typed object:
   (:class:`~toolkit.experiments.compare.CompareConfig`);
 - :func:`network_overrides` — the networks' budgets and the model cache (a dict of overrides);
 - :func:`run_options` — how the jobs run (:class:`~toolkit.runs.runner.RunOptions`);
-- :func:`aggregate_options` — the bootstrap (:class:`~toolkit.evaluation.aggregate.AggregateOptions`);
-- :func:`view_options` — how tables are printed (:class:`~toolkit.evaluation.view.ViewOptions`);
-- :func:`figure_options` — the figure files (:class:`~toolkit.experiments.plots.FigureOptions`).
+- :func:`aggregate_options` — the bootstrap (:class:`~toolkit.results.aggregate.AggregateOptions`);
+- :func:`view_options` — how tables are printed (:class:`~toolkit.reporting.view.ViewOptions`);
+- :func:`figure_options` — the figure files (:class:`~toolkit.reporting.plots.FigureOptions`).
 
 Every function raises :class:`toolkit.errors.ConfigError` naming the option at
 fault, as the command line spells it.
@@ -26,11 +26,8 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
-from toolkit.evaluation.aggregate import AggregateOptions
 from toolkit.evaluation.predictions import parse_prediction_options
-from toolkit.evaluation.view import ViewOptions
 from toolkit.experiments.compare import CompareConfig, parse_list, parse_seeds, with_recalibrated
-from toolkit.experiments.plots import FigureOptions
 from toolkit.experiments.validation import (
     check_device,
     check_dropout,
@@ -38,6 +35,9 @@ from toolkit.experiments.validation import (
     check_seeds,
     check_window,
 )
+from toolkit.reporting.plots import FigureOptions
+from toolkit.reporting.view import ViewOptions
+from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import RunOptions
 
 __all__ = [

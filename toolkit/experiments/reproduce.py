@@ -22,8 +22,20 @@ import numpy as np
 
 from toolkit._io import atomic_write_text
 from toolkit.data.splits import SplitSettings, build_split
-from toolkit.evaluation.aggregate import AggregateOptions
-from toolkit.evaluation.view import (
+from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
+from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
+from toolkit.metrics.table import LEADERBOARD_METRICS
+from toolkit.reporting.figures import load_run
+from toolkit.reporting.plots import FigureOptions
+from toolkit.reporting.report import (
+    FigureSection,
+    figure_context,
+    leaderboard_figures,
+    markdown_html,
+    render_template,
+    table_model,
+)
+from toolkit.reporting.view import (
     LEAKY_NOTE,
     ViewOptions,
     failures,
@@ -33,20 +45,8 @@ from toolkit.evaluation.view import (
     render_leaderboard,
     select_metrics,
 )
-from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
-from toolkit.experiments.figures import load_run
-from toolkit.experiments.layout import ReportDirectory
-from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
-from toolkit.experiments.plots import FigureOptions
-from toolkit.experiments.report import (
-    FigureSection,
-    figure_context,
-    leaderboard_figures,
-    markdown_html,
-    render_template,
-    table_model,
-)
-from toolkit.metrics.table import LEADERBOARD_METRICS
+from toolkit.results.aggregate import AggregateOptions
+from toolkit.results.layout import ReportDirectory
 from toolkit.runs.runner import RunOptions
 
 __all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "comparison_title",
@@ -279,7 +279,7 @@ def _figure_sections(report: ReportDirectory, datasets: list[str], options: Figu
     sections = []
     for protocol in PROTOCOLS_COMPARED:
         run = load_run(report.leaderboard(protocol).leaderboard)
-        flag = " (LEAKY)" if any(bool(r.row.get("leaky")) for r in run.records if r.row) else ""
+        flag = " (LEAKY)" if any(bool(r.fact("leaky")) for r in run.records) else ""
         for s in leaderboard_figures(run, report.figures / protocol, options, datasets=datasets,
                                      max_windows=1, kinds=("reliability", "steps", "windows")):
             s.anchor = f"{protocol}-{s.anchor}"
@@ -369,7 +369,7 @@ def run_reproduce(
     out_dir : str or Path
         Receives ``table1_random.csv``, ``table1_within.csv`` (with their side
         files and run stores), ``figures/``, ``report.html`` and ``report.md``
-        (:class:`toolkit.experiments.layout.ReportDirectory`).
+        (:class:`toolkit.results.layout.ReportDirectory`).
     predictors : list of str, optional
         Default: the six variants of the paper plus constant velocity.
     quick : bool

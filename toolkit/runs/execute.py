@@ -1,30 +1,82 @@
-"""Executing jobs in the current process: split, predictor, evaluation, record."""
+"""Executing jobs in the current process, by a job executor the runner is handed.
+
+The runner knows job specifications and results only: what one job does (make
+its split and predictor, evaluate, score) is the executor's, a function
+``execute(spec, context) -> JobResult`` named by its dotted name
+``"package.module:function"`` (worker processes import it by that name).
+The toolkit's own is :func:`toolkit.scoring.job.execute_job`
+(:data:`toolkit.scoring.job.EXECUTOR`).
+"""
 
 from __future__ import annotations
 
-import math
+import importlib
 import os
-import socket
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import dataclass, field
 from functools import partial
-from typing import Any
+from typing import Any, Protocol
 
-from toolkit.data.protocols import Split
-from toolkit.data.splits import SplitSettings, build_split
-from toolkit.errors import ToolkitError
-from toolkit.evaluation.evaluate import evaluate
-from toolkit.evaluation.predictions import prediction_file_predictor
-from toolkit.predictors.registry import create_predictor, load_plugin
-from toolkit.progress import Phase, phase_reporter, report_phase
+from toolkit.errors import ConfigError
+from toolkit.progress import Phase, phase_reporter
+from toolkit.results.result import JobResult
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.records import JobRecord, failed_record, job_record
 
-__all__ = ["execute_job", "execute_jobs", "job_split", "job_split_settings"]
+__all__ = ["JobContext", "JobExecutor", "execute_jobs", "resolve_executor", "THREADS_VARIABLE"]
 
 #: Environment variable with torch's thread count for the jobs of this process (set by the local backend).
 THREADS_VARIABLE = "TRAJ_TORCH_THREADS"
+
+
+@dataclass
+class JobContext:
+    """What a job executor is told about the process it runs in.
+
+    Attributes
+    ----------
+    cache : dict
+        Kept across the jobs of this process, for the executor's own use
+        (e.g. splits that later jobs on the same data share).
+    on_ready : callable, optional
+        To call with the job's key once it is set up, just before the work
+        whose clock the job reports (its predictor's fit).
+    worker : str
+        Label of the worker slot or process (``""``: the executor's default).
+    process_start : float
+        Seconds the worker process took from its launch to this job (its first; else 0).
+    """
+
+    cache: dict[Any, Any] = field(default_factory=dict)
+    on_ready: Callable[[str], None] | None = None
+    worker: str = ""
+    process_start: float = 0.0
+
+
+class JobExecutor(Protocol):
+    """Runs one job in this process and returns its result (a failed one when the job fails)."""
+
+    def __call__(self, spec: JobSpec, context: JobContext) -> JobResult: ...
+
+
+def resolve_executor(name: str) -> JobExecutor:
+    """The executor of the dotted name ``"package.module:function"``.
+
+    Raises
+    ------
+    ConfigError
+        When ``name`` is malformed or names nothing callable.
+    """
+    module_name, _, attr = str(name).partition(":")
+    if not module_name or not attr:
+        raise ConfigError(f"job executor {name!r} is not of the form 'package.module:function'")
+    try:
+        fn = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"job executor {name!r} cannot be imported: {exc}") from None
+    if not callable(fn):
+        raise ConfigError(f"job executor {name!r} is not callable")
+    return fn
 
 
 def _set_threads() -> None:
@@ -37,109 +89,10 @@ def _set_threads() -> None:
         torch.set_num_threads(max(1, int(threads)))
 
 
-def job_split_settings(spec: JobSpec) -> SplitSettings:
-    """What a job's split depends on, windows with neighbours: jobs with equal settings share one split.
-
-    Train, validation and test windows carry up to
-    :data:`~toolkit.data.neighbours.DEFAULT_MAX_NEIGHBOURS` neighbours
-    (:mod:`toolkit.data.neighbours`), so that interaction-aware predictors
-    see the other pedestrians (observed steps only, through
-    :meth:`~toolkit.windows.Windows.observed`) and the scene metrics apply.
-    """
-    return SplitSettings(
-        spec.dataset, spec.protocol, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
-        seed=spec.seed, dt=spec.dt, fps=spec.fps, fold=spec.fold, data_dir=spec.data_dir, source=spec.source,
-        neighbours=True,
-    )
-
-
-def job_split(spec: JobSpec) -> Split:
-    """The split a job runs on (:func:`toolkit.data.splits.build_split` of :func:`job_split_settings`)."""
-    return build_split(job_split_settings(spec))
-
-
-def execute_job(spec: JobSpec, splits: dict[SplitSettings, Split] | None = None,
-                on_ready: Callable[[str], None] | None = None,
-                on_phase: Callable[[str, Phase], None] | None = None, *, worker: str = "",
-                process_start: float = 0.0) -> JobRecord:
-    """Run one job in this process and return its record.
-
-    A predictor's failure becomes a failed record; a failure to set up the
-    job (unknown names, missing data, a broken plug-in) too.
-
-    Parameters
-    ----------
-    spec : JobSpec
-    splits : dict, optional
-        Splits of earlier jobs of this call, by :func:`job_split_settings`
-        (filled in); they stay at hand whatever the process's memo of splits
-        (:func:`toolkit.data.splits.build_split`) forgets.
-    on_ready : callable, optional
-        Called with the job's key once it is set up (plug-ins imported, data
-        read, predictor made), just before the predictor is fitted: the
-        moment the job's own clock starts.
-    on_phase : callable, optional
-        Called with the job's key and each :class:`~toolkit.progress.Phase`
-        the job reports (``loading``, then the evaluator's and the
-        predictor's own, see :func:`toolkit.progress.report_phase`).
-    worker : str
-        Label of the worker slot or process, kept in the record's timings
-        (:data:`toolkit.runs.records.TIMING_KEYS`); default ``<host>:<pid>``.
-    process_start : float
-        Seconds the worker process took from its launch to this job (its first).
-    """
-    key = job_key(spec)
-    with phase_reporter(partial(on_phase, key) if on_phase is not None else None):
-        return _execute(spec, key, {} if splits is None else splits, on_ready, worker, process_start)
-
-
-def _execute(spec: JobSpec, key: str, splits: dict[SplitSettings, Split], on_ready: Callable[[str], None] | None,
-             worker: str, process_start: float) -> JobRecord:
-    t0 = time.perf_counter()
-    cpu0 = time.process_time()
-    timings: dict[str, Any] = {
-        "worker": worker or f"{socket.gethostname()}:{os.getpid()}", "host": socket.gethostname(),
-        "pid": os.getpid(), "started": time.time(), "process_start": float(process_start),
-    }
-
-    def lap(phase: str, since: float) -> float:
-        now = time.perf_counter()
-        timings[phase] = now - since
-        return now
-
-    try:
-        mark = t0
-        for p in spec.plugins:
-            load_plugin(p, check_builtins=False)
-        mark = lap("plugins", mark)
-        skey = job_split_settings(spec)
-        if skey not in splits:
-            report_phase("loading")
-            splits[skey] = build_split(skey)
-        mark = lap("data", mark)
-        if spec.prediction_file is not None:
-            predictor = prediction_file_predictor(spec.predictor, **asdict(spec.prediction_file))
-        else:
-            predictor = create_predictor(spec.predictor, quick=spec.quick, overrides=spec.overrides)
-        mark = lap("create", mark)
-        if on_ready is not None:
-            on_ready(key)
-        result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
-        lap("score", mark)
-    except ToolkitError as exc:
-        return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)
-    for phase in ("fit_seconds", "predict_seconds"):  # the evaluation's own clocks; the rest is scoring
-        value = getattr(result, phase)
-        if not math.isnan(value):
-            timings["score"] -= value
-    timings["cpu"] = time.process_time() - cpu0
-    timings["fit_cpu"], timings["predict_cpu"] = result.fit_cpu_seconds, result.predict_cpu_seconds
-    return job_record(spec, result, splits[skey].test, seconds=time.perf_counter() - t0, timings=timings)
-
-
 def execute_jobs(
     specs: list[JobSpec],
-    on_record: Callable[[JobRecord], None],
+    executor: str,
+    on_record: Callable[[JobResult], None],
     on_start: Callable[[str], None] | None = None,
     on_ready: Callable[[str], None] | None = None,
     on_phase: Callable[[str, Phase], None] | None = None,
@@ -147,20 +100,25 @@ def execute_jobs(
     worker: str = "",
     launched: float | None = None,
 ) -> None:
-    """Run jobs in this process, one after the other.
+    """Run jobs in this process, one after the other, by the executor named ``executor``.
 
     ``on_start(key)`` is called before each job is set up, ``on_ready(key)``
     once it is set up, ``on_phase(key, phase)`` for each phase it reports
-    (see :func:`execute_job`), ``on_record(record)`` after it. Jobs on the
-    same data share its split. ``worker`` labels the records' timings;
-    ``launched`` (Unix time) is when this process was started, so that the
-    first job records the process's start-up.
+    (:func:`toolkit.progress.report_phase`), ``on_record(result)`` after it.
+    The jobs share one :attr:`JobContext.cache`. ``worker`` labels the
+    results' timings; ``launched`` (Unix time) is when this process was
+    started, so that the first job records the process's start-up.
     """
+    execute = resolve_executor(executor)
     if specs and os.environ.get(THREADS_VARIABLE):
         _set_threads()
-    splits: dict[SplitSettings, Split] = {}
+    cache: dict[Any, Any] = {}
     for i, spec in enumerate(specs):
+        key = job_key(spec)
         if on_start is not None:
-            on_start(job_key(spec))
+            on_start(key)
         start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
-        on_record(execute_job(spec, splits, on_ready, on_phase, worker=worker, process_start=start))
+        context = JobContext(cache, on_ready, worker, start)
+        with phase_reporter(partial(on_phase, key) if on_phase is not None else None):
+            result = execute(spec, context)
+        on_record(result)

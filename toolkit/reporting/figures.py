@@ -2,11 +2,11 @@
 
 A leaderboard ``<out>.csv`` written by ``compare``, ``sweep`` or
 ``reproduce`` has its job records under ``<out stem>.runs/``
-(:class:`toolkit.experiments.layout.RunDirectory`); each record keeps the
+(:class:`toolkit.results.layout.RunDirectory`); each record keeps the
 forecasts of a few test windows (the first ones, the most uncertain, the most
 wrong), the mean covariance per step, and per-window calibration curves
-(read through :mod:`toolkit.runs.records`). This module reads them back and
-draws :mod:`toolkit.experiments.plots` figures.
+(read through :mod:`toolkit.results.result`). This module reads them back and
+draws :mod:`toolkit.reporting.plots` figures.
 """
 
 from __future__ import annotations
@@ -21,27 +21,25 @@ import numpy as np
 
 from toolkit.choices import FIGURE_KINDS
 from toolkit.errors import ConfigError, DataMissingError
-from toolkit.evaluation.aggregate import (
+from toolkit.metrics.calibration import NOMINAL_LEVELS
+from toolkit.reporting import plots
+from toolkit.reporting.plots import FigureOptions
+from toolkit.results.aggregate import (
     AggregateOptions,
     GroupValues,
-    ScoredJob,
     aggregate_jobs,
 )
-from toolkit.evaluation.leaderboard import read_csv
-from toolkit.evaluation.strata import STRATIFICATIONS, STRATUM_COLUMN, partition_names, stratum_names
-from toolkit.experiments import plots
-from toolkit.experiments.layout import RunDirectory
-from toolkit.experiments.plots import FigureOptions
-from toolkit.metrics.calibration import NOMINAL_LEVELS
-from toolkit.runs.records import (
-    JobRecord,
+from toolkit.results.layout import RunDirectory
+from toolkit.results.leaderboard import read_csv
+from toolkit.results.result import (
+    JobResult,
     Showcase,
     mean_covariance,
     rank_counts,
-    scored_job,
     showcase,
 )
-from toolkit.runs.store import ResultStore
+from toolkit.results.store import ResultStore
+from toolkit.scoring.strata import STRATIFICATIONS, STRATUM_COLUMN, partition_names, stratum_names
 
 __all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "rank_figure",
            "step_figure", "sweep_figures", "strata_figure", "strata_figures", "all_figures", "draw_figures",
@@ -66,29 +64,27 @@ RELIABILITY_METRIC = "mace_2d"
 
 @dataclass
 class SavedRun:
-    """The rows of a leaderboard, the job records behind them, and those records as scored jobs."""
+    """The rows of a leaderboard and the job results behind them."""
 
     csv: Path
     rows: list[dict[str, Any]]
-    records: list[JobRecord]
-    jobs: list[ScoredJob]
+    records: list[JobResult]
     values: dict[tuple, GroupValues]
 
-    def records_of(self, dataset: str, predictor: str) -> list[JobRecord]:
+    def records_of(self, dataset: str, predictor: str) -> list[JobResult]:
         """Successful records of one (dataset, predictor), in grid order."""
-        return [r for r, j in zip(self.records, self.jobs) if j.status == "ok" and j.dataset == dataset
-                and j.predictor == predictor]
+        return [r for r in self.records if r.status == "ok" and r.dataset == dataset and r.predictor == predictor]
 
     def datasets(self) -> list[str]:
-        return list(dict.fromkeys(j.dataset for j in self.jobs))
+        return list(dict.fromkeys(j.dataset for j in self.records))
 
     def predictors(self) -> list[str]:
-        return list(dict.fromkeys(j.predictor for j in self.jobs))
+        return list(dict.fromkeys(j.predictor for j in self.records))
 
     def setting(self, dataset: str) -> str:
         """Dataset and protocol for figure titles: ``"eth (within)"``, ``"zara1 (random, LEAKY)"``."""
-        protocols = list(dict.fromkeys(j.protocol for j in self.jobs if j.dataset == dataset))
-        leaky = any(bool(j.leaky) for j in self.jobs if j.dataset == dataset)
+        protocols = list(dict.fromkeys(j.protocol for j in self.records if j.dataset == dataset))
+        leaky = any(bool(j.fact("leaky")) for j in self.records if j.dataset == dataset)
         return f"{dataset} ({', '.join(protocols) or 'unknown protocol'}{', LEAKY' if leaky else ''})"
 
 
@@ -106,9 +102,8 @@ def load_run(csv_path: str | Path) -> SavedRun:
     paths = RunDirectory(csv_path)
     store = ResultStore(paths.store)
     records = [r for r in (store.get(k) for k in paths.read_manifest()) if r is not None]
-    jobs = [scored_job(r) for r in records]
-    _, values = aggregate_jobs(jobs, AggregateOptions(n_resamples=0))
-    return SavedRun(csv_path, read_csv(csv_path), records, jobs, values)
+    _, values = aggregate_jobs(records, AggregateOptions(n_resamples=0))
+    return SavedRun(csv_path, read_csv(csv_path), records, values)
 
 
 def _pick(kept: Showcase, which: str | int) -> int:
@@ -187,7 +182,7 @@ def rank_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path:
                 options: FigureOptions | None = None) -> Path | None:
     """Multivariate rank histogram of each probabilistic predictor on one dataset (ranks pooled over its seeds).
 
-    The ranks are those the job records keep (:func:`toolkit.runs.records.rank_counts`):
+    The ranks are those the job records keep (:func:`toolkit.results.result.rank_counts`):
     flat for a calibrated forecaster, U-shaped when its paths are too narrow
     (under-dispersed), humped when too wide (over-dispersed).
     """
