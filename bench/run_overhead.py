@@ -14,7 +14,8 @@ Every run uses a fresh results directory, so nothing is skipped.
 
 Usage::
 
-    python bench/runner.py [--data-dir DIR] [--predictors kalman-cv,gp-regression] [--datasets eth,hotel,zara1,zara2]
+    python bench/run_overhead.py [--data-dir DIR] [--predictors kalman-cv,gp-regression]
+                                 [--datasets eth,hotel,zara1,zara2]
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ estimate with the measured times. Nothing is run: the figures are those of the m
 
 Usage::
 
-    python bench/schedule.py STORE [STORE ...] [--workers 2] [--datasets eth,univ] [--predictors cv,lstm-ens]
+    python bench/schedule_replay.py STORE [STORE ...] [--workers 2] [--datasets eth,univ] [--predictors cv,lstm-ens]
 
 ``STORE`` is a results store (``<out>.runs/store``), or the ``.runs`` folder
 or the CSV beside it.
