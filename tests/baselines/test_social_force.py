@@ -7,12 +7,12 @@ import pytest
 
 from baselines.constant_velocity import ConstantVelocity
 from baselines.social_force import CVAvoid, SocialForce, SocialForceGauss, _heading_frames, social_force_rollout
-from toolkit.conformance import ConformanceData, check_predictor, default_data
 from toolkit.data.synthetic import synthetic_recording
 from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.metrics.social import col_ii, segment_min_distance
+from toolkit.predictors.conformance import ConformanceData, check_predictor, default_data
 from toolkit.windows import Neighbours, Windows
 
 OBS, PRED, DT = 8, 12, 0.4

@@ -225,9 +225,6 @@ def test_plugin_registering_a_taken_name(tmp_path, clean_modules):
     path.write_text(PLUGIN_SOURCE.format(name="cv"))
     with pytest.raises(RegistryError, match="'cv' is already registered"):
         load_plugin(str(path))
-    # as in a worker process: the built-ins' entry points are checked all the same
-    with pytest.raises(RegistryError, match="'cv' is already registered"):
-        load_plugin(str(path), check_builtins=False)
 
 
 # --------------------------------------------------------------- entry points

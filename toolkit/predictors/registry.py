@@ -543,7 +543,7 @@ def register_recalibrated(name: str) -> RecalibratedFactory:
 
 
 # ------------------------------------------------------------------ plug-ins
-def load_plugin(spec: str, *, check_builtins: bool = True) -> str:
+def load_plugin(spec: str) -> str:
     """Import a user's module so that its ``@register_predictor`` calls run.
 
     A plug-in reusing a registered name, or a name an installed package
@@ -555,10 +555,6 @@ def load_plugin(spec: str, *, check_builtins: bool = True) -> str:
     spec : str
         A dotted module name importable from ``sys.path`` (or the working
         directory), or a path to a ``.py`` file.
-    check_builtins : bool
-        Deprecated, without effect: the built-in predictors used to be
-        imported first so that their names could be checked; their entry
-        points now are checked without importing them, in every process.
 
     Returns
     -------

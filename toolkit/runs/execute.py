@@ -110,7 +110,7 @@ def _execute(spec: JobSpec, key: str, splits: dict[tuple, Split], on_ready: Call
     try:
         mark = t0
         for p in spec.plugins:
-            load_plugin(p, check_builtins=False)
+            load_plugin(p)
         mark = lap("plugins", mark)
         skey = split_key(spec)
         if skey not in splits:
