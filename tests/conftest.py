@@ -73,3 +73,32 @@ def saved_run(tmp_path_factory, data_dir: Path):
 def saved_leaderboard(saved_run) -> Path:
     """The leaderboard CSV of :func:`saved_run`."""
     return saved_run[0]
+
+
+# ------------------------------------------------------- conformance, once
+#: The checks every conformance run of this session goes through (see ``tests/conformance_ledger.py``).
+LEDGER = None
+
+
+def pytest_configure(config):
+    """Record every conformance check run on a built-in predictor, to refuse a second run of the same one."""
+    global LEDGER
+    from tests.conformance_ledger import ConformanceLedger
+    from toolkit.predictors import conformance
+
+    LEDGER = ConformanceLedger()
+    LEDGER.install(conformance.CHECKS)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Fail the session when a built-in predictor went through the same conformance check in two tests."""
+    if LEDGER is not None and LEDGER.duplicates() and session.exitstatus == pytest.ExitCode.OK:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter):
+    if LEDGER is not None and LEDGER.duplicates():
+        terminalreporter.section("conformance checks run twice", red=True)
+        terminalreporter.line("tests/test_conformance.py runs every check on every registered predictor; run them "
+                              "elsewhere only on other data or another configuration:")
+        terminalreporter.line(LEDGER.report())

@@ -1,5 +1,5 @@
-"""Tests of kalman-adaptive: filterpy agreement, nesting of kalman-cv, learning on speed-dependent noise,
-conformance."""
+"""Tests of kalman-adaptive: filterpy agreement, nesting of kalman-cv, learning on speed-dependent noise
+(conformance: tests/test_conformance.py)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,6 @@ from toolkit.data.synthetic import synthetic_recording
 from toolkit.data.windowing import track_windows
 from toolkit.forecast import joint_step_blocks
 from toolkit.metrics.scores import gaussian_nll
-from toolkit.predictors.conformance import check_predictor
-from toolkit.predictors.registry import create_predictor
 from toolkit.windows import Windows
 
 
@@ -73,10 +71,6 @@ def test_bad_parameters_raise():
         KalmanAdaptive(accel_per_speed=-1.0).fit(w)
     with pytest.raises(ValueError, match=r"accel_std must have shape \(n,\)"):
         adaptive_forecast(w.obs, 12, 0.4, np.ones(2), 0.1)
-
-
-def test_conformance():
-    check_predictor(lambda: create_predictor("kalman-adaptive", tiny=True)).raise_if_failed()
 
 
 def test_same_marginal_scale_as_kalman_cv_for_constant_speed():

@@ -35,10 +35,9 @@ def neighbour_data() -> ConformanceData:
 
 
 @pytest.mark.parametrize("name", sorted(FACTORIES))
-@pytest.mark.parametrize("with_neighbours", [False, True])
-def test_conformance(name, with_neighbours):
-    data = neighbour_data() if with_neighbours else default_data()
-    check_predictor(FACTORIES[name], data).raise_if_failed()
+def test_conformance_with_neighbours(name):
+    """The suite on windows with neighbours (tests/test_conformance.py runs it on windows without)."""
+    check_predictor(FACTORIES[name], neighbour_data()).raise_if_failed()
 
 
 def head_on() -> Windows:
