@@ -45,6 +45,7 @@ def parse_printed(stdout: str) -> dict[tuple[str, str], dict[str, str]]:
     return out
 
 
+@pytest.mark.slow
 def test_compare_on_real_eth_matches_printed_table(tmp_path: Path, data_dir: Path) -> None:
     out = tmp_path / "lb.csv"
     res = run_cli("compare", "--datasets", "eth", "--predictors", "cv", "--data-dir", str(data_dir),
@@ -69,6 +70,7 @@ def test_compare_on_real_eth_matches_printed_table(tmp_path: Path, data_dir: Pat
     assert 0.5 < eth["ade"] < 1.5
 
 
+@pytest.mark.slow
 def test_random_protocol_is_flagged_leaky(tmp_path: Path, data_dir: Path) -> None:
     out = tmp_path / "lb.csv"
     res = run_cli("compare", "--datasets", "zara1", "--predictors", "cv", "--protocol", "random",
@@ -102,23 +104,27 @@ def test_unknown_dataset(data_dir: Path, tmp_path: Path) -> None:
     assert not (tmp_path / "x.csv").exists()
 
 
+@pytest.mark.slow
 def test_unknown_protocol(data_dir: Path, tmp_path: Path) -> None:
     res = run_cli("compare", "--protocol", "sideways", "--data-dir", str(data_dir), "--out", str(tmp_path / "x.csv"))
     _assert_one_line_error(res, "sideways")
 
 
+@pytest.mark.slow
 def test_unknown_predictor(data_dir: Path, tmp_path: Path) -> None:
     res = run_cli("compare", "--predictors", "cv,oracle9000", "--data-dir", str(data_dir),
                   "--out", str(tmp_path / "x.csv"))
     _assert_one_line_error(res, "oracle9000")
 
 
+@pytest.mark.slow
 def test_missing_data_directory(tmp_path: Path) -> None:
     missing = tmp_path / "nowhere"
     res = run_cli("compare", "--data-dir", str(missing), "--out", str(tmp_path / "x.csv"))
     _assert_one_line_error(res, str(missing), "data download")
 
 
+@pytest.mark.slow
 def test_missing_data_from_environment(tmp_path: Path) -> None:
     env = {"TRAJ_DATA_DIR": str(tmp_path / "empty")}
     res = run_cli("compare", "--out", str(tmp_path / "x.csv"), env=env)
@@ -134,6 +140,7 @@ def test_plugin_failing_to_import(tmp_path: Path, data_dir: Path) -> None:
     _assert_one_line_error(res, "no_such_module_anywhere")
 
 
+@pytest.mark.slow
 def test_plugin_predictor_is_compared(tmp_path: Path, data_dir: Path) -> None:
     plugin = tmp_path / "my_plugin.py"
     plugin.write_text(
@@ -156,6 +163,7 @@ def test_plugin_predictor_is_compared(tmp_path: Path, data_dir: Path) -> None:
     assert 0 <= df.loc[("eth", "stand-still"), "cs_x"] <= 100
 
 
+@pytest.mark.slow
 def test_failing_predictor_does_not_lose_other_rows(tmp_path: Path, data_dir: Path) -> None:
     plugin = tmp_path / "crashy.py"
     plugin.write_text(
@@ -195,6 +203,7 @@ def _copy_data(src: Path, dst: Path) -> Path:
     return dst
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "bad_line, needle",
     [

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 from typer.testing import CliRunner
 
 import cli
@@ -32,6 +33,7 @@ def compare(tmp_path: Path, *args: str):
     return res, out
 
 
+@pytest.mark.slow
 def test_csv_file_runs_resumes_and_recomputes_when_edited(tmp_path: Path) -> None:
     data = write_csv(tmp_path / "my.csv")
     args = ("--datasets", str(data), "--fps", "10", "--dt", "0.4")
@@ -73,6 +75,7 @@ def test_unknown_dataset_names_the_known_ones(tmp_path: Path) -> None:
     assert "path" in res.output
 
 
+@pytest.mark.slow
 def test_dataset_card_and_loo_folds(tmp_path: Path) -> None:
     walks = tmp_path / "walks"
     walks.mkdir()

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 from typer.testing import CliRunner
 
 import cli
+
+pytestmark = pytest.mark.slow
 
 
 def test_export_score_and_compare_with_predictions(data_dir, tmp_path):

@@ -190,6 +190,7 @@ def test_check_runs_the_conformance_suite_with_a_readable_report(tmp_path: Path)
     assert lines[-1].startswith("cause of the first failure (") and bad.stdout.count("(24, 13, 2)") == 2
 
 
+@pytest.mark.slow
 def test_predictors_lists_every_declared_name_fast_without_torch() -> None:
     code = ("import sys, runpy; sys.argv = ['cli.py', 'predictors']\n"
             "try:\n    runpy.run_path('cli.py', run_name='__main__')\nexcept SystemExit:\n    pass\n"

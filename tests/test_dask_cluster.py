@@ -6,12 +6,15 @@ import json
 from pathlib import Path
 
 import pandas as pd
+import pytest
 from dask.distributed import LocalCluster
 
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.experiments.compare import CompareConfig, run_compare
 from toolkit.runs.records import job_timings
 from toolkit.runs.runner import RunOptions
+
+pytestmark = pytest.mark.slow
 
 #: Columns (and keys of fit_info) that are clocks: they differ between any two runs.
 CLOCKS = ["created_at", "fit_seconds", "predict_seconds"]

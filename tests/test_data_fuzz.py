@@ -12,6 +12,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -66,6 +67,7 @@ def corrupt(lines: list[str], how: str, where: int, sep: str) -> bytes:
     return data
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(rs=rows, how=corruptions, where=st.integers(0, 1000), fmt=st.sampled_from(["tab", "space", "csv"]),
        obs_len=st.integers(2, 4), pred_len=st.integers(1, 3))
@@ -105,6 +107,7 @@ def test_duplicate_rows_name_both_lines(tmp_path: Path) -> None:
         raise AssertionError("duplicate rows were accepted")
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(rs=rows, how=corruptions, where=st.integers(0, 100), fmt=st.sampled_from(["tab", "space", "csv", "csv_header"]))
 def test_the_fast_reader_gives_exactly_the_rows_of_the_line_by_line_reader(rs, how, where, fmt):

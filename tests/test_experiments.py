@@ -18,6 +18,8 @@ from toolkit.data.synthetic import write_synthetic_data
 from toolkit.evaluation.leaderboard import leaderboard_columns
 from toolkit.experiments.layout import RunDirectory
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--epochs", "1", "--bootstrap", "50", "--quiet"]
 

@@ -54,6 +54,7 @@ def _same_rows(a: pd.DataFrame, b: pd.DataFrame) -> None:
 
 
 # ----------------------------------------------------------------- huge values
+@pytest.mark.slow
 def test_a_huge_coordinate_fails_its_jobs_with_a_reason_and_the_rest_is_written(synthetic_dir, tmp_path):
     damaged = tmp_path / "data"
     for p in synthetic_dir.rglob("*.txt"):
@@ -142,6 +143,7 @@ def clean_run(synthetic_dir, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how", DAMAGES)
 def test_a_damaged_record_is_reported_moved_aside_and_recomputed(how, synthetic_dir, clean_run, tmp_path, caplog):
     out = tmp_path / "lb.csv"
@@ -189,6 +191,7 @@ def _cli(*args: str, **kw) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, **kw)
 
 
+@pytest.mark.slow
 def test_a_second_run_on_the_same_output_is_refused_and_never_touches_the_first(synthetic_dir, tmp_path):
     out = tmp_path / "lb.csv"
     common = ["compare", "--plugin", RUNNER_PLUGINS, "--datasets", "eth", "--data-dir", str(synthetic_dir),
@@ -244,6 +247,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_a_child_a_plugin_leaves_behind_is_killed_with_its_worker(synthetic_dir, tmp_path, monkeypatch):
     pid_file = tmp_path / "child.pid"
     monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
@@ -257,6 +261,7 @@ def test_a_child_a_plugin_leaves_behind_is_killed_with_its_worker(synthetic_dir,
     assert not _alive(pid)
 
 
+@pytest.mark.slow
 def test_the_job_clock_starts_when_the_worker_is_ready(synthetic_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("TRAJ_TEST_IMPORT_DELAY", "3")  # the plug-in takes 3 s to import, in every worker
     res = run_compare(_config(synthetic_dir, datasets=["eth"], predictors=["slow-start-cv"], plugins=[PROCESS_PLUGINS]),
@@ -265,6 +270,7 @@ def test_the_job_clock_starts_when_the_worker_is_ready(synthetic_dir, tmp_path, 
 
 
 # ------------------------------------------------------------------- Dask
+@pytest.mark.slow
 def test_losing_the_dask_cluster_fails_the_unfinished_jobs_and_writes_the_rest(synthetic_dir, tmp_path):
     from dask.distributed import LocalCluster
 
@@ -305,6 +311,7 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("who", ["parent", "everyone"])
 def test_ctrl_c_stops_the_run_keeps_its_rows_and_leaves_no_worker(synthetic_dir, tmp_path, who):
     """SIGINT to the parent (a terminal's Ctrl-C: workers run in sessions of their own) or to every process

@@ -131,6 +131,7 @@ def test_the_graph_sees_function_level_imports(tmp_path: Path) -> None:
     assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
+@pytest.mark.slow
 def test_no_import_circles() -> None:
     graph = import_graph()
     assert len(graph) > 30, "the project's modules were not found"
@@ -138,6 +139,7 @@ def test_no_import_circles() -> None:
     assert not found, "import circles: " + "; ".join(" <-> ".join(c) for c in found)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plugin", PLUGIN_PACKAGES)
 def test_toolkit_never_imports_the_builtin_predictor_packages(plugin: str) -> None:
     """Built-in predictors reach the toolkit through entry points, like any plug-in."""

@@ -30,6 +30,7 @@ def _phases(summary, key: str) -> list[str]:
     return [n for i, n in enumerate(names) if i == 0 or names[i - 1] != n]  # consecutive repeats once
 
 
+@pytest.mark.slow
 def test_the_parent_sees_each_training_epoch_and_its_loss_from_a_worker(synthetic: Path, tmp_path: Path) -> None:
     """A real LSTM trained for two epochs in a worker process: the parent's state holds every phase."""
     config = CompareConfig(datasets=["zara1"], predictors=["lstm"], data_dir=synthetic, quick=True,
@@ -48,6 +49,7 @@ def test_the_parent_sees_each_training_epoch_and_its_loss_from_a_worker(syntheti
     assert events[0] == "started" and events[-1] == "done" and events.count("done") == 1
 
 
+@pytest.mark.slow
 def test_a_broken_progress_file_does_not_fail_the_run(synthetic: Path, tmp_path: Path) -> None:
     """A predictor that scribbles over its worker's progress file: the job succeeds, the counts are right."""
     config = CompareConfig(datasets=["zara1"], predictors=["scribbler", "cv"], data_dir=synthetic, plugins=[PLUGIN])

@@ -30,6 +30,7 @@ def assert_drawn(png: Path, dpi: int) -> None:
     assert (pixels < 0.5).mean() > 0.005, f"{png} has almost no ink"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("formats,dpi", [(("png", "pdf"), 200), (("png",), 120)])
 def test_figures_exist_in_every_format_at_the_requested_dpi(tmp_path: Path, saved_leaderboard: Path, formats,
                                                             dpi: int) -> None:
@@ -68,6 +69,7 @@ def test_leaky_rows_are_flagged_in_the_report(tmp_path: Path, saved_leaderboard:
     assert "eth · random (LEAKY)" in html  # and in the contents
 
 
+@pytest.mark.slow
 def test_report_in_a_real_browser(tmp_path: Path, saved_leaderboard: Path) -> None:
     from playwright.sync_api import sync_playwright
 

@@ -79,6 +79,7 @@ def test_job_keys_are_stable_and_configuration_sensitive(data_dir: str) -> None:
     assert not set(job_key(s) for s in a) & set(job_key(s) for s in c)
 
 
+@pytest.mark.slow
 def test_rerun_skips_finished_jobs_and_fresh_recomputes(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
     first = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, run=RunOptions(n_jobs=2, progress=False))
@@ -91,6 +92,7 @@ def test_rerun_skips_finished_jobs_and_fresh_recomputes(tmp_path: Path, data_dir
     assert fresh.summary.computed == 2
 
 
+@pytest.mark.slow
 def test_sigkill_then_rerun_gives_the_same_csv(tmp_path: Path, data_dir: str) -> None:
     args = [sys.executable, str(ROOT / "cli.py"), "compare", "--plugin", PLUGIN, "--datasets", "eth,zara1,zara2",
             "--predictors", "jitter-cv", "--seeds", "0,1", "--data-dir", str(data_dir), "--quiet", "--jobs", "1"]
@@ -114,6 +116,7 @@ def test_sigkill_then_rerun_gives_the_same_csv(tmp_path: Path, data_dir: str) ->
     pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(pd.read_csv(reference)))
 
 
+@pytest.mark.slow
 def test_seeds_give_mean_and_std(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
     res = run_compare(config(data_dir, ["jitter-cv", "cv"], seeds=[0, 1, 2]), out=out, run=RunOptions(progress=False))
@@ -130,6 +133,7 @@ def test_seeds_give_mean_and_std(tmp_path: Path, data_dir: str) -> None:
     assert df.loc[("eth", "cv"), "n_seeds"] == 1 and pd.isna(df.loc[("eth", "cv"), "ade_seed_std"])
 
 
+@pytest.mark.slow
 def test_failures_are_isolated(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
     res = run_compare(config(data_dir, ["cv", "sleeper", "killed", "not-psd", "inf-maker"], datasets=["eth"]),
@@ -147,6 +151,7 @@ def test_failures_are_isolated(tmp_path: Path, data_dir: str) -> None:
     assert again.skipped == 1 and again.computed == 1
 
 
+@pytest.mark.slow
 def test_dask_backend_on_a_local_cluster(tmp_path: Path, data_dir: str) -> None:
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -167,6 +172,7 @@ def test_dask_backend_on_a_local_cluster(tmp_path: Path, data_dir: str) -> None:
                     RunOptions(progress=False)).skipped == 4
 
 
+@pytest.mark.slow
 def test_baseline_differences(tmp_path: Path, data_dir: str) -> None:
     out = tmp_path / "lb.csv"
     run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, baseline="cv", run=RunOptions(progress=False))
@@ -183,6 +189,7 @@ def test_baseline_differences(tmp_path: Path, data_dir: str) -> None:
     assert cv_eth["coverage_95"].isna().all()
 
 
+@pytest.mark.slow
 def test_timeout_counts_each_job_of_a_group_separately(tmp_path: Path, data_dir: str) -> None:
     # both predictors run in one worker process (one group); each takes ~3 s, together more than the timeout
     res = run_compare(config(data_dir, ["jitter-cv", "jitter-cv-2"], datasets=["eth"], overrides={"delay": 3.0}),
@@ -190,6 +197,7 @@ def test_timeout_counts_each_job_of_a_group_separately(tmp_path: Path, data_dir:
     assert res.summary.failed == 0, [r.error for r in res.summary.records]
 
 
+@pytest.mark.slow
 def test_fresh_rerun_of_a_now_failing_job_reports_the_failure(tmp_path: Path, data_dir: str, monkeypatch) -> None:
     out = tmp_path / "lb.csv"
     assert run_compare(config(data_dir, ["flaky"], datasets=["eth"]), out=out,
@@ -203,6 +211,7 @@ def test_fresh_rerun_of_a_now_failing_job_reports_the_failure(tmp_path: Path, da
     assert row["n_windows"] == 99  # the failed row still says what it was run on
 
 
+@pytest.mark.slow
 def test_duplicate_seeds_and_names_run_once(tmp_path: Path, data_dir: str) -> None:
     res = run_compare(config(data_dir, ["jitter-cv", "jitter-cv"], datasets=["eth"], seeds=[0, 0, 1]),
                       out=tmp_path / "lb.csv", run=RunOptions(progress=False))

@@ -22,6 +22,8 @@ from toolkit.experiments.report import figure_context, leaderboard_figures
 from toolkit.metrics.categories import CATEGORIES, SUBTYPES
 from toolkit.metrics.table import SCENE_METRICS, metric_spec
 
+pytestmark = pytest.mark.slow
+
 runner = CliRunner()
 PREDICTORS = ("cv", "kalman-cv", "cv-avoid")
 

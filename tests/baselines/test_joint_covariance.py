@@ -127,12 +127,14 @@ def kalman_on_walkers(walkers):
     return predictor, result
 
 
+@pytest.mark.slow
 def test_kalman_learns_the_generators_noise(kalman_on_walkers):
     predictor, _ = kalman_on_walkers
     assert predictor.accel_std_ == pytest.approx(PROCESS_STD, rel=0.1)
     assert predictor.meas_std_ == pytest.approx(MEAS_STD, rel=0.1)
 
 
+@pytest.mark.slow
 def test_kalman_best_of_20_beats_its_mean_path(kalman_on_walkers):
     _, result = kalman_on_walkers
     values = result.per_window
@@ -141,12 +143,14 @@ def test_kalman_best_of_20_beats_its_mean_path(kalman_on_walkers):
     assert result.sample_kind == "joint"
 
 
+@pytest.mark.slow
 def test_kalman_whole_path_coverage_is_nominal(kalman_on_walkers):
     _, result = kalman_on_walkers
     assert result.per_window["coverage_path_95"].mean() == pytest.approx(95.0, abs=2.0)
     assert result.per_window["coverage_95"].mean() == pytest.approx(95.0, abs=2.0)
 
 
+@pytest.mark.slow
 def test_joint_sampling_lowers_the_path_energy_score(kalman_on_walkers, walkers):
     from toolkit.metrics.trajectory import path_energy_score
 

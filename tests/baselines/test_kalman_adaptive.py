@@ -49,6 +49,7 @@ def test_zero_speed_coefficient_is_kalman_cv():
     np.testing.assert_allclose(observed_speed(np.array([[[0, 0], [0.3, 0.4], [0.3, 1.4]]]), 0.5), [1.5])
 
 
+@pytest.mark.slow
 def test_learns_speed_dependent_noise_and_beats_kalman_cv_held_out():
     train, test = _speed_dependent_walkers(1, 600), _speed_dependent_walkers(2, 600)
     adaptive = KalmanAdaptive().fit(train)
@@ -73,6 +74,7 @@ def test_bad_parameters_raise():
         adaptive_forecast(w.obs, 12, 0.4, np.ones(2), 0.1)
 
 
+@pytest.mark.slow
 def test_same_marginal_scale_as_kalman_cv_for_constant_speed():
     # sanity: with the speeds all equal, the learned noise at that speed matches kalman-cv's
     rec = synthetic_recording(n_agents=800, n_steps=20, process_std=0.3, measurement_std=0.05, speed=(1.0, 1.0),

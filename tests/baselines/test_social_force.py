@@ -34,6 +34,7 @@ def neighbour_data() -> ConformanceData:
     return ConformanceData(w.subset(~is_test & ~is_val), w.subset(is_val), w.subset(is_test))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(FACTORIES))
 def test_conformance_with_neighbours(name):
     """The suite on windows with neighbours (tests/test_conformance.py runs it on windows without)."""

@@ -31,6 +31,7 @@ def _fit(name, data, cache_dir, **overrides):
     )
 
 
+@pytest.mark.slow
 def test_second_fit_in_a_new_process_loads_from_disk(data, tmp_path):
     first = _fit("lstm-mc", data, tmp_path)
     assert first.describe_fit()["cache"] == "trained"

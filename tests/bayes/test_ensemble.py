@@ -41,6 +41,7 @@ def test_grouping_refuses_layers_it_does_not_know():
         _grouped_template(net, 2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arch", sorted(SIZES))
 def test_vectorised_training_gives_the_members_of_one_by_one_training(arch):
     x, y = _data(96, 1)

@@ -112,6 +112,7 @@ def _ade_and_coverage(predictor, windows):
     return float(np.linalg.norm(diff, axis=-1).mean()), coverage
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["lstm-het", "lstm-ens"])
 def test_gaussian_head_learns_and_covers_held_out_walkers(name, walkers, tmp_path):
     train, val, test = walkers

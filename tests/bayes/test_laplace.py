@@ -37,6 +37,7 @@ def walkers():
     return train, val, test
 
 
+@pytest.mark.slow
 def test_laplace_variant_reuses_its_base_model_and_keeps_its_cache_key(tmp_path):
     data = default_data()
     train, val, test = data.train, data.val, data.test
@@ -101,6 +102,7 @@ def _ade_and_coverages(predictor, windows):
     return float(np.linalg.norm(diff, axis=-1).mean()), step, path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["lstm-la"])
 def test_laplace_learns_and_covers_held_out_walkers(name, walkers, tmp_path):
     train, val, test = walkers
@@ -157,6 +159,7 @@ def _cli_without_laplace(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_cli_without_laplace_torch_lists_them_and_refuses_one_in_a_line(tmp_path):
     listed = _cli_without_laplace("predictors")
     assert listed.returncode == 0

@@ -32,6 +32,7 @@ def _ade(predictor, windows) -> float:
     return float(np.linalg.norm(forecast.mean - windows.future, axis=-1).mean())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["lstm", "cnn", "cnn-lstm-mc"])
 def test_network_learns_constant_velocity(name, scene, tmp_path):
     train, val, test = scene

@@ -335,6 +335,7 @@ def known_truth():
     return forecast, windows.future
 
 
+@pytest.mark.slow
 def test_oracle_matches_kalman_cv_when_available():
     windows = known_truth_windows().subset(np.arange(200))
     oracle = OracleKalman().fit(windows).predict(windows.observed(), 12)
@@ -347,6 +348,7 @@ def test_oracle_matches_kalman_cv_when_available():
     np.testing.assert_allclose(kf.cov, oracle.cov, rtol=2e-2)
 
 
+@pytest.mark.slow
 def test_exact_predictive_is_calibrated(known_truth):
     forecast, truth = known_truth
     assert forecast.n > 8000
@@ -356,6 +358,7 @@ def test_exact_predictive_is_calibrated(known_truth):
         assert np.max(np.abs(curve - LEVELS)) < 0.03, curve_fn.__name__
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [0.25, 4.0])
 def test_scaled_covariance_matches_the_chi_square_formula(known_truth, scale):
     forecast, truth = known_truth
@@ -375,6 +378,7 @@ def test_scaled_covariance_matches_the_chi_square_formula(known_truth, scale):
         assert signed > 0.15 and axis_signed > 0.1 and region_signed > 0.1
 
 
+@pytest.mark.slow
 def test_fallback_oracle_is_calibrated_too(known_truth):
     _, truth = known_truth
     windows = known_truth_windows()

@@ -17,6 +17,7 @@ FAMILIES = ("errors", "coverage", "calibration", "scores", "best_of_k", "traject
 ENGINE = ("toolkit.metrics._checks", "toolkit.metrics._sampling", "toolkit.metrics._kde")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("family", FAMILIES)
 def test_families_import_only_the_engine(family):
     deps = import_graph()[f"toolkit.metrics.{family}"]
@@ -24,6 +25,7 @@ def test_families_import_only_the_engine(family):
     assert deps <= allowed, f"toolkit.metrics.{family} imports {sorted(deps - allowed)}"
 
 
+@pytest.mark.slow
 def test_the_engine_imports_no_family():
     graph = import_graph()
     for module in ENGINE:

@@ -35,6 +35,7 @@ def test_class_object_and_name(data_dir):
     assert np.isnan(eth.loc["cv", "nll"])
 
 
+@pytest.mark.slow
 def test_names_only_run_on_workers_and_store_is_reused(data_dir, tmp_path):
     out = tmp_path / "nb.csv"
     first = toolkit.compare(["eth"], ["cv"], data_dir=data_dir, bootstrap=0, out=out, n_jobs=1)

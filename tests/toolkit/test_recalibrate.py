@@ -146,6 +146,7 @@ def test_scale_forecast_of_gaussian_and_samples():
 
 
 # ------------------------------------------------------------------ wrappers
+@pytest.mark.slow
 def test_conformal_wrapper_reaches_nominal_coverage_on_held_out_windows(calibration_and_test):
     cal, test = calibration_and_test
     inner = OracleKalman(cov_scale=0.1)  # ellipses far too small: about 26 % coverage at 95 %
@@ -169,6 +170,7 @@ def test_conformal_wrapper_reaches_nominal_coverage_on_held_out_windows(calibrat
         assert info["n_calibration"] == len(cal)
 
 
+@pytest.mark.slow
 def test_conformal_per_step_fixes_a_horizon_dependent_miscalibration(calibration_and_test):
     cal, test = calibration_and_test
     raw = StepDistortedKalman().fit(cal).predict(test.observed(), 12)
@@ -177,6 +179,7 @@ def test_conformal_per_step_fixes_a_horizon_dependent_miscalibration(calibration
     np.testing.assert_allclose(coverage_95(wrapper.predict(test.observed(), 12), test.future), 0.95, atol=0.015)
 
 
+@pytest.mark.slow
 def test_variance_scaling_wrapper_calibrates(calibration_and_test):
     cal, test = calibration_and_test
     wrapper = VarianceScaling(inner=OracleKalman(cov_scale=0.1)).fit(cal, cal)

@@ -431,6 +431,7 @@ def test_threads_asking_for_one_composite_name_share_it(unique_name):
     assert len({id(i.factory) for i in infos}) == 1
 
 
+@pytest.mark.slow
 def test_the_builtins_load_by_name_without_the_others(tmp_path):
     """``cv`` comes without the networks (and torch); ``lstm`` brings them."""
     code = (

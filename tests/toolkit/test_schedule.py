@@ -115,6 +115,7 @@ def _csv(records, specs, path: Path) -> pd.DataFrame:
 PLUGIN = str(Path(__file__).resolve().parents[1] / "plugins" / "schedule_plugins.py")
 
 
+@pytest.mark.slow
 def test_the_leaderboard_is_the_same_whatever_the_order_of_the_jobs(synthetic_dir: Path, tmp_path: Path) -> None:
     config = CompareConfig(datasets=["eth", "zara1"], predictors=["cv", "slow-heavy"], protocol="loo",
                            data_dir=str(synthetic_dir), quick=True, plugins=[PLUGIN])
