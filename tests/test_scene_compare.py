@@ -22,6 +22,8 @@ from toolkit.reporting.report import figure_context, leaderboard_figures
 from toolkit.results.leaderboard import read_leaderboard
 from toolkit.scoring.strata import partition_names, stratum_names
 
+pytestmark = pytest.mark.slow
+
 runner = CliRunner()
 PREDICTORS = ("cv", "kalman-cv", "cv-avoid")
 

@@ -7,12 +7,12 @@ import pytest
 
 from baselines.constant_velocity import ConstantVelocity
 from baselines.social_force import CVAvoid, SocialForce, SocialForceGauss, _heading_frames, social_force_rollout
-from toolkit.conformance import ConformanceData, check_predictor, default_data
 from toolkit.data.synthetic import synthetic_recording
 from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.metrics.social import col_ii, segment_min_distance
+from toolkit.predictors.conformance import ConformanceData, check_predictor, default_data
 from toolkit.windows import Neighbours, Windows
 
 OBS, PRED, DT = 8, 12, 0.4
@@ -34,11 +34,11 @@ def neighbour_data() -> ConformanceData:
     return ConformanceData(w.subset(~is_test & ~is_val), w.subset(is_val), w.subset(is_test))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(FACTORIES))
-@pytest.mark.parametrize("with_neighbours", [False, True])
-def test_conformance(name, with_neighbours):
-    data = neighbour_data() if with_neighbours else default_data()
-    check_predictor(FACTORIES[name], data).raise_if_failed()
+def test_conformance_with_neighbours(name):
+    """The suite on windows with neighbours (tests/test_conformance.py runs it on windows without)."""
+    check_predictor(FACTORIES[name], neighbour_data()).raise_if_failed()
 
 
 def head_on() -> Windows:

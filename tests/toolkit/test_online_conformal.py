@@ -380,8 +380,8 @@ def test_online_rows_are_a_column_of_the_leaderboard_and_marked_in_the_views(tmp
 
     assert "online" in leaderboard_columns()
     labels = {"dataset": "eth", "protocol": "loo"}
-    rows = [leaderboard_row(RowValues({**labels, "predictor": "kalman-cv+aci"}, facts={"n_windows": 5, "online": True})),
-            leaderboard_row(RowValues({**labels, "predictor": "kalman-cv+conformal"}, facts={"n_windows": 5, "online": False}))]
+    rows = [leaderboard_row(RowValues({**labels, "predictor": name}, facts={"n_windows": 5, "online": online}))
+            for name, online in (("kalman-cv+aci", True), ("kalman-cv+conformal", False))]
     path = tmp_path / "lb.csv"
     write_csv(rows, path)
     read = read_leaderboard(path)

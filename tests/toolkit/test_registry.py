@@ -225,9 +225,6 @@ def test_plugin_registering_a_taken_name(tmp_path, clean_modules):
     path.write_text(PLUGIN_SOURCE.format(name="cv"))
     with pytest.raises(RegistryError, match="'cv' is already registered"):
         load_plugin(str(path))
-    # as in a worker process: the built-ins' entry points are checked all the same
-    with pytest.raises(RegistryError, match="'cv' is already registered"):
-        load_plugin(str(path), check_builtins=False)
 
 
 # --------------------------------------------------------------- entry points
@@ -434,6 +431,7 @@ def test_threads_asking_for_one_composite_name_share_it(unique_name):
     assert len({id(i.factory) for i in infos}) == 1
 
 
+@pytest.mark.slow
 def test_the_builtins_load_by_name_without_the_others(tmp_path):
     """``cv`` comes without the networks (and torch); ``lstm`` brings them (the grid's table is light)."""
     code = (

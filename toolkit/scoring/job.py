@@ -108,7 +108,7 @@ def _execute(spec: JobSpec, key: str, splits: dict[SplitSettings, Split], on_rea
     try:
         mark = t0
         for p in spec.plugins:
-            load_plugin(p, check_builtins=False)
+            load_plugin(p)
         mark = lap("plugins", mark)
         skey = job_split_settings(spec)
         if skey not in splits:
