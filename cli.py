@@ -436,7 +436,7 @@ def export_windows(
 ) -> None:
     """Write the test windows of a split (observed steps only) and their fingerprint, for forecasters run elsewhere."""
     from toolkit.experiments import options
-    from toolkit.experiments.predictions import export_config_windows
+    from toolkit.experiments.prediction_jobs import export_config_windows
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
                                     stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps)

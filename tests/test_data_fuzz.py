@@ -16,8 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from toolkit.data.cutting import social_gan_windows, track_windows
 from toolkit.data.recordings import load_recording
-from toolkit.data.windowing import social_gan_windows, track_windows
 from toolkit.errors import DataError
 
 LINE_REF = re.compile(r"\.(txt|csv):\d+: ")

@@ -20,7 +20,7 @@ import pytest
 
 from toolkit.data import load_recording
 from toolkit.errors import ToolkitError
-from toolkit.evaluation.predictions import read_predictions
+from toolkit.predictors.prediction_files import read_predictions
 
 CORPUS = Path(__file__).resolve().parent / "fixtures" / "hostile"
 FILES = sorted(p for p in CORPUS.iterdir() if p.is_file() and p.suffix != ".py")

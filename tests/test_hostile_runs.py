@@ -171,7 +171,7 @@ def test_one_record_that_cannot_be_aggregated_fails_its_row_only():
     peds = np.array([f"p{i % 5}" for i in range(20)])
 
     def job(predictor: str, ade: np.ndarray) -> JobResult:
-        return make_result("eth", "within", predictor, n_windows=20, pedestrians=peds,
+        return make_result("eth", "within", predictor, n_windows=20, agents=peds,
                            values={"ade": ade, "fde": ade * 2}, fit_seconds=0.0, predict_seconds=0.0)
 
     good = rng.uniform(0.2, 0.5, 20)

@@ -174,9 +174,9 @@ def _under(module: str, prefixes: tuple[str, ...]) -> bool:
 
 
 #: What the job runner must never reach: it is handed the function that runs a job and knows specs and results only.
-SCORING_AND_ABOVE = ("toolkit.scoring", "toolkit.evaluation", "toolkit.reporting", "toolkit.experiments",
+SCORING_AND_ABOVE = ("toolkit.scoring", "toolkit.reporting", "toolkit.experiments",
                      "toolkit.results.aggregate", "toolkit.results.bootstrap", "toolkit.results.leaderboard",
-                     "toolkit.results.steps")
+                     "toolkit.results.step_rows")
 
 #: Rooms along the pipeline, and what each must never import (directly or through another module).
 ROOMS = {

@@ -18,8 +18,8 @@ from baselines.gp import (
     shared_kernel_lml,
     time_kernel,
 )
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.predictors.registry import create_predictor
 

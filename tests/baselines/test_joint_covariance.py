@@ -8,8 +8,8 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 
 from baselines.gp import GPRegression, GPTime, _future_times, _obs_times
 from baselines.kalman import KalmanCV, KalmanIMM, cv_forecast, cv_joint_covariance
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.gaussian import clean_covariance, joint_step_blocks
 
 PROCESS_STD, MEAS_STD = 0.3, 0.1

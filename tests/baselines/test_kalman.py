@@ -17,8 +17,8 @@ from baselines.kalman import (
     imm_forecast,
     imm_forecast_filterpy,
 )
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.metrics.coverage import coverage_2d
 from toolkit.predictors.registry import create_predictor

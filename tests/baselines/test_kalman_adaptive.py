@@ -8,8 +8,8 @@ import pytest
 
 from baselines.kalman import KalmanCV, cv_forecast_filterpy
 from baselines.kalman_adaptive import KalmanAdaptive, adaptive_forecast, observed_speed
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.forecast import joint_step_blocks
 from toolkit.metrics.scores import gaussian_nll
 from toolkit.windows import Windows

@@ -7,8 +7,8 @@ import pytest
 
 from baselines.constant_velocity import ConstantVelocity
 from baselines.social_force import CVAvoid, SocialForce, SocialForceGauss, _heading_frames, social_force_rollout
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.metrics.social import col_ii, segment_min_distance

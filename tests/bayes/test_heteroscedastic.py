@@ -9,8 +9,8 @@ import torch
 from bayes import cache
 from bayes.models import CHOLESKY_FLOOR, gaussian_parameters
 from bayes.training import Normaliser, gaussian_nll
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.gaussian import mahalanobis_sq
 from toolkit.predictors.conformance import default_data

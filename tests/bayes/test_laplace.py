@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from bayes.laplace import LAPLACE_PACKAGE, oas_covariance
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.gaussian import mahalanobis_sq
 from toolkit.metrics.trajectory import path_coverage

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.predictors.registry import create_predictor
 
 SCENE = dict(n_steps=36, measurement_std=0.01, process_std=0.05)

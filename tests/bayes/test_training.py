@@ -10,8 +10,8 @@ import torch
 
 from bayes.models import build_network
 from bayes.training import Normaliser, TrainConfig, holdout_validation, train_network
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 
 

@@ -7,10 +7,10 @@ import hashlib
 import numpy as np
 import pytest
 
+from toolkit.data.cutting import social_gan_windows, track_windows
 from toolkit.data.protocols import make_split
 from toolkit.data.recordings import load_recording
 from toolkit.data.resampling import recording_step, step_multiple
-from toolkit.data.windowing import social_gan_windows, track_windows
 from toolkit.errors import DataError
 
 

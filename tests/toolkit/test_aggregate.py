@@ -37,7 +37,7 @@ def forecasts(n: int = 60, seed: int = 0) -> tuple[Forecast, np.ndarray]:
     return Forecast(mean=mean, cov=cov), truth
 
 
-def scored(forecast: Forecast, truth: np.ndarray, *, pedestrians: np.ndarray = PEDESTRIANS, dataset: str = "eth",
+def scored(forecast: Forecast, truth: np.ndarray, *, agents: np.ndarray = PEDESTRIANS, dataset: str = "eth",
            predictor: str = "p", seed: int = 0, **facts) -> JobResult:
     """A scored job of ``forecast`` against ``truth``: every metric and step curve that applies."""
     values = {k: v for k, v in score_forecast(forecast, truth).items() if v is not None}
@@ -46,15 +46,15 @@ def scored(forecast: Forecast, truth: np.ndarray, *, pedestrians: np.ndarray = P
                 probabilistic=forecast.is_probabilistic, leaky=False, toolkit_version="t", created_at="2020")
     base.update(facts)
     tags = base.pop("tags", None)
-    return make_result(dataset, "within", predictor, seed=seed, tags=tags, pedestrians=pedestrians, values=values,
+    return make_result(dataset, "within", predictor, seed=seed, tags=tags, agents=agents, values=values,
                        step_curves=steps, **base)
 
 
-def ade_job(values: np.ndarray, pedestrians: np.ndarray, *, seed: int = 0, dataset: str = "eth",
+def ade_job(values: np.ndarray, agents: np.ndarray, *, seed: int = 0, dataset: str = "eth",
             predictor: str = "p", **kw) -> JobResult:
     """A job with one metric, ADE, of the given per-window values ``(n,)``."""
     return make_result(dataset, "within", predictor, seed=seed, n_windows=len(values), fit_seconds=1.0,
-                       predict_seconds=1.0, pedestrians=pedestrians, values={"ade": np.asarray(values, float)},
+                       predict_seconds=1.0, agents=agents, values={"ade": np.asarray(values, float)},
                        created_at="2020", **kw)
 
 
@@ -100,14 +100,14 @@ def test_seeds_with_different_windows_are_pooled() -> None:
     options = AggregateOptions(n_resamples=200, seed=5)
     rows, values = aggregate_jobs([a, b], options)
     gv = values[("eth", "within", "p", "{}")]
-    np.testing.assert_array_equal(gv.pedestrians, np.concatenate([peds_a, peds_b]))
+    np.testing.assert_array_equal(gv.agents, np.concatenate([peds_a, peds_b]))
     pooled = np.concatenate([a.values["ade"], b.values["ade"]])
     np.testing.assert_array_equal(gv.values["ade"], pooled)
     row = rows[0]
     # the value is the mean over seeds of each seed's mean, the interval that of the pooled windows
     assert row["ade"] == pytest.approx((a.values["ade"].mean() + b.values["ade"].mean()) / 2)
     assert row["ade"] != pytest.approx(pooled.mean())
-    assert (row["ade_lo"], row["ade_hi"]) == pytest.approx(bootstrap_interval(pooled, gv.pedestrians, 200, 0.95, 5))
+    assert (row["ade_lo"], row["ade_hi"]) == pytest.approx(bootstrap_interval(pooled, gv.agents, 200, 0.95, 5))
     assert row["n_windows"] == 60  # the first seed's test windows
 
 

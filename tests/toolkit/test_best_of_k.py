@@ -19,7 +19,7 @@ import pytest
 
 from toolkit.forecast import Forecast
 from toolkit.metrics.best_of_k import best_of_k, min_ade_k, min_fde_k
-from toolkit.metrics.errors import ade
+from toolkit.metrics.displacement import ade
 from toolkit.metrics.table import metric_spec
 
 TRUTH = np.array([

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from toolkit.data.cutting import track_windows
 from toolkit.data.recordings import Recording
-from toolkit.data.windowing import track_windows
 from toolkit.metrics.categories import (
     CATEGORIES,
     difficulty_tiers,

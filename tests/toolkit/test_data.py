@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from toolkit.data.cutting import track_windows
 from toolkit.data.protocols import make_split
 from toolkit.data.recordings import (
     infer_frame_step,
@@ -30,7 +31,6 @@ from toolkit.data.recordings import (
     read_trajectory_file,
 )
 from toolkit.data.scenes import resolve_data_dir
-from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError, DataError, DataMissingError
 
 

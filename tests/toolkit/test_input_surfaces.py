@@ -17,7 +17,7 @@ from toolkit.data import load_recording
 from toolkit.data.datasets import MEAN_DATASET, RESERVED_DATASET_NAMES, read_card
 from toolkit.data.recordings import read_trajectory_file
 from toolkit.errors import ConfigError, DataError
-from toolkit.evaluation.predictions import read_predictions
+from toolkit.predictors.prediction_files import read_predictions
 
 CORPUS = Path(__file__).resolve().parents[1] / "fixtures" / "hostile"
 

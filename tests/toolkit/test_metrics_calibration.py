@@ -32,8 +32,8 @@ import numpy as np
 import pytest
 
 from tests.toolkit.three_windows import COV, MEAN, TRUTH
+from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import (
     NOMINAL_LEVELS,

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from toolkit.data.cutting import social_gan_windows
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import social_gan_windows
 from toolkit.forecast import Forecast
 from toolkit.metrics.best_of_k import best_of_k
-from toolkit.metrics.errors import ade
+from toolkit.metrics.displacement import ade
 from toolkit.metrics.social import (
     col_i,
     col_i_samples,

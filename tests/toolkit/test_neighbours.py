@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from toolkit.data.cutting import social_gan_windows, track_windows
 from toolkit.data.neighbours import neighbour_window_index, neighbours_at_frames
 from toolkit.data.protocols import split_from_recordings
 from toolkit.data.recordings import Recording
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import social_gan_windows, track_windows
 from toolkit.windows import Neighbours, Windows
 
 OBS, PRED = 3, 2

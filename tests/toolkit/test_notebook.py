@@ -53,7 +53,7 @@ def test_refusals(data_dir):
 
 def test_prediction_files_beside_names(data_dir, tmp_path):
     from toolkit.experiments.compare import CompareConfig
-    from toolkit.experiments.predictions import export_config_windows
+    from toolkit.experiments.prediction_jobs import export_config_windows
 
     windows = tmp_path / "windows.npz"
     export_config_windows(CompareConfig(datasets=["eth"], data_dir=data_dir), windows)

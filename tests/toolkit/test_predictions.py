@@ -11,13 +11,13 @@ import pytest
 
 from toolkit.data.exchange import window_ids
 from toolkit.errors import ConfigError
-from toolkit.evaluation.predictions import read_predictions
 from toolkit.experiments.compare import CompareConfig, run_compare
-from toolkit.experiments.predictions import (
+from toolkit.experiments.prediction_jobs import (
     config_splits,
     export_config_windows,
     prediction_jobs,
 )
+from toolkit.predictors.prediction_files import read_predictions
 from toolkit.runs.runner import RunOptions
 
 #: Columns that differ between two rows of equal forecasts: who, how configured, how long, when.

@@ -63,7 +63,7 @@ def test_a_result_keeps_values_by_metric_key_and_reads_back_whole(tmp_path: Path
                                                                               {"sweep_value": 0.5})
     assert job.n_windows == N and job.fact("fit_seconds") == 1.5 and job.fact("params") == {"sigma": 0.5}
     assert job.fact("fit_info") == {"epochs": 3} and job.fact("dt") == 0.5 and job.fact("probabilistic") is True
-    np.testing.assert_array_equal(job.pedestrians, test.agent)
+    np.testing.assert_array_equal(job.agents, test.agent)
     for spec in METRICS:
         np.testing.assert_array_equal(job.values[spec.key], result.per_window[spec.key])
         np.testing.assert_array_equal(layout.metric_values(back, spec.key), result.per_window[spec.key])
@@ -169,7 +169,7 @@ def test_every_declared_fact_reaches_the_leaderboard_columns_and_reads_back_type
 def test_a_result_takes_declared_facts_only() -> None:
     with pytest.raises(ValueError, match="not declared"):
         layout.scored_result(SPEC, status="ok", error="", facts={"n_windows": 1, "gpu_name": "x"},
-                             pedestrians=np.array(["a"]), metric_arrays={}, metric_index={}, step_curves={},
+                             agents=np.array(["a"]), metric_arrays={}, metric_index={}, step_curves={},
                              extra_arrays={}, seconds=1.0)
 
 

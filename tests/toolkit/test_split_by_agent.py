@@ -15,9 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bayes.training import holdout_validation
+from toolkit.data.cutting import track_windows
 from toolkit.data.protocols import split_by_agent
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.errors import ConfigError
 from toolkit.predictors.conformance import default_data
 from toolkit.predictors.recalibration import holdout_by_agent

@@ -15,8 +15,8 @@ from toolkit.data.protocols import make_split
 from toolkit.data.splits import SplitSettings, build_split, clear_split_memo
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.experiments.compare import CompareConfig, build_jobs, run_compare
-from toolkit.experiments.datasets import choice_settings, dataset_choices
-from toolkit.experiments.predictions import export_config_windows
+from toolkit.experiments.dataset_choices import choice_settings, dataset_choices
+from toolkit.experiments.prediction_jobs import export_config_windows
 from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.jobs import JobSpec, PredictionFileRef, job_key
 from toolkit.runs.runner import RunOptions

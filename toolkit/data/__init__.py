@@ -2,7 +2,7 @@
 
 Floors inside: :mod:`~toolkit.data.formats` (CSV, Trajnet++, Stanford Drone
 readers) and :mod:`~toolkit.data.resampling` (the window clock) below
-:mod:`~toolkit.data.recordings` (reading files), :mod:`~toolkit.data.windowing`
+:mod:`~toolkit.data.recordings` (reading files), :mod:`~toolkit.data.cutting`
 (windows of tracks); :mod:`~toolkit.data.embedded` (the packed ETH/UCY copy)
 below :mod:`~toolkit.data.scenes` (ETH/UCY names, data directory, download);
 :mod:`~toolkit.data.synthetic` (seeded synthetic scenes);
@@ -12,6 +12,7 @@ on top, and :mod:`~toolkit.data.splits` (the one split builder of a run:
 :class:`SplitSettings`, :func:`build_split`, built once per process) above them.
 """
 
+from toolkit.data.cutting import social_gan_windows, track_windows
 from toolkit.data.datasets import (
     Dataset,
     open_dataset,
@@ -48,7 +49,6 @@ from toolkit.data.scenes import (
 )
 from toolkit.data.splits import SplitSettings, build_split, clear_split_memo
 from toolkit.data.synthetic import synthetic_recording, write_synthetic_data
-from toolkit.data.windowing import social_gan_windows, track_windows
 
 __all__ = [
     "FRAME_DT",

@@ -4,7 +4,7 @@ A forecaster run elsewhere (another framework, another language) is scored
 fairly only on the very windows the toolkit scores. This module writes the
 observed part of a split's test windows (and, on request, the training and
 validation windows with their futures) to a file, with a fingerprint that a
-prediction file must carry back (see :mod:`toolkit.evaluation.predictions`).
+prediction file must carry back (see :mod:`toolkit.predictors.prediction_files`).
 Futures of test windows are never written.
 
 Window ids

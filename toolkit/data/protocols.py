@@ -9,7 +9,7 @@
     Leave one scene out, as in the literature (Social-GAN, CVPR 2018): train
     on the ``train/`` parts of every file not tested on, validate on their
     ``val/`` parts, test on the scene's whole file(s). All three use the
-    Social-GAN windowing rule (:func:`toolkit.data.windowing.social_gan_windows`), so
+    Social-GAN windowing rule (:func:`toolkit.data.cutting.social_gan_windows`), so
     test windows equal those of published tables.
 ``random``
     The seed paper's literal split: stride-1 windows of the scene's whole
@@ -34,7 +34,7 @@ Datasets of one's own (a file, folder, dataset card or registered name, see
 ``card``
     The files or time ranges the dataset card's ``[split]`` names.
 
-Windows are cut per file and inside each part (:func:`toolkit.data.windowing.track_windows`),
+Windows are cut per file and inside each part (:func:`toolkit.data.cutting.track_windows`),
 and a split whose test frames overlap its training or validation frames in
 any file is refused with one line; only ``random``, asked for by name, overlaps.
 """
@@ -48,11 +48,11 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.choices import CARD_PROTOCOL, PROTOCOLS
+from toolkit.data.cutting import social_gan_windows, track_windows
 from toolkit.data.datasets import Dataset, open_dataset
 from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
 from toolkit.data.recordings import FRAME_DT, Recording, load_recording
 from toolkit.data.scenes import SCENES, file_path, scene_files
-from toolkit.data.windowing import social_gan_windows, track_windows
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.windows import Windows
 

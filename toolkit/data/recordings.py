@@ -16,7 +16,7 @@ window clock ``dt`` by :mod:`toolkit.data.resampling` (linear interpolation;
 for ETH/UCY, one annotated step is one window step and rows are kept as read.
 
 Tracks are split where a pedestrian's frames jump by more than one frame
-step (see :mod:`toolkit.data.windowing` for the windows cut from them).
+step (see :mod:`toolkit.data.cutting` for the windows cut from them).
 
 Files made only of numbers and separators are parsed vectorised
 (:func:`numpy.loadtxt`, tens of millions of rows in seconds, memory a few

@@ -4,7 +4,7 @@
 - :mod:`~toolkit.experiments.validation`, :mod:`~toolkit.experiments.options` — the checks of options, and the
   command line's option blocks as typed configurations.
 - :mod:`~toolkit.experiments.sweep` — one parameter over values, as one grid.
-- :mod:`~toolkit.experiments.predictions` — a comparison's windows exported, its prediction files as jobs.
+- :mod:`~toolkit.experiments.prediction_jobs` — a comparison's windows exported, its prediction files as jobs.
 - :mod:`~toolkit.experiments.notebook` — :func:`toolkit.compare`, the leaderboard as a DataFrame.
 - :mod:`~toolkit.experiments.paper`, :mod:`~toolkit.experiments.reproduce` — the paper's Table 1 and the report.
 

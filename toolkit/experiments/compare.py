@@ -33,8 +33,8 @@ from toolkit.data.scenes import resolve_data_dir
 from toolkit.data.splits import SplitSettings, build_split
 from toolkit.errors import ConfigError, DataError, did_you_mean
 from toolkit.experiments.config import CompareConfig
-from toolkit.experiments.datasets import choice_settings, dataset_choices, job_dt
-from toolkit.experiments.predictions import prediction_jobs
+from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt
+from toolkit.experiments.prediction_jobs import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import (
     check_installed,
@@ -208,7 +208,7 @@ def stratified_jobs(records: list[JobResult], by: tuple[str, ...]) -> list[JobRe
             split = build_split(key)
             known[key] = (split.test.agent.astype(str), window_strata(split, by))
         agents, masks = known[key]
-        if not np.array_equal(agents, np.asarray(job.pedestrians).astype(str)):
+        if not np.array_equal(agents, np.asarray(job.agents).astype(str)):
             log.warning("%s on %s: its test windows are not those of the split; no rows per stratum",
                         job.predictor, job.dataset)
             out.append(job)

@@ -1,8 +1,8 @@
 """What a comparison runs: :class:`CompareConfig`, the typed configuration of ``compare``, ``sweep``,
 ``reproduce``, ``export-windows`` and ``score``.
 
-It sits below the modules that read it (:mod:`~toolkit.experiments.datasets`,
-:mod:`~toolkit.experiments.predictions`, :mod:`~toolkit.experiments.compare`),
+It sits below the modules that read it (:mod:`~toolkit.experiments.dataset_choices`,
+:mod:`~toolkit.experiments.prediction_jobs`, :mod:`~toolkit.experiments.compare`),
 so that each takes it by its type; :mod:`toolkit.experiments.compare`
 re-exports it.
 """
@@ -24,7 +24,7 @@ class CompareConfig:
     ----------
     datasets : list of str
         Built-in scenes, registered datasets, or paths of files, folders and
-        ``.toml`` dataset cards (see :mod:`toolkit.experiments.datasets`).
+        ``.toml`` dataset cards (see :mod:`toolkit.experiments.dataset_choices`).
     predictors : list of str
         Registered names; empty means every registered predictor.
     protocol : str
@@ -45,7 +45,7 @@ class CompareConfig:
         Labels added to every row (and the job keys).
     predictions : dict
         Prediction files to score beside the predictors, name to path (see
-        :mod:`toolkit.experiments.predictions`); with them, an empty
+        :mod:`toolkit.experiments.prediction_jobs`); with them, an empty
         ``predictors`` means none.
     dt : float, optional
         Window step (s); ``None``: a dataset card's, else 0.4 (the ETH/UCY step).

@@ -118,7 +118,7 @@ def compare(
         Modules or ``.py`` files registering predictors (imported by workers too).
     predictions : dict, optional
         Prediction files scored beside the predictors, name to path
-        (see :mod:`toolkit.experiments.predictions`).
+        (see :mod:`toolkit.experiments.prediction_jobs`).
     out : str or Path, optional
         The leaderboard CSV (its store and side files go beside it); default:
         a temporary directory, removed afterwards.

@@ -26,7 +26,6 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
-from toolkit.evaluation.predictions import parse_prediction_options
 from toolkit.experiments.compare import CompareConfig, parse_list, parse_seeds, with_recalibrated
 from toolkit.experiments.validation import (
     check_device,
@@ -35,6 +34,7 @@ from toolkit.experiments.validation import (
     check_seeds,
     check_window,
 )
+from toolkit.predictors.prediction_files import parse_prediction_options
 from toolkit.reporting.plots import FigureOptions
 from toolkit.reporting.view import ViewOptions
 from toolkit.results.aggregate import AggregateOptions

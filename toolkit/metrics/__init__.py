@@ -1,6 +1,6 @@
 """Metrics: pure functions ``metric(forecast, truth) -> per-window values``.
 
-One module per family: :mod:`~toolkit.metrics.errors` (displacement
+One module per family: :mod:`~toolkit.metrics.displacement` (displacement
 errors), :mod:`~toolkit.metrics.coverage` (the paper's confidence scores and
 coverage), :mod:`~toolkit.metrics.calibration` (coverage curves at nominal
 levels and their summaries), :mod:`~toolkit.metrics.scores` (proper scores
@@ -45,7 +45,7 @@ from toolkit.metrics.calibration import (
     signed_calibration_error,
 )
 from toolkit.metrics.coverage import confidence_score, coverage_2d, cs_x, cs_y
-from toolkit.metrics.errors import ade, displacement, fde
+from toolkit.metrics.displacement import ade, displacement, fde
 from toolkit.metrics.scores import (
     KDE_SAMPLES,
     crps_gaussian,

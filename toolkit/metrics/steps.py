@@ -4,7 +4,7 @@ Each curve function returns per-window values at each step, shape
 ``(n, horizon)``, whose mean over windows is the curve's value at that step
 (calibration usually decays with the horizon). :func:`step_curves` applies
 the table :data:`STEP_CURVES` to a forecast;
-:func:`toolkit.results.steps.step_rows` turns the result into one row per
+:func:`toolkit.results.step_rows.step_rows` turns the result into one row per
 step with bootstrap intervals over pedestrians.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 from toolkit.forecast import Forecast
 from toolkit.metrics.calibration import ellipse_coverage_per_step
 from toolkit.metrics.coverage import within_2sigma
-from toolkit.metrics.errors import displacement
+from toolkit.metrics.displacement import displacement
 from toolkit.metrics.scores import gaussian_nll_per_step
 
 __all__ = ["StepCurve", "STEP_CURVES", "ade_per_step", "coverage_95_per_step", "cs_x_per_step",

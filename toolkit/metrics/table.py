@@ -28,7 +28,7 @@ from toolkit.metrics.calibration import (
     sample_region_coverage,
 )
 from toolkit.metrics.coverage import coverage_2d, cs_x, cs_y
-from toolkit.metrics.errors import ade, fde
+from toolkit.metrics.displacement import ade, fde
 from toolkit.metrics.scores import (
     crps_x,
     crps_y,

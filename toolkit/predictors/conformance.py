@@ -35,9 +35,9 @@ from typing import Any, Literal, overload
 
 import numpy as np
 
+from toolkit.data.cutting import track_windows
 from toolkit.data.protocols import split_by_agent
 from toolkit.data.synthetic import synthetic_recording
-from toolkit.data.windowing import track_windows
 from toolkit.errors import NotFittedError, ToolkitError
 from toolkit.forecast import Forecast
 from toolkit.predictors.base import check_forecast

@@ -52,7 +52,7 @@ from toolkit.results.bootstrap import (
 )
 from toolkit.results.leaderboard import MetricSummary, RowValues, leaderboard_row
 from toolkit.results.result import FACTS, JobResult
-from toolkit.results.steps import step_columns, step_rows
+from toolkit.results.step_rows import step_columns, step_rows
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +98,7 @@ class GroupValues:
 
     Attributes
     ----------
-    pedestrians : ndarray of str, shape (n,)
+    agents : ndarray of str, shape (n,)
     values : dict
         Metric key to per-window values ``(n,)`` or curves ``(n, n_levels)``.
     step_curves : dict
@@ -107,7 +107,7 @@ class GroupValues:
         Seconds per step.
     """
 
-    pedestrians: np.ndarray
+    agents: np.ndarray
     values: dict[str, np.ndarray] = field(default_factory=dict)
     step_curves: dict[str, np.ndarray] = field(default_factory=dict)
     dt: float = 0.4
@@ -147,7 +147,7 @@ def _pool(jobs: list[JobResult], arrays_of: str) -> tuple[np.ndarray, dict[str, 
     Arrays that several keys share (one coverage curve behind several
     calibration summaries) are pooled once.
     """
-    peds = [j.pedestrians for j in jobs]
+    peds = [j.agents for j in jobs]
     aligned = all(p.shape == peds[0].shape and np.array_equal(p, peds[0]) for p in peds)
     per_job = [getattr(j, arrays_of) for j in jobs]
     keys = set.intersection(*[set(d) for d in per_job])
@@ -194,9 +194,9 @@ def _summarise(jobs: list[JobResult], options: AggregateOptions) -> _Group:
         return _Group(_group_key(first), row, None, {})
     job_values = [{m.key: _job_value(m, j) for m in LEADERBOARD_METRICS} for j in ok]
     per_seed = {j.seed: v for j, v in zip(ok, job_values)}
-    pedestrians, values = _pool(ok, "values")
+    agents, values = _pool(ok, "values")
     _, curves = _pool(ok, "step_curves")
-    group_values = GroupValues(pedestrians, values, curves, dt=ok[0].fact("dt"))
+    group_values = GroupValues(agents, values, curves, dt=ok[0].fact("dt"))
     metrics: dict[str, MetricSummary] = {}
     for m in LEADERBOARD_METRICS:
         seed_values = [v[m.key] for v in job_values]
@@ -210,7 +210,7 @@ def _summarise(jobs: list[JobResult], options: AggregateOptions) -> _Group:
             value = m.aggregate(v)
         lo = hi = None
         if v is not None and options.n_resamples > 0 and value is not None and len(v):
-            lo, hi = bootstrap_interval(v, pedestrians, options.n_resamples, options.level, options.seed, m.reduce,
+            lo, hi = bootstrap_interval(v, agents, options.n_resamples, options.level, options.seed, m.reduce,
                                         estimate=value)
         metrics[m.key] = MetricSummary(value, lo, hi, seed_std)
     row = RowValues(labels, metrics, seeds=[j.seed for j in ok],
@@ -285,8 +285,8 @@ def _stratum_job(job: JobResult, name: str) -> JobResult:
     if job.status != "ok":
         return job.relabelled(tags)
     mask = None if name not in job.strata else np.asarray(job.strata[name], dtype=bool)
-    if mask is None or mask.shape != job.pedestrians.shape:
-        why = "no such stratum" if mask is None else f"its mask covers {mask.shape} windows of {job.pedestrians.shape}"
+    if mask is None or mask.shape != job.agents.shape:
+        why = "no such stratum" if mask is None else f"its mask covers {mask.shape} windows of {job.agents.shape}"
         return job.relabelled(tags).failed(f"stratum {name!r} of {job.predictor} on {job.dataset}: {why}")
     return job.windows(mask, tags)
 
@@ -340,7 +340,7 @@ def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
         k = m.key
         vals = [g.row.metrics[k].value for g in members]
         value = None if any(_missing(v) for v in vals) else float(np.mean(vals))
-        parts = [(g.values.values.get(k), g.values.pedestrians) for g in members]
+        parts = [(g.values.values.get(k), g.values.agents) for g in members]
         lo = hi = None
         if value is not None and options.n_resamples > 0 and not any(p[0] is None or len(p[0]) == 0
                                                                      for p in parts):
@@ -370,7 +370,7 @@ def _dataset_facts(members: list[_Group]) -> dict[str, Any]:
 
 
 def step_table_columns(tags: list[str] | tuple[str, ...] = ()) -> list[str]:
-    """Columns of :func:`step_table`: labels, tag columns, then :func:`toolkit.results.steps.step_columns`."""
+    """Columns of :func:`step_table`: labels, tag columns, then :func:`toolkit.results.step_rows.step_columns`."""
     return ["dataset", "protocol", "predictor", *tags] + step_columns()
 
 
@@ -387,7 +387,7 @@ def step_table(values: dict[tuple, GroupValues], options: AggregateOptions | Non
     for (dataset, protocol, predictor, tag), gv in values.items():
         if not gv.step_curves:
             continue
-        for r in step_rows(gv.step_curves, gv.pedestrians, dt=gv.dt, n_resamples=options.n_resamples,
+        for r in step_rows(gv.step_curves, gv.agents, dt=gv.dt, n_resamples=options.n_resamples,
                            level=options.level, seed=options.seed):
             out.append({"dataset": dataset, "protocol": protocol, "predictor": predictor, **json.loads(tag), **r})
     return out
@@ -438,7 +438,7 @@ def baseline_rows(
         if predictor == baseline or (dataset, protocol, baseline, tag) not in values:
             continue
         bv = values[(dataset, protocol, baseline, tag)]
-        if not np.array_equal(bv.pedestrians, gv.pedestrians):
+        if not np.array_equal(bv.agents, gv.agents):
             log.warning("no paired differences of %s to %s on %s: their test windows differ", predictor,
                         baseline, dataset)
             continue
@@ -449,7 +449,7 @@ def baseline_rows(
                 continue
             value, base_value = spec.aggregate(a), spec.aggregate(b)
             if options.n_resamples > 0:
-                pd = paired_difference(a, b, gv.pedestrians, options.n_resamples, options.level, options.seed,
+                pd = paired_difference(a, b, gv.agents, options.n_resamples, options.level, options.seed,
                                        spec.reduce)
                 diff, lo, hi, excludes = pd.diff, pd.lo, pd.hi, bool(pd.excludes_zero)
             else:  # no resamples: the difference without an interval

@@ -69,7 +69,7 @@ from toolkit.runs.jobs import KEY_IGNORED_OVERRIDES, SPEC_FIELDS_OUTSIDE_KEY, Jo
 __all__ = [
     "RECORD_LAYOUT", "Fact", "FACTS", "fact", "stored_facts", "JobResult", "Showcase", "scored_result", "make_result",
     "failed_record", "to_document", "from_document", "record_json", "check_layout", "metric_values", "step_curve",
-    "pedestrians", "time_step", "showcase", "mean_covariance", "rank_counts", "check_record", "spec_matches",
+    "agents", "time_step", "showcase", "mean_covariance", "rank_counts", "check_record", "spec_matches",
     "TIMING_KEYS", "job_timings", "WINDOW_ARRAY_PREFIXES",
 ]
 
@@ -176,12 +176,12 @@ TIMING_KEYS = {
     "predict_cpu": "CPU seconds of the worker process during predict",
 }
 
-_PEDESTRIANS = "agent"
+_AGENTS = "agent"
 _STEP_PREFIX = "s_"
 _MEAN_COV = "c_mean_cov"
 _RANKS, _RANK_SIZE = "r_rank", "r_rank_size"
 #: Arrays with one row per test window: pedestrians, per-window metric values and curves, per-step curves.
-WINDOW_ARRAY_PREFIXES = (_PEDESTRIANS, "w_", "k_", _STEP_PREFIX)
+WINDOW_ARRAY_PREFIXES = (_AGENTS, "w_", "k_", _STEP_PREFIX)
 
 
 @dataclass
@@ -264,9 +264,9 @@ class JobResult:
         return self.facts.get("n_windows")
 
     @property
-    def pedestrians(self) -> np.ndarray:
+    def agents(self) -> np.ndarray:
         """Pedestrian of each test window, shape ``(n,)`` (empty for a job that was not scored)."""
-        return pedestrians(self)
+        return agents(self)
 
     @property
     def values(self) -> dict[str, np.ndarray]:
@@ -304,7 +304,7 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, Any], pedestrians: np.ndarray,
+def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, Any], agents: np.ndarray,
                   metric_arrays: dict[str, np.ndarray], metric_index: dict[str, str],
                   step_curves: dict[str, np.ndarray | None], extra_arrays: dict[str, np.ndarray], seconds: float,
                   timings: dict[str, Any] | None = None, started: float | None = None) -> JobResult:
@@ -317,7 +317,7 @@ def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, An
     facts : dict
         The stored facts of :data:`FACTS` but ``toolkit_version`` and
         ``created_at`` (added here).
-    pedestrians : ndarray of str, shape (n,)
+    agents : ndarray of str, shape (n,)
     metric_arrays : dict
         Array name (``w_<key>``, ``k_<key>``) to per-window values ``(n,)`` or curves ``(n, n_levels)``.
     metric_index : dict
@@ -343,7 +343,7 @@ def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, An
     if unknown:
         raise ValueError(f"facts {unknown} are not declared in toolkit.results.result.FACTS")
     record_facts = _plain({**facts, "toolkit_version": __version__, "created_at": _now()})
-    arrays: dict[str, np.ndarray] = {_PEDESTRIANS: np.asarray(pedestrians, dtype=str), **metric_arrays}
+    arrays: dict[str, np.ndarray] = {_AGENTS: np.asarray(agents, dtype=str), **metric_arrays}
     for key, values in step_curves.items():
         if values is not None:
             arrays[_STEP_PREFIX + key] = np.asarray(values, dtype=np.float64)
@@ -357,7 +357,7 @@ def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, An
 
 
 def make_result(dataset: str, protocol: str, predictor: str, *, seed: int = 0, tags: dict[str, Any] | None = None,
-                status: str = "ok", error: str = "", pedestrians: np.ndarray | None = None,
+                status: str = "ok", error: str = "", agents: np.ndarray | None = None,
                 values: dict[str, np.ndarray] | None = None, step_curves: dict[str, np.ndarray] | None = None,
                 strata: dict[str, np.ndarray] | None = None, **facts: Any) -> JobResult:
     """A result made in memory, e.g. of values scored elsewhere, in the layout of this module.
@@ -369,7 +369,7 @@ def make_result(dataset: str, protocol: str, predictor: str, *, seed: int = 0, t
     tags : dict, optional
         Extra labels of its row.
     status, error : str
-    pedestrians : ndarray of str, shape (n,)
+    agents : ndarray of str, shape (n,)
     values : dict
         Metric key to per-window values ``(n,)`` or curves ``(n, n_levels)``
         (one array given for several keys is stored once).
@@ -389,8 +389,8 @@ def make_result(dataset: str, protocol: str, predictor: str, *, seed: int = 0, t
     if unknown:
         raise ValueError(f"facts {unknown} are not declared in toolkit.results.result.FACTS")
     arrays: dict[str, np.ndarray] = {}
-    if pedestrians is not None:
-        arrays[_PEDESTRIANS] = np.asarray(pedestrians)
+    if agents is not None:
+        arrays[_AGENTS] = np.asarray(agents)
     index: dict[str, str] = {}
     names: dict[int, str] = {}
     for key, v in (values or {}).items():
@@ -492,9 +492,9 @@ def step_curve(record: JobResult, key: str) -> np.ndarray | None:
     return record.arrays.get(_STEP_PREFIX + key)
 
 
-def pedestrians(record: JobResult) -> np.ndarray:
+def agents(record: JobResult) -> np.ndarray:
     """Pedestrian of each test window, shape ``(n,)`` (empty for a job that was not scored)."""
-    return record.arrays.get(_PEDESTRIANS, np.zeros(0, dtype=str))
+    return record.arrays.get(_AGENTS, np.zeros(0, dtype=str))
 
 
 def time_step(record: JobResult) -> float:
@@ -588,9 +588,9 @@ def check_record(record: JobResult) -> None:
     if record.status != "ok":
         raise ValueError(f"status {record.status!r} in the store, which keeps succeeded jobs only")
     arrays = record.arrays
-    if _PEDESTRIANS not in arrays:
+    if _AGENTS not in arrays:
         raise ValueError("no pedestrians array")
-    agents = arrays[_PEDESTRIANS]
+    agents = arrays[_AGENTS]
     if agents.ndim != 1 or agents.dtype.kind not in "US":
         raise ValueError(f"pedestrians array of shape {agents.shape} and dtype {agents.dtype}")
     n = len(agents)

@@ -30,7 +30,7 @@ class PredictionFileRef:
         Absolute path of the file.
     sha256 : str
         Digest of its bytes when the job was made
-        (:func:`toolkit.evaluation.predictions.file_sha256`); a file changed since fails the job.
+        (:func:`toolkit.predictors.prediction_files.file_sha256`); a file changed since fails the job.
     fingerprint : str
         Fingerprint of the split's test windows it was checked against
         (:func:`toolkit.data.exchange.split_fingerprint`).
@@ -80,7 +80,7 @@ class JobSpec:
         ``data_dir`` and ``group``.
     prediction_file : PredictionFileRef, optional
         The job scores this prediction file under the name ``predictor``
-        (:class:`toolkit.evaluation.predictions.PredictionFile`) instead of
+        (:class:`toolkit.predictors.prediction_files.PredictionFile`) instead of
         running a registered predictor.
 
     ``source``, ``dt``, ``fps``, ``fold`` and ``prediction_file`` enter the

@@ -22,10 +22,10 @@ import numpy as np
 from toolkit.data.protocols import Split
 from toolkit.data.splits import SplitSettings, build_split
 from toolkit.errors import ToolkitError
-from toolkit.evaluation.predictions import prediction_file_predictor
 from toolkit.forecast import Forecast
 from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks
+from toolkit.predictors.prediction_files import prediction_file_predictor
 from toolkit.predictors.registry import create_predictor, load_plugin
 from toolkit.progress import report_phase
 from toolkit.results.result import JobResult, failed_record, scored_result, stored_facts
@@ -162,7 +162,7 @@ def job_result(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
              if name in known or hasattr(result, name)}
     metric, index = _metric_arrays(result.per_window)
     extra = showcase_arrays(result.forecast, test) if result.forecast is not None else {}
-    return scored_result(spec, status=result.status, error=result.error, facts=facts, pedestrians=result.agents,
+    return scored_result(spec, status=result.status, error=result.error, facts=facts, agents=result.agents,
                          metric_arrays=metric, metric_index=index, step_curves=result.per_step, extra_arrays=extra,
                          seconds=seconds, timings=timings, started=t0)
 

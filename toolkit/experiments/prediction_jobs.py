@@ -6,7 +6,7 @@ describes (see :mod:`toolkit.data.exchange`); ``prediction_jobs`` turns its
 that it scores a prediction file (:class:`toolkit.runs.jobs.PredictionFileRef`:
 the file's path, SHA-256 and the split's fingerprint, part of the job key,
 which changes when the file's contents do); it runs
-:class:`toolkit.evaluation.predictions.PredictionFile` under the given name,
+:class:`toolkit.predictors.prediction_files.PredictionFile` under the given name,
 and the store, aggregation and leaderboard treat the row like that of any
 predictor. Every file is checked against the splits before any job starts,
 so a bad file stops the run with one line. The splits come from
@@ -30,9 +30,9 @@ from toolkit.data.protocols import Split
 from toolkit.data.scenes import resolve_data_dir
 from toolkit.data.splits import build_split
 from toolkit.errors import ConfigError, RegistryError
-from toolkit.evaluation.predictions import file_sha256, read_predictions
 from toolkit.experiments.config import CompareConfig
-from toolkit.experiments.datasets import DatasetChoice, choice_settings, dataset_choices, job_dt
+from toolkit.experiments.dataset_choices import DatasetChoice, choice_settings, dataset_choices, job_dt
+from toolkit.predictors.prediction_files import file_sha256, read_predictions
 from toolkit.predictors.registry import get_predictor
 from toolkit.runs.jobs import JobSpec, PredictionFileRef
 
