@@ -140,6 +140,37 @@ def test_rendering_shows_the_counts_and_one_line_per_running_job_with_its_phase_
     assert "elapsed 0:12" in text
 
 
+def test_the_eta_expects_each_job_to_take_as_long_as_its_predictors_computed_jobs_shared_by_the_workers() -> None:
+    clock = Clock()
+    state = RunProgress(clock=clock)
+    for key, label in [("s", "lstm · eth · within"), ("l1", "lstm · zara1 · within"), ("l2", "lstm · zara2 · within"),
+                       ("l3", "lstm · hotel · within"), ("c1", "cv · zara1 · within"), ("c2", "cv · zara2 · within")]:
+        state.add(key, label, stored=key == "s")
+    assert state.eta() is None  # nothing computed yet: no estimate, and none shown
+    state.started("l1")
+    state.started("c1")  # two workers
+    clock.now += 2
+    state.finished("c1")
+    # no lstm computed yet: the overall mean (2 s) stands in; l2, l3, c2 queued, l1 running 2 s of 2
+    assert state.eta() == pytest.approx((2 + 2 + 2 + 0) / 2)
+    assert "elapsed 0:02 · eta 0:03" in _rendered(state, now=clock.now)
+    state.started("c2")
+    clock.now += 98
+    state.finished("l1")  # lstm: 100 s (the stored lstm job does not count)
+    state.finished("c2")  # cv: 2 s and 98 s, mean 50 s
+    assert state.eta() == pytest.approx((100 + 100) / 2)
+    state.started("l2")
+    clock.now += 30
+    assert state.eta() == pytest.approx((70 + 100) / 2)
+    assert "eta 1:25" in _rendered(state, now=clock.now)
+    state.started("l3")
+    clock.now += 200  # both overdue: expected to end any moment, never a negative time
+    assert state.eta() == 0.0
+    state.finished("l2")
+    state.finished("l3")
+    assert "eta" not in _rendered(state, now=clock.now)  # nothing left: no eta
+
+
 def test_lines_mode_prints_one_line_per_ended_job_and_nothing_per_phase(loud) -> None:
     buffer = io.StringIO()
     state = RunProgress(clock=Clock())
@@ -154,7 +185,7 @@ def test_lines_mode_prints_one_line_per_ended_job_and_nothing_per_phase(loud) ->
         state.failed("b", "predictor 'lstm' raised in fit: ValueError: bad")
     lines = buffer.getvalue().splitlines()
     assert lines == ["2 job(s): 0 from the results store, 2 to run",
-                     "[1/2] done    cv · eth · within (0.0 s)",
+                     "[1/2] done    cv · eth · within (0.0 s), eta 0:00",
                      "[2/2] FAILED  lstm · eth · within: predictor 'lstm' raised in fit: ValueError: bad"]
 
 

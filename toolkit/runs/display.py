@@ -108,6 +108,7 @@ class RunProgress:
     def __post_init__(self) -> None:
         self._lock = threading.RLock()
         self.started_at = self.started_at or self.clock()
+        self._parallel = 0  # the most jobs seen running at once
 
     # ------------------------------------------------------------ feeding
     def add(self, key: str, label: str, *, stored: bool = False) -> None:
@@ -137,6 +138,7 @@ class RunProgress:
                 return
             job.state, job.started_at, job.ended_at, job.error = RUNNING, self.clock(), None, ""
             job.phase = Phase("starting", at=job.started_at)
+            self._parallel = max(self._parallel, sum(j.state == RUNNING for j in self.jobs.values()))
             self._changed("started", job)
 
     def phase(self, key: str, phase: Phase) -> None:
@@ -216,6 +218,46 @@ class RunProgress:
         c = self.counts()
         return c["done"] + c["failed"]
 
+    def eta(self, now: float | None = None) -> float | None:
+        """Seconds until the last queued or running job is expected to end, or ``None`` before any estimate.
+
+        Each job is expected to take the mean duration of the jobs of the same
+        predictor computed so far in this run (else the mean of every computed
+        job; jobs from the results store do not count); a running job has that
+        expectation minus its elapsed time left (at least none). The work left
+        is shared by as many workers as have run at once so far.
+        """
+        now = self.clock() if now is None else now
+        with self._lock:
+            durations: dict[str, list[float]] = {}
+            for j in self.jobs.values():
+                if j.state == DONE and not j.stored and j.started_at is not None and j.ended_at is not None:
+                    durations.setdefault(_predictor_of(j.label), []).append(max(j.ended_at - j.started_at, 0.0))
+            if not durations:
+                return None
+            overall = sum(sum(d) for d in durations.values()) / sum(len(d) for d in durations.values())
+
+            def expected(job: JobProgress) -> float:
+                d = durations.get(_predictor_of(job.label))
+                return sum(d) / len(d) if d else overall
+
+            left = 0.0
+            for j in self.jobs.values():
+                if j.state == QUEUED:
+                    left += expected(j)
+                elif j.state == RUNNING:
+                    left += max(expected(j) - (now - (j.started_at or now)), 0.0)
+            return left / max(self._parallel, 1)
+
+
+def _predictor_of(label: str) -> str:
+    return label.split(" · ", 1)[0]
+
+
+def _eta_text(state: RunProgress, now: float | None = None) -> str:
+    eta = state.eta(now)
+    return "" if eta is None or state.counts()["queued"] + state.counts()["running"] == 0 else f"eta {_clock(eta)}"
+
 
 def _clock(seconds: float) -> str:
     seconds = max(0, int(seconds))
@@ -231,7 +273,10 @@ def render_progress(state: RunProgress, now: float | None = None, *, width: int 
         jobs ━━━━━━━━━━━━━━━━━━━━━━━━━━━━━━━ 31/33 done 31 (28 stored) · running 2 · failed 0 · queued 0
           lstm · zara1 · within       training epoch 3/5  loss 0.412  val 0.398   0:12
           kalman-cv · zara1 · within  predicting                                0:01
-          elapsed 1:04
+          elapsed 1:04 · eta 0:09
+
+    The estimate of the time left (:meth:`RunProgress.eta`) appears once a
+    job has been computed.
 
     Parameters
     ----------
@@ -269,7 +314,8 @@ def render_progress(state: RunProgress, now: float | None = None, *, width: int 
         lines.add_row(Text(f"  ... and {len(running) - MAX_JOB_LINES} more running"), "", "")
     if running:
         parts.append(lines)
-    parts.append(Text(f"  elapsed {_clock(now - state.started_at)}", style="dim"))
+    eta = _eta_text(state, now)
+    parts.append(Text(f"  elapsed {_clock(now - state.started_at)}" + (f" · {eta}" if eta else ""), style="dim"))
     return Group(*parts)
 
 
@@ -278,7 +324,8 @@ def _end_line(state: RunProgress, event: str, job: JobProgress) -> str:
     c = state.counts()
     head = f"[{c['done'] + c['failed']}/{c['total']}]"
     if event == DONE:
-        return f"{head} done    {job.label} ({seconds:.1f} s)"
+        eta = _eta_text(state)
+        return f"{head} done    {job.label} ({seconds:.1f} s)" + (f", {eta}" if eta else "")
     return f"{head} FAILED  {job.label}: {job.error}"
 
 
