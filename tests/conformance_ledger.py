@@ -65,13 +65,15 @@ def is_builtin(predictor: Any) -> bool:
 
 
 def predictor_key(predictor: Any) -> str:
-    """Class and parameters of a predictor, as one string (its name is left out: the registry gives it)."""
+    """Class, parameters and variant of a predictor, as one string (its name is left out: the registry gives it)."""
     cls = type(predictor)
     try:
         params = json.dumps(predictor.get_params(), sort_keys=True, default=str)
     except Exception:  # noqa: BLE001 - a predictor without get_params is keyed by its repr
         params = repr(predictor)
-    return f"{cls.__module__}.{cls.__qualname__}:{params}"
+    # The variant of a network (its mode flags, e.g. the Gaussian head) is not among its parameters.
+    variant = {name: getattr(predictor, name, None) for name in getattr(cls, "variant_params", ())}
+    return f"{cls.__module__}.{cls.__qualname__}:{params}:{json.dumps(variant, sort_keys=True, default=str)}"
 
 
 def current_test() -> str:

@@ -62,3 +62,14 @@ def test_every_conformance_check_of_the_session_is_recorded():
     from toolkit.predictors import conformance
 
     assert all(getattr(check, "__wrapped_by_ledger__", False) for check in conformance.CHECKS)
+
+
+def test_two_variants_of_one_network_class_have_different_keys():
+    """``cnn-lstm`` and ``cnn-lstm-het`` share a class and ``get_params()``; their mode flags tell them apart."""
+    from tests.conformance_ledger import predictor_key
+    from toolkit.predictors.registry import create_predictor
+
+    point, het = create_predictor("cnn-lstm"), create_predictor("cnn-lstm-het")
+    assert type(point) is type(het) and point.get_params() == het.get_params()
+    assert predictor_key(point) != predictor_key(het)
+    assert predictor_key(point) == predictor_key(create_predictor("cnn-lstm"))
