@@ -19,10 +19,12 @@ def _declare(name: str, target: str, probabilistic: bool, description: str) -> P
                                 probabilistic=probabilistic)
 
 
-#: The nine classical predictors (the entry point ``baselines`` of ``traj_toolkit.predictor_tables``).
+#: The ten classical predictors (the entry point ``baselines`` of ``traj_toolkit.predictor_tables``).
 DECLARATIONS: tuple[PredictorDeclaration, ...] = (
     _declare("cv", "constant_velocity:ConstantVelocity", False,
              "Constant velocity: extrapolates the last observed velocity (deterministic)"),
+    _declare("cv-sampler", "constant_velocity:CVSampler", True,
+             "Constant velocity turned by a random heading (OUR-S); heading spread fitted by maximum likelihood"),
     _declare("kalman-cv", "kalman:KalmanCV", True,
              "Kalman filter, constant velocity (filterpy); noise learned by forecast likelihood"),
     _declare("kalman-imm", "kalman:KalmanIMM", True,

@@ -32,8 +32,8 @@ NETWORK_NAMES = {
     "cnn", "cnn-mc", "cnn-het", "cnn-het-mc", "cnn-ens", "cnn-la", "cnn-het-la",
     "cnn-lstm", "cnn-lstm-mc", "cnn-lstm-het", "cnn-lstm-het-mc", "cnn-lstm-ens", "cnn-lstm-la", "cnn-lstm-het-la",
 }
-BASELINE_NAMES = {"cv", "cv-avoid", "gp-regression", "gp-time", "kalman-adaptive", "kalman-cv", "kalman-imm",
-                  "social-force", "social-force-gauss"}
+BASELINE_NAMES = {"cv", "cv-avoid", "cv-sampler", "gp-regression", "gp-time", "kalman-adaptive", "kalman-cv",
+                  "kalman-imm", "social-force", "social-force-gauss"}
 
 
 def test_the_grid_generates_exactly_the_21_network_names():
@@ -99,7 +99,7 @@ def test_the_listing_knows_every_name_without_torch_sklearn_scipy_or_a_predictor
     assert res.returncode == 0, res.stderr
     counts, heavy = res.stdout.splitlines()[-2:]
     assert heavy == "[]"
-    assert counts.split() == ["30", "24", "10"]  # 9 network model groups and None
+    assert counts.split() == ["31", "25", "10"]  # 9 network model groups and None
 
 
 def test_the_listing_shows_the_declarations():
