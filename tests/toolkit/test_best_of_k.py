@@ -103,6 +103,8 @@ def test_table_columns():
     f = sample_forecast()
     np.testing.assert_allclose(metric_spec("min_ade_20").fn(f, TRUTH), [0.0, 1.0, 1.0])
     np.testing.assert_allclose(metric_spec("min_fde_20").fn(f, TRUTH), [0.0, 2.0, 1.0])
+    # the independent rule's column (published numbers of Social-GAN's and the CVM paper's code)
+    np.testing.assert_allclose(metric_spec("min_fde_ind_20").fn(f, TRUTH), [0.0, 0.0, 0.0])
 
 
 def test_bad_arguments_raise():

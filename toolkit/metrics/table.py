@@ -208,7 +208,8 @@ def _calibration_specs() -> list[MetricSpec]:
 
 
 def _best_of_k_specs() -> list[MetricSpec]:
-    """``min_ade_K`` and ``min_fde_K`` for each ``K`` of :data:`BEST_OF_K`; only ``K = DEFAULT_K`` is printed."""
+    """``min_ade_K`` and ``min_fde_K`` for each ``K`` of :data:`BEST_OF_K` (only ``K = DEFAULT_K`` is printed),
+    and ``min_fde_ind_K`` for ``K = DEFAULT_K`` (not printed)."""
     specs = []
     for k in BEST_OF_K:
         shown = k == DEFAULT_K
@@ -217,6 +218,12 @@ def _best_of_k_specs() -> list[MetricSpec]:
                                 printed=shown))
         specs.append(MetricSpec(f"min_fde_{k}", f"minFDE{k}", "m", False, True, partial(min_fde_k, k=k), "{:.3f}",
                                 description=f"FDE of the best-of-{k} sample path (chosen by ADE)", printed=shown))
+    specs.append(MetricSpec(
+        f"min_fde_ind_{DEFAULT_K}", f"minFDE{DEFAULT_K} (independent)", "m", False, True,
+        partial(min_fde_k, k=DEFAULT_K, selection="independent"), "{:.3f}",
+        description=f"best-of-{DEFAULT_K} FDE with the path chosen by its FDE alone (independently of "
+                    f"min_ade_{DEFAULT_K}, as Social-GAN's and the constant-velocity paper's code)",
+        printed=False))
     return specs
 
 
