@@ -21,7 +21,17 @@ import typer
 from typer.core import TyperCommand, TyperGroup
 
 from toolkit._version import __version__
-from toolkit.choices import BACKENDS, CARD_PROTOCOL, DEVICES, EXPORT_FORMATS, FIGURE_KINDS, FORMATS, METHODS, PROTOCOLS
+from toolkit.choices import (
+    BACKENDS,
+    CARD_PROTOCOL,
+    DEVICES,
+    EXPORT_FORMATS,
+    FIGURE_KINDS,
+    FORMATS,
+    METHODS,
+    PROTOCOLS,
+    WINDOW_RULES,
+)
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
 
 
@@ -156,6 +166,7 @@ def _main_options(
 # ------------------------------------------------------------------ options, each declared once
 # The choices of the options that take one of a fixed set (listed by -h), from the library's constants
 ProtocolName = Literal[(*PROTOCOLS, CARD_PROTOCOL)]
+WindowRuleName = Literal[WINDOW_RULES]
 BackendName = Literal[BACKENDS]
 FormatName = Literal[FORMATS]
 MethodName = Literal[METHODS]
@@ -181,6 +192,11 @@ Protocol = Annotated[ProtocolName, typer.Option(
     case_sensitive=False,
     help="within (leakage-free), loo (leave one scene out; a dataset of one's own: each file once), random (the "
          "paper's leaky split), card (the \\[split] of a dataset card).")]
+WindowRule = Annotated[WindowRuleName, typer.Option(
+    "--windows", case_sensitive=False,
+    help="How loo cuts the built-in scenes into windows: sgan (Social-GAN's loader, with its crowd rule), "
+         "trajectron (every pedestrian and step with the full window, Trajectron++), cvm (as trajectron, test "
+         "futures cut short by a track's end kept down to 2 steps and scored over the steps they have).")]
 ObsLen = Annotated[int, typer.Option(help=f"Observed steps ({_STEP}).")]
 PredLen = Annotated[int, typer.Option(help=f"Predicted steps ({_STEP}).")]
 SweepPredLen = Annotated[int, typer.Option(
@@ -372,6 +388,7 @@ def compare(
     quiet: Quiet = False,
     verbose: Verbose = False,
     predictions: PredictionsOption = None,
+    windows: WindowRule = "sgan",
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     from toolkit.experiments import options
@@ -390,7 +407,7 @@ def compare(
     config = options.compare_config(datasets=datasets, predictors=predictors, protocol=protocol, obs_len=obs_len,
                                     pred_len=pred_len, stride=stride, seeds=seed_list, data_dir=data_dir, dt=dt,
                                     fps=fps, quick=quick, overrides=overrides, plugins=plugin,
-                                    predictions=predictions)
+                                    predictions=predictions, windows=windows)
     aggregate = options.aggregate_options(bootstrap, seed_list[0])
     run = options.run_options(jobs=jobs, backend=backend, scheduler=scheduler, job_timeout=job_timeout, fresh=fresh,
                               quiet=quiet, verbose=verbose)
@@ -433,13 +450,14 @@ def export_windows(
     fps: Fps = None,
     with_train: WithTrain = False,
     fmt: WindowFormat = "npz",
+    windows: WindowRule = "sgan",
 ) -> None:
     """Write the test windows of a split (observed steps only) and their fingerprint, for forecasters run elsewhere."""
     from toolkit.experiments import options
     from toolkit.experiments.prediction_jobs import export_config_windows
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
-                                    stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps)
+                                    stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps, windows=windows)
     _setup(False, True, None)
     path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
     typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
@@ -466,6 +484,7 @@ def score(
     fresh: Fresh = False,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    windows: WindowRule = "sgan",
 ) -> None:
     """Score a prediction file for exported test windows with the shared evaluator; write its leaderboard."""
     from toolkit.experiments import options
@@ -475,7 +494,7 @@ def score(
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
                                     stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps,
-                                    predictions=[f"{name}={predictions_file}"])
+                                    predictions=[f"{name}={predictions_file}"], windows=windows)
     aggregate = options.aggregate_options(bootstrap, seed)
     run = options.run_options(jobs=jobs, backend=backend, fresh=fresh, quiet=quiet, verbose=verbose)
     out = check_out_file(out)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -79,6 +80,57 @@ def test_random_protocol_is_flagged_leaky(tmp_path: Path, data_dir: Path) -> Non
     assert "LEAKY" in res.stdout
     df = pd.read_csv(out)
     assert df["leaky"].all()
+
+
+def cvm_repository_scores(path: Path) -> tuple[int, float, float]:
+    """Windows, ADE and FDE of constant velocity by the constant-velocity repository's evaluation, re-typed.
+
+    Its rule (Schöller et al., ``ped_dataset.py``): each pedestrian's positions
+    in frame order; a window of up to 20 positions starts at every position
+    and is kept with at least 10; 8 observed; errors over the future steps
+    the window has.
+    """
+    rows = np.loadtxt(path)
+    ade, fde = [], []
+    for ped in np.unique(rows[:, 1]):
+        mine = rows[rows[:, 1] == ped]
+        pos = mine[np.argsort(mine[:, 0], kind="stable"), 2:4]
+        for start in range(len(pos)):
+            window = pos[start:start + 20]
+            if len(window) < 10:
+                continue
+            obs, future = window[:8], window[8:]
+            guess = obs[-1] + (obs[-1] - obs[-2]) * np.arange(1, len(future) + 1)[:, None]
+            error = np.linalg.norm(guess - future, axis=1)
+            ade.append(error.mean())
+            fde.append(error[-1])
+    return len(ade), float(np.mean(ade)), float(np.mean(fde))
+
+
+@pytest.mark.slow
+def test_windows_cvm_gives_the_constant_velocity_repository_numbers(tmp_path: Path, data_dir: Path) -> None:
+    out = tmp_path / "lb.csv"
+    res = run_cli("compare", "--datasets", "hotel", "--predictors", "cv", "--protocol", "loo", "--windows", "cvm",
+                  "--backend", "inline", "--data-dir", str(data_dir), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    df = pd.read_csv(out)
+    assert list(df.columns) == leaderboard_columns(["windows"])
+    hotel = df[df["dataset"] == "hotel"].iloc[0]
+    assert hotel["windows"] == "cvm" and hotel["status"] == "ok"
+    n, ade, fde = cvm_repository_scores(data_dir / "all_data" / "biwi_hotel.txt")
+    assert hotel["n_windows"] == n
+    assert hotel["ade"] == pytest.approx(ade, abs=1e-9) and hotel["fde"] == pytest.approx(fde, abs=1e-9)
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--windows", "cvm", "--protocol", "within"], "applies to the loo protocol"),
+    (["--windows", "cvn", "--protocol", "loo"], "sgan, trajectron, cvm"),
+])
+def test_windows_option_errors_are_one_line(args: list[str], needle: str, data_dir: Path, tmp_path: Path) -> None:
+    res = run_cli("compare", "--datasets", "hotel", "--predictors", "cv", *args, "--data-dir", str(data_dir),
+                  "--out", str(tmp_path / "x.csv"))
+    _assert_one_line_error(res, needle)
+    assert not (tmp_path / "x.csv").exists()
 
 
 def test_predictors_lists_names_and_kinds() -> None:

@@ -12,11 +12,16 @@ from __future__ import annotations
 
 __all__ = [
     "PROTOCOLS", "CARD_PROTOCOL", "BACKENDS", "FORMATS", "METHODS", "DEVICES", "FIGURE_KINDS", "EXPORT_FORMATS",
-    "STRATIFICATIONS", "FIGURE_FORMATS",
+    "STRATIFICATIONS", "FIGURE_FORMATS", "WINDOW_RULES", "DEFAULT_WINDOW_RULE",
 ]
 
 #: Protocols of a split (:mod:`toolkit.data.protocols`).
 PROTOCOLS = ("within", "loo", "random")
+#: Rules by which ``loo`` cuts the built-in scenes into windows (:mod:`toolkit.data.protocols`): Social-GAN's
+#: loader (the default), Trajectron++'s, and the constant-velocity paper's (futures cut short allowed).
+WINDOW_RULES = ("sgan", "trajectron", "cvm")
+#: The window rule of ``loo`` when none is named.
+DEFAULT_WINDOW_RULE = "sgan"
 #: The protocol of a dataset card's own ``[split]``.
 CARD_PROTOCOL = "card"
 #: Where the jobs of a grid run (:mod:`toolkit.runs.runner`).

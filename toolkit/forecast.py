@@ -281,6 +281,22 @@ class Forecast:
             joint_cov=None if self.joint_cov is None else self.joint_cov[index],
         )
 
+    def first_steps(self, horizon: int) -> Forecast:
+        """The forecasts of the first ``horizon`` steps: mean, covariance, samples and joint covariance cut.
+
+        Every forecast of the toolkit is causal in the horizon (step ``t``
+        does not depend on how many steps were asked for), so this is the
+        forecast of ``horizon`` steps; futures cut short are scored on it.
+        """
+        h = int(horizon)
+        joint = self.joint_cov
+        return Forecast(
+            mean=self.mean[:, :h],
+            cov=None if self.cov is None else self.cov[:, :h],
+            samples=None if self.samples is None else self.samples[:, :, :h],
+            joint_cov=None if joint is None else joint[:, : 2 * h, : 2 * h],
+        )
+
     def with_cov(self, cov: np.ndarray) -> Forecast:
         """A Gaussian forecast with the same mean and the given per-step covariance (no joint one)."""
         return Forecast(mean=self.mean, cov=cov)

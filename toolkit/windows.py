@@ -176,6 +176,9 @@ class Windows:
         Observed positions in metres.
     future : ndarray, shape (n, pred_len, 2), optional
         True future positions; ``None`` for what a predictor sees at test time.
+        A future cut short (the track ended after ``h < pred_len`` steps,
+        windows of the ``cvm`` rule) holds NaN after its ``h`` steps; see
+        :attr:`future_steps`.
     agent : ndarray of str, shape (n,)
         Pedestrian identity (``"<file>:<ped_id>"``), used to resample
         pedestrians rather than windows.
@@ -242,6 +245,45 @@ class Windows:
     def pred_len(self) -> int:
         """Number of future steps (0 when the future is hidden)."""
         return 0 if self.future is None else self.future.shape[1]
+
+    @property
+    def future_steps(self) -> np.ndarray:
+        """Future steps present in each window, shape ``(n,)`` int: ``pred_len`` unless cut short.
+
+        A future cut short has finite positions for its first ``h`` steps and
+        NaN after them; ``h`` is what every metric scores
+        (:func:`toolkit.scoring.evaluate.score_forecast`). Zeros when the
+        future is hidden.
+        """
+        if self.future is None:
+            return np.zeros(len(self), dtype=np.int64)
+        finite = np.isfinite(self.future).all(axis=-1)
+        return np.where(finite.all(axis=1), finite.shape[1], np.argmin(finite, axis=1)).astype(np.int64)
+
+    @property
+    def cut_short(self) -> bool:
+        """Whether some window's future ends before ``pred_len`` steps (see :attr:`future_steps`)."""
+        return self.future is not None and bool(np.any(self.future_steps < self.pred_len))
+
+    def horizon_groups(self) -> list[tuple[int, np.ndarray]]:
+        """The windows by the number of future steps they have: ``(h, index)`` pairs, ``h`` ascending.
+
+        ``index`` holds the positions (ints) of the windows of ``h`` future
+        steps (:attr:`future_steps`); one pair ``(pred_len, all)`` when no
+        future is cut short.
+        """
+        steps = self.future_steps
+        return [(int(h), np.flatnonzero(steps == h)) for h in np.unique(steps)]
+
+    def first_steps(self, horizon: int) -> Windows:
+        """The same windows with their futures (and neighbours' futures) cut to the first ``horizon`` steps."""
+        if self.future is None:
+            return self
+        nb = self.neighbours
+        if nb is not None and nb.future is not None:
+            nb = Neighbours(obs=nb.obs, future=nb.future[:, :, :horizon],
+                            mask=nb.mask[:, :, : self.obs_len + horizon], agent=nb.agent)
+        return replace(self, future=self.future[:, :horizon], neighbours=nb)
 
     def features(self) -> np.ndarray:
         """Input features ``{x, y, u, v}``, shape ``(n, obs_len, 4)``.

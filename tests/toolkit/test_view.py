@@ -77,6 +77,14 @@ def test_random_protocol_shows_the_papers_metrics_and_is_flagged_leaky() -> None
     assert json.loads(render_leaderboard(rows, ViewOptions(fmt="json")))[0]["leaky"] is True
 
 
+def test_rows_of_another_window_rule_are_a_group_of_their_own_that_names_it() -> None:
+    rows = [dict(row("cv", ade=0.9), protocol="loo"), dict(row("cv", ade=0.5), protocol="loo", windows="cvm")]
+    text = render_leaderboard(rows)
+    assert "eth · loo · windows cvm" in text
+    titles = [line for line in text.splitlines() if line.startswith("eth · loo")]
+    assert titles == ["eth · loo", "eth · loo · windows cvm"]
+
+
 def test_default_view_of_a_real_leaderboard_fits_100_columns(saved_leaderboard: Path) -> None:
     rows = read_leaderboard(saved_leaderboard)
     for options in (ViewOptions(), ViewOptions(intervals=True), ViewOptions(metrics=["all"])):

@@ -1,8 +1,10 @@
 """Cutting recordings into fixed-length windows.
 
 :func:`track_windows` takes every run of ``obs_len + pred_len`` consecutive
-steps of one track; :func:`social_gan_windows` follows the rule of the public
-Social-GAN loader (the ``loo`` protocol's windows).
+steps of one track (with ``min_pred_len``, also the runs cut short by the
+track's end, their futures padded with NaN); :func:`social_gan_windows`
+follows the rule of the public Social-GAN loader (the ``loo`` protocol's
+default windows).
 """
 
 from __future__ import annotations
@@ -25,8 +27,15 @@ def track_windows(
     frame_range: tuple[float, float] | None = None,
     neighbours: bool = False,
     max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
+    min_pred_len: int | None = None,
 ) -> Windows:
     """Windows of ``obs_len + pred_len`` consecutive steps of each track.
+
+    With ``min_pred_len < pred_len``, a window may also start so late that
+    the track ends after only ``h`` future steps, ``min_pred_len <= h <
+    pred_len``: its future holds those ``h`` positions and then NaN (see
+    :attr:`toolkit.windows.Windows.future_steps`), and its neighbours are
+    looked up at the frames the track would have reached.
 
     Parameters
     ----------
@@ -42,32 +51,43 @@ def track_windows(
         (:mod:`toolkit.data.neighbours`); default off.
     max_neighbours : int
         Neighbour slots per window, nearest first.
+    min_pred_len : int, optional
+        Fewest future steps a window may have (``None``: ``pred_len``, every
+        window whole).
 
     Returns
     -------
     Windows
     """
-    if obs_len < 2 or pred_len < 1 or stride < 1:
-        raise ValueError(f"need obs_len >= 2, pred_len >= 1, stride >= 1; got {obs_len}, {pred_len}, {stride}")
+    min_pred = pred_len if min_pred_len is None else int(min_pred_len)
+    if obs_len < 2 or pred_len < 1 or stride < 1 or not 1 <= min_pred <= pred_len:
+        raise ValueError(f"need obs_len >= 2, pred_len >= 1, stride >= 1, 1 <= min_pred_len <= pred_len; "
+                         f"got {obs_len}, {pred_len}, {stride}, {min_pred_len}")
     seq_len = obs_len + pred_len
+    shortest = obs_len + min_pred
     obs, fut, agents, starts, frames = [], [], [], [], []
     for track in recording.tracks():
         k = len(track.frames)
-        if k < seq_len:
+        if k < shortest:
             continue
-        idx = np.arange(0, k - seq_len + 1, stride)
+        idx = np.arange(0, k - shortest + 1, stride)
+        # positions past the track's end are NaN; their frames continue the track's step
+        xy = np.concatenate([track.xy, np.full((seq_len - min_pred, 2), np.nan)]) if min_pred < pred_len else track.xy
+        steps = idx[:, None] + np.arange(seq_len)[None, :]
+        at = track.frames[np.minimum(steps, k - 1)] + np.maximum(steps - (k - 1), 0) * recording.frame_step
         if frame_range is not None:
             lo, hi = frame_range
-            keep = (track.frames[idx] >= lo) & (track.frames[idx + seq_len - 1] < hi)
-            idx = idx[keep]
+            last = np.minimum(idx + seq_len - 1, k - 1)
+            keep = (track.frames[idx] >= lo) & (track.frames[last] < hi)
+            idx, at = idx[keep], at[keep]
         if idx.size == 0:
             continue
-        win = np.lib.stride_tricks.sliding_window_view(track.xy, (seq_len, 2))[:, 0][idx]
+        win = np.lib.stride_tricks.sliding_window_view(xy, (seq_len, 2))[:, 0][idx]
         obs.append(win[:, :obs_len])
         fut.append(win[:, obs_len:])
         agents.extend([track.agent] * idx.size)
         starts.append(track.frames[idx])
-        frames.append(track.frames[idx[:, None] + np.arange(seq_len)[None, :]])
+        frames.append(at)
     if not obs:
         return _empty(recording, obs_len, pred_len, neighbours)
     n = len(agents)

@@ -17,9 +17,10 @@ Window ids
 Fingerprint
     A short SHA-256 over the dataset names, protocol, ``obs_len``,
     ``pred_len``, stride, the seed (``random`` only: the other protocols do
-    not depend on it), the time step and the ids and observed positions of
-    every test window, in order. The sidecar JSON lists these fields beside
-    the digest.
+    not depend on it), the window rule of ``loo`` (only when it is not the
+    default ``sgan``, so the digests of before stay), the time step and the
+    ids and observed positions of every test window, in order. The sidecar
+    JSON lists these fields beside the digest.
 
 Files
     ``npz``: ``window_id``, ``dataset``, ``obs (n, obs_len, 2)``, ``agent``,
@@ -46,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import atomic_write_bytes, atomic_write_text
-from toolkit.choices import EXPORT_FORMATS
+from toolkit.choices import DEFAULT_WINDOW_RULE, EXPORT_FORMATS
 from toolkit.data.protocols import Split
 from toolkit.errors import ConfigError, DataError
 from toolkit.windows import Windows
@@ -93,6 +94,8 @@ class SplitFingerprint:
     dt : float
     n_windows : int
         Test windows over every dataset.
+    windows : str
+        The window rule of ``loo`` (:data:`toolkit.choices.WINDOW_RULES`).
     digest : str
         16 hex digits of SHA-256 over all of the above and the ids and
         observed positions of the test windows.
@@ -107,14 +110,18 @@ class SplitFingerprint:
     dt: float
     n_windows: int
     digest: str
+    windows: str = DEFAULT_WINDOW_RULE
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as JSON-able values."""
-        return {
+        """The fields as JSON-able values (``windows`` only when it is not the default rule)."""
+        out = {
             "fingerprint": self.digest, "datasets": list(self.datasets), "protocol": self.protocol,
             "obs_len": self.obs_len, "pred_len": self.pred_len, "stride": self.stride, "seed": self.seed,
             "dt": self.dt, "n_windows": self.n_windows,
         }
+        if self.windows != DEFAULT_WINDOW_RULE:
+            out["windows"] = self.windows
+        return out
 
 
 def split_fingerprint(splits: list[Split], *, stride: int = 1, seed: int = 0) -> SplitFingerprint:
@@ -136,15 +143,18 @@ def split_fingerprint(splits: list[Split], *, stride: int = 1, seed: int = 0) ->
     """
     if not splits:
         raise ConfigError("a fingerprint needs at least one split")
-    protocols = {s.protocol for s in splits}
+    protocols = {(s.protocol, s.windows) for s in splits}
     lengths = {(s.test.obs_len, s.test.pred_len, s.test.dt) for s in splits}
     if len(protocols) > 1 or len(lengths) > 1:
-        raise ConfigError(f"splits of one fingerprint must share protocol and lengths, got {protocols} {lengths}")
+        raise ConfigError(f"splits of one fingerprint must share protocol, window rule and lengths, got "
+                          f"{protocols} {lengths}")
     obs_len, pred_len, dt = lengths.pop()
-    protocol = protocols.pop()
+    protocol, rule = protocols.pop()
     seed_used = int(seed) if protocol == "random" else None
     meta = {"datasets": [s.dataset for s in splits], "protocol": protocol, "obs_len": obs_len,
             "pred_len": pred_len, "stride": int(stride), "seed": seed_used, "dt": float(dt)}
+    if rule != DEFAULT_WINDOW_RULE:  # the default rule keeps the digests of before
+        meta["windows"] = rule
     h = hashlib.sha256(json.dumps(meta, sort_keys=True).encode())
     seen: dict[str, str] = {}
     for s in splits:
@@ -157,7 +167,7 @@ def split_fingerprint(splits: list[Split], *, stride: int = 1, seed: int = 0) ->
         h.update(np.ascontiguousarray(s.test.obs, dtype=np.float64).tobytes())
     return SplitFingerprint(
         datasets=meta["datasets"], protocol=protocol, obs_len=obs_len, pred_len=pred_len, stride=int(stride),
-        seed=seed_used, dt=float(dt), n_windows=len(seen), digest=h.hexdigest()[:16],
+        seed=seed_used, dt=float(dt), n_windows=len(seen), digest=h.hexdigest()[:16], windows=rule,
     )
 
 

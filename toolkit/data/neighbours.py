@@ -56,7 +56,8 @@ def neighbours_at_frames(
     ped_ids : ndarray, shape (n,)
         Pedestrian id (the file's ``ped_id`` column) of each window.
     frames : ndarray, shape (n, obs_len + pred_len)
-        Frame number of every step of each window; each is a frame of the file.
+        Frame number of every step of each window; each observed one is a frame of the file (a future
+        frame that is not, as past the end of the recording, has no neighbour present).
     obs_len : int
         Observed steps.
     max_neighbours : int
@@ -94,8 +95,13 @@ def neighbours_at_frames(
     names = np.array([f"{recording.name}:{_format_id(p)}" for p in peds], dtype=object)
 
     win_frames = np.clip(np.searchsorted(uframes, frames), 0, uframes.size - 1)
-    if not np.array_equal(uframes[win_frames], frames):
-        raise ValueError(f"frames hold frame numbers that are not frames of {recording.name!r}")
+    known = uframes[win_frames] == frames
+    if not known[:, :obs_len].all():
+        raise ValueError(f"frames hold observed frame numbers that are not frames of {recording.name!r}")
+    # a future frame past the file's rows (a future cut short by the end of the recording): nobody is there
+    present = np.concatenate([present, np.zeros((peds.size, 1), dtype=bool)], axis=1)
+    pos = np.concatenate([pos, np.full((peds.size, 1, 2), np.nan)], axis=1)
+    win_frames = np.where(known, win_frames, uframes.size)
     win_ped = np.clip(np.searchsorted(peds, ped_ids), 0, peds.size - 1)
     if not np.array_equal(peds[win_ped], ped_ids):
         raise ValueError(f"ped_ids hold ids that are not pedestrians of {recording.name!r}")

@@ -10,7 +10,27 @@
     on the ``train/`` parts of every file not tested on, validate on their
     ``val/`` parts, test on the scene's whole file(s). All three use the
     Social-GAN windowing rule (:func:`toolkit.data.cutting.social_gan_windows`), so
-    test windows equal those of published tables.
+    test windows equal those of published tables. Other papers cut the same
+    files by other rules, named by ``windows`` (:data:`WINDOW_RULES`):
+
+    ``sgan`` (default)
+        Social-GAN's loader, as above: runs of 20 consecutive unique frames
+        in which every pedestrian of the window is present, kept when more
+        than one pedestrian is (the crowd rule).
+    ``trajectron``
+        Trajectron++'s evaluation (Salzmann et al., ECCV 2020): every
+        pedestrian at every time step with ``obs_len`` observed positions
+        and ``pred_len`` future steps of its own track, no crowd rule
+        (:func:`~toolkit.data.cutting.track_windows`, stride 1).
+        Trajectron++ itself also scores pedestrians with as few as two
+        observed positions (its history padded); windows here always have
+        ``obs_len``.
+    ``cvm``
+        The constant-velocity paper's evaluation (Schöller et al., RA-L
+        2020): as ``trajectron``, but test windows whose track ends early
+        are kept down to :data:`CVM_MIN_FUTURE` future steps (10 positions in
+        all), their futures NaN-padded and scored over the steps that exist;
+        training and validation windows are whole, as under ``trajectron``.
 ``random``
     The seed paper's literal split: stride-1 windows of the scene's whole
     file(s), shuffled with the seed and cut 80 / 20 into train and test; the
@@ -47,7 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.choices import CARD_PROTOCOL, PROTOCOLS
+from toolkit.choices import CARD_PROTOCOL, DEFAULT_WINDOW_RULE, PROTOCOLS, WINDOW_RULES
 from toolkit.data.cutting import social_gan_windows, track_windows
 from toolkit.data.datasets import Dataset, open_dataset
 from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
@@ -66,10 +86,15 @@ __all__ = [
     "split_by_agent",
     "dataset_split",
     "loo_folds",
+    "WINDOW_RULES",
+    "CVM_MIN_FUTURE",
+    "check_window_rule",
 ]
 
 log = logging.getLogger(__name__)
 
+#: Fewest future steps of a test window under the ``cvm`` rule (10 positions with 8 observed).
+CVM_MIN_FUTURE = 2
 #: Share of a scene's training frames (the last ones) held out for validation under ``within``.
 WITHIN_VAL_FRACTION = 0.10
 #: Test share of the ``random`` protocol.
@@ -92,6 +117,8 @@ class Split:
     train, val, test : Windows
     leaky : bool
         True when train and test windows overlap in time (``random``).
+    windows : str
+        The window rule the windows were cut by (``loo``; :data:`WINDOW_RULES`).
     """
 
     dataset: str
@@ -100,6 +127,7 @@ class Split:
     val: Windows
     test: Windows
     leaky: bool = False
+    windows: str = DEFAULT_WINDOW_RULE
 
     def counts(self) -> dict[str, int]:
         """Number of windows per part."""
@@ -192,6 +220,29 @@ def _check_protocol(protocol: str) -> str:
     return key
 
 
+def check_window_rule(windows: str, protocol: str = "loo", *, scene: bool = True) -> str:
+    """The window rule in lower case; ``ConfigError`` for an unknown one, or a rule other than
+    :data:`~toolkit.choices.DEFAULT_WINDOW_RULE` outside ``loo`` on the built-in scenes."""
+    key = str(windows).strip().lower()
+    if key not in WINDOW_RULES:
+        raise ConfigError(f"unknown window rule {windows!r}{did_you_mean(key, WINDOW_RULES)}; "
+                          f"known: {', '.join(WINDOW_RULES)}")
+    if key != DEFAULT_WINDOW_RULE and (protocol != "loo" or not scene):
+        where = f"protocol {protocol!r}" if protocol != "loo" else "a dataset of one's own"
+        raise ConfigError(f"the window rule {key!r} applies to the loo protocol of the built-in scenes, "
+                          f"not to {where}")
+    return key
+
+
+def _loo_windows(rule: str, rec: Recording, obs_len: int, pred_len: int, stride: int, test: bool,
+                 **scene: object) -> Windows:
+    """One file's windows under ``loo`` by the window rule ``rule`` (test windows: ``test``)."""
+    if rule == "sgan":
+        return social_gan_windows(rec, obs_len, pred_len, stride, **scene)
+    short = CVM_MIN_FUTURE if rule == "cvm" and test else None
+    return track_windows(rec, obs_len, pred_len, stride, min_pred_len=short and min(short, pred_len), **scene)
+
+
 def _within_train_val(
     rec: Recording, obs_len: int, pred_len: int, stride: int, **scene: object
 ) -> tuple[Windows, Windows]:
@@ -216,6 +267,7 @@ def split_from_recordings(
     seed: int = 0,
     neighbours: bool = False,
     max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
+    windows: str = DEFAULT_WINDOW_RULE,
 ) -> Split:
     """Build a split from recordings already loaded (used for named and custom scenes).
 
@@ -234,8 +286,11 @@ def split_from_recordings(
         Give every window its neighbours (:mod:`toolkit.data.neighbours`); default off.
     max_neighbours : int
         Neighbour slots per window.
+    windows : str
+        The window rule of ``loo`` (:data:`WINDOW_RULES`, see the module docstring).
     """
     protocol = _check_protocol(protocol)
+    rule = check_window_rule(windows, protocol)
     dt = next((r.dt for r in [*train, *test]), FRAME_DT)
     cat = lambda parts: Windows.concat(parts, obs_len=obs_len, pred_len=pred_len, dt=dt)  # noqa: E731
     scene = {"neighbours": bool(neighbours), "max_neighbours": int(max_neighbours)}
@@ -246,10 +301,10 @@ def split_from_recordings(
         te = cat([track_windows(r, obs_len, pred_len, stride, **scene) for r in test])
         return Split(dataset, protocol, tr, va, te)
     if protocol == "loo":
-        tr = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in train])
-        va = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in (val or [])])
-        te = cat([social_gan_windows(r, obs_len, pred_len, stride, **scene) for r in test])
-        return Split(dataset, protocol, tr, va, te)
+        tr = cat([_loo_windows(rule, r, obs_len, pred_len, stride, False, **scene) for r in train])
+        va = cat([_loo_windows(rule, r, obs_len, pred_len, stride, False, **scene) for r in (val or [])])
+        te = cat([_loo_windows(rule, r, obs_len, pred_len, stride, True, **scene) for r in test])
+        return Split(dataset, protocol, tr, va, te, windows=rule)
     # random
     every = cat([track_windows(r, obs_len, pred_len, 1, **scene) for r in train])
     rng = np.random.default_rng(seed)
@@ -279,6 +334,7 @@ def make_split(
     val_fraction: float = WITHIN_VAL_FRACTION,
     neighbours: bool = False,
     max_neighbours: int = DEFAULT_MAX_NEIGHBOURS,
+    windows: str = DEFAULT_WINDOW_RULE,
 ) -> Split:
     """Train, validation and test windows of a dataset under a protocol.
 
@@ -315,6 +371,9 @@ def make_split(
         Give every window its neighbours (:mod:`toolkit.data.neighbours`); default off.
     max_neighbours : int
         Neighbour slots per window.
+    windows : str
+        ``loo`` on a built-in scene: the window rule, ``sgan`` (default),
+        ``trajectron`` or ``cvm`` (see the module docstring).
 
     Raises
     ------
@@ -325,6 +384,7 @@ def make_split(
     if not (isinstance(dataset, str) and dataset.strip().lower() in SCENES):
         if isinstance(dataset, str) and not dataset.strip():
             raise ConfigError(f"unknown dataset {dataset!r}; known: {', '.join(SCENES)}")
+        check_window_rule(windows, str(protocol).strip().lower(), scene=False)
         return dataset_split(
             open_dataset(dataset, fps=fps), protocol, obs_len=obs_len, pred_len=pred_len, stride=stride,
             seed=seed, dt=dt, fold=fold, test_fraction=test_fraction, val_fraction=val_fraction,
@@ -332,6 +392,7 @@ def make_split(
         )
     scene = scene_files(dataset)
     protocol = _check_protocol(protocol)
+    check_window_rule(windows, protocol)
     if fold is not None or fps is not None:
         raise ConfigError(f"fold and fps apply to datasets of one's own, not to the built-in scene {scene.name!r}")
     root = resolve_data_dir(data_dir)
@@ -353,7 +414,7 @@ def make_split(
             val=[load("val", s) for s in others],
             test=[load("all_data", s) for s in scene.test_files],
             obs_len=obs_len, pred_len=pred_len, stride=stride, seed=seed,
-            neighbours=neighbours, max_neighbours=max_neighbours,
+            neighbours=neighbours, max_neighbours=max_neighbours, windows=windows,
         )
     return split_from_recordings(
         scene.name, protocol,

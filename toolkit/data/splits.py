@@ -6,7 +6,7 @@ checks), the export of windows, the checks of prediction files, the strata
 of the test windows and the job executor in every worker process. What a
 split depends on is a :class:`SplitSettings` (frozen, hashable): the
 dataset, the protocol, the window lengths and stride, the time step, the
-frame rate, the ``loo`` fold, the seed of a ``random`` split, the data
+frame rate, the ``loo`` fold and window rule, the seed of a ``random`` split, the data
 directory of the built-in scenes, and whether windows carry neighbours.
 
 A small memo per process keeps the splits built, keyed by the settings and
@@ -32,9 +32,10 @@ from typing import Any
 
 import numpy as np
 
+from toolkit.choices import DEFAULT_WINDOW_RULE
 from toolkit.data.datasets import open_dataset
 from toolkit.data.neighbours import DEFAULT_MAX_NEIGHBOURS
-from toolkit.data.protocols import Split, make_split
+from toolkit.data.protocols import Split, check_window_rule, make_split
 from toolkit.data.recordings import FRAME_DT
 from toolkit.data.scenes import SCENES, resolve_data_dir
 from toolkit.windows import Windows
@@ -86,6 +87,9 @@ class SplitSettings:
         Give every window its neighbours (:mod:`toolkit.data.neighbours`).
     max_neighbours : int
         Neighbour slots per window.
+    windows : str
+        The window rule of ``loo`` on a built-in scene (``sgan``, the
+        default, ``trajectron`` or ``cvm``; :mod:`toolkit.data.protocols`).
 
     Raises
     ------
@@ -106,6 +110,7 @@ class SplitSettings:
     source: str | None = None
     neighbours: bool = False
     max_neighbours: int = DEFAULT_MAX_NEIGHBOURS
+    windows: str = DEFAULT_WINDOW_RULE
 
     def __post_init__(self) -> None:
         protocol = str(self.protocol).strip().lower()
@@ -126,6 +131,7 @@ class SplitSettings:
             "fps": None if self.fps is None else float(self.fps), "fold": self.fold, "data_dir": data_dir,
             "source": source, "neighbours": bool(self.neighbours),
             "max_neighbours": int(self.max_neighbours) if self.neighbours else DEFAULT_MAX_NEIGHBOURS,
+            "windows": check_window_rule(self.windows, protocol, scene=self.is_scene or protocol != "loo"),
         }
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -150,7 +156,7 @@ def _make(settings: SplitSettings) -> Split:
         settings.dataset if settings.source is None else settings.source_dict(), settings.protocol,
         data_dir=settings.data_dir or None, obs_len=settings.obs_len, pred_len=settings.pred_len,
         stride=settings.stride, seed=settings.seed, dt=settings.dt, fps=settings.fps, fold=settings.fold,
-        neighbours=settings.neighbours, max_neighbours=settings.max_neighbours,
+        neighbours=settings.neighbours, max_neighbours=settings.max_neighbours, windows=settings.windows,
     )
 
 

@@ -175,7 +175,7 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
                     obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                     overrides=overrides, plugins=plugins, data_dir=data_dir, tag=dict(config.tags), group=group,
                     source=c.source, dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold,
-                    window_counts=dict(window_counts[c.label]),
+                    window_counts=dict(window_counts[c.label]), windows=config.windows,
                 ))
     return specs + prediction_jobs(config, choices)
 
@@ -263,6 +263,10 @@ def run_grid(
         see :mod:`toolkit.scoring.strata`.
     """
     by = check_by(by)
+    cut = sorted({c.windows for c in configs if c.windows == "cvm"})
+    if by and cut:
+        raise ConfigError(f"--by needs whole test futures; the {cut[0]!r} windows cut some short "
+                          "(use the sgan or trajectron window rule)")
     run = run or RunOptions()
     t0 = time.perf_counter()
     specs = [s for c in configs for s in build_jobs(c, neighbours=run.backend == "inline")]

@@ -13,6 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from toolkit.choices import DEFAULT_WINDOW_RULE, WINDOW_RULES
+from toolkit.errors import ConfigError
+
 __all__ = ["CompareConfig"]
 
 
@@ -51,6 +54,10 @@ class CompareConfig:
         Window step (s); ``None``: a dataset card's, else 0.4 (the ETH/UCY step).
     fps : float, optional
         Frames per second of the frame numbers in datasets of one's own.
+    windows : str
+        The window rule of ``loo`` on the built-in scenes: ``sgan`` (default),
+        ``trajectron`` or ``cvm`` (:mod:`toolkit.data.protocols`); any other
+        than ``sgan`` is also the tag ``windows`` of every row.
     """
 
     datasets: list[str] = field(default_factory=lambda: ["eth", "zara1", "zara2"])
@@ -68,6 +75,14 @@ class CompareConfig:
     predictions: dict[str, str] = field(default_factory=dict)
     dt: float | None = None
     fps: float | None = None
+    windows: str = DEFAULT_WINDOW_RULE
 
     def __post_init__(self) -> None:
         self.protocol = str(self.protocol).strip().lower()  # protocols are named case-insensitively
+        self.windows = str(self.windows).strip().lower()
+        if self.windows not in WINDOW_RULES:
+            raise ConfigError(f"unknown window rule {self.windows!r}; known: {', '.join(WINDOW_RULES)}")
+        if self.windows != DEFAULT_WINDOW_RULE and self.protocol != "loo":
+            raise ConfigError(f"--windows {self.windows} applies to the loo protocol, not to {self.protocol!r}")
+        if self.windows != DEFAULT_WINDOW_RULE:  # rows of another window rule say so (a leaderboard column)
+            self.tags = {**self.tags, "windows": self.windows}

@@ -111,7 +111,7 @@ def choice_settings(choice: DatasetChoice, config: CompareConfig, *, neighbours:
     return SplitSettings(
         choice.label, config.protocol, obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride,
         seed=config.seeds[0], dt=config.dt, fps=choice.fps, fold=choice.fold,
-        data_dir=str(config.data_dir or ""), source=choice.source, neighbours=neighbours,
+        data_dir=str(config.data_dir or ""), source=choice.source, neighbours=neighbours, windows=config.windows,
     )
 
 

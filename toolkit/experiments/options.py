@@ -26,6 +26,7 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
+from toolkit.choices import DEFAULT_WINDOW_RULE
 from toolkit.experiments.compare import CompareConfig, parse_list, parse_seeds, with_recalibrated
 from toolkit.experiments.validation import (
     check_device,
@@ -58,7 +59,7 @@ def compare_config(*, datasets: str, predictors: str = "", protocol: str = "with
                    pred_len: int = 12, stride: int = 1, seeds: list[int] | None = None,
                    data_dir: str | Path | None = None, dt: float | None = None, fps: float | None = None,
                    quick: bool = False, overrides: dict | None = None, plugins: list[str] | None = None,
-                   predictions: list[str] | None = None) -> CompareConfig:
+                   predictions: list[str] | None = None, windows: str = DEFAULT_WINDOW_RULE) -> CompareConfig:
     """What a comparison runs, from the options as typed (comma-separated ``datasets`` and ``predictors``).
 
     Parameters
@@ -85,6 +86,7 @@ def compare_config(*, datasets: str, predictors: str = "", protocol: str = "with
         predictions=parse_prediction_options(predictions),
         dt=dt,
         fps=fps,
+        windows=windows,
     )
 
 

@@ -120,6 +120,6 @@ def prediction_jobs(config: CompareConfig, choices: list[DatasetChoice] | None =
                 dataset=c.label, protocol=config.protocol, predictor=name, seed=config.seeds[0],
                 obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                 data_dir=data_dir, tag=dict(config.tags), group=PREDICTIONS_GROUP, source=c.source,
-                dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold, prediction_file=scored,
+                dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold, prediction_file=scored, windows=config.windows,
             ))
     return specs

@@ -110,7 +110,7 @@ class PredictionTable:
         if fingerprint is not None and self.fingerprint != fingerprint:
             raise ConfigError(
                 f"{self.path}: fingerprint {self.fingerprint!r} is not that of the split scored ({fingerprint!r}): "
-                "export the windows again with the same datasets, protocol, lengths and seed")
+                "export the windows again with the same datasets, protocol, window rule, lengths and seed")
         wanted, index = set(ids.tolist()), self._index
         missing = [i for i in ids.tolist() if i not in index]
         if missing:

@@ -8,7 +8,7 @@ target such as 95 % coverage) and how rows are sorted. Rows come from
 saved CSV (:func:`toolkit.results.leaderboard.read_leaderboard`); both
 render the same.
 
-Rows are shown in groups, one per (swept value, stratum, dataset, protocol),
+Rows are shown in groups, one per (swept value, window rule, stratum, dataset, protocol),
 the means over datasets last; rows of a stratum of the test windows
 (``compare --by``) come after the rows over all windows, their stratum in the
 title. Leaky protocols are flagged ``LEAKY`` in every group title. The
@@ -60,7 +60,7 @@ ONLINE_NOTE = ("[online]: recalibrated on the test stream from delayed truths (a
                "not an offline forecast")
 
 BEST_MARK = "*"
-_TAG_COLUMNS = ("sweep_param", "sweep_value", "stratum")
+_TAG_COLUMNS = ("sweep_param", "sweep_value", "windows", "stratum")
 #: The stratum of rows over all test windows (not named in titles).
 _WHOLE = "all"
 
@@ -125,12 +125,14 @@ class Group:
     @property
     def title(self) -> str:
         """``"eth · within"``, ``"dropout = 0.2 · mean over datasets · random · LEAKY: ..."``,
-        ``"zara1 · loo · stratum linear"``."""
+        ``"zara1 · loo · stratum linear"``, ``"eth · loo · windows cvm"`` (a window rule other than the default)."""
         parts = []
         if self.tags.get("sweep_param") is not None:
             parts.append(f"{self.tags['sweep_param']} = {self.tags.get('sweep_value')}")
         parts.append("mean over datasets" if self.dataset == "mean" else self.dataset)
         parts.append(self.protocol)
+        if self.tags.get("windows") is not None:
+            parts.append(f"windows {self.tags['windows']}")
         if self.stratum is not None:
             parts.append(f"stratum {self.stratum}")
         if self.leaky:

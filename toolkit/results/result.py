@@ -180,6 +180,8 @@ _AGENTS = "agent"
 _STEP_PREFIX = "s_"
 _MEAN_COV = "c_mean_cov"
 _RANKS, _RANK_SIZE = "r_rank", "r_rank_size"
+#: Arrays that hold NaN at the future steps a window lacks (futures cut short, ``--windows cvm``).
+_MAY_LACK_STEPS = (_STEP_PREFIX, "p_truth")
 #: Arrays with one row per test window: pedestrians, per-window metric values and curves, per-step curves.
 WINDOW_ARRAY_PREFIXES = (_AGENTS, "w_", "k_", _STEP_PREFIX)
 
@@ -582,7 +584,9 @@ def check_record(record: JobResult) -> None:
     A stored record is a succeeded job: its pedestrians ``agent`` give the
     number of test windows ``n`` (equal to ``facts["n_windows"]``); every
     per-window array (``w_*``, ``k_*``), per-step curve (``s_*``) and metric
-    index entry has ``n`` rows; every numeric array is finite; the showcase
+    index entry has ``n`` rows; every numeric array is finite (per-step
+    curves and the showcase truths may hold NaN at the steps of a future cut
+    short, but nothing infinite); the showcase
     indices lie in ``[0, n)``.
     """
     if record.status != "ok":
@@ -609,7 +613,10 @@ def check_record(record: JobResult) -> None:
             raise ValueError(f"array {name!r} has dtype {a.dtype}")
         if name.startswith(("w_", "k_", _STEP_PREFIX)) and (a.ndim < 1 or a.shape[0] != n):
             raise ValueError(f"array {name!r} has shape {a.shape}, expected {n} rows")
-        if not np.all(np.isfinite(a)):
+        if name.startswith(_MAY_LACK_STEPS):  # NaN past a future cut short, never infinite
+            if np.any(np.isinf(a)):
+                raise ValueError(f"array {name!r} has infinite values")
+        elif not np.all(np.isfinite(a)):
             raise ValueError(f"array {name!r} has non-finite values")
     index = arrays.get("p_index")
     if index is not None and (index.ndim != 1 or np.any(index < 0) or np.any(index >= n)):

@@ -42,6 +42,8 @@ def step_rows(
     curves : dict
         Curve key (of :data:`toolkit.metrics.steps.STEP_CURVES`) to per-window
         values ``(n, horizon)``; missing or ``None`` where the curve does not apply.
+        NaN where a window has no such step (a future cut short): each step
+        is summarised over the windows that reach it.
     groups : ndarray of str, shape (n,)
         Pedestrian of each window; whole pedestrians are resampled.
     dt : float
@@ -64,14 +66,46 @@ def step_rows(
             for row in rows:
                 row.update({curve.key: None, f"{curve.key}_lo": None, f"{curve.key}_hi": None})
             continue
-        mean = values.mean(axis=0)
-        if n_resamples > 0:
-            reps = bootstrap_replicates(values, groups, n_resamples=n_resamples, seed=seed)  # (R, horizon)
-            lo, hi = percentile_interval(reps, level, mean)
+        if np.isnan(values).any():
+            mean, lo, hi = _per_step_over_present(values, groups, n_resamples, level, seed)
         else:
-            lo = hi = np.full(horizon, np.nan)
+            mean = values.mean(axis=0)
+            if n_resamples > 0:
+                reps = bootstrap_replicates(values, groups, n_resamples=n_resamples, seed=seed)  # (R, horizon)
+                lo, hi = percentile_interval(reps, level, mean)
+            else:
+                lo = hi = np.full(horizon, np.nan)
         for t, row in enumerate(rows):
-            row[curve.key] = float(mean[t])
+            row[curve.key] = None if np.isnan(mean[t]) else float(mean[t])
             row[f"{curve.key}_lo"] = None if np.isnan(lo[t]) else float(lo[t])
             row[f"{curve.key}_hi"] = None if np.isnan(hi[t]) else float(hi[t])
     return rows
+
+
+def _per_step_over_present(
+    values: np.ndarray, groups: np.ndarray, n_resamples: int, level: float, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and bootstrap interval of each step over the windows whose value there is not NaN.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n, horizon)
+    groups : ndarray of str, shape (n,)
+
+    Returns
+    -------
+    mean, lo, hi : ndarray, shape (horizon,)
+        NaN at a step no window reaches (and for the interval when ``n_resamples`` is 0).
+    """
+    horizon = values.shape[1]
+    mean, lo, hi = (np.full(horizon, np.nan) for _ in range(3))
+    for t in range(horizon):
+        present = ~np.isnan(values[:, t])
+        if not present.any():
+            continue
+        column = values[present, t]
+        mean[t] = column.mean()
+        if n_resamples > 0:
+            reps = bootstrap_replicates(column, groups[present], n_resamples=n_resamples, seed=seed)
+            lo[t], hi[t] = percentile_interval(reps, level, mean[t])
+    return mean, lo, hi

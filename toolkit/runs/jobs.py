@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from toolkit._version import __version__
+from toolkit.choices import DEFAULT_WINDOW_RULE
 from toolkit.data.datasets import Dataset
 
 __all__ = [
@@ -82,10 +83,15 @@ class JobSpec:
         The job scores this prediction file under the name ``predictor``
         (:class:`toolkit.predictors.prediction_files.PredictionFile`) instead of
         running a registered predictor.
+    windows : str
+        The window rule of ``loo`` (``sgan``, the default, ``trajectron`` or
+        ``cvm``; :mod:`toolkit.data.protocols`).
 
     ``source``, ``dt``, ``fps``, ``fold`` and ``prediction_file`` enter the
-    key only when set, so jobs that leave them out keep their keys;
-    ``to_dict`` leaves ``prediction_file`` out when it is not set.
+    key only when set, and ``windows`` only when it is not ``sgan``, so jobs
+    that leave them out keep their keys (and their stored records);
+    ``to_dict`` leaves ``prediction_file`` out when it is not set and
+    ``windows`` when it is ``sgan``.
     """
 
     dataset: str
@@ -107,12 +113,15 @@ class JobSpec:
     fold: str | None = None
     window_counts: dict[str, int] | None = None
     prediction_file: PredictionFileRef | None = None
+    windows: str = DEFAULT_WINDOW_RULE
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["plugins"] = list(self.plugins)
         if self.prediction_file is None:
             d.pop("prediction_file")
+        if self.windows == DEFAULT_WINDOW_RULE:
+            d.pop("windows")
         return d
 
     @staticmethod

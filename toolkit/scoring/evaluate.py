@@ -28,7 +28,7 @@ from toolkit.predictors.base import check_forecast
 from toolkit.progress import report_phase
 from toolkit.windows import Windows
 
-__all__ = ["EvalResult", "evaluate", "score_forecast", "non_finite_metric", "is_online"]
+__all__ = ["EvalResult", "evaluate", "score_forecast", "score_test_windows", "non_finite_metric", "is_online"]
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +108,71 @@ def score_forecast(forecast: Forecast, truth: np.ndarray | Windows) -> dict[str,
     if truth.neighbours is not None:
         values.update(scene_metric_values(forecast, truth))
     return values
+
+
+def score_test_windows(
+    forecast: Forecast, test: Windows
+) -> tuple[dict[str, np.ndarray | None], dict[str, np.ndarray | None], str]:
+    """Per-window metrics and per-step curves of a forecast of the test windows, futures cut short honoured.
+
+    Windows whose future has all ``pred_len`` steps are scored as they are
+    (:func:`score_forecast`, :func:`toolkit.metrics.steps.step_curves`).
+    Windows whose future was cut short after ``h`` steps (NaN after them,
+    :attr:`toolkit.windows.Windows.future_steps`) are scored over those
+    ``h`` steps: the windows of each ``h`` together, on the forecast's first
+    ``h`` steps (:meth:`toolkit.forecast.Forecast.first_steps`), so the ADE
+    is the mean over the steps that exist and the FDE the error at the last
+    of them, and every other metric likewise; scene metrics compare windows
+    of the same ``h``. Per-step curves are NaN at the steps a window lacks.
+
+    Parameters
+    ----------
+    forecast : Forecast
+        ``(n, pred_len, 2)`` mean, optional cov / samples.
+    test : Windows
+        ``n`` test windows with futures ``(n, pred_len, 2)``.
+
+    Returns
+    -------
+    per_window : dict
+        Metric key to ``(n,)`` (or ``(n, k)``) values; ``None`` where a metric does not apply.
+    per_step : dict
+        Curve key to ``(n, pred_len)`` values (NaN past a window's last step), or ``None``.
+    bad : str
+        :func:`non_finite_metric`'s description of the first value that is not finite; ``""`` when all are.
+    """
+    if not test.cut_short:
+        per_window = score_forecast(forecast, test)
+        per_step = step_curves(forecast, test.future)
+        return per_window, per_step, non_finite_metric(per_window) or non_finite_metric(per_step, kind="per-step value")
+    n, horizon = len(test), test.pred_len
+    per_window: dict[str, np.ndarray | None] = {}
+    per_step: dict[str, np.ndarray | None] = {}
+    for h, index in test.horizon_groups():
+        part = forecast.subset(index).first_steps(h)
+        truth = test.subset(index).first_steps(h)
+        values = score_forecast(part, truth)
+        curves = step_curves(part, truth.future)
+        bad = non_finite_metric(values) or non_finite_metric(curves, kind="per-step value")
+        if bad:
+            return {}, {}, f"{bad} (among the windows of {h} future steps)"
+        for key, v in values.items():
+            if v is None:
+                per_window[key] = None
+                continue
+            out = per_window.get(key)
+            if out is None:
+                out = per_window[key] = np.full((n, *v.shape[1:]), np.nan)
+            out[index] = v
+        for key, v in curves.items():
+            if v is None:
+                per_step[key] = None
+                continue
+            out = per_step.get(key)
+            if out is None:
+                out = per_step[key] = np.full((n, horizon), np.nan)
+            out[index, :h] = v
+    return per_window, per_step, non_finite_metric(per_window)
 
 
 def non_finite_metric(values: dict[str, np.ndarray | None], *, kind: str = "metric") -> str:
@@ -237,6 +302,11 @@ def evaluate(
     if len(test) == 0:
         result.status, result.error = "failed", f"no test windows for {split.dataset} under {split.protocol}"
         return result
+    if result.online and test.cut_short:
+        result.status, result.error = "failed", (
+            f"predictor {name!r} learns from the test stream's truths, which the {split.windows!r} windows of "
+            f"{split.dataset} cut short; use the sgan or trajectron window rule")
+        return result
     stage = "fit"
     try:
         check_stream = getattr(predictor, "check_stream", None)
@@ -290,9 +360,7 @@ def evaluate(
     result.sample_kind = forecast.sample_kind
     report_phase("scoring")
     with np.errstate(over="ignore", invalid="ignore"):
-        per_window = score_forecast(forecast, test)
-        per_step = step_curves(forecast, test.future)
-    bad = non_finite_metric(per_window) or non_finite_metric(per_step, kind="per-step value")
+        per_window, per_step, bad = score_test_windows(forecast, test)
     if bad:
         result.status, result.error = "failed", f"predictor {name!r}: {bad} (a forecast or data value overflows)"
         log.warning("%s", result.error)

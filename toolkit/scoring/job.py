@@ -59,7 +59,7 @@ def job_split_settings(spec: JobSpec) -> SplitSettings:
     return SplitSettings(
         spec.dataset, spec.protocol, obs_len=spec.obs_len, pred_len=spec.pred_len, stride=spec.stride,
         seed=spec.seed, dt=spec.dt, fps=spec.fps, fold=spec.fold, data_dir=spec.data_dir, source=spec.source,
-        neighbours=True,
+        neighbours=True, windows=spec.windows,
     )
 
 
@@ -195,7 +195,9 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
     each true path, with ``r_rank_size`` (the number of possible ranks).
     """
     n = forecast.n
-    fde = np.linalg.norm(forecast.mean[:, -1] - test.future[:, -1], axis=-1)
+    last = np.maximum(test.future_steps - 1, 0)  # a future cut short: its last step that exists
+    rows = np.arange(n)
+    fde = np.linalg.norm(forecast.mean[rows, last] - test.future[rows, last], axis=-1)
     picks: list[tuple[int, str]] = [(i, "first") for i in range(min(n, SHOWCASE_FIRST))]
     if forecast.cov is not None:
         spread = np.sqrt(np.clip(np.linalg.det(forecast.cov[:, -1]), 0.0, None))
@@ -215,7 +217,12 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
     if forecast.samples is not None:
         out["p_samples"] = forecast.samples[idx, :SHOWCASE_SAMPLES]
     if n and (forecast.cov is not None or forecast.samples is not None):
-        ranks = multivariate_ranks(forecast, test.future)
+        if test.cut_short:  # ranked over the steps each future has
+            ranks = np.zeros(n, dtype=np.int64)
+            for h, index in test.horizon_groups():
+                ranks[index] = multivariate_ranks(forecast.subset(index).first_steps(h), test.future[index, :h])
+        else:
+            ranks = multivariate_ranks(forecast, test.future)
         out["r_rank"] = ranks
         out["r_rank_size"] = np.asarray(_rank_size(forecast), dtype=np.int64)
     return out

@@ -117,6 +117,9 @@ def window_strata(split: Split, by: tuple[str, ...]) -> dict[str, np.ndarray]:
     test = split.test
     if test.neighbours is None:
         raise ConfigError(f"strata of {split.dataset} need test windows with neighbours")
+    if test.cut_short:
+        raise ConfigError(f"strata of {split.dataset} need whole test futures; the {split.windows!r} windows "
+                          "cut some short")
     reference = reference_forecast(split)
     out: dict[str, np.ndarray] = {}
     if "category" in by:
