@@ -21,7 +21,19 @@ import typer
 from typer.core import TyperCommand, TyperGroup
 
 from toolkit._version import __version__
-from toolkit.choices import BACKENDS, CARD_PROTOCOL, DEVICES, EXPORT_FORMATS, FIGURE_KINDS, FORMATS, METHODS, PROTOCOLS
+from toolkit.choices import (
+    BACKENDS,
+    CARD_PROTOCOL,
+    DEFAULT_PREDICTOR_SET,
+    DEVICES,
+    EVERY_PREDICTOR,
+    EXPORT_FORMATS,
+    FIGURE_KINDS,
+    FORMATS,
+    METHODS,
+    PREDICTOR_SETS,
+    PROTOCOLS,
+)
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
 
 
@@ -171,12 +183,15 @@ _STEP = "each --dt seconds, 0.4 s on ETH/UCY"
 Datasets = Annotated[str, typer.Option(help=f"Comma-separated datasets: {_SCENES}.")]
 PlotDatasets = Annotated[str, typer.Option(
     "--datasets", help="Comma-separated datasets of the results to draw (default: every one).")]
-Predictors = Annotated[str, typer.Option(help="Comma-separated predictor names (empty: every registered one).")]
-SweepPredictors = Annotated[str, typer.Option("--predictors", help="Comma-separated predictor names.")]
+_SETS = f"sets {', '.join([*PREDICTOR_SETS, EVERY_PREDICTOR])} (listed by 'predictors')"
+Predictors = Annotated[str, typer.Option(help=f"Comma-separated predictor names and {_SETS}; default: "
+                                              f"{DEFAULT_PREDICTOR_SET}, {EVERY_PREDICTOR}: every registered one.")]
+SweepPredictors = Annotated[str, typer.Option("--predictors", help=f"Comma-separated predictor names and {_SETS}.")]
 ReproducePredictors = Annotated[str, typer.Option(
-    "--predictors", help="Comma-separated predictor names (empty: the paper's six variants and constant velocity).")]
+    "--predictors", help=f"Comma-separated predictor names and {_SETS} (empty: the paper's six variants and "
+                         "constant velocity).")]
 PlotPredictors = Annotated[str, typer.Option(
-    "--predictors", help="Comma-separated predictors of the results to draw (default: every one).")]
+    "--predictors", help=f"Comma-separated predictors (or {_SETS}) of the results to draw (default: every one).")]
 Protocol = Annotated[ProtocolName, typer.Option(
     case_sensitive=False,
     help="within (leakage-free), loo (leave one scene out; a dataset of one's own: each file once), random (the "
@@ -328,11 +343,27 @@ def _report_failures(rows: list[dict], *, with_protocol: bool = False) -> None:
         raise typer.Exit(code=1)
 
 
+def _with_every_predictor(argv: list[str]) -> str:
+    """The command line ``argv`` again, its ``--predictors`` replaced by ``--predictors all`` (shell-quoted)."""
+    import shlex
+
+    prog = "python cli.py" if Path(argv[0]).name == "cli.py" else Path(argv[0]).name
+    args, skip = [], False
+    for arg in argv[1:]:
+        if skip:
+            skip = False
+        elif arg == "--predictors":
+            skip = True
+        elif not arg.startswith("--predictors="):
+            args.append(arg)
+    return f"{prog} {shlex.join([*args, '--predictors', EVERY_PREDICTOR])}"
+
+
 # ------------------------------------------------------------------ commands
 @app.command()
 def compare(
     datasets: Datasets = "eth,zara1,zara2",
-    predictors: Predictors = "",
+    predictors: Predictors = DEFAULT_PREDICTOR_SET,
     protocol: Protocol = "within",
     obs_len: ObsLen = 8,
     pred_len: PredLen = 12,
@@ -375,7 +406,7 @@ def compare(
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     from toolkit.experiments import options
-    from toolkit.experiments.compare import run_compare
+    from toolkit.experiments.compare import parse_list, run_compare
     from toolkit.experiments.validation import check_out_file
     from toolkit.reporting.figures import strata_figures
     from toolkit.reporting.report import write_leaderboard_report
@@ -416,6 +447,8 @@ def compare(
         typer.echo(f"report: {write_leaderboard_report(out, html, options=figure_options)}",
                    err=view.fmt != "table")
     typer.echo(result.summary.describe(), err=view.fmt != "table")
+    if EVERY_PREDICTOR not in parse_list(predictors):
+        typer.echo(f"every registered predictor: {_with_every_predictor(sys.argv)}", err=view.fmt != "table")
     _report_failures(result.rows)
 
 
@@ -575,14 +608,17 @@ def plot(
     from toolkit.experiments import options
     from toolkit.experiments.compare import parse_list
     from toolkit.experiments.validation import check_out_dir
+    from toolkit.predictors.sets import expand_sets
     from toolkit.reporting.figures import draw_figures
 
     figure_options = options.figure_options(figure_format, dpi)
     if out_dir is not None:
         check_out_dir(out_dir)
     _setup(False, True, None)
-    paths = draw_figures(results, kind, out_dir, datasets=parse_list(datasets) or None,
-                         predictors=parse_list(predictors) or None, window=window, options=figure_options)
+    names = parse_list(predictors)
+    shown = None if EVERY_PREDICTOR in names else expand_sets(names) or None
+    paths = draw_figures(results, kind, out_dir, datasets=parse_list(datasets) or None, predictors=shown,
+                         window=window, options=figure_options)
     for path in paths:
         typer.echo(f"figure: {path}")
 
@@ -679,16 +715,23 @@ def reproduce(
 
 @app.command("predictors")
 def list_predictors(plugin: Plugin = None) -> None:
-    """List every registered predictor, whether it is probabilistic, and what it does (nothing heavy is imported)."""
+    """List every registered predictor, whether it is probabilistic, and what it does, then the named sets of
+    --predictors (nothing heavy is imported)."""
     from toolkit.predictors.declared import predictor_listing
 
     _setup(False, True, plugin)
     listing = predictor_listing()
-    width = max((len(n) for n in listing), default=4)
+    width = max((len(n) for n in [*listing, *PREDICTOR_SETS]), default=4)
     for name, p in listing.items():
         kind = {True: "probabilistic", False: "deterministic", None: "?"}[p.probabilistic]
         needs = f"needs {p.needs} -- " if p.needs else ""
         typer.echo(f"{name.ljust(width)}  {kind:<13}  {needs}{p.description}")
+    typer.echo(f"\nsets (--predictors takes them beside names, e.g. '{DEFAULT_PREDICTOR_SET},mine'; "
+               f"compare's default: {DEFAULT_PREDICTOR_SET}):")
+    for name, (purpose, members) in PREDICTOR_SETS.items():
+        typer.echo(f"{name.ljust(width)}  {', '.join(members)}")
+        typer.echo(f"{''.ljust(width)}  ({purpose})")
+    typer.echo(f"{EVERY_PREDICTOR.ljust(width)}  every predictor listed above")
 
 
 @app.command()

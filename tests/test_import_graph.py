@@ -147,12 +147,20 @@ def test_toolkit_never_imports_the_builtin_predictor_packages(plugin: str) -> No
     offenders = sorted(m for m, deps in graph.items() if m.startswith("toolkit")
                        and any(d == plugin or d.startswith(plugin + ".") for d in deps))
     assert not offenders, f"toolkit modules importing {plugin}: {offenders}"
+    from toolkit.choices import PREDICTOR_SETS
+
     named = []
     for module, path in project_modules().items():
         if not module.startswith("toolkit"):
             continue
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.Constant) and node.value == plugin:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        # the name of a predictor set (--predictors baselines) is not a module name
+        set_keys = {id(k) for node in ast.walk(tree) if isinstance(node, ast.AnnAssign)
+                    and getattr(node.target, "id", None) == "PREDICTOR_SETS" and isinstance(node.value, ast.Dict)
+                    for k in node.value.keys} if module == "toolkit.choices" else set()
+        assert module != "toolkit.choices" or len(set_keys) == len(PREDICTOR_SETS)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and node.value == plugin and id(node) not in set_keys:
                 named.append(f"{module}:{node.lineno}")
     assert not named, f"toolkit names the package {plugin!r} as a string (an import by name): {named}"
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 __all__ = [
     "PROTOCOLS", "CARD_PROTOCOL", "BACKENDS", "FORMATS", "METHODS", "DEVICES", "FIGURE_KINDS", "EXPORT_FORMATS",
-    "STRATIFICATIONS", "FIGURE_FORMATS",
+    "STRATIFICATIONS", "FIGURE_FORMATS", "PREDICTOR_SETS", "EVERY_PREDICTOR", "DEFAULT_PREDICTOR_SET",
 ]
 
 #: Protocols of a split (:mod:`toolkit.data.protocols`).
@@ -35,3 +35,40 @@ EXPORT_FORMATS = ("npz", "ndjson")
 STRATIFICATIONS = ("category", "difficulty")
 #: Formats a figure can be written in (:mod:`toolkit.reporting.plots`).
 FIGURE_FORMATS = ("png", "pdf", "svg")
+
+#: Named sets of predictors that ``--predictors`` takes beside (and mixed with) predictor names
+#: (:mod:`toolkit.predictors.sets`): name to (what it is for, its members). ``all`` is not listed: it is
+#: every registered predictor, plug-ins included (:data:`EVERY_PREDICTOR`).
+PREDICTOR_SETS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "core": (
+        "the smallest set that asks whose confidence can be trusted: constant velocity, a Kalman filter, a GP, "
+        "and one MC-dropout, one heteroscedastic and one ensemble network",
+        ("cv", "kalman-cv", "gp-time", "lstm-mc", "lstm-het", "lstm-ens"),
+    ),
+    "paper": (
+        "the seed paper's six networks (deterministic and MC dropout) beside constant velocity, a Kalman "
+        "filter and a GP",
+        ("lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc", "cv", "kalman-cv", "gp-time"),
+    ),
+    "baselines": (
+        "every classical predictor: constant velocity, Kalman filters, Gaussian processes, social force",
+        ("cv", "cv-avoid", "kalman-cv", "kalman-adaptive", "kalman-imm", "gp-time", "gp-regression",
+         "social-force", "social-force-gauss"),
+    ),
+    "networks": (
+        "every network: three architectures, each deterministic, MC dropout, heteroscedastic (one pass and MC), "
+        "ensemble and Laplace (Gaussian head and not)",
+        tuple(f"{arch}{variant}" for arch in ("lstm", "cnn", "cnn-lstm")
+              for variant in ("", "-mc", "-het", "-het-mc", "-ens", "-la", "-het-la")),
+    ),
+    "uncertainty": (
+        "one predictor of each family of uncertainty, beside constant velocity: Kalman filter, GP, "
+        "social-force spread, MC dropout, heteroscedastic, heteroscedastic MC, ensemble, Laplace",
+        ("cv", "kalman-cv", "gp-time", "social-force-gauss", "lstm-mc", "lstm-het", "lstm-het-mc", "lstm-ens",
+         "lstm-la"),
+    ),
+}
+#: The set name meaning every registered predictor (also what an empty ``--predictors`` means).
+EVERY_PREDICTOR = "all"
+#: The set compare runs when ``--predictors`` is not given.
+DEFAULT_PREDICTOR_SET = "core"

@@ -36,13 +36,8 @@ from toolkit.experiments.config import CompareConfig
 from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt
 from toolkit.experiments.prediction_jobs import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
-from toolkit.predictors.registry import (
-    check_installed,
-    get_predictor,
-    installed_predictors,
-    load_plugin,
-    registered_predictors,
-)
+from toolkit.predictors.registry import check_installed, get_predictor, load_plugin
+from toolkit.predictors.sets import resolve_predictors
 from toolkit.results.aggregate import (
     STRATUM,
     AggregateOptions,
@@ -76,13 +71,14 @@ def parse_list(text: str | None) -> list[str]:
 def with_recalibrated(names: list[str], method: str) -> list[str]:
     """The predictor names plus ``<name>+<method>`` for each probabilistic one (``method="none"``: unchanged).
 
-    An empty ``names`` means every registered predictor.
+    ``names`` may hold set names (:mod:`toolkit.predictors.sets`); an empty
+    ``names`` means every registered predictor.
     """
     if method not in METHODS:
         raise ConfigError(f"unknown --recalibrate {method!r}; known: {', '.join(METHODS)}")
     if method == "none":
         return names
-    base = names or installed_predictors(list(registered_predictors()))
+    base = resolve_predictors(names)
     out = list(base)
     for n in base:
         if "+" not in n and get_predictor(n).probabilistic:
@@ -142,11 +138,10 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
     choices = dataset_choices(config)
     for p in config.plugins:
         load_plugin(p)
-    names = list(dict.fromkeys(config.predictors))
-    if names:
-        check_installed(names)
-    elif not config.predictions:
-        names = installed_predictors(list(registered_predictors()))
+    names = [] if not config.predictors and config.predictions else resolve_predictors(config.predictors)
+    explicit = [n for n in names if n in config.predictors]
+    if explicit:
+        check_installed(explicit)
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
     window_counts: dict[str, dict[str, int]] = {}

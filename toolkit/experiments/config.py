@@ -26,7 +26,8 @@ class CompareConfig:
         Built-in scenes, registered datasets, or paths of files, folders and
         ``.toml`` dataset cards (see :mod:`toolkit.experiments.dataset_choices`).
     predictors : list of str
-        Registered names; empty means every registered predictor.
+        Registered names and named sets (:mod:`toolkit.predictors.sets`: ``paper``, ``core``, ...,
+        ``all``); empty means every registered predictor.
     protocol : str
         ``within``, ``loo``, ``random``, or ``card`` (dataset cards with a ``[split]``).
     obs_len, pred_len, stride : int

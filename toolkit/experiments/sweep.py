@@ -30,12 +30,8 @@ from toolkit.errors import ConfigError
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.experiments.validation import check_dropout, check_finite
 from toolkit.predictors.online import check_learning_rate
-from toolkit.predictors.registry import (
-    accepted_params,
-    get_predictor,
-    registered_predictors,
-    split_recalibrated_name,
-)
+from toolkit.predictors.registry import accepted_params, get_predictor, split_recalibrated_name
+from toolkit.predictors.sets import resolve_predictors
 from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import RunOptions
 
@@ -134,8 +130,9 @@ BOOL_WORDS = {"true": True, "false": False, "yes": True, "no": False, "on": True
 
 
 def _takers(base: CompareConfig, param: str) -> tuple[list[str], list[str]]:
-    """The predictors of ``base`` (every registered one when none is named) that take ``param``, and all of them."""
-    names = base.predictors or list(registered_predictors())
+    """The predictors of ``base`` (its sets resolved; every registered one when none is named) that take
+    ``param``, and all of them."""
+    names = resolve_predictors(base.predictors)
     takers = []
     for n in names:
         accepted = accepted_params(get_predictor(n).factory)  # a composite's: its wrapper's and its base's
