@@ -244,6 +244,9 @@ Recalibrate = Annotated[MethodName, typer.Option(
 # What is written
 Out = Annotated[Path, typer.Option(
     help="Leaderboard CSV, written atomically; its side files and results store go next to it.")]
+ScoreOut = Annotated[Path, typer.Option(
+    "--out", help="Leaderboard CSV of the scored file (not compare's), written atomically; its side files and "
+                  "results store go next to it.")]
 SweepOut = Annotated[Path, typer.Option(
     "--out", help="Sweep CSV (a leaderboard with columns sweep_param and sweep_value), written atomically; its "
                   "side files and results store go next to it.")]
@@ -266,6 +269,9 @@ Scheduler = Annotated[str | None, typer.Option(help="Dask scheduler address, e.g
 JobTimeout = Annotated[float | None, typer.Option(
     callback=_finite, help="Seconds a job may run before it is killed and marked failed.")]
 Fresh = Annotated[bool, typer.Option("--fresh", help="Ignore finished jobs in the results store and recompute them.")]
+Force = Annotated[bool, typer.Option(
+    "--force", help="Replace a leaderboard at --out that holds rows this run would not compute again (without it, "
+                    "such a run is refused; the old jobs stay in the results store).")]
 Quiet = Annotated[bool, typer.Option("--quiet", help="No progress display.")]
 Verbose = Annotated[bool, typer.Option("--verbose", help="Log progress messages (and a line per finished job).")]
 # Sweeps
@@ -393,6 +399,7 @@ def compare(
     scheduler: Scheduler = None,
     job_timeout: JobTimeout = None,
     fresh: Fresh = False,
+    force: Force = False,
     fmt: Format = "table",
     metrics: Metrics = None,
     intervals: Intervals = False,
@@ -432,7 +439,7 @@ def compare(
     html = check_out_file(html, "--html", (".html", ".htm")) if html else None
     _setup(verbose, quiet, plugin)
     config = options.with_recalibration(config, recalibrate)
-    result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata)
+    result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force)
     typer.echo(render_leaderboard(result.rows, view))
     if baseline and view.fmt == "table":
         typer.echo("")
@@ -492,11 +499,12 @@ def score(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
-    out: Out = Path("results/leaderboard.csv"),
+    out: ScoreOut = Path("results/score.csv"),
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     backend: Backend = "local",
     fresh: Fresh = False,
+    force: Force = False,
     quiet: Quiet = False,
     verbose: Verbose = False,
 ) -> None:
@@ -513,7 +521,7 @@ def score(
     run = options.run_options(jobs=jobs, backend=backend, fresh=fresh, quiet=quiet, verbose=verbose)
     out = check_out_file(out)
     _setup(verbose, quiet, None)
-    result = run_compare(config, out=out, aggregate=aggregate, run=run)
+    result = run_compare(config, out=out, aggregate=aggregate, run=run, force=force)
     typer.echo(render_leaderboard(result.rows, options.view_options()))
     typer.echo(f"\nleaderboard written to {out}")
     typer.echo(result.summary.describe())
@@ -553,6 +561,7 @@ def sweep(
     scheduler: Scheduler = None,
     job_timeout: JobTimeout = None,
     fresh: Fresh = False,
+    force: Force = False,
     fmt: Format = "table",
     metrics: Metrics = None,
     intervals: Intervals = False,
@@ -582,7 +591,8 @@ def sweep(
     out = check_out_file(out)
     figure_options = options.figure_options(figure_format, dpi)
     _setup(verbose, quiet, plugin)
-    result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run)
+    result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run,
+                       force=force)
     typer.echo(render_leaderboard(result.rows, view))
     typer.echo(f"\nsweep written to {out}", err=view.fmt != "table")
     if figures:
@@ -679,6 +689,7 @@ def reproduce(
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     fresh: Fresh = False,
+    force: Force = False,
     figure_format: FigureFormat = "png,pdf",
     dpi: Dpi = 200,
     quiet: Quiet = False,
@@ -702,6 +713,7 @@ def reproduce(
     result = run_reproduce(
         out_dir, data_dir=data_dir, datasets=parse_list(datasets), predictors=parse_list(predictors) or None,
         seed=seed, quick=quick, overrides=overrides, aggregate=aggregate, run=run, figure_options=figure_options,
+        force=force,
     )
     view = options.view_options()
     typer.echo(f"Paper: {PAPER_CITATION}")

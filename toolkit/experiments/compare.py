@@ -19,6 +19,7 @@ that this process builds each one once.
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass, field, replace
@@ -50,6 +51,7 @@ from toolkit.results.aggregate import (
 from toolkit.results.layout import RunDirectory
 from toolkit.results.leaderboard import leaderboard_columns, write_csv
 from toolkit.results.result import JobResult
+from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.runner import RunOptions, RunSummary, run_jobs
 from toolkit.scoring.job import EXECUTOR, job_split_settings
@@ -57,7 +59,7 @@ from toolkit.scoring.strata import check_by, window_strata
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
-    "with_recalibrated", "failed_rows", "stratified_jobs",
+    "with_recalibrated", "failed_rows", "stratified_jobs", "check_rows_kept",
 ]
 
 log = logging.getLogger(__name__)
@@ -212,12 +214,55 @@ def stratified_jobs(records: list[JobResult], by: tuple[str, ...]) -> list[JobRe
     return out
 
 
+def _row_identity(spec: dict[str, Any]) -> tuple[str, str, str, str]:
+    """What names a job's rows in a leaderboard: dataset, protocol, predictor and tags (not the seed, the
+    budgets or the toolkit's version, which change the values of a row, not which rows there are)."""
+    tag = json.dumps(spec.get("tag") or {}, sort_keys=True, default=str)
+    return str(spec.get("dataset")), str(spec.get("protocol")), str(spec.get("predictor")), tag
+
+
+def check_rows_kept(paths: RunDirectory, specs: list[JobSpec], *, force: bool = False) -> None:
+    """Refuse, in one line, a run that would replace a leaderboard holding rows it does not compute.
+
+    The rows of the leaderboard already at ``paths.leaderboard`` are those of
+    the jobs its manifest names (their records are in the results store). A
+    run computing every one of them again (the same command, a superset, or
+    ``--fresh``) goes ahead; so does any run with ``force``.
+
+    Raises
+    ------
+    ConfigError
+        The leaderboard exists and this run would drop some of its rows (they
+        are named), or it exists without the manifest of the run that wrote it.
+    """
+    if force or not paths.leaderboard.is_file():
+        return
+    hint = "add --force to replace it, or give another --out"
+    if not paths.manifest.is_file():
+        raise ConfigError(f"{paths.leaderboard} exists and no run of this toolkit recorded its rows "
+                          f"(no {paths.manifest}); {hint}")
+    store = ResultStore(paths.store)
+    ours = {_row_identity(s.to_dict()) for s in specs}
+    earlier = [store.spec(k) for k in paths.read_manifest()]
+    dropped = sorted({_row_identity(s) for s in earlier if s is not None} - ours)
+    if not dropped:
+        return
+    predictors = list(dict.fromkeys(d[2] for d in dropped))
+    datasets = list(dict.fromkeys(d[0] for d in dropped))
+    raise ConfigError(
+        f"{paths.leaderboard} holds {len(dropped)} row(s) of another run that this run would drop "
+        f"({', '.join(predictors)} on {', '.join(datasets)}); {hint}, or name those predictors and datasets too "
+        f"(finished jobs are reused)"
+    )
+
+
 def run_compare(
     config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
+    force: bool = False,
 ) -> CompareOutput:
     """Run the grid of one configuration; see :func:`run_grid` for the options and files written."""
-    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline, by=by)
+    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline, by=by, force=force)
 
 
 def run_grid(
@@ -228,6 +273,7 @@ def run_grid(
     aggregate: AggregateOptions | None = None,
     baseline: str | None = None,
     by: tuple[str, ...] | str = (),
+    force: bool = False,
 ) -> CompareOutput:
     """Run the jobs of one or more configurations as one grid, then write the leaderboard files.
 
@@ -239,7 +285,10 @@ def run_grid(
     :class:`toolkit.results.layout.RunDirectory`. One run at a time
     uses a run directory: a second run on the same ``out`` is refused in one
     line (:class:`toolkit.errors.BusyError`) while the first holds its lock;
-    at start, the debris of killed earlier runs is swept.
+    at start, the debris of killed earlier runs is swept. A leaderboard
+    already at ``out`` holding rows this run would not compute again is never
+    replaced silently: the run is refused in one line before any job starts
+    (:func:`check_rows_kept`), unless ``force``.
 
     Parameters
     ----------
@@ -256,6 +305,9 @@ def run_grid(
         ``category`` and/or ``difficulty``: adds rows per stratum of the test
         windows (column ``stratum``; ``all`` for the rows over every window),
         see :mod:`toolkit.scoring.strata`.
+    force : bool
+        Replace a leaderboard at ``out`` even when it holds rows of another
+        run (their records stay in the results store).
     """
     by = check_by(by)
     run = run or RunOptions()
@@ -270,6 +322,7 @@ def run_grid(
     paths = RunDirectory(out).for_new_run()
     started = time.time()
     with exclusive_lock(paths.lock, what=f"the run directory {paths.run_dir}"):
+        check_rows_kept(paths, specs, force=force)
         removed = paths.sweep_debris(started)
         if removed:
             log.info("removed %d file(s) left by killed runs under %s", len(removed), paths.run_dir)

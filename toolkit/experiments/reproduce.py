@@ -361,6 +361,7 @@ def run_reproduce(
     aggregate: AggregateOptions | None = None,
     run: RunOptions | None = None,
     figure_options: FigureOptions | None = None,
+    force: bool = False,
 ) -> ReproduceResult:
     """Run Table 1's setting under ``random`` and ``within`` and write the reports into ``out_dir``.
 
@@ -380,6 +381,9 @@ def run_reproduce(
         How the jobs run (see :func:`toolkit.experiments.compare.run_grid`).
     figure_options : FigureOptions, optional
         Formats and resolution of the figures (default: 200 dpi PNG and PDF).
+    force : bool
+        Replace leaderboards of ``out_dir`` that hold rows of another run
+        (see :func:`toolkit.experiments.compare.check_rows_kept`).
     """
     t0 = time.perf_counter()
     report = ReportDirectory(out_dir)
@@ -392,7 +396,7 @@ def run_reproduce(
                                obs_len=PAPER_SETTING["obs_len"], pred_len=PAPER_SETTING["pred_len"], seeds=[seed],
                                data_dir=data_dir, quick=quick, overrides=params)
         outputs[protocol] = run_grid([config], out=report.leaderboard(protocol).leaderboard, run=run,
-                                     aggregate=aggregate)
+                                     aggregate=aggregate, force=force)
     comparison = comparison_rows({p: o.rows for p, o in outputs.items()})
     speeds = _speeds(data_dir, datasets)
     sections = _figure_sections(report, datasets, figure_options)

@@ -203,13 +203,14 @@ def _check_someone_accepts(base: CompareConfig, param: str) -> None:
 def run_sweep(
     base: CompareConfig, param: str, values: list[Any], *, out: str | Path, inference_only: bool = False,
     run: RunOptions | None = None, aggregate: AggregateOptions | None = None, baseline: str | None = None,
+    force: bool = False,
 ) -> CompareOutput:
     """Run every point of the sweep as one grid and write ``out`` (leaderboard columns plus the swept value).
 
-    ``run``, ``aggregate`` and ``baseline`` are those of
+    ``run``, ``aggregate``, ``baseline`` and ``force`` are those of
     :func:`toolkit.experiments.compare.run_grid`.
     """
     if inference_only and param != "dropout":
         raise ConfigError("--inference-only applies to the dropout sweep")
     return run_grid(sweep_configs(base, param, values, inference_only=inference_only), out=out, run=run,
-                    aggregate=aggregate, baseline=baseline)
+                    aggregate=aggregate, baseline=baseline, force=force)

@@ -97,6 +97,15 @@ class ResultStore:
         atomic_write_bytes(self._npz(record.key), data)
         atomic_write_text(self._json(record.key), record_json(record, arrays_sha256=hashlib.sha256(data).hexdigest()))
 
+    def spec(self, key: str) -> dict[str, Any] | None:
+        """The configuration stored in the record of ``key`` (its JSON only, unchecked), or ``None`` when there is
+        none or it cannot be read."""
+        try:
+            spec = json.loads(self._json(key).read_text(encoding="utf-8")).get("spec")
+        except (OSError, ValueError, AttributeError):
+            return None
+        return spec if isinstance(spec, dict) else None
+
     def get(self, key: str, spec: dict[str, Any] | None = None) -> JobResult | None:
         """The record of ``key``, or ``None`` when absent or damaged (then it is recomputed).
 
