@@ -24,8 +24,8 @@ def write_csv(path: Path, *, seed: int = 0, n_agents: int = 8, n_steps: int = 24
     return path
 
 
-def compare(tmp_path: Path, *args: str):
-    out = tmp_path / "lb.csv"
+def compare(tmp_path: Path, *args: str, name: str = "lb.csv"):
+    out = tmp_path / name
     res = CliRunner().invoke(cli.app, [
         "compare", "--predictors", "cv,kalman-cv", "--out", str(out), "--backend", "inline",
         "--bootstrap", "0", "--quiet", "--obs-len", "4", "--pred-len", "4", *args,
@@ -88,11 +88,11 @@ def test_dataset_card_and_loo_folds(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     assert set(pd.read_csv(out)["dataset"]) == {"campus", "mean"}
 
-    res, out = compare(tmp_path, "--datasets", str(card), "--protocol", "card")
+    res, out = compare(tmp_path, "--datasets", str(card), "--protocol", "card", name="card.csv")
     assert res.exit_code == 0, res.output
     df = pd.read_csv(out)
     assert set(df["dataset"]) == {"campus", "mean"} and set(df["protocol"]) == {"card"}
 
-    res, out = compare(tmp_path, "--datasets", str(card), "--protocol", "loo")
+    res, out = compare(tmp_path, "--datasets", str(card), "--protocol", "loo", name="loo.csv")
     assert res.exit_code == 0, res.output
     assert set(pd.read_csv(out)["dataset"]) == {"campus:a", "campus:b", "mean"}

@@ -201,7 +201,8 @@ def test_predictors_lists_every_declared_name_fast_without_torch() -> None:
     seconds = time.perf_counter() - t0
     assert res.returncode == 0, res.stderr
     assert res.stdout.splitlines()[-1] == "heavy: []"
-    names = {line.split()[0] for line in res.stdout.splitlines()[:-1]}
+    listing = res.stdout.split("\n\n")[0]  # the predictors, before the named sets
+    names = {line.split()[0] for line in listing.splitlines()}
     assert {"cv", "kalman-cv", "gp-time", "lstm", "lstm-mc", "cnn-lstm-mc"} <= names
     assert seconds < 5, f"{seconds:.1f} s"  # well under 1 s on an idle machine; shared CI cores are slower
 

@@ -12,6 +12,7 @@ from toolkit.choices import DEFAULT_PREDICTOR_SET, EVERY_PREDICTOR, PREDICTOR_SE
 from toolkit.errors import RegistryError
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.registry import (
+    declarations,
     installed_predictors,
     register_predictor,
     registered_predictors,
@@ -37,7 +38,8 @@ def test_the_paper_set_is_the_six_networks_beside_three_baselines():
 def test_the_family_sets_split_the_registry():
     baselines, networks = set(set_members("baselines")), set(set_members("networks"))
     assert not baselines & networks
-    builtin = {n for n in registered_predictors() if "+" not in n}
+    builtin = set(declarations())  # the packages' own predictors, not plug-ins other tests registered
+    assert len(builtin) >= len(baselines | networks) > 0
     assert builtin <= baselines | networks  # a new built-in predictor must join one family
 
 
