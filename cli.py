@@ -215,6 +215,9 @@ Dt = Annotated[float | None, typer.Option(
          "every recording's step.")]
 Fps = Annotated[float | None, typer.Option(
     "--fps", callback=_finite, help="Frame rate of the frame numbers in datasets of one's own (frames to seconds).")]
+Columns = Annotated[str | None, typer.Option(
+    "--columns", help="The CSV header names of one's own files, e.g. frame=f,agent=id,x=x,y=y (also t=SECONDS); "
+                      "without it, common spellings are found (frame_id, ped_id, track_id, pos_x, time, ...).")]
 Plugin = Annotated[list[str] | None, typer.Option(
     "--plugin", help="A module name or .py file registering predictors (repeatable).")]
 # The predictors' budgets and the model cache
@@ -379,6 +382,7 @@ def compare(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
+    columns: Columns = None,
     plugin: Plugin = None,
     out: Out = Path("results/leaderboard.csv"),
     quick: Quick = False,
@@ -427,7 +431,7 @@ def compare(
                                           device=device, compile_networks=compile_networks)
     config = options.compare_config(datasets=datasets, predictors=predictors, protocol=protocol, obs_len=obs_len,
                                     pred_len=pred_len, stride=stride, seeds=seed_list, data_dir=data_dir, dt=dt,
-                                    fps=fps, quick=quick, overrides=overrides, plugins=plugin,
+                                    fps=fps, columns=columns, quick=quick, overrides=overrides, plugins=plugin,
                                     predictions=predictions)
     aggregate = options.aggregate_options(bootstrap, seed_list[0])
     run = options.run_options(jobs=jobs, backend=backend, scheduler=scheduler, job_timeout=job_timeout, fresh=fresh,
@@ -471,6 +475,7 @@ def export_windows(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
+    columns: Columns = None,
     with_train: WithTrain = False,
     fmt: WindowFormat = "npz",
 ) -> None:
@@ -479,7 +484,8 @@ def export_windows(
     from toolkit.experiments.prediction_jobs import export_config_windows
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
-                                    stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps)
+                                    stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps,
+                                    columns=columns)
     _setup(False, True, None)
     path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
     typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
@@ -499,6 +505,7 @@ def score(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
+    columns: Columns = None,
     out: ScoreOut = Path("results/score.csv"),
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
@@ -516,6 +523,7 @@ def score(
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
                                     stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps,
+                                    columns=columns,
                                     predictions=[f"{name}={predictions_file}"])
     aggregate = options.aggregate_options(bootstrap, seed)
     run = options.run_options(jobs=jobs, backend=backend, fresh=fresh, quiet=quiet, verbose=verbose)
@@ -542,6 +550,7 @@ def sweep(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
+    columns: Columns = None,
     plugin: Plugin = None,
     out: SweepOut = Path("results/sweep.csv"),
     figures: SweepFigures = True,
@@ -583,7 +592,7 @@ def sweep(
                                           compile_networks=compile_networks)
     base = options.compare_config(datasets=datasets, predictors=predictors, protocol=protocol, obs_len=obs_len,
                                   pred_len=pred_len, seeds=seed_list, data_dir=data_dir, dt=dt, fps=fps,
-                                  quick=quick, overrides=overrides, plugins=plugin)
+                                  columns=columns, quick=quick, overrides=overrides, plugins=plugin)
     aggregate = options.aggregate_options(bootstrap, seed_list[0])
     run = options.run_options(jobs=jobs, backend=backend, scheduler=scheduler, job_timeout=job_timeout, fresh=fresh,
                               quiet=quiet, verbose=verbose)

@@ -64,7 +64,7 @@ def test_csv_t_column_is_read_in_seconds(tmp_path):
 @pytest.mark.parametrize(
     "lines, line_no, words",
     [
-        (["frame,agent,x,y", "0,1,1,2"], 1, "lacks column(s) 'agent_id'"),
+        (["frame,who,x,y", "0,1,1,2"], 1, "lacks column(s) 'agent_id'"),
         (["frame,agent_id,x,y", "0,1,1,2", "10,1,1"], 3, "expected 4 columns"),
         (["frame,agent_id,x,y", "0,1,1,2", "10,1,one,2"], 3, "x is not a number: 'one'"),
         (["frame,agent_id,x,y", "0,1,nan,2"], 2, "not finite"),

@@ -226,8 +226,8 @@ def test_card_protocol_needs_a_split(tmp_path):
         make_split(path, "card", fps=10.0)
 
 
-def test_unknown_source_is_an_unknown_dataset(tmp_path):
-    with pytest.raises(ConfigError, match="unknown dataset"):
+def test_a_missing_file_is_file_not_found(tmp_path):
+    with pytest.raises(ConfigError, match=f"^file not found: {tmp_path / 'nothing.csv'}$"):
         make_split(str(tmp_path / "nothing.csv"), "within")
 
 

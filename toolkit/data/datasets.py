@@ -67,6 +67,8 @@ __all__ = [
     "RESERVED_DATASET_NAMES",
     "Dataset",
     "Part",
+    "looks_like_path",
+    "missing_path_error",
     "open_dataset",
     "read_card",
     "register_dataset",
@@ -198,7 +200,7 @@ class Dataset:
         step = dt if dt is not None else (self.dt if self.dt is not None else FRAME_DT)
         return load_recording(
             file, dt=step, format=self.format, fps=self.fps, columns=self.columns or None,
-            units=self.units, scale=self.scale, labels=self.labels, name=self.recording_name(file),
+            units=self.units, scale=self.scale, labels=self.labels, name=self.recording_name(file), check_rate=True,
         )
 
     def find_file(self, key: str) -> str:
@@ -493,6 +495,19 @@ def registered_datasets() -> dict[str, Dataset]:
 
 
 # ------------------------------------------------------------------ opening
+def looks_like_path(text: str) -> bool:
+    """Whether a dataset given as text is meant as a path: it holds a path separator, starts with ``~`` or ``.``,
+    or ends in a data file's or a card's suffix (``.csv``, ``.txt``, ``.toml``, ...)."""
+    text = str(text).strip()
+    return bool(text) and ("/" in text or "\\" in text or text.startswith(("~", "."))
+                           or Path(text).suffix.lower() in (*DATA_SUFFIXES, ".toml"))
+
+
+def missing_path_error(text: str) -> ConfigError:
+    """The one-line error of a dataset path that does not exist: ``file not found: PATH``."""
+    return ConfigError(f"file not found: {Path(str(text).strip()).expanduser()}")
+
+
 def _folder(path: Path) -> Dataset:
     card = path / "dataset.toml"
     if card.is_file():
@@ -519,7 +534,8 @@ def open_dataset(source: Any, **options: Any) -> Dataset:
     Raises
     ------
     ConfigError
-        An unknown name that is no path either ("unknown dataset ..."), or bad options.
+        An unknown name that is no path either ("unknown dataset ..."), a path that does not exist
+        ("file not found: PATH"), or bad options.
     DataMissingError, DataError
         A card, folder or file that cannot be read.
     """
@@ -545,6 +561,8 @@ def open_dataset(source: Any, **options: Any) -> Dataset:
         elif text and path.is_file():
             resolved = path.resolve()
             ds = Dataset(name=resolved.stem, files=(str(resolved),), source=str(resolved))
+        elif looks_like_path(text):
+            raise missing_path_error(text)
         else:
             known = ", ".join([*_builtin_names(), *registered])
             raise ConfigError(

@@ -10,7 +10,9 @@ and the line at fault.
     ``agent_id``, ``x``, ``y`` and optionally ``t`` (seconds) are found by
     name (case-insensitive); ``columns`` maps these names to the file's own,
     e.g. ``{"frame": "frame_id", "agent_id": "track"}``. Either ``frame`` or
-    ``t`` must be present; other columns are ignored. Agent ids that are not
+    ``t`` must be present; other columns are ignored. Without a mapping, the
+    common spellings of :data:`CSV_SPELLINGS` are found too (``frame_id``,
+    ``ped_id``, ``track_id``, ``pos_x``, ``time``, ...). Agent ids that are not
     all numbers (``ped_a``) are numbered 1, 2, ... in order of first
     appearance. A UTF-8 byte-order mark and CRLF line ends are accepted.
 ``trajnet``
@@ -38,9 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.errors import ConfigError, DataError, DataMissingError
+from toolkit.errors import ConfigError, DataError, DataMissingError, did_you_mean
 
-__all__ = ["FORMATS", "EXACT_ID_LIMIT", "Table", "agent_codes", "detect_format", "read_csv_table", "read_sdd",
+__all__ = ["FORMATS", "EXACT_ID_LIMIT", "CSV_COLUMNS", "CSV_SPELLINGS", "Table", "agent_codes", "csv_column_mapping",
+           "detect_format", "read_csv_table", "read_sdd",
            "read_table", "read_trajnet", "sorted_frame_rows"]
 
 #: Formats :func:`toolkit.data.recordings.load_recording` reads (``social-gan`` is the ETH/UCY text format).
@@ -48,6 +51,20 @@ FORMATS = ("social-gan", "csv", "trajnet", "sdd")
 
 #: Column names of the generic CSV format (``t`` optional; ``frame`` optional when ``t`` is given).
 CSV_COLUMNS = ("frame", "agent_id", "x", "y", "t")
+
+#: Other names a column mapping may use for ours (``agent=track`` means ``agent_id=track``).
+CSV_KEY_ALIASES = {"agent": "agent_id", "id": "agent_id", "time": "t"}
+
+#: Header spellings found without a mapping, in order of preference, per column (compared case-insensitively,
+#: spaces and hyphens read as underscores).
+CSV_SPELLINGS: dict[str, tuple[str, ...]] = {
+    "frame": ("frame", "frame_id", "frameid", "frame_number", "frame_num", "frame_no", "f"),
+    "agent_id": ("agent_id", "agentid", "agent", "ped_id", "pedid", "pedestrian_id", "pedestrian", "person_id",
+                 "track_id", "trackid", "track", "object_id", "obj_id", "id", "p"),
+    "x": ("x", "pos_x", "position_x", "x_m", "x_pos"),
+    "y": ("y", "pos_y", "position_y", "y_m", "y_pos"),
+    "t": ("t", "time", "time_s", "seconds"),
+}
 
 
 @dataclass(frozen=True)
@@ -187,6 +204,36 @@ def _split_csv(line: str) -> list[str]:
     return [c.strip() for c in next(csv.reader([line]))]
 
 
+def _header_key(name: str) -> str:
+    return "_".join(str(name).strip().strip('"').lower().replace("-", " ").split())
+
+
+def csv_column_mapping(columns: dict[str, str] | None) -> dict[str, str]:
+    """A CSV column mapping with our names (``frame``, ``agent_id``, ``x``, ``y``, ``t``) as keys.
+
+    ``agent`` and ``id`` stand for ``agent_id``, ``time`` for ``t``.
+
+    Raises
+    ------
+    ConfigError
+        A key that names none of our columns (the closest is named), an empty
+        value, or two keys for one column.
+    """
+    out: dict[str, str] = {}
+    for key, theirs in (columns or {}).items():
+        ours = CSV_KEY_ALIASES.get(str(key).strip().lower(), str(key).strip().lower())
+        if ours not in CSV_COLUMNS:
+            known = [*CSV_COLUMNS, *CSV_KEY_ALIASES]
+            raise ConfigError(f"unknown column {key!r} in the column mapping{did_you_mean(str(key), known)}; "
+                              f"known: {', '.join(known)}")
+        if not str(theirs).strip():
+            raise ConfigError(f"the column mapping gives {key!r} no name of the file's")
+        if ours in out:
+            raise ConfigError(f"the column mapping names the file's column for {ours!r} twice")
+        out[ours] = str(theirs).strip()
+    return out
+
+
 def read_csv_table(path: str | Path, columns: dict[str, str] | None = None) -> Table:
     """Read the generic CSV format (see the module docstring).
 
@@ -211,27 +258,28 @@ def read_csv_table(path: str | Path, columns: dict[str, str] | None = None) -> T
         finite number, a repeated (frame, agent) pair; names file and line.
     """
     path = Path(path)
-    mapping = {k: k for k in CSV_COLUMNS}
-    for ours, theirs in (columns or {}).items():
-        if ours not in CSV_COLUMNS:
-            raise ConfigError(f"unknown column {ours!r} in the column mapping; known: {', '.join(CSV_COLUMNS)}")
-        mapping[ours] = str(theirs)
+    mapping = csv_column_mapping(columns)
     lines = _decode(path)
     first = next((i for i, s in enumerate(lines) if s.strip() and not s.lstrip().startswith("#")), None)
     if first is None:
         raise DataError(f"{path}:{max(len(lines), 1)}: the file holds no header and no rows")
-    header = [h.lower() for h in _split_csv(lines[first])]
+    raw = _split_csv(lines[first])
+    header = [_header_key(h) for h in raw]
     where: dict[str, int] = {}
-    for ours, theirs in mapping.items():
-        if theirs.lower() in header:
-            where[ours] = header.index(theirs.lower())
+    for ours in CSV_COLUMNS:
+        for name in ((mapping[ours],) if ours in mapping else CSV_SPELLINGS[ours]):
+            if _header_key(name) in header and header.index(_header_key(name)) not in where.values():
+                where[ours] = header.index(_header_key(name))
+                break
     need = ["agent_id", "x", "y"] + ([] if "t" in where else ["frame"])
-    missing = [mapping[k] for k in need if k not in where]
+    missing = [mapping.get(k, k) for k in need if k not in where]
     if missing:
         raise DataError(
             f"{path}:{first + 1}: the CSV header lacks column(s) {', '.join(repr(m) for m in missing)} "
-            f"(header: {lines[first].strip()!r}; map names with columns={{...}})"
+            f"(header: {lines[first].strip()!r}; name the file's columns with --columns "
+            f"frame=NAME,agent=NAME,x=NAME,y=NAME, columns={{...}} in Python or a card's [columns])"
         )
+    mapping = {k: raw[where[k]] for k in where}  # the file's own names, for the messages
     has_t = "t" in where
     order = ["frame" if "frame" in where else "t", "agent_id", "x", "y"] + (["t"] if has_t else [])
     idx = [where[k] for k in order]

@@ -49,6 +49,7 @@ __all__ = [
     "load_recording",
     "write_recording",
     "FRAME_DT",
+    "suggested_fps",
     "UNITS",
 ]
 
@@ -315,6 +316,78 @@ def infer_frame_step(rows: np.ndarray) -> float:
     return float(values[np.argmax(counts)])
 
 
+#: The 90th percentile of walking speeds (m/s) a rate is suggested for: in the ETH/UCY scenes, read at their
+#: 0.4 s, 90 % of the moves between two annotated steps are slower than 1.1 (UNIV) to 3.1 (ETH) m/s.
+BRISK_SPEED = 1.6
+#: 90th-percentile speeds (m/s, at the assumed step) outside which a recording's clock is doubted
+#: (:func:`suggested_fps`); each ETH/UCY scene lies inside with a margin of about two.
+PLAUSIBLE_SPEEDS = (0.6, 5.0)
+#: Frame rates a suggestion is rounded to (the estimate is no finer than these steps).
+COMMON_RATES = (1.0, 2.0, 2.5, 5.0, 10.0, 12.5, 15.0, 20.0, 25.0, 30.0, 50.0, 60.0, 100.0, 120.0)
+_WARNED_RATES: set[str] = set()
+
+
+def suggested_fps(rows: np.ndarray, frame_step: float, dt: float = FRAME_DT) -> tuple[float, float] | None:
+    """The frame rate a recording's motion suggests when one frame step is taken to last ``dt`` seconds.
+
+    Under that assumption (no ``fps`` and no ``t`` column), a pedestrian's
+    move between two consecutive frames, divided by ``dt``, is a speed. When
+    the 90th percentile of these speeds (the brisk walkers, little swayed by
+    people standing) lies outside :data:`PLAUSIBLE_SPEEDS` (e.g. a 10 Hz
+    recording read as 2.5 Hz, whose walkers cover a quarter of their true
+    distance per assumed step), the rate at which it would be
+    :data:`BRISK_SPEED` is suggested, in frame numbers per second, rounded to
+    one of :data:`COMMON_RATES`.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (m, 4)
+        ``frame, agent_id, x, y`` in metres.
+    frame_step : float
+        The frame-number increment of one step.
+    dt : float
+        The assumed seconds of one step.
+
+    Returns
+    -------
+    (fps, speed) or None
+        The suggested frame numbers per second and the 90th-percentile speed
+        (m/s) at the assumed step; ``None`` when that speed is plausible or
+        fewer than 20 moves are seen.
+    """
+    order = np.lexsort((rows[:, 0], rows[:, 1]))
+    r = rows[order]
+    same = (np.diff(r[:, 1]) == 0) & np.isclose(np.diff(r[:, 0]), frame_step)
+    moves = np.hypot(*np.diff(r[:, 2:4], axis=0)[same].T)
+    moves = moves[moves > 0]
+    if moves.size < 20:
+        return None
+    speed = float(np.quantile(moves, 0.9)) / dt
+    if PLAUSIBLE_SPEEDS[0] <= speed <= PLAUSIBLE_SPEEDS[1]:
+        return None
+    rate = BRISK_SPEED / (speed * dt) * frame_step
+    return min(COMMON_RATES, key=lambda c: abs(math.log(c / rate))), speed
+
+
+def _warn_assumed_rate(path: Path, rows: np.ndarray, frame_step: float, dt: float) -> None:
+    """Log once per file (and process) when the motion of a recording read without a rate suggests another."""
+    if str(path) in _WARNED_RATES:
+        return
+    found = suggested_fps(rows, frame_step, dt)
+    if found is None:
+        return
+    _WARNED_RATES.add(str(path))
+    fps, speed = found
+    slow = speed < PLAUSIBLE_SPEEDS[0]
+    log.warning(
+        "%s: no frame rate given, so each step of its frame numbers (+%g) is taken as %g s, and 90 %% of the "
+        "pedestrians' moves are then slower than %.2f m/s (%s); if they walk as usual, the frame numbers run at "
+        "about %g per second: give the file's frame rate with --fps (e.g. --fps %g) or fps in a dataset card%s",
+        path, frame_step, dt, speed, "too slow for walkers" if slow else "too fast for walkers", fps, fps,
+        "" if slow else ", or check that the positions are in metres",
+    )
+
+
 def position_scale(units: str | None = None, scale: float | None = None, *, where: str = "") -> float:
     """Metres per unit of a file's positions, from ``units`` or an explicit ``scale``.
 
@@ -357,6 +430,7 @@ def load_recording(
     scale: float | None = None,
     labels: tuple[str, ...] | list[str] | None = None,
     name: str | None = None,
+    check_rate: bool = False,
 ) -> Recording:
     """Read a trajectory file into a :class:`Recording` on the window clock ``dt``.
 
@@ -385,6 +459,10 @@ def load_recording(
         ``sdd`` only: keep these classes, e.g. ``("Pedestrian",)``.
     name : str, optional
         Recording name (default: the file stem); agents are ``"<name>:<id>"``.
+    check_rate : bool
+        Without ``fps`` and ``t``: log a warning (once per file) when the
+        pedestrians' speeds suggest that one frame step is not ``dt``
+        seconds, with the ``fps`` they suggest (:func:`suggested_fps`).
 
     Raises
     ------
@@ -420,6 +498,8 @@ def load_recording(
         rows[:, 2:4] *= factor
     if times is None and fps is None:
         step = infer_frame_step(rows) if frame_step is None else float(frame_step)
+        if check_rate:
+            _warn_assumed_rate(path, rows, step, dt)
         return Recording(name=stem, rows=rows, frame_step=step, dt=dt)
     if times is None:
         if not _positive_finite(fps):

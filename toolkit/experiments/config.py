@@ -52,6 +52,10 @@ class CompareConfig:
         Window step (s); ``None``: a dataset card's, else 0.4 (the ETH/UCY step).
     fps : float, optional
         Frames per second of the frame numbers in datasets of one's own.
+    columns : dict
+        CSV column mapping of datasets of one's own, our name (``frame``,
+        ``agent_id``, ``x``, ``y``, ``t``) to the file's header name; it
+        replaces a card's ``[columns]``.
     """
 
     datasets: list[str] = field(default_factory=lambda: ["eth", "zara1", "zara2"])
@@ -69,6 +73,7 @@ class CompareConfig:
     predictions: dict[str, str] = field(default_factory=dict)
     dt: float | None = None
     fps: float | None = None
+    columns: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.protocol = str(self.protocol).strip().lower()  # protocols are named case-insensitively

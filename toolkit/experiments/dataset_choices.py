@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from toolkit.data.datasets import open_dataset, registered_datasets
+from toolkit.data.datasets import looks_like_path, missing_path_error, open_dataset, registered_datasets
 from toolkit.data.protocols import loo_folds
 from toolkit.data.recordings import FRAME_DT
 from toolkit.data.scenes import SCENES, scene_files
@@ -57,6 +57,8 @@ class DatasetChoice:
 
 
 def _unknown(text: str) -> ConfigError:
+    if looks_like_path(text):
+        return missing_path_error(text)
     names = [*SCENES, *registered_datasets()]
     return ConfigError(f"unknown dataset {text!r}{did_you_mean(text.strip().lower(), names)}; known: "
                        f"{', '.join(names)} (or give the path of a file, folder or .toml card)")
@@ -68,7 +70,8 @@ def dataset_choices(config: CompareConfig) -> list[DatasetChoice]:
     Raises
     ------
     ConfigError
-        An empty list, an unknown name that is no path either, or two datasets with the same name.
+        An empty list, an unknown name that is no path either, a path that does not exist ("file not found:
+        PATH"), or two datasets with the same name.
     DataMissingError, DataError
         A card or folder that cannot be read.
     """
@@ -84,7 +87,7 @@ def dataset_choices(config: CompareConfig) -> list[DatasetChoice]:
         registered = {k.strip().lower() for k in registered_datasets()}
         if text.lower() not in registered and not (text and Path(text).expanduser().exists()):
             raise _unknown(text)
-        ds = open_dataset(text, fps=fps)
+        ds = open_dataset(text, fps=fps, columns=config.columns or None)
         source = ds.to_dict()
         if config.protocol.strip().lower() == "loo" and len(ds.files) > 1:
             choices += [DatasetChoice(f"{ds.name}:{f}", source, fold=f, fps=fps) for f in loo_folds(ds)]

@@ -26,6 +26,8 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
+from toolkit.data.formats import csv_column_mapping
+from toolkit.errors import ConfigError
 from toolkit.experiments.compare import CompareConfig, parse_list, parse_seeds, with_recalibrated
 from toolkit.experiments.validation import (
     check_device,
@@ -41,12 +43,35 @@ from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import RunOptions
 
 __all__ = [
-    "compare_config", "with_recalibration", "seed_list", "network_overrides", "run_options", "aggregate_options",
-    "view_options", "figure_options",
+    "compare_config", "parse_columns", "with_recalibration", "seed_list", "network_overrides", "run_options",
+    "aggregate_options", "view_options", "figure_options",
 ]
 
 #: The widest table printed on a terminal (narrower terminals get narrower tables, never under 40 columns).
 TABLE_WIDTH = 100
+
+
+def parse_columns(text: str | None) -> dict[str, str]:
+    """``--columns frame=f,agent=id,x=x,y=y`` as a CSV column mapping with our names as keys (``{}`` when empty).
+
+    Raises
+    ------
+    ConfigError
+        An item that is not ``OURS=THEIRS``, or a name of ours that is no column
+        (the closest is named).
+    """
+    pairs = {}
+    for item in parse_list(text):
+        ours, sep, theirs = item.partition("=")
+        if not sep or not ours.strip() or not theirs.strip():
+            raise ConfigError(f"--columns takes OURS=THEIRS items such as frame=f,agent=id,x=x,y=y, got {item!r}")
+        if ours.strip() in pairs:
+            raise ConfigError(f"--columns names {ours.strip()!r} twice")
+        pairs[ours.strip()] = theirs.strip()
+    try:
+        return csv_column_mapping(pairs)
+    except ConfigError as exc:
+        raise ConfigError(f"--columns: {exc}") from None
 
 
 def seed_list(seeds: str | None, seed: int = 0) -> list[int]:
@@ -57,14 +82,17 @@ def seed_list(seeds: str | None, seed: int = 0) -> list[int]:
 def compare_config(*, datasets: str, predictors: str = "", protocol: str = "within", obs_len: int = 8,
                    pred_len: int = 12, stride: int = 1, seeds: list[int] | None = None,
                    data_dir: str | Path | None = None, dt: float | None = None, fps: float | None = None,
-                   quick: bool = False, overrides: dict | None = None, plugins: list[str] | None = None,
-                   predictions: list[str] | None = None) -> CompareConfig:
+                   columns: str | None = None, quick: bool = False, overrides: dict | None = None,
+                   plugins: list[str] | None = None, predictions: list[str] | None = None) -> CompareConfig:
     """What a comparison runs, from the options as typed (comma-separated ``datasets`` and ``predictors``).
 
     Parameters
     ----------
     predictions : list of str, optional
         ``NAME=FILE`` items of ``--predictions``.
+    columns : str, optional
+        ``--columns``: ``frame=f,agent=id,x=x,y=y``, our column names to the
+        CSV header names of datasets of one's own (:func:`parse_columns`).
 
     Nothing here reads the registry, so the plug-ins may load afterwards;
     :func:`with_recalibration` adds the recalibrated variants once they have.
@@ -85,6 +113,7 @@ def compare_config(*, datasets: str, predictors: str = "", protocol: str = "with
         predictions=parse_prediction_options(predictions),
         dt=dt,
         fps=fps,
+        columns=parse_columns(columns),
     )
 
 
