@@ -1,7 +1,9 @@
 """Shared fixtures of the test suite.
 
-The real ETH/UCY data is read from ``$TRAJ_DATA_DIR`` (CI points it at the
-shared copy); tests that need it fail, rather than skip, when it is absent.
+The real ETH/UCY data is read from ``$TRAJ_DATA_DIR`` when it is set, else
+from the copy embedded in the package (so a fresh clone needs nothing beside
+it); a ``$TRAJ_DATA_DIR`` without data fails the tests that need it, never
+skips them.
 """
 
 from __future__ import annotations
@@ -23,14 +25,23 @@ FIXTURES_DIR = Path(__file__).parent / "fixtures"
 
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
-    """The real ETH/UCY data directory (``$TRAJ_DATA_DIR``, else the user cache); fails, never skips, when missing."""
-    from toolkit.data.scenes import resolve_data_dir
-    from toolkit.errors import DataMissingError
+    """The real ETH/UCY data directory (see :func:`real_data_dir`); fails, never skips, when missing."""
+    from toolkit.errors import DataError
 
     try:
-        return resolve_data_dir()
-    except DataMissingError as exc:
+        return real_data_dir()
+    except DataError as exc:
         pytest.fail(str(exc))
+
+
+def real_data_dir() -> Path:
+    """``$TRAJ_DATA_DIR`` when set, else the package's embedded copy (unpacked into the user cache), never a
+    download left in the user cache: the suite reads the same files on every machine."""
+    from toolkit.data.scenes import DATA_ENV_VAR, embedded_data_dir, resolve_data_dir
+
+    if os.environ.get(DATA_ENV_VAR):
+        return resolve_data_dir()
+    return embedded_data_dir()
 
 
 @pytest.fixture(scope="session")

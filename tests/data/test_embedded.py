@@ -45,16 +45,27 @@ def test_embedded_archive_unpacks_to_files_matching_the_table(user_cache):
     assert [p.name for p in user_cache.iterdir()] == [root.name]
 
 
-def _shared_copy() -> Path:
-    """The shared ETH/UCY copy, ``$TRAJ_DATA_DIR`` (CI sets it); fails, never skips, without it."""
+#: Where the public ETH/UCY copy lies beside a checkout on the project's machines.
+BESIDE_THE_CHECKOUT = Path(__file__).resolve().parents[3] / "shared" / "data" / "eth_ucy"
+
+
+def shared_copy(beside: Path = BESIDE_THE_CHECKOUT) -> Path:
+    """A copy of the public ETH/UCY files to compare the embedded one with: ``$TRAJ_DATA_DIR``, else the copy
+    beside the checkout (``../shared/data/eth_ucy``); without either (a fresh clone), the comparison is skipped,
+    saying why. A ``$TRAJ_DATA_DIR`` without data fails."""
     value = os.environ.get(scenes.DATA_ENV_VAR)
-    if not value or not (Path(value) / "all_data").is_dir():
-        pytest.fail(f"set {scenes.DATA_ENV_VAR} to the shared ETH/UCY copy (e.g. ../shared/data/eth_ucy)")
-    return Path(value)
+    if value:
+        if not (Path(value) / "all_data").is_dir():
+            pytest.fail(f"{scenes.DATA_ENV_VAR}={value} holds no ETH/UCY copy (no all_data/)")
+        return Path(value)
+    if (beside / "all_data").is_dir():
+        return beside
+    pytest.skip(f"no copy of the public files to compare with: {scenes.DATA_ENV_VAR} is unset and {beside} does "
+                "not exist (the embedded copy is still checked against FILE_CHECKSUMS)")
 
 
 def test_embedded_and_shared_copies_are_identical(tmp_path, monkeypatch):
-    shared = _shared_copy()
+    shared = shared_copy()
     monkeypatch.setattr(scenes, "user_cache_root", lambda: tmp_path / "cache")
     root = scenes.embedded_data_dir()
     assert root.parent == tmp_path / "cache"
@@ -64,7 +75,7 @@ def test_embedded_and_shared_copies_are_identical(tmp_path, monkeypatch):
 
 def test_the_archive_is_the_reproducible_build_of_the_shared_copy():
     # compare the tar streams: compressed bytes may differ between liblzma versions
-    assert lzma.decompress(embedded_archive().read_bytes()) == _tar_bytes(_shared_copy(), FILE_CHECKSUMS)
+    assert lzma.decompress(embedded_archive().read_bytes()) == _tar_bytes(shared_copy(), FILE_CHECKSUMS)
 
 
 def test_resolution_order(tmp_path, user_cache, monkeypatch):
@@ -167,3 +178,23 @@ def test_data_info_names_the_copy_in_use(user_cache, tmp_path):
     assert "the embedded copy" in res.output and "24 of 24 files verified" in res.output
     res = CliRunner().invoke(app, ["data", "info", "--data-dir", str(tmp_path / "nowhere")])
     assert res.exit_code == 1 and "from --data-dir" in res.output
+
+
+def test_without_a_shared_copy_only_the_comparison_is_skipped(tmp_path, monkeypatch):
+    monkeypatch.delenv(scenes.DATA_ENV_VAR, raising=False)
+    with pytest.raises(pytest.skip.Exception, match="TRAJ_DATA_DIR is unset") as info:
+        shared_copy(tmp_path / "nowhere")
+    assert str(tmp_path / "nowhere") in str(info.value)
+    (tmp_path / "beside" / "all_data").mkdir(parents=True)
+    assert shared_copy(tmp_path / "beside") == tmp_path / "beside"
+    monkeypatch.setenv(scenes.DATA_ENV_VAR, str(tmp_path / "empty"))
+    with pytest.raises(pytest.fail.Exception, match="holds no ETH/UCY copy"):
+        shared_copy(tmp_path / "beside")
+
+
+def test_the_suite_reads_the_embedded_copy_without_traj_data_dir(user_cache):
+    from tests.conftest import real_data_dir
+
+    (user_cache / "eth_ucy" / "all_data").mkdir(parents=True)  # a download in the user cache is not used
+    assert real_data_dir() == scenes.embedded_data_dir()
+    assert real_data_dir().parent == user_cache and real_data_dir().name.startswith("eth_ucy-embedded-")
