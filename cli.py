@@ -275,6 +275,10 @@ Fresh = Annotated[bool, typer.Option("--fresh", help="Ignore finished jobs in th
 Force = Annotated[bool, typer.Option(
     "--force", help="Replace a leaderboard at --out that holds rows this run would not compute again (without it, "
                     "such a run is refused; the old jobs stay in the results store).")]
+DryRun = Annotated[bool, typer.Option(
+    "--dry-run", help="Check every option, name and data file and plan the jobs (the data is read), then stop "
+                      "and say how many jobs would run and how many the results store holds; nothing is run or "
+                      "written.")]
 Quiet = Annotated[bool, typer.Option("--quiet", help="No progress display.")]
 Verbose = Annotated[bool, typer.Option("--verbose", help="Log progress messages (and a line per finished job).")]
 # Sweeps
@@ -404,6 +408,7 @@ def compare(
     job_timeout: JobTimeout = None,
     fresh: Fresh = False,
     force: Force = False,
+    dry_run: DryRun = False,
     fmt: Format = "table",
     metrics: Metrics = None,
     intervals: Intervals = False,
@@ -417,7 +422,7 @@ def compare(
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     from toolkit.experiments import options
-    from toolkit.experiments.compare import parse_list, run_compare
+    from toolkit.experiments.compare import parse_list, plan_grid, run_compare
     from toolkit.experiments.validation import check_out_file
     from toolkit.reporting.figures import strata_figures
     from toolkit.reporting.report import write_leaderboard_report
@@ -443,6 +448,10 @@ def compare(
     html = check_out_file(html, "--html", (".html", ".htm")) if html else None
     _setup(verbose, quiet, plugin)
     config = options.with_recalibration(config, recalibrate)
+    if dry_run:
+        plan = plan_grid([config], out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force)
+        typer.echo(plan.describe())
+        return
     result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force)
     typer.echo(render_leaderboard(result.rows, view))
     if baseline and view.fmt == "table":
@@ -571,6 +580,7 @@ def sweep(
     job_timeout: JobTimeout = None,
     fresh: Fresh = False,
     force: Force = False,
+    dry_run: DryRun = False,
     fmt: Format = "table",
     metrics: Metrics = None,
     intervals: Intervals = False,
@@ -580,7 +590,7 @@ def sweep(
 ) -> None:
     """Sweep one parameter over values; write one CSV and its figures (interrupted sweeps resume)."""
     from toolkit.experiments import options
-    from toolkit.experiments.sweep import parse_values, run_sweep
+    from toolkit.experiments.sweep import parse_values, plan_sweep, run_sweep
     from toolkit.experiments.validation import check_out_file
     from toolkit.reporting.figures import all_figures
     from toolkit.reporting.view import render_leaderboard
@@ -600,6 +610,10 @@ def sweep(
     out = check_out_file(out)
     figure_options = options.figure_options(figure_format, dpi)
     _setup(verbose, quiet, plugin)
+    if dry_run:
+        typer.echo(plan_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate,
+                              run=run, force=force).describe())
+        return
     result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run,
                        force=force)
     typer.echo(render_leaderboard(result.rows, view))
@@ -699,6 +713,7 @@ def reproduce(
     jobs: Jobs = None,
     fresh: Fresh = False,
     force: Force = False,
+    dry_run: DryRun = False,
     figure_format: FigureFormat = "png,pdf",
     dpi: Dpi = 200,
     quiet: Quiet = False,
@@ -708,7 +723,7 @@ def reproduce(
     from toolkit.experiments import options
     from toolkit.experiments.compare import parse_list
     from toolkit.experiments.paper import PAPER_CITATION
-    from toolkit.experiments.reproduce import format_comparison, run_reproduce
+    from toolkit.experiments.reproduce import format_comparison, plan_reproduce, run_reproduce
     from toolkit.experiments.validation import check_out_dir
 
     (seed,) = options.seed_list(None, seed)
@@ -719,6 +734,13 @@ def reproduce(
     figure_options = options.figure_options(figure_format, dpi)
     check_out_dir(out_dir)
     _setup(verbose, quiet, None)
+    if dry_run:
+        plans = plan_reproduce(out_dir, data_dir=data_dir, datasets=parse_list(datasets),
+                               predictors=parse_list(predictors) or None, seed=seed, quick=quick, overrides=overrides,
+                               aggregate=aggregate, run=run, force=force)
+        for protocol, plan in plans.items():
+            typer.echo(f"{protocol}: {plan.describe()}")
+        return
     result = run_reproduce(
         out_dir, data_dir=data_dir, datasets=parse_list(datasets), predictors=parse_list(predictors) or None,
         seed=seed, quick=quick, overrides=overrides, aggregate=aggregate, run=run, figure_options=figure_options,

@@ -59,7 +59,7 @@ from toolkit.scoring.strata import check_by, window_strata
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
-    "with_recalibrated", "failed_rows", "stratified_jobs", "check_rows_kept",
+    "with_recalibrated", "failed_rows", "stratified_jobs", "check_rows_kept", "GridPlan", "plan_grid",
 ]
 
 log = logging.getLogger(__name__)
@@ -256,6 +256,70 @@ def check_rows_kept(paths: RunDirectory, specs: list[JobSpec], *, force: bool = 
     )
 
 
+def _planned_jobs(configs: list[CompareConfig], run: RunOptions, aggregate: AggregateOptions | None,
+                  baseline: str | None) -> list[JobSpec]:
+    """The jobs of a grid, every name, option and data file checked (what a run does before any job starts)."""
+    specs = [s for c in configs for s in build_jobs(c, neighbours=run.backend == "inline")]
+    if aggregate is not None and aggregate.n_resamples < 0:
+        raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
+    run.check()
+    if baseline is not None and baseline not in {s.predictor for s in specs}:
+        raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
+    return specs
+
+
+@dataclass(frozen=True)
+class GridPlan:
+    """What a run would do (``--dry-run``): its jobs, how many the results store already holds, and where.
+
+    Parameters
+    ----------
+    specs : list of JobSpec
+    finished : int
+        Jobs whose records the results store of ``out`` holds (a run takes them from it).
+    out : Path
+        The leaderboard CSV.
+    """
+
+    specs: list[JobSpec]
+    finished: int
+    out: Path
+
+    def describe(self) -> str:
+        """One line: the jobs planned, over which predictors and datasets, and how many are finished."""
+        predictors = list(dict.fromkeys(s.predictor for s in self.specs))
+        datasets = list(dict.fromkeys(s.dataset for s in self.specs))
+        return (f"dry run: {len(self.specs)} job(s) planned ({len(predictors)} predictor(s): {', '.join(predictors)}; "
+                f"{len(datasets)} dataset(s): {', '.join(datasets)}), {self.finished} already in the results store "
+                f"of {self.out}; nothing was run or written")
+
+
+def plan_grid(
+    configs: list[CompareConfig], *, out: str | Path, run: RunOptions | None = None,
+    aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
+    force: bool = False,
+) -> GridPlan:
+    """Check a grid as :func:`run_grid` would, up to the moment its first job would start, and run nothing.
+
+    Every name, option and data file is checked and the jobs are planned
+    (the data is read); a leaderboard at ``out`` that the run would refuse to
+    replace is refused the same way (:func:`check_rows_kept`). Nothing is
+    written. The parameters are those of :func:`run_grid`.
+
+    Raises
+    ------
+    ConfigError, RegistryError, DataError
+        As :func:`run_grid` would, before any job.
+    """
+    check_by(by)
+    specs = _planned_jobs(configs, run or RunOptions(), aggregate, baseline)
+    paths = RunDirectory(out)
+    check_rows_kept(paths, specs, force=force)
+    store = ResultStore(paths.store)
+    finished = sum(store.has(job_key(s)) for s in specs) if paths.store.is_dir() else 0
+    return GridPlan(specs, finished, Path(out))
+
+
 def run_compare(
     config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
@@ -312,13 +376,8 @@ def run_grid(
     by = check_by(by)
     run = run or RunOptions()
     t0 = time.perf_counter()
-    specs = [s for c in configs for s in build_jobs(c, neighbours=run.backend == "inline")]
+    specs = _planned_jobs(configs, run, aggregate, baseline)
     seconds = {"plan": time.perf_counter() - t0}
-    if aggregate is not None and aggregate.n_resamples < 0:
-        raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
-    run.check()
-    if baseline is not None and baseline not in {s.predictor for s in specs}:
-        raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
     paths = RunDirectory(out).for_new_run()
     started = time.time()
     with exclusive_lock(paths.lock, what=f"the run directory {paths.run_dir}"):

@@ -22,7 +22,7 @@ import numpy as np
 
 from toolkit._io import atomic_write_text
 from toolkit.data.splits import SplitSettings, build_split
-from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
+from toolkit.experiments.compare import CompareConfig, CompareOutput, GridPlan, plan_grid, run_grid
 from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
 from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.reporting.figures import load_run
@@ -49,8 +49,8 @@ from toolkit.results.aggregate import AggregateOptions
 from toolkit.results.layout import ReportDirectory
 from toolkit.runs.runner import RunOptions
 
-__all__ = ["ReproduceResult", "run_reproduce", "comparison_rows", "format_comparison", "comparison_title",
-           "findings_markdown", "PROTOCOLS_COMPARED", "REFERENCE_PREDICTORS", "COMPARISON_COLUMNS"]
+__all__ = ["ReproduceResult", "run_reproduce", "plan_reproduce", "comparison_rows", "format_comparison",
+           "comparison_title", "findings_markdown", "PROTOCOLS_COMPARED", "REFERENCE_PREDICTORS", "COMPARISON_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -349,6 +349,40 @@ def _version(rows: list[dict[str, Any]]) -> str:
     return next((str(r["toolkit_version"]) for r in rows if r.get("toolkit_version")), "")
 
 
+def _configs(datasets: list[str], predictors: list[str] | None, seed: int, data_dir: str | Path | None, quick: bool,
+             overrides: dict[str, Any] | None) -> dict[str, CompareConfig]:
+    """The comparison of each protocol compared, in Table 1's setting."""
+    predictors = predictors or list(PAPER_TABLE1) + list(REFERENCE_PREDICTORS)
+    params = {"dropout": PAPER_SETTING["dropout"], "mc_samples": PAPER_SETTING["mc_samples"], **(overrides or {})}
+    return {protocol: CompareConfig(datasets=datasets, predictors=predictors, protocol=protocol,
+                                    obs_len=PAPER_SETTING["obs_len"], pred_len=PAPER_SETTING["pred_len"],
+                                    seeds=[seed], data_dir=data_dir, quick=quick, overrides=params)
+            for protocol in PROTOCOLS_COMPARED}
+
+
+def plan_reproduce(
+    out_dir: str | Path,
+    *,
+    data_dir: str | Path | None = None,
+    datasets: list[str] | None = None,
+    predictors: list[str] | None = None,
+    seed: int = 0,
+    quick: bool = False,
+    overrides: dict[str, Any] | None = None,
+    aggregate: AggregateOptions | None = None,
+    run: RunOptions | None = None,
+    force: bool = False,
+) -> dict[str, GridPlan]:
+    """What :func:`run_reproduce` would run, per protocol, every option and data file checked; nothing is run or
+    written (see :func:`toolkit.experiments.compare.plan_grid`). The parameters are those of
+    :func:`run_reproduce`."""
+    report = ReportDirectory(out_dir)
+    configs = _configs(datasets or list(PAPER_SETTING["datasets"]), predictors, seed, data_dir, quick, overrides)
+    return {protocol: plan_grid([config], out=report.leaderboard(protocol).leaderboard, run=run,
+                                aggregate=aggregate, force=force)
+            for protocol, config in configs.items()}
+
+
 def run_reproduce(
     out_dir: str | Path,
     *,
@@ -388,13 +422,8 @@ def run_reproduce(
     t0 = time.perf_counter()
     report = ReportDirectory(out_dir)
     datasets = datasets or list(PAPER_SETTING["datasets"])
-    predictors = predictors or list(PAPER_TABLE1) + list(REFERENCE_PREDICTORS)
-    params = {"dropout": PAPER_SETTING["dropout"], "mc_samples": PAPER_SETTING["mc_samples"], **(overrides or {})}
     outputs: dict[str, CompareOutput] = {}
-    for protocol in PROTOCOLS_COMPARED:
-        config = CompareConfig(datasets=datasets, predictors=predictors, protocol=protocol,
-                               obs_len=PAPER_SETTING["obs_len"], pred_len=PAPER_SETTING["pred_len"], seeds=[seed],
-                               data_dir=data_dir, quick=quick, overrides=params)
+    for protocol, config in _configs(datasets, predictors, seed, data_dir, quick, overrides).items():
         outputs[protocol] = run_grid([config], out=report.leaderboard(protocol).leaderboard, run=run,
                                      aggregate=aggregate, force=force)
     comparison = comparison_rows({p: o.rows for p, o in outputs.items()})

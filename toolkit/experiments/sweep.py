@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.errors import ConfigError
-from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
+from toolkit.experiments.compare import CompareConfig, CompareOutput, GridPlan, plan_grid, run_grid
 from toolkit.experiments.validation import check_dropout, check_finite
 from toolkit.predictors.online import check_learning_rate
 from toolkit.predictors.registry import accepted_params, get_predictor, split_recalibrated_name
@@ -35,7 +35,7 @@ from toolkit.predictors.sets import resolve_predictors
 from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import RunOptions
 
-__all__ = ["PRESETS", "sweep_configs", "run_sweep", "parse_values"]
+__all__ = ["PRESETS", "sweep_configs", "run_sweep", "plan_sweep", "parse_values"]
 
 log = logging.getLogger(__name__)
 
@@ -214,3 +214,16 @@ def run_sweep(
         raise ConfigError("--inference-only applies to the dropout sweep")
     return run_grid(sweep_configs(base, param, values, inference_only=inference_only), out=out, run=run,
                     aggregate=aggregate, baseline=baseline, force=force)
+
+
+def plan_sweep(
+    base: CompareConfig, param: str, values: list[Any], *, out: str | Path, inference_only: bool = False,
+    run: RunOptions | None = None, aggregate: AggregateOptions | None = None, baseline: str | None = None,
+    force: bool = False,
+) -> GridPlan:
+    """What :func:`run_sweep` would run, every option and data file checked; nothing is run or written
+    (see :func:`toolkit.experiments.compare.plan_grid`)."""
+    if inference_only and param != "dropout":
+        raise ConfigError("--inference-only applies to the dropout sweep")
+    return plan_grid(sweep_configs(base, param, values, inference_only=inference_only), out=out, run=run,
+                     aggregate=aggregate, baseline=baseline, force=force)
