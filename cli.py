@@ -24,11 +24,14 @@ from toolkit._version import __version__
 from toolkit.choices import (
     BACKENDS,
     CARD_PROTOCOL,
+    DEFAULT_PREDICTOR_SET,
     DEVICES,
+    EVERY_PREDICTOR,
     EXPORT_FORMATS,
     FIGURE_KINDS,
     FORMATS,
     METHODS,
+    PREDICTOR_SETS,
     PROTOCOLS,
     WINDOW_RULES,
 )
@@ -182,12 +185,15 @@ _STEP = "each --dt seconds, 0.4 s on ETH/UCY"
 Datasets = Annotated[str, typer.Option(help=f"Comma-separated datasets: {_SCENES}.")]
 PlotDatasets = Annotated[str, typer.Option(
     "--datasets", help="Comma-separated datasets of the results to draw (default: every one).")]
-Predictors = Annotated[str, typer.Option(help="Comma-separated predictor names (empty: every registered one).")]
-SweepPredictors = Annotated[str, typer.Option("--predictors", help="Comma-separated predictor names.")]
+_SETS = f"sets {', '.join([*PREDICTOR_SETS, EVERY_PREDICTOR])} (listed by 'predictors')"
+Predictors = Annotated[str, typer.Option(help=f"Comma-separated predictor names and {_SETS}; default: "
+                                              f"{DEFAULT_PREDICTOR_SET}, {EVERY_PREDICTOR}: every registered one.")]
+SweepPredictors = Annotated[str, typer.Option("--predictors", help=f"Comma-separated predictor names and {_SETS}.")]
 ReproducePredictors = Annotated[str, typer.Option(
-    "--predictors", help="Comma-separated predictor names (empty: the paper's six variants and constant velocity).")]
+    "--predictors", help=f"Comma-separated predictor names and {_SETS} (empty: the paper's six variants and "
+                         "constant velocity).")]
 PlotPredictors = Annotated[str, typer.Option(
-    "--predictors", help="Comma-separated predictors of the results to draw (default: every one).")]
+    "--predictors", help=f"Comma-separated predictors (or {_SETS}) of the results to draw (default: every one).")]
 Protocol = Annotated[ProtocolName, typer.Option(
     case_sensitive=False,
     help="within (leakage-free), loo (leave one scene out; a dataset of one's own: each file once), random (the "
@@ -216,6 +222,9 @@ Dt = Annotated[float | None, typer.Option(
          "every recording's step.")]
 Fps = Annotated[float | None, typer.Option(
     "--fps", callback=_finite, help="Frame rate of the frame numbers in datasets of one's own (frames to seconds).")]
+Columns = Annotated[str | None, typer.Option(
+    "--columns", help="The CSV header names of one's own files, e.g. frame=f,agent=id,x=x,y=y (also t=SECONDS); "
+                      "without it, common spellings are found (frame_id, ped_id, track_id, pos_x, time, ...).")]
 Plugin = Annotated[list[str] | None, typer.Option(
     "--plugin", help="A module name or .py file registering predictors (repeatable).")]
 # The predictors' budgets and the model cache
@@ -245,6 +254,9 @@ Recalibrate = Annotated[MethodName, typer.Option(
 # What is written
 Out = Annotated[Path, typer.Option(
     help="Leaderboard CSV, written atomically; its side files and results store go next to it.")]
+ScoreOut = Annotated[Path, typer.Option(
+    "--out", help="Leaderboard CSV of the scored file (not compare's), written atomically; its side files and "
+                  "results store go next to it.")]
 SweepOut = Annotated[Path, typer.Option(
     "--out", help="Sweep CSV (a leaderboard with columns sweep_param and sweep_value), written atomically; its "
                   "side files and results store go next to it.")]
@@ -267,6 +279,13 @@ Scheduler = Annotated[str | None, typer.Option(help="Dask scheduler address, e.g
 JobTimeout = Annotated[float | None, typer.Option(
     callback=_finite, help="Seconds a job may run before it is killed and marked failed.")]
 Fresh = Annotated[bool, typer.Option("--fresh", help="Ignore finished jobs in the results store and recompute them.")]
+Force = Annotated[bool, typer.Option(
+    "--force", help="Replace a leaderboard at --out that holds rows this run would not compute again (without it, "
+                    "such a run is refused; the old jobs stay in the results store).")]
+DryRun = Annotated[bool, typer.Option(
+    "--dry-run", help="Check every option, name and data file and plan the jobs (the data is read), then stop "
+                      "and say how many jobs would run and how many the results store holds; nothing is run or "
+                      "written.")]
 Quiet = Annotated[bool, typer.Option("--quiet", help="No progress display.")]
 Verbose = Annotated[bool, typer.Option("--verbose", help="Log progress messages (and a line per finished job).")]
 # Sweeps
@@ -344,11 +363,27 @@ def _report_failures(rows: list[dict], *, with_protocol: bool = False) -> None:
         raise typer.Exit(code=1)
 
 
+def _with_every_predictor(argv: list[str]) -> str:
+    """The command line ``argv`` again, its ``--predictors`` replaced by ``--predictors all`` (shell-quoted)."""
+    import shlex
+
+    prog = "python cli.py" if Path(argv[0]).name == "cli.py" else Path(argv[0]).name
+    args, skip = [], False
+    for arg in argv[1:]:
+        if skip:
+            skip = False
+        elif arg == "--predictors":
+            skip = True
+        elif not arg.startswith("--predictors="):
+            args.append(arg)
+    return f"{prog} {shlex.join([*args, '--predictors', EVERY_PREDICTOR])}"
+
+
 # ------------------------------------------------------------------ commands
 @app.command()
 def compare(
     datasets: Datasets = "eth,zara1,zara2",
-    predictors: Predictors = "",
+    predictors: Predictors = DEFAULT_PREDICTOR_SET,
     protocol: Protocol = "within",
     obs_len: ObsLen = 8,
     pred_len: PredLen = 12,
@@ -358,6 +393,7 @@ def compare(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
+    columns: Columns = None,
     plugin: Plugin = None,
     out: Out = Path("results/leaderboard.csv"),
     quick: Quick = False,
@@ -378,6 +414,8 @@ def compare(
     scheduler: Scheduler = None,
     job_timeout: JobTimeout = None,
     fresh: Fresh = False,
+    force: Force = False,
+    dry_run: DryRun = False,
     fmt: Format = "table",
     metrics: Metrics = None,
     intervals: Intervals = False,
@@ -392,7 +430,7 @@ def compare(
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     from toolkit.experiments import options
-    from toolkit.experiments.compare import run_compare
+    from toolkit.experiments.compare import parse_list, plan_grid, run_compare
     from toolkit.experiments.validation import check_out_file
     from toolkit.reporting.figures import strata_figures
     from toolkit.reporting.report import write_leaderboard_report
@@ -406,7 +444,7 @@ def compare(
                                           device=device, compile_networks=compile_networks)
     config = options.compare_config(datasets=datasets, predictors=predictors, protocol=protocol, obs_len=obs_len,
                                     pred_len=pred_len, stride=stride, seeds=seed_list, data_dir=data_dir, dt=dt,
-                                    fps=fps, quick=quick, overrides=overrides, plugins=plugin,
+                                    fps=fps, columns=columns, quick=quick, overrides=overrides, plugins=plugin,
                                     predictions=predictions, windows=windows)
     aggregate = options.aggregate_options(bootstrap, seed_list[0])
     run = options.run_options(jobs=jobs, backend=backend, scheduler=scheduler, job_timeout=job_timeout, fresh=fresh,
@@ -418,7 +456,11 @@ def compare(
     html = check_out_file(html, "--html", (".html", ".htm")) if html else None
     _setup(verbose, quiet, plugin)
     config = options.with_recalibration(config, recalibrate)
-    result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata)
+    if dry_run:
+        plan = plan_grid([config], out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force)
+        typer.echo(plan.describe())
+        return
+    result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force)
     typer.echo(render_leaderboard(result.rows, view))
     if baseline and view.fmt == "table":
         typer.echo("")
@@ -433,6 +475,8 @@ def compare(
         typer.echo(f"report: {write_leaderboard_report(out, html, options=figure_options)}",
                    err=view.fmt != "table")
     typer.echo(result.summary.describe(), err=view.fmt != "table")
+    if EVERY_PREDICTOR not in parse_list(predictors):
+        typer.echo(f"every registered predictor: {_with_every_predictor(sys.argv)}", err=view.fmt != "table")
     _report_failures(result.rows)
 
 
@@ -448,6 +492,7 @@ def export_windows(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
+    columns: Columns = None,
     with_train: WithTrain = False,
     fmt: WindowFormat = "npz",
     windows: WindowRule = "sgan",
@@ -457,7 +502,8 @@ def export_windows(
     from toolkit.experiments.prediction_jobs import export_config_windows
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
-                                    stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps, windows=windows)
+                                    stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps,
+                                    columns=columns, windows=windows)
     _setup(False, True, None)
     path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
     typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
@@ -477,11 +523,13 @@ def score(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
-    out: Out = Path("results/leaderboard.csv"),
+    columns: Columns = None,
+    out: ScoreOut = Path("results/score.csv"),
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     backend: Backend = "local",
     fresh: Fresh = False,
+    force: Force = False,
     quiet: Quiet = False,
     verbose: Verbose = False,
     windows: WindowRule = "sgan",
@@ -494,12 +542,13 @@ def score(
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
                                     stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps,
+                                    columns=columns,
                                     predictions=[f"{name}={predictions_file}"], windows=windows)
     aggregate = options.aggregate_options(bootstrap, seed)
     run = options.run_options(jobs=jobs, backend=backend, fresh=fresh, quiet=quiet, verbose=verbose)
     out = check_out_file(out)
     _setup(verbose, quiet, None)
-    result = run_compare(config, out=out, aggregate=aggregate, run=run)
+    result = run_compare(config, out=out, aggregate=aggregate, run=run, force=force)
     typer.echo(render_leaderboard(result.rows, options.view_options()))
     typer.echo(f"\nleaderboard written to {out}")
     typer.echo(result.summary.describe())
@@ -520,6 +569,7 @@ def sweep(
     data_dir: DataDir = None,
     dt: Dt = None,
     fps: Fps = None,
+    columns: Columns = None,
     plugin: Plugin = None,
     out: SweepOut = Path("results/sweep.csv"),
     figures: SweepFigures = True,
@@ -539,6 +589,8 @@ def sweep(
     scheduler: Scheduler = None,
     job_timeout: JobTimeout = None,
     fresh: Fresh = False,
+    force: Force = False,
+    dry_run: DryRun = False,
     fmt: Format = "table",
     metrics: Metrics = None,
     intervals: Intervals = False,
@@ -548,7 +600,7 @@ def sweep(
 ) -> None:
     """Sweep one parameter over values; write one CSV and its figures (interrupted sweeps resume)."""
     from toolkit.experiments import options
-    from toolkit.experiments.sweep import parse_values, run_sweep
+    from toolkit.experiments.sweep import parse_values, plan_sweep, run_sweep
     from toolkit.experiments.validation import check_out_file
     from toolkit.reporting.figures import all_figures
     from toolkit.reporting.view import render_leaderboard
@@ -560,7 +612,7 @@ def sweep(
                                           compile_networks=compile_networks)
     base = options.compare_config(datasets=datasets, predictors=predictors, protocol=protocol, obs_len=obs_len,
                                   pred_len=pred_len, seeds=seed_list, data_dir=data_dir, dt=dt, fps=fps,
-                                  quick=quick, overrides=overrides, plugins=plugin)
+                                  columns=columns, quick=quick, overrides=overrides, plugins=plugin)
     aggregate = options.aggregate_options(bootstrap, seed_list[0])
     run = options.run_options(jobs=jobs, backend=backend, scheduler=scheduler, job_timeout=job_timeout, fresh=fresh,
                               quiet=quiet, verbose=verbose)
@@ -568,7 +620,12 @@ def sweep(
     out = check_out_file(out)
     figure_options = options.figure_options(figure_format, dpi)
     _setup(verbose, quiet, plugin)
-    result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run)
+    if dry_run:
+        typer.echo(plan_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate,
+                              run=run, force=force).describe())
+        return
+    result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run,
+                       force=force)
     typer.echo(render_leaderboard(result.rows, view))
     typer.echo(f"\nsweep written to {out}", err=view.fmt != "table")
     if figures:
@@ -594,14 +651,17 @@ def plot(
     from toolkit.experiments import options
     from toolkit.experiments.compare import parse_list
     from toolkit.experiments.validation import check_out_dir
+    from toolkit.predictors.sets import expand_sets
     from toolkit.reporting.figures import draw_figures
 
     figure_options = options.figure_options(figure_format, dpi)
     if out_dir is not None:
         check_out_dir(out_dir)
     _setup(False, True, None)
-    paths = draw_figures(results, kind, out_dir, datasets=parse_list(datasets) or None,
-                         predictors=parse_list(predictors) or None, window=window, options=figure_options)
+    names = parse_list(predictors)
+    shown = None if EVERY_PREDICTOR in names else expand_sets(names) or None
+    paths = draw_figures(results, kind, out_dir, datasets=parse_list(datasets) or None, predictors=shown,
+                         window=window, options=figure_options)
     for path in paths:
         typer.echo(f"figure: {path}")
 
@@ -662,6 +722,8 @@ def reproduce(
     bootstrap: Bootstrap = 1000,
     jobs: Jobs = None,
     fresh: Fresh = False,
+    force: Force = False,
+    dry_run: DryRun = False,
     figure_format: FigureFormat = "png,pdf",
     dpi: Dpi = 200,
     quiet: Quiet = False,
@@ -671,7 +733,7 @@ def reproduce(
     from toolkit.experiments import options
     from toolkit.experiments.compare import parse_list
     from toolkit.experiments.paper import PAPER_CITATION
-    from toolkit.experiments.reproduce import format_comparison, run_reproduce
+    from toolkit.experiments.reproduce import format_comparison, plan_reproduce, run_reproduce
     from toolkit.experiments.validation import check_out_dir
 
     (seed,) = options.seed_list(None, seed)
@@ -682,9 +744,17 @@ def reproduce(
     figure_options = options.figure_options(figure_format, dpi)
     check_out_dir(out_dir)
     _setup(verbose, quiet, None)
+    if dry_run:
+        plans = plan_reproduce(out_dir, data_dir=data_dir, datasets=parse_list(datasets),
+                               predictors=parse_list(predictors) or None, seed=seed, quick=quick, overrides=overrides,
+                               aggregate=aggregate, run=run, force=force)
+        for protocol, plan in plans.items():
+            typer.echo(f"{protocol}: {plan.describe()}")
+        return
     result = run_reproduce(
         out_dir, data_dir=data_dir, datasets=parse_list(datasets), predictors=parse_list(predictors) or None,
         seed=seed, quick=quick, overrides=overrides, aggregate=aggregate, run=run, figure_options=figure_options,
+        force=force,
     )
     view = options.view_options()
     typer.echo(f"Paper: {PAPER_CITATION}")
@@ -698,16 +768,23 @@ def reproduce(
 
 @app.command("predictors")
 def list_predictors(plugin: Plugin = None) -> None:
-    """List every registered predictor, whether it is probabilistic, and what it does (nothing heavy is imported)."""
+    """List every registered predictor, whether it is probabilistic, and what it does, then the named sets of
+    --predictors (nothing heavy is imported)."""
     from toolkit.predictors.declared import predictor_listing
 
     _setup(False, True, plugin)
     listing = predictor_listing()
-    width = max((len(n) for n in listing), default=4)
+    width = max((len(n) for n in [*listing, *PREDICTOR_SETS]), default=4)
     for name, p in listing.items():
         kind = {True: "probabilistic", False: "deterministic", None: "?"}[p.probabilistic]
         needs = f"needs {p.needs} -- " if p.needs else ""
         typer.echo(f"{name.ljust(width)}  {kind:<13}  {needs}{p.description}")
+    typer.echo(f"\nsets (--predictors takes them beside names, e.g. '{DEFAULT_PREDICTOR_SET},mine'; "
+               f"compare's default: {DEFAULT_PREDICTOR_SET}):")
+    for name, (purpose, members) in PREDICTOR_SETS.items():
+        typer.echo(f"{name.ljust(width)}  {', '.join(members)}")
+        typer.echo(f"{''.ljust(width)}  ({purpose})")
+    typer.echo(f"{EVERY_PREDICTOR.ljust(width)}  every predictor listed above")
 
 
 @app.command()

@@ -19,6 +19,7 @@ that this process builds each one once.
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass, field, replace
@@ -36,13 +37,8 @@ from toolkit.experiments.config import CompareConfig
 from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt
 from toolkit.experiments.prediction_jobs import prediction_jobs
 from toolkit.predictors.recalibration import METHODS
-from toolkit.predictors.registry import (
-    check_installed,
-    get_predictor,
-    installed_predictors,
-    load_plugin,
-    registered_predictors,
-)
+from toolkit.predictors.registry import check_installed, get_predictor, load_plugin
+from toolkit.predictors.sets import resolve_predictors
 from toolkit.results.aggregate import (
     STRATUM,
     AggregateOptions,
@@ -55,6 +51,7 @@ from toolkit.results.aggregate import (
 from toolkit.results.layout import RunDirectory
 from toolkit.results.leaderboard import leaderboard_columns, write_csv
 from toolkit.results.result import JobResult
+from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.runner import RunOptions, RunSummary, run_jobs
 from toolkit.scoring.job import EXECUTOR, job_split_settings
@@ -62,7 +59,7 @@ from toolkit.scoring.strata import check_by, window_strata
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
-    "with_recalibrated", "failed_rows", "stratified_jobs",
+    "with_recalibrated", "failed_rows", "stratified_jobs", "check_rows_kept", "GridPlan", "plan_grid",
 ]
 
 log = logging.getLogger(__name__)
@@ -76,13 +73,14 @@ def parse_list(text: str | None) -> list[str]:
 def with_recalibrated(names: list[str], method: str) -> list[str]:
     """The predictor names plus ``<name>+<method>`` for each probabilistic one (``method="none"``: unchanged).
 
-    An empty ``names`` means every registered predictor.
+    ``names`` may hold set names (:mod:`toolkit.predictors.sets`); an empty
+    ``names`` means every registered predictor.
     """
     if method not in METHODS:
         raise ConfigError(f"unknown --recalibrate {method!r}; known: {', '.join(METHODS)}")
     if method == "none":
         return names
-    base = names or installed_predictors(list(registered_predictors()))
+    base = resolve_predictors(names)
     out = list(base)
     for n in base:
         if "+" not in n and get_predictor(n).probabilistic:
@@ -142,11 +140,10 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
     choices = dataset_choices(config)
     for p in config.plugins:
         load_plugin(p)
-    names = list(dict.fromkeys(config.predictors))
-    if names:
-        check_installed(names)
-    elif not config.predictions:
-        names = installed_predictors(list(registered_predictors()))
+    names = [] if not config.predictors and config.predictions else resolve_predictors(config.predictors)
+    explicit = [n for n in names if n in config.predictors]
+    if explicit:
+        check_installed(explicit)
     infos = {n: get_predictor(n) for n in names}
     data_dir = str(resolve_data_dir(config.data_dir).resolve())
     window_counts: dict[str, dict[str, int]] = {}
@@ -217,12 +214,119 @@ def stratified_jobs(records: list[JobResult], by: tuple[str, ...]) -> list[JobRe
     return out
 
 
+def _row_identity(spec: dict[str, Any]) -> tuple[str, str, str, str]:
+    """What names a job's rows in a leaderboard: dataset, protocol, predictor and tags (not the seed, the
+    budgets or the toolkit's version, which change the values of a row, not which rows there are)."""
+    tag = json.dumps(spec.get("tag") or {}, sort_keys=True, default=str)
+    return str(spec.get("dataset")), str(spec.get("protocol")), str(spec.get("predictor")), tag
+
+
+def check_rows_kept(paths: RunDirectory, specs: list[JobSpec], *, force: bool = False) -> None:
+    """Refuse, in one line, a run that would replace a leaderboard holding rows it does not compute.
+
+    The rows of the leaderboard already at ``paths.leaderboard`` are those of
+    the jobs its manifest names (their records are in the results store). A
+    run computing every one of them again (the same command, a superset, or
+    ``--fresh``) goes ahead; so does any run with ``force``.
+
+    Raises
+    ------
+    ConfigError
+        The leaderboard exists and this run would drop some of its rows (they
+        are named), or it exists without the manifest of the run that wrote it.
+    """
+    if force or not paths.leaderboard.is_file():
+        return
+    hint = "add --force to replace it, or give another --out"
+    if not paths.manifest.is_file():
+        raise ConfigError(f"{paths.leaderboard} exists and no run of this toolkit recorded its rows "
+                          f"(no {paths.manifest}); {hint}")
+    store = ResultStore(paths.store)
+    ours = {_row_identity(s.to_dict()) for s in specs}
+    earlier = [store.spec(k) for k in paths.read_manifest()]
+    dropped = sorted({_row_identity(s) for s in earlier if s is not None} - ours)
+    if not dropped:
+        return
+    predictors = list(dict.fromkeys(d[2] for d in dropped))
+    datasets = list(dict.fromkeys(d[0] for d in dropped))
+    raise ConfigError(
+        f"{paths.leaderboard} holds {len(dropped)} row(s) of another run that this run would drop "
+        f"({', '.join(predictors)} on {', '.join(datasets)}); {hint}, or name those predictors and datasets too "
+        f"(finished jobs are reused)"
+    )
+
+
+def _planned_jobs(configs: list[CompareConfig], run: RunOptions, aggregate: AggregateOptions | None,
+                  baseline: str | None) -> list[JobSpec]:
+    """The jobs of a grid, every name, option and data file checked (what a run does before any job starts)."""
+    specs = [s for c in configs for s in build_jobs(c, neighbours=run.backend == "inline")]
+    if aggregate is not None and aggregate.n_resamples < 0:
+        raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
+    run.check()
+    if baseline is not None and baseline not in {s.predictor for s in specs}:
+        raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
+    return specs
+
+
+@dataclass(frozen=True)
+class GridPlan:
+    """What a run would do (``--dry-run``): its jobs, how many the results store already holds, and where.
+
+    Parameters
+    ----------
+    specs : list of JobSpec
+    finished : int
+        Jobs whose records the results store of ``out`` holds (a run takes them from it).
+    out : Path
+        The leaderboard CSV.
+    """
+
+    specs: list[JobSpec]
+    finished: int
+    out: Path
+
+    def describe(self) -> str:
+        """One line: the jobs planned, over which predictors and datasets, and how many are finished."""
+        predictors = list(dict.fromkeys(s.predictor for s in self.specs))
+        datasets = list(dict.fromkeys(s.dataset for s in self.specs))
+        return (f"dry run: {len(self.specs)} job(s) planned ({len(predictors)} predictor(s): {', '.join(predictors)}; "
+                f"{len(datasets)} dataset(s): {', '.join(datasets)}), {self.finished} already in the results store "
+                f"of {self.out}; nothing was run or written")
+
+
+def plan_grid(
+    configs: list[CompareConfig], *, out: str | Path, run: RunOptions | None = None,
+    aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
+    force: bool = False,
+) -> GridPlan:
+    """Check a grid as :func:`run_grid` would, up to the moment its first job would start, and run nothing.
+
+    Every name, option and data file is checked and the jobs are planned
+    (the data is read); a leaderboard at ``out`` that the run would refuse to
+    replace is refused the same way (:func:`check_rows_kept`). Nothing is
+    written. The parameters are those of :func:`run_grid`.
+
+    Raises
+    ------
+    ConfigError, RegistryError, DataError
+        As :func:`run_grid` would, before any job.
+    """
+    check_by(by)
+    specs = _planned_jobs(configs, run or RunOptions(), aggregate, baseline)
+    paths = RunDirectory(out)
+    check_rows_kept(paths, specs, force=force)
+    store = ResultStore(paths.store)
+    finished = sum(store.has(job_key(s)) for s in specs) if paths.store.is_dir() else 0
+    return GridPlan(specs, finished, Path(out))
+
+
 def run_compare(
     config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
+    force: bool = False,
 ) -> CompareOutput:
     """Run the grid of one configuration; see :func:`run_grid` for the options and files written."""
-    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline, by=by)
+    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline, by=by, force=force)
 
 
 def run_grid(
@@ -233,6 +337,7 @@ def run_grid(
     aggregate: AggregateOptions | None = None,
     baseline: str | None = None,
     by: tuple[str, ...] | str = (),
+    force: bool = False,
 ) -> CompareOutput:
     """Run the jobs of one or more configurations as one grid, then write the leaderboard files.
 
@@ -244,7 +349,10 @@ def run_grid(
     :class:`toolkit.results.layout.RunDirectory`. One run at a time
     uses a run directory: a second run on the same ``out`` is refused in one
     line (:class:`toolkit.errors.BusyError`) while the first holds its lock;
-    at start, the debris of killed earlier runs is swept.
+    at start, the debris of killed earlier runs is swept. A leaderboard
+    already at ``out`` holding rows this run would not compute again is never
+    replaced silently: the run is refused in one line before any job starts
+    (:func:`check_rows_kept`), unless ``force``.
 
     Parameters
     ----------
@@ -261,6 +369,9 @@ def run_grid(
         ``category`` and/or ``difficulty``: adds rows per stratum of the test
         windows (column ``stratum``; ``all`` for the rows over every window),
         see :mod:`toolkit.scoring.strata`.
+    force : bool
+        Replace a leaderboard at ``out`` even when it holds rows of another
+        run (their records stay in the results store).
     """
     by = check_by(by)
     cut = sorted({c.windows for c in configs if c.windows == "cvm"})
@@ -269,16 +380,12 @@ def run_grid(
                           "(use the sgan or trajectron window rule)")
     run = run or RunOptions()
     t0 = time.perf_counter()
-    specs = [s for c in configs for s in build_jobs(c, neighbours=run.backend == "inline")]
+    specs = _planned_jobs(configs, run, aggregate, baseline)
     seconds = {"plan": time.perf_counter() - t0}
-    if aggregate is not None and aggregate.n_resamples < 0:
-        raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
-    run.check()
-    if baseline is not None and baseline not in {s.predictor for s in specs}:
-        raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
     paths = RunDirectory(out).for_new_run()
     started = time.time()
     with exclusive_lock(paths.lock, what=f"the run directory {paths.run_dir}"):
+        check_rows_kept(paths, specs, force=force)
         removed = paths.sweep_debris(started)
         if removed:
             log.info("removed %d file(s) left by killed runs under %s", len(removed), paths.run_dir)

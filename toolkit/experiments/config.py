@@ -29,7 +29,8 @@ class CompareConfig:
         Built-in scenes, registered datasets, or paths of files, folders and
         ``.toml`` dataset cards (see :mod:`toolkit.experiments.dataset_choices`).
     predictors : list of str
-        Registered names; empty means every registered predictor.
+        Registered names and named sets (:mod:`toolkit.predictors.sets`: ``paper``, ``core``, ...,
+        ``all``); empty means every registered predictor.
     protocol : str
         ``within``, ``loo``, ``random``, or ``card`` (dataset cards with a ``[split]``).
     obs_len, pred_len, stride : int
@@ -58,6 +59,10 @@ class CompareConfig:
         The window rule of ``loo`` on the built-in scenes: ``sgan`` (default),
         ``trajectron`` or ``cvm`` (:mod:`toolkit.data.protocols`); any other
         than ``sgan`` is also the tag ``windows`` of every row.
+    columns : dict
+        CSV column mapping of datasets of one's own, our name (``frame``,
+        ``agent_id``, ``x``, ``y``, ``t``) to the file's header name; it
+        replaces a card's ``[columns]``.
     """
 
     datasets: list[str] = field(default_factory=lambda: ["eth", "zara1", "zara2"])
@@ -76,6 +81,7 @@ class CompareConfig:
     dt: float | None = None
     fps: float | None = None
     windows: str = DEFAULT_WINDOW_RULE
+    columns: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.protocol = str(self.protocol).strip().lower()  # protocols are named case-insensitively

@@ -27,19 +27,15 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.errors import ConfigError
-from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
+from toolkit.experiments.compare import CompareConfig, CompareOutput, GridPlan, plan_grid, run_grid
 from toolkit.experiments.validation import check_dropout, check_finite
 from toolkit.predictors.online import check_learning_rate
-from toolkit.predictors.registry import (
-    accepted_params,
-    get_predictor,
-    registered_predictors,
-    split_recalibrated_name,
-)
+from toolkit.predictors.registry import accepted_params, get_predictor, split_recalibrated_name
+from toolkit.predictors.sets import resolve_predictors
 from toolkit.results.aggregate import AggregateOptions
 from toolkit.runs.runner import RunOptions
 
-__all__ = ["PRESETS", "sweep_configs", "run_sweep", "parse_values"]
+__all__ = ["PRESETS", "sweep_configs", "run_sweep", "plan_sweep", "parse_values"]
 
 log = logging.getLogger(__name__)
 
@@ -134,8 +130,9 @@ BOOL_WORDS = {"true": True, "false": False, "yes": True, "no": False, "on": True
 
 
 def _takers(base: CompareConfig, param: str) -> tuple[list[str], list[str]]:
-    """The predictors of ``base`` (every registered one when none is named) that take ``param``, and all of them."""
-    names = base.predictors or list(registered_predictors())
+    """The predictors of ``base`` (its sets resolved; every registered one when none is named) that take
+    ``param``, and all of them."""
+    names = resolve_predictors(base.predictors)
     takers = []
     for n in names:
         accepted = accepted_params(get_predictor(n).factory)  # a composite's: its wrapper's and its base's
@@ -206,13 +203,27 @@ def _check_someone_accepts(base: CompareConfig, param: str) -> None:
 def run_sweep(
     base: CompareConfig, param: str, values: list[Any], *, out: str | Path, inference_only: bool = False,
     run: RunOptions | None = None, aggregate: AggregateOptions | None = None, baseline: str | None = None,
+    force: bool = False,
 ) -> CompareOutput:
     """Run every point of the sweep as one grid and write ``out`` (leaderboard columns plus the swept value).
 
-    ``run``, ``aggregate`` and ``baseline`` are those of
+    ``run``, ``aggregate``, ``baseline`` and ``force`` are those of
     :func:`toolkit.experiments.compare.run_grid`.
     """
     if inference_only and param != "dropout":
         raise ConfigError("--inference-only applies to the dropout sweep")
     return run_grid(sweep_configs(base, param, values, inference_only=inference_only), out=out, run=run,
-                    aggregate=aggregate, baseline=baseline)
+                    aggregate=aggregate, baseline=baseline, force=force)
+
+
+def plan_sweep(
+    base: CompareConfig, param: str, values: list[Any], *, out: str | Path, inference_only: bool = False,
+    run: RunOptions | None = None, aggregate: AggregateOptions | None = None, baseline: str | None = None,
+    force: bool = False,
+) -> GridPlan:
+    """What :func:`run_sweep` would run, every option and data file checked; nothing is run or written
+    (see :func:`toolkit.experiments.compare.plan_grid`)."""
+    if inference_only and param != "dropout":
+        raise ConfigError("--inference-only applies to the dropout sweep")
+    return plan_grid(sweep_configs(base, param, values, inference_only=inference_only), out=out, run=run,
+                     aggregate=aggregate, baseline=baseline, force=force)
