@@ -57,8 +57,9 @@ PREDICTOR_SETS: dict[str, tuple[str, tuple[str, ...]]] = {
         ("lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc", "cv", "kalman-cv", "gp-time"),
     ),
     "baselines": (
-        "every classical predictor: constant velocity, Kalman filters, Gaussian processes, social force",
-        ("cv", "cv-avoid", "kalman-cv", "kalman-adaptive", "kalman-imm", "gp-time", "gp-regression",
+        "every classical predictor: constant velocity (and its sampled form), Kalman filters, Gaussian "
+        "processes, social force",
+        ("cv", "cv-avoid", "cv-sampler", "kalman-cv", "kalman-adaptive", "kalman-imm", "gp-time", "gp-regression",
          "social-force", "social-force-gauss"),
     ),
     "networks": (
