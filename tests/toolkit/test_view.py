@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from toolkit.errors import ConfigError
-from toolkit.metrics.table import CS_NOMINAL, LEADERBOARD_METRICS, METRICS, metric_spec, view_keys
+from toolkit.metrics.table import COLUMN_METRICS, CS_NOMINAL, LEADERBOARD_METRICS, METRICS, metric_spec, view_keys
 from toolkit.reporting.view import (
     FORMATS,
     ViewOptions,
@@ -141,7 +141,7 @@ def test_unknown_names_get_one_line_with_a_suggestion() -> None:
     with pytest.raises(ConfigError, match="did you mean 'ade'"):
         ViewOptions(sort="aed")
     assert [m.key for m in select_metrics("ade, fde")] == ["ade", "fde"]
-    assert len(select_metrics("all")) == len(LEADERBOARD_METRICS)
+    assert len(select_metrics("all")) == len(COLUMN_METRICS)  # the row summaries too
 
 
 def test_sorted_best_first_by_the_chosen_metric() -> None:

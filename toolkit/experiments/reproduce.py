@@ -24,7 +24,7 @@ from toolkit._io import atomic_write_text
 from toolkit.data.splits import SplitSettings, build_split
 from toolkit.experiments.compare import CompareConfig, CompareOutput, run_grid
 from toolkit.experiments.paper import PAPER_CITATION, PAPER_SETTING, PAPER_TABLE1
-from toolkit.metrics.table import LEADERBOARD_METRICS
+from toolkit.metrics.table import COLUMN_METRICS
 from toolkit.reporting.figures import load_run
 from toolkit.reporting.plots import FigureOptions
 from toolkit.reporting.report import (
@@ -316,7 +316,7 @@ def _write_reports(report: ReportDirectory, comparison, outputs: dict[str, Compa
     toc += [{"anchor": s["anchor"], "title": s["title"], "children": []} for s in figure_sections]
     common = dict(title="Reproduction of the MC-dropout paper's Table 1", citation=PAPER_CITATION,
                   seconds=f"{seconds:.0f}", leaky_note=LEAKY_NOTE, legend_entries=metric_legend(
-                      [m for m in LEADERBOARD_METRICS if m.key in shown]), comparison_legend=COMPARISON_LEGEND)
+                      [m for m in COLUMN_METRICS if m.key in shown]), comparison_legend=COMPARISON_LEGEND)
     html_text = render_template(
         "reproduce.html.j2", **common, version=_version(rows), toc=toc,
         subtitle=f"Source of the published numbers: {PAPER_CITATION}.",

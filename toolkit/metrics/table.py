@@ -60,7 +60,7 @@ from toolkit.windows import Windows
 __all__ = [
     "MetricSpec", "METRICS", "HEADLINE_KEYS", "HEADLINE_BY_PROTOCOL", "CS_NOMINAL", "SCENE_METRICS",
     "LEADERBOARD_METRICS", "SCENE_VIEW_KEYS", "metric_keys", "metric_spec", "apply_metrics", "scene_metric_values",
-    "view_keys",
+    "view_keys", "ROW_SUMMARIES", "ROLLING_WINDOWS", "COLUMN_METRICS",
 ]
 
 #: Percentage of a Gaussian's mass within 2 sigma of its mean along one axis: the ideal CS_x and CS_y.
@@ -101,6 +101,11 @@ class MetricSpec:
     printed : bool
         Shown in the default view of the leaderboard (every metric is a CSV
         column; the default view keeps to the headline ones); see :func:`view_keys`.
+    summary_of : str or None
+        For a row summary (:data:`ROW_SUMMARIES`): the metric whose values it
+        summarises across datasets or along the test stream (``fn`` is that
+        metric's); it has no per-window values of its own and no bootstrap
+        interval. ``None``: a per-window metric.
     """
 
     key: str
@@ -114,6 +119,7 @@ class MetricSpec:
     reduce: Callable[[np.ndarray], np.ndarray] | None = None
     description: str = ""
     printed: bool = True
+    summary_of: str | None = None
 
     @property
     def direction(self) -> str | None:
@@ -288,6 +294,37 @@ SCENE_METRICS: list[MetricSpec] = [
 LEADERBOARD_METRICS: list[MetricSpec] = [*METRICS, *SCENE_METRICS]
 
 
+#: Consecutive test windows (in time order) of each value of the rolling coverage
+#: (:mod:`toolkit.results.shift`): ACI's default number of known scores
+#: (:data:`toolkit.predictors.online.DEFAULT_WINDOW`), i.e. the span over which ``+aci`` replaces its
+#: calibration scores by test scores, and enough windows for a 95 % coverage to be read to about
+#: +-2 points (binomial standard error over 100 independent windows: 2.2 points), so that a dip of
+#: 5 points is not noise; ETH under LOO has 181 test windows, so 82 positions.
+ROLLING_WINDOWS = 100
+
+#: Columns of a leaderboard row that summarise a metric beyond a mean over windows: across datasets
+#: (the worst dataset) and along the test stream in time order (rolling coverage). Not means of
+#: per-window values, so no bootstrap interval (see :mod:`toolkit.results.shift` for why) and no
+#: paired differences; shown by the views like any metric (``--metrics``, ``--sort``).
+_COVERAGE_95 = next(m.fn for m in METRICS if m.key == "coverage_95")
+ROW_SUMMARIES: list[MetricSpec] = [
+    MetricSpec("coverage_95_worst", "worst 95 % coverage", "%", None, True, _COVERAGE_95, "{:.1f}", 95.0,
+               description="coverage_95 of the dataset whose coverage_95 is lowest (mean row: over its datasets; "
+                           "a dataset's row: its own coverage_95)", printed=False, summary_of="coverage_95"),
+    MetricSpec("coverage_95_rolling_min", "rolling 95 % coverage, min", "%", None, True, _COVERAGE_95, "{:.1f}",
+               95.0, description=f"lowest coverage_95 over {ROLLING_WINDOWS} consecutive test windows in time "
+                                 "order (mean row: lowest of its datasets')", printed=False,
+               summary_of="coverage_95"),
+    MetricSpec("coverage_95_rolling_max", "rolling 95 % coverage, max", "%", None, True, _COVERAGE_95, "{:.1f}",
+               95.0, description=f"highest coverage_95 over {ROLLING_WINDOWS} consecutive test windows in time "
+                                 "order (mean row: highest of its datasets')", printed=False,
+               summary_of="coverage_95"),
+]
+
+#: Every metric column of the leaderboard: :data:`LEADERBOARD_METRICS`, then :data:`ROW_SUMMARIES`.
+COLUMN_METRICS: list[MetricSpec] = [*LEADERBOARD_METRICS, *ROW_SUMMARIES]
+
+
 #: The metrics ``compare --baseline`` reports paired differences on.
 HEADLINE_KEYS = [
     "ade", "fde", "coverage_95", "nll", "kde_nll", "energy", "mace_2d", "mace_sample_2d",
@@ -330,8 +367,8 @@ def metric_keys() -> list[str]:
 
 
 def metric_spec(key: str) -> MetricSpec:
-    """The spec of a leaderboard metric key, scene metrics included (``KeyError`` when unknown)."""
-    for m in LEADERBOARD_METRICS:
+    """The spec of a leaderboard metric key, scene metrics and row summaries included (``KeyError`` when unknown)."""
+    for m in COLUMN_METRICS:
         if m.key == key:
             return m
     raise KeyError(key)

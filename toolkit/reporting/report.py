@@ -24,7 +24,7 @@ from typing import Any
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import ConfigError
-from toolkit.metrics.table import LEADERBOARD_METRICS, MetricSpec
+from toolkit.metrics.table import COLUMN_METRICS, MetricSpec
 from toolkit.reporting.figures import (
     SavedRun,
     covariance_figure,
@@ -403,7 +403,7 @@ def write_leaderboard_report(
         version=version, toc=toc, tables=tables, leaky_note=LEAKY_NOTE,
         notes_html=markdown_html("; ".join(notes(intervals)).replace("*", r"\*") + ".", inline=True),
         failures=failures(groups),
-        legend_entries=metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown]),
+        legend_entries=metric_legend([m for m in COLUMN_METRICS if m.key in shown]),
         figure_sections=figure_sections,
     )
     return atomic_write_text(out, html)

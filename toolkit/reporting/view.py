@@ -34,7 +34,8 @@ from typing import Any
 from toolkit.choices import FORMATS
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.metrics.table import (
-    LEADERBOARD_METRICS,
+    COLUMN_METRICS,
+    ROW_SUMMARIES,
     SCENE_METRICS,
     SCENE_VIEW_KEYS,
     MetricSpec,
@@ -149,7 +150,7 @@ def _known_metric(key: str, option: str, *, or_all: bool = False) -> MetricSpec:
     try:
         return metric_spec(key)
     except KeyError:
-        keys = [m.key for m in LEADERBOARD_METRICS]
+        keys = [m.key for m in COLUMN_METRICS]
         known = ("'all' or " if or_all else "") + ", ".join(keys)
         raise ConfigError(f"unknown metric {key!r} in {option}{did_you_mean(key, keys)}; known: {known}") from None
 
@@ -167,8 +168,9 @@ def select_metrics(metrics: Sequence[str] | str | None, protocol: str | None = N
     protocol : str, optional
     rows : sequence of dict, optional
         The rows shown: the default view and ``"all"`` leave out scene
-        metrics that none of them has (windows without neighbours, or a CSV
-        written before they existed).
+        metrics and row summaries (:data:`~toolkit.metrics.table.ROW_SUMMARIES`)
+        that none of them has (windows without neighbours, deterministic
+        predictors only, or a CSV written before they existed).
 
     Raises
     ------
@@ -177,12 +179,12 @@ def select_metrics(metrics: Sequence[str] | str | None, protocol: str | None = N
     """
     if isinstance(metrics, str):
         metrics = [t.strip() for t in metrics.split(",") if t.strip()]
-    scene = {m.key for m in SCENE_METRICS}
-    absent = set() if rows is None else {k for k in scene if all(is_missing(r.get(k)) for r in rows)}
+    optional = {m.key for m in [*SCENE_METRICS, *ROW_SUMMARIES]}
+    absent = set() if rows is None else {k for k in optional if all(is_missing(r.get(k)) for r in rows)}
     if not metrics:
         return [metric_spec(k) for k in [*view_keys(protocol), *SCENE_VIEW_KEYS] if k not in absent]
     if [m.lower() for m in metrics] == ["all"]:
-        return [m for m in LEADERBOARD_METRICS if m.key not in absent]
+        return [m for m in COLUMN_METRICS if m.key not in absent]
     return [_known_metric(k, "--metrics", or_all=True) for k in dict.fromkeys(metrics)]
 
 
@@ -378,7 +380,7 @@ def _render_table(groups: Sequence[Group], options: ViewOptions) -> str:
     legend = Table.grid(padding=(0, 2))
     legend.add_column(no_wrap=True, style="bold")
     legend.add_column(overflow="fold")
-    for key, text in metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown]):
+    for key, text in metric_legend([m for m in COLUMN_METRICS if m.key in shown]):
         legend.add_row(key, text)
     console.print(legend)
     for note in notes(options.intervals, compact=True, online=_any_online(groups)):
@@ -430,7 +432,7 @@ def _render_markdown(groups: Sequence[Group], options: ViewOptions) -> str:
         for cells in _markup_cells(g, specs, options, _md_escape, lambda v: f"**{v}**", lambda t: f" {t}"):
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
-    legend = metric_legend([m for m in LEADERBOARD_METRICS if m.key in shown])
+    legend = metric_legend([m for m in COLUMN_METRICS if m.key in shown])
     out += [f"- `{key}`: {_md_escape(text)}" for key, text in legend]
     online = _any_online(groups)
     out += [f"- {note.replace(BEST_MARK, 'bold:', 1)}" for note in notes(options.intervals, online=online)]

@@ -14,7 +14,9 @@ bootstrap interval that resamples pedestrians, not windows (windows of one
 pedestrian overlap and are correlated), computed on the per-window values
 averaged over seeds (pooled when the seeds' windows differ, as under
 ``random``). ``dataset="mean"`` rows average over datasets; their intervals
-resample each dataset's pedestrians independently. Every row is built by
+resample each dataset's pedestrians independently. The row summaries
+(``coverage_95_worst``, ``coverage_95_rolling_min``, ``coverage_95_rolling_max``)
+are made as :mod:`toolkit.results.shift` says, without intervals. Every row is built by
 :func:`toolkit.results.leaderboard.leaderboard_row`; :func:`job_row` is the
 row of one job alone.
 
@@ -52,6 +54,7 @@ from toolkit.results.bootstrap import (
 )
 from toolkit.results.leaderboard import MetricSummary, RowValues, leaderboard_row
 from toolkit.results.result import FACTS, JobResult
+from toolkit.results.shift import ROLLING_METRIC, job_rolling, worst
 from toolkit.results.step_rows import step_columns, step_rows
 
 log = logging.getLogger(__name__)
@@ -214,8 +217,22 @@ def _summarise(jobs: list[JobResult], options: AggregateOptions) -> _Group:
                                         estimate=value)
         metrics[m.key] = MetricSummary(value, lo, hi, seed_std)
     row = RowValues(labels, metrics, seeds=[j.seed for j in ok],
-                    facts=_seed_facts(ok, status, "; ".join(errors), averaged=True))
+                    facts=_seed_facts(ok, status, "; ".join(errors), averaged=True),
+                    summaries=_seed_summaries(ok, metrics[ROLLING_METRIC].value))
     return _Group(_group_key(first), row, group_values, per_seed)
+
+
+_WORST, _ROLL_MIN, _ROLL_MAX = (f"{ROLLING_METRIC}_{s}" for s in ("worst", "rolling_min", "rolling_max"))
+
+
+def _seed_summaries(jobs: list[JobResult], coverage: float | None) -> dict[str, float | None]:
+    """The row summaries of one dataset's row: its own coverage as the worst, the seeds' mean rolling extremes."""
+    rolled = [job_rolling(j) for j in jobs]
+    out: dict[str, float | None] = {_WORST: coverage, _ROLL_MIN: None, _ROLL_MAX: None}
+    if coverage is not None and rolled and all(r is not None for r in rolled):
+        out[_ROLL_MIN] = float(np.mean([r[0] for r in rolled]))
+        out[_ROLL_MAX] = float(np.mean([r[1] for r in rolled]))
+    return out
 
 
 def _summarise_or_fail(jobs: list[JobResult], options: AggregateOptions) -> _Group:
@@ -348,7 +365,20 @@ def _mean_row(members: list[_Group], options: AggregateOptions) -> RowValues:
                                               estimate=value)
         metrics[k] = MetricSummary(value, lo, hi, _mean_seed_std(members, k))
     return RowValues({**first.labels, "dataset": MEAN_DATASET}, metrics, seeds=first.seeds,
-                     facts=_dataset_facts(members))
+                     facts=_dataset_facts(members), summaries=_dataset_summaries(members))
+
+
+def _dataset_summaries(members: list[_Group]) -> dict[str, float | None]:
+    """The row summaries of a ``dataset="mean"`` row: the worst dataset, the lowest minimum, the highest maximum."""
+    def of(key: str) -> list[float | None]:
+        return [m.row.summaries.get(key) for m in members]
+
+    lows, highs = of(_ROLL_MIN), of(_ROLL_MAX)
+    return {
+        _WORST: worst([m.row.metrics[ROLLING_METRIC].value for m in members]),
+        _ROLL_MIN: worst(lows),
+        _ROLL_MAX: None if any(v is None for v in highs) else float(max(highs)),
+    }
 
 
 def _dataset_facts(members: list[_Group]) -> dict[str, Any]:

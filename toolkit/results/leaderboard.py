@@ -3,10 +3,11 @@
 A row is built by one function, :func:`leaderboard_row`, from the values it
 shows (:class:`RowValues`): of one job, of one predictor over seeds, or of
 the mean over datasets. Its columns are declared by two tables: the metric
-table (:data:`toolkit.metrics.table.LEADERBOARD_METRICS`) and the facts of a
+table (:data:`toolkit.metrics.table.LEADERBOARD_METRICS`, then the row
+summaries :data:`~toolkit.metrics.table.ROW_SUMMARIES`) and the facts of a
 job's result (:data:`toolkit.results.result.FACTS`), in that order: labels,
 the lead facts, each metric (with its interval and spread over seeds), the
-tail facts (see :func:`leaderboard_columns`). Missing values (probabilistic
+row summaries (values only), the tail facts (see :func:`leaderboard_columns`). Missing values (probabilistic
 metrics of a deterministic predictor, rows of failed jobs) are empty cells,
 never zeros.
 """
@@ -24,7 +25,7 @@ from typing import Any
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import DataError, DataMissingError
-from toolkit.metrics.table import LEADERBOARD_METRICS
+from toolkit.metrics.table import LEADERBOARD_METRICS, ROW_SUMMARIES
 from toolkit.results.result import FACTS
 
 __all__ = [
@@ -51,7 +52,7 @@ def leaderboard_columns(tags: list[str] | tuple[str, ...] = (), *, intervals: bo
         ``n_seeds`` and ``seeds``.
     """
     keys = [m.key for m in LEADERBOARD_METRICS]
-    cols = LABEL_COLUMNS + list(tags) + LEAD_FACTS + keys
+    cols = LABEL_COLUMNS + list(tags) + LEAD_FACTS + keys + [m.key for m in ROW_SUMMARIES]
     if intervals:
         cols += [f"{k}_{s}" for k in keys for s in ("lo", "hi")]
         cols += [f"{k}_seed_std" for k in keys] + ["n_seeds", "seeds"]
@@ -101,12 +102,16 @@ class RowValues:
         Fact name (:data:`toolkit.results.result.FACTS`: ``status``,
         ``error``, ``n_windows``, ``fit_seconds``, ``params``, ...) to its
         value in this row; absent or ``None``: an empty cell.
+    summaries : dict
+        Row summary key (:data:`toolkit.metrics.table.ROW_SUMMARIES`) to its
+        value (:mod:`toolkit.results.shift`); absent or ``None``: an empty cell.
     """
 
     labels: dict[str, Any]
     metrics: dict[str, MetricSummary] = field(default_factory=dict)
     seeds: Sequence[int] = ()
     facts: dict[str, Any] = field(default_factory=dict)
+    summaries: dict[str, float | None] = field(default_factory=dict)
 
 
 def _fact_cell(kind: str, value: Any) -> Any:
@@ -123,7 +128,7 @@ def leaderboard_row(values: RowValues) -> dict[str, Any]:
     -------
     dict
         Labels, the lead facts (``n_windows``), each metric with ``_lo``,
-        ``_hi`` and ``_seed_std``, ``n_seeds``, ``seeds`` and the tail facts;
+        ``_hi`` and ``_seed_std``, the row summaries, ``n_seeds``, ``seeds`` and the tail facts;
         facts of kind ``json`` (``params``, ``fit_info``) as JSON text.
     """
     row: dict[str, Any] = dict(values.labels)
@@ -135,6 +140,7 @@ def leaderboard_row(values: RowValues) -> dict[str, Any]:
         row[f"{spec.key}_lo"] = summary.lo
         row[f"{spec.key}_hi"] = summary.hi
         row[f"{spec.key}_seed_std"] = summary.seed_std
+    row.update((spec.key, values.summaries.get(spec.key)) for spec in ROW_SUMMARIES)
     row["n_seeds"] = len(values.seeds)
     row["seeds"] = ",".join(str(s) for s in values.seeds)
     row.update((name, cells[name]) for name in TAIL_FACTS)
@@ -181,7 +187,7 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
 _INT_COLUMNS = {f.name for f in FACTS if f.kind == "int"} | {"n_seeds"}
 _FLOAT_COLUMNS = {f.name for f in FACTS if f.kind == "float"} | {
     f"{m.key}{suffix}" for m in LEADERBOARD_METRICS for suffix in ("", "_lo", "_hi", "_seed_std")
-}
+} | {m.key for m in ROW_SUMMARIES}
 _BOOL_COLUMNS = {f.name for f in FACTS if f.kind == "bool"} | {"excludes_zero", "better"}
 _NUMBER_COLUMNS = {"sweep_value", "value", "baseline_value", "difference", "lo", "hi"}
 

@@ -35,6 +35,12 @@ The arrays
 ----------
 ``agent`` ``(n,)``
     Pedestrian of each test window.
+``t_file`` ``(n,)``, ``t_frame`` ``(n,)``
+    When each test window was forecast: the rank of its source file among
+    the job's (sorted names) and the frame of its last observed step, the
+    times of the online stream (:func:`toolkit.predictors.online.stream_schedule`);
+    they order the windows in time (:func:`stream_times`) for the rolling
+    coverage (:mod:`toolkit.results.shift`).
 ``w_<key>`` ``(n,)``
     Per-window values of metric ``key`` (scene metrics too, when the test
     windows carry neighbours).
@@ -70,14 +76,15 @@ __all__ = [
     "RECORD_LAYOUT", "Fact", "FACTS", "fact", "stored_facts", "JobResult", "Showcase", "scored_result", "make_result",
     "failed_record", "to_document", "from_document", "record_json", "check_layout", "metric_values", "step_curve",
     "agents", "time_step", "showcase", "mean_covariance", "rank_counts", "check_record", "spec_matches",
-    "TIMING_KEYS", "job_timings", "WINDOW_ARRAY_PREFIXES",
+    "TIMING_KEYS", "job_timings", "WINDOW_ARRAY_PREFIXES", "stream_times",
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
 #: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance;
 #: 3: before the multivariate ranks ``r_rank``; 4: before the scene metrics, when jobs ran without neighbours;
-#: 5: before ``kde_clipped``; 6: with a ``row``, the job's own leaderboard row, written and never read).
-RECORD_LAYOUT = 7
+#: 5: before ``kde_clipped``; 6: with a ``row``, the job's own leaderboard row, written and never read;
+#: 7: before the forecast times ``t_file`` and ``t_frame``, without which no rolling coverage can be formed).
+RECORD_LAYOUT = 8
 
 
 @dataclass(frozen=True)
@@ -177,11 +184,13 @@ TIMING_KEYS = {
 }
 
 _AGENTS = "agent"
+_TIME_FILE, _TIME_FRAME = "t_file", "t_frame"
 _STEP_PREFIX = "s_"
 _MEAN_COV = "c_mean_cov"
 _RANKS, _RANK_SIZE = "r_rank", "r_rank_size"
-#: Arrays with one row per test window: pedestrians, per-window metric values and curves, per-step curves.
-WINDOW_ARRAY_PREFIXES = (_AGENTS, "w_", "k_", _STEP_PREFIX)
+#: Arrays with one row per test window: pedestrians, forecast times, per-window metric values and curves,
+#: per-step curves.
+WINDOW_ARRAY_PREFIXES = (_AGENTS, "t_", "w_", "k_", _STEP_PREFIX)
 
 
 @dataclass
@@ -307,7 +316,8 @@ def _now() -> str:
 def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, Any], agents: np.ndarray,
                   metric_arrays: dict[str, np.ndarray], metric_index: dict[str, str],
                   step_curves: dict[str, np.ndarray | None], extra_arrays: dict[str, np.ndarray], seconds: float,
-                  timings: dict[str, Any] | None = None, started: float | None = None) -> JobResult:
+                  timings: dict[str, Any] | None = None, started: float | None = None,
+                  times: tuple[np.ndarray, np.ndarray] | None = None) -> JobResult:
     """The result of an evaluated job (succeeded, or failed in the predictor), in the layout of this module.
 
     Parameters
@@ -333,6 +343,8 @@ def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, An
         (the time since ``started``) and ``ended`` are added.
     started : float, optional
         ``time.perf_counter()`` when the building of this result began (default: now).
+    times : tuple of ndarray, optional
+        ``(file rank, frame)`` ``(n,)`` each: when each window was forecast (``t_file``, ``t_frame``).
 
     Raises
     ------
@@ -344,6 +356,7 @@ def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, An
         raise ValueError(f"facts {unknown} are not declared in toolkit.results.result.FACTS")
     record_facts = _plain({**facts, "toolkit_version": __version__, "created_at": _now()})
     arrays: dict[str, np.ndarray] = {_AGENTS: np.asarray(agents, dtype=str), **metric_arrays}
+    arrays.update(_time_arrays(times))
     for key, values in step_curves.items():
         if values is not None:
             arrays[_STEP_PREFIX + key] = np.asarray(values, dtype=np.float64)
@@ -359,7 +372,8 @@ def scored_result(spec: JobSpec, *, status: str, error: str, facts: dict[str, An
 def make_result(dataset: str, protocol: str, predictor: str, *, seed: int = 0, tags: dict[str, Any] | None = None,
                 status: str = "ok", error: str = "", agents: np.ndarray | None = None,
                 values: dict[str, np.ndarray] | None = None, step_curves: dict[str, np.ndarray] | None = None,
-                strata: dict[str, np.ndarray] | None = None, **facts: Any) -> JobResult:
+                strata: dict[str, np.ndarray] | None = None, times: tuple[np.ndarray, np.ndarray] | None = None,
+                **facts: Any) -> JobResult:
     """A result made in memory, e.g. of values scored elsewhere, in the layout of this module.
 
     Parameters
@@ -377,6 +391,8 @@ def make_result(dataset: str, protocol: str, predictor: str, *, seed: int = 0, t
         Step-curve key to ``(n, horizon)``.
     strata : dict
         Stratum name to a boolean mask ``(n,)``.
+    times : tuple of ndarray, optional
+        ``(file rank, frame)`` ``(n,)`` each: when each window was forecast.
     **facts
         Stored facts of :data:`FACTS` (``n_windows``, ``fit_seconds``, ...).
 
@@ -391,6 +407,7 @@ def make_result(dataset: str, protocol: str, predictor: str, *, seed: int = 0, t
     arrays: dict[str, np.ndarray] = {}
     if agents is not None:
         arrays[_AGENTS] = np.asarray(agents)
+    arrays.update(_time_arrays(times))
     index: dict[str, str] = {}
     names: dict[int, str] = {}
     for key, v in (values or {}).items():
@@ -402,6 +419,13 @@ def make_result(dataset: str, protocol: str, predictor: str, *, seed: int = 0, t
     key = f"{dataset}-{protocol}-{predictor}-s{seed}"
     return JobResult(key, spec, status, error, arrays=arrays, facts=dict(facts), metric_arrays=index,
                      strata=dict(strata or {}))
+
+
+def _time_arrays(times: tuple[np.ndarray, np.ndarray] | None) -> dict[str, np.ndarray]:
+    if times is None:
+        return {}
+    files, frames = times
+    return {_TIME_FILE: np.asarray(files, dtype=np.int64), _TIME_FRAME: np.asarray(frames, dtype=np.float64)}
 
 
 def failed_record(spec: JobSpec, error: str, *, seconds: float = float("nan")) -> JobResult:
@@ -497,6 +521,15 @@ def agents(record: JobResult) -> np.ndarray:
     return record.arrays.get(_AGENTS, np.zeros(0, dtype=str))
 
 
+def stream_times(record: JobResult) -> tuple[np.ndarray, np.ndarray] | None:
+    """When each test window was forecast: file rank ``(n,)`` and frame of its last observed step ``(n,)``.
+
+    ``None`` for a record without them (not scored, or made in memory without times).
+    """
+    files, frames = record.arrays.get(_TIME_FILE), record.arrays.get(_TIME_FRAME)
+    return None if files is None or frames is None else (files, frames)
+
+
 def time_step(record: JobResult) -> float:
     """Seconds per step of the job's test windows (0.4 when the job never read them)."""
     return float(record.facts.get("dt") or 0.4)
@@ -582,7 +615,7 @@ def check_record(record: JobResult) -> None:
     A stored record is a succeeded job: its pedestrians ``agent`` give the
     number of test windows ``n`` (equal to ``facts["n_windows"]``); every
     per-window array (``w_*``, ``k_*``), per-step curve (``s_*``) and metric
-    index entry has ``n`` rows; every numeric array is finite; the showcase
+    index entry has ``n`` rows, and so have the forecast times (``t_*``); every numeric array is finite; the showcase
     indices lie in ``[0, n)``.
     """
     if record.status != "ok":
@@ -607,7 +640,7 @@ def check_record(record: JobResult) -> None:
             continue
         if a.dtype.kind not in "fiub":
             raise ValueError(f"array {name!r} has dtype {a.dtype}")
-        if name.startswith(("w_", "k_", _STEP_PREFIX)) and (a.ndim < 1 or a.shape[0] != n):
+        if name.startswith(("t_", "w_", "k_", _STEP_PREFIX)) and (a.ndim < 1 or a.shape[0] != n):
             raise ValueError(f"array {name!r} has shape {a.shape}, expected {n} rows")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"array {name!r} has non-finite values")

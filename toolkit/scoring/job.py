@@ -25,6 +25,7 @@ from toolkit.errors import ToolkitError
 from toolkit.forecast import Forecast
 from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks
+from toolkit.predictors.online import stream_schedule
 from toolkit.predictors.prediction_files import prediction_file_predictor
 from toolkit.predictors.registry import create_predictor, load_plugin
 from toolkit.progress import report_phase
@@ -140,7 +141,12 @@ def job_result(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
     """The result of an evaluated job (succeeded, or failed in the predictor).
 
     Its facts are those of :data:`toolkit.results.result.FACTS` that the
-    evaluation knows (its attributes of the same names) and ``dt``.
+    evaluation knows (its attributes of the same names) and ``dt``; its
+    forecast times (``t_file``, ``t_frame``) are those of the online stream of
+    the test windows (:func:`toolkit.predictors.online.stream_schedule`: the
+    rank of each window's source file and the frame of its last observed
+    step), so that every predictor's windows are ordered in time as ``+aci``
+    forecasts them.
 
     Parameters
     ----------
@@ -162,9 +168,13 @@ def job_result(spec: JobSpec, result: EvalResult, test: Windows, *, seconds: flo
              if name in known or hasattr(result, name)}
     metric, index = _metric_arrays(result.per_window)
     extra = showcase_arrays(result.forecast, test) if result.forecast is not None else {}
+    times = None
+    if len(test) and len(result.agents) == len(test):
+        schedule = stream_schedule(test)
+        times = (schedule.file_rank, schedule.forecast_time)
     return scored_result(spec, status=result.status, error=result.error, facts=facts, agents=result.agents,
                          metric_arrays=metric, metric_index=index, step_curves=result.per_step, extra_arrays=extra,
-                         seconds=seconds, timings=timings, started=t0)
+                         seconds=seconds, timings=timings, started=t0, times=times)
 
 
 def _metric_arrays(per_window: dict[str, np.ndarray | None]) -> tuple[dict[str, np.ndarray], dict[str, str]]:

@@ -1,0 +1,150 @@
+"""Calibration under shift on the leaderboard: the worst dataset's coverage and the rolling coverage in time order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.metrics.table import LEADERBOARD_METRICS, ROLLING_WINDOWS, ROW_SUMMARIES, metric_spec
+from toolkit.results.aggregate import AggregateOptions, aggregate_jobs
+from toolkit.results.leaderboard import csv_text, leaderboard_columns, read_leaderboard, write_csv
+from toolkit.results.result import make_result, stream_times
+from toolkit.results.shift import job_rolling, rolling_values, stream_order
+from toolkit.windows import Windows
+
+NO_BOOTSTRAP = AggregateOptions(n_resamples=0)
+
+
+def stream(dataset: str, n: int, *, seed: int, files: int = 1, predictor: str = "p", shuffle: int | None = None):
+    """A job of ``n`` windows in time order (file, then frame, agent ``a<k>``), coverage 0 or 100 per window.
+
+    With ``shuffle``, the same windows stored in a random order (seed ``shuffle``).
+    Returns the job and its per-window coverage in time order.
+    """
+    rng = np.random.default_rng(seed)
+    coverage = np.where(rng.random(n) < 0.9, 100.0, 0.0) * np.linspace(0.8, 1.0, n)  # drifts, so order matters
+    file_rank = np.repeat(np.arange(files), -(-n // files))[:n]
+    frames = np.concatenate([np.arange(np.sum(file_rank == f)) // 2 * 10.0 for f in range(files)])  # pairs tie
+    agents = np.array([f"a{k:04d}" for k in range(n)])
+    order = np.arange(n) if shuffle is None else np.random.default_rng(shuffle).permutation(n)
+    job = make_result(dataset, "loo", predictor, agents=agents[order], values={"coverage_95": coverage[order]},
+                      times=(file_rank[order], frames[order]), n_windows=n)
+    return job, coverage
+
+
+def by_hand_rolling(values: np.ndarray, size: int) -> tuple[float, float]:
+    if len(values) < size:
+        return float(np.mean(values)), float(np.mean(values))
+    means = [sum(values[i:i + size]) / size for i in range(len(values) - size + 1)]
+    return min(means), max(means)
+
+
+def rows_by_dataset(rows):
+    return {r["dataset"]: r for r in rows}
+
+
+def test_the_row_summaries_are_columns_after_the_metrics_with_no_interval():
+    columns = leaderboard_columns()
+    keys = [m.key for m in ROW_SUMMARIES]
+    assert keys == ["coverage_95_worst", "coverage_95_rolling_min", "coverage_95_rolling_max"]
+    assert all(k in columns for k in keys)
+    assert not any(f"{k}_lo" in columns or f"{k}_hi" in columns for k in keys)
+    assert columns.index("coverage_95_worst") == columns.index(LEADERBOARD_METRICS[-1].key) + 1
+    assert metric_spec("coverage_95_rolling_min").target == 95.0
+
+
+def test_columns_equal_their_computation_by_hand():
+    eth, eth_cov = stream("eth", 250, seed=1)
+    zara, zara_cov = stream("zara1", 180, seed=2, files=2)
+    short, short_cov = stream("hotel", ROLLING_WINDOWS - 1, seed=3)
+    rows = rows_by_dataset(aggregate_jobs([eth, zara, short], NO_BOOTSTRAP)[0])
+    for name, cov in (("eth", eth_cov), ("zara1", zara_cov), ("hotel", short_cov)):
+        row = rows[name]
+        lo, hi = by_hand_rolling(cov, ROLLING_WINDOWS)
+        assert row["coverage_95"] == pytest.approx(np.mean(cov))
+        assert row["coverage_95_worst"] == row["coverage_95"]  # a dataset is its own worst
+        assert row["coverage_95_rolling_min"] == pytest.approx(lo, abs=1e-9)
+        assert row["coverage_95_rolling_max"] == pytest.approx(hi, abs=1e-9)
+    # the stream shorter than the rolling window: its whole-stream value
+    assert rows["hotel"]["coverage_95_rolling_min"] == pytest.approx(rows["hotel"]["coverage_95"])
+    assert rows["hotel"]["coverage_95_rolling_max"] == pytest.approx(rows["hotel"]["coverage_95"])
+    mean = rows["mean"]
+    per = [rows[d] for d in ("eth", "zara1", "hotel")]
+    assert mean["coverage_95_worst"] == min(r["coverage_95"] for r in per)
+    assert mean["coverage_95_rolling_min"] == min(r["coverage_95_rolling_min"] for r in per)
+    assert mean["coverage_95_rolling_max"] == max(r["coverage_95_rolling_max"] for r in per)
+    assert mean["coverage_95_worst"] < mean["coverage_95"]
+
+
+def test_the_rolling_order_is_time_order_not_stored_order():
+    ordered, cov = stream("eth", 240, seed=4, files=2)
+    shuffled, _ = stream("eth", 240, seed=4, files=2, shuffle=7)
+    assert not np.array_equal(ordered.agents, shuffled.agents)
+    a, b = job_rolling(ordered), job_rolling(shuffled)
+    assert a == pytest.approx(b, abs=1e-12) and a == pytest.approx(by_hand_rolling(cov, ROLLING_WINDOWS), abs=1e-9)
+    # and the stored order alone would give other values (the stream drifts)
+    stored = rolling_values(shuffled.values["coverage_95"], np.arange(240))
+    assert (stored.min(), stored.max()) != pytest.approx(a, abs=1e-6)
+    row_a = aggregate_jobs([ordered], NO_BOOTSTRAP)[0][0]
+    row_b = aggregate_jobs([shuffled], NO_BOOTSTRAP)[0][0]
+    for key in ("coverage_95_rolling_min", "coverage_95_rolling_max"):
+        assert row_a[key] == pytest.approx(row_b[key], abs=1e-12)
+
+
+def test_ties_in_time_go_by_agent_id_and_files_come_one_after_the_other():
+    files = np.array([1, 0, 0, 1, 0])
+    frames = np.array([0.0, 5.0, 5.0, 0.0, 1.0])
+    agents = np.array(["b", "z", "y", "a", "q"])
+    assert stream_order(files, frames, agents).tolist() == [4, 2, 1, 3, 0]
+
+
+def test_seeds_average_their_rolling_extremes_and_deterministic_rows_stay_empty():
+    one, c1 = stream("eth", 150, seed=5)
+    two, c2 = stream("eth", 150, seed=6)
+    two.spec["seed"] = 1
+    row = aggregate_jobs([one, two], NO_BOOTSTRAP)[0][0]
+    lows = [by_hand_rolling(c, ROLLING_WINDOWS)[0] for c in (c1, c2)]
+    assert row["coverage_95_rolling_min"] == pytest.approx(np.mean(lows), abs=1e-9)
+    deterministic = make_result("eth", "loo", "cv", agents=np.array(["a", "b"]), values={"ade": np.ones(2)},
+                                times=(np.zeros(2), np.arange(2.0)), n_windows=2)
+    drow = aggregate_jobs([deterministic], NO_BOOTSTRAP)[0][0]
+    assert all(drow[m.key] is None for m in ROW_SUMMARIES)
+
+
+def test_a_result_without_forecast_times_has_no_rolling_value_but_its_worst():
+    job = make_result("eth", "loo", "p", agents=np.array(["a", "b"]), values={"coverage_95": np.array([100., 50.])},
+                      n_windows=2)
+    assert stream_times(job) is None and job_rolling(job) is None
+    row = aggregate_jobs([job], NO_BOOTSTRAP)[0][0]
+    assert row["coverage_95_worst"] == 75.0 and row["coverage_95_rolling_min"] is None
+
+
+def test_the_columns_survive_the_csv(tmp_path):
+    eth, _ = stream("eth", 130, seed=8)
+    rows = aggregate_jobs([eth], NO_BOOTSTRAP)[0]
+    path = write_csv(rows, tmp_path / "lb.csv")
+    read = read_leaderboard(path)
+    for key in ("coverage_95_worst", "coverage_95_rolling_min", "coverage_95_rolling_max"):
+        assert isinstance(read[0][key], float) and read[0][key] == pytest.approx(rows[0][key])
+    assert "coverage_95_rolling_min" in csv_text(rows).splitlines()[0]
+
+
+def test_a_scored_job_keeps_the_forecast_times_of_the_online_stream():
+    from tests.toolkit.test_online_conformal import FixedNoiseCV, stream_windows
+    from toolkit.data.protocols import Split
+    from toolkit.predictors.online import stream_schedule
+    from toolkit.runs.jobs import JobSpec
+    from toolkit.scoring.evaluate import evaluate
+    from toolkit.scoring.job import job_result
+
+    test = Windows.concat([stream_windows(30, np.full(30, 0.1), seed=1, source="b", start=5),
+                           stream_windows(20, np.full(20, 0.1), seed=2, source="a")])
+    train = stream_windows(40, np.full(40, 0.1), seed=3, source="train")
+    result = evaluate(FixedNoiseCV(0.1), Split("synthetic", "loo", train, train.subset(np.arange(0)), test))
+    job = job_result(JobSpec(dataset="synthetic", protocol="loo", predictor="fixed"), result, test, seconds=0.0)
+    files, frames = stream_times(job)
+    schedule = stream_schedule(test)
+    np.testing.assert_array_equal(files, schedule.file_rank)
+    np.testing.assert_array_equal(frames, schedule.forecast_time)
+    assert files[0] == 1 and frames[0] == 5 + 7  # file "b" after "a"; the last of 8 observed frames
+    assert job.windows(np.arange(50) < 10, {}).arrays["t_frame"].shape == (10,)  # cut with the windows
