@@ -239,8 +239,9 @@ ReproduceOutDir = Annotated[Path, typer.Option(
 Baseline = Annotated[str | None, typer.Option(
     help="Add paired differences of every predictor to this one, with bootstrap intervals.")]
 By = Annotated[str | None, typer.Option(
-    "--by", help="category and/or difficulty (comma-separated): add rows per stratum of the test windows "
-                 "(Trajnet++ categories, Kalman-error tiers; column 'stratum') and their figure.")]
+    "--by", help="category, difficulty and/or speed (comma-separated): add rows per stratum of the test windows "
+                 "(Trajnet++ categories, Kalman-error tiers, quintiles of each scene's test windows' observed mean "
+                 "speed; column 'stratum') and their figure.")]
 Bootstrap = Annotated[int, typer.Option(help="Bootstrap resamples (of pedestrians) per interval; 0 for none.")]
 SweepFigures = Annotated[bool, typer.Option("--figures/--no-figures", help="Draw the sweep's figures next to the CSV.")]
 # How the jobs run

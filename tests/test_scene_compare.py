@@ -34,11 +34,11 @@ def invoke(*args):
 
 @pytest.fixture(scope="module")
 def stratified(tmp_path_factory, data_dir: Path):
-    """cv, kalman-cv and cv-avoid on ZARA1 (within), quick, by category and difficulty, PNG at 120 dpi."""
+    """cv, kalman-cv and cv-avoid on ZARA1 (within), quick, by category, difficulty and speed, PNG at 120 dpi."""
     out = tmp_path_factory.mktemp("scene") / "lb.csv"
     res = invoke("compare", "--datasets", "zara1", "--predictors", ",".join(PREDICTORS), "--quick", "--data-dir",
-                 data_dir, "--out", out, "--backend", "inline", "--bootstrap", "50", "--by", "category,difficulty",
-                 "--dpi", "120", "--quiet")
+                 data_dir, "--out", out, "--backend", "inline", "--bootstrap", "50", "--by",
+                 "category,difficulty,speed", "--dpi", "120", "--quiet")
     assert res.exit_code == 0, res.output
     return out, res.stdout, read_leaderboard(out)
 
@@ -72,7 +72,7 @@ def test_collision_avoiding_cv_collides_less_than_cv_on_a_real_scene(stratified)
     assert whole["cv-avoid"]["col_i"] < whole["cv"]["col_i"]
 
 
-@pytest.mark.parametrize("by", ["category", "difficulty"])
+@pytest.mark.parametrize("by", ["category", "difficulty", "speed"])
 def test_strata_of_a_partition_sum_back_to_the_whole(stratified, by: str) -> None:
     rows = stratified[2]
     for name in PREDICTORS:
@@ -93,13 +93,23 @@ def test_strata_of_a_partition_sum_back_to_the_whole(stratified, by: str) -> Non
                 assert r["mace_2d"] is not None and r["mace_2d_lo"] <= r["mace_2d_hi"]
 
 
+def test_speed_quintiles_hold_a_fifth_of_the_scene_each(stratified) -> None:
+    rows = stratified[2]
+    counts = {r["stratum"]: r["n_windows"] for r in rows if r["dataset"] == "zara1" and r["predictor"] == "cv"}
+    quintiles = [counts[s] for s in partition_names("speed")]  # per scene: every quintile has windows
+    assert max(quintiles) - min(quintiles) <= 1 and sum(quintiles) == counts["all"]
+    whole = _rows(rows)["kalman-cv"]
+    fast, slow = _rows(rows, "speed_q5")["kalman-cv"], _rows(rows, "speed_q1")["kalman-cv"]
+    assert fast["ade"] > whole["ade"] > slow["ade"]  # the fast walkers' errors are the larger
+
+
 def test_interacting_sub_types_overlap_and_cover_the_interacting_windows(stratified) -> None:
     rows = stratified[2]
     counts = {r["stratum"]: r["n_windows"] for r in rows if r["dataset"] == "zara1" and r["predictor"] == "cv"}
     subtypes = [f"interacting:{s}" for s in SUBTYPES if f"interacting:{s}" in counts]
     assert subtypes and all(counts[s] <= counts["interacting"] for s in subtypes)
     assert sum(counts[s] for s in subtypes) >= counts["interacting"]
-    assert set(counts) <= {"all", *stratum_names("category"), *stratum_names("difficulty")}
+    assert set(counts) <= {"all", *stratum_names("category"), *stratum_names("difficulty"), *stratum_names("speed")}
     # the same strata, with the same windows, for every predictor
     for name in PREDICTORS:
         assert {r["stratum"]: r["n_windows"] for r in rows if r["dataset"] == "zara1"
@@ -118,6 +128,7 @@ def test_figure_per_category_is_written_at_the_asked_dpi(stratified) -> None:
     assert pixels.std() > 10.0  # not blank: bars, whiskers and text on white
     assert len(np.unique(pixels[::5, ::5].reshape(-1, 3), axis=0)) > 20
     assert (out.parent / "lb.figures" / "strata_difficulty_zara1.png").is_file()
+    assert (out.parent / "lb.figures" / "strata_speed_zara1.png").is_file()
 
 
 def test_show_and_report_reprint_a_stratified_csv(stratified, tmp_path: Path) -> None:
@@ -134,7 +145,8 @@ def test_show_and_report_reprint_a_stratified_csv(stratified, tmp_path: Path) ->
     assert "stratum interacting" in html.read_text()
     sections = leaderboard_figures(load_run(out), tmp_path / "report_figures", kinds=("strata",))
     assert [s.anchor for s in sections] == ["strata"]
-    assert {f.path.name for f in sections[0].figures} == {"strata_category_zara1.png", "strata_difficulty_zara1.png"}
+    assert {f.path.name for f in sections[0].figures} == {f"strata_{by}_zara1.png" for by in ("category", "difficulty",
+                                                                                  "speed")}
     assert "data:image/png;base64," in figure_context(sections)[0]["figures"][0]["data_uri"]
     figure = invoke("plot", out, "--kind", "strata", "--out-dir", tmp_path / "figs")
     assert figure.exit_code == 0, figure.output

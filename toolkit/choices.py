@@ -32,6 +32,6 @@ FIGURE_KINDS = ("window", "covariance", "reliability", "rank", "steps", "sweep",
 #: Formats of exported windows (:mod:`toolkit.data.exchange`).
 EXPORT_FORMATS = ("npz", "ndjson")
 #: What ``--by`` takes: strata of the test windows (:mod:`toolkit.scoring.strata`).
-STRATIFICATIONS = ("category", "difficulty")
+STRATIFICATIONS = ("category", "difficulty", "speed")
 #: Formats a figure can be written in (:mod:`toolkit.reporting.plots`).
 FIGURE_FORMATS = ("png", "pdf", "svg")

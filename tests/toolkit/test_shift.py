@@ -148,3 +148,79 @@ def test_a_scored_job_keeps_the_forecast_times_of_the_online_stream():
     np.testing.assert_array_equal(frames, schedule.forecast_time)
     assert files[0] == 1 and frames[0] == 5 + 7  # file "b" after "a"; the last of 8 observed frames
     assert job.windows(np.arange(50) < 10, {}).arrays["t_frame"].shape == (10,)  # cut with the windows
+
+
+# ------------------------------------------------------------------------------ --by speed
+def walkers(n: int, speeds: np.ndarray, *, source: str) -> Windows:
+    """Straight walkers at the given speeds (m/s), 8 observed + 12 future steps of 0.4 s."""
+    angle = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    direction = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    steps = np.arange(20)
+    path = steps[None, :, None] * (0.4 * speeds)[:, None, None] * direction[:, None, :]
+    return Windows(obs=path[:, :8], future=path[:, 8:], agent=np.array([f"{source}:{k}" for k in range(n)]),
+                   start_frame=np.arange(n, dtype=np.float64), source=np.full(n, source), dt=0.4)
+
+
+def test_speed_strata_cut_each_scene_at_its_own_test_quintiles_and_partition_it():
+    from toolkit.choices import STRATIFICATIONS
+    from toolkit.data.protocols import Split
+    from toolkit.scoring.strata import SPEED_STRATA, check_by, partition_names, speed_edges, window_strata
+
+    assert "speed" in STRATIFICATIONS and check_by("speed") == ("speed",)
+    assert partition_names("speed") == SPEED_STRATA == tuple(f"speed_q{k}" for k in range(1, 6))
+    train = walkers(100, np.linspace(3.0, 4.0, 100), source="train")  # far faster: must not move the edges
+    test_speeds = np.random.default_rng(0).permutation(np.linspace(0.2, 2.0, 50))
+    test = walkers(len(test_speeds), test_speeds, source="test")  # no neighbours: speed needs none
+    edges = speed_edges(test)
+    np.testing.assert_allclose(edges, np.quantile(test_speeds, [0.2, 0.4, 0.6, 0.8]), atol=1e-9)
+    masks = window_strata(Split("synthetic", "loo", train, train.subset(np.arange(0)), test), ("speed",))
+    assert list(masks) == list(SPEED_STRATA)
+    stacked = np.stack(list(masks.values()))
+    assert np.array_equal(stacked.sum(axis=0), np.ones(len(test_speeds)))  # each window in exactly one
+    assert stacked.sum(axis=1).tolist() == [10] * 5  # a fifth of the scene each
+    by_hand = [int(np.sum(edges < s)) for s in test_speeds]  # (edge_{k-1}, edge_k]
+    assert np.argmax(stacked, axis=0).tolist() == by_hand
+    slowest = test_speeds[masks["speed_q1"]]
+    fastest = test_speeds[masks["speed_q5"]]
+    assert slowest.max() < fastest.min() and sorted(slowest) == pytest.approx(np.sort(test_speeds)[:10])
+
+
+def test_walkers_standing_still_are_the_slowest_stratum_not_an_empty_one():
+    from toolkit.scoring.strata import speed_edges, speed_strata
+
+    speeds = np.concatenate([np.zeros(30), np.linspace(0.5, 2.0, 70)])  # 30 % stand still, as 22 % of HOTEL's
+    test = walkers(len(speeds), speeds, source="test")
+    assert speed_edges(test)[0] == 0.0
+    counts = {k: int(m.sum()) for k, m in speed_strata(test).items()}
+    assert counts == {"speed_q1": 30, "speed_q2": 10, "speed_q3": 20, "speed_q4": 20, "speed_q5": 20}
+    assert np.all(speeds[speed_strata(test)["speed_q1"]] == 0.0)
+
+
+def test_speed_strata_need_no_neighbours_but_categories_still_do():
+    from toolkit.data.protocols import Split
+    from toolkit.errors import ConfigError
+    from toolkit.scoring.strata import window_strata
+
+    w = walkers(20, np.linspace(0.5, 1.5, 20), source="s")
+    split = Split("synthetic", "loo", w, w.subset(np.arange(0)), w)
+    assert len(window_strata(split, ("speed",))) == 5
+    with pytest.raises(ConfigError, match="neighbours"):
+        window_strata(split, ("speed", "difficulty"))
+
+
+def test_speed_rows_partition_the_whole_and_roll_in_time_order():
+    from toolkit.scoring.strata import SPEED_STRATA
+
+    job, cov = stream("eth", 400, seed=9)
+    bins = np.random.default_rng(3).integers(0, 5, 400)
+    job.strata = {name: bins == k for k, name in enumerate(SPEED_STRATA)}
+    rows = aggregate_jobs([job], NO_BOOTSTRAP)[0]
+    whole = next(r for r in rows if r["stratum"] == "all" and r["dataset"] == "eth")
+    parts = [r for r in rows if r["stratum"] in SPEED_STRATA and r["dataset"] == "eth"]
+    assert [r["stratum"] for r in parts] == list(SPEED_STRATA)
+    assert sum(r["n_windows"] for r in parts) == whole["n_windows"] == 400
+    weighted = sum(r["n_windows"] * r["coverage_95"] for r in parts) / 400
+    assert weighted == pytest.approx(whole["coverage_95"])
+    for k, r in enumerate(parts):  # the stratum's windows, still in time order
+        lo, hi = by_hand_rolling(cov[bins == k], ROLLING_WINDOWS)
+        assert r["coverage_95_rolling_min"] == pytest.approx(lo) and r["coverage_95_rolling_max"] == pytest.approx(hi)

@@ -56,7 +56,8 @@ _SWEEP_AXES = {"horizon": r"prediction horizon $T_f$ (s)", "pred_len": "predicte
 #: The metrics of the figures per stratum (``compare --by``).
 STRATA_METRICS = ("ade", "coverage_95")
 _STRATA_TEXT = {"category": "trajectory category (Trajnet++; sub-types of interacting overlap)",
-                "difficulty": "difficulty tier (tertiles of the Kalman filter's FDE)"}
+                "difficulty": "difficulty tier (tertiles of the Kalman filter's FDE)",
+                "speed": "observed-speed quintile (of the scene's test windows)"}
 
 #: The calibration metric whose coverage curve the reliability diagram shows by default (Gaussian 2-D ellipses).
 RELIABILITY_METRIC = "mace_2d"
@@ -253,7 +254,7 @@ def strata_figure(rows: list[dict[str, Any]], dataset: str, by: str, path: str |
         Leaderboard rows (as read from the CSV) with a ``stratum`` column.
     dataset : str
     by : str
-        ``category`` or ``difficulty``.
+        ``category``, ``difficulty`` or ``speed``.
 
     Returns
     -------

@@ -293,8 +293,11 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
 
 
 def _strata_text(path: Path) -> str:
-    return ("trajectory category (to the right of the line: the overlapping sub-types of interacting)"
-            if path.stem.startswith("strata_category") else "difficulty tier (tertiles of the Kalman filter's FDE)")
+    if path.stem.startswith("strata_category"):
+        return "trajectory category (to the right of the line: the overlapping sub-types of interacting)"
+    if path.stem.startswith("strata_speed"):
+        return "observed-speed quintile (cut at the quintiles of the scene's test windows' mean observed speed)"
+    return "difficulty tier (tertiles of the Kalman filter's FDE)"
 
 
 def _sweep_metrics(path: Path) -> str:

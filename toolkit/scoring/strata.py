@@ -1,10 +1,11 @@
-"""Strata of test windows: trajectory categories and difficulty tiers, the same for every predictor.
+"""Strata of test windows: trajectory categories, difficulty tiers and observed speed, the same for every predictor.
 
-``compare --by category`` and ``--by difficulty`` add leaderboard rows per
-stratum of the test windows. A window's stratum depends only on its true
-track and its neighbours (ground truth), never on the predictor scored, so
-it is computed once per split, here, and the per-window values of every
-predictor are cut by the same masks (:mod:`toolkit.results.aggregate`).
+``compare --by category``, ``--by difficulty`` and ``--by speed`` add
+leaderboard rows per stratum of the test windows. A window's stratum depends
+only on its track and its neighbours (ground truth), never on the
+predictor scored, so it is computed once per
+split, here, and the per-window values of every predictor are cut by the
+same masks (:mod:`toolkit.results.aggregate`).
 
 Categories (:func:`toolkit.metrics.categories.trajectory_categories`)
 need a constant-velocity Kalman forecast for the linearity check, and
@@ -27,6 +28,26 @@ Strata
     ``interacting`` but their counts may sum to more.
 ``difficulty``
     ``easy``, ``medium``, ``hard`` (a partition).
+``speed``
+    ``speed_q1`` (slowest) to ``speed_q5`` (fastest), a partition by the mean
+    speed over a window's observed steps
+    (:func:`toolkit.predictors.recalibration.mean_observed_speed`, m/s) cut at
+    the quintiles of the same speed over the split's **test** windows, i.e.
+    per scene (:func:`speed_edges`), as the difficulty tiers are cut: a
+    window is in ``speed_q<k>`` when its speed lies in ``(edge_{k-1},
+    edge_k]`` (``speed_q1``: at most ``edge_1``). Per scene, not pooled over
+    scenes, nor the training windows': each stratum holds a fifth of the
+    scene's windows up to ties, so the question "is the coverage of this
+    scene's slowest and fastest walkers nominal?" is asked of every scene,
+    also of ETH whose walkers are faster than the other scenes' (edges pooled
+    over the five scenes' test windows under ``loo`` put 65 % of ETH's
+    windows in the top stratum). Ties go to the lower stratum: HOTEL's test
+    windows under ``loo`` stand still (speed 0) in 22 % of cases, so its
+    first edge is 0 and ``speed_q1`` holds exactly those (with half-open
+    ``[edge_{k-1}, edge_k)`` bins it would be empty). A stratum is empty only
+    when two edges are equal, i.e. when one speed is shared by more than a
+    fifth of the windows beyond the first. The strata depend only on the
+    observed steps, so they need no reference forecast and no neighbours.
 """
 
 from __future__ import annotations
@@ -37,11 +58,14 @@ from toolkit.choices import STRATIFICATIONS
 from toolkit.data.protocols import Split
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.metrics.categories import CATEGORIES, SUBTYPES, TIERS, difficulty_tiers, trajectory_categories
+from toolkit.predictors.recalibration import mean_observed_speed
 from toolkit.predictors.registry import create_predictor
+from toolkit.windows import Windows
 
 __all__ = [
     "STRATIFICATIONS", "REFERENCE_PREDICTOR", "STRATUM_COLUMN", "WHOLE", "SUBTYPE_PREFIX", "stratum_names",
-    "partition_names", "check_by", "reference_forecast", "window_strata",
+    "partition_names", "check_by", "reference_forecast", "window_strata", "SPEED_STRATA", "speed_edges",
+    "speed_strata",
 ]
 
 #: The constant-velocity Kalman filter behind the linearity check and the difficulty tiers.
@@ -52,18 +76,43 @@ STRATUM_COLUMN = "stratum"
 WHOLE = "all"
 #: Prefix of the sub-types of ``interacting``.
 SUBTYPE_PREFIX = "interacting:"
+#: The observed-speed strata, slowest first: quintiles of the scene's test windows' speeds.
+SPEED_STRATA = tuple(f"speed_q{k}" for k in range(1, 6))
 
 
 def partition_names(by: str) -> tuple[str, ...]:
     """The strata of ``by`` that partition the test windows (each window in exactly one)."""
-    return tuple(CATEGORIES) if by == "category" else tuple(TIERS)
+    return {"category": tuple(CATEGORIES), "speed": SPEED_STRATA}.get(by, tuple(TIERS))
 
 
 def stratum_names(by: str) -> tuple[str, ...]:
     """Every stratum of ``by`` in row order: the partition, then (categories) the overlapping sub-types."""
     if by == "category":
         return tuple(CATEGORIES) + tuple(SUBTYPE_PREFIX + s for s in SUBTYPES)
-    return tuple(TIERS)
+    return partition_names(by)
+
+
+def speed_edges(test: Windows) -> np.ndarray:
+    """The four inner quintiles ``(4,)`` of the mean observed speed (m/s) of one scene's test windows.
+
+    Raises
+    ------
+    ConfigError
+        When there are no test windows to take them from.
+    """
+    if len(test) == 0:
+        raise ConfigError("speed strata need test windows: their quintiles cut them")
+    return np.quantile(mean_observed_speed(test), np.arange(1, len(SPEED_STRATA)) / len(SPEED_STRATA))
+
+
+def speed_strata(test: Windows, edges: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Masks ``(n,)`` of the test windows per speed stratum: ``speed_q<k>`` holds speeds in ``(edge_{k-1}, edge_k]``.
+
+    ``edges`` (default: :func:`speed_edges` of ``test``) are the four inner cuts, ascending.
+    """
+    edges = speed_edges(test) if edges is None else np.asarray(edges, dtype=np.float64)
+    bins = np.searchsorted(edges, mean_observed_speed(test), side="left")  # a tie at an edge: the lower stratum
+    return {name: bins == k for k, name in enumerate(SPEED_STRATA)}
 
 
 def check_by(by: str | list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
@@ -101,7 +150,8 @@ def window_strata(split: Split, by: tuple[str, ...]) -> dict[str, np.ndarray]:
     Parameters
     ----------
     split : Split
-        Its test windows must carry neighbours (``make_split(..., neighbours=True)``).
+        For ``category`` and ``difficulty``, its test windows must carry
+        neighbours (``make_split(..., neighbours=True)``); ``speed`` needs none.
     by : tuple of str
         Among :data:`STRATIFICATIONS`.
 
@@ -115,19 +165,22 @@ def window_strata(split: Split, by: tuple[str, ...]) -> dict[str, np.ndarray]:
     if not by:
         return {}
     test = split.test
-    if test.neighbours is None:
-        raise ConfigError(f"strata of {split.dataset} need test windows with neighbours")
-    reference = reference_forecast(split)
     out: dict[str, np.ndarray] = {}
-    if "category" in by:
-        cats = trajectory_categories(test, reference)
-        for c in CATEGORIES:
-            out[c] = cats.category == c
-        for s in SUBTYPES:
-            out[SUBTYPE_PREFIX + s] = np.asarray(getattr(cats, s), dtype=bool)
-    if "difficulty" in by:
-        fde = np.linalg.norm(reference[:, -1] - test.future[:, -1], axis=-1)
-        tiers, _ = difficulty_tiers(fde)
-        for t in TIERS:
-            out[t] = tiers == t
+    if {"category", "difficulty"} & set(by):
+        if test.neighbours is None:
+            raise ConfigError(f"strata of {split.dataset} need test windows with neighbours")
+        reference = reference_forecast(split)
+        if "category" in by:
+            cats = trajectory_categories(test, reference)
+            for c in CATEGORIES:
+                out[c] = cats.category == c
+            for s in SUBTYPES:
+                out[SUBTYPE_PREFIX + s] = np.asarray(getattr(cats, s), dtype=bool)
+        if "difficulty" in by:
+            fde = np.linalg.norm(reference[:, -1] - test.future[:, -1], axis=-1)
+            tiers, _ = difficulty_tiers(fde)
+            for t in TIERS:
+                out[t] = tiers == t
+    if "speed" in by:  # the observed pace alone: no reference forecast, no neighbours
+        out.update(speed_strata(test))
     return out
