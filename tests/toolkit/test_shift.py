@@ -224,3 +224,58 @@ def test_speed_rows_partition_the_whole_and_roll_in_time_order():
     for k, r in enumerate(parts):  # the stratum's windows, still in time order
         lo, hi = by_hand_rolling(cov[bins == k], ROLLING_WINDOWS)
         assert r["coverage_95_rolling_min"] == pytest.approx(lo) and r["coverage_95_rolling_max"] == pytest.approx(hi)
+
+
+
+# ------------------------------------------------------------------------------ the rolling figure
+def family_run(tmp_path, n: int = 260):
+    """A saved run in memory: p, p+conformal and p+aci on eth (two files), q alone, and a deterministic cv."""
+    from toolkit.reporting.figures import SavedRun
+
+    jobs, covs = [], {}
+    for k, name in enumerate(("p", "p+conformal", "p+aci", "q")):
+        job, cov = stream("eth", n, seed=20 + k, files=2, predictor=name)
+        jobs.append(job)
+        covs[name] = cov
+    jobs.append(make_result("eth", "loo", "cv", agents=np.array(["a", "b"]), values={"ade": np.ones(2)},
+                            times=(np.zeros(2), np.arange(2.0)), n_windows=2))
+    return SavedRun(tmp_path / "lb.csv", [], jobs, {}), covs
+
+
+def test_the_rolling_curve_is_the_leaderboard_rolling_coverage_at_each_position(tmp_path):
+    from toolkit.results.shift import rolling_curve
+
+    run, covs = family_run(tmp_path)
+    curve = rolling_curve(run.records[0])
+    size = ROLLING_WINDOWS
+    by_hand = [np.mean(covs["p"][i:i + size]) for i in range(len(covs["p"]) - size + 1)]
+    np.testing.assert_allclose(curve.values, by_hand, atol=1e-9)
+    assert curve.end.tolist() == list(range(size, 261)) and curve.size == size
+    assert curve.file_starts.tolist() == [131]  # the second file's first window, 1-based in time order
+    assert (curve.values.min(), curve.values.max()) == pytest.approx(job_rolling(run.records[0]), abs=1e-12)
+    short = rolling_curve(make_result("eth", "loo", "p", agents=np.array(["a", "b"]), n_windows=2,
+                                      values={"coverage_95": np.array([100.0, 0.0])}, times=(np.zeros(2), np.ones(2))))
+    assert short.end.tolist() == [2] and short.values.tolist() == [50.0]
+
+
+@pytest.mark.slow
+def test_the_rolling_figure_puts_a_predictor_and_its_recalibrations_side_by_side(tmp_path):
+    from PIL import Image
+
+    from toolkit.reporting.figures import rolling_families, rolling_figures
+    from toolkit.reporting.plots import FigureOptions
+    from toolkit.reporting.report import leaderboard_figures
+
+    run, _ = family_run(tmp_path)
+    assert rolling_families(run, "eth") == {"p": ["p", "p+conformal", "p+aci"]}  # q is alone, cv has no coverage
+    assert rolling_families(run, "zara1") == {}
+    paths = rolling_figures(run, tmp_path / "figs", options=FigureOptions(("png",), 80))
+    assert [p.name for p in paths] == ["rolling_eth_p.png"]
+    with Image.open(paths[0]) as img:
+        width, height = img.size
+        pixels = np.asarray(img.convert("L"), dtype=float)
+    assert width > 2 * height and pixels.std() > 10.0  # three panels in a row, not blank
+    sections = leaderboard_figures(run, tmp_path / "report", FigureOptions(("png",), 80), kinds=("rolling",))
+    assert [s.anchor for s in sections] == ["rolling"]
+    [figure] = sections[0].figures
+    assert figure.path.name == "rolling_eth_p.png" and "p, p+conformal, p+aci" in figure.caption

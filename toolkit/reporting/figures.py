@@ -38,11 +38,13 @@ from toolkit.results.result import (
     rank_counts,
     showcase,
 )
+from toolkit.results.shift import ROLLING_METRIC, ROLLING_WINDOWS, RollingCurve, rolling_curve
 from toolkit.results.store import ResultStore
 from toolkit.scoring.strata import STRATIFICATIONS, STRATUM_COLUMN, partition_names, stratum_names
 
 __all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "rank_figure",
-           "step_figure", "sweep_figures", "strata_figure", "strata_figures", "all_figures", "draw_figures",
+           "step_figure", "sweep_figures", "strata_figure", "strata_figures", "ROLLING_FAMILY",
+           "rolling_families", "rolling_figure", "rolling_figures", "all_figures", "draw_figures",
            "kept_kinds", "FIGURE_KINDS", "RELIABILITY_METRIC", "STRATA_METRICS"]
 
 log = logging.getLogger(__name__)
@@ -296,6 +298,72 @@ def strata_figures(csv_path: str | Path, out_dir: str | Path | None = None, *, d
     return [p for p in paths if p]
 
 
+#: The members of a family in the rolling-coverage figure, in panel order: the predictor, then its recalibrations.
+ROLLING_FAMILY = ("", "+conformal", "+aci")
+
+
+def rolling_families(run: SavedRun, dataset: str) -> dict[str, list[str]]:
+    """Predictors of ``dataset`` grouped by base name: ``{"kalman-cv": ["kalman-cv", "kalman-cv+aci"], ...}``.
+
+    A family is a base predictor's members among :data:`ROLLING_FAMILY` that
+    have successful records with forecast times on ``dataset``; only families
+    of at least two members, one of them recalibrated, are kept (in the order
+    the run first names them).
+    """
+    present = {p for p in run.predictors()
+               if any(rolling_curve(r) is not None for r in run.records_of(dataset, p))}
+    families: dict[str, list[str]] = {}
+    for p in run.predictors():
+        base = next((p[: -len(s)] for s in ROLLING_FAMILY[1:] if p.endswith(s)), p)
+        members = [base + s for s in ROLLING_FAMILY if base + s in present]
+        if len(members) >= 2 and base not in families:
+            families[base] = members
+    return families
+
+
+def _mean_curve(curves: list[RollingCurve]) -> RollingCurve:
+    """One curve for a predictor's seeds on the same test stream: the mean of their values."""
+    first = curves[0]
+    same = [c for c in curves if c.values.shape == first.values.shape]
+    return RollingCurve(first.end, np.mean([c.values for c in same], axis=0), first.file_starts, first.size)
+
+
+def rolling_figure(run: SavedRun, dataset: str, members: list[str], path: str | Path,
+                   options: FigureOptions | None = None, size: int = ROLLING_WINDOWS) -> Path | None:
+    """The rolling 95 % coverage of ``members`` along ``dataset``'s test stream, one panel each, side by side.
+
+    Each panel is the coverage over ``size`` consecutive test windows in time
+    order (:func:`toolkit.results.shift.rolling_curve`, as the leaderboard's
+    ``coverage_95_rolling_min`` / ``_max``), the mean over seeds when a
+    predictor ran several; ``None`` when fewer than two members have one.
+    """
+    curves = {}
+    for p in members:
+        found = [c for c in (rolling_curve(r, size) for r in run.records_of(dataset, p)) if c is not None]
+        if found:
+            curves[p] = _mean_curve(found)
+    if len(curves) < 2:
+        return None
+    title = f"{run.setting(dataset)}: 95 % coverage over {size} consecutive test windows, in time order"
+    return plots.plot_rolling_coverage(path, curves, metric=ROLLING_METRIC, title=title, options=options)
+
+
+def rolling_figures(run: SavedRun, out_dir: str | Path, *, datasets: list[str] | None = None,
+                    options: FigureOptions | None = None) -> list[Path]:
+    """Every rolling-coverage figure of a run: per dataset and family (:func:`rolling_families`).
+
+    Files ``rolling_<dataset>_<base>.png`` (and the other formats) in
+    ``out_dir``; none for a sweep (its records mix the swept values).
+    """
+    if any(r.get("sweep_value") not in (None, "") for r in run.rows):
+        return []
+    out_dir = Path(out_dir)
+    paths = [rolling_figure(run, d, members, out_dir / f"rolling_{d}_{base}.png", options)
+             for d in datasets or run.datasets() if d != "mean"
+             for base, members in rolling_families(run, d).items()]
+    return [p for p in paths if p]
+
+
 def kept_kinds(run: SavedRun, dataset: str, predictor: str) -> set[str]:
     """Kinds of windows ("first", "uncertain", "wrong") whose forecasts a record kept."""
     recs = run.records_of(dataset, predictor)
@@ -356,6 +424,8 @@ def draw_figures(
         paths += sweep_figures(run, out_dir, options)
     if kind in ("strata", "all"):
         paths += strata_figures(csv_path, out_dir, datasets=datasets, options=options)
+    if kind in ("rolling", "all"):
+        paths += rolling_figures(run, out_dir, datasets=datasets, options=options)
     drawn = [p for p in paths if p]
     if require and not drawn:
         raise ConfigError(f"nothing to draw for kind {kind!r} from {csv_path} (no probabilistic forecasts or no sweep)")

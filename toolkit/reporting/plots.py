@@ -35,6 +35,7 @@ __all__ = [
     "plot_rank_histogram",
     "plot_metric_against",
     "plot_strata_bars",
+    "plot_rolling_coverage",
     "save_figure",
     "axis_label",
 ]
@@ -497,6 +498,49 @@ def plot_strata_bars(
         ax.set_ylabel(axis_label(spec))
         ax.set_title(spec.key, fontsize=10)
         ax.grid(alpha=0.3, axis="y")
+    return _save_panels(fig, axes, title, path, options)
+
+
+def plot_rolling_coverage(
+    path: str | Path,
+    curves: dict[str, Any],
+    *,
+    metric: str = "coverage_95",
+    title: str = "",
+    options: FigureOptions | None = None,
+) -> Path:
+    """A metric over runs of consecutive test windows in time order, one panel per predictor, side by side.
+
+    The panels share their y axis, so that a predictor and its recalibrated
+    copies compare at a glance; each gets the nominal line, thin vertical
+    lines where the stream moves on to another source file, and its lowest
+    and highest value in its title.
+
+    Parameters
+    ----------
+    curves : dict
+        Label to a :class:`toolkit.results.shift.RollingCurve` (``end``,
+        ``values``, ``file_starts``, ``size``), in panel order.
+    metric : str
+        The metric key of the values (its label, unit and nominal value).
+    """
+    if not curves:
+        raise ConfigError("no rolling curves to draw")
+    plt = _plt()
+    spec = metric_spec(metric)
+    fig, axes = plt.subplots(1, len(curves), figsize=(4.0 * len(curves), 3.6), squeeze=False, sharey=True)
+    for k, (ax, (label, curve)) in enumerate(zip(axes[0], curves.items())):
+        end, values = np.asarray(curve.end), np.asarray(curve.values, dtype=np.float64)
+        ax.plot(end, values, color=f"C{k % 10}", lw=1.2, marker="o" if len(end) == 1 else None)
+        for i, start in enumerate(np.asarray(curve.file_starts)):
+            ax.axvline(start, color="grey", lw=0.7, ls="--", label="next source file" if i == 0 else None)
+        if spec.target is not None:
+            _nominal_line(ax, spec)
+        ax.set_title(f"{label}\nmin {spec.fmt.format(values.min())} {spec.unit}, "
+                     f"max {spec.fmt.format(values.max())} {spec.unit}", fontsize=9)
+        ax.set_xlabel(f"test window in time order (the last of each run of {curve.size})", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(axis_label(spec))
     return _save_panels(fig, axes, title, path, options)
 
 

@@ -24,7 +24,7 @@ from typing import Any
 
 from toolkit._io import atomic_write_text
 from toolkit.errors import ConfigError
-from toolkit.metrics.table import COLUMN_METRICS, MetricSpec
+from toolkit.metrics.table import COLUMN_METRICS, ROLLING_WINDOWS, MetricSpec
 from toolkit.reporting.figures import (
     SavedRun,
     covariance_figure,
@@ -32,6 +32,8 @@ from toolkit.reporting.figures import (
     load_run,
     rank_figure,
     reliability_figure,
+    rolling_families,
+    rolling_figure,
     step_figure,
     strata_figures,
     sweep_figures,
@@ -171,7 +173,7 @@ def table_model(group: Group, specs: Sequence[MetricSpec], *, intervals: bool = 
 
 
 #: The figure sections of a report, in order.
-FIGURE_SECTIONS = ("sweep", "strata", "reliability", "steps", "windows", "covariance")
+FIGURE_SECTIONS = ("sweep", "strata", "rolling", "reliability", "steps", "windows", "covariance")
 
 _WINDOW_CAPTION = {
     "uncertain": "the test window where its final-step uncertainty is largest",
@@ -210,6 +212,19 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                      "the nominal 95 %, n the test windows of each stratum.", f"figure per stratum {path.stem}")
         for path in strata_figures(run.csv, fig_dir, datasets=[*datasets, "mean"] if len(datasets) > 1 else datasets,
                                    options=options)]
+    rolling = []
+    if "rolling" in kinds and not any(r.get("sweep_value") not in (None, "") for r in run.rows):
+        for d in datasets:
+            for base, members in rolling_families(run, d).items():
+                path = rolling_figure(run, d, members, fig_dir / f"rolling_{d}_{base}.png", options)
+                if path:
+                    rolling.append(ReportFigure(
+                        path, f"95 % coverage over {ROLLING_WINDOWS} consecutive test windows of {run.setting(d)} "
+                        "in time order (file after file, dashed lines where the next source file starts), at the "
+                        f"last window of each run: {', '.join(members)} side by side (+conformal: thresholds "
+                        "fixed on validation windows; +aci: learning online from delayed truths). The dotted line "
+                        "is the nominal 95 %; each title gives the lowest and highest value (the leaderboard's "
+                        "coverage_95_rolling_min and _max).", f"rolling coverage of {base}, {d}"))
     swept = [] if "sweep" not in kinds else [
         ReportFigure(path, f"{_sweep_metrics(path)} against the swept value, one panel per metric and dataset, "
                      "deterministic networks solid and their MC variants dashed, with 95 % bootstrap bands; "
@@ -275,7 +290,12 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                       wide=True),
         FigureSection("strata", "Results per stratum",
                       "Rows per stratum of the test windows (`compare --by`): the same test windows for every "
-                      "predictor, cut by their true paths and neighbours.", strata, wide=True),
+                      "predictor, cut by their true paths and neighbours, or by their observed speed.", strata,
+                      wide=True),
+        FigureSection("rolling", "Rolling coverage along the test stream",
+                      "Calibration under shift: whether a predictor's 95 % holds all along a scene's test stream, "
+                      "not only on average, beside its offline (+conformal) and online (+aci) recalibrations.",
+                      rolling, wide=True),
         FigureSection("reliability", "Reliability diagrams and rank histograms",
                       "How often the truth falls inside the forecast's central regions, against how often it "
                       "should; and where the whole true path ranks among the forecast's sample paths.",

@@ -34,13 +34,15 @@ No bootstrap interval
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from toolkit.metrics.table import ROLLING_WINDOWS
 from toolkit.results.result import JobResult, metric_values, stream_times
 
 __all__ = ["ROLLING_WINDOWS", "ROLLING_METRIC", "stream_order", "rolling_values", "rolling_extremes",
-           "job_rolling", "worst"]
+           "job_rolling", "RollingCurve", "rolling_curve", "worst"]
 
 #: The metric whose rolling extremes the leaderboard shows.
 ROLLING_METRIC = "coverage_95"
@@ -110,6 +112,44 @@ def job_rolling(job: JobResult, size: int = ROLLING_WINDOWS) -> tuple[float, flo
     if values is None or times is None or len(values) == 0:
         return None
     return rolling_extremes(values, stream_order(times[0], times[1], job.agents), size)
+
+
+@dataclass(frozen=True)
+class RollingCurve:
+    """The rolling coverage of one job along its test stream, as the figure draws it.
+
+    Attributes
+    ----------
+    end : ndarray of int, shape (m,)
+        For each value, the position (1-based, in time order) of the last
+        test window of its run: ``size, size + 1, ..., n``; a stream shorter
+        than ``size`` has one value, at ``n``.
+    values : ndarray, shape (m,)
+        :func:`rolling_values` of :data:`ROLLING_METRIC` (percent).
+    file_starts : ndarray of int
+        Positions (1-based, in time order) of the first window of each source
+        file after the first: where the stream moves on to another recording.
+    size : int
+        Windows per run.
+    """
+
+    end: np.ndarray
+    values: np.ndarray
+    file_starts: np.ndarray
+    size: int
+
+
+def rolling_curve(job: JobResult, size: int = ROLLING_WINDOWS) -> RollingCurve | None:
+    """The rolling :data:`ROLLING_METRIC` of one job in time order; ``None`` as for :func:`job_rolling`."""
+    values, times = metric_values(job, ROLLING_METRIC), stream_times(job)
+    if values is None or times is None or len(values) == 0:
+        return None
+    order = stream_order(times[0], times[1], job.agents)
+    rolled = rolling_values(values, order, size)
+    n = len(values)
+    end = np.arange(size, n + 1) if n >= size else np.array([n])
+    files = np.asarray(times[0])[order]
+    return RollingCurve(end, rolled, np.flatnonzero(np.diff(files) != 0) + 2, size)
 
 
 def worst(values: list[float | None]) -> float | None:
