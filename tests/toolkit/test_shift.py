@@ -279,3 +279,70 @@ def test_the_rolling_figure_puts_a_predictor_and_its_recalibrations_side_by_side
     assert [s.anchor for s in sections] == ["rolling"]
     [figure] = sections[0].figures
     assert figure.path.name == "rolling_eth_p.png" and "p, p+conformal, p+aci" in figure.caption
+
+
+# ------------------------------------------------------------------------------ bad input of +aci, before any work
+@pytest.fixture(scope="module")
+def short_eth(tmp_path_factory):
+    """Synthetic ETH/UCY whose ETH holds two walkers of 25 steps: 12 windows, none whose truth arrives in time."""
+    from toolkit.data.recordings import write_recording
+    from toolkit.data.synthetic import synthetic_recording, write_synthetic_data
+
+    root = write_synthetic_data(tmp_path_factory.mktemp("short_eth"), n_agents=8, n_steps=40)
+    write_recording(synthetic_recording(n_agents=2, n_steps=25, seed=5, name="biwi_eth", stagger=False),
+                    root / "all_data" / "biwi_eth.txt")
+    return root
+
+
+def invoke(*args):
+    from typer.testing import CliRunner
+
+    import cli
+
+    return CliRunner().invoke(cli.app, [str(a) for a in args])
+
+
+def refused_in_one_line(res, out, *words: str) -> str:
+    assert res.exit_code != 0
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in res.output, res.output
+    assert all(w in lines[0] for w in words), lines[0]
+    assert not out.exists() and not out.with_suffix(".runs").exists()  # before any job: nothing written
+    return lines[0]
+
+
+@pytest.mark.slow
+def test_aci_on_a_deterministic_predictor_is_one_line_naming_the_wrapped_name(short_eth, tmp_path):
+    out = tmp_path / "lb.csv"
+    res = invoke("compare", "--datasets", "zara1", "--protocol", "loo", "--predictors", "kalman-cv,cv+aci",
+                 "--data-dir", short_eth, "--out", out, "--backend", "inline", "--quiet")
+    refused_in_one_line(res, out, "cv+aci", "deterministic")
+
+
+@pytest.mark.parametrize("gamma", [0.0, 1.0, -0.5, 2.0, "fast"])
+def test_a_learning_rate_outside_0_1_is_refused_before_any_job(short_eth, tmp_path, gamma):
+    from toolkit.errors import ConfigError
+    from toolkit.experiments.compare import CompareConfig, build_jobs
+
+    config = CompareConfig(datasets=["zara1"], protocol="loo", predictors=["kalman-cv", "kalman-cv+aci"],
+                           data_dir=str(short_eth), quick=True, overrides={"gamma": gamma})
+    with pytest.raises(ConfigError, match=r"^zara1 under loo: kalman-cv\+aci: gamma \(the ACI learning rate\) must"):
+        build_jobs(config)
+    config.overrides = {"gamma": 0.05}
+    assert len(build_jobs(config)) == 2
+
+
+@pytest.mark.slow
+def test_a_scene_with_fewer_windows_than_the_delay_is_refused_before_any_job(short_eth, tmp_path):
+    out = tmp_path / "lb.csv"
+    res = invoke("compare", "--datasets", "zara1,eth", "--protocol", "loo", "--predictors",
+                 "kalman-cv,kalman-cv+aci", "--quick", "--data-dir", short_eth, "--out", out, "--backend", "inline",
+                 "--quiet")
+    line = refused_in_one_line(res, out, "eth under loo", "kalman-cv+aci", "none of the 12 test windows",
+                               "ACI could never update")
+    assert "zara1" not in line
+    # without the online wrapper the same short scene runs
+    res = invoke("compare", "--datasets", "zara1,eth", "--protocol", "loo", "--predictors",
+                 "kalman-cv,kalman-cv+conformal", "--quick", "--data-dir", short_eth, "--out", out, "--backend",
+                 "inline", "--quiet", "--bootstrap", "0")
+    assert res.exit_code == 0, res.output

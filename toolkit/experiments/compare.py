@@ -159,6 +159,13 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
             where = data_dir if c.source is None else (c.source.get("source") or c.label)
             raise DataError(f"{c.label} under {config.protocol} has {split.counts()} windows of "
                             f"{config.obs_len} + {config.pred_len} steps in {where}: nothing to train or test on")
+        for n in names:  # an online predictor's parameters and stream, before any job is built or fitted
+            check_stream = getattr(infos[n].factory, "check_stream", None)
+            if getattr(infos[n].factory, "online", False) and callable(check_stream):
+                try:
+                    check_stream(split.test, **config.overrides)
+                except ConfigError as exc:
+                    raise ConfigError(f"{c.label} under {config.protocol}: {exc}") from None
     plugins = tuple(str(Path(p).resolve()) if p.endswith(".py") or Path(p).is_file() else p for p in config.plugins)
     seeded_protocol = config.protocol == "random"
     specs = []

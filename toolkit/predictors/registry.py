@@ -608,6 +608,32 @@ class RecalibratedFactory:
         wrapper.name = f"{self.base}+{self.method}"
         return wrapper
 
+    def check_stream(self, test: Any, **params: Any) -> None:
+        """Refuse, before any predictor is built or fitted, what an online wrapper could not run on.
+
+        The wrapper's own parameters among ``params`` (``gamma``, ``window``,
+        ...) and the test windows ``test`` (with their futures) go to its
+        ``check_stream``, without making the inner predictor; offline
+        wrappers check nothing here.
+
+        Raises
+        ------
+        ConfigError
+            One line naming the predictor and the culprit: a learning rate
+            outside ``(0, 1)``, a window of known scores too small, or a
+            stream on which no truth arrives before the last forecast.
+        """
+        if not self.online or not callable(getattr(self.wrapper, "check_stream", None)):
+            return
+        name = f"{self.base}+{self.method}"
+        wrapper = self.wrapper(inner=None, **{k: v for k, v in params.items() if k in self._own})
+        wrapper.name = name
+        try:
+            wrapper.check_stream(test)
+        except ConfigError as exc:
+            text = str(exc)
+            raise ConfigError(text if text.startswith(f"{name}:") else f"{name}: {text}") from None
+
     def __repr__(self) -> str:
         return f"RecalibratedFactory({self.base!r}, {self.method!r})"
 
@@ -626,7 +652,8 @@ def recalibrated_factory(base_name: str, method: str) -> RecalibratedFactory:
         raise ConfigError(f"unknown recalibration {method!r}; known: {', '.join(RECALIBRATORS)}")
     info = get_predictor(base_name)
     if not info.probabilistic:
-        raise ConfigError(f"predictor {base_name!r} is deterministic: there is no uncertainty to recalibrate")
+        raise ConfigError(f"{base_name}+{method}: predictor {base_name!r} is deterministic: there is no uncertainty "
+                          f"to recalibrate (+{method} needs a forecast with a covariance or samples)")
     return RecalibratedFactory(info, method)
 
 
