@@ -169,6 +169,9 @@ def window_strata(split: Split, by: tuple[str, ...]) -> dict[str, np.ndarray]:
     if {"category", "difficulty"} & set(by):
         if test.neighbours is None:
             raise ConfigError(f"strata of {split.dataset} need test windows with neighbours")
+        if test.cut_short:
+            raise ConfigError(f"strata of {split.dataset} need whole test futures; the {split.windows!r} windows "
+                              "cut some short")
         reference = reference_forecast(split)
         if "category" in by:
             cats = trajectory_categories(test, reference)
