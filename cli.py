@@ -12,6 +12,7 @@ metrics. Run ``python cli.py --help``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import sys
 from pathlib import Path
@@ -337,6 +338,18 @@ Agents = Annotated[int, typer.Option(help="Walkers per file.")]
 Steps = Annotated[int, typer.Option(help="Steps per walker.")]
 
 
+def _tables_while_running(view: object) -> bool:
+    """Whether compare prints each dataset's table as soon as its jobs are done: for a person at a terminal.
+
+    Only the plain table view without intervals (an early table has none;
+    the intervals come with the final rows), and only when standard output is
+    a terminal: a pipe or a file gets the whole leaderboard at the end, as
+    before, in one piece.
+    """
+    isatty = getattr(sys.stdout, "isatty", None)
+    return view.fmt == "table" and not view.intervals and bool(isatty and isatty())
+
+
 def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
     """Logging to stderr, the progress display on or off, and the plug-ins loaded (after every option is checked)."""
     from toolkit.predictors.registry import load_plugin
@@ -461,8 +474,17 @@ def compare(
         plan = plan_grid([config], out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force)
         typer.echo(plan.describe())
         return
-    result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force)
-    typer.echo(render_leaderboard(result.rows, view))
+    shown: set[tuple[str, str]] = set()
+
+    def show_table(rows: list[dict]) -> None:  # the legend comes once, under the last table
+        typer.echo(render_leaderboard(rows, dataclasses.replace(view, legend=False)) + "\n")
+        shown.update((r["dataset"], r["protocol"]) for r in rows)
+
+    early = _tables_while_running(view)
+    result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force,
+                         on_table=show_table if early else None)
+    rest = [r for r in result.rows if (r["dataset"], r["protocol"]) not in shown]
+    typer.echo(render_leaderboard(rest, view) if rest else "")
     if baseline and view.fmt == "table":
         typer.echo("")
         typer.echo(render_baseline(result.baseline, width=view.width, color=view.color))

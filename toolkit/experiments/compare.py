@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import exclusive_lock
+from toolkit.data.datasets import MEAN_DATASET
 from toolkit.data.protocols import CARD_PROTOCOL, PROTOCOLS
 from toolkit.data.scenes import resolve_data_dir
 from toolkit.data.splits import SplitSettings, build_split
@@ -330,10 +332,56 @@ def plan_grid(
 def run_compare(
     config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
-    force: bool = False,
+    force: bool = False, on_table: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> CompareOutput:
     """Run the grid of one configuration; see :func:`run_grid` for the options and files written."""
-    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline, by=by, force=force)
+    return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline, by=by, force=force,
+                    on_table=on_table)
+
+
+def _table_key(dataset: str, protocol: str, tags: dict[str, Any]) -> tuple[str, str, str]:
+    return dataset, protocol, json.dumps(tags, sort_keys=True, default=str)
+
+
+def _tables_as_they_complete(
+    specs: list[JobSpec], run: RunOptions, by: tuple[str, ...], aggregate: AggregateOptions | None,
+    on_table: Callable[[list[dict[str, Any]]], None],
+) -> RunOptions:
+    """``run`` with an ``on_record`` that hands ``on_table`` each table's rows once all its jobs have a result.
+
+    A table is one dataset under one protocol and tags (as the printed
+    leaderboard groups rows); its rows are those :func:`aggregate_jobs` gives
+    for its jobs alone (the means over datasets left out), without bootstrap
+    intervals, so this costs means only. The values are the final
+    leaderboard's: a row depends on its own jobs only, and intervals are the
+    one thing left out. A failing ``on_table`` is logged, never the run's
+    failure.
+    """
+    tables: dict[tuple[str, str, str], list[str]] = {}
+    for s in specs:
+        keys = tables.setdefault(_table_key(s.dataset, s.protocol, dict(s.tag)), [])
+        if job_key(s) not in keys:
+            keys.append(job_key(s))
+    arrived: dict[str, JobResult] = {}
+    shown: set[tuple[str, str, str]] = set()
+    quick = AggregateOptions(n_resamples=0, level=(aggregate or AggregateOptions()).level)
+    earlier = run.on_record
+
+    def on_record(rec: JobResult) -> None:
+        if earlier is not None:
+            earlier(rec)
+        arrived[rec.key] = rec
+        for table, keys in tables.items():
+            if table in shown or not all(k in arrived for k in keys):
+                continue
+            shown.add(table)
+            try:
+                rows, _ = aggregate_jobs(stratified_jobs([arrived[k] for k in keys], by), quick)
+                on_table([r for r in rows if r["dataset"] != MEAN_DATASET])
+            except Exception as exc:  # noqa: BLE001 - an early table is a courtesy; the run goes on
+                log.warning("could not show the table of %s before the end of the run: %s", table[0], exc)
+
+    return replace(run, on_record=on_record)
 
 
 def run_grid(
@@ -345,6 +393,7 @@ def run_grid(
     baseline: str | None = None,
     by: tuple[str, ...] | str = (),
     force: bool = False,
+    on_table: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> CompareOutput:
     """Run the jobs of one or more configurations as one grid, then write the leaderboard files.
 
@@ -379,6 +428,11 @@ def run_grid(
     force : bool
         Replace a leaderboard at ``out`` even when it holds rows of another
         run (their records stay in the results store).
+    on_table : callable, optional
+        Called with the rows of each table (one dataset under one protocol
+        and tags) as soon as all its jobs have a result, while the others
+        run: the final rows' values without their bootstrap intervals (see
+        :func:`_tables_as_they_complete`).
     """
     by = check_by(by)
     cut = sorted({c.windows for c in configs if c.windows == "cvm"})
@@ -388,6 +442,8 @@ def run_grid(
     run = run or RunOptions()
     t0 = time.perf_counter()
     specs = _planned_jobs(configs, run, aggregate, baseline)
+    if on_table is not None:
+        run = _tables_as_they_complete(specs, run, by, aggregate, on_table)
     seconds = {"plan": time.perf_counter() - t0}
     paths = RunDirectory(out).for_new_run()
     started = time.time()

@@ -86,6 +86,9 @@ class ViewOptions:
     sort : str, optional
         Metric key rows are sorted by, best first (default: the first shown
         metric with a better side).
+    legend : bool
+        The ``table`` format's legend of the metrics and marks under the
+        tables (off for a table shown before the rest, whose legend follows).
     """
 
     fmt: str = "table"
@@ -94,6 +97,7 @@ class ViewOptions:
     width: int = 100
     color: bool = False
     sort: str | None = None
+    legend: bool = True
 
     def __post_init__(self) -> None:
         if self.fmt not in FORMATS:
@@ -379,14 +383,15 @@ def _render_table(groups: Sequence[Group], options: ViewOptions) -> str:
             console.print(_rich_table(g, chunk, options))
             console.print()
         shown.update({m.key: m for m in specs})
-    legend = Table.grid(padding=(0, 2))
-    legend.add_column(no_wrap=True, style="bold")
-    legend.add_column(overflow="fold")
-    for key, text in metric_legend([m for m in COLUMN_METRICS if m.key in shown]):
-        legend.add_row(key, text)
-    console.print(legend)
-    for note in notes(options.intervals, compact=True, online=_any_online(groups)):
-        console.print(Text(note, style="dim"))
+    if options.legend:
+        legend = Table.grid(padding=(0, 2))
+        legend.add_column(no_wrap=True, style="bold")
+        legend.add_column(overflow="fold")
+        for key, text in metric_legend([m for m in COLUMN_METRICS if m.key in shown]):
+            legend.add_row(key, text)
+        console.print(legend)
+        for note in notes(options.intervals, compact=True, online=_any_online(groups)):
+            console.print(Text(note, style="dim"))
     for line in failures(groups):
         console.print(Text(line, style="red"))
     return "\n".join(line.rstrip() for line in buf.getvalue().rstrip().splitlines())
