@@ -14,6 +14,18 @@
     with a shared kernel for all ``2 * pred_len`` outputs, trained on a
     seeded subset of the training windows.
 
+Speed units (``speed_norm=True``, off by default)
+    Both can learn and forecast in units of each window's speed scale, its
+    mean observed step length floored at :data:`toolkit.speed.SPEED_FLOOR`
+    (:func:`toolkit.speed.speed_scale`): ``gp-regression`` divides its inputs
+    and outputs (positions relative to the last observation) by it,
+    ``gp-time`` its centred series when learning the kernel; the forecast's
+    means are mapped back by the scale and its covariances by its square, so
+    walkers twice as fast get twice the offsets and four times the
+    covariances. For a given kernel ``gp-time``'s means are linear in the
+    observed positions: the option changes them only through the kernel it
+    learns in those units, and scales its spreads.
+
 Both forecast future *measurements*: the learned white-noise level is part
 of each step's variance. Covariances are diagonal per step and cleaned to
 symmetric positive definite.
@@ -65,6 +77,7 @@ from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.gaussian import correlation_matrix, diagonal_covariance, symmetrise
 from toolkit.predictors.base import BasePredictor
+from toolkit.speed import speed_scale
 from toolkit.windows import Windows
 
 __all__ = ["GPTime", "GPRegression", "time_kernel", "regression_kernel", "kernel_hyperparameters",
@@ -316,6 +329,10 @@ class GPTime(BasePredictor):
     n_restarts : int
         Extra optimiser starts (seeded) of scikit-learn.
     seed : int
+    speed_norm : bool
+        Learn the kernel on series in units of each window's speed scale and
+        multiply the forecast's covariances by its square (see the module
+        docstring; default False).
     """
 
     probabilistic = True
@@ -323,11 +340,13 @@ class GPTime(BasePredictor):
     quick_params: dict[str, Any] = {"n_hyper_windows": 300}
     tiny_params: dict[str, Any] = {"n_hyper_windows": 60}
 
-    def __init__(self, n_hyper_windows: int = 1000, hyper_data: str = "window", n_restarts: int = 0, seed: int = 0):
+    def __init__(self, n_hyper_windows: int = 1000, hyper_data: str = "window", n_restarts: int = 0, seed: int = 0,
+                 speed_norm: bool = False):
         self.n_hyper_windows = n_hyper_windows
         self.hyper_data = hyper_data
         self.n_restarts = n_restarts
         self.seed = seed
+        self.speed_norm = speed_norm
 
     def _fit(self, train: Windows, val: Windows | None) -> None:
         if int(self.n_hyper_windows) < 1:
@@ -342,7 +361,10 @@ class GPTime(BasePredictor):
         if self.hyper_data == "window":
             times = np.vstack([times, _future_times(train.obs_len, train.pred_len, train.dt)])
             series = np.concatenate([obs, train.future[idx]], axis=1)
-        targets = (series - centre[:, None]).transpose(1, 0, 2).reshape(series.shape[1], -1)
+        centred = series - centre[:, None]
+        if self.speed_norm:
+            centred = centred / speed_scale(obs, train.dt)[:, None, None]
+        targets = centred.transpose(1, 0, 2).reshape(series.shape[1], -1)
         gpr = GaussianProcessRegressor(
             kernel=time_kernel(), alpha=JITTER, normalize_y=False,
             n_restarts_optimizer=int(self.n_restarts), random_state=int(self.seed),
@@ -377,6 +399,8 @@ class GPTime(BasePredictor):
         mean = centre[:, None] + np.einsum("ht,nta->nha", weights, obs.obs - centre[:, None])
         cov = diagonal_covariance(variance, variance)
         cov = np.broadcast_to(cov, (len(obs),) + cov.shape).copy()
+        if self.speed_norm:  # the kernel's variances are of series in speed units
+            cov *= (speed_scale(obs.obs, obs.dt) ** 2)[:, None, None, None]
         corr = correlation_matrix(gp_time_joint(self._kernel, obs.obs_len, horizon, float(obs.dt)))
         return Forecast(mean=mean, cov=cov, joint_cov=axis_joint(corr, corr, cov))
 
@@ -450,6 +474,11 @@ class GPRegression(BasePredictor):
         Joint covariance between steps: the per-axis coregionalisation
         estimate or none (see the module docstring); per-step covariances are
         the same either way.
+    speed_norm : bool
+        Inputs and outputs in units of each window's speed scale (its mean
+        observed step length, floored at :data:`toolkit.speed.SPEED_FLOOR`);
+        the forecast's means are multiplied back by the scale, its
+        covariances by its square (default False).
     """
 
     probabilistic = True
@@ -465,6 +494,7 @@ class GPRegression(BasePredictor):
         batch_size: int = 4096,
         seed: int = 0,
         step_correlation: str = "coregional",
+        speed_norm: bool = False,
     ):
         self.n_train_windows = n_train_windows
         self.n_hyper_windows = n_hyper_windows
@@ -472,6 +502,7 @@ class GPRegression(BasePredictor):
         self.batch_size = batch_size
         self.seed = seed
         self.step_correlation = step_correlation
+        self.speed_norm = speed_norm
 
     def _fit(self, train: Windows, val: Windows | None) -> None:
         for what in ("n_train_windows", "n_hyper_windows", "batch_size"):
@@ -487,6 +518,9 @@ class GPRegression(BasePredictor):
         train_idx = np.sort(order[: int(self.n_train_windows)])
         inputs = _relative_inputs(train.obs)
         outputs = (train.future - train.obs[:, -1:]).reshape(len(train), -1)
+        if self.speed_norm:
+            scale = speed_scale(train.obs, train.dt)[:, None]
+            inputs, outputs = inputs / scale, outputs / scale
         y = outputs[hyper_idx]
         y = (y - y.mean(axis=0)) / np.where(y.std(axis=0) > 0, y.std(axis=0), 1.0)  # as normalize_y
         kernel, lml = fit_shared_kernel(regression_kernel(), inputs[hyper_idx], y, max_iter=int(self.max_iter))
@@ -536,6 +570,8 @@ class GPRegression(BasePredictor):
             raise ConfigError(f"{self.name}: trained at dt={self.dt_} s, got windows at dt={obs.dt} s")
         n = len(obs)
         inputs = _relative_inputs(obs.obs)
+        scale = speed_scale(obs.obs, obs.dt) if self.speed_norm else np.ones(n)
+        inputs = inputs / scale[:, None]
         mean = np.empty((n, self.pred_len_ * 2))
         std = np.empty((n, self.pred_len_ * 2))
         step = int(self.batch_size)
@@ -543,8 +579,8 @@ class GPRegression(BasePredictor):
             m, s = self._gpr.predict(inputs[start:start + step], return_std=True)
             mean[start:start + step] = m.reshape(-1, self.pred_len_ * 2)
             std[start:start + step] = s.reshape(-1, self.pred_len_ * 2)
-        mean = mean.reshape(n, self.pred_len_, 2)[:, :horizon] + obs.obs[:, -1:]
-        var = np.clip(std.reshape(n, self.pred_len_, 2)[:, :horizon] ** 2, JITTER, None)
+        mean = mean.reshape(n, self.pred_len_, 2)[:, :horizon] * scale[:, None, None] + obs.obs[:, -1:]
+        var = np.clip(std.reshape(n, self.pred_len_, 2)[:, :horizon] ** 2, JITTER, None) * scale[:, None, None] ** 2
         cov = diagonal_covariance(var[..., 0], var[..., 1])
         if self.step_correlation == "independent":
             corr_x = corr_y = np.eye(horizon)

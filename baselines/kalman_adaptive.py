@@ -52,6 +52,7 @@ from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.gaussian import neg_log_density_pd
 from toolkit.predictors.base import BasePredictor
+from toolkit.speed import observed_speed
 from toolkit.windows import Windows
 
 __all__ = ["KalmanAdaptive", "observed_speed", "adaptive_forecast"]
@@ -60,24 +61,6 @@ log = logging.getLogger(__name__)
 
 #: Bounds of the learned speed coefficient (1/s; learning works on its logarithm).
 LEARN_BOUNDS_PER_SPEED = (1e-5, 10.0)
-
-
-def observed_speed(obs: np.ndarray, dt: float) -> np.ndarray:
-    """Mean backward-difference speed of each window's observed steps.
-
-    Parameters
-    ----------
-    obs : ndarray, shape (n, obs_len, 2)
-    dt : float
-        Seconds per step.
-
-    Returns
-    -------
-    ndarray, shape (n,)
-        m/s.
-    """
-    steps = np.linalg.norm(np.diff(obs, axis=1), axis=-1)
-    return steps.mean(axis=1) / float(dt)
 
 
 def adaptive_forecast(

@@ -98,6 +98,7 @@ from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.devices import resolve_device
+from toolkit.speed import SPEED_FLOOR
 from toolkit.windows import Windows
 
 __all__ = [
@@ -198,6 +199,16 @@ class NetworkPredictor(BasePredictor):
         Targets as corrections to the constant-velocity extrapolation of the
         last observed step (default False; not in the paper); see
         :mod:`bayes.training`.
+    speed_norm : bool
+        Speed-equivariant forecasting (default False; not in the paper):
+        each window's positions relative to its last observation, its
+        velocities and its targets are divided by its mean observed step
+        length, floored at :data:`toolkit.speed.SPEED_FLOOR` (0.2 m/s times
+        ``dt``); the network predicts in those units, and the forecast's
+        means (samples, MC passes) are multiplied back by that scale and its
+        covariances (per step and joint) by its square. Needs
+        ``relative=True``; combines with ``cv_residual``. Off, it leaves the
+        cache key as it was; on, the key holds it and the floor.
     seed : int
         Training seed: initial weights, batch order, dropout masks.
     retrain : bool
@@ -256,6 +267,7 @@ class NetworkPredictor(BasePredictor):
         lr_factor: float = 0.5,
         relative: bool = True,
         cv_residual: bool = False,
+        speed_norm: bool = False,
         seed: int = 0,
         retrain: bool = False,
         cache_dir: str | None = None,
@@ -327,6 +339,10 @@ class NetworkPredictor(BasePredictor):
                 params["ensemble_revision"] = TRAINING_REVISION[self.arch]
         if self.compile:
             params["compile"] = True
+        # speed units: off, the key is the one it was before the option existed; on, it holds the floor too
+        if params.pop("speed_norm", False):
+            params["speed_norm"] = True
+            params["speed_floor"] = SPEED_FLOOR
         return params
 
     def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryNet | Ensemble:
@@ -368,6 +384,9 @@ class NetworkPredictor(BasePredictor):
             self._check_laplace()
         if len(train) == 0:
             raise ConfigError(f"{self.name}: no training windows")
+        if self.speed_norm and not self.relative:
+            raise ConfigError(f"{self.name}: speed_norm needs relative=True (speed units are of positions relative "
+                              f"to the last observation)")
         if val is not None and len(val) > 0 and (val.future is None or val.obs_len != train.obs_len
                                                  or val.pred_len != train.pred_len):
             raise ConfigError(
@@ -458,7 +477,8 @@ class NetworkPredictor(BasePredictor):
     def _train(self, train: Windows, val: Windows | None, key: str) -> cache.CacheEntry:
         if val is None or len(val) == 0:
             train, val = holdout_validation(train, int(self.seed))
-        normaliser = Normaliser.fit(train, relative=bool(self.relative), cv_residual=bool(self.cv_residual))
+        normaliser = Normaliser.fit(train, relative=bool(self.relative), cv_residual=bool(self.cv_residual),
+                                    speed_norm=bool(self.speed_norm))
         net = self._new_network(train.obs_len, train.pred_len).to(self.device_)
         x_val = normaliser.inputs(val) if len(val) else None
         y_val = normaliser.targets(val) if len(val) else None
@@ -491,8 +511,10 @@ class NetworkPredictor(BasePredictor):
             net = self._new_network(int(meta["obs_len"]), int(meta["pred_len"]))
             net.load_state_dict(entry.state_dict, strict=True)
             normaliser = Normaliser.from_dict(meta["normaliser"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        except (KeyError, TypeError, ValueError, RuntimeError, ConfigError) as exc:
             log.debug("cache entry %s rejected: %s", entry.key, exc)
+            return False
+        if normaliser.speed_norm != bool(self.speed_norm):
             return False
         net.to(self.device_).eval()
         self.net_ = net
@@ -531,7 +553,7 @@ class NetworkPredictor(BasePredictor):
         if self.gaussian:
             mean, cov = self._gaussian_to_world(_batched(self.net_, x), obs)
             return Forecast(mean=mean[:, :horizon], cov=cov[:, :horizon])
-        mean = self.normaliser_.to_world(_batched(self.net_, x), obs.obs)[:, :horizon]
+        mean = self.normaliser_.to_world(_batched(self.net_, x), obs.obs, obs.dt)[:, :horizon]
         return Forecast(mean=mean)
 
     def _ensemble_forecast(self, x: torch.Tensor, obs: Windows, horizon: int, seed: int) -> Forecast:
@@ -553,15 +575,16 @@ class NetworkPredictor(BasePredictor):
             self.net_.p = trained_p
         if self.gaussian:
             return self._mixture(raw, obs, horizon, seed)
-        return Forecast.from_samples(self.normaliser_.to_world(raw, obs.obs)[:, :, :horizon])
+        return Forecast.from_samples(self.normaliser_.to_world(raw, obs.obs, obs.dt)[:, :, :horizon])
 
     def _laplace_forecast(self, x: torch.Tensor, obs: Windows, horizon: int) -> Forecast:
         """The GLM predictive of the Laplace variant: mean and joint covariance of the path, in metres."""
         mean, joint = self.laplace_.predict(x)
-        # positions are target_std * output + shift per step and axis: the covariance scales by the stds
+        # positions are s * target_std * output + shift per step and axis (s: the window's speed scale under
+        # speed_norm, else 1): the covariance scales by the stds and by s^2
         std = np.tile(np.asarray(self.normaliser_.target_std, dtype=np.float64), self.pred_len_)
-        joint = joint * std[:, None] * std[None, :]
-        return Forecast(mean=self.normaliser_.to_world(mean, obs.obs)[:, :horizon],
+        joint = joint * std[:, None] * std[None, :] * self.normaliser_.scale_squared(obs.obs, obs.dt)[:, None, None]
+        return Forecast(mean=self.normaliser_.to_world(mean, obs.obs, obs.dt)[:, :horizon],
                         joint_cov=joint[:, :2 * horizon, :2 * horizon])
 
     def _gaussian_to_world(self, raw: np.ndarray, obs: Windows) -> tuple[np.ndarray, np.ndarray]:
@@ -571,7 +594,8 @@ class NetworkPredictor(BasePredictor):
         """
         mean, chol = gaussian_parameters(torch.from_numpy(np.ascontiguousarray(raw)))
         cov = (chol @ chol.transpose(-1, -2)).double().numpy()
-        return self.normaliser_.to_world(mean.numpy(), obs.obs), self.normaliser_.cov_to_world(cov)
+        return (self.normaliser_.to_world(mean.numpy(), obs.obs, obs.dt),
+                self.normaliser_.cov_to_world(cov, obs.obs, obs.dt))
 
     def _mixture(self, raw: np.ndarray, obs: Windows, horizon: int, seed: int) -> Forecast:
         """The mixture forecast of Gaussian components ``raw`` ``(n, n_components, pred_len, 5)``."""
@@ -676,7 +700,7 @@ class LSTMPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir, device, compile
+    cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 
@@ -708,7 +732,7 @@ class CNNPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir, device, compile
+    cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 
@@ -744,7 +768,7 @@ class CNNLSTMPredictor(NetworkPredictor):
     ----------------
     dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
     lr_patience, lr_factor, relative,
-    cv_residual, seed, retrain, cache_dir, device, compile
+    cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
 

@@ -12,6 +12,15 @@ Representation (``relative=True``, the default)
     the last observed step, so the network learns corrections to constant
     velocity; this helps where the training pedestrians walk at other
     speeds than the test ones (ETH under ``within``).
+    With ``speed_norm=True`` (off by default, not in the paper; needs
+    ``relative``) every window's positions relative to its last observation,
+    its velocity features and its targets are divided by the window's speed
+    scale, its mean observed step length floored at
+    :data:`toolkit.speed.SPEED_FLOOR` (:func:`toolkit.speed.speed_scale`), so
+    the network sees and predicts motion in "mean observed steps" and a
+    window walked twice as fast gets twice the offsets and four times the
+    covariances. It combines with ``cv_residual`` (the constant-velocity
+    extrapolation is taken in the same units).
     Either way, every input channel and every target channel is standardised
     with the mean and standard deviation of the *training* windows.
 
@@ -54,6 +63,7 @@ from bayes.models import TrajectoryNet, gaussian_parameters
 from toolkit.data.protocols import split_by_agent
 from toolkit.errors import ConfigError
 from toolkit.progress import report_phase
+from toolkit.speed import SPEED_FLOOR, speed_scale
 from toolkit.windows import Windows
 
 __all__ = [
@@ -92,6 +102,12 @@ class Normaliser:
         Per-channel statistics of the targets.
     cv_residual : bool
         Targets relative to the constant-velocity extrapolation.
+    speed_norm : bool
+        Positions, velocities and targets in units of each window's speed
+        scale (:func:`toolkit.speed.speed_scale`); needs ``relative``.
+    speed_floor : float
+        The floor (m/s) of that scale, :data:`toolkit.speed.SPEED_FLOOR` when
+        fitted; kept with the statistics so a stored model keeps its units.
     """
 
     relative: bool
@@ -100,25 +116,39 @@ class Normaliser:
     target_mean: np.ndarray
     target_std: np.ndarray
     cv_residual: bool = False
+    speed_norm: bool = False
+    speed_floor: float = SPEED_FLOOR
+
+    def __post_init__(self) -> None:
+        if self.speed_norm and not self.relative:
+            raise ConfigError("speed_norm needs relative=True: the speed units are of positions relative to "
+                              "the last observation")
 
     # ------------------------------------------------------------- building
     @classmethod
-    def fit(cls, train: Windows, relative: bool = True, cv_residual: bool = False) -> Normaliser:
+    def fit(cls, train: Windows, relative: bool = True, cv_residual: bool = False,
+            speed_norm: bool = False) -> Normaliser:
         """Statistics of training windows (with futures).
 
         Parameters
         ----------
         train : Windows
             ``(n, obs_len, 2)`` observed and ``(n, pred_len, 2)`` future positions, ``n >= 1``.
-        relative, cv_residual : bool
+        relative, cv_residual, speed_norm : bool
         """
         if len(train) == 0 or train.future is None:
             raise ConfigError("normalisation needs at least one training window with its future")
-        feats = _raw_features(train, relative)
-        targets = _raw_targets(train.obs, train.future, relative, cv_residual)
+        if speed_norm and not relative:
+            raise ConfigError("speed_norm needs relative=True: the speed units are of positions relative to "
+                              "the last observation")
+        scale = speed_scale(train.obs, train.dt) if speed_norm else None
+        feats = _raw_features(train, relative, scale)
+        targets = _raw_targets(train.obs, train.future, relative, cv_residual, scale)
         return cls(
             relative=bool(relative),
             cv_residual=bool(cv_residual),
+            speed_norm=bool(speed_norm),
+            speed_floor=SPEED_FLOOR,
             feature_mean=feats.reshape(-1, feats.shape[-1]).mean(axis=0),
             feature_std=np.maximum(feats.reshape(-1, feats.shape[-1]).std(axis=0), _MIN_STD),
             target_mean=targets.reshape(-1, 2).mean(axis=0),
@@ -126,8 +156,11 @@ class Normaliser:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able form (lists of floats)."""
-        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(self).items()}
+        """JSON-able form (lists of floats); the speed fields only when ``speed_norm`` is on."""
+        out = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(self).items()}
+        if not self.speed_norm:
+            del out["speed_norm"], out["speed_floor"]
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Normaliser:
@@ -139,20 +172,42 @@ class Normaliser:
             target_mean=np.asarray(data["target_mean"], dtype=np.float64),
             target_std=np.asarray(data["target_std"], dtype=np.float64),
             cv_residual=bool(data.get("cv_residual", False)),
+            speed_norm=bool(data.get("speed_norm", False)),
+            speed_floor=float(data.get("speed_floor", SPEED_FLOOR)),
         )
 
     # ------------------------------------------------------------- mapping
+    def window_scale(self, obs: np.ndarray, dt: float) -> np.ndarray | None:
+        """Speed scale (m) of each window, ``(n,)``, under ``speed_norm``; ``None`` without it.
+
+        Parameters
+        ----------
+        obs : ndarray, shape (n, obs_len, 2)
+        dt : float
+            Seconds per step of the windows.
+        """
+        return speed_scale(obs, dt, self.speed_floor) if self.speed_norm else None
+
     def inputs(self, windows: Windows) -> torch.Tensor:
         """Standardised input features, float32 tensor of shape ``(n, obs_len, 4)``."""
-        feats = (_raw_features(windows, self.relative) - self.feature_mean) / self.feature_std
+        raw = _raw_features(windows, self.relative, self.window_scale(windows.obs, windows.dt))
+        feats = (raw - self.feature_mean) / self.feature_std
         return torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32))
 
     def targets(self, windows: Windows) -> torch.Tensor:
         """Standardised targets, float32 tensor of shape ``(n, pred_len, 2)``."""
-        raw = _raw_targets(windows.obs, windows.future, self.relative, self.cv_residual)
+        raw = _raw_targets(windows.obs, windows.future, self.relative, self.cv_residual,
+                           self.window_scale(windows.obs, windows.dt))
         return torch.from_numpy(np.ascontiguousarray((raw - self.target_mean) / self.target_std, dtype=np.float32))
 
-    def to_world(self, outputs: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    def _scale_of(self, obs: np.ndarray, dt: float | None, what: str) -> np.ndarray | None:
+        if not self.speed_norm:
+            return None
+        if dt is None:
+            raise ConfigError(f"{what}: a speed-normalised model needs the windows' dt to map back to metres")
+        return speed_scale(obs, dt, self.speed_floor)
+
+    def to_world(self, outputs: np.ndarray, obs: np.ndarray, dt: float | None = None) -> np.ndarray:
         """Network outputs back to positions in metres.
 
         Parameters
@@ -162,12 +217,19 @@ class Normaliser:
             axes (e.g. MC passes) are broadcast.
         obs : ndarray, shape (n, obs_len, 2)
             Observed positions of the same windows.
+        dt : float, optional
+            Seconds per step of the windows; needed under ``speed_norm``
+            (the outputs are in units of each window's speed scale).
 
         Returns
         -------
         ndarray, same shape as ``outputs``, float64
         """
         world = np.asarray(outputs, dtype=np.float64) * self.target_std + self.target_mean
+        scale = self._scale_of(obs, dt, "to_world")
+        if scale is not None:
+            # speed units: the targets are the relative (or constant-velocity residual) offsets over the scale
+            world = world * scale.reshape(-1, *([1] * (world.ndim - 1)))
         if self.cv_residual:
             base = _cv_extrapolation(obs, world.shape[-2])
             return world + base.reshape(base.shape[0], *([1] * (world.ndim - 3)), *base.shape[1:])
@@ -176,30 +238,54 @@ class Normaliser:
             world = world + last.reshape(last.shape[0], *([1] * (world.ndim - 2)), 2)
         return world
 
-    def cov_to_world(self, cov: np.ndarray) -> np.ndarray:
+    def cov_to_world(self, cov: np.ndarray, obs: np.ndarray | None = None, dt: float | None = None) -> np.ndarray:
         """Covariances of standardised outputs as covariances in square metres.
 
-        Positions are ``target_std * output + shift``, so a covariance ``C``
-        of the outputs is ``D C D`` in the world, ``D = diag(target_std)``
-        (the shift, relative or constant-velocity, adds nothing).
+        Positions are ``s * (target_std * output + shift)`` (``s`` = 1, or
+        the window's speed scale under ``speed_norm``), so a covariance
+        ``C`` of the outputs is ``s^2 D C D`` in the world,
+        ``D = diag(target_std)`` (the shift, relative or constant-velocity,
+        adds nothing).
 
         Parameters
         ----------
-        cov : ndarray, shape (..., 2, 2)
+        cov : ndarray, shape (n, ..., 2, 2)
+            With the window axis first when ``speed_norm`` is on.
+        obs : ndarray, shape (n, obs_len, 2), optional
+        dt : float, optional
+            The windows and their step (s); needed under ``speed_norm``.
 
         Returns
         -------
         ndarray, same shape, float64
         """
         std = np.asarray(self.target_std, dtype=np.float64)
-        return np.asarray(cov, dtype=np.float64) * std[:, None] * std[None, :]
+        world = np.asarray(cov, dtype=np.float64) * std[:, None] * std[None, :]
+        if self.speed_norm:
+            if obs is None:
+                raise ConfigError("cov_to_world: a speed-normalised model needs the windows to map back to metres")
+            scale = self._scale_of(obs, dt, "cov_to_world")
+            world = world * (scale ** 2).reshape(-1, *([1] * (world.ndim - 1)))
+        return world
+
+    def scale_squared(self, obs: np.ndarray, dt: float) -> np.ndarray:
+        """``s^2`` per window ``(n,)``: the factor of covariances in the world (ones without ``speed_norm``)."""
+        scale = self._scale_of(obs, dt, "scale_squared")
+        return np.ones(len(obs)) if scale is None else scale ** 2
 
 
-def _raw_features(windows: Windows, relative: bool) -> np.ndarray:
+def _raw_features(windows: Windows, relative: bool, scale: np.ndarray | None = None) -> np.ndarray:
+    """Features ``(n, obs_len, 4)``; positions relative to the last one, all four divided by ``scale`` ``(n,)``.
+
+    The velocity features are linear in the positions, so dividing them by
+    the scale gives the features of the scaled track.
+    """
     feats = windows.features()
     if relative:
         feats = feats.copy()
         feats[:, :, :2] -= windows.obs[:, -1:, :]
+    if scale is not None:
+        feats = feats / scale[:, None, None]
     return feats
 
 
@@ -209,12 +295,21 @@ def _cv_extrapolation(obs: np.ndarray, steps: int) -> np.ndarray:
     return obs[:, -1:, :] + step[:, None, :] * np.arange(1, steps + 1)[None, :, None]
 
 
-def _raw_targets(obs: np.ndarray, future: np.ndarray | None, relative: bool, cv_residual: bool = False) -> np.ndarray:
+def _raw_targets(obs: np.ndarray, future: np.ndarray | None, relative: bool, cv_residual: bool = False,
+                 scale: np.ndarray | None = None) -> np.ndarray:
+    """Targets ``(n, pred_len, 2)``: relative, absolute or constant-velocity residuals; divided by ``scale`` ``(n,)``.
+
+    With a scale the targets are relative by definition (``relative`` must be
+    True), and the constant-velocity residual of the scaled track is the
+    scaled residual.
+    """
     if future is None:
         raise ConfigError("targets need windows with their futures")
     if cv_residual:
-        return future - _cv_extrapolation(obs, future.shape[1])
-    return future - obs[:, -1:, :] if relative else np.array(future, dtype=np.float64)
+        targets = future - _cv_extrapolation(obs, future.shape[1])
+    else:
+        targets = future - obs[:, -1:, :] if relative else np.array(future, dtype=np.float64)
+    return targets if scale is None else targets / scale[:, None, None]
 
 
 # ----------------------------------------------------------------- splitting

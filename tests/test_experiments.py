@@ -97,6 +97,25 @@ def test_cv_residual_sweep_under_loo_parses_booleans_and_trains_one_model_per_va
     assert_real_png(out.parent / "sweep.figures" / "sweep_cv_residual_ade_fde.png")
 
 
+def test_speed_norm_sweep_of_a_network_and_the_gp_reads_booleans_and_changes_their_forecasts(
+        tmp_path: Path, synthetic) -> None:
+    out = tmp_path / "sweep.csv"
+    res = run_cli("sweep", "--param", "speed_norm", "--values", "false,true", "--predictors", "cnn-het,gp-regression",
+                  "--datasets", "zara1", "--data-dir", synthetic["data"], "--cache-dir", synthetic["cache"],
+                  "--out", str(out), *TINY)
+    assert res.returncode == 0, res.stderr
+    rows = pd.read_csv(out)
+    rows = rows[rows["dataset"] != "mean"]
+    assert len(rows) == 4
+    for _, r in rows.iterrows():
+        assert json.loads(r["params"])["speed_norm"] is (str(r["sweep_value"]).lower() == "true")
+    for name in ("cnn-het", "gp-regression"):
+        mine = rows[rows["predictor"] == name]
+        assert mine["nll"].nunique() == 2, name  # the option changes the forecast
+    keys = {json.loads(r["fit_info"])["cache_key"] for _, r in rows[rows["predictor"] == "cnn-het"].iterrows()}
+    assert len(keys) == 2
+
+
 def test_inference_only_dropout_sweep_shares_one_model(tmp_path: Path, synthetic) -> None:
     out = tmp_path / "inf.csv"
     res = run_cli("sweep", "--param", "dropout", "--values", "0.1,0.5", "--inference-only", "--predictors", "cnn-mc",

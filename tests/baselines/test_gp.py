@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -21,7 +22,9 @@ from baselines.gp import (
 from toolkit.data.cutting import track_windows
 from toolkit.data.synthetic import synthetic_recording
 from toolkit.errors import ConfigError
+from toolkit.predictors.conformance import check_predictor
 from toolkit.predictors.registry import create_predictor
+from toolkit.speed import SPEED_FLOOR, observed_speed
 
 
 def _split_by_agent(windows, n_test_agents):
@@ -126,3 +129,43 @@ def test_noise_free_straight_walkers_are_forecast_exactly(name, straight_split):
     forecast.check()
     ade = np.linalg.norm(forecast.mean - test.future, axis=-1).mean()
     assert ade < 0.01
+
+
+def _faster(windows, factor):
+    """The same paths walked ``factor`` times as fast (offsets from the last observation times ``factor``)."""
+    last = windows.obs[:, -1:]
+    return replace(windows, obs=last + factor * (windows.obs - last), future=None, neighbours=None)
+
+
+@pytest.mark.parametrize("cls", [GPRegression, GPTime])
+def test_speed_norm_forecasts_twice_the_offsets_and_four_times_the_covariances_at_twice_the_speed(cls, noisy_split):
+    train, test = noisy_split
+    sizes = {"n_train_windows": 120, "n_hyper_windows": 60} if cls is GPRegression else {"n_hyper_windows": 60}
+    model = cls(speed_norm=True, **sizes).fit(train)
+    obs = test.observed()
+    assert np.all(observed_speed(obs.obs, obs.dt) > SPEED_FLOOR)
+    slow, fast = model.predict(obs, 12), model.predict(_faster(obs, 2.0), 12)
+    last = obs.obs[:, -1:]
+    np.testing.assert_allclose(fast.mean - last, 2.0 * (slow.mean - last), rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(fast.cov, 4.0 * slow.cov, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(fast.joint_cov, 4.0 * slow.joint_cov, rtol=1e-6, atol=1e-12)
+    # without it the spread is the same at any speed (gp-time) or not four times (gp-regression)
+    plain = cls(**sizes).fit(train)
+    assert not np.allclose(plain.predict(_faster(obs, 2.0), 12).cov, 4.0 * plain.predict(obs, 12).cov, rtol=0.05)
+    # a standing walker gets the floor's scale and a finite forecast
+    standing = replace(obs, obs=np.repeat(last, obs.obs_len, axis=1))
+    f = model.predict(standing, 12)
+    assert np.all(np.isfinite(f.mean)) and np.all(np.isfinite(f.cov)) and np.all(f.cov[..., 0, 0] > 0)
+
+
+def test_speed_norm_is_a_parameter_of_both_and_off_by_default():
+    for name in ("gp-regression", "gp-time"):
+        p = create_predictor(name, tiny=True)
+        assert p.get_params()["speed_norm"] is False
+        assert create_predictor(name, tiny=True, overrides={"speed_norm": True}).get_params()["speed_norm"] is True
+
+
+@pytest.mark.slow
+def test_speed_normalised_gp_regression_passes_the_conformance_suite():
+    result = check_predictor(lambda: create_predictor("gp-regression", tiny=True, overrides={"speed_norm": True}))
+    assert result.passed, result.format()

@@ -202,7 +202,8 @@ def test_the_signature_lists_every_parameter_once():
     params = {k: v for k, v in params.items() if k != "self"}
     assert list(params)[:4] == ["filters", "kernel_size", "pool_size", "head"]
     assert {"dropout", "mc", "mc_samples", "inference_dropout", "epochs", "cache_dir"} <= set(params)
-    assert len(params) == len(set(params)) == 4 + 22  # with the Laplace variant's laplace and laplace_hessian
+    # with the Laplace variant's laplace and laplace_hessian, and speed_norm
+    assert len(params) == len(set(params)) == 4 + 23
     assert list(params)[-2:] == ["device", "compile"] and CNNPredictor.runtime_params == ("device", "compile")
     assert CNNPredictor.param_names() == CNNPredictor.param_names(mc=False)
     assert set(CNNPredictor.param_names(mc=True)) - set(CNNPredictor.param_names()) == {"mc_samples",
@@ -215,7 +216,7 @@ def test_the_signature_lists_every_parameter_once():
 def test_the_params_recorded_per_row_are_those_of_before():
     """The deterministic variant reports no MC-only parameter, neither variant reports ``mc``."""
     common = ["batch_size", "cache_dir", "cv_residual", "dropout", "epochs", "lr", "lr_factor", "lr_patience",
-              "patience", "relative", "retrain", "seed"]
+              "patience", "relative", "retrain", "seed", "speed_norm"]
     own = {"lstm": ["hidden_size"], "cnn": ["filters", "head", "kernel_size", "pool_size"],
            "cnn-lstm": ["filters", "hidden_size", "kernel_size"]}
     for arch, names in own.items():

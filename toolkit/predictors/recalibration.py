@@ -75,6 +75,7 @@ from toolkit.predictors.online import (
     delayed_aci_thresholds,
     stream_schedule,
 )
+from toolkit.speed import observed_speed
 from toolkit.windows import Windows
 
 __all__ = [
@@ -521,8 +522,7 @@ def mean_observed_speed(windows: Windows) -> np.ndarray:
     -------
     ndarray, shape (n,)
     """
-    steps = np.linalg.norm(np.diff(np.asarray(windows.obs, dtype=np.float64), axis=1), axis=-1)
-    return steps.mean(axis=1) / float(windows.dt)
+    return observed_speed(windows.obs, windows.dt)
 
 
 def min_bin_windows(coverage: float) -> int:
