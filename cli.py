@@ -720,8 +720,11 @@ def data_download(data_dir: DataDir = None, quiet: Quiet = False) -> None:
 
 @data_app.command("info")
 def data_info(data_dir: DataDir = None) -> None:
-    """Say where the data is and whether every file matches its checksum; exit 1 when one does not."""
-    from toolkit.data.scenes import locate_data, verify_data
+    """Say where the data is, whether every file matches its checksum (exit 1 when one does not) and how fast
+    each scene walks at its assumed time step."""
+    from toolkit.data.scene_speeds import scene_speed
+    from toolkit.data.scenes import SCENES, locate_data, verify_data
+    from toolkit.errors import DataError, DataMissingError
 
     location = locate_data(data_dir)
     status = verify_data(location.path)
@@ -730,6 +733,15 @@ def data_info(data_dir: DataDir = None) -> None:
     typer.echo(f"{len(status) - len(bad)} of {len(status)} files verified")
     for k, v in bad.items():
         typer.secho(f"  {k}: {v}", fg=typer.colors.YELLOW)
+    typer.echo("median speed per scene (median step length of its whole files / the assumed step dt):")
+    for name in SCENES:
+        try:
+            s = scene_speed(location.path, name)
+        except (DataError, DataMissingError) as exc:
+            typer.echo(f"  {name:<6} not read: {exc}")
+            continue
+        typer.echo(f"  {name:<6} {s.speed:.2f} m/s  (median step {s.median_step:.3f} m at dt {s.dt:g} s, "
+                   f"{s.steps} steps)")
     if bad:
         typer.secho(f"error: {len(bad)} file(s) differ from the public copies; fetch them again with "
                     f"'cli.py data download --data-dir {location.path}'", fg=typer.colors.RED, err=True)

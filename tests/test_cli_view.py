@@ -153,6 +153,33 @@ def test_data_info_exits_1_on_a_mismatching_copy(tmp_path: Path) -> None:
     assert any("differ from the public copies" in line and "data download" in line for line in errors(res))
 
 
+def test_data_info_prints_each_scenes_median_speed_at_its_step(tmp_path: Path) -> None:
+    import numpy as np
+
+    from toolkit.data.scenes import SCENES
+
+    data = write_synthetic_data(tmp_path / "data", n_agents=4, n_steps=30, seed=0)
+    # ETH walks five times as far per step as written
+    eth = data / "all_data" / "biwi_eth.txt"
+    rows = np.loadtxt(eth)
+    rows[:, 2:] *= 5.0
+    np.savetxt(eth, rows, delimiter="\t", fmt="%.6f")
+    res = invoke("data", "info", "--data-dir", data)
+    lines = {line.split()[0]: line for line in res.stdout.splitlines() if line.startswith("  ") and "m/s" in line}
+    assert list(lines) == list(SCENES)
+    for name, line in lines.items():
+        steps = []
+        for stem in SCENES[name].all_files:
+            rows = np.loadtxt(data / "all_data" / f"{stem}.txt")
+            for ped in np.unique(rows[:, 1]):
+                track = rows[rows[:, 1] == ped]
+                steps.append(np.linalg.norm(np.diff(track[np.argsort(track[:, 0]), 2:], axis=0), axis=1))
+        median = float(np.median(np.concatenate(steps)))
+        assert f"{median / 0.4:.2f} m/s" in line and f"median step {median:.3f} m at dt 0.4 s" in line, line
+    speeds = {name: float(line.split()[1]) for name, line in lines.items()}
+    assert speeds["eth"] > 2 * max(v for k, v in speeds.items() if k != "eth")  # synthetic speeds: 0.8-1.6 m/s
+
+
 PLUGIN = '''
 import numpy as np
 from toolkit import BasePredictor, Forecast, register_predictor
