@@ -40,6 +40,7 @@ from toolkit.data.protocols import split_by_agent
 from toolkit.data.synthetic import synthetic_recording
 from toolkit.errors import NotFittedError, ToolkitError
 from toolkit.forecast import Forecast
+from toolkit.interrupts import ESCAPES, escape_reason, interrupted_by_user, watch_user_interrupts
 from toolkit.predictors.base import check_forecast
 from toolkit.windows import Windows
 
@@ -376,12 +377,24 @@ def check_predictor(
         return iter(generated)
     data = data or default_data()
     report = ConformanceReport(name)
+    with watch_user_interrupts():
+        _run_checks(report, generated, factory, data, name)
+    return report
+
+
+def _run_checks(report: ConformanceReport, generated: list[PredictorCheck], factory: Callable[[], Any],
+                data: ConformanceData, name: str) -> None:
+    """Run each check, noting its outcome in ``report``; the predictor's exceptions and exits fail the check."""
     for check in generated:
         try:
             check.check(factory, copy.deepcopy(data))
         except Exception as exc:  # noqa: BLE001 - a check reports any failure
             reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
             report.outcomes.append(CheckOutcome(check.name, False, reason, traceback.format_exc()))
+        except ESCAPES as exc:  # sys.exit() in the predictor: a failed check, never a silent exit 0
+            if interrupted_by_user(exc):
+                raise
+            reason = f"predictor {name!r} {escape_reason(exc)}"
+            report.outcomes.append(CheckOutcome(check.name, False, reason, traceback.format_exc()))
         else:
             report.outcomes.append(CheckOutcome(check.name, True))
-    return report

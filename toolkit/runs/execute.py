@@ -19,8 +19,9 @@ from functools import partial
 from typing import Any, Protocol
 
 from toolkit.errors import ConfigError
+from toolkit.interrupts import ESCAPES, escape_reason, interrupted_by_user, watch_user_interrupts
 from toolkit.progress import Phase, phase_reporter
-from toolkit.results.result import JobResult
+from toolkit.results.result import JobResult, failed_record
 from toolkit.runs.jobs import JobSpec, job_key
 
 __all__ = ["JobContext", "JobExecutor", "execute_jobs", "resolve_executor", "THREADS_VARIABLE"]
@@ -108,6 +109,10 @@ def execute_jobs(
     The jobs share one :attr:`JobContext.cache`. ``worker`` labels the
     results' timings; ``launched`` (Unix time) is when this process was
     started, so that the first job records the process's start-up.
+
+    A job whose code calls ``sys.exit()`` or raises ``KeyboardInterrupt``
+    itself fails alone, with a reason naming its predictor; the user's
+    Ctrl-C (SIGINT) stops the loop (:mod:`toolkit.interrupts`).
     """
     execute = resolve_executor(executor)
     if specs and os.environ.get(THREADS_VARIABLE):
@@ -119,6 +124,13 @@ def execute_jobs(
             on_start(key)
         start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
         context = JobContext(cache, on_ready, worker, start)
-        with phase_reporter(partial(on_phase, key) if on_phase is not None else None):
-            result = execute(spec, context)
+        t0 = time.perf_counter()
+        with phase_reporter(partial(on_phase, key) if on_phase is not None else None), watch_user_interrupts():
+            try:
+                result = execute(spec, context)
+            except ESCAPES as exc:  # the executor's (or a predictor's) sys.exit(): this job fails, the rest run
+                if interrupted_by_user(exc):
+                    raise
+                result = failed_record(spec, f"job of predictor {spec.predictor!r} {escape_reason(exc)}",
+                                       seconds=time.perf_counter() - t0)
         on_record(result)

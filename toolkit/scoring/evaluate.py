@@ -22,6 +22,7 @@ import numpy as np
 from toolkit.data.protocols import Split
 from toolkit.errors import PredictorError, ToolkitError
 from toolkit.forecast import Forecast
+from toolkit.interrupts import ESCAPES, escape_reason, interrupted_by_user
 from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS, apply_metrics, scene_metric_values
 from toolkit.predictors.base import check_forecast
@@ -196,7 +197,9 @@ def evaluate(
     """Fit ``predictor`` on the split and score its forecasts of the test windows.
 
     A predictor that raises or returns an invalid forecast does not stop the
-    caller: the result has ``status="failed"`` and a one-line ``error``.
+    caller: the result has ``status="failed"`` and a one-line ``error``; so
+    does one that calls ``sys.exit()`` or raises ``KeyboardInterrupt`` itself
+    (the user's own Ctrl-C still stops the caller: :mod:`toolkit.interrupts`).
     The predictor receives private read-only copies of the windows (``fit``:
     train and validation; ``predict``: the test windows without futures; an
     online predictor, :func:`is_online`, gets them with futures); an
@@ -277,6 +280,12 @@ def evaluate(
         return result
     except Exception as exc:  # noqa: BLE001 - isolate any failure of a predictor
         result.status, result.error = "failed", f"predictor {name!r} raised in {stage}: {type(exc).__name__}: {exc}"
+        log.warning("%s", result.error)
+        return result
+    except ESCAPES as exc:  # sys.exit() or an interrupt raised by the predictor's code: its job fails, not the run
+        if interrupted_by_user(exc):
+            raise
+        result.status, result.error = "failed", f"predictor {name!r} {escape_reason(exc)} in {stage}"
         log.warning("%s", result.error)
         return result
     result.params = _params_of(predictor)

@@ -23,6 +23,7 @@ from toolkit.data.protocols import Split
 from toolkit.data.splits import SplitSettings, build_split
 from toolkit.errors import ToolkitError
 from toolkit.forecast import Forecast
+from toolkit.interrupts import ESCAPES, escape_reason, interrupted_by_user
 from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks
 from toolkit.predictors.prediction_files import prediction_file_predictor
@@ -126,6 +127,11 @@ def _execute(spec: JobSpec, key: str, splits: dict[SplitSettings, Split], on_rea
         lap("score", mark)
     except ToolkitError as exc:
         return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)
+    except ESCAPES as exc:  # sys.exit() in a predictor's constructor: the job fails, not the run
+        if interrupted_by_user(exc):
+            raise
+        return failed_record(spec, f"predictor {spec.predictor!r} {escape_reason(exc)} while its job was set up",
+                             seconds=time.perf_counter() - t0)
     for phase in ("fit_seconds", "predict_seconds"):  # the evaluation's own clocks; the rest is scoring
         value = getattr(result, phase)
         if not math.isnan(value):

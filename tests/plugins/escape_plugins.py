@@ -1,0 +1,100 @@
+"""Predictors whose code escapes the job: it exits, interrupts, kills its process, or leaves a new session.
+
+Each forecasts like constant velocity when it does not escape. Behaviour is read from the environment:
+
+``TRAJ_TEST_EXIT_CODE``
+    The code ``exiter`` and ``hard-exiter`` exit with (default 0).
+``TRAJ_TEST_CHILD_PID_FILE``
+    Where ``session-leaver`` writes the process ids of the children it leaves running.
+``TRAJ_TEST_SLEEP``
+    Seconds ``napper`` sleeps in fit (default 3600).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from toolkit import BasePredictor, Forecast, register_predictor
+
+
+def _constant_velocity(obs, horizon: int) -> Forecast:
+    v = obs.obs[:, -1] - obs.obs[:, -2]
+    steps = np.arange(1, horizon + 1)[None, :, None]
+    return Forecast(mean=obs.obs[:, -1][:, None] + v[:, None] * steps)
+
+
+def _code() -> int:
+    return int(os.environ.get("TRAJ_TEST_EXIT_CODE", "0") or 0)
+
+
+@register_predictor("exiter", description="Calls sys.exit() in predict")
+class Exiter(BasePredictor):
+    """``sys.exit(TRAJ_TEST_EXIT_CODE)`` when asked to forecast."""
+
+    probabilistic = False
+
+    def _predict(self, obs, horizon, seed):
+        sys.exit(_code())
+
+
+@register_predictor("interrupter", description="Raises KeyboardInterrupt itself in fit")
+class Interrupter(BasePredictor):
+    """Raises ``KeyboardInterrupt`` without any SIGINT."""
+
+    probabilistic = False
+
+    def _fit(self, train, val):
+        raise KeyboardInterrupt
+
+    def _predict(self, obs, horizon, seed):
+        return _constant_velocity(obs, horizon)
+
+
+@register_predictor("hard-exiter", description="Ends its process with os._exit() in fit")
+class HardExiter(BasePredictor):
+    """``os._exit(TRAJ_TEST_EXIT_CODE)``: the process ends at once, nothing is cleaned up."""
+
+    probabilistic = False
+
+    def _fit(self, train, val):
+        os._exit(_code())
+
+    def _predict(self, obs, horizon, seed):
+        return _constant_velocity(obs, horizon)
+
+
+@register_predictor("napper", description="Sleeps in fit (TRAJ_TEST_SLEEP seconds)")
+class Napper(BasePredictor):
+    """Constant velocity after a long sleep in fit."""
+
+    probabilistic = False
+
+    def _fit(self, train, val):
+        time.sleep(float(os.environ.get("TRAJ_TEST_SLEEP", "3600")))
+
+    def _predict(self, obs, horizon, seed):
+        return _constant_velocity(obs, horizon)
+
+
+@register_predictor("session-leaver", description="Leaves children in a new session and a new process group")
+class SessionLeaver(BasePredictor):
+    """Starts two sleeping children that leave the worker's process group, then forecasts constant velocity."""
+
+    probabilistic = False
+
+    def _fit(self, train, val):
+        sleep = [sys.executable, "-c", "import time; time.sleep(300)"]
+        children = [subprocess.Popen(sleep, start_new_session=True),
+                    subprocess.Popen(sleep, process_group=0)]
+        pid_file = os.environ.get("TRAJ_TEST_CHILD_PID_FILE")
+        if pid_file:
+            with open(pid_file, "w") as fh:
+                fh.write(" ".join(str(c.pid) for c in children))
+
+    def _predict(self, obs, horizon, seed):
+        return _constant_velocity(obs, horizon)
