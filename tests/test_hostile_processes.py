@@ -81,3 +81,89 @@ def test_check_of_a_predictor_calling_sys_exit_fails_with_a_reason():
     run = _cli("check", "--plugin", ESCAPE_PLUGINS, "exiter")
     assert run.returncode == 1, run.stdout + run.stderr
     assert "FAIL  shapes_and_horizon         predictor 'exiter' called sys.exit(0)" in run.stdout
+
+
+# ------------------------------------------------------------------ children in sessions of their own
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _gone_within(pids: list[int], seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not any(_alive(p) for p in pids)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("timeout", [None, 1.5])
+def test_children_in_new_sessions_or_groups_end_with_their_worker(synthetic_dir, tmp_path, monkeypatch, timeout):
+    """Children a plug-in starts with start_new_session=True or in a process group of their own, and a grandchild
+    a daemonizing child orphaned in a session of its own, end when the worker ends (its jobs done) or is killed
+    (the job, sleeping after starting them, timed out)."""
+    pid_file = tmp_path / "children.pid"
+    monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
+    monkeypatch.setenv("TRAJ_TEST_LEAVER_SLEEP", "0" if timeout is None else "60")
+    res = run_compare(_config(synthetic_dir, ["session-leaver"]), out=tmp_path / "lb.csv",
+                      run=RunOptions(progress=False, n_jobs=1, timeout=timeout))
+    pids = [int(p) for p in pid_file.read_text().split()]
+    try:
+        assert len(pids) == 3
+        rec = res.summary.records[0]
+        assert (rec.status, rec.error) == (("ok", "") if timeout is None else
+                                           ("failed", "timed out after 1.5 s (killed)"))
+        assert _gone_within(pids, 10), [p for p in pids if _alive(p)]
+    finally:
+        for pid in pids:  # never leave them behind, even when the test fails
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_children_in_new_sessions_end_with_their_inline_group(synthetic_dir, tmp_path, monkeypatch):
+    """Under the inline backend the processes a group of jobs started are killed when it ends; older ones stay."""
+    pid_file = tmp_path / "children.pid"
+    monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
+    monkeypatch.setenv("TRAJ_TEST_LEAVER_SLEEP", "0.5")  # recorded while the job runs (the orphan's parent is init)
+    older = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)"], start_new_session=True)
+    pids: list[int] = []
+    try:
+        run_compare(_config(synthetic_dir, ["session-leaver"]), out=tmp_path / "lb.csv", run=INLINE)
+        pids = [int(p) for p in pid_file.read_text().split()]
+        assert len(pids) == 3
+        assert _gone_within(pids, 10), [p for p in pids if _alive(p)]
+        assert _alive(older.pid)
+    finally:
+        older.kill()
+        older.wait()
+        for pid in pids:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def test_a_recorded_process_id_taken_by_another_process_is_not_killed():
+    """A process is killed only when it still runs with the start time recorded: a reused id is left alone."""
+    from toolkit.runs.processes import ProcessTree
+
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)"], start_new_session=True)
+    try:
+        tree = ProcessTree(os.getpid())
+        tree.poll()
+        assert child.pid in tree.seen
+        tree.root = -1  # nothing living under it: only the record counts
+        tree.seen[child.pid] = "another start time"
+        assert tree.kill() == 0 and child.poll() is None
+        tree.seen[child.pid] = _start_time(child.pid)
+        assert tree.kill() == 1 and child.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        child.kill()
+        child.wait()
+
+
+def _start_time(pid: int) -> str:
+    with open(f"/proc/{pid}/stat") as fh:
+        return fh.read().rsplit(")", 1)[1].split()[19]

@@ -5,9 +5,11 @@ Each forecasts like constant velocity when it does not escape. Behaviour is read
 ``TRAJ_TEST_EXIT_CODE``
     The code ``exiter`` and ``hard-exiter`` exit with (default 0).
 ``TRAJ_TEST_CHILD_PID_FILE``
-    Where ``session-leaver`` writes the process ids of the children it leaves running.
+    Where ``session-leaver`` writes the process ids of the processes it leaves running.
 ``TRAJ_TEST_SLEEP``
     Seconds ``napper`` sleeps in fit (default 3600).
+``TRAJ_TEST_LEAVER_SLEEP``
+    Seconds ``session-leaver`` sleeps after starting its children (default 0).
 """
 
 from __future__ import annotations
@@ -83,18 +85,24 @@ class Napper(BasePredictor):
 
 @register_predictor("session-leaver", description="Leaves children in a new session and a new process group")
 class SessionLeaver(BasePredictor):
-    """Starts two sleeping children that leave the worker's process group, then forecasts constant velocity."""
+    """Starts sleeping processes that leave the worker's process group (two children, an orphaned grandchild in a
+    session of its own), then forecasts constant velocity."""
 
     probabilistic = False
 
     def _fit(self, train, val):
         sleep = [sys.executable, "-c", "import time; time.sleep(300)"]
-        children = [subprocess.Popen(sleep, start_new_session=True),
-                    subprocess.Popen(sleep, process_group=0)]
+        pids = [subprocess.Popen(sleep, start_new_session=True).pid, subprocess.Popen(sleep, process_group=0).pid]
+        # a daemon: a child that starts a grandchild in a new session and exits at once, orphaning it
+        daemonize = ("import subprocess, sys; print(subprocess.Popen(sys.argv[1:], start_new_session=True,"
+                     " stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).pid)")
+        pids.append(int(subprocess.run([sys.executable, "-c", daemonize, *sleep], capture_output=True, text=True,
+                                       check=True).stdout))
         pid_file = os.environ.get("TRAJ_TEST_CHILD_PID_FILE")
         if pid_file:
             with open(pid_file, "w") as fh:
-                fh.write(" ".join(str(c.pid) for c in children))
+                fh.write(" ".join(str(p) for p in pids))
+        time.sleep(float(os.environ.get("TRAJ_TEST_LEAVER_SLEEP", "0") or 0))
 
     def _predict(self, obs, horizon, seed):
         return _constant_velocity(obs, horizon)

@@ -4,7 +4,9 @@ A worker is ``python -m toolkit.runs.local EXECUTOR JOBS.json STORE_DIR FAILED_D
 where ``EXECUTOR`` is the dotted name of the job executor (:mod:`toolkit.runs.execute`);
 it leads its own session, so that a timeout kills everything it started, and
 whatever is left of its process group (children a plug-in forked) is killed
-when the worker ends.
+when the worker ends; so is every descendant that left the group (a child in
+a session of its own): the worker is their subreaper, and the parent records
+its process tree while it runs (:mod:`toolkit.runs.processes`).
 
 A job's clock starts when the worker is ready to fit its predictor: the
 worker's start-up and each job's set-up (imports of plug-ins, reading the
@@ -51,6 +53,7 @@ from toolkit.results.store import ResultStore
 from toolkit.runs.display import JobEvent
 from toolkit.runs.execute import THREADS_VARIABLE, execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.runs.processes import SHARED_SECONDS, ProcessTree, become_subreaper, kill_descendants
 
 __all__ = ["run_group_subprocess", "SETUP_SECONDS", "read_progress", "KEPT_EVENTS"]
 
@@ -128,6 +131,7 @@ def _exit_with_parent(poll_seconds: float = 0.5) -> None:
             time.sleep(poll_seconds)
             if os.getppid() != parent:
                 try:
+                    kill_descendants(os.getpid())
                     os.killpg(0, signal.SIGKILL)
                 finally:
                     os._exit(1)
@@ -144,6 +148,7 @@ def _worker_main(argv: list[str]) -> int:
     (the phases it reports, its end) go to the same file.
     """
     executor, jobs_file, store_dir, failed_dir, progress_file = argv
+    become_subreaper()  # orphaned descendants stay in this worker's process tree (toolkit.runs.processes)
     _exit_with_parent()
     specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -163,8 +168,11 @@ def _worker_main(argv: list[str]) -> int:
         launched: float | None = float(os.environ[LAUNCHED_VARIABLE])
     except (KeyError, ValueError):
         launched = None
-    execute_jobs(specs, executor, record, on_start=progress.started, on_ready=progress.ready, on_phase=progress.phase,
-                 worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
+    try:
+        execute_jobs(specs, executor, record, on_start=progress.started, on_ready=progress.ready,
+                     on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
+    finally:
+        kill_descendants(os.getpid())  # whatever its jobs started, in any session or process group
     return 0
 
 
@@ -213,21 +221,25 @@ def read_progress(path: Path, after: int = 0) -> list[JobEvent]:
     return sorted(out, key=lambda ev: ev.seq)
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
-    """Kill a worker and every process it started (it leads its own session)."""
+def _kill_group(proc: subprocess.Popen, tree: ProcessTree) -> None:
+    """Kill a worker and every process it started (its process group, and each descendant recorded)."""
+    tree.poll()
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         proc.kill()
     proc.wait()
+    tree.kill()
 
 
-def _kill_leftovers(proc: subprocess.Popen) -> None:
-    """Kill what remains of an ended worker's process group (e.g. children a plug-in forked and left)."""
+def _kill_leftovers(proc: subprocess.Popen, tree: ProcessTree) -> None:
+    """Kill what remains of an ended worker: its process group, and every descendant recorded while it ran
+    (children a plug-in started in a session or process group of their own)."""
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         pass  # nothing left
+    tree.kill()
 
 
 def _failed_file_record(path: Path, spec: JobSpec) -> JobResult:
@@ -324,13 +336,15 @@ def run_group_subprocess(
                 stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
             )
             tell(JobEvent(0, keys[0], "started"))
+            tree = ProcessTree(proc.pid)
             try:
                 while True:
                     try:
                         code = proc.wait(timeout=POLL_SECONDS)
-                        _kill_leftovers(proc)
+                        _kill_leftovers(proc, tree)
                         break
                     except subprocess.TimeoutExpired:
+                        tree.poll(max_age=SHARED_SECONDS)
                         poll()
                         if timeout is None:
                             continue
@@ -338,13 +352,13 @@ def run_group_subprocess(
                         key, phase, since = current if current is not None else (None, "setup", launched)
                         limit = timeout if phase == "running" else setup_limit
                         if time.time() - since > limit:
-                            _kill_group(proc)
+                            _kill_group(proc, tree)
                             code, culprit_key = None, key
                             reason = (f"timed out after {timeout:g} s (killed)" if phase == "running" else
                                       f"set-up (start, imports, data) took longer than {limit:g} s (killed)")
                             break
             except BaseException:
-                _kill_group(proc)  # interrupted: leave no worker behind
+                _kill_group(proc, tree)  # interrupted: leave no worker behind
                 raise
     finally:
         os.unlink(jobs_file)

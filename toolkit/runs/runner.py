@@ -18,7 +18,8 @@ Backends
     The same jobs on an existing ``dask.distributed`` cluster (``scheduler``
     address); results come back to this process, which writes the store.
 ``inline``
-    In this process, one after the other (no isolation; for debugging).
+    In this process, one after the other (no isolation; for debugging);
+    the processes a group of jobs started are killed when it ends.
 
 Predictors that share a trained model (e.g. ``lstm`` and ``lstm-mc``) run
 in one process, one after the other, so that the model is trained once.
@@ -58,6 +59,7 @@ from toolkit.runs.display import DISPLAY_MODES, JobEvent, ProgressDisplay, RunPr
 from toolkit.runs.execute import execute_jobs, resolve_executor
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.local import run_group_subprocess
+from toolkit.runs.processes import ending_new_descendants
 from toolkit.runs.schedule import WorkerUse, longest_first, worker_use
 
 __all__ = ["run_jobs", "RunOptions", "RunPaths", "RunSummary", "BACKENDS"]
@@ -256,8 +258,9 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
                     ended(rec)
                     recs.append(rec)
 
-                execute_jobs(group, executor, keep, on_start=_safely(progress.started), on_phase=progress.phase,
-                             worker="inline")
+                with ending_new_descendants():  # processes the group's plug-ins started end with it
+                    execute_jobs(group, executor, keep, on_start=_safely(progress.started),
+                                 on_phase=progress.phase, worker="inline")
                 arrived(recs)
             workers = ("inline",) if groups else ()
         elif options.backend == "local":
