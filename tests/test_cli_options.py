@@ -87,6 +87,35 @@ def test_non_finite_numbers_are_one_line_exit_2(args: list[str], tmp_path: Path)
     assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
 
 
+@pytest.mark.parametrize(("args", "message"), [
+    (["compare", "--dt", "-1"], "--dt must be a positive finite number of seconds, got -1.0"),
+    (["compare", "--fps", "0"], "--fps must be a positive finite number of frames per second, got 0.0"),
+    (["compare", "--job-timeout", "-1"], "--job-timeout must be a positive finite number of seconds, got -1"),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else "")
+def test_out_of_range_numbers_name_their_option_exit_2(args: list[str], message: str, tmp_path: Path) -> None:
+    """A bad --dt is blamed on --dt (not on the first data file read on that clock), before any work."""
+    res = invoke(*args, "--data-dir", tmp_path / "nowhere", "--out", tmp_path / "lb.csv")
+    assert res.exit_code == 2, res.output
+    assert error_lines(res) == [f"error: {message}"], res.output
+
+
+def test_the_library_refuses_non_finite_numbers_before_any_work(tmp_path: Path) -> None:
+    from toolkit.errors import ConfigError
+    from toolkit.experiments.compare import CompareConfig, run_compare
+    from toolkit.runs.runner import RunOptions
+
+    for kw in ({"dt": float("inf")}, {"dt": float("nan")}, {"fps": float("inf")}, {"fps": -1.0}):
+        with pytest.raises(ConfigError, match=rf"^--{next(iter(kw))} must be a positive finite number"):
+            CompareConfig(datasets=["eth"], **kw)
+    for timeout in (float("nan"), float("inf"), 0.0):
+        with pytest.raises(ConfigError, match="^--job-timeout must be a positive finite number of seconds"):
+            RunOptions(timeout=timeout).check()
+    # checked before the jobs are planned: no data directory is read
+    config = CompareConfig(datasets=["eth"], predictors=["cv"], data_dir=tmp_path / "nowhere")
+    with pytest.raises(ConfigError, match="^--job-timeout"):
+        run_compare(config, out=tmp_path / "lb.csv", run=RunOptions(timeout=float("inf")))
+
+
 def test_unknown_choice_names_the_closest_and_every_choice(tmp_path: Path) -> None:
     res = invoke("compare", "--backend", "dsak", "--out", tmp_path / "lb.csv")
     lines = error_lines(res)

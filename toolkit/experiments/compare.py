@@ -264,12 +264,12 @@ def run_grid(
     """
     by = check_by(by)
     run = run or RunOptions()
+    run.check()  # before any work (planning the jobs reads the data)
+    if aggregate is not None and aggregate.n_resamples < 0:
+        raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
     t0 = time.perf_counter()
     specs = [s for c in configs for s in build_jobs(c, neighbours=run.backend == "inline")]
     seconds = {"plan": time.perf_counter() - t0}
-    if aggregate is not None and aggregate.n_resamples < 0:
-        raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
-    run.check()
     if baseline is not None and baseline not in {s.predictor for s in specs}:
         raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
     paths = RunDirectory(out).for_new_run()

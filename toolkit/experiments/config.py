@@ -9,9 +9,12 @@ re-exports it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from toolkit.errors import ConfigError
 
 __all__ = ["CompareConfig"]
 
@@ -71,3 +74,8 @@ class CompareConfig:
 
     def __post_init__(self) -> None:
         self.protocol = str(self.protocol).strip().lower()  # protocols are named case-insensitively
+        for option, value, unit in (("--dt", self.dt, " of seconds"), ("--fps", self.fps, " of frames per second")):
+            # before any work, naming the option (not the first data file read on that clock); NaN fails "> 0"
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not (math.isfinite(value) and value > 0)):
+                raise ConfigError(f"{option} must be a positive finite number{unit}, got {value!r}")

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import queue
 import threading
@@ -105,8 +106,9 @@ class RunOptions:
 
     def check(self) -> None:
         """Raise ``ConfigError`` naming the option at fault (as the command line spells it)."""
-        if self.timeout is not None and not self.timeout > 0:  # NaN too: it would never fire
-            raise ConfigError(f"--job-timeout must be positive, got {self.timeout:g}")
+        if self.timeout is not None and not (math.isfinite(self.timeout) and self.timeout > 0):
+            # NaN too: it would never fire; no timeout is None
+            raise ConfigError(f"--job-timeout must be a positive finite number of seconds, got {self.timeout:g}")
         if self.n_jobs is not None and self.n_jobs < 1:
             raise ConfigError(f"--jobs must be >= 1, got {self.n_jobs}")
         if self.display not in DISPLAY_MODES:
