@@ -167,3 +167,36 @@ def test_a_recorded_process_id_taken_by_another_process_is_not_killed():
 def _start_time(pid: int) -> str:
     with open(f"/proc/{pid}/stat") as fh:
         return fh.read().rsplit(")", 1)[1].split()[19]
+
+
+# ------------------------------------------------------------------ a worker that ends itself
+@pytest.mark.slow
+@pytest.mark.parametrize("code", [3, 0])
+def test_a_worker_ended_by_os_exit_is_reported_with_its_own_cause(synthetic_dir, tmp_path, monkeypatch, code):
+    """os._exit() in a plug-in after another job of the same worker logged its end: the reason is the exit, never
+    the other job's log line (nor one of an earlier run of the same log)."""
+    monkeypatch.setenv("TRAJ_TEST_EXIT_CODE", str(code))
+    run_compare(_config(synthetic_dir, ["cv", "hard-exiter"]), out=tmp_path / "lb.csv",
+                run=RunOptions(progress=False, n_jobs=1))
+    assert _errors(tmp_path / "lb.csv") == {
+        "cv": "ok", "hard-exiter": f"failed: worker process exited with code {code} during this job, leaving nothing "
+                                   f"in its log (the predictor's code ended the process, e.g. with os._exit({code}), "
+                                   "or crashed in native code)"}
+
+
+def test_a_dead_workers_reason_comes_from_its_own_job_lines(tmp_path):
+    from toolkit.runs.local import _reason_from_log
+
+    log = tmp_path / "w.log"
+    log.write_text("old run: ValueError: not this one\n")
+    offset = log.stat().st_size
+    with log.open("a") as fh:
+        fh.write("x INFO __main__: job a: started\nx WARNING a: an error of job a\nx INFO __main__: job a: ok \n"
+                 "x INFO __main__: job b: started\n")
+    assert _reason_from_log(log, offset, "b") == ""
+    assert _reason_from_log(log, offset, "a") == "x WARNING a: an error of job a"  # its own lines only
+    with log.open("a") as fh:
+        fh.write("Traceback ...\nRuntimeError: b broke\n")
+    assert _reason_from_log(log, offset, "b") == "RuntimeError: b broke"
+    assert _reason_from_log(log, offset, None) == "RuntimeError: b broke"
+    assert "not this one" not in _reason_from_log(log, offset, "zzz")

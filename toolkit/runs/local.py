@@ -168,23 +168,51 @@ def _worker_main(argv: list[str]) -> int:
         launched: float | None = float(os.environ[LAUNCHED_VARIABLE])
     except (KeyError, ValueError):
         launched = None
+    def started(key: str) -> None:
+        log.info("job %s%s", key, _STARTED)  # where the job's own lines begin (_reason_from_log)
+        progress.started(key)
+
     try:
-        execute_jobs(specs, executor, record, on_start=progress.started, on_ready=progress.ready,
+        execute_jobs(specs, executor, record, on_start=started, on_ready=progress.ready,
                      on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
     finally:
         kill_descendants(os.getpid())  # whatever its jobs started, in any session or process group
     return 0
 
 
-def _reason_from_log(log_path: Path) -> str:
+_STARTED = ": started"  # the worker's log line "job KEY: started" (KEY then the marker)
+
+
+def _reason_from_log(log_path: Path, offset: int = 0, key: str | None = None) -> str:
+    """The line of a dead worker's log that best says why it died: the last error line, else the last line, among
+    those written by the job ``key`` (after its "started" line), else since ``offset`` (where this worker began);
+    never a line of another job or of an earlier run of the same log. ``""`` when there is none."""
     try:
-        lines = [text for text in log_path.read_text(errors="replace").splitlines() if text.strip()]
+        with open(log_path, "rb") as fh:
+            fh.seek(offset)
+            text = fh.read().decode(errors="replace")
     except OSError:
         return ""
+    lines = [line for line in text.splitlines() if line.strip()]
+    if key is not None:
+        marker = f"job {key}{_STARTED}"
+        starts = [i for i, line in enumerate(lines) if line.endswith(marker)]
+        if starts:
+            lines = lines[starts[-1] + 1:]
+            after = next((i for i, line in enumerate(lines) if line.endswith(_STARTED) and " job " in line), None)
+            lines = lines[:after]  # up to the next job's start
     for line in reversed(lines):
         if "Error" in line or "error" in line:
             return line.strip()[-300:]
     return lines[-1].strip()[-300:] if lines else ""
+
+
+def _exit_reason(code: int, line: str) -> str:
+    """Why a worker that exited by itself with ``code`` failed the job it was running (``line``: from its log)."""
+    if line:
+        return f"worker process exited with code {code}: {line}"
+    return (f"worker process exited with code {code} during this job, leaving nothing in its log (the predictor's "
+            f"code ended the process, e.g. with os._exit({code}), or crashed in native code)")
 
 
 def _read_document(path: Path) -> dict | None:
@@ -328,6 +356,7 @@ def run_group_subprocess(
     t0 = time.perf_counter()
     try:
         with open(log_path, "ab") as log_fh:
+            log_offset = os.fstat(log_fh.fileno()).st_size  # this worker's lines start here (the log is appended to)
             launched = time.time()
             env[LAUNCHED_VARIABLE] = repr(launched)
             proc = subprocess.Popen(
@@ -370,8 +399,8 @@ def run_group_subprocess(
     if code is not None and code < 0:
         name = signal.Signals(-code).name if -code in signal.Signals._value2member_map_ else str(-code)
         reason = f"worker process killed by {name}" + (" (out of memory?)" if name == "SIGKILL" else "")
-    elif code not in (0, None):
-        reason = f"worker process exited with code {code}: {_reason_from_log(log_path)}"
+    elif code is not None:  # 0 too: jobs the worker did not end are failed or retried below
+        reason = _exit_reason(code, _reason_from_log(log_path, log_offset, culprit_key))
     elapsed = time.perf_counter() - t0
     records: list[JobResult] = []
     unfinished: list[JobSpec] = []
