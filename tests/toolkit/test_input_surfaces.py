@@ -111,7 +111,22 @@ def test_a_prediction_file_with_a_byte_order_mark_reads_like_one_without():
 
 def test_a_non_numeric_forecast_array_is_named_for_what_it_is():
     message = _refusal(CORPUS / "pred_string_mean.ndjson")
-    assert ":2: 'mean' is not a nested list of numbers" in message and "shapes" not in message
+    assert message.endswith(":2: 'mean' holds \"a\" at [0][0], not a number"), message
+
+
+@pytest.mark.parametrize("mean, says", [
+    ('[["a", 2], [3, 4]]', "'mean' holds \"a\" at [0][0], not a number"),
+    ('[[1, 2], ["1", 4]]', "'mean' holds \"1\" at [1][0], not a number"),  # numpy would read it as 1.0
+    ('[[1, 2], [true, 4]]', "'mean' holds true at [1][0], not a number"),  # and this as 1.0
+    ('[[1, 2], [null, 4]]', "'mean' holds null at [1][0], not a number"),  # and this as NaN
+    ('[[1, 2], [3]]', "'mean' is ragged: [1] has 1 item(s) where [0] has 2"),
+    ('[[1, 2], 3]', "'mean' is ragged: [1] is 3 where [0] is a list"),
+    ('"abc"', "'mean' is \"abc\", not a nested list of numbers"),
+])
+def test_each_bad_forecast_array_names_its_first_culprit(tmp_path, mean, says):
+    path = tmp_path / "preds.ndjson"
+    path.write_text('{"fingerprint": "0123456789abcdef"}\n{"window_id": "w:1", "mean": ' + mean + "}\n")
+    assert _refusal(path) == f"{path}:2: {says}"
 
 
 # ---------------------------------------------------------- ids beyond 2**53

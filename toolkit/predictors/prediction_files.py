@@ -326,18 +326,50 @@ def _trajnet_tracks(path: Path, docs: list[tuple[int, dict]], fingerprint: str |
     return out
 
 
-def _json_array(path: Path, number: int, doc: dict, key: str) -> np.ndarray | None:
-    """``doc[key]`` as a float array (``None`` when absent); ``ConfigError`` naming the line when not numbers."""
+def _json_array(path: Path, number: int, doc: dict, key: str, *, strict: bool = False) -> np.ndarray | None:
+    """``doc[key]`` as a float array (``None`` when absent); ``ConfigError`` naming the line and the first value that
+    is not a number (a string, ``true``, ``null``), or where the nesting is ragged. ``strict``: the line may hold
+    ``true`` or ``false``, which numpy would read as 1 and 0, so every value is looked at."""
     value = doc.get(key)
     if value is None:
         return None
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{path}:{number}: {key!r} is not a nested list of numbers of one shape") from None
-    if array.dtype != np.float64 or array.ndim == 0:
-        raise ConfigError(f"{path}:{number}: {key!r} is not a nested list of numbers")
-    return array
+    if not strict:
+        try:
+            array = np.asarray(value)
+        except (TypeError, ValueError):  # ragged (numpy refuses inhomogeneous nesting)
+            array = None
+        if array is not None and array.dtype.kind in "fi" and array.ndim > 0:
+            return array.astype(np.float64)
+    problem = _not_numbers(value)
+    if problem:
+        raise ConfigError(f"{path}:{number}: {key!r} {problem}")
+    return np.asarray(value, dtype=np.float64)
+
+
+def _not_numbers(value: Any) -> str:
+    """Why ``value`` is not a nested list of numbers of one (rectangular) shape; ``""`` when it is."""
+    def at(index: tuple[int, ...]) -> str:
+        return "".join(f"[{i}]" for i in index)
+
+    if not isinstance(value, list):
+        return f"is {json.dumps(value)[:40]}, not a nested list of numbers"
+    level: list[tuple[tuple[int, ...], Any]] = [((), value)]
+    while level:
+        lists = [(i, v) for i, v in level if isinstance(v, list)]
+        if not lists:  # the numbers
+            for i, v in level:
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    return f"holds {json.dumps(v)[:40]} at {at(i)}, not a number"
+            return ""
+        if len(lists) != len(level):
+            i, v = next((i, v) for i, v in level if not isinstance(v, list))
+            return f"is ragged: {at(i)} is {json.dumps(v)[:40]} where {at(lists[0][0])} is a list"
+        (first, items) = lists[0]
+        for i, v in lists:
+            if len(v) != len(items):
+                return f"is ragged: {at(i)} has {len(v)} item(s) where {at(first)} has {len(items)}"
+        level = [((*i, k), x) for i, v in lists for k, x in enumerate(v)]
+    return ""
 
 
 def _load_ndjson(path: Path) -> dict[str, Any]:
@@ -349,9 +381,12 @@ def _load_ndjson(path: Path) -> dict[str, Any]:
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); a prediction file is .npz or ndjson") from None
     docs = []
+    with_booleans: set[int] = set()  # lines whose arrays are looked at value by value (_json_array)
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
+        if "true" in line or "false" in line:
+            with_booleans.add(number)
         try:
             doc = json.loads(line)
         except (json.JSONDecodeError, RecursionError) as exc:
@@ -375,10 +410,11 @@ def _load_ndjson(path: Path) -> dict[str, Any]:
             raise ConfigError(f"{path}:{number}: 'window_id' must be a string or an integer, "
                               f"got {json.dumps(doc['window_id'])[:40]}")
         ids.append(str(doc["window_id"]))
-        mean.append(_json_array(path, number, doc, "mean"))
-        cov.append(_json_array(path, number, doc, "cov"))
-        samples.append(_json_array(path, number, doc, "samples"))
-        joint.append(_json_array(path, number, doc, "joint_cov"))
+        strict = number in with_booleans
+        mean.append(_json_array(path, number, doc, "mean", strict=strict))
+        cov.append(_json_array(path, number, doc, "cov", strict=strict))
+        samples.append(_json_array(path, number, doc, "samples", strict=strict))
+        joint.append(_json_array(path, number, doc, "joint_cov", strict=strict))
     out: dict[str, Any] = {"window_id": np.asarray(ids, dtype=str)}
     if fingerprint is not None:
         out["fingerprint"] = np.asarray(fingerprint)
