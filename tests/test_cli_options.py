@@ -116,6 +116,21 @@ def test_the_library_refuses_non_finite_numbers_before_any_work(tmp_path: Path) 
         run_compare(config, out=tmp_path / "lb.csv", run=RunOptions(timeout=float("inf")))
 
 
+@pytest.mark.parametrize(("window", "hint"), [("-1", ""), ("1.5", ""), ("wrongg", " (did you mean 'wrong'?)")])
+def test_plot_window_that_is_no_window_is_named_before_any_results_are_read(window, hint, tmp_path: Path) -> None:
+    """--window -1 was answered with "no probabilistic forecasts" (every predictor skipped)."""
+    res = invoke("plot", tmp_path / "absent.csv", "--kind", "window", f"--window={window}")
+    assert res.exit_code == 2, res.output
+    assert error_lines(res) == [f"error: --window must be uncertain, wrong, first or a test-window index (a whole "
+                                f"number >= 0), got {window!r}{hint}"], res.output
+
+
+def test_plot_window_index_is_read_as_a_number() -> None:
+    from toolkit.reporting.figures import check_window_choice
+
+    assert [check_window_choice(w) for w in (" 3", "03", 7, "first")] == ["3", "3", "7", "first"]
+
+
 def test_unknown_choice_names_the_closest_and_every_choice(tmp_path: Path) -> None:
     res = invoke("compare", "--backend", "dsak", "--out", tmp_path / "lb.csv")
     lines = error_lines(res)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from toolkit.choices import FIGURE_KINDS
-from toolkit.errors import ConfigError, DataMissingError
+from toolkit.errors import ConfigError, DataMissingError, did_you_mean
 from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.reporting import plots
 from toolkit.reporting.plots import FigureOptions
@@ -104,6 +104,19 @@ def load_run(csv_path: str | Path) -> SavedRun:
     records = [r for r in (store.get(k) for k in paths.read_manifest()) if r is not None]
     _, values = aggregate_jobs(records, AggregateOptions(n_resamples=0))
     return SavedRun(csv_path, read_csv(csv_path), records, values)
+
+
+WINDOW_KINDS = ("uncertain", "wrong", "first")  # the windows a record keeps for figures, besides an index
+
+
+def check_window_choice(which: str | int) -> str:
+    """``--window``: ``uncertain``, ``wrong``, ``first`` or a test-window index (a whole number >= 0), as its
+    canonical text; ``ConfigError`` naming the option otherwise (before any figure is looked for)."""
+    text = str(which).strip()
+    if text in WINDOW_KINDS or (text.isascii() and text.isdigit()):
+        return str(int(text)) if text.isdigit() else text
+    raise ConfigError(f"--window must be {', '.join(WINDOW_KINDS)} or a test-window index (a whole number >= 0), "
+                      f"got {str(which)!r}{did_you_mean(text, WINDOW_KINDS)}")
 
 
 def _pick(kept: Showcase, which: str | int) -> int:
@@ -329,6 +342,7 @@ def draw_figures(
     """
     if kind not in FIGURE_KINDS:
         raise ConfigError(f"unknown figure kind {kind!r}; known: {', '.join(FIGURE_KINDS)}")
+    window = check_window_choice(window)
     run = load_run(csv_path)
     out_dir = Path(out_dir) if out_dir else RunDirectory(csv_path).figures
     sweep = any(r.get("sweep_value") not in (None, "") for r in run.rows)
