@@ -154,6 +154,15 @@ def _card(tmp_path: Path, line: str) -> Path:
     return card
 
 
+@pytest.mark.parametrize("split", ["{file = 'walk.csv', start = nan}", "{file = 'walk.csv', end = inf}"])
+def test_a_card_split_bound_that_is_not_finite_is_refused_by_name(tmp_path, split):
+    card = _card(tmp_path, f"[split]\ntrain = ['walk.csv']\nval = ['walk.csv']\ntest = [{split}]")
+    with pytest.raises(ConfigError) as info:
+        read_card(card)
+    assert str(info.value).startswith(f"{card}: split.test ") and "must be a finite number" in str(info.value)
+    assert str(info.value).endswith("(leave it out for an open range)")
+
+
 @pytest.mark.parametrize("line, field", [
     ("dt = inf", "dt"), ("fps = inf", "fps"), ("fps = nan", "fps"), ("fps = -10", "fps"), ("dt = 0", "dt"),
 ])

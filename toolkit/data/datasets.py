@@ -294,6 +294,8 @@ def _number_or_none(card: Path, key: str, value: Any) -> float | None:
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{card}: {key} must be a number, got {value!r}")
+    if key.startswith("split.") and not math.isfinite(value):  # TOML has nan and inf (fps, dt, scale: checked later)
+        raise ConfigError(f"{card}: {key} must be a finite number, got {value!r} (leave it out for an open range)")
     return float(value)
 
 
