@@ -124,6 +124,25 @@ def test_children_in_new_sessions_or_groups_end_with_their_worker(synthetic_dir,
 
 
 @pytest.mark.slow
+def test_a_child_left_in_a_group_of_its_own_by_a_worker_that_died_at_once_is_ended(synthetic_dir, tmp_path,
+                                                                                    monkeypatch):
+    """Never recorded (the worker ended right after starting it) and handed to init, the child is still in the
+    worker's session, and is killed with it."""
+    pid_file = tmp_path / "child.pid"
+    monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
+    res = run_compare(_config(synthetic_dir, ["group-leaving-exiter"]), out=tmp_path / "lb.csv",
+                      run=RunOptions(progress=False, n_jobs=1))
+    pids = [int(p) for p in pid_file.read_text().split()]
+    try:
+        assert res.summary.records[0].error.startswith("worker process exited with code 1")
+        assert _gone_within(pids, 10), pids
+    finally:
+        for pid in pids:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
 def test_children_in_new_sessions_end_with_their_inline_group(synthetic_dir, tmp_path, monkeypatch):
     """Under the inline backend the processes a group of jobs started are killed when it ends; older ones stay."""
     pid_file = tmp_path / "children.pid"

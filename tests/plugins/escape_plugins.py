@@ -5,7 +5,8 @@ Each forecasts like constant velocity when it does not escape. Behaviour is read
 ``TRAJ_TEST_EXIT_CODE``
     The code ``exiter`` and ``hard-exiter`` exit with (default 0).
 ``TRAJ_TEST_CHILD_PID_FILE``
-    Where ``session-leaver`` writes the process ids of the processes it leaves running.
+    Where ``session-leaver`` and ``group-leaving-exiter`` write the process ids of the processes they leave
+    running.
 ``TRAJ_TEST_SLEEP``
     Seconds ``napper`` sleeps in fit (default 3600).
 ``TRAJ_TEST_LEAVER_SLEEP``
@@ -103,6 +104,25 @@ class SessionLeaver(BasePredictor):
             with open(pid_file, "w") as fh:
                 fh.write(" ".join(str(p) for p in pids))
         time.sleep(float(os.environ.get("TRAJ_TEST_LEAVER_SLEEP", "0") or 0))
+
+    def _predict(self, obs, horizon, seed):
+        return _constant_velocity(obs, horizon)
+
+
+@register_predictor("group-leaving-exiter", description="Leaves a child in a process group of its own, then os._exit()")
+class GroupLeavingExiter(BasePredictor):
+    """Starts a sleeping child in a new process group (its worker's session) and ends its process at once: the
+    child is never seen by a poll of the worker's tree, and is handed to init."""
+
+    probabilistic = False
+
+    def _fit(self, train, val):
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)"], process_group=0)
+        pid_file = os.environ.get("TRAJ_TEST_CHILD_PID_FILE")
+        if pid_file:
+            with open(pid_file, "w") as fh:
+                fh.write(str(child.pid))
+        os._exit(1)
 
     def _predict(self, obs, horizon, seed):
         return _constant_velocity(obs, horizon)

@@ -365,7 +365,7 @@ def run_group_subprocess(
                 stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
             )
             tell(JobEvent(0, keys[0], "started"))
-            tree = ProcessTree(proc.pid)
+            tree = ProcessTree(proc.pid, session=True)  # the worker leads its own session
             try:
                 while True:
                     try:

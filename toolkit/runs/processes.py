@@ -14,13 +14,16 @@ it, and it outlives the run. The local backend therefore
 - kills every recorded process still alive when the worker ends, is killed or
   times out (the worker kills its own descendants too when it ends normally).
 
-The record is as fresh as the last poll (every ``POLL_SECONDS`` of
+A worker leads a session of its own, so whatever stayed in that session
+(children that only left the process group) is killed with it too, recorded
+or not. The record is as fresh as the last poll (every ``POLL_SECONDS`` of
 :mod:`toolkit.runs.local`, 0.2 s; polls of several workers share one reading
-of ``/proc``): a process started in a session of its own less than that
+of ``/proc``): a process started in a *session* of its own less than that
 before its worker dies by itself (``os._exit``, a crash) can be missed, since
 a dead worker's orphans go to init. A timeout or an interrupt polls once more
-before it kills. (No cgroup is used: it needs a delegated, writable cgroup v2
-tree, which most containers and desktops do not give a user process.)
+before it kills. (No cgroup is used: that needs a writable cgroup v2 subtree
+delegated to the user, which hosts on cgroup v1 and many containers do not
+have, and which a process cannot count on without systemd's help.)
 
 The ``inline`` backend, which runs jobs in the runner's own process, ends each
 group of jobs with :func:`ending_new_descendants`: the processes started
@@ -47,6 +50,7 @@ from pathlib import Path
 
 __all__ = [
     "SHARED_SECONDS", "ProcessTree", "become_subreaper", "descendants", "ending_new_descendants", "kill_descendants",
+    "session_members",
 ]
 
 _PR_SET_CHILD_SUBREAPER = 36
@@ -163,11 +167,35 @@ def kill_descendants(root: int) -> int:
     return _kill(descendants(root))
 
 
-class ProcessTree:
-    """The processes a worker started, recorded while it runs (see the module docstring)."""
+def session_members(sid: int) -> dict[int, str]:
+    """The living processes of session ``sid`` (but its leader): id to start time.
 
-    def __init__(self, root: int) -> None:
+    A process stays in the session of its parent unless it starts one of its own (``setsid``), so the session a
+    worker leads holds every descendant that merely left its process group (``os.setpgid``,
+    ``process_group=0``), recorded or not, even after the worker died and they were handed to init.
+    """
+    out: dict[int, str] = {}
+    for pid, (_, started) in _table().items():
+        if pid == sid:
+            continue
+        try:
+            if os.getsid(pid) == sid:
+                out[pid] = started
+        except OSError:  # ended meanwhile, or not ours to ask about
+            continue
+    return out
+
+
+class ProcessTree:
+    """The processes a worker started, recorded while it runs (see the module docstring).
+
+    With ``session``, the worker leads a session of its own, and every process left in that session is killed
+    with the recorded ones (see :func:`session_members`).
+    """
+
+    def __init__(self, root: int, *, session: bool = False) -> None:
         self.root = root
+        self.session = session
         self.seen: dict[int, str] = {}  # id to start time
         self.parents: dict[int, int] = {}  # id to the parent it had when first seen
 
@@ -180,8 +208,12 @@ class ProcessTree:
                 self.parents[pid] = ppid
 
     def kill(self) -> int:
-        """Kill every recorded process still alive, and the worker's descendants living now; the number killed."""
+        """Kill every recorded process still alive, the worker's descendants living now and (with ``session``) what
+        is left in its session; the number killed."""
         self.poll()
+        if self.session:
+            for pid, started in session_members(self.root).items():
+                self.seen.setdefault(pid, started)
         return _kill(self.seen)
 
 
