@@ -99,69 +99,66 @@ def _gone_within(pids: list[int], seconds: float) -> bool:
     return not any(_alive(p) for p in pids)
 
 
+@pytest.fixture
+def left_running(tmp_path, monkeypatch):
+    """The file the plug-ins list the processes they leave running in; whatever of them still runs when the test
+    ends (passed or failed) is killed."""
+    pid_file = tmp_path / "left-running.pids"
+    monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
+    yield pid_file
+    pids = [int(p) for p in pid_file.read_text().split()] if pid_file.is_file() else []
+    for pid in pids:
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _pids(pid_file: Path) -> list[int]:
+    return [int(p) for p in pid_file.read_text().split()]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("timeout", [None, 1.5])
-def test_children_in_new_sessions_or_groups_end_with_their_worker(synthetic_dir, tmp_path, monkeypatch, timeout):
+def test_children_in_new_sessions_or_groups_end_with_their_worker(synthetic_dir, tmp_path, monkeypatch, timeout,
+                                                                  left_running):
     """Children a plug-in starts with start_new_session=True or in a process group of their own, and a grandchild
     a daemonizing child orphaned in a session of its own, end when the worker ends (its jobs done) or is killed
     (the job, sleeping after starting them, timed out)."""
-    pid_file = tmp_path / "children.pid"
-    monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
     monkeypatch.setenv("TRAJ_TEST_LEAVER_SLEEP", "0" if timeout is None else "60")
     res = run_compare(_config(synthetic_dir, ["session-leaver"]), out=tmp_path / "lb.csv",
                       run=RunOptions(progress=False, n_jobs=1, timeout=timeout))
-    pids = [int(p) for p in pid_file.read_text().split()]
-    try:
-        assert len(pids) == 3
-        rec = res.summary.records[0]
-        assert (rec.status, rec.error) == (("ok", "") if timeout is None else
-                                           ("failed", "timed out after 1.5 s (killed)"))
-        assert _gone_within(pids, 10), [p for p in pids if _alive(p)]
-    finally:
-        for pid in pids:  # never leave them behind, even when the test fails
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
+    pids = _pids(left_running)
+    assert len(pids) == 3
+    rec = res.summary.records[0]
+    assert (rec.status, rec.error) == (("ok", "") if timeout is None else ("failed", "timed out after 1.5 s (killed)"))
+    assert _gone_within(pids, 10), [p for p in pids if _alive(p)]
 
 
 @pytest.mark.slow
 def test_a_child_left_in_a_group_of_its_own_by_a_worker_that_died_at_once_is_ended(synthetic_dir, tmp_path,
-                                                                                    monkeypatch):
+                                                                                    left_running):
     """Never recorded (the worker ended right after starting it) and handed to init, the child is still in the
     worker's session, and is killed with it."""
-    pid_file = tmp_path / "child.pid"
-    monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
     res = run_compare(_config(synthetic_dir, ["group-leaving-exiter"]), out=tmp_path / "lb.csv",
                       run=RunOptions(progress=False, n_jobs=1))
-    pids = [int(p) for p in pid_file.read_text().split()]
-    try:
-        assert res.summary.records[0].error.startswith("worker process exited with code 1")
-        assert _gone_within(pids, 10), pids
-    finally:
-        for pid in pids:
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
+    assert res.summary.records[0].error.startswith("worker process exited with code 1")
+    pids = _pids(left_running)
+    assert len(pids) == 1 and _gone_within(pids, 10), pids
 
 
 @pytest.mark.slow
-def test_children_in_new_sessions_end_with_their_inline_group(synthetic_dir, tmp_path, monkeypatch):
+def test_children_in_new_sessions_end_with_their_inline_group(synthetic_dir, tmp_path, monkeypatch, left_running):
     """Under the inline backend the processes a group of jobs started are killed when it ends; older ones stay."""
-    pid_file = tmp_path / "children.pid"
-    monkeypatch.setenv("TRAJ_TEST_CHILD_PID_FILE", str(pid_file))
-    monkeypatch.setenv("TRAJ_TEST_LEAVER_SLEEP", "0.5")  # recorded while the job runs (the orphan's parent is init)
+    monkeypatch.setenv("TRAJ_TEST_LEAVER_SLEEP", "0.5")  # so that they are also recorded while the job runs
     older = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)"], start_new_session=True)
-    pids: list[int] = []
     try:
         run_compare(_config(synthetic_dir, ["session-leaver"]), out=tmp_path / "lb.csv", run=INLINE)
-        pids = [int(p) for p in pid_file.read_text().split()]
+        pids = _pids(left_running)
         assert len(pids) == 3
         assert _gone_within(pids, 10), [p for p in pids if _alive(p)]
         assert _alive(older.pid)
     finally:
         older.kill()
         older.wait()
-        for pid in pids:
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
 
 
 def test_a_recorded_process_id_taken_by_another_process_is_not_killed():

@@ -31,6 +31,14 @@ def _constant_velocity(obs, horizon: int) -> Forecast:
     return Forecast(mean=obs.obs[:, -1][:, None] + v[:, None] * steps)
 
 
+def _note(pid: int) -> None:
+    """Add a process left running to ``TRAJ_TEST_CHILD_PID_FILE`` at once (so that a failing test can end it)."""
+    pid_file = os.environ.get("TRAJ_TEST_CHILD_PID_FILE")
+    if pid_file:
+        with open(pid_file, "a") as fh:
+            fh.write(f"{pid} ")
+
+
 def _code() -> int:
     return int(os.environ.get("TRAJ_TEST_EXIT_CODE", "0") or 0)
 
@@ -93,16 +101,13 @@ class SessionLeaver(BasePredictor):
 
     def _fit(self, train, val):
         sleep = [sys.executable, "-c", "import time; time.sleep(300)"]
-        pids = [subprocess.Popen(sleep, start_new_session=True).pid, subprocess.Popen(sleep, process_group=0).pid]
+        _note(subprocess.Popen(sleep, start_new_session=True).pid)
+        _note(subprocess.Popen(sleep, process_group=0).pid)
         # a daemon: a child that starts a grandchild in a new session and exits at once, orphaning it
         daemonize = ("import subprocess, sys; print(subprocess.Popen(sys.argv[1:], start_new_session=True,"
                      " stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).pid)")
-        pids.append(int(subprocess.run([sys.executable, "-c", daemonize, *sleep], capture_output=True, text=True,
-                                       check=True).stdout))
-        pid_file = os.environ.get("TRAJ_TEST_CHILD_PID_FILE")
-        if pid_file:
-            with open(pid_file, "w") as fh:
-                fh.write(" ".join(str(p) for p in pids))
+        _note(int(subprocess.run([sys.executable, "-c", daemonize, *sleep], capture_output=True, text=True,
+                                 check=True).stdout))
         time.sleep(float(os.environ.get("TRAJ_TEST_LEAVER_SLEEP", "0") or 0))
 
     def _predict(self, obs, horizon, seed):
@@ -117,11 +122,7 @@ class GroupLeavingExiter(BasePredictor):
     probabilistic = False
 
     def _fit(self, train, val):
-        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)"], process_group=0)
-        pid_file = os.environ.get("TRAJ_TEST_CHILD_PID_FILE")
-        if pid_file:
-            with open(pid_file, "w") as fh:
-                fh.write(str(child.pid))
+        _note(subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)"], process_group=0).pid)
         os._exit(1)
 
     def _predict(self, obs, horizon, seed):
