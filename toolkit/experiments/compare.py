@@ -440,6 +440,9 @@ def run_grid(
         raise ConfigError(f"--by needs whole test futures; the {cut[0]!r} windows cut some short "
                           "(use the sgan or trajectron window rule)")
     run = run or RunOptions()
+    run.check()  # before any work (planning the jobs reads the data)
+    if aggregate is not None and aggregate.n_resamples < 0:
+        raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
     t0 = time.perf_counter()
     specs = _planned_jobs(configs, run, aggregate, baseline)
     if on_table is not None:

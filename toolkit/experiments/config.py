@@ -9,6 +9,7 @@ re-exports it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -92,3 +93,8 @@ class CompareConfig:
             raise ConfigError(f"--windows {self.windows} applies to the loo protocol, not to {self.protocol!r}")
         if self.windows != DEFAULT_WINDOW_RULE:  # rows of another window rule say so (a leaderboard column)
             self.tags = {**self.tags, "windows": self.windows}
+        for option, value, unit in (("--dt", self.dt, " of seconds"), ("--fps", self.fps, " of frames per second")):
+            # before any work, naming the option (not the first data file read on that clock); NaN fails "> 0"
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not (math.isfinite(value) and value > 0)):
+                raise ConfigError(f"{option} must be a positive finite number{unit}, got {value!r}")

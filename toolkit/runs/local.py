@@ -4,7 +4,9 @@ A worker is ``python -m toolkit.runs.local EXECUTOR JOBS.json STORE_DIR FAILED_D
 where ``EXECUTOR`` is the dotted name of the job executor (:mod:`toolkit.runs.execute`);
 it leads its own session, so that a timeout kills everything it started, and
 whatever is left of its process group (children a plug-in forked) is killed
-when the worker ends.
+when the worker ends; so is every descendant that left the group (a child in
+a session of its own): the worker is their subreaper, and the parent records
+its process tree while it runs (:mod:`toolkit.runs.processes`).
 
 A job's clock starts when the worker is ready to fit its predictor: the
 worker's start-up and each job's set-up (imports of plug-ins, reading the
@@ -51,6 +53,7 @@ from toolkit.results.store import ResultStore
 from toolkit.runs.display import JobEvent
 from toolkit.runs.execute import THREADS_VARIABLE, execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
+from toolkit.runs.processes import SHARED_SECONDS, ProcessTree, become_subreaper, kill_descendants
 
 __all__ = ["run_group_subprocess", "SETUP_SECONDS", "read_progress", "KEPT_EVENTS"]
 
@@ -128,6 +131,7 @@ def _exit_with_parent(poll_seconds: float = 0.5) -> None:
             time.sleep(poll_seconds)
             if os.getppid() != parent:
                 try:
+                    kill_descendants(os.getpid())
                     os.killpg(0, signal.SIGKILL)
                 finally:
                     os._exit(1)
@@ -144,6 +148,7 @@ def _worker_main(argv: list[str]) -> int:
     (the phases it reports, its end) go to the same file.
     """
     executor, jobs_file, store_dir, failed_dir, progress_file = argv
+    become_subreaper()  # orphaned descendants stay in this worker's process tree (toolkit.runs.processes)
     _exit_with_parent()
     specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -163,20 +168,51 @@ def _worker_main(argv: list[str]) -> int:
         launched: float | None = float(os.environ[LAUNCHED_VARIABLE])
     except (KeyError, ValueError):
         launched = None
-    execute_jobs(specs, executor, record, on_start=progress.started, on_ready=progress.ready, on_phase=progress.phase,
-                 worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
+    def started(key: str) -> None:
+        log.info("job %s%s", key, _STARTED)  # where the job's own lines begin (_reason_from_log)
+        progress.started(key)
+
+    try:
+        execute_jobs(specs, executor, record, on_start=started, on_ready=progress.ready,
+                     on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
+    finally:
+        kill_descendants(os.getpid())  # whatever its jobs started, in any session or process group
     return 0
 
 
-def _reason_from_log(log_path: Path) -> str:
+_STARTED = ": started"  # the worker's log line "job KEY: started" (KEY then the marker)
+
+
+def _reason_from_log(log_path: Path, offset: int = 0, key: str | None = None) -> str:
+    """The line of a dead worker's log that best says why it died: the last error line, else the last line, among
+    those written by the job ``key`` (after its "started" line), else since ``offset`` (where this worker began);
+    never a line of another job or of an earlier run of the same log. ``""`` when there is none."""
     try:
-        lines = [text for text in log_path.read_text(errors="replace").splitlines() if text.strip()]
+        with open(log_path, "rb") as fh:
+            fh.seek(offset)
+            text = fh.read().decode(errors="replace")
     except OSError:
         return ""
+    lines = [line for line in text.splitlines() if line.strip()]
+    if key is not None:
+        marker = f"job {key}{_STARTED}"
+        starts = [i for i, line in enumerate(lines) if line.endswith(marker)]
+        if starts:
+            lines = lines[starts[-1] + 1:]
+            after = next((i for i, line in enumerate(lines) if line.endswith(_STARTED) and " job " in line), None)
+            lines = lines[:after]  # up to the next job's start
     for line in reversed(lines):
         if "Error" in line or "error" in line:
             return line.strip()[-300:]
     return lines[-1].strip()[-300:] if lines else ""
+
+
+def _exit_reason(code: int, line: str) -> str:
+    """Why a worker that exited by itself with ``code`` failed the job it was running (``line``: from its log)."""
+    if line:
+        return f"worker process exited with code {code}: {line}"
+    return (f"worker process exited with code {code} during this job, leaving nothing in its log (the predictor's "
+            f"code ended the process, e.g. with os._exit({code}), or crashed in native code)")
 
 
 def _read_document(path: Path) -> dict | None:
@@ -213,21 +249,25 @@ def read_progress(path: Path, after: int = 0) -> list[JobEvent]:
     return sorted(out, key=lambda ev: ev.seq)
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
-    """Kill a worker and every process it started (it leads its own session)."""
+def _kill_group(proc: subprocess.Popen, tree: ProcessTree) -> None:
+    """Kill a worker and every process it started (its process group, and each descendant recorded)."""
+    tree.poll()
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         proc.kill()
     proc.wait()
+    tree.kill()
 
 
-def _kill_leftovers(proc: subprocess.Popen) -> None:
-    """Kill what remains of an ended worker's process group (e.g. children a plug-in forked and left)."""
+def _kill_leftovers(proc: subprocess.Popen, tree: ProcessTree) -> None:
+    """Kill what remains of an ended worker: its process group, and every descendant recorded while it ran
+    (children a plug-in started in a session or process group of their own)."""
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         pass  # nothing left
+    tree.kill()
 
 
 def _failed_file_record(path: Path, spec: JobSpec) -> JobResult:
@@ -316,6 +356,7 @@ def run_group_subprocess(
     t0 = time.perf_counter()
     try:
         with open(log_path, "ab") as log_fh:
+            log_offset = os.fstat(log_fh.fileno()).st_size  # this worker's lines start here (the log is appended to)
             launched = time.time()
             env[LAUNCHED_VARIABLE] = repr(launched)
             proc = subprocess.Popen(
@@ -324,13 +365,15 @@ def run_group_subprocess(
                 stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
             )
             tell(JobEvent(0, keys[0], "started"))
+            tree = ProcessTree(proc.pid, session=True)  # the worker leads its own session
             try:
                 while True:
                     try:
                         code = proc.wait(timeout=POLL_SECONDS)
-                        _kill_leftovers(proc)
+                        _kill_leftovers(proc, tree)
                         break
                     except subprocess.TimeoutExpired:
+                        tree.poll(max_age=SHARED_SECONDS)
                         poll()
                         if timeout is None:
                             continue
@@ -338,13 +381,13 @@ def run_group_subprocess(
                         key, phase, since = current if current is not None else (None, "setup", launched)
                         limit = timeout if phase == "running" else setup_limit
                         if time.time() - since > limit:
-                            _kill_group(proc)
+                            _kill_group(proc, tree)
                             code, culprit_key = None, key
                             reason = (f"timed out after {timeout:g} s (killed)" if phase == "running" else
                                       f"set-up (start, imports, data) took longer than {limit:g} s (killed)")
                             break
             except BaseException:
-                _kill_group(proc)  # interrupted: leave no worker behind
+                _kill_group(proc, tree)  # interrupted: leave no worker behind
                 raise
     finally:
         os.unlink(jobs_file)
@@ -356,8 +399,8 @@ def run_group_subprocess(
     if code is not None and code < 0:
         name = signal.Signals(-code).name if -code in signal.Signals._value2member_map_ else str(-code)
         reason = f"worker process killed by {name}" + (" (out of memory?)" if name == "SIGKILL" else "")
-    elif code not in (0, None):
-        reason = f"worker process exited with code {code}: {_reason_from_log(log_path)}"
+    elif code is not None:  # 0 too: jobs the worker did not end are failed or retried below
+        reason = _exit_reason(code, _reason_from_log(log_path, log_offset, culprit_key))
     elapsed = time.perf_counter() - t0
     records: list[JobResult] = []
     unfinished: list[JobSpec] = []
