@@ -4,8 +4,9 @@ The commands are read from the fenced ``bash`` blocks, so none can drift from
 the code: a renamed option, a command that no longer exists or an example file
 that changed shape fails here. ``compare``, ``sweep`` and ``reproduce`` go
 through ``--dry-run`` (every option, name and data file checked, the jobs
-planned, nothing trained); ``export-windows``, ``score``, ``check`` and
-``predictors`` run as written, in a scratch directory, with the README's own
+planned, nothing trained) unless a compare has only cheap predictors; those,
+``export-windows``, ``score``, ``check``, ``report`` and ``predictors`` run as
+written (in the order the documents give them), in a scratch directory, with the README's own
 plug-in file and a prediction file made from the exported windows as the
 README's "your model" would. Commands that name a place only the reader has
 (a Dask scheduler, a shared mount) must stop at that place with one line.
@@ -29,7 +30,9 @@ DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 PLACEHOLDERS = {"SCHEDULER_HOST": "/shared/eth_ucy"}
 #: Subcommands that plan their jobs without running them under --dry-run.
 PLANNED = {"compare", "sweep", "reproduce"}
-RUN = {"export-windows", "score", "check", "predictors", "show", "data"}
+RUN = {"export-windows", "score", "check", "predictors", "show", "data", "report", "plot"}
+#: Predictors cheap enough that a compare of only these runs for real (its CSV feeds report, show, plot).
+CHEAP = {"cv", "kalman-cv", "stand-still"}
 
 pytestmark = pytest.mark.slow
 
@@ -116,7 +119,9 @@ def cv_predictions(windows: Path, out: Path) -> None:
 def test_readme_command_runs(where, args, workdir, data_dir):
     args = list(args)
     placeholder = next((p for p in PLACEHOLDERS if any(p in a for a in args)), None)
-    if args[0] in PLANNED:
+    dry = args[0] in PLANNED and not (args[0] == "compare" and "--predictors" in args
+                                      and set(args[args.index("--predictors") + 1].split(",")) <= CHEAP)
+    if dry:
         args.append("--dry-run")
     if args[0] == "score" and not (workdir / args[1]).exists():
         windows = workdir / "windows.npz"
@@ -136,5 +141,8 @@ def test_readme_command_runs(where, args, workdir, data_dir):
         assert PLACEHOLDERS[placeholder] in lines[0] or placeholder in lines[0], lines[0]
         return
     assert result.returncode == 0, f"{where}: {' '.join(args)}\n{result.stdout}\n{result.stderr}"
-    if args[0] in PLANNED:
+    if dry:
         assert "dry run:" in result.stdout + result.stderr
+    elif args[0] == "compare":
+        out = workdir / args[args.index("--out") + 1] if "--out" in args else workdir / "results/leaderboard.csv"
+        assert out.exists() and "leaderboard written" in result.stdout + result.stderr
