@@ -25,6 +25,7 @@ from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ConfigError
 from toolkit.experiments.compare import CompareConfig, run_compare
 from toolkit.results.layout import RunDirectory
+from toolkit.results.result import document_sha256
 from toolkit.runs.runner import RunOptions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,6 +93,7 @@ def _rewrite_npz(npz: Path, js: Path, change) -> None:
     npz.write_bytes(buf.getvalue())
     doc = json.loads(js.read_text())
     doc["arrays_sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
+    doc["record_sha256"] = document_sha256(doc)  # vouched for again: the record's own checks must find it
     js.write_text(json.dumps(doc))
 
 

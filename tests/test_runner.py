@@ -19,7 +19,7 @@ from toolkit.experiments.compare import (
 )
 from toolkit.results.aggregate import job_row
 from toolkit.results.layout import RunDirectory
-from toolkit.results.result import JobResult
+from toolkit.results.result import JobResult, document_sha256
 from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import job_key
 from toolkit.runs.runner import RunOptions, run_jobs
@@ -71,6 +71,7 @@ def test_store_never_unpickles(tmp_path: Path) -> None:
     np.savez(tmp_path / "store" / "k.npz", w_ade=np.array([{"payload": 1}], dtype=object))
     doc = json.loads((tmp_path / "store" / "k.json").read_text())
     doc["arrays_sha256"] = hashlib.sha256((tmp_path / "store" / "k.npz").read_bytes()).hexdigest()
+    doc["record_sha256"] = document_sha256(doc)
     (tmp_path / "store" / "k.json").write_text(json.dumps(doc))
     assert store.get("k") is None  # refused and reported as damaged, never unpickled
 

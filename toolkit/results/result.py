@@ -30,6 +30,12 @@ The JSON document
 ``arrays_sha256``
     In the results store: the SHA-256 of the record's ``.npz`` file, so that
     a record vouches for its arrays (:func:`check_record`).
+``record_sha256``
+    In the results store: the SHA-256 of the document itself without this
+    field (:func:`document_sha256`: its JSON with sorted keys), so that a
+    record vouches for everything it serves: the configuration, facts,
+    error, the index of its metric arrays and, through ``arrays_sha256``,
+    the arrays (:func:`check_document`).
 
 The arrays
 ----------
@@ -55,6 +61,7 @@ The arrays
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import dataclass, field, replace
@@ -70,14 +77,15 @@ __all__ = [
     "RECORD_LAYOUT", "Fact", "FACTS", "fact", "stored_facts", "JobResult", "Showcase", "scored_result", "make_result",
     "failed_record", "to_document", "from_document", "record_json", "check_layout", "metric_values", "step_curve",
     "agents", "time_step", "showcase", "mean_covariance", "rank_counts", "check_record", "spec_matches",
-    "TIMING_KEYS", "job_timings", "WINDOW_ARRAY_PREFIXES",
+    "TIMING_KEYS", "job_timings", "WINDOW_ARRAY_PREFIXES", "document_sha256", "check_document",
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
 #: 2: before ``sample_kind``, when Gaussian forecasts were sampled per step even with a joint covariance;
 #: 3: before the multivariate ranks ``r_rank``; 4: before the scene metrics, when jobs ran without neighbours;
-#: 5: before ``kde_clipped``; 6: with a ``row``, the job's own leaderboard row, written and never read).
-RECORD_LAYOUT = 7
+#: 5: before ``kde_clipped``; 6: with a ``row``, the job's own leaderboard row, written and never read;
+#: 7: before ``record_sha256``, when the checksum covered the arrays only, not the JSON that indexes them).
+RECORD_LAYOUT = 8
 
 
 @dataclass(frozen=True)
@@ -417,9 +425,10 @@ def to_document(record: JobResult, *, arrays_sha256: str | None = None) -> dict[
     ----------
     record : JobResult
     arrays_sha256 : str, optional
-        SHA-256 of the record's arrays file (the results store adds it).
+        SHA-256 of the record's arrays file (the results store adds it, and
+        with it ``record_sha256``, the checksum of the document itself).
     """
-    doc = {
+    doc: dict[str, Any] = {
         "key": record.key,
         "layout": RECORD_LAYOUT,
         "spec": record.spec,
@@ -431,7 +440,28 @@ def to_document(record: JobResult, *, arrays_sha256: str | None = None) -> dict[
     }
     if arrays_sha256 is not None:
         doc["arrays_sha256"] = arrays_sha256
+        doc = _plain(doc)
+        doc["record_sha256"] = document_sha256(doc)
     return doc
+
+
+def document_sha256(doc: dict[str, Any]) -> str:
+    """The SHA-256 of a record document without its ``record_sha256``: of its JSON text with sorted keys."""
+    body = {k: v for k, v in doc.items() if k != "record_sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=_default).encode("utf-8")).hexdigest()
+
+
+def check_document(doc: Any) -> None:
+    """Raise ``ValueError`` (one line) unless a stored document vouches for itself (``record_sha256``).
+
+    Every field a record serves (configuration, status, error, facts, the
+    metric index, the arrays' checksum) is covered, so that an edit of any of
+    them, such as two metrics' arrays swapped in ``metric_arrays``, is found.
+    """
+    if not isinstance(doc, dict):
+        raise ValueError(f"the JSON holds {type(doc).__name__}, not a record")
+    if doc.get("record_sha256") != document_sha256(doc):
+        raise ValueError("the JSON does not match its own checksum (record_sha256): it was edited or damaged")
 
 
 def _default(o: Any) -> Any:

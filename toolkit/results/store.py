@@ -14,8 +14,10 @@ temporary file, then a rename), so a run killed at any moment leaves either a co
 unpickled: arrays are read with ``allow_pickle=False`` and records are JSON.
 
 Every record vouches for itself: its JSON holds the job key, the full
-configuration and the SHA-256 of its ``.npz``. :meth:`ResultStore.get`
-checks all three and the arrays' lengths and values
+configuration, the SHA-256 of its ``.npz`` and the SHA-256 of the JSON
+document itself (``record_sha256``), so that nothing a record serves (facts,
+error, which array holds which metric) escapes the checksums.
+:meth:`ResultStore.get` checks them all and the arrays' lengths and values
 (:func:`toolkit.results.result.check_record`); a record that fails any check,
 or cannot be read for any reason, is reported in one warning line naming
 the file, moved aside to ``damaged/`` (never deleted) and counts as absent,
@@ -39,6 +41,8 @@ import numpy as np
 from toolkit._io import atomic_write_bytes, atomic_write_text
 from toolkit.results.result import (
     JobResult,
+    check_document,
+    check_layout,
     check_record,
     from_document,
     record_json,
@@ -85,7 +89,7 @@ class ResultStore:
     def put(self, record: JobResult) -> None:
         """Write a record atomically: arrays first, the JSON (the completion mark) last.
 
-        The JSON holds the SHA-256 of the arrays file. An older record of the
+        The JSON holds the SHA-256 of the arrays file and its own (``record_sha256``). An older record of the
         same key loses its mark before its arrays are replaced, so an
         interrupted overwrite never pairs old rows with new arrays.
         """
@@ -120,6 +124,8 @@ class ResultStore:
             doc = json.loads(path.read_text(encoding="utf-8"))
             if not isinstance(doc, dict):
                 raise ValueError(f"the JSON holds {type(doc).__name__}, not a record")
+            check_layout(doc)
+            check_document(doc)
             if doc.get("key") != key:
                 raise ValueError(f"the JSON is the record of {doc.get('key')!r}")
             if spec is not None and not spec_matches(doc.get("spec"), spec):
