@@ -22,7 +22,6 @@ the tables explains every metric shown.
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import math
@@ -41,7 +40,7 @@ from toolkit.metrics.table import (
     metric_spec,
     view_keys,
 )
-from toolkit.results.leaderboard import is_missing
+from toolkit.results.leaderboard import csv_text, is_missing
 
 __all__ = [
     "FORMATS", "ViewOptions", "Group", "select_metrics", "group_rows", "best_rows", "render_leaderboard",
@@ -487,13 +486,7 @@ def _records(groups: Sequence[Group], options: ViewOptions) -> tuple[list[str], 
 
 def _render_csv(groups: Sequence[Group], options: ViewOptions) -> str:
     columns, records = _records(groups, options)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, columns, lineterminator="\n", extrasaction="ignore")
-    writer.writeheader()
-    for rec in records:
-        writer.writerow({k: ("" if v is None else ("true" if v is True else "false" if v is False else v))
-                         for k, v in rec.items()})
-    return buf.getvalue().rstrip("\n")
+    return csv_text(records, columns).rstrip("\n")  # text cells quoted as in the CSV files
 
 
 def _render_json(groups: Sequence[Group], options: ViewOptions) -> str:

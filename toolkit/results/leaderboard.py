@@ -14,9 +14,9 @@ never zeros.
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +29,7 @@ from toolkit.results.result import FACTS
 
 __all__ = [
     "MetricSummary", "RowValues", "leaderboard_row", "leaderboard_columns", "write_csv", "csv_text", "read_csv",
-    "read_leaderboard", "typed_row", "is_missing",
+    "read_leaderboard", "typed_row", "is_missing", "text_cell", "cell_text",
 ]
 
 #: The labels of a row, before any tag columns.
@@ -146,6 +146,31 @@ def is_missing(v: Any) -> bool:
     return v is None or v == "" or (isinstance(v, float) and math.isnan(v))
 
 
+#: How a spreadsheet's formula starts (OWASP's list for CSV injection).
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+#: The quote that makes a cell text to a spreadsheet (OWASP: prefix a single quote).
+TEXT_QUOTE = "'"
+_DECIMAL = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
+
+
+def text_cell(text: str) -> str:
+    """A text cell as the CSV holds it: quoted when a spreadsheet would run it as a formula.
+
+    Text that starts with ``=``, ``+``, ``-``, ``@``, a tab or a carriage
+    return gets a leading single quote, unless it is a decimal number (``-0.5``
+    stays a number); text that starts with the quote itself gets one more, so
+    that :func:`cell_text` gives every text back exactly.
+    """
+    if text.startswith(TEXT_QUOTE) or (text.startswith(FORMULA_STARTS) and not _DECIMAL.fullmatch(text)):
+        return TEXT_QUOTE + text
+    return text
+
+
+def cell_text(cell: str) -> str:
+    """The text of a CSV cell written by :func:`text_cell` (one leading single quote removed)."""
+    return cell[len(TEXT_QUOTE):] if cell.startswith(TEXT_QUOTE) else cell
+
+
 def _cell(value: Any) -> str:
     if is_missing(value):
         return ""
@@ -153,18 +178,27 @@ def _cell(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, float):
         return repr(value)
+    if isinstance(value, str):
+        return text_cell(value)
     return str(value)
 
 
+def _csv_line(cells: Iterable[str]) -> str:
+    """One CSV line: a cell holding a comma, a double quote, a line feed or a carriage return is quoted.
+
+    (The ``csv`` module leaves a carriage return unquoted when lines end in
+    a line feed, which splits the row when it is read back.)
+    """
+    return ",".join('"' + c.replace('"', '""') + '"' if any(ch in c for ch in ',"\n\r') else c
+                    for c in cells) + "\n"
+
+
 def csv_text(rows: Iterable[dict[str, Any]], columns: list[str] | None = None) -> str:
-    """The CSV text of rows (missing values as empty cells)."""
+    """The CSV text of rows (missing values as empty cells, text as :func:`text_cell` quotes it)."""
     columns = columns or leaderboard_columns()
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(columns)
-    for r in rows:
-        writer.writerow([_cell(r.get(c)) for c in columns])
-    return buf.getvalue()
+    lines = [_csv_line(text_cell(c) for c in columns)]
+    lines += [_csv_line(_cell(r.get(c)) for c in columns) for r in rows]
+    return "".join(lines)
 
 
 def write_csv(rows: Iterable[dict[str, Any]], path: str | Path, columns: list[str] | None = None) -> Path:
@@ -173,9 +207,9 @@ def write_csv(rows: Iterable[dict[str, Any]], path: str | Path, columns: list[st
 
 
 def read_csv(path: str | Path) -> list[dict[str, str]]:
-    """Rows of a leaderboard CSV as dictionaries of strings."""
+    """Rows of a leaderboard CSV as dictionaries of strings, each text as written (see :func:`cell_text`)."""
     with open(path, newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
+        return [{k: v if v is None else cell_text(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 _INT_COLUMNS = {f.name for f in FACTS if f.kind == "int"} | {"n_seeds"}
