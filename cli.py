@@ -23,6 +23,7 @@ from typer.core import TyperCommand, TyperGroup
 from toolkit._version import __version__
 from toolkit.choices import BACKENDS, CARD_PROTOCOL, DEVICES, EXPORT_FORMATS, FIGURE_KINDS, FORMATS, METHODS, PROTOCOLS
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
+from toolkit.names import TerminalSafeFormatter, terminal_lines, terminal_text
 
 
 def _click_error(name: str) -> type:
@@ -84,11 +85,11 @@ class _OneLineErrors(_Group):
                 typer.echo(ctx.get_help())
                 sys.exit(0)
             where = f" (see '{ctx.command_path} -h')" if ctx is not None else ""
-            typer.secho(f"error: {_unknown_choice(exc) or exc.format_message()}{where}", fg=typer.colors.RED,
-                        err=True)
+            typer.secho(f"error: {terminal_text(_unknown_choice(exc) or exc.format_message())}{where}",
+                        fg=typer.colors.RED, err=True)
             sys.exit(2)
         except click_exception as exc:
-            typer.secho(f"error: {exc.format_message()}", fg=typer.colors.RED, err=True)
+            typer.secho(f"error: {terminal_text(exc.format_message())}", fg=typer.colors.RED, err=True)
             sys.exit(exc.exit_code)
         except typer.Abort:
             typer.secho("aborted", fg=typer.colors.RED, err=True)
@@ -100,10 +101,10 @@ class _OneLineErrors(_Group):
         try:
             return super().invoke(ctx)
         except (ConfigError, RegistryError) as exc:
-            typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+            typer.secho(f"error: {terminal_text(exc)}", fg=typer.colors.RED, err=True)
             raise typer.Exit(code=2) from None
         except ToolkitError as exc:
-            typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+            typer.secho(f"error: {terminal_text(exc)}", fg=typer.colors.RED, err=True)
             raise typer.Exit(code=1) from None
         except KeyboardInterrupt:
             typer.secho("interrupted: rows already written are kept", fg=typer.colors.RED, err=True)
@@ -299,6 +300,7 @@ WindowFormat = Annotated[WindowFormatName, typer.Option(
 SyntheticDir = Annotated[Path, typer.Argument(help="Directory to write (ETH/UCY layout and file names).")]
 Agents = Annotated[int, typer.Option(help="Walkers per file.")]
 Steps = Annotated[int, typer.Option(help="Steps per walker.")]
+Force = Annotated[bool, typer.Option("--force", help="Replace data files of these names already in the directory.")]
 
 
 def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
@@ -306,11 +308,9 @@ def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
     from toolkit.predictors.registry import load_plugin
     from toolkit.progress import set_quiet
 
-    logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING,
-        format="%(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    handler = logging.StreamHandler(sys.stderr)  # log lines show control characters as escapes
+    handler.setFormatter(TerminalSafeFormatter("%(levelname)s %(name)s: %(message)s"))
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, handlers=[handler])
     set_quiet(quiet)
     for spec in plugins or []:
         load_plugin(spec)
@@ -323,7 +323,8 @@ def _report_failures(rows: list[dict], *, with_protocol: bool = False) -> None:
     failed = failed_rows(rows)
     for r in failed:
         where = f"{r['dataset']} ({r['protocol']})" if with_protocol else r["dataset"]
-        typer.secho(f"failed: {r['predictor']} on {where}: {r['error']}", fg=typer.colors.RED, err=True)
+        typer.secho(terminal_text(f"failed: {r['predictor']} on {where}: {r['error']}"), fg=typer.colors.RED,
+                    err=True)
     if failed:
         raise typer.Exit(code=1)
 
@@ -409,13 +410,13 @@ def compare(
     paths = result.paths
     notes = [f"per-step curves: {paths.steps}"] + ([f"differences to {baseline}: {paths.baseline}"]
                                                    if baseline else [])
-    typer.echo(f"\nleaderboard written to {out} ({', '.join(notes)})", err=view.fmt != "table")
+    typer.echo(terminal_lines(f"\nleaderboard written to {out} ({', '.join(notes)})"), err=view.fmt != "table")
     for path in strata_figures(out, options=figure_options) if strata else []:
-        typer.echo(f"figure: {path}", err=view.fmt != "table")
+        typer.echo(f"figure: {terminal_text(path)}", err=view.fmt != "table")
     if html:
-        typer.echo(f"report: {write_leaderboard_report(out, html, options=figure_options)}",
+        typer.echo(f"report: {terminal_text(write_leaderboard_report(out, html, options=figure_options))}",
                    err=view.fmt != "table")
-    typer.echo(result.summary.describe(), err=view.fmt != "table")
+    typer.echo(terminal_lines(result.summary.describe()), err=view.fmt != "table")
     _report_failures(result.rows)
 
 
@@ -442,8 +443,8 @@ def export_windows(
                                     stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps)
     _setup(False, True, None)
     path, sidecar, fingerprint = export_config_windows(config, out, fmt=fmt, with_train=with_train)
-    typer.echo(f"{fingerprint.n_windows} test windows written to {path} (fingerprint {fingerprint.digest}, "
-               f"sidecar {sidecar})")
+    typer.echo(terminal_lines(f"{fingerprint.n_windows} test windows written to {path} "
+                              f"(fingerprint {fingerprint.digest}, sidecar {sidecar})"))
 
 
 @app.command()
@@ -482,8 +483,8 @@ def score(
     _setup(verbose, quiet, None)
     result = run_compare(config, out=out, aggregate=aggregate, run=run)
     typer.echo(render_leaderboard(result.rows, options.view_options()))
-    typer.echo(f"\nleaderboard written to {out}")
-    typer.echo(result.summary.describe())
+    typer.echo(terminal_lines(f"\nleaderboard written to {out}"))
+    typer.echo(terminal_lines(result.summary.describe()))
     _report_failures(result.rows)
 
 
@@ -551,11 +552,11 @@ def sweep(
     _setup(verbose, quiet, plugin)
     result = run_sweep(base, param, vals, out=out, inference_only=inference_only, aggregate=aggregate, run=run)
     typer.echo(render_leaderboard(result.rows, view))
-    typer.echo(f"\nsweep written to {out}", err=view.fmt != "table")
+    typer.echo(terminal_lines(f"\nsweep written to {out}"), err=view.fmt != "table")
     if figures:
         for path in all_figures(out, options=figure_options):
-            typer.echo(f"figure: {path}", err=view.fmt != "table")
-    typer.echo(result.summary.describe(), err=view.fmt != "table")
+            typer.echo(f"figure: {terminal_text(path)}", err=view.fmt != "table")
+    typer.echo(terminal_lines(result.summary.describe()), err=view.fmt != "table")
     if result.summary.failed:
         raise typer.Exit(code=1)
 
@@ -584,7 +585,7 @@ def plot(
     paths = draw_figures(results, kind, out_dir, datasets=parse_list(datasets) or None,
                          predictors=parse_list(predictors) or None, window=window, options=figure_options)
     for path in paths:
-        typer.echo(f"figure: {path}")
+        typer.echo(f"figure: {terminal_text(path)}")
 
 
 @app.command()
@@ -623,7 +624,7 @@ def report(
     _setup(False, True, None)
     written = write_leaderboard_report(results, target, metrics=parse_list(metrics) or None, figures=figures,
                                        options=figure_options)
-    typer.echo(f"report: {written}")
+    typer.echo(f"report: {terminal_text(written)}")
 
 
 @app.command()
@@ -688,7 +689,7 @@ def list_predictors(plugin: Plugin = None) -> None:
     for name, p in listing.items():
         kind = {True: "probabilistic", False: "deterministic", None: "?"}[p.probabilistic]
         needs = f"needs {p.needs} -- " if p.needs else ""
-        typer.echo(f"{name.ljust(width)}  {kind:<13}  {needs}{p.description}")
+        typer.echo(terminal_lines(f"{name.ljust(width)}  {kind:<13}  {needs}{p.description}"))
 
 
 @app.command()
@@ -703,7 +704,7 @@ def check(
     _setup(False, True, plugin)
     get_predictor(name)  # an unknown name is one line, with the closest known one
     result = check_predictor(lambda: create_predictor(name, tiny=True))
-    typer.echo(result.format())
+    typer.echo(terminal_lines(result.format()))
     if not result.passed:
         raise typer.Exit(code=1)
 
@@ -715,7 +716,7 @@ def data_download(data_dir: DataDir = None, quiet: Quiet = False) -> None:
 
     _setup(False, quiet, None)
     target = download_data(data_dir, progress=not quiet)
-    typer.echo(f"ETH/UCY data ready in {target}")
+    typer.echo(f"ETH/UCY data ready in {terminal_text(target)}")
 
 
 @data_app.command("info")
@@ -726,26 +727,28 @@ def data_info(data_dir: DataDir = None) -> None:
     location = locate_data(data_dir)
     status = verify_data(location.path)
     bad = {k: v for k, v in status.items() if v != "ok"}
-    typer.echo(f"data directory: {location.detail}")
+    typer.echo(f"data directory: {terminal_text(location.detail)}")
     typer.echo(f"{len(status) - len(bad)} of {len(status)} files verified")
     for k, v in bad.items():
-        typer.secho(f"  {k}: {v}", fg=typer.colors.YELLOW)
+        typer.secho(terminal_text(f"  {k}: {v}"), fg=typer.colors.YELLOW)
     if bad:
         typer.secho(f"error: {len(bad)} file(s) differ from the public copies; fetch them again with "
-                    f"'cli.py data download --data-dir {location.path}'", fg=typer.colors.RED, err=True)
+                    f"'cli.py data download --data-dir {terminal_text(location.path)}'", fg=typer.colors.RED, err=True)
         raise typer.Exit(code=1)
 
 
 @data_app.command("synthetic")
-def data_synthetic(out_dir: SyntheticDir, agents: Agents = 30, steps: Steps = 60, seed: WalkerSeed = 0) -> None:
-    """Write a seeded synthetic data directory of constant-velocity walkers (offline demos and tests)."""
+def data_synthetic(out_dir: SyntheticDir, agents: Agents = 30, steps: Steps = 60, seed: WalkerSeed = 0,
+                   force: Force = False) -> None:
+    """Write a seeded synthetic data directory of constant-velocity walkers (offline demos and tests); refuses to
+    replace data files already there unless --force."""
     from toolkit.data.synthetic import write_synthetic_data
     from toolkit.experiments.validation import check_int
 
     check_int("--agents", agents, 1)
     check_int("--steps", steps, 2)
-    written = write_synthetic_data(out_dir, n_agents=agents, n_steps=steps, seed=seed)
-    typer.echo(f"synthetic data written to {written}")
+    written = write_synthetic_data(out_dir, n_agents=agents, n_steps=steps, seed=seed, force=force)
+    typer.echo(terminal_lines(f"synthetic data written to {written}"))
 
 
 def main() -> None:

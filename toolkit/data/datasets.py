@@ -54,6 +54,7 @@ from toolkit.data.formats import FORMATS
 from toolkit.data.recordings import FRAME_DT, Recording, load_recording, position_scale
 from toolkit.data.scenes import SCENES
 from toolkit.errors import ConfigError, DataError, DataMissingError, RegistryError
+from toolkit.names import check_name
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -385,6 +386,8 @@ def read_card(path: str | Path) -> Dataset:
     name = data.get("name", card.parent.name if card.name == "dataset.toml" else card.stem)
     if not isinstance(name, str):
         raise ConfigError(f"{card}: name must be a string")
+    if "name" in data:  # a name the card gives (one taken from a file name is shown escaped instead)
+        check_name(f"{card}: dataset name", name)
     files = _card_files(card, data["files"])
     columns = data.get("columns", {})
     if not isinstance(columns, dict) or not all(isinstance(v, str) for v in columns.values()):
@@ -450,6 +453,7 @@ def register_dataset(name: str, source: Any, **options: Any) -> Dataset:
     key = _key(name)
     if not key:
         raise RegistryError("a dataset name must not be empty")
+    check_name("dataset name", name, error=RegistryError)
     if key in _builtin_names():
         raise RegistryError(f"dataset name {name!r} is a built-in scene")
     if key in _REGISTRY:

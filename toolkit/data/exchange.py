@@ -53,6 +53,7 @@ from toolkit.windows import Windows
 
 __all__ = [
     "EXPORT_FORMATS", "SplitFingerprint", "window_ids", "split_fingerprint", "export_windows", "sidecar_path",
+    "is_sidecar", "check_sidecar", "WINDOW_ID_FORM",
 ]
 
 
@@ -166,6 +167,37 @@ def sidecar_path(out: str | Path) -> Path:
     return Path(out).with_suffix(".json")
 
 
+#: The ``window_id`` field of every sidecar the toolkit writes (how its ids are made); marks a sidecar as its own.
+WINDOW_ID_FORM = "<source>:<agent>:<start_frame>"
+
+
+def is_sidecar(path: str | Path) -> bool:
+    """Whether ``path`` holds a sidecar the toolkit wrote (a JSON object with its fingerprint and id form)."""
+    try:
+        with open(path, "rb") as fh:
+            doc = json.loads(fh.read(1 << 20))
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("window_id") == WINDOW_ID_FORM and isinstance(doc.get("fingerprint"), str)
+
+
+def check_sidecar(out: str | Path) -> Path:
+    """The sidecar path of ``out``, unless writing it would replace the window file or a file the toolkit did not
+    write (then ``ConfigError``, one line).
+
+    ``notes.npz`` has the sidecar ``notes.json``: when a ``notes.json`` of
+    one's own is there already, the export is refused rather than replacing it.
+    """
+    out, sidecar = Path(out), sidecar_path(out)
+    if sidecar.resolve() == out.resolve():
+        raise ConfigError(f"--out {out}: its sidecar would be {sidecar}, the window file itself; give the window "
+                          "file another suffix (.npz, .ndjson)")
+    if sidecar.is_dir() or (sidecar.exists() and not is_sidecar(sidecar)):
+        raise ConfigError(f"--out {out}: its sidecar {sidecar} exists and is no sidecar of exported windows; "
+                          "the export does not replace it: move it or choose another --out")
+    return sidecar
+
+
 def _part_arrays(prefix: str, windows: Windows, datasets: np.ndarray, with_future: bool) -> dict[str, np.ndarray]:
     out = {
         f"{prefix}window_id": window_ids(windows),
@@ -244,9 +276,16 @@ def export_windows(
     -------
     out, sidecar : Path
     fingerprint : SplitFingerprint
+
+    Raises
+    ------
+    ConfigError
+        An unknown format, or a sidecar that would replace the window file or
+        a file the toolkit did not write (:func:`check_sidecar`).
     """
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"unknown window format {fmt!r}; known: {', '.join(EXPORT_FORMATS)}")
+    sidecar = check_sidecar(out)
     fingerprint = split_fingerprint(splits, stride=stride, seed=seed)
     parts = _parts(splits, with_train)
     out = Path(out)
@@ -268,7 +307,7 @@ def export_windows(
             first_id += len(windows)
         atomic_write_text(out, "\n".join(lines) + "\n")
     meta = fingerprint.to_dict()
-    meta.update({"format": fmt, "window_id": "<source>:<agent>:<start_frame>",
+    meta.update({"format": fmt, "window_id": WINDOW_ID_FORM,
                  "counts": {part: len(w) for part, w, _ in parts}, "test_futures": "not exported"})
-    sidecar = atomic_write_text(sidecar_path(out), json.dumps(meta, indent=2) + "\n")
+    sidecar = atomic_write_text(sidecar, json.dumps(meta, indent=2) + "\n")
     return out, sidecar, fingerprint

@@ -8,6 +8,7 @@ import numpy as np
 
 from toolkit.data.recordings import FRAME_DT, Recording, write_recording
 from toolkit.data.scenes import SCENES
+from toolkit.errors import ConfigError
 
 __all__ = ["synthetic_recording", "write_synthetic_data"]
 
@@ -76,7 +77,7 @@ def synthetic_recording(
 
 def write_synthetic_data(
     root: str | Path, *, n_agents: int = 30, n_steps: int = 60, seed: int = 0,
-    process_std: float = 0.05, measurement_std: float = 0.05,
+    process_std: float = 0.05, measurement_std: float = 0.05, force: bool = False,
 ) -> Path:
     """Write a synthetic data directory with the layout and file names of ETH/UCY.
 
@@ -86,13 +87,30 @@ def write_synthetic_data(
     is present throughout, so both parts hold whole windows). For offline demos
     and tests: every command runs on it with ``--data-dir ROOT``.
 
+    Parameters
+    ----------
+    force : bool
+        Replace files of these names that are there already (else refused).
+
     Returns
     -------
     Path
         ``root``.
+
+    Raises
+    ------
+    ConfigError
+        Without ``force``, when ``root`` holds a file of one of these names
+        already (real data, perhaps): nothing is written.
     """
     root = Path(root)
     stems = [s for sc in SCENES.values() for s in sc.all_files]
+    targets = [root / "all_data" / f"{stem}.txt" for stem in stems]
+    targets += [root / part / f"{stem}_{part}.txt" for stem in stems for part in ("train", "val")]
+    there = [t for t in targets if t.exists() or t.is_symlink()]
+    if there and not force:
+        raise ConfigError(f"{root} holds {there[0].relative_to(root)} already ({len(there)} of the "
+                          f"{len(targets)} files it would write); nothing written (--force replaces them)")
     for i, stem in enumerate(stems):
         rec = synthetic_recording(n_agents=n_agents, n_steps=n_steps, seed=seed * 1000 + i, name=stem,
                                   process_std=process_std, measurement_std=measurement_std, stagger=False)

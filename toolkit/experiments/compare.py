@@ -33,8 +33,9 @@ from toolkit.data.scenes import resolve_data_dir
 from toolkit.data.splits import SplitSettings, build_split
 from toolkit.errors import ConfigError, DataError, did_you_mean
 from toolkit.experiments.config import CompareConfig
-from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt
+from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt, source_inputs
 from toolkit.experiments.prediction_jobs import prediction_jobs
+from toolkit.experiments.validation import check_spares_inputs
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import (
     check_installed,
@@ -62,7 +63,7 @@ from toolkit.scoring.strata import check_by, window_strata
 
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
-    "with_recalibrated", "failed_rows", "stratified_jobs",
+    "with_recalibrated", "failed_rows", "stratified_jobs", "run_inputs",
 ]
 
 log = logging.getLogger(__name__)
@@ -217,6 +218,17 @@ def stratified_jobs(records: list[JobResult], by: tuple[str, ...]) -> list[JobRe
     return out
 
 
+def run_inputs(specs: list[JobSpec]) -> list[tuple[str, str]]:
+    """The files the jobs read that are the user's own (datasets' files and cards, prediction files)."""
+    inputs: dict[str, str] = {}
+    for s in specs:
+        for what, path in source_inputs(s.source):
+            inputs.setdefault(path, what)
+        if s.prediction_file is not None:
+            inputs.setdefault(s.prediction_file.path, f"the prediction file of {s.predictor!r}")
+    return [(what, path) for path, what in inputs.items()]
+
+
 def run_compare(
     config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
@@ -273,6 +285,9 @@ def run_grid(
     if baseline is not None and baseline not in {s.predictor for s in specs}:
         raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
     paths = RunDirectory(out).for_new_run()
+    outputs = [("--out", paths.leaderboard), ("--out's per-step CSV", paths.steps)]
+    outputs += [("--out's baseline CSV", paths.baseline)] if baseline is not None else []
+    check_spares_inputs(outputs, run_inputs(specs))
     started = time.time()
     with exclusive_lock(paths.lock, what=f"the run directory {paths.run_dir}"):
         removed = paths.sweep_debris(started)

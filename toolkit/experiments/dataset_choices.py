@@ -30,7 +30,7 @@ from toolkit.data.splits import SplitSettings
 from toolkit.errors import ConfigError, did_you_mean
 from toolkit.experiments.config import CompareConfig
 
-__all__ = ["DatasetChoice", "dataset_choices", "choice_settings", "job_dt"]
+__all__ = ["DatasetChoice", "dataset_choices", "choice_settings", "job_dt", "source_inputs"]
 
 
 @dataclass(frozen=True)
@@ -120,3 +120,20 @@ def job_dt(choice: DatasetChoice, dt: float | None) -> float | None:
     if choice.source is None and dt is not None and abs(dt - FRAME_DT) <= 1e-12:
         return None
     return dt
+
+
+def source_inputs(source: dict[str, Any] | None) -> list[tuple[str, str]]:
+    """The files a dataset of one's own is read from (its data files and its card), each with what it is.
+
+    Parameters
+    ----------
+    source : dict, optional
+        ``DatasetChoice.source`` (``Dataset.to_dict()``); ``None`` for a built-in scene (no files of one's own).
+    """
+    if not source:
+        return []
+    name = source.get("name")
+    out = [(f"a file of dataset {name!r}", str(f)) for f in source.get("files") or []]
+    if source.get("source") and Path(str(source["source"])).is_file():
+        out.append((f"the source of dataset {name!r}", str(source["source"])))
+    return out

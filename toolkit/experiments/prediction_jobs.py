@@ -23,6 +23,7 @@ import numpy as np
 from toolkit.data.exchange import (
     SplitFingerprint,
     export_windows,
+    sidecar_path,
     split_fingerprint,
     window_ids,
 )
@@ -31,7 +32,14 @@ from toolkit.data.scenes import resolve_data_dir
 from toolkit.data.splits import build_split
 from toolkit.errors import ConfigError, RegistryError
 from toolkit.experiments.config import CompareConfig
-from toolkit.experiments.dataset_choices import DatasetChoice, choice_settings, dataset_choices, job_dt
+from toolkit.experiments.dataset_choices import (
+    DatasetChoice,
+    choice_settings,
+    dataset_choices,
+    job_dt,
+    source_inputs,
+)
+from toolkit.experiments.validation import check_spares_inputs
 from toolkit.predictors.prediction_files import file_sha256, read_predictions
 from toolkit.predictors.registry import get_predictor
 from toolkit.runs.jobs import JobSpec, PredictionFileRef
@@ -76,9 +84,18 @@ def export_config_windows(config: CompareConfig, out: str | Path, *, fmt: str = 
     -------
     out, sidecar : Path
     fingerprint : SplitFingerprint
+
+    Raises
+    ------
+    ConfigError
+        ``out`` or its sidecar is a file of a dataset exported (or its card),
+        or the sidecar would replace a file the toolkit did not write.
     """
-    return export_windows(config_splits(config), out, fmt=fmt, with_train=with_train, stride=config.stride,
-                          seed=config.seeds[0])
+    choices = dataset_choices(config)
+    check_spares_inputs([("--out", out), ("the sidecar of --out", sidecar_path(out))],
+                        [i for c in choices for i in source_inputs(c.source)])
+    return export_windows(config_splits(config, choices), out, fmt=fmt, with_train=with_train,
+                          stride=config.stride, seed=config.seeds[0])
 
 
 def prediction_jobs(config: CompareConfig, choices: list[DatasetChoice] | None = None) -> list[JobSpec]:

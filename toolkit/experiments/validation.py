@@ -21,7 +21,7 @@ from toolkit.predictors.devices import DEVICES, resolve_device
 
 __all__ = [
     "check_choice", "check_window", "check_int", "check_dropout", "check_seeds", "check_out_file", "check_out_dir",
-    "check_device", "check_finite", "MIN_OBS_LEN",
+    "check_device", "check_finite", "check_spares_inputs", "MIN_OBS_LEN",
 ]
 
 #: Observed steps needed for the input features: velocities are backward differences of positions.
@@ -151,3 +151,39 @@ def check_out_file(path: str | Path, option: str = "--out", suffixes: Sequence[s
         raise ConfigError(f"{option} {path} must end in {' or '.join(suffixes)}")
     check_out_dir(path.parent, option)
     return path
+
+
+def _file_identity(path: Path) -> tuple[int, int] | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+def check_spares_inputs(outputs: Iterable[tuple[str, str | Path]], inputs: Iterable[tuple[str, str | Path]]) -> None:
+    """Refuse, in one line, an output file that is an input of the same run (by any path to it, links too).
+
+    Parameters
+    ----------
+    outputs : iterable of (str, path)
+        What writes each file (``"--out"``, ``"the steps CSV of --out"``) and its path.
+    inputs : iterable of (str, path)
+        What each input is (``"a file of dataset 'campus'"``) and its path.
+
+    Raises
+    ------
+    ConfigError
+        Naming the option, the file and the input it would overwrite.
+    """
+    known = []
+    for what, path in inputs:
+        path = Path(path).expanduser()
+        known.append((what, path.resolve(), _file_identity(path)))
+    for option, out in outputs:
+        out = Path(out).expanduser()
+        resolved, identity = out.resolve(), _file_identity(out)
+        for what, path, input_identity in known:
+            if resolved == path or (identity is not None and identity == input_identity):
+                raise ConfigError(f"{option} {out} is {what}, an input of this run; writing it would overwrite "
+                                  "that input: choose another file")

@@ -45,6 +45,7 @@ from toolkit.data.exchange import window_ids
 from toolkit.errors import ConfigError
 from toolkit.forecast import BLOCK_AGREEMENT_TOL, MIN_SAMPLES, Forecast
 from toolkit.gaussian import PSD_TOLERANCE, joint_step_blocks, psd_defect
+from toolkit.names import check_name
 from toolkit.predictors.base import BasePredictor
 from toolkit.windows import Windows
 
@@ -69,6 +70,7 @@ def parse_prediction_options(items: list[str] | None) -> dict[str, str]:
         name, path = name.strip(), path.strip()
         if not sep or not name or not path:
             raise ConfigError(f"--predictions takes NAME=FILE, got {item!r}")
+        check_name("--predictions name", name)
         if name in out:
             raise ConfigError(f"--predictions names {name!r} twice")
         out[name] = str(Path(path).resolve())

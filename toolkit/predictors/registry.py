@@ -65,6 +65,7 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
+from toolkit.names import check_name
 from toolkit.predictors.base import BasePredictor, Capabilities, PredictorDeclaration, PredictorVariant
 from toolkit.predictors.recalibration import RECALIBRATORS, RecalibratedPredictor
 
@@ -293,6 +294,7 @@ def _register(
     """
     if not isinstance(name, str) or not name or name != name.strip():
         raise RegistryError(f"predictor names must be non-empty strings without surrounding spaces, got {name!r}")
+    check_name("predictor name", name, error=RegistryError)
     declared = isinstance(obj, PredictorDeclaration)
     info = PredictorInfo(
         name=name,

@@ -22,6 +22,7 @@ import numpy as np
 from toolkit.choices import FIGURE_KINDS
 from toolkit.errors import ConfigError, DataMissingError
 from toolkit.metrics.calibration import NOMINAL_LEVELS
+from toolkit.names import named_file
 from toolkit.reporting import plots
 from toolkit.reporting.plots import FigureOptions
 from toolkit.results.aggregate import (
@@ -232,11 +233,13 @@ def sweep_figures(run: SavedRun, out_dir: str | Path, options: FigureOptions | N
     leaky = ", LEAKY" if any(str(r.get("leaky")).lower() == "true" for r in rows) else ""
     setting = f"{', '.join(dict.fromkeys(str(r['dataset']) for r in rows))} ({protocols}{leaky})"
     out_dir = Path(out_dir)
-    paths = [plots.plot_metric_against(out_dir / f"sweep_{param}_ade_fde.png", rows, "sweep_value", ["ade", "fde"],
+    paths = [plots.plot_metric_against(named_file(out_dir, "sweep", param, "ade_fde", suffix=".png"), rows,
+                                       "sweep_value", ["ade", "fde"],
                                        x_label=x_label, title=f"{setting}: ADE and FDE against {x_label}",
                                        options=options)]
     if any(r.get("cs_x") not in (None, "") for r in rows):
-        paths.append(plots.plot_metric_against(out_dir / f"sweep_{param}_cs.png", rows, "sweep_value",
+        paths.append(plots.plot_metric_against(named_file(out_dir, "sweep", param, "cs", suffix=".png"), rows,
+                                               "sweep_value",
                                                ["cs_x", "cs_y"], x_label=x_label,
                                                title=f"{setting}: confidence scores against {x_label}",
                                                options=options))
@@ -290,7 +293,7 @@ def strata_figures(csv_path: str | Path, out_dir: str | Path | None = None, *, d
         datasets = list(dict.fromkeys(str(r["dataset"]) for r in rows))
         if len(datasets) == 2 and "mean" in datasets:  # the mean over one dataset is that dataset
             datasets.remove("mean")
-    paths = [strata_figure(rows, d, by, out_dir / f"strata_{by}_{d}.png", options)
+    paths = [strata_figure(rows, d, by, named_file(out_dir, "strata", by, d, suffix=".png"), options)
              for by in STRATIFICATIONS for d in datasets]
     return [p for p in paths if p]
 
@@ -341,16 +344,19 @@ def draw_figures(
                 for which in whiches:
                     named = kind == "window" and predictors is not None
                     if named or str(which).isdigit() or which in kept_kinds(run, d, p):
-                        paths.append(window_figure(run, d, p, which, out_dir / f"window_{d}_{p}_{which}.png",
+                        paths.append(window_figure(run, d, p, which,
+                                                   named_file(out_dir, "window", d, p, which, suffix=".png"),
                                                    options))
         if kind == "covariance" or (kind == "all" and not per_value):
-            paths.append(covariance_figure(run, d, predictors, out_dir / f"covariance_{d}.png", options))
+            paths.append(covariance_figure(run, d, predictors, named_file(out_dir, "covariance", d, suffix=".png"),
+                                           options))
         if kind in ("reliability", "all"):
-            paths.append(reliability_figure(run, d, predictors, out_dir / f"reliability_{d}.png", options=options))
+            paths.append(reliability_figure(run, d, predictors, named_file(out_dir, "reliability", d, suffix=".png"),
+                                            options=options))
         if kind == "rank" or (kind == "all" and not per_value):
-            paths.append(rank_figure(run, d, predictors, out_dir / f"rank_{d}.png", options))
+            paths.append(rank_figure(run, d, predictors, named_file(out_dir, "rank", d, suffix=".png"), options))
         if kind == "steps" or (kind == "all" and not per_value):
-            paths.append(step_figure(run, d, predictors, out_dir / f"steps_{d}.png", options))
+            paths.append(step_figure(run, d, predictors, named_file(out_dir, "steps", d, suffix=".png"), options))
     if kind == "sweep" or per_value:
         paths += sweep_figures(run, out_dir, options)
     if kind in ("strata", "all"):

@@ -25,6 +25,7 @@ from typing import Any
 from toolkit._io import atomic_write_text
 from toolkit.errors import ConfigError
 from toolkit.metrics.table import LEADERBOARD_METRICS, MetricSpec
+from toolkit.names import named_file
 from toolkit.reporting.figures import (
     SavedRun,
     covariance_figure,
@@ -219,7 +220,8 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
         setting = run.setting(d)
         path = None
         if "reliability" in kinds:
-            path = reliability_figure(run, d, chosen, fig_dir / f"reliability_{d}.png", options=options)
+            path = reliability_figure(run, d, chosen, named_file(fig_dir, "reliability", d, suffix=".png"),
+                                      options=options)
         if path:
             reliability.append(ReportFigure(
                 path, f"Reliability on {setting}: observed coverage of the 2-D Gaussian ellipses against their "
@@ -229,7 +231,7 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
         sweep_run = any(r.get("sweep_value") not in (None, "") for r in run.rows)  # ranks would mix values
         path = None
         if "reliability" in kinds and not sweep_run:
-            path = rank_figure(run, d, chosen, fig_dir / f"rank_{d}.png", options)
+            path = rank_figure(run, d, chosen, named_file(fig_dir, "rank", d, suffix=".png"), options)
         if path:
             reliability.append(ReportFigure(
                 path, f"Multivariate rank histogram on {setting}: the rank of each test window's true path among "
@@ -238,7 +240,9 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                 f"shape means the truth falls outside its paths too often (under-dispersed, too confident), a hump "
                 f"that it sits in their middle too often (over-dispersed, too cautious).",
                 f"rank histogram, {d}"))
-        path = step_figure(run, d, chosen, fig_dir / f"steps_{d}.png", options) if "steps" in kinds else None
+        path = None
+        if "steps" in kinds:
+            path = step_figure(run, d, chosen, named_file(fig_dir, "steps", d, suffix=".png"), options)
         if path:
             steps.append(ReportFigure(
                 path, f"Per-step error and coverage on {setting}: displacement error of the mean path and the share "
@@ -247,7 +251,7 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                 f"per-step curves, {d}"))
         path = None
         if "covariance" in kinds:
-            path = covariance_figure(run, d, chosen, fig_dir / f"covariance_{d}.png", options)
+            path = covariance_figure(run, d, chosen, named_file(fig_dir, "covariance", d, suffix=".png"), options)
         if path:
             covariance.append(ReportFigure(
                 path, f"Forecast covariance on {setting}: the variances along x and y and the covariance per step, "
@@ -261,7 +265,7 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
             which = "uncertain" if "uncertain" in kinds_kept else "wrong" if "wrong" in kinds_kept else None
             if which is None:
                 continue
-            path = window_figure(run, d, p, which, fig_dir / f"window_{d}_{p}_{which}.png", options)
+            path = window_figure(run, d, p, which, named_file(fig_dir, "window", d, p, which, suffix=".png"), options)
             kept = _kept(run, d, p)
             drawn = ["observed steps (blue)", "ground truth (green)", "mean forecast (black, dashed)"]
             if kept is not None and kept.samples is not None:

@@ -40,10 +40,12 @@ from toolkit.metrics.table import (
     metric_spec,
     view_keys,
 )
+from toolkit.names import terminal_text
 from toolkit.results.leaderboard import csv_text, is_missing
 
 __all__ = [
     "FORMATS", "ViewOptions", "Group", "select_metrics", "group_rows", "best_rows", "render_leaderboard",
+    "terminal_rows",
     "render_baseline", "metric_legend", "format_value", "format_interval", "notes", "failures", "LEAKY_NOTE",
     "ONLINE_MARK", "ONLINE_NOTE", "is_online_row", "predictor_label",
 ]
@@ -494,6 +496,11 @@ def _render_json(groups: Sequence[Group], options: ViewOptions) -> str:
     return json.dumps(records, indent=1)
 
 
+def terminal_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Copies of rows whose texts show control characters as escapes (:func:`toolkit.names.terminal_text`)."""
+    return [{k: terminal_text(v) if isinstance(v, str) else v for k, v in r.items()} for r in rows]
+
+
 _RENDERERS = {"table": _render_table, "markdown": _render_markdown, "latex": _render_latex, "csv": _render_csv,
               "json": _render_json}
 
@@ -512,10 +519,12 @@ def render_leaderboard(rows: Iterable[dict[str, Any]], options: ViewOptions | No
     Returns
     -------
     str
-        Without a trailing newline.
+        Without a trailing newline. Control characters in names and errors
+        are shown as escapes (:func:`toolkit.names.terminal_text`), in every
+        format: a name cannot drive the terminal the text is printed on.
     """
     options = options or ViewOptions()
-    rows = list(rows)
+    rows = list(rows) if options.fmt == "json" else terminal_rows(rows)  # JSON escapes control characters itself
     if not rows:
         return "no results"
     metrics = select_metrics(options.metrics) if options.metrics else None
@@ -555,6 +564,7 @@ def render_baseline(rows: Sequence[dict[str, Any]], *, width: int = 100, color: 
 
     if not rows:
         return "no paired differences (the baseline shares no test windows with the others)"
+    rows = terminal_rows(rows)
     baseline = str(rows[0]["baseline"])
     buf = io.StringIO()
     console = Console(file=buf, width=width, force_terminal=color, no_color=not color,

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from toolkit._io import ATOMIC_TEMP_PATTERN, atomic_write_text, sweep_stale_files
 from toolkit.errors import DataMissingError
+from toolkit.names import named_file
 
 __all__ = ["RunDirectory", "ReportDirectory"]
 
@@ -160,7 +161,7 @@ class ReportDirectory:
 
     def leaderboard(self, protocol: str) -> RunDirectory:
         """The run of Table 1's setting under ``protocol``: ``table1_<protocol>.csv`` and its side files."""
-        return RunDirectory(self.root / f"table1_{protocol}.csv")
+        return RunDirectory(named_file(self.root, "table1", protocol, suffix=".csv"))
 
     @property
     def figures(self) -> Path:

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from toolkit._io import atomic_write_bytes, atomic_write_text
+from toolkit.names import named_file
 from toolkit.results.result import (
     JobResult,
     check_document,
@@ -61,10 +62,10 @@ class ResultStore:
         self.root = Path(root)
 
     def _json(self, key: str) -> Path:
-        return self.root / f"{key}.json"
+        return named_file(self.root, key, suffix=".json")
 
     def _npz(self, key: str) -> Path:
-        return self.root / f"{key}.npz"
+        return named_file(self.root, key, suffix=".npz")
 
     def has(self, key: str) -> bool:
         """Whether a complete record of ``key`` exists."""

@@ -26,6 +26,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from toolkit.names import terminal_text
 from toolkit.progress import Phase, describe_phase, is_quiet
 from toolkit.runs.jobs import JobSpec
 
@@ -43,11 +44,12 @@ QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
 
 
 def job_label(spec: JobSpec) -> str:
-    """``predictor · dataset · protocol[/fold]``, with the seed (when not 0) and the tag's values."""
+    """``predictor · dataset · protocol[/fold]``, with the seed (when not 0) and the tag's values; control
+    characters shown as escapes (:func:`toolkit.names.terminal_text`)."""
     protocol = spec.protocol + (f"/{spec.fold}" if spec.fold else "")
     parts = [spec.predictor, spec.dataset, protocol]
     extra = [f"{k}={v}" for k, v in sorted(spec.tag.items())] + ([f"seed {spec.seed}"] if spec.seed else [])
-    return " · ".join(parts + extra)
+    return terminal_text(" · ".join(parts + extra))
 
 
 @dataclass
@@ -264,7 +266,8 @@ def render_progress(state: RunProgress, now: float | None = None, *, width: int 
     running = state.running()
     for job in running[:MAX_JOB_LINES]:
         phase = describe_phase(job.phase) if job.phase is not None else "starting"
-        lines.add_row(Text("  " + job.label), Text(phase, style="cyan"), _clock(now - (job.started_at or now)))
+        lines.add_row(Text("  " + terminal_text(job.label)), Text(phase, style="cyan"),
+                      _clock(now - (job.started_at or now)))
     if len(running) > MAX_JOB_LINES:
         lines.add_row(Text(f"  ... and {len(running) - MAX_JOB_LINES} more running"), "", "")
     if running:
@@ -277,9 +280,10 @@ def _end_line(state: RunProgress, event: str, job: JobProgress) -> str:
     seconds = (job.ended_at or 0.0) - (job.started_at or job.ended_at or 0.0)
     c = state.counts()
     head = f"[{c['done'] + c['failed']}/{c['total']}]"
+    label = terminal_text(job.label)
     if event == DONE:
-        return f"{head} done    {job.label} ({seconds:.1f} s)"
-    return f"{head} FAILED  {job.label}: {job.error}"
+        return f"{head} done    {label} ({seconds:.1f} s)"
+    return f"{head} FAILED  {label}: {terminal_text(job.error)}"
 
 
 class ProgressDisplay:

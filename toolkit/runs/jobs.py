@@ -14,6 +14,7 @@ from typing import Any
 
 from toolkit._version import __version__
 from toolkit.data.datasets import Dataset
+from toolkit.names import file_part
 
 __all__ = [
     "JobSpec", "PredictionFileRef", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES", "SPEC_FIELDS_OUTSIDE_KEY",
@@ -176,5 +177,4 @@ def job_key(spec: JobSpec) -> str:
         d["data"] = data_fingerprint(spec.data_dir) if spec.data_dir else ""
     text = json.dumps(d, sort_keys=True, default=str)
     name = f"{spec.dataset}-{spec.protocol}-{spec.predictor}-s{spec.seed}"
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-    return f"{safe}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"
+    return f"{file_part(name, unique=False)}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"

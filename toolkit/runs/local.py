@@ -45,6 +45,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from toolkit._io import atomic_write_text
+from toolkit.names import check_within, file_part, named_file
 from toolkit.progress import Phase, set_quiet
 from toolkit.results.result import JobResult, failed_record, from_document, record_json
 from toolkit.results.store import ResultStore
@@ -155,7 +156,7 @@ def _worker_main(argv: list[str]) -> int:
         if rec.status == "ok":
             store.put(rec)
         else:  # not a finished job (the next run retries it), but the parent reports it
-            atomic_write_text(Path(failed_dir) / f"{rec.key}.json", record_json(rec))
+            atomic_write_text(named_file(failed_dir, rec.key, suffix=".json"), record_json(rec))
         log.info("job %s: %s %s", rec.key, rec.status, rec.error)
         progress.ended(rec)
 
@@ -290,8 +291,8 @@ def run_group_subprocess(
         json.dump([s.to_dict() for s in group], fh, default=str)
     env = {**os.environ, THREADS_VARIABLE: str(threads), "OMP_NUM_THREADS": str(threads),
            "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1", WORKER_VARIABLE: worker}
-    log_path = logs_dir / f"{keys[0]}.log"
-    progress_file = failed_dir / f".{keys[0]}.progress.json"
+    log_path = named_file(logs_dir, keys[0], suffix=".log")
+    progress_file = check_within(failed_dir, failed_dir / f".{file_part(keys[0])}.progress.json")
     progress_file.unlink(missing_ok=True)
     reason = ""
     culprit_key: str | None = None
@@ -363,7 +364,7 @@ def run_group_subprocess(
     unfinished: list[JobSpec] = []
     for spec, k in zip(group, keys):
         rec = store.get(k, spec.to_dict())
-        failed_file = failed_dir / f"{k}.json"
+        failed_file = named_file(failed_dir, k, suffix=".json")
         if rec is not None:
             records.append(rec)
         elif failed_file.is_file():
