@@ -36,6 +36,7 @@ from toolkit.experiments.config import CompareConfig
 from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt, source_inputs
 from toolkit.experiments.prediction_jobs import prediction_jobs
 from toolkit.experiments.validation import check_spares_inputs
+from toolkit.plugin_code import plugin_code
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import (
     check_installed,
@@ -161,6 +162,7 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
             raise DataError(f"{c.label} under {config.protocol} has {split.counts()} windows of "
                             f"{config.obs_len} + {config.pred_len} steps in {where}: nothing to train or test on")
     plugins = tuple(str(Path(p).resolve()) if p.endswith(".py") or Path(p).is_file() else p for p in config.plugins)
+    code = plugin_code(plugins) if plugins else None  # read once: every process keys the jobs alike
     seeded_protocol = config.protocol == "random"
     specs = []
     for c in choices:
@@ -176,7 +178,7 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
                     obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                     overrides=overrides, plugins=plugins, data_dir=data_dir, tag=dict(config.tags), group=group,
                     source=c.source, dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold,
-                    window_counts=dict(window_counts[c.label]),
+                    window_counts=dict(window_counts[c.label]), plugin_code=code,
                 ))
     return specs + prediction_jobs(config, choices)
 

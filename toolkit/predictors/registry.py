@@ -66,6 +66,7 @@ from typing import Any
 
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
 from toolkit.names import check_name
+from toolkit.plugin_code import record_loaded
 from toolkit.predictors.base import BasePredictor, Capabilities, PredictorDeclaration, PredictorVariant
 from toolkit.predictors.recalibration import RECALIBRATORS, RecalibratedPredictor
 
@@ -679,6 +680,14 @@ def load_plugin(spec: str) -> str:
         The module is not found or raises while importing (one line, naming it).
     """
     path = Path(spec)
+    before = set(sys.modules)
+    try:
+        return _load_plugin(spec, path)
+    finally:  # the local modules it loaded enter its job keys (toolkit.plugin_code)
+        record_loaded(spec, set(sys.modules) - before)
+
+
+def _load_plugin(spec: str, path: Path) -> str:
     try:
         if spec.endswith(".py") or path.is_file():
             if not path.is_file():

@@ -23,8 +23,10 @@ The JSON document
     (``n_windows``, ``dt``, ``fit_seconds``, ``predict_seconds``, ``params``,
     ``fit_info``, ``probabilistic``, ``sample_kind``, ``leaky``,
     ``toolkit_version``, ``created_at``), and ``timings`` (where and when it
-    ran, see :data:`TIMING_KEYS`). Empty but for the version when the job
-    failed before it knew them.
+    ran, see :data:`TIMING_KEYS`) and, for a job with plug-ins,
+    ``plugin_code``: the local code it ran, file to SHA-256
+    (:func:`toolkit.plugin_code.ran_code`, :func:`job_plugin_code`). Empty
+    but for the version when the job failed before it knew them.
 ``metric_arrays``
     Metric key to the name of the array holding its per-window values.
 ``arrays_sha256``
@@ -77,7 +79,7 @@ __all__ = [
     "RECORD_LAYOUT", "Fact", "FACTS", "fact", "stored_facts", "JobResult", "Showcase", "scored_result", "make_result",
     "failed_record", "to_document", "from_document", "record_json", "check_layout", "metric_values", "step_curve",
     "agents", "time_step", "showcase", "mean_covariance", "rank_counts", "check_record", "spec_matches",
-    "TIMING_KEYS", "job_timings", "WINDOW_ARRAY_PREFIXES", "document_sha256", "check_document",
+    "TIMING_KEYS", "job_timings", "job_plugin_code", "WINDOW_ARRAY_PREFIXES", "document_sha256", "check_document",
 ]
 
 #: Version of the layout described in the module docstring (1: before ``facts`` and ``metric_arrays``;
@@ -577,6 +579,12 @@ def showcase(record: JobResult) -> Showcase | None:
         return None
     return Showcase(a["p_index"], a["p_kind"], a["p_obs"], a["p_truth"], a["p_mean"], a.get("p_cov"),
                     a.get("p_samples"))
+
+
+def job_plugin_code(record: JobResult) -> dict[str, str]:
+    """``facts["plugin_code"]`` of a record: the plug-in code it ran, file to SHA-256; ``{}`` when it has none."""
+    code = record.facts.get("plugin_code")
+    return {str(k): str(v) for k, v in code.items()} if isinstance(code, dict) else {}
 
 
 def job_timings(record: JobResult) -> dict[str, Any]:

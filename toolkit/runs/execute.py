@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from functools import partial
 from typing import Any, Protocol
 
 from toolkit.errors import ConfigError
+from toolkit.plugin_code import ran_code
 from toolkit.progress import Phase, phase_reporter
 from toolkit.results.result import JobResult
 from toolkit.runs.jobs import JobSpec, job_key
@@ -107,7 +109,9 @@ def execute_jobs(
     (:func:`toolkit.progress.report_phase`), ``on_record(result)`` after it.
     The jobs share one :attr:`JobContext.cache`. ``worker`` labels the
     results' timings; ``launched`` (Unix time) is when this process was
-    started, so that the first job records the process's start-up.
+    started, so that the first job records the process's start-up. A
+    successful job with plug-ins keeps in ``facts["plugin_code"]`` the
+    digests of the local code it ran (:func:`toolkit.plugin_code.ran_code`).
     """
     execute = resolve_executor(executor)
     if specs and os.environ.get(THREADS_VARIABLE):
@@ -119,6 +123,9 @@ def execute_jobs(
             on_start(key)
         start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
         context = JobContext(cache, on_ready, worker, start)
+        before = set(sys.modules)
         with phase_reporter(partial(on_phase, key) if on_phase is not None else None):
             result = execute(spec, context)
+        if spec.plugins and result.status == "ok":  # what it ran, for runs that take it from the store
+            result.facts["plugin_code"] = ran_code(spec.plugins, spec.plugin_code, set(sys.modules) - before)
         on_record(result)

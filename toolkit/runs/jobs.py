@@ -15,6 +15,7 @@ from typing import Any
 from toolkit._version import __version__
 from toolkit.data.datasets import Dataset
 from toolkit.names import file_part
+from toolkit.plugin_code import code_identity
 
 __all__ = [
     "JobSpec", "PredictionFileRef", "job_key", "data_fingerprint", "KEY_IGNORED_OVERRIDES", "SPEC_FIELDS_OUTSIDE_KEY",
@@ -83,10 +84,16 @@ class JobSpec:
         The job scores this prediction file under the name ``predictor``
         (:class:`toolkit.predictors.prediction_files.PredictionFile`) instead of
         running a registered predictor.
+    plugin_code : dict, optional
+        The code each plug-in loads, plug-in to file to sha256
+        (:func:`toolkit.plugin_code.plugin_code`), read when the grid was
+        planned, so that every process computes the same key; a plug-in it
+        does not hold (or ``None``) is read when the key is computed.
 
     ``source``, ``dt``, ``fps``, ``fold`` and ``prediction_file`` enter the
     key only when set, so jobs that leave them out keep their keys;
-    ``to_dict`` leaves ``prediction_file`` out when it is not set.
+    ``to_dict`` leaves ``prediction_file`` and ``plugin_code`` out when they
+    are not set.
     """
 
     dataset: str
@@ -108,12 +115,14 @@ class JobSpec:
     fold: str | None = None
     window_counts: dict[str, int] | None = None
     prediction_file: PredictionFileRef | None = None
+    plugin_code: dict[str, dict[str, str]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["plugins"] = list(self.plugins)
-        if self.prediction_file is None:
-            d.pop("prediction_file")
+        for optional in ("prediction_file", "plugin_code"):
+            if d[optional] is None:
+                d.pop(optional)
         return d
 
     @staticmethod
@@ -144,7 +153,7 @@ def data_fingerprint(data_dir: str | Path) -> str:
 
 #: Fields of a job's configuration that are not part of its key (where the data lies, how jobs are grouped
 #: and ordered).
-SPEC_FIELDS_OUTSIDE_KEY = ("data_dir", "group", "window_counts")
+SPEC_FIELDS_OUTSIDE_KEY = ("data_dir", "group", "window_counts", "plugin_code")
 
 #: Overrides that change where things are cached or computed, not what is computed (left out of job keys):
 #: the model cache, forced retraining, and the networks' device.
@@ -152,19 +161,24 @@ KEY_IGNORED_OVERRIDES = frozenset({"cache_dir", "retrain", "device"})
 
 
 def _plugin_identity(spec: str) -> str:
-    """A plug-in file by its name and a hash of its contents (edits give new keys); a module by name."""
+    """A plug-in by its file's name, or a module by its name (its code enters the key by digest)."""
     path = Path(spec)
-    if spec.endswith(".py") and path.is_file():
-        return f"{path.name}:{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
-    return spec
+    return path.name if spec.endswith(".py") and path.is_file() else spec
 
 
 def job_key(spec: JobSpec) -> str:
-    """The stable key of a job: configuration, toolkit version and data fingerprint (of a dataset of one's own: its)."""
+    """The stable key of a job: configuration, toolkit version and data fingerprint (of a dataset of one's own: its).
+
+    A job with plug-ins holds the digests of the code they load (the
+    plug-in's file or module and its local imports,
+    :mod:`toolkit.plugin_code`): an edit of any of them gives a new key.
+    """
     d = spec.to_dict()
     for outside in SPEC_FIELDS_OUTSIDE_KEY:
-        d.pop(outside)
+        d.pop(outside, None)
     d["plugins"] = [_plugin_identity(p) for p in spec.plugins]
+    if spec.plugins:
+        d["plugin_code"] = code_identity(spec.plugins, spec.plugin_code)
     d["overrides"] = {k: v for k, v in spec.overrides.items() if k not in KEY_IGNORED_OVERRIDES}
     d["toolkit_version"] = __version__
     for optional in ("source", "dt", "fps", "fold"):

@@ -43,7 +43,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -51,7 +51,8 @@ from joblib import Parallel, delayed
 
 from toolkit.choices import BACKENDS
 from toolkit.errors import ConfigError, did_you_mean
-from toolkit.results.result import JobResult
+from toolkit.plugin_code import changed_code
+from toolkit.results.result import JobResult, job_plugin_code
 from toolkit.results.store import ResultStore
 from toolkit.runs.dask import check_scheduler_address, run_dask
 from toolkit.runs.display import DISPLAY_MODES, JobEvent, ProgressDisplay, RunProgress, job_label
@@ -141,7 +142,10 @@ class RunSummary:
 
     ``started`` and ``ended`` are the Unix times of the run; ``workers`` the
     labels of the worker slots it used (``local-0``, ...; Dask workers'
-    addresses; ``inline``).
+    addresses; ``inline``). ``stale_code`` names, for each job taken from
+    the results store whose plug-in code has changed since it ran (code its
+    key does not cover: a module imported by a computed name while it ran),
+    the files that changed.
     """
 
     records: list[JobResult]
@@ -153,11 +157,19 @@ class RunSummary:
     started: float = float("nan")
     ended: float = float("nan")
     workers: tuple[str, ...] = ()
+    stale_code: dict[str, list[str]] = field(default_factory=dict)
 
     def describe(self) -> str:
-        """One line: jobs computed, taken from the store, failed, and the wall time."""
-        return (f"{self.computed} job(s) computed, {self.skipped} taken from the results store, {self.failed} failed "
+        """Jobs computed, taken from the store, failed, and the wall time; then a line on stale plug-in code."""
+        line = (f"{self.computed} job(s) computed, {self.skipped} taken from the results store, {self.failed} failed "
                 f"in {self.seconds:.1f} s")
+        if not self.stale_code:
+            return line
+        files = sorted({Path(f).name for fs in self.stale_code.values() for f in fs})
+        jobs = sorted(self.stale_code)
+        return (f"{line}\nnote: {len(jobs)} row(s) taken from the results store ran plug-in code that has changed "
+                f"since ({', '.join(files)}; {', '.join(jobs[:3])}{', ...' if len(jobs) > 3 else ''}): "
+                f"--fresh recomputes them")
 
     def worker_use(self) -> list[WorkerUse]:
         """Busy time and idle share of each worker over this run (:func:`toolkit.runs.schedule.worker_use`)."""
@@ -225,6 +237,14 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
                 store.delete(k)  # an old record must never stand in for a job that now fails
             todo.append(s)
     skipped = len(by_key)
+    stale_code = {}
+    for s in specs:  # code the keys do not cover, changed since the stored rows ran
+        rec = by_key.get(job_key(s))
+        changed = changed_code(job_plugin_code(rec)) if rec is not None and s.plugins else []
+        if changed:
+            stale_code[job_label(s)] = changed  # control characters already escaped
+            log.info("job %s was taken from the results store, but plug-in code it ran has changed since: %s",
+                     rec.key, ", ".join(changed))
     if on_record:
         for rec in by_key.values():
             on_record(rec)
@@ -286,7 +306,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
     records = [by_key[job_key(s)] for s in specs]
     failed = sum(r.status != "ok" for r in records)
     return RunSummary(records, len(todo), skipped, failed, time.perf_counter() - t_start, progress, started,
-                      time.time(), workers)
+                      time.time(), workers, stale_code)
 
 
 def _record_ended(progress: RunProgress) -> Callable[[JobResult], None]:
