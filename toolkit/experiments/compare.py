@@ -36,8 +36,10 @@ from toolkit.data.scenes import resolve_data_dir
 from toolkit.data.splits import SplitSettings, build_split
 from toolkit.errors import ConfigError, DataError, did_you_mean
 from toolkit.experiments.config import CompareConfig
-from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt
+from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt, source_inputs
 from toolkit.experiments.prediction_jobs import prediction_jobs
+from toolkit.experiments.validation import check_spares_inputs
+from toolkit.plugin_code import plugin_code
 from toolkit.predictors.recalibration import METHODS
 from toolkit.predictors.registry import check_installed, get_predictor, load_plugin
 from toolkit.predictors.sets import resolve_predictors
@@ -62,6 +64,7 @@ from toolkit.scoring.strata import check_by, window_strata
 __all__ = [
     "CompareConfig", "CompareOutput", "build_jobs", "run_compare", "run_grid", "parse_list", "parse_seeds",
     "with_recalibrated", "failed_rows", "stratified_jobs", "check_rows_kept", "GridPlan", "plan_grid",
+    "run_inputs",
 ]
 
 log = logging.getLogger(__name__)
@@ -166,6 +169,7 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
                 except ConfigError as exc:
                     raise ConfigError(f"{c.label} under {config.protocol}: {exc}") from None
     plugins = tuple(str(Path(p).resolve()) if p.endswith(".py") or Path(p).is_file() else p for p in config.plugins)
+    code = plugin_code(plugins) if plugins else None  # read once: every process keys the jobs alike
     seeded_protocol = config.protocol == "random"
     specs = []
     for c in choices:
@@ -181,7 +185,7 @@ def build_jobs(config: CompareConfig, *, neighbours: bool = False) -> list[JobSp
                     obs_len=config.obs_len, pred_len=config.pred_len, stride=config.stride, quick=config.quick,
                     overrides=overrides, plugins=plugins, data_dir=data_dir, tag=dict(config.tags), group=group,
                     source=c.source, dt=job_dt(c, config.dt), fps=c.fps, fold=c.fold,
-                    window_counts=dict(window_counts[c.label]), windows=config.windows,
+                    window_counts=dict(window_counts[c.label]), windows=config.windows, plugin_code=code,
                 ))
     return specs + prediction_jobs(config, choices)
 
@@ -329,6 +333,17 @@ def plan_grid(
     return GridPlan(specs, finished, Path(out))
 
 
+def run_inputs(specs: list[JobSpec]) -> list[tuple[str, str]]:
+    """The files the jobs read that are the user's own (datasets' files and cards, prediction files)."""
+    inputs: dict[str, str] = {}
+    for s in specs:
+        for what, path in source_inputs(s.source):
+            inputs.setdefault(path, what)
+        if s.prediction_file is not None:
+            inputs.setdefault(s.prediction_file.path, f"the prediction file of {s.predictor!r}")
+    return [(what, path) for path, what in inputs.items()]
+
+
 def run_compare(
     config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
@@ -449,6 +464,9 @@ def run_grid(
         run = _tables_as_they_complete(specs, run, by, aggregate, on_table)
     seconds = {"plan": time.perf_counter() - t0}
     paths = RunDirectory(out).for_new_run()
+    outputs = [("--out", paths.leaderboard), ("--out's per-step CSV", paths.steps)]
+    outputs += [("--out's baseline CSV", paths.baseline)] if baseline is not None else []
+    check_spares_inputs(outputs, run_inputs(specs))
     started = time.time()
     with exclusive_lock(paths.lock, what=f"the run directory {paths.run_dir}"):
         check_rows_kept(paths, specs, force=force)

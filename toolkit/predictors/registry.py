@@ -65,6 +65,8 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
+from toolkit.names import check_name
+from toolkit.plugin_code import record_loaded
 from toolkit.predictors.base import BasePredictor, Capabilities, PredictorDeclaration, PredictorVariant
 from toolkit.predictors.recalibration import RECALIBRATORS, RecalibratedPredictor
 
@@ -293,6 +295,7 @@ def _register(
     """
     if not isinstance(name, str) or not name or name != name.strip():
         raise RegistryError(f"predictor names must be non-empty strings without surrounding spaces, got {name!r}")
+    check_name("predictor name", name, error=RegistryError)
     declared = isinstance(obj, PredictorDeclaration)
     info = PredictorInfo(
         name=name,
@@ -704,6 +707,14 @@ def load_plugin(spec: str) -> str:
         The module is not found or raises while importing (one line, naming it).
     """
     path = Path(spec)
+    before = set(sys.modules)
+    try:
+        return _load_plugin(spec, path)
+    finally:  # the local modules it loaded enter its job keys (toolkit.plugin_code)
+        record_loaded(spec, set(sys.modules) - before)
+
+
+def _load_plugin(spec: str, path: Path) -> str:
     try:
         if spec.endswith(".py") or path.is_file():
             if not path.is_file():

@@ -22,7 +22,6 @@ the tables explains every metric shown.
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import math
@@ -42,10 +41,12 @@ from toolkit.metrics.table import (
     metric_spec,
     view_keys,
 )
-from toolkit.results.leaderboard import is_missing
+from toolkit.names import terminal_text
+from toolkit.results.leaderboard import csv_text, is_missing
 
 __all__ = [
     "FORMATS", "ViewOptions", "Group", "select_metrics", "group_rows", "best_rows", "render_leaderboard",
+    "terminal_rows",
     "render_baseline", "metric_legend", "format_value", "format_interval", "notes", "failures", "LEAKY_NOTE",
     "ONLINE_MARK", "ONLINE_NOTE", "is_online_row", "predictor_label",
 ]
@@ -496,18 +497,17 @@ def _records(groups: Sequence[Group], options: ViewOptions) -> tuple[list[str], 
 
 def _render_csv(groups: Sequence[Group], options: ViewOptions) -> str:
     columns, records = _records(groups, options)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, columns, lineterminator="\n", extrasaction="ignore")
-    writer.writeheader()
-    for rec in records:
-        writer.writerow({k: ("" if v is None else ("true" if v is True else "false" if v is False else v))
-                         for k, v in rec.items()})
-    return buf.getvalue().rstrip("\n")
+    return csv_text(records, columns).rstrip("\n")  # text cells quoted as in the CSV files
 
 
 def _render_json(groups: Sequence[Group], options: ViewOptions) -> str:
     _, records = _records(groups, options)
     return json.dumps(records, indent=1)
+
+
+def terminal_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Copies of rows whose texts show control characters as escapes (:func:`toolkit.names.terminal_text`)."""
+    return [{k: terminal_text(v) if isinstance(v, str) else v for k, v in r.items()} for r in rows]
 
 
 _RENDERERS = {"table": _render_table, "markdown": _render_markdown, "latex": _render_latex, "csv": _render_csv,
@@ -528,10 +528,12 @@ def render_leaderboard(rows: Iterable[dict[str, Any]], options: ViewOptions | No
     Returns
     -------
     str
-        Without a trailing newline.
+        Without a trailing newline. Control characters in names and errors
+        are shown as escapes (:func:`toolkit.names.terminal_text`), in every
+        format: a name cannot drive the terminal the text is printed on.
     """
     options = options or ViewOptions()
-    rows = list(rows)
+    rows = list(rows) if options.fmt == "json" else terminal_rows(rows)  # JSON escapes control characters itself
     if not rows:
         return "no results"
     metrics = select_metrics(options.metrics) if options.metrics else None
@@ -571,6 +573,7 @@ def render_baseline(rows: Sequence[dict[str, Any]], *, width: int = 100, color: 
 
     if not rows:
         return "no paired differences (the baseline shares no test windows with the others)"
+    rows = terminal_rows(rows)
     baseline = str(rows[0]["baseline"])
     buf = io.StringIO()
     console = Console(file=buf, width=width, force_terminal=color, no_color=not color,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ from typing import Any, Protocol
 
 from toolkit.errors import ConfigError
 from toolkit.interrupts import ESCAPES, escape_reason, interrupted_by_user, watch_user_interrupts
+from toolkit.plugin_code import ran_code
 from toolkit.progress import Phase, phase_reporter
 from toolkit.results.result import JobResult, failed_record
 from toolkit.runs.jobs import JobSpec, job_key
@@ -113,6 +115,8 @@ def execute_jobs(
     A job whose code calls ``sys.exit()`` or raises ``KeyboardInterrupt``
     itself fails alone, with a reason naming its predictor; the user's
     Ctrl-C (SIGINT) stops the loop (:mod:`toolkit.interrupts`).
+    A successful job with plug-ins keeps in ``facts["plugin_code"]`` the
+    digests of the local code it ran (:func:`toolkit.plugin_code.ran_code`).
     """
     execute = resolve_executor(executor)
     if specs and os.environ.get(THREADS_VARIABLE):
@@ -125,6 +129,7 @@ def execute_jobs(
         start = max(0.0, time.time() - launched) if launched is not None and i == 0 else 0.0
         context = JobContext(cache, on_ready, worker, start)
         t0 = time.perf_counter()
+        before = set(sys.modules)
         with phase_reporter(partial(on_phase, key) if on_phase is not None else None), watch_user_interrupts():
             try:
                 result = execute(spec, context)
@@ -133,4 +138,6 @@ def execute_jobs(
                     raise
                 result = failed_record(spec, f"job of predictor {spec.predictor!r} {escape_reason(exc)}",
                                        seconds=time.perf_counter() - t0)
+        if spec.plugins and result.status == "ok":  # what it ran, for runs that take it from the store
+            result.facts["plugin_code"] = ran_code(spec.plugins, spec.plugin_code, set(sys.modules) - before)
         on_record(result)
