@@ -16,7 +16,8 @@ Backends
     ``cores // n_jobs`` so that workers do not oversubscribe the cores.
 ``dask``
     The same jobs on an existing ``dask.distributed`` cluster (``scheduler``
-    address); results come back to this process, which writes the store.
+    address); results come back to this process, which writes the store. A
+    job that kills its worker is retried once elsewhere, then fails alone.
 ``inline``
     In this process, one after the other (no isolation; for debugging);
     the processes a group of jobs started are killed when it ends.
@@ -83,7 +84,7 @@ class RunOptions:
         Address of the Dask scheduler (``dask``).
     timeout : float, optional
         Seconds a job may take (``local``: its process is killed; ``dask``:
-        the job is given up).
+        the job fails and its worker is restarted).
     fresh : bool
         Ignore (and overwrite) stored records.
     progress : bool
