@@ -84,6 +84,12 @@ class SavedRun:
     def predictors(self) -> list[str]:
         return list(dict.fromkeys(j.predictor for j in self.records))
 
+    def styles(self) -> dict[str, plots.PredictorStyle]:
+        """A style per predictor of the run (:func:`toolkit.reporting.plots.predictor_styles`), the same in
+        every figure of it."""
+        names = [*self.predictors(), *(str(r["predictor"]) for r in self.rows if r.get("predictor"))]
+        return plots.predictor_styles(names)
+
     def setting(self, dataset: str) -> str:
         """Dataset and protocol for figure titles: ``"eth (within)"``, ``"zara1 (random, LEAKY)"``."""
         protocols = list(dict.fromkeys(j.protocol for j in self.records if j.dataset == dataset))
@@ -165,7 +171,7 @@ def covariance_figure(run: SavedRun, dataset: str, predictors: list[str] | None,
         return None
     return plots.plot_covariance_components(
         path, curves, title=f"{run.setting(dataset)}: forecast covariance per step, mean over test windows",
-        options=options)
+        options=options, styles=run.styles())
 
 
 def reliability_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
@@ -191,7 +197,8 @@ def reliability_figure(run: SavedRun, dataset: str, predictors: list[str] | None
         return None
     label = "2-D Gaussian ellipses" if metric.endswith("_2d") and "sample" not in metric else metric
     return plots.plot_reliability(path, NOMINAL_LEVELS, curves,
-                                  title=f"{run.setting(dataset)}: reliability of the {label}", options=options)
+                                  title=f"{run.setting(dataset)}: reliability of the {label}", options=options,
+                                  styles=run.styles())
 
 
 def rank_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
@@ -210,7 +217,7 @@ def rank_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path:
     if not counts:
         return None
     return plots.plot_rank_histogram(path, counts, title=f"{run.setting(dataset)}: multivariate rank histogram",
-                                     options=options)
+                                     options=options, styles=run.styles())
 
 
 def step_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
@@ -225,7 +232,7 @@ def step_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path:
         return None
     metrics = ["ade"] + (["coverage_95"] if any(r.get("coverage_95") not in (None, "") for r in rows) else [])
     return plots.plot_step_curves(path, rows, metrics, title=f"{run.setting(dataset)}: error and coverage per step",
-                                  options=options)
+                                  options=options, styles=run.styles())
 
 
 def sweep_figures(run: SavedRun, out_dir: str | Path, options: FigureOptions | None = None) -> list[Path]:
@@ -250,12 +257,12 @@ def sweep_figures(run: SavedRun, out_dir: str | Path, options: FigureOptions | N
     out_dir = Path(out_dir)
     paths = [plots.plot_metric_against(out_dir / f"sweep_{param}_ade_fde.png", rows, "sweep_value", ["ade", "fde"],
                                        x_label=x_label, title=f"{setting}: ADE and FDE against {x_label}",
-                                       options=options)]
+                                       options=options, styles=run.styles())]
     if any(r.get("cs_x") not in (None, "") for r in rows):
         paths.append(plots.plot_metric_against(out_dir / f"sweep_{param}_cs.png", rows, "sweep_value",
                                                ["cs_x", "cs_y"], x_label=x_label,
                                                title=f"{setting}: confidence scores against {x_label}",
-                                               options=options))
+                                               options=options, styles=run.styles()))
     return paths
 
 

@@ -45,6 +45,167 @@ __all__ = [
 _HANDLE_LENGTH = 4.0
 
 
+#: Colour of each predictor family (the longest matching name prefix wins: ``cnn-lstm`` before ``cnn``).
+FAMILY_COLOURS = {
+    "cv": "tab:brown",
+    "kalman": "tab:blue",
+    "gp": "tab:green",
+    "social-force": "tab:pink",
+    "lstm": "tab:orange",
+    "cnn": "tab:red",
+    "cnn-lstm": "tab:purple",
+}
+#: Colours of other families (plug-ins), one per first word of their names in order of appearance (then grey,
+#: then hues spread evenly: never exhausted).
+_SPARE_COLOURS = ("tab:cyan", "tab:olive", "#1a55a0", "#8c6d31", "#3b7d3b", "#843c39", "#7b4173")
+_OTHER_COLOUR = "tab:gray"
+_LINESTYLES = ("-", "--", "-.", ":", (0, (4, 1, 1, 1, 1, 1)), (0, (1, 1)), (0, (8, 2)), (0, (3, 1, 1, 1)),
+               (0, (10, 2, 2, 2)))
+_MARKERS = ("o", "s", "^", "v", "D", "P", "X", "<", ">", "*")
+#: Line style and marker of each known variant (the name between its family and any ``+recalibration``), the
+#: same in every family: solid with circles for the plain model, dashed with squares for MC dropout, and so
+#: on. Unknown variants take the first pair their family has not used yet.
+VARIANT_STYLES = {
+    "": (_LINESTYLES[0], _MARKERS[0]),
+    "mc": (_LINESTYLES[1], _MARKERS[1]),
+    "het": (_LINESTYLES[2], _MARKERS[2]),
+    "het-mc": (_LINESTYLES[3], _MARKERS[3]),
+    "ens": (_LINESTYLES[4], _MARKERS[4]),
+    "la": (_LINESTYLES[5], _MARKERS[5]),
+    "het-la": (_LINESTYLES[6], _MARKERS[6]),
+}
+#: Hatches of bars (:func:`plot_strata_bars`), one per line style.
+_HATCHES = ("", "//", "..", "xx", "\\\\", "oo", "--", "++", "**")
+#: At most this many lines in a panel carry shaded bands; above it the bands would overlap into mud.
+MAX_BANDS = 4
+
+
+@dataclass(frozen=True)
+class PredictorStyle:
+    """How one predictor is drawn: its family's colour, a line style and marker per variant, and open markers
+    when recalibrated (``name+method``)."""
+
+    colour: str
+    linestyle: Any
+    marker: str
+    family: str
+    filled: bool = True
+
+    def line(self) -> dict[str, Any]:
+        """Keyword arguments of ``Axes.plot``."""
+        return {"color": self.colour, "linestyle": self.linestyle, "marker": self.marker, "ms": 4, "lw": 1.3,
+                "markerfacecolor": self.colour if self.filled else "white"}
+
+    @property
+    def key(self) -> tuple[str, Any, str, bool]:
+        """What must differ between two predictors of one figure."""
+        return (self.colour, self.linestyle, self.marker, self.filled)
+
+    @property
+    def hatch(self) -> str:
+        """A bar hatch standing for the line style (bars have no line style)."""
+        return _HATCHES[_LINESTYLES.index(self.linestyle) % len(_HATCHES)]
+
+
+def predictor_family(name: str) -> tuple[str, str, str]:
+    """``(family, variant, recalibration)`` of a predictor name: ``"cnn-lstm-het-mc+aci"`` is
+    ``("cnn-lstm", "het-mc", "aci")``; an unknown family is the name's first word (``"mine-v2"``: ``"mine"``).
+    """
+    base, _, recal = str(name).partition("+")
+    match = max((f for f in FAMILY_COLOURS if base == f or base.startswith(f + "-")), key=len, default=None)
+    if match is None:
+        match = re.split(r"[-_ ]", base, maxsplit=1)[0]
+    return match, base[len(match):].lstrip("-_ "), recal
+
+
+def predictor_styles(names: Sequence[str]) -> dict[str, PredictorStyle]:
+    """A style per predictor name, no two alike: colour by family, line style and marker by variant.
+
+    Families (:data:`FAMILY_COLOURS`) keep their colour in every figure; the
+    variants a network family registers keep their line style and marker
+    (:data:`VARIANT_STYLES`: solid with circles for the plain model, dashed
+    with squares for ``-mc``, ...), and a recalibrated copy (``name+method``)
+    is drawn as its predictor with open markers. Other families (plug-ins)
+    get spare colours, one per first word of their names. Where two names
+    would still look alike (an unknown variant, two recalibrations of one
+    predictor, a family with many members), the later one takes the next free
+    (line style, marker) of its colour, so that no two names of one call share
+    colour, line style, marker and fill. Give the same ``names`` (e.g. every
+    predictor of a run) to every figure of a report to keep each predictor's
+    style across its figures.
+    """
+    names = list(dict.fromkeys(str(n) for n in names))
+    parsed = {n: predictor_family(n) for n in names}
+    spare = _spare_colours()
+    colours = dict(FAMILY_COLOURS)
+    for family, _variant, _recal in parsed.values():
+        if family not in colours:
+            colours[family] = next(spare)
+    pairs = list(zip(_LINESTYLES, _MARKERS))
+    # a (line style, marker) per (family, variant): the known ones first, then the first pair the family has not used
+    wanted: dict[tuple[str, str], tuple[Any, str]] = {}
+    for family, variant, _recal in parsed.values():
+        if variant in VARIANT_STYLES:
+            wanted[(family, variant)] = VARIANT_STYLES[variant]
+    for family, variant, _recal in parsed.values():
+        if (family, variant) not in wanted:
+            taken = [pair for (f, _v), pair in wanted.items() if f == family]
+            wanted[(family, variant)] = next((pair for pair in pairs if pair not in taken), pairs[0])
+    used: set[tuple[str, Any, str, bool]] = set()
+    styles: dict[str, PredictorStyle] = {}
+    for n in names:
+        family, variant, recal = parsed[n]
+        colour, filled = colours[family], not recal
+        ls, marker = wanted[(family, variant)]
+        # the wanted style first, then its line style with other markers, then any other
+        candidates = sorted(((a, m) for a in _LINESTYLES for m in _MARKERS), key=lambda c: (c[0] != ls, c[1] != marker))
+        free = next((c for c in candidates if (colour, *c, filled) not in used), None)
+        while free is None:  # every style of this colour is taken: a new colour
+            colour = next(spare)
+            free = next((c for c in candidates if (colour, *c, filled) not in used), None)
+        style = PredictorStyle(colour, free[0], free[1], family, filled)
+        used.add(style.key)
+        styles[n] = style
+    return styles
+
+
+def _spare_colours():
+    """The spare colours, then grey, then colours of evenly spread hues: never exhausted."""
+    import colorsys
+
+    yield from _SPARE_COLOURS
+    yield _OTHER_COLOUR
+    k = 0
+    while True:
+        r, g, b = colorsys.hsv_to_rgb((0.13 + 0.618034 * k) % 1.0, 0.65, 0.6)
+        yield f"#{int(255 * r):02x}{int(255 * g):02x}{int(255 * b):02x}"
+        k += 1
+
+
+def _styles_for(labels: Sequence[str], styles: dict[str, PredictorStyle] | None) -> dict[str, PredictorStyle]:
+    """The given styles where they cover every label, else styles of ``labels``."""
+    if styles is not None and all(lab in styles for lab in labels):
+        return styles
+    return predictor_styles(labels)
+
+
+#: A panel with more lines than this is split into one panel (or row of panels) per family.
+MAX_LINES = 8
+
+
+def _facets(labels: Sequence[str], styles: dict[str, PredictorStyle]) -> list[tuple[str, list[str]]]:
+    """The labels in one group (``""``) when few, else grouped by family in order of appearance."""
+    labels = list(labels)
+    if len(labels) <= MAX_LINES:
+        return [("", labels)]
+    groups: dict[str, list[str]] = {}
+    order = list(FAMILY_COLOURS)
+    for lab in sorted(labels, key=lambda lab: order.index(styles[lab].family) if styles[lab].family in order
+                      else len(order)):
+        groups.setdefault(styles[lab].family, []).append(lab)
+    return list(groups.items()) if len(groups) > 1 else [("", labels)]
+
+
 @dataclass(frozen=True)
 class FigureOptions:
     """How figures are written.
@@ -110,10 +271,22 @@ def save_figure(fig: Any, path: str | Path, options: FigureOptions | None = None
             buf = io.BytesIO()
             fig.savefig(buf, format=fmt, dpi=options.dpi, bbox_inches="tight",
                         metadata={"Software": None} if fmt == "png" else None)
-            written.append(atomic_write_bytes(path.with_suffix(f".{fmt}"), buf.getvalue()))
+            data = _palette_png(buf.getvalue(), options.dpi) if fmt == "png" else buf.getvalue()
+            written.append(atomic_write_bytes(path.with_suffix(f".{fmt}"), data))
     finally:
         _plt().close(fig)
     return written[0]
+
+
+def _palette_png(data: bytes, dpi: int) -> bytes:
+    """A PNG reduced to 256 colours: a third of the bytes for line art, the same look (reports embed them)."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(data)) as img:
+        out = io.BytesIO()
+        img.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT).save(out, "PNG", optimize=True,
+                                                                               dpi=(dpi, dpi))
+    return out.getvalue()
 
 
 def _legend_outside(fig: Any, ax: Any, *, below: bool = False, ncol: int = 1) -> None:
@@ -127,6 +300,22 @@ def _legend_outside(fig: Any, ax: Any, *, below: bool = False, ncol: int = 1) ->
     else:
         ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8,
                   frameon=False, handlelength=_HANDLE_LENGTH)
+
+
+def _below_title(fig: Any) -> tuple[float, float, float, float]:
+    """The ``tight_layout`` rectangle that leaves room for a one-line suptitle."""
+    return (0.0, 0.0, 1.0, 1.0 - 0.35 / fig.get_figheight())
+
+
+def _row_legend(row: Sequence[Any]) -> None:
+    """One legend beside the last panel of a row of panels, each label of the row once."""
+    handles: dict[str, Any] = {}
+    for ax in row:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    if handles:
+        row[-1].legend(list(handles.values()), list(handles), loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                       borderaxespad=0.0, fontsize=7, frameon=False, handlelength=_HANDLE_LENGTH)
 
 
 def _nominal_line(ax: Any, spec: Any, number_format: str = "g") -> None:
@@ -145,7 +334,7 @@ def _save_panels(fig: Any, axes: np.ndarray, title: str, path: str | Path, optio
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=_below_title(fig))
     if handles:
         fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
                    ncol=min(max_columns, len(handles)), fontsize=8, frameon=False, handlelength=_HANDLE_LENGTH)
@@ -214,7 +403,7 @@ _COV_PANELS = [((0, 0), r"$\Sigma_{xx}$"), ((1, 1), r"$\Sigma_{yy}$"), ((0, 1), 
 
 def plot_covariance_components(
     path: str | Path, curves: dict[str, np.ndarray], *, dt: float = 0.4, title: str = "",
-    options: FigureOptions | None = None,
+    options: FigureOptions | None = None, styles: dict[str, PredictorStyle] | None = None,
 ) -> Path:
     """Sigma_xx, Sigma_yy and Sigma_xy per horizon step, one line per predictor (or window).
 
@@ -224,28 +413,44 @@ def plot_covariance_components(
         Label to covariances per step, shape ``(horizon, 2, 2)`` (m^2).
     dt : float
         Seconds per step.
+    styles : dict, optional
+        Label to :class:`PredictorStyle` (default: :func:`predictor_styles` of the labels). Above
+        :data:`MAX_LINES` curves, a row of panels per family.
     """
     plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharex=True)
-    for k, (label, cov) in enumerate(curves.items()):
-        t = dt * np.arange(1, cov.shape[0] + 1)
-        for ax, ((i, j), _name) in zip(axes, _COV_PANELS):
-            ax.plot(t, cov[:, i, j], marker=".", color=f"C{k % 10}", label=label)
-    for ax, (_ij, name) in zip(axes, _COV_PANELS):
-        ax.set_title(name, fontsize=10)
+    styles = _styles_for(list(curves), styles)
+    facets = _facets(list(curves), styles)
+    if len(facets) == 1:
+        fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharex=True, squeeze=False)
+    else:  # a row per family, sharing each component's axis
+        fig, axes = plt.subplots(len(facets), 3, figsize=(12, 2.4 * len(facets)), sharex=True, sharey="col",
+                                 squeeze=False)
+    for row, (family, labels) in zip(axes, facets):
+        for label in labels:
+            cov = curves[label]
+            t = dt * np.arange(1, cov.shape[0] + 1)
+            for ax, ((i, j), _name) in zip(row, _COV_PANELS):
+                ax.plot(t, cov[:, i, j], **styles[label].line(), label=label)
+        for ax, (_ij, name) in zip(row, _COV_PANELS):
+            ax.set_title(f"{name} — {family}" if family else name, fontsize=10)
+            ax.set_ylabel(f"{name} (m$^2$)")
+            ax.grid(alpha=0.3)
+        row[2].axhline(0.0, color="grey", lw=0.8)
+    for ax in axes[-1]:
         ax.set_xlabel("prediction time (s)")
-        ax.set_ylabel(f"{name} (m$^2$)")
-        ax.grid(alpha=0.3)
-    axes[2].axhline(0.0, color="grey", lw=0.8)
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    _legend_outside(fig, axes[0], below=True, ncol=min(4, max(1, len(curves))))
+    fig.tight_layout(rect=_below_title(fig))
+    if len(facets) == 1:
+        _legend_outside(fig, axes[0][0], below=True, ncol=min(4, max(1, len(curves))))
+    else:
+        for row in axes:
+            _row_legend(row)
     return save_figure(fig, path, options)
 
 
 def plot_reliability(
     path: str | Path, levels: np.ndarray, curves: dict[str, np.ndarray], *, title: str = "Reliability diagram",
-    options: FigureOptions | None = None,
+    options: FigureOptions | None = None, styles: dict[str, PredictorStyle] | None = None,
 ) -> Path:
     """Observed against nominal coverage, one curve per predictor, its miscalibration area shaded.
 
@@ -258,28 +463,53 @@ def plot_reliability(
         Nominal levels (fractions).
     curves : dict
         Label to observed coverage (fractions), shape ``(n_levels,)``.
+    styles : dict, optional
+        Label to :class:`PredictorStyle` (default: :func:`predictor_styles` of the labels).
+
+    Above :data:`MAX_LINES` curves, one panel per family; a panel shades the
+    miscalibration areas only when it has at most :data:`MAX_BANDS` curves.
     """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    styles = _styles_for(list(curves), styles)
+    facets = _facets(list(curves), styles)
     nominal = 100.0 * np.asarray(levels, dtype=float)
-    ax.plot([0, 100], [0, 100], color="black", lw=1, ls=":", label="nominal (perfect calibration)")
-    for k, (label, c) in enumerate(curves.items()):
-        observed = 100.0 * np.asarray(c, dtype=float)
-        colour = f"C{k % 10}"
-        ax.fill_between(nominal, nominal, observed, color=colour, alpha=0.12, lw=0)
-        ax.plot(nominal, observed, marker=".", color=colour, label=label)
-    ax.fill_between([], [], [], color="grey", alpha=0.2, label="miscalibration area")
-    ax.set_xlabel("nominal coverage (%)")
-    ax.set_ylabel("observed coverage (%)")
-    ax.set_xlim(0, 100)
-    ax.set_ylim(0, 100)
-    ax.set_aspect("equal")
-    ax.text(3, 93, "under-confident", fontsize=8, color="grey", va="top")
-    ax.text(97, 4, "over-confident", fontsize=8, color="grey", ha="right")
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    _legend_outside(fig, ax)
-    return save_figure(fig, path, options)
+    if len(facets) == 1:
+        fig, axes = plt.subplots(figsize=(6.4, 4.8), squeeze=False)
+    else:
+        cols = min(4, len(facets))
+        rows = int(math.ceil(len(facets) / cols))
+        fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.7 * rows + 0.6), sharex=True, sharey=True,
+                                 squeeze=False)
+    if any(len(labels) <= MAX_BANDS for _family, labels in facets):
+        axes[0][0].fill_between([], [], [], color="grey", alpha=0.2, label="miscalibration area")
+    for ax, (family, labels) in zip(axes.flat, facets):
+        ax.plot([0, 100], [0, 100], color="black", lw=1, ls=":", label="nominal (perfect calibration)")
+        bands = len(labels) <= MAX_BANDS
+        for label in labels:
+            observed = 100.0 * np.asarray(curves[label], dtype=float)
+            style = styles[label]
+            if bands:
+                ax.fill_between(nominal, nominal, observed, color=style.colour, alpha=0.12, lw=0)
+            ax.plot(nominal, observed, **style.line(), label=label)
+        ax.set_xlim(0, 100)
+        ax.set_ylim(0, 100)
+        ax.set_aspect("equal")
+        ax.text(3, 93, "under-confident", fontsize=7, color="grey", va="top")
+        ax.text(97, 4, "over-confident", fontsize=7, color="grey", ha="right")
+        ax.grid(alpha=0.3)
+        if family:
+            ax.set_title(family, fontsize=9)
+    for ax in list(axes.flat)[len(facets):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("nominal coverage (%)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("observed coverage (%)")
+    if len(facets) == 1:
+        axes[0][0].set_title(title, fontsize=10)
+        _legend_outside(fig, axes[0][0])
+        return save_figure(fig, path, options)
+    return _save_panels(fig, axes, title, path, options, max_columns=4)
 
 
 def plot_step_curves(
@@ -289,10 +519,14 @@ def plot_step_curves(
     *,
     title: str = "",
     options: FigureOptions | None = None,
+    styles: dict[str, PredictorStyle] | None = None,
 ) -> Path:
     """Metrics per horizon step with their 95 % bootstrap bands, one panel per metric, a line per predictor.
 
-    Metrics best at a target (coverage) get a nominal line.
+    Metrics best at a target (coverage) get a nominal line. Above
+    :data:`MAX_LINES` predictors, a row of panels per family (each metric
+    sharing its axis down the column, each row its legend); a panel draws the
+    bands only when it has at most :data:`MAX_BANDS` lines.
 
     Parameters
     ----------
@@ -301,34 +535,76 @@ def plot_step_curves(
         ``time_s``, and per metric ``<key>``, ``<key>_lo``, ``<key>_hi``.
     metrics : sequence of str
         Metric keys of the metric table that have per-step curves.
+    styles : dict, optional
+        Predictor to :class:`PredictorStyle` (default: :func:`predictor_styles` of the predictors).
     """
     plt = _plt()
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 3.8), squeeze=False)
     predictors = list(dict.fromkeys(str(r["predictor"]) for r in rows))
-    for ax, key in zip(axes[0], metrics):
-        spec = metric_spec(key)
-        for k, p in enumerate(predictors):
+    styles = _styles_for(predictors, styles)
+    facets = _facets(predictors, styles)
+    if len(facets) == 1:
+        fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 3.8), squeeze=False)
+    else:
+        fig, axes = plt.subplots(len(facets), len(metrics), figsize=(4.6 * len(metrics), 2.3 * len(facets)),
+                                 sharex=True, sharey="col", squeeze=False)
+    curves: dict[tuple[str, str], tuple[np.ndarray, ...]] = {}
+    for key in metrics:
+        for p in predictors:
             pts = sorted((float(r["time_s"]), float(r[key]), _float(r.get(f"{key}_lo")), _float(r.get(f"{key}_hi")))
                          for r in rows if str(r["predictor"]) == p and _finite(r.get(key)))
-            if not pts:
-                continue
-            t, y, lo, hi = (np.array(v) for v in zip(*pts))
-            colour = f"C{k % 10}"
-            ax.plot(t, y, marker=".", color=colour, label=p)
-            if np.isfinite(lo).all() and np.isfinite(hi).all():
-                ax.fill_between(t, lo, hi, color=colour, alpha=0.15, lw=0)
-        if spec.target is not None:
-            _nominal_line(ax, spec)
+            if pts:
+                curves[(key, p)] = tuple(np.array(v) for v in zip(*pts))
+    for row, (family, members) in zip(axes, facets):
+        for ax, key in zip(row, metrics):
+            spec = metric_spec(key)
+            drawn = [p for p in members if (key, p) in curves]
+            for p in drawn:
+                t, y, lo, hi = curves[(key, p)]
+                ax.plot(t, y, **styles[p].line(), label=p)
+                if len(drawn) <= MAX_BANDS and np.isfinite(lo).all() and np.isfinite(hi).all():
+                    ax.fill_between(t, lo, hi, color=styles[p].colour, alpha=0.15, lw=0)
+            if not drawn and family:
+                ax.text(0.5, 0.5, f"no {spec.key} ({'deterministic' if spec.probabilistic else 'no values'})",
+                        transform=ax.transAxes, ha="center", va="center", fontsize=8, color="grey")
+            if spec.target is not None:
+                _nominal_line(ax, spec)
+            ax.set_ylabel(axis_label(spec))
+            ax.set_title(f"{spec.key} — {family}" if family else spec.key, fontsize=10)
+            ax.grid(alpha=0.3)
+    for ax in axes[-1]:
         ax.set_xlabel("prediction time (s)")
-        ax.set_ylabel(axis_label(spec))
-        ax.set_title(spec.key, fontsize=10)
-        ax.grid(alpha=0.3)
-    return _save_panels(fig, axes, title, path, options)
+    if len(facets) == 1:
+        return _save_panels(fig, axes, title, path, options)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=_below_title(fig))
+    for row in axes:
+        _row_legend(row)
+    return save_figure(fig, path, options)
+
+
+#: A rank histogram shows at most this many bars (neighbouring ranks pooled).
+MAX_RANK_BINS = 10
+
+
+def rank_bins(counts: np.ndarray, max_bins: int = MAX_RANK_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """Pool the counts of ``m + 1`` ranks into at most ``max_bins`` runs of neighbouring ranks, as even as can be.
+
+    Returns
+    -------
+    edges : ndarray, shape (n_bins + 1,)
+        Rank boundaries: bin ``b`` holds ranks ``edges[b] + 1 .. edges[b + 1]``.
+    pooled : ndarray, shape (n_bins,)
+        Counts per bin.
+    """
+    counts = np.asarray(counts, dtype=np.float64)
+    n_bins = max(1, min(int(max_bins), counts.size))
+    edges = np.round(np.linspace(0, counts.size, n_bins + 1)).astype(int)
+    return edges, np.add.reduceat(counts, edges[:-1]) if counts.size else counts
 
 
 def plot_rank_histogram(
     path: str | Path, counts: dict[str, np.ndarray], *, title: str = "Multivariate rank histogram",
-    options: FigureOptions | None = None,
+    options: FigureOptions | None = None, styles: dict[str, PredictorStyle] | None = None,
 ) -> Path:
     """Relative frequency of the truth's multivariate rank among sample paths, one panel per predictor.
 
@@ -342,26 +618,38 @@ def plot_rank_histogram(
         Label to rank counts ``(m + 1,)``, as returned by
         :func:`toolkit.metrics.trajectory.multivariate_rank_histogram`; the
         dashed line is the flat histogram of a calibrated forecast.
+    styles : dict, optional
+        Label to :class:`PredictorStyle`: bars take the family colour.
+
+    Neighbouring ranks are pooled into at most :data:`MAX_RANK_BINS` bars
+    (:func:`rank_bins`), each as high as its mean share per rank, so the flat
+    line stays at ``1 / (m + 1)``; panels fill rows of up to 3 (up to 6 above
+    9 predictors) and share their axes.
     """
     plt = _plt()
+    styles = _styles_for(list(counts), styles)
     n = max(len(counts), 1)
-    cols = min(n, 3)
+    cols = min(n, 3 if n <= 9 else 6)
     rows = int(math.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols + 0.4, 2.0 * rows + 0.6), sharex=True, sharey=True,
+                             squeeze=False)
     for ax, (label, c) in zip(axes.flat, counts.items()):
         c = np.asarray(c, dtype=np.float64)
-        freq = c / max(c.sum(), 1.0)
-        ranks = np.arange(1, c.size + 1)
-        ax.bar(ranks, freq, width=0.9, color="tab:blue", alpha=0.8)
+        edges, pooled = rank_bins(c)
+        widths = np.diff(edges)
+        share = pooled / max(c.sum(), 1.0) / widths
+        ax.bar(edges[:-1] + 0.5, share, width=widths * 0.92, align="edge", color=styles[label].colour, alpha=0.8)
         ax.axhline(1.0 / c.size, color="grey", ls="--", lw=1)
-        ax.set_title(f"{label} ({int(c.sum())} windows)", fontsize=9)
-        ax.set_xlabel("rank of the true path", fontsize=8)
-        ax.set_ylabel("frequency", fontsize=8)
+        ax.set_title(f"{label} ({int(c.sum())} windows)", fontsize=8 if cols <= 3 else 7)
         ax.tick_params(labelsize=7)
     for ax in list(axes.flat)[len(counts):]:
         ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("rank of the true path", fontsize=8)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("share per rank", fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=_below_title(fig))
     return save_figure(fig, path, options)
 
 
@@ -375,13 +663,15 @@ def plot_metric_against(
     title: str = "",
     pair_suffix: str = "-mc",
     options: FigureOptions | None = None,
+    styles: dict[str, PredictorStyle] | None = None,
 ) -> Path:
     """Metrics against a swept parameter, one panel per (metric, dataset), a line per predictor.
 
-    Deterministic and MC variants of a network (``name`` and ``name-mc``)
-    share a colour: solid for deterministic, dashed for MC. The 95 %
-    bootstrap interval of each point is a shaded band; metrics best at a
-    target (CS, coverage) get a nominal line.
+    Variants of a family share its colour (:func:`predictor_styles`): solid
+    for the deterministic network, dashed for MC, and so on. The 95 %
+    bootstrap interval of each point is a shaded band in panels of at most
+    :data:`MAX_BANDS` lines; metrics best at a target (CS, coverage) get a
+    nominal line.
 
     Parameters
     ----------
@@ -393,32 +683,34 @@ def plot_metric_against(
         Metric keys (e.g. ``["ade", "fde"]``).
     x_label : str, optional
         The swept parameter with its unit.
+    pair_suffix : str
+        Unused (kept for callers): :func:`predictor_styles` pairs every variant with its family.
+    styles : dict, optional
+        Predictor to :class:`PredictorStyle` (default: :func:`predictor_styles` of the predictors).
     """
     plt = _plt()
     datasets = list(dict.fromkeys(str(r["dataset"]) for r in rows))
     fig, axes = plt.subplots(len(metrics), len(datasets), figsize=(3.8 * len(datasets), 3.0 * len(metrics)),
                              squeeze=False)
     predictors = list(dict.fromkeys(str(r["predictor"]) for r in rows))
-    bases = list(dict.fromkeys(p[: -len(pair_suffix)] if p.endswith(pair_suffix) else p for p in predictors))
-    colours = {b: f"C{i % 10}" for i, b in enumerate(bases)}
+    styles = _styles_for(predictors, styles)
     for i, metric in enumerate(metrics):
         spec = metric_spec(metric)
         for j, d in enumerate(datasets):
             ax = axes[i][j]
+            lines = {}
             for p in predictors:
                 pts = sorted(
                     (float(r[x]), float(r[metric]), _float(r.get(f"{metric}_lo")), _float(r.get(f"{metric}_hi")))
                     for r in rows
                     if str(r["dataset"]) == d and str(r["predictor"]) == p and _finite(r.get(metric))
                 )
-                if not pts:
-                    continue
-                base = p[: -len(pair_suffix)] if p.endswith(pair_suffix) else p
-                style = "--" if p.endswith(pair_suffix) else "-"
-                xs, ys, lo, hi = (np.array(v) for v in zip(*pts))
-                ax.plot(xs, ys, style, marker="o", ms=3, color=colours[base], label=p)
-                if np.isfinite(lo).all() and np.isfinite(hi).all():
-                    ax.fill_between(xs, lo, hi, color=colours[base], alpha=0.12, lw=0)
+                if pts:
+                    lines[p] = [np.array(v) for v in zip(*pts)]
+            for p, (xs, ys, lo, hi) in lines.items():
+                ax.plot(xs, ys, **styles[p].line(), label=p)
+                if len(lines) <= MAX_BANDS and np.isfinite(lo).all() and np.isfinite(hi).all():
+                    ax.fill_between(xs, lo, hi, color=styles[p].colour, alpha=0.12, lw=0)
             if spec.target is not None:
                 _nominal_line(ax, spec, ".4g")
             ax.set_title(f"{metric} — {d}", fontsize=9)
@@ -437,6 +729,7 @@ def plot_strata_bars(
     separate_after: int | None = None,
     title: str = "",
     options: FigureOptions | None = None,
+    styles: dict[str, PredictorStyle] | None = None,
 ) -> Path:
     """Metrics per stratum of the test windows, grouped bars (one per predictor) with bootstrap whiskers.
 
@@ -455,6 +748,8 @@ def plot_strata_bars(
     separate_after : int, optional
         Draw a thin vertical line after this many strata (e.g. between a
         partition and overlapping sub-types).
+    styles : dict, optional
+        Predictor to :class:`PredictorStyle`: bars take its colour and a hatch for its line style.
     """
     plt = _plt()
     by_key = {(str(r.get("stratum")), str(r["predictor"])): r for r in rows}
@@ -462,6 +757,7 @@ def plot_strata_bars(
     predictors = list(dict.fromkeys(str(r["predictor"]) for r in rows if str(r.get("stratum")) in shown))
     if not shown or not predictors:
         raise ConfigError(f"no rows of the strata {', '.join(strata)} to draw")
+    styles = _styles_for(predictors, styles)
     counts = {}
     for s in shown:
         n = next((by_key[(s, p)].get("n_windows") for p in predictors if (s, p) in by_key), None)
@@ -483,7 +779,8 @@ def plot_strata_bars(
             if not np.isfinite(vals).any():
                 continue
             pos = x - 0.4 + width * (k + 0.5)
-            ax.bar(pos, np.nan_to_num(vals), width=width * 0.92, color=f"C{k % 10}", label=p)
+            ax.bar(pos, np.nan_to_num(vals), width=width * 0.92, color=styles[p].colour, hatch=styles[p].hatch,
+                   edgecolor="white", lw=0, label=p)
             whisk = np.isfinite(vals) & np.isfinite(lo) & np.isfinite(hi)
             if whisk.any():
                 err = np.vstack([np.clip(vals - lo, 0, None), np.clip(hi - vals, 0, None)])[:, whisk]
