@@ -495,8 +495,9 @@ def compare(
     for path in strata_figures(out, options=figure_options) if strata else []:
         typer.echo(f"figure: {path}", err=view.fmt != "table")
     if html:
-        typer.echo(f"report: {write_leaderboard_report(out, html, options=figure_options)}",
-                   err=view.fmt != "table")
+        written = write_leaderboard_report(out, html, options=figure_options,
+                                           progress=None if quiet else _figure_progress())
+        typer.echo(f"report: {written}", err=view.fmt != "table")
     typer.echo(result.summary.describe(), err=view.fmt != "table")
     if EVERY_PREDICTOR not in parse_list(predictors):
         typer.echo(f"every registered predictor: {_with_every_predictor(sys.argv)}", err=view.fmt != "table")
@@ -710,8 +711,8 @@ def report(
     out: ReportOut = None,
     metrics: Metrics = None,
     figures: ReportFigures = True,
-    figure_format: FigureFormat = "png,pdf",
-    dpi: Dpi = 200,
+    figure_format: FigureFormat = "png",
+    dpi: Dpi = 150,
 ) -> None:
     """Write a self-contained HTML leaderboard of saved results: sortable tables with intervals, legend, figures."""
     from toolkit.experiments import options
@@ -723,9 +724,22 @@ def report(
     figure_options = options.figure_options(figure_format, dpi)
     target = check_out_file(out if out is not None else RunDirectory(results).report, "--out", (".html", ".htm"))
     _setup(False, True, None)
+    if figures:
+        typer.echo(f"report: drawing figures into {target.parent / (target.stem + '.figures')}", err=True)
     written = write_leaderboard_report(results, target, metrics=parse_list(metrics) or None, figures=figures,
-                                       options=figure_options)
+                                       options=figure_options, progress=_figure_progress())
     typer.echo(f"report: {written}")
+
+
+def _figure_progress():
+    """A line on stderr per figure written: its number, file name and seconds."""
+    count = [0]
+
+    def progress(path: Path, seconds: float) -> None:
+        count[0] += 1
+        typer.echo(f"  figure {count[0]}: {path.name} ({seconds:.1f} s)", err=True)
+
+    return progress
 
 
 @app.command()

@@ -55,6 +55,24 @@ def test_figure_options_refuse_unknown_formats_in_one_line() -> None:
     assert FigureOptions.parse("PNG, pdf").formats == ("png", "pdf")
 
 
+@pytest.mark.slow
+def test_report_tells_of_each_figure_as_it_is_written(tmp_path: Path, saved_leaderboard: Path) -> None:
+    import re
+
+    from tests.test_cli import run_cli
+
+    out = tmp_path / "report.html"
+    proc = run_cli("report", str(saved_leaderboard), "--out", str(out), "--figure-format", "png")
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip().startswith("figure ")]
+    pngs = sorted(p.name for p in (tmp_path / "report.figures").glob("*.png"))
+    assert len(lines) == len(pngs) >= 5, proc.stderr
+    for k, line in enumerate(lines, 1):
+        assert re.fullmatch(rf"\s*figure {k}: \S+\.png \(\d+\.\d s\)", line), line
+    assert sorted(line.split()[2] for line in lines) == pngs
+    assert proc.stdout.strip() == f"report: {out}"  # progress on stderr, the result on stdout
+
+
 def test_leaky_rows_are_flagged_in_the_report(tmp_path: Path, saved_leaderboard: Path) -> None:
     rows = list(csv.DictReader(saved_leaderboard.open()))
     for r in rows:

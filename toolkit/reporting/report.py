@@ -16,7 +16,8 @@ from __future__ import annotations
 import base64
 import logging
 import struct
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -39,7 +40,7 @@ from toolkit.reporting.figures import (
     sweep_figures,
     window_figure,
 )
-from toolkit.reporting.plots import FigureOptions
+from toolkit.reporting.plots import MAX_BANDS, FigureOptions
 from toolkit.reporting.view import (
     LEAKY_NOTE,
     Group,
@@ -57,7 +58,7 @@ from toolkit.results.leaderboard import is_missing, read_leaderboard
 from toolkit.results.result import Showcase, showcase
 
 __all__ = ["ReportFigure", "FigureSection", "FIGURE_SECTIONS", "table_model", "render_template", "markdown_html",
-           "embed", "figure_context", "leaderboard_figures", "run_rows", "write_leaderboard_report"]
+           "embed", "figure_context", "leaderboard_figures", "FigureProgress", "run_rows", "write_leaderboard_report"]
 
 log = logging.getLogger(__name__)
 
@@ -181,9 +182,25 @@ _WINDOW_CAPTION = {
 }
 
 
+#: Told of each figure written: its file and the seconds it took.
+FigureProgress = Callable[[Path, float], None]
+
+
+def _timed(progress: FigureProgress | None, draw: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """Call a figure function; tell ``progress`` of each file it returns (one path, a list, or ``None``)."""
+    t0 = time.perf_counter()
+    out = draw(*args, **kwargs)
+    if progress is not None:
+        paths = [p for p in (out if isinstance(out, list) else [out]) if p]
+        for p in paths:
+            progress(Path(p), (time.perf_counter() - t0) / len(paths))
+    return out
+
+
 def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | None = None, *,
                         datasets: Sequence[str] | None = None, predictors: Sequence[str] | None = None,
-                        max_windows: int = 4, kinds: Sequence[str] = FIGURE_SECTIONS) -> list[FigureSection]:
+                        max_windows: int = 4, kinds: Sequence[str] = FIGURE_SECTIONS,
+                        progress: FigureProgress | None = None) -> list[FigureSection]:
     """Reliability diagrams, per-step curves, covariances and sample windows of a saved run, with captions.
 
     Parameters
@@ -195,6 +212,8 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
         Sample windows per dataset (the predictors best by ADE first).
     kinds : sequence of str
         Which of :data:`FIGURE_SECTIONS` to draw.
+    progress : callable, optional
+        Called with each figure file and its seconds as soon as it is written.
     """
     unknown = [k for k in kinds if k not in FIGURE_SECTIONS]
     if unknown:
@@ -210,13 +229,14 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                      f"{path.stem.split('_', 2)[2]}: a bar per predictor with its 95 % bootstrap interval over the "
                      "pedestrians of the stratum (deterministic predictors have no coverage); the dotted line is "
                      "the nominal 95 %, n the test windows of each stratum.", f"figure per stratum {path.stem}")
-        for path in strata_figures(run.csv, fig_dir, datasets=[*datasets, "mean"] if len(datasets) > 1 else datasets,
-                                   options=options)]
+        for path in _timed(progress, strata_figures, run.csv, fig_dir,
+                           datasets=[*datasets, "mean"] if len(datasets) > 1 else datasets, options=options)]
     rolling = []
     if "rolling" in kinds and not any(r.get("sweep_value") not in (None, "") for r in run.rows):
         for d in datasets:
             for base, members in rolling_families(run, d).items():
-                path = rolling_figure(run, d, members, fig_dir / f"rolling_{d}_{base}.png", options)
+                path = _timed(progress, rolling_figure, run, d, members, fig_dir / f"rolling_{d}_{base}.png",
+                              options)
                 if path:
                     rolling.append(ReportFigure(
                         path, f"95 % coverage over {ROLLING_WINDOWS} consecutive test windows of {run.setting(d)} "
@@ -229,22 +249,24 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
         ReportFigure(path, f"{_sweep_metrics(path)} against the swept value, one panel per metric and dataset, "
                      "deterministic networks solid and their MC variants dashed, with 95 % bootstrap bands; "
                      "dotted lines mark nominal values.", f"sweep figure {path.stem}")
-        for path in sweep_figures(run, fig_dir, options)]
+        for path in _timed(progress, sweep_figures, run, fig_dir, options)]
     for d in datasets:
         setting = run.setting(d)
         path = None
         if "reliability" in kinds:
-            path = reliability_figure(run, d, chosen, fig_dir / f"reliability_{d}.png", options=options)
+            path = _timed(progress, reliability_figure, run, d, chosen, fig_dir / f"reliability_{d}.png",
+                          options=options)
         if path:
             reliability.append(ReportFigure(
                 path, f"Reliability on {setting}: observed coverage of the 2-D Gaussian ellipses against their "
                 f"nominal level, one line per probabilistic predictor. On the dotted diagonal a forecaster is "
                 f"calibrated; the shaded area between its curve and the diagonal is its miscalibration area "
-                f"(above the diagonal under-confident, below over-confident).", f"reliability diagram, {d}"))
+                f"(above the diagonal under-confident, below over-confident), shaded in panels of at most "
+                f"{MAX_BANDS} curves; with many predictors, a panel per family.", f"reliability diagram, {d}"))
         sweep_run = any(r.get("sweep_value") not in (None, "") for r in run.rows)  # ranks would mix values
         path = None
         if "reliability" in kinds and not sweep_run:
-            path = rank_figure(run, d, chosen, fig_dir / f"rank_{d}.png", options)
+            path = _timed(progress, rank_figure, run, d, chosen, fig_dir / f"rank_{d}.png", options)
         if path:
             reliability.append(ReportFigure(
                 path, f"Multivariate rank histogram on {setting}: the rank of each test window's true path among "
@@ -253,16 +275,19 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                 f"shape means the truth falls outside its paths too often (under-dispersed, too confident), a hump "
                 f"that it sits in their middle too often (over-dispersed, too cautious).",
                 f"rank histogram, {d}"))
-        path = step_figure(run, d, chosen, fig_dir / f"steps_{d}.png", options) if "steps" in kinds else None
+        path = None
+        if "steps" in kinds:
+            path = _timed(progress, step_figure, run, d, chosen, fig_dir / f"steps_{d}.png", options)
         if path:
             steps.append(ReportFigure(
                 path, f"Per-step error and coverage on {setting}: displacement error of the mean path and the share "
                 f"of test windows whose truth lies in the 95 % ellipse, at each prediction time, with 95 % "
-                f"bootstrap bands over pedestrians; the dotted line is the nominal 95 %.",
+                f"bootstrap bands over pedestrians in panels of at most {MAX_BANDS} lines (with many "
+                f"predictors, a row of panels per family); the dotted line is the nominal 95 %.",
                 f"per-step curves, {d}"))
         path = None
         if "covariance" in kinds:
-            path = covariance_figure(run, d, chosen, fig_dir / f"covariance_{d}.png", options)
+            path = _timed(progress, covariance_figure, run, d, chosen, fig_dir / f"covariance_{d}.png", options)
         if path:
             covariance.append(ReportFigure(
                 path, f"Forecast covariance on {setting}: the variances along x and y and the covariance per step, "
@@ -276,7 +301,8 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
             which = "uncertain" if "uncertain" in kinds_kept else "wrong" if "wrong" in kinds_kept else None
             if which is None:
                 continue
-            path = window_figure(run, d, p, which, fig_dir / f"window_{d}_{p}_{which}.png", options)
+            path = _timed(progress, window_figure, run, d, p, which, fig_dir / f"window_{d}_{p}_{which}.png",
+                          options)
             kept = _kept(run, d, p)
             drawn = ["observed steps (blue)", "ground truth (green)", "mean forecast (black, dashed)"]
             if kept is not None and kept.samples is not None:
@@ -362,6 +388,7 @@ def write_leaderboard_report(
     figures: bool = True,
     options: FigureOptions | None = None,
     title: str | None = None,
+    progress: FigureProgress | None = None,
 ) -> Path:
     """Write one self-contained HTML leaderboard of a saved run.
 
@@ -382,6 +409,8 @@ def write_leaderboard_report(
     options : FigureOptions, optional
         Formats and resolution of the figure files; the first format is
         embedded (default PNG at 200 dpi, plus PDF).
+    progress : callable, optional
+        Called with each figure file and its seconds as soon as it is written.
 
     Returns
     -------
@@ -409,7 +438,7 @@ def write_leaderboard_report(
     sections: list[FigureSection] = []
     if figures:
         run = load_run(csv_path)
-        sections = leaderboard_figures(run, out.parent / f"{out.stem}.figures", options)
+        sections = leaderboard_figures(run, out.parent / f"{out.stem}.figures", options, progress=progress)
     figure_sections = figure_context(sections)
     toc = [{"anchor": "leaderboard", "title": "Leaderboard",
             "children": [{"anchor": t["anchor"], "title": t["heading"] + (" (LEAKY)" if t["leaky"] else "")}
