@@ -501,7 +501,8 @@ def compare(
         typer.echo(f"report: {terminal_text(written)}", err=view.fmt != "table")
     typer.echo(terminal_lines(result.summary.describe()), err=view.fmt != "table")
     if EVERY_PREDICTOR not in parse_list(predictors):
-        typer.echo(f"every registered predictor: {_with_every_predictor(sys.argv)}", err=view.fmt != "table")
+        typer.echo(f"every registered predictor: {terminal_text(_with_every_predictor(sys.argv))}",
+                   err=view.fmt != "table")
     _report_failures(result.rows)
 
 
