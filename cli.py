@@ -245,7 +245,7 @@ Device = Annotated[DeviceName | None, typer.Option(
          "cpu); not part of job or model-cache keys.")]
 BatchSize = Annotated[int | None, typer.Option(
     help="Training mini-batch size of the networks (default 32, the paper's); larger trains faster, to other "
-         "weights (see the README's recipes).")]
+         "weights (see docs/predictors.md, Faster recipes).")]
 CompileNetworks = Annotated[bool, typer.Option(
     "--compile", help="Train the networks through torch.compile (compiling first takes seconds to minutes).")]
 Recalibrate = Annotated[MethodName, typer.Option(

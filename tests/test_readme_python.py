@@ -1,15 +1,15 @@
-"""The README's "Use it from Python" example runs as written."""
+"""The "Use it from Python" page's example (docs/python.md) runs as written."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "python.md"
 
 
 def python_example() -> str:
-    section = README.read_text(encoding="utf-8").split("## Use it from Python", 1)[1].split("\n## ", 1)[0]
+    section = PAGE.read_text(encoding="utf-8")
     blocks = re.findall(r"```python\n(.*?)```", section, flags=re.DOTALL)
     assert len(blocks) == 1
     return blocks[0]
@@ -18,7 +18,7 @@ def python_example() -> str:
 def test_use_it_from_python(data_dir, monkeypatch, capsys):
     monkeypatch.setenv("TRAJ_DATA_DIR", str(data_dir))
     namespace = {"__name__": "__main__"}
-    exec(compile(python_example(), str(README), "exec"), namespace)  # noqa: S102 - the README's own code
+    exec(compile(python_example(), str(PAGE), "exec"), namespace)  # noqa: S102 - the page's own code
     board = namespace["board"]
     assert list(board.columns[:3]) == ["dataset", "protocol", "predictor"]
     ok = board[board["dataset"] == "eth"].set_index("predictor")

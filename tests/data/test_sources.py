@@ -183,8 +183,8 @@ def test_a_card_reads_its_files_with_its_options_and_gives_its_split(tmp_path):
     assert make_split(card, "within").dataset == "campus-cm"
 
 
-def test_the_readme_card_example_works(tmp_path):
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+def test_the_documented_card_example_works(tmp_path):
+    readme = (Path(__file__).resolve().parents[2] / "docs" / "data.md").read_text()
     block = readme.split("```toml\n", 1)[1].split("```", 1)[0]
     _card(tmp_path)
     (tmp_path / "campus.toml").write_text(block)

@@ -6,7 +6,7 @@ in ``all_data/``) divided by the window step ``dt`` the toolkit assumes for
 the file (0.4 s: ten frames at 25 fps). A step length is what the file
 holds; the speed is only as right as that ``dt``: the standard ETH file's
 median step of 0.981 m is 2.45 m/s at 0.4 s, but 1.47 m/s (the original
-annotation's own median speed) at 0.667 s per step (see the README's data
+annotation's own median speed) at 0.667 s per step (see docs/data.md, the data
 section).
 """
 
