@@ -139,10 +139,11 @@ app = _App(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
     context_settings=_HELP,
     help="Compare probabilistic pedestrian trajectory forecasters on ETH/UCY: one evaluator, one leaderboard.",
 )
-data_app = _App(cls=_Group, no_args_is_help=True, context_settings=_HELP,
+data_app = _App(cls=_Group, no_args_is_help=True, context_settings=_HELP, rich_markup_mode=None,
                 help="Find, download and verify the ETH/UCY data.")
 app.add_typer(data_app, name="data")
 
@@ -199,7 +200,7 @@ PlotPredictors = Annotated[str, typer.Option(
 Protocol = Annotated[ProtocolName, typer.Option(
     case_sensitive=False,
     help="within (leakage-free), loo (leave one scene out; a dataset of one's own: each file once), random (the "
-         "paper's leaky split), card (the \\[split] of a dataset card).")]
+         "paper's leaky split), card (the [split] of a dataset card).")]
 WindowRule = Annotated[WindowRuleName, typer.Option(
     "--windows", case_sensitive=False,
     help="How loo cuts the built-in scenes into windows: sgan (Social-GAN's loader, with its crowd rule), "
@@ -726,20 +727,22 @@ def report(
     figure_options = options.figure_options(figure_format, dpi)
     target = check_out_file(out if out is not None else RunDirectory(results).report, "--out", (".html", ".htm"))
     _setup(False, True, None)
-    if figures:
-        typer.echo(f"report: drawing figures into {target.parent / (target.stem + '.figures')}", err=True)
+    header = f"report: drawing figures into {terminal_text(target.parent / (target.stem + '.figures'))}"
     written = write_leaderboard_report(results, target, metrics=parse_list(metrics) or None, figures=figures,
-                                       options=figure_options, progress=_figure_progress())
+                                       options=figure_options, progress=_figure_progress(header))
     typer.echo(f"report: {terminal_text(written)}")
 
 
-def _figure_progress():
-    """A line on stderr per figure written: its number, file name and seconds."""
+def _figure_progress(header: str | None = None):
+    """A line on stderr per figure written: its number, file name and seconds (after ``header``, once, at the
+    first figure: a report of results that cannot be read says so in one line)."""
     count = [0]
 
     def progress(path: Path, seconds: float) -> None:
+        if count[0] == 0 and header:
+            typer.echo(header, err=True)
         count[0] += 1
-        typer.echo(f"  figure {count[0]}: {path.name} ({seconds:.1f} s)", err=True)
+        typer.echo(f"  figure {count[0]}: {terminal_text(path.name)} ({seconds:.1f} s)", err=True)
 
     return progress
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -218,20 +217,18 @@ def test_check_runs_the_conformance_suite_with_a_readable_report(tmp_path: Path)
 
 
 @pytest.mark.slow
-def test_predictors_lists_every_declared_name_fast_without_torch() -> None:
+def test_predictors_lists_every_declared_name_without_importing_torch() -> None:
+    """What keeps ``predictors`` fast: nothing heavy is imported (its time is measured by bench/startup.py)."""
     code = ("import sys, runpy; sys.argv = ['cli.py', 'predictors']\n"
             "try:\n    runpy.run_path('cli.py', run_name='__main__')\nexcept SystemExit:\n    pass\n"
             "print('heavy:', sorted(m for m in ('torch', 'sklearn', 'filterpy', 'scipy') if m in sys.modules))")
-    t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60,
                          env={**os.environ, "TRAJ_QUIET": "1"})
-    seconds = time.perf_counter() - t0
     assert res.returncode == 0, res.stderr
     assert res.stdout.splitlines()[-1] == "heavy: []"
     listing = res.stdout.split("\n\n")[0]  # the predictors, before the named sets
     names = {line.split()[0] for line in listing.splitlines()}
     assert {"cv", "kalman-cv", "gp-time", "lstm", "lstm-mc", "cnn-lstm-mc"} <= names
-    assert seconds < 5, f"{seconds:.1f} s"  # well under 1 s on an idle machine; shared CI cores are slower
 
 
 def test_a_failed_download_says_what_to_do_next(tmp_path: Path, monkeypatch) -> None:
