@@ -12,9 +12,10 @@ from toolkit.reporting.plots import MAX_BANDS, MAX_RANK_BINS, predictor_family, 
 
 
 def registered_names() -> list[str]:
-    from toolkit.predictors.declared import predictor_listing
+    """The built-in predictors' names (declared by the packages; not the plug-ins other tests register)."""
+    from toolkit.predictors.declared import declared_predictors
 
-    names = list(predictor_listing())
+    names = list(declared_predictors())
     assert len(names) >= 30, names
     return names
 

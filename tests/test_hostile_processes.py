@@ -171,7 +171,8 @@ def test_a_recorded_process_id_taken_by_another_process_is_not_killed():
         tree.poll()
         assert child.pid in tree.seen
         tree.root = -1  # nothing living under it: only the record counts
-        tree.seen[child.pid] = "another start time"
+        # only the child's record: other processes of this test session (pools, clusters) are not this test's
+        tree.seen = {child.pid: "another start time"}
         assert tree.kill() == 0 and child.poll() is None
         tree.seen[child.pid] = _start_time(child.pid)
         assert tree.kill() == 1 and child.wait(timeout=10) == -signal.SIGKILL

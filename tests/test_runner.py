@@ -93,7 +93,8 @@ def test_rerun_skips_finished_jobs_and_fresh_recomputes(tmp_path: Path, data_dir
     again = run_compare(config(data_dir, ["jitter-cv", "cv"]), out=out, run=RunOptions(n_jobs=2, progress=False))
     assert again.summary.computed == 0 and again.summary.skipped == 4
     pd.testing.assert_frame_equal(_without_time(pd.read_csv(out)), _without_time(before))
-    fresh = run_compare(config(data_dir, ["jitter-cv"]), out=out, run=RunOptions(fresh=True, progress=False))
+    fresh = run_compare(config(data_dir, ["jitter-cv"]), out=out, run=RunOptions(fresh=True, progress=False),
+                        force=True)  # a leaderboard of fewer rows replaces the first only when asked
     assert fresh.summary.computed == 2
 
 

@@ -13,7 +13,7 @@ from toolkit.forecast import Forecast
 from toolkit.metrics import _checks, _kde, _sampling, calibration, scores
 from toolkit.metrics.best_of_k import DEFAULT_K, SELECTIONS
 
-FAMILIES = ("errors", "coverage", "calibration", "scores", "best_of_k", "trajectory")
+FAMILIES = ("displacement", "coverage", "calibration", "scores", "best_of_k", "trajectory")
 ENGINE = ("toolkit.metrics._checks", "toolkit.metrics._sampling", "toolkit.metrics._kde")
 
 
