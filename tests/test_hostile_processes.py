@@ -168,7 +168,9 @@ def test_a_recorded_process_id_taken_by_another_process_is_not_killed():
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)"], start_new_session=True)
     try:
         tree = ProcessTree(os.getpid())
-        tree.poll()
+        deadline = time.monotonic() + 10
+        while child.pid not in tree.seen and time.monotonic() < deadline:  # a loaded machine may list it late
+            tree.poll()
         assert child.pid in tree.seen
         tree.root = -1  # nothing living under it: only the record counts
         # only the child's record: other processes of this test session (pools, clusters) are not this test's

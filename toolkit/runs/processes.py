@@ -82,7 +82,7 @@ def _table(max_age: float = 0.0) -> dict[int, tuple[int, str]]:
     """
     global _shared
     with _shared_lock:
-        if time.monotonic() - _shared[0] <= max_age:
+        if max_age > 0 and time.monotonic() - _shared[0] <= max_age:  # 0: always a reading of now
             return _shared[1]
         out = _read_table()
         _shared = (time.monotonic(), out)
