@@ -376,6 +376,18 @@ class NetworkPredictor(BasePredictor):
         return choice
 
     # --------------------------------------------------------------- fitting
+    def model_cache_key(self, train: Windows, val: Windows | None = None) -> str:
+        """The model cache key of ``fit(train, val)`` (:func:`bayes.cache.cache_key`), known before fitting."""
+        # the networks read no neighbours: their models are keyed on the windows without them
+        data = {
+            "train": train.fingerprint(neighbours=False),
+            "val": val.fingerprint(neighbours=False) if val is not None and len(val) > 0 else None,
+            "obs_len": train.obs_len,
+            "pred_len": train.pred_len,
+            "dt": train.dt,
+        }
+        return cache.cache_key(self.arch, self._training_params(), data)
+
     def _fit(self, train: Windows, val: Windows | None) -> None:
         t0 = time.perf_counter()
         self._train_config()  # validate hyper-parameters before any work
@@ -393,15 +405,7 @@ class NetworkPredictor(BasePredictor):
                 f"{self.name}: validation windows must have futures and the training windows' lengths "
                 f"({train.obs_len}, {train.pred_len}), got ({val.obs_len}, {val.pred_len})"
             )
-        # the networks read no neighbours: their models are keyed on the windows without them
-        data = {
-            "train": train.fingerprint(neighbours=False),
-            "val": val.fingerprint(neighbours=False) if val is not None and len(val) > 0 else None,
-            "obs_len": train.obs_len,
-            "pred_len": train.pred_len,
-            "dt": train.dt,
-        }
-        key = cache.cache_key(self.arch, self._training_params(), data)
+        key = self.model_cache_key(train, val)
         directory = cache.resolve_cache_dir(self.cache_dir)
         # retrain=True skips the disk but still accepts a model trained in this process
         # (same key: same data, hyper-parameters and seed, hence the same weights)

@@ -22,7 +22,8 @@ with a fresh temporary model cache and output directory, then prints
   window counted from the layers, training ~ 3 x forward);
 
 and with ``--warm`` the wall time of a rerun from the (now filled) model
-cache into a new output, and whether it reproduces the cold leaderboard.
+and forecast caches into a new output (it only scores), and whether it
+reproduces the cold leaderboard.
 
 Usage::
 
@@ -59,8 +60,8 @@ from toolkit.runs.runner import RunOptions  # noqa: E402
 #: Point-head network variants whose training the bare loop reproduces (MSE, one network).
 POINT_NETWORKS = {"lstm": "lstm", "lstm-mc": "lstm", "cnn": "cnn", "cnn-mc": "cnn", "cnn-lstm": "cnn-lstm",
                   "cnn-lstm-mc": "cnn-lstm"}
-#: Leaderboard columns that are clocks or creation times (they differ between any two runs).
-CLOCK_COLUMNS = ("fit_seconds", "predict_seconds", "created_at")
+#: Leaderboard columns that are clocks, creation times or cache facts (they differ between a cold and a warm run).
+CLOCK_COLUMNS = ("fit_seconds", "predict_seconds", "created_at", "forecast_cached")
 #: Keys of ``fit_info`` that are clocks or say where a model came from (they differ between a cold and a warm run).
 CLOCK_FIT_INFO = ("fit_seconds", "train_seconds", "cache", "cache_hit")
 
@@ -359,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backend", choices=("local", "dask"), default="local")
     parser.add_argument("--scheduler", help="dask: a running scheduler (its workers must see the data and "
                                             "$TRAJ_CACHE_DIR); default: a LocalCluster of --jobs worker processes")
-    parser.add_argument("--warm", action="store_true", help="then rerun from the model cache into a new output")
+    parser.add_argument("--warm", action="store_true",
+                        help="then rerun from the model and forecast caches into a new output")
     parser.add_argument("--keep", metavar="DIR",
                         help="keep the model cache (DIR/models) and the leaderboards (DIR/cold, DIR/warm) in DIR "
                              "instead of a temporary directory; DIR must not hold a model cache yet")

@@ -9,7 +9,7 @@ checkouts, then
 Rows are matched by their identity columns (every column whose values are not
 numbers, plus the split columns); numeric cells are compared with a relative
 tolerance (``--rtol``, default 0: bit for bit as printed in the CSV). Columns
-that measure the clock, the machine or the toolkit's version are left out
+that measure the clock, the machine, the toolkit's version or the forecast cache are left out
 (``--ignore`` adds more). Prints one line per differing cell (up to
 ``--show``) and a summary; exits 1 when a cell differs or a row or column is
 missing on one side, unless the column is named by ``--expect-new``.
@@ -36,6 +36,7 @@ CLOCK_COLUMNS = {
     "finished_at",
     "cpu_seconds",
     "peak_rss_mb",
+    "forecast_cached",
 }
 
 

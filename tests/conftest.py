@@ -17,6 +17,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("TRAJ_QUIET", "1")
+# No forecast cache unless a test asks for one: a test that runs a job twice expects it computed twice, and
+# nothing of a test run should land in the user cache (tests/toolkit/test_forecast_cache.py tests the cache).
+os.environ.setdefault("TRAJ_FORECAST_CACHE", "off")
 
 import pytest  # noqa: E402
 

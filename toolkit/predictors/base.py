@@ -345,6 +345,16 @@ class BasePredictor:
             setattr(self, k, v)
         return self
 
+    def model_cache_key(self, train: Windows, val: Windows | None = None) -> str | None:
+        """The key under which the model that ``fit(train, val)`` makes is cached, known before fitting; or ``None``.
+
+        Predictors that cache trained models (the networks) return their
+        model cache key, and the forecast cache
+        (:mod:`toolkit.scoring.forecast_cache`) keys on it; the default, for
+        predictors without a model cache, is ``None``.
+        """
+        return None
+
     def describe_fit(self) -> dict[str, Any]:
         """Fitted values worth recording in a result row (e.g. learned noise); JSON-able."""
         return {}

@@ -176,6 +176,8 @@ def _seed_facts(jobs: list[JobResult], status: str, error: str, *, averaged: boo
             out[f.name] = status
         elif f.over_seeds == "errors":
             out[f.name] = error
+        elif f.over_seeds == "all":
+            out[f.name] = all(bool(j.fact(f.name)) for j in jobs)
         elif f.over_seeds == "mean" and averaged:
             out[f.name] = float(np.mean([_or_nan(j.fact(f.name)) for j in jobs]))
         else:
@@ -390,6 +392,8 @@ def _dataset_facts(members: list[_Group]) -> dict[str, Any]:
             out[f.name] = int(sum(values)) if f.kind == "int" else float(sum(values))
         elif f.over_datasets == "any":
             out[f.name] = any(bool(v) for v in values)
+        elif f.over_datasets == "all":
+            out[f.name] = all(bool(v) for v in values)
         elif f.over_datasets == "by_dataset":
             out[f.name] = {g.row.labels["dataset"]: v or {} for g, v in zip(members, values)}
         elif f.over_datasets == "latest":

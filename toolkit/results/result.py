@@ -118,12 +118,13 @@ class Fact:
         ``"tail"`` (after the metrics) or ``""`` (not shown).
     over_seeds : str
         The fact of a row over seeds: ``"first"`` (of the first successful
-        seed), ``"mean"`` (the mean over successful seeds, NaN for unknown),
+        seed), ``"all"`` (true when every successful seed's is), ``"mean"``
+        (the mean over successful seeds, NaN for unknown),
         ``"status"`` (``ok`` when every seed succeeded) or ``"errors"`` (the
         failed seeds' distinct errors, joined by ``; ``).
     over_datasets : str
         The fact of a ``dataset="mean"`` row: ``"first"``, ``"sum"``,
-        ``"any"`` (true when any dataset's is), ``"by_dataset"`` (dataset
+        ``"any"`` (true when any dataset's is), ``"all"`` (true when every dataset's is), ``"by_dataset"`` (dataset
         name to its value) or ``"latest"`` (the greatest, as text).
     stored : str
         ``"facts"`` (under the record's ``facts``) or ``"record"`` (an
@@ -154,6 +155,8 @@ FACTS: tuple[Fact, ...] = (
          over_datasets="any"),
     Fact("online", "whether the predictor learned from the test stream's delayed truths (+aci): not an offline "
          "forecast", "bool", over_datasets="any", default=False),
+    Fact("forecast_cached", "whether the forecast was read from the forecast cache (only scored: no fit, no "
+         "predict) rather than computed", "bool", over_seeds="all", over_datasets="all", default=False),
     Fact("status", "ok or failed", over_seeds="status", stored="record"),
     Fact("error", "why the job failed, in one line", over_seeds="errors", stored="record"),
     Fact("params", "the predictor's hyper-parameters", "json"),

@@ -27,6 +27,7 @@ from toolkit.metrics.steps import step_curves
 from toolkit.metrics.table import METRICS, apply_metrics, scene_metric_values
 from toolkit.predictors.base import check_forecast
 from toolkit.progress import report_phase
+from toolkit.scoring.forecast_cache import ForecastCache
 from toolkit.windows import Windows
 
 __all__ = ["EvalResult", "evaluate", "score_forecast", "score_test_windows", "non_finite_metric", "is_online"]
@@ -57,6 +58,10 @@ class EvalResult:
         How the sample-view metrics got the forecast's paths
         (:attr:`toolkit.forecast.Forecast.sample_kind`: ``"native"``,
         ``"joint"`` or ``"per-step"``); ``None`` when deterministic or failed.
+    forecast_cached : bool
+        The forecast was read from the forecast cache
+        (:mod:`toolkit.scoring.forecast_cache`): no fit, no predict (their
+        clocks are NaN; ``params`` and ``fit_info`` are those stored with it).
     """
 
     dataset: str
@@ -76,6 +81,7 @@ class EvalResult:
     online: bool = False
     probabilistic: bool = False
     sample_kind: str | None = None
+    forecast_cached: bool = False
     status: str = "ok"
     error: str = ""
     forecast: Forecast | None = None
@@ -258,6 +264,7 @@ def evaluate(
     *,
     seed: int = 0,
     keep_forecast: bool = False,
+    forecast_cache: ForecastCache | None = None,
 ) -> EvalResult:
     """Fit ``predictor`` on the split and score its forecasts of the test windows.
 
@@ -283,6 +290,10 @@ def evaluate(
         Passed to ``predict``.
     keep_forecast : bool
         Keep the forecast in the result (for plots).
+    forecast_cache : ForecastCache, optional
+        Where the forecast is looked up before fitting (a hit skips fit and
+        predict, and is scored as the run that stored it was) and kept after
+        predicting.
 
     Returns
     -------
@@ -310,6 +321,18 @@ def evaluate(
             f"predictor {name!r} learns from the test stream's truths, which the {split.windows!r} windows of "
             f"{split.dataset} cut short; use the sgan or trajectron window rule")
         return result
+    cache_key = cached = None
+    if forecast_cache is not None:
+        try:
+            cache_key = forecast_cache.key(predictor, split, seed=seed, online=result.online)
+            cached = forecast_cache.load(cache_key, len(test), horizon)
+        except Exception as exc:  # noqa: BLE001 - a predictor that cannot be keyed is computed, not cached
+            log.debug("predictor %r: no forecast cache (%s: %s)", name, type(exc).__name__, exc)
+            cache_key = cached = None
+    if cached is not None:
+        forecast = cached.forecast
+        result.params, result.fit_info, result.forecast_cached = cached.params, cached.fit_info, True
+        return _score(result, forecast, test, name, keep_forecast)
     stage = "fit"
     try:
         check_stream = getattr(predictor, "check_stream", None)
@@ -365,6 +388,13 @@ def evaluate(
             result.fit_info = dict(describe())
         except Exception:  # noqa: BLE001
             result.fit_info = {}
+    if cache_key is not None:
+        forecast_cache.store(cache_key, forecast, params=result.params, fit_info=result.fit_info)
+    return _score(result, forecast, test, name, keep_forecast)
+
+
+def _score(result: EvalResult, forecast: Forecast, test: Windows, name: str, keep_forecast: bool) -> EvalResult:
+    """Score a checked forecast of the test windows into ``result`` (failed when a value is not finite)."""
     result.probabilistic = forecast.is_probabilistic
     result.sample_kind = forecast.sample_kind
     report_phase("scoring")

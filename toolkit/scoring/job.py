@@ -15,6 +15,7 @@ import socket
 import time
 from collections.abc import Callable
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from toolkit.forecast import Forecast
 from toolkit.interrupts import ESCAPES, escape_reason, interrupted_by_user
 from toolkit.metrics.table import LEADERBOARD_METRICS
 from toolkit.metrics.trajectory import SAMPLE_METRIC_SAMPLES, multivariate_ranks
+from toolkit.plugin_code import code_identity
 from toolkit.predictors.online import stream_schedule
 from toolkit.predictors.prediction_files import prediction_file_predictor
 from toolkit.predictors.registry import create_predictor, load_plugin
@@ -34,9 +36,11 @@ from toolkit.results.result import JobResult, failed_record, scored_result, stor
 from toolkit.runs.execute import JobContext
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.scoring.evaluate import EvalResult, evaluate
+from toolkit.scoring.forecast_cache import ForecastCache, forecast_cache_dir
 from toolkit.windows import Windows
 
-__all__ = ["EXECUTOR", "execute_job", "job_result", "job_split", "job_split_settings", "showcase_arrays",
+__all__ = ["EXECUTOR", "execute_job", "job_forecast_cache", "job_result", "job_split", "job_split_settings",
+           "showcase_arrays",
            "SHOWCASE_FIRST",
            "SHOWCASE_TOP", "SHOWCASE_SAMPLES"]
 
@@ -68,6 +72,23 @@ def job_split_settings(spec: JobSpec) -> SplitSettings:
 def job_split(spec: JobSpec) -> Split:
     """The split a job runs on (:func:`toolkit.data.splits.build_split` of :func:`job_split_settings`)."""
     return build_split(job_split_settings(spec))
+
+
+def job_forecast_cache(spec: JobSpec) -> ForecastCache | None:
+    """The forecast cache of a job (:mod:`toolkit.scoring.forecast_cache`); ``None`` when off or for a prediction file.
+
+    Under the model cache's ``cache_dir`` override when given; ``retrain``
+    forces the forecast to be computed again (and kept).
+    """
+    if spec.prediction_file is not None:  # its forecast is the file: nothing to save by caching it
+        return None
+    directory = forecast_cache_dir(spec.overrides.get("cache_dir"))
+    if directory is None:
+        return None
+    extra = {"predictor": spec.predictor, "quick": bool(spec.quick),
+             "plugins": [Path(p).name if p.endswith(".py") else p for p in spec.plugins],
+             "plugin_code": code_identity(spec.plugins, spec.plugin_code) if spec.plugins else []}
+    return ForecastCache(directory, extra, read=not spec.overrides.get("retrain", False))
 
 
 def execute_job(spec: JobSpec, context: JobContext | None = None) -> JobResult:
@@ -124,7 +145,8 @@ def _execute(spec: JobSpec, key: str, splits: dict[SplitSettings, Split], on_rea
         mark = lap("create", mark)
         if on_ready is not None:
             on_ready(key)
-        result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True)
+        result = evaluate(predictor, splits[skey], seed=spec.seed, keep_forecast=True,
+                          forecast_cache=job_forecast_cache(spec))
         lap("score", mark)
     except ToolkitError as exc:
         return failed_record(spec, str(exc), seconds=time.perf_counter() - t0)

@@ -1,0 +1,281 @@
+"""The forecast cache: a predictor's forecast of a split's test windows, keyed by everything it depends on.
+
+A rerun of the same grid into a new ``--out`` finds each job's forecast
+here and only scores it: no fit, no predict. Scoring a cached forecast gives
+the very numbers of the run that stored it (the forecast is kept bit for bit,
+in float64).
+
+The key is a SHA-256 over
+
+- :data:`FORECAST_CACHE_FORMAT` and the toolkit's version;
+- the predictor: its registered name, its class, its hyper-parameters
+  (``get_params``, which holds ``seed``, ``mc_samples`` and every other
+  inference parameter), the values of its variant and runtime parameters
+  (``mc``, ``device``, ...), recursively for a wrapper's inner predictor
+  (recalibration, ``+aci``), and its model cache key when it has one
+  (:meth:`toolkit.predictors.base.BasePredictor.model_cache_key`: the
+  networks', which also covers the training code's cache format);
+- the plug-ins it was loaded from (their code by digest, as the job key holds it:
+  :func:`toolkit.plugin_code.code_identity`);
+- the data: the fingerprints of the training and validation windows (with
+  their neighbours), the fingerprint of the test windows as
+  ``export-windows`` writes it (:func:`toolkit.data.exchange.split_fingerprint`:
+  protocol, window rule, lengths, ids and observed positions) and a hash of
+  the test windows' contents (neighbours and, for a predictor that learns
+  from the stream, futures);
+- the seed given to ``predict``, the horizon, and whether the forecast is
+  online.
+
+Parameters that say where things are cached (``cache_dir``) or force
+retraining (``retrain``) are left out of the key; ``retrain`` skips reading
+the cache (the fresh forecast replaces the entry).
+
+An entry is two files under the cache directory: ``<key>.npz`` (the
+forecast's arrays) and ``<key>.json`` (the key, the format, the predictor's
+parameters and fit facts, and one SHA-256 over the arrays' bytes *and* the
+rest of the JSON). Both are written atomically, the arrays first. An entry
+whose JSON does not parse, whose key, format or checksum does not match, or
+whose arrays do not load or do not fit the test windows is reported with one
+warning line, moved aside (``<key>.damaged-<UTC time>...``, kept for
+inspection) and recomputed, as the model cache does.
+
+The directory is ``$TRAJ_FORECAST_CACHE`` (``off`` disables the cache), else
+``forecasts`` beside the model cache (under ``--cache-dir``, else
+``$TRAJ_CACHE_DIR``, else ``<user cache>/traj-toolkit``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from toolkit._io import atomic_write_bytes, atomic_write_text, to_jsonable
+from toolkit._version import __version__
+from toolkit.data.exchange import split_fingerprint
+from toolkit.data.protocols import Split
+from toolkit.forecast import Forecast
+
+__all__ = ["FORECAST_CACHE_FORMAT", "FORECAST_CACHE_ENV_VAR", "KEY_OMITTED_PARAMS", "CachedForecast",
+           "ForecastCache", "forecast_cache_dir", "predictor_identity"]
+
+log = logging.getLogger(__name__)
+
+#: Version of the entry layout; bump to invalidate every stored forecast.
+FORECAST_CACHE_FORMAT = 1
+#: Environment variable naming the forecast cache directory (``off`` disables the cache).
+FORECAST_CACHE_ENV_VAR = "TRAJ_FORECAST_CACHE"
+#: Parameters that say where models are cached or force retraining: not part of a forecast's key.
+KEY_OMITTED_PARAMS = frozenset({"cache_dir", "retrain"})
+
+_ARRAYS = ("mean", "cov", "samples", "joint_cov")
+
+
+def forecast_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path | None:
+    """The forecast cache directory, ``None`` when disabled (see the module docstring).
+
+    Parameters
+    ----------
+    cache_dir : str or Path, optional
+        The model cache directory asked for (``--cache-dir``); forecasts go
+        to its ``forecasts`` folder.
+    """
+    env = os.environ.get(FORECAST_CACHE_ENV_VAR, "").strip()
+    if env.lower() == "off":
+        return None
+    if env:
+        return Path(env).expanduser()
+    if cache_dir:
+        return Path(cache_dir).expanduser() / "forecasts"
+    models = os.environ.get("TRAJ_CACHE_DIR", "")
+    if models:
+        return Path(models).expanduser() / "forecasts"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("traj-toolkit")) / "forecasts"
+
+
+def _call(obj: Any, method: str, *args: Any) -> Any:
+    fn = getattr(obj, method, None)
+    return fn(*args) if callable(fn) else None
+
+
+def predictor_identity(predictor: Any) -> dict[str, Any]:
+    """What a predictor's forecast depends on, JSON-able: class, name, parameters, variant, runtime, inner.
+
+    Parameters
+    ----------
+    predictor : Predictor
+        Made, not necessarily fitted.
+    """
+    params = _call(predictor, "get_params") or {}
+    params = {k: v for k, v in dict(params).items() if k not in KEY_OMITTED_PARAMS}
+    out: dict[str, Any] = {
+        "class": f"{type(predictor).__module__}.{type(predictor).__qualname__}",
+        "name": getattr(predictor, "name", ""),
+        "params": params,
+        "variant": dict(_call(predictor, "variant_settings") or {}),
+        "runtime": {k: getattr(predictor, k, None) for k in getattr(predictor, "runtime_params", ())
+                    if k not in KEY_OMITTED_PARAMS},
+    }
+    inner = getattr(predictor, "inner", None)
+    if inner is not None and not isinstance(inner, str):
+        out["inner"] = predictor_identity(inner)
+    return out
+
+
+@dataclass
+class CachedForecast:
+    """A forecast read from the cache, with the facts of the run that computed it.
+
+    Attributes
+    ----------
+    forecast : Forecast
+    params : dict
+        The predictor's hyper-parameters after fitting, as the result records them.
+    fit_info : dict
+        What fitting learned (``describe_fit``).
+    """
+
+    forecast: Forecast
+    params: dict[str, Any] = field(default_factory=dict)
+    fit_info: dict[str, Any] = field(default_factory=dict)
+
+
+def _checksum(arrays: bytes, record: dict[str, Any]) -> str:
+    h = hashlib.sha256(arrays)
+    h.update(json.dumps({k: v for k, v in record.items() if k != "sha256"}, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+@dataclass
+class ForecastCache:
+    """The forecast cache of one job: where entries live, and the job's facts that enter the key.
+
+    Attributes
+    ----------
+    directory : Path
+    extra : dict
+        JSON-able facts of the job that enter every key (the registered
+        predictor name, the plug-ins' identities).
+    read : bool
+        Whether entries are read (``False`` under forced retraining: they are
+        only written).
+    """
+
+    directory: Path
+    extra: dict[str, Any] = field(default_factory=dict)
+    read: bool = True
+
+    def key(self, predictor: Any, split: Split, *, seed: int, online: bool) -> str:
+        """The key of ``predictor``'s forecast of ``split``'s test windows with ``seed`` (see the module docstring).
+
+        The predictor's model cache key
+        (:meth:`~toolkit.predictors.base.BasePredictor.model_cache_key`) is
+        asked before fitting; ``None`` when it has none.
+        """
+        test = split.test
+        val = split.val if len(split.val) else None
+        model_key = _call(predictor, "model_cache_key", split.train, val)
+        payload = {
+            "format": FORECAST_CACHE_FORMAT,
+            "toolkit_version": __version__,
+            "job": self.extra,
+            "predictor": predictor_identity(predictor),
+            "model_key": model_key,
+            "train": split.train.fingerprint(),
+            "val": val.fingerprint() if val is not None else None,
+            "windows": split_fingerprint([split]).digest,
+            "test": test.fingerprint() if online else test.observed().fingerprint(),
+            "seed": int(seed),
+            "horizon": int(test.pred_len),
+            "online": bool(online),
+        }
+        text = json.dumps(payload, sort_keys=True, default=str)
+        name = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(getattr(predictor, "name", "forecast")))
+        return f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:24]}"
+
+    def _paths(self, key: str) -> tuple[Path, Path]:
+        return self.directory / f"{key}.json", self.directory / f"{key}.npz"
+
+    def load(self, key: str, n: int, horizon: int) -> CachedForecast | None:
+        """The entry of ``key`` for ``n`` windows of ``horizon`` steps; ``None`` when absent, unread or unusable.
+
+        An unusable entry is reported with one warning line and moved aside.
+        """
+        if not self.read:
+            return None
+        json_path, npz_path = self._paths(key)
+        if not json_path.exists() and not npz_path.exists():
+            return None
+        try:
+            record = json.loads(json_path.read_text(encoding="utf-8"))
+            if not isinstance(record, dict) or record.get("format") != FORECAST_CACHE_FORMAT:
+                raise ValueError(f"format {record.get('format') if isinstance(record, dict) else '?'}, "
+                                 f"expected {FORECAST_CACHE_FORMAT}")
+            if record.get("key") != key:
+                raise ValueError(f"entry is for key {record.get('key')!r}")
+            data = npz_path.read_bytes()
+            if _checksum(data, record) != record.get("sha256"):
+                raise ValueError("checksum over arrays and metadata does not match")
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                arrays = {name: np.array(npz[name]) for name in _ARRAYS if name in npz.files}
+            forecast = Forecast(**{name: arrays.get(name) for name in _ARRAYS})
+            if forecast.mean.shape[:2] != (n, horizon):
+                raise ValueError(f"forecast of shape {forecast.mean.shape[:2]}, expected ({n}, {horizon})")
+            params, fit_info = record.get("params", {}), record.get("fit_info", {})
+            if not isinstance(params, dict) or not isinstance(fit_info, dict):
+                raise ValueError("params or fit_info is not a mapping")
+        except Exception as exc:  # noqa: BLE001 - any damage means: recompute
+            where = self._move_aside(key)
+            detail = (str(exc).splitlines() or [""])[0]
+            log.warning("forecast cache entry %s is unusable (%s: %s); %s, computing the forecast again",
+                        json_path.with_suffix(""), type(exc).__name__, detail, where)
+            return None
+        return CachedForecast(forecast, params, fit_info)
+
+    def store(self, key: str, forecast: Forecast, *, params: dict[str, Any], fit_info: dict[str, Any]) -> None:
+        """Keep ``forecast`` under ``key`` (arrays, then the JSON); a write that fails is one warning, not an error."""
+        arrays = {"mean": forecast.mean}
+        if forecast.cov is not None and not getattr(forecast, "_derived", False):
+            arrays["cov"] = forecast.cov  # a covariance derived from the samples is derived again on loading
+        for name in ("samples", "joint_cov"):
+            value = getattr(forecast, name)
+            if value is not None:
+                arrays[name] = value
+        buffer = io.BytesIO()
+        np.savez(buffer, **{k: np.ascontiguousarray(v, dtype=np.float64) for k, v in arrays.items()})
+        data = buffer.getvalue()
+        record = {"format": FORECAST_CACHE_FORMAT, "key": key, "toolkit_version": __version__,
+                  "params": to_jsonable(params), "fit_info": to_jsonable(fit_info),
+                  "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        record = json.loads(json.dumps(record, default=str))  # the checksum covers what is read back
+        record["sha256"] = _checksum(data, record)
+        json_path, npz_path = self._paths(key)
+        try:
+            atomic_write_bytes(npz_path, data)
+            atomic_write_text(json_path, json.dumps(record, sort_keys=True, indent=1))
+        except OSError as exc:
+            log.warning("could not keep the forecast under %s: %s", self.directory, exc)
+
+    def _move_aside(self, key: str) -> str:
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        moved = []
+        for path in self._paths(key):
+            if not path.exists():
+                continue
+            target = path.with_name(f"{path.name}.damaged-{stamp}-{os.getpid()}")
+            try:
+                path.rename(target)
+            except OSError:
+                return "could not be moved aside"
+            moved.append(target.name)
+        return f"moved aside to {', '.join(moved)}" if moved else "nothing to move aside"
