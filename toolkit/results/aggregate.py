@@ -144,11 +144,19 @@ def _job_value(spec: MetricSpec, job: JobResult) -> float | None:
     return spec.aggregate(values) if values is not None and len(values) else None
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
 def _pool(jobs: list[JobResult], arrays_of: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """A group's arrays: averaged over seeds when their windows align, else pooled (concatenated).
 
     Arrays that several keys share (one coverage curve behind several
-    calibration summaries) are pooled once.
+    calibration summaries) are pooled once. Every array returned is a new,
+    read-only one, so that the bootstrap shares what its metrics have in
+    common (:mod:`toolkit.results.bootstrap`: pedestrians' codes, resampled
+    means of a shared curve).
     """
     peds = [j.agents for j in jobs]
     aligned = all(p.shape == peds[0].shape and np.array_equal(p, peds[0]) for p in peds)
@@ -160,9 +168,9 @@ def _pool(jobs: list[JobResult], arrays_of: str) -> tuple[np.ndarray, dict[str, 
         arrs = [d[k] for d in per_job]
         ident = tuple(id(a) for a in arrs)
         if ident not in pooled:
-            pooled[ident] = np.mean(arrs, axis=0) if aligned else np.concatenate(arrs)
+            pooled[ident] = _frozen(np.mean(arrs, axis=0) if aligned else np.concatenate(arrs))
         out[k] = pooled[ident]
-    return (peds[0] if aligned else np.concatenate(peds)), out
+    return _frozen(np.array(peds[0]) if aligned else np.concatenate(peds)), out
 
 
 _ROW_FACTS = [f for f in FACTS if f.column]

@@ -28,14 +28,29 @@ itself, an interval of width zero that declares every difference significant.
 Metrics that are not means (calibration summaries) pass ``statistic``: it
 maps resampled mean curves ``(R, ...)`` to values ``(R,)``
 (:attr:`toolkit.metrics.table.MetricSpec.reduce`).
+
+A leaderboard resamples the same windows many times: every metric of a row
+(and of each of its strata) with the same pedestrians and the same seed, and
+several calibration summaries from one shared coverage curve. What they share
+is computed once and kept while its inputs live (keyed on the identity of the
+label and value arrays, never on their contents): the pedestrians' codes,
+sort order and window counts (:func:`group_index`), the resample counts, the
+resampled window counts ``counts @ sizes``, and the resampled means of an
+array. Each number is still the result of exactly the same floating-point
+operations on the same operands as when computed alone (one matrix product
+per value array, of the same shapes: a product over several arrays at once
+would round differently), so sharing changes no digit.
 """
 
 from __future__ import annotations
 
 import math
+import weakref
+from collections import OrderedDict
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -49,6 +64,9 @@ __all__ = [
     "percentile_interval",
     "PairedDifference",
     "group_codes",
+    "GroupIndex",
+    "group_index",
+    "clear_memos",
     "resample_counts",
     "bootstrap_replicates",
     "bootstrap_interval",
@@ -172,6 +190,107 @@ def group_codes(groups: np.ndarray) -> tuple[np.ndarray, int]:
     return codes, int(codes.max()) + 1 if codes.size else 0
 
 
+def _frozen(obj: Any) -> bool:
+    """Whether an object cannot change: an array not writeable, nor any array it views; any other object."""
+    while isinstance(obj, np.ndarray):
+        if obj.flags.writeable:
+            return False
+        obj = obj.base
+    return True
+
+
+class _IdentityMemo:
+    """The last few results of a function of live objects, keyed on their identity (no hashing of arrays).
+
+    Only arrays that cannot be written (nor the arrays they view) are keys,
+    so a value never outlives a change of its inputs. An entry holds weak
+    references to its key objects and is recomputed when any of them was
+    collected, so a reused ``id`` never returns a stale value; objects
+    without weak references are not memoised.
+    """
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self._entries: OrderedDict[tuple[int, ...], tuple[tuple[weakref.ref, ...], Any]] = OrderedDict()
+
+    def get(self, objects: tuple[Any, ...], extra: tuple, compute: Callable[[], Any]) -> Any:
+        if not all(_frozen(o) for o in objects):  # an array that may still change is never a key
+            return compute()
+        key = tuple(id(o) for o in objects) + extra
+        hit = self._entries.get(key)
+        if hit is not None and all(r() is o for r, o in zip(hit[0], objects)):
+            self._entries.move_to_end(key)
+            return hit[1]
+        value = compute()
+        try:
+            refs = tuple(weakref.ref(o) for o in objects)
+        except TypeError:  # an object without weak references: not memoised
+            return value
+        self._entries[key] = (refs, value)
+        self._entries.move_to_end(key)
+        while len(self._entries) > self.capacity:
+            self._entries.popitem(last=False)
+        return value
+
+    def clear(self) -> None:
+        self._entries.clear()
+
+
+@dataclass(frozen=True, eq=False)
+class GroupIndex:
+    """The groups of windows, as the resampling needs them.
+
+    Attributes
+    ----------
+    codes : ndarray of int, shape (n,)
+        Group of each window (:func:`group_codes`: sorted labels).
+    n_groups : int
+    order : ndarray of int, shape (n,)
+        The windows sorted by group, in their order within a group (a stable sort).
+    starts : ndarray of int, shape (n_groups,)
+        Where each group's windows start in ``order``.
+    sizes : ndarray of float, shape (n_groups,)
+        Windows per group.
+    """
+
+    codes: np.ndarray
+    n_groups: int
+    order: np.ndarray
+    starts: np.ndarray
+    sizes: np.ndarray
+
+
+#: Group indices, resampled window counts and resampled means of the last arrays seen.
+_INDICES = _IdentityMemo(64)
+_DENOMINATORS = _IdentityMemo(64)
+_MEANS = _IdentityMemo(128)
+
+
+def group_index(groups: np.ndarray) -> GroupIndex:
+    """The :class:`GroupIndex` of group labels ``(n,)``; kept while a read-only labels array lives."""
+    groups = np.asarray(groups)
+    return _INDICES.get((groups,), (), lambda: _group_index(groups))
+
+
+def _group_index(groups: np.ndarray) -> GroupIndex:
+    codes, n_groups = group_codes(groups)
+    order = np.argsort(codes, kind="stable")
+    sizes = np.bincount(codes, minlength=n_groups)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    for a in (codes, order, sizes, starts):
+        a.setflags(write=False)
+    sizes = sizes.astype(np.float64)
+    sizes.setflags(write=False)
+    return GroupIndex(codes, n_groups, order, starts, sizes)
+
+
+def clear_memos() -> None:
+    """Forget the shared group indices, counts and resampled means (they are also dropped with their arrays)."""
+    for memo in (_INDICES, _DENOMINATORS, _MEANS):
+        memo.clear()
+    _resample_counts.cache_clear()
+
+
 def resample_counts(n_groups: int, n_resamples: int, seed: int) -> np.ndarray:
     """How often each group is drawn in each resample.
 
@@ -209,19 +328,21 @@ def _check_values(values: np.ndarray, groups: np.ndarray, name: str = "values") 
     return values
 
 
-def _group_sums(values: np.ndarray, codes: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+def _group_sums(values: np.ndarray, index: GroupIndex) -> np.ndarray:
     flat = values.reshape(values.shape[0], -1)
-    order = np.argsort(codes, kind="stable")
-    sizes = np.bincount(codes, minlength=n_groups)
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    sums = np.add.reduceat(flat[order], starts, axis=0)  # every group has at least one window
-    return sums, sizes.astype(np.float64)
+    return np.add.reduceat(flat[index.order], index.starts, axis=0)  # every group has at least one window
 
 
-def _resampled_means(values: np.ndarray, codes: np.ndarray, n_groups: int, counts: np.ndarray) -> np.ndarray:
-    sums, sizes = _group_sums(values, codes, n_groups)
-    means = (counts @ sums) / (counts @ sizes)[:, None]
-    return means.reshape((counts.shape[0],) + values.shape[1:])
+def _resampled_means(values: np.ndarray, index: GroupIndex, counts: np.ndarray) -> np.ndarray:
+    """Resampled means ``(R, ...)`` of ``values`` ``(n, ...)`` (kept while read-only ``values`` lives)."""
+    def compute() -> np.ndarray:
+        sums = _group_sums(values, index)
+        denominators = _DENOMINATORS.get((index, counts), (), lambda: counts @ index.sizes)
+        means = ((counts @ sums) / denominators[:, None]).reshape((counts.shape[0],) + values.shape[1:])
+        means.setflags(write=False)
+        return means
+
+    return _MEANS.get((values, index, counts), (), compute)
 
 
 def _apply(statistic: Callable[[np.ndarray], np.ndarray] | None, means: np.ndarray) -> np.ndarray:
@@ -256,9 +377,9 @@ def bootstrap_replicates(
     values = _check_values(values, groups)
     if values.shape[0] == 0:
         raise ValueError("cannot bootstrap zero windows")
-    codes, n_groups = group_codes(groups)
-    counts = resample_counts(n_groups, n_resamples, seed)
-    return _apply(statistic, _resampled_means(values, codes, n_groups, counts))
+    index = group_index(groups)
+    counts = resample_counts(index.n_groups, n_resamples, seed)
+    return _apply(statistic, _resampled_means(values, index, counts))
 
 
 def bootstrap_interval(
@@ -347,11 +468,9 @@ def paired_difference(
     if a.shape[0] == 0:
         return PairedDifference(float("nan"), float("nan"), float("nan"))
     diff = float(_apply(statistic, a.mean(axis=0)[None])[0] - _apply(statistic, b.mean(axis=0)[None])[0])
-    codes, n_groups = group_codes(groups)
-    counts = resample_counts(n_groups, n_resamples, seed)
-    reps = _apply(statistic, _resampled_means(a, codes, n_groups, counts)) - _apply(
-        statistic, _resampled_means(b, codes, n_groups, counts)
-    )
+    index = group_index(groups)
+    counts = resample_counts(index.n_groups, n_resamples, seed)
+    reps = _apply(statistic, _resampled_means(a, index, counts)) - _apply(statistic, _resampled_means(b, index, counts))
     lo, hi = percentile_interval(reps, level, diff)
     return PairedDifference(diff, lo, hi)
 
