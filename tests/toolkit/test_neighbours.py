@@ -181,3 +181,46 @@ def test_datasets_of_ones_own_pass_neighbours_through(tmp_path):
     assert len(split.test) > 0 and split.test.neighbours.obs.shape[1:] == (3, 8, 2)
     assert split.train.neighbours is not None
     assert make_split(str(tmp_path / "mine.csv"), "within").test.neighbours is None
+
+
+def test_the_window_index_of_the_same_windows_is_found_once_and_other_windows_get_their_own(monkeypatch):
+    from toolkit.data import neighbours as nbm
+
+    rec = synthetic_recording(n_agents=5, n_steps=24, seed=0, stagger=False)
+    w = social_gan_windows(rec, 8, 12, neighbours=True, max_neighbours=6)
+    expected = nbm._window_index(w.scene_id, w.agent, w.neighbours.agent)
+    calls = []
+    inner = nbm._window_index
+    monkeypatch.setattr(nbm, "_window_index", lambda *a: calls.append(1) or inner(*a))
+    monkeypatch.setattr(nbm, "_WINDOW_INDEX", type(nbm._WINDOW_INDEX)())
+    first = neighbour_window_index(w)
+    again = neighbour_window_index(w.observed())  # the same windows, another object: same index
+    assert len(calls) == 1 and np.array_equal(first, expected) and again is first
+    assert not first.flags.writeable
+    part = w.subset(np.arange(7))  # other windows: their own index
+    np.testing.assert_array_equal(neighbour_window_index(part), inner(part.scene_id, part.agent,
+                                                                       part.neighbours.agent))
+    assert len(calls) == 2
+
+
+@pytest.mark.slow
+def test_the_neighbours_of_a_split_are_built_once_per_process_whatever_the_jobs(tmp_path, monkeypatch):
+    """Every job of a process scoring one split (and the strata of its test windows) reuses its neighbours."""
+    from toolkit.data import cutting
+    from toolkit.data.splits import clear_split_memo
+    from toolkit.data.synthetic import write_synthetic_data
+    from toolkit.experiments.compare import CompareConfig, build_jobs, stratified_jobs
+    from toolkit.scoring.job import execute_job
+
+    monkeypatch.setenv("TRAJ_FORECAST_CACHE", "off")
+    data = write_synthetic_data(tmp_path, n_agents=12, n_steps=50, seed=4)
+    specs = build_jobs(CompareConfig(datasets=["eth"], predictors=["cv", "kalman-cv", "cv-avoid"], data_dir=data))
+    calls = []
+    built = cutting.neighbours_at_frames
+    monkeypatch.setattr(cutting, "neighbours_at_frames", lambda *a, **k: calls.append(1) or built(*a, **k))
+    clear_split_memo()
+    records = [execute_job(s) for s in specs]
+    once = len(calls)
+    assert once >= 1 and all(r.status == "ok" for r in records)
+    stratified_jobs(records, ("category",))  # the strata read the same split
+    assert len(calls) == once

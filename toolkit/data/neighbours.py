@@ -29,6 +29,10 @@ present throughout is itself a window of the scene
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
+
 import numpy as np
 
 from toolkit.data.recordings import Recording, _format_id
@@ -151,7 +155,9 @@ def neighbour_window_index(windows: Windows) -> np.ndarray:
     ndarray of int, shape (n, K)
         ``j`` where neighbour slot ``k`` of window ``i`` is the pedestrian of
         window ``j`` and both windows share a :attr:`~toolkit.windows.Windows.scene_id`;
-        -1 for empty slots and neighbours without a window of that scene.
+        -1 for empty slots and neighbours without a window of that scene;
+        read-only. Computed once for the same windows (the same scene ids,
+        pedestrians and neighbour slots), however many metrics and jobs ask.
 
     Raises
     ------
@@ -162,10 +168,37 @@ def neighbour_window_index(windows: Windows) -> np.ndarray:
     if nb is None:
         raise ValueError("windows carry no neighbours (build them with neighbours=True)")
     scene = windows.scene_id
-    lookup = {(s, a): i for i, (s, a) in enumerate(zip(scene.tolist(), windows.agent.astype(str).tolist()))}
-    out = np.full(nb.agent.shape, -1, dtype=np.int64)
+    h = hashlib.sha256()
+    for part in (scene, windows.agent.astype(str), nb.agent.astype(str)):
+        h.update(f"{part.shape}{part.dtype.str}".encode())
+        h.update(np.ascontiguousarray(part).tobytes())
+    key = h.digest()
+    with _WINDOW_INDEX_LOCK:
+        index = _WINDOW_INDEX.get(key)
+        if index is not None:
+            _WINDOW_INDEX.move_to_end(key)
+            return index
+    index = _window_index(scene, windows.agent, nb.agent)
+    index.setflags(write=False)
+    with _WINDOW_INDEX_LOCK:
+        _WINDOW_INDEX[key] = index
+        while len(_WINDOW_INDEX) > _WINDOW_INDEX_CAPACITY:
+            _WINDOW_INDEX.popitem(last=False)
+    return index
+
+
+#: The window indices of the last few sets of windows, by a digest of the labels they are read from:
+#: every job scoring the same test windows (and every scene metric of one job) finds its neighbours once.
+_WINDOW_INDEX: OrderedDict[bytes, np.ndarray] = OrderedDict()
+_WINDOW_INDEX_CAPACITY = 8
+_WINDOW_INDEX_LOCK = threading.Lock()
+
+
+def _window_index(scene: np.ndarray, agent: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    lookup = {(s, a): i for i, (s, a) in enumerate(zip(scene.tolist(), agent.astype(str).tolist()))}
+    out = np.full(slots.shape, -1, dtype=np.int64)
     for i, s in enumerate(scene.tolist()):
-        for k, a in enumerate(nb.agent[i].tolist()):
+        for k, a in enumerate(slots[i].tolist()):
             if a:
                 out[i, k] = lookup.get((s, a), -1)
     return out
