@@ -78,7 +78,7 @@ import torch
 from bayes import cache
 from bayes.ensemble import TRAINING_REVISION, Ensemble, train_ensemble
 from bayes.laplace import LastLayerLaplace, hessian_structure, residual_covariance
-from bayes.mixture import mixture_moments, sample_mixture
+from bayes.mixture import GaussianMixture
 from bayes.models import (
     GAUSSIAN_OUTPUTS,
     N_OUTPUTS,
@@ -605,8 +605,7 @@ class NetworkPredictor(BasePredictor):
         """The mixture forecast of Gaussian components ``raw`` ``(n, n_components, pred_len, 5)``."""
         means, covs = self._gaussian_to_world(raw, obs)
         means, covs = means[:, :, :horizon], covs[:, :, :horizon]
-        mean, cov = mixture_moments(means, covs)
-        return Forecast(mean=mean, cov=cov, samples=sample_mixture(means, covs, MIXTURE_SAMPLES, seed))
+        return Forecast.from_mixture(GaussianMixture(means, covs), MIXTURE_SAMPLES, seed)
 
     # ----------------------------------------------------------- persistence
     def _save_state(self, directory: Path) -> dict[str, Any]:

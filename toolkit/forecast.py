@@ -17,6 +17,7 @@ from toolkit.gaussian import (
     psd_defect,
     psd_factor,
 )
+from toolkit.mixture import GaussianMixture
 
 __all__ = ["Forecast", "moments_from_samples", "SAMPLE_KINDS", "MIN_SAMPLES"]
 
@@ -77,6 +78,14 @@ class Forecast:
         one. Its diagonal 2x2 blocks are the per-step covariances: when
         ``cov`` is not given it is taken from them, and when both are given
         they must agree.
+    mixture : GaussianMixture, optional
+        The components of a mixture forecast (:mod:`toolkit.mixture`: ``K``
+        Gaussians over the path per window, with weights), of the same ``n``
+        and ``horizon``: what ``mean``, ``cov`` and ``samples`` were computed
+        from (:meth:`from_mixture`), kept for what only the mixture itself
+        gives: its exact log-density (the ``mixture_nll`` metric) and its
+        modes (``modes``, ``mode_entropy``). It changes nothing else: the
+        moments and the samples are the fields above.
 
     Notes
     -----
@@ -91,6 +100,7 @@ class Forecast:
     cov: np.ndarray | None = None
     samples: np.ndarray | None = None
     joint_cov: np.ndarray | None = None
+    mixture: GaussianMixture | None = None
     _derived: bool = field(default=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -137,6 +147,30 @@ class Forecast:
             if joint is not None and self.cov is not None:
                 _check_blocks_agree(cov, joint_step_blocks(joint))
         object.__setattr__(self, "cov", cov)
+        mix = self.mixture
+        if mix is not None:
+            if not isinstance(mix, GaussianMixture):
+                raise ValueError(f"Forecast.mixture must be a GaussianMixture, got {type(mix).__name__}")
+            if mix.means.shape[0] != n or mix.means.shape[2] != horizon:
+                raise ValueError(
+                    "Forecast.mixture must have components (n, K, horizon, 2) = "
+                    f"({n}, K, {horizon}, 2), got {mix.means.shape}"
+                )
+
+    @classmethod
+    def from_mixture(cls, mixture: GaussianMixture, n_samples: int, seed: int) -> Forecast:
+        """The forecast of a Gaussian mixture: its moments, ``n_samples`` paths drawn from it, and itself.
+
+        Parameters
+        ----------
+        mixture : GaussianMixture
+            Components ``(n, K, horizon, 2)``, covariances ``(n, K, horizon, 2, 2)``, weights ``(n, K)``.
+        n_samples : int
+            Paths drawn per window (:meth:`GaussianMixture.sample`, with ``seed``).
+        seed : int
+        """
+        mean, cov = mixture.moments()
+        return cls(mean=mean, cov=cov, samples=mixture.sample(n_samples, seed), mixture=mixture)
 
     @classmethod
     def from_samples(cls, samples: np.ndarray) -> Forecast:
@@ -240,6 +274,13 @@ class Forecast:
                 raise ValueError(f"Forecast.cov is {what} (first in window {w}, step {step}; {detail})")
         if self.joint_cov is not None:
             _check_joint_psd(self.joint_cov, psd_tol)
+        if self.mixture is not None:
+            self.mixture.check()
+            defect = psd_defect(self.mixture.covs, psd_tol)
+            if defect is not None:
+                (w, k, step), what, detail = defect
+                raise ValueError(f"Forecast.mixture.covs is {what} (first in window {w}, component {k}, "
+                                 f"step {step}; {detail})")
 
     # ---------------------------------------------------------------- samples
     def draw_samples(self, n_samples: int, seed: int) -> np.ndarray:
@@ -279,6 +320,7 @@ class Forecast:
             cov=None if self.cov is None else self.cov[index],
             samples=None if self.samples is None else self.samples[index],
             joint_cov=None if self.joint_cov is None else self.joint_cov[index],
+            mixture=None if self.mixture is None else self.mixture.subset(index),
         )
 
     def first_steps(self, horizon: int) -> Forecast:
@@ -295,6 +337,7 @@ class Forecast:
             cov=None if self.cov is None else self.cov[:, :h],
             samples=None if self.samples is None else self.samples[:, :, :h],
             joint_cov=None if joint is None else joint[:, : 2 * h, : 2 * h],
+            mixture=None if self.mixture is None else self.mixture.first_steps(h),
         )
 
     def with_cov(self, cov: np.ndarray) -> Forecast:

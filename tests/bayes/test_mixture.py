@@ -60,6 +60,12 @@ def test_forecast_moments_are_those_of_its_samples(name, tmp_path, monkeypatch):
     forecast = predictor.predict(test.observed(), test.pred_len, seed=4)
     assert forecast.samples.shape == (3, LARGE_S, test.pred_len, 2)
     _assert_moments_of_samples(forecast.mean, forecast.cov, forecast.samples)
+    # the forecast carries the mixture it came from: one equally weighted component per pass or member
+    assert forecast.mixture.weights is None
+    assert forecast.mixture.n_components == (5 if name.endswith("-ens") else 30)
+    mean, cov = forecast.mixture.moments()
+    np.testing.assert_array_equal(mean, forecast.mean)
+    np.testing.assert_array_equal(cov, forecast.cov)
 
 
 def test_components_factored_once_give_the_paths_of_factoring_every_picked_copy():

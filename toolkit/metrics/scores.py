@@ -11,6 +11,16 @@ Gaussian of their samples):
 * :func:`crps_gaussian` -- per-axis CRPS in closed form (metres); sample
   forecasts are scored on their own samples instead (see :func:`crps_axis`).
 
+Mixture view (the forecast's own density, where it has one):
+
+* :func:`mixture_nll` -- negative log-likelihood under the forecast's exact
+  density per step: the marginal Gaussian mixture of a mixture forecast
+  (:class:`toolkit.mixture.GaussianMixture`), the Gaussian of a Gaussian
+  forecast; empty for a sample forecast without components.
+* :func:`mode_count`, :func:`mode_entropy` -- the mixture's modes (weights of
+  at least :data:`toolkit.mixture.MODE_WEIGHT_FLOOR`) and the entropy of its
+  weights; one mode and zero for a Gaussian forecast.
+
 Sample view:
 
 * :func:`kde_nll` -- negative log-likelihood under a kernel density estimate
@@ -88,6 +98,9 @@ __all__ = [
     "crps_y",
     "kde_nll",
     "kde_clipped_share",
+    "mixture_nll",
+    "mode_count",
+    "mode_entropy",
     "kde_log_density_per_step",
     "gaussian_kde_logpdf",
     "energy_score",
@@ -237,6 +250,49 @@ def std_x(forecast: Forecast, truth: np.ndarray | None = None) -> np.ndarray:
 def std_y(forecast: Forecast, truth: np.ndarray | None = None) -> np.ndarray:
     """Mean standard deviation along y, shape ``(n,)``, metres (``truth`` not used)."""
     return std_axis(forecast, 1)
+
+
+# ------------------------------------------------------------- mixture view
+def _is_gaussian(forecast: Forecast) -> bool:
+    """A Gaussian forecast (a covariance and no samples): its density is ``N(mean, cov)`` per step."""
+    return forecast.samples is None and forecast.cov is not None
+
+
+def mixture_nll(forecast: Forecast, truth: np.ndarray) -> np.ndarray | None:
+    """Negative log-likelihood under the forecast's exact density per step, mean over steps, ``(n,)``, nats.
+
+    A mixture forecast: ``-log sum_k w_k N(y_t; mu_kt, S_kt)`` of its
+    components (:meth:`toolkit.mixture.GaussianMixture.log_density_per_step`),
+    not of the Gaussian fitted to its moments (:func:`gaussian_nll`); a
+    Gaussian forecast: :func:`gaussian_nll` (its density is that Gaussian).
+    ``None`` for a sample forecast without components, which has no density.
+    """
+    truth = check_truth(forecast, truth)
+    if forecast.mixture is not None:
+        return -forecast.mixture.log_density_per_step(truth).mean(axis=1)
+    if _is_gaussian(forecast):
+        return gaussian_nll(forecast, truth)
+    return None
+
+
+def mode_count(forecast: Forecast, truth: np.ndarray | None = None) -> np.ndarray | None:
+    """Modes of a mixture forecast per window: components of weight >= ``MODE_WEIGHT_FLOOR``, ``(n,)``.
+
+    1 for a Gaussian forecast; ``None`` for a sample forecast without components.
+    """
+    if forecast.mixture is not None:
+        return forecast.mixture.mode_count()
+    return np.ones(forecast.n) if _is_gaussian(forecast) else None
+
+
+def mode_entropy(forecast: Forecast, truth: np.ndarray | None = None) -> np.ndarray | None:
+    """Entropy of a mixture forecast's weights per window, ``(n,)``, nats (log K for K equal weights).
+
+    0 for a Gaussian forecast; ``None`` for a sample forecast without components.
+    """
+    if forecast.mixture is not None:
+        return forecast.mixture.weight_entropy()
+    return np.zeros(forecast.n) if _is_gaussian(forecast) else None
 
 
 # ---------------------------------------------------------------------- KDE

@@ -36,6 +36,9 @@ from toolkit.metrics.scores import (
     gaussian_nll,
     kde_clipped_share,
     kde_nll,
+    mixture_nll,
+    mode_count,
+    mode_entropy,
     sharpness,
     std_x,
     std_y,
@@ -253,6 +256,16 @@ METRICS: list[MetricSpec] = [
                printed=False),
     MetricSpec("kde_clipped", "KDE-NLL clipped steps", "%", None, True, _pct(kde_clipped_share), "{:.1f}", 0.0,
                description="percentage of steps whose KDE log-density is clipped at -20 in kde_nll", printed=False),
+    MetricSpec("mixture_nll", "mixture NLL", "nats", False, True, mixture_nll, "{:.3f}",
+               description="negative log-likelihood under the forecast's exact density per step (a mixture "
+                           "forecast's Gaussian mixture, a Gaussian forecast's Gaussian; empty for samples alone)",
+               printed=False),
+    MetricSpec("modes", "modes", "", None, True, mode_count, "{:.2f}",
+               description="mixture components of weight >= 1 % (1 for a Gaussian; empty for samples alone)",
+               printed=False),
+    MetricSpec("mode_entropy", "mode-weight entropy", "nats", None, True, mode_entropy, "{:.3f}",
+               description="entropy of the mixture weights (0 for a Gaussian, log K for K equal weights)",
+               printed=False),
     MetricSpec("energy", "energy score", "m", False, True, energy_score, "{:.3f}",
                description="energy score of the position per step (multivariate CRPS)"),
     MetricSpec("crps_x", "CRPS_x", "m", False, True, crps_x, "{:.3f}", description="CRPS along x", printed=False),
@@ -397,14 +410,16 @@ def apply_metrics(specs: list[MetricSpec], forecast: Forecast, target: object) -
     -------
     dict
         Metric key to ``(n,)`` values; ``None`` for probabilistic metrics of a
-        deterministic forecast.
+        deterministic forecast, and where a metric's ``fn`` returns ``None``
+        (a forecast without what it needs, e.g. ``mixture_nll`` of samples alone).
     """
     out: dict[str, np.ndarray | None] = {}
     for spec in specs:
         if spec.probabilistic and not forecast.is_probabilistic:
             out[spec.key] = None
         else:
-            out[spec.key] = np.asarray(spec.fn(forecast, target), dtype=np.float64)
+            values = spec.fn(forecast, target)
+            out[spec.key] = None if values is None else np.asarray(values, dtype=np.float64)
     return out
 
 

@@ -94,8 +94,9 @@ __all__ = [
 #: 3: before the multivariate ranks ``r_rank``; 4: before the scene metrics, when jobs ran without neighbours;
 #: 5: before ``kde_clipped``; 6: with a ``row``, the job's own leaderboard row, written and never read;
 #: 7: before the forecast times ``t_file`` and ``t_frame``, without which no rolling coverage can be formed;
-#: 8: before ``record_sha256``, when the checksum covered the arrays only, not the JSON that indexes them).
-RECORD_LAYOUT = 9
+#: 8: before ``record_sha256``, when the checksum covered the arrays only, not the JSON that indexes them;
+#: 9: before ``mixture_nll``, ``modes`` and ``mode_entropy``).
+RECORD_LAYOUT = 10
 
 
 @dataclass(frozen=True)

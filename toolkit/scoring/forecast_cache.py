@@ -31,7 +31,7 @@ retraining (``retrain``) are left out of the key; ``retrain`` skips reading
 the cache (the fresh forecast replaces the entry).
 
 An entry is two files under the cache directory: ``<key>.npz`` (the
-forecast's arrays) and ``<key>.json`` (the key, the format, the predictor's
+forecast's arrays, a mixture forecast's components among them) and ``<key>.json`` (the key, the format, the predictor's
 parameters and fit facts, and one SHA-256 over the arrays' bytes *and* the
 rest of the JSON). Both are written atomically, the arrays first. An entry
 whose JSON does not parse, whose key, format or checksum does not match, or
@@ -63,20 +63,24 @@ from toolkit._version import __version__
 from toolkit.data.exchange import split_fingerprint
 from toolkit.data.protocols import Split
 from toolkit.forecast import Forecast
+from toolkit.mixture import GaussianMixture
 
 __all__ = ["FORECAST_CACHE_FORMAT", "FORECAST_CACHE_ENV_VAR", "KEY_OMITTED_PARAMS", "CachedForecast",
            "ForecastCache", "forecast_cache_dir", "predictor_identity"]
 
 log = logging.getLogger(__name__)
 
-#: Version of the entry layout; bump to invalidate every stored forecast.
-FORECAST_CACHE_FORMAT = 1
+#: Version of the entry layout; bump to invalidate every stored forecast (1: before a mixture
+#: forecast's components, ``mixture_means``, ``mixture_covs`` and ``mixture_weights``, were kept).
+FORECAST_CACHE_FORMAT = 2
 #: Environment variable naming the forecast cache directory (``off`` disables the cache).
 FORECAST_CACHE_ENV_VAR = "TRAJ_FORECAST_CACHE"
 #: Parameters that say where models are cached or force retraining: not part of a forecast's key.
 KEY_OMITTED_PARAMS = frozenset({"cache_dir", "retrain"})
 
 _ARRAYS = ("mean", "cov", "samples", "joint_cov")
+#: The arrays of a mixture forecast's components (:class:`toolkit.mixture.GaussianMixture`), when it has them.
+_MIXTURE_ARRAYS = {"mixture_means": "means", "mixture_covs": "covs", "mixture_weights": "weights"}
 
 
 def forecast_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path | None:
@@ -227,8 +231,12 @@ class ForecastCache:
             if _checksum(data, record) != record.get("sha256"):
                 raise ValueError("checksum over arrays and metadata does not match")
             with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-                arrays = {name: np.array(npz[name]) for name in _ARRAYS if name in npz.files}
-            forecast = Forecast(**{name: arrays.get(name) for name in _ARRAYS})
+                arrays = {name: np.array(npz[name]) for name in (*_ARRAYS, *_MIXTURE_ARRAYS) if name in npz.files}
+            mixture = None
+            if "mixture_means" in arrays:
+                mixture = GaussianMixture(arrays["mixture_means"], arrays["mixture_covs"],
+                                          arrays.get("mixture_weights"))
+            forecast = Forecast(**{name: arrays.get(name) for name in _ARRAYS}, mixture=mixture)
             if forecast.mean.shape[:2] != (n, horizon):
                 raise ValueError(f"forecast of shape {forecast.mean.shape[:2]}, expected ({n}, {horizon})")
             params, fit_info = record.get("params", {}), record.get("fit_info", {})
@@ -251,6 +259,11 @@ class ForecastCache:
             value = getattr(forecast, name)
             if value is not None:
                 arrays[name] = value
+        if forecast.mixture is not None:
+            for name, attr in _MIXTURE_ARRAYS.items():
+                value = getattr(forecast.mixture, attr)
+                if value is not None:
+                    arrays[name] = value
         buffer = io.BytesIO()
         np.savez(buffer, **{k: np.ascontiguousarray(v, dtype=np.float64) for k, v in arrays.items()})
         data = buffer.getvalue()
