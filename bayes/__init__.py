@@ -1,15 +1,16 @@
-"""Neural forecasters: LSTM encoder-decoder, 1D CNN, CNN-LSTM, each with seven uncertainty modes.
+"""Neural forecasters: LSTM encoder-decoder, 1D CNN, CNN-LSTM, each with eight uncertainty modes.
 
 One class per architecture (:class:`~bayes.predictors.LSTMPredictor`,
 :class:`~bayes.predictors.CNNPredictor`, :class:`~bayes.predictors.CNNLSTMPredictor`);
-the 21 registered names are the grid of :mod:`bayes.variants`, architecture x
+the 24 registered names are the grid of :mod:`bayes.variants`, architecture x
 mode, declared there once as data: ``lstm``, ``cnn`` and ``cnn-lstm`` (dropout
 off at inference), ``-mc`` (MC dropout: N stochastic passes, their mean and
 covariance), ``-het`` (a Gaussian head, one pass), ``-het-mc`` (the mixture of
 MC-dropout passes of the Gaussian head), ``-ens`` (deep ensembles of
 Gaussian-head networks, :mod:`bayes.ensemble`, mixtures in :mod:`bayes.mixture`),
 ``-la`` and ``-het-la`` (last-layer Laplace approximations, :mod:`bayes.laplace`,
-the optional ``laplace`` extra). See :mod:`bayes.models` (architectures),
+the optional ``laplace`` extra) and ``-mdn`` (mixture-density heads of K
+whole-path Gaussian modes, :mod:`bayes.mdn`). See :mod:`bayes.models` (architectures),
 :mod:`bayes.training` (representation, normalisation, training recipe),
 :mod:`bayes.cache` (model cache) and :mod:`bayes.predictors` (the predictors).
 

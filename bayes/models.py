@@ -36,6 +36,7 @@ marked *choice* and are constructor parameters):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -55,6 +56,7 @@ __all__ = [
     "GAUSSIAN_OUTPUTS",
     "CHOLESKY_FLOOR",
     "gaussian_parameters",
+    "gaussian_nll",
 ]
 
 #: Number of input features per observed step: ``{x, y, u, v}``.
@@ -92,6 +94,34 @@ def gaussian_parameters(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     zero = torch.zeros_like(l11)
     chol = torch.stack([torch.stack([l11, zero], -1), torch.stack([l21, l22], -1)], -2)
     return out[..., :2], chol
+
+
+def gaussian_nll(out: torch.Tensor, y: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """Bivariate Gaussian negative log-likelihood per step of a heteroscedastic head's outputs.
+
+    Parameters
+    ----------
+    out : Tensor, shape (..., 5)
+        Outputs of a Gaussian head (see :func:`bayes.models.gaussian_parameters`).
+    y : Tensor, shape (..., 2)
+        Targets.
+    reduction : {"mean", "sum", "none"}
+        Over all steps (``none``: shape ``out.shape[:-1]``).
+
+    Returns
+    -------
+    Tensor
+        In nats per step: ``0.5 |L^-1 (y - mu)|^2 + log l11 + log l22 + log 2 pi``.
+    """
+    mean, chol = gaussian_parameters(out)
+    l11, l21, l22 = chol[..., 0, 0], chol[..., 1, 0], chol[..., 1, 1]
+    d = y - mean
+    z1 = d[..., 0] / l11
+    z2 = (d[..., 1] - l21 * z1) / l22
+    nll = 0.5 * (z1 * z1 + z2 * z2) + torch.log(l11) + torch.log(l22) + math.log(2.0 * math.pi)
+    if reduction == "none":
+        return nll
+    return nll.sum() if reduction == "sum" else nll.mean()
 
 
 def seeded_dropout(x: torch.Tensor, p: float, generator: torch.Generator | None) -> torch.Tensor:
@@ -143,8 +173,9 @@ class TrajectoryNet(nn.Module):
     dropout : float
         Dropout probability ``p``.
     n_outputs : int
-        Outputs per future step: 2 (a point, ``{x, y}``) or 5 (a Gaussian head,
-        see :func:`gaussian_parameters`).
+        Outputs per future step: 2 (a point, ``{x, y}``), 5 (a Gaussian head,
+        see :func:`gaussian_parameters`) or ``5 K`` (``K`` Gaussian heads, the
+        modes of a mixture-density network, :mod:`bayes.mdn`).
     """
 
     arch: str = "?"
@@ -155,8 +186,9 @@ class TrajectoryNet(nn.Module):
             raise ConfigError(f"{self.arch}: dropout must be in [0, 1), got {dropout}")
         if obs_len < 2 or pred_len < 1:
             raise ConfigError(f"{self.arch}: need obs_len >= 2 and pred_len >= 1, got {obs_len}, {pred_len}")
-        if n_outputs not in (N_OUTPUTS, GAUSSIAN_OUTPUTS):
-            raise ConfigError(f"{self.arch}: n_outputs must be {N_OUTPUTS} or {GAUSSIAN_OUTPUTS}, got {n_outputs}")
+        if n_outputs != N_OUTPUTS and (n_outputs < GAUSSIAN_OUTPUTS or n_outputs % GAUSSIAN_OUTPUTS):
+            raise ConfigError(f"{self.arch}: n_outputs must be {N_OUTPUTS} or a multiple of {GAUSSIAN_OUTPUTS} "
+                              f"(K Gaussian heads), got {n_outputs}")
         self.obs_len = int(obs_len)
         self.pred_len = int(pred_len)
         self.p = float(dropout)

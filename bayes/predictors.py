@@ -1,4 +1,4 @@
-"""The network predictors: three architectures, each offered in seven uncertainty modes (see :mod:`bayes.variants`).
+"""The network predictors: three architectures, each offered in eight uncertainty modes (see :mod:`bayes.variants`).
 
 ========================  =================================================
 name                      forecast
@@ -20,6 +20,9 @@ name                      forecast
                           observation noise from its validation residuals
 ``lstm-het-la``, ...      the same on the Gaussian-head network, its
                           predicted covariance as the observation noise
+``lstm-mdn``, ...         a mixture-density head (:mod:`bayes.mdn`),
+                          one pass: ``modes`` whole-path Gaussians with
+                          weights, the mixture forecast
 ========================  =================================================
 
 A mixture forecast (:mod:`bayes.mixture`) has the mean of the component
@@ -78,6 +81,7 @@ import torch
 from bayes import cache
 from bayes.ensemble import TRAINING_REVISION, Ensemble, train_ensemble
 from bayes.laplace import LastLayerLaplace, hessian_structure, residual_covariance
+from bayes.mdn import DEFAULT_MODES, build_mdn, mdn_forecast
 from bayes.mixture import GaussianMixture
 from bayes.models import (
     GAUSSIAN_OUTPUTS,
@@ -168,6 +172,14 @@ class NetworkPredictor(BasePredictor):
         network (``-la`` names; needs ``mc=False``, ``ensemble=False`` and
         laplace-torch), see :mod:`bayes.laplace`. Changes prediction only: the
         network and its cache entry are its base variant's.
+    mdn : bool
+        The variant: a mixture-density head of ``modes`` whole-path
+        Gaussian modes with weights, trained with the mixture's negative
+        log-likelihood (``-mdn`` names; needs ``gaussian``, ``mc``,
+        ``ensemble`` and ``laplace`` off), see :mod:`bayes.mdn`.
+    modes : int
+        Mixture-density variant only: number of modes K (default
+        :data:`bayes.mdn.DEFAULT_MODES`, 5).
     laplace_hessian : {"auto", "full", "kron"}
         Laplace variant only: structure of the last layer's posterior
         (``auto``: full up to :data:`bayes.laplace.FULL_HESSIAN_MAX_PARAMS`
@@ -244,7 +256,7 @@ class NetworkPredictor(BasePredictor):
     arch: str = "?"
     probabilistic = False
     cost = "heavy"
-    variant_params = ("mc", "gaussian", "ensemble", "laplace")
+    variant_params = ("mc", "gaussian", "ensemble", "laplace", "mdn")
     runtime_params = ("device", "compile")
 
     def __init__(
@@ -255,6 +267,8 @@ class NetworkPredictor(BasePredictor):
         gaussian: bool = False,
         ensemble: bool = False,
         laplace: bool = False,
+        mdn: bool = False,
+        modes: int = DEFAULT_MODES,
         laplace_hessian: str = "auto",
         members: int = 5,
         mc_samples: int = 30,
@@ -278,7 +292,7 @@ class NetworkPredictor(BasePredictor):
         del values["self"]
         for name, value in values.items():
             setattr(self, name, _stored(value))
-        self.probabilistic = bool(mc) or bool(gaussian) or bool(ensemble) or bool(laplace)
+        self.probabilistic = bool(mc) or bool(gaussian) or bool(ensemble) or bool(laplace) or bool(mdn)
 
     @classmethod
     def init_signature(cls) -> inspect.Signature:
@@ -308,6 +322,8 @@ class NetworkPredictor(BasePredictor):
         unused = set() if variant.get("mc") else set(MC_ONLY_PARAMS)
         if not variant.get("laplace"):
             unused |= LAPLACE_ONLY_PARAMS
+        if not variant.get("mdn"):
+            unused.add("modes")
         return unused if variant.get("ensemble") else unused | {"members"}
 
     # ------------------------------------------------------------ parameters
@@ -316,7 +332,7 @@ class NetworkPredictor(BasePredictor):
             epochs=int(self.epochs), batch_size=int(self.batch_size), lr=float(self.lr),
             patience=int(self.patience), lr_patience=int(self.lr_patience),
             lr_factor=float(self.lr_factor), seed=int(self.seed),
-            loss="gaussian_nll" if self.gaussian else "mse", compile=bool(self.compile),
+            loss="mdn_nll" if self.mdn else "gaussian_nll" if self.gaussian else "mse", compile=bool(self.compile),
         )
 
     def _training_params(self) -> dict[str, Any]:
@@ -333,6 +349,8 @@ class NetworkPredictor(BasePredictor):
         params = {k: v for k, v in self.get_params().items() if k not in INFERENCE_ONLY_PARAMS}
         if self.gaussian:
             params["gaussian"] = True
+        if self.mdn:
+            params["mdn"] = True
         if self.ensemble:
             params["ensemble"] = True
             if self.arch in TRAINING_REVISION:
@@ -348,12 +366,16 @@ class NetworkPredictor(BasePredictor):
     def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryNet | Ensemble:
         kwargs = {k: getattr(self, k) for k in self.arch_param_names()}
         kwargs["n_outputs"] = GAUSSIAN_OUTPUTS if self.gaussian else N_OUTPUTS
+        if self.mdn:
+            self._check_mdn()
         if self.ensemble:
             self._check_ensemble()
             return Ensemble.build(self.arch, obs_len, pred_len, int(self.members), int(self.seed),
                                   dropout=float(self.dropout), **kwargs)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.seed))
+            if self.mdn:
+                return build_mdn(self.arch, obs_len, pred_len, int(self.modes), dropout=float(self.dropout), **kwargs)
             return build_network(self.arch, obs_len, pred_len, dropout=float(self.dropout), **kwargs)
 
     def _check_ensemble(self) -> None:
@@ -365,6 +387,13 @@ class NetworkPredictor(BasePredictor):
             raise ConfigError(f"{self.name}: an ensemble is not sampled with MC dropout (mc=True)")
         if float(self.dropout) != 0.0:
             raise ConfigError(f"{self.name}: ensemble members train without dropout, got dropout={self.dropout}")
+
+    def _check_mdn(self) -> None:
+        if self.gaussian or self.mc or self.ensemble or self.laplace:
+            raise ConfigError(f"{self.name}: a mixture-density head is one network of its own, not combined with "
+                              f"gaussian, mc, ensemble or laplace")
+        if int(self.modes) < 1:
+            raise ConfigError(f"{self.name}: modes must be >= 1, got {self.modes}")
 
     def _check_laplace(self) -> str:
         """The Laplace variant's settings are consistent; returns the Hessian choice."""
@@ -394,6 +423,8 @@ class NetworkPredictor(BasePredictor):
         self.device_ = resolve_device(self.device, f"{self.name}: device")
         if self.laplace:
             self._check_laplace()
+        if self.mdn:
+            self._check_mdn()
         if len(train) == 0:
             raise ConfigError(f"{self.name}: no training windows")
         if self.speed_norm and not self.relative:
@@ -546,6 +577,9 @@ class NetworkPredictor(BasePredictor):
         x = self.normaliser_.inputs(obs).to(self.device_)
         if self.laplace:
             return self._laplace_forecast(x, obs, horizon)
+        if self.mdn:
+            return mdn_forecast(_batched(self.net_, x), self.normaliser_, obs.obs, horizon, MIXTURE_SAMPLES, seed,
+                                dt=obs.dt)
         if self.ensemble:
             return self._ensemble_forecast(x, obs, horizon, seed)
         if self.mc:
@@ -701,7 +735,8 @@ class LSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
+    dropout, mc, gaussian, ensemble, mdn, modes, members, mc_samples, inference_dropout, epochs, batch_size, lr,
+    patience,
     lr_patience, lr_factor, relative,
     cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
@@ -733,7 +768,8 @@ class CNNPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
+    dropout, mc, gaussian, ensemble, mdn, modes, members, mc_samples, inference_dropout, epochs, batch_size, lr,
+    patience,
     lr_patience, lr_factor, relative,
     cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
@@ -769,7 +805,8 @@ class CNNLSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, members, mc_samples, inference_dropout, epochs, batch_size, lr, patience,
+    dropout, mc, gaussian, ensemble, mdn, modes, members, mc_samples, inference_dropout, epochs, batch_size, lr,
+    patience,
     lr_patience, lr_factor, relative,
     cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.

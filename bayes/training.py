@@ -59,7 +59,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from bayes.models import TrajectoryNet, gaussian_parameters
+from bayes.mdn import mdn_nll
+from bayes.models import TrajectoryNet, gaussian_nll
 from toolkit.data.protocols import split_by_agent
 from toolkit.errors import ConfigError
 from toolkit.progress import report_phase
@@ -81,8 +82,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Training losses: ``mse`` for point heads, ``gaussian_nll`` for heteroscedastic (Gaussian) heads.
-LOSSES = ("mse", "gaussian_nll")
+#: Training losses: ``mse`` for point heads, ``gaussian_nll`` for heteroscedastic (Gaussian) heads,
+#: ``mdn_nll`` for mixture-density heads (:mod:`bayes.mdn`).
+LOSSES = ("mse", "gaussian_nll", "mdn_nll")
 #: Share of the training windows held out for validation when a split has none.
 VAL_FRACTION = 0.10
 _MIN_STD = 1e-6
@@ -356,10 +358,12 @@ class TrainConfig:
     lr_factor : float
         Factor of each learning-rate reduction.
     seed : int
-    loss : {"mse", "gaussian_nll"}
-        Mean squared error of a point head, or the bivariate Gaussian
-        negative log-likelihood per step of a heteroscedastic head (both on
-        the standardised targets).
+    loss : {"mse", "gaussian_nll", "mdn_nll"}
+        Mean squared error of a point head, the bivariate Gaussian
+        negative log-likelihood per step of a heteroscedastic head, or the
+        mixture negative log-likelihood of the whole path of a
+        mixture-density head (:func:`bayes.mdn.mdn_nll`), all on the
+        standardised targets.
     compile : bool
         Run the training steps through :func:`torch.compile` (off by
         default; compiling costs seconds to minutes per network before the
@@ -406,38 +410,12 @@ class TrainReport:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def gaussian_nll(out: torch.Tensor, y: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
-    """Bivariate Gaussian negative log-likelihood per step of a heteroscedastic head's outputs.
-
-    Parameters
-    ----------
-    out : Tensor, shape (..., 5)
-        Outputs of a Gaussian head (see :func:`bayes.models.gaussian_parameters`).
-    y : Tensor, shape (..., 2)
-        Targets.
-    reduction : {"mean", "sum", "none"}
-        Over all steps (``none``: shape ``out.shape[:-1]``).
-
-    Returns
-    -------
-    Tensor
-        In nats per step: ``0.5 |L^-1 (y - mu)|^2 + log l11 + log l22 + log 2 pi``.
-    """
-    mean, chol = gaussian_parameters(out)
-    l11, l21, l22 = chol[..., 0, 0], chol[..., 1, 0], chol[..., 1, 1]
-    d = y - mean
-    z1 = d[..., 0] / l11
-    z2 = (d[..., 1] - l21 * z1) / l22
-    nll = 0.5 * (z1 * z1 + z2 * z2) + torch.log(l11) + torch.log(l22) + math.log(2.0 * math.pi)
-    if reduction == "none":
-        return nll
-    return nll.sum() if reduction == "sum" else nll.mean()
-
-
 def _loss(out: torch.Tensor, y: torch.Tensor, kind: str, reduction: str = "mean") -> torch.Tensor:
     """The training loss ``kind`` (see :data:`LOSSES`); ``sum`` sums over elements (mse) or steps (nll)."""
     if kind == "gaussian_nll":
         return gaussian_nll(out, y, reduction)
+    if kind == "mdn_nll":
+        return mdn_nll(out, y, reduction)
     return F.mse_loss(out, y, reduction=reduction)
 
 

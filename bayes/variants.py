@@ -1,8 +1,8 @@
 """The grid of network predictors, declared once as data: architecture x uncertainty mode.
 
 Three architectures (:data:`ARCHITECTURES`: ``lstm``, ``cnn``, ``cnn-lstm``,
-one class each in :mod:`bayes.predictors`) times seven uncertainty modes
-(:data:`MODES`) give the 21 registered names, ``<arch>`` for the point
+one class each in :mod:`bayes.predictors`) times eight uncertainty modes
+(:data:`MODES`) give the 24 registered names, ``<arch>`` for the point
 (deterministic) mode and ``<arch>-<mode>`` for the others:
 
 =========  ===========================================  ==============  ================
@@ -15,6 +15,7 @@ mode       variant parameters                           probabilistic   model gr
 ``ens``    ``gaussian=True, ensemble=True, dropout=0``  yes             ``<arch>-ens``
 ``la``     ``laplace=True`` (needs laplace-torch)       yes             ``<arch>``
 ``het-la`` ``gaussian=True, laplace=True`` (idem)       yes             ``<arch>-het``
+``mdn``    ``mdn=True`` (``modes`` K, default 5)        yes             ``<arch>-mdn``
 =========  ===========================================  ==============  ================
 
 Variants of one model group share one trained network (a variant changes
@@ -115,6 +116,9 @@ MODES = (
          LAPLACE_PACKAGE),
     Mode("het-la", {"gaussian": True, "laplace": True}, True, "-het",
          "Gaussian-head {label} with a last-layer Laplace approximation", LAPLACE_PACKAGE),
+    # mixture-density heads (bayes.mdn): K whole-path Gaussian modes with weights, trained with the mixture's NLL
+    Mode("mdn", {"mdn": True}, True, "-mdn",
+         "{label} with a mixture-density head (K whole-path Gaussian modes with weights)"),
 )
 
 
@@ -132,5 +136,5 @@ def _declare(arch: Architecture, mode: Mode) -> PredictorDeclaration:
     )
 
 
-#: The 21 network predictors, mode by mode (the entry point ``bayes`` of ``traj_toolkit.predictor_tables``).
+#: The 24 network predictors, mode by mode (the entry point ``bayes`` of ``traj_toolkit.predictor_tables``).
 VARIANTS: tuple[PredictorDeclaration, ...] = tuple(_declare(arch, mode) for mode in MODES for arch in ARCHITECTURES)

@@ -64,15 +64,15 @@ PREDICTOR_SETS: dict[str, tuple[str, tuple[str, ...]]] = {
     ),
     "networks": (
         "every network: three architectures, each deterministic, MC dropout, heteroscedastic (one pass and MC), "
-        "ensemble and Laplace (Gaussian head and not)",
+        "ensemble, Laplace (Gaussian head and not) and mixture density",
         tuple(f"{arch}{variant}" for arch in ("lstm", "cnn", "cnn-lstm")
-              for variant in ("", "-mc", "-het", "-het-mc", "-ens", "-la", "-het-la")),
+              for variant in ("", "-mc", "-het", "-het-mc", "-ens", "-la", "-het-la", "-mdn")),
     ),
     "uncertainty": (
         "one predictor of each family of uncertainty, beside constant velocity: Kalman filter, GP, "
-        "social-force spread, MC dropout, heteroscedastic, heteroscedastic MC, ensemble, Laplace",
+        "social-force spread, MC dropout, heteroscedastic, heteroscedastic MC, ensemble, Laplace, mixture density",
         ("cv", "kalman-cv", "gp-time", "social-force-gauss", "lstm-mc", "lstm-het", "lstm-het-mc", "lstm-ens",
-         "lstm-la"),
+         "lstm-la", "lstm-mdn"),
     ),
 }
 #: The set name meaning every registered predictor (also what an empty ``--predictors`` means).

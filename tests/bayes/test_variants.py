@@ -26,19 +26,20 @@ from toolkit.predictors.registry import (
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: The 21 names the grid must generate, written out.
+#: The 24 names the grid must generate, written out.
 NETWORK_NAMES = {
-    "lstm", "lstm-mc", "lstm-het", "lstm-het-mc", "lstm-ens", "lstm-la", "lstm-het-la",
-    "cnn", "cnn-mc", "cnn-het", "cnn-het-mc", "cnn-ens", "cnn-la", "cnn-het-la",
+    "lstm", "lstm-mc", "lstm-het", "lstm-het-mc", "lstm-ens", "lstm-la", "lstm-het-la", "lstm-mdn",
+    "cnn", "cnn-mc", "cnn-het", "cnn-het-mc", "cnn-ens", "cnn-la", "cnn-het-la", "cnn-mdn",
     "cnn-lstm", "cnn-lstm-mc", "cnn-lstm-het", "cnn-lstm-het-mc", "cnn-lstm-ens", "cnn-lstm-la", "cnn-lstm-het-la",
+    "cnn-lstm-mdn",
 }
 BASELINE_NAMES = {"cv", "cv-avoid", "cv-sampler", "gp-regression", "gp-time", "kalman-adaptive", "kalman-cv",
                   "kalman-imm", "social-force", "social-force-gauss"}
 
 
-def test_the_grid_generates_exactly_the_21_network_names():
+def test_the_grid_generates_exactly_the_24_network_names():
     names = [d.name for d in VARIANTS]
-    assert len(ARCHITECTURES) * len(MODES) == len(names) == len(set(names)) == 21
+    assert len(ARCHITECTURES) * len(MODES) == len(names) == len(set(names)) == 24
     assert set(names) == NETWORK_NAMES
 
 
@@ -50,13 +51,15 @@ def test_the_registry_declares_the_networks_and_the_baselines_and_nothing_twice(
 
 
 def test_model_groups_share_one_network_per_training():
-    """Point, MC and Laplace share the point network; het, het-mc and het-la the Gaussian head; ens its own."""
+    """Point, MC and Laplace share the point network; het, het-mc and het-la the Gaussian head; ens and mdn
+    their own."""
     group = {d.name: d.model_group for d in VARIANTS}
     for arch in ("lstm", "cnn", "cnn-lstm"):
         assert group[arch] == group[f"{arch}-mc"] == group[f"{arch}-la"] == arch
         assert group[f"{arch}-het"] == group[f"{arch}-het-mc"] == group[f"{arch}-het-la"] == f"{arch}-het"
         assert group[f"{arch}-ens"] == f"{arch}-ens"
-    assert len(set(group.values())) == 9
+        assert group[f"{arch}-mdn"] == f"{arch}-mdn"
+    assert len(set(group.values())) == 12
 
 
 def test_only_the_laplace_variants_need_laplace_torch_and_only_the_point_ones_are_deterministic():
@@ -99,7 +102,7 @@ def test_the_listing_knows_every_name_without_torch_sklearn_scipy_or_a_predictor
     assert res.returncode == 0, res.stderr
     counts, heavy = res.stdout.splitlines()[-2:]
     assert heavy == "[]"
-    assert counts.split() == ["31", "25", "10"]  # 9 network model groups and None
+    assert counts.split() == ["34", "28", "13"]  # 12 network model groups and None
 
 
 def test_the_listing_shows_the_declarations():

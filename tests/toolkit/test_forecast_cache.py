@@ -63,7 +63,7 @@ def _same(a, b) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["kalman-cv", "cv-sampler", "lstm-mc", "lstm-het-mc"])
+@pytest.mark.parametrize("name", ["kalman-cv", "cv-sampler", "lstm-mc", "lstm-het-mc", "lstm-mdn"])
 def test_a_hit_only_scores_and_gives_the_same_numbers_bit_for_bit(name, split, tmp_path) -> None:
     """Deterministic, sampling, MC-dropout and mixture predictors alike (the seed of predict is part of the key;
     a mixture's components are kept, so its mixture_nll is scored again)."""
