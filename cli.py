@@ -338,7 +338,7 @@ WindowFormat = Annotated[WindowFormatName, typer.Option(
 SyntheticDir = Annotated[Path, typer.Argument(help="Directory to write (ETH/UCY layout and file names).")]
 Agents = Annotated[int, typer.Option(help="Walkers per file.")]
 Steps = Annotated[int, typer.Option(help="Steps per walker.")]
-Force = Annotated[bool, typer.Option("--force", help="Replace data files of these names already in the directory.")]
+ForceData = Annotated[bool, typer.Option("--force", help="Replace data files of these names already in the directory.")]
 
 
 def _tables_while_running(view: object) -> bool:
@@ -888,7 +888,7 @@ def data_info(data_dir: DataDir = None) -> None:
 
 @data_app.command("synthetic")
 def data_synthetic(out_dir: SyntheticDir, agents: Agents = 30, steps: Steps = 60, seed: WalkerSeed = 0,
-                   force: Force = False) -> None:
+                   force: ForceData = False) -> None:
     """Write a seeded synthetic data directory of constant-velocity walkers (offline demos and tests); refuses to
     replace data files already there unless --force."""
     from toolkit.data.synthetic import write_synthetic_data

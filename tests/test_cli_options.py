@@ -68,6 +68,18 @@ def test_help_texts_speak_only_of_their_own_command() -> None:
             assert other not in text, (path, other)
 
 
+def test_each_commands_force_says_what_it_replaces() -> None:
+    """Two options of one name but different meaning each keep their own help (one annotation must not
+    silently replace the other)."""
+    def force_help(*path: str) -> str:
+        option = invoke(*path, "-h").stdout.split("\n  --force", 1)[1]  # the option's entry, not a mention
+        return " ".join(option.split())[:120]
+
+    for path in (["compare"], ["sweep"], ["score"]):
+        assert "leaderboard" in force_help(*path), path
+    assert "data files" in force_help("data", "synthetic")
+
+
 @pytest.mark.parametrize("args", [
     ["compare", "--job-timeout", "nan"],
     ["compare", "--job-timeout", "inf"],
