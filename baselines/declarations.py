@@ -9,7 +9,7 @@ The other capabilities (``stochastic``, ``cost``) are the classes' own.
 
 from __future__ import annotations
 
-from toolkit.predictors.base import PredictorDeclaration
+from toolkit.predictors.declaration import PredictorDeclaration
 
 __all__ = ["DECLARATIONS"]
 

@@ -33,7 +33,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from toolkit.predictors.base import PredictorDeclaration
+from toolkit.predictors.declaration import PredictorDeclaration
 
 __all__ = ["Architecture", "Mode", "ARCHITECTURES", "MODES", "VARIANTS", "LAPLACE_PACKAGE", "variant_name"]
 

@@ -221,7 +221,8 @@ def test_predictors_lists_every_declared_name_without_importing_torch() -> None:
     """What keeps ``predictors`` fast: nothing heavy is imported (its time is measured by bench/startup.py)."""
     code = ("import sys, runpy; sys.argv = ['cli.py', 'predictors']\n"
             "try:\n    runpy.run_path('cli.py', run_name='__main__')\nexcept SystemExit:\n    pass\n"
-            "print('heavy:', sorted(m for m in ('torch', 'sklearn', 'filterpy', 'scipy') if m in sys.modules))")
+            "heavy = ('torch', 'sklearn', 'filterpy', 'scipy', 'numpy')\n"
+            "print('heavy:', sorted(m for m in heavy if m in sys.modules))")
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60,
                          env={**os.environ, "TRAJ_QUIET": "1"})
     assert res.returncode == 0, res.stderr

@@ -7,28 +7,19 @@ base), :mod:`~toolkit.predictors.registry` (every name: decorator, entry
 points, composite names built from the wrappers) and
 :mod:`~toolkit.predictors.conformance` (the checks, on the base only);
 :mod:`~toolkit.predictors.devices` (the compute device of predictors that
-run on torch) imports none of them.
+run on torch) imports none of them;
+:mod:`~toolkit.predictors.declaration` (what declares a predictor as data)
+imports none of them nor numpy.
+
+Its names are imported on first use (PEP 562), so that importing one light
+module of the package (:mod:`~toolkit.predictors.declaration`,
+:mod:`~toolkit.predictors.declared`) does not import numpy through the base.
 """
 
-from toolkit.predictors.base import (
-    BasePredictor,
-    Capabilities,
-    Predictor,
-    PredictorDeclaration,
-    PredictorVariant,
-    check_forecast,
-)
-from toolkit.predictors.registry import (
-    ENTRY_POINT_GROUP,
-    TABLE_GROUP,
-    PredictorInfo,
-    create_predictor,
-    get_predictor,
-    load_plugin,
-    register_predictor,
-    registered_predictors,
-    unregister_predictor,
-)
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __all__ = [
     "Predictor",
@@ -47,3 +38,26 @@ __all__ = [
     "create_predictor",
     "load_plugin",
 ]
+
+#: Where each name of :data:`__all__` lives.
+_HOMES = {
+    **dict.fromkeys(("Predictor", "BasePredictor", "Capabilities", "PredictorVariant", "check_forecast"),
+                    "toolkit.predictors.base"),
+    "PredictorDeclaration": "toolkit.predictors.declaration",
+    **dict.fromkeys(("ENTRY_POINT_GROUP", "TABLE_GROUP", "PredictorInfo", "register_predictor",
+                     "unregister_predictor", "registered_predictors", "get_predictor", "create_predictor",
+                     "load_plugin"), "toolkit.predictors.registry"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'toolkit.predictors' has no attribute {name!r}")
+    value = getattr(importlib.import_module(home), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

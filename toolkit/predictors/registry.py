@@ -62,13 +62,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
 from toolkit.names import check_name
 from toolkit.plugin_code import record_loaded
-from toolkit.predictors.base import BasePredictor, Capabilities, PredictorDeclaration, PredictorVariant
-from toolkit.predictors.recalibration import RECALIBRATORS, RecalibratedPredictor
+from toolkit.predictors.declaration import PredictorDeclaration
+
+if TYPE_CHECKING:  # imported where used: listing the declared predictors needs neither numpy nor a predictor
+    from toolkit.predictors.base import Capabilities
+    from toolkit.predictors.recalibration import RecalibratedPredictor
 
 __all__ = [
     "register_predictor",
@@ -135,6 +138,8 @@ class PredictorInfo:
     def capabilities(self) -> Capabilities:
         """Every capability (see :class:`~toolkit.predictors.base.Capabilities`); a declared class is imported."""
         if self._capabilities is None:
+            from toolkit.predictors.base import Capabilities
+
             object.__setattr__(self, "_capabilities", Capabilities.of(self.factory.variant()))
         return self._capabilities
 
@@ -254,6 +259,8 @@ def _object_path(obj: Any) -> str | None:
 
 
 def _source_of(obj: Any) -> str:
+    from toolkit.predictors.base import PredictorVariant
+
     if isinstance(obj, PredictorDeclaration):
         return obj.module
     if isinstance(obj, PredictorVariant):
@@ -263,6 +270,8 @@ def _source_of(obj: Any) -> str:
 
 def _description_of(obj: Any) -> str:
     """The object's own ``description``, else the first line of its docstring ('' when neither)."""
+    from toolkit.predictors.base import PredictorVariant
+
     own = vars(obj).get("description") if inspect.isclass(obj) else getattr(obj, "description", None)
     if isinstance(own, str) and own.strip():
         return own.strip()
@@ -297,6 +306,8 @@ def _register(
         raise RegistryError(f"predictor names must be non-empty strings without surrounding spaces, got {name!r}")
     check_name("predictor name", name, error=RegistryError)
     declared = isinstance(obj, PredictorDeclaration)
+    if not declared:
+        from toolkit.predictors.base import Capabilities
     info = PredictorInfo(
         name=name,
         factory=obj,
@@ -447,6 +458,8 @@ def accepted_params(factory: Callable[..., Any]) -> set[str] | None:
     :meth:`~toolkit.predictors.base.BasePredictor.init_signature` without its
     variant parameters; any other callable its signature.
     """
+    from toolkit.predictors.base import BasePredictor, PredictorVariant
+
     if isinstance(factory, (PredictorVariant, PredictorDeclaration)):
         return set(factory.param_names())
     if isinstance(factory, RecalibratedFactory):
@@ -554,6 +567,8 @@ def installed_predictors(names: Sequence[str]) -> list[str]:
 # ------------------------------------------------------------ composite names
 def split_recalibrated_name(name: str) -> tuple[str, str]:
     """``"lstm-mc+conformal"`` -> ``("lstm-mc", "conformal")``; a plain name gives ``(name, "none")``."""
+    from toolkit.predictors.recalibration import RECALIBRATORS
+
     base, sep, method = name.rpartition("+")
     if sep and base and method in RECALIBRATORS:
         return base, method
@@ -581,6 +596,8 @@ class RecalibratedFactory:
 
     def __init__(self, base: PredictorInfo, method: str):
         self.base = base.name
+        from toolkit.predictors.recalibration import RECALIBRATORS
+
         self.method = method
         self.wrapper: type[RecalibratedPredictor] = RECALIBRATORS[method]
         where = "" if self.wrapper.online else " on validation windows"
@@ -651,6 +668,8 @@ def recalibrated_factory(base_name: str, method: str) -> RecalibratedFactory:
     RegistryError
         Unknown base name.
     """
+    from toolkit.predictors.recalibration import RECALIBRATORS
+
     if method not in RECALIBRATORS:
         raise ConfigError(f"unknown recalibration {method!r}; known: {', '.join(RECALIBRATORS)}")
     info = get_predictor(base_name)
