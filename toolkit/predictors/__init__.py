@@ -41,9 +41,8 @@ __all__ = [
 
 #: Where each name of :data:`__all__` lives.
 _HOMES = {
-    **dict.fromkeys(("Predictor", "BasePredictor", "Capabilities", "PredictorVariant", "check_forecast"),
-                    "toolkit.predictors.base"),
-    "PredictorDeclaration": "toolkit.predictors.declaration",
+    **dict.fromkeys(("Predictor", "BasePredictor", "Capabilities", "check_forecast"), "toolkit.predictors.base"),
+    **dict.fromkeys(("PredictorVariant", "PredictorDeclaration"), "toolkit.predictors.declaration"),
     **dict.fromkeys(("ENTRY_POINT_GROUP", "TABLE_GROUP", "PredictorInfo", "register_predictor",
                      "unregister_predictor", "registered_predictors", "get_predictor", "create_predictor",
                      "load_plugin"), "toolkit.predictors.registry"),

@@ -38,7 +38,7 @@ import inspect
 import io
 import json
 from collections.abc import Collection, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -47,7 +47,13 @@ import numpy as np
 from toolkit._io import atomic_write_bytes, atomic_write_text, to_jsonable
 from toolkit.errors import ConfigError, NotFittedError, PredictorError, RegistryError
 from toolkit.forecast import Forecast
-from toolkit.predictors.declaration import PredictorDeclaration, class_path, import_class, missing_requirement
+from toolkit.predictors.declaration import (
+    PredictorDeclaration,
+    PredictorVariant,
+    class_path,
+    import_class,
+    missing_requirement,
+)
 from toolkit.windows import Windows
 
 __all__ = [
@@ -469,84 +475,6 @@ class BasePredictor:
     def __repr__(self) -> str:
         params = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"{type(self).__name__}({params})"
-
-
-# ---------------------------------------------------------------- variants
-@dataclass(frozen=True, eq=False)
-class PredictorVariant:
-    """A registered configuration of a predictor class: the class with other defaults.
-
-    Calling it creates ``cls(**defaults, **params)``; it accepts the
-    hyper-parameters of :meth:`param_names`, i.e. the class's without its
-    :attr:`~BasePredictor.variant_params` and without those this variant
-    ignores.
-
-    Parameters
-    ----------
-    cls : type
-        A :class:`BasePredictor` subclass.
-    defaults : mapping
-        Constructor arguments fixed or changed by the variant (e.g. ``{"mc": True}``).
-    description : str
-        One line for ``traj predictors``.
-    probabilistic, stochastic, model_group, cost, requires : optional
-        Capabilities of the variant (see :class:`Capabilities`); None takes the class's.
-
-    Raises
-    ------
-    ConfigError
-        ``defaults`` names a parameter the class does not have.
-    """
-
-    cls: type[BasePredictor]
-    defaults: Mapping[str, Any] = field(default_factory=dict)
-    description: str = ""
-    probabilistic: bool | None = None
-    stochastic: bool | None = None
-    model_group: str | None = None
-    cost: str | float | None = None
-    requires: Mapping[str, str] | None = None
-
-    def __post_init__(self) -> None:
-        defaults = dict(self.defaults)
-        unknown = sorted(set(defaults) - {p.name for p in self.cls._init_parameters()})
-        if unknown:
-            raise ConfigError(f"variant of {self.cls.__name__}: unknown parameter(s) {', '.join(unknown)}")
-        object.__setattr__(self, "defaults", defaults)
-        for tag in ("probabilistic", "stochastic", "model_group", "cost", "requires"):
-            if getattr(self, tag) is None:
-                object.__setattr__(self, tag, getattr(self.cls, tag, None))
-
-    @property
-    def quick_params(self) -> dict[str, Any]:
-        """The class's ``quick_params``."""
-        return dict(self.cls.quick_params)
-
-    @property
-    def tiny_params(self) -> dict[str, Any]:
-        """The class's ``tiny_params``."""
-        return dict(self.cls.tiny_params)
-
-    def settings(self) -> dict[str, Any]:
-        """The variant parameters this variant sets (e.g. ``{"mc": True}``)."""
-        return {k: v for k, v in self.defaults.items() if k in self.cls.variant_params}
-
-    def param_names(self) -> list[str]:
-        """The hyper-parameters of the predictors this variant makes (and accepts)."""
-        return self.cls.param_names(**self.settings())
-
-    def __call__(self, **params: Any) -> BasePredictor:
-        """A new predictor of this variant.
-
-        Raises
-        ------
-        TypeError
-            A parameter the variant does not take (as for any function).
-        """
-        unknown = sorted(set(params) - set(self.param_names()))
-        if unknown:
-            raise TypeError(f"{self.cls.__name__} with {self.settings()} takes no parameter(s) {', '.join(unknown)}")
-        return self.cls(**{**self.defaults, **params})
 
 
 def check_forecast(forecast: Any, n: int, horizon: int, name: str) -> Forecast:

@@ -11,14 +11,11 @@ import importlib
 import importlib.util
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from toolkit.errors import ConfigError, RegistryError
 
-if TYPE_CHECKING:
-    from toolkit.predictors.base import BasePredictor, PredictorVariant
-
-__all__ = ["PredictorDeclaration", "missing_requirement", "class_path", "import_class"]
+__all__ = ["PredictorVariant", "PredictorDeclaration", "missing_requirement", "class_path", "import_class"]
 
 
 def missing_requirement(requires: Mapping[str, str]) -> str | None:
@@ -55,6 +52,83 @@ def import_class(path: str) -> Any:
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"cannot import the predictor class {path!r}: {exc}") from None
     return obj
+
+
+@dataclass(frozen=True, eq=False)
+class PredictorVariant:
+    """A registered configuration of a predictor class: the class with other defaults.
+
+    Calling it creates ``cls(**defaults, **params)``; it accepts the
+    hyper-parameters of :meth:`param_names`, i.e. the class's without its
+    :attr:`~toolkit.predictors.base.BasePredictor.variant_params` and without those this variant
+    ignores.
+
+    Parameters
+    ----------
+    cls : type
+        A :class:`~toolkit.predictors.base.BasePredictor` subclass.
+    defaults : mapping
+        Constructor arguments fixed or changed by the variant (e.g. ``{"mc": True}``).
+    description : str
+        One line for ``traj predictors``.
+    probabilistic, stochastic, model_group, cost, requires : optional
+        Capabilities of the variant (see :class:`Capabilities`); None takes the class's.
+
+    Raises
+    ------
+    ConfigError
+        ``defaults`` names a parameter the class does not have.
+    """
+
+    cls: type  # a BasePredictor subclass
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+    probabilistic: bool | None = None
+    stochastic: bool | None = None
+    model_group: str | None = None
+    cost: str | float | None = None
+    requires: Mapping[str, str] | None = None
+
+    def __post_init__(self) -> None:
+        defaults = dict(self.defaults)
+        unknown = sorted(set(defaults) - {p.name for p in self.cls._init_parameters()})
+        if unknown:
+            raise ConfigError(f"variant of {self.cls.__name__}: unknown parameter(s) {', '.join(unknown)}")
+        object.__setattr__(self, "defaults", defaults)
+        for tag in ("probabilistic", "stochastic", "model_group", "cost", "requires"):
+            if getattr(self, tag) is None:
+                object.__setattr__(self, tag, getattr(self.cls, tag, None))
+
+    @property
+    def quick_params(self) -> dict[str, Any]:
+        """The class's ``quick_params``."""
+        return dict(self.cls.quick_params)
+
+    @property
+    def tiny_params(self) -> dict[str, Any]:
+        """The class's ``tiny_params``."""
+        return dict(self.cls.tiny_params)
+
+    def settings(self) -> dict[str, Any]:
+        """The variant parameters this variant sets (e.g. ``{"mc": True}``)."""
+        return {k: v for k, v in self.defaults.items() if k in self.cls.variant_params}
+
+    def param_names(self) -> list[str]:
+        """The hyper-parameters of the predictors this variant makes (and accepts)."""
+        return self.cls.param_names(**self.settings())
+
+    def __call__(self, **params: Any) -> Any:
+        """A new predictor of this variant.
+
+        Raises
+        ------
+        TypeError
+            A parameter the variant does not take (as for any function).
+        """
+        unknown = sorted(set(params) - set(self.param_names()))
+        if unknown:
+            raise TypeError(f"{self.cls.__name__} with {self.settings()} takes no parameter(s) {', '.join(unknown)}")
+        return self.cls(**{**self.defaults, **params})
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,8 +212,6 @@ class PredictorDeclaration:
             ``defaults`` names a parameter it does not have.
         """
         if self._variant is None:
-            from toolkit.predictors.base import PredictorVariant  # the class and numpy only when asked
-
             variant = PredictorVariant(
                 import_class(self.target), self.defaults, description=self.description,
                 probabilistic=self.probabilistic, stochastic=self.stochastic, model_group=self.model_group,
@@ -149,7 +221,7 @@ class PredictorDeclaration:
         return self._variant
 
     @property
-    def cls(self) -> type[BasePredictor]:
+    def cls(self) -> type:
         """The class (imported)."""
         return self.variant().cls
 
@@ -167,6 +239,6 @@ class PredictorDeclaration:
         """The hyper-parameters of the predictors it makes (and accepts)."""
         return self.variant().param_names()
 
-    def __call__(self, **params: Any) -> BasePredictor:
+    def __call__(self, **params: Any) -> Any:
         """A new predictor of the declared variant (see :meth:`PredictorVariant.__call__`)."""
         return self.variant()(**params)

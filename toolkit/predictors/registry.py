@@ -67,7 +67,7 @@ from typing import TYPE_CHECKING, Any
 from toolkit.errors import ConfigError, RegistryError, did_you_mean
 from toolkit.names import check_name
 from toolkit.plugin_code import record_loaded
-from toolkit.predictors.declaration import PredictorDeclaration
+from toolkit.predictors.declaration import PredictorDeclaration, PredictorVariant
 
 if TYPE_CHECKING:  # imported where used: listing the declared predictors needs neither numpy nor a predictor
     from toolkit.predictors.base import Capabilities
@@ -259,8 +259,6 @@ def _object_path(obj: Any) -> str | None:
 
 
 def _source_of(obj: Any) -> str:
-    from toolkit.predictors.base import PredictorVariant
-
     if isinstance(obj, PredictorDeclaration):
         return obj.module
     if isinstance(obj, PredictorVariant):
@@ -270,8 +268,6 @@ def _source_of(obj: Any) -> str:
 
 def _description_of(obj: Any) -> str:
     """The object's own ``description``, else the first line of its docstring ('' when neither)."""
-    from toolkit.predictors.base import PredictorVariant
-
     own = vars(obj).get("description") if inspect.isclass(obj) else getattr(obj, "description", None)
     if isinstance(own, str) and own.strip():
         return own.strip()
@@ -458,7 +454,7 @@ def accepted_params(factory: Callable[..., Any]) -> set[str] | None:
     :meth:`~toolkit.predictors.base.BasePredictor.init_signature` without its
     variant parameters; any other callable its signature.
     """
-    from toolkit.predictors.base import BasePredictor, PredictorVariant
+    from toolkit.predictors.base import BasePredictor
 
     if isinstance(factory, (PredictorVariant, PredictorDeclaration)):
         return set(factory.param_names())
