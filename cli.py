@@ -16,7 +16,7 @@ import dataclasses
 import logging
 import sys
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 from typer.core import TyperCommand, TyperGroup
@@ -38,6 +38,9 @@ from toolkit.choices import (
 )
 from toolkit.errors import ConfigError, RegistryError, ToolkitError
 from toolkit.names import TerminalSafeFormatter, terminal_lines, terminal_text
+
+if TYPE_CHECKING:  # the view is imported by the commands that show one
+    from toolkit.reporting.view import ViewOptions
 
 
 def _click_error(name: str) -> type:
@@ -341,7 +344,7 @@ Steps = Annotated[int, typer.Option(help="Steps per walker.")]
 ForceData = Annotated[bool, typer.Option("--force", help="Replace data files of these names already in the directory.")]
 
 
-def _tables_while_running(view: object) -> bool:
+def _tables_while_running(view: ViewOptions) -> bool:
     """Whether compare prints each dataset's table as soon as its jobs are done: for a person at a terminal.
 
     Only the plain table view without intervals (an early table has none;

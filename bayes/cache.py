@@ -42,7 +42,7 @@ from typing import Any
 
 import torch
 
-from toolkit._io import atomic_write_bytes, atomic_write_text
+from toolkit._io import atomic_write_bytes, atomic_write_text, entry_checksum, read_checked_entry
 
 __all__ = [
     "CACHE_FORMAT",
@@ -167,28 +167,6 @@ def clear_memory_cache() -> None:
 
 
 # ---------------------------------------------------------------------- disk
-def entry_checksum(weights: bytes, record: dict[str, Any]) -> str:
-    """SHA-256 over the weights and every field of the entry's JSON but the checksum itself.
-
-    Parameters
-    ----------
-    weights : bytes
-        The contents of ``weights.pt``.
-    record : dict
-        The parsed ``entry.json``.
-
-    Returns
-    -------
-    str
-        Hex digest.
-    """
-    fields = {k: v for k, v in record.items() if k != "sha256"}
-    h = hashlib.sha256()
-    h.update(hashlib.sha256(weights).digest())
-    h.update(json.dumps(fields, sort_keys=True, separators=(",", ":"), allow_nan=True).encode("utf-8"))
-    return h.hexdigest()
-
-
 def store_entry(cache_dir: Path, entry: CacheEntry) -> Path:
     """Write ``entry`` to disk atomically (weights first, then the JSON that vouches for them).
 
@@ -246,15 +224,7 @@ def load_entry(cache_dir: Path, key: str) -> CacheEntry | None:
     if not json_path.exists() and not weights_path.exists():
         return None
     try:
-        record = json.loads(json_path.read_text(encoding="utf-8"))
-        if not isinstance(record, dict) or record.get("format") != CACHE_FORMAT:
-            raise ValueError(f"format {record.get('format') if isinstance(record, dict) else '?'}, "
-                             f"expected {CACHE_FORMAT}")
-        if record.get("key") != key:
-            raise ValueError(f"entry is for key {record.get('key')!r}")
-        weights = weights_path.read_bytes()
-        if entry_checksum(weights, record) != record.get("sha256"):
-            raise ValueError("checksum over weights and metadata does not match")
+        record, weights = read_checked_entry(json_path, weights_path, fmt=CACHE_FORMAT, key=key, what="weights")
         state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
         if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
             raise ValueError("weights file does not hold a state_dict")

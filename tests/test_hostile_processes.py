@@ -13,6 +13,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from tests.process_checks import alive
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.experiments.compare import CompareConfig, run_compare
 from toolkit.runs.runner import RunOptions
@@ -84,19 +85,11 @@ def test_check_of_a_predictor_calling_sys_exit_fails_with_a_reason():
 
 
 # ------------------------------------------------------------------ children in sessions of their own
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
 def _gone_within(pids: list[int], seconds: float) -> bool:
     deadline = time.monotonic() + seconds
-    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
-    return not any(_alive(p) for p in pids)
+    return not any(alive(p) for p in pids)
 
 
 @pytest.fixture
@@ -108,7 +101,7 @@ def left_running(tmp_path, monkeypatch):
     yield pid_file
     pids = [int(p) for p in pid_file.read_text().split()] if pid_file.is_file() else []
     for pid in pids:
-        if _alive(pid):
+        if alive(pid):
             os.kill(pid, signal.SIGKILL)
 
 
@@ -130,7 +123,7 @@ def test_children_in_new_sessions_or_groups_end_with_their_worker(synthetic_dir,
     assert len(pids) == 3
     rec = res.summary.records[0]
     assert (rec.status, rec.error) == (("ok", "") if timeout is None else ("failed", "timed out after 1.5 s (killed)"))
-    assert _gone_within(pids, 10), [p for p in pids if _alive(p)]
+    assert _gone_within(pids, 10), [p for p in pids if alive(p)]
 
 
 @pytest.mark.slow
@@ -154,8 +147,8 @@ def test_children_in_new_sessions_end_with_their_inline_group(synthetic_dir, tmp
         run_compare(_config(synthetic_dir, ["session-leaver"]), out=tmp_path / "lb.csv", run=INLINE)
         pids = _pids(left_running)
         assert len(pids) == 3
-        assert _gone_within(pids, 10), [p for p in pids if _alive(p)]
-        assert _alive(older.pid)
+        assert _gone_within(pids, 10), [p for p in pids if alive(p)]
+        assert alive(older.pid)
     finally:
         older.kill()
         older.wait()

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from tests.process_checks import alive
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.errors import ConfigError
 from toolkit.experiments.compare import CompareConfig, run_compare
@@ -242,14 +243,6 @@ def test_files_left_by_killed_runs_are_swept_at_start(synthetic_dir, tmp_path):
 
 
 # ------------------------------------------------------------ worker processes
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
 @pytest.mark.slow
 def test_a_child_a_plugin_leaves_behind_is_killed_with_its_worker(synthetic_dir, tmp_path, monkeypatch):
     pid_file = tmp_path / "child.pid"
@@ -259,9 +252,9 @@ def test_a_child_a_plugin_leaves_behind_is_killed_with_its_worker(synthetic_dir,
     assert res.summary.failed == 0
     pid = int(pid_file.read_text())
     deadline = time.monotonic() + 10
-    while _alive(pid) and time.monotonic() < deadline:
+    while alive(pid) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not _alive(pid)
+    assert not alive(pid)
 
 
 @pytest.mark.slow
@@ -341,9 +334,9 @@ def test_ctrl_c_stops_the_run_keeps_its_rows_and_leaves_no_worker(synthetic_dir,
     assert run.returncode == 130, err
     assert "interrupted: rows already written are kept" in err
     deadline = time.monotonic() + 10
-    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+    while any(alive(p) for p in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not any(_alive(p) for p in workers)
+    assert not any(alive(p) for p in workers)
     assert len(list(store.glob("*-cv-*.json"))) == 2 and not list(store.glob("*-sleeper-*.json"))
     again = _cli(*[a if a != "cv,sleeper" else "cv" for a in args], "--quiet")
     _, err = again.communicate(timeout=120)

@@ -12,9 +12,9 @@ and pandas (``toolkit.compare`` is :func:`toolkit.experiments.notebook.compare`)
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from toolkit._lazy import lazy_exports
 from toolkit._version import __version__
 
 #: Each public name and the module it comes from.
@@ -87,15 +87,4 @@ if TYPE_CHECKING:  # what static checkers and IDEs see; at run time __getattr__ 
     from toolkit.windows import Windows
 
 
-def __getattr__(name: str) -> Any:
-    """A re-exported name, imported from its module on first use and then kept in the package's namespace."""
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'toolkit' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import socket
@@ -63,6 +64,41 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically; see :func:`atomic_write_bytes`."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def entry_checksum(blob: bytes, record: dict[str, Any]) -> str:
+    """SHA-256 over a cache entry's data file and every field of its JSON but the checksum itself.
+
+    The model cache (:mod:`bayes.cache`) and the forecast cache
+    (:mod:`toolkit.scoring.forecast_cache`) keep an entry as a JSON record
+    vouching for one data file (weights, arrays); this is their checksum.
+    """
+    fields = {k: v for k, v in record.items() if k != "sha256"}
+    h = hashlib.sha256()
+    h.update(hashlib.sha256(blob).digest())
+    h.update(json.dumps(fields, sort_keys=True, separators=(",", ":"), allow_nan=True).encode("utf-8"))
+    return h.hexdigest()
+
+
+def read_checked_entry(json_path: Path, blob_path: Path, *, fmt: int, key: str,
+                       what: str) -> tuple[dict[str, Any], bytes]:
+    """A cache entry's JSON record and data file, checked: its format, its key and :func:`entry_checksum`.
+
+    Raises
+    ------
+    ValueError, OSError
+        The entry is unusable (the message says why; ``what`` names the data
+        file's contents in it, e.g. ``"weights"``).
+    """
+    record = json.loads(json_path.read_text(encoding="utf-8"))
+    if not isinstance(record, dict) or record.get("format") != fmt:
+        raise ValueError(f"format {record.get('format') if isinstance(record, dict) else '?'}, expected {fmt}")
+    if record.get("key") != key:
+        raise ValueError(f"entry is for key {record.get('key')!r}")
+    blob = blob_path.read_bytes()
+    if entry_checksum(blob, record) != record.get("sha256"):
+        raise ValueError(f"checksum over {what} and metadata does not match")
+    return record, blob
 
 
 def to_jsonable(value: Any) -> Any:

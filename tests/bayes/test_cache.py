@@ -9,13 +9,7 @@ import numpy as np
 import pytest
 
 from bayes import cache
-from toolkit.predictors.conformance import default_data
 from toolkit.predictors.registry import create_predictor
-
-
-@pytest.fixture(scope="module")
-def data():
-    return default_data()
 
 
 @pytest.fixture(autouse=True)

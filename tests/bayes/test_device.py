@@ -12,7 +12,6 @@ import torch
 
 from bayes import cache
 from toolkit.errors import ConfigError
-from toolkit.predictors.conformance import default_data
 from toolkit.predictors.devices import resolve_device
 from toolkit.predictors.registry import create_predictor
 from toolkit.runs.jobs import JobSpec, job_key
@@ -20,11 +19,6 @@ from toolkit.runs.jobs import JobSpec, job_key
 HAS_GPU = torch.cuda.is_available()
 #: One name per family: MC dropout, heteroscedastic MC dropout (a mixture over passes), an ensemble.
 NAMES = ["cnn-lstm-mc", "lstm-het-mc", "cnn-ens"]
-
-
-@pytest.fixture(scope="module")
-def data():
-    return default_data()
 
 
 def _forecast(name, data, cache_dir, **overrides):

@@ -19,23 +19,13 @@ from bayes.predictors import CNNPredictor, LSTMPredictor
 from toolkit.data.protocols import make_split
 from toolkit.errors import ConfigError
 from toolkit.forecast import moments_from_samples
-from toolkit.predictors.conformance import check_predictor, default_data
+from toolkit.predictors.conformance import check_predictor
 from toolkit.predictors.registry import create_predictor, get_predictor, registered_predictors
 from toolkit.scoring.evaluate import evaluate, score_forecast
 from toolkit.windows import Windows
 
 ARCHS = ["lstm", "cnn", "cnn-lstm"]
 NAMES = ["lstm", "lstm-mc", "cnn", "cnn-mc", "cnn-lstm", "cnn-lstm-mc"]
-
-
-@pytest.fixture(scope="module")
-def data():
-    return default_data()
-
-
-@pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory):
-    return str(tmp_path_factory.mktemp("models"))
 
 
 def _fitted(name, data, cache_dir, **overrides):

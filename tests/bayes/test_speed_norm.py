@@ -14,20 +14,10 @@ from toolkit.data.protocols import split_by_agent
 from toolkit.data.synthetic import synthetic_recording
 from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
-from toolkit.predictors.conformance import check_predictor, default_data
+from toolkit.predictors.conformance import check_predictor
 from toolkit.predictors.registry import create_predictor
 from toolkit.speed import SPEED_FLOOR, observed_speed, speed_scale
 from toolkit.windows import Windows
-
-
-@pytest.fixture(scope="module")
-def data():
-    return default_data()
-
-
-@pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory):
-    return str(tmp_path_factory.mktemp("models"))
 
 
 def faster(windows: Windows, factor: float) -> Windows:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from toolkit._io import entry_checksum
 from toolkit.data.protocols import make_split
 from toolkit.data.synthetic import write_synthetic_data
 from toolkit.experiments.compare import CompareConfig, build_jobs
@@ -138,7 +139,7 @@ def test_a_damaged_entry_is_recomputed_with_one_warning(damage, split, tmp_path,
         np.savez(buffer, mean=np.zeros((3, split.test.pred_len, 2)))  # a valid entry of other windows
         npz_path.write_bytes(buffer.getvalue())
         record = json.loads(json_path.read_text())
-        record["sha256"] = fc._checksum(buffer.getvalue(), record)
+        record["sha256"] = entry_checksum(buffer.getvalue(), record)
         json_path.write_text(json.dumps(record))
         assert key == record["key"]
     counting = _Counting(create_predictor("kalman-cv", quick=True))

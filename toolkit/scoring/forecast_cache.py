@@ -58,12 +58,13 @@ from typing import Any
 
 import numpy as np
 
-from toolkit._io import atomic_write_bytes, atomic_write_text, to_jsonable
+from toolkit._io import atomic_write_bytes, atomic_write_text, entry_checksum, read_checked_entry, to_jsonable
 from toolkit._version import __version__
 from toolkit.data.exchange import split_fingerprint
 from toolkit.data.protocols import Split
 from toolkit.forecast import Forecast
 from toolkit.mixture import GaussianMixture
+from toolkit.names import file_part
 
 __all__ = ["FORECAST_CACHE_FORMAT", "FORECAST_CACHE_ENV_VAR", "KEY_OMITTED_PARAMS", "CachedForecast",
            "ForecastCache", "forecast_cache_dir", "predictor_identity"]
@@ -154,12 +155,6 @@ class CachedForecast:
     fit_info: dict[str, Any] = field(default_factory=dict)
 
 
-def _checksum(arrays: bytes, record: dict[str, Any]) -> str:
-    h = hashlib.sha256(arrays)
-    h.update(json.dumps({k: v for k, v in record.items() if k != "sha256"}, sort_keys=True, default=str).encode())
-    return h.hexdigest()
-
-
 @dataclass
 class ForecastCache:
     """The forecast cache of one job: where entries live, and the job's facts that enter the key.
@@ -204,7 +199,7 @@ class ForecastCache:
             "online": bool(online),
         }
         text = json.dumps(payload, sort_keys=True, default=str)
-        name = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(getattr(predictor, "name", "forecast")))
+        name = file_part(str(getattr(predictor, "name", "forecast")))
         return f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:24]}"
 
     def _paths(self, key: str) -> tuple[Path, Path]:
@@ -221,15 +216,8 @@ class ForecastCache:
         if not json_path.exists() and not npz_path.exists():
             return None
         try:
-            record = json.loads(json_path.read_text(encoding="utf-8"))
-            if not isinstance(record, dict) or record.get("format") != FORECAST_CACHE_FORMAT:
-                raise ValueError(f"format {record.get('format') if isinstance(record, dict) else '?'}, "
-                                 f"expected {FORECAST_CACHE_FORMAT}")
-            if record.get("key") != key:
-                raise ValueError(f"entry is for key {record.get('key')!r}")
-            data = npz_path.read_bytes()
-            if _checksum(data, record) != record.get("sha256"):
-                raise ValueError("checksum over arrays and metadata does not match")
+            record, data = read_checked_entry(json_path, npz_path, fmt=FORECAST_CACHE_FORMAT, key=key,
+                                              what="arrays")
             with np.load(io.BytesIO(data), allow_pickle=False) as npz:
                 arrays = {name: np.array(npz[name]) for name in (*_ARRAYS, *_MIXTURE_ARRAYS) if name in npz.files}
             mixture = None
@@ -271,7 +259,7 @@ class ForecastCache:
                   "params": to_jsonable(params), "fit_info": to_jsonable(fit_info),
                   "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         record = json.loads(json.dumps(record, default=str))  # the checksum covers what is read back
-        record["sha256"] = _checksum(data, record)
+        record["sha256"] = entry_checksum(data, record)
         json_path, npz_path = self._paths(key)
         try:
             atomic_write_bytes(npz_path, data)
