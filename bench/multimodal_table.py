@@ -1,0 +1,147 @@
+"""Multimodal contenders: the leave-one-scene-out table of sampled and mixture forecasters beside the reference rows.
+
+Runs ``compare --protocol loo`` on the five scenes at the paper recipe (the
+predictors' own budgets; ``--quick`` for a fast look) for
+
+* the reference rows ``cv``, ``kalman-cv``, ``cnn-mc+conformal`` and ``lstm-ens``;
+* the multimodal rows: ``cv-sampler``, the mixture-density heads
+  ``lstm-mdn``, ``cnn-mdn``, ``cnn-lstm-mdn`` and the conditional VAE
+  ``lstm-cvae`` (each only if registered);
+
+then, under the constant-velocity repository's window rule (``--windows
+cvm``), ``cv`` and ``cv-sampler`` per scene, to set beside that repository's
+printed OUR and OUR-S numbers.
+
+It prints per row the mean ADE/FDE, best-of-20 (``min_ade_20``,
+``min_fde_20``), KDE-NLL, the Gaussian NLL and the mixture's exact NLL where
+a density exists, 95 % coverage (mean and worst scene) and the training time
+summed over the five scenes; then the ``cvm`` rows per scene; then the CPU
+time of the run.
+
+The run is resumable: finished jobs are kept in ``<out>.runs/store`` and a
+rerun of the same command computes only what is missing (``--fresh``
+recomputes). The paper recipe takes about an hour on two cores::
+
+    nohup python bench/multimodal_table.py --out results/multimodal/leaderboard.csv > multimodal.log 2>&1 &
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import cpu_seconds  # noqa: E402
+from toolkit.experiments.compare import CompareConfig, run_grid  # noqa: E402
+from toolkit.predictors.registry import registered_predictors  # noqa: E402
+from toolkit.results.aggregate import AggregateOptions  # noqa: E402
+from toolkit.runs.runner import RunOptions  # noqa: E402
+
+SCENES = ["eth", "hotel", "univ", "zara1", "zara2"]
+REFERENCE = ["cv", "kalman-cv", "cnn-mc+conformal", "lstm-ens"]
+MULTIMODAL = ["cv-sampler", "lstm-mdn", "cnn-mdn", "cnn-lstm-mdn", "lstm-cvae"]
+#: The constant-velocity repository's printed OUR (ADE/FDE) per scene and its OUR-S means (best of 20).
+CVM_PRINTED = {"eth": (0.585, 1.159), "hotel": (0.278, 0.512), "univ": (0.466, 1.026),
+               "zara1": (0.346, 0.764), "zara2": (0.314, 0.695), "mean": (0.398, 0.831)}
+OUR_S_PRINTED = (0.289, 0.562)
+
+
+def available(names: list[str]) -> list[str]:
+    known = set(registered_predictors())
+    return [n for n in names if n.split("+")[0] in known]
+
+
+def configs(quick: bool) -> list[CompareConfig]:
+    loo = CompareConfig(datasets=SCENES, predictors=available(REFERENCE + MULTIMODAL), protocol="loo",
+                        quick=quick, tags={"windows_rule": "sgan"})
+    cvm = CompareConfig(datasets=SCENES, predictors=available(["cv", "cv-sampler"]), protocol="loo",
+                        quick=quick, windows="cvm", tags={"windows_rule": "cvm"})
+    return [loo, cvm]
+
+
+def _num(row: dict, key: str) -> float:
+    value = row.get(key)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _f(value: float, digits: int = 3) -> str:
+    return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
+
+
+def train_seconds(row: dict) -> float:
+    info = row.get("fit_info")
+    if isinstance(info, str):
+        try:
+            info = json.loads(info)
+        except ValueError:
+            info = None
+    if isinstance(info, dict) and isinstance(info.get("train_seconds"), (int, float)):
+        return float(info["train_seconds"])
+    return _num(row, "fit_seconds")
+
+
+def print_tables(rows: list[dict]) -> None:
+    by_key: dict[tuple[str, str], dict[str, dict]] = {}
+    for r in rows:
+        by_key.setdefault((r.get("windows_rule", ""), r["predictor"]), {})[r["dataset"]] = r
+    cols = [("ade", "ADE"), ("fde", "FDE"), ("min_ade_20", "mADE20"), ("min_fde_20", "mFDE20"),
+            ("kde_nll", "KDE-NLL"), ("nll", "NLL"), ("mixture_nll", "mixNLL"), ("coverage_95", "cov95"),
+            ("coverage_95_worst", "worst")]
+    head = f"{'predictor':22} " + " ".join(f"{label:>8}" for _, label in cols) + f" {'train s':>8}"
+    print("LOO, paper windows (sgan), five scenes: mean rows")
+    print(head)
+    print("-" * len(head))
+    for (rule, predictor), per in by_key.items():
+        if rule != "sgan":
+            continue
+        mean = per.get("mean", {})
+        if mean.get("status") not in (None, "ok"):
+            print(f"{predictor:22} failed: {mean.get('error', '')}")
+            continue
+        train = sum(train_seconds(per[s]) for s in SCENES if s in per)
+        print(f"{predictor:22} " + " ".join(f"{_f(_num(mean, k)):>8}" for k, _ in cols) + f" {train:8.0f}")
+    print("\nLOO, constant-velocity repository's windows (cvm): ADE / FDE (cv), best-of-20 ADE / FDE (cv-sampler)")
+    head = f"{'scene':8} {'cv':>15} {'printed OUR':>15} {'cv-sampler':>15}"
+    print(head)
+    print("-" * len(head))
+    cv, sampler = by_key.get(("cvm", "cv"), {}), by_key.get(("cvm", "cv-sampler"), {})
+    for scene in SCENES + ["mean"]:
+        a, b = cv.get(scene, {}), sampler.get(scene, {})
+        printed = CVM_PRINTED[scene]
+        print(f"{scene:8} {_f(_num(a, 'ade')):>7}/{_f(_num(a, 'fde')):<7} {printed[0]:>7.3f}/{printed[1]:<7.3f} "
+              f"{_f(_num(b, 'min_ade_20')):>7}/{_f(_num(b, 'min_fde_20')):<7}")
+    print(f"(printed OUR-S, best of 20, mean over scenes: {OUR_S_PRINTED[0]:.3f}/{OUR_S_PRINTED[1]:.3f})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("results/multimodal/leaderboard.csv"))
+    parser.add_argument("--quick", action="store_true", help="small budgets for a fast look")
+    parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--fresh", action="store_true", help="recompute finished jobs")
+    parser.add_argument("--bootstrap", type=int, default=0, help="bootstrap resamples (default 0: no intervals)")
+    args = parser.parse_args(argv)
+    t0, cpu0 = time.perf_counter(), cpu_seconds()
+    output = run_grid(configs(args.quick), out=args.out, force=True,
+                      run=RunOptions(n_jobs=args.jobs, fresh=args.fresh, progress=False),
+                      aggregate=AggregateOptions(n_resamples=args.bootstrap))
+    cpu1 = cpu_seconds()
+    print_tables(output.rows)
+    cpu = sum(cpu1.values()) - sum(cpu0.values())
+    summary = output.summary
+    print(f"\n{summary.computed} job(s) computed, {summary.skipped} from the store, {summary.failed} failed; "
+          f"wall {time.perf_counter() - t0:.0f} s, CPU {cpu:.0f} s (this process and its workers); "
+          f"leaderboard: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
