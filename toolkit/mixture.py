@@ -87,7 +87,8 @@ def mixture_moments(means: np.ndarray, covs: np.ndarray,
 
 
 def sample_mixture(means: np.ndarray, covs: np.ndarray, n_samples: int, seed: int,
-                   weights: np.ndarray | None = None) -> np.ndarray:
+                   weights: np.ndarray | None = None, *,
+                   components: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Whole paths from a Gaussian mixture.
 
     Each path picks one component (uniformly with ``weights=None``, by
@@ -102,10 +103,15 @@ def sample_mixture(means: np.ndarray, covs: np.ndarray, n_samples: int, seed: in
     n_samples : int
     seed : int
     weights : ndarray, shape (n, n_components), optional
+    components : bool
+        Also return the component each path was drawn from (the same paths
+        as without it: the draws do not change).
 
     Returns
     -------
     ndarray, shape (n, n_samples, horizon, 2)
+        The paths; with ``components``, the pair ``(paths, picks)``, ``picks``
+        ``(n, n_samples)`` the index of each path's component.
     """
     means = np.asarray(means, dtype=np.float64)
     covs = np.asarray(covs, dtype=np.float64)
@@ -127,7 +133,8 @@ def sample_mixture(means: np.ndarray, covs: np.ndarray, n_samples: int, seed: in
     # (psd_cholesky acts on each matrix alone), n_samples / n_components times less work
     chol = psd_cholesky(covs)[rows, pick]  # (n, n_samples, horizon, 2, 2)
     z = rng.standard_normal((n, n_samples, horizon, 2))
-    return means[rows, pick] + np.einsum("nshij,nshj->nshi", chol, z)
+    paths = means[rows, pick] + np.einsum("nshij,nshj->nshi", chol, z)
+    return (paths, pick) if components else paths
 
 
 @dataclass(frozen=True)
@@ -193,9 +200,14 @@ class GaussianMixture:
         """Mean ``(n, horizon, 2)`` and covariance ``(n, horizon, 2, 2)`` per step (:func:`mixture_moments`)."""
         return mixture_moments(self.means, self.covs, self.weights)
 
-    def sample(self, n_samples: int, seed: int) -> np.ndarray:
-        """``n_samples`` whole paths per window, ``(n, n_samples, horizon, 2)`` (:func:`sample_mixture`)."""
-        return sample_mixture(self.means, self.covs, n_samples, seed, self.weights)
+    def sample(self, n_samples: int, seed: int, *,
+               components: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """``n_samples`` whole paths per window, ``(n, n_samples, horizon, 2)`` (:func:`sample_mixture`).
+
+        With ``components``, the pair ``(paths, picks)``: ``picks`` ``(n, n_samples)`` the component each
+        path was drawn from.
+        """
+        return sample_mixture(self.means, self.covs, n_samples, seed, self.weights, components=components)
 
     def log_density_per_step(self, truth: np.ndarray) -> np.ndarray:
         """Log-density of ``truth`` ``(n, horizon, 2)`` under each step's marginal mixture, ``(n, horizon)``.

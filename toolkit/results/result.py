@@ -59,7 +59,11 @@ The arrays
     Per-step curve ``key`` of :data:`toolkit.metrics.steps.STEP_CURVES`.
 ``p_*``, ``c_mean_cov``
     Forecasts of a few test windows and the mean covariance per step, for
-    figures (:func:`toolkit.scoring.job.showcase_arrays`).
+    figures (:func:`toolkit.scoring.job.showcase_arrays`); a mixture
+    forecast's showcase paths come with the component each was drawn from
+    (``p_component``) and the mixture's weights (``p_weights``), optional
+    arrays: a record without them (a sample or Gaussian forecast, or a
+    mixture's record written before they were kept) is read the same.
 ``r_rank`` ``(n,)``, ``r_rank_size`` ``()``
     A probabilistic forecast's multivariate rank of each true path among its
     sample paths (:func:`toolkit.metrics.trajectory.multivariate_ranks`,
@@ -601,6 +605,10 @@ class Showcase:
     truth, mean : ndarray, shape (m, horizon, 2)
     cov : ndarray, shape (m, horizon, 2, 2), or None
     samples : ndarray, shape (m, S, horizon, 2), or None
+    components : ndarray of int, shape (m, S), or None
+        For a mixture forecast: the component each sample path was drawn from.
+    weights : ndarray, shape (m, K), or None
+        For a mixture forecast: its weights in each window.
     """
 
     index: np.ndarray
@@ -610,6 +618,8 @@ class Showcase:
     mean: np.ndarray
     cov: np.ndarray | None = None
     samples: np.ndarray | None = None
+    components: np.ndarray | None = None
+    weights: np.ndarray | None = None
 
 
 def showcase(record: JobResult) -> Showcase | None:
@@ -618,7 +628,7 @@ def showcase(record: JobResult) -> Showcase | None:
     if "p_index" not in a:
         return None
     return Showcase(a["p_index"], a["p_kind"], a["p_obs"], a["p_truth"], a["p_mean"], a.get("p_cov"),
-                    a.get("p_samples"))
+                    a.get("p_samples"), a.get("p_component"), a.get("p_weights"))
 
 
 def job_plugin_code(record: JobResult) -> dict[str, str]:

@@ -42,7 +42,7 @@ from toolkit.windows import Windows
 __all__ = ["EXECUTOR", "execute_job", "job_forecast_cache", "job_result", "job_split", "job_split_settings",
            "showcase_arrays",
            "SHOWCASE_FIRST",
-           "SHOWCASE_TOP", "SHOWCASE_SAMPLES"]
+           "SHOWCASE_TOP", "SHOWCASE_SAMPLES", "SHOWCASE_SEED"]
 
 #: The dotted name of :func:`execute_job`, as the runner and its worker processes are given it.
 EXECUTOR = "toolkit.scoring.job:execute_job"
@@ -51,6 +51,8 @@ EXECUTOR = "toolkit.scoring.job:execute_job"
 SHOWCASE_FIRST = 10
 SHOWCASE_TOP = 3
 SHOWCASE_SAMPLES = 30
+#: Seed of the paths a mixture forecast's showcase windows keep, drawn from its mixture with their components.
+SHOWCASE_SEED = 0
 
 
 def job_split_settings(spec: JobSpec) -> SplitSettings:
@@ -227,7 +229,12 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
     Returns ``p_index`` (m,), ``p_kind`` (m,) ("first", "uncertain", "wrong"),
     ``p_obs`` (m, obs_len, 2), ``p_truth`` (m, horizon, 2), ``p_mean``
     (m, horizon, 2), and where the forecast has them ``p_cov`` (m, horizon, 2, 2)
-    and ``p_samples`` (m, S, horizon, 2) with S <= 30; plus ``c_mean_cov``
+    and ``p_samples`` (m, S, horizon, 2) with S <= 30; for a mixture forecast
+    (``forecast.mixture``) ``p_samples`` holds S = 30 paths drawn from the
+    showcase windows' mixture (seed :data:`SHOWCASE_SEED`; the same
+    distribution as the forecast's own samples, which keep no component), with
+    ``p_component`` (m, S), the component each was drawn from, and
+    ``p_weights`` (m, K), the mixture's weights; plus ``c_mean_cov``
     (horizon, 2, 2), the covariance per step averaged over all test windows,
     and for a probabilistic forecast ``r_rank`` (n,), the multivariate rank of
     each true path, with ``r_rank_size`` (the number of possible ranks).
@@ -252,7 +259,11 @@ def showcase_arrays(forecast: Forecast, test: Windows) -> dict[str, np.ndarray]:
     if forecast.cov is not None:
         out["p_cov"] = forecast.cov[idx]
         out["c_mean_cov"] = forecast.cov.mean(axis=0)
-    if forecast.samples is not None:
+    if forecast.mixture is not None:
+        kept = forecast.mixture.subset(idx)
+        out["p_samples"], out["p_component"] = kept.sample(SHOWCASE_SAMPLES, SHOWCASE_SEED, components=True)
+        out["p_weights"] = kept.weight_array()
+    elif forecast.samples is not None:
         out["p_samples"] = forecast.samples[idx, :SHOWCASE_SAMPLES]
     if n and (forecast.cov is not None or forecast.samples is not None):
         if test.cut_short:  # ranked over the steps each future has
