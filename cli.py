@@ -310,7 +310,7 @@ FigureFormat = Annotated[str, typer.Option(
     help="Figure files, comma-separated: png, pdf, svg (the first is the one a report embeds).")]
 Dpi = Annotated[int, typer.Option(help="Resolution of PNG figures (dots per inch).")]
 Window = Annotated[str, typer.Option(
-    help="For --kind window: uncertain, wrong, first, or a test-window index kept for figures.")]
+    help="For --kind window and modes: uncertain, wrong, first, or a test-window index kept for figures.")]
 # How results are shown
 Format = Annotated[FormatName, typer.Option("--format", case_sensitive=False, help="How tables are printed.")]
 Metrics = Annotated[str | None, typer.Option(

@@ -34,7 +34,7 @@ METHODS = ("none", "scale", "conformal", "conformal-speed", "aci")
 #: Device names a torch predictor accepts (:mod:`toolkit.predictors.devices`).
 DEVICES = ("auto", "cpu", "cuda")
 #: Figures drawn from saved results (:func:`toolkit.reporting.figures.draw_figures`).
-FIGURE_KINDS = ("window", "covariance", "reliability", "rank", "steps", "sweep", "strata", "rolling", "all")
+FIGURE_KINDS = ("window", "modes", "covariance", "reliability", "rank", "steps", "sweep", "strata", "rolling", "all")
 #: Formats of exported windows (:mod:`toolkit.data.exchange`).
 EXPORT_FORMATS = ("npz", "ndjson")
 #: What ``--by`` takes: strata of the test windows (:mod:`toolkit.scoring.strata`).

@@ -24,6 +24,7 @@ from toolkit.errors import ConfigError, DataMissingError, did_you_mean
 from toolkit.metrics.calibration import NOMINAL_LEVELS
 from toolkit.names import named_file
 from toolkit.reporting import plots
+from toolkit.reporting.modes import assign_modes
 from toolkit.reporting.plots import FigureOptions
 from toolkit.results.aggregate import (
     AggregateOptions,
@@ -43,7 +44,8 @@ from toolkit.results.shift import ROLLING_METRIC, ROLLING_WINDOWS, RollingCurve,
 from toolkit.results.store import ResultStore
 from toolkit.scoring.strata import STRATIFICATIONS, STRATUM_COLUMN, partition_names, stratum_names
 
-__all__ = ["SavedRun", "load_run", "window_figure", "covariance_figure", "reliability_figure", "rank_figure",
+__all__ = ["SavedRun", "load_run", "window_figure", "mode_figure", "MODE_WINDOWS",
+           "covariance_figure", "reliability_figure", "rank_figure",
            "step_figure", "sweep_figures", "strata_figure", "strata_figures", "ROLLING_FAMILY",
            "rolling_families", "rolling_figure", "rolling_figures", "all_figures", "draw_figures",
            "kept_kinds", "FIGURE_KINDS", "RELIABILITY_METRIC", "STRATA_METRICS"]
@@ -158,6 +160,44 @@ def window_figure(run: SavedRun, dataset: str, predictor: str, which: str | int,
     return plots.plot_window(path, kept.obs[i], kept.truth[i], kept.mean[i],
                              kept.cov[i] if kept.cov is not None else None,
                              kept.samples[i] if kept.samples is not None else None, title=title, options=options)
+
+
+#: The showcase windows of a mode figure in a report and in ``plot --kind all``, a panel each when kept.
+MODE_WINDOWS = ("uncertain", "wrong")
+
+
+def mode_figure(run: SavedRun, dataset: str, predictor: str, whiches: list[str | int], path: str | Path,
+                options: FigureOptions | None = None) -> Path | None:
+    """Sample paths of kept test windows coloured by mode, a panel per window (:func:`plots.plot_mode_paths`).
+
+    The modes are those of :func:`toolkit.reporting.modes.assign_modes`: the
+    component each path was drawn from for a mixture forecast (the legend
+    gives each component's weight), endpoint clusters for plain samples.
+    ``None`` for a predictor whose records keep no sample paths (a Gaussian or
+    deterministic forecast): there is nothing to colour. Windows of a kind
+    the record did not keep are left out (an index not kept is an error).
+    """
+    recs = run.records_of(dataset, predictor)
+    if not recs:
+        raise ConfigError(f"no results of {predictor!r} on {dataset!r} in {run.csv}")
+    kept = showcase(recs[0])
+    if kept is None or kept.samples is None:
+        return None
+    panels = []
+    for which in whiches:
+        if not str(which).isdigit() and str(which) not in set(kept.kind.tolist()):
+            continue
+        i = _pick(kept, which)
+        weights = kept.weights[i] if kept.weights is not None else None
+        components = kept.components[i] if kept.components is not None else None
+        kind = _KIND_TEXT.get(str(kept.kind[i]), str(kept.kind[i]))
+        panels.append(plots.ModePanel(kept.obs[i], kept.truth[i], kept.samples[i],
+                                      assign_modes(kept.samples[i], components, weights),
+                                      f"test window {int(kept.index[i])} ({kind})"))
+    if not panels:
+        return None
+    title = f"{predictor} on {run.setting(dataset)}: sample paths by mode"
+    return plots.plot_mode_paths(path, panels, title=title, options=options)
 
 
 def covariance_figure(run: SavedRun, dataset: str, predictors: list[str] | None, path: str | Path,
@@ -412,8 +452,9 @@ def draw_figures(
     kind : str
         One of :data:`FIGURE_KINDS`.
     window : str
-        For ``kind="window"``: ``uncertain``, ``wrong``, ``first`` or a kept test-window index.
-        Predictors that kept no such window are skipped unless named in ``predictors``.
+        For ``kind="window"`` and ``kind="modes"``: ``uncertain``, ``wrong``, ``first`` or a kept
+        test-window index. Predictors that kept no such window are skipped unless named in
+        ``predictors`` (``window``); ``modes`` skips every predictor without sample paths.
     require : bool
         Raise ``ConfigError`` when there is nothing to draw.
     options : FigureOptions, optional
@@ -437,6 +478,11 @@ def draw_figures(
                         paths.append(window_figure(run, d, p, which,
                                                    named_file(out_dir, "window", d, p, which, suffix=".png"),
                                                    options))
+        if kind == "modes" or (kind == "all" and not per_value):
+            whiches = [window] if kind == "modes" else list(MODE_WINDOWS)
+            for p in predictors or run.predictors():
+                parts = ("modes", d, p, window) if kind == "modes" else ("modes", d, p)
+                paths.append(mode_figure(run, d, p, whiches, named_file(out_dir, *parts, suffix=".png"), options))
         if kind == "covariance" or (kind == "all" and not per_value):
             paths.append(covariance_figure(run, d, predictors, named_file(out_dir, "covariance", d, suffix=".png"),
                                            options))

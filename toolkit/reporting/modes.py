@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["MODE_COLOURS", "MAX_MODES", "MAX_ENDPOINT_MODES", "SPLIT_RATIO", "MIN_MODE_SHARE", "KMEANS_SEED",
-           "ModeAssignment", "assign_modes", "endpoint_modes", "kmeans"]
+           "ModeAssignment", "assign_modes", "mode_rule", "endpoint_modes", "kmeans"]
 
 #: The colours of modes, in order: Okabe and Ito's qualitative palette without its yellow (too pale on white)
 #: and black (the truth's), then two of Tol's (olive, wine). Mode ``k`` is always colour ``k``.
@@ -86,6 +86,13 @@ class ModeAssignment:
         return MODE_COLOURS[int(mode) % len(MODE_COLOURS)]
 
 
+def mode_rule(components: np.ndarray | None, weights: np.ndarray | None) -> str:
+    """``"component"`` when paths come with their components of a mixture of at most :data:`MAX_MODES`
+    components (``weights`` ``(K,)``), else ``"endpoints"``."""
+    return "component" if components is not None and weights is not None and len(weights) <= MAX_MODES \
+        else "endpoints"
+
+
 def assign_modes(samples: np.ndarray, components: np.ndarray | None = None,
                  weights: np.ndarray | None = None) -> ModeAssignment:
     """The mode of each sample path of one window, by the rules of this module.
@@ -99,7 +106,7 @@ def assign_modes(samples: np.ndarray, components: np.ndarray | None = None,
         The mixture's weights (needed with ``components``).
     """
     samples = np.asarray(samples, dtype=np.float64)
-    if components is not None and weights is not None and len(weights) <= MAX_MODES:
+    if mode_rule(components, weights) == "component":
         return ModeAssignment(np.asarray(components, dtype=np.int64), np.asarray(weights, dtype=np.float64),
                               "component")
     labels = endpoint_modes(samples)

@@ -29,6 +29,8 @@ __all__ = [
     "FigureOptions",
     "FIGURE_FORMATS",
     "plot_window",
+    "ModePanel",
+    "plot_mode_paths",
     "plot_covariance_components",
     "plot_reliability",
     "plot_step_curves",
@@ -395,6 +397,78 @@ def plot_window(
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     _legend_outside(fig, ax)
+    return save_figure(fig, path, options)
+
+
+@dataclass(frozen=True)
+class ModePanel:
+    """One window of :func:`plot_mode_paths`: observed steps, truth, sample paths and their modes.
+
+    Attributes
+    ----------
+    obs : ndarray, shape (obs_len, 2)
+    truth : ndarray, shape (horizon, 2)
+    samples : ndarray, shape (S, horizon, 2)
+    modes : ModeAssignment
+        The mode of each path (:func:`toolkit.reporting.modes.assign_modes`).
+    title : str
+    """
+
+    obs: np.ndarray
+    truth: np.ndarray
+    samples: np.ndarray
+    modes: Any
+    title: str = ""
+
+
+def _mode_label(modes: Any, k: int) -> str:
+    weight = float(modes.weights[k]) if k < len(modes.weights) else 0.0
+    if modes.rule == "component":
+        return f"mode {k + 1} (component), weight {weight:.2f}"
+    return f"mode {k + 1} (endpoint cluster), {100 * weight:.0f} % of paths"
+
+
+def plot_mode_paths(path: str | Path, panels: Sequence[ModePanel], *, title: str = "",
+                    options: FigureOptions | None = None) -> Path:
+    """Sample paths coloured by mode, a panel per window, each with its modes' weights in its legend.
+
+    Mode ``k`` is colour ``k`` of :data:`toolkit.reporting.modes.MODE_COLOURS`
+    in every panel; the observed steps are grey, the truth black. The paths
+    are rasterised in vector formats (a PDF of a few hundred paths stays
+    small). A mixture's components of weight below 1 % that drew no path are
+    left out of the legend.
+    """
+    from matplotlib.collections import LineCollection
+
+    from toolkit.mixture import MODE_WEIGHT_FLOOR
+
+    plt = _plt()
+    panels = list(panels)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.6), squeeze=False, layout="constrained")
+    for ax, panel in zip(axes[0], panels):
+        modes = panel.modes
+        labels = np.asarray(modes.labels, dtype=np.int64)
+        start = np.broadcast_to(panel.obs[-1], (len(panel.samples), 1, 2))
+        segments = np.concatenate([start, panel.samples], axis=1)
+        colours = [modes.colour(k) for k in labels]
+        ax.add_collection(LineCollection(segments, colors=colours, linewidths=0.9, alpha=0.55, rasterized=True))
+        ax.scatter(panel.samples[:, -1, 0], panel.samples[:, -1, 1], c=colours, s=7, zorder=3, rasterized=True)
+        shown = sorted(set(labels.tolist()) | {k for k, w in enumerate(modes.weights)
+                                               if modes.rule == "component" and w >= MODE_WEIGHT_FLOOR})
+        for k in shown:
+            ax.plot([], [], color=modes.colour(k), lw=2, label=_mode_label(modes, k))
+        ax.plot(panel.obs[:, 0], panel.obs[:, 1], "o-", color="0.45", ms=3, lw=1.4, label="observed")
+        t = np.vstack([panel.obs[-1:], panel.truth])
+        ax.plot(t[:, 0], t[:, 1], "o-", color="black", ms=3, lw=1.6, label="ground truth")
+        ax.autoscale_view()
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(panel.title, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2 if len(shown) > 3 else 1, fontsize=7,
+                  frameon=False)
+    fig.suptitle(title, fontsize=10)
     return save_figure(fig, path, options)
 
 

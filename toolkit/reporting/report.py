@@ -28,10 +28,12 @@ from toolkit.errors import ConfigError
 from toolkit.metrics.table import COLUMN_METRICS, ROLLING_WINDOWS, MetricSpec
 from toolkit.names import named_file
 from toolkit.reporting.figures import (
+    MODE_WINDOWS,
     SavedRun,
     covariance_figure,
     kept_kinds,
     load_run,
+    mode_figure,
     rank_figure,
     reliability_figure,
     rolling_families,
@@ -41,6 +43,7 @@ from toolkit.reporting.figures import (
     sweep_figures,
     window_figure,
 )
+from toolkit.reporting.modes import MAX_ENDPOINT_MODES, MAX_MODES, MIN_MODE_SHARE, SPLIT_RATIO, mode_rule
 from toolkit.reporting.plots import MAX_BANDS, FigureOptions
 from toolkit.reporting.view import (
     LEAKY_NOTE,
@@ -315,6 +318,13 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                 drawn.append("the 2σ ellipse of each step (red)")
             windows.append(ReportFigure(path, f"{p} on {setting}, {_WINDOW_CAPTION[which]}: {', '.join(drawn)}.",
                                         f"sample window of {p}, {d}"))
+        multimodal = [p for p in ranked if (k := _kept(run, d, p)) is not None and k.samples is not None]
+        for p in multimodal[:max_windows]:
+            path = _timed(progress, mode_figure, run, d, p, list(MODE_WINDOWS),
+                          named_file(fig_dir, "modes", d, p, suffix=".png"), options)
+            if path:
+                windows.append(ReportFigure(path, f"{p} on {setting}: {_mode_caption(_kept(run, d, p))}",
+                                            f"sample paths by mode of {p}, {d}"))
     sections = [
         FigureSection("sweep", "Metrics against the swept value", "Each point is one value of the sweep.", swept,
                       wide=True),
@@ -335,11 +345,31 @@ def leaderboard_figures(run: SavedRun, fig_dir: Path, options: FigureOptions | N
                       "bootstrap intervals over pedestrians.", steps, wide=True),
         FigureSection("windows", "Sample windows",
                       "One test window per predictor (best ADE first): the most uncertain one where the forecast has "
-                      "a covariance, else the one with the largest final error.", windows),
+                      "a covariance, else the one with the largest final error. Then, for the predictors whose "
+                      "forecasts are sample paths or mixtures (best ADE first, as many), their most uncertain and "
+                      "most wrong windows with each path coloured by its mode.", windows),
         FigureSection("covariance", "Covariance per step", "The forecasts' spread along the horizon.", covariance,
                       wide=True),
     ]
     return [s for s in sections if s.figures]
+
+
+def _mode_caption(kept: Showcase | None) -> str:
+    """What a mode figure shows and by which rule its paths were coloured."""
+    head = ("the observed steps (grey), the ground truth (black) and the sample paths kept for figures, each "
+            "coloured by its mode, in the test window where the forecast's final-step uncertainty is largest (left) "
+            "and where its final position is furthest off (right). ")
+    if kept is not None and mode_rule(kept.components, None if kept.weights is None else kept.weights[0]) \
+            == "component":
+        return head + ("A mixture forecast: each path is coloured by the component it was drawn from (component k "
+                       "in colour k in every window), the legend giving each component's mixture weight.")
+    more = (f" (a mixture of more than {MAX_MODES} components, such as one per MC pass, is treated so too)"
+            if kept is not None and kept.components is not None else "")
+    return head + (f"Plain samples{more}: modes are clusters of the paths' endpoints by seeded k-means, K from 1 to "
+                   f"{MAX_ENDPOINT_MODES}: the K whose clustering's within-cluster sum of squares is the smallest "
+                   f"fraction of the one with K - 1 clusters, if that fraction is at most {SPLIT_RATIO:g} and every "
+                   f"cluster holds at least {100 * MIN_MODE_SHARE:.0f} % of the paths (else one mode); the legend "
+                   "gives each mode's share of the paths.")
 
 
 def _strata_text(path: Path) -> str:
