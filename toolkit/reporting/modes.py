@@ -9,7 +9,7 @@ Two rules, one per kind of forecast (:func:`assign_modes`):
   ``k`` takes colour ``k`` of :data:`MODE_COLOURS` in every window of the
   predictor (a network's component ``k`` is the same output head
   everywhere).
-* **Plain samples** (MC dropout, the constant-velocity sampler, a CVAE, ...:
+* **Plain samples** (MC dropout, the constant-velocity sampler, prediction files' samples:
   their ``modes`` metric is empty, they have no components), and mixtures of
   more than :data:`MAX_MODES` components (MC dropout over a Gaussian head,
   one component per pass): the paths' endpoints clustered by seeded k-means
