@@ -116,6 +116,7 @@ def multimodal_run(tmp_path_factory, data_dir: Path) -> Path:
 @pytest.mark.slow
 def test_the_report_shows_sample_paths_by_mode_for_sample_and_mixture_forecasts_only(
         tmp_path: Path, multimodal_run: Path) -> None:
+    from toolkit.errors import ConfigError
     from toolkit.reporting.figures import draw_figures, load_run
     from toolkit.reporting.plots import FigureOptions
     from toolkit.reporting.report import figure_context, leaderboard_figures
@@ -138,3 +139,5 @@ def test_the_report_shows_sample_paths_by_mode_for_sample_and_mixture_forecasts_
     assert sorted(p.name for p in drawn) == ["modes_zara1_cv-sampler_wrong.png", "modes_zara1_lstm-mdn_wrong.png"]
     assert draw_figures(multimodal_run, "modes", tmp_path / "plot", predictors=["kalman-cv"], require=False,
                         options=options) == []
+    with pytest.raises(ConfigError, match="no sample or mixture forecasts"):
+        draw_figures(multimodal_run, "modes", tmp_path / "plot", predictors=["kalman-cv"], options=options)

@@ -501,7 +501,8 @@ def draw_figures(
         paths += rolling_figures(run, out_dir, datasets=datasets, options=options)
     drawn = [p for p in paths if p]
     if require and not drawn:
-        raise ConfigError(f"nothing to draw for kind {kind!r} from {csv_path} (no probabilistic forecasts or no sweep)")
+        why = "no sample or mixture forecasts" if kind == "modes" else "no probabilistic forecasts or no sweep"
+        raise ConfigError(f"nothing to draw for kind {kind!r} from {csv_path} ({why})")
     return drawn
 
 
