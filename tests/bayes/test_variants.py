@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-import toolkit.predictors.registry as registry_module
+import toolkit.predictors.installed as installed_module
 from bayes.variants import ARCHITECTURES, LAPLACE_PACKAGE, MODES, VARIANTS
 from toolkit.errors import RegistryError
 from toolkit.predictors.base import PredictorDeclaration, class_path
@@ -132,9 +132,9 @@ def _install_table(root: Path, names: list[str]) -> str:
 def fresh_tables(monkeypatch, tmp_path):
     """Tables of ``tmp_path`` on the path, the installed metadata read again; forgotten afterwards."""
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(registry_module, "_DECLARED", None)
+    monkeypatch.setattr(installed_module, "_DECLARED", None)
     yield tmp_path
-    monkeypatch.setattr(registry_module, "_DECLARED", None)
+    monkeypatch.setattr(installed_module, "_DECLARED", None)
 
 
 def test_a_table_redeclaring_a_builtin_name_is_refused(fresh_tables):

@@ -11,6 +11,7 @@ import uuid
 import numpy as np
 import pytest
 
+import toolkit.predictors.installed as installed_module
 import toolkit.predictors.registry as predictor_module
 from toolkit.errors import ConfigError, RegistryError
 from toolkit.forecast import Forecast
@@ -260,7 +261,7 @@ def test_entry_point_is_registered_lazily(tmp_path, monkeypatch, unique_name, cl
     )
     _install_fake_distribution(tmp_path, module, {name: f"{module}:FromEntryPoint"})
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(predictor_module, "_DECLARED", None)  # read the metadata again
+    monkeypatch.setattr(installed_module, "_DECLARED", None)  # read the metadata again
     # nothing is imported until the registry is read
     assert module not in sys.modules
     assert name not in predictor_module._REGISTRY
@@ -277,7 +278,7 @@ def test_broken_entry_point_names_itself(tmp_path, monkeypatch, clean_modules):
     (tmp_path / f"{module}.py").write_text("raise ImportError('missing dependency xyz')\n")
     _install_fake_distribution(tmp_path, module, {"broken-ep": f"{module}:Nope"})
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(predictor_module, "_DECLARED", None)  # read the metadata again
+    monkeypatch.setattr(installed_module, "_DECLARED", None)  # read the metadata again
     with pytest.raises(RegistryError) as err:
         registered_predictors()
     message = str(err.value)
@@ -340,7 +341,7 @@ def _lazy_entry_points(tmp_path, monkeypatch, names, *, delay=0.0, self_register
     _install_fake_distribution(tmp_path, f"lazy_{uuid.uuid4().hex[:6]}",
                                {name: f"{module}:Still" for name, module in modules.items()})
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(predictor_module, "_DECLARED", None)
+    monkeypatch.setattr(installed_module, "_DECLARED", None)
     return modules
 
 

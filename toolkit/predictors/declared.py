@@ -14,10 +14,10 @@ import would tell more.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 
-from toolkit.predictors.registry import ENTRY_POINT_GROUP, declarations, loaded_predictors
+from toolkit.predictors.installed import declarations, single_entry_points
 
 __all__ = ["DeclaredPredictor", "declared_predictors", "predictor_listing"]
 
@@ -46,7 +46,7 @@ class DeclaredPredictor:
 
 
 def declared_predictors() -> dict[str, DeclaredPredictor]:
-    """The predictors of the tables of :data:`~toolkit.predictors.registry.TABLE_GROUP`, sorted by name.
+    """The predictors of the tables of :data:`~toolkit.predictors.installed.TABLE_GROUP`, sorted by name.
 
     Nothing is imported but the tables' light modules.
     """
@@ -55,8 +55,8 @@ def declared_predictors() -> dict[str, DeclaredPredictor]:
 
 
 def _single_entry_points() -> dict[str, DeclaredPredictor]:
-    """Entry points of :data:`~toolkit.predictors.registry.ENTRY_POINT_GROUP` (metadata only)."""
-    return {ep.name: DeclaredPredictor(ep.name, ep.value, None, "") for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    """Entry points of :data:`~toolkit.predictors.installed.ENTRY_POINT_GROUP` (metadata only)."""
+    return {ep.name: DeclaredPredictor(ep.name, ep.value, None, "") for ep in single_entry_points()}
 
 
 def predictor_listing() -> dict[str, DeclaredPredictor]:
@@ -69,6 +69,7 @@ def predictor_listing() -> dict[str, DeclaredPredictor]:
     and not listed.
     """
     out = {**_single_entry_points(), **declared_predictors()}
-    for name, info in loaded_predictors().items():
+    registry = sys.modules.get("toolkit.predictors.registry")  # not imported yet: nothing is registered
+    for name, info in (registry.loaded_predictors() if registry is not None else {}).items():
         out[name] = DeclaredPredictor(name, info.source, info.probabilistic, info.description, info.missing())
     return dict(sorted(out.items()))

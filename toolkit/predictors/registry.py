@@ -41,7 +41,8 @@ Each registration reads the predictor's capabilities once
 (:class:`~toolkit.predictors.base.Capabilities`) into its
 :class:`PredictorInfo`.
 
-Threads: a lock guards the table and the list of declared entry points.
+Threads: a lock guards the table (and one, in :mod:`toolkit.predictors.installed`,
+the declared names read from the installed packages).
 The import behind an entry point runs outside the lock (Python's import
 lock makes a second thread wait for the module to finish; holding ours
 while importing could deadlock with a thread importing the same module
@@ -60,7 +61,6 @@ import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -68,6 +68,7 @@ from toolkit.errors import ConfigError, RegistryError, did_you_mean
 from toolkit.names import check_name
 from toolkit.plugin_code import record_loaded
 from toolkit.predictors.declaration import PredictorDeclaration, PredictorVariant
+from toolkit.predictors.installed import ENTRY_POINT_GROUP, TABLE_GROUP, Declared, declarations, declared_sources
 
 if TYPE_CHECKING:  # imported where used: listing the declared predictors needs neither numpy nor a predictor
     from toolkit.predictors.base import Capabilities
@@ -95,11 +96,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: Entry-point group of single predictors of installed packages (``name = "module:Class"``).
-ENTRY_POINT_GROUP = "traj_toolkit.predictors"
-#: Entry-point group of declaration tables (sequences of ``PredictorDeclaration``), the toolkit's own included.
-TABLE_GROUP = "traj_toolkit.predictor_tables"
 
 
 # ---------------------------------------------------------------- registry
@@ -175,68 +171,7 @@ _LOCK = threading.RLock()
 _REGISTRY: dict[str, PredictorInfo] = {}
 
 
-@dataclass(frozen=True)
-class _Declared:
-    """Where a name is declared: an entry point of one predictor, or a declaration of a table's entry point."""
-
-    entry_point: EntryPoint
-    declaration: PredictorDeclaration | None = None
-
-    def owner(self) -> str:
-        dist = self.entry_point.dist.name if self.entry_point.dist else "?"
-        return f"{self.entry_point.value} ({dist})"
-
-
-#: Declared names, read once from the installed packages' metadata and tables (None: not yet).
-_DECLARED: dict[str, tuple[_Declared, ...]] | None = None
-
-
-def _table(ep: EntryPoint) -> tuple[PredictorDeclaration, ...]:
-    """The declarations of a table's entry point (its light module is imported); a broken table is skipped."""
-    try:
-        table = tuple(ep.load())
-    except Exception as exc:  # noqa: BLE001 - report any failure of a package's module in one line
-        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        log.warning("predictor table %s failed to load: %s", ep.value, reason)
-        return ()
-    if not all(isinstance(d, PredictorDeclaration) for d in table):
-        log.warning("predictor table %s is not a sequence of PredictorDeclaration; left out", ep.value)
-        return ()
-    return table
-
-
-def _declared() -> dict[str, tuple[_Declared, ...]]:
-    """Every declared name: entry points of :data:`ENTRY_POINT_GROUP` (metadata only: nothing is imported)
-    and the declarations of the tables of :data:`TABLE_GROUP` (their light modules are imported)."""
-    global _DECLARED
-    with _LOCK:
-        if _DECLARED is not None:
-            return _DECLARED
-    table: dict[str, list[_Declared]] = {}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        same = table.setdefault(ep.name, [])
-        if all(other.entry_point.value != ep.value for other in same):
-            same.append(_Declared(ep))
-    tables: dict[str, EntryPoint] = {}
-    for ep in entry_points(group=TABLE_GROUP):
-        tables.setdefault(ep.value, ep)  # one package seen twice on the path declares its table once
-    # the tables' modules are imported outside the lock (see the module docstring)
-    for ep in tables.values():
-        for declaration in _table(ep):
-            table.setdefault(declaration.name, []).append(_Declared(ep, declaration))
-    with _LOCK:
-        if _DECLARED is None:
-            _DECLARED = {name: tuple(sources) for name, sources in table.items()}
-        return _DECLARED
-
-
-def declarations() -> dict[str, PredictorDeclaration]:
-    """The declarations of every table of :data:`TABLE_GROUP` by name, sorted (no predictor is imported)."""
-    return dict(sorted((name, sources[0].declaration) for name, sources in _declared().items()
-                       if len(sources) == 1 and sources[0].declaration is not None))
-
-
-def _declared_as(name: str) -> _Declared | None:
+def _declared_as(name: str) -> Declared | None:
     """Where ``name`` is declared, if anywhere.
 
     Raises
@@ -244,7 +179,7 @@ def _declared_as(name: str) -> _Declared | None:
     RegistryError
         Several installed packages (tables or entry points) declare the name.
     """
-    sources = _declared().get(name)
+    sources = declared_sources().get(name)
     if not sources:
         return None
     if len(sources) > 1:
@@ -282,7 +217,7 @@ def _register(
     *,
     description: str | None = None,
     source: str | None = None,
-    declared_as: _Declared | None = None,
+    declared_as: Declared | None = None,
     if_absent: bool = False,
     **capabilities: Any,
 ) -> PredictorInfo:
@@ -290,7 +225,7 @@ def _register(
 
     Parameters
     ----------
-    declared_as : _Declared, optional
+    declared_as : Declared, optional
         The entry point ``obj`` was loaded from (its module may have registered it already), or the
         table's declaration ``obj`` is.
     if_absent : bool
@@ -311,7 +246,7 @@ def _register(
         source=source or _source_of(obj),
         _capabilities=None if declared else Capabilities.of(obj, **capabilities),
     )
-    _declared()  # the tables' modules are read before the lock is taken (see the module docstring)
+    declared_sources()  # the tables' modules are read before the lock is taken (see the module docstring)
     with _LOCK:
         known = _REGISTRY.get(name)
         if known is not None:
@@ -379,7 +314,7 @@ def unregister_predictor(name: str) -> None:
         _REGISTRY.pop(name, None)
 
 
-def _load_declared(name: str, declared: _Declared) -> PredictorInfo:
+def _load_declared(name: str, declared: Declared) -> PredictorInfo:
     """Register a declared name: a table's declaration as it is (nothing imported), an entry point's object."""
     if declared.declaration is not None:
         return _register(name, declared.declaration, declared_as=declared)
@@ -401,7 +336,7 @@ def loaded_predictors() -> dict[str, PredictorInfo]:
 def registered_predictors() -> dict[str, PredictorInfo]:
     """Every registered predictor by name, sorted; every declared name is registered first (the entry points
     of single predictors are loaded, the classes of declarations are not imported)."""
-    for name in _declared():
+    for name in declared_sources():
         with _LOCK:
             loaded = name in _REGISTRY
         if not loaded:
@@ -436,7 +371,7 @@ def get_predictor(name: str) -> PredictorInfo:
     infos = registered_predictors()
     if name in infos:
         return infos[name]
-    hint = "" if _declared() else (
+    hint = "" if declared_sources() else (
         f" (no entry points in the groups {TABLE_GROUP} and {ENTRY_POINT_GROUP}: is the package installed, "
         f"e.g. `pip install -e .`?)"
     )
