@@ -27,7 +27,6 @@ become parts of file names (figures, job records, logs) and are printed
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import re
 import string
@@ -123,6 +122,8 @@ def file_part(name: object, *, unique: bool = True) -> str:
     if not unique:
         return safe[:MAX_PART] or "_"
     if safe != text or not safe or len(safe) > MAX_PART:
+        import hashlib  # here: the command line imports this module, and most of its commands hash nothing
+
         safe = f"{safe[:MAX_PART]}-{hashlib.sha256(text.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
     return safe
 
