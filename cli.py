@@ -7,14 +7,20 @@ defaults, and hands each block of them to the function of
 :mod:`toolkit.experiments.options` that turns it into a typed configuration.
 The commands import what they use when they run, so that ``--version``,
 ``-h`` and ``predictors`` answer without importing torch, scipy or the
-metrics. Run ``python cli.py --help``.
+metrics; ``predictors`` (with ``--plugin`` options only) is answered before
+Typer builds the command line (:func:`_answer_at_once`), by the command's own
+function. Run ``python cli.py --help``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import logging
+import os
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -115,17 +121,26 @@ class _OneLineErrors(_Group):
 
     def invoke(self, ctx: Any) -> Any:
         """Run the command; the toolkit's own errors (raised while checking options or working) become one line."""
-        try:
+        with _toolkit_errors_as_one_line():
             return super().invoke(ctx)
-        except (ConfigError, RegistryError) as exc:
-            typer.secho(f"error: {terminal_text(exc)}", fg=typer.colors.RED, err=True)
-            raise typer.Exit(code=2) from None
-        except ToolkitError as exc:
-            typer.secho(f"error: {terminal_text(exc)}", fg=typer.colors.RED, err=True)
-            raise typer.Exit(code=1) from None
-        except KeyboardInterrupt:
-            typer.secho("interrupted: rows already written are kept", fg=typer.colors.RED, err=True)
-            raise typer.Exit(code=130) from None
+
+
+@contextmanager
+def _toolkit_errors_as_one_line() -> Iterator[None]:
+    """The toolkit's own errors as one red line and :class:`typer.Exit`: code 2 for a
+    :class:`~toolkit.errors.ConfigError` or :class:`~toolkit.errors.RegistryError`, 1 for its other errors, 130
+    on Ctrl-C (for the commands run by Typer and for :func:`_answer_at_once`)."""
+    try:
+        yield
+    except (ConfigError, RegistryError) as exc:
+        typer.secho(f"error: {terminal_text(exc)}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=2) from None
+    except ToolkitError as exc:
+        typer.secho(f"error: {terminal_text(exc)}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=1) from None
+    except KeyboardInterrupt:
+        typer.secho("interrupted: rows already written are kept", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=130) from None
 
 
 class _App(typer.Typer):
@@ -358,15 +373,17 @@ def _tables_while_running(view: ViewOptions) -> bool:
 
 def _setup(verbose: bool, quiet: bool, plugins: list[str] | None) -> None:
     """Logging to stderr, the progress display on or off, and the plug-ins loaded (after every option is checked)."""
-    from toolkit.predictors.registry import load_plugin
     from toolkit.progress import set_quiet
 
     handler = logging.StreamHandler(sys.stderr)  # log lines show control characters as escapes
     handler.setFormatter(TerminalSafeFormatter("%(levelname)s %(name)s: %(message)s"))
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, handlers=[handler])
     set_quiet(quiet)
-    for spec in plugins or []:
-        load_plugin(spec)
+    if plugins:  # the registry is imported by what registers or looks up a predictor, not before
+        from toolkit.predictors.registry import load_plugin
+
+        for spec in plugins:
+            load_plugin(spec)
 
 
 def _report_failures(rows: list[dict], *, with_protocol: bool = False) -> None:
@@ -815,6 +832,12 @@ def reproduce(
 def list_predictors(plugin: Plugin = None) -> None:
     """List every registered predictor, whether it is probabilistic, and what it does, then the named sets of
     --predictors (nothing heavy is imported)."""
+    _print_predictors(plugin)
+
+
+def _print_predictors(plugin: list[str] | None) -> None:
+    """The listing of ``predictors`` (the plug-ins ``plugin`` loaded first): run by Typer's command and by
+    :func:`_answer_at_once` alike."""
     from toolkit.predictors.declared import predictor_listing
 
     _setup(False, True, plugin)
@@ -903,8 +926,56 @@ def data_synthetic(out_dir: SyntheticDir, agents: Agents = 30, steps: Steps = 60
     typer.echo(terminal_lines(f"synthetic data written to {written}"))
 
 
+def _plugins_of_bare_listing(args: list[str]) -> list[str] | None:
+    """The ``--plugin`` values of ``args`` when they are ``predictors`` and nothing but ``--plugin VALUE`` or
+    ``--plugin=VALUE`` options (each value a word not starting with ``-``), else ``None``: every other command
+    line, ``predictors -h`` and every mistake included, is Typer's to parse."""
+    if not args or args[0] != "predictors":
+        return None
+    plugins: list[str] = []
+    rest = iter(args[1:])
+    for arg in rest:
+        if arg.startswith("--plugin="):
+            value = arg.removeprefix("--plugin=")
+        elif arg == "--plugin":
+            value = next(rest, "")
+        else:
+            return None
+        if not value or value.startswith("-"):
+            return None
+        plugins.append(value)
+    return plugins
+
+
+def _answer_at_once(args: list[str]) -> None:
+    """Print the listing of ``predictors`` and exit, without Typer building the command line, when ``args`` are
+    that command and its ``--plugin`` options alone (:func:`_plugins_of_bare_listing`); return at once for any
+    other command line.
+
+    Typer would build every command's parameters and import pydantic to check one list of strings, more than
+    the listing itself costs. The listing is the command's own (:func:`_print_predictors`); its errors end as
+    Typer's run of the command ends them (one line, the same exit codes; a closed output pipe exits 1
+    quietly). A shell-completion request and Windows (whose arguments Typer expands) go to Typer.
+    """
+    plugins = _plugins_of_bare_listing(args)
+    if plugins is None or os.name == "nt" or any(k.startswith("_") and k.endswith("_COMPLETE") for k in os.environ):
+        return
+    try:
+        with _toolkit_errors_as_one_line():
+            _print_predictors(plugins or None)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except OSError as exc:
+        if exc.errno != errno.EPIPE:
+            raise
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the rest goes nowhere, as in Typer
+        sys.exit(1)
+    sys.exit(0)
+
+
 def main() -> None:
-    """Entry point of the ``traj`` console script."""
+    """Entry point of the ``traj`` console script (and of ``python cli.py``)."""
+    _answer_at_once(sys.argv[1:])
     app()
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -73,6 +74,8 @@ def main() -> None:
     for name, root in roots.items():
         loaded = imported_by_cli(root)
         print(f"heavy modules after 'import cli' ({name}): {', '.join(loaded) if loaded else 'none'}")
+    if os.environ.get("PYTHONDONTWRITEBYTECODE"):  # the script cli.py itself is compiled on every run anyway
+        print("PYTHONDONTWRITEBYTECODE is set: every module of the checkout is compiled on every run")
 
 
 if __name__ == "__main__":
