@@ -193,6 +193,36 @@ def test_delayed_stream_with_immediate_feedback_is_plain_aci():
     assert thresholds[150:, 0].mean() > 2 * thresholds[:50, 0].mean()  # it followed the tripled scores
 
 
+def test_batched_feedback_breaks_the_clipped_update_and_the_unbounded_one_keeps_the_bound():
+    """Forty windows per frame share one difficulty (a crowd moment) and their truths arrive together two
+    frames later, as on a busy scene. A frame of misses drives the clipped alpha_t to 0, where the largest
+    known score still misses and nothing makes up for it: coverage falls short (as +aci's does on UNIV). The
+    unclipped update (the whole plane below the finest level) keeps the long-run miss rate within Gibbs &
+    Candes' bound, at the price of infinite regions on many steps."""
+    rng = np.random.default_rng(7)
+    n, alpha, gamma, per_frame = 4000, 0.05, 0.01, 40
+    frame = np.arange(n) // per_frame
+    difficulty = rng.lognormal(0.0, 1.0, size=frame.max() + 1)
+    scores = rng.exponential(2.0, size=(n, 1)) * difficulty[frame][:, None]
+    calibration = rng.exponential(2.0, size=(200, 1))
+    windows = Windows(obs=np.zeros((n, 2, 2)), future=np.zeros((n, 1, 2)), agent=np.full(n, "a"),
+                      start_frame=frame.astype(float), source=np.full(n, "s"))
+    schedule = stream_schedule(windows)
+    clipped, clipped_alphas = delayed_aci_thresholds(scores, calibration, schedule, coverage=1 - alpha,
+                                                     gamma=gamma, window=100)
+    unbounded, alphas = delayed_aci_thresholds(scores, calibration, schedule, coverage=1 - alpha, gamma=gamma,
+                                               window=100, unbounded=True)
+    assert np.isfinite(clipped).all() and clipped_alphas.min() == 0.0
+    assert np.isinf(unbounded).mean() > 0.1 and alphas.min() < 0.0  # the whole plane, at levels below zero
+    # Gibbs & Candes: |miss rate - alpha| <= (max(alpha_1, 1 - alpha_1) + gamma) / (gamma T), plus the
+    # misses of the windows still pending (two frames' worth) when alpha_t was last updated
+    bound = (1 - alpha + gamma) / (gamma * n) + 2 * per_frame / n
+    miss = float(np.mean(scores > unbounded))
+    assert abs(miss - alpha) <= bound
+    assert abs(miss - alpha) < 0.01  # in fact within a point (the clipped form is 3.5 points off)
+    assert float(np.mean(scores > clipped)) > alpha + 0.02  # the clipped form under-covers this stream
+
+
 # -------------------------------------------------------------------------- coverage under shift
 def test_aci_keeps_coverage_when_the_noise_doubles(shifted_stream):
     train, val, test = shifted_stream

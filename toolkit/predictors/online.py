@@ -208,6 +208,7 @@ def delayed_aci_thresholds(
     coverage: float,
     gamma: float,
     window: int | None = None,
+    unbounded: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-step ACI thresholds of a stream of windows with delayed feedback.
 
@@ -227,11 +228,22 @@ def delayed_aci_thresholds(
         Scores known at once per step (see :func:`initial_known_scores`);
         each arriving test score replaces the oldest (MAPIE's ``update``).
         ``None``: every calibration score.
+    unbounded : bool
+        Gibbs & Candes' update as they state it: ``alpha_t`` is not clipped to
+        ``[0, 1]``, and a level finer than the known scores resolve (``alpha_t``
+        below ``1 / (n_known + 1)``, negative ones included) gives the whole
+        plane (threshold ``inf``). Then the long-run miss rate is within
+        ``(1 + gamma) / (gamma T)`` of ``alpha`` whatever the scores, which
+        the default does not promise: there, a miss at ``alpha_t = 0`` (the
+        largest known score) leaves ``alpha_t`` at 0 and is never made up
+        for. Default ``False``: every region finite, as the forecasts need
+        (an infinite covariance has no density); ``bench/aci_bounds.py``
+        measures what the bound costs.
 
     Returns
     -------
     thresholds : ndarray, shape (n, horizon)
-        The threshold each window was forecast with.
+        The threshold each window was forecast with (``inf`` only with ``unbounded``).
     alphas : ndarray, shape (n, horizon)
         The level ``alpha_t`` each window was forecast with.
     """
@@ -256,7 +268,10 @@ def delayed_aci_thresholds(
         # release the feedback that has arrived by now: earlier files entirely, this file up to now
         while pending and (pending[0][0] < rank or (pending[0][0] == rank and pending[0][1] <= now)):
             _, _, _, j = heapq.heappop(pending)
-            alpha_t = aci_update(alpha_t, scores[j] > thresholds[j], alpha, gamma)
+            if unbounded:
+                alpha_t = alpha_t + gamma * (alpha - (scores[j] > thresholds[j]))
+            else:
+                alpha_t = aci_update(alpha_t, scores[j] > thresholds[j], alpha, gamma)
             for h in range(horizon):
                 new = float(scores[j, h])
                 bisect.insort(known[h], new)
@@ -264,7 +279,8 @@ def delayed_aci_thresholds(
                 if len(arrivals[h]) > size:  # the oldest known score leaves
                     old = arrivals[h].popleft()
                     del known[h][bisect.bisect_left(known[h], old)]
-        current = np.array([_known_quantile(known[h], float(alpha_t[h])) for h in range(horizon)])
+        current = np.array([_known_quantile(known[h], float(alpha_t[h]), whole_plane=unbounded)
+                            for h in range(horizon)])
         for p in range(position, group_end):
             i = order[p]
             thresholds[i] = current
@@ -316,10 +332,11 @@ def initial_known_scores(
     return [sorted(c) for c in columns], [collections.deque(c) for c in columns]
 
 
-def _known_quantile(known: list[float], alpha_t: float) -> float:
-    """:func:`conformal_quantile` of a sorted list (the same order statistic), its largest value for ``inf``."""
+def _known_quantile(known: list[float], alpha_t: float, *, whole_plane: bool = False) -> float:
+    """:func:`conformal_quantile` of a sorted list (the same order statistic); for ``inf``, its largest value
+    (``inf`` itself with ``whole_plane``)."""
     n = len(known)
     rank = np.ceil((1 - alpha_t) * (n + 1))
     if rank / n > 1.0:
-        return known[-1]
+        return math.inf if whole_plane else known[-1]
     return known[max(int(rank), 1) - 1]
