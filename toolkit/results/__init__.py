@@ -6,5 +6,6 @@
 - :mod:`~toolkit.results.bootstrap` — intervals that resample pedestrians, paired differences.
 - :mod:`~toolkit.results.step_rows` — per-step rows of the step curves, with intervals.
 - :mod:`~toolkit.results.leaderboard` — the one row builder, its declared columns, CSV files.
-- :mod:`~toolkit.results.aggregate` — results to rows: seeds, means over datasets, strata, baselines.
+- :mod:`~toolkit.results.aggregate` — results to rows: seeds, means over datasets, strata, baselines, kept rows.
+- :mod:`~toolkit.results.reference` — the reference bundle: built-in predictors' rows and pedestrian sums.
 """

@@ -32,6 +32,16 @@ gets no row; ``dataset="mean"`` rows of a stratum need it on every dataset.
 For a partition of the windows the strata's ``n_windows`` sum to the whole
 and their means, weighted by ``n_windows``, give the whole's mean (for the
 metrics that are means of per-window values).
+
+Rows kept from earlier
+----------------------
+Rows computed by an earlier run (the reference bundle,
+:mod:`toolkit.results.reference`) join a leaderboard as :class:`KeptRow`:
+the row as it was made, the seeds' values and, instead of per-window
+values, each metric's :class:`~toolkit.results.bootstrap.PedestrianSums`.
+:func:`kept_rows` makes them from scored jobs; :func:`aggregate_jobs` places
+them before the rows it computes, and their means over datasets, intervals
+and paired differences are exactly those of the per-window values.
 """
 
 from __future__ import annotations
@@ -47,10 +57,12 @@ import numpy as np
 from toolkit.data.datasets import MEAN_DATASET
 from toolkit.metrics.table import HEADLINE_KEYS, LEADERBOARD_METRICS, MetricSpec, metric_spec
 from toolkit.results.bootstrap import (
+    PedestrianSums,
     bootstrap_interval,
     check_resamples,
     mean_over_parts_interval,
     paired_difference,
+    pedestrian_sums,
 )
 from toolkit.results.leaderboard import MetricSummary, RowValues, leaderboard_row
 from toolkit.results.result import FACTS, JobResult
@@ -61,8 +73,15 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "AggregateOptions", "GroupValues", "aggregate_jobs", "job_row", "step_table", "baseline_rows",
-    "step_table_columns", "baseline_columns",
+    "step_table_columns", "baseline_columns", "KeptRow", "KeptRows", "kept_rows", "metric_value", "PAIRED_KEYS",
+    "SUMMED_KEYS",
 ]
+
+#: The metrics of paired differences to a baseline (:func:`baseline_rows`): ADE, FDE, CS_x, CS_y and the other
+#: headline metrics.
+PAIRED_KEYS = ["ade", "fde", "cs_x", "cs_y"] + [k for k in HEADLINE_KEYS if k not in ("ade", "fde")]
+#: The metrics whose pedestrian sums a kept row holds: those of the paired differences and the path coverage.
+SUMMED_KEYS = PAIRED_KEYS + ["coverage_path_95"]
 
 
 @dataclass
@@ -124,6 +143,42 @@ class _Group:
     row: RowValues
     values: GroupValues | None
     per_seed: dict[int, dict[str, float | None]]
+
+
+@dataclass
+class KeptRow:
+    """A row of one dataset made by an earlier run, with what its means, intervals and differences need.
+
+    Attributes
+    ----------
+    row : RowValues
+        The row as :func:`aggregate_jobs` made it.
+    values : GroupValues
+        ``agents``: the pedestrians, sorted; ``values``: metric key (of
+        :data:`SUMMED_KEYS`) to its :class:`~toolkit.results.bootstrap.PedestrianSums`;
+        no step curves.
+    per_seed : dict
+        Seed to the metric values of that seed's job.
+    steps : list of dict
+        Its per-step rows (:func:`step_table`).
+    """
+
+    row: RowValues
+    values: GroupValues
+    per_seed: dict[int, dict[str, float | None]]
+    steps: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def key(self) -> tuple:
+        labels = self.row.labels
+        return (labels["dataset"], labels["protocol"], labels["predictor"], _tag_json(_row_tags(self.row)))
+
+
+def metric_value(spec: MetricSpec, values: np.ndarray | PedestrianSums) -> float:
+    """The metric over windows from per-window values or their pedestrian sums (:meth:`MetricSpec.aggregate`)."""
+    if isinstance(values, PedestrianSums):
+        return float(spec.reduce(values.mean)) if spec.reduce is not None else float(values.mean)
+    return spec.aggregate(values)
 
 
 def _missing(v: Any) -> bool:
@@ -270,10 +325,62 @@ def job_row(job: JobResult) -> dict[str, Any]:
     return leaderboard_row(_summarise([job], AggregateOptions(n_resamples=0)).row)
 
 
+@dataclass
+class KeptRows:
+    """The rows of an earlier run to keep: per dataset (:class:`KeptRow`) and their means over datasets.
+
+    Attributes
+    ----------
+    cells : list of KeptRow
+    means : list of (list of str, RowValues)
+        Each ``dataset="mean"`` row with the datasets it averages, in order.
+    """
+
+    cells: list[KeptRow] = field(default_factory=list)
+    means: list[tuple[list[str], RowValues]] = field(default_factory=list)
+
+
+def kept_rows(jobs: list[JobResult], options: AggregateOptions | None = None) -> KeptRows:
+    """The rows of scored jobs (per dataset, over seeds, no strata) as :class:`KeptRow`, and their means.
+
+    Means over datasets are formed per protocol, over the datasets of that
+    protocol's jobs (in their order). Groups without a successful job are
+    left out of the cells. Only the metrics of :data:`SUMMED_KEYS` keep
+    their pedestrian sums (the others: their rows' values and intervals);
+    arrays several metrics share (one coverage curve) give one shared
+    :class:`PedestrianSums`.
+    """
+    options = options or AggregateOptions()
+    by_protocol: dict[str, dict[tuple, list[JobResult]]] = {}
+    for job in jobs:
+        by_protocol.setdefault(job.protocol, {}).setdefault(_group_key(job), []).append(job)
+    out = KeptRows()
+    for members in by_protocol.values():
+        groups = [_summarise_or_fail(m, options) for m in members.values()]
+        datasets = list(dict.fromkeys(g.row.labels["dataset"] for g in groups))
+        out.means += [(datasets, r) for r in _mean_rows(groups, options)]
+        out.cells += [_kept(g, options) for g in groups if g.values is not None]
+    return out
+
+
+def _kept(g: _Group, options: AggregateOptions) -> KeptRow:
+    shared: dict[int, PedestrianSums] = {}
+    sums = {}
+    for k, v in g.values.values.items():
+        if k in SUMMED_KEYS and id(v) not in shared and len(v):
+            shared[id(v)] = pedestrian_sums(v, g.values.agents)
+        if id(v) in shared:
+            sums[k] = shared[id(v)]
+    labels = np.unique(g.values.agents)
+    steps = step_table({g.key: g.values}, options)
+    return KeptRow(g.row, GroupValues(labels, sums, {}, dt=g.values.dt), g.per_seed, steps)
+
+
 def aggregate_jobs(
-    jobs: list[JobResult], options: AggregateOptions | None = None
+    jobs: list[JobResult], options: AggregateOptions | None = None, kept: list[KeptRow] | tuple = (),
+    kept_means: list[tuple[list[str], RowValues]] | tuple = (),
 ) -> tuple[list[dict[str, Any]], dict[tuple, GroupValues]]:
-    """Leaderboard rows (per dataset, then ``dataset="mean"``) from scored jobs.
+    """Leaderboard rows (per dataset, then ``dataset="mean"``) from scored jobs and rows kept from earlier.
 
     Parameters
     ----------
@@ -281,6 +388,15 @@ def aggregate_jobs(
         Every job of the grid, in grid order (rows follow the order of each
         group's first job).
     options : AggregateOptions, optional
+    kept : list of KeptRow
+        Rows of an earlier run (made with the same ``options``), placed before
+        the rows computed here; a kept row of a group computed here is left
+        out. Means over datasets take kept and computed rows alike.
+    kept_means : list of (datasets, RowValues)
+        The means over datasets of the earlier run: a mean formed here of kept
+        rows only, over the same datasets in the same order, is that row
+        (the same numbers, and the intervals of the metrics whose sums are
+        not kept); over other datasets, those intervals are empty.
 
     Returns
     -------
@@ -295,15 +411,29 @@ def aggregate_jobs(
     members: dict[tuple, list[JobResult]] = {}
     for job in jobs:
         members.setdefault(_group_key(job), []).append(job)
-    groups = [_summarise_or_fail(g, options) for g in members.values()]
+    computed = [_summarise_or_fail(g, options) for g in members.values()]
+    earlier = [_Group(k.key, k.row, k.values, k.per_seed) for k in kept if k.key not in members]
+    groups = earlier + computed
     strata = [_summarise_or_fail(s, options) for g in members.values() for s in _stratum_members(g)]
     if strata:
         for g in groups:
             g.row.labels[STRATUM] = ALL_WINDOWS
     everything = groups + strata
-    rows = [leaderboard_row(g.row) for g in everything] + [leaderboard_row(r) for r in _mean_rows(everything, options)]
+    means = _mean_rows(everything, options)
+    if kept_means:
+        datasets = list(dict.fromkeys(g.row.labels["dataset"] for g in everything))
+        only_kept = {g.key[1:] for g in earlier} - {g.key[1:] for g in computed}
+        stored = {(r.labels["protocol"], r.labels["predictor"]): r for d, r in kept_means if d == datasets}
+        means = [stored.get((r.labels["protocol"], r.labels["predictor"]), r)
+                 if (r.labels["protocol"], r.labels["predictor"], _tag_json(_row_tags(r))) in only_kept else r
+                 for r in means]
+    rows = [leaderboard_row(g.row) for g in everything] + [leaderboard_row(r) for r in means]
     values = {g.key: g.values for g in groups if g.values is not None}
     return rows, values
+
+
+def _row_tags(row: RowValues) -> dict[str, Any]:
+    return {k: v for k, v in row.labels.items() if k not in ("dataset", "protocol", "predictor")}
 
 
 def _stratum_job(job: JobResult, name: str) -> JobResult:
@@ -435,6 +565,23 @@ def step_table(values: dict[tuple, GroupValues], options: AggregateOptions | Non
     return out
 
 
+def _pedestrians(gv: GroupValues) -> tuple[np.ndarray, np.ndarray]:
+    """The sorted pedestrians of a row and their window counts (from its sums when it has them)."""
+    for v in gv.values.values():
+        if isinstance(v, PedestrianSums):
+            return v.labels, v.sizes
+    labels, sizes = np.unique(gv.agents, return_counts=True)
+    return labels, sizes
+
+
+def _same_windows(a: GroupValues, b: GroupValues) -> bool:
+    """Whether two rows can be paired: the same windows, or (a row given by sums) the same pedestrians' counts."""
+    if not any(isinstance(v, PedestrianSums) for gv in (a, b) for v in gv.values.values()):
+        return bool(np.array_equal(a.agents, b.agents))
+    (la, sa), (lb, sb) = _pedestrians(a), _pedestrians(b)
+    return bool(np.array_equal(la, lb) and np.array_equal(sa, sb))
+
+
 _BASELINE_VALUES = ["metric", "value", "baseline_value", "difference", "lo", "hi", "excludes_zero", "better"]
 
 
@@ -474,13 +621,13 @@ def baseline_rows(
         differ from the baseline's are left out (with a warning).
     """
     options = options or AggregateOptions()
-    metrics = metrics or ["ade", "fde", "cs_x", "cs_y"] + [k for k in HEADLINE_KEYS if k not in ("ade", "fde")]
+    metrics = metrics or PAIRED_KEYS
     out = []
     for (dataset, protocol, predictor, tag), gv in values.items():
         if predictor == baseline or (dataset, protocol, baseline, tag) not in values:
             continue
         bv = values[(dataset, protocol, baseline, tag)]
-        if not np.array_equal(bv.agents, gv.agents):
+        if not _same_windows(gv, bv):
             log.warning("no paired differences of %s to %s on %s: their test windows differ", predictor,
                         baseline, dataset)
             continue
@@ -489,7 +636,7 @@ def baseline_rows(
             a, b = gv.values.get(k), bv.values.get(k)
             if a is None or b is None:
                 continue
-            value, base_value = spec.aggregate(a), spec.aggregate(b)
+            value, base_value = metric_value(spec, a), metric_value(spec, b)
             if options.n_resamples > 0:
                 pd = paired_difference(a, b, gv.agents, options.n_resamples, options.level, options.seed,
                                        spec.reduce)

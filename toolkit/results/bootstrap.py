@@ -25,6 +25,14 @@ percentile interval lies at position ``(1 - level) / 2 * (R - 1)`` of the
 the one or two most extreme resamples, or (``R = 1``) the single resample
 itself, an interval of width zero that declares every difference significant.
 
+The resamples need no more of a metric than its sum over each pedestrian's
+windows, the pedestrians' window counts and the mean over all windows
+(:class:`PedestrianSums`, :func:`pedestrian_sums`): every function here takes
+such sums in place of the per-window values (the labels of ``groups`` are
+then those of the sums) and gives exactly the numbers the per-window values
+give, because they are the very operands of the same matrix products. The
+reference bundle (:mod:`toolkit.results.reference`) keeps them so.
+
 Metrics that are not means (calibration summaries) pass ``statistic``: it
 maps resampled mean curves ``(R, ...)`` to values ``(R,)``
 (:attr:`toolkit.metrics.table.MetricSpec.reduce`).
@@ -72,6 +80,8 @@ __all__ = [
     "bootstrap_interval",
     "paired_difference",
     "mean_over_parts_interval",
+    "PedestrianSums",
+    "pedestrian_sums",
 ]
 
 #: Default number of bootstrap resamples.
@@ -260,6 +270,86 @@ class GroupIndex:
     sizes: np.ndarray
 
 
+@dataclass(frozen=True, eq=False)
+class PedestrianSums:
+    """Per-window values of one metric reduced to what the pedestrian bootstrap needs.
+
+    Attributes
+    ----------
+    labels : ndarray of str, shape (n_groups,)
+        The pedestrians, sorted (as :func:`group_codes` orders them).
+    sizes : ndarray of int32, shape (n_groups,)
+        Windows per pedestrian.
+    sums : ndarray of float64, shape (n_groups, ...)
+        Sum of each pedestrian's per-window values (curves: per level), added
+        in the windows' order as the bootstrap adds them.
+    mean : ndarray of float64, shape (...)
+        The mean over all windows, ``values.mean(axis=0)`` (not the ratio of
+        the sums, which may differ in its last digit).
+    """
+
+    labels: np.ndarray
+    sizes: np.ndarray
+    sums: np.ndarray
+    mean: np.ndarray
+
+    def __post_init__(self) -> None:
+        g = self.labels.shape[0]
+        if self.labels.ndim != 1 or self.sizes.shape != (g,) or self.sums.shape[:1] != (g,):
+            raise ValueError(f"pedestrian sums of mismatched shapes: labels {self.labels.shape}, sizes "
+                             f"{self.sizes.shape}, sums {self.sums.shape}")
+        if self.mean.shape != self.sums.shape[1:]:
+            raise ValueError(f"the mean {self.mean.shape} is not of one window's shape {self.sums.shape[1:]}")
+
+    @property
+    def n_windows(self) -> int:
+        return int(self.sizes.sum())
+
+    def __len__(self) -> int:
+        return self.n_windows
+
+    def same_pedestrians(self, other: PedestrianSums) -> bool:
+        """Whether ``other`` has the same pedestrians with the same window counts."""
+        return bool(np.array_equal(self.labels, other.labels) and np.array_equal(self.sizes, other.sizes))
+
+
+def pedestrian_sums(values: np.ndarray, groups: np.ndarray) -> PedestrianSums:
+    """The :class:`PedestrianSums` of per-window values ``(n, ...)`` of pedestrians ``groups`` ``(n,)`` (n > 0)."""
+    values = _check_values(values, groups)
+    if values.shape[0] == 0:
+        raise ValueError("no pedestrian sums of zero windows")
+    index = group_index(groups)
+    labels = np.unique(np.asarray(groups))
+    sums = _group_sums(values, index).reshape((index.n_groups,) + values.shape[1:])
+    return PedestrianSums(labels, index.sizes.astype(np.int32), sums, np.asarray(values.mean(axis=0)))
+
+
+def _sums_index(sums: PedestrianSums) -> GroupIndex:
+    """The :class:`GroupIndex` of pedestrian sums (no windows: only the group count and sizes are used)."""
+    def compute() -> GroupIndex:
+        sizes = sums.sizes.astype(np.float64)
+        sizes.setflags(write=False)
+        empty = np.zeros(0, dtype=np.intp)
+        return GroupIndex(empty, int(sums.labels.shape[0]), empty, empty, sizes)
+
+    return _INDICES.get((sums,), (), compute)
+
+
+def _index_of(values: Any, groups: np.ndarray | None) -> GroupIndex:
+    return _sums_index(values) if isinstance(values, PedestrianSums) else group_index(groups)
+
+
+def _n_rows(values: Any) -> int:
+    return len(values) if isinstance(values, PedestrianSums) else int(np.asarray(values).shape[0])
+
+
+def _whole_mean(values: Any, groups: np.ndarray | None) -> np.ndarray:
+    """The mean over all windows, as the per-window values give it."""
+    if isinstance(values, PedestrianSums):
+        return values.mean
+    return _check_values(values, groups).mean(axis=0)
+
+
 #: Group indices, resampled window counts and resampled means of the last arrays seen.
 _INDICES = _IdentityMemo(64)
 _DENOMINATORS = _IdentityMemo(64)
@@ -333,12 +423,18 @@ def _group_sums(values: np.ndarray, index: GroupIndex) -> np.ndarray:
     return np.add.reduceat(flat[index.order], index.starts, axis=0)  # every group has at least one window
 
 
-def _resampled_means(values: np.ndarray, index: GroupIndex, counts: np.ndarray) -> np.ndarray:
-    """Resampled means ``(R, ...)`` of ``values`` ``(n, ...)`` (kept while read-only ``values`` lives)."""
+def _resampled_means(values: np.ndarray | PedestrianSums, index: GroupIndex, counts: np.ndarray) -> np.ndarray:
+    """Resampled means ``(R, ...)`` of ``values`` ``(n, ...)`` or of their pedestrian sums (kept while read-only
+    ``values`` lives)."""
     def compute() -> np.ndarray:
-        sums = _group_sums(values, index)
+        if isinstance(values, PedestrianSums):  # the operands the per-window values would give, in their layout
+            shape = values.sums.shape[1:]
+            sums = np.ascontiguousarray(values.sums.reshape(index.n_groups, -1), dtype=np.float64)
+        else:
+            shape = values.shape[1:]
+            sums = _group_sums(values, index)
         denominators = _DENOMINATORS.get((index, counts), (), lambda: counts @ index.sizes)
-        means = ((counts @ sums) / denominators[:, None]).reshape((counts.shape[0],) + values.shape[1:])
+        means = ((counts @ sums) / denominators[:, None]).reshape((counts.shape[0],) + shape)
         means.setflags(write=False)
         return means
 
@@ -374,10 +470,11 @@ def bootstrap_replicates(
     -------
     ndarray, shape (n_resamples, ...)
     """
-    values = _check_values(values, groups)
-    if values.shape[0] == 0:
+    if not isinstance(values, PedestrianSums):
+        values = _check_values(values, groups)
+    if _n_rows(values) == 0:
         raise ValueError("cannot bootstrap zero windows")
-    index = group_index(groups)
+    index = _index_of(values, groups)
     counts = resample_counts(index.n_groups, n_resamples, seed)
     return _apply(statistic, _resampled_means(values, index, counts))
 
@@ -422,13 +519,13 @@ def bootstrap_interval(
         Fewer than :func:`min_resamples` resamples.
     """
     check_resamples(n_resamples, level, "n_resamples")
-    if np.asarray(values).shape[0] == 0:
+    if _n_rows(values) == 0:
         return float("nan"), float("nan")
     reps = bootstrap_replicates(values, groups, n_resamples, seed, statistic)
     if reps.ndim != 1:
         raise ValueError(f"the statistic must give one value per resample, got shape {reps.shape}")
     if estimate is None:
-        estimate = float(_apply(statistic, _check_values(values, groups).mean(axis=0)[None])[0])
+        estimate = float(_apply(statistic, _whole_mean(values, groups)[None])[0])
     return percentile_interval(reps, level, estimate)
 
 
@@ -461,6 +558,8 @@ def paired_difference(
         ``diff``.
     """
     check_resamples(n_resamples, level, "n_resamples")
+    if isinstance(values_a, PedestrianSums) or isinstance(values_b, PedestrianSums):
+        return _paired_sums(values_a, values_b, groups, n_resamples, level, seed, statistic)
     a = _check_values(values_a, groups, "values_a")
     b = _check_values(values_b, groups, "values_b")
     if a.shape != b.shape:
@@ -469,6 +568,21 @@ def paired_difference(
         return PairedDifference(float("nan"), float("nan"), float("nan"))
     diff = float(_apply(statistic, a.mean(axis=0)[None])[0] - _apply(statistic, b.mean(axis=0)[None])[0])
     index = group_index(groups)
+    counts = resample_counts(index.n_groups, n_resamples, seed)
+    reps = _apply(statistic, _resampled_means(a, index, counts)) - _apply(statistic, _resampled_means(b, index, counts))
+    lo, hi = percentile_interval(reps, level, diff)
+    return PairedDifference(diff, lo, hi)
+
+
+def _paired_sums(values_a: Any, values_b: Any, groups: np.ndarray | None, n_resamples: int, level: float,
+                 seed: int, statistic: Callable[[np.ndarray], np.ndarray] | None) -> PairedDifference:
+    """:func:`paired_difference` where either side (or both) is given by its pedestrian sums."""
+    a = values_a if isinstance(values_a, PedestrianSums) else pedestrian_sums(values_a, groups)
+    b = values_b if isinstance(values_b, PedestrianSums) else pedestrian_sums(values_b, groups)
+    if a.sums.shape != b.sums.shape or not a.same_pedestrians(b):
+        raise ValueError("paired values must be of the same pedestrians with the same window counts")
+    diff = float(_apply(statistic, a.mean[None])[0] - _apply(statistic, b.mean[None])[0])
+    index = _sums_index(a)
     counts = resample_counts(index.n_groups, n_resamples, seed)
     reps = _apply(statistic, _resampled_means(a, index, counts)) - _apply(statistic, _resampled_means(b, index, counts))
     lo, hi = percentile_interval(reps, level, diff)
@@ -514,5 +628,5 @@ def mean_over_parts_interval(
             raise ValueError(f"the statistic must give one value per resample, got shape {reps.shape}")
         total += reps
     if estimate is None:
-        estimate = float(np.mean([_apply(statistic, _check_values(v, g).mean(axis=0)[None])[0] for v, g in parts]))
+        estimate = float(np.mean([_apply(statistic, _whole_mean(v, g)[None])[0] for v, g in parts]))
     return percentile_interval(total / len(parts), level, estimate)

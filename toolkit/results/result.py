@@ -158,6 +158,8 @@ FACTS: tuple[Fact, ...] = (
          "forecast", "bool", over_datasets="any", default=False),
     Fact("forecast_cached", "whether the forecast was read from the forecast cache (only scored: no fit, no "
          "predict) rather than computed", "bool", over_seeds="all", over_datasets="all", default=False),
+    Fact("source", "where the row was made: computed (by this run) or reference (kept in the reference bundle "
+         "shipped with the toolkit, toolkit.results.reference)", default="computed"),
     Fact("status", "ok or failed", over_seeds="status", stored="record"),
     Fact("error", "why the job failed, in one line", over_seeds="errors", stored="record"),
     Fact("params", "the predictor's hyper-parameters", "json"),

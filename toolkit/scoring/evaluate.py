@@ -62,6 +62,9 @@ class EvalResult:
         The forecast was read from the forecast cache
         (:mod:`toolkit.scoring.forecast_cache`): no fit, no predict (their
         clocks are NaN; ``params`` and ``fit_info`` are those stored with it).
+    source : str
+        Where its leaderboard row is made: ``"computed"`` (here; the rows of
+        the reference bundle say ``"reference"``, :mod:`toolkit.results.reference`).
     """
 
     dataset: str
@@ -82,6 +85,7 @@ class EvalResult:
     probabilistic: bool = False
     sample_kind: str | None = None
     forecast_cached: bool = False
+    source: str = "computed"
     status: str = "ok"
     error: str = ""
     forecast: Forecast | None = None
