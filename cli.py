@@ -341,6 +341,13 @@ WindowFormat = Annotated[WindowFormatName, typer.Option(
 SyntheticDir = Annotated[Path, typer.Argument(help="Directory to write (ETH/UCY layout and file names).")]
 Agents = Annotated[int, typer.Option(help="Walkers per file.")]
 Steps = Annotated[int, typer.Option(help="Steps per walker.")]
+Reference = Annotated[bool, typer.Option(
+    "--reference", help="Place the rows computed now in the reference leaderboard shipped with the toolkit: every "
+    "other built-in predictor's rows on this protocol and these datasets come from its bundle (column "
+    "source=reference), refused when the windows, data or settings are not the bundle's.")]
+ReferenceBundlePath = Annotated[Path | None, typer.Option(
+    "--reference-bundle", help="A reference bundle made by bench/reference.py instead of the shipped one "
+    "(implies --reference).")]
 ForceData = Annotated[bool, typer.Option("--force", help="Replace data files of these names already in the directory.")]
 
 
@@ -380,6 +387,29 @@ def _report_failures(rows: list[dict], *, with_protocol: bool = False) -> None:
                     err=True)
     if failed:
         raise typer.Exit(code=1)
+
+
+def _reference_bundle(reference: bool, path: Path | None):
+    """The reference bundle asked for (``--reference``: the shipped one), or ``None``."""
+    if not reference and path is None:
+        return None
+    from toolkit.experiments.reference import load_reference
+
+    return load_reference(path)
+
+
+def _reference_note(result: Any, *, err: bool) -> None:
+    """One line on the rows taken from the reference bundle and the built-in predictors it lacks."""
+    ref = result.reference
+    if ref is None:
+        return
+    held = list(dict.fromkeys(k.row.labels["predictor"] for k in ref.kept))
+    recipe = (ref.bundle.manifest.get("recipe") or {}).get("name", "paper")
+    line = (f"reference rows (source=reference) of {len(held)} predictor(s) at the {recipe} recipe from "
+            f"{ref.bundle.path}")
+    if ref.lacking:
+        line += f"; the bundle lacks {len(ref.lacking)} built-in(s): {', '.join(ref.lacking)}"
+    typer.echo(terminal_lines(line), err=err)
 
 
 def _with_every_predictor(argv: list[str]) -> str:
@@ -446,6 +476,8 @@ def compare(
     verbose: Verbose = False,
     predictions: PredictionsOption = None,
     windows: WindowRule = "sgan",
+    reference: Reference = False,
+    reference_bundle: ReferenceBundlePath = None,
 ) -> None:
     """Evaluate predictors on datasets under one protocol; print tables and write the leaderboard CSV."""
     from toolkit.experiments import options
@@ -475,8 +507,10 @@ def compare(
     html = check_out_file(html, "--html", (".html", ".htm")) if html else None
     _setup(verbose, quiet, plugin)
     config = options.with_recalibration(config, recalibrate)
+    bundle = _reference_bundle(reference, reference_bundle)
     if dry_run:
-        plan = plan_grid([config], out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force)
+        plan = plan_grid([config], out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force,
+                         reference=bundle)
         typer.echo(plan.describe())
         return
     shown: set[tuple[str, str]] = set()
@@ -485,9 +519,9 @@ def compare(
         typer.echo(render_leaderboard(rows, dataclasses.replace(view, legend=False)) + "\n")
         shown.update((r["dataset"], r["protocol"]) for r in rows)
 
-    early = _tables_while_running(view)
+    early = _tables_while_running(view) and bundle is None  # an early table would lack the bundle's rows
     result = run_compare(config, out=out, baseline=baseline, aggregate=aggregate, run=run, by=strata, force=force,
-                         on_table=show_table if early else None)
+                         on_table=show_table if early else None, reference=bundle)
     rest = [r for r in result.rows if (r["dataset"], r["protocol"]) not in shown]
     typer.echo(render_leaderboard(rest, view) if rest else "")
     if baseline and view.fmt == "table":
@@ -504,7 +538,8 @@ def compare(
                                            progress=None if quiet else _figure_progress())
         typer.echo(f"report: {terminal_text(written)}", err=view.fmt != "table")
     typer.echo(terminal_lines(result.summary.describe()), err=view.fmt != "table")
-    if EVERY_PREDICTOR not in parse_list(predictors):
+    _reference_note(result, err=view.fmt != "table")
+    if bundle is None and EVERY_PREDICTOR not in parse_list(predictors):
         typer.echo(f"every registered predictor: {terminal_text(_with_every_predictor(sys.argv))}",
                    err=view.fmt != "table")
     _report_failures(result.rows)
@@ -563,12 +598,17 @@ def score(
     quiet: Quiet = False,
     verbose: Verbose = False,
     windows: WindowRule = "sgan",
+    reference: Reference = False,
+    reference_bundle: ReferenceBundlePath = None,
+    baseline: Baseline = None,
+    html: Html = None,
 ) -> None:
     """Score a prediction file for exported test windows with the shared evaluator; write its leaderboard."""
     from toolkit.experiments import options
     from toolkit.experiments.compare import run_compare
     from toolkit.experiments.validation import check_out_file
-    from toolkit.reporting.view import render_leaderboard
+    from toolkit.reporting.report import write_leaderboard_report
+    from toolkit.reporting.view import render_baseline, render_leaderboard
 
     config = options.compare_config(datasets=datasets, protocol=protocol, obs_len=obs_len, pred_len=pred_len,
                                     stride=stride, seeds=[seed], data_dir=data_dir, dt=dt, fps=fps,
@@ -577,11 +617,22 @@ def score(
     aggregate = options.aggregate_options(bootstrap, seed)
     run = options.run_options(jobs=jobs, backend=backend, fresh=fresh, quiet=quiet, verbose=verbose)
     out = check_out_file(out)
+    html = check_out_file(html, "--html", (".html", ".htm")) if html else None
     _setup(verbose, quiet, None)
-    result = run_compare(config, out=out, aggregate=aggregate, run=run, force=force)
-    typer.echo(render_leaderboard(result.rows, options.view_options()))
+    bundle = _reference_bundle(reference, reference_bundle)
+    result = run_compare(config, out=out, aggregate=aggregate, run=run, force=force, baseline=baseline,
+                         reference=bundle)
+    view = options.view_options()
+    typer.echo(render_leaderboard(result.rows, view))
+    if baseline:
+        typer.echo("")
+        typer.echo(render_baseline(result.baseline, width=view.width, color=view.color))
     typer.echo(terminal_lines(f"\nleaderboard written to {out}"))
+    if html:
+        written = write_leaderboard_report(out, html, progress=None if quiet else _figure_progress())
+        typer.echo(f"report: {terminal_text(written)}")
     typer.echo(terminal_lines(result.summary.describe()))
+    _reference_note(result, err=False)
     _report_failures(result.rows)
 
 

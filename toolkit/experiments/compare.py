@@ -38,6 +38,7 @@ from toolkit.errors import ConfigError, DataError, did_you_mean
 from toolkit.experiments.config import CompareConfig
 from toolkit.experiments.dataset_choices import choice_settings, dataset_choices, job_dt, source_inputs
 from toolkit.experiments.prediction_jobs import prediction_jobs
+from toolkit.experiments.reference import ReferenceRows, reference_rows
 from toolkit.experiments.validation import check_spares_inputs
 from toolkit.plugin_code import plugin_code
 from toolkit.predictors.recalibration import METHODS
@@ -54,6 +55,7 @@ from toolkit.results.aggregate import (
 )
 from toolkit.results.layout import RunDirectory
 from toolkit.results.leaderboard import leaderboard_columns, write_csv
+from toolkit.results.reference import ReferenceBundle
 from toolkit.results.result import JobResult
 from toolkit.results.store import ResultStore
 from toolkit.runs.jobs import JobSpec, job_key
@@ -121,6 +123,7 @@ class CompareOutput:
     columns: list[str]
     paths: RunDirectory
     seconds: dict[str, float] = field(default_factory=dict)
+    reference: ReferenceRows | None = None
 
 
 def failed_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -270,15 +273,24 @@ def check_rows_kept(paths: RunDirectory, specs: list[JobSpec], *, force: bool = 
 
 
 def _planned_jobs(configs: list[CompareConfig], run: RunOptions, aggregate: AggregateOptions | None,
-                  baseline: str | None) -> list[JobSpec]:
-    """The jobs of a grid, every name, option and data file checked (what a run does before any job starts)."""
+                  baseline: str | None, reference: ReferenceBundle | None = None,
+                  ) -> tuple[list[JobSpec], ReferenceRows | None]:
+    """The jobs of a grid, every name, option and data file checked (what a run does before any job starts),
+    and, with a reference bundle, the bundle's rows it shows (checked against the run's windows)."""
     specs = [s for c in configs for s in build_jobs(c, neighbours=run.backend == "inline")]
     if aggregate is not None and aggregate.n_resamples < 0:
         raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
     run.check()
-    if baseline is not None and baseline not in {s.predictor for s in specs}:
-        raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared")
-    return specs
+    kept = None
+    if reference is not None:
+        if len(configs) != 1:
+            raise ConfigError("--reference places the rows of one protocol: give one configuration")
+        kept = reference_rows(configs[0], reference, aggregate, {s.predictor for s in specs})
+    known = {s.predictor for s in specs} | {k.row.labels["predictor"] for k in (kept.kept if kept else [])}
+    if baseline is not None and baseline not in known:
+        raise ConfigError(f"--baseline {baseline!r} is not among the predictors compared"
+                          + (" nor in the reference bundle" if kept else ""))
+    return specs, kept
 
 
 @dataclass(frozen=True)
@@ -310,14 +322,15 @@ class GridPlan:
 def plan_grid(
     configs: list[CompareConfig], *, out: str | Path, run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
-    force: bool = False,
+    force: bool = False, reference: ReferenceBundle | None = None,
 ) -> GridPlan:
     """Check a grid as :func:`run_grid` would, up to the moment its first job would start, and run nothing.
 
     Every name, option and data file is checked and the jobs are planned
     (the data is read); a leaderboard at ``out`` that the run would refuse to
-    replace is refused the same way (:func:`check_rows_kept`). Nothing is
-    written. The parameters are those of :func:`run_grid`.
+    replace is refused the same way (:func:`check_rows_kept`), and so is a
+    reference bundle whose windows are not the run's. Nothing is written.
+    The parameters are those of :func:`run_grid`.
 
     Raises
     ------
@@ -325,7 +338,10 @@ def plan_grid(
         As :func:`run_grid` would, before any job.
     """
     check_by(by)
-    specs = _planned_jobs(configs, run or RunOptions(), aggregate, baseline)
+    if reference is not None and by:
+        raise ConfigError("--by cannot be used with --reference: the bundle holds rows over all test windows, "
+                          "not per stratum")
+    specs, _ = _planned_jobs(configs, run or RunOptions(), aggregate, baseline, reference)
     paths = RunDirectory(out)
     check_rows_kept(paths, specs, force=force)
     store = ResultStore(paths.store)
@@ -348,10 +364,11 @@ def run_compare(
     config: CompareConfig, *, out: str | Path, run: RunOptions | None = None,
     aggregate: AggregateOptions | None = None, baseline: str | None = None, by: tuple[str, ...] | str = (),
     force: bool = False, on_table: Callable[[list[dict[str, Any]]], None] | None = None,
+    reference: ReferenceBundle | None = None,
 ) -> CompareOutput:
     """Run the grid of one configuration; see :func:`run_grid` for the options and files written."""
     return run_grid([config], out=out, run=run, aggregate=aggregate, baseline=baseline, by=by, force=force,
-                    on_table=on_table)
+                    on_table=on_table, reference=reference)
 
 
 def _table_key(dataset: str, protocol: str, tags: dict[str, Any]) -> tuple[str, str, str]:
@@ -409,6 +426,7 @@ def run_grid(
     by: tuple[str, ...] | str = (),
     force: bool = False,
     on_table: Callable[[list[dict[str, Any]]], None] | None = None,
+    reference: ReferenceBundle | None = None,
 ) -> CompareOutput:
     """Run the jobs of one or more configurations as one grid, then write the leaderboard files.
 
@@ -448,8 +466,18 @@ def run_grid(
         and tags) as soon as all its jobs have a result, while the others
         run: the final rows' values without their bootstrap intervals (see
         :func:`_tables_as_they_complete`).
+    reference : ReferenceBundle, optional
+        Show the bundle's rows of every predictor this run does not compute
+        (protocol and datasets of the one configuration), marked
+        ``source=reference``, with their means over datasets and paired
+        differences; refused in one line before any job runs when the
+        bundle's windows, data or bootstrap settings are not the run's
+        (:mod:`toolkit.experiments.reference`).
     """
     by = check_by(by)
+    if reference is not None and by:
+        raise ConfigError("--by cannot be used with --reference: the bundle holds rows over all test windows, "
+                          "not per stratum")
     cut = sorted({c.windows for c in configs if c.windows == "cvm"})
     if by and cut:
         raise ConfigError(f"--by needs whole test futures; the {cut[0]!r} windows cut some short "
@@ -459,7 +487,7 @@ def run_grid(
     if aggregate is not None and aggregate.n_resamples < 0:
         raise ConfigError(f"--bootstrap must be >= 0, got {aggregate.n_resamples}")
     t0 = time.perf_counter()
-    specs = _planned_jobs(configs, run, aggregate, baseline)
+    specs, kept = _planned_jobs(configs, run, aggregate, baseline, reference)
     if on_table is not None:
         run = _tables_as_they_complete(specs, run, by, aggregate, on_table)
     seconds = {"plan": time.perf_counter() - t0}
@@ -476,16 +504,18 @@ def run_grid(
         t0 = time.perf_counter()
         summary = run_jobs(specs, paths, run, executor=EXECUTOR)
         t1 = time.perf_counter()
-        rows, values = aggregate_jobs(stratified_jobs(summary.records, by), aggregate)
+        earlier = kept.kept if kept is not None else []
+        rows, values = aggregate_jobs(stratified_jobs(summary.records, by), aggregate, kept=earlier,
+                                      kept_means=kept.means if kept is not None else ())
         paths.write_manifest([job_key(s) for s in specs])
         tags = list(dict.fromkeys(k for c in configs for k in c.tags))
         columns = leaderboard_columns(tags + ([STRATUM] if by else []))
         write_csv(rows, paths.leaderboard, columns)
-        steps = step_table(values, aggregate)
+        steps = [r for k in earlier for r in k.steps] + step_table(values, aggregate)
         write_csv(steps, paths.steps, step_table_columns(tags))
         base: list[dict[str, Any]] = []
         if baseline is not None:
             base = baseline_rows(values, baseline, options=aggregate)
             write_csv(base, paths.baseline, baseline_columns(tags))
         seconds.update(jobs=t1 - t0, aggregate=time.perf_counter() - t1)
-    return CompareOutput(rows, steps, base, summary, columns, paths, seconds)
+    return CompareOutput(rows, steps, base, summary, columns, paths, seconds, kept)
