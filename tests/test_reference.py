@@ -222,3 +222,49 @@ def test_cell_differences_name_what_changed(made):
     metrics = {**cell.row.metrics, "fde": replace(cell.row.metrics["fde"], hi=cell.row.metrics["fde"].hi + 1e-9)}
     other = replace(cell, row=replace(cell.row, metrics=metrics), values=replace(cell.values, values=values))
     assert cell_differences(cell, other) == ["fde", "ade (sums)"]
+
+
+def _scored_job(rng, dataset: str, predictor: str, agents: np.ndarray):
+    from toolkit.forecast import Forecast
+    from toolkit.metrics.steps import step_curves
+    from toolkit.results.result import make_result
+    from toolkit.scoring.evaluate import score_forecast
+
+    n = len(agents)
+    mean = rng.normal(size=(n, 3, 2))
+    forecast = Forecast(mean=mean, cov=np.broadcast_to(np.eye(2) * rng.uniform(0.1, 1.0), (n, 3, 2, 2)).copy())
+    truth = mean + rng.normal(size=(n, 3, 2)) * 0.6
+    values = {k: v for k, v in score_forecast(forecast, truth).items() if v is not None}
+    steps = {k: v for k, v in step_curves(forecast, truth).items() if v is not None}
+    return make_result(dataset, "within", predictor, seed=0, agents=agents, values=values, step_curves=steps,
+                       n_windows=n, fit_seconds=1.0, predict_seconds=0.5, params={}, fit_info={},
+                       probabilistic=True, leaky=False, toolkit_version="t", created_at="2020")
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None)
+@given(st.lists(st.tuples(st.integers(1, 8), st.integers(1, 25)), min_size=1, max_size=3), st.integers(0, 2**16))
+def test_rows_means_and_differences_from_a_written_bundle_equal_a_full_aggregation(tmp_path_factory, shapes, seed):
+    """Random pedestrians and window counts on 1-3 datasets: kept rows (written and read back) give the numbers."""
+    from toolkit.results.aggregate import aggregate_jobs, baseline_rows
+
+    rng = np.random.default_rng(seed)
+    options = AggregateOptions(n_resamples=50, seed=seed % 7)
+    jobs_a, jobs_b = [], []
+    for i, (n_peds, n) in enumerate(shapes):
+        agents = np.sort(rng.integers(0, n_peds, n)).astype(str)
+        jobs_a.append(_scored_job(rng, f"d{i}", "a", agents))
+        jobs_b.append(_scored_job(rng, f"d{i}", "b", agents))
+    full_rows, full_values = aggregate_jobs([j for pair in zip(jobs_a, jobs_b) for j in pair], options)
+    manifest = {"bootstrap": {"n_resamples": options.n_resamples, "level": options.level, "seed": options.seed}}
+    path = write_bundle(tmp_path_factory.mktemp("bundle") / "b.zip", kept_rows(jobs_a, options), manifest)
+    bundle = read_bundle(path)
+    rows, values = aggregate_jobs(jobs_b, options, kept=bundle.cells, kept_means=bundle.means)
+    by_key = {(r["dataset"], r["predictor"]): r for r in rows}
+    for r in full_rows:
+        ours = by_key[(r["dataset"], r["predictor"])]
+        assert {k: v for k, v in ours.items() if k != "source"} == {k: v for k, v in r.items() if k != "source"}
+        assert ours["source"] == ("reference" if r["predictor"] == "a" else "computed")
+    for baseline in ("a", "b"):  # a new row against a kept one, and a kept one against the new
+        assert baseline_rows(values, baseline, options=options) == baseline_rows(full_values, baseline,
+                                                                                  options=options)

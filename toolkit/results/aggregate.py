@@ -638,7 +638,9 @@ def baseline_rows(
                 continue
             value, base_value = metric_value(spec, a), metric_value(spec, b)
             if options.n_resamples > 0:
-                pd = paired_difference(a, b, gv.agents, options.n_resamples, options.level, options.seed,
+                # the pedestrians of the side given by per-window values (a kept row's are its sorted labels)
+                groups = bv.agents if isinstance(a, PedestrianSums) else gv.agents
+                pd = paired_difference(a, b, groups, options.n_resamples, options.level, options.seed,
                                        spec.reduce)
                 diff, lo, hi, excludes = pd.diff, pd.lo, pd.hi, bool(pd.excludes_zero)
             else:  # no resamples: the difference without an interval
