@@ -193,6 +193,20 @@ def test_mean_rows_only_for_predictors_that_succeeded_on_every_dataset() -> None
     assert json.loads(mean["fit_info"]) == {"eth": {"d": "eth"}, "zara1": {"d": "zara1"}}
 
 
+def test_each_protocol_of_a_grid_has_its_mean_rows_over_its_own_datasets() -> None:
+    """One grid of ``loo`` on three scenes and ``within`` on two: a mean row for each, over its own datasets."""
+    rng = np.random.default_rng(9)
+    jobs = [make_result(d, protocol, "p", n_windows=60, fit_seconds=1.0, predict_seconds=1.0, agents=PEDESTRIANS,
+                        values={"ade": rng.uniform(size=60)}, created_at="2020")
+            for protocol, scenes in (("loo", ("eth", "hotel", "zara1")), ("within", ("eth", "zara1")))
+            for d in scenes]
+    rows = {(r["protocol"], r["dataset"]): r for r in aggregate_jobs(jobs, AggregateOptions(n_resamples=0))[0]}
+    for protocol, scenes in (("loo", ("eth", "hotel", "zara1")), ("within", ("eth", "zara1"))):
+        mean = rows[(protocol, "mean")]
+        assert mean["ade"] == pytest.approx(np.mean([rows[(protocol, d)]["ade"] for d in scenes]))
+        assert mean["n_windows"] == 60 * len(scenes)
+
+
 def test_mean_row_seed_spread_is_that_of_the_per_seed_means_over_datasets() -> None:
     rng = np.random.default_rng(8)
     jobs = [ade_job(rng.uniform(size=60), PEDESTRIANS, dataset=d, seed=s) for d in ("eth", "zara1") for s in (0, 1)]

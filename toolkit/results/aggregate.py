@@ -472,15 +472,18 @@ def _mean_seed_std(members: list[_Group], key: str) -> float | None:
 
 
 def _mean_rows(groups: list[_Group], options: AggregateOptions) -> list[RowValues]:
-    """Rows with ``dataset="mean"``: predictors (and tags) that succeeded on every dataset of the run."""
-    datasets = list(dict.fromkeys(g.row.labels["dataset"] for g in groups))
+    """Rows with ``dataset="mean"``: predictors (and tags) that succeeded on every dataset of their protocol and
+    tags in the run (a grid of ``loo`` on five scenes and ``within`` on three has means over five and over three)."""
+    datasets: dict[tuple, dict[str, None]] = {}
     by: dict[tuple, list[_Group]] = {}
     for g in groups:
         _, protocol, predictor, tag = g.key
+        datasets.setdefault((protocol, tag), {})[g.row.labels["dataset"]] = None
         by.setdefault((protocol, predictor, tag), []).append(g)
     out = []
-    for members in by.values():
-        if len(members) != len(datasets) or any(m.row.facts["status"] != "ok" for m in members):
+    for (protocol, _, tag), members in by.items():
+        if (len(members) != len(datasets[(protocol, tag)])
+                or any(m.row.facts["status"] != "ok" for m in members)):
             continue
         try:
             out.append(_mean_row(members, options))
