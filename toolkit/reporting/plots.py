@@ -196,7 +196,8 @@ MAX_LINES = 8
 
 
 def _facets(labels: Sequence[str], styles: dict[str, PredictorStyle]) -> list[tuple[str, list[str]]]:
-    """The labels in one group (``""``) when few, else grouped by family in order of appearance."""
+    """The labels in one group (``""``) when few, else grouped by family in order of appearance; a family of
+    more than :data:`MAX_LINES` is split into near-equal groups named ``"<family> (i/n)"``."""
     labels = list(labels)
     if len(labels) <= MAX_LINES:
         return [("", labels)]
@@ -205,7 +206,17 @@ def _facets(labels: Sequence[str], styles: dict[str, PredictorStyle]) -> list[tu
     for lab in sorted(labels, key=lambda lab: order.index(styles[lab].family) if styles[lab].family in order
                       else len(order)):
         groups.setdefault(styles[lab].family, []).append(lab)
-    return list(groups.items()) if len(groups) > 1 else [("", labels)]
+    if len(groups) == 1:
+        groups = {"": labels}
+    facets: list[tuple[str, list[str]]] = []
+    for family, members in groups.items():
+        parts = -(-len(members) // MAX_LINES)
+        if parts == 1:
+            facets.append((family, members))
+            continue
+        for i, chunk in enumerate(np.array_split(np.arange(len(members)), parts), start=1):
+            facets.append((f"{family} ({i}/{parts})" if family else f"{i}/{parts}", [members[j] for j in chunk]))
+    return facets
 
 
 @dataclass(frozen=True)
