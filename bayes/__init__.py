@@ -2,7 +2,7 @@
 
 One class per architecture (:class:`~bayes.predictors.LSTMPredictor`,
 :class:`~bayes.predictors.CNNPredictor`, :class:`~bayes.predictors.CNNLSTMPredictor`);
-the 24 registered names are the grid of :mod:`bayes.variants`, architecture x
+24 of the registered names are the grid of :mod:`bayes.variants`, architecture x
 mode, declared there once as data: ``lstm``, ``cnn`` and ``cnn-lstm`` (dropout
 off at inference), ``-mc`` (MC dropout: N stochastic passes, their mean and
 covariance), ``-het`` (a Gaussian head, one pass), ``-het-mc`` (the mixture of
@@ -10,7 +10,9 @@ MC-dropout passes of the Gaussian head), ``-ens`` (deep ensembles of
 Gaussian-head networks, :mod:`bayes.ensemble`, mixtures in :mod:`bayes.mixture`),
 ``-la`` and ``-het-la`` (last-layer Laplace approximations, :mod:`bayes.laplace`,
 the optional ``laplace`` extra) and ``-mdn`` (mixture-density heads of K
-whole-path Gaussian modes, :mod:`bayes.mdn`). See :mod:`bayes.models` (architectures),
+whole-path Gaussian modes, :mod:`bayes.mdn`); beside the grid, ``lstm-cvae``
+(:class:`~bayes.predictors.LSTMCVAEPredictor`, a conditional variational
+autoencoder, :mod:`bayes.cvae`). See :mod:`bayes.models` (architectures),
 :mod:`bayes.training` (representation, normalisation, training recipe),
 :mod:`bayes.cache` (model cache) and :mod:`bayes.predictors` (the predictors).
 
@@ -26,6 +28,7 @@ __all__ = [
     "LSTMPredictor",
     "CNNPredictor",
     "CNNLSTMPredictor",
+    "LSTMCVAEPredictor",
     "MIXTURE_SAMPLES",
     "mc_passes",
     "MC_ROWS_PER_CALL",

@@ -23,6 +23,10 @@ name                      forecast
 ``lstm-mdn``, ...         a mixture-density head (:mod:`bayes.mdn`),
                           one pass: ``modes`` whole-path Gaussians with
                           weights, the mixture forecast
+``lstm-cvae``             a conditional VAE (:mod:`bayes.cvae`,
+                          :class:`LSTMCVAEPredictor`, beside the grid):
+                          ``n_samples`` paths from its learned prior
+                          and its decoder's Gaussians, a sample forecast
 ========================  =================================================
 
 A mixture forecast (:mod:`bayes.mixture`) has the mean of the component
@@ -79,6 +83,7 @@ import numpy as np
 import torch
 
 from bayes import cache
+from bayes.cvae import DEFAULT_CVAE_SAMPLES, DEFAULT_LATENT_DIM, TrajectoryCVAE, check_cvae_params, cvae_samples
 from bayes.ensemble import TRAINING_REVISION, Ensemble, train_ensemble
 from bayes.laplace import LastLayerLaplace, hessian_structure, residual_covariance
 from bayes.mdn import DEFAULT_MODES, build_mdn, mdn_forecast
@@ -99,7 +104,7 @@ from bayes.training import (
 )
 from toolkit._io import atomic_write_bytes
 from toolkit.errors import ConfigError
-from toolkit.forecast import Forecast
+from toolkit.forecast import MIN_SAMPLES, Forecast
 from toolkit.predictors.base import BasePredictor
 from toolkit.predictors.devices import resolve_device
 from toolkit.speed import SPEED_FLOOR
@@ -110,6 +115,7 @@ __all__ = [
     "LSTMPredictor",
     "CNNPredictor",
     "CNNLSTMPredictor",
+    "LSTMCVAEPredictor",
     "MIXTURE_SAMPLES",
     "mc_passes",
     "MC_ROWS_PER_CALL",
@@ -824,3 +830,108 @@ class CNNLSTMPredictor(NetworkPredictor):
         self.kernel_size = kernel_size
         self.hidden_size = hidden_size
         super().__init__(**common)
+
+
+class LSTMCVAEPredictor(NetworkPredictor):
+    """Conditional variational autoencoder of whole paths on the LSTM encoder (:mod:`bayes.cvae`).
+
+    Its forecast is ``n_samples`` paths per window drawn from the learned
+    prior ``p(z | past)`` and the decoder's Gaussians (a sample forecast).
+    The input representation and its options (``relative``,
+    ``cv_residual``, ``speed_norm``), the training recipe, the model cache
+    and persistence are every network's (:class:`NetworkPredictor`); it
+    takes none of the grid's mode parameters (``mc``, ``gaussian``, ...).
+
+    Parameters
+    ----------
+    hidden_size : int
+        Units of every LSTM and hidden layer (default 64, the ``lstm``'s).
+    latent_dim : int
+        Dimensions of the latent ``z`` (default :data:`bayes.cvae.DEFAULT_LATENT_DIM`, 8).
+    kl_weight : float
+        Weight of ``KL(q || p)`` (default 1: the ELBO itself).
+    variety_k : int
+        1 (default): train the ELBO; K >= 2: train the best-of-K variety
+        loss instead (the best of K prior samples, not the likelihood; see
+        :mod:`bayes.cvae`).
+    n_samples : int
+        Paths drawn per window at prediction (default
+        :data:`bayes.cvae.DEFAULT_CVAE_SAMPLES`, 30, the MC networks'
+        ``mc_samples``). Prediction only: not in the model-cache key.
+
+    Other Parameters
+    ----------------
+    dropout, epochs, batch_size, lr, patience, lr_patience, lr_factor, relative, cv_residual, speed_norm, seed,
+    retrain, cache_dir, device, compile
+        See :class:`NetworkPredictor`; ``dropout`` defaults to 0 under the
+        name ``lstm-cvae`` (the spread is the latent's; dropout noise in
+        training would be learned as spread, as the ``-het`` heads do).
+    """
+
+    arch = "lstm-cvae"
+    model_group = "lstm-cvae"
+    probabilistic = True
+    variant_params = ()
+    quick_params = dict(_QUICK)
+    tiny_params = {**_TINY_COMMON, "hidden_size": 16}
+    #: Parameters of the grid's modes, which a CVAE neither takes nor reports.
+    MODE_PARAMS = ("mc", "gaussian", "ensemble", "laplace", "mdn", "modes", "members", "laplace_hessian",
+                   *sorted(MC_ONLY_PARAMS))
+
+    def __init__(self, hidden_size: int = 64, latent_dim: int = DEFAULT_LATENT_DIM, kl_weight: float = 1.0,
+                 variety_k: int = 1, n_samples: int = DEFAULT_CVAE_SAMPLES, **common: Any):
+        self.hidden_size = hidden_size
+        self.latent_dim = latent_dim
+        self.kl_weight = kl_weight
+        self.variety_k = variety_k
+        self.n_samples = n_samples
+        super().__init__(**common)
+        self.probabilistic = True
+
+    @classmethod
+    def _unused_params(cls, variant: Mapping[str, Any]) -> Collection[str]:
+        return set(cls.MODE_PARAMS)
+
+    def _check_cvae(self) -> None:
+        modes = [k for k in ("mc", "gaussian", "ensemble", "laplace", "mdn") if getattr(self, k)]
+        if modes:
+            raise ConfigError(f"{self.name}: a CVAE is a network of its own, not combined with {', '.join(modes)}")
+        check_cvae_params(self.latent_dim, self.kl_weight, self.variety_k, self.name)
+        if isinstance(self.n_samples, bool) or not isinstance(self.n_samples, (int, np.integer)) \
+                or self.n_samples < MIN_SAMPLES:
+            raise ConfigError(f"{self.name}: n_samples must be an integer >= {MIN_SAMPLES} (and 20 for best-of-20), "
+                              f"got {self.n_samples!r}")
+
+    def _train_config(self) -> TrainConfig:
+        self._check_cvae()
+        return TrainConfig(
+            epochs=int(self.epochs), batch_size=int(self.batch_size), lr=float(self.lr),
+            patience=int(self.patience), lr_patience=int(self.lr_patience), lr_factor=float(self.lr_factor),
+            seed=int(self.seed), loss="elbo" if int(self.variety_k) == 1 else "variety", compile=bool(self.compile),
+        )
+
+    def _training_params(self) -> dict[str, Any]:
+        """Every parameter but the prediction-only ``n_samples`` (and those of the base class's rule)."""
+        params = super()._training_params()
+        params.pop("n_samples", None)
+        return params
+
+    def _new_network(self, obs_len: int, pred_len: int) -> TrajectoryCVAE:
+        self._check_cvae()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(self.seed))
+            return TrajectoryCVAE(obs_len, pred_len, dropout=float(self.dropout), hidden_size=int(self.hidden_size),
+                                  latent_dim=int(self.latent_dim), kl_weight=float(self.kl_weight),
+                                  variety_k=int(self.variety_k))
+
+    def _fit(self, train: Windows, val: Windows | None) -> None:
+        super()._fit(train, val)
+        self.fit_info_["loss"] = self._train_config().loss
+
+    def _predict(self, obs: Windows, horizon: int, seed: int) -> Forecast:
+        """``n_samples`` paths per window from the prior and the decoder (:func:`bayes.cvae.cvae_samples`)."""
+        self._check_obs(obs, horizon)
+        self._check_cvae()
+        x = self.normaliser_.inputs(obs).to(self.device_)
+        raw = cvae_samples(self.net_, x, int(self.n_samples), seed, MC_ROWS_PER_CALL)
+        return Forecast.from_samples(self.normaliser_.to_world(raw, obs.obs, obs.dt)[:, :, :horizon])

@@ -59,6 +59,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from bayes.cvae import CVAE_LOSSES
 from bayes.mdn import mdn_nll
 from bayes.models import TrajectoryNet, gaussian_nll
 from toolkit.data.protocols import split_by_agent
@@ -83,8 +84,16 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Training losses: ``mse`` for point heads, ``gaussian_nll`` for heteroscedastic (Gaussian) heads,
-#: ``mdn_nll`` for mixture-density heads (:mod:`bayes.mdn`).
-LOSSES = ("mse", "gaussian_nll", "mdn_nll")
+#: ``mdn_nll`` for mixture-density heads (:mod:`bayes.mdn`), ``elbo`` and ``variety`` for the CVAE
+#: (:mod:`bayes.cvae`; the network computes them from its inputs *and* targets, :data:`OBJECTIVE_LOSSES`).
+LOSSES = ("mse", "gaussian_nll", "mdn_nll", *CVAE_LOSSES)
+#: Losses a network computes itself (``net.objective(x, y, kind, noise, dropout, reduction)``): they read the
+#: targets (a recognition network) and draw latents, from the training generator, and in validation from a
+#: generator seeded afresh at every evaluation (:data:`VALIDATION_SEED_OFFSET`), so that every epoch's
+#: validation loss is the same draw's and the numbers stay deterministic.
+OBJECTIVE_LOSSES = frozenset(CVAE_LOSSES)
+#: The validation draws of an objective loss are seeded ``seed + VALIDATION_SEED_OFFSET``.
+VALIDATION_SEED_OFFSET = 2
 #: Share of the training windows held out for validation when a split has none.
 VAL_FRACTION = 0.10
 _MIN_STD = 1e-6
@@ -358,11 +367,13 @@ class TrainConfig:
     lr_factor : float
         Factor of each learning-rate reduction.
     seed : int
-    loss : {"mse", "gaussian_nll", "mdn_nll"}
+    loss : {"mse", "gaussian_nll", "mdn_nll", "elbo", "variety"}
         Mean squared error of a point head, the bivariate Gaussian
-        negative log-likelihood per step of a heteroscedastic head, or the
+        negative log-likelihood per step of a heteroscedastic head, the
         mixture negative log-likelihood of the whole path of a
-        mixture-density head (:func:`bayes.mdn.mdn_nll`), all on the
+        mixture-density head (:func:`bayes.mdn.mdn_nll`), or a CVAE's
+        negative ELBO or best-of-K variety loss
+        (:meth:`bayes.cvae.TrajectoryCVAE.objective`), all on the
         standardised targets.
     compile : bool
         Run the training steps through :func:`torch.compile` (off by
@@ -447,8 +458,22 @@ def _mean_over_chunks(loss_sum, x: torch.Tensor, y: torch.Tensor, kind: str, chu
 
 
 def _mean_loss(net: TrajectoryNet, x: torch.Tensor, y: torch.Tensor, chunk: int = 4096,
-               kind: str = "mse") -> float:
+               kind: str = "mse", seed: int = 0) -> float:
+    """The loss ``kind`` per element or step of ``x``, ``y`` with dropout off (an objective loss's latents drawn
+    from a generator seeded ``seed + VALIDATION_SEED_OFFSET``)."""
+    if kind in OBJECTIVE_LOSSES:
+        noise = torch.Generator(device=x.device).manual_seed(int(seed) + VALIDATION_SEED_OFFSET)
+        return _mean_over_chunks(lambda xc, yc: float(net.objective(xc, yc, kind, noise, None, reduction="sum")),
+                                 x, y, kind, chunk)
     return _mean_over_chunks(lambda xc, yc: float(_loss(net(xc), yc, kind, reduction="sum")), x, y, kind, chunk)
+
+
+def _step_loss(step, xb: torch.Tensor, yb: torch.Tensor, kind: str, generator: torch.Generator) -> torch.Tensor:
+    """The mean training loss of a mini-batch; ``step`` is the (compiled) network, or its objective for an
+    objective loss, the latents and the dropout masks then both drawn from ``generator``."""
+    if kind in OBJECTIVE_LOSSES:
+        return step(xb, yb, kind, generator, generator)
+    return _loss(step(xb, generator), yb, kind)
 
 
 def _on_device(module: torch.nn.Module, x_train: torch.Tensor, y_train: torch.Tensor, x_val: torch.Tensor | None,
@@ -527,7 +552,7 @@ def train_network(
     report = TrainReport(monitored="val" if has_val else "train")
     order_rng = np.random.default_rng(config.seed)
     dropout_gen = torch.Generator(device=device).manual_seed(int(config.seed) + 1)
-    step_net = compiled(net, config.compile)
+    step_net = compiled(net.objective if config.loss in OBJECTIVE_LOSSES else net, config.compile)
     optimiser = torch.optim.Adam(net.parameters(), lr=config.lr)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimiser, mode="min", factor=config.lr_factor, patience=config.lr_patience
@@ -537,8 +562,8 @@ def train_network(
     # the initial weights are only kept when no epoch runs (epochs=0)
     stopping = _EarlyStopping(config.patience)
     if config.epochs == 0:
-        stopping.best_loss = (_mean_loss(net, x_val, y_val, kind=config.loss) if has_val
-                              else _mean_loss(net, x_train, y_train, kind=config.loss))
+        stopping.best_loss = (_mean_loss(net, x_val, y_val, kind=config.loss, seed=config.seed) if has_val
+                              else _mean_loss(net, x_train, y_train, kind=config.loss, seed=config.seed))
     best_state = copy.deepcopy(net.state_dict())
     report_phase("training", total=config.epochs)
     for epoch in range(1, config.epochs + 1):
@@ -548,13 +573,13 @@ def train_network(
             idx = perm[start:start + config.batch_size]
             xb, yb = x_train[idx], y_train[idx]
             optimiser.zero_grad(set_to_none=True)
-            loss = _loss(step_net(xb, dropout_gen), yb, config.loss)
+            loss = _step_loss(step_net, xb, yb, config.loss, dropout_gen)
             loss.backward()
             optimiser.step()
             running += loss.detach().item() * idx.numel()
             seen += idx.numel()
         train_loss = running / max(seen, 1)
-        monitored = _mean_loss(net, x_val, y_val, kind=config.loss) if has_val else train_loss
+        monitored = _mean_loss(net, x_val, y_val, kind=config.loss, seed=config.seed) if has_val else train_loss
         scheduler.step(monitored)
         report.epochs_run, report.final_train_loss = epoch, train_loss
         if stopping.improved(epoch, monitored):

@@ -19,7 +19,10 @@ mode       variant parameters                           probabilistic   model gr
 =========  ===========================================  ==============  ================
 
 Variants of one model group share one trained network (a variant changes
-prediction, not training; see :mod:`bayes.predictors`). :data:`VARIANTS`, a
+prediction, not training; see :mod:`bayes.predictors`). Beside the grid,
+:data:`SINGLES` declares the networks of one architecture only:
+``lstm-cvae`` (a conditional VAE, :mod:`bayes.cvae`; ``dropout=0``, model
+group ``lstm-cvae``). :data:`VARIANTS`, a
 tuple of :class:`~toolkit.predictors.base.PredictorDeclaration`, is the
 object of the entry point ``bayes`` of the group
 ``traj_toolkit.predictor_tables`` (``pyproject.toml``): the registry and
@@ -35,7 +38,8 @@ from typing import Any
 
 from toolkit.predictors.declaration import PredictorDeclaration
 
-__all__ = ["Architecture", "Mode", "ARCHITECTURES", "MODES", "VARIANTS", "LAPLACE_PACKAGE", "variant_name"]
+__all__ = ["Architecture", "Mode", "ARCHITECTURES", "MODES", "GRID", "SINGLES", "VARIANTS", "LAPLACE_PACKAGE",
+           "variant_name"]
 
 #: What the Laplace variants need beyond the toolkit's dependencies (module -> install hint).
 LAPLACE_PACKAGE = {"laplace": 'laplace-torch: pip install torch==2.13.0 -e ".[laplace]"'}
@@ -136,5 +140,19 @@ def _declare(arch: Architecture, mode: Mode) -> PredictorDeclaration:
     )
 
 
-#: The 24 network predictors, mode by mode (the entry point ``bayes`` of ``traj_toolkit.predictor_tables``).
-VARIANTS: tuple[PredictorDeclaration, ...] = tuple(_declare(arch, mode) for mode in MODES for arch in ARCHITECTURES)
+#: The 24 networks of the grid, mode by mode.
+GRID: tuple[PredictorDeclaration, ...] = tuple(_declare(arch, mode) for mode in MODES for arch in ARCHITECTURES)
+
+#: Networks outside the grid: an architecture with a model of its own kind. ``lstm-cvae``
+#: (:mod:`bayes.cvae`) trains without dropout (its spread is its latent's).
+SINGLES: tuple[PredictorDeclaration, ...] = (
+    PredictorDeclaration(
+        name="lstm-cvae", target="bayes.predictors:LSTMCVAEPredictor",
+        description="Conditional VAE on the LSTM encoder: learned prior p(z | past), ELBO; paths from the prior",
+        probabilistic=True, defaults={"dropout": 0.0}, model_group="lstm-cvae",
+    ),
+)
+
+#: Every network predictor: the grid's 24 and :data:`SINGLES` (the entry point ``bayes`` of
+#: ``traj_toolkit.predictor_tables``).
+VARIANTS: tuple[PredictorDeclaration, ...] = GRID + SINGLES

@@ -64,15 +64,16 @@ PREDICTOR_SETS: dict[str, tuple[str, tuple[str, ...]]] = {
     ),
     "networks": (
         "every network: three architectures, each deterministic, MC dropout, heteroscedastic (one pass and MC), "
-        "ensemble, Laplace (Gaussian head and not) and mixture density",
-        tuple(f"{arch}{variant}" for arch in ("lstm", "cnn", "cnn-lstm")
-              for variant in ("", "-mc", "-het", "-het-mc", "-ens", "-la", "-het-la", "-mdn")),
+        "ensemble, Laplace (Gaussian head and not) and mixture density; and the LSTM conditional VAE",
+        (*(f"{arch}{variant}" for arch in ("lstm", "cnn", "cnn-lstm")
+           for variant in ("", "-mc", "-het", "-het-mc", "-ens", "-la", "-het-la", "-mdn")), "lstm-cvae"),
     ),
     "uncertainty": (
         "one predictor of each family of uncertainty, beside constant velocity: Kalman filter, GP, "
-        "social-force spread, MC dropout, heteroscedastic, heteroscedastic MC, ensemble, Laplace, mixture density",
+        "social-force spread, MC dropout, heteroscedastic, heteroscedastic MC, ensemble, Laplace, mixture density, "
+        "conditional VAE",
         ("cv", "kalman-cv", "gp-time", "social-force-gauss", "lstm-mc", "lstm-het", "lstm-het-mc", "lstm-ens",
-         "lstm-la", "lstm-mdn"),
+         "lstm-la", "lstm-mdn", "lstm-cvae"),
     ),
 }
 #: The set name meaning every registered predictor (also what an empty ``--predictors`` means).

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 import toolkit.predictors.installed as installed_module
-from bayes.variants import ARCHITECTURES, LAPLACE_PACKAGE, MODES, VARIANTS
+from bayes.variants import ARCHITECTURES, GRID, LAPLACE_PACKAGE, MODES, SINGLES, VARIANTS
 from toolkit.errors import RegistryError
 from toolkit.predictors.base import PredictorDeclaration, class_path
 from toolkit.predictors.declared import predictor_listing
@@ -27,20 +27,24 @@ from toolkit.predictors.registry import (
 ROOT = Path(__file__).resolve().parents[2]
 
 #: The 24 names the grid must generate, written out.
-NETWORK_NAMES = {
+GRID_NAMES = {
     "lstm", "lstm-mc", "lstm-het", "lstm-het-mc", "lstm-ens", "lstm-la", "lstm-het-la", "lstm-mdn",
     "cnn", "cnn-mc", "cnn-het", "cnn-het-mc", "cnn-ens", "cnn-la", "cnn-het-la", "cnn-mdn",
     "cnn-lstm", "cnn-lstm-mc", "cnn-lstm-het", "cnn-lstm-het-mc", "cnn-lstm-ens", "cnn-lstm-la", "cnn-lstm-het-la",
     "cnn-lstm-mdn",
 }
+#: Every network: the grid's and those declared beside it.
+NETWORK_NAMES = GRID_NAMES | {"lstm-cvae"}
 BASELINE_NAMES = {"cv", "cv-avoid", "cv-sampler", "gp-regression", "gp-time", "kalman-adaptive", "kalman-cv",
                   "kalman-imm", "social-force", "social-force-gauss"}
 
 
-def test_the_grid_generates_exactly_the_24_network_names():
-    names = [d.name for d in VARIANTS]
+def test_the_grid_generates_exactly_the_24_network_names_and_the_singles_join_them():
+    names = [d.name for d in GRID]
     assert len(ARCHITECTURES) * len(MODES) == len(names) == len(set(names)) == 24
-    assert set(names) == NETWORK_NAMES
+    assert set(names) == GRID_NAMES
+    assert [d.name for d in VARIANTS] == names + [d.name for d in SINGLES] and set(VARIANTS) - set(GRID) == set(SINGLES)
+    assert {d.name for d in VARIANTS} == NETWORK_NAMES
 
 
 def test_the_registry_declares_the_networks_and_the_baselines_and_nothing_twice():
@@ -54,18 +58,20 @@ def test_model_groups_share_one_network_per_training():
     """Point, MC and Laplace share the point network; het, het-mc and het-la the Gaussian head; ens and mdn
     their own."""
     group = {d.name: d.model_group for d in VARIANTS}
+    assert group["lstm-cvae"] == "lstm-cvae"
     for arch in ("lstm", "cnn", "cnn-lstm"):
         assert group[arch] == group[f"{arch}-mc"] == group[f"{arch}-la"] == arch
         assert group[f"{arch}-het"] == group[f"{arch}-het-mc"] == group[f"{arch}-het-la"] == f"{arch}-het"
         assert group[f"{arch}-ens"] == f"{arch}-ens"
         assert group[f"{arch}-mdn"] == f"{arch}-mdn"
-    assert len(set(group.values())) == 12
+    assert len(set(group.values())) == 13
 
 
 def test_only_the_laplace_variants_need_laplace_torch_and_only_the_point_ones_are_deterministic():
     for d in VARIANTS:
         assert dict(d.requires) == (LAPLACE_PACKAGE if d.name.endswith("-la") else {}), d.name
         assert d.probabilistic is (d.name not in {"lstm", "cnn", "cnn-lstm"}), d.name
+    assert {d.name: dict(d.defaults) for d in SINGLES} == {"lstm-cvae": {"dropout": 0.0}}
 
 
 @pytest.mark.parametrize("name", sorted(NETWORK_NAMES | BASELINE_NAMES))
@@ -102,7 +108,7 @@ def test_the_listing_knows_every_name_without_torch_sklearn_scipy_or_a_predictor
     assert res.returncode == 0, res.stderr
     counts, heavy = res.stdout.splitlines()[-2:]
     assert heavy == "[]"
-    assert counts.split() == ["34", "28", "13"]  # 12 network model groups and None
+    assert counts.split() == ["35", "29", "14"]  # 13 network model groups and None
 
 
 def test_the_listing_shows_the_declarations():
