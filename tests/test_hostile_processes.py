@@ -63,18 +63,30 @@ def test_a_keyboard_interrupt_raised_by_a_predictor_fails_its_job_only(synthetic
 @pytest.mark.slow
 def test_a_real_sigint_during_an_inline_job_still_stops_the_run(synthetic_dir, tmp_path, monkeypatch):
     """The user's Ctrl-C (SIGINT raised while the predictor sleeps) is not mistaken for the predictor's own."""
+    # SIGINT as a fresh interpreter has it, whatever earlier tests of the session left behind
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    nap = tmp_path / "napping"
     monkeypatch.setenv("TRAJ_TEST_SLEEP", "30")
+    monkeypatch.setenv("TRAJ_TEST_NAP_FILE", str(nap))
     import threading
 
-    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
+    def press_ctrl_c() -> None:  # once the predictor sleeps, however long the run took to get there
+        deadline = time.monotonic() + 25
+        while not nap.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    timer = threading.Thread(target=press_ctrl_c, daemon=True)
     t0 = time.monotonic()
+    timer.start()
     try:
         with pytest.raises(KeyboardInterrupt):
             run_compare(_config(synthetic_dir, ["napper"]), out=tmp_path / "lb.csv", run=INLINE)
     finally:
-        timer.cancel()
-    assert time.monotonic() - t0 < 20
+        timer.join(30)
+        signal.signal(signal.SIGINT, previous)
+    assert nap.exists()  # the interrupt came while the predictor slept
+    assert time.monotonic() - t0 < 28  # it stopped the 30 s sleep
 
 
 @pytest.mark.slow

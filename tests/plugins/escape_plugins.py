@@ -9,6 +9,8 @@ Each forecasts like constant velocity when it does not escape. Behaviour is read
     running.
 ``TRAJ_TEST_SLEEP``
     Seconds ``napper`` sleeps in fit (default 3600).
+``TRAJ_TEST_NAP_FILE``
+    A file ``napper`` creates as it starts to sleep (none by default).
 ``TRAJ_TEST_LEAVER_SLEEP``
     Seconds ``session-leaver`` sleeps after starting its children (default 0).
 """
@@ -86,6 +88,8 @@ class Napper(BasePredictor):
     probabilistic = False
 
     def _fit(self, train, val):
+        if os.environ.get("TRAJ_TEST_NAP_FILE"):
+            open(os.environ["TRAJ_TEST_NAP_FILE"], "w").close()
         time.sleep(float(os.environ.get("TRAJ_TEST_SLEEP", "3600")))
 
     def _predict(self, obs, horizon, seed):
