@@ -1,14 +1,16 @@
 """What ACI's long-run guarantee costs on the benchmark's test streams: the clipped update (finite regions, as
-``+aci`` runs) against Gibbs & Candes' unclipped one (the whole plane below the finest level).
+``+aci`` runs) against Gibbs & Candes' unclipped one (the whole plane below the finest level) and against
+one clipped step per arrival frame.
 
 For each predictor and leave-one-scene-out split it fits the predictor on the
 training scenes (networks come from the model cache when their recipe was
 trained before: point ``TRAJ_CACHE_DIR`` at it), scores the validation and
 test windows (squared Mahalanobis distance per step, as ``+aci`` does) and
 replays the delayed-feedback ACI of :func:`toolkit.predictors.online.delayed_aci_thresholds`
-on the test stream twice: clipped (``unbounded=False``, what ``+aci``
-forecasts with) and unclipped (``unbounded=True``). It prints the 95 %
-coverage of each, the share of window-steps whose region is the whole plane
+on the test stream three times: clipped (``unbounded=False``, what ``+aci``
+forecasts with), unclipped (``unbounded=True``), and clipped with one step
+per arrival frame (``update="frame"``, ``+aci``'s ``update`` parameter). It
+prints the 95 % coverage of each, the share of window-steps whose region is the whole plane
 (unclipped) or is the largest known score (clipped: ``alpha_t`` finer than the known
 scores resolve), and the windows per
 forecast frame (how batched the feedback is).
@@ -50,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     overrides = json.loads(args.params)
     print(f"delayed ACI, gamma {args.gamma}, {args.window} known scores per step, target {100 * args.coverage:.0f} %")
     head = (f"{'scene':6} {'predictor':18} {'windows':>7} {'per frame':>9} {'clipped':>8} {'top':>6} "
-            f"{'unclipped':>9} {'plane':>6} {'seconds':>7}")
+            f"{'unclipped':>9} {'plane':>6} {'per frame':>9} {'seconds':>7}")
     print(head)
     print("-" * len(head))
     for scene in args.scenes.split(","):
@@ -69,11 +71,14 @@ def main(argv: list[str] | None = None) -> int:
                                                      gamma=args.gamma, window=args.window)
             unbounded, _ = delayed_aci_thresholds(scores, calibration, schedule, coverage=args.coverage,
                                                   gamma=args.gamma, window=args.window, unbounded=True)
+            frame, _ = delayed_aci_thresholds(scores, calibration, schedule, coverage=args.coverage,
+                                              gamma=args.gamma, window=args.window, update="frame")
             known = min(args.window, len(calibration)) if args.window else len(calibration)
             at_top = np.ceil((1 - alphas) * (known + 1)) > known
             print(f"{scene:6} {name:18} {len(test):7d} {per_frame.mean():9.1f} "
                   f"{100 * np.mean(scores <= clipped):7.1f}% {100 * np.mean(at_top):5.1f}% "
                   f"{100 * np.mean(scores <= unbounded):8.1f}% {100 * np.mean(np.isinf(unbounded)):5.1f}% "
+                  f"{100 * np.mean(scores <= frame):8.1f}% "
                   f"{time.perf_counter() - t0:7.1f}", flush=True)
     return 0
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -221,6 +222,28 @@ def test_batched_feedback_breaks_the_clipped_update_and_the_unbounded_one_keeps_
     assert abs(miss - alpha) <= bound
     assert abs(miss - alpha) < 0.01  # in fact within a point (the clipped form is 3.5 points off)
     assert float(np.mean(scores > clipped)) > alpha + 0.02  # the clipped form under-covers this stream
+    # one step per arrival frame, by the frame's share of misses: finite regions, and closer to nominal (the
+    # 100 frames of this stream are too few for ACI's bound; the long streams of UNIV and ZARA2 give 94-95 %)
+    per_frame, frame_alphas = delayed_aci_thresholds(scores, calibration, schedule, coverage=1 - alpha,
+                                                     gamma=gamma, window=100, update="frame")
+    assert np.isfinite(per_frame).all()
+    assert float(np.mean(scores > per_frame)) < float(np.mean(scores > clipped)) - 0.01
+    assert np.mean(frame_alphas == 0.0) < np.mean(clipped_alphas == 0.0) / 4  # it rarely reaches the clip
+
+
+def test_one_window_per_frame_steps_alike_per_window_and_per_frame():
+    rng = np.random.default_rng(5)
+    scores = rng.exponential(2.0, size=(300, 3)) * np.where(np.arange(300) < 150, 1.0, 3.0)[:, None]
+    calibration = rng.exponential(2.0, size=(60, 3))
+    windows = Windows(obs=np.zeros((300, 2, 2)), future=np.zeros((300, 1, 2)), agent=np.full(300, "a"),
+                      start_frame=np.arange(300.0), source=np.full(300, "s"))
+    schedule = stream_schedule(windows)
+    a = delayed_aci_thresholds(scores, calibration, schedule, coverage=0.9, gamma=0.05, window=40)
+    b = delayed_aci_thresholds(scores, calibration, schedule, coverage=0.9, gamma=0.05, window=40, update="frame")
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    with pytest.raises(ConfigError, match="update"):
+        delayed_aci_thresholds(scores, calibration, schedule, coverage=0.9, gamma=0.05, update="step")
 
 
 # -------------------------------------------------------------------------- coverage under shift
@@ -305,6 +328,21 @@ def test_bad_inputs_give_one_clear_line(shifted_stream):
     assert "\n" not in result.error and math.isnan(result.fit_seconds)  # refused before fitting
     bad = evaluate(AdaptiveConformalRegions(FixedNoiseCV(0.1), gamma=1.5), Split("s", "p", train, val, test))
     assert bad.status == "failed" and "gamma" in bad.error and math.isnan(bad.fit_seconds)
+    with pytest.raises(ConfigError, match=r"update \(when ACI steps\) must be one of window, frame, got 'step'"):
+        AdaptiveConformalRegions(FixedNoiseCV(0.1), update="step").fit(train, val)
+
+
+def test_the_wrapper_steps_per_frame_when_asked(shifted_stream):
+    train, val, test = shifted_stream
+    per_window = AdaptiveConformalRegions(FixedNoiseCV(0.1)).fit(train, val)
+    per_frame = AdaptiveConformalRegions(FixedNoiseCV(0.1), update="frame").fit(train, val)
+    assert per_frame.get_params()["update"] == "frame" and per_frame.describe_fit()["update"] == "frame"
+    a, b = per_window.predict_online(test, PRED), per_frame.predict_online(test, PRED)
+    assert np.unique(test.start_frame).size == len(test)  # one window per frame: the same steps
+    np.testing.assert_array_equal(a.cov, b.cov)
+    crowded = dataclasses.replace(test, start_frame=np.asarray(test.start_frame) // 4 * 4)  # four windows a frame
+    a, b = per_window.predict_online(crowded, PRED), per_frame.predict_online(crowded, PRED)
+    assert not np.array_equal(a.cov, b.cov)
 
 
 # ------------------------------------------------------------------------------ registry and sweep

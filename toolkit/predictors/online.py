@@ -64,6 +64,8 @@ __all__ = [
     "aci_update",
     "conformal_quantile",
     "check_learning_rate",
+    "UPDATES",
+    "check_update",
     "StreamSchedule",
     "stream_schedule",
     "delayed_aci_thresholds",
@@ -92,6 +94,17 @@ def check_learning_rate(gamma: float) -> float:
     if not 0.0 < value < 1.0:
         raise ConfigError(f"gamma (the ACI learning rate) must lie in (0, 1), got {gamma!r}")
     return value
+
+
+#: How often ACI steps (:func:`delayed_aci_thresholds`): once per released window, or once per arrival frame.
+UPDATES = ("window", "frame")
+
+
+def check_update(update: str) -> str:
+    """``update`` if it is one of :data:`UPDATES`; ``ConfigError`` naming it otherwise."""
+    if update not in UPDATES:
+        raise ConfigError(f"update (when ACI steps) must be one of {', '.join(UPDATES)}, got {update!r}")
+    return update
 
 
 def aci_update(alpha_t: float | np.ndarray, miss: float | np.ndarray, alpha: float, gamma: float) -> np.ndarray:
@@ -209,6 +222,7 @@ def delayed_aci_thresholds(
     gamma: float,
     window: int | None = None,
     unbounded: bool = False,
+    update: str = "window",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-step ACI thresholds of a stream of windows with delayed feedback.
 
@@ -239,6 +253,16 @@ def delayed_aci_thresholds(
         for. Default ``False``: every region finite, as the forecasts need
         (an infinite covariance has no density); ``bench/aci_bounds.py``
         measures what the bound costs.
+    update : {"window", "frame"}
+        ``"window"`` (default): one ACI step per released window, in order.
+        ``"frame"``: one step per frame at which feedback arrives, with
+        ``err_t`` the share of that frame's released windows that missed
+        (per step). On a busy scene the truths of tens of windows forecast at
+        one frame arrive together; stepping once per window, a frame of
+        misses drives ``alpha_t`` to 0 and the misses there are lost to the
+        clip, while one step per frame moves it by at most ``gamma``. The
+        long-run bound then holds for the frames' miss rates (each frame
+        weighted alike), not the windows'.
 
     Returns
     -------
@@ -247,6 +271,7 @@ def delayed_aci_thresholds(
     alphas : ndarray, shape (n, horizon)
         The level ``alpha_t`` each window was forecast with.
     """
+    check_update(update)
     scores = np.asarray(scores, dtype=np.float64)
     n, horizon = scores.shape
     alpha = 1.0 - float(coverage)
@@ -266,19 +291,22 @@ def delayed_aci_thresholds(
                and schedule.forecast_time[order[group_end]] == now):
             group_end += 1
         # release the feedback that has arrived by now: earlier files entirely, this file up to now
+        batch: list[int] = []
         while pending and (pending[0][0] < rank or (pending[0][0] == rank and pending[0][1] <= now)):
-            _, _, _, j = heapq.heappop(pending)
+            arrival, j = pending[0][:2], heapq.heappop(pending)[3]
+            batch.append(j)
+            following = pending[0][:2] if pending else None
+            if update == "frame" and following == arrival and (
+                    following[0] < rank or (following[0] == rank and following[1] <= now)):
+                continue  # more feedback of the same arrival frame: one step for all of it
+            miss = np.mean([scores[k] > thresholds[k] for k in batch], axis=0)
             if unbounded:
-                alpha_t = alpha_t + gamma * (alpha - (scores[j] > thresholds[j]))
+                alpha_t = alpha_t + gamma * (alpha - miss)
             else:
-                alpha_t = aci_update(alpha_t, scores[j] > thresholds[j], alpha, gamma)
-            for h in range(horizon):
-                new = float(scores[j, h])
-                bisect.insort(known[h], new)
-                arrivals[h].append(new)
-                if len(arrivals[h]) > size:  # the oldest known score leaves
-                    old = arrivals[h].popleft()
-                    del known[h][bisect.bisect_left(known[h], old)]
+                alpha_t = aci_update(alpha_t, miss, alpha, gamma)
+            for k in batch:
+                _learn(known, arrivals, scores[k], size)
+            batch = []
         current = np.array([_known_quantile(known[h], float(alpha_t[h]), whole_plane=unbounded)
                             for h in range(horizon)])
         for p in range(position, group_end):
@@ -288,6 +316,17 @@ def delayed_aci_thresholds(
             heapq.heappush(pending, (int(schedule.file_rank[i]), float(schedule.feedback_time[i]), p, int(i)))
         position = group_end
     return thresholds, alphas
+
+
+def _learn(known: list[list[float]], arrivals: list[collections.deque], score: np.ndarray, size: int) -> None:
+    """One released window's scores join the known ones of each step; the oldest leave beyond ``size``."""
+    for h in range(len(known)):
+        new = float(score[h])
+        bisect.insort(known[h], new)
+        arrivals[h].append(new)
+        if len(arrivals[h]) > size:  # the oldest known score leaves
+            old = arrivals[h].popleft()
+            del known[h][bisect.bisect_left(known[h], old)]
 
 
 def initial_known_scores(

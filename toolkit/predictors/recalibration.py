@@ -72,6 +72,7 @@ from toolkit.predictors.online import (
     DEFAULT_GAMMA,
     DEFAULT_WINDOW,
     check_learning_rate,
+    check_update,
     delayed_aci_thresholds,
     stream_schedule,
 )
@@ -575,6 +576,11 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
         stream's scores take over sooner (after ``window`` windows) than
         thousands of validation scores would (see
         :func:`~toolkit.predictors.online.initial_known_scores`).
+    update : {"window", "frame"}
+        When ACI steps: once per released window (default), or once per frame
+        at which feedback arrives, by the share of that frame's windows that
+        missed (see :func:`~toolkit.predictors.online.delayed_aci_thresholds`;
+        on busy scenes the per-window steps lose misses to the clip at 0).
     holdout_fraction : float
     """
 
@@ -585,15 +591,17 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
 
     def __init__(
         self, inner: Any = None, coverage: float = 0.95, gamma: float = DEFAULT_GAMMA,
-        window: int | None = DEFAULT_WINDOW, holdout_fraction: float = HOLDOUT_FRACTION,
+        window: int | None = DEFAULT_WINDOW, holdout_fraction: float = HOLDOUT_FRACTION, update: str = "window",
     ):
         super().__init__(inner, holdout_fraction)
         self.coverage = coverage
         self.gamma = gamma
         self.window = window
+        self.update = update
 
     def _check_params(self) -> None:
         check_learning_rate(self.gamma)
+        check_update(self.update)
         if self.window is not None:
             least = min_bin_windows(float(self.coverage))
             if isinstance(self.window, bool) or not isinstance(self.window, (int, np.integer)) or self.window < least:
@@ -609,7 +617,7 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
         from toolkit.metrics.coverage import mahalanobis_sq  # on use (see the module docstring)
 
         self.calibration_scores_ = mahalanobis_sq(forecast, truth)
-        return factors, {**info, "gamma": float(self.gamma), "window": self.window}
+        return factors, {**info, "gamma": float(self.gamma), "window": self.window, "update": self.update}
 
     def check_stream(self, test: Windows) -> None:
         """Refuse, before any work, a learning rate outside ``(0, 1)`` or a stream on which no feedback arrives.
@@ -663,7 +671,7 @@ class AdaptiveConformalRegions(RecalibratedPredictor):
         schedule = stream_schedule(test)
         thresholds, alphas = delayed_aci_thresholds(
             scores, calibration, schedule, coverage=float(self.coverage), gamma=float(self.gamma),
-            window=None if self.window is None else int(self.window))
+            window=None if self.window is None else int(self.window), update=str(self.update))
         chi2_quantile = -2.0 * math.log1p(-float(self.coverage))
         last = int(schedule.forecast_order()[-1])
         self.stream_info_ = {
