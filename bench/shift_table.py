@@ -19,7 +19,9 @@ cores; start it in the background::
     nohup python bench/shift_table.py --out results/shift/leaderboard.csv > shift.log 2>&1 &
 
 ``--only NAME,...`` limits the run to some of the variants below (``base``,
-``cv_residual``, ``speed_norm``, ``speed_norm+cv_residual``).
+``cv_residual``, ``speed_norm``, ``speed_norm+cv_residual``, and each of them
+with ``/frame``: its ``+aci`` rows with one ACI step per arrival frame,
+``update="frame"``).
 """
 
 from __future__ import annotations
@@ -50,6 +52,12 @@ VARIANTS: list[tuple[str, dict, list[str]]] = [
     ("speed_norm", {"speed_norm": True},
      ["lstm-het-mc", "lstm-het-mc+aci", "cnn-het", "cnn-het+conformal", "cnn-het+aci", "cnn-ens",
       "cnn-ens+conformal", "cnn-ens+aci"]),
+    # the online rows again with one ACI step per arrival frame (the models are those above, from the cache)
+    ("base/frame", {"update": "frame"}, ["kalman-adaptive+aci", "lstm-het-mc+aci", "cnn-ens+aci"]),
+    ("cv_residual/frame", {"cv_residual": True, "update": "frame"}, ["lstm-het-mc+aci"]),
+    ("speed_norm+cv_residual/frame", {"speed_norm": True, "cv_residual": True, "update": "frame"},
+     ["lstm-het-mc+aci", "cnn-het+aci"]),
+    ("speed_norm/frame", {"speed_norm": True, "update": "frame"}, ["lstm-het-mc+aci", "cnn-het+aci", "cnn-ens+aci"]),
 ]
 
 
@@ -74,18 +82,18 @@ def print_table(rows: list[dict]) -> None:
     by_key: dict[tuple[str, str], dict[str, dict]] = {}
     for r in rows:
         by_key.setdefault((r.get("variant", ""), r["predictor"]), {})[r["dataset"]] = r
-    head = (f"{'variant':24} {'predictor':32} {'ADE':>6} {'FDE':>6} "
+    head = (f"{'variant':30} {'predictor':32} {'ADE':>6} {'FDE':>6} "
             + " ".join(f"{s:>6}" for s in SCENES) + f" {'worst':>6} {'ETHmin':>6} {'NLL':>7}")
     print(head)
     print("-" * len(head))
     for (variant, predictor), per in by_key.items():
         mean = per.get("mean", {})
         if mean.get("status") not in (None, "ok"):
-            print(f"{variant:24} {predictor:32} failed: {mean.get('error', '')}")
+            print(f"{variant:30} {predictor:32} failed: {mean.get('error', '')}")
             continue
         covs = " ".join(f"{_f(per.get(s, {}).get('coverage_95'), 1):>6}" for s in SCENES)
         eth_min = per.get("eth", {}).get("coverage_95_rolling_min")
-        print(f"{variant:24} {predictor:32} {_f(mean.get('ade')):>6} {_f(mean.get('fde')):>6} {covs} "
+        print(f"{variant:30} {predictor:32} {_f(mean.get('ade')):>6} {_f(mean.get('fde')):>6} {covs} "
               f"{_f(mean.get('coverage_95_worst'), 1):>6} {_f(eth_min, 1):>6} {_f(mean.get('nll')):>7}")
 
 
