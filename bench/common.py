@@ -60,3 +60,22 @@ def local_cluster(n_workers: int) -> Iterator[str]:
     with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None) as cluster:
         yield cluster.scheduler_address
+
+
+def run_resumable_table(configs: list, out, *, jobs: int, fresh: bool, bootstrap: int):
+    """Run a benchmark table's configurations as one resumable grid (finished jobs are kept in the results
+    store beside ``out``), returning the :class:`~toolkit.experiments.compare.CompareOutput` and a summary line:
+    jobs computed / from the store / failed, wall and CPU time (this process and its workers)."""
+    from toolkit.experiments.compare import run_grid
+    from toolkit.results.aggregate import AggregateOptions
+    from toolkit.runs.runner import RunOptions
+
+    t0, cpu0 = time.perf_counter(), cpu_seconds()
+    output = run_grid(configs, out=out, force=True, run=RunOptions(n_jobs=jobs, fresh=fresh, progress=False),
+                      aggregate=AggregateOptions(n_resamples=bootstrap))
+    cpu = sum(cpu_seconds().values()) - sum(cpu0.values())
+    summary = output.summary
+    line = (f"{summary.computed} job(s) computed, {summary.skipped} from the store, {summary.failed} failed; "
+            f"wall {time.perf_counter() - t0:.0f} s, CPU {cpu:.0f} s (this process and its workers); "
+            f"leaderboard: {out}")
+    return output, line

@@ -31,16 +31,13 @@ import argparse
 import json
 import math
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import cpu_seconds  # noqa: E402
-from toolkit.experiments.compare import CompareConfig, run_grid  # noqa: E402
+from bench.common import run_resumable_table  # noqa: E402
+from toolkit.experiments.compare import CompareConfig  # noqa: E402
 from toolkit.predictors.registry import registered_predictors  # noqa: E402
-from toolkit.results.aggregate import AggregateOptions  # noqa: E402
-from toolkit.runs.runner import RunOptions  # noqa: E402
 
 SCENES = ["eth", "hotel", "univ", "zara1", "zara2"]
 REFERENCE = ["cv", "kalman-cv", "cnn-mc+conformal", "lstm-ens"]
@@ -129,17 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fresh", action="store_true", help="recompute finished jobs")
     parser.add_argument("--bootstrap", type=int, default=0, help="bootstrap resamples (default 0: no intervals)")
     args = parser.parse_args(argv)
-    t0, cpu0 = time.perf_counter(), cpu_seconds()
-    output = run_grid(configs(args.quick), out=args.out, force=True,
-                      run=RunOptions(n_jobs=args.jobs, fresh=args.fresh, progress=False),
-                      aggregate=AggregateOptions(n_resamples=args.bootstrap))
-    cpu1 = cpu_seconds()
+    output, line = run_resumable_table(configs(args.quick), args.out, jobs=args.jobs, fresh=args.fresh,
+                                       bootstrap=args.bootstrap)
     print_tables(output.rows)
-    cpu = sum(cpu1.values()) - sum(cpu0.values())
-    summary = output.summary
-    print(f"\n{summary.computed} job(s) computed, {summary.skipped} from the store, {summary.failed} failed; "
-          f"wall {time.perf_counter() - t0:.0f} s, CPU {cpu:.0f} s (this process and its workers); "
-          f"leaderboard: {args.out}")
+    print("\n" + line)
     return 0
 
 

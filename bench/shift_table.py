@@ -29,15 +29,12 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import cpu_seconds  # noqa: E402
-from toolkit.experiments.compare import CompareConfig, run_grid  # noqa: E402
-from toolkit.results.aggregate import AggregateOptions  # noqa: E402
-from toolkit.runs.runner import RunOptions  # noqa: E402
+from bench.common import run_resumable_table  # noqa: E402
+from toolkit.experiments.compare import CompareConfig  # noqa: E402
 
 SCENES = ["eth", "hotel", "univ", "zara1", "zara2"]
 
@@ -110,17 +107,10 @@ def main(argv: list[str] | None = None) -> int:
     unknown = (only or set()) - {v[0] for v in VARIANTS}
     if unknown:
         parser.error(f"unknown variant(s): {', '.join(sorted(unknown))}")
-    t0, cpu0 = time.perf_counter(), cpu_seconds()
-    output = run_grid(configs(only, args.quick), out=args.out, force=True,
-                      run=RunOptions(n_jobs=args.jobs, fresh=args.fresh, progress=False),
-                      aggregate=AggregateOptions(n_resamples=args.bootstrap))
-    cpu1 = cpu_seconds()
+    output, line = run_resumable_table(configs(only, args.quick), args.out, jobs=args.jobs, fresh=args.fresh,
+                                       bootstrap=args.bootstrap)
     print_table(output.rows)
-    cpu = sum(cpu1.values()) - sum(cpu0.values())
-    summary = output.summary
-    print(f"\n{summary.computed} job(s) computed, {summary.skipped} from the store, {summary.failed} failed; "
-          f"wall {time.perf_counter() - t0:.0f} s, CPU {cpu:.0f} s (this process and its workers); "
-          f"leaderboard: {args.out}")
+    print("\n" + line)
     return 0
 
 

@@ -173,13 +173,20 @@ def test_aci_matches_mapie_on_a_one_dimensional_stream():
     np.testing.assert_allclose(ours_alphas, loop_alphas, rtol=0, atol=1e-12)
 
 
+def _stream(start_frame: np.ndarray) -> Windows:
+    """Windows of two observed steps and a one-step future (their positions unused), at ``start_frame``: a
+    window's truth is known two frames after it starts, one after it is forecast."""
+    n = len(start_frame)
+    return Windows(obs=np.zeros((n, 2, 2)), future=np.zeros((n, 1, 2)), agent=np.full(n, "a"),
+                   start_frame=np.asarray(start_frame, dtype=float), source=np.full(n, "s"))
+
+
 def test_delayed_stream_with_immediate_feedback_is_plain_aci():
     """One window per frame and a one-step future: each truth is known right before the next forecast."""
     rng = np.random.default_rng(4)
     scores = rng.exponential(2.0, size=(200, 1)) * np.where(np.arange(200) < 100, 1.0, 3.0)[:, None]
     calibration = rng.exponential(2.0, size=(40, 1))
-    windows = Windows(obs=np.zeros((200, 2, 2)), future=np.zeros((200, 1, 2)), agent=np.full(200, "a"),
-                      start_frame=np.arange(200.0), source=np.full(200, "s"))
+    windows = _stream(np.arange(200))
     # last observed frame k + 1, last future frame k + 2: window k is known when window k + 1 is forecast
     thresholds, alphas = delayed_aci_thresholds(scores, calibration, stream_schedule(windows), coverage=0.9,
                                                 gamma=0.05)
@@ -206,8 +213,7 @@ def test_batched_feedback_breaks_the_clipped_update_and_the_unbounded_one_keeps_
     difficulty = rng.lognormal(0.0, 1.0, size=frame.max() + 1)
     scores = rng.exponential(2.0, size=(n, 1)) * difficulty[frame][:, None]
     calibration = rng.exponential(2.0, size=(200, 1))
-    windows = Windows(obs=np.zeros((n, 2, 2)), future=np.zeros((n, 1, 2)), agent=np.full(n, "a"),
-                      start_frame=frame.astype(float), source=np.full(n, "s"))
+    windows = _stream(frame)
     schedule = stream_schedule(windows)
     clipped, clipped_alphas = delayed_aci_thresholds(scores, calibration, schedule, coverage=1 - alpha,
                                                      gamma=gamma, window=100)
@@ -235,8 +241,7 @@ def test_one_window_per_frame_steps_alike_per_window_and_per_frame():
     rng = np.random.default_rng(5)
     scores = rng.exponential(2.0, size=(300, 3)) * np.where(np.arange(300) < 150, 1.0, 3.0)[:, None]
     calibration = rng.exponential(2.0, size=(60, 3))
-    windows = Windows(obs=np.zeros((300, 2, 2)), future=np.zeros((300, 1, 2)), agent=np.full(300, "a"),
-                      start_frame=np.arange(300.0), source=np.full(300, "s"))
+    windows = _stream(np.arange(300))
     schedule = stream_schedule(windows)
     a = delayed_aci_thresholds(scores, calibration, schedule, coverage=0.9, gamma=0.05, window=40)
     b = delayed_aci_thresholds(scores, calibration, schedule, coverage=0.9, gamma=0.05, window=40, update="frame")
