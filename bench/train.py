@@ -18,7 +18,11 @@ on every device):
   without dropout, and the ensemble of ``--members`` of them trained as one
   grouped network (:func:`bayes.ensemble.train_ensemble`), with the
   ensemble's **cost ratio**: its time over that one network's time (``M``
-  would be the cost of training the members one by one);
+  would be the cost of training the members one by one); then the
+  mixture-density head (``<arch>-mdn``'s recipe: ``K`` modes, p = 0.2, the
+  mixture's NLL) and, for the LSTM, the conditional VAE (``lstm-cvae``'s:
+  p = 0, the ELBO), each with its time over the heteroscedastic network's
+  at batch 32;
 * **inference throughput** in forecasts per second on the ZARA2 test
   windows: MC dropout at N = 30 passes by rows per network call and by a
   plain loop over the passes (the measurement behind
@@ -58,7 +62,9 @@ from torch.func import functional_call, stack_module_state
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bayes import cache  # noqa: E402
+from bayes.cvae import TrajectoryCVAE  # noqa: E402
 from bayes.ensemble import Ensemble, _grouped_template, train_ensemble  # noqa: E402
+from bayes.mdn import DEFAULT_MODES, build_mdn  # noqa: E402
 from bayes.models import GAUSSIAN_OUTPUTS, build_network  # noqa: E402
 from bayes.predictors import MC_ROWS_PER_CALL, _batched, mc_passes  # noqa: E402
 from bayes.training import Normaliser, TrainConfig, train_network  # noqa: E402
@@ -102,9 +108,10 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
     print(f"\n== training throughput (ZARA2 within: {len(x)} training windows, {epochs} epochs, no early stopping, "
           f"best of {repeats}), windows/s")
     print(f"{'network':10s} {'det b32':>9s} {f'det b{large_batch}':>9s} {'het b32':>9s} {'het p=0':>9s} "
-          f"{f'ens M={members}':>9s} {'ens cost':>9s}")
+          f"{f'ens M={members}':>9s} {'ens cost':>9s} {f'mdn K={DEFAULT_MODES}':>9s} {'mdn cost':>9s} "
+          f"{'cvae':>9s} {'cvae cost':>9s}")
     print(f"{'':10s} {'(p 0.2)':>9s} {'(p 0.2)':>9s} {'(p 0.2)':>9s} {'one net':>9s} {'(p 0)':>9s} "
-          f"{'x one net':>9s}")
+          f"{'x one net':>9s} {'(p 0.2)':>9s} {'x het b32':>9s} {'(p 0)':>9s} {'x het b32':>9s}")
     nets = {}
     for arch in ARCHS:  # untimed warm-up: the first calls of a process pay for allocations and thread pools
         train_network(build_network(arch, 8, 12).to(device), x[:256], y[:256], None, None, TrainConfig(epochs=1))
@@ -125,10 +132,29 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
             train_ensemble(group, x, y, None, None,
                            TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="gaussian_nll"))
 
+        def mdn(arch: str = arch):  # the -mdn predictors' recipe: K modes, dropout 0.2, the mixture's NLL
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(0)
+                net = build_mdn(arch, 8, 12, DEFAULT_MODES, dropout=0.2).to(device)
+            train_network(net, x, y, None, None,
+                          TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="mdn_nll"))
+
+        def cvae():  # lstm-cvae's recipe: no dropout, the ELBO
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(0)
+                net = TrajectoryCVAE(8, 12, dropout=0.0).to(device)
+            train_network(net, x, y, None, None,
+                          TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="elbo"))
+
         times = [single(32, False, 0.2), single(large_batch, False, 0.2), single(32, True, 0.2),
-                 single(32, True, 0.0), _best_of(repeats, ensemble)]
+                 single(32, True, 0.0), _best_of(repeats, ensemble), _best_of(repeats, mdn)]
+        if arch == "lstm":  # the CVAE exists for the LSTM only
+            times.append(_best_of(repeats, cvae))
         rates = [len(x) * epochs / t for t in times]
-        print(f"{arch:10s} " + " ".join(f"{r:9.0f}" for r in rates) + f" {times[4] / times[3]:9.2f}")
+        cells = [f"{r:9.0f}" for r in rates[:5]] + [f"{times[4] / times[3]:9.2f}", f"{rates[5]:9.0f}",
+                                                     f"{times[5] / times[2]:9.2f}"]
+        cells += [f"{rates[6]:9.0f}", f"{times[6] / times[2]:9.2f}"] if len(times) > 6 else [f"{'-':>9s}"] * 2
+        print(f"{arch:10s} " + " ".join(cells), flush=True)
     return nets
 
 
