@@ -20,7 +20,8 @@ time of the run.
 
 The run is resumable: finished jobs are kept in ``<out>.runs/store`` and a
 rerun of the same command computes only what is missing (``--fresh``
-recomputes). The paper recipe takes about an hour on two cores::
+recomputes); ``--print-only`` prints the tables of ``--out``'s CSV again. The
+paper recipe took 2 h wall (3.5 CPU-hours) on two cores::
 
     nohup python bench/multimodal_table.py --out results/multimodal/leaderboard.csv > multimodal.log 2>&1 &
 """
@@ -28,6 +29,7 @@ recomputes). The paper recipe takes about an hour on two cores::
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import sys
@@ -105,8 +107,10 @@ def print_tables(rows: list[dict]) -> None:
             continue
         train = sum(train_seconds(per[s]) for s in SCENES if s in per)
         print(f"{predictor:22} " + " ".join(f"{_f(_num(mean, k)):>8}" for k, _ in cols) + f" {train:8.0f}")
-    print("\nLOO, constant-velocity repository's windows (cvm): ADE / FDE (cv), best-of-20 ADE / FDE (cv-sampler)")
-    head = f"{'scene':8} {'cv':>15} {'printed OUR':>15} {'cv-sampler':>15}"
+    print("\nLOO, constant-velocity repository's windows (cvm): ADE / FDE (cv); cv-sampler's best of 20: ADE / FDE "
+          "with the FDE's path chosen by its own FDE as that repository does (min_ade_20 / min_fde_ind_20), and "
+          "the FDE of the best-ADE path (min_fde_20)")
+    head = f"{'scene':8} {'cv':>15} {'printed OUR':>15} {'cv-sampler':>15} {'min_fde_20':>10}"
     print(head)
     print("-" * len(head))
     cv, sampler = by_key.get(("cvm", "cv"), {}), by_key.get(("cvm", "cv-sampler"), {})
@@ -114,8 +118,14 @@ def print_tables(rows: list[dict]) -> None:
         a, b = cv.get(scene, {}), sampler.get(scene, {})
         printed = CVM_PRINTED[scene]
         print(f"{scene:8} {_f(_num(a, 'ade')):>7}/{_f(_num(a, 'fde')):<7} {printed[0]:>7.3f}/{printed[1]:<7.3f} "
-              f"{_f(_num(b, 'min_ade_20')):>7}/{_f(_num(b, 'min_fde_20')):<7}")
+              f"{_f(_num(b, 'min_ade_20')):>7}/{_f(_num(b, 'min_fde_ind_20')):<7} {_f(_num(b, 'min_fde_20')):>10}")
     print(f"(printed OUR-S, best of 20, mean over scenes: {OUR_S_PRINTED[0]:.3f}/{OUR_S_PRINTED[1]:.3f})")
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The rows of a leaderboard CSV this script wrote (to print its tables again: ``--print-only``)."""
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,7 +135,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--fresh", action="store_true", help="recompute finished jobs")
     parser.add_argument("--bootstrap", type=int, default=0, help="bootstrap resamples (default 0: no intervals)")
+    parser.add_argument("--print-only", action="store_true", help="print the tables of --out's CSV, run nothing")
     args = parser.parse_args(argv)
+    if args.print_only:
+        if not args.out.is_file():
+            print(f"error: no leaderboard at {args.out}: run without --print-only first", file=sys.stderr)
+            return 2
+        print_tables(read_rows(args.out))
+        return 0
     output, line = run_resumable_table(configs(args.quick), args.out, jobs=args.jobs, fresh=args.fresh,
                                        bootstrap=args.bootstrap)
     print_tables(output.rows)
