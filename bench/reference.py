@@ -62,9 +62,11 @@ def make_bundle(out: Path, bundle: Path, predictors: list[str], *, quick: bool, 
                 command: str) -> int:
     grid = configs(predictors, quick)
     options = AggregateOptions()
+    # every worker runs with the same thread count, kept in the manifest for --check to reproduce
+    threads = max(1, (os.cpu_count() or 1) // max(1, jobs))
     t0, cpu0 = time.perf_counter(), cpu_seconds()
     output = run_grid(grid, out=out, force=True, aggregate=options,
-                      run=RunOptions(n_jobs=jobs, fresh=fresh, progress=False))
+                      run=RunOptions(n_jobs=jobs, fresh=fresh, progress=False, threads=threads))
     cpu = sum(cpu_seconds().values()) - sum(cpu0.values())
     wall = time.perf_counter() - t0
     for r in output.rows:
@@ -86,6 +88,7 @@ def make_bundle(out: Path, bundle: Path, predictors: list[str], *, quick: bool, 
         "bootstrap": {"n_resamples": options.n_resamples, "level": options.level, "seed": options.seed},
         "command": command,
         "run": {"jobs": len(output.summary.records), "jobs_cpu_seconds": round(jobs_cpu, 1),
+                "threads_per_worker": threads,
                 "last_run": {"computed": output.summary.computed, "wall_seconds": round(wall, 1),
                              "cpu_seconds": round(cpu, 1)}},
     }
@@ -103,7 +106,10 @@ def check_cell(bundle_path: Path, cell: str, jobs: int = 1, backend: str = "loca
     """Compute one cell of a bundle again, cold, and compare: ``(equal, message)``.
 
     Cold: a new run directory (no results store), an empty model cache and no
-    forecast cache; ``backend="inline"`` runs the job in this process.
+    forecast cache, and the bundle's torch and BLAS threads per worker (its
+    manifest's ``run.threads_per_worker``; the thread count can change the
+    last digits); ``backend="inline"`` runs the job in this process, with
+    this process's threads.
     """
     try:
         protocol, dataset, predictor = cell.split(":")
@@ -126,7 +132,8 @@ def check_cell(bundle_path: Path, cell: str, jobs: int = 1, backend: str = "loca
         os.environ["TRAJ_FORECAST_CACHE"] = "off"  # no forecast read back
         try:
             output = run_grid(grid, out=Path(tmp) / "leaderboard.csv", force=True, aggregate=options,
-                              run=RunOptions(n_jobs=jobs, fresh=True, progress=False, backend=backend))
+                              run=RunOptions(n_jobs=jobs, fresh=True, progress=False, backend=backend,
+                                             threads=bundle.manifest.get("run", {}).get("threads_per_worker")))
         finally:
             for k, v in saved.items():
                 if v is None:

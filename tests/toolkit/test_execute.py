@@ -68,3 +68,36 @@ def test_worker_processes_import_the_executor_by_its_name(specs, tmp_path: Path)
                        executor=CONSTANT)
     assert summary.failed == 0 and [r.values["ade"][0] for r in summary.records] == [2.0, 9.0]
     assert {job_timings(r)["worker"] for r in summary.records} == {"local-0"}
+
+
+THREADS = f"{__name__}:threads_executor"
+
+
+def threads_executor(spec: JobSpec, context: JobContext) -> JobResult:
+    """A job executor that reports the torch and BLAS thread settings its worker was started with."""
+    import os
+
+    import torch
+
+    seen = {"torch": torch.get_num_threads(), "omp": os.environ.get("OMP_NUM_THREADS"),
+            "mkl": os.environ.get("MKL_NUM_THREADS")}
+    return JobResult(job_key(spec), spec.to_dict(), "ok", arrays={
+        "agent": np.array(["a"]), "w_ade": np.zeros(1)}, facts={"n_windows": 1, "fit_info": seen},
+        metric_arrays={"ade": "w_ade"})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("threads", [1, 3])
+def test_a_run_gives_every_local_worker_the_thread_count_it_is_asked(specs, tmp_path: Path, threads) -> None:
+    summary = run_jobs(specs, RunDirectory(tmp_path / "lb.csv"), RunOptions(n_jobs=2, progress=False, threads=threads),
+                       executor=THREADS)
+    assert summary.failed == 0
+    assert [r.fact("fit_info") for r in summary.records] == [
+        {"torch": threads, "omp": str(threads), "mkl": str(threads)}] * 2
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+def test_a_bad_thread_count_is_one_line(bad) -> None:
+    with pytest.raises(ConfigError, match="threads per worker") as info:
+        RunOptions(threads=bad).check()
+    assert "\n" not in str(info.value)

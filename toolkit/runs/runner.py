@@ -95,6 +95,11 @@ class RunOptions:
         ``live``, ``lines`` or ``off`` (see :class:`~toolkit.runs.display.ProgressDisplay`).
     on_record : callable, optional
         Called with each record as it arrives (stored or newly computed).
+    threads : int, optional
+        Torch and BLAS threads of each ``local`` worker; default: the cores
+        shared among the workers running at once. The count can change the
+        last digits of a result (a different blocking of the same sums), so
+        a run that must reproduce another exactly gives that run's count.
     """
 
     n_jobs: int | None = None
@@ -105,6 +110,7 @@ class RunOptions:
     progress: bool = True
     on_record: Callable[[JobResult], None] | None = None
     display: str = "auto"
+    threads: int | None = None
 
     def check(self) -> None:
         """Raise ``ConfigError`` naming the option at fault (as the command line spells it)."""
@@ -113,6 +119,9 @@ class RunOptions:
             raise ConfigError(f"--job-timeout must be a positive finite number of seconds, got {self.timeout:g}")
         if self.n_jobs is not None and self.n_jobs < 1:
             raise ConfigError(f"--jobs must be >= 1, got {self.n_jobs}")
+        if self.threads is not None and (isinstance(self.threads, bool) or int(self.threads) != self.threads
+                                         or self.threads < 1):
+            raise ConfigError(f"threads per worker must be an integer >= 1, got {self.threads!r}")
         if self.display not in DISPLAY_MODES:
             raise ConfigError(f"unknown progress display {self.display!r}{did_you_mean(self.display, DISPLAY_MODES)}; "
                               f"known: {', '.join(DISPLAY_MODES)}")
@@ -288,7 +297,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
             workers = ("inline",) if groups else ()
         elif options.backend == "local":
             parallel = min(n_jobs, max(1, len(groups)))
-            threads = max(1, cores // parallel)
+            threads = int(options.threads) if options.threads is not None else max(1, cores // parallel)
             slots: queue.SimpleQueue[str] = queue.SimpleQueue()
             workers = tuple(f"local-{i}" for i in range(parallel)) if groups else ()
             for label in workers:
