@@ -295,10 +295,8 @@ def delayed_aci_thresholds(
         while pending and (pending[0][0] < rank or (pending[0][0] == rank and pending[0][1] <= now)):
             arrival, j = pending[0][:2], heapq.heappop(pending)[3]
             batch.append(j)
-            following = pending[0][:2] if pending else None
-            if update == "frame" and following == arrival and (
-                    following[0] < rank or (following[0] == rank and following[1] <= now)):
-                continue  # more feedback of the same arrival frame: one step for all of it
+            if update == "frame" and pending and pending[0][:2] == arrival:
+                continue  # more feedback of the same arrival frame (so released too): one step for all of it
             miss = np.mean([scores[k] > thresholds[k] for k in batch], axis=0)
             if unbounded:
                 alpha_t = alpha_t + gamma * (alpha - miss)
