@@ -10,6 +10,17 @@ A linear layer on the same penultimate features (their mean over the future
 steps where they are per step) gives the ``K`` logits of the modes' weights,
 one set per window: the weights belong to whole paths, not to steps.
 
+With ``rank`` r > 0 both read a linear bottleneck of width r instead of the
+penultimate features (the last layer is then a rank-r map, the product of
+two linear layers). The CNN's flatten head needs it: its last layer maps 512
+features to all ``pred_len x 5 K`` outputs at once, so that five modes make
+it five times the heteroscedastic head's (153 600 weights against 30 720);
+with ``r = 64`` (the width of its last convolution) the whole network has
+117 000 weights against the ``-het`` network's 95 000, and it trains at
+about 1.2x its cost per epoch instead of 1.5x (``bench/train.py``). The
+recurrent architectures' last layer reads 64 features per step and keeps
+full rank.
+
 The network's output per step is ``K * 6`` numbers: the ``K * 5`` Gaussian
 outputs, mode-major, then the ``K`` logits (repeated on every step, so the
 output keeps the ``(batch, pred_len, n_outputs)`` shape every network has).
@@ -35,11 +46,13 @@ from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.mixture import GaussianMixture
 
-__all__ = ["DEFAULT_MODES", "MixtureDensityNet", "build_mdn", "mdn_nll", "mdn_outputs", "mdn_components",
-           "mdn_forecast", "modes_of"]
+__all__ = ["DEFAULT_MODES", "DEFAULT_CNN_RANK", "MixtureDensityNet", "build_mdn", "mdn_nll", "mdn_outputs",
+           "mdn_components", "mdn_forecast", "modes_of"]
 
 #: Modes ``K`` of a mixture-density head by default (the ``modes`` parameter of the ``-mdn`` names).
 DEFAULT_MODES = 5
+#: The rank of the CNN flatten head's mixture layer by default (the ``mdn_rank`` of ``cnn-mdn``; 0 is full rank).
+DEFAULT_CNN_RANK = 64
 #: Outputs per future step and mode: a Gaussian head's five, plus the mode's logit (repeated per step).
 OUTPUTS_PER_MODE = GAUSSIAN_OUTPUTS + 1
 
@@ -60,11 +73,15 @@ class MixtureDensityNet(TrajectoryNet):
         The architecture, built with ``n_outputs = 5 K`` (its last layer gives the modes' Gaussians).
     modes : int
         ``K``.
+    rank : int
+        0: the Gaussian layer and the weights' layer read the base network's
+        penultimate features; r > 0: both read a linear bottleneck of width r
+        (see the module docstring).
 
     The output is ``(batch, pred_len, 6 K)`` (see the module docstring).
     """
 
-    def __init__(self, base: TrajectoryNet, modes: int):
+    def __init__(self, base: TrajectoryNet, modes: int, rank: int = 0):
         self.arch = base.arch
         if base.n_outputs != GAUSSIAN_OUTPUTS * int(modes):
             raise ConfigError(f"{base.arch}: a mixture-density head of {modes} modes needs a base network of "
@@ -72,9 +89,13 @@ class MixtureDensityNet(TrajectoryNet):
         super().__init__(base.obs_len, base.pred_len, base.p, n_outputs=base.n_outputs)
         self.n_outputs = OUTPUTS_PER_MODE * int(modes)
         self.modes = int(modes)
+        self.rank = int(rank)
         self.base = base
+        if self.rank:
+            self.bottleneck = nn.Linear(base.output.in_features, self.rank)
+            base.output = nn.Linear(self.rank, base.output.out_features)
         self.output = base.output
-        self.weights_head = nn.Linear(base.output.in_features, self.modes)
+        self.weights_head = nn.Linear(self.output.in_features, self.modes)
 
     @property
     def p(self) -> float:
@@ -87,29 +108,34 @@ class MixtureDensityNet(TrajectoryNet):
             self.base.p = float(value)
 
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        features = self.base.features(x, generator)
+        features = self.features(x, generator)
         gaussians = self.base.outputs_of(self.output(features))  # (batch, pred_len, 5 K)
         pooled = features.mean(dim=1) if features.dim() == 3 else features
         logits = self.weights_head(pooled)  # (batch, K)
         return torch.cat([gaussians, logits[:, None, :].expand(-1, self.pred_len, -1)], dim=-1)
 
     def features(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self.base.features(x, generator)
+        features = self.base.features(x, generator)
+        return self.bottleneck(features) if self.rank else features
 
 
-def build_mdn(arch: str, obs_len: int, pred_len: int, modes: int, **kwargs) -> MixtureDensityNet:
+def build_mdn(arch: str, obs_len: int, pred_len: int, modes: int, rank: int = 0, **kwargs) -> MixtureDensityNet:
     """A mixture-density network of ``modes`` modes on architecture ``arch`` (``kwargs``: its parameters).
+
+    ``rank``: 0, full rank; r > 0, the modes' layers read a bottleneck of width r (:class:`MixtureDensityNet`).
 
     Raises
     ------
     ConfigError
-        ``modes`` below 1, or an unknown architecture.
+        ``modes`` below 1, ``rank`` below 0, or an unknown architecture.
     """
     if int(modes) < 1:
         raise ConfigError(f"{arch}-mdn: modes must be >= 1, got {modes}")
+    if isinstance(rank, bool) or int(rank) != rank or int(rank) < 0:
+        raise ConfigError(f"{arch}-mdn: mdn_rank must be an integer >= 0 (0: full rank), got {rank!r}")
     kwargs = {k: v for k, v in kwargs.items() if k != "n_outputs"}
     base = build_network(arch, obs_len, pred_len, n_outputs=GAUSSIAN_OUTPUTS * int(modes), **kwargs)
-    return MixtureDensityNet(base, int(modes))
+    return MixtureDensityNet(base, int(modes), int(rank))
 
 
 def mdn_outputs(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -86,7 +86,7 @@ from bayes import cache
 from bayes.cvae import DEFAULT_CVAE_SAMPLES, DEFAULT_LATENT_DIM, TrajectoryCVAE, check_cvae_params, cvae_samples
 from bayes.ensemble import TRAINING_REVISION, Ensemble, train_ensemble
 from bayes.laplace import LastLayerLaplace, hessian_structure, residual_covariance
-from bayes.mdn import DEFAULT_MODES, build_mdn, mdn_forecast
+from bayes.mdn import DEFAULT_CNN_RANK, DEFAULT_MODES, build_mdn, mdn_forecast
 from bayes.mixture import GaussianMixture
 from bayes.models import (
     GAUSSIAN_OUTPUTS,
@@ -186,6 +186,12 @@ class NetworkPredictor(BasePredictor):
     modes : int
         Mixture-density variant only: number of modes K (default
         :data:`bayes.mdn.DEFAULT_MODES`, 5).
+    mdn_rank : int or None
+        Mixture-density variant only: the rank of the modes' last layer (0,
+        full; r > 0, a linear bottleneck of width r, see
+        :class:`bayes.mdn.MixtureDensityNet`). None (default): the
+        architecture's own, :meth:`default_mdn_rank` (the CNN's flatten head
+        :data:`bayes.mdn.DEFAULT_CNN_RANK`, 64; full rank otherwise).
     laplace_hessian : {"auto", "full", "kron"}
         Laplace variant only: structure of the last layer's posterior
         (``auto``: full up to :data:`bayes.laplace.FULL_HESSIAN_MAX_PARAMS`
@@ -275,6 +281,7 @@ class NetworkPredictor(BasePredictor):
         laplace: bool = False,
         mdn: bool = False,
         modes: int = DEFAULT_MODES,
+        mdn_rank: int | None = None,
         laplace_hessian: str = "auto",
         members: int = 5,
         mc_samples: int = 30,
@@ -329,7 +336,7 @@ class NetworkPredictor(BasePredictor):
         if not variant.get("laplace"):
             unused |= LAPLACE_ONLY_PARAMS
         if not variant.get("mdn"):
-            unused.add("modes")
+            unused |= {"modes", "mdn_rank"}
         return unused if variant.get("ensemble") else unused | {"members"}
 
     # ------------------------------------------------------------ parameters
@@ -355,8 +362,12 @@ class NetworkPredictor(BasePredictor):
         params = {k: v for k, v in self.get_params().items() if k not in INFERENCE_ONLY_PARAMS}
         if self.gaussian:
             params["gaussian"] = True
+        params.pop("mdn_rank", None)
         if self.mdn:
             params["mdn"] = True
+            # a full-rank head keeps the key it had before the option existed; a bottleneck joins it
+            if self.resolved_mdn_rank():
+                params["mdn_rank"] = self.resolved_mdn_rank()
         if self.ensemble:
             params["ensemble"] = True
             if self.arch in TRAINING_REVISION:
@@ -381,7 +392,8 @@ class NetworkPredictor(BasePredictor):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.seed))
             if self.mdn:
-                return build_mdn(self.arch, obs_len, pred_len, int(self.modes), dropout=float(self.dropout), **kwargs)
+                return build_mdn(self.arch, obs_len, pred_len, int(self.modes), self.resolved_mdn_rank(),
+                                 dropout=float(self.dropout), **kwargs)
             return build_network(self.arch, obs_len, pred_len, dropout=float(self.dropout), **kwargs)
 
     def _check_ensemble(self) -> None:
@@ -400,6 +412,17 @@ class NetworkPredictor(BasePredictor):
                               f"gaussian, mc, ensemble or laplace")
         if int(self.modes) < 1:
             raise ConfigError(f"{self.name}: modes must be >= 1, got {self.modes}")
+        rank = self.mdn_rank
+        if rank is not None and (isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or rank < 0):
+            raise ConfigError(f"{self.name}: mdn_rank must be None or an integer >= 0 (0: full rank), got {rank!r}")
+
+    def default_mdn_rank(self) -> int:
+        """The rank of a mixture-density head when ``mdn_rank`` is None: full (0), but see :class:`CNNPredictor`."""
+        return 0
+
+    def resolved_mdn_rank(self) -> int:
+        """``mdn_rank``, or the architecture's default when it is None (0: full rank)."""
+        return self.default_mdn_rank() if self.mdn_rank is None else int(self.mdn_rank)
 
     def _check_laplace(self) -> str:
         """The Laplace variant's settings are consistent; returns the Hessian choice."""
@@ -741,9 +764,8 @@ class LSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, mdn, modes, members, mc_samples, inference_dropout, epochs, batch_size, lr,
-    patience,
-    lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, mdn, modes, mdn_rank, members, mc_samples, inference_dropout, epochs,
+    batch_size, lr, patience, lr_patience, lr_factor, relative,
     cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
@@ -774,9 +796,8 @@ class CNNPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, mdn, modes, members, mc_samples, inference_dropout, epochs, batch_size, lr,
-    patience,
-    lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, mdn, modes, mdn_rank, members, mc_samples, inference_dropout, epochs,
+    batch_size, lr, patience, lr_patience, lr_factor, relative,
     cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
@@ -796,6 +817,12 @@ class CNNPredictor(NetworkPredictor):
         self.head = head
         super().__init__(**common)
 
+    def default_mdn_rank(self) -> int:
+        """:data:`bayes.mdn.DEFAULT_CNN_RANK` for the flatten head, whose last layer maps 512 features to every
+        step's outputs at once (full rank there costs 1.5x the ``-het`` network's training); full for the
+        time-distributed head."""
+        return DEFAULT_CNN_RANK if self.head == "flatten" else 0
+
 
 class CNNLSTMPredictor(NetworkPredictor):
     """CNN-LSTM: two causal convolutions, flatten, LSTM decoder, dense per step.
@@ -811,9 +838,8 @@ class CNNLSTMPredictor(NetworkPredictor):
 
     Other Parameters
     ----------------
-    dropout, mc, gaussian, ensemble, mdn, modes, members, mc_samples, inference_dropout, epochs, batch_size, lr,
-    patience,
-    lr_patience, lr_factor, relative,
+    dropout, mc, gaussian, ensemble, mdn, modes, mdn_rank, members, mc_samples, inference_dropout, epochs,
+    batch_size, lr, patience, lr_patience, lr_factor, relative,
     cv_residual, speed_norm, seed, retrain, cache_dir, device, compile
         See :class:`NetworkPredictor`.
     """
@@ -875,7 +901,7 @@ class LSTMCVAEPredictor(NetworkPredictor):
     quick_params = dict(_QUICK)
     tiny_params = {**_TINY_COMMON, "hidden_size": 16}
     #: Parameters of the grid's modes, which a CVAE neither takes nor reports.
-    MODE_PARAMS = ("mc", "gaussian", "ensemble", "laplace", "mdn", "modes", "members", "laplace_hessian",
+    MODE_PARAMS = ("mc", "gaussian", "ensemble", "laplace", "mdn", "modes", "mdn_rank", "members", "laplace_hessian",
                    *sorted(MC_ONLY_PARAMS))
 
     def __init__(self, hidden_size: int = 64, latent_dim: int = DEFAULT_LATENT_DIM, kl_weight: float = 1.0,

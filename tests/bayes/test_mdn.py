@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from bayes.mdn import DEFAULT_MODES, build_mdn, mdn_components, mdn_nll, mdn_outputs
+from bayes.mdn import DEFAULT_CNN_RANK, DEFAULT_MODES, build_mdn, mdn_components, mdn_nll, mdn_outputs
 from bayes.models import gaussian_parameters
 from bayes.predictors import LSTMPredictor
 from toolkit.errors import ConfigError
@@ -98,6 +98,56 @@ def test_modes_is_a_parameter_of_the_mdn_variants_only(tmp_path):
         LSTMPredictor(mdn=True, modes=0, epochs=0, cache_dir=str(tmp_path)).fit(default_data().train)
 
 
+def test_the_cnn_flatten_head_reads_a_rank_64_bottleneck_by_default_and_the_others_keep_full_rank():
+    cnn = create_predictor("cnn-mdn")
+    assert cnn.get_params()["mdn_rank"] is None and cnn.resolved_mdn_rank() == DEFAULT_CNN_RANK == 64
+    net = cnn._new_network(8, 12)
+    assert (net.bottleneck.in_features, net.bottleneck.out_features) == (512, 64)
+    assert (net.output.in_features, net.output.out_features) == (64, 12 * 5 * DEFAULT_MODES)
+    assert net.weights_head.in_features == 64 and net.base.output is net.output
+    composed = net.output.weight @ net.bottleneck.weight  # (300, 512): the rank-64 map of the last layer
+    assert torch.linalg.matrix_rank(composed.detach()) == 64
+    out = net(torch.randn(3, 8, 4))
+    assert out.shape == (3, 12, 6 * DEFAULT_MODES)
+
+    def n_weights(module):
+        return sum(p.numel() for p in module.parameters())
+
+    het = n_weights(create_predictor("cnn-het")._new_network(8, 12))
+    full = create_predictor("cnn-mdn", overrides={"mdn_rank": 0})._new_network(8, 12)
+    assert not hasattr(full, "bottleneck") and full.output.in_features == 512
+    assert n_weights(net) < 1.25 * het < 2 * het < n_weights(full)  # 116 913, 95 036, 220 721
+    assert create_predictor("cnn-mdn", overrides={"head": "time-distributed"}).resolved_mdn_rank() == 0
+    for name in ("lstm-mdn", "cnn-lstm-mdn"):
+        assert create_predictor(name).resolved_mdn_rank() == 0
+        assert not hasattr(create_predictor(name)._new_network(8, 12), "bottleneck")
+
+
+def test_mdn_rank_joins_the_cache_key_only_where_it_gives_a_bottleneck():
+    train = default_data().train
+
+    def key(name, **overrides):
+        return create_predictor(name, overrides=overrides).model_cache_key(train)
+
+    assert key("cnn-mdn") == key("cnn-mdn", mdn_rank=64) != key("cnn-mdn", mdn_rank=0)
+    assert key("cnn-mdn", mdn_rank=32) not in {key("cnn-mdn"), key("cnn-mdn", mdn_rank=0)}
+    # a full-rank head keeps the key it had before the option existed
+    assert key("lstm-mdn") == key("lstm-mdn", mdn_rank=0)
+    assert "mdn_rank" not in create_predictor("lstm-mdn")._training_params()
+    assert create_predictor("cnn-mdn")._training_params()["mdn_rank"] == 64
+    assert "mdn_rank" not in create_predictor("cnn-het").get_params()
+
+
+@pytest.mark.parametrize("rank", [-1, 1.5, True, "64"])
+def test_a_bad_mdn_rank_is_one_line_before_any_work(rank, tmp_path):
+    with pytest.raises(ConfigError, match="mdn_rank must be") as err:
+        create_predictor("cnn-mdn", tiny=True, overrides={"mdn_rank": rank, "cache_dir": str(tmp_path)}).fit(
+            default_data().train)
+    assert "\n" not in str(err.value)
+    with pytest.raises(ConfigError, match="mdn_rank must be an integer >= 0"):
+        build_mdn("cnn", 8, 12, modes=2, rank=-2)
+
+
 # ----------------------------------------------------------------- the fork
 def fork_windows(n: int, seed: int, obs_len: int = 8, pred_len: int = 12) -> Windows:
     """Walkers along +x at 0.4-0.6 m per step that turn left or right, with equal probability, when the future
@@ -114,11 +164,14 @@ def fork_windows(n: int, seed: int, obs_len: int = 8, pred_len: int = 12) -> Win
 
 
 @pytest.mark.slow
-def test_on_a_fork_the_mdn_puts_half_its_weight_on_each_branch_and_wins_best_of_20(tmp_path):
+@pytest.mark.parametrize(("arch", "size", "rank"), [("lstm", {"hidden_size": 16}, {}),
+                                                    ("cnn", {"filters": [16, 8, 8]}, {"mdn_rank": 8})])
+def test_on_a_fork_the_mdn_puts_half_its_weight_on_each_branch_and_wins_best_of_20(arch, size, rank, tmp_path):
     train, test = fork_windows(200, seed=0), fork_windows(100, seed=1)
-    budget = {"hidden_size": 16, "epochs": 25, "lr": 1e-2, "patience": 25, "cache_dir": str(tmp_path)}
-    het = create_predictor("lstm-het", overrides=budget).fit(train)
-    mdn = create_predictor("lstm-mdn", overrides={**budget, "modes": 2}).fit(train)
+    budget = {**size, "epochs": 25, "lr": 1e-2, "patience": 25, "cache_dir": str(tmp_path)}
+    het = create_predictor(f"{arch}-het", overrides=budget).fit(train)
+    mdn = create_predictor(f"{arch}-mdn", overrides={**budget, **rank, "modes": 2}).fit(train)
+    assert getattr(mdn.net_, "rank", 0) == rank.get("mdn_rank", 0)
     forecast = mdn.predict(test.observed(), test.pred_len, seed=0)
     mix = forecast.mixture
     left = mix.means[:, :, -1, 1] > test.obs[:, None, -1, 1]  # (n, K): the mode ends on the left branch

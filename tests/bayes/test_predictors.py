@@ -192,8 +192,8 @@ def test_the_signature_lists_every_parameter_once():
     params = {k: v for k, v in params.items() if k != "self"}
     assert list(params)[:4] == ["filters", "kernel_size", "pool_size", "head"]
     assert {"dropout", "mc", "mc_samples", "inference_dropout", "epochs", "cache_dir"} <= set(params)
-    # with the Laplace variant's laplace and laplace_hessian, speed_norm, and the mixture-density mdn and modes
-    assert len(params) == len(set(params)) == 4 + 25
+    # with the Laplace variant's laplace and laplace_hessian, speed_norm, and the mixture-density mdn, modes, mdn_rank
+    assert len(params) == len(set(params)) == 4 + 26
     assert list(params)[-2:] == ["device", "compile"] and CNNPredictor.runtime_params == ("device", "compile")
     assert CNNPredictor.param_names() == CNNPredictor.param_names(mc=False)
     assert set(CNNPredictor.param_names(mc=True)) - set(CNNPredictor.param_names()) == {"mc_samples",
