@@ -22,7 +22,8 @@ on every device):
   mixture-density head (``<arch>-mdn``'s recipe: ``K`` modes, p = 0.2, the
   mixture's NLL) and, for the LSTM, the conditional VAE (``lstm-cvae``'s:
   p = 0, the ELBO), each with its time over the heteroscedastic network's
-  at batch 32;
+  at batch 32 (those three measured in alternation, round after round, so
+  that a change of the machine's load falls on both sides of a ratio);
 * **inference throughput** in forecasts per second on the ZARA2 test
   windows: MC dropout at N = 30 passes by rows per network call and by a
   plain loop over the passes (the measurement behind
@@ -99,6 +100,23 @@ def _best_of(repeats: int, fn) -> float:
     return best_of(repeats, call)
 
 
+def _interleaved_best(repeats: int, *fns) -> list[float]:
+    """The best wall time of each of ``fns`` over ``repeats`` rounds, each round calling every one in turn.
+
+    For the cost ratios: the calls of the two sides of a ratio alternate, so that a change of the machine's
+    load during the measurement falls on both.
+    """
+    best = [float("inf")] * len(fns)
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            if torch.cuda.is_available():
+                torch.cuda.synchronize()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best
+
+
 # ------------------------------------------------------------------ training
 def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, repeats: int, members: int) -> dict:
     """Training windows/s per architecture and family, and the ensemble's cost ratio; returns the trained nets."""
@@ -116,7 +134,7 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
     for arch in ARCHS:  # untimed warm-up: the first calls of a process pay for allocations and thread pools
         train_network(build_network(arch, 8, 12).to(device), x[:256], y[:256], None, None, TrainConfig(epochs=1))
     for arch in ARCHS:
-        def single(batch: int, gaussian: bool, dropout: float, arch: str = arch):
+        def single(batch: int, gaussian: bool, dropout: float, arch: str = arch, timed: bool = True):
             def run():
                 with torch.random.fork_rng(devices=[]):
                     torch.manual_seed(0)
@@ -125,7 +143,7 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
                 train_network(net, x, y, None, None, TrainConfig(
                     epochs=epochs, batch_size=batch, patience=epochs, loss="gaussian_nll" if gaussian else "mse"))
                 nets[(arch, gaussian, dropout)] = net
-            return _best_of(repeats, run)
+            return _best_of(repeats, run) if timed else run
 
         def ensemble(arch: str = arch):
             group = Ensemble.build(arch, 8, 12, members, 0, dropout=0.0, n_outputs=GAUSSIAN_OUTPUTS).to(device)
@@ -146,10 +164,11 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
             train_network(net, x, y, None, None,
                           TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="elbo"))
 
-        times = [single(32, False, 0.2), single(large_batch, False, 0.2), single(32, True, 0.2),
-                 single(32, True, 0.0), _best_of(repeats, ensemble), _best_of(repeats, mdn)]
-        if arch == "lstm":  # the CVAE exists for the LSTM only
-            times.append(_best_of(repeats, cvae))
+        # the heteroscedastic network at batch 32 and the heads costed against it, in alternation
+        paired = _interleaved_best(repeats, single(32, True, 0.2, timed=False), mdn,
+                                   *([cvae] if arch == "lstm" else []))  # the CVAE exists for the LSTM only
+        times = [single(32, False, 0.2), single(large_batch, False, 0.2), paired[0],
+                 single(32, True, 0.0), _best_of(repeats, ensemble), *paired[1:]]
         rates = [len(x) * epochs / t for t in times]
         cells = [f"{r:9.0f}" for r in rates[:5]] + [f"{times[4] / times[3]:9.2f}", f"{rates[5]:9.0f}",
                                                      f"{times[5] / times[2]:9.2f}"]

@@ -119,6 +119,21 @@ def test_the_key_covers_seed_inference_parameters_variant_inner_predictor_and_wi
     assert create_predictor("kalman-cv").model_cache_key(split.train, split.val) is None
 
 
+def test_a_wrappers_forecast_revision_enters_the_key(split, monkeypatch) -> None:
+    from toolkit.predictors.recalibration import RecalibratedPredictor
+
+    cache = fc.ForecastCache(Path("unused"), {"predictor": "x"})
+
+    def key(name):
+        return cache.key(create_predictor(name, tiny=True), split, seed=0, online=False)
+
+    assert fc.predictor_identity(create_predictor("lstm-mdn+conformal", tiny=True))["revision"] == 2
+    assert "revision" not in fc.predictor_identity(create_predictor("lstm-mdn", tiny=True))
+    before, plain = key("lstm-mdn+conformal"), key("kalman-cv")
+    monkeypatch.setattr(RecalibratedPredictor, "forecast_revision", 3)
+    assert key("lstm-mdn+conformal") != before and key("kalman-cv") == plain
+
+
 @pytest.mark.parametrize("damage", ["arrays", "json", "checksum", "shape"])
 def test_a_damaged_entry_is_recomputed_with_one_warning(damage, split, tmp_path, caplog) -> None:
     cache = fc.ForecastCache(tmp_path, {"predictor": "kalman-cv"})

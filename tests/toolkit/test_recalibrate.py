@@ -145,6 +145,76 @@ def test_scale_forecast_of_gaussian_and_samples():
         scale_forecast(Forecast(mean=np.zeros((2, 3, 2))), 2.0)
 
 
+def _two_mode_mixture(n=4, horizon=3, seed=0):
+    from toolkit.mixture import GaussianMixture
+
+    rng = np.random.default_rng(seed)
+    means = rng.normal(size=(n, 2, horizon, 2)) + np.array([[[0.0, 0.0]], [[5.0, -3.0]]])[None]
+    a = rng.normal(scale=0.4, size=(n, 2, horizon, 2, 2))
+    return GaussianMixture(means, a @ np.swapaxes(a, -1, -2) + 0.05 * np.eye(2), rng.dirichlet([1, 1], size=n))
+
+
+@pytest.mark.parametrize("per_window", [False, True])
+def test_scale_forecast_of_a_mixture_keeps_a_mixture_whose_moment_covariance_is_scaled_exactly(per_window):
+    from toolkit.metrics.scores import mixture_nll
+    from toolkit.mixture import mixture_moments
+
+    mix = _two_mode_mixture()
+    forecast = Forecast.from_mixture(mix, n_samples=50, seed=3)
+    factors = np.array([[1.0, 2.0, 4.0]]).repeat(4, 0) * np.arange(1, 5)[:, None] if per_window \
+        else np.array([1.0, 2.0, 4.0])
+    out = scale_forecast(forecast, factors)
+    f = np.broadcast_to(factors, (4, 3))
+    assert out.mixture is not None and out.mixture.means.shape == mix.means.shape
+    np.testing.assert_array_equal(out.mixture.weights, mix.weights)
+    np.testing.assert_array_equal(out.mean, forecast.mean)
+    np.testing.assert_allclose(out.cov, forecast.cov * f[:, :, None, None])
+    mean, cov = mixture_moments(out.mixture.means, out.mixture.covs, out.mixture.weights)
+    np.testing.assert_allclose(mean, forecast.mean, atol=1e-12)  # the mixture's own moments: mean kept,
+    np.testing.assert_allclose(cov, forecast.cov * f[:, :, None, None], rtol=1e-10)  # covariance scaled
+    np.testing.assert_allclose(out.mixture.covs, mix.covs * f[:, None, :, None, None])
+    # the modes stay apart, pushed from the mixture's mean by sqrt(factor): not merged into one cloud
+    offset = np.linalg.norm(out.mixture.means - mean[:, None], axis=-1)
+    np.testing.assert_allclose(offset, np.sqrt(f)[:, None, :] * np.linalg.norm(mix.means - mean[:, None], axis=-1))
+    # paths drawn from the mixture become the paths the scaled mixture draws with the same seed
+    np.testing.assert_allclose(out.samples, out.mixture.sample(50, 3), atol=1e-9)
+    truth = mix.means[:, 0]
+    assert np.all(np.isfinite(mixture_nll(out, truth))) and not np.allclose(mixture_nll(out, truth),
+                                                                          mixture_nll(forecast, truth))
+    # a factor of one changes nothing
+    same = scale_forecast(forecast, 1.0)
+    np.testing.assert_allclose(same.mixture.means, mix.means, atol=1e-12)
+    np.testing.assert_allclose(same.samples, forecast.samples, atol=1e-12)
+
+
+class MixtureOracle(OracleKalman):
+    """The exact forecast, written as a two-component mixture 0.4 m either side of the truth's mean across the
+    heading, each component's covariance 0.1 of what it should be: far too narrow regions."""
+
+    def _predict(self, obs, horizon, seed):
+        from toolkit.mixture import GaussianMixture
+
+        f = super()._predict(obs, horizon, seed)
+        side = np.array([0.0, 0.4])
+        means = np.stack([f.mean + side, f.mean - side], axis=1)
+        covs = np.repeat((0.1 * f.cov)[:, None], 2, axis=1)
+        return Forecast.from_mixture(GaussianMixture(means, covs, np.full((len(f.mean), 2), 0.5)), 30, seed)
+
+
+@pytest.mark.slow
+def test_a_conformal_mixture_is_still_a_mixture_and_reaches_nominal_coverage(calibration_and_test):
+    from toolkit.metrics.scores import mixture_nll
+
+    cal, test = calibration_and_test
+    before = MixtureOracle().fit(cal).predict(test.observed(), 12)
+    wrapper = ConformalRegions(inner=MixtureOracle(), coverage=0.95).fit(cal, cal)
+    after = wrapper.predict(test.observed(), 12)
+    assert coverage_95(before, test.future).max() < 0.9
+    assert coverage_95(after, test.future).min() >= 0.93 and coverage_95(after, test.future).mean() >= 0.945
+    assert after.mixture is not None and after.mixture.means.shape[1] == 2
+    assert mixture_nll(after, test.future).mean() < mixture_nll(before, test.future).mean()
+
+
 # ------------------------------------------------------------------ wrappers
 @pytest.mark.slow
 def test_conformal_wrapper_reaches_nominal_coverage_on_held_out_windows(calibration_and_test):

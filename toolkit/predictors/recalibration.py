@@ -265,6 +265,12 @@ def scale_forecast(forecast: Forecast, factors: np.ndarray) -> Forecast:
 
     Samples (when present) are spread around their mean by ``sqrt(factor)``,
     which multiplies their moment covariance by the factor; the mean is kept.
+    A mixture forecast stays a mixture: each component's covariance is
+    multiplied by the factor and its mean's offset from the mixture's mean by
+    ``sqrt(factor)``, which multiplies the mixture's moment covariance by the
+    factor exactly and keeps its mean and weights; its samples are spread by
+    ``sqrt(factor)`` around the mixture's mean, so that paths drawn from the
+    mixture become paths drawn from the scaled one.
     A joint covariance becomes ``D J D`` with ``D`` the diagonal of
     ``sqrt(factor)`` of each step (both axes): its diagonal blocks are the
     scaled per-step covariances and its correlations are kept.
@@ -287,6 +293,8 @@ def scale_forecast(forecast: Forecast, factors: np.ndarray) -> Forecast:
         raise ValueError(f"covariance factors must be positive and finite, got {f}")
     per_window = f.ndim == 2
     cov_factor = f[:, :, None, None] if per_window else f[None, :, None, None]
+    if forecast.mixture is not None and forecast.joint_cov is None:
+        return _scale_mixture_forecast(forecast, cov, f if per_window else f[None, :])
     if forecast.samples is not None:
         centre = forecast.samples.mean(axis=1, keepdims=True)
         spread = np.sqrt(f)[:, None, :, None] if per_window else np.sqrt(f)[None, None, :, None]
@@ -324,6 +332,10 @@ class RecalibratedPredictor(BasePredictor):
     online = False
     #: Fitted arrays saved besides ``factors_`` (float arrays, kept as JSON lists).
     extra_state: tuple[str, ...] = ()
+
+    #: Enters the forecast cache's key (:func:`toolkit.scoring.forecast_cache.predictor_identity`). 2: a mixture
+    #: forecast stays a mixture (:func:`scale_forecast`); before, it became its samples spread around their mean.
+    forecast_revision = 2
 
     def __init__(self, inner: Any = None, holdout_fraction: float = HOLDOUT_FRACTION):
         self.inner = inner
@@ -754,6 +766,21 @@ class SpeedConformalRegions(RecalibratedPredictor):
         bins = np.searchsorted(np.asarray(self.speed_edges_, dtype=np.float64), mean_observed_speed(obs), side="right")
         table = _extend_steps(np.asarray(self.bin_factors_, dtype=np.float64), horizon)
         return scale_forecast(forecast, table[bins])
+
+
+def _scale_mixture_forecast(forecast: Forecast, cov: np.ndarray, f: np.ndarray) -> Forecast:
+    """:func:`scale_forecast` of a mixture forecast; ``f`` of shape (n or 1, horizon)."""
+    from toolkit.mixture import GaussianMixture
+
+    mix = forecast.mixture
+    centre, _ = mix.moments()  # (n, horizon, 2)
+    root = np.sqrt(f)
+    means = centre[:, None] + root[:, None, :, None] * (mix.means - centre[:, None])
+    mixture = GaussianMixture(means, mix.covs * f[:, None, :, None, None], mix.weights)
+    samples = None
+    if forecast.samples is not None:
+        samples = centre[:, None] + root[:, None, :, None] * (forecast.samples - centre[:, None])
+    return Forecast(mean=forecast.mean, cov=cov * f[:, :, None, None], samples=samples, mixture=mixture)
 
 
 def _take(forecast: Forecast, index: np.ndarray) -> Forecast:

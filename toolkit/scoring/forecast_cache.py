@@ -12,7 +12,9 @@ The key is a SHA-256 over
   (``get_params``, which holds ``seed``, ``mc_samples`` and every other
   inference parameter), the values of its variant and runtime parameters
   (``mc``, ``device``, ...), recursively for a wrapper's inner predictor
-  (recalibration, ``+aci``), and its model cache key when it has one
+  (recalibration, ``+aci``), the revision of its forecasts when its class
+  declares one (``forecast_revision``: the recalibration wrappers', raised
+  when the same parameters came to give another forecast), and its model cache key when it has one
   (:meth:`toolkit.predictors.base.BasePredictor.model_cache_key`: the
   networks', which also covers the training code's cache format);
 - the plug-ins it was loaded from (their code by digest, as the job key holds it:
@@ -131,6 +133,9 @@ def predictor_identity(predictor: Any) -> dict[str, Any]:
         "runtime": {k: getattr(predictor, k, None) for k in getattr(predictor, "runtime_params", ())
                     if k not in KEY_OMITTED_PARAMS},
     }
+    revision = getattr(type(predictor), "forecast_revision", None)
+    if revision is not None:  # a class whose forecasts changed for the same parameters says so
+        out["revision"] = revision
     inner = getattr(predictor, "inner", None)
     if inner is not None and not isinstance(inner, str):
         out["inner"] = predictor_identity(inner)
