@@ -6,7 +6,10 @@ predictors' own budgets; ``--quick`` for a fast look) for
 * the reference rows ``cv``, ``kalman-cv``, ``cnn-mc+conformal`` and ``lstm-ens``;
 * the multimodal rows: ``cv-sampler``, the mixture-density heads
   ``lstm-mdn``, ``cnn-mdn``, ``cnn-lstm-mdn`` and the conditional VAE
-  ``lstm-cvae`` (each only if registered);
+  ``lstm-cvae`` (each only if registered), and the same rows recalibrated
+  by split conformal regions on the validation windows (``+conformal``; a
+  mixture stays a mixture, :func:`toolkit.predictors.recalibration.scale_forecast`),
+  whose trained models are the plain rows';
 
 then, under the constant-velocity repository's window rule (``--windows
 cvm``), ``cv`` and ``cv-sampler`` per scene, to set beside that repository's
@@ -15,8 +18,9 @@ printed OUR and OUR-S numbers.
 It prints per row the mean ADE/FDE, best-of-20 (``min_ade_20``,
 ``min_fde_20``), KDE-NLL, the Gaussian NLL and the mixture's exact NLL where
 a density exists, 95 % coverage (mean and worst scene) and the training time
-summed over the five scenes; then the ``cvm`` rows per scene; then the CPU
-time of the run.
+summed over the five scenes; then per scene the multimodal rows' best of 20
+and 95 % coverage, with the number of scenes whose coverage lies in [90,
+97] %; then the ``cvm`` rows per scene; then the CPU time of the run.
 
 The run is resumable: finished jobs are kept in ``<out>.runs/store`` and a
 rerun of the same command computes only what is missing (``--fresh``
@@ -44,6 +48,9 @@ from toolkit.predictors.registry import registered_predictors  # noqa: E402
 SCENES = ["eth", "hotel", "univ", "zara1", "zara2"]
 REFERENCE = ["cv", "kalman-cv", "cnn-mc+conformal", "lstm-ens"]
 MULTIMODAL = ["cv-sampler", "lstm-mdn", "cnn-mdn", "cnn-lstm-mdn", "lstm-cvae"]
+CALIBRATED = ["lstm-mdn+conformal", "cnn-mdn+conformal", "cnn-lstm-mdn+conformal", "lstm-cvae+conformal"]
+#: The band of 95 % coverage a calibrated row is to keep on a scene (in %).
+COVERAGE_BAND = (90.0, 97.0)
 #: The constant-velocity repository's printed OUR (ADE/FDE) per scene and its OUR-S means (best of 20).
 CVM_PRINTED = {"eth": (0.585, 1.159), "hotel": (0.278, 0.512), "univ": (0.466, 1.026),
                "zara1": (0.346, 0.764), "zara2": (0.314, 0.695), "mean": (0.398, 0.831)}
@@ -56,7 +63,8 @@ def available(names: list[str]) -> list[str]:
 
 
 def configs(quick: bool) -> list[CompareConfig]:
-    loo = CompareConfig(datasets=SCENES, predictors=available(REFERENCE + MULTIMODAL), protocol="loo",
+    loo = CompareConfig(datasets=SCENES, predictors=available(REFERENCE + MULTIMODAL + CALIBRATED),
+                        protocol="loo",
                         quick=quick, tags={"windows_rule": "sgan"})
     cvm = CompareConfig(datasets=SCENES, predictors=available(["cv", "cv-sampler"]), protocol="loo",
                         quick=quick, windows="cvm", tags={"windows_rule": "cvm"})
@@ -107,6 +115,21 @@ def print_tables(rows: list[dict]) -> None:
             continue
         train = sum(train_seconds(per[s]) for s in SCENES if s in per)
         print(f"{predictor:22} " + " ".join(f"{_f(_num(mean, k)):>8}" for k, _ in cols) + f" {train:8.0f}")
+    print(f"\nLOO, paper windows, per scene: min_ade_20 / min_fde_20; coverage_95 (%); scenes in "
+          f"[{COVERAGE_BAND[0]:g}, {COVERAGE_BAND[1]:g}]")
+    head = f"{'predictor':22} " + " ".join(f"{scene:>19}" for scene in SCENES) + f" {'in band':>8}"
+    print(head)
+    print("-" * len(head))
+    for (rule, predictor), per in by_key.items():
+        if rule != "sgan" or predictor not in MULTIMODAL + CALIBRATED:
+            continue
+        cells, inside = [], 0
+        for scene in SCENES:
+            r = per.get(scene, {})
+            cov = _num(r, "coverage_95")
+            inside += COVERAGE_BAND[0] <= cov <= COVERAGE_BAND[1]
+            cells.append(f"{_f(_num(r, 'min_ade_20'))}/{_f(_num(r, 'min_fde_20'))}; {_f(cov, 1):>4}")
+        print(f"{predictor:22} " + " ".join(f"{c:>19}" for c in cells) + f" {inside:8d}")
     print("\nLOO, constant-velocity repository's windows (cvm): ADE / FDE (cv); cv-sampler's best of 20: ADE / FDE "
           "with the FDE's path chosen by its own FDE as that repository does (min_ade_20 / min_fde_ind_20), and "
           "the FDE of the best-ADE path (min_fde_20)")

@@ -20,10 +20,12 @@ on every device):
   ensemble's **cost ratio**: its time over that one network's time (``M``
   would be the cost of training the members one by one); then the
   mixture-density head (``<arch>-mdn``'s recipe: ``K`` modes, p = 0.2, the
-  mixture's NLL) and, for the LSTM, the conditional VAE (``lstm-cvae``'s:
+  mixture's NLL, the CNN's rank-64 bottleneck) and, for the LSTM, the conditional VAE (``lstm-cvae``'s:
   p = 0, the ELBO), each with its time over the heteroscedastic network's
   at batch 32 (those three measured in alternation, round after round, so
-  that a change of the machine's load falls on both sides of a ratio);
+  that a change of the machine's load falls on both sides of a ratio, and
+  the two ratios of CPU time, which other processes on a shared machine
+  stretch far less than wall time);
 * **inference throughput** in forecasts per second on the ZARA2 test
   windows: MC dropout at N = 30 passes by rows per network call and by a
   plain loop over the passes (the measurement behind
@@ -100,21 +102,24 @@ def _best_of(repeats: int, fn) -> float:
     return best_of(repeats, call)
 
 
-def _interleaved_best(repeats: int, *fns) -> list[float]:
-    """The best wall time of each of ``fns`` over ``repeats`` rounds, each round calling every one in turn.
+def _interleaved_best(repeats: int, *fns) -> tuple[list[float], list[float]]:
+    """The best wall time and the best CPU time of this process of each of ``fns`` over ``repeats`` rounds,
+    each round calling every one in turn.
 
     For the cost ratios: the calls of the two sides of a ratio alternate, so that a change of the machine's
-    load during the measurement falls on both.
+    load during the measurement falls on both, and the ratios are of CPU time, which other processes on a
+    shared machine stretch far less than wall time.
     """
-    best = [float("inf")] * len(fns)
+    wall, cpu = [float("inf")] * len(fns), [float("inf")] * len(fns)
     for _ in range(repeats):
         for i, fn in enumerate(fns):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
             if torch.cuda.is_available():
                 torch.cuda.synchronize()
-            best[i] = min(best[i], time.perf_counter() - t0)
-    return best
+            wall[i] = min(wall[i], time.perf_counter() - t0)
+            cpu[i] = min(cpu[i], time.process_time() - c0)
+    return wall, cpu
 
 
 # ------------------------------------------------------------------ training
@@ -129,7 +134,7 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
           f"{f'ens M={members}':>9s} {'ens cost':>9s} {f'mdn K={DEFAULT_MODES}':>9s} {'mdn cost':>9s} "
           f"{'cvae':>9s} {'cvae cost':>9s}")
     print(f"{'':10s} {'(p 0.2)':>9s} {'(p 0.2)':>9s} {'(p 0.2)':>9s} {'one net':>9s} {'(p 0)':>9s} "
-          f"{'x one net':>9s} {'(p 0.2)':>9s} {'x het b32':>9s} {'(p 0)':>9s} {'x het b32':>9s}")
+          f"{'x one net':>9s} {'(p 0.2)':>9s} {'cpu x het':>9s} {'(p 0)':>9s} {'cpu x het':>9s}")
     nets = {}
     for arch in ARCHS:  # untimed warm-up: the first calls of a process pay for allocations and thread pools
         train_network(build_network(arch, 8, 12).to(device), x[:256], y[:256], None, None, TrainConfig(epochs=1))
@@ -150,10 +155,13 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
             train_ensemble(group, x, y, None, None,
                            TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="gaussian_nll"))
 
-        def mdn(arch: str = arch):  # the -mdn predictors' recipe: K modes, dropout 0.2, the mixture's NLL
+        mdn_rank = create_predictor(f"{arch}-mdn").resolved_mdn_rank()
+
+        # the -mdn predictors' recipe: K modes, dropout 0.2, the mixture's NLL, the rank of the predictor's head
+        def mdn(arch: str = arch, mdn_rank: int = mdn_rank):
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(0)
-                net = build_mdn(arch, 8, 12, DEFAULT_MODES, dropout=0.2).to(device)
+                net = build_mdn(arch, 8, 12, DEFAULT_MODES, mdn_rank, dropout=0.2).to(device)
             train_network(net, x, y, None, None,
                           TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="mdn_nll"))
 
@@ -165,14 +173,15 @@ def bench_training(data_dir: str, device: str, large_batch: int, epochs: int, re
                           TrainConfig(epochs=epochs, batch_size=32, patience=epochs, loss="elbo"))
 
         # the heteroscedastic network at batch 32 and the heads costed against it, in alternation
-        paired = _interleaved_best(repeats, single(32, True, 0.2, timed=False), mdn,
-                                   *([cvae] if arch == "lstm" else []))  # the CVAE exists for the LSTM only
+        paired, paired_cpu = _interleaved_best(repeats, single(32, True, 0.2, timed=False), mdn,
+                                               *([cvae] if arch == "lstm" else []))  # the CVAE: the LSTM's only
         times = [single(32, False, 0.2), single(large_batch, False, 0.2), paired[0],
                  single(32, True, 0.0), _best_of(repeats, ensemble), *paired[1:]]
         rates = [len(x) * epochs / t for t in times]
         cells = [f"{r:9.0f}" for r in rates[:5]] + [f"{times[4] / times[3]:9.2f}", f"{rates[5]:9.0f}",
-                                                     f"{times[5] / times[2]:9.2f}"]
-        cells += [f"{rates[6]:9.0f}", f"{times[6] / times[2]:9.2f}"] if len(times) > 6 else [f"{'-':>9s}"] * 2
+                                                     f"{paired_cpu[1] / paired_cpu[0]:9.2f}"]
+        cells += ([f"{rates[6]:9.0f}", f"{paired_cpu[2] / paired_cpu[0]:9.2f}"] if len(times) > 6
+                  else [f"{'-':>9s}"] * 2)
         print(f"{arch:10s} " + " ".join(cells), flush=True)
     return nets
 
