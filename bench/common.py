@@ -62,16 +62,20 @@ def local_cluster(n_workers: int) -> Iterator[str]:
         yield cluster.scheduler_address
 
 
-def run_resumable_table(configs: list, out, *, jobs: int, fresh: bool, bootstrap: int):
+def run_resumable_table(configs: list, out, *, jobs: int, fresh: bool, bootstrap: int, threads: int | None = None):
     """Run a benchmark table's configurations as one resumable grid (finished jobs are kept in the results
     store beside ``out``), returning the :class:`~toolkit.experiments.compare.CompareOutput` and a summary line:
-    jobs computed / from the store / failed, wall and CPU time (this process and its workers)."""
+    jobs computed / from the store / failed, wall and CPU time (this process and its workers).
+
+    ``threads``: torch and BLAS threads per worker (:attr:`toolkit.runs.runner.RunOptions.threads`; default the
+    cores shared among the workers)."""
     from toolkit.experiments.compare import run_grid
     from toolkit.results.aggregate import AggregateOptions
     from toolkit.runs.runner import RunOptions
 
     t0, cpu0 = time.perf_counter(), cpu_seconds()
-    output = run_grid(configs, out=out, force=True, run=RunOptions(n_jobs=jobs, fresh=fresh, progress=False),
+    options = RunOptions(n_jobs=jobs, fresh=fresh, progress=False, threads=threads)
+    output = run_grid(configs, out=out, force=True, run=options,
                       aggregate=AggregateOptions(n_resamples=bootstrap))
     cpu = sum(cpu_seconds().values()) - sum(cpu0.values())
     summary = output.summary

@@ -157,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="small budgets for a fast look")
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--fresh", action="store_true", help="recompute finished jobs")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch and BLAS threads per worker (default: the cores shared among the workers; "
+                             "1 beside other work on the machine)")
     parser.add_argument("--bootstrap", type=int, default=0, help="bootstrap resamples (default 0: no intervals)")
     parser.add_argument("--print-only", action="store_true", help="print the tables of --out's CSV, run nothing")
     args = parser.parse_args(argv)
@@ -167,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         print_tables(read_rows(args.out))
         return 0
     output, line = run_resumable_table(configs(args.quick), args.out, jobs=args.jobs, fresh=args.fresh,
-                                       bootstrap=args.bootstrap)
+                                       bootstrap=args.bootstrap, threads=args.threads)
     print_tables(output.rows)
     print("\n" + line)
     return 0
