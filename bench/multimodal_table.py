@@ -18,9 +18,17 @@ printed OUR and OUR-S numbers.
 It prints per row the mean ADE/FDE, best-of-20 (``min_ade_20``,
 ``min_fde_20``), KDE-NLL, the Gaussian NLL and the mixture's exact NLL where
 a density exists, 95 % coverage (mean and worst scene) and the training time
-summed over the five scenes; then per scene the multimodal rows' best of 20
-and 95 % coverage, with the number of scenes whose coverage lies in [90,
-97] %; then the ``cvm`` rows per scene; then the CPU time of the run.
+summed over the five scenes; then per scene the multimodal rows' best of 20,
+95 % coverage and 95 % HDR coverage, with the number of scenes whose
+coverage lies in [90, 97] %; then the ``cvm`` rows per scene; then the CPU
+time of the run.
+
+Two coverages: ``coverage_95`` is the leaderboard's, the share of steps whose
+truth lies in the 95 % ellipse of the forecast's moment Gaussian; ``hdr95``
+is the share inside the 95 % highest-density region of the forecast's paths
+(their Gaussian KDE per step: the ``sample_2d`` calibration curve behind
+``mace_sample_2d`` at level 0.95, read from the job records), which follows
+the modes of a multimodal forecast where one ellipse cannot.
 
 The run is resumable: finished jobs are kept in ``<out>.runs/store`` and a
 rerun of the same command computes only what is missing (``--fresh``
@@ -95,14 +103,42 @@ def train_seconds(row: dict) -> float:
     return _num(row, "fit_seconds")
 
 
-def print_tables(rows: list[dict]) -> None:
+def hdr_coverage(store: Path) -> dict[tuple[str, str, str], float]:
+    """95 % HDR coverage (%) per (window rule, predictor, dataset) from the job records of ``store``: the mean
+    over test windows of the ``sample_2d`` calibration curve at level 0.95 (KDE highest-density regions of the
+    forecast's paths, :func:`toolkit.metrics.calibration.sample_region_coverage`)."""
+    import numpy as np
+
+    from toolkit.metrics.calibration import NOMINAL_LEVELS
+
+    level = int(np.flatnonzero(np.isclose(NOMINAL_LEVELS, 0.95))[0])
+    out: dict[tuple[str, str, str], float] = {}
+    for record in sorted(store.glob("*.json")):
+        try:
+            meta = json.loads(record.read_text())
+        except ValueError:
+            continue
+        name = meta.get("metric_arrays", {}).get("mace_sample_2d")
+        if meta.get("status") != "ok" or not name or not record.with_suffix(".npz").is_file():
+            continue
+        spec = meta["spec"]
+        with np.load(record.with_suffix(".npz"), allow_pickle=False) as arrays:
+            if name in arrays.files:
+                curve = arrays[name]
+                out[(spec.get("tag", {}).get("windows_rule", ""), spec["predictor"], spec["dataset"])] = float(
+                    100.0 * curve[:, level].mean())
+    return out
+
+
+def print_tables(rows: list[dict], hdr: dict[tuple[str, str, str], float] | None = None) -> None:
+    hdr = hdr or {}
     by_key: dict[tuple[str, str], dict[str, dict]] = {}
     for r in rows:
         by_key.setdefault((r.get("windows_rule", ""), r["predictor"]), {})[r["dataset"]] = r
     cols = [("ade", "ADE"), ("fde", "FDE"), ("min_ade_20", "mADE20"), ("min_fde_20", "mFDE20"),
             ("kde_nll", "KDE-NLL"), ("nll", "NLL"), ("mixture_nll", "mixNLL"), ("coverage_95", "cov95"),
             ("coverage_95_worst", "worst")]
-    head = f"{'predictor':22} " + " ".join(f"{label:>8}" for _, label in cols) + f" {'train s':>8}"
+    head = f"{'predictor':22} " + " ".join(f"{label:>8}" for _, label in cols) + f" {'hdr95':>8} {'train s':>8}"
     print("LOO, paper windows (sgan), five scenes: mean rows")
     print(head)
     print("-" * len(head))
@@ -114,22 +150,26 @@ def print_tables(rows: list[dict]) -> None:
             print(f"{predictor:22} failed: {mean.get('error', '')}")
             continue
         train = sum(train_seconds(per[s]) for s in SCENES if s in per)
-        print(f"{predictor:22} " + " ".join(f"{_f(_num(mean, k)):>8}" for k, _ in cols) + f" {train:8.0f}")
-    print(f"\nLOO, paper windows, per scene: min_ade_20 / min_fde_20; coverage_95 (%); scenes in "
-          f"[{COVERAGE_BAND[0]:g}, {COVERAGE_BAND[1]:g}]")
-    head = f"{'predictor':22} " + " ".join(f"{scene:>19}" for scene in SCENES) + f" {'in band':>8}"
+        scenes_hdr = [hdr.get((rule, predictor, s), math.nan) for s in SCENES]
+        mean_hdr = sum(scenes_hdr) / len(scenes_hdr)
+        print(f"{predictor:22} " + " ".join(f"{_f(_num(mean, k)):>8}" for k, _ in cols)
+              + f" {_f(mean_hdr):>8} {train:8.0f}")
+    print(f"\nLOO, paper windows, per scene: min_ade_20 / min_fde_20; coverage_95 / hdr95 (%); scenes in "
+          f"[{COVERAGE_BAND[0]:g}, {COVERAGE_BAND[1]:g}] by coverage_95 / by hdr95")
+    head = f"{'predictor':22} " + " ".join(f"{scene:>24}" for scene in SCENES) + f" {'in band':>8}"
     print(head)
     print("-" * len(head))
     for (rule, predictor), per in by_key.items():
         if rule != "sgan" or predictor not in MULTIMODAL + CALIBRATED:
             continue
-        cells, inside = [], 0
+        cells, inside, inside_hdr = [], 0, 0
         for scene in SCENES:
             r = per.get(scene, {})
-            cov = _num(r, "coverage_95")
+            cov, region = _num(r, "coverage_95"), hdr.get((rule, predictor, scene), math.nan)
             inside += COVERAGE_BAND[0] <= cov <= COVERAGE_BAND[1]
-            cells.append(f"{_f(_num(r, 'min_ade_20'))}/{_f(_num(r, 'min_fde_20'))}; {_f(cov, 1):>4}")
-        print(f"{predictor:22} " + " ".join(f"{c:>19}" for c in cells) + f" {inside:8d}")
+            inside_hdr += COVERAGE_BAND[0] <= region <= COVERAGE_BAND[1]
+            cells.append(f"{_f(_num(r, 'min_ade_20'))}/{_f(_num(r, 'min_fde_20'))}; {_f(cov, 1):>4}/{_f(region, 1):>4}")
+        print(f"{predictor:22} " + " ".join(f"{c:>24}" for c in cells) + f" {inside:>4d}/{inside_hdr:<3d}")
     print("\nLOO, constant-velocity repository's windows (cvm): ADE / FDE (cv); cv-sampler's best of 20: ADE / FDE "
           "with the FDE's path chosen by its own FDE as that repository does (min_ade_20 / min_fde_ind_20), and "
           "the FDE of the best-ADE path (min_fde_20)")
@@ -143,6 +183,11 @@ def print_tables(rows: list[dict]) -> None:
         print(f"{scene:8} {_f(_num(a, 'ade')):>7}/{_f(_num(a, 'fde')):<7} {printed[0]:>7.3f}/{printed[1]:<7.3f} "
               f"{_f(_num(b, 'min_ade_20')):>7}/{_f(_num(b, 'min_fde_ind_20')):<7} {_f(_num(b, 'min_fde_20')):>10}")
     print(f"(printed OUR-S, best of 20, mean over scenes: {OUR_S_PRINTED[0]:.3f}/{OUR_S_PRINTED[1]:.3f})")
+
+
+def store_of(out: Path) -> Path:
+    """The results store of the run whose leaderboard is ``out``."""
+    return out.with_name(out.name[: -len(out.suffix)] + ".runs" if out.suffix else out.name + ".runs") / "store"
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -167,11 +212,11 @@ def main(argv: list[str] | None = None) -> int:
         if not args.out.is_file():
             print(f"error: no leaderboard at {args.out}: run without --print-only first", file=sys.stderr)
             return 2
-        print_tables(read_rows(args.out))
+        print_tables(read_rows(args.out), hdr_coverage(store_of(args.out)))
         return 0
     output, line = run_resumable_table(configs(args.quick), args.out, jobs=args.jobs, fresh=args.fresh,
                                        bootstrap=args.bootstrap, threads=args.threads)
-    print_tables(output.rows)
+    print_tables(output.rows, hdr_coverage(store_of(args.out)))
     print("\n" + line)
     return 0
 
