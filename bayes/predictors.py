@@ -412,17 +412,26 @@ class NetworkPredictor(BasePredictor):
                               f"gaussian, mc, ensemble or laplace")
         if int(self.modes) < 1:
             raise ConfigError(f"{self.name}: modes must be >= 1, got {self.modes}")
-        rank = self.mdn_rank
-        if rank is not None and (isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or rank < 0):
-            raise ConfigError(f"{self.name}: mdn_rank must be None or an integer >= 0 (0: full rank), got {rank!r}")
+        self.resolved_mdn_rank()
 
     def default_mdn_rank(self) -> int:
         """The rank of a mixture-density head when ``mdn_rank`` is None: full (0), but see :class:`CNNPredictor`."""
         return 0
 
     def resolved_mdn_rank(self) -> int:
-        """``mdn_rank``, or the architecture's default when it is None (0: full rank)."""
-        return self.default_mdn_rank() if self.mdn_rank is None else int(self.mdn_rank)
+        """``mdn_rank``, or the architecture's default when it is None (0: full rank).
+
+        Raises
+        ------
+        ConfigError
+            ``mdn_rank`` neither None nor an integer >= 0.
+        """
+        rank = self.mdn_rank
+        if rank is None:
+            return self.default_mdn_rank()
+        if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or rank < 0:
+            raise ConfigError(f"{self.name}: mdn_rank must be None or an integer >= 0 (0: full rank), got {rank!r}")
+        return int(rank)
 
     def _check_laplace(self) -> str:
         """The Laplace variant's settings are consistent; returns the Hessian choice."""

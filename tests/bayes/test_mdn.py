@@ -138,12 +138,14 @@ def test_mdn_rank_joins_the_cache_key_only_where_it_gives_a_bottleneck():
     assert "mdn_rank" not in create_predictor("cnn-het").get_params()
 
 
-@pytest.mark.parametrize("rank", [-1, 1.5, True, "64"])
+@pytest.mark.parametrize("rank", [-1, 1.5, True, "64", "abc"])
 def test_a_bad_mdn_rank_is_one_line_before_any_work(rank, tmp_path):
     with pytest.raises(ConfigError, match="mdn_rank must be") as err:
         create_predictor("cnn-mdn", tiny=True, overrides={"mdn_rank": rank, "cache_dir": str(tmp_path)}).fit(
             default_data().train)
     assert "\n" not in str(err.value)
+    with pytest.raises(ConfigError, match="mdn_rank must be"):  # the cache key is never computed from it
+        create_predictor("cnn-mdn", overrides={"mdn_rank": rank}).model_cache_key(default_data().train)
     with pytest.raises(ConfigError, match="mdn_rank must be an integer >= 0"):
         build_mdn("cnn", 8, 12, modes=2, rank=-2)
 
