@@ -74,7 +74,7 @@ def run_resumable_table(configs: list, out, *, jobs: int, fresh: bool, bootstrap
     from toolkit.runs.runner import RunOptions
 
     t0, cpu0 = time.perf_counter(), cpu_seconds()
-    options = RunOptions(n_jobs=jobs, fresh=fresh, progress=False, threads=threads)
+    options = RunOptions(n_jobs=jobs, fresh=fresh, progress=True, threads=threads)
     output = run_grid(configs, out=out, force=True, run=options,
                       aggregate=AggregateOptions(n_resamples=bootstrap))
     cpu = sum(cpu_seconds().values()) - sum(cpu0.values())

@@ -66,7 +66,7 @@ def make_bundle(out: Path, bundle: Path, predictors: list[str], *, quick: bool, 
     threads = max(1, (os.cpu_count() or 1) // max(1, jobs))
     t0, cpu0 = time.perf_counter(), cpu_seconds()
     output = run_grid(grid, out=out, force=True, aggregate=options,
-                      run=RunOptions(n_jobs=jobs, fresh=fresh, progress=False, threads=threads))
+                      run=RunOptions(n_jobs=jobs, fresh=fresh, progress=True, threads=threads))
     cpu = sum(cpu_seconds().values()) - sum(cpu0.values())
     wall = time.perf_counter() - t0
     for r in output.rows:
