@@ -35,3 +35,20 @@ def test_the_shipped_means_over_datasets_follow_from_its_sums():
     for key in SUMMED_KEYS:
         m = stored.metrics[key]
         assert (mean[key], mean[f"{key}_lo"], mean[f"{key}_hi"]) == (m.value, m.lo, m.hi), key
+
+
+@pytest.mark.slow
+def test_the_shipped_bundle_holds_every_built_in_in_every_cell_within_10_mb():
+    from toolkit.predictors.sets import resolve_predictors
+
+    if not SHIPPED_BUNDLE.is_file():
+        pytest.fail(f"no reference bundle is shipped at {SHIPPED_BUNDLE}: make it with {REGENERATE}")
+    assert SHIPPED_BUNDLE.stat().st_size <= 10e6
+    bundle = read_bundle(SHIPPED_BUNDLE)
+    built_ins = resolve_predictors(["all"])
+    assert sorted(bundle.predictors) == sorted(built_ins), f"make it again with {REGENERATE}"
+    grid = {"loo": ["eth", "hotel", "univ", "zara1", "zara2"], "within": ["eth", "zara1", "zara2"]}
+    cells = {(c.row.labels["protocol"], c.row.labels["dataset"], c.row.labels["predictor"]) for c in bundle.cells}
+    assert cells == {(p, d, n) for p, datasets in grid.items() for d in datasets for n in built_ins}
+    assert all(c.row.facts.get("status") == "ok" for c in bundle.cells)
+    assert bundle.manifest["recipe"]["name"] == "paper" and bundle.manifest["run"]["threads_per_worker"] == 1
