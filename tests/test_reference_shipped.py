@@ -39,13 +39,18 @@ def test_the_shipped_means_over_datasets_follow_from_its_sums():
 
 @pytest.mark.slow
 def test_the_shipped_bundle_holds_every_built_in_in_every_cell_within_10_mb():
-    from toolkit.predictors.sets import resolve_predictors
+    import subprocess
+    import sys
 
     if not SHIPPED_BUNDLE.is_file():
         pytest.fail(f"no reference bundle is shipped at {SHIPPED_BUNDLE}: make it with {REGENERATE}")
     assert SHIPPED_BUNDLE.stat().st_size <= 10e6
     bundle = read_bundle(SHIPPED_BUNDLE)
-    built_ins = resolve_predictors(["all"])
+    # the built-ins as a fresh process sees them (bench/reference.py's default): this one holds tests' plug-ins
+    listed = subprocess.run([sys.executable, "-c", "from toolkit.predictors.sets import resolve_predictors; "
+                             "print(','.join(resolve_predictors([])))"], capture_output=True, text=True, check=True)
+    built_ins = listed.stdout.strip().split(",")
+    assert len(built_ins) == 35
     assert sorted(bundle.predictors) == sorted(built_ins), f"make it again with {REGENERATE}"
     grid = {"loo": ["eth", "hotel", "univ", "zara1", "zara2"], "within": ["eth", "zara1", "zara2"]}
     cells = {(c.row.labels["protocol"], c.row.labels["dataset"], c.row.labels["predictor"]) for c in bundle.cells}
