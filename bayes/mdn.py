@@ -46,8 +46,8 @@ from toolkit.errors import ConfigError
 from toolkit.forecast import Forecast
 from toolkit.mixture import GaussianMixture
 
-__all__ = ["DEFAULT_MODES", "DEFAULT_CNN_RANK", "MixtureDensityNet", "build_mdn", "mdn_nll", "mdn_outputs",
-           "mdn_components", "mdn_forecast", "modes_of"]
+__all__ = ["DEFAULT_MODES", "DEFAULT_CNN_RANK", "MixtureDensityNet", "build_mdn", "check_mdn_rank", "mdn_nll",
+           "mdn_outputs", "mdn_components", "mdn_forecast", "modes_of"]
 
 #: Modes ``K`` of a mixture-density head by default (the ``modes`` parameter of the ``-mdn`` names).
 DEFAULT_MODES = 5
@@ -119,6 +119,19 @@ class MixtureDensityNet(TrajectoryNet):
         return self.bottleneck(features) if self.rank else features
 
 
+def check_mdn_rank(rank, what: str) -> int:
+    """``rank`` as an int when it is an integer >= 0 (0: full rank).
+
+    Raises
+    ------
+    ConfigError
+        Anything else, in one line naming ``what``.
+    """
+    if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or rank < 0:
+        raise ConfigError(f"{what}: mdn_rank must be an integer >= 0 (0: full rank), got {rank!r}")
+    return int(rank)
+
+
 def build_mdn(arch: str, obs_len: int, pred_len: int, modes: int, rank: int = 0, **kwargs) -> MixtureDensityNet:
     """A mixture-density network of ``modes`` modes on architecture ``arch`` (``kwargs``: its parameters).
 
@@ -131,11 +144,10 @@ def build_mdn(arch: str, obs_len: int, pred_len: int, modes: int, rank: int = 0,
     """
     if int(modes) < 1:
         raise ConfigError(f"{arch}-mdn: modes must be >= 1, got {modes}")
-    if isinstance(rank, bool) or int(rank) != rank or int(rank) < 0:
-        raise ConfigError(f"{arch}-mdn: mdn_rank must be an integer >= 0 (0: full rank), got {rank!r}")
+    rank = check_mdn_rank(rank, f"{arch}-mdn")
     kwargs = {k: v for k, v in kwargs.items() if k != "n_outputs"}
     base = build_network(arch, obs_len, pred_len, n_outputs=GAUSSIAN_OUTPUTS * int(modes), **kwargs)
-    return MixtureDensityNet(base, int(modes), int(rank))
+    return MixtureDensityNet(base, int(modes), rank)
 
 
 def mdn_outputs(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -86,7 +86,7 @@ from bayes import cache
 from bayes.cvae import DEFAULT_CVAE_SAMPLES, DEFAULT_LATENT_DIM, TrajectoryCVAE, check_cvae_params, cvae_samples
 from bayes.ensemble import TRAINING_REVISION, Ensemble, train_ensemble
 from bayes.laplace import LastLayerLaplace, hessian_structure, residual_covariance
-from bayes.mdn import DEFAULT_CNN_RANK, DEFAULT_MODES, build_mdn, mdn_forecast
+from bayes.mdn import DEFAULT_CNN_RANK, DEFAULT_MODES, build_mdn, check_mdn_rank, mdn_forecast
 from bayes.mixture import GaussianMixture
 from bayes.models import (
     GAUSSIAN_OUTPUTS,
@@ -424,14 +424,9 @@ class NetworkPredictor(BasePredictor):
         Raises
         ------
         ConfigError
-            ``mdn_rank`` neither None nor an integer >= 0.
+            ``mdn_rank`` neither None nor an integer >= 0 (:func:`bayes.mdn.check_mdn_rank`).
         """
-        rank = self.mdn_rank
-        if rank is None:
-            return self.default_mdn_rank()
-        if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)) or rank < 0:
-            raise ConfigError(f"{self.name}: mdn_rank must be None or an integer >= 0 (0: full rank), got {rank!r}")
-        return int(rank)
+        return self.default_mdn_rank() if self.mdn_rank is None else check_mdn_rank(self.mdn_rank, self.name)
 
     def _check_laplace(self) -> str:
         """The Laplace variant's settings are consistent; returns the Hessian choice."""

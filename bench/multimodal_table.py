@@ -103,31 +103,31 @@ def train_seconds(row: dict) -> float:
     return _num(row, "fit_seconds")
 
 
-def hdr_coverage(store: Path) -> dict[tuple[str, str, str], float]:
-    """95 % HDR coverage (%) per (window rule, predictor, dataset) from the job records of ``store``: the mean
-    over test windows of the ``sample_2d`` calibration curve at level 0.95 (KDE highest-density regions of the
-    forecast's paths, :func:`toolkit.metrics.calibration.sample_region_coverage`)."""
+def hdr_coverage(records: list) -> dict[tuple[str, str, str], float]:
+    """95 % HDR coverage (%) per (window rule, predictor, dataset) of job records: the mean over test windows of
+    the ``sample_2d`` calibration curve at level 0.95 (KDE highest-density regions of the forecast's paths,
+    :func:`toolkit.metrics.calibration.sample_region_coverage`)."""
     import numpy as np
 
     from toolkit.metrics.calibration import NOMINAL_LEVELS
 
     level = int(np.flatnonzero(np.isclose(NOMINAL_LEVELS, 0.95))[0])
     out: dict[tuple[str, str, str], float] = {}
-    for record in sorted(store.glob("*.json")):
-        try:
-            meta = json.loads(record.read_text())
-        except ValueError:
-            continue
-        name = meta.get("metric_arrays", {}).get("mace_sample_2d")
-        if meta.get("status") != "ok" or not name or not record.with_suffix(".npz").is_file():
-            continue
-        spec = meta["spec"]
-        with np.load(record.with_suffix(".npz"), allow_pickle=False) as arrays:
-            if name in arrays.files:
-                curve = arrays[name]
-                out[(spec.get("tag", {}).get("windows_rule", ""), spec["predictor"], spec["dataset"])] = float(
-                    100.0 * curve[:, level].mean())
+    for r in records:
+        name = r.metric_arrays.get("mace_sample_2d")
+        if r.status == "ok" and name in r.arrays:
+            covered = r.arrays[name][:, level]
+            out[(r.tags.get("windows_rule", ""), r.predictor, r.dataset)] = float(100.0 * covered.mean())
     return out
+
+
+def stored_records(out: Path) -> list:
+    """The job records in the results store of the run whose leaderboard is ``out``."""
+    from toolkit.results.layout import RunDirectory
+    from toolkit.results.store import ResultStore
+
+    store = ResultStore(RunDirectory(out).store)
+    return [r for r in (store.get(k) for k in store.keys()) if r is not None]
 
 
 def print_tables(rows: list[dict], hdr: dict[tuple[str, str, str], float] | None = None) -> None:
@@ -185,11 +185,6 @@ def print_tables(rows: list[dict], hdr: dict[tuple[str, str, str], float] | None
     print(f"(printed OUR-S, best of 20, mean over scenes: {OUR_S_PRINTED[0]:.3f}/{OUR_S_PRINTED[1]:.3f})")
 
 
-def store_of(out: Path) -> Path:
-    """The results store of the run whose leaderboard is ``out``."""
-    return out.with_name(out.name[: -len(out.suffix)] + ".runs" if out.suffix else out.name + ".runs") / "store"
-
-
 def read_rows(path: Path) -> list[dict]:
     """The rows of a leaderboard CSV this script wrote (to print its tables again: ``--print-only``)."""
     with open(path, newline="") as handle:
@@ -212,11 +207,11 @@ def main(argv: list[str] | None = None) -> int:
         if not args.out.is_file():
             print(f"error: no leaderboard at {args.out}: run without --print-only first", file=sys.stderr)
             return 2
-        print_tables(read_rows(args.out), hdr_coverage(store_of(args.out)))
+        print_tables(read_rows(args.out), hdr_coverage(stored_records(args.out)))
         return 0
     output, line = run_resumable_table(configs(args.quick), args.out, jobs=args.jobs, fresh=args.fresh,
                                        bootstrap=args.bootstrap, threads=args.threads)
-    print_tables(output.rows, hdr_coverage(store_of(args.out)))
+    print_tables(output.rows, hdr_coverage(output.summary.records))
     print("\n" + line)
     return 0
 

@@ -67,6 +67,7 @@ from toolkit._io import to_jsonable
 from toolkit.choices import METHODS
 from toolkit.errors import ConfigError, NotFittedError, PredictorError
 from toolkit.forecast import Forecast
+from toolkit.mixture import GaussianMixture
 from toolkit.predictors.base import BasePredictor, check_forecast, class_path, import_class
 from toolkit.predictors.online import (
     DEFAULT_GAMMA,
@@ -770,8 +771,6 @@ class SpeedConformalRegions(RecalibratedPredictor):
 
 def _scale_mixture_forecast(forecast: Forecast, cov: np.ndarray, f: np.ndarray) -> Forecast:
     """:func:`scale_forecast` of a mixture forecast; ``f`` of shape (n or 1, horizon)."""
-    from toolkit.mixture import GaussianMixture
-
     mix = forecast.mixture
     centre, _ = mix.moments()  # (n, horizon, 2)
     root = np.sqrt(f)
