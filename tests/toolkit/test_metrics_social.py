@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from toolkit.data.cutting import social_gan_windows
 from toolkit.data.synthetic import synthetic_recording
@@ -123,6 +125,59 @@ def test_sampled_collisions_are_shares_of_samples():
 def test_path_collisions_checks_its_radius():
     with pytest.raises(ValueError, match="person_radius"):
         path_collisions(np.zeros((2, 2)), np.zeros((1, 2, 2)), np.ones((1, 2), bool), person_radius=0.0)
+
+
+def _every_pair(primary, others, present, person_radius=0.1, inter_parts=2):
+    """Collisions by comparing every pair of paths segment by segment (no bounding boxes): the reference."""
+    others = np.where(present[..., None], others, 0.0)
+    primary = np.asarray(primary)[..., None, :, :]
+    limit = 2.0 * person_radius
+    if others.shape[-2] == 1:
+        return ((np.linalg.norm(primary - others, axis=-1) <= limit) & present).any(axis=(-1, -2))
+    dist = segment_min_distance(primary, others, inter_parts)
+    return ((dist <= limit) & present[..., :-1] & present[..., 1:]).any(axis=(-1, -2))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), horizon=st.sampled_from([1, 2, 3, 12]), k=st.integers(1, 5),
+       spread=st.sampled_from([0.05, 0.3, 2.0]), scale=st.sampled_from([1.0, 30.0, 1e4]),
+       inter_parts=st.sampled_from([None, 1, 2, 3]), radius=st.sampled_from([0.1, 0.25]))
+def test_pairs_left_out_by_their_boxes_never_change_a_collision(seed, horizon, k, spread, scale, inter_parts,
+                                                                radius):
+    rng = np.random.default_rng(seed)
+    n, samples = 12, 3
+    primary = scale + rng.normal(size=(n, samples, horizon, 2)) * 2.0
+    others = primary[:, :1, None] + rng.normal(size=(n, 1, k, horizon, 2)) * spread
+    # some neighbours exactly at the collision distance at a step, or just beyond it
+    edge = 2.0 * radius * np.array([1.0, 1.0 + 1e-12, 1.0 - 1e-12])[rng.integers(0, 3, size=(n, 1, k))]
+    at_edge = rng.random((n, 1, k)) < 0.3
+    others[..., 0, 0] = np.where(at_edge, primary[:, :1, None, 0, 0] + edge, others[..., 0, 0])
+    others[..., 0, 1] = np.where(at_edge, primary[:, :1, None, 0, 1], others[..., 0, 1])
+    present = rng.random((n, 1, k, horizon)) < 0.8
+    others = np.where(present[..., None], others, np.nan)
+    expected = _every_pair(primary, others, present, radius, inter_parts)
+    got = path_collisions(primary, others, present, person_radius=radius, inter_parts=inter_parts)
+    np.testing.assert_array_equal(got, expected)
+    assert 0 < expected.sum() or spread > 1  # the draws do collide (a test of both answers)
+
+
+def test_sampled_collisions_equal_those_of_every_pair_on_a_crowded_scene():
+    rec = synthetic_recording(n_agents=40, n_steps=80, seed=5)
+    w = social_gan_windows(rec, 8, 12, neighbours=True)
+    rng = np.random.default_rng(0)
+    samples = w.future[:, None] + rng.normal(size=(len(w), 6, 12, 2)) * 0.3
+    f = Forecast.from_samples(samples)
+    nb = w.neighbours
+    present = nb.future_mask
+    expected_ii = _every_pair(samples, nb.future[:, None], present[:, None]).mean(axis=1)
+    np.testing.assert_array_equal(col_ii_samples(f, w, n_samples=6), expected_ii)
+    from toolkit.data.neighbours import neighbour_window_index
+    idx = neighbour_window_index(w)
+    others = np.swapaxes(samples[np.where(idx >= 0, idx, 0)], 1, 2)  # (n, S, K, horizon, 2)
+    has = np.broadcast_to((idx >= 0)[:, None, :, None], others.shape[:-1])
+    expected_i = _every_pair(samples, others, has).mean(axis=1)
+    np.testing.assert_array_equal(col_i_samples(f, w, n_samples=6), expected_i)
+    assert expected_ii.sum() > 0 and expected_i.sum() > 0
 
 
 def test_scene_metrics_need_neighbours():

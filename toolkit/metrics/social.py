@@ -158,6 +158,10 @@ def path_collisions(
 ) -> np.ndarray:
     """Whether a path collides with any of several others (see the module docstring).
 
+    Only the pairs of paths whose bounding boxes come within the collision
+    distance are compared segment by segment (:func:`_near_pairs`); the others
+    cannot collide, so the answer is that of comparing every pair.
+
     Parameters
     ----------
     primary : ndarray, shape (..., horizon, 2)
@@ -174,16 +178,75 @@ def path_collisions(
     """
     if not (person_radius > 0):
         raise ValueError(f"person_radius must be positive, got {person_radius!r}")
+    if inter_parts is not None and int(inter_parts) < 1:
+        raise ValueError(f"inter_parts must be >= 1 or None, got {inter_parts!r}")
     present = np.asarray(present, dtype=bool)
-    others = np.where(present[..., None], np.asarray(others, dtype=np.float64), 0.0)
+    others = np.asarray(others, dtype=np.float64)
     primary = np.asarray(primary, dtype=np.float64)[..., None, :, :]
     limit = 2.0 * float(person_radius)
-    if others.shape[-2] == 1:
-        close = np.linalg.norm(primary - others, axis=-1) <= limit
-        return (close & present).any(axis=(-1, -2))
-    dist = segment_min_distance(primary, others, inter_parts)
+    pairs = np.broadcast_shapes(primary.shape[:-2], others.shape[:-2], present.shape[:-1])  # (..., K)
+    horizon = others.shape[-2]
+    p_lo, p_hi = _boxes(primary)
+    o_lo, o_hi = _boxes(np.where(present[..., None], others, np.nan))
+    near = np.broadcast_to(_near_pairs(p_lo, p_hi, o_lo, o_hi, limit), pairs)
+    hits = np.zeros(pairs, dtype=bool)
+    at = np.nonzero(near)
+    if len(at[0]):
+        hits[at] = _pair_collisions(np.broadcast_to(primary, (*pairs, horizon, 2))[at],
+                                    np.broadcast_to(others, (*pairs, horizon, 2))[at],
+                                    np.broadcast_to(present, (*pairs, horizon))[at], limit, inter_parts)
+    return hits.any(axis=-1)
+
+
+def _boxes(paths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding boxes ``(lo, hi)``, each ``(..., 2)``, of paths ``(..., horizon, 2)`` over their non-NaN points
+    (``+inf``, ``-inf`` for a path without any)."""
+    lo, hi = paths[..., 0, :].copy(), paths[..., 0, :].copy()
+    for t in range(1, paths.shape[-2]):  # step by step: a reduction over the middle axis is several times slower
+        np.fmin(lo, paths[..., t, :], out=lo)
+        np.fmax(hi, paths[..., t, :], out=hi)
+    empty = np.isnan(lo)
+    lo[empty], hi[empty] = np.inf, -np.inf
+    return lo, hi
+
+
+def _near_pairs(p_lo: np.ndarray, p_hi: np.ndarray, o_lo: np.ndarray, o_hi: np.ndarray, limit: float,
+                scale: float | None = None) -> np.ndarray:
+    """Pairs of paths whose bounding boxes ``(..., 2)`` come within ``limit`` of each other (broadcast).
+
+    Each point :func:`segment_min_distance` checks is the difference of a
+    point of each path's segment, which lies in that path's box, so the
+    distance it finds is at least the boxes' gap along either axis: pairs
+    farther apart than ``limit`` (by a margin far above the rounding of
+    those distances) cannot collide. ``scale``: the largest finite absolute
+    coordinate of the boxes (found when not given), which sets that margin.
+    """
+    if scale is None:
+        scale = max(_largest_finite(p_lo, p_hi), _largest_finite(o_lo, o_hi))
+    with np.errstate(invalid="ignore"):
+        gap = np.maximum(o_lo - p_hi, p_lo - o_hi)
+        gap = np.maximum(gap[..., 0], gap[..., 1])
+    return gap <= limit + 1e-9 * (1.0 + scale)
+
+
+def _largest_finite(lo: np.ndarray, hi: np.ndarray) -> float:
+    """The largest finite absolute value among the boxes' corners (0 when there is none)."""
+    corners = np.abs(np.concatenate([np.ravel(lo), np.ravel(hi)]))
+    corners = corners[np.isfinite(corners)]
+    return float(corners.max()) if corners.size else 0.0
+
+
+def _pair_collisions(primary: np.ndarray, other: np.ndarray, present: np.ndarray, limit: float,
+                     inter_parts: int | None) -> np.ndarray:
+    """Whether each pair of paths ``(m, horizon, 2)`` comes within ``limit`` where ``other`` is present
+    ``(m, horizon)``: on a segment present at both ends, or at the one step of a horizon of one."""
+    other = np.where(present[..., None], other, 0.0)
+    if other.shape[-2] == 1:
+        close = np.linalg.norm(primary - other, axis=-1) <= limit
+        return (close & present).any(axis=-1)
+    dist = segment_min_distance(primary, other, inter_parts)
     valid = present[..., :-1] & present[..., 1:]
-    return ((dist <= limit) & valid).any(axis=(-1, -2))
+    return ((dist <= limit) & valid).any(axis=-1)
 
 
 # ------------------------------------------------------------ helpers
@@ -325,15 +388,31 @@ def col_i_samples(
     ndarray, shape (n,)
         In ``[0, 1]``; 0 when no neighbour is forecast.
     """
+    if not (person_radius > 0):
+        raise ValueError(f"person_radius must be positive, got {person_radius!r}")
+    if inter_parts is not None and int(inter_parts) < 1:
+        raise ValueError(f"inter_parts must be >= 1 or None, got {inter_parts!r}")
     idx, has = _forecast_neighbours(truth, forecast)
     samples = np.concatenate([c for _, c in _sample_chunks(forecast, forecast.mean, n_samples, seed)])
+    limit = 2.0 * float(person_radius)
+    lo, hi = _boxes(samples)  # (n, S, 2): each sampled path's box, for the primary and as a neighbour
+    scale = _largest_finite(lo, hi)
     out = np.empty(forecast.n)
-    for lo in range(0, forecast.n, _CHUNK):
-        sl = slice(lo, lo + _CHUNK)
-        others = np.swapaxes(samples[idx[sl]], 1, 2)  # (m, S, K, horizon, 2)
-        present = np.broadcast_to(has[sl][:, None, :, None], others.shape[:-1])
-        hit = path_collisions(samples[sl], others, present, person_radius=person_radius, inter_parts=inter_parts)
-        out[sl] = hit.mean(axis=1)
+    for start in range(0, forecast.n, _CHUNK):
+        sl = slice(start, start + _CHUNK)
+        # pairs (window, sample s, neighbour): the primary's sample s and the neighbour's sample s
+        there = has[sl][..., None, None]  # the neighbours' boxes (m, K, S, 2); none for one not forecast
+        lo_far, hi_far = np.where(there, lo[idx[sl]], np.inf), np.where(there, hi[idx[sl]], -np.inf)
+        near = _near_pairs(lo[sl][:, :, None], hi[sl][:, :, None],
+                           np.swapaxes(lo_far, 1, 2), np.swapaxes(hi_far, 1, 2), limit, scale)
+        hits = np.zeros(near.shape, dtype=bool)
+        w, s, k = np.nonzero(near)
+        if len(w):
+            w = w + start
+            hits[w - start, s, k] = _pair_collisions(samples[w, s], samples[idx[w, k], s],
+                                                     np.ones((len(w), samples.shape[2]), dtype=bool), limit,
+                                                     inter_parts)
+        out[sl] = hits.any(axis=-1).mean(axis=1)
     return out
 
 
