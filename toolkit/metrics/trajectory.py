@@ -148,13 +148,30 @@ def _variogram(paths: np.ndarray, y: np.ndarray, p: float) -> np.ndarray:
     The sum over ordered pairs is twice the sum over the pairs ``i < j`` (a
     pair and its mirror score alike; ``i == j`` scores 0), which is what is computed.
     """
-    first, second = np.triu_indices(paths.shape[-1], 1)
-
     def vario(v: np.ndarray) -> np.ndarray:
-        gaps = np.abs(v[..., first] - v[..., second])
+        gaps = _pair_gaps(v)
         return np.sqrt(gaps) if p == 0.5 else gaps ** p
 
     return 2.0 * ((vario(paths).mean(axis=1) - vario(y)) ** 2).sum(axis=1)
+
+
+def _pair_gaps(v: np.ndarray) -> np.ndarray:
+    """``|v_i - v_j|`` over the pairs ``i < j`` of the last axis, in the order of ``np.triu_indices``: ``(..., P)``.
+
+    Computed row by row of the pairs over contiguous copies of the coordinates
+    (three times faster than gathering both ends of every pair), and laid out
+    pairs outermost, as ``v[..., first] - v[..., second]`` lays out its result,
+    so that the means and sums over it add the same numbers in the same order.
+    """
+    d = v.shape[-1]
+    rows = np.ascontiguousarray(np.moveaxis(v, -1, 0)).reshape(d, -1)
+    gaps = np.empty((d * (d - 1) // 2, rows.shape[1]))
+    at = 0
+    for i in range(d - 1):
+        np.subtract(rows[i], rows[i + 1:], out=gaps[at: at + d - 1 - i])
+        at += d - 1 - i
+    np.abs(gaps, out=gaps)
+    return np.moveaxis(gaps.reshape(gaps.shape[0], *v.shape[:-1]), 0, -1)
 
 
 def _central_slots(paths: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
