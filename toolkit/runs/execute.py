@@ -14,6 +14,7 @@ import importlib
 import os
 import sys
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
@@ -26,7 +27,7 @@ from toolkit.progress import Phase, phase_reporter
 from toolkit.results.result import JobResult, failed_record
 from toolkit.runs.jobs import JobSpec, job_key
 
-__all__ = ["JobContext", "JobExecutor", "execute_jobs", "resolve_executor", "THREADS_VARIABLE"]
+__all__ = ["JobContext", "JobExecutor", "KeptValues", "execute_jobs", "resolve_executor", "THREADS_VARIABLE"]
 
 #: Environment variable with torch's thread count for the jobs of this process (set by the local backend).
 THREADS_VARIABLE = "TRAJ_TORCH_THREADS"
@@ -54,6 +55,30 @@ class JobContext:
     on_ready: Callable[[str], None] | None = None
     worker: str = ""
     process_start: float = 0.0
+
+
+class KeptValues(OrderedDict):
+    """A :attr:`JobContext.cache` kept across groups of jobs: the ``size`` values used last (older ones dropped).
+
+    A worker that runs group after group keeps its splits in one, so that a
+    grid of many predictors on a few scenes reads each scene once, without
+    holding every split it ever read.
+    """
+
+    def __init__(self, size: int = 4) -> None:
+        super().__init__()
+        self.size = max(1, int(size))
+
+    def __getitem__(self, key: Any) -> Any:
+        value = super().__getitem__(key)
+        self.move_to_end(key)
+        return value
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        super().__setitem__(key, value)
+        self.move_to_end(key)
+        while len(self) > self.size:
+            self.popitem(last=False)
 
 
 class JobExecutor(Protocol):
@@ -102,6 +127,7 @@ def execute_jobs(
     *,
     worker: str = "",
     launched: float | None = None,
+    cache: dict[Any, Any] | None = None,
 ) -> None:
     """Run jobs in this process, one after the other, by the executor named ``executor``.
 
@@ -111,6 +137,9 @@ def execute_jobs(
     The jobs share one :attr:`JobContext.cache`. ``worker`` labels the
     results' timings; ``launched`` (Unix time) is when this process was
     started, so that the first job records the process's start-up.
+    ``cache`` is the :attr:`JobContext.cache` the jobs share (a new one when
+    not given; a worker that runs group after group gives its own,
+    :class:`KeptValues`).
 
     A job whose code calls ``sys.exit()`` or raises ``KeyboardInterrupt``
     itself fails alone, with a reason naming its predictor; the user's
@@ -121,7 +150,7 @@ def execute_jobs(
     execute = resolve_executor(executor)
     if specs and os.environ.get(THREADS_VARIABLE):
         _set_threads()
-    cache: dict[Any, Any] = {}
+    cache = {} if cache is None else cache
     for i, spec in enumerate(specs):
         key = job_key(spec)
         if on_start is not None:

@@ -1,7 +1,9 @@
-"""The local backend: groups of jobs in fresh worker processes, with timeouts and fault isolation.
+"""The local backend: groups of jobs in worker processes, with timeouts and fault isolation.
 
 A worker is ``python -m toolkit.runs.local EXECUTOR JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``,
-where ``EXECUTOR`` is the dotted name of the job executor (:mod:`toolkit.runs.execute`);
+where ``EXECUTOR`` is the dotted name of the job executor (:mod:`toolkit.runs.execute`),
+for one group of jobs, or ``python -m toolkit.runs.local --serve EXECUTOR STORE_DIR DONE_FD``,
+a slot's worker that runs group after group of jobs without plug-ins (:class:`WorkerSlot`);
 it leads its own session, so that a timeout kills everything it started, and
 whatever is left of its process group (children a plug-in forked) is killed
 when the worker ends; so is every descendant that left the group (a child in
@@ -37,6 +39,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -52,11 +55,12 @@ from toolkit.progress import Phase, set_quiet
 from toolkit.results.result import JobResult, failed_record, from_document, record_json
 from toolkit.results.store import ResultStore
 from toolkit.runs.display import JobEvent
-from toolkit.runs.execute import THREADS_VARIABLE, execute_jobs
+from toolkit.runs.execute import THREADS_VARIABLE, KeptValues, execute_jobs
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.processes import SHARED_SECONDS, ProcessTree, become_subreaper, kill_descendants
 
-__all__ = ["run_group_subprocess", "SETUP_SECONDS", "read_progress", "KEPT_EVENTS"]
+__all__ = ["run_group_subprocess", "WorkerSlot", "SETUP_SECONDS", "SPLITS_KEPT", "MALLOC_SETTINGS", "read_progress",
+           "KEPT_EVENTS"]
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +75,13 @@ KEPT_EVENTS = 32
 _SAME_PHASE_SECONDS = 0.05
 #: Seconds between two polls of a worker.
 POLL_SECONDS = 0.2
+#: Splits a worker that runs group after group keeps for the next groups (:class:`WorkerSlot`).
+SPLITS_KEPT = 5
+#: The C allocator's settings of a worker (glibc; each unless the environment sets it): arrays up to 4 GiB come
+#: from its heap, and up to 4 GiB freed at its top stay there, so that the next metric's arrays of the same size
+#: reuse that memory instead of asking the kernel for new pages (which cost a job scoring 24 000 windows seconds
+#: of system time). A worker's memory then stays near the peak of its largest job until it ends.
+MALLOC_SETTINGS = {"MALLOC_MMAP_THRESHOLD_": str(4 << 30), "MALLOC_TRIM_THRESHOLD_": str(4 << 30)}
 
 
 class _ProgressWriter:
@@ -140,21 +151,17 @@ def _exit_with_parent(poll_seconds: float = 0.5) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
-def _worker_main(argv: list[str]) -> int:
-    """``python -m toolkit.runs.local EXECUTOR JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``: run jobs, keep them.
+def _run_group(executor: str, jobs_file: str, store: ResultStore, failed_dir: str, progress_file: str,
+               launched: float | None, cache: dict | None = None) -> None:
+    """Run the jobs of ``jobs_file`` in this process, keeping their records and telling ``progress_file``.
 
     Before each job the worker writes the job's key, its phase (``setup``,
-    then ``running`` once the job is set up) and the time to ``PROGRESS.json``,
-    so that the parent can time each job on its own; the job's events
-    (the phases it reports, its end) go to the same file.
+    then ``running`` once the job is set up) and the time to the progress
+    file, so that the parent can time each job on its own; the job's events
+    (the phases it reports, its end) go to the same file. Whatever the jobs
+    started is killed when they end.
     """
-    executor, jobs_file, store_dir, failed_dir, progress_file = argv
-    become_subreaper()  # orphaned descendants stay in this worker's process tree (toolkit.runs.processes)
-    _exit_with_parent()
     specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    set_quiet(True)
-    store = ResultStore(store_dir)
     progress = _ProgressWriter(progress_file)
 
     def record(rec: JobResult) -> None:
@@ -165,20 +172,80 @@ def _worker_main(argv: list[str]) -> int:
         log.info("job %s: %s %s", rec.key, rec.status, rec.error)
         progress.ended(rec)
 
-    try:
-        launched: float | None = float(os.environ[LAUNCHED_VARIABLE])
-    except (KeyError, ValueError):
-        launched = None
     def started(key: str) -> None:
         log.info("job %s%s", key, _STARTED)  # where the job's own lines begin (_reason_from_log)
         progress.started(key)
 
     try:
         execute_jobs(specs, executor, record, on_start=started, on_ready=progress.ready,
-                     on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched)
+                     on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched,
+                     cache=cache)
     finally:
         kill_descendants(os.getpid())  # whatever its jobs started, in any session or process group
+
+
+def _launched() -> float | None:
+    try:
+        return float(os.environ[LAUNCHED_VARIABLE])
+    except (KeyError, ValueError):
+        return None
+
+
+def _start_worker() -> None:
+    become_subreaper()  # orphaned descendants stay in this worker's process tree (toolkit.runs.processes)
+    _exit_with_parent()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    set_quiet(True)
+
+
+def _worker_main(argv: list[str]) -> int:
+    """``python -m toolkit.runs.local EXECUTOR JOBS.json STORE_DIR FAILED_DIR PROGRESS.json``: run jobs, keep them."""
+    executor, jobs_file, store_dir, failed_dir, progress_file = argv
+    _start_worker()
+    _run_group(executor, jobs_file, ResultStore(store_dir), failed_dir, progress_file, _launched())
     return 0
+
+
+def _serve_main(argv: list[str]) -> int:
+    """``python -m toolkit.runs.local --serve EXECUTOR STORE_DIR DONE_FD``: run group after group, as told.
+
+    Each line of standard input is one group, a JSON object with the
+    ``jobs`` file, the ``failed`` directory, the ``progress`` file and the
+    ``log`` that receives the worker's output while it runs them (its
+    standard output and error are pointed there). Once a group has ended,
+    ``done`` and a newline are written to the file descriptor ``DONE_FD``.
+    The splits the jobs read are kept for the next groups
+    (:class:`~toolkit.runs.execute.KeptValues`). The worker ends when its
+    standard input does.
+    """
+    executor, store_dir, done_fd = argv
+    _start_worker()
+    store = ResultStore(store_dir)
+    done = os.fdopen(int(done_fd), "w", buffering=1)
+    os.set_inheritable(done.fileno(), False)
+    cache = KeptValues(SPLITS_KEPT)
+    launched = _launched()
+    for line in sys.stdin:
+        if not line.strip():
+            continue
+        order = json.loads(line)
+        _write_to(order["log"])
+        _run_group(executor, order["jobs"], store, order["failed"], order["progress"], launched, cache)
+        launched = None  # the process's start-up is the first job's
+        done.write("done\n")
+    return 0
+
+
+def _write_to(log_path: str) -> None:
+    """Point this process's standard output and error at ``log_path`` (appended to)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+    finally:
+        os.close(fd)
 
 
 _STARTED = ": started"  # the worker's log line "job KEY: started" (KEY then the marker)
@@ -279,14 +346,115 @@ def _failed_file_record(path: Path, spec: JobSpec) -> JobResult:
         return failed_record(spec, f"the worker's failure record {path} is unreadable ({type(exc).__name__})")
 
 
+class WorkerSlot:
+    """The worker process of one slot of the runner, kept from one group of jobs to the next.
+
+    Groups whose jobs load no plug-in run one after the other in the same
+    worker (``python -m toolkit.runs.local --serve``): its imports, the
+    splits it read (:data:`SPLITS_KEPT` of them) and its memory are there
+    for the next group, so that a grid of many cheap jobs (a rerun that
+    only scores cached forecasts) does not start a process per group.
+    Groups that load a plug-in get a fresh process each, as does every
+    group once the slot's worker died, was killed (a timeout) or failed a
+    job by dying: a new worker is started for the next group. :meth:`close`
+    ends the worker and whatever is left of its processes.
+    """
+
+    def __init__(self, label: str = "") -> None:
+        self.label = label
+        self.proc: subprocess.Popen | None = None
+        self.tree: ProcessTree | None = None
+        self._done: int | None = None
+        self.launched = 0.0
+        self.groups = 0
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def start(self, executor: str, store: ResultStore, env: dict[str, str], log_fh) -> None:
+        """Launch the slot's worker (its output goes to ``log_fh`` until its first group points it elsewhere)."""
+        self.close()
+        read_end, write_end = os.pipe()
+        try:
+            self.launched = time.time()
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "toolkit.runs.local", "--serve", executor, str(store.root), str(write_end)],
+                stdin=subprocess.PIPE, stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                pass_fds=(write_end,),
+            )
+        except BaseException:
+            os.close(read_end)
+            raise
+        finally:
+            os.close(write_end)
+        self._done = read_end
+        self.tree = ProcessTree(self.proc.pid, session=True)
+        self.groups = 0
+
+    def send(self, order: dict) -> None:
+        """Hand the worker a group (see :func:`_serve_main`); a worker that cannot take it is left to die."""
+        assert self.proc is not None and self.proc.stdin is not None
+        try:
+            self.proc.stdin.write((json.dumps(order) + "\n").encode())
+            self.proc.stdin.flush()
+        except OSError:  # the worker is gone: the wait sees it end
+            pass
+        self.groups += 1
+
+    def wait_done(self, seconds: float) -> bool:
+        """Whether the worker said within ``seconds`` that its group ended (``False`` too when it died)."""
+        if self._done is None:
+            return False
+        ready, _, _ = select.select([self._done], [], [], seconds)
+        if not ready:
+            return False
+        try:
+            data = os.read(self._done, 64)
+        except OSError:
+            return False
+        return b"done" in data
+
+    def forget(self) -> None:
+        """The worker is dead or killed: the next group starts a new one."""
+        if self._done is not None:
+            os.close(self._done)
+            self._done = None
+        if self.proc is not None and self.proc.stdin is not None:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
+        self.proc, self.tree = None, None
+
+    def close(self, seconds: float = 10.0) -> None:
+        """End the worker (its standard input closed: it ends when the group it runs has), then its leftovers."""
+        proc, tree = self.proc, self.tree
+        if proc is None:
+            return
+        try:
+            if proc.stdin is not None:
+                proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            proc.wait(timeout=seconds)
+        except subprocess.TimeoutExpired:
+            pass
+        finally:
+            assert tree is not None
+            _kill_group(proc, tree)
+            self.forget()
+
+
 def run_group_subprocess(
     group: list[JobSpec], store: ResultStore, logs_dir: Path, failed_dir: Path, timeout: float | None, threads: int,
     on_event: Callable[[JobEvent], None] | None = None,
     worker: str = "",
     *,
     executor: str,
+    slot: WorkerSlot | None = None,
 ) -> list[JobResult]:
-    """Run a group of jobs in a fresh worker process; a failure of the process fails its unfinished jobs.
+    """Run a group of jobs in a worker process; a failure of the process fails its unfinished jobs.
 
     Parameters
     ----------
@@ -313,6 +481,10 @@ def run_group_subprocess(
     executor : str
         Dotted name of the job executor the worker runs the jobs by
         (:func:`toolkit.runs.execute.resolve_executor`).
+    slot : WorkerSlot, optional
+        The slot whose worker runs the group when none of its jobs loads a
+        plug-in (started when it has none; see :class:`WorkerSlot`); else,
+        and without a slot, a fresh process runs it and ends with it.
 
     Returns
     -------
@@ -329,8 +501,9 @@ def run_group_subprocess(
     fd, jobs_file = tempfile.mkstemp(prefix=".jobs-", suffix=".json", dir=failed_dir)
     with os.fdopen(fd, "w") as fh:
         json.dump([s.to_dict() for s in group], fh, default=str)
-    env = {**os.environ, THREADS_VARIABLE: str(threads), "OMP_NUM_THREADS": str(threads),
+    env = {**MALLOC_SETTINGS, **os.environ, THREADS_VARIABLE: str(threads), "OMP_NUM_THREADS": str(threads),
            "MKL_NUM_THREADS": str(threads), "TRAJ_QUIET": "1", WORKER_VARIABLE: worker}
+    kept = slot is not None and not any(s.plugins for s in group)
     log_path = named_file(logs_dir, keys[0], suffix=".log")
     progress_file = check_within(failed_dir, failed_dir / f".{file_part(keys[0])}.progress.json")
     progress_file.unlink(missing_ok=True)
@@ -355,40 +528,69 @@ def run_group_subprocess(
             tell(event)
 
     t0 = time.perf_counter()
+    done = False
     try:
         with open(log_path, "ab") as log_fh:
             log_offset = os.fstat(log_fh.fileno()).st_size  # this worker's lines start here (the log is appended to)
             launched = time.time()
             env[LAUNCHED_VARIABLE] = repr(launched)
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "toolkit.runs.local", executor, jobs_file, str(store.root), str(failed_dir),
-                 str(progress_file)],
-                stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-            )
+            if kept:
+                assert slot is not None
+                if not slot.alive():
+                    slot.start(executor, store, env, log_fh)
+                else:
+                    launched = time.time()  # a running worker: the group's set-up starts now
+                assert slot.proc is not None and slot.tree is not None
+                proc, tree = slot.proc, slot.tree
+                slot.send({"jobs": jobs_file, "failed": str(failed_dir), "progress": str(progress_file),
+                           "log": str(log_path)})
+            else:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "toolkit.runs.local", executor, jobs_file, str(store.root),
+                     str(failed_dir), str(progress_file)],
+                    stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                )
+                tree = ProcessTree(proc.pid, session=True)  # the worker leads its own session
             tell(JobEvent(0, keys[0], "started"))
-            tree = ProcessTree(proc.pid, session=True)  # the worker leads its own session
             try:
                 while True:
-                    try:
-                        code = proc.wait(timeout=POLL_SECONDS)
-                        _kill_leftovers(proc, tree)
-                        break
-                    except subprocess.TimeoutExpired:
-                        tree.poll(max_age=SHARED_SECONDS)
-                        poll()
-                        if timeout is None:
-                            continue
-                        current = _read_progress(progress_file)
-                        key, phase, since = current if current is not None else (None, "setup", launched)
-                        limit = timeout if phase == "running" else setup_limit
-                        if time.time() - since > limit:
-                            _kill_group(proc, tree)
-                            code, culprit_key = None, key
-                            reason = (f"timed out after {timeout:g} s (killed)" if phase == "running" else
-                                      f"set-up (start, imports, data) took longer than {limit:g} s (killed)")
+                    if kept:
+                        assert slot is not None
+                        if slot.wait_done(POLL_SECONDS):
+                            done, code = True, None
+                            tree.kill()  # what the group left (the worker itself stays)
                             break
+                        code = proc.poll()
+                        if code is not None:  # died during the group
+                            _kill_leftovers(proc, tree)
+                            slot.forget()
+                            break
+                    else:
+                        try:
+                            code = proc.wait(timeout=POLL_SECONDS)
+                            _kill_leftovers(proc, tree)
+                            break
+                        except subprocess.TimeoutExpired:
+                            pass
+                    tree.poll(max_age=SHARED_SECONDS)
+                    poll()
+                    if timeout is None:
+                        continue
+                    current = _read_progress(progress_file)
+                    key, phase, since = current if current is not None else (None, "setup", launched)
+                    limit = timeout if phase == "running" else setup_limit
+                    if time.time() - since > limit:
+                        _kill_group(proc, tree)
+                        if kept:
+                            slot.forget()
+                        code, culprit_key = None, key
+                        reason = (f"timed out after {timeout:g} s (killed)" if phase == "running" else
+                                  f"set-up (start, imports, data) took longer than {limit:g} s (killed)")
+                        break
             except BaseException:
                 _kill_group(proc, tree)  # interrupted: leave no worker behind
+                if kept:
+                    slot.forget()
                 raise
     finally:
         os.unlink(jobs_file)
@@ -402,6 +604,8 @@ def run_group_subprocess(
         reason = f"worker process killed by {name}" + (" (out of memory?)" if name == "SIGKILL" else "")
     elif code is not None:  # 0 too: jobs the worker did not end are failed or retried below
         reason = _exit_reason(code, _reason_from_log(log_path, log_offset, culprit_key))
+    elif done:
+        reason = "the worker ended its group without a result for this job"
     elapsed = time.perf_counter() - t0
     records: list[JobResult] = []
     unfinished: list[JobSpec] = []
@@ -432,4 +636,4 @@ def run_group_subprocess(
 
 
 if __name__ == "__main__":
-    sys.exit(_worker_main(sys.argv[1:]))
+    sys.exit(_serve_main(sys.argv[2:]) if sys.argv[1:2] == ["--serve"] else _worker_main(sys.argv[1:]))

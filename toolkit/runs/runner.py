@@ -9,8 +9,11 @@ again ends with the same leaderboard.
 Backends
 --------
 ``local`` (default)
-    ``n_jobs`` jobs at a time, each in a fresh Python process started by a
-    joblib thread pool. A job that raises, hangs past ``timeout`` seconds, is
+    ``n_jobs`` jobs at a time in worker processes started by a joblib thread
+    pool: a worker per slot runs group after group of jobs without plug-ins
+    (its imports and the splits it read kept), a group that loads plug-ins
+    gets a fresh process of its own, and so does every group after a worker
+    died or was killed (:class:`~toolkit.runs.local.WorkerSlot`). A job that raises, hangs past ``timeout`` seconds, is
     killed (out of memory, a signal) or returns an invalid forecast fails
     alone, with a one-line reason; torch's thread count in each process is
     ``cores // n_jobs`` so that workers do not oversubscribe the cores.
@@ -61,7 +64,7 @@ from toolkit.runs.dask import check_scheduler_address, run_dask
 from toolkit.runs.display import DISPLAY_MODES, JobEvent, ProgressDisplay, RunProgress, job_label
 from toolkit.runs.execute import execute_jobs, resolve_executor
 from toolkit.runs.jobs import JobSpec, job_key
-from toolkit.runs.local import run_group_subprocess
+from toolkit.runs.local import WorkerSlot, run_group_subprocess
 from toolkit.runs.processes import ending_new_descendants
 from toolkit.runs.schedule import WorkerUse, longest_first, worker_use
 
@@ -302,19 +305,24 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
             workers = tuple(f"local-{i}" for i in range(parallel)) if groups else ()
             for label in workers:
                 slots.put(label)
+            kept = {label: WorkerSlot(label) for label in workers}  # a worker per slot, kept between groups
 
             def task(group: list[JobSpec]) -> None:
                 slot = slots.get()  # at most `parallel` tasks run at once, so a slot is always free
                 try:
                     recs = run_group_subprocess(group, store, paths.logs, paths.failed, options.timeout, threads,
-                                                on_event=apply, worker=slot, executor=executor)
+                                                on_event=apply, worker=slot, executor=executor, slot=kept[slot])
                 finally:
                     slots.put(slot)
                 arrived(recs)
 
-            if groups:
-                # one group per dispatch, in the order given (longest first)
-                Parallel(n_jobs=parallel, backend="threading", batch_size=1)(delayed(task)(g) for g in groups)
+            try:
+                if groups:
+                    # one group per dispatch, in the order given (longest first)
+                    Parallel(n_jobs=parallel, backend="threading", batch_size=1)(delayed(task)(g) for g in groups)
+            finally:
+                for worker_slot in kept.values():
+                    worker_slot.close()
         else:
             workers = run_dask(groups, store, options.scheduler, options.timeout, arrived, on_event=apply,
                                executor=executor)
