@@ -20,7 +20,14 @@ from toolkit.results.leaderboard import leaderboard_columns, write_csv
 from toolkit.results.result import TIMING_KEYS, job_timings
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.runner import RunOptions, run_jobs
-from toolkit.runs.schedule import SCORE_WEIGHT, group_cost, job_cost, longest_first, worker_use
+from toolkit.runs.schedule import (
+    PROBABILISTIC_SCORE_WEIGHT,
+    SCORE_WEIGHT,
+    group_cost,
+    job_cost,
+    longest_first,
+    worker_use,
+)
 from toolkit.scoring.job import EXECUTOR
 
 CLOCKS = ["created_at", "fit_seconds", "predict_seconds"]
@@ -77,11 +84,22 @@ def test_costs_follow_the_windows_and_the_hint() -> None:
 
 
 def test_a_shared_trained_model_counts_once_per_group() -> None:
-    forecast = (COST_HINTS["heavy"] + SCORE_WEIGHT) * 10
+    # lstm is deterministic, lstm-mc probabilistic: its scoring counts more
+    forecasts = (COST_HINTS["heavy"] + SCORE_WEIGHT) * 10 + (COST_HINTS["heavy"] + PROBABILISTIC_SCORE_WEIGHT) * 10
     shared = group_cost([spec("lstm", 1000), spec("lstm-mc", 1000)])
-    assert shared == COST_HINTS["heavy"] * 1000 + 2 * forecast
+    assert shared == COST_HINTS["heavy"] * 1000 + forecasts
     independent = group_cost([spec("cv", 1000), spec("kalman-cv", 1000)])
-    assert independent == 2 * (COST_HINTS["light"] + SCORE_WEIGHT) * 10 + 2 * COST_HINTS["light"] * 1000
+    light = COST_HINTS["light"]
+    assert independent == (light + SCORE_WEIGHT) * 10 + (light + PROBABILISTIC_SCORE_WEIGHT) * 10 + 2 * light * 1000
+
+
+def test_scoring_a_probabilistic_forecast_of_many_windows_comes_before_a_small_fit() -> None:
+    """A light probabilistic baseline on a large test scene outweighs it on a small one with more training windows
+    (a rerun that only scores: these jobs must not come last)."""
+    big_test = [spec("kalman-cv", 9000, 24000)]
+    small_test = [spec("kalman-cv", 30000, 200)]
+    assert longest_first([small_test, big_test]) == [big_test, small_test]
+    assert job_cost(spec("kalman-cv", 1000, 50)) > job_cost(spec("cv", 1000, 50))
 
 
 def test_groups_start_longest_first_and_ties_keep_their_order() -> None:

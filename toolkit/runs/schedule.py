@@ -10,12 +10,19 @@ the groups of jobs (:func:`toolkit.runs.runner.run_jobs`: jobs of one
 process) in order of an estimated cost, largest first (the LPT rule of
 scheduling).
 
-The estimate of a job is ``cost * (train + test) + SCORE_WEIGHT * test``:
+The estimate of a job is ``cost * (train + test) + score * test``:
 the predictor's declared cost weight (:class:`toolkit.predictors.base.Capabilities`,
 ``light`` 1, ``medium`` 10 -- the default of a plug-in that does not say --,
 ``heavy`` 100) times the windows it fits on and forecasts (a GP over time
 fits one process per test window; MC dropout runs 30 passes over each),
-plus the scoring of its test windows. The window counts are those of :attr:`JobSpec.window_counts`,
+plus the scoring of its test windows: :data:`SCORE_WEIGHT` per window of a
+deterministic forecast, :data:`PROBABILISTIC_SCORE_WEIGHT` of a
+probabilistic one (its sample metrics), in the same units (measured on the
+paper's grid: fitting costs about 0.02 ms per unit, scoring 0.03 ms per
+deterministic and 0.3 ms per probabilistic window). Without the second, a
+rerun that only scores cached forecasts started the light probabilistic
+baselines on the largest scene last, and one worker scored them alone.
+The window counts are those of :attr:`JobSpec.window_counts`,
 counted when the grid was planned (the data is read then to check it), so no
 window is cut twice; a job without them counts one window of each. Jobs of a
 group that share a trained model (``model_group``) count its training once.
@@ -42,11 +49,15 @@ from toolkit.predictors.registry import get_predictor
 from toolkit.results.result import JobResult, job_timings
 from toolkit.runs.jobs import JobSpec
 
-__all__ = ["SCORE_WEIGHT", "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first", "WorkerUse",
+__all__ = ["SCORE_WEIGHT", "PROBABILISTIC_SCORE_WEIGHT", "score_weight",
+           "fit_cost", "forecast_cost", "job_cost", "group_cost", "longest_first", "WorkerUse",
            "worker_use"]
 
-#: Estimated cost of scoring one test window (every metric), in the units of the cost weights.
+#: Estimated cost of scoring one test window of a deterministic forecast (every metric), in the units of the
+#: cost weights.
 SCORE_WEIGHT = 2.0
+#: Estimated cost of scoring one test window of a probabilistic forecast (the sample metrics too).
+PROBABILISTIC_SCORE_WEIGHT = 16.0
 
 
 def _weight(predictor: str) -> float:
@@ -55,6 +66,16 @@ def _weight(predictor: str) -> float:
         return float(get_predictor(predictor).cost)
     except (ToolkitError, ImportError):
         return COST_HINTS["medium"]
+
+
+def score_weight(predictor: str) -> float:
+    """Estimated cost of scoring one of the predictor's test windows: more for a probabilistic one (a plug-in
+    unknown in this process counts as probabilistic, the registry's default)."""
+    try:
+        probabilistic = bool(get_predictor(predictor).probabilistic)
+    except (ToolkitError, ImportError):
+        probabilistic = True
+    return PROBABILISTIC_SCORE_WEIGHT if probabilistic else SCORE_WEIGHT
 
 
 def _counts(spec: JobSpec) -> tuple[int, int]:
@@ -69,7 +90,7 @@ def fit_cost(spec: JobSpec) -> float:
 
 def forecast_cost(spec: JobSpec) -> float:
     """Estimated cost of forecasting and scoring the job's test windows."""
-    return (_weight(spec.predictor) + SCORE_WEIGHT) * _counts(spec)[1]
+    return (_weight(spec.predictor) + score_weight(spec.predictor)) * _counts(spec)[1]
 
 
 def job_cost(spec: JobSpec) -> float:
