@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import json
+import math
 import os
 import socket
+import struct
 import tempfile
 import time
-from collections.abc import Iterable, Iterator
+import zipfile
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +22,8 @@ import numpy as np
 from toolkit.errors import BusyError
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "to_jsonable", "exclusive_lock", "sweep_stale_files",
+           "entry_checksum", "read_checked_entry", "read_entry_record", "check_entry_blob", "read_npz_arrays",
+           "NPZ_ALIGNMENT",
            "ATOMIC_TEMP_PATTERN"]
 
 #: Glob of the temporary files :func:`atomic_write_bytes` leaves when it is killed mid-write.
@@ -66,7 +72,7 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def entry_checksum(blob: bytes, record: dict[str, Any]) -> str:
+def entry_checksum(blob: bytes | bytearray | memoryview, record: dict[str, Any]) -> str:
     """SHA-256 over a cache entry's data file and every field of its JSON but the checksum itself.
 
     The model cache (:mod:`bayes.cache`) and the forecast cache
@@ -90,15 +96,129 @@ def read_checked_entry(json_path: Path, blob_path: Path, *, fmt: int, key: str,
         The entry is unusable (the message says why; ``what`` names the data
         file's contents in it, e.g. ``"weights"``).
     """
+    record = read_entry_record(json_path, fmt=fmt, key=key)
+    blob = blob_path.read_bytes()
+    check_entry_blob(blob, record, what=what)
+    return record, blob
+
+
+def read_entry_record(json_path: Path, *, fmt: int, key: str) -> dict[str, Any]:
+    """A cache entry's JSON record, checked for its format and its key (see :func:`read_checked_entry`)."""
     record = json.loads(json_path.read_text(encoding="utf-8"))
     if not isinstance(record, dict) or record.get("format") != fmt:
         raise ValueError(f"format {record.get('format') if isinstance(record, dict) else '?'}, expected {fmt}")
     if record.get("key") != key:
         raise ValueError(f"entry is for key {record.get('key')!r}")
-    blob = blob_path.read_bytes()
+    return record
+
+
+def check_entry_blob(blob: bytes | bytearray | memoryview, record: dict[str, Any], *, what: str) -> None:
+    """Raise ``ValueError`` unless ``blob`` is the data file ``record`` vouches for (:func:`entry_checksum`)."""
     if entry_checksum(blob, record) != record.get("sha256"):
         raise ValueError(f"checksum over {what} and metadata does not match")
-    return record, blob
+
+
+#: Bytes to which :func:`read_npz_arrays` aligns the largest array of a file in memory.
+NPZ_ALIGNMENT = 64
+
+
+def read_npz_arrays(path: str | Path, names: Iterable[str], *,
+                    check: Callable[[memoryview], None] | None = None) -> dict[str, np.ndarray]:
+    """The arrays ``names`` of an ``.npz`` file, read from disk once: views into one buffer, not copies.
+
+    ``np.load`` reads each member of the zip file into a bytes object, checks
+    its CRC and copies it into an array (and a caller that wants an array it
+    owns copies it again): four copies of a 500 MB forecast. Here the file
+    is read once into a buffer placed so that its largest member's array
+    starts at an address aligned to :data:`NPZ_ALIGNMENT` bytes;
+    ``check(buffer)`` runs on the file's bytes (a checksum of the whole
+    file, which the CRCs then add nothing to) before any array is made; and
+    each array of an uncompressed member (``np.savez``) is a writable view
+    into the buffer when its data is aligned for its type, else an aligned
+    copy. A compressed member, or an ``.npy`` header of a version other than
+    1.0 and 2.0, is read by ``np.load``. Names the file lacks are left out.
+
+    Raises
+    ------
+    ValueError, OSError
+        The file is not a readable ``.npz`` (or ``check`` raised).
+    """
+    path = Path(path)
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        try:
+            with zipfile.ZipFile(fh) as zf:
+                infos = {(i.filename[:-4] if i.filename.endswith(".npy") else i.filename): i for i in zf.infolist()}
+        except zipfile.BadZipFile as exc:
+            raise ValueError(f"{path.name} is not an .npz file ({exc})") from None
+        starts: dict[str, int] = {}
+        for name, info in infos.items():  # a member's data follows its local header, name and extra field
+            fh.seek(info.header_offset)
+            local = fh.read(30)
+            if len(local) != 30 or local[:4] != b"PK\x03\x04":
+                raise ValueError(f"member {info.filename!r} of {path.name} has no local header")
+            name_len, extra_len = struct.unpack("<HH", local[26:30])
+            starts[name] = info.header_offset + 30 + name_len + extra_len
+        buffer = bytearray(size + NPZ_ALIGNMENT)
+        base = np.frombuffer(buffer, dtype=np.uint8).ctypes.data
+        largest = max(infos, key=lambda k: infos[k].file_size, default=None)
+        # the largest array starts after its .npy header, whose length np.savez pads to a multiple of 64
+        target = starts[largest] + _npy_header_length(fh, starts[largest]) if largest is not None else 0
+        pad = (-(base + target)) % NPZ_ALIGNMENT
+        view = memoryview(buffer)[pad: pad + size]
+        fh.seek(0)
+        got = 0
+        while got < size:
+            n = fh.readinto(view[got:])
+            if not n:
+                break
+            got += n
+        if got != size:
+            raise ValueError(f"{path.name} changed while it was read")
+    if check is not None:
+        check(view)
+    out: dict[str, np.ndarray] = {}
+    for name in names:
+        info = infos.get(name)
+        if info is None:
+            continue
+        array = _member_view(buffer, pad, starts[name], info) if info.compress_type == zipfile.ZIP_STORED else None
+        if array is None:
+            with np.load(io.BytesIO(view), allow_pickle=False) as npz:
+                array = np.array(npz[name])
+        out[name] = array
+    return out
+
+
+def _npy_header_length(fh, start: int) -> int:
+    """Bytes of the ``.npy`` magic and header at ``start`` of an open file (0 when it is not one of 1.0 or 2.0)."""
+    fh.seek(start)
+    head = fh.read(12)
+    if len(head) < 10 or head[:6] != b"\x93NUMPY" or head[6] not in (1, 2):
+        return 0
+    return 10 + struct.unpack("<H", head[8:10])[0] if head[6] == 1 else 12 + struct.unpack("<I", head[8:12])[0]
+
+
+def _member_view(buffer: bytearray, pad: int, start: int, info: zipfile.ZipInfo) -> np.ndarray | None:
+    """The array of a stored ``.npy`` member as a view into ``buffer`` (a copy when unaligned); ``None`` when its
+    header is of another version."""
+    header = io.BytesIO(bytes(buffer[pad + start: pad + start + min(info.file_size, 1 << 16)]))
+    version = np.lib.format.read_magic(header)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(header)
+    elif version == (2, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(header)
+    else:
+        return None
+    if dtype.hasobject:
+        raise ValueError(f"member {info.filename!r} holds objects")
+    count = math.prod(shape)
+    offset = start + header.tell()
+    if header.tell() + count * dtype.itemsize > info.file_size:
+        raise ValueError(f"member {info.filename!r} is shorter than its array")
+    array = np.frombuffer(buffer, dtype=dtype, count=count, offset=pad + offset).reshape(
+        shape, order="F" if fortran else "C")
+    return array if array.flags.aligned else array.copy(order="K")
 
 
 def to_jsonable(value: Any) -> Any:

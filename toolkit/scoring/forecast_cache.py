@@ -60,7 +60,15 @@ from typing import Any
 
 import numpy as np
 
-from toolkit._io import atomic_write_bytes, atomic_write_text, entry_checksum, read_checked_entry, to_jsonable
+from toolkit._io import (
+    atomic_write_bytes,
+    atomic_write_text,
+    check_entry_blob,
+    entry_checksum,
+    read_entry_record,
+    read_npz_arrays,
+    to_jsonable,
+)
 from toolkit._version import __version__
 from toolkit.data.exchange import split_fingerprint
 from toolkit.data.protocols import Split
@@ -221,10 +229,10 @@ class ForecastCache:
         if not json_path.exists() and not npz_path.exists():
             return None
         try:
-            record, data = read_checked_entry(json_path, npz_path, fmt=FORECAST_CACHE_FORMAT, key=key,
-                                              what="arrays")
-            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-                arrays = {name: np.array(npz[name]) for name in (*_ARRAYS, *_MIXTURE_ARRAYS) if name in npz.files}
+            record = read_entry_record(json_path, fmt=FORECAST_CACHE_FORMAT, key=key)
+            data = read_npz_arrays(npz_path, (*_ARRAYS, *_MIXTURE_ARRAYS),
+                                   check=lambda blob: check_entry_blob(blob, record, what="arrays"))
+            arrays = {name: value for name, value in data.items() if value is not None}
             mixture = None
             if "mixture_means" in arrays:
                 mixture = GaussianMixture(arrays["mixture_means"], arrays["mixture_covs"],
