@@ -66,7 +66,8 @@ def test_one_worker_runs_every_group_without_plug_ins_and_keeps_what_it_read(spe
     assert sorted(f["seen"] for f in facts) == list(range(6))  # its cache outlives each group
     starts = sorted(float(job_timings(r)["process_start"]) for r in summary.records)
     assert starts[0] == 0.0 and starts[-1] > 0.0 and starts[-2] == 0.0  # the start-up is its first job's only
-    assert all(f["malloc"] == MALLOC_SETTINGS for f in facts)
+    wanted = {k: os.environ.get(k, v) for k, v in MALLOC_SETTINGS.items()}  # ours, unless the environment's
+    assert all(f["malloc"] == wanted for f in facts), (wanted, facts)
     logs = sorted((tmp_path / "lb.runs" / "logs").glob("*.log"))
     assert len(logs) == 6  # a log per group, holding that group's job only
     for log in logs:
@@ -87,7 +88,8 @@ def test_groups_with_plug_ins_get_a_fresh_process_each(specs, tmp_path: Path, mo
     fresh = [f["pid"] for s, f in zip(plugged, facts) if s.plugins]
     assert len(kept) == 1 and len(set(fresh)) == 3 and not kept & set(fresh)
     assert all(f["seen"] == 0 for s, f in zip(plugged, facts) if s.plugins)
-    assert all(f["malloc"] == {**MALLOC_SETTINGS, "MALLOC_MMAP_THRESHOLD_": "1048576"} for f in facts)
+    wanted = {**{k: os.environ.get(k, v) for k, v in MALLOC_SETTINGS.items()}, "MALLOC_MMAP_THRESHOLD_": "1048576"}
+    assert all(f["malloc"] == wanted for f in facts), (wanted, facts)
 
 
 @pytest.mark.slow
