@@ -23,6 +23,7 @@ from toolkit.errors import BusyError
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "to_jsonable", "exclusive_lock", "sweep_stale_files",
            "entry_checksum", "read_checked_entry", "read_entry_record", "check_entry_blob", "read_npz_arrays",
+           "read_npy_header",
            "NPZ_ALIGNMENT",
            "ATOMIC_TEMP_PATTERN"]
 
@@ -151,20 +152,14 @@ def read_npz_arrays(path: str | Path, names: Iterable[str], *,
                 infos = {(i.filename[:-4] if i.filename.endswith(".npy") else i.filename): i for i in zf.infolist()}
         except zipfile.BadZipFile as exc:
             raise ValueError(f"{path.name} is not an .npz file ({exc})") from None
-        starts: dict[str, int] = {}
-        for name, info in infos.items():  # a member's data follows its local header, name and extra field
-            fh.seek(info.header_offset)
-            local = fh.read(30)
-            if len(local) != 30 or local[:4] != b"PK\x03\x04":
-                raise ValueError(f"member {info.filename!r} of {path.name} has no local header")
-            name_len, extra_len = struct.unpack("<HH", local[26:30])
-            starts[name] = info.header_offset + 30 + name_len + extra_len
+        # where each stored member's array starts in the file, its shape, order and type (from its .npy header)
+        layout = {name: _stored_array(fh, info, path) for name, info in infos.items()
+                  if info.compress_type == zipfile.ZIP_STORED}
+        layout = {name: found for name, found in layout.items() if found is not None}
         buffer = bytearray(size + NPZ_ALIGNMENT)
         base = np.frombuffer(buffer, dtype=np.uint8).ctypes.data
-        largest = max(infos, key=lambda k: infos[k].file_size, default=None)
-        # the largest array starts after its .npy header, whose length np.savez pads to a multiple of 64
-        target = starts[largest] + _npy_header_length(fh, starts[largest]) if largest is not None else 0
-        pad = (-(base + target)) % NPZ_ALIGNMENT
+        largest = max(layout, key=lambda k: infos[k].file_size, default=None)
+        pad = (-(base + (layout[largest][0] if largest is not None else 0))) % NPZ_ALIGNMENT
         view = memoryview(buffer)[pad: pad + size]
         fh.seek(0)
         got = 0
@@ -179,46 +174,54 @@ def read_npz_arrays(path: str | Path, names: Iterable[str], *,
         check(view)
     out: dict[str, np.ndarray] = {}
     for name in names:
-        info = infos.get(name)
-        if info is None:
-            continue
-        array = _member_view(buffer, pad, starts[name], info) if info.compress_type == zipfile.ZIP_STORED else None
-        if array is None:
+        if name in layout:
+            offset, shape, fortran, dtype = layout[name]
+            array = np.frombuffer(buffer, dtype=dtype, count=math.prod(shape), offset=pad + offset).reshape(
+                shape, order="F" if fortran else "C")
+            out[name] = array if array.flags.aligned else array.copy(order="K")
+        elif name in infos:
             with np.load(io.BytesIO(view), allow_pickle=False) as npz:
-                array = np.array(npz[name])
-        out[name] = array
+                out[name] = np.array(npz[name])
     return out
 
 
-def _npy_header_length(fh, start: int) -> int:
-    """Bytes of the ``.npy`` magic and header at ``start`` of an open file (0 when it is not one of 1.0 or 2.0)."""
-    fh.seek(start)
-    head = fh.read(12)
-    if len(head) < 10 or head[:6] != b"\x93NUMPY" or head[6] not in (1, 2):
-        return 0
-    return 10 + struct.unpack("<H", head[8:10])[0] if head[6] == 1 else 12 + struct.unpack("<I", head[8:12])[0]
+def read_npy_header(fh: Any) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """Shape, Fortran order and dtype from the header of a ``.npy`` stream, which is left at the array's data.
 
-
-def _member_view(buffer: bytearray, pad: int, start: int, info: zipfile.ZipInfo) -> np.ndarray | None:
-    """The array of a stored ``.npy`` member as a view into ``buffer`` (a copy when unaligned); ``None`` when its
-    header is of another version."""
-    header = io.BytesIO(bytes(buffer[pad + start: pad + start + min(info.file_size, 1 << 16)]))
-    version = np.lib.format.read_magic(header)
+    Raises
+    ------
+    ValueError
+        A header of a version other than 1.0 and 2.0, or none.
+    """
+    version = np.lib.format.read_magic(fh)
     if version == (1, 0):
-        shape, fortran, dtype = np.lib.format.read_array_header_1_0(header)
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
     elif version == (2, 0):
-        shape, fortran, dtype = np.lib.format.read_array_header_2_0(header)
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
     else:
+        raise ValueError(f".npy format version {version} is not supported")
+    return tuple(int(d) for d in shape), bool(fortran), np.dtype(dtype)
+
+
+def _stored_array(fh: Any, info: zipfile.ZipInfo, path: Path) -> tuple[int, tuple[int, ...], bool, np.dtype] | None:
+    """Where a stored member's array starts in the open ``.npz`` file, with its shape, order and dtype;
+    ``None`` when its ``.npy`` header is not one :func:`read_npy_header` reads (``np.load`` then reads it)."""
+    fh.seek(info.header_offset)
+    local = fh.read(30)
+    if len(local) != 30 or local[:4] != b"PK\x03\x04":
+        raise ValueError(f"member {info.filename!r} of {path.name} has no local header")
+    name_len, extra_len = struct.unpack("<HH", local[26:30])
+    start = info.header_offset + 30 + name_len + extra_len  # the member's data follows its name and extra field
+    fh.seek(start)
+    try:
+        shape, fortran, dtype = read_npy_header(fh)
+    except ValueError:
         return None
     if dtype.hasobject:
-        raise ValueError(f"member {info.filename!r} holds objects")
-    count = math.prod(shape)
-    offset = start + header.tell()
-    if header.tell() + count * dtype.itemsize > info.file_size:
-        raise ValueError(f"member {info.filename!r} is shorter than its array")
-    array = np.frombuffer(buffer, dtype=dtype, count=count, offset=pad + offset).reshape(
-        shape, order="F" if fortran else "C")
-    return array if array.flags.aligned else array.copy(order="K")
+        raise ValueError(f"member {info.filename!r} of {path.name} holds objects")
+    if fh.tell() - start + math.prod(shape) * dtype.itemsize > info.file_size:
+        raise ValueError(f"member {info.filename!r} of {path.name} is shorter than its array")
+    return fh.tell(), shape, fortran, dtype
 
 
 def to_jsonable(value: Any) -> Any:

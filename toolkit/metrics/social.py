@@ -176,10 +176,7 @@ def path_collisions(
     -------
     ndarray of bool, shape (...)
     """
-    if not (person_radius > 0):
-        raise ValueError(f"person_radius must be positive, got {person_radius!r}")
-    if inter_parts is not None and int(inter_parts) < 1:
-        raise ValueError(f"inter_parts must be >= 1 or None, got {inter_parts!r}")
+    _check_collision_args(person_radius, inter_parts)
     present = np.asarray(present, dtype=bool)
     others = np.asarray(others, dtype=np.float64)
     primary = np.asarray(primary, dtype=np.float64)[..., None, :, :]
@@ -196,6 +193,13 @@ def path_collisions(
                                     np.broadcast_to(others, (*pairs, horizon, 2))[at],
                                     np.broadcast_to(present, (*pairs, horizon))[at], limit, inter_parts)
     return hits.any(axis=-1)
+
+
+def _check_collision_args(person_radius: float, inter_parts: int | None) -> None:
+    if not (person_radius > 0):
+        raise ValueError(f"person_radius must be positive, got {person_radius!r}")
+    if inter_parts is not None and int(inter_parts) < 1:
+        raise ValueError(f"inter_parts must be >= 1 or None, got {inter_parts!r}")
 
 
 def _boxes(paths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -388,10 +392,7 @@ def col_i_samples(
     ndarray, shape (n,)
         In ``[0, 1]``; 0 when no neighbour is forecast.
     """
-    if not (person_radius > 0):
-        raise ValueError(f"person_radius must be positive, got {person_radius!r}")
-    if inter_parts is not None and int(inter_parts) < 1:
-        raise ValueError(f"inter_parts must be >= 1 or None, got {inter_parts!r}")
+    _check_collision_args(person_radius, inter_parts)
     idx, has = _forecast_neighbours(truth, forecast)
     samples = np.concatenate([c for _, c in _sample_chunks(forecast, forecast.mean, n_samples, seed)])
     limit = 2.0 * float(person_radius)
@@ -408,10 +409,9 @@ def col_i_samples(
         hits = np.zeros(near.shape, dtype=bool)
         w, s, k = np.nonzero(near)
         if len(w):
-            w = w + start
-            hits[w - start, s, k] = _pair_collisions(samples[w, s], samples[idx[w, k], s],
-                                                     np.ones((len(w), samples.shape[2]), dtype=bool), limit,
-                                                     inter_parts)
+            rows = w + start  # the windows in the whole batch
+            hits[w, s, k] = _pair_collisions(samples[rows, s], samples[idx[rows, k], s],
+                                             np.ones((len(w), samples.shape[2]), dtype=bool), limit, inter_parts)
         out[sl] = hits.any(axis=-1).mean(axis=1)
     return out
 

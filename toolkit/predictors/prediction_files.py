@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from toolkit._io import read_npy_header
 from toolkit.data.exchange import window_ids
 from toolkit.errors import ConfigError
 from toolkit.forecast import BLOCK_AGREEMENT_TOL, MIN_SAMPLES, Forecast
@@ -160,14 +161,8 @@ MAX_FILE_WINDOWS = 10_000_000
 
 def _npy_header(fh: Any) -> tuple[tuple[int, ...], np.dtype]:
     """Shape and dtype from the header of a ``.npy`` stream (the data is not read)."""
-    version = np.lib.format.read_magic(fh)
-    if version == (1, 0):
-        shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
-    elif version == (2, 0):
-        shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
-    else:
-        raise ValueError(f".npy format version {version} is not supported")
-    return tuple(int(d) for d in shape), np.dtype(dtype)
+    shape, _, dtype = read_npy_header(fh)
+    return shape, dtype
 
 
 def _npz_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:

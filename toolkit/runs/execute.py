@@ -65,7 +65,7 @@ class KeptValues(OrderedDict):
     holding every split it ever read.
     """
 
-    def __init__(self, size: int = 4) -> None:
+    def __init__(self, size: int) -> None:
         super().__init__()
         self.size = max(1, int(size))
 

@@ -47,6 +47,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 from toolkit._io import atomic_write_text
@@ -360,13 +361,10 @@ class WorkerSlot:
     ends the worker and whatever is left of its processes.
     """
 
-    def __init__(self, label: str = "") -> None:
-        self.label = label
+    def __init__(self) -> None:
         self.proc: subprocess.Popen | None = None
         self.tree: ProcessTree | None = None
         self._done: int | None = None
-        self.launched = 0.0
-        self.groups = 0
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -376,7 +374,6 @@ class WorkerSlot:
         self.close()
         read_end, write_end = os.pipe()
         try:
-            self.launched = time.time()
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "toolkit.runs.local", "--serve", executor, str(store.root), str(write_end)],
                 stdin=subprocess.PIPE, stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
@@ -389,7 +386,6 @@ class WorkerSlot:
             os.close(write_end)
         self._done = read_end
         self.tree = ProcessTree(self.proc.pid, session=True)
-        self.groups = 0
 
     def send(self, order: dict) -> None:
         """Hand the worker a group (see :func:`_serve_main`); a worker that cannot take it is left to die."""
@@ -399,7 +395,6 @@ class WorkerSlot:
             self.proc.stdin.flush()
         except OSError:  # the worker is gone: the wait sees it end
             pass
-        self.groups += 1
 
     def wait_done(self, seconds: float) -> bool:
         """Whether the worker said within ``seconds`` that its group ended (``False`` too when it died)."""
@@ -429,21 +424,21 @@ class WorkerSlot:
     def close(self, seconds: float = 10.0) -> None:
         """End the worker (its standard input closed: it ends when the group it runs has), then its leftovers."""
         proc, tree = self.proc, self.tree
-        if proc is None:
+        if proc is None or tree is None:
             return
-        try:
-            if proc.stdin is not None:
-                proc.stdin.close()
-        except OSError:
-            pass
+        self.forget()
         try:
             proc.wait(timeout=seconds)
         except subprocess.TimeoutExpired:
             pass
-        finally:
-            assert tree is not None
+        _kill_group(proc, tree)
+
+    def kill(self) -> None:
+        """Kill the worker and what it started (a timeout, an interrupt); the next group starts a new one."""
+        proc, tree = self.proc, self.tree
+        if proc is not None and tree is not None:
             _kill_group(proc, tree)
-            self.forget()
+        self.forget()
 
 
 def run_group_subprocess(
@@ -538,8 +533,6 @@ def run_group_subprocess(
                 assert slot is not None
                 if not slot.alive():
                     slot.start(executor, store, env, log_fh)
-                else:
-                    launched = time.time()  # a running worker: the group's set-up starts now
                 assert slot.proc is not None and slot.tree is not None
                 proc, tree = slot.proc, slot.tree
                 slot.send({"jobs": jobs_file, "failed": str(failed_dir), "progress": str(progress_file),
@@ -551,6 +544,8 @@ def run_group_subprocess(
                     stdout=log_fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
                 )
                 tree = ProcessTree(proc.pid, session=True)  # the worker leads its own session
+            # a timeout or an interrupt kills the worker and what it started (a slot's then starts a new one)
+            kill = slot.kill if kept else partial(_kill_group, proc, tree)
             tell(JobEvent(0, keys[0], "started"))
             try:
                 while True:
@@ -580,17 +575,13 @@ def run_group_subprocess(
                     key, phase, since = current if current is not None else (None, "setup", launched)
                     limit = timeout if phase == "running" else setup_limit
                     if time.time() - since > limit:
-                        _kill_group(proc, tree)
-                        if kept:
-                            slot.forget()
+                        kill()
                         code, culprit_key = None, key
                         reason = (f"timed out after {timeout:g} s (killed)" if phase == "running" else
                                   f"set-up (start, imports, data) took longer than {limit:g} s (killed)")
                         break
             except BaseException:
-                _kill_group(proc, tree)  # interrupted: leave no worker behind
-                if kept:
-                    slot.forget()
+                kill()  # interrupted: leave no worker behind
                 raise
     finally:
         os.unlink(jobs_file)

@@ -13,8 +13,8 @@ Backends
     pool: a worker per slot runs group after group of jobs without plug-ins
     (its imports and the splits it read kept), a group that loads plug-ins
     gets a fresh process of its own, and so does every group after a worker
-    died or was killed (:class:`~toolkit.runs.local.WorkerSlot`). A job that raises, hangs past ``timeout`` seconds, is
-    killed (out of memory, a signal) or returns an invalid forecast fails
+    died or was killed (:class:`~toolkit.runs.local.WorkerSlot`). A job that
+    raises, hangs past ``timeout`` seconds, is killed (out of memory, a signal) or returns an invalid forecast fails
     alone, with a one-line reason; torch's thread count in each process is
     ``cores // n_jobs`` so that workers do not oversubscribe the cores.
 ``dask``
@@ -305,7 +305,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
             workers = tuple(f"local-{i}" for i in range(parallel)) if groups else ()
             for label in workers:
                 slots.put(label)
-            kept = {label: WorkerSlot(label) for label in workers}  # a worker per slot, kept between groups
+            kept = {label: WorkerSlot() for label in workers}  # a worker per slot, kept between groups
 
             def task(group: list[JobSpec]) -> None:
                 slot = slots.get()  # at most `parallel` tasks run at once, so a slot is always free

@@ -230,9 +230,8 @@ class ForecastCache:
             return None
         try:
             record = read_entry_record(json_path, fmt=FORECAST_CACHE_FORMAT, key=key)
-            data = read_npz_arrays(npz_path, (*_ARRAYS, *_MIXTURE_ARRAYS),
-                                   check=lambda blob: check_entry_blob(blob, record, what="arrays"))
-            arrays = {name: value for name, value in data.items() if value is not None}
+            arrays = read_npz_arrays(npz_path, (*_ARRAYS, *_MIXTURE_ARRAYS),
+                                     check=lambda blob: check_entry_blob(blob, record, what="arrays"))
             mixture = None
             if "mixture_means" in arrays:
                 mixture = GaussianMixture(arrays["mixture_means"], arrays["mixture_covs"],
