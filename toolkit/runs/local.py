@@ -131,25 +131,40 @@ class _ProgressWriter:
         self._write()
 
 
+#: The process that launched this worker (set when it starts: :func:`_exit_with_parent`).
+_PARENT: int | None = None
+
+
 def _exit_with_parent(poll_seconds: float = 0.5) -> None:
     """End this worker (and what it started) as soon as the process that launched it is gone.
 
     Workers lead their own session (so that a timeout can kill everything they
     started); without this, killing the runner with SIGKILL would leave them running.
+    Besides the watch every ``poll_seconds``, a worker looks before each job
+    and before keeping each record (:func:`_end_if_orphaned`), so that a slot's
+    worker, which would otherwise go on to its next job, neither starts one
+    nor writes one to the store once its runner is gone.
     """
-    parent = os.getppid()
+    global _PARENT
+    _PARENT = os.getppid()
 
     def watch() -> None:
         while True:
             time.sleep(poll_seconds)
-            if os.getppid() != parent:
-                try:
-                    kill_descendants(os.getpid())
-                    os.killpg(0, signal.SIGKILL)
-                finally:
-                    os._exit(1)
+            _end_if_orphaned()
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _end_if_orphaned() -> None:
+    """End this worker and what it started when the process that launched it is gone (else nothing)."""
+    if _PARENT is None or os.getppid() == _PARENT:
+        return
+    try:
+        kill_descendants(os.getpid())
+        os.killpg(0, signal.SIGKILL)
+    finally:
+        os._exit(1)
 
 
 def _run_group(executor: str, jobs_file: str, store: ResultStore, failed_dir: str, progress_file: str,
@@ -166,6 +181,7 @@ def _run_group(executor: str, jobs_file: str, store: ResultStore, failed_dir: st
     progress = _ProgressWriter(progress_file)
 
     def record(rec: JobResult) -> None:
+        _end_if_orphaned()
         if rec.status == "ok":
             store.put(rec)
         else:  # not a finished job (the next run retries it), but the parent reports it
@@ -174,6 +190,7 @@ def _run_group(executor: str, jobs_file: str, store: ResultStore, failed_dir: st
         progress.ended(rec)
 
     def started(key: str) -> None:
+        _end_if_orphaned()
         log.info("job %s%s", key, _STARTED)  # where the job's own lines begin (_reason_from_log)
         progress.started(key)
 
