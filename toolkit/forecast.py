@@ -303,15 +303,30 @@ class Forecast:
             return self.samples[:, :n_samples]
         if self.cov is None:
             raise ValueError("a deterministic forecast has no distribution to sample from")
-        rng = np.random.default_rng(seed)
         if self.joint_cov is not None:
-            factor = psd_factor(self.joint_cov)
-            z = rng.standard_normal((self.n, n_samples, 2 * self.horizon))
-            paths = np.einsum("nij,nsj->nsi", factor, z).reshape(self.n, n_samples, self.horizon, 2)
-            return self.mean[:, None] + paths
-        chol = psd_cholesky(self.cov)
+            return self.draw_paths(psd_factor(self.joint_cov), n_samples, seed)
+        rng = np.random.default_rng(seed)
+        chol = psd_cholesky(self.cov)[:, None]  # (n, 1, horizon, 2, 2)
         z = rng.standard_normal((self.n, n_samples, self.horizon, 2))
-        return self.mean[:, None] + np.einsum("nhij,nshj->nshi", chol, z)
+        # L z at each step, written out: the sums np.einsum("nhij,nshj->nshi", ...) forms, in its order
+        steps = np.empty_like(z)
+        for i in range(2):
+            np.multiply(chol[..., i, 0], z[..., 0], out=steps[..., i])
+            steps[..., i] += chol[..., i, 1] * z[..., 1]
+        return self.mean[:, None] + steps
+
+    def draw_paths(self, factor: np.ndarray, n_samples: int, seed: int) -> np.ndarray:
+        """Whole paths ``mean + A z``, shape ``(n, n_samples, horizon, 2)``, for a factor ``A`` of the joint covariance.
+
+        What :meth:`draw_samples` draws from a joint covariance, given the
+        factor it would compute (:func:`toolkit.gaussian.psd_factor` of
+        :attr:`joint_cov`, ``(n, 2 horizon, 2 horizon)``); the same seed
+        gives the same paths.
+        """
+        rng = np.random.default_rng(seed)
+        z = rng.standard_normal((self.n, n_samples, 2 * self.horizon))
+        paths = np.einsum("nij,nsj->nsi", factor, z).reshape(self.n, n_samples, self.horizon, 2)
+        return self.mean[:, None] + paths
 
     def subset(self, index: np.ndarray) -> Forecast:
         """The forecasts of the windows selected by ``index`` (array of ints or bools)."""

@@ -73,6 +73,7 @@ __all__ = [
     "joint_step_blocks",
     "block_diagonal_joint",
     "psd_factor",
+    "eigen_factor",
     "symmetric_power",
     "correlation_matrix",
 ]
@@ -281,7 +282,18 @@ def sample_covariance(samples: np.ndarray) -> np.ndarray:
     """
     m = samples.shape[-2]
     centred = samples - samples.mean(axis=-2, keepdims=True)
-    scatter = np.einsum("...si,...sj->...ij", centred, centred)
+    x, y = centred[..., 0], centred[..., 1]
+    # the products xx, xy, yy of each sample, summed over the samples one after the other: the sums (and the
+    # bits) of np.einsum("...si,...sj->...ij", centred, centred), which forms all four and adds them the same way
+    products = np.empty(centred.shape[:-1] + (3,))
+    np.multiply(x, x, out=products[..., 0])
+    np.multiply(x, y, out=products[..., 1])
+    np.multiply(y, y, out=products[..., 2])
+    sums = products.sum(axis=-2)
+    scatter = np.empty(sums.shape[:-1] + (2, 2))
+    scatter[..., 0, 0] = sums[..., 0]
+    scatter[..., 0, 1] = scatter[..., 1, 0] = sums[..., 1]
+    scatter[..., 1, 1] = sums[..., 2]
     return scatter / max(m - 1, 1)
 
 
@@ -540,6 +552,21 @@ def psd_factor(cov: np.ndarray) -> np.ndarray:
     ndarray, shape (..., d, d)
     """
     eigval, eigvec = np.linalg.eigh(symmetrise(cov))
+    return eigen_factor(eigval, eigvec)
+
+
+def eigen_factor(eigval: np.ndarray, eigvec: np.ndarray) -> np.ndarray:
+    """:func:`psd_factor` from a decomposition ``np.linalg.eigh(symmetrise(cov))`` already made.
+
+    Parameters
+    ----------
+    eigval : ndarray, shape (..., d)
+    eigvec : ndarray, shape (..., d, d)
+
+    Returns
+    -------
+    ndarray, shape (..., d, d)
+    """
     return eigvec * np.sqrt(np.clip(eigval, 0.0, None))[..., None, :]
 
 

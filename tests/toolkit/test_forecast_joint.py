@@ -118,3 +118,32 @@ def test_variance_scaling_scales_the_joint_and_keeps_its_correlations():
     np.testing.assert_allclose(g.joint_cov / (sd_g[:, :, None] * sd_g[:, None, :]),
                                joint / (sd_f[:, :, None] * sd_f[:, None, :]), rtol=1e-12)
     assert g.sample_kind == "joint"
+
+
+def test_draw_paths_with_the_joint_factor_is_draw_samples():
+    from toolkit.gaussian import eigen_factor, psd_factor, symmetrise
+
+    joint = _random_joint(5, 3, seed=2)
+    f = Forecast(mean=np.arange(30.0).reshape(5, 3, 2), joint_cov=joint)
+    want = f.draw_samples(9, seed=3)
+    np.testing.assert_array_equal(f.draw_paths(psd_factor(joint), 9, seed=3), want)
+    np.testing.assert_array_equal(f.draw_paths(eigen_factor(*np.linalg.eigh(symmetrise(joint))), 9, seed=3), want)
+    assert not np.array_equal(f.draw_paths(psd_factor(joint), 9, seed=4), want)
+
+
+@pytest.mark.parametrize("n, n_samples, horizon", [(1, 1, 1), (7, 3, 12), (256, 32, 12), (3, 40, 5)])
+def test_per_step_draws_are_the_cholesky_factors_times_the_seeded_normals(n, n_samples, horizon):
+    """mean + L z at each step, summed as np.einsum sums it: the same bits, singular covariances too."""
+    from toolkit.gaussian import psd_cholesky
+
+    rng = np.random.default_rng(n + horizon)
+    b = rng.standard_normal((n, horizon, 2, 3))
+    cov = b @ np.swapaxes(b, -1, -2) * rng.choice([1e-6, 1.0, 1e4])
+    cov[0, 0] = [[4.0, 2.0], [2.0, 1.0]]  # singular: a line
+    mean = rng.standard_normal((n, horizon, 2)) * 10
+    f = Forecast(mean=mean, cov=cov)
+    z = np.random.default_rng(11).standard_normal((n, n_samples, horizon, 2))
+    want = mean[:, None] + np.einsum("nhij,nshj->nshi", psd_cholesky(cov), z)
+    got = f.draw_samples(n_samples, seed=11)
+    assert got.shape == (n, n_samples, horizon, 2)
+    np.testing.assert_array_equal(got, want)

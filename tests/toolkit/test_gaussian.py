@@ -120,3 +120,21 @@ def test_neg_log_density_pd_broadcasts_a_shared_covariance():
     full = gaussian.neg_log_density_pd(diff, np.broadcast_to(cov, (4, 3, 2, 2)))
     assert shared.shape == (4, 3)
     np.testing.assert_array_equal(shared, full)
+
+
+@pytest.mark.parametrize("shape, moved", [((1, 2), False), ((7, 2), False), ((4, 3, 32, 2), False),
+                                          ((2000, 2), False), ((3, 40, 5, 2), True)])
+def test_sample_covariance_is_the_einsum_scatter_bit_for_bit(shape, moved):
+    """The products summed sample after sample, as np.einsum sums them (a moved-axis view too)."""
+    from toolkit.gaussian import sample_covariance
+
+    rng = np.random.default_rng(len(shape))
+    samples = rng.standard_normal(shape) * 50.0 + 3.0
+    if moved:
+        samples = np.moveaxis(samples, 1, 2)  # (3, 5, 40, 2), not contiguous
+    m = samples.shape[-2]
+    centred = samples - samples.mean(axis=-2, keepdims=True)
+    want = np.einsum("...si,...sj->...ij", centred, centred) / max(m - 1, 1)
+    got = sample_covariance(samples)
+    np.testing.assert_array_equal(got, want)
+    assert got.shape == samples.shape[:-2] + (2, 2) and np.array_equal(got, np.swapaxes(got, -1, -2))

@@ -81,3 +81,59 @@ def test_names_moved_to_the_engine_stay_importable_where_they_were():
     assert calibration.NOMINAL_LEVELS is _checks.NOMINAL_LEVELS
     assert DEFAULT_K == _sampling.DEFAULT_K == 20
     assert SELECTIONS == _sampling.SELECTIONS == ("joint", "independent")
+
+
+def test_one_decomposition_of_the_joint_covariance_serves_the_draws_and_the_path_distance(monkeypatch):
+    """Windows across two decomposition chunks: draws and Mahalanobis distances equal those of one eigh per chunk
+    of each consumer (what they computed before they shared it), from ceil(n / EIGEN_CHUNK) calls of eigh."""
+    from toolkit.gaussian import symmetrise
+    from toolkit.metrics import trajectory
+
+    n, horizon = _sampling.EIGEN_CHUNK + 37, 3
+    rng = np.random.default_rng(8)
+    a = rng.standard_normal((n, 2 * horizon, 2 * horizon))
+    joint = a @ np.swapaxes(a, -1, -2) / (2 * horizon)
+    joint[5] = np.outer(np.arange(1.0, 7.0), np.arange(1.0, 7.0))  # singular: one direction only
+    f = Forecast(mean=rng.standard_normal((n, horizon, 2)), joint_cov=joint)
+    truth = f.mean + rng.standard_normal((n, horizon, 2))
+    calls = []
+    eigh = np.linalg.eigh
+    monkeypatch.setattr(np.linalg, "eigh", lambda m: calls.append(len(m)) or eigh(m))
+    draws = list(_sampling.iter_sample_chunks(f, truth, 6, seed=2, chunk=300))
+    maha = trajectory.path_mahalanobis_sq(f, truth)
+    assert calls == [_sampling.EIGEN_CHUNK, 37]  # once for both consumers
+    assert _sampling.joint_eigen(f) is _sampling.joint_eigen(f)
+    for i, (sl, samples, _) in enumerate(draws):
+        part = Forecast(mean=f.mean[sl], joint_cov=joint[sl])
+        np.testing.assert_array_equal(samples, part.draw_samples(6, _sampling.chunk_seed(2, i)))
+    residual = (truth - f.mean).reshape(n, -1)
+    for start in range(0, n, 300):
+        sl = slice(start, start + 300)
+        val, vec = eigh(symmetrise(joint[sl]))
+        proj = np.einsum("nij,ni->nj", vec, residual[sl])
+        want = (proj**2 / np.maximum(val, trajectory.PATH_VARIANCE_FLOOR)).sum(axis=1)
+        np.testing.assert_array_equal(maha[sl], want)
+    val, vec = _sampling.joint_eigen(f)
+    assert not val.flags.writeable and not vec.flags.writeable
+    with pytest.raises(ValueError, match="joint covariance"):
+        _sampling.joint_eigen(Forecast(mean=MEAN, cov=COV))
+
+
+def _kernel_sums_row_by_row(p0, p1, s0, s1):
+    """log sum_j exp(-|p - s_j|^2 / 2) for each point, each row's minimum taken along the row (float32 kernels)."""
+    q = (p0[..., None] - s0[:, None, :]) ** 2 + (p1[..., None] - s1[:, None, :]) ** 2
+    qmin = q.min(axis=-1, keepdims=True)
+    return np.log(np.exp((q - qmin) * np.float32(-0.5)).sum(axis=-1, dtype=np.float64)) - 0.5 * qmin[..., 0]
+
+
+@pytest.mark.parametrize("k, m", [(17, 16), (33, 32), (1, 1), (5, 64), (3, 65), (2, 300)])
+def test_kernel_sums_of_short_and_long_rows_are_those_of_the_formula_bit_for_bit(k, m):
+    """Short rows take each point's smallest distance down the columns of a copy: the same minimum, the same bits."""
+    rng = np.random.default_rng(k * m)
+    batch = 700  # several kernel blocks
+    p0, p1 = (rng.standard_normal((batch, k)).astype(np.float32) * 3 for _ in range(2))
+    s0, s1 = (rng.standard_normal((batch, m)).astype(np.float32) for _ in range(2))
+    s0[3, 0] = np.nan  # a NaN sample gives NaN in its row, as the row-wise minimum does
+    got = _kde.log_kernel_sums(p0, p1, s0, s1)
+    np.testing.assert_array_equal(got, _kernel_sums_row_by_row(p0, p1, s0, s1))
+    assert np.isnan(got[3]).all() and np.isfinite(np.delete(got, 3, axis=0)).all()

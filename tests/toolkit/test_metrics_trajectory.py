@@ -126,3 +126,20 @@ def test_rank_histogram_figure(tmp_path):
     counts = {"calibrated": multivariate_rank_histogram(f, truth, n_samples=10)}
     out = plot_rank_histogram(tmp_path / "ranks.png", counts)
     assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("kind", ["average", "band_depth"])
+def test_pre_ranks_are_those_of_the_double_argsort_ties_too(kind):
+    """Each component's rank is the inverse of the permutation that sorts it: argsort of argsort, from one sort."""
+    from toolkit.metrics.trajectory import _pre_ranks
+
+    rng = np.random.default_rng(4)
+    for shape in [(1, 1, 1), (3, 33, 24), (17, 5, 2), (2, 21, 7)]:
+        vectors = rng.standard_normal(shape)
+        tied = np.round(vectors, 1)
+        tied[:, 1:3] = tied[:, :1]  # duplicated paths
+        for v in (vectors, tied):
+            ranks = v.argsort(axis=1).argsort(axis=1) + 1.0
+            size = v.shape[1]
+            want = ranks.mean(axis=2) if kind == "average" else ((size - ranks) * (ranks - 1.0)).mean(axis=2)
+            np.testing.assert_array_equal(_pre_ranks(v, kind), want)

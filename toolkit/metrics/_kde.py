@@ -28,6 +28,9 @@ __all__ = ["KDE_VARIANCE_FLOOR", "KERNEL_BLOCK", "scott_factor", "log_kernel_sum
 KDE_VARIANCE_FLOOR = 1e-10
 #: Elements of the kernel matrix computed at once (small enough to stay in the processor's cache).
 KERNEL_BLOCK = 65536
+#: Samples up to which the smallest squared distance of each point is taken down the columns of a transposed copy
+#: (the same value: a minimum is exact in any order; three times faster for the 32 samples of the coverage curves).
+_SHORT_ROWS = 64
 
 
 def scott_factor(m: int, dim: int = 2) -> float:
@@ -64,7 +67,10 @@ def log_kernel_sums(p0: np.ndarray, p1: np.ndarray, s0: np.ndarray, s1: np.ndarr
             t = p1[bp, c : c + cols, None] - a1
             np.square(t, out=t)
             q += t
-            qmin = q.min(axis=-1, keepdims=True)
+            if m <= _SHORT_ROWS:  # a min per short row costs a call each: take it down the columns of a copy
+                qmin = np.ascontiguousarray(q.reshape(-1, m).T).min(axis=0).reshape(q.shape[:-1] + (1,))
+            else:
+                qmin = q.min(axis=-1, keepdims=True)
             q -= qmin
             q *= -0.5
             np.exp(q, out=q)

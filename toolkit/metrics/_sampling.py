@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from toolkit.forecast import Forecast
+from toolkit.gaussian import eigen_factor, symmetrise
 from toolkit.metrics._checks import check_levels, check_truth
 from toolkit.metrics._kde import gaussian_kde_logpdf
 
@@ -41,6 +42,7 @@ __all__ = [
     "IdentityMemo",
     "chunk_seed",
     "iter_sample_chunks",
+    "joint_eigen",
     "energy_from_samples",
     "sample_errors",
     "best_of_k_from_errors",
@@ -112,6 +114,45 @@ MEMO = IdentityMemo()
 #: The draws of the last Gaussian forecasts (:func:`iter_sample_chunks`): every sample metric, the
 #: scene metrics and the ranks see the same draws, drawn (and their covariances factored) once.
 DRAWS = IdentityMemo(size=2)
+#: Eigendecompositions of the last forecasts' joint covariances (:func:`joint_eigen`).
+EIGEN = IdentityMemo(size=2)
+#: Windows whose joint covariances :func:`joint_eigen` decomposes at once.
+EIGEN_CHUNK = 1024
+
+
+def joint_eigen(forecast: Forecast) -> tuple[np.ndarray, np.ndarray]:
+    """``np.linalg.eigh(symmetrise(forecast.joint_cov))`` of every window, kept while the forecast lives.
+
+    LAPACK decomposes each matrix on its own, so a window's eigenvalues and
+    eigenvectors are those of any call on a batch holding it: the draws of
+    whole paths (:func:`iter_sample_chunks`) and the path Mahalanobis
+    distance (:func:`toolkit.metrics.trajectory.path_mahalanobis_sq`) share
+    one decomposition. Read-only.
+
+    Returns
+    -------
+    eigval : ndarray, shape (n, 2 horizon)
+    eigvec : ndarray, shape (n, 2 horizon, 2 horizon)
+
+    Raises
+    ------
+    ValueError
+        For a forecast without a joint covariance.
+    """
+    if forecast.joint_cov is None:
+        raise ValueError("joint_eigen needs a forecast with a joint covariance")
+    return EIGEN.get((forecast,), (), lambda: _joint_eigen(forecast.joint_cov))
+
+
+def _joint_eigen(joint: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n, d = joint.shape[0], joint.shape[-1]
+    eigval, eigvec = np.empty((n, d)), np.empty((n, d, d))
+    for start in range(0, n, EIGEN_CHUNK):
+        sl = slice(start, start + EIGEN_CHUNK)
+        eigval[sl], eigvec[sl] = np.linalg.eigh(symmetrise(joint[sl]))
+    eigval.setflags(write=False)
+    eigvec.setflags(write=False)
+    return eigval, eigvec
 
 
 # ------------------------------------------------------------------ sampling
@@ -171,11 +212,14 @@ def iter_sample_chunks(
 
 def _draw_chunks(forecast: Forecast, n_samples: int, seed: int, chunk: int) -> Iterator[tuple[slice, np.ndarray]]:
     """The draws of a Gaussian forecast, chunk ``i`` with the seed :func:`chunk_seed` ``(seed, i)``."""
+    eigen = None if forecast.joint_cov is None else joint_eigen(forecast)
     for i, start in enumerate(range(0, forecast.n, chunk)):
         sl = slice(start, min(start + chunk, forecast.n))
-        joint = None if forecast.joint_cov is None else forecast.joint_cov[sl]
-        part = Forecast(mean=forecast.mean[sl], cov=forecast.cov[sl], joint_cov=joint)
-        samples = part.draw_samples(n_samples, chunk_seed(seed, i))
+        part = Forecast(mean=forecast.mean[sl], cov=forecast.cov[sl])
+        if eigen is None:
+            samples = part.draw_samples(n_samples, chunk_seed(seed, i))
+        else:  # the chunk's draw_samples, its joint covariances' factor taken from the shared decomposition
+            samples = part.draw_paths(eigen_factor(eigen[0][sl], eigen[1][sl]), n_samples, chunk_seed(seed, i))
         samples.setflags(write=False)  # shared by every consumer of the memo
         yield sl, samples
 

@@ -61,6 +61,7 @@ from toolkit.metrics._sampling import (
     SAMPLE_METRIC_SAMPLES,
     SAMPLE_SEED,
     iter_sample_chunks,
+    joint_eigen,
 )
 
 __all__ = [
@@ -117,8 +118,10 @@ def path_mahalanobis_sq(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
     step = 1024
     for start in range(0, forecast.n, step):
         sl = slice(start, start + step)
-        cov = forecast.joint_cov[sl] if forecast.joint_cov is not None else block_diagonal_joint(forecast.cov[sl])
-        eigval, eigvec = np.linalg.eigh(symmetrise(cov))
+        if forecast.joint_cov is not None:  # the decomposition the draws share
+            eigval, eigvec = (a[sl] for a in joint_eigen(forecast))
+        else:
+            eigval, eigvec = np.linalg.eigh(symmetrise(block_diagonal_joint(forecast.cov[sl])))
         proj = np.einsum("nij,ni->nj", eigvec, residual[sl])
         out[sl] = (proj**2 / np.maximum(eigval, PATH_VARIANCE_FLOOR)).sum(axis=1)
     return out
@@ -324,7 +327,9 @@ def _pre_ranks(vectors: np.ndarray, kind: str) -> np.ndarray:
     vectors). Ties of components are broken by order (continuous values
     have none).
     """
-    ranks = vectors.argsort(axis=1).argsort(axis=1) + 1.0  # (c, M, d)
+    order = vectors.argsort(axis=1)  # (c, M, d)
+    ranks = np.empty(order.shape, dtype=np.float64)  # the inverse permutation, 1-based: argsort of ``order``
+    np.put_along_axis(ranks, order, np.arange(1.0, order.shape[1] + 1.0)[None, :, None], axis=1)
     if kind == "average":
         return ranks.mean(axis=2)
     size = vectors.shape[1]
