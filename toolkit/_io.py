@@ -37,13 +37,13 @@ def _current_umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+def atomic_write_bytes(path: str | Path, data: bytes | bytearray | memoryview) -> Path:
     """Write ``data`` to ``path`` so that readers see the old file or the new one, never a part.
 
     Parameters
     ----------
     path : str or Path
-    data : bytes
+    data : bytes, bytearray or memoryview
 
     Returns
     -------
@@ -123,7 +123,7 @@ def check_entry_blob(blob: bytes | bytearray | memoryview, record: dict[str, Any
 NPZ_ALIGNMENT = 64
 
 
-def read_npz_arrays(path: str | Path, names: Iterable[str], *,
+def read_npz_arrays(path: str | Path, names: Iterable[str] | None, *,
                     check: Callable[[memoryview], None] | None = None) -> dict[str, np.ndarray]:
     """The arrays ``names`` of an ``.npz`` file, read from disk once: views into one buffer, not copies.
 
@@ -137,7 +137,8 @@ def read_npz_arrays(path: str | Path, names: Iterable[str], *,
     each array of an uncompressed member (``np.savez``) is a writable view
     into the buffer when its data is aligned for its type, else an aligned
     copy. A compressed member, or an ``.npy`` header of a version other than
-    1.0 and 2.0, is read by ``np.load``. Names the file lacks are left out.
+    1.0 and 2.0, is read by ``np.load``. Names the file lacks are left out;
+    ``names=None`` reads every member, in the file's order.
 
     Raises
     ------
@@ -173,7 +174,7 @@ def read_npz_arrays(path: str | Path, names: Iterable[str], *,
     if check is not None:
         check(view)
     out: dict[str, np.ndarray] = {}
-    for name in names:
+    for name in (infos if names is None else names):
         if name in layout:
             offset, shape, fortran, dtype = layout[name]
             array = np.frombuffer(buffer, dtype=dtype, count=math.prod(shape), offset=pad + offset).reshape(

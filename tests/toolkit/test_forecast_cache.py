@@ -134,6 +134,30 @@ def test_a_wrappers_forecast_revision_enters_the_key(split, monkeypatch) -> None
     assert key("lstm-mdn+conformal") != before and key("kalman-cv") == plain
 
 
+def test_the_windows_of_a_split_are_hashed_once_for_every_key_of_it(data, monkeypatch) -> None:
+    """A worker keys each predictor's forecast of the split it keeps: the data's fingerprints are kept with it."""
+    from toolkit.windows import Windows
+
+    the_split = make_split("eth", "within", data_dir=data, neighbours=True)
+    has_val = len(the_split.val) > 0
+    want = {"train": the_split.train.fingerprint(), "val": the_split.val.fingerprint() if has_val else None,
+            "windows": fc.split_fingerprint([the_split]).digest, "test": the_split.test.observed().fingerprint()}
+    hashed = []
+    fingerprint = Windows.fingerprint
+    monkeypatch.setattr(Windows, "fingerprint", lambda self, **kw: hashed.append(len(self)) or fingerprint(self, **kw))
+    cache = fc.ForecastCache(Path("unused"), {"predictor": "x"})
+    keys = [cache.key(create_predictor(name), the_split, seed=0, online=False) for name in ("kalman-cv", "cv", "cv")]
+    per_key = 2 + has_val  # train, val (when there is one) and test
+    assert len(hashed) == per_key  # for the first key only
+    assert keys[1] == keys[2] != keys[0]
+    assert fc.split_data_keys(the_split, online=False) == want
+    online = fc.split_data_keys(the_split, online=True)
+    assert online["test"] == fingerprint(the_split.test) != want["test"]  # with the futures it learns from
+    assert len(hashed) == 2 * per_key
+    again = make_split("eth", "within", data_dir=data, neighbours=True)  # another object: hashed anew, same keys
+    assert cache.key(create_predictor("cv"), again, seed=0, online=False) == keys[1] and len(hashed) == 3 * per_key
+
+
 @pytest.mark.parametrize("damage", ["arrays", "json", "checksum", "shape"])
 def test_a_damaged_entry_is_recomputed_with_one_warning(damage, split, tmp_path, caplog) -> None:
     cache = fc.ForecastCache(tmp_path, {"predictor": "kalman-cv"})

@@ -115,3 +115,13 @@ def test_npz_arrays_are_made_only_after_the_check_passes(tmp_path):
     with pytest.raises(Exception) as info:
         read_npz_arrays(tmp_path / "bad.npz", ["big"])
     assert isinstance(info.value, (ValueError, OSError))
+
+
+def test_npz_arrays_without_names_are_every_member_in_the_files_order(tmp_path):
+    from toolkit._io import read_npz_arrays
+
+    path = _npz_file(tmp_path / "a.npz", **NPZ_ARRAYS)
+    got = read_npz_arrays(path, None)
+    assert list(got) == list(NPZ_ARRAYS)
+    for name, want in NPZ_ARRAYS.items():
+        np.testing.assert_array_equal(got[name], want)

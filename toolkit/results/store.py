@@ -33,12 +33,13 @@ import json
 import logging
 import os
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from toolkit._io import atomic_write_bytes, atomic_write_text
+from toolkit._io import atomic_write_bytes, atomic_write_text, read_npz_arrays
 from toolkit.names import named_file
 from toolkit.results.result import (
     JobResult,
@@ -53,6 +54,12 @@ from toolkit.results.result import (
 __all__ = ["ResultStore"]
 
 log = logging.getLogger(__name__)
+
+
+def _check_arrays(expected: Any, blob: memoryview) -> None:
+    """Raise ``ValueError`` unless ``blob``'s SHA-256 is ``expected`` (the record's ``arrays_sha256``)."""
+    if hashlib.sha256(blob).hexdigest() != expected:
+        raise ValueError("the arrays file does not match the checksum in the JSON")
 
 
 class ResultStore:
@@ -98,7 +105,7 @@ class ResultStore:
         self._json(record.key).unlink(missing_ok=True)
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in record.arrays.items()})
-        data = buf.getvalue()
+        data = buf.getbuffer()  # the bytes written, not a copy
         atomic_write_bytes(self._npz(record.key), data)
         atomic_write_text(self._json(record.key), record_json(record, arrays_sha256=hashlib.sha256(data).hexdigest()))
 
@@ -140,11 +147,7 @@ class ResultStore:
                 raise ValueError(f"the JSON is the record of {doc.get('key')!r}")
             if spec is not None and not spec_matches(doc.get("spec"), spec):
                 raise ValueError("the JSON holds another job's configuration")
-            data = self._npz(key).read_bytes()
-            if hashlib.sha256(data).hexdigest() != doc.get("arrays_sha256"):
-                raise ValueError("the arrays file does not match the checksum in the JSON")
-            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
+            arrays = read_npz_arrays(self._npz(key), None, check=partial(_check_arrays, doc.get("arrays_sha256")))
             record = from_document(doc, arrays)
             check_record(record)
         except Exception as exc:  # noqa: BLE001 - whatever the damage, the record is recomputed

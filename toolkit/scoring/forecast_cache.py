@@ -73,6 +73,7 @@ from toolkit._version import __version__
 from toolkit.data.exchange import split_fingerprint
 from toolkit.data.protocols import Split
 from toolkit.forecast import Forecast
+from toolkit.metrics._sampling import IdentityMemo
 from toolkit.mixture import GaussianMixture
 from toolkit.names import file_part
 
@@ -92,6 +93,33 @@ KEY_OMITTED_PARAMS = frozenset({"cache_dir", "retrain"})
 _ARRAYS = ("mean", "cov", "samples", "joint_cov")
 #: The arrays of a mixture forecast's components (:class:`toolkit.mixture.GaussianMixture`), when it has them.
 _MIXTURE_ARRAYS = {"mixture_means": "means", "mixture_covs": "covs", "mixture_weights": "weights"}
+
+
+#: The data fingerprints of the last splits keyed (:func:`split_data_keys`).
+_DATA_KEYS = IdentityMemo(size=8)
+
+
+def split_data_keys(split: Split, *, online: bool) -> dict[str, str | None]:
+    """The fingerprints of a split's data that a forecast's key holds: ``train``, ``val``, ``windows`` and ``test``.
+
+    Hashing the windows of a large scene takes a tenth of a second; a worker
+    keys every predictor's forecast of the split it keeps
+    (:class:`toolkit.runs.execute.KeptValues`), so the fingerprints are kept
+    while the same split object lives (predictors only ever see read-only
+    copies of its windows).
+    """
+    return _DATA_KEYS.get((split,), (bool(online),), lambda: _split_data_keys(split, online))
+
+
+def _split_data_keys(split: Split, online: bool) -> dict[str, str | None]:
+    test = split.test
+    val = split.val if len(split.val) else None
+    return {
+        "train": split.train.fingerprint(),
+        "val": val.fingerprint() if val is not None else None,
+        "windows": split_fingerprint([split]).digest,
+        "test": test.fingerprint() if online else test.observed().fingerprint(),
+    }
 
 
 def forecast_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path | None:
@@ -203,10 +231,7 @@ class ForecastCache:
             "job": self.extra,
             "predictor": predictor_identity(predictor),
             "model_key": model_key,
-            "train": split.train.fingerprint(),
-            "val": val.fingerprint() if val is not None else None,
-            "windows": split_fingerprint([split]).digest,
-            "test": test.fingerprint() if online else test.observed().fingerprint(),
+            **split_data_keys(split, online=online),
             "seed": int(seed),
             "horizon": int(test.pred_len),
             "online": bool(online),
