@@ -119,3 +119,71 @@ def test_kept_values_keep_the_last_used_ones() -> None:
     assert list(kept) == ["a", "c"] and "b" not in kept
     with pytest.raises(KeyError):
         kept["b"]
+
+
+@pytest.mark.slow
+def test_a_slow_or_failing_on_record_neither_holds_the_next_group_nor_loses_a_record(specs, tmp_path: Path) -> None:
+    """The records are handed to on_record in a thread of the runner's own: the slot's next group starts while
+    on_record works; its first error is raised once every record has been handed on (and stored)."""
+    handed: list[tuple[str, float, float]] = []
+
+    def on_record(rec: JobResult) -> None:
+        begun = time.time()
+        if not handed:
+            time.sleep(2.0)
+        handed.append((rec.key, begun, time.time()))
+        if len(handed) == 2:
+            raise RuntimeError("on_record broke")
+
+    grid = [s for s in specs if s.predictor not in (DIES, HANGS)]
+    with pytest.raises(RuntimeError, match="on_record broke"):
+        run_jobs(grid, RunDirectory(tmp_path / "lb.csv"), RunOptions(n_jobs=1, progress=False, on_record=on_record),
+                 executor=PID)
+    again = run_jobs(grid, RunDirectory(tmp_path / "lb.csv"), RunOptions(n_jobs=1, progress=False), executor=PID)
+    assert again.skipped == len(grid)  # every record was stored
+    started = sorted((float(job_timings(r)["started"]), r.key) for r in again.records)
+    assert [k for k, _, _ in handed] == [k for _, k in started]  # all, in the order the groups ran
+    assert started[1][0] < handed[0][2] - 1.0  # the next group ran while on_record slept on the first record
+
+
+def test_a_workers_records_are_kept_in_order_beside_the_next_job_and_a_failure_is_raised() -> None:
+    from toolkit.runs.local import _RecordKeeper
+
+    def rec(i: int) -> JobResult:
+        return JobResult(f"k{i}", {}, "ok")
+
+    kept: list[str] = []
+
+    def slow_keep(r: JobResult) -> None:
+        time.sleep(0.3)
+        kept.append(r.key)
+
+    keeper = _RecordKeeper(slow_keep)
+    t0 = time.perf_counter()
+    for i in range(3):
+        keeper.put(rec(i))
+    assert time.perf_counter() - t0 < 0.2 and kept == []  # handed over at once, kept in the keeper's thread
+    keeper.close()
+    assert kept == ["k0", "k1", "k2"]  # all of them, in order, once close returns
+
+    def failing_keep(r: JobResult) -> None:
+        if r.key == "k1":
+            raise OSError("disk full")
+        kept.append(r.key)
+
+    kept.clear()
+    keeper = _RecordKeeper(failing_keep)
+    keeper.put(rec(0))
+    keeper.put(rec(1))
+    keeper.put(rec(2))  # after the failure: not kept
+    with pytest.raises(OSError, match="disk full"):
+        keeper.close()
+    assert kept == ["k0"]
+    keeper = _RecordKeeper(failing_keep)
+    keeper.put(rec(1))
+    deadline = time.time() + 5
+    while keeper._error is None and time.time() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(OSError, match="disk full"):
+        keeper.put(rec(3))  # the next record's hand-over raises it
+    keeper.close(reraise=False)

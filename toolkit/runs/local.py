@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import queue
 import select
 import signal
 import subprocess
@@ -95,6 +96,7 @@ class _ProgressWriter:
         self.events: list[dict] = []
         self._written_at = 0.0
         self._last_phase = ""
+        self._lock = threading.Lock()  # a job's end is told by the thread that keeps its record (_RecordKeeper)
 
     def _add(self, key: str, event: str, **fields) -> None:
         self.seq += 1
@@ -110,25 +112,29 @@ class _ProgressWriter:
             log.debug("could not write the progress file %s: %s", self.path, exc)
 
     def started(self, key: str) -> None:
-        self.key, self.clock_phase, self.since = key, "setup", time.time()
-        self._add(key, "started", at=self.since)
-        self._last_phase = ""
-        self._write()
-
-    def ready(self, key: str) -> None:
-        self.key, self.clock_phase, self.since = key, "running", time.time()
-        self._write()
-
-    def phase(self, key: str, phase: Phase) -> None:
-        self._add(key, "phase", **phase.to_dict())
-        same = phase.name == self._last_phase
-        self._last_phase = phase.name
-        if not same or time.monotonic() - self._written_at >= _SAME_PHASE_SECONDS:
+        with self._lock:
+            self.key, self.clock_phase, self.since = key, "setup", time.time()
+            self._add(key, "started", at=self.since)
+            self._last_phase = ""
             self._write()
 
+    def ready(self, key: str) -> None:
+        with self._lock:
+            self.key, self.clock_phase, self.since = key, "running", time.time()
+            self._write()
+
+    def phase(self, key: str, phase: Phase) -> None:
+        with self._lock:
+            self._add(key, "phase", **phase.to_dict())
+            same = phase.name == self._last_phase
+            self._last_phase = phase.name
+            if not same or time.monotonic() - self._written_at >= _SAME_PHASE_SECONDS:
+                self._write()
+
     def ended(self, rec: JobResult) -> None:
-        self._add(rec.key, "ended", status=rec.status, error=rec.error[:300], at=time.time())
-        self._write()
+        with self._lock:
+            self._add(rec.key, "ended", status=rec.status, error=rec.error[:300], at=time.time())
+            self._write()
 
 
 #: The process that launched this worker (set when it starts: :func:`_exit_with_parent`).
@@ -180,7 +186,7 @@ def _run_group(executor: str, jobs_file: str, store: ResultStore, failed_dir: st
     specs = [JobSpec.from_dict(d) for d in json.loads(Path(jobs_file).read_text())]
     progress = _ProgressWriter(progress_file)
 
-    def record(rec: JobResult) -> None:
+    def keep(rec: JobResult) -> None:
         _end_if_orphaned()
         if rec.status == "ok":
             store.put(rec)
@@ -194,12 +200,61 @@ def _run_group(executor: str, jobs_file: str, store: ResultStore, failed_dir: st
         log.info("job %s%s", key, _STARTED)  # where the job's own lines begin (_reason_from_log)
         progress.started(key)
 
+    keeper = _RecordKeeper(keep)
     try:
-        execute_jobs(specs, executor, record, on_start=started, on_ready=progress.ready,
+        execute_jobs(specs, executor, keeper.put, on_start=started, on_ready=progress.ready,
                      on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched,
                      cache=cache)
+    except BaseException:
+        keeper.close(reraise=False)  # the records of the jobs that ended are kept; the group's own error wins
+        raise
+    else:
+        keeper.close()  # every record written before the group is said to have ended
     finally:
         kill_descendants(os.getpid())  # whatever its jobs started, in any session or process group
+
+
+class _RecordKeeper:
+    """Writes each job's record (``keep``) in a thread of its own, in order, while the worker runs the next job.
+
+    A record of a large scene is tens of megabytes, written and synced to
+    disk in a fifth of a second; the next job need not wait for it.
+    :meth:`close` waits for every record handed over; an error of ``keep``
+    is raised by the next :meth:`put` or by :meth:`close` (and nothing is
+    kept after it, as when the worker wrote its records itself).
+    """
+
+    def __init__(self, keep: Callable[[JobResult], None]) -> None:
+        self._keep = keep
+        self._queue: queue.SimpleQueue[JobResult | None] = queue.SimpleQueue()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="job-records", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            rec = self._queue.get()
+            if rec is None:
+                return
+            if self._error is not None:
+                continue
+            try:
+                self._keep(rec)
+            except BaseException as exc:  # noqa: BLE001 - raised in the worker's own thread
+                self._error = exc
+
+    def put(self, rec: JobResult) -> None:
+        """Hand ``rec`` over to be kept (returns at once); raise the error of an earlier record's keeping."""
+        if self._error is not None:
+            raise self._error
+        self._queue.put(rec)
+
+    def close(self, *, reraise: bool = True) -> None:
+        """Wait until every record handed over is kept; then raise the first error of ``keep`` (with ``reraise``)."""
+        self._queue.put(None)
+        self._thread.join()
+        if reraise and self._error is not None:
+            raise self._error
 
 
 def _launched() -> float | None:
