@@ -292,3 +292,19 @@ def test_baseline_rows_say_which_side_is_better() -> None:
     assert sce["value"] > 0 and sce["difference"] > 0 and sce["better"] is False
     mace = _baseline_pair(narrow, calibrated, truth, options)["mace_2d"]
     assert mace["difference"] > 0 and mace["better"] is False
+
+
+@pytest.mark.parametrize("values", [
+    np.array([1.5, -0.0, np.nan, np.inf, -np.inf, 1e-320, -2.0]),
+    np.array([-0.0, 3.25], dtype=np.float32),
+    np.array([3, -1, 0]), np.array([True, False, True]), np.arange(4, dtype=np.uint8), np.zeros(0)])
+def test_the_seed_mean_of_one_job_is_np_mean_bit_for_bit(values):
+    """One seed: the array plus zero, in mean's type (-0.0 becomes 0.0 as mean's sum makes it), a new array."""
+    from toolkit.results.aggregate import _seed_mean
+
+    want = np.mean([values], axis=0)
+    got = _seed_mean([values])
+    assert got.dtype == want.dtype and got.shape == want.shape and got.tobytes() == want.tobytes()
+    assert not np.shares_memory(got, values)
+    several = [values, values[::-1].copy()]
+    np.testing.assert_array_equal(_seed_mean(several), np.mean(several, axis=0))

@@ -204,6 +204,15 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _seed_mean(arrs: list[np.ndarray]) -> np.ndarray:
+    """``np.mean(arrs, axis=0)``, a new array; of one array, without stacking it and dividing by one: the array
+    plus zero, in the type mean gives (float64 for ints and bools; the sum's zero start turns -0.0 into 0.0)."""
+    if len(arrs) != 1:
+        return np.mean(arrs, axis=0)
+    a = np.asarray(arrs[0])
+    return np.add(a, 0.0, dtype=np.float64 if a.dtype.kind in "biu" else a.dtype)
+
+
 def _pool(jobs: list[JobResult], arrays_of: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """A group's arrays: averaged over seeds when their windows align, else pooled (concatenated).
 
@@ -223,7 +232,7 @@ def _pool(jobs: list[JobResult], arrays_of: str) -> tuple[np.ndarray, dict[str, 
         arrs = [d[k] for d in per_job]
         ident = tuple(id(a) for a in arrs)
         if ident not in pooled:
-            pooled[ident] = _frozen(np.mean(arrs, axis=0) if aligned else np.concatenate(arrs))
+            pooled[ident] = _frozen(_seed_mean(arrs) if aligned else np.concatenate(arrs))
         out[k] = pooled[ident]
     return _frozen(np.array(peds[0]) if aligned else np.concatenate(peds)), out
 
