@@ -224,3 +224,9 @@ def test_a_dead_workers_reason_comes_from_its_own_job_lines(tmp_path):
     assert _reason_from_log(log, offset, "b") == "RuntimeError: b broke"
     assert _reason_from_log(log, offset, None) == "RuntimeError: b broke"
     assert "not this one" not in _reason_from_log(log, offset, "zzz")
+    # an earlier job's end, logged while this one ran (its record is kept beside the next job), is not this job's
+    log.write_text("x INFO __main__: job c: started\nx INFO __main__: job b: ok \n"
+                   "x INFO __main__: job b: failed predictor raised ValueError: no\n")
+    assert _reason_from_log(log, 0, "c") == ""
+    log.write_text("x INFO __main__: job c: started\nx INFO __main__: job b: ok \nx WARNING c: its own error\n")
+    assert _reason_from_log(log, 0, "c") == "x WARNING c: its own error"

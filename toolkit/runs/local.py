@@ -40,6 +40,7 @@ import json
 import logging
 import os
 import queue
+import re
 import select
 import signal
 import subprocess
@@ -200,16 +201,20 @@ def _run_group(executor: str, jobs_file: str, store: ResultStore, failed_dir: st
         log.info("job %s%s", key, _STARTED)  # where the job's own lines begin (_reason_from_log)
         progress.started(key)
 
-    keeper = _RecordKeeper(keep)
+    # built-in jobs' records are written beside the next job; a plug-in's code may end the process, so the
+    # records of a group with plug-ins are written before its next job starts
+    keeper = None if any(s.plugins for s in specs) else _RecordKeeper(keep)
     try:
-        execute_jobs(specs, executor, keeper.put, on_start=started, on_ready=progress.ready,
-                     on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched,
-                     cache=cache)
+        execute_jobs(specs, executor, keep if keeper is None else keeper.put, on_start=started,
+                     on_ready=progress.ready, on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""),
+                     launched=launched, cache=cache)
     except BaseException:
-        keeper.close(reraise=False)  # the records of the jobs that ended are kept; the group's own error wins
+        if keeper is not None:
+            keeper.close(reraise=False)  # the records of the jobs that ended are kept; the group's own error wins
         raise
     else:
-        keeper.close()  # every record written before the group is said to have ended
+        if keeper is not None:
+            keeper.close()  # every record written before the group is said to have ended
     finally:
         kill_descendants(os.getpid())  # whatever its jobs started, in any session or process group
 
@@ -322,6 +327,7 @@ def _write_to(log_path: str) -> None:
 
 
 _STARTED = ": started"  # the worker's log line "job KEY: started" (KEY then the marker)
+_ENDED = re.compile(r"__main__: job (\S+): (?:ok|failed)\b")  # the worker's log line of a job's end
 
 
 def _reason_from_log(log_path: Path, offset: int = 0, key: str | None = None) -> str:
@@ -342,6 +348,8 @@ def _reason_from_log(log_path: Path, offset: int = 0, key: str | None = None) ->
             lines = lines[starts[-1] + 1:]
             after = next((i for i, line in enumerate(lines) if line.endswith(_STARTED) and " job " in line), None)
             lines = lines[:after]  # up to the next job's start
+        # without the end lines of other jobs (an earlier job's record is kept while this one runs)
+        lines = [line for line in lines if (m := _ENDED.search(line)) is None or m.group(1) == key]
     for line in reversed(lines):
         if "Error" in line or "error" in line:
             return line.strip()[-300:]
