@@ -61,6 +61,7 @@ __all__ = [
     "diagonal_covariance",
     "add_to_diagonal",
     "sample_covariance",
+    "sample_moments",
     "marginal_std",
     "floored_marginal_std",
     "psd_cholesky",
@@ -280,21 +281,42 @@ def sample_covariance(samples: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (..., 2, 2)
     """
+    return sample_moments(samples)[1]
+
+
+def sample_moments(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mean (``samples.mean(axis=-2, keepdims=True)``) and :func:`sample_covariance` of 2-D samples, at once.
+
+    Both are the sums of ``np.mean`` and ``np.einsum("...si,...sj->...ij")``
+    over the centred samples, in their order (one sample after the other),
+    bit for bit; they run down the first axis of one copy with the samples
+    first, so that a short sample axis costs no call per window.
+
+    Parameters
+    ----------
+    samples : ndarray, shape (..., m, 2)
+
+    Returns
+    -------
+    mean : ndarray, shape (..., 1, 2)
+    cov : ndarray, shape (..., 2, 2)
+    """
+    samples = np.asarray(samples, dtype=np.float64)
     m = samples.shape[-2]
-    centred = samples - samples.mean(axis=-2, keepdims=True)
+    first = np.ascontiguousarray(np.moveaxis(samples, -2, 0))  # (m, ..., 2)
+    mean = first.sum(axis=0) / m
+    centred = first - mean
     x, y = centred[..., 0], centred[..., 1]
-    # the products xx, xy, yy of each sample, summed over the samples one after the other: the sums (and the
-    # bits) of np.einsum("...si,...sj->...ij", centred, centred), which forms all four and adds them the same way
-    products = np.empty(centred.shape[:-1] + (3,))
+    products = np.empty(centred.shape[:-1] + (3,))  # xx, xy, yy of each sample
     np.multiply(x, x, out=products[..., 0])
     np.multiply(x, y, out=products[..., 1])
     np.multiply(y, y, out=products[..., 2])
-    sums = products.sum(axis=-2)
+    sums = products.sum(axis=0)
     scatter = np.empty(sums.shape[:-1] + (2, 2))
     scatter[..., 0, 0] = sums[..., 0]
     scatter[..., 0, 1] = scatter[..., 1, 0] = sums[..., 1]
     scatter[..., 1, 1] = sums[..., 2]
-    return scatter / max(m - 1, 1)
+    return mean[..., None, :], scatter / max(m - 1, 1)
 
 
 # ---------------------------------------------------------- standard deviations

@@ -123,9 +123,9 @@ def test_neg_log_density_pd_broadcasts_a_shared_covariance():
 
 
 @pytest.mark.parametrize("shape, moved", [((1, 2), False), ((7, 2), False), ((4, 3, 32, 2), False),
-                                          ((2000, 2), False), ((3, 40, 5, 2), True)])
+                                          ((2000, 2), False), ((3, 40, 5, 2), True), ((6, 12, 16, 2), True)])
 def test_sample_covariance_is_the_einsum_scatter_bit_for_bit(shape, moved):
-    """The products summed sample after sample, as np.einsum sums them (a moved-axis view too)."""
+    """The mean and the products summed sample after sample, as np.mean and np.einsum sum them (views too)."""
     from toolkit.gaussian import sample_covariance
 
     rng = np.random.default_rng(len(shape))
@@ -138,3 +138,6 @@ def test_sample_covariance_is_the_einsum_scatter_bit_for_bit(shape, moved):
     got = sample_covariance(samples)
     np.testing.assert_array_equal(got, want)
     assert got.shape == samples.shape[:-2] + (2, 2) and np.array_equal(got, np.swapaxes(got, -1, -2))
+    mean, cov = gaussian.sample_moments(samples)
+    assert mean.shape == samples.shape[:-2] + (1, 2)
+    assert mean.tobytes() == samples.mean(axis=-2, keepdims=True).tobytes() and cov.tobytes() == want.tobytes()

@@ -17,7 +17,7 @@ from toolkit.gaussian import (
     LOG_2PI,
     add_to_diagonal,
     floored_cholesky,
-    sample_covariance,
+    sample_moments,
     whiten,
 )
 
@@ -110,9 +110,9 @@ def gaussian_kde_logpdf(samples: np.ndarray, points: np.ndarray, *, dtype: Any =
         raise ValueError(f"samples and points must end with (m, 2) and (k, 2), got {samples.shape}, {points.shape}")
     m = samples.shape[-2]
     factor = scott_factor(m)
-    cov = add_to_diagonal(sample_covariance(samples), KDE_VARIANCE_FLOOR)
+    centre, cov = sample_moments(samples)  # whiten relative to the cloud's centre: small numbers
+    cov = add_to_diagonal(cov, KDE_VARIANCE_FLOOR)
     l11, l21, l22 = floored_cholesky(cov * factor**2)
-    centre = samples.mean(axis=-2, keepdims=True)  # whiten relative to the cloud: small numbers
     f11, f21, f22 = l11[..., None], l21[..., None], l22[..., None]
     s0, s1 = whiten(samples - centre, f11, f21, f22)
     p0, p1 = whiten(points - centre, f11, f21, f22)
