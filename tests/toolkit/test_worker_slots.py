@@ -147,7 +147,10 @@ def test_a_slow_or_failing_on_record_neither_holds_the_next_group_nor_loses_a_re
 
 
 def test_a_workers_records_are_kept_in_order_beside_the_next_job_and_a_failure_is_raised() -> None:
-    from toolkit.runs.local import _RecordKeeper
+    from toolkit.runs.handoff import HandOff
+
+    def keeper_of(keep) -> HandOff:  # as a worker keeps its group's records
+        return HandOff(keep, name="job-records", stop_after_error=True)
 
     def rec(i: int) -> JobResult:
         return JobResult(f"k{i}", {}, "ok")
@@ -158,7 +161,7 @@ def test_a_workers_records_are_kept_in_order_beside_the_next_job_and_a_failure_i
         time.sleep(0.3)
         kept.append(r.key)
 
-    keeper = _RecordKeeper(slow_keep)
+    keeper = keeper_of(slow_keep)
     t0 = time.perf_counter()
     for i in range(3):
         keeper.put(rec(i))
@@ -172,14 +175,14 @@ def test_a_workers_records_are_kept_in_order_beside_the_next_job_and_a_failure_i
         kept.append(r.key)
 
     kept.clear()
-    keeper = _RecordKeeper(failing_keep)
+    keeper = keeper_of(failing_keep)
     keeper.put(rec(0))
     keeper.put(rec(1))
     keeper.put(rec(2))  # after the failure: not kept
     with pytest.raises(OSError, match="disk full"):
         keeper.close()
     assert kept == ["k0"]
-    keeper = _RecordKeeper(failing_keep)
+    keeper = keeper_of(failing_keep)
     keeper.put(rec(1))
     deadline = time.time() + 5
     while keeper._error is None and time.time() < deadline:

@@ -29,7 +29,7 @@ KDE_VARIANCE_FLOOR = 1e-10
 #: Elements of the kernel matrix computed at once (small enough to stay in the processor's cache).
 KERNEL_BLOCK = 65536
 #: Samples up to which the smallest squared distance of each point is taken down the columns of a transposed copy
-#: (the same value: a minimum is exact in any order; three times faster for the 32 samples of the coverage curves).
+#: (the same value: a minimum is exact in any order; 2.7 times faster for rows of 32 samples).
 _SHORT_ROWS = 64
 
 

@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import queue
 import re
 import select
 import signal
@@ -59,6 +58,7 @@ from toolkit.results.result import JobResult, failed_record, from_document, reco
 from toolkit.results.store import ResultStore
 from toolkit.runs.display import JobEvent
 from toolkit.runs.execute import THREADS_VARIABLE, KeptValues, execute_jobs
+from toolkit.runs.handoff import HandOff
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.processes import SHARED_SECONDS, ProcessTree, become_subreaper, kill_descendants
 
@@ -97,7 +97,7 @@ class _ProgressWriter:
         self.events: list[dict] = []
         self._written_at = 0.0
         self._last_phase = ""
-        self._lock = threading.Lock()  # a job's end is told by the thread that keeps its record (_RecordKeeper)
+        self._lock = threading.Lock()  # a job's end is told by the thread that keeps its record (HandOff)
 
     def _add(self, key: str, event: str, **fields) -> None:
         self.seq += 1
@@ -203,63 +203,14 @@ def _run_group(executor: str, jobs_file: str, store: ResultStore, failed_dir: st
 
     # built-in jobs' records are written beside the next job; a plug-in's code may end the process, so the
     # records of a group with plug-ins are written before its next job starts
-    keeper = None if any(s.plugins for s in specs) else _RecordKeeper(keep)
     try:
-        execute_jobs(specs, executor, keep if keeper is None else keeper.put, on_start=started,
-                     on_ready=progress.ready, on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""),
-                     launched=launched, cache=cache)
-    except BaseException:
-        if keeper is not None:
-            keeper.close(reraise=False)  # the records of the jobs that ended are kept; the group's own error wins
-        raise
-    else:
-        if keeper is not None:
-            keeper.close()  # every record written before the group is said to have ended
+        with HandOff(keep, name="job-records", stop_after_error=True,
+                     threaded=not any(s.plugins for s in specs)) as keeper:  # every record written at its end
+            execute_jobs(specs, executor, keeper.put, on_start=started, on_ready=progress.ready,
+                         on_phase=progress.phase, worker=os.environ.get(WORKER_VARIABLE, ""), launched=launched,
+                         cache=cache)
     finally:
         kill_descendants(os.getpid())  # whatever its jobs started, in any session or process group
-
-
-class _RecordKeeper:
-    """Writes each job's record (``keep``) in a thread of its own, in order, while the worker runs the next job.
-
-    A record of a large scene is tens of megabytes, written and synced to
-    disk in a fifth of a second; the next job need not wait for it.
-    :meth:`close` waits for every record handed over; an error of ``keep``
-    is raised by the next :meth:`put` or by :meth:`close` (and nothing is
-    kept after it, as when the worker wrote its records itself).
-    """
-
-    def __init__(self, keep: Callable[[JobResult], None]) -> None:
-        self._keep = keep
-        self._queue: queue.SimpleQueue[JobResult | None] = queue.SimpleQueue()
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="job-records", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            rec = self._queue.get()
-            if rec is None:
-                return
-            if self._error is not None:
-                continue
-            try:
-                self._keep(rec)
-            except BaseException as exc:  # noqa: BLE001 - raised in the worker's own thread
-                self._error = exc
-
-    def put(self, rec: JobResult) -> None:
-        """Hand ``rec`` over to be kept (returns at once); raise the error of an earlier record's keeping."""
-        if self._error is not None:
-            raise self._error
-        self._queue.put(rec)
-
-    def close(self, *, reraise: bool = True) -> None:
-        """Wait until every record handed over is kept; then raise the first error of ``keep`` (with ``reraise``)."""
-        self._queue.put(None)
-        self._thread.join()
-        if reraise and self._error is not None:
-            raise self._error
 
 
 def _launched() -> float | None:

@@ -63,6 +63,7 @@ from toolkit.results.store import ResultStore
 from toolkit.runs.dask import check_scheduler_address, run_dask
 from toolkit.runs.display import DISPLAY_MODES, JobEvent, ProgressDisplay, RunProgress, job_label
 from toolkit.runs.execute import execute_jobs, resolve_executor
+from toolkit.runs.handoff import HandOff
 from toolkit.runs.jobs import JobSpec, job_key
 from toolkit.runs.local import WorkerSlot, run_group_subprocess
 from toolkit.runs.processes import ending_new_descendants
@@ -308,7 +309,7 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
             kept = {label: WorkerSlot() for label in workers}  # a worker per slot, kept between groups
             # what this process does with a group's records (progress, on_record: the early tables) runs in a
             # thread of its own, so that the slot's next group starts the moment the records are read
-            arrivals = _Arrivals(arrived)
+            arrivals = HandOff(arrived, name="run-records")
 
             def task(group: list[JobSpec]) -> None:
                 slot = slots.get()  # at most `parallel` tasks run at once, so a slot is always free
@@ -319,7 +320,8 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
                     slots.put(slot)
                 arrivals.put(recs)
 
-            try:
+            # leaving the block waits for every record to be handed on (then raises on_record's first error)
+            with arrivals:
                 try:
                     if groups:
                         # one group per dispatch, in the order given (longest first)
@@ -327,10 +329,6 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
                 finally:
                     for worker_slot in kept.values():
                         worker_slot.close()
-            except BaseException:
-                arrivals.close(reraise=False)  # the records that came, handed on; the run's own error wins
-                raise
-            arrivals.close()  # every record handed on (or the first error of on_record raised)
         else:
             workers = run_dask(groups, store, options.scheduler, options.timeout, arrived, on_event=apply,
                                executor=executor)
@@ -338,44 +336,6 @@ def run_jobs(specs: Iterable[JobSpec], paths: RunPaths, options: RunOptions | No
     failed = sum(r.status != "ok" for r in records)
     return RunSummary(records, len(todo), skipped, failed, time.perf_counter() - t_start, progress, started,
                       time.time(), workers, stale_code)
-
-
-class _Arrivals:
-    """Hands lists of records to ``arrived`` in a thread of its own, in the order they were put.
-
-    :meth:`close` waits until every list put has been handed on, then raises
-    the first exception ``arrived`` raised (the lists after it are still
-    handed on: a failing callback loses no record).
-    """
-
-    def __init__(self, arrived: Callable[[list[JobResult]], None]) -> None:
-        self._arrived = arrived
-        self._queue: queue.SimpleQueue[list[JobResult] | None] = queue.SimpleQueue()
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="run-records", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            recs = self._queue.get()
-            if recs is None:
-                return
-            try:
-                self._arrived(recs)
-            except BaseException as exc:  # noqa: BLE001 - raised by close(), in the runner's thread
-                if self._error is None:
-                    self._error = exc
-
-    def put(self, recs: list[JobResult]) -> None:
-        """Hand ``recs`` on (returns at once)."""
-        self._queue.put(recs)
-
-    def close(self, *, reraise: bool = True) -> None:
-        """Wait for every list put to be handed on; then raise the first error of ``arrived`` (with ``reraise``)."""
-        self._queue.put(None)
-        self._thread.join()
-        if reraise and self._error is not None:
-            raise self._error
 
 
 def _record_ended(progress: RunProgress) -> Callable[[JobResult], None]:
