@@ -180,6 +180,42 @@ def test_sampled_collisions_equal_those_of_every_pair_on_a_crowded_scene():
     assert expected_ii.sum() > 0 and expected_i.sum() > 0
 
 
+def test_collisions_of_several_forecasts_on_one_split_equal_those_of_every_pair(monkeypatch):
+    # the neighbours' boxes are computed once for the split and reused by every forecast; Col-I takes the
+    # neighbours' boxes from those of the mean paths: each forecast's answers stay those of every pair
+    from toolkit.data.neighbours import neighbour_window_index
+    from toolkit.metrics import social
+
+    rec = synthetic_recording(n_agents=40, n_steps=80, seed=7)
+    w = social_gan_windows(rec, 8, 12, neighbours=True)
+    nb = w.neighbours
+    idx = neighbour_window_index(w)
+    calls = []
+    real = social._present_boxes
+    monkeypatch.setattr(social, "_present_boxes", lambda *a: calls.append(a[0].shape) or real(*a))
+    rng = np.random.default_rng(3)
+    for spread in (0.05, 0.3, 1.0):
+        mean = w.future + rng.normal(size=w.future.shape) * spread
+        cov = np.broadcast_to(np.eye(2) * spread**2, mean.shape + (2,)).copy()
+        f = Forecast(mean=mean, cov=cov)
+        expected_ii = _every_pair(mean, nb.future, nb.future_mask)
+        others = mean[np.where(idx >= 0, idx, 0)]
+        has = np.broadcast_to((idx >= 0)[..., None], others.shape[:-1])
+        expected_i = _every_pair(mean, others, has)
+        np.testing.assert_array_equal(col_ii(f, w), expected_ii.astype(float))
+        np.testing.assert_array_equal(col_i(f, w), expected_i.astype(float))
+        assert expected_ii.sum() > 0 and expected_i.sum() > 0
+        # the shared draws of the Gaussian forecast, checked pair by pair
+        samples = np.concatenate([c for _, c in social._sample_chunks(f, f.mean, 6, 0)])
+        expected = _every_pair(samples, nb.future[:, None], nb.future_mask[:, None]).mean(axis=1)
+        np.testing.assert_array_equal(col_ii_samples(f, w, n_samples=6, seed=0), expected)
+        s_others = np.swapaxes(samples[np.where(idx >= 0, idx, 0)], 1, 2)
+        s_has = np.broadcast_to((idx >= 0)[:, None, :, None], s_others.shape[:-1])
+        np.testing.assert_array_equal(col_i_samples(f, w, n_samples=6, seed=0),
+                                      _every_pair(samples, s_others, s_has).mean(axis=1))
+    assert calls == [nb.future.shape]  # the split's neighbours' boxes: once for all three forecasts
+
+
 def test_scene_metrics_need_neighbours():
     plain = Windows(np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), np.array(["f:0"]), np.zeros(1), np.array(["f"]))
     with pytest.raises(ValueError, match="no neighbours"):

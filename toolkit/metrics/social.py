@@ -77,6 +77,7 @@ from toolkit.metrics._sampling import (
     SAMPLE_METRIC_SAMPLES,
     SAMPLE_SEED,
     SELECTIONS,
+    IdentityMemo,
     iter_sample_chunks,
 )
 from toolkit.windows import Windows
@@ -102,6 +103,9 @@ PERSON_RADIUS = 0.1
 INTER_PARTS: int | None = 2
 #: Windows per chunk of the sampled collision checks.
 _CHUNK = 256
+#: Bounding boxes of the paths every predictor of a split is checked against (the neighbours' true
+#: futures), and of a forecast's mean paths and sampled paths, kept while those arrays live.
+_BOXES = IdentityMemo(size=4)
 
 
 def _sample_chunks(forecast: Forecast, truth: np.ndarray, k: int, seed: int):
@@ -180,12 +184,18 @@ def path_collisions(
     present = np.asarray(present, dtype=bool)
     others = np.asarray(others, dtype=np.float64)
     primary = np.asarray(primary, dtype=np.float64)[..., None, :, :]
-    limit = 2.0 * float(person_radius)
+    return _collisions(primary, _boxes(primary), others, present, _present_boxes(others, present),
+                       2.0 * float(person_radius), inter_parts)
+
+
+def _collisions(primary: np.ndarray, primary_boxes: tuple[np.ndarray, np.ndarray], others: np.ndarray,
+                present: np.ndarray, others_boxes: tuple[np.ndarray, np.ndarray], limit: float,
+                inter_parts: int | None) -> np.ndarray:
+    """:func:`path_collisions` of ``primary (..., 1, horizon, 2)`` with the paths' boxes given (:func:`_boxes`
+    of ``primary``, :func:`_present_boxes` of ``others``)."""
     pairs = np.broadcast_shapes(primary.shape[:-2], others.shape[:-2], present.shape[:-1])  # (..., K)
     horizon = others.shape[-2]
-    p_lo, p_hi = _boxes(primary)
-    o_lo, o_hi = _boxes(np.where(present[..., None], others, np.nan))
-    near = np.broadcast_to(_near_pairs(p_lo, p_hi, o_lo, o_hi, limit), pairs)
+    near = np.broadcast_to(_near_pairs(*primary_boxes, *others_boxes, limit), pairs)
     hits = np.zeros(pairs, dtype=bool)
     at = np.nonzero(near)
     if len(at[0]):
@@ -212,6 +222,32 @@ def _boxes(paths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     empty = np.isnan(lo)
     lo[empty], hi[empty] = np.inf, -np.inf
     return lo, hi
+
+
+def _present_boxes(paths: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_boxes` of ``paths (..., horizon, 2)`` over their points where ``present (..., horizon)``."""
+    return _boxes(np.where(present[..., None], paths, np.nan))
+
+
+def _truth_boxes(truth: Windows) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_present_boxes` of the neighbours' true futures, computed once for every forecast of the split
+    (kept while the neighbours' arrays live; their presence is a view made anew at each access)."""
+    nb = truth.neighbours
+    return _BOXES.get((nb.future, nb.mask), ("truth",), lambda: _present_boxes(nb.future, nb.future_mask))
+
+
+def _mean_boxes(forecast: Forecast) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_boxes` of a forecast's mean paths ``(n, 2)``, shared by Col-I and Col-II."""
+    return _BOXES.get((forecast.mean,), ("mean",), lambda: _boxes(np.asarray(forecast.mean, dtype=np.float64)))
+
+
+def _sample_boxes(forecast: Forecast, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_boxes` ``(n, k, 2)`` of the first ``k`` shared sampled paths of each window (:func:`_sample_chunks`)."""
+    def compute() -> tuple[np.ndarray, np.ndarray]:
+        boxes = [_boxes(np.asarray(samples, dtype=np.float64))
+                 for _, samples in _sample_chunks(forecast, forecast.mean, k, seed)]
+        return np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes])
+    return _BOXES.get((forecast,), ("samples", int(k), int(seed)), compute)
 
 
 def _near_pairs(p_lo: np.ndarray, p_hi: np.ndarray, o_lo: np.ndarray, o_hi: np.ndarray, limit: float,
@@ -301,8 +337,12 @@ def col_ii(
     ndarray, shape (n,)
         1.0 for a collision, else 0.0.
     """
+    _check_collision_args(person_radius, inter_parts)
     fut, present = _scene_truth(truth, forecast)
-    hit = path_collisions(forecast.mean, fut, present, person_radius=person_radius, inter_parts=inter_parts)
+    lo, hi = _mean_boxes(forecast)
+    hit = _collisions(np.asarray(forecast.mean, dtype=np.float64)[:, None], (lo[:, None], hi[:, None]),
+                      np.asarray(fut, dtype=np.float64), np.asarray(present, dtype=bool),
+                      _truth_boxes(truth), 2.0 * float(person_radius), inter_parts)
     return hit.astype(np.float64)
 
 
@@ -325,11 +365,20 @@ def col_i(
     ndarray, shape (n,)
         1.0 for a collision, else 0.0 (also when no neighbour is forecast).
     """
+    _check_collision_args(person_radius, inter_parts)
     idx, has = _forecast_neighbours(truth, forecast)
-    others = forecast.mean[idx]  # (n, K, horizon, 2)
-    present = np.broadcast_to(has[..., None], others.shape[:-1])
-    hit = path_collisions(forecast.mean, others, present, person_radius=person_radius, inter_parts=inter_parts)
-    return hit.astype(np.float64)
+    mean = np.asarray(forecast.mean, dtype=np.float64)
+    lo, hi = _mean_boxes(forecast)
+    # the neighbours' boxes are their own mean paths' boxes; a neighbour not forecast has none
+    there = has[..., None]
+    near = _near_pairs(lo[:, None], hi[:, None], np.where(there, lo[idx], np.inf),
+                       np.where(there, hi[idx], -np.inf), 2.0 * float(person_radius))
+    hits = np.zeros(near.shape, dtype=bool)
+    w, k = np.nonzero(near)
+    if len(w):
+        hits[w, k] = _pair_collisions(mean[w], mean[idx[w, k]], np.ones((len(w), mean.shape[1]), dtype=bool),
+                                      2.0 * float(person_radius), inter_parts)
+    return hits.any(axis=-1).astype(np.float64)
 
 
 def col_ii_samples(
@@ -358,11 +407,16 @@ def col_ii_samples(
     ndarray, shape (n,)
         In ``[0, 1]``.
     """
+    _check_collision_args(person_radius, inter_parts)
     fut, present = _scene_truth(truth, forecast)
+    fut, present = np.asarray(fut, dtype=np.float64), np.asarray(present, dtype=bool)
+    t_lo, t_hi = _truth_boxes(truth)
+    s_lo, s_hi = _sample_boxes(forecast, n_samples, seed)
     out = np.empty(forecast.n)
     for sl, samples in _sample_chunks(forecast, forecast.mean, n_samples, seed):
-        hit = path_collisions(samples, fut[sl][:, None], present[sl][:, None],
-                              person_radius=person_radius, inter_parts=inter_parts)
+        hit = _collisions(np.asarray(samples, dtype=np.float64)[..., None, :, :],
+                          (s_lo[sl][:, :, None], s_hi[sl][:, :, None]), fut[sl][:, None], present[sl][:, None],
+                          (t_lo[sl][:, None], t_hi[sl][:, None]), 2.0 * float(person_radius), inter_parts)
         out[sl] = hit.mean(axis=1)
     return out
 
@@ -396,7 +450,7 @@ def col_i_samples(
     idx, has = _forecast_neighbours(truth, forecast)
     samples = np.concatenate([c for _, c in _sample_chunks(forecast, forecast.mean, n_samples, seed)])
     limit = 2.0 * float(person_radius)
-    lo, hi = _boxes(samples)  # (n, S, 2): each sampled path's box, for the primary and as a neighbour
+    lo, hi = _sample_boxes(forecast, n_samples, seed)  # (n, S, 2): each sampled path's box, as primary and neighbour
     scale = _largest_finite(lo, hi)
     out = np.empty(forecast.n)
     for start in range(0, forecast.n, _CHUNK):
