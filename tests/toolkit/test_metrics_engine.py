@@ -137,3 +137,44 @@ def test_kernel_sums_of_short_and_long_rows_are_those_of_the_formula_bit_for_bit
     got = _kde.log_kernel_sums(p0, p1, s0, s1)
     np.testing.assert_array_equal(got, _kernel_sums_row_by_row(p0, p1, s0, s1))
     assert np.isnan(got[3]).all() and np.isfinite(np.delete(got, 3, axis=0)).all()
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 5, 8, 9, 64, 65, 66])
+@pytest.mark.parametrize("size", [1, 2, 4, 32])
+def test_window_blocks_cover_every_window_once_and_never_leave_one_alone(n, size):
+    blocks = list(_sampling.window_blocks(n, size))
+    covered = [i for sl in blocks for i in range(sl.start, sl.stop)]
+    assert covered == list(range(n))
+    assert all(sl.stop - sl.start >= 2 for sl in blocks) or blocks == [slice(0, 1)]
+
+
+def _blocked_scores(samples, truth):
+    from toolkit.metrics import trajectory
+
+    paths, y = samples.reshape(len(samples), samples.shape[1], -1), truth.reshape(len(truth), -1)
+    x = np.moveaxis(samples[..., 0], 1, -1)  # (n, horizon, m), strided as crps_axis reads a sample forecast
+    return [_sampling.energy_from_samples(samples, truth), scores.crps_ensemble(x, truth[..., 0]),
+            scores.crps_ensemble(np.ascontiguousarray(x), truth[..., 0]),
+            *[trajectory._variogram(paths, y, p) for p in (0.5, 1.0, 2.0)]]
+
+
+@pytest.mark.parametrize("m", [1, 2, 7, 9, 20, 32])
+@pytest.mark.parametrize("n", [1, 2, 3, 33, 65])
+@pytest.mark.parametrize("horizon", [1, 12])
+def test_scores_computed_block_by_block_equal_those_of_the_whole_array_bit_for_bit(m, n, horizon, monkeypatch):
+    # the energy score, the ensemble CRPS and the variogram score run over blocks of windows that stay in
+    # cache; every window's value is the one computed over all windows at once, to the last bit
+    from toolkit.metrics import trajectory
+
+    rng = np.random.default_rng(m * 1000 + n * 10 + horizon)
+    samples = rng.normal(size=(n, m, horizon, 2)) * np.array([0.01, 30.0])
+    truth = rng.normal(size=(n, horizon, 2))
+    monkeypatch.setattr(_sampling, "ENERGY_WINDOWS", 10**9)
+    monkeypatch.setattr(trajectory, "_VARIO_WINDOWS", 10**9)
+    monkeypatch.setattr(scores, "_CRPS_BLOCK", 10**12)
+    whole = _blocked_scores(samples, truth)
+    monkeypatch.setattr(_sampling, "ENERGY_WINDOWS", 2)
+    monkeypatch.setattr(trajectory, "_VARIO_WINDOWS", 2)
+    monkeypatch.setattr(scores, "_CRPS_BLOCK", 3 * m * horizon)
+    for got, expected in zip(_blocked_scores(samples, truth), whole):
+        assert got.tobytes() == expected.tobytes()

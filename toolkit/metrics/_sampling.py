@@ -44,6 +44,7 @@ __all__ = [
     "iter_sample_chunks",
     "joint_eigen",
     "energy_from_samples",
+    "window_blocks",
     "sample_errors",
     "best_of_k_from_errors",
     "SampleStatistics",
@@ -225,6 +226,29 @@ def _draw_chunks(forecast: Forecast, n_samples: int, seed: int, chunk: int) -> I
 
 
 # ------------------------------------------------------- kernels of the pass
+#: Windows whose energy scores :func:`energy_from_samples` computes at once (so that its arrays stay in cache).
+ENERGY_WINDOWS = 64
+
+
+def window_blocks(n: int, size: int) -> Iterator[slice]:
+    """Slices of ``size`` windows over ``0 .. n``, the last one longer rather than one of a single window.
+
+    A computation done block by block gives each window the numbers it gets
+    over the whole array only when no block's layout differs from the
+    whole's: numpy drops an axis of length one, which can turn a reduction
+    along a strided axis into one along a contiguous axis (another order of
+    the sums), so a block of one window is only ever the whole.
+    """
+    size = max(int(size), 2)
+    start = 0
+    while start < n:
+        stop = min(start + size, n)
+        if n - stop == 1:
+            stop = n
+        yield slice(start, stop)
+        start = stop
+
+
 def energy_from_samples(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """Fair energy score per step of sampled paths.
 
@@ -241,6 +265,13 @@ def energy_from_samples(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (c, horizon)
     """
+    out = np.empty(samples.shape[:1] + samples.shape[2:3])
+    for sl in window_blocks(samples.shape[0], ENERGY_WINDOWS):  # the whole's sums, in cache
+        out[sl] = _energy_block(samples[sl], truth[sl])
+    return out
+
+
+def _energy_block(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
     x = np.moveaxis(samples, 1, -1)  # (c, horizon, 2, m)
     m = x.shape[-1]
     d0 = x[:, :, 0] - truth[:, :, 0, None]

@@ -81,6 +81,7 @@ from toolkit.metrics._sampling import (
     iter_sample_chunks,
     sample_statistics,
     shared_k,
+    window_blocks,
 )
 
 __all__ = [
@@ -192,6 +193,25 @@ def crps_ensemble(samples: np.ndarray, y: np.ndarray) -> np.ndarray:
     ndarray, shape (...)
     """
     samples = np.asarray(samples, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    m = samples.shape[-1]
+    lead = np.broadcast_shapes(samples.shape[:-1], y.shape)
+    if len(lead) == 0 or samples.shape[:-1] != lead or y.shape != lead:
+        return _crps_ensemble(samples, y)
+    # each ensemble on its own, over the first axis in blocks that stay in the processor's cache: the same
+    # sums in the same order as over the whole array
+    out = np.empty(lead)
+    per_block = max(1, _CRPS_BLOCK // max(m * math.prod(lead[1:]), 1))
+    for sl in window_blocks(lead[0], per_block):
+        out[sl] = _crps_ensemble(samples[sl], y[sl])
+    return out
+
+
+#: Ensemble members scored at once by :func:`crps_ensemble` (of the same windows' steps).
+_CRPS_BLOCK = 1 << 16
+
+
+def _crps_ensemble(samples: np.ndarray, y: np.ndarray) -> np.ndarray:
     m = samples.shape[-1]
     first = np.abs(samples - y[..., None]).mean(axis=-1)
     if m < 2:

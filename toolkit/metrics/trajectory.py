@@ -62,6 +62,7 @@ from toolkit.metrics._sampling import (
     SAMPLE_SEED,
     iter_sample_chunks,
     joint_eigen,
+    window_blocks,
 )
 
 __all__ = [
@@ -128,6 +129,10 @@ def path_mahalanobis_sq(forecast: Forecast, truth: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------ sample view
+#: Windows whose variogram terms are computed at once (32 sample paths of 24 components: 2.3 MB, in cache).
+_VARIO_WINDOWS = 32
+
+
 def _pairwise_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Euclidean distances ``(c, p, q)`` between rows of ``a (c, p, d)`` and ``b (c, q, d)``."""
     d2 = (a**2).sum(-1)[:, :, None] + (b**2).sum(-1)[:, None, :] - 2.0 * a @ np.swapaxes(b, -1, -2)
@@ -155,7 +160,10 @@ def _variogram(paths: np.ndarray, y: np.ndarray, p: float) -> np.ndarray:
         gaps = _pair_gaps(v)
         return np.sqrt(gaps) if p == 0.5 else gaps ** p
 
-    return 2.0 * ((vario(paths).mean(axis=1) - vario(y)) ** 2).sum(axis=1)
+    out = np.empty(paths.shape[0])
+    for sl in window_blocks(paths.shape[0], _VARIO_WINDOWS):  # the whole's sums, in cache
+        out[sl] = 2.0 * ((vario(paths[sl]).mean(axis=1) - vario(y[sl])) ** 2).sum(axis=1)
+    return out
 
 
 def _pair_gaps(v: np.ndarray) -> np.ndarray:
