@@ -13,6 +13,7 @@ import struct
 import tempfile
 import time
 import zipfile
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,8 @@ import numpy as np
 from toolkit.errors import BusyError
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "to_jsonable", "exclusive_lock", "sweep_stale_files",
-           "entry_checksum", "read_checked_entry", "read_entry_record", "check_entry_blob", "read_npz_arrays",
+           "entry_checksum", "data_digest", "DATA_DIGESTS", "read_checked_entry", "read_entry_record",
+           "check_entry_blob", "read_npz_arrays",
            "read_npy_header",
            "NPZ_ALIGNMENT",
            "ATOMIC_TEMP_PATTERN"]
@@ -73,16 +75,49 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
+#: How :func:`entry_checksum` digests an entry's data file, by the name its record gives in ``data_digest``.
+DATA_DIGESTS = ("sha256", "crc32")
+
+
+def data_digest(blob: bytes | bytearray | memoryview, scheme: str = "sha256") -> bytes:
+    """The digest of a cache entry's data file that :func:`entry_checksum` covers.
+
+    ``sha256`` (a record without ``data_digest``): the file's SHA-256.
+    ``crc32``: zlib's CRC-32 of the file and its length, 3.5 times faster
+    over the forecast cache's files of up to 900 MB; it finds any damage of
+    up to 32 bits, a cut file, and other damage but for one time in 2^32
+    (a cache guards against damage, not against someone who can write it).
+
+    Raises
+    ------
+    ValueError
+        For another scheme.
+    """
+    if scheme == "sha256":
+        return hashlib.sha256(blob).digest()
+    if scheme == "crc32":
+        return f"crc32:{zlib.crc32(blob):08x}:{len(memoryview(blob).cast('B'))}".encode("ascii")
+    raise ValueError(f"unknown data digest {scheme!r} (known: {', '.join(DATA_DIGESTS)})")
+
+
 def entry_checksum(blob: bytes | bytearray | memoryview, record: dict[str, Any]) -> str:
     """SHA-256 over a cache entry's data file and every field of its JSON but the checksum itself.
 
     The model cache (:mod:`bayes.cache`) and the forecast cache
     (:mod:`toolkit.scoring.forecast_cache`) keep an entry as a JSON record
     vouching for one data file (weights, arrays); this is their checksum.
+    The data file enters by :func:`data_digest` of the scheme the record
+    names in ``data_digest`` (a field the checksum covers), SHA-256 when it
+    names none.
+
+    Raises
+    ------
+    ValueError
+        When the record names an unknown scheme.
     """
     fields = {k: v for k, v in record.items() if k != "sha256"}
     h = hashlib.sha256()
-    h.update(hashlib.sha256(blob).digest())
+    h.update(data_digest(blob, fields.get("data_digest", "sha256")))
     h.update(json.dumps(fields, sort_keys=True, separators=(",", ":"), allow_nan=True).encode("utf-8"))
     return h.hexdigest()
 

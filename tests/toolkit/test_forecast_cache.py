@@ -158,7 +158,7 @@ def test_the_windows_of_a_split_are_hashed_once_for_every_key_of_it(data, monkey
     assert cache.key(create_predictor("cv"), again, seed=0, online=False) == keys[1] and len(hashed) == 3 * per_key
 
 
-@pytest.mark.parametrize("damage", ["arrays", "json", "checksum", "shape"])
+@pytest.mark.parametrize("damage", ["arrays", "flipped", "json", "checksum", "digest", "shape"])
 def test_a_damaged_entry_is_recomputed_with_one_warning(damage, split, tmp_path, caplog) -> None:
     cache = fc.ForecastCache(tmp_path, {"predictor": "kalman-cv"})
     cold = evaluate(_Counting(create_predictor("kalman-cv", quick=True)), split, forecast_cache=cache)
@@ -166,6 +166,14 @@ def test_a_damaged_entry_is_recomputed_with_one_warning(damage, split, tmp_path,
     npz_path = json_path.with_suffix(".npz")
     if damage == "arrays":
         npz_path.write_bytes(npz_path.read_bytes()[:100])
+    elif damage == "flipped":  # one bit of one array, the file's length and zip structure unchanged
+        blob = bytearray(npz_path.read_bytes())
+        blob[len(blob) // 2] ^= 0x10
+        npz_path.write_bytes(bytes(blob))
+    elif damage == "digest":
+        record = json.loads(json_path.read_text())
+        record["data_digest"] = "md4"
+        json_path.write_text(json.dumps(record))
     elif damage == "json":
         json_path.write_text("{not json")
     elif damage == "checksum":
@@ -195,6 +203,53 @@ def test_a_damaged_entry_is_recomputed_with_one_warning(damage, split, tmp_path,
         warm = evaluate(_Counting(create_predictor("kalman-cv", quick=True)), split, forecast_cache=cache)
     assert warm.forecast_cached
     assert not caplog.records
+
+
+def test_an_entry_vouched_for_by_sha256_is_read_then_rewritten_with_the_faster_digest(split, tmp_path, caplog,
+                                                                                     monkeypatch):
+    cache = fc.ForecastCache(tmp_path, {"predictor": "kalman-cv"})
+    cold = evaluate(_Counting(create_predictor("kalman-cv", quick=True)), split, forecast_cache=cache)
+    (json_path,) = tmp_path.glob("*.json")
+    blob = json_path.with_suffix(".npz").read_bytes()
+    record = json.loads(json_path.read_text())
+    assert record["data_digest"] == fc.DATA_DIGEST == "crc32"
+    assert record["sha256"] == entry_checksum(blob, record)
+    # the record an earlier release wrote: no digest named, SHA-256 over the arrays
+    old = {k: v for k, v in record.items() if k not in ("data_digest", "sha256")}
+    old["sha256"] = entry_checksum(blob, old)
+    assert old["sha256"] != record["sha256"]
+    json_path.write_text(json.dumps(old))
+    for _ in range(2):
+        counting = _Counting(create_predictor("kalman-cv", quick=True))
+        with caplog.at_level(logging.DEBUG, logger="toolkit.scoring.forecast_cache"):
+            warm = evaluate(counting, split, forecast_cache=cache)
+        assert warm.forecast_cached and counting.calls == {"fit": 0, "predict": 0}
+        _same(cold.per_window, warm.per_window)
+        assert json.loads(json_path.read_text()) == record  # vouched for again, with CRC-32
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+    # a cache that cannot be written is read all the same, and left as it is
+    json_path.write_text(json.dumps(old))
+
+    def read_only(path, text):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(fc, "atomic_write_text", read_only)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="toolkit.scoring.forecast_cache"):
+        warm = evaluate(_Counting(create_predictor("kalman-cv", quick=True)), split, forecast_cache=cache)
+    assert warm.forecast_cached and not caplog.records
+    _same(cold.per_window, warm.per_window)
+    assert json.loads(json_path.read_text()) == old
+
+
+def test_the_crc32_digest_names_the_length_and_refuses_unknown_schemes():
+    from toolkit._io import data_digest
+
+    assert data_digest(b"abc", "crc32") == b"crc32:352441c2:3"
+    assert data_digest(memoryview(np.arange(4.0)), "crc32").endswith(b":32")
+    assert data_digest(b"abc") == data_digest(b"abc", "sha256") != data_digest(b"abd")
+    with pytest.raises(ValueError, match="unknown data digest 'md4'"):
+        data_digest(b"abc", "md4")
 
 
 def test_jobs_use_the_cache_beside_the_models_and_say_so_and_off_or_retrain_turn_it_off(data, tmp_path,

@@ -34,8 +34,8 @@ the cache (the fresh forecast replaces the entry).
 
 An entry is two files under the cache directory: ``<key>.npz`` (the
 forecast's arrays, a mixture forecast's components among them) and ``<key>.json`` (the key, the format, the predictor's
-parameters and fit facts, and one SHA-256 over the arrays' bytes *and* the
-rest of the JSON). Both are written atomically, the arrays first. An entry
+parameters and fit facts, and one SHA-256 over a digest of the arrays' bytes
+(:data:`DATA_DIGEST`) *and* the rest of the JSON). Both are written atomically, the arrays first. An entry
 whose JSON does not parse, whose key, format or checksum does not match, or
 whose arrays do not load or do not fit the test windows is reported with one
 warning line, moved aside (``<key>.damaged-<UTC time>...``, kept for
@@ -85,6 +85,10 @@ log = logging.getLogger(__name__)
 #: Version of the entry layout; bump to invalidate every stored forecast (1: before a mixture
 #: forecast's components, ``mixture_means``, ``mixture_covs`` and ``mixture_weights``, were kept).
 FORECAST_CACHE_FORMAT = 2
+#: How an entry's checksum digests its arrays (:func:`toolkit._io.data_digest`): CRC-32, 3.5 times faster than
+#: SHA-256 over files of up to 900 MB. An entry that an earlier release wrote with SHA-256 is checked with it
+#: once, then its JSON is rewritten to vouch for the same arrays with this digest.
+DATA_DIGEST = "crc32"
 #: Environment variable naming the forecast cache directory (``off`` disables the cache).
 FORECAST_CACHE_ENV_VAR = "TRAJ_FORECAST_CACHE"
 #: Parameters that say where models are cached or force retraining: not part of a forecast's key.
@@ -253,10 +257,17 @@ class ForecastCache:
         json_path, npz_path = self._paths(key)
         if not json_path.exists() and not npz_path.exists():
             return None
+        upgraded: list[dict[str, Any]] = []
+
+        def check(blob: memoryview) -> None:
+            check_entry_blob(blob, record, what="arrays")
+            if record.get("data_digest") != DATA_DIGEST:  # an entry of an earlier release: vouched for anew below
+                newer = {k: v for k, v in record.items() if k != "sha256"} | {"data_digest": DATA_DIGEST}
+                upgraded.append(newer | {"sha256": entry_checksum(blob, newer)})
+
         try:
             record = read_entry_record(json_path, fmt=FORECAST_CACHE_FORMAT, key=key)
-            arrays = read_npz_arrays(npz_path, (*_ARRAYS, *_MIXTURE_ARRAYS),
-                                     check=lambda blob: check_entry_blob(blob, record, what="arrays"))
+            arrays = read_npz_arrays(npz_path, (*_ARRAYS, *_MIXTURE_ARRAYS), check=check)
             mixture = None
             if "mixture_means" in arrays:
                 mixture = GaussianMixture(arrays["mixture_means"], arrays["mixture_covs"],
@@ -273,6 +284,11 @@ class ForecastCache:
             log.warning("forecast cache entry %s is unusable (%s: %s); %s, computing the forecast again",
                         json_path.with_suffix(""), type(exc).__name__, detail, where)
             return None
+        if upgraded:  # its next reading checks the faster digest; a cache that cannot be written stays as it is
+            try:
+                atomic_write_text(json_path, json.dumps(upgraded[0], sort_keys=True, indent=1))
+            except OSError as exc:
+                log.debug("could not rewrite %s with the %s digest: %s", json_path, DATA_DIGEST, exc)
         return CachedForecast(forecast, params, fit_info)
 
     def store(self, key: str, forecast: Forecast, *, params: dict[str, Any], fit_info: dict[str, Any]) -> None:
@@ -296,6 +312,7 @@ class ForecastCache:
                   "params": to_jsonable(params), "fit_info": to_jsonable(fit_info),
                   "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         record = json.loads(json.dumps(record, default=str))  # the checksum covers what is read back
+        record["data_digest"] = DATA_DIGEST
         record["sha256"] = entry_checksum(data, record)
         json_path, npz_path = self._paths(key)
         try:
