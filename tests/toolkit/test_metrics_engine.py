@@ -178,3 +178,13 @@ def test_scores_computed_block_by_block_equal_those_of_the_whole_array_bit_for_b
     monkeypatch.setattr(scores, "_CRPS_BLOCK", 3 * m * horizon)
     for got, expected in zip(_blocked_scores(samples, truth), whole):
         assert got.tobytes() == expected.tobytes()
+
+
+def test_a_memo_peek_computes_nothing_and_sees_only_live_objects():
+    memo = _sampling.IdentityMemo(size=2)
+    a = np.zeros(3)
+    assert memo.peek((a,), ("x",)) is None
+    assert memo.get((a,), ("x",), lambda: 1) == 1
+    assert memo.peek((a,), ("x",)) == 1 and memo.peek((a,), ("y",)) is None
+    b = np.zeros(3)
+    assert memo.peek((b,), ("x",)) is None  # equal contents, another object

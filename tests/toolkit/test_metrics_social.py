@@ -282,3 +282,28 @@ def test_scene_metric_table():
     gauss = Forecast(mean=np.array(PRIMARY), cov=np.broadcast_to(0.01 * np.eye(2), (3, 2, 2, 2)).copy())
     values = scene_metric_values(gauss, w)
     assert all(v is not None and v.shape == (3,) for v in values.values())
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "samples", "few samples"])
+def test_joint_errors_read_from_the_shared_pass_equal_those_computed_alone(kind, monkeypatch):
+    from toolkit.metrics import _sampling, social
+
+    rec = synthetic_recording(n_agents=30, n_steps=60, seed=11)
+    w = social_gan_windows(rec, 8, 12, neighbours=True)
+    rng = np.random.default_rng(2)
+    mean = w.future + rng.normal(size=w.future.shape) * 0.2
+    if kind == "gaussian":
+        f = Forecast(mean=mean, cov=np.broadcast_to(np.eye(2) * 0.04, mean.shape + (2,)).copy())
+    else:
+        m = 40 if kind == "samples" else 7
+        f = Forecast.from_samples(mean[:, None] + rng.normal(size=(len(w), m) + mean.shape[1:]) * 0.2)
+    alone = joint_errors(f, w)  # no shared pass kept: computed from the draws here
+    assert _sampling.kept_sample_statistics(f, w.future, k=20) is None
+    _sampling.sample_statistics(f, w.future, k=20)  # what the leaderboard's sample columns compute first
+    drawn = []
+    monkeypatch.setattr(social, "_sample_chunks", lambda *a: drawn.append(a) or iter(()))
+    shared = joint_errors(f, w)
+    assert not drawn  # read from the pass
+    for a, b in zip(alone, shared):
+        assert a.tobytes() == b.tobytes()
+    np.testing.assert_array_equal(joint_errors(f, w, selection="independent")[0], alone[0])

@@ -49,6 +49,7 @@ __all__ = [
     "best_of_k_from_errors",
     "SampleStatistics",
     "sample_statistics",
+    "kept_sample_statistics",
     "shared_k",
 ]
 
@@ -104,6 +105,13 @@ class IdentityMemo:
         while len(self._entries) > self._size:
             self._entries.popitem(last=False)
         return value
+
+    def peek(self, objects: tuple, extra: tuple) -> Any:
+        """The value kept for ``objects`` and ``extra``, else ``None`` (nothing computed, the order kept)."""
+        entry = self._entries.get((tuple(id(o) for o in objects), extra))
+        if entry is not None and all(r() is o for r, o in zip(entry[0], objects)):
+            return entry[1]
+        return None
 
     def clear(self) -> None:
         """Drop every entry."""
@@ -447,9 +455,29 @@ def sample_statistics(
     lv = check_levels(levels)
     if k is not None and not 1 <= k <= n_samples:
         raise ValueError(f"k must lie in 1..n_samples={n_samples}, got {k}")
-    key = ("sample_statistics", tuple(lv.tolist()), int(n_samples), int(seed), k)
-    return MEMO.get((forecast, truth), key,
+    return MEMO.get((forecast, truth), _statistics_key(lv, n_samples, seed, k),
                     lambda: _sample_statistics(forecast, truth, lv, int(n_samples), int(seed), k))
+
+
+def kept_sample_statistics(
+    forecast: Forecast,
+    truth: np.ndarray,
+    *,
+    n_samples: int = SAMPLE_METRIC_SAMPLES,
+    seed: int = SAMPLE_SEED,
+    k: int | None = None,
+) -> SampleStatistics | None:
+    """:func:`sample_statistics` (at the nominal levels) when it is kept for these live objects, else ``None``.
+
+    For a metric that needs only a part of the pass (each sampled path's
+    errors): it reads them from the pass when the leaderboard made it, and
+    otherwise computes its part alone rather than the whole pass.
+    """
+    return MEMO.peek((forecast, truth), _statistics_key(check_levels(None), n_samples, seed, k))
+
+
+def _statistics_key(levels: np.ndarray, n_samples: int, seed: int, k: int | None) -> tuple:
+    return ("sample_statistics", tuple(levels.tolist()), int(n_samples), int(seed), k)
 
 
 def _sample_statistics(

@@ -79,6 +79,8 @@ from toolkit.metrics._sampling import (
     SELECTIONS,
     IdentityMemo,
     iter_sample_chunks,
+    kept_sample_statistics,
+    shared_k,
 )
 from toolkit.windows import Windows
 
@@ -513,16 +515,23 @@ def joint_errors(
         raise TypeError("truth must be the test Windows with their futures")
     if truth.future.shape != forecast.mean.shape:
         raise ValueError(f"truth futures have shape {truth.future.shape}, the forecast mean {forecast.mean.shape}")
-    if forecast.is_probabilistic:
-        chunks = _sample_chunks(forecast, truth.future, k, seed)
+    # the leaderboard's k: each sampled path's errors are those of the shared pass min_ade_k reads (sample_errors
+    # of the same draws: the same numbers), when that pass was made for this forecast
+    stats = kept_sample_statistics(forecast, truth.future, n_samples=SAMPLE_METRIC_SAMPLES, seed=seed, k=k) \
+        if forecast.is_probabilistic and k == shared_k(SAMPLE_METRIC_SAMPLES) else None
+    if stats is not None:
+        ade_s, fde_s = stats.sample_errors
     else:
-        chunks = [(slice(0, forecast.n), forecast.mean[:, None])]
-    ade_parts, fde_parts = [], []
-    for sl, samples in chunks:
-        err = np.linalg.norm(samples - truth.future[sl][:, None], axis=-1)  # (c, S, horizon)
-        ade_parts.append(err.mean(axis=-1))
-        fde_parts.append(err[..., -1])
-    ade_s, fde_s = np.concatenate(ade_parts), np.concatenate(fde_parts)  # (n, S)
+        if forecast.is_probabilistic:
+            chunks = _sample_chunks(forecast, truth.future, k, seed)
+        else:
+            chunks = [(slice(0, forecast.n), forecast.mean[:, None])]
+        ade_parts, fde_parts = [], []
+        for sl, samples in chunks:
+            err = np.linalg.norm(samples - truth.future[sl][:, None], axis=-1)  # (c, S, horizon)
+            ade_parts.append(err.mean(axis=-1))
+            fde_parts.append(err[..., -1])
+        ade_s, fde_s = np.concatenate(ade_parts), np.concatenate(fde_parts)  # (n, S)
     scene = scene_index(truth)
     n_scenes = int(scene.max()) + 1 if scene.size else 0
     size = np.bincount(scene, minlength=n_scenes).astype(np.float64)[:, None]
