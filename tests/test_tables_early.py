@@ -70,3 +70,34 @@ def test_the_cli_prints_each_dataset_table_once_then_the_mean(small_data, tmp_pa
     assert len(titles) == 3 and titles[2].startswith("mean over datasets"), text
     assert text.count("average displacement error") == 1  # one legend, under the last table
     assert text.index("average displacement error") > text.index("mean over datasets")
+
+
+@pytest.mark.slow
+def test_rows_are_summarised_with_their_intervals_as_their_jobs_end_and_not_again(small_data, tmp_path,
+                                                                                    monkeypatch):
+    # each row (its bootstrap intervals too) is made once its last job has a record, while other jobs run; the
+    # end of the run takes it: the same leaderboard as summarising every row at the end
+    from toolkit.results import aggregate
+
+    options = AggregateOptions(n_resamples=200)
+    config = CompareConfig(datasets=["eth", "zara1"], predictors=["cv", "kalman-cv"], data_dir=small_data,
+                           seeds=[0, 1])
+    summarised: list[tuple[str, int]] = []
+    arrived: list[str] = []
+    real = aggregate._summarise
+
+    def counting(jobs, opts):
+        if opts.n_resamples:
+            summarised.append((jobs[0].dataset + "/" + jobs[0].predictor, len(arrived)))
+        return real(jobs, opts)
+
+    monkeypatch.setattr(aggregate, "_summarise", counting)
+    run = RunOptions(backend="inline", progress=False, on_record=lambda rec: arrived.append(rec.key))
+    output = run_compare(config, out=tmp_path / "lb.csv", run=run, aggregate=options)
+    assert sorted(name for name, _ in summarised) == ["eth/cv", "eth/kalman-cv", "zara1/cv", "zara1/kalman-cv"]
+    assert min(at for _, at in summarised) < len(arrived)  # a row was made before the last job ended
+    monkeypatch.setattr("toolkit.experiments.compare.GroupsAsTheyComplete.take", lambda *a: None)
+    again = run_compare(config, out=tmp_path / "again.csv", run=RunOptions(backend="inline", progress=False,
+                                                                           fresh=True), aggregate=options)
+    differ = {k for a, b in zip(again.rows, output.rows) for k in a if a[k] != b[k]}
+    assert len(again.rows) == len(output.rows) and differ <= {"fit_seconds", "predict_seconds", "created_at"}, differ

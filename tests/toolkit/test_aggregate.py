@@ -308,3 +308,36 @@ def test_the_seed_mean_of_one_job_is_np_mean_bit_for_bit(values):
     assert not np.shares_memory(got, values)
     several = [values, values[::-1].copy()]
     np.testing.assert_array_equal(_seed_mean(several), np.mean(several, axis=0))
+
+
+def test_groups_summarised_as_they_complete_give_the_rows_of_the_end_and_are_not_summarised_again(monkeypatch):
+    from toolkit.results import aggregate
+
+    rng = np.random.default_rng(4)
+    jobs = [ade_job(rng.uniform(size=60), PEDESTRIANS, seed=s, dataset=d, predictor=p)
+            for d in ("eth", "zara1") for p in ("a", "b") for s in (0, 1)]
+    jobs.append(ade_job(rng.uniform(size=60), PEDESTRIANS, dataset="hotel", predictor="a").failed("boom"))
+    options = AggregateOptions(n_resamples=200, seed=3)
+    expected = aggregate_jobs(jobs, options)[0]
+    groups = [[j.key for j in jobs if (j.dataset, j.predictor) == (d, p)]
+              for d, p in dict.fromkeys((j.dataset, j.predictor) for j in jobs)]
+    early = aggregate.GroupsAsTheyComplete(groups, options)
+    for j in reversed(jobs):  # any order of arrival
+        early.add(j)
+    calls = []
+    real = aggregate._summarise
+    monkeypatch.setattr(aggregate, "_summarise", lambda js, o: calls.append(js[0].key) or real(js, o))
+    assert aggregate_jobs(jobs, options, early=early)[0] == expected
+    assert calls == []  # every group was taken from the early summaries
+    # other options, other records (equal but not the same objects), or a group still missing a seed: summarised
+    assert aggregate_jobs(jobs, AggregateOptions(n_resamples=200, seed=4), early=early)[0] != expected
+    assert len(calls) == len(groups)
+    calls.clear()
+    copies = [JobResult(**{f: getattr(j, f) for f in j.__dataclass_fields__}) for j in jobs]
+    assert aggregate_jobs(copies, options, early=early)[0] == expected and len(calls) == len(groups)
+    partial = aggregate.GroupsAsTheyComplete(groups, options)
+    for j in jobs[1:]:
+        partial.add(j)
+    calls.clear()
+    assert aggregate_jobs(jobs, options, early=partial)[0] == expected
+    assert calls == [jobs[0].key]  # the group whose first seed never arrived

@@ -47,6 +47,7 @@ from toolkit.predictors.sets import resolve_predictors
 from toolkit.results.aggregate import (
     STRATUM,
     AggregateOptions,
+    GroupsAsTheyComplete,
     aggregate_jobs,
     baseline_columns,
     baseline_rows,
@@ -371,6 +372,29 @@ def run_compare(
                     on_table=on_table, reference=reference)
 
 
+def _spec_groups(specs: list[JobSpec]) -> list[list[str]]:
+    """The job keys of each row's group (its seeds), in grid order."""
+    groups: dict[tuple[str, str, str, str], list[str]] = {}
+    for s in specs:
+        keys = groups.setdefault((s.dataset, s.protocol, s.predictor, json.dumps(dict(s.tag), sort_keys=True,
+                                                                                    default=str)), [])
+        if job_key(s) not in keys:
+            keys.append(job_key(s))
+    return list(groups.values())
+
+
+def _also_on_record(run: RunOptions, also: Callable[[JobResult], None]) -> RunOptions:
+    """``run`` whose ``on_record`` also calls ``also`` (after the one it had)."""
+    earlier = run.on_record
+
+    def on_record(rec: JobResult) -> None:
+        if earlier is not None:
+            earlier(rec)
+        also(rec)
+
+    return replace(run, on_record=on_record)
+
+
 def _table_key(dataset: str, protocol: str, tags: dict[str, Any]) -> tuple[str, str, str]:
     return dataset, protocol, json.dumps(tags, sort_keys=True, default=str)
 
@@ -490,6 +514,10 @@ def run_grid(
     specs, kept = _planned_jobs(configs, run, aggregate, baseline, reference)
     if on_table is not None:
         run = _tables_as_they_complete(specs, run, by, aggregate, on_table)
+    early = None
+    if not by:  # rows per stratum are cut from records made at the end: those are summarised there
+        early = GroupsAsTheyComplete(_spec_groups(specs), aggregate)
+        run = _also_on_record(run, early.add)
     seconds = {"plan": time.perf_counter() - t0}
     paths = RunDirectory(out).for_new_run()
     outputs = [("--out", paths.leaderboard), ("--out's per-step CSV", paths.steps)]
@@ -506,7 +534,7 @@ def run_grid(
         t1 = time.perf_counter()
         earlier = kept.kept if kept is not None else []
         rows, values = aggregate_jobs(stratified_jobs(summary.records, by), aggregate, kept=earlier,
-                                      kept_means=kept.means if kept is not None else ())
+                                      kept_means=kept.means if kept is not None else (), early=early)
         paths.write_manifest([job_key(s) for s in specs])
         tags = list(dict.fromkeys(k for c in configs for k in c.tags))
         columns = leaderboard_columns(tags + ([STRATUM] if by else []))

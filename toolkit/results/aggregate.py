@@ -74,7 +74,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "AggregateOptions", "GroupValues", "aggregate_jobs", "job_row", "step_table", "baseline_rows",
     "step_table_columns", "baseline_columns", "KeptRow", "KeptRows", "kept_rows", "metric_value", "PAIRED_KEYS",
-    "SUMMED_KEYS",
+    "SUMMED_KEYS", "GroupsAsTheyComplete",
 ]
 
 #: The metrics of paired differences to a baseline (:func:`baseline_rows`): ADE, FDE, CS_x, CS_y and the other
@@ -385,9 +385,59 @@ def _kept(g: _Group, options: AggregateOptions) -> KeptRow:
     return KeptRow(g.row, GroupValues(labels, sums, {}, dt=g.values.dt), g.per_seed, steps)
 
 
+class GroupsAsTheyComplete:
+    """The rows of a grid's groups, each summarised as soon as the last of its jobs has a record.
+
+    :meth:`add` is an ``on_record`` of the runner (it runs in the runner's
+    hand-off thread while other jobs run): once every job of a group has
+    arrived, the group is summarised as :func:`aggregate_jobs` summarises it
+    (its bootstrap intervals included), and :func:`aggregate_jobs` given
+    this takes that row instead of computing it again at the end of the run.
+    A row depends on its group's records and the options only, so it is the
+    same row; it is taken only when the group's records are the very objects
+    :func:`aggregate_jobs` is given, in the same order, with the same options
+    (else the group is summarised again there).
+
+    Parameters
+    ----------
+    groups : list of list of str
+        The job keys of each group (the seeds of one dataset, protocol,
+        predictor and tags), in grid order.
+    options : AggregateOptions, optional
+    """
+
+    def __init__(self, groups: list[list[str]], options: AggregateOptions | None = None) -> None:
+        self.options = options or AggregateOptions()
+        self._groups = [list(g) for g in groups]
+        self._group_of = {k: i for i, keys in enumerate(self._groups) for k in keys}
+        self._arrived: dict[str, JobResult] = {}
+        self._done: dict[tuple, tuple[list[JobResult], _Group]] = {}
+
+    def add(self, record: JobResult) -> None:
+        """Keep ``record``; summarise its group when it was the group's last job."""
+        at = self._group_of.get(record.key)
+        if at is None:
+            return
+        self._arrived[record.key] = record
+        keys = self._groups[at]
+        if all(k in self._arrived for k in keys):
+            members = [self._arrived[k] for k in keys]
+            try:
+                self._done[_group_key(members[0])] = (members, _summarise_or_fail(members, self.options))
+            except Exception as exc:  # noqa: BLE001 - an early row is a head start; the end summarises it again
+                log.debug("group of %s left to the end of the run: %s", record.key, exc)
+
+    def take(self, key: tuple, members: list[JobResult], options: AggregateOptions) -> _Group | None:
+        """The group summarised from exactly ``members`` with ``options``, else ``None``."""
+        found = self._done.get(key)
+        if found is None or options != self.options or len(found[0]) != len(members):
+            return None
+        return found[1] if all(a is b for a, b in zip(found[0], members)) else None
+
+
 def aggregate_jobs(
     jobs: list[JobResult], options: AggregateOptions | None = None, kept: list[KeptRow] | tuple = (),
-    kept_means: list[tuple[list[str], RowValues]] | tuple = (),
+    kept_means: list[tuple[list[str], RowValues]] | tuple = (), early: GroupsAsTheyComplete | None = None,
 ) -> tuple[list[dict[str, Any]], dict[tuple, GroupValues]]:
     """Leaderboard rows (per dataset, then ``dataset="mean"``) from scored jobs and rows kept from earlier.
 
@@ -406,6 +456,9 @@ def aggregate_jobs(
         rows only, over the same datasets in the same order, is that row
         (the same numbers, and the intervals of the metrics whose sums are
         not kept); over other datasets, those intervals are empty.
+    early : GroupsAsTheyComplete, optional
+        Groups already summarised during the run (taken where they are
+        summaries of these very records with these options).
 
     Returns
     -------
@@ -420,7 +473,8 @@ def aggregate_jobs(
     members: dict[tuple, list[JobResult]] = {}
     for job in jobs:
         members.setdefault(_group_key(job), []).append(job)
-    computed = [_summarise_or_fail(g, options) for g in members.values()]
+    computed = [(early.take(key, g, options) if early is not None else None) or _summarise_or_fail(g, options)
+                for key, g in members.items()]
     earlier = [_Group(k.key, k.row, k.values, k.per_seed) for k in kept if k.key not in members]
     groups = earlier + computed
     strata = [_summarise_or_fail(s, options) for g in members.values() for s in _stratum_members(g)]
