@@ -286,3 +286,17 @@ def test_energy_per_step_and_window_share_the_draws():
     f = Forecast(mean=mean, cov=cov)
     truth = mean + rng.normal(size=(n, 3, 2)) * 0.4
     np.testing.assert_allclose(energy_score(f, truth), energy_score_per_step(f, truth).mean(axis=1), rtol=1e-12)
+
+
+@pytest.mark.parametrize("m", [2, 5, 33, 100])
+def test_kde_of_samples_made_in_cache_sized_blocks_equals_the_whole_bit_for_bit(m, monkeypatch):
+    from toolkit.metrics import scores
+
+    rng = np.random.default_rng(m)
+    f = Forecast.from_samples(rng.normal(size=(37, m, 12, 2)) * np.array([0.1, 3.0]))
+    truth = rng.normal(size=(37, 12, 2))
+    monkeypatch.setattr(scores, "KDE_SAMPLE_BLOCK", 10**9)
+    whole = scores._kde_log_density_per_step(f, truth, 2000, 0)
+    for block in (1, 3 * m * 12, 1 << 16):
+        monkeypatch.setattr(scores, "KDE_SAMPLE_BLOCK", block)
+        assert scores._kde_log_density_per_step(f, truth, 2000, 0).tobytes() == whole.tobytes()

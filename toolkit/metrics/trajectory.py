@@ -335,13 +335,15 @@ def _pre_ranks(vectors: np.ndarray, kind: str) -> np.ndarray:
     vectors). Ties of components are broken by order (continuous values
     have none).
     """
-    order = vectors.argsort(axis=1)  # (c, M, d)
+    # sorted along the last axis of a copy with the vectors last: each component's values in the same order, so
+    # the same sort and the same tie-breaking; the means over components sum integers, exact in any order
+    order = np.ascontiguousarray(np.swapaxes(vectors, 1, 2)).argsort(axis=-1)  # (c, d, M)
     ranks = np.empty(order.shape, dtype=np.float64)  # the inverse permutation, 1-based: argsort of ``order``
-    np.put_along_axis(ranks, order, np.arange(1.0, order.shape[1] + 1.0)[None, :, None], axis=1)
+    np.put_along_axis(ranks, order, np.arange(1.0, order.shape[-1] + 1.0)[None, None, :], axis=-1)
     if kind == "average":
-        return ranks.mean(axis=2)
+        return ranks.mean(axis=1)
     size = vectors.shape[1]
-    return ((size - ranks) * (ranks - 1.0)).mean(axis=2)
+    return ((size - ranks) * (ranks - 1.0)).mean(axis=1)
 
 
 def multivariate_ranks(
