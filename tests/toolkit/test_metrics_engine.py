@@ -126,9 +126,9 @@ def _kernel_sums_row_by_row(p0, p1, s0, s1):
     return np.log(np.exp((q - qmin) * np.float32(-0.5)).sum(axis=-1, dtype=np.float64)) - 0.5 * qmin[..., 0]
 
 
-@pytest.mark.parametrize("k, m", [(17, 16), (33, 32), (1, 1), (5, 64), (3, 65), (2, 300)])
+@pytest.mark.parametrize("k, m", [(17, 16), (1, 5), (3, 2), (17, 9), (33, 32), (1, 1), (5, 64), (3, 65), (2, 300)])
 def test_kernel_sums_of_short_and_long_rows_are_those_of_the_formula_bit_for_bit(k, m):
-    """Short rows take each point's smallest distance down the columns of a copy: the same minimum, the same bits."""
+    """Few samples (laid out samples first) and short rows (each minimum down the columns of a copy): the same bits."""
     rng = np.random.default_rng(k * m)
     batch = 700  # several kernel blocks
     p0, p1 = (rng.standard_normal((batch, k)).astype(np.float32) * 3 for _ in range(2))
@@ -188,3 +188,24 @@ def test_a_memo_peek_computes_nothing_and_sees_only_live_objects():
     assert memo.peek((a,), ("x",)) == 1 and memo.peek((a,), ("y",)) is None
     b = np.zeros(3)
     assert memo.peek((b,), ("x",)) is None  # equal contents, another object
+
+
+@pytest.mark.parametrize("m", [*range(1, 20), 31, 32, 33, 64, 100, 127, 128])
+def test_pairwise_sum_down_the_first_axis_is_numpys_sum_of_each_row_bit_for_bit(m):
+    rng = np.random.default_rng(m)
+    for scale in (1.0, 1e-30, 1e12):
+        rows = np.exp(-rng.random((23, m)) * 40.0) * scale
+        rows[0] = rng.normal(size=m)  # signs and cancellations
+        rows[1] = -0.0
+        want = rows.sum(axis=1)
+        got = _kde.pairwise_sum_first_axis(np.ascontiguousarray(rows.T))
+        assert got.tobytes() == want.tobytes()
+        # of float32 values summed in float64, as the kernel sums do
+        single = rows.astype(np.float32)
+        assert _kde.pairwise_sum_first_axis(single.T.astype(np.float64)).tobytes() == \
+            single.sum(axis=1, dtype=np.float64).tobytes()
+
+
+def test_pairwise_sum_refuses_rows_numpy_would_split():
+    with pytest.raises(ValueError, match="at most 128"):
+        _kde.pairwise_sum_first_axis(np.zeros((129, 2)))

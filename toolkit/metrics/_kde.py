@@ -21,13 +21,17 @@ from toolkit.gaussian import (
     whiten,
 )
 
-__all__ = ["KDE_VARIANCE_FLOOR", "KERNEL_BLOCK", "scott_factor", "log_kernel_sums", "gaussian_kde_logpdf"]
+__all__ = ["KDE_VARIANCE_FLOOR", "KERNEL_BLOCK", "scott_factor", "log_kernel_sums", "gaussian_kde_logpdf",
+           "pairwise_sum_first_axis"]
 
 #: Variance (m^2) added to the diagonal of every covariance a kernel density estimate uses,
 #: so that samples that coincide (a degenerate cloud) still give a finite density.
 KDE_VARIANCE_FLOOR = 1e-10
 #: Elements of the kernel matrix computed at once (small enough to stay in the processor's cache).
 KERNEL_BLOCK = 65536
+#: Samples up to which the kernel matrix is laid out samples first (:func:`_sums_samples_first`): 1.4 times faster
+#: for the coverage curves' 16 samples and 17 points, 2.5 times for an ensemble's 5 members, slower from 32 on.
+_SAMPLES_FIRST = 16
 #: Samples up to which the smallest squared distance of each point is taken down the columns of a transposed copy
 #: (the same value: a minimum is exact in any order; 2.7 times faster for rows of 32 samples).
 _SHORT_ROWS = 64
@@ -56,6 +60,8 @@ def log_kernel_sums(p0: np.ndarray, p1: np.ndarray, s0: np.ndarray, s1: np.ndarr
     k, m = p0.shape[1], s0.shape[1]
     out = np.empty((batch, k))
     rows = max(1, KERNEL_BLOCK // max(k * m, 1))
+    if m <= _SAMPLES_FIRST:
+        return _sums_samples_first(p0, p1, s0, s1, out, rows)
     cols = k if k * m <= KERNEL_BLOCK else max(1, KERNEL_BLOCK // m)
     for b in range(0, batch, rows):
         bp = slice(b, b + rows) if p0.shape[0] > 1 else slice(0, 1)
@@ -76,6 +82,68 @@ def log_kernel_sums(p0: np.ndarray, p1: np.ndarray, s0: np.ndarray, s1: np.ndarr
             np.exp(q, out=q)
             out[b : b + rows, c : c + cols] = np.log(q.sum(axis=-1, dtype=np.float64)) - 0.5 * qmin[..., 0]
     return out
+
+
+def _sums_samples_first(p0: np.ndarray, p1: np.ndarray, s0: np.ndarray, s1: np.ndarray, out: np.ndarray,
+                        rows: int) -> np.ndarray:
+    """:func:`log_kernel_sums` for few samples, the kernel matrix laid out samples first ``(m, rows, k)``.
+
+    Every element is the same float32 operation on the same numbers, and
+    each point's minimum and sum run down the first axis as vector
+    operations (:func:`pairwise_sum_first_axis`: numpy's own order of the
+    sums), instead of one call per point over a short row.
+    """
+    s0t, s1t = np.ascontiguousarray(s0.T), np.ascontiguousarray(s1.T)  # (m, B or 1)
+    for b in range(0, out.shape[0], rows):
+        bp = slice(b, b + rows) if p0.shape[0] > 1 else slice(0, 1)
+        bs = slice(b, b + rows) if s0.shape[0] > 1 else slice(0, 1)
+        q = p0[None, bp, :] - s0t[:, bs, None]  # (m, rows, k)
+        np.square(q, out=q)
+        t = p1[None, bp, :] - s1t[:, bs, None]
+        np.square(t, out=t)
+        q += t
+        qmin = q.min(axis=0)
+        q -= qmin
+        q *= -0.5
+        np.exp(q, out=q)
+        out[b : b + rows] = np.log(pairwise_sum_first_axis(q.astype(np.float64))) - 0.5 * qmin
+    return out
+
+
+def pairwise_sum_first_axis(values: np.ndarray) -> np.ndarray:
+    """``values.sum(axis=0)`` of ``(m, ...)`` float64 values, ``m <= 128``, in the order numpy sums a contiguous row.
+
+    numpy adds a contiguous row of ``m`` numbers starting from 0: one after
+    the other for ``m < 8``, else into eight partial sums (element ``i`` into
+    sum ``i % 8`` up to the last multiple of eight), combined as
+    ``((s0 + s1) + (s2 + s3)) + ((s4 + s5) + (s6 + s7))``, then the rest one
+    after the other. Done here with one vector addition per step, over all
+    the rows at once: each result is the one ``np.sum`` gives for that row,
+    bit for bit, because every addition is the same.
+
+    Raises
+    ------
+    ValueError
+        For ``m > 128`` (numpy then splits the row in halves).
+    """
+    m = values.shape[0]
+    if m > 128:
+        raise ValueError(f"pairwise_sum_first_axis takes at most 128 rows, got {m}")
+    if m < 8:
+        total = np.zeros(values.shape[1:])
+        for i in range(m):
+            total += values[i]
+        return total
+    partial = values[:8].copy()
+    i = 8
+    while i < m - m % 8:
+        partial += values[i : i + 8]
+        i += 8
+    s0, s1, s2, s3, s4, s5, s6, s7 = partial
+    total = ((s0 + s1) + (s2 + s3)) + ((s4 + s5) + (s6 + s7))
+    for j in range(i, m):
+        total += values[j]
+    return 0.0 + total
 
 
 def gaussian_kde_logpdf(samples: np.ndarray, points: np.ndarray, *, dtype: Any = np.float64) -> np.ndarray:
