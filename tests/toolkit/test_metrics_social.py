@@ -154,11 +154,12 @@ def test_pairs_left_out_by_their_boxes_never_change_a_collision(seed, horizon, k
     others[..., 0, 0] = np.where(at_edge, primary[:, :1, None, 0, 0] + edge, others[..., 0, 0])
     others[..., 0, 1] = np.where(at_edge, primary[:, :1, None, 0, 1], others[..., 0, 1])
     present = rng.random((n, 1, k, horizon)) < 0.8
+    others[0, 0, 0], present[0, 0, 0] = primary[0, 0], True  # one neighbour walks the primary's first sample
     others = np.where(present[..., None], others, np.nan)
     expected = _every_pair(primary, others, present, radius, inter_parts)
     got = path_collisions(primary, others, present, person_radius=radius, inter_parts=inter_parts)
     np.testing.assert_array_equal(got, expected)
-    assert 0 < expected.sum() or spread > 1  # the draws do collide (a test of both answers)
+    assert expected[0, 0] and not expected.all() or spread > 1  # both answers are tested
 
 
 def test_sampled_collisions_equal_those_of_every_pair_on_a_crowded_scene():
@@ -307,3 +308,30 @@ def test_joint_errors_read_from_the_shared_pass_equal_those_computed_alone(kind,
     for a, b in zip(alone, shared):
         assert a.tobytes() == b.tobytes()
     np.testing.assert_array_equal(joint_errors(f, w, selection="independent")[0], alone[0])
+
+
+def test_the_boxes_of_path_parts_leave_out_pairs_and_no_collision(monkeypatch):
+    from toolkit.metrics import social
+
+    rec = synthetic_recording(n_agents=40, n_steps=80, seed=5)
+    w = social_gan_windows(rec, 8, 12, neighbours=True)
+    rng = np.random.default_rng(8)
+    samples = w.future[:, None] + rng.normal(size=(len(w), 6, 12, 2)) * 0.3
+    checked = []
+    real = social._pair_collisions
+    monkeypatch.setattr(social, "_pair_collisions", lambda a, *rest: checked.append(len(a)) or real(a, *rest))
+
+    def run():
+        checked.clear()
+        f = Forecast.from_samples(samples.copy())  # a new forecast: nothing kept from the last run
+        got = [fn(f, w) for fn in (col_ii, col_i)] + [fn(f, w, n_samples=6) for fn in (col_ii_samples, col_i_samples)]
+        return got, sum(checked)
+
+    with_parts, pairs_with = run()
+    monkeypatch.setattr(social, "_part_boxes", lambda *a, **k: None)
+    whole_only, pairs_without = run()
+    for a, b in zip(with_parts, whole_only):
+        np.testing.assert_array_equal(a, b)
+    assert sum(a.sum() for a in with_parts) > 0
+    assert pairs_with < 0.8 * pairs_without  # the parts' boxes leave out a good share of the pairs
+    assert social._step_parts(12) == [(0, 4), (4, 8), (8, 11)] and social._step_parts(2) == []

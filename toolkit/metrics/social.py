@@ -87,6 +87,7 @@ from toolkit.windows import Windows
 __all__ = [
     "PERSON_RADIUS",
     "INTER_PARTS",
+    "PARTS",
     "segment_min_distance",
     "path_collisions",
     "col_i",
@@ -105,9 +106,11 @@ PERSON_RADIUS = 0.1
 INTER_PARTS: int | None = 2
 #: Windows per chunk of the sampled collision checks.
 _CHUNK = 256
+#: Parts of a path whose bounding boxes leave out pairs the boxes of the whole paths keep (see :func:`_part_boxes`).
+PARTS = 3
 #: Bounding boxes of the paths every predictor of a split is checked against (the neighbours' true
 #: futures), and of a forecast's mean paths and sampled paths, kept while those arrays live.
-_BOXES = IdentityMemo(size=4)
+_BOXES = IdentityMemo(size=8)
 
 
 def _sample_chunks(forecast: Forecast, truth: np.ndarray, k: int, seed: int):
@@ -187,19 +190,27 @@ def path_collisions(
     others = np.asarray(others, dtype=np.float64)
     primary = np.asarray(primary, dtype=np.float64)[..., None, :, :]
     return _collisions(primary, _boxes(primary), others, present, _present_boxes(others, present),
-                       2.0 * float(person_radius), inter_parts)
+                       2.0 * float(person_radius), inter_parts,
+                       primary_parts=_part_boxes(primary), others_parts=_part_boxes(others, present))
 
 
 def _collisions(primary: np.ndarray, primary_boxes: tuple[np.ndarray, np.ndarray], others: np.ndarray,
                 present: np.ndarray, others_boxes: tuple[np.ndarray, np.ndarray], limit: float,
-                inter_parts: int | None) -> np.ndarray:
+                inter_parts: int | None, *, primary_parts: tuple[np.ndarray, np.ndarray] | None = None,
+                others_parts: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """:func:`path_collisions` of ``primary (..., 1, horizon, 2)`` with the paths' boxes given (:func:`_boxes`
-    of ``primary``, :func:`_present_boxes` of ``others``)."""
+    of ``primary``, :func:`_present_boxes` of ``others``) and, optionally, the boxes of their parts
+    (:func:`_part_boxes`), which leave out more of the pairs that cannot collide."""
     pairs = np.broadcast_shapes(primary.shape[:-2], others.shape[:-2], present.shape[:-1])  # (..., K)
     horizon = others.shape[-2]
-    near = np.broadcast_to(_near_pairs(*primary_boxes, *others_boxes, limit), pairs)
+    scale = max(_largest_finite(*primary_boxes), _largest_finite(*others_boxes))
+    near = np.broadcast_to(_near_pairs(*primary_boxes, *others_boxes, limit, scale), pairs)
     hits = np.zeros(pairs, dtype=bool)
     at = np.nonzero(near)
+    if len(at[0]) and primary_parts is not None and others_parts is not None:
+        parts = primary_parts[0].shape[-2]
+        p_lo, p_hi, o_lo, o_hi = (np.broadcast_to(a, (*pairs, parts, 2))[at] for a in (*primary_parts, *others_parts))
+        at = _near_in_a_part(at, p_lo, p_hi, o_lo, o_hi, limit, scale)
     if len(at[0]):
         hits[at] = _pair_collisions(np.broadcast_to(primary, (*pairs, horizon, 2))[at],
                                     np.broadcast_to(others, (*pairs, horizon, 2))[at],
@@ -231,11 +242,67 @@ def _present_boxes(paths: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, 
     return _boxes(np.where(present[..., None], paths, np.nan))
 
 
+def _step_parts(horizon: int) -> list[tuple[int, int]]:
+    """Steps ``[first, last]`` of the parts of a horizon: :data:`PARTS` runs of whole segments, each part
+    holding both ends of its segments (neighbouring parts share a step)."""
+    if horizon < 3:
+        return []
+    runs = np.array_split(np.arange(horizon - 1), min(PARTS, horizon - 1))
+    return [(int(r[0]), int(r[-1]) + 1) for r in runs]
+
+
+def _part_boxes(paths: np.ndarray, present: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Bounding boxes ``(..., parts, 2)`` of each part of paths ``(..., horizon, 2)`` (:func:`_step_parts`), over
+    the points where ``present``; ``None`` for a horizon of fewer than three steps.
+
+    A segment is checked only when the neighbour is present at both of its
+    ends, and both lie in its part: two paths whose boxes of every part are
+    farther apart than the collision distance cannot collide, even when
+    the boxes of the whole paths come closer."""
+    parts = _step_parts(paths.shape[-2])
+    if not parts:
+        return None
+    if present is not None:
+        paths = np.where(present[..., None], paths, np.nan)
+    boxes = [_boxes(paths[..., first : last + 1, :]) for first, last in parts]
+    return np.stack([b[0] for b in boxes], axis=-2), np.stack([b[1] for b in boxes], axis=-2)
+
+
+def _near_in_a_part(at: tuple[np.ndarray, ...], p_lo: np.ndarray, p_hi: np.ndarray, o_lo: np.ndarray,
+                    o_hi: np.ndarray, limit: float, scale: float) -> tuple[np.ndarray, ...]:
+    """The pairs ``at`` whose boxes of some part ``(N, parts, 2)`` come within ``limit`` (:func:`_near_pairs`)."""
+    keep = _near_pairs(p_lo, p_hi, o_lo, o_hi, limit, scale).any(axis=-1)
+    return tuple(a[keep] for a in at)
+
+
 def _truth_boxes(truth: Windows) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_present_boxes` of the neighbours' true futures, computed once for every forecast of the split
     (kept while the neighbours' arrays live; their presence is a view made anew at each access)."""
     nb = truth.neighbours
     return _BOXES.get((nb.future, nb.mask), ("truth",), lambda: _present_boxes(nb.future, nb.future_mask))
+
+
+def _truth_part_boxes(truth: Windows) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_part_boxes` of the neighbours' true futures, once per split."""
+    nb = truth.neighbours
+    return _BOXES.get((nb.future, nb.mask), ("truth parts",), lambda: _part_boxes(nb.future, nb.future_mask))
+
+
+def _mean_part_boxes(forecast: Forecast) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_part_boxes` of a forecast's mean paths ``(n, parts, 2)``."""
+    return _BOXES.get((forecast.mean,), ("mean parts",),
+                      lambda: _part_boxes(np.asarray(forecast.mean, dtype=np.float64)))
+
+
+def _sample_part_boxes(forecast: Forecast, k: int, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_part_boxes` ``(n, k, parts, 2)`` of the first ``k`` shared sampled paths of each window."""
+    def compute() -> tuple[np.ndarray, np.ndarray] | None:
+        boxes = [_part_boxes(np.asarray(samples, dtype=np.float64))
+                 for _, samples in _sample_chunks(forecast, forecast.mean, k, seed)]
+        if not boxes or boxes[0] is None:
+            return None
+        return np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes])
+    return _BOXES.get((forecast,), ("sample parts", int(k), int(seed)), compute)
 
 
 def _mean_boxes(forecast: Forecast) -> tuple[np.ndarray, np.ndarray]:
@@ -342,9 +409,12 @@ def col_ii(
     _check_collision_args(person_radius, inter_parts)
     fut, present = _scene_truth(truth, forecast)
     lo, hi = _mean_boxes(forecast)
+    parts = _mean_part_boxes(forecast)
     hit = _collisions(np.asarray(forecast.mean, dtype=np.float64)[:, None], (lo[:, None], hi[:, None]),
                       np.asarray(fut, dtype=np.float64), np.asarray(present, dtype=bool),
-                      _truth_boxes(truth), 2.0 * float(person_radius), inter_parts)
+                      _truth_boxes(truth), 2.0 * float(person_radius), inter_parts,
+                      primary_parts=None if parts is None else (parts[0][:, None], parts[1][:, None]),
+                      others_parts=_truth_part_boxes(truth))
     return hit.astype(np.float64)
 
 
@@ -373,10 +443,16 @@ def col_i(
     lo, hi = _mean_boxes(forecast)
     # the neighbours' boxes are their own mean paths' boxes; a neighbour not forecast has none
     there = has[..., None]
-    near = _near_pairs(lo[:, None], hi[:, None], np.where(there, lo[idx], np.inf),
-                       np.where(there, hi[idx], -np.inf), 2.0 * float(person_radius))
+    o_lo, o_hi = np.where(there, lo[idx], np.inf), np.where(there, hi[idx], -np.inf)
+    limit = 2.0 * float(person_radius)
+    scale = max(_largest_finite(lo, hi), _largest_finite(o_lo, o_hi))
+    near = _near_pairs(lo[:, None], hi[:, None], o_lo, o_hi, limit, scale)
     hits = np.zeros(near.shape, dtype=bool)
     w, k = np.nonzero(near)
+    parts = _mean_part_boxes(forecast)
+    if len(w) and parts is not None:  # a neighbour's parts are those of its own mean path
+        w, k = _near_in_a_part((w, k), parts[0][w], parts[1][w], parts[0][idx[w, k]], parts[1][idx[w, k]],
+                               limit, scale)
     if len(w):
         hits[w, k] = _pair_collisions(mean[w], mean[idx[w, k]], np.ones((len(w), mean.shape[1]), dtype=bool),
                                       2.0 * float(person_radius), inter_parts)
@@ -414,11 +490,15 @@ def col_ii_samples(
     fut, present = np.asarray(fut, dtype=np.float64), np.asarray(present, dtype=bool)
     t_lo, t_hi = _truth_boxes(truth)
     s_lo, s_hi = _sample_boxes(forecast, n_samples, seed)
+    t_parts, s_parts = _truth_part_boxes(truth), _sample_part_boxes(forecast, n_samples, seed)
     out = np.empty(forecast.n)
     for sl, samples in _sample_chunks(forecast, forecast.mean, n_samples, seed):
         hit = _collisions(np.asarray(samples, dtype=np.float64)[..., None, :, :],
                           (s_lo[sl][:, :, None], s_hi[sl][:, :, None]), fut[sl][:, None], present[sl][:, None],
-                          (t_lo[sl][:, None], t_hi[sl][:, None]), 2.0 * float(person_radius), inter_parts)
+                          (t_lo[sl][:, None], t_hi[sl][:, None]), 2.0 * float(person_radius), inter_parts,
+                          primary_parts=None if s_parts is None else (s_parts[0][sl][:, :, None],
+                                                                      s_parts[1][sl][:, :, None]),
+                          others_parts=None if t_parts is None else (t_parts[0][sl][:, None], t_parts[1][sl][:, None]))
         out[sl] = hit.mean(axis=1)
     return out
 
@@ -454,6 +534,7 @@ def col_i_samples(
     limit = 2.0 * float(person_radius)
     lo, hi = _sample_boxes(forecast, n_samples, seed)  # (n, S, 2): each sampled path's box, as primary and neighbour
     scale = _largest_finite(lo, hi)
+    parts = _sample_part_boxes(forecast, n_samples, seed)
     out = np.empty(forecast.n)
     for start in range(0, forecast.n, _CHUNK):
         sl = slice(start, start + _CHUNK)
@@ -464,6 +545,10 @@ def col_i_samples(
                            np.swapaxes(lo_far, 1, 2), np.swapaxes(hi_far, 1, 2), limit, scale)
         hits = np.zeros(near.shape, dtype=bool)
         w, s, k = np.nonzero(near)
+        if len(w) and parts is not None:  # the parts of the primary's sample s and of the neighbour's
+            rows = w + start
+            w, s, k = _near_in_a_part((w, s, k), parts[0][rows, s], parts[1][rows, s], parts[0][idx[rows, k], s],
+                                      parts[1][idx[rows, k], s], limit, scale)
         if len(w):
             rows = w + start  # the windows in the whole batch
             hits[w, s, k] = _pair_collisions(samples[rows, s], samples[idx[rows, k], s],
