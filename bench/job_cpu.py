@@ -5,6 +5,9 @@ through the job executor in this one process, after one job that reads the
 first split and imports what the jobs need, and prints the CPU seconds
 (``time.process_time``) and wall seconds per dataset and in all. With the
 model and forecast caches filled (``TRAJ_CACHE_DIR``), the jobs only score.
+It runs with one thread and the workers' ``MALLOC_*`` settings
+(:data:`toolkit.runs.local.MALLOC_SETTINGS`), as a worker of ``--jobs 2``
+does on two cores.
 
 A shared machine's speed drifts by tens of per cent within minutes, so two
 versions of the code are compared side by side, one core each, at the same
@@ -31,6 +34,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 # one thread per process, as each of the runner's workers on two cores with --jobs 2
 for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
+
+from toolkit.runs.local import MALLOC_SETTINGS  # noqa: E402
+
+# the memory settings of the runner's workers, which glibc reads when the process starts: started again with them
+if __name__ == "__main__" and any(name not in os.environ for name in MALLOC_SETTINGS):
+    os.execve(sys.executable, [sys.executable, *sys.argv], {**MALLOC_SETTINGS, **os.environ})
 
 from toolkit.experiments.compare import CompareConfig, build_jobs  # noqa: E402
 from toolkit.runs.execute import JobContext  # noqa: E402

@@ -192,8 +192,14 @@ def test_collisions_of_several_forecasts_on_one_split_equal_those_of_every_pair(
     nb = w.neighbours
     idx = neighbour_window_index(w)
     calls = []
-    real = social._present_boxes
-    monkeypatch.setattr(social, "_present_boxes", lambda *a: calls.append(a[0].shape) or real(*a))
+    real = social._path_boxes
+
+    def counting(paths, present=None):
+        if present is not None:  # the boxes of paths where present: the neighbours' true futures
+            calls.append(paths.shape)
+        return real(paths, present)
+
+    monkeypatch.setattr(social, "_path_boxes", counting)
     rng = np.random.default_rng(3)
     for spread in (0.05, 0.3, 1.0):
         mean = w.future + rng.normal(size=w.future.shape) * spread

@@ -421,11 +421,8 @@ def _tables_as_they_complete(
     arrived: dict[str, JobResult] = {}
     shown: set[tuple[str, str, str]] = set()
     quick = AggregateOptions(n_resamples=0, level=(aggregate or AggregateOptions()).level)
-    earlier = run.on_record
 
     def on_record(rec: JobResult) -> None:
-        if earlier is not None:
-            earlier(rec)
         arrived[rec.key] = rec
         for table, keys in tables.items():
             if table in shown or not all(k in arrived for k in keys):
@@ -437,7 +434,7 @@ def _tables_as_they_complete(
             except Exception as exc:  # noqa: BLE001 - an early table is a courtesy; the run goes on
                 log.warning("could not show the table of %s before the end of the run: %s", table[0], exc)
 
-    return replace(run, on_record=on_record)
+    return _also_on_record(run, on_record)
 
 
 def run_grid(

@@ -320,6 +320,8 @@ def mode_entropy(forecast: Forecast, truth: np.ndarray | None = None) -> np.ndar
 #: moments, whitened copies and kernel sums stay in the processor's cache (2.4 times faster than 4 million;
 #: each window's KDE is its own, so the numbers are the same).
 KDE_SAMPLE_BLOCK = 1 << 16
+
+
 def kde_log_density_per_step(
     forecast: Forecast, truth: np.ndarray, n_samples: int = KDE_SAMPLES, seed: int = SAMPLE_SEED
 ) -> np.ndarray:

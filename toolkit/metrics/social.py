@@ -68,6 +68,8 @@ by index is arbitrary (and that is what the joint metric then measures).
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import numpy as np
 
 from toolkit.data.neighbours import neighbour_window_index
@@ -110,7 +112,7 @@ _CHUNK = 256
 PARTS = 3
 #: Bounding boxes of the paths every predictor of a split is checked against (the neighbours' true
 #: futures), and of a forecast's mean paths and sampled paths, kept while those arrays live.
-_BOXES = IdentityMemo(size=8)
+_BOXES = IdentityMemo(size=4)
 
 
 def _sample_chunks(forecast: Forecast, truth: np.ndarray, k: int, seed: int):
@@ -189,28 +191,26 @@ def path_collisions(
     present = np.asarray(present, dtype=bool)
     others = np.asarray(others, dtype=np.float64)
     primary = np.asarray(primary, dtype=np.float64)[..., None, :, :]
-    return _collisions(primary, _boxes(primary), others, present, _present_boxes(others, present),
-                       2.0 * float(person_radius), inter_parts,
-                       primary_parts=_part_boxes(primary), others_parts=_part_boxes(others, present))
+    return _collisions(primary, _path_boxes(primary), others, present, _path_boxes(others, present),
+                       2.0 * float(person_radius), inter_parts)
 
 
-def _collisions(primary: np.ndarray, primary_boxes: tuple[np.ndarray, np.ndarray], others: np.ndarray,
-                present: np.ndarray, others_boxes: tuple[np.ndarray, np.ndarray], limit: float,
-                inter_parts: int | None, *, primary_parts: tuple[np.ndarray, np.ndarray] | None = None,
-                others_parts: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """:func:`path_collisions` of ``primary (..., 1, horizon, 2)`` with the paths' boxes given (:func:`_boxes`
-    of ``primary``, :func:`_present_boxes` of ``others``) and, optionally, the boxes of their parts
-    (:func:`_part_boxes`), which leave out more of the pairs that cannot collide."""
+def _collisions(primary: np.ndarray, primary_boxes: _Boxes, others: np.ndarray, present: np.ndarray,
+                others_boxes: _Boxes, limit: float, inter_parts: int | None) -> np.ndarray:
+    """:func:`path_collisions` of ``primary (..., 1, horizon, 2)`` with the paths' boxes given
+    (:func:`_path_boxes` of ``primary`` and of ``others`` where ``present``): the pairs whose whole paths'
+    boxes come close, then those whose boxes of some part come close, are checked segment by segment."""
     pairs = np.broadcast_shapes(primary.shape[:-2], others.shape[:-2], present.shape[:-1])  # (..., K)
     horizon = others.shape[-2]
-    scale = max(_largest_finite(*primary_boxes), _largest_finite(*others_boxes))
-    near = np.broadcast_to(_near_pairs(*primary_boxes, *others_boxes, limit, scale), pairs)
+    scale = max(_largest_finite(primary_boxes.lo, primary_boxes.hi), _largest_finite(others_boxes.lo, others_boxes.hi))
+    near = np.broadcast_to(_near_pairs(primary_boxes.lo, primary_boxes.hi, others_boxes.lo, others_boxes.hi, limit,
+                                       scale), pairs)
     hits = np.zeros(pairs, dtype=bool)
     at = np.nonzero(near)
-    if len(at[0]) and primary_parts is not None and others_parts is not None:
-        parts = primary_parts[0].shape[-2]
-        p_lo, p_hi, o_lo, o_hi = (np.broadcast_to(a, (*pairs, parts, 2))[at] for a in (*primary_parts, *others_parts))
-        at = _near_in_a_part(at, p_lo, p_hi, o_lo, o_hi, limit, scale)
+    if len(at[0]) and primary_boxes.part_lo is not None and others_boxes.part_lo is not None:
+        shape = (*pairs, primary_boxes.part_lo.shape[-2], 2)
+        at = _near_in_a_part(at, *(np.broadcast_to(a, shape)[at] for a in (
+            primary_boxes.part_lo, primary_boxes.part_hi, others_boxes.part_lo, others_boxes.part_hi)), limit, scale)
     if len(at[0]):
         hits[at] = _pair_collisions(np.broadcast_to(primary, (*pairs, horizon, 2))[at],
                                     np.broadcast_to(others, (*pairs, horizon, 2))[at],
@@ -237,11 +237,6 @@ def _boxes(paths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _present_boxes(paths: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_boxes` of ``paths (..., horizon, 2)`` over their points where ``present (..., horizon)``."""
-    return _boxes(np.where(present[..., None], paths, np.nan))
-
-
 def _step_parts(horizon: int) -> list[tuple[int, int]]:
     """Steps ``[first, last]`` of the parts of a horizon: :data:`PARTS` runs of whole segments, each part
     holding both ends of its segments (neighbouring parts share a step)."""
@@ -251,9 +246,9 @@ def _step_parts(horizon: int) -> list[tuple[int, int]]:
     return [(int(r[0]), int(r[-1]) + 1) for r in runs]
 
 
-def _part_boxes(paths: np.ndarray, present: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+def _part_boxes(paths: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Bounding boxes ``(..., parts, 2)`` of each part of paths ``(..., horizon, 2)`` (:func:`_step_parts`), over
-    the points where ``present``; ``None`` for a horizon of fewer than three steps.
+    their non-NaN points; ``None`` for a horizon of fewer than three steps.
 
     A segment is checked only when the neighbour is present at both of its
     ends, and both lie in its part: two paths whose boxes of every part are
@@ -262,10 +257,34 @@ def _part_boxes(paths: np.ndarray, present: np.ndarray | None = None) -> tuple[n
     parts = _step_parts(paths.shape[-2])
     if not parts:
         return None
-    if present is not None:
-        paths = np.where(present[..., None], paths, np.nan)
     boxes = [_boxes(paths[..., first : last + 1, :]) for first, last in parts]
     return np.stack([b[0] for b in boxes], axis=-2), np.stack([b[1] for b in boxes], axis=-2)
+
+
+class _Boxes(NamedTuple):
+    """The bounding boxes of paths: of each whole path ``(..., 2)`` and of its parts ``(..., parts, 2)``
+    (``None`` for a horizon of fewer than three steps)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    part_lo: np.ndarray | None
+    part_hi: np.ndarray | None
+
+    def index(self, where: Any) -> _Boxes:
+        """The boxes of ``paths[where]``, ``where`` an index of the paths' leading axes."""
+        parts = (None, None) if self.part_lo is None else (self.part_lo[where], self.part_hi[where])
+        return _Boxes(self.lo[where], self.hi[where], *parts)
+
+
+def _path_boxes(paths: np.ndarray, present: np.ndarray | None = None) -> _Boxes:
+    """:func:`_boxes` and :func:`_part_boxes` of paths ``(..., horizon, 2)`` over their points where ``present``
+    ``(..., horizon)``; the whole paths' boxes are those of their parts combined (the parts cover every step)."""
+    if present is not None:
+        paths = np.where(present[..., None], paths, np.nan)
+    parts = _part_boxes(paths)
+    if parts is None:
+        return _Boxes(*_boxes(paths), None, None)
+    return _Boxes(parts[0].min(axis=-2), parts[1].max(axis=-2), *parts)
 
 
 def _near_in_a_part(at: tuple[np.ndarray, ...], p_lo: np.ndarray, p_hi: np.ndarray, o_lo: np.ndarray,
@@ -275,47 +294,25 @@ def _near_in_a_part(at: tuple[np.ndarray, ...], p_lo: np.ndarray, p_hi: np.ndarr
     return tuple(a[keep] for a in at)
 
 
-def _truth_boxes(truth: Windows) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_present_boxes` of the neighbours' true futures, computed once for every forecast of the split
+def _truth_boxes(truth: Windows) -> _Boxes:
+    """:func:`_path_boxes` of the neighbours' true futures, computed once for every forecast of the split
     (kept while the neighbours' arrays live; their presence is a view made anew at each access)."""
     nb = truth.neighbours
-    return _BOXES.get((nb.future, nb.mask), ("truth",), lambda: _present_boxes(nb.future, nb.future_mask))
+    return _BOXES.get((nb.future, nb.mask), ("truth",), lambda: _path_boxes(nb.future, nb.future_mask))
 
 
-def _truth_part_boxes(truth: Windows) -> tuple[np.ndarray, np.ndarray] | None:
-    """:func:`_part_boxes` of the neighbours' true futures, once per split."""
-    nb = truth.neighbours
-    return _BOXES.get((nb.future, nb.mask), ("truth parts",), lambda: _part_boxes(nb.future, nb.future_mask))
+def _mean_boxes(forecast: Forecast) -> _Boxes:
+    """:func:`_path_boxes` of a forecast's mean paths ``(n, ...)``, shared by Col-I and Col-II."""
+    return _BOXES.get((forecast.mean,), ("mean",), lambda: _path_boxes(np.asarray(forecast.mean, dtype=np.float64)))
 
 
-def _mean_part_boxes(forecast: Forecast) -> tuple[np.ndarray, np.ndarray] | None:
-    """:func:`_part_boxes` of a forecast's mean paths ``(n, parts, 2)``."""
-    return _BOXES.get((forecast.mean,), ("mean parts",),
-                      lambda: _part_boxes(np.asarray(forecast.mean, dtype=np.float64)))
-
-
-def _sample_part_boxes(forecast: Forecast, k: int, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """:func:`_part_boxes` ``(n, k, parts, 2)`` of the first ``k`` shared sampled paths of each window."""
-    def compute() -> tuple[np.ndarray, np.ndarray] | None:
-        boxes = [_part_boxes(np.asarray(samples, dtype=np.float64))
-                 for _, samples in _sample_chunks(forecast, forecast.mean, k, seed)]
-        if not boxes or boxes[0] is None:
-            return None
-        return np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes])
-    return _BOXES.get((forecast,), ("sample parts", int(k), int(seed)), compute)
-
-
-def _mean_boxes(forecast: Forecast) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_boxes` of a forecast's mean paths ``(n, 2)``, shared by Col-I and Col-II."""
-    return _BOXES.get((forecast.mean,), ("mean",), lambda: _boxes(np.asarray(forecast.mean, dtype=np.float64)))
-
-
-def _sample_boxes(forecast: Forecast, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_boxes` ``(n, k, 2)`` of the first ``k`` shared sampled paths of each window (:func:`_sample_chunks`)."""
-    def compute() -> tuple[np.ndarray, np.ndarray]:
-        boxes = [_boxes(np.asarray(samples, dtype=np.float64))
-                 for _, samples in _sample_chunks(forecast, forecast.mean, k, seed)]
-        return np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes])
+def _sample_boxes(forecast: Forecast, k: int, seed: int) -> _Boxes:
+    """:func:`_path_boxes` ``(n, k, ...)`` of the first ``k`` shared sampled paths of each window
+    (:func:`_sample_chunks`), chunk by chunk."""
+    def compute() -> _Boxes:
+        chunks = [_path_boxes(np.asarray(samples, dtype=np.float64))
+                  for _, samples in _sample_chunks(forecast, forecast.mean, k, seed)]
+        return _Boxes(*(None if chunks[0][i] is None else np.concatenate([c[i] for c in chunks]) for i in range(4)))
     return _BOXES.get((forecast,), ("samples", int(k), int(seed)), compute)
 
 
@@ -408,13 +405,9 @@ def col_ii(
     """
     _check_collision_args(person_radius, inter_parts)
     fut, present = _scene_truth(truth, forecast)
-    lo, hi = _mean_boxes(forecast)
-    parts = _mean_part_boxes(forecast)
-    hit = _collisions(np.asarray(forecast.mean, dtype=np.float64)[:, None], (lo[:, None], hi[:, None]),
-                      np.asarray(fut, dtype=np.float64), np.asarray(present, dtype=bool),
-                      _truth_boxes(truth), 2.0 * float(person_radius), inter_parts,
-                      primary_parts=None if parts is None else (parts[0][:, None], parts[1][:, None]),
-                      others_parts=_truth_part_boxes(truth))
+    hit = _collisions(np.asarray(forecast.mean, dtype=np.float64)[:, None], _mean_boxes(forecast).index(
+        (slice(None), None)), np.asarray(fut, dtype=np.float64), np.asarray(present, dtype=bool),
+        _truth_boxes(truth), 2.0 * float(person_radius), inter_parts)
     return hit.astype(np.float64)
 
 
@@ -440,7 +433,8 @@ def col_i(
     _check_collision_args(person_radius, inter_parts)
     idx, has = _forecast_neighbours(truth, forecast)
     mean = np.asarray(forecast.mean, dtype=np.float64)
-    lo, hi = _mean_boxes(forecast)
+    boxes = _mean_boxes(forecast)
+    lo, hi = boxes.lo, boxes.hi
     # the neighbours' boxes are their own mean paths' boxes; a neighbour not forecast has none
     there = has[..., None]
     o_lo, o_hi = np.where(there, lo[idx], np.inf), np.where(there, hi[idx], -np.inf)
@@ -449,10 +443,9 @@ def col_i(
     near = _near_pairs(lo[:, None], hi[:, None], o_lo, o_hi, limit, scale)
     hits = np.zeros(near.shape, dtype=bool)
     w, k = np.nonzero(near)
-    parts = _mean_part_boxes(forecast)
-    if len(w) and parts is not None:  # a neighbour's parts are those of its own mean path
-        w, k = _near_in_a_part((w, k), parts[0][w], parts[1][w], parts[0][idx[w, k]], parts[1][idx[w, k]],
-                               limit, scale)
+    if len(w) and boxes.part_lo is not None:  # a neighbour's parts are those of its own mean path
+        w, k = _near_in_a_part((w, k), boxes.part_lo[w], boxes.part_hi[w], boxes.part_lo[idx[w, k]],
+                               boxes.part_hi[idx[w, k]], limit, scale)
     if len(w):
         hits[w, k] = _pair_collisions(mean[w], mean[idx[w, k]], np.ones((len(w), mean.shape[1]), dtype=bool),
                                       2.0 * float(person_radius), inter_parts)
@@ -488,17 +481,12 @@ def col_ii_samples(
     _check_collision_args(person_radius, inter_parts)
     fut, present = _scene_truth(truth, forecast)
     fut, present = np.asarray(fut, dtype=np.float64), np.asarray(present, dtype=bool)
-    t_lo, t_hi = _truth_boxes(truth)
-    s_lo, s_hi = _sample_boxes(forecast, n_samples, seed)
-    t_parts, s_parts = _truth_part_boxes(truth), _sample_part_boxes(forecast, n_samples, seed)
+    truth_boxes, sample_boxes = _truth_boxes(truth), _sample_boxes(forecast, n_samples, seed)
     out = np.empty(forecast.n)
     for sl, samples in _sample_chunks(forecast, forecast.mean, n_samples, seed):
         hit = _collisions(np.asarray(samples, dtype=np.float64)[..., None, :, :],
-                          (s_lo[sl][:, :, None], s_hi[sl][:, :, None]), fut[sl][:, None], present[sl][:, None],
-                          (t_lo[sl][:, None], t_hi[sl][:, None]), 2.0 * float(person_radius), inter_parts,
-                          primary_parts=None if s_parts is None else (s_parts[0][sl][:, :, None],
-                                                                      s_parts[1][sl][:, :, None]),
-                          others_parts=None if t_parts is None else (t_parts[0][sl][:, None], t_parts[1][sl][:, None]))
+                          sample_boxes.index((sl, slice(None), None)), fut[sl][:, None], present[sl][:, None],
+                          truth_boxes.index((sl, None)), 2.0 * float(person_radius), inter_parts)
         out[sl] = hit.mean(axis=1)
     return out
 
@@ -532,9 +520,9 @@ def col_i_samples(
     idx, has = _forecast_neighbours(truth, forecast)
     samples = np.concatenate([c for _, c in _sample_chunks(forecast, forecast.mean, n_samples, seed)])
     limit = 2.0 * float(person_radius)
-    lo, hi = _sample_boxes(forecast, n_samples, seed)  # (n, S, 2): each sampled path's box, as primary and neighbour
+    boxes = _sample_boxes(forecast, n_samples, seed)  # (n, S, ...): each sampled path's, as primary and neighbour
+    lo, hi = boxes.lo, boxes.hi
     scale = _largest_finite(lo, hi)
-    parts = _sample_part_boxes(forecast, n_samples, seed)
     out = np.empty(forecast.n)
     for start in range(0, forecast.n, _CHUNK):
         sl = slice(start, start + _CHUNK)
@@ -545,10 +533,10 @@ def col_i_samples(
                            np.swapaxes(lo_far, 1, 2), np.swapaxes(hi_far, 1, 2), limit, scale)
         hits = np.zeros(near.shape, dtype=bool)
         w, s, k = np.nonzero(near)
-        if len(w) and parts is not None:  # the parts of the primary's sample s and of the neighbour's
+        if len(w) and boxes.part_lo is not None:  # the parts of the primary's sample s and of the neighbour's
             rows = w + start
-            w, s, k = _near_in_a_part((w, s, k), parts[0][rows, s], parts[1][rows, s], parts[0][idx[rows, k], s],
-                                      parts[1][idx[rows, k], s], limit, scale)
+            w, s, k = _near_in_a_part((w, s, k), boxes.part_lo[rows, s], boxes.part_hi[rows, s],
+                                      boxes.part_lo[idx[rows, k], s], boxes.part_hi[idx[rows, k], s], limit, scale)
         if len(w):
             rows = w + start  # the windows in the whole batch
             hits[w, s, k] = _pair_collisions(samples[rows, s], samples[idx[rows, k], s],

@@ -86,8 +86,9 @@ log = logging.getLogger(__name__)
 #: forecast's components, ``mixture_means``, ``mixture_covs`` and ``mixture_weights``, were kept).
 FORECAST_CACHE_FORMAT = 2
 #: How an entry's checksum digests its arrays (:func:`toolkit._io.data_digest`): CRC-32, 3.5 times faster than
-#: SHA-256 over files of up to 900 MB. An entry that an earlier release wrote with SHA-256 is checked with it
-#: once, then its JSON is rewritten to vouch for the same arrays with this digest.
+#: SHA-256 over files of up to 900 MB. An entry written with SHA-256 (the digest before this one, under the
+#: same version: the version is in the key) is checked with it once, then its JSON is rewritten to vouch for
+#: the same arrays with this digest.
 DATA_DIGEST = "crc32"
 #: Environment variable naming the forecast cache directory (``off`` disables the cache).
 FORECAST_CACHE_ENV_VAR = "TRAJ_FORECAST_CACHE"
@@ -261,7 +262,7 @@ class ForecastCache:
 
         def check(blob: memoryview) -> None:
             check_entry_blob(blob, record, what="arrays")
-            if record.get("data_digest") != DATA_DIGEST:  # an entry of an earlier release: vouched for anew below
+            if record.get("data_digest") != DATA_DIGEST:  # written with SHA-256: vouched for anew below
                 newer = {k: v for k, v in record.items() if k != "sha256"} | {"data_digest": DATA_DIGEST}
                 upgraded.append(newer | {"sha256": entry_checksum(blob, newer)})
 
