@@ -143,6 +143,18 @@ def test_horizon_sweep_changes_pred_len(tmp_path: Path, synthetic) -> None:
     assert_real_png(out.parent / "hor.figures" / "sweep_horizon_cs.png")
 
 
+def _cmdlines() -> list[str]:
+    """The command lines of the processes living now (``/proc/<pid>/cmdline``)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                out.append((entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"))
+            except OSError:  # ended meanwhile
+                pass
+    return out
+
+
 def test_interrupted_sweep_resumes_without_recomputing(tmp_path: Path, synthetic) -> None:
     out = tmp_path / "resume.csv"
     args = [sys.executable, str(ROOT / "cli.py"), "sweep", "--param", "mc_samples", "--values", "5,10",
@@ -159,6 +171,10 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path: Path, synthetic
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    # a kept worker leads a session of its own: it ends its group (and may write its record) once its runner is
+    # gone; count the records when no process of this run is left
+    while time.monotonic() < deadline and any(str(store) in line for line in _cmdlines()):
+        time.sleep(0.05)
     finished = len(list(store.glob("*.json")))
     assert 2 <= finished < 4, "the interruption should land after the first point"
     res = subprocess.run(args, capture_output=True, text=True, env={**os.environ, "TRAJ_QUIET": "1"}, timeout=600)
