@@ -26,12 +26,15 @@ bundle's recipe and seeds), and compares it with the bundle: it prints
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shlex
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from threadpoolctl import threadpool_info, threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -56,6 +59,17 @@ def configs(predictors: list[str], quick: bool, grid: dict[str, list[str]] | Non
     return [CompareConfig(datasets=list(datasets), predictors=list(predictors), protocol=protocol, quick=quick,
                           seeds=list(seeds or SEEDS), overrides=dict(overrides or {}))
             for protocol, datasets in (grid or GRID).items()]
+
+
+def blas_threads() -> int:
+    """The BLAS threads of this process, which aggregates the rows: its bootstrap's matrix products round
+    differently with another count (OpenBLAS's default is one per core)."""
+    return max((int(i["num_threads"]) for i in threadpool_info() if i["user_api"] == "blas"), default=1)
+
+
+def aggregation_threads(count: int | None) -> contextlib.AbstractContextManager:
+    """This process's BLAS limited to ``count`` threads while the rows are aggregated (no limit for ``None``)."""
+    return contextlib.nullcontext() if count is None else threadpool_limits(limits=int(count), user_api="blas")
 
 
 def make_bundle(out: Path, bundle: Path, predictors: list[str], *, quick: bool, jobs: int, fresh: bool,
@@ -88,7 +102,7 @@ def make_bundle(out: Path, bundle: Path, predictors: list[str], *, quick: bool, 
         "bootstrap": {"n_resamples": options.n_resamples, "level": options.level, "seed": options.seed},
         "command": command,
         "run": {"jobs": len(output.summary.records), "jobs_cpu_seconds": round(jobs_cpu, 1),
-                "threads_per_worker": threads,
+                "threads_per_worker": threads, "aggregate_blas_threads": blas_threads(),
                 "last_run": {"computed": output.summary.computed, "wall_seconds": round(wall, 1),
                              "cpu_seconds": round(cpu, 1)}},
     }
@@ -102,14 +116,17 @@ def make_bundle(out: Path, bundle: Path, predictors: list[str], *, quick: bool, 
     return 0
 
 
-def check_cell(bundle_path: Path, cell: str, jobs: int = 1, backend: str = "local") -> tuple[bool, str]:
+def check_cell(bundle_path: Path, cell: str, jobs: int = 1, backend: str = "local",
+               aggregate_threads: int | None = None) -> tuple[bool, str]:
     """Compute one cell of a bundle again, cold, and compare: ``(equal, message)``.
 
     Cold: a new run directory (no results store), an empty model cache and no
     forecast cache, and the bundle's torch and BLAS threads per worker (its
     manifest's ``run.threads_per_worker``; the thread count can change the
     last digits); ``backend="inline"`` runs the job in this process, with
-    this process's threads.
+    this process's threads. The rows are aggregated with ``aggregate_threads``
+    BLAS threads, by default those of the process that made the bundle
+    (``run.aggregate_blas_threads``) when its manifest says how many.
     """
     try:
         protocol, dataset, predictor = cell.split(":")
@@ -127,7 +144,8 @@ def check_cell(bundle_path: Path, cell: str, jobs: int = 1, backend: str = "loca
     b = bundle.manifest["bootstrap"]
     options = AggregateOptions(n_resamples=int(b["n_resamples"]), level=float(b["level"]), seed=int(b["seed"]))
     saved = {k: os.environ.get(k) for k in ("TRAJ_CACHE_DIR", "TRAJ_FORECAST_CACHE")}
-    with tempfile.TemporaryDirectory(prefix="reference-check-") as tmp:
+    aggregated_with = aggregate_threads or bundle.manifest.get("run", {}).get("aggregate_blas_threads")
+    with tempfile.TemporaryDirectory(prefix="reference-check-") as tmp, aggregation_threads(aggregated_with):
         os.environ["TRAJ_CACHE_DIR"] = str(Path(tmp) / "cache")  # no model trained before
         os.environ["TRAJ_FORECAST_CACHE"] = "off"  # no forecast read back
         try:
@@ -161,12 +179,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fresh", action="store_true", help="recompute finished jobs")
     parser.add_argument("--check", metavar="PROTOCOL:DATASET:PREDICTOR", action="append", default=[],
                         help="compute this cell again, cold, and compare it with the bundle (repeatable)")
+    parser.add_argument("--aggregate-blas-threads", type=int, default=None, metavar="N",
+                        help="with --check: aggregate with N BLAS threads (default: the count the bundle's "
+                             "manifest holds, else this process's)")
     args = parser.parse_args(argv)
     if args.bundle is None:
         args.bundle = args.out.parent / "reference-quick.zip" if args.quick and not args.check else SHIPPED_BUNDLE
     try:
         if args.check:
-            results = [check_cell(args.bundle, c, args.jobs) for c in args.check]
+            results = [check_cell(args.bundle, c, args.jobs, aggregate_threads=args.aggregate_blas_threads)
+                       for c in args.check]
             for _, message in results:
                 print(message)
             return 0 if all(ok for ok, _ in results) else 1

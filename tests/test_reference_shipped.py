@@ -57,3 +57,41 @@ def test_the_shipped_bundle_holds_every_built_in_in_every_cell_within_10_mb():
     assert cells == {(p, d, n) for p, datasets in grid.items() for d in datasets for n in built_ins}
     assert all(c.row.facts.get("status") == "ok" for c in bundle.cells)
     assert bundle.manifest["recipe"]["name"] == "paper" and bundle.manifest["run"]["threads_per_worker"] == 1
+
+
+@pytest.mark.slow
+def test_a_cell_is_checked_with_the_blas_threads_its_bundle_was_aggregated_with(monkeypatch):
+    """The bootstrap's matrix products round differently with another count of BLAS threads: ``--check`` aggregates
+    with the count of the process that made the bundle, and gives this process its own count back."""
+    import copy
+    import dataclasses
+
+    from threadpoolctl import threadpool_limits
+
+    import bench.reference as ref
+
+    shipped = read_bundle(SHIPPED_BUNDLE)
+    seen: list[int] = []
+
+    class Stop(Exception):
+        pass
+
+    def run_grid(*args, **kwargs):
+        seen.append(ref.blas_threads())
+        raise Stop
+
+    monkeypatch.setattr(ref, "run_grid", run_grid)
+    with threadpool_limits(limits=2, user_api="blas"):
+        for recorded, expected in [(1, 1), (None, 2)]:
+            manifest = copy.deepcopy(shipped.manifest)
+            manifest["run"].pop("aggregate_blas_threads", None)
+            if recorded is not None:
+                manifest["run"]["aggregate_blas_threads"] = recorded
+            monkeypatch.setattr(ref, "read_bundle", lambda path, m=manifest: dataclasses.replace(shipped, manifest=m))
+            with pytest.raises(Stop):
+                ref.check_cell(SHIPPED_BUNDLE, "loo:eth:cv")
+            assert seen[-1] == expected
+            assert ref.blas_threads() == 2
+        with pytest.raises(Stop):  # the count asked for wins over the manifest's
+            ref.check_cell(SHIPPED_BUNDLE, "loo:eth:cv", aggregate_threads=1)
+        assert seen[-1] == 1 and ref.blas_threads() == 2
