@@ -1024,8 +1024,16 @@ def _answer_at_once(args: list[str]) -> None:
     sys.exit(0)
 
 
+#: OpenBLAS's idle threads in this process spin for 2^4 cycles before they sleep, not its default 2^28 (about a
+#: tenth of a second): this process aggregates rows while its workers score on every core, and its threads spinning
+#: between the bootstrap's matrix products took a share of a core from them. OpenBLAS reads it when numpy first loads
+#: it (no import above loads numpy); the number of threads, and so every digit, is unchanged. A value already set wins.
+BLAS_THREAD_TIMEOUT = ("OPENBLAS_THREAD_TIMEOUT", "4")
+
+
 def main() -> None:
     """Entry point of the ``traj`` console script (and of ``python cli.py``)."""
+    os.environ.setdefault(*BLAS_THREAD_TIMEOUT)
     _answer_at_once(sys.argv[1:])
     app()
 

@@ -151,3 +151,19 @@ def test_errors_and_a_closed_pipe_end_as_typer_ends_them(tmp_path: Path, install
     finally:
         os.close(write)
     assert closed == [1, 1]
+
+
+@pytest.mark.parametrize("given, expected", [(None, "4"), ("12", "12")])
+def test_the_command_line_sets_openblas_thread_timeout_before_numpy_loads(given: str | None, expected: str) -> None:
+    """OpenBLAS reads ``OPENBLAS_THREAD_TIMEOUT`` when numpy loads it: importing cli must not load numpy, and
+    ``main`` sets the variable (a value the user set wins) before any command runs."""
+    code = ("import os, sys, cli; loaded = 'numpy' in sys.modules; sys.argv = ['cli.py', '--version']\n"
+            "try:\n    cli.main()\nexcept SystemExit:\n    pass\n"
+            "print(loaded, os.environ.get('OPENBLAS_THREAD_TIMEOUT'))")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_THREAD_TIMEOUT"}
+    if given is not None:
+        env["OPENBLAS_THREAD_TIMEOUT"] = given
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          env={**env, "TRAJ_QUIET": "1"})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[-2:] == ["False", expected]
