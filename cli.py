@@ -1028,6 +1028,7 @@ def _answer_at_once(args: list[str]) -> None:
 #: tenth of a second): this process aggregates rows while its workers score on every core, and its threads spinning
 #: between the bootstrap's matrix products took a share of a core from them. OpenBLAS reads it when numpy first loads
 #: it (no import above loads numpy); the number of threads, and so every digit, is unchanged. A value already set wins.
+#: The workers inherit it; with one BLAS thread each (``--jobs`` as many as cores) it changes nothing in them.
 BLAS_THREAD_TIMEOUT = ("OPENBLAS_THREAD_TIMEOUT", "4")
 
 

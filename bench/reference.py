@@ -126,7 +126,9 @@ def check_cell(bundle_path: Path, cell: str, jobs: int = 1, backend: str = "loca
     last digits); ``backend="inline"`` runs the job in this process, with
     this process's threads. The rows are aggregated with ``aggregate_threads``
     BLAS threads, by default those of the process that made the bundle
-    (``run.aggregate_blas_threads``) when its manifest says how many.
+    (``run.aggregate_blas_threads``) when its manifest says how many; the
+    limit holds in this process for the whole run, so an inline job runs
+    with it too.
     """
     try:
         protocol, dataset, predictor = cell.split(":")
