@@ -57,6 +57,7 @@ def test_the_shipped_bundle_holds_every_built_in_in_every_cell_within_10_mb():
     assert cells == {(p, d, n) for p, datasets in grid.items() for d in datasets for n in built_ins}
     assert all(c.row.facts.get("status") == "ok" for c in bundle.cells)
     assert bundle.manifest["recipe"]["name"] == "paper" and bundle.manifest["run"]["threads_per_worker"] == 1
+    assert bundle.manifest["run"]["aggregate_blas_threads"] >= 1
 
 
 @pytest.mark.slow
