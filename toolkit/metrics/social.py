@@ -448,7 +448,7 @@ def col_i(
                                boxes.part_hi[idx[w, k]], limit, scale)
     if len(w):
         hits[w, k] = _pair_collisions(mean[w], mean[idx[w, k]], np.ones((len(w), mean.shape[1]), dtype=bool),
-                                      2.0 * float(person_radius), inter_parts)
+                                      limit, inter_parts)
     return hits.any(axis=-1).astype(np.float64)
 
 
