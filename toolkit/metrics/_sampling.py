@@ -19,14 +19,12 @@ computed from it cost one pass and see the same draws.
 
 from __future__ import annotations
 
-import weakref
-from collections import OrderedDict
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from toolkit._memo import IdentityMemo
 from toolkit.forecast import Forecast
 from toolkit.gaussian import eigen_factor, symmetrise
 from toolkit.metrics._checks import check_levels, check_truth
@@ -68,56 +66,6 @@ SELECTIONS = ("joint", "independent")
 
 
 # --------------------------------------------------------------- memoisation
-class IdentityMemo:
-    """A small cache keyed on the identity of live objects (no hashing of arrays).
-
-    Several leaderboard columns are summaries of one costly computation (a
-    calibration curve, the best of K samples); the evaluator calls each
-    column's function on the same ``(forecast, truth)`` objects, so the result
-    of the last few calls is kept and reused while those objects live.
-
-    Parameters
-    ----------
-    size : int
-        Entries kept (least recently used dropped first).
-    """
-
-    def __init__(self, size: int = 8) -> None:
-        self._size = size
-        self._entries: OrderedDict[tuple, tuple[list[weakref.ref], Any]] = OrderedDict()
-
-    def get(self, objects: tuple, extra: tuple, compute: Callable[[], Any]) -> Any:
-        """The value kept for ``objects`` (by identity) and ``extra`` (by value), else ``compute()``."""
-        key = (tuple(id(o) for o in objects), extra)
-        entry = self._entries.get(key)
-        if entry is not None:
-            refs, value = entry
-            if all(r() is o for r, o in zip(refs, objects)):
-                self._entries.move_to_end(key)
-                return value
-            del self._entries[key]
-        value = compute()
-        try:
-            refs = [weakref.ref(o) for o in objects]
-        except TypeError:  # an object without weak references: do not cache
-            return value
-        self._entries[key] = (refs, value)
-        while len(self._entries) > self._size:
-            self._entries.popitem(last=False)
-        return value
-
-    def peek(self, objects: tuple, extra: tuple) -> Any:
-        """The value kept for ``objects`` and ``extra``, else ``None`` (nothing computed, the order kept)."""
-        entry = self._entries.get((tuple(id(o) for o in objects), extra))
-        if entry is not None and all(r() is o for r, o in zip(entry[0], objects)):
-            return entry[1]
-        return None
-
-    def clear(self) -> None:
-        """Drop every entry."""
-        self._entries.clear()
-
-
 #: The memo of :func:`sample_statistics` and the other one-pass summaries.
 MEMO = IdentityMemo()
 #: The draws of the last Gaussian forecasts (:func:`iter_sample_chunks`): every sample metric, the

@@ -72,6 +72,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from toolkit._memo import IdentityMemo
 from toolkit.data.neighbours import neighbour_window_index
 from toolkit.forecast import Forecast
 from toolkit.metrics._sampling import (
@@ -79,7 +80,6 @@ from toolkit.metrics._sampling import (
     SAMPLE_METRIC_SAMPLES,
     SAMPLE_SEED,
     SELECTIONS,
-    IdentityMemo,
     iter_sample_chunks,
     kept_sample_statistics,
     shared_k,

@@ -53,8 +53,6 @@ would round differently), so sharing changes no digit.
 from __future__ import annotations
 
 import math
-import weakref
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -62,6 +60,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from toolkit._memo import IdentityMemo
 from toolkit.errors import ConfigError
 
 __all__ = [
@@ -200,6 +199,11 @@ def group_codes(groups: np.ndarray) -> tuple[np.ndarray, int]:
     return codes, int(codes.max()) + 1 if codes.size else 0
 
 
+def _keys_frozen(objects: tuple) -> bool:
+    """Whether these objects may key a memo: none of them can change (an array that may still change never is)."""
+    return all(_frozen(o) for o in objects)
+
+
 def _frozen(obj: Any) -> bool:
     """Whether an object cannot change: an array not writeable, nor any array it views; any other object."""
     while isinstance(obj, np.ndarray):
@@ -207,43 +211,6 @@ def _frozen(obj: Any) -> bool:
             return False
         obj = obj.base
     return True
-
-
-class _IdentityMemo:
-    """The last few results of a function of live objects, keyed on their identity (no hashing of arrays).
-
-    Only arrays that cannot be written (nor the arrays they view) are keys,
-    so a value never outlives a change of its inputs. An entry holds weak
-    references to its key objects and is recomputed when any of them was
-    collected, so a reused ``id`` never returns a stale value; objects
-    without weak references are not memoised.
-    """
-
-    def __init__(self, capacity: int):
-        self.capacity = capacity
-        self._entries: OrderedDict[tuple[int, ...], tuple[tuple[weakref.ref, ...], Any]] = OrderedDict()
-
-    def get(self, objects: tuple[Any, ...], extra: tuple, compute: Callable[[], Any]) -> Any:
-        if not all(_frozen(o) for o in objects):  # an array that may still change is never a key
-            return compute()
-        key = tuple(id(o) for o in objects) + extra
-        hit = self._entries.get(key)
-        if hit is not None and all(r() is o for r, o in zip(hit[0], objects)):
-            self._entries.move_to_end(key)
-            return hit[1]
-        value = compute()
-        try:
-            refs = tuple(weakref.ref(o) for o in objects)
-        except TypeError:  # an object without weak references: not memoised
-            return value
-        self._entries[key] = (refs, value)
-        self._entries.move_to_end(key)
-        while len(self._entries) > self.capacity:
-            self._entries.popitem(last=False)
-        return value
-
-    def clear(self) -> None:
-        self._entries.clear()
 
 
 @dataclass(frozen=True, eq=False)
@@ -351,9 +318,9 @@ def _whole_mean(values: Any, groups: np.ndarray | None) -> np.ndarray:
 
 
 #: Group indices, resampled window counts and resampled means of the last arrays seen.
-_INDICES = _IdentityMemo(64)
-_DENOMINATORS = _IdentityMemo(64)
-_MEANS = _IdentityMemo(128)
+_INDICES = IdentityMemo(64, usable=_keys_frozen)
+_DENOMINATORS = IdentityMemo(64, usable=_keys_frozen)
+_MEANS = IdentityMemo(128, usable=_keys_frozen)
 
 
 def group_index(groups: np.ndarray) -> GroupIndex:

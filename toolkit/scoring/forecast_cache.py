@@ -69,11 +69,11 @@ from toolkit._io import (
     read_npz_arrays,
     to_jsonable,
 )
+from toolkit._memo import IdentityMemo
 from toolkit._version import __version__
 from toolkit.data.exchange import split_fingerprint
 from toolkit.data.protocols import Split
 from toolkit.forecast import Forecast
-from toolkit.metrics._sampling import IdentityMemo
 from toolkit.mixture import GaussianMixture
 from toolkit.names import file_part
 
