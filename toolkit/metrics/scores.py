@@ -334,7 +334,7 @@ def kde_log_density_per_step(
     Scott's bandwidth (see the module docstring).
 
     The result is kept for the same live ``(forecast, truth)`` objects (see
-    :class:`toolkit.metrics._sampling.IdentityMemo`), so :func:`kde_nll` and
+    :class:`toolkit._memo.IdentityMemo`), so :func:`kde_nll` and
     :func:`kde_clipped_share` share one computation; treat it as read-only.
 
     Returns
