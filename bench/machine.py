@@ -4,13 +4,13 @@ A warm rerun of the grid is scoring only, so its time follows two things of
 the moment that the code does not control:
 
 * **first touch**: the kernel zeroes every page a process touches for the
-  first time. On bare metal that is about 0.1 s per GB; on a virtual
-  machine whose host takes back free memory it can be 20 to 60 times more,
-  and it is system time of the process (the runner's and each worker's
-  memory up to its peak are first touches);
+  first time, in the process's system time (the runner's and each worker's
+  memory up to its peak are first touches). On the shared two-core virtual
+  machine this was measured on, it cost 0.05 to 0.07 s per GB just after a
+  run had freed its memory, and 1.1 to 3.4 s per GB before a run;
 * **compute speed**: on a shared host the same single-threaded numpy work
-  takes a third more CPU-seconds at one moment than at another (caches and
-  memory bandwidth are shared with the host's other tenants).
+  takes more CPU-seconds at one moment than at another (this script's
+  workload: 0.46 to 0.71 CPU-s on that machine within an hour).
 
 This prints, measured now in this process: the CPU-seconds (user and
 system) of touching ``--gb`` GB of new memory and of writing it again; the

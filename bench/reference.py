@@ -146,7 +146,8 @@ def check_cell(bundle_path: Path, cell: str, jobs: int = 1, backend: str = "loca
     b = bundle.manifest["bootstrap"]
     options = AggregateOptions(n_resamples=int(b["n_resamples"]), level=float(b["level"]), seed=int(b["seed"]))
     saved = {k: os.environ.get(k) for k in ("TRAJ_CACHE_DIR", "TRAJ_FORECAST_CACHE")}
-    aggregated_with = aggregate_threads or bundle.manifest.get("run", {}).get("aggregate_blas_threads")
+    aggregated_with = (aggregate_threads if aggregate_threads is not None
+                       else bundle.manifest.get("run", {}).get("aggregate_blas_threads"))
     with tempfile.TemporaryDirectory(prefix="reference-check-") as tmp, aggregation_threads(aggregated_with):
         os.environ["TRAJ_CACHE_DIR"] = str(Path(tmp) / "cache")  # no model trained before
         os.environ["TRAJ_FORECAST_CACHE"] = "off"  # no forecast read back
@@ -185,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --check: aggregate with N BLAS threads (default: the count the bundle's "
                              "manifest holds, else this process's)")
     args = parser.parse_args(argv)
+    if args.aggregate_blas_threads is not None and args.aggregate_blas_threads < 1:
+        parser.error(f"--aggregate-blas-threads must be >= 1, got {args.aggregate_blas_threads}")
     if args.bundle is None:
         args.bundle = args.out.parent / "reference-quick.zip" if args.quick and not args.check else SHIPPED_BUNDLE
     try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -30,10 +31,13 @@ def test_the_machine_ticks_count_up() -> None:
     if not Path("/proc/stat").exists():
         pytest.skip("no /proc/stat on this system")
     a = machine.machine_ticks()
-    sum(i * i for i in range(200_000))
+    start = time.process_time()
+    while time.process_time() - start < 0.1:  # ten clock ticks of this process's CPU at least
+        sum(i * i for i in range(10_000))
     b = machine.machine_ticks()
     assert set(a) == {"user", "system", "idle", "steal"}
-    assert all(b[k] >= a[k] for k in a) and sum(b.values()) >= sum(a.values())
+    assert all(b[k] >= a[k] for k in a)
+    assert b["user"] + b["system"] > a["user"] + a["system"]
 
 
 @pytest.mark.parametrize("args", [["--gb", "0"], ["--repeats", "0"]])

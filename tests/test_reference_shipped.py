@@ -96,3 +96,14 @@ def test_a_cell_is_checked_with_the_blas_threads_its_bundle_was_aggregated_with(
         with pytest.raises(Stop):  # the count asked for wins over the manifest's
             ref.check_cell(SHIPPED_BUNDLE, "loo:eth:cv", aggregate_threads=1)
         assert seen[-1] == 1 and ref.blas_threads() == 2
+
+
+@pytest.mark.parametrize("count", ["0", "-2"])
+def test_a_blas_thread_count_below_one_is_refused_in_one_line(count, capsys):
+    import bench.reference as ref
+
+    with pytest.raises(SystemExit) as exc:
+        ref.main(["--check", "loo:eth:cv", "--aggregate-blas-threads", count])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith(f"--aggregate-blas-threads must be >= 1, got {count}")
